@@ -1,0 +1,594 @@
+//! The vehicle's autopilot logic as a pure state machine (PROTOCOL.md "Commands and modes"):
+//! arming, PX4 flight modes (Hold, Offboard, Land), the Offboard stream rules, the
+//! offboard-loss failsafe, and what the PD inner loop is asked to track.
+//!
+//! Time is passed in as integer microseconds of the vehicle's clock (simulated time since
+//! boot), so the same inputs always give the same outputs; no clock reads, no I/O, no logging.
+//! Setpoints arrive already validated and converted to the control frames (ENU / RFU).
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::attitude::mrp_principal;
+use crate::plant::{yaw_of, RigidBodyState};
+
+/// PX4 main mode AUTO (`px4_custom_mode.h`).
+pub const PX4_MAIN_MODE_AUTO: u8 = 4;
+/// PX4 main mode OFFBOARD.
+pub const PX4_MAIN_MODE_OFFBOARD: u8 = 6;
+/// PX4 AUTO sub mode LOITER, which PX4 and MAVSDK call "Hold".
+pub const PX4_SUB_MODE_AUTO_LOITER: u8 = 3;
+/// PX4 AUTO sub mode LAND.
+pub const PX4_SUB_MODE_AUTO_LAND: u8 = 6;
+
+/// The flight modes this vehicle has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FlightMode {
+    /// Hold the position and attitude the mode was entered with (PX4 AUTO.LOITER).
+    Hold,
+    /// Track the setpoint stream (PX4 OFFBOARD).
+    Offboard,
+    /// Descend level at the landing speed and disarm on touchdown (PX4 AUTO.LAND).
+    Land,
+}
+
+impl FlightMode {
+    /// PX4's `custom_mode` encoding for the heartbeat: `main << 16 | sub << 24`.
+    pub fn px4_custom_mode(self) -> u32 {
+        let (main, sub) = self.px4_main_sub();
+        (u32::from(main) << 16) | (u32::from(sub) << 24)
+    }
+
+    /// PX4 main and sub mode.
+    pub fn px4_main_sub(self) -> (u8, u8) {
+        match self {
+            FlightMode::Hold => (PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER),
+            FlightMode::Offboard => (PX4_MAIN_MODE_OFFBOARD, 0),
+            FlightMode::Land => (PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND),
+        }
+    }
+
+    /// The mode of a PX4 main / sub mode pair; `sub` is `None` when the request left it
+    /// unset (NaN), which only a main mode without sub modes (OFFBOARD) accepts.
+    pub fn from_px4(main: u8, sub: Option<u8>) -> Option<Self> {
+        match (main, sub) {
+            (PX4_MAIN_MODE_OFFBOARD, _) => Some(FlightMode::Offboard),
+            (PX4_MAIN_MODE_AUTO, Some(PX4_SUB_MODE_AUTO_LOITER)) => Some(FlightMode::Hold),
+            (PX4_MAIN_MODE_AUTO, Some(PX4_SUB_MODE_AUTO_LAND)) => Some(FlightMode::Land),
+            _ => None,
+        }
+    }
+}
+
+/// `system_status` of the heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VehicleStatus {
+    /// Disarmed, ready.
+    Standby,
+    /// Armed.
+    Active,
+    /// In failsafe (offboard loss) until a mode is accepted or the vehicle disarms.
+    Critical,
+}
+
+/// Tunables of the state machine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AutopilotConfig {
+    /// Longest gap between setpoints before Offboard is lost (PX4 `COM_OF_LOSS_T`, 1 s).
+    pub offboard_loss_timeout_s: f64,
+    /// How long a stream must have lasted before Offboard is accepted (PX4's documentation:
+    /// "more than 1 s").
+    pub stream_warmup_s: f64,
+    /// Descent speed in Land (PX4 `MPC_LAND_SPEED` default is 0.7; PROTOCOL.md says 0.5).
+    pub land_speed_mps: f64,
+}
+
+impl Default for AutopilotConfig {
+    fn default() -> Self {
+        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5 }
+    }
+}
+
+/// A validated position setpoint in the ground ENU frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionSetpoint {
+    /// Commanded position `r̄`.
+    pub position_m: Vector3<f64>,
+    /// ENU yaw to hold level with; `None` holds the yaw the vehicle had when the yaw-less
+    /// stream began (type_mask 3576).
+    pub yaw_rad: Option<f64>,
+    /// The message's `time_boot_ms` (the guidance tick it belongs to).
+    pub time_boot_ms: u32,
+}
+
+/// A validated attitude setpoint, body RFU → ENU, as an MRP on the branch the sender chose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeSetpoint {
+    /// Commanded MRP `p̄` (may lie beyond a half turn, `|p̄| > 1`).
+    pub mrp: Vector3<f64>,
+    /// The message's `time_boot_ms`.
+    pub time_boot_ms: u32,
+}
+
+/// What the inner loop is asked to do this step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Control {
+    /// Disarmed: rotors commanded to zero.
+    Idle,
+    /// The PD of eqs. (14)–(15) towards `(r̄, p̄)`.
+    Pd {
+        /// `r̄`, ENU.
+        position_m: Vector3<f64>,
+        /// `p̄`, ENU / RFU, sign kept.
+        mrp: Vector3<f64>,
+    },
+}
+
+/// Outcome of a command, mapped to `MAV_RESULT` by the endpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Done (or already so).
+    Accepted,
+    /// Not now (state-dependent refusal, PX4's `TEMPORARILY_REJECTED`).
+    TemporarilyRejected(Refusal),
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Offboard needs a setpoint stream older than the warm-up, without a gap.
+    NoSetpointStream,
+    /// Disarming in the air needs the force flag (21196).
+    NotLanded,
+    /// Land and arming in Land make no sense on the ground.
+    NotArmed,
+    /// Arming in Land is refused (PX4 arms in Hold or Offboard).
+    ArmInLand,
+}
+
+/// Something the state machine did on its own, for logs and STATUSTEXT.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AutopilotEvent {
+    /// No setpoint for the loss timeout: switched to Hold (critical when armed).
+    OffboardLost,
+    /// Touched down in Land and disarmed.
+    LandedAndDisarmed,
+}
+
+/// A pose to hold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Target {
+    position_m: Vector3<f64>,
+    mrp: Vector3<f64>,
+    yaw_rad: f64,
+}
+
+impl Target {
+    fn of(body: &RigidBodyState) -> Self {
+        Self { position_m: body.position_m, mrp: mrp_principal(&body.attitude), yaw_rad: yaw_of(&body.attitude) }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Landing {
+    start_us: u64,
+    start_position_m: Vector3<f64>,
+    mrp: Vector3<f64>,
+}
+
+/// The state machine of one vehicle.
+#[derive(Debug, Clone)]
+pub struct Autopilot {
+    config: AutopilotConfig,
+    loss_timeout_us: u64,
+    warmup_us: u64,
+    armed: bool,
+    mode: FlightMode,
+    critical: bool,
+    stream_start_us: Option<u64>,
+    last_setpoint_us: Option<u64>,
+    position: Option<PositionSetpoint>,
+    latched_yaw_rad: Option<f64>,
+    attitude: Option<(AttitudeSetpoint, u64)>,
+    hold: Target,
+    offboard_entry: Target,
+    landing: Option<Landing>,
+}
+
+fn seconds_to_us(s: f64) -> u64 {
+    (s * 1e6).round().max(0.0) as u64
+}
+
+/// Level attitude with an ENU yaw, as an MRP (principal).
+fn level_mrp(yaw_rad: f64) -> Vector3<f64> {
+    mrp_principal(&UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad))
+}
+
+impl Autopilot {
+    /// A vehicle on the ground at `body`, disarmed, in Hold at its pose.
+    pub fn new(config: AutopilotConfig, body: &RigidBodyState) -> Self {
+        Self {
+            config,
+            loss_timeout_us: seconds_to_us(config.offboard_loss_timeout_s),
+            warmup_us: seconds_to_us(config.stream_warmup_s),
+            armed: false,
+            mode: FlightMode::Hold,
+            critical: false,
+            stream_start_us: None,
+            last_setpoint_us: None,
+            position: None,
+            latched_yaw_rad: None,
+            attitude: None,
+            hold: Target::of(body),
+            offboard_entry: Target::of(body),
+            landing: None,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AutopilotConfig {
+        &self.config
+    }
+
+    /// True while armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Current flight mode.
+    pub fn mode(&self) -> FlightMode {
+        self.mode
+    }
+
+    /// True in failsafe.
+    pub fn critical(&self) -> bool {
+        self.critical
+    }
+
+    /// The heartbeat's status.
+    pub fn status(&self) -> VehicleStatus {
+        if self.critical {
+            VehicleStatus::Critical
+        } else if self.armed {
+            VehicleStatus::Active
+        } else {
+            VehicleStatus::Standby
+        }
+    }
+
+    /// True when a valid setpoint arrived within the loss timeout.
+    pub fn stream_alive(&self, now_us: u64) -> bool {
+        self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) <= self.loss_timeout_us)
+    }
+
+    /// True when the stream is alive and has lasted longer than the warm-up: Offboard may
+    /// be selected.
+    pub fn stream_ready(&self, now_us: u64) -> bool {
+        self.stream_alive(now_us)
+            && self.stream_start_us.is_some_and(|start| now_us.saturating_sub(start) > self.warmup_us)
+    }
+
+    /// True when an attitude setpoint arrived within the loss timeout (the stream carries
+    /// attitudes, not positions only).
+    pub fn attitude_stream_alive(&self, now_us: u64) -> bool {
+        self.attitude.is_some_and(|(_, at)| now_us.saturating_sub(at) <= self.loss_timeout_us)
+    }
+
+    /// Latest `time_boot_ms` of the position and attitude setpoints (for lockstep).
+    pub fn latest_stamps_ms(&self) -> (Option<u32>, Option<u32>) {
+        (self.position.map(|p| p.time_boot_ms), self.attitude.map(|(a, _)| a.time_boot_ms))
+    }
+
+    fn note_setpoint(&mut self, now_us: u64) {
+        if !self.stream_alive(now_us) {
+            self.stream_start_us = Some(now_us);
+        }
+        self.last_setpoint_us = Some(now_us);
+    }
+
+    /// A valid position setpoint arrived: proof of life in any mode, acted on in Offboard.
+    pub fn accept_position_setpoint(&mut self, now_us: u64, setpoint: PositionSetpoint, body: &RigidBodyState) {
+        self.note_setpoint(now_us);
+        match setpoint.yaw_rad {
+            Some(_) => self.latched_yaw_rad = None,
+            None => {
+                // Yaw-less stream: hold the yaw the vehicle has when such a stream begins, not
+                // the yaw of every step (that would follow any drift instead of holding).
+                let continuing = self.position.is_some_and(|p| p.yaw_rad.is_none()) && self.latched_yaw_rad.is_some();
+                if !continuing {
+                    self.latched_yaw_rad = Some(yaw_of(&body.attitude));
+                }
+            }
+        }
+        self.position = Some(setpoint);
+    }
+
+    /// A valid attitude setpoint arrived.
+    pub fn accept_attitude_setpoint(&mut self, now_us: u64, setpoint: AttitudeSetpoint) {
+        self.note_setpoint(now_us);
+        self.attitude = Some((setpoint, now_us));
+    }
+
+    /// MAV_CMD_COMPONENT_ARM_DISARM. `landed` is the ground contact of the current step.
+    pub fn arm_disarm(&mut self, arm: bool, force: bool, now_us: u64, body: &RigidBodyState, landed: bool) -> Outcome {
+        if arm {
+            if self.armed {
+                return Outcome::Accepted;
+            }
+            match self.mode {
+                FlightMode::Land => return Outcome::TemporarilyRejected(Refusal::ArmInLand),
+                FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
+                    return Outcome::TemporarilyRejected(Refusal::NoSetpointStream)
+                }
+                FlightMode::Hold => self.hold = Target::of(body),
+                FlightMode::Offboard => {}
+            }
+            self.armed = true;
+            self.critical = false;
+            Outcome::Accepted
+        } else {
+            if !self.armed {
+                return Outcome::Accepted;
+            }
+            if !landed && !force {
+                return Outcome::TemporarilyRejected(Refusal::NotLanded);
+            }
+            self.disarm(body);
+            Outcome::Accepted
+        }
+    }
+
+    fn disarm(&mut self, body: &RigidBodyState) {
+        self.armed = false;
+        self.critical = false;
+        if self.mode == FlightMode::Land {
+            // Ready to arm again: PX4 refuses arming in Land, MAVSDK only switches away from
+            // Mission / RTL before arming.
+            self.enter_hold(body);
+        }
+    }
+
+    fn enter_hold(&mut self, body: &RigidBodyState) {
+        self.mode = FlightMode::Hold;
+        self.hold = Target::of(body);
+        self.landing = None;
+    }
+
+    /// MAV_CMD_DO_SET_MODE with a mode this vehicle has. Selecting the current mode again
+    /// changes nothing but clears the failsafe (so a retransmission is harmless).
+    pub fn set_mode(&mut self, mode: FlightMode, now_us: u64, body: &RigidBodyState, landed: bool) -> Outcome {
+        if mode == self.mode {
+            self.critical = false;
+            return Outcome::Accepted;
+        }
+        match mode {
+            FlightMode::Offboard => {
+                if !self.stream_ready(now_us) {
+                    return Outcome::TemporarilyRejected(Refusal::NoSetpointStream);
+                }
+                self.offboard_entry = Target::of(body);
+                self.landing = None;
+                self.mode = FlightMode::Offboard;
+            }
+            FlightMode::Hold => self.enter_hold(body),
+            FlightMode::Land => {
+                if !self.armed {
+                    return Outcome::TemporarilyRejected(Refusal::NotArmed);
+                }
+                self.mode = FlightMode::Land;
+                self.landing = Some(Landing {
+                    start_us: now_us,
+                    start_position_m: body.position_m,
+                    mrp: level_mrp(yaw_of(&body.attitude)),
+                });
+                if landed {
+                    self.disarm(body);
+                }
+            }
+        }
+        self.critical = false;
+        Outcome::Accepted
+    }
+
+    /// Advances the automatic transitions to `now_us`: offboard loss and touchdown.
+    pub fn update(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) -> Option<AutopilotEvent> {
+        match self.mode {
+            FlightMode::Offboard if !self.stream_alive(now_us) => {
+                self.enter_hold(body);
+                // A disarmed vehicle losing its stream is not in danger: no failsafe status.
+                self.critical = self.armed;
+                Some(AutopilotEvent::OffboardLost)
+            }
+            FlightMode::Land if self.armed && landed && self.landing.is_some_and(|l| now_us > l.start_us) => {
+                self.disarm(body);
+                Some(AutopilotEvent::LandedAndDisarmed)
+            }
+            _ => None,
+        }
+    }
+
+    /// What the inner loop tracks now.
+    pub fn control(&self, now_us: u64) -> Control {
+        if !self.armed {
+            return Control::Idle;
+        }
+        match self.mode {
+            FlightMode::Hold => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
+            FlightMode::Land => match self.landing {
+                Some(landing) => {
+                    let elapsed_s = now_us.saturating_sub(landing.start_us) as f64 * 1e-6;
+                    let mut position_m = landing.start_position_m;
+                    // The target keeps going 1 m below the ground so the vehicle settles on it
+                    // with less than its weight in lift (a contact, then touchdown).
+                    position_m.z = (landing.start_position_m.z - self.config.land_speed_mps * elapsed_s).max(-1.0);
+                    Control::Pd { position_m, mrp: landing.mrp }
+                }
+                None => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
+            },
+            FlightMode::Offboard => {
+                let position_m = self.position.map_or(self.offboard_entry.position_m, |p| p.position_m);
+                let mrp = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
+                    (true, Some((attitude, _)), _) => attitude.mrp,
+                    (_, _, Some(position)) => {
+                        level_mrp(position.yaw_rad.or(self.latched_yaw_rad).unwrap_or(self.offboard_entry.yaw_rad))
+                    }
+                    _ => self.offboard_entry.mrp,
+                };
+                Control::Pd { position_m, mrp }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000;
+
+    fn ground() -> RigidBodyState {
+        RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 0.0), UnitQuaternion::identity())
+    }
+
+    fn position(t_ms: u32) -> PositionSetpoint {
+        PositionSetpoint { position_m: Vector3::new(0.0, 0.0, 5.0), yaw_rad: None, time_boot_ms: t_ms }
+    }
+
+    fn stream(ap: &mut Autopilot, from_us: u64, to_us: u64, body: &RigidBodyState) {
+        let mut t = from_us;
+        while t <= to_us {
+            ap.accept_position_setpoint(t, position((t / 1000) as u32), body);
+            t += 50_000;
+        }
+    }
+
+    #[test]
+    fn px4_custom_modes() {
+        assert_eq!(FlightMode::Offboard.px4_custom_mode(), 0x0006_0000);
+        assert_eq!(FlightMode::Hold.px4_custom_mode(), 0x0304_0000);
+        assert_eq!(FlightMode::Land.px4_custom_mode(), 0x0604_0000);
+        assert_eq!(FlightMode::from_px4(6, None), Some(FlightMode::Offboard));
+        assert_eq!(FlightMode::from_px4(4, Some(3)), Some(FlightMode::Hold));
+        assert_eq!(FlightMode::from_px4(4, None), None);
+        assert_eq!(FlightMode::from_px4(3, Some(0)), None);
+    }
+
+    #[test]
+    fn spawns_disarmed_in_hold_and_idle() {
+        let ap = Autopilot::new(AutopilotConfig::default(), &ground());
+        assert!(!ap.armed());
+        assert_eq!(ap.mode(), FlightMode::Hold);
+        assert_eq!(ap.status(), VehicleStatus::Standby);
+        assert_eq!(ap.control(0), Control::Idle);
+    }
+
+    #[test]
+    fn armed_without_setpoint_holds_the_spawn_pose() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        assert_eq!(ap.arm_disarm(true, false, 0, &body, true), Outcome::Accepted);
+        assert_eq!(ap.status(), VehicleStatus::Active);
+        assert_eq!(ap.control(10), Control::Pd { position_m: body.position_m, mrp: Vector3::zeros() });
+    }
+
+    #[test]
+    fn offboard_needs_more_than_one_second_of_stream() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        let refused = Outcome::TemporarilyRejected(Refusal::NoSetpointStream);
+        assert_eq!(ap.set_mode(FlightMode::Offboard, 0, &body, true), refused);
+        stream(&mut ap, 0, S, &body);
+        // Exactly 1 s of stream is not "more than 1 s".
+        assert_eq!(ap.set_mode(FlightMode::Offboard, S, &body, true), refused);
+        ap.accept_position_setpoint(S + 50_000, position(1050), &body);
+        assert_eq!(ap.set_mode(FlightMode::Offboard, S + 50_000, &body, true), Outcome::Accepted);
+        assert_eq!(ap.mode(), FlightMode::Offboard);
+        // Selected before arming: idle until armed.
+        assert_eq!(ap.control(S + 60_000), Control::Idle);
+    }
+
+    #[test]
+    fn a_gap_restarts_the_warmup() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        stream(&mut ap, 0, S / 2, &body);
+        // Gap of 1.5 s > loss timeout, then 0.8 s of stream: not ready.
+        stream(&mut ap, 2 * S, 2 * S + 800_000, &body);
+        assert!(!ap.stream_ready(2 * S + 800_000));
+        stream(&mut ap, 2 * S + 850_000, 3 * S + 100_000, &body);
+        assert!(ap.stream_ready(3 * S + 100_000));
+    }
+
+    #[test]
+    fn offboard_loss_holds_and_goes_critical_until_a_mode_is_accepted() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        stream(&mut ap, 0, 1_100_000, &body);
+        assert_eq!(ap.arm_disarm(true, false, 1_100_000, &body, true), Outcome::Accepted);
+        assert_eq!(ap.set_mode(FlightMode::Offboard, 1_100_000, &body, true), Outcome::Accepted);
+        let flying = RigidBodyState::at_rest(Vector3::new(3.0, 4.0, 5.0), UnitQuaternion::identity());
+        assert_eq!(ap.update(2_100_000, &flying, false), None);
+        assert_eq!(ap.update(2_100_001, &flying, false), Some(AutopilotEvent::OffboardLost));
+        assert_eq!(ap.mode(), FlightMode::Hold);
+        assert_eq!(ap.status(), VehicleStatus::Critical);
+        assert_eq!(ap.control(2_200_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        // Setpoints again do not resume Offboard.
+        stream(&mut ap, 2_200_000, 4 * S, &flying);
+        assert_eq!(ap.update(4 * S, &flying, false), None);
+        assert_eq!(ap.mode(), FlightMode::Hold);
+        assert!(ap.critical());
+        assert_eq!(ap.set_mode(FlightMode::Offboard, 4 * S, &flying, false), Outcome::Accepted);
+        assert!(!ap.critical());
+    }
+
+    #[test]
+    fn disarm_in_air_needs_force() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        ap.arm_disarm(true, false, 0, &body, true);
+        assert_eq!(ap.arm_disarm(false, false, 10, &body, false), Outcome::TemporarilyRejected(Refusal::NotLanded));
+        assert_eq!(ap.arm_disarm(false, true, 10, &body, false), Outcome::Accepted);
+        assert!(!ap.armed());
+        // Idempotent.
+        assert_eq!(ap.arm_disarm(false, false, 20, &body, false), Outcome::Accepted);
+    }
+
+    #[test]
+    fn land_descends_and_disarms_on_touchdown() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        ap.arm_disarm(true, false, 0, &body, true);
+        let air = RigidBodyState::at_rest(Vector3::new(0.0, 0.0, 4.0), UnitQuaternion::identity());
+        assert_eq!(ap.set_mode(FlightMode::Land, S, &air, false), Outcome::Accepted);
+        match ap.control(3 * S) {
+            Control::Pd { position_m, .. } => assert!((position_m.z - 3.0).abs() < 1e-12),
+            Control::Idle => panic!("landing is controlled"),
+        }
+        assert_eq!(ap.update(9 * S, &body, true), Some(AutopilotEvent::LandedAndDisarmed));
+        assert!(!ap.armed());
+        assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn position_only_stream_holds_level_with_message_or_latched_yaw() {
+        let yawed = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.4));
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &yawed);
+        stream(&mut ap, 0, 1_100_000, &yawed);
+        ap.arm_disarm(true, false, 1_100_000, &yawed, true);
+        ap.set_mode(FlightMode::Offboard, 1_100_000, &yawed, true);
+        let turned = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0));
+        ap.accept_position_setpoint(1_150_000, position(1150), &turned);
+        let Control::Pd { mrp, .. } = ap.control(1_150_000) else { panic!("armed in offboard") };
+        assert!((mrp - level_mrp(0.4)).norm() < 1e-12, "the yaw latched when the stream began");
+        ap.accept_position_setpoint(
+            1_200_000,
+            PositionSetpoint { yaw_rad: Some(-0.2), ..position(1200) },
+            &turned,
+        );
+        let Control::Pd { mrp, .. } = ap.control(1_200_000) else { panic!("armed in offboard") };
+        assert!((mrp - level_mrp(-0.2)).norm() < 1e-12);
+        // An attitude setpoint takes over, with its branch kept.
+        let far = Vector3::new(0.0, 0.0, 3.0);
+        ap.accept_attitude_setpoint(1_250_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1250 });
+        assert_eq!(ap.control(1_250_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+    }
+}

@@ -1,0 +1,348 @@
+//! Fault injection: seeded per-link impairments (loss, latency, jitter, duplication,
+//! reordering) and scripted faults (a vehicle's link down over an interval, a rotor failing
+//! at a time). Pure: time is the vehicle's clock in µs, randomness comes from
+//! [`SplitMix64`], so a run with the same seed and the same traffic makes the same decisions.
+//!
+//! A [`FaultyLink`] is one direction of one vehicle's link: items go in with
+//! [`FaultyLink::submit`] and come out of [`FaultyLink::release`] when their delivery time
+//! has come.
+
+use std::collections::BinaryHeap;
+
+use crate::rng::SplitMix64;
+
+/// Impairments applied to every vehicle's link, both directions, each with its own seeded
+/// stream (derived from `seed`, the system id and the direction).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkFaults {
+    /// Probability that a datagram is lost, in `[0, 1]`.
+    pub loss_probability: f64,
+    /// Fixed one-way delay.
+    pub latency_ms: f64,
+    /// Uniform extra delay in `[-jitter, +jitter]` (the total never below zero); without
+    /// reordering, jitter keeps the order of the datagrams (each waits for the one before).
+    pub jitter_ms: f64,
+    /// Probability that a datagram is delivered twice.
+    pub duplicate_probability: f64,
+    /// Probability that a datagram is held back by an extra `2 · jitter + 5 ms` and may be
+    /// overtaken by later ones.
+    pub reorder_probability: f64,
+    /// Seed of the fault decisions.
+    pub seed: u64,
+}
+
+impl Default for LinkFaults {
+    /// A perfect link.
+    fn default() -> Self {
+        Self {
+            loss_probability: 0.0,
+            latency_ms: 0.0,
+            jitter_ms: 0.0,
+            duplicate_probability: 0.0,
+            reorder_probability: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+/// A fault setting outside its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("link fault {name} = {value}: {allowed}")]
+pub struct FaultError {
+    /// The setting.
+    pub name: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// What is allowed.
+    pub allowed: &'static str,
+}
+
+impl LinkFaults {
+    /// True when no impairment is configured (the fast path sends directly).
+    pub fn is_perfect(&self) -> bool {
+        self.loss_probability == 0.0
+            && self.latency_ms == 0.0
+            && self.jitter_ms == 0.0
+            && self.duplicate_probability == 0.0
+            && self.reorder_probability == 0.0
+    }
+
+    /// Checks the ranges.
+    pub fn validate(&self) -> Result<(), FaultError> {
+        for (name, value) in [
+            ("loss", self.loss_probability),
+            ("duplicate", self.duplicate_probability),
+            ("reorder", self.reorder_probability),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(FaultError { name, value, allowed: "a probability must lie in [0, 1]" });
+            }
+        }
+        for (name, value) in [("latency_ms", self.latency_ms), ("jitter_ms", self.jitter_ms)] {
+            if !(value.is_finite() && (0.0..=60_000.0).contains(&value)) {
+                return Err(FaultError { name, value, allowed: "a delay must lie in [0, 60000] ms" });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A fault that happens at a given simulated time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ScriptedFault {
+    /// Every datagram to and from vehicle `system_id` is lost for `from_s ≤ t < to_s`.
+    LinkDown {
+        /// The vehicle.
+        system_id: u8,
+        /// Start of the outage.
+        from_s: f64,
+        /// End of the outage.
+        to_s: f64,
+    },
+    /// Rotor `rotor` (0-based, 0..6) of vehicle `system_id` stops producing thrust at `at_s`.
+    RotorFailure {
+        /// The vehicle.
+        system_id: u8,
+        /// The rotor.
+        rotor: usize,
+        /// When.
+        at_s: f64,
+    },
+}
+
+impl ScriptedFault {
+    /// The vehicle the fault concerns.
+    pub fn system_id(&self) -> u8 {
+        match self {
+            ScriptedFault::LinkDown { system_id, .. } | ScriptedFault::RotorFailure { system_id, .. } => *system_id,
+        }
+    }
+}
+
+/// What the fault layer did on one link direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LinkStats {
+    /// Items submitted.
+    pub submitted: u64,
+    /// Lost to the random loss.
+    pub lost: u64,
+    /// Lost because the link was down (scripted).
+    pub link_down: u64,
+    /// Extra copies delivered.
+    pub duplicated: u64,
+    /// Items held back so that later ones could overtake them.
+    pub reordered: u64,
+    /// Items delivered.
+    pub delivered: u64,
+}
+
+#[derive(Debug)]
+struct Pending<T> {
+    release_us: u64,
+    order: u64,
+    item: T,
+}
+
+impl<T> PartialEq for Pending<T> {
+    fn eq(&self, other: &Self) -> bool {
+        (self.release_us, self.order) == (other.release_us, other.order)
+    }
+}
+impl<T> Eq for Pending<T> {}
+impl<T> PartialOrd for Pending<T> {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl<T> Ord for Pending<T> {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        // Min-heap on (release time, submission order): ties leave in submission order.
+        (other.release_us, other.order).cmp(&(self.release_us, self.order))
+    }
+}
+
+/// One direction of one link with its impairments and its delay queue.
+#[derive(Debug)]
+pub struct FaultyLink<T> {
+    faults: LinkFaults,
+    rng: SplitMix64,
+    queue: BinaryHeap<Pending<T>>,
+    order: u64,
+    last_in_order_release_us: u64,
+    down: Vec<(u64, u64)>,
+    stats: LinkStats,
+}
+
+fn ms_to_us(ms: f64) -> f64 {
+    ms * 1000.0
+}
+
+impl<T: Clone> FaultyLink<T> {
+    /// A link with `faults`, its random stream fixed by `stream_seed`, and the intervals
+    /// `[from_us, to_us)` during which it is down.
+    pub fn new(faults: LinkFaults, stream_seed: u64, down: Vec<(u64, u64)>) -> Self {
+        Self {
+            faults,
+            rng: SplitMix64::new(faults.seed ^ stream_seed),
+            queue: BinaryHeap::new(),
+            order: 0,
+            last_in_order_release_us: 0,
+            down,
+            stats: LinkStats::default(),
+        }
+    }
+
+    /// True when items pass straight through (no impairment, never down): the caller may
+    /// skip the queue.
+    pub fn is_transparent(&self) -> bool {
+        self.faults.is_perfect() && self.down.is_empty()
+    }
+
+    /// True when the link is down at `now_us`.
+    pub fn is_down(&self, now_us: u64) -> bool {
+        self.down.iter().any(|&(from, to)| (from..to).contains(&now_us))
+    }
+
+    /// What happened so far.
+    pub fn stats(&self) -> LinkStats {
+        self.stats
+    }
+
+    /// Counts an item that bypassed the queue (transparent link).
+    pub fn count_bypass(&mut self) {
+        self.stats.submitted += 1;
+        self.stats.delivered += 1;
+    }
+
+    /// Offers an item at `now_us`; it is lost, or queued for delivery (once or twice).
+    pub fn submit(&mut self, now_us: u64, item: T) {
+        self.stats.submitted += 1;
+        if self.is_down(now_us) {
+            self.stats.link_down += 1;
+            return;
+        }
+        let f = self.faults;
+        // Draw every random number for every item, used or not, so that one setting does
+        // not shift the stream another setting sees.
+        let lose = self.rng.next_f64() < f.loss_probability;
+        let jitter = self.rng.uniform(-1.0, 1.0) * ms_to_us(f.jitter_ms);
+        let reorder = self.rng.next_f64() < f.reorder_probability;
+        let duplicate = self.rng.next_f64() < f.duplicate_probability;
+        let duplicate_lag = self.rng.uniform(0.0, ms_to_us(f.jitter_ms).max(1000.0));
+        if lose {
+            self.stats.lost += 1;
+            return;
+        }
+        let delay = (ms_to_us(f.latency_ms) + jitter).max(0.0);
+        let mut release_us = now_us + delay.round() as u64;
+        if reorder {
+            self.stats.reordered += 1;
+            release_us += (ms_to_us(2.0 * f.jitter_ms + 5.0)).round() as u64;
+        } else {
+            // In order: never before the previous in-order item.
+            release_us = release_us.max(self.last_in_order_release_us);
+            self.last_in_order_release_us = release_us;
+        }
+        if duplicate {
+            self.stats.duplicated += 1;
+            self.push(release_us + duplicate_lag.round() as u64, item.clone());
+        }
+        self.push(release_us, item);
+    }
+
+    fn push(&mut self, release_us: u64, item: T) {
+        self.order += 1;
+        self.queue.push(Pending { release_us, order: self.order, item });
+    }
+
+    /// Moves every item due at `now_us` into `out`, in delivery order.
+    pub fn release(&mut self, now_us: u64, out: &mut Vec<T>) {
+        while self.queue.peek().is_some_and(|p| p.release_us <= now_us) {
+            if let Some(pending) = self.queue.pop() {
+                self.stats.delivered += 1;
+                out.push(pending.item);
+            }
+        }
+    }
+
+    /// Items waiting.
+    pub fn pending(&self) -> usize {
+        self.queue.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(faults: LinkFaults, n: u64) -> (Vec<(u64, u64)>, LinkStats) {
+        let mut link = FaultyLink::new(faults, 1, vec![]);
+        let mut delivered = Vec::new();
+        let mut out = Vec::new();
+        for t in 0..(n * 1000 + 200_000) {
+            if t % 1000 == 0 && t / 1000 < n {
+                link.submit(t, t / 1000);
+            }
+            link.release(t, &mut out);
+            for item in out.drain(..) {
+                delivered.push((t, item));
+            }
+        }
+        (delivered, link.stats())
+    }
+
+    #[test]
+    fn perfect_link_delivers_everything_at_once() {
+        let (delivered, stats) = run(LinkFaults::default(), 100);
+        assert_eq!(delivered.len(), 100);
+        assert!(delivered.iter().all(|&(t, item)| t == item * 1000));
+        assert_eq!(stats.delivered, 100);
+    }
+
+    #[test]
+    fn loss_is_seeded_and_near_its_probability() {
+        let faults = LinkFaults { loss_probability: 0.2, seed: 9, ..LinkFaults::default() };
+        let (a, stats) = run(faults, 5000);
+        let (b, _) = run(faults, 5000);
+        assert_eq!(a, b);
+        // 1000 ± 28 (1σ) expected losses; 5σ bound.
+        assert!((stats.lost as i64 - 1000).abs() < 140, "lost {}", stats.lost);
+    }
+
+    #[test]
+    fn latency_and_jitter_keep_order_without_reordering() {
+        let faults = LinkFaults { latency_ms: 20.0, jitter_ms: 5.0, seed: 3, ..LinkFaults::default() };
+        let (delivered, _) = run(faults, 1000);
+        assert_eq!(delivered.len(), 1000);
+        assert!(delivered.windows(2).all(|w| w[0].1 < w[1].1));
+        assert!(delivered.iter().all(|&(t, item)| t >= item * 1000 + 15_000));
+    }
+
+    #[test]
+    fn reorder_and_duplicate_happen() {
+        let faults = LinkFaults { reorder_probability: 0.1, duplicate_probability: 0.1, seed: 4, ..LinkFaults::default() };
+        let (delivered, stats) = run(faults, 1000);
+        assert_eq!(delivered.len() as u64, 1000 + stats.duplicated);
+        assert!(stats.duplicated > 50 && stats.reordered > 50);
+        assert!(delivered.windows(2).any(|w| w[0].1 > w[1].1), "some overtaking");
+    }
+
+    #[test]
+    fn link_down_interval_drops_everything() {
+        let mut link = FaultyLink::new(LinkFaults::default(), 0, vec![(5, 7)]);
+        let mut out = Vec::new();
+        for t in 0..10 {
+            link.submit(t, t);
+            link.release(t, &mut out);
+        }
+        assert_eq!(out, vec![0, 1, 2, 3, 4, 7, 8, 9]);
+        assert_eq!(link.stats().link_down, 2);
+    }
+
+    #[test]
+    fn ranges_are_checked() {
+        assert!(LinkFaults { loss_probability: 1.5, ..LinkFaults::default() }.validate().is_err());
+        assert!(LinkFaults { jitter_ms: f64::NAN, ..LinkFaults::default() }.validate().is_err());
+        assert!(LinkFaults::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,23 @@
+//! `formation-sitl`: the vehicle side of the formation project. A non-planar fully actuated
+//! hexacopter (tilted rotors), its PD flight controller (the paper's eqs. 14–15), the 6-DoF
+//! rigid body with the paper's disturbances, and the MAVLink 2 autopilot endpoint that makes
+//! it a software-in-the-loop vehicle.
+//!
+//! This crate depends on no other crate of the project: it is the "real vehicle" the
+//! companion talks to, and it implements its side of PROTOCOL.md on its own.
+//!
+//! # Layout
+//! - [`attitude`]: quaternion / MRP / `G(p)` / Euler 1-2-3 conventions (shared by both sides).
+//! - [`airframe`]: geometry and 6×6 allocation; [`rotor`]: rotor lag and limits.
+//! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
+//! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
+//! - [`rng`]: the seeded generator behind every random thing.
+
+pub mod airframe;
+pub mod attitude;
+pub mod disturbance;
+pub mod flight_control;
+pub mod plant;
+pub mod rng;
+pub mod rotor;
+pub mod vehicle;

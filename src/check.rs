@@ -1,0 +1,64 @@
+//! Pre-flight checks of a mission (`formation check`): the sliding gains against the bounds
+//! of eq. (35), and the paper's Assumption 2 (as a minimum separation, MATH.md section 7) on
+//! the reference trajectory. Pure: the binary prints and sets the exit status.
+
+use nalgebra::Vector6;
+
+use crate::guidance::minimum_gain;
+use crate::mission::{GainSource, Mission};
+use crate::shaper::{closest_approach, expected_starts, formation_references, ClosestApproach};
+
+/// Sampling step of the separation check; refined by golden section afterwards.
+const SEPARATION_SAMPLE_S: f64 = 1e-3;
+
+/// The result of checking a mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckReport {
+    /// The gain the guidance uses.
+    pub gain: Vector6<f64>,
+    /// How it was obtained.
+    pub gain_source: GainSource,
+    /// The smallest gain eq. (35) allows for the mission's disturbance bounds (δ = 0).
+    pub minimum_gain: Vector6<f64>,
+    /// Closest approach of any two references.
+    pub closest: Option<ClosestApproach>,
+    /// The separation required.
+    pub min_separation_m: f64,
+}
+
+impl CheckReport {
+    /// Components of `K` that do not exceed the eq. (35) bound.
+    pub fn gain_violations(&self) -> Vec<usize> {
+        (0..6).filter(|&j| !(self.gain[j] > self.minimum_gain[j])).collect()
+    }
+
+    /// True when the reference keeps the minimum separation.
+    pub fn separation_ok(&self) -> bool {
+        self.closest.is_none_or(|c| c.distance_m >= self.min_separation_m)
+    }
+
+    /// True when every check passes.
+    pub fn ok(&self) -> bool {
+        self.gain_violations().is_empty() && self.separation_ok()
+    }
+}
+
+/// Checks `mission`; `min_separation_m` overrides the mission's limit when given.
+pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
+    let starts = expected_starts(&mission.vehicles);
+    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let guidance = &mission.guidance;
+    CheckReport {
+        gain: guidance.gains.sliding,
+        gain_source: guidance.gain_source.clone(),
+        minimum_gain: minimum_gain(
+            &guidance.force_bound_n,
+            &guidance.torque_bound_nm,
+            mission.airframe.mass_kg,
+            &mission.airframe.inertia_kgm2,
+        ),
+        closest: closest_approach(&references, &ids, mission.reference_end_s(), SEPARATION_SAMPLE_S),
+        min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
+    }
+}

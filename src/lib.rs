@@ -1,0 +1,24 @@
+//! `formation`: a real-time MAVLink ground-control companion that flies a formation of
+//! fully actuated multirotors with the global sliding mode guidance of Ricardo Jr & Santos
+//! ("Formation Guidance of Fully Actuated Multirotor Aerial Vehicles Using Global Sliding
+//! Modes"), with the corrections of `MATH.md`.
+//!
+//! # Layout
+//! - [`mission`]: TOML mission schema → validated [`mission::Mission`].
+//! - [`attitude`]: quaternion / MRP / Euler conventions (shared with the vehicle crate).
+//! - [`shaper`]: S-curves and the formation reference, pure functions of time.
+//! - [`guidance`]: the GSMC law, pure.
+//! - [`simulate`]: the offline closed loop with the vehicle model of `formation-sitl`.
+//! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
+//! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
+//! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
+
+pub mod attitude;
+pub mod check;
+pub mod guidance;
+pub mod metrics;
+pub mod mission;
+pub mod record;
+pub mod report;
+pub mod shaper;
+pub mod simulate;

@@ -1,0 +1,241 @@
+//! The `formation` binary: parses the command line, sets up logging, and hands each
+//! subcommand to the library. Errors are reported with their whole chain (`{:#}`).
+
+mod cli;
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use formation::check::check;
+use formation::guidance::Switching;
+use formation::mission::{GainSource, Mission};
+use formation::record::TraceWriter;
+use formation::report::Summary;
+use formation::simulate::{self, GuidanceMode, SimulationOptions};
+use formation_sitl::disturbance::Disturbance;
+use formation_sitl::vehicle::ActuatorModel;
+
+use cli::{ActuatorsArg, Cli, Command, FormatArg, GuidanceArg};
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Simulate(args) => run_simulate(args),
+        Command::Check(args) => run_check(args),
+        Command::Report(args) => run_report(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn load(path: &Path) -> Result<Mission> {
+    Ok(Mission::load(path)?)
+}
+
+/// `runs/<name>-<what>-<UTC yyyymmdd-hhmmss>`.
+fn default_run_dir(mission: &str, what: &str) -> PathBuf {
+    let seconds = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (seconds / 86_400, seconds % 86_400);
+    // Civil date from days since 1970-01-01 (Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    PathBuf::from("runs").join(format!(
+        "{mission}-{what}-{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    ))
+}
+
+fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
+    let mission = load(&args.mission)?;
+    let mut options = SimulationOptions::from_mission(&mission);
+    if let Some(guidance) = args.guidance {
+        options.guidance = match guidance {
+            GuidanceArg::Gsmc => GuidanceMode::Gsmc,
+            GuidanceArg::PdOnly => GuidanceMode::PdOnly,
+        };
+    }
+    if let Some(actuators) = args.actuators {
+        options.actuators = match actuators {
+            ActuatorsArg::Ideal => ActuatorModel::Ideal,
+            ActuatorsArg::Rotors => ActuatorModel::Rotors,
+        };
+    }
+    if let Some(text) = &args.switching {
+        options.switching = Switching::parse(text).map_err(|allowed| anyhow::anyhow!("--switching {text:?}: expected {allowed}"))?;
+    }
+    if let Some(duration) = args.duration {
+        if !(duration.is_finite() && duration > 0.0 && duration / options.dt_s <= 1e8) {
+            bail!("--duration {duration}: expected a number of seconds > 0 and at most 1e8 steps");
+        }
+        options.duration_s = duration;
+    }
+    if args.no_disturbance {
+        options.disturbance = Disturbance::None;
+    }
+    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "simulate"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating output directory {}", out.display()))?;
+
+    let started = std::time::Instant::now();
+    let summary = if args.no_trace {
+        simulate::run(&mission, &options, None::<&mut TraceWriter<std::io::Sink>>)
+    } else {
+        let path = out.join("trace.csv");
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?;
+        simulate::run(&mission, &options, Some(&mut trace))
+    }
+    .context("simulation failed")?;
+    let elapsed = started.elapsed();
+    let summary_path = out.join("summary.json");
+    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| format!("writing {}", summary_path.display()))?;
+    print_summary(&summary);
+    println!("\nwrote {} in {:.2} s", out.display(), elapsed.as_secs_f64());
+    if args.report {
+        let written = formation::report::write_report(&out, &formation::report::ReportOptions::default())?;
+        println!("report: {} files", written.len());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(summary: &Summary) {
+    let s = &summary.settings;
+    println!("mission {}: {}", summary.mission, s.label());
+    println!(
+        "shape error (t ≥ {} s): max {:.3} mm, rms {:.3} mm",
+        summary.t2_s,
+        summary.shape_error_max_m.unwrap_or(f64::NAN) * 1e3,
+        summary.shape_error_rms_m.unwrap_or(f64::NAN) * 1e3
+    );
+    if let Some(m) = &summary.min_separation_m {
+        println!("min separation: {:.3} m between {} and {} at t = {:.3} s", m.value_m, m.pair[0], m.pair[1], m.t_s);
+    }
+    println!(
+        "{:>7} {:>14} {:>14} {:>14} {:>14} {:>28} {:>10}",
+        "vehicle", "pos rms [mm]", "pos max [mm]", "att rms [deg]", "att max [deg]", "final position [m]", "rotor sat"
+    );
+    for (k, id) in summary.vehicle_ids.iter().enumerate() {
+        let f = summary.final_position_m.get(k).copied().unwrap_or([f64::NAN; 3]);
+        let sat = summary
+            .rotor_saturation_fraction
+            .as_ref()
+            .and_then(|v| v.get(k))
+            .map(|x| format!("{:.2}%", x * 100.0))
+            .unwrap_or_else(|| "-".to_owned());
+        println!(
+            "{:>7} {:>14.4} {:>14.4} {:>14.4} {:>14.4} {:>28} {:>10}",
+            id,
+            summary.position_error_rms_m.get(k).copied().unwrap_or(f64::NAN) * 1e3,
+            summary.position_error_max_m.get(k).copied().unwrap_or(f64::NAN) * 1e3,
+            summary.attitude_error_rms_deg.get(k).copied().unwrap_or(f64::NAN),
+            summary.attitude_error_max_deg.get(k).copied().unwrap_or(f64::NAN),
+            format!("({:.4}, {:.4}, {:.4})", f[0], f[1], f[2]),
+            sat
+        );
+    }
+}
+
+fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {
+    let mission = load(&args.mission)?;
+    if let Some(limit) = args.min_separation_m {
+        if !(limit.is_finite() && limit >= 0.0) {
+            bail!("--min-separation-m {limit}: expected a finite distance ≥ 0");
+        }
+    }
+    let report = check(&mission, args.min_separation_m);
+    println!("mission {} ({}): {} vehicles, valid", mission.name, args.mission.display(), mission.vehicles.len());
+    match &report.gain_source {
+        GainSource::Given => println!("sliding gain K given by the mission"),
+        GainSource::Computed { margin } => {
+            println!("sliding gain K computed by eq. 35 with margin δ = {:?}", margin.as_slice())
+        }
+    }
+    println!("{:>9} {:>10} {:>18} {:>10}", "component", "K", "eq. 35 bound", "margin");
+    let names = ["x", "y", "z", "p1", "p2", "p3"];
+    for j in 0..6 {
+        println!(
+            "{:>9} {:>10.4} {:>18.4} {:>10.4}{}",
+            names[j],
+            report.gain[j],
+            report.minimum_gain[j],
+            report.gain[j] - report.minimum_gain[j],
+            if report.gain[j] > report.minimum_gain[j] { "" } else { "  VIOLATED" }
+        );
+    }
+    match report.closest {
+        Some(c) => println!(
+            "closest reference approach: {:.4} m between vehicles {} and {} at t = {:.3} s (minimum separation {:.3} m): {}",
+            c.distance_m,
+            c.pair.0,
+            c.pair.1,
+            c.t_s,
+            report.min_separation_m,
+            if report.separation_ok() { "ok" } else { "TOO CLOSE" }
+        ),
+        None => println!("one vehicle: no separation to check"),
+    }
+    if report.ok() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        if !report.separation_ok() {
+            if let Some(c) = report.closest {
+                eprintln!(
+                    "error: refused: vehicles {} and {} come within {:.4} m at t = {:.3} s, below the minimum separation of {:.3} m",
+                    c.pair.0, c.pair.1, c.distance_m, c.t_s, report.min_separation_m
+                );
+            }
+        }
+        if !report.gain_violations().is_empty() {
+            eprintln!(
+                "error: refused: sliding gain components {:?} do not exceed the eq. 35 bound",
+                report.gain_violations().iter().map(|&j| names[j]).collect::<Vec<_>>()
+            );
+        }
+        Ok(ExitCode::from(2))
+    }
+}
+
+fn run_report(args: cli::ReportArgs) -> Result<ExitCode> {
+    let format = match args.format {
+        FormatArg::Png => formation::report::ImageFormat::Png,
+        FormatArg::Svg => formation::report::ImageFormat::Svg,
+    };
+    let written = if args.compare.is_empty() {
+        let dir = args.dir.context("a run directory is required")?;
+        formation::report::write_report(&dir, &formation::report::ReportOptions { vehicle: args.vehicle, format })?
+    } else {
+        let out = args.out.clone().unwrap_or_else(|| args.compare[0].clone());
+        formation::report::write_comparison(&args.compare, &out, format)?
+    };
+    for path in &written {
+        println!("{}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}

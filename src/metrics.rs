@@ -1,0 +1,155 @@
+//! Run metrics accumulated online, one sample of all vehicles per step, so neither
+//! `simulate` nor `fly` keeps the trace in memory: shape error over `t ≥ t2`, per-vehicle
+//! position and attitude tracking errors, closest approach, and the total variation of the
+//! commands (how much they chatter).
+
+use formation_sitl::attitude::rotation_angle;
+use formation_sitl::plant::RigidBodyState;
+use nalgebra::Vector3;
+
+use crate::guidance::Command;
+use crate::shaper::Reference;
+
+/// The pairs whose distances define the shape, with the desired distances.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapePair {
+    /// Indices into the vehicle list.
+    pub indices: (usize, usize),
+    /// `‖ř_i/f − ř_j/f‖`.
+    pub desired_distance_m: f64,
+}
+
+/// All pairs of a formation, from the desired offsets in the formation frame.
+pub fn shape_pairs(offsets_m: &[Vector3<f64>]) -> Vec<ShapePair> {
+    let mut pairs = Vec::new();
+    for i in 0..offsets_m.len() {
+        for j in i + 1..offsets_m.len() {
+            pairs.push(ShapePair { indices: (i, j), desired_distance_m: (offsets_m[i] - offsets_m[j]).norm() });
+        }
+    }
+    pairs
+}
+
+#[derive(Debug, Clone, Default)]
+struct VehicleAccumulator {
+    position_error_sq_sum: f64,
+    position_error_max_m: f64,
+    attitude_error_sq_sum: f64,
+    attitude_error_max_deg: f64,
+    samples: u64,
+    position_command_variation_m: f64,
+    attitude_command_variation: f64,
+    last_command: Option<Command>,
+}
+
+/// Accumulates the metrics of a run.
+#[derive(Debug, Clone)]
+pub struct MetricsAccumulator {
+    pairs: Vec<ShapePair>,
+    t2_s: f64,
+    vehicles: Vec<VehicleAccumulator>,
+    shape_error_max_m: f64,
+    shape_error_sq_sum: f64,
+    shape_samples: u64,
+    closest: Option<(f64, (usize, usize), f64)>,
+    first_t_s: Option<f64>,
+    last_t_s: f64,
+}
+
+/// Final metrics of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunMetrics {
+    /// Largest `|‖r_i − r_j‖ − ‖ř_i − ř_j‖|` over `t ≥ t2` and all pairs.
+    pub shape_error_max_m: f64,
+    /// RMS of the same over all pairs and samples.
+    pub shape_error_rms_m: f64,
+    /// Per vehicle RMS of `‖r̂ − r‖`.
+    pub position_error_rms_m: Vec<f64>,
+    /// Per vehicle max of `‖r̂ − r‖`.
+    pub position_error_max_m: Vec<f64>,
+    /// Per vehicle RMS of the rotation angle of `q̂⁻¹ q`.
+    pub attitude_error_rms_deg: Vec<f64>,
+    /// Per vehicle max of the same.
+    pub attitude_error_max_deg: Vec<f64>,
+    /// Closest approach: distance, pair (indices), time.
+    pub min_separation: Option<(f64, (usize, usize), f64)>,
+    /// Per vehicle `Σ‖Δr̄‖ / duration`.
+    pub position_command_variation_mps: Vec<f64>,
+    /// Per vehicle `Σ‖Δp̄‖ / duration`.
+    pub attitude_command_variation_per_s: Vec<f64>,
+}
+
+impl MetricsAccumulator {
+    /// For `vehicle_count` vehicles, the shape `pairs`, and the shape time `t2_s`.
+    pub fn new(vehicle_count: usize, pairs: Vec<ShapePair>, t2_s: f64) -> Self {
+        Self {
+            pairs,
+            t2_s,
+            vehicles: vec![VehicleAccumulator::default(); vehicle_count],
+            shape_error_max_m: 0.0,
+            shape_error_sq_sum: 0.0,
+            shape_samples: 0,
+            closest: None,
+            first_t_s: None,
+            last_t_s: 0.0,
+        }
+    }
+
+    /// Adds one vehicle's sample at `t_s`. Call [`MetricsAccumulator::record_formation`]
+    /// once per instant after all vehicles.
+    pub fn record_vehicle(&mut self, index: usize, state: &RigidBodyState, reference: &Reference, command: &Command) {
+        let v = &mut self.vehicles[index];
+        let position_error_m = (reference.position_m - state.position_m).norm();
+        let attitude_error_deg = rotation_angle(&(reference.attitude.inverse() * state.attitude)).to_degrees();
+        v.position_error_sq_sum += position_error_m * position_error_m;
+        v.position_error_max_m = v.position_error_max_m.max(position_error_m);
+        v.attitude_error_sq_sum += attitude_error_deg * attitude_error_deg;
+        v.attitude_error_max_deg = v.attitude_error_max_deg.max(attitude_error_deg);
+        v.samples += 1;
+        if let Some(last) = &v.last_command {
+            v.position_command_variation_m += (command.position_m - last.position_m).norm();
+            v.attitude_command_variation += (command.attitude_mrp - last.attitude_mrp).norm();
+        }
+        v.last_command = Some(*command);
+    }
+
+    /// Adds the formation-level sample at `t_s` from the positions of all vehicles.
+    pub fn record_formation(&mut self, t_s: f64, positions_m: &[Vector3<f64>]) {
+        self.first_t_s.get_or_insert(t_s);
+        self.last_t_s = t_s;
+        for i in 0..positions_m.len() {
+            for j in i + 1..positions_m.len() {
+                let d = (positions_m[i] - positions_m[j]).norm();
+                if self.closest.is_none_or(|(best, ..)| d < best) {
+                    self.closest = Some((d, (i, j), t_s));
+                }
+            }
+        }
+        if t_s >= self.t2_s {
+            for pair in &self.pairs {
+                let (i, j) = pair.indices;
+                let error = ((positions_m[i] - positions_m[j]).norm() - pair.desired_distance_m).abs();
+                self.shape_error_max_m = self.shape_error_max_m.max(error);
+                self.shape_error_sq_sum += error * error;
+                self.shape_samples += 1;
+            }
+        }
+    }
+
+    /// The metrics so far.
+    pub fn finish(&self) -> RunMetrics {
+        let duration_s = (self.last_t_s - self.first_t_s.unwrap_or(0.0)).max(f64::MIN_POSITIVE);
+        let rms = |sum: f64, n: u64| if n == 0 { 0.0 } else { (sum / n as f64).sqrt() };
+        RunMetrics {
+            shape_error_max_m: self.shape_error_max_m,
+            shape_error_rms_m: rms(self.shape_error_sq_sum, self.shape_samples),
+            position_error_rms_m: self.vehicles.iter().map(|v| rms(v.position_error_sq_sum, v.samples)).collect(),
+            position_error_max_m: self.vehicles.iter().map(|v| v.position_error_max_m).collect(),
+            attitude_error_rms_deg: self.vehicles.iter().map(|v| rms(v.attitude_error_sq_sum, v.samples)).collect(),
+            attitude_error_max_deg: self.vehicles.iter().map(|v| v.attitude_error_max_deg).collect(),
+            min_separation: self.closest,
+            position_command_variation_mps: self.vehicles.iter().map(|v| v.position_command_variation_m / duration_s).collect(),
+            attitude_command_variation_per_s: self.vehicles.iter().map(|v| v.attitude_command_variation / duration_s).collect(),
+        }
+    }
+}

@@ -1,0 +1,723 @@
+//! Missions as TOML files: a raw serde schema that rejects unknown keys, validated into a
+//! typed [`Mission`]. Errors name the file, the key path, the bad value and what is allowed.
+//!
+//! Two stages on purpose (dora's lesson): settings are never looked up by string after
+//! loading, so a misspelt key cannot silently fall back to a default.
+
+use std::path::{Path, PathBuf};
+
+use formation_sitl::airframe::Airframe;
+use formation_sitl::attitude::quaternion_from_euler123;
+use formation_sitl::disturbance::Disturbance;
+use formation_sitl::flight_control::PdGains;
+use formation_sitl::plant::Integrator;
+use formation_sitl::vehicle::ActuatorModel;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
+use serde::Deserialize;
+
+use crate::guidance::{GuidanceGains, Switching};
+
+/// A mission that failed to load.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// The file could not be read.
+    #[error("cannot read mission {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for the schema (unknown key, wrong type, missing key).
+    #[error("mission {path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The TOML parser's message, with line, column and key.
+        message: String,
+    },
+    /// A value is out of its allowed range or inconsistent with another.
+    #[error("mission {path}: `{key}` = {value}: {allowed}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Key path, e.g. `vehicles[2].id`.
+        key: String,
+        /// The offending value as written.
+        value: String,
+        /// What is allowed instead.
+        allowed: String,
+    },
+}
+
+/// A validated mission: everything the shaper, the guidance and the simulated vehicles need.
+#[derive(Debug, Clone)]
+pub struct Mission {
+    /// Short name (used in reports).
+    pub name: String,
+    /// Vehicles in mission order; ids are unique, 1..=255.
+    pub vehicles: Vec<VehicleSpec>,
+    /// Desired formation pose and the trajectory times.
+    pub formation: FormationSpec,
+    /// Airframe shared by all vehicles.
+    pub airframe: Airframe,
+    /// The vehicles' PD inner loop gains.
+    pub pd_gains: PdGains,
+    /// Guidance settings.
+    pub guidance: GuidanceSpec,
+    /// Disturbance acting on the vehicles (simulation and SITL).
+    pub disturbance: Disturbance,
+    /// Offline simulation settings.
+    pub simulation: SimulationSpec,
+    /// Safety limits.
+    pub safety: SafetySpec,
+    /// Settings of real-time flights (`formation fly`).
+    pub fly: FlySpec,
+}
+
+/// One vehicle of the mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleSpec {
+    /// MAVLink system id (PROTOCOL.md: vehicle `i` has system id `i`).
+    pub id: u8,
+    /// Expected initial position, ground frame ENU.
+    pub initial_position_m: Vector3<f64>,
+    /// Expected initial attitude, body → ground.
+    pub initial_attitude: UnitQuaternion<f64>,
+    /// Desired position in the formation frame `ř_i/f`.
+    pub offset_m: Vector3<f64>,
+    /// Desired attitude relative to the formation frame (`Ď_i/f`), body → formation.
+    pub attitude_in_formation: UnitQuaternion<f64>,
+    /// Where the companion sends to this vehicle (`fly` without `--sitl`).
+    pub address: Option<std::net::SocketAddr>,
+    /// Where the companion listens for this vehicle.
+    pub listen: Option<std::net::SocketAddr>,
+}
+
+/// The desired formation pose and the S-curve durations.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FormationSpec {
+    /// Desired position of the formation reference point `ř_f/g`.
+    pub final_position_m: Vector3<f64>,
+    /// Desired formation attitude `Ď_f/g` as formation → ground.
+    pub final_attitude: UnitQuaternion<f64>,
+    /// Formation travel time `t1`.
+    pub t1_s: f64,
+    /// Shape time `t2`.
+    pub t2_s: f64,
+    /// Attitude time `t3`.
+    pub t3_s: f64,
+}
+
+/// Guidance settings of the mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GuidanceSpec {
+    /// The gains the law uses (given, or computed by eq. 35).
+    pub gains: GuidanceGains,
+    /// How `K` was obtained.
+    pub gain_source: GainSource,
+    /// Componentwise bound on the disturbance force, ground frame (eq. 3).
+    pub force_bound_n: Vector3<f64>,
+    /// Componentwise bound on the disturbance torque, body axes (eq. 6).
+    pub torque_bound_nm: Vector3<f64>,
+    /// Guidance rate of `fly`.
+    pub rate_hz: f64,
+}
+
+/// Where the sliding gain came from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GainSource {
+    /// Written in the mission (the paper's Table-1 style).
+    Given,
+    /// Computed from the disturbance bounds with the margin `δ` (eq. 35).
+    Computed {
+        /// The margin `δ`.
+        margin: Vector6<f64>,
+    },
+}
+
+/// Offline simulation settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulationSpec {
+    /// Physics and guidance step.
+    pub dt_s: f64,
+    /// Length of the run.
+    pub duration_s: f64,
+    /// Integrator.
+    pub integrator: Integrator,
+    /// Actuator model.
+    pub actuators: ActuatorModel,
+}
+
+/// Safety limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetySpec {
+    /// Smallest allowed distance between any two reference positions (Assumption 2, corrected).
+    pub min_separation_m: f64,
+}
+
+/// What `fly` does when it loses a vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnVehicleLost {
+    /// Every vehicle to HOLD, the mission stops, exit non-zero.
+    HoldAll,
+    /// Keep flying the others.
+    Continue,
+}
+
+/// What `fly` does when the mission ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnComplete {
+    /// Stay in HOLD at the final pose.
+    Hold,
+    /// Land.
+    Land,
+}
+
+/// Settings of a real-time flight.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlySpec {
+    /// Length of the mission after t = 0.
+    pub duration_s: f64,
+    /// How long the final setpoints are streamed after the mission.
+    pub hold_s: f64,
+    /// Largest allowed distance between a vehicle's measured and its expected initial position.
+    pub initial_tolerance_m: f64,
+    /// Telemetry older than this is a lost vehicle.
+    pub telemetry_timeout_s: f64,
+    /// Reaction to a lost vehicle.
+    pub on_vehicle_lost: OnVehicleLost,
+    /// Reaction to the end of the mission.
+    pub on_complete: OnComplete,
+    /// Companion's own MAVLink system id (PROTOCOL.md: 245).
+    pub system_id: u8,
+    /// Companion's component id (PROTOCOL.md: 191).
+    pub component_id: u8,
+}
+
+// ---------------------------------------------------------------------------------------
+// Raw schema
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMission {
+    name: String,
+    #[serde(default)]
+    description: Option<String>,
+    formation: RawFormation,
+    vehicles: Vec<RawVehicle>,
+    airframe: RawAirframe,
+    flight_control: RawFlightControl,
+    guidance: RawGuidance,
+    disturbance: RawDisturbance,
+    simulation: RawSimulation,
+    safety: RawSafety,
+    #[serde(default)]
+    fly: RawFly,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFormation {
+    final_position_m: [f64; 3],
+    #[serde(default)]
+    final_attitude_euler123_deg: [f64; 3],
+    t1_s: f64,
+    t2_s: f64,
+    t3_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVehicle {
+    id: i64,
+    initial_position_m: [f64; 3],
+    #[serde(default)]
+    initial_attitude_euler123_deg: [f64; 3],
+    offset_m: [f64; 3],
+    attitude_euler123_deg: [f64; 3],
+    #[serde(default)]
+    address: Option<String>,
+    #[serde(default)]
+    listen: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAirframe {
+    mass_kg: f64,
+    inertia_diag_kgm2: [f64; 3],
+    arm_length_m: f64,
+    tilt_deg: f64,
+    drag_torque_per_thrust_m: f64,
+    rotor_time_constant_s: f64,
+    rotor_max_thrust_n: f64,
+    rotor_min_thrust_n: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFlightControl {
+    k1: [f64; 3],
+    k2: [f64; 3],
+    k3: [f64; 3],
+    k4: [f64; 3],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGuidance {
+    #[serde(default)]
+    gain: Option<[f64; 6]>,
+    #[serde(default)]
+    margin: Option<[f64; 6]>,
+    #[serde(default)]
+    force_bound_n: Option<[f64; 3]>,
+    #[serde(default)]
+    torque_bound_nm: Option<[f64; 3]>,
+    #[serde(default = "default_switching")]
+    switching: String,
+    rate_hz: f64,
+}
+
+fn default_switching() -> String {
+    "sign".to_owned()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, tag = "model", rename_all = "kebab-case")]
+enum RawDisturbance {
+    None,
+    Cosine {
+        amplitude: [f64; 6],
+        angular_frequency_radps: f64,
+        phase_step_deg: f64,
+    },
+    Constant {
+        value: [f64; 6],
+    },
+    BoundedRandom {
+        bound: [f64; 6],
+        max_frequency_hz: f64,
+        seed: u64,
+    },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimulation {
+    dt_s: f64,
+    duration_s: f64,
+    integrator: String,
+    actuators: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSafety {
+    min_separation_m: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFly {
+    #[serde(default)]
+    duration_s: Option<f64>,
+    #[serde(default = "default_hold_s")]
+    hold_s: f64,
+    #[serde(default = "default_initial_tolerance_m")]
+    initial_tolerance_m: f64,
+    #[serde(default = "default_telemetry_timeout_s")]
+    telemetry_timeout_s: f64,
+    #[serde(default = "default_on_vehicle_lost")]
+    on_vehicle_lost: String,
+    #[serde(default = "default_on_complete")]
+    on_complete: String,
+    #[serde(default = "default_system_id")]
+    system_id: i64,
+    #[serde(default = "default_component_id")]
+    component_id: i64,
+}
+
+impl Default for RawFly {
+    fn default() -> Self {
+        Self {
+            duration_s: None,
+            hold_s: default_hold_s(),
+            initial_tolerance_m: default_initial_tolerance_m(),
+            telemetry_timeout_s: default_telemetry_timeout_s(),
+            on_vehicle_lost: default_on_vehicle_lost(),
+            on_complete: default_on_complete(),
+            system_id: default_system_id(),
+            component_id: default_component_id(),
+        }
+    }
+}
+
+fn default_hold_s() -> f64 {
+    2.0
+}
+fn default_initial_tolerance_m() -> f64 {
+    0.3
+}
+fn default_telemetry_timeout_s() -> f64 {
+    0.2
+}
+fn default_on_vehicle_lost() -> String {
+    "hold-all".to_owned()
+}
+fn default_on_complete() -> String {
+    "hold".to_owned()
+}
+fn default_system_id() -> i64 {
+    245
+}
+fn default_component_id() -> i64 {
+    191
+}
+
+// ---------------------------------------------------------------------------------------
+// Loading and validation
+
+impl Mission {
+    /// Reads and validates a mission file.
+    pub fn load(path: &Path) -> Result<Mission, MissionError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| MissionError::Read { path: path.to_owned(), source })?;
+        Mission::parse(&text, path)
+    }
+
+    /// Validates mission text; `path` is only used in error messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Mission, MissionError> {
+        let raw: RawMission = toml::from_str(text).map_err(|e| MissionError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        Validator { path }.mission(raw)
+    }
+
+    /// The longest of the three trajectory times: the reference is at rest after it.
+    pub fn reference_end_s(&self) -> f64 {
+        self.formation.t1_s.max(self.formation.t2_s).max(self.formation.t3_s)
+    }
+}
+
+struct Validator<'a> {
+    path: &'a Path,
+}
+
+impl Validator<'_> {
+    fn invalid(&self, key: impl Into<String>, value: impl std::fmt::Display, allowed: impl Into<String>) -> MissionError {
+        MissionError::Invalid {
+            path: self.path.to_owned(),
+            key: key.into(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        }
+    }
+
+    fn finite3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        for (j, x) in v.iter().enumerate() {
+            if !x.is_finite() {
+                return Err(self.invalid(format!("{key}[{j}]"), x, "a finite number"));
+            }
+        }
+        Ok(Vector3::from(v))
+    }
+
+    fn positive(&self, key: &str, x: f64) -> Result<f64, MissionError> {
+        if x.is_finite() && x > 0.0 {
+            Ok(x)
+        } else {
+            Err(self.invalid(key, x, "a finite number > 0"))
+        }
+    }
+
+    fn positive3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        for (j, x) in v.iter().enumerate() {
+            self.positive(&format!("{key}[{j}]"), *x)?;
+        }
+        Ok(Vector3::from(v))
+    }
+
+    fn non_negative(&self, key: &str, x: f64) -> Result<f64, MissionError> {
+        if x.is_finite() && x >= 0.0 {
+            Ok(x)
+        } else {
+            Err(self.invalid(key, x, "a finite number ≥ 0"))
+        }
+    }
+
+    fn euler_deg(&self, key: &str, v: [f64; 3]) -> Result<UnitQuaternion<f64>, MissionError> {
+        let v = self.finite3(key, v)?;
+        for j in 0..3 {
+            if v[j].abs() > 360.0 {
+                return Err(self.invalid(format!("{key}[{j}]"), v[j], "an angle in degrees within [-360, 360]"));
+            }
+        }
+        Ok(quaternion_from_euler123(v.x.to_radians(), v.y.to_radians(), v.z.to_radians()))
+    }
+
+    fn address(&self, key: &str, text: &Option<String>) -> Result<Option<std::net::SocketAddr>, MissionError> {
+        match text {
+            None => Ok(None),
+            Some(text) => text
+                .parse()
+                .map(Some)
+                .map_err(|_| self.invalid(key, format!("{text:?}"), "an IP socket address such as \"127.0.0.1:14580\"")),
+        }
+    }
+
+    fn mission(&self, raw: RawMission) -> Result<Mission, MissionError> {
+        let _ = raw.description;
+        if raw.name.trim().is_empty() {
+            return Err(self.invalid("name", "\"\"", "a non-empty name"));
+        }
+        let formation = FormationSpec {
+            final_position_m: self.finite3("formation.final_position_m", raw.formation.final_position_m)?,
+            final_attitude: self.euler_deg("formation.final_attitude_euler123_deg", raw.formation.final_attitude_euler123_deg)?,
+            t1_s: self.positive("formation.t1_s", raw.formation.t1_s)?,
+            t2_s: self.positive("formation.t2_s", raw.formation.t2_s)?,
+            t3_s: self.positive("formation.t3_s", raw.formation.t3_s)?,
+        };
+        if raw.vehicles.is_empty() {
+            return Err(self.invalid("vehicles", "[]", "at least one [[vehicles]] entry"));
+        }
+        let mut vehicles: Vec<VehicleSpec> = Vec::with_capacity(raw.vehicles.len());
+        for (index, v) in raw.vehicles.iter().enumerate() {
+            let key = |field: &str| format!("vehicles[{index}].{field}");
+            if !(1..=255).contains(&v.id) {
+                return Err(self.invalid(key("id"), v.id, "a MAVLink system id from 1 to 255"));
+            }
+            let id = v.id as u8;
+            if let Some(other) = vehicles.iter().position(|w| w.id == id) {
+                return Err(self.invalid(key("id"), v.id, format!("a unique id (vehicles[{other}] has it already)")));
+            }
+            let fly_system_id = raw.fly.system_id;
+            if i64::from(id) == fly_system_id {
+                return Err(self.invalid(key("id"), v.id, format!("an id other than the companion's fly.system_id = {fly_system_id}")));
+            }
+            vehicles.push(VehicleSpec {
+                id,
+                initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
+                initial_attitude: self.euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
+                offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
+                attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
+                address: self.address(&key("address"), &v.address)?,
+                listen: self.address(&key("listen"), &v.listen)?,
+            });
+        }
+
+        let a = &raw.airframe;
+        let tilt_deg = a.tilt_deg;
+        if !(tilt_deg.is_finite() && tilt_deg.abs() >= 1.0 && tilt_deg.abs() <= 60.0) {
+            return Err(self.invalid("airframe.tilt_deg", tilt_deg, "a tilt from 1 to 60 degrees (0 is not fully actuated)"));
+        }
+        let airframe = Airframe {
+            mass_kg: self.positive("airframe.mass_kg", a.mass_kg)?,
+            inertia_kgm2: Matrix3::from_diagonal(&self.positive3("airframe.inertia_diag_kgm2", a.inertia_diag_kgm2)?),
+            arm_length_m: self.positive("airframe.arm_length_m", a.arm_length_m)?,
+            tilt_rad: tilt_deg.to_radians(),
+            drag_torque_per_thrust_m: self.non_negative("airframe.drag_torque_per_thrust_m", a.drag_torque_per_thrust_m)?,
+            rotor_time_constant_s: self.non_negative("airframe.rotor_time_constant_s", a.rotor_time_constant_s)?,
+            rotor_max_thrust_n: self.positive("airframe.rotor_max_thrust_n", a.rotor_max_thrust_n)?,
+            rotor_min_thrust_n: self.non_negative("airframe.rotor_min_thrust_n", a.rotor_min_thrust_n)?,
+        };
+        if airframe.rotor_min_thrust_n >= airframe.rotor_max_thrust_n {
+            return Err(self.invalid(
+                "airframe.rotor_min_thrust_n",
+                airframe.rotor_min_thrust_n,
+                format!("less than airframe.rotor_max_thrust_n = {}", airframe.rotor_max_thrust_n),
+            ));
+        }
+        let hover = airframe.hover_thrusts_n(formation_sitl::plant::GRAVITY_MPS2)[0];
+        if hover >= airframe.rotor_max_thrust_n {
+            return Err(self.invalid(
+                "airframe.rotor_max_thrust_n",
+                airframe.rotor_max_thrust_n,
+                format!("more than the hover thrust per rotor, {hover:.3} N, for this mass and tilt"),
+            ));
+        }
+
+        let fc = &raw.flight_control;
+        let pd_gains = PdGains {
+            k1: self.positive3("flight_control.k1", fc.k1)?,
+            k2: self.positive3("flight_control.k2", fc.k2)?,
+            k3: self.positive3("flight_control.k3", fc.k3)?,
+            k4: self.positive3("flight_control.k4", fc.k4)?,
+        };
+
+        let disturbance = match raw.disturbance {
+            RawDisturbance::None => Disturbance::None,
+            RawDisturbance::Cosine { amplitude, angular_frequency_radps, phase_step_deg } => {
+                for (j, x) in amplitude.iter().enumerate() {
+                    if !x.is_finite() {
+                        return Err(self.invalid(format!("disturbance.amplitude[{j}]"), x, "a finite number"));
+                    }
+                }
+                Disturbance::Cosine {
+                    amplitude: Vector6::from(amplitude),
+                    angular_frequency_radps: self.non_negative("disturbance.angular_frequency_radps", angular_frequency_radps)?,
+                    phase_step_rad: {
+                        if !phase_step_deg.is_finite() {
+                            return Err(self.invalid("disturbance.phase_step_deg", phase_step_deg, "a finite angle in degrees"));
+                        }
+                        phase_step_deg.to_radians()
+                    },
+                }
+            }
+            RawDisturbance::Constant { value } => {
+                for (j, x) in value.iter().enumerate() {
+                    if !x.is_finite() {
+                        return Err(self.invalid(format!("disturbance.value[{j}]"), x, "a finite number"));
+                    }
+                }
+                Disturbance::Constant(Vector6::from(value))
+            }
+            RawDisturbance::BoundedRandom { bound, max_frequency_hz, seed } => {
+                for (j, x) in bound.iter().enumerate() {
+                    self.non_negative(&format!("disturbance.bound[{j}]"), *x)?;
+                }
+                Disturbance::BoundedRandom {
+                    bound: Vector6::from(bound),
+                    max_frequency_hz: self.positive("disturbance.max_frequency_hz", max_frequency_hz)?,
+                    seed,
+                }
+            }
+        };
+
+        let g = &raw.guidance;
+        let model_bound = disturbance.bound();
+        let force_bound_n = match g.force_bound_n {
+            Some(v) => self.non_negative3("guidance.force_bound_n", v)?,
+            None => Vector3::new(model_bound[0], model_bound[1], model_bound[2]),
+        };
+        let torque_bound_nm = match g.torque_bound_nm {
+            Some(v) => self.non_negative3("guidance.torque_bound_nm", v)?,
+            None => Vector3::new(model_bound[3], model_bound[4], model_bound[5]),
+        };
+        let switching = Switching::parse(&g.switching)
+            .map_err(|allowed| self.invalid("guidance.switching", format!("{:?}", g.switching), allowed))?;
+        let (gain, gain_source) = match (g.gain, g.margin) {
+            (Some(gain), None) => {
+                for (j, x) in gain.iter().enumerate() {
+                    self.positive(&format!("guidance.gain[{j}]"), *x)?;
+                }
+                (Vector6::from(gain), GainSource::Given)
+            }
+            (None, Some(margin)) => {
+                for (j, x) in margin.iter().enumerate() {
+                    self.positive(&format!("guidance.margin[{j}]"), *x)?;
+                }
+                let margin = Vector6::from(margin);
+                let minimum = crate::guidance::minimum_gain(&force_bound_n, &torque_bound_nm, airframe.mass_kg, &airframe.inertia_kgm2);
+                (minimum + margin, GainSource::Computed { margin })
+            }
+            (Some(_), Some(_)) => {
+                return Err(self.invalid("guidance.margin", "given together with guidance.gain", "either `gain` (K given) or `margin` (K computed by eq. 35), not both"))
+            }
+            (None, None) => {
+                return Err(self.invalid("guidance", "neither `gain` nor `margin`", "`gain = [6 numbers]` (K) or `margin = [6 numbers]` (δ of eq. 35)"))
+            }
+        };
+        let guidance = GuidanceSpec {
+            gains: GuidanceGains { pd: pd_gains, sliding: gain, switching },
+            gain_source,
+            force_bound_n,
+            torque_bound_nm,
+            rate_hz: {
+                let r = self.positive("guidance.rate_hz", g.rate_hz)?;
+                if r > 10_000.0 {
+                    return Err(self.invalid("guidance.rate_hz", r, "a rate from 1 to 10000 Hz"));
+                }
+                r
+            },
+        };
+
+        let s = &raw.simulation;
+        let dt_s = self.positive("simulation.dt_s", s.dt_s)?;
+        if dt_s > 0.01 {
+            return Err(self.invalid("simulation.dt_s", dt_s, "a step of at most 0.01 s (the plant's fastest mode is the rotor lag)"));
+        }
+        let duration_s = self.positive("simulation.duration_s", s.duration_s)?;
+        if duration_s / dt_s > 1e8 {
+            return Err(self.invalid("simulation.duration_s", duration_s, "at most 1e8 steps of dt_s"));
+        }
+        let simulation = SimulationSpec {
+            dt_s,
+            duration_s,
+            integrator: parse_integrator(&s.integrator)
+                .ok_or_else(|| self.invalid("simulation.integrator", format!("{:?}", s.integrator), "\"euler\" or \"rk4\""))?,
+            actuators: parse_actuators(&s.actuators)
+                .ok_or_else(|| self.invalid("simulation.actuators", format!("{:?}", s.actuators), "\"ideal\" or \"rotors\""))?,
+        };
+        let safety = SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", raw.safety.min_separation_m)? };
+
+        let f = &raw.fly;
+        let fly = FlySpec {
+            duration_s: match f.duration_s {
+                Some(d) => self.positive("fly.duration_s", d)?,
+                None => simulation.duration_s,
+            },
+            hold_s: self.non_negative("fly.hold_s", f.hold_s)?,
+            initial_tolerance_m: self.positive("fly.initial_tolerance_m", f.initial_tolerance_m)?,
+            telemetry_timeout_s: self.positive("fly.telemetry_timeout_s", f.telemetry_timeout_s)?,
+            on_vehicle_lost: match f.on_vehicle_lost.as_str() {
+                "hold-all" => OnVehicleLost::HoldAll,
+                "continue" => OnVehicleLost::Continue,
+                other => return Err(self.invalid("fly.on_vehicle_lost", format!("{other:?}"), "\"hold-all\" or \"continue\"")),
+            },
+            on_complete: match f.on_complete.as_str() {
+                "hold" => OnComplete::Hold,
+                "land" => OnComplete::Land,
+                other => return Err(self.invalid("fly.on_complete", format!("{other:?}"), "\"hold\" or \"land\"")),
+            },
+            system_id: u8::try_from(f.system_id)
+                .ok()
+                .filter(|id| *id >= 1)
+                .ok_or_else(|| self.invalid("fly.system_id", f.system_id, "a MAVLink system id from 1 to 255"))?,
+            component_id: u8::try_from(f.component_id)
+                .ok()
+                .filter(|id| *id >= 1)
+                .ok_or_else(|| self.invalid("fly.component_id", f.component_id, "a MAVLink component id from 1 to 255"))?,
+        };
+
+        Ok(Mission {
+            name: raw.name,
+            vehicles,
+            formation,
+            airframe,
+            pd_gains,
+            guidance,
+            disturbance,
+            simulation,
+            safety,
+            fly,
+        })
+    }
+
+    fn non_negative3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        for (j, x) in v.iter().enumerate() {
+            self.non_negative(&format!("{key}[{j}]"), *x)?;
+        }
+        Ok(Vector3::from(v))
+    }
+}
+
+/// `"euler"` or `"rk4"`.
+pub fn parse_integrator(text: &str) -> Option<Integrator> {
+    match text {
+        "euler" => Some(Integrator::Euler),
+        "rk4" => Some(Integrator::Rk4),
+        _ => None,
+    }
+}
+
+/// `"ideal"` or `"rotors"`.
+pub fn parse_actuators(text: &str) -> Option<ActuatorModel> {
+    match text {
+        "ideal" => Some(ActuatorModel::Ideal),
+        "rotors" => Some(ActuatorModel::Rotors),
+        _ => None,
+    }
+}

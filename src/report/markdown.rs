@@ -1,0 +1,307 @@
+//! The text of `report.md` and `compare.md`: settings, the metrics of `summary.json` with
+//! their units, and the figures inline. Pure string building, no I/O.
+
+use std::fmt::Write as _;
+
+use super::plot::trim_number;
+use super::run::Run;
+use super::summary::Summary;
+
+/// A metric for a table: four significant digits, scientific when very small or large,
+/// "—" when absent or NaN.
+pub(crate) fn number(value: f64) -> String {
+    if !value.is_finite() {
+        return "—".to_string();
+    }
+    if value == 0.0 {
+        return "0".to_string();
+    }
+    let magnitude = value.abs();
+    if !(1e-3..1e5).contains(&magnitude) {
+        return format!("{value:.3e}");
+    }
+    let decimals = (3 - magnitude.log10().floor() as i32).clamp(0, 6) as usize;
+    format!("{value:.decimals$}")
+}
+
+fn optional(value: Option<f64>) -> String {
+    value.map_or_else(|| "—".to_string(), number)
+}
+
+/// Per-vehicle values in one table cell.
+fn joined(values: &[f64]) -> String {
+    if values.is_empty() {
+        return "—".to_string();
+    }
+    values
+        .iter()
+        .map(|v| number(*v))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+fn cell(text: &str) -> String {
+    text.replace('|', "\\|")
+}
+
+/// Vehicle numbers in the order of the summary's per-vehicle arrays.
+fn summary_vehicle_ids(run: &Run) -> Vec<u8> {
+    if run.summary.vehicle_ids.is_empty() {
+        run.trace.vehicle_ids()
+    } else {
+        run.summary.vehicle_ids.clone()
+    }
+}
+
+fn at(values: &[f64], k: usize) -> String {
+    values.get(k).copied().map_or_else(|| "—".to_string(), number)
+}
+
+fn percent_at(values: Option<&Vec<f64>>, k: usize) -> String {
+    match values {
+        None => "— (ideal)".to_string(),
+        Some(values) => values
+            .get(k)
+            .copied()
+            .map_or_else(|| "—".to_string(), |f| number(100.0 * f)),
+    }
+}
+
+fn final_position(summary: &Summary, k: usize) -> String {
+    summary.final_position_m.get(k).map_or_else(
+        || "—".to_string(),
+        |p| format!("({}, {}, {})", number(p[0]), number(p[1]), number(p[2])),
+    )
+}
+
+fn min_separation(summary: &Summary) -> String {
+    match &summary.min_separation_m {
+        None => "—".to_string(),
+        Some(m) => format!(
+            "{} m, vehicles {}–{} at t = {} s",
+            number(m.value_m),
+            m.pair[0],
+            m.pair[1],
+            number(m.t_s)
+        ),
+    }
+}
+
+/// The per-vehicle metrics table.
+fn vehicle_table(out: &mut String, run: &Run) {
+    let s = &run.summary;
+    let variation = s.command_total_variation_per_s.as_ref();
+    out.push_str(
+        "| vehicle | position error rms (m) | position error max (m) | attitude error rms (deg) \
+         | attitude error max (deg) | final position (m) | command variation r̄ (m/s) \
+         | command variation p̄ (1/s) | rotor saturation (% of time) |\n",
+    );
+    out.push_str("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    for (k, id) in summary_vehicle_ids(run).iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "| {id} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            at(&s.position_error_rms_m, k),
+            at(&s.position_error_max_m, k),
+            at(&s.attitude_error_rms_deg, k),
+            at(&s.attitude_error_max_deg, k),
+            final_position(s, k),
+            variation.map_or_else(|| "—".to_string(), |v| at(&v.position_m, k)),
+            variation.map_or_else(|| "—".to_string(), |v| at(&v.attitude_mrp, k)),
+            percent_at(s.rotor_saturation_fraction.as_ref(), k),
+        );
+    }
+}
+
+/// `report.md` for one run; `images` are the file names written, in figure order.
+pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> String {
+    let s = &run.summary;
+    let mut out = String::new();
+    let mission = if s.mission.is_empty() {
+        "(unnamed)"
+    } else {
+        &s.mission
+    };
+    let _ = writeln!(out, "# Formation report: {mission}\n");
+    let t_first = run.t_s.first().copied().unwrap_or(f64::NAN);
+    let t_last = run.t_s.last().copied().unwrap_or(f64::NAN);
+    let ids = run
+        .trace
+        .vehicle_ids()
+        .iter()
+        .map(u8::to_string)
+        .collect::<Vec<_>>()
+        .join(", ");
+    let source = if s.source.is_empty() {
+        "unknown"
+    } else {
+        &s.source
+    };
+    let _ = writeln!(
+        out,
+        "Source: {source}. Trace: {} rows, vehicles {ids}, t = {} to {} s. \
+         Position and attitude figures: vehicle {vehicle_id}.\n",
+        run.trace.rows,
+        number(t_first),
+        number(t_last),
+    );
+
+    out.push_str("## Settings\n\n");
+    let settings = s.settings.entries();
+    if settings.is_empty() {
+        out.push_str("No settings recorded in summary.json.\n\n");
+    } else {
+        out.push_str("| setting | value |\n| --- | --- |\n");
+        for (name, value) in settings {
+            let _ = writeln!(out, "| {} | {} |", cell(&name), cell(&value));
+        }
+        out.push('\n');
+    }
+
+    out.push_str("## Summary\n\n");
+    vehicle_table(&mut out, run);
+    out.push('\n');
+    out.push_str("| formation | value |\n| --- | --- |\n");
+    let _ = writeln!(out, "| shape time t2 | {} s |", trim_number(s.t2_s));
+    let _ = writeln!(
+        out,
+        "| shape error max, t ≥ t2 | {} m |",
+        optional(s.shape_error_max_m)
+    );
+    let _ = writeln!(
+        out,
+        "| shape error rms, t ≥ t2 | {} m |",
+        optional(s.shape_error_rms_m)
+    );
+    let _ = writeln!(out, "| minimum separation | {} |", min_separation(s));
+    let _ = writeln!(
+        out,
+        "| separation limit | {} m |",
+        optional(s.min_separation_limit_m)
+    );
+    let _ = writeln!(
+        out,
+        "| vehicle radius | {} m |",
+        optional(s.vehicle_radius_m)
+    );
+    for pair in &s.pairs {
+        let _ = writeln!(
+            out,
+            "| desired distance {}–{} | {} m |",
+            pair.pair[0],
+            pair.pair[1],
+            number(pair.desired_distance_m)
+        );
+    }
+    out.push('\n');
+
+    out.push_str("## Figures\n\n");
+    for (file, caption) in images {
+        let _ = writeln!(out, "### {caption}\n\n![{caption}]({file})\n");
+    }
+    out
+}
+
+/// `compare.md` for several runs, side by side; `image` is the figure's file name.
+pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Comparison of {} runs\n", runs.len());
+    out.push_str("| |");
+    for run in runs {
+        let _ = write!(out, " {} |", cell(&run.label));
+    }
+    out.push_str("\n| --- |");
+    for _ in runs {
+        out.push_str(" --- |");
+    }
+    out.push('\n');
+
+    let mut row = |name: &str, value: &dyn Fn(&Run) -> String| {
+        let _ = write!(out, "| {name} |");
+        for run in runs {
+            let _ = write!(out, " {} |", cell(&value(run)));
+        }
+        out.push('\n');
+    };
+    row("directory", &|r| format!("`{}`", r.dir.display()));
+    row("mission", &|r| r.summary.mission.clone());
+    row("source", &|r| r.summary.source.clone());
+    let mut setting_names: Vec<String> = Vec::new();
+    for run in runs {
+        for (name, _) in run.summary.settings.entries() {
+            if !setting_names.contains(&name) {
+                setting_names.push(name);
+            }
+        }
+    }
+    for name in &setting_names {
+        row(name, &|r| {
+            r.summary
+                .settings
+                .entries()
+                .into_iter()
+                .find(|(n, _)| n == name)
+                .map_or_else(|| "—".to_string(), |(_, v)| v)
+        });
+    }
+    row("shape error max, t ≥ t2 (m)", &|r| {
+        optional(r.summary.shape_error_max_m)
+    });
+    row("shape error rms, t ≥ t2 (m)", &|r| {
+        optional(r.summary.shape_error_rms_m)
+    });
+    row("minimum separation", &|r| min_separation(&r.summary));
+    row("position error rms (m), per vehicle", &|r| {
+        joined(&r.summary.position_error_rms_m)
+    });
+    row("position error max (m), per vehicle", &|r| {
+        joined(&r.summary.position_error_max_m)
+    });
+    row("attitude error rms (deg), per vehicle", &|r| {
+        joined(&r.summary.attitude_error_rms_deg)
+    });
+    row("attitude error max (deg), per vehicle", &|r| {
+        joined(&r.summary.attitude_error_max_deg)
+    });
+    row("command variation r̄ (m/s), per vehicle", &|r| {
+        r.summary
+            .command_total_variation_per_s
+            .as_ref()
+            .map_or_else(|| "—".to_string(), |v| joined(&v.position_m))
+    });
+    row("command variation p̄ (1/s), per vehicle", &|r| {
+        r.summary
+            .command_total_variation_per_s
+            .as_ref()
+            .map_or_else(|| "—".to_string(), |v| joined(&v.attitude_mrp))
+    });
+    row("rotor saturation (% of time), per vehicle", &|r| {
+        match &r.summary.rotor_saturation_fraction {
+            None => "— (ideal)".to_string(),
+            Some(values) => joined(&values.iter().map(|f| 100.0 * f).collect::<Vec<_>>()),
+        }
+    });
+    let _ = writeln!(
+        out,
+        "\nPer-vehicle values are in the order of each run's vehicle_ids. \
+         The figure overlays the runs; position and attitude errors are those of the worst \
+         vehicle at each time.\n\n![comparison]({image})"
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_keep_four_significant_digits_and_mark_missing_values() {
+        assert_eq!(number(1.16), "1.160");
+        assert_eq!(number(0.0012), "0.001200");
+        assert_eq!(number(0.0004), "4.000e-4");
+        assert_eq!(number(12.0), "12.00");
+        assert_eq!(number(123_456.0), "1.235e5");
+        assert_eq!(number(f64::NAN), "—");
+        assert_eq!(number(0.0), "0");
+    }
+}

@@ -1,0 +1,966 @@
+//! Drawing the report's figures with plotters, on any backend (PNG file, SVG file or an
+//! in-memory RGB buffer for tests).
+//!
+//! Every time series goes through [`decimate_min_max`] at the pixel width of its panel
+//! before it is drawn, so the cost does not grow with the trace length and a chattering
+//! command keeps its envelope. Nothing here reads files or decides what to plot from the
+//! data's meaning; that is in `run.rs`.
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::prelude::*;
+
+use super::decimate::decimate_min_max;
+use super::run::Run;
+use super::trace::{euler123_rad, unwrap_rad};
+use super::{ImageFormat, ReportError};
+
+/// Multi-panel figures: big enough for 3×3 panels with readable labels.
+pub(crate) const FIGURE_SIZE: (u32, u32) = (1600, 1000);
+/// Single-panel figures.
+pub(crate) const SINGLE_SIZE: (u32, u32) = (1200, 800);
+/// Values below this are drawn at this level on log axes (a zero error would be −∞).
+pub(crate) const LOG_FLOOR: f64 = 1e-7;
+/// Points of the 3-D paths: they are smooth (position does not chatter visibly), so a
+/// stride is enough there; envelope decimation is for the time plots.
+const MAX_PATH_POINTS: usize = 2000;
+/// Segments of a vehicle-size circle.
+const CIRCLE_SEGMENTS: usize = 48;
+
+const FONT_FAMILY: &str = "sans-serif";
+const TITLE_PX: u32 = 28;
+const CAPTION_PX: u32 = 21;
+const DESC_PX: u32 = 18;
+const LABEL_PX: u32 = 15;
+
+/// Tableau 10: distinguishable colours, also for colour-blind readers.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+const REFERENCE_COLOR: RGBColor = RGBColor(0, 0, 0);
+const LIMIT_COLOR: RGBColor = RGBColor(200, 0, 0);
+const MARKER_COLOR: RGBColor = RGBColor(110, 110, 110);
+
+/// Colour of the `index`-th vehicle, run or pair.
+pub(crate) fn color(index: usize) -> RGBColor {
+    PALETTE[index % PALETTE.len()]
+}
+
+fn font(px: u32) -> TextStyle<'static> {
+    TextStyle::from((FONT_FAMILY, px).into_font())
+}
+
+/// A drawing error, as text (plotters' error type depends on the backend).
+#[derive(Debug)]
+pub(crate) struct PlotError(pub String);
+
+impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for PlotError {
+    fn from(error: DrawingAreaErrorKind<E>) -> Self {
+        Self(error.to_string())
+    }
+}
+
+/// How a line is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stroke {
+    /// Measured or commanded signal.
+    Solid,
+    /// Reference or desired value.
+    Dashed,
+    /// Context (e.g. every pair behind the minimum).
+    Thin,
+}
+
+/// One time series of a panel.
+pub(crate) struct Line<'a> {
+    pub label: String,
+    pub t_s: &'a [f64],
+    pub y: &'a [f64],
+    pub color: RGBColor,
+    pub stroke: Stroke,
+}
+
+/// Where the legend goes, so it can avoid the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum LegendAt {
+    UpperRight,
+    LowerRight,
+}
+
+/// A time plot: lines, optional horizontal limits and a vertical time marker.
+pub(crate) struct Panel<'a> {
+    pub title: String,
+    pub y_label: String,
+    pub lines: Vec<Line<'a>>,
+    pub log_y: bool,
+    /// Horizontal lines: (value, legend label, colour).
+    pub limits: Vec<(f64, String, RGBColor)>,
+    /// Vertical dashed marker: (time in s, legend label).
+    pub marker: Option<(f64, String)>,
+    /// Shown in the middle when no line has a finite sample (e.g. "force not recorded").
+    pub empty_note: String,
+    pub legend: LegendAt,
+}
+
+impl<'a> Panel<'a> {
+    pub(crate) fn new(title: impl Into<String>, y_label: impl Into<String>) -> Self {
+        Self {
+            title: title.into(),
+            y_label: y_label.into(),
+            lines: Vec::new(),
+            log_y: false,
+            limits: Vec::new(),
+            marker: None,
+            empty_note: "no data".to_string(),
+            legend: LegendAt::UpperRight,
+        }
+    }
+
+    pub(crate) fn line(
+        mut self,
+        label: impl Into<String>,
+        t_s: &'a [f64],
+        y: &'a [f64],
+        color: RGBColor,
+        stroke: Stroke,
+    ) -> Self {
+        self.lines.push(Line {
+            label: label.into(),
+            t_s,
+            y,
+            color,
+            stroke,
+        });
+        self
+    }
+}
+
+fn finite_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    values
+        .filter(|v| v.is_finite())
+        .fold(None, |acc, v| match acc {
+            None => Some((v, v)),
+            Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+        })
+}
+
+/// A polyline as separate two-point paths: no joins, so no miter spikes (see `draw_panel`).
+fn segments<C: Copy>(points: &[C], style: ShapeStyle) -> Vec<PathElement<C>> {
+    points
+        .windows(2)
+        .map(|pair| PathElement::new(vec![pair[0], pair[1]], style))
+        .collect()
+}
+
+/// Tick labels with as many decimals as the axis span needs, and no "-0".
+fn tick_formatter(span: f64) -> impl Fn(&f64) -> String {
+    let decimals = if span > 0.0 && span.is_finite() {
+        (-(span / 8.0).log10()).ceil().clamp(0.0, 6.0) as usize
+    } else {
+        1
+    };
+    move |v: &f64| {
+        let text = format!("{v:.decimals$}");
+        if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+            "0".to_string()
+        } else {
+            text
+        }
+    }
+}
+
+/// Draws one time panel into `area`.
+pub(crate) fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel<'_>,
+) -> Result<(), PlotError> {
+    let log = |v: f64| v.max(LOG_FLOOR).log10();
+    // On log panels the data is drawn as log10 on a linear axis labelled in decades: one
+    // code path for both kinds, and the floor keeps zeros on the plot.
+    let transformed: Vec<Vec<f64>> = panel
+        .lines
+        .iter()
+        .map(|line| {
+            if panel.log_y {
+                line.y.iter().map(|&v| if v.is_nan() { v } else { log(v) }).collect()
+            } else {
+                Vec::new()
+            }
+        })
+        .collect();
+    let values = |k: usize| -> &[f64] {
+        if panel.log_y {
+            &transformed[k]
+        } else {
+            panel.lines[k].y
+        }
+    };
+
+    let t_range = finite_range(panel.lines.iter().flat_map(|line| {
+        let first = line.t_s.iter().copied().find(|t| t.is_finite());
+        let last = line.t_s.iter().rev().copied().find(|t| t.is_finite());
+        first.into_iter().chain(last)
+    }));
+    let (t0, t1) = match t_range {
+        Some((lo, hi)) if hi > lo => (lo, hi),
+        Some((lo, _)) => (lo - 0.5, lo + 0.5),
+        None => (0.0, 1.0),
+    };
+    let data_range = finite_range(
+        (0..panel.lines.len()).flat_map(|k| {
+            let line = &panel.lines[k];
+            values(k)
+                .iter()
+                .zip(line.t_s)
+                .filter(|(_, t)| t.is_finite())
+                .map(|(v, _)| *v)
+        }),
+    );
+    let has_data = data_range.is_some();
+    let limit_values = panel
+        .limits
+        .iter()
+        .map(|(v, _, _)| if panel.log_y { log(*v) } else { *v });
+    let y_range = finite_range(
+        data_range
+            .into_iter()
+            .flat_map(|(lo, hi)| [lo, hi])
+            .chain(limit_values),
+    );
+    let (y0, y1) = match y_range {
+        None => (0.0, 1.0),
+        Some((lo, hi)) if panel.log_y => {
+            let (lo, hi) = (lo.floor(), hi.ceil());
+            if hi > lo {
+                (lo, hi)
+            } else {
+                (lo - 1.0, lo + 1.0)
+            }
+        }
+        Some((lo, hi)) => {
+            let span = hi - lo;
+            // A constant signal still gets a readable axis around its value.
+            let pad = if span > 1e-9 * (1.0 + hi.abs().max(lo.abs())) {
+                0.06 * span
+            } else {
+                (0.05 * hi.abs()).max(1e-3)
+            };
+            (lo - pad, hi + pad)
+        }
+    };
+
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, font(CAPTION_PX))
+        .margin(8)
+        .margin_right(18)
+        .x_label_area_size(44)
+        .y_label_area_size(if panel.log_y { 70 } else { 84 })
+        .build_cartesian_2d(t0..t1, y0..y1)?;
+
+    let decade_label = |v: &f64| {
+        let rounded = v.round();
+        if (v - rounded).abs() < 1e-6 {
+            format!("1e{}", rounded as i64)
+        } else {
+            String::new()
+        }
+    };
+    let decades = (y1 - y0).round().max(1.0) as usize;
+    let x_ticks = tick_formatter(t1 - t0);
+    let y_ticks = tick_formatter(y1 - y0);
+    {
+        let mut mesh = chart.configure_mesh();
+        mesh.x_label_formatter(&x_ticks).x_desc("time (s)")
+            .y_desc(panel.y_label.as_str())
+            .axis_desc_style(font(DESC_PX))
+            .label_style(font(LABEL_PX))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(205, 205, 205));
+        if panel.log_y {
+            // One label per decade (at most 12), no light lines at fractional decades.
+            mesh.y_labels(decades.min(12) + 1)
+                .y_max_light_lines(0)
+                .y_label_formatter(&decade_label);
+        } else {
+            mesh.y_label_formatter(&y_ticks);
+        }
+        mesh.draw()?;
+    }
+
+    let columns = chart.plotting_area().dim_in_pixel().0.max(1) as usize;
+    let mut labelled = false;
+    for (k, line) in panel.lines.iter().enumerate() {
+        let points = decimate_min_max(line.t_s, values(k), columns);
+        if points.is_empty() {
+            continue;
+        }
+        let color = line.color;
+        // More than one point per pixel column means a band (chattering or noise): drawn
+        // 1 px wide, which fills it. plotters turns wider paths into one polygon whose
+        // joins spike at sharp reversals, so wide lines are drawn segment by segment.
+        let dense = points.len() > columns;
+        match line.stroke {
+            Stroke::Solid | Stroke::Thin => {
+                let (width, style) = if line.stroke == Stroke::Thin {
+                    (1, color.mix(0.55).stroke_width(1))
+                } else {
+                    (2, color.stroke_width(if dense { 1 } else { 2 }))
+                };
+                let series = if dense || width == 1 {
+                    chart.draw_series(LineSeries::new(points, style))?
+                } else {
+                    chart.draw_series(segments(&points, style))?
+                };
+                if !line.label.is_empty() {
+                    labelled = true;
+                    series.label(line.label.as_str()).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(width))
+                    });
+                }
+            }
+            Stroke::Dashed => {
+                let style = color.stroke_width(if dense { 1 } else { 2 });
+                let series =
+                    chart.draw_series(DashedLineSeries::new(points, 9u32, 6u32, style))?;
+                if !line.label.is_empty() {
+                    labelled = true;
+                    let legend_style = color.stroke_width(2);
+                    series.label(line.label.as_str()).legend(move |(x, y)| {
+                        DashedPathElement::new(vec![(x, y), (x + 24, y)], 7u32, 4u32, legend_style)
+                    });
+                }
+            }
+        }
+    }
+    for (value, label, color) in &panel.limits {
+        let value = if panel.log_y { log(*value) } else { *value };
+        let style = color.stroke_width(2);
+        let series = chart.draw_series(DashedLineSeries::new(
+            [(t0, value), (t1, value)],
+            12u32,
+            6u32,
+            style,
+        ))?;
+        if !label.is_empty() {
+            labelled = true;
+            series.label(label.as_str()).legend(move |(x, y)| {
+                DashedPathElement::new(vec![(x, y), (x + 24, y)], 7u32, 4u32, style)
+            });
+        }
+    }
+    if let Some((t_marker, label)) = &panel.marker {
+        if *t_marker >= t0 && *t_marker <= t1 {
+            let style = MARKER_COLOR.stroke_width(1);
+            let series = chart.draw_series(DashedLineSeries::new(
+                [(*t_marker, y0), (*t_marker, y1)],
+                5u32,
+                5u32,
+                style,
+            ))?;
+            if !label.is_empty() {
+                labelled = true;
+                series.label(label.as_str()).legend(move |(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 4u32, 4u32, style)
+                });
+            }
+        }
+    }
+    if !has_data {
+        chart.plotting_area().draw(&Text::new(
+            panel.empty_note.clone(),
+            ((t0 + t1) / 2.0, (y0 + y1) / 2.0),
+            font(DESC_PX + 4)
+                .color(&MARKER_COLOR)
+                .pos(Pos::new(HPos::Center, VPos::Center)),
+        ))?;
+    }
+    if labelled && has_data {
+        chart
+            .configure_series_labels()
+            .position(match panel.legend {
+                LegendAt::UpperRight => SeriesLabelPosition::UpperRight,
+                LegendAt::LowerRight => SeriesLabelPosition::LowerRight,
+            })
+            .margin(6)
+            .legend_area_size(30)
+            .label_font(font(LABEL_PX))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(150, 150, 150))
+            .draw()?;
+    }
+    Ok(())
+}
+
+/// What to draw.
+pub(crate) enum Figure<'a> {
+    /// Paper Fig. 4: 3-D paths with the shape, and pair distances.
+    Formation(&'a Run),
+    /// Paper Fig. 5 for the vehicle at this index of the trace.
+    Position(&'a Run, usize),
+    /// Paper Fig. 6 for the vehicle at this index of the trace.
+    Attitude(&'a Run, usize),
+    /// Minimum pairwise distance against the limit.
+    Separation(&'a Run),
+    /// Shape, position and attitude errors, log scale.
+    Errors(&'a Run),
+    /// The error plots of several runs overlaid.
+    Compare(&'a [Run]),
+}
+
+impl Figure<'_> {
+    /// File name without extension.
+    pub(crate) fn stem(&self) -> &'static str {
+        match self {
+            Figure::Formation(_) => "formation",
+            Figure::Position(..) => "position",
+            Figure::Attitude(..) => "attitude",
+            Figure::Separation(_) => "separation",
+            Figure::Errors(_) => "errors",
+            Figure::Compare(_) => "compare",
+        }
+    }
+
+    /// Image size in pixels.
+    pub(crate) fn size(&self) -> (u32, u32) {
+        match self {
+            Figure::Separation(_) => SINGLE_SIZE,
+            _ => FIGURE_SIZE,
+        }
+    }
+}
+
+/// Draws `figure` on any backend.
+pub(crate) fn draw_figure<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    figure: &Figure<'_>,
+) -> Result<(), PlotError> {
+    root.fill(&WHITE)?;
+    match figure {
+        Figure::Formation(run) => draw_formation(root, run),
+        Figure::Position(run, index) => draw_position(root, run, *index),
+        Figure::Attitude(run, index) => draw_attitude(root, run, *index),
+        Figure::Separation(run) => draw_separation(root, run),
+        Figure::Errors(run) => draw_errors(root, run),
+        Figure::Compare(runs) => draw_compare(root, runs),
+    }
+}
+
+/// Writes `figure` to `path` as PNG or SVG.
+pub(crate) fn render_file(
+    path: &Path,
+    format: ImageFormat,
+    figure: &Figure<'_>,
+) -> Result<(), ReportError> {
+    let plot_error = |error: PlotError| ReportError::Plot {
+        path: path.to_path_buf(),
+        message: error.0,
+    };
+    let size = figure.size();
+    match format {
+        ImageFormat::Png => {
+            let root = BitMapBackend::new(path, size).into_drawing_area();
+            draw_figure(&root, figure).map_err(plot_error)?;
+            root.present().map_err(|e| plot_error(e.into()))?;
+        }
+        ImageFormat::Svg => {
+            let root = SVGBackend::new(path, size).into_drawing_area();
+            draw_figure(&root, figure).map_err(plot_error)?;
+            root.present().map_err(|e| plot_error(e.into()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Draws `figure` into an RGB buffer (3 bytes per pixel, rows top to bottom).
+#[cfg(test)]
+pub(crate) fn render_rgb(figure: &Figure<'_>) -> Result<(Vec<u8>, (u32, u32)), PlotError> {
+    let (width, height) = figure.size();
+    let mut buffer = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area();
+        draw_figure(&root, figure)?;
+        root.present()?;
+    }
+    Ok((buffer, (width, height)))
+}
+
+fn figure_title(run: &Run, what: &str) -> String {
+    let mut title = what.to_string();
+    if !run.summary.mission.is_empty() {
+        title.push_str(&format!(" — mission {}", run.summary.mission));
+    }
+    if !run.label.is_empty() {
+        title.push_str(&format!(" — {}", run.label));
+    }
+    title
+}
+
+fn t2_marker(run: &Run) -> Option<(f64, String)> {
+    let t2_s = run.summary.t2_s;
+    (t2_s.is_finite() && t2_s > 0.0).then(|| (t2_s, format!("t2 = {} s", trim_number(t2_s))))
+}
+
+/// `3.0` → `3`, `0.25` → `0.25`: times in titles and legends.
+pub(crate) fn trim_number(value: f64) -> String {
+    let text = format!("{value:.3}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    text.to_string()
+}
+
+/// Times at which the formation shape is drawn: 0, t2, 2·t2, ... up to the end (at most
+/// 12 of them, so a tiny t2 does not bury the paths).
+pub(crate) fn snapshot_times(t2_s: f64, t_end_s: f64) -> Vec<f64> {
+    const MAX_SNAPSHOTS: usize = 12;
+    let mut times = vec![0.0];
+    if !(t2_s > 0.0) || !t_end_s.is_finite() {
+        return times;
+    }
+    let step_s = t2_s.max(t_end_s / MAX_SNAPSHOTS as f64);
+    let mut k = 1.0;
+    // Strictly before the end, as the paper's 0, 3, 6, 9 s of a 12 s run: at the end the
+    // vehicles are at rest and a last shape would sit on the previous one.
+    while k * step_s < t_end_s - 1e-9 && times.len() < MAX_SNAPSHOTS {
+        times.push(k * step_s);
+        k += 1.0;
+    }
+    times
+}
+
+fn draw_formation<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    run: &Run,
+) -> Result<(), PlotError> {
+    let title = figure_title(run, "Formation");
+    let area = root.titled(&title, font(TITLE_PX))?;
+    let (left, right) = area.split_horizontally(860);
+    draw_formation_3d(&left, run)?;
+
+    let mut panel = Panel::new("(b) distance of each pair", "distance (m)");
+    for (k, pair) in run.summary.pairs.iter().enumerate() {
+        let [a, b] = pair.pair;
+        panel = panel.line(
+            format!("‖r{a} − r{b}‖"),
+            &run.t_s,
+            &run.pair_distances_m[k],
+            color(k),
+            Stroke::Solid,
+        );
+        panel = panel.line(
+            format!("desired {} m", trim_number(pair.desired_distance_m)),
+            &run.pair_desired_m[k].0,
+            &run.pair_desired_m[k].1,
+            color(k),
+            Stroke::Dashed,
+        );
+    }
+    panel.marker = t2_marker(run);
+    panel.legend = LegendAt::LowerRight;
+    panel.empty_note = "no pairs in summary.json".to_string();
+    draw_panel(&right, &panel)
+}
+
+fn draw_formation_3d<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    run: &Run,
+) -> Result<(), PlotError> {
+    let radius_m = run
+        .summary
+        .vehicle_radius_m
+        .filter(|r| r.is_finite() && *r > 0.0);
+    let pad_m = radius_m.unwrap_or(0.0);
+    let bounds: Vec<(f64, f64)> = (0..3)
+        .map(|axis| {
+            let values = run.trace.vehicles.iter().flat_map(|v| {
+                v.position_m(axis)
+                    .iter()
+                    .chain(v.ref_position_m(axis))
+                    .copied()
+            });
+            finite_range(values).unwrap_or((0.0, 1.0))
+        })
+        .collect();
+    // Equal horizontal scales so the vehicle circles stay round in the top view.
+    let half_m = bounds[..2]
+        .iter()
+        .map(|(lo, hi)| (hi - lo) / 2.0)
+        .fold(0.5, f64::max)
+        + pad_m
+        + 0.3;
+    let centre = |axis: usize| (bounds[axis].0 + bounds[axis].1) / 2.0;
+    let (x0, x1) = (centre(0) - half_m, centre(0) + half_m);
+    let (y0, y1) = (centre(1) - half_m, centre(1) + half_m);
+    let z_pad = 0.08 * (bounds[2].1 - bounds[2].0).max(1.0) + pad_m;
+    let (z0, z1) = (bounds[2].0 - z_pad, bounds[2].1 + z_pad);
+
+    let t_end_s = run.t_s.last().copied().unwrap_or(0.0);
+    let times = snapshot_times(run.summary.t2_s, t_end_s);
+    let times_text = times
+        .iter()
+        .map(|t| trim_number(*t))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let caption = format!("(a) paths (solid), references (dashed), shape at t = {times_text} s");
+    let area = area.titled(&caption, font(CAPTION_PX))?;
+    // plotters' 3-D y axis is the vertical one: plot (east, up, north).
+    let mut chart = ChartBuilder::on(&area)
+        .margin(20)
+        .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
+    chart.with_projection(|mut p| {
+        p.yaw = 0.65;
+        p.pitch = 0.35;
+        p.scale = 0.82;
+        p.into_matrix()
+    });
+    let tick = |v: &f64| trim_number(*v);
+    chart
+        .configure_axes()
+        .label_style(font(LABEL_PX))
+        .light_grid_style(RGBColor(238, 238, 238))
+        .bold_grid_style(RGBColor(200, 200, 200))
+        .max_light_lines(2)
+        .x_formatter(&tick)
+        .y_formatter(&tick)
+        .z_formatter(&tick)
+        .draw()?;
+    let axis_font = font(DESC_PX).color(&RGBColor(60, 60, 60));
+    // Axis names just outside the tick labels (the 3-D axes have no descriptions).
+    let out_m = 0.3 * half_m;
+    chart.draw_series([
+        Text::new("x east (m)", ((x0 + x1) / 2.0, z0, y1 + out_m), axis_font.clone()),
+        Text::new("y north (m)", (x1 + out_m, z0, (y0 + y1) / 2.0), axis_font.clone()),
+        Text::new("z up (m)", (x0, z1 + 0.05 * (z1 - z0), y1), axis_font),
+    ])?;
+
+    for (k, vehicle) in run.trace.vehicles.iter().enumerate() {
+        let c = color(k);
+        let n = vehicle.len();
+        let stride = n.div_ceil(MAX_PATH_POINTS).max(1);
+        let indices = (0..n).step_by(stride).chain((n > 0).then(|| n - 1));
+        let point = |i: usize, reference: bool| {
+            let p = |axis: usize| {
+                if reference {
+                    vehicle.ref_position_m(axis)[i]
+                } else {
+                    vehicle.position_m(axis)[i]
+                }
+            };
+            (p(0), p(2), p(1))
+        };
+        let finite = |p: &(f64, f64, f64)| p.0.is_finite() && p.1.is_finite() && p.2.is_finite();
+        let path: Vec<_> = indices.clone().map(|i| point(i, false)).filter(finite).collect();
+        let reference: Vec<_> = indices.map(|i| point(i, true)).filter(finite).collect();
+        chart
+            .draw_series(DashedLineSeries::new(
+                reference,
+                8u32,
+                6u32,
+                c.mix(0.8).stroke_width(1),
+            ))?;
+        chart
+            .draw_series(segments(&path, c.stroke_width(2)))?
+            .label(format!("vehicle {}", vehicle.id))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2)));
+    }
+
+    // The shape at each snapshot: pair lines and one circle per vehicle.
+    for &t_snapshot in &times {
+        let i = run.t_s.partition_point(|&t| t < t_snapshot - 1e-9);
+        let i = i.min(run.t_s.len().saturating_sub(1));
+        if run.t_s.is_empty() {
+            break;
+        }
+        let at = |k: usize| {
+            let p = &run.positions_m[k];
+            (p[0][i], p[2][i], p[1][i])
+        };
+        for pair in &run.summary.pairs {
+            let (Some(a), Some(b)) = (run.index(pair.pair[0]), run.index(pair.pair[1])) else {
+                continue;
+            };
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![at(a), at(b)],
+                BLACK.stroke_width(2),
+            )))?;
+        }
+        for k in 0..run.positions_m.len() {
+            let (x, z, y) = at(k);
+            if let Some(radius_m) = radius_m {
+                let circle: Vec<_> = (0..=CIRCLE_SEGMENTS)
+                    .map(|s| {
+                        let angle = s as f64 / CIRCLE_SEGMENTS as f64 * std::f64::consts::TAU;
+                        (x + radius_m * angle.cos(), z, y + radius_m * angle.sin())
+                    })
+                    .collect();
+                chart.draw_series(std::iter::once(PathElement::new(
+                    circle,
+                    color(k).stroke_width(2),
+                )))?;
+            }
+        }
+        if !run.positions_m.is_empty() {
+            let (x, z, y) = at(0);
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{} s", trim_number(t_snapshot)),
+                (x, z + 0.06 * (z1 - z0), y),
+                font(LABEL_PX + 1),
+            )))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .margin(6)
+        .legend_area_size(30)
+        .label_font(font(LABEL_PX))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .draw()?;
+    Ok(())
+}
+
+const AXIS_NAMES: [&str; 3] = ["x", "y", "z"];
+
+fn draw_position<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    run: &Run,
+    index: usize,
+) -> Result<(), PlotError> {
+    let vehicle = &run.trace.vehicles[index];
+    let title = figure_title(run, &format!("Position of vehicle {}", vehicle.id));
+    let area = root.titled(&title, font(TITLE_PX))?;
+    let cells = area.split_evenly((3, 3));
+    let t = vehicle.t_s();
+    for axis in 0..3 {
+        let name = AXIS_NAMES[axis];
+        let tracking = Panel::new(format!("(a) position {name}"), format!("{name} (m)"))
+            .line(name, t, vehicle.position_m(axis), color(0), Stroke::Solid)
+            .line(
+                "reference",
+                t,
+                vehicle.ref_position_m(axis),
+                REFERENCE_COLOR,
+                Stroke::Dashed,
+            );
+        draw_panel(&cells[axis], &tracking)?;
+        let command = Panel::new(
+            format!("(b) position command, {name}"),
+            format!("{name} command (m)"),
+        )
+        .line("", t, vehicle.cmd_position_m(axis), color(3), Stroke::Solid);
+        draw_panel(&cells[3 + axis], &command)?;
+        let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)"))
+            .line("", t, vehicle.force_n(axis), color(2), Stroke::Solid);
+        force.empty_note = "force not recorded".to_string();
+        draw_panel(&cells[6 + axis], &force)?;
+    }
+    Ok(())
+}
+
+fn draw_attitude<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    run: &Run,
+    index: usize,
+) -> Result<(), PlotError> {
+    let vehicle = &run.trace.vehicles[index];
+    let title = figure_title(run, &format!("Attitude of vehicle {}", vehicle.id));
+    let area = root.titled(&title, font(TITLE_PX))?;
+    let cells = area.split_evenly((3, 3));
+    let t = vehicle.t_s();
+    let euler_deg = |reference: bool| -> [Vec<f64>; 3] {
+        let mut angles: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(t.len()));
+        for i in 0..t.len() {
+            let q = if reference {
+                vehicle.ref_quaternion(i)
+            } else {
+                vehicle.quaternion(i)
+            };
+            for (axis, angle) in euler123_rad(q).into_iter().enumerate() {
+                angles[axis].push(angle);
+            }
+        }
+        for series in &mut angles {
+            unwrap_rad(series);
+            series.iter_mut().for_each(|a| *a = a.to_degrees());
+        }
+        angles
+    };
+    let actual_deg = euler_deg(false);
+    let reference_deg = euler_deg(true);
+    const ANGLE_NAMES: [&str; 3] = ["φ", "θ", "ψ"];
+    for axis in 0..3 {
+        let name = ANGLE_NAMES[axis];
+        let tracking = Panel::new(
+            format!("(a) Euler 1-2-3 angle {name}"),
+            format!("{name} (deg)"),
+        )
+        .line(name, t, &actual_deg[axis], color(0), Stroke::Solid)
+        .line(
+            "reference",
+            t,
+            &reference_deg[axis],
+            REFERENCE_COLOR,
+            Stroke::Dashed,
+        );
+        draw_panel(&cells[axis], &tracking)?;
+        let command = Panel::new(
+            format!("(b) attitude command, MRP p{}", axis + 1),
+            format!("p{} command (-)", axis + 1),
+        )
+        .line("", t, vehicle.cmd_mrp(axis), color(3), Stroke::Solid);
+        draw_panel(&cells[3 + axis], &command)?;
+        let mut torque = Panel::new(
+            format!("(c) control torque τ{}", AXIS_NAMES[axis]),
+            format!("τ{} (N·m)", AXIS_NAMES[axis]),
+        )
+        .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid);
+        torque.empty_note = "torque not recorded".to_string();
+        draw_panel(&cells[6 + axis], &torque)?;
+    }
+    Ok(())
+}
+
+fn draw_separation<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    run: &Run,
+) -> Result<(), PlotError> {
+    let title = figure_title(run, "Separation");
+    let area = root.titled(&title, font(TITLE_PX))?;
+    let mut panel = Panel::new(
+        "minimum distance between any two vehicles",
+        "distance (m)",
+    );
+    for (k, (pair, distance_m)) in run.all_pair_distances_m.iter().enumerate() {
+        panel = panel.line(
+            format!("‖r{} − r{}‖", pair[0], pair[1]),
+            &run.t_s,
+            distance_m,
+            color(k),
+            Stroke::Thin,
+        );
+    }
+    let minimum = run
+        .min_separation_m
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| d.is_finite())
+        .min_by(|a, b| a.1.total_cmp(b.1));
+    let label = match minimum {
+        Some((i, d)) => format!("minimum: {} m at t = {} s", trim_number(*d), trim_number(run.t_s[i])),
+        None => "minimum".to_string(),
+    };
+    panel = panel.line(label, &run.t_s, &run.min_separation_m, BLACK, Stroke::Solid);
+    if let Some(limit_m) = run.summary.min_separation_limit_m {
+        panel
+            .limits
+            .push((limit_m, format!("limit {} m", trim_number(limit_m)), LIMIT_COLOR));
+    }
+    panel.empty_note = "one vehicle: no separation".to_string();
+    draw_panel(&area, &panel)
+}
+
+fn draw_errors<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    run: &Run,
+) -> Result<(), PlotError> {
+    let title = figure_title(run, "Tracking errors (log scale)");
+    let area = root.titled(&title, font(TITLE_PX))?;
+    let rows = area.split_evenly((3, 1));
+    let mut shape = Panel::new(
+        "(a) shape error: max over pairs of |‖ri − rj‖ − desired|",
+        "shape error (m)",
+    )
+    .line("shape error", &run.t_s, &run.shape_error_m, BLACK, Stroke::Solid);
+    shape.log_y = true;
+    shape.marker = t2_marker(run);
+    shape.empty_note = "no pairs in summary.json".to_string();
+    draw_panel(&rows[0], &shape)?;
+
+    let mut position = Panel::new("(b) position error ‖ref − r‖", "position error (m)");
+    let mut attitude = Panel::new(
+        "(c) attitude error angle of q_ref⁻¹ ⊗ q",
+        "attitude error (deg)",
+    );
+    for (k, vehicle) in run.trace.vehicles.iter().enumerate() {
+        let label = format!("vehicle {}", vehicle.id);
+        position = position.line(
+            label.clone(),
+            vehicle.t_s(),
+            &run.position_error_m[k],
+            color(k),
+            Stroke::Solid,
+        );
+        attitude = attitude.line(
+            label,
+            vehicle.t_s(),
+            &run.attitude_error_deg[k],
+            color(k),
+            Stroke::Solid,
+        );
+    }
+    for panel in [&mut position, &mut attitude] {
+        panel.log_y = true;
+        panel.legend = LegendAt::LowerRight;
+    }
+    draw_panel(&rows[1], &position)?;
+    draw_panel(&rows[2], &attitude)
+}
+
+fn draw_compare<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    runs: &[Run],
+) -> Result<(), PlotError> {
+    let area = root.titled(
+        &format!("Comparison of {} runs (log scale)", runs.len()),
+        font(TITLE_PX),
+    )?;
+    let rows = area.split_evenly((3, 1));
+    let mut shape = Panel::new(
+        "(a) shape error: max over pairs of |‖ri − rj‖ − desired|",
+        "shape error (m)",
+    );
+    let mut position = Panel::new(
+        "(b) position error ‖ref − r‖, worst vehicle",
+        "position error (m)",
+    );
+    let mut attitude = Panel::new(
+        "(c) attitude error angle, worst vehicle",
+        "attitude error (deg)",
+    );
+    for (k, run) in runs.iter().enumerate() {
+        let c = color(k);
+        shape = shape.line(run.label.clone(), &run.t_s, &run.shape_error_m, c, Stroke::Solid);
+        position = position.line(
+            run.label.clone(),
+            &run.t_s,
+            &run.worst_position_error_m,
+            c,
+            Stroke::Solid,
+        );
+        attitude = attitude.line(
+            run.label.clone(),
+            &run.t_s,
+            &run.worst_attitude_error_deg,
+            c,
+            Stroke::Solid,
+        );
+    }
+    for panel in [&mut shape, &mut position, &mut attitude] {
+        panel.log_y = true;
+        panel.legend = LegendAt::LowerRight;
+    }
+    draw_panel(&rows[0], &shape)?;
+    draw_panel(&rows[1], &position)?;
+    draw_panel(&rows[2], &attitude)
+}

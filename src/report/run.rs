@@ -1,0 +1,209 @@
+//! One run loaded for the report: its trace, its summary and the series derived from them
+//! (pair distances, separation, shape, position and attitude errors).
+//!
+//! The derived series are computed once here, so every figure and table draws the same
+//! numbers. Vehicles are compared on one time base, the first vehicle's; vehicles logged on
+//! the same clock (the trace's rows are grouped by time) are compared sample for sample,
+//! others are interpolated linearly.
+
+use std::path::{Path, PathBuf};
+
+use super::summary::Summary;
+use super::trace::{attitude_error_deg, resample, Trace};
+use super::ReportError;
+
+/// A run directory, read and digested.
+pub(crate) struct Run {
+    /// Where it was read from.
+    pub dir: PathBuf,
+    /// `summary.json`.
+    pub summary: Summary,
+    /// `trace.csv`.
+    pub trace: Trace,
+    /// Legend label: the settings, e.g. `gsmc / rotors / sign`, or the directory name.
+    pub label: String,
+    /// Common time base, s (the first vehicle's sample times).
+    pub t_s: Vec<f64>,
+    /// Position of every vehicle (trace order) on `t_s`: `[vehicle][axis][sample]`, m.
+    pub positions_m: Vec<[Vec<f64>; 3]>,
+    /// Distance of each pair of `summary.pairs` on `t_s`, m.
+    pub pair_distances_m: Vec<Vec<f64>>,
+    /// Desired distance of each pair as a two-point line over the run: (t_s, distance_m).
+    pub pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
+    /// Every pair of vehicles with its distance on `t_s`, m.
+    pub all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
+    /// Smallest distance between any two vehicles on `t_s`, m (NaN with one vehicle).
+    pub min_separation_m: Vec<f64>,
+    /// Max over `summary.pairs` of |distance − desired| on `t_s`, m.
+    pub shape_error_m: Vec<f64>,
+    /// Per vehicle, on its own times: ‖reference − position‖, m.
+    pub position_error_m: Vec<Vec<f64>>,
+    /// Per vehicle, on its own times: attitude error angle, deg.
+    pub attitude_error_deg: Vec<Vec<f64>>,
+    /// Max over vehicles of the position error, on `t_s`, m.
+    pub worst_position_error_m: Vec<f64>,
+    /// Max over vehicles of the attitude error, on `t_s`, deg.
+    pub worst_attitude_error_deg: Vec<f64>,
+}
+
+impl Run {
+    /// Reads `dir/trace.csv` and `dir/summary.json`.
+    pub(crate) fn load(dir: &Path) -> Result<Self, ReportError> {
+        let summary_path = dir.join("summary.json");
+        let text = std::fs::read_to_string(&summary_path).map_err(|source| ReportError::Io {
+            path: summary_path.clone(),
+            source,
+        })?;
+        let summary: Summary =
+            serde_json::from_str(&text).map_err(|error| ReportError::Json {
+                path: summary_path.clone(),
+                message: error.to_string(),
+            })?;
+        let trace = Trace::read(&dir.join("trace.csv"))?;
+        Self::new(dir, summary, trace)
+    }
+
+    /// Derives the series of a run from its parts.
+    pub(crate) fn new(dir: &Path, summary: Summary, trace: Trace) -> Result<Self, ReportError> {
+        for pair in &summary.pairs {
+            for id in pair.pair {
+                if trace.index_of(id).is_err() {
+                    return Err(ReportError::UnknownPairVehicle {
+                        path: dir.join("summary.json"),
+                        pair: pair.pair,
+                        vehicle: id,
+                        available: trace.vehicle_ids(),
+                    });
+                }
+            }
+        }
+        let label = {
+            let settings = summary.settings.label();
+            if settings.is_empty() {
+                dir.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| dir.display().to_string())
+            } else {
+                settings
+            }
+        };
+        let t_s = trace
+            .vehicles
+            .first()
+            .map(|v| v.t_s().to_vec())
+            .unwrap_or_default();
+        let positions_m: Vec<[Vec<f64>; 3]> = trace
+            .vehicles
+            .iter()
+            .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.position_m(axis), &t_s)))
+            .collect();
+        let distance = |a: usize, b: usize| -> Vec<f64> {
+            let (pa, pb) = (&positions_m[a], &positions_m[b]);
+            (0..t_s.len())
+                .map(|i| {
+                    let dx = pa[0][i] - pb[0][i];
+                    let dy = pa[1][i] - pb[1][i];
+                    let dz = pa[2][i] - pb[2][i];
+                    (dx * dx + dy * dy + dz * dz).sqrt()
+                })
+                .collect()
+        };
+        let index = |id: u8| trace.index_of(id).unwrap_or(0);
+        let pair_distances_m: Vec<Vec<f64>> = summary
+            .pairs
+            .iter()
+            .map(|p| distance(index(p.pair[0]), index(p.pair[1])))
+            .collect();
+        let span_s = match (t_s.first(), t_s.last()) {
+            (Some(&first), Some(&last)) => vec![first, last],
+            _ => Vec::new(),
+        };
+        let pair_desired_m = summary
+            .pairs
+            .iter()
+            .map(|p| (span_s.clone(), vec![p.desired_distance_m; span_s.len()]))
+            .collect();
+        let mut shape_error_m = vec![f64::NAN; t_s.len()];
+        for (pair, distances_m) in summary.pairs.iter().zip(&pair_distances_m) {
+            for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
+                // f64::max ignores NaN, so the first pair replaces the initial NaN.
+                *error = error.max((d - pair.desired_distance_m).abs());
+            }
+        }
+
+        let n = trace.vehicles.len();
+        let mut all_pair_distances_m = Vec::new();
+        let mut min_separation_m = vec![f64::NAN; t_s.len()];
+        for a in 0..n {
+            for b in a + 1..n {
+                let d = distance(a, b);
+                for (m, d) in min_separation_m.iter_mut().zip(&d) {
+                    *m = m.min(*d);
+                }
+                all_pair_distances_m.push(([trace.vehicles[a].id, trace.vehicles[b].id], d));
+            }
+        }
+
+        let position_error_m: Vec<Vec<f64>> = trace
+            .vehicles
+            .iter()
+            .map(|v| {
+                (0..v.len())
+                    .map(|i| {
+                        (0..3)
+                            .map(|axis| {
+                                let e = v.ref_position_m(axis)[i] - v.position_m(axis)[i];
+                                e * e
+                            })
+                            .sum::<f64>()
+                            .sqrt()
+                    })
+                    .collect()
+            })
+            .collect();
+        let attitude_error_deg: Vec<Vec<f64>> = trace
+            .vehicles
+            .iter()
+            .map(|v| {
+                (0..v.len())
+                    .map(|i| attitude_error_deg(v.ref_quaternion(i), v.quaternion(i)))
+                    .collect()
+            })
+            .collect();
+        let worst = |per_vehicle: &[Vec<f64>]| {
+            let mut worst = vec![f64::NAN; t_s.len()];
+            for (v, series) in trace.vehicles.iter().zip(per_vehicle) {
+                let on_base = resample(v.t_s(), series, &t_s);
+                for (w, e) in worst.iter_mut().zip(on_base) {
+                    *w = w.max(e);
+                }
+            }
+            worst
+        };
+        let worst_position_error_m = worst(&position_error_m);
+        let worst_attitude_error_deg = worst(&attitude_error_deg);
+
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            summary,
+            trace,
+            label,
+            t_s,
+            positions_m,
+            pair_distances_m,
+            pair_desired_m,
+            all_pair_distances_m,
+            min_separation_m,
+            shape_error_m,
+            position_error_m,
+            attitude_error_deg,
+            worst_position_error_m,
+            worst_attitude_error_deg,
+        })
+    }
+
+    /// Index in the trace of vehicle `id`.
+    pub(crate) fn index(&self, id: u8) -> Option<usize> {
+        self.trace.index_of(id).ok()
+    }
+}

@@ -1,0 +1,275 @@
+//! The `summary.json` schema shared by `simulate`, `fly` and `report`.
+//!
+//! Only the mission geometry that the figures cannot do without (`t2_s`, `pairs`) is
+//! required; every metric may be absent (shown as "—" in the tables) and unknown keys are
+//! ignored, so the file can grow without breaking older reports. A NaN metric is written
+//! by serde_json as `null`; it reads back as NaN, not as an error.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// Everything `report` reads from `summary.json`, as written at the end of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Mission name, e.g. `paper`.
+    #[serde(default)]
+    pub mission: String,
+    /// What produced the run: `simulate`, `fly`, ...
+    #[serde(default)]
+    pub source: String,
+    /// Settings of the run (guidance law, actuators, switching function, time step, ...).
+    #[serde(default)]
+    pub settings: Settings,
+    /// Vehicle numbers (from 1) in the order of the per-vehicle arrays below.
+    /// Empty means "the vehicles of the trace, in increasing order".
+    #[serde(default)]
+    pub vehicle_ids: Vec<u8>,
+    /// Time to reach the formation shape, s (the paper's t2); the shape is drawn at
+    /// 0, t2, 2·t2, ...
+    pub t2_s: f64,
+    /// Vehicle radius drawn as a circle around each vehicle, m.
+    #[serde(default)]
+    pub vehicle_radius_m: Option<f64>,
+    /// Minimum allowed distance between two vehicles, m (drawn on the separation plot).
+    #[serde(default)]
+    pub min_separation_limit_m: Option<f64>,
+    /// The pairs that define the formation shape, with their desired distances.
+    pub pairs: Vec<PairSpec>,
+    /// Largest shape error over pairs and over t ≥ t2, m.
+    #[serde(default)]
+    pub shape_error_max_m: Option<f64>,
+    /// RMS shape error over t ≥ t2, m.
+    #[serde(default)]
+    pub shape_error_rms_m: Option<f64>,
+    /// Per vehicle: RMS of ‖reference − position‖, m.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub position_error_rms_m: Vec<f64>,
+    /// Per vehicle: largest ‖reference − position‖, m.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub position_error_max_m: Vec<f64>,
+    /// Per vehicle: RMS attitude error angle, deg.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub attitude_error_rms_deg: Vec<f64>,
+    /// Per vehicle: largest attitude error angle, deg.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub attitude_error_max_deg: Vec<f64>,
+    /// Per vehicle: position at the end of the run, m (ENU).
+    #[serde(default, deserialize_with = "nullable_vec3")]
+    pub final_position_m: Vec<[f64; 3]>,
+    /// Closest approach of any two vehicles during the run.
+    #[serde(default)]
+    pub min_separation_m: Option<MinSeparation>,
+    /// Per vehicle: total variation of the commands divided by the duration (chattering).
+    #[serde(default)]
+    pub command_total_variation_per_s: Option<CommandVariation>,
+    /// Per vehicle: fraction of the time (0 to 1) with at least one rotor saturated;
+    /// `null` for ideal actuators.
+    #[serde(default, deserialize_with = "nullable_opt_vec")]
+    pub rotor_saturation_fraction: Option<Vec<f64>>,
+}
+
+/// Settings of a run; the known ones are typed, any other key is kept in `other` and listed
+/// in the report as it is.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// Guidance law, e.g. `gsmc` or `pd`.
+    #[serde(default)]
+    pub guidance: Option<String>,
+    /// Actuator model, e.g. `rotors` or `ideal`.
+    #[serde(default)]
+    pub actuators: Option<String>,
+    /// Switching function, e.g. `sign` or `sat`.
+    #[serde(default)]
+    pub switching: Option<String>,
+    /// Duration of the run, s.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// Control / integration time step, s.
+    #[serde(default)]
+    pub dt_s: Option<f64>,
+    /// Integrator of the plant, e.g. `euler`.
+    #[serde(default)]
+    pub integrator: Option<String>,
+    /// Disturbance model, e.g. `mission` or `none`.
+    #[serde(default)]
+    pub disturbance: Option<String>,
+    /// Any other setting, shown verbatim in the report.
+    #[serde(flatten)]
+    pub other: BTreeMap<String, serde_json::Value>,
+}
+
+impl Settings {
+    /// Short label of the run for legends, e.g. `gsmc / rotors / sign`; empty if none of
+    /// guidance, actuators and switching is known.
+    pub fn label(&self) -> String {
+        [&self.guidance, &self.actuators, &self.switching]
+            .iter()
+            .filter_map(|s| s.as_deref())
+            .collect::<Vec<_>>()
+            .join(" / ")
+    }
+
+    /// All settings as (name, value) text pairs, typed ones first.
+    pub fn entries(&self) -> Vec<(String, String)> {
+        let mut entries = Vec::new();
+        let text = [
+            ("guidance", &self.guidance),
+            ("actuators", &self.actuators),
+            ("switching", &self.switching),
+        ];
+        for (name, value) in text {
+            if let Some(value) = value {
+                entries.push((name.to_string(), value.clone()));
+            }
+        }
+        if let Some(duration_s) = self.duration_s {
+            entries.push(("duration".to_string(), format!("{duration_s} s")));
+        }
+        if let Some(dt_s) = self.dt_s {
+            entries.push(("time step".to_string(), format!("{dt_s} s")));
+        }
+        for (name, value) in [
+            ("integrator", &self.integrator),
+            ("disturbance", &self.disturbance),
+        ] {
+            if let Some(value) = value {
+                entries.push((name.to_string(), value.clone()));
+            }
+        }
+        for (name, value) in &self.other {
+            let value = match value {
+                serde_json::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            };
+            entries.push((name.clone(), value));
+        }
+        entries
+    }
+}
+
+/// One pair of the formation shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairSpec {
+    /// The two vehicle numbers.
+    pub pair: [u8; 2],
+    /// Desired distance between them once the shape is reached, m.
+    pub desired_distance_m: f64,
+}
+
+/// Closest approach of two vehicles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MinSeparation {
+    /// The distance, m.
+    #[serde(rename = "value", deserialize_with = "nullable_f64")]
+    pub value_m: f64,
+    /// The two vehicle numbers.
+    pub pair: [u8; 2],
+    /// When it happened, s.
+    #[serde(deserialize_with = "nullable_f64")]
+    pub t_s: f64,
+}
+
+/// Total variation of the commands per second, per vehicle: how much the commands chatter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandVariation {
+    /// Position command r̄, m/s.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub position_m: Vec<f64>,
+    /// Attitude command p̄ (MRP, dimensionless), 1/s.
+    #[serde(default, deserialize_with = "nullable_vec")]
+    pub attitude_mrp: Vec<f64>,
+}
+
+/// `null` (how serde_json writes NaN) reads as NaN.
+fn nullable_f64<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
+}
+
+/// A list of numbers where `null` entries read as NaN and a `null` list as empty.
+fn nullable_vec<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<f64>, D::Error> {
+    let values = Option::<Vec<Option<f64>>>::deserialize(deserializer)?.unwrap_or_default();
+    Ok(values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+}
+
+/// Like [`nullable_vec`] but keeps a `null` list as `None` (ideal actuators).
+fn nullable_opt_vec<'de, D: Deserializer<'de>>(
+    deserializer: D,
+) -> Result<Option<Vec<f64>>, D::Error> {
+    let values = Option::<Vec<Option<f64>>>::deserialize(deserializer)?;
+    Ok(values.map(|v| v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect()))
+}
+
+/// A list of 3-vectors with `null` components read as NaN.
+fn nullable_vec3<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<[f64; 3]>, D::Error> {
+    let values = Option::<Vec<[Option<f64>; 3]>>::deserialize(deserializer)?.unwrap_or_default();
+    Ok(values
+        .into_iter()
+        .map(|v| v.map(|x| x.unwrap_or(f64::NAN)))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The example of the issue, with an unknown key and a null to show both are accepted.
+    const EXAMPLE: &str = r#"{
+      "mission": "paper", "source": "simulate",
+      "settings": {"guidance": "gsmc", "actuators": "rotors", "switching": "sign",
+                   "duration_s": 12.0, "dt_s": 0.001, "integrator": "euler",
+                   "disturbance": "mission", "boundary_layer": 0.05},
+      "vehicle_ids": [1,2,3],
+      "t2_s": 3.0, "vehicle_radius_m": 0.5, "min_separation_limit_m": 0.8,
+      "pairs": [{"pair":[1,2], "desired_distance_m": 2.0},
+                {"pair":[1,3], "desired_distance_m": 2.0},
+                {"pair":[2,3], "desired_distance_m": 3.69}],
+      "shape_error_max_m": 0.0012, "shape_error_rms_m": 0.0004,
+      "position_error_rms_m": [0.01, 0.02, null],
+      "position_error_max_m": [0.1, 0.2, 0.3],
+      "attitude_error_rms_deg": [1, 2, 3], "attitude_error_max_deg": [4, 5, 6],
+      "final_position_m": [[4,6,10],[5.41,4.59,10],[2,6,10]],
+      "min_separation_m": {"value": 1.16, "pair": [2,3], "t_s": 1.2},
+      "command_total_variation_per_s": {"position_m": [1,2,3], "attitude_mrp": [4,5,6]},
+      "rotor_saturation_fraction": null,
+      "a_key_from_the_future": {"x": 1}
+    }"#;
+
+    #[test]
+    fn the_issue_example_parses_with_unknown_keys_and_nulls() {
+        let summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
+        assert_eq!(summary.mission, "paper");
+        assert_eq!(summary.settings.label(), "gsmc / rotors / sign");
+        assert_eq!(summary.pairs.len(), 3);
+        assert_eq!(summary.pairs[2].pair, [2, 3]);
+        assert!(summary.position_error_rms_m[2].is_nan());
+        assert_eq!(summary.rotor_saturation_fraction, None);
+        assert_eq!(summary.min_separation_m.as_ref().map(|m| m.value_m), Some(1.16));
+        assert!(summary
+            .settings
+            .entries()
+            .iter()
+            .any(|(k, v)| k == "boundary_layer" && v == "0.05"));
+    }
+
+    #[test]
+    fn it_round_trips_through_json() {
+        let summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
+        let text = serde_json::to_string(&summary).expect("serializes");
+        let back: Summary = serde_json::from_str(&text).expect("reads back");
+        assert_eq!(back.pairs, summary.pairs);
+        assert_eq!(back.settings, summary.settings);
+        assert_eq!(back.final_position_m, summary.final_position_m);
+    }
+
+    #[test]
+    fn metrics_may_be_absent_but_the_geometry_may_not() {
+        let minimal = r#"{"t2_s": 3.0, "pairs": []}"#;
+        let summary: Summary = serde_json::from_str(minimal).expect("minimal parses");
+        assert!(summary.position_error_rms_m.is_empty());
+        let error = serde_json::from_str::<Summary>(r#"{"pairs": []}"#)
+            .expect_err("t2_s is required")
+            .to_string();
+        assert!(error.contains("t2_s"), "{error}");
+    }
+}

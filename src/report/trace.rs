@@ -1,0 +1,545 @@
+//! Reading `trace.csv` into per-vehicle columns, fast and with precise errors.
+//!
+//! Columns are found by header name, so a reordered or extended trace still reads and a
+//! missing one is named. Only the columns the report draws are parsed (a trace of 100 000
+//! rows is a few million cells); cells are parsed in place from one buffer, without a
+//! per-cell allocation. Force and torque may be absent (a flight where the companion cannot
+//! know them): an empty cell or a missing column reads as NaN and the panel says
+//! "not recorded".
+
+use std::path::Path;
+
+use super::ReportError;
+
+/// Parsed columns, in slot order: (header name, may be empty or missing).
+const COLUMNS: [(&str, bool); 28] = [
+    ("t_s", false),
+    ("vehicle", false),
+    ("x_m", false),
+    ("y_m", false),
+    ("z_m", false),
+    ("qw", false),
+    ("qx", false),
+    ("qy", false),
+    ("qz", false),
+    ("ref_x_m", false),
+    ("ref_y_m", false),
+    ("ref_z_m", false),
+    ("ref_qw", false),
+    ("ref_qx", false),
+    ("ref_qy", false),
+    ("ref_qz", false),
+    ("cmd_x_m", false),
+    ("cmd_y_m", false),
+    ("cmd_z_m", false),
+    ("cmd_p1", false),
+    ("cmd_p2", false),
+    ("cmd_p3", false),
+    ("force_x_n", true),
+    ("force_y_n", true),
+    ("force_z_n", true),
+    ("torque_x_nm", true),
+    ("torque_y_nm", true),
+    ("torque_z_nm", true),
+];
+const SLOT_T: usize = 0;
+const SLOT_VEHICLE: usize = 1;
+const SLOT_POSITION: usize = 2;
+const SLOT_QUATERNION: usize = 5;
+const SLOT_REF_POSITION: usize = 9;
+const SLOT_REF_QUATERNION: usize = 12;
+const SLOT_CMD_POSITION: usize = 16;
+const SLOT_CMD_MRP: usize = 19;
+const SLOT_FORCE: usize = 22;
+const SLOT_TORQUE: usize = 25;
+const SLOTS: usize = COLUMNS.len();
+/// Marks a header field the report does not read.
+const UNUSED: usize = usize::MAX;
+
+/// The samples of one vehicle, one entry per row of the trace, in time order.
+#[derive(Debug, Clone, Default)]
+pub struct VehicleTrace {
+    /// Vehicle number, from 1.
+    pub id: u8,
+    /// One column per slot of `COLUMNS` (the vehicle slot stays empty).
+    columns: Vec<Vec<f64>>,
+}
+
+impl VehicleTrace {
+    fn new(id: u8) -> Self {
+        Self {
+            id,
+            columns: vec![Vec::new(); SLOTS],
+        }
+    }
+
+    /// Time of each sample, s.
+    pub fn t_s(&self) -> &[f64] {
+        &self.columns[SLOT_T]
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.t_s().len()
+    }
+
+    /// Position along `axis` (0 = x east, 1 = y north, 2 = z up), m.
+    pub fn position_m(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_POSITION + axis]
+    }
+
+    /// Reference position along `axis`, m.
+    pub fn ref_position_m(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_REF_POSITION + axis]
+    }
+
+    /// Position command r̄ along `axis`, m.
+    pub fn cmd_position_m(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_CMD_POSITION + axis]
+    }
+
+    /// Attitude command p̄ (MRP) component `axis`.
+    pub fn cmd_mrp(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_CMD_MRP + axis]
+    }
+
+    /// Control force along `axis` (ground frame), N; NaN where not recorded.
+    pub fn force_n(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_FORCE + axis]
+    }
+
+    /// Control torque about body `axis`, N·m; NaN where not recorded.
+    pub fn torque_nm(&self, axis: usize) -> &[f64] {
+        &self.columns[SLOT_TORQUE + axis]
+    }
+
+    /// Attitude quaternion (w, x, y, z), body → ground, of sample `i`.
+    pub fn quaternion(&self, i: usize) -> [f64; 4] {
+        std::array::from_fn(|k| self.columns[SLOT_QUATERNION + k][i])
+    }
+
+    /// Reference attitude quaternion (w, x, y, z) of sample `i`.
+    pub fn ref_quaternion(&self, i: usize) -> [f64; 4] {
+        std::array::from_fn(|k| self.columns[SLOT_REF_QUATERNION + k][i])
+    }
+}
+
+/// A whole trace: every vehicle, sorted by vehicle number.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    /// The vehicles, by increasing number.
+    pub vehicles: Vec<VehicleTrace>,
+    /// Number of data rows read.
+    pub rows: usize,
+}
+
+impl Trace {
+    /// Reads and parses `path`.
+    pub fn read(path: &Path) -> Result<Self, ReportError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ReportError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(path, &text)
+    }
+
+    /// The vehicle numbers, increasing.
+    pub fn vehicle_ids(&self) -> Vec<u8> {
+        self.vehicles.iter().map(|v| v.id).collect()
+    }
+
+    /// The vehicle with number `id`.
+    #[cfg(test)]
+    pub fn vehicle(&self, id: u8) -> Result<&VehicleTrace, ReportError> {
+        self.vehicles
+            .iter()
+            .find(|v| v.id == id)
+            .ok_or_else(|| ReportError::UnknownVehicle {
+                vehicle: id,
+                available: self.vehicle_ids(),
+            })
+    }
+
+    /// Index of vehicle `id` in `vehicles`.
+    pub fn index_of(&self, id: u8) -> Result<usize, ReportError> {
+        self.vehicles
+            .iter()
+            .position(|v| v.id == id)
+            .ok_or_else(|| ReportError::UnknownVehicle {
+                vehicle: id,
+                available: self.vehicle_ids(),
+            })
+    }
+
+    /// Parses the text of a trace; `path` only names the file in errors.
+    pub fn parse(path: &Path, text: &str) -> Result<Self, ReportError> {
+        let csv_error = |line: usize, column: &str, message: String| ReportError::Csv {
+            path: path.to_path_buf(),
+            line,
+            column: column.to_string(),
+            message,
+        };
+        let mut lines = text.split('\n');
+        let header = lines.next().unwrap_or("");
+        let header = header.strip_suffix('\r').unwrap_or(header);
+        let header = header.strip_prefix('\u{feff}').unwrap_or(header);
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+
+        // Which slot each header field fills, and the last field a row must reach.
+        let mut slot_of_field = vec![UNUSED; names.len()];
+        let mut last_needed_field = 0;
+        for (slot, (name, optional)) in COLUMNS.iter().enumerate() {
+            match names.iter().position(|n| n == name) {
+                Some(field) => {
+                    slot_of_field[field] = slot;
+                    last_needed_field = last_needed_field.max(field);
+                }
+                None if *optional => {}
+                None => {
+                    return Err(ReportError::MissingColumn {
+                        path: path.to_path_buf(),
+                        column: (*name).to_string(),
+                    })
+                }
+            }
+        }
+
+        let mut vehicles: Vec<VehicleTrace> = Vec::new();
+        // Vehicle number → index in `vehicles`; a table, since it is looked up every row.
+        let mut index_of_id = [usize::MAX; 256];
+        let mut rows = 0;
+        for (index, raw) in lines.enumerate() {
+            // 1-based, and the header is line 1.
+            let line_no = index + 2;
+            let line = raw.strip_suffix('\r').unwrap_or(raw);
+            if line.trim().is_empty() {
+                continue;
+            }
+            let mut row = [f64::NAN; SLOTS];
+            let mut vehicle = 0u8;
+            let mut fields = 0;
+            for (field, cell) in line.split(',').enumerate() {
+                fields = field + 1;
+                let Some(&slot) = slot_of_field.get(field) else {
+                    continue;
+                };
+                if slot == UNUSED {
+                    continue;
+                }
+                let cell = cell.trim();
+                if slot == SLOT_VEHICLE {
+                    vehicle = match cell.parse::<u8>() {
+                        Ok(id) if id >= 1 => id,
+                        _ => {
+                            return Err(csv_error(
+                                line_no,
+                                names[field],
+                                format!(
+                                    "`{}` is not a vehicle number (an integer from 1 to 255)",
+                                    shorten(cell)
+                                ),
+                            ))
+                        }
+                    };
+                } else if cell.is_empty() {
+                    if !COLUMNS[slot].1 {
+                        return Err(csv_error(
+                            line_no,
+                            names[field],
+                            "empty cell; this column needs a number".to_string(),
+                        ));
+                    }
+                } else {
+                    row[slot] = cell.parse::<f64>().map_err(|_| {
+                        csv_error(
+                            line_no,
+                            names[field],
+                            format!("`{}` is not a number", shorten(cell)),
+                        )
+                    })?;
+                }
+            }
+            if fields != names.len() {
+                let column = names.get(fields).copied().unwrap_or("(past the header)");
+                return Err(csv_error(
+                    line_no,
+                    column,
+                    format!(
+                        "the row has {fields} fields but the header has {}",
+                        names.len()
+                    ),
+                ));
+            }
+            debug_assert!(fields > last_needed_field);
+
+            let slot = &mut index_of_id[usize::from(vehicle)];
+            if *slot == usize::MAX {
+                *slot = vehicles.len();
+                vehicles.push(VehicleTrace::new(vehicle));
+            }
+            let target = &mut vehicles[*slot];
+            if let Some(&previous_s) = target.columns[SLOT_T].last() {
+                // Decimation and resampling need time order; NaN time is caught here too.
+                if !(row[SLOT_T] >= previous_s) {
+                    return Err(csv_error(
+                        line_no,
+                        COLUMNS[SLOT_T].0,
+                        format!(
+                            "time {} s of vehicle {vehicle} is before its previous sample at {previous_s} s; rows must be in time order",
+                            row[SLOT_T]
+                        ),
+                    ));
+                }
+            } else if !row[SLOT_T].is_finite() {
+                return Err(csv_error(
+                    line_no,
+                    COLUMNS[SLOT_T].0,
+                    format!("time {} s is not finite", row[SLOT_T]),
+                ));
+            }
+            for (slot, value) in row.iter().enumerate() {
+                if slot != SLOT_VEHICLE {
+                    target.columns[slot].push(*value);
+                }
+            }
+            rows += 1;
+        }
+        if rows == 0 {
+            return Err(ReportError::EmptyTrace {
+                path: path.to_path_buf(),
+            });
+        }
+        vehicles.sort_by_key(|v| v.id);
+        Ok(Self { vehicles, rows })
+    }
+}
+
+/// A cell for an error message, cut so a corrupt line does not flood the terminal.
+fn shorten(cell: &str) -> String {
+    const MAX_CHARS: usize = 40;
+    if cell.chars().count() <= MAX_CHARS {
+        cell.to_string()
+    } else {
+        let head: String = cell.chars().take(MAX_CHARS).collect();
+        format!("{head}…")
+    }
+}
+
+/// Euler 1-2-3 angles (φ, θ, ψ) in radians of a body → ground quaternion (w, x, y, z).
+///
+/// The sequence of Markley & Crassidis used by the paper's Table 1: R = Rx(φ)·Ry(θ)·Rz(ψ),
+/// so θ = asin(R₀₂), φ = atan2(−R₁₂, R₂₂), ψ = atan2(−R₀₁, R₀₀) (not nalgebra's
+/// `from_euler_angles`, which is Rz·Ry·Rx). The quaternion need not be normalised.
+pub fn euler123_rad(q: [f64; 4]) -> [f64; 3] {
+    let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let [w, x, y, z] = q.map(|c| c / norm);
+    let r00 = 1.0 - 2.0 * (y * y + z * z);
+    let r01 = 2.0 * (x * y - w * z);
+    let r02 = 2.0 * (x * z + w * y);
+    let r12 = 2.0 * (y * z - w * x);
+    let r22 = 1.0 - 2.0 * (x * x + y * y);
+    [
+        (-r12).atan2(r22),
+        r02.clamp(-1.0, 1.0).asin(),
+        (-r01).atan2(r00),
+    ]
+}
+
+/// Removes the 2π jumps of an angle sampled over time (radians, in place), so a yaw that
+/// passes ±180° draws as a continuous curve.
+pub fn unwrap_rad(angles: &mut [f64]) {
+    let mut offset = 0.0;
+    let mut previous: Option<f64> = None;
+    for angle in angles.iter_mut() {
+        if !angle.is_finite() {
+            continue;
+        }
+        let raw = *angle;
+        if let Some(previous) = previous {
+            let step = raw + offset - previous;
+            offset -= (step / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+        }
+        *angle = raw + offset;
+        previous = Some(*angle);
+    }
+}
+
+/// Attitude error angle in degrees between a reference and an actual quaternion:
+/// the angle of q_ref⁻¹ ⊗ q, i.e. 2·acos(|w|), computed as 2·atan2(‖v‖, |w|) because acos
+/// loses all precision near 1 (the log plot goes down to 1e-7 deg).
+pub fn attitude_error_deg(q_ref: [f64; 4], q: [f64; 4]) -> f64 {
+    let [rw, rx, ry, rz] = q_ref;
+    let [w, x, y, z] = q;
+    // (rw, −r) ⊗ (w, v) = (rw·w + r·v, rw·v − w·r − r × v)
+    let ew = rw * w + rx * x + ry * y + rz * z;
+    let cross = [ry * z - rz * y, rz * x - rx * z, rx * y - ry * x];
+    let ev = [
+        rw * x - w * rx - cross[0],
+        rw * y - w * ry - cross[1],
+        rw * z - w * rz - cross[2],
+    ];
+    let ev_norm = ev.iter().map(|c| c * c).sum::<f64>().sqrt();
+    (2.0 * ev_norm.atan2(ew.abs())).to_degrees()
+}
+
+/// Linear interpolation of `(t_src, y_src)` at the times `t_dst` (both non-decreasing),
+/// held constant outside the source span. Identical time bases copy the data, so vehicles
+/// logged on the same clock are compared sample for sample.
+pub fn resample(t_src: &[f64], y_src: &[f64], t_dst: &[f64]) -> Vec<f64> {
+    if t_src == t_dst {
+        return y_src.to_vec();
+    }
+    if t_src.is_empty() {
+        return vec![f64::NAN; t_dst.len()];
+    }
+    let mut out = Vec::with_capacity(t_dst.len());
+    let mut k = 0;
+    for &t in t_dst {
+        while k + 1 < t_src.len() && t_src[k + 1] <= t {
+            k += 1;
+        }
+        let value = if t <= t_src[0] {
+            y_src[0]
+        } else if k + 1 >= t_src.len() {
+            y_src[t_src.len() - 1]
+        } else {
+            let (t0, t1) = (t_src[k], t_src[k + 1]);
+            let w = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
+            y_src[k] + w * (y_src[k + 1] - y_src[k])
+        };
+        out.push(value);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
+
+    fn row(t: f64, vehicle: u8, force: &str) -> String {
+        format!("{t},{vehicle},1,2,3,0,0,0,1,0,0,0,0,0,0,1,2,3,1,0,0,0,1,2,3,20,-20,0,{force},0,0,0,,,,,,")
+    }
+
+    #[test]
+    fn parses_rows_by_vehicle_with_empty_force_cells() {
+        let text = format!(
+            "{HEADER}\r\n{}\r\n{}\r\n{}\r\n{}\r\n",
+            row(0.0, 1, "1,2,3"),
+            row(0.0, 2, ",,"),
+            row(0.001, 1, "1,2,3"),
+            row(0.001, 2, ",,")
+        );
+        let trace = Trace::parse(Path::new("t.csv"), &text).expect("parses");
+        assert_eq!(trace.rows, 4);
+        assert_eq!(trace.vehicle_ids(), vec![1, 2]);
+        let v2 = trace.vehicle(2).expect("vehicle 2");
+        assert_eq!(v2.t_s(), &[0.0, 0.001]);
+        assert!(v2.force_n(0).iter().all(|f| f.is_nan()));
+        assert_eq!(trace.vehicle(1).expect("vehicle 1").force_n(2), &[3.0, 3.0]);
+        assert_eq!(v2.cmd_mrp(1), &[-20.0, -20.0]);
+    }
+
+    #[test]
+    fn a_bad_cell_names_file_line_and_column() {
+        let text = format!("{HEADER}\n{}\n{}\n", row(0.0, 1, "1,2,3"), row(0.0, 2, "1,2,3"))
+            .replacen(",20,-20,", ",20,abc,", 2);
+        let error = Trace::parse(Path::new("run/trace.csv"), &text).expect_err("bad cell");
+        let message = error.to_string();
+        assert!(
+            matches!(&error, ReportError::Csv { line: 2, column, .. } if column == "cmd_p2"),
+            "{message}"
+        );
+        assert!(message.contains("run/trace.csv") && message.contains("abc"), "{message}");
+    }
+
+    #[test]
+    fn a_missing_column_is_named() {
+        let text = format!("{}\n", HEADER.replace(",ref_qy,", ",something_else,"));
+        let error = Trace::parse(Path::new("t.csv"), &text).expect_err("missing column");
+        assert!(
+            matches!(&error, ReportError::MissingColumn { column, .. } if column == "ref_qy"),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn short_rows_time_going_back_and_bad_vehicles_are_errors() {
+        let short = format!("{HEADER}\n0,1,2\n");
+        let error = Trace::parse(Path::new("t.csv"), &short).expect_err("short row");
+        assert!(matches!(&error, ReportError::Csv { line: 2, column, .. } if column == "y_m"));
+        let back = format!("{HEADER}\n{}\n{}\n", row(1.0, 1, ",,"), row(0.5, 1, ",,"));
+        let error = Trace::parse(Path::new("t.csv"), &back).expect_err("time goes back");
+        assert!(matches!(&error, ReportError::Csv { line: 3, column, .. } if column == "t_s"));
+        let zero = format!("{HEADER}\n{}\n", row(0.0, 0, ",,"));
+        let error = Trace::parse(Path::new("t.csv"), &zero).expect_err("vehicle 0");
+        assert!(error.to_string().contains("vehicle"), "{error}");
+        let empty = format!("{HEADER}\n");
+        assert!(matches!(
+            Trace::parse(Path::new("t.csv"), &empty),
+            Err(ReportError::EmptyTrace { .. })
+        ));
+    }
+
+    /// q of R = Rx(φ)·Ry(θ)·Rz(ψ): the product of the elementary quaternions in that order.
+    fn quaternion_from_euler123(phi: f64, theta: f64, psi: f64) -> [f64; 4] {
+        let mul = |a: [f64; 4], b: [f64; 4]| {
+            [
+                a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+            ]
+        };
+        let qx = [(phi / 2.0).cos(), (phi / 2.0).sin(), 0.0, 0.0];
+        let qy = [(theta / 2.0).cos(), 0.0, (theta / 2.0).sin(), 0.0];
+        let qz = [(psi / 2.0).cos(), 0.0, 0.0, (psi / 2.0).sin()];
+        mul(mul(qx, qy), qz)
+    }
+
+    #[test]
+    fn euler123_recovers_the_papers_attitude() {
+        let q = quaternion_from_euler123(20f64.to_radians(), 5f64.to_radians(), 10f64.to_radians());
+        let angles = euler123_rad(q).map(f64::to_degrees);
+        for (got, want) in angles.iter().zip([20.0, 5.0, 10.0]) {
+            assert!((got - want).abs() < 1e-9, "{angles:?}");
+        }
+        // Not the z-y-x sequence: the same angles in the other order give another attitude.
+        let q_zyx_like = quaternion_from_euler123(10f64.to_radians(), 5f64.to_radians(), 20f64.to_radians());
+        assert!(attitude_error_deg(q, q_zyx_like) > 1.0);
+    }
+
+    #[test]
+    fn attitude_error_is_the_rotation_angle_and_precise_when_small() {
+        let a = quaternion_from_euler123(0.3, -0.2, 1.0);
+        assert!(attitude_error_deg(a, a) < 1e-12);
+        let neg = a.map(|c| -c);
+        assert!(attitude_error_deg(a, neg) < 1e-12, "q and −q are one rotation");
+        let tiny = 1e-9_f64;
+        let b = [(tiny / 2.0).cos(), (tiny / 2.0).sin(), 0.0, 0.0];
+        let error = attitude_error_deg([1.0, 0.0, 0.0, 0.0], b);
+        assert!((error - tiny.to_degrees()).abs() < 1e-15, "{error}");
+        let half_turn = [0.0, 0.0, 0.0, 1.0];
+        assert!((attitude_error_deg([1.0, 0.0, 0.0, 0.0], half_turn) - 180.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn unwrap_removes_full_turn_jumps() {
+        let mut angles = vec![3.0, 3.1, -3.1, -3.0, 3.1];
+        unwrap_rad(&mut angles);
+        let tau = std::f64::consts::TAU;
+        let want = [3.0, 3.1, -3.1 + tau, -3.0 + tau, 3.1];
+        for (got, want) in angles.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{angles:?}");
+        }
+    }
+
+    #[test]
+    fn resample_interpolates_and_copies_identical_bases() {
+        let t = [0.0, 1.0, 2.0];
+        let y = [0.0, 10.0, 20.0];
+        assert_eq!(resample(&t, &y, &t), y.to_vec());
+        assert_eq!(resample(&t, &y, &[-1.0, 0.5, 1.5, 3.0]), vec![0.0, 5.0, 15.0, 20.0]);
+    }
+}

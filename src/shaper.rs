@@ -1,0 +1,207 @@
+//! Formation reference trajectory shaping (MATH.md section 4, the paper's eqs. 36–41):
+//! the unit S-curve with equal acceleration, cruise and deceleration phases, and the
+//! per-vehicle reference (position, velocity, acceleration, attitude, angular velocity and
+//! acceleration) as a pure function of time. No clock, no state: the same `t` gives the same
+//! reference, which is what lets `simulate`, `check` and `fly` share it.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::mission::{FormationSpec, VehicleSpec};
+
+/// `(σ, σ̇, σ̈)` of the unit S-curve of duration `duration_s` at `t_s` (eq. 39 with
+/// `a = 4.5 / T²`): piecewise quadratic position, piecewise linear velocity, exact.
+/// Before 0 it is at rest at 0, after `T` at rest at 1.
+pub fn unit_s_curve(duration_s: f64, t_s: f64) -> (f64, f64, f64) {
+    let t = duration_s;
+    let a = 4.5 / (t * t);
+    let third = t / 3.0;
+    if t_s <= 0.0 {
+        (0.0, 0.0, 0.0)
+    } else if t_s < third {
+        (0.5 * a * t_s * t_s, a * t_s, a)
+    } else if t_s < 2.0 * third {
+        let cruise_speed = a * third;
+        (0.5 * a * third * third + cruise_speed * (t_s - third), cruise_speed, 0.0)
+    } else if t_s <= t {
+        let remaining = t - t_s;
+        (1.0 - 0.5 * a * remaining * remaining, a * remaining, -a)
+    } else {
+        (1.0, 0.0, 0.0)
+    }
+}
+
+/// The reference of one vehicle at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// `r̂`, ground frame.
+    pub position_m: Vector3<f64>,
+    /// `ṙ̂`.
+    pub velocity_mps: Vector3<f64>,
+    /// `r̂̈`.
+    pub acceleration_mps2: Vector3<f64>,
+    /// `q̂`, body → ground.
+    pub attitude: UnitQuaternion<f64>,
+    /// `ω̂` in reference body axes.
+    pub angular_velocity_radps: Vector3<f64>,
+    /// `ω̂̇` in reference body axes.
+    pub angular_acceleration_radps2: Vector3<f64>,
+}
+
+/// The start of one vehicle's reference: the pose it is (measured, or expected) to be in at
+/// t = 0 (Assumption 1: the reference starts at the state).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartPose {
+    /// Position at t = 0.
+    pub position_m: Vector3<f64>,
+    /// Attitude at t = 0.
+    pub attitude: UnitQuaternion<f64>,
+}
+
+/// Precomputed reference of one vehicle: evaluating it costs one S-curve per channel and
+/// one quaternion exponential.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleReference {
+    start: StartPose,
+    formation_travel_m: Vector3<f64>,
+    shape_change_m: Vector3<f64>,
+    rotation_vector_rad: Vector3<f64>,
+    t1_s: f64,
+    t2_s: f64,
+    t3_s: f64,
+    final_position_m: Vector3<f64>,
+    final_attitude: UnitQuaternion<f64>,
+}
+
+impl VehicleReference {
+    /// The reference at `t_s`.
+    pub fn at(&self, t_s: f64) -> Reference {
+        let (s1, ds1, dds1) = unit_s_curve(self.t1_s, t_s);
+        let (s2, ds2, dds2) = unit_s_curve(self.t2_s, t_s);
+        let (s3, ds3, dds3) = unit_s_curve(self.t3_s, t_s);
+        let travel = &self.formation_travel_m;
+        let shape = &self.shape_change_m;
+        Reference {
+            position_m: self.start.position_m + travel * s1 + shape * s2,
+            velocity_mps: travel * ds1 + shape * ds2,
+            acceleration_mps2: travel * dds1 + shape * dds2,
+            attitude: self.start.attitude * UnitQuaternion::from_scaled_axis(self.rotation_vector_rad * s3),
+            angular_velocity_radps: self.rotation_vector_rad * ds3,
+            angular_acceleration_radps2: self.rotation_vector_rad * dds3,
+        }
+    }
+
+    /// Where the reference ends: `ř_f + Ďᵀ_fg ř_i/f`.
+    pub fn final_position_m(&self) -> Vector3<f64> {
+        self.final_position_m
+    }
+
+    /// The desired attitude `q̌_i = q_f ⊗ q_i/f`.
+    pub fn final_attitude(&self) -> UnitQuaternion<f64> {
+        self.final_attitude
+    }
+
+    /// The start pose.
+    pub fn start(&self) -> StartPose {
+        self.start
+    }
+}
+
+/// Body-frame rotation vector `log(q)` with `|φ| ≤ π` (the short way round).
+fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let sin_half = v.norm();
+    if sin_half < 1e-15 {
+        return v * 2.0;
+    }
+    v * (2.0 * sin_half.atan2(w) / sin_half)
+}
+
+/// The references of every vehicle of a formation, from their start poses.
+///
+/// `r_f(0)`, which the paper leaves undefined, is the first vehicle's start position (MATH.md:
+/// MAV-1 has zero offset in Table 1). Final positions and pairwise distances do not depend on
+/// this choice; only the absolute path in between does.
+pub fn formation_references(formation: &FormationSpec, vehicles: &[VehicleSpec], starts: &[StartPose]) -> Vec<VehicleReference> {
+    let reference_point_start_m = starts.first().map(|s| s.position_m).unwrap_or_else(Vector3::zeros);
+    let formation_travel_m = formation.final_position_m - reference_point_start_m;
+    vehicles
+        .iter()
+        .zip(starts)
+        .map(|(vehicle, start)| {
+            let offset_ground_m = formation.final_attitude * vehicle.offset_m;
+            let shape_change_m = offset_ground_m - (start.position_m - reference_point_start_m);
+            let final_attitude = formation.final_attitude * vehicle.attitude_in_formation;
+            VehicleReference {
+                start: *start,
+                formation_travel_m,
+                shape_change_m,
+                rotation_vector_rad: rotation_vector(&(start.attitude.inverse() * final_attitude)),
+                t1_s: formation.t1_s,
+                t2_s: formation.t2_s,
+                t3_s: formation.t3_s,
+                final_position_m: formation.final_position_m + offset_ground_m,
+                final_attitude,
+            }
+        })
+        .collect()
+}
+
+/// Start poses as the mission expects them (used by `simulate` and `check`; `fly` uses the
+/// measured ones).
+pub fn expected_starts(vehicles: &[VehicleSpec]) -> Vec<StartPose> {
+    vehicles
+        .iter()
+        .map(|v| StartPose { position_m: v.initial_position_m, attitude: v.initial_attitude })
+        .collect()
+}
+
+/// The closest approach of two reference positions over `[0, end_s]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClosestApproach {
+    /// Smallest distance.
+    pub distance_m: f64,
+    /// The pair, as mission ids.
+    pub pair: (u8, u8),
+    /// When.
+    pub t_s: f64,
+}
+
+/// Minimum pairwise distance of the references over `[0, end_s]` (Assumption 2, as a
+/// minimum separation): sampled every `step_s`, then refined by golden-section search around
+/// the best sample, so the time is exact to well below `step_s`.
+pub fn closest_approach(references: &[VehicleReference], ids: &[u8], end_s: f64, step_s: f64) -> Option<ClosestApproach> {
+    let distance = |i: usize, j: usize, t: f64| (references[i].at(t).position_m - references[j].at(t).position_m).norm();
+    let steps = (end_s / step_s).ceil().max(1.0) as usize;
+    let mut best: Option<(f64, usize, usize, f64)> = None;
+    for i in 0..references.len() {
+        for j in i + 1..references.len() {
+            for k in 0..=steps {
+                let t = (k as f64 * step_s).min(end_s);
+                let d = distance(i, j, t);
+                if best.is_none_or(|(b, ..)| d < b) {
+                    best = Some((d, i, j, t));
+                }
+            }
+        }
+    }
+    let (_, i, j, t) = best?;
+    // Refine: the distance is smooth within one sample interval of the minimum.
+    let (mut low, mut high) = ((t - step_s).max(0.0), (t + step_s).min(end_s));
+    let ratio = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..60 {
+        let a = high - ratio * (high - low);
+        let b = low + ratio * (high - low);
+        if distance(i, j, a) < distance(i, j, b) {
+            high = b;
+        } else {
+            low = a;
+        }
+    }
+    let t_refined = 0.5 * (low + high);
+    let (d_refined, t_best) = {
+        let d = distance(i, j, t_refined);
+        let d0 = distance(i, j, t);
+        if d <= d0 { (d, t_refined) } else { (d0, t) }
+    };
+    Some(ClosestApproach { distance_m: d_refined, pair: (ids[i], ids[j]), t_s: t_best })
+}
