@@ -1,6 +1,8 @@
 //! Benchmark of `formation report` on the paper-sized run: a synthetic 12 s trace of three
 //! vehicles at 1 kHz (36 000 rows, commands chattering at every step). Target: the whole
 //! report (parse, derive, five PNGs, report.md) in under 2 s.
+// `criterion_group!` generates an undocumented `pub fn`.
+#![allow(missing_docs)]
 
 #[path = "../src/report/synthetic.rs"]
 mod synthetic;

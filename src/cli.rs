@@ -70,7 +70,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub switching: Option<String>,
     /// Duration in seconds [default: the mission's].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// Turn the mission's disturbance off.
     #[arg(long)]

@@ -37,59 +37,81 @@ pub struct TraceRow<'a> {
 pub struct TraceWriter<W: Write> {
     out: W,
     rows: u64,
+    line: Vec<u8>,
+    floats: ryu::Buffer,
 }
 
 impl<W: Write> TraceWriter<W> {
     /// Writes the header.
     pub fn new(mut out: W) -> io::Result<Self> {
         writeln!(out, "{TRACE_HEADER}")?;
-        Ok(Self { out, rows: 0 })
+        Ok(Self { out, rows: 0, line: Vec::with_capacity(1024), floats: ryu::Buffer::new() })
     }
 
-    /// Appends one row. Numbers are written in Rust's shortest round-trip form, so the trace
-    /// reads back to the exact `f64` that was simulated.
+    /// Appends one row. Numbers are written in the shortest form that reads back to the
+    /// same `f64` (ryu), so the trace holds exactly what was simulated; a non-finite value
+    /// is written as `NaN` / `inf` / `-inf`.
     pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
         let s = row.state;
         let r = row.reference;
         let q = s.attitude.quaternion();
         let rq = r.attitude.quaternion();
-        let o = &mut self.out;
-        write!(o, "{},{}", row.t_s, row.vehicle)?;
-        for x in [s.position_m.x, s.position_m.y, s.position_m.z, s.velocity_mps.x, s.velocity_mps.y, s.velocity_mps.z] {
-            write!(o, ",{x}")?;
-        }
-        for x in [q.w, q.i, q.j, q.k] {
-            write!(o, ",{x}")?;
-        }
-        for x in s.angular_velocity_radps.iter() {
-            write!(o, ",{x}")?;
-        }
-        for x in r.position_m.iter() {
-            write!(o, ",{x}")?;
-        }
-        for x in [rq.w, rq.i, rq.j, rq.k] {
-            write!(o, ",{x}")?;
-        }
-        for x in row.command.position_m.iter().chain(row.command.attitude_mrp.iter()) {
-            write!(o, ",{x}")?;
+        self.line.clear();
+        push_float(&mut self.line, &mut self.floats, row.t_s);
+        self.line.push(b',');
+        self.line.extend_from_slice(row.vehicle.to_string().as_bytes());
+        let columns = [
+            s.position_m.x,
+            s.position_m.y,
+            s.position_m.z,
+            s.velocity_mps.x,
+            s.velocity_mps.y,
+            s.velocity_mps.z,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            s.angular_velocity_radps.x,
+            s.angular_velocity_radps.y,
+            s.angular_velocity_radps.z,
+            r.position_m.x,
+            r.position_m.y,
+            r.position_m.z,
+            rq.w,
+            rq.i,
+            rq.j,
+            rq.k,
+            row.command.position_m.x,
+            row.command.position_m.y,
+            row.command.position_m.z,
+            row.command.attitude_mrp.x,
+            row.command.attitude_mrp.y,
+            row.command.attitude_mrp.z,
+        ];
+        for x in columns {
+            self.line.push(b',');
+            push_float(&mut self.line, &mut self.floats, x);
         }
         match row.wrench {
             Some(w) => {
                 for x in w.force_n.iter().chain(w.torque_nm.iter()) {
-                    write!(o, ",{x}")?;
+                    self.line.push(b',');
+                    push_float(&mut self.line, &mut self.floats, *x);
                 }
             }
-            None => o.write_all(b",,,,,,")?,
+            None => self.line.extend_from_slice(b",,,,,,"),
         }
         match row.sliding {
             Some(v) => {
                 for x in v.iter() {
-                    write!(o, ",{x}")?;
+                    self.line.push(b',');
+                    push_float(&mut self.line, &mut self.floats, *x);
                 }
             }
-            None => o.write_all(b",,,,,,")?,
+            None => self.line.extend_from_slice(b",,,,,,"),
         }
-        o.write_all(b"\n")?;
+        self.line.push(b'\n');
+        self.out.write_all(&self.line)?;
         self.rows += 1;
         Ok(())
     }
@@ -108,5 +130,46 @@ impl<W: Write> TraceWriter<W> {
     pub fn finish(mut self) -> io::Result<W> {
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+/// Appends `x` in shortest round-trip form; ryu's output for non-finite values ("NaN",
+/// "inf", "-inf") is what the report's reader and most CSV tools accept.
+fn push_float(line: &mut Vec<u8>, buffer: &mut ryu::Buffer, x: f64) {
+    line.extend_from_slice(buffer.format(x).as_bytes());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    #[test]
+    fn row_has_forty_columns_and_round_trips_exactly() {
+        let state = RigidBodyState::at_rest(Vector3::new(0.1, -2.0 / 3.0, 1e-300), UnitQuaternion::identity());
+        let reference = Reference {
+            position_m: Vector3::new(1.0, 2.0, 3.0),
+            velocity_mps: Vector3::zeros(),
+            acceleration_mps2: Vector3::zeros(),
+            attitude: UnitQuaternion::identity(),
+            angular_velocity_radps: Vector3::zeros(),
+            angular_acceleration_radps2: Vector3::zeros(),
+        };
+        let command = Command { position_m: Vector3::new(f64::NAN, 0.0, 0.0), attitude_mrp: Vector3::zeros(), sliding: Vector6::zeros() };
+        let mut writer = TraceWriter::new(Vec::new()).unwrap();
+        writer
+            .write(&TraceRow { t_s: 0.001, vehicle: 2, state: &state, reference: &reference, command: &command, wrench: None, sliding: None })
+            .unwrap();
+        let text = String::from_utf8(writer.finish().unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0].split(',').count(), 40);
+        let cells: Vec<&str> = lines[1].split(',').collect();
+        assert_eq!(cells.len(), 40);
+        assert_eq!(cells[0], "0.001");
+        assert_eq!(cells[1], "2");
+        assert_eq!(cells[3].parse::<f64>().unwrap(), -2.0 / 3.0);
+        assert_eq!(cells[4].parse::<f64>().unwrap(), 1e-300);
+        assert_eq!(cells[22], "NaN");
+        assert!(cells[28..].iter().all(|c| c.is_empty()));
     }
 }

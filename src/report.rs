@@ -191,10 +191,7 @@ fn id_list(ids: &[u8]) -> String {
     if ids.is_empty() {
         return "none".to_string();
     }
-    ids.iter()
-        .map(u8::to_string)
-        .collect::<Vec<_>>()
-        .join(", ")
+    ids.iter().map(u8::to_string).collect::<Vec<_>>().join(", ")
 }
 
 /// Registers the embedded font as plotters' "sans-serif" once per process.
@@ -220,10 +217,7 @@ fn write_text(path: &Path, text: &str) -> Result<(), ReportError> {
 
 /// Renders the figures, one thread each: plotting and PNG encoding are the bulk of the
 /// time and the figures are independent.
-fn render_all(
-    figures: &[(Figure<'_>, PathBuf)],
-    format: ImageFormat,
-) -> Result<(), ReportError> {
+fn render_all(figures: &[(Figure<'_>, PathBuf)], format: ImageFormat) -> Result<(), ReportError> {
     std::thread::scope(|scope| {
         let handles: Vec<_> = figures
             .iter()
@@ -266,10 +260,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
             Figure::Attitude(&run, index),
             format!("Attitude of vehicle {vehicle}: tracking, command p̄, torque (paper Fig. 6)"),
         ),
-        (
-            Figure::Separation(&run),
-            "Minimum separation".to_string(),
-        ),
+        (Figure::Separation(&run), "Minimum separation".to_string()),
         (
             Figure::Errors(&run),
             "Shape, position and attitude errors (log scale)".to_string(),
@@ -372,7 +363,11 @@ mod tests {
             .map(|p| (intensity(p) - mean).powi(2))
             .sum::<f64>()
             / n;
-        let inked = rgb.chunks_exact(3).filter(|p| p != &[255, 255, 255]).count() as f64 / n;
+        let inked = rgb
+            .chunks_exact(3)
+            .filter(|p| p != &[255, 255, 255])
+            .count() as f64
+            / n;
         (variance, inked)
     }
 
@@ -432,14 +427,24 @@ mod tests {
             .count() as f64;
         // The plot area is roughly 400 × 250 px and the band spans ~88 % of its height.
         let fraction = band_pixels / f64::from(width * height);
-        assert!(fraction > 0.35, "band covers only {:.1} % of the image", 100.0 * fraction);
+        assert!(
+            fraction > 0.35,
+            "band covers only {:.1} % of the image",
+            100.0 * fraction
+        );
     }
 
     #[test]
     fn image_format_names() {
         assert_eq!("SVG".parse::<ImageFormat>().ok(), Some(ImageFormat::Svg));
-        let error = "jpeg".parse::<ImageFormat>().expect_err("not a format").to_string();
-        assert!(error.contains("jpeg") && error.contains("png, svg"), "{error}");
+        let error = "jpeg"
+            .parse::<ImageFormat>()
+            .expect_err("not a format")
+            .to_string();
+        assert!(
+            error.contains("jpeg") && error.contains("png, svg"),
+            "{error}"
+        );
         assert_eq!(ReportOptions::default().vehicle, 2);
     }
 
@@ -450,7 +455,10 @@ mod tests {
             ..SyntheticRun::default()
         });
         let error = run.trace.index_of(7).expect_err("no vehicle 7").to_string();
-        assert!(error.contains("vehicle 7") && error.contains("1, 2, 3"), "{error}");
+        assert!(
+            error.contains("vehicle 7") && error.contains("1, 2, 3"),
+            "{error}"
+        );
     }
 
     #[test]

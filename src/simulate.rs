@@ -248,13 +248,26 @@ pub fn summarize(
     rotor_saturation_fraction: Option<Vec<f64>>,
     source: &str,
 ) -> Summary {
+    let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
+    summarize_with_settings(mission, settings(options, disturbance_label), metrics, final_positions_m, rotor_saturation_fraction, source)
+}
+
+/// Builds the `summary.json` content from a run's metrics and a settings block of its own
+/// (`fly` records the link and loop settings there).
+pub fn summarize_with_settings(
+    mission: &Mission,
+    settings: Settings,
+    metrics: &RunMetrics,
+    final_positions_m: &[Vector3<f64>],
+    rotor_saturation_fraction: Option<Vec<f64>>,
+    source: &str,
+) -> Summary {
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-    let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
     Summary {
         mission: mission.name.clone(),
         source: source.to_owned(),
-        settings: settings(options, disturbance_label),
+        settings,
         vehicle_ids: ids.clone(),
         t2_s: mission.formation.t2_s,
         vehicle_radius_m: Some(mission.airframe.arm_length_m),

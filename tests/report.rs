@@ -8,9 +8,7 @@ mod synthetic;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use formation::report::{
-    write_comparison, write_report, ImageFormat, ReportError, ReportOptions,
-};
+use formation::report::{write_comparison, write_report, ImageFormat, ReportError, ReportOptions};
 use synthetic::SyntheticRun;
 
 /// A fresh directory under the system temp dir, unique per test and per process.
@@ -30,7 +28,12 @@ fn temp_dir(name: &str) -> PathBuf {
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).expect("png readable");
     assert!(bytes.len() > 33, "{} is too short", path.display());
-    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} signature", path.display());
+    assert_eq!(
+        &bytes[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{} signature",
+        path.display()
+    );
     assert_eq!(&bytes[12..16], b"IHDR", "{} first chunk", path.display());
     let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
     (be(&bytes[16..20]), be(&bytes[20..24]))
@@ -39,7 +42,9 @@ fn png_size(path: &Path) -> (u32, u32) {
 /// Width and height attributes of an SVG's root element.
 fn svg_size(path: &Path) -> (u32, u32) {
     let text = std::fs::read_to_string(path).expect("svg readable");
-    let start = text.find("<svg").unwrap_or_else(|| panic!("{} has no <svg", path.display()));
+    let start = text
+        .find("<svg")
+        .unwrap_or_else(|| panic!("{} has no <svg", path.display()));
     assert!(
         text[..start].trim().is_empty() || text[..start].trim_start().starts_with("<?xml"),
         "{} starts with something else",
@@ -48,11 +53,18 @@ fn svg_size(path: &Path) -> (u32, u32) {
     let root = &text[start..start + text[start..].find('>').expect("root element closes")];
     let attribute = |name: &str| -> u32 {
         let key = format!("{name}=\"");
-        let at = root.find(&key).unwrap_or_else(|| panic!("no {name} in {root}")) + key.len();
+        let at = root
+            .find(&key)
+            .unwrap_or_else(|| panic!("no {name} in {root}"))
+            + key.len();
         let end = root[at..].find('"').expect("attribute closes") + at;
         root[at..end].parse().expect("numeric size")
     };
-    assert!(text.trim_end().ends_with("</svg>"), "{} is not closed", path.display());
+    assert!(
+        text.trim_end().ends_with("</svg>"),
+        "{} is not closed",
+        path.display()
+    );
     (attribute("width"), attribute("height"))
 }
 
@@ -84,7 +96,11 @@ fn png_report_writes_every_file_at_the_expected_size() {
         ]
     );
     for path in &written {
-        assert!(path.starts_with(&dir), "{} outside the run dir", path.display());
+        assert!(
+            path.starts_with(&dir),
+            "{} outside the run dir",
+            path.display()
+        );
         let size = std::fs::metadata(path).expect("written").len();
         if path.extension().is_some_and(|e| e == "png") {
             assert_eq!(png_size(path), expected_size(path), "{}", path.display());
@@ -100,10 +116,13 @@ fn png_report_writes_every_file_at_the_expected_size() {
         "(formation.png)",
         "(errors.png)",
         "position error rms (m)",
-        "minimum separation | 1.160 m, vehicles 2–3 at t = 1.200 s",
+        "minimum separation | 1.16 m, vehicles 2–3 at t = 1.2 s",
         "vehicle 2",
     ] {
-        assert!(report.contains(needle), "report.md lacks `{needle}`:\n{report}");
+        assert!(
+            report.contains(needle),
+            "report.md lacks `{needle}`:\n{report}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -124,7 +143,10 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     };
     let written = write_report(&dir, &options).expect("report without force and torque");
     assert_eq!(written.len(), 6);
-    for path in written.iter().filter(|p| p.extension().is_some_and(|e| e == "svg")) {
+    for path in written
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+    {
         assert_eq!(svg_size(path), expected_size(path), "{}", path.display());
     }
     let position = std::fs::read_to_string(dir.join("position.svg")).expect("position.svg");
@@ -132,7 +154,10 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     let attitude = std::fs::read_to_string(dir.join("attitude.svg")).expect("attitude.svg");
     assert!(attitude.contains("torque not recorded"));
     let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
-    assert!(report.contains("(position.svg)") && report.contains("— (ideal)"), "{report}");
+    assert!(
+        report.contains("(position.svg)") && report.contains("— (ideal)"),
+        "{report}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -156,10 +181,16 @@ fn comparison_of_two_runs_writes_the_figure_and_the_table() {
     .expect("run b");
     let written =
         write_comparison(&[a.clone(), b.clone()], &out, ImageFormat::Png).expect("compare");
-    assert_eq!(written, vec![out.join("compare.png"), out.join("compare.md")]);
+    assert_eq!(
+        written,
+        vec![out.join("compare.png"), out.join("compare.md")]
+    );
     assert_eq!(png_size(&written[0]), (1600, 1000));
     let table = std::fs::read_to_string(&written[1]).expect("compare.md");
-    assert!(table.contains("gsmc / rotors / sign ("), "labels made unique:\n{table}");
+    assert!(
+        table.contains("gsmc / rotors / sign ("),
+        "labels made unique:\n{table}"
+    );
     assert!(table.contains("![comparison](compare.png)"), "{table}");
     assert!(table.contains("shape error max"), "{table}");
     for dir in [a, b, out] {
@@ -285,6 +316,8 @@ fn paper_sized_report_timing() {
         duration_s: 12.0,
         record_wrench: false,
         seed: 3,
+        guidance: "pd",
+        error_scale: 30.0,
         ..SyntheticRun::default()
     }
     .write(&flight)
@@ -307,6 +340,19 @@ fn paper_sized_report_timing() {
         .expect("comparison");
     println!(
         "write_comparison, 2 × 36 000 rows: {:.3} s",
+        start.elapsed().as_secs_f64()
+    );
+    let long = root.join("long");
+    SyntheticRun {
+        duration_s: 34.0,
+        ..SyntheticRun::default()
+    }
+    .write(&long)
+    .expect("102 000-row run");
+    let start = std::time::Instant::now();
+    write_report(&long, &ReportOptions::default()).expect("long report");
+    println!(
+        "write_report, 102 000 rows, png: {:.3} s",
         start.elapsed().as_secs_f64()
     );
     if keep.is_none() {

@@ -14,6 +14,9 @@ pub struct Rotors {
     pub thrust_n: Vector6<f64>,
     /// Rotors that have failed (produce no thrust), e.g. from a scripted fault.
     pub failed: [bool; ROTOR_COUNT],
+    /// `(dt, τ, 1 - e^{-dt/τ})` of the last step: the step and the time constant rarely
+    /// change, so the exponential is computed once, not at every step.
+    lag_cache: (f64, f64, f64),
 }
 
 /// What one rotor step reports about the limits.
@@ -26,7 +29,7 @@ pub struct Saturation {
 impl Rotors {
     /// Rotors already spinning at the given thrusts (e.g. hover at the first step).
     pub fn new(thrust_n: Vector6<f64>) -> Self {
-        Self { thrust_n, failed: [false; ROTOR_COUNT] }
+        Self { thrust_n, failed: [false; ROTOR_COUNT], lag_cache: (f64::NAN, f64::NAN, 1.0) }
     }
 
     /// Advances every rotor by `dt_s` towards its commanded thrust: the exact discretisation of
@@ -39,11 +42,12 @@ impl Rotors {
     /// a non-finite command counts as the minimum.
     /// A time constant of 0 makes the rotor follow its command at once.
     pub fn step(&mut self, airframe: &Airframe, command_n: &Vector6<f64>, dt_s: f64) -> Saturation {
-        let blend = if airframe.rotor_time_constant_s > 0.0 {
-            1.0 - (-dt_s / airframe.rotor_time_constant_s).exp()
-        } else {
-            1.0
-        };
+        let tau_s = airframe.rotor_time_constant_s;
+        if self.lag_cache.0 != dt_s || self.lag_cache.1 != tau_s {
+            let blend = if tau_s > 0.0 { 1.0 - (-dt_s / tau_s).exp() } else { 1.0 };
+            self.lag_cache = (dt_s, tau_s, blend);
+        }
+        let blend = self.lag_cache.2;
         self.step_with_blend(airframe, command_n, blend)
     }
 

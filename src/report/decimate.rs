@@ -131,10 +131,21 @@ mod tests {
                 .collect();
             let out = decimate_min_max(&t, &y, columns);
 
-            assert!(out.len() <= 2 * columns + 2, "case {case}: {} points", out.len());
+            assert!(
+                out.len() <= 2 * columns + 2,
+                "case {case}: {} points",
+                out.len()
+            );
             assert_eq!(out.first(), Some(&(t[0], y[0])), "case {case}: first kept");
-            assert_eq!(out.last(), Some(&(t[n - 1], y[n - 1])), "case {case}: last kept");
-            assert!(out.windows(2).all(|w| w[0].0 <= w[1].0), "case {case}: time order");
+            assert_eq!(
+                out.last(),
+                Some(&(t[n - 1], y[n - 1])),
+                "case {case}: last kept"
+            );
+            assert!(
+                out.windows(2).all(|w| w[0].0 <= w[1].0),
+                "case {case}: time order"
+            );
             if n <= 2 * columns {
                 assert_eq!(out.len(), n, "case {case}: short series kept whole");
                 continue;
@@ -170,7 +181,10 @@ mod tests {
         // Every column still reaches both rails.
         let high = out.iter().filter(|p| p.1 == 20.0).count();
         let low = out.iter().filter(|p| p.1 == -20.0).count();
-        assert!(high >= 500 && low >= 500, "{high} high and {low} low points");
+        assert!(
+            high >= 500 && low >= 500,
+            "{high} high and {low} low points"
+        );
     }
 
     #[test]

@@ -7,8 +7,8 @@ use super::plot::trim_number;
 use super::run::Run;
 use super::summary::Summary;
 
-/// A metric for a table: four significant digits, scientific when very small or large,
-/// "—" when absent or NaN.
+/// A metric for a table: four significant digits without trailing zeros, scientific when
+/// very small or large, "—" when absent or NaN.
 pub(crate) fn number(value: f64) -> String {
     if !value.is_finite() {
         return "—".to_string();
@@ -16,12 +16,23 @@ pub(crate) fn number(value: f64) -> String {
     if value == 0.0 {
         return "0".to_string();
     }
+    let trim = |text: &str| -> String {
+        if text.contains('.') {
+            text.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            text.to_string()
+        }
+    };
     let magnitude = value.abs();
     if !(1e-3..1e5).contains(&magnitude) {
-        return format!("{value:.3e}");
+        let text = format!("{value:.3e}");
+        return match text.split_once('e') {
+            Some((mantissa, exponent)) => format!("{}e{exponent}", trim(mantissa)),
+            None => text,
+        };
     }
     let decimals = (3 - magnitude.log10().floor() as i32).clamp(0, 6) as usize;
-    format!("{value:.decimals$}")
+    trim(&format!("{value:.decimals$}"))
 }
 
 fn optional(value: Option<f64>) -> String {
@@ -54,7 +65,10 @@ fn summary_vehicle_ids(run: &Run) -> Vec<u8> {
 }
 
 fn at(values: &[f64], k: usize) -> String {
-    values.get(k).copied().map_or_else(|| "—".to_string(), number)
+    values
+        .get(k)
+        .copied()
+        .map_or_else(|| "—".to_string(), number)
 }
 
 fn percent_at(values: Option<&Vec<f64>>, k: usize) -> String {
@@ -275,12 +289,13 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
             .as_ref()
             .map_or_else(|| "—".to_string(), |v| joined(&v.attitude_mrp))
     });
-    row("rotor saturation (% of time), per vehicle", &|r| {
-        match &r.summary.rotor_saturation_fraction {
+    row(
+        "rotor saturation (% of time), per vehicle",
+        &|r| match &r.summary.rotor_saturation_fraction {
             None => "— (ideal)".to_string(),
             Some(values) => joined(&values.iter().map(|f| 100.0 * f).collect::<Vec<_>>()),
-        }
-    });
+        },
+    );
     let _ = writeln!(
         out,
         "\nPer-vehicle values are in the order of each run's vehicle_ids. \
@@ -296,11 +311,14 @@ mod tests {
 
     #[test]
     fn numbers_keep_four_significant_digits_and_mark_missing_values() {
-        assert_eq!(number(1.16), "1.160");
-        assert_eq!(number(0.0012), "0.001200");
-        assert_eq!(number(0.0004), "4.000e-4");
-        assert_eq!(number(12.0), "12.00");
+        assert_eq!(number(1.16), "1.16");
+        assert_eq!(number(1.23456), "1.235");
+        assert_eq!(number(0.0012), "0.0012");
+        assert_eq!(number(0.0004), "4e-4");
+        assert_eq!(number(0.000_412_34), "4.123e-4");
+        assert_eq!(number(12.0), "12");
         assert_eq!(number(123_456.0), "1.235e5");
+        assert_eq!(number(-2.5), "-2.5");
         assert_eq!(number(f64::NAN), "—");
         assert_eq!(number(0.0), "0");
     }

@@ -10,8 +10,8 @@ use std::path::Path;
 
 use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::decimate::decimate_min_max;
 use super::run::Run;
@@ -92,13 +92,6 @@ pub(crate) struct Line<'a> {
     pub stroke: Stroke,
 }
 
-/// Where the legend goes, so it can avoid the data.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum LegendAt {
-    UpperRight,
-    LowerRight,
-}
-
 /// A time plot: lines, optional horizontal limits and a vertical time marker.
 pub(crate) struct Panel<'a> {
     pub title: String,
@@ -111,7 +104,6 @@ pub(crate) struct Panel<'a> {
     pub marker: Option<(f64, String)>,
     /// Shown in the middle when no line has a finite sample (e.g. "force not recorded").
     pub empty_note: String,
-    pub legend: LegendAt,
 }
 
 impl<'a> Panel<'a> {
@@ -124,7 +116,6 @@ impl<'a> Panel<'a> {
             limits: Vec::new(),
             marker: None,
             empty_note: "no data".to_string(),
-            legend: LegendAt::UpperRight,
         }
     }
 
@@ -164,19 +155,25 @@ fn segments<C: Copy>(points: &[C], style: ShapeStyle) -> Vec<PathElement<C>> {
         .collect()
 }
 
-/// Tick labels with as many decimals as the axis span needs, and no "-0".
+/// Tick labels with the decimals the axis span needs, trailing zeros dropped, no "-0".
 fn tick_formatter(span: f64) -> impl Fn(&f64) -> String {
+    // plotters puts at most about 20 ticks on an axis; one more decimal than their step.
     let decimals = if span > 0.0 && span.is_finite() {
-        (-(span / 8.0).log10()).ceil().clamp(0.0, 6.0) as usize
+        (-(span / 20.0).log10()).ceil().clamp(0.0, 8.0) as usize + 1
     } else {
-        1
+        3
     };
     move |v: &f64| {
         let text = format!("{v:.decimals$}");
-        if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        let text = if text.contains('.') {
+            text.trim_end_matches('0').trim_end_matches('.')
+        } else {
+            &text
+        };
+        if text == "-0" {
             "0".to_string()
         } else {
-            text
+            text.to_string()
         }
     }
 }
@@ -194,7 +191,10 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         .iter()
         .map(|line| {
             if panel.log_y {
-                line.y.iter().map(|&v| if v.is_nan() { v } else { log(v) }).collect()
+                line.y
+                    .iter()
+                    .map(|&v| if v.is_nan() { v } else { log(v) })
+                    .collect()
             } else {
                 Vec::new()
             }
@@ -218,16 +218,14 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         Some((lo, _)) => (lo - 0.5, lo + 0.5),
         None => (0.0, 1.0),
     };
-    let data_range = finite_range(
-        (0..panel.lines.len()).flat_map(|k| {
-            let line = &panel.lines[k];
-            values(k)
-                .iter()
-                .zip(line.t_s)
-                .filter(|(_, t)| t.is_finite())
-                .map(|(v, _)| *v)
-        }),
-    );
+    let data_range = finite_range((0..panel.lines.len()).flat_map(|k| {
+        let line = &panel.lines[k];
+        values(k)
+            .iter()
+            .zip(line.t_s)
+            .filter(|(_, t)| t.is_finite())
+            .map(|(v, _)| *v)
+    }));
     let has_data = data_range.is_some();
     let limit_values = panel
         .limits
@@ -282,7 +280,8 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
     let y_ticks = tick_formatter(y1 - y0);
     {
         let mut mesh = chart.configure_mesh();
-        mesh.x_label_formatter(&x_ticks).x_desc("time (s)")
+        mesh.x_label_formatter(&x_ticks)
+            .x_desc("time (s)")
             .y_desc(panel.y_label.as_str())
             .axis_desc_style(font(DESC_PX))
             .label_style(font(LABEL_PX))
@@ -296,29 +295,36 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         } else {
             mesh.y_label_formatter(&y_ticks);
         }
+        if !has_data {
+            // An axis from 0 to 1 would suggest a value; the note says there is none.
+            mesh.y_labels(0);
+        }
         mesh.draw()?;
     }
 
     let columns = chart.plotting_area().dim_in_pixel().0.max(1) as usize;
     let mut labelled = false;
+    // Every drawn vertex, to put the legend in the emptiest corner.
+    let mut drawn: Vec<(f64, f64)> = Vec::new();
     for (k, line) in panel.lines.iter().enumerate() {
         let points = decimate_min_max(line.t_s, values(k), columns);
         if points.is_empty() {
             continue;
         }
+        drawn.extend_from_slice(&points);
         let color = line.color;
-        // More than one point per pixel column means a band (chattering or noise): drawn
-        // 1 px wide, which fills it. plotters turns wider paths into one polygon whose
-        // joins spike at sharp reversals, so wide lines are drawn segment by segment.
+        // plotters turns a path wider than 1 px into one polygon whose joins spike at sharp
+        // reversals (a chattering band is nothing but reversals), so wide lines are drawn
+        // segment by segment; the segments of a band fill it.
         let dense = points.len() > columns;
         match line.stroke {
             Stroke::Solid | Stroke::Thin => {
                 let (width, style) = if line.stroke == Stroke::Thin {
                     (1, color.mix(0.55).stroke_width(1))
                 } else {
-                    (2, color.stroke_width(if dense { 1 } else { 2 }))
+                    (2, color.stroke_width(2))
                 };
-                let series = if dense || width == 1 {
+                let series = if width == 1 {
                     chart.draw_series(LineSeries::new(points, style))?
                 } else {
                     chart.draw_series(segments(&points, style))?
@@ -332,8 +338,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             }
             Stroke::Dashed => {
                 let style = color.stroke_width(if dense { 1 } else { 2 });
-                let series =
-                    chart.draw_series(DashedLineSeries::new(points, 9u32, 6u32, style))?;
+                let series = chart.draw_series(DashedLineSeries::new(points, 9u32, 6u32, style))?;
                 if !line.label.is_empty() {
                     labelled = true;
                     let legend_style = color.stroke_width(2);
@@ -346,6 +351,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
     }
     for (value, label, color) in &panel.limits {
         let value = if panel.log_y { log(*value) } else { *value };
+        drawn.extend((0..=64).map(|i| (t0 + (t1 - t0) * f64::from(i) / 64.0, value)));
         let style = color.stroke_width(2);
         let series = chart.draw_series(DashedLineSeries::new(
             [(t0, value), (t1, value)],
@@ -387,12 +393,31 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         ))?;
     }
     if labelled && has_data {
+        let entries = panel.lines.iter().filter(|l| !l.label.is_empty()).count()
+            + panel.limits.iter().filter(|l| !l.1.is_empty()).count()
+            + panel.marker.iter().filter(|m| !m.1.is_empty()).count();
+        let longest = panel
+            .lines
+            .iter()
+            .map(|l| l.label.chars().count())
+            .chain(panel.limits.iter().map(|l| l.1.chars().count()))
+            .chain(panel.marker.iter().map(|m| m.1.chars().count()))
+            .max()
+            .unwrap_or(0);
+        let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
+        let legend_px = (
+            f64::from(longest as u32 * 8 + 56),
+            f64::from(entries as u32 * 21 + 14),
+        );
+        let position = emptiest_corner(
+            &drawn,
+            (t0, t1, y0, y1),
+            (f64::from(width_px), f64::from(height_px)),
+            legend_px,
+        );
         chart
             .configure_series_labels()
-            .position(match panel.legend {
-                LegendAt::UpperRight => SeriesLabelPosition::UpperRight,
-                LegendAt::LowerRight => SeriesLabelPosition::LowerRight,
-            })
+            .position(position)
             .margin(6)
             .legend_area_size(30)
             .label_font(font(LABEL_PX))
@@ -401,6 +426,42 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             .draw()?;
     }
     Ok(())
+}
+
+/// The corner of the plot where a legend box of `legend_px` covers the fewest drawn
+/// vertices; upper right first on ties (where readers look for it).
+fn emptiest_corner(
+    points: &[(f64, f64)],
+    (t0, t1, y0, y1): (f64, f64, f64, f64),
+    (width_px, height_px): (f64, f64),
+    (legend_w_px, legend_h_px): (f64, f64),
+) -> SeriesLabelPosition {
+    let margin_px = 8.0;
+    let (w, h) = (legend_w_px + margin_px, legend_h_px + margin_px);
+    let to_px = |(t, y): (f64, f64)| {
+        (
+            (t - t0) / (t1 - t0) * width_px,
+            (y1 - y) / (y1 - y0) * height_px,
+        )
+    };
+    let corners = [
+        (SeriesLabelPosition::UpperRight, width_px - w, 0.0),
+        (SeriesLabelPosition::LowerRight, width_px - w, height_px - h),
+        (SeriesLabelPosition::UpperLeft, 0.0, 0.0),
+        (SeriesLabelPosition::LowerLeft, 0.0, height_px - h),
+    ];
+    let mut best = (usize::MAX, SeriesLabelPosition::UpperRight);
+    for (position, x_px, y_px) in corners {
+        let covered = points
+            .iter()
+            .map(|&p| to_px(p))
+            .filter(|&(px, py)| px >= x_px && px <= x_px + w && py >= y_px && py <= y_px + h)
+            .count();
+        if covered < best.0 {
+            best = (covered, position);
+        }
+    }
+    best.1
 }
 
 /// What to draw.
@@ -524,7 +585,7 @@ pub(crate) fn trim_number(value: f64) -> String {
 pub(crate) fn snapshot_times(t2_s: f64, t_end_s: f64) -> Vec<f64> {
     const MAX_SNAPSHOTS: usize = 12;
     let mut times = vec![0.0];
-    if !(t2_s > 0.0) || !t_end_s.is_finite() {
+    if t2_s.is_nan() || t2_s <= 0.0 || !t_end_s.is_finite() {
         return times;
     }
     let step_s = t2_s.max(t_end_s / MAX_SNAPSHOTS as f64);
@@ -566,7 +627,6 @@ fn draw_formation<DB: DrawingBackend>(
         );
     }
     panel.marker = t2_marker(run);
-    panel.legend = LegendAt::LowerRight;
     panel.empty_note = "no pairs in summary.json".to_string();
     draw_panel(&right, &panel)
 }
@@ -605,7 +665,28 @@ fn draw_formation_3d<DB: DrawingBackend>(
     let (z0, z1) = (bounds[2].0 - z_pad, bounds[2].1 + z_pad);
 
     let t_end_s = run.t_s.last().copied().unwrap_or(0.0);
-    let times = snapshot_times(run.summary.t2_s, t_end_s);
+    // Sample index of each snapshot; a snapshot where no vehicle has moved by a radius
+    // since the last one drawn (the formation at rest) would only overdraw it.
+    let moved_enough_m = radius_m.unwrap_or(0.25).max(0.05);
+    let mut snapshots: Vec<(f64, usize)> = Vec::new();
+    if !run.t_s.is_empty() {
+        for t_snapshot in snapshot_times(run.summary.t2_s, t_end_s) {
+            let i = run
+                .t_s
+                .partition_point(|&t| t < t_snapshot - 1e-9)
+                .min(run.t_s.len() - 1);
+            let moved = snapshots.last().map_or(true, |&(_, j)| {
+                run.positions_m.iter().any(|p| {
+                    let d2: f64 = (0..3).map(|a| (p[a][i] - p[a][j]).powi(2)).sum();
+                    d2.sqrt() >= moved_enough_m
+                })
+            });
+            if moved {
+                snapshots.push((t_snapshot, i));
+            }
+        }
+    }
+    let times: Vec<f64> = snapshots.iter().map(|s| s.0).collect();
     let times_text = times
         .iter()
         .map(|t| trim_number(*t))
@@ -614,9 +695,10 @@ fn draw_formation_3d<DB: DrawingBackend>(
     let caption = format!("(a) paths (solid), references (dashed), shape at t = {times_text} s");
     let area = area.titled(&caption, font(CAPTION_PX))?;
     // plotters' 3-D y axis is the vertical one: plot (east, up, north).
-    let mut chart = ChartBuilder::on(&area)
-        .margin(20)
-        .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
+    let mut chart =
+        ChartBuilder::on(&area)
+            .margin(20)
+            .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
     chart.with_projection(|mut p| {
         p.yaw = 0.65;
         p.pitch = 0.35;
@@ -638,8 +720,16 @@ fn draw_formation_3d<DB: DrawingBackend>(
     // Axis names just outside the tick labels (the 3-D axes have no descriptions).
     let out_m = 0.3 * half_m;
     chart.draw_series([
-        Text::new("x east (m)", ((x0 + x1) / 2.0, z0, y1 + out_m), axis_font.clone()),
-        Text::new("y north (m)", (x1 + out_m, z0, (y0 + y1) / 2.0), axis_font.clone()),
+        Text::new(
+            "x east (m)",
+            ((x0 + x1) / 2.0, z0, y1 + out_m),
+            axis_font.clone(),
+        ),
+        Text::new(
+            "y north (m)",
+            (x1 + out_m, z0, (y0 + y1) / 2.0),
+            axis_font.clone(),
+        ),
         Text::new("z up (m)", (x0, z1 + 0.05 * (z1 - z0), y1), axis_font),
     ])?;
 
@@ -659,15 +749,18 @@ fn draw_formation_3d<DB: DrawingBackend>(
             (p(0), p(2), p(1))
         };
         let finite = |p: &(f64, f64, f64)| p.0.is_finite() && p.1.is_finite() && p.2.is_finite();
-        let path: Vec<_> = indices.clone().map(|i| point(i, false)).filter(finite).collect();
+        let path: Vec<_> = indices
+            .clone()
+            .map(|i| point(i, false))
+            .filter(finite)
+            .collect();
         let reference: Vec<_> = indices.map(|i| point(i, true)).filter(finite).collect();
-        chart
-            .draw_series(DashedLineSeries::new(
-                reference,
-                8u32,
-                6u32,
-                c.mix(0.8).stroke_width(1),
-            ))?;
+        chart.draw_series(DashedLineSeries::new(
+            reference,
+            8u32,
+            6u32,
+            c.mix(0.8).stroke_width(1),
+        ))?;
         chart
             .draw_series(segments(&path, c.stroke_width(2)))?
             .label(format!("vehicle {}", vehicle.id))
@@ -675,12 +768,7 @@ fn draw_formation_3d<DB: DrawingBackend>(
     }
 
     // The shape at each snapshot: pair lines and one circle per vehicle.
-    for &t_snapshot in &times {
-        let i = run.t_s.partition_point(|&t| t < t_snapshot - 1e-9);
-        let i = i.min(run.t_s.len().saturating_sub(1));
-        if run.t_s.is_empty() {
-            break;
-        }
+    for &(t_snapshot, i) in &snapshots {
         let at = |k: usize| {
             let p = &run.positions_m[k];
             (p[0][i], p[2][i], p[1][i])
@@ -837,10 +925,7 @@ fn draw_separation<DB: DrawingBackend>(
 ) -> Result<(), PlotError> {
     let title = figure_title(run, "Separation");
     let area = root.titled(&title, font(TITLE_PX))?;
-    let mut panel = Panel::new(
-        "minimum distance between any two vehicles",
-        "distance (m)",
-    );
+    let mut panel = Panel::new("minimum distance between any two vehicles", "distance (m)");
     for (k, (pair, distance_m)) in run.all_pair_distances_m.iter().enumerate() {
         panel = panel.line(
             format!("‖r{} − r{}‖", pair[0], pair[1]),
@@ -857,14 +942,28 @@ fn draw_separation<DB: DrawingBackend>(
         .filter(|(_, d)| d.is_finite())
         .min_by(|a, b| a.1.total_cmp(b.1));
     let label = match minimum {
-        Some((i, d)) => format!("minimum: {} m at t = {} s", trim_number(*d), trim_number(run.t_s[i])),
+        Some((i, d)) => {
+            let closest = run
+                .all_pair_distances_m
+                .iter()
+                .min_by(|a, b| a.1[i].total_cmp(&b.1[i]))
+                .map(|(pair, _)| format!(", vehicles {}–{}", pair[0], pair[1]))
+                .unwrap_or_default();
+            format!(
+                "minimum: {} m at t = {} s{closest}",
+                trim_number(*d),
+                trim_number(run.t_s[i])
+            )
+        }
         None => "minimum".to_string(),
     };
     panel = panel.line(label, &run.t_s, &run.min_separation_m, BLACK, Stroke::Solid);
     if let Some(limit_m) = run.summary.min_separation_limit_m {
-        panel
-            .limits
-            .push((limit_m, format!("limit {} m", trim_number(limit_m)), LIMIT_COLOR));
+        panel.limits.push((
+            limit_m,
+            format!("limit {} m", trim_number(limit_m)),
+            LIMIT_COLOR,
+        ));
     }
     panel.empty_note = "one vehicle: no separation".to_string();
     draw_panel(&area, &panel)
@@ -881,7 +980,13 @@ fn draw_errors<DB: DrawingBackend>(
         "(a) shape error: max over pairs of |‖ri − rj‖ − desired|",
         "shape error (m)",
     )
-    .line("shape error", &run.t_s, &run.shape_error_m, BLACK, Stroke::Solid);
+    .line(
+        "shape error",
+        &run.t_s,
+        &run.shape_error_m,
+        BLACK,
+        Stroke::Solid,
+    );
     shape.log_y = true;
     shape.marker = t2_marker(run);
     shape.empty_note = "no pairs in summary.json".to_string();
@@ -911,7 +1016,6 @@ fn draw_errors<DB: DrawingBackend>(
     }
     for panel in [&mut position, &mut attitude] {
         panel.log_y = true;
-        panel.legend = LegendAt::LowerRight;
     }
     draw_panel(&rows[1], &position)?;
     draw_panel(&rows[2], &attitude)
@@ -940,7 +1044,13 @@ fn draw_compare<DB: DrawingBackend>(
     );
     for (k, run) in runs.iter().enumerate() {
         let c = color(k);
-        shape = shape.line(run.label.clone(), &run.t_s, &run.shape_error_m, c, Stroke::Solid);
+        shape = shape.line(
+            run.label.clone(),
+            &run.t_s,
+            &run.shape_error_m,
+            c,
+            Stroke::Solid,
+        );
         position = position.line(
             run.label.clone(),
             &run.t_s,
@@ -958,7 +1068,6 @@ fn draw_compare<DB: DrawingBackend>(
     }
     for panel in [&mut shape, &mut position, &mut attitude] {
         panel.log_y = true;
-        panel.legend = LegendAt::LowerRight;
     }
     draw_panel(&rows[0], &shape)?;
     draw_panel(&rows[1], &position)?;

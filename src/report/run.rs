@@ -54,11 +54,10 @@ impl Run {
             path: summary_path.clone(),
             source,
         })?;
-        let summary: Summary =
-            serde_json::from_str(&text).map_err(|error| ReportError::Json {
-                path: summary_path.clone(),
-                message: error.to_string(),
-            })?;
+        let summary: Summary = serde_json::from_str(&text).map_err(|error| ReportError::Json {
+            path: summary_path.clone(),
+            message: error.to_string(),
+        })?;
         let trace = Trace::read(&dir.join("trace.csv"))?;
         Self::new(dir, summary, trace)
     }

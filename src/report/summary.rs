@@ -244,7 +244,10 @@ mod tests {
         assert_eq!(summary.pairs[2].pair, [2, 3]);
         assert!(summary.position_error_rms_m[2].is_nan());
         assert_eq!(summary.rotor_saturation_fraction, None);
-        assert_eq!(summary.min_separation_m.as_ref().map(|m| m.value_m), Some(1.16));
+        assert_eq!(
+            summary.min_separation_m.as_ref().map(|m| m.value_m),
+            Some(1.16)
+        );
         assert!(summary
             .settings
             .entries()

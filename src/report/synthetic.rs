@@ -23,6 +23,10 @@ pub struct SyntheticRun {
     pub record_wrench: bool,
     /// Seed of the chattering and noise.
     pub seed: u64,
+    /// Guidance name written to the summary's settings (the runs' label).
+    pub guidance: &'static str,
+    /// Multiplies the tracking errors (a "PD only" look-alike: 30).
+    pub error_scale: f64,
 }
 
 impl Default for SyntheticRun {
@@ -33,6 +37,8 @@ impl Default for SyntheticRun {
             rate_hz: 1000.0,
             record_wrench: true,
             seed: 0x00c0_ffee,
+            guidance: "gsmc",
+            error_scale: 1.0,
         }
     }
 }
@@ -106,7 +112,7 @@ fn initial_m(k: usize) -> [f64; 3] {
 fn offset_m(k: usize) -> [f64; 3] {
     match k {
         0 => [0.0, 0.0, 0.0],
-        1 => [1.4142, -1.4142, 0.0],
+        1 => [std::f64::consts::SQRT_2, -std::f64::consts::SQRT_2, 0.0],
         2 => [-2.0, 0.0, 0.0],
         _ => {
             let angle = k as f64;
@@ -137,7 +143,8 @@ impl SyntheticRun {
     /// The trace text, header included.
     pub fn trace_csv(&self) -> String {
         let mut rng = Rng(self.seed | 1);
-        let steps = (self.duration_s * self.rate_hz).round() as usize + 1;
+        // t = 0, dt, ..., duration − dt: 12 s at 1 kHz is the paper's 12 000 steps.
+        let steps = ((self.duration_s * self.rate_hz).round() as usize).max(1);
         let dt_s = 1.0 / self.rate_hz;
         let mut out = String::with_capacity(steps * usize::from(self.vehicles) * 300);
         out.push_str(
@@ -154,7 +161,7 @@ impl SyntheticRun {
                 let next = self.reference_m(k, t_s + dt_s);
                 let phase = k as f64;
                 // Tracking error: millimetres, growing from 0 (Assumption 1).
-                let error_m = 0.003 * (1.0 - (-t_s).exp());
+                let error_m = 0.003 * self.error_scale * (1.0 - (-t_s).exp());
                 let position: [f64; 3] = std::array::from_fn(|a| {
                     reference[a]
                         + error_m * (std::f64::consts::TAU * 0.7 * t_s + phase + a as f64).sin()
@@ -163,7 +170,7 @@ impl SyntheticRun {
                 let velocity: [f64; 3] = std::array::from_fn(|a| (next[a] - reference[a]) / dt_s);
                 let sigma = s_curve(t_s, 5.0);
                 let ref_angles = desired_rad.map(|a| a * sigma);
-                let wobble_rad = 0.3f64.to_radians() * (1.0 - (-t_s).exp());
+                let wobble_rad = 0.3f64.to_radians() * self.error_scale * (1.0 - (-t_s).exp());
                 let angles: [f64; 3] = std::array::from_fn(|a| {
                     ref_angles[a]
                         + wobble_rad * (std::f64::consts::TAU * 3.0 * t_s + phase + a as f64).sin()
@@ -239,7 +246,10 @@ impl SyntheticRun {
             })
             .collect::<Vec<_>>()
             .join(", ");
-        let ids = (1..=n).map(|k| k.to_string()).collect::<Vec<_>>().join(", ");
+        let ids = (1..=n)
+            .map(|k| k.to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
         let saturation = if self.record_wrench {
             format!("[{}]", list(&|_| 0.0))
         } else {
@@ -248,7 +258,7 @@ impl SyntheticRun {
         format!(
             r#"{{
   "mission": "paper", "source": "synthetic",
-  "settings": {{"guidance": "gsmc", "actuators": "rotors", "switching": "sign",
+  "settings": {{"guidance": "{guidance}", "actuators": "rotors", "switching": "sign",
                "duration_s": {duration}, "dt_s": {dt}, "integrator": "euler",
                "disturbance": "mission"}},
   "vehicle_ids": [{ids}],
@@ -264,6 +274,7 @@ impl SyntheticRun {
   "extra_key_for_later": true
 }}
 "#,
+            guidance = self.guidance,
             duration = self.duration_s,
             dt = 1.0 / self.rate_hz,
             pairs = pairs.join(", "),

@@ -278,24 +278,26 @@ impl Trace {
                 vehicles.push(VehicleTrace::new(vehicle));
             }
             let target = &mut vehicles[*slot];
+            let t_s = row[SLOT_T];
+            if !t_s.is_finite() {
+                return Err(csv_error(
+                    line_no,
+                    COLUMNS[SLOT_T].0,
+                    format!("time `{t_s}` is not a finite number of seconds"),
+                ));
+            }
+            // Decimation and resampling need each vehicle's samples in time order.
             if let Some(&previous_s) = target.columns[SLOT_T].last() {
-                // Decimation and resampling need time order; NaN time is caught here too.
-                if !(row[SLOT_T] >= previous_s) {
+                if t_s < previous_s {
                     return Err(csv_error(
                         line_no,
                         COLUMNS[SLOT_T].0,
                         format!(
-                            "time {} s of vehicle {vehicle} is before its previous sample at {previous_s} s; rows must be in time order",
-                            row[SLOT_T]
+                            "time {t_s} s of vehicle {vehicle} is before its previous sample \
+                             at {previous_s} s; rows must be in time order"
                         ),
                     ));
                 }
-            } else if !row[SLOT_T].is_finite() {
-                return Err(csv_error(
-                    line_no,
-                    COLUMNS[SLOT_T].0,
-                    format!("time {} s is not finite", row[SLOT_T]),
-                ));
             }
             for (slot, value) in row.iter().enumerate() {
                 if slot != SLOT_VEHICLE {
@@ -443,15 +445,22 @@ mod tests {
 
     #[test]
     fn a_bad_cell_names_file_line_and_column() {
-        let text = format!("{HEADER}\n{}\n{}\n", row(0.0, 1, "1,2,3"), row(0.0, 2, "1,2,3"))
-            .replacen(",20,-20,", ",20,abc,", 2);
+        let text = format!(
+            "{HEADER}\n{}\n{}\n",
+            row(0.0, 1, "1,2,3"),
+            row(0.0, 2, "1,2,3")
+        )
+        .replacen(",20,-20,", ",20,abc,", 2);
         let error = Trace::parse(Path::new("run/trace.csv"), &text).expect_err("bad cell");
         let message = error.to_string();
         assert!(
             matches!(&error, ReportError::Csv { line: 2, column, .. } if column == "cmd_p2"),
             "{message}"
         );
-        assert!(message.contains("run/trace.csv") && message.contains("abc"), "{message}");
+        assert!(
+            message.contains("run/trace.csv") && message.contains("abc"),
+            "{message}"
+        );
     }
 
     #[test]
@@ -506,7 +515,8 @@ mod tests {
             assert!((got - want).abs() < 1e-9, "{angles:?}");
         }
         // Not the z-y-x sequence: the same angles in the other order give another attitude.
-        let q_zyx_like = quaternion_from_euler123(10f64.to_radians(), 5f64.to_radians(), 20f64.to_radians());
+        let q_zyx_like =
+            quaternion_from_euler123(10f64.to_radians(), 5f64.to_radians(), 20f64.to_radians());
         assert!(attitude_error_deg(q, q_zyx_like) > 1.0);
     }
 
@@ -515,7 +525,10 @@ mod tests {
         let a = quaternion_from_euler123(0.3, -0.2, 1.0);
         assert!(attitude_error_deg(a, a) < 1e-12);
         let neg = a.map(|c| -c);
-        assert!(attitude_error_deg(a, neg) < 1e-12, "q and −q are one rotation");
+        assert!(
+            attitude_error_deg(a, neg) < 1e-12,
+            "q and −q are one rotation"
+        );
         let tiny = 1e-9_f64;
         let b = [(tiny / 2.0).cos(), (tiny / 2.0).sin(), 0.0, 0.0];
         let error = attitude_error_deg([1.0, 0.0, 0.0, 0.0], b);
@@ -540,6 +553,9 @@ mod tests {
         let t = [0.0, 1.0, 2.0];
         let y = [0.0, 10.0, 20.0];
         assert_eq!(resample(&t, &y, &t), y.to_vec());
-        assert_eq!(resample(&t, &y, &[-1.0, 0.5, 1.5, 3.0]), vec![0.0, 5.0, 15.0, 20.0]);
+        assert_eq!(
+            resample(&t, &y, &[-1.0, 0.5, 1.5, 3.0]),
+            vec![0.0, 5.0, 15.0, 20.0]
+        );
     }
 }

@@ -1,0 +1,75 @@
+//! The `formation` binary end to end: `simulate` writes the trace and the summary in the
+//! documented schema, `check` accepts the paper's mission and refuses a too-close one with
+//! the pair and the time, and bad input gets a clear error and a non-zero status.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
+
+fn formation(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_formation")).args(args).output().expect("binary runs")
+}
+
+fn paper() -> String {
+    concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml").to_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("formation-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn simulate_writes_trace_and_summary() {
+    let out = scratch("simulate");
+    let result = formation(&["simulate", &paper(), "--out", out.to_str().unwrap(), "--duration", "0.5", "--actuators", "ideal"]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(stdout.contains("shape error") && stdout.contains("gsmc / ideal / sign"), "{stdout}");
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let mut lines = trace.lines();
+    assert_eq!(lines.next(), Some(TRACE_HEADER));
+    // 0.5 s at 1 ms, three vehicles.
+    assert_eq!(lines.count(), 1500);
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for key in ["shape_error_max_m", "shape_error_rms_m", "position_error_rms_m", "attitude_error_max_deg", "final_position_m", "min_separation_m", "command_total_variation_per_s"] {
+        assert!(summary.get(key).is_some(), "summary lacks {key}: {summary}");
+    }
+    assert_eq!(summary["settings"]["actuators"], "ideal");
+    assert_eq!(summary["position_error_rms_m"].as_array().unwrap().len(), 3);
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn check_accepts_the_paper_and_reports_the_closest_pair() {
+    let result = formation(&["check", &paper()]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(stdout.contains("1.1547 m between vehicles 1 and 2 at t = 1.167 s"), "{stdout}");
+    assert!(stdout.contains("17.3300") && stdout.contains("7.6667"), "{stdout}");
+}
+
+#[test]
+fn check_refuses_a_mission_below_the_minimum_separation() {
+    let result = formation(&["check", &paper(), "--min-separation-m", "1.2"]);
+    assert_eq!(result.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("vehicles 1 and 2") && stderr.contains("1.1547") && stderr.contains("1.167 s") && stderr.contains("1.200"), "{stderr}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let result = formation(&["check", "/nonexistent.toml"]);
+    assert_eq!(result.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("/nonexistent.toml"));
+
+    let result = formation(&["simulate", &paper(), "--switching", "tanh", "--out", scratch("bad").to_str().unwrap()]);
+    assert!(!result.status.success());
+    assert!(String::from_utf8_lossy(&result.stderr).contains("boundary-layer:PHI"));
+
+    let result = formation(&["simulate", &paper(), "--duration", "-1"]);
+    assert!(!result.status.success());
+    assert!(String::from_utf8_lossy(&result.stderr).contains("--duration -1"));
+}

@@ -1,0 +1,131 @@
+//! Mission files: every file in `config/` loads, the paper's file holds Table 1, and invalid
+//! files get an error naming the file, the key path, the bad value and what is allowed.
+
+use std::path::Path;
+
+use formation::attitude::{euler123_from_quaternion, quaternion_from_euler123, rotation_angle};
+use formation::mission::{GainSource, Mission, MissionError};
+use formation_sitl::disturbance::Disturbance;
+use nalgebra::{Vector3, Vector6};
+
+const PAPER: &str = include_str!("../config/paper.toml");
+
+fn load_text(text: &str) -> Result<Mission, MissionError> {
+    Mission::parse(text, Path::new("missions/broken.toml"))
+}
+
+/// Replaces one exact line fragment of the paper's mission, failing if it is not there.
+fn edit(from: &str, to: &str) -> String {
+    assert!(PAPER.contains(from), "fragment {from:?} not in paper.toml");
+    PAPER.replacen(from, to, 1)
+}
+
+fn error_of(text: &str) -> String {
+    let error = load_text(text).expect_err("mission must be refused");
+    let message = error.to_string();
+    assert!(message.contains("missions/broken.toml"), "no file name in {message:?}");
+    message
+}
+
+#[test]
+fn every_config_file_loads() {
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config"));
+    let mut count = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            Mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            count += 1;
+        }
+    }
+    assert!(count >= 1);
+}
+
+#[test]
+fn paper_mission_holds_table_1() {
+    let m = load_text(PAPER).unwrap();
+    assert_eq!(m.vehicles.len(), 3);
+    assert_eq!(m.formation.final_position_m, Vector3::new(4.0, 6.0, 10.0));
+    assert_eq!((m.formation.t1_s, m.formation.t2_s, m.formation.t3_s), (9.0, 3.0, 5.0));
+    let starts: Vec<_> = m.vehicles.iter().map(|v| v.initial_position_m).collect();
+    assert_eq!(starts, vec![Vector3::zeros(), Vector3::new(-1.0, -1.0, 0.0), Vector3::new(-2.0, -2.0, 0.0)]);
+    assert_eq!(m.vehicles[1].offset_m, Vector3::new(1.4142, -1.4142, 0.0));
+    let desired = quaternion_from_euler123(20f64.to_radians(), 5f64.to_radians(), 10f64.to_radians());
+    for v in &m.vehicles {
+        assert!(rotation_angle(&(v.attitude_in_formation.inverse() * desired)) < 1e-12);
+        let angles = euler123_from_quaternion(&v.attitude_in_formation).map(f64::to_degrees);
+        assert!((angles - Vector3::new(20.0, 5.0, 10.0)).norm() < 1e-9);
+    }
+    assert_eq!(m.airframe.mass_kg, 1.0);
+    assert_eq!(m.airframe.arm_length_m, 0.5);
+    assert_eq!(m.airframe.inertia_kgm2[(0, 0)], 0.015);
+    assert_eq!(m.guidance.gains.sliding, Vector6::new(1.32, 1.1, 0.88, 17.33, 13.33, 10.67));
+    assert_eq!(m.guidance.gain_source, GainSource::Given);
+    assert_eq!(m.pd_gains.k2, Vector3::repeat(2.0));
+    assert_eq!(m.pd_gains.k3, Vector3::repeat(3.0));
+    assert_eq!(m.simulation.dt_s, 0.001);
+    match m.disturbance {
+        Disturbance::Cosine { amplitude, angular_frequency_radps, phase_step_rad } => {
+            assert_eq!(amplitude, Vector6::new(-0.6, 0.5, -0.4, -0.1, 0.08, -0.05));
+            assert_eq!(angular_frequency_radps, 1.0);
+            assert!((phase_step_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+        }
+        other => panic!("paper disturbance is the cosine, got {other:?}"),
+    }
+}
+
+#[test]
+fn gains_computed_from_bounds_by_eq_35() {
+    let text = edit("gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K", "margin = [0.1, 0.1, 0.1, 1.0, 1.0, 1.0]");
+    let m = load_text(&text).unwrap();
+    // K_r = |ν_f| / m + δ, K_p = ½ Σ|J⁻¹| τ_max + δ = 7.667 + 1.
+    let k = m.guidance.gains.sliding;
+    assert!((k - Vector6::new(0.7, 0.6, 0.5, 8.666_666_666_666_666, 8.666_666_666_666_666, 8.666_666_666_666_666)).amax() < 1e-9, "{k:?}");
+    assert!(matches!(m.guidance.gain_source, GainSource::Computed { .. }));
+}
+
+/// (edit from, edit to, fragments the message must contain)
+const CASES: &[(&str, &str, &[&str])] = &[
+    ("mass_kg = 1.0 ", "mass_kg = 1.0\nmass_g = 1000.0 ", &["unknown field", "mass_g"]),
+    ("mass_kg = 1.0 ", "mass_kg = \"heavy\" ", &["mass_kg", "invalid type"]),
+    ("mass_kg = 1.0 ", "mass_kg = -1.0 ", &["airframe.mass_kg", "-1", "> 0"]),
+    ("t2_s = 3.0 ", "t2_s = 0.0 ", &["formation.t2_s", "> 0"]),
+    ("id = 3\n", "id = 2\n", &["vehicles[2].id", "unique", "vehicles[1]"]),
+    ("id = 3\n", "id = 0\n", &["vehicles[2].id", "1 to 255"]),
+    ("id = 3\n", "id = 300\n", &["vehicles[2].id", "300", "1 to 255"]),
+    ("tilt_deg = 45.0", "tilt_deg = 0.0", &["airframe.tilt_deg", "not fully actuated"]),
+    ("switching = \"sign\" ", "switching = \"tanh\" ", &["guidance.switching", "tanh", "boundary-layer:PHI"]),
+    ("integrator = \"euler\" ", "integrator = \"rk5\" ", &["simulation.integrator", "rk5", "\"rk4\""]),
+    ("actuators = \"rotors\" ", "actuators = \"perfect\" ", &["simulation.actuators", "perfect", "\"ideal\""]),
+    ("rotor_max_thrust_n = 6.0", "rotor_max_thrust_n = 2.0", &["airframe.rotor_max_thrust_n", "hover thrust"]),
+    ("rate_hz = 1000.0 ", "rate_hz = 0.0 ", &["guidance.rate_hz", "> 0"]),
+    ("dt_s = 0.001 ", "dt_s = nan ", &["simulation.dt_s", "NaN", "finite"]),
+    ("on_vehicle_lost = \"hold-all\"", "on_vehicle_lost = \"panic\"", &["fly.on_vehicle_lost", "panic", "\"continue\""]),
+    ("model = \"cosine\" ", "model = \"gusty\" ", &["gusty", "cosine"]),
+    ("initial_position_m = [0.0, 0.0, 0.0] ", "initial_position_m = [0.0, 0.0] ", &["initial_position_m"]),
+    ("min_separation_m = 1.0", "min_separation_m = -0.5", &["safety.min_separation_m", "≥ 0"]),
+    ("gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K", "", &["guidance", "gain", "margin"]),
+    (
+        "gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K",
+        "gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]\nmargin = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]",
+        &["guidance.margin", "not both"],
+    ),
+    ("id = 1\n", "id = 1\naddress = \"localhost\"\n", &["vehicles[0].address", "localhost", "socket address"]),
+];
+
+#[test]
+fn invalid_missions_name_the_key_the_value_and_what_is_allowed() {
+    for (from, to, fragments) in CASES {
+        let message = error_of(&edit(from, to));
+        for fragment in *fragments {
+            assert!(message.contains(fragment), "for {to:?}: {fragment:?} not in {message:?}");
+        }
+    }
+    assert!(CASES.len() >= 12);
+}
+
+#[test]
+fn unreadable_file_names_the_path() {
+    let error = Mission::load(Path::new("/nonexistent/mission.toml")).unwrap_err();
+    assert!(error.to_string().contains("/nonexistent/mission.toml"));
+}
