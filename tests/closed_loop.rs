@@ -61,3 +61,19 @@ fn gsmc_with_rotor_model_meets_the_paper_case() {
     let saturation = s.rotor_saturation_fraction.expect("rotor model reports saturation");
     assert!(max(&saturation) <= 0.01, "{saturation:?}");
 }
+
+/// `config/square.toml`: a rotated formation frame, four vehicles, a seeded bounded random
+/// disturbance and gains from eq. 35; the final square is the offsets turned by 45°.
+#[test]
+fn rotated_square_under_random_disturbance() {
+    let mission = Mission::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/square.toml"))).unwrap();
+    let s = run(&mission, &SimulationOptions::from_mission(&mission), None::<&mut TraceWriter<std::io::Sink>>).unwrap();
+    assert!(s.shape_error_max_m.unwrap() <= 0.002, "{:?}", s.shape_error_max_m);
+    assert!(max(&s.position_error_rms_m) <= 0.002, "{:?}", s.position_error_rms_m);
+    let half_diagonal = 1.5 * std::f64::consts::SQRT_2;
+    let expected = [[0.0, 8.0 + half_diagonal], [-half_diagonal, 8.0], [0.0, 8.0 - half_diagonal], [half_diagonal, 8.0]];
+    for (k, [x, y]) in expected.iter().enumerate() {
+        let f = s.final_position_m[k];
+        assert!((f[0] - x).abs() < 0.002 && (f[1] - y).abs() < 0.002 && (f[2] - 6.0).abs() < 0.002, "vehicle {}: {f:?}", k + 1);
+    }
+}
