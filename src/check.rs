@@ -29,7 +29,8 @@ pub struct CheckReport {
 impl CheckReport {
     /// Components of `K` that do not exceed the eq. (35) bound.
     pub fn gain_violations(&self) -> Vec<usize> {
-        (0..6).filter(|&j| !(self.gain[j] > self.minimum_gain[j])).collect()
+        // NaN-safe: a NaN gain is a violation too.
+        (0..6).filter(|&j| self.gain[j].is_nan() || self.gain[j] <= self.minimum_gain[j]).collect()
     }
 
     /// True when the reference keeps the minimum separation.

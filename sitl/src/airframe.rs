@@ -80,7 +80,8 @@ impl Airframe {
         let svd = a.svd(false, false);
         let smallest = svd.singular_values.min();
         let largest = svd.singular_values.max();
-        if !(smallest > 1e-9 * largest) {
+        // NaN-safe: a NaN singular value must also count as singular.
+        if smallest.is_nan() || smallest <= 1e-9 * largest {
             return None;
         }
         a.try_inverse()

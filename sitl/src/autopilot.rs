@@ -575,15 +575,12 @@ mod tests {
         stream(&mut ap, 0, 1_100_000, &yawed);
         ap.arm_disarm(true, false, 1_100_000, &yawed, true);
         ap.set_mode(FlightMode::Offboard, 1_100_000, &yawed, true);
-        let turned = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0));
+        let turned =
+            RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0));
         ap.accept_position_setpoint(1_150_000, position(1150), &turned);
         let Control::Pd { mrp, .. } = ap.control(1_150_000) else { panic!("armed in offboard") };
         assert!((mrp - level_mrp(0.4)).norm() < 1e-12, "the yaw latched when the stream began");
-        ap.accept_position_setpoint(
-            1_200_000,
-            PositionSetpoint { yaw_rad: Some(-0.2), ..position(1200) },
-            &turned,
-        );
+        ap.accept_position_setpoint(1_200_000, PositionSetpoint { yaw_rad: Some(-0.2), ..position(1200) }, &turned);
         let Control::Pd { mrp, .. } = ap.control(1_200_000) else { panic!("armed in offboard") };
         assert!((mrp - level_mrp(-0.2)).norm() < 1e-12);
         // An attitude setpoint takes over, with its branch kept.

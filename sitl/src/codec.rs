@@ -7,7 +7,7 @@
 //! message, bad enum value, unsupported flags). Decoding the payload still uses the
 //! `mavlink` crate's generated parsers. Nothing here can panic on any input.
 
-use mavlink::common::{
+use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavResult, COMMAND_ACK_DATA, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
@@ -200,9 +200,7 @@ fn candidate(bytes: &[u8]) -> Candidate {
     }
     let (sequence, system_id, component_id, message_id) = match version {
         MavlinkVersion::V1 => (bytes[2], bytes[3], bytes[4], u32::from(bytes[5])),
-        MavlinkVersion::V2 => {
-            (bytes[4], bytes[5], bytes[6], u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0]))
-        }
+        MavlinkVersion::V2 => (bytes[4], bytes[5], bytes[6], u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0])),
     };
     if MavMessage::default_message_from_id(message_id).is_none() {
         return Candidate::Miss(DropReason::UnknownMessage);
@@ -288,6 +286,16 @@ pub enum SetpointError {
         /// Its value.
         value: f32,
     },
+    /// A coordinate beyond [`POSITION_LIMIT_M`].
+    #[error("setpoint field {field} = {value} m: it must lie within ±{limit} m")]
+    OutOfRange {
+        /// The field's MAVLink name.
+        field: &'static str,
+        /// Its value.
+        value: f32,
+        /// The limit.
+        limit: f64,
+    },
     /// Coordinate frame other than LOCAL_NED.
     #[error("setpoint frame {frame:?}: only MAV_FRAME_LOCAL_NED (1) is supported")]
     UnsupportedFrame {
@@ -332,6 +340,18 @@ fn finite(field: &'static str, value: f32) -> Result<f64, SetpointError> {
     }
 }
 
+/// Largest accepted position coordinate: a local frame is a few km across, and a finite but
+/// absurd target (3e38 m) would drive an ideal-actuator vehicle to infinity.
+pub const POSITION_LIMIT_M: f64 = 100_000.0;
+
+fn position(field: &'static str, value: f32) -> Result<f64, SetpointError> {
+    let x = finite(field, value)?;
+    if x.abs() > POSITION_LIMIT_M {
+        return Err(SetpointError::OutOfRange { field, value, limit: POSITION_LIMIT_M });
+    }
+    Ok(x)
+}
+
 /// SET_POSITION_TARGET_LOCAL_NED → an ENU position setpoint. Fields the mask ignores may hold
 /// anything (MAVSDK sends NaN there).
 pub fn position_setpoint(data: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<PositionSetpoint, SetpointError> {
@@ -350,7 +370,7 @@ pub fn position_setpoint(data: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Po
             })
         }
     };
-    let ned = Vector3::new(finite("x", data.x)?, finite("y", data.y)?, finite("z", data.z)?);
+    let ned = Vector3::new(position("x", data.x)?, position("y", data.y)?, position("z", data.z)?);
     let yaw_rad = if uses_yaw { Some(enu_yaw_from_ned_rad(finite("yaw", data.yaw)?)) } else { None };
     Ok(PositionSetpoint { position_m: swap_vector(&ned), yaw_rad, time_boot_ms: data.time_boot_ms })
 }
@@ -389,7 +409,7 @@ pub fn targets(message: &MavMessage) -> (Option<u8>, Option<u8>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::common::{AttitudeTargetTypemask, PositionTargetTypemask, HEARTBEAT_DATA};
+    use mavlink::dialects::common::{AttitudeTargetTypemask, PositionTargetTypemask, HEARTBEAT_DATA};
 
     fn heartbeat_bytes() -> Vec<u8> {
         let raw = encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), 245, 191, 7);
@@ -423,7 +443,10 @@ mod tests {
     #[test]
     fn mavlink1_frames_decode() {
         let mut raw = mavlink::MAVLinkV1MessageRaw::new();
-        raw.serialize_message(MavHeader { system_id: 200, component_id: 1, sequence: 0 }, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+        raw.serialize_message(
+            MavHeader { system_id: 200, component_id: 1, sequence: 0 },
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        );
         let datagram = decode_datagram(raw.raw_bytes());
         assert_eq!(datagram.frames.len(), 1);
         assert!(matches!(datagram.frames[0], Frame::Message { version: MavlinkVersion::V1, .. }));
@@ -463,6 +486,9 @@ mod tests {
         let mut bad = position(POSITION_ONLY_MASK);
         bad.z = f32::INFINITY;
         assert!(matches!(position_setpoint(&bad), Err(SetpointError::NonFinite { field: "z", .. })));
+        bad = position(POSITION_ONLY_MASK);
+        bad.x = 1e30;
+        assert!(matches!(position_setpoint(&bad), Err(SetpointError::OutOfRange { field: "x", .. })));
         bad = position(POSITION_ONLY_MASK);
         bad.coordinate_frame = MavFrame::MAV_FRAME_BODY_FRD;
         assert!(position_setpoint(&bad).is_err());

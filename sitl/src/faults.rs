@@ -214,6 +214,26 @@ impl<T: Clone> FaultyLink<T> {
         self.stats.delivered += 1;
     }
 
+    /// Counts an item that passed untouched while the faults were not yet active, drawing the
+    /// random numbers it would have used: the stream then stays aligned with the items, however
+    /// many passed before the faults began.
+    pub fn pass_untouched(&mut self) {
+        self.draw();
+        self.count_bypass();
+    }
+
+    /// The random numbers of one item: every one for every item, used or not, so that one
+    /// setting does not shift the stream another setting sees.
+    fn draw(&mut self) -> (bool, f64, bool, bool, f64) {
+        let f = self.faults;
+        let lose = self.rng.next_f64() < f.loss_probability;
+        let jitter = self.rng.uniform(-1.0, 1.0) * ms_to_us(f.jitter_ms);
+        let reorder = self.rng.next_f64() < f.reorder_probability;
+        let duplicate = self.rng.next_f64() < f.duplicate_probability;
+        let duplicate_lag = self.rng.uniform(0.0, ms_to_us(f.jitter_ms).max(1000.0));
+        (lose, jitter, reorder, duplicate, duplicate_lag)
+    }
+
     /// Offers an item at `now_us`; it is lost, or queued for delivery (once or twice).
     pub fn submit(&mut self, now_us: u64, item: T) {
         self.stats.submitted += 1;
@@ -222,13 +242,7 @@ impl<T: Clone> FaultyLink<T> {
             return;
         }
         let f = self.faults;
-        // Draw every random number for every item, used or not, so that one setting does
-        // not shift the stream another setting sees.
-        let lose = self.rng.next_f64() < f.loss_probability;
-        let jitter = self.rng.uniform(-1.0, 1.0) * ms_to_us(f.jitter_ms);
-        let reorder = self.rng.next_f64() < f.reorder_probability;
-        let duplicate = self.rng.next_f64() < f.duplicate_probability;
-        let duplicate_lag = self.rng.uniform(0.0, ms_to_us(f.jitter_ms).max(1000.0));
+        let (lose, jitter, reorder, duplicate, duplicate_lag) = self.draw();
         if lose {
             self.stats.lost += 1;
             return;
@@ -320,7 +334,8 @@ mod tests {
 
     #[test]
     fn reorder_and_duplicate_happen() {
-        let faults = LinkFaults { reorder_probability: 0.1, duplicate_probability: 0.1, seed: 4, ..LinkFaults::default() };
+        let faults =
+            LinkFaults { reorder_probability: 0.1, duplicate_probability: 0.1, seed: 4, ..LinkFaults::default() };
         let (delivered, stats) = run(faults, 1000);
         assert_eq!(delivered.len() as u64, 1000 + stats.duplicated);
         assert!(stats.duplicated > 50 && stats.reordered > 50);

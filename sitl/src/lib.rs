@@ -12,12 +12,26 @@
 //! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
 //! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
 //! - [`rng`]: the seeded generator behind every random thing.
+//! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
+//! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
+//! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
+//! - [`codec`]: datagram framing with drop reasons, encoding, setpoint validation (pure).
+//! - [`endpoint`]: one vehicle's MAVLink side: commands, ACKs, setpoints, telemetry, peers.
+//! - [`faults`]: seeded link impairments and scripted faults.
+//! - [`world`]: N vehicles on one clock over UDP, real time or lockstep: [`world::start`].
 
 pub mod airframe;
 pub mod attitude;
+pub mod autopilot;
+pub mod codec;
 pub mod disturbance;
+pub mod endpoint;
+pub mod faults;
 pub mod flight_control;
+pub mod frames;
 pub mod plant;
 pub mod rng;
 pub mod rotor;
+pub mod telemetry;
 pub mod vehicle;
+pub mod world;

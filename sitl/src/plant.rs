@@ -66,7 +66,7 @@ pub struct MassProperties {
 impl MassProperties {
     /// `None` when the inertia is singular or the mass not positive.
     pub fn new(mass_kg: f64, inertia_kgm2: Matrix3<f64>) -> Option<Self> {
-        if !(mass_kg > 0.0) {
+        if mass_kg.is_nan() || mass_kg <= 0.0 {
             return None;
         }
         let inertia_inverse = inertia_kgm2.try_inverse()?;

@@ -259,7 +259,9 @@ impl TelemetrySchedule {
         let mut due = 0u16;
         for stream in Stream::ALL {
             let i = stream.index();
-            let Some(interval) = self.interval_us[i] else { continue };
+            let Some(interval) = self.interval_us[i] else {
+                continue;
+            };
             if now_us >= self.next_due_us[i] {
                 due |= 1 << i;
                 self.next_due_us[i] = (now_us / interval + 1) * interval;

@@ -1,0 +1,952 @@
+//! One vehicle's MAVLink autopilot endpoint, without sockets: what to answer to each
+//! received frame (commands and COMMAND_ACK, setpoints, TIMESYNC, PING), which telemetry is
+//! due, who the peers are, and what was dropped and why (PROTOCOL.md, vehicle side).
+//!
+//! The world (crate::world) owns the sockets and the clock; it hands each received
+//! [`Datagram`] and the vehicle's current [`VehicleView`] to [`Endpoint::handle_datagram`] and
+//! sends the [`Outbound`] frames it gets back. Time is the vehicle's simulated clock in µs, so
+//! the endpoint behaves the same in real time and in lockstep.
+
+// PING (4), MAV_CMD_GET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES are
+// deprecated in common.xml but still sent by real clients; PROTOCOL.md requires PING answered.
+#![allow(deprecated)]
+
+use std::net::SocketAddr;
+
+use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavEstimatorType, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavProtocolCapability,
+    MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, MavVtolState,
+};
+use mavlink::dialects::common::{
+    ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
+    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA, ODOMETRY_DATA, PING_DATA, STATUSTEXT_DATA,
+    SYSTEM_TIME_DATA, SYS_STATUS_DATA, TIMESYNC_DATA,
+};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader};
+
+use crate::airframe::ROTOR_COUNT;
+use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome, VehicleStatus};
+use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
+use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
+use crate::plant::RigidBodyState;
+use crate::telemetry::{Due, IntervalRequest, Stream, TelemetryConfig, TelemetrySchedule};
+
+/// Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1): MAVSDK wants heartbeats from it.
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+/// A peer silent this long is forgotten (as MAVSDK does), except the configured one.
+pub const PEER_TIMEOUT_US: u64 = 10_000_000;
+/// At most this many dynamic peers are remembered (the oldest is dropped for a new one), so
+/// a flood of spoofed senders cannot grow the list without bound.
+pub const MAX_PEERS: usize = 16;
+/// A retransmitted command (confirmation > 0) within this window of an accepted identical
+/// one is answered from the cache instead of being executed again; the daemon retries for
+/// 3 × 0.5 s.
+pub const COMMAND_CACHE_US: u64 = 3_000_000;
+/// Rejected setpoints are logged at most once per this interval.
+pub const REJECT_LOG_INTERVAL_US: u64 = 1_000_000;
+/// PX4 v1.15.0, official release, in AUTOPILOT_VERSION's encoding (major, minor, patch, type).
+const FLIGHT_SW_VERSION: u32 = (1 << 24) | (15 << 16) | 0xFF;
+
+/// Counters of one vehicle's received traffic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DropCounters {
+    /// Datagrams handed to the endpoint.
+    pub datagrams: u64,
+    /// Valid frames (decoded, CRC good), whatever was done with them.
+    pub frames: u64,
+    /// Dropped stretches / frames, indexed by [`DropReason::index`].
+    pub by_reason: [u64; 8],
+}
+
+impl DropCounters {
+    /// Count of one reason.
+    pub fn get(&self, reason: DropReason) -> u64 {
+        self.by_reason[reason.index()]
+    }
+
+    /// Everything dropped.
+    pub fn total(&self) -> u64 {
+        self.by_reason.iter().sum()
+    }
+
+    fn count(&mut self, reason: DropReason) {
+        self.by_reason[reason.index()] += 1;
+    }
+}
+
+/// Where a frame goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum To {
+    /// The sender of the request.
+    Peer(SocketAddr),
+    /// Every current peer (telemetry).
+    AllPeers,
+}
+
+/// A frame to send.
+#[derive(Debug, Clone)]
+pub struct Outbound {
+    /// Destination.
+    pub to: To,
+    /// The encoded MAVLink 2 frame.
+    pub frame: MAVLinkV2MessageRaw,
+}
+
+/// What the endpoint needs to know of its vehicle at the moment it answers.
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleView<'a> {
+    /// The vehicle's clock (time since boot).
+    pub time_us: u64,
+    /// Its rigid-body state.
+    pub body: &'a RigidBodyState,
+    /// True while in ground contact.
+    pub landed: bool,
+    /// Rotors that have failed.
+    pub rotor_failed: &'a [bool; ROTOR_COUNT],
+}
+
+/// Fixed settings of one endpoint.
+#[derive(Debug, Clone)]
+pub struct EndpointConfig {
+    /// MAVLink system id (vehicle i has id i).
+    pub system_id: u8,
+    /// Peer that is always sent telemetry and never forgotten (PROTOCOL: 14540 + i - 1).
+    pub configured_peer: Option<SocketAddr>,
+    /// Default telemetry rates.
+    pub telemetry: TelemetryConfig,
+    /// Mode and failsafe tunables.
+    pub autopilot: AutopilotConfig,
+    /// Unix time at boot for SYSTEM_TIME, `None` to send 0 ("unknown", as in lockstep, where
+    /// no wall clock may enter the output).
+    pub unix_time_at_boot_us: Option<u64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Peer {
+    address: SocketAddr,
+    last_heard_us: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CachedCommand {
+    requester: (u8, u8),
+    command: MavCmd,
+    params: [u32; 7],
+    at_us: u64,
+}
+
+/// A command from COMMAND_LONG or COMMAND_INT, parameters as floats.
+#[derive(Debug, Clone, Copy)]
+struct CommandRequest {
+    command: MavCmd,
+    params: [f32; 7],
+    confirmation: u8,
+}
+
+/// The endpoint of one vehicle.
+#[derive(Debug)]
+pub struct Endpoint {
+    config: EndpointConfig,
+    sequence: u8,
+    peers: Vec<Peer>,
+    schedule: TelemetrySchedule,
+    autopilot: Autopilot,
+    home: RigidBodyState,
+    counters: DropCounters,
+    command_cache: Vec<CachedCommand>,
+    last_reject_log_us: Option<u64>,
+    rejects_since_log: u64,
+    commands_handled: u64,
+}
+
+impl Endpoint {
+    /// An endpoint for a vehicle spawned at `home` (disarmed, in Hold).
+    pub fn new(config: EndpointConfig, home: RigidBodyState) -> Self {
+        Self {
+            schedule: TelemetrySchedule::new(&config.telemetry),
+            autopilot: Autopilot::new(config.autopilot, &home),
+            config,
+            sequence: 0,
+            peers: Vec::new(),
+            home,
+            counters: DropCounters::default(),
+            command_cache: Vec::new(),
+            last_reject_log_us: None,
+            rejects_since_log: 0,
+            commands_handled: 0,
+        }
+    }
+
+    /// The vehicle's system id.
+    pub fn system_id(&self) -> u8 {
+        self.config.system_id
+    }
+
+    /// The state machine.
+    pub fn autopilot(&self) -> &Autopilot {
+        &self.autopilot
+    }
+
+    /// The state machine, for the world's physics loop (automatic transitions).
+    pub fn autopilot_mut(&mut self) -> &mut Autopilot {
+        &mut self.autopilot
+    }
+
+    /// The telemetry schedule.
+    pub fn schedule(&self) -> &TelemetrySchedule {
+        &self.schedule
+    }
+
+    /// Counters of received traffic.
+    pub fn counters(&self) -> DropCounters {
+        self.counters
+    }
+
+    /// Commands answered so far.
+    pub fn commands_handled(&self) -> u64 {
+        self.commands_handled
+    }
+
+    /// Every address telemetry goes to: the configured peer and the live dynamic ones.
+    pub fn destinations(&self) -> impl Iterator<Item = SocketAddr> + '_ {
+        let configured = self.config.configured_peer;
+        configured.into_iter().chain(self.peers.iter().map(|p| p.address).filter(move |a| Some(*a) != configured))
+    }
+
+    fn note_peer(&mut self, address: SocketAddr, now_us: u64) {
+        if let Some(peer) = self.peers.iter_mut().find(|p| p.address == address) {
+            peer.last_heard_us = now_us;
+            return;
+        }
+        if self.peers.len() >= MAX_PEERS {
+            if let Some(oldest) = self.peers.iter().enumerate().min_by_key(|(_, p)| p.last_heard_us).map(|(i, _)| i) {
+                self.peers.swap_remove(oldest);
+            }
+        }
+        self.peers.push(Peer { address, last_heard_us: now_us });
+    }
+
+    fn expire_peers(&mut self, now_us: u64) {
+        self.peers.retain(|p| now_us.saturating_sub(p.last_heard_us) <= PEER_TIMEOUT_US);
+    }
+
+    fn encode(&mut self, message: &MavMessage) -> MAVLinkV2MessageRaw {
+        let raw = codec::encode(message, self.config.system_id, AUTOPILOT_COMPONENT_ID, self.sequence);
+        self.sequence = self.sequence.wrapping_add(1);
+        raw
+    }
+
+    fn send(&mut self, to: To, message: &MavMessage, out: &mut Vec<Outbound>) {
+        let frame = self.encode(message);
+        out.push(Outbound { to, frame });
+    }
+
+    fn addressed_to_us(&self, target_system: Option<u8>, target_component: Option<u8>) -> bool {
+        let system_ok = target_system.map_or(true, |s| s == 0 || s == self.config.system_id);
+        let component_ok = target_component.map_or(true, |c| c == 0 || c == AUTOPILOT_COMPONENT_ID);
+        system_ok && component_ok
+    }
+
+    /// Handles every frame of a datagram from `from`; answers go to `out`.
+    pub fn handle_datagram(
+        &mut self,
+        from: SocketAddr,
+        datagram: &Datagram,
+        view: &VehicleView,
+        out: &mut Vec<Outbound>,
+    ) {
+        self.counters.datagrams += 1;
+        for reason in &datagram.drops {
+            self.counters.count(*reason);
+        }
+        if !datagram.drops.is_empty() {
+            tracing::debug!(system_id = self.config.system_id, %from, drops = ?datagram.drops, "dropped bytes of a datagram");
+        }
+        for frame in &datagram.frames {
+            self.counters.frames += 1;
+            self.note_peer(from, view.time_us);
+            match frame {
+                Frame::UnknownCommand { header, command } => self.handle_unknown_command(from, header, command, out),
+                Frame::Message { header, message, .. } => {
+                    let (target_system, target_component) = codec::targets(message);
+                    if !self.addressed_to_us(target_system, target_component) {
+                        self.counters.count(DropReason::WrongTarget);
+                        continue;
+                    }
+                    self.handle_message(from, header, message, view, out);
+                }
+            }
+        }
+    }
+
+    fn handle_unknown_command(
+        &mut self,
+        from: SocketAddr,
+        header: &MavHeader,
+        command: &UnknownCommand,
+        out: &mut Vec<Outbound>,
+    ) {
+        if !self.addressed_to_us(Some(command.target_system), Some(command.target_component)) {
+            self.counters.count(DropReason::WrongTarget);
+            return;
+        }
+        self.commands_handled += 1;
+        let frame = codec::encode_unknown_command_ack(
+            command.command,
+            MavResult::MAV_RESULT_UNSUPPORTED,
+            header.system_id as u8,
+            header.component_id,
+            (self.config.system_id, AUTOPILOT_COMPONENT_ID, self.sequence),
+        );
+        self.sequence = self.sequence.wrapping_add(1);
+        out.push(Outbound { to: To::Peer(from), frame });
+    }
+
+    fn handle_message(
+        &mut self,
+        from: SocketAddr,
+        header: &MavHeader,
+        message: &MavMessage,
+        view: &VehicleView,
+        out: &mut Vec<Outbound>,
+    ) {
+        let requester = (header.system_id as u8, header.component_id);
+        match message {
+            MavMessage::COMMAND_LONG(c) => {
+                let request = CommandRequest {
+                    command: c.command,
+                    params: [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
+                    confirmation: c.confirmation,
+                };
+                self.handle_command(from, requester, request, view, out);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                let request = CommandRequest {
+                    command: c.command,
+                    params: [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z],
+                    confirmation: 0,
+                };
+                self.handle_command(from, requester, request, view, out);
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(data) => match codec::position_setpoint(data) {
+                Ok(setpoint) => self.autopilot.accept_position_setpoint(view.time_us, setpoint, view.body),
+                Err(error) => self.reject_setpoint(view.time_us, &error),
+            },
+            MavMessage::SET_ATTITUDE_TARGET(data) => match codec::attitude_setpoint(data) {
+                Ok(setpoint) => self.autopilot.accept_attitude_setpoint(view.time_us, setpoint),
+                Err(error) => self.reject_setpoint(view.time_us, &error),
+            },
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+                // A request: answer with our clock, mirroring ts1 (PROTOCOL.md "Time").
+                let answer = MavMessage::TIMESYNC(TIMESYNC_DATA {
+                    tc1: (view.time_us as i64).saturating_mul(1000),
+                    ts1: t.ts1,
+                    target_system: requester.0,
+                    target_component: requester.1,
+                });
+                self.send(To::Peer(from), &answer, out);
+            }
+            MavMessage::PING(p) if p.target_system == 0 && p.target_component == 0 => {
+                let answer = MavMessage::PING(PING_DATA {
+                    time_usec: p.time_usec,
+                    seq: p.seq,
+                    target_system: requester.0,
+                    target_component: requester.1,
+                });
+                self.send(To::Peer(from), &answer, out);
+            }
+            // Heartbeats and everything else only make the sender a peer.
+            _ => {}
+        }
+    }
+
+    fn reject_setpoint(&mut self, now_us: u64, error: &codec::SetpointError) {
+        self.counters.count(DropReason::InvalidSetpoint);
+        self.rejects_since_log += 1;
+        let due = self.last_reject_log_us.map_or(true, |last| now_us.saturating_sub(last) >= REJECT_LOG_INTERVAL_US);
+        if due {
+            tracing::warn!(
+                system_id = self.config.system_id,
+                rejected = self.rejects_since_log,
+                "setpoint rejected, keeping the last good one: {error}"
+            );
+            self.last_reject_log_us = Some(now_us);
+            self.rejects_since_log = 0;
+        }
+    }
+
+    fn handle_command(
+        &mut self,
+        from: SocketAddr,
+        requester: (u8, u8),
+        request: CommandRequest,
+        view: &VehicleView,
+        out: &mut Vec<Outbound>,
+    ) {
+        self.commands_handled += 1;
+        let params = request.params.map(f32::to_bits);
+        let now_us = view.time_us;
+        self.command_cache.retain(|c| now_us.saturating_sub(c.at_us) <= COMMAND_CACHE_US);
+        let repeated = request.confirmation > 0
+            && self
+                .command_cache
+                .iter()
+                .any(|c| c.requester == requester && c.command == request.command && c.params == params);
+        let (result, follow_up) = if repeated {
+            // Already executed and accepted: answer again, do not execute twice.
+            (MavResult::MAV_RESULT_ACCEPTED, self.follow_up(&request))
+        } else {
+            let result = self.execute(&request, view);
+            if result == MavResult::MAV_RESULT_ACCEPTED {
+                self.command_cache.push(CachedCommand { requester, command: request.command, params, at_us: now_us });
+                (result, self.follow_up(&request))
+            } else {
+                (result, None)
+            }
+        };
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: request.command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: requester.0,
+            target_component: requester.1,
+        });
+        self.send(To::Peer(from), &ack, out);
+        if let Some(message) = follow_up.and_then(|m| self.requested_message(m, view)) {
+            self.send(To::Peer(from), &message, out);
+        }
+    }
+
+    /// The message a command asks to be sent after its ACK (512, 520, 510).
+    fn follow_up(&self, request: &CommandRequest) -> Option<RequestedMessage> {
+        match request.command {
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => message_id_param(request.params[0]).map(RequestedMessage::Id),
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => Some(RequestedMessage::Id(AUTOPILOT_VERSION_ID)),
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => message_id_param(request.params[0]).map(RequestedMessage::Interval),
+            _ => None,
+        }
+    }
+
+    fn execute(&mut self, request: &CommandRequest, view: &VehicleView) -> MavResult {
+        let p = request.params;
+        match request.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                // param1 is exactly 1 (arm) or 0 (disarm); anything else is not a request.
+                let arm = if p[0] == 1.0 {
+                    true
+                } else if p[0] == 0.0 {
+                    false
+                } else {
+                    return MavResult::MAV_RESULT_DENIED;
+                };
+                let force = p[1] == FORCE_ARM_DISARM_MAGIC;
+                outcome(self.autopilot.arm_disarm(arm, force, view.time_us, view.body, view.landed))
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                if !p[0].is_finite() || p[0] < 0.0 {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                // Test the bit; MAVSDK sends 129 (custom | armed) when armed.
+                if (p[0] as u32) & u32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()) == 0 {
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                }
+                let Some(main) = byte_param(p[1]) else {
+                    return MavResult::MAV_RESULT_DENIED;
+                };
+                let sub = if p[2].is_nan() { None } else { byte_param(p[2]) };
+                if !p[2].is_nan() && sub.is_none() {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                match FlightMode::from_px4(main, sub) {
+                    Some(mode) => outcome(self.autopilot.set_mode(mode, view.time_us, view.body, view.landed)),
+                    None => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                }
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let Some(id) = message_id_param(p[0]) else {
+                    return MavResult::MAV_RESULT_DENIED;
+                };
+                let Some(stream) = Stream::from_message_id(id) else {
+                    return MavResult::MAV_RESULT_FAILED;
+                };
+                let Some(interval) = IntervalRequest::from_param(p[1]) else {
+                    return MavResult::MAV_RESULT_DENIED;
+                };
+                self.schedule.set_interval(stream, interval, view.time_us);
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => match message_id_param(p[0]) {
+                Some(_) => MavResult::MAV_RESULT_ACCEPTED,
+                None => MavResult::MAV_RESULT_DENIED,
+            },
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => match message_id_param(p[0]) {
+                Some(id) if can_send(id) => MavResult::MAV_RESULT_ACCEPTED,
+                Some(_) => MavResult::MAV_RESULT_FAILED,
+                None => MavResult::MAV_RESULT_DENIED,
+            },
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MavResult::MAV_RESULT_ACCEPTED,
+            // MAVSDK's `action.land()`; PX4 switches to Land here, whatever the position
+            // parameters (land where it is).
+            MavCmd::MAV_CMD_NAV_LAND => {
+                outcome(self.autopilot.set_mode(FlightMode::Land, view.time_us, view.body, view.landed))
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    fn requested_message(&self, request: RequestedMessage, view: &VehicleView) -> Option<MavMessage> {
+        match request {
+            RequestedMessage::Id(AUTOPILOT_VERSION_ID) => Some(self.autopilot_version()),
+            RequestedMessage::Id(id) => Stream::from_message_id(id).map(|s| self.build(s, view)),
+            RequestedMessage::Interval(id) => {
+                let interval_us = match Stream::from_message_id(id) {
+                    Some(stream) => self.schedule.interval_us(stream).map_or(-1, |us| us.min(i32::MAX as u64) as i32),
+                    // MAVLink: 0 means the message is not available.
+                    None => 0,
+                };
+                Some(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA { interval_us, message_id: id as u16 }))
+            }
+        }
+    }
+
+    /// The automatic transitions at `view.time_us` (offboard loss, touchdown), with a
+    /// STATUSTEXT to every peer when one happens.
+    pub fn update_autopilot(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Option<AutopilotEvent> {
+        let event = self.autopilot.update(view.time_us, view.body, view.landed)?;
+        let (severity, text) = match event {
+            AutopilotEvent::OffboardLost => {
+                (MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, holding position")
+            }
+            AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed"),
+        };
+        tracing::warn!(system_id = self.config.system_id, t_s = view.time_us as f64 * 1e-6, "{text}");
+        let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 });
+        self.send(To::AllPeers, &message, out);
+        Some(event)
+    }
+
+    /// The telemetry due at `view.time_us`, for every peer; returns what was due (a stream
+    /// is due, and its schedule advances, even when there is nobody to send it to).
+    pub fn telemetry(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Due {
+        let due = self.schedule.due(view.time_us);
+        if due.is_empty() {
+            return due;
+        }
+        if due.contains(Stream::Heartbeat) {
+            self.expire_peers(view.time_us);
+        }
+        if self.destinations().next().is_none() {
+            return due;
+        }
+        for stream in due.iter() {
+            let message = self.build(stream, view);
+            self.send(To::AllPeers, &message, out);
+        }
+        due
+    }
+
+    /// Heartbeat and the state messages now, outside the schedule: lockstep sends them while
+    /// simulated time stands still, so clients discover the vehicle and see its state.
+    pub fn keepalive(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
+        self.expire_peers(view.time_us);
+        for stream in [Stream::Heartbeat, Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed] {
+            let message = self.build(stream, view);
+            self.send(To::AllPeers, &message, out);
+        }
+    }
+
+    /// One telemetry message of the vehicle's current state.
+    pub fn build(&self, stream: Stream, view: &VehicleView) -> MavMessage {
+        let body = view.body;
+        let time_boot_ms = (view.time_us / 1000) as u32;
+        let position_ned = swap_vector(&body.position_m);
+        let velocity_ned = swap_vector(&body.velocity_mps);
+        let attitude_ned = canonical(&swap_unit_quaternion(&body.attitude));
+        let q = attitude_ned.quaternion();
+        let q = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+        let rates_frd = swap_vector(&body.angular_velocity_radps);
+        match stream {
+            Stream::Heartbeat => {
+                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                if self.autopilot.armed() {
+                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                }
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: self.autopilot.mode().px4_custom_mode(),
+                    mavtype: MavType::MAV_TYPE_HEXAROTOR,
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                    base_mode,
+                    system_status: match self.autopilot.status() {
+                        VehicleStatus::Standby => MavState::MAV_STATE_STANDBY,
+                        VehicleStatus::Active => MavState::MAV_STATE_ACTIVE,
+                        VehicleStatus::Critical => MavState::MAV_STATE_CRITICAL,
+                    },
+                    mavlink_version: 3,
+                })
+            }
+            Stream::Odometry => {
+                // Velocity in body FRD, rotated with the same sample's attitude.
+                let velocity_frd = swap_vector(&body.attitude.inverse_transform_vector(&body.velocity_mps));
+                let mut unknown = [0.0f32; 21];
+                // MAVLink: a NaN first element means "covariance unknown".
+                unknown[0] = f32::NAN;
+                MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec: view.time_us,
+                    x: position_ned.x as f32,
+                    y: position_ned.y as f32,
+                    z: position_ned.z as f32,
+                    q,
+                    vx: velocity_frd.x as f32,
+                    vy: velocity_frd.y as f32,
+                    vz: velocity_frd.z as f32,
+                    rollspeed: rates_frd.x as f32,
+                    pitchspeed: rates_frd.y as f32,
+                    yawspeed: rates_frd.z as f32,
+                    pose_covariance: unknown,
+                    velocity_covariance: unknown,
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    reset_counter: 0,
+                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
+                    quality: 100,
+                })
+            }
+            Stream::LocalPositionNed => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms,
+                x: position_ned.x as f32,
+                y: position_ned.y as f32,
+                z: position_ned.z as f32,
+                vx: velocity_ned.x as f32,
+                vy: velocity_ned.y as f32,
+                vz: velocity_ned.z as f32,
+            }),
+            Stream::AttitudeQuaternion => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms,
+                q1: q[0],
+                q2: q[1],
+                q3: q[2],
+                q4: q[3],
+                rollspeed: rates_frd.x as f32,
+                pitchspeed: rates_frd.y as f32,
+                yawspeed: rates_frd.z as f32,
+                repr_offset_q: [0.0; 4],
+            }),
+            Stream::SysStatus => self.sys_status(view),
+            Stream::ExtendedSysState => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: if view.landed {
+                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
+                } else if self.autopilot.mode() == FlightMode::Land {
+                    MavLandedState::MAV_LANDED_STATE_LANDING
+                } else {
+                    MavLandedState::MAV_LANDED_STATE_IN_AIR
+                },
+            }),
+            Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: self.config.unix_time_at_boot_us.map_or(0, |boot| boot + view.time_us),
+                time_boot_ms,
+            }),
+            Stream::HomePosition => {
+                let home_ned = swap_vector(&self.home.position_m);
+                let home_q = canonical(&swap_unit_quaternion(&self.home.attitude));
+                let hq = home_q.quaternion();
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: 0,
+                    longitude: 0,
+                    altitude: 0,
+                    x: home_ned.x as f32,
+                    y: home_ned.y as f32,
+                    z: home_ned.z as f32,
+                    q: [hq.w as f32, hq.i as f32, hq.j as f32, hq.k as f32],
+                    approach_x: 0.0,
+                    approach_y: 0.0,
+                    approach_z: 0.0,
+                    time_usec: view.time_us,
+                })
+            }
+        }
+    }
+
+    /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot):
+    /// `errors_comm` all dropped frames, `drop_rate_comm` their share of everything received
+    /// in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
+    /// `errors_count3` unknown or undecodable messages, `errors_count4` wrong target and
+    /// invalid setpoints. Each saturates at 65535.
+    fn sys_status(&self, view: &VehicleView) -> MavMessage {
+        let c = &self.counters;
+        let sat = |x: u64| x.min(u64::from(u16::MAX)) as u16;
+        let dropped = c.total();
+        let received = c.frames
+            + c.get(DropReason::Garbage)
+            + c.get(DropReason::Truncated)
+            + c.get(DropReason::BadCrc)
+            + c.get(DropReason::UnsupportedFlags)
+            + c.get(DropReason::UnknownMessage)
+            + c.get(DropReason::InvalidPayload);
+        let drop_rate = (dropped.min(received) * 10_000).checked_div(received).unwrap_or(0) as u16;
+        let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
+        let mut health = sensors;
+        if view.rotor_failed.iter().any(|f| *f) {
+            health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
+        }
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: sensors,
+            onboard_control_sensors_enabled: sensors,
+            onboard_control_sensors_health: health,
+            load: 0,
+            voltage_battery: u16::MAX,
+            current_battery: -1,
+            drop_rate_comm: drop_rate,
+            errors_comm: sat(dropped),
+            errors_count1: sat(c.get(DropReason::BadCrc)),
+            errors_count2: sat(c.get(DropReason::Truncated)
+                + c.get(DropReason::Garbage)
+                + c.get(DropReason::UnsupportedFlags)),
+            errors_count3: sat(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
+            errors_count4: sat(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
+            battery_remaining: -1,
+            ..Default::default()
+        })
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+            // "FORM" and the system id: unique per vehicle, stable across runs.
+            uid: 0x464F_524D_0000_0000 | u64::from(self.config.system_id),
+            flight_sw_version: FLIGHT_SW_VERSION,
+            ..Default::default()
+        })
+    }
+}
+
+/// param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming / disarming (PX4, MAVLink).
+const FORCE_ARM_DISARM_MAGIC: f32 = 21196.0;
+const AUTOPILOT_VERSION_ID: u32 = 148;
+
+#[derive(Debug, Clone, Copy)]
+enum RequestedMessage {
+    Id(u32),
+    Interval(u32),
+}
+
+fn can_send(id: u32) -> bool {
+    id == AUTOPILOT_VERSION_ID || Stream::from_message_id(id).is_some()
+}
+
+/// A message id in a float parameter: finite, integral, within MAVLink 2's 24 bits.
+fn message_id_param(x: f32) -> Option<u32> {
+    (x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x < 16_777_216.0).then_some(x as u32)
+}
+
+/// A byte in a float parameter: finite, integral, 0..=255.
+fn byte_param(x: f32) -> Option<u8> {
+    (x.is_finite() && (0.0..=255.0).contains(&x) && x.fract() == 0.0).then_some(x as u8)
+}
+
+fn outcome(outcome: Outcome) -> MavResult {
+    match outcome {
+        Outcome::Accepted => MavResult::MAV_RESULT_ACCEPTED,
+        Outcome::TemporarilyRejected(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+    }
+}
+
+/// The latest `time_boot_ms` of the position and attitude setpoints in a datagram addressed
+/// to `system_id` (for the lockstep barrier, which looks at datagrams as they arrive, before
+/// the fault layer and before validation).
+pub fn setpoint_stamps(system_id: u8, datagram: &Datagram) -> (Option<u32>, Option<u32>) {
+    let mut position = None;
+    let mut attitude = None;
+    let ours = |s: u8| s == 0 || s == system_id;
+    for frame in &datagram.frames {
+        if let Frame::Message { message, .. } = frame {
+            match message.as_ref() {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) if ours(d.target_system) => {
+                    position = position.max(Some(d.time_boot_ms));
+                }
+                MavMessage::SET_ATTITUDE_TARGET(d) if ours(d.target_system) => {
+                    attitude = attitude.max(Some(d.time_boot_ms));
+                }
+                _ => {}
+            }
+        }
+    }
+    (position, attitude)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::COMMAND_LONG_DATA;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    fn endpoint() -> Endpoint {
+        let config = EndpointConfig {
+            system_id: 2,
+            configured_peer: None,
+            telemetry: TelemetryConfig::default(),
+            autopilot: AutopilotConfig::default(),
+            unix_time_at_boot_us: None,
+        };
+        Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))
+    }
+
+    fn command(command: MavCmd, params: [f32; 7], target_system: u8, confirmation: u8) -> Datagram {
+        let message = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            param3: params[2],
+            param4: params[3],
+            param5: params[4],
+            param6: params[5],
+            param7: params[6],
+            command,
+            target_system,
+            target_component: 1,
+            confirmation,
+        });
+        codec::decode_datagram(codec::encode(&message, 245, 191, 0).raw_bytes())
+    }
+
+    fn acks(out: &[Outbound]) -> Vec<(MavCmd, MavResult)> {
+        out.iter()
+            .flat_map(|o| codec::decode_datagram(o.frame.raw_bytes()).frames)
+            .filter_map(|f| match f {
+                Frame::Message { message, .. } => match *message {
+                    MavMessage::COMMAND_ACK(a) => Some((a.command, a.result)),
+                    _ => None,
+                },
+                Frame::UnknownCommand { .. } => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn commands_are_acked_and_wrong_targets_dropped() {
+        let mut ep = endpoint();
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let failed = [false; ROTOR_COUNT];
+        let view = VehicleView { time_us: 0, body: &body, landed: true, rotor_failed: &failed };
+        let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let nan = f32::NAN;
+        let mut out = Vec::new();
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, nan, nan, nan, nan, nan, nan], 2, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 3, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_DO_SET_MODE, [129.0, 6.0, 0.0, nan, nan, nan, nan], 0, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 3.0, 0.0, nan, nan, nan, nan], 2, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [331.0, 1000.0, nan, nan, nan, nan, nan], 2, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_REQUEST_MESSAGE, [999.0, nan, nan, nan, nan, nan, nan], 2, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(from, &command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7], 2, 0), &view, &mut out);
+        assert_eq!(
+            acks(&out),
+            vec![
+                (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED),
+                (MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
+                (MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
+                (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, MavResult::MAV_RESULT_ACCEPTED),
+                (MavCmd::MAV_CMD_REQUEST_MESSAGE, MavResult::MAV_RESULT_FAILED),
+                (MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_UNSUPPORTED),
+            ]
+        );
+        assert_eq!(ep.counters().get(DropReason::WrongTarget), 1);
+        assert!(ep.autopilot().armed());
+        assert_eq!(ep.schedule().interval_us(Stream::Odometry), Some(1000));
+        assert_eq!(ep.destinations().collect::<Vec<_>>(), vec![from]);
+    }
+
+    #[test]
+    fn silent_peers_are_forgotten_but_not_the_configured_one() {
+        let configured: SocketAddr = "127.0.0.1:14540".parse().unwrap();
+        let mut ep = Endpoint::new(
+            EndpointConfig { configured_peer: Some(configured), ..endpoint().config },
+            RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()),
+        );
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let failed = [false; ROTOR_COUNT];
+        let a: SocketAddr = "127.0.0.1:1000".parse().unwrap();
+        let b: SocketAddr = "127.0.0.1:2000".parse().unwrap();
+        let heartbeat = codec::decode_datagram(
+            codec::encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), 245, 191, 0).raw_bytes(),
+        );
+        let mut out = Vec::new();
+        let at = |t| VehicleView { time_us: t, body: &body, landed: true, rotor_failed: &failed };
+        ep.handle_datagram(a, &heartbeat, &at(0), &mut out);
+        ep.handle_datagram(b, &heartbeat, &at(5_000_000), &mut out);
+        ep.handle_datagram(configured, &heartbeat, &at(5_000_000), &mut out);
+        assert_eq!(ep.destinations().collect::<Vec<_>>(), vec![configured, a, b]);
+        // Heartbeat due at 11 s: `a` has been silent for 11 s.
+        ep.schedule.set_interval(Stream::Heartbeat, IntervalRequest::Every(11_000_000), 11_000_000);
+        ep.telemetry(&at(11_000_000), &mut out);
+        assert_eq!(ep.destinations().collect::<Vec<_>>(), vec![configured, b]);
+        ep.schedule.set_interval(Stream::Heartbeat, IntervalRequest::Every(100_000_000), 100_000_000);
+        ep.telemetry(&at(100_000_000), &mut out);
+        assert_eq!(ep.destinations().collect::<Vec<_>>(), vec![configured]);
+    }
+
+    #[test]
+    fn retransmission_is_not_executed_twice() {
+        let mut ep = endpoint();
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let failed = [false; ROTOR_COUNT];
+        let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let mut out = Vec::new();
+        let view = VehicleView { time_us: 0, body: &body, landed: true, rotor_failed: &failed };
+        let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        ep.handle_datagram(from, &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm, 2, 0), &view, &mut out);
+        // A forced disarm from elsewhere, then the arm's retransmission: must not re-arm.
+        ep.handle_datagram(
+            from,
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0], 2, 0),
+            &view,
+            &mut out,
+        );
+        ep.handle_datagram(from, &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm, 2, 1), &view, &mut out);
+        assert!(!ep.autopilot().armed());
+        assert_eq!(acks(&out).len(), 3);
+        assert!(acks(&out).iter().all(|(_, r)| *r == MavResult::MAV_RESULT_ACCEPTED));
+    }
+}

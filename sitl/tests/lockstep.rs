@@ -1,0 +1,186 @@
+//! Lockstep over real UDP: a client that answers every ODOMETRY sample with setpoints stamped
+//! with the sample's time flies two vehicles twice, and the two telemetry traces are
+//! bit-identical, with a perfect link and with seeded link faults.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use common::*;
+use formation_sitl::disturbance::Disturbance;
+use formation_sitl::faults::LinkFaults;
+use formation_sitl::world::{start, LockstepConfig, Pacing, WorldStats};
+use mavlink::dialects::common::{MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+use nalgebra::Vector6;
+
+/// One ODOMETRY sample as bits: (system id, time_usec) → position, quaternion, velocity, rates.
+type Trace = BTreeMap<(u32, u64), [u32; 13]>;
+
+const GUIDANCE_PERIOD_US: u64 = 10_000;
+const END_US: u64 = 4_000_000;
+
+fn heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+fn command_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        command,
+        target_system,
+        target_component: 1,
+        confirmation: 0,
+    })
+}
+
+async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
+    let mut config = config(2);
+    config.pacing = Pacing::Lockstep(LockstepConfig::default());
+    config.link_faults = link_faults;
+    // Forces only: a PD-only vehicle cannot hold the paper's torques (MATH.md section 5), and
+    // a time-dependent disturbance shows that the clock is the same in both runs.
+    config.disturbance = Disturbance::Cosine {
+        amplitude: Vector6::new(-0.3, 0.25, -0.2, 0.0, 0.0, 0.0),
+        angular_frequency_radps: 1.0,
+        phase_step_rad: std::f64::consts::FRAC_PI_2,
+    };
+    let world = start(config).await.expect("world starts");
+    let addresses = world.addresses.clone();
+    let mut client = Client::connect(addresses[0], 1).await;
+
+    // Before the clock starts: become a peer, get ODOMETRY at the guidance period. Retried
+    // until acknowledged (the faulty link loses some); time stands still meanwhile.
+    for (i, address) in addresses.iter().enumerate() {
+        let system = i as u8 + 1;
+        let mut acknowledged = false;
+        for _ in 0..20 {
+            client.send_to(*address, &heartbeat()).await;
+            let command = command_to(
+                system,
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [331.0, GUIDANCE_PERIOD_US as f32, NAN, NAN, NAN, NAN, NAN],
+            );
+            client.send_to(*address, &command).await;
+            let ack = client
+                .wait_for(Duration::from_millis(300), |r| match &r.message {
+                    MavMessage::COMMAND_ACK(a) if r.header.system_id == u32::from(system) => Some(a.result),
+                    _ => None,
+                })
+                .await;
+            if ack.is_some() {
+                acknowledged = true;
+                break;
+            }
+        }
+        assert!(acknowledged, "vehicle {system} acknowledges 511");
+    }
+    assert_eq!(world.sim_time_s(), 0.0, "the clock waits for the setpoints");
+
+    // The first setpoints start the clock.
+    let spawn_east = [0.0f32, 3.0];
+    for (i, address) in addresses.iter().enumerate() {
+        let system = i as u8 + 1;
+        client.send_to(*address, &position_setpoint(system, 0, [0.0, spawn_east[i], 0.0])).await;
+        client.send_to(*address, &attitude_setpoint(system, 0, [1.0, 0.0, 0.0, 0.0])).await;
+    }
+
+    let mut trace = Trace::new();
+    let mut last: [Option<u64>; 2] = [None, None];
+    while last.iter().any(|t| t.map_or(true, |t| t < END_US)) {
+        let received =
+            client.wait_for(Duration::from_secs(5), |r| Some(r.clone())).await.expect("telemetry keeps coming");
+        let MavMessage::ODOMETRY(o) = &received.message else {
+            continue;
+        };
+        let system = received.header.system_id;
+        let index = (system - 1) as usize;
+        // Answer each sample once: duplicates, late (reordered) copies and keepalive repeats
+        // are ignored, as LOCKSTEP.md asks.
+        if last[index].is_some_and(|t| o.time_usec <= t) {
+            continue;
+        }
+        last[index] = Some(o.time_usec);
+        let bits =
+            [o.x, o.y, o.z, o.q[0], o.q[1], o.q[2], o.q[3], o.vx, o.vy, o.vz, o.rollspeed, o.pitchspeed, o.yawspeed]
+                .map(f32::to_bits);
+        trace.insert((system, o.time_usec), bits);
+        let t = o.time_usec;
+        let address = addresses[index];
+        let target = system as u8;
+        // Commands before the tick's setpoints, so they act on this tick. Sent three times
+        // (idempotent) so a lossy link still gets them through, deterministically.
+        let command = |cmd, params| command_to(target, cmd, params);
+        if [300_000, 400_000, 500_000].contains(&t) {
+            let arm = command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM);
+            client.send_to(address, &arm).await;
+        }
+        if [1_200_000, 1_300_000, 1_400_000].contains(&t) {
+            let offboard = command(MavCmd::MAV_CMD_DO_SET_MODE, OFFBOARD);
+            client.send_to(address, &offboard).await;
+        }
+        let t_s = t as f64 * 1e-6;
+        let east = spawn_east[index] + (0.5 * t_s.sin()) as f32;
+        let stamp = (t / 1000) as u32;
+        client.send_to(address, &position_setpoint(target, stamp, [0.0, east, -1.5])).await;
+        // Yaw 0.3 rad in NED, w ≥ 0.
+        client.send_to(address, &attitude_setpoint(target, stamp, [0.15f32.cos(), 0.0, 0.0, 0.15f32.sin()])).await;
+    }
+    world.shutdown();
+    let stats = world.join().await.expect("clean end");
+    (trace, stats)
+}
+
+fn check_flight(trace: &Trace, stats: &WorldStats) {
+    for vehicle in &stats.vehicles {
+        assert_eq!(vehicle.lockstep_stalls, 0, "no barrier timed out: {vehicle:?}");
+    }
+    for system in [1, 2] {
+        let ((_, t), bits) = trace.range((system, 0)..(system, u64::MAX)).next_back().expect("samples");
+        let up = -f32::from_bits(bits[2]);
+        assert!(*t >= END_US && up > 0.8, "vehicle {system} flew: {up} m at {t} µs");
+        assert!(trace.range((system, 0)..(system, u64::MAX)).all(|((_, t), _)| t % GUIDANCE_PERIOD_US == 0));
+    }
+}
+
+#[tokio::test]
+async fn lockstep_traces_are_bit_identical() {
+    let (first, stats) = fly(LinkFaults::default()).await;
+    check_flight(&first, &stats);
+    assert_eq!(first.len(), 2 * (END_US / GUIDANCE_PERIOD_US + 1) as usize, "every sample arrived");
+    let (second, _) = fly(LinkFaults::default()).await;
+    assert!(first == second, "two lockstep runs differ");
+}
+
+#[tokio::test]
+async fn lockstep_traces_are_bit_identical_with_seeded_link_faults() {
+    let faults = LinkFaults {
+        loss_probability: 0.02,
+        latency_ms: 3.0,
+        jitter_ms: 2.0,
+        duplicate_probability: 0.02,
+        reorder_probability: 0.02,
+        seed: 11,
+    };
+    let (first, stats) = fly(faults).await;
+    check_flight(&first, &stats);
+    let link = &stats.vehicles[0];
+    assert!(link.outbound.lost > 0 && link.outbound.duplicated > 0 && link.inbound.reordered > 0, "{link:?}");
+    let (second, _) = fly(faults).await;
+    assert!(first == second, "two lockstep runs with the same seed differ");
+    let (perfect, _) = fly(LinkFaults::default()).await;
+    assert!(first != perfect, "the faults change the flight");
+}
