@@ -8,21 +8,12 @@
 use formation_sitl::airframe::Airframe;
 use formation_sitl::attitude::quaternion_from_euler123;
 use formation_sitl::plant::GRAVITY_MPS2;
-use nalgebra::{Matrix3, Vector3, Vector6};
+use nalgebra::{Vector3, Vector6};
 
 fn main() {
     println!("{:>8} {:>16} {:>26} {:>26}", "tilt", "hover per rotor", "min thrust at (20,5,10)°", "max thrust at (20,5,10)°");
     for tilt_deg in [20.0f64, 30.0, 35.0, 40.0, 45.0, 50.0] {
-        let airframe = Airframe {
-            mass_kg: 1.0,
-            inertia_kgm2: Matrix3::identity() * 0.015,
-            arm_length_m: 0.5,
-            tilt_rad: tilt_deg.to_radians(),
-            drag_torque_per_thrust_m: 0.016,
-            rotor_time_constant_s: 0.015,
-            rotor_max_thrust_n: 6.0,
-            rotor_min_thrust_n: 0.0,
-        };
+        let airframe = Airframe { tilt_rad: tilt_deg.to_radians(), ..Airframe::reference() };
         let Some(inverse) = airframe.allocation_inverse() else {
             println!("{tilt_deg:>7}° singular allocation");
             continue;

@@ -11,36 +11,19 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 use criterion::Criterion;
-use formation_sitl::airframe::{Airframe, ROTOR_COUNT};
+use formation_sitl::airframe::ROTOR_COUNT;
 use formation_sitl::autopilot::AutopilotConfig;
 use formation_sitl::endpoint::{Endpoint, EndpointConfig, VehicleView};
-use formation_sitl::flight_control::PdGains;
-use formation_sitl::plant::{apply_ground_contact, Integrator, Wrench, GRAVITY_MPS2};
+use formation_sitl::plant::{apply_ground_contact, Wrench, GRAVITY_MPS2};
 use formation_sitl::telemetry::TelemetryConfig;
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::{
     start_blocking, LockstepConfig, LockstepStart, Pacing, VehicleConfig, WorldConfig, WorldStats,
 };
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 fn model() -> VehicleModel {
-    let airframe = Airframe {
-        mass_kg: 1.0,
-        inertia_kgm2: Matrix3::identity() * 0.015,
-        arm_length_m: 0.5,
-        tilt_rad: 30f64.to_radians(),
-        drag_torque_per_thrust_m: 0.016,
-        rotor_time_constant_s: 0.02,
-        rotor_max_thrust_n: 6.0,
-        rotor_min_thrust_n: 0.0,
-    };
-    let gains = PdGains {
-        k1: Vector3::repeat(1.0),
-        k2: Vector3::repeat(2.0),
-        k3: Vector3::repeat(3.0),
-        k4: Vector3::repeat(3.0),
-    };
-    VehicleModel::new(airframe, gains, ActuatorModel::Rotors, Integrator::Euler).expect("valid model")
+    VehicleModel::reference(ActuatorModel::Rotors)
 }
 
 fn bench_tick(c: &mut Criterion) {

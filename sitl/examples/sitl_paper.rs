@@ -11,12 +11,9 @@
 use std::net::SocketAddr;
 use std::process::ExitCode;
 
-use formation_sitl::airframe::Airframe;
-use formation_sitl::flight_control::PdGains;
-use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::{start, VehicleConfig, WorldConfig};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// PROTOCOL.md: vehicle i binds 14580 + i - 1.
 const PORT_BASE: u16 = 14580;
@@ -24,26 +21,7 @@ const PORT_BASE: u16 = 14580;
 const PEER_PORT_BASE: u16 = 14540;
 
 fn paper_model() -> VehicleModel {
-    let airframe = Airframe {
-        mass_kg: 1.0,
-        inertia_kgm2: Matrix3::identity() * 0.015,
-        arm_length_m: 0.5,
-        tilt_rad: 30f64.to_radians(),
-        drag_torque_per_thrust_m: 0.016,
-        rotor_time_constant_s: 0.015,
-        rotor_max_thrust_n: 6.0,
-        rotor_min_thrust_n: 0.0,
-    };
-    let gains = PdGains {
-        k1: Vector3::repeat(1.0),
-        k2: Vector3::repeat(2.0),
-        k3: Vector3::repeat(3.0),
-        k4: Vector3::repeat(3.0),
-    };
-    match VehicleModel::new(airframe, gains, ActuatorModel::Rotors, Integrator::Euler) {
-        Ok(model) => model,
-        Err(error) => unreachable!("the paper's airframe is valid: {error}"),
-    }
+    VehicleModel::reference(ActuatorModel::Rotors)
 }
 
 /// SIGTERM (what `kill` and CI runners send); never on other platforms.

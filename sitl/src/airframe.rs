@@ -35,6 +35,22 @@ pub struct Airframe {
 }
 
 impl Airframe {
+    /// The airframe of `config/paper.toml`: the paper's 1 kg, `J = 0.015 I`, 0.5 m arms, and
+    /// the rotor values the paper leaves open (45° tilt, `c_τ` = 0.016 m, 15 ms lag, 0–6 N),
+    /// justified there. For tests, benches and examples; missions give their own.
+    pub fn reference() -> Airframe {
+        Airframe {
+            mass_kg: 1.0,
+            inertia_kgm2: Matrix3::identity() * 0.015,
+            arm_length_m: 0.5,
+            tilt_rad: 45f64.to_radians(),
+            drag_torque_per_thrust_m: 0.016,
+            rotor_time_constant_s: 0.015,
+            rotor_max_thrust_n: 6.0,
+            rotor_min_thrust_n: 0.0,
+        }
+    }
+
     /// Unit thrust axis of rotor `k` in body axes.
     pub fn rotor_axis(&self, k: usize) -> Vector3<f64> {
         let azimuth = k as f64 * std::f64::consts::FRAC_PI_3;
@@ -98,16 +114,7 @@ mod tests {
     use super::*;
 
     fn paper_like() -> Airframe {
-        Airframe {
-            mass_kg: 1.0,
-            inertia_kgm2: Matrix3::identity() * 0.015,
-            arm_length_m: 0.5,
-            tilt_rad: 30f64.to_radians(),
-            drag_torque_per_thrust_m: 0.016,
-            rotor_time_constant_s: 0.02,
-            rotor_max_thrust_n: 6.0,
-            rotor_min_thrust_n: 0.0,
-        }
+        Airframe { tilt_rad: 30f64.to_radians(), ..Airframe::reference() }
     }
 
     #[test]

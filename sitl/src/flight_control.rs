@@ -19,6 +19,13 @@ pub struct PdGains {
     pub k4: Vector3<f64>,
 }
 
+impl PdGains {
+    /// The paper's gains: `K1 = I`, `K2 = 2I`, `K3 = K4 = 3I`.
+    pub fn paper() -> PdGains {
+        PdGains { k1: Vector3::repeat(1.0), k2: Vector3::repeat(2.0), k3: Vector3::repeat(3.0), k4: Vector3::repeat(3.0) }
+    }
+}
+
 /// Eqs. (14)–(15):
 /// `f_c = m(g e3 + K1 (r̄ - r) - K2 ṙ)` in the ground frame and
 /// `τ_c = ω × Jω + J K3 (p̄ - p) - J K4 ω` in body axes, with `p` the principal MRP of the

@@ -73,19 +73,9 @@ impl Rotors {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Matrix3;
 
     fn airframe() -> Airframe {
-        Airframe {
-            mass_kg: 1.0,
-            inertia_kgm2: Matrix3::identity() * 0.015,
-            arm_length_m: 0.5,
-            tilt_rad: 0.5,
-            drag_torque_per_thrust_m: 0.016,
-            rotor_time_constant_s: 0.02,
-            rotor_max_thrust_n: 6.0,
-            rotor_min_thrust_n: 0.0,
-        }
+        Airframe { rotor_time_constant_s: 0.02, ..Airframe::reference() }
     }
 
     #[test]

@@ -92,6 +92,15 @@ impl VehicleModel {
         Ok(Self { airframe, mass, gains, actuators, integrator, allocation, allocation_inverse })
     }
 
+    /// [`Airframe::reference`] with the paper's PD gains and explicit Euler: the vehicle of
+    /// `config/paper.toml`, for tests, benches and examples.
+    pub fn reference(actuators: ActuatorModel) -> VehicleModel {
+        match VehicleModel::new(Airframe::reference(), PdGains::paper(), actuators, Integrator::Euler) {
+            Ok(model) => model,
+            Err(error) => unreachable!("the reference airframe is valid: {error}"),
+        }
+    }
+
     /// A vehicle at rest at `position_m`, rotors already at hover thrust (the paper starts its
     /// simulation in hover equilibrium: `f_c = m g e3` at `t = 0`).
     pub fn initial_state(&self, position_m: Vector3<f64>, attitude: UnitQuaternion<f64>) -> VehicleState {

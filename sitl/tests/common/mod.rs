@@ -9,9 +9,6 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use formation_sitl::airframe::Airframe;
-use formation_sitl::flight_control::PdGains;
-use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::{VehicleConfig, WorldConfig, WorldHandle};
 use mavlink::dialects::common::{
@@ -19,7 +16,7 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -28,25 +25,9 @@ pub const CLIENT_SYSTEM: u8 = 245;
 /// Onboard computer component.
 pub const CLIENT_COMPONENT: u8 = 191;
 
-/// The brief's test vehicle: 1 kg, J = 0.015 I, 0.5 m arms, 30° tilt, paper gains.
+/// The vehicle of config/paper.toml (`VehicleModel::reference`).
 pub fn model() -> VehicleModel {
-    let airframe = Airframe {
-        mass_kg: 1.0,
-        inertia_kgm2: Matrix3::identity() * 0.015,
-        arm_length_m: 0.5,
-        tilt_rad: 30f64.to_radians(),
-        drag_torque_per_thrust_m: 0.016,
-        rotor_time_constant_s: 0.02,
-        rotor_max_thrust_n: 6.0,
-        rotor_min_thrust_n: 0.0,
-    };
-    let gains = PdGains {
-        k1: Vector3::repeat(1.0),
-        k2: Vector3::repeat(2.0),
-        k3: Vector3::repeat(3.0),
-        k4: Vector3::repeat(3.0),
-    };
-    VehicleModel::new(airframe, gains, ActuatorModel::Rotors, Integrator::Euler).expect("valid model")
+    VehicleModel::reference(ActuatorModel::Rotors)
 }
 
 /// `n` vehicles on the ground 3 m apart, ephemeral ports, no configured peer.
