@@ -15,29 +15,18 @@ use synthetic::SyntheticRun;
 
 fn report(c: &mut Criterion) {
     let dir = std::env::temp_dir().join(format!("formation-report-bench-{}", std::process::id()));
-    SyntheticRun {
-        duration_s: 12.0,
-        ..SyntheticRun::default()
-    }
-    .write(&dir)
-    .expect("synthetic run");
+    SyntheticRun { duration_s: 12.0, ..SyntheticRun::default() }.write(&dir).expect("synthetic run");
 
     // One timed run first, so the figure is printed even with a short criterion budget.
     let start = Instant::now();
     write_report(&dir, &ReportOptions::default()).expect("report");
-    println!(
-        "write_report, 36 000 rows, PNG: {:.3} s (first run)",
-        start.elapsed().as_secs_f64()
-    );
+    println!("write_report, 36 000 rows, PNG: {:.3} s (first run)", start.elapsed().as_secs_f64());
 
     let mut group = c.benchmark_group("report");
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(20));
     for format in [ImageFormat::Png, ImageFormat::Svg] {
-        let options = ReportOptions {
-            format,
-            ..ReportOptions::default()
-        };
+        let options = ReportOptions { format, ..ReportOptions::default() };
         group.bench_function(format!("write_report_36000_rows_{format}"), |b| {
             b.iter(|| write_report(&dir, &options).expect("report"))
         });

@@ -1,6 +1,6 @@
-//! Speed of the core loop (issue 2): one vehicle step (shaper + guidance + PD + allocation
-//! + rotors + plant; target ≤ 0.3 µs) and the whole 12 s paper run without trace output
-//! (target ≤ 12 ms). Run: `cargo bench --bench step`.
+//! Speed of the core loop (issue 2): one vehicle step (shaper, guidance, PD, allocation,
+//! rotors and plant; target 0.3 µs) and the whole 12 s paper run without trace output
+//! (target 12 ms). Run: `cargo bench --bench step`.
 
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]
@@ -35,7 +35,15 @@ fn one_vehicle_step(c: &mut Criterion) {
             }
             let t_s = k as f64 * 1e-3;
             k += 1;
-            black_box(step_vehicle(&mut vehicles[1], &model, &gains, GuidanceMode::Gsmc, &options.disturbance, t_s, 1e-3))
+            black_box(step_vehicle(
+                &mut vehicles[1],
+                &model,
+                &gains,
+                GuidanceMode::Gsmc,
+                &options.disturbance,
+                t_s,
+                1e-3,
+            ))
         })
     });
 }

@@ -11,7 +11,10 @@ use formation_sitl::plant::GRAVITY_MPS2;
 use nalgebra::{Vector3, Vector6};
 
 fn main() {
-    println!("{:>8} {:>16} {:>26} {:>26}", "tilt", "hover per rotor", "min thrust at (20,5,10)°", "max thrust at (20,5,10)°");
+    println!(
+        "{:>8} {:>16} {:>26} {:>26}",
+        "tilt", "hover per rotor", "min thrust at (20,5,10)°", "max thrust at (20,5,10)°"
+    );
     for tilt_deg in [20.0f64, 30.0, 35.0, 40.0, 45.0, 50.0] {
         let airframe = Airframe { tilt_rad: tilt_deg.to_radians(), ..Airframe::reference() };
         let Some(inverse) = airframe.allocation_inverse() else {

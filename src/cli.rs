@@ -23,6 +23,10 @@ pub enum Command {
     Check(CheckArgs),
     /// Draw the figures and the summary table of a run directory.
     Report(ReportArgs),
+    /// Fly a mission over MAVLink in real time (or in lockstep with a lockstep SITL).
+    Fly(FlyArgs),
+    /// Simulate the mission's vehicles as MAVLink autopilots (the built-in SITL).
+    Sitl(SitlArgs),
 }
 
 /// Outer loop choice on the command line.
@@ -111,4 +115,102 @@ pub struct ReportArgs {
     /// Where the comparison goes [default: the first compared directory].
     #[arg(long, requires = "compare")]
     pub out: Option<PathBuf>,
+}
+
+/// Disturbance choice of the SITL.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DisturbanceArg {
+    /// No disturbance (for plain clients, which have only the PD inner loop).
+    None,
+    /// The mission's disturbance.
+    Mission,
+}
+
+/// `formation fly`.
+#[derive(Debug, clap::Args)]
+pub struct FlyArgs {
+    /// Mission file (TOML).
+    pub mission: PathBuf,
+    /// Start the built-in SITL in this process on ephemeral loopback ports.
+    #[arg(long)]
+    pub sitl: bool,
+    /// Lockstep with the SITL: the clock is the simulation's (deterministic, faster than real time).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Guidance rate in Hz [default: the mission's guidance.rate_hz].
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Output directory [default: runs/<mission>-fly-<UTC time>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// With --sitl: disturbance of the simulated vehicles.
+    #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
+    pub disturbance: DisturbanceArg,
+    /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` (repeatable).
+    #[arg(long = "fault")]
+    pub faults: Vec<String>,
+    /// Spin this many µs before each real-time deadline instead of sleeping (0: sleep only).
+    #[arg(long, default_value_t = 150)]
+    pub spin_us: u64,
+    /// Do not align the tick phase to the telemetry arrivals.
+    #[arg(long)]
+    pub no_align: bool,
+    /// Do not draw the report at the end.
+    #[arg(long)]
+    pub no_report: bool,
+}
+
+/// `formation sitl`.
+#[derive(Debug, clap::Args)]
+pub struct SitlArgs {
+    /// Mission file (TOML).
+    pub mission: PathBuf,
+    /// Address to bind.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub bind: std::net::IpAddr,
+    /// UDP port of vehicle 1 (vehicle i uses PORT + i - 1); 0 binds ephemeral ports.
+    #[arg(long, default_value_t = 14580)]
+    pub port_base: u16,
+    /// Where vehicle 1 sends (vehicle i to PORT + i - 1); 0: to whoever talks to it first.
+    #[arg(long, default_value_t = 14540)]
+    pub peer_port_base: u16,
+    /// Address of the peers.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub peer: std::net::IpAddr,
+    /// Default rate of ODOMETRY, LOCAL_POSITION_NED and ATTITUDE_QUATERNION, Hz [default: PX4's].
+    #[arg(long)]
+    pub telemetry_hz: Option<f64>,
+    /// Real-time pacing (the default).
+    #[arg(long, conflicts_with = "lockstep")]
+    pub realtime: bool,
+    /// Lockstep: time advances when the setpoints of the current tick have arrived.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Disturbance.
+    #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
+    pub disturbance: DisturbanceArg,
+    /// Probability that a datagram is lost.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// One-way latency, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub latency_ms: f64,
+    /// Latency jitter, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Probability that a datagram is duplicated.
+    #[arg(long, default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Probability that a datagram is reordered.
+    #[arg(long, default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Seed of the link faults.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// A scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` (repeatable).
+    #[arg(long = "fault")]
+    pub faults: Vec<String>,
+    /// Stop after this much simulated time, s [default: run until Ctrl-C].
+    #[arg(long)]
+    pub duration: Option<f64>,
 }

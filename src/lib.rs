@@ -12,13 +12,21 @@
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
+//! - [`link`]: the companion's MAVLink side (codec, frames, one task per vehicle).
+//! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
+//! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
+//! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 
 pub mod attitude;
 pub mod check;
+pub mod daemon;
 pub mod guidance;
+pub mod link;
 pub mod metrics;
 pub mod mission;
 pub mod record;
 pub mod report;
 pub mod shaper;
 pub mod simulate;
+pub mod sitl_cmd;
+pub mod tlog;

@@ -25,7 +25,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -33,6 +34,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => run_simulate(args),
         Command::Check(args) => run_check(args),
         Command::Report(args) => run_report(args),
+        Command::Fly(args) => run_fly(args),
+        Command::Sitl(args) => run_sitl(args),
     };
     match result {
         Ok(code) => code,
@@ -49,10 +52,7 @@ fn load(path: &Path) -> Result<Mission> {
 
 /// `runs/<name>-<what>-<UTC yyyymmdd-hhmmss>`.
 fn default_run_dir(mission: &str, what: &str) -> PathBuf {
-    let seconds = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let (days, rem) = (seconds / 86_400, seconds % 86_400);
     // Civil date from days since 1970-01-01 (Hinnant's algorithm).
     let z = days as i64 + 719_468;
@@ -88,7 +88,8 @@ fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
         };
     }
     if let Some(text) = &args.switching {
-        options.switching = Switching::parse(text).map_err(|allowed| anyhow::anyhow!("--switching {text:?}: expected {allowed}"))?;
+        options.switching =
+            Switching::parse(text).map_err(|allowed| anyhow::anyhow!("--switching {text:?}: expected {allowed}"))?;
     }
     if let Some(duration) = args.duration {
         if !(duration.is_finite() && duration > 0.0 && duration / options.dt_s <= 1e8) {
@@ -179,14 +180,15 @@ fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {
     }
     println!("{:>9} {:>10} {:>18} {:>10}", "component", "K", "eq. 35 bound", "margin");
     let names = ["x", "y", "z", "p1", "p2", "p3"];
-    for j in 0..6 {
+    let violations = report.gain_violations();
+    for (j, name) in names.iter().enumerate() {
         println!(
             "{:>9} {:>10.4} {:>18.4} {:>10.4}{}",
-            names[j],
+            name,
             report.gain[j],
             report.minimum_gain[j],
             report.gain[j] - report.minimum_gain[j],
-            if report.gain[j] > report.minimum_gain[j] { "" } else { "  VIOLATED" }
+            if violations.contains(&j) { "  VIOLATED" } else { "" }
         );
     }
     match report.closest {
@@ -237,5 +239,205 @@ fn run_report(args: cli::ReportArgs) -> Result<ExitCode> {
     for path in &written {
         println!("{}", path.display());
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(term) => term,
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::ScriptedFault>> {
+    faults.iter().map(|f| formation::sitl_cmd::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
+}
+
+fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
+    use formation::daemon::{self, FlyOptions, VehicleEndpoint};
+    let mission = load(&args.mission)?;
+    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "fly"));
+    let mut options = FlyOptions::new(&mission, out.clone());
+    if let Some(rate) = args.rate_hz {
+        options.rate_hz = rate;
+    }
+    options.lockstep = args.lockstep;
+    options.spin = std::time::Duration::from_micros(args.spin_us);
+    options.align_to_telemetry = !args.no_align;
+    if args.lockstep && !args.sitl {
+        tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
+    }
+    let script = parse_faults(&args.faults)?;
+    if !args.sitl && !script.is_empty() {
+        bail!("--fault needs --sitl: faults are injected by the built-in SITL");
+    }
+    let rt = runtime()?;
+    let report = rt.block_on(async {
+        let mut world = None;
+        let mut endpoints = Vec::with_capacity(mission.vehicles.len());
+        if args.sitl {
+            let mut sockets = Vec::new();
+            for _ in &mission.vehicles {
+                sockets.push(std::net::UdpSocket::bind("127.0.0.1:0").context("binding a companion socket")?);
+            }
+            let peers: Vec<std::net::SocketAddr> =
+                sockets.iter().map(|s| s.local_addr()).collect::<std::io::Result<_>>()?;
+            let sitl = formation::sitl_cmd::SitlOptions {
+                lockstep: args.lockstep,
+                disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+                script,
+                ..formation::sitl_cmd::SitlOptions::ephemeral()
+            };
+            let config = formation::sitl_cmd::world_config(&mission, &sitl, Some(&peers))?;
+            let handle = formation_sitl::world::start(config).await.context("starting the built-in SITL")?;
+            for (socket, address) in sockets.into_iter().zip(handle.addresses.iter()) {
+                endpoints.push(VehicleEndpoint { socket, peer: Some(*address) });
+            }
+            options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
+            options.actuators_label = Some(match mission.simulation.actuators {
+                ActuatorModel::Ideal => "ideal".to_owned(),
+                ActuatorModel::Rotors => "rotors".to_owned(),
+            });
+            world = Some(handle);
+        } else {
+            for (index, spec) in mission.vehicles.iter().enumerate() {
+                // PROTOCOL.md: vehicle i sends to 14540 + i - 1.
+                let listen = spec.listen.unwrap_or_else(|| {
+                    std::net::SocketAddr::from((
+                        [0, 0, 0, 0],
+                        formation::sitl_cmd::DEFAULT_PEER_PORT_BASE + index as u16,
+                    ))
+                });
+                let socket = std::net::UdpSocket::bind(listen)
+                    .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
+                endpoints.push(VehicleEndpoint { socket, peer: spec.address });
+            }
+        }
+        let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
+        if let Some(world) = world {
+            world.shutdown();
+            let _ = world.join().await;
+        }
+        anyhow::Ok(report)
+    })?;
+    let code = report.outcome.exit_code();
+    if let Some(summary) = &report.summary {
+        print_summary(summary);
+    }
+    let links = &report.links;
+    println!(
+        "loop ({}, {} Hz): tick lateness p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; compute+send p99 {:.0} µs; telemetry→setpoint p50 {:.0} µs, p99 {:.0} µs; {} ticks, {} missed",
+        links.pacing,
+        links.rate_hz,
+        links.tick_lateness_us.p50_us,
+        links.tick_lateness_us.p99_us,
+        links.tick_lateness_us.max_us,
+        links.tick_compute_us.p99_us,
+        links.telemetry_to_setpoint_us.p50_us,
+        links.telemetry_to_setpoint_us.p99_us,
+        links.ticks,
+        links.missed_ticks
+    );
+    for v in &links.vehicles {
+        println!(
+            "vehicle {}: {} frames in, loss {:.3}%, TIMESYNC round trip {}",
+            v.vehicle,
+            v.counters.frames_in,
+            v.loss_fraction * 100.0,
+            v.counters.timesync.mean_rtt_us.map_or("-".to_owned(), |r| format!("{r:.0} µs mean"))
+        );
+    }
+    if report.summary.is_some() && !args.no_report {
+        match formation::report::write_report(&report.out_dir, &formation::report::ReportOptions::default()) {
+            Ok(written) => println!("report: {} files", written.len()),
+            Err(e) => tracing::warn!("report not drawn: {e:#}"),
+        }
+    }
+    println!("wrote {}", report.out_dir.display());
+    if code == 0 {
+        println!("{}", report.outcome);
+    } else {
+        eprintln!("error: {}", report.outcome);
+    }
+    Ok(ExitCode::from(code))
+}
+
+fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
+    let mission = load(&args.mission)?;
+    let link_faults = formation_sitl::faults::LinkFaults {
+        loss_probability: args.loss,
+        latency_ms: args.latency_ms,
+        jitter_ms: args.jitter_ms,
+        duplicate_probability: args.duplicate,
+        reorder_probability: args.reorder,
+        seed: args.seed,
+    };
+    link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let options = formation::sitl_cmd::SitlOptions {
+        bind: args.bind,
+        port_base: args.port_base,
+        peer: if args.peer_port_base == 0 { None } else { Some((args.peer, args.peer_port_base)) },
+        lockstep: args.lockstep,
+        disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+        link_faults,
+        script: parse_faults(&args.faults)?,
+    };
+    let mut config = formation::sitl_cmd::world_config(&mission, &options, None)?;
+    if let Some(rate) = args.telemetry_hz {
+        config.telemetry.odometry_hz = rate;
+        config.telemetry.local_position_ned_hz = rate;
+        config.telemetry.attitude_quaternion_hz = rate;
+    }
+    if let Some(duration) = args.duration {
+        if !(duration.is_finite() && duration > 0.0) {
+            bail!("--duration {duration}: expected a number of seconds > 0");
+        }
+        config.duration_s = Some(duration);
+    }
+    let end_s = config.duration_s;
+    let rt = runtime()?;
+    rt.block_on(async {
+        let world = formation_sitl::world::start(config).await.context("starting the SITL")?;
+        for (spec, address) in mission.vehicles.iter().zip(&world.addresses) {
+            // One line per vehicle, machine-readable: tests and scripts read the ports here.
+            println!("vehicle {} listening on {address}", spec.id);
+        }
+        use std::io::Write;
+        std::io::stdout().flush()?;
+        tokio::select! {
+            () = shutdown_signal() => { world.shutdown(); }
+            () = async {
+                while end_s.is_none_or(|end| world.sim_time_s() < end) {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            } => {}
+        }
+        let stats = world.join().await?;
+        println!("simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
+        anyhow::Ok(())
+    })?;
     Ok(ExitCode::SUCCESS)
 }

@@ -148,8 +148,16 @@ impl MetricsAccumulator {
             attitude_error_rms_deg: self.vehicles.iter().map(|v| rms(v.attitude_error_sq_sum, v.samples)).collect(),
             attitude_error_max_deg: self.vehicles.iter().map(|v| v.attitude_error_max_deg).collect(),
             min_separation: self.closest,
-            position_command_variation_mps: self.vehicles.iter().map(|v| v.position_command_variation_m / duration_s).collect(),
-            attitude_command_variation_per_s: self.vehicles.iter().map(|v| v.attitude_command_variation / duration_s).collect(),
+            position_command_variation_mps: self
+                .vehicles
+                .iter()
+                .map(|v| v.position_command_variation_m / duration_s)
+                .collect(),
+            attitude_command_variation_per_s: self
+                .vehicles
+                .iter()
+                .map(|v| v.attitude_command_variation / duration_s)
+                .collect(),
         }
     }
 }

@@ -193,6 +193,16 @@ pub struct FlySpec {
     pub system_id: u8,
     /// Companion's component id (PROTOCOL.md: 191).
     pub component_id: u8,
+    /// Longest wait for every vehicle's first heartbeat.
+    pub discover_timeout_s: f64,
+    /// Longest wait for any other lifecycle step (telemetry, stream warm-up, mode change).
+    pub step_timeout_s: f64,
+    /// A vehicle is at rest when its speed is below this.
+    pub at_rest_speed_mps: f64,
+    /// ... and its body rate below this.
+    pub at_rest_rate_radps: f64,
+    /// A vehicle without a heartbeat for this long is lost (MAVSDK drops a system after 3 s).
+    pub heartbeat_timeout_s: f64,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -288,19 +298,9 @@ fn default_switching() -> String {
 #[serde(deny_unknown_fields, tag = "model", rename_all = "kebab-case")]
 enum RawDisturbance {
     None,
-    Cosine {
-        amplitude: [f64; 6],
-        angular_frequency_radps: f64,
-        phase_step_deg: f64,
-    },
-    Constant {
-        value: [f64; 6],
-    },
-    BoundedRandom {
-        bound: [f64; 6],
-        max_frequency_hz: f64,
-        seed: u64,
-    },
+    Cosine { amplitude: [f64; 6], angular_frequency_radps: f64, phase_step_deg: f64 },
+    Constant { value: [f64; 6] },
+    BoundedRandom { bound: [f64; 6], max_frequency_hz: f64, seed: u64 },
 }
 
 #[derive(Debug, Deserialize)]
@@ -337,6 +337,16 @@ struct RawFly {
     system_id: i64,
     #[serde(default = "default_component_id")]
     component_id: i64,
+    #[serde(default = "default_discover_timeout_s")]
+    discover_timeout_s: f64,
+    #[serde(default = "default_step_timeout_s")]
+    step_timeout_s: f64,
+    #[serde(default = "default_at_rest_speed_mps")]
+    at_rest_speed_mps: f64,
+    #[serde(default = "default_at_rest_rate_radps")]
+    at_rest_rate_radps: f64,
+    #[serde(default = "default_heartbeat_timeout_s")]
+    heartbeat_timeout_s: f64,
 }
 
 impl Default for RawFly {
@@ -350,6 +360,11 @@ impl Default for RawFly {
             on_complete: default_on_complete(),
             system_id: default_system_id(),
             component_id: default_component_id(),
+            discover_timeout_s: default_discover_timeout_s(),
+            step_timeout_s: default_step_timeout_s(),
+            at_rest_speed_mps: default_at_rest_speed_mps(),
+            at_rest_rate_radps: default_at_rest_rate_radps(),
+            heartbeat_timeout_s: default_heartbeat_timeout_s(),
         }
     }
 }
@@ -375,6 +390,25 @@ fn default_system_id() -> i64 {
 fn default_component_id() -> i64 {
     191
 }
+/// PX4 SITL boots in a few seconds; a vehicle not heard from in 10 s is not coming.
+fn default_discover_timeout_s() -> f64 {
+    10.0
+}
+/// Covers the slowest step, the switch to Offboard confirmed by a 1 Hz heartbeat, twice.
+fn default_step_timeout_s() -> f64 {
+    5.0
+}
+/// Well above sensor noise of a vehicle on the ground, well below any deliberate motion.
+fn default_at_rest_speed_mps() -> f64 {
+    0.1
+}
+fn default_at_rest_rate_radps() -> f64 {
+    0.1
+}
+/// MAVSDK drops a system after 3 s without a heartbeat (PROTOCOL.md).
+fn default_heartbeat_timeout_s() -> f64 {
+    3.0
+}
 
 // ---------------------------------------------------------------------------------------
 // Loading and validation
@@ -382,17 +416,15 @@ fn default_component_id() -> i64 {
 impl Mission {
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Mission, MissionError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| MissionError::Read { path: path.to_owned(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| MissionError::Read { path: path.to_owned(), source })?;
         Mission::parse(&text, path)
     }
 
     /// Validates mission text; `path` is only used in error messages.
     pub fn parse(text: &str, path: &Path) -> Result<Mission, MissionError> {
-        let raw: RawMission = toml::from_str(text).map_err(|e| MissionError::Parse {
-            path: path.to_owned(),
-            message: e.to_string().trim_end().to_owned(),
-        })?;
+        let raw: RawMission = toml::from_str(text)
+            .map_err(|e| MissionError::Parse { path: path.to_owned(), message: e.to_string().trim_end().to_owned() })?;
         Validator { path }.mission(raw)
     }
 
@@ -407,7 +439,12 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
-    fn invalid(&self, key: impl Into<String>, value: impl std::fmt::Display, allowed: impl Into<String>) -> MissionError {
+    fn invalid(
+        &self,
+        key: impl Into<String>,
+        value: impl std::fmt::Display,
+        allowed: impl Into<String>,
+    ) -> MissionError {
         MissionError::Invalid {
             path: self.path.to_owned(),
             key: key.into(),
@@ -461,10 +498,9 @@ impl Validator<'_> {
     fn address(&self, key: &str, text: &Option<String>) -> Result<Option<std::net::SocketAddr>, MissionError> {
         match text {
             None => Ok(None),
-            Some(text) => text
-                .parse()
-                .map(Some)
-                .map_err(|_| self.invalid(key, format!("{text:?}"), "an IP socket address such as \"127.0.0.1:14580\"")),
+            Some(text) => text.parse().map(Some).map_err(|_| {
+                self.invalid(key, format!("{text:?}"), "an IP socket address such as \"127.0.0.1:14580\"")
+            }),
         }
     }
 
@@ -475,7 +511,8 @@ impl Validator<'_> {
         }
         let formation = FormationSpec {
             final_position_m: self.finite3("formation.final_position_m", raw.formation.final_position_m)?,
-            final_attitude: self.euler_deg("formation.final_attitude_euler123_deg", raw.formation.final_attitude_euler123_deg)?,
+            final_attitude: self
+                .euler_deg("formation.final_attitude_euler123_deg", raw.formation.final_attitude_euler123_deg)?,
             t1_s: self.positive("formation.t1_s", raw.formation.t1_s)?,
             t2_s: self.positive("formation.t2_s", raw.formation.t2_s)?,
             t3_s: self.positive("formation.t3_s", raw.formation.t3_s)?,
@@ -495,12 +532,17 @@ impl Validator<'_> {
             }
             let fly_system_id = raw.fly.system_id;
             if i64::from(id) == fly_system_id {
-                return Err(self.invalid(key("id"), v.id, format!("an id other than the companion's fly.system_id = {fly_system_id}")));
+                return Err(self.invalid(
+                    key("id"),
+                    v.id,
+                    format!("an id other than the companion's fly.system_id = {fly_system_id}"),
+                ));
             }
             vehicles.push(VehicleSpec {
                 id,
                 initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
-                initial_attitude: self.euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
+                initial_attitude: self
+                    .euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
                 offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
                 attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
                 address: self.address(&key("address"), &v.address)?,
@@ -511,14 +553,19 @@ impl Validator<'_> {
         let a = &raw.airframe;
         let tilt_deg = a.tilt_deg;
         if !(tilt_deg.is_finite() && tilt_deg.abs() >= 1.0 && tilt_deg.abs() <= 60.0) {
-            return Err(self.invalid("airframe.tilt_deg", tilt_deg, "a tilt from 1 to 60 degrees (0 is not fully actuated)"));
+            return Err(self.invalid(
+                "airframe.tilt_deg",
+                tilt_deg,
+                "a tilt from 1 to 60 degrees (0 is not fully actuated)",
+            ));
         }
         let airframe = Airframe {
             mass_kg: self.positive("airframe.mass_kg", a.mass_kg)?,
             inertia_kgm2: Matrix3::from_diagonal(&self.positive3("airframe.inertia_diag_kgm2", a.inertia_diag_kgm2)?),
             arm_length_m: self.positive("airframe.arm_length_m", a.arm_length_m)?,
             tilt_rad: tilt_deg.to_radians(),
-            drag_torque_per_thrust_m: self.non_negative("airframe.drag_torque_per_thrust_m", a.drag_torque_per_thrust_m)?,
+            drag_torque_per_thrust_m: self
+                .non_negative("airframe.drag_torque_per_thrust_m", a.drag_torque_per_thrust_m)?,
             rotor_time_constant_s: self.non_negative("airframe.rotor_time_constant_s", a.rotor_time_constant_s)?,
             rotor_max_thrust_n: self.positive("airframe.rotor_max_thrust_n", a.rotor_max_thrust_n)?,
             rotor_min_thrust_n: self.non_negative("airframe.rotor_min_thrust_n", a.rotor_min_thrust_n)?,
@@ -557,10 +604,15 @@ impl Validator<'_> {
                 }
                 Disturbance::Cosine {
                     amplitude: Vector6::from(amplitude),
-                    angular_frequency_radps: self.non_negative("disturbance.angular_frequency_radps", angular_frequency_radps)?,
+                    angular_frequency_radps: self
+                        .non_negative("disturbance.angular_frequency_radps", angular_frequency_radps)?,
                     phase_step_rad: {
                         if !phase_step_deg.is_finite() {
-                            return Err(self.invalid("disturbance.phase_step_deg", phase_step_deg, "a finite angle in degrees"));
+                            return Err(self.invalid(
+                                "disturbance.phase_step_deg",
+                                phase_step_deg,
+                                "a finite angle in degrees",
+                            ));
                         }
                         phase_step_deg.to_radians()
                     },
@@ -610,14 +662,27 @@ impl Validator<'_> {
                     self.positive(&format!("guidance.margin[{j}]"), *x)?;
                 }
                 let margin = Vector6::from(margin);
-                let minimum = crate::guidance::minimum_gain(&force_bound_n, &torque_bound_nm, airframe.mass_kg, &airframe.inertia_kgm2);
+                let minimum = crate::guidance::minimum_gain(
+                    &force_bound_n,
+                    &torque_bound_nm,
+                    airframe.mass_kg,
+                    &airframe.inertia_kgm2,
+                );
                 (minimum + margin, GainSource::Computed { margin })
             }
             (Some(_), Some(_)) => {
-                return Err(self.invalid("guidance.margin", "given together with guidance.gain", "either `gain` (K given) or `margin` (K computed by eq. 35), not both"))
+                return Err(self.invalid(
+                    "guidance.margin",
+                    "given together with guidance.gain",
+                    "either `gain` (K given) or `margin` (K computed by eq. 35), not both",
+                ))
             }
             (None, None) => {
-                return Err(self.invalid("guidance", "neither `gain` nor `margin`", "`gain = [6 numbers]` (K) or `margin = [6 numbers]` (δ of eq. 35)"))
+                return Err(self.invalid(
+                    "guidance",
+                    "neither `gain` nor `margin`",
+                    "`gain = [6 numbers]` (K) or `margin = [6 numbers]` (δ of eq. 35)",
+                ))
             }
         };
         let guidance = GuidanceSpec {
@@ -637,7 +702,11 @@ impl Validator<'_> {
         let s = &raw.simulation;
         let dt_s = self.positive("simulation.dt_s", s.dt_s)?;
         if dt_s > 0.01 {
-            return Err(self.invalid("simulation.dt_s", dt_s, "a step of at most 0.01 s (the plant's fastest mode is the rotor lag)"));
+            return Err(self.invalid(
+                "simulation.dt_s",
+                dt_s,
+                "a step of at most 0.01 s (the plant's fastest mode is the rotor lag)",
+            ));
         }
         let duration_s = self.positive("simulation.duration_s", s.duration_s)?;
         if duration_s / dt_s > 1e8 {
@@ -646,12 +715,15 @@ impl Validator<'_> {
         let simulation = SimulationSpec {
             dt_s,
             duration_s,
-            integrator: parse_integrator(&s.integrator)
-                .ok_or_else(|| self.invalid("simulation.integrator", format!("{:?}", s.integrator), "\"euler\" or \"rk4\""))?,
-            actuators: parse_actuators(&s.actuators)
-                .ok_or_else(|| self.invalid("simulation.actuators", format!("{:?}", s.actuators), "\"ideal\" or \"rotors\""))?,
+            integrator: parse_integrator(&s.integrator).ok_or_else(|| {
+                self.invalid("simulation.integrator", format!("{:?}", s.integrator), "\"euler\" or \"rk4\"")
+            })?,
+            actuators: parse_actuators(&s.actuators).ok_or_else(|| {
+                self.invalid("simulation.actuators", format!("{:?}", s.actuators), "\"ideal\" or \"rotors\"")
+            })?,
         };
-        let safety = SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", raw.safety.min_separation_m)? };
+        let safety =
+            SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", raw.safety.min_separation_m)? };
 
         let f = &raw.fly;
         let fly = FlySpec {
@@ -665,7 +737,13 @@ impl Validator<'_> {
             on_vehicle_lost: match f.on_vehicle_lost.as_str() {
                 "hold-all" => OnVehicleLost::HoldAll,
                 "continue" => OnVehicleLost::Continue,
-                other => return Err(self.invalid("fly.on_vehicle_lost", format!("{other:?}"), "\"hold-all\" or \"continue\"")),
+                other => {
+                    return Err(self.invalid(
+                        "fly.on_vehicle_lost",
+                        format!("{other:?}"),
+                        "\"hold-all\" or \"continue\"",
+                    ))
+                }
             },
             on_complete: match f.on_complete.as_str() {
                 "hold" => OnComplete::Hold,
@@ -676,11 +754,22 @@ impl Validator<'_> {
                 .ok()
                 .filter(|id| *id >= 1)
                 .ok_or_else(|| self.invalid("fly.system_id", f.system_id, "a MAVLink system id from 1 to 255"))?,
-            component_id: u8::try_from(f.component_id)
-                .ok()
-                .filter(|id| *id >= 1)
-                .ok_or_else(|| self.invalid("fly.component_id", f.component_id, "a MAVLink component id from 1 to 255"))?,
+            component_id: u8::try_from(f.component_id).ok().filter(|id| *id >= 1).ok_or_else(|| {
+                self.invalid("fly.component_id", f.component_id, "a MAVLink component id from 1 to 255")
+            })?,
+            discover_timeout_s: self.positive("fly.discover_timeout_s", f.discover_timeout_s)?,
+            step_timeout_s: self.positive("fly.step_timeout_s", f.step_timeout_s)?,
+            at_rest_speed_mps: self.positive("fly.at_rest_speed_mps", f.at_rest_speed_mps)?,
+            at_rest_rate_radps: self.positive("fly.at_rest_rate_radps", f.at_rest_rate_radps)?,
+            heartbeat_timeout_s: self.positive("fly.heartbeat_timeout_s", f.heartbeat_timeout_s)?,
         };
+        if fly.component_id == 1 {
+            return Err(self.invalid(
+                "fly.component_id",
+                1,
+                "a component id other than 1, which every vehicle's autopilot uses (PROTOCOL.md: 191)",
+            ));
+        }
 
         Ok(Mission {
             name: raw.name,

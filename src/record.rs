@@ -155,10 +155,22 @@ mod tests {
             angular_velocity_radps: Vector3::zeros(),
             angular_acceleration_radps2: Vector3::zeros(),
         };
-        let command = Command { position_m: Vector3::new(f64::NAN, 0.0, 0.0), attitude_mrp: Vector3::zeros(), sliding: Vector6::zeros() };
+        let command = Command {
+            position_m: Vector3::new(f64::NAN, 0.0, 0.0),
+            attitude_mrp: Vector3::zeros(),
+            sliding: Vector6::zeros(),
+        };
         let mut writer = TraceWriter::new(Vec::new()).unwrap();
         writer
-            .write(&TraceRow { t_s: 0.001, vehicle: 2, state: &state, reference: &reference, command: &command, wrench: None, sliding: None })
+            .write(&TraceRow {
+                t_s: 0.001,
+                vehicle: 2,
+                state: &state,
+                reference: &reference,
+                command: &command,
+                wrench: None,
+                sliding: None,
+            })
             .unwrap();
         let text = String::from_utf8(writer.finish().unwrap()).unwrap();
         let lines: Vec<&str> = text.lines().collect();

@@ -89,10 +89,7 @@ pub struct ReportOptions {
 
 impl Default for ReportOptions {
     fn default() -> Self {
-        Self {
-            vehicle: 2,
-            format: ImageFormat::Png,
-        }
+        Self { vehicle: 2, format: ImageFormat::Png }
     }
 }
 
@@ -198,8 +195,7 @@ fn id_list(ids: &[u8]) -> String {
 fn register_font() -> Result<(), ReportError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
-        plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT_BYTES)
-            .is_ok()
+        plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT_BYTES).is_ok()
     });
     if ok {
         Ok(())
@@ -209,31 +205,20 @@ fn register_font() -> Result<(), ReportError> {
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), ReportError> {
-    std::fs::write(path, text).map_err(|source| ReportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    std::fs::write(path, text).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })
 }
 
 /// Renders the figures, one thread each: plotting and PNG encoding are the bulk of the
 /// time and the figures are independent.
 fn render_all(figures: &[(Figure<'_>, PathBuf)], format: ImageFormat) -> Result<(), ReportError> {
     std::thread::scope(|scope| {
-        let handles: Vec<_> = figures
-            .iter()
-            .map(|(figure, path)| scope.spawn(move || render_file(path, format, figure)))
-            .collect();
-        handles
-            .into_iter()
-            .zip(figures)
-            .try_for_each(|(handle, (_, path))| {
-                handle.join().unwrap_or_else(|_| {
-                    Err(ReportError::Plot {
-                        path: path.clone(),
-                        message: "the drawing thread panicked".to_string(),
-                    })
-                })
+        let handles: Vec<_> =
+            figures.iter().map(|(figure, path)| scope.spawn(move || render_file(path, format, figure))).collect();
+        handles.into_iter().zip(figures).try_for_each(|(handle, (_, path))| {
+            handle.join().unwrap_or_else(|_| {
+                Err(ReportError::Plot { path: path.clone(), message: "the drawing thread panicked".to_string() })
             })
+        })
     })
 }
 
@@ -248,10 +233,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
     let index = run.trace.index_of(options.vehicle)?;
     let vehicle = options.vehicle;
     let figures = [
-        (
-            Figure::Formation(&run),
-            "Formation: paths, shape and pair distances (paper Fig. 4)".to_string(),
-        ),
+        (Figure::Formation(&run), "Formation: paths, shape and pair distances (paper Fig. 4)".to_string()),
         (
             Figure::Position(&run, index),
             format!("Position of vehicle {vehicle}: tracking, command r̄, force (paper Fig. 5)"),
@@ -261,10 +243,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
             format!("Attitude of vehicle {vehicle}: tracking, command p̄, torque (paper Fig. 6)"),
         ),
         (Figure::Separation(&run), "Minimum separation".to_string()),
-        (
-            Figure::Errors(&run),
-            "Shape, position and attitude errors (log scale)".to_string(),
-        ),
+        (Figure::Errors(&run), "Shape, position and attitude errors (log scale)".to_string()),
     ];
     let extension = options.format.extension();
     let mut images = Vec::new();
@@ -275,10 +254,8 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
         images.push((file, caption));
     }
     render_all(&jobs, options.format)?;
-    let image_refs: Vec<(String, &str)> = images
-        .iter()
-        .map(|(file, caption)| (file.clone(), caption.as_str()))
-        .collect();
+    let image_refs: Vec<(String, &str)> =
+        images.iter().map(|(file, caption)| (file.clone(), caption.as_str())).collect();
     let report_path = dir.join("report.md");
     write_text(&report_path, &markdown::report(&run, vehicle, &image_refs))?;
     let mut written: Vec<PathBuf> = jobs.into_iter().map(|(_, path)| path).collect();
@@ -291,19 +268,12 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
 ///
 /// Each run is labelled by its settings (e.g. `gsmc / rotors / sign`); two runs with the
 /// same settings get their directory name appended.
-pub fn write_comparison(
-    dirs: &[PathBuf],
-    out_dir: &Path,
-    format: ImageFormat,
-) -> Result<Vec<PathBuf>, ReportError> {
+pub fn write_comparison(dirs: &[PathBuf], out_dir: &Path, format: ImageFormat) -> Result<Vec<PathBuf>, ReportError> {
     if dirs.is_empty() {
         return Err(ReportError::NoRuns);
     }
     register_font()?;
-    let mut runs = dirs
-        .iter()
-        .map(|dir| Run::load(dir))
-        .collect::<Result<Vec<_>, _>>()?;
+    let mut runs = dirs.iter().map(|dir| Run::load(dir)).collect::<Result<Vec<_>, _>>()?;
     let labels: Vec<String> = runs.iter().map(|r| r.label.clone()).collect();
     for (k, run) in runs.iter_mut().enumerate() {
         let shared = labels.iter().filter(|l| **l == labels[k]).count() > 1;
@@ -313,17 +283,11 @@ pub fn write_comparison(
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_else(|| run.dir.display().to_string());
-            run.label = if run.label == name {
-                format!("{name} ({})", k + 1)
-            } else {
-                format!("{} ({name})", run.label)
-            };
+            run.label =
+                if run.label == name { format!("{name} ({})", k + 1) } else { format!("{} ({name})", run.label) };
         }
     }
-    std::fs::create_dir_all(out_dir).map_err(|source| ReportError::Io {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
+    std::fs::create_dir_all(out_dir).map_err(|source| ReportError::Io { path: out_dir.to_path_buf(), source })?;
     let figure = Figure::Compare(&runs);
     let file = format!("{}.{}", figure.stem(), format.extension());
     let image_path = out_dir.join(&file);
@@ -346,10 +310,8 @@ mod tests {
     use super::*;
 
     fn run_from(synthetic: &SyntheticRun) -> Run {
-        let trace =
-            Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace parses");
-        let summary: Summary =
-            serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
+        let trace = Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace parses");
+        let summary: Summary = serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
         Run::new(Path::new("synthetic"), summary, trace).expect("run derives")
     }
 
@@ -358,16 +320,8 @@ mod tests {
         let n = (rgb.len() / 3) as f64;
         let intensity = |p: &[u8]| (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0;
         let mean = rgb.chunks_exact(3).map(intensity).sum::<f64>() / n;
-        let variance = rgb
-            .chunks_exact(3)
-            .map(|p| (intensity(p) - mean).powi(2))
-            .sum::<f64>()
-            / n;
-        let inked = rgb
-            .chunks_exact(3)
-            .filter(|p| p != &[255, 255, 255])
-            .count() as f64
-            / n;
+        let variance = rgb.chunks_exact(3).map(|p| (intensity(p) - mean).powi(2)).sum::<f64>() / n;
+        let inked = rgb.chunks_exact(3).filter(|p| p != &[255, 255, 255]).count() as f64 / n;
         (variance, inked)
     }
 
@@ -375,11 +329,7 @@ mod tests {
     fn every_figure_renders_into_a_buffer_and_is_not_blank() {
         register_font().expect("font registers");
         for record_wrench in [true, false] {
-            let run = run_from(&SyntheticRun {
-                duration_s: 2.0,
-                record_wrench,
-                ..SyntheticRun::default()
-            });
+            let run = run_from(&SyntheticRun { duration_s: 2.0, record_wrench, ..SyntheticRun::default() });
             let index = run.trace.index_of(2).expect("vehicle 2");
             let runs = [run_from(&SyntheticRun::default())];
             let figures = [
@@ -408,9 +358,7 @@ mod tests {
     fn a_chattering_signal_renders_as_a_filled_band() {
         register_font().expect("font registers");
         let t_s: Vec<f64> = (0..10_000).map(|i| f64::from(i) * 1e-3).collect();
-        let y: Vec<f64> = (0..10_000)
-            .map(|i| if i % 2 == 0 { 20.0 } else { -20.0 })
-            .collect();
+        let y: Vec<f64> = (0..10_000).map(|i| if i % 2 == 0 { 20.0 } else { -20.0 }).collect();
         let band = RGBColor(255, 127, 14);
         let (width, height) = (500u32, 350u32);
         let mut rgb = vec![0u8; width as usize * height as usize * 3];
@@ -421,57 +369,34 @@ mod tests {
             draw_panel(&root, &panel).expect("panel draws");
             root.present().expect("present");
         }
-        let band_pixels = rgb
-            .chunks_exact(3)
-            .filter(|p| p[0] == band.0 && p[1] == band.1 && p[2] == band.2)
-            .count() as f64;
+        let band_pixels =
+            rgb.chunks_exact(3).filter(|p| p[0] == band.0 && p[1] == band.1 && p[2] == band.2).count() as f64;
         // The plot area is roughly 400 × 250 px and the band spans ~88 % of its height.
         let fraction = band_pixels / f64::from(width * height);
-        assert!(
-            fraction > 0.35,
-            "band covers only {:.1} % of the image",
-            100.0 * fraction
-        );
+        assert!(fraction > 0.35, "band covers only {:.1} % of the image", 100.0 * fraction);
     }
 
     #[test]
     fn image_format_names() {
         assert_eq!("SVG".parse::<ImageFormat>().ok(), Some(ImageFormat::Svg));
-        let error = "jpeg"
-            .parse::<ImageFormat>()
-            .expect_err("not a format")
-            .to_string();
-        assert!(
-            error.contains("jpeg") && error.contains("png, svg"),
-            "{error}"
-        );
+        let error = "jpeg".parse::<ImageFormat>().expect_err("not a format").to_string();
+        assert!(error.contains("jpeg") && error.contains("png, svg"), "{error}");
         assert_eq!(ReportOptions::default().vehicle, 2);
     }
 
     #[test]
     fn an_unknown_vehicle_lists_the_available_ones() {
-        let run = run_from(&SyntheticRun {
-            duration_s: 0.2,
-            ..SyntheticRun::default()
-        });
+        let run = run_from(&SyntheticRun { duration_s: 0.2, ..SyntheticRun::default() });
         let error = run.trace.index_of(7).expect_err("no vehicle 7").to_string();
-        assert!(
-            error.contains("vehicle 7") && error.contains("1, 2, 3"),
-            "{error}"
-        );
+        assert!(error.contains("vehicle 7") && error.contains("1, 2, 3"), "{error}");
     }
 
     #[test]
     fn derived_series_match_the_geometry() {
-        let run = run_from(&SyntheticRun {
-            duration_s: 4.0,
-            ..SyntheticRun::default()
-        });
+        let run = run_from(&SyntheticRun { duration_s: 4.0, ..SyntheticRun::default() });
         // After t2 = 3 s the synthetic vehicles hold the paper's shape within millimetres.
         let after = run.t_s.partition_point(|&t| t < 3.2);
-        let shape_max = run.shape_error_m[after..]
-            .iter()
-            .fold(0.0f64, |a, b| a.max(*b));
+        let shape_max = run.shape_error_m[after..].iter().fold(0.0f64, |a, b| a.max(*b));
         assert!(shape_max < 0.02, "shape error {shape_max}");
         assert!(run.min_separation_m.iter().all(|d| *d > 0.5));
         assert_eq!(run.all_pair_distances_m.len(), 3);

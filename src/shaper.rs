@@ -121,7 +121,11 @@ fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
 /// `r_f(0)`, which the paper leaves undefined, is the first vehicle's start position (MATH.md:
 /// MAV-1 has zero offset in Table 1). Final positions and pairwise distances do not depend on
 /// this choice; only the absolute path in between does.
-pub fn formation_references(formation: &FormationSpec, vehicles: &[VehicleSpec], starts: &[StartPose]) -> Vec<VehicleReference> {
+pub fn formation_references(
+    formation: &FormationSpec,
+    vehicles: &[VehicleSpec],
+    starts: &[StartPose],
+) -> Vec<VehicleReference> {
     let reference_point_start_m = starts.first().map(|s| s.position_m).unwrap_or_else(Vector3::zeros);
     let formation_travel_m = formation.final_position_m - reference_point_start_m;
     vehicles
@@ -149,10 +153,7 @@ pub fn formation_references(formation: &FormationSpec, vehicles: &[VehicleSpec],
 /// Start poses as the mission expects them (used by `simulate` and `check`; `fly` uses the
 /// measured ones).
 pub fn expected_starts(vehicles: &[VehicleSpec]) -> Vec<StartPose> {
-    vehicles
-        .iter()
-        .map(|v| StartPose { position_m: v.initial_position_m, attitude: v.initial_attitude })
-        .collect()
+    vehicles.iter().map(|v| StartPose { position_m: v.initial_position_m, attitude: v.initial_attitude }).collect()
 }
 
 /// The closest approach of two reference positions over `[0, end_s]`.
@@ -169,8 +170,14 @@ pub struct ClosestApproach {
 /// Minimum pairwise distance of the references over `[0, end_s]` (Assumption 2, as a
 /// minimum separation): sampled every `step_s`, then refined by golden-section search around
 /// the best sample, so the time is exact to well below `step_s`.
-pub fn closest_approach(references: &[VehicleReference], ids: &[u8], end_s: f64, step_s: f64) -> Option<ClosestApproach> {
-    let distance = |i: usize, j: usize, t: f64| (references[i].at(t).position_m - references[j].at(t).position_m).norm();
+pub fn closest_approach(
+    references: &[VehicleReference],
+    ids: &[u8],
+    end_s: f64,
+    step_s: f64,
+) -> Option<ClosestApproach> {
+    let distance =
+        |i: usize, j: usize, t: f64| (references[i].at(t).position_m - references[j].at(t).position_m).norm();
     let steps = (end_s / step_s).ceil().max(1.0) as usize;
     let mut best: Option<(f64, usize, usize, f64)> = None;
     for i in 0..references.len() {
@@ -201,7 +208,11 @@ pub fn closest_approach(references: &[VehicleReference], ids: &[u8], end_s: f64,
     let (d_refined, t_best) = {
         let d = distance(i, j, t_refined);
         let d0 = distance(i, j, t);
-        if d <= d0 { (d, t_refined) } else { (d0, t) }
+        if d <= d0 {
+            (d, t_refined)
+        } else {
+            (d0, t)
+        }
     };
     Some(ClosestApproach { distance_m: d_refined, pair: (ids[i], ids[j]), t_s: t_best })
 }

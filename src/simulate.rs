@@ -82,7 +82,9 @@ pub enum SimulateError {
     #[error("writing the trace: {0}")]
     Trace(#[from] std::io::Error),
     /// The state became non-finite (the loop diverged).
-    #[error("vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace")]
+    #[error(
+        "vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace"
+    )]
     Diverged {
         /// Vehicle id.
         vehicle: u8,
@@ -166,7 +168,11 @@ pub fn initial_vehicles(mission: &Mission, model: &VehicleModel) -> Vec<ClosedLo
 
 /// Runs the closed loop; rows go to `trace` when given. Returns the summary even when the
 /// trace is not written.
-pub fn run(mission: &Mission, options: &SimulationOptions, trace: Option<&mut TraceWriter<impl Write>>) -> Result<Summary, SimulateError> {
+pub fn run(
+    mission: &Mission,
+    options: &SimulationOptions,
+    trace: Option<&mut TraceWriter<impl Write>>,
+) -> Result<Summary, SimulateError> {
     let model = vehicle_model(mission, options)?;
     let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };
     let mut vehicles = initial_vehicles(mission, &model);
@@ -249,7 +255,14 @@ pub fn summarize(
     source: &str,
 ) -> Summary {
     let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
-    summarize_with_settings(mission, settings(options, disturbance_label), metrics, final_positions_m, rotor_saturation_fraction, source)
+    summarize_with_settings(
+        mission,
+        settings(options, disturbance_label),
+        metrics,
+        final_positions_m,
+        rotor_saturation_fraction,
+        source,
+    )
 }
 
 /// Builds the `summary.json` content from a run's metrics and a settings block of its own
@@ -283,7 +296,11 @@ pub fn summarize_with_settings(
         attitude_error_rms_deg: metrics.attitude_error_rms_deg.clone(),
         attitude_error_max_deg: metrics.attitude_error_max_deg.clone(),
         final_position_m: final_positions_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
-        min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation { value_m, pair: [ids[i], ids[j]], t_s }),
+        min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation {
+            value_m,
+            pair: [ids[i], ids[j]],
+            t_s,
+        }),
         command_total_variation_per_s: Some(CommandVariation {
             position_m: metrics.position_command_variation_mps.clone(),
             attitude_mrp: metrics.attitude_command_variation_per_s.clone(),

@@ -15,7 +15,12 @@ fn random_vector(rng: &mut SplitMix64, scale: f64) -> Vector3<f64> {
 
 fn random_quaternion(rng: &mut SplitMix64) -> UnitQuaternion<f64> {
     loop {
-        let q = Quaternion::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0));
+        let q = Quaternion::new(
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+        );
         if q.norm() > 0.1 && q.norm() <= 1.0 {
             return UnitQuaternion::from_quaternion(q);
         }

@@ -24,7 +24,8 @@ fn scratch(name: &str) -> PathBuf {
 #[test]
 fn simulate_writes_trace_and_summary() {
     let out = scratch("simulate");
-    let result = formation(&["simulate", &paper(), "--out", out.to_str().unwrap(), "--duration", "0.5", "--actuators", "ideal"]);
+    let result =
+        formation(&["simulate", &paper(), "--out", out.to_str().unwrap(), "--duration", "0.5", "--actuators", "ideal"]);
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
     let stdout = String::from_utf8_lossy(&result.stdout);
     assert!(stdout.contains("shape error") && stdout.contains("gsmc / ideal / sign"), "{stdout}");
@@ -33,8 +34,17 @@ fn simulate_writes_trace_and_summary() {
     assert_eq!(lines.next(), Some(TRACE_HEADER));
     // 0.5 s at 1 ms, three vehicles.
     assert_eq!(lines.count(), 1500);
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    for key in ["shape_error_max_m", "shape_error_rms_m", "position_error_rms_m", "attitude_error_max_deg", "final_position_m", "min_separation_m", "command_total_variation_per_s"] {
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "shape_error_max_m",
+        "shape_error_rms_m",
+        "position_error_rms_m",
+        "attitude_error_max_deg",
+        "final_position_m",
+        "min_separation_m",
+        "command_total_variation_per_s",
+    ] {
         assert!(summary.get(key).is_some(), "summary lacks {key}: {summary}");
     }
     assert_eq!(summary["settings"]["actuators"], "ideal");
@@ -56,7 +66,13 @@ fn check_refuses_a_mission_below_the_minimum_separation() {
     let result = formation(&["check", &paper(), "--min-separation-m", "1.2"]);
     assert_eq!(result.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&result.stderr);
-    assert!(stderr.contains("vehicles 1 and 2") && stderr.contains("1.1547") && stderr.contains("1.167 s") && stderr.contains("1.200"), "{stderr}");
+    assert!(
+        stderr.contains("vehicles 1 and 2")
+            && stderr.contains("1.1547")
+            && stderr.contains("1.167 s")
+            && stderr.contains("1.200"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use formation::mission::Mission;
-use formation::report::Summary;
 use formation::record::TraceWriter;
+use formation::report::Summary;
 use formation::simulate::{run, GuidanceMode, SimulationOptions};
 use formation_sitl::vehicle::ActuatorModel;
 
@@ -34,7 +34,8 @@ fn gsmc_with_ideal_actuators_tracks_to_the_millimetre() {
     assert!(max(&s.attitude_error_rms_deg) <= 0.5, "{:?}", s.attitude_error_rms_deg);
     for (k, expected) in FINAL_POSITIONS_M.iter().enumerate() {
         let f = s.final_position_m[k];
-        let distance = ((f[0] - expected[0]).powi(2) + (f[1] - expected[1]).powi(2) + (f[2] - expected[2]).powi(2)).sqrt();
+        let distance =
+            ((f[0] - expected[0]).powi(2) + (f[1] - expected[1]).powi(2) + (f[2] - expected[2]).powi(2)).sqrt();
         assert!(distance <= 0.002, "vehicle {} ends at {f:?}, {distance} m from {expected:?}", k + 1);
     }
 }
@@ -71,9 +72,14 @@ fn rotated_square_under_random_disturbance() {
     assert!(s.shape_error_max_m.unwrap() <= 0.002, "{:?}", s.shape_error_max_m);
     assert!(max(&s.position_error_rms_m) <= 0.002, "{:?}", s.position_error_rms_m);
     let half_diagonal = 1.5 * std::f64::consts::SQRT_2;
-    let expected = [[0.0, 8.0 + half_diagonal], [-half_diagonal, 8.0], [0.0, 8.0 - half_diagonal], [half_diagonal, 8.0]];
+    let expected =
+        [[0.0, 8.0 + half_diagonal], [-half_diagonal, 8.0], [0.0, 8.0 - half_diagonal], [half_diagonal, 8.0]];
     for (k, [x, y]) in expected.iter().enumerate() {
         let f = s.final_position_m[k];
-        assert!((f[0] - x).abs() < 0.002 && (f[1] - y).abs() < 0.002 && (f[2] - 6.0).abs() < 0.002, "vehicle {}: {f:?}", k + 1);
+        assert!(
+            (f[0] - x).abs() < 0.002 && (f[1] - y).abs() < 0.002 && (f[2] - 6.0).abs() < 0.002,
+            "vehicle {}: {f:?}",
+            k + 1
+        );
     }
 }

@@ -51,10 +51,8 @@ fn random_reference(rng: &mut SplitMix64) -> (VehicleReference, f64) {
     };
     let start = StartPose { position_m: vehicle.initial_position_m, attitude: vehicle.initial_attitude };
     let reference = formation_references(&formation, std::slice::from_ref(&vehicle), &[start]).remove(0);
-    let breaks: Vec<f64> = [formation.t1_s, formation.t2_s, formation.t3_s]
-        .iter()
-        .flat_map(|t| [t / 3.0, 2.0 * t / 3.0, *t])
-        .collect();
+    let breaks: Vec<f64> =
+        [formation.t1_s, formation.t2_s, formation.t3_s].iter().flat_map(|t| [t / 3.0, 2.0 * t / 3.0, *t]).collect();
     loop {
         let t = rng.uniform(0.01, 8.0);
         if breaks.iter().all(|b| (t - b).abs() > 10.0 * STEP_H_S) {
@@ -98,7 +96,8 @@ fn sliding_variable_obeys_the_law_at_random_states() {
             k3: Vector3::new(rng.uniform(1.0, 5.0), rng.uniform(1.0, 5.0), rng.uniform(1.0, 5.0)),
             k4: Vector3::new(rng.uniform(1.0, 5.0), rng.uniform(1.0, 5.0), rng.uniform(1.0, 5.0)),
         };
-        let switching = if case % 2 == 0 { Switching::Sign } else { Switching::BoundaryLayer { width: rng.uniform(0.01, 1.0) } };
+        let switching =
+            if case % 2 == 0 { Switching::Sign } else { Switching::BoundaryLayer { width: rng.uniform(0.01, 1.0) } };
         let gains = GuidanceGains {
             pd,
             sliding: Vector6::from_fn(|j, _| if j < 3 { rng.uniform(0.1, 2.0) } else { rng.uniform(1.0, 20.0) }),
@@ -160,13 +159,20 @@ fn the_check_detects_a_wrong_reference_acceleration_term() {
     };
     let inertia = Matrix3::from_diagonal_element(0.015);
     let mass = MassProperties::new(1.0, inertia).unwrap();
-    let pd = PdGains { k1: Vector3::repeat(1.0), k2: Vector3::repeat(2.0), k3: Vector3::repeat(3.0), k4: Vector3::repeat(3.0) };
-    let gains = GuidanceGains { pd, sliding: Vector6::new(1.32, 1.1, 0.88, 17.33, 13.33, 10.67), switching: Switching::Sign };
+    let pd = PdGains {
+        k1: Vector3::repeat(1.0),
+        k2: Vector3::repeat(2.0),
+        k3: Vector3::repeat(3.0),
+        k4: Vector3::repeat(3.0),
+    };
+    let gains =
+        GuidanceGains { pd, sliding: Vector6::new(1.32, 1.1, 0.88, 17.33, 13.33, 10.67), switching: Switching::Sign };
     // A reference with the angular acceleration dropped, as if the law ignored ω̂̇.
     let mut wrong_reference = reference;
     wrong_reference.angular_acceleration_radps2 = Vector3::zeros();
     let u = command(&wrong_reference, &state, &gains);
-    let closed_loop = |s: &RigidBodyState| derivative(s, &pd_wrench(s, &u.position_m, &u.attitude_mrp, &pd, 1.0, &inertia), &mass);
+    let closed_loop =
+        |s: &RigidBodyState| derivative(s, &pd_wrench(s, &u.position_m, &u.attitude_mrp, &pd, 1.0, &inertia), &mass);
     let forward = integrate(&state, STEP_H_S, Integrator::Rk4, closed_loop);
     let backward = integrate(&state, -STEP_H_S, Integrator::Rk4, closed_loop);
     let s_rate = (sliding_variable(&tracking_errors(&reference_path.at(t_s + STEP_H_S), &forward))

@@ -9,10 +9,8 @@ use std::process::Command;
 
 #[test]
 fn pymavlink_and_mavsdk_fly_the_sitl() {
-    let have_clients = Command::new("python3")
-        .args(["-c", "import pymavlink, mavsdk.asyncio"])
-        .status()
-        .is_ok_and(|s| s.success());
+    let have_clients =
+        Command::new("python3").args(["-c", "import pymavlink, mavsdk.asyncio"]).status().is_ok_and(|s| s.success());
     if !have_clients {
         assert!(
             std::env::var_os("CI").is_none(),

@@ -42,6 +42,8 @@ fn every_config_file_loads() {
 }
 
 #[test]
+// Table 1 writes 1.4142, not √2: the test checks the value as the paper gives it.
+#[allow(clippy::approx_constant)]
 fn paper_mission_holds_table_1() {
     let m = load_text(PAPER).unwrap();
     assert_eq!(m.vehicles.len(), 3);
@@ -76,11 +78,16 @@ fn paper_mission_holds_table_1() {
 
 #[test]
 fn gains_computed_from_bounds_by_eq_35() {
-    let text = edit("gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K", "margin = [0.1, 0.1, 0.1, 1.0, 1.0, 1.0]");
+    let text =
+        edit("gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K", "margin = [0.1, 0.1, 0.1, 1.0, 1.0, 1.0]");
     let m = load_text(&text).unwrap();
     // K_r = |ν_f| / m + δ, K_p = ½ Σ|J⁻¹| τ_max + δ = 7.667 + 1.
     let k = m.guidance.gains.sliding;
-    assert!((k - Vector6::new(0.7, 0.6, 0.5, 8.666_666_666_666_666, 8.666_666_666_666_666, 8.666_666_666_666_666)).amax() < 1e-9, "{k:?}");
+    assert!(
+        (k - Vector6::new(0.7, 0.6, 0.5, 8.666_666_666_666_666, 8.666_666_666_666_666, 8.666_666_666_666_666)).amax()
+            < 1e-9,
+        "{k:?}"
+    );
     assert!(matches!(m.guidance.gain_source, GainSource::Computed { .. }));
 }
 
@@ -100,7 +107,11 @@ const CASES: &[(&str, &str, &[&str])] = &[
     ("rotor_max_thrust_n = 6.0", "rotor_max_thrust_n = 2.0", &["airframe.rotor_max_thrust_n", "hover thrust"]),
     ("rate_hz = 1000.0 ", "rate_hz = 0.0 ", &["guidance.rate_hz", "> 0"]),
     ("dt_s = 0.001 ", "dt_s = nan ", &["simulation.dt_s", "NaN", "finite"]),
-    ("on_vehicle_lost = \"hold-all\"", "on_vehicle_lost = \"panic\"", &["fly.on_vehicle_lost", "panic", "\"continue\""]),
+    (
+        "on_vehicle_lost = \"hold-all\"",
+        "on_vehicle_lost = \"panic\"",
+        &["fly.on_vehicle_lost", "panic", "\"continue\""],
+    ),
     ("model = \"cosine\" ", "model = \"gusty\" ", &["gusty", "cosine"]),
     ("initial_position_m = [0.0, 0.0, 0.0] ", "initial_position_m = [0.0, 0.0] ", &["initial_position_m"]),
     ("min_separation_m = 1.0", "min_separation_m = -0.5", &["safety.min_separation_m", "≥ 0"]),

@@ -28,12 +28,7 @@ fn temp_dir(name: &str) -> PathBuf {
 fn png_size(path: &Path) -> (u32, u32) {
     let bytes = std::fs::read(path).expect("png readable");
     assert!(bytes.len() > 33, "{} is too short", path.display());
-    assert_eq!(
-        &bytes[..8],
-        b"\x89PNG\r\n\x1a\n",
-        "{} signature",
-        path.display()
-    );
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} signature", path.display());
     assert_eq!(&bytes[12..16], b"IHDR", "{} first chunk", path.display());
     let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
     (be(&bytes[16..20]), be(&bytes[20..24]))
@@ -42,9 +37,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 /// Width and height attributes of an SVG's root element.
 fn svg_size(path: &Path) -> (u32, u32) {
     let text = std::fs::read_to_string(path).expect("svg readable");
-    let start = text
-        .find("<svg")
-        .unwrap_or_else(|| panic!("{} has no <svg", path.display()));
+    let start = text.find("<svg").unwrap_or_else(|| panic!("{} has no <svg", path.display()));
     assert!(
         text[..start].trim().is_empty() || text[..start].trim_start().starts_with("<?xml"),
         "{} starts with something else",
@@ -53,18 +46,11 @@ fn svg_size(path: &Path) -> (u32, u32) {
     let root = &text[start..start + text[start..].find('>').expect("root element closes")];
     let attribute = |name: &str| -> u32 {
         let key = format!("{name}=\"");
-        let at = root
-            .find(&key)
-            .unwrap_or_else(|| panic!("no {name} in {root}"))
-            + key.len();
+        let at = root.find(&key).unwrap_or_else(|| panic!("no {name} in {root}")) + key.len();
         let end = root[at..].find('"').expect("attribute closes") + at;
         root[at..end].parse().expect("numeric size")
     };
-    assert!(
-        text.trim_end().ends_with("</svg>"),
-        "{} is not closed",
-        path.display()
-    );
+    assert!(text.trim_end().ends_with("</svg>"), "{} is not closed", path.display());
     (attribute("width"), attribute("height"))
 }
 
@@ -80,27 +66,11 @@ fn png_report_writes_every_file_at_the_expected_size() {
     let dir = temp_dir("png");
     SyntheticRun::default().write(&dir).expect("synthetic run");
     let written = write_report(&dir, &ReportOptions::default()).expect("report");
-    let names: Vec<String> = written
-        .iter()
-        .map(|p| p.file_name().expect("file").to_string_lossy().into_owned())
-        .collect();
-    assert_eq!(
-        names,
-        [
-            "formation.png",
-            "position.png",
-            "attitude.png",
-            "separation.png",
-            "errors.png",
-            "report.md"
-        ]
-    );
+    let names: Vec<String> =
+        written.iter().map(|p| p.file_name().expect("file").to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["formation.png", "position.png", "attitude.png", "separation.png", "errors.png", "report.md"]);
     for path in &written {
-        assert!(
-            path.starts_with(&dir),
-            "{} outside the run dir",
-            path.display()
-        );
+        assert!(path.starts_with(&dir), "{} outside the run dir", path.display());
         let size = std::fs::metadata(path).expect("written").len();
         if path.extension().is_some_and(|e| e == "png") {
             assert_eq!(png_size(path), expected_size(path), "{}", path.display());
@@ -119,10 +89,7 @@ fn png_report_writes_every_file_at_the_expected_size() {
         "minimum separation | 1.16 m, vehicles 2–3 at t = 1.2 s",
         "vehicle 2",
     ] {
-        assert!(
-            report.contains(needle),
-            "report.md lacks `{needle}`:\n{report}"
-        );
+        assert!(report.contains(needle), "report.md lacks `{needle}`:\n{report}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -130,23 +97,13 @@ fn png_report_writes_every_file_at_the_expected_size() {
 #[test]
 fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     let dir = temp_dir("svg");
-    SyntheticRun {
-        duration_s: 2.0,
-        record_wrench: false,
-        ..SyntheticRun::default()
-    }
-    .write(&dir)
-    .expect("synthetic run");
-    let options = ReportOptions {
-        vehicle: 3,
-        format: ImageFormat::Svg,
-    };
+    SyntheticRun { duration_s: 2.0, record_wrench: false, ..SyntheticRun::default() }
+        .write(&dir)
+        .expect("synthetic run");
+    let options = ReportOptions { vehicle: 3, format: ImageFormat::Svg };
     let written = write_report(&dir, &options).expect("report without force and torque");
     assert_eq!(written.len(), 6);
-    for path in written
-        .iter()
-        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
-    {
+    for path in written.iter().filter(|p| p.extension().is_some_and(|e| e == "svg")) {
         assert_eq!(svg_size(path), expected_size(path), "{}", path.display());
     }
     let position = std::fs::read_to_string(dir.join("position.svg")).expect("position.svg");
@@ -154,10 +111,7 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     let attitude = std::fs::read_to_string(dir.join("attitude.svg")).expect("attitude.svg");
     assert!(attitude.contains("torque not recorded"));
     let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
-    assert!(
-        report.contains("(position.svg)") && report.contains("— (ideal)"),
-        "{report}"
-    );
+    assert!(report.contains("(position.svg)") && report.contains("— (ideal)"), "{report}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -166,49 +120,25 @@ fn comparison_of_two_runs_writes_the_figure_and_the_table() {
     let a = temp_dir("compare-a");
     let b = temp_dir("compare-b");
     let out = temp_dir("compare-out").join("nested");
-    SyntheticRun {
-        duration_s: 2.0,
-        ..SyntheticRun::default()
-    }
-    .write(&a)
-    .expect("run a");
-    SyntheticRun {
-        duration_s: 2.5,
-        seed: 7,
-        ..SyntheticRun::default()
-    }
-    .write(&b)
-    .expect("run b");
-    let written =
-        write_comparison(&[a.clone(), b.clone()], &out, ImageFormat::Png).expect("compare");
-    assert_eq!(
-        written,
-        vec![out.join("compare.png"), out.join("compare.md")]
-    );
+    SyntheticRun { duration_s: 2.0, ..SyntheticRun::default() }.write(&a).expect("run a");
+    SyntheticRun { duration_s: 2.5, seed: 7, ..SyntheticRun::default() }.write(&b).expect("run b");
+    let written = write_comparison(&[a.clone(), b.clone()], &out, ImageFormat::Png).expect("compare");
+    assert_eq!(written, vec![out.join("compare.png"), out.join("compare.md")]);
     assert_eq!(png_size(&written[0]), (1600, 1000));
     let table = std::fs::read_to_string(&written[1]).expect("compare.md");
-    assert!(
-        table.contains("gsmc / rotors / sign ("),
-        "labels made unique:\n{table}"
-    );
+    assert!(table.contains("gsmc / rotors / sign ("), "labels made unique:\n{table}");
     assert!(table.contains("![comparison](compare.png)"), "{table}");
     assert!(table.contains("shape error max"), "{table}");
     for dir in [a, b, out] {
         let _ = std::fs::remove_dir_all(dir);
     }
-    assert!(matches!(
-        write_comparison(&[], Path::new("."), ImageFormat::Png),
-        Err(ReportError::NoRuns)
-    ));
+    assert!(matches!(write_comparison(&[], Path::new("."), ImageFormat::Png), Err(ReportError::NoRuns)));
 }
 
 #[test]
 fn a_non_numeric_cell_is_reported_with_its_line_and_column() {
     let dir = temp_dir("bad-cell");
-    let run = SyntheticRun {
-        duration_s: 0.1,
-        ..SyntheticRun::default()
-    };
+    let run = SyntheticRun { duration_s: 0.1, ..SyntheticRun::default() };
     run.write(&dir).expect("synthetic run");
     let text = run.trace_csv();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
@@ -226,28 +156,19 @@ fn a_non_numeric_cell_is_reported_with_its_line_and_column() {
         other => panic!("expected a CSV error, got {other:?}"),
     }
     let message = error.to_string();
-    assert!(
-        message.contains("line 5") && message.contains("ref_z_m") && message.contains("1O.0"),
-        "{message}"
-    );
+    assert!(message.contains("line 5") && message.contains("ref_z_m") && message.contains("1O.0"), "{message}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_missing_column_is_named() {
     let dir = temp_dir("missing-column");
-    let run = SyntheticRun {
-        duration_s: 0.1,
-        ..SyntheticRun::default()
-    };
+    let run = SyntheticRun { duration_s: 0.1, ..SyntheticRun::default() };
     run.write(&dir).expect("synthetic run");
     let text = run.trace_csv().replacen("cmd_p2", "cmd_pp", 1);
     std::fs::write(dir.join("trace.csv"), text).expect("write trace");
     let error = write_report(&dir, &ReportOptions::default()).expect_err("missing column");
-    assert!(
-        matches!(&error, ReportError::MissingColumn { column, .. } if column == "cmd_p2"),
-        "{error:?}"
-    );
+    assert!(matches!(&error, ReportError::MissingColumn { column, .. } if column == "cmd_p2"), "{error:?}");
     assert!(error.to_string().contains("`cmd_p2`"), "{error}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -256,37 +177,19 @@ fn a_missing_column_is_named() {
 fn missing_files_unknown_vehicles_and_bad_summaries_are_clear_errors() {
     let dir = temp_dir("errors");
     let error = write_report(&dir, &ReportOptions::default()).expect_err("no files");
-    assert!(
-        matches!(&error, ReportError::Io { path, .. } if path.ends_with("summary.json")),
-        "{error:?}"
-    );
+    assert!(matches!(&error, ReportError::Io { path, .. } if path.ends_with("summary.json")), "{error:?}");
 
-    let run = SyntheticRun {
-        duration_s: 0.1,
-        ..SyntheticRun::default()
-    };
+    let run = SyntheticRun { duration_s: 0.1, ..SyntheticRun::default() };
     run.write(&dir).expect("synthetic run");
-    let options = ReportOptions {
-        vehicle: 9,
-        ..ReportOptions::default()
-    };
+    let options = ReportOptions { vehicle: 9, ..ReportOptions::default() };
     let error = write_report(&dir, &options).expect_err("no vehicle 9");
-    assert!(
-        error.to_string().contains("vehicle 9") && error.to_string().contains("1, 2, 3"),
-        "{error}"
-    );
+    assert!(error.to_string().contains("vehicle 9") && error.to_string().contains("1, 2, 3"), "{error}");
 
     std::fs::write(dir.join("summary.json"), r#"{"pairs": []}"#).expect("summary");
     let error = write_report(&dir, &ReportOptions::default()).expect_err("no t2_s");
-    assert!(
-        matches!(&error, ReportError::Json { .. }) && error.to_string().contains("t2_s"),
-        "{error}"
-    );
-    std::fs::write(
-        dir.join("summary.json"),
-        r#"{"t2_s": 3, "pairs": [{"pair": [1, 4], "desired_distance_m": 2}]}"#,
-    )
-    .expect("summary");
+    assert!(matches!(&error, ReportError::Json { .. }) && error.to_string().contains("t2_s"), "{error}");
+    std::fs::write(dir.join("summary.json"), r#"{"t2_s": 3, "pairs": [{"pair": [1, 4], "desired_distance_m": 2}]}"#)
+        .expect("summary");
     let error = write_report(&dir, &ReportOptions::default()).expect_err("no vehicle 4");
     assert!(error.to_string().contains("vehicle 4"), "{error}");
 
@@ -306,12 +209,7 @@ fn paper_sized_report_timing() {
     let root = keep.clone().unwrap_or_else(|| temp_dir("paper-sized"));
     let paper = root.join("paper");
     let flight = root.join("no-wrench");
-    SyntheticRun {
-        duration_s: 12.0,
-        ..SyntheticRun::default()
-    }
-    .write(&paper)
-    .expect("paper-sized run");
+    SyntheticRun { duration_s: 12.0, ..SyntheticRun::default() }.write(&paper).expect("paper-sized run");
     SyntheticRun {
         duration_s: 12.0,
         record_wrench: false,
@@ -323,38 +221,20 @@ fn paper_sized_report_timing() {
     .write(&flight)
     .expect("run without wrench");
     for format in [ImageFormat::Png, ImageFormat::Svg] {
-        let options = ReportOptions {
-            format,
-            ..ReportOptions::default()
-        };
+        let options = ReportOptions { format, ..ReportOptions::default() };
         let start = std::time::Instant::now();
         write_report(&paper, &options).expect("report");
-        println!(
-            "write_report, 36 000 rows, {format}: {:.3} s",
-            start.elapsed().as_secs_f64()
-        );
+        println!("write_report, 36 000 rows, {format}: {:.3} s", start.elapsed().as_secs_f64());
     }
     write_report(&flight, &ReportOptions::default()).expect("report without wrench");
     let start = std::time::Instant::now();
-    write_comparison(&[paper, flight], &root.join("compare"), ImageFormat::Png)
-        .expect("comparison");
-    println!(
-        "write_comparison, 2 × 36 000 rows: {:.3} s",
-        start.elapsed().as_secs_f64()
-    );
+    write_comparison(&[paper, flight], &root.join("compare"), ImageFormat::Png).expect("comparison");
+    println!("write_comparison, 2 × 36 000 rows: {:.3} s", start.elapsed().as_secs_f64());
     let long = root.join("long");
-    SyntheticRun {
-        duration_s: 34.0,
-        ..SyntheticRun::default()
-    }
-    .write(&long)
-    .expect("102 000-row run");
+    SyntheticRun { duration_s: 34.0, ..SyntheticRun::default() }.write(&long).expect("102 000-row run");
     let start = std::time::Instant::now();
     write_report(&long, &ReportOptions::default()).expect("long report");
-    println!(
-        "write_report, 102 000 rows, png: {:.3} s",
-        start.elapsed().as_secs_f64()
-    );
+    println!("write_report, 102 000 rows, png: {:.3} s", start.elapsed().as_secs_f64());
     if keep.is_none() {
         let _ = std::fs::remove_dir_all(&root);
     }

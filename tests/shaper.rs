@@ -86,9 +86,14 @@ fn reference_attitude_reaches_the_goal_at_t3_with_omega_sigma_dot_phi() {
         for k in 1..50 {
             let t = t3 * k as f64 / 50.0;
             let now = reference.at(t);
-            let rate: Quaternion<f64> = (reference.at(t + h).attitude.into_inner() - reference.at(t - h).attitude.into_inner()) / (2.0 * h);
+            let rate: Quaternion<f64> =
+                (reference.at(t + h).attitude.into_inner() - reference.at(t - h).attitude.into_inner()) / (2.0 * h);
             let body_rate = (now.attitude.into_inner().conjugate() * rate * 2.0).imag();
-            assert!((body_rate - now.angular_velocity_radps).norm() < 1e-7, "t = {t}: {body_rate:?} vs {:?}", now.angular_velocity_radps);
+            assert!(
+                (body_rate - now.angular_velocity_radps).norm() < 1e-7,
+                "t = {t}: {body_rate:?} vs {:?}",
+                now.angular_velocity_radps
+            );
             // ω̂ is parallel to the fixed rotation vector φ, scaled by σ̇.
             let (_, sigma_rate, _) = unit_s_curve(t3, t);
             let phi = reference.at(t3).angular_velocity_radps; // zero at t3 exactly

@@ -41,7 +41,11 @@ fn pd_position_step_is_critically_damped() {
         let t = k as f64 * dt;
         let expected = 1.0 - (-t).exp() * (1.0 + t);
         // The PD is held over each 1 ms step (zero-order hold): O(dt) deviation.
-        assert!((state.body.position_m.x - expected).abs() < 2e-3, "t = {t}: {} vs {expected}", state.body.position_m.x);
+        assert!(
+            (state.body.position_m.x - expected).abs() < 2e-3,
+            "t = {t}: {} vs {expected}",
+            state.body.position_m.x
+        );
     }
 }
 

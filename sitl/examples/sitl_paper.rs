@@ -75,7 +75,7 @@ async fn main() -> ExitCode {
         _ = tokio::signal::ctrl_c() => world.shutdown(),
         _ = terminated() => world.shutdown(),
         _ = async {
-            while duration_s.map_or(true, |d| world.sim_time_s() < d) {
+            while duration_s.is_none_or(|d| world.sim_time_s() < d) {
                 tokio::time::sleep(std::time::Duration::from_millis(100)).await;
             }
         } => {}

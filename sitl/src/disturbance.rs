@@ -86,7 +86,11 @@ mod tests {
     #[test]
     fn paper_disturbance_phases() {
         let nu = Vector6::new(-0.6, 0.5, -0.4, -0.1, 0.08, -0.05);
-        let d = Disturbance::Cosine { amplitude: nu, angular_frequency_radps: 1.0, phase_step_rad: std::f64::consts::FRAC_PI_2 };
+        let d = Disturbance::Cosine {
+            amplitude: nu,
+            angular_frequency_radps: 1.0,
+            phase_step_rad: std::f64::consts::FRAC_PI_2,
+        };
         let w = d.evaluate(0, 0.0);
         assert_eq!(w.force_n, Vector3::new(-0.6, 0.5, -0.4));
         // Vehicle 3 (index 2) at t = 0: cos(π) = -1.

@@ -242,8 +242,8 @@ impl Endpoint {
     }
 
     fn addressed_to_us(&self, target_system: Option<u8>, target_component: Option<u8>) -> bool {
-        let system_ok = target_system.map_or(true, |s| s == 0 || s == self.config.system_id);
-        let component_ok = target_component.map_or(true, |c| c == 0 || c == AUTOPILOT_COMPONENT_ID);
+        let system_ok = target_system.is_none_or(|s| s == 0 || s == self.config.system_id);
+        let component_ok = target_component.is_none_or(|c| c == 0 || c == AUTOPILOT_COMPONENT_ID);
         system_ok && component_ok
     }
 
@@ -363,7 +363,7 @@ impl Endpoint {
     fn reject_setpoint(&mut self, now_us: u64, error: &codec::SetpointError) {
         self.counters.count(DropReason::InvalidSetpoint);
         self.rejects_since_log += 1;
-        let due = self.last_reject_log_us.map_or(true, |last| now_us.saturating_sub(last) >= REJECT_LOG_INTERVAL_US);
+        let due = self.last_reject_log_us.is_none_or(|last| now_us.saturating_sub(last) >= REJECT_LOG_INTERVAL_US);
         if due {
             tracing::warn!(
                 system_id = self.config.system_id,

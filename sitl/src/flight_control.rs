@@ -22,7 +22,12 @@ pub struct PdGains {
 impl PdGains {
     /// The paper's gains: `K1 = I`, `K2 = 2I`, `K3 = K4 = 3I`.
     pub fn paper() -> PdGains {
-        PdGains { k1: Vector3::repeat(1.0), k2: Vector3::repeat(2.0), k3: Vector3::repeat(3.0), k4: Vector3::repeat(3.0) }
+        PdGains {
+            k1: Vector3::repeat(1.0),
+            k2: Vector3::repeat(2.0),
+            k3: Vector3::repeat(3.0),
+            k4: Vector3::repeat(3.0),
+        }
     }
 }
 

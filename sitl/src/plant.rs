@@ -213,10 +213,12 @@ mod tests {
         let mut state = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
         state.angular_velocity_radps = Vector3::new(1.0, 0.2, -0.5);
         let momentum_ground = |s: &RigidBodyState| s.attitude * (mass.inertia_kgm2 * s.angular_velocity_radps);
-        let energy = |s: &RigidBodyState| 0.5 * s.angular_velocity_radps.dot(&(mass.inertia_kgm2 * s.angular_velocity_radps));
+        let energy =
+            |s: &RigidBodyState| 0.5 * s.angular_velocity_radps.dot(&(mass.inertia_kgm2 * s.angular_velocity_radps));
         let h0 = momentum_ground(&state);
         let e0 = energy(&state);
-        let gravity_compensation = Wrench { force_n: Vector3::new(0.0, 0.0, mass.mass_kg * GRAVITY_MPS2), torque_nm: Vector3::zeros() };
+        let gravity_compensation =
+            Wrench { force_n: Vector3::new(0.0, 0.0, mass.mass_kg * GRAVITY_MPS2), torque_nm: Vector3::zeros() };
         for _ in 0..10_000 {
             state = integrate(&state, 1e-3, Integrator::Rk4, |s| derivative(s, &gravity_compensation, &mass));
         }

@@ -59,7 +59,8 @@ impl Rotors {
             let requested = if command_n[k].is_finite() { command_n[k] } else { airframe.rotor_min_thrust_n };
             let target = if self.failed[k] { 0.0 } else { requested };
             let next = self.thrust_n[k] + blend * (target - self.thrust_n[k]);
-            let (low, high) = if self.failed[k] { (0.0, 0.0) } else { (airframe.rotor_min_thrust_n, airframe.rotor_max_thrust_n) };
+            let (low, high) =
+                if self.failed[k] { (0.0, 0.0) } else { (airframe.rotor_min_thrust_n, airframe.rotor_max_thrust_n) };
             let clamped = next.clamp(low, high);
             if clamped != next && !self.failed[k] {
                 saturation.rotors_at_limit += 1;

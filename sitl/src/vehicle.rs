@@ -48,7 +48,9 @@ pub enum ModelError {
         mass_kg: f64,
     },
     /// The allocation matrix is singular (e.g. tilt 0).
-    #[error("allocation matrix is singular for tilt {tilt_deg}°: the rotors must be tilted (tilt ≠ 0) to be fully actuated")]
+    #[error(
+        "allocation matrix is singular for tilt {tilt_deg}°: the rotors must be tilted (tilt ≠ 0) to be fully actuated"
+    )]
     SingularAllocation {
         /// The tilt given.
         tilt_deg: f64,

@@ -68,6 +68,8 @@ const SNAPSHOT_PERIOD_US: u64 = 10_000;
 const START_GRACE: Duration = Duration::from_millis(20);
 /// Capacity of the queue from the receive tasks to the world (datagrams).
 const INBOUND_QUEUE: usize = 8192;
+/// In real time, the last part of each wait is a thread sleep rather than tokio's 1 ms timer.
+const PRECISE_WAIT: Duration = Duration::from_micros(1500);
 /// Largest UDP payload.
 const DATAGRAM_MAX: usize = 65_536;
 
@@ -898,7 +900,7 @@ impl World {
     }
 
     fn publish(&mut self, force: bool) {
-        let due = self.last_snapshot_us.map_or(true, |last| self.now_us >= last + SNAPSHOT_PERIOD_US);
+        let due = self.last_snapshot_us.is_none_or(|last| self.now_us >= last + SNAPSHOT_PERIOD_US);
         if !(force || due) {
             return;
         }
@@ -971,10 +973,22 @@ impl World {
             }
             let deadline = start + Duration::from_micros(self.now_us + self.dt_us);
             let shared = self.shared.clone();
-            tokio::select! {
-                _ = tokio::time::sleep_until(deadline) => {}
-                _ = shared.wake.notified() => {}
+            // tokio's timer has a 1 ms grain: sleeping on it alone would send each tick's
+            // telemetry up to 1 ms late, in bursts. So it only covers the wait down to
+            // PRECISE_WAIT; the rest is a thread sleep (tens of µs of slack) on this
+            // dedicated thread, then a yield so the receive tasks and the I/O driver run.
+            let coarse = deadline.checked_sub(PRECISE_WAIT).filter(|at| *at > tokio::time::Instant::now());
+            if let Some(coarse) = coarse {
+                tokio::select! {
+                    _ = tokio::time::sleep_until(coarse) => {}
+                    _ = shared.wake.notified() => continue,
+                }
             }
+            let remaining = deadline.saturating_duration_since(tokio::time::Instant::now());
+            if !remaining.is_zero() {
+                std::thread::sleep(remaining);
+            }
+            tokio::task::yield_now().await;
         }
         // The last tick's telemetry: the state at the end time.
         self.pre_step();

@@ -100,7 +100,7 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
 
     let mut trace = Trace::new();
     let mut last: [Option<u64>; 2] = [None, None];
-    while last.iter().any(|t| t.map_or(true, |t| t < END_US)) {
+    while last.iter().any(|t| t.is_none_or(|t| t < END_US)) {
         let received =
             client.wait_for(Duration::from_secs(5), |r| Some(r.clone())).await.expect("telemetry keeps coming");
         let MavMessage::ODOMETRY(o) = &received.message else {

@@ -24,10 +24,7 @@ pub fn decimate_min_max(t: &[f64], y: &[f64], columns: usize) -> Vec<(f64, f64)>
     let columns = columns.max(1);
     let finite_count = (first..=last).filter(|&i| finite(i)).count();
     if finite_count <= 2 * columns {
-        return (first..=last)
-            .filter(|&i| finite(i))
-            .map(|i| (t[i], y[i]))
-            .collect();
+        return (first..=last).filter(|&i| finite(i)).map(|i| (t[i], y[i])).collect();
     }
 
     let t_first = t[first];
@@ -131,21 +128,10 @@ mod tests {
                 .collect();
             let out = decimate_min_max(&t, &y, columns);
 
-            assert!(
-                out.len() <= 2 * columns + 2,
-                "case {case}: {} points",
-                out.len()
-            );
+            assert!(out.len() <= 2 * columns + 2, "case {case}: {} points", out.len());
             assert_eq!(out.first(), Some(&(t[0], y[0])), "case {case}: first kept");
-            assert_eq!(
-                out.last(),
-                Some(&(t[n - 1], y[n - 1])),
-                "case {case}: last kept"
-            );
-            assert!(
-                out.windows(2).all(|w| w[0].0 <= w[1].0),
-                "case {case}: time order"
-            );
+            assert_eq!(out.last(), Some(&(t[n - 1], y[n - 1])), "case {case}: last kept");
+            assert!(out.windows(2).all(|w| w[0].0 <= w[1].0), "case {case}: time order");
             if n <= 2 * columns {
                 assert_eq!(out.len(), n, "case {case}: short series kept whole");
                 continue;
@@ -157,10 +143,8 @@ mod tests {
                 lo[c] = lo[c].min(y[i]);
                 hi[c] = hi[c].max(y[i]);
             }
-            let kept = |c: usize, v: f64| {
-                out.iter()
-                    .any(|&(time, value)| value == v && column_of(&t, time, columns) == c)
-            };
+            let kept =
+                |c: usize, v: f64| out.iter().any(|&(time, value)| value == v && column_of(&t, time, columns) == c);
             for c in 0..columns {
                 if lo[c].is_finite() {
                     assert!(kept(c, lo[c]), "case {case}: min of column {c} lost");
@@ -173,18 +157,13 @@ mod tests {
     #[test]
     fn a_chattering_signal_keeps_its_band() {
         let t: Vec<f64> = (0..100_000).map(|i| i as f64 * 1e-3).collect();
-        let y: Vec<f64> = (0..100_000)
-            .map(|i| if i % 2 == 0 { 20.0 } else { -20.0 })
-            .collect();
+        let y: Vec<f64> = (0..100_000).map(|i| if i % 2 == 0 { 20.0 } else { -20.0 }).collect();
         let out = decimate_min_max(&t, &y, 500);
         assert!(out.len() <= 1002);
         // Every column still reaches both rails.
         let high = out.iter().filter(|p| p.1 == 20.0).count();
         let low = out.iter().filter(|p| p.1 == -20.0).count();
-        assert!(
-            high >= 500 && low >= 500,
-            "{high} high and {low} low points"
-        );
+        assert!(high >= 500 && low >= 500, "{high} high and {low} low points");
     }
 
     #[test]

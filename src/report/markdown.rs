@@ -44,11 +44,7 @@ fn joined(values: &[f64]) -> String {
     if values.is_empty() {
         return "—".to_string();
     }
-    values
-        .iter()
-        .map(|v| number(*v))
-        .collect::<Vec<_>>()
-        .join(" / ")
+    values.iter().map(|v| number(*v)).collect::<Vec<_>>().join(" / ")
 }
 
 fn cell(text: &str) -> String {
@@ -65,39 +61,27 @@ fn summary_vehicle_ids(run: &Run) -> Vec<u8> {
 }
 
 fn at(values: &[f64], k: usize) -> String {
-    values
-        .get(k)
-        .copied()
-        .map_or_else(|| "—".to_string(), number)
+    values.get(k).copied().map_or_else(|| "—".to_string(), number)
 }
 
 fn percent_at(values: Option<&Vec<f64>>, k: usize) -> String {
     match values {
         None => "— (ideal)".to_string(),
-        Some(values) => values
-            .get(k)
-            .copied()
-            .map_or_else(|| "—".to_string(), |f| number(100.0 * f)),
+        Some(values) => values.get(k).copied().map_or_else(|| "—".to_string(), |f| number(100.0 * f)),
     }
 }
 
 fn final_position(summary: &Summary, k: usize) -> String {
-    summary.final_position_m.get(k).map_or_else(
-        || "—".to_string(),
-        |p| format!("({}, {}, {})", number(p[0]), number(p[1]), number(p[2])),
-    )
+    summary
+        .final_position_m
+        .get(k)
+        .map_or_else(|| "—".to_string(), |p| format!("({}, {}, {})", number(p[0]), number(p[1]), number(p[2])))
 }
 
 fn min_separation(summary: &Summary) -> String {
     match &summary.min_separation_m {
         None => "—".to_string(),
-        Some(m) => format!(
-            "{} m, vehicles {}–{} at t = {} s",
-            number(m.value_m),
-            m.pair[0],
-            m.pair[1],
-            number(m.t_s)
-        ),
+        Some(m) => format!("{} m, vehicles {}–{} at t = {} s", number(m.value_m), m.pair[0], m.pair[1], number(m.t_s)),
     }
 }
 
@@ -131,26 +115,12 @@ fn vehicle_table(out: &mut String, run: &Run) {
 pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> String {
     let s = &run.summary;
     let mut out = String::new();
-    let mission = if s.mission.is_empty() {
-        "(unnamed)"
-    } else {
-        &s.mission
-    };
+    let mission = if s.mission.is_empty() { "(unnamed)" } else { &s.mission };
     let _ = writeln!(out, "# Formation report: {mission}\n");
     let t_first = run.t_s.first().copied().unwrap_or(f64::NAN);
     let t_last = run.t_s.last().copied().unwrap_or(f64::NAN);
-    let ids = run
-        .trace
-        .vehicle_ids()
-        .iter()
-        .map(u8::to_string)
-        .collect::<Vec<_>>()
-        .join(", ");
-    let source = if s.source.is_empty() {
-        "unknown"
-    } else {
-        &s.source
-    };
+    let ids = run.trace.vehicle_ids().iter().map(u8::to_string).collect::<Vec<_>>().join(", ");
+    let source = if s.source.is_empty() { "unknown" } else { &s.source };
     let _ = writeln!(
         out,
         "Source: {source}. Trace: {} rows, vehicles {ids}, t = {} to {} s. \
@@ -177,27 +147,11 @@ pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> St
     out.push('\n');
     out.push_str("| formation | value |\n| --- | --- |\n");
     let _ = writeln!(out, "| shape time t2 | {} s |", trim_number(s.t2_s));
-    let _ = writeln!(
-        out,
-        "| shape error max, t ≥ t2 | {} m |",
-        optional(s.shape_error_max_m)
-    );
-    let _ = writeln!(
-        out,
-        "| shape error rms, t ≥ t2 | {} m |",
-        optional(s.shape_error_rms_m)
-    );
+    let _ = writeln!(out, "| shape error max, t ≥ t2 | {} m |", optional(s.shape_error_max_m));
+    let _ = writeln!(out, "| shape error rms, t ≥ t2 | {} m |", optional(s.shape_error_rms_m));
     let _ = writeln!(out, "| minimum separation | {} |", min_separation(s));
-    let _ = writeln!(
-        out,
-        "| separation limit | {} m |",
-        optional(s.min_separation_limit_m)
-    );
-    let _ = writeln!(
-        out,
-        "| vehicle radius | {} m |",
-        optional(s.vehicle_radius_m)
-    );
+    let _ = writeln!(out, "| separation limit | {} m |", optional(s.min_separation_limit_m));
+    let _ = writeln!(out, "| vehicle radius | {} m |", optional(s.vehicle_radius_m));
     for pair in &s.pairs {
         let _ = writeln!(
             out,
@@ -258,44 +212,23 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
                 .map_or_else(|| "—".to_string(), |(_, v)| v)
         });
     }
-    row("shape error max, t ≥ t2 (m)", &|r| {
-        optional(r.summary.shape_error_max_m)
-    });
-    row("shape error rms, t ≥ t2 (m)", &|r| {
-        optional(r.summary.shape_error_rms_m)
-    });
+    row("shape error max, t ≥ t2 (m)", &|r| optional(r.summary.shape_error_max_m));
+    row("shape error rms, t ≥ t2 (m)", &|r| optional(r.summary.shape_error_rms_m));
     row("minimum separation", &|r| min_separation(&r.summary));
-    row("position error rms (m), per vehicle", &|r| {
-        joined(&r.summary.position_error_rms_m)
-    });
-    row("position error max (m), per vehicle", &|r| {
-        joined(&r.summary.position_error_max_m)
-    });
-    row("attitude error rms (deg), per vehicle", &|r| {
-        joined(&r.summary.attitude_error_rms_deg)
-    });
-    row("attitude error max (deg), per vehicle", &|r| {
-        joined(&r.summary.attitude_error_max_deg)
-    });
+    row("position error rms (m), per vehicle", &|r| joined(&r.summary.position_error_rms_m));
+    row("position error max (m), per vehicle", &|r| joined(&r.summary.position_error_max_m));
+    row("attitude error rms (deg), per vehicle", &|r| joined(&r.summary.attitude_error_rms_deg));
+    row("attitude error max (deg), per vehicle", &|r| joined(&r.summary.attitude_error_max_deg));
     row("command variation r̄ (m/s), per vehicle", &|r| {
-        r.summary
-            .command_total_variation_per_s
-            .as_ref()
-            .map_or_else(|| "—".to_string(), |v| joined(&v.position_m))
+        r.summary.command_total_variation_per_s.as_ref().map_or_else(|| "—".to_string(), |v| joined(&v.position_m))
     });
     row("command variation p̄ (1/s), per vehicle", &|r| {
-        r.summary
-            .command_total_variation_per_s
-            .as_ref()
-            .map_or_else(|| "—".to_string(), |v| joined(&v.attitude_mrp))
+        r.summary.command_total_variation_per_s.as_ref().map_or_else(|| "—".to_string(), |v| joined(&v.attitude_mrp))
     });
-    row(
-        "rotor saturation (% of time), per vehicle",
-        &|r| match &r.summary.rotor_saturation_fraction {
-            None => "— (ideal)".to_string(),
-            Some(values) => joined(&values.iter().map(|f| 100.0 * f).collect::<Vec<_>>()),
-        },
-    );
+    row("rotor saturation (% of time), per vehicle", &|r| match &r.summary.rotor_saturation_fraction {
+        None => "— (ideal)".to_string(),
+        Some(values) => joined(&values.iter().map(|f| 100.0 * f).collect::<Vec<_>>()),
+    });
     let _ = writeln!(
         out,
         "\nPer-vehicle values are in the order of each run's vehicle_ids. \

@@ -127,49 +127,31 @@ impl<'a> Panel<'a> {
         color: RGBColor,
         stroke: Stroke,
     ) -> Self {
-        self.lines.push(Line {
-            label: label.into(),
-            t_s,
-            y,
-            color,
-            stroke,
-        });
+        self.lines.push(Line { label: label.into(), t_s, y, color, stroke });
         self
     }
 }
 
 fn finite_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
-    values
-        .filter(|v| v.is_finite())
-        .fold(None, |acc, v| match acc {
-            None => Some((v, v)),
-            Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
-        })
+    values.filter(|v| v.is_finite()).fold(None, |acc, v| match acc {
+        None => Some((v, v)),
+        Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+    })
 }
 
 /// A polyline as separate two-point paths: no joins, so no miter spikes (see `draw_panel`).
 fn segments<C: Copy>(points: &[C], style: ShapeStyle) -> Vec<PathElement<C>> {
-    points
-        .windows(2)
-        .map(|pair| PathElement::new(vec![pair[0], pair[1]], style))
-        .collect()
+    points.windows(2).map(|pair| PathElement::new(vec![pair[0], pair[1]], style)).collect()
 }
 
 /// Tick labels with the decimals the axis span needs, trailing zeros dropped, no "-0".
 fn tick_formatter(span: f64) -> impl Fn(&f64) -> String {
     // plotters puts at most about 20 ticks on an axis; one more decimal than their step.
-    let decimals = if span > 0.0 && span.is_finite() {
-        (-(span / 20.0).log10()).ceil().clamp(0.0, 8.0) as usize + 1
-    } else {
-        3
-    };
+    let decimals =
+        if span > 0.0 && span.is_finite() { (-(span / 20.0).log10()).ceil().clamp(0.0, 8.0) as usize + 1 } else { 3 };
     move |v: &f64| {
         let text = format!("{v:.decimals$}");
-        let text = if text.contains('.') {
-            text.trim_end_matches('0').trim_end_matches('.')
-        } else {
-            &text
-        };
+        let text = if text.contains('.') { text.trim_end_matches('0').trim_end_matches('.') } else { &text };
         if text == "-0" {
             "0".to_string()
         } else {
@@ -191,10 +173,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         .iter()
         .map(|line| {
             if panel.log_y {
-                line.y
-                    .iter()
-                    .map(|&v| if v.is_nan() { v } else { log(v) })
-                    .collect()
+                line.y.iter().map(|&v| if v.is_nan() { v } else { log(v) }).collect()
             } else {
                 Vec::new()
             }
@@ -220,23 +199,11 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
     };
     let data_range = finite_range((0..panel.lines.len()).flat_map(|k| {
         let line = &panel.lines[k];
-        values(k)
-            .iter()
-            .zip(line.t_s)
-            .filter(|(_, t)| t.is_finite())
-            .map(|(v, _)| *v)
+        values(k).iter().zip(line.t_s).filter(|(_, t)| t.is_finite()).map(|(v, _)| *v)
     }));
     let has_data = data_range.is_some();
-    let limit_values = panel
-        .limits
-        .iter()
-        .map(|(v, _, _)| if panel.log_y { log(*v) } else { *v });
-    let y_range = finite_range(
-        data_range
-            .into_iter()
-            .flat_map(|(lo, hi)| [lo, hi])
-            .chain(limit_values),
-    );
+    let limit_values = panel.limits.iter().map(|(v, _, _)| if panel.log_y { log(*v) } else { *v });
+    let y_range = finite_range(data_range.into_iter().flat_map(|(lo, hi)| [lo, hi]).chain(limit_values));
     let (y0, y1) = match y_range {
         None => (0.0, 1.0),
         Some((lo, hi)) if panel.log_y => {
@@ -250,11 +217,8 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         Some((lo, hi)) => {
             let span = hi - lo;
             // A constant signal still gets a readable axis around its value.
-            let pad = if span > 1e-9 * (1.0 + hi.abs().max(lo.abs())) {
-                0.06 * span
-            } else {
-                (0.05 * hi.abs()).max(1e-3)
-            };
+            let pad =
+                if span > 1e-9 * (1.0 + hi.abs().max(lo.abs())) { 0.06 * span } else { (0.05 * hi.abs()).max(1e-3) };
             (lo - pad, hi + pad)
         }
     };
@@ -289,9 +253,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             .bold_line_style(RGBColor(205, 205, 205));
         if panel.log_y {
             // One label per decade (at most 12), no light lines at fractional decades.
-            mesh.y_labels(decades.min(12) + 1)
-                .y_max_light_lines(0)
-                .y_label_formatter(&decade_label);
+            mesh.y_labels(decades.min(12) + 1).y_max_light_lines(0).y_label_formatter(&decade_label);
         } else {
             mesh.y_label_formatter(&y_ticks);
         }
@@ -331,9 +293,9 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
                 };
                 if !line.label.is_empty() {
                     labelled = true;
-                    series.label(line.label.as_str()).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(width))
-                    });
+                    series
+                        .label(line.label.as_str())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(width)));
                 }
             }
             Stroke::Dashed => {
@@ -353,33 +315,24 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         let value = if panel.log_y { log(*value) } else { *value };
         drawn.extend((0..=64).map(|i| (t0 + (t1 - t0) * f64::from(i) / 64.0, value)));
         let style = color.stroke_width(2);
-        let series = chart.draw_series(DashedLineSeries::new(
-            [(t0, value), (t1, value)],
-            12u32,
-            6u32,
-            style,
-        ))?;
+        let series = chart.draw_series(DashedLineSeries::new([(t0, value), (t1, value)], 12u32, 6u32, style))?;
         if !label.is_empty() {
             labelled = true;
-            series.label(label.as_str()).legend(move |(x, y)| {
-                DashedPathElement::new(vec![(x, y), (x + 24, y)], 7u32, 4u32, style)
-            });
+            series
+                .label(label.as_str())
+                .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 7u32, 4u32, style));
         }
     }
     if let Some((t_marker, label)) = &panel.marker {
         if *t_marker >= t0 && *t_marker <= t1 {
             let style = MARKER_COLOR.stroke_width(1);
-            let series = chart.draw_series(DashedLineSeries::new(
-                [(*t_marker, y0), (*t_marker, y1)],
-                5u32,
-                5u32,
-                style,
-            ))?;
+            let series =
+                chart.draw_series(DashedLineSeries::new([(*t_marker, y0), (*t_marker, y1)], 5u32, 5u32, style))?;
             if !label.is_empty() {
                 labelled = true;
-                series.label(label.as_str()).legend(move |(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 4u32, 4u32, style)
-                });
+                series
+                    .label(label.as_str())
+                    .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 4u32, 4u32, style));
             }
         }
     }
@@ -387,9 +340,7 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         chart.plotting_area().draw(&Text::new(
             panel.empty_note.clone(),
             ((t0 + t1) / 2.0, (y0 + y1) / 2.0),
-            font(DESC_PX + 4)
-                .color(&MARKER_COLOR)
-                .pos(Pos::new(HPos::Center, VPos::Center)),
+            font(DESC_PX + 4).color(&MARKER_COLOR).pos(Pos::new(HPos::Center, VPos::Center)),
         ))?;
     }
     if labelled && has_data {
@@ -405,16 +356,9 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             .max()
             .unwrap_or(0);
         let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
-        let legend_px = (
-            f64::from(longest as u32 * 8 + 56),
-            f64::from(entries as u32 * 21 + 14),
-        );
-        let position = emptiest_corner(
-            &drawn,
-            (t0, t1, y0, y1),
-            (f64::from(width_px), f64::from(height_px)),
-            legend_px,
-        );
+        let legend_px = (f64::from(longest as u32 * 8 + 56), f64::from(entries as u32 * 21 + 14));
+        let position =
+            emptiest_corner(&drawn, (t0, t1, y0, y1), (f64::from(width_px), f64::from(height_px)), legend_px);
         chart
             .configure_series_labels()
             .position(position)
@@ -438,12 +382,7 @@ fn emptiest_corner(
 ) -> SeriesLabelPosition {
     let margin_px = 8.0;
     let (w, h) = (legend_w_px + margin_px, legend_h_px + margin_px);
-    let to_px = |(t, y): (f64, f64)| {
-        (
-            (t - t0) / (t1 - t0) * width_px,
-            (y1 - y) / (y1 - y0) * height_px,
-        )
-    };
+    let to_px = |(t, y): (f64, f64)| ((t - t0) / (t1 - t0) * width_px, (y1 - y) / (y1 - y0) * height_px);
     let corners = [
         (SeriesLabelPosition::UpperRight, width_px - w, 0.0),
         (SeriesLabelPosition::LowerRight, width_px - w, height_px - h),
@@ -519,15 +458,8 @@ pub(crate) fn draw_figure<DB: DrawingBackend>(
 }
 
 /// Writes `figure` to `path` as PNG or SVG.
-pub(crate) fn render_file(
-    path: &Path,
-    format: ImageFormat,
-    figure: &Figure<'_>,
-) -> Result<(), ReportError> {
-    let plot_error = |error: PlotError| ReportError::Plot {
-        path: path.to_path_buf(),
-        message: error.0,
-    };
+pub(crate) fn render_file(path: &Path, format: ImageFormat, figure: &Figure<'_>) -> Result<(), ReportError> {
+    let plot_error = |error: PlotError| ReportError::Plot { path: path.to_path_buf(), message: error.0 };
     let size = figure.size();
     match format {
         ImageFormat::Png => {
@@ -599,10 +531,7 @@ pub(crate) fn snapshot_times(t2_s: f64, t_end_s: f64) -> Vec<f64> {
     times
 }
 
-fn draw_formation<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    run: &Run,
-) -> Result<(), PlotError> {
+fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Formation");
     let area = root.titled(&title, font(TITLE_PX))?;
     let (left, right) = area.split_horizontally(860);
@@ -611,13 +540,7 @@ fn draw_formation<DB: DrawingBackend>(
     let mut panel = Panel::new("(b) distance of each pair", "distance (m)");
     for (k, pair) in run.summary.pairs.iter().enumerate() {
         let [a, b] = pair.pair;
-        panel = panel.line(
-            format!("‖r{a} − r{b}‖"),
-            &run.t_s,
-            &run.pair_distances_m[k],
-            color(k),
-            Stroke::Solid,
-        );
+        panel = panel.line(format!("‖r{a} − r{b}‖"), &run.t_s, &run.pair_distances_m[k], color(k), Stroke::Solid);
         panel = panel.line(
             format!("desired {} m", trim_number(pair.desired_distance_m)),
             &run.pair_desired_m[k].0,
@@ -631,33 +554,21 @@ fn draw_formation<DB: DrawingBackend>(
     draw_panel(&right, &panel)
 }
 
-fn draw_formation_3d<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    run: &Run,
-) -> Result<(), PlotError> {
-    let radius_m = run
-        .summary
-        .vehicle_radius_m
-        .filter(|r| r.is_finite() && *r > 0.0);
+fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
+    let radius_m = run.summary.vehicle_radius_m.filter(|r| r.is_finite() && *r > 0.0);
     let pad_m = radius_m.unwrap_or(0.0);
     let bounds: Vec<(f64, f64)> = (0..3)
         .map(|axis| {
-            let values = run.trace.vehicles.iter().flat_map(|v| {
-                v.position_m(axis)
-                    .iter()
-                    .chain(v.ref_position_m(axis))
-                    .copied()
-            });
+            let values = run
+                .trace
+                .vehicles
+                .iter()
+                .flat_map(|v| v.position_m(axis).iter().chain(v.ref_position_m(axis)).copied());
             finite_range(values).unwrap_or((0.0, 1.0))
         })
         .collect();
     // Equal horizontal scales so the vehicle circles stay round in the top view.
-    let half_m = bounds[..2]
-        .iter()
-        .map(|(lo, hi)| (hi - lo) / 2.0)
-        .fold(0.5, f64::max)
-        + pad_m
-        + 0.3;
+    let half_m = bounds[..2].iter().map(|(lo, hi)| (hi - lo) / 2.0).fold(0.5, f64::max) + pad_m + 0.3;
     let centre = |axis: usize| (bounds[axis].0 + bounds[axis].1) / 2.0;
     let (x0, x1) = (centre(0) - half_m, centre(0) + half_m);
     let (y0, y1) = (centre(1) - half_m, centre(1) + half_m);
@@ -671,11 +582,8 @@ fn draw_formation_3d<DB: DrawingBackend>(
     let mut snapshots: Vec<(f64, usize)> = Vec::new();
     if !run.t_s.is_empty() {
         for t_snapshot in snapshot_times(run.summary.t2_s, t_end_s) {
-            let i = run
-                .t_s
-                .partition_point(|&t| t < t_snapshot - 1e-9)
-                .min(run.t_s.len() - 1);
-            let moved = snapshots.last().map_or(true, |&(_, j)| {
+            let i = run.t_s.partition_point(|&t| t < t_snapshot - 1e-9).min(run.t_s.len() - 1);
+            let moved = snapshots.last().is_none_or(|&(_, j)| {
                 run.positions_m.iter().any(|p| {
                     let d2: f64 = (0..3).map(|a| (p[a][i] - p[a][j]).powi(2)).sum();
                     d2.sqrt() >= moved_enough_m
@@ -687,18 +595,11 @@ fn draw_formation_3d<DB: DrawingBackend>(
         }
     }
     let times: Vec<f64> = snapshots.iter().map(|s| s.0).collect();
-    let times_text = times
-        .iter()
-        .map(|t| trim_number(*t))
-        .collect::<Vec<_>>()
-        .join(", ");
+    let times_text = times.iter().map(|t| trim_number(*t)).collect::<Vec<_>>().join(", ");
     let caption = format!("(a) paths (solid), references (dashed), shape at t = {times_text} s");
     let area = area.titled(&caption, font(CAPTION_PX))?;
     // plotters' 3-D y axis is the vertical one: plot (east, up, north).
-    let mut chart =
-        ChartBuilder::on(&area)
-            .margin(20)
-            .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
+    let mut chart = ChartBuilder::on(&area).margin(20).build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
     chart.with_projection(|mut p| {
         p.yaw = 0.65;
         p.pitch = 0.35;
@@ -720,16 +621,8 @@ fn draw_formation_3d<DB: DrawingBackend>(
     // Axis names just outside the tick labels (the 3-D axes have no descriptions).
     let out_m = 0.3 * half_m;
     chart.draw_series([
-        Text::new(
-            "x east (m)",
-            ((x0 + x1) / 2.0, z0, y1 + out_m),
-            axis_font.clone(),
-        ),
-        Text::new(
-            "y north (m)",
-            (x1 + out_m, z0, (y0 + y1) / 2.0),
-            axis_font.clone(),
-        ),
+        Text::new("x east (m)", ((x0 + x1) / 2.0, z0, y1 + out_m), axis_font.clone()),
+        Text::new("y north (m)", (x1 + out_m, z0, (y0 + y1) / 2.0), axis_font.clone()),
         Text::new("z up (m)", (x0, z1 + 0.05 * (z1 - z0), y1), axis_font),
     ])?;
 
@@ -749,18 +642,9 @@ fn draw_formation_3d<DB: DrawingBackend>(
             (p(0), p(2), p(1))
         };
         let finite = |p: &(f64, f64, f64)| p.0.is_finite() && p.1.is_finite() && p.2.is_finite();
-        let path: Vec<_> = indices
-            .clone()
-            .map(|i| point(i, false))
-            .filter(finite)
-            .collect();
+        let path: Vec<_> = indices.clone().map(|i| point(i, false)).filter(finite).collect();
         let reference: Vec<_> = indices.map(|i| point(i, true)).filter(finite).collect();
-        chart.draw_series(DashedLineSeries::new(
-            reference,
-            8u32,
-            6u32,
-            c.mix(0.8).stroke_width(1),
-        ))?;
+        chart.draw_series(DashedLineSeries::new(reference, 8u32, 6u32, c.mix(0.8).stroke_width(1)))?;
         chart
             .draw_series(segments(&path, c.stroke_width(2)))?
             .label(format!("vehicle {}", vehicle.id))
@@ -777,10 +661,7 @@ fn draw_formation_3d<DB: DrawingBackend>(
             let (Some(a), Some(b)) = (run.index(pair.pair[0]), run.index(pair.pair[1])) else {
                 continue;
             };
-            chart.draw_series(std::iter::once(PathElement::new(
-                vec![at(a), at(b)],
-                BLACK.stroke_width(2),
-            )))?;
+            chart.draw_series(std::iter::once(PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(2))))?;
         }
         for k in 0..run.positions_m.len() {
             let (x, z, y) = at(k);
@@ -791,10 +672,7 @@ fn draw_formation_3d<DB: DrawingBackend>(
                         (x + radius_m * angle.cos(), z, y + radius_m * angle.sin())
                     })
                     .collect();
-                chart.draw_series(std::iter::once(PathElement::new(
-                    circle,
-                    color(k).stroke_width(2),
-                )))?;
+                chart.draw_series(std::iter::once(PathElement::new(circle, color(k).stroke_width(2))))?;
             }
         }
         if !run.positions_m.is_empty() {
@@ -820,11 +698,7 @@ fn draw_formation_3d<DB: DrawingBackend>(
 
 const AXIS_NAMES: [&str; 3] = ["x", "y", "z"];
 
-fn draw_position<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    run: &Run,
-    index: usize,
-) -> Result<(), PlotError> {
+fn draw_position<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, index: usize) -> Result<(), PlotError> {
     let vehicle = &run.trace.vehicles[index];
     let title = figure_title(run, &format!("Position of vehicle {}", vehicle.id));
     let area = root.titled(&title, font(TITLE_PX))?;
@@ -834,33 +708,30 @@ fn draw_position<DB: DrawingBackend>(
         let name = AXIS_NAMES[axis];
         let tracking = Panel::new(format!("(a) position {name}"), format!("{name} (m)"))
             .line(name, t, vehicle.position_m(axis), color(0), Stroke::Solid)
-            .line(
-                "reference",
-                t,
-                vehicle.ref_position_m(axis),
-                REFERENCE_COLOR,
-                Stroke::Dashed,
-            );
+            .line("reference", t, vehicle.ref_position_m(axis), REFERENCE_COLOR, Stroke::Dashed);
         draw_panel(&cells[axis], &tracking)?;
-        let command = Panel::new(
-            format!("(b) position command, {name}"),
-            format!("{name} command (m)"),
-        )
-        .line("", t, vehicle.cmd_position_m(axis), color(3), Stroke::Solid);
+        let command = Panel::new(format!("(b) position command, {name}"), format!("{name} command (m)")).line(
+            "",
+            t,
+            vehicle.cmd_position_m(axis),
+            color(3),
+            Stroke::Solid,
+        );
         draw_panel(&cells[3 + axis], &command)?;
-        let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)"))
-            .line("", t, vehicle.force_n(axis), color(2), Stroke::Solid);
+        let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)")).line(
+            "",
+            t,
+            vehicle.force_n(axis),
+            color(2),
+            Stroke::Solid,
+        );
         force.empty_note = "force not recorded".to_string();
         draw_panel(&cells[6 + axis], &force)?;
     }
     Ok(())
 }
 
-fn draw_attitude<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    run: &Run,
-    index: usize,
-) -> Result<(), PlotError> {
+fn draw_attitude<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, index: usize) -> Result<(), PlotError> {
     let vehicle = &run.trace.vehicles[index];
     let title = figure_title(run, &format!("Attitude of vehicle {}", vehicle.id));
     let area = root.titled(&title, font(TITLE_PX))?;
@@ -869,11 +740,7 @@ fn draw_attitude<DB: DrawingBackend>(
     let euler_deg = |reference: bool| -> [Vec<f64>; 3] {
         let mut angles: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(t.len()));
         for i in 0..t.len() {
-            let q = if reference {
-                vehicle.ref_quaternion(i)
-            } else {
-                vehicle.quaternion(i)
-            };
+            let q = if reference { vehicle.ref_quaternion(i) } else { vehicle.quaternion(i) };
             for (axis, angle) in euler123_rad(q).into_iter().enumerate() {
                 angles[axis].push(angle);
             }
@@ -889,18 +756,9 @@ fn draw_attitude<DB: DrawingBackend>(
     const ANGLE_NAMES: [&str; 3] = ["φ", "θ", "ψ"];
     for axis in 0..3 {
         let name = ANGLE_NAMES[axis];
-        let tracking = Panel::new(
-            format!("(a) Euler 1-2-3 angle {name}"),
-            format!("{name} (deg)"),
-        )
-        .line(name, t, &actual_deg[axis], color(0), Stroke::Solid)
-        .line(
-            "reference",
-            t,
-            &reference_deg[axis],
-            REFERENCE_COLOR,
-            Stroke::Dashed,
-        );
+        let tracking = Panel::new(format!("(a) Euler 1-2-3 angle {name}"), format!("{name} (deg)"))
+            .line(name, t, &actual_deg[axis], color(0), Stroke::Solid)
+            .line("reference", t, &reference_deg[axis], REFERENCE_COLOR, Stroke::Dashed);
         draw_panel(&cells[axis], &tracking)?;
         let command = Panel::new(
             format!("(b) attitude command, MRP p{}", axis + 1),
@@ -908,39 +766,24 @@ fn draw_attitude<DB: DrawingBackend>(
         )
         .line("", t, vehicle.cmd_mrp(axis), color(3), Stroke::Solid);
         draw_panel(&cells[3 + axis], &command)?;
-        let mut torque = Panel::new(
-            format!("(c) control torque τ{}", AXIS_NAMES[axis]),
-            format!("τ{} (N·m)", AXIS_NAMES[axis]),
-        )
-        .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid);
+        let mut torque =
+            Panel::new(format!("(c) control torque τ{}", AXIS_NAMES[axis]), format!("τ{} (N·m)", AXIS_NAMES[axis]))
+                .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid);
         torque.empty_note = "torque not recorded".to_string();
         draw_panel(&cells[6 + axis], &torque)?;
     }
     Ok(())
 }
 
-fn draw_separation<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    run: &Run,
-) -> Result<(), PlotError> {
+fn draw_separation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Separation");
     let area = root.titled(&title, font(TITLE_PX))?;
     let mut panel = Panel::new("minimum distance between any two vehicles", "distance (m)");
     for (k, (pair, distance_m)) in run.all_pair_distances_m.iter().enumerate() {
-        panel = panel.line(
-            format!("‖r{} − r{}‖", pair[0], pair[1]),
-            &run.t_s,
-            distance_m,
-            color(k),
-            Stroke::Thin,
-        );
+        panel = panel.line(format!("‖r{} − r{}‖", pair[0], pair[1]), &run.t_s, distance_m, color(k), Stroke::Thin);
     }
-    let minimum = run
-        .min_separation_m
-        .iter()
-        .enumerate()
-        .filter(|(_, d)| d.is_finite())
-        .min_by(|a, b| a.1.total_cmp(b.1));
+    let minimum =
+        run.min_separation_m.iter().enumerate().filter(|(_, d)| d.is_finite()).min_by(|a, b| a.1.total_cmp(b.1));
     let label = match minimum {
         Some((i, d)) => {
             let closest = run
@@ -949,38 +792,23 @@ fn draw_separation<DB: DrawingBackend>(
                 .min_by(|a, b| a.1[i].total_cmp(&b.1[i]))
                 .map(|(pair, _)| format!(", vehicles {}–{}", pair[0], pair[1]))
                 .unwrap_or_default();
-            format!(
-                "minimum: {} m at t = {} s{closest}",
-                trim_number(*d),
-                trim_number(run.t_s[i])
-            )
+            format!("minimum: {} m at t = {} s{closest}", trim_number(*d), trim_number(run.t_s[i]))
         }
         None => "minimum".to_string(),
     };
     panel = panel.line(label, &run.t_s, &run.min_separation_m, BLACK, Stroke::Solid);
     if let Some(limit_m) = run.summary.min_separation_limit_m {
-        panel.limits.push((
-            limit_m,
-            format!("limit {} m", trim_number(limit_m)),
-            LIMIT_COLOR,
-        ));
+        panel.limits.push((limit_m, format!("limit {} m", trim_number(limit_m)), LIMIT_COLOR));
     }
     panel.empty_note = "one vehicle: no separation".to_string();
     draw_panel(&area, &panel)
 }
 
-fn draw_errors<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    run: &Run,
-) -> Result<(), PlotError> {
+fn draw_errors<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Tracking errors (log scale)");
     let area = root.titled(&title, font(TITLE_PX))?;
     let rows = area.split_evenly((3, 1));
-    let mut shape = Panel::new(
-        "(a) shape error: max over pairs of |‖ri − rj‖ − desired|",
-        "shape error (m)",
-    )
-    .line(
+    let mut shape = Panel::new("(a) shape error: max over pairs of |‖ri − rj‖ − desired|", "shape error (m)").line(
         "shape error",
         &run.t_s,
         &run.shape_error_m,
@@ -993,26 +821,11 @@ fn draw_errors<DB: DrawingBackend>(
     draw_panel(&rows[0], &shape)?;
 
     let mut position = Panel::new("(b) position error ‖ref − r‖", "position error (m)");
-    let mut attitude = Panel::new(
-        "(c) attitude error angle of q_ref⁻¹ ⊗ q",
-        "attitude error (deg)",
-    );
+    let mut attitude = Panel::new("(c) attitude error angle of q_ref⁻¹ ⊗ q", "attitude error (deg)");
     for (k, vehicle) in run.trace.vehicles.iter().enumerate() {
         let label = format!("vehicle {}", vehicle.id);
-        position = position.line(
-            label.clone(),
-            vehicle.t_s(),
-            &run.position_error_m[k],
-            color(k),
-            Stroke::Solid,
-        );
-        attitude = attitude.line(
-            label,
-            vehicle.t_s(),
-            &run.attitude_error_deg[k],
-            color(k),
-            Stroke::Solid,
-        );
+        position = position.line(label.clone(), vehicle.t_s(), &run.position_error_m[k], color(k), Stroke::Solid);
+        attitude = attitude.line(label, vehicle.t_s(), &run.attitude_error_deg[k], color(k), Stroke::Solid);
     }
     for panel in [&mut position, &mut attitude] {
         panel.log_y = true;
@@ -1021,50 +834,17 @@ fn draw_errors<DB: DrawingBackend>(
     draw_panel(&rows[2], &attitude)
 }
 
-fn draw_compare<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    runs: &[Run],
-) -> Result<(), PlotError> {
-    let area = root.titled(
-        &format!("Comparison of {} runs (log scale)", runs.len()),
-        font(TITLE_PX),
-    )?;
+fn draw_compare<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, runs: &[Run]) -> Result<(), PlotError> {
+    let area = root.titled(&format!("Comparison of {} runs (log scale)", runs.len()), font(TITLE_PX))?;
     let rows = area.split_evenly((3, 1));
-    let mut shape = Panel::new(
-        "(a) shape error: max over pairs of |‖ri − rj‖ − desired|",
-        "shape error (m)",
-    );
-    let mut position = Panel::new(
-        "(b) position error ‖ref − r‖, worst vehicle",
-        "position error (m)",
-    );
-    let mut attitude = Panel::new(
-        "(c) attitude error angle, worst vehicle",
-        "attitude error (deg)",
-    );
+    let mut shape = Panel::new("(a) shape error: max over pairs of |‖ri − rj‖ − desired|", "shape error (m)");
+    let mut position = Panel::new("(b) position error ‖ref − r‖, worst vehicle", "position error (m)");
+    let mut attitude = Panel::new("(c) attitude error angle, worst vehicle", "attitude error (deg)");
     for (k, run) in runs.iter().enumerate() {
         let c = color(k);
-        shape = shape.line(
-            run.label.clone(),
-            &run.t_s,
-            &run.shape_error_m,
-            c,
-            Stroke::Solid,
-        );
-        position = position.line(
-            run.label.clone(),
-            &run.t_s,
-            &run.worst_position_error_m,
-            c,
-            Stroke::Solid,
-        );
-        attitude = attitude.line(
-            run.label.clone(),
-            &run.t_s,
-            &run.worst_attitude_error_deg,
-            c,
-            Stroke::Solid,
-        );
+        shape = shape.line(run.label.clone(), &run.t_s, &run.shape_error_m, c, Stroke::Solid);
+        position = position.line(run.label.clone(), &run.t_s, &run.worst_position_error_m, c, Stroke::Solid);
+        attitude = attitude.line(run.label.clone(), &run.t_s, &run.worst_attitude_error_deg, c, Stroke::Solid);
     }
     for panel in [&mut shape, &mut position, &mut attitude] {
         panel.log_y = true;

@@ -50,14 +50,10 @@ impl Run {
     /// Reads `dir/trace.csv` and `dir/summary.json`.
     pub(crate) fn load(dir: &Path) -> Result<Self, ReportError> {
         let summary_path = dir.join("summary.json");
-        let text = std::fs::read_to_string(&summary_path).map_err(|source| ReportError::Io {
-            path: summary_path.clone(),
-            source,
-        })?;
-        let summary: Summary = serde_json::from_str(&text).map_err(|error| ReportError::Json {
-            path: summary_path.clone(),
-            message: error.to_string(),
-        })?;
+        let text = std::fs::read_to_string(&summary_path)
+            .map_err(|source| ReportError::Io { path: summary_path.clone(), source })?;
+        let summary: Summary = serde_json::from_str(&text)
+            .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
         let trace = Trace::read(&dir.join("trace.csv"))?;
         Self::new(dir, summary, trace)
     }
@@ -79,18 +75,12 @@ impl Run {
         let label = {
             let settings = summary.settings.label();
             if settings.is_empty() {
-                dir.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| dir.display().to_string())
+                dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string())
             } else {
                 settings
             }
         };
-        let t_s = trace
-            .vehicles
-            .first()
-            .map(|v| v.t_s().to_vec())
-            .unwrap_or_default();
+        let t_s = trace.vehicles.first().map(|v| v.t_s().to_vec()).unwrap_or_default();
         let positions_m: Vec<[Vec<f64>; 3]> = trace
             .vehicles
             .iter()
@@ -108,20 +98,14 @@ impl Run {
                 .collect()
         };
         let index = |id: u8| trace.index_of(id).unwrap_or(0);
-        let pair_distances_m: Vec<Vec<f64>> = summary
-            .pairs
-            .iter()
-            .map(|p| distance(index(p.pair[0]), index(p.pair[1])))
-            .collect();
+        let pair_distances_m: Vec<Vec<f64>> =
+            summary.pairs.iter().map(|p| distance(index(p.pair[0]), index(p.pair[1]))).collect();
         let span_s = match (t_s.first(), t_s.last()) {
             (Some(&first), Some(&last)) => vec![first, last],
             _ => Vec::new(),
         };
-        let pair_desired_m = summary
-            .pairs
-            .iter()
-            .map(|p| (span_s.clone(), vec![p.desired_distance_m; span_s.len()]))
-            .collect();
+        let pair_desired_m =
+            summary.pairs.iter().map(|p| (span_s.clone(), vec![p.desired_distance_m; span_s.len()])).collect();
         let mut shape_error_m = vec![f64::NAN; t_s.len()];
         for (pair, distances_m) in summary.pairs.iter().zip(&pair_distances_m) {
             for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
@@ -163,11 +147,7 @@ impl Run {
         let attitude_error_deg: Vec<Vec<f64>> = trace
             .vehicles
             .iter()
-            .map(|v| {
-                (0..v.len())
-                    .map(|i| attitude_error_deg(v.ref_quaternion(i), v.quaternion(i)))
-                    .collect()
-            })
+            .map(|v| (0..v.len()).map(|i| attitude_error_deg(v.ref_quaternion(i), v.quaternion(i))).collect())
             .collect();
         let worst = |per_vehicle: &[Vec<f64>]| {
             let mut worst = vec![f64::NAN; t_s.len()];

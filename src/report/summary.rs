@@ -113,11 +113,7 @@ impl Settings {
     /// All settings as (name, value) text pairs, typed ones first.
     pub fn entries(&self) -> Vec<(String, String)> {
         let mut entries = Vec::new();
-        let text = [
-            ("guidance", &self.guidance),
-            ("actuators", &self.actuators),
-            ("switching", &self.switching),
-        ];
+        let text = [("guidance", &self.guidance), ("actuators", &self.actuators), ("switching", &self.switching)];
         for (name, value) in text {
             if let Some(value) = value {
                 entries.push((name.to_string(), value.clone()));
@@ -129,10 +125,7 @@ impl Settings {
         if let Some(dt_s) = self.dt_s {
             entries.push(("time step".to_string(), format!("{dt_s} s")));
         }
-        for (name, value) in [
-            ("integrator", &self.integrator),
-            ("disturbance", &self.disturbance),
-        ] {
+        for (name, value) in [("integrator", &self.integrator), ("disturbance", &self.disturbance)] {
             if let Some(value) = value {
                 entries.push((name.to_string(), value.clone()));
             }
@@ -193,9 +186,7 @@ fn nullable_vec<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<f64>, 
 }
 
 /// Like [`nullable_vec`] but keeps a `null` list as `None` (ideal actuators).
-fn nullable_opt_vec<'de, D: Deserializer<'de>>(
-    deserializer: D,
-) -> Result<Option<Vec<f64>>, D::Error> {
+fn nullable_opt_vec<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<Vec<f64>>, D::Error> {
     let values = Option::<Vec<Option<f64>>>::deserialize(deserializer)?;
     Ok(values.map(|v| v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect()))
 }
@@ -203,10 +194,7 @@ fn nullable_opt_vec<'de, D: Deserializer<'de>>(
 /// A list of 3-vectors with `null` components read as NaN.
 fn nullable_vec3<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<[f64; 3]>, D::Error> {
     let values = Option::<Vec<[Option<f64>; 3]>>::deserialize(deserializer)?.unwrap_or_default();
-    Ok(values
-        .into_iter()
-        .map(|v| v.map(|x| x.unwrap_or(f64::NAN)))
-        .collect())
+    Ok(values.into_iter().map(|v| v.map(|x| x.unwrap_or(f64::NAN))).collect())
 }
 
 #[cfg(test)]
@@ -244,15 +232,8 @@ mod tests {
         assert_eq!(summary.pairs[2].pair, [2, 3]);
         assert!(summary.position_error_rms_m[2].is_nan());
         assert_eq!(summary.rotor_saturation_fraction, None);
-        assert_eq!(
-            summary.min_separation_m.as_ref().map(|m| m.value_m),
-            Some(1.16)
-        );
-        assert!(summary
-            .settings
-            .entries()
-            .iter()
-            .any(|(k, v)| k == "boundary_layer" && v == "0.05"));
+        assert_eq!(summary.min_separation_m.as_ref().map(|m| m.value_m), Some(1.16));
+        assert!(summary.settings.entries().iter().any(|(k, v)| k == "boundary_layer" && v == "0.05"));
     }
 
     #[test]
@@ -270,9 +251,7 @@ mod tests {
         let minimal = r#"{"t2_s": 3.0, "pairs": []}"#;
         let summary: Summary = serde_json::from_str(minimal).expect("minimal parses");
         assert!(summary.position_error_rms_m.is_empty());
-        let error = serde_json::from_str::<Summary>(r#"{"pairs": []}"#)
-            .expect_err("t2_s is required")
-            .to_string();
+        let error = serde_json::from_str::<Summary>(r#"{"pairs": []}"#).expect_err("t2_s is required").to_string();
         assert!(error.contains("t2_s"), "{error}");
     }
 }

@@ -172,8 +172,7 @@ impl SyntheticRun {
                 let ref_angles = desired_rad.map(|a| a * sigma);
                 let wobble_rad = 0.3f64.to_radians() * self.error_scale * (1.0 - (-t_s).exp());
                 let angles: [f64; 3] = std::array::from_fn(|a| {
-                    ref_angles[a]
-                        + wobble_rad * (std::f64::consts::TAU * 3.0 * t_s + phase + a as f64).sin()
+                    ref_angles[a] + wobble_rad * (std::f64::consts::TAU * 3.0 * t_s + phase + a as f64).sin()
                 });
                 let q_ref = quaternion_euler123(ref_angles);
                 let q = quaternion_euler123(angles);
@@ -220,22 +219,13 @@ impl SyntheticRun {
     /// The summary text, in the schema of `report::Summary`.
     pub fn summary_json(&self) -> String {
         let n = usize::from(self.vehicles);
-        let list = |f: &dyn Fn(usize) -> f64| {
-            (0..n)
-                .map(|k| format!("{}", f(k)))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
+        let list = |f: &dyn Fn(usize) -> f64| (0..n).map(|k| format!("{}", f(k))).collect::<Vec<_>>().join(", ");
         let mut pairs = Vec::new();
         for a in 0..n {
             for b in a + 1..n {
                 if a == 0 || (a, b) == (1, 2) {
                     let d = distance_m(offset_m(a), offset_m(b));
-                    pairs.push(format!(
-                        r#"{{"pair": [{}, {}], "desired_distance_m": {d}}}"#,
-                        a + 1,
-                        b + 1
-                    ));
+                    pairs.push(format!(r#"{{"pair": [{}, {}], "desired_distance_m": {d}}}"#, a + 1, b + 1));
                 }
             }
         }
@@ -246,15 +236,8 @@ impl SyntheticRun {
             })
             .collect::<Vec<_>>()
             .join(", ");
-        let ids = (1..=n)
-            .map(|k| k.to_string())
-            .collect::<Vec<_>>()
-            .join(", ");
-        let saturation = if self.record_wrench {
-            format!("[{}]", list(&|_| 0.0))
-        } else {
-            "null".to_string()
-        };
+        let ids = (1..=n).map(|k| k.to_string()).collect::<Vec<_>>().join(", ");
+        let saturation = if self.record_wrench { format!("[{}]", list(&|_| 0.0)) } else { "null".to_string() };
         format!(
             r#"{{
   "mission": "paper", "source": "synthetic",

@@ -67,10 +67,7 @@ pub struct VehicleTrace {
 
 impl VehicleTrace {
     fn new(id: u8) -> Self {
-        Self {
-            id,
-            columns: vec![Vec::new(); SLOTS],
-        }
+        Self { id, columns: vec![Vec::new(); SLOTS] }
     }
 
     /// Time of each sample, s.
@@ -136,10 +133,8 @@ pub struct Trace {
 impl Trace {
     /// Reads and parses `path`.
     pub fn read(path: &Path) -> Result<Self, ReportError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ReportError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })?;
         Self::parse(path, &text)
     }
 
@@ -154,10 +149,7 @@ impl Trace {
         self.vehicles
             .iter()
             .find(|v| v.id == id)
-            .ok_or_else(|| ReportError::UnknownVehicle {
-                vehicle: id,
-                available: self.vehicle_ids(),
-            })
+            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id, available: self.vehicle_ids() })
     }
 
     /// Index of vehicle `id` in `vehicles`.
@@ -165,10 +157,7 @@ impl Trace {
         self.vehicles
             .iter()
             .position(|v| v.id == id)
-            .ok_or_else(|| ReportError::UnknownVehicle {
-                vehicle: id,
-                available: self.vehicle_ids(),
-            })
+            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id, available: self.vehicle_ids() })
     }
 
     /// Parses the text of a trace; `path` only names the file in errors.
@@ -196,10 +185,7 @@ impl Trace {
                 }
                 None if *optional => {}
                 None => {
-                    return Err(ReportError::MissingColumn {
-                        path: path.to_path_buf(),
-                        column: (*name).to_string(),
-                    })
+                    return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: (*name).to_string() })
                 }
             }
         }
@@ -234,10 +220,7 @@ impl Trace {
                             return Err(csv_error(
                                 line_no,
                                 names[field],
-                                format!(
-                                    "`{}` is not a vehicle number (an integer from 1 to 255)",
-                                    shorten(cell)
-                                ),
+                                format!("`{}` is not a vehicle number (an integer from 1 to 255)", shorten(cell)),
                             ))
                         }
                     };
@@ -251,11 +234,7 @@ impl Trace {
                     }
                 } else {
                     row[slot] = cell.parse::<f64>().map_err(|_| {
-                        csv_error(
-                            line_no,
-                            names[field],
-                            format!("`{}` is not a number", shorten(cell)),
-                        )
+                        csv_error(line_no, names[field], format!("`{}` is not a number", shorten(cell)))
                     })?;
                 }
             }
@@ -264,10 +243,7 @@ impl Trace {
                 return Err(csv_error(
                     line_no,
                     column,
-                    format!(
-                        "the row has {fields} fields but the header has {}",
-                        names.len()
-                    ),
+                    format!("the row has {fields} fields but the header has {}", names.len()),
                 ));
             }
             debug_assert!(fields > last_needed_field);
@@ -307,9 +283,7 @@ impl Trace {
             rows += 1;
         }
         if rows == 0 {
-            return Err(ReportError::EmptyTrace {
-                path: path.to_path_buf(),
-            });
+            return Err(ReportError::EmptyTrace { path: path.to_path_buf() });
         }
         vehicles.sort_by_key(|v| v.id);
         Ok(Self { vehicles, rows })
@@ -340,11 +314,7 @@ pub fn euler123_rad(q: [f64; 4]) -> [f64; 3] {
     let r02 = 2.0 * (x * z + w * y);
     let r12 = 2.0 * (y * z - w * x);
     let r22 = 1.0 - 2.0 * (x * x + y * y);
-    [
-        (-r12).atan2(r22),
-        r02.clamp(-1.0, 1.0).asin(),
-        (-r01).atan2(r00),
-    ]
+    [(-r12).atan2(r22), r02.clamp(-1.0, 1.0).asin(), (-r01).atan2(r00)]
 }
 
 /// Removes the 2π jumps of an angle sampled over time (radians, in place), so a yaw that
@@ -375,11 +345,7 @@ pub fn attitude_error_deg(q_ref: [f64; 4], q: [f64; 4]) -> f64 {
     // (rw, −r) ⊗ (w, v) = (rw·w + r·v, rw·v − w·r − r × v)
     let ew = rw * w + rx * x + ry * y + rz * z;
     let cross = [ry * z - rz * y, rz * x - rx * z, rx * y - ry * x];
-    let ev = [
-        rw * x - w * rx - cross[0],
-        rw * y - w * ry - cross[1],
-        rw * z - w * rz - cross[2],
-    ];
+    let ev = [rw * x - w * rx - cross[0], rw * y - w * ry - cross[1], rw * z - w * rz - cross[2]];
     let ev_norm = ev.iter().map(|c| c * c).sum::<f64>().sqrt();
     (2.0 * ev_norm.atan2(ew.abs())).to_degrees()
 }
@@ -445,32 +411,19 @@ mod tests {
 
     #[test]
     fn a_bad_cell_names_file_line_and_column() {
-        let text = format!(
-            "{HEADER}\n{}\n{}\n",
-            row(0.0, 1, "1,2,3"),
-            row(0.0, 2, "1,2,3")
-        )
-        .replacen(",20,-20,", ",20,abc,", 2);
+        let text = format!("{HEADER}\n{}\n{}\n", row(0.0, 1, "1,2,3"), row(0.0, 2, "1,2,3"))
+            .replacen(",20,-20,", ",20,abc,", 2);
         let error = Trace::parse(Path::new("run/trace.csv"), &text).expect_err("bad cell");
         let message = error.to_string();
-        assert!(
-            matches!(&error, ReportError::Csv { line: 2, column, .. } if column == "cmd_p2"),
-            "{message}"
-        );
-        assert!(
-            message.contains("run/trace.csv") && message.contains("abc"),
-            "{message}"
-        );
+        assert!(matches!(&error, ReportError::Csv { line: 2, column, .. } if column == "cmd_p2"), "{message}");
+        assert!(message.contains("run/trace.csv") && message.contains("abc"), "{message}");
     }
 
     #[test]
     fn a_missing_column_is_named() {
         let text = format!("{}\n", HEADER.replace(",ref_qy,", ",something_else,"));
         let error = Trace::parse(Path::new("t.csv"), &text).expect_err("missing column");
-        assert!(
-            matches!(&error, ReportError::MissingColumn { column, .. } if column == "ref_qy"),
-            "{error}"
-        );
+        assert!(matches!(&error, ReportError::MissingColumn { column, .. } if column == "ref_qy"), "{error}");
     }
 
     #[test]
@@ -485,10 +438,7 @@ mod tests {
         let error = Trace::parse(Path::new("t.csv"), &zero).expect_err("vehicle 0");
         assert!(error.to_string().contains("vehicle"), "{error}");
         let empty = format!("{HEADER}\n");
-        assert!(matches!(
-            Trace::parse(Path::new("t.csv"), &empty),
-            Err(ReportError::EmptyTrace { .. })
-        ));
+        assert!(matches!(Trace::parse(Path::new("t.csv"), &empty), Err(ReportError::EmptyTrace { .. })));
     }
 
     /// q of R = Rx(φ)·Ry(θ)·Rz(ψ): the product of the elementary quaternions in that order.
@@ -515,8 +465,7 @@ mod tests {
             assert!((got - want).abs() < 1e-9, "{angles:?}");
         }
         // Not the z-y-x sequence: the same angles in the other order give another attitude.
-        let q_zyx_like =
-            quaternion_from_euler123(10f64.to_radians(), 5f64.to_radians(), 20f64.to_radians());
+        let q_zyx_like = quaternion_from_euler123(10f64.to_radians(), 5f64.to_radians(), 20f64.to_radians());
         assert!(attitude_error_deg(q, q_zyx_like) > 1.0);
     }
 
@@ -525,10 +474,7 @@ mod tests {
         let a = quaternion_from_euler123(0.3, -0.2, 1.0);
         assert!(attitude_error_deg(a, a) < 1e-12);
         let neg = a.map(|c| -c);
-        assert!(
-            attitude_error_deg(a, neg) < 1e-12,
-            "q and −q are one rotation"
-        );
+        assert!(attitude_error_deg(a, neg) < 1e-12, "q and −q are one rotation");
         let tiny = 1e-9_f64;
         let b = [(tiny / 2.0).cos(), (tiny / 2.0).sin(), 0.0, 0.0];
         let error = attitude_error_deg([1.0, 0.0, 0.0, 0.0], b);
@@ -553,9 +499,6 @@ mod tests {
         let t = [0.0, 1.0, 2.0];
         let y = [0.0, 10.0, 20.0];
         assert_eq!(resample(&t, &y, &t), y.to_vec());
-        assert_eq!(
-            resample(&t, &y, &[-1.0, 0.5, 1.5, 3.0]),
-            vec![0.0, 5.0, 15.0, 20.0]
-        );
+        assert_eq!(resample(&t, &y, &[-1.0, 0.5, 1.5, 3.0]), vec![0.0, 5.0, 15.0, 20.0]);
     }
 }

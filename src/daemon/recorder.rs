@@ -1,0 +1,194 @@
+//! The flight recorder: a thread that turns the control loop's ticks into `trace.csv` rows
+//! (the `simulate` schema, wrench columns empty) and the run metrics, and rewrites
+//! `summary.json` every second, so the control thread never formats text or touches a file and
+//! a killed daemon still leaves a summary at most a second old.
+
+use std::fs::File;
+use std::io::{self, BufWriter};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use formation_sitl::plant::RigidBodyState;
+use nalgebra::Vector3;
+
+use crate::guidance::Command;
+use crate::metrics::{MetricsAccumulator, RunMetrics};
+use crate::record::{TraceRow, TraceWriter};
+use crate::report::Summary;
+use crate::shaper::Reference;
+
+/// How often the trace is flushed and `summary.json` rewritten.
+pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+
+/// One vehicle at one tick.
+#[derive(Debug, Clone, Copy)]
+pub struct RowRecord {
+    /// Vehicle id.
+    pub vehicle: u8,
+    /// Measured state used by the guidance.
+    pub state: RigidBodyState,
+    /// Reference at the tick.
+    pub reference: Reference,
+    /// Command sent.
+    pub command: Command,
+}
+
+/// All vehicles at one tick, in mission order.
+#[derive(Debug, Clone)]
+pub struct TickRecord {
+    /// Mission time.
+    pub t_s: f64,
+    /// True inside `[0, fly.duration_s)`: the window the metrics cover (the `simulate` run).
+    pub in_metrics: bool,
+    /// One row per vehicle.
+    pub rows: Vec<RowRecord>,
+}
+
+/// Builds a summary from the metrics so far and the final positions.
+pub type SummaryBuilder = Box<dyn Fn(&RunMetrics, &[Vector3<f64>]) -> Summary + Send>;
+
+enum Message {
+    Tick(TickRecord),
+    Finish,
+}
+
+/// What the recorder leaves at the end.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The metrics over the metrics window.
+    pub metrics: RunMetrics,
+    /// Positions at the last tick of the metrics window.
+    pub final_positions_m: Vec<Vector3<f64>>,
+    /// The summary written.
+    pub summary: Summary,
+    /// Trace rows written.
+    pub rows: u64,
+}
+
+/// The recorder thread and its queue.
+pub struct Recorder {
+    tx: mpsc::Sender<Message>,
+    thread: Option<JoinHandle<io::Result<Recording>>>,
+}
+
+impl Recorder {
+    /// Creates `trace.csv` in `dir` and starts the thread.
+    pub fn start(
+        dir: &Path,
+        vehicles: usize,
+        metrics: MetricsAccumulator,
+        summary: SummaryBuilder,
+    ) -> io::Result<Recorder> {
+        let trace_path = dir.join("trace.csv");
+        let summary_path = dir.join("summary.json");
+        let file = File::create(&trace_path)?;
+        let trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?;
+        let (tx, rx) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("formation-recorder".into())
+            .spawn(move || record(rx, trace, metrics, summary, summary_path, vehicles))?;
+        Ok(Recorder { tx, thread: Some(thread) })
+    }
+
+    /// A handle for the control thread.
+    pub fn sender(&self) -> RecordSender {
+        RecordSender { tx: self.tx.clone() }
+    }
+
+    /// Writes everything queued, the final summary, and returns the recording.
+    pub fn finish(mut self) -> io::Result<Recording> {
+        let _ = self.tx.send(Message::Finish);
+        match self.thread.take() {
+            Some(thread) => thread.join().map_err(|_| io::Error::other("the recorder thread panicked"))?,
+            None => Err(io::Error::other("the recorder has already finished")),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        let _ = self.tx.send(Message::Finish);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Queues ticks for the recorder; never blocks.
+#[derive(Clone)]
+pub struct RecordSender {
+    tx: mpsc::Sender<Message>,
+}
+
+impl RecordSender {
+    /// Queues one tick (dropped silently once the recorder has finished).
+    pub fn tick(&self, tick: TickRecord) {
+        let _ = self.tx.send(Message::Tick(tick));
+    }
+}
+
+fn write_summary(path: &PathBuf, summary: &Summary) -> io::Result<()> {
+    // Write then rename: a reader (or a kill) never sees half a file.
+    let temporary = path.with_extension("json.tmp");
+    let text = serde_json::to_string_pretty(summary).map_err(io::Error::other)? + "\n";
+    std::fs::write(&temporary, text)?;
+    std::fs::rename(&temporary, path)
+}
+
+fn record(
+    rx: mpsc::Receiver<Message>,
+    mut trace: TraceWriter<BufWriter<File>>,
+    mut metrics: MetricsAccumulator,
+    summary: SummaryBuilder,
+    summary_path: PathBuf,
+    vehicles: usize,
+) -> io::Result<Recording> {
+    let mut positions = vec![Vector3::zeros(); vehicles];
+    let mut finals = vec![Vector3::zeros(); vehicles];
+    let mut last_flush = Instant::now();
+    loop {
+        let message = match rx.recv_timeout(FLUSH_PERIOD) {
+            Ok(m) => Some(m),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => Some(Message::Finish),
+        };
+        match message {
+            Some(Message::Tick(tick)) => {
+                for (slot, row) in tick.rows.iter().enumerate().take(vehicles) {
+                    trace.write(&TraceRow {
+                        t_s: tick.t_s,
+                        vehicle: row.vehicle,
+                        state: &row.state,
+                        reference: &row.reference,
+                        command: &row.command,
+                        wrench: None,
+                        sliding: Some(&row.command.sliding),
+                    })?;
+                    if tick.in_metrics {
+                        metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
+                        positions[slot] = row.state.position_m;
+                    }
+                }
+                if tick.in_metrics && tick.rows.len() == vehicles {
+                    metrics.record_formation(tick.t_s, &positions);
+                    finals.clone_from(&positions);
+                }
+            }
+            Some(Message::Finish) => {
+                trace.flush()?;
+                let run = metrics.finish();
+                let summary = summary(&run, &finals);
+                write_summary(&summary_path, &summary)?;
+                return Ok(Recording { metrics: run, final_positions_m: finals, summary, rows: trace.rows() });
+            }
+            None => {}
+        }
+        if last_flush.elapsed() >= FLUSH_PERIOD {
+            last_flush = Instant::now();
+            trace.flush()?;
+            write_summary(&summary_path, &summary(&metrics.finish(), &finals))?;
+        }
+    }
+}

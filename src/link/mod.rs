@@ -1,0 +1,59 @@
+//! The companion side of the MAVLink link (PROTOCOL.md), written independently of the SITL's
+//! vehicle side so that the loopback tests test interoperability.
+//!
+//! - [`codec`]: pure MavMessage ↔ domain values in the control frames, golden-frame tested.
+//! - [`frames`]: the one ENU/RFU ↔ NED/FRD map.
+//! - [`stats`]: sequence-number loss and TIMESYNC round trips, pure.
+//! - [`vehicle`]: one vehicle's link: its own UDP socket, a receive task, heartbeat and
+//!   TIMESYNC tasks, commands with retries, and the newest telemetry for the control loop.
+
+pub mod codec;
+pub mod frames;
+pub mod stats;
+pub mod vehicle;
+
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+pub use vehicle::{
+    CommandError, CommandFailure, IdentityProblem, LinkConfig, LinkCounters, LinkState, Telemetry, TelemetrySignal,
+    VehicleLink,
+};
+
+/// The companion's clocks, from one epoch: monotonic time for everything that measures, and
+/// the UNIX time of the epoch for the tlog's timestamps (so they never jump backwards).
+#[derive(Debug, Clone, Copy)]
+pub struct FlightClock {
+    /// The companion's "boot": `time_boot_ms` of its messages counts from here.
+    pub epoch: Instant,
+    /// UNIX time of `epoch`, µs.
+    pub epoch_unix_us: u64,
+}
+
+impl FlightClock {
+    /// A clock whose epoch is now.
+    pub fn start() -> FlightClock {
+        let epoch = Instant::now();
+        let epoch_unix_us = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0);
+        FlightClock { epoch, epoch_unix_us }
+    }
+
+    /// Time since the epoch.
+    pub fn elapsed(&self, at: Instant) -> Duration {
+        at.saturating_duration_since(self.epoch)
+    }
+
+    /// Nanoseconds since the epoch (TIMESYNC).
+    pub fn ns(&self, at: Instant) -> i64 {
+        i64::try_from(self.elapsed(at).as_nanos()).unwrap_or(i64::MAX)
+    }
+
+    /// UNIX time in µs (tlog).
+    pub fn unix_us(&self, at: Instant) -> u64 {
+        self.epoch_unix_us + self.elapsed(at).as_micros() as u64
+    }
+
+    /// `time_boot_ms` of a message sent at `at`.
+    pub fn boot_ms(&self, at: Instant) -> u32 {
+        (self.elapsed(at).as_millis() % (u128::from(u32::MAX) + 1)) as u32
+    }
+}

@@ -1,0 +1,648 @@
+//! One vehicle's link: its own UDP socket, a tokio task that receives and decodes every
+//! datagram, heartbeat (1 Hz) and TIMESYNC tasks, commands with retries, and the newest
+//! telemetry, shared with the control thread.
+//!
+//! The control thread sends setpoints synchronously through a clone of the same socket
+//! (one `sendto` per vehicle per tick, both setpoints in one datagram), so a tick never waits
+//! for the async runtime. Locks are held for copies only, never across an `.await`.
+//! Dropping the [`VehicleLink`] aborts its tasks.
+
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::Serialize;
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+
+use super::codec::{
+    self, ack_meaning, interpret, AckMeaning, Heartbeat, Identity, Inbound, StateSample, VehicleCommand,
+    AUTOPILOT_COMPONENT_ID,
+};
+use super::stats::{SequenceTracker, TimesyncStats};
+use super::FlightClock;
+use crate::tlog::TlogSink;
+use formation_sitl::plant::RigidBodyState;
+
+/// PROTOCOL.md: commands are retried after 0.5 s, 3 times.
+pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
+/// Retransmissions after the first try.
+pub const COMMAND_RETRIES: u8 = 3;
+/// Largest UDP datagram.
+const DATAGRAM_MAX: usize = 65_536;
+/// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped
+/// sending ODOMETRY but still sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION).
+const ODOMETRY_PREFERENCE: Duration = Duration::from_millis(50);
+/// How many of our recent TIMESYNC requests an answer may match.
+const TIMESYNC_OUTSTANDING: usize = 4;
+
+/// How one vehicle's link is set up.
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    /// The vehicle's system id (its autopilot is component 1).
+    pub vehicle_id: u8,
+    /// The companion's identity.
+    pub identity: Identity,
+    /// Where the vehicle listens; `None`: learn it from the vehicle's first valid frame.
+    pub peer: Option<SocketAddr>,
+    /// Heartbeat period (PROTOCOL.md: 1 Hz).
+    pub heartbeat_period: Duration,
+    /// TIMESYNC request period.
+    pub timesync_period: Duration,
+}
+
+impl LinkConfig {
+    /// PROTOCOL.md's periods for vehicle `vehicle_id`.
+    pub fn new(vehicle_id: u8, identity: Identity, peer: Option<SocketAddr>) -> LinkConfig {
+        LinkConfig {
+            vehicle_id,
+            identity,
+            peer,
+            heartbeat_period: Duration::from_secs(1),
+            timesync_period: Duration::from_secs(1),
+        }
+    }
+}
+
+/// Something received that does not fit the mission's vehicle on this link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdentityProblem {
+    /// An autopilot (component 1) with another system id talked on this link.
+    UnexpectedSystem {
+        /// The id it used.
+        system_id: u8,
+        /// From where.
+        from: SocketAddr,
+    },
+    /// Two senders claim to be this vehicle's autopilot.
+    Duplicate {
+        /// The first one heard.
+        first: SocketAddr,
+        /// The other.
+        second: SocketAddr,
+    },
+}
+
+impl std::fmt::Display for IdentityProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IdentityProblem::UnexpectedSystem { system_id, from } => {
+                write!(f, "an autopilot with system id {system_id} answered from {from}")
+            }
+            IdentityProblem::Duplicate { first, second } => {
+                write!(f, "two autopilots claim this system id, at {first} and at {second}")
+            }
+        }
+    }
+}
+
+/// LOCAL_POSITION_NED in the control frame: position, velocity, time (µs).
+pub type LocalPosition = (Vector3<f64>, Vector3<f64>, u64);
+/// ATTITUDE_QUATERNION in the control frame: attitude, body rates, time (µs).
+pub type AttitudeSample = (UnitQuaternion<f64>, Vector3<f64>, u64);
+
+/// A value and when it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received<T> {
+    /// The value.
+    pub value: T,
+    /// When its datagram was read.
+    pub at: Instant,
+}
+
+/// Counters of one link, for `links.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LinkCounters {
+    /// Datagrams received.
+    pub datagrams_in: u64,
+    /// Bytes received.
+    pub bytes_in: u64,
+    /// CRC-valid frames received.
+    pub frames_in: u64,
+    /// Frames whose payload did not decode (e.g. an unknown enum value).
+    pub undecodable_frames: u64,
+    /// Telemetry rejected (non-finite, non-unit quaternion, unknown frame), never used.
+    pub rejected_telemetry: u64,
+    /// The last rejection, in words.
+    pub last_rejection: Option<String>,
+    /// Frames from the vehicle's autopilot: received and lost (sequence gaps).
+    pub autopilot_sequence: SequenceTracker,
+    /// ODOMETRY samples accepted.
+    pub odometry: u64,
+    /// Datagrams sent.
+    pub datagrams_out: u64,
+    /// Frames sent.
+    pub frames_out: u64,
+    /// Sends that failed (buffer full, no route).
+    pub send_errors: u64,
+    /// Receive errors.
+    pub receive_errors: u64,
+    /// Commands sent (first tries).
+    pub commands: u64,
+    /// Command retransmissions.
+    pub command_retries: u64,
+    /// TIMESYNC round trips.
+    pub timesync: TimesyncStats,
+}
+
+/// What the link knows about its vehicle.
+#[derive(Debug, Clone, Default)]
+pub struct LinkState {
+    /// The last heartbeat of the vehicle's autopilot.
+    pub heartbeat: Option<Received<Heartbeat>>,
+    /// Where the autopilot's frames come from.
+    pub autopilot_address: Option<SocketAddr>,
+    /// The first identity problem seen.
+    pub identity_problem: Option<IdentityProblem>,
+    /// Newest ODOMETRY.
+    pub odometry: Option<Received<StateSample>>,
+    /// Newest LOCAL_POSITION_NED: position, velocity, time.
+    pub local_position: Option<Received<LocalPosition>>,
+    /// Newest ATTITUDE_QUATERNION: attitude, rates, time.
+    pub attitude: Option<Received<AttitudeSample>>,
+    /// Counters.
+    pub counters: LinkCounters,
+}
+
+/// The newest usable state of a vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telemetry {
+    /// The state and its time on the vehicle's clock.
+    pub sample: StateSample,
+    /// When it arrived.
+    pub received: Instant,
+    /// From ODOMETRY (one consistent message) or the fallback pair.
+    pub from_odometry: bool,
+}
+
+impl LinkState {
+    /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +
+    /// ATTITUDE_QUATERNION (time and arrival of the older of the two).
+    pub fn telemetry(&self) -> Option<Telemetry> {
+        let fallback = match (&self.local_position, &self.attitude) {
+            (Some(p), Some(a)) => Some(Telemetry {
+                sample: StateSample {
+                    state: RigidBodyState {
+                        position_m: p.value.0,
+                        velocity_mps: p.value.1,
+                        attitude: a.value.0,
+                        angular_velocity_radps: a.value.1,
+                    },
+                    time_us: p.value.2.min(a.value.2),
+                },
+                received: p.at.min(a.at),
+                from_odometry: false,
+            }),
+            _ => None,
+        };
+        let odometry = self.odometry.map(|o| Telemetry { sample: o.value, received: o.at, from_odometry: true });
+        match (odometry, fallback) {
+            (Some(o), Some(f)) if f.received > o.received + ODOMETRY_PREFERENCE => Some(f),
+            (Some(o), _) => Some(o),
+            (None, f) => f,
+        }
+    }
+}
+
+/// Wakes the control thread when telemetry arrives on any link (lockstep waits on it).
+#[derive(Debug, Default)]
+pub struct TelemetrySignal {
+    generation: Mutex<u64>,
+    cond: Condvar,
+}
+
+impl TelemetrySignal {
+    /// Counts an arrival and wakes the waiters.
+    pub fn notify(&self) {
+        *lock(&self.generation) += 1;
+        self.cond.notify_all();
+    }
+
+    /// The current generation.
+    pub fn generation(&self) -> u64 {
+        *lock(&self.generation)
+    }
+
+    /// Waits until the generation differs from `seen` or `timeout` passes; returns the
+    /// generation.
+    pub fn wait_change(&self, seen: u64, timeout: Duration) -> u64 {
+        let guard = lock(&self.generation);
+        let (guard, _) = match self.cond.wait_timeout_while(guard, timeout, |g| *g == seen) {
+            Ok(r) => r,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        *guard
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    match m.lock() {
+        Ok(g) => g,
+        // A panicking holder cannot leave these plain-data states half-written in a way that
+        // matters more than losing the link; keep going.
+        Err(poisoned) => poisoned.into_inner(),
+    }
+}
+
+/// Why a command did not succeed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("vehicle {vehicle}: {command}: {failure}")]
+pub struct CommandError {
+    /// The vehicle.
+    pub vehicle: u8,
+    /// The command.
+    pub command: VehicleCommand,
+    /// What happened.
+    pub failure: CommandFailure,
+}
+
+/// How a command failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandFailure {
+    /// The vehicle answered with a refusal.
+    #[error("refused with MAV_RESULT_{result_name}")]
+    Refused {
+        /// The result.
+        result: MavResult,
+        /// Its name.
+        result_name: &'static str,
+    },
+    /// No COMMAND_ACK after every try.
+    #[error("no COMMAND_ACK after {tries} tries {timeout_ms} ms apart")]
+    NoAnswer {
+        /// Tries made.
+        tries: u8,
+        /// Wait per try.
+        timeout_ms: u64,
+    },
+    /// The vehicle's address is not known yet.
+    #[error("its address is not known (no frame received from it yet)")]
+    NoPeer,
+    /// The link is closed.
+    #[error("the link is closed")]
+    Closed,
+}
+
+struct Shared {
+    config: LinkConfig,
+    clock: FlightClock,
+    socket: Arc<tokio::net::UdpSocket>,
+    sender: std::net::UdpSocket,
+    local_address: SocketAddr,
+    peer: Mutex<Option<SocketAddr>>,
+    sequence: AtomicU8,
+    state: Mutex<LinkState>,
+    tlog: Option<TlogSink>,
+    signal: Arc<TelemetrySignal>,
+    ack_waiter: Mutex<Option<(MavCmd, mpsc::UnboundedSender<MavResult>)>>,
+    timesync_sent: Mutex<[i64; TIMESYNC_OUTSTANDING]>,
+}
+
+/// One vehicle's link. Cheap to clone (the clones share the socket and the tasks); the tasks
+/// stop when the last clone is dropped.
+#[derive(Clone)]
+pub struct VehicleLink {
+    shared: Arc<Shared>,
+    _tasks: Arc<TaskGuard>,
+}
+
+struct TaskGuard(Vec<JoinHandle<()>>);
+
+impl Drop for TaskGuard {
+    fn drop(&mut self) {
+        for task in &self.0 {
+            task.abort();
+        }
+    }
+}
+
+impl std::fmt::Debug for VehicleLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VehicleLink")
+            .field("vehicle", &self.shared.config.vehicle_id)
+            .field("local", &self.shared.local_address)
+            .finish_non_exhaustive()
+    }
+}
+
+impl VehicleLink {
+    /// Starts the link on `socket` (already bound; e.g. `127.0.0.1:0` in tests). Must be
+    /// called inside a tokio runtime.
+    pub fn start(
+        socket: std::net::UdpSocket,
+        config: LinkConfig,
+        clock: FlightClock,
+        tlog: Option<TlogSink>,
+        signal: Arc<TelemetrySignal>,
+    ) -> std::io::Result<VehicleLink> {
+        socket.set_nonblocking(true)?;
+        let local_address = socket.local_addr()?;
+        let sender = socket.try_clone()?;
+        let socket = Arc::new(tokio::net::UdpSocket::from_std(socket)?);
+        let shared = Arc::new(Shared {
+            peer: Mutex::new(config.peer),
+            config,
+            clock,
+            socket,
+            sender,
+            local_address,
+            sequence: AtomicU8::new(0),
+            state: Mutex::new(LinkState::default()),
+            tlog,
+            signal,
+            ack_waiter: Mutex::new(None),
+            timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
+        });
+        let tasks = vec![
+            tokio::spawn(receive_loop(shared.clone())),
+            tokio::spawn(heartbeat_loop(shared.clone())),
+            tokio::spawn(timesync_loop(shared.clone())),
+        ];
+        Ok(VehicleLink { shared, _tasks: Arc::new(TaskGuard(tasks)) })
+    }
+
+    /// The vehicle's system id.
+    pub fn vehicle_id(&self) -> u8 {
+        self.shared.config.vehicle_id
+    }
+
+    /// The local address of the link's socket.
+    pub fn local_address(&self) -> SocketAddr {
+        self.shared.local_address
+    }
+
+    /// Where the link sends, once known.
+    pub fn peer(&self) -> Option<SocketAddr> {
+        *lock(&self.shared.peer)
+    }
+
+    /// A copy of everything the link knows.
+    pub fn state(&self) -> LinkState {
+        lock(&self.shared.state).clone()
+    }
+
+    /// The newest usable state of the vehicle.
+    pub fn telemetry(&self) -> Option<Telemetry> {
+        lock(&self.shared.state).telemetry()
+    }
+
+    /// The last heartbeat of the vehicle's autopilot.
+    pub fn heartbeat(&self) -> Option<Received<Heartbeat>> {
+        lock(&self.shared.state).heartbeat
+    }
+
+    /// Encodes `messages` into one datagram (in `scratch`, reused by the caller so a tick does
+    /// not allocate), sends it synchronously and records every frame in the tlog.
+    /// Returns false when it could not be sent (counted).
+    pub fn send_now(&self, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
+        send(&self.shared, scratch, messages)
+    }
+
+    /// Sends `command` at once (the first try goes out before this returns, so a caller that
+    /// holds the lockstep clock knows when it was sent) and returns a future that waits for
+    /// its COMMAND_ACK: PROTOCOL.md's 0.5 s timeout, 3 retransmissions with `confirmation`
+    /// incremented, every MAV_RESULT handled by name; `IN_PROGRESS` extends the wait without
+    /// a retransmission. One command at a time per link (ACKs carry only the command id).
+    pub fn command(
+        &self,
+        command: VehicleCommand,
+    ) -> impl std::future::Future<Output = Result<(), CommandError>> + Send + 'static {
+        let shared = self.shared.clone();
+        let vehicle = shared.config.vehicle_id;
+        let error = move |failure| CommandError { vehicle, command, failure };
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let has_peer = self.peer().is_some();
+        if has_peer {
+            *lock(&shared.ack_waiter) = Some((command.mav_cmd(), tx));
+            lock(&shared.state).counters.commands += 1;
+            let mut scratch = Vec::with_capacity(64);
+            send(&shared, &mut scratch, &[codec::command_long(vehicle, &command, 0)]);
+        }
+        async move {
+            if !has_peer {
+                return Err(error(CommandFailure::NoPeer));
+            }
+            let _clear = ClearWaiter(&shared);
+            let mut scratch = Vec::with_capacity(64);
+            for confirmation in 0..=COMMAND_RETRIES {
+                if confirmation > 0 {
+                    lock(&shared.state).counters.command_retries += 1;
+                    send(&shared, &mut scratch, &[codec::command_long(vehicle, &command, confirmation)]);
+                }
+                let mut deadline = tokio::time::Instant::now() + COMMAND_TIMEOUT;
+                loop {
+                    match tokio::time::timeout_at(deadline, rx.recv()).await {
+                        Ok(Some(result)) => match ack_meaning(result) {
+                            (AckMeaning::Accepted, _) => return Ok(()),
+                            (AckMeaning::InProgress, _) => deadline = tokio::time::Instant::now() + COMMAND_TIMEOUT,
+                            (AckMeaning::Refused, result_name) => {
+                                return Err(error(CommandFailure::Refused { result, result_name }))
+                            }
+                        },
+                        Ok(None) => return Err(error(CommandFailure::Closed)),
+                        Err(_elapsed) => break,
+                    }
+                }
+            }
+            Err(error(CommandFailure::NoAnswer {
+                tries: COMMAND_RETRIES + 1,
+                timeout_ms: COMMAND_TIMEOUT.as_millis() as u64,
+            }))
+        }
+    }
+}
+
+struct ClearWaiter<'a>(&'a Shared);
+
+impl Drop for ClearWaiter<'_> {
+    fn drop(&mut self) {
+        *lock(&self.0.ack_waiter) = None;
+    }
+}
+
+fn send(shared: &Shared, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
+    let Some(peer) = *lock(&shared.peer) else {
+        return false;
+    };
+    scratch.clear();
+    let mut frames: [(usize, usize); 4] = [(0, 0); 4];
+    let count = messages.len().min(frames.len());
+    for (k, message) in messages.iter().take(count).enumerate() {
+        let start = scratch.len();
+        let sequence = shared.sequence.fetch_add(1, Ordering::Relaxed);
+        codec::encode_into(scratch, shared.config.identity, sequence, message);
+        frames[k] = (start, scratch.len());
+    }
+    let now = Instant::now();
+    let ok = shared.sender.send_to(scratch, peer).is_ok();
+    if let Some(tlog) = &shared.tlog {
+        let data: &[u8] = scratch;
+        tlog.append(shared.clock.unix_us(now), frames[..count].iter().map(|&(a, b)| &data[a..b]));
+    }
+    let mut state = lock(&shared.state);
+    if ok {
+        state.counters.datagrams_out += 1;
+        state.counters.frames_out += count as u64;
+    } else {
+        state.counters.send_errors += 1;
+    }
+    ok
+}
+
+async fn receive_loop(shared: Arc<Shared>) {
+    let mut buffer = vec![0u8; DATAGRAM_MAX];
+    loop {
+        match shared.socket.recv_from(&mut buffer).await {
+            Ok((length, from)) => handle_datagram(&shared, &buffer[..length], from, Instant::now()),
+            Err(_) => {
+                lock(&shared.state).counters.receive_errors += 1;
+                // Errors on an unconnected UDP socket are transient (e.g. ICMP); do not spin.
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+    }
+}
+
+/// One received datagram: tlog, identity checks, telemetry, ACKs, TIMESYNC.
+fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant) {
+    let vehicle = shared.config.vehicle_id;
+    let unix_us = shared.clock.unix_us(now);
+    let mut replies: Vec<MavMessage> = Vec::new();
+    let mut odometry_arrived = false;
+    let mut acks: Vec<(MavCmd, MavResult)> = Vec::new();
+    let mut learned_peer = false;
+    {
+        let mut state = lock(&shared.state);
+        state.counters.datagrams_in += 1;
+        state.counters.bytes_in += bytes.len() as u64;
+        codec::decode_datagram(bytes, |frame| {
+            if let Some(tlog) = &shared.tlog {
+                tlog.append(unix_us, [frame.bytes()]);
+            }
+            state.counters.frames_in += 1;
+            let system_id = frame.header.system_id;
+            let from_autopilot = frame.header.component_id == AUTOPILOT_COMPONENT_ID;
+            if from_autopilot && system_id != u32::from(vehicle) {
+                if state.identity_problem.is_none() {
+                    state.identity_problem = Some(IdentityProblem::UnexpectedSystem {
+                        system_id: u8::try_from(system_id).unwrap_or(u8::MAX),
+                        from,
+                    });
+                }
+                return;
+            }
+            if !from_autopilot || system_id != u32::from(vehicle) {
+                // Another component of the vehicle (camera, gimbal) or a stray sender.
+                return;
+            }
+            match state.autopilot_address {
+                None => {
+                    state.autopilot_address = Some(from);
+                    learned_peer = true;
+                }
+                Some(first) if first != from => {
+                    if state.identity_problem.is_none() {
+                        state.identity_problem = Some(IdentityProblem::Duplicate { first, second: from });
+                    }
+                    return;
+                }
+                Some(_) => {}
+            }
+            state.counters.autopilot_sequence.record(frame.header.sequence);
+            let message = match frame.message {
+                Ok(m) => m,
+                Err(_) => {
+                    state.counters.undecodable_frames += 1;
+                    return;
+                }
+            };
+            match interpret(&message) {
+                Ok(Inbound::Heartbeat(h)) => state.heartbeat = Some(Received { value: h, at: now }),
+                Ok(Inbound::Odometry(sample)) => {
+                    state.counters.odometry += 1;
+                    state.odometry = Some(Received { value: sample, at: now });
+                    odometry_arrived = true;
+                }
+                Ok(Inbound::LocalPosition { position_m, velocity_mps, time_us }) => {
+                    state.local_position = Some(Received { value: (position_m, velocity_mps, time_us), at: now });
+                }
+                Ok(Inbound::AttitudeQuaternion { attitude, angular_velocity_radps, time_us }) => {
+                    state.attitude = Some(Received { value: (attitude, angular_velocity_radps, time_us), at: now });
+                }
+                Ok(Inbound::CommandAck { command, result, target_system, target_component }) => {
+                    let ours = (target_system == 0 || target_system == shared.config.identity.system_id)
+                        && (target_component == 0 || target_component == shared.config.identity.component_id);
+                    if ours {
+                        acks.push((command, result));
+                    }
+                }
+                Ok(Inbound::Timesync { tc1, ts1, target_system }) => {
+                    if tc1 == 0 {
+                        replies.push(codec::timesync_answer(vehicle, shared.clock.ns(now), ts1));
+                    } else if target_system == 0 || target_system == shared.config.identity.system_id {
+                        let ours = lock(&shared.timesync_sent).contains(&ts1);
+                        if ours {
+                            state.counters.timesync.record_answer(tc1, ts1, shared.clock.ns(now));
+                        }
+                    }
+                }
+                Ok(Inbound::Other { .. }) => {}
+                Err(rejection) => {
+                    state.counters.rejected_telemetry += 1;
+                    state.counters.last_rejection = Some(rejection.to_string());
+                }
+            }
+        });
+    }
+    if learned_peer {
+        let mut peer = lock(&shared.peer);
+        if peer.is_none() {
+            *peer = Some(from);
+        }
+    }
+    if odometry_arrived {
+        shared.signal.notify();
+    }
+    if !acks.is_empty() {
+        if let Some((waiting_for, tx)) = lock(&shared.ack_waiter).as_ref() {
+            for (command, result) in acks {
+                if command == *waiting_for {
+                    let _ = tx.send(result);
+                }
+            }
+        }
+    }
+    if !replies.is_empty() {
+        let mut scratch = Vec::with_capacity(64);
+        send(shared, &mut scratch, &replies);
+    }
+}
+
+async fn heartbeat_loop(shared: Arc<Shared>) {
+    let mut interval = tokio::time::interval(shared.config.heartbeat_period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut scratch = Vec::with_capacity(32);
+    let heartbeat = codec::companion_heartbeat();
+    loop {
+        // The first tick is immediate: a vehicle that waits for a peer learns us at once.
+        interval.tick().await;
+        send(&shared, &mut scratch, std::slice::from_ref(&heartbeat));
+    }
+}
+
+async fn timesync_loop(shared: Arc<Shared>) {
+    let mut interval = tokio::time::interval(shared.config.timesync_period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut scratch = Vec::with_capacity(32);
+    let mut slot = 0;
+    loop {
+        interval.tick().await;
+        let now_ns = shared.clock.ns(Instant::now()).max(1);
+        lock(&shared.timesync_sent)[slot] = now_ns;
+        slot = (slot + 1) % TIMESYNC_OUTSTANDING;
+        send(&shared, &mut scratch, &[codec::timesync_request(shared.config.vehicle_id, now_ns)]);
+    }
+}

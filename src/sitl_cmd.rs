@@ -1,0 +1,203 @@
+//! A mission as a `formation-sitl` world: its vehicles (model from the mission's airframe,
+//! PD gains, actuators and integrator; spawned at the mission's initial poses), its `dt`,
+//! its disturbance, with the ports of PROTOCOL.md or ephemeral ones. Used by
+//! `formation sitl` and `formation fly --sitl`. Only the world's public API is used: the
+//! companion never shares the vehicle's protocol code.
+
+use std::net::{IpAddr, SocketAddr};
+
+use formation_sitl::disturbance::Disturbance;
+use formation_sitl::faults::{LinkFaults, ScriptedFault};
+use formation_sitl::vehicle::{ModelError, VehicleModel};
+use formation_sitl::world::{LockstepConfig, Pacing, VehicleConfig, WorldConfig};
+
+use crate::mission::Mission;
+
+/// PROTOCOL.md: vehicle `i` binds `14580 + i - 1` ...
+pub const DEFAULT_PORT_BASE: u16 = 14580;
+/// ... and sends to `14540 + i - 1` (MAVSDK's default for vehicle 1).
+pub const DEFAULT_PEER_PORT_BASE: u16 = 14540;
+
+/// How to host a mission's vehicles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SitlOptions {
+    /// Address to bind.
+    pub bind: IpAddr,
+    /// Port of vehicle 1 (0: every vehicle on an ephemeral port).
+    pub port_base: u16,
+    /// Where vehicle 1 sends (the next vehicles on the next ports); `None`: to whoever talks
+    /// to it first.
+    pub peer: Option<(IpAddr, u16)>,
+    /// Lockstep instead of real time.
+    pub lockstep: bool,
+    /// Apply the mission's disturbance (false: none, for plain clients).
+    pub disturbance: bool,
+    /// Impairments of every link.
+    pub link_faults: LinkFaults,
+    /// Scripted faults.
+    pub script: Vec<ScriptedFault>,
+}
+
+impl SitlOptions {
+    /// PROTOCOL.md's ports on 127.0.0.1, real time, the mission's disturbance.
+    pub fn new() -> SitlOptions {
+        SitlOptions {
+            bind: IpAddr::from([127, 0, 0, 1]),
+            port_base: DEFAULT_PORT_BASE,
+            peer: Some((IpAddr::from([127, 0, 0, 1]), DEFAULT_PEER_PORT_BASE)),
+            lockstep: false,
+            disturbance: true,
+            link_faults: LinkFaults::default(),
+            script: Vec::new(),
+        }
+    }
+
+    /// Every vehicle on an ephemeral loopback port, talking to whoever talks first.
+    pub fn ephemeral() -> SitlOptions {
+        SitlOptions { port_base: 0, peer: None, ..SitlOptions::new() }
+    }
+}
+
+impl Default for SitlOptions {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// A port of vehicle index `index` from a base (0 stays 0: ephemeral).
+fn port(base: u16, index: usize) -> Option<u16> {
+    if base == 0 {
+        return Some(0);
+    }
+    u16::try_from(usize::from(base) + index).ok()
+}
+
+/// Why a mission cannot be hosted.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlConfigError {
+    /// The vehicle model is invalid.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// Ports beyond 65535.
+    #[error("port base {base} + {vehicles} vehicles exceeds port 65535")]
+    Ports {
+        /// The base.
+        base: u16,
+        /// Vehicles.
+        vehicles: usize,
+    },
+}
+
+/// The world of a mission. `peers`, when given, overrides where each vehicle sends (e.g. the
+/// companion's own sockets in `fly --sitl`).
+pub fn world_config(
+    mission: &Mission,
+    options: &SitlOptions,
+    peers: Option<&[SocketAddr]>,
+) -> Result<WorldConfig, SitlConfigError> {
+    let model = VehicleModel::new(
+        mission.airframe.clone(),
+        mission.pd_gains,
+        mission.simulation.actuators,
+        mission.simulation.integrator,
+    )?;
+    let mut vehicles = Vec::with_capacity(mission.vehicles.len());
+    for (index, spec) in mission.vehicles.iter().enumerate() {
+        let bind_port = port(options.port_base, index)
+            .ok_or(SitlConfigError::Ports { base: options.port_base, vehicles: mission.vehicles.len() })?;
+        let peer = match peers {
+            Some(peers) => peers.get(index).copied(),
+            None => match options.peer {
+                Some((ip, base)) => Some(SocketAddr::new(
+                    ip,
+                    port(base, index).ok_or(SitlConfigError::Ports { base, vehicles: mission.vehicles.len() })?,
+                )),
+                None => None,
+            },
+        };
+        vehicles.push(VehicleConfig {
+            system_id: spec.id,
+            model: model.clone(),
+            initial_position_m: spec.initial_position_m,
+            initial_attitude: spec.initial_attitude,
+            bind: SocketAddr::new(options.bind, bind_port),
+            peer,
+        });
+    }
+    let mut config = WorldConfig::new(vehicles);
+    config.dt_s = mission.simulation.dt_s;
+    config.pacing = if options.lockstep { Pacing::Lockstep(LockstepConfig::default()) } else { Pacing::Realtime };
+    config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
+    config.link_faults = options.link_faults;
+    config.script = options.script.clone();
+    Ok(config)
+}
+
+/// Parses a scripted fault: `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S`
+/// (rotors numbered 0 to 5). The error says what is allowed.
+pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
+    let allowed = "expected link-down:ID:FROM_S:TO_S or rotor-failure:ID:ROTOR:AT_S, e.g. link-down:2:5:6";
+    let parts: Vec<&str> = text.split(':').collect();
+    let number = |s: &str| s.trim().parse::<f64>().ok().filter(|x| x.is_finite());
+    let id = |s: &str| s.trim().parse::<u8>().ok().filter(|id| *id >= 1);
+    match parts.as_slice() {
+        ["link-down", v, from, to] => match (id(v), number(from), number(to)) {
+            (Some(system_id), Some(from_s), Some(to_s)) if 0.0 <= from_s && from_s < to_s => {
+                Ok(ScriptedFault::LinkDown { system_id, from_s, to_s })
+            }
+            _ => Err(format!("{text:?}: {allowed} (ID 1..255, 0 ≤ FROM_S < TO_S)")),
+        },
+        ["rotor-failure", v, rotor, at] => match (id(v), rotor.trim().parse::<usize>().ok(), number(at)) {
+            (Some(system_id), Some(rotor), Some(at_s)) if rotor < 6 && at_s >= 0.0 => {
+                Ok(ScriptedFault::RotorFailure { system_id, rotor, at_s })
+            }
+            _ => Err(format!("{text:?}: {allowed} (ROTOR 0..5, AT_S ≥ 0)")),
+        },
+        _ => Err(format!("{text:?}: {allowed}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> Mission {
+        Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
+    }
+
+    #[test]
+    fn protocol_ports_by_default() {
+        let config = world_config(&paper(), &SitlOptions::new(), None).unwrap();
+        let binds: Vec<u16> = config.vehicles.iter().map(|v| v.bind.port()).collect();
+        let peers: Vec<u16> = config.vehicles.iter().map(|v| v.peer.unwrap().port()).collect();
+        assert_eq!(binds, vec![14580, 14581, 14582]);
+        assert_eq!(peers, vec![14540, 14541, 14542]);
+        assert_eq!(config.dt_s, 0.001);
+        assert_ne!(config.disturbance, Disturbance::None);
+    }
+
+    #[test]
+    fn ephemeral_ports_and_given_peers() {
+        let peers: Vec<SocketAddr> = (0..3).map(|i| SocketAddr::from(([127, 0, 0, 1], 5000 + i))).collect();
+        let config =
+            world_config(&paper(), &SitlOptions { disturbance: false, ..SitlOptions::ephemeral() }, Some(&peers))
+                .unwrap();
+        assert!(config.vehicles.iter().all(|v| v.bind.port() == 0));
+        assert_eq!(config.vehicles[2].peer, Some(peers[2]));
+        assert_eq!(config.disturbance, Disturbance::None);
+    }
+
+    #[test]
+    fn faults_parse_or_say_what_is_allowed() {
+        assert_eq!(
+            parse_fault("link-down:2:5:6"),
+            Ok(ScriptedFault::LinkDown { system_id: 2, from_s: 5.0, to_s: 6.0 })
+        );
+        assert_eq!(
+            parse_fault("rotor-failure:3:4:6.5"),
+            Ok(ScriptedFault::RotorFailure { system_id: 3, rotor: 4, at_s: 6.5 })
+        );
+        assert!(parse_fault("link-down:2:6:5").unwrap_err().contains("FROM_S < TO_S"));
+        assert!(parse_fault("smoke").unwrap_err().contains("link-down"));
+    }
+}

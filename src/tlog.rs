@@ -1,0 +1,164 @@
+//! `flight.tlog`: every MAVLink frame in and out, each as an 8-byte big-endian UNIX
+//! timestamp in microseconds followed by the raw frame, the layout pymavlink's `mavutil`
+//! (and so MAVExplorer and MAVProxy) reads for `.tlog` files.
+//!
+//! Writers on any thread append to a shared in-memory buffer (one short lock per datagram,
+//! never a system call), and a writer thread moves the buffer to the file every
+//! [`FLUSH_PERIOD`], so a flight loses at most that much on a hard kill and the control loop
+//! never waits for the disk.
+
+use std::fs::File;
+use std::io::{self, Write};
+use std::path::Path;
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// How often the buffer goes to the file (the issue asks for at least every second).
+pub const FLUSH_PERIOD: Duration = Duration::from_millis(200);
+
+/// Appends one record (timestamp + frame) to `out`: the tlog layout.
+pub fn append_record(out: &mut Vec<u8>, unix_time_us: u64, frame: &[u8]) {
+    out.extend_from_slice(&unix_time_us.to_be_bytes());
+    out.extend_from_slice(frame);
+}
+
+#[derive(Default)]
+struct Buffer {
+    bytes: Vec<u8>,
+    frames: u64,
+    closed: bool,
+    last_us: u64,
+}
+
+struct Shared {
+    buffer: Mutex<Buffer>,
+    wake: Condvar,
+}
+
+/// A handle to append frames to the tlog; cheap to clone, usable from any thread.
+#[derive(Clone)]
+pub struct TlogSink {
+    shared: Arc<Shared>,
+}
+
+impl std::fmt::Debug for TlogSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TlogSink").finish_non_exhaustive()
+    }
+}
+
+impl TlogSink {
+    /// Appends frames that were sent or received together at `unix_time_us`.
+    pub fn append<'a>(&self, unix_time_us: u64, frames: impl IntoIterator<Item = &'a [u8]>) {
+        let mut buffer = match self.shared.buffer.lock() {
+            Ok(b) => b,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        if buffer.closed {
+            return;
+        }
+        // Threads stamp before they take the lock, so stamps can arrive a few µs out of
+        // order; keep the file monotonic (readers assume it) by never going back.
+        let unix_time_us = unix_time_us.max(buffer.last_us);
+        buffer.last_us = unix_time_us;
+        for frame in frames {
+            append_record(&mut buffer.bytes, unix_time_us, frame);
+            buffer.frames += 1;
+        }
+    }
+}
+
+/// The tlog file and its writer thread.
+pub struct TlogWriter {
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<io::Result<u64>>>,
+}
+
+impl TlogWriter {
+    /// Creates (truncates) `path` and starts the writer thread.
+    pub fn create(path: &Path) -> io::Result<TlogWriter> {
+        let mut file = File::create(path)?;
+        let shared = Arc::new(Shared { buffer: Mutex::new(Buffer::default()), wake: Condvar::new() });
+        let thread_shared = shared.clone();
+        let thread = std::thread::Builder::new().name("formation-tlog".into()).spawn(move || {
+            let mut spare = Vec::new();
+            loop {
+                let (closed, frames) = {
+                    let guard = match thread_shared.buffer.lock() {
+                        Ok(b) => b,
+                        Err(poisoned) => poisoned.into_inner(),
+                    };
+                    let (mut guard, _) = match thread_shared.wake.wait_timeout(guard, FLUSH_PERIOD) {
+                        Ok(r) => r,
+                        Err(poisoned) => poisoned.into_inner(),
+                    };
+                    // Swap buffers so writers never wait for the disk.
+                    std::mem::swap(&mut guard.bytes, &mut spare);
+                    (guard.closed, guard.frames)
+                };
+                if !spare.is_empty() {
+                    file.write_all(&spare)?;
+                    file.flush()?;
+                    spare.clear();
+                }
+                if closed {
+                    return Ok(frames);
+                }
+            }
+        })?;
+        Ok(TlogWriter { shared, thread: Some(thread) })
+    }
+
+    /// A handle for appending.
+    pub fn sink(&self) -> TlogSink {
+        TlogSink { shared: self.shared.clone() }
+    }
+
+    /// Writes what is buffered, closes the file and returns the number of frames recorded.
+    /// Later appends are dropped.
+    pub fn close(mut self) -> io::Result<u64> {
+        self.close_inner()
+    }
+
+    fn close_inner(&mut self) -> io::Result<u64> {
+        {
+            let mut buffer = match self.shared.buffer.lock() {
+                Ok(b) => b,
+                Err(poisoned) => poisoned.into_inner(),
+            };
+            buffer.closed = true;
+        }
+        self.shared.wake.notify_all();
+        match self.thread.take() {
+            Some(thread) => thread.join().map_err(|_| io::Error::other("the tlog writer thread panicked"))?,
+            None => Ok(0),
+        }
+    }
+}
+
+impl Drop for TlogWriter {
+    fn drop(&mut self) {
+        let _ = self.close_inner();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_are_timestamp_then_frame() {
+        let dir = std::env::temp_dir().join(format!("formation-tlog-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.tlog");
+        let writer = TlogWriter::create(&path).unwrap();
+        let sink = writer.sink();
+        sink.append(0x0102_0304_0506_0708, [&[0xfd, 1, 2][..], &[0xfe][..]]);
+        assert_eq!(writer.close().unwrap(), 2);
+        sink.append(1, [&[9u8][..]]);
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(bytes, [1, 2, 3, 4, 5, 6, 7, 8, 0xfd, 1, 2, 1, 2, 3, 4, 5, 6, 7, 8, 0xfe]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

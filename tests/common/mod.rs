@@ -1,0 +1,86 @@
+//! Helpers of the `fly_*` loopback tests: load a mission, host its vehicles in the built-in
+//! SITL on ephemeral loopback ports, fly them with `formation::daemon::run`, and return the
+//! report with the SITL's view of its vehicles at the end. Bounded waits only.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use formation::daemon::{self, FlyOptions, FlyReport, VehicleEndpoint};
+use formation::mission::Mission;
+use formation::sitl_cmd::{world_config, SitlOptions};
+use formation_sitl::world::{VehicleSnapshot, WorldConfig};
+
+/// A mission from `config/`.
+pub fn mission(name: &str) -> Mission {
+    Mission::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join(name)).expect("mission loads")
+}
+
+/// A fresh output directory under the target directory.
+pub fn out_dir(test: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// What a flight against the built-in SITL left.
+pub struct Flown {
+    /// The daemon's report.
+    pub report: FlyReport,
+    /// The SITL's vehicles at the end (just after the daemon returned).
+    pub vehicles: Vec<VehicleSnapshot>,
+}
+
+/// Flies `mission` against a SITL world built by `configure` from the mission's default
+/// world (ephemeral ports, peers = the daemon's sockets).
+pub fn fly(
+    mission: &Mission,
+    sitl: SitlOptions,
+    options: impl FnOnce(&mut FlyOptions),
+    configure: impl FnOnce(&mut WorldConfig),
+    test: &str,
+) -> Flown {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    rt.block_on(async {
+        let sockets: Vec<std::net::UdpSocket> =
+            mission.vehicles.iter().map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+        let peers: Vec<_> = sockets.iter().map(|s| s.local_addr().unwrap()).collect();
+        let mut config = world_config(mission, &sitl, Some(&peers)).unwrap();
+        configure(&mut config);
+        let world = formation_sitl::world::start(config).await.unwrap();
+        let endpoints = sockets
+            .into_iter()
+            .zip(&world.addresses)
+            .map(|(socket, address)| VehicleEndpoint { socket, peer: Some(*address) })
+            .collect();
+        let mut fly_options = FlyOptions::new(mission, out_dir(test));
+        fly_options.live_status = false;
+        fly_options.lockstep = sitl.lockstep;
+        options(&mut fly_options);
+        let flight = daemon::run(mission.clone(), endpoints, fly_options, std::future::pending());
+        let report = tokio::time::timeout(Duration::from_secs(120), flight).await.expect("the flight ends").unwrap();
+        // Snapshots are published every 10 ms of simulated time: wait (bounded) for one taken
+        // after the flight returned, so the last command's effect is in it.
+        let returned_s = world.sim_time_s();
+        let deadline = std::time::Instant::now() + Duration::from_secs(2);
+        while std::time::Instant::now() < deadline
+            && world.snapshot().first().is_none_or(|v| v.time_s < returned_s + 0.02)
+        {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let vehicles = world.snapshot();
+        world.shutdown();
+        let _ = world.join().await;
+        Flown { report, vehicles }
+    })
+}
+
+/// The formation's final positions: `ř_f + Ď_fg ř_i/f`.
+pub fn expected_finals(mission: &Mission) -> Vec<nalgebra::Vector3<f64>> {
+    mission
+        .vehicles
+        .iter()
+        .map(|v| mission.formation.final_position_m + mission.formation.final_attitude * v.offset_m)
+        .collect()
+}

@@ -1,0 +1,149 @@
+//! The daemon process killed (SIGKILL) mid-flight, with the SITL as a separate
+//! `formation sitl` process: every vehicle falls back to HOLD by its offboard-loss failsafe
+//! within 1.1 s and stays airborne. Observed from outside through the SITL's own telemetry,
+//! by a third MAVLink peer (the SITL answers every peer that talks to it).
+
+use std::io::{BufRead, BufReader};
+use std::net::{SocketAddr, UdpSocket};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use formation::link::codec::{self, Identity, Inbound, Px4Mode, VehicleCommand};
+
+const BIN: &str = env!("CARGO_BIN_EXE_formation");
+
+struct Reap(Child);
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Lines of a child's stream, through a channel (bounded waits with `recv_timeout`).
+fn lines(stream: impl std::io::Read + Send + 'static) -> mpsc::Receiver<String> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                return;
+            }
+        }
+    });
+    rx
+}
+
+fn wait_line(rx: &mpsc::Receiver<String>, timeout: Duration, pred: impl Fn(&str) -> bool) -> Option<String> {
+    let deadline = Instant::now() + timeout;
+    while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+        match rx.recv_timeout(left) {
+            Ok(line) if pred(&line) => return Some(line),
+            Ok(_) => {}
+            Err(_) => return None,
+        }
+    }
+    None
+}
+
+#[test]
+fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
+    let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let mut sitl = Reap(
+        Command::new(BIN)
+            .args(["sitl", mission_path, "--port-base", "0", "--peer-port-base", "0", "--disturbance", "none"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let sitl_out = lines(sitl.0.stdout.take().unwrap());
+    let mut addresses: Vec<SocketAddr> = Vec::new();
+    for _ in 0..3 {
+        let line = wait_line(&sitl_out, Duration::from_secs(10), |l| l.contains("listening on"))
+            .expect("the SITL reports its ports");
+        addresses.push(line.rsplit(' ').next().unwrap().parse().unwrap());
+    }
+
+    // The daemon's mission: the same, with the SITL's addresses and ephemeral local ports,
+    // and a boundary layer. With the paper's discontinuous sign(s) the last setpoint before
+    // the kill holds the whole switching term (|p̄ - p| ≈ 23, MATH.md section 5) for the
+    // second the vehicle waits before its failsafe: it spins and, measured, sinks to the
+    // ground. A continuous law leaves a setpoint that is safe to hold.
+    let mut text = std::fs::read_to_string(mission_path)
+        .unwrap()
+        .replace("switching = \"sign\"", "switching = \"boundary-layer:0.05\"");
+    assert!(text.contains("boundary-layer"));
+    for (k, address) in addresses.iter().enumerate() {
+        let id_line = format!("id = {}\n", k + 1);
+        text = text.replacen(&id_line, &format!("{id_line}address = \"{address}\"\nlisten = \"127.0.0.1:0\"\n"), 1);
+    }
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fly-kill-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let daemon_mission = dir.join("mission.toml");
+    std::fs::write(&daemon_mission, text).unwrap();
+    let mut daemon = Reap(
+        Command::new(BIN)
+            .arg("fly")
+            .arg(&daemon_mission)
+            .arg("--out")
+            .arg(dir.join("run"))
+            .arg("--no-report")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let daemon_err = lines(daemon.0.stderr.take().unwrap());
+    wait_line(&daemon_err, Duration::from_secs(30), |l| l.contains("lifecycle") && l.contains("\"mission\""))
+        .expect("the daemon starts the mission");
+
+    // The observer: heartbeats at 50 Hz, so a mode change is seen within 20 ms.
+    let observer = UdpSocket::bind("127.0.0.1:0").unwrap();
+    observer.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    let me = Identity { system_id: 200, component_id: 190 };
+    let mut bytes = Vec::new();
+    for (k, address) in addresses.iter().enumerate() {
+        bytes.clear();
+        codec::encode_into(&mut bytes, me, 0, &codec::companion_heartbeat());
+        let rate = VehicleCommand::SetMessageInterval { message_id: 0, interval_us: 20_000.0 };
+        codec::encode_into(&mut bytes, me, 1, &codec::command_long(k as u8 + 1, &rate, 0));
+        observer.send_to(&bytes, address).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(2000)); // two seconds into the mission, climbing
+                                                     // Forget what queued up meanwhile: only what the vehicles send after the kill counts.
+    let mut buffer = [0u8; 65_536];
+    observer.set_nonblocking(true).unwrap();
+    while observer.recv_from(&mut buffer).is_ok() {}
+    observer.set_nonblocking(false).unwrap();
+
+    daemon.0.kill().unwrap(); // SIGKILL: no cleanup at all
+    let killed = Instant::now();
+    let _ = daemon.0.wait();
+
+    let mut hold_after: [Option<Duration>; 3] = [None; 3];
+    let mut altitude_m = [f64::NAN; 3];
+    while killed.elapsed() < Duration::from_millis(1600) {
+        let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
+        let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
+        codec::decode_datagram(&buffer[..n], |frame| match frame.message.as_ref().map(codec::interpret) {
+            Ok(Ok(Inbound::Heartbeat(h))) if h.mode == Px4Mode::Hold && hold_after[k].is_none() => {
+                hold_after[k] = Some(killed.elapsed());
+            }
+            Ok(Ok(Inbound::Odometry(s))) => altitude_m[k] = s.state.position_m.z,
+            _ => {}
+        });
+    }
+    for k in 0..3 {
+        let after = hold_after[k].unwrap_or_else(|| panic!("vehicle {} never showed HOLD", k + 1));
+        assert!(after <= Duration::from_millis(1100), "vehicle {} in HOLD {after:?} after the kill", k + 1);
+        assert!(altitude_m[k] > 0.3, "vehicle {} at z = {} m", k + 1, altitude_m[k]);
+        eprintln!("vehicle {}: HOLD {:?} after the kill, z = {:.2} m", k + 1, after, altitude_m[k]);
+    }
+    // The daemon's recording survives a SIGKILL: flushed at least every second.
+    assert!(dir.join("run/summary.json").exists());
+    assert!(std::fs::metadata(dir.join("run/flight.tlog")).unwrap().len() > 0);
+    let _ = sitl.0.kill();
+}

@@ -1,0 +1,51 @@
+//! A short real-time flight (config/short.toml, about 8 s of wall time) over real UDP with the
+//! built-in SITL: it completes, records everything, and reports its lateness percentiles.
+
+mod common;
+
+use formation::daemon::FlyOutcome;
+use formation::sitl_cmd::SitlOptions;
+
+#[test]
+fn short_real_time_flight_completes_and_records() {
+    let mission = common::mission("short.toml");
+    let flown = common::fly(&mission, SitlOptions::ephemeral(), |_| {}, |_| {}, "fly-realtime");
+    let report = &flown.report;
+    assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
+    assert_eq!(report.outcome.exit_code(), 0);
+    let summary = report.summary.as_ref().expect("a summary");
+    // Real time on a shared 2-core machine: looser than lockstep, still centimetre-level.
+    assert!(summary.shape_error_max_m.unwrap() < 0.05, "shape error {:?}", summary.shape_error_max_m);
+    for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {
+        let error = (nalgebra::Vector3::from(*got) - want).norm();
+        assert!(error < 0.05, "vehicle {} ends {error} m from its final position", k + 1);
+    }
+    // Every vehicle in HOLD at the end (on_complete = hold), still in the air.
+    for v in &flown.vehicles {
+        assert_eq!(v.mode, formation_sitl::autopilot::FlightMode::Hold, "vehicle {}", v.system_id);
+        assert!(v.state.position_m.z > 1.5, "vehicle {} at z = {}", v.system_id, v.state.position_m.z);
+    }
+    // Recorded: the trace (one row per vehicle per tick), the summary, the tlog, links.json.
+    let dir = &report.out_dir;
+    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    let rows = trace.lines().count() - 1;
+    let ticks = ((mission.fly.duration_s + mission.fly.hold_s) * mission.guidance.rate_hz) as usize;
+    assert!(rows >= 3 * ticks * 9 / 10, "{rows} rows for {ticks} ticks");
+    assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 100_000);
+    let links: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("links.json")).unwrap()).unwrap();
+    let lateness = &links["tick_lateness_us"];
+    assert!(lateness["count"].as_u64().unwrap() > 1000);
+    for key in ["p50_us", "p90_us", "p99_us", "p999_us", "max_us"] {
+        assert!(lateness[key].as_f64().is_some(), "{key}");
+    }
+    eprintln!(
+        "lateness p50 {} µs p99 {} µs; telemetry→setpoint p50 {} µs p99 {} µs; compute p99 {} µs",
+        lateness["p50_us"],
+        lateness["p99_us"],
+        links["telemetry_to_setpoint_us"]["p50_us"],
+        links["telemetry_to_setpoint_us"]["p99_us"],
+        links["tick_compute_us"]["p99_us"]
+    );
+    assert!(links["vehicles"][0]["counters"]["timesync"]["samples"].as_u64().unwrap() >= 1);
+}
