@@ -146,7 +146,7 @@ pub struct FlyArgs {
     /// With --sitl: disturbance of the simulated vehicles.
     #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
     pub disturbance: DisturbanceArg,
-    /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` (repeatable).
+    /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Spin this many µs before each real-time deadline instead of sleeping (0: sleep only).
@@ -207,7 +207,7 @@ pub struct SitlArgs {
     /// Seed of the link faults.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// A scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` (repeatable).
+    /// A scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Stop after this much simulated time, s [default: run until Ctrl-C].

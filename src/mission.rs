@@ -73,6 +73,32 @@ pub struct Mission {
     pub safety: SafetySpec,
     /// Settings of real-time flights (`formation fly`).
     pub fly: FlySpec,
+    /// Faults the built-in SITL injects (`formation sitl`, `fly --sitl`); real vehicles
+    /// ignore them.
+    pub faults: Vec<FaultSpec>,
+}
+
+/// A scripted fault of the built-in SITL.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultSpec {
+    /// The vehicle's link drops every datagram, both ways, from `from_s` to `to_s`.
+    LinkDown {
+        /// Vehicle id.
+        vehicle: u8,
+        /// Start, simulated time.
+        from_s: f64,
+        /// End, simulated time.
+        to_s: f64,
+    },
+    /// Rotor `rotor` (numbered from 1, as arm `k·60°` is rotor `k + 1`) stops at `at_s`.
+    RotorFailure {
+        /// Vehicle id.
+        vehicle: u8,
+        /// Rotor number, 1..=6.
+        rotor: u8,
+        /// When, simulated time.
+        at_s: f64,
+    },
 }
 
 /// One vehicle of the mission.
@@ -224,6 +250,15 @@ struct RawMission {
     safety: RawSafety,
     #[serde(default)]
     fly: RawFly,
+    #[serde(default)]
+    faults: Vec<RawFault>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "kebab-case")]
+enum RawFault {
+    LinkDown { vehicle: i64, from_s: f64, to_s: f64 },
+    RotorFailure { vehicle: i64, rotor: i64, at_s: f64 },
 }
 
 #[derive(Debug, Deserialize)]
@@ -771,7 +806,41 @@ impl Validator<'_> {
             ));
         }
 
+        let mut faults = Vec::with_capacity(raw.faults.len());
+        for (index, fault) in raw.faults.iter().enumerate() {
+            let key = |field: &str| format!("faults[{index}].{field}");
+            let vehicle_id = |id: i64| {
+                vehicles
+                    .iter()
+                    .find(|v| i64::from(v.id) == id)
+                    .map(|v| v.id)
+                    .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
+            };
+            faults.push(match *fault {
+                RawFault::LinkDown { vehicle, from_s, to_s } => {
+                    let vehicle = vehicle_id(vehicle)?;
+                    let from_s = self.non_negative(&key("from_s"), from_s)?;
+                    if !(to_s.is_finite() && to_s > from_s) {
+                        return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
+                    }
+                    FaultSpec::LinkDown { vehicle, from_s, to_s }
+                }
+                RawFault::RotorFailure { vehicle, rotor, at_s } => {
+                    let vehicle = vehicle_id(vehicle)?;
+                    if !(1..=6).contains(&rotor) {
+                        return Err(self.invalid(key("rotor"), rotor, "a rotor number from 1 to 6"));
+                    }
+                    FaultSpec::RotorFailure {
+                        vehicle,
+                        rotor: rotor as u8,
+                        at_s: self.non_negative(&key("at_s"), at_s)?,
+                    }
+                }
+            });
+        }
+
         Ok(Mission {
+            faults,
             name: raw.name,
             vehicles,
             formation,

@@ -11,7 +11,7 @@ use formation_sitl::faults::{LinkFaults, ScriptedFault};
 use formation_sitl::vehicle::{ModelError, VehicleModel};
 use formation_sitl::world::{LockstepConfig, Pacing, VehicleConfig, WorldConfig};
 
-use crate::mission::Mission;
+use crate::mission::{FaultSpec, Mission};
 
 /// PROTOCOL.md: vehicle `i` binds `14580 + i - 1` ...
 pub const DEFAULT_PORT_BASE: u16 = 14580;
@@ -129,8 +129,19 @@ pub fn world_config(
     config.pacing = if options.lockstep { Pacing::Lockstep(LockstepConfig::default()) } else { Pacing::Realtime };
     config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
     config.link_faults = options.link_faults;
-    config.script = options.script.clone();
+    // The mission's fault script first, then the command line's.
+    config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     Ok(config)
+}
+
+/// The SITL's form of a mission fault (rotors 0-based there, 1-based in missions).
+pub fn scripted_fault(fault: &FaultSpec) -> ScriptedFault {
+    match *fault {
+        FaultSpec::LinkDown { vehicle, from_s, to_s } => ScriptedFault::LinkDown { system_id: vehicle, from_s, to_s },
+        FaultSpec::RotorFailure { vehicle, rotor, at_s } => {
+            ScriptedFault::RotorFailure { system_id: vehicle, rotor: usize::from(rotor.saturating_sub(1)), at_s }
+        }
+    }
 }
 
 /// Parses a scripted fault: `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S`
@@ -148,10 +159,10 @@ pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
             _ => Err(format!("{text:?}: {allowed} (ID 1..255, 0 ≤ FROM_S < TO_S)")),
         },
         ["rotor-failure", v, rotor, at] => match (id(v), rotor.trim().parse::<usize>().ok(), number(at)) {
-            (Some(system_id), Some(rotor), Some(at_s)) if rotor < 6 && at_s >= 0.0 => {
-                Ok(ScriptedFault::RotorFailure { system_id, rotor, at_s })
+            (Some(system_id), Some(rotor), Some(at_s)) if (1..=6).contains(&rotor) && at_s >= 0.0 => {
+                Ok(ScriptedFault::RotorFailure { system_id, rotor: rotor - 1, at_s })
             }
-            _ => Err(format!("{text:?}: {allowed} (ROTOR 0..5, AT_S ≥ 0)")),
+            _ => Err(format!("{text:?}: {allowed} (ROTOR 1..6, AT_S ≥ 0)")),
         },
         _ => Err(format!("{text:?}: {allowed}")),
     }
@@ -188,6 +199,23 @@ mod tests {
     }
 
     #[test]
+    fn mission_faults_come_before_command_line_faults() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap()
+            + "\n[[faults]]\nkind = \"link-down\"\nvehicle = 2\nfrom_s = 5.0\nto_s = 7.0\n\n[[faults]]\nkind = \"rotor-failure\"\nvehicle = 3\nrotor = 4\nat_s = 6.0\n";
+        let mission = Mission::parse(&text, std::path::Path::new("faults.toml")).unwrap();
+        let options = SitlOptions { script: vec![parse_fault("link-down:1:1:2").unwrap()], ..SitlOptions::ephemeral() };
+        let config = world_config(&mission, &options, None).unwrap();
+        assert_eq!(
+            config.script,
+            vec![
+                ScriptedFault::LinkDown { system_id: 2, from_s: 5.0, to_s: 7.0 },
+                ScriptedFault::RotorFailure { system_id: 3, rotor: 3, at_s: 6.0 },
+                ScriptedFault::LinkDown { system_id: 1, from_s: 1.0, to_s: 2.0 },
+            ]
+        );
+    }
+
+    #[test]
     fn faults_parse_or_say_what_is_allowed() {
         assert_eq!(
             parse_fault("link-down:2:5:6"),
@@ -195,8 +223,9 @@ mod tests {
         );
         assert_eq!(
             parse_fault("rotor-failure:3:4:6.5"),
-            Ok(ScriptedFault::RotorFailure { system_id: 3, rotor: 4, at_s: 6.5 })
+            Ok(ScriptedFault::RotorFailure { system_id: 3, rotor: 3, at_s: 6.5 })
         );
+        assert!(parse_fault("rotor-failure:3:0:6.5").unwrap_err().contains("ROTOR 1..6"));
         assert!(parse_fault("link-down:2:6:5").unwrap_err().contains("FROM_S < TO_S"));
         assert!(parse_fault("smoke").unwrap_err().contains("link-down"));
     }

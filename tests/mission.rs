@@ -122,6 +122,21 @@ const CASES: &[(&str, &str, &[&str])] = &[
         &["guidance.margin", "not both"],
     ),
     ("id = 1\n", "id = 1\naddress = \"localhost\"\n", &["vehicles[0].address", "localhost", "socket address"]),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"rotor-failure\"\nvehicle = 9\nrotor = 2\nat_s = 1.0\n\n[safety]",
+        &["faults[0].vehicle", "9", "[[vehicles]]"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"rotor-failure\"\nvehicle = 3\nrotor = 7\nat_s = 1.0\n\n[safety]",
+        &["faults[0].rotor", "7", "1 to 6"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"link-down\"\nvehicle = 2\nfrom_s = 5.0\nto_s = 4.0\n\n[safety]",
+        &["faults[0].to_s", "after from_s"],
+    ),
 ];
 
 #[test]

@@ -31,20 +31,8 @@ fn heartbeat() -> MavMessage {
     })
 }
 
-fn command_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
-    MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
-        param1: params[0],
-        param2: params[1],
-        param3: params[2],
-        param4: params[3],
-        param5: params[4],
-        param6: params[5],
-        param7: params[6],
-        command,
-        target_system,
-        target_component: 1,
-        confirmation: 0,
-    })
+fn command_long_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
+    command_long(target_system, command, params, 0)
 }
 
 async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
@@ -69,7 +57,7 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
         let mut acknowledged = false;
         for _ in 0..20 {
             client.send_to(*address, &heartbeat()).await;
-            let command = command_to(
+            let command = command_long_to(
                 system,
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
                 [331.0, GUIDANCE_PERIOD_US as f32, NAN, NAN, NAN, NAN, NAN],
@@ -123,7 +111,7 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
         let target = system as u8;
         // Commands before the tick's setpoints, so they act on this tick. Sent three times
         // (idempotent) so a lossy link still gets them through, deterministically.
-        let command = |cmd, params| command_to(target, cmd, params);
+        let command = |cmd, params| command_long_to(target, cmd, params);
         if [300_000, 400_000, 500_000].contains(&t) {
             let arm = command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM);
             client.send_to(address, &arm).await;

@@ -180,19 +180,7 @@ impl Client {
 
     /// A COMMAND_LONG to the vehicle's autopilot.
     pub fn command(&self, command: MavCmd, params: [f32; 7], confirmation: u8) -> MavMessage {
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: params[0],
-            param2: params[1],
-            param3: params[2],
-            param4: params[3],
-            param5: params[4],
-            param6: params[5],
-            param7: params[6],
-            command,
-            target_system: self.target_system,
-            target_component: 1,
-            confirmation,
-        })
+        command_long(self.target_system, command, params, confirmation)
     }
 
     /// Sends a command and waits (≤ 0.5 s, PROTOCOL.md) for its ACK.
@@ -249,6 +237,23 @@ pub const LAND: [f32; 7] = [1.0, 4.0, 6.0, NAN, NAN, NAN, NAN];
 pub const CUSTOM_MODE_OFFBOARD: u32 = 0x0006_0000;
 /// Hold.
 pub const CUSTOM_MODE_HOLD: u32 = 0x0304_0000;
+
+/// A COMMAND_LONG to the autopilot (component 1) of `target_system`.
+pub fn command_long(target_system: u8, command: MavCmd, params: [f32; 7], confirmation: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        command,
+        target_system,
+        target_component: 1,
+        confirmation,
+    })
+}
 
 /// A position-only setpoint (type_mask 3576) in NED.
 pub fn position_setpoint(target_system: u8, time_boot_ms: u32, ned_m: [f32; 3]) -> MavMessage {
