@@ -47,11 +47,9 @@ fn hold_all_holds_every_vehicle_and_names_the_lost_one() {
     for v in &flown.vehicles {
         assert_eq!(v.mode, FlightMode::Hold, "vehicle {}", v.system_id);
         assert!(v.armed, "vehicle {} still armed", v.system_id);
-        // Vehicles 1 and 3 got HOLD at once. Vehicle 2 flew its last setpoint, with the whole
-        // switching term of sign(s), through the outage: it may have lost height meanwhile.
-        if v.system_id != 2 {
-            assert!(v.state.position_m.z > 0.3, "vehicle {} at z = {}", v.system_id, v.state.position_m.z);
-        }
+        // Vehicles 1 and 3 got HOLD at once; vehicle 2, cut off, held its pose once its stream
+        // was stale (20 ms) and went to HOLD at its offboard-loss timeout. All still airborne.
+        assert!(v.state.position_m.z > 0.3, "vehicle {} at z = {}", v.system_id, v.state.position_m.z);
     }
 }
 

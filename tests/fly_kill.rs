@@ -66,15 +66,12 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         addresses.push(line.rsplit(' ').next().unwrap().parse().unwrap());
     }
 
-    // The daemon's mission: the same, with the SITL's addresses and ephemeral local ports,
-    // and a boundary layer. With the paper's discontinuous sign(s) the last setpoint before
-    // the kill holds the whole switching term (|p̄ - p| ≈ 23, MATH.md section 5) for the
-    // second the vehicle waits before its failsafe: it spins and, measured, sinks to the
-    // ground. A continuous law leaves a setpoint that is safe to hold.
-    let mut text = std::fs::read_to_string(mission_path)
-        .unwrap()
-        .replace("switching = \"sign\"", "switching = \"boundary-layer:0.05\"");
-    assert!(text.contains("boundary-layer"));
+    // The daemon's mission: the same (the paper's sign(s) law), with the SITL's addresses and
+    // ephemeral local ports. The last setpoint before the kill carries the whole switching
+    // term (|p̄ - p| ≈ 23, MATH.md section 5); the vehicle must not fly it for the second
+    // before its offboard-loss failsafe (the SITL holds its pose once the stream is stale).
+    let mut text = std::fs::read_to_string(mission_path).unwrap();
+    assert!(text.contains("switching = \"sign\""));
     for (k, address) in addresses.iter().enumerate() {
         let id_line = format!("id = {}\n", k + 1);
         text = text.replacen(&id_line, &format!("{id_line}address = \"{address}\"\nlisten = \"127.0.0.1:0\"\n"), 1);
@@ -112,19 +109,28 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         codec::encode_into(&mut bytes, me, 1, &codec::command_long(k as u8 + 1, &rate, 0));
         observer.send_to(&bytes, address).unwrap();
     }
-    std::thread::sleep(Duration::from_millis(2000)); // two seconds into the mission, climbing
-                                                     // Forget what queued up meanwhile: only what the vehicles send after the kill counts.
+    // Kill it once every vehicle is climbing through 1 m (the mission climbs to 2 m).
     let mut buffer = [0u8; 65_536];
-    observer.set_nonblocking(true).unwrap();
-    while observer.recv_from(&mut buffer).is_ok() {}
-    observer.set_nonblocking(false).unwrap();
+    let mut altitude_m = [f64::NAN; 3];
+    let climbing = Instant::now();
+    while !altitude_m.iter().all(|z| *z > 1.0) {
+        assert!(climbing.elapsed() < Duration::from_secs(10), "the vehicles did not climb: {altitude_m:?}");
+        let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
+        let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
+        codec::decode_datagram(&buffer[..n], |frame| {
+            if let Ok(Ok(Inbound::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
+                altitude_m[k] = s.state.position_m.z;
+            }
+        });
+    }
+    let altitude_at_kill_m = altitude_m;
 
     daemon.0.kill().unwrap(); // SIGKILL: no cleanup at all
     let killed = Instant::now();
     let _ = daemon.0.wait();
 
     let mut hold_after: [Option<Duration>; 3] = [None; 3];
-    let mut altitude_m = [f64::NAN; 3];
+    let mut lowest_m = altitude_at_kill_m;
     while killed.elapsed() < Duration::from_millis(1600) {
         let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
         let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
@@ -132,15 +138,32 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             Ok(Ok(Inbound::Heartbeat(h))) if h.mode == Px4Mode::Hold && hold_after[k].is_none() => {
                 hold_after[k] = Some(killed.elapsed());
             }
-            Ok(Ok(Inbound::Odometry(s))) => altitude_m[k] = s.state.position_m.z,
+            Ok(Ok(Inbound::Odometry(s))) => {
+                altitude_m[k] = s.state.position_m.z;
+                lowest_m[k] = lowest_m[k].min(s.state.position_m.z);
+            }
             _ => {}
         });
     }
     for k in 0..3 {
         let after = hold_after[k].unwrap_or_else(|| panic!("vehicle {} never showed HOLD", k + 1));
         assert!(after <= Duration::from_millis(1100), "vehicle {} in HOLD {after:?} after the kill", k + 1);
-        assert!(altitude_m[k] > 0.3, "vehicle {} at z = {} m", k + 1, altitude_m[k]);
-        eprintln!("vehicle {}: HOLD {:?} after the kill, z = {:.2} m", k + 1, after, altitude_m[k]);
+        // Still airborne, and it did not drop: at most 0.3 m below where it was at the kill.
+        assert!(
+            lowest_m[k] > altitude_at_kill_m[k] - 0.3,
+            "vehicle {} fell from {:.2} m to {:.2} m",
+            k + 1,
+            altitude_at_kill_m[k],
+            lowest_m[k]
+        );
+        eprintln!(
+            "vehicle {}: HOLD {:?} after the kill, z {:.2} m at the kill, lowest {:.2} m, now {:.2} m",
+            k + 1,
+            after,
+            altitude_at_kill_m[k],
+            lowest_m[k],
+            altitude_m[k]
+        );
     }
     // The daemon's recording survives a SIGKILL: flushed at least every second.
     assert!(dir.join("run/summary.json").exists());

@@ -186,6 +186,10 @@ pub struct Autopilot {
     critical: bool,
     stream_start_us: Option<u64>,
     last_setpoint_us: Option<u64>,
+    /// Running estimate of the time between setpoints, µs (see [`Autopilot::stale_after_us`]).
+    stream_period_us: Option<f64>,
+    /// The pose held while the stream is stale but not yet lost.
+    stale_hold: Option<Target>,
     position: Option<PositionSetpoint>,
     latched_yaw_rad: Option<f64>,
     attitude: Option<(AttitudeSetpoint, u64)>,
@@ -193,6 +197,9 @@ pub struct Autopilot {
     offboard_entry: Target,
     landing: Option<Landing>,
 }
+
+/// Shortest pause after which an Offboard stream counts as stale (20 guidance ticks at 1 kHz).
+const STALE_MIN_US: u64 = 20_000;
 
 fn seconds_to_us(s: f64) -> u64 {
     (s * 1e6).round().max(0.0) as u64
@@ -215,6 +222,8 @@ impl Autopilot {
             critical: false,
             stream_start_us: None,
             last_setpoint_us: None,
+            stream_period_us: None,
+            stale_hold: None,
             position: None,
             latched_yaw_rad: None,
             attitude: None,
@@ -281,8 +290,38 @@ impl Autopilot {
     fn note_setpoint(&mut self, now_us: u64) {
         if !self.stream_alive(now_us) {
             self.stream_start_us = Some(now_us);
+            self.stream_period_us = None;
+        } else if let Some(last) = self.last_setpoint_us {
+            // Both setpoints of one guidance tick arrive together: only gaps between ticks
+            // say how fast the stream is.
+            let interval_us = now_us.saturating_sub(last) as f64;
+            if interval_us > 0.0 {
+                self.stream_period_us = Some(match self.stream_period_us {
+                    Some(period) => 0.9 * period + 0.1 * interval_us,
+                    None => interval_us,
+                });
+            }
         }
         self.last_setpoint_us = Some(now_us);
+        self.stale_hold = None;
+    }
+
+    /// How long the stream may pause before the vehicle stops flying its last setpoint and
+    /// holds its pose (still in Offboard; the offboard loss of PROTOCOL.md follows at the loss
+    /// timeout): five stream periods, at least 20 ms, at most the loss timeout.
+    ///
+    /// Why: the GSMC's setpoints carry its switching term (|p̄ - p| ≈ 23 for the paper's
+    /// gains, MATH.md section 5), right for one guidance tick only. Flown for the whole loss
+    /// timeout after a companion dies, it spins the vehicle out of the sky. A 1 kHz stream goes
+    /// stale after 20 ms; a 20 Hz MAVSDK stream after 250 ms.
+    pub fn stale_after_us(&self) -> u64 {
+        let five_periods = self.stream_period_us.map_or(0.0, |p| 5.0 * p) as u64;
+        five_periods.clamp(STALE_MIN_US, self.loss_timeout_us.max(STALE_MIN_US))
+    }
+
+    /// True while the vehicle holds its pose because its Offboard stream paused.
+    pub fn holding_stale_stream(&self) -> bool {
+        self.stale_hold.is_some()
     }
 
     /// A valid position setpoint arrived: proof of life in any mode, acted on in Offboard.
@@ -349,6 +388,7 @@ impl Autopilot {
 
     fn enter_hold(&mut self, body: &RigidBodyState) {
         self.mode = FlightMode::Hold;
+        self.stale_hold = None;
         self.hold = Target::of(body);
         self.landing = None;
     }
@@ -389,8 +429,13 @@ impl Autopilot {
         Outcome::Accepted
     }
 
-    /// Advances the automatic transitions to `now_us`: offboard loss and touchdown.
+    /// Advances the automatic transitions to `now_us`: stale stream, offboard loss and
+    /// touchdown.
     pub fn update(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) -> Option<AutopilotEvent> {
+        let stale = self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
+        if self.mode == FlightMode::Offboard && self.armed && stale && self.stale_hold.is_none() {
+            self.stale_hold = Some(Target::of(body));
+        }
         match self.mode {
             FlightMode::Offboard if !self.stream_alive(now_us) => {
                 self.enter_hold(body);
@@ -424,6 +469,10 @@ impl Autopilot {
                 }
                 None => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
             },
+            FlightMode::Offboard if self.stale_hold.is_some() => {
+                let hold = self.stale_hold.unwrap_or(self.hold);
+                Control::Pd { position_m: hold.position_m, mrp: hold.mrp }
+            }
             FlightMode::Offboard => {
                 let position_m = self.position.map_or(self.offboard_entry.position_m, |p| p.position_m);
                 let mrp = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
@@ -587,5 +636,49 @@ mod tests {
         let far = Vector3::new(0.0, 0.0, 3.0);
         ap.accept_attitude_setpoint(1_250_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1250 });
         assert_eq!(ap.control(1_250_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+    }
+
+    #[test]
+    fn a_paused_stream_stops_flying_the_last_setpoint_after_five_periods() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        // A 1 kHz stream with a bang-bang attitude command, as the GSMC sends.
+        let far = Vector3::new(20.0, -5.0, 3.0);
+        for k in 0..=1_200u64 {
+            let t = k * 1_000;
+            ap.accept_position_setpoint(t, position((t / 1000) as u32), &body);
+            ap.accept_attitude_setpoint(t, AttitudeSetpoint { mrp: far, time_boot_ms: (t / 1000) as u32 });
+        }
+        ap.arm_disarm(true, false, 1_200_000, &body, true);
+        ap.set_mode(FlightMode::Offboard, 1_200_000, &body, true);
+        assert_eq!(ap.stale_after_us(), 20_000, "5 × 1 ms, raised to the 20 ms floor");
+        let flying = RigidBodyState::at_rest(Vector3::new(0.3, 0.0, 4.0), UnitQuaternion::identity());
+        // 15 ms without setpoints: still the last one.
+        assert_eq!(ap.update(1_215_000, &flying, false), None);
+        assert_eq!(ap.control(1_215_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+        // 25 ms: the vehicle holds where it is, still in Offboard.
+        assert_eq!(ap.update(1_225_000, &flying, false), None);
+        assert!(ap.holding_stale_stream());
+        assert_eq!(ap.mode(), FlightMode::Offboard);
+        assert_eq!(ap.control(1_225_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        // A setpoint resumes the stream.
+        ap.accept_attitude_setpoint(1_230_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1230 });
+        assert!(!ap.holding_stale_stream());
+        assert_eq!(ap.control(1_230_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+        // The offboard loss still comes at the loss timeout.
+        assert_eq!(ap.update(2_231_000, &flying, false), Some(AutopilotEvent::OffboardLost));
+        assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn a_slow_stream_is_not_stale_between_its_setpoints() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        stream(&mut ap, 0, 1_100_000, &body); // 20 Hz, as MAVSDK's Offboard
+        ap.arm_disarm(true, false, 1_100_000, &body, true);
+        ap.set_mode(FlightMode::Offboard, 1_100_000, &body, true);
+        assert_eq!(ap.stale_after_us(), 250_000);
+        assert_eq!(ap.update(1_140_000, &body, true), None);
+        assert!(!ap.holding_stale_stream());
     }
 }
