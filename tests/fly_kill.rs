@@ -1,7 +1,8 @@
-//! The daemon process killed (SIGKILL) mid-flight, with the SITL as a separate
+//! The daemon process stopped mid-flight. Killed (SIGKILL), with the SITL as a separate
 //! `formation sitl` process: every vehicle falls back to HOLD by its offboard-loss failsafe
-//! within 1.1 s and stays airborne. Observed from outside through the SITL's own telemetry,
-//! by a third MAVLink peer (the SITL answers every peer that talks to it).
+//! within 1.1 s and stays airborne, observed from outside through the SITL's own telemetry,
+//! by a third MAVLink peer (the SITL answers every peer that talks to it). Terminated
+//! (SIGTERM, as Ctrl-C's SIGINT): it commands HOLD itself, writes everything, exits 130.
 
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
@@ -169,4 +170,40 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     assert!(dir.join("run/summary.json").exists());
     assert!(std::fs::metadata(dir.join("run/flight.tlog")).unwrap().len() > 0);
     let _ = sitl.0.kill();
+}
+
+#[test]
+fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fly-term-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut daemon = Reap(
+        Command::new(BIN)
+            .args(["fly", concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml"), "--sitl", "--no-report", "--out"])
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let daemon_err = lines(daemon.0.stderr.take().unwrap());
+    wait_line(&daemon_err, Duration::from_secs(30), |l| l.contains("lifecycle") && l.contains("\"mission\""))
+        .expect("the daemon starts the mission");
+    let status = Command::new("kill").args(["-TERM", &daemon.0.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let message = wait_line(&daemon_err, Duration::from_secs(10), |l| l.contains("interrupted"))
+        .expect("the daemon reports the interruption");
+    assert!(
+        message.contains("vehicle 1 accepted")
+            && message.contains("vehicle 2 accepted")
+            && message.contains("vehicle 3 accepted"),
+        "{message}"
+    );
+    let exit = daemon.0.wait().unwrap();
+    assert_eq!(exit.code(), Some(130));
+    let outcome = std::fs::read_to_string(dir.join("outcome.json")).unwrap();
+    assert!(outcome.contains("interrupted"), "{outcome}");
+    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    assert!(trace.lines().count() > 3, "the trace holds what was flown");
+    assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 0);
+    assert!(dir.join("summary.json").exists());
 }
