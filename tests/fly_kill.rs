@@ -48,6 +48,26 @@ fn wait_line(rx: &mpsc::Receiver<String>, timeout: Duration, pred: impl Fn(&str)
     None
 }
 
+/// Starts `formation fly ARGS --no-report` and waits until its mission clock has started;
+/// returns the process and its stderr lines.
+fn start_flying(args: &[&std::ffi::OsStr]) -> (Reap, mpsc::Receiver<String>) {
+    let mut daemon = Reap(
+        Command::new(BIN)
+            .arg("fly")
+            .args(args)
+            .arg("--no-report")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let daemon_err = lines(daemon.0.stderr.take().unwrap());
+    wait_line(&daemon_err, Duration::from_secs(30), |l| l.contains("lifecycle") && l.contains("\"mission\""))
+        .expect("the daemon starts the mission");
+    (daemon, daemon_err)
+}
+
 #[test]
 fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
@@ -81,22 +101,8 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     std::fs::create_dir_all(&dir).unwrap();
     let daemon_mission = dir.join("mission.toml");
     std::fs::write(&daemon_mission, text).unwrap();
-    let mut daemon = Reap(
-        Command::new(BIN)
-            .arg("fly")
-            .arg(&daemon_mission)
-            .arg("--out")
-            .arg(dir.join("run"))
-            .arg("--no-report")
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let daemon_err = lines(daemon.0.stderr.take().unwrap());
-    wait_line(&daemon_err, Duration::from_secs(30), |l| l.contains("lifecycle") && l.contains("\"mission\""))
-        .expect("the daemon starts the mission");
+    let (mut daemon, _daemon_err) =
+        start_flying(&[daemon_mission.as_os_str(), "--out".as_ref(), dir.join("run").as_os_str()]);
 
     // The observer: heartbeats at 50 Hz, so a mode change is seen within 20 ms.
     let observer = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -176,18 +182,9 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
 fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
     let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fly-term-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut daemon = Reap(
-        Command::new(BIN)
-            .args(["fly", concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml"), "--sitl", "--no-report", "--out"])
-            .arg(&dir)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let daemon_err = lines(daemon.0.stderr.take().unwrap());
-    wait_line(&daemon_err, Duration::from_secs(30), |l| l.contains("lifecycle") && l.contains("\"mission\""))
-        .expect("the daemon starts the mission");
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let (mut daemon, daemon_err) =
+        start_flying(&[mission.as_ref(), "--sitl".as_ref(), "--out".as_ref(), dir.as_os_str()]);
     let status = Command::new("kill").args(["-TERM", &daemon.0.id().to_string()]).status().unwrap();
     assert!(status.success());
     let message = wait_line(&daemon_err, Duration::from_secs(10), |l| l.contains("interrupted"))
