@@ -42,6 +42,12 @@ pub const HOLD_STREAM_S: f64 = 1.2;
 pub const ARM_SETTLE_S: f64 = 0.5;
 /// Loop-clock time given to a heartbeat (1 Hz) to show a new mode before checking again.
 pub const MODE_CHECK_S: f64 = 1.2;
+/// LAND's descent rate (PROTOCOL.md), for the touchdown timeout.
+const LAND_SPEED_MPS: f64 = 0.5;
+/// Added to the touchdown timeout: settling on the ground, then the disarm.
+const LAND_MARGIN_S: f64 = 5.0;
+/// How often the touchdown is checked, flight clock.
+const LAND_CHECK_S: f64 = 0.25;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
 
@@ -679,13 +685,52 @@ impl Flight {
             OnComplete::Hold => Px4Mode::Hold,
             OnComplete::Land => Px4Mode::Land,
         };
+        let landing_at = Instant::now();
         if let Err(e) = Self::first_error(self.all(VehicleCommand::SetMode(mode)).await) {
             return self.failed(e);
+        }
+        if fly.on_complete == OnComplete::Land {
+            if let Err(e) = self.wait_for_touchdown(landing_at).await {
+                return self.failed(e);
+            }
         }
         let status = self.control.status();
         let losses = status.losses.clone();
         let still_lost = losses.iter().filter(|l| l.recovered_at_s.is_none()).map(|l| l.vehicle).collect();
         FlyOutcome::Completed { losses, still_lost }
+    }
+
+    /// After LAND: waits until every heartbeat sent after `since` shows the vehicle disarmed
+    /// (PROTOCOL.md: LAND descends at 0.5 m/s and disarms on touchdown), allowing 1.5 times
+    /// the descent of the highest vehicle plus a margin, on the flight's clock.
+    async fn wait_for_touchdown(&self, since: Instant) -> Result<(), String> {
+        let height_m = |l: &VehicleLink| l.telemetry().map(|t| t.sample.state.position_m.z);
+        let highest_m = self.links.iter().filter_map(height_m).fold(0.0, f64::max);
+        let allowed_s = 1.5 * highest_m / LAND_SPEED_MPS + LAND_MARGIN_S;
+        let step_timeout = Duration::from_secs_f64(self.mission.fly.step_timeout_s);
+        let mut clock_s = self.control.status().clock_s;
+        let end_s = clock_s + allowed_s;
+        loop {
+            clock_s = self.wait_clock(clock_s + LAND_CHECK_S, step_timeout).await?;
+            let flying: Vec<String> = self
+                .links
+                .iter()
+                .filter_map(|l| match l.heartbeat() {
+                    Some(h) if h.at > since && !h.value.armed => None,
+                    _ => Some(format!("vehicle {} at z = {:.2} m", l.vehicle_id(), height_m(l).unwrap_or(f64::NAN))),
+                })
+                .collect();
+            if flying.is_empty() {
+                tracing::info!(after_s = clock_s - (end_s - allowed_s), "every vehicle landed and disarmed");
+                return Ok(());
+            }
+            if clock_s >= end_s {
+                return Err(format!(
+                    "not every vehicle landed and disarmed within {allowed_s:.1} s of LAND: {}",
+                    flying.join(", ")
+                ));
+            }
+        }
     }
 
     /// A vehicle whose telemetry stopped before the mission started.
