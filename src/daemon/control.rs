@@ -7,8 +7,10 @@
 //!   `deadline - spin` and spins the rest, and the lateness of every tick is measured. Ticks
 //!   missed by more than a period are skipped, not bursted (a burst of stale commands helps
 //!   no one); mission time is `k·P` from the start tick, so it cannot drift either. Optionally
-//!   the grid's phase is aligned once, before the mission, just after the vehicles' telemetry
-//!   arrives, so commands act on the freshest state.
+//!   the grid's phase is aligned once, before the mission, to the vehicles' telemetry
+//!   arrivals; from then on a tick fires as soon as every vehicle's sample of the period is in
+//!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, never
+//!   after it), so commands answer the freshest state within tens of microseconds.
 //! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick is the answer to the
 //!   vehicles' ODOMETRY of one instant, stamped with that instant (`time_boot_ms`), and mission
 //!   time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
@@ -194,8 +196,14 @@ struct Slot {
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
 /// Ticks of arrival phases collected before aligning.
 const ALIGN_SAMPLES: usize = 200;
-/// Margin after the telemetry's arrival phase at which the tick is placed.
-const ALIGN_MARGIN: Duration = Duration::from_micros(40);
+/// Margin after the late edge of the telemetry's arrival phases at which the deadline is
+/// placed. Generous: ticks fire at the arrivals (EARLY_WINDOW), the deadline only bounds them.
+const ALIGN_MARGIN: Duration = Duration::from_micros(250);
+/// Real time, once aligned: how far before its deadline a tick may fire when every vehicle's
+/// telemetry of the period has arrived (the window covers the arrival cluster).
+const EARLY_WINDOW: Duration = Duration::from_micros(550);
+/// A sample is of this period if it arrived at most this long before the deadline.
+const FRESH_SINCE: Duration = Duration::from_micros(650);
 /// Above this many vehicles the live shape error is left to the recorder (pairs grow as n²).
 const LIVE_SHAPE_MAX_VEHICLES: usize = 20;
 
@@ -280,9 +288,21 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                     k = next;
                     deadline = grid_epoch + period.mul_f64(k as f64);
                 }
-                let wake = wait_until(deadline, spin);
+                // Once the grid is aligned to the telemetry, a tick fires as soon as every
+                // vehicle's sample of this period is in, within EARLY_WINDOW before its
+                // deadline: the answer leaves right after the last sample instead of at the
+                // grid point. Still one tick per period on the absolute grid, never later than
+                // the deadline. The thread blocks on the telemetry signal rather than spinning:
+                // on two cores a spinning thread delays the very receive tasks it waits for.
+                let wake = if aligned {
+                    wait_until(deadline.checked_sub(EARLY_WINDOW).unwrap_or(deadline), Duration::ZERO);
+                    let since = deadline.checked_sub(FRESH_SINCE.min(period)).unwrap_or(deadline);
+                    wait_for_period_telemetry(&slots, &signal, since, deadline)
+                } else {
+                    wait_until(deadline, spin)
+                };
                 let tick_us = (deadline - loop_start).as_micros() as u64;
-                (wake, tick_us, Some(wake - deadline))
+                (wake, tick_us, Some(wake.saturating_duration_since(deadline)))
             }
             Pacing::Lockstep { partial_wait } => {
                 match wait_lockstep(&mut slots, &signal, last_tick_us, partial_wait, &shared) {
@@ -610,6 +630,26 @@ fn wait_lockstep(
             return None;
         }
         signal.wait_change(generation, Duration::from_millis(2));
+    }
+}
+
+/// Blocks until every vehicle that has telemetry (and is not lost) has a sample that arrived
+/// at or after `since` and is newer than the one its last tick used, or until `deadline`;
+/// returns when it stopped.
+fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: Instant, deadline: Instant) -> Instant {
+    loop {
+        // Read the generation before looking, so an arrival in between ends the wait at once.
+        let seen = signal.generation();
+        let now = Instant::now();
+        // A lost vehicle is not waited for: its telemetry may never come.
+        let waiting = slots.iter().filter(|slot| slot.lost.is_none()).any(|slot| match slot.link.telemetry() {
+            Some(t) => t.received < since || slot.last_used_us.is_some_and(|used| t.sample.time_us <= used),
+            None => false,
+        });
+        if !waiting || now >= deadline {
+            return now;
+        }
+        signal.wait_change(seen, deadline - now);
     }
 }
 
