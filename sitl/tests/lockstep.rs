@@ -11,7 +11,7 @@ use common::*;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::LinkFaults;
 use formation_sitl::world::{start, LockstepConfig, Pacing, WorldStats};
-use mavlink::dialects::common::{MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+use mavlink::dialects::common::{MavCmd, MavMessage};
 use nalgebra::Vector6;
 
 /// One ODOMETRY sample as bits: (system id, time_usec) → position, quaternion, velocity, rates.
@@ -19,17 +19,6 @@ type Trace = BTreeMap<(u32, u64), [u32; 13]>;
 
 const GUIDANCE_PERIOD_US: u64 = 10_000;
 const END_US: u64 = 4_000_000;
-
-fn heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
 
 fn command_long_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
     command_long(target_system, command, params, 0)
@@ -56,7 +45,7 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
         let system = i as u8 + 1;
         let mut acknowledged = false;
         for _ in 0..20 {
-            client.send_to(*address, &heartbeat()).await;
+            client.send_to(*address, &companion_heartbeat()).await;
             let command = command_long_to(
                 system,
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,

@@ -70,6 +70,15 @@ class Vehicle:
         elif kind == "COMMAND_ACK":
             self.acks.append(message)
 
+    def pump_until(self, done, timeout_s, step_s=0.1):
+        """Pumps until `done()` holds or `timeout_s` passes; returns whether it holds."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            if time.monotonic() > deadline:
+                return False
+            self.pump(step_s)
+        return True
+
     def pump(self, seconds):
         """Receives for `seconds`, sending setpoints at 20 Hz when a target is set."""
         end = time.monotonic() + seconds
@@ -135,9 +144,7 @@ def main():
     signal.alarm(int(math.ceil(args.timeout)))
 
     vehicle = Vehicle(args.url, args.system)
-    deadline = time.monotonic() + 15
-    while vehicle.heartbeat is None and time.monotonic() < deadline:
-        vehicle.pump(0.1)
+    vehicle.pump_until(lambda: vehicle.heartbeat is not None, 15)
     hb = vehicle.heartbeat
     if hb is None:
         fail(f"no heartbeat from system {args.system} component 1 on {args.url} within 15 s "
@@ -149,9 +156,7 @@ def main():
 
     # ODOMETRY at 50 Hz for a finer arrival check.
     vehicle.command(MAV_CMD_SET_MESSAGE_INTERVAL, [331, 20000, 0, 0, 0, 0, 0])
-    deadline = time.monotonic() + 5
-    while vehicle.odometry is None and time.monotonic() < deadline:
-        vehicle.pump(0.05)
+    vehicle.pump_until(lambda: vehicle.odometry is not None, 5, 0.05)
     o = vehicle.odometry
     if o is None:
         fail("no ODOMETRY within 5 s")
@@ -184,9 +189,7 @@ def main():
         vehicle.pump(0.2)
     # The next heartbeat (1 Hz) shows the new mode.
     vehicle.heartbeat = None
-    deadline = time.monotonic() + 3
-    while vehicle.heartbeat is None and time.monotonic() < deadline:
-        vehicle.pump(0.1)
+    vehicle.pump_until(lambda: vehicle.heartbeat is not None, 3)
     hb = vehicle.heartbeat
     if hb is None:
         fail("no heartbeat within 3 s after the switch to Offboard")
@@ -212,11 +215,8 @@ def main():
     if result != MAV_RESULT_ACCEPTED:
         fail(f"switch to Land answered {result}")
     vehicle.target_ned = None
-    deadline = time.monotonic() + 30
-    while vehicle.heartbeat.base_mode & SAFETY_ARMED:
-        vehicle.pump(0.2)
-        if time.monotonic() > deadline:
-            fail(f"still armed 30 s after Land, at {vehicle.position_ned()}")
+    if not vehicle.pump_until(lambda: not vehicle.heartbeat.base_mode & SAFETY_ARMED, 30, 0.2):
+        fail(f"still armed 30 s after Land, at {vehicle.position_ned()}")
     print(f"landed and disarmed at NED {vehicle.position_ned()}")
     print("pymavlink interop: OK")
 

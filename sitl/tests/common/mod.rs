@@ -126,15 +126,7 @@ impl Client {
 
     /// A GCS-like heartbeat, so the vehicle learns this peer.
     pub async fn heartbeat(&mut self) {
-        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: mavlink::dialects::common::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: mavlink::dialects::common::MavModeFlag::empty(),
-            system_status: mavlink::dialects::common::MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        });
-        self.send(&heartbeat).await;
+        self.send(&companion_heartbeat()).await;
     }
 
     /// Waits up to `timeout` for a message matching `predicate`, discarding the others.
@@ -237,6 +229,18 @@ pub const LAND: [f32; 7] = [1.0, 4.0, 6.0, NAN, NAN, NAN, NAN];
 pub const CUSTOM_MODE_OFFBOARD: u32 = 0x0006_0000;
 /// Hold.
 pub const CUSTOM_MODE_HOLD: u32 = 0x0304_0000;
+
+/// The heartbeat of a companion computer (PROTOCOL.md: onboard controller, no autopilot).
+pub fn companion_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: mavlink::dialects::common::MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: mavlink::dialects::common::MavModeFlag::empty(),
+        system_status: mavlink::dialects::common::MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
 
 /// A COMMAND_LONG to the autopilot (component 1) of `target_system`.
 pub fn command_long(target_system: u8, command: MavCmd, params: [f32; 7], confirmation: u8) -> MavMessage {
