@@ -59,7 +59,8 @@ impl<W: Write> TraceWriter<W> {
         self.line.clear();
         push_float(&mut self.line, &mut self.floats, row.t_s);
         self.line.push(b',');
-        self.line.extend_from_slice(row.vehicle.to_string().as_bytes());
+        // Writing into a Vec cannot fail; no per-row String.
+        let _ = write!(self.line, "{}", row.vehicle);
         let columns = [
             s.position_m.x,
             s.position_m.y,

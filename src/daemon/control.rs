@@ -256,20 +256,22 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let mut hold_all: Option<LossEvent> = None;
 
     loop {
-        let request = lock(&shared.request).clone();
-        match &request {
-            Request::Stop => break,
-            Request::Idle => {
-                was_streaming = false;
-                std::thread::sleep(Duration::from_millis(1));
-                continue;
+        // Look at the request without cloning it: during the hold it carries a Vec, and this
+        // runs every tick. The poses are copied once.
+        let (stop, idle) = {
+            let request = lock(&shared.request);
+            if let (Request::Hold(poses), None) = (&*request, &hold_poses) {
+                hold_poses = Some(poses.clone());
             }
-            Request::Hold(poses) => {
-                if hold_poses.is_none() {
-                    hold_poses = Some(poses.clone());
-                }
-            }
-            Request::StartMission => {}
+            (matches!(*request, Request::Stop), matches!(*request, Request::Idle))
+        };
+        if stop {
+            break;
+        }
+        if idle {
+            was_streaming = false;
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
         }
         // Wait for the tick.
         let (wake, tick_us, lateness_this) = match pacing {
@@ -343,8 +345,8 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         }
 
         // The current request may start the mission at this tick.
-        let request = lock(&shared.request).clone();
-        if request == Request::StartMission && mission_start.is_none() {
+        let start_requested = matches!(*lock(&shared.request), Request::StartMission);
+        if start_requested && mission_start.is_none() {
             let starts: Vec<StartPose> = slots
                 .iter()
                 .enumerate()
