@@ -48,7 +48,7 @@ fn hold_all_holds_every_vehicle_and_names_the_lost_one() {
         assert_eq!(v.mode, FlightMode::Hold, "vehicle {}", v.system_id);
         assert!(v.armed, "vehicle {} still armed", v.system_id);
         // Vehicles 1 and 3 got HOLD at once; vehicle 2, cut off, held its pose once its stream
-        // was stale (20 ms) and went to HOLD at its offboard-loss timeout. All still airborne.
+        // was stale (5 ms) and went to HOLD at its offboard-loss timeout. All still airborne.
         assert!(v.state.position_m.z > 0.3, "vehicle {} at z = {}", v.system_id, v.state.position_m.z);
     }
 }

@@ -90,7 +90,8 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     // The daemon's mission: the same (the paper's sign(s) law), with the SITL's addresses and
     // ephemeral local ports. The last setpoint before the kill carries the whole switching
     // term (|p̄ - p| ≈ 23, MATH.md section 5); the vehicle must not fly it for the second
-    // before its offboard-loss failsafe (the SITL holds its pose once the stream is stale).
+    // before its offboard-loss failsafe (the SITL holds its pose once the stream is stale;
+    // tests/stream_cut.rs checks that rule at every tick of this climb, without a clock).
     let mut text = std::fs::read_to_string(mission_path).unwrap();
     assert!(text.contains("switching = \"sign\""));
     for (k, address) in addresses.iter().enumerate() {
@@ -119,6 +120,14 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     // Kill it once every vehicle is climbing through 1 m (the mission climbs to 2 m).
     let mut buffer = [0u8; 65_536];
     let mut altitude_m = [f64::NAN; 3];
+    // Every vehicle's altitude, every 25 ms, for the failure message.
+    let mut series: [Vec<(Instant, f64)>; 3] = Default::default();
+    let note = |series: &mut [Vec<(Instant, f64)>; 3], k: usize, z: f64| {
+        let now = Instant::now();
+        if series[k].last().is_none_or(|(last, ..)| now >= *last + Duration::from_millis(25)) {
+            series[k].push((now, z));
+        }
+    };
     let climbing = Instant::now();
     while !altitude_m.iter().all(|z| *z > 1.0) {
         assert!(climbing.elapsed() < Duration::from_secs(10), "the vehicles did not climb: {altitude_m:?}");
@@ -127,6 +136,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         codec::decode_datagram(&buffer[..n], |frame| {
             if let Ok(Ok(Inbound::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
                 altitude_m[k] = s.state.position_m.z;
+                note(&mut series, k, s.state.position_m.z);
             }
         });
     }
@@ -148,20 +158,30 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             Ok(Ok(Inbound::Odometry(s))) => {
                 altitude_m[k] = s.state.position_m.z;
                 lowest_m[k] = lowest_m[k].min(s.state.position_m.z);
+                note(&mut series, k, s.state.position_m.z);
             }
             _ => {}
         });
     }
+    let trajectory = |k: usize| {
+        let since_kill_ms = |at: &Instant| {
+            at.saturating_duration_since(killed).as_secs_f64() * 1e3
+                - killed.saturating_duration_since(*at).as_secs_f64() * 1e3
+        };
+        let recent = series[k].iter().filter(|(at, _)| since_kill_ms(at) > -200.0);
+        recent.map(|(at, z)| format!("{:.0} ms {z:.2}", since_kill_ms(at))).collect::<Vec<_>>().join(", ")
+    };
     for k in 0..3 {
         let after = hold_after[k].unwrap_or_else(|| panic!("vehicle {} never showed HOLD", k + 1));
         assert!(after <= Duration::from_millis(1100), "vehicle {} in HOLD {after:?} after the kill", k + 1);
         // Still airborne, and it did not drop: at most 0.3 m below where it was at the kill.
         assert!(
             lowest_m[k] > altitude_at_kill_m[k] - 0.3,
-            "vehicle {} fell from {:.2} m to {:.2} m",
+            "vehicle {} fell from {:.2} m to {:.2} m; after the kill: {}",
             k + 1,
             altitude_at_kill_m[k],
-            lowest_m[k]
+            lowest_m[k],
+            trajectory(k)
         );
         eprintln!(
             "vehicle {}: HOLD {:?} after the kill, z {:.2} m at the kill, lowest {:.2} m, now {:.2} m",

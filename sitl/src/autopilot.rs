@@ -198,8 +198,9 @@ pub struct Autopilot {
     landing: Option<Landing>,
 }
 
-/// Shortest pause after which an Offboard stream counts as stale (20 guidance ticks at 1 kHz).
-const STALE_MIN_US: u64 = 20_000;
+/// How much later than its period a setpoint may come before the stream counts as stale: the
+/// delivery jitter of a loaded 2-core machine, in µs (see [`Autopilot::stale_after_us`]).
+const STALE_JITTER_US: u64 = 4_000;
 
 fn seconds_to_us(s: f64) -> u64 {
     (s * 1e6).round().max(0.0) as u64
@@ -308,15 +309,20 @@ impl Autopilot {
 
     /// How long the stream may pause before the vehicle stops flying its last setpoint and
     /// holds its pose (still in Offboard; the offboard loss of PROTOCOL.md follows at the loss
-    /// timeout): five stream periods, at least 20 ms, at most the loss timeout.
+    /// timeout): one stream period plus 4 ms of jitter, at most the loss timeout.
     ///
     /// Why: the GSMC's setpoints carry its switching term (|p̄ - p| ≈ 23 for the paper's
-    /// gains, MATH.md section 5), right for one guidance tick only. Flown for the whole loss
-    /// timeout after a companion dies, it spins the vehicle out of the sky. A 1 kHz stream goes
-    /// stale after 20 ms; a 20 Hz MAVSDK stream after 250 ms.
+    /// gains, MATH.md section 5), right for one guidance tick only. Flown on, they spin the
+    /// vehicle up, and the paper's soft PD, saturating its rotors, may not catch it: the
+    /// short mission's 1 kHz GSMC, its stream cut at each of 1800 ticks of the climb, lost
+    /// more than 0.1 m in 27 of 5400 cuts (worst 1.9 m, into the ground) when the last
+    /// setpoint was flown for 20 ms, none for 12 ms; a 100 Hz stream's last setpoint flown
+    /// 15 ms lost up to 0.19 m. `tests/stream_cut.rs` holds this rule to every cut. A 1 kHz
+    /// stream goes stale after 5 ms, a 100 Hz one after 14 ms, a 20 Hz MAVSDK one after 54 ms
+    /// (a late setpoint of a position stream costs a moment of hold, nothing more).
     pub fn stale_after_us(&self) -> u64 {
-        let five_periods = self.stream_period_us.map_or(0.0, |p| 5.0 * p) as u64;
-        five_periods.clamp(STALE_MIN_US, self.loss_timeout_us.max(STALE_MIN_US))
+        let period_us = self.stream_period_us.map_or(0.0, |p| p.round()) as u64;
+        (period_us + STALE_JITTER_US).min(self.loss_timeout_us.max(STALE_JITTER_US))
     }
 
     /// True while the vehicle holds its pose because its Offboard stream paused.
@@ -639,7 +645,7 @@ mod tests {
     }
 
     #[test]
-    fn a_paused_stream_stops_flying_the_last_setpoint_after_five_periods() {
+    fn a_paused_stream_stops_flying_the_last_setpoint_after_a_period_and_the_jitter() {
         let body = ground();
         let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
         // A 1 kHz stream with a bang-bang attitude command, as the GSMC sends.
@@ -651,16 +657,16 @@ mod tests {
         }
         ap.arm_disarm(true, false, 1_200_000, &body, true);
         ap.set_mode(FlightMode::Offboard, 1_200_000, &body, true);
-        assert_eq!(ap.stale_after_us(), 20_000, "5 × 1 ms, raised to the 20 ms floor");
+        assert_eq!(ap.stale_after_us(), 5_000, "1 ms period + 4 ms jitter");
         let flying = RigidBodyState::at_rest(Vector3::new(0.3, 0.0, 4.0), UnitQuaternion::identity());
-        // 15 ms without setpoints: still the last one.
-        assert_eq!(ap.update(1_215_000, &flying, false), None);
-        assert_eq!(ap.control(1_215_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
-        // 25 ms: the vehicle holds where it is, still in Offboard.
-        assert_eq!(ap.update(1_225_000, &flying, false), None);
+        // 5 ms without setpoints: still the last one.
+        assert_eq!(ap.update(1_205_000, &flying, false), None);
+        assert_eq!(ap.control(1_205_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+        // 6 ms: the vehicle holds where it is, still in Offboard.
+        assert_eq!(ap.update(1_206_000, &flying, false), None);
         assert!(ap.holding_stale_stream());
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert_eq!(ap.control(1_225_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(1_206_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
         // A setpoint resumes the stream.
         ap.accept_attitude_setpoint(1_230_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1230 });
         assert!(!ap.holding_stale_stream());
@@ -677,8 +683,10 @@ mod tests {
         stream(&mut ap, 0, 1_100_000, &body); // 20 Hz, as MAVSDK's Offboard
         ap.arm_disarm(true, false, 1_100_000, &body, true);
         ap.set_mode(FlightMode::Offboard, 1_100_000, &body, true);
-        assert_eq!(ap.stale_after_us(), 250_000);
-        assert_eq!(ap.update(1_140_000, &body, true), None);
-        assert!(!ap.holding_stale_stream());
+        assert_eq!(ap.stale_after_us(), 54_000);
+        assert_eq!(ap.update(1_150_000 + 4_000, &body, true), None);
+        assert!(!ap.holding_stale_stream(), "a setpoint 4 ms late is in time");
+        assert_eq!(ap.update(1_150_000 + 5_000, &body, true), None);
+        assert!(ap.holding_stale_stream());
     }
 }
