@@ -49,7 +49,7 @@ fn grid_mission(n: usize, duration_s: f64) -> Mission {
     Mission::parse(&text, std::path::Path::new("grid.toml")).unwrap()
 }
 
-fn fly(mission: &Mission, lockstep: bool, rate_hz: f64, disturbance: bool) -> (FlyReport, f64) {
+fn fly(mission: &Mission, lockstep: bool, rate_hz: f64, disturbance: bool, busy_poll: bool) -> (FlyReport, f64) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     rt.block_on(async {
         let sockets: Vec<std::net::UdpSocket> =
@@ -67,6 +67,7 @@ fn fly(mission: &Mission, lockstep: bool, rate_hz: f64, disturbance: bool) -> (F
         let mut options = FlyOptions::new(mission, out.clone());
         options.rate_hz = rate_hz;
         options.lockstep = lockstep;
+        options.busy_poll = busy_poll;
         options.live_status = false;
         let started = Instant::now();
         let report = daemon::run(mission.clone(), endpoints, options, std::future::pending()).await.unwrap();
@@ -134,24 +135,26 @@ fn main() {
         return;
     }
 
-    println!("== 1. 3 vehicles, 1 kHz, real time, loopback, built-in SITL (config/short.toml)");
     let short = Mission::load(&root().join("config/short.toml")).unwrap();
-    let (report, wall_s) = fly(&short, false, 1000.0, true);
-    let l = &report.links;
-    println!(
-        "outcome: {}; {:.1} s wall; {} ticks, {} missed; phase shift {:?} µs",
-        report.outcome, wall_s, l.ticks, l.missed_ticks, l.phase_shift_us
-    );
-    println!("tick lateness         µs: {:?}", l.tick_lateness_us);
-    println!("telemetry → setpoint  µs: {:?}", l.telemetry_to_setpoint_us);
-    println!("compute + send (tick) µs: {:?}", l.tick_compute_us);
-    if let Some(s) = &report.summary {
-        println!("shape error max {:.3} mm", s.shape_error_max_m.unwrap_or(f64::NAN) * 1e3);
+    for (label, busy_poll) in [("blocking on the receive tasks (default)", false), ("--busy-poll", true)] {
+        println!("== 1. 3 vehicles, 1 kHz, real time, loopback, built-in SITL (config/short.toml), {label}");
+        let (report, wall_s) = fly(&short, false, 1000.0, true, busy_poll);
+        let l = &report.links;
+        println!(
+            "outcome: {}; {:.1} s wall; {} ticks, {} missed; phase shift {:?} µs",
+            report.outcome, wall_s, l.ticks, l.missed_ticks, l.phase_shift_us
+        );
+        println!("tick lateness         µs: {:?}", l.tick_lateness_us);
+        println!("telemetry → setpoint  µs: {:?}", l.telemetry_to_setpoint_us);
+        println!("compute + send (tick) µs: {:?}", l.tick_compute_us);
+        if let Some(s) = &report.summary {
+            println!("shape error max {:.3} mm", s.shape_error_max_m.unwrap_or(f64::NAN) * 1e3);
+        }
     }
 
     println!("\n== 2. 254 vehicles (the most MAVLink ids allow), 100 Hz, lockstep with the built-in SITL");
     let grid = grid_mission(254, 2.0);
-    let (report, wall_s) = fly(&grid, true, 100.0, false);
+    let (report, wall_s) = fly(&grid, true, 100.0, false, false);
     let l = &report.links;
     println!("outcome: {}; {:.1} s wall for {} ticks", report.outcome, wall_s, l.ticks);
     println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);

@@ -288,6 +288,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     options.lockstep = args.lockstep;
     options.spin = std::time::Duration::from_micros(args.spin_us);
     options.align_to_telemetry = !args.no_align;
+    options.busy_poll = args.busy_poll;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }

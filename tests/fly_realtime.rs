@@ -14,6 +14,7 @@ fn short_real_time_flight_completes_and_records() {
     assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
     assert_eq!(report.outcome.exit_code(), 0);
     let summary = report.summary.as_ref().expect("a summary");
+    eprintln!("shape error max {:?} m", summary.shape_error_max_m);
     // Real time on a shared 2-core machine: looser than lockstep, still centimetre-level.
     assert!(summary.shape_error_max_m.unwrap() < 0.05, "shape error {:?}", summary.shape_error_max_m);
     for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {

@@ -10,7 +10,9 @@
 //!   the grid's phase is aligned once, before the mission, to the vehicles' telemetry
 //!   arrivals; from then on a tick fires as soon as every vehicle's sample of the period is in
 //!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, never
-//!   after it), so commands answer the freshest state within tens of microseconds.
+//!   after it), so commands answer the freshest state within tens of microseconds. With
+//!   `busy_poll` the thread reads the sockets itself in a spin for that window instead of
+//!   blocking until a receive task signals: no wake-up stands between arrival and answer.
 //! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick is the answer to the
 //!   vehicles' ODOMETRY of one instant, stamped with that instant (`time_boot_ms`), and mission
 //!   time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
@@ -44,6 +46,9 @@ pub enum Pacing {
         spin: Duration,
         /// Align the tick phase to the telemetry arrivals once, before the mission.
         align_to_telemetry: bool,
+        /// Once aligned, read the sockets on the control thread in a spin for the window
+        /// before each tick instead of blocking until the receive tasks signal an arrival.
+        busy_poll: bool,
     },
     /// The vehicles' clock (lockstep SITL).
     Lockstep {
@@ -235,6 +240,8 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let mut compute = LatencyHistogram::default();
     let mut latency = LatencyHistogram::default();
     let mut scratch: Vec<u8> = Vec::with_capacity(256);
+    // Busy-poll reads: the largest MAVLink 2 frame is 280 bytes; a datagram carries a few.
+    let mut receive_buffer = vec![0u8; 4096];
     let mut messages: [MavMessage; 2] =
         [position_target(0, 0, &Vector3::zeros()), attitude_target(0, 0, UnitQuaternion::identity().quaternion())];
     let mut status =
@@ -275,7 +282,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         }
         // Wait for the tick.
         let (wake, tick_us, lateness_this) = match pacing {
-            Pacing::Realtime { spin, .. } => {
+            Pacing::Realtime { spin, busy_poll, .. } => {
                 if !was_streaming {
                     // (Re)start the grid now.
                     grid_epoch = Instant::now();
@@ -294,12 +301,17 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                 // vehicle's sample of this period is in, within EARLY_WINDOW before its
                 // deadline: the answer leaves right after the last sample instead of at the
                 // grid point. Still one tick per period on the absolute grid, never later than
-                // the deadline. The thread blocks on the telemetry signal rather than spinning:
-                // on two cores a spinning thread delays the very receive tasks it waits for.
+                // the deadline. By default the thread blocks on the telemetry signal: on two
+                // cores a thread spinning on it delays the very receive tasks it waits for.
+                // With busy_poll it reads the sockets itself in the window instead.
                 let wake = if aligned {
                     wait_until(deadline.checked_sub(EARLY_WINDOW).unwrap_or(deadline), Duration::ZERO);
                     let since = deadline.checked_sub(FRESH_SINCE.min(period)).unwrap_or(deadline);
-                    wait_for_period_telemetry(&slots, &signal, since, deadline)
+                    if busy_poll {
+                        poll_for_period_telemetry(&slots, &mut receive_buffer, since, deadline)
+                    } else {
+                        wait_for_period_telemetry(&slots, &signal, since, deadline)
+                    }
                 } else {
                     wait_until(deadline, spin)
                 };
@@ -635,23 +647,42 @@ fn wait_lockstep(
     }
 }
 
-/// Blocks until every vehicle that has telemetry (and is not lost) has a sample that arrived
-/// at or after `since` and is newer than the one its last tick used, or until `deadline`;
+/// True while some vehicle that has telemetry (and is not lost) lacks a sample that arrived
+/// at or after `since` and is newer than the one its last tick used. A lost vehicle is not
+/// waited for: its telemetry may never come.
+fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> bool {
+    slots.iter().filter(|slot| slot.lost.is_none()).any(|slot| match slot.link.telemetry() {
+        Some(t) => t.received < since || slot.last_used_us.is_some_and(|used| t.sample.time_us <= used),
+        None => false,
+    })
+}
+
+/// Blocks until no vehicle is [waited for](waiting_for_telemetry), or until `deadline`;
 /// returns when it stopped.
 fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: Instant, deadline: Instant) -> Instant {
     loop {
         // Read the generation before looking, so an arrival in between ends the wait at once.
         let seen = signal.generation();
         let now = Instant::now();
-        // A lost vehicle is not waited for: its telemetry may never come.
-        let waiting = slots.iter().filter(|slot| slot.lost.is_none()).any(|slot| match slot.link.telemetry() {
-            Some(t) => t.received < since || slot.last_used_us.is_some_and(|used| t.sample.time_us <= used),
-            None => false,
-        });
-        if !waiting || now >= deadline {
+        if !waiting_for_telemetry(slots, since) || now >= deadline {
             return now;
         }
         signal.wait_change(seen, deadline - now);
+    }
+}
+
+/// Like [`wait_for_period_telemetry`], reading every vehicle's socket on this thread in a
+/// spin: no wake-up stands between an arrival and the tick.
+fn poll_for_period_telemetry(slots: &[Slot], buffer: &mut [u8], since: Instant, deadline: Instant) -> Instant {
+    loop {
+        for slot in slots {
+            slot.link.poll_receive(buffer);
+        }
+        let now = Instant::now();
+        if !waiting_for_telemetry(slots, since) || now >= deadline {
+            return now;
+        }
+        std::hint::spin_loop();
     }
 }
 

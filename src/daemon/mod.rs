@@ -62,6 +62,9 @@ pub struct FlyOptions {
     pub spin: Duration,
     /// Real time: align the tick phase to the telemetry once before the mission.
     pub align_to_telemetry: bool,
+    /// Real time, once aligned: spin reading the sockets on the control thread for the
+    /// window before each tick (lowest latency; costs up to half a core at 1 kHz).
+    pub busy_poll: bool,
     /// Where everything is recorded.
     pub out_dir: PathBuf,
     /// Show the live status bar (a terminal); otherwise plain log lines.
@@ -80,6 +83,7 @@ impl FlyOptions {
             lockstep: false,
             spin: Duration::from_micros(150),
             align_to_telemetry: true,
+            busy_poll: false,
             out_dir,
             live_status: std::io::stderr().is_terminal(),
             disturbance_label: None,
@@ -803,7 +807,11 @@ pub async fn run(
     let pacing = if options.lockstep {
         Pacing::Lockstep { partial_wait: Duration::from_millis(100) }
     } else {
-        Pacing::Realtime { spin: options.spin, align_to_telemetry: options.align_to_telemetry }
+        Pacing::Realtime {
+            spin: options.spin,
+            align_to_telemetry: options.align_to_telemetry,
+            busy_poll: options.busy_poll,
+        }
     };
     let gains: GuidanceGains = mission.guidance.gains;
     let setup = ControlSetup {

@@ -132,6 +132,9 @@ pub struct LinkCounters {
     pub autopilot_sequence: SequenceTracker,
     /// ODOMETRY samples accepted.
     pub odometry: u64,
+    /// Telemetry older than what the link already holds (reordered, or read by the other of
+    /// two readers a moment later), dropped.
+    pub out_of_order_telemetry: u64,
     /// Datagrams sent.
     pub datagrams_out: u64,
     /// Frames sent.
@@ -290,7 +293,8 @@ struct Shared {
     config: LinkConfig,
     clock: FlightClock,
     socket: Arc<tokio::net::UdpSocket>,
-    sender: std::net::UdpSocket,
+    /// The same socket (a dup), for synchronous sends and busy-poll reads off the runtime.
+    direct: std::net::UdpSocket,
     local_address: SocketAddr,
     peer: Mutex<Option<SocketAddr>>,
     sequence: AtomicU8,
@@ -340,14 +344,14 @@ impl VehicleLink {
     ) -> std::io::Result<VehicleLink> {
         socket.set_nonblocking(true)?;
         let local_address = socket.local_addr()?;
-        let sender = socket.try_clone()?;
+        let direct = socket.try_clone()?;
         let socket = Arc::new(tokio::net::UdpSocket::from_std(socket)?);
         let shared = Arc::new(Shared {
             peer: Mutex::new(config.peer),
             config,
             clock,
             socket,
-            sender,
+            direct,
             local_address,
             sequence: AtomicU8::new(0),
             state: Mutex::new(LinkState::default()),
@@ -392,6 +396,30 @@ impl VehicleLink {
     /// The last heartbeat of the vehicle's autopilot.
     pub fn heartbeat(&self) -> Option<Received<Heartbeat>> {
         lock(&self.shared.state).heartbeat
+    }
+
+    /// Reads and handles every datagram already queued on the socket, on the calling thread,
+    /// with `buffer` (at least 280 bytes; a longer datagram is truncated and fails its CRC);
+    /// returns how many. For a control thread that busy-polls before its tick: the datagram
+    /// is handled the moment it is read, without waking the runtime's receive task (on a VM,
+    /// waking a halted vCPU costs hundreds of µs). The receive task reads the same socket;
+    /// whichever reader gets a datagram handles it the same way, and a sample older than the
+    /// one held is dropped, so the two cannot reorder the telemetry.
+    pub fn poll_receive(&self, buffer: &mut [u8]) -> usize {
+        let mut handled = 0;
+        loop {
+            match self.shared.direct.recv_from(buffer) {
+                Ok((length, from)) => {
+                    handle_datagram(&self.shared, &buffer[..length], from, Instant::now());
+                    handled += 1;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return handled,
+                Err(_) => {
+                    lock(&self.shared.state).counters.receive_errors += 1;
+                    return handled;
+                }
+            }
+        }
     }
 
     /// Encodes `messages` into one datagram (in `scratch`, reused by the caller so a tick does
@@ -477,7 +505,7 @@ fn send(shared: &Shared, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool
         frames[k] = (start, scratch.len());
     }
     let now = Instant::now();
-    let ok = shared.sender.send_to(scratch, peer).is_ok();
+    let ok = shared.direct.send_to(scratch, peer).is_ok();
     if let Some(tlog) = &shared.tlog {
         let data: &[u8] = scratch;
         tlog.append(shared.clock.unix_us(now), frames[..count].iter().map(|&(a, b)| &data[a..b]));
@@ -490,6 +518,16 @@ fn send(shared: &Shared, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool
         state.counters.send_errors += 1;
     }
     ok
+}
+
+/// How far back a sample's time may jump and still be taken for a reordered datagram rather
+/// than a vehicle that rebooted (its clock restarts at zero).
+const REORDER_WINDOW_US: u64 = 1_000_000;
+
+/// True when a sample at `time_us` is older than the held one at `held_us`, by less than the
+/// reorder window: it is dropped so the newest state is never replaced by an older one.
+fn older(held_us: Option<u64>, time_us: u64) -> bool {
+    held_us.is_some_and(|held| time_us < held && held - time_us < REORDER_WINDOW_US)
 }
 
 async fn receive_loop(shared: Arc<Shared>) {
@@ -562,14 +600,26 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
             match interpret(&message) {
                 Ok(Inbound::Heartbeat(h)) => state.heartbeat = Some(Received { value: h, at: now }),
                 Ok(Inbound::Odometry(sample)) => {
+                    if older(state.odometry.map(|o| o.value.time_us), sample.time_us) {
+                        state.counters.out_of_order_telemetry += 1;
+                        return;
+                    }
                     state.counters.odometry += 1;
                     state.odometry = Some(Received { value: sample, at: now });
                     odometry_arrived = true;
                 }
                 Ok(Inbound::LocalPosition { position_m, velocity_mps, time_us }) => {
+                    if older(state.local_position.map(|p| p.value.2), time_us) {
+                        state.counters.out_of_order_telemetry += 1;
+                        return;
+                    }
                     state.local_position = Some(Received { value: (position_m, velocity_mps, time_us), at: now });
                 }
                 Ok(Inbound::AttitudeQuaternion { attitude, angular_velocity_radps, time_us }) => {
+                    if older(state.attitude.map(|a| a.value.2), time_us) {
+                        state.counters.out_of_order_telemetry += 1;
+                        return;
+                    }
                     state.attitude = Some(Received { value: (attitude, angular_velocity_radps, time_us), at: now });
                 }
                 Ok(Inbound::CommandAck { command, result, target_system, target_component }) => {
@@ -644,5 +694,83 @@ async fn timesync_loop(shared: Arc<Shared>) {
         lock(&shared.timesync_sent)[slot] = now_ns;
         slot = (slot + 1) % TIMESYNC_OUTSTANDING;
         send(&shared, &mut scratch, &[codec::timesync_request(shared.config.vehicle_id, now_ns)]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
+
+    fn odometry(time_us: u64, north_m: f32) -> MavMessage {
+        let mut unknown = [0.0f32; 21];
+        unknown[0] = f32::NAN;
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: time_us,
+            x: north_m,
+            q: [1.0, 0.0, 0.0, 0.0],
+            pose_covariance: unknown,
+            velocity_covariance: unknown,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
+            quality: 100,
+            ..Default::default()
+        })
+    }
+
+    /// Polls until a datagram was handled, or panics after 2 s.
+    fn poll_one(link: &VehicleLink, buffer: &mut [u8]) {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while link.poll_receive(buffer) == 0 {
+            assert!(Instant::now() < deadline, "no datagram reached the link");
+            std::thread::yield_now();
+        }
+    }
+
+    // A current-thread runtime runs the link's own receive task only at an `.await`, and this
+    // test never awaits: every datagram is read by `poll_receive`.
+    #[tokio::test(flavor = "current_thread")]
+    async fn polled_telemetry_is_handled_on_the_calling_thread_and_never_goes_back_in_time() {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
+        let signal = Arc::new(TelemetrySignal::default());
+        let link = VehicleLink::start(socket, config, FlightClock::start(), None, signal.clone()).unwrap();
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let mut buffer = vec![0u8; 4096];
+        let send = |sequence: u8, message: MavMessage| {
+            let mut bytes = Vec::new();
+            codec::encode_into(&mut bytes, autopilot, sequence, &message);
+            vehicle.send_to(&bytes, link.local_address()).unwrap();
+        };
+
+        let generation = signal.generation();
+        send(0, odometry(2_000_000, 3.0));
+        poll_one(&link, &mut buffer);
+        let telemetry = link.telemetry().expect("the sample is in");
+        assert_eq!(telemetry.sample.time_us, 2_000_000);
+        assert!((telemetry.sample.state.position_m.y - 3.0).abs() < 1e-6, "north is ENU y");
+        assert_eq!(signal.generation(), generation + 1, "the control thread's signal was raised");
+
+        // 1 ms older (a reordered datagram): dropped and counted.
+        send(1, odometry(1_999_000, 9.0));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 2_000_000);
+        assert_eq!(link.state().counters.out_of_order_telemetry, 1);
+        assert_eq!(link.state().counters.odometry, 1);
+
+        // Newer: taken.
+        send(2, odometry(2_001_000, 4.0));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 2_001_000);
+
+        // Far older than the reorder window: the vehicle rebooted, its clock restarted.
+        send(3, odometry(1_000, 0.5));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 1_000);
+        assert_eq!(link.state().counters.out_of_order_telemetry, 1);
+        assert_eq!(link.state().counters.datagrams_in, 4);
     }
 }
