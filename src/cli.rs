@@ -155,9 +155,9 @@ pub struct FlyArgs {
     /// Do not align the tick phase to the telemetry arrivals.
     #[arg(long)]
     pub no_align: bool,
-    /// Real time: read the vehicles' sockets on the control thread in a spin for the window
-    /// before each tick, instead of blocking until the receive tasks signal an arrival (lower
-    /// latency; costs up to half a core at 1 kHz).
+    /// Real time: spin through the window before each tick (reading the vehicles' sockets on
+    /// the control thread too) instead of blocking until a receive task signals an arrival
+    /// (lower latency; costs up to half a core at 1 kHz).
     #[arg(long)]
     pub busy_poll: bool,
     /// Do not draw the report at the end.

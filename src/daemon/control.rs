@@ -11,8 +11,9 @@
 //!   arrivals; from then on a tick fires as soon as every vehicle's sample of the period is in
 //!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, never
 //!   after it), so commands answer the freshest state within tens of microseconds. With
-//!   `busy_poll` the thread reads the sockets itself in a spin for that window instead of
-//!   blocking until a receive task signals: no wake-up stands between arrival and answer.
+//!   `busy_poll` the thread spins through that window instead of blocking until a receive
+//!   task signals, and reads the sockets itself, so neither its own wake-up nor a slow
+//!   receive task stands between arrival and answer.
 //! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick is the answer to the
 //!   vehicles' ODOMETRY of one instant, stamped with that instant (`time_boot_ms`), and mission
 //!   time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
@@ -671,8 +672,8 @@ fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: In
     }
 }
 
-/// Like [`wait_for_period_telemetry`], reading every vehicle's socket on this thread in a
-/// spin: no wake-up stands between an arrival and the tick.
+/// Like [`wait_for_period_telemetry`], in a spin that also reads every vehicle's socket on
+/// this thread: no wake-up stands between an arrival and the tick.
 fn poll_for_period_telemetry(slots: &[Slot], buffer: &mut [u8], since: Instant, deadline: Instant) -> Instant {
     loop {
         for slot in slots {

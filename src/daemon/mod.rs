@@ -62,8 +62,8 @@ pub struct FlyOptions {
     pub spin: Duration,
     /// Real time: align the tick phase to the telemetry once before the mission.
     pub align_to_telemetry: bool,
-    /// Real time, once aligned: spin reading the sockets on the control thread for the
-    /// window before each tick (lowest latency; costs up to half a core at 1 kHz).
+    /// Real time, once aligned: spin through the window before each tick, reading the
+    /// sockets on the control thread too (lowest latency; costs up to half a core at 1 kHz).
     pub busy_poll: bool,
     /// Where everything is recorded.
     pub out_dir: PathBuf,

@@ -118,6 +118,9 @@ pub struct Received<T> {
 pub struct LinkCounters {
     /// Datagrams received.
     pub datagrams_in: u64,
+    /// Of those, datagrams read by the control thread's busy poll (the rest by the receive
+    /// task).
+    pub datagrams_polled: u64,
     /// Bytes received.
     pub bytes_in: u64,
     /// CRC-valid frames received.
@@ -400,17 +403,19 @@ impl VehicleLink {
 
     /// Reads and handles every datagram already queued on the socket, on the calling thread,
     /// with `buffer` (at least 280 bytes; a longer datagram is truncated and fails its CRC);
-    /// returns how many. For a control thread that busy-polls before its tick: the datagram
-    /// is handled the moment it is read, without waking the runtime's receive task (on a VM,
-    /// waking a halted vCPU costs hundreds of µs). The receive task reads the same socket;
-    /// whichever reader gets a datagram handles it the same way, and a sample older than the
-    /// one held is dropped, so the two cannot reorder the telemetry.
+    /// returns how many. For a control thread that busy-polls before its tick: a datagram
+    /// whose receive task is not running yet (on a VM, waking a halted vCPU costs hundreds of
+    /// µs) is handled at once. The receive task reads the same socket; whichever reader gets
+    /// a datagram handles it the same way, and a sample older than the one held is dropped,
+    /// so the two cannot reorder the telemetry.
     pub fn poll_receive(&self, buffer: &mut [u8]) -> usize {
         let mut handled = 0;
         loop {
             match self.shared.direct.recv_from(buffer) {
                 Ok((length, from)) => {
-                    handle_datagram(&self.shared, &buffer[..length], from, Instant::now());
+                    let now = Instant::now();
+                    lock(&self.shared.state).counters.datagrams_polled += 1;
+                    handle_datagram(&self.shared, &buffer[..length], from, now);
                     handled += 1;
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return handled,
@@ -772,5 +777,6 @@ mod tests {
         assert_eq!(link.telemetry().unwrap().sample.time_us, 1_000);
         assert_eq!(link.state().counters.out_of_order_telemetry, 1);
         assert_eq!(link.state().counters.datagrams_in, 4);
+        assert_eq!(link.state().counters.datagrams_polled, 4);
     }
 }

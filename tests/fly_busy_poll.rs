@@ -1,0 +1,49 @@
+//! The short real-time flight with `--busy-poll`: the control thread spins before each tick,
+//! reading the vehicles' sockets itself. It flies as well as the blocking loop, and
+//! telemetry is read on the control thread (its own counter): in six flights 88–93% of the
+//! datagrams in five, 3% in one (the receive tasks, when awake on the other core, win the
+//! race). Its own test binary, so no other real-time flight shares the cores with the
+//! spinning thread.
+
+mod common;
+
+use formation::daemon::FlyOutcome;
+use formation::sitl_cmd::SitlOptions;
+
+#[test]
+fn busy_polled_flight_completes_and_reads_telemetry_on_the_control_thread() {
+    let mission = common::mission("short.toml");
+    let flown = common::fly(&mission, SitlOptions::ephemeral(), |o| o.busy_poll = true, |_| {}, "fly-busy-poll");
+    let report = &flown.report;
+    assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
+    let summary = report.summary.as_ref().expect("a summary");
+    eprintln!(
+        "shape error max {:?} m; telemetry→setpoint p50 {} µs p99 {} µs",
+        summary.shape_error_max_m,
+        report.links.telemetry_to_setpoint_us.p50_us,
+        report.links.telemetry_to_setpoint_us.p99_us
+    );
+    assert!(summary.shape_error_max_m.unwrap() < 0.05, "shape error {:?}", summary.shape_error_max_m);
+    for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {
+        let error = (nalgebra::Vector3::from(*got) - want).norm();
+        assert!(error < 0.05, "vehicle {} ends {error} m from its final position", k + 1);
+    }
+    for v in &report.links.vehicles {
+        let c = &v.counters;
+        eprintln!(
+            "vehicle {}: {} of {} datagrams read by the control thread",
+            v.vehicle, c.datagrams_polled, c.datagrams_in
+        );
+        // About 4 s of mission and 0.5 s of hold at 1 kHz: most of the ~4500 samples in the
+        // busy-poll windows are read by the control thread.
+        assert!(
+            c.datagrams_polled > 1000,
+            "vehicle {}: {} of {} datagrams polled",
+            v.vehicle,
+            c.datagrams_polled,
+            c.datagrams_in
+        );
+        assert!(c.datagrams_polled <= c.datagrams_in);
+        assert_eq!(c.rejected_telemetry, 0);
+    }
+}
