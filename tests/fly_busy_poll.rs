@@ -24,10 +24,7 @@ fn busy_polled_flight_completes_and_reads_telemetry_on_the_control_thread() {
         report.links.telemetry_to_setpoint_us.p99_us
     );
     assert!(summary.shape_error_max_m.unwrap() < 0.05, "shape error {:?}", summary.shape_error_max_m);
-    for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {
-        let error = (nalgebra::Vector3::from(*got) - want).norm();
-        assert!(error < 0.05, "vehicle {} ends {error} m from its final position", k + 1);
-    }
+    common::assert_finals_within(summary, &mission, 0.05);
     for v in &report.links.vehicles {
         let c = &v.counters;
         eprintln!(

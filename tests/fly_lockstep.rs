@@ -25,10 +25,7 @@ fn paper_mission_in_lockstep_matches_simulate_and_repeats_exactly() {
     let summary = first.report.summary.clone().expect("a summary");
     let shape = summary.shape_error_max_m.unwrap();
     assert!(shape <= 2.0 * offline_shape + 1e-3, "shape error {shape} m vs offline {offline_shape} m");
-    for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {
-        let error = (nalgebra::Vector3::from(*got) - want).norm();
-        assert!(error <= 5e-3, "vehicle {} ends {error} m from its final position", k + 1);
-    }
+    common::assert_finals_within(&summary, &mission, 5e-3);
     assert_eq!(summary.source, "fly");
 
     let second = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-lockstep-2");

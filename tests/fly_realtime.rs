@@ -17,10 +17,7 @@ fn short_real_time_flight_completes_and_records() {
     eprintln!("shape error max {:?} m", summary.shape_error_max_m);
     // Real time on a shared 2-core machine: looser than lockstep, still centimetre-level.
     assert!(summary.shape_error_max_m.unwrap() < 0.05, "shape error {:?}", summary.shape_error_max_m);
-    for (k, (got, want)) in summary.final_position_m.iter().zip(common::expected_finals(&mission)).enumerate() {
-        let error = (nalgebra::Vector3::from(*got) - want).norm();
-        assert!(error < 0.05, "vehicle {} ends {error} m from its final position", k + 1);
-    }
+    common::assert_finals_within(summary, &mission, 0.05);
     // Every vehicle in HOLD at the end (on_complete = hold), still in the air.
     for v in &flown.vehicles {
         assert_eq!(v.mode, formation_sitl::autopilot::FlightMode::Hold, "vehicle {}", v.system_id);

@@ -76,6 +76,14 @@ pub fn fly(
     })
 }
 
+/// Asserts every vehicle of `summary` ended within `tolerance_m` of its final position.
+pub fn assert_finals_within(summary: &formation::report::Summary, mission: &Mission, tolerance_m: f64) {
+    for (k, (got, want)) in summary.final_position_m.iter().zip(expected_finals(mission)).enumerate() {
+        let error = (nalgebra::Vector3::from(*got) - want).norm();
+        assert!(error <= tolerance_m, "vehicle {} ends {error} m from its final position", k + 1);
+    }
+}
+
 /// The formation's final positions: `ř_f + Ď_fg ř_i/f`.
 pub fn expected_finals(mission: &Mission) -> Vec<nalgebra::Vector3<f64>> {
     mission
