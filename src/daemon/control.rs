@@ -241,8 +241,9 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let mut compute = LatencyHistogram::default();
     let mut latency = LatencyHistogram::default();
     let mut scratch: Vec<u8> = Vec::with_capacity(256);
-    // Busy-poll reads: the largest MAVLink 2 frame is 280 bytes; a datagram carries a few.
-    let mut receive_buffer = vec![0u8; 4096];
+    // Busy-poll reads: as large as the receive task's, so neither reader truncates what the
+    // other would not.
+    let mut receive_buffer = vec![0u8; crate::link::vehicle::DATAGRAM_MAX];
     let mut messages: [MavMessage; 2] =
         [position_target(0, 0, &Vector3::zeros()), attitude_target(0, 0, UnitQuaternion::identity().quaternion())];
     let mut status =

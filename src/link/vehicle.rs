@@ -32,7 +32,7 @@ pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
 /// Retransmissions after the first try.
 pub const COMMAND_RETRIES: u8 = 3;
 /// Largest UDP datagram.
-const DATAGRAM_MAX: usize = 65_536;
+pub const DATAGRAM_MAX: usize = 65_536;
 /// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped
 /// sending ODOMETRY but still sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION).
 const ODOMETRY_PREFERENCE: Duration = Duration::from_millis(50);
@@ -402,8 +402,8 @@ impl VehicleLink {
     }
 
     /// Reads and handles every datagram already queued on the socket, on the calling thread,
-    /// with `buffer` (at least 280 bytes; a longer datagram is truncated and fails its CRC);
-    /// returns how many. For a control thread that busy-polls before its tick: a datagram
+    /// with `buffer` ([`DATAGRAM_MAX`] bytes, as the receive task's: a datagram longer than
+    /// the buffer is truncated and fails its CRC); returns how many. For a control thread that busy-polls before its tick: a datagram
     /// whose receive task is not running yet (on a VM, waking a halted vCPU costs hundreds of
     /// µs) is handled at once. The receive task reads the same socket; whichever reader gets
     /// a datagram handles it the same way, and a sample older than the one held is dropped,
@@ -744,7 +744,7 @@ mod tests {
         let signal = Arc::new(TelemetrySignal::default());
         let link = VehicleLink::start(socket, config, FlightClock::start(), None, signal.clone()).unwrap();
         let autopilot = Identity { system_id: 1, component_id: 1 };
-        let mut buffer = vec![0u8; 4096];
+        let mut buffer = vec![0u8; DATAGRAM_MAX];
         let send = |sequence: u8, message: MavMessage| {
             let mut bytes = Vec::new();
             codec::encode_into(&mut bytes, autopilot, sequence, &message);
