@@ -10,7 +10,7 @@ use std::time::Duration;
 use formation::daemon::{self, FlyOptions, FlyReport, VehicleEndpoint};
 use formation::mission::Mission;
 use formation::sitl_cmd::{world_config, SitlOptions};
-use formation_sitl::world::{VehicleSnapshot, WorldConfig};
+use formation_sitl::world::{VehicleSnapshot, WorldConfig, WorldStats};
 
 /// A mission from `config/`.
 pub fn mission(name: &str) -> Mission {
@@ -30,6 +30,19 @@ pub struct Flown {
     pub report: FlyReport,
     /// The SITL's vehicles at the end (just after the daemon returned).
     pub vehicles: Vec<VehicleSnapshot>,
+    /// The SITL's own figures (its largest lag behind real time among them).
+    pub world: Option<WorldStats>,
+}
+
+impl Flown {
+    /// The longest stall of the real-time loop on either side, s: the SITL's largest lag
+    /// behind wall time, or the daemon's latest tick. While either is stalled the vehicles'
+    /// setpoint streams pause, so they hold their poses (the stale-stream rule) while the
+    /// references move on.
+    pub fn longest_stall_s(&self) -> f64 {
+        let world_lag_s = self.world.as_ref().map_or(0.0, |w| w.max_lag_s);
+        world_lag_s.max(self.report.links.tick_lateness_us.max_us * 1e-6)
+    }
 }
 
 /// Flies `mission` against a SITL world built by `configure` from the mission's default
@@ -71,8 +84,8 @@ pub fn fly(
         }
         let vehicles = world.snapshot();
         world.shutdown();
-        let _ = world.join().await;
-        Flown { report, vehicles }
+        let world = world.join().await.ok();
+        Flown { report, vehicles, world }
     })
 }
 
