@@ -430,58 +430,41 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                     _ => {}
                 }
             }
-            // The command.
-            let (command, reference) = match (&slot.reference, mission_t_s) {
+            // The reference: the mission's, or before it one at rest at the hold pose. The
+            // hold is flown by the GSMC too: the PD alone cannot hold the paper's torque
+            // disturbance (MATH.md section 5), and an armed vehicle must not tumble before t = 0.
+            let (r, reference) = match (&slot.reference, mission_t_s) {
                 (Some(reference), Some(t)) => {
                     let r = reference.at(t);
-                    let safe = Command {
-                        position_m: r.position_m,
-                        attitude_mrp: mrp_principal(&r.attitude),
-                        sliding: Vector6::zeros(),
-                    };
-                    let command = match (slot.lost, telemetry) {
-                        (None, Some(tel)) => {
-                            let c = guidance::command(&r, &tel.sample.state, &gains);
-                            if c.position_m.iter().chain(c.attitude_mrp.iter()).all(|x| x.is_finite()) {
-                                c
-                            } else {
-                                non_finite += 1;
-                                safe
-                            }
-                        }
-                        // A lost vehicle is sent its reference with a bounded attitude command: if
-                        // the link comes back, it does not receive a stale switching term.
-                        _ => safe,
-                    };
-                    (command, Some(r))
+                    (r, Some(r))
                 }
                 _ => {
                     let pose = hold_poses.as_ref().and_then(|p| p.get(i).copied()).unwrap_or(StartPose {
                         position_m: mission.vehicles[i].initial_position_m,
                         attitude: mission.vehicles[i].initial_attitude,
                     });
-                    let plain = Command {
-                        position_m: pose.position_m,
-                        attitude_mrp: mrp_principal(&pose.attitude),
-                        sliding: Vector6::zeros(),
-                    };
-                    // The hold is flown by the GSMC too, on a reference at rest at the pose: the
-                    // PD alone cannot hold the paper's torque disturbance (MATH.md section 5), and
-                    // an armed vehicle must not tumble before t = 0.
-                    let command = match (slot.lost, telemetry) {
-                        (None, Some(tel)) => {
-                            let c = guidance::command(&at_rest(&pose), &tel.sample.state, &gains);
-                            if c.position_m.iter().chain(c.attitude_mrp.iter()).all(|x| x.is_finite()) {
-                                c
-                            } else {
-                                non_finite += 1;
-                                plain
-                            }
-                        }
-                        _ => plain,
-                    };
-                    (command, None)
+                    (at_rest(&pose), None)
                 }
+            };
+            // The reference itself with a bounded attitude command: for a lost vehicle (if the
+            // link comes back, it does not receive a stale switching term) and in place of a
+            // non-finite GSMC command.
+            let bounded = Command {
+                position_m: r.position_m,
+                attitude_mrp: mrp_principal(&r.attitude),
+                sliding: Vector6::zeros(),
+            };
+            let command = match (slot.lost, telemetry) {
+                (None, Some(tel)) => {
+                    let c = guidance::command(&r, &tel.sample.state, &gains);
+                    if c.position_m.iter().chain(c.attitude_mrp.iter()).all(|x| x.is_finite()) {
+                        c
+                    } else {
+                        non_finite += 1;
+                        bounded
+                    }
+                }
+                _ => bounded,
             };
             let time_boot_ms = match pacing {
                 Pacing::Realtime { .. } => clock.boot_ms(wake),
