@@ -8,7 +8,7 @@
 //! `mavlink` crate's generated parsers. Nothing here can panic on any input.
 
 use mavlink::dialects::common::{
-    MavCmd, MavFrame, MavMessage, MavResult, COMMAND_ACK_DATA, SET_ATTITUDE_TARGET_DATA,
+    MavCmd, MavFrame, MavMessage, MavResult, COMMAND_ACK_DATA, COMMAND_LONG_DATA, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::{calculate_crc, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
@@ -244,6 +244,24 @@ pub fn encode(message: &MavMessage, system_id: u8, component_id: u8, sequence: u
     let mut raw = MAVLinkV2MessageRaw::new();
     raw.serialize_message(MavHeader { system_id: u32::from(system_id), component_id, sequence }, message);
     raw
+}
+
+/// A COMMAND_LONG to the autopilot (component 1) of `target_system`, as a ground station
+/// sends it (for the SITL's tests and for clients written against this crate).
+pub fn command_long(target_system: u8, command: MavCmd, params: [f32; 7], confirmation: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        command,
+        target_system,
+        target_component: 1,
+        confirmation,
+    })
 }
 
 /// A COMMAND_ACK for a command id the dialect has no name for: serialised with a placeholder

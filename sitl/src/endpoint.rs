@@ -791,7 +791,6 @@ pub fn setpoint_stamps(system_id: u8, datagram: &Datagram) -> (Option<u32>, Opti
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::COMMAND_LONG_DATA;
     use nalgebra::{UnitQuaternion, Vector3};
 
     fn endpoint() -> Endpoint {
@@ -806,19 +805,7 @@ mod tests {
     }
 
     fn command(command: MavCmd, params: [f32; 7], target_system: u8, confirmation: u8) -> Datagram {
-        let message = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: params[0],
-            param2: params[1],
-            param3: params[2],
-            param4: params[3],
-            param5: params[4],
-            param6: params[5],
-            param7: params[6],
-            command,
-            target_system,
-            target_component: 1,
-            confirmation,
-        });
+        let message = codec::command_long(target_system, command, params, confirmation);
         codec::decode_datagram(codec::encode(&message, 245, 191, 0).raw_bytes())
     }
 

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::{VehicleConfig, WorldConfig, WorldHandle};
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavCmd, MavFrame, MavMessage, MavResult, PositionTargetTypemask, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    AttitudeTargetTypemask, MavCmd, MavFrame, MavMessage, MavResult, PositionTargetTypemask, HEARTBEAT_DATA,
+    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -243,21 +243,7 @@ pub fn companion_heartbeat() -> MavMessage {
 }
 
 /// A COMMAND_LONG to the autopilot (component 1) of `target_system`.
-pub fn command_long(target_system: u8, command: MavCmd, params: [f32; 7], confirmation: u8) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: params[0],
-        param2: params[1],
-        param3: params[2],
-        param4: params[3],
-        param5: params[4],
-        param6: params[5],
-        param7: params[6],
-        command,
-        target_system,
-        target_component: 1,
-        confirmation,
-    })
-}
+pub use formation_sitl::codec::command_long;
 
 /// A position-only setpoint (type_mask 3576) in NED.
 pub fn position_setpoint(target_system: u8, time_boot_ms: u32, ned_m: [f32; 3]) -> MavMessage {
