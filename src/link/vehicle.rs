@@ -413,9 +413,7 @@ impl VehicleLink {
         loop {
             match self.shared.direct.recv_from(buffer) {
                 Ok((length, from)) => {
-                    let now = Instant::now();
-                    lock(&self.shared.state).counters.datagrams_polled += 1;
-                    handle_datagram(&self.shared, &buffer[..length], from, now);
+                    handle_datagram(&self.shared, &buffer[..length], from, Instant::now(), Reader::Poll);
                     handled += 1;
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return handled,
@@ -539,7 +537,7 @@ async fn receive_loop(shared: Arc<Shared>) {
     let mut buffer = vec![0u8; DATAGRAM_MAX];
     loop {
         match shared.socket.recv_from(&mut buffer).await {
-            Ok((length, from)) => handle_datagram(&shared, &buffer[..length], from, Instant::now()),
+            Ok((length, from)) => handle_datagram(&shared, &buffer[..length], from, Instant::now(), Reader::Task),
             Err(_) => {
                 lock(&shared.state).counters.receive_errors += 1;
                 // Errors on an unconnected UDP socket are transient (e.g. ICMP); do not spin.
@@ -550,7 +548,14 @@ async fn receive_loop(shared: Arc<Shared>) {
 }
 
 /// One received datagram: tlog, identity checks, telemetry, ACKs, TIMESYNC.
-fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant) {
+/// Who read a datagram: the link's receive task, or a busy poll on the control thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Reader {
+    Task,
+    Poll,
+}
+
+fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant, reader: Reader) {
     let vehicle = shared.config.vehicle_id;
     let unix_us = shared.clock.unix_us(now);
     let mut replies: Vec<MavMessage> = Vec::new();
@@ -560,6 +565,7 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
     {
         let mut state = lock(&shared.state);
         state.counters.datagrams_in += 1;
+        state.counters.datagrams_polled += u64::from(reader == Reader::Poll);
         state.counters.bytes_in += bytes.len() as u64;
         codec::decode_datagram(bytes, |frame| {
             if let Some(tlog) = &shared.tlog {
