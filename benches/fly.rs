@@ -49,8 +49,19 @@ fn grid_mission(n: usize, duration_s: f64) -> Mission {
     Mission::parse(&text, std::path::Path::new("grid.toml")).unwrap()
 }
 
-fn fly(mission: &Mission, lockstep: bool, rate_hz: f64, disturbance: bool, busy_poll: bool) -> (FlyReport, f64) {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+fn fly(
+    mission: &Mission,
+    lockstep: bool,
+    rate_hz: f64,
+    disturbance: bool,
+    busy_poll: bool,
+    cpu_latency_us: Option<u32>,
+) -> (FlyReport, f64) {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(daemon::NETWORK_WORKER_THREADS)
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         let sockets: Vec<std::net::UdpSocket> =
             mission.vehicles.iter().map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
@@ -68,6 +79,7 @@ fn fly(mission: &Mission, lockstep: bool, rate_hz: f64, disturbance: bool, busy_
         options.rate_hz = rate_hz;
         options.lockstep = lockstep;
         options.busy_poll = busy_poll;
+        options.cpu_latency_us = cpu_latency_us;
         options.live_status = false;
         let started = Instant::now();
         let report = daemon::run(mission.clone(), endpoints, options, std::future::pending()).await.unwrap();
@@ -135,11 +147,28 @@ fn main() {
         return;
     }
 
+    // Optional section filter: `cargo bench --bench fly -- latency|scale|cost` runs one part,
+    // `latency:N` only the Nth (from 1) mode of part 1.
+    let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let wanted = |section: &str| only.as_deref().is_none_or(|o| o.split(':').next() == Some(section));
+    let mode_wanted =
+        |mode: usize| only.as_deref().and_then(|o| o.split_once(':')).is_none_or(|(_, m)| m.parse() == Ok(mode + 1));
+
     let short = Mission::load(&root().join("config/short.toml")).unwrap();
-    for (label, busy_poll) in [("blocking on the receive tasks (default)", false), ("--busy-poll", true)] {
+    let modes = [
+        ("blocking on the receive tasks (default)", false, Some(0)),
+        ("--busy-poll", true, Some(0)),
+        ("blocking, --cpu-latency off", false, None),
+        ("--busy-poll --cpu-latency off", true, None),
+    ];
+    for (mode, (label, busy_poll, cpu_latency_us)) in modes.into_iter().enumerate() {
+        if !wanted("latency") || !mode_wanted(mode) {
+            continue;
+        }
         println!("== 1. 3 vehicles, 1 kHz, real time, loopback, built-in SITL (config/short.toml), {label}");
-        let (report, wall_s) = fly(&short, false, 1000.0, true, busy_poll);
+        let (report, wall_s) = fly(&short, false, 1000.0, true, busy_poll, cpu_latency_us);
         let l = &report.links;
+        println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
         println!(
             "outcome: {}; {:.1} s wall; {} ticks, {} missed; phase shift {:?} µs",
             report.outcome, wall_s, l.ticks, l.missed_ticks, l.phase_shift_us
@@ -152,12 +181,18 @@ fn main() {
         }
     }
 
-    println!("\n== 2. 254 vehicles (the most MAVLink ids allow), 100 Hz, lockstep with the built-in SITL");
-    let grid = grid_mission(254, 2.0);
-    let (report, wall_s) = fly(&grid, true, 100.0, false, false);
-    let l = &report.links;
-    println!("outcome: {}; {:.1} s wall for {} ticks", report.outcome, wall_s, l.ticks);
-    println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
+    if wanted("scale") {
+        println!("\n== 2. 254 vehicles (the most MAVLink ids allow), 100 Hz, lockstep with the built-in SITL");
+        let grid = grid_mission(254, 2.0);
+        let (report, wall_s) = fly(&grid, true, 100.0, false, false, Some(0));
+        let l = &report.links;
+        println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
+        println!("outcome: {}; {:.1} s wall for {} ticks", report.outcome, wall_s, l.ticks);
+        println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
+    }
+    if !wanted("cost") {
+        return;
+    }
 
     println!("\n== 3. cost of one tick against the number of vehicles (no SITL, 200 ticks each)");
     println!("{:>9} {:>10} {:>10} {:>10} {:>14}", "vehicles", "p50 µs", "p99 µs", "max µs", "p50 µs/vehicle");

@@ -10,6 +10,7 @@
 //! - [`guidance`]: the GSMC law, pure.
 //! - [`simulate`]: the offline closed loop with the vehicle model of `formation-sitl`.
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
+//! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
 //! - [`link`]: the companion's MAVLink side (codec, frames, one task per vehicle).
@@ -19,6 +20,7 @@
 
 pub mod attitude;
 pub mod check;
+pub mod cpu_latency;
 pub mod daemon;
 pub mod guidance;
 pub mod link;

@@ -267,7 +267,7 @@ async fn shutdown_signal() {
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
         .enable_all()
         .build()
         .context("starting the async runtime")
@@ -289,6 +289,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     options.spin = std::time::Duration::from_micros(args.spin_us);
     options.align_to_telemetry = !args.no_align;
     options.busy_poll = args.busy_poll;
+    options.cpu_latency_us = args.cpu_latency;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
@@ -420,6 +421,8 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         config.duration_s = Some(duration);
     }
     let end_s = config.duration_s;
+    // Held while the SITL runs; lockstep too, where every simulated step waits on wake-ups.
+    let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency);
     let rt = runtime()?;
     rt.block_on(async {
         let world = formation_sitl::world::start(config).await.context("starting the SITL")?;

@@ -117,6 +117,9 @@ pub struct LoopStatus {
     /// Time to compute and send one tick for all vehicles, µs.
     pub compute: Percentiles,
     /// From a telemetry sample's arrival to the send of the setpoints computed from it, µs.
+    /// Counted from the phase alignment on (or the mission start, if that comes first): the
+    /// alignment's own ticks run on an arbitrary grid to measure where the arrivals fall, so
+    /// their latency is whatever that grid's phase happened to be, up to a period.
     pub telemetry_to_setpoint: Percentiles,
     /// Ticks skipped because the loop was more than a period late.
     pub missed_ticks: u64,
@@ -200,7 +203,7 @@ struct Slot {
 
 /// How often the status is published.
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
-/// Ticks of arrival phases collected before aligning.
+/// Most ticks of arrival phases collected before aligning (fewer at low rates).
 const ALIGN_SAMPLES: usize = 200;
 /// Margin after the late edge of the telemetry's arrival phases at which the deadline is
 /// placed. Generous: ticks fire at the arrivals (EARLY_WINDOW), the deadline only bounds them.
@@ -257,7 +260,10 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let mut hold_poses: Option<Vec<StartPose>> = None;
     let mut mission_start: Option<(u64, u64)> = None; // (grid index or sample µs, its clock)
     let mut was_streaming = false;
-    let mut phases: Vec<u64> = Vec::with_capacity(ALIGN_SAMPLES * n);
+    // At least 20 ticks, at most ALIGN_SAMPLES, and no more than 0.2 s of them: at 100 Hz the
+    // hold before the mission is too short for 200 ticks.
+    let align_ticks = ((0.2 / period_s).round() as usize).clamp(20, ALIGN_SAMPLES);
+    let mut phases: Vec<u64> = Vec::with_capacity(align_ticks * n.min(3));
     let mut aligned = false;
     let mut missed_ticks = 0;
     let mut non_finite = 0;
@@ -391,6 +397,9 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         let in_metrics = mission_tick.is_some_and(|m| m < mission_ticks);
         let complete = mission_tick.is_some_and(|m| m >= mission_ticks + hold_ticks);
 
+        let measuring_latency =
+            aligned || mission_start.is_some() || !matches!(pacing, Pacing::Realtime { align_to_telemetry: true, .. });
+
         // One pass over the vehicles: read, decide, compute, send.
         let mut rows =
             if recorder.is_some() && mission_t_s.is_some() && !complete { Vec::with_capacity(n) } else { Vec::new() };
@@ -477,7 +486,9 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
             slot.link.send_now(&mut scratch, &messages);
             if let Some(tel) = telemetry {
                 if slot.last_used_us.is_none_or(|u| tel.sample.time_us > u) {
-                    latency.record(Instant::now().saturating_duration_since(tel.received));
+                    if measuring_latency {
+                        latency.record(Instant::now().saturating_duration_since(tel.received));
+                    }
                     slot.last_used_us = Some(tel.sample.time_us);
                     if let (Pacing::Realtime { align_to_telemetry: true, .. }, false, None) =
                         (pacing, aligned, mission_start)
@@ -504,7 +515,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         }
 
         // Phase alignment, once, before the mission.
-        if !aligned && phases.len() >= ALIGN_SAMPLES * n.min(3) && mission_start.is_none() {
+        if !aligned && phases.len() >= align_ticks * n.min(3) && mission_start.is_none() {
             if let Pacing::Realtime { align_to_telemetry: true, .. } = pacing {
                 let shift_ns = alignment_shift_ns(&phases, period.as_nanos() as u64, ALIGN_MARGIN.as_nanos() as u64);
                 grid_epoch += Duration::from_nanos(shift_ns);
@@ -628,18 +639,23 @@ fn wait_lockstep(
         if Instant::now() >= give_up || matches!(*lock(&shared.request), Request::Stop) {
             return None;
         }
-        signal.wait_change(generation, Duration::from_millis(2));
+        // Woken once the vehicles waited for could all have answered, not at every arrival.
+        signal.wait_arrivals(generation, waiting.max(1), Duration::from_millis(2));
     }
 }
 
-/// True while some vehicle that has telemetry (and is not lost) lacks a sample that arrived
-/// at or after `since` and is newer than the one its last tick used. A lost vehicle is not
-/// waited for: its telemetry may never come.
-fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> bool {
-    slots.iter().filter(|slot| slot.lost.is_none()).any(|slot| match slot.link.telemetry() {
-        Some(t) => t.received < since || slot.last_used_us.is_some_and(|used| t.sample.time_us <= used),
-        None => false,
-    })
+/// How many vehicles that have telemetry (and are not lost) lack a sample that arrived at or
+/// after `since` and is newer than the one their last tick used. A lost vehicle is not waited
+/// for: its telemetry may never come.
+fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> usize {
+    slots
+        .iter()
+        .filter(|slot| slot.lost.is_none())
+        .filter(|slot| match slot.link.telemetry() {
+            Some(t) => t.received < since || slot.last_used_us.is_some_and(|used| t.sample.time_us <= used),
+            None => false,
+        })
+        .count()
 }
 
 /// Blocks until no vehicle is [waited for](waiting_for_telemetry), or until `deadline`;
@@ -649,10 +665,11 @@ fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: In
         // Read the generation before looking, so an arrival in between ends the wait at once.
         let seen = signal.generation();
         let now = Instant::now();
-        if !waiting_for_telemetry(slots, since) || now >= deadline {
+        let waiting = waiting_for_telemetry(slots, since);
+        if waiting == 0 || now >= deadline {
             return now;
         }
-        signal.wait_change(seen, deadline - now);
+        signal.wait_arrivals(seen, waiting as u64, deadline - now);
     }
 }
 
@@ -664,7 +681,7 @@ fn poll_for_period_telemetry(slots: &[Slot], buffer: &mut [u8], since: Instant, 
             slot.link.poll_receive(buffer);
         }
         let now = Instant::now();
-        if !waiting_for_telemetry(slots, since) || now >= deadline {
+        if waiting_for_telemetry(slots, since) == 0 || now >= deadline {
             return now;
         }
         std::hint::spin_loop();

@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::cpu_latency::CpuLatencyStatus;
 use crate::guidance::GuidanceGains;
 use crate::link::codec::{Identity, Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID};
 use crate::link::{CommandError, FlightClock, LinkConfig, LinkCounters, TelemetrySignal, VehicleLink};
@@ -65,6 +66,9 @@ pub struct FlyOptions {
     /// Real time, once aligned: spin through the window before each tick, reading the
     /// sockets on the control thread too (lowest latency; costs up to half a core at 1 kHz).
     pub busy_poll: bool,
+    /// Bound the CPUs' wake-up latency to this many µs for the flight (`None`: leave the
+    /// kernel's idle states alone); see [`crate::cpu_latency`].
+    pub cpu_latency_us: Option<u32>,
     /// Where everything is recorded.
     pub out_dir: PathBuf,
     /// Show the live status bar (a terminal); otherwise plain log lines.
@@ -84,6 +88,7 @@ impl FlyOptions {
             spin: Duration::from_micros(150),
             align_to_telemetry: true,
             busy_poll: false,
+            cpu_latency_us: Some(0),
             out_dir,
             live_status: std::io::stderr().is_terminal(),
             disturbance_label: None,
@@ -91,6 +96,12 @@ impl FlyOptions {
         }
     }
 }
+
+/// Worker threads of the tokio runtime the network tasks run on. One is enough for hundreds
+/// of vehicles (a datagram costs a few µs), and a second only adds wake-ups: an idle worker is
+/// woken to steal what the busy one already handles, and on a 2-core machine every such
+/// wake-up competes with the control thread.
+pub const NETWORK_WORKER_THREADS: usize = 1;
 
 /// One vehicle's socket (bound by the caller) and where the vehicle listens (`None`: learn
 /// it from the vehicle's first frame).
@@ -276,6 +287,8 @@ pub struct LinksReport {
     pub losses: Vec<LossEvent>,
     /// Lifecycle steps and when they were done (loop clock), s.
     pub steps: Vec<(String, f64)>,
+    /// The CPU wake-up latency bound of the flight.
+    pub cpu_latency: CpuLatencyStatus,
 }
 
 /// One vehicle's link figures.
@@ -302,6 +315,7 @@ fn links_report(
     status: &LoopStatus,
     options: &FlyOptions,
     steps: &[(String, f64)],
+    cpu_latency: &CpuLatencyStatus,
 ) -> LinksReport {
     LinksReport {
         pacing: if options.lockstep { "lockstep" } else { "realtime" }.to_owned(),
@@ -330,6 +344,7 @@ fn links_report(
         ticks: status.ticks,
         losses: status.losses.clone(),
         steps: steps.to_vec(),
+        cpu_latency: cpu_latency.clone(),
     }
 }
 
@@ -394,6 +409,7 @@ struct Flight {
     step: std::sync::Mutex<Step>,
     steps: std::sync::Mutex<Vec<(String, f64)>>,
     armed: AtomicBool,
+    cpu_latency: CpuLatencyStatus,
 }
 
 impl Flight {
@@ -824,6 +840,8 @@ pub async fn run(
         pacing,
         recorder: Some(recorder.sender()),
     };
+    // Held until this function returns (the kernel drops it if the process dies first).
+    let (_cpu_latency_request, cpu_latency) = crate::cpu_latency::request(options.cpu_latency_us);
     let loop_shared = control.clone();
     let control_thread = std::thread::Builder::new()
         .name("formation-control".into())
@@ -838,6 +856,7 @@ pub async fn run(
         step: std::sync::Mutex::new(Step::Discover),
         steps: std::sync::Mutex::new(Vec::new()),
         armed: AtomicBool::new(false),
+        cpu_latency,
     });
 
     // links.json every second and the live status.
@@ -878,7 +897,7 @@ pub async fn run(
         _ => None,
     };
     let steps = flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let links_report = links_report(&flight.links, &status, &options, &steps);
+    let links_report = links_report(&flight.links, &status, &options, &steps, &flight.cpu_latency);
     let links_path = out.join("links.json");
     write_json(&links_path, &links_report).map_err(output_error(&links_path))?;
     let outcome_path = out.join("outcome.json");
@@ -917,7 +936,7 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
         }
         if n % 5 == 0 {
             let steps = flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone();
-            let report = links_report(&flight.links, &status, &flight.options, &steps);
+            let report = links_report(&flight.links, &status, &flight.options, &steps, &flight.cpu_latency);
             if let Err(e) = write_json(&links_path, &report) {
                 tracing::warn!("writing {}: {e}", links_path.display());
             }

@@ -6,7 +6,7 @@
 use std::fs::File;
 use std::io::{self, BufWriter};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::mpsc::{self, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -21,6 +21,11 @@ use crate::shaper::Reference;
 
 /// How often the trace is flushed and `summary.json` rewritten.
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+
+/// How often the thread takes what the control loop queued. It polls rather than blocking on
+/// the queue: a blocked receiver is woken by every tick (1000 wake-ups a second at 1 kHz), and
+/// each wake-up can preempt the control thread on a small machine; polling wakes it 50 times.
+pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
 /// One vehicle at one tick.
 #[derive(Debug, Clone, Copy)]
@@ -149,46 +154,43 @@ fn record(
     let mut finals = vec![Vector3::zeros(); vehicles];
     let mut last_flush = Instant::now();
     loop {
-        let message = match rx.recv_timeout(FLUSH_PERIOD) {
-            Ok(m) => Some(m),
-            Err(RecvTimeoutError::Timeout) => None,
-            Err(RecvTimeoutError::Disconnected) => Some(Message::Finish),
-        };
-        match message {
-            Some(Message::Tick(tick)) => {
-                for (slot, row) in tick.rows.iter().enumerate().take(vehicles) {
-                    trace.write(&TraceRow {
-                        t_s: tick.t_s,
-                        vehicle: row.vehicle,
-                        state: &row.state,
-                        reference: &row.reference,
-                        command: &row.command,
-                        wrench: None,
-                        sliding: Some(&row.command.sliding),
-                    })?;
-                    if tick.in_metrics {
-                        metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
-                        positions[slot] = row.state.position_m;
-                    }
+        loop {
+            let tick = match rx.try_recv() {
+                Ok(Message::Tick(tick)) => tick,
+                Err(TryRecvError::Empty) => break,
+                Ok(Message::Finish) | Err(TryRecvError::Disconnected) => {
+                    trace.flush()?;
+                    let run = metrics.finish();
+                    let summary = summary(&run, &finals);
+                    write_summary(&summary_path, &summary)?;
+                    return Ok(Recording { metrics: run, final_positions_m: finals, summary, rows: trace.rows() });
                 }
-                if tick.in_metrics && tick.rows.len() == vehicles {
-                    metrics.record_formation(tick.t_s, &positions);
-                    finals.clone_from(&positions);
+            };
+            for (slot, row) in tick.rows.iter().enumerate().take(vehicles) {
+                trace.write(&TraceRow {
+                    t_s: tick.t_s,
+                    vehicle: row.vehicle,
+                    state: &row.state,
+                    reference: &row.reference,
+                    command: &row.command,
+                    wrench: None,
+                    sliding: Some(&row.command.sliding),
+                })?;
+                if tick.in_metrics {
+                    metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
+                    positions[slot] = row.state.position_m;
                 }
             }
-            Some(Message::Finish) => {
-                trace.flush()?;
-                let run = metrics.finish();
-                let summary = summary(&run, &finals);
-                write_summary(&summary_path, &summary)?;
-                return Ok(Recording { metrics: run, final_positions_m: finals, summary, rows: trace.rows() });
+            if tick.in_metrics && tick.rows.len() == vehicles {
+                metrics.record_formation(tick.t_s, &positions);
+                finals.clone_from(&positions);
             }
-            None => {}
         }
         if last_flush.elapsed() >= FLUSH_PERIOD {
             last_flush = Instant::now();
             trace.flush()?;
             write_summary(&summary_path, &summary(&metrics.finish(), &finals))?;
         }
+        std::thread::sleep(BATCH_PERIOD);
     }
 }

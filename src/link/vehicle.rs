@@ -214,33 +214,61 @@ impl LinkState {
 }
 
 /// Wakes the control thread when telemetry arrives on any link (lockstep waits on it).
+///
+/// A waiter says how many arrivals it waits for, and an arrival wakes it only once that many
+/// have come: the control thread waiting for three vehicles is woken once per tick, not three
+/// times, and an arrival with nobody to wake makes no system call. On a small machine each
+/// wake-up costs a context switch and can preempt the thread that should be running.
 #[derive(Debug, Default)]
 pub struct TelemetrySignal {
-    generation: Mutex<u64>,
+    state: Mutex<SignalState>,
     cond: Condvar,
 }
 
+#[derive(Debug, Default)]
+struct SignalState {
+    generation: u64,
+    /// The generation a waiter wants woken at, if one is waiting.
+    wake_at: Option<u64>,
+}
+
 impl TelemetrySignal {
-    /// Counts an arrival and wakes the waiters.
+    /// Counts an arrival and wakes the waiter if it has had the arrivals it waits for.
     pub fn notify(&self) {
-        *lock(&self.generation) += 1;
-        self.cond.notify_all();
+        let wake = {
+            let mut state = lock(&self.state);
+            state.generation += 1;
+            state.wake_at.is_some_and(|at| state.generation >= at)
+        };
+        if wake {
+            self.cond.notify_all();
+        }
     }
 
     /// The current generation.
     pub fn generation(&self) -> u64 {
-        *lock(&self.generation)
+        lock(&self.state).generation
     }
 
     /// Waits until the generation differs from `seen` or `timeout` passes; returns the
     /// generation.
     pub fn wait_change(&self, seen: u64, timeout: Duration) -> u64 {
-        let guard = lock(&self.generation);
-        let (guard, _) = match self.cond.wait_timeout_while(guard, timeout, |g| *g == seen) {
+        self.wait_arrivals(seen, 1, timeout)
+    }
+
+    /// Waits until `arrivals` (at least 1) have been counted since generation `seen`, or
+    /// `timeout` passes; returns the generation. Ask for no more arrivals than can come: an
+    /// arrival of a vehicle not waited for counts too, so asking for fewer only wakes early.
+    pub fn wait_arrivals(&self, seen: u64, arrivals: u64, timeout: Duration) -> u64 {
+        let target = seen.saturating_add(arrivals.max(1));
+        let mut state = lock(&self.state);
+        state.wake_at = Some(target);
+        let (mut state, _) = match self.cond.wait_timeout_while(state, timeout, |s| s.generation < target) {
             Ok(r) => r,
             Err(poisoned) => poisoned.into_inner(),
         };
-        *guard
+        state.wake_at = None;
+        state.generation
     }
 }
 

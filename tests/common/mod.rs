@@ -54,7 +54,11 @@ pub fn fly(
     configure: impl FnOnce(&mut WorldConfig),
     test: &str,
 ) -> Flown {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         let sockets: Vec<std::net::UdpSocket> =
             mission.vehicles.iter().map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
