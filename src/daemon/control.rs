@@ -401,8 +401,10 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
             aligned || mission_start.is_some() || !matches!(pacing, Pacing::Realtime { align_to_telemetry: true, .. });
 
         // One pass over the vehicles: read, decide, compute, send.
-        let mut rows =
-            if recorder.is_some() && mission_t_s.is_some() && !complete { Vec::with_capacity(n) } else { Vec::new() };
+        let mut rows = match &recorder {
+            Some(recorder) if mission_t_s.is_some() && !complete => recorder.rows_buffer(n),
+            _ => Vec::new(),
+        };
         for (i, slot) in slots.iter_mut().enumerate() {
             let telemetry = slot.link.telemetry();
             slot.state = telemetry;

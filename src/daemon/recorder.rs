@@ -7,6 +7,7 @@ use std::fs::File;
 use std::io::{self, BufWriter};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, TryRecvError};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -75,8 +76,17 @@ pub struct Recording {
 /// The recorder thread and its queue.
 pub struct Recorder {
     tx: mpsc::Sender<Message>,
+    spare: SpareRows,
     thread: Option<JoinHandle<io::Result<Recording>>>,
 }
+
+/// Row buffers the recorder has emptied, for the control loop to fill again. A tick's rows
+/// are freed on another thread than the one that allocated them, and at 254 vehicles a fresh
+/// buffer each tick (90 kB) cost the control thread page faults in the middle of its sends.
+type SpareRows = Arc<Mutex<Vec<Vec<RowRecord>>>>;
+
+/// At most this many spare buffers are kept (the queue between two polls of the recorder).
+const SPARE_ROWS_MAX: usize = 64;
 
 impl Recorder {
     /// Creates `trace.csv` in `dir` and starts the thread.
@@ -91,15 +101,17 @@ impl Recorder {
         let file = File::create(&trace_path)?;
         let trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?;
         let (tx, rx) = mpsc::channel();
+        let spare = SpareRows::default();
+        let thread_spare = spare.clone();
         let thread = std::thread::Builder::new()
             .name("formation-recorder".into())
-            .spawn(move || record(rx, trace, metrics, summary, summary_path, vehicles))?;
-        Ok(Recorder { tx, thread: Some(thread) })
+            .spawn(move || record(rx, thread_spare, trace, metrics, summary, summary_path, vehicles))?;
+        Ok(Recorder { tx, spare, thread: Some(thread) })
     }
 
     /// A handle for the control thread.
     pub fn sender(&self) -> RecordSender {
-        RecordSender { tx: self.tx.clone() }
+        RecordSender { tx: self.tx.clone(), spare: self.spare.clone() }
     }
 
     /// Writes everything queued, the final summary, and returns the recording.
@@ -125,9 +137,18 @@ impl Drop for Recorder {
 #[derive(Clone)]
 pub struct RecordSender {
     tx: mpsc::Sender<Message>,
+    spare: SpareRows,
 }
 
 impl RecordSender {
+    /// An empty row buffer for `vehicles` rows: one the recorder has emptied if there is one.
+    pub fn rows_buffer(&self, vehicles: usize) -> Vec<RowRecord> {
+        let reused = self.spare.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let mut rows = reused.unwrap_or_default();
+        rows.reserve(vehicles);
+        rows
+    }
+
     /// Queues one tick (dropped silently once the recorder has finished).
     pub fn tick(&self, tick: TickRecord) {
         let _ = self.tx.send(Message::Tick(tick));
@@ -144,6 +165,7 @@ fn write_summary(path: &PathBuf, summary: &Summary) -> io::Result<()> {
 
 fn record(
     rx: mpsc::Receiver<Message>,
+    spare: SpareRows,
     mut trace: TraceWriter<BufWriter<File>>,
     mut metrics: MetricsAccumulator,
     summary: SummaryBuilder,
@@ -184,6 +206,12 @@ fn record(
             if tick.in_metrics && tick.rows.len() == vehicles {
                 metrics.record_formation(tick.t_s, &positions);
                 finals.clone_from(&positions);
+            }
+            let mut rows = tick.rows;
+            rows.clear();
+            let mut spare = spare.lock().unwrap_or_else(|p| p.into_inner());
+            if spare.len() < SPARE_ROWS_MAX {
+                spare.push(rows);
             }
         }
         if last_flush.elapsed() >= FLUSH_PERIOD {

@@ -323,7 +323,7 @@ pub enum CommandFailure {
 struct Shared {
     config: LinkConfig,
     clock: FlightClock,
-    socket: Arc<tokio::net::UdpSocket>,
+    socket: ReceiveSocket,
     /// The same socket (a dup), for synchronous sends and busy-poll reads off the runtime.
     direct: std::net::UdpSocket,
     local_address: SocketAddr,
@@ -376,7 +376,7 @@ impl VehicleLink {
         socket.set_nonblocking(true)?;
         let local_address = socket.local_addr()?;
         let direct = socket.try_clone()?;
-        let socket = Arc::new(tokio::net::UdpSocket::from_std(socket)?);
+        let socket = receive_socket(socket)?;
         let shared = Arc::new(Shared {
             peer: Mutex::new(config.peer),
             config,
@@ -561,10 +561,53 @@ fn older(held_us: Option<u64>, time_us: u64) -> bool {
     held_us.is_some_and(|held| time_us < held && held - time_us < REORDER_WINDOW_US)
 }
 
+/// The socket as the runtime sees it: registered for readability only. Every send goes
+/// through the `direct` dup, and a registration for writability too (which
+/// `tokio::net::UdpSocket` always makes) wakes the runtime each time a sent datagram frees its
+/// buffer space: at 254 vehicles that was 254 wake-ups of the network thread per tick, each
+/// preempting the control thread in the middle of its sends (`perf sched`: ~7 preemptions
+/// a tick, tick p99 1.4–2.8 ms).
+#[cfg(unix)]
+type ReceiveSocket = tokio::io::unix::AsyncFd<std::net::UdpSocket>;
+#[cfg(not(unix))]
+type ReceiveSocket = tokio::net::UdpSocket;
+
+#[cfg(unix)]
+// tokio deprecates its safe constructors (tokio#8587) because an arbitrary `AsRawFd` may not
+// own its descriptor, which could then be closed while registered. A `std::net::UdpSocket`
+// owns its descriptor and is moved into the `AsyncFd`, which deregisters before dropping it:
+// the case the constructor is sound for, without an `unsafe` block in this crate.
+#[allow(deprecated)]
+fn receive_socket(socket: std::net::UdpSocket) -> std::io::Result<ReceiveSocket> {
+    tokio::io::unix::AsyncFd::with_interest(socket, tokio::io::Interest::READABLE)
+}
+
+#[cfg(not(unix))]
+fn receive_socket(socket: std::net::UdpSocket) -> std::io::Result<ReceiveSocket> {
+    tokio::net::UdpSocket::from_std(socket)
+}
+
+#[cfg(unix)]
+async fn receive_from(socket: &ReceiveSocket, buffer: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
+    loop {
+        let mut ready = socket.readable().await?;
+        // `try_io` clears the readiness on WouldBlock (another reader, e.g. the busy poll,
+        // took the datagram), so the next `readable` waits for a new one.
+        if let Ok(result) = ready.try_io(|socket| socket.get_ref().recv_from(buffer)) {
+            return result;
+        }
+    }
+}
+
+#[cfg(not(unix))]
+async fn receive_from(socket: &ReceiveSocket, buffer: &mut [u8]) -> std::io::Result<(usize, SocketAddr)> {
+    socket.recv_from(buffer).await
+}
+
 async fn receive_loop(shared: Arc<Shared>) {
     let mut buffer = vec![0u8; DATAGRAM_MAX];
     loop {
-        match shared.socket.recv_from(&mut buffer).await {
+        match receive_from(&shared.socket, &mut buffer).await {
             Ok((length, from)) => handle_datagram(&shared, &buffer[..length], from, Instant::now(), Reader::Task),
             Err(_) => {
                 lock(&shared.state).counters.receive_errors += 1;
