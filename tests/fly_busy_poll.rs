@@ -13,9 +13,15 @@ use formation::sitl_cmd::SitlOptions;
 #[test]
 fn busy_polled_flight_completes_and_reads_telemetry_on_the_control_thread() {
     let mission = common::mission("short.toml");
-    let flown = common::fly(&mission, SitlOptions::ephemeral(), |o| o.busy_poll = true, |_| {}, "fly-busy-poll");
+    // Also the one flight without the CPU wake-up latency bound (`--cpu-latency off`).
+    let options = |o: &mut formation::daemon::FlyOptions| {
+        o.busy_poll = true;
+        o.cpu_latency_us = None;
+    };
+    let flown = common::fly(&mission, SitlOptions::ephemeral(), options, |_| {}, "fly-busy-poll");
     let report = &flown.report;
     assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
+    assert_eq!(report.links.cpu_latency, formation::cpu_latency::CpuLatencyStatus::Off);
     let summary = report.summary.as_ref().expect("a summary");
     eprintln!(
         "shape error max {:?} m; longest stall {:.1} ms; telemetry→setpoint p50 {} µs p99 {} µs",

@@ -57,4 +57,12 @@ fn short_real_time_flight_completes_and_records() {
         links["tick_compute_us"]["p99_us"]
     );
     assert!(links["vehicles"][0]["counters"]["timesync"]["samples"].as_u64().unwrap() >= 1);
+    // The CPU wake-up latency bound is asked for by default, and what became of it recorded:
+    // held (root, as here) or refused with the reason (elsewhere), never silently skipped.
+    let bound = &links["cpu_latency"];
+    match bound["state"].as_str() {
+        Some("held") => assert_eq!(bound["latency_us"], 0),
+        Some("unavailable") => assert!(bound["reason"].as_str().unwrap().contains("/dev/cpu_dma_latency"), "{bound}"),
+        other => panic!("cpu_latency state {other:?}: {bound}"),
+    }
 }

@@ -318,7 +318,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                     if busy_poll {
                         poll_for_period_telemetry(&slots, &mut receive_buffer, since, deadline)
                     } else {
-                        wait_for_period_telemetry(&slots, &signal, since, deadline)
+                        wait_for_period_telemetry(&slots, &signal, since, deadline, spin)
                     }
                 } else {
                     wait_until(deadline, spin)
@@ -662,7 +662,16 @@ fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> usize {
 
 /// Blocks until no vehicle is [waited for](waiting_for_telemetry), or until `deadline`;
 /// returns when it stopped.
-fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: Instant, deadline: Instant) -> Instant {
+/// When a sample is late the tick fires at the deadline: the last `spin` before it is spent
+/// spinning on the telemetry state, because a timed wait wakes 50–100 µs late.
+fn wait_for_period_telemetry(
+    slots: &[Slot],
+    signal: &TelemetrySignal,
+    since: Instant,
+    deadline: Instant,
+    spin: Duration,
+) -> Instant {
+    let block_until = deadline.checked_sub(spin).unwrap_or(deadline);
     loop {
         // Read the generation before looking, so an arrival in between ends the wait at once.
         let seen = signal.generation();
@@ -671,7 +680,11 @@ fn wait_for_period_telemetry(slots: &[Slot], signal: &TelemetrySignal, since: In
         if waiting == 0 || now >= deadline {
             return now;
         }
-        signal.wait_arrivals(seen, waiting as u64, deadline - now);
+        if now < block_until {
+            signal.wait_arrivals(seen, waiting as u64, block_until - now);
+        } else {
+            std::hint::spin_loop();
+        }
     }
 }
 
