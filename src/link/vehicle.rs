@@ -801,6 +801,37 @@ mod tests {
         })
     }
 
+    #[test]
+    fn the_signal_wakes_its_waiter_once_the_arrivals_it_waits_for_have_come() {
+        let signal = Arc::new(TelemetrySignal::default());
+        // With nobody waiting an arrival is only counted.
+        signal.notify();
+        let seen = signal.generation();
+        assert_eq!(seen, 1);
+        let notifier = signal.clone();
+        let arrivals = std::thread::spawn(move || {
+            for _ in 0..3 {
+                std::thread::sleep(Duration::from_millis(5));
+                notifier.notify();
+            }
+        });
+        // Three arrivals asked for: not woken before the third (or the 5 s timeout).
+        let started = Instant::now();
+        let generation = signal.wait_arrivals(seen, 3, Duration::from_secs(5));
+        assert!(started.elapsed() < Duration::from_secs(4), "woken by the arrivals, not the timeout");
+        assert_eq!(generation, seen + 3);
+        arrivals.join().unwrap();
+        // More asked for than come: the timeout ends the wait, with what did come.
+        let generation = signal.wait_arrivals(seen, 10, Duration::from_millis(30));
+        assert_eq!(generation, seen + 3);
+        // `wait_change` is one arrival.
+        let notifier = signal.clone();
+        let one = std::thread::spawn(move || notifier.notify());
+        let generation = signal.wait_change(seen + 3, Duration::from_secs(5));
+        assert_eq!(generation, seen + 4);
+        one.join().unwrap();
+    }
+
     /// Polls until a datagram was handled, or panics after 2 s.
     fn poll_one(link: &VehicleLink, buffer: &mut [u8]) {
         let deadline = Instant::now() + Duration::from_secs(2);
