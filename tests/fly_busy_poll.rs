@@ -1,8 +1,7 @@
 //! The short real-time flight with `--busy-poll`: the control thread spins before each tick,
 //! reading the vehicles' sockets itself. It flies as well as the blocking loop, and
-//! telemetry is read on the control thread (its own counter): in six flights 88–93% of the
-//! datagrams in five, 3% in one (the receive tasks, when awake on the other core, win the
-//! race). Its own test binary, so no other real-time flight shares the cores with the
+//! telemetry is read on the control thread (its own counter): 88–95% of the datagrams in
+//! most flights, once 3% (the receive task, when awake on the other core, wins the race). Its own test binary, so no other real-time flight shares the cores with the
 //! spinning thread.
 
 mod common;
