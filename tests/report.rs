@@ -111,7 +111,9 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     let attitude = std::fs::read_to_string(dir.join("attitude.svg")).expect("attitude.svg");
     assert!(attitude.contains("torque not recorded"));
     let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
-    assert!(report.contains("(position.svg)") && report.contains("— (ideal)"), "{report}");
+    // Rotors that were not recorded are "not measured", not "ideal" (what a flight shows).
+    assert!(report.contains("(position.svg)") && report.contains("— (not measured)"), "{report}");
+    assert!(!report.contains("(ideal)"), "{report}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -64,9 +64,18 @@ fn at(values: &[f64], k: usize) -> String {
     values.get(k).copied().map_or_else(|| "—".to_string(), number)
 }
 
-fn percent_at(values: Option<&Vec<f64>>, k: usize) -> String {
-    match values {
-        None => "— (ideal)".to_string(),
+/// Why a summary has no rotor saturation: the actuators were ideal, or the run could not see
+/// the rotors (a flight: the companion only sees telemetry).
+fn no_saturation(summary: &Summary) -> String {
+    match summary.settings.actuators.as_deref() {
+        Some("ideal") => "— (ideal)".to_string(),
+        _ => "— (not measured)".to_string(),
+    }
+}
+
+fn saturation_percent_at(summary: &Summary, k: usize) -> String {
+    match &summary.rotor_saturation_fraction {
+        None => no_saturation(summary),
         Some(values) => values.get(k).copied().map_or_else(|| "—".to_string(), |f| number(100.0 * f)),
     }
 }
@@ -106,7 +115,7 @@ fn vehicle_table(out: &mut String, run: &Run) {
             final_position(s, k),
             variation.map_or_else(|| "—".to_string(), |v| at(&v.position_m, k)),
             variation.map_or_else(|| "—".to_string(), |v| at(&v.attitude_mrp, k)),
-            percent_at(s.rotor_saturation_fraction.as_ref(), k),
+            saturation_percent_at(s, k),
         );
     }
 }
@@ -226,7 +235,7 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
         r.summary.command_total_variation_per_s.as_ref().map_or_else(|| "—".to_string(), |v| joined(&v.attitude_mrp))
     });
     row("rotor saturation (% of time), per vehicle", &|r| match &r.summary.rotor_saturation_fraction {
-        None => "— (ideal)".to_string(),
+        None => no_saturation(&r.summary),
         Some(values) => joined(&values.iter().map(|f| 100.0 * f).collect::<Vec<_>>()),
     });
     let _ = writeln!(
@@ -254,5 +263,19 @@ mod tests {
         assert_eq!(number(-2.5), "-2.5");
         assert_eq!(number(f64::NAN), "—");
         assert_eq!(number(0.0), "0");
+    }
+
+    #[test]
+    fn missing_rotor_saturation_says_why() {
+        let summary = |source: &str, actuators: &str, saturation: &str| -> Summary {
+            serde_json::from_str(&format!(
+                r#"{{"mission": "m", "source": "{source}", "settings": {{"actuators": "{actuators}"}},
+                    "t2_s": 3.0, "pairs": [], "rotor_saturation_fraction": {saturation}}}"#
+            ))
+            .unwrap()
+        };
+        assert_eq!(saturation_percent_at(&summary("simulate", "ideal", "null"), 0), "— (ideal)");
+        assert_eq!(saturation_percent_at(&summary("fly", "rotors", "null"), 0), "— (not measured)");
+        assert_eq!(saturation_percent_at(&summary("simulate", "rotors", "[0.0011]"), 0), "0.11");
     }
 }

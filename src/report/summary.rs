@@ -64,7 +64,7 @@ pub struct Summary {
     #[serde(default)]
     pub command_total_variation_per_s: Option<CommandVariation>,
     /// Per vehicle: fraction of the time (0 to 1) with at least one rotor saturated;
-    /// `null` for ideal actuators.
+    /// `null` for ideal actuators, and for a flight (the companion cannot see the rotors).
     #[serde(default, deserialize_with = "nullable_opt_vec")]
     pub rotor_saturation_fraction: Option<Vec<f64>>,
 }
