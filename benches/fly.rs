@@ -3,7 +3,8 @@
 //!    and telemetry-to-setpoint latency percentiles (targets: p99 ≤ 100 µs and ≤ 200 µs);
 //! 2. 254 vehicles (MAVLink's 8-bit system ids allow no more on one network) at 100 Hz in
 //!    lockstep with the SITL: compute-and-send time of one tick for all vehicles (target for
-//!    300: p99 ≤ 2 ms; part 3 gives 300 and 1000 without a SITL);
+//!    300: p99 ≤ 2 ms; part 3 gives 300 and 1000 without a SITL); 2b the same in real time,
+//!    the SITL on the other core;
 //! 3. how the per-tick cost grows with 10, 100, 300, 1000 vehicles (shaper + GSMC + encode +
 //!    one `sendto` per vehicle, to loopback sockets that drop what they get).
 
@@ -147,7 +148,8 @@ fn main() {
         return;
     }
 
-    // Optional section filter: `cargo bench --bench fly -- latency|scale|cost` runs one part,
+    // Optional section filter: `cargo bench --bench fly -- latency|scale|scale-realtime|cost`
+    // runs one part,
     // `latency:N` only the Nth (from 1) mode of part 1.
     let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let wanted = |section: &str| only.as_deref().is_none_or(|o| o.split(':').next() == Some(section));
@@ -188,6 +190,16 @@ fn main() {
         let l = &report.links;
         println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
         println!("outcome: {}; {:.1} s wall for {} ticks", report.outcome, wall_s, l.ticks);
+        println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
+    }
+    if wanted("scale-realtime") {
+        println!("\n== 2b. 254 vehicles, 100 Hz, real time, the built-in SITL on the other core");
+        let grid = grid_mission(254, 2.0);
+        let (report, wall_s) = fly(&grid, false, 100.0, false, false, Some(0));
+        let l = &report.links;
+        println!("outcome: {}; {:.1} s wall for {} ticks, {} missed", report.outcome, wall_s, l.ticks, l.missed_ticks);
+        println!("tick lateness µs: {:?}", l.tick_lateness_us);
+        println!("telemetry → setpoint µs: {:?}", l.telemetry_to_setpoint_us);
         println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
     }
     if !wanted("cost") {

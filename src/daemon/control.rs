@@ -9,8 +9,9 @@
 //!   no one); mission time is `k·P` from the start tick, so it cannot drift either. Optionally
 //!   the grid's phase is aligned once, before the mission, to the vehicles' telemetry
 //!   arrivals; from then on a tick fires as soon as every vehicle's sample of the period is in
-//!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, never
-//!   after it), so commands answer the freshest state within tens of microseconds. With
+//!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, more when
+//!   a large fleet's arrivals spread wider, never after it), so commands answer the freshest
+//!   state within tens of microseconds. With
 //!   `busy_poll` the thread spins through that window instead of blocking until a receive
 //!   task signals, and reads the sockets itself, so neither its own wake-up nor a slow
 //!   receive task stands between arrival and answer.
@@ -127,6 +128,8 @@ pub struct LoopStatus {
     pub non_finite_commands: u64,
     /// Tick phase shift applied by the alignment, µs.
     pub phase_shift_us: Option<f64>,
+    /// Spread of the telemetry arrivals of one period found by the alignment, µs.
+    pub arrival_spread_us: Option<f64>,
 }
 
 /// Shared between the loop thread and the lifecycle.
@@ -263,7 +266,8 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     // At least 20 ticks, at most ALIGN_SAMPLES, and no more than 0.2 s of them: at 100 Hz the
     // hold before the mission is too short for 200 ticks.
     let align_ticks = ((0.2 / period_s).round() as usize).clamp(20, ALIGN_SAMPLES);
-    let mut phases: Vec<u64> = Vec::with_capacity(align_ticks * n.min(3));
+    let mut phases: Vec<u64> = Vec::with_capacity(align_ticks * n);
+    let (mut early_window, mut fresh_since) = (EARLY_WINDOW, FRESH_SINCE);
     let mut aligned = false;
     let mut missed_ticks = 0;
     let mut non_finite = 0;
@@ -313,8 +317,8 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                 // cores a thread spinning on it delays the very receive tasks it waits for.
                 // With busy_poll it reads the sockets itself in the window instead.
                 let wake = if aligned {
-                    wait_until(deadline.checked_sub(EARLY_WINDOW).unwrap_or(deadline), Duration::ZERO);
-                    let since = deadline.checked_sub(FRESH_SINCE.min(period)).unwrap_or(deadline);
+                    wait_until(deadline.checked_sub(early_window).unwrap_or(deadline), Duration::ZERO);
+                    let since = deadline.checked_sub(fresh_since.min(period)).unwrap_or(deadline);
                     if busy_poll {
                         poll_for_period_telemetry(&slots, &mut receive_buffer, since, deadline)
                     } else {
@@ -517,14 +521,17 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         }
 
         // Phase alignment, once, before the mission.
-        if !aligned && phases.len() >= align_ticks * n.min(3) && mission_start.is_none() {
+        if !aligned && phases.len() >= align_ticks * n && mission_start.is_none() {
             if let Pacing::Realtime { align_to_telemetry: true, .. } = pacing {
-                let shift_ns = alignment_shift_ns(&phases, period.as_nanos() as u64, ALIGN_MARGIN.as_nanos() as u64);
-                grid_epoch += Duration::from_nanos(shift_ns);
+                let alignment = align_to_arrivals(&phases, period.as_nanos() as u64, ALIGN_MARGIN.as_nanos() as u64);
+                grid_epoch += Duration::from_nanos(alignment.shift_ns);
+                (early_window, fresh_since) =
+                    tick_windows(Duration::from_nanos(alignment.spread_ns), ALIGN_MARGIN, period);
                 // Next deadline: the first shifted slot after now.
                 let since = Instant::now().saturating_duration_since(grid_epoch).as_secs_f64();
                 k = (since / period_s).ceil() as u64 + 1;
-                status.phase_shift_us = Some(shift_ns as f64 * 1e-3);
+                status.phase_shift_us = Some(alignment.shift_ns as f64 * 1e-3);
+                status.arrival_spread_us = Some(alignment.spread_ns as f64 * 1e-3);
             }
             aligned = true;
         }
@@ -703,11 +710,22 @@ fn poll_for_period_telemetry(slots: &[Slot], buffer: &mut [u8], since: Instant, 
     }
 }
 
-/// The shift of the tick grid (ns, in `[0, period)`) that puts each tick `margin` after the
-/// late edge (95th percentile) of the cluster of telemetry arrival phases.
-pub fn alignment_shift_ns(phases_ns: &[u64], period_ns: u64, margin_ns: u64) -> u64 {
+/// Where the telemetry of a period arrives, relative to the tick grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Alignment {
+    /// The shift of the tick grid (ns, in `[0, period)`) that puts each tick `margin` after
+    /// the late edge (95th percentile) of the cluster of arrival phases.
+    pub shift_ns: u64,
+    /// From the cluster's first arrival to its late edge, ns: a few µs for three vehicles,
+    /// about a millisecond for 254 (the vehicles' datagrams come one after another).
+    pub spread_ns: u64,
+}
+
+/// Finds the cluster of telemetry arrival phases (ns modulo `period_ns`; it may wrap) and
+/// the grid shift that puts a tick `margin_ns` after its late edge.
+pub fn align_to_arrivals(phases_ns: &[u64], period_ns: u64, margin_ns: u64) -> Alignment {
     if phases_ns.is_empty() || period_ns == 0 {
-        return 0;
+        return Alignment { shift_ns: 0, spread_ns: 0 };
     }
     let mut sorted: Vec<u64> = phases_ns.iter().map(|p| p % period_ns).collect();
     sorted.sort_unstable();
@@ -723,7 +741,19 @@ pub fn alignment_shift_ns(phases_ns: &[u64], period_ns: u64, margin_ns: u64) -> 
     let mut unwrapped: Vec<u64> = sorted.iter().map(|p| (p + period_ns - start) % period_ns).collect();
     unwrapped.sort_unstable();
     let late = unwrapped[((unwrapped.len() - 1) as f64 * 0.95).round() as usize];
-    (start + late + margin_ns) % period_ns
+    Alignment { shift_ns: (start + late + margin_ns) % period_ns, spread_ns: late }
+}
+
+/// The tick's windows once aligned: `(early, fresh)`. A tick may fire `early` before its
+/// deadline, and a sample counts as this period's if it arrived at most `fresh` before the
+/// deadline. Both cover the arrival cluster: `fresh` must reach back past its first arrival
+/// (the deadline is `margin` after its late edge), else the early vehicles of a large fleet
+/// never count and every tick waits for its deadline. At most 90% of the period.
+fn tick_windows(spread: Duration, margin: Duration, period: Duration) -> (Duration, Duration) {
+    let slack = Duration::from_micros(100);
+    let fresh = FRESH_SINCE.max(spread + margin + slack).min(period.mul_f64(0.9));
+    let early = EARLY_WINDOW.max(fresh.saturating_sub(slack)).min(fresh);
+    (early, fresh)
 }
 
 #[cfg(test)]
@@ -734,11 +764,27 @@ mod tests {
     fn alignment_follows_the_cluster_across_the_wrap() {
         // Arrivals at 990..999 µs and 0..5 µs of a 1000 µs period: the late edge is ~5 µs.
         let phases: Vec<u64> = (990..1000).chain(0..6).map(|us| us * 1000).collect();
-        let shift = alignment_shift_ns(&phases, 1_000_000, 40_000);
-        assert!((44_000..=46_000).contains(&shift), "{shift}");
+        let alignment = align_to_arrivals(&phases, 1_000_000, 40_000);
+        assert!((44_000..=46_000).contains(&alignment.shift_ns), "{alignment:?}");
+        assert!((14_000..=15_000).contains(&alignment.spread_ns), "{alignment:?}");
         let simple: Vec<u64> = (300..310).map(|us| us * 1000).collect();
-        let shift = alignment_shift_ns(&simple, 1_000_000, 40_000);
-        assert!((348_000..=350_000).contains(&shift), "{shift}");
+        let alignment = align_to_arrivals(&simple, 1_000_000, 40_000);
+        assert!((348_000..=350_000).contains(&alignment.shift_ns), "{alignment:?}");
+    }
+
+    #[test]
+    fn the_tick_windows_cover_a_wide_arrival_cluster() {
+        let us = Duration::from_micros;
+        // Three vehicles at 1 kHz: the fixed windows.
+        assert_eq!(tick_windows(us(10), ALIGN_MARGIN, us(1000)), (EARLY_WINDOW, FRESH_SINCE));
+        // 254 vehicles at 100 Hz, arrivals spread over 1.2 ms: the first one still counts.
+        let (early, fresh) = tick_windows(us(1200), ALIGN_MARGIN, us(10_000));
+        assert!(fresh > us(1200) + ALIGN_MARGIN, "{fresh:?}");
+        assert!(early <= fresh && early >= EARLY_WINDOW, "{early:?}");
+        // Never more than 90% of the period.
+        let (early, fresh) = tick_windows(us(5000), ALIGN_MARGIN, us(2000));
+        assert_eq!(fresh, us(1800));
+        assert!(early <= fresh);
     }
 
     #[test]

@@ -281,6 +281,8 @@ pub struct LinksReport {
     pub missed_ticks: u64,
     /// Tick phase shift of the telemetry alignment, µs.
     pub phase_shift_us: Option<f64>,
+    /// Spread of one period's telemetry arrivals found by the alignment, µs.
+    pub arrival_spread_us: Option<f64>,
     /// Ticks run.
     pub ticks: u64,
     /// Loss events.
@@ -341,6 +343,7 @@ fn links_report(
         telemetry_to_setpoint_us: status.telemetry_to_setpoint,
         missed_ticks: status.missed_ticks,
         phase_shift_us: status.phase_shift_us,
+        arrival_spread_us: status.arrival_spread_us,
         ticks: status.ticks,
         losses: status.losses.clone(),
         steps: steps.to_vec(),
