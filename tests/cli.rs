@@ -88,4 +88,10 @@ fn bad_input_is_a_clear_error() {
     let result = formation(&["simulate", &paper(), "--duration", "-1"]);
     assert!(!result.status.success());
     assert!(String::from_utf8_lossy(&result.stderr).contains("--duration -1"));
+
+    // Refused before anything starts: no socket, no SITL.
+    let result = formation(&["fly", &paper(), "--sitl", "--cpu-latency", "fast"]);
+    assert_eq!(result.status.code(), Some(2), "clap's usage error");
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("`fast`") && stderr.contains("expected `off` or a wake-up latency in µs"), "{stderr}");
 }
