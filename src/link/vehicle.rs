@@ -250,12 +250,6 @@ impl TelemetrySignal {
         lock(&self.state).generation
     }
 
-    /// Waits until the generation differs from `seen` or `timeout` passes; returns the
-    /// generation.
-    pub fn wait_change(&self, seen: u64, timeout: Duration) -> u64 {
-        self.wait_arrivals(seen, 1, timeout)
-    }
-
     /// Waits until `arrivals` (at least 1) have been counted since generation `seen`, or
     /// `timeout` passes; returns the generation. Ask for no more arrivals than can come: an
     /// arrival of a vehicle not waited for counts too, so asking for fewer only wakes early.
@@ -824,10 +818,10 @@ mod tests {
         // More asked for than come: the timeout ends the wait, with what did come.
         let generation = signal.wait_arrivals(seen, 10, Duration::from_millis(30));
         assert_eq!(generation, seen + 3);
-        // `wait_change` is one arrival.
+        // Zero arrivals asked for is one.
         let notifier = signal.clone();
         let one = std::thread::spawn(move || notifier.notify());
-        let generation = signal.wait_change(seen + 3, Duration::from_secs(5));
+        let generation = signal.wait_arrivals(seen + 3, 0, Duration::from_secs(5));
         assert_eq!(generation, seen + 4);
         one.join().unwrap();
     }
