@@ -139,6 +139,28 @@ fn tick_cost(n: usize, ticks: usize) -> LatencyHistogram {
     histogram
 }
 
+/// The loop figures of one benchmark flight (tick lateness and latency are empty in lockstep).
+fn print_flight((report, wall_s): (FlyReport, f64)) {
+    let l = &report.links;
+    println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
+    println!(
+        "outcome: {}; {:.1} s wall; {} vehicles; {} ticks, {} missed; phase shift {:?} µs, arrival spread {:?} µs",
+        report.outcome,
+        wall_s,
+        l.vehicles.len(),
+        l.ticks,
+        l.missed_ticks,
+        l.phase_shift_us,
+        l.arrival_spread_us
+    );
+    println!("tick lateness         µs: {:?}", l.tick_lateness_us);
+    println!("telemetry → setpoint  µs: {:?}", l.telemetry_to_setpoint_us);
+    println!("compute + send (tick) µs: {:?}", l.tick_compute_us);
+    if let Some(s) = &report.summary {
+        println!("shape error max {:.3} mm", s.shape_error_max_m.unwrap_or(f64::NAN) * 1e3);
+    }
+}
+
 fn main() {
     // `cargo test --benches` runs benches with --bench absent: keep that quick.
     let quick = !std::env::args().any(|a| a == "--bench");
@@ -149,8 +171,7 @@ fn main() {
     }
 
     // Optional section filter: `cargo bench --bench fly -- latency|scale|scale-realtime|cost`
-    // runs one part,
-    // `latency:N` only the Nth (from 1) mode of part 1.
+    // runs one part, `latency:N` only the Nth (from 1) mode of part 1.
     let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let wanted = |section: &str| only.as_deref().is_none_or(|o| o.split(':').next() == Some(section));
     let mode_wanted =
@@ -168,39 +189,18 @@ fn main() {
             continue;
         }
         println!("== 1. 3 vehicles, 1 kHz, real time, loopback, built-in SITL (config/short.toml), {label}");
-        let (report, wall_s) = fly(&short, false, 1000.0, true, busy_poll, cpu_latency_us);
-        let l = &report.links;
-        println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
-        println!(
-            "outcome: {}; {:.1} s wall; {} ticks, {} missed; phase shift {:?} µs",
-            report.outcome, wall_s, l.ticks, l.missed_ticks, l.phase_shift_us
-        );
-        println!("tick lateness         µs: {:?}", l.tick_lateness_us);
-        println!("telemetry → setpoint  µs: {:?}", l.telemetry_to_setpoint_us);
-        println!("compute + send (tick) µs: {:?}", l.tick_compute_us);
-        if let Some(s) = &report.summary {
-            println!("shape error max {:.3} mm", s.shape_error_max_m.unwrap_or(f64::NAN) * 1e3);
-        }
+        print_flight(fly(&short, false, 1000.0, true, busy_poll, cpu_latency_us));
     }
 
-    if wanted("scale") {
-        println!("\n== 2. 254 vehicles (the most MAVLink ids allow), 100 Hz, lockstep with the built-in SITL");
-        let grid = grid_mission(254, 2.0);
-        let (report, wall_s) = fly(&grid, true, 100.0, false, false, Some(0));
-        let l = &report.links;
-        println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
-        println!("outcome: {}; {:.1} s wall for {} ticks", report.outcome, wall_s, l.ticks);
-        println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
-    }
-    if wanted("scale-realtime") {
-        println!("\n== 2b. 254 vehicles, 100 Hz, real time, the built-in SITL on the other core");
-        let grid = grid_mission(254, 2.0);
-        let (report, wall_s) = fly(&grid, false, 100.0, false, false, Some(0));
-        let l = &report.links;
-        println!("outcome: {}; {:.1} s wall for {} ticks, {} missed", report.outcome, wall_s, l.ticks, l.missed_ticks);
-        println!("tick lateness µs: {:?}", l.tick_lateness_us);
-        println!("telemetry → setpoint µs: {:?}", l.telemetry_to_setpoint_us);
-        println!("compute + send (tick, 254 vehicles) µs: {:?}", l.tick_compute_us);
+    let scales = [
+        ("scale", "2. 254 vehicles (the most MAVLink ids allow), 100 Hz, lockstep with the built-in SITL", true),
+        ("scale-realtime", "2b. 254 vehicles, 100 Hz, real time, the built-in SITL on the other core", false),
+    ];
+    for (section, label, lockstep) in scales {
+        if wanted(section) {
+            println!("\n== {label}");
+            print_flight(fly(&grid_mission(254, 2.0), lockstep, 100.0, false, false, Some(0)));
+        }
     }
     if !wanted("cost") {
         return;
