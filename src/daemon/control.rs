@@ -717,7 +717,8 @@ pub struct Alignment {
     /// the late edge (95th percentile) of the cluster of arrival phases.
     pub shift_ns: u64,
     /// From the cluster's first arrival to its late edge, ns: a few µs for three vehicles,
-    /// about a millisecond for 254 (the vehicles' datagrams come one after another).
+    /// 2–5 ms for 254 at 100 Hz (measured; the vehicles' datagrams come one after another,
+    /// and each vehicle's stream keeps its own phase).
     pub spread_ns: u64,
 }
 
