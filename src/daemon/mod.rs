@@ -312,13 +312,9 @@ pub struct VehicleLinkReport {
     pub last_age_s: Option<f64>,
 }
 
-fn links_report(
-    links: &[VehicleLink],
-    status: &LoopStatus,
-    options: &FlyOptions,
-    steps: &[(String, f64)],
-    cpu_latency: &CpuLatencyStatus,
-) -> LinksReport {
+/// `links.json`: the flight's links and loop as `status` shows them.
+fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport {
+    let (links, options) = (&flight.links, &flight.options);
     LinksReport {
         pacing: if options.lockstep { "lockstep" } else { "realtime" }.to_owned(),
         rate_hz: options.rate_hz,
@@ -346,8 +342,8 @@ fn links_report(
         arrival_spread_us: status.arrival_spread_us,
         ticks: status.ticks,
         losses: status.losses.clone(),
-        steps: steps.to_vec(),
-        cpu_latency: cpu_latency.clone(),
+        steps: flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+        cpu_latency: flight.cpu_latency.clone(),
     }
 }
 
@@ -899,8 +895,7 @@ pub async fn run(
         }
         _ => None,
     };
-    let steps = flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let links_report = links_report(&flight.links, &status, &options, &steps, &flight.cpu_latency);
+    let links_report = links_report(&flight, &status);
     let links_path = out.join("links.json");
     write_json(&links_path, &links_report).map_err(output_error(&links_path))?;
     let outcome_path = out.join("outcome.json");
@@ -938,8 +933,7 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
             None => {}
         }
         if n % 5 == 0 {
-            let steps = flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone();
-            let report = links_report(&flight.links, &status, &flight.options, &steps, &flight.cpu_latency);
+            let report = links_report(&flight, &status);
             if let Err(e) = write_json(&links_path, &report) {
                 tracing::warn!("writing {}: {e}", links_path.display());
             }
