@@ -126,6 +126,18 @@ pub enum DisturbanceArg {
     Mission,
 }
 
+/// `--cpu-latency`, shared by `fly` and `sitl`.
+#[derive(Debug, clap::Args)]
+pub struct CpuLatencyArg {
+    /// Bound the CPUs' wake-up latency while the command runs, in µs (0: idle CPUs poll
+    /// instead of halting), through the kernel's /dev/cpu_dma_latency; `off` leaves the idle
+    /// states alone. Without write access to the device it runs anyway and warns.
+    #[arg(long = "cpu-latency", default_value = "0", value_parser = formation::cpu_latency::parse_option)]
+    // Spelled out so clap takes the parser's own `Option` (`off`) rather than treating the
+    // option as one that may be absent.
+    pub us: std::option::Option<u32>,
+}
+
 /// `formation fly`.
 #[derive(Debug, clap::Args)]
 pub struct FlyArgs {
@@ -160,13 +172,9 @@ pub struct FlyArgs {
     /// (lower latency; costs up to half a core at 1 kHz).
     #[arg(long)]
     pub busy_poll: bool,
-    /// Bound the CPUs' wake-up latency for the flight, in µs (0: idle CPUs poll instead of
-    /// halting), through the kernel's /dev/cpu_dma_latency; `off` leaves the idle states alone.
-    /// Without write access to the device the flight runs anyway and warns.
-    #[arg(long, default_value = "0", value_parser = formation::cpu_latency::parse_option)]
-    // Spelled out so clap takes the parser's own `Option` (`off`) rather than treating the
-    // option as one that may be absent.
-    pub cpu_latency: std::option::Option<u32>,
+    /// The CPU wake-up latency bound held for the flight.
+    #[command(flatten)]
+    pub cpu_latency: CpuLatencyArg,
     /// Do not draw the report at the end.
     #[arg(long)]
     pub no_report: bool,
@@ -216,11 +224,9 @@ pub struct SitlArgs {
     /// Probability that a datagram is reordered.
     #[arg(long, default_value_t = 0.0)]
     pub reorder: f64,
-    /// Bound the CPUs' wake-up latency while the SITL runs, in µs, through
-    /// /dev/cpu_dma_latency (0: idle CPUs poll); `off` leaves the idle states alone.
-    #[arg(long, default_value = "0", value_parser = formation::cpu_latency::parse_option)]
-    // Spelled out so clap takes the parser's own `Option` (`off`).
-    pub cpu_latency: std::option::Option<u32>,
+    /// The CPU wake-up latency bound held while the SITL runs.
+    #[command(flatten)]
+    pub cpu_latency: CpuLatencyArg,
     /// Seed of the link faults.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

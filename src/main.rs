@@ -289,7 +289,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     options.spin = std::time::Duration::from_micros(args.spin_us);
     options.align_to_telemetry = !args.no_align;
     options.busy_poll = args.busy_poll;
-    options.cpu_latency_us = args.cpu_latency;
+    options.cpu_latency_us = args.cpu_latency.us;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
@@ -422,7 +422,7 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
     }
     let end_s = config.duration_s;
     // Held while the SITL runs; lockstep too, where every simulated step waits on wake-ups.
-    let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency);
+    let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency.us);
     let rt = runtime()?;
     rt.block_on(async {
         let world = formation_sitl::world::start(config).await.context("starting the SITL")?;

@@ -11,10 +11,9 @@
 //!   arrivals; from then on a tick fires as soon as every vehicle's sample of the period is in
 //!   (blocking on the telemetry signal, at most `EARLY_WINDOW` before its deadline, more when
 //!   a large fleet's arrivals spread wider, never after it), so commands answer the freshest
-//!   state within tens of microseconds. With
-//!   `busy_poll` the thread spins through that window instead of blocking until a receive
-//!   task signals, and reads the sockets itself, so neither its own wake-up nor a slow
-//!   receive task stands between arrival and answer.
+//!   state within tens of microseconds. With `busy_poll` the thread spins through that
+//!   window instead of blocking until a receive task signals, and reads the sockets itself,
+//!   so neither its own wake-up nor a slow receive task stands between arrival and answer.
 //! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick is the answer to the
 //!   vehicles' ODOMETRY of one instant, stamped with that instant (`time_boot_ms`), and mission
 //!   time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
