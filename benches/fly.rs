@@ -83,12 +83,13 @@ fn fly(
         options.cpu_latency_us = cpu_latency_us;
         options.live_status = false;
         let started = Instant::now();
-        let report = daemon::run(mission.clone(), endpoints, options, std::future::pending()).await.unwrap();
+        let flown = daemon::run(mission.clone(), endpoints, options, std::future::pending()).await;
         let wall_s = started.elapsed().as_secs_f64();
         world.shutdown();
         let _ = world.join().await;
+        // Removed before the result is looked at: a 254-vehicle recording is over 1 GB.
         let _ = std::fs::remove_dir_all(out);
-        (report, wall_s)
+        (flown.unwrap(), wall_s)
     })
 }
 

@@ -2,8 +2,12 @@
 //! documented schema, `check` accepts the paper's mission and refuses a too-close one with
 //! the pair and the time, and bad input gets a clear error and a non-zero status.
 
-use std::path::PathBuf;
+#[path = "common/scratch.rs"]
+mod scratch;
+
 use std::process::{Command, Output};
+
+use scratch::Scratch;
 
 const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
 
@@ -15,10 +19,9 @@ fn paper() -> String {
     concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml").to_owned()
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("formation-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// A scratch output directory for one test, removed when the test passes.
+fn scratch(name: &str) -> Scratch {
+    Scratch::under(&std::env::temp_dir(), &format!("formation-cli-{name}"))
 }
 
 #[test]
@@ -49,7 +52,6 @@ fn simulate_writes_trace_and_summary() {
     }
     assert_eq!(summary["settings"]["actuators"], "ideal");
     assert_eq!(summary["position_error_rms_m"].as_array().unwrap().len(), 3);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]

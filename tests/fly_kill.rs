@@ -4,6 +4,9 @@
 //! by a third MAVLink peer (the SITL answers every peer that talks to it). Terminated
 //! (SIGTERM, as Ctrl-C's SIGINT): it commands HOLD itself, writes everything, exits 130.
 
+#[path = "common/scratch.rs"]
+mod scratch;
+
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::process::{Child, Command, Stdio};
@@ -98,7 +101,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         let id_line = format!("id = {}\n", k + 1);
         text = text.replacen(&id_line, &format!("{id_line}address = \"{address}\"\nlisten = \"127.0.0.1:0\"\n"), 1);
     }
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fly-kill-{}", std::process::id()));
+    let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-kill");
     std::fs::create_dir_all(&dir).unwrap();
     let daemon_mission = dir.join("mission.toml");
     std::fs::write(&daemon_mission, text).unwrap();
@@ -200,8 +203,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
 
 #[test]
 fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fly-term-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-term");
     let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
     let (mut daemon, daemon_err) =
         start_flying(&[mission.as_ref(), "--sitl".as_ref(), "--out".as_ref(), dir.as_os_str()]);

@@ -2,26 +2,21 @@
 //! directory, reported as PNG and SVG, compared; bad traces give errors that name the line
 //! and the column.
 
+#[path = "common/scratch.rs"]
+mod scratch;
 #[path = "../src/report/synthetic.rs"]
 mod synthetic;
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use formation::report::{write_comparison, write_report, ImageFormat, ReportError, ReportOptions};
+use scratch::Scratch;
 use synthetic::SyntheticRun;
 
-/// A fresh directory under the system temp dir, unique per test and per process.
-fn temp_dir(name: &str) -> PathBuf {
-    static COUNTER: AtomicUsize = AtomicUsize::new(0);
-    let dir = std::env::temp_dir().join(format!(
-        "formation-report-{}-{}-{name}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
+/// A fresh directory under the system temp dir, unique per test and per process, removed
+/// when the test passes.
+fn temp_dir(name: &str) -> Scratch {
+    Scratch::temp(&format!("report-{name}"))
 }
 
 /// Width and height from a PNG's IHDR chunk, after checking the signature.
@@ -91,7 +86,6 @@ fn png_report_writes_every_file_at_the_expected_size() {
     ] {
         assert!(report.contains(needle), "report.md lacks `{needle}`:\n{report}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -114,26 +108,23 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     // Rotors that were not recorded are "not measured", not "ideal" (what a flight shows).
     assert!(report.contains("(position.svg)") && report.contains("— (not measured)"), "{report}");
     assert!(!report.contains("(ideal)"), "{report}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn comparison_of_two_runs_writes_the_figure_and_the_table() {
     let a = temp_dir("compare-a");
     let b = temp_dir("compare-b");
-    let out = temp_dir("compare-out").join("nested");
+    let out_root = temp_dir("compare-out");
+    let out = out_root.join("nested");
     SyntheticRun { duration_s: 2.0, ..SyntheticRun::default() }.write(&a).expect("run a");
     SyntheticRun { duration_s: 2.5, seed: 7, ..SyntheticRun::default() }.write(&b).expect("run b");
-    let written = write_comparison(&[a.clone(), b.clone()], &out, ImageFormat::Png).expect("compare");
+    let written = write_comparison(&[a.to_path_buf(), b.to_path_buf()], &out, ImageFormat::Png).expect("compare");
     assert_eq!(written, vec![out.join("compare.png"), out.join("compare.md")]);
     assert_eq!(png_size(&written[0]), (1600, 1000));
     let table = std::fs::read_to_string(&written[1]).expect("compare.md");
     assert!(table.contains("gsmc / rotors / sign ("), "labels made unique:\n{table}");
     assert!(table.contains("![comparison](compare.png)"), "{table}");
     assert!(table.contains("shape error max"), "{table}");
-    for dir in [a, b, out] {
-        let _ = std::fs::remove_dir_all(dir);
-    }
     assert!(matches!(write_comparison(&[], Path::new("."), ImageFormat::Png), Err(ReportError::NoRuns)));
 }
 
@@ -159,7 +150,6 @@ fn a_non_numeric_cell_is_reported_with_its_line_and_column() {
     }
     let message = error.to_string();
     assert!(message.contains("line 5") && message.contains("ref_z_m") && message.contains("1O.0"), "{message}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -172,7 +162,6 @@ fn a_missing_column_is_named() {
     let error = write_report(&dir, &ReportOptions::default()).expect_err("missing column");
     assert!(matches!(&error, ReportError::MissingColumn { column, .. } if column == "cmd_p2"), "{error:?}");
     assert!(error.to_string().contains("`cmd_p2`"), "{error}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -198,7 +187,6 @@ fn missing_files_unknown_vehicles_and_bad_summaries_are_clear_errors() {
     // A bare summary (only the geometry) still gives a full report.
     std::fs::write(dir.join("summary.json"), r#"{"t2_s": 3, "pairs": []}"#).expect("summary");
     write_report(&dir, &ReportOptions::default()).expect("minimal summary is enough");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The paper-sized report (12 s, 3 vehicles, 1 kHz: 36 000 rows), timed. Run it with
@@ -208,7 +196,9 @@ fn missing_files_unknown_vehicles_and_bad_summaries_are_clear_errors() {
 #[ignore = "timing and images for a person to look at; run in release"]
 fn paper_sized_report_timing() {
     let keep = std::env::var_os("FORMATION_REPORT_KEEP").map(PathBuf::from);
-    let root = keep.clone().unwrap_or_else(|| temp_dir("paper-sized"));
+    // Held to the end: without FORMATION_REPORT_KEEP the runs are removed when it passes.
+    let held = keep.is_none().then(|| temp_dir("paper-sized"));
+    let root = keep.or_else(|| held.as_ref().map(|s| s.to_path_buf())).expect("a directory");
     let paper = root.join("paper");
     let flight = root.join("no-wrench");
     SyntheticRun { duration_s: 12.0, ..SyntheticRun::default() }.write(&paper).expect("paper-sized run");
@@ -237,7 +227,4 @@ fn paper_sized_report_timing() {
     let start = std::time::Instant::now();
     write_report(&long, &ReportOptions::default()).expect("long report");
     println!("write_report, 102 000 rows, png: {:.3} s", start.elapsed().as_secs_f64());
-    if keep.is_none() {
-        let _ = std::fs::remove_dir_all(&root);
-    }
 }

@@ -4,24 +4,25 @@
 
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
+pub mod scratch;
+
+use std::path::Path;
 use std::time::Duration;
 
 use formation::daemon::{self, FlyOptions, FlyReport, VehicleEndpoint};
 use formation::mission::Mission;
 use formation::sitl_cmd::{world_config, SitlOptions};
 use formation_sitl::world::{VehicleSnapshot, WorldConfig, WorldStats};
+use scratch::Scratch;
 
 /// A mission from `config/`.
 pub fn mission(name: &str) -> Mission {
     Mission::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join(name)).expect("mission loads")
 }
 
-/// A fresh output directory under the target directory.
-pub fn out_dir(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{test}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+/// A fresh output directory under the target directory, removed when the test passes.
+pub fn out_dir(test: &str) -> Scratch {
+    Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), test)
 }
 
 /// What a flight against the built-in SITL left.
@@ -32,6 +33,8 @@ pub struct Flown {
     pub vehicles: Vec<VehicleSnapshot>,
     /// The SITL's own figures (its largest lag behind real time among them).
     pub world: Option<WorldStats>,
+    /// The daemon's output directory (`report.out_dir`), removed when the test passes.
+    pub out: Scratch,
 }
 
 impl Flown {
@@ -71,7 +74,8 @@ pub fn fly(
             .zip(&world.addresses)
             .map(|(socket, address)| VehicleEndpoint { socket, peer: Some(*address) })
             .collect();
-        let mut fly_options = FlyOptions::new(mission, out_dir(test));
+        let out = out_dir(test);
+        let mut fly_options = FlyOptions::new(mission, out.to_path_buf());
         fly_options.live_status = false;
         fly_options.lockstep = sitl.lockstep;
         options(&mut fly_options);
@@ -89,7 +93,7 @@ pub fn fly(
         let vehicles = world.snapshot();
         world.shutdown();
         let world = world.join().await.ok();
-        Flown { report, vehicles, world }
+        Flown { report, vehicles, world, out }
     })
 }
 
