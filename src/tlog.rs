@@ -98,8 +98,18 @@ impl TlogWriter {
                     (guard.closed, guard.frames)
                 };
                 if !spare.is_empty() {
-                    file.write_all(&spare)?;
-                    file.flush()?;
+                    if let Err(error) = file.write_all(&spare).and_then(|()| file.flush()) {
+                        // A full disk: stop recording rather than buffer the rest of the
+                        // flight in memory (40 MB/s at 254 vehicles). What is on disk stays.
+                        let mut guard = match thread_shared.buffer.lock() {
+                            Ok(b) => b,
+                            Err(poisoned) => poisoned.into_inner(),
+                        };
+                        guard.closed = true;
+                        guard.bytes = Vec::new();
+                        tracing::error!("flight.tlog: {error}; no more frames are recorded");
+                        return Err(error);
+                    }
                     spare.clear();
                 }
                 if closed {
@@ -160,5 +170,26 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(bytes, [1, 2, 3, 4, 5, 6, 7, 8, 0xfd, 1, 2, 1, 2, 3, 4, 5, 6, 7, 8, 0xfe]);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// `/dev/full` fails every write with ENOSPC, as a full disk does.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_full_disk_stops_the_recording_and_is_reported_at_close() {
+        let writer = TlogWriter::create(Path::new("/dev/full")).expect("/dev/full opens");
+        let sink = writer.sink();
+        sink.append(1, [&[0xfd_u8; 64][..]]);
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        // Once the writer has met the error, appends are dropped, not buffered.
+        while !sink.shared.buffer.lock().unwrap().closed {
+            assert!(std::time::Instant::now() < deadline, "the writer never tried to write");
+            sink.append(2, [&[0xfd_u8; 64][..]]);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        sink.append(3, [&[0xfd_u8; 1 << 16][..]]);
+        assert!(sink.shared.buffer.lock().unwrap().bytes.is_empty());
+        let error = writer.close().unwrap_err();
+        const ENOSPC: i32 = 28;
+        assert_eq!(error.raw_os_error(), Some(ENOSPC), "{error}");
     }
 }

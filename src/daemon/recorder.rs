@@ -103,9 +103,15 @@ impl Recorder {
         let (tx, rx) = mpsc::channel();
         let spare = SpareRows::default();
         let thread_spare = spare.clone();
-        let thread = std::thread::Builder::new()
-            .name("formation-recorder".into())
-            .spawn(move || record(rx, thread_spare, trace, metrics, summary, summary_path, vehicles))?;
+        let thread = std::thread::Builder::new().name("formation-recorder".into()).spawn(move || {
+            let recording = record(rx, thread_spare, trace, metrics, summary, summary_path, vehicles);
+            // Said when it happens (a full disk, say), not only when the flight ends:
+            // the flight goes on, the ticks queued from now on are dropped.
+            if let Err(error) = &recording {
+                tracing::error!("trace.csv / summary.json: {error}; no more rows are recorded");
+            }
+            recording
+        })?;
         Ok(Recorder { tx, spare, thread: Some(thread) })
     }
 
