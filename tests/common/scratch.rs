@@ -28,11 +28,6 @@ impl Scratch {
         std::fs::create_dir_all(&scratch.path).expect("scratch dir");
         scratch
     }
-
-    /// The directory.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
 }
 
 impl Deref for Scratch {
