@@ -10,7 +10,7 @@
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::Path;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -36,6 +36,14 @@ struct Shared {
     wake: Condvar,
 }
 
+impl Shared {
+    /// The buffer, even if a writer panicked while holding it: its bytes are whole records
+    /// or nothing, since each append extends it under the lock without yielding.
+    fn buffer(&self) -> MutexGuard<'_, Buffer> {
+        self.buffer.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+}
+
 /// A handle to append frames to the tlog; cheap to clone, usable from any thread.
 #[derive(Clone)]
 pub struct TlogSink {
@@ -51,10 +59,7 @@ impl std::fmt::Debug for TlogSink {
 impl TlogSink {
     /// Appends frames that were sent or received together at `unix_time_us`.
     pub fn append<'a>(&self, unix_time_us: u64, frames: impl IntoIterator<Item = &'a [u8]>) {
-        let mut buffer = match self.shared.buffer.lock() {
-            Ok(b) => b,
-            Err(poisoned) => poisoned.into_inner(),
-        };
+        let mut buffer = self.shared.buffer();
         if buffer.closed {
             return;
         }
@@ -85,14 +90,9 @@ impl TlogWriter {
             let mut spare = Vec::new();
             loop {
                 let (closed, frames) = {
-                    let guard = match thread_shared.buffer.lock() {
-                        Ok(b) => b,
-                        Err(poisoned) => poisoned.into_inner(),
-                    };
-                    let (mut guard, _) = match thread_shared.wake.wait_timeout(guard, FLUSH_PERIOD) {
-                        Ok(r) => r,
-                        Err(poisoned) => poisoned.into_inner(),
-                    };
+                    let guard = thread_shared.buffer();
+                    let (mut guard, _) =
+                        thread_shared.wake.wait_timeout(guard, FLUSH_PERIOD).unwrap_or_else(|p| p.into_inner());
                     // Swap buffers so writers never wait for the disk.
                     std::mem::swap(&mut guard.bytes, &mut spare);
                     (guard.closed, guard.frames)
@@ -101,10 +101,7 @@ impl TlogWriter {
                     if let Err(error) = file.write_all(&spare).and_then(|()| file.flush()) {
                         // A full disk: stop recording rather than buffer the rest of the
                         // flight in memory (40 MB/s at 254 vehicles). What is on disk stays.
-                        let mut guard = match thread_shared.buffer.lock() {
-                            Ok(b) => b,
-                            Err(poisoned) => poisoned.into_inner(),
-                        };
+                        let mut guard = thread_shared.buffer();
                         guard.closed = true;
                         guard.bytes = Vec::new();
                         tracing::error!("flight.tlog: {error}; no more frames are recorded");
@@ -133,10 +130,7 @@ impl TlogWriter {
 
     fn close_inner(&mut self) -> io::Result<u64> {
         {
-            let mut buffer = match self.shared.buffer.lock() {
-                Ok(b) => b,
-                Err(poisoned) => poisoned.into_inner(),
-            };
+            let mut buffer = self.shared.buffer();
             buffer.closed = true;
         }
         self.shared.wake.notify_all();
@@ -181,13 +175,13 @@ mod tests {
         sink.append(1, [&[0xfd_u8; 64][..]]);
         let deadline = std::time::Instant::now() + Duration::from_secs(5);
         // Once the writer has met the error, appends are dropped, not buffered.
-        while !sink.shared.buffer.lock().unwrap().closed {
+        while !sink.shared.buffer().closed {
             assert!(std::time::Instant::now() < deadline, "the writer never tried to write");
             sink.append(2, [&[0xfd_u8; 64][..]]);
             std::thread::sleep(Duration::from_millis(5));
         }
         sink.append(3, [&[0xfd_u8; 1 << 16][..]]);
-        assert!(sink.shared.buffer.lock().unwrap().bytes.is_empty());
+        assert!(sink.shared.buffer().bytes.is_empty());
         let error = writer.close().unwrap_err();
         const ENOSPC: i32 = 28;
         assert_eq!(error.raw_os_error(), Some(ENOSPC), "{error}");
