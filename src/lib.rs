@@ -31,4 +31,5 @@ pub mod report;
 pub mod shaper;
 pub mod simulate;
 pub mod sitl_cmd;
+mod sync;
 pub mod tlog;

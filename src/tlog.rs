@@ -14,6 +14,8 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use crate::sync::lock;
+
 /// How often the buffer goes to the file (the issue asks for at least every second).
 pub const FLUSH_PERIOD: Duration = Duration::from_millis(200);
 
@@ -37,10 +39,9 @@ struct Shared {
 }
 
 impl Shared {
-    /// The buffer, even if a writer panicked while holding it: its bytes are whole records
-    /// or nothing, since each append extends it under the lock without yielding.
+    /// The buffer, even if a writer panicked while holding it ([`crate::sync::lock`]).
     fn buffer(&self) -> MutexGuard<'_, Buffer> {
-        self.buffer.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+        lock(&self.buffer)
     }
 }
 

@@ -20,7 +20,7 @@
 //!   (the loop withholds its answer at the gate, so the simulation waits), which makes a whole
 //!   flight, arming included, deterministic.
 
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use formation_sitl::attitude::{mrp_principal, quaternion_from_mrp};
@@ -36,6 +36,7 @@ use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
 use crate::metrics::shape_pairs;
 use crate::mission::{Mission, OnVehicleLost};
 use crate::shaper::{formation_references, Reference, StartPose, VehicleReference};
+use crate::sync::lock;
 
 /// How the loop is clocked.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -137,13 +138,6 @@ pub struct ControlShared {
     request: Mutex<Request>,
     gate_us: Mutex<Option<u64>>,
     status: Mutex<LoopStatus>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    match m.lock() {
-        Ok(g) => g,
-        Err(poisoned) => poisoned.into_inner(),
-    }
 }
 
 impl ControlShared {

@@ -31,6 +31,7 @@ use crate::link::{CommandError, FlightClock, LinkConfig, LinkCounters, Telemetry
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::report::{Settings, Summary};
+use crate::sync::lock;
 use crate::tlog::TlogWriter;
 use control::{ControlSetup, ControlShared, LoopStatus, LossEvent, Pacing, Request};
 use lifecycle::{check_start, discovery, Discovery, StartProblem};
@@ -342,7 +343,7 @@ fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport {
         arrival_spread_us: status.arrival_spread_us,
         ticks: status.ticks,
         losses: status.losses.clone(),
-        steps: flight.steps.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+        steps: lock(&flight.steps).clone(),
         cpu_latency: flight.cpu_latency.clone(),
     }
 }
@@ -413,15 +414,15 @@ struct Flight {
 
 impl Flight {
     fn set_step(&self, step: Step) {
-        *self.step.lock().unwrap_or_else(|p| p.into_inner()) = step;
+        *lock(&self.step) = step;
         let status = self.control.status();
         let clock = status.paused_at_us.map_or(status.clock_s, |p| p as f64 * 1e-6);
-        self.steps.lock().unwrap_or_else(|p| p.into_inner()).push((step.name().to_owned(), clock));
+        lock(&self.steps).push((step.name().to_owned(), clock));
         tracing::info!(step = step.name(), "lifecycle");
     }
 
     fn step(&self) -> Step {
-        *self.step.lock().unwrap_or_else(|p| p.into_inner())
+        *lock(&self.step)
     }
 
     fn failed(&self, message: String) -> FlyOutcome {

@@ -19,6 +19,7 @@ use crate::metrics::{MetricsAccumulator, RunMetrics};
 use crate::record::{TraceRow, TraceWriter};
 use crate::report::Summary;
 use crate::shaper::Reference;
+use crate::sync::lock;
 
 /// How often the trace is flushed and `summary.json` rewritten.
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
@@ -149,7 +150,7 @@ pub struct RecordSender {
 impl RecordSender {
     /// An empty row buffer for `vehicles` rows: one the recorder has emptied if there is one.
     pub fn rows_buffer(&self, vehicles: usize) -> Vec<RowRecord> {
-        let reused = self.spare.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let reused = lock(&self.spare).pop();
         let mut rows = reused.unwrap_or_default();
         rows.reserve(vehicles);
         rows
@@ -215,7 +216,7 @@ fn record(
             }
             let mut rows = tick.rows;
             rows.clear();
-            let mut spare = spare.lock().unwrap_or_else(|p| p.into_inner());
+            let mut spare = lock(&spare);
             if spare.len() < SPARE_ROWS_MAX {
                 spare.push(rows);
             }

@@ -9,7 +9,7 @@
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU8, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
@@ -24,6 +24,7 @@ use super::codec::{
 };
 use super::stats::{SequenceTracker, TimesyncStats};
 use super::FlightClock;
+use crate::sync::lock;
 use crate::tlog::TlogSink;
 use formation_sitl::plant::RigidBodyState;
 
@@ -263,15 +264,6 @@ impl TelemetrySignal {
         };
         state.wake_at = None;
         state.generation
-    }
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    match m.lock() {
-        Ok(g) => g,
-        // A panicking holder cannot leave these plain-data states half-written in a way that
-        // matters more than losing the link; keep going.
-        Err(poisoned) => poisoned.into_inner(),
     }
 }
 
