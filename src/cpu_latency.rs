@@ -5,8 +5,9 @@
 //! state, and the deeper the state the longer the wake-up; in a virtual machine an idle vCPU
 //! halts and its wake-up costs an exit to the hypervisor. Measured on the 2-core machine this
 //! project is developed on (a nested KVM guest whose idle driver halts at once): with the
-//! CPUs allowed to halt, 3 vehicles at 1 kHz saw telemetry-to-setpoint p99 of 200–960 µs;
-//! with them polling, 117–160 µs (`cargo bench --bench fly`, README).
+//! CPUs allowed to halt, 3 vehicles at 1 kHz saw telemetry-to-setpoint p99 of 151–229 µs;
+//! with them polling, 61–107 µs (7 and 5 runs of `cargo bench --bench fly -- latency`,
+//! README).
 //!
 //! The bound is the kernel's PM QoS interface, the one `cyclictest` and real-time guides use:
 //! write a 32-bit latency in µs to `/dev/cpu_dma_latency` and keep the file open. The kernel

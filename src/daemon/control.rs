@@ -662,6 +662,7 @@ fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> usize {
 
 /// Blocks until no vehicle is [waited for](waiting_for_telemetry), or until `deadline`;
 /// returns when it stopped.
+///
 /// When a sample is late the tick fires at the deadline: the last `spin` before it is spent
 /// spinning on the telemetry state, because a timed wait wakes 50–100 µs late.
 fn wait_for_period_telemetry(

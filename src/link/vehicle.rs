@@ -417,11 +417,11 @@ impl VehicleLink {
 
     /// Reads and handles every datagram already queued on the socket, on the calling thread,
     /// with `buffer` ([`DATAGRAM_MAX`] bytes, as the receive task's: a datagram longer than
-    /// the buffer is truncated and fails its CRC); returns how many. For a control thread that busy-polls before its tick: a datagram
-    /// whose receive task is not running yet (on a VM, waking a halted vCPU costs hundreds of
-    /// µs) is handled at once. The receive task reads the same socket; whichever reader gets
-    /// a datagram handles it the same way, and a sample older than the one held is dropped,
-    /// so the two cannot reorder the telemetry.
+    /// the buffer is truncated and fails its CRC); returns how many. For a control thread
+    /// that busy-polls before its tick: a datagram whose receive task is not running yet (on
+    /// a VM, waking a halted vCPU costs hundreds of µs) is handled at once. The receive task
+    /// reads the same socket; whichever reader gets a datagram handles it the same way, and
+    /// a sample older than the one held is dropped, so the two cannot reorder the telemetry.
     pub fn poll_receive(&self, buffer: &mut [u8]) -> usize {
         let mut handled = 0;
         loop {
@@ -604,7 +604,6 @@ async fn receive_loop(shared: Arc<Shared>) {
     }
 }
 
-/// One received datagram: tlog, identity checks, telemetry, ACKs, TIMESYNC.
 /// Who read a datagram: the link's receive task, or a busy poll on the control thread.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Reader {
@@ -612,6 +611,7 @@ enum Reader {
     Poll,
 }
 
+/// One received datagram: tlog, identity checks, telemetry, ACKs, TIMESYNC.
 fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant, reader: Reader) {
     let vehicle = shared.config.vehicle_id;
     let unix_us = shared.clock.unix_us(now);
