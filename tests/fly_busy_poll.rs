@@ -1,8 +1,9 @@
 //! The short real-time flight with `--busy-poll`: the control thread spins before each tick,
 //! reading the vehicles' sockets itself. It flies as well as the blocking loop, and
 //! telemetry is read on the control thread (its own counter): 88–95% of the datagrams in
-//! most flights, once 3% (the receive task, when awake on the other core, wins the race). Its own test binary, so no other real-time flight shares the cores with the
-//! spinning thread.
+//! most flights, once 3% (the receive task, when awake on the other core, wins the race).
+//! Its own test binary, so no other real-time flight shares the cores with the spinning
+//! thread.
 
 mod common;
 
@@ -29,14 +30,7 @@ fn busy_polled_flight_completes_and_reads_telemetry_on_the_control_thread() {
         report.links.telemetry_to_setpoint_us.p50_us,
         report.links.telemetry_to_setpoint_us.p99_us
     );
-    // Centimetre-level, plus an allowance for stalls of this shared VM (5-35 ms are common):
-    // during one the setpoint streams pause, the vehicles hold their poses while their
-    // references move on at up to ~2 m/s, and each recovers on its own. 2 m per second of
-    // the longest stall on either side (SITL lag, daemon tick lateness).
-    let stall_s = flown.longest_stall_s();
-    let bound_m = 0.05 + 2.0 * stall_s;
-    let shape_m = summary.shape_error_max_m.unwrap();
-    assert!(shape_m < bound_m, "shape error {shape_m} m, bound {bound_m} m (longest stall {stall_s} s)");
+    flown.assert_shape_error_within_stall_allowance();
     common::assert_finals_within(summary, &mission, 0.05);
     for v in &report.links.vehicles {
         let c = &v.counters;

@@ -20,14 +20,7 @@ fn short_real_time_flight_completes_and_records() {
         flown.longest_stall_s() * 1e3
     );
     // Real time on a shared 2-core machine: looser than lockstep, still centimetre-level.
-    // Centimetre-level, plus an allowance for stalls of this shared VM (5-35 ms are common):
-    // during one the setpoint streams pause, the vehicles hold their poses while their
-    // references move on at up to ~2 m/s, and each recovers on its own. 2 m per second of
-    // the longest stall on either side (SITL lag, daemon tick lateness).
-    let stall_s = flown.longest_stall_s();
-    let bound_m = 0.05 + 2.0 * stall_s;
-    let shape_m = summary.shape_error_max_m.unwrap();
-    assert!(shape_m < bound_m, "shape error {shape_m} m, bound {bound_m} m (longest stall {stall_s} s)");
+    flown.assert_shape_error_within_stall_allowance();
     common::assert_finals_within(summary, &mission, 0.05);
     // Every vehicle in HOLD at the end (on_complete = hold), still in the air.
     for v in &flown.vehicles {

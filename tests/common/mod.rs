@@ -46,6 +46,19 @@ impl Flown {
         let world_lag_s = self.world.as_ref().map_or(0.0, |w| w.max_lag_s);
         world_lag_s.max(self.report.links.tick_lateness_us.max_us * 1e-6)
     }
+
+    /// Asserts a real-time flight's shape error stayed centimetre-level (5 cm), plus an
+    /// allowance for stalls of this shared VM (5-35 ms are common): during one the setpoint
+    /// streams pause, the vehicles hold their poses while their references move on at up to
+    /// ~2 m/s, and each recovers on its own. 2 m per second of the
+    /// [longest stall](Self::longest_stall_s).
+    pub fn assert_shape_error_within_stall_allowance(&self) {
+        let stall_s = self.longest_stall_s();
+        let bound_m = 0.05 + 2.0 * stall_s;
+        let summary = self.report.summary.as_ref().expect("a summary");
+        let shape_m = summary.shape_error_max_m.expect("a shape error");
+        assert!(shape_m < bound_m, "shape error {shape_m} m, bound {bound_m} m (longest stall {stall_s} s)");
+    }
 }
 
 /// Flies `mission` against a SITL world built by `configure` from the mission's default
