@@ -1,0 +1,426 @@
+//! One vehicle of the world: its model and state, its MAVLink [`Endpoint`] and its socket,
+//! and what the world puts between them: the fault layer of each direction (on simulated
+//! time), the scripted rotor failures, and the lockstep barrier that follows its ODOMETRY
+//! stream and the setpoints that answer it.
+
+use std::net::SocketAddr;
+
+use nalgebra::Vector6;
+
+use super::config::{seconds_to_us, LockstepConfig, LockstepStart, Pacing, VehicleConfig, WorldConfig};
+use super::receive::Arrival;
+use super::{VehicleSnapshot, VehicleStats};
+use crate::airframe::ROTOR_COUNT;
+use crate::autopilot::{AutopilotConfig, Control};
+use crate::disturbance::Disturbance;
+use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, VehicleView};
+use crate::faults::{FaultyLink, ScriptedFault};
+use crate::plant::{apply_ground_contact, RigidBodyState, Wrench, GRAVITY_MPS2};
+use crate::vehicle::{VehicleModel, VehicleState};
+
+/// ODOMETRY's message id.
+const ODOMETRY_ID: u32 = 331;
+
+/// A datagram on its way out through the fault layer; `odometry_ms` is set for scheduled
+/// ODOMETRY in lockstep, whose sending raises the barrier.
+#[derive(Debug, Clone)]
+struct Queued {
+    to: SocketAddr,
+    bytes: Vec<u8>,
+    odometry_ms: Option<u32>,
+}
+
+pub(super) struct SimVehicle {
+    pub(super) system_id: u8,
+    /// Which vehicle of the disturbance model this is (its phase): system id - 1.
+    disturbance_index: usize,
+    model: VehicleModel,
+    state: VehicleState,
+    /// In ground contact after the last step.
+    landed: bool,
+    endpoint: Endpoint,
+    /// The send descriptor (non-blocking); its duplicate is the receive task's.
+    socket: std::net::UdpSocket,
+    /// The bound address.
+    address: SocketAddr,
+    /// Clients → vehicle.
+    inbound: FaultyLink<Arrival>,
+    /// Vehicle → clients.
+    outbound: FaultyLink<Queued>,
+    /// Scripted rotor failures still to come: (simulated time in µs, rotor), by time.
+    rotor_failures: Vec<(u64, usize)>,
+    /// The newest `time_boot_ms` of a position setpoint that has arrived (before the fault
+    /// layer: the barrier looks at arrivals, so a delayed or lost setpoint releases it too).
+    arrived_position_ms: Option<u32>,
+    /// The same for attitude setpoints.
+    arrived_attitude_ms: Option<u32>,
+    /// Lockstep: the stamp of the newest ODOMETRY sent while the setpoint stream was alive;
+    /// time does not pass it until setpoints stamped at least this much have arrived.
+    barrier_ms: Option<u32>,
+    /// The barrier was given up on after the stall timeout: not waited for until setpoints
+    /// for it arrive.
+    stalled: bool,
+    /// Barriers given up on over the run.
+    stalls: u64,
+    datagrams_sent: u64,
+    send_errors: u64,
+    /// Scratch of [`SimVehicle::flush`]: the addresses of one frame.
+    targets: Vec<SocketAddr>,
+    /// Scratch of [`SimVehicle::pre_step`]: what the outbound fault layer released.
+    released: Vec<Queued>,
+    /// Lockstep pacing: scheduled ODOMETRY raises the barrier.
+    lockstep: bool,
+    /// False while a lockstep clock has not started: a delay in simulated time would never
+    /// elapse, so datagrams pass the fault layer untouched until the first tick.
+    faults_active: bool,
+}
+
+/// The world's vehicles, in the order of `config.vehicles`, each with its socket (to send on)
+/// and bound address.
+pub(super) fn build_vehicles(
+    config: &WorldConfig,
+    sockets: Vec<std::net::UdpSocket>,
+    addresses: &[SocketAddr],
+) -> Vec<SimVehicle> {
+    // SYSTEM_TIME's Unix time: the wall clock at boot in real time, none (0) in lockstep,
+    // where no wall clock may enter the output.
+    let unix_time_at_boot_us = match config.pacing {
+        Pacing::Realtime => {
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok().map(|d| d.as_micros() as u64)
+        }
+        Pacing::Lockstep(_) => None,
+    };
+    config
+        .vehicles
+        .iter()
+        .zip(sockets)
+        .zip(addresses)
+        .map(|((v, socket), &address)| SimVehicle::new(config, v, socket, address, unix_time_at_boot_us))
+        .collect()
+}
+
+/// The intervals, in simulated µs, over which `system_id`'s link is down by the script.
+fn scripted_link_down(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, u64)> {
+    script
+        .iter()
+        .filter_map(|f| match *f {
+            ScriptedFault::LinkDown { system_id: id, from_s, to_s } if id == system_id => {
+                Some((seconds_to_us(from_s), seconds_to_us(to_s)))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+/// `system_id`'s scripted rotor failures: (simulated µs, rotor), sorted by time.
+fn scripted_rotor_failures(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, usize)> {
+    let mut failures: Vec<(u64, usize)> = script
+        .iter()
+        .filter_map(|f| match *f {
+            ScriptedFault::RotorFailure { system_id: id, rotor, at_s } if id == system_id => {
+                Some((seconds_to_us(at_s), rotor))
+            }
+            _ => None,
+        })
+        .collect();
+    failures.sort_unstable();
+    failures
+}
+
+impl SimVehicle {
+    /// Vehicle `v` of `config`, disarmed at its spawn pose with its rotors stopped.
+    fn new(
+        config: &WorldConfig,
+        v: &VehicleConfig,
+        socket: std::net::UdpSocket,
+        address: SocketAddr,
+        unix_time_at_boot_us: Option<u64>,
+    ) -> SimVehicle {
+        let mut state = v.model.initial_state(v.initial_position_m, v.initial_attitude);
+        // Disarmed on the ground: rotors stopped.
+        state.rotors.thrust_n = Vector6::zeros();
+        let down = scripted_link_down(&config.script, v.system_id);
+        let endpoint = Endpoint::new(
+            EndpointConfig {
+                system_id: v.system_id,
+                configured_peer: v.peer,
+                telemetry: config.telemetry,
+                autopilot: AutopilotConfig {
+                    offboard_loss_timeout_s: config.offboard_loss_timeout_s,
+                    ..AutopilotConfig::default()
+                },
+                unix_time_at_boot_us,
+            },
+            state.body,
+        );
+        // Independent fault streams per vehicle and direction.
+        let stream = u64::from(v.system_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        SimVehicle {
+            system_id: v.system_id,
+            disturbance_index: usize::from(v.system_id) - 1,
+            model: v.model.clone(),
+            landed: v.initial_position_m.z <= 0.0,
+            state,
+            endpoint,
+            socket,
+            address,
+            inbound: FaultyLink::new(config.link_faults, stream, down.clone()),
+            outbound: FaultyLink::new(config.link_faults, stream ^ 0xD1B5_4A32_D192_ED03, down),
+            rotor_failures: scripted_rotor_failures(&config.script, v.system_id),
+            arrived_position_ms: None,
+            arrived_attitude_ms: None,
+            barrier_ms: None,
+            stalled: false,
+            stalls: 0,
+            datagrams_sent: 0,
+            send_errors: 0,
+            targets: Vec::new(),
+            released: Vec::new(),
+            lockstep: matches!(config.pacing, Pacing::Lockstep(_)),
+            faults_active: !matches!(
+                config.pacing,
+                Pacing::Lockstep(LockstepConfig { start: LockstepStart::OnFirstSetpoint, .. })
+                    | Pacing::Lockstep(LockstepConfig { start: LockstepStart::WhenAllHaveSetpoints, .. })
+            ),
+        }
+    }
+
+    /// The body state, ground contact and failed rotors, as the endpoint sees them.
+    fn view(&self) -> (RigidBodyState, bool, [bool; ROTOR_COUNT]) {
+        (self.state.body, self.landed, self.state.rotors.failed)
+    }
+
+    /// A setpoint (position or attitude) has arrived, even if the fault layer delays it.
+    pub(super) fn has_setpoint(&self) -> bool {
+        self.arrived_position_ms.is_some() || self.arrived_attitude_ms.is_some()
+    }
+
+    /// The lockstep clock has started: from now on datagrams go through the fault layer.
+    pub(super) fn activate_faults(&mut self) {
+        self.faults_active = true;
+    }
+
+    /// True while lockstep must wait for this vehicle's setpoints of its last ODOMETRY.
+    /// Clears the barrier (and the stall) once they have arrived.
+    pub(super) fn waiting(&mut self, now_us: u64) -> bool {
+        let Some(barrier) = self.barrier_ms else {
+            return false;
+        };
+        let attitude_needed = self.endpoint.autopilot().attitude_stream_alive(now_us);
+        let arrived = self.arrived_position_ms.is_some_and(|t| t >= barrier)
+            && (!attitude_needed || self.arrived_attitude_ms.is_some_and(|t| t >= barrier));
+        if arrived {
+            self.stalled = false;
+            self.barrier_ms = None;
+            return false;
+        }
+        !self.stalled
+    }
+
+    /// Gives up on a raised barrier after the stall timeout (once per barrier): the world
+    /// runs on without this vehicle's setpoints until ones for the current tick arrive.
+    pub(super) fn give_up_barrier(&mut self, now_us: u64) {
+        if self.barrier_ms.is_none() || self.stalled {
+            return;
+        }
+        self.stalled = true;
+        self.stalls += 1;
+        tracing::warn!(
+            system_id = self.system_id,
+            t_s = now_us as f64 * 1e-6,
+            "lockstep: no setpoint within the stall timeout, running without it"
+        );
+    }
+
+    pub(super) fn snapshot(&self, time_us: u64) -> VehicleSnapshot {
+        let autopilot = self.endpoint.autopilot();
+        VehicleSnapshot {
+            system_id: self.system_id,
+            time_s: time_us as f64 * 1e-6,
+            state: self.state.body,
+            rotor_thrust_n: self.state.rotors.thrust_n,
+            armed: autopilot.armed(),
+            mode: autopilot.mode(),
+            status: autopilot.status(),
+            landed: self.landed,
+            counters: self.endpoint.counters(),
+        }
+    }
+
+    pub(super) fn stats(&self) -> VehicleStats {
+        VehicleStats {
+            system_id: self.system_id,
+            address: self.address,
+            counters: self.endpoint.counters(),
+            datagrams_sent: self.datagrams_sent,
+            send_errors: self.send_errors,
+            commands: self.endpoint.commands_handled(),
+            inbound: self.inbound.stats(),
+            outbound: self.outbound.stats(),
+            lockstep_stalls: self.stalls,
+        }
+    }
+
+    fn send_now(&mut self, to: SocketAddr, bytes: &[u8]) {
+        match self.socket.send_to(bytes, to) {
+            Ok(_) => self.datagrams_sent += 1,
+            Err(error) => {
+                self.send_errors += 1;
+                tracing::trace!(system_id = self.system_id, %to, %error, "send failed");
+            }
+        }
+    }
+
+    /// A scheduled ODOMETRY stamped `stamp_ms` went out: in lockstep, time may not pass it
+    /// until the setpoints for it have arrived (if this vehicle has a setpoint stream).
+    fn raise_barrier(&mut self, now_us: u64, stamp_ms: u32) {
+        if self.endpoint.autopilot().stream_alive(now_us) {
+            self.barrier_ms = Some(self.barrier_ms.map_or(stamp_ms, |b| b.max(stamp_ms)));
+        }
+    }
+
+    /// Sends (or queues in the fault layer) every outbound frame.
+    fn flush(&mut self, now_us: u64, out: &mut Vec<Outbound>) {
+        if out.is_empty() {
+            return;
+        }
+        let mut targets = std::mem::take(&mut self.targets);
+        for outbound in out.drain(..) {
+            targets.clear();
+            let odometry_ms =
+                (self.lockstep && outbound.to == To::AllPeers && outbound.frame.message_id() == ODOMETRY_ID)
+                    .then_some((now_us / 1000) as u32);
+            match outbound.to {
+                To::Peer(address) => targets.push(address),
+                To::AllPeers => targets.extend(self.endpoint.destinations()),
+            }
+            let bytes = outbound.frame.raw_bytes();
+            for &to in &targets {
+                if self.outbound.is_transparent() || !self.faults_active {
+                    if self.faults_active {
+                        self.outbound.count_bypass();
+                    } else {
+                        self.outbound.pass_untouched();
+                    }
+                    self.send_now(to, bytes);
+                    if let Some(stamp) = odometry_ms {
+                        self.raise_barrier(now_us, stamp);
+                    }
+                } else {
+                    self.outbound.submit(now_us, Queued { to, bytes: bytes.to_vec(), odometry_ms });
+                }
+            }
+        }
+        self.targets = targets;
+    }
+
+    /// Heartbeat and state at once, around the fault layer and the barrier: sent while
+    /// lockstep time stands still, as often as wall time says, so they must not disturb the
+    /// seeded faults.
+    pub(super) fn keepalive(&mut self, now_us: u64, out: &mut Vec<Outbound>) {
+        let (body, landed, failed) = self.view();
+        let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
+        self.endpoint.keepalive(&view, out);
+        let mut targets = std::mem::take(&mut self.targets);
+        for outbound in out.drain(..) {
+            targets.clear();
+            match outbound.to {
+                To::Peer(address) => targets.push(address),
+                To::AllPeers => targets.extend(self.endpoint.destinations()),
+            }
+            for &to in &targets {
+                self.send_now(to, outbound.frame.raw_bytes());
+            }
+        }
+        self.targets = targets;
+    }
+
+    /// Records an arrival for the barrier and passes it to the fault layer; with a
+    /// transparent link it is handled at once.
+    pub(super) fn arrive(&mut self, now_us: u64, arrival: Arrival, out: &mut Vec<Outbound>) {
+        let (position, attitude) = setpoint_stamps(self.system_id, &arrival.datagram);
+        self.arrived_position_ms = self.arrived_position_ms.max(position);
+        self.arrived_attitude_ms = self.arrived_attitude_ms.max(attitude);
+        if !self.faults_active {
+            self.inbound.pass_untouched();
+            self.handle(now_us, &arrival, out);
+        } else if self.inbound.is_transparent() {
+            self.inbound.count_bypass();
+            self.handle(now_us, &arrival, out);
+        } else {
+            self.inbound.submit(now_us, arrival);
+        }
+        self.flush(now_us, out);
+    }
+
+    fn handle(&mut self, now_us: u64, arrival: &Arrival, out: &mut Vec<Outbound>) {
+        let (body, landed, failed) = self.view();
+        let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
+        self.endpoint.handle_datagram(arrival.from, &arrival.datagram, &view, out);
+    }
+
+    /// Everything of a tick before the physics step: the datagrams the fault layers release
+    /// now, scripted rotor failures, the autopilot's own transitions, the telemetry due.
+    pub(super) fn pre_step(&mut self, now_us: u64, scratch: &mut Vec<Arrival>, out: &mut Vec<Outbound>) {
+        self.release_inbound(now_us, scratch, out);
+        self.release_outbound(now_us);
+        self.fail_rotors(now_us);
+        let (body, landed, failed) = self.view();
+        let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
+        self.endpoint.update_autopilot(&view, out);
+        self.endpoint.telemetry(&view, out);
+        self.flush(now_us, out);
+    }
+
+    /// Handles the received datagrams whose fault-delayed time has come.
+    fn release_inbound(&mut self, now_us: u64, scratch: &mut Vec<Arrival>, out: &mut Vec<Outbound>) {
+        if self.inbound.is_transparent() {
+            return;
+        }
+        self.inbound.release(now_us, scratch);
+        for arrival in scratch.drain(..) {
+            self.handle(now_us, &arrival, out);
+        }
+    }
+
+    /// Sends the datagrams whose fault-delayed time has come; a delayed ODOMETRY raises the
+    /// barrier now, as it goes out.
+    fn release_outbound(&mut self, now_us: u64) {
+        if self.outbound.is_transparent() {
+            return;
+        }
+        let mut due = std::mem::take(&mut self.released);
+        self.outbound.release(now_us, &mut due);
+        for queued in due.drain(..) {
+            self.send_now(queued.to, &queued.bytes);
+            if let Some(stamp) = queued.odometry_ms {
+                self.raise_barrier(now_us, stamp);
+            }
+        }
+        self.released = due;
+    }
+
+    /// Fails the rotors whose scripted time has come.
+    fn fail_rotors(&mut self, now_us: u64) {
+        while let Some(&(at_us, rotor)) = self.rotor_failures.first() {
+            if at_us > now_us {
+                break;
+            }
+            self.rotor_failures.remove(0);
+            self.state.rotors.failed[rotor] = true;
+            tracing::warn!(system_id = self.system_id, rotor, t_s = now_us as f64 * 1e-6, "scripted rotor failure");
+        }
+    }
+
+    /// PD + actuators + rigid body + ground contact from `now_us` to `now_us + dt`, with the
+    /// autopilot's control at `now_us` held over the step.
+    pub(super) fn step(&mut self, now_us: u64, dt_s: f64, disturbance: &Disturbance) {
+        let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
+        let report = match self.endpoint.autopilot().control(now_us) {
+            Control::Idle => self.model.apply_wrench(&mut self.state, Wrench::default(), &wrench_d, dt_s),
+            Control::Pd { position_m, mrp } => self.model.step(&mut self.state, &position_m, &mrp, &wrench_d, dt_s),
+        };
+        let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
+        self.landed = apply_ground_contact(&mut self.state.body, net_upward_n);
+    }
+}
