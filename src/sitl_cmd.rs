@@ -9,7 +9,7 @@ use std::net::{IpAddr, SocketAddr};
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
 use formation_sitl::vehicle::{ModelError, VehicleModel};
-use formation_sitl::world::{LockstepConfig, Pacing, VehicleConfig, WorldConfig};
+use formation_sitl::world::{LockstepConfig, SimPacing, VehicleConfig, WorldConfig};
 
 use crate::mission::{FaultSpec, Mission};
 
@@ -126,7 +126,7 @@ pub fn world_config(
     }
     let mut config = WorldConfig::new(vehicles);
     config.dt_s = mission.simulation.dt_s;
-    config.pacing = if options.lockstep { Pacing::Lockstep(LockstepConfig::default()) } else { Pacing::Realtime };
+    config.pacing = if options.lockstep { SimPacing::Lockstep(LockstepConfig::default()) } else { SimPacing::Realtime };
     config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
     config.link_faults = options.link_faults;
     // The mission's fault script first, then the command line's.

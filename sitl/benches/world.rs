@@ -18,7 +18,7 @@ use formation_sitl::plant::{apply_ground_contact, Wrench, GRAVITY_MPS2};
 use formation_sitl::telemetry::TelemetryConfig;
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::{
-    start_blocking, LockstepConfig, LockstepStart, Pacing, VehicleConfig, WorldConfig, WorldStats,
+    start_blocking, LockstepConfig, LockstepStart, SimPacing, VehicleConfig, WorldConfig, WorldStats,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -60,7 +60,13 @@ fn bench_tick(c: &mut Criterion) {
     }
 }
 
-fn world(n: usize, pacing: Pacing, duration_s: f64, telemetry_hz: Option<f64>, sink: Option<SocketAddr>) -> WorldStats {
+fn world(
+    n: usize,
+    pacing: SimPacing,
+    duration_s: f64,
+    telemetry_hz: Option<f64>,
+    sink: Option<SocketAddr>,
+) -> WorldStats {
     let vehicles = (0..n)
         .map(|k| VehicleConfig {
             system_id: (k % 255) as u8 + 1,
@@ -84,7 +90,7 @@ fn world(n: usize, pacing: Pacing, duration_s: f64, telemetry_hz: Option<f64>, s
 /// simulated as several worlds one after the other, and the factor is that of one core doing
 /// all of them: simulated time over the summed wall time.
 fn lockstep_rtf(n: usize, duration_s: f64, telemetry_hz: Option<f64>, sink: Option<SocketAddr>) -> f64 {
-    let free = Pacing::Lockstep(LockstepConfig { start: LockstepStart::Immediately, ..LockstepConfig::default() });
+    let free = SimPacing::Lockstep(LockstepConfig { start: LockstepStart::Immediately, ..LockstepConfig::default() });
     let mut wall_s = 0.0;
     let mut left = n;
     while left > 0 {
@@ -112,7 +118,7 @@ fn figures() {
         rtf * n as f64
     );
     let n_rt = 200;
-    let stats = world(n_rt, Pacing::Realtime, 5.0, Some(50.0), Some(sink_address));
+    let stats = world(n_rt, SimPacing::Realtime, 5.0, Some(50.0), Some(sink_address));
     println!(
         "real time, {n_rt} vehicles, telemetry 50 Hz: simulated {:.3} s in {:.4} s, largest lag {:.2} ms ({})",
         stats.sim_time_s,
@@ -121,7 +127,7 @@ fn figures() {
         if stats.max_lag_s < 0.01 { "keeps up" } else { "falls behind" }
     );
     let drift_s: f64 = std::env::var("FORMATION_BENCH_DRIFT_S").ok().and_then(|s| s.parse().ok()).unwrap_or(10.0);
-    let stats = world(3, Pacing::Realtime, drift_s, None, Some(sink_address));
+    let stats = world(3, SimPacing::Realtime, drift_s, None, Some(sink_address));
     println!(
         "real time, 3 vehicles, {drift_s} s run: wall {:.4} s, drift {:+.2} ms, largest lag {:.2} ms",
         stats.wall_time_s,

@@ -10,7 +10,7 @@ use std::time::Duration;
 use common::*;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::LinkFaults;
-use formation_sitl::world::{start, LockstepConfig, Pacing, WorldStats};
+use formation_sitl::world::{start, LockstepConfig, SimPacing, WorldStats};
 use mavlink::dialects::common::{MavCmd, MavMessage};
 use nalgebra::Vector6;
 
@@ -26,7 +26,7 @@ fn command_long_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavM
 
 async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
     let mut config = config(2);
-    config.pacing = Pacing::Lockstep(LockstepConfig::default());
+    config.pacing = SimPacing::Lockstep(LockstepConfig::default());
     config.link_faults = link_faults;
     // Forces only: a PD-only vehicle cannot hold the paper's torques (MATH.md section 5), and
     // a time-dependent disturbance shows that the clock is the same in both runs.

@@ -64,7 +64,7 @@ impl Default for LockstepConfig {
 /// How simulated time relates to wall time (the module documentation of [`crate::world`]
 /// says how each works).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Pacing {
+pub enum SimPacing {
     /// Simulated time follows the wall clock (absolute deadlines).
     Realtime,
     /// Simulated time waits for the client's setpoints.
@@ -79,7 +79,7 @@ pub struct WorldConfig {
     /// Physics and PD step (the paper: 0.001 s); a whole number of microseconds.
     pub dt_s: f64,
     /// Real time or lockstep.
-    pub pacing: Pacing,
+    pub pacing: SimPacing,
     /// Default telemetry rates (clients change them with 511).
     pub telemetry: TelemetryConfig,
     /// Impairments of every link.
@@ -102,7 +102,7 @@ impl WorldConfig {
         Self {
             vehicles,
             dt_s: 0.001,
-            pacing: Pacing::Realtime,
+            pacing: SimPacing::Realtime,
             telemetry: TelemetryConfig::default(),
             link_faults: LinkFaults::default(),
             script: Vec::new(),
@@ -224,7 +224,7 @@ fn validate_timing(config: &WorldConfig) -> Result<u64, SitlError> {
     if let Some(d) = config.duration_s {
         positive("duration_s", d)?;
     }
-    if let Pacing::Lockstep(l) = config.pacing {
+    if let SimPacing::Lockstep(l) = config.pacing {
         positive("stall_timeout_s", l.stall_timeout_s)?;
         positive("keepalive_s", l.keepalive_s)?;
     }

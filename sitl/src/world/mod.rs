@@ -12,12 +12,12 @@
 //! from `t` to `t + dt` with the commands held over the step.
 //!
 //! # Pacing
-//! - [`Pacing::Realtime`]: absolute deadlines. Tick `k` runs once the wall clock has passed
+//! - [`SimPacing::Realtime`]: absolute deadlines. Tick `k` runs once the wall clock has passed
 //!   `start + k·dt`; the world sleeps until the next deadline and, when it was late, runs the
 //!   missed ticks at once (burst). Simulated time is therefore always `floor(elapsed/dt)·dt`,
 //!   with no accumulated drift; it can only lag while the CPU cannot keep up, which
 //!   [`WorldStats::max_lag_s`] reports.
-//! - [`Pacing::Lockstep`]: simulated time advances as fast as the CPU allows, except that it
+//! - [`SimPacing::Lockstep`]: simulated time advances as fast as the CPU allows, except that it
 //!   waits for the client. The barrier follows each vehicle's ODOMETRY stream: when a vehicle
 //!   whose setpoint stream is alive (a valid setpoint within the offboard-loss timeout, in any
 //!   mode) sends ODOMETRY stamped `t`, time does not pass `t` until a
@@ -64,7 +64,7 @@ use std::thread::JoinHandle;
 use nalgebra::Vector6;
 use tokio::sync::{oneshot, Notify};
 
-pub use config::{LockstepConfig, LockstepStart, Pacing, SitlError, VehicleConfig, WorldConfig};
+pub use config::{LockstepConfig, LockstepStart, SimPacing, SitlError, VehicleConfig, WorldConfig};
 
 use crate::autopilot::{FlightMode, VehicleStatus};
 use crate::endpoint::DropCounters;
@@ -281,8 +281,8 @@ async fn run(
     let mut world = World::new(vehicles, dt_us, config.disturbance.clone(), shared, receivers.queue);
     let end_us = config.duration_s.map(seconds_to_us);
     let stats = match config.pacing {
-        Pacing::Realtime => world.run_realtime(end_us).await,
-        Pacing::Lockstep(lockstep) => world.run_lockstep(lockstep, end_us).await,
+        SimPacing::Realtime => world.run_realtime(end_us).await,
+        SimPacing::Lockstep(lockstep) => world.run_lockstep(lockstep, end_us).await,
     };
     for task in receivers.tasks {
         task.abort();

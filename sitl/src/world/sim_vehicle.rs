@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 
 use nalgebra::Vector6;
 
-use super::config::{seconds_to_us, LockstepConfig, LockstepStart, Pacing, VehicleConfig, WorldConfig};
+use super::config::{seconds_to_us, LockstepConfig, LockstepStart, SimPacing, VehicleConfig, WorldConfig};
 use super::receive::Arrival;
 use super::{VehicleSnapshot, VehicleStats};
 use crate::airframe::ROTOR_COUNT;
@@ -85,10 +85,10 @@ pub(super) fn build_vehicles(
     // SYSTEM_TIME's Unix time: the wall clock at boot in real time, none (0) in lockstep,
     // where no wall clock may enter the output.
     let unix_time_at_boot_us = match config.pacing {
-        Pacing::Realtime => {
+        SimPacing::Realtime => {
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).ok().map(|d| d.as_micros() as u64)
         }
-        Pacing::Lockstep(_) => None,
+        SimPacing::Lockstep(_) => None,
     };
     config
         .vehicles
@@ -176,11 +176,11 @@ impl SimVehicle {
             send_errors: 0,
             targets: Vec::new(),
             released: Vec::new(),
-            lockstep: matches!(config.pacing, Pacing::Lockstep(_)),
+            lockstep: matches!(config.pacing, SimPacing::Lockstep(_)),
             faults_active: !matches!(
                 config.pacing,
-                Pacing::Lockstep(LockstepConfig { start: LockstepStart::OnFirstSetpoint, .. })
-                    | Pacing::Lockstep(LockstepConfig { start: LockstepStart::WhenAllHaveSetpoints, .. })
+                SimPacing::Lockstep(LockstepConfig { start: LockstepStart::OnFirstSetpoint, .. })
+                    | SimPacing::Lockstep(LockstepConfig { start: LockstepStart::WhenAllHaveSetpoints, .. })
             ),
         }
     }
