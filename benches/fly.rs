@@ -11,12 +11,12 @@
 use std::time::{Duration, Instant};
 
 use formation::daemon::stats::LatencyHistogram;
-use formation::daemon::{self, FlyOptions, FlyReport, VehicleEndpoint};
+use formation::daemon::{self, FlyOptions, FlyReport};
 use formation::guidance;
 use formation::link::codec::{attitude_target, encode_into, position_target, Identity};
 use formation::mission::Mission;
 use formation::shaper::{expected_starts, formation_references};
-use formation::sitl_cmd::{world_config, SitlOptions};
+use formation::sitl_cmd::{start_world_for, SitlOptions};
 use formation_sitl::attitude::quaternion_from_mrp;
 use formation_sitl::plant::RigidBodyState;
 
@@ -64,16 +64,8 @@ fn fly(
         .build()
         .unwrap();
     rt.block_on(async {
-        let sockets: Vec<std::net::UdpSocket> =
-            mission.vehicles.iter().map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
-        let peers: Vec<_> = sockets.iter().map(|s| s.local_addr().unwrap()).collect();
         let sitl = SitlOptions { lockstep, disturbance, ..SitlOptions::ephemeral() };
-        let world = formation_sitl::world::start(world_config(mission, &sitl, Some(&peers)).unwrap()).await.unwrap();
-        let endpoints = sockets
-            .into_iter()
-            .zip(&world.addresses)
-            .map(|(socket, a)| VehicleEndpoint { socket, peer: Some(*a) })
-            .collect();
+        let (world, endpoints) = start_world_for(mission, &sitl, |_| {}).unwrap();
         let out =
             std::env::temp_dir().join(format!("formation-bench-fly-{}-{}", mission.vehicles.len(), std::process::id()));
         let mut options = FlyOptions::new(mission, out.clone());

@@ -278,18 +278,9 @@ fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::Scripte
 }
 
 fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
-    use formation::daemon::{self, FlyOptions, VehicleEndpoint};
+    use formation::daemon;
     let mission = load(&args.mission)?;
-    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "fly"));
-    let mut options = FlyOptions::new(&mission, out.clone());
-    if let Some(rate) = args.rate_hz {
-        options.rate_hz = rate;
-    }
-    options.lockstep = args.lockstep;
-    options.spin = std::time::Duration::from_micros(args.spin_us);
-    options.align_to_telemetry = !args.no_align;
-    options.busy_poll = args.busy_poll;
-    options.cpu_latency_us = args.cpu_latency.us;
+    let mut options = fly_options(&args, &mission);
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
@@ -299,46 +290,24 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     }
     let rt = runtime()?;
     let report = rt.block_on(async {
-        let mut world = None;
-        let mut endpoints = Vec::with_capacity(mission.vehicles.len());
-        if args.sitl {
-            let mut sockets = Vec::new();
-            for _ in &mission.vehicles {
-                sockets.push(std::net::UdpSocket::bind("127.0.0.1:0").context("binding a companion socket")?);
-            }
-            let peers: Vec<std::net::SocketAddr> =
-                sockets.iter().map(|s| s.local_addr()).collect::<std::io::Result<_>>()?;
+        let (world, endpoints) = if args.sitl {
             let sitl = formation::sitl_cmd::SitlOptions {
                 lockstep: args.lockstep,
                 disturbance: args.disturbance == cli::DisturbanceArg::Mission,
                 script,
                 ..formation::sitl_cmd::SitlOptions::ephemeral()
             };
-            let config = formation::sitl_cmd::world_config(&mission, &sitl, Some(&peers))?;
-            let handle = formation_sitl::world::start(config).await.context("starting the built-in SITL")?;
-            for (socket, address) in sockets.into_iter().zip(handle.addresses.iter()) {
-                endpoints.push(VehicleEndpoint { socket, peer: Some(*address) });
-            }
+            let (world, endpoints) =
+                formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {}).context("starting the built-in SITL")?;
             options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
             options.actuators_label = Some(match mission.simulation.actuators {
                 ActuatorModel::Ideal => "ideal".to_owned(),
                 ActuatorModel::Rotors => "rotors".to_owned(),
             });
-            world = Some(handle);
+            (Some(world), endpoints)
         } else {
-            for (index, spec) in mission.vehicles.iter().enumerate() {
-                // PROTOCOL.md: vehicle i sends to 14540 + i - 1.
-                let listen = spec.listen.unwrap_or_else(|| {
-                    std::net::SocketAddr::from((
-                        [0, 0, 0, 0],
-                        formation::sitl_cmd::DEFAULT_PEER_PORT_BASE + index as u16,
-                    ))
-                });
-                let socket = std::net::UdpSocket::bind(listen)
-                    .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
-                endpoints.push(VehicleEndpoint { socket, peer: spec.address });
-            }
-        }
+            (None, vehicle_endpoints(&mission)?)
+        };
         let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
         if let Some(world) = world {
             world.shutdown();
@@ -346,7 +315,46 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
         }
         anyhow::Ok(report)
     })?;
-    let code = report.outcome.exit_code();
+    print_flight(&report, args.no_report);
+    Ok(ExitCode::from(report.outcome.exit_code()))
+}
+
+/// The daemon's options from `fly`'s command line (output directory, rate, pacing, loop).
+fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::FlyOptions {
+    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "fly"));
+    let mut options = formation::daemon::FlyOptions::new(mission, out);
+    if let Some(rate) = args.rate_hz {
+        options.rate_hz = rate;
+    }
+    options.lockstep = args.lockstep;
+    options.spin = std::time::Duration::from_micros(args.spin_us);
+    options.align_to_telemetry = !args.no_align;
+    options.busy_poll = args.busy_poll;
+    options.cpu_latency_us = args.cpu_latency.us;
+    options
+}
+
+/// One companion socket per vehicle of a real (or external SITL) fleet, bound where the
+/// mission says (`vehicles[i].listen`, default PROTOCOL.md's `14540 + i - 1` on every
+/// interface), sending to `vehicles[i].address` (`None`: learnt from the first frame).
+fn vehicle_endpoints(mission: &Mission) -> Result<Vec<formation::daemon::VehicleEndpoint>> {
+    let mut endpoints = Vec::with_capacity(mission.vehicles.len());
+    for (index, spec) in mission.vehicles.iter().enumerate() {
+        // PROTOCOL.md: vehicle i sends to 14540 + i - 1.
+        let listen = spec.listen.unwrap_or_else(|| {
+            std::net::SocketAddr::from(([0, 0, 0, 0], formation::sitl_cmd::DEFAULT_PEER_PORT_BASE + index as u16))
+        });
+        let socket = std::net::UdpSocket::bind(listen)
+            .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
+        endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: spec.address });
+    }
+    Ok(endpoints)
+}
+
+/// What a flight prints: the summary, the loop's and each link's figures, the report drawn
+/// (unless `no_report` or nothing was flown), the output directory, and the outcome (on
+/// stderr when it is a failure).
+fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
     if let Some(summary) = &report.summary {
         print_summary(summary);
     }
@@ -373,19 +381,18 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
             v.counters.timesync.mean_rtt_us.map_or("-".to_owned(), |r| format!("{r:.0} µs mean"))
         );
     }
-    if report.summary.is_some() && !args.no_report {
+    if report.summary.is_some() && !no_report {
         match formation::report::write_report(&report.out_dir, &formation::report::ReportOptions::default()) {
             Ok(written) => println!("report: {} files", written.len()),
             Err(e) => tracing::warn!("report not drawn: {e:#}"),
         }
     }
     println!("wrote {}", report.out_dir.display());
-    if code == 0 {
+    if report.outcome.exit_code() == 0 {
         println!("{}", report.outcome);
     } else {
         eprintln!("error: {}", report.outcome);
     }
-    Ok(ExitCode::from(code))
 }
 
 fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {

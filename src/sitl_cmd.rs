@@ -1,16 +1,18 @@
 //! A mission as a `formation-sitl` world: its vehicles (model from the mission's airframe,
 //! PD gains, actuators and integrator; spawned at the mission's initial poses), its `dt`,
-//! its disturbance, with the ports of PROTOCOL.md or ephemeral ones. Used by
-//! `formation sitl` and `formation fly --sitl`. Only the world's public API is used: the
-//! companion never shares the vehicle's protocol code.
+//! its disturbance, with the ports of PROTOCOL.md or ephemeral ones; and
+//! [`start_world_for`], which starts that world paired with the companion's sockets. Used by
+//! `formation sitl`, `formation fly --sitl`, the flight tests and the benchmarks. Only the
+//! world's public API is used: the companion never shares the vehicle's protocol code.
 
-use std::net::{IpAddr, SocketAddr};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
 use formation_sitl::vehicle::{ModelError, VehicleModel};
-use formation_sitl::world::{LockstepConfig, SimPacing, VehicleConfig, WorldConfig};
+use formation_sitl::world::{LockstepConfig, SimPacing, SitlError, VehicleConfig, WorldConfig, WorldHandle};
 
+use crate::daemon::VehicleEndpoint;
 use crate::mission::{FaultSpec, Mission};
 
 /// PROTOCOL.md: vehicle `i` binds `14580 + i - 1` ...
@@ -21,7 +23,7 @@ pub const DEFAULT_PEER_PORT_BASE: u16 = 14540;
 /// How to host a mission's vehicles.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SitlOptions {
-    /// Address to bind.
+    /// Address every vehicle binds.
     pub bind: IpAddr,
     /// Port of vehicle 1 (0: every vehicle on an ephemeral port).
     pub port_base: u16,
@@ -34,7 +36,7 @@ pub struct SitlOptions {
     pub disturbance: bool,
     /// Impairments of every link.
     pub link_faults: LinkFaults,
-    /// Scripted faults.
+    /// Scripted faults, after the mission's own `[[faults]]`.
     pub script: Vec<ScriptedFault>,
 }
 
@@ -81,9 +83,9 @@ pub enum SitlConfigError {
     /// Ports beyond 65535.
     #[error("port base {base} + {vehicles} vehicles exceeds port 65535")]
     Ports {
-        /// The base.
+        /// The port of vehicle 1 (bind or peer).
         base: u16,
-        /// Vehicles.
+        /// How many vehicles the mission has.
         vehicles: usize,
     },
 }
@@ -132,6 +134,51 @@ pub fn world_config(
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     Ok(config)
+}
+
+/// Why a world could not be started for a mission.
+#[derive(Debug, thiserror::Error)]
+pub enum StartWorldError {
+    /// The mission cannot be hosted.
+    #[error(transparent)]
+    Config(#[from] SitlConfigError),
+    /// A companion socket could not be bound.
+    #[error("cannot bind a companion socket on 127.0.0.1:0: {0}")]
+    CompanionSocket(std::io::Error),
+    /// The world refused its configuration or could not bind its own sockets.
+    #[error(transparent)]
+    World(#[from] SitlError),
+}
+
+/// Starts the built-in SITL for `mission`, paired with the companion: binds one companion
+/// socket per vehicle on 127.0.0.1:0, builds [`world_config`] with those sockets as the
+/// vehicles' peers (the vehicles bind as `options` says: ephemeral loopback ports with
+/// [`SitlOptions::ephemeral`]), lets `configure` adjust it, and starts it. Returns the running
+/// world and, in the mission's vehicle order, each companion socket with its vehicle's
+/// address, ready for [`crate::daemon::run`]. Needs no runtime and returns at once: the world
+/// runs on its own thread.
+pub fn start_world_for(
+    mission: &Mission,
+    options: &SitlOptions,
+    configure: impl FnOnce(&mut WorldConfig),
+) -> Result<(WorldHandle, Vec<VehicleEndpoint>), StartWorldError> {
+    let companion = || -> std::io::Result<(Vec<std::net::UdpSocket>, Vec<SocketAddr>)> {
+        let sockets = (0..mission.vehicles.len())
+            .map(|_| std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)))
+            .collect::<std::io::Result<Vec<_>>>()?;
+        let addresses = sockets.iter().map(std::net::UdpSocket::local_addr).collect::<std::io::Result<_>>()?;
+        Ok((sockets, addresses))
+    };
+    let (sockets, peers) = companion().map_err(StartWorldError::CompanionSocket)?;
+    let mut config = world_config(mission, options, Some(&peers))?;
+    configure(&mut config);
+    let world = formation_sitl::world::start_blocking(config)?;
+    let endpoints = sockets
+        .into_iter()
+        .zip(&world.addresses)
+        .map(|(socket, address)| VehicleEndpoint { socket, peer: Some(*address) })
+        .collect();
+    Ok((world, endpoints))
 }
 
 /// The SITL's form of a mission fault (rotors 0-based there, 1-based in missions).
@@ -196,6 +243,25 @@ mod tests {
         assert!(config.vehicles.iter().all(|v| v.bind.port() == 0));
         assert_eq!(config.vehicles[2].peer, Some(peers[2]));
         assert_eq!(config.disturbance, Disturbance::None);
+    }
+
+    #[test]
+    fn a_world_started_for_a_mission_talks_to_the_companion_sockets() {
+        let options = SitlOptions { disturbance: false, ..SitlOptions::ephemeral() };
+        let (world, endpoints) = start_world_for(&paper(), &options, |config| config.duration_s = Some(0.5)).unwrap();
+        let addresses = world.addresses.clone();
+        let stats = world.join_blocking().unwrap();
+        assert_eq!(stats.sim_time_s, 0.5, "the adjusted world ran");
+        assert_eq!(endpoints.len(), 3);
+        for (endpoint, address) in endpoints.iter().zip(&addresses) {
+            assert_eq!(endpoint.peer, Some(*address));
+            assert_eq!(endpoint.socket.local_addr().unwrap().ip(), IpAddr::from([127, 0, 0, 1]));
+            // The vehicle sent its telemetry to this socket unasked: it is its configured peer.
+            endpoint.socket.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+            let mut buffer = [0u8; 2048];
+            let (_, from) = endpoint.socket.recv_from(&mut buffer).expect("telemetry on the companion socket");
+            assert_eq!(from, *address);
+        }
     }
 
     #[test]

@@ -9,9 +9,9 @@ pub mod scratch;
 use std::path::Path;
 use std::time::Duration;
 
-use formation::daemon::{self, FlyOptions, FlyReport, VehicleEndpoint};
+use formation::daemon::{self, FlyOptions, FlyReport};
 use formation::mission::Mission;
-use formation::sitl_cmd::{world_config, SitlOptions};
+use formation::sitl_cmd::{start_world_for, SitlOptions};
 use formation_sitl::world::{VehicleSnapshot, WorldConfig, WorldStats};
 use scratch::Scratch;
 
@@ -76,17 +76,7 @@ pub fn fly(
         .build()
         .unwrap();
     rt.block_on(async {
-        let sockets: Vec<std::net::UdpSocket> =
-            mission.vehicles.iter().map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
-        let peers: Vec<_> = sockets.iter().map(|s| s.local_addr().unwrap()).collect();
-        let mut config = world_config(mission, &sitl, Some(&peers)).unwrap();
-        configure(&mut config);
-        let world = formation_sitl::world::start(config).await.unwrap();
-        let endpoints = sockets
-            .into_iter()
-            .zip(&world.addresses)
-            .map(|(socket, address)| VehicleEndpoint { socket, peer: Some(*address) })
-            .collect();
+        let (world, endpoints) = start_world_for(mission, &sitl, configure).unwrap();
         let out = out_dir(test);
         let mut fly_options = FlyOptions::new(mission, out.to_path_buf());
         fly_options.live_status = false;
