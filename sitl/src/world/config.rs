@@ -165,14 +165,15 @@ pub enum SitlError {
     #[error(transparent)]
     LinkFaults(#[from] FaultError),
     /// A socket could not be bound.
-    #[error("cannot bind UDP {address} for system {system_id}: {source}")]
+    #[error("cannot bind UDP {address} for system {system_id}: {error}")]
     Bind {
         /// The vehicle's system id.
         system_id: u8,
         /// The address it was to bind.
         address: SocketAddr,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error: in the message, and not a `source()` too, so that a report of the
+        /// whole chain prints it once.
+        error: std::io::Error,
     },
     /// The world's thread or runtime could not be created.
     #[error("cannot start the world's thread or runtime: {0}")]

@@ -259,7 +259,7 @@ fn bind(vehicles: &[VehicleConfig]) -> Result<(Vec<std::net::UdpSocket>, Vec<Soc
     let mut sockets = Vec::with_capacity(vehicles.len());
     let mut addresses = Vec::with_capacity(vehicles.len());
     for vehicle in vehicles {
-        let bind_error = |source| SitlError::Bind { system_id: vehicle.system_id, address: vehicle.bind, source };
+        let bind_error = |error| SitlError::Bind { system_id: vehicle.system_id, address: vehicle.bind, error };
         let socket = std::net::UdpSocket::bind(vehicle.bind).map_err(bind_error)?;
         socket.set_nonblocking(true).map_err(bind_error)?;
         addresses.push(socket.local_addr().map_err(bind_error)?);
@@ -288,4 +288,32 @@ async fn run(
         task.abort();
     }
     stats
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    use super::*;
+    use crate::vehicle::{ActuatorModel, VehicleModel};
+
+    #[test]
+    fn a_taken_port_names_the_vehicle_the_address_and_the_os_error_once() {
+        let taken = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let address = taken.local_addr().unwrap();
+        let vehicle = VehicleConfig {
+            system_id: 7,
+            model: VehicleModel::reference(ActuatorModel::Ideal),
+            initial_position_m: Vector3::zeros(),
+            initial_attitude: UnitQuaternion::identity(),
+            bind: address,
+            peer: None,
+        };
+        let error = start_blocking(WorldConfig::new(vec![vehicle])).unwrap_err();
+        let message = error.to_string();
+        assert!(matches!(error, SitlError::Bind { system_id: 7, .. }), "{error:?}");
+        assert!(message.contains(&address.to_string()) && message.contains("os error"), "{message}");
+        // A report of the whole chain (anyhow's `{:#}`) adds nothing to the message.
+        assert!(std::error::Error::source(&error).is_none());
+    }
 }
