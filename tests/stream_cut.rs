@@ -6,7 +6,7 @@
 //!
 //! Why every tick: the damage depends on the sign pattern of the last command. With the
 //! last setpoint flown for 20 ms (this SITL's first stale rule), 27 of these 5400 cuts lost
-//! more than 0.1 m and the worst 1.9 m; `tests/fly_kill.rs` met one of them in CI.
+//! more than 0.1 m and the worst 1.9 m; `tests/fly/kill.rs` met one of them in CI.
 
 use formation::guidance;
 use formation::mission::Mission;
@@ -41,7 +41,7 @@ fn cut_every(mission_file: &str, cuts: std::ops::Range<u64>, every: usize) -> (f
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join(mission_file);
     let mission = Mission::load(&path).unwrap();
     let mut options = SimulationOptions::from_mission(&mission);
-    options.disturbance = Disturbance::None; // as the SITL of tests/fly_kill.rs
+    options.disturbance = Disturbance::None; // as the SITL of tests/fly/kill.rs
     let model = vehicle_model(&mission, &options).unwrap();
     let gains = &mission.guidance.gains;
     let mut worst_drop_m: f64 = 0.0;
@@ -68,7 +68,7 @@ fn cut_every(mission_file: &str, cuts: std::ops::Range<u64>, every: usize) -> (f
             if !cuts.contains(&tick) || (tick - cuts.start) % every as u64 != 0 {
                 continue;
             }
-            // The stream stops here: 1.6 s without setpoints, as in tests/fly_kill.rs.
+            // The stream stops here: 1.6 s without setpoints, as in tests/fly/kill.rs.
             let (mut cut_autopilot, mut cut_state) = (autopilot.clone(), vehicle.state.clone());
             let cut_z_m = cut_state.body.position_m.z;
             let mut lowest_m = cut_z_m;

@@ -1,12 +1,13 @@
-//! Helpers of the `fly_*` loopback tests: load a mission, host its vehicles in the built-in
-//! SITL on ephemeral loopback ports, fly them with `formation::daemon::run`, and return the
-//! report with the SITL's view of its vehicles at the end. Bounded waits only.
-
-#![allow(dead_code)]
+//! Helpers of the `fly` test binary (`tests/fly/`): load a mission, host its vehicles in the
+//! built-in SITL on ephemeral loopback ports, fly them with `formation::daemon::run`, and
+//! return the report with the SITL's view of its vehicles at the end; and the lock that makes
+//! the flights take turns. Bounded waits only.
 
 pub mod scratch;
 
+use std::cell::Cell;
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 use formation::daemon::{self, FlyOptions, FlyReport};
@@ -14,6 +15,37 @@ use formation::mission::Mission;
 use formation::sitl_cmd::{start_world_for, SitlOptions};
 use formation_sitl::world::{VehicleSnapshot, WorldConfig, WorldStats};
 use scratch::Scratch;
+
+/// The machine's CPU, taken by one flight test at a time (see [`alone`]).
+static CPU: Mutex<()> = Mutex::new(());
+
+thread_local! {
+    /// Whether this test's thread holds [`CPU`], so that [`fly`] can check it does.
+    static HOLDS_CPU: Cell<bool> = const { Cell::new(false) };
+}
+
+/// The CPU to one test, until dropped.
+pub struct Alone {
+    _cpu: MutexGuard<'static, ()>,
+}
+
+impl Drop for Alone {
+    fn drop(&mut self) {
+        HOLDS_CPU.with(|holds| holds.set(false));
+    }
+}
+
+/// Waits until no other flight test of this binary runs, and keeps it so until the guard is
+/// dropped: taken first thing by every test, so that its flights (and whatever else it
+/// computes meanwhile) do not share the 2 cores with another test's. The test threads of one
+/// binary run in parallel, and two real-time flights side by side, or one beside a lockstep
+/// flight, miss their 1 kHz deadlines beyond the bounds the tests assert. A test that failed
+/// while holding it does not stop the others (the poison is ignored: the lock guards no data).
+pub fn alone() -> Alone {
+    let cpu = CPU.lock().unwrap_or_else(PoisonError::into_inner);
+    HOLDS_CPU.with(|holds| holds.set(true));
+    Alone { _cpu: cpu }
+}
 
 /// A mission from `config/`.
 pub fn mission(name: &str) -> Mission {
@@ -33,8 +65,9 @@ pub struct Flown {
     pub vehicles: Vec<VehicleSnapshot>,
     /// The SITL's own figures (its largest lag behind real time among them).
     pub world: Option<WorldStats>,
-    /// The daemon's output directory (`report.out_dir`), removed when the test passes.
-    pub out: Scratch,
+    /// The daemon's output directory (`report.out_dir`), held for its drop, which removes it
+    /// when the test passes and names it when the test fails.
+    _out: Scratch,
 }
 
 impl Flown {
@@ -62,7 +95,7 @@ impl Flown {
 }
 
 /// Flies `mission` against a SITL world built by `configure` from the mission's default
-/// world (ephemeral ports, peers = the daemon's sockets).
+/// world (ephemeral ports, peers = the daemon's sockets). The calling test holds [`alone`].
 pub fn fly(
     mission: &Mission,
     sitl: SitlOptions,
@@ -70,6 +103,7 @@ pub fn fly(
     configure: impl FnOnce(&mut WorldConfig),
     test: &str,
 ) -> Flown {
+    assert!(HOLDS_CPU.with(Cell::get), "a flight test holds common::alone() for its whole length");
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
         .enable_all()
@@ -96,7 +130,7 @@ pub fn fly(
         let vehicles = world.snapshot();
         world.shutdown();
         let world = world.join().await.ok();
-        Flown { report, vehicles, world, out }
+        Flown { report, vehicles, world, _out: out }
     })
 }
 

@@ -4,9 +4,6 @@
 //! by a third MAVLink peer (the SITL answers every peer that talks to it). Terminated
 //! (SIGTERM, as Ctrl-C's SIGINT): it commands HOLD itself, writes everything, exits 130.
 
-#[path = "common/scratch.rs"]
-mod scratch;
-
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::process::{Child, Command, Stdio};
@@ -14,6 +11,8 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use formation::link::codec::{self, Identity, Inbound, Px4Mode, VehicleCommand};
+
+use crate::common::{self, scratch};
 
 const BIN: &str = env!("CARGO_BIN_EXE_formation");
 
@@ -73,6 +72,7 @@ fn start_flying(args: &[&std::ffi::OsStr]) -> (Reap, mpsc::Receiver<String>) {
 
 #[test]
 fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
+    let _alone = common::alone();
     let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
     let mut sitl = Reap(
         Command::new(BIN)
@@ -203,6 +203,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
 
 #[test]
 fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
+    let _alone = common::alone();
     let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-term");
     let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
     let (mut daemon, daemon_err) =

@@ -3,13 +3,13 @@
 //! `continue` each do what they say; a vehicle away from its start is refused before
 //! anything is armed.
 
-mod common;
-
 use formation::daemon::FlyOutcome;
 use formation::mission::OnVehicleLost;
 use formation::sitl_cmd::SitlOptions;
 use formation_sitl::autopilot::FlightMode;
 use formation_sitl::faults::ScriptedFault;
+
+use crate::common;
 
 /// Vehicle 2's link is down from this simulated time (mid-mission: t = 0 comes 3–4 s after
 /// the SITL starts) for 1 s.
@@ -31,6 +31,7 @@ fn detection_delay_s(report: &formation::daemon::FlyReport, detected_at_s: f64) 
 
 #[test]
 fn hold_all_holds_every_vehicle_and_names_the_lost_one() {
+    let _alone = common::alone();
     let mut mission = common::mission("short.toml");
     mission.fly.on_vehicle_lost = OnVehicleLost::HoldAll;
     let flown = common::fly(&mission, link_down(), |_| {}, |_| {}, "fly-hold-all");
@@ -55,6 +56,7 @@ fn hold_all_holds_every_vehicle_and_names_the_lost_one() {
 
 #[test]
 fn continue_keeps_flying_the_others() {
+    let _alone = common::alone();
     let mut mission = common::mission("short.toml");
     mission.fly.on_vehicle_lost = OnVehicleLost::Continue;
     let flown = common::fly(&mission, link_down(), |_| {}, |_| {}, "fly-continue");
@@ -76,6 +78,7 @@ fn continue_keeps_flying_the_others() {
 
 #[test]
 fn a_vehicle_away_from_its_start_is_refused_before_arming() {
+    let _alone = common::alone();
     let mission = common::mission("short.toml");
     let flown = common::fly(
         &mission,

@@ -2,15 +2,16 @@
 //! vehicle has touched down and disarmed (config/short.toml in lockstep, so it is quick and
 //! the same every run).
 
-mod common;
-
 use formation::daemon::FlyOutcome;
 use formation::mission::OnComplete;
 use formation::sitl_cmd::SitlOptions;
 use formation_sitl::autopilot::FlightMode;
 
+use crate::common;
+
 #[test]
 fn land_on_complete_waits_for_touchdown() {
+    let _alone = common::alone();
     let mut mission = common::mission("short.toml");
     mission.fly.on_complete = OnComplete::Land;
     let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };

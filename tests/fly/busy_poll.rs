@@ -2,16 +2,17 @@
 //! reading the vehicles' sockets itself. It flies as well as the blocking loop, and
 //! telemetry is read on the control thread (its own counter): 88–95% of the datagrams in
 //! most flights, once 3% (the receive task, when awake on the other core, wins the race).
-//! Its own test binary, so no other real-time flight shares the cores with the spinning
-//! thread.
-
-mod common;
+//! Like every flight of this binary it has the machine to itself (`common::alone`), so no
+//! other flight shares the cores with the spinning thread.
 
 use formation::daemon::FlyOutcome;
 use formation::sitl_cmd::SitlOptions;
 
+use crate::common;
+
 #[test]
 fn busy_polled_flight_completes_and_reads_telemetry_on_the_control_thread() {
+    let _alone = common::alone();
     let mission = common::mission("short.toml");
     // Also the one flight without the CPU wake-up latency bound (`--cpu-latency off`).
     let options = |o: &mut formation::daemon::FlyOptions| {

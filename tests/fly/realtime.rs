@@ -1,13 +1,14 @@
 //! A short real-time flight (config/short.toml, about 8 s of wall time) over real UDP with the
 //! built-in SITL: it completes, records everything, and reports its lateness percentiles.
 
-mod common;
-
 use formation::daemon::FlyOutcome;
 use formation::sitl_cmd::SitlOptions;
 
+use crate::common;
+
 #[test]
 fn short_real_time_flight_completes_and_records() {
+    let _alone = common::alone();
     let mission = common::mission("short.toml");
     let flown = common::fly(&mission, SitlOptions::ephemeral(), |_| {}, |_| {}, "fly-realtime");
     let report = &flown.report;

@@ -2,8 +2,6 @@
 //! the paper's disturbance): as good as the offline `simulate`, at its final positions,
 //! identical on two runs, and its `flight.tlog` reads back with pymavlink.
 
-mod common;
-
 use std::process::Command;
 
 use formation::daemon::FlyOutcome;
@@ -11,8 +9,11 @@ use formation::record::TraceWriter;
 use formation::simulate::{self, SimulationOptions};
 use formation::sitl_cmd::SitlOptions;
 
+use crate::common;
+
 #[test]
 fn paper_mission_in_lockstep_matches_simulate_and_repeats_exactly() {
+    let _alone = common::alone();
     let mission = common::mission("paper.toml");
     let offline =
         simulate::run(&mission, &SimulationOptions::from_mission(&mission), None::<&mut TraceWriter<std::io::Sink>>)

@@ -1,0 +1,24 @@
+//! `formation fly` against the built-in SITL over real UDP, one module per subject, in one
+//! test binary (each was its own link before):
+//! - [`realtime`]: the short mission in real time, completed and recorded;
+//! - [`busy_poll`]: the same with `--busy-poll` and no CPU wake-up latency bound;
+//! - [`faults`]: a link down mid-flight under `hold-all` and `continue`, a refused start;
+//! - [`kill`]: the daemon process killed or terminated mid-flight;
+//! - [`land`]: `on_complete = "land"`, in lockstep;
+//! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself.
+//!
+//! The tests of one binary run on parallel threads, but these take turns: every test holds
+//! [`common::alone`] for its whole length (and [`common::fly`] refuses to fly without it).
+//! A real-time flight is a 1 kHz SITL world and a 1 kHz control loop; on this 2-core machine
+//! two of them, or one beside a lockstep flight or an offline simulation (both take all the
+//! CPU they can), delay each other's ticks beyond the bounds these tests assert.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod busy_poll;
+mod faults;
+mod kill;
+mod land;
+mod lockstep;
+mod realtime;
