@@ -1,4 +1,4 @@
-//! Speed of the SITL: the cost of one vehicle tick (criterion), then the figures,
+//! Speed of the SITL: the cost of one vehicle tick (criterion), then these figures,
 //! printed: real-time factor of 3, 30 and 300 vehicles in lockstep without a companion,
 //! vehicles per core at 1 kHz physics with telemetry at 50 Hz (sent over UDP to a sink),
 //! a real-time check at the target of 200 vehicles, and the drift of a real-time run.

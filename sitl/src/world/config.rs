@@ -12,7 +12,7 @@ use crate::faults::{FaultError, LinkFaults, ScriptedFault};
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::VehicleModel;
 
-/// One simulated vehicle.
+/// One simulated vehicle: its identity, model, spawn pose and socket.
 #[derive(Debug, Clone)]
 pub struct VehicleConfig {
     /// MAVLink system id, 1..=255, unique (vehicle i has id i).

@@ -92,7 +92,7 @@ pub struct VehicleSnapshot {
     pub mode: FlightMode,
     /// The status its heartbeat reports (standby, active, critical...).
     pub status: VehicleStatus,
-    /// In ground contact.
+    /// On the ground: held by the ground contact after the last step.
     pub landed: bool,
     /// Received-traffic counters.
     pub counters: DropCounters,
@@ -103,15 +103,16 @@ pub struct VehicleSnapshot {
 pub struct VehicleStats {
     /// MAVLink system id.
     pub system_id: u8,
-    /// Bound address.
+    /// The address its socket is bound to (with the port the OS chose when 0 was asked).
     pub address: SocketAddr,
     /// Received-traffic counters (drops by reason).
     pub counters: DropCounters,
-    /// Datagrams sent.
+    /// Datagrams the OS took to send (one per frame and destination peer).
     pub datagrams_sent: u64,
     /// Sends the OS refused (buffer full, unreachable).
     pub send_errors: u64,
-    /// Commands answered.
+    /// Commands addressed to it, each answered with a COMMAND_ACK (repeats and unsupported
+    /// ones included).
     pub commands: u64,
     /// Fault layer, vehicle ← clients.
     pub inbound: LinkStats,

@@ -41,7 +41,7 @@ pub(super) struct SimVehicle {
     endpoint: Endpoint,
     /// The send descriptor (non-blocking); its duplicate is the receive task's.
     socket: std::net::UdpSocket,
-    /// The bound address.
+    /// The address the socket is bound to.
     address: SocketAddr,
     /// Clients → vehicle.
     inbound: FaultyLink<Arrival>,

@@ -26,7 +26,7 @@ pub(super) struct World {
     queue: mpsc::Receiver<ReceivedDatagram>,
     /// Simulated time, µs: a multiple of `dt_us`.
     pub(super) now_us: u64,
-    /// Steps taken.
+    /// Physics steps taken (of all vehicles together).
     ticks: u64,
     last_snapshot_us: Option<u64>,
     /// Scratch: the frames a vehicle has to send.
