@@ -162,14 +162,7 @@ pub fn start_world_for(
     options: &SitlOptions,
     configure: impl FnOnce(&mut WorldConfig),
 ) -> Result<(WorldHandle, Vec<VehicleEndpoint>), StartWorldError> {
-    let companion = || -> std::io::Result<(Vec<std::net::UdpSocket>, Vec<SocketAddr>)> {
-        let sockets = (0..mission.vehicles.len())
-            .map(|_| std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)))
-            .collect::<std::io::Result<Vec<_>>>()?;
-        let addresses = sockets.iter().map(std::net::UdpSocket::local_addr).collect::<std::io::Result<_>>()?;
-        Ok((sockets, addresses))
-    };
-    let (sockets, peers) = companion().map_err(StartWorldError::CompanionSocket)?;
+    let (sockets, peers) = companion_sockets(mission.vehicles.len()).map_err(StartWorldError::CompanionSocket)?;
     let mut config = world_config(mission, options, Some(&peers))?;
     configure(&mut config);
     let world = formation_sitl::world::start_blocking(config)?;
@@ -179,6 +172,14 @@ pub fn start_world_for(
         .map(|(socket, address)| VehicleEndpoint { socket, peer: Some(*address) })
         .collect();
     Ok((world, endpoints))
+}
+
+/// `n` sockets on 127.0.0.1, ephemeral ports, with their addresses.
+fn companion_sockets(n: usize) -> std::io::Result<(Vec<std::net::UdpSocket>, Vec<SocketAddr>)> {
+    let sockets =
+        (0..n).map(|_| std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0))).collect::<std::io::Result<Vec<_>>>()?;
+    let addresses = sockets.iter().map(std::net::UdpSocket::local_addr).collect::<std::io::Result<_>>()?;
+    Ok((sockets, addresses))
 }
 
 /// The SITL's form of a mission fault (rotors 0-based there, 1-based in missions).
