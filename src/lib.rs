@@ -5,7 +5,6 @@
 //!
 //! # Layout
 //! - [`mission`]: TOML mission schema → validated [`mission::Mission`].
-//! - [`attitude`]: quaternion / MRP / Euler conventions (shared with the vehicle crate).
 //! - [`shaper`]: S-curves and the formation reference, pure functions of time.
 //! - [`guidance`]: the GSMC law, pure.
 //! - [`simulate`]: the offline closed loop with the vehicle model of `formation-sitl`.
@@ -18,7 +17,6 @@
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 
-pub mod attitude;
 pub mod check;
 pub mod cpu_latency;
 pub mod daemon;

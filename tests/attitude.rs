@@ -2,7 +2,7 @@
 //! on both branches, `G⁻¹ G = I`, MRP kinematics against finite differences of a propagated
 //! quaternion, and Euler 1-2-3 against the explicit matrix product.
 
-use formation::attitude::{
+use formation_sitl::attitude::{
     euler123_from_quaternion, mrp_from_quaternion_signed, mrp_kinematics, mrp_kinematics_inverse, mrp_principal,
     quaternion_from_euler123, quaternion_from_mrp, rotation_angle,
 };

@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use formation::attitude::{euler123_from_quaternion, quaternion_from_euler123, rotation_angle};
 use formation::mission::{GainSource, Mission, MissionError};
+use formation_sitl::attitude::{euler123_from_quaternion, quaternion_from_euler123, rotation_angle};
 use formation_sitl::disturbance::Disturbance;
 use nalgebra::{Vector3, Vector6};
 

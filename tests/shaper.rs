@@ -5,9 +5,9 @@
 
 use std::path::Path;
 
-use formation::attitude::{quaternion_from_euler123, rotation_angle};
 use formation::mission::Mission;
 use formation::shaper::{closest_approach, expected_starts, formation_references, unit_s_curve};
+use formation_sitl::attitude::{quaternion_from_euler123, rotation_angle};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 fn paper() -> Mission {
