@@ -16,6 +16,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
 use serde::Deserialize;
 
 use crate::guidance::{GuidanceGains, Switching};
+use crate::shaper::{FormationSpec, VehicleSpec};
 
 /// A mission that failed to load.
 #[derive(Debug, thiserror::Error)]
@@ -99,40 +100,6 @@ pub enum FaultSpec {
         /// When, simulated time.
         at_s: f64,
     },
-}
-
-/// One vehicle of the mission.
-#[derive(Debug, Clone, PartialEq)]
-pub struct VehicleSpec {
-    /// MAVLink system id (PROTOCOL.md: vehicle `i` has system id `i`).
-    pub id: u8,
-    /// Expected initial position, ground frame ENU.
-    pub initial_position_m: Vector3<f64>,
-    /// Expected initial attitude, body → ground.
-    pub initial_attitude: UnitQuaternion<f64>,
-    /// Desired position in the formation frame `ř_i/f`.
-    pub offset_m: Vector3<f64>,
-    /// Desired attitude relative to the formation frame (`Ď_i/f`), body → formation.
-    pub attitude_in_formation: UnitQuaternion<f64>,
-    /// Where the companion sends to this vehicle (`fly` without `--sitl`).
-    pub address: Option<std::net::SocketAddr>,
-    /// Where the companion listens for this vehicle.
-    pub listen: Option<std::net::SocketAddr>,
-}
-
-/// The desired formation pose and the S-curve durations.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FormationSpec {
-    /// Desired position of the formation reference point `ř_f/g`.
-    pub final_position_m: Vector3<f64>,
-    /// Desired formation attitude `Ď_f/g` as formation → ground.
-    pub final_attitude: UnitQuaternion<f64>,
-    /// Formation travel time `t1`.
-    pub t1_s: f64,
-    /// Shape time `t2`.
-    pub t2_s: f64,
-    /// Attitude time `t3`.
-    pub t3_s: f64,
 }
 
 /// Guidance settings of the mission.

@@ -3,10 +3,53 @@
 //! per-vehicle reference (position, velocity, acceleration, attitude, angular velocity and
 //! acceleration) as a pure function of time. No clock, no state: the same `t` gives the same
 //! reference, which is what lets `simulate`, `check` and `fly` share it.
+//!
+//! The shaper's inputs, [`FormationSpec`] and [`VehicleSpec`], are defined here; a mission
+//! holds them once validated.
+
+use std::net::SocketAddr;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::mission::{FormationSpec, VehicleSpec};
+/// The desired formation pose and the S-curve durations (a mission's are finite and > 0).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FormationSpec {
+    /// Desired position of the formation reference point `ř_f/g`, ground frame ENU.
+    pub final_position_m: Vector3<f64>,
+    /// Desired formation attitude `Ď_f/g` as formation → ground.
+    pub final_attitude: UnitQuaternion<f64>,
+    /// Duration `t1` of the formation's travel from the first vehicle's start to
+    /// `final_position_m`.
+    pub t1_s: f64,
+    /// Duration `t2` of the shape change: after it the offsets are the desired ones.
+    pub t2_s: f64,
+    /// Duration `t3` of each vehicle's rotation to its final attitude.
+    pub t3_s: f64,
+}
+
+/// One vehicle of a formation: where it starts, where it belongs in the shape, and how the
+/// companion reaches it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleSpec {
+    /// MAVLink system id, 1..=255 and unique in the mission (PROTOCOL.md: vehicle `i` has
+    /// system id `i`).
+    pub id: u8,
+    /// Expected initial position, ground frame ENU; `fly` refuses to start a vehicle
+    /// measured farther than `fly.initial_tolerance_m` from it.
+    pub initial_position_m: Vector3<f64>,
+    /// Expected initial attitude, body → ground.
+    pub initial_attitude: UnitQuaternion<f64>,
+    /// Desired position in the formation frame `ř_i/f`.
+    pub offset_m: Vector3<f64>,
+    /// Desired attitude relative to the formation frame (`Ď_i/f`), body → formation.
+    pub attitude_in_formation: UnitQuaternion<f64>,
+    /// Where the companion sends to this vehicle (`fly` without `--sitl`); `None`: to the
+    /// address its first datagram came from.
+    pub address: Option<SocketAddr>,
+    /// Where the companion listens for this vehicle; `None`: port `14540 + i - 1` on every
+    /// interface.
+    pub listen: Option<SocketAddr>,
+}
 
 /// `(σ, σ̇, σ̈)` of the unit S-curve of duration `duration_s` at `t_s` (eq. 39 with
 /// `a = 4.5 / T²`): piecewise quadratic position, piecewise linear velocity, exact.

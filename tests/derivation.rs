@@ -1,4 +1,4 @@
-//! The derivation test of the GSMC law (issue 2, MATH.md section 5): at thousands of seeded
+//! The derivation test of the GSMC law (MATH.md section 5): at thousands of seeded
 //! random states, apply the law once, hold its command, integrate the closed loop (plant +
 //! PD inner loop + a constant disturbance) over ±h with RK4, and compare the central
 //! difference of the sliding variable with what the law promises:
@@ -9,8 +9,7 @@
 //! O(1) mismatch; a correct law leaves only the O(h²) truncation error.
 
 use formation::guidance::{command, sliding_variable, tracking_errors, GuidanceGains, Switching};
-use formation::mission::{FormationSpec, VehicleSpec};
-use formation::shaper::{formation_references, StartPose, VehicleReference};
+use formation::shaper::{formation_references, FormationSpec, StartPose, VehicleReference, VehicleSpec};
 use formation_sitl::attitude::mrp_kinematics;
 use formation_sitl::flight_control::{pd_wrench, PdGains};
 use formation_sitl::plant::{derivative, integrate, Integrator, MassProperties, RigidBodyState, Wrench};
