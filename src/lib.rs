@@ -11,6 +11,7 @@
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
 //! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
+//! - [`summary`]: the `summary.json` schema, filled from the metrics; read by [`report`].
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
 //! - [`link`]: the companion's MAVLink side (codec, frames, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
@@ -29,5 +30,6 @@ pub mod report;
 pub mod shaper;
 pub mod simulate;
 pub mod sitl_cmd;
+pub mod summary;
 mod sync;
 pub mod tlog;

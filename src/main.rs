@@ -14,8 +14,8 @@ use formation::check::check;
 use formation::guidance::Switching;
 use formation::mission::{GainSource, Mission};
 use formation::record::TraceWriter;
-use formation::report::Summary;
 use formation::simulate::{self, GuidanceMode, SimulationOptions};
+use formation::summary::Summary;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::vehicle::ActuatorModel;
 

@@ -8,7 +8,6 @@
 //!
 //! # Layout
 //! - `trace.rs`: fast CSV reading by header name; Euler 1-2-3, attitude error, resampling.
-//! - `summary.rs`: the [`Summary`] schema (also written by `simulate`).
 //! - `run.rs`: one run directory read, with the derived series (distances, errors).
 //! - `decimate.rs`: [`decimate_min_max`], the envelope-keeping decimation of time series.
 //! - `plot.rs`: the figures, on any plotters backend.
@@ -18,7 +17,6 @@ mod decimate;
 mod markdown;
 mod plot;
 mod run;
-mod summary;
 #[cfg(test)]
 mod synthetic;
 mod trace;
@@ -29,7 +27,6 @@ use std::str::FromStr;
 use std::sync::OnceLock;
 
 pub use decimate::decimate_min_max;
-pub use summary::{CommandVariation, MinSeparation, PairSpec, Settings, Summary};
 
 use plot::{render_file, Figure};
 use run::Run;
@@ -308,6 +305,7 @@ mod tests {
     use super::synthetic::SyntheticRun;
     use super::trace::Trace;
     use super::*;
+    use crate::summary::Summary;
 
     fn run_from(synthetic: &SyntheticRun) -> Run {
         let trace = Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace parses");

@@ -16,8 +16,8 @@ use crate::guidance::{self, Command, GuidanceGains, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
 use crate::record::{TraceRow, TraceWriter};
-use crate::report::{CommandVariation, MinSeparation, PairSpec, Settings, Summary};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
+use crate::summary::{Settings, Summary};
 
 /// Which outer loop closes around the vehicles' PD.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -255,7 +255,7 @@ pub fn summarize(
     source: &str,
 ) -> Summary {
     let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
-    summarize_with_settings(
+    Summary::from_metrics(
         mission,
         settings(options, disturbance_label),
         metrics,
@@ -263,48 +263,4 @@ pub fn summarize(
         rotor_saturation_fraction,
         source,
     )
-}
-
-/// Builds the `summary.json` content from a run's metrics and a settings block of its own
-/// (`fly` records the link and loop settings there).
-pub fn summarize_with_settings(
-    mission: &Mission,
-    settings: Settings,
-    metrics: &RunMetrics,
-    final_positions_m: &[Vector3<f64>],
-    rotor_saturation_fraction: Option<Vec<f64>>,
-    source: &str,
-) -> Summary {
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
-    let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-    Summary {
-        mission: mission.name.clone(),
-        source: source.to_owned(),
-        settings,
-        vehicle_ids: ids.clone(),
-        t2_s: mission.formation.t2_s,
-        vehicle_radius_m: Some(mission.airframe.arm_length_m),
-        min_separation_limit_m: Some(mission.safety.min_separation_m),
-        pairs: shape_pairs(&offsets)
-            .iter()
-            .map(|p| PairSpec { pair: [ids[p.indices.0], ids[p.indices.1]], desired_distance_m: p.desired_distance_m })
-            .collect(),
-        shape_error_max_m: Some(metrics.shape_error_max_m),
-        shape_error_rms_m: Some(metrics.shape_error_rms_m),
-        position_error_rms_m: metrics.position_error_rms_m.clone(),
-        position_error_max_m: metrics.position_error_max_m.clone(),
-        attitude_error_rms_deg: metrics.attitude_error_rms_deg.clone(),
-        attitude_error_max_deg: metrics.attitude_error_max_deg.clone(),
-        final_position_m: final_positions_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
-        min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation {
-            value_m,
-            pair: [ids[i], ids[j]],
-            t_s,
-        }),
-        command_total_variation_per_s: Some(CommandVariation {
-            position_m: metrics.position_command_variation_mps.clone(),
-            attitude_mrp: metrics.attitude_command_variation_per_s.clone(),
-        }),
-        rotor_saturation_fraction,
-    }
 }

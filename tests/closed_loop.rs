@@ -5,8 +5,8 @@ use std::path::Path;
 
 use formation::mission::Mission;
 use formation::record::TraceWriter;
-use formation::report::Summary;
 use formation::simulate::{run, GuidanceMode, SimulationOptions};
+use formation::summary::Summary;
 use formation_sitl::vehicle::ActuatorModel;
 
 fn paper() -> Mission {

@@ -30,7 +30,7 @@ use crate::link::codec::{Identity, Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID}
 use crate::link::{CommandError, FlightClock, LinkConfig, LinkCounters, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
-use crate::report::{Settings, Summary};
+use crate::summary::{Settings, Summary};
 use crate::sync::lock;
 use crate::tlog::TlogWriter;
 use control::{ControlSetup, ControlShared, LoopStatus, LossEvent, Pacing, Request};
@@ -813,9 +813,7 @@ pub async fn run(
         &out,
         mission.vehicles.len(),
         metrics,
-        Box::new(move |m, finals| {
-            crate::simulate::summarize_with_settings(&summary_mission, settings.clone(), m, finals, None, "fly")
-        }),
+        Box::new(move |m, finals| Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")),
     )
     .map_err(output_error(&out.join("trace.csv")))?;
 

@@ -17,8 +17,8 @@ use nalgebra::Vector3;
 use crate::guidance::Command;
 use crate::metrics::{MetricsAccumulator, RunMetrics};
 use crate::record::{TraceRow, TraceWriter};
-use crate::report::Summary;
 use crate::shaper::Reference;
+use crate::summary::Summary;
 use crate::sync::lock;
 
 /// How often the trace is flushed and `summary.json` rewritten.

@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use super::plot::trim_number;
 use super::run::Run;
-use super::summary::Summary;
+use crate::summary::Summary;
 
 /// A metric for a table: four significant digits without trailing zeros, scientific when
 /// very small or large, "—" when absent or NaN.

@@ -8,9 +8,9 @@
 
 use std::path::{Path, PathBuf};
 
-use super::summary::Summary;
 use super::trace::{attitude_error_deg, resample, Trace};
 use super::ReportError;
+use crate::summary::Summary;
 
 /// A run directory, read and digested.
 pub(crate) struct Run {

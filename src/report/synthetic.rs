@@ -216,7 +216,7 @@ impl SyntheticRun {
         out
     }
 
-    /// The summary text, in the schema of `report::Summary`.
+    /// The summary text, in the schema of [`crate::summary::Summary`].
     pub fn summary_json(&self) -> String {
         let n = usize::from(self.vehicles);
         let list = |f: &dyn Fn(usize) -> f64| (0..n).map(|k| format!("{}", f(k))).collect::<Vec<_>>().join(", ");

@@ -111,7 +111,7 @@ pub fn fly(
 }
 
 /// Asserts every vehicle of `summary` ended within `tolerance_m` of its final position.
-pub fn assert_finals_within(summary: &formation::report::Summary, mission: &Mission, tolerance_m: f64) {
+pub fn assert_finals_within(summary: &formation::summary::Summary, mission: &Mission, tolerance_m: f64) {
     for (k, (got, want)) in summary.final_position_m.iter().zip(expected_finals(mission)).enumerate() {
         let error = (nalgebra::Vector3::from(*got) - want).norm();
         assert!(error <= tolerance_m, "vehicle {} ends {error} m from its final position", k + 1);

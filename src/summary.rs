@@ -1,4 +1,5 @@
-//! The `summary.json` schema shared by `simulate`, `fly` and `report`.
+//! The `summary.json` schema shared by `simulate`, `fly` and `report`, and
+//! [`Summary::from_metrics`], which fills it from a run's [`RunMetrics`].
 //!
 //! Only the mission geometry that the figures cannot do without (`t2_s`, `pairs`) is
 //! required; every metric may be absent (shown as "—" in the tables) and unknown keys are
@@ -7,7 +8,11 @@
 
 use std::collections::BTreeMap;
 
+use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
+
+use crate::metrics::{shape_pairs, RunMetrics};
+use crate::mission::Mission;
 
 /// Everything `report` reads from `summary.json`, as written at the end of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,6 +72,56 @@ pub struct Summary {
     /// `null` for ideal actuators, and for a flight (the companion cannot see the rotors).
     #[serde(default, deserialize_with = "nullable_opt_vec")]
     pub rotor_saturation_fraction: Option<Vec<f64>>,
+}
+
+impl Summary {
+    /// The summary of a run of `mission`: its geometry, the metrics, and `settings` as given
+    /// (`simulate` and `fly` each record their own). Per-vehicle arrays follow the mission's
+    /// vehicle order; `source` says what produced the run.
+    pub fn from_metrics(
+        mission: &Mission,
+        settings: Settings,
+        metrics: &RunMetrics,
+        final_positions_m: &[Vector3<f64>],
+        rotor_saturation_fraction: Option<Vec<f64>>,
+        source: &str,
+    ) -> Summary {
+        let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+        let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
+        Summary {
+            mission: mission.name.clone(),
+            source: source.to_owned(),
+            settings,
+            vehicle_ids: ids.clone(),
+            t2_s: mission.formation.t2_s,
+            vehicle_radius_m: Some(mission.airframe.arm_length_m),
+            min_separation_limit_m: Some(mission.safety.min_separation_m),
+            pairs: shape_pairs(&offsets)
+                .iter()
+                .map(|p| PairSpec {
+                    pair: [ids[p.indices.0], ids[p.indices.1]],
+                    desired_distance_m: p.desired_distance_m,
+                })
+                .collect(),
+            shape_error_max_m: Some(metrics.shape_error_max_m),
+            shape_error_rms_m: Some(metrics.shape_error_rms_m),
+            position_error_rms_m: metrics.position_error_rms_m.clone(),
+            position_error_max_m: metrics.position_error_max_m.clone(),
+            attitude_error_rms_deg: metrics.attitude_error_rms_deg.clone(),
+            attitude_error_max_deg: metrics.attitude_error_max_deg.clone(),
+            final_position_m: final_positions_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation {
+                value_m,
+                pair: [ids[i], ids[j]],
+                t_s,
+            }),
+            command_total_variation_per_s: Some(CommandVariation {
+                position_m: metrics.position_command_variation_mps.clone(),
+                attitude_mrp: metrics.attitude_command_variation_per_s.clone(),
+            }),
+            rotor_saturation_fraction,
+        }
+    }
 }
 
 /// Settings of a run; the known ones are typed, any other key is kept in `other` and listed
@@ -201,7 +256,8 @@ fn nullable_vec3<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<[f64;
 mod tests {
     use super::*;
 
-    /// The example of the issue, with an unknown key and a null to show both are accepted.
+    /// A summary as `simulate` writes it, plus an unknown key and a null to show that both
+    /// are accepted.
     const EXAMPLE: &str = r#"{
       "mission": "paper", "source": "simulate",
       "settings": {"guidance": "gsmc", "actuators": "rotors", "switching": "sign",
@@ -224,7 +280,7 @@ mod tests {
     }"#;
 
     #[test]
-    fn the_issue_example_parses_with_unknown_keys_and_nulls() {
+    fn a_summary_parses_with_unknown_keys_and_nulls() {
         let summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
         assert_eq!(summary.mission, "paper");
         assert_eq!(summary.settings.label(), "gsmc / rotors / sign");
