@@ -2,8 +2,14 @@
 //! SITL commands. Parsing only; the work is done by the library.
 
 use std::path::PathBuf;
+use std::str::FromStr;
 
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
+use formation::guidance::Switching;
+use formation::simulate::GuidanceMode;
+use formation_sitl::names::Named;
+use formation_sitl::vehicle::ActuatorModel;
 
 /// Formation guidance of fully actuated multirotors with global sliding modes, over MAVLink.
 #[derive(Debug, Parser)]
@@ -29,22 +35,30 @@ pub enum Command {
     Sitl(SitlArgs),
 }
 
-/// Outer loop choice on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum GuidanceArg {
-    /// Global sliding mode guidance (the paper).
-    Gsmc,
-    /// The PD inner loop alone, commanded the reference.
-    PdOnly,
+/// A value parser for an enumerated setting of the library: the enum's names, each with
+/// its `help`, are the possible values `--help` lists and a wrong value's error repeats, and
+/// the enum's own `FromStr` reads the value.
+fn named<T>(help: fn(T) -> &'static str) -> impl TypedValueParser<Value = T>
+where
+    T: Named + FromStr + Clone + Send + Sync,
+    T::Err: std::error::Error + Send + Sync + 'static,
+{
+    PossibleValuesParser::new(T::ALL.iter().map(|value| PossibleValue::new(value.name()).help(help(*value))))
+        .try_map(|text| text.parse::<T>())
 }
 
-/// Actuator model on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ActuatorsArg {
-    /// Commanded wrench applied exactly.
-    Ideal,
-    /// Allocation, rotor lag and limits.
-    Rotors,
+fn guidance_help(mode: GuidanceMode) -> &'static str {
+    match mode {
+        GuidanceMode::Gsmc => "Global sliding mode guidance (the paper)",
+        GuidanceMode::PdOnly => "The PD inner loop alone, commanded the reference",
+    }
+}
+
+fn actuators_help(model: ActuatorModel) -> &'static str {
+    match model {
+        ActuatorModel::Ideal => "Commanded wrench applied exactly",
+        ActuatorModel::Rotors => "Allocation, rotor lag and limits",
+    }
 }
 
 /// Image format on the command line.
@@ -65,14 +79,14 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Outer loop [default: gsmc].
-    #[arg(long, value_enum)]
-    pub guidance: Option<GuidanceArg>,
+    #[arg(long, value_parser = named(guidance_help))]
+    pub guidance: Option<GuidanceMode>,
     /// Actuator model [default: the mission's].
-    #[arg(long, value_enum)]
-    pub actuators: Option<ActuatorsArg>,
-    /// Switching function: `sign` or `boundary-layer:PHI` [default: the mission's].
+    #[arg(long, value_parser = named(actuators_help))]
+    pub actuators: Option<ActuatorModel>,
+    /// Switching function: `sign` or `boundary-layer:PHI` with PHI > 0 [default: the mission's].
     #[arg(long)]
-    pub switching: Option<String>,
+    pub switching: Option<Switching>,
     /// Duration in seconds [default: the mission's].
     #[arg(long, allow_negative_numbers = true)]
     pub duration: Option<f64>,

@@ -9,6 +9,7 @@
 
 use formation_sitl::attitude::{mrp_kinematics, mrp_kinematics_inverse, mrp_principal, sign};
 use formation_sitl::flight_control::PdGains;
+use formation_sitl::names::ParseNameError;
 use formation_sitl::plant::RigidBodyState;
 use nalgebra::{Matrix3, Vector3, Vector6};
 
@@ -28,9 +29,31 @@ pub enum Switching {
 }
 
 impl Switching {
-    /// Parses `sign` or `boundary-layer:PHI` (PHI > 0); the error says what is allowed.
-    pub fn parse(text: &str) -> Result<Switching, String> {
-        const ALLOWED: &str = "\"sign\" or \"boundary-layer:PHI\" with PHI a number > 0, e.g. \"boundary-layer:0.05\"";
+    /// The switching term of one component.
+    pub fn apply(&self, s: f64) -> f64 {
+        match *self {
+            Switching::Sign => sign(s),
+            Switching::BoundaryLayer { width } => (s / width).clamp(-1.0, 1.0),
+        }
+    }
+}
+
+/// `sign` or `boundary-layer:PHI`, as the command line, mission files and summaries write it.
+impl std::fmt::Display for Switching {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Switching::Sign => write!(f, "sign"),
+            Switching::BoundaryLayer { width } => write!(f, "boundary-layer:{width}"),
+        }
+    }
+}
+
+/// Reads what [`Display`](std::fmt::Display) writes: `sign`, or `boundary-layer:PHI` with
+/// PHI a finite number > 0; the error says what is allowed.
+impl std::str::FromStr for Switching {
+    type Err = ParseNameError;
+
+    fn from_str(text: &str) -> Result<Switching, ParseNameError> {
         if text == "sign" {
             return Ok(Switching::Sign);
         }
@@ -41,24 +64,11 @@ impl Switching {
                 }
             }
         }
-        Err(ALLOWED.to_owned())
-    }
-
-    /// The switching term of one component.
-    pub fn apply(&self, s: f64) -> f64 {
-        match *self {
-            Switching::Sign => sign(s),
-            Switching::BoundaryLayer { width } => (s / width).clamp(-1.0, 1.0),
-        }
-    }
-}
-
-impl std::fmt::Display for Switching {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Switching::Sign => write!(f, "sign"),
-            Switching::BoundaryLayer { width } => write!(f, "boundary-layer:{width}"),
-        }
+        Err(ParseNameError {
+            value: text.to_owned(),
+            allowed: "\"sign\" or \"boundary-layer:PHI\" with PHI a number > 0, e.g. \"boundary-layer:0.05\""
+                .to_owned(),
+        })
     }
 }
 
@@ -183,13 +193,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn switching_parse_and_apply() {
-        assert_eq!(Switching::parse("sign"), Ok(Switching::Sign));
-        assert_eq!(Switching::parse("boundary-layer:0.05"), Ok(Switching::BoundaryLayer { width: 0.05 }));
-        assert!(Switching::parse("boundary-layer:0").is_err());
-        assert!(Switching::parse("boundary-layer:-1").is_err());
-        assert!(Switching::parse("boundary-layer:nan").is_err());
-        assert!(Switching::parse("tanh").is_err());
+    fn switching_parse_display_and_apply() {
+        assert_eq!("sign".parse(), Ok(Switching::Sign));
+        assert_eq!("boundary-layer:0.05".parse(), Ok(Switching::BoundaryLayer { width: 0.05 }));
+        for text in ["boundary-layer:0", "boundary-layer:-1", "boundary-layer:nan", "tanh"] {
+            let error = text.parse::<Switching>().unwrap_err().to_string();
+            assert!(error.starts_with(&format!("{text:?}: expected \"sign\" or \"boundary-layer:PHI\"")), "{error}");
+        }
+        for switching in [Switching::Sign, Switching::BoundaryLayer { width: 0.05 }] {
+            assert_eq!(switching.to_string().parse(), Ok(switching));
+        }
         assert_eq!(Switching::Sign.apply(0.0), 0.0);
         assert_eq!(Switching::BoundaryLayer { width: 0.1 }.apply(0.05), 0.5);
         assert_eq!(Switching::BoundaryLayer { width: 0.1 }.apply(-3.0), -1.0);

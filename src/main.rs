@@ -11,15 +11,13 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use formation::check::check;
-use formation::guidance::Switching;
 use formation::mission::{GainSource, Mission};
 use formation::record::TraceWriter;
-use formation::simulate::{self, GuidanceMode, SimulationOptions};
+use formation::simulate::{self, SimulationOptions};
 use formation::summary::Summary;
 use formation_sitl::disturbance::Disturbance;
-use formation_sitl::vehicle::ActuatorModel;
 
-use cli::{ActuatorsArg, Cli, Command, FormatArg, GuidanceArg};
+use cli::{Cli, Command, FormatArg};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -76,22 +74,9 @@ fn default_run_dir(mission: &str, what: &str) -> PathBuf {
 fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
     let mut options = SimulationOptions::from_mission(&mission);
-    if let Some(guidance) = args.guidance {
-        options.guidance = match guidance {
-            GuidanceArg::Gsmc => GuidanceMode::Gsmc,
-            GuidanceArg::PdOnly => GuidanceMode::PdOnly,
-        };
-    }
-    if let Some(actuators) = args.actuators {
-        options.actuators = match actuators {
-            ActuatorsArg::Ideal => ActuatorModel::Ideal,
-            ActuatorsArg::Rotors => ActuatorModel::Rotors,
-        };
-    }
-    if let Some(text) = &args.switching {
-        options.switching =
-            Switching::parse(text).map_err(|allowed| anyhow::anyhow!("--switching {text:?}: expected {allowed}"))?;
-    }
+    options.guidance = args.guidance.unwrap_or(options.guidance);
+    options.actuators = args.actuators.unwrap_or(options.actuators);
+    options.switching = args.switching.unwrap_or(options.switching);
     if let Some(duration) = args.duration {
         if !(duration.is_finite() && duration > 0.0 && duration / options.dt_s <= 1e8) {
             bail!("--duration {duration}: expected a number of seconds > 0 and at most 1e8 steps");
@@ -320,10 +305,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
                 endpoints.push(VehicleEndpoint { socket, peer: Some(*address) });
             }
             options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
-            options.actuators_label = Some(match mission.simulation.actuators {
-                ActuatorModel::Ideal => "ideal".to_owned(),
-                ActuatorModel::Rotors => "rotors".to_owned(),
-            });
+            options.actuators_label = Some(mission.simulation.actuators.to_string());
             world = Some(handle);
         } else {
             for (index, spec) in mission.vehicles.iter().enumerate() {

@@ -5,6 +5,7 @@
 //! loading, so a misspelt key cannot silently fall back to a default.
 
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use formation_sitl::airframe::Airframe;
 use formation_sitl::attitude::quaternion_from_euler123;
@@ -13,7 +14,7 @@ use formation_sitl::flight_control::PdGains;
 use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::ActuatorModel;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
-use serde::Deserialize;
+use serde::{Deserialize, Deserializer};
 
 use crate::guidance::{GuidanceGains, Switching};
 use crate::shaper::{FormationSpec, VehicleSpec};
@@ -149,23 +150,27 @@ pub struct SafetySpec {
     pub min_separation_m: f64,
 }
 
-/// What `fly` does when it loses a vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What `fly` does when it loses a vehicle (`fly.on_vehicle_lost`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum OnVehicleLost {
-    /// Every vehicle to HOLD, the mission stops, exit non-zero.
+    /// Every vehicle to HOLD, the mission stops, exit non-zero (the default).
+    #[default]
     HoldAll,
     /// Keep flying the others.
     Continue,
 }
+formation_sitl::named_enum!(OnVehicleLost { HoldAll => "hold-all", Continue => "continue" });
 
-/// What `fly` does when the mission ends.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What `fly` does when the mission ends (`fly.on_complete`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum OnComplete {
-    /// Stay in HOLD at the final pose.
+    /// Stay in HOLD at the final pose (the default).
+    #[default]
     Hold,
-    /// Land.
+    /// Land where the mission ended, and wait for every vehicle to touch down.
     Land,
 }
+formation_sitl::named_enum!(OnComplete { Hold => "hold", Land => "land" });
 
 /// Settings of a real-time flight.
 #[derive(Debug, Clone, PartialEq)]
@@ -287,13 +292,13 @@ struct RawGuidance {
     force_bound_n: Option<[f64; 3]>,
     #[serde(default)]
     torque_bound_nm: Option<[f64; 3]>,
-    #[serde(default = "default_switching")]
-    switching: String,
+    #[serde(default = "default_switching", deserialize_with = "by_name")]
+    switching: Switching,
     rate_hz: f64,
 }
 
-fn default_switching() -> String {
-    "sign".to_owned()
+fn default_switching() -> Switching {
+    Switching::Sign
 }
 
 #[derive(Debug, Deserialize)]
@@ -310,8 +315,10 @@ enum RawDisturbance {
 struct RawSimulation {
     dt_s: f64,
     duration_s: f64,
-    integrator: String,
-    actuators: String,
+    #[serde(deserialize_with = "by_name")]
+    integrator: Integrator,
+    #[serde(deserialize_with = "by_name")]
+    actuators: ActuatorModel,
 }
 
 #[derive(Debug, Deserialize)]
@@ -331,10 +338,10 @@ struct RawFly {
     initial_tolerance_m: f64,
     #[serde(default = "default_telemetry_timeout_s")]
     telemetry_timeout_s: f64,
-    #[serde(default = "default_on_vehicle_lost")]
-    on_vehicle_lost: String,
-    #[serde(default = "default_on_complete")]
-    on_complete: String,
+    #[serde(default, deserialize_with = "by_name")]
+    on_vehicle_lost: OnVehicleLost,
+    #[serde(default, deserialize_with = "by_name")]
+    on_complete: OnComplete,
     #[serde(default = "default_system_id")]
     system_id: i64,
     #[serde(default = "default_component_id")]
@@ -358,8 +365,8 @@ impl Default for RawFly {
             hold_s: default_hold_s(),
             initial_tolerance_m: default_initial_tolerance_m(),
             telemetry_timeout_s: default_telemetry_timeout_s(),
-            on_vehicle_lost: default_on_vehicle_lost(),
-            on_complete: default_on_complete(),
+            on_vehicle_lost: OnVehicleLost::default(),
+            on_complete: OnComplete::default(),
             system_id: default_system_id(),
             component_id: default_component_id(),
             discover_timeout_s: default_discover_timeout_s(),
@@ -379,12 +386,6 @@ fn default_initial_tolerance_m() -> f64 {
 }
 fn default_telemetry_timeout_s() -> f64 {
     0.2
-}
-fn default_on_vehicle_lost() -> String {
-    "hold-all".to_owned()
-}
-fn default_on_complete() -> String {
-    "hold".to_owned()
 }
 fn default_system_id() -> i64 {
     245
@@ -410,6 +411,19 @@ fn default_at_rest_rate_radps() -> f64 {
 /// MAVSDK drops a system after 3 s without a heartbeat (PROTOCOL.md).
 fn default_heartbeat_timeout_s() -> f64 {
     3.0
+}
+
+/// Reads an enumerated setting through its `FromStr`, the one table of names the command
+/// line and the summaries use too; the TOML parser puts the line, the column and the text of
+/// the offending line before the message, which names the value and what is allowed.
+fn by_name<'de, D, T>(deserializer: D) -> Result<T, D::Error>
+where
+    D: Deserializer<'de>,
+    T: FromStr,
+    T::Err: std::fmt::Display,
+{
+    let text = String::deserialize(deserializer)?;
+    text.parse().map_err(serde::de::Error::custom)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -650,8 +664,7 @@ impl Validator<'_> {
             Some(v) => self.non_negative3("guidance.torque_bound_nm", v)?,
             None => Vector3::new(model_bound[3], model_bound[4], model_bound[5]),
         };
-        let switching = Switching::parse(&g.switching)
-            .map_err(|allowed| self.invalid("guidance.switching", format!("{:?}", g.switching), allowed))?;
+        let switching = g.switching;
         let (gain, gain_source) = match (g.gain, g.margin) {
             (Some(gain), None) => {
                 for (j, x) in gain.iter().enumerate() {
@@ -714,16 +727,7 @@ impl Validator<'_> {
         if duration_s / dt_s > 1e8 {
             return Err(self.invalid("simulation.duration_s", duration_s, "at most 1e8 steps of dt_s"));
         }
-        let simulation = SimulationSpec {
-            dt_s,
-            duration_s,
-            integrator: parse_integrator(&s.integrator).ok_or_else(|| {
-                self.invalid("simulation.integrator", format!("{:?}", s.integrator), "\"euler\" or \"rk4\"")
-            })?,
-            actuators: parse_actuators(&s.actuators).ok_or_else(|| {
-                self.invalid("simulation.actuators", format!("{:?}", s.actuators), "\"ideal\" or \"rotors\"")
-            })?,
-        };
+        let simulation = SimulationSpec { dt_s, duration_s, integrator: s.integrator, actuators: s.actuators };
         let safety =
             SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", raw.safety.min_separation_m)? };
 
@@ -736,22 +740,8 @@ impl Validator<'_> {
             hold_s: self.non_negative("fly.hold_s", f.hold_s)?,
             initial_tolerance_m: self.positive("fly.initial_tolerance_m", f.initial_tolerance_m)?,
             telemetry_timeout_s: self.positive("fly.telemetry_timeout_s", f.telemetry_timeout_s)?,
-            on_vehicle_lost: match f.on_vehicle_lost.as_str() {
-                "hold-all" => OnVehicleLost::HoldAll,
-                "continue" => OnVehicleLost::Continue,
-                other => {
-                    return Err(self.invalid(
-                        "fly.on_vehicle_lost",
-                        format!("{other:?}"),
-                        "\"hold-all\" or \"continue\"",
-                    ))
-                }
-            },
-            on_complete: match f.on_complete.as_str() {
-                "hold" => OnComplete::Hold,
-                "land" => OnComplete::Land,
-                other => return Err(self.invalid("fly.on_complete", format!("{other:?}"), "\"hold\" or \"land\"")),
-            },
+            on_vehicle_lost: f.on_vehicle_lost,
+            on_complete: f.on_complete,
             system_id: u8::try_from(f.system_id)
                 .ok()
                 .filter(|id| *id >= 1)
@@ -826,23 +816,5 @@ impl Validator<'_> {
             self.non_negative(&format!("{key}[{j}]"), *x)?;
         }
         Ok(Vector3::from(v))
-    }
-}
-
-/// `"euler"` or `"rk4"`.
-pub fn parse_integrator(text: &str) -> Option<Integrator> {
-    match text {
-        "euler" => Some(Integrator::Euler),
-        "rk4" => Some(Integrator::Rk4),
-        _ => None,
-    }
-}
-
-/// `"ideal"` or `"rotors"`.
-pub fn parse_actuators(text: &str) -> Option<ActuatorModel> {
-    match text {
-        "ideal" => Some(ActuatorModel::Ideal),
-        "rotors" => Some(ActuatorModel::Rotors),
-        _ => None,
     }
 }

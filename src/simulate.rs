@@ -28,15 +28,7 @@ pub enum GuidanceMode {
     PdOnly,
 }
 
-impl GuidanceMode {
-    /// The name used on the command line and in summaries.
-    pub fn name(&self) -> &'static str {
-        match self {
-            GuidanceMode::Gsmc => "gsmc",
-            GuidanceMode::PdOnly => "pd-only",
-        }
-    }
-}
+formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", PdOnly => "pd-only" });
 
 /// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
 #[derive(Debug, Clone, PartialEq)]
@@ -228,18 +220,12 @@ pub fn run(
 /// The settings block of a summary.
 pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
     Settings {
-        guidance: Some(options.guidance.name().to_owned()),
-        actuators: Some(match options.actuators {
-            ActuatorModel::Ideal => "ideal".to_owned(),
-            ActuatorModel::Rotors => "rotors".to_owned(),
-        }),
+        guidance: Some(options.guidance.to_string()),
+        actuators: Some(options.actuators.to_string()),
         switching: Some(options.switching.to_string()),
         duration_s: Some(options.duration_s),
         dt_s: Some(options.dt_s),
-        integrator: Some(match options.integrator {
-            Integrator::Euler => "euler".to_owned(),
-            Integrator::Rk4 => "rk4".to_owned(),
-        }),
+        integrator: Some(options.integrator.to_string()),
         disturbance: Some(disturbance_label.to_owned()),
         other: Default::default(),
     }

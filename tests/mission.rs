@@ -101,17 +101,30 @@ const CASES: &[(&str, &str, &[&str])] = &[
     ("id = 3\n", "id = 0\n", &["vehicles[2].id", "1 to 255"]),
     ("id = 3\n", "id = 300\n", &["vehicles[2].id", "300", "1 to 255"]),
     ("tilt_deg = 45.0", "tilt_deg = 0.0", &["airframe.tilt_deg", "not fully actuated"]),
-    ("switching = \"sign\" ", "switching = \"tanh\" ", &["guidance.switching", "tanh", "boundary-layer:PHI"]),
-    ("integrator = \"euler\" ", "integrator = \"rk5\" ", &["simulation.integrator", "rk5", "\"rk4\""]),
-    ("actuators = \"rotors\" ", "actuators = \"perfect\" ", &["simulation.actuators", "perfect", "\"ideal\""]),
+    (
+        "switching = \"sign\" ",
+        "switching = \"tanh\" ",
+        &["line ", "switching = \"tanh\"", "\"tanh\": expected \"sign\" or \"boundary-layer:PHI\""],
+    ),
+    (
+        "integrator = \"euler\" ",
+        "integrator = \"rk5\" ",
+        &["line ", "integrator = \"rk5\"", "\"rk5\": expected \"euler\" or \"rk4\""],
+    ),
+    (
+        "actuators = \"rotors\" ",
+        "actuators = \"perfect\" ",
+        &["line ", "actuators = \"perfect\"", "\"perfect\": expected \"ideal\" or \"rotors\""],
+    ),
     ("rotor_max_thrust_n = 6.0", "rotor_max_thrust_n = 2.0", &["airframe.rotor_max_thrust_n", "hover thrust"]),
     ("rate_hz = 1000.0 ", "rate_hz = 0.0 ", &["guidance.rate_hz", "> 0"]),
     ("dt_s = 0.001 ", "dt_s = nan ", &["simulation.dt_s", "NaN", "finite"]),
     (
         "on_vehicle_lost = \"hold-all\"",
         "on_vehicle_lost = \"panic\"",
-        &["fly.on_vehicle_lost", "panic", "\"continue\""],
+        &["line ", "on_vehicle_lost = \"panic\"", "\"panic\": expected \"hold-all\" or \"continue\""],
     ),
+    ("on_vehicle_lost = \"hold-all\"", "on_vehicle_lost = 1", &["on_vehicle_lost = 1", "invalid type", "string"]),
     ("model = \"cosine\" ", "model = \"gusty\" ", &["gusty", "cosine"]),
     ("initial_position_m = [0.0, 0.0, 0.0] ", "initial_position_m = [0.0, 0.0] ", &["initial_position_m"]),
     ("min_separation_m = 1.0", "min_separation_m = -0.5", &["safety.min_separation_m", "≥ 0"]),
@@ -148,6 +161,22 @@ fn invalid_missions_name_the_key_the_value_and_what_is_allowed() {
         }
     }
     assert!(CASES.len() >= 12);
+}
+
+#[test]
+fn a_wrong_enumerated_setting_gets_the_line_the_column_and_the_allowed_values() {
+    let text = edit("on_complete = \"hold\"", "on_complete = \"crash\"");
+    let line = text.lines().position(|l| l.starts_with("on_complete")).expect("the edited line") + 1;
+    let message = error_of(&text);
+    let gutter = " ".repeat(line.to_string().len() + 1);
+    let expected = format!(
+        "mission missions/broken.toml: TOML parse error at line {line}, column 15\n\
+         {gutter}|\n\
+         {line} | on_complete = \"crash\"\n\
+         {gutter}|               ^^^^^^^\n\
+         \"crash\": expected \"hold\" or \"land\""
+    );
+    assert_eq!(message, expected);
 }
 
 #[test]

@@ -12,6 +12,7 @@
 //! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
 //! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
 //! - [`rng`]: the seeded generator behind every random thing.
+//! - [`names`]: one table of names per enumerated setting, for `Display` and `FromStr`.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
 //! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
@@ -29,6 +30,7 @@ pub mod endpoint;
 pub mod faults;
 pub mod flight_control;
 pub mod frames;
+pub mod names;
 pub mod plant;
 pub mod rng;
 pub mod rotor;

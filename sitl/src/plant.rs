@@ -109,6 +109,7 @@ pub enum Integrator {
     /// Classic fourth-order Runge-Kutta.
     Rk4,
 }
+crate::named_enum!(Integrator { Euler => "euler", Rk4 => "rk4" });
 
 fn advance(state: &RigidBodyState, rate: &StateDerivative, dt_s: f64) -> RigidBodyState {
     RigidBodyState {

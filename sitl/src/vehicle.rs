@@ -20,6 +20,7 @@ pub enum ActuatorModel {
     #[default]
     Rotors,
 }
+crate::named_enum!(ActuatorModel { Ideal => "ideal", Rotors => "rotors" });
 
 /// Everything fixed about one vehicle's simulation.
 #[derive(Debug, Clone)]
