@@ -1,9 +1,13 @@
 //! Missions as TOML files: a raw serde schema that rejects unknown keys, validated into a
 //! typed [`Mission`]. Errors name the file, the key path, the bad value and what is allowed.
 //!
-//! Two stages on purpose (dora's lesson): settings are never looked up by string after
-//! loading, so a misspelt key cannot silently fall back to a default.
+//! Two stages on purpose: settings are never looked up by string after loading, so a
+//! misspelt key cannot silently fall back to a default. Enumerated settings (`integrator`,
+//! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`) are read by their enum's
+//! `FromStr` in the first stage, so a wrong name is refused with its line and column; the
+//! second stage (`Validator`) checks ranges and consistency, one section at a time.
 
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -25,7 +29,7 @@ pub enum MissionError {
     /// The file could not be read.
     #[error("cannot read mission {path}: {source}")]
     Read {
-        /// The file.
+        /// The mission file, as given.
         path: PathBuf,
         /// What the OS said.
         source: std::io::Error,
@@ -33,15 +37,16 @@ pub enum MissionError {
     /// The file is not valid TOML for the schema (unknown key, wrong type, missing key).
     #[error("mission {path}: {message}")]
     Parse {
-        /// The file.
+        /// The mission file, as given.
         path: PathBuf,
-        /// The TOML parser's message, with line, column and key.
+        /// The TOML parser's message: the line, the column and the text of the offending
+        /// line (or, where it has no position, the key path), then what is wrong.
         message: String,
     },
     /// A value is out of its allowed range or inconsistent with another.
     #[error("mission {path}: `{key}` = {value}: {allowed}")]
     Invalid {
-        /// The file.
+        /// The mission file, as given.
         path: PathBuf,
         /// Key path, e.g. `vehicles[2].id`.
         key: String,
@@ -65,13 +70,14 @@ pub struct Mission {
     pub airframe: Airframe,
     /// The vehicles' PD inner loop gains.
     pub pd_gains: PdGains,
-    /// Guidance settings.
+    /// The law's gains, where `K` came from, the disturbance bounds it was sized for, and
+    /// `fly`'s rate.
     pub guidance: GuidanceSpec,
     /// Disturbance acting on the vehicles (simulation and SITL).
     pub disturbance: Disturbance,
-    /// Offline simulation settings.
+    /// Step, length, integrator and actuators of `formation simulate`.
     pub simulation: SimulationSpec,
-    /// Safety limits.
+    /// The minimum separation the references are checked against.
     pub safety: SafetySpec,
     /// Settings of real-time flights (`formation fly`).
     pub fly: FlySpec,
@@ -87,9 +93,9 @@ pub enum FaultSpec {
     LinkDown {
         /// Vehicle id.
         vehicle: u8,
-        /// Start, simulated time.
+        /// Start, s of simulated mission time.
         from_s: f64,
-        /// End, simulated time.
+        /// End, s of simulated mission time; after `from_s`.
         to_s: f64,
     },
     /// Rotor `rotor` (numbered from 1, as arm `k·60°` is rotor `k + 1`) stops at `at_s`.
@@ -98,7 +104,7 @@ pub enum FaultSpec {
         vehicle: u8,
         /// Rotor number, 1..=6.
         rotor: u8,
-        /// When, simulated time.
+        /// When, s of simulated mission time.
         at_s: f64,
     },
 }
@@ -114,7 +120,8 @@ pub struct GuidanceSpec {
     pub force_bound_n: Vector3<f64>,
     /// Componentwise bound on the disturbance torque, body axes (eq. 6).
     pub torque_bound_nm: Vector3<f64>,
-    /// Guidance rate of `fly`.
+    /// Rate of `fly`'s control loop, Hz, at most 10 000 (`simulate` steps at
+    /// `simulation.dt_s` instead).
     pub rate_hz: f64,
 }
 
@@ -130,20 +137,20 @@ pub enum GainSource {
     },
 }
 
-/// Offline simulation settings.
+/// Settings of the offline closed loop (`formation simulate`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationSpec {
-    /// Physics and guidance step.
+    /// Physics and guidance step, s; at most 0.01 (the rotor lag is the plant's fastest mode).
     pub dt_s: f64,
-    /// Length of the run.
+    /// Length of the run, s; at most 1e8 steps.
     pub duration_s: f64,
-    /// Integrator.
+    /// Plant integrator; `euler` is the paper's.
     pub integrator: Integrator,
-    /// Actuator model.
+    /// `ideal` (the commanded wrench, exactly) or `rotors` (allocation, lag and limits).
     pub actuators: ActuatorModel,
 }
 
-/// Safety limits.
+/// Limits the mission's references are checked against before anything flies.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SafetySpec {
     /// Smallest allowed distance between any two reference positions (Assumption 2, corrected).
@@ -175,9 +182,9 @@ formation_sitl::named_enum!(OnComplete { Hold => "hold", Land => "land" });
 /// Settings of a real-time flight.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlySpec {
-    /// Length of the mission after t = 0.
+    /// Length of the mission after t = 0, s; defaults to `simulation.duration_s`.
     pub duration_s: f64,
-    /// How long the final setpoints are streamed after the mission.
+    /// How long the final setpoints are streamed after the mission, s.
     pub hold_s: f64,
     /// Largest allowed distance between a vehicle's measured and its expected initial position.
     pub initial_tolerance_m: f64,
@@ -210,7 +217,9 @@ pub struct FlySpec {
 #[serde(deny_unknown_fields)]
 struct RawMission {
     name: String,
+    /// Free text for the reader of the file: accepted, never used.
     #[serde(default)]
+    #[allow(dead_code)]
     description: Option<String>,
     formation: RawFormation,
     vehicles: Vec<RawVehicle>,
@@ -450,10 +459,13 @@ impl Mission {
     }
 }
 
+/// The second stage: turns the raw schema into a [`Mission`], one section at a time. Every
+/// error names the mission file (`path`) and the key path of the bad value.
 struct Validator<'a> {
     path: &'a Path,
 }
 
+/// Checks of single values, shared by the sections.
 impl Validator<'_> {
     fn invalid(
         &self,
@@ -469,13 +481,12 @@ impl Validator<'_> {
         }
     }
 
-    fn finite3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
-        for (j, x) in v.iter().enumerate() {
-            if !x.is_finite() {
-                return Err(self.invalid(format!("{key}[{j}]"), x, "a finite number"));
-            }
+    fn finite(&self, key: &str, x: f64) -> Result<f64, MissionError> {
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(self.invalid(key, x, "a finite number"))
         }
-        Ok(Vector3::from(v))
     }
 
     fn positive(&self, key: &str, x: f64) -> Result<f64, MissionError> {
@@ -486,13 +497,6 @@ impl Validator<'_> {
         }
     }
 
-    fn positive3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
-        for (j, x) in v.iter().enumerate() {
-            self.positive(&format!("{key}[{j}]"), *x)?;
-        }
-        Ok(Vector3::from(v))
-    }
-
     fn non_negative(&self, key: &str, x: f64) -> Result<f64, MissionError> {
         if x.is_finite() && x >= 0.0 {
             Ok(x)
@@ -501,6 +505,32 @@ impl Validator<'_> {
         }
     }
 
+    /// `check` applied to every component; the error's key is `key[j]`.
+    fn each<const N: usize>(
+        &self,
+        key: &str,
+        v: [f64; N],
+        check: fn(&Self, &str, f64) -> Result<f64, MissionError>,
+    ) -> Result<[f64; N], MissionError> {
+        for (j, x) in v.iter().enumerate() {
+            check(self, &format!("{key}[{j}]"), *x)?;
+        }
+        Ok(v)
+    }
+
+    fn finite3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        self.each(key, v, Self::finite).map(Vector3::from)
+    }
+
+    fn positive3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        self.each(key, v, Self::positive).map(Vector3::from)
+    }
+
+    fn non_negative3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
+        self.each(key, v, Self::non_negative).map(Vector3::from)
+    }
+
+    /// Euler 1-2-3 angles in degrees, each within ±360°, as a quaternion.
     fn euler_deg(&self, key: &str, v: [f64; 3]) -> Result<UnitQuaternion<f64>, MissionError> {
         let v = self.finite3(key, v)?;
         for j in 0..3 {
@@ -511,7 +541,7 @@ impl Validator<'_> {
         Ok(quaternion_from_euler123(v.x.to_radians(), v.y.to_radians(), v.z.to_radians()))
     }
 
-    fn address(&self, key: &str, text: &Option<String>) -> Result<Option<std::net::SocketAddr>, MissionError> {
+    fn address(&self, key: &str, text: &Option<String>) -> Result<Option<SocketAddr>, MissionError> {
         match text {
             None => Ok(None),
             Some(text) => text.parse().map(Some).map_err(|_| {
@@ -520,33 +550,70 @@ impl Validator<'_> {
         }
     }
 
+    /// A MAVLink system or component id, 1..=255.
+    fn mavlink_id(&self, key: &str, id: i64, what: &str) -> Result<u8, MissionError> {
+        u8::try_from(id)
+            .ok()
+            .filter(|id| *id >= 1)
+            .ok_or_else(|| self.invalid(key, id, format!("a MAVLink {what} id from 1 to 255")))
+    }
+}
+
+/// The sections, in file order; a section that depends on another is checked after it, so
+/// the first error reported is the first in that order.
+impl Validator<'_> {
     fn mission(&self, raw: RawMission) -> Result<Mission, MissionError> {
-        let _ = raw.description;
         if raw.name.trim().is_empty() {
             return Err(self.invalid("name", "\"\"", "a non-empty name"));
         }
-        let formation = FormationSpec {
-            final_position_m: self.finite3("formation.final_position_m", raw.formation.final_position_m)?,
-            final_attitude: self
-                .euler_deg("formation.final_attitude_euler123_deg", raw.formation.final_attitude_euler123_deg)?,
-            t1_s: self.positive("formation.t1_s", raw.formation.t1_s)?,
-            t2_s: self.positive("formation.t2_s", raw.formation.t2_s)?,
-            t3_s: self.positive("formation.t3_s", raw.formation.t3_s)?,
-        };
-        if raw.vehicles.is_empty() {
+        let formation = self.formation(&raw.formation)?;
+        let vehicles = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
+        let airframe = self.airframe(&raw.airframe)?;
+        let pd_gains = self.flight_control(&raw.flight_control)?;
+        let disturbance = self.disturbance(&raw.disturbance)?;
+        let guidance = self.guidance(&raw.guidance, &disturbance, &airframe, pd_gains)?;
+        let simulation = self.simulation(&raw.simulation)?;
+        let safety = self.safety(&raw.safety)?;
+        let fly = self.fly(&raw.fly, simulation.duration_s)?;
+        let faults = self.faults(&raw.faults, &vehicles)?;
+        Ok(Mission {
+            name: raw.name,
+            vehicles,
+            formation,
+            airframe,
+            pd_gains,
+            guidance,
+            disturbance,
+            simulation,
+            safety,
+            fly,
+            faults,
+        })
+    }
+
+    fn formation(&self, f: &RawFormation) -> Result<FormationSpec, MissionError> {
+        Ok(FormationSpec {
+            final_position_m: self.finite3("formation.final_position_m", f.final_position_m)?,
+            final_attitude: self.euler_deg("formation.final_attitude_euler123_deg", f.final_attitude_euler123_deg)?,
+            t1_s: self.positive("formation.t1_s", f.t1_s)?,
+            t2_s: self.positive("formation.t2_s", f.t2_s)?,
+            t3_s: self.positive("formation.t3_s", f.t3_s)?,
+        })
+    }
+
+    /// At least one vehicle; ids unique and not the companion's own (`fly.system_id`, given
+    /// raw: the `[fly]` section is checked later).
+    fn vehicles(&self, raw: &[RawVehicle], fly_system_id: i64) -> Result<Vec<VehicleSpec>, MissionError> {
+        if raw.is_empty() {
             return Err(self.invalid("vehicles", "[]", "at least one [[vehicles]] entry"));
         }
-        let mut vehicles: Vec<VehicleSpec> = Vec::with_capacity(raw.vehicles.len());
-        for (index, v) in raw.vehicles.iter().enumerate() {
+        let mut vehicles: Vec<VehicleSpec> = Vec::with_capacity(raw.len());
+        for (index, v) in raw.iter().enumerate() {
             let key = |field: &str| format!("vehicles[{index}].{field}");
-            if !(1..=255).contains(&v.id) {
-                return Err(self.invalid(key("id"), v.id, "a MAVLink system id from 1 to 255"));
-            }
-            let id = v.id as u8;
+            let id = self.mavlink_id(&key("id"), v.id, "system")?;
             if let Some(other) = vehicles.iter().position(|w| w.id == id) {
                 return Err(self.invalid(key("id"), v.id, format!("a unique id (vehicles[{other}] has it already)")));
             }
-            let fly_system_id = raw.fly.system_id;
             if i64::from(id) == fly_system_id {
                 return Err(self.invalid(
                     key("id"),
@@ -565,8 +632,11 @@ impl Validator<'_> {
                 listen: self.address(&key("listen"), &v.listen)?,
             });
         }
+        Ok(vehicles)
+    }
 
-        let a = &raw.airframe;
+    /// A fully actuated airframe (tilted rotors) whose rotors can lift it.
+    fn airframe(&self, a: &RawAirframe) -> Result<Airframe, MissionError> {
         let tilt_deg = a.tilt_deg;
         if !(tilt_deg.is_finite() && tilt_deg.abs() >= 1.0 && tilt_deg.abs() <= 60.0) {
             return Err(self.invalid(
@@ -601,60 +671,53 @@ impl Validator<'_> {
                 format!("more than the hover thrust per rotor, {hover:.3} N, for this mass and tilt"),
             ));
         }
+        Ok(airframe)
+    }
 
-        let fc = &raw.flight_control;
-        let pd_gains = PdGains {
+    fn flight_control(&self, fc: &RawFlightControl) -> Result<PdGains, MissionError> {
+        Ok(PdGains {
             k1: self.positive3("flight_control.k1", fc.k1)?,
             k2: self.positive3("flight_control.k2", fc.k2)?,
             k3: self.positive3("flight_control.k3", fc.k3)?,
             k4: self.positive3("flight_control.k4", fc.k4)?,
-        };
+        })
+    }
 
-        let disturbance = match raw.disturbance {
+    fn disturbance(&self, d: &RawDisturbance) -> Result<Disturbance, MissionError> {
+        Ok(match *d {
             RawDisturbance::None => Disturbance::None,
             RawDisturbance::Cosine { amplitude, angular_frequency_radps, phase_step_deg } => {
-                for (j, x) in amplitude.iter().enumerate() {
-                    if !x.is_finite() {
-                        return Err(self.invalid(format!("disturbance.amplitude[{j}]"), x, "a finite number"));
-                    }
+                let amplitude = Vector6::from(self.each("disturbance.amplitude", amplitude, Self::finite)?);
+                let angular_frequency_radps =
+                    self.non_negative("disturbance.angular_frequency_radps", angular_frequency_radps)?;
+                if !phase_step_deg.is_finite() {
+                    return Err(self.invalid(
+                        "disturbance.phase_step_deg",
+                        phase_step_deg,
+                        "a finite angle in degrees",
+                    ));
                 }
-                Disturbance::Cosine {
-                    amplitude: Vector6::from(amplitude),
-                    angular_frequency_radps: self
-                        .non_negative("disturbance.angular_frequency_radps", angular_frequency_radps)?,
-                    phase_step_rad: {
-                        if !phase_step_deg.is_finite() {
-                            return Err(self.invalid(
-                                "disturbance.phase_step_deg",
-                                phase_step_deg,
-                                "a finite angle in degrees",
-                            ));
-                        }
-                        phase_step_deg.to_radians()
-                    },
-                }
+                Disturbance::Cosine { amplitude, angular_frequency_radps, phase_step_rad: phase_step_deg.to_radians() }
             }
             RawDisturbance::Constant { value } => {
-                for (j, x) in value.iter().enumerate() {
-                    if !x.is_finite() {
-                        return Err(self.invalid(format!("disturbance.value[{j}]"), x, "a finite number"));
-                    }
-                }
-                Disturbance::Constant(Vector6::from(value))
+                Disturbance::Constant(Vector6::from(self.each("disturbance.value", value, Self::finite)?))
             }
-            RawDisturbance::BoundedRandom { bound, max_frequency_hz, seed } => {
-                for (j, x) in bound.iter().enumerate() {
-                    self.non_negative(&format!("disturbance.bound[{j}]"), *x)?;
-                }
-                Disturbance::BoundedRandom {
-                    bound: Vector6::from(bound),
-                    max_frequency_hz: self.positive("disturbance.max_frequency_hz", max_frequency_hz)?,
-                    seed,
-                }
-            }
-        };
+            RawDisturbance::BoundedRandom { bound, max_frequency_hz, seed } => Disturbance::BoundedRandom {
+                bound: Vector6::from(self.each("disturbance.bound", bound, Self::non_negative)?),
+                max_frequency_hz: self.positive("disturbance.max_frequency_hz", max_frequency_hz)?,
+                seed,
+            },
+        })
+    }
 
-        let g = &raw.guidance;
+    /// The bounds default to the disturbance model's own; `K` is given or computed from them.
+    fn guidance(
+        &self,
+        g: &RawGuidance,
+        disturbance: &Disturbance,
+        airframe: &Airframe,
+        pd: PdGains,
+    ) -> Result<GuidanceSpec, MissionError> {
         let model_bound = disturbance.bound();
         let force_bound_n = match g.force_bound_n {
             Some(v) => self.non_negative3("guidance.force_bound_n", v)?,
@@ -664,57 +727,56 @@ impl Validator<'_> {
             Some(v) => self.non_negative3("guidance.torque_bound_nm", v)?,
             None => Vector3::new(model_bound[3], model_bound[4], model_bound[5]),
         };
-        let switching = g.switching;
-        let (gain, gain_source) = match (g.gain, g.margin) {
-            (Some(gain), None) => {
-                for (j, x) in gain.iter().enumerate() {
-                    self.positive(&format!("guidance.gain[{j}]"), *x)?;
-                }
-                (Vector6::from(gain), GainSource::Given)
-            }
-            (None, Some(margin)) => {
-                for (j, x) in margin.iter().enumerate() {
-                    self.positive(&format!("guidance.margin[{j}]"), *x)?;
-                }
-                let margin = Vector6::from(margin);
-                let minimum = crate::guidance::minimum_gain(
-                    &force_bound_n,
-                    &torque_bound_nm,
-                    airframe.mass_kg,
-                    &airframe.inertia_kgm2,
-                );
-                (minimum + margin, GainSource::Computed { margin })
-            }
-            (Some(_), Some(_)) => {
-                return Err(self.invalid(
-                    "guidance.margin",
-                    "given together with guidance.gain",
-                    "either `gain` (K given) or `margin` (K computed by eq. 35), not both",
-                ))
-            }
-            (None, None) => {
-                return Err(self.invalid(
-                    "guidance",
-                    "neither `gain` nor `margin`",
-                    "`gain = [6 numbers]` (K) or `margin = [6 numbers]` (δ of eq. 35)",
-                ))
-            }
-        };
-        let guidance = GuidanceSpec {
-            gains: GuidanceGains { pd: pd_gains, sliding: gain, switching },
+        let (sliding, gain_source) = self.sliding_gain(g, &force_bound_n, &torque_bound_nm, airframe)?;
+        let rate_hz = self.positive("guidance.rate_hz", g.rate_hz)?;
+        if rate_hz > 10_000.0 {
+            return Err(self.invalid("guidance.rate_hz", rate_hz, "a rate from 1 to 10000 Hz"));
+        }
+        Ok(GuidanceSpec {
+            gains: GuidanceGains { pd, sliding, switching: g.switching },
             gain_source,
             force_bound_n,
             torque_bound_nm,
-            rate_hz: {
-                let r = self.positive("guidance.rate_hz", g.rate_hz)?;
-                if r > 10_000.0 {
-                    return Err(self.invalid("guidance.rate_hz", r, "a rate from 1 to 10000 Hz"));
-                }
-                r
-            },
-        };
+            rate_hz,
+        })
+    }
 
-        let s = &raw.simulation;
+    /// Exactly one of `gain` (`K` as written) and `margin` (`K` = the eq. 35 minimum + `δ`).
+    fn sliding_gain(
+        &self,
+        g: &RawGuidance,
+        force_bound_n: &Vector3<f64>,
+        torque_bound_nm: &Vector3<f64>,
+        airframe: &Airframe,
+    ) -> Result<(Vector6<f64>, GainSource), MissionError> {
+        match (g.gain, g.margin) {
+            (Some(gain), None) => {
+                Ok((Vector6::from(self.each("guidance.gain", gain, Self::positive)?), GainSource::Given))
+            }
+            (None, Some(margin)) => {
+                let margin = Vector6::from(self.each("guidance.margin", margin, Self::positive)?);
+                let minimum = crate::guidance::minimum_gain(
+                    force_bound_n,
+                    torque_bound_nm,
+                    airframe.mass_kg,
+                    &airframe.inertia_kgm2,
+                );
+                Ok((minimum + margin, GainSource::Computed { margin }))
+            }
+            (Some(_), Some(_)) => Err(self.invalid(
+                "guidance.margin",
+                "given together with guidance.gain",
+                "either `gain` (K given) or `margin` (K computed by eq. 35), not both",
+            )),
+            (None, None) => Err(self.invalid(
+                "guidance",
+                "neither `gain` nor `margin`",
+                "`gain = [6 numbers]` (K) or `margin = [6 numbers]` (δ of eq. 35)",
+            )),
+        }
+    }
+
+    fn simulation(&self, s: &RawSimulation) -> Result<SimulationSpec, MissionError> {
         let dt_s = self.positive("simulation.dt_s", s.dt_s)?;
         if dt_s > 0.01 {
             return Err(self.invalid(
@@ -727,28 +789,27 @@ impl Validator<'_> {
         if duration_s / dt_s > 1e8 {
             return Err(self.invalid("simulation.duration_s", duration_s, "at most 1e8 steps of dt_s"));
         }
-        let simulation = SimulationSpec { dt_s, duration_s, integrator: s.integrator, actuators: s.actuators };
-        let safety =
-            SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", raw.safety.min_separation_m)? };
+        Ok(SimulationSpec { dt_s, duration_s, integrator: s.integrator, actuators: s.actuators })
+    }
 
-        let f = &raw.fly;
+    fn safety(&self, s: &RawSafety) -> Result<SafetySpec, MissionError> {
+        Ok(SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", s.min_separation_m)? })
+    }
+
+    /// `fly.duration_s` defaults to the simulation's.
+    fn fly(&self, f: &RawFly, simulation_duration_s: f64) -> Result<FlySpec, MissionError> {
         let fly = FlySpec {
             duration_s: match f.duration_s {
                 Some(d) => self.positive("fly.duration_s", d)?,
-                None => simulation.duration_s,
+                None => simulation_duration_s,
             },
             hold_s: self.non_negative("fly.hold_s", f.hold_s)?,
             initial_tolerance_m: self.positive("fly.initial_tolerance_m", f.initial_tolerance_m)?,
             telemetry_timeout_s: self.positive("fly.telemetry_timeout_s", f.telemetry_timeout_s)?,
             on_vehicle_lost: f.on_vehicle_lost,
             on_complete: f.on_complete,
-            system_id: u8::try_from(f.system_id)
-                .ok()
-                .filter(|id| *id >= 1)
-                .ok_or_else(|| self.invalid("fly.system_id", f.system_id, "a MAVLink system id from 1 to 255"))?,
-            component_id: u8::try_from(f.component_id).ok().filter(|id| *id >= 1).ok_or_else(|| {
-                self.invalid("fly.component_id", f.component_id, "a MAVLink component id from 1 to 255")
-            })?,
+            system_id: self.mavlink_id("fly.system_id", f.system_id, "system")?,
+            component_id: self.mavlink_id("fly.component_id", f.component_id, "component")?,
             discover_timeout_s: self.positive("fly.discover_timeout_s", f.discover_timeout_s)?,
             step_timeout_s: self.positive("fly.step_timeout_s", f.step_timeout_s)?,
             at_rest_speed_mps: self.positive("fly.at_rest_speed_mps", f.at_rest_speed_mps)?,
@@ -762,59 +823,40 @@ impl Validator<'_> {
                 "a component id other than 1, which every vehicle's autopilot uses (PROTOCOL.md: 191)",
             ));
         }
-
-        let mut faults = Vec::with_capacity(raw.faults.len());
-        for (index, fault) in raw.faults.iter().enumerate() {
-            let key = |field: &str| format!("faults[{index}].{field}");
-            let vehicle_id = |id: i64| {
-                vehicles
-                    .iter()
-                    .find(|v| i64::from(v.id) == id)
-                    .map(|v| v.id)
-                    .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
-            };
-            faults.push(match *fault {
-                RawFault::LinkDown { vehicle, from_s, to_s } => {
-                    let vehicle = vehicle_id(vehicle)?;
-                    let from_s = self.non_negative(&key("from_s"), from_s)?;
-                    if !(to_s.is_finite() && to_s > from_s) {
-                        return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
-                    }
-                    FaultSpec::LinkDown { vehicle, from_s, to_s }
-                }
-                RawFault::RotorFailure { vehicle, rotor, at_s } => {
-                    let vehicle = vehicle_id(vehicle)?;
-                    if !(1..=6).contains(&rotor) {
-                        return Err(self.invalid(key("rotor"), rotor, "a rotor number from 1 to 6"));
-                    }
-                    FaultSpec::RotorFailure {
-                        vehicle,
-                        rotor: rotor as u8,
-                        at_s: self.non_negative(&key("at_s"), at_s)?,
-                    }
-                }
-            });
-        }
-
-        Ok(Mission {
-            faults,
-            name: raw.name,
-            vehicles,
-            formation,
-            airframe,
-            pd_gains,
-            guidance,
-            disturbance,
-            simulation,
-            safety,
-            fly,
-        })
+        Ok(fly)
     }
 
-    fn non_negative3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {
-        for (j, x) in v.iter().enumerate() {
-            self.non_negative(&format!("{key}[{j}]"), *x)?;
-        }
-        Ok(Vector3::from(v))
+    fn faults(&self, raw: &[RawFault], vehicles: &[VehicleSpec]) -> Result<Vec<FaultSpec>, MissionError> {
+        raw.iter().enumerate().map(|(index, fault)| self.fault(index, fault, vehicles)).collect()
+    }
+
+    /// One `[[faults]]` entry: a vehicle of the mission, a time window that is not empty, a
+    /// rotor that exists.
+    fn fault(&self, index: usize, fault: &RawFault, vehicles: &[VehicleSpec]) -> Result<FaultSpec, MissionError> {
+        let key = |field: &str| format!("faults[{index}].{field}");
+        let vehicle_id = |id: i64| {
+            vehicles
+                .iter()
+                .find(|v| i64::from(v.id) == id)
+                .map(|v| v.id)
+                .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
+        };
+        Ok(match *fault {
+            RawFault::LinkDown { vehicle, from_s, to_s } => {
+                let vehicle = vehicle_id(vehicle)?;
+                let from_s = self.non_negative(&key("from_s"), from_s)?;
+                if !(to_s.is_finite() && to_s > from_s) {
+                    return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
+                }
+                FaultSpec::LinkDown { vehicle, from_s, to_s }
+            }
+            RawFault::RotorFailure { vehicle, rotor, at_s } => {
+                let vehicle = vehicle_id(vehicle)?;
+                if !(1..=6).contains(&rotor) {
+                    return Err(self.invalid(key("rotor"), rotor, "a rotor number from 1 to 6"));
+                }
+                FaultSpec::RotorFailure { vehicle, rotor: rotor as u8, at_s: self.non_negative(&key("at_s"), at_s)? }
+            }
+        })
     }
 }
