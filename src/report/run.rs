@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::trace::{attitude_error_deg, resample, Trace};
+use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
 use crate::summary::Summary;
 
@@ -60,107 +60,37 @@ impl Run {
 
     /// Derives the series of a run from its parts.
     pub(crate) fn new(dir: &Path, summary: Summary, trace: Trace) -> Result<Self, ReportError> {
-        for pair in &summary.pairs {
-            for id in pair.pair {
-                if trace.index_of(id).is_err() {
-                    return Err(ReportError::UnknownPairVehicle {
-                        path: dir.join("summary.json"),
-                        pair: pair.pair,
-                        vehicle: id,
-                        available: trace.vehicle_ids(),
-                    });
-                }
-            }
-        }
-        let label = {
-            let settings = summary.settings.label();
-            if settings.is_empty() {
-                dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string())
-            } else {
-                settings
-            }
-        };
+        check_pairs(dir, &summary, &trace)?;
+        let label = label(dir, &summary);
         let t_s = trace.vehicles.first().map(|v| v.t_s().to_vec()).unwrap_or_default();
         let positions_m: Vec<[Vec<f64>; 3]> = trace
             .vehicles
             .iter()
             .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.position_m(axis), &t_s)))
             .collect();
-        let distance = |a: usize, b: usize| -> Vec<f64> {
-            let (pa, pb) = (&positions_m[a], &positions_m[b]);
-            (0..t_s.len())
-                .map(|i| {
-                    let dx = pa[0][i] - pb[0][i];
-                    let dy = pa[1][i] - pb[1][i];
-                    let dz = pa[2][i] - pb[2][i];
-                    (dx * dx + dy * dy + dz * dz).sqrt()
-                })
-                .collect()
-        };
         let index = |id: u8| trace.index_of(id).unwrap_or(0);
-        let pair_distances_m: Vec<Vec<f64>> =
-            summary.pairs.iter().map(|p| distance(index(p.pair[0]), index(p.pair[1]))).collect();
+        let pair_distances_m: Vec<Vec<f64>> = summary
+            .pairs
+            .iter()
+            .map(|p| distances_m(&positions_m[index(p.pair[0])], &positions_m[index(p.pair[1])]))
+            .collect();
         let span_s = match (t_s.first(), t_s.last()) {
             (Some(&first), Some(&last)) => vec![first, last],
             _ => Vec::new(),
         };
         let pair_desired_m =
             summary.pairs.iter().map(|p| (span_s.clone(), vec![p.desired_distance_m; span_s.len()])).collect();
-        let mut shape_error_m = vec![f64::NAN; t_s.len()];
-        for (pair, distances_m) in summary.pairs.iter().zip(&pair_distances_m) {
-            for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
-                // f64::max ignores NaN, so the first pair replaces the initial NaN.
-                *error = error.max((d - pair.desired_distance_m).abs());
-            }
-        }
-
-        let n = trace.vehicles.len();
-        let mut all_pair_distances_m = Vec::new();
-        let mut min_separation_m = vec![f64::NAN; t_s.len()];
-        for a in 0..n {
-            for b in a + 1..n {
-                let d = distance(a, b);
-                for (m, d) in min_separation_m.iter_mut().zip(&d) {
-                    *m = m.min(*d);
-                }
-                all_pair_distances_m.push(([trace.vehicles[a].id, trace.vehicles[b].id], d));
-            }
-        }
-
-        let position_error_m: Vec<Vec<f64>> = trace
-            .vehicles
-            .iter()
-            .map(|v| {
-                (0..v.len())
-                    .map(|i| {
-                        (0..3)
-                            .map(|axis| {
-                                let e = v.ref_position_m(axis)[i] - v.position_m(axis)[i];
-                                e * e
-                            })
-                            .sum::<f64>()
-                            .sqrt()
-                    })
-                    .collect()
-            })
-            .collect();
+        let shape_error_m = shape_error_m(&summary, &pair_distances_m, t_s.len());
+        let all_pair_distances_m = all_pair_distances_m(&trace, &positions_m);
+        let min_separation_m = min_separation_m(&all_pair_distances_m, t_s.len());
+        let position_error_m: Vec<Vec<f64>> = trace.vehicles.iter().map(position_error_m).collect();
         let attitude_error_deg: Vec<Vec<f64>> = trace
             .vehicles
             .iter()
             .map(|v| (0..v.len()).map(|i| attitude_error_deg(v.ref_quaternion(i), v.quaternion(i))).collect())
             .collect();
-        let worst = |per_vehicle: &[Vec<f64>]| {
-            let mut worst = vec![f64::NAN; t_s.len()];
-            for (v, series) in trace.vehicles.iter().zip(per_vehicle) {
-                let on_base = resample(v.t_s(), series, &t_s);
-                for (w, e) in worst.iter_mut().zip(on_base) {
-                    *w = w.max(e);
-                }
-            }
-            worst
-        };
-        let worst_position_error_m = worst(&position_error_m);
-        let worst_attitude_error_deg = worst(&attitude_error_deg);
+        let worst_position_error_m = worst_on_base(&trace, &position_error_m, &t_s);
+        let worst_attitude_error_deg = worst_on_base(&trace, &attitude_error_deg, &t_s);
 
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -185,4 +115,106 @@ impl Run {
     pub(crate) fn index(&self, id: u8) -> Option<usize> {
         self.trace.index_of(id).ok()
     }
+}
+
+/// Every vehicle of `summary.pairs` must be in the trace.
+fn check_pairs(dir: &Path, summary: &Summary, trace: &Trace) -> Result<(), ReportError> {
+    for pair in &summary.pairs {
+        for id in pair.pair {
+            if trace.index_of(id).is_err() {
+                return Err(ReportError::UnknownPairVehicle {
+                    path: dir.join("summary.json"),
+                    pair: pair.pair,
+                    vehicle: id,
+                    available: trace.vehicle_ids(),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The settings' label, or the directory's name when the summary records no settings.
+fn label(dir: &Path, summary: &Summary) -> String {
+    let settings = summary.settings.label();
+    if settings.is_empty() {
+        dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| dir.display().to_string())
+    } else {
+        settings
+    }
+}
+
+/// Distance between two vehicles sample by sample, from positions on one time base
+/// (`[axis][sample]`, m).
+fn distances_m(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3]) -> Vec<f64> {
+    (0..a[0].len())
+        .map(|i| {
+            let dx = a[0][i] - b[0][i];
+            let dy = a[1][i] - b[1][i];
+            let dz = a[2][i] - b[2][i];
+            (dx * dx + dy * dy + dz * dz).sqrt()
+        })
+        .collect()
+}
+
+/// Max over `summary.pairs` of |distance − desired| at each of `samples` instants.
+fn shape_error_m(summary: &Summary, pair_distances_m: &[Vec<f64>], samples: usize) -> Vec<f64> {
+    let mut shape_error_m = vec![f64::NAN; samples];
+    for (pair, distances_m) in summary.pairs.iter().zip(pair_distances_m) {
+        for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
+            // f64::max ignores NaN, so the first pair replaces the initial NaN.
+            *error = error.max((d - pair.desired_distance_m).abs());
+        }
+    }
+    shape_error_m
+}
+
+/// Every pair of vehicles (trace order) with its distances on the time base.
+fn all_pair_distances_m(trace: &Trace, positions_m: &[[Vec<f64>; 3]]) -> Vec<([u8; 2], Vec<f64>)> {
+    let n = trace.vehicles.len();
+    let mut all = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            all.push(([trace.vehicles[a].id, trace.vehicles[b].id], distances_m(&positions_m[a], &positions_m[b])));
+        }
+    }
+    all
+}
+
+/// The smallest of the pair distances at each of `samples` instants (NaN without a pair).
+fn min_separation_m(all_pair_distances_m: &[([u8; 2], Vec<f64>)], samples: usize) -> Vec<f64> {
+    let mut min_separation_m = vec![f64::NAN; samples];
+    for (_, d) in all_pair_distances_m {
+        for (m, d) in min_separation_m.iter_mut().zip(d) {
+            *m = m.min(*d);
+        }
+    }
+    min_separation_m
+}
+
+/// ‖reference − position‖ of one vehicle on its own times, m.
+fn position_error_m(v: &VehicleTrace) -> Vec<f64> {
+    (0..v.len())
+        .map(|i| {
+            (0..3)
+                .map(|axis| {
+                    let e = v.ref_position_m(axis)[i] - v.position_m(axis)[i];
+                    e * e
+                })
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect()
+}
+
+/// Max over vehicles of a per-vehicle series, each resampled onto the time base `t_s`.
+fn worst_on_base(trace: &Trace, per_vehicle: &[Vec<f64>], t_s: &[f64]) -> Vec<f64> {
+    let mut worst = vec![f64::NAN; t_s.len()];
+    for (v, series) in trace.vehicles.iter().zip(per_vehicle) {
+        let on_base = resample(v.t_s(), series, t_s);
+        for (w, e) in worst.iter_mut().zip(on_base) {
+            *w = w.max(e);
+        }
+    }
+    worst
 }
