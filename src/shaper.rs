@@ -94,9 +94,9 @@ pub struct Reference {
 /// t = 0 (Assumption 1: the reference starts at the state).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StartPose {
-    /// Position at t = 0.
+    /// Position at t = 0, ground frame ENU.
     pub position_m: Vector3<f64>,
-    /// Attitude at t = 0.
+    /// Attitude at t = 0, body → ground.
     pub attitude: UnitQuaternion<f64>,
 }
 
@@ -116,7 +116,8 @@ pub struct VehicleReference {
 }
 
 impl VehicleReference {
-    /// The reference at `t_s`.
+    /// The reference at `t_s`: the start pose at rest before 0, the final pose at rest after
+    /// the longest of `t1`, `t2`, `t3`.
     pub fn at(&self, t_s: f64) -> Reference {
         let (s1, ds1, dds1) = unit_s_curve(self.t1_s, t_s);
         let (s2, ds2, dds2) = unit_s_curve(self.t2_s, t_s);
@@ -143,7 +144,7 @@ impl VehicleReference {
         self.final_attitude
     }
 
-    /// The start pose.
+    /// The pose the reference starts from at t = 0.
     pub fn start(&self) -> StartPose {
         self.start
     }
@@ -202,11 +203,11 @@ pub fn expected_starts(vehicles: &[VehicleSpec]) -> Vec<StartPose> {
 /// The closest approach of two reference positions over `[0, end_s]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClosestApproach {
-    /// Smallest distance.
+    /// Smallest distance, m.
     pub distance_m: f64,
     /// The pair, as mission ids.
     pub pair: (u8, u8),
-    /// When.
+    /// When, s after the start of the reference.
     pub t_s: f64,
 }
 

@@ -19,7 +19,8 @@ use crate::record::{TraceRow, TraceWriter};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
 use crate::summary::{Settings, Summary};
 
-/// Which outer loop closes around the vehicles' PD.
+/// Which outer loop closes around the vehicles' PD; `gsmc` or `pd-only` on the command line
+/// and in summaries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GuidanceMode {
     /// The paper's global sliding mode guidance.
@@ -33,17 +34,17 @@ formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", PdOnly => "pd-only" }
 /// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationOptions {
-    /// Outer loop.
+    /// Outer loop around the PD; the mission's is always the GSMC.
     pub guidance: GuidanceMode,
-    /// Actuator model.
+    /// `ideal` or `rotors`; with `rotors` the summary records how often a rotor saturated.
     pub actuators: ActuatorModel,
-    /// Switching function of the GSMC.
+    /// Switching function of the GSMC (unused by `pd-only`).
     pub switching: Switching,
-    /// Length of the run.
+    /// Length of the run, s; the loop takes `round(duration_s / dt_s)` steps.
     pub duration_s: f64,
-    /// Physics and guidance step.
+    /// Physics and guidance step, s.
     pub dt_s: f64,
-    /// Plant integrator.
+    /// Plant integrator (`euler` or `rk4`).
     pub integrator: Integrator,
     /// Disturbance (the mission's, or none).
     pub disturbance: Disturbance,
@@ -78,9 +79,9 @@ pub enum SimulateError {
         "vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace"
     )]
     Diverged {
-        /// Vehicle id.
+        /// Mission id of the vehicle.
         vehicle: u8,
-        /// When.
+        /// Start of the step whose result was not finite, s.
         t_s: f64,
     },
 }
@@ -92,9 +93,9 @@ pub struct ClosedLoopVehicle {
     pub id: u8,
     /// Index in the mission (the disturbance's `i - 1`).
     pub index: usize,
-    /// Its reference.
+    /// Its reference, from the expected start pose.
     pub reference: VehicleReference,
-    /// Its state.
+    /// Rigid body and rotors at the current step's time.
     pub state: VehicleState,
 }
 
@@ -103,7 +104,7 @@ pub struct ClosedLoopVehicle {
 pub struct VehicleStep {
     /// The reference at the start of the step.
     pub reference: Reference,
-    /// The command.
+    /// What the outer loop commanded the PD, with the sliding variable at the step's start.
     pub command: Command,
     /// What the actuators did.
     pub report: StepReport,
@@ -217,7 +218,8 @@ pub fn run(
     Ok(summarize(mission, options, &metrics.finish(), &finals, saturation, "simulate"))
 }
 
-/// The settings block of a summary.
+/// The summary's settings block of an offline run: each option by the name the command line
+/// gives it, and `disturbance_label` (`mission` or `none`).
 pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
     Settings {
         guidance: Some(options.guidance.to_string()),

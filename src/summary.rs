@@ -128,13 +128,13 @@ impl Summary {
 /// in the report as it is.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Settings {
-    /// Guidance law, e.g. `gsmc` or `pd`.
+    /// Outer loop: `gsmc` or `pd-only`.
     #[serde(default)]
     pub guidance: Option<String>,
-    /// Actuator model, e.g. `rotors` or `ideal`.
+    /// Actuator model: `rotors` or `ideal`; absent for a flight of real vehicles.
     #[serde(default)]
     pub actuators: Option<String>,
-    /// Switching function, e.g. `sign` or `sat`.
+    /// Switching function: `sign` or `boundary-layer:PHI`.
     #[serde(default)]
     pub switching: Option<String>,
     /// Duration of the run, s.
@@ -143,7 +143,7 @@ pub struct Settings {
     /// Control / integration time step, s.
     #[serde(default)]
     pub dt_s: Option<f64>,
-    /// Integrator of the plant, e.g. `euler`.
+    /// Integrator of the plant, `euler` or `rk4`; absent for a flight.
     #[serde(default)]
     pub integrator: Option<String>,
     /// Disturbance model, e.g. `mission` or `none`.

@@ -1,5 +1,6 @@
-//! Closed loop on `config/paper.toml` for 12 s (issue 2's acceptance figures): GSMC with
-//! ideal actuators, the PD-only baseline, and GSMC with the rotor model.
+//! Closed loop on `config/paper.toml` for 12 s, held to acceptance thresholds (shape and
+//! tracking errors, final positions, rotor saturation): GSMC with ideal actuators, the
+//! PD-only baseline, and GSMC with the rotor model.
 
 use std::path::Path;
 
