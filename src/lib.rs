@@ -5,20 +5,19 @@
 //!
 //! # Layout
 //! - [`mission`]: TOML mission schema → validated [`mission::Mission`].
-//! - [`attitude`]: quaternion / MRP / Euler conventions (shared with the vehicle crate).
 //! - [`shaper`]: S-curves and the formation reference, pure functions of time.
 //! - [`guidance`]: the GSMC law, pure.
 //! - [`simulate`]: the offline closed loop with the vehicle model of `formation-sitl`.
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
 //! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
+//! - [`summary`]: the `summary.json` schema, filled from the metrics; read by [`report`].
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
 //! - [`link`]: the companion's MAVLink side (codec, frames, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 
-pub mod attitude;
 pub mod check;
 pub mod cpu_latency;
 pub mod daemon;
@@ -31,5 +30,6 @@ pub mod report;
 pub mod shaper;
 pub mod simulate;
 pub mod sitl_cmd;
+pub mod summary;
 mod sync;
 pub mod tlog;

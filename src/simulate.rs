@@ -16,10 +16,11 @@ use crate::guidance::{self, Command, GuidanceGains, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
 use crate::record::{TraceRow, TraceWriter};
-use crate::report::{CommandVariation, MinSeparation, PairSpec, Settings, Summary};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
+use crate::summary::{Settings, Summary};
 
-/// Which outer loop closes around the vehicles' PD.
+/// Which outer loop closes around the vehicles' PD; `gsmc` or `pd-only` on the command line
+/// and in summaries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GuidanceMode {
     /// The paper's global sliding mode guidance.
@@ -28,30 +29,22 @@ pub enum GuidanceMode {
     PdOnly,
 }
 
-impl GuidanceMode {
-    /// The name used on the command line and in summaries.
-    pub fn name(&self) -> &'static str {
-        match self {
-            GuidanceMode::Gsmc => "gsmc",
-            GuidanceMode::PdOnly => "pd-only",
-        }
-    }
-}
+formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", PdOnly => "pd-only" });
 
 /// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationOptions {
-    /// Outer loop.
+    /// Outer loop around the PD; the mission's is always the GSMC.
     pub guidance: GuidanceMode,
-    /// Actuator model.
+    /// `ideal` or `rotors`; with `rotors` the summary records how often a rotor saturated.
     pub actuators: ActuatorModel,
-    /// Switching function of the GSMC.
+    /// Switching function of the GSMC (unused by `pd-only`).
     pub switching: Switching,
-    /// Length of the run.
+    /// Length of the run, s; the loop takes `round(duration_s / dt_s)` steps.
     pub duration_s: f64,
-    /// Physics and guidance step.
+    /// Physics and guidance step, s.
     pub dt_s: f64,
-    /// Plant integrator.
+    /// Plant integrator (`euler` or `rk4`).
     pub integrator: Integrator,
     /// Disturbance (the mission's, or none).
     pub disturbance: Disturbance,
@@ -86,9 +79,9 @@ pub enum SimulateError {
         "vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace"
     )]
     Diverged {
-        /// Vehicle id.
+        /// Mission id of the vehicle.
         vehicle: u8,
-        /// When.
+        /// Start of the step whose result was not finite, s.
         t_s: f64,
     },
 }
@@ -100,9 +93,9 @@ pub struct ClosedLoopVehicle {
     pub id: u8,
     /// Index in the mission (the disturbance's `i - 1`).
     pub index: usize,
-    /// Its reference.
+    /// Its reference, from the expected start pose.
     pub reference: VehicleReference,
-    /// Its state.
+    /// Rigid body and rotors at the current step's time.
     pub state: VehicleState,
 }
 
@@ -111,7 +104,7 @@ pub struct ClosedLoopVehicle {
 pub struct VehicleStep {
     /// The reference at the start of the step.
     pub reference: Reference,
-    /// The command.
+    /// What the outer loop commanded the PD, with the sliding variable at the step's start.
     pub command: Command,
     /// What the actuators did.
     pub report: StepReport,
@@ -225,21 +218,16 @@ pub fn run(
     Ok(summarize(mission, options, &metrics.finish(), &finals, saturation, "simulate"))
 }
 
-/// The settings block of a summary.
+/// The summary's settings block of an offline run: each option by the name the command line
+/// gives it, and `disturbance_label` (`mission` or `none`).
 pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
     Settings {
-        guidance: Some(options.guidance.name().to_owned()),
-        actuators: Some(match options.actuators {
-            ActuatorModel::Ideal => "ideal".to_owned(),
-            ActuatorModel::Rotors => "rotors".to_owned(),
-        }),
+        guidance: Some(options.guidance.to_string()),
+        actuators: Some(options.actuators.to_string()),
         switching: Some(options.switching.to_string()),
         duration_s: Some(options.duration_s),
         dt_s: Some(options.dt_s),
-        integrator: Some(match options.integrator {
-            Integrator::Euler => "euler".to_owned(),
-            Integrator::Rk4 => "rk4".to_owned(),
-        }),
+        integrator: Some(options.integrator.to_string()),
         disturbance: Some(disturbance_label.to_owned()),
         other: Default::default(),
     }
@@ -255,7 +243,7 @@ pub fn summarize(
     source: &str,
 ) -> Summary {
     let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
-    summarize_with_settings(
+    Summary::from_metrics(
         mission,
         settings(options, disturbance_label),
         metrics,
@@ -263,48 +251,4 @@ pub fn summarize(
         rotor_saturation_fraction,
         source,
     )
-}
-
-/// Builds the `summary.json` content from a run's metrics and a settings block of its own
-/// (`fly` records the link and loop settings there).
-pub fn summarize_with_settings(
-    mission: &Mission,
-    settings: Settings,
-    metrics: &RunMetrics,
-    final_positions_m: &[Vector3<f64>],
-    rotor_saturation_fraction: Option<Vec<f64>>,
-    source: &str,
-) -> Summary {
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
-    let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-    Summary {
-        mission: mission.name.clone(),
-        source: source.to_owned(),
-        settings,
-        vehicle_ids: ids.clone(),
-        t2_s: mission.formation.t2_s,
-        vehicle_radius_m: Some(mission.airframe.arm_length_m),
-        min_separation_limit_m: Some(mission.safety.min_separation_m),
-        pairs: shape_pairs(&offsets)
-            .iter()
-            .map(|p| PairSpec { pair: [ids[p.indices.0], ids[p.indices.1]], desired_distance_m: p.desired_distance_m })
-            .collect(),
-        shape_error_max_m: Some(metrics.shape_error_max_m),
-        shape_error_rms_m: Some(metrics.shape_error_rms_m),
-        position_error_rms_m: metrics.position_error_rms_m.clone(),
-        position_error_max_m: metrics.position_error_max_m.clone(),
-        attitude_error_rms_deg: metrics.attitude_error_rms_deg.clone(),
-        attitude_error_max_deg: metrics.attitude_error_max_deg.clone(),
-        final_position_m: final_positions_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
-        min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation {
-            value_m,
-            pair: [ids[i], ids[j]],
-            t_s,
-        }),
-        command_total_variation_per_s: Some(CommandVariation {
-            position_m: metrics.position_command_variation_mps.clone(),
-            attitude_mrp: metrics.attitude_command_variation_per_s.clone(),
-        }),
-        rotor_saturation_fraction,
-    }
 }
