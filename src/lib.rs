@@ -13,7 +13,7 @@
 //! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
-//! - [`link`]: the companion's MAVLink side (codec, frames, one task per vehicle).
+//! - [`link`]: the companion's MAVLink side (codec, axes, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).

@@ -17,7 +17,7 @@ use mavlink::error::{MessageReadError, ParserError};
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use super::frames::{swap, swap_quaternion};
+use super::axes::{swap, swap_quaternion};
 use formation_sitl::plant::RigidBodyState;
 
 /// SET_POSITION_TARGET_LOCAL_NED type_mask: position only (velocity, acceleration, yaw and

@@ -2,13 +2,14 @@
 //! vehicle side so that the loopback tests test interoperability.
 //!
 //! - [`codec`]: pure MavMessage ↔ domain values in the control frames, golden-frame tested.
-//! - [`frames`]: the one ENU/RFU ↔ NED/FRD map.
+//! - [`axes`]: the one ENU/RFU ↔ NED/FRD map of coordinate axes (not MAVLink frames:
+//!   those are [`codec::Frame`]).
 //! - [`stats`]: sequence-number loss and TIMESYNC round trips, pure.
 //! - [`vehicle`]: one vehicle's link: its own UDP socket, a receive task, heartbeat and
 //!   TIMESYNC tasks, commands with retries, and the newest telemetry for the control loop.
 
+pub mod axes;
 pub mod codec;
-pub mod frames;
 pub mod stats;
 pub mod vehicle;
 

@@ -1,7 +1,7 @@
-//! The companion's copy of the one frame map of PROTOCOL.md: ground ENU ↔ `MAV_FRAME_LOCAL_NED`
-//! and body RFU ↔ FRD are the same swap `M(x, y, z) = (y, x, -z)`, and quaternions map as
-//! `(w, x, y, z) → (w, y, x, -z)`. `M` is its own inverse, so each function converts both
-//! ways.
+//! The companion's copy of the one axis map of PROTOCOL.md (coordinate frames, not MAVLink
+//! frames): ground ENU ↔ `MAV_FRAME_LOCAL_NED` and body RFU ↔ FRD are the same swap
+//! `M(x, y, z) = (y, x, -z)`, and quaternions map as `(w, x, y, z) → (w, y, x, -z)`. `M` is
+//! its own inverse, so each function converts both ways.
 //!
 //! A copy on purpose, not the SITL's: the two sides of the wire are written independently so
 //! that the loopback tests check that they agree. Nothing here canonicalises a quaternion:
