@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use formation::link::codec::{self, Identity, Inbound, Px4Mode, VehicleCommand};
+use formation::link::codec::{self, Identity, Px4Mode, VehicleCommand, VehicleMessage};
 
 const BIN: &str = env!("CARGO_BIN_EXE_formation");
 
@@ -137,7 +137,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
         let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
         codec::decode_datagram(&buffer[..n], |frame| {
-            if let Ok(Ok(Inbound::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
+            if let Ok(Ok(VehicleMessage::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
                 altitude_m[k] = s.state.position_m.z;
                 note(&mut series, k, s.state.position_m.z);
             }
@@ -155,10 +155,10 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
         let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
         codec::decode_datagram(&buffer[..n], |frame| match frame.message.as_ref().map(codec::interpret) {
-            Ok(Ok(Inbound::Heartbeat(h))) if h.mode == Px4Mode::Hold && hold_after[k].is_none() => {
+            Ok(Ok(VehicleMessage::Heartbeat(h))) if h.mode == Px4Mode::Hold && hold_after[k].is_none() => {
                 hold_after[k] = Some(killed.elapsed());
             }
-            Ok(Ok(Inbound::Odometry(s))) => {
+            Ok(Ok(VehicleMessage::Odometry(s))) => {
                 altitude_m[k] = s.state.position_m.z;
                 lowest_m[k] = lowest_m[k].min(s.state.position_m.z);
                 note(&mut series, k, s.state.position_m.z);

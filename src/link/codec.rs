@@ -117,9 +117,10 @@ pub struct StateSample {
     pub time_us: u64,
 }
 
-/// Telemetry and answers from a vehicle, decoded into the control frames.
+/// One message from a vehicle, decoded: telemetry in the control frames (ENU / RFU), the
+/// answers the companion waits for (COMMAND_ACK, TIMESYNC), and anything else by id.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Inbound {
+pub enum VehicleMessage {
     /// HEARTBEAT.
     Heartbeat(Heartbeat),
     /// ODOMETRY: one consistent state (preferred).
@@ -229,9 +230,9 @@ fn attitude_from_wire(message: &'static str, q: [f32; 4]) -> Result<UnitQuaterni
 }
 
 /// Interprets a decoded message as a domain value in the control frames.
-pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
+pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError> {
     match message {
-        MavMessage::HEARTBEAT(h) => Ok(Inbound::Heartbeat(Heartbeat {
+        MavMessage::HEARTBEAT(h) => Ok(VehicleMessage::Heartbeat(Heartbeat {
             mode: Px4Mode::from_custom_mode(h.custom_mode),
             armed: h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             custom_mode_enabled: h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
@@ -261,14 +262,14 @@ pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
             };
             let angular_velocity_radps =
                 swap(&vector(NAME, ["rollspeed", "pitchspeed", "yawspeed"], [o.rollspeed, o.pitchspeed, o.yawspeed])?);
-            Ok(Inbound::Odometry(StateSample {
+            Ok(VehicleMessage::Odometry(StateSample {
                 state: RigidBodyState { position_m, velocity_mps, attitude, angular_velocity_radps },
                 time_us: o.time_usec,
             }))
         }
         MavMessage::LOCAL_POSITION_NED(p) => {
             const NAME: &str = "LOCAL_POSITION_NED";
-            Ok(Inbound::LocalPosition {
+            Ok(VehicleMessage::LocalPosition {
                 position_m: swap(&vector(NAME, ["x", "y", "z"], [p.x, p.y, p.z])?),
                 velocity_mps: swap(&vector(NAME, ["vx", "vy", "vz"], [p.vx, p.vy, p.vz])?),
                 time_us: u64::from(p.time_boot_ms) * 1000,
@@ -276,7 +277,7 @@ pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
         }
         MavMessage::ATTITUDE_QUATERNION(a) => {
             const NAME: &str = "ATTITUDE_QUATERNION";
-            Ok(Inbound::AttitudeQuaternion {
+            Ok(VehicleMessage::AttitudeQuaternion {
                 attitude: attitude_from_wire(NAME, [a.q1, a.q2, a.q3, a.q4])?,
                 angular_velocity_radps: swap(&vector(
                     NAME,
@@ -286,14 +287,16 @@ pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
                 time_us: u64::from(a.time_boot_ms) * 1000,
             })
         }
-        MavMessage::COMMAND_ACK(a) => Ok(Inbound::CommandAck {
+        MavMessage::COMMAND_ACK(a) => Ok(VehicleMessage::CommandAck {
             command: a.command,
             result: a.result,
             target_system: a.target_system,
             target_component: a.target_component,
         }),
-        MavMessage::TIMESYNC(t) => Ok(Inbound::Timesync { tc1: t.tc1, ts1: t.ts1, target_system: t.target_system }),
-        other => Ok(Inbound::Other { message_id: other.message_id() }),
+        MavMessage::TIMESYNC(t) => {
+            Ok(VehicleMessage::Timesync { tc1: t.tc1, ts1: t.ts1, target_system: t.target_system })
+        }
+        other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
     }
 }
 
@@ -608,7 +611,9 @@ mod tests {
         let frame = decode_one(&hex(GOLDEN_ODOMETRY));
         assert_eq!((frame.header.system_id, frame.header.component_id, frame.header.sequence), (2, 1, 42));
         assert_eq!(frame.bytes(), &hex(GOLDEN_ODOMETRY)[..]);
-        let Inbound::Odometry(sample) = interpret(&frame.message.unwrap()).unwrap() else { panic!("not odometry") };
+        let VehicleMessage::Odometry(sample) = interpret(&frame.message.unwrap()).unwrap() else {
+            panic!("not odometry")
+        };
         assert_eq!(sample.time_us, 5_000_000);
         let s = sample.state;
         assert!((s.position_m - Vector3::new(2.0, 1.0, 3.0)).norm() < 1e-6, "{}", s.position_m);
@@ -632,7 +637,9 @@ mod tests {
     #[test]
     fn heartbeat_shows_offboard_and_armed() {
         let frame = decode_one(&hex(GOLDEN_HEARTBEAT));
-        let Inbound::Heartbeat(h) = interpret(&frame.message.unwrap()).unwrap() else { panic!("not a heartbeat") };
+        let VehicleMessage::Heartbeat(h) = interpret(&frame.message.unwrap()).unwrap() else {
+            panic!("not a heartbeat")
+        };
         assert_eq!(h.mode, Px4Mode::Offboard);
         assert!(h.armed && h.custom_mode_enabled);
         assert_eq!(h.status, MavState::MAV_STATE_ACTIVE);
@@ -644,7 +651,7 @@ mod tests {
         let frame = decode_one(&hex(GOLDEN_ACK));
         assert_eq!(
             interpret(&frame.message.unwrap()).unwrap(),
-            Inbound::CommandAck {
+            VehicleMessage::CommandAck {
                 command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 result: MavResult::MAV_RESULT_ACCEPTED,
                 target_system: 245,

@@ -19,7 +19,7 @@ use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 use super::codec::{
-    self, ack_meaning, interpret, AckMeaning, Heartbeat, Identity, Inbound, StateSample, VehicleCommand,
+    self, ack_meaning, interpret, AckMeaning, Heartbeat, Identity, StateSample, VehicleCommand, VehicleMessage,
     AUTOPILOT_COMPONENT_ID,
 };
 use super::stats::{SequenceTracker, TimesyncStats};
@@ -666,8 +666,8 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
                 }
             };
             match interpret(&message) {
-                Ok(Inbound::Heartbeat(h)) => state.heartbeat = Some(Received { value: h, at: now }),
-                Ok(Inbound::Odometry(sample)) => {
+                Ok(VehicleMessage::Heartbeat(h)) => state.heartbeat = Some(Received { value: h, at: now }),
+                Ok(VehicleMessage::Odometry(sample)) => {
                     if older(state.odometry.map(|o| o.value.time_us), sample.time_us) {
                         state.counters.out_of_order_telemetry += 1;
                         return;
@@ -676,28 +676,28 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
                     state.odometry = Some(Received { value: sample, at: now });
                     odometry_arrived = true;
                 }
-                Ok(Inbound::LocalPosition { position_m, velocity_mps, time_us }) => {
+                Ok(VehicleMessage::LocalPosition { position_m, velocity_mps, time_us }) => {
                     if older(state.local_position.map(|p| p.value.2), time_us) {
                         state.counters.out_of_order_telemetry += 1;
                         return;
                     }
                     state.local_position = Some(Received { value: (position_m, velocity_mps, time_us), at: now });
                 }
-                Ok(Inbound::AttitudeQuaternion { attitude, angular_velocity_radps, time_us }) => {
+                Ok(VehicleMessage::AttitudeQuaternion { attitude, angular_velocity_radps, time_us }) => {
                     if older(state.attitude.map(|a| a.value.2), time_us) {
                         state.counters.out_of_order_telemetry += 1;
                         return;
                     }
                     state.attitude = Some(Received { value: (attitude, angular_velocity_radps, time_us), at: now });
                 }
-                Ok(Inbound::CommandAck { command, result, target_system, target_component }) => {
+                Ok(VehicleMessage::CommandAck { command, result, target_system, target_component }) => {
                     let ours = (target_system == 0 || target_system == shared.config.identity.system_id)
                         && (target_component == 0 || target_component == shared.config.identity.component_id);
                     if ours {
                         acks.push((command, result));
                     }
                 }
-                Ok(Inbound::Timesync { tc1, ts1, target_system }) => {
+                Ok(VehicleMessage::Timesync { tc1, ts1, target_system }) => {
                     if tc1 == 0 {
                         replies.push(codec::timesync_answer(vehicle, shared.clock.ns(now), ts1));
                     } else if target_system == 0 || target_system == shared.config.identity.system_id {
@@ -707,7 +707,7 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
                         }
                     }
                 }
-                Ok(Inbound::Other { .. }) => {}
+                Ok(VehicleMessage::Other { .. }) => {}
                 Err(rejection) => {
                     state.counters.rejected_telemetry += 1;
                     state.counters.last_rejection = Some(rejection.to_string());
