@@ -117,6 +117,29 @@ pub struct StateSample {
     pub time_us: u64,
 }
 
+/// LOCAL_POSITION_NED in the control frame: half of the fallback state when a vehicle sends
+/// no ODOMETRY.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalPosition {
+    /// Position, ground ENU, m.
+    pub position_m: Vector3<f64>,
+    /// Velocity, ground ENU, m/s.
+    pub velocity_mps: Vector3<f64>,
+    /// The message's `time_boot_ms` (vehicle clock) in µs.
+    pub time_us: u64,
+}
+
+/// ATTITUDE_QUATERNION in the control frames: the other half of the fallback state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeSample {
+    /// Attitude, body RFU → ground ENU, unit, `w ≥ 0` as sent.
+    pub attitude: UnitQuaternion<f64>,
+    /// Body rates, RFU, rad/s.
+    pub angular_velocity_radps: Vector3<f64>,
+    /// The message's `time_boot_ms` (vehicle clock) in µs.
+    pub time_us: u64,
+}
+
 /// One message from a vehicle, decoded: telemetry in the control frames (ENU / RFU), the
 /// answers the companion waits for (COMMAND_ACK, TIMESYNC), and anything else by id.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,23 +149,9 @@ pub enum VehicleMessage {
     /// ODOMETRY: one consistent state (preferred).
     Odometry(StateSample),
     /// LOCAL_POSITION_NED (fallback, with ATTITUDE_QUATERNION).
-    LocalPosition {
-        /// Position, ENU.
-        position_m: Vector3<f64>,
-        /// Velocity, ENU.
-        velocity_mps: Vector3<f64>,
-        /// `time_boot_ms` in µs.
-        time_us: u64,
-    },
+    LocalPosition(LocalPosition),
     /// ATTITUDE_QUATERNION (fallback, with LOCAL_POSITION_NED).
-    AttitudeQuaternion {
-        /// Attitude, body RFU → ENU, unit, `w ≥ 0` as sent.
-        attitude: UnitQuaternion<f64>,
-        /// Body rates, RFU.
-        angular_velocity_radps: Vector3<f64>,
-        /// `time_boot_ms` in µs.
-        time_us: u64,
-    },
+    AttitudeQuaternion(AttitudeSample),
     /// COMMAND_ACK.
     CommandAck {
         /// The command acknowledged.
@@ -269,15 +278,15 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
         }
         MavMessage::LOCAL_POSITION_NED(p) => {
             const NAME: &str = "LOCAL_POSITION_NED";
-            Ok(VehicleMessage::LocalPosition {
+            Ok(VehicleMessage::LocalPosition(LocalPosition {
                 position_m: swap(&vector(NAME, ["x", "y", "z"], [p.x, p.y, p.z])?),
                 velocity_mps: swap(&vector(NAME, ["vx", "vy", "vz"], [p.vx, p.vy, p.vz])?),
                 time_us: u64::from(p.time_boot_ms) * 1000,
-            })
+            }))
         }
         MavMessage::ATTITUDE_QUATERNION(a) => {
             const NAME: &str = "ATTITUDE_QUATERNION";
-            Ok(VehicleMessage::AttitudeQuaternion {
+            Ok(VehicleMessage::AttitudeQuaternion(AttitudeSample {
                 attitude: attitude_from_wire(NAME, [a.q1, a.q2, a.q3, a.q4])?,
                 angular_velocity_radps: swap(&vector(
                     NAME,
@@ -285,7 +294,7 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
                     [a.rollspeed, a.pitchspeed, a.yawspeed],
                 )?),
                 time_us: u64::from(a.time_boot_ms) * 1000,
-            })
+            }))
         }
         MavMessage::COMMAND_ACK(a) => Ok(VehicleMessage::CommandAck {
             command: a.command,

@@ -13,14 +13,13 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
-use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 use super::codec::{
-    self, ack_meaning, interpret, AckMeaning, Heartbeat, Identity, StateSample, VehicleCommand, VehicleMessage,
-    AUTOPILOT_COMPONENT_ID,
+    self, ack_meaning, interpret, AckMeaning, AttitudeSample, Heartbeat, Identity, LocalPosition, StateSample,
+    VehicleCommand, VehicleMessage, AUTOPILOT_COMPONENT_ID,
 };
 use super::stats::{SequenceTracker, TimesyncStats};
 use super::FlightClock;
@@ -100,11 +99,6 @@ impl std::fmt::Display for IdentityProblem {
     }
 }
 
-/// LOCAL_POSITION_NED in the control frame: position, velocity, time (µs).
-pub type LocalPosition = (Vector3<f64>, Vector3<f64>, u64);
-/// ATTITUDE_QUATERNION in the control frame: attitude, body rates, time (µs).
-pub type AttitudeSample = (UnitQuaternion<f64>, Vector3<f64>, u64);
-
 /// A value and when it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Received<T> {
@@ -166,9 +160,9 @@ pub struct LinkState {
     pub identity_problem: Option<IdentityProblem>,
     /// Newest ODOMETRY.
     pub odometry: Option<Received<StateSample>>,
-    /// Newest LOCAL_POSITION_NED: position, velocity, time.
+    /// Newest LOCAL_POSITION_NED (with `attitude`, the state when ODOMETRY is missing or stale).
     pub local_position: Option<Received<LocalPosition>>,
-    /// Newest ATTITUDE_QUATERNION: attitude, rates, time.
+    /// Newest ATTITUDE_QUATERNION (the other half of that fallback).
     pub attitude: Option<Received<AttitudeSample>>,
     /// Counters.
     pub counters: LinkCounters,
@@ -193,12 +187,12 @@ impl LinkState {
             (Some(p), Some(a)) => Some(Telemetry {
                 sample: StateSample {
                     state: RigidBodyState {
-                        position_m: p.value.0,
-                        velocity_mps: p.value.1,
-                        attitude: a.value.0,
-                        angular_velocity_radps: a.value.1,
+                        position_m: p.value.position_m,
+                        velocity_mps: p.value.velocity_mps,
+                        attitude: a.value.attitude,
+                        angular_velocity_radps: a.value.angular_velocity_radps,
                     },
-                    time_us: p.value.2.min(a.value.2),
+                    time_us: p.value.time_us.min(a.value.time_us),
                 },
                 received: p.at.min(a.at),
                 from_odometry: false,
@@ -676,19 +670,19 @@ fn handle_datagram(shared: &Shared, bytes: &[u8], from: SocketAddr, now: Instant
                     state.odometry = Some(Received { value: sample, at: now });
                     odometry_arrived = true;
                 }
-                Ok(VehicleMessage::LocalPosition { position_m, velocity_mps, time_us }) => {
-                    if older(state.local_position.map(|p| p.value.2), time_us) {
+                Ok(VehicleMessage::LocalPosition(position)) => {
+                    if older(state.local_position.map(|p| p.value.time_us), position.time_us) {
                         state.counters.out_of_order_telemetry += 1;
                         return;
                     }
-                    state.local_position = Some(Received { value: (position_m, velocity_mps, time_us), at: now });
+                    state.local_position = Some(Received { value: position, at: now });
                 }
-                Ok(VehicleMessage::AttitudeQuaternion { attitude, angular_velocity_radps, time_us }) => {
-                    if older(state.attitude.map(|a| a.value.2), time_us) {
+                Ok(VehicleMessage::AttitudeQuaternion(attitude)) => {
+                    if older(state.attitude.map(|a| a.value.time_us), attitude.time_us) {
                         state.counters.out_of_order_telemetry += 1;
                         return;
                     }
-                    state.attitude = Some(Received { value: (attitude, angular_velocity_radps, time_us), at: now });
+                    state.attitude = Some(Received { value: attitude, at: now });
                 }
                 Ok(VehicleMessage::CommandAck { command, result, target_system, target_component }) => {
                     let ours = (target_system == 0 || target_system == shared.config.identity.system_id)
