@@ -242,7 +242,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let mut scratch: Vec<u8> = Vec::with_capacity(256);
     // Busy-poll reads: as large as the receive task's, so neither reader truncates what the
     // other would not.
-    let mut receive_buffer = vec![0u8; crate::link::vehicle::DATAGRAM_MAX];
+    let mut receive_buffer = vec![0u8; crate::link::DATAGRAM_MAX];
     let mut messages: [MavMessage; 2] =
         [position_target(0, 0, &Vector3::zeros()), attitude_target(0, 0, UnitQuaternion::identity().quaternion())];
     let mut status =

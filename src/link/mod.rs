@@ -5,20 +5,32 @@
 //! - [`axes`]: the one ENU/RFU ↔ NED/FRD map of coordinate axes (not MAVLink frames:
 //!   those are [`codec::Frame`]).
 //! - [`stats`]: sequence-number loss and TIMESYNC round trips, pure.
-//! - [`vehicle`]: one vehicle's link: its own UDP socket, a receive task, heartbeat and
-//!   TIMESYNC tasks, commands with retries, and the newest telemetry for the control loop.
+//! - [`vehicle`]: one vehicle's link ([`VehicleLink`]): its own UDP socket, a receive task,
+//!   heartbeat and TIMESYNC tasks, and the newest telemetry for the control loop;
+//!   - [`state`]: what a link knows of its vehicle (telemetry, heartbeat, counters);
+//!   - `receive`: the receive task, the busy poll, and what one datagram does;
+//!   - [`command`]: commands with retries and their answers;
+//!   - [`signal`]: the telemetry signal that wakes the control thread;
+//!   - `socket`: the socket registered with the runtime for readability only.
 
 pub mod axes;
 pub mod codec;
+pub mod command;
+mod receive;
+pub mod signal;
+mod socket;
+pub mod state;
 pub mod stats;
 pub mod vehicle;
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-pub use vehicle::{
-    CommandError, CommandFailure, IdentityProblem, LinkConfig, LinkCounters, LinkState, Telemetry, TelemetrySignal,
-    VehicleLink,
-};
+pub use codec::{AttitudeSample, LocalPosition};
+pub use command::{CommandError, CommandFailure, COMMAND_RETRIES, COMMAND_TIMEOUT};
+pub use signal::TelemetrySignal;
+pub use socket::DATAGRAM_MAX;
+pub use state::{IdentityProblem, LinkCounters, LinkState, Received, Telemetry};
+pub use vehicle::{LinkConfig, VehicleLink};
 
 /// The companion's clocks, from one epoch: monotonic time for everything that measures, and
 /// the UNIX time of the epoch for the tlog's timestamps (so they never jump backwards).

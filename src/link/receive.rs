@@ -1,0 +1,369 @@
+//! The receive side of a link: the receive task, the control thread's busy poll, and what
+//! one datagram does to the link, in named steps (identity checks, telemetry, COMMAND_ACKs,
+//! TIMESYNC). Both readers handle a datagram the same way; a sample older than the one held
+//! is dropped, so the two cannot reorder the telemetry.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
+use mavlink::MavHeader;
+
+use super::codec::{
+    self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
+};
+use super::socket::{receive_from, DATAGRAM_MAX};
+use super::state::{IdentityProblem, LinkState, Received};
+use super::vehicle::LinkShared;
+use crate::sync::lock;
+
+/// How far back a sample's time may jump and still be taken for a reordered datagram rather
+/// than a vehicle that rebooted (its clock restarts at zero).
+const REORDER_WINDOW_US: u64 = 1_000_000;
+
+/// Who read a datagram: the link's receive task, or a busy poll on the control thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Reader {
+    Task,
+    Poll,
+}
+
+/// The receive task: every datagram of the link's socket, until the link is dropped.
+pub(super) async fn receive_loop(shared: Arc<LinkShared>) {
+    let mut buffer = vec![0u8; DATAGRAM_MAX];
+    loop {
+        match receive_from(&shared.socket, &mut buffer).await {
+            Ok((length, from)) => handle_datagram(&shared, &buffer[..length], from, Instant::now(), Reader::Task),
+            Err(_) => {
+                lock(&shared.state).counters.receive_errors += 1;
+                // Errors on an unconnected UDP socket are transient (e.g. ICMP); do not spin.
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+    }
+}
+
+/// Reads and handles every datagram already queued, on the calling thread (see
+/// [`super::VehicleLink::poll_receive`]); returns how many.
+pub(super) fn poll_receive(shared: &LinkShared, buffer: &mut [u8]) -> usize {
+    let mut handled = 0;
+    loop {
+        match shared.direct.recv_from(buffer) {
+            Ok((length, from)) => {
+                handle_datagram(shared, &buffer[..length], from, Instant::now(), Reader::Poll);
+                handled += 1;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return handled,
+            Err(_) => {
+                lock(&shared.state).counters.receive_errors += 1;
+                return handled;
+            }
+        }
+    }
+}
+
+/// What a datagram leaves to do once the state lock is released: each touches another lock
+/// (the peer, the ACK waiter, the telemetry signal) or the socket.
+#[derive(Default)]
+struct AfterDatagram {
+    /// The autopilot was heard from for the first time, at the datagram's sender.
+    learned_peer: bool,
+    /// An ODOMETRY sample was taken: wake the control thread.
+    odometry_arrived: bool,
+    /// COMMAND_ACKs addressed to the companion.
+    acks: Vec<(MavCmd, MavResult)>,
+    /// Answers to the vehicle's TIMESYNC requests.
+    replies: Vec<MavMessage>,
+}
+
+/// One received datagram: tlog, identity checks, telemetry, ACKs, TIMESYNC.
+fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Instant, reader: Reader) {
+    let unix_us = shared.clock.unix_us(now);
+    let mut after = AfterDatagram::default();
+    {
+        let mut state = lock(&shared.state);
+        state.counters.datagrams_in += 1;
+        state.counters.datagrams_polled += u64::from(reader == Reader::Poll);
+        state.counters.bytes_in += bytes.len() as u64;
+        codec::decode_datagram(bytes, |frame| {
+            if let Some(tlog) = &shared.tlog {
+                tlog.append(unix_us, [frame.bytes()]);
+            }
+            state.counters.frames_in += 1;
+            match sender(&mut state, &frame.header, shared.config.vehicle_id, from) {
+                Sender::Other => return,
+                Sender::NewAutopilot => after.learned_peer = true,
+                Sender::Autopilot => {}
+            }
+            state.counters.autopilot_sequence.record(frame.header.sequence);
+            let Ok(message) = frame.message else {
+                state.counters.undecodable_frames += 1;
+                return;
+            };
+            match interpret(&message) {
+                Ok(message) => handle_message(shared, &mut state, message, now, &mut after),
+                Err(rejection) => {
+                    state.counters.rejected_telemetry += 1;
+                    state.counters.last_rejection = Some(rejection.to_string());
+                }
+            }
+        });
+    }
+    finish_datagram(shared, after, from);
+}
+
+/// Who sent a frame, as far as the link is concerned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sender {
+    /// The vehicle's autopilot, heard from for the first time.
+    NewAutopilot,
+    /// The vehicle's autopilot, at the address it was first heard from.
+    Autopilot,
+    /// Another component of the vehicle (camera, gimbal), a stray sender, or one with an
+    /// identity problem (recorded in `state`): the frame is ignored.
+    Other,
+}
+
+/// The identity checks of one frame from `from`: an autopilot (component 1) must have the
+/// link's vehicle id and always the same address; the first problem seen is recorded.
+fn sender(state: &mut LinkState, header: &MavHeader, vehicle: u8, from: SocketAddr) -> Sender {
+    let system_id = header.system_id;
+    let from_autopilot = header.component_id == AUTOPILOT_COMPONENT_ID;
+    if from_autopilot && system_id != u32::from(vehicle) {
+        let system_id = u8::try_from(system_id).unwrap_or(u8::MAX);
+        state.identity_problem.get_or_insert(IdentityProblem::UnexpectedSystem { system_id, from });
+        return Sender::Other;
+    }
+    if !from_autopilot {
+        return Sender::Other;
+    }
+    match state.autopilot_address {
+        None => {
+            state.autopilot_address = Some(from);
+            Sender::NewAutopilot
+        }
+        Some(first) if first != from => {
+            state.identity_problem.get_or_insert(IdentityProblem::Duplicate { first, second: from });
+            Sender::Other
+        }
+        Some(_) => Sender::Autopilot,
+    }
+}
+
+/// One message of the vehicle's autopilot.
+fn handle_message(
+    shared: &LinkShared,
+    state: &mut LinkState,
+    message: VehicleMessage,
+    now: Instant,
+    after: &mut AfterDatagram,
+) {
+    let identity = shared.config.identity;
+    let out_of_order = &mut state.counters.out_of_order_telemetry;
+    match message {
+        VehicleMessage::Heartbeat(h) => state.heartbeat = Some(Received { value: h, at: now }),
+        VehicleMessage::Odometry(sample) => {
+            if keep_newest(&mut state.odometry, sample, now, out_of_order) {
+                state.counters.odometry += 1;
+                after.odometry_arrived = true;
+            }
+        }
+        VehicleMessage::LocalPosition(position) => {
+            keep_newest(&mut state.local_position, position, now, out_of_order);
+        }
+        VehicleMessage::AttitudeQuaternion(attitude) => {
+            keep_newest(&mut state.attitude, attitude, now, out_of_order);
+        }
+        VehicleMessage::CommandAck { command, result, target_system, target_component } => {
+            if addressed_to(identity, target_system, target_component) {
+                after.acks.push((command, result));
+            }
+        }
+        VehicleMessage::Timesync { tc1: 0, ts1, .. } => {
+            after.replies.push(codec::timesync_answer(shared.config.vehicle_id, shared.clock.ns(now), ts1));
+        }
+        VehicleMessage::Timesync { tc1, ts1, target_system } => {
+            if addressed_to(identity, target_system, 0) && lock(&shared.timesync_sent).contains(&ts1) {
+                state.counters.timesync.record_answer(tc1, ts1, shared.clock.ns(now));
+            }
+        }
+        VehicleMessage::Other { .. } => {}
+    }
+}
+
+/// True when a message addressed to `target_system` / `target_component` is for the
+/// companion (0 is a broadcast, or a sender that leaves the extension fields out).
+fn addressed_to(identity: Identity, target_system: u8, target_component: u8) -> bool {
+    (target_system == 0 || target_system == identity.system_id)
+        && (target_component == 0 || target_component == identity.component_id)
+}
+
+/// A telemetry sample with its time on the vehicle's clock.
+trait SampleTime {
+    fn time_us(&self) -> u64;
+}
+
+impl SampleTime for StateSample {
+    fn time_us(&self) -> u64 {
+        self.time_us
+    }
+}
+
+impl SampleTime for LocalPosition {
+    fn time_us(&self) -> u64 {
+        self.time_us
+    }
+}
+
+impl SampleTime for AttitudeSample {
+    fn time_us(&self) -> u64 {
+        self.time_us
+    }
+}
+
+/// Holds `sample` unless it is [older](older) than the sample held (then it is counted in
+/// `out_of_order`); true when it was taken.
+fn keep_newest<T: SampleTime>(held: &mut Option<Received<T>>, sample: T, now: Instant, out_of_order: &mut u64) -> bool {
+    if older(held.as_ref().map(|h| h.value.time_us()), sample.time_us()) {
+        *out_of_order += 1;
+        return false;
+    }
+    *held = Some(Received { value: sample, at: now });
+    true
+}
+
+/// True when a sample at `time_us` is older than the held one at `held_us`, by less than the
+/// reorder window: it is dropped so the newest state is never replaced by an older one.
+fn older(held_us: Option<u64>, time_us: u64) -> bool {
+    held_us.is_some_and(|held| time_us < held && held - time_us < REORDER_WINDOW_US)
+}
+
+/// What the datagram left to do, outside the state lock.
+fn finish_datagram(shared: &LinkShared, after: AfterDatagram, from: SocketAddr) {
+    if after.learned_peer {
+        lock(&shared.peer).get_or_insert(from);
+    }
+    if after.odometry_arrived {
+        shared.signal.notify();
+    }
+    if !after.acks.is_empty() {
+        if let Some((waiting_for, tx)) = lock(&shared.ack_waiter).as_ref() {
+            for (command, result) in after.acks {
+                if command == *waiting_for {
+                    let _ = tx.send(result);
+                }
+            }
+        }
+    }
+    if !after.replies.is_empty() {
+        let mut scratch = Vec::with_capacity(64);
+        shared.send(&mut scratch, &after.replies);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
+
+    use super::*;
+    use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+
+    fn odometry(time_us: u64, north_m: f32) -> MavMessage {
+        let mut unknown = [0.0f32; 21];
+        unknown[0] = f32::NAN;
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: time_us,
+            x: north_m,
+            q: [1.0, 0.0, 0.0, 0.0],
+            pose_covariance: unknown,
+            velocity_covariance: unknown,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
+            quality: 100,
+            ..Default::default()
+        })
+    }
+
+    /// Polls until a datagram was handled, or panics after 2 s.
+    fn poll_one(link: &VehicleLink, buffer: &mut [u8]) {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while link.poll_receive(buffer) == 0 {
+            assert!(Instant::now() < deadline, "no datagram reached the link");
+            std::thread::yield_now();
+        }
+    }
+
+    // A current-thread runtime runs the link's own receive task only at an `.await`, and this
+    // test never awaits: every datagram is read by `poll_receive`.
+    #[tokio::test(flavor = "current_thread")]
+    async fn polled_telemetry_is_handled_on_the_calling_thread_and_never_goes_back_in_time() {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
+        let signal = Arc::new(TelemetrySignal::default());
+        let link = VehicleLink::start(socket, config, FlightClock::start(), None, signal.clone()).unwrap();
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let mut buffer = vec![0u8; DATAGRAM_MAX];
+        let send = |sequence: u8, message: MavMessage| {
+            let mut bytes = Vec::new();
+            codec::encode_into(&mut bytes, autopilot, sequence, &message);
+            vehicle.send_to(&bytes, link.local_address()).unwrap();
+        };
+
+        let generation = signal.generation();
+        send(0, odometry(2_000_000, 3.0));
+        poll_one(&link, &mut buffer);
+        let telemetry = link.telemetry().expect("the sample is in");
+        assert_eq!(telemetry.sample.time_us, 2_000_000);
+        assert!((telemetry.sample.state.position_m.y - 3.0).abs() < 1e-6, "north is ENU y");
+        assert_eq!(signal.generation(), generation + 1, "the control thread's signal was raised");
+
+        // 1 ms older (a reordered datagram): dropped and counted.
+        send(1, odometry(1_999_000, 9.0));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 2_000_000);
+        assert_eq!(link.state().counters.out_of_order_telemetry, 1);
+        assert_eq!(link.state().counters.odometry, 1);
+
+        // Newer: taken.
+        send(2, odometry(2_001_000, 4.0));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 2_001_000);
+
+        // Far older than the reorder window: the vehicle rebooted, its clock restarted.
+        send(3, odometry(1_000, 0.5));
+        poll_one(&link, &mut buffer);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 1_000);
+        assert_eq!(link.state().counters.out_of_order_telemetry, 1);
+        assert_eq!(link.state().counters.datagrams_in, 4);
+        assert_eq!(link.state().counters.datagrams_polled, 4);
+    }
+
+    #[test]
+    fn only_the_vehicles_autopilot_at_its_first_address_is_heard() {
+        let header = |system_id, component_id| MavHeader { system_id, component_id, sequence: 0 };
+        let first: SocketAddr = "127.0.0.1:14550".parse().unwrap();
+        let second: SocketAddr = "127.0.0.1:14551".parse().unwrap();
+        let mut state = LinkState::default();
+        // A camera of vehicle 2 is ignored, without a problem.
+        assert_eq!(sender(&mut state, &header(2, 100), 2, first), Sender::Other);
+        assert_eq!(state.identity_problem, None);
+        assert_eq!(sender(&mut state, &header(2, 1), 2, first), Sender::NewAutopilot);
+        assert_eq!(sender(&mut state, &header(2, 1), 2, first), Sender::Autopilot);
+        // The same autopilot from elsewhere: a duplicate, and the first address is kept.
+        assert_eq!(sender(&mut state, &header(2, 1), 2, second), Sender::Other);
+        assert_eq!(state.identity_problem, Some(IdentityProblem::Duplicate { first, second }));
+        assert_eq!(state.autopilot_address, Some(first));
+        // Another autopilot on this link: ignored, and the first problem stays the one named.
+        assert_eq!(sender(&mut state, &header(7, 1), 2, first), Sender::Other);
+        assert_eq!(state.identity_problem, Some(IdentityProblem::Duplicate { first, second }));
+        let mut fresh = LinkState::default();
+        assert_eq!(sender(&mut fresh, &header(7, 1), 2, first), Sender::Other);
+        assert_eq!(fresh.identity_problem, Some(IdentityProblem::UnexpectedSystem { system_id: 7, from: first }));
+    }
+}

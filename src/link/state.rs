@@ -1,0 +1,157 @@
+//! What one link knows about its vehicle: the newest heartbeat and telemetry with their
+//! arrival times, the identity problems seen, and the counters of `links.json`. Written by
+//! the receive side (`receive`), read by the control loop and the lifecycle.
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
+use super::stats::{SequenceTracker, TimesyncStats};
+use formation_sitl::plant::RigidBodyState;
+
+/// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped
+/// sending ODOMETRY but still sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION).
+const ODOMETRY_PREFERENCE: Duration = Duration::from_millis(50);
+
+/// Something received that does not fit the mission's vehicle on this link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdentityProblem {
+    /// An autopilot (component 1) with another system id talked on this link.
+    UnexpectedSystem {
+        /// The id it used.
+        system_id: u8,
+        /// From where.
+        from: SocketAddr,
+    },
+    /// Two senders claim to be this vehicle's autopilot.
+    Duplicate {
+        /// The first one heard.
+        first: SocketAddr,
+        /// The other.
+        second: SocketAddr,
+    },
+}
+
+impl std::fmt::Display for IdentityProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IdentityProblem::UnexpectedSystem { system_id, from } => {
+                write!(f, "an autopilot with system id {system_id} answered from {from}")
+            }
+            IdentityProblem::Duplicate { first, second } => {
+                write!(f, "two autopilots claim this system id, at {first} and at {second}")
+            }
+        }
+    }
+}
+
+/// A value and when it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received<T> {
+    /// The value.
+    pub value: T,
+    /// When its datagram was read.
+    pub at: Instant,
+}
+
+/// Counters of one link, for `links.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LinkCounters {
+    /// Datagrams received.
+    pub datagrams_in: u64,
+    /// Of those, datagrams read by the control thread's busy poll (the rest by the receive
+    /// task).
+    pub datagrams_polled: u64,
+    /// Bytes received.
+    pub bytes_in: u64,
+    /// CRC-valid frames received.
+    pub frames_in: u64,
+    /// Frames whose payload did not decode (e.g. an unknown enum value).
+    pub undecodable_frames: u64,
+    /// Telemetry rejected (non-finite, non-unit quaternion, unknown frame), never used.
+    pub rejected_telemetry: u64,
+    /// The last rejection, in words.
+    pub last_rejection: Option<String>,
+    /// Frames from the vehicle's autopilot: received and lost (sequence gaps).
+    pub autopilot_sequence: SequenceTracker,
+    /// ODOMETRY samples accepted.
+    pub odometry: u64,
+    /// Telemetry older than what the link already holds (reordered, or read by the other of
+    /// two readers a moment later), dropped.
+    pub out_of_order_telemetry: u64,
+    /// Datagrams sent.
+    pub datagrams_out: u64,
+    /// Frames sent.
+    pub frames_out: u64,
+    /// Sends that failed (buffer full, no route).
+    pub send_errors: u64,
+    /// Receive errors.
+    pub receive_errors: u64,
+    /// Commands sent (first tries).
+    pub commands: u64,
+    /// Command retransmissions.
+    pub command_retries: u64,
+    /// TIMESYNC round trips.
+    pub timesync: TimesyncStats,
+}
+
+/// What the link knows about its vehicle.
+#[derive(Debug, Clone, Default)]
+pub struct LinkState {
+    /// The last heartbeat of the vehicle's autopilot.
+    pub heartbeat: Option<Received<Heartbeat>>,
+    /// Where the autopilot's frames come from.
+    pub autopilot_address: Option<SocketAddr>,
+    /// The first identity problem seen.
+    pub identity_problem: Option<IdentityProblem>,
+    /// Newest ODOMETRY.
+    pub odometry: Option<Received<StateSample>>,
+    /// Newest LOCAL_POSITION_NED (with `attitude`, the state when ODOMETRY is missing or stale).
+    pub local_position: Option<Received<LocalPosition>>,
+    /// Newest ATTITUDE_QUATERNION (the other half of that fallback).
+    pub attitude: Option<Received<AttitudeSample>>,
+    /// Counters.
+    pub counters: LinkCounters,
+}
+
+/// The newest usable state of a vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telemetry {
+    /// The state and its time on the vehicle's clock.
+    pub sample: StateSample,
+    /// When it arrived.
+    pub received: Instant,
+    /// From ODOMETRY (one consistent message) or the fallback pair.
+    pub from_odometry: bool,
+}
+
+impl LinkState {
+    /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +
+    /// ATTITUDE_QUATERNION (time and arrival of the older of the two).
+    pub fn telemetry(&self) -> Option<Telemetry> {
+        let fallback = match (&self.local_position, &self.attitude) {
+            (Some(p), Some(a)) => Some(Telemetry {
+                sample: StateSample {
+                    state: RigidBodyState {
+                        position_m: p.value.position_m,
+                        velocity_mps: p.value.velocity_mps,
+                        attitude: a.value.attitude,
+                        angular_velocity_radps: a.value.angular_velocity_radps,
+                    },
+                    time_us: p.value.time_us.min(a.value.time_us),
+                },
+                received: p.at.min(a.at),
+                from_odometry: false,
+            }),
+            _ => None,
+        };
+        let odometry = self.odometry.map(|o| Telemetry { sample: o.value, received: o.at, from_odometry: true });
+        match (odometry, fallback) {
+            (Some(o), Some(f)) if f.received > o.received + ODOMETRY_PREFERENCE => Some(f),
+            (Some(o), _) => Some(o),
+            (None, f) => f,
+        }
+    }
+}
