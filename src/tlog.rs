@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use crate::sync::lock;
 
-/// How often the buffer goes to the file (the issue asks for at least every second).
+/// How often the buffer goes to the file, so the most of a flight a hard kill can lose.
 pub const FLUSH_PERIOD: Duration = Duration::from_millis(200);
 
 /// Appends one record (timestamp + frame) to `out`: the tlog layout.
@@ -33,12 +33,14 @@ struct Buffer {
     last_us: u64,
 }
 
-struct Shared {
+/// What the sinks and the writer thread share: the frames not yet written, and the condition
+/// variable that wakes the writer early (at close).
+struct TlogBuffer {
     buffer: Mutex<Buffer>,
     wake: Condvar,
 }
 
-impl Shared {
+impl TlogBuffer {
     /// The buffer, even if a writer panicked while holding it ([`crate::sync::lock`]).
     fn buffer(&self) -> MutexGuard<'_, Buffer> {
         lock(&self.buffer)
@@ -48,7 +50,7 @@ impl Shared {
 /// A handle to append frames to the tlog; cheap to clone, usable from any thread.
 #[derive(Clone)]
 pub struct TlogSink {
-    shared: Arc<Shared>,
+    shared: Arc<TlogBuffer>,
 }
 
 impl std::fmt::Debug for TlogSink {
@@ -77,7 +79,7 @@ impl TlogSink {
 
 /// The tlog file and its writer thread.
 pub struct TlogWriter {
-    shared: Arc<Shared>,
+    shared: Arc<TlogBuffer>,
     thread: Option<JoinHandle<io::Result<u64>>>,
 }
 
@@ -85,7 +87,7 @@ impl TlogWriter {
     /// Creates (truncates) `path` and starts the writer thread.
     pub fn create(path: &Path) -> io::Result<TlogWriter> {
         let mut file = File::create(path)?;
-        let shared = Arc::new(Shared { buffer: Mutex::new(Buffer::default()), wake: Condvar::new() });
+        let shared = Arc::new(TlogBuffer { buffer: Mutex::new(Buffer::default()), wake: Condvar::new() });
         let thread_shared = shared.clone();
         let thread = std::thread::Builder::new().name("formation-tlog".into()).spawn(move || {
             let mut spare = Vec::new();
