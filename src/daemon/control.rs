@@ -38,9 +38,9 @@ use crate::mission::{Mission, OnVehicleLost};
 use crate::shaper::{formation_references, Reference, StartPose, VehicleReference};
 use crate::sync::lock;
 
-/// How the loop is clocked.
+/// How the control loop is clocked (the SITL's own pacing is another type, on the vehicles' side).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Pacing {
+pub enum LoopPacing {
     /// Wall-clock deadlines.
     Realtime {
         /// Spin (instead of sleeping) for this long before each deadline: the OS wakes a
@@ -182,7 +182,7 @@ pub struct ControlSetup {
     /// The tick period.
     pub period: Duration,
     /// Real time or lockstep.
-    pub pacing: Pacing,
+    pub pacing: LoopPacing,
     /// Where ticks are recorded.
     pub recorder: Option<RecordSender>,
 }
@@ -287,7 +287,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
         }
         // Wait for the tick.
         let (wake, tick_us, lateness_this) = match pacing {
-            Pacing::Realtime { spin, busy_poll, .. } => {
+            LoopPacing::Realtime { spin, busy_poll, .. } => {
                 if !was_streaming {
                     // (Re)start the grid now.
                     grid_epoch = Instant::now();
@@ -323,7 +323,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                 let tick_us = (deadline - loop_start).as_micros() as u64;
                 (wake, tick_us, Some(wake.saturating_duration_since(deadline)))
             }
-            Pacing::Lockstep { partial_wait } => {
+            LoopPacing::Lockstep { partial_wait } => {
                 match wait_lockstep(&mut slots, &signal, last_tick_us, partial_wait, &shared) {
                     Some(tick_us) => {
                         // The gate: withhold the answer so the simulation waits for the lifecycle.
@@ -381,21 +381,22 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                 status.vehicle_time_at_start_us[i] = slot.link.telemetry().map(|t| t.sample.time_us);
             }
             let index = match pacing {
-                Pacing::Realtime { .. } => this_k,
-                Pacing::Lockstep { .. } => tick_us,
+                LoopPacing::Realtime { .. } => this_k,
+                LoopPacing::Lockstep { .. } => tick_us,
             };
             mission_start = Some((index, tick_us));
         }
         let mission_t_s = mission_start.map(|(index, _)| match pacing {
-            Pacing::Realtime { .. } => (this_k - index) as f64 * period_s,
-            Pacing::Lockstep { .. } => (tick_us - index) as f64 * 1e-6,
+            LoopPacing::Realtime { .. } => (this_k - index) as f64 * period_s,
+            LoopPacing::Lockstep { .. } => (tick_us - index) as f64 * 1e-6,
         });
         let mission_tick = mission_t_s.map(|t| (t / period_s).round() as u64);
         let in_metrics = mission_tick.is_some_and(|m| m < mission_ticks);
         let complete = mission_tick.is_some_and(|m| m >= mission_ticks + hold_ticks);
 
-        let measuring_latency =
-            aligned || mission_start.is_some() || !matches!(pacing, Pacing::Realtime { align_to_telemetry: true, .. });
+        let measuring_latency = aligned
+            || mission_start.is_some()
+            || !matches!(pacing, LoopPacing::Realtime { align_to_telemetry: true, .. });
 
         // One pass over the vehicles: read, decide, compute, send.
         let mut rows = match &recorder {
@@ -406,17 +407,17 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
             let telemetry = slot.link.telemetry();
             slot.state = telemetry;
             let age_s = telemetry.map(|t| match pacing {
-                Pacing::Realtime { .. } => wake.saturating_duration_since(t.received).as_secs_f64(),
-                Pacing::Lockstep { .. } => tick_us.saturating_sub(t.sample.time_us) as f64 * 1e-6,
+                LoopPacing::Realtime { .. } => wake.saturating_duration_since(t.received).as_secs_f64(),
+                LoopPacing::Lockstep { .. } => tick_us.saturating_sub(t.sample.time_us) as f64 * 1e-6,
             });
             status.ages_s[i] = age_s;
             // Heartbeats carry no time: in lockstep their wall age says nothing about the
             // simulated link, so only the telemetry age counts there.
             let heartbeat_age_s = match pacing {
-                Pacing::Realtime { .. } => {
+                LoopPacing::Realtime { .. } => {
                     slot.link.heartbeat().map(|h| wake.saturating_duration_since(h.at).as_secs_f64())
                 }
-                Pacing::Lockstep { .. } => Some(0.0),
+                LoopPacing::Lockstep { .. } => Some(0.0),
             };
             let lost_reason = loss(age_s, heartbeat_age_s, telemetry_timeout_s, heartbeat_timeout_s);
             if let Some(t) = mission_t_s {
@@ -475,9 +476,11 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                 _ => bounded,
             };
             let time_boot_ms = match pacing {
-                Pacing::Realtime { .. } => clock.boot_ms(wake),
+                LoopPacing::Realtime { .. } => clock.boot_ms(wake),
                 // SITL lockstep: stamp with the sample's own time so the barrier releases.
-                Pacing::Lockstep { .. } => (telemetry.map_or(tick_us, |t| t.sample.time_us.max(tick_us)) / 1000) as u32,
+                LoopPacing::Lockstep { .. } => {
+                    (telemetry.map_or(tick_us, |t| t.sample.time_us.max(tick_us)) / 1000) as u32
+                }
             };
             messages[0] = position_target(slot.id, time_boot_ms, &command.position_m);
             messages[1] =
@@ -489,7 +492,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
                         latency.record(Instant::now().saturating_duration_since(tel.received));
                     }
                     slot.last_used_us = Some(tel.sample.time_us);
-                    if let (Pacing::Realtime { align_to_telemetry: true, .. }, false, None) =
+                    if let (LoopPacing::Realtime { align_to_telemetry: true, .. }, false, None) =
                         (pacing, aligned, mission_start)
                     {
                         phases.push(
@@ -515,7 +518,7 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
 
         // Phase alignment, once, before the mission.
         if !aligned && phases.len() >= align_ticks * n && mission_start.is_none() {
-            if let Pacing::Realtime { align_to_telemetry: true, .. } = pacing {
+            if let LoopPacing::Realtime { align_to_telemetry: true, .. } = pacing {
                 let alignment = align_to_arrivals(&phases, period.as_nanos() as u64, ALIGN_MARGIN.as_nanos() as u64);
                 grid_epoch += Duration::from_nanos(alignment.shift_ns);
                 (early_window, fresh_since) =

@@ -33,7 +33,7 @@ use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::report::{Settings, Summary};
 use crate::sync::lock;
 use crate::tlog::TlogWriter;
-use control::{ControlSetup, ControlShared, LoopStatus, LossEvent, Pacing, Request};
+use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, LossEvent, Request};
 use lifecycle::{check_start, discovery, Discovery, StartProblem};
 use recorder::Recorder;
 use stats::Percentiles;
@@ -266,7 +266,7 @@ pub enum FlyError {
 /// `links.json`: one entry per vehicle and the loop's figures.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct LinksReport {
-    /// Pacing.
+    /// How the loop was clocked: `realtime` or `lockstep`.
     pub pacing: String,
     /// Guidance rate, Hz.
     pub rate_hz: f64,
@@ -821,9 +821,9 @@ pub async fn run(
 
     let control = ControlShared::new();
     let pacing = if options.lockstep {
-        Pacing::Lockstep { partial_wait: Duration::from_millis(100) }
+        LoopPacing::Lockstep { partial_wait: Duration::from_millis(100) }
     } else {
-        Pacing::Realtime {
+        LoopPacing::Realtime {
             spin: options.spin,
             align_to_telemetry: options.align_to_telemetry,
             busy_poll: options.busy_poll,
