@@ -1,0 +1,151 @@
+//! The loop's status: its running figures (latency histograms, counters, data ages), and the
+//! copy of them in [`ControlShared`] that the lifecycle and the live status line read,
+//! published every [`STATUS_PERIOD`] and when the mission is complete.
+
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+
+use super::clock::{Alignment, Tick};
+use super::step::StepRecord;
+use super::{ControlShared, LoopStatus};
+use crate::daemon::stats::LatencyHistogram;
+use crate::metrics::{shape_pairs, ShapePair};
+use crate::mission::Mission;
+use crate::sync::lock;
+
+/// How often the status is published.
+const STATUS_PERIOD: Duration = Duration::from_millis(20);
+/// Above this many vehicles the live shape error is left to the recorder (pairs grow as n²).
+const LIVE_SHAPE_MAX_VEHICLES: usize = 20;
+
+/// The loop's status as it runs, and its publication.
+#[derive(Debug)]
+pub(super) struct StatusPublisher {
+    /// Everything but what the steps record (losses, non-finite commands: [`StepRecord`]).
+    status: LoopStatus,
+    lateness: LatencyHistogram,
+    compute: LatencyHistogram,
+    /// Telemetry arrival to setpoint send.
+    latency: LatencyHistogram,
+    last_publish: Instant,
+    /// The formation's pairs, for the live shape error.
+    pairs: Vec<ShapePair>,
+    /// Mission time from which the live shape error is shown (`t2`: the shape is reached);
+    /// `None` for a fleet too large for it.
+    shape_from_s: Option<f64>,
+}
+
+impl StatusPublisher {
+    /// The status of a loop that has not ticked yet.
+    pub fn new(mission: &Mission) -> StatusPublisher {
+        let n = mission.vehicles.len();
+        StatusPublisher {
+            status: LoopStatus {
+                ages_s: vec![None; n],
+                vehicle_time_at_start_us: vec![None; n],
+                ..LoopStatus::default()
+            },
+            lateness: LatencyHistogram::default(),
+            compute: LatencyHistogram::default(),
+            latency: LatencyHistogram::default(),
+            last_publish: Instant::now(),
+            pairs: shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>()),
+            shape_from_s: (n <= LIVE_SHAPE_MAX_VEHICLES).then_some(mission.formation.t2_s),
+        }
+    }
+
+    /// A tick began: its lateness, and the loop clock at the first one (the hold's start).
+    pub fn tick_started(&mut self, tick: &Tick) {
+        if let Some(late) = tick.lateness {
+            self.lateness.record(late);
+        }
+        self.status.hold_started_s.get_or_insert(tick.time_us as f64 * 1e-6);
+    }
+
+    /// Vehicle `index`'s clock at mission t = 0, µs.
+    pub fn set_start_time(&mut self, index: usize, time_us: Option<u64>) {
+        self.status.vehicle_time_at_start_us[index] = time_us;
+    }
+
+    /// Age of vehicle `index`'s newest data at this tick, s.
+    pub fn set_age(&mut self, index: usize, age_s: Option<f64>) {
+        self.status.ages_s[index] = age_s;
+    }
+
+    /// A sample that arrived at `received` has just been answered.
+    pub fn sample_answered(&mut self, received: Instant) {
+        self.latency.record(Instant::now().saturating_duration_since(received));
+    }
+
+    /// Every vehicle's setpoints of the tick that woke at `wake` are sent.
+    pub fn tick_computed(&mut self, wake: Instant) {
+        self.compute.record(Instant::now().saturating_duration_since(wake));
+    }
+
+    /// The tick grid was aligned to the telemetry.
+    pub fn aligned(&mut self, alignment: &Alignment) {
+        self.status.phase_shift_us = Some(alignment.shift_ns as f64 * 1e-3);
+        self.status.arrival_spread_us = Some(alignment.spread_ns as f64 * 1e-3);
+    }
+
+    /// The tick is done: its counters, and every [`STATUS_PERIOD`] (or once `complete`) the
+    /// status published, with the shape error of the vehicles at `positions` (mission order).
+    pub fn tick_done(
+        &mut self,
+        tick: &Tick,
+        complete: bool,
+        missed_ticks: u64,
+        record: &StepRecord,
+        positions: impl FnOnce() -> Vec<Vector3<f64>>,
+        shared: &ControlShared,
+    ) {
+        let status = &mut self.status;
+        status.ticks += 1;
+        status.clock_s = tick.time_us as f64 * 1e-6;
+        status.mission_t_s = tick.mission_t_s;
+        status.complete = complete;
+        status.missed_ticks = missed_ticks;
+        status.non_finite_commands = record.non_finite_commands;
+        if self.last_publish.elapsed() < STATUS_PERIOD && !complete {
+            return;
+        }
+        self.last_publish = Instant::now();
+        if let (Some(from_s), Some(t)) = (self.shape_from_s, tick.mission_t_s) {
+            if t >= from_s {
+                self.status.shape_error_m = shape_error_m(&self.pairs, &positions());
+            }
+        }
+        self.update_percentiles();
+        let snapshot =
+            LoopStatus { losses: record.losses.clone(), hold_all: record.hold_all.clone(), ..self.status.clone() };
+        let mut published = lock(&shared.status);
+        // The gate's pause is the clock's to show, not this copy's.
+        let paused_at_us = published.paused_at_us;
+        *published = LoopStatus { paused_at_us, ..snapshot };
+    }
+
+    /// The loop has stopped: the final status, published and returned.
+    pub fn finish(mut self, record: StepRecord, shared: &ControlShared) -> LoopStatus {
+        self.update_percentiles();
+        self.status.non_finite_commands = record.non_finite_commands;
+        self.status.losses = record.losses;
+        self.status.hold_all = record.hold_all;
+        *lock(&shared.status) = self.status.clone();
+        self.status
+    }
+
+    fn update_percentiles(&mut self) {
+        self.status.lateness = self.lateness.percentiles();
+        self.status.compute = self.compute.percentiles();
+        self.status.telemetry_to_setpoint = self.latency.percentiles();
+    }
+}
+
+/// The largest deviation of a pair's distance from its desired distance, m.
+fn shape_error_m(pairs: &[ShapePair], positions: &[Vector3<f64>]) -> Option<f64> {
+    pairs
+        .iter()
+        .map(|p| ((positions[p.indices.0] - positions[p.indices.1]).norm() - p.desired_distance_m).abs())
+        .reduce(f64::max)
+}

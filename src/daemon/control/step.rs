@@ -1,0 +1,355 @@
+//! One vehicle's part of a control tick, pure: from its telemetry and the ages of its data,
+//! whether it is lost (or back), which reference it flies (the mission's, or before t = 0 one
+//! at rest at its hold pose), and its command: the GSMC's, or a bounded fallback for a lost
+//! vehicle and in place of a non-finite GSMC command. No clock, no socket: the loop passes in
+//! the time and the ages (`clock`) and sends the result.
+
+use formation_sitl::attitude::mrp_principal;
+use formation_sitl::plant::RigidBodyState;
+use nalgebra::{Vector3, Vector6};
+
+use crate::daemon::lifecycle::{loss, LossReason};
+use crate::guidance::{self, Command, GuidanceGains};
+use crate::mission::{Mission, OnVehicleLost};
+use crate::shaper::{Reference, StartPose, VehicleReference};
+
+/// A loss of a vehicle, as the loop saw it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LossEvent {
+    /// The vehicle's system id.
+    pub vehicle: u8,
+    /// Why, in words (which age passed which `fly.*_timeout_s`).
+    pub reason: String,
+    /// Age of the data that timed out when the loss was detected, s.
+    pub age_s: f64,
+    /// Mission time of the detection, s.
+    pub detected_at_s: f64,
+    /// Mission time at which its telemetry was fresh again, s, if it was.
+    pub recovered_at_s: Option<f64>,
+}
+
+/// What the step takes from the mission, fixed for a flight.
+#[derive(Debug, Clone)]
+pub struct StepSettings {
+    /// The guidance gains the commands are computed with.
+    pub gains: GuidanceGains,
+    /// A vehicle whose newest telemetry is older than this is lost, s.
+    pub telemetry_timeout_s: f64,
+    /// A vehicle whose last heartbeat is older than this is lost, s.
+    pub heartbeat_timeout_s: f64,
+    /// With `HoldAll`, the first loss ends the mission ([`StepRecord::hold_all`]).
+    pub on_vehicle_lost: OnVehicleLost,
+}
+
+impl StepSettings {
+    /// The mission's timeouts and loss policy, with `gains`.
+    pub fn new(mission: &Mission, gains: GuidanceGains) -> StepSettings {
+        StepSettings {
+            gains,
+            telemetry_timeout_s: mission.fly.telemetry_timeout_s,
+            heartbeat_timeout_s: mission.fly.heartbeat_timeout_s,
+            on_vehicle_lost: mission.fly.on_vehicle_lost,
+        }
+    }
+}
+
+/// One vehicle's data at a tick, as the loop measured it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleFacts {
+    /// Its newest state (ground ENU, body RFU), if it ever sent one.
+    pub state: Option<RigidBodyState>,
+    /// Age of that state, s (`None`: never received).
+    pub telemetry_age_s: Option<f64>,
+    /// Age of its last heartbeat, s (`None`: never received).
+    pub heartbeat_age_s: Option<f64>,
+}
+
+/// What a vehicle is to fly at a tick.
+#[derive(Debug, Clone, Copy)]
+pub enum Target<'a> {
+    /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
+    /// PD alone cannot hold the paper's torque disturbance (MATH.md section 5), and an armed
+    /// vehicle must not tumble before t = 0.
+    Hold(StartPose),
+    /// The mission's reference at mission time `t_s`; losses are detected only here.
+    Mission {
+        /// The vehicle's reference, from its measured start pose.
+        reference: &'a VehicleReference,
+        /// Mission time, s.
+        t_s: f64,
+    },
+}
+
+/// What the steps of all vehicles have recorded over a flight.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepRecord {
+    /// Every loss, in the order detected; a recovery fills in `recovered_at_s`.
+    pub losses: Vec<LossEvent>,
+    /// The loss that ends the mission under `on_vehicle_lost = "hold-all"` (the first one).
+    pub hold_all: Option<LossEvent>,
+    /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
+    pub non_finite_commands: u64,
+}
+
+/// One vehicle's command at a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Steered {
+    /// What is sent.
+    pub command: Command,
+    /// The mission's reference at the tick (`None` during the hold), for the trace.
+    pub reference: Option<Reference>,
+}
+
+/// One vehicle as the step follows it from tick to tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VehicleStep {
+    /// The vehicle's system id.
+    pub vehicle: u8,
+    /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`].
+    lost: Option<usize>,
+}
+
+impl VehicleStep {
+    /// A vehicle not lost.
+    pub fn new(vehicle: u8) -> VehicleStep {
+        VehicleStep { vehicle, lost: None }
+    }
+
+    /// Lost and not back yet.
+    pub fn is_lost(&self) -> bool {
+        self.lost.is_some()
+    }
+
+    /// One tick: the loss decision (in the mission only), the reference, and the command. A
+    /// vehicle lost, or without telemetry, gets the bounded fallback, and so does a GSMC
+    /// command that is not finite (counted in `record`).
+    pub fn step(
+        &mut self,
+        settings: &StepSettings,
+        facts: &VehicleFacts,
+        target: Target<'_>,
+        record: &mut StepRecord,
+    ) -> Steered {
+        let (flown, reference) = match target {
+            Target::Mission { reference, t_s } => {
+                self.detect_loss(settings, facts, t_s, record);
+                let r = reference.at(t_s);
+                (r, Some(r))
+            }
+            Target::Hold(pose) => (at_rest(&pose), None),
+        };
+        let command = match (self.lost, facts.state) {
+            (None, Some(state)) => {
+                let command = guidance::command(&flown, &state, &settings.gains);
+                if command.position_m.iter().chain(command.attitude_mrp.iter()).all(|x| x.is_finite()) {
+                    command
+                } else {
+                    record.non_finite_commands += 1;
+                    bounded(&flown)
+                }
+            }
+            _ => bounded(&flown),
+        };
+        Steered { command, reference }
+    }
+
+    /// Opens a loss event when the vehicle's data times out, and closes it at mission time
+    /// `t_s` when the data is fresh again.
+    fn detect_loss(&mut self, settings: &StepSettings, facts: &VehicleFacts, t_s: f64, record: &mut StepRecord) {
+        let reason = loss(
+            facts.telemetry_age_s,
+            facts.heartbeat_age_s,
+            settings.telemetry_timeout_s,
+            settings.heartbeat_timeout_s,
+        );
+        match (reason, self.lost) {
+            (Some(reason), None) => {
+                let event = loss_event(self.vehicle, reason, t_s);
+                self.lost = Some(record.losses.len());
+                if settings.on_vehicle_lost == OnVehicleLost::HoldAll && record.hold_all.is_none() {
+                    record.hold_all = Some(event.clone());
+                }
+                record.losses.push(event);
+            }
+            (None, Some(index)) => {
+                if let Some(event) = record.losses.get_mut(index) {
+                    event.recovered_at_s = Some(t_s);
+                }
+                self.lost = None;
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The reference itself with its attitude on the principal MRP branch (`|p| ≤ 1`) and no
+/// switching term: what a lost vehicle is sent (if its link comes back it does not receive a
+/// stale switching term), and what replaces a non-finite GSMC command.
+fn bounded(reference: &Reference) -> Command {
+    Command {
+        position_m: reference.position_m,
+        attitude_mrp: mrp_principal(&reference.attitude),
+        sliding: Vector6::zeros(),
+    }
+}
+
+/// A reference standing still at `pose`.
+fn at_rest(pose: &StartPose) -> Reference {
+    Reference {
+        position_m: pose.position_m,
+        velocity_mps: Vector3::zeros(),
+        acceleration_mps2: Vector3::zeros(),
+        attitude: pose.attitude,
+        angular_velocity_radps: Vector3::zeros(),
+        angular_acceleration_radps2: Vector3::zeros(),
+    }
+}
+
+fn loss_event(vehicle: u8, reason: LossReason, t_s: f64) -> LossEvent {
+    let age_s = match reason {
+        LossReason::TelemetryTimeout { age_s, .. } | LossReason::HeartbeatTimeout { age_s, .. } => age_s,
+    };
+    LossEvent { vehicle, reason: reason.to_string(), age_s, detected_at_s: t_s, recovered_at_s: None }
+}
+
+#[cfg(test)]
+mod tests {
+    use formation_sitl::attitude::{quaternion_from_mrp, rotation_angle};
+    use nalgebra::UnitQuaternion;
+
+    use super::*;
+    use crate::shaper::formation_references;
+
+    fn mission() -> Mission {
+        Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
+    }
+
+    fn settings(mission: &Mission) -> StepSettings {
+        StepSettings::new(mission, mission.guidance.gains)
+    }
+
+    /// Vehicle 1 of the paper's mission started at its initial position, turned by
+    /// `yaw_rad` about up.
+    fn reference(mission: &Mission, yaw_rad: f64) -> VehicleReference {
+        let starts: Vec<StartPose> = mission
+            .vehicles
+            .iter()
+            .map(|v| StartPose {
+                position_m: v.initial_position_m,
+                attitude: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad),
+            })
+            .collect();
+        formation_references(&mission.formation, &mission.vehicles, &starts).swap_remove(0)
+    }
+
+    fn fresh(state: RigidBodyState) -> VehicleFacts {
+        VehicleFacts { state: Some(state), telemetry_age_s: Some(0.002), heartbeat_age_s: Some(0.4) }
+    }
+
+    #[test]
+    fn a_lost_vehicle_gets_the_reference_on_the_principal_branch_and_no_switching_term() {
+        let m = mission();
+        // 270° of yaw: the quaternion has w < 0, an MRP of norm above 1 on its own branch.
+        let reference = reference(&m, 1.5 * std::f64::consts::PI);
+        let r = reference.at(0.0);
+        let state = RigidBodyState::at_rest(r.position_m + Vector3::new(0.3, 0.0, 0.0), r.attitude);
+        let stale = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(state) };
+        let (mut vehicle, mut record) = (VehicleStep::new(1), StepRecord::default());
+
+        let steered =
+            vehicle.step(&settings(&m), &stale, Target::Mission { reference: &reference, t_s: 0.0 }, &mut record);
+
+        assert!(vehicle.is_lost());
+        assert_eq!(steered.command.position_m, r.position_m);
+        assert!(steered.command.attitude_mrp.norm() <= 1.0, "{}", steered.command.attitude_mrp.norm());
+        assert!(rotation_angle(&(quaternion_from_mrp(&steered.command.attitude_mrp).inverse() * r.attitude)) < 1e-9);
+        assert_eq!(steered.command.sliding, Vector6::zeros());
+        assert_eq!(steered.reference, Some(r));
+        assert_eq!(record.losses.len(), 1);
+        let event = &record.losses[0];
+        assert_eq!((event.vehicle, event.age_s, event.detected_at_s, event.recovered_at_s), (1, 0.5, 0.0, None));
+        assert!(event.reason.contains("telemetry_timeout_s"), "{}", event.reason);
+    }
+
+    #[test]
+    fn a_non_finite_command_falls_back_to_the_reference_and_is_counted() {
+        let m = mission();
+        let pose = StartPose { position_m: Vector3::new(1.0, 2.0, 3.0), attitude: UnitQuaternion::identity() };
+        let mut state = RigidBodyState::at_rest(pose.position_m, pose.attitude);
+        state.velocity_mps.x = f64::NAN;
+        let (mut vehicle, mut record) = (VehicleStep::new(2), StepRecord::default());
+
+        let steered = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut record);
+
+        assert_eq!(record.non_finite_commands, 1);
+        assert_eq!(steered.command.position_m, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(steered.command.attitude_mrp, Vector3::zeros());
+        assert_eq!(steered.command.sliding, Vector6::zeros());
+        assert_eq!(steered.reference, None);
+        assert!(!vehicle.is_lost());
+    }
+
+    #[test]
+    fn stale_data_before_the_mission_is_no_loss_and_the_hold_is_flown_by_the_gsmc() {
+        let m = mission();
+        let pose = StartPose { position_m: Vector3::new(-1.0, -1.0, 0.0), attitude: UnitQuaternion::identity() };
+        // 0.1 m beside the hold pose, its data 10 s old: nobody is lost before t = 0.
+        let state = RigidBodyState::at_rest(pose.position_m + Vector3::new(0.1, 0.0, 0.0), pose.attitude);
+        let stale = VehicleFacts { telemetry_age_s: Some(10.0), heartbeat_age_s: None, ..fresh(state) };
+        let (mut vehicle, mut record) = (VehicleStep::new(2), StepRecord::default());
+
+        let steered = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut record);
+
+        assert_eq!(record, StepRecord::default());
+        assert_eq!(steered.command, guidance::command(&at_rest(&pose), &state, &m.guidance.gains));
+        assert!(steered.command.sliding.norm() > 0.0, "the GSMC acts on the 0.1 m error");
+    }
+
+    #[test]
+    fn a_recovered_vehicle_gets_its_recovery_time_and_the_gsmc_command_again() {
+        let m = mission();
+        let reference = reference(&m, 0.0);
+        let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
+        let (mut vehicle, mut record) = (VehicleStep::new(3), StepRecord::default());
+        let at = |t_s| Target::Mission { reference: &reference, t_s };
+        let settings = settings(&m);
+
+        let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
+        vehicle.step(&settings, &silent, at(2.0), &mut record);
+        assert!(record.losses[0].reason.contains("heartbeat"), "{}", record.losses[0].reason);
+        // Still lost: no second event.
+        vehicle.step(&settings, &silent, at(2.5), &mut record);
+        let steered = vehicle.step(&settings, &fresh(state), at(3.25), &mut record);
+
+        assert!(!vehicle.is_lost());
+        assert_eq!(record.losses.len(), 1);
+        assert_eq!(record.losses[0].detected_at_s, 2.0);
+        assert_eq!(record.losses[0].recovered_at_s, Some(3.25));
+        assert_eq!(steered.command, guidance::command(&reference.at(3.25), &state, &settings.gains));
+    }
+
+    #[test]
+    fn under_hold_all_the_first_loss_ends_the_mission_and_stays_the_one_named() {
+        let mut m = mission();
+        m.fly.on_vehicle_lost = OnVehicleLost::HoldAll;
+        let reference = reference(&m, 0.0);
+        let never = VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None };
+        let mut record = StepRecord::default();
+        let settings = settings(&m);
+
+        let steered = VehicleStep::new(1).step(
+            &settings,
+            &never,
+            Target::Mission { reference: &reference, t_s: 1.0 },
+            &mut record,
+        );
+        VehicleStep::new(2).step(&settings, &never, Target::Mission { reference: &reference, t_s: 1.5 }, &mut record);
+
+        assert_eq!(record.losses.len(), 2);
+        assert_eq!(record.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
+        assert!(record.hold_all.as_ref().is_some_and(|e| e.age_s == f64::INFINITY));
+        // No telemetry at all: the reference itself.
+        assert_eq!(steered.command.position_m, reference.at(1.0).position_m);
+        assert_eq!(record.non_finite_commands, 0);
+    }
+}
