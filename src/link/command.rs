@@ -2,10 +2,11 @@
 //! PROTOCOL.md's retries, and every MAV_RESULT handled by name.
 
 use std::future::Future;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use mavlink::dialects::common::MavResult;
+use mavlink::dialects::common::{MavCmd, MavResult};
 use tokio::sync::mpsc;
 
 use super::codec::{self, ack_meaning, AckMeaning, VehicleCommand};
@@ -56,12 +57,32 @@ pub enum CommandFailure {
     Closed,
 }
 
-/// Clears the link's ACK waiter when the command's future ends or is dropped.
-struct ClearWaiter<'a>(&'a LinkShared);
+/// The command a link waits for an answer to. ACKs carry only the MAV_CMD, so a link has one
+/// at a time: a newer command replaces it (the older one's future then ends `Closed`).
+#[derive(Debug)]
+pub(super) struct AckWaiter {
+    /// The command's MAV_CMD, which its COMMAND_ACKs carry.
+    pub command: MavCmd,
+    /// Where the receive side passes the results.
+    pub results: mpsc::UnboundedSender<MavResult>,
+    /// Which call registered it, so that an older command's future, ending later (a task
+    /// aborted on another thread), does not clear a newer command's waiter.
+    serial: u64,
+}
+
+/// Clears the link's ACK waiter, if it is still this command's, when the command's future
+/// ends or is dropped.
+struct ClearWaiter<'a> {
+    shared: &'a LinkShared,
+    serial: u64,
+}
 
 impl Drop for ClearWaiter<'_> {
     fn drop(&mut self) {
-        *lock(&self.0.ack_waiter) = None;
+        let mut waiter = lock(&self.shared.ack_waiter);
+        if waiter.as_ref().is_some_and(|w| w.serial == self.serial) {
+            *waiter = None;
+        }
     }
 }
 
@@ -74,8 +95,9 @@ pub(super) fn command(
     let vehicle = shared.config.vehicle_id;
     let (tx, rx) = mpsc::unbounded_channel();
     let has_peer = lock(&shared.peer).is_some();
+    let serial = shared.command_serial.fetch_add(1, Ordering::Relaxed);
     if has_peer {
-        *lock(&shared.ack_waiter) = Some((command.mav_cmd(), tx));
+        *lock(&shared.ack_waiter) = Some(AckWaiter { command: command.mav_cmd(), results: tx, serial });
         lock(&shared.state).counters.commands += 1;
         let mut scratch = Vec::with_capacity(64);
         shared.send(&mut scratch, &[codec::command_long(vehicle, &command, 0)]);
@@ -84,7 +106,7 @@ pub(super) fn command(
         if !has_peer {
             return Err(CommandError { vehicle, command, failure: CommandFailure::NoPeer });
         }
-        let _clear = ClearWaiter(&shared);
+        let _clear = ClearWaiter { shared: &shared, serial };
         answer(&shared, command, rx).await.map_err(|failure| CommandError { vehicle, command, failure })
     }
 }
@@ -117,4 +139,49 @@ async fn answer(
         }
     }
     Err(CommandFailure::NoAnswer { tries: COMMAND_RETRIES + 1, timeout_ms: COMMAND_TIMEOUT.as_millis() as u64 })
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::common::{MavMessage, COMMAND_ACK_DATA};
+
+    use super::*;
+    use crate::link::codec::{encode_into, Identity};
+    use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn an_older_commands_end_leaves_the_newer_commands_waiter_alone() {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let link = VehicleLink::start(socket, config, FlightClock::start(), None, Arc::new(TelemetrySignal::default()))
+            .unwrap();
+
+        // The older command is waiting (polled once), then a newer one replaces it.
+        let mut older = Box::pin(link.command(VehicleCommand::Arm));
+        tokio::select! {
+            biased;
+            _ = &mut older => panic!("answered before any ACK"),
+            () = std::future::ready(()) => {}
+        }
+        let newer = link.command(VehicleCommand::Disarm);
+        // The older one's future ends after the newer was registered, as an aborted task's does.
+        drop(older);
+
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            target_system: 245,
+            target_component: 191,
+            ..Default::default()
+        });
+        let mut bytes = Vec::new();
+        encode_into(&mut bytes, Identity { system_id: 1, component_id: 1 }, 0, &ack);
+        vehicle.send_to(&bytes, link.local_address()).unwrap();
+
+        let answer = tokio::time::timeout(COMMAND_TIMEOUT / 2, newer).await;
+        assert_eq!(answer, Ok(Ok(())), "the newer command got its ACK on the first try");
+        assert_eq!(link.state().counters.command_retries, 0);
+    }
 }

@@ -248,10 +248,10 @@ fn finish_datagram(shared: &LinkShared, after: AfterDatagram, from: SocketAddr) 
         shared.signal.notify();
     }
     if !after.acks.is_empty() {
-        if let Some((waiting_for, tx)) = lock(&shared.ack_waiter).as_ref() {
+        if let Some(waiter) = lock(&shared.ack_waiter).as_ref() {
             for (command, result) in after.acks {
-                if command == *waiting_for {
-                    let _ = tx.send(result);
+                if command == waiter.command {
+                    let _ = waiter.results.send(result);
                 }
             }
         }

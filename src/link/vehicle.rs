@@ -9,16 +9,15 @@
 //! Dropping the last clone of a [`VehicleLink`] aborts its tasks.
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
-use tokio::sync::mpsc;
+use mavlink::dialects::common::MavMessage;
 use tokio::task::JoinHandle;
 
 use super::codec::{self, Heartbeat, Identity, VehicleCommand};
-use super::command::CommandError;
+use super::command::{AckWaiter, CommandError};
 use super::signal::TelemetrySignal;
 use super::socket::{receive_socket, ReceiveSocket};
 use super::state::{LinkState, Received, Telemetry};
@@ -74,8 +73,10 @@ pub(super) struct LinkShared {
     pub(super) state: Mutex<LinkState>,
     pub(super) tlog: Option<TlogSink>,
     pub(super) signal: Arc<TelemetrySignal>,
-    /// The command awaiting its answer (ACKs carry only the MAV_CMD) and where to pass it.
-    pub(super) ack_waiter: Mutex<Option<(MavCmd, mpsc::UnboundedSender<MavResult>)>>,
+    /// The command awaiting its COMMAND_ACK.
+    pub(super) ack_waiter: Mutex<Option<AckWaiter>>,
+    /// Numbers the commands sent on this link (see [`AckWaiter`]).
+    pub(super) command_serial: AtomicU64,
     /// `ts1` (ns) of our last TIMESYNC requests, which an answer must echo.
     pub(super) timesync_sent: Mutex<[i64; TIMESYNC_OUTSTANDING]>,
 }
@@ -134,6 +135,7 @@ impl VehicleLink {
             tlog,
             signal,
             ack_waiter: Mutex::new(None),
+            command_serial: AtomicU64::new(0),
             timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
         });
         let tasks = vec![
