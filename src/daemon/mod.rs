@@ -10,6 +10,8 @@
 
 pub mod control;
 pub mod lifecycle;
+pub mod links_report;
+pub mod outcome;
 pub mod recorder;
 pub mod stats;
 
@@ -27,16 +29,18 @@ use serde::Serialize;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::guidance::GuidanceGains;
 use crate::link::codec::{Identity, Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID};
-use crate::link::{CommandError, FlightClock, LinkConfig, LinkCounters, TelemetrySignal, VehicleLink};
+use crate::link::{CommandError, FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::report::{Settings, Summary};
 use crate::sync::lock;
 use crate::tlog::TlogWriter;
-use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, LossEvent, Request};
+use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
 use lifecycle::{check_start, discovery, Discovery, StartProblem};
+use links_report::links_report;
+pub use links_report::{LinksReport, VehicleLinkReport};
+pub use outcome::{FlyError, FlyOutcome};
 use recorder::Recorder;
-use stats::Percentiles;
 
 /// PROTOCOL.md / PX4: Offboard needs setpoints for *more than* 1 s; stream a margin longer.
 pub const HOLD_STREAM_S: f64 = 1.2;
@@ -114,107 +118,6 @@ pub struct VehicleEndpoint {
     pub peer: Option<SocketAddr>,
 }
 
-/// How a flight ended.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "outcome", rename_all = "kebab-case")]
-pub enum FlyOutcome {
-    /// The mission, its hold and `on_complete` were done.
-    Completed {
-        /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
-        losses: Vec<LossEvent>,
-        /// Vehicles still lost at the end.
-        still_lost: Vec<u8>,
-    },
-    /// Refused before arming anything.
-    Refused {
-        /// Every problem found.
-        problems: Vec<String>,
-    },
-    /// A vehicle was lost with `on_vehicle_lost = "hold-all"`.
-    VehicleLost {
-        /// The loss.
-        event: LossEvent,
-        /// What each vehicle answered to HOLD.
-        hold: Vec<String>,
-    },
-    /// Ctrl-C or SIGTERM.
-    Interrupted {
-        /// Where the flight was.
-        step: String,
-        /// What each vehicle answered to HOLD (empty before arming).
-        hold: Vec<String>,
-    },
-    /// A lifecycle step failed (timeout, refused command).
-    Failed {
-        /// The step.
-        step: String,
-        /// What happened.
-        message: String,
-        /// What each vehicle answered to HOLD (empty before arming).
-        hold: Vec<String>,
-    },
-}
-
-impl FlyOutcome {
-    /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
-    /// 4 completed with a vehicle still lost (continue), 130 interrupted.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            FlyOutcome::Completed { still_lost, .. } if still_lost.is_empty() => 0,
-            FlyOutcome::Completed { .. } => 4,
-            FlyOutcome::Failed { .. } => 1,
-            FlyOutcome::Refused { .. } => 2,
-            FlyOutcome::VehicleLost { .. } => 3,
-            FlyOutcome::Interrupted { .. } => 130,
-        }
-    }
-}
-
-impl std::fmt::Display for FlyOutcome {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let hold = |f: &mut std::fmt::Formatter<'_>, hold: &[String]| {
-            if hold.is_empty() {
-                Ok(())
-            } else {
-                write!(f, "; every vehicle commanded to HOLD: {}", hold.join(", "))
-            }
-        };
-        match self {
-            FlyOutcome::Completed { losses, still_lost } => {
-                write!(f, "mission completed")?;
-                for l in losses {
-                    write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
-                    match l.recovered_at_s {
-                        Some(t) => write!(f, ", back at t = {t:.3} s")?,
-                        None => write!(f, ", not back")?,
-                    }
-                }
-                if !still_lost.is_empty() {
-                    write!(f, "; still lost at the end: {still_lost:?}")?;
-                }
-                Ok(())
-            }
-            FlyOutcome::Refused { problems } => write!(f, "refused before arming anything: {}", problems.join("; ")),
-            FlyOutcome::VehicleLost { event, hold: h } => {
-                write!(
-                    f,
-                    "vehicle {} lost at t = {:.3} s: {} (data {:.3} s old); mission stopped (on_vehicle_lost = hold-all)",
-                    event.vehicle, event.detected_at_s, event.reason, event.age_s
-                )?;
-                hold(f, h)
-            }
-            FlyOutcome::Interrupted { step, hold: h } => {
-                write!(f, "interrupted during {step}")?;
-                hold(f, h)
-            }
-            FlyOutcome::Failed { step, message, hold: h } => {
-                write!(f, "{step} failed: {message}")?;
-                hold(f, h)
-            }
-        }
-    }
-}
-
 /// What a flight leaves behind.
 #[derive(Debug, Clone)]
 pub struct FlyReport {
@@ -226,126 +129,6 @@ pub struct FlyReport {
     pub links: LinksReport,
     /// The output directory.
     pub out_dir: PathBuf,
-}
-
-/// Why a flight could not even start (nothing was sent).
-#[derive(Debug, thiserror::Error)]
-pub enum FlyError {
-    /// The output directory or a file in it.
-    #[error("cannot write {path}: {source}")]
-    Output {
-        /// The path.
-        path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// A socket could not be set up.
-    #[error("vehicle {vehicle}: socket: {source}")]
-    Socket {
-        /// The vehicle.
-        vehicle: u8,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// Sockets and mission vehicles do not match.
-    #[error("{sockets} sockets for {vehicles} mission vehicles: give one socket per vehicle")]
-    Endpoints {
-        /// Sockets given.
-        sockets: usize,
-        /// Vehicles in the mission.
-        vehicles: usize,
-    },
-    /// A bad option.
-    #[error("--rate-hz {0}: expected a rate from 1 to 10000 Hz")]
-    Rate(f64),
-    /// The control thread could not start.
-    #[error("cannot start the control thread: {0}")]
-    Thread(std::io::Error),
-}
-
-/// `links.json`: one entry per vehicle and the loop's figures.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct LinksReport {
-    /// How the loop was clocked: `realtime` or `lockstep`.
-    pub pacing: String,
-    /// Guidance rate, Hz.
-    pub rate_hz: f64,
-    /// Per vehicle.
-    pub vehicles: Vec<VehicleLinkReport>,
-    /// Tick lateness, µs (real time).
-    pub tick_lateness_us: Percentiles,
-    /// Compute and send time of one tick for all vehicles, µs.
-    pub tick_compute_us: Percentiles,
-    /// Telemetry arrival to setpoint send, µs.
-    pub telemetry_to_setpoint_us: Percentiles,
-    /// Ticks skipped by a late loop.
-    pub missed_ticks: u64,
-    /// Tick phase shift of the telemetry alignment, µs.
-    pub phase_shift_us: Option<f64>,
-    /// Spread of one period's telemetry arrivals found by the alignment, µs.
-    pub arrival_spread_us: Option<f64>,
-    /// Ticks run.
-    pub ticks: u64,
-    /// Loss events.
-    pub losses: Vec<LossEvent>,
-    /// Lifecycle steps and when they were done (loop clock), s.
-    pub steps: Vec<(String, f64)>,
-    /// The CPU wake-up latency bound of the flight.
-    pub cpu_latency: CpuLatencyStatus,
-}
-
-/// One vehicle's link figures.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct VehicleLinkReport {
-    /// Vehicle id.
-    pub vehicle: u8,
-    /// Companion socket.
-    pub local_address: String,
-    /// Vehicle address.
-    pub peer: Option<String>,
-    /// Counters, sequence loss and TIMESYNC.
-    pub counters: LinkCounters,
-    /// Loss fraction of the vehicle's frames (sequence gaps).
-    pub loss_fraction: f64,
-    /// Vehicle clock at mission t = 0, µs.
-    pub vehicle_time_at_start_us: Option<u64>,
-    /// Age of the newest data at the last tick, s.
-    pub last_age_s: Option<f64>,
-}
-
-/// `links.json`: the flight's links and loop as `status` shows them.
-fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport {
-    let (links, options) = (&flight.links, &flight.options);
-    LinksReport {
-        pacing: if options.lockstep { "lockstep" } else { "realtime" }.to_owned(),
-        rate_hz: options.rate_hz,
-        vehicles: links
-            .iter()
-            .enumerate()
-            .map(|(i, link)| {
-                let state = link.state();
-                VehicleLinkReport {
-                    vehicle: link.vehicle_id(),
-                    local_address: link.local_address().to_string(),
-                    peer: link.peer().map(|p| p.to_string()),
-                    loss_fraction: state.counters.autopilot_sequence.loss_fraction(),
-                    counters: state.counters,
-                    vehicle_time_at_start_us: status.vehicle_time_at_start_us.get(i).copied().flatten(),
-                    last_age_s: status.ages_s.get(i).copied().flatten(),
-                }
-            })
-            .collect(),
-        tick_lateness_us: status.lateness,
-        tick_compute_us: status.compute,
-        telemetry_to_setpoint_us: status.telemetry_to_setpoint,
-        missed_ticks: status.missed_ticks,
-        phase_shift_us: status.phase_shift_us,
-        arrival_spread_us: status.arrival_spread_us,
-        ticks: status.ticks,
-        losses: status.losses.clone(),
-        steps: lock(&flight.steps).clone(),
-        cpu_latency: flight.cpu_latency.clone(),
-    }
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {

@@ -1,0 +1,97 @@
+//! `links.json`: every vehicle's link figures (counters, sequence loss, TIMESYNC) and the
+//! control loop's (tick lateness, compute time, telemetry-to-setpoint latency), rewritten
+//! every second during a flight and at its end.
+
+use serde::Serialize;
+
+use super::control::{LoopStatus, LossEvent};
+use super::stats::Percentiles;
+use super::Flight;
+use crate::cpu_latency::CpuLatencyStatus;
+use crate::link::LinkCounters;
+use crate::sync::lock;
+
+/// `links.json`: one entry per vehicle and the loop's figures.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LinksReport {
+    /// How the loop was clocked: `realtime` or `lockstep`.
+    pub pacing: String,
+    /// Guidance rate, Hz.
+    pub rate_hz: f64,
+    /// One entry per vehicle, in mission order.
+    pub vehicles: Vec<VehicleLinkReport>,
+    /// Tick lateness, µs (real time).
+    pub tick_lateness_us: Percentiles,
+    /// Compute and send time of one tick for all vehicles, µs.
+    pub tick_compute_us: Percentiles,
+    /// Telemetry arrival to setpoint send, µs.
+    pub telemetry_to_setpoint_us: Percentiles,
+    /// Ticks skipped by a late loop.
+    pub missed_ticks: u64,
+    /// Tick phase shift of the telemetry alignment, µs.
+    pub phase_shift_us: Option<f64>,
+    /// Spread of one period's telemetry arrivals found by the alignment, µs.
+    pub arrival_spread_us: Option<f64>,
+    /// Ticks run, the hold's included.
+    pub ticks: u64,
+    /// Every loss, in the order detected.
+    pub losses: Vec<LossEvent>,
+    /// Lifecycle steps and the loop clock when each began, s.
+    pub steps: Vec<(String, f64)>,
+    /// The CPU wake-up latency bound of the flight.
+    pub cpu_latency: CpuLatencyStatus,
+}
+
+/// One vehicle's link figures.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct VehicleLinkReport {
+    /// The vehicle's system id.
+    pub vehicle: u8,
+    /// The companion's socket for this vehicle, `ip:port`.
+    pub local_address: String,
+    /// Where the vehicle's datagrams go, `ip:port` (`None`: never learned).
+    pub peer: Option<String>,
+    /// Counters, sequence loss and TIMESYNC.
+    pub counters: LinkCounters,
+    /// Loss fraction of the vehicle's frames (sequence gaps).
+    pub loss_fraction: f64,
+    /// Vehicle clock at mission t = 0, µs.
+    pub vehicle_time_at_start_us: Option<u64>,
+    /// Age of the newest data at the last tick, s.
+    pub last_age_s: Option<f64>,
+}
+
+/// `links.json`: the flight's links and loop as `status` shows them.
+pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport {
+    let (links, options) = (&flight.links, &flight.options);
+    LinksReport {
+        pacing: if options.lockstep { "lockstep" } else { "realtime" }.to_owned(),
+        rate_hz: options.rate_hz,
+        vehicles: links
+            .iter()
+            .enumerate()
+            .map(|(i, link)| {
+                let state = link.state();
+                VehicleLinkReport {
+                    vehicle: link.vehicle_id(),
+                    local_address: link.local_address().to_string(),
+                    peer: link.peer().map(|p| p.to_string()),
+                    loss_fraction: state.counters.autopilot_sequence.loss_fraction(),
+                    counters: state.counters,
+                    vehicle_time_at_start_us: status.vehicle_time_at_start_us.get(i).copied().flatten(),
+                    last_age_s: status.ages_s.get(i).copied().flatten(),
+                }
+            })
+            .collect(),
+        tick_lateness_us: status.lateness,
+        tick_compute_us: status.compute,
+        telemetry_to_setpoint_us: status.telemetry_to_setpoint,
+        missed_ticks: status.missed_ticks,
+        phase_shift_us: status.phase_shift_us,
+        arrival_spread_us: status.arrival_spread_us,
+        ticks: status.ticks,
+        losses: status.losses.clone(),
+        steps: lock(&flight.steps).clone(),
+        cpu_latency: flight.cpu_latency.clone(),
+    }
+}

@@ -1,0 +1,144 @@
+//! How a flight ended ([`FlyOutcome`], written to `outcome.json`, with the process's exit
+//! status) and why one could not start ([`FlyError`]).
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::control::LossEvent;
+
+/// How a flight ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "outcome", rename_all = "kebab-case")]
+pub enum FlyOutcome {
+    /// The mission, its hold and `on_complete` were done.
+    Completed {
+        /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
+        losses: Vec<LossEvent>,
+        /// Vehicles still lost at the end.
+        still_lost: Vec<u8>,
+    },
+    /// Refused before arming anything.
+    Refused {
+        /// Every problem found.
+        problems: Vec<String>,
+    },
+    /// A vehicle was lost with `on_vehicle_lost = "hold-all"`.
+    VehicleLost {
+        /// The loss.
+        event: LossEvent,
+        /// What each vehicle answered to HOLD.
+        hold: Vec<String>,
+    },
+    /// Ctrl-C or SIGTERM.
+    Interrupted {
+        /// Where the flight was.
+        step: String,
+        /// What each vehicle answered to HOLD (empty before arming).
+        hold: Vec<String>,
+    },
+    /// A lifecycle step failed (timeout, refused command).
+    Failed {
+        /// The step.
+        step: String,
+        /// What happened.
+        message: String,
+        /// What each vehicle answered to HOLD (empty before arming).
+        hold: Vec<String>,
+    },
+}
+
+impl FlyOutcome {
+    /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
+    /// 4 completed with a vehicle still lost (continue), 130 interrupted.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            FlyOutcome::Completed { still_lost, .. } if still_lost.is_empty() => 0,
+            FlyOutcome::Completed { .. } => 4,
+            FlyOutcome::Failed { .. } => 1,
+            FlyOutcome::Refused { .. } => 2,
+            FlyOutcome::VehicleLost { .. } => 3,
+            FlyOutcome::Interrupted { .. } => 130,
+        }
+    }
+}
+
+impl std::fmt::Display for FlyOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hold = |f: &mut std::fmt::Formatter<'_>, hold: &[String]| {
+            if hold.is_empty() {
+                Ok(())
+            } else {
+                write!(f, "; every vehicle commanded to HOLD: {}", hold.join(", "))
+            }
+        };
+        match self {
+            FlyOutcome::Completed { losses, still_lost } => {
+                write!(f, "mission completed")?;
+                for l in losses {
+                    write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
+                    match l.recovered_at_s {
+                        Some(t) => write!(f, ", back at t = {t:.3} s")?,
+                        None => write!(f, ", not back")?,
+                    }
+                }
+                if !still_lost.is_empty() {
+                    write!(f, "; still lost at the end: {still_lost:?}")?;
+                }
+                Ok(())
+            }
+            FlyOutcome::Refused { problems } => write!(f, "refused before arming anything: {}", problems.join("; ")),
+            FlyOutcome::VehicleLost { event, hold: h } => {
+                write!(
+                    f,
+                    "vehicle {} lost at t = {:.3} s: {} (data {:.3} s old); mission stopped (on_vehicle_lost = hold-all)",
+                    event.vehicle, event.detected_at_s, event.reason, event.age_s
+                )?;
+                hold(f, h)
+            }
+            FlyOutcome::Interrupted { step, hold: h } => {
+                write!(f, "interrupted during {step}")?;
+                hold(f, h)
+            }
+            FlyOutcome::Failed { step, message, hold: h } => {
+                write!(f, "{step} failed: {message}")?;
+                hold(f, h)
+            }
+        }
+    }
+}
+
+/// Why a flight could not even start (nothing was sent).
+#[derive(Debug, thiserror::Error)]
+pub enum FlyError {
+    /// The output directory or a file in it.
+    #[error("cannot write {path}: {source}")]
+    Output {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A socket could not be set up.
+    #[error("vehicle {vehicle}: socket: {source}")]
+    Socket {
+        /// The vehicle.
+        vehicle: u8,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Sockets and mission vehicles do not match.
+    #[error("{sockets} sockets for {vehicles} mission vehicles: give one socket per vehicle")]
+    Endpoints {
+        /// Sockets given.
+        sockets: usize,
+        /// Vehicles in the mission.
+        vehicles: usize,
+    },
+    /// A bad option.
+    #[error("--rate-hz {0}: expected a rate from 1 to 10000 Hz")]
+    Rate(f64),
+    /// The control thread could not start.
+    #[error("cannot start the control thread: {0}")]
+    Thread(std::io::Error),
+}
