@@ -5,8 +5,8 @@
 use serde::Serialize;
 
 use super::control::{LoopStatus, LossEvent};
+use super::flight::Flight;
 use super::stats::Percentiles;
-use super::Flight;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::LinkCounters;
 use crate::sync::lock;

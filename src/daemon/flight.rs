@@ -1,0 +1,548 @@
+//! The lifecycle of a flight, one async function per step: discover → telemetry rates →
+//! start-pose check → hold stream → Offboard → arm → mission → on_complete. Each step is
+//! bounded by a timeout and returns a [`StepError`] naming what failed; [`Flight::lifecycle`]
+//! composes them with `?` and turns the first error into the [`FlyOutcome`]. The decisions
+//! are in [`super::lifecycle`] (pure); these functions gather the facts, wait and act.
+
+use std::future::Future;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use super::control::{ControlShared, LossEvent, Request};
+use super::lifecycle::{check_start, discovery, Discovery, StartProblem};
+use super::outcome::FlyOutcome;
+use super::FlyOptions;
+use crate::cpu_latency::CpuLatencyStatus;
+use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID};
+use crate::link::{CommandError, VehicleLink};
+use crate::mission::{Mission, OnComplete, OnVehicleLost};
+use crate::shaper::StartPose;
+use crate::sync::lock;
+
+/// PROTOCOL.md / PX4: Offboard needs setpoints for *more than* 1 s; stream a margin longer.
+pub const HOLD_STREAM_S: f64 = 1.2;
+/// Loop-clock time between the switch to Offboard and the arming, s: the commands' answers
+/// come while the loop clock runs (in lockstep, the vehicles answer only then).
+pub const ARM_SETTLE_S: f64 = 0.5;
+/// Loop-clock time given to a heartbeat (1 Hz) to show a new mode before checking again.
+pub const MODE_CHECK_S: f64 = 1.2;
+/// LAND's descent rate (PROTOCOL.md), for the touchdown timeout.
+const LAND_SPEED_MPS: f64 = 0.5;
+/// Added to the touchdown timeout: settling on the ground, then the disarm.
+const LAND_MARGIN_S: f64 = 5.0;
+/// How often the touchdown is checked, flight clock.
+const LAND_CHECK_S: f64 = 0.25;
+/// How often the lifecycle looks at the facts it waits for.
+const POLL: Duration = Duration::from_millis(5);
+
+/// Where the flight is, for messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Step {
+    Discover,
+    Rates,
+    StartCheck,
+    HoldStream,
+    Offboard,
+    Arm,
+    Mission,
+    Complete,
+}
+
+impl Step {
+    /// The step in the words of the messages and `links.json`.
+    pub(super) fn name(self) -> &'static str {
+        match self {
+            Step::Discover => "discovery",
+            Step::Rates => "setting telemetry rates",
+            Step::StartCheck => "start-pose check",
+            Step::HoldStream => "hold stream",
+            Step::Offboard => "switch to Offboard",
+            Step::Arm => "arming",
+            Step::Mission => "mission",
+            Step::Complete => "on_complete",
+        }
+    }
+}
+
+/// Why a step ends the flight before it completes.
+#[derive(Debug)]
+enum StepError {
+    /// The step failed (a timeout, a refused or unanswered command): what happened.
+    Failed(String),
+    /// The start-pose check refused the mission: every problem found.
+    Refused(Vec<String>),
+    /// A vehicle was lost under `on_vehicle_lost = "hold-all"`; every vehicle was commanded
+    /// to HOLD, with these answers.
+    VehicleLost {
+        /// The loss.
+        event: LossEvent,
+        /// One line per vehicle.
+        hold: Vec<String>,
+    },
+}
+
+impl From<String> for StepError {
+    fn from(message: String) -> StepError {
+        StepError::Failed(message)
+    }
+}
+
+/// One flight: what the lifecycle steps share with the shell and its side tasks.
+pub(super) struct Flight {
+    pub(super) mission: Mission,
+    pub(super) options: FlyOptions,
+    /// One per vehicle, in mission order.
+    pub(super) links: Vec<VehicleLink>,
+    pub(super) control: Arc<ControlShared>,
+    /// The step running now.
+    step: Mutex<Step>,
+    /// Every step begun, with the loop clock then, s.
+    pub(super) steps: Mutex<Vec<(String, f64)>>,
+    /// Arming was commanded: an interruption or a failure from here on puts every vehicle
+    /// in HOLD.
+    pub(super) armed: AtomicBool,
+    pub(super) cpu_latency: CpuLatencyStatus,
+}
+
+/// One command sent to every vehicle (the first tries are out), its answers not awaited yet.
+struct SentCommands<F> {
+    /// Each vehicle's id and its answer to come, in mission order.
+    pending: Vec<(u8, F)>,
+}
+
+impl<F> SentCommands<F>
+where
+    F: Future<Output = Result<(), CommandError>> + Send + 'static,
+{
+    /// Every vehicle's answer, in mission order.
+    async fn answers(self) -> Vec<Result<(), CommandError>> {
+        let mut answers = Vec::with_capacity(self.pending.len());
+        for (_, answer) in self.pending {
+            answers.push(answer.await);
+        }
+        answers
+    }
+}
+
+/// The failures among `answers`, as one message; `Ok` when every vehicle accepted.
+fn first_error(answers: Vec<Result<(), CommandError>>) -> Result<(), String> {
+    let errors: Vec<String> = answers.into_iter().filter_map(|r| r.err()).map(|e| e.to_string()).collect();
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(errors.join("; "))
+    }
+}
+
+impl Flight {
+    /// A flight about to discover its vehicles.
+    pub(super) fn new(
+        mission: Mission,
+        options: FlyOptions,
+        links: Vec<VehicleLink>,
+        control: Arc<ControlShared>,
+        cpu_latency: CpuLatencyStatus,
+    ) -> Flight {
+        Flight {
+            mission,
+            options,
+            links,
+            control,
+            step: Mutex::new(Step::Discover),
+            steps: Mutex::new(Vec::new()),
+            armed: AtomicBool::new(false),
+            cpu_latency,
+        }
+    }
+
+    /// The whole lifecycle, until the flight completes or a step ends it.
+    pub(super) async fn lifecycle(&self) -> FlyOutcome {
+        match self.fly().await {
+            Ok(outcome) => outcome,
+            Err(StepError::Failed(message)) => {
+                FlyOutcome::Failed { step: self.step().name().to_owned(), message, hold: Vec::new() }
+            }
+            Err(StepError::Refused(problems)) => FlyOutcome::Refused { problems },
+            Err(StepError::VehicleLost { event, hold }) => FlyOutcome::VehicleLost { event, hold },
+        }
+    }
+
+    async fn fly(&self) -> Result<FlyOutcome, StepError> {
+        self.discover().await?;
+        self.set_rates().await?;
+        let starts = self.check_start_poses().await?;
+        let clock_s = self.stream_hold(starts).await?;
+        let clock_s = self.switch_to_offboard(clock_s).await?;
+        let clock_s = self.arm(clock_s).await?;
+        self.start_on_disturbance_period(clock_s).await?;
+        self.fly_mission().await?;
+        self.complete().await
+    }
+
+    /// The step running now.
+    pub(super) fn step(&self) -> Step {
+        *lock(&self.step)
+    }
+
+    fn set_step(&self, step: Step) {
+        *lock(&self.step) = step;
+        let status = self.control.status();
+        let clock = status.paused_at_us.map_or(status.clock_s, |p| p as f64 * 1e-6);
+        lock(&self.steps).push((step.name().to_owned(), clock));
+        tracing::info!(step = step.name(), "lifecycle");
+    }
+
+    fn step_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.mission.fly.step_timeout_s)
+    }
+
+    /// Step 1: every vehicle's autopilot has sent a heartbeat, and no link has heard a wrong or
+    /// duplicate identity.
+    async fn discover(&self) -> Result<(), StepError> {
+        self.set_step(Step::Discover);
+        let deadline = Instant::now() + Duration::from_secs_f64(self.mission.fly.discover_timeout_s);
+        loop {
+            let facts: Vec<_> = self
+                .links
+                .iter()
+                .map(|l| {
+                    let s = l.state();
+                    (l.vehicle_id(), s.heartbeat.is_some(), s.identity_problem)
+                })
+                .collect();
+            match discovery(&facts) {
+                Discovery::Complete => return Ok(()),
+                Discovery::Failed { vehicle, problem } => {
+                    return Err(format!(
+                        "on the link of vehicle {vehicle} (expected system id {vehicle}, component 1): {problem}"
+                    )
+                    .into())
+                }
+                Discovery::Waiting(missing) if Instant::now() >= deadline => {
+                    return Err(self.not_discovered(&missing).into())
+                }
+                Discovery::Waiting(_) => tokio::time::sleep(POLL).await,
+            }
+        }
+    }
+
+    /// The discovery timeout's message: every vehicle not heard from, and where it was
+    /// expected.
+    fn not_discovered(&self, missing: &[u8]) -> String {
+        let detail: Vec<String> = missing
+            .iter()
+            .map(|id| {
+                let link = self.links.iter().find(|l| l.vehicle_id() == *id);
+                let at = link.and_then(|l| l.peer()).map_or("an address still unknown".to_owned(), |p| p.to_string());
+                format!("vehicle {id} (system id {id}, component 1, at {at})")
+            })
+            .collect();
+        format!(
+            "no heartbeat within fly.discover_timeout_s = {} s from {}",
+            self.mission.fly.discover_timeout_s,
+            detail.join(", ")
+        )
+    }
+
+    /// Step 2: ODOMETRY at the guidance rate, from every vehicle.
+    async fn set_rates(&self) -> Result<(), StepError> {
+        self.set_step(Step::Rates);
+        let interval_us = (1e6 / self.options.rate_hz) as f32;
+        let command = VehicleCommand::SetMessageInterval { message_id: ODOMETRY_MESSAGE_ID, interval_us };
+        Ok(first_error(self.all(command).await)?)
+    }
+
+    /// Step 3: the measured start poses, before anything is armed; refused unless every vehicle
+    /// is at its mission start and at rest.
+    async fn check_start_poses(&self) -> Result<Vec<StartPose>, StepError> {
+        self.set_step(Step::StartCheck);
+        let deadline = Instant::now() + self.step_timeout();
+        let measured = loop {
+            let telemetry: Vec<_> = self.links.iter().map(|l| l.telemetry().map(|t| t.sample.state)).collect();
+            if telemetry.iter().all(Option::is_some) || Instant::now() >= deadline {
+                break telemetry;
+            }
+            tokio::time::sleep(POLL).await;
+        };
+        check_start(&self.mission, &measured)
+            .map_err(|problems| StepError::Refused(problems.iter().map(StartProblem::to_string).collect()))
+    }
+
+    /// Step 4: hold setpoints at `starts`, streamed for more than 1 s; returns the loop clock
+    /// then.
+    async fn stream_hold(&self, starts: Vec<StartPose>) -> Result<f64, StepError> {
+        self.set_step(Step::HoldStream);
+        if self.options.lockstep {
+            // Stop at the first tick, to learn the clock.
+            self.control.set_gate_us(Some(0));
+        }
+        self.control.request(Request::Hold(starts));
+        let hold_start_s = self.stream_start_s().await?;
+        let clock_s = self.wait_clock(hold_start_s + HOLD_STREAM_S, self.step_timeout()).await?;
+        self.lost_before_start()?;
+        Ok(clock_s)
+    }
+
+    /// The loop clock at the hold stream's first tick.
+    async fn stream_start_s(&self) -> Result<f64, String> {
+        let deadline = Instant::now() + self.step_timeout();
+        loop {
+            let status = self.control.status();
+            if self.options.lockstep {
+                if let Some(paused_us) = status.paused_at_us {
+                    return Ok(paused_us as f64 * 1e-6);
+                }
+            } else if let Some(start) = status.hold_started_s {
+                return Ok(start);
+            }
+            if Instant::now() >= deadline {
+                return Err(format!(
+                    "the control loop did not start streaming within {} s",
+                    self.mission.fly.step_timeout_s
+                ));
+            }
+            tokio::time::sleep(POLL).await;
+        }
+    }
+
+    /// Step 5: Offboard first, then arm: the vehicle's own HOLD is its PD alone, which cannot
+    /// hold the paper's torque disturbance (MATH.md section 5), so the GSMC hold stream is in
+    /// control from the moment the rotors spin (Offboard may be selected disarmed). The answers
+    /// are awaited once the loop clock has moved on by [`ARM_SETTLE_S`].
+    async fn switch_to_offboard(&self, clock_s: f64) -> Result<f64, StepError> {
+        self.set_step(Step::Offboard);
+        let switching = self.send_all(VehicleCommand::SetMode(Px4Mode::Offboard));
+        let clock_s = self.wait_clock(clock_s + ARM_SETTLE_S, self.step_timeout()).await?;
+        first_error(switching.answers().await)?;
+        Ok(clock_s)
+    }
+
+    /// Step 6: arm all, confirmed by every heartbeat (OFFBOARD and armed); returns the loop
+    /// clock then.
+    async fn arm(&self, mut clock_s: f64) -> Result<f64, StepError> {
+        self.set_step(Step::Arm);
+        self.armed.store(true, Ordering::SeqCst);
+        let mut arming = Some(self.send_all(VehicleCommand::Arm));
+        let armed_at = Instant::now();
+        let deadline = Instant::now() + self.step_timeout();
+        loop {
+            clock_s = self.wait_clock(clock_s + MODE_CHECK_S, self.step_timeout()).await?;
+            // The answers, once the clock has moved on (in lockstep the vehicle answers
+            // only while its clock runs).
+            if let Some(sent) = arming.take() {
+                first_error(sent.answers().await)?;
+            }
+            let not_yet = self.not_offboard_and_armed(armed_at);
+            if not_yet.is_empty() {
+                break;
+            }
+            if Instant::now() >= deadline {
+                return Err(format!(
+                    "not every heartbeat shows OFFBOARD and armed within fly.step_timeout_s = {} s: {}",
+                    self.mission.fly.step_timeout_s,
+                    not_yet.join(", ")
+                )
+                .into());
+            }
+        }
+        self.lost_before_start()?;
+        Ok(clock_s)
+    }
+
+    /// The vehicles whose last heartbeat since `since` does not show OFFBOARD and armed.
+    fn not_offboard_and_armed(&self, since: Instant) -> Vec<String> {
+        self.links
+            .iter()
+            .filter_map(|l| match l.heartbeat() {
+                Some(h) if h.at > since && h.value.mode == Px4Mode::Offboard && h.value.armed => None,
+                Some(h) => Some(format!(
+                    "vehicle {} shows {}{}",
+                    l.vehicle_id(),
+                    h.value.mode,
+                    if h.value.armed { ", armed" } else { ", disarmed" }
+                )),
+                None => Some(format!("vehicle {} sends no heartbeat", l.vehicle_id())),
+            })
+            .collect()
+    }
+
+    /// Lockstep: waits for a whole period of a periodic disturbance, so the vehicles see it
+    /// with the phase `simulate` uses (t = 0 at the mission's start) and the two compare.
+    async fn start_on_disturbance_period(&self, clock_s: f64) -> Result<(), StepError> {
+        if !self.options.lockstep {
+            return Ok(());
+        }
+        if let Some(period_s) = disturbance_period_s(&self.mission.disturbance) {
+            let start_s = (clock_s / period_s).ceil() * period_s;
+            self.wait_clock(start_s, self.step_timeout()).await?;
+        }
+        Ok(())
+    }
+
+    /// Step 7: the mission clock, t = 0 for every vehicle at the same tick, until the mission
+    /// and its hold are complete or a vehicle is lost under hold-all.
+    async fn fly_mission(&self) -> Result<(), StepError> {
+        self.set_step(Step::Mission);
+        self.control.request(Request::StartMission);
+        self.control.set_gate_us(None);
+        let mut reported = 0;
+        loop {
+            let status = self.control.status();
+            for event in status.losses.iter().skip(reported) {
+                tracing::warn!(
+                    vehicle = event.vehicle,
+                    t_s = event.detected_at_s,
+                    "vehicle lost: {} ({})",
+                    event.reason,
+                    match self.mission.fly.on_vehicle_lost {
+                        OnVehicleLost::HoldAll => "every vehicle to HOLD",
+                        OnVehicleLost::Continue => "flying the others",
+                    }
+                );
+            }
+            reported = status.losses.len();
+            if let Some(event) = status.hold_all {
+                let hold = self.hold_all().await;
+                return Err(StepError::VehicleLost { event, hold });
+            }
+            if status.complete {
+                return Ok(());
+            }
+            tokio::time::sleep(POLL).await;
+        }
+    }
+
+    /// Step 8: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
+    async fn complete(&self) -> Result<FlyOutcome, StepError> {
+        self.set_step(Step::Complete);
+        let mode = match self.mission.fly.on_complete {
+            OnComplete::Hold => Px4Mode::Hold,
+            OnComplete::Land => Px4Mode::Land,
+        };
+        let landing_at = Instant::now();
+        first_error(self.all(VehicleCommand::SetMode(mode)).await)?;
+        if self.mission.fly.on_complete == OnComplete::Land {
+            self.wait_for_touchdown(landing_at).await?;
+        }
+        let losses = self.control.status().losses;
+        let still_lost = losses.iter().filter(|l| l.recovered_at_s.is_none()).map(|l| l.vehicle).collect();
+        Ok(FlyOutcome::Completed { losses, still_lost })
+    }
+
+    /// Waits until the loop clock reaches `target_s`; in lockstep the loop stops there (the
+    /// simulation waits) until the gate moves.
+    async fn wait_clock(&self, target_s: f64, timeout: Duration) -> Result<f64, String> {
+        let deadline = Instant::now() + timeout;
+        let target_us = (target_s * 1e6).round() as u64;
+        if self.options.lockstep {
+            self.control.set_gate_us(Some(target_us));
+        }
+        loop {
+            let status = self.control.status();
+            let reached = if self.options.lockstep {
+                status.paused_at_us.filter(|p| *p >= target_us).map(|p| p as f64 * 1e-6)
+            } else {
+                Some(status.clock_s).filter(|c| *c >= target_s)
+            };
+            if let Some(clock_s) = reached {
+                return Ok(clock_s);
+            }
+            if Instant::now() >= deadline {
+                return Err(format!(
+                    "the control loop did not reach t = {target_s:.3} s (it is at {:.3} s) within {:.1} s",
+                    status.clock_s,
+                    timeout.as_secs_f64()
+                ));
+            }
+            tokio::time::sleep(POLL).await;
+        }
+    }
+
+    /// Sends `command` to every vehicle now; the answers are awaited with
+    /// [`SentCommands::answers`].
+    fn send_all(
+        &self,
+        command: VehicleCommand,
+    ) -> SentCommands<impl Future<Output = Result<(), CommandError>> + Send + 'static> {
+        SentCommands { pending: self.links.iter().map(|l| (l.vehicle_id(), l.command(command))).collect() }
+    }
+
+    /// `command` to every vehicle, and every answer, in mission order.
+    async fn all(&self, command: VehicleCommand) -> Vec<Result<(), CommandError>> {
+        self.send_all(command).answers().await
+    }
+
+    /// HOLD for every vehicle at once; one line per vehicle.
+    pub(super) async fn hold_all(&self) -> Vec<String> {
+        let results = self.all(VehicleCommand::SetMode(Px4Mode::Hold)).await;
+        self.links
+            .iter()
+            .zip(results)
+            .map(|(link, r)| match r {
+                Ok(()) => format!("vehicle {} accepted", link.vehicle_id()),
+                Err(e) => format!("vehicle {}: {}", link.vehicle_id(), e.failure),
+            })
+            .collect()
+    }
+
+    /// After LAND: waits until every heartbeat sent after `since` shows the vehicle disarmed
+    /// (PROTOCOL.md: LAND descends at 0.5 m/s and disarms on touchdown), allowing 1.5 times
+    /// the descent of the highest vehicle plus a margin, on the flight's clock.
+    async fn wait_for_touchdown(&self, since: Instant) -> Result<(), String> {
+        let height_m = |l: &VehicleLink| l.telemetry().map(|t| t.sample.state.position_m.z);
+        let highest_m = self.links.iter().filter_map(height_m).fold(0.0, f64::max);
+        let allowed_s = 1.5 * highest_m / LAND_SPEED_MPS + LAND_MARGIN_S;
+        let step_timeout = self.step_timeout();
+        let mut clock_s = self.control.status().clock_s;
+        let end_s = clock_s + allowed_s;
+        loop {
+            clock_s = self.wait_clock(clock_s + LAND_CHECK_S, step_timeout).await?;
+            let flying: Vec<String> = self
+                .links
+                .iter()
+                .filter_map(|l| match l.heartbeat() {
+                    Some(h) if h.at > since && !h.value.armed => None,
+                    _ => Some(format!("vehicle {} at z = {:.2} m", l.vehicle_id(), height_m(l).unwrap_or(f64::NAN))),
+                })
+                .collect();
+            if flying.is_empty() {
+                tracing::info!(after_s = clock_s - (end_s - allowed_s), "every vehicle landed and disarmed");
+                return Ok(());
+            }
+            if clock_s >= end_s {
+                return Err(format!(
+                    "not every vehicle landed and disarmed within {allowed_s:.1} s of LAND: {}",
+                    flying.join(", ")
+                ));
+            }
+        }
+    }
+
+    /// A vehicle whose telemetry stopped before the mission started fails the step.
+    fn lost_before_start(&self) -> Result<(), String> {
+        let status = self.control.status();
+        let timeout = self.mission.fly.telemetry_timeout_s;
+        let lost = self.links.iter().zip(&status.ages_s).find_map(|(l, age)| match age {
+            Some(a) if *a <= timeout => None,
+            Some(a) => Some(format!(
+                "vehicle {}: telemetry {a:.3} s old (fly.telemetry_timeout_s = {timeout} s)",
+                l.vehicle_id()
+            )),
+            None => Some(format!("vehicle {}: no telemetry", l.vehicle_id())),
+        });
+        lost.map_or(Ok(()), Err)
+    }
+}
+
+/// The period of a periodic disturbance, s.
+fn disturbance_period_s(disturbance: &formation_sitl::disturbance::Disturbance) -> Option<f64> {
+    match disturbance {
+        formation_sitl::disturbance::Disturbance::Cosine { angular_frequency_radps, .. }
+            if *angular_frequency_radps > 0.0 =>
+        {
+            Some(std::f64::consts::TAU / angular_frequency_radps)
+        }
+        _ => None,
+    }
+}
