@@ -9,13 +9,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use tokio::task::JoinSet;
+
 use super::control::{ControlShared, LossEvent, Request};
 use super::lifecycle::{check_start, discovery, Discovery, StartProblem};
 use super::outcome::FlyOutcome;
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID};
-use crate::link::{CommandError, VehicleLink};
+use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::shaper::StartPose;
 use crate::sync::lock;
@@ -107,6 +109,7 @@ pub(super) struct Flight {
 
 /// One command sent to every vehicle (the first tries are out), its answers not awaited yet.
 struct SentCommands<F> {
+    command: VehicleCommand,
     /// Each vehicle's id and its answer to come, in mission order.
     pending: Vec<(u8, F)>,
 }
@@ -115,13 +118,26 @@ impl<F> SentCommands<F>
 where
     F: Future<Output = Result<(), CommandError>> + Send + 'static,
 {
-    /// Every vehicle's answer, in mission order.
+    /// Every vehicle's answer, awaited at once so that one vehicle's retries do not delay the
+    /// next; in mission order.
     async fn answers(self) -> Vec<Result<(), CommandError>> {
-        let mut answers = Vec::with_capacity(self.pending.len());
-        for (_, answer) in self.pending {
-            answers.push(answer.await);
+        let mut tasks = JoinSet::new();
+        let vehicles: Vec<u8> = self.pending.iter().map(|(vehicle, _)| *vehicle).collect();
+        for (index, (_, answer)) in self.pending.into_iter().enumerate() {
+            tasks.spawn(async move { (index, answer.await) });
         }
-        answers
+        let mut answers: Vec<Option<Result<(), CommandError>>> = vehicles.iter().map(|_| None).collect();
+        while let Some(joined) = tasks.join_next().await {
+            match joined {
+                Ok((index, answer)) => answers[index] = Some(answer),
+                Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+                // Cancelled: only when the runtime shuts down; answered as a closed link below.
+                Err(_) => {}
+            }
+        }
+        let command = self.command;
+        let closed = |vehicle| Err(CommandError { vehicle, command, failure: CommandFailure::Closed });
+        answers.into_iter().zip(vehicles).map(|(answer, vehicle)| answer.unwrap_or_else(|| closed(vehicle))).collect()
     }
 }
 
@@ -465,7 +481,7 @@ impl Flight {
         &self,
         command: VehicleCommand,
     ) -> SentCommands<impl Future<Output = Result<(), CommandError>> + Send + 'static> {
-        SentCommands { pending: self.links.iter().map(|l| (l.vehicle_id(), l.command(command))).collect() }
+        SentCommands { command, pending: self.links.iter().map(|l| (l.vehicle_id(), l.command(command))).collect() }
     }
 
     /// `command` to every vehicle, and every answer, in mission order.
@@ -544,5 +560,42 @@ fn disturbance_period_s(disturbance: &formation_sitl::disturbance::Disturbance) 
             Some(std::f64::consts::TAU / angular_frequency_radps)
         }
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::pin::Pin;
+
+    use tokio::sync::oneshot;
+
+    use super::*;
+
+    type Answer = Pin<Box<dyn Future<Output = Result<(), CommandError>> + Send>>;
+
+    #[tokio::test]
+    async fn every_vehicles_answer_is_awaited_at_once_and_returned_in_mission_order() {
+        let no_answer = CommandError {
+            vehicle: 1,
+            command: VehicleCommand::Arm,
+            failure: CommandFailure::NoAnswer { tries: 4, timeout_ms: 500 },
+        };
+        let (answered_2, after_2) = oneshot::channel::<()>();
+        // Vehicle 1's answer comes only after vehicle 2's: awaited one after the other, the
+        // answers would never come.
+        let expected = no_answer.clone();
+        let first: Answer = Box::pin(async move {
+            let _ = after_2.await;
+            Err(expected)
+        });
+        let second: Answer = Box::pin(async move {
+            let _ = answered_2.send(());
+            Ok(())
+        });
+        let sent = SentCommands { command: VehicleCommand::Arm, pending: vec![(1, first), (2, second)] };
+
+        let answers = tokio::time::timeout(Duration::from_secs(5), sent.answers()).await;
+
+        assert_eq!(answers, Ok(vec![Err(no_answer), Ok(())]));
     }
 }
