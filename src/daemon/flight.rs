@@ -77,9 +77,9 @@ enum StepError {
     /// A vehicle was lost under `on_vehicle_lost = "hold-all"`; every vehicle was commanded
     /// to HOLD, with these answers.
     VehicleLost {
-        /// The loss.
+        /// The first loss, which ended the mission.
         event: LossEvent,
-        /// One line per vehicle.
+        /// Each vehicle's answer to HOLD, one line each.
         hold: Vec<String>,
     },
 }

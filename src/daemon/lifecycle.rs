@@ -16,13 +16,13 @@ use crate::shaper::StartPose;
 pub enum Discovery {
     /// Every vehicle's autopilot has sent a heartbeat.
     Complete,
-    /// Still waiting for these vehicles.
+    /// Still waiting for these vehicles (ids, in mission order).
     Waiting(Vec<u8>),
     /// A wrong or duplicate identity: an error, whatever else is found.
     Failed {
-        /// The link's vehicle.
+        /// The vehicle whose link heard it.
         vehicle: u8,
-        /// What was wrong.
+        /// The first identity problem that link recorded.
         problem: IdentityProblem,
     },
 }
@@ -43,35 +43,35 @@ pub fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discovery {
 /// Why a vehicle may not start the mission.
 #[derive(Debug, Clone, PartialEq)]
 pub enum StartProblem {
-    /// Too far from the mission's initial position.
+    /// Farther from the mission's initial position than `fly.initial_tolerance_m`.
     NotAtStart {
-        /// Vehicle id.
+        /// The vehicle's system id.
         vehicle: u8,
-        /// Where it is.
+        /// Where it is, ground ENU, m.
         measured_m: Vector3<f64>,
-        /// Where the mission expects it.
+        /// Where the mission expects it, ground ENU, m.
         expected_m: Vector3<f64>,
-        /// The distance.
+        /// Between the two, m (NaN for a NaN position).
         distance_m: f64,
-        /// The allowed distance.
+        /// `fly.initial_tolerance_m`.
         tolerance_m: f64,
     },
-    /// Moving or turning.
+    /// Moving or turning faster than `fly.at_rest_speed_mps` / `fly.at_rest_rate_radps`.
     NotAtRest {
-        /// Vehicle id.
+        /// The vehicle's system id.
         vehicle: u8,
-        /// Its speed.
+        /// Its speed, m/s.
         speed_mps: f64,
-        /// Its body rate.
+        /// The norm of its body rates, rad/s.
         rate_radps: f64,
-        /// The speed limit.
+        /// `fly.at_rest_speed_mps`.
         speed_limit_mps: f64,
-        /// The rate limit.
+        /// `fly.at_rest_rate_radps`.
         rate_limit_radps: f64,
     },
-    /// No usable telemetry.
+    /// No telemetry within `fly.step_timeout_s`.
     NoTelemetry {
-        /// Vehicle id.
+        /// The vehicle's system id.
         vehicle: u8,
     },
 }
@@ -145,18 +145,18 @@ pub fn check_start(
 /// Why a vehicle counts as lost.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LossReason {
-    /// Its newest telemetry is too old.
+    /// Its newest telemetry is older than `fly.telemetry_timeout_s`.
     TelemetryTimeout {
-        /// Age of the newest telemetry, s.
+        /// Age of the newest telemetry, s (infinite: never received).
         age_s: f64,
-        /// The limit, s.
+        /// `fly.telemetry_timeout_s`.
         timeout_s: f64,
     },
-    /// No heartbeat for too long.
+    /// Its last heartbeat is older than `fly.heartbeat_timeout_s`.
     HeartbeatTimeout {
-        /// Age of the last heartbeat, s.
+        /// Age of the last heartbeat, s (infinite: never received).
         age_s: f64,
-        /// The limit, s.
+        /// `fly.heartbeat_timeout_s`.
         timeout_s: f64,
     },
 }

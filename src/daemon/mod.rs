@@ -59,7 +59,8 @@ pub struct FlyOptions {
     /// Bound the CPUs' wake-up latency to this many µs for the flight (`None`: leave the
     /// kernel's idle states alone); see [`crate::cpu_latency`].
     pub cpu_latency_us: Option<u32>,
-    /// Where everything is recorded.
+    /// Where the flight's files go (created if missing): `trace.csv`, `summary.json`,
+    /// `flight.tlog`, `links.json`, `outcome.json`.
     pub out_dir: PathBuf,
     /// Show the live status bar (a terminal); otherwise plain log lines.
     pub live_status: bool,
@@ -99,27 +100,27 @@ pub const NETWORK_WORKER_THREADS: usize = 1;
 pub struct VehicleEndpoint {
     /// The companion's socket for this vehicle.
     pub socket: std::net::UdpSocket,
-    /// The vehicle's address.
+    /// Where the vehicle listens; `None`: learn it from its autopilot's first frame.
     pub peer: Option<SocketAddr>,
 }
 
 /// What a flight leaves behind.
 #[derive(Debug, Clone)]
 pub struct FlyReport {
-    /// How it ended.
+    /// How it ended (also in `outcome.json`).
     pub outcome: FlyOutcome,
     /// The summary written (when the mission started).
     pub summary: Option<Summary>,
     /// The link and loop statistics written to `links.json`.
     pub links: LinksReport,
-    /// The output directory.
+    /// Where its files were written (`FlyOptions::out_dir`).
     pub out_dir: PathBuf,
 }
 
 /// Flies `mission` with one bound socket per vehicle (in mission order) until it completes,
 /// fails, or `shutdown` resolves (then every vehicle is put in HOLD: exit status 130). Must be
 /// called inside a multi-threaded tokio runtime. Everything is recorded in
-/// `options.out_dir`: `trace.csv`, `summary.json`, `flight.tlog`, `links.json`.
+/// `options.out_dir`: `trace.csv`, `summary.json`, `flight.tlog`, `links.json`, `outcome.json`.
 pub async fn run(
     mission: Mission,
     endpoints: Vec<VehicleEndpoint>,

@@ -15,33 +15,33 @@ pub enum FlyOutcome {
     Completed {
         /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
         losses: Vec<LossEvent>,
-        /// Vehicles still lost at the end.
+        /// Ids of the vehicles whose telemetry had not come back at the end (exit status 4).
         still_lost: Vec<u8>,
     },
     /// Refused before arming anything.
     Refused {
-        /// Every problem found.
+        /// Every problem the start-pose check found, one sentence each.
         problems: Vec<String>,
     },
     /// A vehicle was lost with `on_vehicle_lost = "hold-all"`.
     VehicleLost {
-        /// The loss.
+        /// The first loss, which ended the mission.
         event: LossEvent,
         /// What each vehicle answered to HOLD.
         hold: Vec<String>,
     },
     /// Ctrl-C or SIGTERM.
     Interrupted {
-        /// Where the flight was.
+        /// The lifecycle step running then, by name.
         step: String,
         /// What each vehicle answered to HOLD (empty before arming).
         hold: Vec<String>,
     },
     /// A lifecycle step failed (timeout, refused command).
     Failed {
-        /// The step.
+        /// The step that failed, by name.
         step: String,
-        /// What happened.
+        /// What failed: the value, the limit, and the vehicles concerned.
         message: String,
         /// What each vehicle answered to HOLD (empty before arming).
         hold: Vec<String>,
@@ -114,17 +114,17 @@ pub enum FlyError {
     /// The output directory or a file in it.
     #[error("cannot write {path}: {source}")]
     Output {
-        /// The path.
+        /// The file or directory.
         path: PathBuf,
-        /// The OS error.
+        /// Why it could not be written.
         source: std::io::Error,
     },
     /// A socket could not be set up.
     #[error("vehicle {vehicle}: socket: {source}")]
     Socket {
-        /// The vehicle.
+        /// The vehicle whose socket it is.
         vehicle: u8,
-        /// The OS error.
+        /// Why (making it non-blocking, reading its address, duplicating it, registering it).
         source: std::io::Error,
     },
     /// Sockets and mission vehicles do not match.
@@ -135,7 +135,7 @@ pub enum FlyError {
         /// Vehicles in the mission.
         vehicles: usize,
     },
-    /// A bad option.
+    /// `--rate-hz` not finite or outside 1–10000 Hz.
     #[error("--rate-hz {0}: expected a rate from 1 to 10000 Hz")]
     Rate(f64),
     /// The control thread could not start.

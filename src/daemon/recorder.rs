@@ -29,27 +29,28 @@ pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 /// each wake-up can preempt the control thread on a small machine; polling wakes it 50 times.
 pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
-/// One vehicle at one tick.
+/// One vehicle at one tick: one row of `trace.csv`.
 #[derive(Debug, Clone, Copy)]
 pub struct RowRecord {
-    /// Vehicle id.
+    /// The vehicle's system id.
     pub vehicle: u8,
-    /// Measured state used by the guidance.
+    /// Measured state used by the guidance (the reference at rest, for a vehicle that never
+    /// sent telemetry).
     pub state: RigidBodyState,
-    /// Reference at the tick.
+    /// The mission's reference at the tick.
     pub reference: Reference,
-    /// Command sent.
+    /// The command sent (the bounded fallback for a lost vehicle).
     pub command: Command,
 }
 
 /// All vehicles at one tick, in mission order.
 #[derive(Debug, Clone)]
 pub struct TickRecord {
-    /// Mission time.
+    /// Mission time of the tick, s.
     pub t_s: f64,
     /// True inside `[0, fly.duration_s)`: the window the metrics cover (the `simulate` run).
     pub in_metrics: bool,
-    /// One row per vehicle.
+    /// One row per vehicle, in a buffer from [`RecordSender::rows_buffer`] (reused).
     pub rows: Vec<RowRecord>,
 }
 
@@ -68,9 +69,9 @@ pub struct Recording {
     pub metrics: RunMetrics,
     /// Positions at the last tick of the metrics window.
     pub final_positions_m: Vec<Vector3<f64>>,
-    /// The summary written.
+    /// The summary, as last written to `summary.json`.
     pub summary: Summary,
-    /// Trace rows written.
+    /// Rows written to `trace.csv`.
     pub rows: u64,
 }
 
@@ -116,7 +117,7 @@ impl Recorder {
         Ok(Recorder { tx, spare, thread: Some(thread) })
     }
 
-    /// A handle for the control thread.
+    /// A handle for the control thread to queue ticks with, without blocking.
     pub fn sender(&self) -> RecordSender {
         RecordSender { tx: self.tx.clone(), spare: self.spare.clone() }
     }

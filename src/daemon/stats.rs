@@ -49,14 +49,15 @@ fn bucket_value(index: usize) -> u64 {
     base + (sub + 1) * base / SUB_BUCKETS
 }
 
-/// Percentiles of a histogram, µs.
+/// Percentiles of a histogram, µs: each the upper edge of its bucket (never understated),
+/// at most the largest sample.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Percentiles {
-    /// Samples.
+    /// Samples recorded (all zero when none).
     pub count: u64,
-    /// Mean.
+    /// Mean of the samples, each truncated to whole µs.
     pub mean_us: f64,
-    /// Median.
+    /// 50th percentile (median).
     pub p50_us: f64,
     /// 90th percentile.
     pub p90_us: f64,
@@ -64,7 +65,7 @@ pub struct Percentiles {
     pub p99_us: f64,
     /// 99.9th percentile.
     pub p999_us: f64,
-    /// Largest.
+    /// Largest sample, exact.
     pub max_us: f64,
 }
 
@@ -78,12 +79,12 @@ impl LatencyHistogram {
         self.max_us = self.max_us.max(value);
     }
 
-    /// Adds a duration.
+    /// Adds one sample (below 1 µs counts as 0).
     pub fn record(&mut self, duration: std::time::Duration) {
         self.record_us(duration.as_secs_f64() * 1e6);
     }
 
-    /// Samples recorded.
+    /// How many samples were recorded.
     pub fn count(&self) -> u64 {
         self.count
     }
@@ -104,7 +105,7 @@ impl LatencyHistogram {
         self.max_us as f64
     }
 
-    /// The usual percentiles.
+    /// The count, mean, p50, p90, p99, p99.9 and maximum.
     pub fn percentiles(&self) -> Percentiles {
         Percentiles {
             count: self.count,

@@ -49,9 +49,9 @@ pub enum Px4Mode {
     Land,
     /// Any other mode, kept by number.
     Other {
-        /// Main mode.
+        /// PX4 main mode (`custom_mode` bits 16–23).
         main: u8,
-        /// Sub mode.
+        /// PX4 sub mode (`custom_mode` bits 24–31).
         sub: u8,
     },
 }
@@ -69,7 +69,7 @@ impl Px4Mode {
         }
     }
 
-    /// PX4 main and sub mode.
+    /// PX4 main and sub mode, as DO_SET_MODE's param2 and param3 take them.
     pub fn main_sub(self) -> (u8, u8) {
         match self {
             Px4Mode::Offboard => (PX4_MAIN_OFFBOARD, 0),
@@ -100,11 +100,11 @@ pub struct Heartbeat {
     pub armed: bool,
     /// `base_mode` has CUSTOM_MODE_ENABLED (PX4 always sets it).
     pub custom_mode_enabled: bool,
-    /// `system_status`.
+    /// `system_status` (standby, active, critical, ...).
     pub status: MavState,
     /// `type` (a hexarotor for this project's vehicles).
     pub mav_type: MavType,
-    /// `autopilot`.
+    /// `autopilot` (PX4 for a PX4 vehicle; the SITL says the same).
     pub autopilot: MavAutopilot,
 }
 
@@ -154,13 +154,13 @@ pub enum VehicleMessage {
     AttitudeQuaternion(AttitudeSample),
     /// COMMAND_ACK.
     CommandAck {
-        /// The command acknowledged.
+        /// The MAV_CMD acknowledged (the only link to the command sent).
         command: MavCmd,
-        /// Its result.
+        /// Accepted, in progress, or why not.
         result: MavResult,
         /// Addressed system (0 from senders that leave the extension out).
         target_system: u8,
-        /// Addressed component.
+        /// Addressed component (0 as for `target_system`).
         target_component: u8,
     },
     /// TIMESYNC: a request (`tc1 == 0`) or an answer.
@@ -174,7 +174,7 @@ pub enum VehicleMessage {
     },
     /// Any other message (counted, otherwise ignored).
     Other {
-        /// Its id.
+        /// Its MAVLink message id.
         message_id: u32,
     },
 }
@@ -185,17 +185,17 @@ pub enum TelemetryError {
     /// NaN or infinite field.
     #[error("{message}.{field} is not finite")]
     NonFinite {
-        /// Message name.
+        /// The message, by its MAVLink name.
         message: &'static str,
-        /// Field name.
+        /// The field, by its MAVLink name.
         field: &'static str,
     },
     /// A quaternion whose norm is not 1 within [`QUATERNION_NORM_TOLERANCE`].
     #[error("{message}.q has norm {norm}: it must be 1 within 1e-3")]
     NonUnitQuaternion {
-        /// Message name.
+        /// The message, by its MAVLink name.
         message: &'static str,
-        /// Its norm.
+        /// The norm of its `q`.
         norm: f64,
     },
     /// ODOMETRY in frames the companion cannot interpret.
@@ -316,9 +316,9 @@ pub struct Frame {
     pub header: MavHeader,
     /// MAVLink 1 or 2.
     pub version: MavlinkVersion,
-    /// The frame as received.
+    /// The frame as received, for the tlog.
     pub raw: MAVLinkMessageRaw,
-    /// The decoded message.
+    /// The payload decoded, or why it did not decode.
     pub message: Result<MavMessage, ParserError>,
 }
 
@@ -444,7 +444,7 @@ pub enum VehicleCommand {
     SetMode(Px4Mode),
     /// MAV_CMD_SET_MESSAGE_INTERVAL (511).
     SetMessageInterval {
-        /// The message.
+        /// The MAVLink id of the message to stream.
         message_id: u32,
         /// Interval in µs (-1 disables, 0 is the default rate).
         interval_us: f32,
@@ -452,7 +452,7 @@ pub enum VehicleCommand {
 }
 
 impl VehicleCommand {
-    /// The MAV_CMD.
+    /// The MAV_CMD it is sent as, which its COMMAND_ACK carries back.
     pub fn mav_cmd(&self) -> MavCmd {
         match self {
             VehicleCommand::Arm | VehicleCommand::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,

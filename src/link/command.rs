@@ -22,11 +22,11 @@ pub const COMMAND_RETRIES: u8 = 3;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("vehicle {vehicle}: {command}: {failure}")]
 pub struct CommandError {
-    /// The vehicle.
+    /// The vehicle's system id.
     pub vehicle: u8,
-    /// The command.
+    /// The command, as its first try was sent.
     pub command: VehicleCommand,
-    /// What happened.
+    /// How it failed.
     pub failure: CommandFailure,
 }
 
@@ -36,23 +36,24 @@ pub enum CommandFailure {
     /// The vehicle answered with a refusal.
     #[error("refused with MAV_RESULT_{result_name}")]
     Refused {
-        /// The result.
+        /// The MAV_RESULT the vehicle answered.
         result: MavResult,
-        /// Its name.
+        /// Its name without the `MAV_RESULT_` prefix.
         result_name: &'static str,
     },
     /// No COMMAND_ACK after every try.
     #[error("no COMMAND_ACK after {tries} tries {timeout_ms} ms apart")]
     NoAnswer {
-        /// Tries made.
+        /// Tries made: the first and every retransmission.
         tries: u8,
-        /// Wait per try.
+        /// The wait after each try, ms.
         timeout_ms: u64,
     },
     /// The vehicle's address is not known yet.
     #[error("its address is not known (no frame received from it yet)")]
     NoPeer,
-    /// The link is closed.
+    /// The wait was given up without an answer: a newer command on the same link took over
+    /// the ACK (ACKs carry only the MAV_CMD), or the link is gone.
     #[error("the link is closed")]
     Closed,
 }

@@ -20,16 +20,16 @@ const ODOMETRY_PREFERENCE: Duration = Duration::from_millis(50);
 pub enum IdentityProblem {
     /// An autopilot (component 1) with another system id talked on this link.
     UnexpectedSystem {
-        /// The id it used.
+        /// The system id it used (255 for an id beyond a byte).
         system_id: u8,
-        /// From where.
+        /// Its address.
         from: SocketAddr,
     },
     /// Two senders claim to be this vehicle's autopilot.
     Duplicate {
-        /// The first one heard.
+        /// The address heard first, which the link keeps listening to.
         first: SocketAddr,
-        /// The other.
+        /// The other address, whose frames are ignored.
         second: SocketAddr,
     },
 }
@@ -47,24 +47,24 @@ impl std::fmt::Display for IdentityProblem {
     }
 }
 
-/// A value and when it arrived.
+/// A value from the vehicle and when it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Received<T> {
-    /// The value.
+    /// What the vehicle sent, decoded.
     pub value: T,
-    /// When its datagram was read.
+    /// When its datagram was read (companion's monotonic clock).
     pub at: Instant,
 }
 
 /// Counters of one link, for `links.json`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct LinkCounters {
-    /// Datagrams received.
+    /// Datagrams read from the socket, by either reader.
     pub datagrams_in: u64,
     /// Of those, datagrams read by the control thread's busy poll (the rest by the receive
     /// task).
     pub datagrams_polled: u64,
-    /// Bytes received.
+    /// Bytes in those datagrams.
     pub bytes_in: u64,
     /// CRC-valid frames received.
     pub frames_in: u64,
@@ -72,7 +72,7 @@ pub struct LinkCounters {
     pub undecodable_frames: u64,
     /// Telemetry rejected (non-finite, non-unit quaternion, unknown frame), never used.
     pub rejected_telemetry: u64,
-    /// The last rejection, in words.
+    /// Why the last rejected sample was rejected, in words.
     pub last_rejection: Option<String>,
     /// Frames from the vehicle's autopilot: received and lost (sequence gaps).
     pub autopilot_sequence: SequenceTracker,
@@ -81,38 +81,38 @@ pub struct LinkCounters {
     /// Telemetry older than what the link already holds (reordered, or read by the other of
     /// two readers a moment later), dropped.
     pub out_of_order_telemetry: u64,
-    /// Datagrams sent.
+    /// Datagrams sent (setpoints, heartbeats, commands, TIMESYNC).
     pub datagrams_out: u64,
-    /// Frames sent.
+    /// Frames in those datagrams.
     pub frames_out: u64,
     /// Sends that failed (buffer full, no route).
     pub send_errors: u64,
-    /// Receive errors.
+    /// Failed reads of the socket (ICMP errors on an unconnected socket, e.g.).
     pub receive_errors: u64,
     /// Commands sent (first tries).
     pub commands: u64,
-    /// Command retransmissions.
+    /// Command retransmissions after a try without an answer.
     pub command_retries: u64,
-    /// TIMESYNC round trips.
+    /// Round trips and clock offset from the answers to the companion's TIMESYNC requests.
     pub timesync: TimesyncStats,
 }
 
 /// What the link knows about its vehicle.
 #[derive(Debug, Clone, Default)]
 pub struct LinkState {
-    /// The last heartbeat of the vehicle's autopilot.
+    /// The last heartbeat of the vehicle's autopilot (mode, armed).
     pub heartbeat: Option<Received<Heartbeat>>,
-    /// Where the autopilot's frames come from.
+    /// Where the autopilot's frames come from: the address it was first heard from.
     pub autopilot_address: Option<SocketAddr>,
-    /// The first identity problem seen.
+    /// The first identity problem seen (later ones are not kept).
     pub identity_problem: Option<IdentityProblem>,
-    /// Newest ODOMETRY.
+    /// Newest ODOMETRY: one consistent state, preferred.
     pub odometry: Option<Received<StateSample>>,
     /// Newest LOCAL_POSITION_NED (with `attitude`, the state when ODOMETRY is missing or stale).
     pub local_position: Option<Received<LocalPosition>>,
     /// Newest ATTITUDE_QUATERNION (the other half of that fallback).
     pub attitude: Option<Received<AttitudeSample>>,
-    /// Counters.
+    /// What `links.json` reports of the link.
     pub counters: LinkCounters,
 }
 
@@ -121,9 +121,9 @@ pub struct LinkState {
 pub struct Telemetry {
     /// The state and its time on the vehicle's clock.
     pub sample: StateSample,
-    /// When it arrived.
+    /// When its datagram was read (the older of the two for the fallback pair).
     pub received: Instant,
-    /// From ODOMETRY (one consistent message) or the fallback pair.
+    /// From ODOMETRY (one consistent message), not the fallback pair.
     pub from_odometry: bool,
 }
 

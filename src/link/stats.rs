@@ -8,7 +8,7 @@ use serde::Serialize;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct SequenceTracker {
     last: Option<u8>,
-    /// Frames received.
+    /// Frames received from this sender.
     pub received: u64,
     /// Frames missing from the sequence.
     pub lost: u64,
@@ -42,7 +42,7 @@ impl SequenceTracker {
 /// Round trips and clock offsets measured with TIMESYNC.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct TimesyncStats {
-    /// Answers received.
+    /// Answers matched to one of our requests.
     pub samples: u64,
     /// Last round trip, µs.
     pub last_rtt_us: Option<f64>,

@@ -94,7 +94,7 @@ pub struct StepRecord {
 /// One vehicle's command at a tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Steered {
-    /// What is sent.
+    /// What the vehicle is sent, as a position and an attitude setpoint.
     pub command: Command,
     /// The mission's reference at the tick (`None` during the hold), for the trace.
     pub reference: Option<Reference>,
