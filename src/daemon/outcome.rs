@@ -108,11 +108,13 @@ impl std::fmt::Display for FlyOutcome {
     }
 }
 
-/// Why a flight could not even start (nothing was sent).
+/// Why a flight could not even start (nothing was sent). An OS error is the error's
+/// [`source`](std::error::Error::source), not repeated in its message, so a report of the
+/// whole chain prints it once.
 #[derive(Debug, thiserror::Error)]
 pub enum FlyError {
     /// The output directory or a file in it.
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Output {
         /// The file or directory.
         path: PathBuf,
@@ -120,7 +122,7 @@ pub enum FlyError {
         source: std::io::Error,
     },
     /// A socket could not be set up.
-    #[error("vehicle {vehicle}: socket: {source}")]
+    #[error("vehicle {vehicle}: cannot set up its socket")]
     Socket {
         /// The vehicle whose socket it is.
         vehicle: u8,
@@ -141,4 +143,32 @@ pub enum FlyError {
     /// The control thread could not start.
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
+}
+
+#[cfg(test)]
+mod tests {
+    use std::error::Error;
+
+    use super::*;
+
+    /// The message and its sources, as the binary prints an error (`{:#}`).
+    fn chain(error: &dyn Error) -> String {
+        let mut text = error.to_string();
+        let mut source = error.source();
+        while let Some(cause) = source {
+            text.push_str(&format!(": {cause}"));
+            source = cause.source();
+        }
+        text
+    }
+
+    #[test]
+    fn an_os_error_is_printed_once() {
+        let denied = || std::io::Error::new(std::io::ErrorKind::PermissionDenied, "permission denied");
+        let output = FlyError::Output { path: PathBuf::from("/flights/1/trace.csv"), source: denied() };
+        assert_eq!(chain(&output), "cannot write /flights/1/trace.csv: permission denied");
+        let socket = FlyError::Socket { vehicle: 3, source: denied() };
+        assert_eq!(chain(&socket), "vehicle 3: cannot set up its socket: permission denied");
+        assert_eq!(chain(&FlyError::Thread(denied())), "cannot start the control thread: permission denied");
+    }
 }
