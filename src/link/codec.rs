@@ -17,7 +17,7 @@ use mavlink::error::{MessageReadError, ParserError};
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use super::frames::{swap, swap_quaternion};
+use super::axes::{swap, swap_quaternion};
 use formation_sitl::plant::RigidBodyState;
 
 /// SET_POSITION_TARGET_LOCAL_NED type_mask: position only (velocity, acceleration, yaw and
@@ -49,9 +49,9 @@ pub enum Px4Mode {
     Land,
     /// Any other mode, kept by number.
     Other {
-        /// Main mode.
+        /// PX4 main mode (`custom_mode` bits 16–23).
         main: u8,
-        /// Sub mode.
+        /// PX4 sub mode (`custom_mode` bits 24–31).
         sub: u8,
     },
 }
@@ -69,7 +69,7 @@ impl Px4Mode {
         }
     }
 
-    /// PX4 main and sub mode.
+    /// PX4 main and sub mode, as DO_SET_MODE's param2 and param3 take them.
     pub fn main_sub(self) -> (u8, u8) {
         match self {
             Px4Mode::Offboard => (PX4_MAIN_OFFBOARD, 0),
@@ -100,11 +100,11 @@ pub struct Heartbeat {
     pub armed: bool,
     /// `base_mode` has CUSTOM_MODE_ENABLED (PX4 always sets it).
     pub custom_mode_enabled: bool,
-    /// `system_status`.
+    /// `system_status` (standby, active, critical, ...).
     pub status: MavState,
     /// `type` (a hexarotor for this project's vehicles).
     pub mav_type: MavType,
-    /// `autopilot`.
+    /// `autopilot` (PX4 for a PX4 vehicle; the SITL says the same).
     pub autopilot: MavAutopilot,
 }
 
@@ -117,40 +117,50 @@ pub struct StateSample {
     pub time_us: u64,
 }
 
-/// Telemetry and answers from a vehicle, decoded into the control frames.
+/// LOCAL_POSITION_NED in the control frame: half of the fallback state when a vehicle sends
+/// no ODOMETRY.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Inbound {
+pub struct LocalPosition {
+    /// Position, ground ENU, m.
+    pub position_m: Vector3<f64>,
+    /// Velocity, ground ENU, m/s.
+    pub velocity_mps: Vector3<f64>,
+    /// The message's `time_boot_ms` (vehicle clock) in µs.
+    pub time_us: u64,
+}
+
+/// ATTITUDE_QUATERNION in the control frames: the other half of the fallback state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeSample {
+    /// Attitude, body RFU → ground ENU, unit, `w ≥ 0` as sent.
+    pub attitude: UnitQuaternion<f64>,
+    /// Body rates, RFU, rad/s.
+    pub angular_velocity_radps: Vector3<f64>,
+    /// The message's `time_boot_ms` (vehicle clock) in µs.
+    pub time_us: u64,
+}
+
+/// One message from a vehicle, decoded: telemetry in the control frames (ENU / RFU), the
+/// answers the companion waits for (COMMAND_ACK, TIMESYNC), and anything else by id.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VehicleMessage {
     /// HEARTBEAT.
     Heartbeat(Heartbeat),
     /// ODOMETRY: one consistent state (preferred).
     Odometry(StateSample),
     /// LOCAL_POSITION_NED (fallback, with ATTITUDE_QUATERNION).
-    LocalPosition {
-        /// Position, ENU.
-        position_m: Vector3<f64>,
-        /// Velocity, ENU.
-        velocity_mps: Vector3<f64>,
-        /// `time_boot_ms` in µs.
-        time_us: u64,
-    },
+    LocalPosition(LocalPosition),
     /// ATTITUDE_QUATERNION (fallback, with LOCAL_POSITION_NED).
-    AttitudeQuaternion {
-        /// Attitude, body RFU → ENU, unit, `w ≥ 0` as sent.
-        attitude: UnitQuaternion<f64>,
-        /// Body rates, RFU.
-        angular_velocity_radps: Vector3<f64>,
-        /// `time_boot_ms` in µs.
-        time_us: u64,
-    },
+    AttitudeQuaternion(AttitudeSample),
     /// COMMAND_ACK.
     CommandAck {
-        /// The command acknowledged.
+        /// The MAV_CMD acknowledged (the only link to the command sent).
         command: MavCmd,
-        /// Its result.
+        /// Accepted, in progress, or why not.
         result: MavResult,
         /// Addressed system (0 from senders that leave the extension out).
         target_system: u8,
-        /// Addressed component.
+        /// Addressed component (0 as for `target_system`).
         target_component: u8,
     },
     /// TIMESYNC: a request (`tc1 == 0`) or an answer.
@@ -164,7 +174,7 @@ pub enum Inbound {
     },
     /// Any other message (counted, otherwise ignored).
     Other {
-        /// Its id.
+        /// Its MAVLink message id.
         message_id: u32,
     },
 }
@@ -175,17 +185,17 @@ pub enum TelemetryError {
     /// NaN or infinite field.
     #[error("{message}.{field} is not finite")]
     NonFinite {
-        /// Message name.
+        /// The message, by its MAVLink name.
         message: &'static str,
-        /// Field name.
+        /// The field, by its MAVLink name.
         field: &'static str,
     },
     /// A quaternion whose norm is not 1 within [`QUATERNION_NORM_TOLERANCE`].
     #[error("{message}.q has norm {norm}: it must be 1 within 1e-3")]
     NonUnitQuaternion {
-        /// Message name.
+        /// The message, by its MAVLink name.
         message: &'static str,
-        /// Its norm.
+        /// The norm of its `q`.
         norm: f64,
     },
     /// ODOMETRY in frames the companion cannot interpret.
@@ -229,9 +239,9 @@ fn attitude_from_wire(message: &'static str, q: [f32; 4]) -> Result<UnitQuaterni
 }
 
 /// Interprets a decoded message as a domain value in the control frames.
-pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
+pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError> {
     match message {
-        MavMessage::HEARTBEAT(h) => Ok(Inbound::Heartbeat(Heartbeat {
+        MavMessage::HEARTBEAT(h) => Ok(VehicleMessage::Heartbeat(Heartbeat {
             mode: Px4Mode::from_custom_mode(h.custom_mode),
             armed: h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
             custom_mode_enabled: h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
@@ -261,22 +271,22 @@ pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
             };
             let angular_velocity_radps =
                 swap(&vector(NAME, ["rollspeed", "pitchspeed", "yawspeed"], [o.rollspeed, o.pitchspeed, o.yawspeed])?);
-            Ok(Inbound::Odometry(StateSample {
+            Ok(VehicleMessage::Odometry(StateSample {
                 state: RigidBodyState { position_m, velocity_mps, attitude, angular_velocity_radps },
                 time_us: o.time_usec,
             }))
         }
         MavMessage::LOCAL_POSITION_NED(p) => {
             const NAME: &str = "LOCAL_POSITION_NED";
-            Ok(Inbound::LocalPosition {
+            Ok(VehicleMessage::LocalPosition(LocalPosition {
                 position_m: swap(&vector(NAME, ["x", "y", "z"], [p.x, p.y, p.z])?),
                 velocity_mps: swap(&vector(NAME, ["vx", "vy", "vz"], [p.vx, p.vy, p.vz])?),
                 time_us: u64::from(p.time_boot_ms) * 1000,
-            })
+            }))
         }
         MavMessage::ATTITUDE_QUATERNION(a) => {
             const NAME: &str = "ATTITUDE_QUATERNION";
-            Ok(Inbound::AttitudeQuaternion {
+            Ok(VehicleMessage::AttitudeQuaternion(AttitudeSample {
                 attitude: attitude_from_wire(NAME, [a.q1, a.q2, a.q3, a.q4])?,
                 angular_velocity_radps: swap(&vector(
                     NAME,
@@ -284,16 +294,18 @@ pub fn interpret(message: &MavMessage) -> Result<Inbound, TelemetryError> {
                     [a.rollspeed, a.pitchspeed, a.yawspeed],
                 )?),
                 time_us: u64::from(a.time_boot_ms) * 1000,
-            })
+            }))
         }
-        MavMessage::COMMAND_ACK(a) => Ok(Inbound::CommandAck {
+        MavMessage::COMMAND_ACK(a) => Ok(VehicleMessage::CommandAck {
             command: a.command,
             result: a.result,
             target_system: a.target_system,
             target_component: a.target_component,
         }),
-        MavMessage::TIMESYNC(t) => Ok(Inbound::Timesync { tc1: t.tc1, ts1: t.ts1, target_system: t.target_system }),
-        other => Ok(Inbound::Other { message_id: other.message_id() }),
+        MavMessage::TIMESYNC(t) => {
+            Ok(VehicleMessage::Timesync { tc1: t.tc1, ts1: t.ts1, target_system: t.target_system })
+        }
+        other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
     }
 }
 
@@ -304,9 +316,9 @@ pub struct Frame {
     pub header: MavHeader,
     /// MAVLink 1 or 2.
     pub version: MavlinkVersion,
-    /// The frame as received.
+    /// The frame as received, for the tlog.
     pub raw: MAVLinkMessageRaw,
-    /// The decoded message.
+    /// The payload decoded, or why it did not decode.
     pub message: Result<MavMessage, ParserError>,
 }
 
@@ -432,7 +444,7 @@ pub enum VehicleCommand {
     SetMode(Px4Mode),
     /// MAV_CMD_SET_MESSAGE_INTERVAL (511).
     SetMessageInterval {
-        /// The message.
+        /// The MAVLink id of the message to stream.
         message_id: u32,
         /// Interval in µs (-1 disables, 0 is the default rate).
         interval_us: f32,
@@ -440,7 +452,7 @@ pub enum VehicleCommand {
 }
 
 impl VehicleCommand {
-    /// The MAV_CMD.
+    /// The MAV_CMD it is sent as, which its COMMAND_ACK carries back.
     pub fn mav_cmd(&self) -> MavCmd {
         match self {
             VehicleCommand::Arm | VehicleCommand::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -608,7 +620,9 @@ mod tests {
         let frame = decode_one(&hex(GOLDEN_ODOMETRY));
         assert_eq!((frame.header.system_id, frame.header.component_id, frame.header.sequence), (2, 1, 42));
         assert_eq!(frame.bytes(), &hex(GOLDEN_ODOMETRY)[..]);
-        let Inbound::Odometry(sample) = interpret(&frame.message.unwrap()).unwrap() else { panic!("not odometry") };
+        let VehicleMessage::Odometry(sample) = interpret(&frame.message.unwrap()).unwrap() else {
+            panic!("not odometry")
+        };
         assert_eq!(sample.time_us, 5_000_000);
         let s = sample.state;
         assert!((s.position_m - Vector3::new(2.0, 1.0, 3.0)).norm() < 1e-6, "{}", s.position_m);
@@ -632,7 +646,9 @@ mod tests {
     #[test]
     fn heartbeat_shows_offboard_and_armed() {
         let frame = decode_one(&hex(GOLDEN_HEARTBEAT));
-        let Inbound::Heartbeat(h) = interpret(&frame.message.unwrap()).unwrap() else { panic!("not a heartbeat") };
+        let VehicleMessage::Heartbeat(h) = interpret(&frame.message.unwrap()).unwrap() else {
+            panic!("not a heartbeat")
+        };
         assert_eq!(h.mode, Px4Mode::Offboard);
         assert!(h.armed && h.custom_mode_enabled);
         assert_eq!(h.status, MavState::MAV_STATE_ACTIVE);
@@ -644,7 +660,7 @@ mod tests {
         let frame = decode_one(&hex(GOLDEN_ACK));
         assert_eq!(
             interpret(&frame.message.unwrap()).unwrap(),
-            Inbound::CommandAck {
+            VehicleMessage::CommandAck {
                 command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 result: MavResult::MAV_RESULT_ACCEPTED,
                 target_system: 245,

@@ -1,0 +1,174 @@
+//! How a flight ended ([`FlyOutcome`], written to `outcome.json`, with the process's exit
+//! status) and why one could not start ([`FlyError`]).
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::control::LossEvent;
+
+/// How a flight ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "outcome", rename_all = "kebab-case")]
+pub enum FlyOutcome {
+    /// The mission, its hold and `on_complete` were done.
+    Completed {
+        /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
+        losses: Vec<LossEvent>,
+        /// Ids of the vehicles whose telemetry had not come back at the end (exit status 4).
+        still_lost: Vec<u8>,
+    },
+    /// Refused before arming anything.
+    Refused {
+        /// Every problem the start-pose check found, one sentence each.
+        problems: Vec<String>,
+    },
+    /// A vehicle was lost with `on_vehicle_lost = "hold-all"`.
+    VehicleLost {
+        /// The first loss, which ended the mission.
+        event: LossEvent,
+        /// What each vehicle answered to HOLD.
+        hold: Vec<String>,
+    },
+    /// Ctrl-C or SIGTERM.
+    Interrupted {
+        /// The lifecycle step running then, by name.
+        step: String,
+        /// What each vehicle answered to HOLD (empty before arming).
+        hold: Vec<String>,
+    },
+    /// A lifecycle step failed (timeout, refused command).
+    Failed {
+        /// The step that failed, by name.
+        step: String,
+        /// What failed: the value, the limit, and the vehicles concerned.
+        message: String,
+        /// What each vehicle answered to HOLD (empty before arming).
+        hold: Vec<String>,
+    },
+}
+
+impl FlyOutcome {
+    /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
+    /// 4 completed with a vehicle still lost (continue), 130 interrupted.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            FlyOutcome::Completed { still_lost, .. } if still_lost.is_empty() => 0,
+            FlyOutcome::Completed { .. } => 4,
+            FlyOutcome::Failed { .. } => 1,
+            FlyOutcome::Refused { .. } => 2,
+            FlyOutcome::VehicleLost { .. } => 3,
+            FlyOutcome::Interrupted { .. } => 130,
+        }
+    }
+}
+
+impl std::fmt::Display for FlyOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hold = |f: &mut std::fmt::Formatter<'_>, hold: &[String]| {
+            if hold.is_empty() {
+                Ok(())
+            } else {
+                write!(f, "; every vehicle commanded to HOLD: {}", hold.join(", "))
+            }
+        };
+        match self {
+            FlyOutcome::Completed { losses, still_lost } => {
+                write!(f, "mission completed")?;
+                for l in losses {
+                    write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
+                    match l.recovered_at_s {
+                        Some(t) => write!(f, ", back at t = {t:.3} s")?,
+                        None => write!(f, ", not back")?,
+                    }
+                }
+                if !still_lost.is_empty() {
+                    write!(f, "; still lost at the end: {still_lost:?}")?;
+                }
+                Ok(())
+            }
+            FlyOutcome::Refused { problems } => write!(f, "refused before arming anything: {}", problems.join("; ")),
+            FlyOutcome::VehicleLost { event, hold: h } => {
+                write!(
+                    f,
+                    "vehicle {} lost at t = {:.3} s: {} (data {:.3} s old); mission stopped (on_vehicle_lost = hold-all)",
+                    event.vehicle, event.detected_at_s, event.reason, event.age_s
+                )?;
+                hold(f, h)
+            }
+            FlyOutcome::Interrupted { step, hold: h } => {
+                write!(f, "interrupted during {step}")?;
+                hold(f, h)
+            }
+            FlyOutcome::Failed { step, message, hold: h } => {
+                write!(f, "{step} failed: {message}")?;
+                hold(f, h)
+            }
+        }
+    }
+}
+
+/// Why a flight could not even start (nothing was sent). An OS error is the error's
+/// [`source`](std::error::Error::source), not repeated in its message, so a report of the
+/// whole chain prints it once.
+#[derive(Debug, thiserror::Error)]
+pub enum FlyError {
+    /// The output directory or a file in it.
+    #[error("cannot write {path}")]
+    Output {
+        /// The file or directory.
+        path: PathBuf,
+        /// Why it could not be written.
+        source: std::io::Error,
+    },
+    /// A socket could not be set up.
+    #[error("vehicle {vehicle}: cannot set up its socket")]
+    Socket {
+        /// The vehicle whose socket it is.
+        vehicle: u8,
+        /// Why (making it non-blocking, reading its address, duplicating it, registering it).
+        source: std::io::Error,
+    },
+    /// Sockets and mission vehicles do not match.
+    #[error("{sockets} sockets for {vehicles} mission vehicles: give one socket per vehicle")]
+    Endpoints {
+        /// Sockets given.
+        sockets: usize,
+        /// Vehicles in the mission.
+        vehicles: usize,
+    },
+    /// `--rate-hz` not finite or outside 1–10000 Hz.
+    #[error("--rate-hz {0}: expected a rate from 1 to 10000 Hz")]
+    Rate(f64),
+    /// The control thread could not start.
+    #[error("cannot start the control thread: {0}")]
+    Thread(std::io::Error),
+}
+
+#[cfg(test)]
+mod tests {
+    use std::error::Error;
+
+    use super::*;
+
+    /// The message and its sources, as the binary prints an error (`{:#}`).
+    fn chain(error: &dyn Error) -> String {
+        let mut text = error.to_string();
+        let mut source = error.source();
+        while let Some(cause) = source {
+            text.push_str(&format!(": {cause}"));
+            source = cause.source();
+        }
+        text
+    }
+
+    #[test]
+    fn an_os_error_is_printed_once() {
+        let denied = || std::io::Error::new(std::io::ErrorKind::PermissionDenied, "permission denied");
+        let output = FlyError::Output { path: PathBuf::from("/flights/1/trace.csv"), source: denied() };
+        assert_eq!(chain(&output), "cannot write /flights/1/trace.csv: permission denied");
+        let socket = FlyError::Socket { vehicle: 3, source: denied() };
+        assert_eq!(chain(&socket), "vehicle 3: cannot set up its socket: permission denied");
+        assert_eq!(chain(&FlyError::Thread(denied())), "cannot start the control thread: permission denied");
+    }
+}
