@@ -10,9 +10,10 @@ use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use formation::guidance::GuidanceGains;
+use formation::guidance::GuidanceMode;
 use formation::mission::Mission;
 use formation::record::TraceWriter;
-use formation::simulate::{initial_vehicles, run, step_vehicle, vehicle_model, GuidanceMode, SimulationOptions};
+use formation::simulate::{initial_vehicles, run, step_vehicle, vehicle_model, SimulationOptions};
 
 fn paper() -> Mission {
     Mission::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).expect("paper mission")

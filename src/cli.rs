@@ -6,8 +6,8 @@ use std::str::FromStr;
 
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
+use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
-use formation::simulate::GuidanceMode;
 use formation_sitl::names::Named;
 use formation_sitl::vehicle::ActuatorModel;
 
@@ -49,7 +49,10 @@ where
 
 fn guidance_help(mode: GuidanceMode) -> &'static str {
     match mode {
-        GuidanceMode::Gsmc => "Global sliding mode guidance (the paper)",
+        GuidanceMode::Gsmc => "Global sliding mode guidance, as the paper derives it (1 kHz, no delay)",
+        GuidanceMode::DiscreteGsmc => {
+            "Discrete-time, delay-aware GSMC for real links (50-1000 Hz, up to 10 ms each way)"
+        }
         GuidanceMode::PdOnly => "The PD inner loop alone, commanded the reference",
     }
 }
@@ -78,9 +81,16 @@ pub struct SimulateArgs {
     /// Output directory [default: runs/<mission>-simulate-<UTC time>].
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Outer loop [default: gsmc].
+    /// Outer loop [default: the mission's guidance.law, else gsmc, the paper's].
     #[arg(long, value_parser = named(guidance_help))]
     pub guidance: Option<GuidanceMode>,
+    /// Fly over a modelled link at this guidance rate, Hz (also with any link impairment:
+    /// then at the mission's guidance.rate_hz unless given).
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// The modelled link's impairments.
+    #[command(flatten)]
+    pub link: LinkFaultArgs,
     /// Actuator model [default: the mission's].
     #[arg(long, value_parser = named(actuators_help))]
     pub actuators: Option<ActuatorModel>,
@@ -152,6 +162,44 @@ pub struct CpuLatencyArg {
     pub us: std::option::Option<u32>,
 }
 
+/// Link impairments on the command line (`sitl`, `fly --sitl`, `simulate`): each direction of
+/// each vehicle's link, seeded per vehicle and direction.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LinkFaultArgs {
+    /// Probability that a datagram is lost, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// One-way latency, ms (each direction).
+    #[arg(long, default_value_t = 0.0)]
+    pub latency_ms: f64,
+    /// Latency jitter, ms: a uniform extra delay in [-J, +J].
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Probability that a datagram is duplicated, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Probability that a datagram is reordered, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Seed of the link faults.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl LinkFaultArgs {
+    /// The faults as the SITL and the link model take them.
+    pub fn faults(&self) -> formation_sitl::faults::LinkFaults {
+        formation_sitl::faults::LinkFaults {
+            loss_probability: self.loss,
+            latency_ms: self.latency_ms,
+            jitter_ms: self.jitter_ms,
+            duplicate_probability: self.duplicate,
+            reorder_probability: self.reorder,
+            seed: self.seed,
+        }
+    }
+}
+
 /// `formation fly`.
 #[derive(Debug, clap::Args)]
 pub struct FlyArgs {
@@ -166,6 +214,12 @@ pub struct FlyArgs {
     /// Guidance rate in Hz [default: the mission's guidance.rate_hz].
     #[arg(long)]
     pub rate_hz: Option<f64>,
+    /// Outer loop [default: the mission's guidance.law, else discrete-gsmc].
+    #[arg(long, value_parser = named(guidance_help))]
+    pub guidance: Option<GuidanceMode>,
+    /// With --sitl: the simulated link's impairments.
+    #[command(flatten)]
+    pub link: LinkFaultArgs,
     /// Output directory [default: runs/<mission>-fly-<UTC time>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -223,27 +277,12 @@ pub struct SitlArgs {
     /// Disturbance.
     #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
     pub disturbance: DisturbanceArg,
-    /// Probability that a datagram is lost.
-    #[arg(long, default_value_t = 0.0)]
-    pub loss: f64,
-    /// One-way latency, ms.
-    #[arg(long, default_value_t = 0.0)]
-    pub latency_ms: f64,
-    /// Latency jitter, ms.
-    #[arg(long, default_value_t = 0.0)]
-    pub jitter_ms: f64,
-    /// Probability that a datagram is duplicated.
-    #[arg(long, default_value_t = 0.0)]
-    pub duplicate: f64,
-    /// Probability that a datagram is reordered.
-    #[arg(long, default_value_t = 0.0)]
-    pub reorder: f64,
+    /// The link's impairments.
+    #[command(flatten)]
+    pub link: LinkFaultArgs,
     /// The CPU wake-up latency bound held while the SITL runs.
     #[command(flatten)]
     pub cpu_latency: CpuLatencyArg,
-    /// Seed of the link faults.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
     /// A scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,

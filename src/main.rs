@@ -86,6 +86,12 @@ fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
     if args.no_disturbance {
         options.disturbance = Disturbance::None;
     }
+    let faults = args.link.faults();
+    if args.rate_hz.is_some() || !faults.is_perfect() {
+        let link = simulate::LinkModel { rate_hz: args.rate_hz.unwrap_or(mission.guidance.rate_hz), faults };
+        link.validate(options.dt_s)?;
+        options.link = Some(link);
+    }
     let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "simulate"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating output directory {}", out.display()))?;
 
@@ -379,14 +385,7 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
 
 fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
-    let link_faults = formation_sitl::faults::LinkFaults {
-        loss_probability: args.loss,
-        latency_ms: args.latency_ms,
-        jitter_ms: args.jitter_ms,
-        duplicate_probability: args.duplicate,
-        reorder_probability: args.reorder,
-        seed: args.seed,
-    };
+    let link_faults = args.link.faults();
     link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let options = formation::sitl_cmd::SitlOptions {
         bind: args.bind,

@@ -20,7 +20,7 @@ use formation_sitl::vehicle::ActuatorModel;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Deserializer};
 
-use crate::guidance::{GuidanceGains, Switching};
+use crate::guidance::{GuidanceGains, GuidanceMode, Switching};
 use crate::shaper::{FormationSpec, VehicleSpec};
 
 /// A mission that failed to load.
@@ -123,6 +123,11 @@ pub struct GuidanceSpec {
     /// Rate of `fly`'s control loop, Hz, at most 10 000 (`simulate` steps at
     /// `simulation.dt_s` instead).
     pub rate_hz: f64,
+    /// The law the mission asks for (`guidance.law`); `None`: each command's default
+    /// (`simulate` the paper's `gsmc`, `fly` the `discrete-gsmc` real links need).
+    pub law: Option<GuidanceMode>,
+    /// Time constant of `discrete-gsmc`'s disturbance estimate, s (MATH.md section 9.3).
+    pub estimator_time_constant_s: f64,
 }
 
 /// Where the sliding gain came from.
@@ -304,6 +309,14 @@ struct RawGuidance {
     #[serde(default = "default_switching", deserialize_with = "by_name")]
     switching: Switching,
     rate_hz: f64,
+    #[serde(default, deserialize_with = "by_name_option")]
+    law: Option<GuidanceMode>,
+    #[serde(default = "default_estimator_time_constant_s")]
+    estimator_time_constant_s: f64,
+}
+
+fn default_estimator_time_constant_s() -> f64 {
+    crate::guidance::discrete::ESTIMATOR_TIME_CONSTANT_S
 }
 
 fn default_switching() -> Switching {
@@ -433,6 +446,16 @@ where
 {
     let text = String::deserialize(deserializer)?;
     text.parse().map_err(serde::de::Error::custom)
+}
+
+/// [`by_name`] for an optional key (absent: `None`, with `#[serde(default)]`).
+fn by_name_option<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: Deserializer<'de>,
+    T: FromStr,
+    T::Err: std::fmt::Display,
+{
+    by_name(deserializer).map(Some)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -732,12 +755,23 @@ impl Validator<'_> {
         if rate_hz > 10_000.0 {
             return Err(self.invalid("guidance.rate_hz", rate_hz, "a rate from 1 to 10000 Hz"));
         }
+        let estimator_time_constant_s =
+            self.non_negative("guidance.estimator_time_constant_s", g.estimator_time_constant_s)?;
+        if estimator_time_constant_s > 10.0 {
+            return Err(self.invalid(
+                "guidance.estimator_time_constant_s",
+                estimator_time_constant_s,
+                "a time constant from 0 to 10 s (0: the whole innovation at each sample)",
+            ));
+        }
         Ok(GuidanceSpec {
             gains: GuidanceGains { pd, sliding, switching: g.switching },
             gain_source,
             force_bound_n,
             torque_bound_nm,
             rate_hz,
+            law: g.law,
+            estimator_time_constant_s,
         })
     }
 

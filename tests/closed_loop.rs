@@ -4,9 +4,10 @@
 
 use std::path::Path;
 
+use formation::guidance::GuidanceMode;
 use formation::mission::Mission;
 use formation::record::TraceWriter;
-use formation::simulate::{run, GuidanceMode, SimulationOptions};
+use formation::simulate::{run, SimulationOptions};
 use formation::summary::Summary;
 use formation_sitl::vehicle::ActuatorModel;
 

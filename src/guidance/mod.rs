@@ -15,6 +15,26 @@ use nalgebra::{Matrix3, Vector3, Vector6};
 
 use crate::shaper::Reference;
 
+pub mod delay;
+pub mod discrete;
+
+/// Which outer loop closes around the vehicles' PD: `gsmc`, `discrete-gsmc` or `pd-only` on
+/// the command line, in missions (`guidance.law`) and in summaries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GuidanceMode {
+    /// The paper's global sliding mode guidance, as derived in continuous time (MATH.md
+    /// section 5): right at 1 kHz with no delay.
+    Gsmc,
+    /// The discrete-time, delay-aware GSMC of MATH.md section 9: for real links (50–1000 Hz,
+    /// up to 10 ms each way).
+    DiscreteGsmc,
+    /// No guidance: the PD is commanded the reference itself (`r̄ = r̂`, `p̄ = MRP(q̂)`), the
+    /// baseline the paper's law is compared with.
+    PdOnly,
+}
+
+formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
+
 /// The switching function applied to each component of `s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Switching {
@@ -138,16 +158,42 @@ pub fn sliding_variable(errors: &TrackingErrors) -> Vector6<f64> {
 ///
 /// `p` is the principal MRP of the measured attitude, exactly what the PD subtracts.
 pub fn command(reference: &Reference, state: &RigidBodyState, gains: &GuidanceGains) -> Command {
+    let k = &gains.sliding;
+    steer(reference, state, &gains.pd, |j, s| k[j] * gains.switching.apply(s), None)
+}
+
+/// The PD-only baseline: the PD commanded the reference itself (`r̄ = r̂`, `p̄ = MRP(q̂)` on the
+/// principal branch), with the sliding variable it leaves.
+pub fn pd_only(reference: &Reference, state: &RigidBodyState) -> Command {
+    Command {
+        position_m: reference.position_m,
+        attitude_mrp: mrp_principal(&reference.attitude),
+        sliding: sliding_variable(&tracking_errors(reference, state)),
+    }
+}
+
+/// Eq. (34) with the switching term of channel `j` given as `switching(j, s_j)` (the paper's
+/// `K_j sw(s_j)`) and, when given, a disturbance estimate cancelled in the equivalent control
+/// (MATH.md section 9.4): `estimate` is `(d̂_a, d̂_ω)`, the ground-frame linear and the
+/// body-frame angular acceleration the disturbance adds to the inner loop. Without an
+/// estimate this is the paper's law operation for operation.
+pub fn steer(
+    reference: &Reference,
+    state: &RigidBodyState,
+    pd: &PdGains,
+    switching: impl Fn(usize, f64) -> f64,
+    estimate: Option<&Vector6<f64>>,
+) -> Command {
     let errors = tracking_errors(reference, state);
     let s = sliding_variable(&errors);
-    let k = &gains.sliding;
-    let pd = &gains.pd;
-    let sw = |j: usize| gains.switching.apply(s[j]);
 
-    let switching_r = Vector3::new(k[0] * sw(0), k[1] * sw(1), k[2] * sw(2));
-    let position_m = state.position_m
-        + (errors.velocity_mps + reference.acceleration_mps2 + pd.k2.component_mul(&state.velocity_mps) + switching_r)
-            .component_div(&pd.k1);
+    let switching_r = Vector3::new(switching(0, s[0]), switching(1, s[1]), switching(2, s[2]));
+    let mut acceleration =
+        errors.velocity_mps + reference.acceleration_mps2 + pd.k2.component_mul(&state.velocity_mps) + switching_r;
+    if let Some(d) = estimate {
+        acceleration -= Vector3::new(d[0], d[1], d[2]);
+    }
+    let position_m = state.position_m + acceleration.component_div(&pd.k1);
 
     let p_tilde = errors.attitude_mrp;
     let w_tilde = errors.angular_velocity_radps;
@@ -160,10 +206,13 @@ pub fn command(reference: &Reference, state: &RigidBodyState, gains: &GuidanceGa
         + p_tilde * p_tilde_rate.dot(&w_tilde))
         * 0.5;
     let reference_rate_body = errors.attitude_error_matrix * reference.angular_velocity_radps;
-    let c = pd.k4.component_mul(&state.angular_velocity_radps) - w_tilde.cross(&reference_rate_body)
+    let mut c = pd.k4.component_mul(&state.angular_velocity_radps) - w_tilde.cross(&reference_rate_body)
         + errors.attitude_error_matrix * reference.angular_acceleration_radps2
         - w_tilde;
-    let switching_p = Vector3::new(k[3] * sw(3), k[4] * sw(4), k[5] * sw(5));
+    if let Some(d) = estimate {
+        c -= Vector3::new(d[3], d[4], d[5]);
+    }
+    let switching_p = Vector3::new(switching(3, s[3]), switching(4, s[4]), switching(5, s[5]));
     let p = mrp_principal(&state.attitude);
     let attitude_mrp = p + (c - mrp_kinematics_inverse(&p_tilde) * (g_dot_w + switching_p)).component_div(&pd.k3);
 

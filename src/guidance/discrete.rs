@@ -1,0 +1,474 @@
+//! The discrete-time, delay-aware GSMC (`discrete-gsmc`, MATH.md section 9): the paper's law
+//! evaluated on the state predicted to the instant the command takes effect, with the lumped
+//! disturbance estimated from successive samples and cancelled, and a boundary layer sized
+//! from the guidance period and the rotor lag. Per vehicle, a step function with time passed
+//! in (the vehicle's clock, µs): no clock, no I/O.
+//!
+//! The predictor is the vehicle's own inner loop — PD, allocation, rotor lag and limits, rigid
+//! body: the `formation-sitl` step function with the mission's gains, mass, inertia and rotor
+//! time constant — integrated at the vehicle's physics step over the commands still in flight.
+
+use std::collections::VecDeque;
+
+use formation_sitl::attitude::mrp_principal;
+use formation_sitl::plant::{RigidBodyState, Wrench};
+use formation_sitl::vehicle::{VehicleModel, VehicleState};
+use nalgebra::{Vector3, Vector6};
+
+use super::{steer, Command, GuidanceGains};
+use crate::shaper::Reference;
+
+/// Default time constant of the disturbance estimate, s: long enough to filter telemetry
+/// noise, short next to the paper's disturbance (1 rad/s); measured to hold 2.3 mm in every
+/// cell of 50–1000 Hz × 0–10 ms (MATH.md section 9.3).
+pub const ESTIMATOR_TIME_CONSTANT_S: f64 = 0.02;
+/// The estimate is kept within this multiple of the mission's disturbance bounds.
+const ESTIMATE_BOUND_SCALE: f64 = 1.5;
+
+/// What the law does beyond the paper's: each part can be switched off to measure what it is
+/// worth (the defaults are the law).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DiscreteSettings {
+    /// Predict the state to the instant the command takes effect (else: use the sample).
+    pub predict: bool,
+    /// Estimate the lumped disturbance and cancel it.
+    pub estimate: bool,
+    /// Time constant of the estimate, s; 0 takes the whole innovation at each sample.
+    pub estimator_time_constant_s: f64,
+}
+
+impl Default for DiscreteSettings {
+    fn default() -> Self {
+        Self { predict: true, estimate: true, estimator_time_constant_s: ESTIMATOR_TIME_CONSTANT_S }
+    }
+}
+
+/// A command sent, and the vehicle time (µs) from which it acts.
+#[derive(Debug, Clone, Copy)]
+struct InFlight {
+    effect_us: u64,
+    position_m: Vector3<f64>,
+    attitude_mrp: Vector3<f64>,
+}
+
+/// One vehicle's law and its memory: the commands in flight, the last predicted trajectory,
+/// the disturbance estimate.
+#[derive(Debug, Clone)]
+pub struct DiscreteGsmc {
+    model: VehicleModel,
+    gains: GuidanceGains,
+    /// The vehicle's physics step, µs (its PD applies a setpoint from the first step at or
+    /// after its arrival); every time is rounded to it.
+    dt_us: u64,
+    settings: DiscreteSettings,
+    /// `Φ_j = K_j (T/2 + τ)`.
+    layer: Vector6<f64>,
+    /// Bound of the estimate, in its units.
+    bound: Vector6<f64>,
+    /// Commands sent, by effect time; the first is the one in effect at the last sample.
+    history: VecDeque<InFlight>,
+    /// The trajectory predicted at the last sample: the state at `tape_start_us` and after
+    /// each physics step from there, up to the last command's effect time.
+    tape: Vec<VehicleState>,
+    tape_start_us: u64,
+    /// `(d̂_a, d̂_ω)`: ground-frame linear (m/s²) and body angular (rad/s²) acceleration.
+    estimate: Vector6<f64>,
+}
+
+impl DiscreteGsmc {
+    /// The law of one vehicle flying `model` with the guidance `gains`, answering samples every
+    /// `period_s`, the model stepped every `dt_s`; `disturbance_bound` is the mission's
+    /// `(force N, torque N·m)` bound.
+    pub fn new(
+        model: VehicleModel,
+        gains: GuidanceGains,
+        dt_s: f64,
+        period_s: f64,
+        disturbance_bound: &Vector6<f64>,
+        settings: DiscreteSettings,
+    ) -> Self {
+        let mass = model.mass;
+        let torque_bound = Vector3::new(disturbance_bound[3], disturbance_bound[4], disturbance_bound[5]);
+        let angular = mass.inertia_inverse.abs() * torque_bound;
+        let bound = Vector6::new(
+            disturbance_bound[0] / mass.mass_kg,
+            disturbance_bound[1] / mass.mass_kg,
+            disturbance_bound[2] / mass.mass_kg,
+            angular.x,
+            angular.y,
+            angular.z,
+        ) * ESTIMATE_BOUND_SCALE;
+        let layer = gains.sliding * (0.5 * period_s + model.airframe.rotor_time_constant_s);
+        Self {
+            model,
+            gains,
+            dt_us: (dt_s * 1e6).round().max(1.0) as u64,
+            settings,
+            layer,
+            bound,
+            history: VecDeque::new(),
+            tape: Vec::new(),
+            tape_start_us: 0,
+            estimate: Vector6::zeros(),
+        }
+    }
+
+    /// The disturbance estimate `(d̂_a, d̂_ω)`, m/s² (ground) and rad/s² (body).
+    pub fn estimate(&self) -> Vector6<f64> {
+        self.estimate
+    }
+
+    /// The boundary layer `Φ`.
+    pub fn layer(&self) -> Vector6<f64> {
+        self.layer
+    }
+
+    /// The state the last command was computed for (its prediction at its effect time), and
+    /// that time, µs.
+    pub fn prediction(&self) -> Option<(u64, &VehicleState)> {
+        let last = self.tape.last()?;
+        Some((self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us, last))
+    }
+
+    /// Forgets the commands in flight, the prediction and the estimate (the vehicle was not
+    /// flying what this law sent, e.g. disarmed on the ground, or its link came back).
+    pub fn reset(&mut self) {
+        self.history.clear();
+        self.tape.clear();
+        self.estimate = Vector6::zeros();
+    }
+
+    /// The command for the sample `measured` taken at `time_us` (vehicle clock), which will
+    /// act from `effect_us`; `reference_at(t_us)` is the reference at vehicle time `t_us`.
+    pub fn command(
+        &mut self,
+        time_us: u64,
+        measured: &RigidBodyState,
+        effect_us: u64,
+        reference_at: impl Fn(u64) -> Reference,
+    ) -> Command {
+        let time_us = self.on_grid(time_us);
+        let effect_us = self.on_grid(effect_us).max(time_us);
+        let hold = (measured.position_m, mrp_principal(&measured.attitude));
+        let rotors = match self.predicted_at(time_us, hold) {
+            Some(predicted) => {
+                if self.settings.estimate {
+                    let interval_s = (time_us - self.tape_start_us) as f64 * 1e-6;
+                    self.update_estimate(measured, &predicted.body, interval_s);
+                }
+                predicted.rotors
+            }
+            None => self.model.initial_state(measured.position_m, measured.attitude).rotors,
+        };
+        // The command in effect at `time_us` and the later ones are all the prediction needs.
+        while self.history.len() > 1 && self.history[1].effect_us <= time_us {
+            self.history.pop_front();
+        }
+        let mut predicted = VehicleState { body: *measured, rotors };
+        self.tape.clear();
+        self.tape.push(predicted.clone());
+        self.tape_start_us = time_us;
+        let to_us = if self.settings.predict { effect_us } else { time_us };
+        self.integrate(&mut predicted, time_us, to_us, hold, true);
+        let reference = reference_at(to_us);
+        let (k, layer) = (&self.gains.sliding, &self.layer);
+        let estimate = self.settings.estimate.then_some(&self.estimate);
+        let command =
+            steer(&reference, &predicted.body, &self.gains.pd, |j, s| k[j] * (s / layer[j]).clamp(-1.0, 1.0), estimate);
+        self.record(effect_us, &command);
+        command
+    }
+
+    /// Records a command sent to the vehicle, acting from `effect_us`: this law's own (done by
+    /// [`DiscreteGsmc::command`]), or one the caller sent instead (a bounded fallback).
+    pub fn record(&mut self, effect_us: u64, command: &Command) {
+        let effect_us = self.on_grid(effect_us);
+        while self.history.back().is_some_and(|c| c.effect_us >= effect_us) {
+            self.history.pop_back();
+        }
+        // States after `effect_us` were predicted without this command.
+        if effect_us >= self.tape_start_us {
+            let keep = (effect_us - self.tape_start_us) / self.dt_us + 1;
+            self.tape.truncate(keep as usize);
+        } else {
+            self.tape.clear();
+        }
+        self.history.push_back(InFlight {
+            effect_us,
+            position_m: command.position_m,
+            attitude_mrp: command.attitude_mrp,
+        });
+    }
+
+    fn on_grid(&self, t_us: u64) -> u64 {
+        (t_us + self.dt_us / 2) / self.dt_us * self.dt_us
+    }
+
+    fn estimated_wrench(&self) -> Wrench {
+        let e = &self.estimate;
+        let mass = &self.model.mass;
+        Wrench {
+            force_n: Vector3::new(e[0], e[1], e[2]) * mass.mass_kg,
+            torque_nm: mass.inertia_kgm2 * Vector3::new(e[3], e[4], e[5]),
+        }
+    }
+
+    /// Steps `state` from `from_us` to `to_us` with the commands in flight (`hold` before the
+    /// first of them) and the estimate, pushing each state onto the tape when `record`.
+    fn integrate(
+        &mut self,
+        state: &mut VehicleState,
+        from_us: u64,
+        to_us: u64,
+        hold: (Vector3<f64>, Vector3<f64>),
+        record: bool,
+    ) {
+        let disturbance = if self.settings.estimate { self.estimated_wrench() } else { Wrench::default() };
+        let dt_s = self.dt_us as f64 * 1e-6;
+        let (mut t, mut next, mut current) = (from_us, 0, hold);
+        while t < to_us {
+            while let Some(c) = self.history.get(next).filter(|c| c.effect_us <= t) {
+                current = (c.position_m, c.attitude_mrp);
+                next += 1;
+            }
+            self.model.step(state, &current.0, &current.1, &disturbance, dt_s);
+            t += self.dt_us;
+            if record {
+                self.tape.push(state.clone());
+            }
+        }
+    }
+
+    /// The model's state at `time_us` from the last prediction, continued past its end with
+    /// the commands recorded since; `None` before the first sample.
+    fn predicted_at(&mut self, time_us: u64, hold: (Vector3<f64>, Vector3<f64>)) -> Option<VehicleState> {
+        if time_us <= self.tape_start_us {
+            return None;
+        }
+        let steps = ((time_us - self.tape_start_us) / self.dt_us) as usize;
+        if let Some(state) = self.tape.get(steps) {
+            return Some(state.clone());
+        }
+        let mut state = self.tape.last()?.clone();
+        let from_us = self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us;
+        self.integrate(&mut state, from_us, time_us, hold, false);
+        Some(state)
+    }
+
+    /// MATH.md section 9.3: `d̂ += α ν / Δt`, `α = 1 - e^{-Δt/τ_e}`, within the bound.
+    fn update_estimate(&mut self, measured: &RigidBodyState, predicted: &RigidBodyState, interval_s: f64) {
+        let dv = measured.velocity_mps - predicted.velocity_mps;
+        let dw = measured.angular_velocity_radps - predicted.angular_velocity_radps;
+        let tc = self.settings.estimator_time_constant_s;
+        let alpha = if tc > 0.0 { 1.0 - (-interval_s / tc).exp() } else { 1.0 };
+        let innovation = Vector6::new(dv.x, dv.y, dv.z, dw.x, dw.y, dw.z) * (alpha / interval_s);
+        if innovation.iter().all(|x| x.is_finite()) {
+            self.estimate += innovation;
+        }
+        for j in 0..6 {
+            self.estimate[j] = self.estimate[j].clamp(-self.bound[j], self.bound[j]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::guidance::{self, Switching};
+    use crate::shaper::{formation_references, StartPose};
+    use formation_sitl::flight_control::PdGains;
+    use formation_sitl::vehicle::ActuatorModel;
+    use nalgebra::UnitQuaternion;
+
+    fn reference_model() -> VehicleModel {
+        VehicleModel::reference(ActuatorModel::Rotors)
+    }
+
+    fn gains(k: f64) -> GuidanceGains {
+        GuidanceGains { pd: PdGains::paper(), sliding: Vector6::repeat(k), switching: Switching::Sign }
+    }
+
+    /// A moving reference: the paper's first vehicle.
+    fn moving_reference() -> impl Fn(f64) -> Reference {
+        let mission = crate::mission::Mission::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/paper.toml"
+        )))
+        .unwrap();
+        let starts = vec![StartPose { position_m: Vector3::new(0.0, 0.0, 1.0), attitude: UnitQuaternion::identity() }];
+        let reference = formation_references(&mission.formation, &mission.vehicles[..1], &starts).remove(0);
+        move |t| reference.at(t)
+    }
+
+    #[test]
+    fn without_delay_and_estimate_at_1_khz_it_is_the_papers_law_with_its_layer() {
+        let model = reference_model();
+        let k = 2.0;
+        let settings = DiscreteSettings { estimate: false, ..DiscreteSettings::default() };
+        let mut law = DiscreteGsmc::new(model.clone(), gains(k), 0.001, 0.001, &Vector6::repeat(1.0), settings);
+        let width = law.layer()[0];
+        assert!((width - k * (0.0005 + 0.015)).abs() < 1e-15);
+        let paper = GuidanceGains { switching: Switching::BoundaryLayer { width }, ..gains(k) };
+        let reference = moving_reference();
+        let mut rng = formation_sitl::rng::SplitMix64::new(7);
+        let mut worst: f64 = 0.0;
+        for i in 0..400u64 {
+            let t_us = i * 1000;
+            let r = reference(t_us as f64 * 1e-6);
+            let mut jitter = |scale: f64| {
+                Vector3::new(rng.uniform(-scale, scale), rng.uniform(-scale, scale), rng.uniform(-scale, scale))
+            };
+            let state = RigidBodyState {
+                position_m: r.position_m + jitter(0.05),
+                velocity_mps: r.velocity_mps + jitter(0.2),
+                attitude: r.attitude * UnitQuaternion::from_scaled_axis(jitter(0.1)),
+                angular_velocity_radps: r.angular_velocity_radps + jitter(0.3),
+            };
+            let ours = law.command(t_us, &state, t_us, |u| reference(u as f64 * 1e-6));
+            let theirs = guidance::command(&r, &state, &paper);
+            let difference =
+                (ours.position_m - theirs.position_m).amax().max((ours.attitude_mrp - theirs.attitude_mrp).amax());
+            worst = worst.max(difference);
+        }
+        assert!(worst < 1e-12, "largest difference {worst:e}");
+    }
+
+    /// A closed loop with exact link delays: the plant is the vehicle model, sampled every
+    /// `period_us`, each command acting `delay_us` after its sample. Returns the worst
+    /// prediction error (when asked), the rotor saturation fraction, the worst position error
+    /// after `settle_s`, and the estimate at the end.
+    struct Loop {
+        prediction_error: f64,
+        saturation: f64,
+        position_error_m: f64,
+        estimate: Vector6<f64>,
+        estimate_history: Vec<(f64, Vector6<f64>)>,
+    }
+
+    fn fly(
+        settings: DiscreteSettings,
+        period_us: u64,
+        delay_us: u64,
+        disturbance: &dyn Fn(f64) -> Wrench,
+        duration_s: f64,
+        settle_s: f64,
+        reference: &dyn Fn(f64) -> Reference,
+    ) -> Loop {
+        let model = reference_model();
+        let mission_gains = GuidanceGains {
+            pd: PdGains::paper(),
+            sliding: Vector6::new(1.32, 1.1, 0.88, 17.33, 13.33, 10.67),
+            switching: Switching::Sign,
+        };
+        let bound = Vector6::new(0.6, 0.5, 0.4, 0.1, 0.08, 0.05);
+        let mut law = DiscreteGsmc::new(model.clone(), mission_gains, 0.001, period_us as f64 * 1e-6, &bound, settings);
+        let r0 = reference(0.0);
+        let mut plant = model.initial_state(r0.position_m, r0.attitude);
+        let mut pending: VecDeque<(u64, Command, Option<VehicleState>)> = VecDeque::new();
+        let mut setpoint = (r0.position_m, mrp_principal(&r0.attitude));
+        let (mut prediction_error, mut saturated, mut position_error_m): (f64, u64, f64) = (0.0, 0, 0.0);
+        let mut estimate_history = Vec::new();
+        let steps = (duration_s * 1000.0).round() as u64;
+        for k in 0..steps {
+            let t_us = k * 1000;
+            let t_s = t_us as f64 * 1e-6;
+            while pending.front().is_some_and(|p| p.0 <= t_us) {
+                let (_, command, predicted) = pending.pop_front().unwrap();
+                if let Some(predicted) = predicted {
+                    let error = (predicted.body.position_m - plant.body.position_m)
+                        .amax()
+                        .max((predicted.body.velocity_mps - plant.body.velocity_mps).amax())
+                        .max((predicted.body.angular_velocity_radps - plant.body.angular_velocity_radps).amax())
+                        .max(predicted.body.attitude.angle_to(&plant.body.attitude));
+                    prediction_error = prediction_error.max(error);
+                }
+                setpoint = (command.position_m, command.attitude_mrp);
+            }
+            if t_us % period_us == 0 {
+                let command = law.command(t_us, &plant.body, t_us + delay_us, |u| reference(u as f64 * 1e-6));
+                let predicted = law.prediction().map(|(_, s)| s.clone());
+                pending.push_back((t_us + delay_us, command, predicted));
+                estimate_history.push((t_s, law.estimate()));
+                if delay_us == 0 {
+                    let (_, command, _) = pending.pop_back().unwrap();
+                    setpoint = (command.position_m, command.attitude_mrp);
+                }
+            }
+            if t_s >= settle_s {
+                position_error_m = position_error_m.max((reference(t_s).position_m - plant.body.position_m).norm());
+            }
+            let report = model.step(&mut plant, &setpoint.0, &setpoint.1, &disturbance(t_s), 0.001);
+            saturated += u64::from(report.saturation.rotors_at_limit > 0);
+        }
+        Loop {
+            prediction_error,
+            saturation: saturated as f64 / steps as f64,
+            position_error_m,
+            estimate: law.estimate(),
+            estimate_history,
+        }
+    }
+
+    #[test]
+    fn the_predictor_matches_the_plant_over_20_ms_without_disturbance() {
+        let reference = moving_reference();
+        let result = fly(DiscreteSettings::default(), 10_000, 20_000, &|_| Wrench::default(), 6.0, 0.0, &reference);
+        assert!(result.prediction_error < 1e-9, "prediction error {:e}", result.prediction_error);
+        assert_eq!(result.estimate, Vector6::zeros(), "nothing to estimate");
+    }
+
+    #[test]
+    fn a_constant_disturbance_is_estimated_within_a_tenth_of_a_second() {
+        let force = Vector3::new(0.3, -0.2, 0.4);
+        let torque = Vector3::new(0.05, -0.03, 0.02);
+        let disturbance = |_t: f64| Wrench { force_n: force, torque_nm: torque };
+        let hover = |_t: f64| Reference {
+            position_m: Vector3::new(0.0, 0.0, 5.0),
+            velocity_mps: Vector3::zeros(),
+            acceleration_mps2: Vector3::zeros(),
+            attitude: UnitQuaternion::identity(),
+            angular_velocity_radps: Vector3::zeros(),
+            angular_acceleration_radps2: Vector3::zeros(),
+        };
+        let result = fly(DiscreteSettings::default(), 10_000, 20_000, &disturbance, 1.0, 0.5, &hover);
+        // Acceleration space: f/m (1 kg), J⁻¹τ (J = 0.015 I).
+        let truth = Vector6::new(0.3, -0.2, 0.4, 0.05 / 0.015, -0.03 / 0.015, 0.02 / 0.015);
+        let within = |e: &Vector6<f64>| (0..6).all(|j| (e[j] - truth[j]).abs() <= 0.01 * truth[j].abs());
+        let converged_s = result
+            .estimate_history
+            .iter()
+            .rev()
+            .take_while(|(_, e)| within(e))
+            .last()
+            .map(|(t, _)| *t)
+            .expect("the estimate ends within 1 %");
+        assert!(converged_s <= 0.1, "within 1 % from t = {converged_s} s on");
+        assert!(within(&result.estimate));
+        assert!(result.position_error_m < 1e-3, "holds within a millimetre: {}", result.position_error_m);
+    }
+
+    #[test]
+    fn without_the_prediction_10_ms_each_way_drive_the_rotors_into_their_limits() {
+        let reference = moving_reference();
+        let paper = |t: f64| {
+            let nu = Vector6::new(-0.6, 0.5, -0.4, -0.1, 0.08, -0.05) * t.cos();
+            Wrench { force_n: Vector3::new(nu[0], nu[1], nu[2]), torque_nm: Vector3::new(nu[3], nu[4], nu[5]) }
+        };
+        let with = fly(DiscreteSettings::default(), 4_000, 20_000, &paper, 6.0, 3.0, &reference);
+        let without = fly(
+            DiscreteSettings { predict: false, ..DiscreteSettings::default() },
+            4_000,
+            20_000,
+            &paper,
+            6.0,
+            3.0,
+            &reference,
+        );
+        assert!(with.saturation < 0.01, "with the prediction: {} % at a limit", with.saturation * 100.0);
+        assert!(with.position_error_m < 2e-3, "with the prediction: {} m", with.position_error_m);
+        // The acceptance bound is 1 % of the time at a limit; without the prediction the
+        // measured figure is 3.8 %, and the error three times larger.
+        assert!(without.saturation > 0.02, "without: {} % at a limit", without.saturation * 100.0);
+        assert!(without.position_error_m > 2.0 * with.position_error_m, "without: {} m", without.position_error_m);
+    }
+}

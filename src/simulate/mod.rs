@@ -1,0 +1,399 @@
+//! The offline closed loop of the paper's section 4: shaper + guidance (the paper's GSMC, the
+//! discrete-time GSMC, or the PD-only baseline) + the vehicle model of `formation-sitl`,
+//! stepped at the mission's `dt` with no network. The paper's loop computes the command from
+//! the exact state at every step; with a [`LinkModel`] (and always for `discrete-gsmc`) the
+//! loop runs over a modelled MAVLink link instead ([`link`]). Writes the trace as it goes and
+//! returns the summary, so memory stays flat however long the run.
+
+pub mod link;
+
+use std::io::Write;
+
+use formation_sitl::disturbance::Disturbance;
+use formation_sitl::plant::Integrator;
+use formation_sitl::plant::RigidBodyState;
+use formation_sitl::rotor::Saturation;
+use formation_sitl::vehicle::{ActuatorModel, ModelError, StepReport, VehicleModel, VehicleState};
+use nalgebra::Vector3;
+
+use crate::guidance::{self, Command, GuidanceGains, GuidanceMode, Switching};
+use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
+use crate::mission::Mission;
+use crate::record::{TraceRow, TraceWriter};
+use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
+use crate::summary::{Settings, Summary};
+use link::{Law, LinkedVehicle};
+pub use link::{LinkModel, LinkModelError};
+
+/// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulationOptions {
+    /// Outer loop around the PD; the mission's is always the GSMC.
+    pub guidance: GuidanceMode,
+    /// `ideal` or `rotors`; with `rotors` the summary records how often a rotor saturated.
+    pub actuators: ActuatorModel,
+    /// Switching function of the GSMC (unused by `pd-only`).
+    pub switching: Switching,
+    /// Length of the run, s; the loop takes `round(duration_s / dt_s)` steps.
+    pub duration_s: f64,
+    /// Physics and guidance step, s.
+    pub dt_s: f64,
+    /// Plant integrator (`euler` or `rk4`).
+    pub integrator: Integrator,
+    /// Disturbance (the mission's, or none).
+    pub disturbance: Disturbance,
+    /// The link the commands cross (`None`: the paper's loop, the command computed from the
+    /// exact state at every step; `discrete-gsmc` then flies a perfect link at `1/dt_s`).
+    pub link: Option<LinkModel>,
+}
+
+impl SimulationOptions {
+    /// The mission's own settings.
+    pub fn from_mission(mission: &Mission) -> Self {
+        Self {
+            guidance: mission.guidance.law.unwrap_or(GuidanceMode::Gsmc),
+            actuators: mission.simulation.actuators,
+            switching: mission.guidance.gains.switching,
+            duration_s: mission.simulation.duration_s,
+            dt_s: mission.simulation.dt_s,
+            integrator: mission.simulation.integrator,
+            disturbance: mission.disturbance.clone(),
+            link: None,
+        }
+    }
+
+    /// The link the run flies over, if it flies over one.
+    pub fn effective_link(&self) -> Option<LinkModel> {
+        match (self.link, self.guidance) {
+            (Some(link), _) => Some(link),
+            (None, GuidanceMode::DiscreteGsmc) => Some(LinkModel::perfect(1.0 / self.dt_s)),
+            (None, _) => None,
+        }
+    }
+}
+
+/// Why a simulation could not run or finish.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The vehicle model is invalid.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A link setting is out of range.
+    #[error(transparent)]
+    Link(#[from] LinkModelError),
+    /// Writing the trace failed.
+    #[error("writing the trace: {0}")]
+    Trace(#[from] std::io::Error),
+    /// The state became non-finite (the loop diverged).
+    #[error(
+        "vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace"
+    )]
+    Diverged {
+        /// Mission id of the vehicle.
+        vehicle: u8,
+        /// Start of the step whose result was not finite, s.
+        t_s: f64,
+    },
+}
+
+/// One vehicle of the closed loop: its reference, model and state.
+#[derive(Debug, Clone)]
+pub struct ClosedLoopVehicle {
+    /// Mission id.
+    pub id: u8,
+    /// Index in the mission (the disturbance's `i - 1`).
+    pub index: usize,
+    /// Its reference, from the expected start pose.
+    pub reference: VehicleReference,
+    /// Rigid body and rotors at the current step's time.
+    pub state: VehicleState,
+}
+
+/// What one closed-loop step computed for one vehicle.
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleStep {
+    /// The reference at the start of the step.
+    pub reference: Reference,
+    /// What the outer loop commanded the PD, with the sliding variable at the step's start.
+    pub command: Command,
+    /// What the actuators did.
+    pub report: StepReport,
+}
+
+/// One closed-loop step of one vehicle at `t_s`: shaper, guidance, PD, actuators, plant.
+/// The state passed in is the one at `t_s`; on return it is the one at `t_s + dt_s`.
+pub fn step_vehicle(
+    vehicle: &mut ClosedLoopVehicle,
+    model: &VehicleModel,
+    gains: &GuidanceGains,
+    guidance: GuidanceMode,
+    disturbance: &Disturbance,
+    t_s: f64,
+    dt_s: f64,
+) -> VehicleStep {
+    let reference = vehicle.reference.at(t_s);
+    let body = &vehicle.state.body;
+    let command = match guidance {
+        GuidanceMode::PdOnly => guidance::pd_only(&reference, body),
+        // The discrete law needs its memory and a link: `simulate::run` flies it over one.
+        GuidanceMode::Gsmc | GuidanceMode::DiscreteGsmc => guidance::command(&reference, body, gains),
+    };
+    let d = disturbance.evaluate(vehicle.index, t_s);
+    let report = model.step(&mut vehicle.state, &command.position_m, &command.attitude_mrp, &d, dt_s);
+    VehicleStep { reference, command, report }
+}
+
+/// Builds the model of a mission's vehicles for the given settings.
+pub fn vehicle_model(mission: &Mission, options: &SimulationOptions) -> Result<VehicleModel, ModelError> {
+    VehicleModel::new(mission.airframe.clone(), mission.pd_gains, options.actuators, options.integrator)
+}
+
+/// The vehicles of a mission at their expected start poses, rotors at hover.
+pub fn initial_vehicles(mission: &Mission, model: &VehicleModel) -> Vec<ClosedLoopVehicle> {
+    let starts = expected_starts(&mission.vehicles);
+    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    mission
+        .vehicles
+        .iter()
+        .zip(references)
+        .enumerate()
+        .map(|(index, (spec, reference))| ClosedLoopVehicle {
+            id: spec.id,
+            index,
+            state: model.initial_state(spec.initial_position_m, spec.initial_attitude),
+            reference,
+        })
+        .collect()
+}
+
+/// Runs the closed loop; rows go to `trace` when given. Returns the summary even when the
+/// trace is not written.
+pub fn run(
+    mission: &Mission,
+    options: &SimulationOptions,
+    trace: Option<&mut TraceWriter<impl Write>>,
+) -> Result<Summary, SimulateError> {
+    let model = vehicle_model(mission, options)?;
+    let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };
+    let vehicles = initial_vehicles(mission, &model);
+    let mut record = RunRecord::new(mission, options, trace);
+    match options.effective_link() {
+        None => run_exact(&vehicles, &model, &gains, options, &mut record)?,
+        Some(link) => {
+            link.validate(options.dt_s)?;
+            run_linked(mission, &vehicles, &model, &gains, options, &link, &mut record)?;
+        }
+    }
+    record.finish(mission, options)
+}
+
+/// The paper's loop: at every step the command is computed from the exact state.
+fn run_exact<W: Write>(
+    initial: &[ClosedLoopVehicle],
+    model: &VehicleModel,
+    gains: &GuidanceGains,
+    options: &SimulationOptions,
+    record: &mut RunRecord<'_, W>,
+) -> Result<(), SimulateError> {
+    let mut vehicles = initial.to_vec();
+    for k in 0..record.steps {
+        let t_s = k as f64 * options.dt_s;
+        for (slot, vehicle) in vehicles.iter_mut().enumerate() {
+            let before = vehicle.state.body;
+            let step = step_vehicle(vehicle, model, gains, options.guidance, &options.disturbance, t_s, options.dt_s);
+            record.vehicle(slot, vehicle.id, t_s, &before, &vehicle.state, &step)?;
+        }
+        record.formation(t_s);
+    }
+    record.finals = vehicles.iter().map(|v| v.state.body.position_m).collect();
+    Ok(())
+}
+
+/// The loop over a modelled link ([`link`]): samples every period, delays, losses, float32
+/// rounding, and the law flown from the first step after its command arrives.
+fn run_linked<W: Write>(
+    mission: &Mission,
+    initial: &[ClosedLoopVehicle],
+    model: &VehicleModel,
+    gains: &GuidanceGains,
+    options: &SimulationOptions,
+    link: &LinkModel,
+    record: &mut RunRecord<'_, W>,
+) -> Result<(), SimulateError> {
+    let dt_us = (options.dt_s * 1e6).round() as u64;
+    let period_us = link.period_us();
+    let mut vehicles: Vec<LinkedVehicle> = initial
+        .iter()
+        .map(|v| {
+            let law = Law::new(mission, model, *gains, options.guidance, period_us as f64 * 1e-6, options.dt_s);
+            LinkedVehicle::new(v.id, v.state.clone(), law, link)
+        })
+        .collect();
+    let mut next_sample_us = 0;
+    for k in 0..record.steps {
+        let t_us = k * dt_us;
+        let t_s = t_us as f64 * 1e-6;
+        let sample = t_us >= next_sample_us;
+        if sample {
+            next_sample_us += period_us;
+        }
+        for (slot, (vehicle, spec)) in vehicles.iter_mut().zip(initial).enumerate() {
+            vehicle.exchange(t_us, sample, &spec.reference);
+            let before = vehicle.state.body;
+            let (position_m, attitude_mrp) = vehicle.flying();
+            let d = options.disturbance.evaluate(spec.index, t_s);
+            let report = model.step(&mut vehicle.state, &position_m, &attitude_mrp, &d, options.dt_s);
+            let command = Command { position_m, attitude_mrp, sliding: vehicle.last_command.sliding };
+            let step = VehicleStep { reference: spec.reference.at(t_s), command, report };
+            record.vehicle(slot, spec.id, t_s, &before, &vehicle.state, &step)?;
+        }
+        record.formation(t_s);
+    }
+    record.finals = vehicles.iter().map(|v| v.state.body.position_m).collect();
+    record.delays_us = vehicles.iter().map(LinkedVehicle::delay_estimate_us).collect();
+    Ok(())
+}
+
+/// What a run accumulates step by step: the metrics, rotor saturation, the trace.
+struct RunRecord<'a, W: Write> {
+    metrics: MetricsAccumulator,
+    saturated_steps: Vec<u64>,
+    positions: Vec<Vector3<f64>>,
+    trace: Option<&'a mut TraceWriter<W>>,
+    steps: u64,
+    finals: Vec<Vector3<f64>>,
+    /// Over a link: each vehicle's loop delay as the companion estimated it at the end, µs.
+    delays_us: Vec<Option<u64>>,
+}
+
+impl<'a, W: Write> RunRecord<'a, W> {
+    fn new(mission: &Mission, options: &SimulationOptions, trace: Option<&'a mut TraceWriter<W>>) -> Self {
+        let n = mission.vehicles.len();
+        let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
+        Self {
+            metrics: MetricsAccumulator::new(n, shape_pairs(&offsets), mission.formation.t2_s),
+            saturated_steps: vec![0; n],
+            positions: vec![Vector3::zeros(); n],
+            trace,
+            steps: (options.duration_s / options.dt_s).round() as u64,
+            finals: Vec::new(),
+            delays_us: Vec::new(),
+        }
+    }
+
+    /// One vehicle's step from `before` (at `t_s`) to `after`; a non-finite `after` ends the
+    /// run with what was recorded so far flushed.
+    fn vehicle(
+        &mut self,
+        slot: usize,
+        id: u8,
+        t_s: f64,
+        before: &RigidBodyState,
+        after: &VehicleState,
+        step: &VehicleStep,
+    ) -> Result<(), SimulateError> {
+        if !after.body.is_finite() {
+            if let Some(trace) = self.trace.as_mut() {
+                trace.flush()?;
+            }
+            return Err(SimulateError::Diverged { vehicle: id, t_s });
+        }
+        if step.report.saturation != Saturation::default() {
+            self.saturated_steps[slot] += 1;
+        }
+        self.metrics.record_vehicle(slot, before, &step.reference, &step.command);
+        self.positions[slot] = before.position_m;
+        if let Some(trace) = self.trace.as_mut() {
+            trace.write(&TraceRow {
+                t_s,
+                vehicle: id,
+                state: before,
+                reference: &step.reference,
+                command: &step.command,
+                wrench: Some(&step.report.applied),
+                sliding: Some(&step.command.sliding),
+            })?;
+        }
+        Ok(())
+    }
+
+    fn formation(&mut self, t_s: f64) {
+        self.metrics.record_formation(t_s, &self.positions);
+    }
+
+    fn finish(mut self, mission: &Mission, options: &SimulationOptions) -> Result<Summary, SimulateError> {
+        if let Some(trace) = self.trace.as_mut() {
+            trace.flush()?;
+        }
+        let steps = self.steps.max(1) as f64;
+        let saturation = match options.actuators {
+            ActuatorModel::Ideal => None,
+            ActuatorModel::Rotors => Some(self.saturated_steps.iter().map(|n| *n as f64 / steps).collect()),
+        };
+        let mut summary = summarize(mission, options, &self.metrics.finish(), &self.finals, saturation, "simulate");
+        if !self.delays_us.is_empty() {
+            let delays: Vec<Option<f64>> = self.delays_us.iter().map(|d| d.map(|us| us as f64 * 1e-3)).collect();
+            summary.settings.other.insert("delay_estimate_ms".to_owned(), serde_json::json!(delays));
+        }
+        Ok(summary)
+    }
+}
+
+/// The summary's settings block of an offline run: each option by the name the command line
+/// gives it, and `disturbance_label` (`mission` or `none`).
+pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
+    Settings {
+        guidance: Some(options.guidance.to_string()),
+        actuators: Some(options.actuators.to_string()),
+        switching: Some(switching_label(options.guidance, options.switching)),
+        duration_s: Some(options.duration_s),
+        dt_s: Some(options.dt_s),
+        integrator: Some(options.integrator.to_string()),
+        disturbance: Some(disturbance_label.to_owned()),
+        other: link_settings(options.effective_link().as_ref()),
+    }
+}
+
+/// The switching function a law applies: the mission's for `gsmc`, the layer MATH.md section
+/// 9.4 sizes for `discrete-gsmc`, none for `pd-only`.
+pub fn switching_label(guidance: GuidanceMode, switching: Switching) -> String {
+    match guidance {
+        GuidanceMode::Gsmc => switching.to_string(),
+        GuidanceMode::DiscreteGsmc => "boundary-layer:K(T/2+tau)".to_owned(),
+        GuidanceMode::PdOnly => "none".to_owned(),
+    }
+}
+
+/// The link a run flew over, for the summary: rate and impairments.
+fn link_settings(link: Option<&LinkModel>) -> std::collections::BTreeMap<String, serde_json::Value> {
+    let mut other = std::collections::BTreeMap::new();
+    if let Some(link) = link {
+        let f = &link.faults;
+        other.insert("rate_hz".to_owned(), serde_json::json!(link.rate_hz));
+        other.insert("latency_ms".to_owned(), serde_json::json!(f.latency_ms));
+        other.insert("jitter_ms".to_owned(), serde_json::json!(f.jitter_ms));
+        other.insert("loss".to_owned(), serde_json::json!(f.loss_probability));
+        other.insert("seed".to_owned(), serde_json::json!(f.seed));
+    }
+    other
+}
+
+/// Builds the `summary.json` content from a run's metrics.
+pub fn summarize(
+    mission: &Mission,
+    options: &SimulationOptions,
+    metrics: &RunMetrics,
+    final_positions_m: &[Vector3<f64>],
+    rotor_saturation_fraction: Option<Vec<f64>>,
+    source: &str,
+) -> Summary {
+    let disturbance_label = if options.disturbance == Disturbance::None { "none" } else { "mission" };
+    Summary::from_metrics(
+        mission,
+        settings(options, disturbance_label),
+        metrics,
+        final_positions_m,
+        rotor_saturation_fraction,
+        source,
+    )
+}
