@@ -279,12 +279,18 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     if !args.sitl && !script.is_empty() {
         bail!("--fault needs --sitl: faults are injected by the built-in SITL");
     }
+    let link_faults = args.link.faults();
+    link_faults.validate()?;
+    if !args.sitl && !link_faults.is_perfect() {
+        bail!("--loss, --latency-ms, --jitter-ms, --duplicate and --reorder need --sitl: the built-in SITL's links carry them");
+    }
     let rt = runtime()?;
     let report = rt.block_on(async {
         let (world, endpoints) = if args.sitl {
             let sitl = formation::sitl_cmd::SitlOptions {
                 lockstep: args.lockstep,
                 disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+                link_faults,
                 script,
                 ..formation::sitl_cmd::SitlOptions::ephemeral()
             };
@@ -319,6 +325,7 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options.align_to_telemetry = !args.no_align;
     options.busy_poll = args.busy_poll;
     options.cpu_latency_us = args.cpu_latency.us;
+    options.guidance = args.guidance.unwrap_or(options.guidance);
     options
 }
 

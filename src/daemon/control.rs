@@ -35,12 +35,14 @@ use std::time::Duration;
 
 use formation_sitl::attitude::quaternion_from_mrp;
 use formation_sitl::plant::RigidBodyState;
+use formation_sitl::vehicle::VehicleModel;
 use mavlink::dialects::common::MavMessage;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::recorder::{RecordSender, RowRecord, TickRecord};
 use super::stats::Percentiles;
-use crate::guidance::{Command, GuidanceGains};
+use crate::guidance::discrete::{DiscreteGsmc, DiscreteSettings};
+use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, position_target};
 use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
 use crate::mission::Mission;
@@ -50,7 +52,7 @@ pub use clock::{align_to_arrivals, wait_until, Alignment};
 use clock::{Next, Tick, TickClock};
 use status::StatusPublisher;
 pub use step::LossEvent;
-use step::{StepRecord, StepSettings, Target, VehicleFacts, VehicleStep};
+use step::{SampleTiming, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw, VehicleStep};
 
 /// How the control loop is clocked: wall-clock deadlines, or the vehicles' own clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -174,8 +176,10 @@ pub struct ControlSetup {
     /// The mission: its formation and vehicles (references, hold poses), its `fly` timeouts
     /// and durations.
     pub mission: Mission,
-    /// The gains the GSMC commands are computed with.
+    /// The gains the commands are computed with.
     pub gains: GuidanceGains,
+    /// The law the vehicles are flown with.
+    pub law: GuidanceMode,
     /// One link per vehicle, in mission order.
     pub links: Vec<VehicleLink>,
     /// The companion's clock: `time_boot_ms` of the real-time setpoints counts from its epoch.
@@ -205,6 +209,8 @@ struct Slot {
     last_used_us: Option<u64>,
     /// Its telemetry at the last tick (for the live shape error).
     state: Option<Telemetry>,
+    /// Its clock at mission t = 0, µs (the sample the first mission tick answered).
+    start_us: Option<u64>,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -225,11 +231,15 @@ impl Setpoints {
         }
     }
 
-    /// Both setpoints of `command` to vehicle `id`, in one datagram.
-    fn send(&mut self, link: &VehicleLink, id: u8, time_boot_ms: u32, command: &Command) {
+    /// Both setpoints of `command` to vehicle `id`, in one datagram; `answers` is the sample
+    /// it answers and how long it was held (µs), remembered for the delay measurement.
+    fn send(&mut self, link: &VehicleLink, id: u8, time_boot_ms: u32, command: &Command, answers: Option<(u64, u64)>) {
         self.messages[0] = position_target(id, time_boot_ms, &command.position_m);
         self.messages[1] = attitude_target(id, time_boot_ms, quaternion_from_mrp(&command.attitude_mrp).quaternion());
-        link.send_now(&mut self.scratch, &self.messages);
+        match answers {
+            Some((sample_us, held_us)) => link.send_setpoints(&mut self.scratch, &self.messages, sample_us, held_us),
+            None => link.send_now(&mut self.scratch, &self.messages),
+        };
     }
 }
 
@@ -297,20 +307,21 @@ pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
 
 impl ControlLoop {
     fn new(setup: ControlSetup) -> ControlLoop {
-        let ControlSetup { mission, gains, links, clock, signal, period, pacing, recorder } = setup;
+        let ControlSetup { mission, gains, law, links, clock, signal, period, pacing, recorder } = setup;
+        let period_s = period.as_secs_f64();
         let slots: Vec<Slot> = links
             .into_iter()
             .zip(&mission.vehicles)
             .map(|(link, spec)| Slot {
                 link,
-                step: VehicleStep::new(spec.id),
+                step: VehicleStep::new(spec.id, vehicle_law(&mission, gains, law, period_s)),
                 hold: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
                 reference: None,
                 last_used_us: None,
                 state: None,
+                start_us: None,
             })
             .collect();
-        let period_s = period.as_secs_f64();
         ControlLoop {
             settings: StepSettings::new(&mission, gains),
             clock: TickClock::new(pacing, period, clock, signal, slots.len()),
@@ -389,7 +400,8 @@ impl ControlLoop {
         let references = formation_references(&self.mission.formation, &self.mission.vehicles, &starts);
         for (i, (slot, reference)) in self.slots.iter_mut().zip(references).enumerate() {
             slot.reference = Some(reference);
-            self.publisher.set_start_time(i, slot.link.telemetry().map(|t| t.sample.time_us));
+            slot.start_us = slot.link.telemetry().map(|t| t.sample.time_us);
+            self.publisher.set_start_time(i, slot.start_us);
         }
     }
 
@@ -400,19 +412,26 @@ impl ControlLoop {
         for (i, slot) in self.slots.iter_mut().enumerate() {
             let telemetry = slot.link.telemetry();
             slot.state = telemetry;
+            let held_us = telemetry.map(|t| self.clock.held_us(tick, &t));
+            let timing = telemetry.zip(held_us).map(|(t, held_us)| SampleTiming {
+                sample_us: t.sample.time_us,
+                effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
+            });
             let facts = VehicleFacts {
                 state: telemetry.map(|t| t.sample.state),
                 telemetry_age_s: self.clock.telemetry_age_s(tick, telemetry.as_ref()),
                 heartbeat_age_s: self.clock.heartbeat_age_s(tick, &slot.link),
+                timing,
             };
             self.publisher.set_age(i, facts.telemetry_age_s);
             let target = match (&slot.reference, tick.mission_t_s) {
-                (Some(reference), Some(t_s)) => Target::Mission { reference, t_s },
+                (Some(reference), Some(t_s)) => Target::Mission { reference, t_s, start_us: slot.start_us },
                 _ => Target::Hold(slot.hold),
             };
             let steered = slot.step.step(&self.settings, &facts, target, &mut self.record);
             let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());
-            self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, &steered.command);
+            let answers = telemetry.zip(held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
+            self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, &steered.command, answers);
             if let Some(tel) = telemetry.filter(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u)) {
                 if measuring_latency {
                     self.publisher.sample_answered(tel.received);
@@ -425,6 +444,33 @@ impl ControlLoop {
                     facts.state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
                 rows.push(RowRecord { vehicle: slot.step.vehicle, state, reference, command: steered.command });
             }
+        }
+    }
+}
+
+/// One vehicle's `law` for `mission`, answering every `period_s`: `discrete-gsmc` predicts with
+/// the mission's airframe, PD gains and actuator model at its physics step.
+fn vehicle_law(mission: &Mission, gains: GuidanceGains, law: GuidanceMode, period_s: f64) -> VehicleLaw {
+    match law {
+        GuidanceMode::Gsmc => VehicleLaw::Gsmc,
+        GuidanceMode::PdOnly => VehicleLaw::PdOnly,
+        GuidanceMode::DiscreteGsmc => {
+            let sim = &mission.simulation;
+            let model =
+                match VehicleModel::new(mission.airframe.clone(), mission.pd_gains, sim.actuators, sim.integrator) {
+                    Ok(model) => model,
+                    // A validated mission's airframe always builds (the mission checks mass,
+                    // inertia and tilt); fly the paper's law rather than nothing.
+                    Err(_) => return VehicleLaw::Gsmc,
+                };
+            let g = &mission.guidance;
+            let (f, t) = (g.force_bound_n, g.torque_bound_nm);
+            let bound = nalgebra::Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z);
+            let settings = DiscreteSettings {
+                estimator_time_constant_s: g.estimator_time_constant_s,
+                ..DiscreteSettings::default()
+            };
+            VehicleLaw::Discrete(Box::new(DiscreteGsmc::new(model, gains, sim.dt_s, period_s, &bound, settings)))
         }
     }
 }

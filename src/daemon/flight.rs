@@ -16,7 +16,7 @@ use super::lifecycle::{check_start, discovery, Discovery, StartProblem};
 use super::outcome::FlyOutcome;
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
-use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID};
+use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
 use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::shaper::StartPose;
@@ -37,6 +37,9 @@ const LAND_MARGIN_S: f64 = 5.0;
 const LAND_CHECK_S: f64 = 0.25;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
+/// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
+/// is one measurement of the loop delay, whose estimate is the median of the last 15.
+const ECHO_RATE_HZ: f64 = 50.0;
 
 /// Where the flight is, for messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -261,12 +264,26 @@ impl Flight {
         )
     }
 
-    /// Step 2: ODOMETRY at the guidance rate, from every vehicle.
+    /// Step 2: ODOMETRY at the guidance rate, from every vehicle; then the report of the
+    /// setpoint in effect (POSITION_TARGET_LOCAL_NED) at up to [`ECHO_RATE_HZ`], from which the
+    /// loop delay is measured. A vehicle that cannot report it is flown on the TIMESYNC
+    /// estimate of the delay: its refusal is logged, not an error.
     async fn set_rates(&self) -> Result<(), StepError> {
         self.set_step(Step::Rates);
         let interval_us = (1e6 / self.options.rate_hz) as f32;
         let command = VehicleCommand::SetMessageInterval { message_id: ODOMETRY_MESSAGE_ID, interval_us };
-        Ok(first_error(self.all(command).await)?)
+        first_error(self.all(command).await)?;
+        let echo_us = (1e6 / self.options.rate_hz.min(ECHO_RATE_HZ)) as f32;
+        let echo = VehicleCommand::SetMessageInterval { message_id: POSITION_TARGET_MESSAGE_ID, interval_us: echo_us };
+        for (link, result) in self.links.iter().zip(self.all(echo).await) {
+            if let Err(e) = result {
+                tracing::warn!(
+                    vehicle = link.vehicle_id(),
+                    "no report of the setpoint in effect ({e}): the loop delay is estimated from TIMESYNC"
+                );
+            }
+        }
+        Ok(())
     }
 
     /// Step 3: the measured start poses, before anything is armed; refused unless every vehicle

@@ -59,6 +59,15 @@ pub struct VehicleLinkReport {
     pub vehicle_time_at_start_us: Option<u64>,
     /// Age of the newest data at the last tick, s.
     pub last_age_s: Option<f64>,
+    /// The loop delay `discrete-gsmc` predicts over: from a sample to the instant a command
+    /// answering it acts, less the companion's holding of the sample, ms (median of the last
+    /// measurements).
+    pub delay_estimate_ms: Option<f64>,
+    /// What the delay was measured from: `echo` (the vehicle's report of the setpoint in
+    /// effect) or `timesync` (the sample's age on arrival and half the round trip).
+    pub delay_source: Option<crate::guidance::delay::DelaySource>,
+    /// Delay measurements taken.
+    pub delay_measurements: u64,
 }
 
 /// `links.json`: the flight's links and loop as `status` shows them.
@@ -77,9 +86,12 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
                     local_address: link.local_address().to_string(),
                     peer: link.peer().map(|p| p.to_string()),
                     loss_fraction: state.counters.autopilot_sequence.loss_fraction(),
-                    counters: state.counters,
+                    counters: state.counters.clone(),
                     vehicle_time_at_start_us: status.vehicle_time_at_start_us.get(i).copied().flatten(),
                     last_age_s: status.ages_s.get(i).copied().flatten(),
+                    delay_estimate_ms: state.delay.estimate_us().map(|us| us as f64 * 1e-3),
+                    delay_source: state.delay.source(),
+                    delay_measurements: state.delay.measurements(),
                 }
             })
             .collect(),

@@ -29,6 +29,7 @@ use std::time::Duration;
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
 use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
@@ -68,6 +69,9 @@ pub struct FlyOptions {
     pub disturbance_label: Option<String>,
     /// What the vehicles' actuators are, for the summary (`rotors`, `ideal`, or unknown).
     pub actuators_label: Option<String>,
+    /// The law the vehicles are flown with [default: the mission's `guidance.law`, else
+    /// `discrete-gsmc`, which real links need].
+    pub guidance: GuidanceMode,
 }
 
 impl FlyOptions {
@@ -84,6 +88,7 @@ impl FlyOptions {
             live_status: std::io::stderr().is_terminal(),
             disturbance_label: None,
             actuators_label: None,
+            guidance: mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc),
         }
     }
 }
@@ -139,13 +144,14 @@ pub async fn run(
     let tlog_path = out.join("flight.tlog");
     let tlog = TlogWriter::create(&tlog_path).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
-    let links = start_links(&mission, endpoints, clock, &tlog, &signal)?;
+    let links = start_links(&mission, endpoints, clock, &tlog, &signal, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
     let recorder = start_recorder(&mission, &options, period_s)?;
     let control = ControlShared::new();
     let setup = ControlSetup {
         mission: mission.clone(),
         gains: mission.guidance.gains,
+        law: options.guidance,
         links: links.clone(),
         clock,
         signal,
@@ -188,6 +194,7 @@ fn start_links(
     clock: FlightClock,
     tlog: &TlogWriter,
     signal: &Arc<TelemetrySignal>,
+    delay_from_timesync: bool,
 ) -> Result<Vec<VehicleLink>, FlyError> {
     let identity = Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id };
     mission
@@ -195,7 +202,7 @@ fn start_links(
         .iter()
         .zip(endpoints)
         .map(|(spec, endpoint)| {
-            let config = LinkConfig::new(spec.id, identity, endpoint.peer);
+            let config = LinkConfig { delay_from_timesync, ..LinkConfig::new(spec.id, identity, endpoint.peer) };
             VehicleLink::start(endpoint.socket, config, clock, Some(tlog.sink()), signal.clone())
                 .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
         })
@@ -290,9 +297,9 @@ fn fly_settings(mission: &Mission, options: &FlyOptions, period_s: f64) -> Setti
     other.insert("rate_hz".to_owned(), serde_json::json!(options.rate_hz));
     other.insert("hold_s".to_owned(), serde_json::json!(mission.fly.hold_s));
     Settings {
-        guidance: Some("gsmc".to_owned()),
+        guidance: Some(options.guidance.to_string()),
         actuators: options.actuators_label.clone(),
-        switching: Some(mission.guidance.gains.switching.to_string()),
+        switching: Some(options.guidance.switching_label(mission.guidance.gains.switching)),
         duration_s: Some(mission.fly.duration_s),
         dt_s: Some(period_s),
         integrator: None,
@@ -347,6 +354,9 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         match age {
             Some(a) => line.push_str(&format!(" | v{} {state} {:.0} ms", link.vehicle_id(), a * 1e3)),
             None => line.push_str(&format!(" | v{} no data", link.vehicle_id())),
+        }
+        if let Some(delay_us) = link.delay_estimate_us() {
+            line.push_str(&format!(" delay {:.1} ms", delay_us as f64 * 1e-3));
         }
     }
     if let Some(e) = status.shape_error_m {

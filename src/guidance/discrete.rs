@@ -150,15 +150,18 @@ impl DiscreteGsmc {
         let time_us = self.on_grid(time_us);
         let effect_us = self.on_grid(effect_us).max(time_us);
         let hold = (measured.position_m, mrp_principal(&measured.attitude));
-        let rotors = match self.predicted_at(time_us, hold) {
-            Some(predicted) => {
+        let rotors = match (self.predicted_at(time_us, hold), self.tape.first()) {
+            (Some(predicted), _) => {
                 if self.settings.estimate {
                     let interval_s = (time_us - self.tape_start_us) as f64 * 1e-6;
                     self.update_estimate(measured, &predicted.body, interval_s);
                 }
                 predicted.rotors
             }
-            None => self.model.initial_state(measured.position_m, measured.attitude).rotors,
+            // The same sample again (a real-time tick without a new one): predict from it anew,
+            // with the commands sent since.
+            (None, Some(start)) if time_us == self.tape_start_us => start.rotors.clone(),
+            _ => self.model.initial_state(measured.position_m, measured.attitude).rotors,
         };
         // The command in effect at `time_us` and the later ones are all the prediction needs.
         while self.history.len() > 1 && self.history[1].effect_us <= time_us {

@@ -35,6 +35,18 @@ pub enum GuidanceMode {
 
 formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
 
+impl GuidanceMode {
+    /// The switching function the law applies, for summaries: the mission's `switching` for
+    /// `gsmc`, the layer MATH.md section 9.4 sizes for `discrete-gsmc`, none for `pd-only`.
+    pub fn switching_label(self, switching: Switching) -> String {
+        match self {
+            GuidanceMode::Gsmc => switching.to_string(),
+            GuidanceMode::DiscreteGsmc => "boundary-layer:K(T/2+tau)".to_owned(),
+            GuidanceMode::PdOnly => "none".to_owned(),
+        }
+    }
+}
+
 /// The switching function applied to each component of `s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Switching {

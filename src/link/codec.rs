@@ -31,6 +31,9 @@ pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 /// MAVLink message id of ODOMETRY, the stream the companion asks for at its guidance rate.
 pub const ODOMETRY_MESSAGE_ID: u32 = 331;
+/// MAVLink message id of POSITION_TARGET_LOCAL_NED: the setpoint in effect, which the
+/// companion asks the vehicle to report so it can measure the loop delay.
+pub const POSITION_TARGET_MESSAGE_ID: u32 = 85;
 
 /// PX4 main modes and sub modes (`px4_custom_mode.h`), as PROTOCOL.md lists them.
 const PX4_MAIN_AUTO: u8 = 4;
@@ -172,6 +175,14 @@ pub enum VehicleMessage {
         /// Addressed system (0: broadcast or a sender without the extension).
         target_system: u8,
     },
+    /// POSITION_TARGET_LOCAL_NED: the position setpoint the vehicle flies now, as it arrived
+    /// (NED, f32), and the vehicle time it began to act.
+    PositionTarget {
+        /// `time_boot_ms` of the report: when the setpoint began to act, ms.
+        effect_ms: u32,
+        /// The setpoint's `x, y, z` exactly as carried (NED, m).
+        position_ned: [f32; 3],
+    },
     /// Any other message (counted, otherwise ignored).
     Other {
         /// Its MAVLink message id.
@@ -305,7 +316,18 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
         MavMessage::TIMESYNC(t) => {
             Ok(VehicleMessage::Timesync { tc1: t.tc1, ts1: t.ts1, target_system: t.target_system })
         }
+        MavMessage::POSITION_TARGET_LOCAL_NED(p) => {
+            Ok(VehicleMessage::PositionTarget { effect_ms: p.time_boot_ms, position_ned: [p.x, p.y, p.z] })
+        }
         other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
+    }
+}
+
+/// The `x, y, z` (NED, f32) of a SET_POSITION_TARGET_LOCAL_NED, as it goes on the wire.
+pub fn position_target_ned(message: &MavMessage) -> Option<[f32; 3]> {
+    match message {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(p) => Some([p.x, p.y, p.z]),
+        _ => None,
     }
 }
 

@@ -101,7 +101,7 @@ pub(super) fn command(
         *lock(&shared.ack_waiter) = Some(AckWaiter { command: command.mav_cmd(), results: tx, serial });
         lock(&shared.state).counters.commands += 1;
         let mut scratch = Vec::with_capacity(64);
-        shared.send(&mut scratch, &[codec::command_long(vehicle, &command, 0)]);
+        shared.send(&mut scratch, &[codec::command_long(vehicle, &command, 0)], None);
     }
     async move {
         if !has_peer {
@@ -124,7 +124,7 @@ async fn answer(
     for confirmation in 0..=COMMAND_RETRIES {
         if confirmation > 0 {
             lock(&shared.state).counters.command_retries += 1;
-            shared.send(&mut scratch, &[codec::command_long(shared.config.vehicle_id, &command, confirmation)]);
+            shared.send(&mut scratch, &[codec::command_long(shared.config.vehicle_id, &command, confirmation)], None);
         }
         let mut deadline = tokio::time::Instant::now() + COMMAND_TIMEOUT;
         loop {

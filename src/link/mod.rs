@@ -16,6 +16,7 @@
 pub mod axes;
 pub mod codec;
 pub mod command;
+pub mod echo;
 mod receive;
 pub mod signal;
 mod socket;

@@ -16,6 +16,7 @@ use super::codec::{
 use super::socket::{receive_from, DATAGRAM_MAX};
 use super::state::{IdentityProblem, LinkState, Received};
 use super::vehicle::LinkShared;
+use crate::guidance::delay::DelaySource;
 use crate::sync::lock;
 
 /// How far back a sample's time may jump and still be taken for a reordered datagram rather
@@ -167,6 +168,14 @@ fn handle_message(
             if keep_newest(&mut state.odometry, sample, now, out_of_order) {
                 state.counters.odometry += 1;
                 after.odometry_arrived = true;
+                if shared.config.delay_from_timesync {
+                    timesync_delay(shared, state, sample.time_us, now);
+                }
+            }
+        }
+        VehicleMessage::PositionTarget { effect_ms, position_ned } => {
+            if let Some(delay_us) = state.sent.delay_us(position_ned, u64::from(effect_ms) * 1000) {
+                state.delay.observe(delay_us, DelaySource::Echo);
             }
         }
         VehicleMessage::LocalPosition(position) => {
@@ -189,6 +198,21 @@ fn handle_message(
             }
         }
         VehicleMessage::Other { .. } => {}
+    }
+}
+
+/// Without the vehicle's reports of its setpoints, one measurement of the loop delay from a
+/// sample of `sample_us` (vehicle clock) read at `now`: its age on arrival through the TIMESYNC
+/// clock offset, plus half the least disturbed round trip for the way back.
+fn timesync_delay(shared: &LinkShared, state: &mut LinkState, sample_us: u64, now: Instant) {
+    let timesync = &state.counters.timesync;
+    let (Some(offset_ns), Some(rtt_us)) = (timesync.offset_ns, timesync.min_rtt_us) else {
+        return;
+    };
+    let arrival_vehicle_ns = shared.clock.ns(now).saturating_add(offset_ns);
+    let age_us = (arrival_vehicle_ns / 1000).saturating_sub(i64::try_from(sample_us).unwrap_or(i64::MAX));
+    if let Ok(age_us) = u64::try_from(age_us) {
+        state.delay.observe(age_us.saturating_add((rtt_us / 2.0) as u64), DelaySource::Timesync);
     }
 }
 
@@ -258,7 +282,7 @@ fn finish_datagram(shared: &LinkShared, after: AfterDatagram, from: SocketAddr) 
     }
     if !after.replies.is_empty() {
         let mut scratch = Vec::with_capacity(64);
-        shared.send(&mut scratch, &after.replies);
+        shared.send(&mut scratch, &after.replies, None);
     }
 }
 

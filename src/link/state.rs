@@ -8,7 +8,9 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
+use super::echo::SentSetpoints;
 use super::stats::{SequenceTracker, TimesyncStats};
+use crate::guidance::delay::DelayEstimator;
 use formation_sitl::plant::RigidBodyState;
 
 /// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped
@@ -114,6 +116,10 @@ pub struct LinkState {
     pub attitude: Option<Received<AttitudeSample>>,
     /// What `links.json` reports of the link.
     pub counters: LinkCounters,
+    /// The companion's recent position setpoints, for matching the vehicle's reports.
+    pub sent: SentSetpoints,
+    /// The loop delay, from those reports (or TIMESYNC without them).
+    pub delay: DelayEstimator,
 }
 
 /// The newest usable state of a vehicle.

@@ -76,7 +76,9 @@ impl TimesyncStats {
         if self.min_rtt_us.is_none_or(|m| rtt_us <= m) {
             self.min_rtt_us = Some(rtt_us);
             // Assume a symmetric path: the vehicle stamped tc1 half way through.
-            self.offset_ns = Some(tc1_ns - (ts1_ns + rtt_ns / 2));
+            // Saturating: a forged tc1 near i64::MIN / MAX must not wrap (or panic in a build
+            // with overflow checks).
+            self.offset_ns = Some(tc1_ns.saturating_sub(ts1_ns.saturating_add(rtt_ns / 2)));
         }
         Some(rtt_us)
     }
@@ -112,5 +114,15 @@ mod tests {
         assert_eq!(t.offset_ns, Some(5000));
         assert_eq!(t.record_answer(0, 2000, 1000), None, "from the future");
         assert_eq!(t.samples, 1);
+    }
+
+    #[test]
+    fn an_extreme_answer_saturates_instead_of_wrapping() {
+        let mut t = TimesyncStats::default();
+        assert!(t.record_answer(i64::MIN, 1000, 1400).is_some());
+        assert_eq!(t.offset_ns, Some(i64::MIN));
+        let mut t = TimesyncStats::default();
+        assert!(t.record_answer(i64::MAX, 1000, 1400).is_some());
+        assert_eq!(t.offset_ns, Some(i64::MAX - 1200));
     }
 }

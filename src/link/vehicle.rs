@@ -41,6 +41,10 @@ pub struct LinkConfig {
     pub heartbeat_period: Duration,
     /// TIMESYNC request period.
     pub timesync_period: Duration,
+    /// Measure the loop delay from TIMESYNC while the vehicle reports no setpoint (real
+    /// time only: in lockstep the vehicle's clock is simulated and TIMESYNC's wall-clock round
+    /// trip says nothing about its link).
+    pub delay_from_timesync: bool,
 }
 
 impl LinkConfig {
@@ -52,6 +56,7 @@ impl LinkConfig {
             peer,
             heartbeat_period: Duration::from_secs(1),
             timesync_period: Duration::from_secs(1),
+            delay_from_timesync: true,
         }
     }
 }
@@ -191,7 +196,27 @@ impl VehicleLink {
     /// not allocate), sends it synchronously and records every frame in the tlog.
     /// Returns false when it could not be sent (counted).
     pub fn send_now(&self, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
-        self.shared.send(scratch, messages)
+        self.shared.send(scratch, messages, None)
+    }
+
+    /// [`VehicleLink::send_now`] for a tick's setpoints: `messages[0]` is the position
+    /// setpoint, which answers the sample of `answers_us` (vehicle clock) after the companion
+    /// held it `held_us`; both are remembered to match the vehicle's report of the setpoint
+    /// in effect (the loop delay, [`crate::link::echo`]).
+    pub fn send_setpoints(
+        &self,
+        scratch: &mut Vec<u8>,
+        messages: &[MavMessage],
+        answers_us: u64,
+        held_us: u64,
+    ) -> bool {
+        let sent = messages.first().and_then(codec::position_target_ned).map(|p| (p, answers_us, held_us));
+        self.shared.send(scratch, messages, sent)
+    }
+
+    /// The loop delay estimate, µs, less the companion's own holding of a sample.
+    pub fn delay_estimate_us(&self) -> Option<u64> {
+        lock(&self.shared.state).delay.estimate_us()
     }
 
     /// Sends `command` at once (the first try goes out before this returns, so a caller that
@@ -211,7 +236,12 @@ impl LinkShared {
     /// Encodes `messages` (at most 4) into one datagram in `scratch`, sends it to the peer
     /// and records every frame in the tlog; false when there is no peer yet or the send
     /// failed (counted).
-    pub(super) fn send(&self, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
+    pub(super) fn send(
+        &self,
+        scratch: &mut Vec<u8>,
+        messages: &[MavMessage],
+        setpoint: Option<([f32; 3], u64, u64)>,
+    ) -> bool {
         let Some(peer) = *lock(&self.peer) else {
             return false;
         };
@@ -234,6 +264,9 @@ impl LinkShared {
         if ok {
             state.counters.datagrams_out += 1;
             state.counters.frames_out += count as u64;
+            if let Some((position_ned, answers_us, held_us)) = setpoint {
+                state.sent.note(position_ned, answers_us, held_us);
+            }
         } else {
             state.counters.send_errors += 1;
         }
@@ -250,7 +283,7 @@ async fn heartbeat_loop(shared: Arc<LinkShared>) {
     loop {
         // The first tick is immediate: a vehicle that waits for a peer learns us at once.
         interval.tick().await;
-        shared.send(&mut scratch, std::slice::from_ref(&heartbeat));
+        shared.send(&mut scratch, std::slice::from_ref(&heartbeat), None);
     }
 }
 
@@ -265,6 +298,6 @@ async fn timesync_loop(shared: Arc<LinkShared>) {
         let now_ns = shared.clock.ns(Instant::now()).max(1);
         lock(&shared.timesync_sent)[slot] = now_ns;
         slot = (slot + 1) % TIMESYNC_OUTSTANDING;
-        shared.send(&mut scratch, &[codec::timesync_request(shared.config.vehicle_id, now_ns)]);
+        shared.send(&mut scratch, &[codec::timesync_request(shared.config.vehicle_id, now_ns)], None);
     }
 }

@@ -345,22 +345,12 @@ pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Setting
     Settings {
         guidance: Some(options.guidance.to_string()),
         actuators: Some(options.actuators.to_string()),
-        switching: Some(switching_label(options.guidance, options.switching)),
+        switching: Some(options.guidance.switching_label(options.switching)),
         duration_s: Some(options.duration_s),
         dt_s: Some(options.dt_s),
         integrator: Some(options.integrator.to_string()),
         disturbance: Some(disturbance_label.to_owned()),
         other: link_settings(options.effective_link().as_ref()),
-    }
-}
-
-/// The switching function a law applies: the mission's for `gsmc`, the layer MATH.md section
-/// 9.4 sizes for `discrete-gsmc`, none for `pd-only`.
-pub fn switching_label(guidance: GuidanceMode, switching: Switching) -> String {
-    match guidance {
-        GuidanceMode::Gsmc => switching.to_string(),
-        GuidanceMode::DiscreteGsmc => "boundary-layer:K(T/2+tau)".to_owned(),
-        GuidanceMode::PdOnly => "none".to_owned(),
     }
 }
 

@@ -332,6 +332,16 @@ impl TickClock {
         }
     }
 
+    /// How long the companion has held `telemetry`'s sample at `tick` before answering it, µs
+    /// of the vehicle's clock: the wall time since its arrival in real time, 0 in lockstep
+    /// (the vehicle's clock waits for the answer).
+    pub fn held_us(&self, tick: &Tick, telemetry: &Telemetry) -> u64 {
+        match self.pacing {
+            LoopPacing::Realtime { .. } => tick.wake.saturating_duration_since(telemetry.received).as_micros() as u64,
+            LoopPacing::Lockstep { .. } => 0,
+        }
+    }
+
     /// `time_boot_ms` of the setpoints sent at `tick`: the companion's clock (real time), or
     /// the vehicle's sample's own time so the SITL's lockstep barrier releases.
     pub fn boot_ms(&self, tick: &Tick, telemetry: Option<&Telemetry>) -> u32 {

@@ -1,14 +1,16 @@
 //! One vehicle's part of a control tick, pure: from its telemetry and the ages of its data,
 //! whether it is lost (or back), which reference it flies (the mission's, or before t = 0 one
-//! at rest at its hold pose), and its command: the GSMC's, or a bounded fallback for a lost
-//! vehicle and in place of a non-finite GSMC command. No clock, no socket: the loop passes in
-//! the time and the ages (`clock`) and sends the result.
+//! at rest at its hold pose), and its command: the law's (`gsmc`, `discrete-gsmc` with its
+//! memory, or `pd-only`), or a bounded fallback for a lost vehicle and in place of a
+//! non-finite command. No clock, no socket: the loop passes in the time, the ages and the
+//! sample's timing (`clock`) and sends the result.
 
 use formation_sitl::attitude::mrp_principal;
 use formation_sitl::plant::RigidBodyState;
 use nalgebra::{Vector3, Vector6};
 
 use crate::daemon::lifecycle::{loss, LossReason};
+use crate::guidance::discrete::DiscreteGsmc;
 use crate::guidance::{self, Command, GuidanceGains};
 use crate::mission::{Mission, OnVehicleLost};
 use crate::shaper::{Reference, StartPose, VehicleReference};
@@ -62,6 +64,29 @@ pub struct VehicleFacts {
     pub telemetry_age_s: Option<f64>,
     /// Age of its last heartbeat, s (`None`: never received).
     pub heartbeat_age_s: Option<f64>,
+    /// When that state was sampled and when a command answering it now will act, on the
+    /// vehicle's clock (what `discrete-gsmc` predicts over).
+    pub timing: Option<SampleTiming>,
+}
+
+/// A sample's time and its answer's effect time, vehicle clock, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SampleTiming {
+    /// The sample's `time_usec`.
+    pub sample_us: u64,
+    /// The sample's time plus the loop delay estimate and the companion's holding of it.
+    pub effect_us: u64,
+}
+
+/// The law a vehicle is flown with, with its memory.
+#[derive(Debug, Clone)]
+pub enum VehicleLaw {
+    /// The paper's GSMC: no memory.
+    Gsmc,
+    /// The discrete-time GSMC: commands in flight, prediction, disturbance estimate.
+    Discrete(Box<DiscreteGsmc>),
+    /// The PD alone, commanded the reference.
+    PdOnly,
 }
 
 /// What a vehicle is to fly at a tick.
@@ -77,7 +102,27 @@ pub enum Target<'a> {
         reference: &'a VehicleReference,
         /// Mission time, s.
         t_s: f64,
+        /// The vehicle's clock at mission t = 0, µs: maps the vehicle times `discrete-gsmc`
+        /// works in to mission time (`None`: it had no telemetry then; its sample time is taken
+        /// for `t_s`).
+        start_us: Option<u64>,
     },
+}
+
+impl Target<'_> {
+    /// The reference at vehicle time `t_us`, for a sample taken at `sample_us`.
+    fn at_vehicle_time(&self, t_us: u64, sample_us: u64) -> Reference {
+        match *self {
+            Target::Hold(pose) => at_rest(&pose),
+            Target::Mission { reference, t_s, start_us } => {
+                let t = match start_us {
+                    Some(start) => (t_us as f64 - start as f64) * 1e-6,
+                    None => t_s + (t_us as f64 - sample_us as f64) * 1e-6,
+                };
+                reference.at(t)
+            }
+        }
+    }
 }
 
 /// What the steps of all vehicles have recorded over a flight.
@@ -101,18 +146,25 @@ pub struct Steered {
 }
 
 /// One vehicle as the step follows it from tick to tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct VehicleStep {
     /// The vehicle's system id.
     pub vehicle: u8,
     /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`].
     lost: Option<usize>,
+    /// Its law.
+    law: VehicleLaw,
 }
 
 impl VehicleStep {
-    /// A vehicle not lost.
-    pub fn new(vehicle: u8) -> VehicleStep {
-        VehicleStep { vehicle, lost: None }
+    /// A vehicle not lost, flown with `law`.
+    pub fn new(vehicle: u8, law: VehicleLaw) -> VehicleStep {
+        VehicleStep { vehicle, lost: None, law }
+    }
+
+    /// Its law (for its estimates).
+    pub fn law(&self) -> &VehicleLaw {
+        &self.law
     }
 
     /// Lost and not back yet.
@@ -131,7 +183,7 @@ impl VehicleStep {
         record: &mut StepRecord,
     ) -> Steered {
         let (flown, reference) = match target {
-            Target::Mission { reference, t_s } => {
+            Target::Mission { reference, t_s, .. } => {
                 self.detect_loss(settings, facts, t_s, record);
                 let r = reference.at(t_s);
                 (r, Some(r))
@@ -140,17 +192,44 @@ impl VehicleStep {
         };
         let command = match (self.lost, facts.state) {
             (None, Some(state)) => {
-                let command = guidance::command(&flown, &state, &settings.gains);
+                let command = self.law_command(settings, &flown, &state, facts.timing, &target);
                 if command.position_m.iter().chain(command.attitude_mrp.iter()).all(|x| x.is_finite()) {
                     command
                 } else {
                     record.non_finite_commands += 1;
-                    bounded(&flown)
+                    self.sent_instead(bounded(&flown), facts.timing)
                 }
             }
-            _ => bounded(&flown),
+            _ => self.sent_instead(bounded(&flown), facts.timing),
         };
         Steered { command, reference }
+    }
+
+    /// The law's command for `state`, sampled as `timing` says.
+    fn law_command(
+        &mut self,
+        settings: &StepSettings,
+        flown: &Reference,
+        state: &RigidBodyState,
+        timing: Option<SampleTiming>,
+        target: &Target<'_>,
+    ) -> Command {
+        match (&mut self.law, timing) {
+            (VehicleLaw::Discrete(law), Some(t)) => {
+                law.command(t.sample_us, state, t.effect_us, |u| target.at_vehicle_time(u, t.sample_us))
+            }
+            (VehicleLaw::PdOnly, _) => guidance::pd_only(flown, state),
+            (VehicleLaw::Gsmc | VehicleLaw::Discrete(_), _) => guidance::command(flown, state, &settings.gains),
+        }
+    }
+
+    /// A fallback sent in place of the law's command: `discrete-gsmc` must know it is in
+    /// flight.
+    fn sent_instead(&mut self, command: Command, timing: Option<SampleTiming>) -> Command {
+        if let (VehicleLaw::Discrete(law), Some(t)) = (&mut self.law, timing) {
+            law.record(t.effect_us, &command);
+        }
+        command
     }
 
     /// Opens a loss event when the vehicle's data times out, and closes it at mission time
@@ -176,6 +255,10 @@ impl VehicleStep {
                     event.recovered_at_s = Some(t_s);
                 }
                 self.lost = None;
+                // What it predicted and estimated is of before the outage.
+                if let VehicleLaw::Discrete(law) = &mut self.law {
+                    law.reset();
+                }
             }
             _ => {}
         }
@@ -243,7 +326,7 @@ mod tests {
     }
 
     fn fresh(state: RigidBodyState) -> VehicleFacts {
-        VehicleFacts { state: Some(state), telemetry_age_s: Some(0.002), heartbeat_age_s: Some(0.4) }
+        VehicleFacts { state: Some(state), telemetry_age_s: Some(0.002), heartbeat_age_s: Some(0.4), timing: None }
     }
 
     #[test]
@@ -254,10 +337,14 @@ mod tests {
         let r = reference.at(0.0);
         let state = RigidBodyState::at_rest(r.position_m + Vector3::new(0.3, 0.0, 0.0), r.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(1), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
 
-        let steered =
-            vehicle.step(&settings(&m), &stale, Target::Mission { reference: &reference, t_s: 0.0 }, &mut record);
+        let steered = vehicle.step(
+            &settings(&m),
+            &stale,
+            Target::Mission { reference: &reference, t_s: 0.0, start_us: None },
+            &mut record,
+        );
 
         assert!(vehicle.is_lost());
         assert_eq!(steered.command.position_m, r.position_m);
@@ -277,7 +364,7 @@ mod tests {
         let pose = StartPose { position_m: Vector3::new(1.0, 2.0, 3.0), attitude: UnitQuaternion::identity() };
         let mut state = RigidBodyState::at_rest(pose.position_m, pose.attitude);
         state.velocity_mps.x = f64::NAN;
-        let (mut vehicle, mut record) = (VehicleStep::new(2), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
 
         let steered = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut record);
 
@@ -296,7 +383,7 @@ mod tests {
         // 0.1 m beside the hold pose, its data 10 s old: nobody is lost before t = 0.
         let state = RigidBodyState::at_rest(pose.position_m + Vector3::new(0.1, 0.0, 0.0), pose.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(10.0), heartbeat_age_s: None, ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(2), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
 
         let steered = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut record);
 
@@ -310,8 +397,8 @@ mod tests {
         let m = mission();
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
-        let (mut vehicle, mut record) = (VehicleStep::new(3), StepRecord::default());
-        let at = |t_s| Target::Mission { reference: &reference, t_s };
+        let (mut vehicle, mut record) = (VehicleStep::new(3, VehicleLaw::Gsmc), StepRecord::default());
+        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -333,17 +420,22 @@ mod tests {
         let mut m = mission();
         m.fly.on_vehicle_lost = OnVehicleLost::HoldAll;
         let reference = reference(&m, 0.0);
-        let never = VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None };
+        let never = VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None, timing: None };
         let mut record = StepRecord::default();
         let settings = settings(&m);
 
-        let steered = VehicleStep::new(1).step(
+        let steered = VehicleStep::new(1, VehicleLaw::Gsmc).step(
             &settings,
             &never,
-            Target::Mission { reference: &reference, t_s: 1.0 },
+            Target::Mission { reference: &reference, t_s: 1.0, start_us: None },
             &mut record,
         );
-        VehicleStep::new(2).step(&settings, &never, Target::Mission { reference: &reference, t_s: 1.5 }, &mut record);
+        VehicleStep::new(2, VehicleLaw::Gsmc).step(
+            &settings,
+            &never,
+            Target::Mission { reference: &reference, t_s: 1.5, start_us: None },
+            &mut record,
+        );
 
         assert_eq!(record.losses.len(), 2);
         assert_eq!(record.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
