@@ -37,6 +37,7 @@ fn bench_tick(c: &mut Criterion) {
                 configured_peer: peer,
                 telemetry: TelemetryConfig::default().with_state_rate_hz(50.0),
                 autopilot: AutopilotConfig::default(),
+                model: model.clone(),
                 unix_time_at_boot_us: None,
             },
             state.body,

@@ -239,6 +239,13 @@ impl Autopilot {
         &self.config
     }
 
+    /// A new offboard-loss timeout (PARAM_SET of `COM_OF_LOSS_T`), in effect at once: the
+    /// stream counts as lost once it has been silent this long.
+    pub fn set_offboard_loss_timeout_s(&mut self, timeout_s: f64) {
+        self.config.offboard_loss_timeout_s = timeout_s;
+        self.loss_timeout_us = seconds_to_us(timeout_s);
+    }
+
     /// True while armed.
     pub fn armed(&self) -> bool {
         self.armed

@@ -11,6 +11,8 @@
 // deprecated in common.xml but still sent by real clients; PROTOCOL.md requires PING answered.
 #![allow(deprecated)]
 
+mod params;
+
 use std::net::SocketAddr;
 
 use mavlink::dialects::common::{
@@ -27,9 +29,12 @@ use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use crate::airframe::ROTOR_COUNT;
 use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome, VehicleStatus};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
+use crate::flight_control::PdGains;
 use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
+use crate::parameters::Parameters;
 use crate::plant::RigidBodyState;
 use crate::telemetry::{Due, IntervalRequest, Stream, TelemetryConfig, TelemetrySchedule};
+use crate::vehicle::VehicleModel;
 
 /// Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1): MAVSDK wants heartbeats from it.
 pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
@@ -116,6 +121,8 @@ pub struct EndpointConfig {
     pub telemetry: TelemetryConfig,
     /// Mode and failsafe tunables.
     pub autopilot: AutopilotConfig,
+    /// The vehicle's model: its parameters report the airframe and the PD gains.
+    pub model: VehicleModel,
     /// Unix time at boot for SYSTEM_TIME, `None` to send 0 ("unknown", as in lockstep, where
     /// no wall clock may enter the output).
     pub unix_time_at_boot_us: Option<u64>,
@@ -157,6 +164,10 @@ pub struct Endpoint {
     last_reject_log_us: Option<u64>,
     rejects_since_log: u64,
     commands_handled: u64,
+    parameters: Parameters,
+    param_listings: Vec<params::Listing>,
+    /// Id of the last multi-chunk STATUSTEXT (0 is "a single chunk").
+    statustext_id: u16,
 }
 
 impl Endpoint {
@@ -165,6 +176,9 @@ impl Endpoint {
         Self {
             schedule: TelemetrySchedule::new(&config.telemetry),
             autopilot: Autopilot::new(config.autopilot, &home),
+            parameters: Parameters::new(&config.model, &config.autopilot),
+            param_listings: Vec::new(),
+            statustext_id: 0,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -207,6 +221,16 @@ impl Endpoint {
         self.commands_handled
     }
 
+    /// The parameters in effect.
+    pub fn parameters(&self) -> &Parameters {
+        &self.parameters
+    }
+
+    /// The PD gains the vehicle flies now (its parameters `FMT_K*`).
+    pub fn pd_gains(&self) -> &PdGains {
+        self.parameters.gains()
+    }
+
     /// Every address telemetry goes to: the configured peer and the live dynamic ones.
     pub fn destinations(&self) -> impl Iterator<Item = SocketAddr> + '_ {
         let configured = self.config.configured_peer;
@@ -239,6 +263,34 @@ impl Endpoint {
     fn send(&mut self, to: To, message: &MavMessage, out: &mut Vec<Outbound>) {
         let frame = self.encode(message);
         out.push(Outbound { to, frame });
+    }
+
+    /// A STATUSTEXT to every peer; a text longer than one message's 50 bytes goes in chunks
+    /// with a shared non-zero `id` and `chunk_seq` 0, 1, ..., the last one holding a null
+    /// (MAVLink 2's long STATUSTEXT).
+    fn status_text(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<Outbound>) {
+        const CHUNK: usize = 50;
+        let bytes = text.as_bytes();
+        if bytes.len() <= CHUNK {
+            let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 });
+            self.send(To::AllPeers, &message, out);
+            return;
+        }
+        self.statustext_id = self.statustext_id.checked_add(1).unwrap_or(1);
+        // A text of a whole number of chunks ends with an empty one: the null ends it.
+        let chunks = bytes.len() / CHUNK + 1;
+        for seq in 0..chunks {
+            let mut chunk = [0u8; CHUNK];
+            let part = &bytes[(seq * CHUNK).min(bytes.len())..((seq + 1) * CHUNK).min(bytes.len())];
+            chunk[..part.len()].copy_from_slice(part);
+            let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: chunk.into(),
+                id: self.statustext_id,
+                chunk_seq: seq as u8,
+            });
+            self.send(To::AllPeers, &message, out);
+        }
     }
 
     fn addressed_to_us(&self, target_system: Option<u8>, target_component: Option<u8>) -> bool {
@@ -346,6 +398,9 @@ impl Endpoint {
                 });
                 self.send(To::Peer(from), &answer, out);
             }
+            MavMessage::PARAM_REQUEST_LIST(_) => self.request_param_list(from),
+            MavMessage::PARAM_REQUEST_READ(request) => self.read_param(from, requester, request, out),
+            MavMessage::PARAM_SET(request) => self.set_param(from, requester, request, out),
             MavMessage::PING(p) if p.target_system == 0 && p.target_component == 0 => {
                 let answer = MavMessage::PING(PING_DATA {
                     time_usec: p.time_usec,
@@ -521,14 +576,14 @@ impl Endpoint {
             AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed"),
         };
         tracing::warn!(system_id = self.config.system_id, t_s = view.time_us as f64 * 1e-6, "{text}");
-        let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 });
-        self.send(To::AllPeers, &message, out);
+        self.status_text(severity, text, out);
         Some(event)
     }
 
     /// The telemetry due at `view.time_us`, for every peer; returns what was due (a stream
     /// is due, and its schedule advances, even when there is nobody to send it to).
     pub fn telemetry(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Due {
+        self.send_param_listings(params::PARAMS_PER_STEP, out);
         let due = self.schedule.due(view.time_us);
         if due.is_empty() {
             return due;
@@ -547,8 +602,10 @@ impl Endpoint {
     }
 
     /// Heartbeat and the state messages now, outside the schedule: lockstep sends them while
-    /// simulated time stands still, so clients discover the vehicle and see its state.
+    /// simulated time stands still, so clients discover the vehicle and see its state. A
+    /// parameter listing under way is sent whole (no fast telemetry competes with it then).
     pub fn keepalive(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
+        self.send_param_listings(usize::MAX, out);
         self.expire_peers(view.time_us);
         for stream in [Stream::Heartbeat, Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed] {
             let message = self.build(stream, view);
@@ -724,6 +781,7 @@ impl Endpoint {
         MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
             capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
             // "FORM" and the system id: unique per vehicle, stable across runs.
@@ -799,6 +857,7 @@ mod tests {
             configured_peer: None,
             telemetry: TelemetryConfig::default(),
             autopilot: AutopilotConfig::default(),
+            model: VehicleModel::reference(crate::vehicle::ActuatorModel::Rotors),
             unix_time_at_boot_us: None,
         };
         Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))

@@ -14,6 +14,7 @@
 //! - [`rng`]: the seeded generator behind every random thing.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
 //! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
+//! - [`parameters`]: the parameter table, its values, PX4's wire encoding, PARAM_SET rules.
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
 //! - [`codec`]: datagram framing with drop reasons, encoding, setpoint validation (pure).
 //! - [`endpoint`]: one vehicle's MAVLink side: commands, ACKs, setpoints, telemetry, peers.
@@ -29,6 +30,7 @@ pub mod endpoint;
 pub mod faults;
 pub mod flight_control;
 pub mod frames;
+pub mod parameters;
 pub mod plant;
 pub mod rng;
 pub mod rotor;

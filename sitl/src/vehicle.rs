@@ -151,11 +151,25 @@ impl VehicleModel {
         disturbance: &Wrench,
         dt_s: f64,
     ) -> StepReport {
+        self.step_with_gains(state, &self.gains, commanded_position_m, commanded_mrp, disturbance, dt_s)
+    }
+
+    /// [`VehicleModel::step`] with other PD gains than the model's (a vehicle whose gains
+    /// were set as parameters).
+    pub fn step_with_gains(
+        &self,
+        state: &mut VehicleState,
+        gains: &PdGains,
+        commanded_position_m: &Vector3<f64>,
+        commanded_mrp: &Vector3<f64>,
+        disturbance: &Wrench,
+        dt_s: f64,
+    ) -> StepReport {
         let commanded = pd_wrench(
             &state.body,
             commanded_position_m,
             commanded_mrp,
-            &self.gains,
+            gains,
             self.mass.mass_kg,
             &self.mass.inertia_kgm2,
         );

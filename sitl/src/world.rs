@@ -730,7 +730,14 @@ impl SimVehicle {
         let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
         let report = match self.endpoint.autopilot().control(now_us) {
             Control::Idle => self.model.apply_wrench(&mut self.state, Wrench::default(), &wrench_d, dt_s),
-            Control::Pd { position_m, mrp } => self.model.step(&mut self.state, &position_m, &mrp, &wrench_d, dt_s),
+            Control::Pd { position_m, mrp } => self.model.step_with_gains(
+                &mut self.state,
+                self.endpoint.pd_gains(),
+                &position_m,
+                &mrp,
+                &wrench_d,
+                dt_s,
+            ),
         };
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
         self.landed = apply_ground_contact(&mut self.state.body, net_upward_n);
@@ -787,6 +794,7 @@ fn build_vehicles(
                         offboard_loss_timeout_s: config.offboard_loss_timeout_s,
                         ..AutopilotConfig::default()
                     },
+                    model: v.model.clone(),
                     unix_time_at_boot_us,
                 },
                 state.body,

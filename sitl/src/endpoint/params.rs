@@ -1,0 +1,340 @@
+//! The endpoint's side of MAVLink's parameter protocol: PARAM_REQUEST_LIST (every
+//! PARAM_VALUE, a few per physics step), PARAM_REQUEST_READ (by id, or by index when
+//! `param_index ≥ 0`), PARAM_SET (the value in effect afterwards, also when refused, with a
+//! STATUSTEXT saying why). The table and its rules are [`crate::parameters`].
+//!
+//! As PX4's `mavlink_parameters.cpp`: an unknown id or index is answered with PARAM_ERROR
+//! `DOES_NOT_EXIST`; PARAM_VALUE carries `param_count` and `param_index`. Unlike PX4, a PARAM_SET
+//! of the wrong type is answered too (PX4 ignores it), and no `_HASH_CHECK` is sent (it only
+//! lets QGroundControl skip a download it can do anyway).
+
+use std::net::SocketAddr;
+
+use mavlink::dialects::common::{
+    MavMessage, MavParamError, MavSeverity, PARAM_ERROR_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA,
+};
+
+use super::{Endpoint, Outbound, To};
+use crate::parameters::{self, Effect, Refusal};
+
+/// PARAM_VALUEs of a PARAM_REQUEST_LIST sent per physics step: a 1 kHz world sends the 21 in
+/// 6 ms, and the datagrams never pile up in the socket buffer beside 1 kHz telemetry (PX4 sends
+/// up to 20 per pass of its MAVLink loop over UDP, 3 over a radio).
+pub const PARAMS_PER_STEP: usize = 4;
+
+/// A PARAM_REQUEST_LIST being answered.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Listing {
+    to: SocketAddr,
+    next: usize,
+}
+
+impl Endpoint {
+    /// PARAM_REQUEST_LIST: (re)start the listing for the requester; a repeated request starts
+    /// it over, as PX4 does.
+    pub(super) fn request_param_list(&mut self, from: SocketAddr) {
+        match self.param_listings.iter_mut().find(|l| l.to == from) {
+            Some(listing) => listing.next = 0,
+            None => {
+                if self.param_listings.len() >= super::MAX_PEERS {
+                    self.param_listings.remove(0);
+                }
+                self.param_listings.push(Listing { to: from, next: 0 });
+            }
+        }
+    }
+
+    /// Sends up to `budget` PARAM_VALUEs of the listings under way.
+    pub(super) fn send_param_listings(&mut self, mut budget: usize, out: &mut Vec<Outbound>) {
+        while budget > 0 && !self.param_listings.is_empty() {
+            let listing = &mut self.param_listings[0];
+            let (to, index) = (listing.to, listing.next);
+            listing.next += 1;
+            if listing.next >= parameters::COUNT {
+                self.param_listings.remove(0);
+            }
+            self.send_param_value(To::Peer(to), index, out);
+            budget -= 1;
+        }
+    }
+
+    /// PARAM_REQUEST_READ: by index when `param_index ≥ 0`, else by id.
+    pub(super) fn read_param(
+        &mut self,
+        from: SocketAddr,
+        requester: (u8, u8),
+        request: &PARAM_REQUEST_READ_DATA,
+        out: &mut Vec<Outbound>,
+    ) {
+        let index = if request.param_index >= 0 {
+            Some(request.param_index as usize).filter(|i| *i < parameters::COUNT)
+        } else {
+            parameters::index_of(&request.param_id)
+        };
+        match index {
+            Some(index) => self.send_param_value(To::Peer(from), index, out),
+            None => self.send_param_error(from, requester, request.param_id.into(), request.param_index, out),
+        }
+    }
+
+    /// PARAM_SET: applies it when allowed; answers with the value in effect either way.
+    pub(super) fn set_param(
+        &mut self,
+        from: SocketAddr,
+        requester: (u8, u8),
+        request: &PARAM_SET_DATA,
+        out: &mut Vec<Outbound>,
+    ) {
+        let raw_id: [u8; parameters::PARAM_ID_LEN] = request.param_id.into();
+        let Some(index) = parameters::index_of(&raw_id) else {
+            let id = String::from_utf8_lossy(parameters::id_bytes(&raw_id)).into_owned();
+            self.send_param_error(from, requester, raw_id, -1, out);
+            self.refuse(&Refusal::Unknown { id }, out);
+            return;
+        };
+        let armed = self.autopilot.armed();
+        let result = self
+            .parameters
+            .decode_set(index, request.param_value, request.param_type)
+            .and_then(|value| self.parameters.set(index, value, armed));
+        match result {
+            Ok(effect) => {
+                if let Effect::OffboardLossTimeout(s) = effect {
+                    self.autopilot.set_offboard_loss_timeout_s(s);
+                }
+                tracing::info!(system_id = self.config.system_id, id = parameters::id(index), "parameter set");
+                // Every client sees the change (MAVLink's parameter protocol broadcasts it).
+                self.send_param_value(To::AllPeers, index, out);
+            }
+            Err(refusal) => {
+                self.send_param_value(To::Peer(from), index, out);
+                self.refuse(&refusal, out);
+            }
+        }
+    }
+
+    fn refuse(&mut self, refusal: &Refusal, out: &mut Vec<Outbound>) {
+        tracing::warn!(system_id = self.config.system_id, "parameter refused: {refusal}");
+        self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &refusal.to_string(), out);
+    }
+
+    fn send_param_value(&mut self, to: To, index: usize, out: &mut Vec<Outbound>) {
+        let (Some(id), Some(value)) = (parameters::id(index), self.parameters.value(index)) else {
+            return;
+        };
+        let (param_value, param_type) = value.to_wire();
+        let message = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value,
+            param_count: parameters::COUNT as u16,
+            param_index: index as u16,
+            param_id: parameters::encode_id(id).into(),
+            param_type,
+        });
+        self.send(to, &message, out);
+    }
+
+    fn send_param_error(
+        &mut self,
+        from: SocketAddr,
+        requester: (u8, u8),
+        param_id: [u8; parameters::PARAM_ID_LEN],
+        param_index: i16,
+        out: &mut Vec<Outbound>,
+    ) {
+        let message = MavMessage::PARAM_ERROR(PARAM_ERROR_DATA {
+            param_index,
+            target_system: requester.0,
+            target_component: requester.1,
+            param_id: param_id.into(),
+            error: MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+        });
+        self.send(To::Peer(from), &message, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::common::{MavParamType, PARAM_REQUEST_LIST_DATA};
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    use super::*;
+    use crate::airframe::ROTOR_COUNT;
+    use crate::autopilot::AutopilotConfig;
+    use crate::codec::{self, Frame};
+    use crate::endpoint::{EndpointConfig, VehicleView};
+    use crate::plant::RigidBodyState;
+    use crate::telemetry::TelemetryConfig;
+    use crate::vehicle::{ActuatorModel, VehicleModel};
+
+    const FROM: &str = "127.0.0.1:9";
+
+    fn endpoint() -> Endpoint {
+        let config = EndpointConfig {
+            system_id: 1,
+            configured_peer: None,
+            // Telemetry off: only the answers come out.
+            telemetry: TelemetryConfig::default().with_state_rate_hz(0.0),
+            autopilot: AutopilotConfig::default(),
+            model: VehicleModel::reference(ActuatorModel::Rotors),
+            unix_time_at_boot_us: None,
+        };
+        Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))
+    }
+
+    fn handle(ep: &mut Endpoint, message: MavMessage, out: &mut Vec<Outbound>) {
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let failed = [false; ROTOR_COUNT];
+        let view = VehicleView { time_us: 0, body: &body, landed: true, rotor_failed: &failed };
+        let datagram = codec::decode_datagram(codec::encode(&message, 245, 191, 0).raw_bytes());
+        ep.handle_datagram(FROM.parse().unwrap(), &datagram, &view, out);
+    }
+
+    fn messages(out: &[Outbound]) -> Vec<MavMessage> {
+        out.iter()
+            .flat_map(|o| codec::decode_datagram(o.frame.raw_bytes()).frames)
+            .filter_map(|f| match f {
+                Frame::Message { message, .. } => Some(*message),
+                Frame::UnknownCommand { .. } => None,
+            })
+            .collect()
+    }
+
+    fn values(out: &[Outbound]) -> Vec<PARAM_VALUE_DATA> {
+        messages(out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_VALUE(v) => Some(v),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn texts(out: &[Outbound]) -> Vec<String> {
+        messages(out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_owned()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn set(id: &str, value: f32, param_type: MavParamType) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: parameters::encode_id(id).into(),
+            param_type,
+        })
+    }
+
+    fn read(id: &str, param_index: i16) -> MavMessage {
+        MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index,
+            target_system: 1,
+            target_component: 1,
+            param_id: parameters::encode_id(id).into(),
+        })
+    }
+
+    #[test]
+    fn a_listing_goes_out_a_few_per_step_each_parameter_once() {
+        let mut ep = endpoint();
+        let mut out = Vec::new();
+        let list = MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: 1 });
+        handle(&mut ep, list, &mut out);
+        assert!(values(&out).is_empty(), "paced: nothing before the first step");
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let failed = [false; ROTOR_COUNT];
+        let mut per_step = Vec::new();
+        let mut all = Vec::new();
+        for step in 0..10u64 {
+            let view = VehicleView { time_us: step * 1000, body: &body, landed: true, rotor_failed: &failed };
+            let mut step_out = Vec::new();
+            ep.telemetry(&view, &mut step_out);
+            let got = values(&step_out);
+            per_step.push(got.len());
+            all.extend(got);
+        }
+        assert_eq!(per_step, vec![4, 4, 4, 4, 4, 1, 0, 0, 0, 0]);
+        let indices: Vec<u16> = all.iter().map(|v| v.param_index).collect();
+        assert_eq!(indices, (0..parameters::COUNT as u16).collect::<Vec<_>>());
+        assert!(all.iter().all(|v| usize::from(v.param_count) == parameters::COUNT));
+        assert_eq!(all[0].param_id.to_str(), Ok("FMT_K1_X"));
+        let proto = all.iter().find(|v| v.param_id.to_str() == Ok("FMT_PROTO")).unwrap();
+        assert_eq!(proto.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+        assert_eq!(proto.param_value.to_bits(), 1);
+    }
+
+    #[test]
+    fn reads_by_id_and_by_index_and_unknown_ones_get_param_error() {
+        let mut ep = endpoint();
+        let mut out = Vec::new();
+        handle(&mut ep, read("FMT_MASS", -1), &mut out);
+        // The index wins over the id when it is ≥ 0 (MAVLink's PARAM_REQUEST_READ).
+        handle(&mut ep, read("FMT_MASS", 19), &mut out);
+        handle(&mut ep, read("NO_SUCH", -1), &mut out);
+        handle(&mut ep, read("", 21), &mut out);
+        let got = values(&out);
+        assert_eq!(got.len(), 2);
+        assert_eq!((got[0].param_id.to_str(), got[0].param_index, got[0].param_value), (Ok("FMT_MASS"), 12, 1.0));
+        assert_eq!((got[1].param_id.to_str(), got[1].param_index), (Ok("COM_OF_LOSS_T"), 19));
+        let errors: Vec<_> = messages(&out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_ERROR(e) => Some((e.param_index, e.error, e.target_system)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            errors,
+            vec![
+                (-1, MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST, 245),
+                (21, MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST, 245)
+            ]
+        );
+    }
+
+    #[test]
+    fn a_set_is_answered_with_the_value_in_effect_and_a_refusal_says_why() {
+        let mut ep = endpoint();
+        let mut out = Vec::new();
+        handle(&mut ep, set("FMT_K1_Z", 4.0, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
+        assert_eq!(values(&out)[0].param_value, 4.0);
+        assert_eq!(ep.pd_gains().k1.z, 4.0);
+        assert!(texts(&out).is_empty());
+        // Armed: refused, the old value comes back, a STATUSTEXT says why.
+        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        ep.autopilot_mut().arm_disarm(true, false, 0, &body, true);
+        out.clear();
+        handle(&mut ep, set("FMT_K1_Z", 7.0, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
+        assert_eq!(values(&out)[0].param_value, 4.0);
+        assert_eq!(ep.pd_gains().k1.z, 4.0);
+        assert_eq!(texts(&out), vec!["FMT_K1_Z: gains are set only while disarmed"]);
+        // The timeout may be set armed, and acts on the autopilot.
+        out.clear();
+        handle(&mut ep, set("COM_OF_LOSS_T", 0.5, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
+        assert_eq!(values(&out)[0].param_value, 0.5);
+        assert_eq!(ep.autopilot().config().offboard_loss_timeout_s, 0.5);
+        // Read-only, with a long reason: chunked STATUSTEXT.
+        out.clear();
+        handle(&mut ep, set("FMT_ROT_FMAX", 8.0, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
+        assert_eq!(values(&out)[0].param_value, 6.0);
+        let chunks: Vec<(u16, u8)> = messages(&out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some((t.id, t.chunk_seq)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(chunks, vec![(1, 0), (1, 1)]);
+        assert_eq!(texts(&out).concat(), "FMT_ROT_FMAX is read-only: a physical property of the airframe");
+        // Unknown: STATUSTEXT and PARAM_ERROR, no value.
+        out.clear();
+        handle(&mut ep, set("FMT_K5_X", 1.0, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
+        assert!(values(&out).is_empty());
+        assert_eq!(texts(&out), vec!["PARAM_SET FMT_K5_X: no such parameter"]);
+        assert!(messages(&out).iter().any(|m| matches!(m, MavMessage::PARAM_ERROR(_))));
+    }
+}
