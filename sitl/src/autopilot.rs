@@ -145,6 +145,43 @@ pub enum Refusal {
     ArmInLand,
 }
 
+/// Where a target the vehicle flies comes from, and the vehicle time (µs) of the physics step
+/// at which it began to act.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetOrigin {
+    /// The latest setpoint received, flown since `since_us` (its arrival, or the moment the
+    /// stream began to be flown: Offboard selected, armed, a stale stream resumed).
+    Received {
+        /// First step it acted on.
+        since_us: u64,
+    },
+    /// The vehicle's own target: the hold of HOLD or of a stale stream, the landing, the pose
+    /// Offboard was entered with, or the level attitude a position-only stream holds.
+    Own {
+        /// First step it acted on.
+        since_us: u64,
+    },
+}
+
+impl TargetOrigin {
+    /// The step it began to act at.
+    pub fn since_us(self) -> u64 {
+        match self {
+            TargetOrigin::Received { since_us } | TargetOrigin::Own { since_us } => since_us,
+        }
+    }
+}
+
+/// What the vehicle flies now, position and attitude apart (an attitude stream may die while
+/// the position stream goes on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InEffect {
+    /// The position target.
+    pub position: TargetOrigin,
+    /// The attitude target.
+    pub attitude: TargetOrigin,
+}
+
 /// Something the state machine did on its own, for logs and STATUSTEXT.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AutopilotEvent {
@@ -191,8 +228,15 @@ pub struct Autopilot {
     /// The pose held while the stream is stale but not yet lost.
     stale_hold: Option<Target>,
     position: Option<PositionSetpoint>,
+    /// When the latest position setpoint arrived.
+    position_received_us: u64,
     latched_yaw_rad: Option<f64>,
     attitude: Option<(AttitudeSetpoint, u64)>,
+    /// When the stream last began to be flown (Offboard selected, armed in Offboard, a stale
+    /// stream resumed).
+    flown_since_us: u64,
+    /// When the current hold (or landing) target was set.
+    hold_since_us: u64,
     hold: Target,
     offboard_entry: Target,
     landing: Option<Landing>,
@@ -226,8 +270,11 @@ impl Autopilot {
             stream_period_us: None,
             stale_hold: None,
             position: None,
+            position_received_us: 0,
             latched_yaw_rad: None,
             attitude: None,
+            flown_since_us: 0,
+            hold_since_us: 0,
             hold: Target::of(body),
             offboard_entry: Target::of(body),
             landing: None,
@@ -311,7 +358,9 @@ impl Autopilot {
             }
         }
         self.last_setpoint_us = Some(now_us);
-        self.stale_hold = None;
+        if self.stale_hold.take().is_some() {
+            self.flown_since_us = now_us;
+        }
     }
 
     /// How long the stream may pause before the vehicle stops flying its last setpoint and
@@ -352,6 +401,7 @@ impl Autopilot {
             }
         }
         self.position = Some(setpoint);
+        self.position_received_us = now_us;
     }
 
     /// A valid attitude setpoint arrived.
@@ -371,8 +421,11 @@ impl Autopilot {
                 FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
                     return Outcome::TemporarilyRejected(Refusal::NoSetpointStream)
                 }
-                FlightMode::Hold => self.hold = Target::of(body),
-                FlightMode::Offboard => {}
+                FlightMode::Hold => {
+                    self.hold = Target::of(body);
+                    self.hold_since_us = now_us;
+                }
+                FlightMode::Offboard => self.flown_since_us = now_us,
             }
             self.armed = true;
             self.critical = false;
@@ -384,25 +437,26 @@ impl Autopilot {
             if !landed && !force {
                 return Outcome::TemporarilyRejected(Refusal::NotLanded);
             }
-            self.disarm(body);
+            self.disarm(now_us, body);
             Outcome::Accepted
         }
     }
 
-    fn disarm(&mut self, body: &RigidBodyState) {
+    fn disarm(&mut self, now_us: u64, body: &RigidBodyState) {
         self.armed = false;
         self.critical = false;
         if self.mode == FlightMode::Land {
             // Ready to arm again: PX4 refuses arming in Land, MAVSDK only switches away from
             // Mission / RTL before arming.
-            self.enter_hold(body);
+            self.enter_hold(now_us, body);
         }
     }
 
-    fn enter_hold(&mut self, body: &RigidBodyState) {
+    fn enter_hold(&mut self, now_us: u64, body: &RigidBodyState) {
         self.mode = FlightMode::Hold;
         self.stale_hold = None;
         self.hold = Target::of(body);
+        self.hold_since_us = now_us;
         self.landing = None;
     }
 
@@ -421,20 +475,22 @@ impl Autopilot {
                 self.offboard_entry = Target::of(body);
                 self.landing = None;
                 self.mode = FlightMode::Offboard;
+                self.flown_since_us = now_us;
             }
-            FlightMode::Hold => self.enter_hold(body),
+            FlightMode::Hold => self.enter_hold(now_us, body),
             FlightMode::Land => {
                 if !self.armed {
                     return Outcome::TemporarilyRejected(Refusal::NotArmed);
                 }
                 self.mode = FlightMode::Land;
+                self.hold_since_us = now_us;
                 self.landing = Some(Landing {
                     start_us: now_us,
                     start_position_m: body.position_m,
                     mrp: level_mrp(yaw_of(&body.attitude)),
                 });
                 if landed {
-                    self.disarm(body);
+                    self.disarm(now_us, body);
                 }
             }
         }
@@ -448,20 +504,46 @@ impl Autopilot {
         let stale = self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
         if self.mode == FlightMode::Offboard && self.armed && stale && self.stale_hold.is_none() {
             self.stale_hold = Some(Target::of(body));
+            self.hold_since_us = now_us;
         }
         match self.mode {
             FlightMode::Offboard if !self.stream_alive(now_us) => {
-                self.enter_hold(body);
+                self.enter_hold(now_us, body);
                 // A disarmed vehicle losing its stream is not in danger: no failsafe status.
                 self.critical = self.armed;
                 Some(AutopilotEvent::OffboardLost)
             }
             FlightMode::Land if self.armed && landed && self.landing.is_some_and(|l| now_us > l.start_us) => {
-                self.disarm(body);
+                self.disarm(now_us, body);
                 Some(AutopilotEvent::LandedAndDisarmed)
             }
             _ => None,
         }
+    }
+
+    /// Where the targets flown now come from and since when; `None` while disarmed. Mirrors
+    /// [`Autopilot::control`].
+    pub fn in_effect(&self, now_us: u64) -> Option<InEffect> {
+        if !self.armed {
+            return None;
+        }
+        let own = TargetOrigin::Own { since_us: self.hold_since_us };
+        if self.mode != FlightMode::Offboard || self.stale_hold.is_some() {
+            return Some(InEffect { position: own, attitude: own });
+        }
+        let received = |at_us: u64| TargetOrigin::Received { since_us: at_us.max(self.flown_since_us) };
+        let entry = TargetOrigin::Own { since_us: self.flown_since_us };
+        let position = match self.position {
+            Some(_) => received(self.position_received_us),
+            None => entry,
+        };
+        let attitude = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
+            (true, Some((_, at_us)), _) => received(at_us),
+            // Level with the message's or the latched yaw, from the position setpoint on.
+            (_, _, Some(_)) => TargetOrigin::Own { since_us: position.since_us() },
+            _ => entry,
+        };
+        Some(InEffect { position, attitude })
     }
 
     /// What the inner loop tracks now.
@@ -681,6 +763,28 @@ mod tests {
         // The offboard loss still comes at the loss timeout.
         assert_eq!(ap.update(2_231_000, &flying, false), Some(AutopilotEvent::OffboardLost));
         assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn in_effect_follows_what_the_pd_flies() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        assert_eq!(ap.in_effect(0), None, "disarmed");
+        stream(&mut ap, 0, 1_100_000, &body); // position only, last one at 1.1 s
+        ap.arm_disarm(true, false, 1_120_000, &body, true);
+        let own = |since_us| TargetOrigin::Own { since_us };
+        assert_eq!(ap.in_effect(1_120_000), Some(InEffect { position: own(1_120_000), attitude: own(1_120_000) }));
+        ap.set_mode(FlightMode::Offboard, 1_130_000, &body, true);
+        // The position received at 1.1 s acts from the switch; the level attitude derives from it.
+        let received = TargetOrigin::Received { since_us: 1_130_000 };
+        assert_eq!(ap.in_effect(1_130_000), Some(InEffect { position: received, attitude: own(1_130_000) }));
+        ap.accept_attitude_setpoint(1_140_000, AttitudeSetpoint { mrp: Vector3::zeros(), time_boot_ms: 1140 });
+        let attitude = TargetOrigin::Received { since_us: 1_140_000 };
+        assert_eq!(ap.in_effect(1_140_000), Some(InEffect { position: received, attitude }));
+        // Stale, then lost: the vehicle's own hold.
+        ap.update(1_300_000, &body, true);
+        assert!(ap.holding_stale_stream());
+        assert_eq!(ap.in_effect(1_300_000).map(|e| e.position), Some(own(1_300_000)));
     }
 
     #[test]

@@ -11,26 +11,22 @@
 // deprecated in common.xml but still sent by real clients; PROTOCOL.md requires PING answered.
 #![allow(deprecated)]
 
+mod messages;
 mod params;
 
 use std::net::SocketAddr;
 
+use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag, MavResult, MavSeverity};
 use mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavEstimatorType, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavProtocolCapability,
-    MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, MavVtolState,
-};
-use mavlink::dialects::common::{
-    ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA, ODOMETRY_DATA, PING_DATA, STATUSTEXT_DATA,
-    SYSTEM_TIME_DATA, SYS_STATUS_DATA, TIMESYNC_DATA,
+    COMMAND_ACK_DATA, MESSAGE_INTERVAL_DATA, PING_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    STATUSTEXT_DATA, TIMESYNC_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 
 use crate::airframe::ROTOR_COUNT;
-use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome, VehicleStatus};
+use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
 use crate::flight_control::PdGains;
-use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
 use crate::parameters::Parameters;
 use crate::plant::RigidBodyState;
 use crate::telemetry::{Due, IntervalRequest, Stream, TelemetryConfig, TelemetrySchedule};
@@ -168,6 +164,9 @@ pub struct Endpoint {
     param_listings: Vec<params::Listing>,
     /// Id of the last multi-chunk STATUSTEXT (0 is "a single chunk").
     statustext_id: u16,
+    /// The latest valid setpoints as they arrived, for the target streams.
+    received_position: Option<SET_POSITION_TARGET_LOCAL_NED_DATA>,
+    received_attitude: Option<SET_ATTITUDE_TARGET_DATA>,
 }
 
 impl Endpoint {
@@ -179,6 +178,8 @@ impl Endpoint {
             parameters: Parameters::new(&config.model, &config.autopilot),
             param_listings: Vec::new(),
             statustext_id: 0,
+            received_position: None,
+            received_attitude: None,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -381,11 +382,17 @@ impl Endpoint {
                 self.handle_command(from, requester, request, view, out);
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(data) => match codec::position_setpoint(data) {
-                Ok(setpoint) => self.autopilot.accept_position_setpoint(view.time_us, setpoint, view.body),
+                Ok(setpoint) => {
+                    self.autopilot.accept_position_setpoint(view.time_us, setpoint, view.body);
+                    self.received_position = Some(data.clone());
+                }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
             MavMessage::SET_ATTITUDE_TARGET(data) => match codec::attitude_setpoint(data) {
-                Ok(setpoint) => self.autopilot.accept_attitude_setpoint(view.time_us, setpoint),
+                Ok(setpoint) => {
+                    self.autopilot.accept_attitude_setpoint(view.time_us, setpoint);
+                    self.received_attitude = Some(data.clone());
+                }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
@@ -536,7 +543,10 @@ impl Endpoint {
                 None => MavResult::MAV_RESULT_DENIED,
             },
             MavCmd::MAV_CMD_REQUEST_MESSAGE => match message_id_param(p[0]) {
-                Some(id) if can_send(id) => MavResult::MAV_RESULT_ACCEPTED,
+                // A target stream has nothing to send while disarmed (PX4: FAILED).
+                Some(id) if can_send(id) && self.requested_message(RequestedMessage::Id(id), view).is_some() => {
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
                 Some(_) => MavResult::MAV_RESULT_FAILED,
                 None => MavResult::MAV_RESULT_DENIED,
             },
@@ -553,7 +563,7 @@ impl Endpoint {
     fn requested_message(&self, request: RequestedMessage, view: &VehicleView) -> Option<MavMessage> {
         match request {
             RequestedMessage::Id(AUTOPILOT_VERSION_ID) => Some(self.autopilot_version()),
-            RequestedMessage::Id(id) => Stream::from_message_id(id).map(|s| self.build(s, view)),
+            RequestedMessage::Id(id) => Stream::from_message_id(id).and_then(|s| self.build(s, view)),
             RequestedMessage::Interval(id) => {
                 let interval_us = match Stream::from_message_id(id) {
                     Some(stream) => self.schedule.interval_us(stream).map_or(-1, |us| us.min(i32::MAX as u64) as i32),
@@ -595,8 +605,9 @@ impl Endpoint {
             return due;
         }
         for stream in due.iter() {
-            let message = self.build(stream, view);
-            self.send(To::AllPeers, &message, out);
+            if let Some(message) = self.build(stream, view) {
+                self.send(To::AllPeers, &message, out);
+            }
         }
         due
     }
@@ -608,187 +619,10 @@ impl Endpoint {
         self.send_param_listings(usize::MAX, out);
         self.expire_peers(view.time_us);
         for stream in [Stream::Heartbeat, Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed] {
-            let message = self.build(stream, view);
-            self.send(To::AllPeers, &message, out);
-        }
-    }
-
-    /// One telemetry message of the vehicle's current state.
-    pub fn build(&self, stream: Stream, view: &VehicleView) -> MavMessage {
-        let body = view.body;
-        let time_boot_ms = (view.time_us / 1000) as u32;
-        let position_ned = swap_vector(&body.position_m);
-        let velocity_ned = swap_vector(&body.velocity_mps);
-        let attitude_ned = canonical(&swap_unit_quaternion(&body.attitude));
-        let q = attitude_ned.quaternion();
-        let q = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
-        let rates_frd = swap_vector(&body.angular_velocity_radps);
-        match stream {
-            Stream::Heartbeat => {
-                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                if self.autopilot.armed() {
-                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                }
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: self.autopilot.mode().px4_custom_mode(),
-                    mavtype: MavType::MAV_TYPE_HEXAROTOR,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                    base_mode,
-                    system_status: match self.autopilot.status() {
-                        VehicleStatus::Standby => MavState::MAV_STATE_STANDBY,
-                        VehicleStatus::Active => MavState::MAV_STATE_ACTIVE,
-                        VehicleStatus::Critical => MavState::MAV_STATE_CRITICAL,
-                    },
-                    mavlink_version: 3,
-                })
-            }
-            Stream::Odometry => {
-                // Velocity in body FRD, rotated with the same sample's attitude.
-                let velocity_frd = swap_vector(&body.attitude.inverse_transform_vector(&body.velocity_mps));
-                let mut unknown = [0.0f32; 21];
-                // MAVLink: a NaN first element means "covariance unknown".
-                unknown[0] = f32::NAN;
-                MavMessage::ODOMETRY(ODOMETRY_DATA {
-                    time_usec: view.time_us,
-                    x: position_ned.x as f32,
-                    y: position_ned.y as f32,
-                    z: position_ned.z as f32,
-                    q,
-                    vx: velocity_frd.x as f32,
-                    vy: velocity_frd.y as f32,
-                    vz: velocity_frd.z as f32,
-                    rollspeed: rates_frd.x as f32,
-                    pitchspeed: rates_frd.y as f32,
-                    yawspeed: rates_frd.z as f32,
-                    pose_covariance: unknown,
-                    velocity_covariance: unknown,
-                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    reset_counter: 0,
-                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
-                    quality: 100,
-                })
-            }
-            Stream::LocalPositionNed => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                time_boot_ms,
-                x: position_ned.x as f32,
-                y: position_ned.y as f32,
-                z: position_ned.z as f32,
-                vx: velocity_ned.x as f32,
-                vy: velocity_ned.y as f32,
-                vz: velocity_ned.z as f32,
-            }),
-            Stream::AttitudeQuaternion => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms,
-                q1: q[0],
-                q2: q[1],
-                q3: q[2],
-                q4: q[3],
-                rollspeed: rates_frd.x as f32,
-                pitchspeed: rates_frd.y as f32,
-                yawspeed: rates_frd.z as f32,
-                repr_offset_q: [0.0; 4],
-            }),
-            Stream::SysStatus => self.sys_status(view),
-            Stream::ExtendedSysState => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                landed_state: if view.landed {
-                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                } else if self.autopilot.mode() == FlightMode::Land {
-                    MavLandedState::MAV_LANDED_STATE_LANDING
-                } else {
-                    MavLandedState::MAV_LANDED_STATE_IN_AIR
-                },
-            }),
-            Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: self.config.unix_time_at_boot_us.map_or(0, |boot| boot + view.time_us),
-                time_boot_ms,
-            }),
-            Stream::HomePosition => {
-                let home_ned = swap_vector(&self.home.position_m);
-                let home_q = canonical(&swap_unit_quaternion(&self.home.attitude));
-                let hq = home_q.quaternion();
-                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                    latitude: 0,
-                    longitude: 0,
-                    altitude: 0,
-                    x: home_ned.x as f32,
-                    y: home_ned.y as f32,
-                    z: home_ned.z as f32,
-                    q: [hq.w as f32, hq.i as f32, hq.j as f32, hq.k as f32],
-                    approach_x: 0.0,
-                    approach_y: 0.0,
-                    approach_z: 0.0,
-                    time_usec: view.time_us,
-                })
+            if let Some(message) = self.build(stream, view) {
+                self.send(To::AllPeers, &message, out);
             }
         }
-    }
-
-    /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot):
-    /// `errors_comm` all dropped frames, `drop_rate_comm` their share of everything received
-    /// in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
-    /// `errors_count3` unknown or undecodable messages, `errors_count4` wrong target and
-    /// invalid setpoints. Each saturates at 65535.
-    fn sys_status(&self, view: &VehicleView) -> MavMessage {
-        let c = &self.counters;
-        let sat = |x: u64| x.min(u64::from(u16::MAX)) as u16;
-        let dropped = c.total();
-        let received = c.frames
-            + c.get(DropReason::Garbage)
-            + c.get(DropReason::Truncated)
-            + c.get(DropReason::BadCrc)
-            + c.get(DropReason::UnsupportedFlags)
-            + c.get(DropReason::UnknownMessage)
-            + c.get(DropReason::InvalidPayload);
-        let drop_rate = (dropped.min(received) * 10_000).checked_div(received).unwrap_or(0) as u16;
-        let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
-        let mut health = sensors;
-        if view.rotor_failed.iter().any(|f| *f) {
-            health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
-        }
-        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-            onboard_control_sensors_present: sensors,
-            onboard_control_sensors_enabled: sensors,
-            onboard_control_sensors_health: health,
-            load: 0,
-            voltage_battery: u16::MAX,
-            current_battery: -1,
-            drop_rate_comm: drop_rate,
-            errors_comm: sat(dropped),
-            errors_count1: sat(c.get(DropReason::BadCrc)),
-            errors_count2: sat(c.get(DropReason::Truncated)
-                + c.get(DropReason::Garbage)
-                + c.get(DropReason::UnsupportedFlags)),
-            errors_count3: sat(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
-            errors_count4: sat(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
-            battery_remaining: -1,
-            ..Default::default()
-        })
-    }
-
-    fn autopilot_version(&self) -> MavMessage {
-        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-            // "FORM" and the system id: unique per vehicle, stable across runs.
-            uid: 0x464F_524D_0000_0000 | u64::from(self.config.system_id),
-            flight_sw_version: FLIGHT_SW_VERSION,
-            ..Default::default()
-        })
     }
 }
 
@@ -849,6 +683,7 @@ pub fn setpoint_stamps(system_id: u8, datagram: &Datagram) -> (Option<u32>, Opti
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::dialects::common::HEARTBEAT_DATA;
     use nalgebra::{UnitQuaternion, Vector3};
 
     fn endpoint() -> Endpoint {

@@ -6,17 +6,22 @@
 //! so that a client that sets ODOMETRY to its guidance period gets a sample at every guidance
 //! tick, in real time and in lockstep alike. Nothing here reads a clock.
 
-/// A message the vehicle streams.
+/// A message the vehicle streams, declared in the order they are sent when due at the same
+/// step (state first, so a client sees the newest sample before the slow status messages).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Stream {
-    /// HEARTBEAT (0).
-    Heartbeat,
+    /// ODOMETRY (331).
+    Odometry,
     /// ATTITUDE_QUATERNION (31).
     AttitudeQuaternion,
     /// LOCAL_POSITION_NED (32).
     LocalPositionNed,
-    /// ODOMETRY (331).
-    Odometry,
+    /// POSITION_TARGET_LOCAL_NED (85): the position target in effect.
+    PositionTargetLocalNed,
+    /// ATTITUDE_TARGET (83): the attitude target in effect.
+    AttitudeTarget,
+    /// HEARTBEAT (0).
+    Heartbeat,
     /// SYS_STATUS (1).
     SysStatus,
     /// EXTENDED_SYS_STATE (245).
@@ -27,13 +32,17 @@ pub enum Stream {
     HomePosition,
 }
 
+/// Number of streams.
+const STREAM_COUNT: usize = 10;
+
 impl Stream {
-    /// Every stream, in the order they are sent when due at the same step (state first, so
-    /// a client sees the newest sample before the slow status messages).
-    pub const ALL: [Stream; 8] = [
+    /// Every stream, in sending order.
+    pub const ALL: [Stream; STREAM_COUNT] = [
         Stream::Odometry,
         Stream::AttitudeQuaternion,
         Stream::LocalPositionNed,
+        Stream::PositionTargetLocalNed,
+        Stream::AttitudeTarget,
         Stream::Heartbeat,
         Stream::SysStatus,
         Stream::ExtendedSysState,
@@ -49,6 +58,8 @@ impl Stream {
             Stream::SystemTime => 2,
             Stream::AttitudeQuaternion => 31,
             Stream::LocalPositionNed => 32,
+            Stream::AttitudeTarget => 83,
+            Stream::PositionTargetLocalNed => 85,
             Stream::HomePosition => 242,
             Stream::ExtendedSysState => 245,
             Stream::Odometry => 331,
@@ -61,16 +72,7 @@ impl Stream {
     }
 
     fn index(self) -> usize {
-        match self {
-            Stream::Odometry => 0,
-            Stream::AttitudeQuaternion => 1,
-            Stream::LocalPositionNed => 2,
-            Stream::Heartbeat => 3,
-            Stream::SysStatus => 4,
-            Stream::ExtendedSysState => 5,
-            Stream::SystemTime => 6,
-            Stream::HomePosition => 7,
-        }
+        self as usize
     }
 }
 
@@ -85,6 +87,10 @@ pub struct TelemetryConfig {
     pub local_position_ned_hz: f64,
     /// ODOMETRY, 30 Hz.
     pub odometry_hz: f64,
+    /// POSITION_TARGET_LOCAL_NED, 10 Hz.
+    pub position_target_local_ned_hz: f64,
+    /// ATTITUDE_TARGET, 10 Hz.
+    pub attitude_target_hz: f64,
     /// SYS_STATUS, 5 Hz.
     pub sys_status_hz: f64,
     /// EXTENDED_SYS_STATE, 5 Hz.
@@ -103,6 +109,8 @@ impl Default for TelemetryConfig {
             attitude_quaternion_hz: 50.0,
             local_position_ned_hz: 30.0,
             odometry_hz: 30.0,
+            position_target_local_ned_hz: 10.0,
+            attitude_target_hz: 10.0,
             sys_status_hz: 5.0,
             extended_sys_state_hz: 5.0,
             system_time_hz: 1.0,
@@ -135,6 +143,8 @@ impl TelemetryConfig {
             Stream::AttitudeQuaternion => self.attitude_quaternion_hz,
             Stream::LocalPositionNed => self.local_position_ned_hz,
             Stream::Odometry => self.odometry_hz,
+            Stream::PositionTargetLocalNed => self.position_target_local_ned_hz,
+            Stream::AttitudeTarget => self.attitude_target_hz,
             Stream::SysStatus => self.sys_status_hz,
             Stream::ExtendedSysState => self.extended_sys_state_hz,
             Stream::SystemTime => self.system_time_hz,
@@ -198,9 +208,9 @@ impl IntervalRequest {
 /// Per-stream interval and next due time on the vehicle's clock.
 #[derive(Debug, Clone)]
 pub struct TelemetrySchedule {
-    defaults_us: [Option<u64>; 8],
-    interval_us: [Option<u64>; 8],
-    next_due_us: [u64; 8],
+    defaults_us: [Option<u64>; STREAM_COUNT],
+    interval_us: [Option<u64>; STREAM_COUNT],
+    next_due_us: [u64; STREAM_COUNT],
 }
 
 /// The set of streams due at one step, in [`Stream::ALL`] order.
@@ -227,11 +237,11 @@ impl Due {
 impl TelemetrySchedule {
     /// All streams at their configured defaults, first due at boot (t = 0).
     pub fn new(config: &TelemetryConfig) -> Self {
-        let mut defaults_us = [None; 8];
+        let mut defaults_us = [None; STREAM_COUNT];
         for stream in Stream::ALL {
             defaults_us[stream.index()] = config.interval_us(stream);
         }
-        Self { defaults_us, interval_us: defaults_us, next_due_us: [0; 8] }
+        Self { defaults_us, interval_us: defaults_us, next_due_us: [0; STREAM_COUNT] }
     }
 
     /// Current interval of a stream in µs, `None` when off.
