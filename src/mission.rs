@@ -10,6 +10,7 @@ use formation_sitl::airframe::Airframe;
 use formation_sitl::attitude::quaternion_from_euler123;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::flight_control::PdGains;
+use formation_sitl::geodesy::GeodeticOrigin;
 use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::ActuatorModel;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
@@ -76,6 +77,10 @@ pub struct Mission {
     /// Faults the built-in SITL injects (`formation sitl`, `fly --sitl`); real vehicles
     /// ignore them.
     pub faults: Vec<FaultSpec>,
+    /// Where the local frame's origin (ENU `(0, 0, 0)`) is on Earth: the built-in SITL reports
+    /// latitude, longitude and altitude from it. Optional key `[origin]`; without it, PX4's SITL
+    /// home in Zürich, an arbitrary place.
+    pub origin: GeodeticOrigin,
 }
 
 /// A scripted fault of the built-in SITL.
@@ -252,6 +257,17 @@ struct RawMission {
     fly: RawFly,
     #[serde(default)]
     faults: Vec<RawFault>,
+    #[serde(default)]
+    origin: Option<RawOrigin>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOrigin {
+    lat_deg: f64,
+    lon_deg: f64,
+    #[serde(default)]
+    alt_m: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -841,6 +857,7 @@ impl Validator<'_> {
 
         Ok(Mission {
             faults,
+            origin: self.origin(raw.origin)?,
             name: raw.name,
             vehicles,
             formation,
@@ -852,6 +869,16 @@ impl Validator<'_> {
             safety,
             fly,
         })
+    }
+
+    /// `[origin]`: the default when absent, else a place the SITL's flat-earth map can use.
+    fn origin(&self, raw: Option<RawOrigin>) -> Result<GeodeticOrigin, MissionError> {
+        let Some(raw) = raw else {
+            return Ok(GeodeticOrigin::default());
+        };
+        let origin = GeodeticOrigin { lat_deg: raw.lat_deg, lon_deg: raw.lon_deg, alt_m: raw.alt_m };
+        origin.validate().map_err(|e| self.invalid(format!("origin.{}", e.field), e.value, e.allowed))?;
+        Ok(origin)
     }
 
     fn non_negative3(&self, key: &str, v: [f64; 3]) -> Result<Vector3<f64>, MissionError> {

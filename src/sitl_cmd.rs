@@ -129,6 +129,7 @@ pub fn world_config(
     config.pacing = if options.lockstep { Pacing::Lockstep(LockstepConfig::default()) } else { Pacing::Realtime };
     config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
     config.link_faults = options.link_faults;
+    config.origin = mission.origin;
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     Ok(config)
@@ -185,6 +186,19 @@ mod tests {
         assert_eq!(peers, vec![14540, 14541, 14542]);
         assert_eq!(config.dt_s, 0.001);
         assert_ne!(config.disturbance, Disturbance::None);
+        assert_eq!(config.origin, formation_sitl::geodesy::GeodeticOrigin::default());
+    }
+
+    #[test]
+    fn the_missions_origin_reaches_the_vehicles() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap()
+            + "\n[origin]\nlat_deg = -33.8568\nlon_deg = 151.2153\nalt_m = 12.5\n";
+        let mission = Mission::parse(&text, std::path::Path::new("origin.toml")).unwrap();
+        let config = world_config(&mission, &SitlOptions::ephemeral(), None).unwrap();
+        assert_eq!((config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m), (-33.8568, 151.2153, 12.5));
+        let polar = text.replace("lat_deg = -33.8568", "lat_deg = 88.0");
+        let error = Mission::parse(&polar, std::path::Path::new("origin.toml")).unwrap_err().to_string();
+        assert!(error.contains("origin.lat_deg") && error.contains("88"), "{error}");
     }
 
     #[test]

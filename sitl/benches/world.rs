@@ -38,6 +38,7 @@ fn bench_tick(c: &mut Criterion) {
                 telemetry: TelemetryConfig::default().with_state_rate_hz(50.0),
                 autopilot: AutopilotConfig::default(),
                 model: model.clone(),
+                origin: formation_sitl::geodesy::GeodeticOrigin::default(),
                 unix_time_at_boot_us: None,
             },
             state.body,

@@ -132,16 +132,31 @@ pub enum Outcome {
     TemporarilyRejected(Refusal),
 }
 
-/// Why a command was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Why a command was refused; the text is the STATUSTEXT a ground station shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Refusal {
-    /// Offboard needs a setpoint stream older than the warm-up, without a gap.
+    /// Offboard needs a setpoint stream: no valid setpoint within the loss timeout.
+    #[error("Offboard refused: no setpoint stream")]
     NoSetpointStream,
+    /// Offboard needs a stream older than the warm-up.
+    #[error("Offboard refused: setpoint stream {age_ms} ms old, needs more than {warmup_ms} ms")]
+    StreamTooShort {
+        /// How long the stream has lasted.
+        age_ms: u64,
+        /// The warm-up it must exceed.
+        warmup_ms: u64,
+    },
+    /// Arming in Offboard needs a live stream (or the force flag).
+    #[error("Arming refused: Offboard without a setpoint stream")]
+    ArmWithoutStream,
     /// Disarming in the air needs the force flag (21196).
+    #[error("Disarming refused: in the air (force with param2 21196)")]
     NotLanded,
-    /// Land and arming in Land make no sense on the ground.
+    /// Land makes no sense disarmed.
+    #[error("Land refused: not armed")]
     NotArmed,
     /// Arming in Land is refused (PX4 arms in Hold or Offboard).
+    #[error("Arming refused: in Land, select Hold or Offboard first")]
     ArmInLand,
 }
 
@@ -419,7 +434,7 @@ impl Autopilot {
             match self.mode {
                 FlightMode::Land => return Outcome::TemporarilyRejected(Refusal::ArmInLand),
                 FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
-                    return Outcome::TemporarilyRejected(Refusal::NoSetpointStream)
+                    return Outcome::TemporarilyRejected(Refusal::ArmWithoutStream)
                 }
                 FlightMode::Hold => {
                     self.hold = Target::of(body);
@@ -469,8 +484,15 @@ impl Autopilot {
         }
         match mode {
             FlightMode::Offboard => {
-                if !self.stream_ready(now_us) {
+                if !self.stream_alive(now_us) {
                     return Outcome::TemporarilyRejected(Refusal::NoSetpointStream);
+                }
+                if !self.stream_ready(now_us) {
+                    let age_us = self.stream_start_us.map_or(0, |start| now_us.saturating_sub(start));
+                    return Outcome::TemporarilyRejected(Refusal::StreamTooShort {
+                        age_ms: age_us / 1000,
+                        warmup_ms: self.warmup_us / 1000,
+                    });
                 }
                 self.offboard_entry = Target::of(body);
                 self.landing = None;
@@ -642,7 +664,9 @@ mod tests {
         assert_eq!(ap.set_mode(FlightMode::Offboard, 0, &body, true), refused);
         stream(&mut ap, 0, S, &body);
         // Exactly 1 s of stream is not "more than 1 s".
-        assert_eq!(ap.set_mode(FlightMode::Offboard, S, &body, true), refused);
+        let too_short = Refusal::StreamTooShort { age_ms: 1000, warmup_ms: 1000 };
+        assert_eq!(ap.set_mode(FlightMode::Offboard, S, &body, true), Outcome::TemporarilyRejected(too_short));
+        assert_eq!(too_short.to_string(), "Offboard refused: setpoint stream 1000 ms old, needs more than 1000 ms");
         ap.accept_position_setpoint(S + 50_000, position(1050), &body);
         assert_eq!(ap.set_mode(FlightMode::Offboard, S + 50_000, &body, true), Outcome::Accepted);
         assert_eq!(ap.mode(), FlightMode::Offboard);

@@ -11,25 +11,29 @@
 // deprecated in common.xml but still sent by real clients; PROTOCOL.md requires PING answered.
 #![allow(deprecated)]
 
+mod commands;
 mod messages;
+mod mission;
 mod params;
+#[cfg(test)]
+mod testing;
 
 use std::net::SocketAddr;
 
-use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag, MavResult, MavSeverity};
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, MESSAGE_INTERVAL_DATA, PING_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
-    STATUSTEXT_DATA, TIMESYNC_DATA,
+    PING_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, TIMESYNC_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 
 use crate::airframe::ROTOR_COUNT;
-use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome};
+use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
 use crate::flight_control::PdGains;
+use crate::geodesy::GeodeticOrigin;
 use crate::parameters::Parameters;
 use crate::plant::RigidBodyState;
-use crate::telemetry::{Due, IntervalRequest, Stream, TelemetryConfig, TelemetrySchedule};
+use crate::telemetry::{Due, Stream, TelemetryConfig, TelemetrySchedule};
 use crate::vehicle::VehicleModel;
 
 /// Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1): MAVSDK wants heartbeats from it.
@@ -119,6 +123,8 @@ pub struct EndpointConfig {
     pub autopilot: AutopilotConfig,
     /// The vehicle's model: its parameters report the airframe and the PD gains.
     pub model: VehicleModel,
+    /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
+    pub origin: GeodeticOrigin,
     /// Unix time at boot for SYSTEM_TIME, `None` to send 0 ("unknown", as in lockstep, where
     /// no wall clock may enter the output).
     pub unix_time_at_boot_us: Option<u64>,
@@ -418,7 +424,9 @@ impl Endpoint {
                 self.send(To::Peer(from), &answer, out);
             }
             // Heartbeats and everything else only make the sender a peer.
-            _ => {}
+            other => {
+                self.handle_mission(from, requester, other, out);
+            }
         }
     }
 
@@ -434,144 +442,6 @@ impl Endpoint {
             );
             self.last_reject_log_us = Some(now_us);
             self.rejects_since_log = 0;
-        }
-    }
-
-    fn handle_command(
-        &mut self,
-        from: SocketAddr,
-        requester: (u8, u8),
-        request: CommandRequest,
-        view: &VehicleView,
-        out: &mut Vec<Outbound>,
-    ) {
-        self.commands_handled += 1;
-        let params = request.params.map(f32::to_bits);
-        let now_us = view.time_us;
-        self.command_cache.retain(|c| now_us.saturating_sub(c.at_us) <= COMMAND_CACHE_US);
-        let repeated = request.confirmation > 0
-            && self
-                .command_cache
-                .iter()
-                .any(|c| c.requester == requester && c.command == request.command && c.params == params);
-        let (result, follow_up) = if repeated {
-            // Already executed and accepted: answer again, do not execute twice.
-            (MavResult::MAV_RESULT_ACCEPTED, self.follow_up(&request))
-        } else {
-            let result = self.execute(&request, view);
-            if result == MavResult::MAV_RESULT_ACCEPTED {
-                self.command_cache.push(CachedCommand { requester, command: request.command, params, at_us: now_us });
-                (result, self.follow_up(&request))
-            } else {
-                (result, None)
-            }
-        };
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: request.command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: requester.0,
-            target_component: requester.1,
-        });
-        self.send(To::Peer(from), &ack, out);
-        if let Some(message) = follow_up.and_then(|m| self.requested_message(m, view)) {
-            self.send(To::Peer(from), &message, out);
-        }
-    }
-
-    /// The message a command asks to be sent after its ACK (512, 520, 510).
-    fn follow_up(&self, request: &CommandRequest) -> Option<RequestedMessage> {
-        match request.command {
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => message_id_param(request.params[0]).map(RequestedMessage::Id),
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => Some(RequestedMessage::Id(AUTOPILOT_VERSION_ID)),
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => message_id_param(request.params[0]).map(RequestedMessage::Interval),
-            _ => None,
-        }
-    }
-
-    fn execute(&mut self, request: &CommandRequest, view: &VehicleView) -> MavResult {
-        let p = request.params;
-        match request.command {
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                // param1 is exactly 1 (arm) or 0 (disarm); anything else is not a request.
-                let arm = if p[0] == 1.0 {
-                    true
-                } else if p[0] == 0.0 {
-                    false
-                } else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let force = p[1] == FORCE_ARM_DISARM_MAGIC;
-                outcome(self.autopilot.arm_disarm(arm, force, view.time_us, view.body, view.landed))
-            }
-            MavCmd::MAV_CMD_DO_SET_MODE => {
-                if !p[0].is_finite() || p[0] < 0.0 {
-                    return MavResult::MAV_RESULT_DENIED;
-                }
-                // Test the bit; MAVSDK sends 129 (custom | armed) when armed.
-                if (p[0] as u32) & u32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()) == 0 {
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
-                let Some(main) = byte_param(p[1]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let sub = if p[2].is_nan() { None } else { byte_param(p[2]) };
-                if !p[2].is_nan() && sub.is_none() {
-                    return MavResult::MAV_RESULT_DENIED;
-                }
-                match FlightMode::from_px4(main, sub) {
-                    Some(mode) => outcome(self.autopilot.set_mode(mode, view.time_us, view.body, view.landed)),
-                    None => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                }
-            }
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                let Some(id) = message_id_param(p[0]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let Some(stream) = Stream::from_message_id(id) else {
-                    return MavResult::MAV_RESULT_FAILED;
-                };
-                let Some(interval) = IntervalRequest::from_param(p[1]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                self.schedule.set_interval(stream, interval, view.time_us);
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => match message_id_param(p[0]) {
-                Some(_) => MavResult::MAV_RESULT_ACCEPTED,
-                None => MavResult::MAV_RESULT_DENIED,
-            },
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => match message_id_param(p[0]) {
-                // A target stream has nothing to send while disarmed (PX4: FAILED).
-                Some(id) if can_send(id) && self.requested_message(RequestedMessage::Id(id), view).is_some() => {
-                    MavResult::MAV_RESULT_ACCEPTED
-                }
-                Some(_) => MavResult::MAV_RESULT_FAILED,
-                None => MavResult::MAV_RESULT_DENIED,
-            },
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MavResult::MAV_RESULT_ACCEPTED,
-            // MAVSDK's `action.land()`; PX4 switches to Land here, whatever the position
-            // parameters (land where it is).
-            MavCmd::MAV_CMD_NAV_LAND => {
-                outcome(self.autopilot.set_mode(FlightMode::Land, view.time_us, view.body, view.landed))
-            }
-            _ => MavResult::MAV_RESULT_UNSUPPORTED,
-        }
-    }
-
-    fn requested_message(&self, request: RequestedMessage, view: &VehicleView) -> Option<MavMessage> {
-        match request {
-            RequestedMessage::Id(AUTOPILOT_VERSION_ID) => Some(self.autopilot_version()),
-            RequestedMessage::Id(id) => Stream::from_message_id(id).and_then(|s| self.build(s, view)),
-            RequestedMessage::Interval(id) => {
-                let interval_us = match Stream::from_message_id(id) {
-                    Some(stream) => self.schedule.interval_us(stream).map_or(-1, |us| us.min(i32::MAX as u64) as i32),
-                    // MAVLink: 0 means the message is not available.
-                    None => 0,
-                };
-                Some(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA { interval_us, message_id: id as u16 }))
-            }
         }
     }
 
@@ -626,37 +496,6 @@ impl Endpoint {
     }
 }
 
-/// param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming / disarming (PX4, MAVLink).
-const FORCE_ARM_DISARM_MAGIC: f32 = 21196.0;
-const AUTOPILOT_VERSION_ID: u32 = 148;
-
-#[derive(Debug, Clone, Copy)]
-enum RequestedMessage {
-    Id(u32),
-    Interval(u32),
-}
-
-fn can_send(id: u32) -> bool {
-    id == AUTOPILOT_VERSION_ID || Stream::from_message_id(id).is_some()
-}
-
-/// A message id in a float parameter: finite, integral, within MAVLink 2's 24 bits.
-fn message_id_param(x: f32) -> Option<u32> {
-    (x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x < 16_777_216.0).then_some(x as u32)
-}
-
-/// A byte in a float parameter: finite, integral, 0..=255.
-fn byte_param(x: f32) -> Option<u8> {
-    (x.is_finite() && (0.0..=255.0).contains(&x) && x.fract() == 0.0).then_some(x as u8)
-}
-
-fn outcome(outcome: Outcome) -> MavResult {
-    match outcome {
-        Outcome::Accepted => MavResult::MAV_RESULT_ACCEPTED,
-        Outcome::TemporarilyRejected(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-    }
-}
-
 /// The latest `time_boot_ms` of the position and attitude setpoints in a datagram addressed
 /// to `system_id` (for the lockstep barrier, which looks at datagrams as they arrive, before
 /// the fault layer and before validation).
@@ -683,6 +522,7 @@ pub fn setpoint_stamps(system_id: u8, datagram: &Datagram) -> (Option<u32>, Opti
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::telemetry::IntervalRequest;
     use mavlink::dialects::common::HEARTBEAT_DATA;
     use nalgebra::{UnitQuaternion, Vector3};
 
@@ -693,6 +533,7 @@ mod tests {
             telemetry: TelemetryConfig::default(),
             autopilot: AutopilotConfig::default(),
             model: VehicleModel::reference(crate::vehicle::ActuatorModel::Rotors),
+            origin: GeodeticOrigin::default(),
             unix_time_at_boot_us: None,
         };
         Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))

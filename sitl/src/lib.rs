@@ -13,6 +13,7 @@
 //! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
 //! - [`rng`]: the seeded generator behind every random thing.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
+//! - [`geodesy`]: the local frame's place on Earth, ENU → latitude / longitude / altitude.
 //! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
 //! - [`parameters`]: the parameter table, its values, PX4's wire encoding, PARAM_SET rules.
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
@@ -30,6 +31,7 @@ pub mod endpoint;
 pub mod faults;
 pub mod flight_control;
 pub mod frames;
+pub mod geodesy;
 pub mod parameters;
 pub mod plant;
 pub mod rng;

@@ -20,6 +20,8 @@ pub enum Stream {
     PositionTargetLocalNed,
     /// ATTITUDE_TARGET (83): the attitude target in effect.
     AttitudeTarget,
+    /// GLOBAL_POSITION_INT (33): the position on Earth, for a ground station's map.
+    GlobalPositionInt,
     /// HEARTBEAT (0).
     Heartbeat,
     /// SYS_STATUS (1).
@@ -33,7 +35,7 @@ pub enum Stream {
 }
 
 /// Number of streams.
-const STREAM_COUNT: usize = 10;
+const STREAM_COUNT: usize = 11;
 
 impl Stream {
     /// Every stream, in sending order.
@@ -43,6 +45,7 @@ impl Stream {
         Stream::LocalPositionNed,
         Stream::PositionTargetLocalNed,
         Stream::AttitudeTarget,
+        Stream::GlobalPositionInt,
         Stream::Heartbeat,
         Stream::SysStatus,
         Stream::ExtendedSysState,
@@ -58,6 +61,7 @@ impl Stream {
             Stream::SystemTime => 2,
             Stream::AttitudeQuaternion => 31,
             Stream::LocalPositionNed => 32,
+            Stream::GlobalPositionInt => 33,
             Stream::AttitudeTarget => 83,
             Stream::PositionTargetLocalNed => 85,
             Stream::HomePosition => 242,
@@ -91,6 +95,9 @@ pub struct TelemetryConfig {
     pub position_target_local_ned_hz: f64,
     /// ATTITUDE_TARGET, 10 Hz.
     pub attitude_target_hz: f64,
+    /// GLOBAL_POSITION_INT, 5 Hz: PX4's rate on a ground-station link (its onboard link sends
+    /// 50 Hz, which a companion reading ODOMETRY does not need).
+    pub global_position_int_hz: f64,
     /// SYS_STATUS, 5 Hz.
     pub sys_status_hz: f64,
     /// EXTENDED_SYS_STATE, 5 Hz.
@@ -111,6 +118,7 @@ impl Default for TelemetryConfig {
             odometry_hz: 30.0,
             position_target_local_ned_hz: 10.0,
             attitude_target_hz: 10.0,
+            global_position_int_hz: 5.0,
             sys_status_hz: 5.0,
             extended_sys_state_hz: 5.0,
             system_time_hz: 1.0,
@@ -145,6 +153,7 @@ impl TelemetryConfig {
             Stream::Odometry => self.odometry_hz,
             Stream::PositionTargetLocalNed => self.position_target_local_ned_hz,
             Stream::AttitudeTarget => self.attitude_target_hz,
+            Stream::GlobalPositionInt => self.global_position_int_hz,
             Stream::SysStatus => self.sys_status_hz,
             Stream::ExtendedSysState => self.extended_sys_state_hz,
             Stream::SystemTime => self.system_time_hz,

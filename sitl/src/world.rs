@@ -57,6 +57,7 @@ use crate::codec::{decode_datagram, Datagram};
 use crate::disturbance::Disturbance;
 use crate::endpoint::{setpoint_stamps, DropCounters, Endpoint, EndpointConfig, Outbound, To, VehicleView};
 use crate::faults::{FaultError, FaultyLink, LinkFaults, LinkStats, ScriptedFault};
+use crate::geodesy::{GeodeticOrigin, OriginError};
 use crate::plant::{apply_ground_contact, RigidBodyState, Wrench, GRAVITY_MPS2};
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::{VehicleModel, VehicleState};
@@ -151,6 +152,8 @@ pub struct WorldConfig {
     pub disturbance: Disturbance,
     /// Stop by itself at this simulated time; `None` runs until [`WorldHandle::shutdown`].
     pub duration_s: Option<f64>,
+    /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
+    pub origin: GeodeticOrigin,
 }
 
 impl WorldConfig {
@@ -167,6 +170,7 @@ impl WorldConfig {
             offboard_loss_timeout_s: 1.0,
             disturbance: Disturbance::None,
             duration_s: None,
+            origin: GeodeticOrigin::default(),
         }
     }
 }
@@ -210,6 +214,9 @@ pub enum SitlError {
     /// A link fault setting out of range.
     #[error(transparent)]
     LinkFaults(#[from] FaultError),
+    /// The origin is not a place on Earth the map can use.
+    #[error(transparent)]
+    Origin(#[from] OriginError),
     /// A socket could not be bound.
     #[error("cannot bind UDP {address} for system {system_id}: {source}")]
     Bind {
@@ -467,6 +474,7 @@ fn validate(config: &WorldConfig) -> Result<u64, SitlError> {
     }
     config.telemetry.validate()?;
     config.link_faults.validate()?;
+    config.origin.validate()?;
     for fault in &config.script {
         if !config.vehicles.iter().any(|v| v.system_id == fault.system_id()) {
             return Err(SitlError::Script { fault: *fault, reason: "no vehicle has this system id" });
@@ -795,6 +803,7 @@ fn build_vehicles(
                         ..AutopilotConfig::default()
                     },
                     model: v.model.clone(),
+                    origin: config.origin,
                     unix_time_at_boot_us,
                 },
                 state.body,

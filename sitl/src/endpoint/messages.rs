@@ -14,9 +14,9 @@
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavEstimatorType, MavFrame, MavLandedState, MavMessage, MavModeFlag,
     MavProtocolCapability, MavState, MavSysStatusSensor, MavType, MavVtolState, PositionTargetTypemask,
-    ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AUTOPILOT_VERSION_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA,
-    SYS_STATUS_DATA,
+    ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AUTOPILOT_VERSION_DATA, EXTENDED_SYS_STATE_DATA,
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA, SYS_STATUS_DATA,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -25,6 +25,8 @@ use crate::attitude::quaternion_from_mrp;
 use crate::autopilot::{Control, FlightMode, TargetOrigin, VehicleStatus};
 use crate::codec::{DropReason, ATTITUDE_ONLY_MASK, POSITION_ONLY_MASK};
 use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
+use crate::geodesy::millimetres;
+use crate::plant::yaw_of;
 use crate::telemetry::Stream;
 
 /// A quaternion as MAVLink's `[w, x, y, z]` f32 array.
@@ -53,6 +55,7 @@ impl Endpoint {
             Stream::AttitudeQuaternion => attitude_quaternion(view),
             Stream::PositionTargetLocalNed => return self.position_target(view.time_us),
             Stream::AttitudeTarget => return self.attitude_target(view.time_us),
+            Stream::GlobalPositionInt => self.global_position_int(view),
             Stream::SysStatus => self.sys_status(view),
             Stream::ExtendedSysState => self.extended_sys_state(view),
             Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
@@ -95,12 +98,36 @@ impl Endpoint {
         })
     }
 
+    /// GLOBAL_POSITION_INT: the position from the origin (flat-earth), velocity NED in cm/s,
+    /// the heading in centidegrees clockwise from north, the height above home.
+    fn global_position_int(&self, view: &VehicleView) -> MavMessage {
+        let body = view.body;
+        let here = self.config.origin.to_geodetic(&body.position_m);
+        let (lat, lon) = here.lat_lon_e7();
+        let cm_per_s = |v: f64| (v * 100.0).round().clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
+        let velocity_ned = swap_vector(&body.velocity_mps);
+        let heading_deg = (-yaw_of(&body.attitude)).to_degrees().rem_euclid(360.0);
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: time_boot_ms(view.time_us),
+            lat,
+            lon,
+            alt: here.alt_mm(),
+            relative_alt: millimetres(body.position_m.z - self.home.position_m.z),
+            vx: cm_per_s(velocity_ned.x),
+            vy: cm_per_s(velocity_ned.y),
+            vz: cm_per_s(velocity_ned.z),
+            hdg: ((heading_deg * 100.0).round() as u16) % 36_000,
+        })
+    }
+
     fn home_position(&self, view: &VehicleView) -> MavMessage {
         let [x, y, z] = wire_vector(&swap_vector(&self.home.position_m));
+        let home = self.config.origin.to_geodetic(&self.home.position_m);
+        let (latitude, longitude) = home.lat_lon_e7();
         MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-            latitude: 0,
-            longitude: 0,
-            altitude: 0,
+            latitude,
+            longitude,
+            altitude: home.alt_mm(),
             x,
             y,
             z,
@@ -326,18 +353,15 @@ fn attitude_quaternion(view: &VehicleView) -> MavMessage {
 
 #[cfg(test)]
 mod tests {
-    use std::net::SocketAddr;
-
     use mavlink::dialects::common::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
 
     use super::*;
     use crate::airframe::ROTOR_COUNT;
-    use crate::autopilot::AutopilotConfig;
     use crate::codec::{self, Frame};
-    use crate::endpoint::{EndpointConfig, Outbound};
+    use crate::endpoint::testing::{at_rest, deliver, endpoint};
+    use crate::endpoint::Outbound;
     use crate::plant::RigidBodyState;
     use crate::telemetry::TelemetryConfig;
-    use crate::vehicle::{ActuatorModel, VehicleModel};
 
     struct Bench {
         endpoint: Endpoint,
@@ -348,23 +372,17 @@ mod tests {
 
     impl Bench {
         fn new() -> Self {
-            let config = EndpointConfig {
-                system_id: 1,
-                configured_peer: Some("127.0.0.1:9".parse().unwrap()),
-                telemetry: TelemetryConfig::default(),
-                autopilot: AutopilotConfig::default(),
-                model: VehicleModel::reference(ActuatorModel::Rotors),
-                unix_time_at_boot_us: None,
-            };
-            let body = RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 5.0), UnitQuaternion::identity());
-            Self { endpoint: Endpoint::new(config, body), body, failed: [false; ROTOR_COUNT], out: Vec::new() }
+            let body = at_rest(Vector3::new(1.0, 2.0, 5.0));
+            Self {
+                endpoint: endpoint(TelemetryConfig::default(), body),
+                body,
+                failed: [false; ROTOR_COUNT],
+                out: Vec::new(),
+            }
         }
 
         fn receive(&mut self, at_us: u64, message: MavMessage) {
-            let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
-            let view = VehicleView { time_us: at_us, body: &self.body, landed: false, rotor_failed: &self.failed };
-            let datagram = codec::decode_datagram(codec::encode(&message, 245, 191, 0).raw_bytes());
-            self.endpoint.handle_datagram(from, &datagram, &view, &mut self.out);
+            deliver(&mut self.endpoint, at_us, &self.body, &message, &mut self.out);
         }
 
         fn command(&mut self, at_us: u64, command: mavlink::dialects::common::MavCmd, params: [f32; 7]) {

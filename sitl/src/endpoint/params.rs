@@ -155,48 +155,25 @@ impl Endpoint {
 #[cfg(test)]
 mod tests {
     use mavlink::dialects::common::{MavParamType, PARAM_REQUEST_LIST_DATA};
-    use nalgebra::{UnitQuaternion, Vector3};
+    use nalgebra::Vector3;
 
     use super::*;
     use crate::airframe::ROTOR_COUNT;
-    use crate::autopilot::AutopilotConfig;
-    use crate::codec::{self, Frame};
-    use crate::endpoint::{EndpointConfig, VehicleView};
-    use crate::plant::RigidBodyState;
+    use crate::endpoint::testing::{at_rest, decoded, deliver, endpoint as endpoint_with, texts};
+    use crate::endpoint::VehicleView;
     use crate::telemetry::TelemetryConfig;
-    use crate::vehicle::{ActuatorModel, VehicleModel};
-
-    const FROM: &str = "127.0.0.1:9";
 
     fn endpoint() -> Endpoint {
-        let config = EndpointConfig {
-            system_id: 1,
-            configured_peer: None,
-            // Telemetry off: only the answers come out.
-            telemetry: TelemetryConfig::default().with_state_rate_hz(0.0),
-            autopilot: AutopilotConfig::default(),
-            model: VehicleModel::reference(ActuatorModel::Rotors),
-            unix_time_at_boot_us: None,
-        };
-        Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))
+        // State streams off: only the answers come out.
+        endpoint_with(TelemetryConfig::default().with_state_rate_hz(0.0), at_rest(Vector3::zeros()))
     }
 
     fn handle(ep: &mut Endpoint, message: MavMessage, out: &mut Vec<Outbound>) {
-        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
-        let failed = [false; ROTOR_COUNT];
-        let view = VehicleView { time_us: 0, body: &body, landed: true, rotor_failed: &failed };
-        let datagram = codec::decode_datagram(codec::encode(&message, 245, 191, 0).raw_bytes());
-        ep.handle_datagram(FROM.parse().unwrap(), &datagram, &view, out);
+        deliver(ep, 0, &at_rest(Vector3::zeros()), &message, out);
     }
 
     fn messages(out: &[Outbound]) -> Vec<MavMessage> {
-        out.iter()
-            .flat_map(|o| codec::decode_datagram(o.frame.raw_bytes()).frames)
-            .filter_map(|f| match f {
-                Frame::Message { message, .. } => Some(*message),
-                Frame::UnknownCommand { .. } => None,
-            })
-            .collect()
+        decoded(out)
     }
 
     fn values(out: &[Outbound]) -> Vec<PARAM_VALUE_DATA> {
@@ -204,16 +181,6 @@ mod tests {
             .into_iter()
             .filter_map(|m| match m {
                 MavMessage::PARAM_VALUE(v) => Some(v),
-                _ => None,
-            })
-            .collect()
-    }
-
-    fn texts(out: &[Outbound]) -> Vec<String> {
-        messages(out)
-            .into_iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_owned()),
                 _ => None,
             })
             .collect()
@@ -245,7 +212,7 @@ mod tests {
         let list = MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: 1 });
         handle(&mut ep, list, &mut out);
         assert!(values(&out).is_empty(), "paced: nothing before the first step");
-        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
+        let body = at_rest(Vector3::zeros());
         let failed = [false; ROTOR_COUNT];
         let mut per_step = Vec::new();
         let mut all = Vec::new();
@@ -305,8 +272,7 @@ mod tests {
         assert_eq!(ep.pd_gains().k1.z, 4.0);
         assert!(texts(&out).is_empty());
         // Armed: refused, the old value comes back, a STATUSTEXT says why.
-        let body = RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity());
-        ep.autopilot_mut().arm_disarm(true, false, 0, &body, true);
+        ep.autopilot_mut().arm_disarm(true, false, 0, &at_rest(Vector3::zeros()), true);
         out.clear();
         handle(&mut ep, set("FMT_K1_Z", 7.0, MavParamType::MAV_PARAM_TYPE_REAL32), &mut out);
         assert_eq!(values(&out)[0].param_value, 4.0);
