@@ -442,6 +442,9 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         }
         let stats = world.join().await?;
         println!("simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
+        for line in formation::sitl_cmd::stats_lines(&stats) {
+            println!("{line}");
+        }
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)

@@ -9,7 +9,7 @@ use std::net::{IpAddr, SocketAddr};
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
 use formation_sitl::vehicle::{ModelError, VehicleModel};
-use formation_sitl::world::{LockstepConfig, Pacing, VehicleConfig, WorldConfig};
+use formation_sitl::world::{LockstepConfig, Pacing, VehicleConfig, WorldConfig, WorldStats};
 
 use crate::mission::{FaultSpec, Mission};
 
@@ -135,6 +135,22 @@ pub fn world_config(
     Ok(config)
 }
 
+/// One line per vehicle of a finished run, for `formation sitl`'s output: the true totals
+/// of its received and dropped traffic by reason (SYS_STATUS sends them modulo 2^16), what
+/// it sent, the commands it answered and the lockstep barriers it gave up on.
+pub fn stats_lines(stats: &WorldStats) -> Vec<String> {
+    stats
+        .vehicles
+        .iter()
+        .map(|v| {
+            format!(
+                "vehicle {} {}; sent {} datagrams ({} refused by the OS); answered {} commands; {} lockstep stalls",
+                v.system_id, v.counters, v.datagrams_sent, v.send_errors, v.commands, v.lockstep_stalls
+            )
+        })
+        .collect()
+}
+
 /// The SITL's form of a mission fault (rotors 0-based there, 1-based in missions).
 pub fn scripted_fault(fault: &FaultSpec) -> ScriptedFault {
     match *fault {
@@ -225,6 +241,41 @@ mod tests {
                 ScriptedFault::LinkDown { system_id: 2, from_s: 5.0, to_s: 7.0 },
                 ScriptedFault::RotorFailure { system_id: 3, rotor: 3, at_s: 6.0 },
                 ScriptedFault::LinkDown { system_id: 1, from_s: 1.0, to_s: 2.0 },
+            ]
+        );
+    }
+
+    #[test]
+    fn stats_lines_carry_the_true_totals() {
+        use formation_sitl::endpoint::DropCounters;
+        use formation_sitl::world::VehicleStats;
+        let mut counters = DropCounters { datagrams: 1_000_000, frames: 12, by_reason: [0; 8] };
+        counters.by_reason[0] = 999_988;
+        let vehicle = VehicleStats {
+            system_id: 2,
+            address: "127.0.0.1:14581".parse().unwrap(),
+            counters,
+            datagrams_sent: 345,
+            send_errors: 0,
+            commands: 3,
+            inbound: Default::default(),
+            outbound: Default::default(),
+            lockstep_stalls: 0,
+        };
+        let stats = WorldStats {
+            sim_time_s: 1.0,
+            wall_time_s: 1.0,
+            ticks: 1000,
+            max_lag_s: 0.0,
+            lockstep_wait_s: 0.0,
+            vehicles: vec![vehicle],
+        };
+        assert_eq!(
+            stats_lines(&stats),
+            vec![
+                "vehicle 2 received 1000000 datagrams (12 valid frames), dropped 999988 (garbage 999988, truncated 0, \
+                 bad-crc 0, unsupported-flags 0, unknown-message 0, invalid-payload 0, wrong-target 0, \
+                 invalid-setpoint 0); sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls"
             ]
         );
     }

@@ -67,6 +67,20 @@ impl DropReason {
     pub fn index(self) -> usize {
         self as usize
     }
+
+    /// A short name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            DropReason::Garbage => "garbage",
+            DropReason::Truncated => "truncated",
+            DropReason::BadCrc => "bad-crc",
+            DropReason::UnsupportedFlags => "unsupported-flags",
+            DropReason::UnknownMessage => "unknown-message",
+            DropReason::InvalidPayload => "invalid-payload",
+            DropReason::WrongTarget => "wrong-target",
+            DropReason::InvalidSetpoint => "invalid-setpoint",
+        }
+    }
 }
 
 /// A COMMAND_LONG / COMMAND_INT whose command id the dialect does not know: still answered,

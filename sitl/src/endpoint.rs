@@ -79,6 +79,19 @@ impl DropCounters {
     }
 }
 
+impl std::fmt::Display for DropCounters {
+    /// `received D datagrams (F valid frames), dropped T (garbage g, truncated t, ...)`, every
+    /// reason in [`DropReason::ALL`] order, as true totals.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "received {} datagrams ({} valid frames), dropped {} (", self.datagrams, self.frames, self.total())?;
+        for (k, reason) in DropReason::ALL.iter().enumerate() {
+            let separator = if k == 0 { "" } else { ", " };
+            write!(f, "{separator}{} {}", reason.name(), self.get(*reason))?;
+        }
+        write!(f, ")")
+    }
+}
+
 /// Where a frame goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum To {

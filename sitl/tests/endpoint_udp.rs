@@ -452,7 +452,7 @@ async fn a_garbage_corpus_does_not_stop_telemetry_and_is_counted() {
         })
         .await
         .expect("SYS_STATUS");
-    assert!(u64::from(errors) >= counters.total().min(65_535) - 10);
+    assert!(u64::from(errors) >= counters.total() - 10, "{errors} of {}", counters.total());
     // The state was never corrupted: still on the ground where it spawned.
     let snapshot = world.snapshot()[0].clone();
     assert!(snapshot.state.is_finite() && snapshot.state.position_m.norm() < 1e-6);

@@ -222,14 +222,17 @@ impl Endpoint {
         Some(MavMessage::ATTITUDE_TARGET(data))
     }
 
-    /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot):
-    /// `errors_comm` all dropped frames, `drop_rate_comm` their share of everything received
-    /// in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
+    /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot; PX4 sends
+    /// 0): `errors_comm` all dropped frames, `drop_rate_comm` their share of everything
+    /// received in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
     /// `errors_count3` unknown or undecodable messages, `errors_count4` wrong target and
-    /// invalid setpoints. Each saturates at 65535.
+    /// invalid setpoints. The counts are sent modulo 2^16, wrapping as the MAVLink C library's
+    /// own u16 counters (`packet_rx_drop_count`) do, so a client that differences successive
+    /// samples with wrapping arithmetic gets true rates; the u64 totals are
+    /// [`Endpoint::counters`], printed by `formation sitl` at its end.
     fn sys_status(&self, view: &VehicleView) -> MavMessage {
         let c = &self.counters;
-        let sat = |x: u64| x.min(u64::from(u16::MAX)) as u16;
+        let wrap = |x: u64| x as u16;
         let dropped = c.total();
         let received = c.frames
             + c.get(DropReason::Garbage)
@@ -262,13 +265,13 @@ impl Endpoint {
             voltage_battery: u16::MAX,
             current_battery: -1,
             drop_rate_comm: drop_rate,
-            errors_comm: sat(dropped),
-            errors_count1: sat(c.get(DropReason::BadCrc)),
-            errors_count2: sat(c.get(DropReason::Truncated)
-                + c.get(DropReason::Garbage)
-                + c.get(DropReason::UnsupportedFlags)),
-            errors_count3: sat(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
-            errors_count4: sat(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
+            errors_comm: wrap(dropped),
+            errors_count1: wrap(c.get(DropReason::BadCrc)),
+            errors_count2: wrap(
+                c.get(DropReason::Truncated) + c.get(DropReason::Garbage) + c.get(DropReason::UnsupportedFlags),
+            ),
+            errors_count3: wrap(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
+            errors_count4: wrap(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
             battery_remaining: -1,
             ..Default::default()
         })
