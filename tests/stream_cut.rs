@@ -1,5 +1,5 @@
 //! A companion that dies mid-climb, at every guidance tick: the paper's GSMC flies a SITL
-//! vehicle (its autopilot's Offboard rules, PD, rotors, plant; no sockets, no clock), the
+//! vehicle (its autopilot's Offboard rules, PD and hold controller, rotors, plant; no sockets), the
 //! setpoint stream stops after tick N, and the vehicle must stay in the air: it stops flying
 //! the last setpoint (which carries the whole switching term) once the stream is stale,
 //! holds its pose, and is in HOLD by the offboard-loss failsafe at 1.0 s.
@@ -15,6 +15,7 @@ use formation_sitl::autopilot::{
     AttitudeSetpoint, Autopilot, AutopilotConfig, AutopilotEvent, Control, FlightMode, PositionSetpoint,
 };
 use formation_sitl::disturbance::Disturbance;
+use formation_sitl::onboard;
 use formation_sitl::plant::Wrench;
 use formation_sitl::vehicle::{VehicleModel, VehicleState};
 
@@ -22,7 +23,8 @@ const TICK_US: u64 = 1_000;
 /// The mission clock starts here: a stream of more than 1 s before the switch to Offboard.
 const START_US: u64 = 1_200_000;
 
-/// One physics step of 1 ms under the autopilot's control, after its transitions.
+/// One physics step of 1 ms under the autopilot's control, after its transitions, as the
+/// SITL's world flies it (the PD for a live stream, the hold controller once it is stale).
 fn step(
     model: &VehicleModel,
     autopilot: &mut Autopilot,
@@ -30,8 +32,9 @@ fn step(
     now_us: u64,
 ) -> Option<AutopilotEvent> {
     let event = autopilot.update(now_us, &state.body, false);
-    let Control::Pd { position_m, mrp } = autopilot.control(now_us) else { panic!("disarmed in flight") };
-    model.step(state, &position_m, &mrp, &Wrench::default(), TICK_US as f64 * 1e-6);
+    let control = autopilot.control(now_us);
+    assert_ne!(control, Control::Idle, "disarmed in flight");
+    onboard::fly(model, &model.gains, state, &control, now_us, &Wrench::default(), TICK_US as f64 * 1e-6);
     event
 }
 

@@ -9,6 +9,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::attitude::mrp_principal;
+use crate::hold::{HoldReference, BRAKING_MPS2};
 use crate::plant::{yaw_of, RigidBodyState};
 
 /// PX4 main mode AUTO (`px4_custom_mode.h`).
@@ -80,11 +81,14 @@ pub struct AutopilotConfig {
     pub stream_warmup_s: f64,
     /// Descent speed in Land (PX4 `MPC_LAND_SPEED` default is 0.7; PROTOCOL.md says 0.5).
     pub land_speed_mps: f64,
+    /// Deceleration of the hold controller's braking when a hold begins in motion (PX4
+    /// `MPC_ACC_HOR`, 3 m/s²).
+    pub braking_mps2: f64,
 }
 
 impl Default for AutopilotConfig {
     fn default() -> Self {
-        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5 }
+        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5, braking_mps2: BRAKING_MPS2 }
     }
 }
 
@@ -109,18 +113,21 @@ pub struct AttitudeSetpoint {
     pub time_boot_ms: u32,
 }
 
-/// What the inner loop is asked to do this step.
+/// What flies the vehicle this step, and towards what.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Control {
     /// Disarmed: rotors commanded to zero.
     Idle,
-    /// The PD of eqs. (14)–(15) towards `(r̄, p̄)`.
+    /// The paper's PD of eqs. (14)–(15) towards `(r̄, p̄)`: a live Offboard stream.
     Pd {
         /// `r̄`, ENU.
         position_m: Vector3<f64>,
         /// `p̄`, ENU / RFU, sign kept.
         mrp: Vector3<f64>,
     },
+    /// The onboard hold controller ([`crate::hold`]) along its reference: HOLD, LAND, and
+    /// the hold of a stale stream.
+    Hold(HoldReference),
 }
 
 /// Outcome of a command, mapped to `MAV_RESULT` by the endpoint.
@@ -220,13 +227,6 @@ impl Target {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Landing {
-    start_us: u64,
-    start_position_m: Vector3<f64>,
-    mrp: Vector3<f64>,
-}
-
 /// The state machine of one vehicle.
 #[derive(Debug, Clone)]
 pub struct Autopilot {
@@ -240,8 +240,8 @@ pub struct Autopilot {
     last_setpoint_us: Option<u64>,
     /// Running estimate of the time between setpoints, µs (see [`Autopilot::stale_after_us`]).
     stream_period_us: Option<f64>,
-    /// The pose held while the stream is stale but not yet lost.
-    stale_hold: Option<Target>,
+    /// The hold flown while the stream is stale but not yet lost.
+    stale_hold: Option<HoldReference>,
     position: Option<PositionSetpoint>,
     /// When the latest position setpoint arrived.
     position_received_us: u64,
@@ -250,11 +250,9 @@ pub struct Autopilot {
     /// When the stream last began to be flown (Offboard selected, armed in Offboard, a stale
     /// stream resumed).
     flown_since_us: u64,
-    /// When the current hold (or landing) target was set.
-    hold_since_us: u64,
-    hold: Target,
+    /// The hold of HOLD, or the landing of LAND.
+    hold: HoldReference,
     offboard_entry: Target,
-    landing: Option<Landing>,
 }
 
 /// How much later than its period a setpoint may come before the stream counts as stale: the
@@ -289,10 +287,8 @@ impl Autopilot {
             latched_yaw_rad: None,
             attitude: None,
             flown_since_us: 0,
-            hold_since_us: 0,
-            hold: Target::of(body),
+            hold: HoldReference::hold(0, body, mrp_principal(&body.attitude), config.braking_mps2),
             offboard_entry: Target::of(body),
-            landing: None,
         }
     }
 
@@ -436,10 +432,7 @@ impl Autopilot {
                 FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
                     return Outcome::TemporarilyRejected(Refusal::ArmWithoutStream)
                 }
-                FlightMode::Hold => {
-                    self.hold = Target::of(body);
-                    self.hold_since_us = now_us;
-                }
+                FlightMode::Hold => self.hold = self.hold_of(now_us, body),
                 FlightMode::Offboard => self.flown_since_us = now_us,
             }
             self.armed = true;
@@ -467,12 +460,15 @@ impl Autopilot {
         }
     }
 
+    /// A hold of `body` from `now_us` at the attitude it has.
+    fn hold_of(&self, now_us: u64, body: &RigidBodyState) -> HoldReference {
+        HoldReference::hold(now_us, body, mrp_principal(&body.attitude), self.config.braking_mps2)
+    }
+
     fn enter_hold(&mut self, now_us: u64, body: &RigidBodyState) {
         self.mode = FlightMode::Hold;
         self.stale_hold = None;
-        self.hold = Target::of(body);
-        self.hold_since_us = now_us;
-        self.landing = None;
+        self.hold = self.hold_of(now_us, body);
     }
 
     /// MAV_CMD_DO_SET_MODE with a mode this vehicle has. Selecting the current mode again
@@ -495,7 +491,6 @@ impl Autopilot {
                     });
                 }
                 self.offboard_entry = Target::of(body);
-                self.landing = None;
                 self.mode = FlightMode::Offboard;
                 self.flown_since_us = now_us;
             }
@@ -505,12 +500,9 @@ impl Autopilot {
                     return Outcome::TemporarilyRejected(Refusal::NotArmed);
                 }
                 self.mode = FlightMode::Land;
-                self.hold_since_us = now_us;
-                self.landing = Some(Landing {
-                    start_us: now_us,
-                    start_position_m: body.position_m,
-                    mrp: level_mrp(yaw_of(&body.attitude)),
-                });
+                let level = level_mrp(yaw_of(&body.attitude));
+                let (braking, descent) = (self.config.braking_mps2, self.config.land_speed_mps);
+                self.hold = HoldReference::landing(now_us, body, level, braking, descent);
                 if landed {
                     self.disarm(now_us, body);
                 }
@@ -525,8 +517,7 @@ impl Autopilot {
     pub fn update(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) -> Option<AutopilotEvent> {
         let stale = self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
         if self.mode == FlightMode::Offboard && self.armed && stale && self.stale_hold.is_none() {
-            self.stale_hold = Some(Target::of(body));
-            self.hold_since_us = now_us;
+            self.stale_hold = Some(self.hold_of(now_us, body));
         }
         match self.mode {
             FlightMode::Offboard if !self.stream_alive(now_us) => {
@@ -535,7 +526,7 @@ impl Autopilot {
                 self.critical = self.armed;
                 Some(AutopilotEvent::OffboardLost)
             }
-            FlightMode::Land if self.armed && landed && self.landing.is_some_and(|l| now_us > l.start_us) => {
+            FlightMode::Land if self.armed && landed && now_us > self.hold.since_us => {
                 self.disarm(now_us, body);
                 Some(AutopilotEvent::LandedAndDisarmed)
             }
@@ -549,8 +540,13 @@ impl Autopilot {
         if !self.armed {
             return None;
         }
-        let own = TargetOrigin::Own { since_us: self.hold_since_us };
-        if self.mode != FlightMode::Offboard || self.stale_hold.is_some() {
+        let hold = match (self.mode, self.stale_hold) {
+            (FlightMode::Offboard, None) => None,
+            (FlightMode::Offboard, Some(stale)) => Some(stale),
+            _ => Some(self.hold),
+        };
+        if let Some(hold) = hold {
+            let own = TargetOrigin::Own { since_us: hold.since_us };
             return Some(InEffect { position: own, attitude: own });
         }
         let received = |at_us: u64| TargetOrigin::Received { since_us: at_us.max(self.flown_since_us) };
@@ -574,22 +570,8 @@ impl Autopilot {
             return Control::Idle;
         }
         match self.mode {
-            FlightMode::Hold => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
-            FlightMode::Land => match self.landing {
-                Some(landing) => {
-                    let elapsed_s = now_us.saturating_sub(landing.start_us) as f64 * 1e-6;
-                    let mut position_m = landing.start_position_m;
-                    // The target keeps going 1 m below the ground so the vehicle settles on it
-                    // with less than its weight in lift (a contact, then touchdown).
-                    position_m.z = (landing.start_position_m.z - self.config.land_speed_mps * elapsed_s).max(-1.0);
-                    Control::Pd { position_m, mrp: landing.mrp }
-                }
-                None => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
-            },
-            FlightMode::Offboard if self.stale_hold.is_some() => {
-                let hold = self.stale_hold.unwrap_or(self.hold);
-                Control::Pd { position_m: hold.position_m, mrp: hold.mrp }
-            }
+            FlightMode::Hold | FlightMode::Land => Control::Hold(self.hold),
+            FlightMode::Offboard if self.stale_hold.is_some() => Control::Hold(self.stale_hold.unwrap_or(self.hold)),
             FlightMode::Offboard => {
                 let position_m = self.position.map_or(self.offboard_entry.position_m, |p| p.position_m);
                 let mrp = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
@@ -610,6 +592,12 @@ mod tests {
     use super::*;
 
     const S: u64 = 1_000_000;
+
+    /// A hold that started at `since_us` from rest at `position_m`, level.
+    fn held(since_us: u64, position_m: Vector3<f64>) -> Control {
+        let body = RigidBodyState::at_rest(position_m, UnitQuaternion::identity());
+        Control::Hold(HoldReference::hold(since_us, &body, Vector3::zeros(), BRAKING_MPS2))
+    }
 
     fn ground() -> RigidBodyState {
         RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 0.0), UnitQuaternion::identity())
@@ -653,7 +641,7 @@ mod tests {
         let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
         assert_eq!(ap.arm_disarm(true, false, 0, &body, true), Outcome::Accepted);
         assert_eq!(ap.status(), VehicleStatus::Active);
-        assert_eq!(ap.control(10), Control::Pd { position_m: body.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(10), held(0, body.position_m));
     }
 
     #[test]
@@ -698,7 +686,7 @@ mod tests {
         assert_eq!(ap.update(2_100_001, &flying, false), Some(AutopilotEvent::OffboardLost));
         assert_eq!(ap.mode(), FlightMode::Hold);
         assert_eq!(ap.status(), VehicleStatus::Critical);
-        assert_eq!(ap.control(2_200_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(2_200_000), held(2_100_001, flying.position_m));
         // Setpoints again do not resume Offboard.
         stream(&mut ap, 2_200_000, 4 * S, &flying);
         assert_eq!(ap.update(4 * S, &flying, false), None);
@@ -727,10 +715,9 @@ mod tests {
         ap.arm_disarm(true, false, 0, &body, true);
         let air = RigidBodyState::at_rest(Vector3::new(0.0, 0.0, 4.0), UnitQuaternion::identity());
         assert_eq!(ap.set_mode(FlightMode::Land, S, &air, false), Outcome::Accepted);
-        match ap.control(3 * S) {
-            Control::Pd { position_m, .. } => assert!((position_m.z - 3.0).abs() < 1e-12),
-            Control::Idle => panic!("landing is controlled"),
-        }
+        let Control::Hold(landing) = ap.control(3 * S) else { panic!("the hold controller lands") };
+        let point = landing.at(3 * S);
+        assert!((point.position_m.z - 3.0).abs() < 1e-12 && point.velocity_mps.z == -0.5);
         assert_eq!(ap.update(9 * S, &body, true), Some(AutopilotEvent::LandedAndDisarmed));
         assert!(!ap.armed());
         assert_eq!(ap.mode(), FlightMode::Hold);
@@ -779,7 +766,7 @@ mod tests {
         assert_eq!(ap.update(1_206_000, &flying, false), None);
         assert!(ap.holding_stale_stream());
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert_eq!(ap.control(1_206_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(1_206_000), held(1_206_000, flying.position_m));
         // A setpoint resumes the stream.
         ap.accept_attitude_setpoint(1_230_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1230 });
         assert!(!ap.holding_stale_stream());

@@ -10,7 +10,9 @@
 //! - [`attitude`]: quaternion / MRP / `G(p)` / Euler 1-2-3 conventions (shared by both sides).
 //! - [`airframe`]: geometry and 6×6 allocation; [`rotor`]: rotor lag and limits.
 //! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
-//! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
+//! - [`flight_control`]: the PD inner loop; [`hold`]: the onboard hold controller (PX4's
+//!   structure and gains); [`vehicle`]: one vehicle as a step function; [`onboard`]: one
+//!   step under the autopilot's control (which controller flies).
 //! - [`rng`]: the seeded generator behind every random thing.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
 //! - [`geodesy`]: the local frame's place on Earth, ENU → latitude / longitude / altitude.
@@ -32,6 +34,8 @@ pub mod faults;
 pub mod flight_control;
 pub mod frames;
 pub mod geodesy;
+pub mod hold;
+pub mod onboard;
 pub mod parameters;
 pub mod plant;
 pub mod rng;

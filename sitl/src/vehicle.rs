@@ -7,6 +7,7 @@ use nalgebra::{Matrix6, UnitQuaternion, Vector3, Vector6};
 
 use crate::airframe::Airframe;
 use crate::flight_control::{pd_wrench, PdGains};
+use crate::hold::{HoldGains, HoldState};
 use crate::plant::{derivative, integrate, Integrator, MassProperties, RigidBodyState, Wrench};
 use crate::rotor::{Rotors, Saturation};
 
@@ -30,6 +31,8 @@ pub struct VehicleModel {
     pub mass: MassProperties,
     /// The PD gains of the inner loop.
     pub gains: PdGains,
+    /// The onboard hold controller's gains (PX4's, scaled to this airframe).
+    pub hold_gains: HoldGains,
     /// Ideal or rotor actuators.
     pub actuators: ActuatorModel,
     /// Plant integrator.
@@ -64,6 +67,21 @@ pub struct VehicleState {
     pub body: RigidBodyState,
     /// Rotor thrusts (also kept with ideal actuators, where they are unused).
     pub rotors: Rotors,
+    /// The hold controller's integrators.
+    pub hold: HoldState,
+}
+
+/// The torque the rotors add about each body axis alone, starting from hover, before one of
+/// them reaches a thrust limit, N·m. With no margin at hover (a rotor limit at the hover
+/// thrust) a tenth of the hover thrust is taken, so the hold controller keeps some gain.
+pub fn torque_authority_nm(airframe: &Airframe, allocation_inverse: &Matrix6<f64>) -> Vector3<f64> {
+    let hover = airframe.hover_thrusts_n(crate::plant::GRAVITY_MPS2)[0];
+    let margin = (airframe.rotor_max_thrust_n - hover).min(hover - airframe.rotor_min_thrust_n).max(0.1 * hover);
+    Vector3::from_fn(|axis, _| {
+        let largest =
+            (0..crate::airframe::ROTOR_COUNT).map(|k| allocation_inverse[(k, 3 + axis)].abs()).fold(0.0, f64::max);
+        margin / largest
+    })
 }
 
 /// What a step applied, for traces and metrics.
@@ -91,7 +109,8 @@ impl VehicleModel {
         let allocation_inverse = airframe
             .allocation_inverse()
             .ok_or(ModelError::SingularAllocation { tilt_deg: airframe.tilt_rad.to_degrees() })?;
-        Ok(Self { airframe, mass, gains, actuators, integrator, allocation, allocation_inverse })
+        let hold_gains = HoldGains::px4(&mass, &torque_authority_nm(&airframe, &allocation_inverse));
+        Ok(Self { airframe, mass, gains, hold_gains, actuators, integrator, allocation, allocation_inverse })
     }
 
     /// [`Airframe::reference`] with the paper's PD gains and explicit Euler: the vehicle of
@@ -109,6 +128,7 @@ impl VehicleModel {
         VehicleState {
             body: RigidBodyState::at_rest(position_m, attitude),
             rotors: Rotors::new(self.airframe.hover_thrusts_n(crate::plant::GRAVITY_MPS2)),
+            hold: HoldState::default(),
         }
     }
 

@@ -52,13 +52,14 @@ use nalgebra::{UnitQuaternion, Vector3, Vector6};
 use tokio::sync::{mpsc, oneshot, Notify};
 
 use crate::airframe::ROTOR_COUNT;
-use crate::autopilot::{AutopilotConfig, Control, FlightMode, VehicleStatus};
+use crate::autopilot::{AutopilotConfig, FlightMode, VehicleStatus};
 use crate::codec::{decode_datagram, Datagram};
 use crate::disturbance::Disturbance;
 use crate::endpoint::{setpoint_stamps, DropCounters, Endpoint, EndpointConfig, Outbound, To, VehicleView};
 use crate::faults::{FaultError, FaultyLink, LinkFaults, LinkStats, ScriptedFault};
 use crate::geodesy::{GeodeticOrigin, OriginError};
-use crate::plant::{apply_ground_contact, RigidBodyState, Wrench, GRAVITY_MPS2};
+use crate::onboard;
+use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::{VehicleModel, VehicleState};
 
@@ -736,17 +737,9 @@ impl SimVehicle {
 
     fn step(&mut self, now_us: u64, dt_s: f64, disturbance: &Disturbance) {
         let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
-        let report = match self.endpoint.autopilot().control(now_us) {
-            Control::Idle => self.model.apply_wrench(&mut self.state, Wrench::default(), &wrench_d, dt_s),
-            Control::Pd { position_m, mrp } => self.model.step_with_gains(
-                &mut self.state,
-                self.endpoint.pd_gains(),
-                &position_m,
-                &mrp,
-                &wrench_d,
-                dt_s,
-            ),
-        };
+        let control = self.endpoint.autopilot().control(now_us);
+        let gains = self.endpoint.pd_gains();
+        let report = onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s);
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
         self.landed = apply_ground_contact(&mut self.state.body, net_upward_n);
     }

@@ -68,8 +68,10 @@ async fn the_echo_is_the_received_setpoint_stamped_with_its_tick() {
                 let at_us = last_odometry.unwrap_or(0);
                 assert!(at_us >= ARM_US, "nothing is reported disarmed (got one at {at_us} µs)");
                 if at_us <= OFFBOARD_US {
-                    // Armed in Hold: the vehicle's own target, the spawn point, since arming.
-                    assert_eq!((p.time_boot_ms, p.x, p.y, p.z, p.type_mask.bits()), (300, 0.0, 0.0, 0.0, 3576));
+                    // Armed in Hold: the vehicle's own target, the hold controller's reference
+                    // (position, velocity, acceleration: type_mask 3072) at the spawn point.
+                    assert_eq!((p.time_boot_ms, p.x, p.y, p.z, p.type_mask.bits()), (300, 0.0, 0.0, 0.0, 3072));
+                    assert_eq!((p.vx, p.vy, p.vz), (0.0, 0.0, 0.0));
                     own_targets += 1;
                 } else {
                     let tick = tick_of_north(p.x);

@@ -26,6 +26,7 @@ use crate::autopilot::{Control, FlightMode, TargetOrigin, VehicleStatus};
 use crate::codec::{DropReason, ATTITUDE_ONLY_MASK, POSITION_ONLY_MASK};
 use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
 use crate::geodesy::millimetres;
+use crate::hold::ReferencePoint;
 use crate::plant::yaw_of;
 use crate::telemetry::Stream;
 
@@ -39,6 +40,10 @@ fn wire_quaternion(q: &UnitQuaternion<f64>) -> [f32; 4] {
 fn wire_vector(v: &Vector3<f64>) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
+
+/// POSITION_TARGET_LOCAL_NED type_mask of the hold controller's reference: position,
+/// velocity and acceleration used, yaw and yaw rate ignored.
+const HOLD_REFERENCE_MASK: u16 = 3072;
 
 fn time_boot_ms(time_us: u64) -> u32 {
     (time_us / 1000) as u32
@@ -139,11 +144,17 @@ impl Endpoint {
         })
     }
 
-    /// The vehicle's own target now (position ENU, attitude as an MRP), when armed.
-    fn own_target(&self, now_us: u64) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    /// The vehicle's own target now, when armed: the hold controller's reference (position,
+    /// velocity, acceleration; type_mask 3072) or the PD's position (3576); the attitude as an MRP.
+    fn own_target(&self, now_us: u64) -> Option<(ReferencePoint, u16, Vector3<f64>)> {
         match self.autopilot.control(now_us) {
             Control::Idle => None,
-            Control::Pd { position_m, mrp } => Some((position_m, mrp)),
+            Control::Pd { position_m, mrp } => {
+                let nan = Vector3::repeat(f64::NAN);
+                let point = ReferencePoint { position_m, velocity_mps: nan, acceleration_mps2: nan };
+                Some((point, POSITION_ONLY_MASK, mrp))
+            }
+            Control::Hold(reference) => Some((reference.at(now_us), HOLD_REFERENCE_MASK, reference.mrp)),
         }
     }
 
@@ -168,23 +179,24 @@ impl Endpoint {
                 coordinate_frame: sp.coordinate_frame,
             },
             (origin, _) => {
-                let (position_m, _) = self.own_target(now_us)?;
-                let [x, y, z] = wire_vector(&swap_vector(&position_m));
-                let nan = f32::NAN;
+                let (point, mask, _) = self.own_target(now_us)?;
+                let [x, y, z] = wire_vector(&swap_vector(&point.position_m));
+                let [vx, vy, vz] = wire_vector(&swap_vector(&point.velocity_mps));
+                let [afx, afy, afz] = wire_vector(&swap_vector(&point.acceleration_mps2));
                 POSITION_TARGET_LOCAL_NED_DATA {
                     time_boot_ms: time_boot_ms(origin.since_us()),
                     x,
                     y,
                     z,
-                    vx: nan,
-                    vy: nan,
-                    vz: nan,
-                    afx: nan,
-                    afy: nan,
-                    afz: nan,
-                    yaw: nan,
-                    yaw_rate: nan,
-                    type_mask: PositionTargetTypemask::from_bits_retain(POSITION_ONLY_MASK),
+                    vx,
+                    vy,
+                    vz,
+                    afx,
+                    afy,
+                    afz,
+                    yaw: f32::NAN,
+                    yaw_rate: f32::NAN,
+                    type_mask: PositionTargetTypemask::from_bits_retain(mask),
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
                 }
             }
@@ -206,7 +218,7 @@ impl Endpoint {
                 type_mask: sp.type_mask,
             },
             (origin, _) => {
-                let (_, mrp) = self.own_target(now_us)?;
+                let (_, _, mrp) = self.own_target(now_us)?;
                 let nan = f32::NAN;
                 ATTITUDE_TARGET_DATA {
                     time_boot_ms: time_boot_ms(origin.since_us()),
@@ -463,7 +475,7 @@ mod tests {
         let (p, a) = bench.targets(300_000);
         let p = p.expect("own position target");
         assert_eq!((p.time_boot_ms, p.x, p.y, p.z), (200, 2.0, 1.0, -5.0));
-        assert_eq!(p.type_mask.bits(), POSITION_ONLY_MASK);
+        assert_eq!((p.type_mask.bits(), p.vx, p.afz), (HOLD_REFERENCE_MASK, 0.0, 0.0), "the hold's reference");
         assert_eq!(a.expect("own attitude target").q, [1.0, 0.0, 0.0, 0.0]);
         // A 20 Hz pair stream from 0.3 s, Offboard at 1.4 s: the received values exactly, stamped
         // with the step Offboard began (the setpoints arrived before it).
@@ -489,6 +501,6 @@ mod tests {
         // The stream pauses: the stale stream's hold, the vehicle's own target from then on.
         let (p, _) = bench.targets(1_500_000);
         let p = p.expect("hold target");
-        assert_eq!((p.time_boot_ms, p.x, p.type_mask.bits()), (1500, 2.0, POSITION_ONLY_MASK));
+        assert_eq!((p.time_boot_ms, p.x, p.type_mask.bits()), (1500, 2.0, HOLD_REFERENCE_MASK));
     }
 }
