@@ -271,7 +271,10 @@ impl Parameters {
         let slot = TABLE.get(index)?.slot;
         let real = |x: f64| Some(Value::Real32(x as f32));
         match slot {
-            Slot::Gain(k, axis) => real(self.gain(k)[axis]),
+            Slot::Gain(k, axis) => {
+                let g = &self.gains;
+                real([g.k1, g.k2, g.k3, g.k4][k][axis])
+            }
             Slot::Mass => real(self.mass_kg),
             Slot::Inertia(axis) => real(self.inertia_diag_kgm2[axis]),
             Slot::RotorTimeConstant => real(self.rotor_time_constant_s),
@@ -279,15 +282,6 @@ impl Parameters {
             Slot::RotorMaxThrust => real(self.rotor_max_thrust_n),
             Slot::OffboardLossTimeout => real(self.offboard_loss_timeout_s),
             Slot::WireContract => Some(Value::Int32(WIRE_CONTRACT_VERSION)),
-        }
-    }
-
-    fn gain(&self, k: usize) -> &nalgebra::Vector3<f64> {
-        match k {
-            0 => &self.gains.k1,
-            1 => &self.gains.k2,
-            2 => &self.gains.k3,
-            _ => &self.gains.k4,
         }
     }
 

@@ -22,9 +22,7 @@ const BURST: u64 = 50;
 #[tokio::test]
 async fn drop_totals_pass_two_to_the_sixteen_and_sys_status_wraps() {
     let world = start(config(1)).await.expect("world starts");
-    let mut client = Client::connect(world.addresses[0], 1).await;
-    client.heartbeat().await;
-    client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
+    let mut client = Client::greeted(world.addresses[0], 1).await;
 
     // Byte 0x55 alone: no frame marker, one "garbage" drop per datagram.
     let mut sent = 0u64;

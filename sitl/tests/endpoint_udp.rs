@@ -286,24 +286,7 @@ async fn a_setpoint_step_is_tracked_as_the_pd_predicts_then_lands() {
     client.heartbeat().await;
     client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
     // ODOMETRY every 1 ms: the step time is then known to a millisecond.
-    assert_eq!(
-        client.command_ack(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [331.0, 1000.0, NAN, NAN, NAN, NAN, NAN]).await,
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
-    let stream = stream_positions(client.socket.clone(), client.vehicle, 1, [0.0, 0.0, 0.0]);
-    assert_eq!(
-        client.command_ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM).await,
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
-    let mut offboard = false;
-    for _ in 0..40 {
-        if client.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, OFFBOARD).await == Some(MavResult::MAV_RESULT_ACCEPTED) {
-            offboard = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert!(offboard);
+    let stream = fly_offboard_from_the_origin(&mut client).await;
     // Still on the ground: armed, holding the spawn point, not drifting.
     let resting = world.snapshot()[0].clone();
     assert!(resting.landed && resting.state.position_m.norm() < 1e-9);

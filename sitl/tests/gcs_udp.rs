@@ -18,9 +18,7 @@ async fn a_ground_station_sees_the_vehicle_on_the_map_an_empty_mission_and_why_i
     // Sydney Opera House, 5 m above the sea; vehicle 2 spawns 3 m east of the origin.
     config.origin = GeodeticOrigin { lat_deg: -33.8568, lon_deg: 151.2153, alt_m: 5.0 };
     let world = start(config).await.expect("world starts");
-    let mut client = Client::connect(world.addresses[1], 2).await;
-    client.heartbeat().await;
-    client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
+    let mut client = Client::greeted(world.addresses[1], 2).await;
 
     let global = client
         .wait_for(SECOND, |r| match &r.message {
@@ -65,13 +63,7 @@ async fn a_ground_station_sees_the_vehicle_on_the_map_an_empty_mission_and_why_i
         client.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, OFFBOARD).await,
         Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
     );
-    let text = client
-        .wait_for(SECOND, |r| match &r.message {
-            MavMessage::STATUSTEXT(t) => t.text.to_str().ok().map(str::to_owned),
-            _ => None,
-        })
-        .await;
-    assert_eq!(text.as_deref(), Some("Offboard refused: no setpoint stream"));
+    assert_eq!(client.wait_status_text(SECOND).await.as_deref(), Some("Offboard refused: no setpoint stream"));
 }
 
 #[tokio::test]

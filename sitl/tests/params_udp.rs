@@ -15,8 +15,7 @@ use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::{ActuatorModel, VehicleModel};
 use formation_sitl::world::start;
 use mavlink::dialects::common::{
-    MavCmd, MavMessage, MavParamType, MavResult, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
-    PARAM_VALUE_DATA,
+    MavMessage, MavParamType, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA,
 };
 use nalgebra::{Matrix3, Vector3};
 
@@ -80,9 +79,7 @@ async fn a_listing_has_every_parameter_once_with_the_vehicles_own_values() {
     config.telemetry = config.telemetry.with_state_rate_hz(1000.0);
     config.offboard_loss_timeout_s = 1.5;
     let world = start(config).await.expect("world starts");
-    let mut client = Client::connect(world.addresses[0], 1).await;
-    client.heartbeat().await;
-    client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
+    let mut client = Client::greeted(world.addresses[0], 1).await;
 
     client.send(&list()).await;
     let mut seen: BTreeMap<u16, PARAM_VALUE_DATA> = BTreeMap::new();
@@ -122,9 +119,7 @@ async fn a_listing_has_every_parameter_once_with_the_vehicles_own_values() {
 #[tokio::test]
 async fn reads_by_id_and_index_and_int32_round_trips_its_bytes() {
     let world = start(config(1)).await.expect("world starts");
-    let mut client = Client::connect(world.addresses[0], 1).await;
-    client.heartbeat().await;
-    client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
+    let mut client = Client::greeted(world.addresses[0], 1).await;
 
     client.send(&read("FMT_K2_Y", -1)).await;
     let k2y = value_of(&mut client, "FMT_K2_Y").await.expect("read by id");
@@ -141,37 +136,14 @@ async fn reads_by_id_and_index_and_int32_round_trips_its_bytes() {
     client.send(&set("FMT_PROTO", f32::from_bits(7), MavParamType::MAV_PARAM_TYPE_INT32)).await;
     let answer = value_of(&mut client, "FMT_PROTO").await.expect("answered");
     assert_eq!(answer.param_value.to_bits(), 1);
-    let text = client
-        .wait_for(SECOND, |r| match &r.message {
-            MavMessage::STATUSTEXT(t) => t.text.to_str().ok().map(str::to_owned),
-            _ => None,
-        })
-        .await
-        .expect("a STATUSTEXT says why");
+    let text = client.wait_status_text(SECOND).await.expect("a STATUSTEXT says why");
     assert!(text.starts_with("FMT_PROTO is read-only"), "{text}");
 }
 
-/// Arms, streams a position 2 m above the spawn point, switches to Offboard and returns the
-/// height 1 s after lift-off (from 1 kHz ODOMETRY), with the stream, still going.
-async fn height_one_second_after_lift_off(client: &mut Client) -> (f64, tokio::sync::watch::Sender<Option<[f32; 3]>>) {
-    assert_eq!(
-        client.command_ack(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [331.0, 1000.0, NAN, NAN, NAN, NAN, NAN]).await,
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
-    let stream = stream_positions(client.socket.clone(), client.vehicle, 1, [0.0, 0.0, 0.0]);
-    assert_eq!(
-        client.command_ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM).await,
-        Some(MavResult::MAV_RESULT_ACCEPTED)
-    );
-    let mut offboard = false;
-    for _ in 0..40 {
-        if client.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, OFFBOARD).await == Some(MavResult::MAV_RESULT_ACCEPTED) {
-            offboard = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert!(offboard, "Offboard accepted");
+/// Flies Offboard, steps to a position 2 m above the spawn point and returns the height 1 s
+/// after lift-off (from 1 kHz ODOMETRY), with the stream, still going.
+async fn height_one_second_after_lift_off(client: &mut Client) -> (f64, PositionStream) {
+    let stream = fly_offboard_from_the_origin(client).await;
     client.clear();
     stream.send(Some([0.0, 0.0, -2.0])).expect("stream alive");
     let mut lift_off_us = None;
@@ -191,9 +163,7 @@ async fn height_one_second_after_lift_off(client: &mut Client) -> (f64, tokio::s
 #[tokio::test]
 async fn a_gain_set_disarmed_is_flown_and_refused_armed() {
     let world = start(config(1)).await.expect("world starts");
-    let mut client = Client::connect(world.addresses[0], 1).await;
-    client.heartbeat().await;
-    client.wait_heartbeat(3 * SECOND).await.expect("heartbeat");
+    let mut client = Client::greeted(world.addresses[0], 1).await;
 
     // K1_z = K2_z = 4: critically damped at 2 rad/s instead of 1, z(t) = Z(1 - e^{-2t}(1 + 2t)).
     for (name, value) in [("FMT_K1_Z", 4.0), ("FMT_K2_Z", 4.0)] {
@@ -212,12 +182,7 @@ async fn a_gain_set_disarmed_is_flown_and_refused_armed() {
     client.send(&set("FMT_K1_Z", 9.0, MavParamType::MAV_PARAM_TYPE_REAL32)).await;
     let answer = value_of(&mut client, "FMT_K1_Z").await.expect("answered");
     assert_eq!(answer.param_value, 4.0, "unchanged");
-    let text = client
-        .wait_for(SECOND, |r| match &r.message {
-            MavMessage::STATUSTEXT(t) => t.text.to_str().ok().map(str::to_owned),
-            _ => None,
-        })
-        .await;
+    let text = client.wait_status_text(SECOND).await;
     assert_eq!(text.as_deref(), Some("FMT_K1_Z: gains are set only while disarmed"));
     client.send(&read("FMT_K1_Z", -1)).await;
     assert_eq!(value_of(&mut client, "FMT_K1_Z").await.map(|v| v.param_value), Some(4.0));

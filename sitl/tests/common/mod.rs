@@ -67,6 +67,15 @@ pub struct Client {
 }
 
 impl Client {
+    /// [`Client::connect`], then a heartbeat so the vehicle learns this peer, and its first
+    /// heartbeat back (within 3 s).
+    pub async fn greeted(vehicle: SocketAddr, target_system: u8) -> Client {
+        let mut client = Client::connect(vehicle, target_system).await;
+        client.heartbeat().await;
+        client.wait_heartbeat(Duration::from_secs(3)).await.expect("a heartbeat from the vehicle");
+        client
+    }
+
     /// Binds an ephemeral port and starts receiving.
     pub async fn connect(vehicle: SocketAddr, target_system: u8) -> Client {
         let socket = Arc::new(UdpSocket::bind("127.0.0.1:0").await.expect("bind client"));
@@ -198,6 +207,15 @@ impl Client {
         .await
     }
 
+    /// Waits up to `timeout` for the next STATUSTEXT's text (one chunk).
+    pub async fn wait_status_text(&mut self, timeout: Duration) -> Option<String> {
+        self.wait_for(timeout, |r| match &r.message {
+            MavMessage::STATUSTEXT(t) => t.text.to_str().ok().map(str::to_owned),
+            _ => None,
+        })
+        .await
+    }
+
     /// Waits for the next heartbeat from the vehicle's autopilot.
     pub async fn wait_heartbeat(&mut self, timeout: Duration) -> Option<HEARTBEAT_DATA> {
         let system = self.target_system;
@@ -313,6 +331,31 @@ pub fn stream_positions(
         }
     });
     tx
+}
+
+/// The sender of a position stream (see [`stream_positions`]).
+pub type PositionStream = tokio::sync::watch::Sender<Option<[f32; 3]>>;
+
+/// ODOMETRY at 1 kHz, a 20 Hz stream of the spawn point (vehicle at the origin), armed, and
+/// Offboard once the stream is old enough (asked every 50 ms, at most 40 times); returns the
+/// stream.
+pub async fn fly_offboard_from_the_origin(client: &mut Client) -> PositionStream {
+    assert_eq!(
+        client.command_ack(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [331.0, 1000.0, NAN, NAN, NAN, NAN, NAN]).await,
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let stream = stream_positions(client.socket.clone(), client.vehicle, client.target_system, [0.0, 0.0, 0.0]);
+    assert_eq!(
+        client.command_ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM).await,
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    for _ in 0..40 {
+        if client.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, OFFBOARD).await == Some(MavResult::MAV_RESULT_ACCEPTED) {
+            return stream;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("Offboard was never accepted");
 }
 
 /// Waits up to `timeout` for a snapshot condition on vehicle `index`, polling every 2 ms.
