@@ -1,6 +1,7 @@
 //! The vehicle's autopilot logic as a pure state machine (PROTOCOL.md "Commands and modes"):
 //! arming, PX4 flight modes (Hold, Offboard, Land), the Offboard stream rules, the
-//! offboard-loss failsafe, and what the PD inner loop is asked to track.
+//! offboard-loss failsafe, and which controller flies towards what: the paper's PD for a live
+//! Offboard stream, the hold controller ([`crate::hold`]) for HOLD, LAND and a stale stream.
 //!
 //! Time is passed in as integer microseconds of the vehicle's clock (simulated time since
 //! boot), so the same inputs always give the same outputs; no clock reads, no I/O, no logging.
@@ -24,7 +25,8 @@ pub const PX4_SUB_MODE_AUTO_LAND: u8 = 6;
 /// The flight modes this vehicle has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FlightMode {
-    /// Hold the position and attitude the mode was entered with (PX4 AUTO.LOITER).
+    /// Stop (braking from the velocity the mode was entered with) and hold there, at the
+    /// attitude it was entered with (PX4 AUTO.LOITER).
     Hold,
     /// Track the setpoint stream (PX4 OFFBOARD).
     Offboard,
@@ -213,7 +215,7 @@ pub enum AutopilotEvent {
     LandedAndDisarmed,
 }
 
-/// A pose to hold.
+/// A pose: where Offboard was entered, flown by the PD until a setpoint arrives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Target {
     position_m: Vector3<f64>,
@@ -564,7 +566,7 @@ impl Autopilot {
         Some(InEffect { position, attitude })
     }
 
-    /// What the inner loop tracks now.
+    /// What flies the vehicle now, and towards what.
     pub fn control(&self, now_us: u64) -> Control {
         if !self.armed {
             return Control::Idle;

@@ -1,6 +1,8 @@
 //! One vehicle's MAVLink autopilot endpoint, without sockets: what to answer to each
-//! received frame (commands and COMMAND_ACK, setpoints, TIMESYNC, PING), which telemetry is
-//! due, who the peers are, and what was dropped and why (PROTOCOL.md, vehicle side).
+//! received frame (setpoints, TIMESYNC, PING here; commands in `commands`, the parameter
+//! protocol in `params`, the mission protocol in `mission`), which telemetry is due (built in
+//! `messages`), who the peers are, and what was dropped and why (PROTOCOL.md and
+//! docs/PROTOCOL-vehicle.md, vehicle side).
 //!
 //! The world (crate::world) owns the sockets and the clock; it hands each received
 //! [`Datagram`] and the vehicle's current [`VehicleView`] to [`Endpoint::handle_datagram`] and
