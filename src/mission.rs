@@ -15,6 +15,7 @@ use formation_sitl::airframe::Airframe;
 use formation_sitl::attitude::quaternion_from_euler123;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::flight_control::PdGains;
+use formation_sitl::geodesy::GeodeticOrigin;
 use formation_sitl::plant::Integrator;
 use formation_sitl::vehicle::ActuatorModel;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
@@ -84,6 +85,10 @@ pub struct Mission {
     /// Faults the built-in SITL injects (`formation sitl`, `fly --sitl`); real vehicles
     /// ignore them.
     pub faults: Vec<FaultSpec>,
+    /// Where the local frame's origin (ENU `(0, 0, 0)`) is on Earth: the built-in SITL reports
+    /// latitude, longitude and altitude from it. Optional key `[origin]`; without it, PX4's SITL
+    /// home in Zürich, an arbitrary place.
+    pub origin: GeodeticOrigin,
 }
 
 /// A scripted fault of the built-in SITL.
@@ -238,6 +243,17 @@ struct RawMission {
     fly: RawFly,
     #[serde(default)]
     faults: Vec<RawFault>,
+    #[serde(default)]
+    origin: Option<RawOrigin>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOrigin {
+    lat_deg: f64,
+    lon_deg: f64,
+    #[serde(default)]
+    alt_m: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -611,6 +627,7 @@ impl Validator<'_> {
             safety,
             fly,
             faults,
+            origin: self.origin(raw.origin)?,
         })
     }
 
@@ -892,5 +909,15 @@ impl Validator<'_> {
                 FaultSpec::RotorFailure { vehicle, rotor: rotor as u8, at_s: self.non_negative(&key("at_s"), at_s)? }
             }
         })
+    }
+
+    /// `[origin]`: the default when absent, else a place the SITL's flat-earth map can use.
+    fn origin(&self, raw: Option<RawOrigin>) -> Result<GeodeticOrigin, MissionError> {
+        let Some(raw) = raw else {
+            return Ok(GeodeticOrigin::default());
+        };
+        let origin = GeodeticOrigin { lat_deg: raw.lat_deg, lon_deg: raw.lon_deg, alt_m: raw.alt_m };
+        origin.validate().map_err(|e| self.invalid(format!("origin.{}", e.field), e.value, e.allowed))?;
+        Ok(origin)
     }
 }

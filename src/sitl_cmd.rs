@@ -10,7 +10,9 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
 use formation_sitl::vehicle::{ModelError, VehicleModel};
-use formation_sitl::world::{LockstepConfig, SimPacing, SitlError, VehicleConfig, WorldConfig, WorldHandle};
+use formation_sitl::world::{
+    LockstepConfig, SimPacing, SitlError, VehicleConfig, WorldConfig, WorldHandle, WorldStats,
+};
 
 use crate::daemon::VehicleEndpoint;
 use crate::mission::{FaultSpec, Mission};
@@ -131,6 +133,7 @@ pub fn world_config(
     config.pacing = if options.lockstep { SimPacing::Lockstep(LockstepConfig::default()) } else { SimPacing::Realtime };
     config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
     config.link_faults = options.link_faults;
+    config.origin = mission.origin;
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     Ok(config)
@@ -180,6 +183,22 @@ fn companion_sockets(n: usize) -> std::io::Result<(Vec<std::net::UdpSocket>, Vec
         (0..n).map(|_| std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0))).collect::<std::io::Result<Vec<_>>>()?;
     let addresses = sockets.iter().map(std::net::UdpSocket::local_addr).collect::<std::io::Result<_>>()?;
     Ok((sockets, addresses))
+}
+
+/// One line per vehicle of a finished run, for `formation sitl`'s output: the true totals
+/// of its received and dropped traffic by reason (SYS_STATUS sends them modulo 2^16), what
+/// it sent, the commands it answered and the lockstep barriers it gave up on.
+pub fn stats_lines(stats: &WorldStats) -> Vec<String> {
+    stats
+        .vehicles
+        .iter()
+        .map(|v| {
+            format!(
+                "vehicle {} {}; sent {} datagrams ({} refused by the OS); answered {} commands; {} lockstep stalls",
+                v.system_id, v.counters, v.datagrams_sent, v.send_errors, v.commands, v.lockstep_stalls
+            )
+        })
+        .collect()
 }
 
 /// The SITL's form of a mission fault (rotors 0-based there, 1-based in missions).
@@ -233,6 +252,19 @@ mod tests {
         assert_eq!(peers, vec![14540, 14541, 14542]);
         assert_eq!(config.dt_s, 0.001);
         assert_ne!(config.disturbance, Disturbance::None);
+        assert_eq!(config.origin, formation_sitl::geodesy::GeodeticOrigin::default());
+    }
+
+    #[test]
+    fn the_missions_origin_reaches_the_vehicles() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap()
+            + "\n[origin]\nlat_deg = -33.8568\nlon_deg = 151.2153\nalt_m = 12.5\n";
+        let mission = Mission::parse(&text, std::path::Path::new("origin.toml")).unwrap();
+        let config = world_config(&mission, &SitlOptions::ephemeral(), None).unwrap();
+        assert_eq!((config.origin.lat_deg, config.origin.lon_deg, config.origin.alt_m), (-33.8568, 151.2153, 12.5));
+        let polar = text.replace("lat_deg = -33.8568", "lat_deg = 88.0");
+        let error = Mission::parse(&polar, std::path::Path::new("origin.toml")).unwrap_err().to_string();
+        assert!(error.contains("origin.lat_deg") && error.contains("88"), "{error}");
     }
 
     #[test]
@@ -278,6 +310,41 @@ mod tests {
                 ScriptedFault::LinkDown { system_id: 2, from_s: 5.0, to_s: 7.0 },
                 ScriptedFault::RotorFailure { system_id: 3, rotor: 3, at_s: 6.0 },
                 ScriptedFault::LinkDown { system_id: 1, from_s: 1.0, to_s: 2.0 },
+            ]
+        );
+    }
+
+    #[test]
+    fn stats_lines_carry_the_true_totals() {
+        use formation_sitl::endpoint::DropCounters;
+        use formation_sitl::world::VehicleStats;
+        let mut counters = DropCounters { datagrams: 1_000_000, frames: 12, by_reason: [0; 8] };
+        counters.by_reason[0] = 999_988;
+        let vehicle = VehicleStats {
+            system_id: 2,
+            address: "127.0.0.1:14581".parse().unwrap(),
+            counters,
+            datagrams_sent: 345,
+            send_errors: 0,
+            commands: 3,
+            inbound: Default::default(),
+            outbound: Default::default(),
+            lockstep_stalls: 0,
+        };
+        let stats = WorldStats {
+            sim_time_s: 1.0,
+            wall_time_s: 1.0,
+            ticks: 1000,
+            max_lag_s: 0.0,
+            lockstep_wait_s: 0.0,
+            vehicles: vec![vehicle],
+        };
+        assert_eq!(
+            stats_lines(&stats),
+            vec![
+                "vehicle 2 received 1000000 datagrams (12 valid frames), dropped 999988 (garbage 999988, truncated 0, \
+                 bad-crc 0, unsupported-flags 0, unknown-message 0, invalid-payload 0, wrong-target 0, \
+                 invalid-setpoint 0); sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls"
             ]
         );
     }

@@ -1,6 +1,7 @@
 //! The vehicle's autopilot logic as a pure state machine (PROTOCOL.md "Commands and modes"):
 //! arming, PX4 flight modes (Hold, Offboard, Land), the Offboard stream rules, the
-//! offboard-loss failsafe, and what the PD inner loop is asked to track.
+//! offboard-loss failsafe, and which controller flies towards what: the paper's PD for a live
+//! Offboard stream, the hold controller ([`crate::hold`]) for HOLD, LAND and a stale stream.
 //!
 //! Time is passed in as integer microseconds of the vehicle's clock (simulated time since
 //! boot), so the same inputs always give the same outputs; no clock reads, no I/O, no logging.
@@ -9,6 +10,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::attitude::mrp_principal;
+use crate::hold::{HoldReference, BRAKING_MPS2};
 use crate::plant::{yaw_of, RigidBodyState};
 
 /// PX4 main mode AUTO (`px4_custom_mode.h`).
@@ -23,7 +25,8 @@ pub const PX4_SUB_MODE_AUTO_LAND: u8 = 6;
 /// The flight modes this vehicle has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FlightMode {
-    /// Hold the position and attitude the mode was entered with (PX4 AUTO.LOITER).
+    /// Stop (braking from the velocity the mode was entered with) and hold there, at the
+    /// attitude it was entered with (PX4 AUTO.LOITER).
     Hold,
     /// Track the setpoint stream (PX4 OFFBOARD).
     Offboard,
@@ -80,11 +83,14 @@ pub struct AutopilotConfig {
     pub stream_warmup_s: f64,
     /// Descent speed in Land (PX4 `MPC_LAND_SPEED` default is 0.7; PROTOCOL.md says 0.5).
     pub land_speed_mps: f64,
+    /// Deceleration of the hold controller's braking when a hold begins in motion (PX4
+    /// `MPC_ACC_HOR`, 3 m/s²).
+    pub braking_mps2: f64,
 }
 
 impl Default for AutopilotConfig {
     fn default() -> Self {
-        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5 }
+        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5, braking_mps2: BRAKING_MPS2 }
     }
 }
 
@@ -109,18 +115,21 @@ pub struct AttitudeSetpoint {
     pub time_boot_ms: u32,
 }
 
-/// What the inner loop is asked to do this step.
+/// What flies the vehicle this step, and towards what.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Control {
     /// Disarmed: rotors commanded to zero.
     Idle,
-    /// The PD of eqs. (14)–(15) towards `(r̄, p̄)`.
+    /// The paper's PD of eqs. (14)–(15) towards `(r̄, p̄)`: a live Offboard stream.
     Pd {
         /// `r̄`, ENU.
         position_m: Vector3<f64>,
         /// `p̄`, ENU / RFU, sign kept.
         mrp: Vector3<f64>,
     },
+    /// The onboard hold controller ([`crate::hold`]) along its reference: HOLD, LAND, and
+    /// the hold of a stale stream.
+    Hold(HoldReference),
 }
 
 /// Outcome of a command, mapped to `MAV_RESULT` by the endpoint.
@@ -132,17 +141,69 @@ pub enum Outcome {
     TemporarilyRejected(Refusal),
 }
 
-/// Why a command was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Why a command was refused; the text is the STATUSTEXT a ground station shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Refusal {
-    /// Offboard needs a setpoint stream older than the warm-up, without a gap.
+    /// Offboard needs a setpoint stream: no valid setpoint within the loss timeout.
+    #[error("Offboard refused: no setpoint stream")]
     NoSetpointStream,
+    /// Offboard needs a stream older than the warm-up.
+    #[error("Offboard refused: setpoint stream {age_ms} ms old, needs more than {warmup_ms} ms")]
+    StreamTooShort {
+        /// How long the stream has lasted.
+        age_ms: u64,
+        /// The warm-up it must exceed.
+        warmup_ms: u64,
+    },
+    /// Arming in Offboard needs a live stream (or the force flag).
+    #[error("Arming refused: Offboard without a setpoint stream")]
+    ArmWithoutStream,
     /// Disarming in the air needs the force flag (21196).
+    #[error("Disarming refused: in the air (force with param2 21196)")]
     NotLanded,
-    /// Land and arming in Land make no sense on the ground.
+    /// Land makes no sense disarmed.
+    #[error("Land refused: not armed")]
     NotArmed,
     /// Arming in Land is refused (PX4 arms in Hold or Offboard).
+    #[error("Arming refused: in Land, select Hold or Offboard first")]
     ArmInLand,
+}
+
+/// Where a target the vehicle flies comes from, and the vehicle time (µs) of the physics step
+/// at which it began to act.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetOrigin {
+    /// The latest setpoint received, flown since `since_us` (its arrival, or the moment the
+    /// stream began to be flown: Offboard selected, armed, a stale stream resumed).
+    Received {
+        /// First step it acted on.
+        since_us: u64,
+    },
+    /// The vehicle's own target: the hold of HOLD or of a stale stream, the landing, the pose
+    /// Offboard was entered with, or the level attitude a position-only stream holds.
+    Own {
+        /// First step it acted on.
+        since_us: u64,
+    },
+}
+
+impl TargetOrigin {
+    /// The step it began to act at.
+    pub fn since_us(self) -> u64 {
+        match self {
+            TargetOrigin::Received { since_us } | TargetOrigin::Own { since_us } => since_us,
+        }
+    }
+}
+
+/// What the vehicle flies now, position and attitude apart (an attitude stream may die while
+/// the position stream goes on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InEffect {
+    /// The position target.
+    pub position: TargetOrigin,
+    /// The attitude target.
+    pub attitude: TargetOrigin,
 }
 
 /// Something the state machine did on its own, for logs and STATUSTEXT.
@@ -154,7 +215,7 @@ pub enum AutopilotEvent {
     LandedAndDisarmed,
 }
 
-/// A pose to hold.
+/// A pose: where Offboard was entered, flown by the PD until a setpoint arrives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Target {
     position_m: Vector3<f64>,
@@ -166,13 +227,6 @@ impl Target {
     fn of(body: &RigidBodyState) -> Self {
         Self { position_m: body.position_m, mrp: mrp_principal(&body.attitude), yaw_rad: yaw_of(&body.attitude) }
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Landing {
-    start_us: u64,
-    start_position_m: Vector3<f64>,
-    mrp: Vector3<f64>,
 }
 
 /// The state machine of one vehicle.
@@ -188,14 +242,19 @@ pub struct Autopilot {
     last_setpoint_us: Option<u64>,
     /// Running estimate of the time between setpoints, µs (see [`Autopilot::stale_after_us`]).
     stream_period_us: Option<f64>,
-    /// The pose held while the stream is stale but not yet lost.
-    stale_hold: Option<Target>,
+    /// The hold flown while the stream is stale but not yet lost.
+    stale_hold: Option<HoldReference>,
     position: Option<PositionSetpoint>,
+    /// When the latest position setpoint arrived.
+    position_received_us: u64,
     latched_yaw_rad: Option<f64>,
     attitude: Option<(AttitudeSetpoint, u64)>,
-    hold: Target,
+    /// When the stream last began to be flown (Offboard selected, armed in Offboard, a stale
+    /// stream resumed).
+    flown_since_us: u64,
+    /// The hold of HOLD, or the landing of LAND.
+    hold: HoldReference,
     offboard_entry: Target,
-    landing: Option<Landing>,
 }
 
 /// How much later than its period a setpoint may come before the stream counts as stale: the
@@ -226,17 +285,25 @@ impl Autopilot {
             stream_period_us: None,
             stale_hold: None,
             position: None,
+            position_received_us: 0,
             latched_yaw_rad: None,
             attitude: None,
-            hold: Target::of(body),
+            flown_since_us: 0,
+            hold: HoldReference::hold(0, body, mrp_principal(&body.attitude), config.braking_mps2),
             offboard_entry: Target::of(body),
-            landing: None,
         }
     }
 
     /// The configuration.
     pub fn config(&self) -> &AutopilotConfig {
         &self.config
+    }
+
+    /// A new offboard-loss timeout (PARAM_SET of `COM_OF_LOSS_T`), in effect at once: the
+    /// stream counts as lost once it has been silent this long.
+    pub fn set_offboard_loss_timeout_s(&mut self, timeout_s: f64) {
+        self.config.offboard_loss_timeout_s = timeout_s;
+        self.loss_timeout_us = seconds_to_us(timeout_s);
     }
 
     /// True while armed.
@@ -304,7 +371,9 @@ impl Autopilot {
             }
         }
         self.last_setpoint_us = Some(now_us);
-        self.stale_hold = None;
+        if self.stale_hold.take().is_some() {
+            self.flown_since_us = now_us;
+        }
     }
 
     /// How long the stream may pause before the vehicle stops flying its last setpoint and
@@ -345,6 +414,7 @@ impl Autopilot {
             }
         }
         self.position = Some(setpoint);
+        self.position_received_us = now_us;
     }
 
     /// A valid attitude setpoint arrived.
@@ -362,10 +432,10 @@ impl Autopilot {
             match self.mode {
                 FlightMode::Land => return Outcome::TemporarilyRejected(Refusal::ArmInLand),
                 FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
-                    return Outcome::TemporarilyRejected(Refusal::NoSetpointStream)
+                    return Outcome::TemporarilyRejected(Refusal::ArmWithoutStream)
                 }
-                FlightMode::Hold => self.hold = Target::of(body),
-                FlightMode::Offboard => {}
+                FlightMode::Hold => self.hold = self.hold_of(now_us, body),
+                FlightMode::Offboard => self.flown_since_us = now_us,
             }
             self.armed = true;
             self.critical = false;
@@ -377,26 +447,30 @@ impl Autopilot {
             if !landed && !force {
                 return Outcome::TemporarilyRejected(Refusal::NotLanded);
             }
-            self.disarm(body);
+            self.disarm(now_us, body);
             Outcome::Accepted
         }
     }
 
-    fn disarm(&mut self, body: &RigidBodyState) {
+    fn disarm(&mut self, now_us: u64, body: &RigidBodyState) {
         self.armed = false;
         self.critical = false;
         if self.mode == FlightMode::Land {
             // Ready to arm again: PX4 refuses arming in Land, MAVSDK only switches away from
             // Mission / RTL before arming.
-            self.enter_hold(body);
+            self.enter_hold(now_us, body);
         }
     }
 
-    fn enter_hold(&mut self, body: &RigidBodyState) {
+    /// A hold of `body` from `now_us` at the attitude it has.
+    fn hold_of(&self, now_us: u64, body: &RigidBodyState) -> HoldReference {
+        HoldReference::hold(now_us, body, mrp_principal(&body.attitude), self.config.braking_mps2)
+    }
+
+    fn enter_hold(&mut self, now_us: u64, body: &RigidBodyState) {
         self.mode = FlightMode::Hold;
         self.stale_hold = None;
-        self.hold = Target::of(body);
-        self.landing = None;
+        self.hold = self.hold_of(now_us, body);
     }
 
     /// MAV_CMD_DO_SET_MODE with a mode this vehicle has. Selecting the current mode again
@@ -408,26 +482,31 @@ impl Autopilot {
         }
         match mode {
             FlightMode::Offboard => {
-                if !self.stream_ready(now_us) {
+                if !self.stream_alive(now_us) {
                     return Outcome::TemporarilyRejected(Refusal::NoSetpointStream);
                 }
+                if !self.stream_ready(now_us) {
+                    let age_us = self.stream_start_us.map_or(0, |start| now_us.saturating_sub(start));
+                    return Outcome::TemporarilyRejected(Refusal::StreamTooShort {
+                        age_ms: age_us / 1000,
+                        warmup_ms: self.warmup_us / 1000,
+                    });
+                }
                 self.offboard_entry = Target::of(body);
-                self.landing = None;
                 self.mode = FlightMode::Offboard;
+                self.flown_since_us = now_us;
             }
-            FlightMode::Hold => self.enter_hold(body),
+            FlightMode::Hold => self.enter_hold(now_us, body),
             FlightMode::Land => {
                 if !self.armed {
                     return Outcome::TemporarilyRejected(Refusal::NotArmed);
                 }
                 self.mode = FlightMode::Land;
-                self.landing = Some(Landing {
-                    start_us: now_us,
-                    start_position_m: body.position_m,
-                    mrp: level_mrp(yaw_of(&body.attitude)),
-                });
+                let level = level_mrp(yaw_of(&body.attitude));
+                let (braking, descent) = (self.config.braking_mps2, self.config.land_speed_mps);
+                self.hold = HoldReference::landing(now_us, body, level, braking, descent);
                 if landed {
-                    self.disarm(body);
+                    self.disarm(now_us, body);
                 }
             }
         }
@@ -440,45 +519,61 @@ impl Autopilot {
     pub fn update(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) -> Option<AutopilotEvent> {
         let stale = self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
         if self.mode == FlightMode::Offboard && self.armed && stale && self.stale_hold.is_none() {
-            self.stale_hold = Some(Target::of(body));
+            self.stale_hold = Some(self.hold_of(now_us, body));
         }
         match self.mode {
             FlightMode::Offboard if !self.stream_alive(now_us) => {
-                self.enter_hold(body);
+                self.enter_hold(now_us, body);
                 // A disarmed vehicle losing its stream is not in danger: no failsafe status.
                 self.critical = self.armed;
                 Some(AutopilotEvent::OffboardLost)
             }
-            FlightMode::Land if self.armed && landed && self.landing.is_some_and(|l| now_us > l.start_us) => {
-                self.disarm(body);
+            FlightMode::Land if self.armed && landed && now_us > self.hold.since_us => {
+                self.disarm(now_us, body);
                 Some(AutopilotEvent::LandedAndDisarmed)
             }
             _ => None,
         }
     }
 
-    /// What the inner loop tracks now.
+    /// Where the targets flown now come from and since when; `None` while disarmed. Mirrors
+    /// [`Autopilot::control`].
+    pub fn in_effect(&self, now_us: u64) -> Option<InEffect> {
+        if !self.armed {
+            return None;
+        }
+        let hold = match (self.mode, self.stale_hold) {
+            (FlightMode::Offboard, None) => None,
+            (FlightMode::Offboard, Some(stale)) => Some(stale),
+            _ => Some(self.hold),
+        };
+        if let Some(hold) = hold {
+            let own = TargetOrigin::Own { since_us: hold.since_us };
+            return Some(InEffect { position: own, attitude: own });
+        }
+        let received = |at_us: u64| TargetOrigin::Received { since_us: at_us.max(self.flown_since_us) };
+        let entry = TargetOrigin::Own { since_us: self.flown_since_us };
+        let position = match self.position {
+            Some(_) => received(self.position_received_us),
+            None => entry,
+        };
+        let attitude = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
+            (true, Some((_, at_us)), _) => received(at_us),
+            // Level with the message's or the latched yaw, from the position setpoint on.
+            (_, _, Some(_)) => TargetOrigin::Own { since_us: position.since_us() },
+            _ => entry,
+        };
+        Some(InEffect { position, attitude })
+    }
+
+    /// What flies the vehicle now, and towards what.
     pub fn control(&self, now_us: u64) -> Control {
         if !self.armed {
             return Control::Idle;
         }
         match self.mode {
-            FlightMode::Hold => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
-            FlightMode::Land => match self.landing {
-                Some(landing) => {
-                    let elapsed_s = now_us.saturating_sub(landing.start_us) as f64 * 1e-6;
-                    let mut position_m = landing.start_position_m;
-                    // The target keeps going 1 m below the ground so the vehicle settles on it
-                    // with less than its weight in lift (a contact, then touchdown).
-                    position_m.z = (landing.start_position_m.z - self.config.land_speed_mps * elapsed_s).max(-1.0);
-                    Control::Pd { position_m, mrp: landing.mrp }
-                }
-                None => Control::Pd { position_m: self.hold.position_m, mrp: self.hold.mrp },
-            },
-            FlightMode::Offboard if self.stale_hold.is_some() => {
-                let hold = self.stale_hold.unwrap_or(self.hold);
-                Control::Pd { position_m: hold.position_m, mrp: hold.mrp }
-            }
+            FlightMode::Hold | FlightMode::Land => Control::Hold(self.hold),
+            FlightMode::Offboard if self.stale_hold.is_some() => Control::Hold(self.stale_hold.unwrap_or(self.hold)),
             FlightMode::Offboard => {
                 let position_m = self.position.map_or(self.offboard_entry.position_m, |p| p.position_m);
                 let mrp = match (self.attitude_stream_alive(now_us), self.attitude, self.position) {
@@ -499,6 +594,12 @@ mod tests {
     use super::*;
 
     const S: u64 = 1_000_000;
+
+    /// A hold that started at `since_us` from rest at `position_m`, level.
+    fn held(since_us: u64, position_m: Vector3<f64>) -> Control {
+        let body = RigidBodyState::at_rest(position_m, UnitQuaternion::identity());
+        Control::Hold(HoldReference::hold(since_us, &body, Vector3::zeros(), BRAKING_MPS2))
+    }
 
     fn ground() -> RigidBodyState {
         RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 0.0), UnitQuaternion::identity())
@@ -542,7 +643,7 @@ mod tests {
         let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
         assert_eq!(ap.arm_disarm(true, false, 0, &body, true), Outcome::Accepted);
         assert_eq!(ap.status(), VehicleStatus::Active);
-        assert_eq!(ap.control(10), Control::Pd { position_m: body.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(10), held(0, body.position_m));
     }
 
     #[test]
@@ -553,7 +654,9 @@ mod tests {
         assert_eq!(ap.set_mode(FlightMode::Offboard, 0, &body, true), refused);
         stream(&mut ap, 0, S, &body);
         // Exactly 1 s of stream is not "more than 1 s".
-        assert_eq!(ap.set_mode(FlightMode::Offboard, S, &body, true), refused);
+        let too_short = Refusal::StreamTooShort { age_ms: 1000, warmup_ms: 1000 };
+        assert_eq!(ap.set_mode(FlightMode::Offboard, S, &body, true), Outcome::TemporarilyRejected(too_short));
+        assert_eq!(too_short.to_string(), "Offboard refused: setpoint stream 1000 ms old, needs more than 1000 ms");
         ap.accept_position_setpoint(S + 50_000, position(1050), &body);
         assert_eq!(ap.set_mode(FlightMode::Offboard, S + 50_000, &body, true), Outcome::Accepted);
         assert_eq!(ap.mode(), FlightMode::Offboard);
@@ -585,7 +688,7 @@ mod tests {
         assert_eq!(ap.update(2_100_001, &flying, false), Some(AutopilotEvent::OffboardLost));
         assert_eq!(ap.mode(), FlightMode::Hold);
         assert_eq!(ap.status(), VehicleStatus::Critical);
-        assert_eq!(ap.control(2_200_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(2_200_000), held(2_100_001, flying.position_m));
         // Setpoints again do not resume Offboard.
         stream(&mut ap, 2_200_000, 4 * S, &flying);
         assert_eq!(ap.update(4 * S, &flying, false), None);
@@ -614,10 +717,9 @@ mod tests {
         ap.arm_disarm(true, false, 0, &body, true);
         let air = RigidBodyState::at_rest(Vector3::new(0.0, 0.0, 4.0), UnitQuaternion::identity());
         assert_eq!(ap.set_mode(FlightMode::Land, S, &air, false), Outcome::Accepted);
-        match ap.control(3 * S) {
-            Control::Pd { position_m, .. } => assert!((position_m.z - 3.0).abs() < 1e-12),
-            Control::Idle => panic!("landing is controlled"),
-        }
+        let Control::Hold(landing) = ap.control(3 * S) else { panic!("the hold controller lands") };
+        let point = landing.at(3 * S);
+        assert!((point.position_m.z - 3.0).abs() < 1e-12 && point.velocity_mps.z == -0.5);
         assert_eq!(ap.update(9 * S, &body, true), Some(AutopilotEvent::LandedAndDisarmed));
         assert!(!ap.armed());
         assert_eq!(ap.mode(), FlightMode::Hold);
@@ -666,7 +768,7 @@ mod tests {
         assert_eq!(ap.update(1_206_000, &flying, false), None);
         assert!(ap.holding_stale_stream());
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert_eq!(ap.control(1_206_000), Control::Pd { position_m: flying.position_m, mrp: Vector3::zeros() });
+        assert_eq!(ap.control(1_206_000), held(1_206_000, flying.position_m));
         // A setpoint resumes the stream.
         ap.accept_attitude_setpoint(1_230_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1230 });
         assert!(!ap.holding_stale_stream());
@@ -674,6 +776,28 @@ mod tests {
         // The offboard loss still comes at the loss timeout.
         assert_eq!(ap.update(2_231_000, &flying, false), Some(AutopilotEvent::OffboardLost));
         assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn in_effect_follows_what_the_pd_flies() {
+        let body = ground();
+        let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
+        assert_eq!(ap.in_effect(0), None, "disarmed");
+        stream(&mut ap, 0, 1_100_000, &body); // position only, last one at 1.1 s
+        ap.arm_disarm(true, false, 1_120_000, &body, true);
+        let own = |since_us| TargetOrigin::Own { since_us };
+        assert_eq!(ap.in_effect(1_120_000), Some(InEffect { position: own(1_120_000), attitude: own(1_120_000) }));
+        ap.set_mode(FlightMode::Offboard, 1_130_000, &body, true);
+        // The position received at 1.1 s acts from the switch; the level attitude derives from it.
+        let received = TargetOrigin::Received { since_us: 1_130_000 };
+        assert_eq!(ap.in_effect(1_130_000), Some(InEffect { position: received, attitude: own(1_130_000) }));
+        ap.accept_attitude_setpoint(1_140_000, AttitudeSetpoint { mrp: Vector3::zeros(), time_boot_ms: 1140 });
+        let attitude = TargetOrigin::Received { since_us: 1_140_000 };
+        assert_eq!(ap.in_effect(1_140_000), Some(InEffect { position: received, attitude }));
+        // Stale, then lost: the vehicle's own hold.
+        ap.update(1_300_000, &body, true);
+        assert!(ap.holding_stale_stream());
+        assert_eq!(ap.in_effect(1_300_000).map(|e| e.position), Some(own(1_300_000)));
     }
 
     #[test]

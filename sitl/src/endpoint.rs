@@ -1,6 +1,8 @@
 //! One vehicle's MAVLink autopilot endpoint, without sockets: what to answer to each
-//! received frame (commands and COMMAND_ACK, setpoints, TIMESYNC, PING), which telemetry is
-//! due, who the peers are, and what was dropped and why (PROTOCOL.md, vehicle side).
+//! received frame (setpoints, TIMESYNC, PING here; commands in `commands`, the parameter
+//! protocol in `params`, the mission protocol in `mission`), which telemetry is due (built in
+//! `messages`), who the peers are, and what was dropped and why (PROTOCOL.md and
+//! docs/PROTOCOL-vehicle.md, vehicle side).
 //!
 //! The world (crate::world) owns the sockets and the clock; it hands each received
 //! [`Datagram`] and the vehicle's current [`VehicleView`] to [`Endpoint::handle_datagram`] and
@@ -11,25 +13,30 @@
 // deprecated in common.xml but still sent by real clients; PROTOCOL.md requires PING answered.
 #![allow(deprecated)]
 
+mod commands;
+mod messages;
+mod mission;
+mod params;
+#[cfg(test)]
+mod testing;
+
 use std::net::SocketAddr;
 
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MavSeverity};
 use mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavEstimatorType, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavProtocolCapability,
-    MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, MavVtolState,
-};
-use mavlink::dialects::common::{
-    ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA, ODOMETRY_DATA, PING_DATA, STATUSTEXT_DATA,
-    SYSTEM_TIME_DATA, SYS_STATUS_DATA, TIMESYNC_DATA,
+    PING_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, TIMESYNC_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 
 use crate::airframe::ROTOR_COUNT;
-use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent, FlightMode, Outcome, VehicleStatus};
+use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
-use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
+use crate::flight_control::PdGains;
+use crate::geodesy::GeodeticOrigin;
+use crate::parameters::Parameters;
 use crate::plant::RigidBodyState;
-use crate::telemetry::{Due, IntervalRequest, Stream, TelemetryConfig, TelemetrySchedule};
+use crate::telemetry::{Due, Stream, TelemetryConfig, TelemetrySchedule};
+use crate::vehicle::VehicleModel;
 
 /// Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1): MAVSDK wants heartbeats from it.
 pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
@@ -71,6 +78,19 @@ impl DropCounters {
 
     fn count(&mut self, reason: DropReason) {
         self.by_reason[reason.index()] += 1;
+    }
+}
+
+impl std::fmt::Display for DropCounters {
+    /// `received D datagrams (F valid frames), dropped T (garbage g, truncated t, ...)`, every
+    /// reason in [`DropReason::ALL`] order, as true totals.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "received {} datagrams ({} valid frames), dropped {} (", self.datagrams, self.frames, self.total())?;
+        for (k, reason) in DropReason::ALL.iter().enumerate() {
+            let separator = if k == 0 { "" } else { ", " };
+            write!(f, "{separator}{} {}", reason.name(), self.get(*reason))?;
+        }
+        write!(f, ")")
     }
 }
 
@@ -116,6 +136,10 @@ pub struct EndpointConfig {
     pub telemetry: TelemetryConfig,
     /// Mode and failsafe tunables.
     pub autopilot: AutopilotConfig,
+    /// The vehicle's model: its parameters report the airframe and the PD gains.
+    pub model: VehicleModel,
+    /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
+    pub origin: GeodeticOrigin,
     /// Unix time at boot for SYSTEM_TIME, `None` to send 0 ("unknown", as in lockstep, where
     /// no wall clock may enter the output).
     pub unix_time_at_boot_us: Option<u64>,
@@ -157,6 +181,13 @@ pub struct Endpoint {
     last_reject_log_us: Option<u64>,
     rejects_since_log: u64,
     commands_handled: u64,
+    parameters: Parameters,
+    param_listings: Vec<params::Listing>,
+    /// Id of the last multi-chunk STATUSTEXT (0 is "a single chunk").
+    statustext_id: u16,
+    /// The latest valid setpoints as they arrived, for the target streams.
+    received_position: Option<SET_POSITION_TARGET_LOCAL_NED_DATA>,
+    received_attitude: Option<SET_ATTITUDE_TARGET_DATA>,
 }
 
 impl Endpoint {
@@ -165,6 +196,11 @@ impl Endpoint {
         Self {
             schedule: TelemetrySchedule::new(&config.telemetry),
             autopilot: Autopilot::new(config.autopilot, &home),
+            parameters: Parameters::new(&config.model, &config.autopilot),
+            param_listings: Vec::new(),
+            statustext_id: 0,
+            received_position: None,
+            received_attitude: None,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -207,6 +243,16 @@ impl Endpoint {
         self.commands_handled
     }
 
+    /// The parameters in effect.
+    pub fn parameters(&self) -> &Parameters {
+        &self.parameters
+    }
+
+    /// The PD gains the vehicle flies now (its parameters `FMT_K*`).
+    pub fn pd_gains(&self) -> &PdGains {
+        self.parameters.gains()
+    }
+
     /// Every address telemetry goes to: the configured peer and the live dynamic ones.
     pub fn destinations(&self) -> impl Iterator<Item = SocketAddr> + '_ {
         let configured = self.config.configured_peer;
@@ -239,6 +285,34 @@ impl Endpoint {
     fn send(&mut self, to: To, message: &MavMessage, out: &mut Vec<Outbound>) {
         let frame = self.encode(message);
         out.push(Outbound { to, frame });
+    }
+
+    /// A STATUSTEXT to every peer; a text longer than one message's 50 bytes goes in chunks
+    /// with a shared non-zero `id` and `chunk_seq` 0, 1, ..., the last one holding a null
+    /// (MAVLink 2's long STATUSTEXT).
+    fn status_text(&mut self, severity: MavSeverity, text: &str, out: &mut Vec<Outbound>) {
+        const CHUNK: usize = 50;
+        let bytes = text.as_bytes();
+        if bytes.len() <= CHUNK {
+            let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 });
+            self.send(To::AllPeers, &message, out);
+            return;
+        }
+        self.statustext_id = self.statustext_id.checked_add(1).unwrap_or(1);
+        // A text of a whole number of chunks ends with an empty one: the null ends it.
+        let chunks = bytes.len() / CHUNK + 1;
+        for seq in 0..chunks {
+            let mut chunk = [0u8; CHUNK];
+            let part = &bytes[(seq * CHUNK).min(bytes.len())..((seq + 1) * CHUNK).min(bytes.len())];
+            chunk[..part.len()].copy_from_slice(part);
+            let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: chunk.into(),
+                id: self.statustext_id,
+                chunk_seq: seq as u8,
+            });
+            self.send(To::AllPeers, &message, out);
+        }
     }
 
     fn addressed_to_us(&self, target_system: Option<u8>, target_component: Option<u8>) -> bool {
@@ -329,11 +403,17 @@ impl Endpoint {
                 self.handle_command(from, requester, request, view, out);
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(data) => match codec::position_setpoint(data) {
-                Ok(setpoint) => self.autopilot.accept_position_setpoint(view.time_us, setpoint, view.body),
+                Ok(setpoint) => {
+                    self.autopilot.accept_position_setpoint(view.time_us, setpoint, view.body);
+                    self.received_position = Some(data.clone());
+                }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
             MavMessage::SET_ATTITUDE_TARGET(data) => match codec::attitude_setpoint(data) {
-                Ok(setpoint) => self.autopilot.accept_attitude_setpoint(view.time_us, setpoint),
+                Ok(setpoint) => {
+                    self.autopilot.accept_attitude_setpoint(view.time_us, setpoint);
+                    self.received_attitude = Some(data.clone());
+                }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
@@ -346,6 +426,9 @@ impl Endpoint {
                 });
                 self.send(To::Peer(from), &answer, out);
             }
+            MavMessage::PARAM_REQUEST_LIST(_) => self.request_param_list(from),
+            MavMessage::PARAM_REQUEST_READ(request) => self.read_param(from, requester, request, out),
+            MavMessage::PARAM_SET(request) => self.set_param(from, requester, request, out),
             MavMessage::PING(p) if p.target_system == 0 && p.target_component == 0 => {
                 let answer = MavMessage::PING(PING_DATA {
                     time_usec: p.time_usec,
@@ -356,7 +439,9 @@ impl Endpoint {
                 self.send(To::Peer(from), &answer, out);
             }
             // Heartbeats and everything else only make the sender a peer.
-            _ => {}
+            other => {
+                self.handle_mission(from, requester, other, out);
+            }
         }
     }
 
@@ -375,141 +460,6 @@ impl Endpoint {
         }
     }
 
-    fn handle_command(
-        &mut self,
-        from: SocketAddr,
-        requester: (u8, u8),
-        request: CommandRequest,
-        view: &VehicleView,
-        out: &mut Vec<Outbound>,
-    ) {
-        self.commands_handled += 1;
-        let params = request.params.map(f32::to_bits);
-        let now_us = view.time_us;
-        self.command_cache.retain(|c| now_us.saturating_sub(c.at_us) <= COMMAND_CACHE_US);
-        let repeated = request.confirmation > 0
-            && self
-                .command_cache
-                .iter()
-                .any(|c| c.requester == requester && c.command == request.command && c.params == params);
-        let (result, follow_up) = if repeated {
-            // Already executed and accepted: answer again, do not execute twice.
-            (MavResult::MAV_RESULT_ACCEPTED, self.follow_up(&request))
-        } else {
-            let result = self.execute(&request, view);
-            if result == MavResult::MAV_RESULT_ACCEPTED {
-                self.command_cache.push(CachedCommand { requester, command: request.command, params, at_us: now_us });
-                (result, self.follow_up(&request))
-            } else {
-                (result, None)
-            }
-        };
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: request.command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: requester.0,
-            target_component: requester.1,
-        });
-        self.send(To::Peer(from), &ack, out);
-        if let Some(message) = follow_up.and_then(|m| self.requested_message(m, view)) {
-            self.send(To::Peer(from), &message, out);
-        }
-    }
-
-    /// The message a command asks to be sent after its ACK (512, 520, 510).
-    fn follow_up(&self, request: &CommandRequest) -> Option<RequestedMessage> {
-        match request.command {
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => message_id_param(request.params[0]).map(RequestedMessage::Id),
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => Some(RequestedMessage::Id(AUTOPILOT_VERSION_ID)),
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => message_id_param(request.params[0]).map(RequestedMessage::Interval),
-            _ => None,
-        }
-    }
-
-    fn execute(&mut self, request: &CommandRequest, view: &VehicleView) -> MavResult {
-        let p = request.params;
-        match request.command {
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                // param1 is exactly 1 (arm) or 0 (disarm); anything else is not a request.
-                let arm = if p[0] == 1.0 {
-                    true
-                } else if p[0] == 0.0 {
-                    false
-                } else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let force = p[1] == FORCE_ARM_DISARM_MAGIC;
-                outcome(self.autopilot.arm_disarm(arm, force, view.time_us, view.body, view.landed))
-            }
-            MavCmd::MAV_CMD_DO_SET_MODE => {
-                if !p[0].is_finite() || p[0] < 0.0 {
-                    return MavResult::MAV_RESULT_DENIED;
-                }
-                // Test the bit; MAVSDK sends 129 (custom | armed) when armed.
-                if (p[0] as u32) & u32::from(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits()) == 0 {
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
-                let Some(main) = byte_param(p[1]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let sub = if p[2].is_nan() { None } else { byte_param(p[2]) };
-                if !p[2].is_nan() && sub.is_none() {
-                    return MavResult::MAV_RESULT_DENIED;
-                }
-                match FlightMode::from_px4(main, sub) {
-                    Some(mode) => outcome(self.autopilot.set_mode(mode, view.time_us, view.body, view.landed)),
-                    None => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                }
-            }
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                let Some(id) = message_id_param(p[0]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                let Some(stream) = Stream::from_message_id(id) else {
-                    return MavResult::MAV_RESULT_FAILED;
-                };
-                let Some(interval) = IntervalRequest::from_param(p[1]) else {
-                    return MavResult::MAV_RESULT_DENIED;
-                };
-                self.schedule.set_interval(stream, interval, view.time_us);
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => match message_id_param(p[0]) {
-                Some(_) => MavResult::MAV_RESULT_ACCEPTED,
-                None => MavResult::MAV_RESULT_DENIED,
-            },
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => match message_id_param(p[0]) {
-                Some(id) if can_send(id) => MavResult::MAV_RESULT_ACCEPTED,
-                Some(_) => MavResult::MAV_RESULT_FAILED,
-                None => MavResult::MAV_RESULT_DENIED,
-            },
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MavResult::MAV_RESULT_ACCEPTED,
-            // MAVSDK's `action.land()`; PX4 switches to Land here, whatever the position
-            // parameters (land where it is).
-            MavCmd::MAV_CMD_NAV_LAND => {
-                outcome(self.autopilot.set_mode(FlightMode::Land, view.time_us, view.body, view.landed))
-            }
-            _ => MavResult::MAV_RESULT_UNSUPPORTED,
-        }
-    }
-
-    fn requested_message(&self, request: RequestedMessage, view: &VehicleView) -> Option<MavMessage> {
-        match request {
-            RequestedMessage::Id(AUTOPILOT_VERSION_ID) => Some(self.autopilot_version()),
-            RequestedMessage::Id(id) => Stream::from_message_id(id).map(|s| self.build(s, view)),
-            RequestedMessage::Interval(id) => {
-                let interval_us = match Stream::from_message_id(id) {
-                    Some(stream) => self.schedule.interval_us(stream).map_or(-1, |us| us.min(i32::MAX as u64) as i32),
-                    // MAVLink: 0 means the message is not available.
-                    None => 0,
-                };
-                Some(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA { interval_us, message_id: id as u16 }))
-            }
-        }
-    }
-
     /// The automatic transitions at `view.time_us` (offboard loss, touchdown), with a
     /// STATUSTEXT to every peer when one happens.
     pub fn update_autopilot(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Option<AutopilotEvent> {
@@ -521,14 +471,14 @@ impl Endpoint {
             AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed"),
         };
         tracing::warn!(system_id = self.config.system_id, t_s = view.time_us as f64 * 1e-6, "{text}");
-        let message = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 });
-        self.send(To::AllPeers, &message, out);
+        self.status_text(severity, text, out);
         Some(event)
     }
 
     /// The telemetry due at `view.time_us`, for every peer; returns what was due (a stream
     /// is due, and its schedule advances, even when there is nobody to send it to).
     pub fn telemetry(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Due {
+        self.send_param_listings(params::PARAMS_PER_STEP, out);
         let due = self.schedule.due(view.time_us);
         if due.is_empty() {
             return due;
@@ -540,228 +490,24 @@ impl Endpoint {
             return due;
         }
         for stream in due.iter() {
-            let message = self.build(stream, view);
-            self.send(To::AllPeers, &message, out);
+            if let Some(message) = self.build(stream, view) {
+                self.send(To::AllPeers, &message, out);
+            }
         }
         due
     }
 
     /// Heartbeat and the state messages now, outside the schedule: lockstep sends them while
-    /// simulated time stands still, so clients discover the vehicle and see its state.
+    /// simulated time stands still, so clients discover the vehicle and see its state. A
+    /// parameter listing under way is sent whole (no fast telemetry competes with it then).
     pub fn keepalive(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
+        self.send_param_listings(usize::MAX, out);
         self.expire_peers(view.time_us);
         for stream in [Stream::Heartbeat, Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed] {
-            let message = self.build(stream, view);
-            self.send(To::AllPeers, &message, out);
-        }
-    }
-
-    /// One telemetry message of the vehicle's current state.
-    pub fn build(&self, stream: Stream, view: &VehicleView) -> MavMessage {
-        let body = view.body;
-        let time_boot_ms = (view.time_us / 1000) as u32;
-        let position_ned = swap_vector(&body.position_m);
-        let velocity_ned = swap_vector(&body.velocity_mps);
-        let attitude_ned = canonical(&swap_unit_quaternion(&body.attitude));
-        let q = attitude_ned.quaternion();
-        let q = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
-        let rates_frd = swap_vector(&body.angular_velocity_radps);
-        match stream {
-            Stream::Heartbeat => {
-                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                if self.autopilot.armed() {
-                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                }
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: self.autopilot.mode().px4_custom_mode(),
-                    mavtype: MavType::MAV_TYPE_HEXAROTOR,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                    base_mode,
-                    system_status: match self.autopilot.status() {
-                        VehicleStatus::Standby => MavState::MAV_STATE_STANDBY,
-                        VehicleStatus::Active => MavState::MAV_STATE_ACTIVE,
-                        VehicleStatus::Critical => MavState::MAV_STATE_CRITICAL,
-                    },
-                    mavlink_version: 3,
-                })
-            }
-            Stream::Odometry => {
-                // Velocity in body FRD, rotated with the same sample's attitude.
-                let velocity_frd = swap_vector(&body.attitude.inverse_transform_vector(&body.velocity_mps));
-                let mut unknown = [0.0f32; 21];
-                // MAVLink: a NaN first element means "covariance unknown".
-                unknown[0] = f32::NAN;
-                MavMessage::ODOMETRY(ODOMETRY_DATA {
-                    time_usec: view.time_us,
-                    x: position_ned.x as f32,
-                    y: position_ned.y as f32,
-                    z: position_ned.z as f32,
-                    q,
-                    vx: velocity_frd.x as f32,
-                    vy: velocity_frd.y as f32,
-                    vz: velocity_frd.z as f32,
-                    rollspeed: rates_frd.x as f32,
-                    pitchspeed: rates_frd.y as f32,
-                    yawspeed: rates_frd.z as f32,
-                    pose_covariance: unknown,
-                    velocity_covariance: unknown,
-                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    reset_counter: 0,
-                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
-                    quality: 100,
-                })
-            }
-            Stream::LocalPositionNed => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                time_boot_ms,
-                x: position_ned.x as f32,
-                y: position_ned.y as f32,
-                z: position_ned.z as f32,
-                vx: velocity_ned.x as f32,
-                vy: velocity_ned.y as f32,
-                vz: velocity_ned.z as f32,
-            }),
-            Stream::AttitudeQuaternion => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms,
-                q1: q[0],
-                q2: q[1],
-                q3: q[2],
-                q4: q[3],
-                rollspeed: rates_frd.x as f32,
-                pitchspeed: rates_frd.y as f32,
-                yawspeed: rates_frd.z as f32,
-                repr_offset_q: [0.0; 4],
-            }),
-            Stream::SysStatus => self.sys_status(view),
-            Stream::ExtendedSysState => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                landed_state: if view.landed {
-                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                } else if self.autopilot.mode() == FlightMode::Land {
-                    MavLandedState::MAV_LANDED_STATE_LANDING
-                } else {
-                    MavLandedState::MAV_LANDED_STATE_IN_AIR
-                },
-            }),
-            Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: self.config.unix_time_at_boot_us.map_or(0, |boot| boot + view.time_us),
-                time_boot_ms,
-            }),
-            Stream::HomePosition => {
-                let home_ned = swap_vector(&self.home.position_m);
-                let home_q = canonical(&swap_unit_quaternion(&self.home.attitude));
-                let hq = home_q.quaternion();
-                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                    latitude: 0,
-                    longitude: 0,
-                    altitude: 0,
-                    x: home_ned.x as f32,
-                    y: home_ned.y as f32,
-                    z: home_ned.z as f32,
-                    q: [hq.w as f32, hq.i as f32, hq.j as f32, hq.k as f32],
-                    approach_x: 0.0,
-                    approach_y: 0.0,
-                    approach_z: 0.0,
-                    time_usec: view.time_us,
-                })
+            if let Some(message) = self.build(stream, view) {
+                self.send(To::AllPeers, &message, out);
             }
         }
-    }
-
-    /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot):
-    /// `errors_comm` all dropped frames, `drop_rate_comm` their share of everything received
-    /// in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
-    /// `errors_count3` unknown or undecodable messages, `errors_count4` wrong target and
-    /// invalid setpoints. Each saturates at 65535.
-    fn sys_status(&self, view: &VehicleView) -> MavMessage {
-        let c = &self.counters;
-        let sat = |x: u64| x.min(u64::from(u16::MAX)) as u16;
-        let dropped = c.total();
-        let received = c.frames
-            + c.get(DropReason::Garbage)
-            + c.get(DropReason::Truncated)
-            + c.get(DropReason::BadCrc)
-            + c.get(DropReason::UnsupportedFlags)
-            + c.get(DropReason::UnknownMessage)
-            + c.get(DropReason::InvalidPayload);
-        let drop_rate = (dropped.min(received) * 10_000).checked_div(received).unwrap_or(0) as u16;
-        let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
-        let mut health = sensors;
-        if view.rotor_failed.iter().any(|f| *f) {
-            health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
-        }
-        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-            onboard_control_sensors_present: sensors,
-            onboard_control_sensors_enabled: sensors,
-            onboard_control_sensors_health: health,
-            load: 0,
-            voltage_battery: u16::MAX,
-            current_battery: -1,
-            drop_rate_comm: drop_rate,
-            errors_comm: sat(dropped),
-            errors_count1: sat(c.get(DropReason::BadCrc)),
-            errors_count2: sat(c.get(DropReason::Truncated)
-                + c.get(DropReason::Garbage)
-                + c.get(DropReason::UnsupportedFlags)),
-            errors_count3: sat(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
-            errors_count4: sat(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
-            battery_remaining: -1,
-            ..Default::default()
-        })
-    }
-
-    fn autopilot_version(&self) -> MavMessage {
-        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-            // "FORM" and the system id: unique per vehicle, stable across runs.
-            uid: 0x464F_524D_0000_0000 | u64::from(self.config.system_id),
-            flight_sw_version: FLIGHT_SW_VERSION,
-            ..Default::default()
-        })
-    }
-}
-
-/// param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming / disarming (PX4, MAVLink).
-const FORCE_ARM_DISARM_MAGIC: f32 = 21196.0;
-const AUTOPILOT_VERSION_ID: u32 = 148;
-
-#[derive(Debug, Clone, Copy)]
-enum RequestedMessage {
-    Id(u32),
-    Interval(u32),
-}
-
-fn can_send(id: u32) -> bool {
-    id == AUTOPILOT_VERSION_ID || Stream::from_message_id(id).is_some()
-}
-
-/// A message id in a float parameter: finite, integral, within MAVLink 2's 24 bits.
-fn message_id_param(x: f32) -> Option<u32> {
-    (x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x < 16_777_216.0).then_some(x as u32)
-}
-
-/// A byte in a float parameter: finite, integral, 0..=255.
-fn byte_param(x: f32) -> Option<u8> {
-    (x.is_finite() && (0.0..=255.0).contains(&x) && x.fract() == 0.0).then_some(x as u8)
-}
-
-fn outcome(outcome: Outcome) -> MavResult {
-    match outcome {
-        Outcome::Accepted => MavResult::MAV_RESULT_ACCEPTED,
-        Outcome::TemporarilyRejected(_) => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
     }
 }
 
@@ -791,6 +537,8 @@ pub fn setpoint_stamps(system_id: u8, datagram: &Datagram) -> (Option<u32>, Opti
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::telemetry::IntervalRequest;
+    use mavlink::dialects::common::HEARTBEAT_DATA;
     use nalgebra::{UnitQuaternion, Vector3};
 
     fn endpoint() -> Endpoint {
@@ -799,6 +547,8 @@ mod tests {
             configured_peer: None,
             telemetry: TelemetryConfig::default(),
             autopilot: AutopilotConfig::default(),
+            model: VehicleModel::reference(crate::vehicle::ActuatorModel::Rotors),
+            origin: GeodeticOrigin::default(),
             unix_time_at_boot_us: None,
         };
         Endpoint::new(config, RigidBodyState::at_rest(Vector3::zeros(), UnitQuaternion::identity()))

@@ -10,11 +10,15 @@
 //! - [`attitude`]: quaternion / MRP / `G(p)` / Euler 1-2-3 conventions (shared by both sides).
 //! - [`airframe`]: geometry and 6×6 allocation; [`rotor`]: rotor lag and limits.
 //! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
-//! - [`flight_control`]: the PD inner loop; [`vehicle`]: one vehicle as a step function.
+//! - [`flight_control`]: the PD inner loop; [`hold`]: the onboard hold controller (PX4's
+//!   structure and gains); [`vehicle`]: one vehicle as a step function; [`onboard`]: one
+//!   step under the autopilot's control (which controller flies).
 //! - [`rng`]: the seeded generator behind every random thing.
 //! - [`names`]: one table of names per enumerated setting, for `Display` and `FromStr`.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
+//! - [`geodesy`]: the local frame's place on Earth, ENU → latitude / longitude / altitude.
 //! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
+//! - [`parameters`]: the parameter table, its values, PX4's wire encoding, PARAM_SET rules.
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
 //! - [`codec`]: datagram framing with drop reasons, encoding, setpoint validation (pure).
 //! - [`endpoint`]: one vehicle's MAVLink side: commands, ACKs, setpoints, telemetry, peers.
@@ -30,7 +34,11 @@ pub mod endpoint;
 pub mod faults;
 pub mod flight_control;
 pub mod frames;
+pub mod geodesy;
+pub mod hold;
 pub mod names;
+pub mod onboard;
+pub mod parameters;
 pub mod plant;
 pub mod rng;
 pub mod rotor;

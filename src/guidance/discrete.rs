@@ -167,7 +167,7 @@ impl DiscreteGsmc {
         while self.history.len() > 1 && self.history[1].effect_us <= time_us {
             self.history.pop_front();
         }
-        let mut predicted = VehicleState { body: *measured, rotors };
+        let mut predicted = VehicleState { body: *measured, rotors, hold: Default::default() };
         self.tape.clear();
         self.tape.push(predicted.clone());
         self.tape_start_us = time_us;

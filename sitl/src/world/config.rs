@@ -9,6 +9,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::airframe::ROTOR_COUNT;
 use crate::disturbance::Disturbance;
 use crate::faults::{FaultError, LinkFaults, ScriptedFault};
+use crate::geodesy::{GeodeticOrigin, OriginError};
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::VehicleModel;
 
@@ -93,6 +94,8 @@ pub struct WorldConfig {
     /// Stop by itself at this simulated time; `None` runs until
     /// [`crate::world::WorldHandle::shutdown`].
     pub duration_s: Option<f64>,
+    /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
+    pub origin: GeodeticOrigin,
 }
 
 impl WorldConfig {
@@ -109,6 +112,7 @@ impl WorldConfig {
             offboard_loss_timeout_s: 1.0,
             disturbance: Disturbance::None,
             duration_s: None,
+            origin: GeodeticOrigin::default(),
         }
     }
 
@@ -118,6 +122,7 @@ impl WorldConfig {
         let dt_us = validate_timing(self)?;
         self.telemetry.validate()?;
         self.link_faults.validate()?;
+        self.origin.validate()?;
         for fault in &self.script {
             validate_fault(fault, &self.vehicles)?;
         }
@@ -164,6 +169,9 @@ pub enum SitlError {
     /// A link fault setting out of range.
     #[error(transparent)]
     LinkFaults(#[from] FaultError),
+    /// The origin is not a place on Earth the map can use.
+    #[error(transparent)]
+    Origin(#[from] OriginError),
     /// A socket could not be bound.
     #[error("cannot bind UDP {address} for system {system_id}: {error}")]
     Bind {

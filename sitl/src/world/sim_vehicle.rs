@@ -11,11 +11,12 @@ use super::config::{seconds_to_us, LockstepConfig, LockstepStart, SimPacing, Veh
 use super::receive::Arrival;
 use super::{VehicleSnapshot, VehicleStats};
 use crate::airframe::ROTOR_COUNT;
-use crate::autopilot::{AutopilotConfig, Control};
+use crate::autopilot::AutopilotConfig;
 use crate::disturbance::Disturbance;
 use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, VehicleView};
 use crate::faults::{FaultyLink, ScriptedFault};
-use crate::plant::{apply_ground_contact, RigidBodyState, Wrench, GRAVITY_MPS2};
+use crate::onboard;
+use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
 use crate::vehicle::{VehicleModel, VehicleState};
 
 /// ODOMETRY's message id.
@@ -149,6 +150,8 @@ impl SimVehicle {
                     offboard_loss_timeout_s: config.offboard_loss_timeout_s,
                     ..AutopilotConfig::default()
                 },
+                model: v.model.clone(),
+                origin: config.origin,
                 unix_time_at_boot_us,
             },
             state.body,
@@ -412,14 +415,14 @@ impl SimVehicle {
         }
     }
 
-    /// PD + actuators + rigid body + ground contact from `now_us` to `now_us + dt`, with the
+    /// The onboard control (the PD in Offboard, the hold controller in HOLD and LAND) +
+    /// actuators + rigid body + ground contact from `now_us` to `now_us + dt`, with the
     /// autopilot's control at `now_us` held over the step.
     pub(super) fn step(&mut self, now_us: u64, dt_s: f64, disturbance: &Disturbance) {
         let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
-        let report = match self.endpoint.autopilot().control(now_us) {
-            Control::Idle => self.model.apply_wrench(&mut self.state, Wrench::default(), &wrench_d, dt_s),
-            Control::Pd { position_m, mrp } => self.model.step(&mut self.state, &position_m, &mrp, &wrench_d, dt_s),
-        };
+        let control = self.endpoint.autopilot().control(now_us);
+        let gains = self.endpoint.pd_gains();
+        let report = onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s);
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
         self.landed = apply_ground_contact(&mut self.state.body, net_upward_n);
     }
