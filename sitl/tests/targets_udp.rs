@@ -8,7 +8,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use formation_sitl::world::{start, LockstepConfig, Pacing};
+use formation_sitl::world::{start, LockstepConfig, SimPacing};
 use mavlink::dialects::common::{MavCmd, MavMessage};
 
 const PERIOD_US: u64 = 10_000;
@@ -30,7 +30,7 @@ fn tick_of_north(north: f32) -> u64 {
 #[tokio::test]
 async fn the_echo_is_the_received_setpoint_stamped_with_its_tick() {
     let mut config = config(1);
-    config.pacing = Pacing::Lockstep(LockstepConfig::default());
+    config.pacing = SimPacing::Lockstep(LockstepConfig::default());
     let world = start(config).await.expect("world starts");
     let mut client = Client::connect(world.addresses[0], 1).await;
     client.heartbeat().await;
