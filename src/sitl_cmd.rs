@@ -187,15 +187,23 @@ fn companion_sockets(n: usize) -> std::io::Result<(Vec<std::net::UdpSocket>, Vec
 
 /// One line per vehicle of a finished run, for `formation sitl`'s output: the true totals
 /// of its received and dropped traffic by reason (SYS_STATUS sends them modulo 2^16), what
-/// it sent, the commands it answered and the lockstep barriers it gave up on.
+/// it sent, the commands it answered, the lockstep barriers it gave up on, and how often a
+/// rotor was at a thrust limit while it was armed.
 pub fn stats_lines(stats: &WorldStats) -> Vec<String> {
     stats
         .vehicles
         .iter()
         .map(|v| {
             format!(
-                "vehicle {} {}; sent {} datagrams ({} refused by the OS); answered {} commands; {} lockstep stalls",
-                v.system_id, v.counters, v.datagrams_sent, v.send_errors, v.commands, v.lockstep_stalls
+                "vehicle {} {}; sent {} datagrams ({} refused by the OS); answered {} commands; {} lockstep stalls; a rotor at a limit {:.2} % of {:.1} s armed",
+                v.system_id,
+                v.counters,
+                v.datagrams_sent,
+                v.send_errors,
+                v.commands,
+                v.lockstep_stalls,
+                v.saturation_fraction() * 100.0,
+                v.armed_steps as f64 * stats.sim_time_s / stats.ticks.max(1) as f64
             )
         })
         .collect()
@@ -330,6 +338,8 @@ mod tests {
             inbound: Default::default(),
             outbound: Default::default(),
             lockstep_stalls: 0,
+            armed_steps: 800,
+            saturated_steps: 4,
         };
         let stats = WorldStats {
             sim_time_s: 1.0,
@@ -344,7 +354,8 @@ mod tests {
             vec![
                 "vehicle 2 received 1000000 datagrams (12 valid frames), dropped 999988 (garbage 999988, truncated 0, \
                  bad-crc 0, unsupported-flags 0, unknown-message 0, invalid-payload 0, wrong-target 0, \
-                 invalid-setpoint 0); sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls"
+                 invalid-setpoint 0); sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls; \
+                 a rotor at a limit 0.50 % of 0.8 s armed"
             ]
         );
     }

@@ -120,6 +120,21 @@ pub struct VehicleStats {
     pub outbound: LinkStats,
     /// Lockstep barriers given up on after the stall timeout.
     pub lockstep_stalls: u64,
+    /// Physics steps flown armed.
+    pub armed_steps: u64,
+    /// Of those, steps with a rotor held at a thrust limit.
+    pub saturated_steps: u64,
+}
+
+impl VehicleStats {
+    /// The fraction of its armed steps with a rotor at a limit (0 when it never flew).
+    pub fn saturation_fraction(&self) -> f64 {
+        if self.armed_steps == 0 {
+            0.0
+        } else {
+            self.saturated_steps as f64 / self.armed_steps as f64
+        }
+    }
 }
 
 /// Summary of a finished run.

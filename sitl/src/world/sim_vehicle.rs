@@ -63,6 +63,8 @@ pub(super) struct SimVehicle {
     stalled: bool,
     /// Barriers given up on over the run.
     stalls: u64,
+    armed_steps: u64,
+    saturated_steps: u64,
     datagrams_sent: u64,
     send_errors: u64,
     /// Scratch of [`SimVehicle::flush`]: the addresses of one frame.
@@ -175,6 +177,8 @@ impl SimVehicle {
             barrier_ms: None,
             stalled: false,
             stalls: 0,
+            armed_steps: 0,
+            saturated_steps: 0,
             datagrams_sent: 0,
             send_errors: 0,
             targets: Vec::new(),
@@ -261,6 +265,8 @@ impl SimVehicle {
             inbound: self.inbound.stats(),
             outbound: self.outbound.stats(),
             lockstep_stalls: self.stalls,
+            armed_steps: self.armed_steps,
+            saturated_steps: self.saturated_steps,
         }
     }
 
@@ -422,7 +428,10 @@ impl SimVehicle {
         let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
         let control = self.endpoint.autopilot().control(now_us);
         let gains = self.endpoint.pd_gains();
+        let armed = self.endpoint.autopilot().armed();
         let report = onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s);
+        self.armed_steps += u64::from(armed);
+        self.saturated_steps += u64::from(armed && report.saturation.rotors_at_limit > 0);
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
         self.landed = apply_ground_contact(&mut self.state.body, net_upward_n);
     }
