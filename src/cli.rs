@@ -33,6 +33,9 @@ pub enum Command {
     Fly(FlyArgs),
     /// Simulate the mission's vehicles as MAVLink autopilots (the built-in SITL).
     Sitl(SitlArgs),
+    /// Fly a mission over a grid of laws × guidance rates × link latencies (offline, or in
+    /// lockstep over MAVLink) and map the shape error.
+    Study(StudyArgs),
 }
 
 /// A value parser for an enumerated setting of the library: the enum's names, each with
@@ -246,6 +249,41 @@ pub struct FlyArgs {
     /// Do not draw the report at the end.
     #[arg(long)]
     pub no_report: bool,
+}
+
+/// `formation study`.
+#[derive(Debug, clap::Args)]
+pub struct StudyArgs {
+    /// Mission file (TOML).
+    pub mission: PathBuf,
+    /// Laws compared (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values = ["gsmc", "discrete-gsmc"], value_parser = named(guidance_help))]
+    pub guidance: Vec<GuidanceMode>,
+    /// Guidance rates, Hz (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [1000.0, 500.0, 250.0, 100.0, 50.0])]
+    pub rates_hz: Vec<f64>,
+    /// One-way latencies, ms, each direction (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.0, 2.5, 5.0, 10.0])]
+    pub latencies_ms: Vec<f64>,
+    /// Latency jitters, ms (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0])]
+    pub jitter_ms: Vec<f64>,
+    /// Loss probabilities, 0..1 (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0])]
+    pub loss: Vec<f64>,
+    /// Seed of the link faults.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Fly each cell in lockstep against the built-in SITL over MAVLink (seconds a cell)
+    /// instead of offline through simulate's link model (milliseconds a cell).
+    #[arg(long)]
+    pub over_mavlink: bool,
+    /// Cells flown at once [default: the number of cores].
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output directory [default: runs/<mission>-study-<UTC time>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// `formation sitl`.

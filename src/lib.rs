@@ -16,6 +16,7 @@
 //! - [`link`]: the companion's MAVLink side (codec, axes, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
+//! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 
 pub mod check;
@@ -30,6 +31,7 @@ pub mod report;
 pub mod shaper;
 pub mod simulate;
 pub mod sitl_cmd;
+pub mod study;
 pub mod summary;
 mod sync;
 pub mod tlog;

@@ -35,6 +35,7 @@ fn main() -> ExitCode {
         Command::Report(args) => run_report(args),
         Command::Fly(args) => run_fly(args),
         Command::Sitl(args) => run_sitl(args),
+        Command::Study(args) => run_study(args),
     };
     match result {
         Ok(code) => code,
@@ -442,5 +443,42 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         }
         anyhow::Ok(())
     })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_study(args: cli::StudyArgs) -> Result<ExitCode> {
+    use formation::study;
+    let mission = load(&args.mission)?;
+    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from));
+    let options = study::StudyOptions {
+        laws: args.guidance,
+        rates_hz: args.rates_hz,
+        latencies_ms: args.latencies_ms,
+        jitters_ms: args.jitter_ms,
+        losses: args.loss,
+        seed: args.seed,
+        over_mavlink: args.over_mavlink,
+        jobs: jobs.max(1),
+    };
+    options.validate(&mission)?;
+    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "study"));
+    let cells = options.cells().len();
+    let bar = indicatif::ProgressBar::new(cells as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} cells, {elapsed} ({eta} left)")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let started = std::time::Instant::now();
+    let results = study::run(&mission, &options, &out.join("flights"), &|done, _| bar.set_position(done as u64));
+    bar.finish_and_clear();
+    let written = study::write(&out, &mission, &options, &results)?;
+    println!("{}", study::markdown(&mission, &options, &results));
+    println!("{cells} cells in {:.1} s; wrote {}", started.elapsed().as_secs_f64(), out.display());
+    for path in written {
+        println!("{}", path.display());
+    }
     Ok(ExitCode::SUCCESS)
 }

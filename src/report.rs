@@ -14,6 +14,7 @@
 //! - `markdown.rs`: `report.md` and `compare.md`.
 
 mod decimate;
+pub mod heatmap;
 mod markdown;
 mod plot;
 mod run;
@@ -258,6 +259,27 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
     let mut written: Vec<PathBuf> = jobs.into_iter().map(|(_, path)| path).collect();
     written.push(report_path);
     Ok(written)
+}
+
+/// Draws `map` into `path` (PNG or SVG, by `format`).
+pub fn write_heatmap(map: &heatmap::HeatMap, path: &Path, format: ImageFormat) -> Result<(), ReportError> {
+    use plotters::prelude::IntoDrawingArea;
+    register_font()?;
+    let plot_error = |error: plot::PlotError| ReportError::Plot { path: path.to_path_buf(), message: error.0 };
+    let size = plot::SINGLE_SIZE;
+    match format {
+        ImageFormat::Png => {
+            let root = plotters::prelude::BitMapBackend::new(path, size).into_drawing_area();
+            map.draw(&root).map_err(plot_error)?;
+            root.present().map_err(|e| plot_error(e.into()))?;
+        }
+        ImageFormat::Svg => {
+            let root = plotters::prelude::SVGBackend::new(path, size).into_drawing_area();
+            map.draw(&root).map_err(plot_error)?;
+            root.present().map_err(|e| plot_error(e.into()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Side-by-side error plots and table of several runs; writes into `out_dir`
