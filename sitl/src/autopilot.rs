@@ -378,7 +378,14 @@ impl Autopilot {
 
     /// How long the stream may pause before the vehicle stops flying its last setpoint and
     /// holds its pose (still in Offboard; the offboard loss of PROTOCOL.md follows at the loss
-    /// timeout): one stream period plus 4 ms of jitter, at most the loss timeout.
+    /// timeout): two stream periods plus 4 ms of jitter, at most the loss timeout.
+    ///
+    /// Two periods: a real link loses a datagram now and then, and one lost setpoint must not
+    /// take the vehicle out of the loop the companion's guidance predicts. Measured with
+    /// `discrete-gsmc` in lockstep over 5 % loss (`fly config/paper.toml --sitl --lockstep
+    /// --loss 0.05`): at 50 Hz with 10 ms each way the shape error was 6.4 mm with one period,
+    /// 2.9 mm with two; at 100 Hz with 5 ms, one period left the vehicles in their hold when
+    /// Offboard began (arming refused), two flew 1.6 mm.
     ///
     /// Why: the GSMC's setpoints carry its switching term (|p̄ - p| ≈ 23 for the paper's
     /// gains, MATH.md section 5), right for one guidance tick only. Flown on, they spin the
@@ -387,11 +394,11 @@ impl Autopilot {
     /// more than 0.1 m in 27 of 5400 cuts (worst 1.9 m, into the ground) when the last
     /// setpoint was flown for 20 ms, none for 12 ms; a 100 Hz stream's last setpoint flown
     /// 15 ms lost up to 0.19 m. `tests/stream_cut.rs` holds this rule to every cut. A 1 kHz
-    /// stream goes stale after 5 ms, a 100 Hz one after 14 ms, a 20 Hz MAVSDK one after 54 ms
+    /// stream goes stale after 6 ms, a 100 Hz one after 24 ms, a 20 Hz MAVSDK one after 104 ms
     /// (a late setpoint of a position stream costs a moment of hold, nothing more).
     pub fn stale_after_us(&self) -> u64 {
         let period_us = self.stream_period_us.map_or(0.0, |p| p.round()) as u64;
-        (period_us + STALE_JITTER_US).min(self.loss_timeout_us.max(STALE_JITTER_US))
+        (2 * period_us + STALE_JITTER_US).min(self.loss_timeout_us.max(STALE_JITTER_US))
     }
 
     /// True while the vehicle holds its pose because its Offboard stream paused.
@@ -747,7 +754,7 @@ mod tests {
     }
 
     #[test]
-    fn a_paused_stream_stops_flying_the_last_setpoint_after_a_period_and_the_jitter() {
+    fn a_paused_stream_stops_flying_the_last_setpoint_after_two_periods_and_the_jitter() {
         let body = ground();
         let mut ap = Autopilot::new(AutopilotConfig::default(), &body);
         // A 1 kHz stream with a bang-bang attitude command, as the GSMC sends.
@@ -759,16 +766,16 @@ mod tests {
         }
         ap.arm_disarm(true, false, 1_200_000, &body, true);
         ap.set_mode(FlightMode::Offboard, 1_200_000, &body, true);
-        assert_eq!(ap.stale_after_us(), 5_000, "1 ms period + 4 ms jitter");
+        assert_eq!(ap.stale_after_us(), 6_000, "two 1 ms periods + 4 ms jitter");
         let flying = RigidBodyState::at_rest(Vector3::new(0.3, 0.0, 4.0), UnitQuaternion::identity());
-        // 5 ms without setpoints: still the last one.
-        assert_eq!(ap.update(1_205_000, &flying, false), None);
-        assert_eq!(ap.control(1_205_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
-        // 6 ms: the vehicle holds where it is, still in Offboard.
+        // 6 ms without setpoints: still the last one.
         assert_eq!(ap.update(1_206_000, &flying, false), None);
+        assert_eq!(ap.control(1_206_000), Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: far });
+        // 7 ms: the vehicle holds where it is, still in Offboard.
+        assert_eq!(ap.update(1_207_000, &flying, false), None);
         assert!(ap.holding_stale_stream());
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert_eq!(ap.control(1_206_000), held(1_206_000, flying.position_m));
+        assert_eq!(ap.control(1_207_000), held(1_207_000, flying.position_m));
         // A setpoint resumes the stream.
         ap.accept_attitude_setpoint(1_230_000, AttitudeSetpoint { mrp: far, time_boot_ms: 1230 });
         assert!(!ap.holding_stale_stream());
@@ -807,10 +814,10 @@ mod tests {
         stream(&mut ap, 0, 1_100_000, &body); // 20 Hz, as MAVSDK's Offboard
         ap.arm_disarm(true, false, 1_100_000, &body, true);
         ap.set_mode(FlightMode::Offboard, 1_100_000, &body, true);
-        assert_eq!(ap.stale_after_us(), 54_000);
-        assert_eq!(ap.update(1_150_000 + 4_000, &body, true), None);
-        assert!(!ap.holding_stale_stream(), "a setpoint 4 ms late is in time");
-        assert_eq!(ap.update(1_150_000 + 5_000, &body, true), None);
+        assert_eq!(ap.stale_after_us(), 104_000);
+        assert_eq!(ap.update(1_200_000 + 4_000, &body, true), None);
+        assert!(!ap.holding_stale_stream(), "a setpoint lost, the next 4 ms late: in time");
+        assert_eq!(ap.update(1_200_000 + 5_000, &body, true), None);
         assert!(ap.holding_stale_stream());
     }
 }

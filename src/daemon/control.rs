@@ -211,6 +211,9 @@ struct Slot {
     state: Option<Telemetry>,
     /// Its clock at mission t = 0, µs (the sample the first mission tick answered).
     start_us: Option<u64>,
+    /// The last command sent to it (the trace's row when a lockstep tick has nothing new
+    /// for it).
+    last_command: Option<Command>,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -320,6 +323,7 @@ impl ControlLoop {
                 last_used_us: None,
                 state: None,
                 start_us: None,
+                last_command: None,
             })
             .collect();
         ControlLoop {
@@ -412,6 +416,7 @@ impl ControlLoop {
         for (i, slot) in self.slots.iter_mut().enumerate() {
             let telemetry = slot.link.telemetry();
             slot.state = telemetry;
+            let fresh = telemetry.filter(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
             let held_us = telemetry.map(|t| self.clock.held_us(tick, &t));
             let timing = telemetry.zip(held_us).map(|(t, held_us)| SampleTiming {
                 sample_us: t.sample.time_us,
@@ -425,27 +430,56 @@ impl ControlLoop {
             };
             self.publisher.set_age(i, facts.telemetry_age_s);
             let target = match (&slot.reference, tick.mission_t_s) {
-                (Some(reference), Some(t_s)) => Target::Mission { reference, t_s, start_us: slot.start_us },
+                (Some(reference), Some(t_s)) => {
+                    // In lockstep each vehicle's mission time is its own sample's: a tick may
+                    // answer samples of several instants when the link delays them unequally.
+                    let t_s = match (self.clock.answers_new_samples_only(), telemetry, slot.start_us) {
+                        (true, Some(t), Some(start)) => (t.sample.time_us as f64 - start as f64) * 1e-6,
+                        _ => t_s,
+                    };
+                    Target::Mission { reference, t_s, start_us: slot.start_us }
+                }
                 _ => Target::Hold(slot.hold),
             };
+            if fresh.is_none() && self.clock.answers_new_samples_only() {
+                let steered = slot.step.observe(&self.settings, &facts, target, &mut self.record);
+                if let (Some(_), Some(command)) = (steered, slot.last_command) {
+                    push_row(rows, slot, tick, facts.state, command);
+                }
+                continue;
+            }
             let steered = slot.step.step(&self.settings, &facts, target, &mut self.record);
+            slot.last_command = Some(steered.command);
             let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());
             let answers = telemetry.zip(held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
             self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, &steered.command, answers);
-            if let Some(tel) = telemetry.filter(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u)) {
+            if let Some(tel) = fresh {
                 if measuring_latency {
                     self.publisher.sample_answered(tel.received);
                 }
                 slot.last_used_us = Some(tel.sample.time_us);
                 self.clock.note_arrival(tel.received);
             }
-            if let (Some(reference), true) = (steered.reference, rows.capacity() > 0) {
-                let state =
-                    facts.state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
-                rows.push(RowRecord { vehicle: slot.step.vehicle, state, reference, command: steered.command });
+            if steered.reference.is_some() {
+                push_row(rows, slot, tick, facts.state, steered.command);
             }
         }
     }
+}
+
+/// The trace row of `slot` at `tick` (when `rows` has room for it): its sample, at the
+/// sample's own mission time, with the reference there, and the command it was sent.
+fn push_row(rows: &mut Vec<RowRecord>, slot: &Slot, tick: &Tick, state: Option<RigidBodyState>, command: Command) {
+    let (Some(reference), Some(tick_t_s), true) = (&slot.reference, tick.mission_t_s, rows.capacity() > 0) else {
+        return;
+    };
+    let t_s = match (slot.state, slot.start_us) {
+        (Some(t), Some(start)) => (t.sample.time_us as f64 - start as f64) * 1e-6,
+        _ => tick_t_s,
+    };
+    let reference = reference.at(t_s);
+    let state = state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
+    rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, state, reference, command });
 }
 
 /// One vehicle's `law` for `mission`, answering every `period_s`: `discrete-gsmc` predicts with

@@ -99,6 +99,13 @@ impl FlyOptions {
 /// wake-up competes with the control thread.
 pub const NETWORK_WORKER_THREADS: usize = 1;
 
+/// Lockstep: once a vehicle's sample has arrived, how long (wall) the loop waits for the other
+/// vehicles' before answering the ones it has. The SITL sends one instant's samples together
+/// (microseconds apart on loopback), so this only matters when a link delays or loses a sample
+/// (jitter, loss): that vehicle's sample is not coming at this instant, and the simulation
+/// waits for the answers to the others.
+pub const LOCKSTEP_PARTIAL_WAIT: Duration = Duration::from_millis(5);
+
 /// One vehicle's socket (bound by the caller) and where the vehicle listens (`None`: learn
 /// it from the vehicle's first frame).
 #[derive(Debug)]
@@ -228,7 +235,7 @@ fn start_recorder(mission: &Mission, options: &FlyOptions, period_s: f64) -> Res
 /// The control loop's clock for `options`.
 fn loop_pacing(options: &FlyOptions) -> LoopPacing {
     if options.lockstep {
-        LoopPacing::Lockstep { partial_wait: Duration::from_millis(100) }
+        LoopPacing::Lockstep { partial_wait: LOCKSTEP_PARTIAL_WAIT }
     } else {
         LoopPacing::Realtime {
             spin: options.spin,

@@ -34,10 +34,14 @@ pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 pub struct RowRecord {
     /// The vehicle's system id.
     pub vehicle: u8,
+    /// Mission time of its sample, s (its own clock since mission t = 0): the row's time. The
+    /// samples of one tick need not be of one instant (a late one, a link that delays one
+    /// vehicle more than another).
+    pub t_s: f64,
     /// Measured state used by the guidance (the reference at rest, for a vehicle that never
     /// sent telemetry).
     pub state: RigidBodyState,
-    /// The mission's reference at the tick.
+    /// The mission's reference at `t_s`.
     pub reference: Reference,
     /// The command sent (the bounded fallback for a lost vehicle).
     pub command: Command,
@@ -198,7 +202,7 @@ fn record(
             };
             for (slot, row) in tick.rows.iter().enumerate().take(vehicles) {
                 trace.write(&TraceRow {
-                    t_s: tick.t_s,
+                    t_s: row.t_s,
                     vehicle: row.vehicle,
                     state: &row.state,
                     reference: &row.reference,
@@ -208,7 +212,10 @@ fn record(
                 })?;
                 if tick.in_metrics {
                     metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
-                    positions[slot] = row.state.position_m;
+                    // The shape is measured at one instant, the tick's: each position is carried
+                    // there from its sample with its velocity (exact for samples of the tick's
+                    // instant; a tenth of a millimetre off for one 20 ms old at 0.5 m/s²).
+                    positions[slot] = row.state.position_m + row.state.velocity_mps * (tick.t_s - row.t_s);
                 }
             }
             if tick.in_metrics && tick.rows.len() == vehicles {

@@ -499,8 +499,9 @@ mod tests {
         assert_eq!((p.time_boot_ms, p.x), (1433, 7.5));
         assert_eq!(a.unwrap().time_boot_ms, 1412, "the attitude in effect is still the one of 1.412 s");
         // The stream pauses: the stale stream's hold, the vehicle's own target from then on.
-        let (p, _) = bench.targets(1_500_000);
+        // (stale two periods plus 4 ms after the last setpoint: 1.537 s at 20 Hz).
+        let (p, _) = bench.targets(1_600_000);
         let p = p.expect("hold target");
-        assert_eq!((p.time_boot_ms, p.x, p.type_mask.bits()), (1500, 2.0, HOLD_REFERENCE_MASK));
+        assert_eq!((p.time_boot_ms, p.x, p.type_mask.bits()), (1600, 2.0, HOLD_REFERENCE_MASK));
     }
 }

@@ -224,38 +224,44 @@ impl TickClock {
     }
 
     /// Lockstep: waits until every vehicle not known to be late has a sample newer than the
-    /// last tick; returns the tick's time (the newest sample), or `None` to re-check the
-    /// requests.
+    /// one it was last answered for; returns the tick's time (the newest sample, never before
+    /// the last tick's), or `None` to re-check the requests. Each vehicle is judged by its own
+    /// samples: a link that delays one vehicle's sample more than another's brings the
+    /// samples of one instant at different simulated times.
     fn wait_lockstep(&mut self, slots: &[Slot], partial_wait: Duration, shared: &ControlShared) -> Option<u64> {
         let mut first_arrival: Option<Instant> = None;
         let give_up = Instant::now() + LOCKSTEP_RECHECK;
-        let last_tick_us = self.last_tick_us;
-        let is_new = |time: Option<u64>| time.is_some_and(|t| last_tick_us.is_none_or(|l| t > l));
+        let is_new = |slot: &Slot| {
+            let time = slot.link.telemetry().map(|t| t.sample.time_us);
+            time.filter(|t| slot.last_used_us.is_none_or(|used| *t > used))
+        };
+        let at_least_last = |newest: u64| newest.max(self.last_tick_us.unwrap_or(0));
         loop {
             let generation = self.signal.generation();
             let mut newest: Option<u64> = None;
             let mut waiting = 0;
             for (slot, late) in slots.iter().zip(self.late.iter_mut()) {
-                let time = slot.link.telemetry().map(|t| t.sample.time_us);
-                if is_new(time) {
-                    *late = false;
-                    newest = newest.max(time);
-                } else if !*late {
-                    waiting += 1;
+                match is_new(slot) {
+                    Some(time) => {
+                        *late = false;
+                        newest = newest.max(Some(time));
+                    }
+                    None if !*late => waiting += 1,
+                    None => {}
                 }
             }
             if let Some(newest) = newest {
                 if waiting == 0 {
-                    return Some(newest);
+                    return Some(at_least_last(newest));
                 }
                 let first = *first_arrival.get_or_insert_with(Instant::now);
                 if first.elapsed() >= partial_wait {
                     for (slot, late) in slots.iter().zip(self.late.iter_mut()) {
-                        if !is_new(slot.link.telemetry().map(|t| t.sample.time_us)) {
+                        if is_new(slot).is_none() {
                             *late = true;
                         }
                     }
-                    return Some(newest);
+                    return Some(at_least_last(newest));
                 }
             }
             if Instant::now() >= give_up || matches!(*lock(&shared.request), Request::Stop) {
@@ -343,14 +349,21 @@ impl TickClock {
     }
 
     /// `time_boot_ms` of the setpoints sent at `tick`: the companion's clock (real time), or
-    /// the vehicle's sample's own time so the SITL's lockstep barrier releases.
+    /// the vehicle's sample's own time so the SITL's lockstep barrier for that sample, and no
+    /// later one, releases.
     pub fn boot_ms(&self, tick: &Tick, telemetry: Option<&Telemetry>) -> u32 {
         match self.pacing {
             LoopPacing::Realtime { .. } => self.flight_clock.boot_ms(tick.wake),
-            LoopPacing::Lockstep { .. } => {
-                (telemetry.map_or(tick.time_us, |t| t.sample.time_us.max(tick.time_us)) / 1000) as u32
-            }
+            LoopPacing::Lockstep { .. } => (telemetry.map_or(tick.time_us, |t| t.sample.time_us) / 1000) as u32,
         }
+    }
+
+    /// True when each vehicle is answered only for a sample it has not been answered for (in
+    /// lockstep, where an answer releases the vehicle's clock: one stamped for an older sample
+    /// would release the barrier of a sample not yet seen). In real time every vehicle gets a
+    /// setpoint every tick, its stream's period.
+    pub fn answers_new_samples_only(&self) -> bool {
+        matches!(self.pacing, LoopPacing::Lockstep { .. })
     }
 }
 

@@ -205,6 +205,24 @@ impl VehicleStep {
         Steered { command, reference }
     }
 
+    /// A tick with nothing new to answer for this vehicle (lockstep): only the loss decision;
+    /// returns the reference it is flying, in the mission.
+    pub fn observe(
+        &mut self,
+        settings: &StepSettings,
+        facts: &VehicleFacts,
+        target: Target<'_>,
+        record: &mut StepRecord,
+    ) -> Option<Reference> {
+        match target {
+            Target::Mission { reference, t_s, .. } => {
+                self.detect_loss(settings, facts, t_s, record);
+                Some(reference.at(t_s))
+            }
+            Target::Hold(_) => None,
+        }
+    }
+
     /// The law's command for `state`, sampled as `timing` says.
     fn law_command(
         &mut self,
