@@ -1,6 +1,7 @@
-//! Speed of the core loop (issue 2): one vehicle step (shaper, guidance, PD, allocation,
-//! rotors and plant; target 0.3 µs) and the whole 12 s paper run without trace output
-//! (target 12 ms). Run: `cargo bench --bench step`.
+//! Speed of the core loop: one vehicle step (shaper, guidance, PD, allocation, rotors and
+//! plant; target 0.3 µs), the whole 12 s paper run without trace output (target 12 ms), and
+//! one vehicle-tick of `discrete-gsmc` at 100 Hz with 10 ms of latency each way (its
+//! prediction over the 20 ms loop delay; target 5 µs). Run: `cargo bench --bench step`.
 
 // criterion_group! generates an undocumented public function.
 #![allow(missing_docs)]
@@ -67,5 +68,52 @@ fn paper_run(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, one_vehicle_step, paper_run);
+/// `discrete-gsmc` answering one sample: the paper's vehicle 2 flown in closed loop at 100 Hz
+/// with 20 ms from sample to effect (the plant stepped between samples, untimed).
+fn discrete_vehicle_tick(c: &mut Criterion) {
+    use formation::guidance::discrete::{DiscreteGsmc, DiscreteSettings};
+    let mission = paper();
+    let options = SimulationOptions::from_mission(&mission);
+    let model = vehicle_model(&mission, &options).unwrap();
+    let (period_us, delay_us) = (10_000u64, 20_000u64);
+    let (f, t) = (mission.guidance.force_bound_n, mission.guidance.torque_bound_nm);
+    let bound = nalgebra::Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z);
+    let new_law =
+        || DiscreteGsmc::new(model.clone(), mission.guidance.gains, 1e-3, 1e-2, &bound, DiscreteSettings::default());
+    let start = initial_vehicles(&mission, &model).swap_remove(1);
+    let (mut vehicle, mut law, mut k) = (start.clone(), new_law(), 0u64);
+    let mut in_flight: std::collections::VecDeque<(u64, formation::guidance::Command)> = Default::default();
+    let mut flying =
+        (vehicle.state.body.position_m, formation_sitl::attitude::mrp_principal(&vehicle.state.body.attitude));
+    c.bench_function("discrete-gsmc vehicle tick (100 Hz, 20 ms loop delay)", |b| {
+        b.iter_custom(|iters| {
+            let mut timed = std::time::Duration::ZERO;
+            for _ in 0..iters {
+                if k == 1200 {
+                    (vehicle, law, k) = (start.clone(), new_law(), 0);
+                    in_flight.clear();
+                }
+                let t_us = k * period_us;
+                let sample = vehicle.state.body;
+                let began = std::time::Instant::now();
+                let command = law.command(t_us, &sample, t_us + delay_us, |u| vehicle.reference.at(u as f64 * 1e-6));
+                timed += began.elapsed();
+                in_flight.push_back((t_us + delay_us, black_box(command)));
+                for step in 0..period_us / 1000 {
+                    let now_us = t_us + step * 1000;
+                    while in_flight.front().is_some_and(|(at, _)| *at <= now_us) {
+                        let (_, c) = in_flight.pop_front().unwrap();
+                        flying = (c.position_m, c.attitude_mrp);
+                    }
+                    let d = options.disturbance.evaluate(1, now_us as f64 * 1e-6);
+                    model.step(&mut vehicle.state, &flying.0, &flying.1, &d, 1e-3);
+                }
+                k += 1;
+            }
+            timed
+        })
+    });
+}
+
+criterion_group!(benches, one_vehicle_step, paper_run, discrete_vehicle_tick);
 criterion_main!(benches);

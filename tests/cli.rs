@@ -97,3 +97,74 @@ fn bad_input_is_a_clear_error() {
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert!(stderr.contains("`fast`") && stderr.contains("expected `off` or a wake-up latency in µs"), "{stderr}");
 }
+
+#[test]
+fn simulate_flies_a_modelled_link_and_records_it() {
+    let out = scratch("simulate-link");
+    let result = formation(&[
+        "simulate",
+        &paper(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-trace",
+        "--guidance",
+        "discrete-gsmc",
+        "--rate-hz",
+        "100",
+        "--latency-ms",
+        "5",
+    ]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let settings = &summary["settings"];
+    assert_eq!(settings["guidance"], "discrete-gsmc");
+    assert_eq!((settings["rate_hz"].as_f64(), settings["latency_ms"].as_f64()), (Some(100.0), Some(5.0)));
+    // 5 ms down, 5 ms up: the companion's estimate, per vehicle.
+    assert_eq!(settings["delay_estimate_ms"], serde_json::json!([10.0, 10.0, 10.0]));
+    assert!(summary["shape_error_max_m"].as_f64().unwrap() < 5e-3, "{summary}");
+    // A rate the physics step cannot carry is refused, naming it.
+    let result = formation(&["simulate", &paper(), "--out", out.to_str().unwrap(), "--rate-hz", "2000"]);
+    assert!(!result.status.success());
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("--rate-hz 2000") && stderr.contains("1000 Hz"), "{stderr}");
+}
+
+#[test]
+fn study_maps_both_laws_over_a_small_grid() {
+    let out = scratch("study");
+    let result = formation(&[
+        "study",
+        &paper(),
+        "--rates-hz",
+        "250,50",
+        "--latencies-ms",
+        "0,10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let csv = std::fs::read_to_string(out.join("study.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 8, "2 laws × 2 rates × 2 latencies:\n{csv}");
+    let shape = |law: &str, rate: &str, latency: &str| -> f64 {
+        let prefix = format!("{law},{rate},{latency},");
+        let row = rows.iter().find(|r| r.starts_with(&prefix)).unwrap_or_else(|| panic!("no {prefix}"));
+        row.split(',').nth(5).unwrap().parse().unwrap()
+    };
+    assert!(shape("discrete-gsmc", "50", "10") < 5e-3);
+    assert!(shape("gsmc", "50", "10") > 0.1);
+    for file in ["study.md", "study-gsmc.png", "study-discrete-gsmc.png", "study-ratio.png"] {
+        assert!(out.join(file).metadata().is_ok_and(|m| m.len() > 100), "{file}");
+    }
+    let md = std::fs::read_to_string(out.join("study.md")).unwrap();
+    assert!(md.contains("### `discrete-gsmc`") && md.contains("### Ratio `gsmc` / `discrete-gsmc`"), "{md}");
+    // A rate beyond the physics step is refused, naming the option.
+    let result = formation(&["study", &paper(), "--rates-hz", "5000", "--out", out.to_str().unwrap()]);
+    assert!(!result.status.success());
+    assert!(
+        String::from_utf8_lossy(&result.stderr).contains("--rates-hz"),
+        "{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+}

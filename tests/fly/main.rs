@@ -5,7 +5,8 @@
 //! - [`faults`]: a link down mid-flight under `hold-all` and `continue`, a refused start;
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
-//! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself.
+//! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep.
 //!
 //! The tests of one binary run on parallel threads, but these take turns: every test holds
 //! [`common::alone`] for its whole length (and [`common::fly`] refuses to fly without it).
@@ -21,4 +22,5 @@ mod faults;
 mod kill;
 mod land;
 mod lockstep;
+mod real_link;
 mod realtime;
