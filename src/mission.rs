@@ -112,6 +112,19 @@ pub enum FaultSpec {
         /// When, s of simulated mission time.
         at_s: f64,
     },
+    /// From `from_s` to `to_s`, false telemetry from the vehicle's own address beside the true:
+    /// the true state moved by `offset_m` (ground ENU), as an attacker who forges the source
+    /// address would send it.
+    ForgedTelemetry {
+        /// Vehicle id.
+        vehicle: u8,
+        /// Start, s of simulated mission time.
+        from_s: f64,
+        /// End, s of simulated mission time; after `from_s`.
+        to_s: f64,
+        /// How far the forged position is from the true one, ground ENU, m.
+        offset_m: [f64; 3],
+    },
 }
 
 /// Guidance settings of the mission.
@@ -165,6 +178,14 @@ pub struct SimulationSpec {
 pub struct SafetySpec {
     /// Smallest allowed distance between any two reference positions (Assumption 2, corrected).
     pub min_separation_m: f64,
+    /// In flight, a vehicle farther than this from its reference is a safety failure:
+    /// `fly.on_vehicle_lost`'s action is taken and the flight does not end "completed".
+    pub max_position_error_m: f64,
+    /// In flight after t2, a pair distance farther than this from the desired one likewise.
+    pub max_shape_error_m: f64,
+    /// The innovation gate's tolerances beyond the airframe's envelope: position (m), velocity
+    /// (m/s), attitude (rad); `crate::link::gate`.
+    pub gate_tolerances: (f64, f64, f64),
 }
 
 /// What `fly` does when it loses a vehicle (`fly.on_vehicle_lost`).
@@ -261,6 +282,7 @@ struct RawOrigin {
 enum RawFault {
     LinkDown { vehicle: i64, from_s: f64, to_s: f64 },
     RotorFailure { vehicle: i64, rotor: i64, at_s: f64 },
+    ForgedTelemetry { vehicle: i64, from_s: f64, to_s: f64, offset_m: [f64; 3] },
 }
 
 #[derive(Debug, Deserialize)]
@@ -363,6 +385,37 @@ struct RawSimulation {
 #[serde(deny_unknown_fields)]
 struct RawSafety {
     min_separation_m: f64,
+    #[serde(default = "default_max_position_error_m")]
+    max_position_error_m: f64,
+    #[serde(default = "default_max_shape_error_m")]
+    max_shape_error_m: f64,
+    #[serde(default = "default_gate_position_m")]
+    gate_position_m: f64,
+    #[serde(default = "default_gate_velocity_mps")]
+    gate_velocity_mps: f64,
+    #[serde(default = "default_gate_attitude_deg")]
+    gate_attitude_deg: f64,
+}
+
+/// A vehicle a metre off its reference is not flying the mission (the paper's law holds
+/// millimetres; a PD alone, decimetres to metres).
+fn default_max_position_error_m() -> f64 {
+    1.0
+}
+/// Half a metre off the desired pair distances: the shape is lost.
+fn default_max_shape_error_m() -> f64 {
+    0.5
+}
+/// Beyond the airframe's own envelope, a sample may be this far from the prediction
+/// (measurement noise of an EKF or a motion-capture system; a forged 2 m jump is not).
+fn default_gate_position_m() -> f64 {
+    0.25
+}
+fn default_gate_velocity_mps() -> f64 {
+    1.0
+}
+fn default_gate_attitude_deg() -> f64 {
+    10.0
 }
 
 #[derive(Debug, Deserialize)]
@@ -844,7 +897,20 @@ impl Validator<'_> {
     }
 
     fn safety(&self, s: &RawSafety) -> Result<SafetySpec, MissionError> {
-        Ok(SafetySpec { min_separation_m: self.non_negative("safety.min_separation_m", s.min_separation_m)? })
+        let attitude_deg = self.positive("safety.gate_attitude_deg", s.gate_attitude_deg)?;
+        if attitude_deg > 180.0 {
+            return Err(self.invalid("safety.gate_attitude_deg", attitude_deg, "an angle from 0 to 180 degrees"));
+        }
+        Ok(SafetySpec {
+            min_separation_m: self.non_negative("safety.min_separation_m", s.min_separation_m)?,
+            max_position_error_m: self.positive("safety.max_position_error_m", s.max_position_error_m)?,
+            max_shape_error_m: self.positive("safety.max_shape_error_m", s.max_shape_error_m)?,
+            gate_tolerances: (
+                self.positive("safety.gate_position_m", s.gate_position_m)?,
+                self.positive("safety.gate_velocity_mps", s.gate_velocity_mps)?,
+                attitude_deg.to_radians(),
+            ),
+        })
     }
 
     /// `fly.duration_s` defaults to the simulation's.
@@ -892,14 +958,24 @@ impl Validator<'_> {
                 .map(|v| v.id)
                 .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
         };
+        let window = |from_s: f64, to_s: f64| {
+            let from_s = self.non_negative(&key("from_s"), from_s)?;
+            if !(to_s.is_finite() && to_s > from_s) {
+                return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
+            }
+            Ok((from_s, to_s))
+        };
         Ok(match *fault {
             RawFault::LinkDown { vehicle, from_s, to_s } => {
                 let vehicle = vehicle_id(vehicle)?;
-                let from_s = self.non_negative(&key("from_s"), from_s)?;
-                if !(to_s.is_finite() && to_s > from_s) {
-                    return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
-                }
+                let (from_s, to_s) = window(from_s, to_s)?;
                 FaultSpec::LinkDown { vehicle, from_s, to_s }
+            }
+            RawFault::ForgedTelemetry { vehicle, from_s, to_s, offset_m } => {
+                let vehicle = vehicle_id(vehicle)?;
+                let (from_s, to_s) = window(from_s, to_s)?;
+                let offset_m = self.finite3(&key("offset_m"), offset_m)?.into();
+                FaultSpec::ForgedTelemetry { vehicle, from_s, to_s, offset_m }
             }
             RawFault::RotorFailure { vehicle, rotor, at_s } => {
                 let vehicle = vehicle_id(vehicle)?;

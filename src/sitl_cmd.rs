@@ -216,13 +216,18 @@ pub fn scripted_fault(fault: &FaultSpec) -> ScriptedFault {
         FaultSpec::RotorFailure { vehicle, rotor, at_s } => {
             ScriptedFault::RotorFailure { system_id: vehicle, rotor: usize::from(rotor.saturating_sub(1)), at_s }
         }
+        FaultSpec::ForgedTelemetry { vehicle, from_s, to_s, offset_m } => {
+            ScriptedFault::ForgedTelemetry { system_id: vehicle, from_s, to_s, offset_m }
+        }
     }
 }
 
-/// Parses a scripted fault: `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S`
-/// (rotors numbered 0 to 5). The error says what is allowed.
+/// Parses a scripted fault: `link-down:ID:FROM_S:TO_S`, `rotor-failure:ID:ROTOR:AT_S`
+/// (rotors numbered 1 to 6) or `forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ` (metres, ENU). The
+/// error says what is allowed.
 pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
-    let allowed = "expected link-down:ID:FROM_S:TO_S or rotor-failure:ID:ROTOR:AT_S, e.g. link-down:2:5:6";
+    let allowed = "expected link-down:ID:FROM_S:TO_S, rotor-failure:ID:ROTOR:AT_S or \
+                   forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ, e.g. link-down:2:5:6";
     let parts: Vec<&str> = text.split(':').collect();
     let number = |s: &str| s.trim().parse::<f64>().ok().filter(|x| x.is_finite());
     let id = |s: &str| s.trim().parse::<u8>().ok().filter(|id| *id >= 1);
@@ -233,6 +238,16 @@ pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
             }
             _ => Err(format!("{text:?}: {allowed} (ID 1..255, 0 ≤ FROM_S < TO_S)")),
         },
+        ["forged-telemetry", v, from, to, dx, dy, dz] => {
+            match (id(v), number(from), number(to), number(dx), number(dy), number(dz)) {
+                (Some(system_id), Some(from_s), Some(to_s), Some(x), Some(y), Some(z))
+                    if 0.0 <= from_s && from_s < to_s =>
+                {
+                    Ok(ScriptedFault::ForgedTelemetry { system_id, from_s, to_s, offset_m: [x, y, z] })
+                }
+                _ => Err(format!("{text:?}: {allowed} (ID 1..255, 0 ≤ FROM_S < TO_S, offsets in m)")),
+            }
+        }
         ["rotor-failure", v, rotor, at] => match (id(v), rotor.trim().parse::<usize>().ok(), number(at)) {
             (Some(system_id), Some(rotor), Some(at_s)) if (1..=6).contains(&rotor) && at_s >= 0.0 => {
                 Ok(ScriptedFault::RotorFailure { system_id, rotor: rotor - 1, at_s })
@@ -340,6 +355,7 @@ mod tests {
             lockstep_stalls: 0,
             armed_steps: 800,
             saturated_steps: 4,
+            forged_frames: 0,
         };
         let stats = WorldStats {
             sim_time_s: 1.0,

@@ -108,13 +108,29 @@ pub enum ScriptedFault {
         /// When.
         at_s: f64,
     },
+    /// For `from_s ≤ t < to_s`, beside each ODOMETRY of vehicle `system_id` a forged one goes out
+    /// from the vehicle's own socket (the source address an attacker forges): the true state
+    /// moved by `offset_m` (ground ENU), stamped 0.5 ms later so that it would replace the true
+    /// sample, unsigned (an attacker has no key).
+    ForgedTelemetry {
+        /// The vehicle.
+        system_id: u8,
+        /// Start, simulated time.
+        from_s: f64,
+        /// End, simulated time.
+        to_s: f64,
+        /// Displacement of the forged position, ground ENU, m.
+        offset_m: [f64; 3],
+    },
 }
 
 impl ScriptedFault {
     /// The vehicle the fault concerns.
     pub fn system_id(&self) -> u8 {
         match self {
-            ScriptedFault::LinkDown { system_id, .. } | ScriptedFault::RotorFailure { system_id, .. } => *system_id,
+            ScriptedFault::LinkDown { system_id, .. }
+            | ScriptedFault::RotorFailure { system_id, .. }
+            | ScriptedFault::ForgedTelemetry { system_id, .. } => *system_id,
         }
     }
 }

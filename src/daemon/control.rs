@@ -214,6 +214,8 @@ struct Slot {
     /// The last command sent to it (the trace's row when a lockstep tick has nothing new
     /// for it).
     last_command: Option<Command>,
+    /// Its distance from its reference at the last tick of the mission, m.
+    position_error_m: Option<f64>,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -324,6 +326,7 @@ impl ControlLoop {
                 state: None,
                 start_us: None,
                 last_command: None,
+                position_error_m: None,
             })
             .collect();
         ControlLoop {
@@ -375,6 +378,7 @@ impl ControlLoop {
             _ => Vec::new(),
         };
         self.steer_all(tick, &mut rows);
+        self.check_shape(tick);
         self.publisher.tick_computed(tick.wake);
         if let (Some(recorder), Some(t_s)) = (&self.recorder, tick.mission_t_s) {
             if !rows.is_empty() {
@@ -409,6 +413,47 @@ impl ControlLoop {
         }
     }
 
+    /// After t2, a pair of vehicles whose distance is farther from the desired one than
+    /// `safety.max_shape_error_m` breaks the shape: the one of the two farther from its
+    /// reference is lost to the safety bound. A pair's error is at most the sum of its two
+    /// vehicles' position errors, so only pairs with a vehicle beyond half the bound are
+    /// measured (no pair at all while every vehicle tracks its reference).
+    fn check_shape(&mut self, tick: &Tick) {
+        let Some(t_s) = tick.mission_t_s.filter(|t| *t >= self.mission.formation.t2_s) else {
+            return;
+        };
+        let limit_m = self.mission.safety.max_shape_error_m;
+        let flying = |slot: &Slot| !slot.step.is_lost() && slot.state.is_some();
+        let suspect = |slot: &Slot| flying(slot) && slot.position_error_m.is_some_and(|e| e > 0.5 * limit_m);
+        if !self.slots.iter().any(suspect) {
+            return;
+        }
+        // Positions at the tick's instant, each carried from its sample with its velocity.
+        let at_tick = |slot: &Slot| {
+            let telemetry = slot.state?;
+            let sample_t_s = slot.start_us.map_or(t_s, |start| (telemetry.sample.time_us as f64 - start as f64) * 1e-6);
+            Some(telemetry.sample.state.position_m + telemetry.sample.state.velocity_mps * (t_s - sample_t_s))
+        };
+        let broken = (0..self.slots.len()).filter(|&i| suspect(&self.slots[i])).find_map(|i| {
+            (0..self.slots.len()).filter(|&j| j != i && flying(&self.slots[j])).find_map(|j| {
+                let (pi, pj) = (at_tick(&self.slots[i])?, at_tick(&self.slots[j])?);
+                let desired_m = (self.mission.vehicles[i].offset_m - self.mission.vehicles[j].offset_m).norm();
+                let distance_m = (pi - pj).norm();
+                ((distance_m - desired_m).abs() > limit_m).then_some((i, j, distance_m, desired_m))
+            })
+        });
+        if let Some((i, j, distance_m, desired_m)) = broken {
+            let worse = if self.slots[i].position_error_m >= self.slots[j].position_error_m { i } else { j };
+            let (a, b) = (self.slots[i].step.vehicle, self.slots[j].step.vehicle);
+            let reason = format!(
+                "vehicles {a} and {b} are {distance_m:.3} m apart, {desired_m:.3} m desired: a shape error of {:.3} m, \
+                 beyond safety.max_shape_error_m = {limit_m} m",
+                (distance_m - desired_m).abs()
+            );
+            self.slots[worse].step.lose_to_safety(reason, t_s, &self.settings, &mut self.record);
+        }
+    }
+
     /// One pass over the vehicles: read, decide, compute, send; and the trace rows when
     /// `rows` has room for them.
     fn steer_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
@@ -422,11 +467,15 @@ impl ControlLoop {
                 sample_us: t.sample.time_us,
                 effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
             });
+            let telemetry_age_s = self.clock.telemetry_age_s(tick, telemetry.as_ref());
+            // Only a vehicle about to be lost needs the gate's count (for the loss's reason).
+            let stale = telemetry_age_s.is_some_and(|age| age > 0.5 * self.settings.telemetry_timeout_s);
             let facts = VehicleFacts {
                 state: telemetry.map(|t| t.sample.state),
-                telemetry_age_s: self.clock.telemetry_age_s(tick, telemetry.as_ref()),
+                telemetry_age_s,
                 heartbeat_age_s: self.clock.heartbeat_age_s(tick, &slot.link),
                 timing,
+                gated_in_a_row: if stale { slot.link.gated_in_a_row() } else { 0 },
             };
             self.publisher.set_age(i, facts.telemetry_age_s);
             let target = match (&slot.reference, tick.mission_t_s) {
@@ -450,6 +499,8 @@ impl ControlLoop {
             }
             let steered = slot.step.step(&self.settings, &facts, target, &mut self.record);
             slot.last_command = Some(steered.command);
+            slot.position_error_m =
+                steered.reference.zip(facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
             let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());
             let answers = telemetry.zip(held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
             self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, &steered.command, answers);

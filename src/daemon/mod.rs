@@ -31,6 +31,7 @@ use serde::Serialize;
 
 use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
+use crate::link::gate::GateLimits;
 use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::Mission;
@@ -209,7 +210,17 @@ fn start_links(
         .iter()
         .zip(endpoints)
         .map(|(spec, endpoint)| {
-            let config = LinkConfig { delay_from_timesync, ..LinkConfig::new(spec.id, identity, endpoint.peer) };
+            let gate = GateLimits::for_airframe(
+                &mission.airframe,
+                &mission.guidance.force_bound_n,
+                &mission.guidance.torque_bound_nm,
+                mission.safety.gate_tolerances,
+            );
+            let config = LinkConfig {
+                delay_from_timesync,
+                gate: Some(gate),
+                ..LinkConfig::new(spec.id, identity, endpoint.peer)
+            };
             VehicleLink::start(endpoint.socket, config, clock, Some(tlog.sink()), signal.clone())
                 .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
         })

@@ -50,13 +50,17 @@ pub enum FlyOutcome {
 
 impl FlyOutcome {
     /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
-    /// 4 completed with a vehicle still lost (continue), 130 interrupted.
+    /// 4 completed with a vehicle still lost (continue), 5 a safety bound broken (the mission
+    /// stopped under hold-all, or flown to its end without that vehicle under continue: never
+    /// "completed"), 130 interrupted.
     pub fn exit_code(&self) -> u8 {
         match self {
+            FlyOutcome::Completed { losses, .. } if losses.iter().any(LossEvent::is_safety) => 5,
             FlyOutcome::Completed { still_lost, .. } if still_lost.is_empty() => 0,
             FlyOutcome::Completed { .. } => 4,
             FlyOutcome::Failed { .. } => 1,
             FlyOutcome::Refused { .. } => 2,
+            FlyOutcome::VehicleLost { event, .. } if event.is_safety() => 5,
             FlyOutcome::VehicleLost { .. } => 3,
             FlyOutcome::Interrupted { .. } => 130,
         }
@@ -74,7 +78,11 @@ impl std::fmt::Display for FlyOutcome {
         };
         match self {
             FlyOutcome::Completed { losses, still_lost } => {
-                write!(f, "mission completed")?;
+                if losses.iter().any(LossEvent::is_safety) {
+                    write!(f, "mission flown to its end, NOT completed: a safety bound was broken")?;
+                } else {
+                    write!(f, "mission completed")?;
+                }
                 for l in losses {
                     write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
                     match l.recovered_at_s {
@@ -88,6 +96,14 @@ impl std::fmt::Display for FlyOutcome {
                 Ok(())
             }
             FlyOutcome::Refused { problems } => write!(f, "refused before arming anything: {}", problems.join("; ")),
+            FlyOutcome::VehicleLost { event, hold: h } if event.is_safety() => {
+                write!(
+                    f,
+                    "vehicle {} broke a safety bound at t = {:.3} s: {}; mission stopped (on_vehicle_lost = hold-all)",
+                    event.vehicle, event.detected_at_s, event.reason
+                )?;
+                hold(f, h)
+            }
             FlyOutcome::VehicleLost { event, hold: h } => {
                 write!(
                     f,

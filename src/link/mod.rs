@@ -17,6 +17,7 @@ pub mod axes;
 pub mod codec;
 pub mod command;
 pub mod echo;
+pub mod gate;
 mod receive;
 pub mod signal;
 mod socket;

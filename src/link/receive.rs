@@ -13,6 +13,7 @@ use mavlink::MavHeader;
 use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
 };
+use super::gate;
 use super::socket::{receive_from, DATAGRAM_MAX};
 use super::state::{IdentityProblem, LinkState, Received};
 use super::vehicle::LinkShared;
@@ -92,6 +93,10 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
                 tlog.append(unix_us, [frame.bytes()]);
             }
             state.counters.frames_in += 1;
+            if state.autopilot_address.is_some_and(|vehicle| vehicle != from) {
+                state.counters.foreign_frames += 1;
+                state.counters.last_foreign_address = Some(from);
+            }
             match sender(&mut state, &frame.header, shared.config.vehicle_id, from) {
                 Sender::Other => return,
                 Sender::NewAutopilot => after.learned_peer = true,
@@ -161,11 +166,21 @@ fn handle_message(
     after: &mut AfterDatagram,
 ) {
     let identity = shared.config.identity;
-    let out_of_order = &mut state.counters.out_of_order_telemetry;
     match message {
         VehicleMessage::Heartbeat(h) => state.heartbeat = Some(Received { value: h, at: now }),
         VehicleMessage::Odometry(sample) => {
+            let last = state.odometry.as_ref().map(|o| (o.value.time_us, o.value.state));
+            let last = last.as_ref().map(|(t, s)| (*t, s));
+            let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
+            if let Some(Err(rejection)) = gated {
+                state.counters.gate_rejections += 1;
+                state.counters.gated_in_a_row += 1;
+                state.counters.last_gate_rejection = Some(format!("ODOMETRY of {} µs: {rejection}", sample.time_us));
+                return;
+            }
+            let out_of_order = &mut state.counters.out_of_order_telemetry;
             if keep_newest(&mut state.odometry, sample, now, out_of_order) {
+                state.counters.gated_in_a_row = 0;
                 state.counters.odometry += 1;
                 after.odometry_arrived = true;
                 if shared.config.delay_from_timesync {
@@ -179,10 +194,27 @@ fn handle_message(
             }
         }
         VehicleMessage::LocalPosition(position) => {
-            keep_newest(&mut state.local_position, position, now, out_of_order);
+            if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
+                let last = Some((last.sample.time_us, &last.sample.state));
+                let (p, v) = (&position.position_m, &position.velocity_mps);
+                if let Err(rejection) = gate::check_translation(&limits, last, position.time_us, p, v) {
+                    state.counters.gate_rejections += 1;
+                    state.counters.last_gate_rejection = Some(format!("LOCAL_POSITION_NED: {rejection}"));
+                    return;
+                }
+            }
+            keep_newest(&mut state.local_position, position, now, &mut state.counters.out_of_order_telemetry);
         }
         VehicleMessage::AttitudeQuaternion(attitude) => {
-            keep_newest(&mut state.attitude, attitude, now, out_of_order);
+            if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
+                let last = Some((last.sample.time_us, &last.sample.state));
+                if let Err(rejection) = gate::check_rotation(&limits, last, attitude.time_us, &attitude.attitude) {
+                    state.counters.gate_rejections += 1;
+                    state.counters.last_gate_rejection = Some(format!("ATTITUDE_QUATERNION: {rejection}"));
+                    return;
+                }
+            }
+            keep_newest(&mut state.attitude, attitude, now, &mut state.counters.out_of_order_telemetry);
         }
         VehicleMessage::CommandAck { command, result, target_system, target_component } => {
             if addressed_to(identity, target_system, target_component) {

@@ -97,6 +97,17 @@ pub struct LinkCounters {
     pub command_retries: u64,
     /// Round trips and clock offset from the answers to the companion's TIMESYNC requests.
     pub timesync: TimesyncStats,
+    /// Frames from an address other than the vehicle's (the one its autopilot was first heard
+    /// from): whatever they claim, never used.
+    pub foreign_frames: u64,
+    /// The last address such a frame came from.
+    pub last_foreign_address: Option<SocketAddr>,
+    /// Telemetry samples outside the innovation gate (`crate::link::gate`), never used.
+    pub gate_rejections: u64,
+    /// The last one, in words.
+    pub last_gate_rejection: Option<String>,
+    /// Samples that failed the gate since the last one taken.
+    pub gated_in_a_row: u64,
 }
 
 /// What the link knows about its vehicle.

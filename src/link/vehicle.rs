@@ -18,6 +18,7 @@ use tokio::task::JoinHandle;
 
 use super::codec::{self, Heartbeat, Identity, VehicleCommand};
 use super::command::{AckWaiter, CommandError};
+use super::gate::GateLimits;
 use super::signal::TelemetrySignal;
 use super::socket::{receive_socket, ReceiveSocket};
 use super::state::{LinkState, Received, Telemetry};
@@ -45,6 +46,8 @@ pub struct LinkConfig {
     /// time only: in lockstep the vehicle's clock is simulated and TIMESYNC's wall-clock round
     /// trip says nothing about its link).
     pub delay_from_timesync: bool,
+    /// The innovation gate on the vehicle's telemetry (`None`: every plausible sample taken).
+    pub gate: Option<GateLimits>,
 }
 
 impl LinkConfig {
@@ -57,6 +60,7 @@ impl LinkConfig {
             heartbeat_period: Duration::from_secs(1),
             timesync_period: Duration::from_secs(1),
             delay_from_timesync: true,
+            gate: None,
         }
     }
 }
@@ -174,6 +178,12 @@ impl VehicleLink {
     /// The newest usable state of the vehicle.
     pub fn telemetry(&self) -> Option<Telemetry> {
         lock(&self.shared.state).telemetry()
+    }
+
+    /// How many telemetry samples in a row have failed the innovation gate since the last one
+    /// taken (0 while the vehicle's samples are taken).
+    pub fn gated_in_a_row(&self) -> u64 {
+        lock(&self.shared.state).counters.gated_in_a_row
     }
 
     /// The last heartbeat of the vehicle's autopilot.

@@ -3,6 +3,7 @@
 //! - [`realtime`]: the short mission in real time, completed and recorded;
 //! - [`busy_poll`]: the same with `--busy-poll` and no CPU wake-up latency bound;
 //! - [`faults`]: a link down mid-flight under `hold-all` and `continue`, a refused start;
+//! - [`safety`]: forged telemetry refused by the innovation gate; a broken safety bound;
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
@@ -24,3 +25,4 @@ mod land;
 mod lockstep;
 mod real_link;
 mod realtime;
+mod safety;

@@ -257,6 +257,14 @@ fn validate_fault(fault: &ScriptedFault, vehicles: &[VehicleConfig]) -> Result<(
                 return bad("times must be finite with 0 ≤ from_s < to_s");
             }
         }
+        ScriptedFault::ForgedTelemetry { from_s, to_s, offset_m, .. } => {
+            if !(from_s.is_finite() && to_s.is_finite() && 0.0 <= from_s && from_s < to_s) {
+                return bad("times must be finite with 0 ≤ from_s < to_s");
+            }
+            if !offset_m.iter().all(|x| x.is_finite()) {
+                return bad("the offset must be finite");
+            }
+        }
         ScriptedFault::RotorFailure { rotor, at_s, .. } => {
             if rotor >= ROTOR_COUNT {
                 return bad("rotors are numbered 0..6");

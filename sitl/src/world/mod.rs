@@ -124,6 +124,8 @@ pub struct VehicleStats {
     pub armed_steps: u64,
     /// Of those, steps with a rotor held at a thrust limit.
     pub saturated_steps: u64,
+    /// Forged ODOMETRY frames it sent by a scripted fault.
+    pub forged_frames: u64,
 }
 
 impl VehicleStats {

@@ -5,18 +5,20 @@
 
 use std::net::SocketAddr;
 
-use nalgebra::Vector6;
+use nalgebra::{Vector3, Vector6};
 
 use super::config::{seconds_to_us, LockstepConfig, LockstepStart, SimPacing, VehicleConfig, WorldConfig};
 use super::receive::Arrival;
 use super::{VehicleSnapshot, VehicleStats};
 use crate::airframe::ROTOR_COUNT;
 use crate::autopilot::AutopilotConfig;
+use crate::codec::encode;
 use crate::disturbance::Disturbance;
 use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, VehicleView};
 use crate::faults::{FaultyLink, ScriptedFault};
 use crate::onboard;
 use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
+use crate::telemetry::Stream;
 use crate::vehicle::{VehicleModel, VehicleState};
 
 /// ODOMETRY's message id.
@@ -50,6 +52,10 @@ pub(super) struct SimVehicle {
     outbound: FaultyLink<Queued>,
     /// Scripted rotor failures still to come: (simulated time in µs, rotor), by time.
     rotor_failures: Vec<(u64, usize)>,
+    /// Scripted forged telemetry: (from µs, to µs, position offset ENU m).
+    forgeries: Vec<(u64, u64, Vector3<f64>)>,
+    /// Forged ODOMETRY frames sent.
+    forged_frames: u64,
     /// The newest `time_boot_ms` of a position setpoint that has arrived (before the fault
     /// layer: the barrier looks at arrivals, so a delayed or lost setpoint releases it too).
     arrived_position_ms: Option<u32>,
@@ -115,6 +121,19 @@ fn scripted_link_down(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, u64)
         .collect()
 }
 
+/// `system_id`'s scripted forgeries: (from µs, to µs, offset ENU m).
+fn scripted_forgeries(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, u64, Vector3<f64>)> {
+    script
+        .iter()
+        .filter_map(|f| match *f {
+            ScriptedFault::ForgedTelemetry { system_id: id, from_s, to_s, offset_m } if id == system_id => {
+                Some((seconds_to_us(from_s), seconds_to_us(to_s), Vector3::from(offset_m)))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 /// `system_id`'s scripted rotor failures: (simulated µs, rotor), sorted by time.
 fn scripted_rotor_failures(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, usize)> {
     let mut failures: Vec<(u64, usize)> = script
@@ -172,6 +191,8 @@ impl SimVehicle {
             inbound: FaultyLink::new(config.link_faults, stream, down.clone()),
             outbound: FaultyLink::new(config.link_faults, stream ^ 0xD1B5_4A32_D192_ED03, down),
             rotor_failures: scripted_rotor_failures(&config.script, v.system_id),
+            forgeries: scripted_forgeries(&config.script, v.system_id),
+            forged_frames: 0,
             arrived_position_ms: None,
             arrived_attitude_ms: None,
             barrier_ms: None,
@@ -189,6 +210,23 @@ impl SimVehicle {
                 SimPacing::Lockstep(LockstepConfig { start: LockstepStart::OnFirstSetpoint, .. })
                     | SimPacing::Lockstep(LockstepConfig { start: LockstepStart::WhenAllHaveSetpoints, .. })
             ),
+        }
+    }
+
+    /// A scripted forgery active at `view`'s time: a false ODOMETRY beside the true one, from
+    /// this vehicle's socket, 0.5 ms newer, unsigned.
+    fn forge(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
+        let now_us = view.time_us;
+        let Some(&(_, _, offset)) = self.forgeries.iter().find(|(from, to, _)| (*from..*to).contains(&now_us)) else {
+            return;
+        };
+        let mut body = *view.body;
+        body.position_m += offset;
+        let forged = VehicleView { time_us: now_us + 500, body: &body, ..*view };
+        if let Some(message) = self.endpoint.build(Stream::Odometry, &forged) {
+            let sequence = (self.forged_frames & 0xFF) as u8;
+            out.push(Outbound { to: To::AllPeers, frame: encode(&message, self.system_id, 1, sequence) });
+            self.forged_frames += 1;
         }
     }
 
@@ -267,6 +305,7 @@ impl SimVehicle {
             lockstep_stalls: self.stalls,
             armed_steps: self.armed_steps,
             saturated_steps: self.saturated_steps,
+            forged_frames: self.forged_frames,
         }
     }
 
@@ -377,7 +416,10 @@ impl SimVehicle {
         let (body, landed, failed) = self.view();
         let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
         self.endpoint.update_autopilot(&view, out);
-        self.endpoint.telemetry(&view, out);
+        let due = self.endpoint.telemetry(&view, out);
+        if due.contains(Stream::Odometry) {
+            self.forge(&view, out);
+        }
         self.flush(now_us, out);
     }
 

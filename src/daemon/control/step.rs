@@ -28,6 +28,26 @@ pub struct LossEvent {
     pub detected_at_s: f64,
     /// Mission time at which its telemetry was fresh again, s, if it was.
     pub recovered_at_s: Option<f64>,
+    /// What was lost: its link (data timed out), or a safety bound (the vehicle is flying,
+    /// but not the mission; such a loss does not recover).
+    pub kind: LossKind,
+}
+
+impl LossEvent {
+    /// A safety bound, not the link.
+    pub fn is_safety(&self) -> bool {
+        self.kind == LossKind::SafetyBound
+    }
+}
+
+/// What a [`LossEvent`] is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LossKind {
+    /// Its telemetry or heartbeat timed out.
+    Link,
+    /// It broke `safety.max_position_error_m` or `safety.max_shape_error_m`.
+    SafetyBound,
 }
 
 /// What the step takes from the mission, fixed for a flight.
@@ -41,6 +61,8 @@ pub struct StepSettings {
     pub heartbeat_timeout_s: f64,
     /// With `HoldAll`, the first loss ends the mission ([`StepRecord::hold_all`]).
     pub on_vehicle_lost: OnVehicleLost,
+    /// A vehicle farther than this from its reference is lost to the safety bound, m.
+    pub max_position_error_m: f64,
 }
 
 impl StepSettings {
@@ -51,6 +73,7 @@ impl StepSettings {
             telemetry_timeout_s: mission.fly.telemetry_timeout_s,
             heartbeat_timeout_s: mission.fly.heartbeat_timeout_s,
             on_vehicle_lost: mission.fly.on_vehicle_lost,
+            max_position_error_m: mission.safety.max_position_error_m,
         }
     }
 }
@@ -67,6 +90,9 @@ pub struct VehicleFacts {
     /// When that state was sampled and when a command answering it now will act, on the
     /// vehicle's clock (what `discrete-gsmc` predicts over).
     pub timing: Option<SampleTiming>,
+    /// Its samples that failed the innovation gate since the last one taken (named in the
+    /// reason of a loss).
+    pub gated_in_a_row: u64,
 }
 
 /// A sample's time and its answer's effect time, vehicle clock, µs.
@@ -150,8 +176,9 @@ pub struct Steered {
 pub struct VehicleStep {
     /// The vehicle's system id.
     pub vehicle: u8,
-    /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`].
-    lost: Option<usize>,
+    /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`], and
+    /// what was lost.
+    lost: Option<(usize, LossKind)>,
     /// Its law.
     law: VehicleLaw,
 }
@@ -186,6 +213,7 @@ impl VehicleStep {
             Target::Mission { reference, t_s, .. } => {
                 self.detect_loss(settings, facts, t_s, record);
                 let r = reference.at(t_s);
+                self.check_position_error(settings, facts, &r, t_s, record);
                 (r, Some(r))
             }
             Target::Hold(pose) => (at_rest(&pose), None),
@@ -221,6 +249,56 @@ impl VehicleStep {
             }
             Target::Hold(_) => None,
         }
+    }
+
+    /// Opens `event`: the vehicle is lost (flown the bounded fallback from now on); under
+    /// `hold-all` the first event ends the mission.
+    fn open(&mut self, event: LossEvent, settings: &StepSettings, record: &mut StepRecord) {
+        self.lost = Some((record.losses.len(), event.kind));
+        if settings.on_vehicle_lost == OnVehicleLost::HoldAll && record.hold_all.is_none() {
+            record.hold_all = Some(event.clone());
+        }
+        record.losses.push(event);
+    }
+
+    /// A vehicle not lost that is farther from its reference `r` than the safety bound is
+    /// lost to it.
+    fn check_position_error(
+        &mut self,
+        settings: &StepSettings,
+        facts: &VehicleFacts,
+        r: &Reference,
+        t_s: f64,
+        record: &mut StepRecord,
+    ) {
+        let Some(state) = facts.state.filter(|_| self.lost.is_none()) else {
+            return;
+        };
+        let error_m = (r.position_m - state.position_m).norm();
+        if error_m.is_nan() || error_m > settings.max_position_error_m {
+            let reason = format!(
+                "{error_m:.3} m from its reference, beyond safety.max_position_error_m = {} m",
+                settings.max_position_error_m
+            );
+            self.lose_to_safety(reason, t_s, settings, record);
+        }
+    }
+
+    /// The vehicle broke a safety bound (`reason` says which, by how much): lost to it, for the
+    /// rest of the flight.
+    pub fn lose_to_safety(&mut self, reason: String, t_s: f64, settings: &StepSettings, record: &mut StepRecord) {
+        if self.lost.is_some_and(|(_, kind)| kind == LossKind::SafetyBound) {
+            return;
+        }
+        let event = LossEvent {
+            vehicle: self.vehicle,
+            reason,
+            age_s: 0.0,
+            detected_at_s: t_s,
+            recovered_at_s: None,
+            kind: LossKind::SafetyBound,
+        };
+        self.open(event, settings, record);
     }
 
     /// The law's command for `state`, sampled as `timing` says.
@@ -261,14 +339,16 @@ impl VehicleStep {
         );
         match (reason, self.lost) {
             (Some(reason), None) => {
-                let event = loss_event(self.vehicle, reason, t_s);
-                self.lost = Some(record.losses.len());
-                if settings.on_vehicle_lost == OnVehicleLost::HoldAll && record.hold_all.is_none() {
-                    record.hold_all = Some(event.clone());
+                let mut event = loss_event(self.vehicle, reason, t_s);
+                if facts.gated_in_a_row > 0 {
+                    event.reason.push_str(&format!(
+                        "; its last {} samples failed the innovation gate (links.json: last_gate_rejection)",
+                        facts.gated_in_a_row
+                    ));
                 }
-                record.losses.push(event);
+                self.open(event, settings, record);
             }
-            (None, Some(index)) => {
+            (None, Some((index, LossKind::Link))) => {
                 if let Some(event) = record.losses.get_mut(index) {
                     event.recovered_at_s = Some(t_s);
                 }
@@ -310,7 +390,14 @@ fn loss_event(vehicle: u8, reason: LossReason, t_s: f64) -> LossEvent {
     let age_s = match reason {
         LossReason::TelemetryTimeout { age_s, .. } | LossReason::HeartbeatTimeout { age_s, .. } => age_s,
     };
-    LossEvent { vehicle, reason: reason.to_string(), age_s, detected_at_s: t_s, recovered_at_s: None }
+    LossEvent {
+        vehicle,
+        reason: reason.to_string(),
+        age_s,
+        detected_at_s: t_s,
+        recovered_at_s: None,
+        kind: LossKind::Link,
+    }
 }
 
 #[cfg(test)]
@@ -344,7 +431,13 @@ mod tests {
     }
 
     fn fresh(state: RigidBodyState) -> VehicleFacts {
-        VehicleFacts { state: Some(state), telemetry_age_s: Some(0.002), heartbeat_age_s: Some(0.4), timing: None }
+        VehicleFacts {
+            state: Some(state),
+            telemetry_age_s: Some(0.002),
+            heartbeat_age_s: Some(0.4),
+            timing: None,
+            gated_in_a_row: 0,
+        }
     }
 
     #[test]
@@ -424,13 +517,15 @@ mod tests {
         assert!(record.losses[0].reason.contains("heartbeat"), "{}", record.losses[0].reason);
         // Still lost: no second event.
         vehicle.step(&settings, &silent, at(2.5), &mut record);
-        let steered = vehicle.step(&settings, &fresh(state), at(3.25), &mut record);
+        // Back on its reference at 3.25 s.
+        let back = RigidBodyState::at_rest(reference.at(3.25).position_m, reference.at(3.25).attitude);
+        let steered = vehicle.step(&settings, &fresh(back), at(3.25), &mut record);
 
         assert!(!vehicle.is_lost());
         assert_eq!(record.losses.len(), 1);
         assert_eq!(record.losses[0].detected_at_s, 2.0);
         assert_eq!(record.losses[0].recovered_at_s, Some(3.25));
-        assert_eq!(steered.command, guidance::command(&reference.at(3.25), &state, &settings.gains));
+        assert_eq!(steered.command, guidance::command(&reference.at(3.25), &back, &settings.gains));
     }
 
     #[test]
@@ -438,7 +533,8 @@ mod tests {
         let mut m = mission();
         m.fly.on_vehicle_lost = OnVehicleLost::HoldAll;
         let reference = reference(&m, 0.0);
-        let never = VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None, timing: None };
+        let never =
+            VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None, timing: None, gated_in_a_row: 0 };
         let mut record = StepRecord::default();
         let settings = settings(&m);
 
@@ -461,5 +557,28 @@ mod tests {
         // No telemetry at all: the reference itself.
         assert_eq!(steered.command.position_m, reference.at(1.0).position_m);
         assert_eq!(record.non_finite_commands, 0);
+    }
+
+    #[test]
+    fn a_vehicle_a_metre_and_a_half_off_is_lost_to_the_safety_bound_and_stays_lost() {
+        let m = mission();
+        let reference = reference(&m, 0.0);
+        let r = reference.at(4.0);
+        let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
+        let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
+        let settings = settings(&m);
+        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None };
+
+        let steered = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
+
+        assert!(vehicle.is_lost());
+        let event = record.hold_all.clone().expect("hold-all ends the mission");
+        assert!(event.is_safety() && event.reason.starts_with("1.500 m from its reference"), "{}", event.reason);
+        assert_eq!(steered.command.sliding, Vector6::zeros(), "the bounded fallback");
+        // Back on its reference, fresh data: still lost (a safety loss does not recover).
+        let on = RigidBodyState::at_rest(reference.at(4.5).position_m, reference.at(4.5).attitude);
+        vehicle.step(&settings, &fresh(on), at(4.5), &mut record);
+        assert!(vehicle.is_lost());
+        assert_eq!((record.losses.len(), record.losses[0].recovered_at_s), (1, None));
     }
 }
