@@ -377,8 +377,10 @@ impl ControlLoop {
             Some(recorder) if tick.mission_t_s.is_some() && !complete => recorder.rows_buffer(self.slots.len()),
             _ => Vec::new(),
         };
-        self.steer_all(tick, &mut rows);
-        self.check_shape(tick);
+        self.steer_all(tick, complete, &mut rows);
+        if !complete {
+            self.check_shape(tick);
+        }
         self.publisher.tick_computed(tick.wake);
         if let (Some(recorder), Some(t_s)) = (&self.recorder, tick.mission_t_s) {
             if !rows.is_empty() {
@@ -456,7 +458,7 @@ impl ControlLoop {
 
     /// One pass over the vehicles: read, decide, compute, send; and the trace rows when
     /// `rows` has room for them.
-    fn steer_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
+    fn steer_all(&mut self, tick: &Tick, complete: bool, rows: &mut Vec<RowRecord>) {
         let measuring_latency = self.clock.measures_latency();
         for (i, slot) in self.slots.iter_mut().enumerate() {
             let telemetry = slot.link.telemetry();
@@ -486,7 +488,7 @@ impl ControlLoop {
                         (true, Some(t), Some(start)) => (t.sample.time_us as f64 - start as f64) * 1e-6,
                         _ => t_s,
                     };
-                    Target::Mission { reference, t_s, start_us: slot.start_us }
+                    Target::Mission { reference, t_s, start_us: slot.start_us, bounded: !complete }
                 }
                 _ => Target::Hold(slot.hold),
             };

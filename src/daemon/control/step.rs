@@ -132,6 +132,9 @@ pub enum Target<'a> {
         /// works in to mission time (`None`: it had no telemetry then; its sample time is taken
         /// for `t_s`).
         start_us: Option<u64>,
+        /// The safety bounds apply: inside the mission and its final hold, not once
+        /// `fly.on_complete` has the vehicle (landing leaves the reference on purpose).
+        bounded: bool,
     },
 }
 
@@ -140,7 +143,7 @@ impl Target<'_> {
     fn at_vehicle_time(&self, t_us: u64, sample_us: u64) -> Reference {
         match *self {
             Target::Hold(pose) => at_rest(&pose),
-            Target::Mission { reference, t_s, start_us } => {
+            Target::Mission { reference, t_s, start_us, .. } => {
                 let t = match start_us {
                     Some(start) => (t_us as f64 - start as f64) * 1e-6,
                     None => t_s + (t_us as f64 - sample_us as f64) * 1e-6,
@@ -210,10 +213,12 @@ impl VehicleStep {
         record: &mut StepRecord,
     ) -> Steered {
         let (flown, reference) = match target {
-            Target::Mission { reference, t_s, .. } => {
+            Target::Mission { reference, t_s, bounded, .. } => {
                 self.detect_loss(settings, facts, t_s, record);
                 let r = reference.at(t_s);
-                self.check_position_error(settings, facts, &r, t_s, record);
+                if bounded {
+                    self.check_position_error(settings, facts, &r, t_s, record);
+                }
                 (r, Some(r))
             }
             Target::Hold(pose) => (at_rest(&pose), None),
@@ -453,7 +458,7 @@ mod tests {
         let steered = vehicle.step(
             &settings(&m),
             &stale,
-            Target::Mission { reference: &reference, t_s: 0.0, start_us: None },
+            Target::Mission { reference: &reference, t_s: 0.0, start_us: None, bounded: true },
             &mut record,
         );
 
@@ -509,7 +514,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
         let (mut vehicle, mut record) = (VehicleStep::new(3, VehicleLaw::Gsmc), StepRecord::default());
-        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None };
+        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None, bounded: true };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -541,13 +546,13 @@ mod tests {
         let steered = VehicleStep::new(1, VehicleLaw::Gsmc).step(
             &settings,
             &never,
-            Target::Mission { reference: &reference, t_s: 1.0, start_us: None },
+            Target::Mission { reference: &reference, t_s: 1.0, start_us: None, bounded: true },
             &mut record,
         );
         VehicleStep::new(2, VehicleLaw::Gsmc).step(
             &settings,
             &never,
-            Target::Mission { reference: &reference, t_s: 1.5, start_us: None },
+            Target::Mission { reference: &reference, t_s: 1.5, start_us: None, bounded: true },
             &mut record,
         );
 
@@ -567,7 +572,7 @@ mod tests {
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
         let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
         let settings = settings(&m);
-        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None };
+        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None, bounded: true };
 
         let steered = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
 
