@@ -10,6 +10,9 @@ use crate::shaper::{closest_approach, expected_starts, formation_references, Clo
 
 /// Sampling step of the separation check; refined by golden section afterwards.
 const SEPARATION_SAMPLE_S: f64 = 1e-3;
+/// At most this many samples over the reference: a long mission is sampled more coarsely (an
+/// hour at 0.18 s), the refinement still finds the closest time between two samples.
+const SEPARATION_SAMPLES_MAX: f64 = 20_000.0;
 
 /// The result of checking a mission.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,7 +62,12 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
             mission.airframe.mass_kg,
             &mission.airframe.inertia_kgm2,
         ),
-        closest: closest_approach(&references, &ids, mission.reference_end_s(), SEPARATION_SAMPLE_S),
+        closest: closest_approach(
+            &references,
+            &ids,
+            mission.reference_end_s(),
+            SEPARATION_SAMPLE_S.max(mission.reference_end_s() / SEPARATION_SAMPLES_MAX),
+        ),
         min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
     }
 }

@@ -44,6 +44,14 @@ pub enum MissionError {
         /// line (or, where it has no position, the key path), then what is wrong.
         message: String,
     },
+    /// A section every mission has is not in the file.
+    #[error("mission {path}: no {section} section (every mission has [formation], [[vehicles]], [airframe], [flight_control], [guidance], [disturbance], [simulation] and [safety]; see config/paper.toml)")]
+    MissingSection {
+        /// The mission file, as given.
+        path: PathBuf,
+        /// The section, as written in a mission (`[airframe]`).
+        section: String,
+    },
     /// A value is out of its allowed range or inconsistent with another.
     #[error("mission {path}: `{key}` = {value}: {allowed}")]
     Invalid {
@@ -530,6 +538,29 @@ where
 // ---------------------------------------------------------------------------------------
 // Loading and validation
 
+/// A number as a message shows it: as written for everyday magnitudes, in exponent form
+/// beyond (`1e308`, not three hundred digits).
+fn number(x: f64) -> String {
+    if x.is_finite() && x != 0.0 && !(1e-6..1e15).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        x.to_string()
+    }
+}
+
+/// The sections every mission has (the others have defaults).
+const REQUIRED_SECTIONS: [&str; 8] =
+    ["formation", "vehicles", "airframe", "flight_control", "guidance", "disturbance", "simulation", "safety"];
+
+/// The longest mission, trajectory phase, hold or fault time, s: an hour is longer than any
+/// multirotor flies on one battery.
+const MAX_MISSION_S: f64 = 3600.0;
+const MISSION_LENGTH: &str = "no multirotor flies an hour on one battery";
+/// The slowest motor and propeller this airframe model accepts, s.
+const MAX_ROTOR_TIME_CONSTANT_S: f64 = 0.5;
+const LINK_WAIT: &str = "a link silent longer is lost";
+const LIFECYCLE_WAIT: &str = "a lifecycle step waits at most ten minutes";
+
 impl Mission {
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Mission, MissionError> {
@@ -540,8 +571,20 @@ impl Mission {
 
     /// Validates mission text; `path` is only used in error messages.
     pub fn parse(text: &str, path: &Path) -> Result<Mission, MissionError> {
-        let raw: RawMission = toml::from_str(text)
-            .map_err(|e| MissionError::Parse { path: path.to_owned(), message: e.to_string().trim_end().to_owned() })?;
+        let parse_error = |e: toml::de::Error| MissionError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        };
+        // A missing section has no line of its own: serde would point at line 1, column 1.
+        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        if let Some(section) = REQUIRED_SECTIONS.iter().find(|s| !table.contains_key(**s)) {
+            let brackets = if *section == "vehicles" { "[[vehicles]]" } else { "" };
+            return Err(MissionError::MissingSection {
+                path: path.to_owned(),
+                section: if brackets.is_empty() { format!("[{section}]") } else { brackets.to_owned() },
+            });
+        }
+        let raw: RawMission = toml::from_str(text).map_err(parse_error)?;
         Validator { path }.mission(raw)
     }
 
@@ -585,7 +628,26 @@ impl Validator<'_> {
         if x.is_finite() && x > 0.0 {
             Ok(x)
         } else {
-            Err(self.invalid(key, x, "a finite number > 0"))
+            Err(self.invalid(key, number(x), "a finite number > 0"))
+        }
+    }
+
+    /// A time in `(0, max_s]`: every time and duration of a mission has a physical upper bound,
+    /// so `check`, `simulate` and `fly` finish in bounded time on any file.
+    fn duration(&self, key: &str, x: f64, max_s: f64, what: &str) -> Result<f64, MissionError> {
+        if x.is_finite() && x > 0.0 && x <= max_s {
+            Ok(x)
+        } else {
+            Err(self.invalid(key, number(x), format!("a time from 0 (excluded) to {max_s} s ({what})")))
+        }
+    }
+
+    /// [`Validator::duration`] that may be 0.
+    fn duration_or_zero(&self, key: &str, x: f64, max_s: f64, what: &str) -> Result<f64, MissionError> {
+        if x == 0.0 {
+            Ok(0.0)
+        } else {
+            self.duration(key, x, max_s, what)
         }
     }
 
@@ -593,7 +655,7 @@ impl Validator<'_> {
         if x.is_finite() && x >= 0.0 {
             Ok(x)
         } else {
-            Err(self.invalid(key, x, "a finite number ≥ 0"))
+            Err(self.invalid(key, number(x), "a finite number ≥ 0"))
         }
     }
 
@@ -668,6 +730,7 @@ impl Validator<'_> {
         let safety = self.safety(&raw.safety)?;
         let fly = self.fly(&raw.fly, simulation.duration_s)?;
         let faults = self.faults(&raw.faults, &vehicles)?;
+        self.rotors_follow(&airframe, &formation, &simulation)?;
         Ok(Mission {
             name: raw.name,
             vehicles,
@@ -684,13 +747,48 @@ impl Validator<'_> {
         })
     }
 
+    /// The rotors must follow the trajectory: their time constant a tenth of its shortest phase
+    /// at most (an S-curve of `T` changes its acceleration every `T/3`), and resolved by the
+    /// physics step.
+    fn rotors_follow(
+        &self,
+        airframe: &Airframe,
+        formation: &FormationSpec,
+        simulation: &SimulationSpec,
+    ) -> Result<(), MissionError> {
+        let tau = airframe.rotor_time_constant_s;
+        let shortest_s = formation.t1_s.min(formation.t2_s).min(formation.t3_s);
+        if tau > shortest_s / 30.0 {
+            return Err(self.invalid(
+                "airframe.rotor_time_constant_s",
+                tau,
+                format!(
+                    "at most {:.4} s: a tenth of the shortest trajectory phase (formation t1/t2/t3 = {}/{}/{} s, \
+                     phases of a third of that), or the rotors cannot follow it",
+                    shortest_s / 30.0,
+                    formation.t1_s,
+                    formation.t2_s,
+                    formation.t3_s
+                ),
+            ));
+        }
+        if tau > 0.0 && simulation.dt_s > 2.0 * tau {
+            return Err(self.invalid(
+                "simulation.dt_s",
+                simulation.dt_s,
+                format!("at most twice airframe.rotor_time_constant_s = {tau} s, so the step resolves the rotor lag"),
+            ));
+        }
+        Ok(())
+    }
+
     fn formation(&self, f: &RawFormation) -> Result<FormationSpec, MissionError> {
         Ok(FormationSpec {
             final_position_m: self.finite3("formation.final_position_m", f.final_position_m)?,
             final_attitude: self.euler_deg("formation.final_attitude_euler123_deg", f.final_attitude_euler123_deg)?,
-            t1_s: self.positive("formation.t1_s", f.t1_s)?,
-            t2_s: self.positive("formation.t2_s", f.t2_s)?,
-            t3_s: self.positive("formation.t3_s", f.t3_s)?,
+            t1_s: self.duration("formation.t1_s", f.t1_s, MAX_MISSION_S, MISSION_LENGTH)?,
+            t2_s: self.duration("formation.t2_s", f.t2_s, MAX_MISSION_S, MISSION_LENGTH)?,
+            t3_s: self.duration("formation.t3_s", f.t3_s, MAX_MISSION_S, MISSION_LENGTH)?,
         })
     }
 
@@ -745,7 +843,12 @@ impl Validator<'_> {
             tilt_rad: tilt_deg.to_radians(),
             drag_torque_per_thrust_m: self
                 .non_negative("airframe.drag_torque_per_thrust_m", a.drag_torque_per_thrust_m)?,
-            rotor_time_constant_s: self.non_negative("airframe.rotor_time_constant_s", a.rotor_time_constant_s)?,
+            rotor_time_constant_s: self.duration_or_zero(
+                "airframe.rotor_time_constant_s",
+                a.rotor_time_constant_s,
+                MAX_ROTOR_TIME_CONSTANT_S,
+                "a motor and propeller reach their thrust in tens of milliseconds",
+            )?,
             rotor_max_thrust_n: self.positive("airframe.rotor_max_thrust_n", a.rotor_max_thrust_n)?,
             rotor_min_thrust_n: self.non_negative("airframe.rotor_min_thrust_n", a.rotor_min_thrust_n)?,
         };
@@ -758,11 +861,29 @@ impl Validator<'_> {
         }
         let hover = airframe.hover_thrusts_n(formation_sitl::plant::GRAVITY_MPS2)[0];
         if hover >= airframe.rotor_max_thrust_n {
-            return Err(self.invalid(
-                "airframe.rotor_max_thrust_n",
-                airframe.rotor_max_thrust_n,
-                format!("more than the hover thrust per rotor, {hover:.3} N, for this mass and tilt"),
-            ));
+            // Which figure is wrong: a mass more than twice what the rotors lift is the mass
+            // (a slip of a digit); one just beyond it is rotors too weak for the vehicle.
+            let liftable_kg = airframe.mass_kg * airframe.rotor_max_thrust_n / hover;
+            return Err(if airframe.mass_kg > 2.0 * liftable_kg {
+                self.invalid(
+                    "airframe.mass_kg",
+                    airframe.mass_kg,
+                    format!(
+                        "less than the {liftable_kg:.3} kg six rotors of airframe.rotor_max_thrust_n = {} N at \
+                         {tilt_deg}° tilt can hover (this mass needs {hover:.3} N per rotor)",
+                        airframe.rotor_max_thrust_n
+                    ),
+                )
+            } else {
+                self.invalid(
+                    "airframe.rotor_max_thrust_n",
+                    airframe.rotor_max_thrust_n,
+                    format!(
+                        "more than the hover thrust per rotor, {hover:.3} N, for airframe.mass_kg = {} at {tilt_deg}° tilt",
+                        airframe.mass_kg
+                    ),
+                )
+            });
         }
         Ok(airframe)
     }
@@ -889,7 +1010,7 @@ impl Validator<'_> {
                 "a step of at most 0.01 s (the plant's fastest mode is the rotor lag)",
             ));
         }
-        let duration_s = self.positive("simulation.duration_s", s.duration_s)?;
+        let duration_s = self.duration("simulation.duration_s", s.duration_s, MAX_MISSION_S, MISSION_LENGTH)?;
         if duration_s / dt_s > 1e8 {
             return Err(self.invalid("simulation.duration_s", duration_s, "at most 1e8 steps of dt_s"));
         }
@@ -917,21 +1038,21 @@ impl Validator<'_> {
     fn fly(&self, f: &RawFly, simulation_duration_s: f64) -> Result<FlySpec, MissionError> {
         let fly = FlySpec {
             duration_s: match f.duration_s {
-                Some(d) => self.positive("fly.duration_s", d)?,
+                Some(d) => self.duration("fly.duration_s", d, MAX_MISSION_S, MISSION_LENGTH)?,
                 None => simulation_duration_s,
             },
-            hold_s: self.non_negative("fly.hold_s", f.hold_s)?,
+            hold_s: self.duration_or_zero("fly.hold_s", f.hold_s, MAX_MISSION_S, MISSION_LENGTH)?,
             initial_tolerance_m: self.positive("fly.initial_tolerance_m", f.initial_tolerance_m)?,
-            telemetry_timeout_s: self.positive("fly.telemetry_timeout_s", f.telemetry_timeout_s)?,
+            telemetry_timeout_s: self.duration("fly.telemetry_timeout_s", f.telemetry_timeout_s, 10.0, LINK_WAIT)?,
             on_vehicle_lost: f.on_vehicle_lost,
             on_complete: f.on_complete,
             system_id: self.mavlink_id("fly.system_id", f.system_id, "system")?,
             component_id: self.mavlink_id("fly.component_id", f.component_id, "component")?,
-            discover_timeout_s: self.positive("fly.discover_timeout_s", f.discover_timeout_s)?,
-            step_timeout_s: self.positive("fly.step_timeout_s", f.step_timeout_s)?,
+            discover_timeout_s: self.duration("fly.discover_timeout_s", f.discover_timeout_s, 600.0, LIFECYCLE_WAIT)?,
+            step_timeout_s: self.duration("fly.step_timeout_s", f.step_timeout_s, 600.0, LIFECYCLE_WAIT)?,
             at_rest_speed_mps: self.positive("fly.at_rest_speed_mps", f.at_rest_speed_mps)?,
             at_rest_rate_radps: self.positive("fly.at_rest_rate_radps", f.at_rest_rate_radps)?,
-            heartbeat_timeout_s: self.positive("fly.heartbeat_timeout_s", f.heartbeat_timeout_s)?,
+            heartbeat_timeout_s: self.duration("fly.heartbeat_timeout_s", f.heartbeat_timeout_s, 60.0, LINK_WAIT)?,
         };
         if fly.component_id == 1 {
             return Err(self.invalid(
@@ -959,9 +1080,13 @@ impl Validator<'_> {
                 .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
         };
         let window = |from_s: f64, to_s: f64| {
-            let from_s = self.non_negative(&key("from_s"), from_s)?;
-            if !(to_s.is_finite() && to_s > from_s) {
-                return Err(self.invalid(key("to_s"), to_s, format!("a finite time after from_s = {from_s}")));
+            let from_s = self.duration_or_zero(&key("from_s"), from_s, MAX_MISSION_S, MISSION_LENGTH)?;
+            if !(to_s.is_finite() && to_s > from_s && to_s <= MAX_MISSION_S) {
+                return Err(self.invalid(
+                    key("to_s"),
+                    to_s,
+                    format!("a time after from_s = {from_s} and at most {MAX_MISSION_S} s"),
+                ));
             }
             Ok((from_s, to_s))
         };
@@ -982,7 +1107,8 @@ impl Validator<'_> {
                 if !(1..=6).contains(&rotor) {
                     return Err(self.invalid(key("rotor"), rotor, "a rotor number from 1 to 6"));
                 }
-                FaultSpec::RotorFailure { vehicle, rotor: rotor as u8, at_s: self.non_negative(&key("at_s"), at_s)? }
+                let at_s = self.duration_or_zero(&key("at_s"), at_s, MAX_MISSION_S, MISSION_LENGTH)?;
+                FaultSpec::RotorFailure { vehicle, rotor: rotor as u8, at_s }
             }
         })
     }

@@ -168,3 +168,25 @@ fn study_maps_both_laws_over_a_small_grid() {
         String::from_utf8_lossy(&result.stderr)
     );
 }
+
+#[test]
+fn simulate_stops_with_an_error_when_a_vehicle_diverges() {
+    let out = scratch("diverged");
+    // A constant upward push of 30 N on 1 kg: the PD alone cannot hold it, the vehicles leave.
+    let text = std::fs::read_to_string(paper()).unwrap();
+    let start = text.find("[disturbance]").unwrap();
+    let end = text[start..].find("[simulation]").unwrap() + start;
+    let text = format!(
+        "{}[disturbance]\nmodel = \"constant\"\nvalue = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0]\n\n{}",
+        &text[..start],
+        &text[end..]
+    );
+    let mission = out.join("pushed.toml");
+    std::fs::create_dir_all(&*out).unwrap();
+    std::fs::write(&mission, text).unwrap();
+    let result =
+        formation(&["simulate", mission.to_str().unwrap(), "--guidance", "pd-only", "--out", out.to_str().unwrap()]);
+    assert!(!result.status.success());
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("diverged at t =") && stderr.contains("m from its reference"), "{stderr}");
+}

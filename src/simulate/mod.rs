@@ -11,7 +11,7 @@ use std::io::Write;
 
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::plant::Integrator;
-use formation_sitl::plant::RigidBodyState;
+use formation_sitl::plant::{apply_ground_contact, RigidBodyState, Wrench};
 use formation_sitl::rotor::Saturation;
 use formation_sitl::vehicle::{ActuatorModel, ModelError, StepReport, VehicleModel, VehicleState};
 use nalgebra::Vector3;
@@ -84,15 +84,17 @@ pub enum SimulateError {
     /// Writing the trace failed.
     #[error("writing the trace: {0}")]
     Trace(#[from] std::io::Error),
-    /// The state became non-finite (the loop diverged).
-    #[error(
-        "vehicle {vehicle} diverged at t = {t_s:.3} s (state not finite); what was simulated so far is in the trace"
-    )]
+    /// The loop diverged: the state is not finite, or a vehicle is farther from its reference
+    /// or spins faster than any flight of the mission could ([`DIVERGED_POSITION_M`],
+    /// [`DIVERGED_RATE_RADPS`]).
+    #[error("vehicle {vehicle} diverged at t = {t_s:.3} s ({what}); what was simulated so far is in the trace")]
     Diverged {
         /// Mission id of the vehicle.
         vehicle: u8,
-        /// Start of the step whose result was not finite, s.
+        /// Start of the step whose result diverged, s.
         t_s: f64,
+        /// What diverged, with the value and the bound.
+        what: String,
     },
 }
 
@@ -140,7 +142,16 @@ pub fn step_vehicle(
     };
     let d = disturbance.evaluate(vehicle.index, t_s);
     let report = model.step(&mut vehicle.state, &command.position_m, &command.attitude_mrp, &d, dt_s);
+    touch_ground(model, &mut vehicle.state, &report, &d);
     VehicleStep { reference, command, report }
+}
+
+/// Ground contact at z = 0 after a step, as the SITL has it: a vehicle cannot sink below the
+/// ground, and one resting on it (no net lift) is held still.
+pub fn touch_ground(model: &VehicleModel, state: &mut VehicleState, report: &StepReport, disturbance: &Wrench) {
+    let net_upward_n =
+        report.applied.force_n.z + disturbance.force_n.z - model.mass.mass_kg * formation_sitl::plant::GRAVITY_MPS2;
+    apply_ground_contact(&mut state.body, net_upward_n);
 }
 
 /// Builds the model of a mission's vehicles for the given settings.
@@ -243,6 +254,7 @@ fn run_linked<W: Write>(
             let (position_m, attitude_mrp) = vehicle.flying();
             let d = options.disturbance.evaluate(spec.index, t_s);
             let report = model.step(&mut vehicle.state, &position_m, &attitude_mrp, &d, options.dt_s);
+            touch_ground(model, &mut vehicle.state, &report, &d);
             let command = Command { position_m, attitude_mrp, sliding: vehicle.last_command.sliding };
             let step = VehicleStep { reference: spec.reference.at(t_s), command, report };
             record.vehicle(slot, spec.id, t_s, &before, &vehicle.state, &step)?;
@@ -252,6 +264,27 @@ fn run_linked<W: Write>(
     record.finals = vehicles.iter().map(|v| v.state.body.position_m).collect();
     record.delays_us = vehicles.iter().map(LinkedVehicle::delay_estimate_us).collect();
     Ok(())
+}
+
+/// A vehicle this far from its reference has left the mission, m: no law and no disturbance of
+/// a mission puts it there (the PD-only baseline, which tumbles, stays within 5 m).
+pub const DIVERGED_POSITION_M: f64 = 100.0;
+/// A vehicle spinning this fast has lost its attitude control, rad/s (the tumbling PD-only
+/// baseline stays below 20 rad/s).
+pub const DIVERGED_RATE_RADPS: f64 = 200.0;
+
+/// Why `state` counts as diverged from `reference`, if it does.
+fn diverged(state: &VehicleState, reference: &Reference) -> Option<String> {
+    let body = &state.body;
+    if !body.is_finite() {
+        return Some("state not finite".to_owned());
+    }
+    let error_m = (reference.position_m - body.position_m).norm();
+    if error_m > DIVERGED_POSITION_M {
+        return Some(format!("{error_m:.1} m from its reference, more than {DIVERGED_POSITION_M} m"));
+    }
+    let rate = body.angular_velocity_radps.norm();
+    (rate > DIVERGED_RATE_RADPS).then(|| format!("spinning at {rate:.0} rad/s, more than {DIVERGED_RATE_RADPS} rad/s"))
 }
 
 /// What a run accumulates step by step: the metrics, rotor saturation, the trace.
@@ -292,11 +325,11 @@ impl<'a, W: Write> RunRecord<'a, W> {
         after: &VehicleState,
         step: &VehicleStep,
     ) -> Result<(), SimulateError> {
-        if !after.body.is_finite() {
+        if let Some(what) = diverged(after, &step.reference) {
             if let Some(trace) = self.trace.as_mut() {
                 trace.flush()?;
             }
-            return Err(SimulateError::Diverged { vehicle: id, t_s });
+            return Err(SimulateError::Diverged { vehicle: id, t_s, what });
         }
         if step.report.saturation != Saturation::default() {
             self.saturated_steps[slot] += 1;
