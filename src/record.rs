@@ -1,15 +1,183 @@
-//! The trace CSV shared by `simulate` and `fly` (one row per vehicle per step, the column
-//! order of issue 2), written through a buffered writer so a 36 000-row run costs
-//! milliseconds. Force, torque and `s` cells are left empty where the writer does not know
-//! them (a companion in flight cannot measure the wrench).
+//! The trace shared by `simulate` and `fly`: one row per vehicle per recorded step, the
+//! columns of [`COLUMNS`] (schema: `docs/TRACE.md`), as `trace.parquet` (the default: zstd,
+//! float32 where it holds the value to better than 1 µm and 0.001°) or `trace.csv` (the
+//! original text format, every number exactly). Both writers implement [`TraceSink`];
+//! [`TraceFile`] is one of them in a run directory, decimated to a trace rate if asked.
+//!
+//! Force, torque and `s` are unknown where the writer is not given them: empty CSV cells,
+//! NaN in Parquet; a flight's Parquet trace has no force or torque columns at all (a
+//! companion in flight cannot measure the wrench).
 
-use std::io::{self, Write};
+mod columns;
+mod parquet;
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 use formation_sitl::plant::{RigidBodyState, Wrench};
 use nalgebra::Vector6;
 
 use crate::guidance::Command;
 use crate::shaper::Reference;
+
+pub use columns::{Column, Storage, COLUMNS};
+pub use parquet::{ParquetTraceWriter, TraceMetadata, ROW_GROUP_ROWS, RUN_ID_KEY};
+
+/// Where trace rows go: a CSV or Parquet writer, or a test's stand-in.
+pub trait TraceSink {
+    /// Appends one row (or, decimated, drops it).
+    fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()>;
+    /// Hands what was written to the operating system: CSV rows are then in the file;
+    /// Parquet rows become readable only when the file is closed (its footer).
+    fn flush(&mut self) -> io::Result<()>;
+    /// Writes what is buffered and ends the file (the Parquet footer); later writes fail.
+    fn close(&mut self) -> io::Result<()>;
+    /// Rows written so far.
+    fn rows(&self) -> u64;
+}
+
+/// File format of the trace; `parquet` or `csv` on the command line.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum TraceFormat {
+    /// `trace.parquet`: columnar, compressed, typed.
+    #[default]
+    Parquet,
+    /// `trace.csv`: one text line per row, every number exactly.
+    Csv,
+}
+
+formation_sitl::named_enum!(TraceFormat { Parquet => "parquet", Csv => "csv" });
+
+impl TraceFormat {
+    /// The trace's file name in a run directory.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            TraceFormat::Parquet => "trace.parquet",
+            TraceFormat::Csv => "trace.csv",
+        }
+    }
+}
+
+/// The trace file names of every format, the order `report` looks for them in.
+pub const TRACE_FILES: [&str; 2] = ["trace.parquet", "trace.csv"];
+
+/// How a run's trace is written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceSettings {
+    /// File format.
+    pub format: TraceFormat,
+    /// Rows per vehicle per second written, Hz (`None`: every step). The metrics and the
+    /// summary always use every step.
+    pub rate_hz: Option<f64>,
+    /// Whether the force and torque columns exist (Parquet; `simulate` knows the wrench).
+    pub wrench: bool,
+}
+
+/// A trace being written into a run directory, decimated to `TraceSettings::rate_hz`.
+pub struct TraceFile {
+    writer: FormatWriter,
+    decimator: Decimator,
+    path: PathBuf,
+}
+
+enum FormatWriter {
+    Csv(TraceWriter<BufWriter<File>>),
+    // Boxed: the Arrow writer's state is four times the CSV writer's.
+    Parquet(Box<ParquetTraceWriter<File>>),
+}
+
+impl TraceFile {
+    /// Creates `dir/trace.parquet` or `dir/trace.csv` (replacing one that is there); a trace
+    /// rate that is not a finite number of hertz above 0 is refused.
+    pub fn create(dir: &Path, settings: &TraceSettings, metadata: &TraceMetadata) -> io::Result<TraceFile> {
+        if let Some(rate_hz) = settings.rate_hz.filter(|r| !(r.is_finite() && *r > 0.0)) {
+            let message = format!("trace rate {rate_hz} Hz: expected a finite rate above 0 Hz");
+            return Err(io::Error::new(io::ErrorKind::InvalidInput, message));
+        }
+        let path = dir.join(settings.format.file_name());
+        let file = File::create(&path)?;
+        let writer = match settings.format {
+            TraceFormat::Csv => FormatWriter::Csv(TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?),
+            TraceFormat::Parquet => {
+                FormatWriter::Parquet(Box::new(ParquetTraceWriter::new(file, metadata, settings.wrench)?))
+            }
+        };
+        Ok(TraceFile { writer, decimator: Decimator::new(settings.rate_hz), path })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn sink(&mut self) -> &mut dyn TraceSink {
+        match &mut self.writer {
+            FormatWriter::Csv(csv) => csv,
+            FormatWriter::Parquet(parquet) => parquet.as_mut(),
+        }
+    }
+}
+
+impl TraceSink for TraceFile {
+    fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+        if self.decimator.keep(row.t_s) {
+            self.sink().write(row)?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.sink().flush()
+    }
+
+    fn close(&mut self) -> io::Result<()> {
+        self.sink().close()
+    }
+
+    fn rows(&self) -> u64 {
+        match &self.writer {
+            FormatWriter::Csv(csv) => csv.rows(),
+            FormatWriter::Parquet(parquet) => parquet.rows(),
+        }
+    }
+}
+
+/// Keeps the first step at or after each multiple of a trace period, with all its rows
+/// (the rows of one step share their time).
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    period_s: Option<f64>,
+    last_slot: Option<f64>,
+    last_t_s: f64,
+    last_keep: bool,
+}
+
+impl Decimator {
+    /// Every step (`None`), or `rate_hz` steps per second.
+    pub fn new(rate_hz: Option<f64>) -> Decimator {
+        Decimator { period_s: rate_hz.map(|r| 1.0 / r), last_slot: None, last_t_s: f64::NAN, last_keep: true }
+    }
+
+    /// Whether the rows at `t_s` are written; times must not decrease.
+    pub fn keep(&mut self, t_s: f64) -> bool {
+        let Some(period_s) = self.period_s else {
+            return true;
+        };
+        if t_s == self.last_t_s {
+            return self.last_keep;
+        }
+        // A millionth of a period absorbs the rounding of `k · dt` (0.1 + 0.2 > 0.3).
+        let slot = (t_s / period_s + 1e-6).floor();
+        let keep = self.last_slot.is_none_or(|last| slot > last);
+        if keep {
+            self.last_slot = Some(slot);
+        }
+        self.last_t_s = t_s;
+        self.last_keep = keep;
+        keep
+    }
+}
 
 /// Header of `trace.csv`.
 pub const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
@@ -52,44 +220,12 @@ impl<W: Write> TraceWriter<W> {
     /// same `f64` (ryu), so the trace holds exactly what was simulated; a non-finite value
     /// is written as `NaN` / `inf` / `-inf`.
     pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
-        let s = row.state;
-        let r = row.reference;
-        let q = s.attitude.quaternion();
-        let rq = r.attitude.quaternion();
         self.line.clear();
         push_float(&mut self.line, &mut self.floats, row.t_s);
         self.line.push(b',');
         // Writing into a Vec cannot fail; no per-row String.
         let _ = write!(self.line, "{}", row.vehicle);
-        let columns = [
-            s.position_m.x,
-            s.position_m.y,
-            s.position_m.z,
-            s.velocity_mps.x,
-            s.velocity_mps.y,
-            s.velocity_mps.z,
-            q.w,
-            q.i,
-            q.j,
-            q.k,
-            s.angular_velocity_radps.x,
-            s.angular_velocity_radps.y,
-            s.angular_velocity_radps.z,
-            r.position_m.x,
-            r.position_m.y,
-            r.position_m.z,
-            rq.w,
-            rq.i,
-            rq.j,
-            rq.k,
-            row.command.position_m.x,
-            row.command.position_m.y,
-            row.command.position_m.z,
-            row.command.attitude_mrp.x,
-            row.command.attitude_mrp.y,
-            row.command.attitude_mrp.z,
-        ];
-        for x in columns {
+        for x in columns::state_values(row) {
             self.line.push(b',');
             push_float(&mut self.line, &mut self.floats, x);
         }
@@ -131,6 +267,24 @@ impl<W: Write> TraceWriter<W> {
     pub fn finish(mut self) -> io::Result<W> {
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+impl<W: Write> TraceSink for TraceWriter<W> {
+    fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+        TraceWriter::write(self, row)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    fn close(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    fn rows(&self) -> u64 {
+        self.rows
     }
 }
 
@@ -184,5 +338,85 @@ mod tests {
         assert_eq!(cells[4].parse::<f64>().unwrap(), 1e-300);
         assert_eq!(cells[22], "NaN");
         assert!(cells[28..].iter().all(|c| c.is_empty()));
+    }
+}
+
+/// Stand-ins for the tests of the writers and of the flight recorder.
+#[cfg(test)]
+pub(crate) mod testing {
+    use std::io::{self, Write};
+
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    use crate::shaper::Reference;
+
+    /// A reference holding still at `position_m`, level.
+    pub(crate) fn still_reference(position_m: Vector3<f64>) -> Reference {
+        Reference {
+            position_m,
+            velocity_mps: Vector3::zeros(),
+            acceleration_mps2: Vector3::zeros(),
+            attitude: UnitQuaternion::identity(),
+            angular_velocity_radps: Vector3::zeros(),
+            angular_acceleration_radps2: Vector3::zeros(),
+        }
+    }
+
+    /// A writer that takes `budget` bytes, then fails as a full disk does (ENOSPC).
+    pub(crate) struct FullAfter {
+        /// Bytes it still accepts.
+        pub budget: usize,
+    }
+
+    impl Write for FullAfter {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            if buf.len() > self.budget {
+                return Err(io::Error::from_raw_os_error(28));
+            }
+            self.budget -= buf.len();
+            Ok(buf.len())
+        }
+
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod format_tests {
+    use super::*;
+
+    #[test]
+    fn the_column_table_is_the_csv_header() {
+        let names: Vec<&str> = COLUMNS.iter().map(|c| c.name).collect();
+        assert_eq!(names.join(","), TRACE_HEADER);
+        let simulate_only: Vec<&str> = COLUMNS.iter().filter(|c| c.simulate_only).map(|c| c.name).collect();
+        assert_eq!(simulate_only, ["force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm"]);
+    }
+
+    #[test]
+    fn decimation_keeps_the_first_step_of_each_period_with_all_its_rows() {
+        let mut every = Decimator::new(None);
+        assert!((0..5).all(|k| every.keep(f64::from(k) * 1e-3)));
+        // 1 kHz steps at 100 Hz: steps 0, 10, 20, ... (k · 0.001 is not exact in binary).
+        let mut decimator = Decimator::new(Some(100.0));
+        let kept: Vec<u32> = (0..35).filter(|&k| decimator.keep(f64::from(k) * 0.001)).collect();
+        assert_eq!(kept, [0, 10, 20, 30]);
+        // Three vehicles share a step's time: all three rows or none.
+        let mut decimator = Decimator::new(Some(100.0));
+        let rows: Vec<bool> = [0.0, 0.0, 0.0, 0.001, 0.001, 0.01, 0.01].iter().map(|&t| decimator.keep(t)).collect();
+        assert_eq!(rows, [true, true, true, false, false, true, true]);
+        // 300 Hz from 1 kHz: the first step at or after each multiple of 1/300 s.
+        let mut decimator = Decimator::new(Some(300.0));
+        let kept: Vec<u32> = (0..11).filter(|&k| decimator.keep(f64::from(k) * 0.001)).collect();
+        assert_eq!(kept, [0, 4, 7, 10]);
+    }
+
+    #[test]
+    fn trace_formats_by_name() {
+        assert_eq!("csv".parse::<TraceFormat>().ok(), Some(TraceFormat::Csv));
+        assert_eq!(TraceFormat::default().file_name(), "trace.parquet");
+        assert!("feather".parse::<TraceFormat>().is_err());
     }
 }

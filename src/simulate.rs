@@ -3,8 +3,6 @@
 //! `dt` with no network. Writes the trace as it goes and returns the summary, so memory
 //! stays flat however long the run.
 
-use std::io::Write;
-
 use formation_sitl::attitude::mrp_principal;
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::plant::Integrator;
@@ -15,7 +13,7 @@ use nalgebra::Vector3;
 use crate::guidance::{self, Command, GuidanceGains, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
-use crate::record::{TraceRow, TraceWriter};
+use crate::record::{TraceRow, TraceSink};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
 use crate::summary::{Settings, Summary};
 
@@ -159,12 +157,12 @@ pub fn initial_vehicles(mission: &Mission, model: &VehicleModel) -> Vec<ClosedLo
         .collect()
 }
 
-/// Runs the closed loop; rows go to `trace` when given. Returns the summary even when the
-/// trace is not written.
+/// Runs the closed loop; rows go to `trace` when given (flushed, not closed: the caller
+/// closes it on every path). Returns the summary even when the trace is not written.
 pub fn run(
     mission: &Mission,
     options: &SimulationOptions,
-    trace: Option<&mut TraceWriter<impl Write>>,
+    trace: Option<&mut impl TraceSink>,
 ) -> Result<Summary, SimulateError> {
     let model = vehicle_model(mission, options)?;
     let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };

@@ -1,0 +1,144 @@
+//! The trace's columns, one table for the CSV and Parquet writers, the report's reader and
+//! `docs/TRACE.md`: name, Parquet storage, and whether a flight writes it; and the values of
+//! a row in that order.
+//!
+//! Frames: ground ENU (x east, y north, z up, metres from the mission's origin) and body RFU
+//! (x right, y forward, z up). Quaternions are Hamilton, body → ground, `w` first.
+
+use super::TraceRow;
+
+/// How a column is stored in `trace.parquet` (`trace.csv` writes every number as the
+/// shortest decimal text that reads back to the same `f64`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Storage {
+    /// IEEE double: time, and positions (f32's step at 100 m is 7.6 µm).
+    F64,
+    /// IEEE single, rounded to nearest: relative error below 6·10⁻⁸, so a unit quaternion
+    /// holds its angle to 10⁻⁵ deg and a velocity under 16 m/s to 1 µm/s.
+    F32,
+    /// Unsigned byte (the vehicle id).
+    U8,
+}
+
+/// One column of the trace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Column {
+    /// Header name, the same in both formats.
+    pub name: &'static str,
+    /// Parquet storage.
+    pub storage: Storage,
+    /// Written by `simulate` only: a companion in flight cannot measure the wrench.
+    pub simulate_only: bool,
+}
+
+const fn column(name: &'static str, storage: Storage) -> Column {
+    Column { name, storage, simulate_only: false }
+}
+
+const fn simulated(name: &'static str) -> Column {
+    Column { name, storage: Storage::F32, simulate_only: true }
+}
+
+use Storage::{F32, F64, U8};
+
+/// Every column, in file order.
+pub const COLUMNS: [Column; 40] = [
+    column("t_s", F64),
+    column("vehicle", U8),
+    column("x_m", F64),
+    column("y_m", F64),
+    column("z_m", F64),
+    column("vx_mps", F32),
+    column("vy_mps", F32),
+    column("vz_mps", F32),
+    column("qw", F32),
+    column("qx", F32),
+    column("qy", F32),
+    column("qz", F32),
+    column("wx_radps", F32),
+    column("wy_radps", F32),
+    column("wz_radps", F32),
+    column("ref_x_m", F64),
+    column("ref_y_m", F64),
+    column("ref_z_m", F64),
+    column("ref_qw", F32),
+    column("ref_qx", F32),
+    column("ref_qy", F32),
+    column("ref_qz", F32),
+    column("cmd_x_m", F64),
+    column("cmd_y_m", F64),
+    column("cmd_z_m", F64),
+    column("cmd_p1", F32),
+    column("cmd_p2", F32),
+    column("cmd_p3", F32),
+    simulated("force_x_n"),
+    simulated("force_y_n"),
+    simulated("force_z_n"),
+    simulated("torque_x_nm"),
+    simulated("torque_y_nm"),
+    simulated("torque_z_nm"),
+    column("s1", F32),
+    column("s2", F32),
+    column("s3", F32),
+    column("s4", F32),
+    column("s5", F32),
+    column("s6", F32),
+];
+
+/// Columns before the values: `t_s` and `vehicle`.
+pub const KEY_COLUMNS: usize = 2;
+
+/// Values of the columns after the key columns that every row knows: state, reference and
+/// command (`x_m` .. `cmd_p3`).
+pub fn state_values(row: &TraceRow<'_>) -> [f64; 26] {
+    let s = row.state;
+    let r = row.reference;
+    let q = s.attitude.quaternion();
+    let rq = r.attitude.quaternion();
+    [
+        s.position_m.x,
+        s.position_m.y,
+        s.position_m.z,
+        s.velocity_mps.x,
+        s.velocity_mps.y,
+        s.velocity_mps.z,
+        q.w,
+        q.i,
+        q.j,
+        q.k,
+        s.angular_velocity_radps.x,
+        s.angular_velocity_radps.y,
+        s.angular_velocity_radps.z,
+        r.position_m.x,
+        r.position_m.y,
+        r.position_m.z,
+        rq.w,
+        rq.i,
+        rq.j,
+        rq.k,
+        row.command.position_m.x,
+        row.command.position_m.y,
+        row.command.position_m.z,
+        row.command.attitude_mrp.x,
+        row.command.attitude_mrp.y,
+        row.command.attitude_mrp.z,
+    ]
+}
+
+/// Values of every column after the key columns, in [`COLUMNS`] order; a wrench or sliding
+/// variable the row does not know is NaN.
+pub fn values(row: &TraceRow<'_>) -> [f64; 38] {
+    let mut out = [f64::NAN; 38];
+    out[..26].copy_from_slice(&state_values(row));
+    if let Some(w) = row.wrench {
+        for (slot, x) in out[26..32].iter_mut().zip(w.force_n.iter().chain(w.torque_nm.iter())) {
+            *slot = *x;
+        }
+    }
+    if let Some(s) = row.sliding {
+        for (slot, x) in out[32..].iter_mut().zip(s.iter()) {
+            *slot = *x;
+        }
+    }
+    out
+}
