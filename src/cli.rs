@@ -7,6 +7,7 @@ use std::str::FromStr;
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::guidance::Switching;
+use formation::record::TraceFormat;
 use formation::simulate::GuidanceMode;
 use formation_sitl::names::Named;
 use formation_sitl::vehicle::ActuatorModel;
@@ -23,7 +24,7 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run the closed loop offline (no network) and write trace.csv and summary.json.
+    /// Run the closed loop offline (no network) and write the trace and summary.json.
     Simulate(SimulateArgs),
     /// Validate a mission, print the gains against eq. 35 and check the minimum separation.
     Check(CheckArgs),
@@ -61,6 +62,25 @@ fn actuators_help(model: ActuatorModel) -> &'static str {
     }
 }
 
+fn trace_format_help(format: TraceFormat) -> &'static str {
+    match format {
+        TraceFormat::Parquet => "trace.parquet: columnar, zstd, float32 where it holds (docs/TRACE.md)",
+        TraceFormat::Csv => "trace.csv: one text line per row, every number exactly",
+    }
+}
+
+/// How the trace is written, shared by `simulate` and `fly`.
+#[derive(Debug, clap::Args)]
+pub struct TraceArgs {
+    /// Trace file format [default: parquet].
+    #[arg(long, value_parser = named(trace_format_help))]
+    pub trace_format: Option<TraceFormat>,
+    /// Rows per vehicle per second written to the trace, Hz, at most the step rate
+    /// [default: every step]; the metrics and the summary still use every step.
+    #[arg(long)]
+    pub trace_rate_hz: Option<f64>,
+}
+
 /// Image format on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum FormatArg {
@@ -93,9 +113,16 @@ pub struct SimulateArgs {
     /// Turn the mission's disturbance off.
     #[arg(long)]
     pub no_disturbance: bool,
-    /// Do not write trace.csv (summary only).
+    /// Do not write a trace (summary only).
     #[arg(long)]
     pub no_trace: bool,
+    /// How the trace is written.
+    #[command(flatten)]
+    pub trace: TraceArgs,
+    /// Write into an --out directory that already holds a run (its trace and summary are
+    /// removed first).
+    #[arg(long)]
+    pub force: bool,
     /// Draw the report into the output directory at the end.
     #[arg(long)]
     pub report: bool,
@@ -114,12 +141,12 @@ pub struct CheckArgs {
 /// `formation report`.
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
-    /// Run directory with trace.csv and summary.json.
+    /// Run directory with summary.json and trace.parquet (or trace.csv).
     #[arg(required_unless_present = "compare")]
     pub dir: Option<PathBuf>,
-    /// Vehicle of the position and attitude figures.
-    #[arg(long, default_value_t = 2)]
-    pub vehicle: u8,
+    /// Vehicle of the position and attitude figures [default: the first in the trace].
+    #[arg(long)]
+    pub vehicle: Option<u8>,
     /// Image format.
     #[arg(long, value_enum, default_value_t = FormatArg::Png)]
     pub format: FormatArg,
@@ -192,6 +219,9 @@ pub struct FlyArgs {
     /// Do not draw the report at the end.
     #[arg(long)]
     pub no_report: bool,
+    /// How the trace is written.
+    #[command(flatten)]
+    pub trace: TraceArgs,
 }
 
 /// `formation sitl`.

@@ -3,18 +3,18 @@
 
 mod cli;
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use formation::check::check;
 use formation::mission::{GainSource, Mission};
-use formation::record::TraceWriter;
-use formation::simulate::{self, SimulationOptions};
-use formation::summary::Summary;
+use formation::record::{TraceFile, TraceMetadata, TraceRow, TraceSettings, TraceSink, TraceWriter, TRACE_FILES};
+use formation::simulate::{self, SimulateError, SimulationOptions};
+use formation::summary::{new_run_id, Summary};
 use formation_sitl::disturbance::Disturbance;
 
 use cli::{Cli, Command, FormatArg};
@@ -86,20 +86,38 @@ fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
     if args.no_disturbance {
         options.disturbance = Disturbance::None;
     }
+    let trace_rate_hz = trace_rate(args.trace.trace_rate_hz, 1.0 / options.dt_s, "the step rate 1/dt")?;
     let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "simulate"));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating output directory {}", out.display()))?;
+    prepare_out_dir(&out, args.force)?;
 
+    let run_id = new_run_id();
+    let settings =
+        TraceSettings { format: args.trace.trace_format.unwrap_or_default(), rate_hz: trace_rate_hz, wrench: true };
     let started = std::time::Instant::now();
-    let summary = if args.no_trace {
-        simulate::run(&mission, &options, None::<&mut TraceWriter<std::io::Sink>>)
+    let mut summary = if args.no_trace {
+        simulate::run(&mission, &options, None::<&mut TraceWriter<std::io::Sink>>).context("simulation failed")?
     } else {
-        let path = out.join("trace.csv");
-        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-        let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?;
-        simulate::run(&mission, &options, Some(&mut trace))
-    }
-    .context("simulation failed")?;
+        let metadata = TraceMetadata {
+            run_id: run_id.clone(),
+            mission: mission.name.clone(),
+            source: "simulate".to_owned(),
+            guidance: options.guidance.to_string(),
+            trace_rate_hz,
+        };
+        match simulate_traced(&mission, &options, &out, &settings, &metadata)? {
+            Ok(summary) => summary,
+            Err(interrupted) => {
+                eprintln!("error: {interrupted}");
+                return Ok(ExitCode::from(130));
+            }
+        }
+    };
     let elapsed = started.elapsed();
+    summary.run_id = run_id;
+    summary.trace_format = if args.no_trace { "none".to_owned() } else { settings.format.to_string() };
+    if let Some(rate_hz) = trace_rate_hz {
+        summary.settings.other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
+    }
     let summary_path = out.join("summary.json");
     std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| format!("writing {}", summary_path.display()))?;
@@ -110,6 +128,132 @@ fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
         println!("report: {} files", written.len());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--trace-rate-hz`: `None`, or a rate in (0, `step_rate_hz`].
+fn trace_rate(rate_hz: Option<f64>, step_rate_hz: f64, step_rate: &str) -> Result<Option<f64>> {
+    match rate_hz {
+        Some(rate) if !(rate.is_finite() && rate > 0.0 && rate <= step_rate_hz * (1.0 + 1e-9)) => {
+            bail!("--trace-rate-hz {rate}: expected a rate > 0 Hz and at most {step_rate} ({step_rate_hz} Hz)")
+        }
+        other => Ok(other),
+    }
+}
+
+/// Creates `out`, refusing one that holds a run's trace or summary unless `force`, which
+/// removes them first: a new summary never sits beside an old run's trace.
+fn prepare_out_dir(out: &Path, force: bool) -> Result<()> {
+    let run_files: Vec<PathBuf> =
+        TRACE_FILES.iter().chain(&["summary.json"]).map(|name| out.join(name)).filter(|p| p.exists()).collect();
+    if !run_files.is_empty() {
+        let names: Vec<String> =
+            run_files.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect();
+        if !force {
+            bail!(
+                "--out {} already holds a run ({}); choose another directory, or add --force to replace it",
+                out.display(),
+                names.join(", ")
+            );
+        }
+        for path in &run_files {
+            std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating output directory {}", out.display()))
+}
+
+/// The closed loop with its trace in `out`, closed on every path (a Parquet file is readable
+/// only once closed). `Ok(Err(message))` when Ctrl-C or SIGTERM stopped it: the trace then
+/// holds the steps simulated so far.
+fn simulate_traced(
+    mission: &Mission,
+    options: &SimulationOptions,
+    out: &Path,
+    settings: &TraceSettings,
+    metadata: &TraceMetadata,
+) -> Result<std::result::Result<Summary, String>> {
+    let stop = stop_on_signal()?;
+    let mut file = TraceFile::create(out, settings, metadata)
+        .with_context(|| format!("creating {}", out.join(settings.format.file_name()).display()))?;
+    let path = file.path().to_owned();
+    let mut trace = Interruptible { inner: &mut file, stop };
+    let result = simulate::run(mission, options, Some(&mut trace));
+    let closed = file.close().with_context(|| format!("closing {}", path.display()));
+    match result {
+        Err(SimulateError::Trace(error)) if error.kind() == std::io::ErrorKind::Interrupted => {
+            closed?;
+            Ok(Err(format!("interrupted; {} holds the {} rows simulated so far", path.display(), file.rows())))
+        }
+        result => {
+            let summary = result.context("simulation failed")?;
+            closed?;
+            Ok(Ok(summary))
+        }
+    }
+}
+
+/// A flag raised by Ctrl-C or SIGTERM. The handlers are installed before this returns (a
+/// signal from then on raises the flag instead of ending the process); a thread waits for them.
+fn stop_on_signal() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let raised = stop.clone();
+    let runtime =
+        tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the signal handler")?;
+    #[cfg(unix)]
+    let signals = {
+        use tokio::signal::unix::{signal, SignalKind};
+        let _entered = runtime.enter();
+        (signal(SignalKind::interrupt()), signal(SignalKind::terminate()))
+    };
+    std::thread::Builder::new()
+        .name("formation-signals".into())
+        .spawn(move || {
+            runtime.block_on(async {
+                #[cfg(unix)]
+                match signals {
+                    (Ok(mut interrupt), Ok(mut terminate)) => {
+                        tokio::select! {
+                            _ = interrupt.recv() => {}
+                            _ = terminate.recv() => {}
+                        }
+                    }
+                    _ => shutdown_signal().await,
+                }
+                #[cfg(not(unix))]
+                shutdown_signal().await;
+            });
+            raised.store(true, Ordering::SeqCst);
+        })
+        .context("starting the signal handler")?;
+    Ok(stop)
+}
+
+/// A trace that fails its next write, with `ErrorKind::Interrupted`, once `stop` is raised:
+/// the loop then returns, and the trace is closed.
+struct Interruptible<'a> {
+    inner: &'a mut TraceFile,
+    stop: Arc<AtomicBool>,
+}
+
+impl TraceSink for Interruptible<'_> {
+    fn write(&mut self, row: &TraceRow<'_>) -> std::io::Result<()> {
+        if self.stop.load(Ordering::Relaxed) {
+            return Err(std::io::Error::new(std::io::ErrorKind::Interrupted, "interrupted by a signal"));
+        }
+        self.inner.write(row)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+
+    fn close(&mut self) -> std::io::Result<()> {
+        self.inner.close()
+    }
+
+    fn rows(&self) -> u64 {
+        self.inner.rows()
+    }
 }
 
 fn print_summary(summary: &Summary) {
@@ -269,6 +413,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
+    options.trace_rate_hz = trace_rate(args.trace.trace_rate_hz, options.rate_hz, "the guidance rate")?;
     let script = parse_faults(&args.faults)?;
     if !args.sitl && !script.is_empty() {
         bail!("--fault needs --sitl: faults are injected by the built-in SITL");
@@ -313,6 +458,7 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options.align_to_telemetry = !args.no_align;
     options.busy_poll = args.busy_poll;
     options.cpu_latency_us = args.cpu_latency.us;
+    options.trace_format = args.trace.trace_format.unwrap_or_default();
     options
 }
 
@@ -366,7 +512,7 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
     if report.summary.is_some() && !no_report {
         match formation::report::write_report(&report.out_dir, &formation::report::ReportOptions::default()) {
             Ok(written) => println!("report: {} files", written.len()),
-            Err(e) => tracing::warn!("report not drawn: {e:#}"),
+            Err(e) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
         }
     }
     println!("wrote {}", report.out_dir.display());

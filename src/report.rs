@@ -1,5 +1,6 @@
 //! `formation report`: the paper's figures (section 4, Figs. 4–6) and a readable summary of
-//! any run, from the two files every run leaves behind, `trace.csv` and `summary.json`.
+//! any run, from the two files every run leaves behind, its trace (`trace.parquet` or
+//! `trace.csv`) and `summary.json`.
 //!
 //! The same code serves `simulate --report`, `fly` and `report --compare`; it reads only
 //! those two files (never the mission or the simulator), so a real flight reports like a
@@ -8,6 +9,7 @@
 //!
 //! # Layout
 //! - `trace.rs`: fast CSV reading by header name; Euler 1-2-3, attitude error, resampling.
+//! - `parquet.rs`: Parquet reading into the same columns.
 //! - `run.rs`: one run directory read, with the derived series (distances, errors).
 //! - `decimate.rs`: [`decimate_min_max`], the envelope-keeping decimation of time series.
 //! - `plot.rs`: the figures, on any plotters backend.
@@ -15,6 +17,7 @@
 
 mod decimate;
 mod markdown;
+mod parquet;
 mod plot;
 mod run;
 #[cfg(test)]
@@ -78,23 +81,26 @@ impl FromStr for ImageFormat {
 /// What to draw and how.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ReportOptions {
-    /// Vehicle of the position and attitude figures (numbered from 1); the paper shows 2.
-    pub vehicle: u8,
+    /// Vehicle of the position and attitude figures (numbered from 1; the paper shows 2);
+    /// `None`: the first vehicle of the trace.
+    pub vehicle: Option<u8>,
     /// Image format.
     pub format: ImageFormat,
 }
 
 impl Default for ReportOptions {
     fn default() -> Self {
-        Self { vehicle: 2, format: ImageFormat::Png }
+        Self { vehicle: None, format: ImageFormat::Png }
     }
 }
 
-/// Why a report could not be made. Each names the file and the bad value.
+/// Why a report could not be made. Each names the file and the bad value. An operating
+/// system's error is the [`source`](std::error::Error::source) only, not repeated in the
+/// message, so a report of the whole chain (`{:#}`) says it once.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
     /// A file could not be read or written.
-    #[error("cannot access {}: {source}", .path.display())]
+    #[error("cannot access {}", .path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -112,6 +118,52 @@ pub enum ReportError {
         column: String,
         /// What is wrong and what is allowed.
         message: String,
+    },
+    /// A Parquet trace could not be read (not Parquet, no footer, corrupt).
+    #[error("{}: {message}", .path.display())]
+    Parquet {
+        /// The trace file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value of a Parquet trace is not what its column needs.
+    #[error("{}, row {row}, column `{column}`: {message}", .path.display())]
+    ParquetRow {
+        /// The trace file.
+        path: PathBuf,
+        /// 1-based row number.
+        row: usize,
+        /// Name of the column.
+        column: String,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+    /// The summary says its run wrote no trace.
+    #[error(
+        "{}: run {run_id} was written without a trace (simulate --no-trace), so there is nothing to draw",
+        .path.display()
+    )]
+    NoTrace {
+        /// The summary file.
+        path: PathBuf,
+        /// The summary's run id.
+        run_id: String,
+    },
+    /// The trace and the summary are of different runs.
+    #[error(
+        "{} is of run {trace_run}, but {} is of run {summary_run}: the two files are not of one run",
+        .trace.display(), .summary.display()
+    )]
+    RunMismatch {
+        /// The trace file.
+        trace: PathBuf,
+        /// Its run id.
+        trace_run: String,
+        /// The summary file.
+        summary: PathBuf,
+        /// Its run id.
+        summary_run: String,
     },
     /// The trace header lacks a column the report needs.
     #[error(
@@ -219,16 +271,18 @@ fn render_all(figures: &[(Figure<'_>, PathBuf)], format: ImageFormat) -> Result<
     })
 }
 
-/// Reads DIR/trace.csv and DIR/summary.json, writes the images and report.md into DIR;
-/// returns the paths written.
+/// Reads DIR/summary.json and the trace it names (DIR/trace.parquet, else DIR/trace.csv),
+/// writes the images and report.md into DIR; returns the paths written.
 ///
 /// Images: `formation`, `position` and `attitude` (the paper's Figs. 4–6, the last two for
-/// `options.vehicle`), `separation` and `errors`, as `.png` or `.svg`.
+/// `options.vehicle`, by default the trace's first), `separation` and `errors`, as `.png`
+/// or `.svg`.
 pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>, ReportError> {
     register_font()?;
     let run = Run::load(dir)?;
-    let index = run.trace.index_of(options.vehicle)?;
-    let vehicle = options.vehicle;
+    // A trace has at least one row, so a first vehicle.
+    let vehicle = options.vehicle.unwrap_or_else(|| run.trace.vehicles.first().map_or(0, |v| v.id));
+    let index = run.trace.index_of(vehicle)?;
     let figures = [
         (Figure::Formation(&run), "Formation: paths, shape and pair distances (paper Fig. 4)".to_string()),
         (
@@ -379,7 +433,7 @@ mod tests {
         assert_eq!("SVG".parse::<ImageFormat>().ok(), Some(ImageFormat::Svg));
         let error = "jpeg".parse::<ImageFormat>().expect_err("not a format").to_string();
         assert!(error.contains("jpeg") && error.contains("png, svg"), "{error}");
-        assert_eq!(ReportOptions::default().vehicle, 2);
+        assert_eq!(ReportOptions::default().vehicle, None);
     }
 
     #[test]

@@ -23,6 +23,15 @@ pub struct Summary {
     /// What produced the run: `simulate`, `fly`, ...
     #[serde(default)]
     pub source: String,
+    /// Id of the run, also in the file metadata of its `trace.parquet`: `report` refuses a
+    /// trace of another run. Empty in summaries written before ids existed.
+    #[serde(default)]
+    pub run_id: String,
+    /// The trace written with this summary: `parquet` (`trace.parquet`), `csv` (`trace.csv`)
+    /// or `none` (`simulate --no-trace`); empty in older summaries (`report` then looks
+    /// for `trace.parquet`, then `trace.csv`).
+    #[serde(default)]
+    pub trace_format: String,
     /// Settings of the run (guidance law, actuators, switching function, time step, ...).
     #[serde(default)]
     pub settings: Settings,
@@ -91,6 +100,8 @@ impl Summary {
         Summary {
             mission: mission.name.clone(),
             source: source.to_owned(),
+            run_id: String::new(),
+            trace_format: String::new(),
             settings,
             vehicle_ids: ids.clone(),
             t2_s: mission.formation.t2_s,
@@ -122,6 +133,13 @@ impl Summary {
             rotor_saturation_fraction,
         }
     }
+}
+
+/// A fresh run id: the UTC time of the call in nanoseconds and the process id, in hex
+/// (`18a2f3c4d5e6f708-3039`): unique across the runs of one machine.
+pub fn new_run_id() -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    format!("{nanos:x}-{:x}", std::process::id())
 }
 
 /// Settings of a run; the known ones are typed, any other key is kept in `other` and listed

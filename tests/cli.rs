@@ -1,11 +1,16 @@
-//! The `formation` binary end to end: `simulate` writes the trace and the summary in the
-//! documented schema, `check` accepts the paper's mission and refuses a too-close one with
-//! the pair and the time, and bad input gets a clear error and a non-zero status.
+//! The `formation` binary end to end: `simulate` writes the trace (Parquet or CSV) and the
+//! summary in the documented schema, `report` draws the same from either and only of one run,
+//! `check` accepts the paper's mission and refuses a too-close one with the pair and the time,
+//! and bad input gets a clear error, its OS error once, and a non-zero status.
 
 #[path = "common/scratch.rs"]
 mod scratch;
 
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 use scratch::Scratch;
 
@@ -27,9 +32,20 @@ fn scratch(name: &str) -> Scratch {
 #[test]
 fn simulate_writes_trace_and_summary() {
     let out = scratch("simulate");
-    let result =
-        formation(&["simulate", &paper(), "--out", out.to_str().unwrap(), "--duration", "0.5", "--actuators", "ideal"]);
+    let result = formation(&[
+        "simulate",
+        &paper(),
+        "--out",
+        out.to_str().unwrap(),
+        "--duration",
+        "0.5",
+        "--actuators",
+        "ideal",
+        "--trace-format",
+        "csv",
+    ]);
     assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    assert!(!out.join("trace.parquet").exists());
     let stdout = String::from_utf8_lossy(&result.stdout);
     assert!(stdout.contains("shape error") && stdout.contains("gsmc / ideal / sign"), "{stdout}");
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
@@ -96,4 +112,186 @@ fn bad_input_is_a_clear_error() {
     assert_eq!(result.status.code(), Some(2), "clap's usage error");
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert!(stderr.contains("`fast`") && stderr.contains("expected `off` or a wake-up latency in µs"), "{stderr}");
+}
+
+/// Rows and `formation.run_id` of a closed Parquet trace.
+fn parquet_rows_and_run_id(path: &Path) -> (usize, Option<String>) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).expect("a closed Parquet file");
+    let metadata = builder.metadata().file_metadata();
+    let run_id = metadata
+        .key_value_metadata()
+        .and_then(|kv| kv.iter().find(|p| p.key == "formation.run_id"))
+        .and_then(|p| p.value.clone());
+    (metadata.num_rows() as usize, run_id)
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn succeeds(result: &Output) -> String {
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    String::from_utf8_lossy(&result.stdout).into_owned()
+}
+
+#[test]
+fn the_parquet_trace_is_the_default_decimates_and_reports_like_the_csv() {
+    let parquet = scratch("parquet");
+    let csv = scratch("parquet-csv");
+    let common = ["--duration", "0.5", "--report"];
+    succeeds(&formation(&[&["simulate", &paper(), "--out", parquet.to_str().unwrap()][..], &common].concat()));
+    let (rows, run_id) = parquet_rows_and_run_id(&parquet.join("trace.parquet"));
+    assert_eq!(rows, 1500);
+    let written = summary(&parquet);
+    assert_eq!(written["trace_format"], "parquet");
+    assert_eq!(run_id.as_deref(), written["run_id"].as_str());
+    assert!(!parquet.join("trace.csv").exists());
+    succeeds(&formation(
+        &[&["simulate", &paper(), "--out", csv.to_str().unwrap(), "--trace-format", "csv"][..], &common].concat(),
+    ));
+    // One report from either format: the tables are the same to the last digit.
+    let report = |dir: &Path| std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert_eq!(report(&parquet), report(&csv));
+
+    // 100 Hz of a 1 kHz run: 50 steps of 3 vehicles; the metrics still see every step.
+    let decimated = scratch("decimated");
+    succeeds(&formation(&[
+        "simulate",
+        &paper(),
+        "--out",
+        decimated.to_str().unwrap(),
+        "--duration",
+        "0.5",
+        "--trace-rate-hz",
+        "100",
+    ]));
+    assert_eq!(parquet_rows_and_run_id(&decimated.join("trace.parquet")).0, 150);
+    let decimated_summary = summary(&decimated);
+    assert_eq!(decimated_summary["shape_error_max_m"], written["shape_error_max_m"]);
+    assert_eq!(decimated_summary["settings"]["trace_rate_hz"], 100.0);
+    let result = formation(&["simulate", &paper(), "--out", decimated.to_str().unwrap(), "--trace-rate-hz", "5000"]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(
+        !result.status.success() && stderr.contains("--trace-rate-hz 5000") && stderr.contains("1000 Hz"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_used_out_dir_is_refused_and_a_trace_is_drawn_only_with_its_own_summary() {
+    let dir = scratch("used");
+    let out = dir.to_str().unwrap();
+    succeeds(&formation(&["simulate", &paper(), "--out", out, "--duration", "0.3"]));
+    let gsmc = summary(&dir);
+    // A second run into the same directory is refused, naming what is there.
+    let result =
+        formation(&["simulate", &paper(), "--out", out, "--duration", "0.3", "--guidance", "pd-only", "--no-trace"]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1));
+    assert!(
+        stderr.contains("already holds a run") && stderr.contains("trace.parquet") && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert_eq!(summary(&dir)["run_id"], gsmc["run_id"], "nothing was touched");
+    // --force replaces the run: the old GSMC trace goes, the PD-only summary has none to draw.
+    succeeds(&formation(&[
+        "simulate",
+        &paper(),
+        "--out",
+        out,
+        "--duration",
+        "0.3",
+        "--guidance",
+        "pd-only",
+        "--no-trace",
+        "--force",
+    ]));
+    assert!(!dir.join("trace.parquet").exists());
+    let result = formation(&["report", out]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(!result.status.success() && stderr.contains("without a trace"), "{stderr}");
+    // A PD-only summary beside a GSMC trace (a file copied by hand): refused, both run ids
+    // named, never drawn under the other run's title.
+    let gsmc_dir = scratch("used-gsmc");
+    let pd_only_dir = scratch("used-pd-only");
+    succeeds(&formation(&["simulate", &paper(), "--out", gsmc_dir.to_str().unwrap(), "--duration", "0.3"]));
+    succeeds(&formation(&[
+        "simulate",
+        &paper(),
+        "--out",
+        pd_only_dir.to_str().unwrap(),
+        "--duration",
+        "0.3",
+        "--guidance",
+        "pd-only",
+    ]));
+    std::fs::copy(pd_only_dir.join("summary.json"), gsmc_dir.join("summary.json")).unwrap();
+    let result = formation(&["report", gsmc_dir.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    let pd_only_run = summary(&pd_only_dir)["run_id"].as_str().unwrap().to_owned();
+    assert!(!result.status.success() && stderr.contains("not of one run") && stderr.contains(&pd_only_run), "{stderr}");
+}
+
+#[test]
+fn report_draws_the_first_vehicle_of_the_trace_by_default() {
+    let dir = scratch("ids");
+    let mission = dir.join("ids.toml");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let text = std::fs::read_to_string(paper()).unwrap();
+    let renumbered =
+        text.replace("id = 1\n", "id = 5\n").replace("id = 2\n", "id = 6\n").replace("id = 3\n", "id = 7\n");
+    assert_ne!(text, renumbered);
+    std::fs::write(&mission, renumbered).unwrap();
+    let out = dir.join("run");
+    let stdout = succeeds(&formation(&[
+        "simulate",
+        mission.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--duration",
+        "0.3",
+        "--report",
+    ]));
+    assert!(stdout.contains("report: 6 files"), "{stdout}");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("vehicle 5"), "{report}");
+    let result = formation(&["report", out.to_str().unwrap(), "--vehicle", "2"]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("vehicle 2 is not in the trace") && stderr.contains("5, 6, 7"), "{stderr}");
+}
+
+#[test]
+fn an_os_error_is_printed_once() {
+    let result = formation(&["report", "/nonexistent-formation-run"]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1));
+    assert!(stderr.contains("/nonexistent-formation-run/summary.json"), "{stderr}");
+    assert_eq!(stderr.matches("(os error 2)").count(), 1, "{stderr}");
+}
+
+#[test]
+fn an_interrupted_simulation_closes_its_trace_and_exits_130() {
+    let dir = scratch("interrupted");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_formation"))
+        .args(["simulate", &paper(), "--out", dir.to_str().unwrap(), "--duration", "3000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("binary runs");
+    // The signal handler is installed before the trace file is created.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !dir.join("trace.parquet").exists() {
+        assert!(Instant::now() < deadline, "no trace.parquet after 30 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let exit = child.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert_eq!(exit.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let (rows, _) = parquet_rows_and_run_id(&dir.join("trace.parquet"));
+    assert!(stderr.contains(&format!("the {rows} rows")), "{stderr}");
 }

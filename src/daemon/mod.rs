@@ -33,6 +33,7 @@ use crate::link::codec::Identity;
 use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::Mission;
+use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings};
 use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
 use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
@@ -40,7 +41,7 @@ use flight::Flight;
 pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
 pub use links_report::{LinksReport, VehicleLinkReport};
 pub use outcome::{FlyError, FlyOutcome};
-use recorder::Recorder;
+use recorder::{Recorder, Recording, SummaryBuilder};
 
 /// Settings of one flight that are not in the mission.
 #[derive(Debug, Clone)]
@@ -59,9 +60,16 @@ pub struct FlyOptions {
     /// Bound the CPUs' wake-up latency to this many µs for the flight (`None`: leave the
     /// kernel's idle states alone); see [`crate::cpu_latency`].
     pub cpu_latency_us: Option<u32>,
-    /// Where the flight's files go (created if missing): `trace.csv`, `summary.json`,
-    /// `flight.tlog`, `links.json`, `outcome.json`.
+    /// Where the flight's files go (created if missing): `trace.parquet` (or `trace.csv`),
+    /// `summary.json`, `flight.tlog`, `links.json`, `outcome.json`.
     pub out_dir: PathBuf,
+    /// Format of the trace.
+    pub trace_format: TraceFormat,
+    /// Rows per vehicle per second in the trace, Hz, at most `rate_hz` (`None`: every
+    /// tick); the metrics and the summary use every tick.
+    pub trace_rate_hz: Option<f64>,
+    /// Id of the flight, in its summary and its Parquet trace.
+    pub run_id: String,
     /// Show the live status bar (a terminal); otherwise plain log lines.
     pub live_status: bool,
     /// What the vehicles' disturbance is, for the summary (`mission`, `none`, or unknown).
@@ -81,6 +89,9 @@ impl FlyOptions {
             busy_poll: false,
             cpu_latency_us: Some(0),
             out_dir,
+            trace_format: TraceFormat::default(),
+            trace_rate_hz: None,
+            run_id: crate::summary::new_run_id(),
             live_status: std::io::stderr().is_terminal(),
             disturbance_label: None,
             actuators_label: None,
@@ -120,7 +131,7 @@ pub struct FlyReport {
 /// Flies `mission` with one bound socket per vehicle (in mission order) until it completes,
 /// fails, or `shutdown` resolves (then every vehicle is put in HOLD: exit status 130). Must be
 /// called inside a multi-threaded tokio runtime. Everything is recorded in
-/// `options.out_dir`: `trace.csv`, `summary.json`, `flight.tlog`, `links.json`, `outcome.json`.
+/// `options.out_dir`: the trace, `summary.json`, `flight.tlog`, `links.json`, `outcome.json`.
 pub async fn run(
     mission: Mission,
     endpoints: Vec<VehicleEndpoint>,
@@ -202,20 +213,32 @@ fn start_links(
         .collect()
 }
 
-/// The recorder thread: `trace.csv`, the metrics, and `summary.json` every second.
+/// The recorder thread: the trace (no force or torque columns: the companion cannot measure
+/// them), the metrics, and `summary.json` every second.
 fn start_recorder(mission: &Mission, options: &FlyOptions, period_s: f64) -> Result<Recorder, FlyError> {
     let out = &options.out_dir;
     let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
     let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.formation.t2_s);
     let settings = fly_settings(mission, options, period_s);
+    let trace_settings = TraceSettings { format: options.trace_format, rate_hz: options.trace_rate_hz, wrench: false };
+    let metadata = TraceMetadata {
+        run_id: options.run_id.clone(),
+        mission: mission.name.clone(),
+        source: "fly".to_owned(),
+        guidance: settings.guidance.clone().unwrap_or_default(),
+        trace_rate_hz: options.trace_rate_hz,
+    };
+    let trace_path = out.join(options.trace_format.file_name());
+    let trace = TraceFile::create(out, &trace_settings, &metadata).map_err(output_error(&trace_path))?;
     let summary_mission = mission.clone();
-    Recorder::start(
-        out,
-        mission.vehicles.len(),
-        metrics,
-        Box::new(move |m, finals| Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")),
-    )
-    .map_err(output_error(&out.join("trace.csv")))
+    let (run_id, trace_format) = (options.run_id.clone(), options.trace_format.to_string());
+    let summary: SummaryBuilder = Box::new(move |m, finals| Summary {
+        run_id: run_id.clone(),
+        trace_format: trace_format.clone(),
+        ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
+    });
+    Recorder::start(Box::new(trace), out.join("summary.json"), mission.vehicles.len(), metrics, summary)
+        .map_err(output_error(&trace_path))
 }
 
 /// The control loop's clock for `options`.
@@ -265,6 +288,9 @@ async fn stop(
         .and_then(|r| r.ok())
         .unwrap_or_else(|| control.status());
     let recording = tokio::task::spawn_blocking(move || recorder.finish()).await.ok();
+    if let Some(Ok(Recording { trace_error: Some(error), rows, .. })) = &recording {
+        tracing::warn!("the trace stopped after {rows} rows: {error} (docs/TRACE.md says what it keeps)");
+    }
     let summary = match recording {
         Some(Ok(r)) if status.mission_t_s.is_some() => Some(r.summary),
         Some(Err(e)) => {
@@ -289,6 +315,9 @@ fn fly_settings(mission: &Mission, options: &FlyOptions, period_s: f64) -> Setti
     other.insert("pacing".to_owned(), serde_json::json!(if options.lockstep { "lockstep" } else { "realtime" }));
     other.insert("rate_hz".to_owned(), serde_json::json!(options.rate_hz));
     other.insert("hold_s".to_owned(), serde_json::json!(mission.fly.hold_s));
+    if let Some(rate_hz) = options.trace_rate_hz {
+        other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
+    }
     Settings {
         guidance: Some("gsmc".to_owned()),
         actuators: options.actuators_label.clone(),

@@ -1,11 +1,13 @@
-//! The flight recorder: a thread that turns the control loop's ticks into `trace.csv` rows
-//! (the `simulate` schema, wrench columns empty) and the run metrics, and rewrites
-//! `summary.json` every second, so the control thread never formats text or touches a file and
-//! a killed daemon still leaves a summary at most a second old.
+//! The flight recorder: a thread that turns the control loop's ticks into trace rows (the
+//! `simulate` schema without the wrench, [`crate::record`]) and the run metrics, and rewrites
+//! `summary.json` every second, so the control thread never encodes a row or touches a file
+//! and a killed daemon still leaves a summary at most a second old.
+//!
+//! A trace that fails to write (a full disk) is reported when it happens and closed as far
+//! as it can be; the recorder goes on with the metrics and the summary.
 
-use std::fs::File;
-use std::io::{self, BufWriter};
-use std::path::{Path, PathBuf};
+use std::io;
+use std::path::PathBuf;
 use std::sync::mpsc::{self, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -16,7 +18,7 @@ use nalgebra::Vector3;
 
 use crate::guidance::Command;
 use crate::metrics::{MetricsAccumulator, RunMetrics};
-use crate::record::{TraceRow, TraceWriter};
+use crate::record::{TraceRow, TraceSink};
 use crate::shaper::Reference;
 use crate::summary::Summary;
 use crate::sync::lock;
@@ -29,7 +31,7 @@ pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 /// each wake-up can preempt the control thread on a small machine; polling wakes it 50 times.
 pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
-/// One vehicle at one tick: one row of `trace.csv`.
+/// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]
 pub struct RowRecord {
     /// The vehicle's system id.
@@ -71,8 +73,10 @@ pub struct Recording {
     pub final_positions_m: Vec<Vector3<f64>>,
     /// The summary, as last written to `summary.json`.
     pub summary: Summary,
-    /// Rows written to `trace.csv`.
+    /// Rows written to the trace.
     pub rows: u64,
+    /// Why the trace stopped before the end (the rows after it were not written).
+    pub trace_error: Option<String>,
 }
 
 /// The recorder thread and its queue.
@@ -91,26 +95,24 @@ type SpareRows = Arc<Mutex<Vec<Vec<RowRecord>>>>;
 const SPARE_ROWS_MAX: usize = 64;
 
 impl Recorder {
-    /// Creates `trace.csv` in `dir` and starts the thread.
+    /// Starts the thread, writing into `trace` (closed at the end) and `summary_path`.
     pub fn start(
-        dir: &Path,
+        trace: Box<dyn TraceSink + Send>,
+        summary_path: PathBuf,
         vehicles: usize,
         metrics: MetricsAccumulator,
         summary: SummaryBuilder,
     ) -> io::Result<Recorder> {
-        let trace_path = dir.join("trace.csv");
-        let summary_path = dir.join("summary.json");
-        let file = File::create(&trace_path)?;
-        let trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?;
         let (tx, rx) = mpsc::channel();
         let spare = SpareRows::default();
         let thread_spare = spare.clone();
         let thread = std::thread::Builder::new().name("formation-recorder".into()).spawn(move || {
-            let recording = record(rx, thread_spare, trace, metrics, summary, summary_path, vehicles);
-            // Said when it happens (a full disk, say), not only when the flight ends:
-            // the flight goes on, the ticks queued from now on are dropped.
+            let state = RecorderState::new(trace, metrics, vehicles);
+            let recording = record(rx, thread_spare, state, summary, &summary_path);
+            // Said when it happens, not only when the flight ends: the flight goes on, the
+            // ticks queued from now on are dropped.
             if let Err(error) = &recording {
-                tracing::error!("trace.csv / summary.json: {error}; no more rows are recorded");
+                tracing::error!("{}: {error}; no more ticks are recorded", summary_path.display());
             }
             recording
         })?;
@@ -171,17 +173,108 @@ fn write_summary(path: &PathBuf, summary: &Summary) -> io::Result<()> {
     std::fs::rename(&temporary, path)
 }
 
+/// What the recorder thread holds: the trace while it writes, the metrics so far.
+struct RecorderState {
+    trace: Option<Box<dyn TraceSink + Send>>,
+    trace_error: Option<String>,
+    rows: u64,
+    metrics: MetricsAccumulator,
+    vehicles: usize,
+    positions: Vec<Vector3<f64>>,
+    finals: Vec<Vector3<f64>>,
+}
+
+impl RecorderState {
+    fn new(trace: Box<dyn TraceSink + Send>, metrics: MetricsAccumulator, vehicles: usize) -> Self {
+        Self {
+            trace: Some(trace),
+            trace_error: None,
+            rows: 0,
+            metrics,
+            vehicles,
+            positions: vec![Vector3::zeros(); vehicles],
+            finals: vec![Vector3::zeros(); vehicles],
+        }
+    }
+
+    /// One tick into the trace and, inside the metrics window, the metrics.
+    fn tick(&mut self, tick: &TickRecord) {
+        for (slot, row) in tick.rows.iter().enumerate().take(self.vehicles) {
+            self.trace_row(tick.t_s, row);
+            if tick.in_metrics {
+                self.metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
+                self.positions[slot] = row.state.position_m;
+            }
+        }
+        if tick.in_metrics && tick.rows.len() == self.vehicles {
+            self.metrics.record_formation(tick.t_s, &self.positions);
+            self.finals.clone_from(&self.positions);
+        }
+    }
+
+    fn trace_row(&mut self, t_s: f64, row: &RowRecord) {
+        let Some(trace) = self.trace.as_mut() else {
+            return;
+        };
+        let written = trace.write(&TraceRow {
+            t_s,
+            vehicle: row.vehicle,
+            state: &row.state,
+            reference: &row.reference,
+            command: &row.command,
+            wrench: None,
+            sliding: Some(&row.command.sliding),
+        });
+        if let Err(error) = written {
+            self.stop_trace(error);
+        }
+    }
+
+    /// Flushes the trace (CSV rows reach the file); a failure stops it.
+    fn flush_trace(&mut self) {
+        if let Some(Err(error)) = self.trace.as_mut().map(|t| t.flush()) {
+            self.stop_trace(error);
+        }
+    }
+
+    /// Reports a trace failure once, closes what can be closed, and writes no more rows.
+    fn stop_trace(&mut self, error: io::Error) {
+        tracing::error!("writing the trace failed: {error}; the flight goes on, unrecorded from here");
+        if let Some(mut trace) = self.trace.take() {
+            self.rows = trace.rows();
+            let _ = trace.close();
+        }
+        self.trace_error = Some(error.to_string());
+    }
+
+    /// Closes the trace and returns the recording.
+    fn finish(mut self, summary: &SummaryBuilder) -> Recording {
+        if let Some(mut trace) = self.trace.take() {
+            self.rows = trace.rows();
+            if let Err(error) = trace.close() {
+                tracing::error!("closing the trace failed: {error}");
+                self.trace_error = Some(error.to_string());
+            }
+        }
+        let run = self.metrics.finish();
+        let summary = summary(&run, &self.finals);
+        Recording {
+            metrics: run,
+            final_positions_m: self.finals,
+            summary,
+            rows: self.rows,
+            trace_error: self.trace_error,
+        }
+    }
+}
+
 fn record(
     rx: mpsc::Receiver<Message>,
     spare: SpareRows,
-    mut trace: TraceWriter<BufWriter<File>>,
-    mut metrics: MetricsAccumulator,
+    mut state: RecorderState,
     summary: SummaryBuilder,
-    summary_path: PathBuf,
-    vehicles: usize,
+    summary_path: &PathBuf,
 ) -> io::Result<Recording> {
-    let mut positions = vec![Vector3::zeros(); vehicles];
-    let mut finals = vec![Vector3::zeros(); vehicles];
     let mut last_flush = Instant::now();
     loop {
         loop {
@@ -189,32 +282,12 @@ fn record(
                 Ok(Message::Tick(tick)) => tick,
                 Err(TryRecvError::Empty) => break,
                 Ok(Message::Finish) | Err(TryRecvError::Disconnected) => {
-                    trace.flush()?;
-                    let run = metrics.finish();
-                    let summary = summary(&run, &finals);
-                    write_summary(&summary_path, &summary)?;
-                    return Ok(Recording { metrics: run, final_positions_m: finals, summary, rows: trace.rows() });
+                    let recording = state.finish(&summary);
+                    write_summary(summary_path, &recording.summary)?;
+                    return Ok(recording);
                 }
             };
-            for (slot, row) in tick.rows.iter().enumerate().take(vehicles) {
-                trace.write(&TraceRow {
-                    t_s: tick.t_s,
-                    vehicle: row.vehicle,
-                    state: &row.state,
-                    reference: &row.reference,
-                    command: &row.command,
-                    wrench: None,
-                    sliding: Some(&row.command.sliding),
-                })?;
-                if tick.in_metrics {
-                    metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
-                    positions[slot] = row.state.position_m;
-                }
-            }
-            if tick.in_metrics && tick.rows.len() == vehicles {
-                metrics.record_formation(tick.t_s, &positions);
-                finals.clone_from(&positions);
-            }
+            state.tick(&tick);
             let mut rows = tick.rows;
             rows.clear();
             let mut spare = lock(&spare);
@@ -224,9 +297,63 @@ fn record(
         }
         if last_flush.elapsed() >= FLUSH_PERIOD {
             last_flush = Instant::now();
-            trace.flush()?;
-            write_summary(&summary_path, &summary(&metrics.finish(), &finals))?;
+            state.flush_trace();
+            write_summary(summary_path, &summary(&state.metrics.finish(), &state.finals))?;
         }
         std::thread::sleep(BATCH_PERIOD);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use formation_sitl::plant::RigidBodyState;
+    use nalgebra::{UnitQuaternion, Vector3, Vector6};
+
+    use super::*;
+    use crate::record::testing::{still_reference, FullAfter};
+    use crate::record::{ParquetTraceWriter, TraceMetadata};
+
+    fn row(vehicle: u8, x_m: f64) -> RowRecord {
+        let state = RigidBodyState::at_rest(Vector3::new(x_m, 0.0, 10.0), UnitQuaternion::identity());
+        RowRecord {
+            vehicle,
+            state,
+            reference: still_reference(state.position_m),
+            command: Command {
+                position_m: state.position_m,
+                attitude_mrp: Vector3::zeros(),
+                sliding: Vector6::zeros(),
+            },
+        }
+    }
+
+    #[test]
+    fn a_full_disk_stops_the_trace_but_not_the_metrics_and_is_reported() {
+        let dir = std::env::temp_dir().join(format!("formation-recorder-full-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        let trace =
+            ParquetTraceWriter::with_row_groups(FullAfter { budget: 30_000 }, &TraceMetadata::default(), false, 500)
+                .expect("writer");
+        let summary: SummaryBuilder =
+            Box::new(|_, _| serde_json::from_str(r#"{"t2_s": 3, "pairs": []}"#).expect("summary"));
+        let metrics = MetricsAccumulator::new(2, Vec::new(), 3.0);
+        let recorder = Recorder::start(Box::new(trace), dir.join("summary.json"), 2, metrics, summary).expect("starts");
+        let sender = recorder.sender();
+        let ticks: u32 = 20_000;
+        for k in 0..ticks {
+            let mut rows = sender.rows_buffer(2);
+            rows.extend([row(1, f64::from(k)), row(2, -f64::from(k))]);
+            sender.tick(TickRecord { t_s: f64::from(k) * 1e-3, in_metrics: true, rows });
+        }
+        let recording = recorder.finish().expect("the recorder goes on after the trace fails");
+        let error = recording.trace_error.expect("the failure is reported");
+        assert!(error.contains("No space left on device") && error.matches("os error 28").count() == 1, "{error}");
+        assert!(recording.rows > 0 && recording.rows < 2 * u64::from(ticks), "{} rows", recording.rows);
+        // The metrics saw every tick, after the failure too.
+        let last = f64::from(ticks - 1);
+        assert_eq!(recording.final_positions_m[0].x, last);
+        assert_eq!(recording.final_positions_m[1].x, -last);
+        assert!(dir.join("summary.json").exists());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
+use crate::record::{TraceFormat, TRACE_FILES};
 use crate::summary::Summary;
 
 /// A run directory, read and digested.
@@ -18,7 +19,7 @@ pub(crate) struct Run {
     pub dir: PathBuf,
     /// `summary.json`.
     pub summary: Summary,
-    /// `trace.csv`.
+    /// The trace (`trace.parquet` or `trace.csv`).
     pub trace: Trace,
     /// Legend label: the settings, e.g. `gsmc / rotors / sign`, or the directory name.
     pub label: String,
@@ -47,14 +48,27 @@ pub(crate) struct Run {
 }
 
 impl Run {
-    /// Reads `dir/trace.csv` and `dir/summary.json`.
+    /// Reads `dir/summary.json` and the trace of its run (see [`trace_path`]), and checks
+    /// that both are of one run when both carry a run id.
     pub(crate) fn load(dir: &Path) -> Result<Self, ReportError> {
         let summary_path = dir.join("summary.json");
         let text = std::fs::read_to_string(&summary_path)
             .map_err(|source| ReportError::Io { path: summary_path.clone(), source })?;
         let summary: Summary = serde_json::from_str(&text)
             .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
-        let trace = Trace::read(&dir.join("trace.csv"))?;
+        let trace_path = trace_path(dir, &summary)?;
+        let trace = Trace::read(&trace_path)?;
+        match &trace.run_id {
+            Some(trace_run) if !summary.run_id.is_empty() && *trace_run != summary.run_id => {
+                return Err(ReportError::RunMismatch {
+                    trace: trace_path,
+                    trace_run: trace_run.clone(),
+                    summary: summary_path,
+                    summary_run: summary.run_id.clone(),
+                })
+            }
+            _ => {}
+        }
         Self::new(dir, summary, trace)
     }
 
@@ -114,6 +128,21 @@ impl Run {
     /// Index in the trace of vehicle `id`.
     pub(crate) fn index(&self, id: u8) -> Option<usize> {
         self.trace.index_of(id).ok()
+    }
+}
+
+/// The trace of the summary's run: the file its `trace_format` names; for a summary that
+/// names none, `trace.parquet` if there is one, else `trace.csv`.
+fn trace_path(dir: &Path, summary: &Summary) -> Result<PathBuf, ReportError> {
+    match summary.trace_format.as_str() {
+        "none" => Err(ReportError::NoTrace { path: dir.join("summary.json"), run_id: summary.run_id.clone() }),
+        "parquet" => Ok(dir.join(TraceFormat::Parquet.file_name())),
+        "csv" => Ok(dir.join(TraceFormat::Csv.file_name())),
+        _ => Ok(TRACE_FILES
+            .iter()
+            .map(|name| dir.join(name))
+            .find(|path| path.exists())
+            .unwrap_or_else(|| dir.join(TraceFormat::Parquet.file_name()))),
     }
 }
 

@@ -1,4 +1,5 @@
-//! Reading `trace.csv` into per-vehicle columns, fast and with precise errors.
+//! Reading a trace into per-vehicle columns, fast and with precise errors: `trace.csv` here,
+//! `trace.parquet` in `parquet.rs`, both through [`TraceBuilder`].
 //!
 //! Columns are found by header name, so a reordered or extended trace still reads and a
 //! missing one is named. Only the columns the report draws are parsed (a trace of 100 000
@@ -12,7 +13,7 @@ use std::path::Path;
 use super::ReportError;
 
 /// Parsed columns, in slot order: (header name, may be empty or missing).
-const COLUMNS: [(&str, bool); 28] = [
+pub(super) const COLUMNS: [(&str, bool); 28] = [
     ("t_s", false),
     ("vehicle", false),
     ("x_m", false),
@@ -42,8 +43,8 @@ const COLUMNS: [(&str, bool); 28] = [
     ("torque_y_nm", true),
     ("torque_z_nm", true),
 ];
-const SLOT_T: usize = 0;
-const SLOT_VEHICLE: usize = 1;
+pub(super) const SLOT_T: usize = 0;
+pub(super) const SLOT_VEHICLE: usize = 1;
 const SLOT_POSITION: usize = 2;
 const SLOT_QUATERNION: usize = 5;
 const SLOT_REF_POSITION: usize = 9;
@@ -52,7 +53,7 @@ const SLOT_CMD_POSITION: usize = 16;
 const SLOT_CMD_MRP: usize = 19;
 const SLOT_FORCE: usize = 22;
 const SLOT_TORQUE: usize = 25;
-const SLOTS: usize = COLUMNS.len();
+pub(super) const SLOTS: usize = COLUMNS.len();
 /// Marks a header field the report does not read.
 const UNUSED: usize = usize::MAX;
 
@@ -128,11 +129,16 @@ pub struct Trace {
     pub vehicles: Vec<VehicleTrace>,
     /// Number of data rows read.
     pub rows: usize,
+    /// The run id the file carries (Parquet metadata; a CSV trace has none).
+    pub run_id: Option<String>,
 }
 
 impl Trace {
-    /// Reads and parses `path`.
+    /// Reads `path`: Parquet when its name ends in `.parquet`, CSV otherwise.
     pub fn read(path: &Path) -> Result<Self, ReportError> {
+        if path.extension().is_some_and(|e| e == "parquet") {
+            return super::parquet::read(path);
+        }
         let text =
             std::fs::read_to_string(path).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })?;
         Self::parse(path, &text)
@@ -174,26 +180,9 @@ impl Trace {
         let header = header.strip_prefix('\u{feff}').unwrap_or(header);
         let names: Vec<&str> = header.split(',').map(str::trim).collect();
 
-        // Which slot each header field fills, and the last field a row must reach.
-        let mut slot_of_field = vec![UNUSED; names.len()];
-        let mut last_needed_field = 0;
-        for (slot, (name, optional)) in COLUMNS.iter().enumerate() {
-            match names.iter().position(|n| n == name) {
-                Some(field) => {
-                    slot_of_field[field] = slot;
-                    last_needed_field = last_needed_field.max(field);
-                }
-                None if *optional => {}
-                None => {
-                    return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: (*name).to_string() })
-                }
-            }
-        }
+        let (slot_of_field, last_needed_field) = slots_of_fields(path, &names)?;
 
-        let mut vehicles: Vec<VehicleTrace> = Vec::new();
-        // Vehicle number → index in `vehicles`; a table, since it is looked up every row.
-        let mut index_of_id = [usize::MAX; 256];
-        let mut rows = 0;
+        let mut builder = TraceBuilder::default();
         for (index, raw) in lines.enumerate() {
             // 1-based, and the header is line 1.
             let line_no = index + 2;
@@ -247,46 +236,88 @@ impl Trace {
                 ));
             }
             debug_assert!(fields > last_needed_field);
+            builder.push(vehicle, &row).map_err(|(column, message)| csv_error(line_no, column, message))?;
+        }
+        builder.finish(path, None)
+    }
+}
 
-            let slot = &mut index_of_id[usize::from(vehicle)];
-            if *slot == usize::MAX {
-                *slot = vehicles.len();
-                vehicles.push(VehicleTrace::new(vehicle));
+/// Which slot each header field fills ([`UNUSED`] for the others), and the last field a row
+/// must reach; an error names a required column the header lacks.
+fn slots_of_fields(path: &Path, names: &[&str]) -> Result<(Vec<usize>, usize), ReportError> {
+    let mut slot_of_field = vec![UNUSED; names.len()];
+    let mut last_needed_field = 0;
+    for (slot, (name, optional)) in COLUMNS.iter().enumerate() {
+        match names.iter().position(|n| n == name) {
+            Some(field) => {
+                slot_of_field[field] = slot;
+                last_needed_field = last_needed_field.max(field);
             }
-            let target = &mut vehicles[*slot];
-            let t_s = row[SLOT_T];
-            if !t_s.is_finite() {
-                return Err(csv_error(
-                    line_no,
+            None if *optional => {}
+            None => return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: (*name).to_string() }),
+        }
+    }
+    Ok((slot_of_field, last_needed_field))
+}
+
+/// Rows gathered by vehicle as they are read, each checked: finite time, in time order per
+/// vehicle. Shared by the CSV and Parquet readers, which report a bad row by line or by row.
+#[derive(Debug)]
+pub(super) struct TraceBuilder {
+    vehicles: Vec<VehicleTrace>,
+    /// Vehicle number → index in `vehicles`; a table, since it is looked up every row.
+    index_of_id: [usize; 256],
+    rows: usize,
+}
+
+impl Default for TraceBuilder {
+    fn default() -> Self {
+        Self { vehicles: Vec::new(), index_of_id: [usize::MAX; 256], rows: 0 }
+    }
+}
+
+impl TraceBuilder {
+    /// Adds one row of slot values (the vehicle slot is ignored) of vehicle `vehicle`; an
+    /// error names the column and what is wrong.
+    pub(super) fn push(&mut self, vehicle: u8, row: &[f64; SLOTS]) -> Result<(), (&'static str, String)> {
+        let slot = &mut self.index_of_id[usize::from(vehicle)];
+        if *slot == usize::MAX {
+            *slot = self.vehicles.len();
+            self.vehicles.push(VehicleTrace::new(vehicle));
+        }
+        let target = &mut self.vehicles[*slot];
+        let t_s = row[SLOT_T];
+        if !t_s.is_finite() {
+            return Err((COLUMNS[SLOT_T].0, format!("time `{t_s}` is not a finite number of seconds")));
+        }
+        // Decimation and resampling need each vehicle's samples in time order.
+        if let Some(&previous_s) = target.columns[SLOT_T].last() {
+            if t_s < previous_s {
+                return Err((
                     COLUMNS[SLOT_T].0,
-                    format!("time `{t_s}` is not a finite number of seconds"),
+                    format!(
+                        "time {t_s} s of vehicle {vehicle} is before its previous sample \
+                         at {previous_s} s; rows must be in time order"
+                    ),
                 ));
             }
-            // Decimation and resampling need each vehicle's samples in time order.
-            if let Some(&previous_s) = target.columns[SLOT_T].last() {
-                if t_s < previous_s {
-                    return Err(csv_error(
-                        line_no,
-                        COLUMNS[SLOT_T].0,
-                        format!(
-                            "time {t_s} s of vehicle {vehicle} is before its previous sample \
-                             at {previous_s} s; rows must be in time order"
-                        ),
-                    ));
-                }
-            }
-            for (slot, value) in row.iter().enumerate() {
-                if slot != SLOT_VEHICLE {
-                    target.columns[slot].push(*value);
-                }
-            }
-            rows += 1;
         }
-        if rows == 0 {
+        for (slot, value) in row.iter().enumerate() {
+            if slot != SLOT_VEHICLE {
+                target.columns[slot].push(*value);
+            }
+        }
+        self.rows += 1;
+        Ok(())
+    }
+
+    /// The trace of the rows pushed, vehicles sorted; an error when there is none.
+    pub(super) fn finish(mut self, path: &Path, run_id: Option<String>) -> Result<Trace, ReportError> {
+        if self.rows == 0 {
             return Err(ReportError::EmptyTrace { path: path.to_path_buf() });
         }
-        vehicles.sort_by_key(|v| v.id);
-        Ok(Self { vehicles, rows })
+        self.vehicles.sort_by_key(|v| v.id);
+        Ok(Trace { vehicles: self.vehicles, rows: self.rows, run_id })
     }
 }
 

@@ -150,3 +150,11 @@ pub fn expected_finals(mission: &Mission) -> Vec<nalgebra::Vector3<f64>> {
         .map(|v| mission.formation.final_position_m + mission.formation.final_attitude * v.offset_m)
         .collect()
 }
+
+/// Rows of a closed `trace.parquet` (from its footer; panics when it has none).
+pub fn parquet_rows(path: &Path) -> usize {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap_or_else(|e| panic!("{} is not a closed Parquet file: {e}", path.display()));
+    builder.metadata().file_metadata().num_rows() as usize
+}

@@ -198,6 +198,10 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
     // The daemon's recording survives a SIGKILL: flushed at least every second.
     assert!(dir.join("run/summary.json").exists());
     assert!(std::fs::metadata(dir.join("run/flight.tlog")).unwrap().len() > 0);
+    // The Parquet trace never got its footer (docs/TRACE.md): `report` says so by name.
+    let report = Command::new(env!("CARGO_BIN_EXE_formation")).arg("report").arg(dir.join("run")).output().unwrap();
+    let stderr = String::from_utf8_lossy(&report.stderr);
+    assert!(!report.status.success() && stderr.contains("no Parquet footer"), "{stderr}");
     let _ = sitl.0.kill();
 }
 
@@ -222,8 +226,8 @@ fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
     assert_eq!(exit.code(), Some(130));
     let outcome = std::fs::read_to_string(dir.join("outcome.json")).unwrap();
     assert!(outcome.contains("interrupted"), "{outcome}");
-    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
-    assert!(trace.lines().count() > 3, "the trace holds what was flown");
+    // Closed on the way out: its footer is there, with what was flown.
+    assert!(common::parquet_rows(&dir.join("trace.parquet")) > 3, "the trace holds what was flown");
     assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 0);
     assert!(dir.join("summary.json").exists());
 }

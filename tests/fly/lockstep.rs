@@ -30,9 +30,16 @@ fn paper_mission_in_lockstep_matches_simulate_and_repeats_exactly() {
     assert_eq!(summary.source, "fly");
 
     let second = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-lockstep-2");
-    let a = std::fs::read_to_string(first.report.out_dir.join("summary.json")).unwrap();
-    let b = std::fs::read_to_string(second.report.out_dir.join("summary.json")).unwrap();
-    assert_eq!(a, b, "two lockstep runs give identical summaries");
+    // Identical but for the run id, which is each run's own.
+    let without_run_id = |run: &common::Flown| {
+        let text = std::fs::read_to_string(run.report.out_dir.join("summary.json")).unwrap();
+        let mut summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let run_id = summary["run_id"].take();
+        assert!(run_id.as_str().is_some_and(|id| !id.is_empty()), "{text}");
+        summary
+    };
+    assert_eq!(without_run_id(&first), without_run_id(&second), "two lockstep runs give identical summaries");
+    assert_ne!(first.report.summary.as_ref().unwrap().run_id, second.report.summary.as_ref().unwrap().run_id);
 
     // The tlog holds every setpoint sent: pymavlink reads it back.
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/interop/tlog_readback.py");

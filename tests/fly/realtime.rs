@@ -30,8 +30,7 @@ fn short_real_time_flight_completes_and_records() {
     }
     // Recorded: the trace (one row per vehicle per tick), the summary, the tlog, links.json.
     let dir = &report.out_dir;
-    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
-    let rows = trace.lines().count() - 1;
+    let rows = common::parquet_rows(&dir.join("trace.parquet"));
     let ticks = ((mission.fly.duration_s + mission.fly.hold_s) * mission.guidance.rate_hz) as usize;
     assert!(rows >= 3 * ticks * 9 / 10, "{rows} rows for {ticks} ticks");
     assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 100_000);
