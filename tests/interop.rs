@@ -1,22 +1,32 @@
-//! Interoperability with stock MAVLink clients (issue 5): runs `tests/interop/run.sh`, which
-//! flies vehicle 1 of `formation sitl config/paper.toml --disturbance none` with a pymavlink
-//! script and with MAVSDK (the real C++ core), each against a fresh SITL process in real time.
+//! Interoperability with stock tools: `tests/interop/run.sh` flies vehicle 1 of
+//! `formation sitl config/paper.toml --disturbance none` with a pymavlink script and with
+//! MAVSDK (the real C++ core), each against a fresh SITL process in real time; and
+//! `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with pandas and polars.
 //!
-//! Needs `pip install pymavlink 'mavsdk>=4'`. Without them the test says so and passes on a
-//! developer machine; with `CI` set (as `.ci/run` does, after installing them) it fails.
+//! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
+//! so and passes on a developer machine; with `CI` set (as `.ci/run` does, after installing
+//! them) it fails.
 
+#[path = "common/scratch.rs"]
+mod scratch;
+
+use std::path::Path;
 use std::process::Command;
+
+/// Whether `python3 -c "import MODULES"` works; without, a skip message naming `install`
+/// (a failure under `CI`).
+fn python_has(modules: &str, install: &str) -> bool {
+    let found = Command::new("python3").args(["-c", &format!("import {modules}")]).status().is_ok_and(|s| s.success());
+    if !found {
+        assert!(std::env::var_os("CI").is_none(), "CI is set but {modules} cannot be imported ({install})");
+        eprintln!("skipped: {modules} not installed ({install})");
+    }
+    found
+}
 
 #[test]
 fn pymavlink_and_mavsdk_fly_the_sitl() {
-    let have_clients =
-        Command::new("python3").args(["-c", "import pymavlink, mavsdk.asyncio"]).status().is_ok_and(|s| s.success());
-    if !have_clients {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI is set but pymavlink / mavsdk >= 4 are not installed (pip install pymavlink 'mavsdk>=4')"
-        );
-        eprintln!("skipped: pymavlink and mavsdk >= 4 not installed (pip install pymavlink 'mavsdk>=4')");
+    if !python_has("pymavlink, mavsdk.asyncio", "pip install pymavlink 'mavsdk>=4'") {
         return;
     }
     let sitl = format!("{} sitl config/paper.toml --disturbance none", env!("CARGO_BIN_EXE_formation"));
@@ -30,4 +40,38 @@ fn pymavlink_and_mavsdk_fly_the_sitl() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "interop failed:\n{stdout}\n{stderr}");
     assert!(stdout.contains("interop: 2 passed, 0 failed"), "{stdout}\n{stderr}");
+}
+
+#[test]
+fn pandas_and_polars_read_the_parquet_trace() {
+    if !python_has("pandas, pyarrow, polars", "pip install pandas pyarrow polars") {
+        return;
+    }
+    let root = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "interop-trace");
+    let simulate = |name: &str, format: &str| {
+        let out = root.join(name);
+        let output = Command::new(env!("CARGO_BIN_EXE_formation"))
+            .args(["simulate", "config/paper.toml", "--duration", "1", "--trace-format", format, "--out"])
+            .arg(&out)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .expect("formation runs");
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        out
+    };
+    let parquet = simulate("parquet", "parquet");
+    let csv = simulate("csv", "csv");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(parquet.join("summary.json")).expect("summary")).expect("json");
+    let output = Command::new("python3")
+        .arg("tests/interop/trace_parquet.py")
+        .arg(parquet.join("trace.parquet"))
+        .arg(csv.join("trace.csv"))
+        .arg(summary["run_id"].as_str().expect("a run id"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("rows 3000, columns 40") && stdout.contains("trace_parquet: ok"), "{stdout}");
 }
