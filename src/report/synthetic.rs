@@ -43,11 +43,12 @@ impl Default for SyntheticRun {
     }
 }
 
-/// xorshift64*: deterministic and dependency-free.
-struct Rng(u64);
+/// xorshift64*: deterministic and dependency-free (the trace benchmark's noise too).
+pub struct Rng(pub u64);
 
 impl Rng {
-    fn unit(&mut self) -> f64 {
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
         self.0 ^= self.0 >> 12;
         self.0 ^= self.0 << 25;
         self.0 ^= self.0 >> 27;
