@@ -7,8 +7,6 @@
 
 pub mod link;
 
-use std::io::Write;
-
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::plant::Integrator;
 use formation_sitl::plant::{apply_ground_contact, RigidBodyState, Wrench};
@@ -19,7 +17,7 @@ use nalgebra::Vector3;
 use crate::guidance::{self, Command, GuidanceGains, GuidanceMode, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
-use crate::record::{TraceRow, TraceWriter};
+use crate::record::{TraceRow, TraceSink};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
 use crate::summary::{Settings, Summary};
 use link::{Law, LinkedVehicle};
@@ -177,12 +175,12 @@ pub fn initial_vehicles(mission: &Mission, model: &VehicleModel) -> Vec<ClosedLo
         .collect()
 }
 
-/// Runs the closed loop; rows go to `trace` when given. Returns the summary even when the
-/// trace is not written.
+/// Runs the closed loop; rows go to `trace` when given (flushed, not closed: the caller
+/// closes it on every path). Returns the summary even when the trace is not written.
 pub fn run(
     mission: &Mission,
     options: &SimulationOptions,
-    trace: Option<&mut TraceWriter<impl Write>>,
+    trace: Option<&mut impl TraceSink>,
 ) -> Result<Summary, SimulateError> {
     let model = vehicle_model(mission, options)?;
     let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };
@@ -199,12 +197,12 @@ pub fn run(
 }
 
 /// The paper's loop: at every step the command is computed from the exact state.
-fn run_exact<W: Write>(
+fn run_exact<T: TraceSink>(
     initial: &[ClosedLoopVehicle],
     model: &VehicleModel,
     gains: &GuidanceGains,
     options: &SimulationOptions,
-    record: &mut RunRecord<'_, W>,
+    record: &mut RunRecord<'_, T>,
 ) -> Result<(), SimulateError> {
     let mut vehicles = initial.to_vec();
     for k in 0..record.steps {
@@ -222,14 +220,14 @@ fn run_exact<W: Write>(
 
 /// The loop over a modelled link ([`link`]): samples every period, delays, losses, float32
 /// rounding, and the law flown from the first step after its command arrives.
-fn run_linked<W: Write>(
+fn run_linked<T: TraceSink>(
     mission: &Mission,
     initial: &[ClosedLoopVehicle],
     model: &VehicleModel,
     gains: &GuidanceGains,
     options: &SimulationOptions,
     link: &LinkModel,
-    record: &mut RunRecord<'_, W>,
+    record: &mut RunRecord<'_, T>,
 ) -> Result<(), SimulateError> {
     let dt_us = (options.dt_s * 1e6).round() as u64;
     let period_us = link.period_us();
@@ -288,19 +286,19 @@ fn diverged(state: &VehicleState, reference: &Reference) -> Option<String> {
 }
 
 /// What a run accumulates step by step: the metrics, rotor saturation, the trace.
-struct RunRecord<'a, W: Write> {
+struct RunRecord<'a, T: TraceSink> {
     metrics: MetricsAccumulator,
     saturated_steps: Vec<u64>,
     positions: Vec<Vector3<f64>>,
-    trace: Option<&'a mut TraceWriter<W>>,
+    trace: Option<&'a mut T>,
     steps: u64,
     finals: Vec<Vector3<f64>>,
     /// Over a link: each vehicle's loop delay as the companion estimated it at the end, µs.
     delays_us: Vec<Option<u64>>,
 }
 
-impl<'a, W: Write> RunRecord<'a, W> {
-    fn new(mission: &Mission, options: &SimulationOptions, trace: Option<&'a mut TraceWriter<W>>) -> Self {
+impl<'a, T: TraceSink> RunRecord<'a, T> {
+    fn new(mission: &Mission, options: &SimulationOptions, trace: Option<&'a mut T>) -> Self {
         let n = mission.vehicles.len();
         let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
         Self {
