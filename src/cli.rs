@@ -36,6 +36,18 @@ pub enum Command {
     /// Fly a mission over a grid of laws × guidance rates × link latencies (offline, or in
     /// lockstep over MAVLink) and map the shape error.
     Study(StudyArgs),
+    /// Write a new MAVLink 2 signing key (32 random bytes as 64 hex characters, mode 0600).
+    Keygen(KeygenArgs),
+}
+
+/// `formation keygen`.
+#[derive(Debug, clap::Args)]
+pub struct KeygenArgs {
+    /// The key file to create (readable by its owner only).
+    pub file: PathBuf,
+    /// Replace the file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// A value parser for an enumerated setting of the library: the enum's names, each with

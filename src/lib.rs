@@ -15,6 +15,7 @@
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
 //! - [`link`]: the companion's MAVLink side (codec, axes, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
+//! - [`keyfile`]: MAVLink 2 signing key files (`formation keygen`), read only when private.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
@@ -23,6 +24,7 @@ pub mod check;
 pub mod cpu_latency;
 pub mod daemon;
 pub mod guidance;
+pub mod keyfile;
 pub mod link;
 pub mod metrics;
 pub mod mission;

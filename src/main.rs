@@ -36,6 +36,7 @@ fn main() -> ExitCode {
         Command::Fly(args) => run_fly(args),
         Command::Sitl(args) => run_sitl(args),
         Command::Study(args) => run_study(args),
+        Command::Keygen(args) => run_keygen(args),
     };
     match result {
         Ok(code) => code,
@@ -443,6 +444,12 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         }
         anyhow::Ok(())
     })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_keygen(args: cli::KeygenArgs) -> Result<ExitCode> {
+    formation::keyfile::generate(&args.file, args.force)?;
+    println!("wrote a new signing key to {} (mode 0600)", args.file.display());
     Ok(ExitCode::SUCCESS)
 }
 

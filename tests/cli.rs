@@ -168,3 +168,25 @@ fn study_maps_both_laws_over_a_small_grid() {
         String::from_utf8_lossy(&result.stderr)
     );
 }
+
+#[test]
+fn keygen_writes_a_private_key_and_refuses_to_overwrite_it() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Scratch::temp("keygen");
+    let key = dir.join("fleet.key");
+    let first = formation(&["keygen", key.to_str().unwrap()]);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let text = std::fs::read_to_string(&key).unwrap();
+    assert!(text.len() == 65 && text[..64].bytes().all(|b| b.is_ascii_hexdigit()), "{text:?}");
+    assert_eq!(std::fs::metadata(&key).unwrap().permissions().mode() & 0o777, 0o600);
+
+    let again = formation(&["keygen", key.to_str().unwrap()]);
+    assert!(!again.status.success());
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(stderr.contains("exists") && stderr.contains("--force"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&key).unwrap(), text);
+
+    let forced = formation(&["keygen", "--force", key.to_str().unwrap()]);
+    assert!(forced.status.success());
+    assert_ne!(std::fs::read_to_string(&key).unwrap(), text);
+}
