@@ -89,6 +89,30 @@ pub struct Mission {
     /// latitude, longitude and altitude from it. Optional key `[origin]`; without it, PX4's SITL
     /// home in Zürich, an arbitrary place.
     pub origin: GeodeticOrigin,
+    /// MAVLink 2 signing of the vehicles' links (`[signing]` and each vehicle's
+    /// `signing_key_file`); without either, nothing is signed.
+    pub signing: SigningSpec,
+}
+
+/// MAVLink 2 signing: which key signs each vehicle's link, and whether unsigned traffic is
+/// refused. The mission names key files (`formation keygen` makes them), never keys.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SigningSpec {
+    /// Each vehicle's key file, in mission order: its own `signing_key_file`, else the
+    /// formation's `signing.key_file`, relative paths taken from the mission file's
+    /// directory; `None`: that vehicle's link is neither signed nor verified.
+    pub key_files: Vec<Option<PathBuf>>,
+    /// `signing.require`: drop every frame that is not correctly signed with the link's key
+    /// (unsigned, MAVLink 1, badly signed, replayed, outside the 60 s window). Without it a
+    /// signed frame is still checked, and an unsigned one accepted and counted.
+    pub require: bool,
+}
+
+impl SigningSpec {
+    /// True when some vehicle's link is signed.
+    pub fn enabled(&self) -> bool {
+        self.key_files.iter().any(Option::is_some)
+    }
 }
 
 /// A scripted fault of the built-in SITL.
@@ -245,6 +269,17 @@ struct RawMission {
     faults: Vec<RawFault>,
     #[serde(default)]
     origin: Option<RawOrigin>,
+    #[serde(default)]
+    signing: Option<RawSigning>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSigning {
+    #[serde(default)]
+    key_file: Option<String>,
+    #[serde(default)]
+    require: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -287,6 +322,8 @@ struct RawVehicle {
     address: Option<String>,
     #[serde(default)]
     listen: Option<String>,
+    #[serde(default)]
+    signing_key_file: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -615,6 +652,8 @@ impl Validator<'_> {
         let safety = self.safety(&raw.safety)?;
         let fly = self.fly(&raw.fly, simulation.duration_s)?;
         let faults = self.faults(&raw.faults, &vehicles)?;
+        let origin = self.origin(raw.origin)?;
+        let signing = self.signing(raw.signing.as_ref(), &raw.vehicles)?;
         Ok(Mission {
             name: raw.name,
             vehicles,
@@ -627,7 +666,8 @@ impl Validator<'_> {
             safety,
             fly,
             faults,
-            origin: self.origin(raw.origin)?,
+            origin,
+            signing,
         })
     }
 
@@ -908,6 +948,49 @@ impl Validator<'_> {
                 }
                 FaultSpec::RotorFailure { vehicle, rotor: rotor as u8, at_s: self.non_negative(&key("at_s"), at_s)? }
             }
+        })
+    }
+
+    /// `[signing]` and the vehicles' `signing_key_file`: each vehicle's key file (its own,
+    /// else the formation's) resolved against the mission's directory; `require` needs a key
+    /// for every vehicle.
+    fn signing(&self, raw: Option<&RawSigning>, vehicles: &[RawVehicle]) -> Result<SigningSpec, MissionError> {
+        let formation = match raw.and_then(|s| s.key_file.as_deref()) {
+            Some(text) => Some(self.key_file("signing.key_file", text)?),
+            None => None,
+        };
+        let mut key_files = Vec::with_capacity(vehicles.len());
+        for (index, v) in vehicles.iter().enumerate() {
+            let own = match v.signing_key_file.as_deref() {
+                Some(text) => Some(self.key_file(&format!("vehicles[{index}].signing_key_file"), text)?),
+                None => None,
+            };
+            key_files.push(own.or_else(|| formation.clone()));
+        }
+        let require = raw.is_some_and(|s| s.require);
+        if require {
+            if let Some(index) = key_files.iter().position(Option::is_none) {
+                return Err(self.invalid(
+                    "signing.require",
+                    true,
+                    format!(
+                        "a key for every vehicle: vehicles[{index}] has none (set signing.key_file, or vehicles[{index}].signing_key_file)"
+                    ),
+                ));
+            }
+        }
+        Ok(SigningSpec { key_files, require })
+    }
+
+    /// A key file's path, relative ones taken from the mission file's directory.
+    fn key_file(&self, key: &str, text: &str) -> Result<PathBuf, MissionError> {
+        if text.trim().is_empty() {
+            return Err(self.invalid(key, "\"\"", "the path of a key file (formation keygen FILE makes one)"));
+        }
+        let path = Path::new(text);
+        Ok(match self.path.parent() {
+            Some(dir) if path.is_relative() => dir.join(path),
+            _ => path.to_owned(),
         })
     }
 

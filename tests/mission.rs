@@ -184,3 +184,38 @@ fn unreadable_file_names_the_path() {
     let error = Mission::load(Path::new("/nonexistent/mission.toml")).unwrap_err();
     assert!(error.to_string().contains("/nonexistent/mission.toml"));
 }
+
+#[test]
+fn signing_names_key_files_relative_to_the_mission() {
+    let unsigned = load_text(PAPER).unwrap();
+    assert!(!unsigned.signing.enabled() && !unsigned.signing.require);
+    assert_eq!(unsigned.signing.key_files, vec![None, None, None]);
+
+    // The formation's key for all, vehicle 2's own, relative paths from missions/.
+    let text = edit("id = 2\n", "id = 2\nsigning_key_file = \"/etc/formation/v2.key\"\n")
+        + "\n[signing]\nkey_file = \"keys/fleet.key\"\nrequire = true\n";
+    let mission = load_text(&text).unwrap();
+    assert!(mission.signing.require && mission.signing.enabled());
+    let fleet = Some(Path::new("missions/keys/fleet.key").to_owned());
+    assert_eq!(mission.signing.key_files, vec![fleet.clone(), Some("/etc/formation/v2.key".into()), fleet]);
+
+    // A vehicle's own key alone signs only its link.
+    let own = load_text(&edit("id = 3\n", "id = 3\nsigning_key_file = \"v3.key\"\n")).unwrap();
+    assert_eq!(own.signing.key_files, vec![None, None, Some("missions/v3.key".into())]);
+}
+
+#[test]
+fn signing_refuses_keys_in_the_mission_and_require_without_a_key() {
+    let message = error_of(&(PAPER.to_owned() + "\n[signing]\nrequire = true\n"));
+    assert!(message.contains("signing.require") && message.contains("vehicles[0] has none"), "{message}");
+    let message = error_of(
+        &edit("id = 3\n", "id = 3\nsigning_key_file = \"v3.key\"\n")
+            .replace("[safety]", "[signing]\nrequire = true\n\n[safety]"),
+    );
+    assert!(message.contains("vehicles[0] has none"), "{message}");
+    let message = error_of(&(PAPER.to_owned() + "\n[signing]\nkey_file = \" \"\n"));
+    assert!(message.contains("signing.key_file") && message.contains("formation keygen"), "{message}");
+    // The key itself has no place in a mission.
+    let message = error_of(&(PAPER.to_owned() + "\n[signing]\nkey = \"00112233\"\n"));
+    assert!(message.contains("unknown field `key`"), "{message}");
+}
