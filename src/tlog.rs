@@ -19,6 +19,15 @@ use crate::sync::lock;
 /// How often the buffer goes to the file, so the most of a flight a hard kill can lose.
 pub const FLUSH_PERIOD: Duration = Duration::from_millis(200);
 
+/// MAVLink message id of SETUP_SIGNING, whose payload is a signing key in clear: it is never
+/// recorded, in either direction.
+const SETUP_SIGNING_ID: u32 = 256;
+
+/// True for a SETUP_SIGNING frame (MAVLink 2 only: MAVLink 1 cannot carry id 256).
+fn carries_a_key(frame: &[u8]) -> bool {
+    frame.len() >= 10 && frame[0] == 0xFD && u32::from_le_bytes([frame[7], frame[8], frame[9], 0]) == SETUP_SIGNING_ID
+}
+
 /// Appends one record (timestamp + frame) to `out`: the tlog layout.
 pub fn append_record(out: &mut Vec<u8>, unix_time_us: u64, frame: &[u8]) {
     out.extend_from_slice(&unix_time_us.to_be_bytes());
@@ -60,7 +69,8 @@ impl std::fmt::Debug for TlogSink {
 }
 
 impl TlogSink {
-    /// Appends frames that were sent or received together at `unix_time_us`.
+    /// Appends frames that were sent or received together at `unix_time_us` (but never a
+    /// SETUP_SIGNING: it carries a key).
     pub fn append<'a>(&self, unix_time_us: u64, frames: impl IntoIterator<Item = &'a [u8]>) {
         let mut buffer = self.shared.buffer();
         if buffer.closed {
@@ -70,7 +80,7 @@ impl TlogSink {
         // order; keep the file monotonic (readers assume it) by never going back.
         let unix_time_us = unix_time_us.max(buffer.last_us);
         buffer.last_us = unix_time_us;
-        for frame in frames {
+        for frame in frames.into_iter().filter(|f| !carries_a_key(f)) {
             append_record(&mut buffer.bytes, unix_time_us, frame);
             buffer.frames += 1;
         }
@@ -166,6 +176,22 @@ mod tests {
         sink.append(1, [&[9u8][..]]);
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(bytes, [1, 2, 3, 4, 5, 6, 7, 8, 0xfd, 1, 2, 1, 2, 3, 4, 5, 6, 7, 8, 0xfe]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_setup_signing_frame_is_never_recorded() {
+        let dir = std::env::temp_dir().join(format!("formation-tlog-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.tlog");
+        let writer = TlogWriter::create(&path).unwrap();
+        // MAVLink 2 header: id 256 (0x000100) at bytes 7..10; then a heartbeat (id 0).
+        let setup_signing = [0xfd, 42, 0, 0, 0, 245, 191, 0x00, 0x01, 0x00, 0xaa];
+        let heartbeat = [0xfd, 9, 0, 0, 0, 245, 191, 0, 0, 0, 0xbb];
+        writer.sink().append(5, [&setup_signing[..], &heartbeat[..]]);
+        assert_eq!(writer.close().unwrap(), 1);
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[8..], &heartbeat[..]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -31,7 +31,7 @@ use serde::Serialize;
 
 use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
-use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+use crate::link::{FlightClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::Mission;
 use crate::summary::{Settings, Summary};
@@ -145,13 +145,14 @@ pub async fn run(
     if !(options.rate_hz.is_finite() && (1.0..=10_000.0).contains(&options.rate_hz)) {
         return Err(FlyError::Rate(options.rate_hz));
     }
+    let signing = crate::link::signing::for_mission(&mission.signing)?;
     let out = options.out_dir.clone();
     std::fs::create_dir_all(&out).map_err(output_error(&out))?;
     let clock = FlightClock::start();
     let tlog_path = out.join("flight.tlog");
     let tlog = TlogWriter::create(&tlog_path).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
-    let links = start_links(&mission, endpoints, clock, &tlog, &signal, !options.lockstep)?;
+    let links = start_links(&mission, endpoints, signing, clock, &tlog, &signal, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
     let recorder = start_recorder(&mission, &options, period_s)?;
     let control = ControlShared::new();
@@ -194,10 +195,12 @@ fn output_error(path: &Path) -> impl FnOnce(std::io::Error) -> FlyError {
     move |source| FlyError::Output { path, source }
 }
 
-/// One link per vehicle, in mission order, every frame recorded in the tlog.
+/// One link per vehicle, in mission order, signed as `signing` says (one entry per vehicle),
+/// every frame recorded in the tlog.
 fn start_links(
     mission: &Mission,
     endpoints: Vec<VehicleEndpoint>,
+    signing: Vec<Option<LinkSigning>>,
     clock: FlightClock,
     tlog: &TlogWriter,
     signal: &Arc<TelemetrySignal>,
@@ -208,8 +211,10 @@ fn start_links(
         .vehicles
         .iter()
         .zip(endpoints)
-        .map(|(spec, endpoint)| {
-            let config = LinkConfig { delay_from_timesync, ..LinkConfig::new(spec.id, identity, endpoint.peer) };
+        .zip(signing)
+        .map(|((spec, endpoint), signing)| {
+            let config =
+                LinkConfig { delay_from_timesync, signing, ..LinkConfig::new(spec.id, identity, endpoint.peer) };
             VehicleLink::start(endpoint.socket, config, clock, Some(tlog.sink()), signal.clone())
                 .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
         })

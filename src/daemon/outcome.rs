@@ -143,6 +143,9 @@ pub enum FlyError {
     /// The control thread could not start.
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
+    /// A signing key file of the mission could not be used.
+    #[error(transparent)]
+    Signing(#[from] crate::keyfile::KeyFileError),
 }
 
 #[cfg(test)]

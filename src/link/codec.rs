@@ -18,6 +18,7 @@ use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::axes::{swap, swap_quaternion};
+use super::signing::Signer;
 use formation_sitl::plant::RigidBodyState;
 
 /// SET_POSITION_TARGET_LOCAL_NED type_mask: position only (velocity, acceleration, yaw and
@@ -400,6 +401,27 @@ pub fn encode_into(out: &mut Vec<u8>, identity: Identity, sequence: u8, message:
         message,
     );
     out.extend_from_slice(raw.raw_bytes());
+}
+
+/// [`encode_into`] for a signed link: the frame carries the signed flag, `signer`'s link id,
+/// its next timestamp for a frame sent at `now` (10 µs units since 2015) and the signature.
+/// Returns how far that timestamp is ahead of `now`.
+pub fn encode_signed_into(
+    out: &mut Vec<u8>,
+    identity: Identity,
+    sequence: u8,
+    message: &MavMessage,
+    signer: &mut Signer,
+    now: u64,
+) -> u64 {
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message_for_signing(
+        MavHeader { system_id: u32::from(identity.system_id), component_id: identity.component_id, sequence },
+        message,
+    );
+    let lead = signer.sign(&mut raw, now);
+    out.extend_from_slice(raw.raw_bytes());
+    lead
 }
 
 /// The companion's heartbeat (PROTOCOL.md: an onboard controller, no autopilot).

@@ -10,6 +10,7 @@
 //!   - [`state`]: what a link knows of its vehicle (telemetry, heartbeat, counters);
 //!   - `receive`: the receive task, the busy poll, and what one datagram does;
 //!   - [`command`]: commands with retries and their answers;
+//!   - [`signing`]: MAVLink 2 signing, one signer and one verifier per link;
 //!   - [`signal`]: the telemetry signal that wakes the control thread;
 //!   - `socket`: the socket registered with the runtime for readability only.
 
@@ -19,6 +20,7 @@ pub mod command;
 pub mod echo;
 mod receive;
 pub mod signal;
+pub mod signing;
 mod socket;
 pub mod state;
 pub mod stats;
@@ -29,6 +31,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 pub use codec::{AttitudeSample, LocalPosition};
 pub use command::{CommandError, CommandFailure, COMMAND_RETRIES, COMMAND_TIMEOUT};
 pub use signal::TelemetrySignal;
+pub use signing::{LinkSigning, SigningCounters};
 pub use socket::DATAGRAM_MAX;
 pub use state::{IdentityProblem, LinkCounters, LinkState, Received, Telemetry};
 pub use vehicle::{LinkConfig, VehicleLink};

@@ -1,7 +1,7 @@
 //! The receive side of a link: the receive task, the control thread's busy poll, and what
-//! one datagram does to the link, in named steps (identity checks, telemetry, COMMAND_ACKs,
-//! TIMESYNC). Both readers handle a datagram the same way; a sample older than the one held
-//! is dropped, so the two cannot reorder the telemetry.
+//! one datagram does to the link, in named steps (signature, identity checks, telemetry,
+//! COMMAND_ACKs, TIMESYNC). Both readers handle a datagram the same way; a sample older than
+//! the one held is dropped, so the two cannot reorder the telemetry.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -13,6 +13,7 @@ use mavlink::MavHeader;
 use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
 };
+use super::signing;
 use super::socket::{receive_from, DATAGRAM_MAX};
 use super::state::{IdentityProblem, LinkState, Received};
 use super::vehicle::LinkShared;
@@ -92,6 +93,9 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
                 tlog.append(unix_us, [frame.bytes()]);
             }
             state.counters.frames_in += 1;
+            if !authentic(shared, &mut state, &frame, unix_us) {
+                return;
+            }
             match sender(&mut state, &frame.header, shared.config.vehicle_id, from) {
                 Sender::Other => return,
                 Sender::NewAutopilot => after.learned_peer = true,
@@ -112,6 +116,17 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
         });
     }
     finish_datagram(shared, after, from);
+}
+
+/// Signing's verdict on `frame`, received at `unix_us`, counted; false when it is dropped.
+/// Checked before anything else reads the frame, so a forged one cannot even record an
+/// identity problem.
+fn authentic(shared: &LinkShared, state: &mut LinkState, frame: &codec::Frame, unix_us: u64) -> bool {
+    let Some(verifier) = &shared.verifier else {
+        return true;
+    };
+    let verdict = lock(verifier).check(&frame.raw, signing::timestamp(unix_us));
+    state.counters.signing.count(verdict)
 }
 
 /// Who sent a frame, as far as the link is concerned.
@@ -366,6 +381,71 @@ mod tests {
         assert_eq!(link.state().counters.out_of_order_telemetry, 1);
         assert_eq!(link.state().counters.datagrams_in, 4);
         assert_eq!(link.state().counters.datagrams_polled, 4);
+    }
+
+    /// A link that requires signing, over UDP: only the frames signed with its key, in order,
+    /// reach its state; the rest are counted by reason, and what it sends is signed.
+    #[tokio::test(flavor = "current_thread")]
+    async fn a_signed_link_takes_only_fresh_frames_signed_with_its_key() {
+        use crate::keyfile::SigningKey;
+        use crate::link::signing::{self, LinkSigning, Signer};
+
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let key = SigningKey::from_bytes([9; 32]);
+        let signing = Some(LinkSigning { key: key.clone(), require: true });
+        let config = LinkConfig { signing, ..LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap())) };
+        let clock = FlightClock::start();
+        let link = VehicleLink::start(socket, config, clock, None, Arc::new(TelemetrySignal::default())).unwrap();
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let now = || signing::timestamp(clock.unix_us(Instant::now()));
+        let mut buffer = vec![0u8; DATAGRAM_MAX];
+        let mut send = |bytes: &[u8]| {
+            vehicle.send_to(bytes, link.local_address()).unwrap();
+            poll_one(&link, &mut buffer);
+        };
+        let mut signer = Signer::new(key, 0);
+        let mut genuine = Vec::new();
+        codec::encode_signed_into(&mut genuine, autopilot, 0, &odometry(1_000_000, 1.0), &mut signer, now());
+        send(&genuine);
+        assert_eq!(link.telemetry().unwrap().sample.time_us, 1_000_000);
+        send(&genuine); // the same frame again
+        let mut unsigned = Vec::new();
+        codec::encode_into(&mut unsigned, autopilot, 1, &odometry(2_000_000, 2.0));
+        send(&unsigned);
+        let mut forged = Vec::new();
+        let mut other = Signer::new(SigningKey::from_bytes([8; 32]), 0);
+        codec::encode_signed_into(&mut forged, autopilot, 2, &odometry(3_000_000, 3.0), &mut other, now());
+        send(&forged);
+        let mut stale = Vec::new();
+        let mut late = Signer::new(SigningKey::from_bytes([9; 32]), 5);
+        codec::encode_signed_into(&mut stale, autopilot, 3, &odometry(4_000_000, 4.0), &mut late, now() - 7_000_000);
+        send(&stale);
+        let state = link.state();
+        assert_eq!(state.telemetry().unwrap().sample.time_us, 1_000_000, "only the genuine sample was taken");
+        let c = state.counters.signing;
+        assert_eq!((c.signed_in, c.unsigned_accepted), (1, 0));
+        assert_eq!(
+            (c.dropped.replayed, c.dropped.unsigned, c.dropped.bad_signature, c.dropped.outside_window),
+            (1, 1, 1, 1)
+        );
+        assert_eq!(state.counters.frames_in, 5);
+        assert_eq!(state.identity_problem, None);
+
+        // What the link sends is signed: the vehicle sees the signed flag and its link id 1.
+        link.send_now(&mut Vec::new(), &[codec::companion_heartbeat()]);
+        vehicle.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let mut datagram = [0u8; 512];
+        let n = loop {
+            let (n, _) = vehicle.recv_from(&mut datagram).expect("the heartbeat arrives");
+            if datagram[2] & 1 == 1 {
+                break n;
+            }
+        };
+        assert_eq!(n, 10 + 9 + 2 + 13, "header, heartbeat payload, checksum and signature");
+        assert_eq!(datagram[n - 13], 1, "link id: the vehicle's system id");
+        assert!(link.state().counters.signing.signed_out >= 1);
     }
 
     #[test]

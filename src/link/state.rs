@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
+use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
 use formation_sitl::plant::RigidBodyState;
@@ -97,6 +98,8 @@ pub struct LinkCounters {
     pub command_retries: u64,
     /// Round trips and clock offset from the answers to the companion's TIMESYNC requests.
     pub timesync: TimesyncStats,
+    /// MAVLink 2 signing: frames signed and verified, dropped by reason, the timestamp's lead.
+    pub signing: SigningCounters,
 }
 
 /// What the link knows about its vehicle.

@@ -19,6 +19,7 @@ use tokio::task::JoinHandle;
 use super::codec::{self, Heartbeat, Identity, VehicleCommand};
 use super::command::{AckWaiter, CommandError};
 use super::signal::TelemetrySignal;
+use super::signing::{self, LinkSigning, Signer, Verifier};
 use super::socket::{receive_socket, ReceiveSocket};
 use super::state::{LinkState, Received, Telemetry};
 use super::{command, receive, FlightClock};
@@ -45,6 +46,9 @@ pub struct LinkConfig {
     /// time only: in lockstep the vehicle's clock is simulated and TIMESYNC's wall-clock round
     /// trip says nothing about its link).
     pub delay_from_timesync: bool,
+    /// MAVLink 2 signing of the link (`None`: frames go out unsigned and are taken as they
+    /// come).
+    pub signing: Option<LinkSigning>,
 }
 
 impl LinkConfig {
@@ -57,6 +61,7 @@ impl LinkConfig {
             heartbeat_period: Duration::from_secs(1),
             timesync_period: Duration::from_secs(1),
             delay_from_timesync: true,
+            signing: None,
         }
     }
 }
@@ -84,6 +89,12 @@ pub(super) struct LinkShared {
     pub(super) command_serial: AtomicU64,
     /// `ts1` (ns) of our last TIMESYNC requests, which an answer must echo.
     pub(super) timesync_sent: Mutex<[i64; TIMESYNC_OUTSTANDING]>,
+    /// Signs what the link sends (link id: the vehicle's system id); held from the first
+    /// timestamp of a datagram until it is on the socket, so the timestamps reach the vehicle
+    /// in the order they were given whichever thread sends.
+    signer: Option<Mutex<Signer>>,
+    /// Checks what the link receives (locked inside the state lock, and only there).
+    pub(super) verifier: Option<Mutex<Verifier>>,
 }
 
 /// One vehicle's link. Cheap to clone (the clones share the socket and the tasks); the tasks
@@ -128,6 +139,8 @@ impl VehicleLink {
         let local_address = socket.local_addr()?;
         let direct = socket.try_clone()?;
         let socket = receive_socket(socket)?;
+        let signer = config.signing.as_ref().map(|s| Mutex::new(Signer::new(s.key.clone(), config.vehicle_id)));
+        let verifier = config.signing.clone().map(|s| Mutex::new(Verifier::new(s)));
         let shared = Arc::new(LinkShared {
             peer: Mutex::new(config.peer),
             config,
@@ -142,6 +155,8 @@ impl VehicleLink {
             ack_waiter: Mutex::new(None),
             command_serial: AtomicU64::new(0),
             timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
+            signer,
+            verifier,
         });
         let tasks = vec![
             tokio::spawn(receive::receive_loop(shared.clone())),
@@ -233,9 +248,9 @@ impl VehicleLink {
 }
 
 impl LinkShared {
-    /// Encodes `messages` (at most 4) into one datagram in `scratch`, sends it to the peer
-    /// and records every frame in the tlog; false when there is no peer yet or the send
-    /// failed (counted).
+    /// Encodes `messages` (at most 4) into one datagram in `scratch`, signed when the link
+    /// has a key, sends it to the peer and records every frame in the tlog; false when there
+    /// is no peer yet or the send failed (counted).
     pub(super) fn send(
         &self,
         scratch: &mut Vec<u8>,
@@ -245,17 +260,13 @@ impl LinkShared {
         let Some(peer) = *lock(&self.peer) else {
             return false;
         };
-        scratch.clear();
+        let now = Instant::now();
+        let mut signer = self.signer.as_ref().map(lock);
         let mut frames: [(usize, usize); 4] = [(0, 0); 4];
         let count = messages.len().min(frames.len());
-        for (k, message) in messages.iter().take(count).enumerate() {
-            let start = scratch.len();
-            let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
-            codec::encode_into(scratch, self.config.identity, sequence, message);
-            frames[k] = (start, scratch.len());
-        }
-        let now = Instant::now();
+        let lead = self.encode(scratch, &messages[..count], signer.as_deref_mut(), now, &mut frames);
         let ok = self.direct.send_to(scratch, peer).is_ok();
+        drop(signer);
         if let Some(tlog) = &self.tlog {
             let data: &[u8] = scratch;
             tlog.append(self.clock.unix_us(now), frames[..count].iter().map(|&(a, b)| &data[a..b]));
@@ -264,6 +275,9 @@ impl LinkShared {
         if ok {
             state.counters.datagrams_out += 1;
             state.counters.frames_out += count as u64;
+            if let Some(lead) = lead {
+                state.counters.signing.sent(count as u64, lead);
+            }
             if let Some((position_ned, answers_us, held_us)) = setpoint {
                 state.sent.note(position_ned, answers_us, held_us);
             }
@@ -271,6 +285,36 @@ impl LinkShared {
             state.counters.send_errors += 1;
         }
         ok
+    }
+
+    /// Encodes `messages` into `scratch` (cleared first), each with the link's next sequence
+    /// number, signed as sent at `now` when there is a `signer`; `frames` gets each frame's
+    /// byte range. Returns the largest timestamp lead (10 µs units) when signed.
+    fn encode(
+        &self,
+        scratch: &mut Vec<u8>,
+        messages: &[MavMessage],
+        mut signer: Option<&mut Signer>,
+        now: Instant,
+        frames: &mut [(usize, usize)],
+    ) -> Option<u64> {
+        scratch.clear();
+        let stamp = signing::timestamp(self.clock.unix_us(now));
+        let mut lead = signer.as_ref().map(|_| 0);
+        for (k, message) in messages.iter().enumerate() {
+            let start = scratch.len();
+            let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
+            let identity = self.config.identity;
+            match signer.as_deref_mut() {
+                Some(signer) => {
+                    let ahead = codec::encode_signed_into(scratch, identity, sequence, message, signer, stamp);
+                    lead = lead.max(Some(ahead));
+                }
+                None => codec::encode_into(scratch, identity, sequence, message),
+            }
+            frames[k] = (start, scratch.len());
+        }
+        lead
     }
 }
 
