@@ -339,4 +339,8 @@ pub struct SitlArgs {
     /// Stop after this much simulated time, s [default: run until Ctrl-C].
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Every vehicle signs all it sends with this key file and drops every frame not signed
+    /// with it [default: the mission's signing key files, if any].
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
 }

@@ -404,6 +404,7 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         disturbance: args.disturbance == cli::DisturbanceArg::Mission,
         link_faults,
         script: parse_faults(&args.faults)?,
+        signing_key: args.signing_key.clone(),
     };
     let mut config = formation::sitl_cmd::world_config(&mission, &options, None)?;
     if let Some(rate) = args.telemetry_hz {

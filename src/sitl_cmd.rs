@@ -5,7 +5,9 @@
 //! `formation sitl`, `formation fly --sitl`, the flight tests and the benchmarks. Only the
 //! world's public API is used: the companion never shares the vehicle's protocol code.
 
+use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::path::{Path, PathBuf};
 
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
@@ -15,6 +17,7 @@ use formation_sitl::world::{
 };
 
 use crate::daemon::VehicleEndpoint;
+use crate::keyfile::{self, KeyFileError};
 use crate::mission::{FaultSpec, Mission};
 
 /// PROTOCOL.md: vehicle `i` binds `14580 + i - 1` ...
@@ -40,6 +43,10 @@ pub struct SitlOptions {
     pub link_faults: LinkFaults,
     /// Scripted faults, after the mission's own `[[faults]]`.
     pub script: Vec<ScriptedFault>,
+    /// A signing key file for every vehicle, instead of the mission's key files (`None`: the
+    /// mission's, if it names any). A vehicle with a key signs all it sends and drops all
+    /// that is not signed with it.
+    pub signing_key: Option<PathBuf>,
 }
 
 impl SitlOptions {
@@ -53,6 +60,7 @@ impl SitlOptions {
             disturbance: true,
             link_faults: LinkFaults::default(),
             script: Vec::new(),
+            signing_key: None,
         }
     }
 
@@ -82,6 +90,9 @@ pub enum SitlConfigError {
     /// The vehicle model is invalid.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// A signing key file could not be used.
+    #[error(transparent)]
+    Signing(#[from] KeyFileError),
     /// Ports beyond 65535.
     #[error("port base {base} + {vehicles} vehicles exceeds port 65535")]
     Ports {
@@ -136,7 +147,31 @@ pub fn world_config(
     config.origin = mission.origin;
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
+    config.signing_keys = signing_keys(mission, options)?;
     Ok(config)
+}
+
+/// Each vehicle's signing key, by system id: `options.signing_key` for all, else each
+/// vehicle's key file in the mission; a file named twice is read once.
+fn signing_keys(mission: &Mission, options: &SitlOptions) -> Result<BTreeMap<u8, [u8; 32]>, KeyFileError> {
+    let mut read: Vec<(&Path, [u8; 32])> = Vec::new();
+    let mut keys = BTreeMap::new();
+    for (index, spec) in mission.vehicles.iter().enumerate() {
+        let file = mission.signing.key_files.get(index).and_then(|f| f.as_deref());
+        let Some(path) = options.signing_key.as_deref().or(file) else {
+            continue;
+        };
+        let key = match read.iter().find(|(p, _)| *p == path) {
+            Some((_, key)) => *key,
+            None => {
+                let key = *keyfile::load(path)?.bytes();
+                read.push((path, key));
+                key
+            }
+        };
+        keys.insert(spec.id, key);
+    }
+    Ok(keys)
 }
 
 /// Why a world could not be started for a mission.
@@ -324,10 +359,12 @@ mod tests {
 
     #[test]
     fn stats_lines_carry_the_true_totals() {
+        use formation_sitl::codec::DropReason;
         use formation_sitl::endpoint::DropCounters;
         use formation_sitl::world::VehicleStats;
-        let mut counters = DropCounters { datagrams: 1_000_000, frames: 12, by_reason: [0; 8] };
-        counters.by_reason[0] = 999_988;
+        let mut counters = DropCounters { datagrams: 1_000_000, frames: 15, by_reason: [0; DropReason::COUNT] };
+        counters.by_reason[DropReason::Garbage.index()] = 999_988;
+        counters.by_reason[DropReason::Unsigned.index()] = 3;
         let vehicle = VehicleStats {
             system_id: 2,
             address: "127.0.0.1:14581".parse().unwrap(),
@@ -352,12 +389,39 @@ mod tests {
         assert_eq!(
             stats_lines(&stats),
             vec![
-                "vehicle 2 received 1000000 datagrams (12 valid frames), dropped 999988 (garbage 999988, truncated 0, \
+                "vehicle 2 received 1000000 datagrams (15 valid frames), dropped 999991 (garbage 999988, truncated 0, \
                  bad-crc 0, unsupported-flags 0, unknown-message 0, invalid-payload 0, wrong-target 0, \
-                 invalid-setpoint 0); sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls; \
+                 invalid-setpoint 0, unsigned 3, mavlink1 0, bad-signature 0, replayed 0, outside-window 0); \
+                 sent 345 datagrams (0 refused by the OS); answered 3 commands; 0 lockstep stalls; \
                  a rotor at a limit 0.50 % of 0.8 s armed"
             ]
         );
+    }
+
+    #[test]
+    fn signing_keys_come_from_the_mission_or_the_command_line() {
+        let dir = std::env::temp_dir().join(format!("formation-sitl-keys-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (fleet, own) = (dir.join("fleet.key"), dir.join("v3.key"));
+        for (path, byte) in [(&fleet, "11"), (&own, "33")] {
+            let _ = std::fs::remove_file(path);
+            std::fs::write(path, byte.repeat(32)).unwrap();
+            std::fs::set_permissions(path, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+        }
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml")).unwrap()
+            + "\n[signing]\nkey_file = \"fleet.key\"\n";
+        let text = text.replacen("id = 3\n", "id = 3\nsigning_key_file = \"v3.key\"\n", 1);
+        let mission = Mission::parse(&text, &dir.join("signed.toml")).unwrap();
+        let keys = world_config(&mission, &SitlOptions::ephemeral(), None).unwrap().signing_keys;
+        assert_eq!(keys.into_iter().collect::<Vec<_>>(), vec![(1, [0x11; 32]), (2, [0x11; 32]), (3, [0x33; 32])]);
+        let options = SitlOptions { signing_key: Some(own.clone()), ..SitlOptions::ephemeral() };
+        let keys = world_config(&paper(), &options, None).unwrap().signing_keys;
+        assert_eq!(keys.values().collect::<Vec<_>>(), vec![&[0x33; 32]; 3]);
+        assert!(world_config(&paper(), &SitlOptions::ephemeral(), None).unwrap().signing_keys.is_empty());
+        std::fs::set_permissions(&own, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+        let error = world_config(&paper(), &options, None).unwrap_err().to_string();
+        assert!(error.contains("chmod 600") && error.contains("v3.key"), "{error}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

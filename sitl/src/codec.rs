@@ -48,11 +48,26 @@ pub enum DropReason {
     /// A setpoint with a bad field (NaN, infinite, non-unit quaternion, unsupported frame
     /// or type_mask).
     InvalidSetpoint,
+    /// An unsigned MAVLink 2 frame to a vehicle with a signing key.
+    Unsigned,
+    /// A MAVLink 1 frame (which cannot be signed) to a vehicle with a signing key.
+    Mavlink1,
+    /// A signature that does not match the frame and the vehicle's key.
+    BadSignature,
+    /// A signed frame whose timestamp is not after the last of its (link id, system,
+    /// component) stream: a replay, or a copy delayed behind newer frames.
+    Replayed,
+    /// The first signed frame of a stream, stamped more than a minute from the vehicle's
+    /// clock.
+    OutsideWindow,
 }
 
 impl DropReason {
+    /// How many reasons there are.
+    pub const COUNT: usize = 13;
+
     /// Every reason, for reports.
-    pub const ALL: [DropReason; 8] = [
+    pub const ALL: [DropReason; DropReason::COUNT] = [
         DropReason::Garbage,
         DropReason::Truncated,
         DropReason::BadCrc,
@@ -61,6 +76,11 @@ impl DropReason {
         DropReason::InvalidPayload,
         DropReason::WrongTarget,
         DropReason::InvalidSetpoint,
+        DropReason::Unsigned,
+        DropReason::Mavlink1,
+        DropReason::BadSignature,
+        DropReason::Replayed,
+        DropReason::OutsideWindow,
     ];
 
     /// Index into a counter array.
@@ -79,6 +99,11 @@ impl DropReason {
             DropReason::InvalidPayload => "invalid-payload",
             DropReason::WrongTarget => "wrong-target",
             DropReason::InvalidSetpoint => "invalid-setpoint",
+            DropReason::Unsigned => "unsigned",
+            DropReason::Mavlink1 => "mavlink1",
+            DropReason::BadSignature => "bad-signature",
+            DropReason::Replayed => "replayed",
+            DropReason::OutsideWindow => "outside-window",
         }
     }
 }
@@ -95,6 +120,17 @@ pub struct UnknownCommand {
     pub target_component: u8,
 }
 
+/// How a frame came on the wire, for signing.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Wire {
+    /// MAVLink 1, which cannot be signed.
+    V1,
+    /// MAVLink 2 without a signature.
+    Unsigned,
+    /// MAVLink 2 with a signature: the whole frame as received, to check it against.
+    Signed(Box<MAVLinkV2MessageRaw>),
+}
+
 /// One valid frame.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Frame {
@@ -106,6 +142,8 @@ pub enum Frame {
         version: MavlinkVersion,
         /// The message.
         message: Box<MavMessage>,
+        /// Signed or not.
+        wire: Wire,
     },
     /// A command with an unknown id.
     UnknownCommand {
@@ -113,6 +151,8 @@ pub enum Frame {
         header: MavHeader,
         /// The command.
         command: UnknownCommand,
+        /// Signed or not.
+        wire: Wire,
     },
 }
 
@@ -121,6 +161,13 @@ impl Frame {
     pub fn header(&self) -> &MavHeader {
         match self {
             Frame::Message { header, .. } | Frame::UnknownCommand { header, .. } => header,
+        }
+    }
+
+    /// Signed or not.
+    pub fn wire(&self) -> &Wire {
+        match self {
+            Frame::Message { wire, .. } | Frame::UnknownCommand { wire, .. } => wire,
         }
     }
 }
@@ -226,14 +273,31 @@ fn candidate(bytes: &[u8]) -> Candidate {
     }
     let header = MavHeader { system_id: u32::from(system_id), component_id, sequence };
     let payload = &bytes[header_len..crc_end];
+    let wire = || wire(version, signature_len > 0, &bytes[..frame_len]);
     match MavMessage::parse(version, message_id, payload) {
-        Ok(message) => Candidate::Frame(Frame::Message { header, version, message: Box::new(message) }, frame_len),
+        Ok(message) => {
+            Candidate::Frame(Frame::Message { header, version, message: Box::new(message), wire: wire() }, frame_len)
+        }
         Err(mavlink::error::ParserError::InvalidEnum { enum_type: "MavCmd", .. })
             if message_id == COMMAND_LONG_ID || message_id == COMMAND_INT_ID =>
         {
-            Candidate::Frame(Frame::UnknownCommand { header, command: raw_command(payload) }, frame_len)
+            Candidate::Frame(Frame::UnknownCommand { header, command: raw_command(payload), wire: wire() }, frame_len)
         }
         Err(_) => Candidate::Rejected(DropReason::InvalidPayload, frame_len),
+    }
+}
+
+/// How a valid frame of `version` was framed; a signed one keeps its bytes (`frame`, at
+/// most 280) for the signature check.
+fn wire(version: MavlinkVersion, signed: bool, frame: &[u8]) -> Wire {
+    match (version, signed) {
+        (MavlinkVersion::V1, _) => Wire::V1,
+        (MavlinkVersion::V2, false) => Wire::Unsigned,
+        (MavlinkVersion::V2, true) => {
+            let mut raw = MAVLinkV2MessageRaw::new();
+            raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
+            Wire::Signed(Box::new(raw))
+        }
     }
 }
 

@@ -1,8 +1,8 @@
 //! One vehicle's MAVLink autopilot endpoint, without sockets: what to answer to each
 //! received frame (setpoints, TIMESYNC, PING here; commands in `commands`, the parameter
-//! protocol in `params`, the mission protocol in `mission`), which telemetry is due (built in
-//! `messages`), who the peers are, and what was dropped and why (PROTOCOL.md and
-//! docs/PROTOCOL-vehicle.md, vehicle side).
+//! protocol in `params`, the mission protocol in `mission`, signing and SETUP_SIGNING in
+//! `signing`), which telemetry is due (built in `messages`), who the peers are, and what was
+//! dropped and why (PROTOCOL.md and docs/PROTOCOL-vehicle.md, vehicle side).
 //!
 //! The world (crate::world) owns the sockets and the clock; it hands each received
 //! [`Datagram`] and the vehicle's current [`VehicleView`] to [`Endpoint::handle_datagram`] and
@@ -17,6 +17,7 @@ mod commands;
 mod messages;
 mod mission;
 mod params;
+mod signing;
 #[cfg(test)]
 mod testing;
 
@@ -62,7 +63,7 @@ pub struct DropCounters {
     /// Valid frames (decoded, CRC good), whatever was done with them.
     pub frames: u64,
     /// Dropped stretches / frames, indexed by [`DropReason::index`].
-    pub by_reason: [u64; 8],
+    pub by_reason: [u64; DropReason::COUNT],
 }
 
 impl DropCounters {
@@ -188,6 +189,8 @@ pub struct Endpoint {
     /// The latest valid setpoints as they arrived, for the target streams.
     received_position: Option<SET_POSITION_TARGET_LOCAL_NED_DATA>,
     received_attitude: Option<SET_ATTITUDE_TARGET_DATA>,
+    /// MAVLink 2 signing: the key (if any), the last timestamp sent, the streams heard.
+    signing: crate::signing::Signing,
 }
 
 impl Endpoint {
@@ -201,6 +204,7 @@ impl Endpoint {
             statustext_id: 0,
             received_position: None,
             received_attitude: None,
+            signing: crate::signing::Signing::default(),
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -340,7 +344,9 @@ impl Endpoint {
             self.counters.frames += 1;
             self.note_peer(from, view.time_us);
             match frame {
-                Frame::UnknownCommand { header, command } => self.handle_unknown_command(from, header, command, out),
+                Frame::UnknownCommand { header, command, .. } => {
+                    self.handle_unknown_command(from, header, command, out)
+                }
                 Frame::Message { header, message, .. } => {
                     let (target_system, target_component) = codec::targets(message);
                     if !self.addressed_to_us(target_system, target_component) {
@@ -426,6 +432,7 @@ impl Endpoint {
                 });
                 self.send(To::Peer(from), &answer, out);
             }
+            MavMessage::SETUP_SIGNING(data) => self.setup_signing(data, out),
             MavMessage::PARAM_REQUEST_LIST(_) => self.request_param_list(from),
             MavMessage::PARAM_REQUEST_READ(request) => self.read_param(from, requester, request, out),
             MavMessage::PARAM_SET(request) => self.set_param(from, requester, request, out),

@@ -21,6 +21,7 @@
 //! - [`parameters`]: the parameter table, its values, PX4's wire encoding, PARAM_SET rules.
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
 //! - [`codec`]: datagram framing with drop reasons, encoding, setpoint validation (pure).
+//! - [`signing`]: MAVLink 2 signing: the key, signing what is sent, checking what arrives.
 //! - [`endpoint`]: one vehicle's MAVLink side: commands, ACKs, setpoints, telemetry, peers.
 //! - [`faults`]: seeded link impairments and scripted faults.
 //! - [`world`]: N vehicles on one clock over UDP, real time or lockstep: [`world::start`].
@@ -42,6 +43,7 @@ pub mod parameters;
 pub mod plant;
 pub mod rng;
 pub mod rotor;
+pub mod signing;
 pub mod telemetry;
 pub mod vehicle;
 pub mod world;

@@ -237,8 +237,9 @@ impl Endpoint {
     /// SYS_STATUS. Drop counters (MAVLink leaves `errors_count*` to the autopilot; PX4 sends
     /// 0): `errors_comm` all dropped frames, `drop_rate_comm` their share of everything
     /// received in c%, `errors_count1` bad CRC, `errors_count2` truncated / garbage / bad flags,
-    /// `errors_count3` unknown or undecodable messages, `errors_count4` wrong target and
-    /// invalid setpoints. The counts are sent modulo 2^16, wrapping as the MAVLink C library's
+    /// `errors_count3` unknown or undecodable messages, `errors_count4` frames refused for
+    /// what they say or how they are signed (wrong target, invalid setpoint, unsigned, MAVLink
+    /// 1, bad signature, replayed, outside the signing window). The counts are sent modulo 2^16, wrapping as the MAVLink C library's
     /// own u16 counters (`packet_rx_drop_count`) do, so a client that differences successive
     /// samples with wrapping arithmetic gets true rates; the u64 totals are
     /// [`Endpoint::counters`], printed by `formation sitl` at its end.
@@ -283,7 +284,20 @@ impl Endpoint {
                 c.get(DropReason::Truncated) + c.get(DropReason::Garbage) + c.get(DropReason::UnsupportedFlags),
             ),
             errors_count3: wrap(c.get(DropReason::UnknownMessage) + c.get(DropReason::InvalidPayload)),
-            errors_count4: wrap(c.get(DropReason::WrongTarget) + c.get(DropReason::InvalidSetpoint)),
+            errors_count4: wrap(
+                [
+                    DropReason::WrongTarget,
+                    DropReason::InvalidSetpoint,
+                    DropReason::Unsigned,
+                    DropReason::Mavlink1,
+                    DropReason::BadSignature,
+                    DropReason::Replayed,
+                    DropReason::OutsideWindow,
+                ]
+                .iter()
+                .map(|&r| c.get(r))
+                .sum(),
+            ),
             battery_remaining: -1,
             ..Default::default()
         })

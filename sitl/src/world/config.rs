@@ -2,6 +2,7 @@
 //! lockstep), telemetry rates, link faults and scripted faults; the errors of a world that
 //! cannot start; and the checks that turn a [`WorldConfig`] into a valid one.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -96,6 +97,10 @@ pub struct WorldConfig {
     pub duration_s: Option<f64>,
     /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
     pub origin: GeodeticOrigin,
+    /// MAVLink 2 signing keys by system id: a vehicle with one signs everything it sends and
+    /// drops every received frame that is not signed with it (PX4 with a provisioned key);
+    /// the others start without one, and SETUP_SIGNING can give them one.
+    pub signing_keys: BTreeMap<u8, [u8; 32]>,
 }
 
 impl WorldConfig {
@@ -113,6 +118,7 @@ impl WorldConfig {
             disturbance: Disturbance::None,
             duration_s: None,
             origin: GeodeticOrigin::default(),
+            signing_keys: BTreeMap::new(),
         }
     }
 
@@ -125,6 +131,10 @@ impl WorldConfig {
         self.origin.validate()?;
         for fault in &self.script {
             validate_fault(fault, &self.vehicles)?;
+        }
+        if let Some(&system_id) = self.signing_keys.keys().find(|&&id| self.vehicles.iter().all(|v| v.system_id != id))
+        {
+            return Err(SitlError::SigningKey { system_id });
         }
         Ok(dt_us)
     }
@@ -162,6 +172,12 @@ pub enum SitlError {
         fault: ScriptedFault,
         /// What is wrong with it.
         reason: &'static str,
+    },
+    /// A signing key for a vehicle the world does not have.
+    #[error("a signing key for system id {system_id}, which no vehicle of the world has")]
+    SigningKey {
+        /// The system id of the key.
+        system_id: u8,
     },
     /// A telemetry rate out of range.
     #[error(transparent)]

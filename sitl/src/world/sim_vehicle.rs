@@ -1,7 +1,8 @@
 //! One vehicle of the world: its model and state, its MAVLink [`Endpoint`] and its socket,
 //! and what the world puts between them: the fault layer of each direction (on simulated
-//! time), the scripted rotor failures, and the lockstep barrier that follows its ODOMETRY
-//! stream and the setpoints that answer it.
+//! time), the scripted rotor failures, the lockstep barrier that follows its ODOMETRY
+//! stream and the setpoints that answer it, and the wall clock that signing stamps and
+//! checks signatures with (and nothing else).
 
 use std::net::SocketAddr;
 
@@ -78,6 +79,13 @@ pub(super) struct SimVehicle {
     faults_active: bool,
 }
 
+/// The signing clock now: the wall clock, as the signing spec wants it (a simulated clock
+/// would replay the same timestamps on every run). It only stamps and checks signatures.
+fn wall_signing_time() -> u64 {
+    let unix_us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros());
+    crate::signing::signing_time(u64::try_from(unix_us).unwrap_or(u64::MAX))
+}
+
 /// The world's vehicles, in the order of `config.vehicles`, each with its socket (to send on)
 /// and bound address.
 pub(super) fn build_vehicles(
@@ -143,7 +151,7 @@ impl SimVehicle {
         // Disarmed on the ground: rotors stopped.
         state.rotors.thrust_n = Vector6::zeros();
         let down = scripted_link_down(&config.script, v.system_id);
-        let endpoint = Endpoint::new(
+        let mut endpoint = Endpoint::new(
             EndpointConfig {
                 system_id: v.system_id,
                 configured_peer: v.peer,
@@ -158,6 +166,7 @@ impl SimVehicle {
             },
             state.body,
         );
+        endpoint.set_signing_key(config.signing_keys.get(&v.system_id).copied());
         // Independent fault streams per vehicle and direction.
         let stream = u64::from(v.system_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         SimVehicle {
@@ -288,11 +297,14 @@ impl SimVehicle {
         }
     }
 
-    /// Sends (or queues in the fault layer) every outbound frame.
+    /// Sends (or queues in the fault layer) every outbound frame, signed first when the
+    /// vehicle has a key (so a fault that delays or duplicates it delays or duplicates a
+    /// signed frame, as a network would).
     fn flush(&mut self, now_us: u64, out: &mut Vec<Outbound>) {
         if out.is_empty() {
             return;
         }
+        self.seal(out);
         let mut targets = std::mem::take(&mut self.targets);
         for outbound in out.drain(..) {
             targets.clear();
@@ -330,6 +342,7 @@ impl SimVehicle {
         let (body, landed, failed) = self.view();
         let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
         self.endpoint.keepalive(&view, out);
+        self.seal(out);
         let mut targets = std::mem::take(&mut self.targets);
         for outbound in out.drain(..) {
             targets.clear();
@@ -344,9 +357,20 @@ impl SimVehicle {
         self.targets = targets;
     }
 
-    /// Records an arrival for the barrier and passes it to the fault layer; with a
-    /// transparent link it is handled at once.
-    pub(super) fn arrive(&mut self, now_us: u64, arrival: Arrival, out: &mut Vec<Outbound>) {
+    /// Signs `out` with the vehicle's key, if it has one, at the wall clock's signing time.
+    fn seal(&mut self, out: &mut [Outbound]) {
+        if self.endpoint.signing_active() {
+            self.endpoint.seal(out, wall_signing_time());
+        }
+    }
+
+    /// Authenticates an arrival (a vehicle with a key drops what is not signed with it, before
+    /// the barrier or the fault layer sees it), records it for the barrier and passes it to
+    /// the fault layer; with a transparent link it is handled at once.
+    pub(super) fn arrive(&mut self, now_us: u64, mut arrival: Arrival, out: &mut Vec<Outbound>) {
+        if self.endpoint.signing_active() {
+            self.endpoint.authenticate(&mut arrival.datagram, wall_signing_time());
+        }
         let (position, attitude) = setpoint_stamps(self.system_id, &arrival.datagram);
         self.arrived_position_ms = self.arrived_position_ms.max(position);
         self.arrived_attitude_ms = self.arrived_attitude_ms.max(attitude);
