@@ -38,6 +38,19 @@ pub enum Command {
     Study(StudyArgs),
     /// Write a new MAVLink 2 signing key (32 random bytes as 64 hex characters, mode 0600).
     Keygen(KeygenArgs),
+    /// Give each vehicle of a mission its signing key (SETUP_SIGNING, in clear: use a trusted
+    /// link), confirmed by its next frame signed with it.
+    Provision(ProvisionArgs),
+}
+
+/// `formation provision`.
+#[derive(Debug, clap::Args)]
+pub struct ProvisionArgs {
+    /// Mission file (TOML) naming the key files ([signing] key_file, vehicles' signing_key_file).
+    pub mission: PathBuf,
+    /// Longest wait for each vehicle's heartbeat, and then for its first signed frame, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
 }
 
 /// `formation keygen`.

@@ -16,6 +16,7 @@
 //! - [`link`]: the companion's MAVLink side (codec, axes, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`keyfile`]: MAVLink 2 signing key files (`formation keygen`), read only when private.
+//! - [`provision`]: `formation provision`, each vehicle's signing key by SETUP_SIGNING.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
@@ -28,6 +29,7 @@ pub mod keyfile;
 pub mod link;
 pub mod metrics;
 pub mod mission;
+pub mod provision;
 pub mod record;
 pub mod report;
 pub mod shaper;

@@ -37,6 +37,7 @@ fn main() -> ExitCode {
         Command::Sitl(args) => run_sitl(args),
         Command::Study(args) => run_study(args),
         Command::Keygen(args) => run_keygen(args),
+        Command::Provision(args) => run_provision(args),
     };
     match result {
         Ok(code) => code,
@@ -452,6 +453,32 @@ fn run_keygen(args: cli::KeygenArgs) -> Result<ExitCode> {
     formation::keyfile::generate(&args.file, args.force)?;
     println!("wrote a new signing key to {} (mode 0600)", args.file.display());
     Ok(ExitCode::SUCCESS)
+}
+
+fn run_provision(args: cli::ProvisionArgs) -> Result<ExitCode> {
+    let mission = load(&args.mission)?;
+    if !(args.timeout.is_finite() && (0.1..=3600.0).contains(&args.timeout)) {
+        bail!("--timeout {}: expected a number of seconds from 0.1 to 3600", args.timeout);
+    }
+    let endpoints = vehicle_endpoints(&mission)?;
+    let timeout = std::time::Duration::from_secs_f64(args.timeout);
+    let results = runtime()?.block_on(formation::provision::run(&mission, endpoints, timeout));
+    let mut failed = false;
+    for (vehicle, result) in results {
+        match result {
+            Ok(formation::provision::Provisioned::KeySet) => {
+                println!("vehicle {vehicle}: key set, its frames are signed")
+            }
+            Ok(formation::provision::Provisioned::AlreadySigning) => {
+                println!("vehicle {vehicle}: already signs with this key")
+            }
+            Err(error) => {
+                failed = true;
+                eprintln!("error: {error:#}");
+            }
+        }
+    }
+    Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
 }
 
 fn run_study(args: cli::StudyArgs) -> Result<ExitCode> {

@@ -6,7 +6,9 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
-//! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep.
+//! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep;
+//! - [`signing`]: MAVLink 2 signing: a signed lockstep flight against an unsigned one and
+//!   against injected copies of its frames; provisioning keys.
 //!
 //! The tests of one binary run on parallel threads, but these take turns: every test holds
 //! [`common::alone`] for its whole length (and [`common::fly`] refuses to fly without it).
@@ -24,3 +26,4 @@ mod land;
 mod lockstep;
 mod real_link;
 mod realtime;
+mod signing;
