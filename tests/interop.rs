@@ -1,6 +1,8 @@
-//! Interoperability with stock MAVLink clients (issue 5): runs `tests/interop/run.sh`, which
-//! flies vehicle 1 of `formation sitl config/paper.toml --disturbance none` with a pymavlink
-//! script and with MAVSDK (the real C++ core), each against a fresh SITL process in real time.
+//! Interoperability with stock MAVLink clients: runs `tests/interop/run.sh`, which flies
+//! vehicle 1 of `formation sitl config/paper.toml --disturbance none` with a pymavlink script,
+//! with MAVSDK (the real C++ core), and with pymavlink signing with the key of a SITL started
+//! with `--signing-key` (after its unsigned commands went unanswered), each against a fresh
+//! SITL process in real time.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4'`. Without them the test says so and passes on a
 //! developer machine; with `CI` set (as `.ci/run` does, after installing them) it fails.
@@ -29,5 +31,5 @@ fn pymavlink_and_mavsdk_fly_the_sitl() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "interop failed:\n{stdout}\n{stderr}");
-    assert!(stdout.contains("interop: 2 passed, 0 failed"), "{stdout}\n{stderr}");
+    assert!(stdout.contains("interop: 3 passed, 0 failed"), "{stdout}\n{stderr}");
 }

@@ -126,24 +126,30 @@ class Vehicle:
         return (o.x, o.y, o.z) if o is not None else None
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def arguments(description):
+    """The command line shared with the signed variant (tests/interop/pymavlink_signed.py)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--url", default="udpin:0.0.0.0:14540", help="pymavlink connection")
     parser.add_argument("--system", type=int, default=1, help="vehicle system id")
     parser.add_argument("--offset", type=float, nargs=3, default=(1.0, 1.0, -2.0),
                         metavar=("N", "E", "D"), help="target relative to the start, NED m")
     parser.add_argument("--tolerance", type=float, default=0.1, help="arrival radius, m")
     parser.add_argument("--timeout", type=float, default=90.0, help="global timeout, s")
-    args = parser.parse_args()
+    return parser
 
+
+def global_timeout(seconds, name):
+    """Exits with status 2 after `seconds`."""
     def on_timeout(_signum, _frame):
-        print(f"pymavlink interop: FAIL: global timeout of {args.timeout} s", file=sys.stderr)
+        print(f"{name}: FAIL: global timeout of {seconds} s", file=sys.stderr)
         sys.exit(2)
 
     signal.signal(signal.SIGALRM, on_timeout)
-    signal.alarm(int(math.ceil(args.timeout)))
+    signal.alarm(int(math.ceil(seconds)))
 
-    vehicle = Vehicle(args.url, args.system)
+
+def wait_heartbeat(vehicle, args):
+    """Waits for the vehicle's heartbeat and checks it is a PX4 hexarotor."""
     vehicle.pump_until(lambda: vehicle.heartbeat is not None, 15)
     hb = vehicle.heartbeat
     if hb is None:
@@ -154,6 +160,9 @@ def main():
     print(f"heartbeat: custom_mode {hb.custom_mode:#010x}, base_mode {hb.base_mode}, "
           f"status {hb.system_status}")
 
+
+def fly(vehicle, args):
+    """Reads ODOMETRY, arms, flies Offboard to the target, lands and disarms."""
     # ODOMETRY at 50 Hz for a finer arrival check.
     vehicle.command(MAV_CMD_SET_MESSAGE_INTERVAL, [331, 20000, 0, 0, 0, 0, 0])
     vehicle.pump_until(lambda: vehicle.odometry is not None, 5, 0.05)
@@ -218,6 +227,14 @@ def main():
     if not vehicle.pump_until(lambda: not vehicle.heartbeat.base_mode & SAFETY_ARMED, 30, 0.2):
         fail(f"still armed 30 s after Land, at {vehicle.position_ned()}")
     print(f"landed and disarmed at NED {vehicle.position_ned()}")
+
+
+def main():
+    args = arguments(__doc__.split("\n")[0]).parse_args()
+    global_timeout(args.timeout, "pymavlink interop")
+    vehicle = Vehicle(args.url, args.system)
+    wait_heartbeat(vehicle, args)
+    fly(vehicle, args)
     print("pymavlink interop: OK")
 
 
