@@ -37,6 +37,31 @@ pub enum Command {
     /// Fly a mission over a grid of laws × guidance rates × link latencies (offline, or in
     /// lockstep over MAVLink) and map the shape error.
     Study(StudyArgs),
+    /// Write a new MAVLink 2 signing key (32 random bytes as 64 hex characters, mode 0600).
+    Keygen(KeygenArgs),
+    /// Give each vehicle of a mission its signing key (SETUP_SIGNING, in clear: use a trusted
+    /// link), confirmed by its next frame signed with it.
+    Provision(ProvisionArgs),
+}
+
+/// `formation provision`.
+#[derive(Debug, clap::Args)]
+pub struct ProvisionArgs {
+    /// Mission file (TOML) naming the key files ([signing] key_file, vehicles' signing_key_file).
+    pub mission: PathBuf,
+    /// Longest wait for each vehicle's heartbeat, and then for its first signed frame, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+}
+
+/// `formation keygen`.
+#[derive(Debug, clap::Args)]
+pub struct KeygenArgs {
+    /// The key file to create (readable by its owner only).
+    pub file: PathBuf,
+    /// Replace the file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// A value parser for an enumerated setting of the library: the enum's names, each with
@@ -357,4 +382,8 @@ pub struct SitlArgs {
     /// Stop after this much simulated time, s [default: run until Ctrl-C].
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Every vehicle signs all it sends with this key file and drops every frame not signed
+    /// with it [default: the mission's signing key files, if any].
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
 }

@@ -1,7 +1,9 @@
 //! Interoperability with stock tools: `tests/interop/run.sh` flies vehicle 1 of
-//! `formation sitl config/paper.toml --disturbance none` with a pymavlink script and with
-//! MAVSDK (the real C++ core), each against a fresh SITL process in real time; and
-//! `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with pandas and polars.
+//! `formation sitl config/paper.toml --disturbance none` with a pymavlink script, with MAVSDK
+//! (the real C++ core), and with pymavlink signing with the key of a SITL started with
+//! `--signing-key` (after its unsigned commands went unanswered), each against a fresh SITL
+//! process in real time; and `tests/interop/trace_parquet.py` reads a simulated
+//! `trace.parquet` with pandas and polars.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
 //! so and passes on a developer machine; with `CI` set (as `.ci/run` does, after installing
@@ -39,7 +41,7 @@ fn pymavlink_and_mavsdk_fly_the_sitl() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "interop failed:\n{stdout}\n{stderr}");
-    assert!(stdout.contains("interop: 2 passed, 0 failed"), "{stdout}\n{stderr}");
+    assert!(stdout.contains("interop: 3 passed, 0 failed"), "{stdout}\n{stderr}");
 }
 
 #[test]

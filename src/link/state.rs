@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
+use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
 use formation_sitl::plant::RigidBodyState;
@@ -108,6 +109,8 @@ pub struct LinkCounters {
     pub last_gate_rejection: Option<String>,
     /// Samples that failed the gate since the last one taken.
     pub gated_in_a_row: u64,
+    /// MAVLink 2 signing: frames signed and verified, dropped by reason, the timestamp's lead.
+    pub signing: SigningCounters,
 }
 
 /// What the link knows about its vehicle.

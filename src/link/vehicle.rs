@@ -20,6 +20,7 @@ use super::codec::{self, Heartbeat, Identity, VehicleCommand};
 use super::command::{AckWaiter, CommandError};
 use super::gate::GateLimits;
 use super::signal::TelemetrySignal;
+use super::signing::{self, LinkSigning, Signer, Verifier};
 use super::socket::{receive_socket, ReceiveSocket};
 use super::state::{LinkState, Received, Telemetry};
 use super::{command, receive, FlightClock};
@@ -48,6 +49,9 @@ pub struct LinkConfig {
     pub delay_from_timesync: bool,
     /// The innovation gate on the vehicle's telemetry (`None`: every plausible sample taken).
     pub gate: Option<GateLimits>,
+    /// MAVLink 2 signing of the link (`None`: frames go out unsigned and are taken as they
+    /// come).
+    pub signing: Option<LinkSigning>,
 }
 
 impl LinkConfig {
@@ -61,6 +65,7 @@ impl LinkConfig {
             timesync_period: Duration::from_secs(1),
             delay_from_timesync: true,
             gate: None,
+            signing: None,
         }
     }
 }
@@ -88,6 +93,12 @@ pub(super) struct LinkShared {
     pub(super) command_serial: AtomicU64,
     /// `ts1` (ns) of our last TIMESYNC requests, which an answer must echo.
     pub(super) timesync_sent: Mutex<[i64; TIMESYNC_OUTSTANDING]>,
+    /// Signs what the link sends (link id: the vehicle's system id); held from the first
+    /// timestamp of a datagram until it is on the socket, so the timestamps reach the vehicle
+    /// in the order they were given whichever thread sends.
+    signer: Option<Mutex<Signer>>,
+    /// Checks what the link receives (locked inside the state lock, and only there).
+    pub(super) verifier: Option<Mutex<Verifier>>,
 }
 
 /// One vehicle's link. Cheap to clone (the clones share the socket and the tasks); the tasks
@@ -132,6 +143,8 @@ impl VehicleLink {
         let local_address = socket.local_addr()?;
         let direct = socket.try_clone()?;
         let socket = receive_socket(socket)?;
+        let signer = config.signing.as_ref().map(|s| Mutex::new(Signer::new(s.key.clone(), config.vehicle_id)));
+        let verifier = config.signing.clone().map(|s| Mutex::new(Verifier::new(s)));
         let shared = Arc::new(LinkShared {
             peer: Mutex::new(config.peer),
             config,
@@ -146,6 +159,8 @@ impl VehicleLink {
             ack_waiter: Mutex::new(None),
             command_serial: AtomicU64::new(0),
             timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
+            signer,
+            verifier,
         });
         let tasks = vec![
             tokio::spawn(receive::receive_loop(shared.clone())),
@@ -243,9 +258,9 @@ impl VehicleLink {
 }
 
 impl LinkShared {
-    /// Encodes `messages` (at most 4) into one datagram in `scratch`, sends it to the peer
-    /// and records every frame in the tlog; false when there is no peer yet or the send
-    /// failed (counted).
+    /// Encodes `messages` (at most 4) into one datagram in `scratch`, signed when the link
+    /// has a key, sends it to the peer and records every frame in the tlog; false when there
+    /// is no peer yet or the send failed (counted).
     pub(super) fn send(
         &self,
         scratch: &mut Vec<u8>,
@@ -255,17 +270,13 @@ impl LinkShared {
         let Some(peer) = *lock(&self.peer) else {
             return false;
         };
-        scratch.clear();
+        let now = Instant::now();
+        let mut signer = self.signer.as_ref().map(lock);
         let mut frames: [(usize, usize); 4] = [(0, 0); 4];
         let count = messages.len().min(frames.len());
-        for (k, message) in messages.iter().take(count).enumerate() {
-            let start = scratch.len();
-            let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
-            codec::encode_into(scratch, self.config.identity, sequence, message);
-            frames[k] = (start, scratch.len());
-        }
-        let now = Instant::now();
+        let lead = self.encode(scratch, &messages[..count], signer.as_deref_mut(), now, &mut frames);
         let ok = self.direct.send_to(scratch, peer).is_ok();
+        drop(signer);
         if let Some(tlog) = &self.tlog {
             let data: &[u8] = scratch;
             tlog.append(self.clock.unix_us(now), frames[..count].iter().map(|&(a, b)| &data[a..b]));
@@ -274,6 +285,9 @@ impl LinkShared {
         if ok {
             state.counters.datagrams_out += 1;
             state.counters.frames_out += count as u64;
+            if let Some(lead) = lead {
+                state.counters.signing.sent(count as u64, lead);
+            }
             if let Some((position_ned, answers_us, held_us)) = setpoint {
                 state.sent.note(position_ned, answers_us, held_us);
             }
@@ -281,6 +295,36 @@ impl LinkShared {
             state.counters.send_errors += 1;
         }
         ok
+    }
+
+    /// Encodes `messages` into `scratch` (cleared first), each with the link's next sequence
+    /// number, signed as sent at `now` when there is a `signer`; `frames` gets each frame's
+    /// byte range. Returns the largest timestamp lead (10 µs units) when signed.
+    fn encode(
+        &self,
+        scratch: &mut Vec<u8>,
+        messages: &[MavMessage],
+        mut signer: Option<&mut Signer>,
+        now: Instant,
+        frames: &mut [(usize, usize)],
+    ) -> Option<u64> {
+        scratch.clear();
+        let stamp = signing::timestamp(self.clock.unix_us(now));
+        let mut lead = signer.as_ref().map(|_| 0);
+        for (k, message) in messages.iter().enumerate() {
+            let start = scratch.len();
+            let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
+            let identity = self.config.identity;
+            match signer.as_deref_mut() {
+                Some(signer) => {
+                    let ahead = codec::encode_signed_into(scratch, identity, sequence, message, signer, stamp);
+                    lead = lead.max(Some(ahead));
+                }
+                None => codec::encode_into(scratch, identity, sequence, message),
+            }
+            frames[k] = (start, scratch.len());
+        }
+        lead
     }
 }
 
