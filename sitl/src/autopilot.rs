@@ -12,6 +12,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::attitude::mrp_principal;
 use crate::hold::{HoldReference, BRAKING_MPS2};
 use crate::plant::{yaw_of, RigidBodyState};
+use crate::px4::Firmware;
 
 /// PX4 main mode AUTO (`px4_custom_mode.h`).
 pub const PX4_MAIN_MODE_AUTO: u8 = 4;
@@ -86,11 +87,19 @@ pub struct AutopilotConfig {
     /// Deceleration of the hold controller's braking when a hold begins in motion (PX4
     /// `MPC_ACC_HOR`, 3 m/s²).
     pub braking_mps2: f64,
+    /// The firmware: which setpoints it takes, how it flies them, its parameters.
+    pub firmware: Firmware,
 }
 
 impl Default for AutopilotConfig {
     fn default() -> Self {
-        Self { offboard_loss_timeout_s: 1.0, stream_warmup_s: 1.0, land_speed_mps: 0.5, braking_mps2: BRAKING_MPS2 }
+        Self {
+            offboard_loss_timeout_s: 1.0,
+            stream_warmup_s: 1.0,
+            land_speed_mps: 0.5,
+            braking_mps2: BRAKING_MPS2,
+            firmware: Firmware::Formation,
+        }
     }
 }
 
@@ -342,6 +351,22 @@ impl Autopilot {
     pub fn stream_ready(&self, now_us: u64) -> bool {
         self.stream_alive(now_us)
             && self.stream_start_us.is_some_and(|start| now_us.saturating_sub(start) > self.warmup_us)
+    }
+
+    /// True when a position setpoint arrived within the loss timeout (the stream carries
+    /// positions, not attitudes only).
+    pub fn position_stream_alive(&self, now_us: u64) -> bool {
+        self.position.is_some() && now_us.saturating_sub(self.position_received_us) <= self.loss_timeout_us
+    }
+
+    /// True when the latest setpoint received is an attitude (stock PX4 flies the controller
+    /// of the latest message).
+    pub fn latest_is_attitude(&self) -> bool {
+        match (self.position, self.attitude) {
+            (_, None) => false,
+            (None, Some(_)) => true,
+            (Some(_), Some((_, at_us))) => at_us >= self.position_received_us,
+        }
     }
 
     /// True when an attitude setpoint arrived within the loss timeout (the stream carries

@@ -17,6 +17,7 @@ mod commands;
 mod messages;
 mod mission;
 mod params;
+mod px4;
 #[cfg(test)]
 mod testing;
 
@@ -188,6 +189,8 @@ pub struct Endpoint {
     /// The latest valid setpoints as they arrived, for the target streams.
     received_position: Option<SET_POSITION_TARGET_LOCAL_NED_DATA>,
     received_attitude: Option<SET_ATTITUDE_TARGET_DATA>,
+    /// The latest valid attitude setpoint as the `px4` firmware flies it.
+    px4_attitude: Option<crate::px4::setpoint::Px4AttitudeSetpoint>,
 }
 
 impl Endpoint {
@@ -201,6 +204,7 @@ impl Endpoint {
             statustext_id: 0,
             received_position: None,
             received_attitude: None,
+            px4_attitude: None,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -409,7 +413,7 @@ impl Endpoint {
                 }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
-            MavMessage::SET_ATTITUDE_TARGET(data) => match codec::attitude_setpoint(data) {
+            MavMessage::SET_ATTITUDE_TARGET(data) => match self.attitude_setpoint(data) {
                 Ok(setpoint) => {
                     self.autopilot.accept_attitude_setpoint(view.time_us, setpoint);
                     self.received_attitude = Some(data.clone());

@@ -18,6 +18,7 @@
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
 //! - [`geodesy`]: the local frame's place on Earth, ENU → latitude / longitude / altitude.
 //! - [`autopilot`]: arming, PX4 modes, Offboard rules, failsafe (pure state machine).
+//! - [`px4`]: the `px4` firmware: stock PX4's Offboard controllers, allocation, parameters.
 //! - [`parameters`]: the parameter table, its values, PX4's wire encoding, PARAM_SET rules.
 //! - [`telemetry`]: streams, default rates, the 511-settable schedule (pure).
 //! - [`codec`]: datagram framing with drop reasons, encoding, setpoint validation (pure).
@@ -40,6 +41,7 @@ pub mod names;
 pub mod onboard;
 pub mod parameters;
 pub mod plant;
+pub mod px4;
 pub mod rng;
 pub mod rotor;
 pub mod telemetry;

@@ -11,6 +11,8 @@ use mavlink::dialects::common::MavParamType;
 
 use crate::autopilot::AutopilotConfig;
 use crate::flight_control::PdGains;
+use crate::px4::params::Px4Parameters;
+use crate::px4::Firmware;
 use crate::vehicle::VehicleModel;
 
 /// Length of a parameter id on the wire.
@@ -53,7 +55,8 @@ impl Value {
         }
     }
 
-    fn type_name(self) -> &'static str {
+    /// `REAL32` or `INT32`, as refusals name the type.
+    pub fn type_name(self) -> &'static str {
         match self {
             Value::Real32(_) => "REAL32",
             Value::Int32(_) => "INT32",
@@ -243,14 +246,21 @@ pub struct Parameters {
     rotor_min_thrust_n: f64,
     rotor_max_thrust_n: f64,
     offboard_loss_timeout_s: f64,
+    /// A PX4 vehicle's table instead of this one ([`crate::px4::params`]).
+    px4: Option<Px4Parameters>,
 }
 
 impl Parameters {
-    /// The values of a vehicle: its model's airframe and PD gains, its autopilot's timeout.
+    /// The values of a vehicle: its model's airframe and PD gains, its autopilot's timeout;
+    /// PX4's table instead for [`Firmware::Px4`].
     pub fn new(model: &VehicleModel, autopilot: &AutopilotConfig) -> Self {
         let airframe = &model.airframe;
         let inertia = &model.mass.inertia_kgm2;
+        let px4 = (autopilot.firmware == Firmware::Px4).then(|| {
+            Px4Parameters::new(model, &crate::px4::control::Px4Gains::default(), autopilot.offboard_loss_timeout_s)
+        });
         Self {
+            px4,
             gains: model.gains,
             mass_kg: model.mass.mass_kg,
             inertia_diag_kgm2: [inertia[(0, 0)], inertia[(1, 1)], inertia[(2, 2)]],
@@ -266,8 +276,38 @@ impl Parameters {
         &self.gains
     }
 
+    /// Number of parameters (PARAM_VALUE's `param_count`).
+    pub fn count(&self) -> usize {
+        if self.px4.is_some() {
+            crate::px4::params::COUNT
+        } else {
+            COUNT
+        }
+    }
+
+    /// The id of parameter `index`.
+    pub fn id(&self, index: usize) -> Option<&'static str> {
+        if self.px4.is_some() {
+            crate::px4::params::id(index)
+        } else {
+            id(index)
+        }
+    }
+
+    /// The index of the parameter a received id names.
+    pub fn index_of(&self, raw: &[u8; PARAM_ID_LEN]) -> Option<usize> {
+        if self.px4.is_some() {
+            crate::px4::params::index_of(raw)
+        } else {
+            index_of(raw)
+        }
+    }
+
     /// The value of parameter `index` (an f64 rounded to the nearest f32).
     pub fn value(&self, index: usize) -> Option<Value> {
+        if let Some(px4) = &self.px4 {
+            return px4.value(index);
+        }
         let slot = TABLE.get(index)?.slot;
         let real = |x: f64| Some(Value::Real32(x as f32));
         match slot {
@@ -297,6 +337,9 @@ impl Parameters {
     /// PARAM_SET of parameter `index` to `value`, `armed` being the vehicle's state now. On
     /// a refusal nothing changes. `index` must come from [`index_of`].
     pub fn set(&mut self, index: usize, value: Value, armed: bool) -> Result<Effect, Refusal> {
+        if let Some(px4) = &mut self.px4 {
+            return px4.set(index, value);
+        }
         let Some(definition) = TABLE.get(index) else {
             return Err(Refusal::Unknown { id: format!("#{index}") });
         };
@@ -333,6 +376,9 @@ impl Parameters {
     /// A type check for PARAM_SET before [`Parameters::set`]: the received pair must carry
     /// the parameter's own type.
     pub fn decode_set(&self, index: usize, value: f32, kind: MavParamType) -> Result<Value, Refusal> {
+        if let Some(px4) = &self.px4 {
+            return px4.decode_set(index, value, kind);
+        }
         let id = id(index).unwrap_or("?");
         let expected = match self.value(index) {
             Some(v) => v.type_name(),

@@ -210,10 +210,46 @@ impl VehicleModel {
             ActuatorModel::Ideal => (commanded, Saturation::default()),
             ActuatorModel::Rotors => {
                 let command_n = self.rotor_commands_n(&commanded, &state.body.attitude);
-                let saturation = state.rotors.step(&self.airframe, &command_n, dt_s);
-                (self.wrench_of_thrusts(&state.rotors.thrust_n, &state.body.attitude), saturation)
+                self.rotors_step(state, &command_n, dt_s)
             }
         };
+        self.integrate_body(state, commanded, applied, saturation, disturbance, dt_s)
+    }
+
+    /// Like [`VehicleModel::apply_wrench`] for rotor thrust commands allocated elsewhere (a
+    /// PX4 vehicle's allocation, [`crate::px4::allocation`]), N; ideal actuators apply their
+    /// wrench exactly.
+    pub fn apply_thrust_commands(
+        &self,
+        state: &mut VehicleState,
+        command_n: &Vector6<f64>,
+        disturbance: &Wrench,
+        dt_s: f64,
+    ) -> StepReport {
+        let commanded = self.wrench_of_thrusts(command_n, &state.body.attitude);
+        let (applied, saturation) = match self.actuators {
+            ActuatorModel::Ideal => (commanded, Saturation::default()),
+            ActuatorModel::Rotors => self.rotors_step(state, command_n, dt_s),
+        };
+        self.integrate_body(state, commanded, applied, saturation, disturbance, dt_s)
+    }
+
+    /// The rotors' response to `command_n` over the step, and the wrench they deliver.
+    fn rotors_step(&self, state: &mut VehicleState, command_n: &Vector6<f64>, dt_s: f64) -> (Wrench, Saturation) {
+        let saturation = state.rotors.step(&self.airframe, command_n, dt_s);
+        (self.wrench_of_thrusts(&state.rotors.thrust_n, &state.body.attitude), saturation)
+    }
+
+    /// The rigid body over the step with the applied wrench plus `disturbance`.
+    fn integrate_body(
+        &self,
+        state: &mut VehicleState,
+        commanded: Wrench,
+        applied: Wrench,
+        saturation: Saturation,
+        disturbance: &Wrench,
+        dt_s: f64,
+    ) -> StepReport {
         let total = applied + *disturbance;
         // Ground-frame force is held over the step (the rotors turn with the body, but within
         // 1 ms the attitude change is negligible next to the lag).

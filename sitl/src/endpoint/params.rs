@@ -50,7 +50,7 @@ impl Endpoint {
             let listing = &mut self.param_listings[0];
             let (to, index) = (listing.to, listing.next);
             listing.next += 1;
-            if listing.next >= parameters::COUNT {
+            if listing.next >= self.parameters.count() {
                 self.param_listings.remove(0);
             }
             self.send_param_value(To::Peer(to), index, out);
@@ -67,9 +67,9 @@ impl Endpoint {
         out: &mut Vec<Outbound>,
     ) {
         let index = if request.param_index >= 0 {
-            Some(request.param_index as usize).filter(|i| *i < parameters::COUNT)
+            Some(request.param_index as usize).filter(|i| *i < self.parameters.count())
         } else {
-            parameters::index_of(&request.param_id)
+            self.parameters.index_of(&request.param_id)
         };
         match index {
             Some(index) => self.send_param_value(To::Peer(from), index, out),
@@ -86,7 +86,7 @@ impl Endpoint {
         out: &mut Vec<Outbound>,
     ) {
         let raw_id: [u8; parameters::PARAM_ID_LEN] = request.param_id.into();
-        let Some(index) = parameters::index_of(&raw_id) else {
+        let Some(index) = self.parameters.index_of(&raw_id) else {
             let id = String::from_utf8_lossy(parameters::id_bytes(&raw_id)).into_owned();
             self.send_param_error(from, requester, raw_id, -1, out);
             self.refuse(&Refusal::Unknown { id }, out);
@@ -102,7 +102,7 @@ impl Endpoint {
                 if let Effect::OffboardLossTimeout(s) = effect {
                     self.autopilot.set_offboard_loss_timeout_s(s);
                 }
-                tracing::info!(system_id = self.config.system_id, id = parameters::id(index), "parameter set");
+                tracing::info!(system_id = self.config.system_id, id = self.parameters.id(index), "parameter set");
                 // Every client sees the change (MAVLink's parameter protocol broadcasts it).
                 self.send_param_value(To::AllPeers, index, out);
             }
@@ -119,13 +119,13 @@ impl Endpoint {
     }
 
     fn send_param_value(&mut self, to: To, index: usize, out: &mut Vec<Outbound>) {
-        let (Some(id), Some(value)) = (parameters::id(index), self.parameters.value(index)) else {
+        let (Some(id), Some(value)) = (self.parameters.id(index), self.parameters.value(index)) else {
             return;
         };
         let (param_value, param_type) = value.to_wire();
         let message = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value,
-            param_count: parameters::COUNT as u16,
+            param_count: self.parameters.count() as u16,
             param_index: index as u16,
             param_id: parameters::encode_id(id).into(),
             param_type,

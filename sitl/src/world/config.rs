@@ -10,6 +10,7 @@ use crate::airframe::ROTOR_COUNT;
 use crate::disturbance::Disturbance;
 use crate::faults::{FaultError, LinkFaults, ScriptedFault};
 use crate::geodesy::{GeodeticOrigin, OriginError};
+use crate::px4::Firmware;
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::VehicleModel;
 
@@ -96,6 +97,8 @@ pub struct WorldConfig {
     pub duration_s: Option<f64>,
     /// Where the local frame's origin is on Earth (GLOBAL_POSITION_INT, HOME_POSITION).
     pub origin: GeodeticOrigin,
+    /// The vehicles' autopilot firmware.
+    pub firmware: Firmware,
 }
 
 impl WorldConfig {
@@ -113,12 +116,20 @@ impl WorldConfig {
             disturbance: Disturbance::None,
             duration_s: None,
             origin: GeodeticOrigin::default(),
+            firmware: Firmware::Formation,
         }
     }
 
     /// Checks every setting; returns `dt` in µs.
     pub(super) fn validate(&self) -> Result<u64, SitlError> {
         validate_vehicles(&self.vehicles)?;
+        if self.firmware == Firmware::Px4 {
+            for vehicle in &self.vehicles {
+                let tilt_deg = vehicle.model.airframe.tilt_rad.to_degrees();
+                let allocates = crate::px4::allocation::Px4Allocation::of(&vehicle.model.airframe).is_some();
+                setting("airframe.tilt_deg", tilt_deg, allocates, "an airframe PX4's allocation can fly (full rank)")?;
+            }
+        }
         let dt_us = validate_timing(self)?;
         self.telemetry.validate()?;
         self.link_faults.validate()?;

@@ -17,6 +17,7 @@ use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, V
 use crate::faults::{FaultyLink, ScriptedFault};
 use crate::onboard;
 use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
+use crate::px4::{Firmware, Px4Vehicle};
 use crate::vehicle::{VehicleModel, VehicleState};
 
 /// ODOMETRY's message id.
@@ -76,6 +77,8 @@ pub(super) struct SimVehicle {
     /// False while a lockstep clock has not started: a delay in simulated time would never
     /// elapse, so datagrams pass the fault layer untouched until the first tick.
     faults_active: bool,
+    /// The `px4` firmware's controllers and allocation (`None`: the default firmware's PD).
+    px4: Option<Px4Vehicle>,
 }
 
 /// The world's vehicles, in the order of `config.vehicles`, each with its socket (to send on)
@@ -150,6 +153,7 @@ impl SimVehicle {
                 telemetry: config.telemetry,
                 autopilot: AutopilotConfig {
                     offboard_loss_timeout_s: config.offboard_loss_timeout_s,
+                    firmware: config.firmware,
                     ..AutopilotConfig::default()
                 },
                 model: v.model.clone(),
@@ -160,7 +164,12 @@ impl SimVehicle {
         );
         // Independent fault streams per vehicle and direction.
         let stream = u64::from(v.system_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let px4 = match config.firmware {
+            Firmware::Formation => None,
+            Firmware::Px4 => Px4Vehicle::new(&v.model),
+        };
         SimVehicle {
+            px4,
             system_id: v.system_id,
             disturbance_index: usize::from(v.system_id) - 1,
             model: v.model.clone(),
@@ -213,8 +222,11 @@ impl SimVehicle {
         let Some(barrier) = self.barrier_ms else {
             return false;
         };
-        let attitude_needed = self.endpoint.autopilot().attitude_stream_alive(now_us);
-        let arrived = self.arrived_position_ms.is_some_and(|t| t >= barrier)
+        let autopilot = self.endpoint.autopilot();
+        let attitude_needed = autopilot.attitude_stream_alive(now_us);
+        // An attitude-only stream (a PX4 route) releases the barrier without positions.
+        let position_needed = autopilot.position_stream_alive(now_us) || !attitude_needed;
+        let arrived = (!position_needed || self.arrived_position_ms.is_some_and(|t| t >= barrier))
             && (!attitude_needed || self.arrived_attitude_ms.is_some_and(|t| t >= barrier));
         if arrived {
             self.stalled = false;
@@ -429,7 +441,13 @@ impl SimVehicle {
         let control = self.endpoint.autopilot().control(now_us);
         let gains = self.endpoint.pd_gains();
         let armed = self.endpoint.autopilot().armed();
-        let report = onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s);
+        let report = match &mut self.px4 {
+            None => onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s),
+            Some(px4) => {
+                let control = self.endpoint.px4_control(now_us);
+                px4.fly(&self.model, &mut self.state, &control, now_us, &wrench_d, dt_s)
+            }
+        };
         self.armed_steps += u64::from(armed);
         self.saturated_steps += u64::from(armed && report.saturation.rotors_at_limit > 0);
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;

@@ -1,0 +1,221 @@
+//! The parameters of a PX4 vehicle, as PX4 names them: the offboard-loss failsafe
+//! (`COM_OF_LOSS_T`, `COM_OBL_RC_ACT`), the multicopter gains this vehicle flies with
+//! ([`super::control::Px4Gains`]), and the control allocation's geometry (`CA_AIRFRAME`,
+//! `CA_ROTOR_COUNT`, `CA_ROTORn_PX` … `CA_ROTORn_KM`, [`super::allocation::px4_rotors`]), from
+//! which a companion normalises its `thrust_body`. No `FMT_*`: a stock PX4 has none. Only
+//! `COM_OF_LOSS_T` may be set (at any time, as on the default firmware); the others are fixed
+//! in this simulated PX4. Pure.
+
+use mavlink::dialects::common::MavParamType;
+
+use super::allocation::px4_rotors;
+use super::control::Px4Gains;
+use crate::airframe::ROTOR_COUNT;
+use crate::parameters::{id_bytes, Access, Effect, Refusal, Value, OFFBOARD_LOSS_TIMEOUT_MAX_S, PARAM_ID_LEN};
+use crate::vehicle::VehicleModel;
+
+/// `COM_OBL_RC_ACT` 5: Hold mode, what this vehicle does when its Offboard stream is lost
+/// (PX4's values: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate,
+/// 7 Disarm).
+pub const OFFBOARD_LOSS_ACTION_HOLD: i32 = 5;
+/// `CA_AIRFRAME` 0: multirotor (rotors only, geometry from `CA_ROTORn_*`).
+pub const AIRFRAME_MULTIROTOR: i32 = 0;
+
+/// The parameters that are not per rotor, in `param_index` order.
+const SCALARS: [&str; 31] = [
+    "COM_OF_LOSS_T",
+    "COM_OBL_RC_ACT",
+    "MC_ROLL_P",
+    "MC_PITCH_P",
+    "MC_YAW_P",
+    "MC_ROLLRATE_MAX",
+    "MC_PITCHRATE_MAX",
+    "MC_YAWRATE_MAX",
+    "MC_ROLLRATE_P",
+    "MC_PITCHRATE_P",
+    "MC_YAWRATE_P",
+    "MC_ROLLRATE_I",
+    "MC_PITCHRATE_I",
+    "MC_YAWRATE_I",
+    "MC_ROLLRATE_D",
+    "MC_PITCHRATE_D",
+    "MC_YAWRATE_D",
+    "MC_RR_INT_LIM",
+    "MC_PR_INT_LIM",
+    "MC_YR_INT_LIM",
+    "MPC_XY_P",
+    "MPC_Z_P",
+    "MPC_XY_VEL_P_ACC",
+    "MPC_Z_VEL_P_ACC",
+    "MPC_XY_VEL_I_ACC",
+    "MPC_Z_VEL_I_ACC",
+    "MPC_XY_VEL_D_ACC",
+    "MPC_Z_VEL_D_ACC",
+    "MPC_TILTMAX_AIR",
+    "CA_AIRFRAME",
+    "CA_ROTOR_COUNT",
+];
+
+macro_rules! rotor_ids {
+    ($k:literal) => {
+        [
+            concat!("CA_ROTOR", $k, "_PX"),
+            concat!("CA_ROTOR", $k, "_PY"),
+            concat!("CA_ROTOR", $k, "_PZ"),
+            concat!("CA_ROTOR", $k, "_AX"),
+            concat!("CA_ROTOR", $k, "_AY"),
+            concat!("CA_ROTOR", $k, "_AZ"),
+            concat!("CA_ROTOR", $k, "_CT"),
+            concat!("CA_ROTOR", $k, "_KM"),
+        ]
+    };
+}
+
+/// `CA_ROTORn_*` per rotor: position (FRD, m), axis (FRD), thrust coefficient (N), moment
+/// ratio (m).
+const ROTORS: [[&str; 8]; ROTOR_COUNT] =
+    [rotor_ids!(0), rotor_ids!(1), rotor_ids!(2), rotor_ids!(3), rotor_ids!(4), rotor_ids!(5)];
+
+/// Number of parameters (PARAM_VALUE's `param_count`).
+pub const COUNT: usize = SCALARS.len() + 8 * ROTOR_COUNT;
+
+/// The id of parameter `index`.
+pub fn id(index: usize) -> Option<&'static str> {
+    match index.checked_sub(SCALARS.len()) {
+        None => Some(SCALARS[index]),
+        Some(rotor) => ROTORS.get(rotor / 8).map(|ids| ids[rotor % 8]),
+    }
+}
+
+/// The index of the parameter a received id names.
+pub fn index_of(raw: &[u8; PARAM_ID_LEN]) -> Option<usize> {
+    let wanted = id_bytes(raw);
+    (0..COUNT).find(|&i| id(i).is_some_and(|id| id.as_bytes() == wanted))
+}
+
+/// The values of one PX4 vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Px4Parameters {
+    /// Every value but `COM_OF_LOSS_T`, in index order.
+    fixed: Vec<Value>,
+    offboard_loss_timeout_s: f64,
+}
+
+impl Px4Parameters {
+    /// The values of a vehicle flying `model` with PX4's `gains` and this offboard-loss timeout.
+    pub fn new(model: &VehicleModel, gains: &Px4Gains, offboard_loss_timeout_s: f64) -> Px4Parameters {
+        let real = |x: f64| Value::Real32(x as f32);
+        let deg = |x: f64| real(x.to_degrees());
+        let g = gains;
+        let mut fixed = vec![
+            Value::Real32(0.0),
+            Value::Int32(OFFBOARD_LOSS_ACTION_HOLD),
+            real(g.attitude_p.x),
+            real(g.attitude_p.y),
+            real(g.attitude_p.z),
+            deg(g.rate_max_radps.x),
+            deg(g.rate_max_radps.y),
+            deg(g.rate_max_radps.z),
+        ];
+        for gain in [g.rate_p, g.rate_i, g.rate_d, g.rate_integral_limit] {
+            fixed.extend([real(gain.x), real(gain.y), real(gain.z)]);
+        }
+        for gain in [g.position_p, g.velocity_p, g.velocity_i, g.velocity_d] {
+            fixed.extend([real(gain.x), real(gain.z)]);
+        }
+        fixed.extend([deg(g.tilt_max_rad), Value::Int32(AIRFRAME_MULTIROTOR), Value::Int32(ROTOR_COUNT as i32)]);
+        for rotor in px4_rotors(&model.airframe) {
+            let (p, a) = (rotor.position_m, rotor.axis);
+            fixed.extend([p.x, p.y, p.z, a.x, a.y, a.z, rotor.thrust_coefficient_n, rotor.moment_ratio_m].map(real));
+        }
+        Px4Parameters { fixed, offboard_loss_timeout_s }
+    }
+
+    /// The value of parameter `index`.
+    pub fn value(&self, index: usize) -> Option<Value> {
+        if index == 0 {
+            return Some(Value::Real32(self.offboard_loss_timeout_s as f32));
+        }
+        self.fixed.get(index).copied()
+    }
+
+    /// PARAM_SET of parameter `index` to `value`: only `COM_OF_LOSS_T`, `0 < T ≤ 60` s.
+    pub fn set(&mut self, index: usize, value: Value) -> Result<Effect, Refusal> {
+        let id = id(index).ok_or_else(|| Refusal::Unknown { id: format!("#{index}") })?;
+        if index != 0 {
+            return Err(Refusal::ReadOnly { id, reason: "fixed in this simulated PX4" });
+        }
+        match value {
+            Value::Real32(x) if x.is_finite() && x > 0.0 && f64::from(x) <= OFFBOARD_LOSS_TIMEOUT_MAX_S => {
+                self.offboard_loss_timeout_s = f64::from(x);
+                Ok(Effect::OffboardLossTimeout(self.offboard_loss_timeout_s))
+            }
+            Value::Real32(x) => Err(Refusal::OutOfRange { id, value: x, allowed: "0 < T <= 60 s" }),
+            Value::Int32(_) => Err(Refusal::TypeMismatch { id, sent: "INT32".into(), expected: "REAL32" }),
+        }
+    }
+
+    /// When parameter `index` may be set.
+    pub fn access(index: usize) -> Option<Access> {
+        (index < COUNT).then_some(if index == 0 { Access::Always } else { Access::ReadOnly })
+    }
+
+    /// The received pair as a value of parameter `index`'s own type.
+    pub fn decode_set(&self, index: usize, value: f32, kind: MavParamType) -> Result<Value, Refusal> {
+        let id = id(index).unwrap_or("?");
+        let expected = self.value(index).ok_or_else(|| Refusal::Unknown { id: id.into() })?;
+        match Value::from_wire(value, kind) {
+            Some(v) if std::mem::discriminant(&v) == std::mem::discriminant(&expected) => Ok(v),
+            Some(v) => Err(Refusal::TypeMismatch { id, sent: v.type_name().into(), expected: expected.type_name() }),
+            None => {
+                Err(Refusal::TypeMismatch { id, sent: format!("type {}", kind as u8), expected: expected.type_name() })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::parameters::encode_id;
+    use crate::vehicle::ActuatorModel;
+
+    #[test]
+    fn pxs_names_and_the_airframes_geometry() {
+        let model = VehicleModel::reference(ActuatorModel::Rotors);
+        let p = Px4Parameters::new(&model, &Px4Gains::default(), 1.0);
+        let named = |name: &str| p.value(index_of(&encode_id(name)).expect(name)).expect(name);
+        assert_eq!(COUNT, 79);
+        assert_eq!(named("COM_OF_LOSS_T"), Value::Real32(1.0));
+        assert_eq!(named("COM_OBL_RC_ACT"), Value::Int32(5));
+        assert_eq!(named("MC_ROLL_P"), Value::Real32(6.5));
+        assert_eq!(named("MC_YAWRATE_MAX"), Value::Real32(200.0));
+        assert_eq!(named("MPC_Z_VEL_I_ACC"), Value::Real32(2.0));
+        assert_eq!(named("MPC_TILTMAX_AIR"), Value::Real32(45.0));
+        assert_eq!(named("CA_ROTOR_COUNT"), Value::Int32(6));
+        assert_eq!(named("CA_ROTOR5_CT"), Value::Real32(6.0));
+        // Rotor 0 on body x (right, RFU) is on FRD y; tilted about its arm, its axis has a
+        // forward part and points up (FRD -z).
+        assert_eq!(named("CA_ROTOR0_PY"), Value::Real32(0.5));
+        let Value::Real32(az) = named("CA_ROTOR0_AZ") else { panic!("REAL32") };
+        assert!((f64::from(az) + 45f64.to_radians().cos()).abs() < 1e-6);
+        assert_eq!(named("CA_ROTOR1_KM"), Value::Real32(-0.016));
+        for index in 0..COUNT {
+            let name = id(index).unwrap();
+            assert!(name.len() <= PARAM_ID_LEN, "{name}");
+            assert_eq!(index_of(&encode_id(name)), Some(index));
+            assert!(p.value(index).is_some());
+        }
+        assert_eq!(index_of(&encode_id("FMT_PROTO")), None, "a stock PX4 has no FMT_ parameters");
+    }
+
+    #[test]
+    fn only_the_offboard_loss_timeout_may_be_set() {
+        let model = VehicleModel::reference(ActuatorModel::Rotors);
+        let mut p = Px4Parameters::new(&model, &Px4Gains::default(), 1.0);
+        assert_eq!(p.set(0, Value::Real32(2.0)), Ok(Effect::OffboardLossTimeout(2.0)));
+        assert_eq!(p.value(0), Some(Value::Real32(2.0)));
+        assert!(matches!(p.set(2, Value::Real32(7.0)), Err(Refusal::ReadOnly { id: "MC_ROLL_P", .. })));
+        assert!(p.set(0, Value::Real32(0.0)).is_err());
+    }
+}
