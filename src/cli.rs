@@ -8,6 +8,7 @@ use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
+use formation::mission::AutopilotKind;
 use formation_sitl::names::Named;
 use formation_sitl::vehicle::ActuatorModel;
 
@@ -57,6 +58,13 @@ fn guidance_help(mode: GuidanceMode) -> &'static str {
             "Discrete-time, delay-aware GSMC for real links (50-1000 Hz, up to 10 ms each way)"
         }
         GuidanceMode::PdOnly => "The PD inner loop alone, commanded the reference",
+    }
+}
+
+fn autopilot_help(kind: AutopilotKind) -> &'static str {
+    match kind {
+        AutopilotKind::Formation => "This project's firmware: the setpoint pair, the paper's PD, FMT_* checked",
+        AutopilotKind::Px4 => "Stock PX4 (fully actuated): SET_ATTITUDE_TARGET with thrust_body",
     }
 }
 
@@ -229,6 +237,10 @@ pub struct FlyArgs {
     /// With --sitl: disturbance of the simulated vehicles.
     #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
     pub disturbance: DisturbanceArg,
+    /// What every vehicle's autopilot runs, overriding the mission's fly.autopilot and
+    /// vehicles[i].autopilot (with --sitl: the SITL's firmware too).
+    #[arg(long, value_parser = named(autopilot_help))]
+    pub autopilot: Option<AutopilotKind>,
     /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
@@ -315,6 +327,9 @@ pub struct SitlArgs {
     /// Disturbance.
     #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
     pub disturbance: DisturbanceArg,
+    /// The vehicles' firmware [default: the mission's fly.autopilot].
+    #[arg(long, value_parser = named(autopilot_help))]
+    pub autopilot: Option<AutopilotKind>,
     /// The link's impairments.
     #[command(flatten)]
     pub link: LinkFaultArgs,

@@ -271,7 +271,10 @@ fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::Scripte
 
 fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     use formation::daemon;
-    let mission = load(&args.mission)?;
+    let mut mission = load(&args.mission)?;
+    if let Some(autopilot) = args.autopilot {
+        mission.set_autopilot(autopilot);
+    }
     let mut options = fly_options(&args, &mission);
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
@@ -293,6 +296,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
                 disturbance: args.disturbance == cli::DisturbanceArg::Mission,
                 link_faults,
                 script,
+                firmware: formation::sitl_cmd::firmware_for(&mission),
                 ..formation::sitl_cmd::SitlOptions::ephemeral()
             };
             let (world, endpoints) =
@@ -392,7 +396,10 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
 }
 
 fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
-    let mission = load(&args.mission)?;
+    let mut mission = load(&args.mission)?;
+    if let Some(autopilot) = args.autopilot {
+        mission.set_autopilot(autopilot);
+    }
     let link_faults = args.link.faults();
     link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let options = formation::sitl_cmd::SitlOptions {
@@ -403,6 +410,7 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         disturbance: args.disturbance == cli::DisturbanceArg::Mission,
         link_faults,
         script: parse_faults(&args.faults)?,
+        firmware: formation::sitl_cmd::firmware_for(&mission),
     };
     let mut config = formation::sitl_cmd::world_config(&mission, &options, None)?;
     if let Some(rate) = args.telemetry_hz {

@@ -89,6 +89,9 @@ pub struct Mission {
     /// latitude, longitude and altitude from it. Optional key `[origin]`; without it, PX4's SITL
     /// home in Zürich, an arbitrary place.
     pub origin: GeodeticOrigin,
+    /// What each vehicle's autopilot runs, in mission order: its `vehicles[i].autopilot`, else
+    /// `fly.autopilot`.
+    pub autopilots: Vec<AutopilotKind>,
 }
 
 /// A scripted fault of the built-in SITL.
@@ -189,6 +192,20 @@ pub enum OnComplete {
 }
 formation_sitl::named_enum!(OnComplete { Hold => "hold", Land => "land" });
 
+/// What a vehicle's autopilot runs, which decides how `fly` commands it (`fly.autopilot`,
+/// `vehicles[i].autopilot`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AutopilotKind {
+    /// This project's firmware: the position + attitude setpoint pair, the paper's PD, the
+    /// `FMT_*` parameters checked before arming (PROTOCOL.md).
+    #[default]
+    Formation,
+    /// A stock PX4 with a fully actuated airframe: one SET_ATTITUDE_TARGET with `thrust_body`
+    /// per tick, the position PD closed on the ground (docs/PX4.md).
+    Px4,
+}
+formation_sitl::named_enum!(AutopilotKind { Formation => "formation", Px4 => "px4" });
+
 /// Settings of a real-time flight.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlySpec {
@@ -218,6 +235,8 @@ pub struct FlySpec {
     pub at_rest_rate_radps: f64,
     /// A vehicle without a heartbeat for this long is lost (MAVSDK drops a system after 3 s).
     pub heartbeat_timeout_s: f64,
+    /// What every vehicle's autopilot runs, unless its `[[vehicles]]` entry says otherwise.
+    pub autopilot: AutopilotKind,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -287,6 +306,8 @@ struct RawVehicle {
     address: Option<String>,
     #[serde(default)]
     listen: Option<String>,
+    #[serde(default, deserialize_with = "by_name_option")]
+    autopilot: Option<AutopilotKind>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -394,6 +415,8 @@ struct RawFly {
     at_rest_rate_radps: f64,
     #[serde(default = "default_heartbeat_timeout_s")]
     heartbeat_timeout_s: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    autopilot: AutopilotKind,
 }
 
 impl Default for RawFly {
@@ -412,6 +435,7 @@ impl Default for RawFly {
             at_rest_speed_mps: default_at_rest_speed_mps(),
             at_rest_rate_radps: default_at_rest_rate_radps(),
             heartbeat_timeout_s: default_heartbeat_timeout_s(),
+            autopilot: AutopilotKind::default(),
         }
     }
 }
@@ -490,6 +514,18 @@ impl Mission {
         let raw: RawMission = toml::from_str(text)
             .map_err(|e| MissionError::Parse { path: path.to_owned(), message: e.to_string().trim_end().to_owned() })?;
         Validator { path }.mission(raw)
+    }
+
+    /// What vehicle `index` (mission order) runs: its `vehicles[index].autopilot`, else
+    /// `fly.autopilot`.
+    pub fn autopilot(&self, index: usize) -> AutopilotKind {
+        self.autopilots.get(index).copied().unwrap_or(self.fly.autopilot)
+    }
+
+    /// Every vehicle runs `autopilot` (the command line's `--autopilot`).
+    pub fn set_autopilot(&mut self, autopilot: AutopilotKind) {
+        self.fly.autopilot = autopilot;
+        self.autopilots = vec![autopilot; self.vehicles.len()];
     }
 
     /// The longest of the three trajectory times: the reference is at rest after it.
@@ -615,7 +651,9 @@ impl Validator<'_> {
         let safety = self.safety(&raw.safety)?;
         let fly = self.fly(&raw.fly, simulation.duration_s)?;
         let faults = self.faults(&raw.faults, &vehicles)?;
+        let autopilots = raw.vehicles.iter().map(|v| v.autopilot.unwrap_or(fly.autopilot)).collect();
         Ok(Mission {
+            autopilots,
             name: raw.name,
             vehicles,
             formation,
@@ -866,6 +904,7 @@ impl Validator<'_> {
             at_rest_speed_mps: self.positive("fly.at_rest_speed_mps", f.at_rest_speed_mps)?,
             at_rest_rate_radps: self.positive("fly.at_rest_rate_radps", f.at_rest_rate_radps)?,
             heartbeat_timeout_s: self.positive("fly.heartbeat_timeout_s", f.heartbeat_timeout_s)?,
+            autopilot: f.autopilot,
         };
         if fly.component_id == 1 {
             return Err(self.invalid(

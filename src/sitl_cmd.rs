@@ -9,6 +9,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 
 use formation_sitl::disturbance::Disturbance;
 use formation_sitl::faults::{LinkFaults, ScriptedFault};
+use formation_sitl::px4::Firmware;
 use formation_sitl::vehicle::{ModelError, VehicleModel};
 use formation_sitl::world::{
     LockstepConfig, SimPacing, SitlError, VehicleConfig, WorldConfig, WorldHandle, WorldStats,
@@ -16,6 +17,17 @@ use formation_sitl::world::{
 
 use crate::daemon::VehicleEndpoint;
 use crate::mission::{FaultSpec, Mission};
+
+/// The SITL firmware that plays `mission`'s vehicles for `fly --sitl`: PX4 when every vehicle
+/// runs `autopilot = "px4"`, else this project's (one firmware per world).
+pub fn firmware_for(mission: &Mission) -> Firmware {
+    let all_px4 = (0..mission.vehicles.len()).all(|i| mission.autopilot(i) == crate::mission::AutopilotKind::Px4);
+    if all_px4 {
+        Firmware::Px4
+    } else {
+        Firmware::Formation
+    }
+}
 
 /// PROTOCOL.md: vehicle `i` binds `14580 + i - 1` ...
 pub const DEFAULT_PORT_BASE: u16 = 14580;
@@ -40,6 +52,8 @@ pub struct SitlOptions {
     pub link_faults: LinkFaults,
     /// Scripted faults, after the mission's own `[[faults]]`.
     pub script: Vec<ScriptedFault>,
+    /// The vehicles' firmware: this project's, or stock PX4's Offboard behaviour.
+    pub firmware: Firmware,
 }
 
 impl SitlOptions {
@@ -53,6 +67,7 @@ impl SitlOptions {
             disturbance: true,
             link_faults: LinkFaults::default(),
             script: Vec::new(),
+            firmware: Firmware::Formation,
         }
     }
 
@@ -134,6 +149,7 @@ pub fn world_config(
     config.disturbance = if options.disturbance { mission.disturbance.clone() } else { Disturbance::None };
     config.link_faults = options.link_faults;
     config.origin = mission.origin;
+    config.firmware = options.firmware;
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     Ok(config)

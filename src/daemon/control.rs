@@ -1,6 +1,7 @@
 //! The fixed-rate control loop, on its own thread: every tick it reads the newest telemetry
-//! of every vehicle, runs shaper + GSMC, and sends both setpoints (84 and 82, one datagram)
-//! to every vehicle, with no allocation on the send path and no `.await`.
+//! of every vehicle, runs shaper + GSMC, and sends both setpoints (84 and 82, one datagram;
+//! on the PX4 route one SET_ATTITUDE_TARGET with `thrust_body`, [`route`]) to every vehicle,
+//! with no allocation on the send path and no `.await`.
 //!
 //! Clocks:
 //! - real time: absolute deadlines `epoch + k·P` (no drift); the thread sleeps to
@@ -27,13 +28,14 @@
 //! at once (one datagram per vehicle, scratch buffers reused), records, and publishes.
 
 mod clock;
+pub mod route;
 mod status;
 pub mod step;
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use formation_sitl::attitude::quaternion_from_mrp;
+use formation_sitl::attitude::{mrp_principal, quaternion_from_mrp};
 use formation_sitl::plant::RigidBodyState;
 use formation_sitl::vehicle::VehicleModel;
 use mavlink::dialects::common::MavMessage;
@@ -43,13 +45,14 @@ use super::recorder::{RecordSender, RowRecord, TickRecord};
 use super::stats::Percentiles;
 use crate::guidance::discrete::{DiscreteGsmc, DiscreteSettings};
 use crate::guidance::{Command, GuidanceGains, GuidanceMode};
-use crate::link::codec::{attitude_target, position_target};
+use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
 use crate::mission::Mission;
 use crate::shaper::{formation_references, StartPose, VehicleReference};
 use crate::sync::lock;
 pub use clock::{align_to_arrivals, wait_until, Alignment};
 use clock::{Next, Tick, TickClock};
+use route::{Px4Route, Px4Setpoint, Route};
 use status::StatusPublisher;
 pub use step::LossEvent;
 use step::{SampleTiming, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw, VehicleStep};
@@ -128,6 +131,8 @@ pub struct LoopStatus {
     pub missed_ticks: u64,
     /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
     pub non_finite_commands: u64,
+    /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
+    pub thrust_body_clamps: u64,
     /// Tick phase shift applied by the alignment, µs.
     pub phase_shift_us: Option<f64>,
     /// Spread of the telemetry arrivals of one period found by the alignment, µs.
@@ -142,6 +147,8 @@ pub struct ControlShared {
     /// Lockstep: the vehicle-clock time (µs) from which the loop withholds its answers.
     gate_us: Mutex<Option<u64>>,
     status: Mutex<LoopStatus>,
+    /// Each vehicle's route from the handshake, taken by the loop with the hold poses.
+    routes: Mutex<Option<Vec<Route>>>,
 }
 
 impl ControlShared {
@@ -151,7 +158,14 @@ impl ControlShared {
             request: Mutex::new(Request::Idle),
             gate_us: Mutex::new(None),
             status: Mutex::new(LoopStatus::default()),
+            routes: Mutex::new(None),
         })
+    }
+
+    /// Each vehicle's route (mission order), from the handshake; the loop takes them with the
+    /// first [`Request::Hold`] (before it, every vehicle has the pair's route).
+    pub fn set_routes(&self, routes: Vec<Route>) {
+        *lock(&self.routes) = Some(routes);
     }
 
     /// Replaces the current request; the loop reads it at its next tick.
@@ -214,6 +228,8 @@ struct Slot {
     /// The last command sent to it (the trace's row when a lockstep tick has nothing new
     /// for it).
     last_command: Option<Command>,
+    /// How it is commanded.
+    route: Route,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -221,6 +237,14 @@ struct Slot {
 struct Setpoints {
     scratch: Vec<u8>,
     messages: [MavMessage; 2],
+}
+
+/// What one vehicle is sent at a tick.
+enum Outgoing<'a> {
+    /// The law's command, as the position + attitude pair.
+    Pair(&'a Command),
+    /// The PX4 route's one SET_ATTITUDE_TARGET.
+    Px4(Px4Setpoint),
 }
 
 impl Setpoints {
@@ -234,14 +258,24 @@ impl Setpoints {
         }
     }
 
-    /// Both setpoints of `command` to vehicle `id`, in one datagram; `answers` is the sample
+    /// The setpoints of `outgoing` to vehicle `id`, in one datagram; `answers` is the sample
     /// it answers and how long it was held (µs), remembered for the delay measurement.
-    fn send(&mut self, link: &VehicleLink, id: u8, time_boot_ms: u32, command: &Command, answers: Option<(u64, u64)>) {
-        self.messages[0] = position_target(id, time_boot_ms, &command.position_m);
-        self.messages[1] = attitude_target(id, time_boot_ms, quaternion_from_mrp(&command.attitude_mrp).quaternion());
+    fn send(&mut self, link: &VehicleLink, id: u8, time_boot_ms: u32, outgoing: Outgoing, answers: Option<(u64, u64)>) {
+        let messages = match outgoing {
+            Outgoing::Pair(command) => {
+                self.messages[0] = position_target(id, time_boot_ms, &command.position_m);
+                let attitude = quaternion_from_mrp(&command.attitude_mrp);
+                self.messages[1] = attitude_target(id, time_boot_ms, attitude.quaternion());
+                &self.messages[..]
+            }
+            Outgoing::Px4(setpoint) => {
+                self.messages[1] = attitude_thrust_target(id, time_boot_ms, setpoint.q, setpoint.thrust_body);
+                &self.messages[1..]
+            }
+        };
         match answers {
-            Some((sample_us, held_us)) => link.send_setpoints(&mut self.scratch, &self.messages, sample_us, held_us),
-            None => link.send_now(&mut self.scratch, &self.messages),
+            Some((sample_us, held_us)) => link.send_setpoints(&mut self.scratch, messages, sample_us, held_us),
+            None => link.send_now(&mut self.scratch, messages),
         };
     }
 }
@@ -324,6 +358,7 @@ impl ControlLoop {
                 state: None,
                 start_us: None,
                 last_command: None,
+                route: Route::Pair,
             })
             .collect();
         ControlLoop {
@@ -354,6 +389,9 @@ impl ControlLoop {
             Request::Hold(poses) if !self.hold_taken => {
                 for (slot, pose) in self.slots.iter_mut().zip(poses) {
                     slot.hold = *pose;
+                }
+                for (slot, route) in self.slots.iter_mut().zip(lock(&shared.routes).take().unwrap_or_default()) {
+                    slot.route = route;
                 }
                 self.hold_taken = true;
                 Phase::Stream
@@ -452,7 +490,19 @@ impl ControlLoop {
             slot.last_command = Some(steered.command);
             let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());
             let answers = telemetry.zip(held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
-            self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, &steered.command, answers);
+            let outgoing = match &slot.route {
+                Route::Pair => Outgoing::Pair(&steered.command),
+                Route::Px4(px4) => {
+                    let attitude = steered.reference.map_or(slot.hold.attitude, |r| r.attitude);
+                    let setpoint = px4_setpoint(px4, &slot.step, &steered.command, facts.state, &attitude);
+                    self.record.thrust_body_clamps += u64::from(setpoint.clamped);
+                    // The attitude flown is the reference's, not the law's p̄.
+                    let flown = Command { attitude_mrp: mrp_principal(&attitude), ..steered.command };
+                    slot.step.flown_instead(flown, timing);
+                    Outgoing::Px4(setpoint)
+                }
+            };
+            self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, outgoing, answers);
             if let Some(tel) = fresh {
                 if measuring_latency {
                     self.publisher.sample_answered(tel.received);
@@ -480,6 +530,25 @@ fn push_row(rows: &mut Vec<RowRecord>, slot: &Slot, tick: &Tick, state: Option<R
     let reference = reference.at(t_s);
     let state = state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
     rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, state, reference, command });
+}
+
+/// The PX4 route's setpoint for the law's `command`: the position PD closed at the state the
+/// law evaluated (`discrete-gsmc`: its prediction at the command's effect; otherwise the
+/// measured state; without either, the command's own position at rest, which asks for the
+/// weight alone), towards the reference's `attitude`.
+fn px4_setpoint(
+    route: &Px4Route,
+    step: &VehicleStep,
+    command: &Command,
+    measured: Option<RigidBodyState>,
+    attitude: &UnitQuaternion<f64>,
+) -> Px4Setpoint {
+    let predicted = match step.law() {
+        VehicleLaw::Discrete(law) => law.prediction().map(|(_, state)| state.body),
+        _ => None,
+    };
+    let state = predicted.or(measured).unwrap_or_else(|| RigidBodyState::at_rest(command.position_m, *attitude));
+    route.setpoint(&command.position_m, &state, attitude)
 }
 
 /// One vehicle's `law` for `mission`, answering every `period_s`: `discrete-gsmc` predicts with

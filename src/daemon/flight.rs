@@ -1,4 +1,4 @@
-//! The lifecycle of a flight, one async function per step: discover → telemetry rates →
+//! The lifecycle of a flight, one async function per step: discover → handshake → telemetry rates →
 //! start-pose check → hold stream → Offboard → arm → mission → on_complete. Each step is
 //! bounded by a timeout and returns a [`StepError`] naming what failed; [`Flight::lifecycle`]
 //! composes them with `?` and turns the first error into the [`FlyOutcome`]. The decisions
@@ -45,6 +45,7 @@ const ECHO_RATE_HZ: f64 = 50.0;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Step {
     Discover,
+    Handshake,
     Rates,
     StartCheck,
     HoldStream,
@@ -59,6 +60,7 @@ impl Step {
     pub(super) fn name(self) -> &'static str {
         match self {
             Step::Discover => "discovery",
+            Step::Handshake => "handshake",
             Step::Rates => "setting telemetry rates",
             Step::StartCheck => "start-pose check",
             Step::HoldStream => "hold stream",
@@ -189,6 +191,7 @@ impl Flight {
 
     async fn fly(&self) -> Result<FlyOutcome, StepError> {
         self.discover().await?;
+        self.handshake().await?;
         self.set_rates().await?;
         let starts = self.check_start_poses().await?;
         let clock_s = self.stream_hold(starts).await?;
@@ -244,6 +247,31 @@ impl Flight {
                 Discovery::Waiting(_) => tokio::time::sleep(POLL).await,
             }
         }
+    }
+
+    /// After discovery, before anything is armed: what every vehicle is and whether its route
+    /// can fly it (the parameters the
+    /// route needs, [`super::handshake`]); refused with every problem of every vehicle named.
+    /// The routes go to the control loop.
+    async fn handshake(&self) -> Result<(), StepError> {
+        self.set_step(Step::Handshake);
+        let facts = super::handshake::gather(&self.mission, &self.links).await;
+        let mut routes = Vec::with_capacity(facts.len());
+        let mut problems = Vec::new();
+        for (index, facts) in facts.iter().enumerate() {
+            match super::handshake::decide(&self.mission, index, facts) {
+                Ok(route) => {
+                    tracing::info!(vehicle = facts.vehicle, "{}: {}", facts.describe(), route.name());
+                    routes.push(route);
+                }
+                Err(mut refusals) => problems.append(&mut refusals),
+            }
+        }
+        if !problems.is_empty() {
+            return Err(StepError::Refused(problems));
+        }
+        self.control.set_routes(routes);
+        Ok(())
     }
 
     /// The discovery timeout's message: every vehicle not heard from, and where it was

@@ -28,6 +28,8 @@ pub struct LinksReport {
     pub telemetry_to_setpoint_us: Percentiles,
     /// Ticks skipped by a late loop.
     pub missed_ticks: u64,
+    /// PX4-route setpoints with a `thrust_body` component clamped to ±1, all vehicles.
+    pub thrust_body_clamps: u64,
     /// Tick phase shift of the telemetry alignment, µs.
     pub phase_shift_us: Option<f64>,
     /// Spread of one period's telemetry arrivals found by the alignment, µs.
@@ -99,6 +101,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
         tick_compute_us: status.compute,
         telemetry_to_setpoint_us: status.telemetry_to_setpoint,
         missed_ticks: status.missed_ticks,
+        thrust_body_clamps: status.thrust_body_clamps,
         phase_shift_us: status.phase_shift_us,
         arrival_spread_us: status.arrival_spread_us,
         ticks: status.ticks,

@@ -1,5 +1,5 @@
 //! `formation fly`: the daemon that flies a mission over MAVLink. The lifecycle (discover →
-//! telemetry rates → start-pose check → hold stream → Offboard → arm → mission → hold →
+//! handshake ([`handshake`]) → telemetry rates → start-pose check → hold stream → Offboard → arm → mission → hold →
 //! on_complete), each step bounded by a timeout with a message naming what failed
 //! (`flight`); the control loop on its own thread ([`control`]); failsafes; recording
 //! ([`recorder`], [`crate::tlog`], `links.json`: [`links_report`]); the live status.
@@ -11,6 +11,7 @@
 
 pub mod control;
 mod flight;
+pub mod handshake;
 pub mod lifecycle;
 pub mod links_report;
 pub mod outcome;

@@ -183,6 +183,22 @@ pub enum VehicleMessage {
         /// The setpoint's `x, y, z` exactly as carried (NED, m).
         position_ned: [f32; 3],
     },
+    /// PARAM_VALUE: one parameter as the vehicle holds it, still in its wire encoding.
+    ParamValue(super::params::ParamReport),
+    /// PARAM_ERROR: a parameter read or set that failed.
+    ParamError {
+        /// The id asked for, null-padded.
+        id: [u8; 16],
+        /// Why.
+        error: mavlink::dialects::common::MavParamError,
+    },
+    /// AUTOPILOT_VERSION.
+    AutopilotVersion {
+        /// `flight_sw_version`: major, minor, patch, release type, one byte each.
+        flight_sw_version: u32,
+        /// `capabilities` (MAV_PROTOCOL_CAPABILITY bits).
+        capabilities: u64,
+    },
     /// Any other message (counted, otherwise ignored).
     Other {
         /// Its MAVLink message id.
@@ -319,6 +335,16 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
         MavMessage::POSITION_TARGET_LOCAL_NED(p) => {
             Ok(VehicleMessage::PositionTarget { effect_ms: p.time_boot_ms, position_ned: [p.x, p.y, p.z] })
         }
+        MavMessage::PARAM_VALUE(v) => Ok(VehicleMessage::ParamValue(super::params::ParamReport {
+            id: v.param_id.into(),
+            value: v.param_value,
+            kind: v.param_type,
+        })),
+        MavMessage::PARAM_ERROR(e) => Ok(VehicleMessage::ParamError { id: e.param_id.into(), error: e.error }),
+        MavMessage::AUTOPILOT_VERSION(v) => Ok(VehicleMessage::AutopilotVersion {
+            flight_sw_version: v.flight_sw_version,
+            capabilities: v.capabilities.bits(),
+        }),
         other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
     }
 }
@@ -455,6 +481,29 @@ pub fn attitude_target(target_system: u8, time_boot_ms: u32, attitude_enu: &Quat
     })
 }
 
+/// SET_ATTITUDE_TARGET type_mask of the PX4 route: body rates ignored (1 | 2 | 4), the 3-D
+/// `thrust_body` used (bit 32, ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET); attitude and throttle
+/// bits clear, as PX4's `handle_message_set_attitude_target` needs them to publish the
+/// attitude setpoint with that thrust.
+pub const ATTITUDE_THRUST_BODY_TYPE_MASK: u8 = 39;
+
+/// SET_ATTITUDE_TARGET of the PX4 route: the attitude `q` (body FRD → NED, as sent) and the
+/// normalised body thrust `thrust_body` (FRD).
+pub fn attitude_thrust_target(target_system: u8, time_boot_ms: u32, q: [f32; 4], thrust_body: [f32; 3]) -> MavMessage {
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q,
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: 0.0,
+        target_system,
+        target_component: AUTOPILOT_COMPONENT_ID,
+        type_mask: AttitudeTargetTypemask::from_bits_retain(ATTITUDE_THRUST_BODY_TYPE_MASK),
+        thrust_body,
+    })
+}
+
 /// A command the companion sends (COMMAND_LONG).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum VehicleCommand {
@@ -471,6 +520,11 @@ pub enum VehicleCommand {
         /// Interval in µs (-1 disables, 0 is the default rate).
         interval_us: f32,
     },
+    /// MAV_CMD_REQUEST_MESSAGE (512): send this message once.
+    RequestMessage {
+        /// The MAVLink id of the message.
+        message_id: u32,
+    },
 }
 
 impl VehicleCommand {
@@ -480,6 +534,7 @@ impl VehicleCommand {
             VehicleCommand::Arm | VehicleCommand::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             VehicleCommand::SetMode(_) => MavCmd::MAV_CMD_DO_SET_MODE,
             VehicleCommand::SetMessageInterval { .. } => MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            VehicleCommand::RequestMessage { .. } => MavCmd::MAV_CMD_REQUEST_MESSAGE,
         }
     }
 
@@ -498,6 +553,7 @@ impl VehicleCommand {
             VehicleCommand::SetMessageInterval { message_id, interval_us } => {
                 [message_id as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0]
             }
+            VehicleCommand::RequestMessage { message_id } => [message_id as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         }
     }
 }
@@ -510,6 +566,9 @@ impl std::fmt::Display for VehicleCommand {
             VehicleCommand::SetMode(mode) => write!(f, "set mode {mode} (MAV_CMD_DO_SET_MODE)"),
             VehicleCommand::SetMessageInterval { message_id, interval_us } => {
                 write!(f, "set message {message_id} interval to {interval_us} µs (MAV_CMD_SET_MESSAGE_INTERVAL)")
+            }
+            VehicleCommand::RequestMessage { message_id } => {
+                write!(f, "request message {message_id} (MAV_CMD_REQUEST_MESSAGE)")
             }
         }
     }

@@ -10,6 +10,7 @@
 //!   - [`state`]: what a link knows of its vehicle (telemetry, heartbeat, counters);
 //!   - `receive`: the receive task, the busy poll, and what one datagram does;
 //!   - [`command`]: commands with retries and their answers;
+//!   - [`params`]: parameter reads and their values;
 //!   - [`signal`]: the telemetry signal that wakes the control thread;
 //!   - `socket`: the socket registered with the runtime for readability only.
 
@@ -17,6 +18,7 @@ pub mod axes;
 pub mod codec;
 pub mod command;
 pub mod echo;
+pub mod params;
 mod receive;
 pub mod signal;
 mod socket;

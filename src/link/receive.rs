@@ -197,6 +197,15 @@ fn handle_message(
                 state.counters.timesync.record_answer(tc1, ts1, shared.clock.ns(now));
             }
         }
+        VehicleMessage::ParamValue(report) => {
+            state.params.insert(report.name(), Received { value: Some(report), at: now });
+        }
+        VehicleMessage::ParamError { id, .. } => {
+            state.params.insert(super::params::id_text(&id), Received { value: None, at: now });
+        }
+        VehicleMessage::AutopilotVersion { flight_sw_version, capabilities } => {
+            state.autopilot_version = Some(Received { value: (flight_sw_version, capabilities), at: now });
+        }
         VehicleMessage::Other { .. } => {}
     }
 }

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
+use super::params::ParamReport;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
 use formation_sitl::plant::RigidBodyState;
@@ -120,6 +121,11 @@ pub struct LinkState {
     pub sent: SentSetpoints,
     /// The loop delay, from those reports (or TIMESYNC without them).
     pub delay: DelayEstimator,
+    /// Every parameter the vehicle reported (PARAM_VALUE), or said it lacks (PARAM_ERROR:
+    /// `None`), by id.
+    pub params: std::collections::BTreeMap<String, Received<Option<ParamReport>>>,
+    /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
+    pub autopilot_version: Option<Received<(u32, u64)>>,
 }
 
 /// The newest usable state of a vehicle.

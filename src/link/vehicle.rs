@@ -214,6 +214,15 @@ impl VehicleLink {
         self.shared.send(scratch, messages, sent)
     }
 
+    /// Sends PARAM_REQUEST_READ for each of `ids` at once, in one datagram per four; the
+    /// answers land in [`LinkState::params`]. False when some could not be sent.
+    pub fn request_params(&self, ids: &[&str]) -> bool {
+        let mut scratch = Vec::with_capacity(256);
+        let requests: Vec<MavMessage> =
+            ids.iter().map(|id| super::params::param_request_read(self.vehicle_id(), id)).collect();
+        requests.chunks(4).fold(true, |sent, chunk| self.shared.send(&mut scratch, chunk, None) && sent)
+    }
+
     /// The loop delay estimate, µs, less the companion's own holding of a sample.
     pub fn delay_estimate_us(&self) -> Option<u64> {
         lock(&self.shared.state).delay.estimate_us()

@@ -6,6 +6,7 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`px4`]: the handshake's refusals, and the PX4 route against the SITL as stock PX4;
 //! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep.
 //!
 //! The tests of one binary run on parallel threads, but these take turns: every test holds
@@ -22,5 +23,6 @@ mod faults;
 mod kill;
 mod land;
 mod lockstep;
+mod px4;
 mod real_link;
 mod realtime;

@@ -6,6 +6,7 @@
 #
 #   SITL_CMD   command that runs the SITL (default: the formation CLI, release build)
 #              e.g. SITL_CMD="target/release/examples/sitl_paper" before the CLI exists
+#   SCRIPTS    the client scripts, space-separated (default: the pymavlink and MAVSDK flights)
 #   PYTHON     interpreter (default: python3)
 #
 # Build first (cargo build --release, or --example sitl_paper); needs
@@ -14,6 +15,7 @@ set -uo pipefail
 cd "$(dirname "$0")/../.." || exit 1
 
 SITL_CMD=${SITL_CMD:-"target/release/formation sitl config/paper.toml --disturbance none"}
+SCRIPTS=${SCRIPTS:-"tests/interop/pymavlink_offboard.py tests/interop/mavsdk_offboard.py"}
 PYTHON=${PYTHON:-python3}
 
 if ! "$PYTHON" -c "import pymavlink, mavsdk.asyncio" 2>/dev/null; then
@@ -24,7 +26,8 @@ fi
 status=0
 passed=0
 failed=0
-for script in tests/interop/pymavlink_offboard.py tests/interop/mavsdk_offboard.py; do
+# shellcheck disable=SC2086 # SCRIPTS is a list, split on purpose.
+for script in $SCRIPTS; do
     log=$(mktemp)
     # shellcheck disable=SC2086 # SITL_CMD is a command line, split on purpose.
     $SITL_CMD >"$log" 2>&1 &

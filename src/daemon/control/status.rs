@@ -107,6 +107,7 @@ impl StatusPublisher {
         status.complete = complete;
         status.missed_ticks = missed_ticks;
         status.non_finite_commands = record.non_finite_commands;
+        status.thrust_body_clamps = record.thrust_body_clamps;
         if self.last_publish.elapsed() < STATUS_PERIOD && !complete {
             return;
         }
@@ -129,6 +130,7 @@ impl StatusPublisher {
     pub fn finish(mut self, record: StepRecord, shared: &ControlShared) -> LoopStatus {
         self.update_percentiles();
         self.status.non_finite_commands = record.non_finite_commands;
+        self.status.thrust_body_clamps = record.thrust_body_clamps;
         self.status.losses = record.losses;
         self.status.hold_all = record.hold_all;
         *lock(&shared.status) = self.status.clone();

@@ -134,6 +134,8 @@ pub struct StepRecord {
     pub hold_all: Option<LossEvent>,
     /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
     pub non_finite_commands: u64,
+    /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
+    pub thrust_body_clamps: u64,
 }
 
 /// One vehicle's command at a tick.
@@ -239,6 +241,13 @@ impl VehicleStep {
             (VehicleLaw::PdOnly, _) => guidance::pd_only(flown, state),
             (VehicleLaw::Gsmc | VehicleLaw::Discrete(_), _) => guidance::command(flown, state, &settings.gains),
         }
+    }
+
+    /// What the vehicle was actually asked to track in place of the law's command (the PX4
+    /// route flies the reference attitude, not the law's `p̄`): `discrete-gsmc` predicts with
+    /// it.
+    pub fn flown_instead(&mut self, command: Command, timing: Option<SampleTiming>) {
+        self.sent_instead(command, timing);
     }
 
     /// A fallback sent in place of the law's command: `discrete-gsmc` must know it is in

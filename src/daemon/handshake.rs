@@ -1,0 +1,429 @@
+//! The handshake before arming: what each vehicle is (HEARTBEAT's autopilot and type,
+//! AUTOPILOT_VERSION's `flight_sw_version`, asked for with MAV_CMD_REQUEST_MESSAGE), and the
+//! parameters its route needs, read with PARAM_REQUEST_READ (bounded retries); then, pure, the
+//! decision: the route each vehicle is flown by, or every reason to refuse it.
+//!
+//! - `autopilot = "formation"`: `FMT_PROTO` must answer (≥ 1: it flies the setpoint pair with
+//!   the paper's PD), and the PD gains, mass, inertia and rotor figures the law inverts and
+//!   predicts with must equal the mission's to float32 rounding (one unit in the last place).
+//! - `autopilot = "px4"`: HEARTBEAT must say PX4; `CA_ROTOR_COUNT` and each rotor's
+//!   `CA_ROTORn_*` must answer and span all six wrench axes; they give the route's thrust
+//!   normalisation ([`super::control::route`]). `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` are logged.
+//! - ArduPilot (HEARTBEAT autopilot 3) is refused on either route.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::MavAutopilot;
+use nalgebra::Vector3;
+
+use super::control::route::{thrust_scale_per_n, CaRotor, Px4Route, Route};
+use crate::link::codec::{Heartbeat, VehicleCommand};
+use crate::link::params::{version_text, ParamReport, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE};
+use crate::link::VehicleLink;
+use crate::mission::{AutopilotKind, Mission};
+
+/// Tries of a parameter read (the first and the retries).
+pub const PARAM_TRIES: u32 = 3;
+/// Wait for the answers of one try.
+pub const PARAM_TRY_TIMEOUT: Duration = Duration::from_millis(500);
+/// How long AUTOPILOT_VERSION may take after its request was accepted.
+const VERSION_TIMEOUT: Duration = Duration::from_millis(500);
+/// PX4 allows at most this many rotors (`CA_ROTOR0` … `CA_ROTOR11`).
+pub const PX4_MAX_ROTORS: usize = 12;
+/// The `CA_ROTORn_*` fields, in [`CaRotor`] order.
+const ROTOR_FIELDS: [&str; 8] = ["PX", "PY", "PZ", "AX", "AY", "AZ", "CT", "KM"];
+/// `FMT_PROTO` of the first wire contract: the setpoint pair flown by the paper's PD.
+pub const WIRE_CONTRACT_VERSION: i32 = 1;
+
+/// What the handshake learnt of one vehicle.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VehicleFacts {
+    /// Its system id.
+    pub vehicle: u8,
+    /// Its last heartbeat.
+    pub heartbeat: Option<Heartbeat>,
+    /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
+    pub version: Option<(u32, u64)>,
+    /// Each parameter asked for that was answered: its value, or `None` for PARAM_ERROR.
+    pub params: BTreeMap<String, Option<ParamReport>>,
+}
+
+impl VehicleFacts {
+    /// "vehicle 2 (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type
+    /// MAV_TYPE_HEXAROTOR (13))".
+    pub fn describe(&self) -> String {
+        let firmware = match self.heartbeat.map(|h| h.autopilot) {
+            Some(MavAutopilot::MAV_AUTOPILOT_PX4) => "PX4",
+            Some(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) => "ArduPilot",
+            _ => "autopilot",
+        };
+        let version = self.version.map_or("version unknown".to_owned(), |(v, _)| version_text(v));
+        let heartbeat = match self.heartbeat {
+            Some(h) => format!(
+                "HEARTBEAT autopilot {:?} ({}), type {:?} ({})",
+                h.autopilot, h.autopilot as u32, h.mav_type, h.mav_type as u32
+            ),
+            None => "no HEARTBEAT".to_owned(),
+        };
+        format!("vehicle {} ({firmware} {version}; {heartbeat})", self.vehicle)
+    }
+
+    /// Parameter `id` decoded, `Err` saying how it did not answer.
+    fn param(&self, id: &str) -> Result<ParamValue, &'static str> {
+        let bytewise = self.version.is_some_and(|(_, capabilities)| capabilities & PARAM_ENCODE_BYTEWISE != 0);
+        match self.params.get(id) {
+            Some(Some(report)) => Ok(report.decoded(bytewise)),
+            Some(None) => Err("PARAM_ERROR: no such parameter"),
+            None => Err("no PARAM_VALUE"),
+        }
+    }
+}
+
+/// The parameters a route reads.
+pub fn wanted(kind: AutopilotKind) -> Vec<String> {
+    match kind {
+        AutopilotKind::Formation => {
+            std::iter::once("FMT_PROTO".to_owned()).chain(formation_figures_ids().map(str::to_owned)).collect()
+        }
+        AutopilotKind::Px4 => {
+            let mut ids: Vec<String> = ["CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"].map(String::from).into();
+            for k in 0..PX4_MAX_ROTORS {
+                ids.extend(ROTOR_FIELDS.iter().map(|f| format!("CA_ROTOR{k}_{f}")));
+            }
+            ids
+        }
+    }
+}
+
+fn formation_figures_ids() -> impl Iterator<Item = &'static str> {
+    FORMATION_FIGURES.iter().map(|(id, _)| *id)
+}
+
+/// Each `FMT_*` figure and its mission key.
+const FORMATION_FIGURES: [(&str, &str); 19] = [
+    ("FMT_K1_X", "flight_control.k1[0]"),
+    ("FMT_K1_Y", "flight_control.k1[1]"),
+    ("FMT_K1_Z", "flight_control.k1[2]"),
+    ("FMT_K2_X", "flight_control.k2[0]"),
+    ("FMT_K2_Y", "flight_control.k2[1]"),
+    ("FMT_K2_Z", "flight_control.k2[2]"),
+    ("FMT_K3_X", "flight_control.k3[0]"),
+    ("FMT_K3_Y", "flight_control.k3[1]"),
+    ("FMT_K3_Z", "flight_control.k3[2]"),
+    ("FMT_K4_X", "flight_control.k4[0]"),
+    ("FMT_K4_Y", "flight_control.k4[1]"),
+    ("FMT_K4_Z", "flight_control.k4[2]"),
+    ("FMT_MASS", "airframe.mass_kg"),
+    ("FMT_IXX", "airframe.inertia_diag_kgm2[0]"),
+    ("FMT_IYY", "airframe.inertia_diag_kgm2[1]"),
+    ("FMT_IZZ", "airframe.inertia_diag_kgm2[2]"),
+    ("FMT_ROT_TAU", "airframe.rotor_time_constant_s"),
+    ("FMT_ROT_FMIN", "airframe.rotor_min_thrust_n"),
+    ("FMT_ROT_FMAX", "airframe.rotor_max_thrust_n"),
+];
+
+/// The mission's value of each [`FORMATION_FIGURES`] entry, in its order.
+fn mission_figures(mission: &Mission) -> [f64; 19] {
+    let (g, a) = (&mission.pd_gains, &mission.airframe);
+    let j = &a.inertia_kgm2;
+    [
+        g.k1.x,
+        g.k1.y,
+        g.k1.z,
+        g.k2.x,
+        g.k2.y,
+        g.k2.z,
+        g.k3.x,
+        g.k3.y,
+        g.k3.z,
+        g.k4.x,
+        g.k4.y,
+        g.k4.z,
+        a.mass_kg,
+        j[(0, 0)],
+        j[(1, 1)],
+        j[(2, 2)],
+        a.rotor_time_constant_s,
+        a.rotor_min_thrust_n,
+        a.rotor_max_thrust_n,
+    ]
+}
+
+/// Equal to float32 rounding: the vehicle's f32 within one unit in the last place of the
+/// mission's value rounded to f32.
+fn same_to_f32(vehicle: f32, mission: f64) -> bool {
+    let mission = mission as f32;
+    vehicle == mission || (vehicle - mission).abs() <= f32::EPSILON * mission.abs()
+}
+
+/// The route of vehicle `index` of `mission` from what the handshake learnt, or every reason
+/// to refuse it (each a sentence naming the vehicle, what it is, the value and what to do).
+pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<Route, Vec<String>> {
+    let who = facts.describe();
+    if facts.heartbeat.is_some_and(|h| h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) {
+        return Err(vec![format!(
+            "{who} is ArduPilot, which has no route here: its Guided sub-modes are exclusive (the last \
+             SET_POSITION_TARGET_* or SET_ATTITUDE_TARGET wins, so the position + attitude pair is not flown \
+             together), it never reads SET_ATTITUDE_TARGET's thrust_body, and a 6-DoF frame needs a Lua \
+             script; fly this mission with PX4 (autopilot = \"px4\") or this project's firmware"
+        )]);
+    }
+    match mission.autopilot(index) {
+        AutopilotKind::Formation => decide_formation(mission, index, facts, &who),
+        AutopilotKind::Px4 => decide_px4(mission, facts, &who),
+    }
+}
+
+fn decide_formation(mission: &Mission, index: usize, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
+    let key = format!("vehicles[{index}].autopilot");
+    match facts.param("FMT_PROTO") {
+        Ok(ParamValue::Int32(v)) if v >= WIRE_CONTRACT_VERSION => {}
+        Ok(other) => {
+            return Err(vec![format!(
+                "{who}: FMT_PROTO = {other}, expected an INT32 ≥ {WIRE_CONTRACT_VERSION} (the position + \
+                 attitude pair flown by the paper's PD); update the vehicle's firmware, or fly it with \
+                 autopilot = \"px4\" ({key} or fly.autopilot)"
+            )])
+        }
+        Err(how) => {
+            return Err(vec![format!(
+                "{who} does not answer FMT_PROTO ({how}): a stock autopilot, which flies neither the position + \
+                 attitude setpoint pair nor the paper's PD the law inverts; fly it with autopilot = \"px4\" \
+                 ({key}, fly.autopilot or fly --autopilot px4) if it is a fully actuated PX4, or load this \
+                 project's firmware"
+            )])
+        }
+    }
+    let problems: Vec<String> = FORMATION_FIGURES
+        .iter()
+        .zip(mission_figures(mission))
+        .filter_map(|(&(id, mission_key), want)| match facts.param(id) {
+            Ok(ParamValue::Real32(got)) if same_to_f32(got, want) => None,
+            Ok(got) => Some(format!(
+                "{who}: {id} = {got} on the vehicle, {want} in the mission ({mission_key}): the law would \
+                 invert a loop the vehicle does not fly; fix {mission_key} or set {id} to {want} on the vehicle \
+                 (disarmed), or fly it with autopilot = \"px4\" ({key})"
+            )),
+            Err(how) => Some(format!(
+                "{who} does not answer {id} ({how}), which the law needs ({mission_key} = {want}); check the \
+                 vehicle's firmware, or fly it with autopilot = \"px4\" ({key})"
+            )),
+        })
+        .collect();
+    if problems.is_empty() {
+        Ok(Route::Pair)
+    } else {
+        Err(problems)
+    }
+}
+
+fn decide_px4(mission: &Mission, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
+    if facts.heartbeat.is_some_and(|h| h.autopilot != MavAutopilot::MAV_AUTOPILOT_PX4) {
+        return Err(vec![format!("{who}: autopilot = \"px4\" needs a PX4 autopilot (HEARTBEAT autopilot 12)")]);
+    }
+    let count = match facts.param("CA_ROTOR_COUNT") {
+        Ok(ParamValue::Int32(n)) if (1..=PX4_MAX_ROTORS as i32).contains(&n) => n as usize,
+        Ok(other) => return Err(vec![format!("{who}: CA_ROTOR_COUNT = {other}, expected 1 to {PX4_MAX_ROTORS}")]),
+        Err(how) => {
+            return Err(vec![format!(
+                "{who} does not answer CA_ROTOR_COUNT ({how}): the PX4 route normalises thrust_body by PX4's \
+                 control allocation (CA_ROTORn_*); use a PX4 with a rotor airframe (CA_AIRFRAME 0), or \
+                 autopilot = \"formation\" for this project's firmware"
+            )])
+        }
+    };
+    let mut rotors = Vec::with_capacity(count);
+    let mut missing = Vec::new();
+    for k in 0..count {
+        let mut field = [0.0; 8];
+        for (slot, name) in field.iter_mut().zip(ROTOR_FIELDS) {
+            let id = format!("CA_ROTOR{k}_{name}");
+            match facts.param(&id) {
+                Ok(value) => *slot = value.as_f64(),
+                Err(how) => missing.push(format!("{id} ({how})")),
+            }
+        }
+        rotors.push(CaRotor {
+            position_m: Vector3::new(field[0], field[1], field[2]),
+            axis: Vector3::new(field[3], field[4], field[5]),
+            thrust_coefficient: field[6],
+            moment_ratio: field[7],
+        });
+    }
+    if !missing.is_empty() {
+        return Err(vec![format!(
+            "{who} does not answer {}: the PX4 route needs every rotor's geometry",
+            missing.join(", ")
+        )]);
+    }
+    let thrust_scale_per_n = thrust_scale_per_n(&rotors).map_err(|e| {
+        vec![format!("{who}: {e}; the PX4 route needs a fully actuated airframe (e.g. PX4's omnicopter)")]
+    })?;
+    for id in ["COM_OF_LOSS_T", "COM_OBL_RC_ACT"] {
+        match facts.param(id) {
+            Ok(value) => tracing::info!(vehicle = facts.vehicle, "{id} = {value}"),
+            Err(how) => tracing::warn!(vehicle = facts.vehicle, "{id}: {how}"),
+        }
+    }
+    Ok(Route::Px4(Px4Route {
+        mass_kg: mission.airframe.mass_kg,
+        k1: mission.pd_gains.k1,
+        k2: mission.pd_gains.k2,
+        thrust_scale_per_n,
+    }))
+}
+
+/// Asks every vehicle for AUTOPILOT_VERSION and its route's parameters, all at once, and
+/// collects what came back: each parameter is asked for again, up to [`PARAM_TRIES`] times
+/// [`PARAM_TRY_TIMEOUT`] apart, until it is answered (a value or PARAM_ERROR).
+pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<VehicleFacts> {
+    let started = Instant::now();
+    let mut versions = tokio::task::JoinSet::new();
+    for link in links {
+        versions.spawn(link.command(VehicleCommand::RequestMessage { message_id: AUTOPILOT_VERSION_MESSAGE_ID }));
+    }
+    let wanted: Vec<Vec<String>> = (0..links.len()).map(|i| wanted(mission.autopilot(i))).collect();
+    for _ in 0..PARAM_TRIES {
+        let unanswered = |link: &VehicleLink, ids: &[String]| -> Vec<String> {
+            let state = link.state();
+            ids.iter().filter(|id| state.params.get(*id).is_none_or(|r| r.at < started)).cloned().collect()
+        };
+        let mut waiting = false;
+        for (link, ids) in links.iter().zip(&wanted) {
+            let missing = unanswered(link, ids);
+            waiting |= !missing.is_empty();
+            link.request_params(&missing.iter().map(String::as_str).collect::<Vec<_>>());
+        }
+        if !waiting {
+            break;
+        }
+        let deadline = Instant::now() + PARAM_TRY_TIMEOUT;
+        while Instant::now() < deadline && links.iter().zip(&wanted).any(|(l, ids)| !unanswered(l, ids).is_empty()) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+    // The version requests' answers; a refusal leaves the version unknown, no more.
+    while versions.join_next().await.is_some() {}
+    let deadline = Instant::now() + VERSION_TIMEOUT;
+    while Instant::now() < deadline && links.iter().any(|l| l.state().autopilot_version.is_none()) {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    links
+        .iter()
+        .zip(&wanted)
+        .map(|(link, ids)| {
+            let state = link.state();
+            VehicleFacts {
+                vehicle: link.vehicle_id(),
+                heartbeat: state.heartbeat.map(|h| h.value),
+                version: state.autopilot_version.map(|v| v.value),
+                params: ids.iter().filter_map(|id| state.params.get(id).map(|r| (id.clone(), r.value))).collect(),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::common::{MavParamType, MavState, MavType};
+
+    use super::*;
+    use crate::link::codec::Px4Mode;
+
+    fn mission() -> Mission {
+        Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
+    }
+
+    fn facts(autopilot: MavAutopilot, params: &[(&str, ParamValue)]) -> VehicleFacts {
+        let report = |id: &str, value: ParamValue| {
+            let mut raw = [0u8; 16];
+            raw[..id.len()].copy_from_slice(id.as_bytes());
+            let (value, kind) = match value {
+                ParamValue::Real32(x) => (x, MavParamType::MAV_PARAM_TYPE_REAL32),
+                ParamValue::Int32(i) => (f32::from_bits(i as u32), MavParamType::MAV_PARAM_TYPE_INT32),
+                ParamValue::Other(_, x) => (x, MavParamType::MAV_PARAM_TYPE_UINT8),
+            };
+            ParamReport { id: raw, value, kind }
+        };
+        VehicleFacts {
+            vehicle: 2,
+            heartbeat: Some(Heartbeat {
+                mode: Px4Mode::Hold,
+                armed: false,
+                custom_mode_enabled: true,
+                status: MavState::MAV_STATE_STANDBY,
+                mav_type: MavType::MAV_TYPE_HEXAROTOR,
+                autopilot,
+            }),
+            version: Some(((4 << 24) | (5 << 16) | (1 << 8) | 0xFF, PARAM_ENCODE_BYTEWISE)),
+            params: params.iter().map(|(id, v)| (id.to_string(), Some(report(id, *v)))).collect(),
+        }
+    }
+
+    /// The paper's figures as a vehicle reports them, with `FMT_PROTO` 1.
+    fn paper_params() -> Vec<(&'static str, ParamValue)> {
+        let mut params = vec![("FMT_PROTO", ParamValue::Int32(1))];
+        params.extend(
+            FORMATION_FIGURES
+                .iter()
+                .zip(mission_figures(&mission()))
+                .map(|((id, _), v)| (*id, ParamValue::Real32(v as f32))),
+        );
+        params
+    }
+
+    #[test]
+    fn a_vehicle_with_the_missions_figures_flies_the_pair() {
+        assert_eq!(decide(&mission(), 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &paper_params())), Ok(Route::Pair));
+    }
+
+    #[test]
+    fn a_gain_that_differs_is_refused_with_both_values() {
+        let mut params = paper_params();
+        params.iter_mut().find(|(id, _)| *id == "FMT_K3_Y").unwrap().1 = ParamValue::Real32(4.5);
+        let problems = decide(&mission(), 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &params)).unwrap_err();
+        assert_eq!(problems.len(), 1);
+        let text = &problems[0];
+        assert!(text.starts_with("vehicle 2 (PX4 4.5.1; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): FMT_K3_Y = 4.5 on the vehicle, 3 in the mission (flight_control.k3[1])"), "{text}");
+        assert!(text.contains("autopilot = \"px4\""), "{text}");
+    }
+
+    #[test]
+    fn ardupilot_is_refused_on_either_route_with_the_reason() {
+        for kind in [AutopilotKind::Formation, AutopilotKind::Px4] {
+            let mut m = mission();
+            m.set_autopilot(kind);
+            let problems =
+                decide(&m, 0, &facts(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA, &paper_params())).unwrap_err();
+            assert!(
+                problems[0].contains("ArduPilot 4.5.1")
+                    && problems[0].contains("thrust_body")
+                    && problems[0].contains("Lua"),
+                "{}",
+                problems[0]
+            );
+        }
+    }
+
+    #[test]
+    fn without_fmt_proto_a_stock_autopilot_is_refused_and_told_of_the_px4_route() {
+        let mut f = facts(MavAutopilot::MAV_AUTOPILOT_PX4, &[]);
+        f.params.insert("FMT_PROTO".into(), None);
+        let problems = decide(&mission(), 1, &f).unwrap_err();
+        assert!(
+            problems[0].contains("does not answer FMT_PROTO (PARAM_ERROR: no such parameter): a stock autopilot"),
+            "{}",
+            problems[0]
+        );
+        assert!(problems[0].contains("fly --autopilot px4"), "{}", problems[0]);
+    }
+
+    #[test]
+    fn the_px4_route_needs_the_allocation_geometry() {
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        let problems = decide(&m, 0, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &paper_params())).unwrap_err();
+        assert!(problems[0].contains("does not answer CA_ROTOR_COUNT (no PARAM_VALUE)"), "{}", problems[0]);
+    }
+}

@@ -1,0 +1,127 @@
+//! The companion's side of MAVLink's parameter protocol, pure: PARAM_REQUEST_READ by id,
+//! and a PARAM_VALUE's value decoded as its vehicle encodes it: a REAL32 as its float; an
+//! INT32 as the float whose bytes are the integer's when the vehicle announces
+//! `MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE` (PX4, and this project's SITL), else as the
+//! float the integer was cast to (MAVLink's C-cast encoding). Ids are at most 16 bytes,
+//! null-padded, with no terminator at exactly 16.
+
+use mavlink::dialects::common::{MavMessage, MavParamType, MavProtocolCapability, PARAM_REQUEST_READ_DATA};
+
+use super::codec::AUTOPILOT_COMPONENT_ID;
+
+/// Length of a parameter id on the wire.
+pub const PARAM_ID_LEN: usize = 16;
+/// AUTOPILOT_VERSION's capability bit of the byte-wise parameter encoding.
+pub const PARAM_ENCODE_BYTEWISE: u64 = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE.bits();
+/// AUTOPILOT_VERSION's message id, asked for with MAV_CMD_REQUEST_MESSAGE.
+pub const AUTOPILOT_VERSION_MESSAGE_ID: u32 = 148;
+
+/// A PARAM_VALUE as it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamReport {
+    /// The id, null-padded.
+    pub id: [u8; PARAM_ID_LEN],
+    /// `param_value`, still in the wire encoding.
+    pub value: f32,
+    /// `param_type`.
+    pub kind: MavParamType,
+}
+
+/// A parameter's value, decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamValue {
+    /// MAV_PARAM_TYPE_REAL32.
+    Real32(f32),
+    /// MAV_PARAM_TYPE_INT32.
+    Int32(i32),
+    /// Another type, by its MAV_PARAM_TYPE number, with the wire float.
+    Other(u32, f32),
+}
+
+impl ParamValue {
+    /// The value as a number (an integer exactly, an f32 widened).
+    pub fn as_f64(self) -> f64 {
+        match self {
+            ParamValue::Real32(x) | ParamValue::Other(_, x) => f64::from(x),
+            ParamValue::Int32(i) => f64::from(i),
+        }
+    }
+}
+
+impl std::fmt::Display for ParamValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ParamValue::Real32(x) => write!(f, "{x}"),
+            ParamValue::Int32(i) => write!(f, "{i}"),
+            ParamValue::Other(kind, x) => write!(f, "{x} (MAV_PARAM_TYPE {kind})"),
+        }
+    }
+}
+
+impl ParamReport {
+    /// The id as text (up to its first null).
+    pub fn name(&self) -> String {
+        id_text(&self.id)
+    }
+
+    /// The value, decoded with the vehicle's encoding (`bytewise`: its AUTOPILOT_VERSION has
+    /// [`PARAM_ENCODE_BYTEWISE`]).
+    pub fn decoded(&self, bytewise: bool) -> ParamValue {
+        match self.kind {
+            MavParamType::MAV_PARAM_TYPE_REAL32 => ParamValue::Real32(self.value),
+            MavParamType::MAV_PARAM_TYPE_INT32 if bytewise => ParamValue::Int32(self.value.to_bits() as i32),
+            // A cast: exact for the small integers parameters hold.
+            MavParamType::MAV_PARAM_TYPE_INT32 => ParamValue::Int32(self.value as i32),
+            kind => ParamValue::Other(kind as u32, self.value),
+        }
+    }
+}
+
+/// A received id's text: its bytes up to the first null (or all 16), lossy UTF-8.
+pub fn id_text(raw: &[u8; PARAM_ID_LEN]) -> String {
+    let end = raw.iter().position(|b| *b == 0).unwrap_or(PARAM_ID_LEN);
+    String::from_utf8_lossy(&raw[..end]).into_owned()
+}
+
+/// PARAM_REQUEST_READ of `id` (by id: `param_index` -1) from vehicle `target_system`.
+pub fn param_request_read(target_system: u8, id: &str) -> MavMessage {
+    let mut raw = [0u8; PARAM_ID_LEN];
+    let n = id.len().min(PARAM_ID_LEN);
+    raw[..n].copy_from_slice(&id.as_bytes()[..n]);
+    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system,
+        target_component: AUTOPILOT_COMPONENT_ID,
+        param_id: raw.into(),
+    })
+}
+
+/// `flight_sw_version` as `major.minor.patch` (the release-type byte dropped).
+pub fn version_text(flight_sw_version: u32) -> String {
+    let [major, minor, patch, _] = flight_sw_version.to_be_bytes();
+    format!("{major}.{minor}.{patch}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn int32_is_decoded_as_its_vehicle_encodes_it() {
+        let report = |value, kind| ParamReport { id: [0; 16], value, kind };
+        let int = MavParamType::MAV_PARAM_TYPE_INT32;
+        assert_eq!(report(f32::from_bits(1), int).decoded(true), ParamValue::Int32(1));
+        assert_eq!(report(1.0, int).decoded(false), ParamValue::Int32(1));
+        assert_eq!(report(0.5, MavParamType::MAV_PARAM_TYPE_REAL32).decoded(true), ParamValue::Real32(0.5));
+        assert_eq!(version_text((1 << 24) | (15 << 16) | 0xFF), "1.15.0");
+    }
+
+    #[test]
+    fn ids_are_null_padded_and_sixteen_bytes_have_no_terminator() {
+        let MavMessage::PARAM_REQUEST_READ(r) = param_request_read(2, "FMT_K3_Y") else { panic!() };
+        let raw: [u8; 16] = r.param_id.into();
+        assert_eq!(&raw[..9], b"FMT_K3_Y\0");
+        assert_eq!((r.param_index, r.target_system, r.target_component), (-1, 2, 1));
+        assert_eq!(id_text(b"ABCDEFGHIJKLMNOP"), "ABCDEFGHIJKLMNOP");
+    }
+}

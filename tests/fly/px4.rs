@@ -1,0 +1,163 @@
+//! Real autopilots over real UDP with the built-in SITL as stock PX4 (`--autopilot px4`):
+//! the handshake refuses, before arming anything, a mission of this project's firmware
+//! against it, and a vehicle whose gain differs from the mission's; the PX4 route flies the
+//! paper's mission at 250 Hz in lockstep and in real time, sending only SET_ATTITUDE_TARGET
+//! with `thrust_body` in [-1, 1]³ and a unit quaternion (read back from `flight.tlog`).
+
+use formation::daemon::{FlyOutcome, FlyReport};
+use formation::link::codec::{decode_datagram, ATTITUDE_THRUST_BODY_TYPE_MASK};
+use formation::mission::{AutopilotKind, Mission};
+use formation::sitl_cmd::SitlOptions;
+use formation_sitl::px4::Firmware;
+use mavlink::dialects::common::{MavCmd, MavMessage};
+
+use crate::common;
+
+/// What the companion sent, read back from the flight's tlog.
+#[derive(Debug, Default)]
+struct Sent {
+    /// MAV_CMD_COMPONENT_ARM_DISARM commands (first tries and retries).
+    arm_commands: usize,
+    /// SET_POSITION_TARGET_LOCAL_NED frames.
+    position_targets: usize,
+    /// SET_ATTITUDE_TARGET frames of the PX4 route (type_mask 39).
+    thrust_targets: usize,
+    /// Other SET_ATTITUDE_TARGET frames.
+    other_attitude_targets: usize,
+    /// Largest |thrust_body| component and largest | |q| - 1 |; smallest w.
+    largest_thrust: f32,
+    largest_norm_error: f32,
+    smallest_w: f32,
+}
+
+/// Every frame the companion (system 245) wrote to `flight.tlog`: the tlog's 8-byte time
+/// stamps between the frames are skipped as bytes that are not MAVLink.
+fn sent(report: &FlyReport) -> Sent {
+    let bytes = std::fs::read(report.out_dir.join("flight.tlog")).expect("the tlog");
+    let mut sent = Sent { smallest_w: 1.0, ..Sent::default() };
+    decode_datagram(&bytes, |frame| {
+        let Ok(message) = frame.message else { return };
+        if frame.header.system_id != 245 {
+            return;
+        }
+        match message {
+            MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => sent.arm_commands += 1,
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => sent.position_targets += 1,
+            MavMessage::SET_ATTITUDE_TARGET(a) if a.type_mask.bits() == ATTITUDE_THRUST_BODY_TYPE_MASK => {
+                sent.thrust_targets += 1;
+                let norm = a.q.iter().map(|x| x * x).sum::<f32>().sqrt();
+                sent.largest_norm_error = sent.largest_norm_error.max((norm - 1.0).abs());
+                sent.smallest_w = sent.smallest_w.min(a.q[0]);
+                sent.largest_thrust = a.thrust_body.iter().fold(sent.largest_thrust, |m, t| m.max(t.abs()));
+            }
+            MavMessage::SET_ATTITUDE_TARGET(_) => sent.other_attitude_targets += 1,
+            _ => {}
+        }
+    });
+    sent
+}
+
+fn px4_sitl(lockstep: bool) -> SitlOptions {
+    SitlOptions { lockstep, firmware: Firmware::Px4, ..SitlOptions::ephemeral() }
+}
+
+/// Asserts a refusal before arming: exit 2, nothing armed on either side, no ARM sent.
+fn assert_refused_before_arming(flown: &common::Flown) -> Vec<String> {
+    let FlyOutcome::Refused { problems } = &flown.report.outcome else {
+        panic!("expected a refusal: {}", flown.report.outcome)
+    };
+    assert_eq!(flown.report.outcome.exit_code(), 2);
+    assert!(flown.vehicles.iter().all(|v| !v.armed), "a vehicle was armed");
+    assert_eq!(sent(&flown.report).arm_commands, 0, "an ARM command was sent");
+    problems.clone()
+}
+
+#[test]
+fn this_projects_mission_against_stock_px4_is_refused_before_arming() {
+    let _alone = common::alone();
+    let mission = common::mission("paper.toml");
+    let flown = common::fly(&mission, px4_sitl(false), |_| {}, |_| {}, "px4-refused");
+    let problems = assert_refused_before_arming(&flown);
+    assert_eq!(problems.len(), 3, "every vehicle is named: {problems:#?}");
+    for (k, problem) in problems.iter().enumerate() {
+        let who = format!(
+            "vehicle {} (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)) \
+             does not answer FMT_PROTO (PARAM_ERROR: no such parameter): a stock autopilot",
+            k + 1
+        );
+        assert!(problem.starts_with(&who), "{problem}");
+        assert!(problem.contains("autopilot = \"px4\""), "{problem}");
+    }
+    eprintln!("{}", flown.report.outcome);
+}
+
+#[test]
+fn a_vehicle_whose_k3_y_differs_from_the_missions_is_refused_naming_both() {
+    let _alone = common::alone();
+    let mission = common::mission("paper.toml");
+    let flown = common::fly(
+        &mission,
+        SitlOptions::ephemeral(),
+        |_| {},
+        |world| world.vehicles[1].model.gains.k3.y = 4.5,
+        "px4-k3y",
+    );
+    let problems = assert_refused_before_arming(&flown);
+    assert_eq!(problems.len(), 1, "{problems:#?}");
+    assert!(
+        problems[0].starts_with(
+            "vehicle 2 (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): \
+             FMT_K3_Y = 4.5 on the vehicle, 3 in the mission (flight_control.k3[1])"
+        ),
+        "{}",
+        problems[0]
+    );
+    eprintln!("{}", flown.report.outcome);
+}
+
+/// The paper's mission on the PX4 route at 250 Hz against the PX4 SITL: what was sent, and
+/// the shape and worst attitude error (rms over vehicles' worst) it flew.
+fn fly_px4_route(lockstep: bool, test: &str) -> (common::Flown, Sent) {
+    let mut mission: Mission = common::mission("paper.toml");
+    mission.set_autopilot(AutopilotKind::Px4);
+    let flown = common::fly(&mission, px4_sitl(lockstep), |o| o.rate_hz = 250.0, |_| {}, test);
+    assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
+    let sent = sent(&flown.report);
+    assert_eq!((sent.position_targets, sent.other_attitude_targets), (0, 0), "{sent:?}");
+    let ticks = flown.report.links.ticks as usize;
+    assert!(sent.thrust_targets >= 3 * ticks * 9 / 10, "{} setpoints for {ticks} ticks", sent.thrust_targets);
+    assert!(sent.largest_thrust <= 1.0 && sent.largest_norm_error < 1e-6 && sent.smallest_w >= 0.0, "{sent:?}");
+    let summary = flown.report.summary.as_ref().expect("a summary");
+    eprintln!(
+        "{test}: shape error max {:.3} mm rms {:.3} mm; attitude error rms {:?}°, max {:?}°; thrust_body clamped {} times; largest |thrust_body| {:.3}",
+        summary.shape_error_max_m.unwrap_or(f64::NAN) * 1e3,
+        summary.shape_error_rms_m.unwrap_or(f64::NAN) * 1e3,
+        summary.attitude_error_rms_deg,
+        summary.attitude_error_max_deg,
+        flown.report.links.thrust_body_clamps,
+        sent.largest_thrust
+    );
+    (flown, sent)
+}
+
+#[test]
+fn the_px4_route_flies_the_paper_mission_in_lockstep_at_250_hz() {
+    let _alone = common::alone();
+    let (flown, _) = fly_px4_route(true, "px4-route-lockstep");
+    let summary = flown.report.summary.as_ref().unwrap();
+    let shape_m = summary.shape_error_max_m.unwrap();
+    assert!(shape_m <= 5e-3, "shape error {} mm", shape_m * 1e3);
+    // PX4's attitude loop (P 6.5 on the quaternion error, rate PID) against the paper's torque
+    // disturbance and the reference's turn: a few degrees at most (docs/PX4.md).
+    assert!(summary.attitude_error_max_deg.iter().all(|e| *e < 5.0), "{:?}", summary.attitude_error_max_deg);
+    common::assert_finals_within(summary, &common::mission("paper.toml"), 5e-3);
+}
+
+#[test]
+fn the_px4_route_flies_the_paper_mission_in_real_time_at_250_hz() {
+    let _alone = common::alone();
+    let (flown, _) = fly_px4_route(false, "px4-route-realtime");
+    flown.assert_shape_error_within_stall_allowance();
+    let summary = flown.report.summary.as_ref().unwrap();
+    assert!(summary.attitude_error_max_deg.iter().all(|e| *e < 5.0), "{:?}", summary.attitude_error_max_deg);
+}
