@@ -1,9 +1,11 @@
 //! Interoperability with stock tools: `tests/interop/run.sh` flies vehicle 1 of
 //! `formation sitl config/paper.toml --disturbance none` with a pymavlink script, with MAVSDK
 //! (the real C++ core), and with pymavlink signing with the key of a SITL started with
-//! `--signing-key` (after its unsigned commands went unanswered), each against a fresh SITL
-//! process in real time; and `tests/interop/trace_parquet.py` reads a simulated
-//! `trace.parquet` with pandas and polars.
+//! `--signing-key` (after its unsigned commands went unanswered); flies pymavlink and MAVSDK
+//! against the SITL as stock PX4 (`--autopilot px4`); lists the parameters with pymavlink's
+//! parameter calls (what MAVProxy's `param fetch` does), each against a fresh SITL process in
+//! real time; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
+//! pandas and polars.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
 //! so and passes on a developer machine; with `CI` set (as `.ci/run` does, after installing
@@ -14,6 +16,7 @@ mod scratch;
 
 use std::path::Path;
 use std::process::Command;
+use std::sync::{Mutex, PoisonError};
 
 /// Whether `python3 -c "import MODULES"` works; without, a skip message naming `install`
 /// (a failure under `CI`).
@@ -26,22 +29,42 @@ fn python_has(modules: &str, install: &str) -> bool {
     found
 }
 
-#[test]
-fn pymavlink_and_mavsdk_fly_the_sitl() {
+/// The SITL processes bind PROTOCOL.md's ports: one run at a time.
+static PORTS: Mutex<()> = Mutex::new(());
+
+/// Runs `run.sh` with `SUITE=suite`; asserts its `count` scripts passed.
+fn run(suite: &str, count: usize) {
     if !python_has("pymavlink, mavsdk.asyncio", "pip install pymavlink 'mavsdk>=4'") {
         return;
     }
+    let _ports = PORTS.lock().unwrap_or_else(PoisonError::into_inner);
     let sitl = format!("{} sitl config/paper.toml --disturbance none", env!("CARGO_BIN_EXE_formation"));
     let output = Command::new("bash")
         .arg("tests/interop/run.sh")
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .env("SITL_CMD", sitl)
+        .env("SUITE", suite)
         .output()
         .expect("bash runs");
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(output.status.success(), "interop failed:\n{stdout}\n{stderr}");
-    assert!(stdout.contains("interop: 3 passed, 0 failed"), "{stdout}\n{stderr}");
+    assert!(output.status.success(), "interop ({suite}) failed:\n{stdout}\n{stderr}");
+    assert!(stdout.contains(&format!("interop: {count} passed, 0 failed")), "{stdout}\n{stderr}");
+}
+
+#[test]
+fn pymavlink_and_mavsdk_fly_the_sitl() {
+    run("flights", 3);
+}
+
+#[test]
+fn pymavlink_and_mavsdk_fly_the_sitl_as_stock_px4() {
+    run("px4", 2);
+}
+
+#[test]
+fn pymavlinks_parameter_calls_list_the_fmt_parameters() {
+    run("params", 1);
 }
 
 #[test]

@@ -18,6 +18,7 @@ mod messages;
 mod mission;
 mod params;
 mod signing;
+mod px4;
 #[cfg(test)]
 mod testing;
 
@@ -191,6 +192,8 @@ pub struct Endpoint {
     received_attitude: Option<SET_ATTITUDE_TARGET_DATA>,
     /// MAVLink 2 signing: the key (if any), the last timestamp sent, the streams heard.
     signing: crate::signing::Signing,
+    /// The latest valid attitude setpoint as the `px4` firmware flies it.
+    px4_attitude: Option<crate::px4::setpoint::Px4AttitudeSetpoint>,
 }
 
 impl Endpoint {
@@ -205,6 +208,7 @@ impl Endpoint {
             received_position: None,
             received_attitude: None,
             signing: crate::signing::Signing::default(),
+            px4_attitude: None,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -415,7 +419,7 @@ impl Endpoint {
                 }
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
-            MavMessage::SET_ATTITUDE_TARGET(data) => match codec::attitude_setpoint(data) {
+            MavMessage::SET_ATTITUDE_TARGET(data) => match self.attitude_setpoint(data) {
                 Ok(setpoint) => {
                     self.autopilot.accept_attitude_setpoint(view.time_us, setpoint);
                     self.received_attitude = Some(data.clone());

@@ -11,6 +11,7 @@
 //!   - `receive`: the receive task, the busy poll, and what one datagram does;
 //!   - [`command`]: commands with retries and their answers;
 //!   - [`signing`]: MAVLink 2 signing, one signer and one verifier per link;
+//!   - [`params`]: parameter reads and their values;
 //!   - [`signal`]: the telemetry signal that wakes the control thread;
 //!   - `socket`: the socket registered with the runtime for readability only.
 
@@ -19,6 +20,7 @@ pub mod codec;
 pub mod command;
 pub mod echo;
 pub mod gate;
+pub mod params;
 mod receive;
 pub mod signal;
 pub mod signing;

@@ -7,6 +7,7 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`px4`]: the handshake's refusals, and the PX4 route against the SITL as stock PX4;
 //! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep;
 //! - [`signing`]: MAVLink 2 signing: a signed lockstep flight against an unsigned one and
 //!   against injected copies of its frames; provisioning keys.
@@ -25,6 +26,7 @@ mod faults;
 mod kill;
 mod land;
 mod lockstep;
+mod px4;
 mod real_link;
 mod realtime;
 mod safety;

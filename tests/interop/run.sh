@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Interoperability runner: for each client script (pymavlink, MAVSDK, then pymavlink with
-# MAVLink 2 signing against a SITL with a key), start the SITL as a separate real-time process
+# Interoperability runner: for each client script of SUITE (pymavlink, MAVSDK, pymavlink with
+# MAVLink 2 signing against a SITL with a key, ...), start the SITL as a separate real-time process
 # on PROTOCOL.md's ports, run the script against vehicle 1, and stop the SITL by its process
 # id. A fresh SITL per script, so each starts from a vehicle on the ground. Exits non-zero
 # when a script fails or cannot run.
@@ -8,6 +8,9 @@
 #   SITL_CMD   command that runs the SITL (default: the formation CLI, release build)
 #              e.g. SITL_CMD="target/release/examples/sitl_paper" before the CLI exists
 #   FORMATION  the formation CLI, for `keygen` (default: the first word of SITL_CMD)
+#   SUITE      flights (default: pymavlink, MAVSDK, signed pymavlink), px4 (pymavlink and
+#              MAVSDK against the SITL as stock PX4, --autopilot px4) or params (pymavlink's
+#              parameter calls, what MAVProxy's `param fetch` does)
 #   PYTHON     interpreter (default: python3)
 #
 # Build first (cargo build --release, or --example sitl_paper); needs
@@ -16,6 +19,7 @@ set -uo pipefail
 cd "$(dirname "$0")/../.." || exit 1
 
 SITL_CMD=${SITL_CMD:-"target/release/formation sitl config/paper.toml --disturbance none"}
+SUITE=${SUITE:-flights}
 PYTHON=${PYTHON:-python3}
 
 if ! "$PYTHON" -c "import pymavlink, mavsdk.asyncio" 2>/dev/null; then
@@ -71,10 +75,25 @@ run() {
     rm -f "$log"
 }
 
-run tests/interop/pymavlink_offboard.py "" ""
-run tests/interop/mavsdk_offboard.py "" ""
-# Vehicle 1 counted the unsigned commands (3 ARM, 3 Offboard) by reason.
-run tests/interop/pymavlink_signed.py "--signing-key $key" "--key $key" "^vehicle 1 .*unsigned ([6-9]|[1-9][0-9]+),"
+case "$SUITE" in
+flights)
+    run tests/interop/pymavlink_offboard.py "" ""
+    run tests/interop/mavsdk_offboard.py "" ""
+    # Vehicle 1 counted the unsigned commands (3 ARM, 3 Offboard) by reason.
+    run tests/interop/pymavlink_signed.py "--signing-key $key" "--key $key" "^vehicle 1 .*unsigned ([6-9]|[1-9][0-9]+),"
+    ;;
+px4)
+    run tests/interop/pymavlink_offboard.py "--autopilot px4" ""
+    run tests/interop/mavsdk_offboard.py "--autopilot px4" ""
+    ;;
+params)
+    run tests/interop/pymavlink_params.py "" ""
+    ;;
+*)
+    echo "interop: FAIL: unknown SUITE=$SUITE (flights, px4 or params)" >&2
+    status=1
+    ;;
+esac
 rm -rf "$keydir"
 echo "interop: $passed passed, $failed failed"
 exit "$status"

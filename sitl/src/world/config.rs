@@ -11,6 +11,7 @@ use crate::airframe::ROTOR_COUNT;
 use crate::disturbance::Disturbance;
 use crate::faults::{FaultError, LinkFaults, ScriptedFault};
 use crate::geodesy::{GeodeticOrigin, OriginError};
+use crate::px4::Firmware;
 use crate::telemetry::{RateError, TelemetryConfig};
 use crate::vehicle::VehicleModel;
 
@@ -101,6 +102,8 @@ pub struct WorldConfig {
     /// drops every received frame that is not signed with it (PX4 with a provisioned key);
     /// the others start without one, and SETUP_SIGNING can give them one.
     pub signing_keys: BTreeMap<u8, [u8; 32]>,
+    /// The vehicles' autopilot firmware.
+    pub firmware: Firmware,
 }
 
 impl WorldConfig {
@@ -119,12 +122,20 @@ impl WorldConfig {
             duration_s: None,
             origin: GeodeticOrigin::default(),
             signing_keys: BTreeMap::new(),
+            firmware: Firmware::Formation,
         }
     }
 
     /// Checks every setting; returns `dt` in µs.
     pub(super) fn validate(&self) -> Result<u64, SitlError> {
         validate_vehicles(&self.vehicles)?;
+        if self.firmware == Firmware::Px4 {
+            for vehicle in &self.vehicles {
+                let tilt_deg = vehicle.model.airframe.tilt_rad.to_degrees();
+                let allocates = crate::px4::allocation::Px4Allocation::of(&vehicle.model.airframe).is_some();
+                setting("airframe.tilt_deg", tilt_deg, allocates, "an airframe PX4's allocation can fly (full rank)")?;
+            }
+        }
         let dt_us = validate_timing(self)?;
         self.telemetry.validate()?;
         self.link_faults.validate()?;
