@@ -76,7 +76,10 @@ fn verify_odometry(c: &mut Criterion) {
     let frames: Vec<MAVLinkMessageRaw> = (0..4096u64)
         .map(|k| {
             let mut raw = MAVLinkV2MessageRaw::new();
-            raw.serialize_message_for_signing(MavHeader { system_id: 1, component_id: 1, sequence: k as u8 }, &odometry);
+            raw.serialize_message_for_signing(
+                MavHeader { system_id: 1, component_id: 1, sequence: k as u8 },
+                &odometry,
+            );
             sender.sign(&mut raw, NOW + k);
             MAVLinkMessageRaw::V2(raw)
         })

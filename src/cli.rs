@@ -8,8 +8,8 @@ use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
 use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
-use formation::record::TraceFormat;
 use formation::mission::AutopilotKind;
+use formation::record::TraceFormat;
 use formation_sitl::names::Named;
 use formation_sitl::vehicle::ActuatorModel;
 

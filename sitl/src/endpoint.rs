@@ -17,8 +17,8 @@ mod commands;
 mod messages;
 mod mission;
 mod params;
-mod signing;
 mod px4;
+mod signing;
 #[cfg(test)]
 mod testing;
 

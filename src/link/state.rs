@@ -9,8 +9,8 @@ use serde::Serialize;
 
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
-use super::signing::SigningCounters;
 use super::params::ParamReport;
+use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
 use formation_sitl::plant::RigidBodyState;

@@ -245,7 +245,12 @@ impl VehicleLink {
         let mut scratch = Vec::with_capacity(256);
         let requests: Vec<MavMessage> =
             ids.iter().map(|id| super::params::param_request_read(self.vehicle_id(), id)).collect();
-        requests.chunks(4).fold(true, |sent, chunk| self.shared.send(&mut scratch, chunk, None) && sent)
+        // Every chunk is sent, even after one failed.
+        let mut all_sent = true;
+        for chunk in requests.chunks(4) {
+            all_sent &= self.shared.send(&mut scratch, chunk, None);
+        }
+        all_sent
     }
 
     /// The loop delay estimate, µs, less the companion's own holding of a sample.

@@ -67,7 +67,9 @@ impl Px4Allocation {
             }
         }
         let singular = effectiveness.singular_values();
-        if !(singular.min() > 1e-9 * singular.max()) {
+        // Rank 6 with margin; a NaN figure fails too.
+        let well_conditioned = singular.min() > 1e-9 * singular.max();
+        if !well_conditioned {
             return None;
         }
         let mut mix = effectiveness.try_inverse()?;

@@ -19,8 +19,8 @@ use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, V
 use crate::faults::{FaultyLink, ScriptedFault};
 use crate::onboard;
 use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
-use crate::telemetry::Stream;
 use crate::px4::{Firmware, Px4Vehicle};
+use crate::telemetry::Stream;
 use crate::vehicle::{VehicleModel, VehicleState};
 
 /// ODOMETRY's message id.
