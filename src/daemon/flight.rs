@@ -37,6 +37,13 @@ const LAND_MARGIN_S: f64 = 5.0;
 const LAND_CHECK_S: f64 = 0.25;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
+/// Lockstep: how long (wall time) the vehicles' clock waits at its gate for the answers to a
+/// command. Answers on a good link are in long before; a command or answer lost on the link is
+/// retried after 0.5 s of wall time, and two such losses would outlast the SITL's 1 s stall
+/// timeout, cutting the hold stream. After this the clock runs on while the answers come.
+const LOCKSTEP_ANSWER_GRACE: Duration = Duration::from_millis(200);
+/// Lockstep: how far the vehicles' clock moves at a time while answers are still awaited, s.
+const LOCKSTEP_ANSWER_STEP_S: f64 = 0.05;
 /// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
 /// is one measurement of the loop delay, whose estimate is the median of the last 15.
 const ECHO_RATE_HZ: f64 = 50.0;
@@ -375,7 +382,8 @@ impl Flight {
         self.set_step(Step::Offboard);
         let switching = self.send_all(VehicleCommand::SetMode(Px4Mode::Offboard));
         let clock_s = self.wait_clock(clock_s + ARM_SETTLE_S, self.step_timeout()).await?;
-        first_error(switching.answers().await)?;
+        let (answers, clock_s) = self.answers_at(switching, clock_s).await?;
+        first_error(answers)?;
         Ok(clock_s)
     }
 
@@ -392,7 +400,9 @@ impl Flight {
             // The answers, once the clock has moved on (in lockstep the vehicle answers
             // only while its clock runs).
             if let Some(sent) = arming.take() {
-                first_error(sent.answers().await)?;
+                let (answers, clock) = self.answers_at(sent, clock_s).await?;
+                clock_s = clock;
+                first_error(answers)?;
             }
             let not_yet = self.not_offboard_and_armed(armed_at);
             if not_yet.is_empty() {
@@ -517,6 +527,36 @@ impl Flight {
                 ));
             }
             tokio::time::sleep(POLL).await;
+        }
+    }
+
+    /// The answers to `sent`, awaited with the loop clock at `clock_s`; returns them and the
+    /// clock after. In lockstep the vehicles' clock waits at its gate for
+    /// [`LOCKSTEP_ANSWER_GRACE`] (so on a good link every run is the same), then runs on in
+    /// steps of [`LOCKSTEP_ANSWER_STEP_S`], the hold stream flowing, while retries recover a
+    /// lost command or answer.
+    async fn answers_at<F>(
+        &self,
+        sent: SentCommands<F>,
+        clock_s: f64,
+    ) -> Result<(Vec<Result<(), CommandError>>, f64), StepError>
+    where
+        F: Future<Output = Result<(), CommandError>> + Send + 'static,
+    {
+        let answers = sent.answers();
+        tokio::pin!(answers);
+        if !self.options.lockstep {
+            return Ok((answers.await, clock_s));
+        }
+        if let Ok(answers) = tokio::time::timeout(LOCKSTEP_ANSWER_GRACE, &mut answers).await {
+            return Ok((answers, clock_s));
+        }
+        let mut clock_s = clock_s;
+        loop {
+            tokio::select! {
+                answers = &mut answers => return Ok((answers, clock_s)),
+                reached = self.wait_clock(clock_s + LOCKSTEP_ANSWER_STEP_S, self.step_timeout()) => clock_s = reached?,
+            }
         }
     }
 

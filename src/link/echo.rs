@@ -1,5 +1,5 @@
 //! The loop delay from the vehicle's report of the setpoint in effect (POSITION_TARGET_LOCAL_NED,
-//! PROTOCOL.md "The setpoint in effect"): the companion remembers, for its recent position
+//! docs/PROTOCOL-vehicle.md "Targets in effect"): the companion remembers, for its recent position
 //! setpoints, the float32 position it sent, the sample time it answered and how long it held
 //! that sample before sending; a report carrying one of those positions and the vehicle time
 //! it began to act gives one measurement of the delay from sample to effect. Pure.

@@ -154,6 +154,8 @@ fn fly(mission: &Mission, attack: bool, test: &str) -> (FlyReport, WorldStats, I
         let mut options = FlyOptions::new(mission, out.to_path_buf());
         options.live_status = false;
         options.lockstep = true;
+        // The CSV trace, compared byte for byte (a Parquet file carries its run's id).
+        options.trace_format = formation::record::TraceFormat::Csv;
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let world = std::sync::Arc::new(world);
         let injector = {
@@ -184,11 +186,16 @@ fn signed_lockstep_flight_equals_the_unsigned_one_and_shrugs_off_injected_copies
     let (plain, _, _, plain_out) = fly(&common::mission("paper.toml"), false, "fly-unsigned");
     let (report, world, injected, out) = fly(&signed, true, "fly-signed");
     assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
-    for file in ["summary.json", "trace.csv"] {
-        let a = std::fs::read(plain_out.join(file)).unwrap();
-        let b = std::fs::read(out.join(file)).unwrap();
-        assert!(a == b, "{file} differs between the unsigned and the signed flight");
-    }
+    // Identical but for the run id, which is each run's own.
+    let summary = |dir: &Scratch| {
+        let mut summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        summary["run_id"].take();
+        summary
+    };
+    assert_eq!(summary(&plain_out), summary(&out), "summary.json differs between the unsigned and the signed flight");
+    let trace = |dir: &Scratch| std::fs::read(dir.join("trace.csv")).unwrap();
+    assert!(trace(&plain_out) == trace(&out), "trace.csv differs between the unsigned and the signed flight");
     assert_eq!(plain.links.vehicles[0].counters.signing, Default::default(), "the unsigned flight signs nothing");
 
     // The daemon: everything it sent signed, its timestamps within 10 µs of the clock per
