@@ -284,8 +284,10 @@ impl LinkShared {
         let Some(peer) = *lock(&self.peer) else {
             return false;
         };
-        let now = Instant::now();
+        // The clock is read with the signer held: a sender preempted between the two would
+        // otherwise sign after a later one and run the link's timestamp ahead by the preemption.
         let mut signer = self.signer.as_ref().map(lock);
+        let now = Instant::now();
         let mut frames: [(usize, usize); 4] = [(0, 0); 4];
         let count = messages.len().min(frames.len());
         let lead = self.encode(scratch, &messages[..count], signer.as_deref_mut(), now, &mut frames);

@@ -198,13 +198,16 @@ fn signed_lockstep_flight_equals_the_unsigned_one_and_shrugs_off_injected_copies
     assert!(trace(&plain_out) == trace(&out), "trace.csv differs between the unsigned and the signed flight");
     assert_eq!(plain.links.vehicles[0].counters.signing, Default::default(), "the unsigned flight signs nothing");
 
-    // The daemon: everything it sent signed, its timestamps within 10 µs of the clock per
-    // link, every frame of the vehicles verified, and exactly the injected copies dropped.
+    // The daemon: everything it sent signed, its timestamps within a burst's units of the
+    // clock per link, every frame of the vehicles verified, and exactly the injected copies
+    // dropped.
     for (k, link) in report.links.vehicles.iter().enumerate() {
         let c = link.counters.signing;
         eprintln!("vehicle {}: signing {c:?}", link.vehicle);
         assert_eq!(c.signed_out, link.counters.frames_out, "vehicle {}", link.vehicle);
-        assert!(c.max_lead_us <= 30, "vehicle {}: timestamp {} µs ahead of the clock", link.vehicle, c.max_lead_us);
+        // Each frame takes the next 10 µs unit: the handshake's burst (21 parameter reads in
+        // one instant) leads the clock by 21 units at most; a tick's two setpoints by 2.
+        assert!(c.max_lead_us <= 210, "vehicle {}: timestamp {} µs ahead of the clock", link.vehicle, c.max_lead_us);
         assert_eq!(c.unsigned_accepted, 0);
         let expected = |reason| if k == 0 { Injected::count(&injected.to_daemon, reason) } else { 0 };
         let dropped = c.dropped;
