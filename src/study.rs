@@ -83,12 +83,16 @@ pub struct CellResult {
     pub delay_estimate_ms: Option<f64>,
     /// `completed`, or what went wrong.
     pub outcome: String,
+    /// The flight (or simulation) ran the mission to its end without breaking a bound.
+    pub completed: bool,
 }
 
 impl CellResult {
     /// Within the real-link targets: shape error and rotor saturation.
     pub fn within_limits(&self) -> bool {
-        self.shape_error_max_m <= SHAPE_LIMIT_M && self.rotor_saturation.is_none_or(|s| s <= SATURATION_LIMIT)
+        self.completed
+            && self.shape_error_max_m <= SHAPE_LIMIT_M
+            && self.rotor_saturation.is_none_or(|s| s <= SATURATION_LIMIT)
     }
 }
 
@@ -264,6 +268,7 @@ fn fly_cell(mission: &Mission, options: &StudyOptions, cell: &Cell, out: &Path) 
                 Some(summary) => {
                     let mut result = from_summary(cell, summary, Some(saturation), report.outcome.to_string());
                     result.delay_estimate_ms = delay;
+                    result.completed = report.outcome.exit_code() == 0;
                     result
                 }
                 None => failed(cell, report.outcome.to_string()),
@@ -290,6 +295,7 @@ fn from_summary(cell: &Cell, summary: &Summary, saturation: Option<f64>, outcome
         rotor_saturation: saturation.or_else(|| summary.rotor_saturation_fraction.as_deref().map(worst)),
         delay_estimate_ms: delay,
         outcome,
+        completed: true,
     }
 }
 
@@ -303,6 +309,7 @@ fn failed(cell: &Cell, outcome: String) -> CellResult {
         rotor_saturation: None,
         delay_estimate_ms: None,
         outcome,
+        completed: false,
     }
 }
 
@@ -385,7 +392,8 @@ pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult
     let mut md = format!(
         "# Study of mission `{}` ({})\n\nShape error max for t ≥ t2 = {} s, mm, and in brackets the share of the time a \
          rotor was at a thrust limit. A cell is **bold** when it meets the real-link targets (≤ {} mm, ≤ {} % at a \
-         limit). Seed {}.\n",
+         limit); † marks a flight stopped before its end (a safety bound; study.csv's outcome says which). Seed \
+         {}.\n",
         mission.name,
         if options.over_mavlink { "lockstep flights over MAVLink against the built-in SITL" } else { "offline, simulate's link model" },
         mission.formation.t2_s,
@@ -418,7 +426,8 @@ pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult
                     let text = match cell {
                         Some(x) if x.shape_error_max_m.is_finite() => {
                             let sat = x.rotor_saturation.map_or(String::new(), |s| format!(" ({:.2} %)", s * 100.0));
-                            let value = format!("{:.2}{sat}", x.shape_error_max_m * 1e3);
+                            let stopped = if x.completed { "" } else { " †" };
+                            let value = format!("{:.2}{sat}{stopped}", x.shape_error_max_m * 1e3);
                             if x.within_limits() {
                                 format!("**{value}**")
                             } else {
