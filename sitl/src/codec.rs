@@ -471,6 +471,17 @@ pub fn position_setpoint(data: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Po
     Ok(PositionSetpoint { position_m: swap_vector(&ned), yaw_rad, time_boot_ms: data.time_boot_ms })
 }
 
+/// A setpoint's quaternion `q` (w, x, y, z; body FRD → NED) as received: every component
+/// finite and the norm within [`QUATERNION_NORM_TOLERANCE`] of 1; returned normalised.
+pub fn received_quaternion(q: &[f32; 4]) -> Result<Quaternion<f64>, SetpointError> {
+    let q = Quaternion::new(finite("q[0]", q[0])?, finite("q[1]", q[1])?, finite("q[2]", q[2])?, finite("q[3]", q[3])?);
+    let norm = q.norm();
+    if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
+        return Err(SetpointError::NonUnitQuaternion { norm });
+    }
+    Ok(q / norm)
+}
+
 /// SET_ATTITUDE_TARGET → an MRP setpoint, body RFU → ENU, on the branch the quaternion's sign
 /// selects (MATH.md section 5: `w < 0` is an MRP beyond a half turn, kept as sent).
 pub fn attitude_setpoint(data: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetpoint, SetpointError> {
@@ -482,17 +493,7 @@ pub fn attitude_setpoint(data: &SET_ATTITUDE_TARGET_DATA) -> Result<AttitudeSetp
             allowed: "71 (attitude only)",
         });
     }
-    let q = Quaternion::new(
-        finite("q[0]", data.q[0])?,
-        finite("q[1]", data.q[1])?,
-        finite("q[2]", data.q[2])?,
-        finite("q[3]", data.q[3])?,
-    );
-    let norm = q.norm();
-    if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
-        return Err(SetpointError::NonUnitQuaternion { norm });
-    }
-    let enu = swap_quaternion(&(q / norm));
+    let enu = swap_quaternion(&received_quaternion(&data.q)?);
     let mrp = mrp_from_quaternion_signed(&enu).ok_or(SetpointError::FullTurn)?;
     Ok(AttitudeSetpoint { mrp, time_boot_ms: data.time_boot_ms })
 }

@@ -489,17 +489,29 @@ pub fn position_target(target_system: u8, time_boot_ms: u32, position_enu_m: &Ve
 /// The quaternion is sent with its sign: `w < 0` is an MRP beyond a half turn.
 pub fn attitude_target(target_system: u8, time_boot_ms: u32, attitude_enu: &Quaternion<f64>) -> MavMessage {
     let q = swap_quaternion(attitude_enu);
+    let q = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+    set_attitude_target(target_system, time_boot_ms, q, ATTITUDE_ONLY_TYPE_MASK, [0.0; 3])
+}
+
+/// SET_ATTITUDE_TARGET with `q` and `thrust_body` as given, body rates and throttle 0.
+fn set_attitude_target(
+    target_system: u8,
+    time_boot_ms: u32,
+    q: [f32; 4],
+    type_mask: u8,
+    thrust_body: [f32; 3],
+) -> MavMessage {
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms,
-        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        q,
         body_roll_rate: 0.0,
         body_pitch_rate: 0.0,
         body_yaw_rate: 0.0,
         thrust: 0.0,
         target_system,
         target_component: AUTOPILOT_COMPONENT_ID,
-        type_mask: AttitudeTargetTypemask::from_bits_retain(ATTITUDE_ONLY_TYPE_MASK),
-        thrust_body: [0.0; 3],
+        type_mask: AttitudeTargetTypemask::from_bits_retain(type_mask),
+        thrust_body,
     })
 }
 
@@ -512,18 +524,7 @@ pub const ATTITUDE_THRUST_BODY_TYPE_MASK: u8 = 39;
 /// SET_ATTITUDE_TARGET of the PX4 route: the attitude `q` (body FRD → NED, as sent) and the
 /// normalised body thrust `thrust_body` (FRD).
 pub fn attitude_thrust_target(target_system: u8, time_boot_ms: u32, q: [f32; 4], thrust_body: [f32; 3]) -> MavMessage {
-    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-        time_boot_ms,
-        q,
-        body_roll_rate: 0.0,
-        body_pitch_rate: 0.0,
-        body_yaw_rate: 0.0,
-        thrust: 0.0,
-        target_system,
-        target_component: AUTOPILOT_COMPONENT_ID,
-        type_mask: AttitudeTargetTypemask::from_bits_retain(ATTITUDE_THRUST_BODY_TYPE_MASK),
-        thrust_body,
-    })
+    set_attitude_target(target_system, time_boot_ms, q, ATTITUDE_THRUST_BODY_TYPE_MASK, thrust_body)
 }
 
 /// A command the companion sends (COMMAND_LONG).

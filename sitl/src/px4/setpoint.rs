@@ -6,11 +6,11 @@
 //! control mode, so it refuses those (counted as invalid setpoints). Pure.
 
 use mavlink::dialects::common::SET_ATTITUDE_TARGET_DATA;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::attitude::mrp_principal;
 use crate::autopilot::AttitudeSetpoint;
-use crate::codec::{SetpointError, QUATERNION_NORM_TOLERANCE};
+use crate::codec::{received_quaternion, SetpointError};
 use crate::frames::swap_quaternion;
 
 /// type_mask bit: use `thrust_body` (ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET).
@@ -51,17 +51,7 @@ pub fn px4_attitude_setpoint(data: &SET_ATTITUDE_TARGET_DATA) -> Result<Px4Attit
             allowed: "a mask without bit 128 (attitude ignored): this vehicle has no body-rate control",
         });
     }
-    let q = Quaternion::new(
-        finite("q[0]", data.q[0])?,
-        finite("q[1]", data.q[1])?,
-        finite("q[2]", data.q[2])?,
-        finite("q[3]", data.q[3])?,
-    );
-    let norm = q.norm();
-    if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
-        return Err(SetpointError::NonUnitQuaternion { norm });
-    }
-    let attitude = UnitQuaternion::new_unchecked(swap_quaternion(&(q / norm)));
+    let attitude = UnitQuaternion::new_unchecked(swap_quaternion(&received_quaternion(&data.q)?));
     let thrust_frd = if type_mask & THRUST_BODY_SET != 0 {
         let t = &data.thrust_body;
         Vector3::new(finite("thrust_body[0]", t[0])?, finite("thrust_body[1]", t[1])?, finite("thrust_body[2]", t[2])?)
