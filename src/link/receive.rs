@@ -183,54 +183,14 @@ fn handle_message(
     let identity = shared.config.identity;
     match message {
         VehicleMessage::Heartbeat(h) => state.heartbeat = Some(Received { value: h, at: now }),
-        VehicleMessage::Odometry(sample) => {
-            let last = state.odometry.as_ref().map(|o| (o.value.time_us, o.value.state));
-            let last = last.as_ref().map(|(t, s)| (*t, s));
-            let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
-            if let Some(Err(rejection)) = gated {
-                state.counters.gate_rejections += 1;
-                state.counters.gated_in_a_row += 1;
-                state.counters.last_gate_rejection = Some(format!("ODOMETRY of {} µs: {rejection}", sample.time_us));
-                return;
-            }
-            let out_of_order = &mut state.counters.out_of_order_telemetry;
-            if keep_newest(&mut state.odometry, sample, now, out_of_order) {
-                state.counters.gated_in_a_row = 0;
-                state.counters.odometry += 1;
-                after.odometry_arrived = true;
-                if shared.config.delay_from_timesync {
-                    timesync_delay(shared, state, sample.time_us, now);
-                }
-            }
-        }
+        VehicleMessage::Odometry(sample) => take_odometry(shared, state, sample, now, after),
         VehicleMessage::PositionTarget { effect_ms, position_ned } => {
             if let Some(delay_us) = state.sent.delay_us(position_ned, u64::from(effect_ms) * 1000) {
                 state.delay.observe(delay_us, DelaySource::Echo);
             }
         }
-        VehicleMessage::LocalPosition(position) => {
-            if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
-                let last = Some((last.sample.time_us, &last.sample.state));
-                let (p, v) = (&position.position_m, &position.velocity_mps);
-                if let Err(rejection) = gate::check_translation(&limits, last, position.time_us, p, v) {
-                    state.counters.gate_rejections += 1;
-                    state.counters.last_gate_rejection = Some(format!("LOCAL_POSITION_NED: {rejection}"));
-                    return;
-                }
-            }
-            keep_newest(&mut state.local_position, position, now, &mut state.counters.out_of_order_telemetry);
-        }
-        VehicleMessage::AttitudeQuaternion(attitude) => {
-            if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
-                let last = Some((last.sample.time_us, &last.sample.state));
-                if let Err(rejection) = gate::check_rotation(&limits, last, attitude.time_us, &attitude.attitude) {
-                    state.counters.gate_rejections += 1;
-                    state.counters.last_gate_rejection = Some(format!("ATTITUDE_QUATERNION: {rejection}"));
-                    return;
-                }
-            }
-            keep_newest(&mut state.attitude, attitude, now, &mut state.counters.out_of_order_telemetry);
-        }
+        VehicleMessage::LocalPosition(position) => take_local_position(shared, state, position, now),
+        VehicleMessage::AttitudeQuaternion(attitude) => take_attitude(shared, state, attitude, now),
         VehicleMessage::CommandAck { command, result, target_system, target_component } => {
             if addressed_to(identity, target_system, target_component) {
                 after.acks.push((command, result));
@@ -255,6 +215,62 @@ fn handle_message(
         }
         VehicleMessage::Other { .. } => {}
     }
+}
+
+/// An ODOMETRY sample: through the innovation gate (a rejection counted and the sample
+/// dropped), then kept if newer than the last; without echoes, a TIMESYNC delay measurement.
+fn take_odometry(
+    shared: &LinkShared,
+    state: &mut LinkState,
+    sample: StateSample,
+    now: Instant,
+    after: &mut AfterDatagram,
+) {
+    let last = state.odometry.as_ref().map(|o| (o.value.time_us, o.value.state));
+    let last = last.as_ref().map(|(t, s)| (*t, s));
+    let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
+    if let Some(Err(rejection)) = gated {
+        state.counters.gate_rejections += 1;
+        state.counters.gated_in_a_row += 1;
+        state.counters.last_gate_rejection = Some(format!("ODOMETRY of {} µs: {rejection}", sample.time_us));
+        return;
+    }
+    let out_of_order = &mut state.counters.out_of_order_telemetry;
+    if keep_newest(&mut state.odometry, sample, now, out_of_order) {
+        state.counters.gated_in_a_row = 0;
+        state.counters.odometry += 1;
+        after.odometry_arrived = true;
+        if shared.config.delay_from_timesync {
+            timesync_delay(shared, state, sample.time_us, now);
+        }
+    }
+}
+
+/// A LOCAL_POSITION_NED: through the gate's translation part, then kept if newer.
+fn take_local_position(shared: &LinkShared, state: &mut LinkState, position: LocalPosition, now: Instant) {
+    if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
+        let last = Some((last.sample.time_us, &last.sample.state));
+        let (p, v) = (&position.position_m, &position.velocity_mps);
+        if let Err(rejection) = gate::check_translation(&limits, last, position.time_us, p, v) {
+            state.counters.gate_rejections += 1;
+            state.counters.last_gate_rejection = Some(format!("LOCAL_POSITION_NED: {rejection}"));
+            return;
+        }
+    }
+    keep_newest(&mut state.local_position, position, now, &mut state.counters.out_of_order_telemetry);
+}
+
+/// An ATTITUDE_QUATERNION: through the gate's rotation part, then kept if newer.
+fn take_attitude(shared: &LinkShared, state: &mut LinkState, attitude: AttitudeSample, now: Instant) {
+    if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
+        let last = Some((last.sample.time_us, &last.sample.state));
+        if let Err(rejection) = gate::check_rotation(&limits, last, attitude.time_us, &attitude.attitude) {
+            state.counters.gate_rejections += 1;
+            state.counters.last_gate_rejection = Some(format!("ATTITUDE_QUATERNION: {rejection}"));
+            return;
+        }
+    }
+    keep_newest(&mut state.attitude, attitude, now, &mut state.counters.out_of_order_telemetry);
 }
 
 /// Without the vehicle's reports of its setpoints, one measurement of the loop delay from a
