@@ -316,6 +316,22 @@ pub struct FlyArgs {
     /// How the trace is written.
     #[command(flatten)]
     pub trace: TraceArgs,
+    /// Show the flight to a ground station (repeatable; beside the mission's fly.gcs): every
+    /// vehicle's telemetry under its own ids, the companion's heartbeat, a STATUSTEXT per
+    /// lifecycle step and failsafe, NAMED_VALUE_FLOAT shape_err and s_abs_N.
+    #[arg(long = "gcs", value_name = "udpout:HOST:PORT")]
+    pub gcs: Vec<String>,
+    /// Rate of each message sent to the ground stations, per message id per vehicle, Hz.
+    #[arg(long, default_value_t = formation::link::gcs::DEFAULT_GCS_RATE_HZ)]
+    pub gcs_rate_hz: f64,
+    /// Local address (IP or host name) the vehicles' sockets bind to [default: every
+    /// interface]; a vehicle's `listen` in the mission overrides it.
+    #[arg(long, value_name = "ADDR")]
+    pub listen: Option<String>,
+    /// Port of the mission's first vehicle: the i-th vehicle's socket listens on P + i - 1
+    /// [default: 14540].
+    #[arg(long, value_name = "P")]
+    pub port_base: Option<u16>,
 }
 
 /// `formation study`.

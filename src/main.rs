@@ -422,6 +422,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
         mission.set_autopilot(autopilot);
     }
     let mut options = fly_options(&args, &mission);
+    options.gcs = gcs_targets(&args, &mission)?;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
@@ -435,6 +436,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     if !args.sitl && !link_faults.is_perfect() {
         bail!("--loss, --latency-ms, --jitter-ms, --duplicate and --reorder need --sitl: the built-in SITL's links carry them");
     }
+    let local = local_ports(&args)?;
     let rt = runtime()?;
     let report = rt.block_on(async {
         let (world, endpoints) = if args.sitl {
@@ -452,7 +454,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
             options.actuators_label = Some(mission.simulation.actuators.to_string());
             (Some(world), endpoints)
         } else {
-            (None, vehicle_endpoints(&mission)?)
+            (None, vehicle_endpoints(&mission, &local)?)
         };
         let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
         if let Some(world) = world {
@@ -479,19 +481,60 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options.cpu_latency_us = args.cpu_latency.us;
     options.guidance = args.guidance.unwrap_or(options.guidance);
     options.trace_format = args.trace.trace_format.unwrap_or_default();
+    options.gcs_rate_hz = args.gcs_rate_hz;
     options
 }
 
+/// The ground stations of `--gcs` after the mission's `fly.gcs`, resolved.
+fn gcs_targets(args: &cli::FlyArgs, mission: &Mission) -> Result<Vec<std::net::SocketAddr>> {
+    let mut targets = mission.fly.gcs.clone();
+    for text in &args.gcs {
+        targets.push(formation::link::address::gcs(text).with_context(|| format!("--gcs {text}"))?);
+    }
+    if !(args.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&args.gcs_rate_hz)) {
+        bail!("--gcs-rate-hz {}: expected a rate from 0.1 to 1000 Hz", args.gcs_rate_hz);
+    }
+    Ok(targets)
+}
+
+/// Where the vehicles' sockets bind without a `listen` of their own: `--listen` (every
+/// interface by default) and `--port-base` (PROTOCOL-vehicle.md's 14540 by default).
+struct LocalPorts {
+    ip: std::net::IpAddr,
+    port_base: u16,
+}
+
+impl Default for LocalPorts {
+    fn default() -> LocalPorts {
+        LocalPorts { ip: std::net::IpAddr::from([0, 0, 0, 0]), port_base: formation::sitl_cmd::DEFAULT_PEER_PORT_BASE }
+    }
+}
+
+fn local_ports(args: &cli::FlyArgs) -> Result<LocalPorts> {
+    if args.sitl && (args.listen.is_some() || args.port_base.is_some()) {
+        bail!("--listen and --port-base are for vehicles outside this process: --sitl binds ephemeral loopback ports");
+    }
+    let default = LocalPorts::default();
+    let ip = match &args.listen {
+        Some(text) => formation::link::address::resolve_host(text).with_context(|| format!("--listen {text}"))?,
+        None => default.ip,
+    };
+    Ok(LocalPorts { ip, port_base: args.port_base.unwrap_or(default.port_base) })
+}
+
 /// One companion socket per vehicle of a real (or external SITL) fleet, bound where the
-/// mission says (`vehicles[i].listen`, default PROTOCOL.md's `14540 + i - 1` on every
-/// interface), sending to `vehicles[i].address` (`None`: learnt from the first frame).
-fn vehicle_endpoints(mission: &Mission) -> Result<Vec<formation::daemon::VehicleEndpoint>> {
+/// mission says (`vehicles[i].listen`), else on `local` (PROTOCOL-vehicle.md: the i-th vehicle
+/// sends to port base + i - 1), sending to `vehicles[i].address` (`None`: learnt from the
+/// first frame).
+fn vehicle_endpoints(mission: &Mission, local: &LocalPorts) -> Result<Vec<formation::daemon::VehicleEndpoint>> {
     let mut endpoints = Vec::with_capacity(mission.vehicles.len());
     for (index, spec) in mission.vehicles.iter().enumerate() {
-        // PROTOCOL.md: vehicle i sends to 14540 + i - 1.
-        let listen = spec.listen.unwrap_or_else(|| {
-            std::net::SocketAddr::from(([0, 0, 0, 0], formation::sitl_cmd::DEFAULT_PEER_PORT_BASE + index as u16))
-        });
+        let listen = match spec.listen {
+            Some(listen) => listen,
+            None => formation::link::address::with_port_base(local.ip, local.port_base, index).with_context(|| {
+                format!("vehicle {}: --port-base {} + {index} is past port 65535", spec.id, local.port_base)
+            })?,
+        };
         let socket = std::net::UdpSocket::bind(listen)
             .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
         endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: spec.address });
@@ -535,7 +578,11 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
             Err(e) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
         }
     }
-    println!("wrote {}", report.out_dir.display());
+    if report.out_dir.exists() {
+        println!("wrote {}", report.out_dir.display());
+    } else {
+        println!("no vehicle was heard: nothing recorded, {} not kept", report.out_dir.display());
+    }
     if report.outcome.exit_code() == 0 {
         println!("{}", report.outcome);
     } else {
@@ -614,7 +661,8 @@ fn run_provision(args: cli::ProvisionArgs) -> Result<ExitCode> {
     if !(args.timeout.is_finite() && (0.1..=3600.0).contains(&args.timeout)) {
         bail!("--timeout {}: expected a number of seconds from 0.1 to 3600", args.timeout);
     }
-    let endpoints = vehicle_endpoints(&mission)?;
+    let local = LocalPorts::default();
+    let endpoints = vehicle_endpoints(&mission, &local)?;
     let timeout = std::time::Duration::from_secs_f64(args.timeout);
     let results = runtime()?.block_on(formation::provision::run(&mission, endpoints, timeout));
     let mut failed = false;

@@ -290,6 +290,8 @@ pub struct FlySpec {
     pub heartbeat_timeout_s: f64,
     /// What every vehicle's autopilot runs, unless its `[[vehicles]]` entry says otherwise.
     pub autopilot: AutopilotKind,
+    /// Ground stations the flight is shown to (`udpout:HOST:PORT` each, resolved at load).
+    pub gcs: Vec<SocketAddr>,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -515,6 +517,8 @@ struct RawFly {
     heartbeat_timeout_s: f64,
     #[serde(default, deserialize_with = "by_name")]
     autopilot: AutopilotKind,
+    #[serde(default)]
+    gcs: Vec<String>,
 }
 
 impl Default for RawFly {
@@ -534,6 +538,7 @@ impl Default for RawFly {
             at_rest_rate_radps: default_at_rest_rate_radps(),
             heartbeat_timeout_s: default_heartbeat_timeout_s(),
             autopilot: AutopilotKind::default(),
+            gcs: Vec::new(),
         }
     }
 }
@@ -771,9 +776,9 @@ impl Validator<'_> {
     fn address(&self, key: &str, text: &Option<String>) -> Result<Option<SocketAddr>, MissionError> {
         match text {
             None => Ok(None),
-            Some(text) => text.parse().map(Some).map_err(|_| {
-                self.invalid(key, format!("{text:?}"), "an IP socket address such as \"127.0.0.1:14580\"")
-            }),
+            Some(text) => crate::link::address::resolve(text)
+                .map(Some)
+                .map_err(|e| self.invalid(key, format!("{text:?}"), e.to_string())),
         }
     }
 
@@ -1132,6 +1137,15 @@ impl Validator<'_> {
             at_rest_rate_radps: self.positive("fly.at_rest_rate_radps", f.at_rest_rate_radps)?,
             heartbeat_timeout_s: self.duration("fly.heartbeat_timeout_s", f.heartbeat_timeout_s, 60.0, LINK_WAIT)?,
             autopilot: f.autopilot,
+            gcs: f
+                .gcs
+                .iter()
+                .enumerate()
+                .map(|(i, text)| {
+                    crate::link::address::gcs(text)
+                        .map_err(|e| self.invalid(format!("fly.gcs[{i}]"), format!("{text:?}"), e.to_string()))
+                })
+                .collect::<Result<_, _>>()?,
         };
         if fly.component_id == 1 {
             return Err(self.invalid(

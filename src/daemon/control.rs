@@ -116,6 +116,8 @@ pub struct LoopStatus {
     pub ages_s: Vec<Option<f64>>,
     /// Current shape error (small formations only), m.
     pub shape_error_m: Option<f64>,
+    /// |s| of each vehicle's last command (mission order; `None` before its first).
+    pub sliding_abs: Vec<Option<f64>>,
     /// Vehicle clock at mission t = 0, µs, per vehicle.
     pub vehicle_time_at_start_us: Vec<Option<u64>>,
     /// Tick lateness (real time), µs.
@@ -539,6 +541,7 @@ impl ControlLoop {
             }
             let steered = slot.step.step(&self.settings, &facts, target, &mut self.record);
             slot.last_command = Some(steered.command);
+            self.publisher.set_sliding(i, steered.command.sliding.norm());
             slot.position_error_m =
                 steered.reference.zip(facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
             let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());

@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use mavlink::dialects::common::MavSeverity;
 use tokio::task::JoinSet;
 
 use super::control::{ControlShared, LossEvent, Request};
@@ -17,6 +18,7 @@ use super::outcome::FlyOutcome;
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
+use crate::link::gcs::GcsTap;
 use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
 use crate::shaper::StartPose;
@@ -35,6 +37,8 @@ const LAND_SPEED_MPS: f64 = 0.5;
 const LAND_MARGIN_S: f64 = 5.0;
 /// How often the touchdown is checked, flight clock.
 const LAND_CHECK_S: f64 = 0.25;
+/// How often discovery says which vehicles it has found.
+const DISCOVERY_REPORT: Duration = Duration::from_secs(1);
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
 /// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
@@ -110,6 +114,8 @@ pub(super) struct Flight {
     /// in HOLD.
     pub(super) armed: AtomicBool,
     pub(super) cpu_latency: CpuLatencyStatus,
+    /// The ground stations' queue, for the lifecycle's lines.
+    gcs: Option<GcsTap>,
 }
 
 /// One command sent to every vehicle (the first tries are out), its answers not awaited yet.
@@ -164,6 +170,7 @@ impl Flight {
         links: Vec<VehicleLink>,
         control: Arc<ControlShared>,
         cpu_latency: CpuLatencyStatus,
+        gcs: Option<GcsTap>,
     ) -> Flight {
         Flight {
             mission,
@@ -174,7 +181,26 @@ impl Flight {
             steps: Mutex::new(Vec::new()),
             armed: AtomicBool::new(false),
             cpu_latency,
+            gcs,
         }
+    }
+
+    /// A line for the ground stations (STATUSTEXT), if the flight has any.
+    fn announce(&self, severity: MavSeverity, text: impl Into<String>) {
+        if let Some(gcs) = &self.gcs {
+            gcs.text(severity, text);
+        }
+    }
+
+    /// How the flight ended, for the ground stations: NOTICE when completed, CRITICAL when
+    /// refused, failed or stopped by a loss, WARNING when interrupted.
+    pub(super) fn announce_outcome(&self, outcome: &FlyOutcome) {
+        let severity = match outcome {
+            FlyOutcome::Completed { .. } if outcome.exit_code() == 0 => MavSeverity::MAV_SEVERITY_NOTICE,
+            FlyOutcome::Interrupted { .. } => MavSeverity::MAV_SEVERITY_WARNING,
+            _ => MavSeverity::MAV_SEVERITY_CRITICAL,
+        };
+        self.announce(severity, format!("formation: {outcome}"));
     }
 
     /// The whole lifecycle, until the flight completes or a step ends it.
@@ -213,6 +239,7 @@ impl Flight {
         let clock = status.paused_at_us.map_or(status.clock_s, |p| p as f64 * 1e-6);
         lock(&self.steps).push((step.name().to_owned(), clock));
         tracing::info!(step = step.name(), "lifecycle");
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, format!("formation: {}", step.name()));
     }
 
     fn step_timeout(&self) -> Duration {
@@ -220,10 +247,14 @@ impl Flight {
     }
 
     /// Step 1: every vehicle's autopilot has sent a heartbeat, and no link has heard a wrong or
-    /// duplicate identity.
+    /// duplicate identity. Says where it listens, then once a second which vehicles it has
+    /// found and which it still waits for.
     async fn discover(&self) -> Result<(), StepError> {
         self.set_step(Step::Discover);
-        let deadline = Instant::now() + Duration::from_secs_f64(self.mission.fly.discover_timeout_s);
+        tracing::info!("discovery: listening for {}", self.listening());
+        let started = Instant::now();
+        let deadline = started + Duration::from_secs_f64(self.mission.fly.discover_timeout_s);
+        let mut next_report = started + DISCOVERY_REPORT;
         loop {
             let facts: Vec<_> = self
                 .links
@@ -234,7 +265,12 @@ impl Flight {
                 })
                 .collect();
             match discovery(&facts) {
-                Discovery::Complete => return Ok(()),
+                Discovery::Complete => {
+                    let text = format!("discovery done: {} vehicles", self.links.len());
+                    tracing::info!("{text}");
+                    self.announce(MavSeverity::MAV_SEVERITY_INFO, text);
+                    return Ok(());
+                }
                 Discovery::Failed { vehicle, problem } => {
                     return Err(format!(
                         "on the link of vehicle {vehicle} (expected system id {vehicle}, component 1): {problem}"
@@ -244,9 +280,28 @@ impl Flight {
                 Discovery::Waiting(missing) if Instant::now() >= deadline => {
                     return Err(self.not_discovered(&missing).into())
                 }
-                Discovery::Waiting(_) => tokio::time::sleep(POLL).await,
+                Discovery::Waiting(missing) => {
+                    if Instant::now() >= next_report {
+                        next_report += DISCOVERY_REPORT;
+                        tracing::info!("discovery: {}", found_and_missing(&facts, &missing, started.elapsed()));
+                    }
+                    tokio::time::sleep(POLL).await
+                }
             }
         }
+    }
+
+    /// Each vehicle's socket, and where its vehicle is expected, in one line.
+    fn listening(&self) -> String {
+        let each: Vec<String> = self
+            .links
+            .iter()
+            .map(|l| {
+                let from = l.peer().map_or("its first heartbeat's sender".to_owned(), |p| p.to_string());
+                format!("vehicle {} on {} (sending to {from})", l.vehicle_id(), l.local_address())
+            })
+            .collect();
+        each.join(", ")
     }
 
     /// After discovery, before anything is armed: what every vehicle is and whether its route
@@ -286,9 +341,11 @@ impl Flight {
             })
             .collect();
         format!(
-            "no heartbeat within fly.discover_timeout_s = {} s from {}",
+            "no heartbeat within fly.discover_timeout_s = {} s from {} (listening on {}); start the vehicles \
+             (formation sitl MISSION) or fly with --sitl",
             self.mission.fly.discover_timeout_s,
-            detail.join(", ")
+            detail.join(", "),
+            self.links.iter().map(|l| l.local_address().to_string()).collect::<Vec<_>>().join(", ")
         )
     }
 
@@ -376,6 +433,7 @@ impl Flight {
         let switching = self.send_all(VehicleCommand::SetMode(Px4Mode::Offboard));
         let clock_s = self.wait_clock(clock_s + ARM_SETTLE_S, self.step_timeout()).await?;
         first_error(switching.answers().await)?;
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, "offboard: every vehicle accepted");
         Ok(clock_s)
     }
 
@@ -396,6 +454,7 @@ impl Flight {
             }
             let not_yet = self.not_offboard_and_armed(armed_at);
             if not_yet.is_empty() {
+                self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "armed: every vehicle OFFBOARD and armed");
                 break;
             }
             if Instant::now() >= deadline {
@@ -447,19 +506,27 @@ impl Flight {
         self.set_step(Step::Mission);
         self.control.request(Request::StartMission);
         self.control.set_gate_us(None);
+        self.announce(MavSeverity::MAV_SEVERITY_NOTICE, format!("mission started: {} s", self.mission.fly.duration_s));
         let mut reported = 0;
         loop {
             let status = self.control.status();
             for event in status.losses.iter().skip(reported) {
+                let reaction = match self.mission.fly.on_vehicle_lost {
+                    OnVehicleLost::HoldAll => "every vehicle to HOLD",
+                    OnVehicleLost::Continue => "flying the others",
+                };
                 tracing::warn!(
                     vehicle = event.vehicle,
                     t_s = event.detected_at_s,
-                    "vehicle lost: {} ({})",
-                    event.reason,
-                    match self.mission.fly.on_vehicle_lost {
-                        OnVehicleLost::HoldAll => "every vehicle to HOLD",
-                        OnVehicleLost::Continue => "flying the others",
-                    }
+                    "vehicle lost: {} ({reaction})",
+                    event.reason
+                );
+                self.announce(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!(
+                        "vehicle {} lost at t = {:.2} s: {} ({reaction})",
+                        event.vehicle, event.detected_at_s, event.reason
+                    ),
                 );
             }
             reported = status.losses.len();
@@ -468,6 +535,7 @@ impl Flight {
                 return Err(StepError::VehicleLost { event, hold });
             }
             if status.complete {
+                self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "mission completed");
                 return Ok(());
             }
             tokio::time::sleep(POLL).await;
@@ -483,6 +551,7 @@ impl Flight {
         };
         let landing_at = Instant::now();
         first_error(self.all(VehicleCommand::SetMode(mode)).await)?;
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, format!("{}: every vehicle accepted", mode_word(mode)));
         if self.mission.fly.on_complete == OnComplete::Land {
             self.wait_for_touchdown(landing_at).await?;
         }
@@ -536,6 +605,7 @@ impl Flight {
 
     /// HOLD for every vehicle at once; one line per vehicle.
     pub(super) async fn hold_all(&self) -> Vec<String> {
+        self.announce(MavSeverity::MAV_SEVERITY_WARNING, "hold: every vehicle commanded to HOLD");
         let results = self.all(VehicleCommand::SetMode(Px4Mode::Hold)).await;
         self.links
             .iter()
@@ -569,6 +639,7 @@ impl Flight {
                 .collect();
             if flying.is_empty() {
                 tracing::info!(after_s = clock_s - (end_s - allowed_s), "every vehicle landed and disarmed");
+                self.announce(MavSeverity::MAV_SEVERITY_INFO, "land: every vehicle landed and disarmed");
                 return Ok(());
             }
             if clock_s >= end_s {
@@ -593,6 +664,31 @@ impl Flight {
             None => Some(format!("vehicle {}: no telemetry", l.vehicle_id())),
         });
         lost.map_or(Ok(()), Err)
+    }
+}
+
+/// Discovery's line of the second: the vehicles found and the ones `missing`, after `elapsed`.
+fn found_and_missing(
+    facts: &[(u8, bool, Option<crate::link::IdentityProblem>)],
+    missing: &[u8],
+    elapsed: Duration,
+) -> String {
+    let ids = |ids: Vec<u8>| {
+        if ids.is_empty() {
+            "none".to_owned()
+        } else {
+            ids.iter().map(u8::to_string).collect::<Vec<_>>().join(", ")
+        }
+    };
+    let found = facts.iter().filter(|(_, seen, _)| *seen).map(|(id, ..)| *id).collect();
+    format!("{:.0} s: found {}; waiting for {}", elapsed.as_secs_f64(), ids(found), ids(missing.to_vec()))
+}
+
+/// `mode` in the ground stations' lines.
+fn mode_word(mode: Px4Mode) -> &'static str {
+    match mode {
+        Px4Mode::Land => "land",
+        _ => "hold",
     }
 }
 

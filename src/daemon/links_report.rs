@@ -42,6 +42,9 @@ pub struct LinksReport {
     pub steps: Vec<(String, f64)>,
     /// The CPU wake-up latency bound of the flight.
     pub cpu_latency: CpuLatencyStatus,
+    /// What went to the ground stations (`fly --gcs`), at the end of the flight.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gcs: Option<super::GcsCounts>,
 }
 
 /// One vehicle's link figures.
@@ -107,6 +110,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
         ticks: status.ticks,
         losses: status.losses.clone(),
         steps: lock(&flight.steps).clone(),
+        gcs: None,
         cpu_latency: flight.cpu_latency.clone(),
     }
 }

@@ -11,6 +11,7 @@
 
 pub mod control;
 mod flight;
+mod gcs;
 pub mod handshake;
 pub mod lifecycle;
 pub mod links_report;
@@ -42,6 +43,8 @@ use crate::tlog::TlogWriter;
 use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
 use flight::Flight;
 pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
+pub use gcs::GcsCounts;
+use gcs::{GcsForwarder, GcsSetup};
 pub use links_report::{LinksReport, VehicleLinkReport};
 pub use outcome::{FlyError, FlyOutcome};
 use recorder::{Recorder, Recording, SummaryBuilder};
@@ -82,6 +85,11 @@ pub struct FlyOptions {
     /// The law the vehicles are flown with [default: the mission's `guidance.law`, else
     /// `discrete-gsmc`, which real links need].
     pub guidance: GuidanceMode,
+    /// Ground stations the flight is shown to (`fly --gcs`; empty: none).
+    pub gcs: Vec<SocketAddr>,
+    /// Rate of each message id per vehicle forwarded to the ground stations, and of the
+    /// named values, Hz.
+    pub gcs_rate_hz: f64,
 }
 
 impl FlyOptions {
@@ -102,6 +110,8 @@ impl FlyOptions {
             disturbance_label: None,
             actuators_label: None,
             guidance: mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc),
+            gcs: mission.fly.gcs.clone(),
+            gcs_rate_hz: crate::link::gcs::DEFAULT_GCS_RATE_HZ,
         }
     }
 }
@@ -158,17 +168,24 @@ pub async fn run(
     if !(options.rate_hz.is_finite() && (1.0..=10_000.0).contains(&options.rate_hz)) {
         return Err(FlyError::Rate(options.rate_hz));
     }
+    if !(options.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&options.gcs_rate_hz)) {
+        return Err(FlyError::GcsRate(options.gcs_rate_hz));
+    }
     let signing = crate::link::signing::for_mission(&mission.signing)?;
     let out = options.out_dir.clone();
+    let created = !out.exists();
     std::fs::create_dir_all(&out).map_err(output_error(&out))?;
     let clock = FlightClock::start();
+    let control = ControlShared::new();
+    let gcs = start_gcs(&mission, &options, clock, &control)?;
+    let tap = gcs.as_ref().map(|g| g.tap.clone());
     let tlog_path = out.join("flight.tlog");
     let tlog = TlogWriter::create(&tlog_path).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
-    let links = start_links(&mission, endpoints, signing, clock, &tlog, &signal, !options.lockstep)?;
+    let sinks = LinkSinks { tlog: &tlog, signal: &signal, gcs: tap.as_ref() };
+    let links = start_links(&mission, endpoints, signing, clock, sinks, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
     let recorder = start_recorder(&mission, &options, period_s)?;
-    let control = ControlShared::new();
     let setup = ControlSetup {
         mission: mission.clone(),
         gains: mission.guidance.gains,
@@ -187,17 +204,27 @@ pub async fn run(
         .name("formation-control".into())
         .spawn(move || control::run(setup, loop_shared))
         .map_err(FlyError::Thread)?;
-    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), cpu_latency));
+    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), cpu_latency, tap));
     // links.json every second and the live status.
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
     let outcome = fly_until_done(&flight, shutdown).await;
     side.abort();
+    flight.announce_outcome(&outcome);
     let (status, summary) = stop(&control, control_thread, recorder).await;
-    let links_report = links_report::links_report(&flight, &status);
+    let mut links_report = links_report::links_report(&flight, &status);
+    if let Some(gcs) = gcs {
+        links_report.gcs = Some(gcs.finish().await);
+    }
     write_json(&out.join("links.json"), &links_report).map_err(output_error(&out.join("links.json")))?;
     write_json(&out.join("outcome.json"), &outcome).map_err(output_error(&out.join("outcome.json")))?;
     if let Err(e) = tlog.close() {
         tracing::warn!("closing {}: {e}", tlog_path.display());
+    }
+    if created && links_report.vehicles.iter().all(|v| v.counters.frames_in == 0) {
+        // No vehicle was ever heard: the directory holds empty files only.
+        if let Err(e) = std::fs::remove_dir_all(&out) {
+            tracing::warn!("removing {}, where nothing was recorded: {e}", out.display());
+        }
     }
     Ok(FlyReport { outcome, summary, links: links_report, out_dir: out })
 }
@@ -208,6 +235,37 @@ fn output_error(path: &Path) -> impl FnOnce(std::io::Error) -> FlyError {
     move |source| FlyError::Output { path, source }
 }
 
+/// The ground-station forwarder, when the flight has ground stations.
+fn start_gcs(
+    mission: &Mission,
+    options: &FlyOptions,
+    clock: FlightClock,
+    control: &Arc<ControlShared>,
+) -> Result<Option<GcsForwarder>, FlyError> {
+    if options.gcs.is_empty() {
+        return Ok(None);
+    }
+    let setup = GcsSetup {
+        targets: options.gcs.clone(),
+        rate_hz: options.gcs_rate_hz,
+        identity: Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id },
+        vehicles: mission.vehicles.iter().map(|v| v.id).collect(),
+        clock,
+        control: control.clone(),
+    };
+    GcsForwarder::start(setup).map(Some).map_err(FlyError::GcsSocket)
+}
+
+/// Where every link's received frames go besides the link itself.
+struct LinkSinks<'a> {
+    /// Every frame, recorded.
+    tlog: &'a TlogWriter,
+    /// Wakes the control thread on telemetry.
+    signal: &'a Arc<TelemetrySignal>,
+    /// The ground stations' queue, if any.
+    gcs: Option<&'a crate::link::gcs::GcsTap>,
+}
+
 /// One link per vehicle, in mission order, signed as `signing` says (one entry per vehicle),
 /// every frame recorded in the tlog.
 fn start_links(
@@ -215,8 +273,7 @@ fn start_links(
     endpoints: Vec<VehicleEndpoint>,
     signing: Vec<Option<LinkSigning>>,
     clock: FlightClock,
-    tlog: &TlogWriter,
-    signal: &Arc<TelemetrySignal>,
+    sinks: LinkSinks<'_>,
     delay_from_timesync: bool,
 ) -> Result<Vec<VehicleLink>, FlyError> {
     let identity = Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id };
@@ -236,9 +293,10 @@ fn start_links(
                 delay_from_timesync,
                 gate: Some(gate),
                 signing,
+                gcs: sinks.gcs.cloned(),
                 ..LinkConfig::new(spec.id, identity, endpoint.peer)
             };
-            VehicleLink::start(endpoint.socket, config, clock, Some(tlog.sink()), signal.clone())
+            VehicleLink::start(endpoint.socket, config, clock, Some(sinks.tlog.sink()), sinks.signal.clone())
                 .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
         })
         .collect()
@@ -384,7 +442,7 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
                 bar.set_message(line);
                 bar.tick();
             }
-            None if n % 5 == 0 => tracing::info!("{line}"),
+            None if n % 5 == 0 && flight.step() != flight::Step::Discover => tracing::info!("{line}"),
             None => {}
         }
         if n % 5 == 0 {
@@ -396,27 +454,36 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
     }
 }
 
+/// The live status: the phase and the mission's progress, each vehicle's mode, arming and the
+/// age of its newest telemetry at the loop's last tick, the shape error, the loop's lateness.
 fn status_line(flight: &Flight, status: &LoopStatus) -> String {
+    let total_s = flight.mission.fly.duration_s;
     let mut line = match status.mission_t_s {
-        Some(t) => format!("t = {t:6.2} s"),
+        Some(t) if t <= total_s => format!("mission {t:6.2} / {total_s:.2} s"),
+        Some(t) => format!("hold {:.2} / {:.2} s", t - total_s, flight.mission.fly.hold_s),
         None => flight.step().name().to_owned(),
     };
     for (link, age) in flight.links.iter().zip(&status.ages_s) {
         let lost = status.losses.iter().any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none());
-        let state = if lost { "LOST" } else { "ok" };
+        line.push_str(&format!(" | v{} ", link.vehicle_id()));
+        match link.heartbeat() {
+            Some(h) => line.push_str(&format!("{} {}", h.value.mode, if h.value.armed { "armed" } else { "disarmed" })),
+            None => line.push_str("no heartbeat"),
+        }
         match age {
-            Some(a) => line.push_str(&format!(" | v{} {state} {:.0} ms", link.vehicle_id(), a * 1e3)),
-            None => line.push_str(&format!(" | v{} no data", link.vehicle_id())),
+            _ if lost => line.push_str(", LOST"),
+            Some(a) => line.push_str(&format!(", telemetry {:.0} ms old", a * 1e3)),
+            None => line.push_str(", no telemetry"),
         }
         if let Some(delay_us) = link.delay_estimate_us() {
-            line.push_str(&format!(" delay {:.1} ms", delay_us as f64 * 1e-3));
+            line.push_str(&format!(", loop delay {:.1} ms", delay_us as f64 * 1e-3));
         }
     }
     if let Some(e) = status.shape_error_m {
-        line.push_str(&format!(" | shape {:.1} mm", e * 1e3));
+        line.push_str(&format!(" | shape error {:.1} mm", e * 1e3));
     }
     if !flight.options.lockstep {
-        line.push_str(&format!(" | late p99 {:.0} µs", status.lateness.p99_us));
+        line.push_str(&format!(" | tick late p99 {:.0} µs", status.lateness.p99_us));
     }
     line
 }

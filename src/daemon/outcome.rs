@@ -156,6 +156,12 @@ pub enum FlyError {
     /// `--rate-hz` not finite or outside 1–10000 Hz.
     #[error("--rate-hz {0}: expected a rate from 1 to 10000 Hz")]
     Rate(f64),
+    /// `--gcs-rate-hz` not finite or outside 0.1–1000 Hz.
+    #[error("--gcs-rate-hz {0}: expected a rate from 0.1 to 1000 Hz")]
+    GcsRate(f64),
+    /// The socket to the ground stations could not be set up.
+    #[error("cannot set up the socket to the ground stations")]
+    GcsSocket(#[source] std::io::Error),
     /// The control thread could not start.
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),

@@ -13,13 +13,17 @@
 //!   - [`signing`]: MAVLink 2 signing, one signer and one verifier per link;
 //!   - [`params`]: parameter reads and their values;
 //!   - [`signal`]: the telemetry signal that wakes the control thread;
-//!   - `socket`: the socket registered with the runtime for readability only.
+//!   - `socket`: the socket registered with the runtime for readability only;
+//!   - [`gcs`]: the autopilot's telemetry forwarded to the ground stations, decimated.
+//! - [`address`]: `HOST:PORT` and `udpout:HOST:PORT` as socket addresses, host names resolved.
 
+pub mod address;
 pub mod axes;
 pub mod codec;
 pub mod command;
 pub mod echo;
 pub mod gate;
+pub mod gcs;
 pub mod params;
 mod receive;
 pub mod signal;

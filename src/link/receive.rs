@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
-use mavlink::MavHeader;
+use mavlink::{MavHeader, Message};
 
 use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
@@ -107,6 +107,9 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
                 Sender::Autopilot => {}
             }
             state.counters.autopilot_sequence.record(frame.header.sequence);
+            if let (Some(gcs), Ok(message)) = (&shared.gcs, &frame.message) {
+                gcs.offer(message.message_id(), frame.bytes(), now);
+            }
             let Ok(message) = frame.message else {
                 state.counters.undecodable_frames += 1;
                 return;

@@ -19,6 +19,7 @@ use tokio::task::JoinHandle;
 use super::codec::{self, Heartbeat, Identity, VehicleCommand};
 use super::command::{AckWaiter, CommandError};
 use super::gate::GateLimits;
+use super::gcs::{GcsTap, LinkTap};
 use super::signal::TelemetrySignal;
 use super::signing::{self, LinkSigning, Signer, Verifier};
 use super::socket::{receive_socket, ReceiveSocket};
@@ -52,6 +53,8 @@ pub struct LinkConfig {
     /// MAVLink 2 signing of the link (`None`: frames go out unsigned and are taken as they
     /// come).
     pub signing: Option<LinkSigning>,
+    /// Where the autopilot's telemetry is forwarded for the ground stations (`None`: nowhere).
+    pub gcs: Option<GcsTap>,
 }
 
 impl LinkConfig {
@@ -66,6 +69,7 @@ impl LinkConfig {
             delay_from_timesync: true,
             gate: None,
             signing: None,
+            gcs: None,
         }
     }
 }
@@ -99,6 +103,8 @@ pub(super) struct LinkShared {
     signer: Option<Mutex<Signer>>,
     /// Checks what the link receives (locked inside the state lock, and only there).
     pub(super) verifier: Option<Mutex<Verifier>>,
+    /// The ground stations' end of the link (locked inside the state lock, and only there).
+    pub(super) gcs: Option<LinkTap>,
 }
 
 /// One vehicle's link. Cheap to clone (the clones share the socket and the tasks); the tasks
@@ -145,6 +151,7 @@ impl VehicleLink {
         let socket = receive_socket(socket)?;
         let signer = config.signing.as_ref().map(|s| Mutex::new(Signer::new(s.key.clone(), config.vehicle_id)));
         let verifier = config.signing.clone().map(|s| Mutex::new(Verifier::new(s)));
+        let gcs = config.gcs.clone().map(LinkTap::new);
         let shared = Arc::new(LinkShared {
             peer: Mutex::new(config.peer),
             config,
@@ -161,6 +168,7 @@ impl VehicleLink {
             timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
             signer,
             verifier,
+            gcs,
         });
         let tasks = vec![
             tokio::spawn(receive::receive_loop(shared.clone())),

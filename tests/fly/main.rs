@@ -3,6 +3,7 @@
 //! - [`realtime`]: the short mission in real time, completed and recorded;
 //! - [`busy_poll`]: the same with `--busy-poll` and no CPU wake-up latency bound;
 //! - [`faults`]: a link down mid-flight under `hold-all` and `continue`, a refused start;
+//! - [`gcs`]: a ground station's view of a lockstep flight (`--gcs`);
 //! - [`safety`]: forged telemetry refused by the innovation gate; a broken safety bound;
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
@@ -23,6 +24,7 @@ mod common;
 
 mod busy_poll;
 mod faults;
+mod gcs;
 mod kill;
 mod land;
 mod lockstep;

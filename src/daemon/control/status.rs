@@ -43,6 +43,7 @@ impl StatusPublisher {
         StatusPublisher {
             status: LoopStatus {
                 ages_s: vec![None; n],
+                sliding_abs: vec![None; n],
                 vehicle_time_at_start_us: vec![None; n],
                 ..LoopStatus::default()
             },
@@ -71,6 +72,11 @@ impl StatusPublisher {
     /// Age of vehicle `index`'s newest data at this tick, s.
     pub fn set_age(&mut self, index: usize, age_s: Option<f64>) {
         self.status.ages_s[index] = age_s;
+    }
+
+    /// |s| of vehicle `index`'s command at this tick.
+    pub fn set_sliding(&mut self, index: usize, sliding_abs: f64) {
+        self.status.sliding_abs[index] = Some(sliding_abs);
     }
 
     /// A sample that arrived at `received` has just been answered.

@@ -1,0 +1,243 @@
+//! The ground-station forwarder of a flight (`fly --gcs udpout:HOST:PORT`): one task owning
+//! one UDP socket that sends every ground station the vehicles' frames the links forwarded
+//! ([`crate::link::gcs`], under the vehicles' own ids), and under the companion's ids its
+//! HEARTBEAT at 1 Hz, its STATUSTEXT lines and, at the GCS rate, NAMED_VALUE_FLOAT
+//! `shape_err` (m) and `s_abs_N` (|s| of vehicle N) from the control loop's published status.
+//! Nothing here runs on the control thread: the links only queue, without blocking.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{MavMessage, MavSeverity};
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+
+use super::control::{ControlShared, LoopStatus};
+use crate::link::codec::{self, Identity};
+use crate::link::gcs::{named_value, statustext, GcsItem, GcsTap};
+use crate::link::FlightClock;
+
+/// The companion's HEARTBEAT period to the ground stations.
+const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// How long the end of a flight waits for the last lines to go out.
+const FLUSH_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// What the forwarder sends, besides the frames of the queue.
+pub(super) struct GcsSetup {
+    /// Where the ground stations listen.
+    pub targets: Vec<SocketAddr>,
+    /// Rate of each forwarded message id per vehicle, and of the named values, Hz.
+    pub rate_hz: f64,
+    /// The companion's ids (`fly.system_id`, `fly.component_id`).
+    pub identity: Identity,
+    /// The vehicles' ids, in mission order (the names `s_abs_N`).
+    pub vehicles: Vec<u8>,
+    /// The companion's clock (`time_boot_ms`).
+    pub clock: FlightClock,
+    /// The loop whose status the named values come from.
+    pub control: Arc<ControlShared>,
+}
+
+/// The running forwarder: the tap the links and the lifecycle queue to, and how to stop it.
+pub(super) struct GcsForwarder {
+    /// The queue to the ground stations.
+    pub tap: GcsTap,
+    stop: oneshot::Sender<()>,
+    task: JoinHandle<GcsCounts>,
+}
+
+/// What the forwarder sent, for `links.json`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GcsCounts {
+    /// Datagrams sent (one per frame per ground station).
+    pub datagrams_sent: u64,
+    /// Sends that failed (a full socket buffer, an unreachable network).
+    pub send_errors: u64,
+    /// Vehicle frames forwarded (before the copy to each ground station).
+    pub frames_forwarded: u64,
+    /// Frames and lines dropped because the queue was full.
+    pub dropped: u64,
+}
+
+impl GcsForwarder {
+    /// Binds the socket (IPv4, any port) and starts the task. Must be called inside a tokio
+    /// runtime.
+    pub fn start(setup: GcsSetup) -> std::io::Result<GcsForwarder> {
+        let socket = UdpSocket::bind(("0.0.0.0", 0))?;
+        socket.set_nonblocking(true)?;
+        let (tap, queue) = GcsTap::new(setup.rate_hz);
+        let (stop, stopped) = oneshot::channel();
+        let sender =
+            Sender { socket, targets: setup.targets.clone(), sequence: 0, text_id: 0, counts: GcsCounts::default() };
+        let task = tokio::spawn(forward(setup, sender, queue, stopped));
+        Ok(GcsForwarder { tap, stop, task })
+    }
+
+    /// Sends what is queued (at most [`FLUSH_TIMEOUT`]) and stops: what was sent.
+    pub async fn finish(self) -> GcsCounts {
+        let _ = self.stop.send(());
+        let counters = self.tap.counters();
+        let (forwarded, dropped) =
+            (counters.frames_queued.load(Ordering::Relaxed), counters.dropped.load(Ordering::Relaxed));
+        let counts = match tokio::time::timeout(FLUSH_TIMEOUT, self.task).await {
+            Ok(Ok(counts)) => counts,
+            _ => GcsCounts::default(),
+        };
+        GcsCounts { frames_forwarded: forwarded, dropped, ..counts }
+    }
+}
+
+/// The socket and the companion's sequence numbers.
+struct Sender {
+    socket: UdpSocket,
+    targets: Vec<SocketAddr>,
+    sequence: u8,
+    /// The id of the last chunked STATUSTEXT.
+    text_id: u16,
+    counts: GcsCounts,
+}
+
+impl Sender {
+    fn send_bytes(&mut self, bytes: &[u8]) {
+        for target in &self.targets {
+            match self.socket.send_to(bytes, target) {
+                Ok(_) => self.counts.datagrams_sent += 1,
+                Err(_) => self.counts.send_errors += 1,
+            }
+        }
+    }
+
+    fn send(&mut self, identity: Identity, message: &MavMessage) {
+        let mut bytes = Vec::with_capacity(64);
+        codec::encode_into(&mut bytes, identity, self.sequence, message);
+        self.sequence = self.sequence.wrapping_add(1);
+        self.send_bytes(&bytes);
+    }
+
+    fn send_text(&mut self, identity: Identity, severity: MavSeverity, text: &str) {
+        self.text_id = self.text_id.checked_add(1).unwrap_or(1);
+        for message in statustext(severity, text, self.text_id) {
+            self.send(identity, &message);
+        }
+    }
+
+    fn send_item(&mut self, identity: Identity, item: GcsItem) {
+        match item {
+            GcsItem::Frame(frame) => self.send_bytes(frame.bytes()),
+            GcsItem::Text(severity, text) => self.send_text(identity, severity, &text),
+        }
+    }
+}
+
+/// The task: the queue as it comes, the heartbeat every second, the named values every GCS
+/// period; on `stopped`, what is still queued, then the end.
+async fn forward(
+    setup: GcsSetup,
+    mut sender: Sender,
+    mut queue: mpsc::Receiver<GcsItem>,
+    mut stopped: oneshot::Receiver<()>,
+) -> GcsCounts {
+    let identity = setup.identity;
+    let mut heartbeat = tokio::time::interval(HEARTBEAT_PERIOD);
+    let mut values = tokio::time::interval(Duration::from_secs_f64(1.0 / setup.rate_hz));
+    values.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    heartbeat.tick().await;
+    sender.send(identity, &codec::companion_heartbeat());
+    loop {
+        tokio::select! {
+            biased;
+            _ = &mut stopped => {
+                while let Ok(item) = queue.try_recv() {
+                    sender.send_item(identity, item);
+                }
+                break;
+            }
+            item = queue.recv() => match item {
+                Some(item) => sender.send_item(identity, item),
+                None => break,
+            },
+            _ = heartbeat.tick() => sender.send(identity, &codec::companion_heartbeat()),
+            _ = values.tick() => {
+                let time_boot_ms = setup.clock.boot_ms(Instant::now());
+                for message in named_values(&setup.control.status(), &setup.vehicles, time_boot_ms) {
+                    sender.send(identity, &message);
+                }
+            }
+        }
+    }
+    sender.counts
+}
+
+/// NAMED_VALUE_FLOAT `shape_err` (m, once the shape is to be held) and `s_abs_N` for every
+/// vehicle with a command (`vehicles`: their ids in mission order), from the loop's `status`.
+fn named_values(status: &LoopStatus, vehicles: &[u8], time_boot_ms: u32) -> Vec<MavMessage> {
+    let shape = status.shape_error_m.map(|e| named_value(time_boot_ms, "shape_err", e as f32));
+    let sliding = vehicles
+        .iter()
+        .zip(&status.sliding_abs)
+        .filter_map(|(id, s)| s.map(|s| named_value(time_boot_ms, &format!("s_abs_{id}"), s as f32)));
+    shape.into_iter().chain(sliding).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::common::MavSeverity;
+
+    use super::*;
+
+    fn names(messages: &[MavMessage]) -> Vec<String> {
+        messages
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::NAMED_VALUE_FLOAT(d) => {
+                    Some(format!("{}={}", d.name.to_str().unwrap().trim_end_matches('\0'), d.value))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[tokio::test]
+    async fn every_ground_station_gets_the_heartbeat_the_lines_and_the_values() {
+        let control = ControlShared::new();
+        let listeners: Vec<UdpSocket> = (0..2).map(|_| UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+        let setup = GcsSetup {
+            targets: listeners.iter().map(|l| l.local_addr().unwrap()).collect(),
+            rate_hz: 20.0,
+            identity: Identity { system_id: 245, component_id: 191 },
+            vehicles: vec![5, 6],
+            clock: FlightClock::start(),
+            control: control.clone(),
+        };
+        let status =
+            LoopStatus { shape_error_m: Some(0.25), sliding_abs: vec![Some(1.5), None], ..LoopStatus::default() };
+        assert_eq!(names(&named_values(&status, &setup.vehicles, 0)), ["shape_err=0.25", "s_abs_5=1.5"]);
+        assert!(named_values(&LoopStatus::default(), &setup.vehicles, 0).is_empty());
+        let forwarder = GcsForwarder::start(setup).unwrap();
+        forwarder.tap.text(MavSeverity::MAV_SEVERITY_INFO, "mission started");
+        let counts = forwarder.finish().await;
+        for listener in &listeners {
+            listener.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let mut seen = Vec::new();
+            let mut buffer = [0u8; 512];
+            while seen.len() < 2 {
+                let (n, _) = listener.recv_from(&mut buffer).unwrap();
+                codec::decode_datagram(&buffer[..n], |frame| {
+                    assert_eq!((frame.header.system_id, frame.header.component_id), (245, 191));
+                    match frame.message {
+                        Ok(MavMessage::HEARTBEAT(_)) => seen.push("heartbeat".to_owned()),
+                        Ok(MavMessage::STATUSTEXT(d)) => {
+                            seen.push(d.text.to_str().unwrap().trim_end_matches('\0').to_owned())
+                        }
+                        _ => {}
+                    }
+                });
+            }
+            assert!(seen.contains(&"heartbeat".to_owned()) && seen.contains(&"mission started".to_owned()), "{seen:?}");
+        }
+        assert!(counts.datagrams_sent >= 4, "{counts:?}");
+        assert_eq!(counts.send_errors, 0);
+    }
+}

@@ -1,0 +1,202 @@
+//! Addresses as a user writes them: `HOST:PORT` with a host name or an IP literal (resolved
+//! once, at start-up, to its first IPv4 address: every socket of the companion is IPv4 unless
+//! an IPv6 literal is given), and a ground station's `udpout:HOST:PORT`. A serial device
+//! (`serial:/dev/ttyUSB0:921600`) is refused by name: every link of the companion is a UDP
+//! socket, and a serial autopilot is reached through a UDP bridge.
+
+use std::net::{SocketAddr, ToSocketAddrs};
+
+/// The form of an address, for messages.
+pub const ADDRESS_FORM: &str =
+    "HOST:PORT with a host name or an IP address, such as \"127.0.0.1:14580\" or \"localhost:14580\"";
+/// The form of a local address without a port, for messages.
+pub const HOST_FORM: &str = "a host name or an IP address, such as \"0.0.0.0\", \"192.168.1.10\" or \"localhost\"";
+/// The form of a ground station's address, for messages.
+pub const GCS_FORM: &str = "udpout:HOST:PORT, such as \"udpout:localhost:14550\"";
+
+/// Why an address was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AddressError {
+    /// Not of the form allowed.
+    #[error("{text:?} is not {allowed}")]
+    Form {
+        /// The text given.
+        text: String,
+        /// What is allowed.
+        allowed: &'static str,
+    },
+    /// The host name does not resolve (the resolver's reason).
+    #[error("{text:?}: the host name {host:?} does not resolve ({reason})")]
+    Unresolved {
+        /// The text given.
+        text: String,
+        /// Its host part.
+        host: String,
+        /// The resolver's reason.
+        reason: String,
+    },
+    /// The host name resolves, but to no IPv4 address.
+    #[error(
+        "{text:?}: the host name {host:?} has no IPv4 address (give an IPv6 literal such as \"[::1]:14580\" for IPv6)"
+    )]
+    NoIpv4 {
+        /// The text given.
+        text: String,
+        /// Its host part.
+        host: String,
+    },
+    /// A serial device: not a link the companion has.
+    #[error(
+        "{text:?}: serial links are not supported (every link is UDP); bridge the serial port to UDP, e.g. \
+         `mavlink-routerd -e 127.0.0.1:14540 /dev/ttyUSB0:921600` or `mavproxy.py --master=/dev/ttyUSB0 --baudrate 921600 --out=udp:127.0.0.1:14540`, \
+         and give the bridge's address"
+    )]
+    Serial {
+        /// The text given.
+        text: String,
+    },
+}
+
+/// `HOST:PORT` (or an IP socket address literal) as a socket address: a host name resolves to
+/// its first IPv4 address.
+pub fn resolve(text: &str) -> Result<SocketAddr, AddressError> {
+    let text = text.trim();
+    if let Ok(address) = text.parse::<SocketAddr>() {
+        return Ok(address);
+    }
+    if text.starts_with("serial:") || text.starts_with("/dev/") {
+        return Err(AddressError::Serial { text: text.to_owned() });
+    }
+    let form = || AddressError::Form { text: text.to_owned(), allowed: ADDRESS_FORM };
+    let (host, port) = text.rsplit_once(':').ok_or_else(form)?;
+    let port: u16 = port.parse().map_err(|_| form())?;
+    if host.is_empty() || host.contains(':') || host.contains(char::is_whitespace) {
+        return Err(form());
+    }
+    let candidates = (host, port).to_socket_addrs().map_err(|e| AddressError::Unresolved {
+        text: text.to_owned(),
+        host: host.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let mut candidates = candidates.peekable();
+    if candidates.peek().is_none() {
+        let reason = "no address".to_owned();
+        return Err(AddressError::Unresolved { text: text.to_owned(), host: host.to_owned(), reason });
+    }
+    candidates
+        .find(SocketAddr::is_ipv4)
+        .ok_or_else(|| AddressError::NoIpv4 { text: text.to_owned(), host: host.to_owned() })
+}
+
+/// A host name or an IP address (no port) as an IP address: a name resolves to its first
+/// IPv4 address.
+pub fn resolve_host(text: &str) -> Result<std::net::IpAddr, AddressError> {
+    let text = text.trim();
+    if let Ok(ip) = text.trim_start_matches('[').trim_end_matches(']').parse::<std::net::IpAddr>() {
+        return Ok(ip);
+    }
+    if text.is_empty() || text.contains(':') || text.contains(char::is_whitespace) {
+        return Err(AddressError::Form { text: text.to_owned(), allowed: HOST_FORM });
+    }
+    resolve(&format!("{text}:0")).map(|a| a.ip()).map_err(|e| match e {
+        AddressError::Unresolved { host, reason, .. } => {
+            AddressError::Unresolved { text: text.to_owned(), host, reason }
+        }
+        AddressError::NoIpv4 { host, .. } => AddressError::NoIpv4 { text: text.to_owned(), host },
+        other => other,
+    })
+}
+
+/// A ground station's `udpout:HOST:PORT` as the socket address its datagrams go to.
+pub fn gcs(text: &str) -> Result<SocketAddr, AddressError> {
+    let trimmed = text.trim();
+    let Some(rest) = trimmed.strip_prefix("udpout:") else {
+        if trimmed.starts_with("serial:") {
+            return Err(AddressError::Serial { text: trimmed.to_owned() });
+        }
+        return Err(AddressError::Form { text: trimmed.to_owned(), allowed: GCS_FORM });
+    };
+    resolve(rest).map_err(|e| match e {
+        AddressError::Form { .. } => AddressError::Form { text: trimmed.to_owned(), allowed: GCS_FORM },
+        other => other,
+    })
+}
+
+/// The address vehicle number `index` (0 for the mission's first) listens on with the port
+/// base `port_base`: `port_base + index` (PROTOCOL-vehicle.md's convention), or `None` past
+/// port 65535.
+pub fn with_port_base(ip: std::net::IpAddr, port_base: u16, index: usize) -> Option<SocketAddr> {
+    let port = u16::try_from(usize::from(port_base) + index).ok()?;
+    Some(SocketAddr::new(ip, port))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn literals_pass_and_localhost_resolves_to_ipv4() {
+        assert_eq!(resolve("127.0.0.1:14580"), Ok("127.0.0.1:14580".parse().unwrap()));
+        assert_eq!(resolve("[::1]:14580"), Ok("[::1]:14580".parse().unwrap()));
+        assert_eq!(resolve(" localhost:14550 "), Ok("127.0.0.1:14550".parse().unwrap()));
+    }
+
+    #[test]
+    fn a_bad_form_names_the_text_and_the_form() {
+        for text in ["localhost", "localhost:", ":14550", "localhost:99999", "a b:1"] {
+            let error = resolve(text).unwrap_err();
+            assert!(matches!(error, AddressError::Form { .. }), "{text}: {error}");
+            assert!(error.to_string().contains(&format!("{:?}", text.trim())), "{error}");
+            assert!(error.to_string().contains("HOST:PORT"), "{error}");
+        }
+    }
+
+    #[test]
+    fn an_unresolvable_name_is_named() {
+        let error = resolve("no-such-host.invalid:14550").unwrap_err();
+        assert!(matches!(error, AddressError::Unresolved { .. }), "{error}");
+        assert!(error.to_string().contains("\"no-such-host.invalid\" does not resolve"), "{error}");
+    }
+
+    #[test]
+    fn serial_is_refused_with_the_bridge_to_use() {
+        for text in ["serial:/dev/ttyUSB0:921600", "/dev/ttyUSB0:921600"] {
+            let error = resolve(text).unwrap_err();
+            assert!(matches!(error, AddressError::Serial { .. }));
+            assert!(error.to_string().contains("mavlink-routerd"), "{error}");
+        }
+        assert!(matches!(gcs("serial:/dev/ttyUSB0:57600"), Err(AddressError::Serial { .. })));
+    }
+
+    #[test]
+    fn a_listen_host_is_an_ip_or_a_name() {
+        assert_eq!(resolve_host("0.0.0.0"), Ok([0, 0, 0, 0].into()));
+        assert_eq!(resolve_host("localhost"), Ok([127, 0, 0, 1].into()));
+        assert_eq!(resolve_host("::1"), Ok(std::net::Ipv6Addr::LOCALHOST.into()));
+        assert_eq!(
+            resolve_host("localhost:14540"),
+            Err(AddressError::Form { text: "localhost:14540".into(), allowed: HOST_FORM })
+        );
+        let error = resolve_host("no-such-host.invalid").unwrap_err();
+        assert!(error.to_string().starts_with("\"no-such-host.invalid\": the host name"), "{error}");
+    }
+
+    #[test]
+    fn gcs_specs_are_udpout() {
+        assert_eq!(gcs("udpout:localhost:14550"), Ok("127.0.0.1:14550".parse().unwrap()));
+        assert_eq!(gcs("udpout:10.0.0.2:14551"), Ok("10.0.0.2:14551".parse().unwrap()));
+        for text in ["localhost:14550", "udp:localhost:14550", "udpout:localhost", "udpout:"] {
+            let error = gcs(text).unwrap_err();
+            assert_eq!(error, AddressError::Form { text: text.to_owned(), allowed: GCS_FORM }, "{text}");
+            assert!(error.to_string().contains("udpout:HOST:PORT"));
+        }
+    }
+
+    #[test]
+    fn the_port_base_numbers_vehicles_in_mission_order() {
+        let ip = std::net::IpAddr::from([0, 0, 0, 0]);
+        assert_eq!(with_port_base(ip, 14540, 0), Some("0.0.0.0:14540".parse().unwrap()));
+        assert_eq!(with_port_base(ip, 14540, 2), Some("0.0.0.0:14542".parse().unwrap()));
+        assert_eq!(with_port_base(ip, 65535, 1), None);
+    }
+}

@@ -1,0 +1,134 @@
+//! `fly --gcs`: a ground station's socket (real UDP, an ephemeral port) sees, during a
+//! lockstep flight of the paper mission, every vehicle's heartbeat and telemetry under the
+//! vehicle's own ids, decimated to the GCS rate; the companion's heartbeat; the lifecycle's
+//! STATUSTEXT lines; and NAMED_VALUE_FLOAT shape errors bounded by the summary's.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::UdpSocket;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use formation::daemon::FlyOutcome;
+use formation::link::codec::decode_datagram;
+use formation::sitl_cmd::SitlOptions;
+use mavlink::dialects::common::MavMessage;
+
+use crate::common;
+
+/// What the ground station heard.
+#[derive(Debug, Default)]
+struct Heard {
+    /// (system id, component id) of every HEARTBEAT.
+    heartbeats: BTreeSet<(u32, u8)>,
+    /// STATUSTEXT lines of the companion (single-chunk ones and first chunks).
+    texts: Vec<String>,
+    /// `shape_err` values, m.
+    shape_err: Vec<f32>,
+    /// `s_abs_N` names seen.
+    sliding_names: BTreeSet<String>,
+    /// Frames per (system id, message name).
+    frames: BTreeMap<(u32, &'static str), u64>,
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).trim_end_matches('\0').to_owned()
+}
+
+fn listen(socket: UdpSocket, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Heard> {
+    socket.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+    std::thread::spawn(move || {
+        let mut heard = Heard::default();
+        let mut buffer = vec![0u8; 65_536];
+        // After `stop`, one more read that times out: everything sent is in.
+        loop {
+            match socket.recv_from(&mut buffer) {
+                Ok((n, _)) => {
+                    decode_datagram(&buffer[..n], |frame| {
+                        let system = frame.header.system_id;
+                        let Ok(message) = frame.message else { return };
+                        *heard.frames.entry((system, mavlink::Message::message_name(&message))).or_default() += 1;
+                        match message {
+                            MavMessage::HEARTBEAT(_) => {
+                                heard.heartbeats.insert((system, frame.header.component_id));
+                            }
+                            MavMessage::STATUSTEXT(d) if system == 245 => heard.texts.push(text(d.text.as_slice())),
+                            MavMessage::NAMED_VALUE_FLOAT(d) => match text(d.name.as_slice()).as_str() {
+                                "shape_err" => heard.shape_err.push(d.value),
+                                name => {
+                                    heard.sliding_names.insert(name.to_owned());
+                                }
+                            },
+                            _ => {}
+                        }
+                    });
+                }
+                Err(_) if stop.load(Ordering::SeqCst) => return heard,
+                Err(_) => {}
+            }
+        }
+    })
+}
+
+#[test]
+fn a_ground_station_sees_every_vehicle_the_companion_its_lines_and_the_shape_error() {
+    let _alone = common::alone();
+    let mut mission = common::mission("paper.toml");
+    mission.fly.duration_s = 6.0;
+    mission.fly.hold_s = 0.5;
+    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs_address = gcs.local_addr().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let listener = listen(gcs, stop.clone());
+    let rate_hz = 20.0;
+    let started = Instant::now();
+
+    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+    let flown = common::fly(
+        &mission,
+        sitl,
+        |o| {
+            o.gcs = vec![gcs_address];
+            o.gcs_rate_hz = rate_hz;
+        },
+        |_| {},
+        "fly-gcs",
+    );
+    let elapsed_s = started.elapsed().as_secs_f64();
+    stop.store(true, Ordering::SeqCst);
+    let heard = listener.join().unwrap();
+
+    assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
+    let expected: BTreeSet<(u32, u8)> = [(1, 1), (2, 1), (3, 1), (245, 191)].into();
+    assert_eq!(heard.heartbeats, expected, "heartbeats of the vehicles and the companion");
+    for line in ["formation: discovery", "discovery done: 3 vehicles", "armed: every vehicle OFFBOARD and armed"] {
+        assert!(heard.texts.iter().any(|t| t == line), "{line:?} not in {:?}", heard.texts);
+    }
+    let started_at = heard.texts.iter().position(|t| t.starts_with("mission started"));
+    let completed_at = heard.texts.iter().position(|t| t == "mission completed");
+    assert!(started_at.is_some() && started_at < completed_at, "{:?}", heard.texts);
+    assert_eq!(heard.sliding_names, ["s_abs_1", "s_abs_2", "s_abs_3"].iter().map(|s| s.to_string()).collect());
+
+    // Telemetry forwarded as received, decimated: at most one ODOMETRY per period per vehicle.
+    for vehicle in 1..=3 {
+        let odometry = heard.frames.get(&(vehicle, "ODOMETRY")).copied().unwrap_or(0);
+        assert!(odometry >= 1, "vehicle {vehicle}: no ODOMETRY forwarded: {:?}", heard.frames);
+        assert!(
+            odometry as f64 <= rate_hz * elapsed_s + 1.0,
+            "vehicle {vehicle}: {odometry} ODOMETRY in {elapsed_s:.1} s at {rate_hz} Hz"
+        );
+        assert!(heard.frames.contains_key(&(vehicle, "GLOBAL_POSITION_INT")), "{:?}", heard.frames);
+    }
+    let gcs_counts = flown.report.links.gcs.expect("links.json has the GCS counts");
+    assert_eq!(gcs_counts.dropped, 0, "{gcs_counts:?}");
+
+    // The live shape error is the summary's, sampled.
+    let summary_max_m = flown.report.summary.as_ref().and_then(|s| s.shape_error_max_m).expect("a shape error");
+    let heard_max_m = heard.shape_err.iter().copied().fold(0.0_f32, f32::max) as f64;
+    assert!(!heard.shape_err.is_empty(), "no shape_err received");
+    eprintln!("shape_err: {} values, max {heard_max_m:.6} m; summary max {summary_max_m:.6} m", heard.shape_err.len());
+    // Every value is one of the loop's (f32, within 1 %); sampled at 20 Hz of wall time over a
+    // lockstep flight of about 2 s, the largest heard was 71 % of the largest of all ticks.
+    assert!(heard_max_m <= summary_max_m * 1.01 + 1e-6, "heard {heard_max_m} m > summary {summary_max_m} m");
+    assert!(heard_max_m >= 0.2 * summary_max_m, "heard at most {heard_max_m} m, summary {summary_max_m} m");
+}
