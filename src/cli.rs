@@ -329,7 +329,7 @@ pub struct FlyArgs {
     #[arg(long, value_name = "ADDR")]
     pub listen: Option<String>,
     /// Port of the mission's first vehicle: the i-th vehicle's socket listens on P + i - 1
-    /// [default: 14540].
+    /// (0: an ephemeral port each) [default: 14540].
     #[arg(long, value_name = "P")]
     pub port_base: Option<u16>,
 }

@@ -26,7 +26,7 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
+        .with_writer(|| formation::daemon::live::LogWriter)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let result = match cli.command {
@@ -550,6 +550,11 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
         print_summary(summary);
     }
     let links = &report.links;
+    if links.ticks == 0 {
+        // Nothing was flown: no loop and link figures to show.
+        print_end(report);
+        return;
+    }
     println!(
         "loop ({}, {} Hz): tick lateness p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; compute+send p99 {:.0} µs; telemetry→setpoint p50 {:.0} µs, p99 {:.0} µs; {} ticks, {} missed",
         links.pacing,
@@ -578,6 +583,11 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
             Err(e) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
         }
     }
+    print_end(report);
+}
+
+/// Where the flight's files are, and how it ended.
+fn print_end(report: &formation::daemon::FlyReport) {
     if report.out_dir.exists() {
         println!("wrote {}", report.out_dir.display());
     } else {

@@ -115,6 +115,55 @@ fn bad_input_is_a_clear_error() {
 }
 
 #[test]
+fn fly_addresses_are_refused_by_value_before_anything_starts() {
+    let cases: [(&[&str], &[&str]); 4] = [
+        (&["--gcs", "localhost:14550"], &["--gcs localhost:14550", "udpout:HOST:PORT"]),
+        (&["--gcs", "udpout:no-such-host.invalid:14550"], &["\"no-such-host.invalid\" does not resolve"]),
+        (&["--listen", "no-such-host.invalid"], &["--listen no-such-host.invalid", "does not resolve"]),
+        (&["--sitl", "--port-base", "15000"], &["--sitl binds ephemeral loopback ports"]),
+    ];
+    for (args, fragments) in cases {
+        let result = formation(&[&["fly", &paper()], args].concat());
+        assert_eq!(result.status.code(), Some(1), "{args:?}");
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        for fragment in fragments {
+            assert!(stderr.contains(fragment), "{args:?}: {fragment:?} not in {stderr}");
+        }
+    }
+}
+
+#[test]
+fn fly_without_vehicles_names_its_ports_lists_the_missing_hints_and_keeps_no_directory() {
+    let dir = scratch("fly-nobody");
+    let mission = dir.join("nobody.toml");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let text = std::fs::read_to_string(paper()).unwrap().replace("[fly]\n", "[fly]\ndiscover_timeout_s = 2.5\n");
+    // Ephemeral ports: no clash with a SITL or another test.
+    let text = text.replace("id = 1\n", "id = 1\nlisten = \"127.0.0.1:0\"\n");
+    std::fs::write(&mission, text).unwrap();
+    let out = dir.join("run");
+    let result = formation(&[
+        "fly",
+        mission.to_str().unwrap(),
+        "--listen",
+        "localhost",
+        "--port-base",
+        "0",
+        "--no-report",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(result.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(stderr.contains("discovery: listening for vehicle 1 on 127.0.0.1:"), "{stderr}");
+    assert_eq!(stderr.matches("found none; waiting for 1, 2, 3").count(), 2, "one line a second: {stderr}");
+    assert!(stderr.contains("start the vehicles (formation sitl MISSION) or fly with --sitl"), "{stderr}");
+    assert!(!out.exists(), "{} kept", out.display());
+    assert!(stdout.contains("nothing recorded"), "{stdout}");
+}
+
+#[test]
 fn simulate_flies_a_modelled_link_and_records_it() {
     let out = scratch("simulate-link");
     let result = formation(&[

@@ -4,7 +4,8 @@
 //! `--signing-key` (after its unsigned commands went unanswered); flies pymavlink and MAVSDK
 //! against the SITL as stock PX4 (`--autopilot px4`); lists the parameters with pymavlink's
 //! parameter calls (what MAVProxy's `param fetch` does), each against a fresh SITL process in
-//! real time; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
+//! real time; pymavlink as a ground station (`tests/interop/pymavlink_gcs.py`) watches a
+//! lockstep `fly --sitl --gcs`; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
 //! pandas and polars.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
@@ -14,8 +15,9 @@
 #[path = "common/scratch.rs"]
 mod scratch;
 
+use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::sync::{Mutex, PoisonError};
 
 /// Whether `python3 -c "import MODULES"` works; without, a skip message naming `install`
@@ -99,4 +101,34 @@ fn pandas_and_polars_read_the_parquet_trace() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
     assert!(stdout.contains("rows 3000, columns 40") && stdout.contains("trace_parquet: ok"), "{stdout}");
+}
+
+#[test]
+fn pymavlink_as_a_ground_station_sees_every_vehicle_and_the_companion() {
+    if !python_has("pymavlink", "pip install pymavlink") {
+        return;
+    }
+    let root = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "interop-gcs");
+    // A port free a moment ago; the script binds it before the flight starts.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut gcs = Command::new("python3")
+        .args(["tests/interop/pymavlink_gcs.py", &port.to_string(), "3", "90"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let mut lines = BufReader::new(gcs.stdout.take().unwrap()).lines();
+    assert_eq!(lines.next().and_then(Result::ok).as_deref(), Some("ready"));
+    let fly = Command::new(env!("CARGO_BIN_EXE_formation"))
+        .args(["fly", "config/paper.toml", "--sitl", "--lockstep", "--no-report", "--gcs"])
+        .arg(format!("udpout:localhost:{port}"))
+        .arg("--out")
+        .arg(root.join("flight"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("formation runs");
+    assert!(fly.status.success(), "{}", String::from_utf8_lossy(&fly.stderr));
+    let status = gcs.wait().expect("the script ends");
+    let stdout: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(status.success() && stdout.iter().any(|l| l == "pymavlink_gcs: ok"), "{}", stdout.join("\n"));
 }

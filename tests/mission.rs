@@ -224,3 +224,26 @@ fn signing_refuses_keys_in_the_mission_and_require_without_a_key() {
     let message = error_of(&(PAPER.to_owned() + "\n[signing]\nkey = \"00112233\"\n"));
     assert!(message.contains("unknown field `key`"), "{message}");
 }
+
+#[test]
+fn addresses_resolve_host_names_and_ground_stations_are_udpout() {
+    let id_1 = "id = 1\n";
+    let mission = load_text(
+        &edit(id_1, "id = 1\naddress = \"localhost:14580\"\nlisten = \"0.0.0.0:14540\"\n")
+            .replace("[fly]\n", "[fly]\ngcs = [\"udpout:localhost:14550\", \"udpout:10.0.0.7:14551\"]\n"),
+    )
+    .unwrap();
+    assert_eq!(mission.vehicles[0].address, Some("127.0.0.1:14580".parse().unwrap()));
+    assert_eq!(mission.vehicles[0].listen, Some("0.0.0.0:14540".parse().unwrap()));
+    assert_eq!(mission.fly.gcs, vec!["127.0.0.1:14550".parse().unwrap(), "10.0.0.7:14551".parse().unwrap()]);
+
+    let unresolved = error_of(&edit(id_1, "id = 1\naddress = \"no-such-host.invalid:14580\"\n"));
+    assert!(
+        unresolved.contains("vehicles[0].address") && unresolved.contains("\"no-such-host.invalid\" does not resolve"),
+        "{unresolved}"
+    );
+    let serial = error_of(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:921600\"\n"));
+    assert!(serial.contains("serial links are not supported") && serial.contains("mavlink-routerd"), "{serial}");
+    let gcs = error_of(&PAPER.replacen("[fly]\n", "[fly]\ngcs = [\"localhost:14550\"]\n", 1));
+    assert!(gcs.contains("fly.gcs[0]") && gcs.contains("udpout:HOST:PORT"), "{gcs}");
+}

@@ -15,6 +15,7 @@ mod gcs;
 pub mod handshake;
 pub mod lifecycle;
 pub mod links_report;
+pub mod live;
 pub mod outcome;
 pub mod recorder;
 pub mod stats;
@@ -420,16 +421,7 @@ fn fly_settings(mission: &Mission, options: &FlyOptions, period_s: f64) -> Setti
 }
 
 async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
-    let bar = if flight.options.live_status {
-        let bar = indicatif::ProgressBar::new_spinner();
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-        );
-        Some(bar)
-    } else {
-        None
-    };
+    let bar = flight.options.live_status.then(live::LiveBar::show);
     let mut tick = tokio::time::interval(Duration::from_millis(200));
     let mut n: u64 = 0;
     loop {
@@ -438,10 +430,7 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
         let status = flight.control.status();
         let line = status_line(&flight, &status);
         match &bar {
-            Some(bar) => {
-                bar.set_message(line);
-                bar.tick();
-            }
+            Some(bar) => bar.set(line),
             None if n % 5 == 0 && flight.step() != flight::Step::Discover => tracing::info!("{line}"),
             None => {}
         }

@@ -123,9 +123,12 @@ pub fn gcs(text: &str) -> Result<SocketAddr, AddressError> {
 }
 
 /// The address vehicle number `index` (0 for the mission's first) listens on with the port
-/// base `port_base`: `port_base + index` (PROTOCOL-vehicle.md's convention), or `None` past
-/// port 65535.
+/// base `port_base`: `port_base + index` (PROTOCOL-vehicle.md's convention; a base of 0: an
+/// ephemeral port each), or `None` past port 65535.
 pub fn with_port_base(ip: std::net::IpAddr, port_base: u16, index: usize) -> Option<SocketAddr> {
+    if port_base == 0 {
+        return Some(SocketAddr::new(ip, 0));
+    }
     let port = u16::try_from(usize::from(port_base) + index).ok()?;
     Some(SocketAddr::new(ip, port))
 }
@@ -198,5 +201,6 @@ mod tests {
         assert_eq!(with_port_base(ip, 14540, 0), Some("0.0.0.0:14540".parse().unwrap()));
         assert_eq!(with_port_base(ip, 14540, 2), Some("0.0.0.0:14542".parse().unwrap()));
         assert_eq!(with_port_base(ip, 65535, 1), None);
+        assert_eq!(with_port_base(ip, 0, 2), Some("0.0.0.0:0".parse().unwrap()));
     }
 }
