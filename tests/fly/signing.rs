@@ -154,6 +154,10 @@ fn fly(mission: &Mission, attack: bool, test: &str) -> (FlyReport, WorldStats, I
         let mut options = FlyOptions::new(mission, out.to_path_buf());
         options.live_status = false;
         options.lockstep = true;
+        // The two flights are compared byte for byte: one run id, and the CSV trace, which
+        // holds the rows alone.
+        options.run_id = "signing-comparison".to_owned();
+        options.trace_format = formation::record::TraceFormat::Csv;
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let world = std::sync::Arc::new(world);
         let injector = {
