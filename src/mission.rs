@@ -778,7 +778,7 @@ impl Validator<'_> {
             None => Ok(None),
             Some(text) => crate::link::address::resolve(text)
                 .map(Some)
-                .map_err(|e| self.invalid(key, format!("{text:?}"), e.to_string())),
+                .map_err(|e| self.invalid(key, format!("{text:?}"), e.reason())),
         }
     }
 
@@ -1143,7 +1143,7 @@ impl Validator<'_> {
                 .enumerate()
                 .map(|(i, text)| {
                     crate::link::address::gcs(text)
-                        .map_err(|e| self.invalid(format!("fly.gcs[{i}]"), format!("{text:?}"), e.to_string()))
+                        .map_err(|e| self.invalid(format!("fly.gcs[{i}]"), format!("{text:?}"), e.reason()))
                 })
                 .collect::<Result<_, _>>()?,
         };

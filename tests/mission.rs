@@ -139,7 +139,7 @@ const CASES: &[(&str, &str, &[&str])] = &[
         "gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]\nmargin = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]",
         &["guidance.margin", "not both"],
     ),
-    ("id = 1\n", "id = 1\naddress = \"localhost\"\n", &["vehicles[0].address", "localhost", "socket address"]),
+    ("id = 1\n", "id = 1\naddress = \"localhost\"\n", &["vehicles[0].address", "localhost", "expected HOST:PORT"]),
     (
         "[safety]",
         "[[faults]]\nkind = \"rotor-failure\"\nvehicle = 9\nrotor = 2\nat_s = 1.0\n\n[safety]",

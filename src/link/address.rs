@@ -14,11 +14,10 @@ pub const HOST_FORM: &str = "a host name or an IP address, such as \"0.0.0.0\", 
 /// The form of a ground station's address, for messages.
 pub const GCS_FORM: &str = "udpout:HOST:PORT, such as \"udpout:localhost:14550\"";
 
-/// Why an address was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+/// Why an address was refused; shown as the text given, then [`AddressError::reason`].
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum AddressError {
     /// Not of the form allowed.
-    #[error("{text:?} is not {allowed}")]
     Form {
         /// The text given.
         text: String,
@@ -26,7 +25,6 @@ pub enum AddressError {
         allowed: &'static str,
     },
     /// The host name does not resolve (the resolver's reason).
-    #[error("{text:?}: the host name {host:?} does not resolve ({reason})")]
     Unresolved {
         /// The text given.
         text: String,
@@ -36,9 +34,6 @@ pub enum AddressError {
         reason: String,
     },
     /// The host name resolves, but to no IPv4 address.
-    #[error(
-        "{text:?}: the host name {host:?} has no IPv4 address (give an IPv6 literal such as \"[::1]:14580\" for IPv6)"
-    )]
     NoIpv4 {
         /// The text given.
         text: String,
@@ -46,16 +41,47 @@ pub enum AddressError {
         host: String,
     },
     /// A serial device: not a link the companion has.
-    #[error(
-        "{text:?}: serial links are not supported (every link is UDP); bridge the serial port to UDP, e.g. \
-         `mavlink-routerd -e 127.0.0.1:14540 /dev/ttyUSB0:921600` or `mavproxy.py --master=/dev/ttyUSB0 --baudrate 921600 --out=udp:127.0.0.1:14540`, \
-         and give the bridge's address"
-    )]
     Serial {
         /// The text given.
         text: String,
     },
 }
+
+impl AddressError {
+    /// What is wrong, without the text given (for a message that names it already).
+    pub fn reason(&self) -> String {
+        match self {
+            AddressError::Form { allowed, .. } => format!("expected {allowed}"),
+            AddressError::Unresolved { host, reason, .. } => {
+                format!("the host name {host:?} does not resolve ({reason})")
+            }
+            AddressError::NoIpv4 { host, .. } => format!(
+                "the host name {host:?} has no IPv4 address (give an IPv6 literal such as \"[::1]:14580\" for IPv6)"
+            ),
+            AddressError::Serial { .. } => "serial links are not supported (every link is UDP); bridge the serial \
+                 port to UDP, e.g. `mavlink-routerd -e 127.0.0.1:14540 /dev/ttyUSB0:921600` or `mavproxy.py \
+                 --master=/dev/ttyUSB0 --baudrate 921600 --out=udp:127.0.0.1:14540`, and give the bridge's address"
+                .to_owned(),
+        }
+    }
+
+    fn text(&self) -> &str {
+        match self {
+            AddressError::Form { text, .. }
+            | AddressError::Unresolved { text, .. }
+            | AddressError::NoIpv4 { text, .. }
+            | AddressError::Serial { text } => text,
+        }
+    }
+}
+
+impl std::fmt::Display for AddressError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}: {}", self.text(), self.reason())
+    }
+}
+
+impl std::error::Error for AddressError {}
 
 /// `HOST:PORT` (or an IP socket address literal) as a socket address: a host name resolves to
 /// its first IPv4 address.
