@@ -1,10 +1,12 @@
-//! The live status bar of a flight on a terminal, and the writer the binary's log lines go
-//! through: while the bar is shown, a line is printed above it (the bar is lifted, the line
-//! written, the bar redrawn), so no step leaves a frozen copy of the bar behind.
+//! The live status of a flight: its line ([`status_line`], pure), the bar that shows it on a
+//! terminal, and the writer the binary's log lines go through: while the bar is shown, a line
+//! is printed above it (the bar is lifted, the line written, the bar redrawn), so no step
+//! leaves a frozen copy of the bar behind.
 
 use std::io::Write;
 use std::sync::Mutex;
 
+use crate::link::codec::Px4Mode;
 use crate::sync::lock;
 
 /// The bar shown now, if any.
@@ -58,5 +60,110 @@ impl Drop for LiveBar {
     fn drop(&mut self) {
         *lock(&BAR) = None;
         self.bar.finish_and_clear();
+    }
+}
+
+/// One vehicle in the status line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleStatus {
+    /// Its system id.
+    pub id: u8,
+    /// Mode and armed, from its last heartbeat.
+    pub heartbeat: Option<(Px4Mode, bool)>,
+    /// Age of its newest telemetry at the loop's last tick, s.
+    pub telemetry_age_s: Option<f64>,
+    /// Lost, and not back.
+    pub lost: bool,
+    /// The loop delay estimate, µs.
+    pub delay_us: Option<u64>,
+}
+
+/// What the status line shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StatusFacts<'a> {
+    /// The lifecycle step, by name (shown before the mission).
+    pub step: &'a str,
+    /// Mission time, s, once started.
+    pub mission_t_s: Option<f64>,
+    /// `fly.duration_s`.
+    pub duration_s: f64,
+    /// `fly.hold_s`.
+    pub hold_s: f64,
+    /// Every vehicle, in mission order.
+    pub vehicles: &'a [VehicleStatus],
+    /// The shape error now, m.
+    pub shape_error_m: Option<f64>,
+    /// Tick lateness p99, µs (real time only).
+    pub lateness_p99_us: Option<f64>,
+}
+
+/// The line: phase and progress, each vehicle's mode, arming and telemetry age in words, the
+/// shape error, the loop's lateness.
+pub fn status_line(facts: &StatusFacts<'_>) -> String {
+    let mut line = match facts.mission_t_s {
+        Some(t) if t <= facts.duration_s => format!("mission {t:6.2} / {:.2} s", facts.duration_s),
+        Some(t) => format!("hold {:.2} / {:.2} s", t - facts.duration_s, facts.hold_s),
+        None => facts.step.to_owned(),
+    };
+    for v in facts.vehicles {
+        line.push_str(&format!(" | v{} ", v.id));
+        match v.heartbeat {
+            Some((mode, armed)) => line.push_str(&format!("{mode} {}", if armed { "armed" } else { "disarmed" })),
+            None => line.push_str("no heartbeat"),
+        }
+        match v.telemetry_age_s {
+            _ if v.lost => line.push_str(", LOST"),
+            Some(a) => line.push_str(&format!(", telemetry {:.0} ms old", a * 1e3)),
+            None => line.push_str(", no telemetry"),
+        }
+        if let Some(delay_us) = v.delay_us {
+            line.push_str(&format!(", loop delay {:.1} ms", delay_us as f64 * 1e-3));
+        }
+    }
+    if let Some(e) = facts.shape_error_m {
+        line.push_str(&format!(" | shape error {:.1} mm", e * 1e3));
+    }
+    if let Some(p99) = facts.lateness_p99_us {
+        line.push_str(&format!(" | tick late p99 {p99:.0} µs"));
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_line_shows_progress_phase_mode_and_telemetry_age_in_words() {
+        let flying = VehicleStatus {
+            id: 1,
+            heartbeat: Some((Px4Mode::Offboard, true)),
+            telemetry_age_s: Some(0.0012),
+            lost: false,
+            delay_us: Some(2500),
+        };
+        let lost = VehicleStatus { id: 2, heartbeat: Some((Px4Mode::Hold, false)), lost: true, ..flying };
+        let silent = VehicleStatus { id: 3, heartbeat: None, telemetry_age_s: None, delay_us: None, ..flying };
+        let vehicles = [flying, lost, silent];
+        let facts = StatusFacts {
+            step: "mission",
+            mission_t_s: Some(3.2),
+            duration_s: 12.0,
+            hold_s: 2.0,
+            vehicles: &vehicles,
+            shape_error_m: Some(0.0014),
+            lateness_p99_us: Some(12.0),
+        };
+        assert_eq!(
+            status_line(&facts),
+            "mission   3.20 / 12.00 s | v1 OFFBOARD armed, telemetry 1 ms old, loop delay 2.5 ms \
+             | v2 HOLD disarmed, LOST, loop delay 2.5 ms | v3 no heartbeat, no telemetry | shape error 1.4 mm \
+             | tick late p99 12 µs"
+        );
+        let hold =
+            StatusFacts { mission_t_s: Some(12.5), vehicles: &[], shape_error_m: None, lateness_p99_us: None, ..facts };
+        assert_eq!(status_line(&hold), "hold 0.50 / 2.00 s");
+        let before = StatusFacts { step: "arming", mission_t_s: None, ..hold };
+        assert_eq!(status_line(&before), "arming");
     }
 }

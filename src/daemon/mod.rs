@@ -443,38 +443,30 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
     }
 }
 
-/// The live status: the phase and the mission's progress, each vehicle's mode, arming and the
-/// age of its newest telemetry at the loop's last tick, the shape error, the loop's lateness.
+/// The live status of `flight` now ([`live::status_line`]).
 fn status_line(flight: &Flight, status: &LoopStatus) -> String {
-    let total_s = flight.mission.fly.duration_s;
-    let mut line = match status.mission_t_s {
-        Some(t) if t <= total_s => format!("mission {t:6.2} / {total_s:.2} s"),
-        Some(t) => format!("hold {:.2} / {:.2} s", t - total_s, flight.mission.fly.hold_s),
-        None => flight.step().name().to_owned(),
+    let vehicles: Vec<live::VehicleStatus> = flight
+        .links
+        .iter()
+        .zip(&status.ages_s)
+        .map(|(link, age)| live::VehicleStatus {
+            id: link.vehicle_id(),
+            heartbeat: link.heartbeat().map(|h| (h.value.mode, h.value.armed)),
+            telemetry_age_s: *age,
+            lost: status.losses.iter().any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none()),
+            delay_us: link.delay_estimate_us(),
+        })
+        .collect();
+    let facts = live::StatusFacts {
+        step: flight.step().name(),
+        mission_t_s: status.mission_t_s,
+        duration_s: flight.mission.fly.duration_s,
+        hold_s: flight.mission.fly.hold_s,
+        vehicles: &vehicles,
+        shape_error_m: status.shape_error_m,
+        lateness_p99_us: (!flight.options.lockstep).then_some(status.lateness.p99_us),
     };
-    for (link, age) in flight.links.iter().zip(&status.ages_s) {
-        let lost = status.losses.iter().any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none());
-        line.push_str(&format!(" | v{} ", link.vehicle_id()));
-        match link.heartbeat() {
-            Some(h) => line.push_str(&format!("{} {}", h.value.mode, if h.value.armed { "armed" } else { "disarmed" })),
-            None => line.push_str("no heartbeat"),
-        }
-        match age {
-            _ if lost => line.push_str(", LOST"),
-            Some(a) => line.push_str(&format!(", telemetry {:.0} ms old", a * 1e3)),
-            None => line.push_str(", no telemetry"),
-        }
-        if let Some(delay_us) = link.delay_estimate_us() {
-            line.push_str(&format!(", loop delay {:.1} ms", delay_us as f64 * 1e-3));
-        }
-    }
-    if let Some(e) = status.shape_error_m {
-        line.push_str(&format!(" | shape error {:.1} mm", e * 1e3));
-    }
-    if !flight.options.lockstep {
-        line.push_str(&format!(" | tick late p99 {:.0} µs", status.lateness.p99_us));
-    }
-    line
+    live::status_line(&facts)
 }
 
 /// Final positions of a summary as vectors (for tests and the comparison table).
