@@ -154,9 +154,7 @@ fn fly(mission: &Mission, attack: bool, test: &str) -> (FlyReport, WorldStats, I
         let mut options = FlyOptions::new(mission, out.to_path_buf());
         options.live_status = false;
         options.lockstep = true;
-        // The two flights are compared byte for byte: one run id, and the CSV trace, which
-        // holds the rows alone.
-        options.run_id = "signing-comparison".to_owned();
+        // The CSV trace, compared byte for byte (a Parquet file carries its run's id).
         options.trace_format = formation::record::TraceFormat::Csv;
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let world = std::sync::Arc::new(world);
@@ -188,20 +186,28 @@ fn signed_lockstep_flight_equals_the_unsigned_one_and_shrugs_off_injected_copies
     let (plain, _, _, plain_out) = fly(&common::mission("paper.toml"), false, "fly-unsigned");
     let (report, world, injected, out) = fly(&signed, true, "fly-signed");
     assert!(matches!(report.outcome, FlyOutcome::Completed { .. }), "{}", report.outcome);
-    for file in ["summary.json", "trace.csv"] {
-        let a = std::fs::read(plain_out.join(file)).unwrap();
-        let b = std::fs::read(out.join(file)).unwrap();
-        assert!(a == b, "{file} differs between the unsigned and the signed flight");
-    }
+    // Identical but for the run id, which is each run's own.
+    let summary = |dir: &Scratch| {
+        let mut summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        summary["run_id"].take();
+        summary
+    };
+    assert_eq!(summary(&plain_out), summary(&out), "summary.json differs between the unsigned and the signed flight");
+    let trace = |dir: &Scratch| std::fs::read(dir.join("trace.csv")).unwrap();
+    assert!(trace(&plain_out) == trace(&out), "trace.csv differs between the unsigned and the signed flight");
     assert_eq!(plain.links.vehicles[0].counters.signing, Default::default(), "the unsigned flight signs nothing");
 
-    // The daemon: everything it sent signed, its timestamps within 10 µs of the clock per
-    // link, every frame of the vehicles verified, and exactly the injected copies dropped.
+    // The daemon: everything it sent signed, its timestamps within a burst's units of the
+    // clock per link, every frame of the vehicles verified, and exactly the injected copies
+    // dropped.
     for (k, link) in report.links.vehicles.iter().enumerate() {
         let c = link.counters.signing;
         eprintln!("vehicle {}: signing {c:?}", link.vehicle);
         assert_eq!(c.signed_out, link.counters.frames_out, "vehicle {}", link.vehicle);
-        assert!(c.max_lead_us <= 30, "vehicle {}: timestamp {} µs ahead of the clock", link.vehicle, c.max_lead_us);
+        // Each frame takes the next 10 µs unit: the handshake's burst (21 parameter reads in
+        // one instant) leads the clock by 21 units at most; a tick's two setpoints by 2.
+        assert!(c.max_lead_us <= 210, "vehicle {}: timestamp {} µs ahead of the clock", link.vehicle, c.max_lead_us);
         assert_eq!(c.unsigned_accepted, 0);
         let expected = |reason| if k == 0 { Injected::count(&injected.to_daemon, reason) } else { 0 };
         let dropped = c.dropped;
