@@ -462,7 +462,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
         anyhow::Ok(report)
     })?;
     print_flight(&report, args.no_report);
-    Ok(ExitCode::from(report.outcome.exit_code()))
+    Ok(ExitCode::from(report.exit_code()))
 }
 
 /// The daemon's options from `fly`'s command line (output directory, rate, pacing, loop).
@@ -536,10 +536,10 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
         }
     }
     println!("wrote {}", report.out_dir.display());
-    if report.outcome.exit_code() == 0 {
-        println!("{}", report.outcome);
-    } else {
-        eprintln!("error: {}", report.outcome);
+    match report.exit_code() {
+        0 => println!("{}", report.outcome),
+        6 => eprintln!("error: {}, but its recording is incomplete: {}", report.outcome, report.recording.join("; ")),
+        _ => eprintln!("error: {}", report.outcome),
     }
 }
 

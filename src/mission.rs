@@ -221,6 +221,13 @@ pub struct SafetySpec {
     /// The innovation gate's tolerances beyond the airframe's envelope: position (m), velocity
     /// (m/s), attitude (rad); `crate::link::gate`.
     pub gate_tolerances: (f64, f64, f64),
+    /// How long `fly` measures every link before arming, s (real time only; 0: no check).
+    pub preflight_s: f64,
+    /// Largest TIMESYNC round trip a link may have at the preflight, ms (`None`: what the
+    /// flown law tolerates, `crate::daemon::preflight::default_max_round_trip_ms`).
+    pub max_round_trip_ms: Option<f64>,
+    /// Largest fraction of the vehicle's frames a link may lose at the preflight, 0..1.
+    pub max_loss_fraction: f64,
 }
 
 /// What `fly` does when it loses a vehicle (`fly.on_vehicle_lost`).
@@ -461,6 +468,12 @@ struct RawSafety {
     gate_velocity_mps: f64,
     #[serde(default = "default_gate_attitude_deg")]
     gate_attitude_deg: f64,
+    #[serde(default = "default_preflight_s")]
+    preflight_s: f64,
+    #[serde(default)]
+    max_round_trip_ms: Option<f64>,
+    #[serde(default = "default_max_loss_fraction")]
+    max_loss_fraction: f64,
 }
 
 /// A vehicle a metre off its reference is not flying the mission (the paper's law holds
@@ -482,6 +495,15 @@ fn default_gate_velocity_mps() -> f64 {
 }
 fn default_gate_attitude_deg() -> f64 {
     10.0
+}
+/// Two seconds of telemetry at the guidance rate, and two or more TIMESYNC round trips.
+fn default_preflight_s() -> f64 {
+    2.0
+}
+/// `discrete-gsmc` holds its millimetres at 5 % loss (MATH.md section 9); twice that is a
+/// link in trouble.
+fn default_max_loss_fraction() -> f64 {
+    0.10
 }
 
 #[derive(Debug, Deserialize)]
@@ -620,6 +642,7 @@ const MISSION_LENGTH: &str = "no multirotor flies an hour on one battery";
 /// The slowest motor and propeller this airframe model accepts, s.
 const MAX_ROTOR_TIME_CONSTANT_S: f64 = 0.5;
 const LINK_WAIT: &str = "a link silent longer is lost";
+const PREFLIGHT_LENGTH: &str = "a minute of telemetry measures any link";
 const LIFECYCLE_WAIT: &str = "a lifecycle step waits at most ten minutes";
 
 impl Mission {
@@ -721,6 +744,14 @@ impl Validator<'_> {
             Ok(0.0)
         } else {
             self.duration(key, x, max_s, what)
+        }
+    }
+
+    fn fraction(&self, key: &str, x: f64) -> Result<f64, MissionError> {
+        if (0.0..=1.0).contains(&x) {
+            Ok(x)
+        } else {
+            Err(self.invalid(key, number(x), "a fraction from 0 to 1"))
         }
     }
 
@@ -1109,6 +1140,12 @@ impl Validator<'_> {
                 self.positive("safety.gate_velocity_mps", s.gate_velocity_mps)?,
                 attitude_deg.to_radians(),
             ),
+            preflight_s: self.duration_or_zero("safety.preflight_s", s.preflight_s, 60.0, PREFLIGHT_LENGTH)?,
+            max_round_trip_ms: s
+                .max_round_trip_ms
+                .map(|ms| self.duration("safety.max_round_trip_ms", ms, 10_000.0, LINK_WAIT))
+                .transpose()?,
+            max_loss_fraction: self.fraction("safety.max_loss_fraction", s.max_loss_fraction)?,
         })
     }
 

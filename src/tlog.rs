@@ -40,6 +40,8 @@ struct Buffer {
     frames: u64,
     closed: bool,
     last_us: u64,
+    /// Why writing stopped (a full disk), once it has.
+    failed: Option<String>,
 }
 
 /// What the sinks and the writer thread share: the frames not yet written, and the condition
@@ -87,6 +89,10 @@ impl TlogSink {
     }
 }
 
+/// Called with the error that stopped the tlog, on the writer thread (to free the disk space
+/// held back for the rest of the recording).
+pub type WriteErrorHook = Box<dyn Fn(&io::Error) + Send>;
+
 /// The tlog file and its writer thread.
 pub struct TlogWriter {
     shared: Arc<TlogBuffer>,
@@ -96,6 +102,11 @@ pub struct TlogWriter {
 impl TlogWriter {
     /// Creates (truncates) `path` and starts the writer thread.
     pub fn create(path: &Path) -> io::Result<TlogWriter> {
+        TlogWriter::create_with_hook(path, Box::new(|_| {}))
+    }
+
+    /// [`TlogWriter::create`], calling `on_error` with the write error that stops it.
+    pub fn create_with_hook(path: &Path, on_error: WriteErrorHook) -> io::Result<TlogWriter> {
         let mut file = File::create(path)?;
         let shared = Arc::new(TlogBuffer { buffer: Mutex::new(Buffer::default()), wake: Condvar::new() });
         let thread_shared = shared.clone();
@@ -117,7 +128,10 @@ impl TlogWriter {
                         let mut guard = thread_shared.buffer();
                         guard.closed = true;
                         guard.bytes = Vec::new();
+                        guard.failed = Some(error.to_string());
+                        drop(guard);
                         tracing::error!("flight.tlog: {error}; no more frames are recorded");
+                        on_error(&error);
                         return Err(error);
                     }
                     spare.clear();
@@ -133,6 +147,11 @@ impl TlogWriter {
     /// A handle for appending.
     pub fn sink(&self) -> TlogSink {
         TlogSink { shared: self.shared.clone() }
+    }
+
+    /// Why the tlog stopped before its end, once it has (the file holds what came before).
+    pub fn failure(&self) -> Option<String> {
+        self.shared.buffer().failed.clone()
     }
 
     /// Writes what is buffered, closes the file and returns the number of frames recorded.

@@ -1,5 +1,5 @@
 //! The lifecycle of a flight, one async function per step: discover → handshake → telemetry rates →
-//! start-pose check → hold stream → Offboard → arm → mission → on_complete. Each step is
+//! preflight (links and free space) → start-pose check → hold stream → Offboard → arm → mission → on_complete. Each step is
 //! bounded by a timeout and returns a [`StepError`] naming what failed; [`Flight::lifecycle`]
 //! composes them with `?` and turns the first error into the [`FlyOutcome`]. The decisions
 //! are in [`super::lifecycle`] (pure); these functions gather the facts, wait and act.
@@ -14,6 +14,7 @@ use tokio::task::JoinSet;
 use super::control::{ControlShared, LossEvent, Request};
 use super::lifecycle::{check_start, discovery, Discovery, StartProblem};
 use super::outcome::FlyOutcome;
+use super::preflight::{self, LinkBounds, LinkFigures};
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
@@ -30,13 +31,16 @@ pub const ARM_SETTLE_S: f64 = 0.5;
 /// Loop-clock time given to a heartbeat (1 Hz) to show a new mode before checking again.
 pub const MODE_CHECK_S: f64 = 1.2;
 /// LAND's descent rate (PROTOCOL.md), for the touchdown timeout.
-const LAND_SPEED_MPS: f64 = 0.5;
+pub(super) const LAND_SPEED_MPS: f64 = 0.5;
 /// Added to the touchdown timeout: settling on the ground, then the disarm.
 const LAND_MARGIN_S: f64 = 5.0;
 /// How often the touchdown is checked, flight clock.
 const LAND_CHECK_S: f64 = 0.25;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
+/// How often the preflight asks every vehicle for a TIMESYNC round trip (besides the link's
+/// own request every second): 40 answers in the default 2 s.
+const PREFLIGHT_TIMESYNC_PERIOD: Duration = Duration::from_millis(50);
 /// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
 /// is one measurement of the loop delay, whose estimate is the median of the last 15.
 const ECHO_RATE_HZ: f64 = 50.0;
@@ -47,6 +51,7 @@ pub(super) enum Step {
     Discover,
     Handshake,
     Rates,
+    Preflight,
     StartCheck,
     HoldStream,
     Offboard,
@@ -62,6 +67,7 @@ impl Step {
             Step::Discover => "discovery",
             Step::Handshake => "handshake",
             Step::Rates => "setting telemetry rates",
+            Step::Preflight => "preflight",
             Step::StartCheck => "start-pose check",
             Step::HoldStream => "hold stream",
             Step::Offboard => "switch to Offboard",
@@ -193,6 +199,7 @@ impl Flight {
         self.discover().await?;
         self.handshake().await?;
         self.set_rates().await?;
+        self.preflight().await?;
         let starts = self.check_start_poses().await?;
         let clock_s = self.stream_hold(starts).await?;
         let clock_s = self.switch_to_offboard(clock_s).await?;
@@ -314,7 +321,128 @@ impl Flight {
         Ok(())
     }
 
-    /// Step 3: the measured start poses, before anything is armed; refused unless every vehicle
+    /// Step 3: before anything is armed, the output directory's free space against the
+    /// recording's estimated size, and (real time) every link against what the flown law
+    /// tolerates at the flown rate; refused with every problem named.
+    async fn preflight(&self) -> Result<(), StepError> {
+        self.set_step(Step::Preflight);
+        let mut problems: Vec<String> = self.check_free_space().into_iter().collect();
+        problems.extend(self.check_links().await);
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(StepError::Refused(problems))
+        }
+    }
+
+    /// The free space of the output directory's file system against twice the estimate.
+    fn check_free_space(&self) -> Option<String> {
+        let options = &self.options;
+        let estimate = preflight::estimate_recording(
+            &self.mission,
+            options.rate_hz,
+            options.trace_rate_hz,
+            options.trace_format,
+            super::ballast::BALLAST_BYTES,
+        );
+        match preflight::free_bytes(&options.out_dir) {
+            Ok(free) => {
+                let problem = preflight::check_disk(&options.out_dir, free, &estimate);
+                if problem.is_none() {
+                    tracing::info!(
+                        "preflight: {free} bytes free for a recording of about {} bytes",
+                        estimate.total_bytes()
+                    );
+                }
+                problem
+            }
+            Err(e) => {
+                tracing::warn!(
+                    "preflight: cannot read the free space of {}: {e}; not checked",
+                    options.out_dir.display()
+                );
+                None
+            }
+        }
+    }
+
+    /// Every link's round trip and loss over `safety.preflight_s` against the law's bounds;
+    /// skipped in lockstep, where the link is simulated and its clock is not the wall's.
+    async fn check_links(&self) -> Vec<String> {
+        let window_s = self.mission.safety.preflight_s;
+        if self.options.lockstep {
+            tracing::info!("preflight: link check skipped in lockstep (the link is simulated, its delays are not the wall clock's)");
+            return Vec::new();
+        }
+        if window_s == 0.0 {
+            tracing::info!("preflight: link check disabled (safety.preflight_s = 0)");
+            return Vec::new();
+        }
+        let bounds = LinkBounds::new(&self.mission, self.options.guidance, self.options.rate_hz);
+        let mut problems: Vec<String> = preflight::check_rate(&bounds).into_iter().collect();
+        for figures in self.measure_links(window_s).await {
+            tracing::info!(
+                vehicle = figures.vehicle,
+                "preflight: TIMESYNC round trip {} over {} answers, telemetry loss {:.2} % (bounds {} ms, {} for {} at {} Hz)",
+                figures.round_trip_ms().map_or("-".to_owned(), |r| format!("{r:.2} ms")),
+                figures.round_trips_ms.len(),
+                figures.loss_fraction() * 100.0,
+                bounds.max_round_trip_ms,
+                bounds.max_loss_fraction,
+                bounds.law,
+                bounds.rate_hz
+            );
+            problems.extend(preflight::check_link(&figures, &bounds));
+        }
+        problems
+    }
+
+    /// Each link over `window_s`: a TIMESYNC request every [`PREFLIGHT_TIMESYNC_PERIOD`] and
+    /// every answer's round trip, and the autopilot's frames received and lost.
+    async fn measure_links(&self, window_s: f64) -> Vec<LinkFigures> {
+        let counters = |l: &VehicleLink| l.state().counters;
+        let start: Vec<_> = self.links.iter().map(counters).collect();
+        let mut answered: Vec<u64> = start.iter().map(|c| c.timesync.samples).collect();
+        let mut round_trips_ms: Vec<Vec<f64>> = vec![Vec::new(); self.links.len()];
+        let begun = Instant::now();
+        let window = Duration::from_secs_f64(window_s);
+        let mut next_request = begun;
+        while begun.elapsed() < window {
+            if Instant::now() >= next_request {
+                for link in &self.links {
+                    // A request that could not be sent is one answer fewer, counted by the link.
+                    let _ = link.request_timesync();
+                }
+                next_request += PREFLIGHT_TIMESYNC_PERIOD;
+            }
+            for (k, link) in self.links.iter().enumerate() {
+                let timesync = counters(link).timesync;
+                if timesync.samples > answered[k] {
+                    answered[k] = timesync.samples;
+                    round_trips_ms[k].extend(timesync.last_rtt_us.map(|us| us * 1e-3));
+                }
+            }
+            tokio::time::sleep(POLL).await;
+        }
+        let window_s = begun.elapsed().as_secs_f64();
+        self.links
+            .iter()
+            .zip(start)
+            .zip(round_trips_ms)
+            .map(|((link, before), round_trips_ms)| {
+                let after = counters(link).autopilot_sequence;
+                LinkFigures {
+                    vehicle: link.vehicle_id(),
+                    round_trips_ms,
+                    received: after.received.saturating_sub(before.autopilot_sequence.received),
+                    lost: after.lost.saturating_sub(before.autopilot_sequence.lost),
+                    window_s,
+                }
+            })
+            .collect()
+    }
+
+    /// Step 4: the measured start poses, before anything is armed; refused unless every vehicle
     /// is at its mission start and at rest.
     async fn check_start_poses(&self) -> Result<Vec<StartPose>, StepError> {
         self.set_step(Step::StartCheck);
@@ -330,7 +458,7 @@ impl Flight {
             .map_err(|problems| StepError::Refused(problems.iter().map(StartProblem::to_string).collect()))
     }
 
-    /// Step 4: hold setpoints at `starts`, streamed for more than 1 s; returns the loop clock
+    /// Step 5: hold setpoints at `starts`, streamed for more than 1 s; returns the loop clock
     /// then.
     async fn stream_hold(&self, starts: Vec<StartPose>) -> Result<f64, StepError> {
         self.set_step(Step::HoldStream);
@@ -367,7 +495,7 @@ impl Flight {
         }
     }
 
-    /// Step 5: Offboard first, then arm: the vehicle's own HOLD is its PD alone, which cannot
+    /// Step 6: Offboard first, then arm: the vehicle's own HOLD is its PD alone, which cannot
     /// hold the paper's torque disturbance (MATH.md section 5), so the GSMC hold stream is in
     /// control from the moment the rotors spin (Offboard may be selected disarmed). The answers
     /// are awaited once the loop clock has moved on by [`ARM_SETTLE_S`].
@@ -379,7 +507,7 @@ impl Flight {
         Ok(clock_s)
     }
 
-    /// Step 6: arm all, confirmed by every heartbeat (OFFBOARD and armed); returns the loop
+    /// Step 7: arm all, confirmed by every heartbeat (OFFBOARD and armed); returns the loop
     /// clock then.
     async fn arm(&self, mut clock_s: f64) -> Result<f64, StepError> {
         self.set_step(Step::Arm);
@@ -441,7 +569,7 @@ impl Flight {
         Ok(())
     }
 
-    /// Step 7: the mission clock, t = 0 for every vehicle at the same tick, until the mission
+    /// Step 8: the mission clock, t = 0 for every vehicle at the same tick, until the mission
     /// and its hold are complete or a vehicle is lost under hold-all.
     async fn fly_mission(&self) -> Result<(), StepError> {
         self.set_step(Step::Mission);
@@ -474,7 +602,7 @@ impl Flight {
         }
     }
 
-    /// Step 8: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
+    /// Step 9: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
     async fn complete(&self) -> Result<FlyOutcome, StepError> {
         self.set_step(Step::Complete);
         let mode = match self.mission.fly.on_complete {

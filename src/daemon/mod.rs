@@ -1,5 +1,5 @@
 //! `formation fly`: the daemon that flies a mission over MAVLink. The lifecycle (discover →
-//! handshake ([`handshake`]) → telemetry rates → start-pose check → hold stream → Offboard → arm → mission → hold →
+//! handshake ([`handshake`]) → telemetry rates → preflight ([`preflight`]) → start-pose check → hold stream → Offboard → arm → mission → hold →
 //! on_complete), each step bounded by a timeout with a message naming what failed
 //! (`flight`); the control loop on its own thread ([`control`]); failsafes; recording
 //! ([`recorder`], [`crate::tlog`], `links.json`: [`links_report`]); the live status.
@@ -9,12 +9,14 @@
 //! starts the links, the recorder and the control thread, flies the lifecycle until it ends
 //! or `shutdown` resolves, then stops everything and writes the records.
 
+pub mod ballast;
 pub mod control;
 mod flight;
 pub mod handshake;
 pub mod lifecycle;
 pub mod links_report;
 pub mod outcome;
+pub mod preflight;
 pub mod recorder;
 pub mod stats;
 
@@ -39,12 +41,14 @@ use crate::mission::Mission;
 use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings};
 use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
+use ballast::Ballast;
 use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
 use flight::Flight;
 pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
 pub use links_report::{LinksReport, VehicleLinkReport};
+pub use outcome::OutcomeRecord;
 pub use outcome::{FlyError, FlyOutcome};
-use recorder::{Recorder, Recording, SummaryBuilder};
+use recorder::{Recorder, SummaryBuilder};
 
 /// Settings of one flight that are not in the mission.
 #[derive(Debug, Clone)]
@@ -140,6 +144,17 @@ pub struct FlyReport {
     pub links: LinksReport,
     /// Where its files were written (`FlyOptions::out_dir`).
     pub out_dir: PathBuf,
+    /// What its recording lacks, one sentence each (a trace or tlog cut by a full disk or a
+    /// file-size limit, a summary that could not be written); empty when complete.
+    pub recording: Vec<String>,
+}
+
+impl FlyReport {
+    /// The process exit status: the outcome's ([`FlyOutcome::exit_code`]), but 6 for a
+    /// mission completed whose recording is incomplete.
+    pub fn exit_code(&self) -> u8 {
+        OutcomeRecord::new(&self.outcome, &self.recording).exit_status
+    }
 }
 
 /// Flies `mission` with one bound socket per vehicle (in mission order) until it completes,
@@ -161,13 +176,20 @@ pub async fn run(
     let signing = crate::link::signing::for_mission(&mission.signing)?;
     let out = options.out_dir.clone();
     std::fs::create_dir_all(&out).map_err(output_error(&out))?;
+    let ballast = create_ballast(&out);
     let clock = FlightClock::start();
     let tlog_path = out.join("flight.tlog");
-    let tlog = TlogWriter::create(&tlog_path).map_err(output_error(&tlog_path))?;
+    let tlog_ballast = ballast.clone();
+    let release = Box::new(move |e: &std::io::Error| {
+        if let Some(ballast) = &tlog_ballast {
+            ballast.release_on(e);
+        }
+    });
+    let tlog = TlogWriter::create_with_hook(&tlog_path, release).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
     let links = start_links(&mission, endpoints, signing, clock, &tlog, &signal, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
-    let recorder = start_recorder(&mission, &options, period_s)?;
+    let recorder = start_recorder(&mission, &options, period_s, ballast.clone())?;
     let control = ControlShared::new();
     let setup = ControlSetup {
         mission: mission.clone(),
@@ -192,14 +214,61 @@ pub async fn run(
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
     let outcome = fly_until_done(&flight, shutdown).await;
     side.abort();
-    let (status, summary) = stop(&control, control_thread, recorder).await;
+    let (status, summary, recording) = stop(&control, control_thread, recorder).await;
     let links_report = links_report::links_report(&flight, &status);
-    write_json(&out.join("links.json"), &links_report).map_err(output_error(&out.join("links.json")))?;
-    write_json(&out.join("outcome.json"), &outcome).map_err(output_error(&out.join("outcome.json")))?;
-    if let Err(e) = tlog.close() {
-        tracing::warn!("closing {}: {e}", tlog_path.display());
+    let recording = write_records(&out, &outcome, &links_report, recording, tlog);
+    drop(ballast);
+    Ok(FlyReport { outcome, summary, links: links_report, out_dir: out, recording })
+}
+
+/// The run directory's reserve of disk space; a flight without one (it could not be written)
+/// goes on, warned.
+fn create_ballast(out: &Path) -> Option<Ballast> {
+    Ballast::create(out)
+        .inspect_err(|e| {
+            tracing::warn!("no disk space reserve in {}: {e}; a full disk may cut the trace's end", out.display())
+        })
+        .ok()
+}
+
+/// The records after the flight, the most valuable first: `links.json`, `outcome.json` (with
+/// every recording problem so far), and only then the tlog is closed (the largest, the one a
+/// full disk hits first); a tlog that fails at its close is added to `outcome.json` after.
+/// Returns every recording problem, one sentence each.
+fn write_records(
+    out: &Path,
+    outcome: &FlyOutcome,
+    links: &LinksReport,
+    mut recording: Vec<String>,
+    tlog: TlogWriter,
+) -> Vec<String> {
+    let tlog_problem = |e: &dyn std::fmt::Display| format!("flight.tlog stopped: {e}");
+    if let Some(e) = tlog.failure() {
+        recording.push(tlog_problem(&e));
     }
-    Ok(FlyReport { outcome, summary, links: links_report, out_dir: out })
+    let links_path = out.join("links.json");
+    if let Err(e) = write_json(&links_path, links) {
+        tracing::error!("writing {}: {e}", links_path.display());
+        recording.push(format!("{}: {e}", links_path.display()));
+    }
+    let known = recording.len();
+    write_outcome(out, outcome, &recording);
+    match tlog.close() {
+        Err(e) if recording.iter().all(|p| !p.starts_with("flight.tlog")) => recording.push(tlog_problem(&e)),
+        _ => {}
+    }
+    if recording.len() > known {
+        write_outcome(out, outcome, &recording);
+    }
+    recording
+}
+
+/// `outcome.json`: how the flight ended, its exit status, and what its recording lacks.
+fn write_outcome(out: &Path, outcome: &FlyOutcome, recording: &[String]) {
+    let path = out.join("outcome.json");
+    if let Err(e) = write_json(&path, &OutcomeRecord::new(outcome, recording)) {
+        tracing::error!("writing {}: {e}", path.display());
+    }
 }
 
 /// The error of a file or directory at `path` that could not be written.
@@ -246,7 +315,12 @@ fn start_links(
 
 /// The recorder thread: the trace (no force or torque columns: the companion cannot measure
 /// them), the metrics, and `summary.json` every second.
-fn start_recorder(mission: &Mission, options: &FlyOptions, period_s: f64) -> Result<Recorder, FlyError> {
+fn start_recorder(
+    mission: &Mission,
+    options: &FlyOptions,
+    period_s: f64,
+    ballast: Option<Ballast>,
+) -> Result<Recorder, FlyError> {
     let out = &options.out_dir;
     let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
     let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.formation.t2_s);
@@ -268,7 +342,7 @@ fn start_recorder(mission: &Mission, options: &FlyOptions, period_s: f64) -> Res
         trace_format: trace_format.clone(),
         ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
     });
-    Recorder::start(Box::new(trace), out.join("summary.json"), mission.vehicles.len(), metrics, summary)
+    Recorder::start(Box::new(trace), out.join("summary.json"), mission.vehicles.len(), metrics, summary, ballast)
         .map_err(output_error(&trace_path))
 }
 
@@ -305,32 +379,41 @@ async fn fly_until_done(flight: &Flight, shutdown: impl Future<Output = ()>) -> 
     }
 }
 
-/// Stops the control loop and the recorder: the loop's final status, and the summary when
-/// the mission started.
+/// Stops the control loop and the recorder: the loop's final status, the summary when the
+/// mission started, and what the recording lacks (one sentence each).
 async fn stop(
     control: &Arc<ControlShared>,
     control_thread: JoinHandle<LoopStatus>,
     recorder: Recorder,
-) -> (LoopStatus, Option<Summary>) {
+) -> (LoopStatus, Option<Summary>, Vec<String>) {
     control.request(Request::Stop);
     let status = tokio::task::spawn_blocking(move || control_thread.join())
         .await
         .ok()
         .and_then(|r| r.ok())
         .unwrap_or_else(|| control.status());
-    let recording = tokio::task::spawn_blocking(move || recorder.finish()).await.ok();
-    if let Some(Ok(Recording { trace_error: Some(error), rows, .. })) = &recording {
-        tracing::warn!("the trace stopped after {rows} rows: {error} (docs/TRACE.md says what it keeps)");
-    }
+    let recording = tokio::task::spawn_blocking(move || recorder.finish()).await;
+    let mut problems = Vec::new();
     let summary = match recording {
-        Some(Ok(r)) if status.mission_t_s.is_some() => Some(r.summary),
-        Some(Err(e)) => {
-            tracing::warn!("recording the trace failed: {e}");
+        Ok(Ok(r)) => {
+            if let Some(error) = &r.trace_error {
+                tracing::warn!("the trace stopped after {} rows: {error} (docs/TRACE.md says what it keeps)", r.rows);
+                problems.push(format!("the trace stopped after {} rows: {error}", r.rows));
+            }
+            problems.extend(r.summary_error.clone());
+            status.mission_t_s.is_some().then_some(r.summary)
+        }
+        Ok(Err(e)) => {
+            tracing::warn!("recording failed: {e}");
+            problems.push(format!("recording failed: {e}"));
             None
         }
-        _ => None,
+        Err(e) => {
+            problems.push(format!("recording failed: {e}"));
+            None
+        }
     };
-    (status, summary)
+    (status, summary, problems)
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {

@@ -52,7 +52,8 @@ impl FlyOutcome {
     /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
     /// 4 completed with a vehicle still lost (continue), 5 a safety bound broken (the mission
     /// stopped under hold-all, or flown to its end without that vehicle under continue: never
-    /// "completed"), 130 interrupted.
+    /// "completed"), 130 interrupted; a completed mission whose recording is incomplete exits
+    /// 6 ([`OutcomeRecord`], `FlyReport::exit_code`).
     pub fn exit_code(&self) -> u8 {
         match self {
             FlyOutcome::Completed { losses, .. } if losses.iter().any(LossEvent::is_safety) => 5,
@@ -124,6 +125,34 @@ impl std::fmt::Display for FlyOutcome {
     }
 }
 
+/// `outcome.json`: the outcome's fields, the exit status, and whether the recording is complete.
+#[derive(Debug, Serialize)]
+pub struct OutcomeRecord<'a> {
+    /// How the flight ended.
+    #[serde(flatten)]
+    pub outcome: &'a FlyOutcome,
+    /// The process's exit status (6: completed, recording incomplete).
+    pub exit_status: u8,
+    /// True when every record was written to its end.
+    pub recording_complete: bool,
+    /// What the recording lacks, one sentence each.
+    pub recording_problems: &'a [String],
+}
+
+impl<'a> OutcomeRecord<'a> {
+    /// The record of `outcome` with `recording`'s problems.
+    pub fn new(outcome: &'a FlyOutcome, recording: &'a [String]) -> OutcomeRecord<'a> {
+        let exit_status = match outcome.exit_code() {
+            0 if !recording.is_empty() => RECORDING_INCOMPLETE,
+            code => code,
+        };
+        OutcomeRecord { outcome, exit_status, recording_complete: recording.is_empty(), recording_problems: recording }
+    }
+}
+
+/// The exit status of a mission completed whose recording is incomplete.
+pub const RECORDING_INCOMPLETE: u8 = 6;
+
 /// Why a flight could not even start (nothing was sent). An OS error is the error's
 /// [`source`](std::error::Error::source), not repeated in its message, so a report of the
 /// whole chain prints it once.
@@ -179,6 +208,22 @@ mod tests {
             source = cause.source();
         }
         text
+    }
+
+    #[test]
+    fn the_outcome_record_flattens_the_outcome_and_says_what_the_recording_lacks() {
+        let completed = FlyOutcome::Completed { losses: Vec::new(), still_lost: Vec::new() };
+        let problems = vec!["the trace stopped after 10 rows: File too large (os error 27)".to_owned()];
+        let json = serde_json::to_value(OutcomeRecord::new(&completed, &problems)).unwrap();
+        assert_eq!(json["outcome"], "completed");
+        assert_eq!(json["exit_status"], 6);
+        assert_eq!(json["recording_complete"], false);
+        assert_eq!(json["recording_problems"][0], problems[0]);
+        let refused = FlyOutcome::Refused { problems: vec!["no".to_owned()] };
+        let json = serde_json::to_value(OutcomeRecord::new(&refused, &problems)).unwrap();
+        assert_eq!((json["outcome"].as_str(), json["exit_status"].as_u64()), (Some("refused"), Some(2)));
+        let json = serde_json::to_value(OutcomeRecord::new(&completed, &[])).unwrap();
+        assert_eq!((json["exit_status"].as_u64(), json["recording_complete"].as_bool()), (Some(0), Some(true)));
     }
 
     #[test]

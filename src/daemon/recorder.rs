@@ -3,11 +3,14 @@
 //! `summary.json` every second, so the control thread never encodes a row or touches a file
 //! and a killed daemon still leaves a summary at most a second old.
 //!
-//! A trace that fails to write (a full disk) is reported when it happens and closed as far
-//! as it can be; the recorder goes on with the metrics and the summary.
+//! A trace that fails to write (a full disk, a file-size limit) is reported when it happens
+//! and closed as far as it can be; the recorder goes on with the metrics and the summary. On
+//! "no space left" the run directory's reserve ([`super::ballast`]) is released first, so the
+//! Parquet footer and the summary still fit. A summary that cannot be written is reported and
+//! tried again at the next flush.
 
 use std::io;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -16,6 +19,7 @@ use std::time::{Duration, Instant};
 use formation_sitl::plant::RigidBodyState;
 use nalgebra::Vector3;
 
+use super::ballast::Ballast;
 use crate::guidance::Command;
 use crate::metrics::{MetricsAccumulator, RunMetrics};
 use crate::record::{TraceRow, TraceSink};
@@ -79,15 +83,19 @@ pub struct Recording {
     pub summary: Summary,
     /// Rows written to the trace.
     pub rows: u64,
-    /// Why the trace stopped before the end (the rows after it were not written).
+    /// Why the trace stopped before the end (the rows after it were not written), and whether
+    /// it could still be closed (a Parquet trace without its footer is unreadable).
     pub trace_error: Option<String>,
+    /// Why the last write of `summary.json` failed, when it did (the file on disk, if any, is
+    /// an older one).
+    pub summary_error: Option<String>,
 }
 
 /// The recorder thread and its queue.
 pub struct Recorder {
     tx: mpsc::Sender<Message>,
     spare: SpareRows,
-    thread: Option<JoinHandle<io::Result<Recording>>>,
+    thread: Option<JoinHandle<Recording>>,
 }
 
 /// Row buffers the recorder has emptied, for the control loop to fill again. A tick's rows
@@ -99,26 +107,22 @@ type SpareRows = Arc<Mutex<Vec<Vec<RowRecord>>>>;
 const SPARE_ROWS_MAX: usize = 64;
 
 impl Recorder {
-    /// Starts the thread, writing into `trace` (closed at the end) and `summary_path`.
+    /// Starts the thread, writing into `trace` (closed at the end) and `summary_path`,
+    /// releasing `ballast` at the first "no space left".
     pub fn start(
         trace: Box<dyn TraceSink + Send>,
         summary_path: PathBuf,
         vehicles: usize,
         metrics: MetricsAccumulator,
         summary: SummaryBuilder,
+        ballast: Option<Ballast>,
     ) -> io::Result<Recorder> {
         let (tx, rx) = mpsc::channel();
         let spare = SpareRows::default();
         let thread_spare = spare.clone();
         let thread = std::thread::Builder::new().name("formation-recorder".into()).spawn(move || {
-            let state = RecorderState::new(trace, metrics, vehicles);
-            let recording = record(rx, thread_spare, state, summary, &summary_path);
-            // Said when it happens, not only when the flight ends: the flight goes on, the
-            // ticks queued from now on are dropped.
-            if let Err(error) = &recording {
-                tracing::error!("{}: {error}; no more ticks are recorded", summary_path.display());
-            }
-            recording
+            let state = RecorderState::new(trace, metrics, vehicles, ballast, summary_path);
+            record(rx, thread_spare, state, summary)
         })?;
         Ok(Recorder { tx, spare, thread: Some(thread) })
     }
@@ -132,7 +136,7 @@ impl Recorder {
     pub fn finish(mut self) -> io::Result<Recording> {
         let _ = self.tx.send(Message::Finish);
         match self.thread.take() {
-            Some(thread) => thread.join().map_err(|_| io::Error::other("the recorder thread panicked"))?,
+            Some(thread) => thread.join().map_err(|_| io::Error::other("the recorder thread panicked")),
             None => Err(io::Error::other("the recorder has already finished")),
         }
     }
@@ -169,7 +173,7 @@ impl RecordSender {
     }
 }
 
-fn write_summary(path: &PathBuf, summary: &Summary) -> io::Result<()> {
+fn write_summary(path: &Path, summary: &Summary) -> io::Result<()> {
     // Write then rename: a reader (or a kill) never sees half a file.
     let temporary = path.with_extension("json.tmp");
     let text = serde_json::to_string_pretty(summary).map_err(io::Error::other)? + "\n";
@@ -186,10 +190,19 @@ struct RecorderState {
     vehicles: usize,
     positions: Vec<Vector3<f64>>,
     finals: Vec<Vector3<f64>>,
+    ballast: Option<Ballast>,
+    summary_path: PathBuf,
+    summary_error: Option<String>,
 }
 
 impl RecorderState {
-    fn new(trace: Box<dyn TraceSink + Send>, metrics: MetricsAccumulator, vehicles: usize) -> Self {
+    fn new(
+        trace: Box<dyn TraceSink + Send>,
+        metrics: MetricsAccumulator,
+        vehicles: usize,
+        ballast: Option<Ballast>,
+        summary_path: PathBuf,
+    ) -> Self {
         Self {
             trace: Some(trace),
             trace_error: None,
@@ -198,6 +211,37 @@ impl RecorderState {
             vehicles,
             positions: vec![Vector3::zeros(); vehicles],
             finals: vec![Vector3::zeros(); vehicles],
+            ballast,
+            summary_path,
+            summary_error: None,
+        }
+    }
+
+    /// Releases the reserve when `error` is a full disk; true when space was freed now.
+    fn free_space_on(&self, error: &io::Error) -> bool {
+        self.ballast.as_ref().is_some_and(|b| b.release_on(error))
+    }
+
+    /// Writes `summary.json`, once more after freeing the reserve on a full disk; a failure is
+    /// reported when it first happens and kept for the recording.
+    fn save_summary(&mut self, summary: &Summary) {
+        let mut written = write_summary(&self.summary_path, summary);
+        if let Err(error) = &written {
+            if self.free_space_on(error) {
+                written = write_summary(&self.summary_path, summary);
+            }
+        }
+        match written {
+            Ok(()) => self.summary_error = None,
+            Err(error) => {
+                if self.summary_error.is_none() {
+                    tracing::error!(
+                        "{}: {error}; the flight goes on, tried again every second",
+                        self.summary_path.display()
+                    );
+                }
+                self.summary_error = Some(format!("{}: {error}", self.summary_path.display()));
+            }
         }
     }
 
@@ -244,14 +288,28 @@ impl RecorderState {
         }
     }
 
-    /// Reports a trace failure once, closes what can be closed, and writes no more rows.
+    /// Reports a trace failure once, closes what can be closed (after freeing the reserve on
+    /// a full disk), and writes no more rows.
     fn stop_trace(&mut self, error: io::Error) {
         tracing::error!("writing the trace failed: {error}; the flight goes on, unrecorded from here");
+        self.free_space_on(&error);
+        let first = error.to_string();
+        let mut message = first.clone();
         if let Some(mut trace) = self.trace.take() {
             self.rows = trace.rows();
-            let _ = trace.close();
+            match trace.close() {
+                Ok(()) => message.push_str(&format!("; closed after {} rows", self.rows)),
+                Err(close) => {
+                    tracing::error!("closing the trace after its failure failed too: {close}");
+                    message.push_str("; it could not be closed either");
+                    if close.to_string() != first {
+                        message.push_str(&format!(" ({close})"));
+                    }
+                    message.push_str(": a Parquet trace then has no footer and cannot be read");
+                }
+            }
         }
-        self.trace_error = Some(error.to_string());
+        self.trace_error = Some(message);
     }
 
     /// Closes the trace and returns the recording.
@@ -265,12 +323,14 @@ impl RecorderState {
         }
         let run = self.metrics.finish();
         let summary = summary(&run, &self.finals);
+        self.save_summary(&summary);
         Recording {
             metrics: run,
             final_positions_m: self.finals,
             summary,
             rows: self.rows,
             trace_error: self.trace_error,
+            summary_error: self.summary_error,
         }
     }
 }
@@ -280,19 +340,14 @@ fn record(
     spare: SpareRows,
     mut state: RecorderState,
     summary: SummaryBuilder,
-    summary_path: &PathBuf,
-) -> io::Result<Recording> {
+) -> Recording {
     let mut last_flush = Instant::now();
     loop {
         loop {
             let tick = match rx.try_recv() {
                 Ok(Message::Tick(tick)) => tick,
                 Err(TryRecvError::Empty) => break,
-                Ok(Message::Finish) | Err(TryRecvError::Disconnected) => {
-                    let recording = state.finish(&summary);
-                    write_summary(summary_path, &recording.summary)?;
-                    return Ok(recording);
-                }
+                Ok(Message::Finish) | Err(TryRecvError::Disconnected) => return state.finish(&summary),
             };
             state.tick(&tick);
             let mut rows = tick.rows;
@@ -305,7 +360,8 @@ fn record(
         if last_flush.elapsed() >= FLUSH_PERIOD {
             last_flush = Instant::now();
             state.flush_trace();
-            write_summary(summary_path, &summary(&state.metrics.finish(), &state.finals))?;
+            let now = summary(&state.metrics.finish(), &state.finals);
+            state.save_summary(&now);
         }
         std::thread::sleep(BATCH_PERIOD);
     }
@@ -345,7 +401,8 @@ mod tests {
         let summary: SummaryBuilder =
             Box::new(|_, _| serde_json::from_str(r#"{"t2_s": 3, "pairs": []}"#).expect("summary"));
         let metrics = MetricsAccumulator::new(2, Vec::new(), 3.0);
-        let recorder = Recorder::start(Box::new(trace), dir.join("summary.json"), 2, metrics, summary).expect("starts");
+        let recorder =
+            Recorder::start(Box::new(trace), dir.join("summary.json"), 2, metrics, summary, None).expect("starts");
         let sender = recorder.sender();
         let ticks: u32 = 20_000;
         for k in 0..ticks {

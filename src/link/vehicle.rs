@@ -9,7 +9,7 @@
 //! Dropping the last clone of a [`VehicleLink`] aborts its tasks.
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -93,6 +93,8 @@ pub(super) struct LinkShared {
     pub(super) command_serial: AtomicU64,
     /// `ts1` (ns) of our last TIMESYNC requests, which an answer must echo.
     pub(super) timesync_sent: Mutex<[i64; TIMESYNC_OUTSTANDING]>,
+    /// The slot of `timesync_sent` the next request takes.
+    timesync_slot: AtomicUsize,
     /// Signs what the link sends (link id: the vehicle's system id); held from the first
     /// timestamp of a datagram until it is on the socket, so the timestamps reach the vehicle
     /// in the order they were given whichever thread sends.
@@ -159,6 +161,7 @@ impl VehicleLink {
             ack_waiter: Mutex::new(None),
             command_serial: AtomicU64::new(0),
             timesync_sent: Mutex::new([i64::MIN; TIMESYNC_OUTSTANDING]),
+            timesync_slot: AtomicUsize::new(0),
             signer,
             verifier,
         });
@@ -253,6 +256,12 @@ impl VehicleLink {
         all_sent
     }
 
+    /// Sends one TIMESYNC request now, besides the periodic ones (the preflight measures the
+    /// round trip more often than once a second); the answer lands in the link's counters.
+    pub fn request_timesync(&self) -> bool {
+        self.shared.send_timesync_request(&mut Vec::with_capacity(32))
+    }
+
     /// The loop delay estimate, µs, less the companion's own holding of a sample.
     pub fn delay_estimate_us(&self) -> Option<u64> {
         lock(&self.shared.state).delay.estimate_us()
@@ -311,6 +320,14 @@ impl LinkShared {
         ok
     }
 
+    /// A TIMESYNC request stamped now, remembered so that its answer can be matched.
+    fn send_timesync_request(&self, scratch: &mut Vec<u8>) -> bool {
+        let now_ns = self.clock.ns(Instant::now()).max(1);
+        let slot = self.timesync_slot.fetch_add(1, Ordering::Relaxed) % TIMESYNC_OUTSTANDING;
+        lock(&self.timesync_sent)[slot] = now_ns;
+        self.send(scratch, &[codec::timesync_request(self.config.vehicle_id, now_ns)], None)
+    }
+
     /// Encodes `messages` into `scratch` (cleared first), each with the link's next sequence
     /// number, signed as sent at `now` when there is a `signer`; `frames` gets each frame's
     /// byte range. Returns the largest timestamp lead (10 µs units) when signed.
@@ -360,12 +377,8 @@ async fn timesync_loop(shared: Arc<LinkShared>) {
     let mut interval = tokio::time::interval(shared.config.timesync_period);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut scratch = Vec::with_capacity(32);
-    let mut slot = 0;
     loop {
         interval.tick().await;
-        let now_ns = shared.clock.ns(Instant::now()).max(1);
-        lock(&shared.timesync_sent)[slot] = now_ns;
-        slot = (slot + 1) % TIMESYNC_OUTSTANDING;
-        shared.send(&mut scratch, &[codec::timesync_request(shared.config.vehicle_id, now_ns)], None);
+        shared.send_timesync_request(&mut scratch);
     }
 }

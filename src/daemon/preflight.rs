@@ -1,0 +1,335 @@
+//! The checks before arming that are not about the vehicles' poses, pure and unit-tested:
+//! each link's TIMESYNC round trip and telemetry loss against what the flown law tolerates at
+//! the flown rate (the measured map of MATH.md section 9), and the free space of the output
+//! directory's file system against the recording's estimated size. The shell
+//! (`super::flight`) measures; these functions decide and word the refusals.
+
+use crate::guidance::GuidanceMode;
+use crate::mission::{Mission, OnComplete};
+use crate::record::TraceFormat;
+
+/// The round trip `law` tolerates when the mission sets no `safety.max_round_trip_ms`, ms:
+/// the continuous `gsmc` chatters beyond about 1 ms each way, `discrete-gsmc` holds
+/// millimetres up to 10 ms each way and is bounded at twice that (MATH.md section 9).
+pub fn default_max_round_trip_ms(law: GuidanceMode) -> f64 {
+    match law {
+        GuidanceMode::Gsmc => 2.0,
+        GuidanceMode::DiscreteGsmc | GuidanceMode::PdOnly => 40.0,
+    }
+}
+
+/// The slowest guidance rate `law` is flown at over a real link, Hz (`None`: any): `gsmc`
+/// chatters below about 250 Hz, `discrete-gsmc` was measured from 50 Hz.
+pub fn min_rate_hz(law: GuidanceMode) -> Option<f64> {
+    match law {
+        GuidanceMode::Gsmc => Some(250.0),
+        GuidanceMode::DiscreteGsmc => Some(50.0),
+        GuidanceMode::PdOnly => None,
+    }
+}
+
+/// What a link must show before arming.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkBounds {
+    /// The law flown.
+    pub law: GuidanceMode,
+    /// The guidance rate, Hz.
+    pub rate_hz: f64,
+    /// `safety.max_round_trip_ms`, else [`default_max_round_trip_ms`].
+    pub max_round_trip_ms: f64,
+    /// `safety.max_loss_fraction`.
+    pub max_loss_fraction: f64,
+}
+
+impl LinkBounds {
+    /// The mission's bounds for `law` at `rate_hz`.
+    pub fn new(mission: &Mission, law: GuidanceMode, rate_hz: f64) -> LinkBounds {
+        LinkBounds {
+            law,
+            rate_hz,
+            max_round_trip_ms: mission.safety.max_round_trip_ms.unwrap_or_else(|| default_max_round_trip_ms(law)),
+            max_loss_fraction: mission.safety.max_loss_fraction,
+        }
+    }
+
+    /// What to do about a link too slow or too lossy for this law.
+    fn advice(&self) -> &'static str {
+        match self.law {
+            GuidanceMode::Gsmc => {
+                "fly with guidance.law = \"discrete-gsmc\" (or --guidance discrete-gsmc), which holds millimetres up to 10 ms each way, or over a faster link"
+            }
+            GuidanceMode::DiscreteGsmc | GuidanceMode::PdOnly => {
+                "fly over a faster, cleaner link (discrete-gsmc was measured to hold millimetres up to 10 ms each way and 5 % loss)"
+            }
+        }
+    }
+}
+
+/// One link as measured over the preflight window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkFigures {
+    /// The vehicle's system id.
+    pub vehicle: u8,
+    /// The TIMESYNC round trips answered in the window, ms.
+    pub round_trips_ms: Vec<f64>,
+    /// Frames from the vehicle's autopilot received in the window.
+    pub received: u64,
+    /// Frames missing from its sequence in the window.
+    pub lost: u64,
+    /// The window's length, s.
+    pub window_s: f64,
+}
+
+impl LinkFigures {
+    /// The median round trip, ms (robust to one answer delayed by a stalled machine).
+    pub fn round_trip_ms(&self) -> Option<f64> {
+        let mut sorted: Vec<f64> = self.round_trips_ms.iter().copied().filter(|r| r.is_finite()).collect();
+        if sorted.is_empty() {
+            return None;
+        }
+        sorted.sort_by(f64::total_cmp);
+        Some(sorted[sorted.len() / 2])
+    }
+
+    /// Lost / (received + lost), 0 when nothing was expected.
+    pub fn loss_fraction(&self) -> f64 {
+        let total = self.received + self.lost;
+        if total == 0 {
+            0.0
+        } else {
+            self.lost as f64 / total as f64
+        }
+    }
+}
+
+/// The guidance rate against what `bounds.law` is flown at, one sentence when it is too slow.
+pub fn check_rate(bounds: &LinkBounds) -> Option<String> {
+    let min_hz = min_rate_hz(bounds.law)?;
+    (bounds.rate_hz < min_hz).then(|| {
+        format!(
+            "the guidance rate {} Hz is below the {min_hz} Hz that guidance.law = \"{}\" needs; {}",
+            bounds.rate_hz,
+            bounds.law,
+            match bounds.law {
+                GuidanceMode::Gsmc => "fly with guidance.law = \"discrete-gsmc\" or at 250 Hz or more",
+                _ => "fly at a higher rate",
+            }
+        )
+    })
+}
+
+/// One link's figures against `bounds`: every problem, one sentence each naming the vehicle,
+/// the figure, the bound, the law and what to do.
+pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
+    let vehicle = figures.vehicle;
+    let law = bounds.law;
+    let mut problems = Vec::new();
+    if figures.received == 0 {
+        problems.push(format!("vehicle {vehicle} sent no telemetry in the {:.1} s preflight", figures.window_s));
+    }
+    match figures.round_trip_ms() {
+        None => problems.push(format!(
+            "vehicle {vehicle} answered no TIMESYNC request in the {:.1} s preflight: its round trip cannot be measured",
+            figures.window_s
+        )),
+        Some(rtt_ms) if rtt_ms > bounds.max_round_trip_ms => problems.push(format!(
+            "vehicle {vehicle}: TIMESYNC round trip {rtt_ms:.2} ms (median of {}) exceeds safety.max_round_trip_ms = {} ms for guidance.law = \"{law}\" at {} Hz; {}",
+            figures.round_trips_ms.len(),
+            bounds.max_round_trip_ms,
+            bounds.rate_hz,
+            bounds.advice()
+        )),
+        Some(_) => {}
+    }
+    let loss = figures.loss_fraction();
+    if loss > bounds.max_loss_fraction {
+        problems.push(format!(
+            "vehicle {vehicle}: telemetry loss {:.1} % ({} of {} frames) exceeds safety.max_loss_fraction = {} for guidance.law = \"{law}\"; {}",
+            loss * 100.0,
+            figures.lost,
+            figures.received + figures.lost,
+            bounds.max_loss_fraction,
+            bounds.advice()
+        ));
+    }
+    problems
+}
+
+/// Bytes of one trace row of `format`, measured on the paper's mission in lockstep
+/// (`fly --lockstep`, 42 000 rows): CSV 651 B, Parquet (zstd) 91 B at 1 kHz and 98 B at 250 Hz.
+pub fn trace_row_bytes(format: TraceFormat) -> u64 {
+    match format {
+        TraceFormat::Csv => 660,
+        TraceFormat::Parquet => 100,
+    }
+}
+
+/// Bytes of `flight.tlog` per vehicle and guidance tick (ODOMETRY in, the setpoints out, each
+/// with its stamp), and per vehicle and second (heartbeats, TIMESYNC, the setpoint report at
+/// up to 50 Hz): fitted to the paper's mission flown in lockstep at 1 kHz (24.0 MB, 20 322
+/// ticks of 3 vehicles) and 250 Hz (6.41 MB, 5 097 ticks): 385 B a tick, 8.6 kB a second.
+pub const TLOG_BYTES_PER_TICK: u64 = 390;
+/// See [`TLOG_BYTES_PER_TICK`].
+pub const TLOG_BYTES_PER_SECOND: u64 = 9_000;
+
+/// The lifecycle around the mission (discovery, handshake, preflight, hold stream, Offboard,
+/// arming), s: 6.3 s in lockstep, more in real time.
+const LIFECYCLE_S: f64 = 10.0;
+
+/// How much the recording of a flight takes, estimated from the measured per-row and per-tick
+/// figures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordingEstimate {
+    /// The trace, bytes.
+    pub trace_bytes: u64,
+    /// `flight.tlog`, bytes.
+    pub tlog_bytes: u64,
+    /// The space held back for the end of the recording, bytes.
+    pub ballast_bytes: u64,
+}
+
+impl RecordingEstimate {
+    /// Everything the flight writes.
+    pub fn total_bytes(&self) -> u64 {
+        self.trace_bytes + self.tlog_bytes + self.ballast_bytes
+    }
+}
+
+/// The recording of `mission` flown at `rate_hz`, its trace at `trace_rate_hz` (`None`: every
+/// tick) in `format`.
+pub fn estimate_recording(
+    mission: &Mission,
+    rate_hz: f64,
+    trace_rate_hz: Option<f64>,
+    format: TraceFormat,
+    ballast_bytes: u64,
+) -> RecordingEstimate {
+    let vehicles = mission.vehicles.len() as f64;
+    let recorded_s = mission.fly.duration_s + mission.fly.hold_s;
+    let landing_s = match mission.fly.on_complete {
+        OnComplete::Land => mission.formation.final_position_m.z.abs() / super::flight::LAND_SPEED_MPS,
+        OnComplete::Hold => 0.0,
+    };
+    let flight_s = recorded_s + landing_s + LIFECYCLE_S + mission.safety.preflight_s;
+    let rows = vehicles * recorded_s * trace_rate_hz.unwrap_or(rate_hz);
+    let tlog = vehicles * flight_s * (rate_hz * TLOG_BYTES_PER_TICK as f64 + TLOG_BYTES_PER_SECOND as f64);
+    RecordingEstimate {
+        trace_bytes: (rows * trace_row_bytes(format) as f64).ceil() as u64,
+        tlog_bytes: tlog.ceil() as u64,
+        ballast_bytes,
+    }
+}
+
+/// Free space is refused below this many times the estimate.
+pub const DISK_MARGIN: u64 = 2;
+
+/// The free bytes of the file system of `path` against the estimate, one sentence when it is
+/// short.
+pub fn check_disk(path: &std::path::Path, free_bytes: u64, estimate: &RecordingEstimate) -> Option<String> {
+    let needed = estimate.total_bytes().saturating_mul(DISK_MARGIN);
+    (free_bytes < needed).then(|| {
+        format!(
+            "{} has {free_bytes} bytes free; the recording needs about {} bytes (trace {}, flight.tlog {}, reserve {}) and {DISK_MARGIN}× that, {needed} bytes, is required: free some space or record elsewhere (--out)",
+            path.display(),
+            estimate.total_bytes(),
+            estimate.trace_bytes,
+            estimate.tlog_bytes,
+            estimate.ballast_bytes
+        )
+    })
+}
+
+/// The bytes an unprivileged writer may still use on the file system of `path`.
+pub fn free_bytes(path: &std::path::Path) -> std::io::Result<u64> {
+    let stat = nix::sys::statvfs::statvfs(path).map_err(std::io::Error::from)?;
+    // Both are u64 on 64-bit Linux, narrower elsewhere.
+    #[allow(clippy::unnecessary_cast)]
+    let (blocks, block_bytes) = (stat.blocks_available() as u64, stat.fragment_size() as u64);
+    Ok(blocks.saturating_mul(block_bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mission() -> Mission {
+        Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
+    }
+
+    fn figures(round_trips_ms: &[f64], received: u64, lost: u64) -> LinkFigures {
+        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), received, lost, window_s: 2.0 }
+    }
+
+    #[test]
+    fn the_default_round_trip_bound_is_the_laws() {
+        let m = mission();
+        assert_eq!(LinkBounds::new(&m, GuidanceMode::Gsmc, 1000.0).max_round_trip_ms, 2.0);
+        assert_eq!(LinkBounds::new(&m, GuidanceMode::DiscreteGsmc, 1000.0).max_round_trip_ms, 40.0);
+        assert_eq!(LinkBounds::new(&m, GuidanceMode::DiscreteGsmc, 1000.0).max_loss_fraction, 0.10);
+    }
+
+    #[test]
+    fn a_slow_link_is_refused_for_gsmc_and_the_remedy_named() {
+        let bounds = LinkBounds::new(&mission(), GuidanceMode::Gsmc, 1000.0);
+        let problems = check_link(&figures(&[40.2, 41.0, 39.9], 2000, 0), &bounds);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        let p = &problems[0];
+        assert!(p.starts_with("vehicle 2: TIMESYNC round trip 40.20 ms"), "{p}");
+        assert!(p.contains("safety.max_round_trip_ms = 2 ms") && p.contains("\"gsmc\" at 1000 Hz"), "{p}");
+        assert!(p.contains("guidance.law = \"discrete-gsmc\""), "{p}");
+        let discrete = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 1000.0);
+        assert!(
+            check_link(&figures(&[39.0, 39.5, 80.0], 2000, 0), &discrete).is_empty(),
+            "the median, not one outlier"
+        );
+    }
+
+    #[test]
+    fn loss_silence_and_no_timesync_are_refused() {
+        let bounds = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 100.0);
+        let lossy = check_link(&figures(&[1.0], 150, 50), &bounds);
+        assert_eq!(lossy.len(), 1);
+        assert!(lossy[0].contains("telemetry loss 25.0 % (50 of 200 frames)") && lossy[0].contains("0.1"), "{lossy:?}");
+        let silent = check_link(&figures(&[], 0, 0), &bounds);
+        assert_eq!(silent.len(), 2, "{silent:?}");
+        assert!(silent[1].contains("answered no TIMESYNC request"), "{silent:?}");
+    }
+
+    #[test]
+    fn gsmc_below_250_hz_is_refused() {
+        let m = mission();
+        assert!(check_rate(&LinkBounds::new(&m, GuidanceMode::Gsmc, 250.0)).is_none());
+        let slow = check_rate(&LinkBounds::new(&m, GuidanceMode::Gsmc, 100.0)).unwrap();
+        assert!(slow.contains("100 Hz") && slow.contains("discrete-gsmc"), "{slow}");
+        assert!(check_rate(&LinkBounds::new(&m, GuidanceMode::DiscreteGsmc, 50.0)).is_none());
+        assert!(check_rate(&LinkBounds::new(&m, GuidanceMode::PdOnly, 1.0)).is_none());
+    }
+
+    #[test]
+    fn the_estimate_scales_with_vehicles_rate_and_format() {
+        let m = mission();
+        let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, 0);
+        // 3 vehicles × 14 s × 1000 Hz rows; the tlog over 14 + 10 + 2 s.
+        assert_eq!(csv.trace_bytes, 42_000 * 660);
+        assert_eq!(csv.tlog_bytes, 3 * 26 * (1000 * 390 + 9000));
+        let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, 4 << 20);
+        assert_eq!(parquet.trace_bytes, 4_200 * 100);
+        assert_eq!(parquet.total_bytes(), parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));
+    }
+
+    #[test]
+    fn short_free_space_is_refused_with_the_path_and_both_figures() {
+        let estimate = RecordingEstimate { trace_bytes: 600, tlog_bytes: 300, ballast_bytes: 100 };
+        let path = std::path::Path::new("/flights/1");
+        assert!(check_disk(path, 2000, &estimate).is_none());
+        let short = check_disk(path, 1999, &estimate).unwrap();
+        assert!(short.starts_with("/flights/1 has 1999 bytes free") && short.contains("2000 bytes"), "{short}");
+    }
+
+    #[test]
+    fn the_free_space_of_a_real_directory_is_read() {
+        let free = free_bytes(std::path::Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+        assert!(free > 0);
+        assert!(free_bytes(std::path::Path::new("/no/such/directory")).is_err());
+    }
+}
