@@ -79,12 +79,64 @@ pub struct TraceFile {
     writer: FormatWriter,
     decimator: Decimator,
     path: PathBuf,
+    /// A write or flush failed (a full disk, a file-size limit).
+    failed: bool,
 }
 
 enum FormatWriter {
     Csv(TraceWriter<BufWriter<File>>),
     // Boxed: the Arrow writer's state is four times the CSV writer's.
     Parquet(Box<ParquetTraceWriter<File>>),
+    /// A CSV trace closed after a failure, cut back to its last complete row.
+    Cut(CutTrace),
+}
+
+/// What is left of a CSV trace cut after a failure: its row count; it takes no more rows.
+struct CutTrace {
+    rows: u64,
+}
+
+impl TraceSink for CutTrace {
+    fn write(&mut self, _: &TraceRow<'_>) -> io::Result<()> {
+        Err(io::Error::other("the trace was closed after a write failed"))
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+
+    fn close(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+
+    fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
+/// Cuts the file at `path` after its last newline, so a reader sees whole lines only (a
+/// failed write may have left part of one), and returns its number of lines. Rows are under
+/// 1 kB, so the last newline is in the last 64 KiB, or the file holds no whole line.
+fn cut_to_last_line(path: &Path) -> io::Result<u64> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = std::fs::OpenOptions::new().read(true).write(true).open(path)?;
+    let len = file.metadata()?.len();
+    let start = len.saturating_sub(1 << 16);
+    file.seek(SeekFrom::Start(start))?;
+    let mut tail = Vec::new();
+    file.read_to_end(&mut tail)?;
+    let keep = tail.iter().rposition(|b| *b == b'\n').map_or(0, |at| start + at as u64 + 1);
+    file.set_len(keep)?;
+    file.seek(SeekFrom::Start(0))?;
+    let mut lines = 0;
+    let mut block = vec![0u8; 1 << 16];
+    loop {
+        let n = file.read(&mut block)?;
+        if n == 0 {
+            return Ok(lines);
+        }
+        lines += block[..n].iter().filter(|b| **b == b'\n').count() as u64;
+    }
 }
 
 impl TraceFile {
@@ -103,7 +155,7 @@ impl TraceFile {
                 FormatWriter::Parquet(Box::new(ParquetTraceWriter::new(file, metadata, settings.wrench)?))
             }
         };
-        Ok(TraceFile { writer, decimator: Decimator::new(settings.rate_hz), path })
+        Ok(TraceFile { writer, decimator: Decimator::new(settings.rate_hz), path, failed: false })
     }
 
     /// The file being written.
@@ -115,30 +167,61 @@ impl TraceFile {
         match &mut self.writer {
             FormatWriter::Csv(csv) => csv,
             FormatWriter::Parquet(parquet) => parquet.as_mut(),
+            FormatWriter::Cut(cut) => cut,
         }
+    }
+
+    /// Marks the trace failed when `result` is an error.
+    fn note(&mut self, result: io::Result<()>) -> io::Result<()> {
+        self.failed |= result.is_err();
+        result
+    }
+
+    /// A CSV trace that failed: what could not be written is dropped (never flushed later,
+    /// mid-line) and the file cut back to its last complete row; its rows are then those in
+    /// the file.
+    fn cut_csv(&mut self) -> io::Result<()> {
+        if !matches!(self.writer, FormatWriter::Csv(_)) {
+            return Ok(());
+        }
+        let rows = self.rows();
+        if let FormatWriter::Csv(csv) = std::mem::replace(&mut self.writer, FormatWriter::Cut(CutTrace { rows })) {
+            let (_file, _unwritten) = csv.into_inner().into_parts();
+            let lines = cut_to_last_line(&self.path)?;
+            // Less the header.
+            self.writer = FormatWriter::Cut(CutTrace { rows: lines.saturating_sub(1) });
+        }
+        Ok(())
     }
 }
 
 impl TraceSink for TraceFile {
     fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
         if self.decimator.keep(row.t_s) {
-            self.sink().write(row)?;
+            let written = self.sink().write(row);
+            self.note(written)?;
         }
         Ok(())
     }
 
     fn flush(&mut self) -> io::Result<()> {
-        self.sink().flush()
+        let flushed = self.sink().flush();
+        self.note(flushed)
     }
 
     fn close(&mut self) -> io::Result<()> {
-        self.sink().close()
+        let closed = self.sink().close();
+        if self.failed || closed.is_err() {
+            self.cut_csv()?;
+        }
+        closed
     }
 
     fn rows(&self) -> u64 {
         match &self.writer {
             FormatWriter::Csv(csv) => csv.rows(),
             FormatWriter::Parquet(parquet) => parquet.rows(),
+            FormatWriter::Cut(cut) => cut.rows,
         }
     }
 }
@@ -261,6 +344,11 @@ impl<W: Write> TraceWriter<W> {
     /// Flushes buffered rows to the underlying writer (so what was recorded is on disk).
     pub fn flush(&mut self) -> io::Result<()> {
         self.out.flush()
+    }
+
+    /// The writer, as it is (nothing flushed).
+    pub fn into_inner(self) -> W {
+        self.out
     }
 
     /// Flushes and returns the writer.
@@ -411,6 +499,22 @@ mod format_tests {
         let mut decimator = Decimator::new(Some(300.0));
         let kept: Vec<u32> = (0..11).filter(|&k| decimator.keep(f64::from(k) * 0.001)).collect();
         assert_eq!(kept, [0, 4, 7, 10]);
+    }
+
+    #[test]
+    fn a_failed_csv_trace_is_cut_to_its_last_complete_row() {
+        let dir = std::env::temp_dir().join(format!("formation-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("trace.csv");
+        std::fs::write(&path, "t,vehicle\n0,1\n0.001,1\n0.002,").unwrap();
+        assert_eq!(cut_to_last_line(&path).unwrap(), 3);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "t,vehicle\n0,1\n0.001,1\n");
+        cut_to_last_line(&path).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "t,vehicle\n0,1\n0.001,1\n", "whole lines stay");
+        std::fs::write(&path, "t,veh").unwrap();
+        assert_eq!(cut_to_last_line(&path).unwrap(), 0);
+        assert_eq!(std::fs::read(&path).unwrap(), b"");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -386,7 +386,7 @@ impl Flight {
                 "preflight: TIMESYNC round trip {} over {} answers, telemetry loss {:.2} % (bounds {} ms, {} for {} at {} Hz)",
                 figures.round_trip_ms().map_or("-".to_owned(), |r| format!("{r:.2} ms")),
                 figures.round_trips_ms.len(),
-                figures.loss_fraction() * 100.0,
+                figures.sequence.loss_fraction() * 100.0,
                 bounds.max_round_trip_ms,
                 bounds.max_loss_fraction,
                 bounds.law,
@@ -430,14 +430,8 @@ impl Flight {
             .zip(start)
             .zip(round_trips_ms)
             .map(|((link, before), round_trips_ms)| {
-                let after = counters(link).autopilot_sequence;
-                LinkFigures {
-                    vehicle: link.vehicle_id(),
-                    round_trips_ms,
-                    received: after.received.saturating_sub(before.autopilot_sequence.received),
-                    lost: after.lost.saturating_sub(before.autopilot_sequence.lost),
-                    window_s,
-                }
+                let sequence = counters(link).autopilot_sequence.since(&before.autopilot_sequence);
+                LinkFigures { vehicle: link.vehicle_id(), round_trips_ms, sequence, window_s }
             })
             .collect()
     }

@@ -5,6 +5,7 @@
 //! (`super::flight`) measures; these functions decide and word the refusals.
 
 use crate::guidance::GuidanceMode;
+use crate::link::stats::SequenceTracker;
 use crate::mission::{Mission, OnComplete};
 use crate::record::TraceFormat;
 
@@ -72,10 +73,9 @@ pub struct LinkFigures {
     pub vehicle: u8,
     /// The TIMESYNC round trips answered in the window, ms.
     pub round_trips_ms: Vec<f64>,
-    /// Frames from the vehicle's autopilot received in the window.
-    pub received: u64,
-    /// Frames missing from its sequence in the window.
-    pub lost: u64,
+    /// Frames from the vehicle's autopilot received and missing from its sequence in the
+    /// window.
+    pub sequence: SequenceTracker,
     /// The window's length, s.
     pub window_s: f64,
 }
@@ -89,16 +89,6 @@ impl LinkFigures {
         }
         sorted.sort_by(f64::total_cmp);
         Some(sorted[sorted.len() / 2])
-    }
-
-    /// Lost / (received + lost), 0 when nothing was expected.
-    pub fn loss_fraction(&self) -> f64 {
-        let total = self.received + self.lost;
-        if total == 0 {
-            0.0
-        } else {
-            self.lost as f64 / total as f64
-        }
     }
 }
 
@@ -124,7 +114,8 @@ pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
     let vehicle = figures.vehicle;
     let law = bounds.law;
     let mut problems = Vec::new();
-    if figures.received == 0 {
+    let sequence = figures.sequence;
+    if sequence.received == 0 {
         problems.push(format!("vehicle {vehicle} sent no telemetry in the {:.1} s preflight", figures.window_s));
     }
     match figures.round_trip_ms() {
@@ -141,13 +132,13 @@ pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
         )),
         Some(_) => {}
     }
-    let loss = figures.loss_fraction();
+    let loss = sequence.loss_fraction();
     if loss > bounds.max_loss_fraction {
         problems.push(format!(
             "vehicle {vehicle}: telemetry loss {:.1} % ({} of {} frames) exceeds safety.max_loss_fraction = {} for guidance.law = \"{law}\"; {}",
             loss * 100.0,
-            figures.lost,
-            figures.received + figures.lost,
+            sequence.lost,
+            sequence.received + sequence.lost,
             bounds.max_loss_fraction,
             bounds.advice()
         ));
@@ -256,8 +247,15 @@ mod tests {
         Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
     }
 
-    fn figures(round_trips_ms: &[f64], received: u64, lost: u64) -> LinkFigures {
-        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), received, lost, window_s: 2.0 }
+    /// A link whose autopilot's frames came with sequence gaps of `gaps[k]`.
+    fn figures(round_trips_ms: &[f64], gaps: &[u8]) -> LinkFigures {
+        let mut sequence = SequenceTracker::default();
+        let mut seq = 0u8;
+        for gap in gaps {
+            seq = seq.wrapping_add(1 + gap);
+            sequence.record(seq);
+        }
+        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), sequence, window_s: 2.0 }
     }
 
     #[test]
@@ -271,7 +269,7 @@ mod tests {
     #[test]
     fn a_slow_link_is_refused_for_gsmc_and_the_remedy_named() {
         let bounds = LinkBounds::new(&mission(), GuidanceMode::Gsmc, 1000.0);
-        let problems = check_link(&figures(&[40.2, 41.0, 39.9], 2000, 0), &bounds);
+        let problems = check_link(&figures(&[40.2, 41.0, 39.9], &[0; 2000]), &bounds);
         assert_eq!(problems.len(), 1, "{problems:?}");
         let p = &problems[0];
         assert!(p.starts_with("vehicle 2: TIMESYNC round trip 40.20 ms"), "{p}");
@@ -279,7 +277,7 @@ mod tests {
         assert!(p.contains("guidance.law = \"discrete-gsmc\""), "{p}");
         let discrete = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 1000.0);
         assert!(
-            check_link(&figures(&[39.0, 39.5, 80.0], 2000, 0), &discrete).is_empty(),
+            check_link(&figures(&[39.0, 39.5, 80.0], &[0; 2000]), &discrete).is_empty(),
             "the median, not one outlier"
         );
     }
@@ -287,10 +285,12 @@ mod tests {
     #[test]
     fn loss_silence_and_no_timesync_are_refused() {
         let bounds = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 100.0);
-        let lossy = check_link(&figures(&[1.0], 150, 50), &bounds);
+        // 150 frames, every third after a gap of one: 50 lost of 200.
+        let gaps: Vec<u8> = (0..150).map(|k| u8::from(k % 3 == 2)).collect();
+        let lossy = check_link(&figures(&[1.0], &gaps), &bounds);
         assert_eq!(lossy.len(), 1);
         assert!(lossy[0].contains("telemetry loss 25.0 % (50 of 200 frames)") && lossy[0].contains("0.1"), "{lossy:?}");
-        let silent = check_link(&figures(&[], 0, 0), &bounds);
+        let silent = check_link(&figures(&[], &[]), &bounds);
         assert_eq!(silent.len(), 2, "{silent:?}");
         assert!(silent[1].contains("answered no TIMESYNC request"), "{silent:?}");
     }

@@ -35,6 +35,9 @@ pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 /// each wake-up can preempt the control thread on a small machine; polling wakes it 50 times.
 pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
+/// What a trace that could not be closed holds, for the recording's problems.
+const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, a CSV trace keeps its whole rows";
+
 /// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]
 pub struct RowRecord {
@@ -296,16 +299,18 @@ impl RecorderState {
         let first = error.to_string();
         let mut message = first.clone();
         if let Some(mut trace) = self.trace.take() {
+            let closed = trace.close();
+            // After the close: a CSV trace cut back to whole rows counts those.
             self.rows = trace.rows();
-            match trace.close() {
-                Ok(()) => message.push_str(&format!("; closed after {} rows", self.rows)),
+            match closed {
+                Ok(()) => message.push_str(&format!("; closed with {} rows", self.rows)),
                 Err(close) => {
                     tracing::error!("closing the trace after its failure failed too: {close}");
                     message.push_str("; it could not be closed either");
                     if close.to_string() != first {
                         message.push_str(&format!(" ({close})"));
                     }
-                    message.push_str(": a Parquet trace then has no footer and cannot be read");
+                    message.push_str(&format!(": {UNCLOSED}"));
                 }
             }
         }
@@ -315,10 +320,11 @@ impl RecorderState {
     /// Closes the trace and returns the recording.
     fn finish(mut self, summary: &SummaryBuilder) -> Recording {
         if let Some(mut trace) = self.trace.take() {
+            let closed = trace.close();
             self.rows = trace.rows();
-            if let Err(error) = trace.close() {
+            if let Err(error) = closed {
                 tracing::error!("closing the trace failed: {error}");
-                self.trace_error = Some(error.to_string());
+                self.trace_error = Some(format!("{error}; it could not be closed: {UNCLOSED}"));
             }
         }
         let run = self.metrics.finish();

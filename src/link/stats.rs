@@ -28,6 +28,15 @@ impl SequenceTracker {
         self.received += 1;
     }
 
+    /// What was received and lost since `earlier`, a reading of this tracker.
+    pub fn since(&self, earlier: &SequenceTracker) -> SequenceTracker {
+        SequenceTracker {
+            last: self.last,
+            received: self.received.saturating_sub(earlier.received),
+            lost: self.lost.saturating_sub(earlier.lost),
+        }
+    }
+
     /// Lost / (received + lost), 0 before anything was received.
     pub fn loss_fraction(&self) -> f64 {
         let total = self.received + self.lost;
@@ -96,6 +105,19 @@ mod tests {
         }
         assert_eq!((s.received, s.lost), (6, 4));
         assert!((s.loss_fraction() - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn since_counts_what_came_after_an_earlier_reading() {
+        let mut s = SequenceTracker::default();
+        s.record(1);
+        s.record(3);
+        let earlier = s;
+        s.record(4);
+        s.record(7);
+        let window = s.since(&earlier);
+        assert_eq!((window.received, window.lost), (2, 2));
+        assert!((window.loss_fraction() - 0.5).abs() < 1e-12);
     }
 
     #[test]

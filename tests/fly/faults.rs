@@ -11,9 +11,9 @@ use formation_sitl::faults::ScriptedFault;
 
 use crate::common;
 
-/// Vehicle 2's link is down from this simulated time (mid-mission: t = 0 comes 3–4 s after
-/// the SITL starts) for 1 s.
-const DOWN_FROM_S: f64 = 5.0;
+/// Vehicle 2's link is down from this simulated time (mid-mission: t = 0 comes 5–6 s after
+/// the SITL starts, the 2 s preflight included) for 1 s.
+const DOWN_FROM_S: f64 = 7.0;
 
 fn link_down() -> SitlOptions {
     SitlOptions {

@@ -70,13 +70,13 @@ fn start_flying(args: &[&std::ffi::OsStr]) -> (Reap, mpsc::Receiver<String>) {
     (daemon, daemon_err)
 }
 
-#[test]
-fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
-    let _alone = common::alone();
-    let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+/// A `formation sitl MISSION ARGS` process on ephemeral ports; returns it and its vehicles'
+/// addresses, in mission order.
+fn start_sitl(mission_path: &str, args: &[&str]) -> (Reap, Vec<SocketAddr>) {
     let mut sitl = Reap(
         Command::new(BIN)
-            .args(["sitl", mission_path, "--port-base", "0", "--peer-port-base", "0", "--disturbance", "none"])
+            .args(["sitl", mission_path, "--port-base", "0", "--peer-port-base", "0"])
+            .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -89,26 +89,26 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             .expect("the SITL reports its ports");
         addresses.push(line.rsplit(' ').next().unwrap().parse().unwrap());
     }
+    (sitl, addresses)
+}
 
-    // The daemon's mission: the same (the paper's sign(s) law), with the SITL's addresses and
-    // ephemeral local ports. The last setpoint before the kill carries the whole switching
-    // term (|p̄ - p| ≈ 23, MATH.md section 5); the vehicle must not fly it for the second
-    // before its offboard-loss failsafe (the SITL holds its pose once the stream is stale;
-    // tests/stream_cut.rs checks that rule at every tick of this climb, without a clock).
+/// `mission_path` with the SITL's `addresses` and ephemeral local ports, written into `dir`.
+fn daemon_mission(mission_path: &str, addresses: &[SocketAddr], dir: &std::path::Path) -> std::path::PathBuf {
     let mut text = std::fs::read_to_string(mission_path).unwrap();
-    assert!(text.contains("switching = \"sign\""));
     for (k, address) in addresses.iter().enumerate() {
         let id_line = format!("id = {}\n", k + 1);
         text = text.replacen(&id_line, &format!("{id_line}address = \"{address}\"\nlisten = \"127.0.0.1:0\"\n"), 1);
     }
-    let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-kill");
-    std::fs::create_dir_all(&dir).unwrap();
-    let daemon_mission = dir.join("mission.toml");
-    std::fs::write(&daemon_mission, text).unwrap();
-    let (mut daemon, _daemon_err) =
-        start_flying(&[daemon_mission.as_os_str(), "--out".as_ref(), dir.join("run").as_os_str()]);
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join("mission.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
 
-    // The observer: heartbeats at 50 Hz, so a mode change is seen within 20 ms.
+/// A third MAVLink peer of the SITL's vehicles, as a ground station: it asks each for
+/// heartbeats at 50 Hz, so a mode change is seen within 20 ms (ODOMETRY comes at the rate
+/// the daemon asked for).
+fn observer(addresses: &[SocketAddr]) -> UdpSocket {
     let observer = UdpSocket::bind("127.0.0.1:0").unwrap();
     observer.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
     let me = Identity { system_id: 200, component_id: 190 };
@@ -120,17 +120,31 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         codec::encode_into(&mut bytes, me, 1, &codec::command_long(k as u8 + 1, &rate, 0));
         observer.send_to(&bytes, address).unwrap();
     }
+    observer
+}
+
+#[test]
+fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
+    let _alone = common::alone();
+    let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let (mut sitl, addresses) = start_sitl(mission_path, &["--disturbance", "none"]);
+
+    // The daemon's mission: the same (the paper's sign(s) law), with the SITL's addresses and
+    // ephemeral local ports. The last setpoint before the kill carries the whole switching
+    // term (|p̄ - p| ≈ 23, MATH.md section 5); the vehicle must not fly it for the second
+    // before its offboard-loss failsafe (the SITL holds its pose once the stream is stale;
+    // tests/stream_cut.rs checks that rule at every tick of this climb, without a clock).
+    assert!(std::fs::read_to_string(mission_path).unwrap().contains("switching = \"sign\""));
+    let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-kill");
+    let daemon_mission = daemon_mission(mission_path, &addresses, &dir);
+    let (mut daemon, _daemon_err) =
+        start_flying(&[daemon_mission.as_os_str(), "--out".as_ref(), dir.join("run").as_os_str()]);
+
+    let observer = observer(&addresses);
     // Kill it once every vehicle is climbing through 1 m (the mission climbs to 2 m).
     let mut buffer = [0u8; 65_536];
     let mut altitude_m = [f64::NAN; 3];
-    // Every vehicle's altitude, every 25 ms, for the failure message.
-    let mut series: [Vec<(Instant, f64)>; 3] = Default::default();
-    let note = |series: &mut [Vec<(Instant, f64)>; 3], k: usize, z: f64| {
-        let now = Instant::now();
-        if series[k].last().is_none_or(|(last, ..)| now >= *last + Duration::from_millis(25)) {
-            series[k].push((now, z));
-        }
-    };
+    let mut series = Altitudes::default();
     let climbing = Instant::now();
     while !altitude_m.iter().all(|z| *z > 1.0) {
         assert!(climbing.elapsed() < Duration::from_secs(10), "the vehicles did not climb: {altitude_m:?}");
@@ -139,7 +153,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         codec::decode_datagram(&buffer[..n], |frame| {
             if let Ok(Ok(VehicleMessage::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
                 altitude_m[k] = s.state.position_m.z;
-                note(&mut series, k, s.state.position_m.z);
+                series.note(k, s.state.position_m.z);
             }
         });
     }
@@ -161,19 +175,11 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             Ok(Ok(VehicleMessage::Odometry(s))) => {
                 altitude_m[k] = s.state.position_m.z;
                 lowest_m[k] = lowest_m[k].min(s.state.position_m.z);
-                note(&mut series, k, s.state.position_m.z);
+                series.note(k, s.state.position_m.z);
             }
             _ => {}
         });
     }
-    let trajectory = |k: usize| {
-        let since_kill_ms = |at: &Instant| {
-            at.saturating_duration_since(killed).as_secs_f64() * 1e3
-                - killed.saturating_duration_since(*at).as_secs_f64() * 1e3
-        };
-        let recent = series[k].iter().filter(|(at, _)| since_kill_ms(at) > -200.0);
-        recent.map(|(at, z)| format!("{:.0} ms {z:.2}", since_kill_ms(at))).collect::<Vec<_>>().join(", ")
-    };
     for k in 0..3 {
         let after = hold_after[k].unwrap_or_else(|| panic!("vehicle {} never showed HOLD", k + 1));
         assert!(after <= Duration::from_millis(1100), "vehicle {} in HOLD {after:?} after the kill", k + 1);
@@ -184,7 +190,7 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             k + 1,
             altitude_at_kill_m[k],
             lowest_m[k],
-            trajectory(k)
+            series.around(k, killed)
         );
         eprintln!(
             "vehicle {}: HOLD {:?} after the kill, z {:.2} m at the kill, lowest {:.2} m, now {:.2} m",
@@ -195,14 +201,43 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
             altitude_m[k]
         );
     }
-    // The daemon's recording survives a SIGKILL: flushed at least every second.
-    assert!(dir.join("run/summary.json").exists());
-    assert!(std::fs::metadata(dir.join("run/flight.tlog")).unwrap().len() > 0);
-    // The Parquet trace never got its footer (docs/TRACE.md): `report` says so by name.
-    let report = Command::new(env!("CARGO_BIN_EXE_formation")).arg("report").arg(dir.join("run")).output().unwrap();
+    assert_records_survive_a_kill(&dir.join("run"));
+    let _ = sitl.0.kill();
+}
+
+/// Every vehicle's altitude every 25 ms, for a failure message.
+#[derive(Default)]
+struct Altitudes {
+    series: [Vec<(Instant, f64)>; 3],
+}
+
+impl Altitudes {
+    fn note(&mut self, k: usize, z: f64) {
+        let now = Instant::now();
+        if self.series[k].last().is_none_or(|(last, ..)| now >= *last + Duration::from_millis(25)) {
+            self.series[k].push((now, z));
+        }
+    }
+
+    /// Vehicle `k`'s altitudes from 200 ms before `killed` on, in ms from it.
+    fn around(&self, k: usize, killed: Instant) -> String {
+        let since_kill_ms = |at: &Instant| {
+            at.saturating_duration_since(killed).as_secs_f64() * 1e3
+                - killed.saturating_duration_since(*at).as_secs_f64() * 1e3
+        };
+        let recent = self.series[k].iter().filter(|(at, _)| since_kill_ms(at) > -200.0);
+        recent.map(|(at, z)| format!("{:.0} ms {z:.2}", since_kill_ms(at))).collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// The daemon's recording survives a SIGKILL: flushed at least every second; the Parquet
+/// trace never got its footer (docs/TRACE.md), and `report` says so by name.
+fn assert_records_survive_a_kill(run: &std::path::Path) {
+    assert!(run.join("summary.json").exists());
+    assert!(std::fs::metadata(run.join("flight.tlog")).unwrap().len() > 0);
+    let report = Command::new(env!("CARGO_BIN_EXE_formation")).arg("report").arg(run).output().unwrap();
     let stderr = String::from_utf8_lossy(&report.stderr);
     assert!(!report.status.success() && stderr.contains("no Parquet footer"), "{stderr}");
-    let _ = sitl.0.kill();
 }
 
 #[test]
@@ -230,4 +265,101 @@ fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
     assert!(common::parquet_rows(&dir.join("trace.parquet")) > 3, "the trace holds what was flown");
     assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 0);
     assert!(dir.join("summary.json").exists());
+}
+
+/// Mission time flown before the kill, s: late in the paper's 9 s climb (0.4 m/s). Killed in
+/// the middle (5 s, 2.5 m/s), the vehicles brake 0.7 m past their poses at the kill before
+/// they hold, where they then stay within 0.1 m.
+const KILL_AT_MISSION_S: f64 = 8.0;
+/// How long the vehicles are watched after the kill.
+const WATCH: Duration = Duration::from_secs(30);
+/// How far from its pose at the kill a vehicle may drift in that time, m.
+const HOLD_RADIUS_M: f64 = 0.5;
+
+/// Reads the observer's socket until `until`, calling `sample(vehicle index, state)` for
+/// every ODOMETRY of one of `addresses`; a heartbeat to each every second, so that the
+/// vehicles keep this peer.
+fn watch_states(
+    observer: &UdpSocket,
+    addresses: &[SocketAddr],
+    until: Instant,
+    mut sample: impl FnMut(usize, &formation_sitl::plant::RigidBodyState),
+) {
+    let mut buffer = [0u8; 65_536];
+    let mut heartbeat = Vec::new();
+    let me = Identity { system_id: 200, component_id: 190 };
+    codec::encode_into(&mut heartbeat, me, 0, &codec::companion_heartbeat());
+    let mut next_heartbeat = Instant::now();
+    while Instant::now() < until {
+        if Instant::now() >= next_heartbeat {
+            for address in addresses {
+                observer.send_to(&heartbeat, address).unwrap();
+            }
+            next_heartbeat += Duration::from_secs(1);
+        }
+        let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
+        let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
+        codec::decode_datagram(&buffer[..n], |frame| {
+            if let Ok(Ok(VehicleMessage::Odometry(s))) = frame.message.as_ref().map(codec::interpret) {
+                sample(k, &s.state);
+            }
+        });
+    }
+}
+
+/// The paper's mission under its disturbance, the SITL and the daemon as separate processes:
+/// the daemon killed mid-mission, every vehicle stays within 0.5 m of where it was for 30 s
+/// (the SITL's HOLD is an onboard controller with integral action, which holds the
+/// disturbance). Only the flight holds [`common::alone`]; the 30 s watch runs beside the other
+/// tests.
+#[test]
+fn killed_daemon_leaves_every_vehicle_where_it_was_for_30_s_under_the_papers_disturbance() {
+    let began = Instant::now();
+    let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
+    let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-kill-paper");
+    let (_sitl, addresses, observer, at_kill) = {
+        let _alone = common::alone();
+        let (sitl, addresses) = start_sitl(mission_path, &[]);
+        let daemon_mission = daemon_mission(mission_path, &addresses, &dir);
+        let (mut daemon, _daemon_err) =
+            start_flying(&[daemon_mission.as_os_str(), "--out".as_ref(), dir.join("run").as_os_str()]);
+        let observer = observer(&addresses);
+        let mut at_kill = [None; 3];
+        let kill_at = Instant::now() + Duration::from_secs_f64(KILL_AT_MISSION_S);
+        watch_states(&observer, &addresses, kill_at, |k, s| at_kill[k] = Some(*s));
+        daemon.0.kill().unwrap(); // SIGKILL: no HOLD, no cleanup
+        let _ = daemon.0.wait();
+        (sitl, addresses, observer, at_kill.map(|s| s.expect("telemetry from every vehicle before the kill")))
+    };
+    let killed = Instant::now();
+    let mut farthest_m = [0.0_f64; 3];
+    let mut last_seen = [killed; 3];
+    watch_states(&observer, &addresses, killed + WATCH, |k, s| {
+        farthest_m[k] = farthest_m[k].max((s.position_m - at_kill[k].position_m).norm());
+        last_seen[k] = Instant::now();
+    });
+    for (k, state) in at_kill.iter().enumerate() {
+        let p = state.position_m;
+        eprintln!(
+            "vehicle {}: at the kill ({:.2}, {:.2}, {:.2}) m at {:.2} m/s; farthest from there in {} s: {:.3} m",
+            k + 1,
+            p.x,
+            p.y,
+            p.z,
+            state.velocity_mps.norm(),
+            WATCH.as_secs(),
+            farthest_m[k]
+        );
+    }
+    for k in 0..3 {
+        assert!(at_kill[k].position_m.z > 1.0, "vehicle {} was not airborne at the kill", k + 1);
+        assert!(
+            farthest_m[k] <= HOLD_RADIUS_M,
+            "vehicle {} drifted {:.3} m from its pose at the kill",
+            k + 1,
+            farthest_m[k]
+        );
+        assert!(killed + WATCH - last_seen[k] < Duration::from_secs(1), "vehicle {} stopped reporting", k + 1);
+    }
+    eprintln!("wall time {:.1} s", began.elapsed().as_secs_f64());
 }

@@ -7,6 +7,8 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`preflight`]: a 20 ms link refused for `gsmc` before arming, never flown out of bound;
+//! - [`recording`]: a file-size limit mid-flight: whole records, exit 6;
 //! - [`px4`]: the handshake's refusals, and the PX4 route against the SITL as stock PX4;
 //! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep;
 //! - [`signing`]: MAVLink 2 signing: a signed lockstep flight against an unsigned one and
@@ -26,8 +28,10 @@ mod faults;
 mod kill;
 mod land;
 mod lockstep;
+mod preflight;
 mod px4;
 mod real_link;
 mod realtime;
+mod recording;
 mod safety;
 mod signing;

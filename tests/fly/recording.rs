@@ -1,0 +1,92 @@
+//! Recording under faults: the daemon process flown (lockstep, `config/short.toml`) under a
+//! file-size limit (`ulimit -f`, with SIGXFSZ ignored, so a write beyond it fails with EFBIG as
+//! a full disk fails with ENOSPC) that the trace reaches mid-flight. The flight goes on to its
+//! end, exits 6 (completed, recording incomplete), and leaves `summary.json` and `outcome.json`
+//! whole and a CSV trace of whole rows up to the fault.
+
+use std::path::Path;
+use std::process::Command;
+
+use crate::common::{self, scratch};
+
+const BIN: &str = env!("CARGO_BIN_EXE_formation");
+
+/// The file-size limit, KiB: the CSV trace (about 2 MB a second of this mission) reaches it
+/// about 3 s into the 4.5 s it records; the 4 MiB reserve fits under it.
+const LIMIT_KIB: u64 = 6144;
+
+/// Flies the short mission in lockstep into `out` with every file limited to `limit_kib`;
+/// returns the exit status and the standard error.
+fn fly_limited(out: &Path, trace_format: &str, limit_kib: u64) -> (Option<i32>, String) {
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let script = format!("trap '' XFSZ; ulimit -f {limit_kib}; exec \"$0\" \"$@\"");
+    let output = Command::new("bash")
+        .args(["-c", &script, BIN, "fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off"])
+        .args(["--trace-format", trace_format, "--out"])
+        .arg(out)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    (output.status.code(), String::from_utf8_lossy(&output.stderr).into_owned())
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}: {text}", path.display()))
+}
+
+/// `summary.json` and `outcome.json` are whole, and say the mission completed with an
+/// incomplete recording; returns the recording's problems.
+fn assert_completed_records(out: &Path) -> Vec<String> {
+    let summary = json(&out.join("summary.json"));
+    assert!(summary["shape_error_max_m"].as_f64().is_some_and(|m| m < 0.01), "{summary}");
+    let outcome = json(&out.join("outcome.json"));
+    assert_eq!(outcome["outcome"], "completed", "{outcome}");
+    assert_eq!((outcome["exit_status"].as_u64(), outcome["recording_complete"].as_bool()), (Some(6), Some(false)));
+    let problems: Vec<String> = serde_json::from_value(outcome["recording_problems"].clone()).unwrap();
+    assert!(problems.iter().any(|p| p.contains("the trace stopped") && p.contains("File too large")), "{problems:?}");
+    assert!(!out.join(".ballast").exists(), "the reserve is removed at the end");
+    problems
+}
+
+#[test]
+fn a_file_size_limit_mid_flight_leaves_whole_records_and_exit_6() {
+    let _alone = common::alone();
+    let out = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-limit-csv");
+    let (code, stderr) = fly_limited(&out, "csv", LIMIT_KIB);
+    assert_eq!(code, Some(6), "{stderr}");
+    assert!(stderr.contains("recording is incomplete"), "{stderr}");
+    let problems = assert_completed_records(&out);
+    eprintln!("{problems:?}");
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    assert!(trace.len() as u64 <= LIMIT_KIB * 1024 && trace.ends_with('\n'), "{} bytes", trace.len());
+    let mut lines = trace.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("t_s,vehicle,"), "{header}");
+    let columns = header.split(',').count();
+    let rows: Vec<&str> = lines.collect();
+    for row in &rows {
+        assert_eq!(row.split(',').count(), columns, "an incomplete row: {row}");
+    }
+    // Cut mid-flight: well into the mission, before its 4 s and the 0.5 s hold were recorded.
+    let last_t_s: f64 = rows.last().unwrap().split(',').next().unwrap().parse().unwrap();
+    assert!(rows.len() > 3000 && last_t_s < 4.0, "{} rows, the last at t = {last_t_s} s", rows.len());
+    let said = format!("the trace stopped after {} rows", rows.len());
+    assert!(problems.iter().any(|p| p.starts_with(&said)), "{said}: {problems:?}");
+    eprintln!("trace.csv: {} whole rows up to t = {last_t_s:.3} s", rows.len());
+}
+
+#[test]
+fn a_parquet_trace_cut_by_the_limit_is_reported_and_the_flight_completes() {
+    let _alone = common::alone();
+    let out = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-limit-parquet");
+    // Parquet is 7 times smaller than CSV: 512 KiB cuts it at its second row group (and
+    // leaves no room for the reserve, whose absence is only warned about).
+    let (code, stderr) = fly_limited(&out, "parquet", 512);
+    assert_eq!(code, Some(6), "{stderr}");
+    let problems = assert_completed_records(&out);
+    // Beyond the limit there is no room for the footer either: said so, not hidden.
+    let trace = problems.iter().find(|p| p.contains("the trace stopped")).unwrap();
+    assert!(trace.contains("could not be closed") && trace.contains("no footer"), "{trace}");
+    eprintln!("{problems:?}");
+}
