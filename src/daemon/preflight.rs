@@ -146,12 +146,14 @@ pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
     problems
 }
 
-/// Bytes of one trace row of `format`, measured on the paper's mission in lockstep
-/// (`fly --lockstep`, 42 000 rows): CSV 651 B, Parquet (zstd) 91 B at 1 kHz and 98 B at 250 Hz.
+/// Bytes of one trace row of `format`, an upper bound of what was measured in lockstep: CSV
+/// 651 B (the paper's mission, 42 000 rows) and 653 B (`config/short.toml`, 13 500 rows);
+/// Parquet (zstd) 91 B at 1 kHz and 98 B at 250 Hz (the paper's), 99 B (the short one).
+/// Tested against a flight in `tests/fly/recording.rs`.
 pub fn trace_row_bytes(format: TraceFormat) -> u64 {
     match format {
-        TraceFormat::Csv => 660,
-        TraceFormat::Parquet => 100,
+        TraceFormat::Csv => 680,
+        TraceFormat::Parquet => 110,
     }
 }
 
@@ -310,10 +312,10 @@ mod tests {
         let m = mission();
         let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, 0);
         // 3 vehicles × 14 s × 1000 Hz rows; the tlog over 14 + 10 + 2 s.
-        assert_eq!(csv.trace_bytes, 42_000 * 660);
+        assert_eq!(csv.trace_bytes, 42_000 * 680);
         assert_eq!(csv.tlog_bytes, 3 * 26 * (1000 * 390 + 9000));
         let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, 4 << 20);
-        assert_eq!(parquet.trace_bytes, 4_200 * 100);
+        assert_eq!(parquet.trace_bytes, 4_200 * 110);
         assert_eq!(parquet.total_bytes(), parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));
     }
 

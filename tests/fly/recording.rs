@@ -90,3 +90,27 @@ fn a_parquet_trace_cut_by_the_limit_is_reported_and_the_flight_completes() {
     assert!(trace.contains("could not be closed") && trace.contains("no footer"), "{trace}");
     eprintln!("{problems:?}");
 }
+
+/// The free-space check's estimate against what a flight really writes: never less, and not
+/// more than twice as much (the lifecycle's length is a margin in lockstep, where it is short).
+#[test]
+fn the_recording_estimate_covers_what_a_flight_writes() {
+    use formation::daemon::preflight::estimate_recording;
+    use formation::record::TraceFormat;
+    let _alone = common::alone();
+    let mission = common::mission("short.toml");
+    for format in [TraceFormat::Csv, TraceFormat::Parquet] {
+        let sitl = formation::sitl_cmd::SitlOptions { lockstep: true, ..formation::sitl_cmd::SitlOptions::ephemeral() };
+        let flown = common::fly(&mission, sitl, |o| o.trace_format = format, |_| {}, "fly-estimate");
+        assert_eq!(flown.report.exit_code(), 0, "{}", flown.report.outcome);
+        let size = |name: &str| std::fs::metadata(flown.report.out_dir.join(name)).unwrap().len();
+        let (trace, tlog) = (size(format.file_name()), size("flight.tlog"));
+        let estimate = estimate_recording(&mission, mission.guidance.rate_hz, None, format, 0);
+        eprintln!(
+            "{format}: trace {trace} B (estimate {}), tlog {tlog} B (estimate {})",
+            estimate.trace_bytes, estimate.tlog_bytes
+        );
+        assert!(trace <= estimate.trace_bytes && estimate.trace_bytes <= 2 * trace, "{format} trace {trace} B");
+        assert!(tlog <= estimate.tlog_bytes && estimate.tlog_bytes <= 2 * tlog, "tlog {tlog} B");
+    }
+}
