@@ -2,7 +2,8 @@
 //! file-size limit (`ulimit -f`, with SIGXFSZ ignored, so a write beyond it fails with EFBIG as
 //! a full disk fails with ENOSPC) that the trace reaches mid-flight. The flight goes on to its
 //! end, exits 6 (completed, recording incomplete), and leaves `summary.json` and `outcome.json`
-//! whole and a CSV trace of whole rows up to the fault.
+//! whole and a CSV trace of whole rows up to the fault. And on a real full disk (a tmpfs,
+//! where the test may mount one) the released reserve lets the Parquet trace close whole.
 
 use std::path::Path;
 use std::process::Command;
@@ -113,4 +114,106 @@ fn the_recording_estimate_covers_what_a_flight_writes() {
         assert!(trace <= estimate.trace_bytes && estimate.trace_bytes <= 2 * trace, "{format} trace {trace} B");
         assert!(tlog <= estimate.tlog_bytes && estimate.tlog_bytes <= 2 * tlog, "tlog {tlog} B");
     }
+}
+
+/// A tmpfs of `size_mib` mounted on a fresh directory, unmounted when dropped (`None` where
+/// mounting is not allowed: the test then says it was skipped).
+struct SmallFileSystem(std::path::PathBuf);
+
+impl SmallFileSystem {
+    fn mount(name: &str, size_mib: u64) -> Option<SmallFileSystem> {
+        let dir = std::env::temp_dir().join(format!("formation-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok()?;
+        let size = format!("size={size_mib}m");
+        let mounted = Command::new("mount").args(["-t", "tmpfs", "-o", &size, "tmpfs"]).arg(&dir).output().ok()?;
+        if !mounted.status.success() {
+            eprintln!("skipped: cannot mount a tmpfs ({})", String::from_utf8_lossy(&mounted.stderr).trim());
+            let _ = std::fs::remove_dir(&dir);
+            return None;
+        }
+        Some(SmallFileSystem(dir))
+    }
+}
+
+impl Drop for SmallFileSystem {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
+
+/// Writes zeros into `path` until the file system is full.
+fn fill(path: &Path) {
+    use std::io::Write;
+    let mut file = std::fs::File::create(path).unwrap();
+    let block = vec![0u8; 1 << 20];
+    while file.write_all(&block).is_ok() {}
+}
+
+/// A real full disk mid-flight (a tmpfs filled once the mission has started): the tlog stops,
+/// the 4 MiB reserve is released, and the Parquet trace still gets its footer, with every
+/// row; `summary.json` and `outcome.json` are whole; exit 6.
+#[test]
+fn a_disk_filled_mid_flight_keeps_a_readable_parquet_trace_thanks_to_the_reserve() {
+    let _alone = common::alone();
+    // 56 MiB: room for twice the estimate (51 MB), so the preflight lets it fly.
+    let Some(fs) = SmallFileSystem::mount("full-disk", 56) else { return };
+    let out = fs.0.join("run");
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let mut daemon = crate::kill::Reap(
+        Command::new(BIN)
+            .args(["fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off", "--out"])
+            .arg(&out)
+            .env("NO_COLOR", "1")
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stderr = crate::kill::lines(daemon.0.stderr.take().unwrap());
+    let started = crate::kill::wait_line(&stderr, std::time::Duration::from_secs(30), |l| l.contains("\"mission\""));
+    started.expect("the mission starts");
+    fill(&fs.0.join("filler"));
+    let status = daemon.0.wait().unwrap();
+    // Every line, to the end of the stream (the process has exited).
+    let log: Vec<String> = stderr.iter().collect();
+    assert_eq!(status.code(), Some(6), "{log:?}");
+    assert!(log.iter().any(|l| l.contains("released the 4194304-byte reserve")), "{log:?}");
+    let outcome = json(&out.join("outcome.json"));
+    assert_eq!((outcome["outcome"].as_str(), outcome["exit_status"].as_u64()), (Some("completed"), Some(6)));
+    let problems = outcome["recording_problems"].to_string();
+    assert!(problems.contains("flight.tlog stopped: No space left on device"), "{problems}");
+    assert!(json(&out.join("summary.json"))["shape_error_max_m"].as_f64().is_some());
+    // Closed with its footer: readable, every row of the 4 s mission and its 0.5 s hold.
+    assert_eq!(common::parquet_rows(&out.join("trace.parquet")), 3 * 4500);
+}
+
+/// A file system too small for the recording is refused before arming, naming the path, the
+/// free and the needed bytes.
+#[test]
+fn too_little_free_space_is_refused_before_arming() {
+    let _alone = common::alone();
+    let Some(fs) = SmallFileSystem::mount("small-disk", 16) else { return };
+    let out = fs.0.join("run");
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let output = Command::new(BIN)
+        .args(["fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    let outcome = json(&out.join("outcome.json"));
+    assert_eq!(outcome["outcome"], "refused", "{outcome}");
+    let problem = outcome["problems"][0].as_str().unwrap();
+    // 16 MiB less the 4 MiB reserve (and what the flight wrote so far) is free; twice the
+    // estimate is about 51 MB.
+    let free: u64 = problem
+        .strip_prefix(&format!("{} has ", out.display()))
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{problem}"));
+    assert!((12_000_000..=12_582_912).contains(&free), "{problem}");
+    assert!(problem.contains("bytes, is required"), "{problem}");
+    let steps: serde_json::Value = json(&out.join("links.json"))["steps"].clone();
+    assert!(!steps.to_string().contains("arming"), "{steps}");
 }
