@@ -142,6 +142,15 @@ impl Drop for SmallFileSystem {
     }
 }
 
+/// `formation fly config/short.toml --sitl --lockstep` into `out`.
+fn short_lockstep_flight(out: &Path) -> Command {
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let mut command = Command::new(BIN);
+    command.args(["fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off", "--out"]);
+    command.arg(out).env("NO_COLOR", "1");
+    command
+}
+
 /// Writes zeros into `path` until the file system is full.
 fn fill(path: &Path) {
     use std::io::Write;
@@ -159,16 +168,8 @@ fn a_disk_filled_mid_flight_keeps_a_readable_parquet_trace_thanks_to_the_reserve
     // 56 MiB: room for twice the estimate (51 MB), so the preflight lets it fly.
     let Some(fs) = SmallFileSystem::mount("full-disk", 56) else { return };
     let out = fs.0.join("run");
-    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
-    let mut daemon = crate::kill::Reap(
-        Command::new(BIN)
-            .args(["fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off", "--out"])
-            .arg(&out)
-            .env("NO_COLOR", "1")
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
+    let mut daemon =
+        crate::kill::Reap(short_lockstep_flight(&out).stderr(std::process::Stdio::piped()).spawn().unwrap());
     let stderr = crate::kill::lines(daemon.0.stderr.take().unwrap());
     let started = crate::kill::wait_line(&stderr, std::time::Duration::from_secs(30), |l| l.contains("\"mission\""));
     started.expect("the mission starts");
@@ -194,12 +195,7 @@ fn too_little_free_space_is_refused_before_arming() {
     let _alone = common::alone();
     let Some(fs) = SmallFileSystem::mount("small-disk", 16) else { return };
     let out = fs.0.join("run");
-    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
-    let output = Command::new(BIN)
-        .args(["fly", mission, "--sitl", "--lockstep", "--no-report", "--cpu-latency", "off", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let output = short_lockstep_flight(&out).output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(2), "{stderr}");
     let outcome = json(&out.join("outcome.json"));
