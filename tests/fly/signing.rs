@@ -154,6 +154,9 @@ fn fly(mission: &Mission, attack: bool, test: &str) -> (FlyReport, WorldStats, I
         let mut options = FlyOptions::new(mission, out.to_path_buf());
         options.live_status = false;
         options.lockstep = true;
+        // Compared byte for byte between two flights: one run id, and the text trace.
+        options.run_id = "signing".to_owned();
+        options.trace_format = formation::record::TraceFormat::Csv;
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let world = std::sync::Arc::new(world);
         let injector = {
