@@ -310,15 +310,16 @@ fn watch_states(
 /// The paper's mission under its disturbance, the SITL and the daemon as separate processes:
 /// the daemon killed mid-mission, every vehicle stays within 0.5 m of where it was for 30 s
 /// (the SITL's HOLD is an onboard controller with integral action, which holds the
-/// disturbance). Only the flight holds [`common::alone`]; the 30 s watch runs beside the other
-/// tests.
+/// disturbance). The whole test holds [`common::alone`]: during the 30 s watch the SITL still
+/// runs its 1 kHz world, enough to upset the lockstep flights' 5 ms partial wait
+/// (`real_link`'s lossy flight failed twice beside it, never alone).
 #[test]
 fn killed_daemon_leaves_every_vehicle_where_it_was_for_30_s_under_the_papers_disturbance() {
+    let _alone = common::alone();
     let began = Instant::now();
     let mission_path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
     let dir = scratch::Scratch::under(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")), "fly-kill-paper");
     let (_sitl, addresses, observer, at_kill) = {
-        let _alone = common::alone();
         let (sitl, addresses) = start_sitl(mission_path, &[]);
         let daemon_mission = daemon_mission(mission_path, &addresses, &dir);
         let (mut daemon, _daemon_err) =
