@@ -37,7 +37,7 @@ fn gsmc_over_a_20_ms_link_is_refused_before_arming() {
     assert_eq!(problems.len(), 3, "{problems:?}");
     for (k, problem) in problems.iter().enumerate() {
         assert!(problem.starts_with(&format!("vehicle {}: TIMESYNC round trip 4", k + 1)), "{problem}");
-        assert!(problem.contains("safety.max_round_trip_ms = 2 ms for guidance.law = \"gsmc\""), "{problem}");
+        assert!(problem.contains("safety.max_round_trip_ms = 3 ms for guidance.law = \"gsmc\""), "{problem}");
         assert!(problem.contains("fly with guidance.law = \"discrete-gsmc\""), "{problem}");
     }
     assert_nothing_armed(&flown);
