@@ -74,6 +74,10 @@ fn fly(
         options.busy_poll = busy_poll;
         options.cpu_latency_us = cpu_latency_us;
         options.live_status = false;
+        // `FORMATION_BENCH_LAW=gsmc` measures the paper's law instead of fly's default.
+        if let Some(law) = std::env::var("FORMATION_BENCH_LAW").ok().and_then(|l| l.parse().ok()) {
+            options.guidance = law;
+        }
         let started = Instant::now();
         let flown = daemon::run(mission.clone(), endpoints, options, std::future::pending()).await;
         let wall_s = started.elapsed().as_secs_f64();
