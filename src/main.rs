@@ -452,10 +452,11 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
                 formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {}).context("starting the built-in SITL")?;
             options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
             options.actuators_label = Some(mission.simulation.actuators.to_string());
-            (Some(world), endpoints)
+            (Some(world), (endpoints, Vec::new()))
         } else {
             (None, vehicle_endpoints(&mission, &local)?)
         };
+        let (endpoints, _serial_bridges) = endpoints;
         let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
         if let Some(world) = world {
             world.shutdown();
@@ -526,9 +527,23 @@ fn local_ports(args: &cli::FlyArgs) -> Result<LocalPorts> {
 /// mission says (`vehicles[i].listen`), else on `local` (PROTOCOL-vehicle.md: the i-th vehicle
 /// sends to port base + i - 1), sending to `vehicles[i].address` (`None`: learnt from the
 /// first frame).
-fn vehicle_endpoints(mission: &Mission, local: &LocalPorts) -> Result<Vec<formation::daemon::VehicleEndpoint>> {
+fn vehicle_endpoints(
+    mission: &Mission,
+    local: &LocalPorts,
+) -> Result<(Vec<formation::daemon::VehicleEndpoint>, Vec<formation::link::serial::SerialBridge>)> {
     let mut endpoints = Vec::with_capacity(mission.vehicles.len());
+    let mut bridges = Vec::new();
     for (index, spec) in mission.vehicles.iter().enumerate() {
+        if let Some(device) = &spec.serial {
+            // The link's socket on loopback, the bridge its vehicle.
+            let socket = std::net::UdpSocket::bind((std::net::Ipv4Addr::LOCALHOST, 0))
+                .with_context(|| format!("vehicle {}: binding a loopback socket for its serial link", spec.id))?;
+            let bridge = formation::link::serial::SerialBridge::start(device, socket.local_addr()?)
+                .with_context(|| format!("vehicle {}: the serial link (vehicles[{index}].address)", spec.id))?;
+            endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: Some(bridge.address()) });
+            bridges.push(bridge);
+            continue;
+        }
         let listen = match spec.listen {
             Some(listen) => listen,
             None => formation::link::address::with_port_base(local.ip, local.port_base, index).with_context(|| {
@@ -539,7 +554,7 @@ fn vehicle_endpoints(mission: &Mission, local: &LocalPorts) -> Result<Vec<format
             .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
         endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: spec.address });
     }
-    Ok(endpoints)
+    Ok((endpoints, bridges))
 }
 
 /// What a flight prints: the summary, the loop's and each link's figures, the report drawn
@@ -672,7 +687,7 @@ fn run_provision(args: cli::ProvisionArgs) -> Result<ExitCode> {
         bail!("--timeout {}: expected a number of seconds from 0.1 to 3600", args.timeout);
     }
     let local = LocalPorts::default();
-    let endpoints = vehicle_endpoints(&mission, &local)?;
+    let (endpoints, _serial_bridges) = vehicle_endpoints(&mission, &local)?;
     let timeout = std::time::Duration::from_secs_f64(args.timeout);
     let results = runtime()?.block_on(formation::provision::run(&mission, endpoints, timeout));
     let mut failed = false;

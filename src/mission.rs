@@ -926,6 +926,12 @@ impl Validator<'_> {
                     format!("an id other than the companion's fly.system_id = {fly_system_id}"),
                 ));
             }
+            let serial = match v.address.as_deref().and_then(crate::link::serial::parse) {
+                Some(parsed) => Some(parsed.map_err(|e| {
+                    self.invalid(key("address"), format!("{:?}", v.address.as_deref().unwrap_or_default()), e)
+                })?),
+                None => None,
+            };
             vehicles.push(VehicleSpec {
                 id,
                 initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
@@ -933,8 +939,12 @@ impl Validator<'_> {
                     .euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
                 offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
                 attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
-                address: self.address(&key("address"), &v.address)?,
+                address: match serial {
+                    Some(_) => None,
+                    None => self.address(&key("address"), &v.address)?,
+                },
                 listen: self.address(&key("listen"), &v.listen)?,
+                serial,
             });
         }
         Ok(vehicles)

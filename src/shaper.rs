@@ -49,6 +49,18 @@ pub struct VehicleSpec {
     /// Where the companion listens for this vehicle; `None`: port `14540 + i - 1` on every
     /// interface.
     pub listen: Option<SocketAddr>,
+    /// The serial port the vehicle is on (`address = "serial:DEVICE:BAUD"`), bridged to its
+    /// link in the companion (`crate::link::serial`); `address` is then `None`.
+    pub serial: Option<SerialDevice>,
+}
+
+/// A serial device and its baud rate.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SerialDevice {
+    /// The device, e.g. `/dev/ttyUSB0`.
+    pub path: std::path::PathBuf,
+    /// Bits per second, one of the standard termios rates from 9600 to 3 000 000.
+    pub baud: u32,
 }
 
 /// `(σ, σ̇, σ̈)` of the unit S-curve of duration `duration_s` at `t_s` (eq. 39 with

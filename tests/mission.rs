@@ -242,8 +242,15 @@ fn addresses_resolve_host_names_and_ground_stations_are_udpout() {
         unresolved.contains("vehicles[0].address") && unresolved.contains("\"no-such-host.invalid\" does not resolve"),
         "{unresolved}"
     );
-    let serial = error_of(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:921600\"\n"));
-    assert!(serial.contains("serial links are not supported") && serial.contains("mavlink-routerd"), "{serial}");
+    // A serial device is a vehicle's address, bridged; its baud rate must be a standard one.
+    let serial =
+        Mission::parse(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:921600\"\n"), Path::new("m.toml")).unwrap();
+    let device = serial.vehicles[0].serial.as_ref().expect("a serial vehicle");
+    assert_eq!((device.path.to_str(), device.baud, serial.vehicles[0].address), (Some("/dev/ttyUSB0"), 921_600, None));
+    let baud = error_of(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:12345\"\n"));
+    assert!(baud.contains("vehicles[0].address") && baud.contains("baud rate \"12345\""), "{baud}");
+    let listen = error_of(&edit(id_1, "id = 1\nlisten = \"serial:/dev/ttyUSB0:921600\"\n"));
+    assert!(listen.contains("vehicles[0].listen") && listen.contains("only a vehicle's address"), "{listen}");
     let gcs = error_of(&PAPER.replacen("[fly]\n", "[fly]\ngcs = [\"localhost:14550\"]\n", 1));
     assert!(gcs.contains("fly.gcs[0]") && gcs.contains("udpout:HOST:PORT"), "{gcs}");
 }

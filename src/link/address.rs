@@ -1,8 +1,8 @@
 //! Addresses as a user writes them: `HOST:PORT` with a host name or an IP literal (resolved
 //! once, at start-up, to its first IPv4 address: every socket of the companion is IPv4 unless
 //! an IPv6 literal is given), and a ground station's `udpout:HOST:PORT`. A serial device
-//! (`serial:/dev/ttyUSB0:921600`) is refused by name: every link of the companion is a UDP
-//! socket, and a serial autopilot is reached through a UDP bridge.
+//! (`serial:/dev/ttyUSB0:921600`) is a vehicle's address only ([`super::serial`]); anywhere
+//! else it is refused by name.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 
@@ -58,9 +58,8 @@ impl AddressError {
             AddressError::NoIpv4 { host, .. } => format!(
                 "the host name {host:?} has no IPv4 address (give an IPv6 literal such as \"[::1]:14580\" for IPv6)"
             ),
-            AddressError::Serial { .. } => "serial links are not supported (every link is UDP); bridge the serial \
-                 port to UDP, e.g. `mavlink-routerd -e 127.0.0.1:14540 /dev/ttyUSB0:921600` or `mavproxy.py \
-                 --master=/dev/ttyUSB0 --baudrate 921600 --out=udp:127.0.0.1:14540`, and give the bridge's address"
+            AddressError::Serial { .. } => "a serial device is only a vehicle's address (`vehicles[i].address = \
+                 \"serial:/dev/ttyUSB0:921600\"`, bridged in the companion); here give HOST:PORT"
                 .to_owned(),
         }
     }
@@ -188,11 +187,11 @@ mod tests {
     }
 
     #[test]
-    fn serial_is_refused_with_the_bridge_to_use() {
+    fn serial_is_refused_where_it_is_no_vehicle_address() {
         for text in ["serial:/dev/ttyUSB0:921600", "/dev/ttyUSB0:921600"] {
             let error = resolve(text).unwrap_err();
             assert!(matches!(error, AddressError::Serial { .. }));
-            assert!(error.to_string().contains("mavlink-routerd"), "{error}");
+            assert!(error.to_string().contains("only a vehicle's address"), "{error}");
         }
         assert!(matches!(gcs("serial:/dev/ttyUSB0:57600"), Err(AddressError::Serial { .. })));
     }

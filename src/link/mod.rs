@@ -26,6 +26,7 @@ pub mod gate;
 pub mod gcs;
 pub mod params;
 mod receive;
+pub mod serial;
 pub mod signal;
 pub mod signing;
 mod socket;
