@@ -10,7 +10,7 @@
 
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
 use mavlink::error::{MessageReadError, ParserError};
@@ -277,33 +277,7 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
             mav_type: h.mavtype,
             autopilot: h.autopilot,
         })),
-        MavMessage::ODOMETRY(o) => {
-            const NAME: &str = "ODOMETRY";
-            if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
-                return Err(TelemetryError::UnsupportedFrame {
-                    frame_id: o.frame_id,
-                    child_frame_id: o.child_frame_id,
-                });
-            }
-            let attitude = attitude_from_wire(NAME, o.q)?;
-            let position_m = swap(&vector(NAME, ["x", "y", "z"], [o.x, o.y, o.z])?);
-            let velocity = swap(&vector(NAME, ["vx", "vy", "vz"], [o.vx, o.vy, o.vz])?);
-            // PROTOCOL.md: the velocity is in body FRD; rotate it into the ground frame with
-            // this same sample's attitude. A LOCAL_NED child frame means ground already.
-            let velocity_mps = match o.child_frame_id {
-                MavFrame::MAV_FRAME_BODY_FRD => attitude * velocity,
-                MavFrame::MAV_FRAME_LOCAL_NED => velocity,
-                child_frame_id => {
-                    return Err(TelemetryError::UnsupportedFrame { frame_id: o.frame_id, child_frame_id })
-                }
-            };
-            let angular_velocity_radps =
-                swap(&vector(NAME, ["rollspeed", "pitchspeed", "yawspeed"], [o.rollspeed, o.pitchspeed, o.yawspeed])?);
-            Ok(VehicleMessage::Odometry(StateSample {
-                state: RigidBodyState { position_m, velocity_mps, attitude, angular_velocity_radps },
-                time_us: o.time_usec,
-            }))
-        }
+        MavMessage::ODOMETRY(o) => odometry(o).map(VehicleMessage::Odometry),
         MavMessage::LOCAL_POSITION_NED(p) => {
             const NAME: &str = "LOCAL_POSITION_NED";
             Ok(VehicleMessage::LocalPosition(LocalPosition {
@@ -348,6 +322,32 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
         }),
         other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
     }
+}
+
+/// An ODOMETRY as one consistent state sample in the control frames: position and attitude
+/// from LOCAL_NED, the body-FRD velocity rotated into the ground frame with the same sample's
+/// attitude.
+fn odometry(o: &ODOMETRY_DATA) -> Result<StateSample, TelemetryError> {
+    const NAME: &str = "ODOMETRY";
+    if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
+        return Err(TelemetryError::UnsupportedFrame { frame_id: o.frame_id, child_frame_id: o.child_frame_id });
+    }
+    let attitude = attitude_from_wire(NAME, o.q)?;
+    let position_m = swap(&vector(NAME, ["x", "y", "z"], [o.x, o.y, o.z])?);
+    let velocity = swap(&vector(NAME, ["vx", "vy", "vz"], [o.vx, o.vy, o.vz])?);
+    // PROTOCOL.md: the velocity is in body FRD; rotate it into the ground frame with
+    // this same sample's attitude. A LOCAL_NED child frame means ground already.
+    let velocity_mps = match o.child_frame_id {
+        MavFrame::MAV_FRAME_BODY_FRD => attitude * velocity,
+        MavFrame::MAV_FRAME_LOCAL_NED => velocity,
+        child_frame_id => return Err(TelemetryError::UnsupportedFrame { frame_id: o.frame_id, child_frame_id }),
+    };
+    let angular_velocity_radps =
+        swap(&vector(NAME, ["rollspeed", "pitchspeed", "yawspeed"], [o.rollspeed, o.pitchspeed, o.yawspeed])?);
+    Ok(StateSample {
+        state: RigidBodyState { position_m, velocity_mps, attitude, angular_velocity_radps },
+        time_us: o.time_usec,
+    })
 }
 
 /// The `x, y, z` (NED, f32) of a SET_POSITION_TARGET_LOCAL_NED, as it goes on the wire.
