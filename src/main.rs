@@ -736,8 +736,9 @@ fn run_study(args: cli::StudyArgs) -> Result<ExitCode> {
     let started = std::time::Instant::now();
     let results = study::run(&mission, &options, &out.join("flights"), &|done, _| bar.set_position(done as u64));
     bar.finish_and_clear();
-    let written = study::write(&out, &mission, &options, &results)?;
-    println!("{}", study::markdown(&mission, &options, &results));
+    let markdown = study::markdown(&mission, &options, &results);
+    let written = study::write(&out, &mission, &options, &results, &markdown)?;
+    println!("{markdown}");
     println!("{cells} cells in {:.1} s; wrote {}", started.elapsed().as_secs_f64(), out.display());
     for path in written {
         println!("{}", path.display());

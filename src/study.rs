@@ -313,12 +313,14 @@ fn failed(cell: &Cell, outcome: String) -> CellResult {
     }
 }
 
-/// Writes `study.csv`, `study.md` and the heat maps into `out`; returns the paths.
+/// Writes `study.csv`, `study.md` (the text `markdown` made of the same results) and the heat
+/// maps into `out`; returns the paths.
 pub fn write(
     out: &Path,
     mission: &Mission,
     options: &StudyOptions,
     results: &[CellResult],
+    markdown: &str,
 ) -> Result<Vec<PathBuf>, StudyError> {
     let output = |path: &Path| {
         let path = path.to_owned();
@@ -328,7 +330,7 @@ pub fn write(
     let csv = out.join("study.csv");
     std::fs::write(&csv, csv_text(results)).map_err(output(&csv))?;
     let md = out.join("study.md");
-    std::fs::write(&md, markdown(mission, options, results)).map_err(output(&md))?;
+    std::fs::write(&md, markdown).map_err(output(&md))?;
     let mut written = vec![csv, md];
     written.extend(heat_maps(out, mission, options, results)?);
     Ok(written)
@@ -415,10 +417,9 @@ pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult
         for &law in &options.laws {
             let _ = writeln!(md, "\n### `{law}`");
             header(&mut md);
-            for (r, rate) in options.rates_hz.iter().enumerate() {
+            for rate in &options.rates_hz {
                 let _ = write!(md, "| {rate} Hz |");
-                for (c, latency) in options.latencies_ms.iter().enumerate() {
-                    let _ = (r, c);
+                for latency in &options.latencies_ms {
                     let cell = results.iter().find(|x| {
                         let k = &x.cell;
                         k.law == law && k.rate_hz == *rate && k.latency_ms == *latency && (k.jitter_ms, k.loss) == plane

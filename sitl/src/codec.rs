@@ -428,7 +428,8 @@ pub const ATTITUDE_ONLY_MASK: u8 = 71;
 /// Largest accepted deviation of an attitude quaternion's norm from 1.
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 
-fn finite(field: &'static str, value: f32) -> Result<f64, SetpointError> {
+/// `value` as f64 when finite; else the error naming `field`.
+pub(crate) fn finite(field: &'static str, value: f32) -> Result<f64, SetpointError> {
     if value.is_finite() {
         Ok(f64::from(value))
     } else {

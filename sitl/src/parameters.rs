@@ -157,11 +157,6 @@ pub fn unit(index: usize) -> Option<&'static str> {
     TABLE.get(index).map(|d| d.unit)
 }
 
-/// When parameter `index` may be set.
-pub fn access(index: usize) -> Option<Access> {
-    TABLE.get(index).map(|d| d.slot.access())
-}
-
 /// An id as it travels: its bytes, null-padded to 16 (no terminator at exactly 16).
 pub fn encode_id(id: &str) -> [u8; PARAM_ID_LEN] {
     let mut bytes = [0u8; PARAM_ID_LEN];

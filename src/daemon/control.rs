@@ -554,7 +554,7 @@ impl ControlLoop {
                     self.record.thrust_body_clamps += u64::from(setpoint.clamped);
                     // The attitude flown is the reference's, not the law's p̄.
                     let flown = Command { attitude_mrp: mrp_principal(&attitude), ..steered.command };
-                    slot.step.flown_instead(flown, timing);
+                    slot.step.sent_instead(flown, timing);
                     Outgoing::Px4(setpoint)
                 }
             };

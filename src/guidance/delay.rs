@@ -28,11 +28,13 @@ pub struct DelayEstimator {
     next: usize,
     source: Option<DelaySource>,
     measurements: u64,
+    /// The median, kept with each measurement: the control loop reads it every tick.
+    median_us: Option<u64>,
 }
 
 impl Default for DelayEstimator {
     fn default() -> Self {
-        Self { recent_us: [0; WINDOW], count: 0, next: 0, source: None, measurements: 0 }
+        Self { recent_us: [0; WINDOW], count: 0, next: 0, source: None, measurements: 0, median_us: None }
     }
 }
 
@@ -52,17 +54,15 @@ impl DelayEstimator {
         self.next = (self.next + 1) % WINDOW;
         self.count = (self.count + 1).min(WINDOW);
         self.measurements += 1;
+        let mut sorted = self.recent_us;
+        let window = &mut sorted[..self.count];
+        window.sort_unstable();
+        self.median_us = Some(window[self.count / 2]);
     }
 
     /// The estimate, µs; `None` before the first measurement.
     pub fn estimate_us(&self) -> Option<u64> {
-        if self.count == 0 {
-            return None;
-        }
-        let mut sorted = self.recent_us;
-        let window = &mut sorted[..self.count];
-        window.sort_unstable();
-        Some(window[self.count / 2])
+        self.median_us
     }
 
     /// What the estimate comes from.

@@ -488,9 +488,13 @@ pub fn position_target(target_system: u8, time_boot_ms: u32, position_enu_m: &Ve
 /// SET_ATTITUDE_TARGET, attitude only, for the commanded attitude `q̄` (body RFU → ENU).
 /// The quaternion is sent with its sign: `w < 0` is an MRP beyond a half turn.
 pub fn attitude_target(target_system: u8, time_boot_ms: u32, attitude_enu: &Quaternion<f64>) -> MavMessage {
-    let q = swap_quaternion(attitude_enu);
-    let q = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+    let q = wire_quaternion(&swap_quaternion(attitude_enu));
     set_attitude_target(target_system, time_boot_ms, q, ATTITUDE_ONLY_TYPE_MASK, [0.0; 3])
+}
+
+/// A quaternion's `(w, x, y, z)` as SET_ATTITUDE_TARGET carries it (f32).
+pub fn wire_quaternion(q: &Quaternion<f64>) -> [f32; 4] {
+    [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
 }
 
 /// SET_ATTITUDE_TARGET with `q` and `thrust_body` as given, body rates and throttle 0.

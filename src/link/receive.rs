@@ -229,8 +229,7 @@ fn take_odometry(
     now: Instant,
     after: &mut AfterDatagram,
 ) {
-    let last = state.odometry.as_ref().map(|o| (o.value.time_us, o.value.state));
-    let last = last.as_ref().map(|(t, s)| (*t, s));
+    let last = state.odometry.as_ref().map(|o| (o.value.time_us, &o.value.state));
     let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
     if let Some(Err(rejection)) = gated {
         state.counters.gate_rejections += 1;

@@ -304,15 +304,15 @@ impl LinkShared {
         // The clock is read with the signer held: a sender preempted between the two would
         // otherwise sign after a later one and run the link's timestamp ahead by the preemption.
         let mut signer = self.signer.as_ref().map(lock);
-        let now = Instant::now();
+        let unix_us = self.clock.unix_us(Instant::now());
         let mut frames: [(usize, usize); 4] = [(0, 0); 4];
         let count = messages.len().min(frames.len());
-        let lead = self.encode(scratch, &messages[..count], signer.as_deref_mut(), now, &mut frames);
+        let lead = self.encode(scratch, &messages[..count], signer.as_deref_mut(), unix_us, &mut frames);
         let ok = self.direct.send_to(scratch, peer).is_ok();
         drop(signer);
         if let Some(tlog) = &self.tlog {
             let data: &[u8] = scratch;
-            tlog.append(self.clock.unix_us(now), frames[..count].iter().map(|&(a, b)| &data[a..b]));
+            tlog.append(unix_us, frames[..count].iter().map(|&(a, b)| &data[a..b]));
         }
         let mut state = lock(&self.state);
         if ok {
@@ -339,18 +339,18 @@ impl LinkShared {
     }
 
     /// Encodes `messages` into `scratch` (cleared first), each with the link's next sequence
-    /// number, signed as sent at `now` when there is a `signer`; `frames` gets each frame's
+    /// number, signed as sent at `unix_us` when there is a `signer`; `frames` gets each frame's
     /// byte range. Returns the largest timestamp lead (10 µs units) when signed.
     fn encode(
         &self,
         scratch: &mut Vec<u8>,
         messages: &[MavMessage],
         mut signer: Option<&mut Signer>,
-        now: Instant,
+        unix_us: u64,
         frames: &mut [(usize, usize)],
     ) -> Option<u64> {
         scratch.clear();
-        let stamp = signing::timestamp(self.clock.unix_us(now));
+        let stamp = signing::timestamp(unix_us);
         let mut lead = signer.as_ref().map(|_| 0);
         for (k, message) in messages.iter().enumerate() {
             let start = scratch.len();

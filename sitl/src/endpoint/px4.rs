@@ -28,10 +28,10 @@ impl Endpoint {
         }
     }
 
-    /// What a `px4` vehicle flies at `now_us`: the autopilot decides between idle, its own
-    /// hold and a live Offboard stream; in the stream, the latest message's controller.
-    pub fn px4_control(&self, now_us: u64) -> Px4Control {
-        match self.autopilot.control(now_us) {
+    /// What a `px4` vehicle flies under the autopilot's `control` (idle, its own hold, or a
+    /// live Offboard stream): in the stream, the latest message's controller.
+    pub fn px4_control(&self, control: &Control) -> Px4Control {
+        match *control {
             Control::Idle => Px4Control::Idle,
             Control::Hold(reference) => Px4Control::Hold(reference),
             Control::Pd { position_m, mrp } => match self.px4_attitude {

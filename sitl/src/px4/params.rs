@@ -11,7 +11,7 @@ use mavlink::dialects::common::MavParamType;
 use super::allocation::px4_rotors;
 use super::control::Px4Gains;
 use crate::airframe::ROTOR_COUNT;
-use crate::parameters::{id_bytes, Access, Effect, Refusal, Value, OFFBOARD_LOSS_TIMEOUT_MAX_S, PARAM_ID_LEN};
+use crate::parameters::{id_bytes, Effect, Refusal, Value, OFFBOARD_LOSS_TIMEOUT_MAX_S, PARAM_ID_LEN};
 use crate::vehicle::VehicleModel;
 
 /// `COM_OBL_RC_ACT` 5: Hold mode, what this vehicle does when its Offboard stream is lost
@@ -153,11 +153,6 @@ impl Px4Parameters {
             Value::Real32(x) => Err(Refusal::OutOfRange { id, value: x, allowed: "0 < T <= 60 s" }),
             Value::Int32(_) => Err(Refusal::TypeMismatch { id, sent: "INT32".into(), expected: "REAL32" }),
         }
-    }
-
-    /// When parameter `index` may be set.
-    pub fn access(index: usize) -> Option<Access> {
-        (index < COUNT).then_some(if index == 0 { Access::Always } else { Access::ReadOnly })
     }
 
     /// The received pair as a value of parameter `index`'s own type.

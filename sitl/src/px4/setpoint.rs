@@ -10,7 +10,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::attitude::mrp_principal;
 use crate::autopilot::AttitudeSetpoint;
-use crate::codec::{received_quaternion, SetpointError};
+use crate::codec::{finite, received_quaternion, SetpointError};
 use crate::frames::swap_quaternion;
 
 /// type_mask bit: use `thrust_body` (ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET).
@@ -31,14 +31,6 @@ pub struct Px4AttitudeSetpoint {
     /// Normalised thrust, body FRD, each component clamped to [-1, 1] (PX4's allocation takes
     /// nothing beyond).
     pub thrust_frd: Vector3<f64>,
-}
-
-fn finite(field: &'static str, value: f32) -> Result<f64, SetpointError> {
-    if value.is_finite() {
-        Ok(f64::from(value))
-    } else {
-        Err(SetpointError::NonFinite { field, value })
-    }
 }
 
 /// SET_ATTITUDE_TARGET → what a PX4 vehicle flies.

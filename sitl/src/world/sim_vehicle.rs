@@ -510,7 +510,7 @@ impl SimVehicle {
         let report = match &mut self.px4 {
             None => onboard::fly(&self.model, gains, &mut self.state, &control, now_us, &wrench_d, dt_s),
             Some(px4) => {
-                let control = self.endpoint.px4_control(now_us);
+                let control = self.endpoint.px4_control(&control);
                 px4.fly(&self.model, &mut self.state, &control, now_us, &wrench_d, dt_s)
             }
         };

@@ -11,9 +11,10 @@
 //! component clamped to `[-1, 1]` (counted). The attitude sent is the reference's, `w ≥ 0`.
 
 use formation_sitl::plant::{RigidBodyState, GRAVITY_MPS2};
-use nalgebra::{DMatrix, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use crate::link::axes::{swap, swap_quaternion};
+use crate::link::codec::wire_quaternion;
 
 /// One rotor as PX4's `CA_ROTORn_*` parameters describe it, body FRD.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -116,10 +117,6 @@ impl Px4Route {
             clamped: within != thrust,
         }
     }
-}
-
-fn wire_quaternion(q: &Quaternion<f64>) -> [f32; 4] {
-    [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
 }
 
 /// How one vehicle is commanded.

@@ -326,16 +326,10 @@ impl VehicleStep {
         }
     }
 
-    /// What the vehicle was actually asked to track in place of the law's command (the PX4
-    /// route flies the reference attitude, not the law's `p̄`): `discrete-gsmc` predicts with
-    /// it.
-    pub fn flown_instead(&mut self, command: Command, timing: Option<SampleTiming>) {
-        self.sent_instead(command, timing);
-    }
-
-    /// A fallback sent in place of the law's command: `discrete-gsmc` must know it is in
-    /// flight.
-    fn sent_instead(&mut self, command: Command, timing: Option<SampleTiming>) -> Command {
+    /// A command sent in place of the law's (a bounded fallback, or what the PX4 route flies:
+    /// the reference attitude, not the law's `p̄`): `discrete-gsmc` must know it is in flight
+    /// and predicts with it.
+    pub fn sent_instead(&mut self, command: Command, timing: Option<SampleTiming>) -> Command {
         if let (VehicleLaw::Discrete(law), Some(t)) = (&mut self.law, timing) {
             law.record(t.effect_us, &command);
         }
