@@ -55,7 +55,7 @@ use clock::{Next, Tick, TickClock};
 use route::{Px4Route, Px4Setpoint, Route};
 use status::StatusPublisher;
 pub use step::LossEvent;
-use step::{SampleTiming, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw, VehicleStep};
+use step::{elapsed_s, SampleTiming, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw, VehicleStep};
 
 /// How the control loop is clocked: wall-clock deadlines, or the vehicles' own clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -473,7 +473,7 @@ impl ControlLoop {
         // Positions at the tick's instant, each carried from its sample with its velocity.
         let at_tick = |slot: &Slot| {
             let telemetry = slot.state?;
-            let sample_t_s = slot.start_us.map_or(t_s, |start| (telemetry.sample.time_us as f64 - start as f64) * 1e-6);
+            let sample_t_s = slot.start_us.map_or(t_s, |start| elapsed_s(start, telemetry.sample.time_us));
             Some(telemetry.sample.state.position_m + telemetry.sample.state.velocity_mps * (t_s - sample_t_s))
         };
         let broken = (0..self.slots.len()).filter(|&i| suspect(&self.slots[i])).find_map(|i| {
@@ -525,7 +525,7 @@ impl ControlLoop {
                     // In lockstep each vehicle's mission time is its own sample's: a tick may
                     // answer samples of several instants when the link delays them unequally.
                     let t_s = match (self.clock.answers_new_samples_only(), telemetry, slot.start_us) {
-                        (true, Some(t), Some(start)) => (t.sample.time_us as f64 - start as f64) * 1e-6,
+                        (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
                         _ => t_s,
                     };
                     Target::Mission { reference, t_s, start_us: slot.start_us, bounded: !complete }
@@ -580,7 +580,7 @@ fn push_row(rows: &mut Vec<RowRecord>, slot: &Slot, tick: &Tick, state: Option<R
         return;
     };
     let t_s = match (slot.state, slot.start_us) {
-        (Some(t), Some(start)) => (t.sample.time_us as f64 - start as f64) * 1e-6,
+        (Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
         _ => tick_t_s,
     };
     let reference = reference.at(t_s);

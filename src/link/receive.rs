@@ -232,9 +232,8 @@ fn take_odometry(
     let last = state.odometry.as_ref().map(|o| (o.value.time_us, &o.value.state));
     let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
     if let Some(Err(rejection)) = gated {
-        state.counters.gate_rejections += 1;
         state.counters.gated_in_a_row += 1;
-        state.counters.last_gate_rejection = Some(format!("ODOMETRY of {} µs: {rejection}", sample.time_us));
+        count_rejection(state, format_args!("ODOMETRY of {} µs: {rejection}", sample.time_us));
         return;
     }
     let out_of_order = &mut state.counters.out_of_order_telemetry;
@@ -254,9 +253,7 @@ fn take_local_position(shared: &LinkShared, state: &mut LinkState, position: Loc
         let last = Some((last.sample.time_us, &last.sample.state));
         let (p, v) = (&position.position_m, &position.velocity_mps);
         if let Err(rejection) = gate::check_translation(&limits, last, position.time_us, p, v) {
-            state.counters.gate_rejections += 1;
-            state.counters.last_gate_rejection = Some(format!("LOCAL_POSITION_NED: {rejection}"));
-            return;
+            return count_rejection(state, format_args!("LOCAL_POSITION_NED: {rejection}"));
         }
     }
     keep_newest(&mut state.local_position, position, now, &mut state.counters.out_of_order_telemetry);
@@ -267,12 +264,16 @@ fn take_attitude(shared: &LinkShared, state: &mut LinkState, attitude: AttitudeS
     if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
         let last = Some((last.sample.time_us, &last.sample.state));
         if let Err(rejection) = gate::check_rotation(&limits, last, attitude.time_us, &attitude.attitude) {
-            state.counters.gate_rejections += 1;
-            state.counters.last_gate_rejection = Some(format!("ATTITUDE_QUATERNION: {rejection}"));
-            return;
+            return count_rejection(state, format_args!("ATTITUDE_QUATERNION: {rejection}"));
         }
     }
     keep_newest(&mut state.attitude, attitude, now, &mut state.counters.out_of_order_telemetry);
+}
+
+/// A telemetry sample the innovation gate rejected: counted, and `what` kept as the last.
+fn count_rejection(state: &mut LinkState, what: std::fmt::Arguments) {
+    state.counters.gate_rejections += 1;
+    state.counters.last_gate_rejection = Some(what.to_string());
 }
 
 /// Without the vehicle's reports of its setpoints, one measurement of the loop delay from a

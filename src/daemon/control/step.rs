@@ -138,6 +138,12 @@ pub enum Target<'a> {
     },
 }
 
+/// Seconds from `from_us` to `to_us` on the vehicle's clock (negative when `to_us` is earlier):
+/// a vehicle time as mission time when `from_us` is its mission's start sample.
+pub fn elapsed_s(from_us: u64, to_us: u64) -> f64 {
+    (to_us as f64 - from_us as f64) * 1e-6
+}
+
 impl Target<'_> {
     /// The reference at vehicle time `t_us`, for a sample taken at `sample_us`.
     fn at_vehicle_time(&self, t_us: u64, sample_us: u64) -> Reference {
@@ -145,8 +151,8 @@ impl Target<'_> {
             Target::Hold(pose) => at_rest(&pose),
             Target::Mission { reference, t_s, start_us, .. } => {
                 let t = match start_us {
-                    Some(start) => (t_us as f64 - start as f64) * 1e-6,
-                    None => t_s + (t_us as f64 - sample_us as f64) * 1e-6,
+                    Some(start) => elapsed_s(start, t_us),
+                    None => t_s + elapsed_s(sample_us, t_us),
                 };
                 reference.at(t)
             }
