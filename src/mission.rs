@@ -664,17 +664,23 @@ impl Mission {
             path: path.to_owned(),
             message: e.to_string().trim_end().to_owned(),
         };
-        // A missing section has no line of its own: serde would point at line 1, column 1.
-        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
-        if let Some(section) = REQUIRED_SECTIONS.iter().find(|s| !table.contains_key(**s)) {
-            let brackets = if *section == "vehicles" { "[[vehicles]]" } else { "" };
-            return Err(MissionError::MissingSection {
-                path: path.to_owned(),
-                section: if brackets.is_empty() { format!("[{section}]") } else { brackets.to_owned() },
-            });
-        }
-        let raw: RawMission = toml::from_str(text).map_err(parse_error)?;
+        let raw: RawMission = match toml::from_str(text) {
+            Ok(raw) => raw,
+            Err(error) => return Err(Mission::missing_section(text, path).unwrap_or_else(|| parse_error(error))),
+        };
         Validator { path }.mission(raw)
+    }
+
+    /// The first required section `text` lacks, by name: serde would point a missing section
+    /// at line 1, column 1, which has no line of its own. `None` when none is missing or the
+    /// text is no TOML table.
+    fn missing_section(text: &str, path: &Path) -> Option<MissionError> {
+        let table: toml::Table = toml::from_str(text).ok()?;
+        let section = REQUIRED_SECTIONS.iter().find(|s| !table.contains_key(**s))?;
+        Some(MissionError::MissingSection {
+            path: path.to_owned(),
+            section: if *section == "vehicles" { "[[vehicles]]".to_owned() } else { format!("[{section}]") },
+        })
     }
 
     /// What vehicle `index` (mission order) runs: its `vehicles[index].autopilot`, else
