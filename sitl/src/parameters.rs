@@ -147,6 +147,16 @@ impl Slot {
     }
 }
 
+/// A `COM_OF_LOSS_T` set to `x` as the timeout in s, `0 < T <= 60` (PX4 allows 0, which
+/// would declare the stream lost between any two setpoints).
+pub(crate) fn offboard_loss_timeout_s(id: &'static str, x: f32) -> Result<f64, Refusal> {
+    if x.is_finite() && x > 0.0 && f64::from(x) <= OFFBOARD_LOSS_TIMEOUT_MAX_S {
+        Ok(f64::from(x))
+    } else {
+        Err(Refusal::OutOfRange { id, value: x, allowed: "0 < T <= 60 s" })
+    }
+}
+
 /// The id of parameter `index`.
 pub fn id(index: usize) -> Option<&'static str> {
     TABLE.get(index).map(|d| d.id)
@@ -357,11 +367,7 @@ impl Parameters {
                 Ok(Effect::Gains)
             }
             Slot::OffboardLossTimeout => {
-                // PX4 allows 0, which would declare the stream lost between any two setpoints.
-                if !(x.is_finite() && x > 0.0 && f64::from(x) <= OFFBOARD_LOSS_TIMEOUT_MAX_S) {
-                    return Err(Refusal::OutOfRange { id, value: x, allowed: "0 < T <= 60 s" });
-                }
-                self.offboard_loss_timeout_s = f64::from(x);
+                self.offboard_loss_timeout_s = offboard_loss_timeout_s(id, x)?;
                 Ok(Effect::OffboardLossTimeout(self.offboard_loss_timeout_s))
             }
             _ => Err(Refusal::ReadOnly { id, reason: slot.read_only_reason() }),
@@ -371,10 +377,7 @@ impl Parameters {
     /// A type check for PARAM_SET before [`Parameters::set`]: the received pair must carry
     /// the parameter's own type.
     pub fn decode_set(&self, index: usize, value: f32, kind: MavParamType) -> Result<Value, Refusal> {
-        if let Some(px4) = &self.px4 {
-            return px4.decode_set(index, value, kind);
-        }
-        let id = id(index).unwrap_or("?");
+        let id = self.id(index).unwrap_or("?");
         let expected = match self.value(index) {
             Some(v) => v.type_name(),
             None => return Err(Refusal::Unknown { id: id.into() }),

@@ -6,12 +6,10 @@
 //! `COM_OF_LOSS_T` may be set (at any time, as on the default firmware); the others are fixed
 //! in this simulated PX4. Pure.
 
-use mavlink::dialects::common::MavParamType;
-
 use super::allocation::px4_rotors;
 use super::control::Px4Gains;
 use crate::airframe::ROTOR_COUNT;
-use crate::parameters::{id_bytes, Effect, Refusal, Value, OFFBOARD_LOSS_TIMEOUT_MAX_S, PARAM_ID_LEN};
+use crate::parameters::{id_bytes, offboard_loss_timeout_s, Effect, Refusal, Value, PARAM_ID_LEN};
 use crate::vehicle::VehicleModel;
 
 /// `COM_OBL_RC_ACT` 5: Hold mode, what this vehicle does when its Offboard stream is lost
@@ -146,25 +144,11 @@ impl Px4Parameters {
             return Err(Refusal::ReadOnly { id, reason: "fixed in this simulated PX4" });
         }
         match value {
-            Value::Real32(x) if x.is_finite() && x > 0.0 && f64::from(x) <= OFFBOARD_LOSS_TIMEOUT_MAX_S => {
-                self.offboard_loss_timeout_s = f64::from(x);
+            Value::Real32(x) => {
+                self.offboard_loss_timeout_s = offboard_loss_timeout_s(id, x)?;
                 Ok(Effect::OffboardLossTimeout(self.offboard_loss_timeout_s))
             }
-            Value::Real32(x) => Err(Refusal::OutOfRange { id, value: x, allowed: "0 < T <= 60 s" }),
             Value::Int32(_) => Err(Refusal::TypeMismatch { id, sent: "INT32".into(), expected: "REAL32" }),
-        }
-    }
-
-    /// The received pair as a value of parameter `index`'s own type.
-    pub fn decode_set(&self, index: usize, value: f32, kind: MavParamType) -> Result<Value, Refusal> {
-        let id = id(index).unwrap_or("?");
-        let expected = self.value(index).ok_or_else(|| Refusal::Unknown { id: id.into() })?;
-        match Value::from_wire(value, kind) {
-            Some(v) if std::mem::discriminant(&v) == std::mem::discriminant(&expected) => Ok(v),
-            Some(v) => Err(Refusal::TypeMismatch { id, sent: v.type_name().into(), expected: expected.type_name() }),
-            None => {
-                Err(Refusal::TypeMismatch { id, sent: format!("type {}", kind as u8), expected: expected.type_name() })
-            }
         }
     }
 }
