@@ -183,6 +183,27 @@ pub struct GuidanceSpec {
     pub estimator_time_constant_s: f64,
 }
 
+impl GuidanceSpec {
+    /// The mission's `discrete-gsmc` for a vehicle flown as `model` with `gains`, stepped at
+    /// the vehicle's `dt_s` and commanded every `period_s`: the force and torque bounds and the
+    /// estimator's time constant from this section.
+    pub fn discrete_gsmc(
+        &self,
+        model: formation_sitl::vehicle::VehicleModel,
+        gains: GuidanceGains,
+        dt_s: f64,
+        period_s: f64,
+    ) -> crate::guidance::discrete::DiscreteGsmc {
+        let (f, t) = (self.force_bound_n, self.torque_bound_nm);
+        let bound = nalgebra::Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z);
+        let settings = crate::guidance::discrete::DiscreteSettings {
+            estimator_time_constant_s: self.estimator_time_constant_s,
+            ..Default::default()
+        };
+        crate::guidance::discrete::DiscreteGsmc::new(model, gains, dt_s, period_s, &bound, settings)
+    }
+}
+
 /// Where the sliding gain came from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum GainSource {

@@ -43,7 +43,6 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::recorder::{RecordSender, RowRecord, TickRecord};
 use super::stats::Percentiles;
-use crate::guidance::discrete::{DiscreteGsmc, DiscreteSettings};
 use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
@@ -622,14 +621,7 @@ fn vehicle_law(mission: &Mission, gains: GuidanceGains, law: GuidanceMode, perio
                     // inertia and tilt); fly the paper's law rather than nothing.
                     Err(_) => return VehicleLaw::Gsmc,
                 };
-            let g = &mission.guidance;
-            let (f, t) = (g.force_bound_n, g.torque_bound_nm);
-            let bound = nalgebra::Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z);
-            let settings = DiscreteSettings {
-                estimator_time_constant_s: g.estimator_time_constant_s,
-                ..DiscreteSettings::default()
-            };
-            VehicleLaw::Discrete(Box::new(DiscreteGsmc::new(model, gains, sim.dt_s, period_s, &bound, settings)))
+            VehicleLaw::Discrete(Box::new(mission.guidance.discrete_gsmc(model, gains, sim.dt_s, period_s)))
         }
     }
 }

@@ -19,7 +19,7 @@ use formation_sitl::vehicle::{VehicleModel, VehicleState};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::guidance::delay::{DelayEstimator, DelaySource};
-use crate::guidance::discrete::{DiscreteGsmc, DiscreteSettings};
+use crate::guidance::discrete::DiscreteGsmc;
 use crate::guidance::{self, Command, GuidanceGains, GuidanceMode};
 use crate::mission::Mission;
 use crate::shaper::VehicleReference;
@@ -152,14 +152,7 @@ impl Law {
             GuidanceMode::Gsmc => Law::Gsmc(gains),
             GuidanceMode::PdOnly => Law::PdOnly,
             GuidanceMode::DiscreteGsmc => {
-                let g = &mission.guidance;
-                let (f, t) = (g.force_bound_n, g.torque_bound_nm);
-                let bound = Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z);
-                let settings = DiscreteSettings {
-                    estimator_time_constant_s: g.estimator_time_constant_s,
-                    ..DiscreteSettings::default()
-                };
-                Law::Discrete(Box::new(DiscreteGsmc::new(model.clone(), gains, dt_s, period_s, &bound, settings)))
+                Law::Discrete(Box::new(mission.guidance.discrete_gsmc(model.clone(), gains, dt_s, period_s)))
             }
         }
     }
