@@ -113,8 +113,8 @@ pub struct StartPose {
 }
 
 /// Precomputed reference of one vehicle: evaluating it costs one S-curve per channel and
-/// one quaternion exponential.
-#[derive(Debug, Clone, PartialEq)]
+/// one quaternion exponential. Plain data (29 numbers), copied into each tick's target.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleReference {
     start: StartPose,
     formation_travel_m: Vector3<f64>,

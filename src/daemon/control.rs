@@ -54,7 +54,10 @@ use clock::{Next, Tick, TickClock};
 use route::{Px4Route, Px4Setpoint, Route};
 use status::StatusPublisher;
 pub use step::LossEvent;
-use step::{elapsed_s, SampleTiming, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw, VehicleStep};
+use step::{
+    elapsed_s, Commanded, Decision, SampleTiming, Steered, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw,
+    VehicleStep,
+};
 
 /// How the control loop is clocked: wall-clock deadlines, or the vehicles' own clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -314,6 +317,8 @@ struct ControlLoop {
     recorder: Option<RecordSender>,
     /// The lifecycle's hold poses have been taken.
     hold_taken: bool,
+    /// Each vehicle's tick between its decision and its send (reused).
+    pending: Vec<Pending>,
 }
 
 /// What the lifecycle's request leaves the loop to do this time round.
@@ -365,8 +370,9 @@ impl ControlLoop {
                 route: Route::Pair,
             })
             .collect();
+        let settings = StepSettings::new(&mission, gains);
         ControlLoop {
-            settings: StepSettings::new(&mission, gains),
+            settings,
             clock: TickClock::new(pacing, period, clock, signal, slots.len()),
             window: MissionWindow {
                 period_s,
@@ -378,6 +384,7 @@ impl ControlLoop {
             setpoints: Setpoints::new(),
             recorder,
             hold_taken: false,
+            pending: Vec::with_capacity(slots.len()),
             slots,
             mission,
         }
@@ -495,80 +502,173 @@ impl ControlLoop {
         }
     }
 
-    /// One pass over the vehicles: read, decide, compute, send; and the trace rows when
-    /// `rows` has room for them.
+    /// One pass over the vehicles in three steps: read and decide, compute the commands, then
+    /// send them back to back, with the trace rows when `rows` has room for them.
     fn steer_all(&mut self, tick: &Tick, complete: bool, rows: &mut Vec<RowRecord>) {
-        let measuring_latency = self.clock.measures_latency();
-        for (i, slot) in self.slots.iter_mut().enumerate() {
+        self.decide_all(tick, complete);
+        self.command_all();
+        self.send_all(tick, rows);
+    }
+
+    /// Each vehicle's telemetry, facts, target and loss decision, into `self.pending`.
+    fn decide_all(&mut self, tick: &Tick, complete: bool) {
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.clear();
+        for (index, slot) in self.slots.iter_mut().enumerate() {
             let telemetry = slot.link.telemetry();
             slot.state = telemetry;
-            let fresh = telemetry.filter(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
+            let fresh = telemetry.is_some_and(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
             let held_us = telemetry.map(|t| self.clock.held_us(tick, &t));
-            let timing = telemetry.zip(held_us).map(|(t, held_us)| SampleTiming {
-                sample_us: t.sample.time_us,
-                effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
-            });
-            let telemetry_age_s = self.clock.telemetry_age_s(tick, telemetry.as_ref());
-            // Only a vehicle about to be lost needs the gate's count (for the loss's reason).
-            let stale = telemetry_age_s.is_some_and(|age| age > 0.5 * self.settings.telemetry_timeout_s);
-            let facts = VehicleFacts {
-                state: telemetry.map(|t| t.sample.state),
-                telemetry_age_s,
-                heartbeat_age_s: self.clock.heartbeat_age_s(tick, &slot.link),
-                timing,
-                gated_in_a_row: if stale { slot.link.gated_in_a_row() } else { 0 },
+            let facts = vehicle_facts(&self.clock, &self.settings, tick, slot, telemetry, held_us);
+            self.publisher.set_age(index, facts.telemetry_age_s);
+            let target = target(&self.clock, tick, complete, slot, telemetry);
+            let work = if !fresh && self.clock.answers_new_samples_only() {
+                let observed = slot.step.observe(&self.settings, &facts, target, &mut self.record);
+                Work::Observed { in_mission: observed.is_some() }
+            } else {
+                let decision = slot.step.decide(&self.settings, &facts, &target, &mut self.record);
+                Work::Law { target, decision, commanded: None }
             };
-            self.publisher.set_age(i, facts.telemetry_age_s);
-            let target = match (&slot.reference, tick.mission_t_s) {
-                (Some(reference), Some(t_s)) => {
-                    // In lockstep each vehicle's mission time is its own sample's: a tick may
-                    // answer samples of several instants when the link delays them unequally.
-                    let t_s = match (self.clock.answers_new_samples_only(), telemetry, slot.start_us) {
-                        (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
-                        _ => t_s,
-                    };
-                    Target::Mission { reference, t_s, start_us: slot.start_us, bounded: !complete }
-                }
-                _ => Target::Hold(slot.hold),
-            };
-            if fresh.is_none() && self.clock.answers_new_samples_only() {
-                let steered = slot.step.observe(&self.settings, &facts, target, &mut self.record);
-                if let (Some(_), Some(command)) = (steered, slot.last_command) {
-                    push_row(rows, slot, tick, facts.state, command);
-                }
-                continue;
-            }
-            let steered = slot.step.step(&self.settings, &facts, target, &mut self.record);
-            slot.last_command = Some(steered.command);
-            self.publisher.set_sliding(i, steered.command.sliding.norm());
-            slot.position_error_m =
-                steered.reference.zip(facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
-            let time_boot_ms = self.clock.boot_ms(tick, telemetry.as_ref());
-            let answers = telemetry.zip(held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
-            let outgoing = match &slot.route {
-                Route::Pair => Outgoing::Pair(&steered.command),
-                Route::Px4(px4) => {
-                    let attitude = steered.reference.map_or(slot.hold.attitude, |r| r.attitude);
-                    let setpoint = px4_setpoint(px4, &slot.step, &steered.command, facts.state, &attitude);
-                    self.record.thrust_body_clamps += u64::from(setpoint.clamped);
-                    // The attitude flown is the reference's, not the law's p̄.
-                    let flown = Command { attitude_mrp: mrp_principal(&attitude), ..steered.command };
-                    slot.step.sent_instead(flown, timing);
-                    Outgoing::Px4(setpoint)
-                }
-            };
-            self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, outgoing, answers);
-            if let Some(tel) = fresh {
-                if measuring_latency {
-                    self.publisher.sample_answered(tel.received);
-                }
-                slot.last_used_us = Some(tel.sample.time_us);
-                self.clock.note_arrival(tel.received);
-            }
-            if steered.reference.is_some() {
-                push_row(rows, slot, tick, facts.state, steered.command);
+            pending.push(Pending { index, telemetry, fresh, held_us, facts, work });
+        }
+        self.pending = pending;
+    }
+
+    /// The law of every decided vehicle, before any is sent: the sends then go out back to
+    /// back, each vehicle's receiver still awake from the one before (measured at 254
+    /// vehicles: 0.25 ms less per tick than a send after each law).
+    fn command_all(&mut self) {
+        for p in &mut self.pending {
+            if let Work::Law { target, decision, commanded } = &mut p.work {
+                *commanded = Some(self.slots[p.index].step.command(&self.settings, &p.facts, target, decision));
             }
         }
+    }
+
+    /// Sends every vehicle its command, back to back, and folds the tick into the loop's
+    /// figures and the trace rows, in the vehicles' order.
+    fn send_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
+        let pending = std::mem::take(&mut self.pending);
+        for p in &pending {
+            match p.work {
+                Work::Observed { in_mission } => {
+                    let slot = &self.slots[p.index];
+                    if let (true, Some(command)) = (in_mission, slot.last_command) {
+                        push_row(rows, slot, tick, p.facts.state, command);
+                    }
+                }
+                Work::Law { decision, commanded: Some(commanded), .. } => {
+                    self.record.non_finite_commands += u64::from(commanded.non_finite);
+                    let steered = Steered { command: commanded.command, reference: decision.reference };
+                    self.send_one(tick, p, steered, rows);
+                }
+                // `command_all` commanded every decided vehicle.
+                Work::Law { commanded: None, .. } => {}
+            }
+        }
+        self.pending = pending;
+    }
+
+    /// One vehicle's setpoints out (on its route), its figures and its trace row.
+    fn send_one(&mut self, tick: &Tick, p: &Pending, steered: Steered, rows: &mut Vec<RowRecord>) {
+        let slot = &mut self.slots[p.index];
+        slot.last_command = Some(steered.command);
+        self.publisher.set_sliding(p.index, steered.command.sliding.norm());
+        slot.position_error_m =
+            steered.reference.zip(p.facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
+        let time_boot_ms = self.clock.boot_ms(tick, p.telemetry.as_ref());
+        let answers = p.telemetry.zip(p.held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
+        let outgoing = match &slot.route {
+            Route::Pair => Outgoing::Pair(&steered.command),
+            Route::Px4(px4) => {
+                let attitude = steered.reference.map_or(slot.hold.attitude, |r| r.attitude);
+                let setpoint = px4_setpoint(px4, &slot.step, &steered.command, p.facts.state, &attitude);
+                self.record.thrust_body_clamps += u64::from(setpoint.clamped);
+                // The attitude flown is the reference's, not the law's p̄.
+                let flown = Command { attitude_mrp: mrp_principal(&attitude), ..steered.command };
+                slot.step.sent_instead(flown, p.facts.timing);
+                Outgoing::Px4(setpoint)
+            }
+        };
+        self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, outgoing, answers);
+        if let Some(tel) = p.telemetry.filter(|_| p.fresh) {
+            if self.clock.measures_latency() {
+                self.publisher.sample_answered(tel.received);
+            }
+            slot.last_used_us = Some(tel.sample.time_us);
+            self.clock.note_arrival(tel.received);
+        }
+        if steered.reference.is_some() {
+            push_row(rows, slot, tick, p.facts.state, steered.command);
+        }
+    }
+}
+
+/// One vehicle's tick between its loss decision and its send (the loop's scratch, reused).
+struct Pending {
+    /// Its slot.
+    index: usize,
+    /// Its newest telemetry at the tick.
+    telemetry: Option<Telemetry>,
+    /// That telemetry is a sample no tick has answered yet.
+    fresh: bool,
+    /// How long the companion held that sample before this tick, µs.
+    held_us: Option<u64>,
+    facts: VehicleFacts,
+    work: Work,
+}
+
+/// What a vehicle's tick does after its decision. The variants differ in size on purpose:
+/// the pending list is allocated once and reused, where boxing the law's part would allocate
+/// for every vehicle every tick.
+#[allow(clippy::large_enum_variant)]
+enum Work {
+    /// Lockstep with nothing new from it: the loss decision only; in the mission its trace
+    /// row repeats the last command.
+    Observed { in_mission: bool },
+    /// The law's part, and its command once computed.
+    Law { target: Target, decision: Decision, commanded: Option<Commanded> },
+}
+
+/// What `slot` is to fly at `tick`: its mission reference once the mission has started,
+/// else its hold pose.
+fn target(clock: &TickClock, tick: &Tick, complete: bool, slot: &Slot, telemetry: Option<Telemetry>) -> Target {
+    match (&slot.reference, tick.mission_t_s) {
+        (Some(reference), Some(t_s)) => {
+            // In lockstep each vehicle's mission time is its own sample's: a tick may
+            // answer samples of several instants when the link delays them unequally.
+            let t_s = match (clock.answers_new_samples_only(), telemetry, slot.start_us) {
+                (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
+                _ => t_s,
+            };
+            Target::Mission { reference: *reference, t_s, start_us: slot.start_us, bounded: !complete }
+        }
+        _ => Target::Hold(slot.hold),
+    }
+}
+
+/// What the loop measured of `slot` at `tick`, with its newest `telemetry` held `held_us`.
+fn vehicle_facts(
+    clock: &TickClock,
+    settings: &StepSettings,
+    tick: &Tick,
+    slot: &Slot,
+    telemetry: Option<Telemetry>,
+    held_us: Option<u64>,
+) -> VehicleFacts {
+    let timing = telemetry.zip(held_us).map(|(t, held_us)| SampleTiming {
+        sample_us: t.sample.time_us,
+        effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
+    });
+    let telemetry_age_s = clock.telemetry_age_s(tick, telemetry.as_ref());
+    // Only a vehicle about to be lost needs the gate's count (for the loss's reason).
+    let stale = telemetry_age_s.is_some_and(|age| age > 0.5 * settings.telemetry_timeout_s);
+    VehicleFacts {
+        state: telemetry.map(|t| t.sample.state),
+        telemetry_age_s,
+        heartbeat_age_s: clock.heartbeat_age_s(tick, &slot.link),
+        timing,
+        gated_in_a_row: if stale { slot.link.gated_in_a_row() } else { 0 },
     }
 }
 

@@ -115,9 +115,10 @@ pub enum VehicleLaw {
     PdOnly,
 }
 
-/// What a vehicle is to fly at a tick.
+/// What a vehicle is to fly at a tick. It owns its reference (a copy of 29 numbers), so a
+/// tick's law can run on another thread than its loss decision.
 #[derive(Debug, Clone, Copy)]
-pub enum Target<'a> {
+pub enum Target {
     /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
     /// PD alone cannot hold the paper's torque disturbance (MATH.md section 5), and an armed
     /// vehicle must not tumble before t = 0.
@@ -125,7 +126,7 @@ pub enum Target<'a> {
     /// The mission's reference at mission time `t_s`; losses are detected only here.
     Mission {
         /// The vehicle's reference, from its measured start pose.
-        reference: &'a VehicleReference,
+        reference: VehicleReference,
         /// Mission time, s.
         t_s: f64,
         /// The vehicle's clock at mission t = 0, µs: maps the vehicle times `discrete-gsmc`
@@ -144,13 +145,13 @@ pub fn elapsed_s(from_us: u64, to_us: u64) -> f64 {
     (to_us as f64 - from_us as f64) * 1e-6
 }
 
-impl Target<'_> {
+impl Target {
     /// The reference at vehicle time `t_us`, for a sample taken at `sample_us`.
     fn at_vehicle_time(&self, t_us: u64, sample_us: u64) -> Reference {
-        match *self {
-            Target::Hold(pose) => at_rest(&pose),
+        match self {
+            Target::Hold(pose) => at_rest(pose),
             Target::Mission { reference, t_s, start_us, .. } => {
-                let t = match start_us {
+                let t = match *start_us {
                     Some(start) => elapsed_s(start, t_us),
                     None => t_s + elapsed_s(sample_us, t_us),
                 };
@@ -182,6 +183,24 @@ pub struct Steered {
     pub reference: Option<Reference>,
 }
 
+/// The loss decision's part of a tick: what the law is to track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    /// The reference flown: the mission's, or the hold pose at rest before the mission.
+    pub flown: Reference,
+    /// The mission's reference at the tick (`None` during the hold), for the trace.
+    pub reference: Option<Reference>,
+}
+
+/// A tick's command and whether the law's own came out non-finite (and was replaced).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commanded {
+    /// What the vehicle is sent.
+    pub command: Command,
+    /// The law's command was not finite: `command` is the bounded fallback.
+    pub non_finite: bool,
+}
+
 /// One vehicle as the step follows it from tick to tick.
 #[derive(Debug, Clone)]
 pub struct VehicleStep {
@@ -210,40 +229,65 @@ impl VehicleStep {
         self.lost.is_some()
     }
 
-    /// One tick: the loss decision (in the mission only), the reference, and the command. A
-    /// vehicle lost, or without telemetry, gets the bounded fallback, and so does a GSMC
-    /// command that is not finite (counted in `record`).
+    /// One tick: [`VehicleStep::decide`], then [`VehicleStep::command`], the non-finite
+    /// command counted in `record`.
     pub fn step(
         &mut self,
         settings: &StepSettings,
         facts: &VehicleFacts,
-        target: Target<'_>,
+        target: Target,
         record: &mut StepRecord,
     ) -> Steered {
-        let (flown, reference) = match target {
-            Target::Mission { reference, t_s, bounded, .. } => {
+        let decision = self.decide(settings, facts, &target, record);
+        let commanded = self.command(settings, facts, &target, &decision);
+        record.non_finite_commands += u64::from(commanded.non_finite);
+        Steered { command: commanded.command, reference: decision.reference }
+    }
+
+    /// The tick's loss decision (in the mission only) and the reference flown. It writes
+    /// `record`, so the loop takes it vehicle by vehicle, in order.
+    pub fn decide(
+        &mut self,
+        settings: &StepSettings,
+        facts: &VehicleFacts,
+        target: &Target,
+        record: &mut StepRecord,
+    ) -> Decision {
+        match target {
+            &Target::Mission { ref reference, t_s, bounded, .. } => {
                 self.detect_loss(settings, facts, t_s, record);
                 let r = reference.at(t_s);
                 if bounded {
                     self.check_position_error(settings, facts, &r, t_s, record);
                 }
-                (r, Some(r))
+                Decision { flown: r, reference: Some(r) }
             }
-            Target::Hold(pose) => (at_rest(&pose), None),
-        };
-        let command = match (self.lost, facts.state) {
+            Target::Hold(pose) => Decision { flown: at_rest(pose), reference: None },
+        }
+    }
+
+    /// The tick's command after `decision`: the law's, or the bounded fallback for a vehicle
+    /// lost or without telemetry, or for a law command that is not finite (flagged). It
+    /// touches this vehicle alone, so the vehicles' commands can be computed in parallel.
+    pub fn command(
+        &mut self,
+        settings: &StepSettings,
+        facts: &VehicleFacts,
+        target: &Target,
+        decision: &Decision,
+    ) -> Commanded {
+        let flown = &decision.flown;
+        match (self.lost, facts.state) {
             (None, Some(state)) => {
-                let command = self.law_command(settings, &flown, &state, facts.timing, &target);
+                let command = self.law_command(settings, flown, &state, facts.timing, target);
                 if command.position_m.iter().chain(command.attitude_mrp.iter()).all(|x| x.is_finite()) {
-                    command
+                    Commanded { command, non_finite: false }
                 } else {
-                    record.non_finite_commands += 1;
-                    self.sent_instead(bounded(&flown), facts.timing)
+                    Commanded { command: self.sent_instead(bounded(flown), facts.timing), non_finite: true }
                 }
             }
-            _ => self.sent_instead(bounded(&flown), facts.timing),
-        };
-        Steered { command, reference }
+            _ => Commanded { command: self.sent_instead(bounded(flown), facts.timing), non_finite: false },
+        }
     }
 
     /// A tick with nothing new to answer for this vehicle (lockstep): only the loss decision;
@@ -252,7 +296,7 @@ impl VehicleStep {
         &mut self,
         settings: &StepSettings,
         facts: &VehicleFacts,
-        target: Target<'_>,
+        target: Target,
         record: &mut StepRecord,
     ) -> Option<Reference> {
         match target {
@@ -321,7 +365,7 @@ impl VehicleStep {
         flown: &Reference,
         state: &RigidBodyState,
         timing: Option<SampleTiming>,
-        target: &Target<'_>,
+        target: &Target,
     ) -> Command {
         match (&mut self.law, timing) {
             (VehicleLaw::Discrete(law), Some(t)) => {
@@ -467,7 +511,7 @@ mod tests {
         let steered = vehicle.step(
             &settings(&m),
             &stale,
-            Target::Mission { reference: &reference, t_s: 0.0, start_us: None, bounded: true },
+            Target::Mission { reference, t_s: 0.0, start_us: None, bounded: true },
             &mut record,
         );
 
@@ -523,7 +567,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
         let (mut vehicle, mut record) = (VehicleStep::new(3, VehicleLaw::Gsmc), StepRecord::default());
-        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -555,13 +599,13 @@ mod tests {
         let steered = VehicleStep::new(1, VehicleLaw::Gsmc).step(
             &settings,
             &never,
-            Target::Mission { reference: &reference, t_s: 1.0, start_us: None, bounded: true },
+            Target::Mission { reference, t_s: 1.0, start_us: None, bounded: true },
             &mut record,
         );
         VehicleStep::new(2, VehicleLaw::Gsmc).step(
             &settings,
             &never,
-            Target::Mission { reference: &reference, t_s: 1.5, start_us: None, bounded: true },
+            Target::Mission { reference, t_s: 1.5, start_us: None, bounded: true },
             &mut record,
         );
 
@@ -581,7 +625,7 @@ mod tests {
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
         let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
         let settings = settings(&m);
-        let at = |t_s| Target::Mission { reference: &reference, t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
 
         let steered = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
 
