@@ -139,7 +139,7 @@ fn tick_cost(n: usize, ticks: usize) -> LatencyHistogram {
 /// The loop figures of one benchmark flight (tick lateness and latency are empty in lockstep).
 fn print_flight((report, wall_s): (FlyReport, f64)) {
     let l = &report.links;
-    println!("CPU wake-up latency bound: {:?}", l.cpu_latency);
+    println!("CPU wake-up latency bound: {:?}; control thread: {:?}", l.cpu_latency, l.rt_priority);
     println!(
         "outcome: {}; {:.1} s wall; {} vehicles; {} ticks, {} missed; phase shift {:?} µs, arrival spread {:?} µs",
         report.outcome,

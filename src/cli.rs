@@ -315,6 +315,12 @@ pub struct FlyArgs {
     /// The CPU wake-up latency bound held for the flight.
     #[command(flatten)]
     pub cpu_latency: CpuLatencyArg,
+    /// Run the control thread under SCHED_FIFO at this priority, 1–99, so that no other
+    /// thread preempts it mid-tick; `off` keeps the default policy. Needs CAP_SYS_NICE (root)
+    /// or an rtprio limit; without either it flies anyway and warns.
+    #[arg(long = "rt-priority", default_value = "50", value_parser = formation::rt_priority::parse_option)]
+    // Spelled out so clap takes the parser's own `Option` (`off`).
+    pub rt_priority: std::option::Option<u8>,
     /// Do not draw the report at the end.
     #[arg(long)]
     pub no_report: bool,

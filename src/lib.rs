@@ -10,6 +10,7 @@
 //! - [`simulate`]: the offline closed loop with the vehicle model of `formation-sitl`.
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
 //! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
+//! - [`rt_priority`]: `SCHED_FIFO` for the control thread of a flight.
 //! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
 //! - [`summary`]: the `summary.json` schema, filled from the metrics; read by [`report`].
 //! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
@@ -32,6 +33,7 @@ pub mod mission;
 pub mod provision;
 pub mod record;
 pub mod report;
+pub mod rt_priority;
 pub mod shaper;
 pub mod simulate;
 pub mod sitl_cmd;

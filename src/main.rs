@@ -480,6 +480,7 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options.align_to_telemetry = !args.no_align;
     options.busy_poll = args.busy_poll;
     options.cpu_latency_us = args.cpu_latency.us;
+    options.rt_priority = args.rt_priority;
     options.guidance = args.guidance.unwrap_or(options.guidance);
     options.trace_format = args.trace.trace_format.unwrap_or_default();
     options.gcs_rate_hz = args.gcs_rate_hz;

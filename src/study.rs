@@ -249,6 +249,9 @@ fn fly_cell(mission: &Mission, options: &StudyOptions, cell: &Cell, out: &Path) 
         fly.guidance = cell.law;
         fly.live_status = false;
         fly.cpu_latency_us = None;
+        // Cells fly side by side on every core, in lockstep: no cell's loop is to preempt
+        // another's.
+        fly.rt_priority = None;
         fly.disturbance_label = Some("mission".to_owned());
         fly.actuators_label = Some(mission.simulation.actuators.to_string());
         let report = daemon::run(mission.clone(), endpoints, fly, std::future::pending()).await;

@@ -22,6 +22,7 @@ use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_
 use crate::link::gcs::GcsTap;
 use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnVehicleLost};
+use crate::rt_priority::RtPriorityStatus;
 use crate::shaper::StartPose;
 use crate::sync::lock;
 
@@ -127,6 +128,8 @@ pub(super) struct Flight {
     /// in HOLD.
     pub(super) armed: AtomicBool,
     pub(super) cpu_latency: CpuLatencyStatus,
+    /// The control thread's real-time scheduling.
+    pub(super) rt_priority: RtPriorityStatus,
     /// The ground stations' queue, for the lifecycle's lines.
     gcs: Option<GcsTap>,
 }
@@ -175,6 +178,15 @@ fn first_error(answers: Vec<Result<(), CommandError>>) -> Result<(), String> {
     }
 }
 
+/// What the flight holds of the machine for its real-time loop.
+#[derive(Debug, Clone)]
+pub(super) struct Scheduling {
+    /// The CPU wake-up latency bound.
+    pub cpu_latency: CpuLatencyStatus,
+    /// The control thread's policy.
+    pub rt_priority: RtPriorityStatus,
+}
+
 impl Flight {
     /// A flight about to discover its vehicles.
     pub(super) fn new(
@@ -182,7 +194,7 @@ impl Flight {
         options: FlyOptions,
         links: Vec<VehicleLink>,
         control: Arc<ControlShared>,
-        cpu_latency: CpuLatencyStatus,
+        scheduling: Scheduling,
         gcs: Option<GcsTap>,
     ) -> Flight {
         Flight {
@@ -193,7 +205,8 @@ impl Flight {
             step: Mutex::new(Step::Discover),
             steps: Mutex::new(Vec::new()),
             armed: AtomicBool::new(false),
-            cpu_latency,
+            cpu_latency: scheduling.cpu_latency,
+            rt_priority: scheduling.rt_priority,
             gcs,
         }
     }

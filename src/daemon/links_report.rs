@@ -9,6 +9,7 @@ use super::flight::Flight;
 use super::stats::Percentiles;
 use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::LinkCounters;
+use crate::rt_priority::RtPriorityStatus;
 use crate::sync::lock;
 
 /// `links.json`: one entry per vehicle and the loop's figures.
@@ -42,6 +43,8 @@ pub struct LinksReport {
     pub steps: Vec<(String, f64)>,
     /// The CPU wake-up latency bound of the flight.
     pub cpu_latency: CpuLatencyStatus,
+    /// The control thread's real-time scheduling (`SCHED_FIFO`) during the flight.
+    pub rt_priority: RtPriorityStatus,
     /// What went to the ground stations (`fly --gcs`), at the end of the flight.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gcs: Option<super::GcsCounts>,
@@ -112,5 +115,6 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
         steps: lock(&flight.steps).clone(),
         gcs: None,
         cpu_latency: flight.cpu_latency.clone(),
+        rt_priority: flight.rt_priority.clone(),
     }
 }

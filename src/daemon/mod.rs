@@ -45,7 +45,7 @@ use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
 use ballast::Ballast;
 use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
-use flight::Flight;
+use flight::{Flight, Scheduling};
 pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
 pub use gcs::GcsCounts;
 use gcs::{GcsForwarder, GcsSetup};
@@ -71,6 +71,9 @@ pub struct FlyOptions {
     /// Bound the CPUs' wake-up latency to this many µs for the flight (`None`: leave the
     /// kernel's idle states alone); see [`crate::cpu_latency`].
     pub cpu_latency_us: Option<u32>,
+    /// Run the control thread under `SCHED_FIFO` at this priority (`None`: the default
+    /// policy); see [`crate::rt_priority`].
+    pub rt_priority: Option<u8>,
     /// Where the flight's files go (created if missing): `trace.parquet` (or `trace.csv`),
     /// `summary.json`, `flight.tlog`, `links.json`, `outcome.json`.
     pub out_dir: PathBuf,
@@ -107,6 +110,7 @@ impl FlyOptions {
             align_to_telemetry: true,
             busy_poll: false,
             cpu_latency_us: Some(0),
+            rt_priority: Some(crate::rt_priority::DEFAULT_PRIORITY),
             out_dir,
             trace_format: TraceFormat::default(),
             trace_rate_hz: None,
@@ -223,11 +227,19 @@ pub async fn run(
     // Held until this function returns (the kernel drops it if the process dies first).
     let (_cpu_latency_request, cpu_latency) = crate::cpu_latency::request(options.cpu_latency_us);
     let loop_shared = control.clone();
+    // The thread puts itself under SCHED_FIFO before its first tick, and says how that went.
+    let (raised_tx, raised) = std::sync::mpsc::sync_channel(1);
+    let priority = options.rt_priority;
     let control_thread = std::thread::Builder::new()
         .name("formation-control".into())
-        .spawn(move || control::run(setup, loop_shared))
+        .spawn(move || {
+            let _ = raised_tx.send(crate::rt_priority::raise_current(priority));
+            control::run(setup, loop_shared)
+        })
         .map_err(FlyError::Thread)?;
-    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), cpu_latency, tap));
+    let rt_priority = raised.recv().unwrap_or_default();
+    let scheduling = Scheduling { cpu_latency, rt_priority };
+    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), scheduling, tap));
     // links.json every second and the live status.
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
     let outcome = fly_until_done(&flight, shutdown).await;
