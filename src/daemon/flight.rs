@@ -457,7 +457,8 @@ impl Flight {
         }
         let bounds = LinkBounds::new(&self.mission, self.options.guidance, self.options.rate_hz);
         let mut problems: Vec<String> = preflight::check_rate(&bounds).into_iter().collect();
-        for figures in self.measure_links(window_s).await {
+        let links = self.measure_links(window_s).await;
+        for figures in &links {
             tracing::info!(
                 vehicle = figures.vehicle,
                 "preflight: TIMESYNC round trip {} over {} answers, telemetry loss {:.2} % (bounds {} ms, {} for {} at {} Hz)",
@@ -469,8 +470,8 @@ impl Flight {
                 bounds.law,
                 bounds.rate_hz
             );
-            problems.extend(preflight::check_link(&figures, &bounds));
         }
+        problems.extend(preflight::check_links(&links, &bounds));
         problems
     }
 

@@ -110,42 +110,146 @@ pub fn check_rate(bounds: &LinkBounds) -> Option<String> {
     })
 }
 
-/// One link's figures against `bounds`: every problem, one sentence each naming the vehicle,
-/// the figure, the bound, the law and what to do.
-pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
-    let vehicle = figures.vehicle;
-    let law = bounds.law;
+/// What is wrong with one link before arming.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum LinkProblem {
+    /// No telemetry in the window.
+    Silent,
+    /// No TIMESYNC answer in the window.
+    NoTimesync,
+    /// The median round trip, ms, over this many answers, beyond the bound.
+    RoundTrip { ms: f64, answers: usize },
+    /// The telemetry loss fraction, frames lost and expected, beyond the bound.
+    Loss { fraction: f64, lost: u64, frames: u64 },
+}
+
+impl LinkProblem {
+    /// Problems of one kind are worded together.
+    fn kind(&self) -> usize {
+        match self {
+            LinkProblem::Silent => 0,
+            LinkProblem::NoTimesync => 1,
+            LinkProblem::RoundTrip { .. } => 2,
+            LinkProblem::Loss { .. } => 3,
+        }
+    }
+}
+
+/// One link's figures against `bounds`.
+fn link_problems(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<LinkProblem> {
     let mut problems = Vec::new();
     let sequence = figures.sequence;
     if sequence.received == 0 {
-        problems.push(format!("vehicle {vehicle} sent no telemetry in the {:.1} s preflight", figures.window_s));
+        problems.push(LinkProblem::Silent);
     }
     match figures.round_trip_ms() {
-        None => problems.push(format!(
-            "vehicle {vehicle} answered no TIMESYNC request in the {:.1} s preflight: its round trip cannot be measured",
-            figures.window_s
-        )),
-        Some(rtt_ms) if rtt_ms > bounds.max_round_trip_ms => problems.push(format!(
-            "vehicle {vehicle}: TIMESYNC round trip {rtt_ms:.2} ms (median of {}) exceeds safety.max_round_trip_ms = {} ms for guidance.law = \"{law}\" at {} Hz; {}",
-            figures.round_trips_ms.len(),
-            bounds.max_round_trip_ms,
-            bounds.rate_hz,
-            bounds.advice()
-        )),
+        None => problems.push(LinkProblem::NoTimesync),
+        Some(ms) if ms > bounds.max_round_trip_ms => {
+            problems.push(LinkProblem::RoundTrip { ms, answers: figures.round_trips_ms.len() });
+        }
         Some(_) => {}
     }
-    let loss = sequence.loss_fraction();
-    if loss > bounds.max_loss_fraction {
-        problems.push(format!(
-            "vehicle {vehicle}: telemetry loss {:.1} % ({} of {} frames) exceeds safety.max_loss_fraction = {} for guidance.law = \"{law}\"; {}",
-            loss * 100.0,
-            sequence.lost,
-            sequence.received + sequence.lost,
-            bounds.max_loss_fraction,
-            bounds.advice()
-        ));
+    let fraction = sequence.loss_fraction();
+    if fraction > bounds.max_loss_fraction {
+        problems.push(LinkProblem::Loss { fraction, lost: sequence.lost, frames: sequence.received + sequence.lost });
     }
     problems
+}
+
+/// One link's figures against `bounds`: every problem, one sentence each naming the vehicle,
+/// the figure, the bound, the law and what to do.
+pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
+    check_links(std::slice::from_ref(figures), bounds)
+}
+
+/// Every link's figures against `bounds`, one sentence per kind of problem: a problem of one
+/// vehicle is worded with its figure, one shared by several names them (as id ranges) with
+/// the range of their figures, so a fleet of 254 on a slow network gets one sentence, not 254.
+pub fn check_links(links: &[LinkFigures], bounds: &LinkBounds) -> Vec<String> {
+    let found: Vec<(u8, LinkProblem)> =
+        links.iter().flat_map(|f| link_problems(f, bounds).into_iter().map(move |p| (f.vehicle, p))).collect();
+    let mut kinds: Vec<usize> = found.iter().map(|(_, p)| p.kind()).collect();
+    kinds.sort_unstable();
+    kinds.dedup();
+    let window_s = links.first().map_or(0.0, |f| f.window_s);
+    kinds
+        .into_iter()
+        .map(|kind| {
+            let group: Vec<(u8, LinkProblem)> = found.iter().copied().filter(|(_, p)| p.kind() == kind).collect();
+            word(&group, bounds, window_s)
+        })
+        .collect()
+}
+
+/// One sentence for problems of one kind, `group` non-empty.
+fn word(group: &[(u8, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> String {
+    let law = bounds.law;
+    let ids: Vec<u8> = group.iter().map(|(v, _)| *v).collect();
+    let who = match ids.as_slice() {
+        [one] => format!("vehicle {one}"),
+        many => format!("vehicles {} ({} of them)", id_ranges(many), many.len()),
+    };
+    let exceed = if group.len() == 1 { "exceeds" } else { "exceed" };
+    let figures = |f: &dyn Fn(&LinkProblem) -> Option<f64>| {
+        let values: Vec<f64> = group.iter().filter_map(|(_, p)| f(p)).collect();
+        (values.iter().copied().fold(f64::INFINITY, f64::min), values.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+    };
+    match group[0].1 {
+        LinkProblem::Silent => format!("{who} sent no telemetry in the {window_s:.1} s preflight"),
+        LinkProblem::NoTimesync => format!(
+            "{who} answered no TIMESYNC request in the {window_s:.1} s preflight: the round trip cannot be measured"
+        ),
+        LinkProblem::RoundTrip { ms, answers } => {
+            let (low, high) = figures(&|p| match p {
+                LinkProblem::RoundTrip { ms, .. } => Some(*ms),
+                _ => None,
+            });
+            let figure = if group.len() == 1 {
+                format!("TIMESYNC round trip {ms:.2} ms (median of {answers})")
+            } else {
+                format!("TIMESYNC round trips {low:.2}–{high:.2} ms (each the median of its answers)")
+            };
+            format!(
+                "{who}: {figure} {exceed} safety.max_round_trip_ms = {} ms for guidance.law = \"{law}\" at {} Hz; {}",
+                bounds.max_round_trip_ms,
+                bounds.rate_hz,
+                bounds.advice()
+            )
+        }
+        LinkProblem::Loss { fraction, lost, frames } => {
+            let (low, high) = figures(&|p| match p {
+                LinkProblem::Loss { fraction, .. } => Some(*fraction * 100.0),
+                _ => None,
+            });
+            let figure = if group.len() == 1 {
+                format!("telemetry loss {:.1} % ({lost} of {frames} frames)", fraction * 100.0)
+            } else {
+                format!("telemetry loss {low:.1}–{high:.1} %")
+            };
+            format!(
+                "{who}: {figure} exceeds safety.max_loss_fraction = {} for guidance.law = \"{law}\"; {}",
+                bounds.max_loss_fraction,
+                bounds.advice()
+            )
+        }
+    }
+}
+
+/// System ids as ascending ranges: `1–3, 7, 9–254`.
+fn id_ranges(ids: &[u8]) -> String {
+    let mut sorted = ids.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut ranges: Vec<(u8, u8)> = Vec::new();
+    for id in sorted {
+        match ranges.last_mut() {
+            Some((_, end)) if u16::from(*end) + 1 == u16::from(id) => *end = id,
+            _ => ranges.push((id, id)),
+        }
+    }
+    let words: Vec<String> =
+        ranges.iter().map(|&(a, b)| if a == b { a.to_string() } else { format!("{a}–{b}") }).collect();
+    words.join(", ")
 }
 
 /// Bytes of one trace row of `format`, an upper bound of what was measured in lockstep: CSV
@@ -297,6 +401,30 @@ mod tests {
         let silent = check_link(&figures(&[], &[]), &bounds);
         assert_eq!(silent.len(), 2, "{silent:?}");
         assert!(silent[1].contains("answered no TIMESYNC request"), "{silent:?}");
+    }
+
+    /// A fleet on one slow, lossy network: one sentence per kind, the vehicles as id ranges
+    /// and the figures as their range; a problem of one vehicle keeps its own figure.
+    #[test]
+    fn a_fleets_problems_are_worded_once_per_kind() {
+        let bounds = LinkBounds::new(&mission(), GuidanceMode::Gsmc, 1000.0);
+        let gaps: Vec<u8> = (0..150).map(|k| u8::from(k % 3 == 2)).collect();
+        let mut links: Vec<LinkFigures> = (1..=254u8)
+            .filter(|id| *id != 245)
+            .map(|id| LinkFigures { vehicle: id, ..figures(&[3.5 + f64::from(id) * 0.01], &[0; 100]) })
+            .collect();
+        links[9] = LinkFigures { vehicle: 10, ..figures(&[3.6], &gaps) };
+        let problems = check_links(&links, &bounds);
+        assert_eq!(problems.len(), 2, "{problems:?}");
+        assert!(
+            problems[0].starts_with("vehicles 1–244, 246–254 (253 of them): TIMESYNC round trips 3.51–6.04 ms"),
+            "{}",
+            problems[0]
+        );
+        assert!(problems[0].contains("ms (each the median of its answers) exceed safety"), "{}", problems[0]);
+        assert_eq!(problems[0].matches("fly with").count(), 1, "the remedy once: {}", problems[0]);
+        assert!(problems[1].starts_with("vehicle 10: telemetry loss 25.0 % (50 of 200 frames)"), "{}", problems[1]);
+        assert_eq!(id_ranges(&[7, 1, 2, 3, 9, 10, 254]), "1–3, 7, 9–10, 254");
     }
 
     #[test]

@@ -34,12 +34,12 @@ fn gsmc_over_a_20_ms_link_is_refused_before_arming() {
     let outcome = &flown.report.outcome;
     assert_eq!(flown.report.exit_code(), 2, "{outcome}");
     let FlyOutcome::Refused { problems } = outcome else { panic!("{outcome}") };
-    assert_eq!(problems.len(), 3, "{problems:?}");
-    for (k, problem) in problems.iter().enumerate() {
-        assert!(problem.starts_with(&format!("vehicle {}: TIMESYNC round trip 4", k + 1)), "{problem}");
-        assert!(problem.contains("safety.max_round_trip_ms = 3 ms for guidance.law = \"gsmc\""), "{problem}");
-        assert!(problem.contains("fly with guidance.law = \"discrete-gsmc\""), "{problem}");
-    }
+    // The three vehicles share the slow network: one sentence names them all.
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    let problem = &problems[0];
+    assert!(problem.starts_with("vehicles 1–3 (3 of them): TIMESYNC round trips 4"), "{problem}");
+    assert!(problem.contains("safety.max_round_trip_ms = 3 ms for guidance.law = \"gsmc\""), "{problem}");
+    assert!(problem.contains("fly with guidance.law = \"discrete-gsmc\""), "{problem}");
     assert_nothing_armed(&flown);
     eprintln!("{}", problems[0]);
 }
