@@ -182,15 +182,7 @@ pub async fn run(
     options: FlyOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<FlyReport, FlyError> {
-    if endpoints.len() != mission.vehicles.len() {
-        return Err(FlyError::Endpoints { sockets: endpoints.len(), vehicles: mission.vehicles.len() });
-    }
-    if !(options.rate_hz.is_finite() && (1.0..=10_000.0).contains(&options.rate_hz)) {
-        return Err(FlyError::Rate(options.rate_hz));
-    }
-    if !(options.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&options.gcs_rate_hz)) {
-        return Err(FlyError::GcsRate(options.gcs_rate_hz));
-    }
+    check_options(&mission, endpoints.len(), &options)?;
     let signing = crate::link::signing::for_mission(&mission.signing)?;
     let out = options.out_dir.clone();
     let created = !out.exists();
@@ -226,18 +218,7 @@ pub async fn run(
     };
     // Held until this function returns (the kernel drops it if the process dies first).
     let (_cpu_latency_request, cpu_latency) = crate::cpu_latency::request(options.cpu_latency_us);
-    let loop_shared = control.clone();
-    // The thread puts itself under SCHED_FIFO before its first tick, and says how that went.
-    let (raised_tx, raised) = std::sync::mpsc::sync_channel(1);
-    let priority = options.rt_priority;
-    let control_thread = std::thread::Builder::new()
-        .name("formation-control".into())
-        .spawn(move || {
-            let _ = raised_tx.send(crate::rt_priority::raise_current(priority));
-            control::run(setup, loop_shared)
-        })
-        .map_err(FlyError::Thread)?;
-    let rt_priority = raised.recv().unwrap_or_default();
+    let (control_thread, rt_priority) = spawn_control(setup, control.clone(), options.rt_priority)?;
     let scheduling = Scheduling { cpu_latency, rt_priority };
     let flight = Arc::new(Flight::new(mission, options, links, control.clone(), scheduling, tap));
     // links.json every second and the live status.
@@ -259,6 +240,38 @@ pub async fn run(
         }
     }
     Ok(FlyReport { outcome, summary, links: links_report, out_dir: out, recording })
+}
+
+/// One socket per vehicle, and the rates within what the daemon runs at.
+fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Result<(), FlyError> {
+    if sockets != mission.vehicles.len() {
+        return Err(FlyError::Endpoints { sockets, vehicles: mission.vehicles.len() });
+    }
+    if !(options.rate_hz.is_finite() && (1.0..=10_000.0).contains(&options.rate_hz)) {
+        return Err(FlyError::Rate(options.rate_hz));
+    }
+    if !(options.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&options.gcs_rate_hz)) {
+        return Err(FlyError::GcsRate(options.gcs_rate_hz));
+    }
+    Ok(())
+}
+
+/// Starts the control loop's thread, which puts itself under `SCHED_FIFO` at `priority`
+/// before its first tick; returns it and how that went.
+fn spawn_control(
+    setup: ControlSetup,
+    shared: Arc<ControlShared>,
+    priority: Option<u8>,
+) -> Result<(JoinHandle<LoopStatus>, crate::rt_priority::RtPriorityStatus), FlyError> {
+    let (raised_tx, raised) = std::sync::mpsc::sync_channel(1);
+    let thread = std::thread::Builder::new()
+        .name("formation-control".into())
+        .spawn(move || {
+            let _ = raised_tx.send(crate::rt_priority::raise_current(priority));
+            control::run(setup, shared)
+        })
+        .map_err(FlyError::Thread)?;
+    Ok((thread, raised.recv().unwrap_or_default()))
 }
 
 /// The run directory's reserve of disk space; a flight without one (it could not be written)
