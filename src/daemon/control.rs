@@ -24,8 +24,10 @@
 //! The parts: `clock` gives the ticks (deadlines, spin, alignment, the lockstep gate) and
 //! their times; [`step`] is one vehicle's part of a tick, pure (loss, reference, command or
 //! its bounded fallback); `status` keeps the figures and publishes them. [`run`] is the shell
-//! that drives them: per tick it asks the clock, steps every vehicle and sends its setpoints
-//! at once (one datagram per vehicle, scratch buffers reused), records, and publishes.
+//! that drives them: per tick it asks the clock, decides every vehicle (loss, reference),
+//! computes every command, then sends them back to back (one datagram per vehicle, scratch
+//! buffers reused: a receiver woken by one datagram is still awake for the next), records,
+//! and publishes.
 
 mod clock;
 pub mod route;
@@ -440,6 +442,20 @@ impl ControlLoop {
         let positions =
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
         self.publisher.tick_done(tick, complete, self.clock.missed_ticks(), &self.record, positions, shared);
+        self.prepare_next_samples();
+    }
+
+    /// Each commanded vehicle's prediction carried on to its next sample, one period after
+    /// the one just answered: work the next tick would otherwise do before its commands, done
+    /// now, while the loop waits for that sample (254 vehicles at 100 Hz: 10 model steps
+    /// each, about a quarter of a millisecond).
+    fn prepare_next_samples(&mut self) {
+        let period_us = (self.window.period_s * 1e6).round() as u64;
+        for p in &self.pending {
+            if let (Work::Law { .. }, Some(timing)) = (&p.work, p.facts.timing) {
+                self.slots[p.index].step.prepare(timing.sample_us + period_us);
+            }
+        }
     }
 
     /// t = 0: every vehicle's reference from where it is now (or its hold pose, without

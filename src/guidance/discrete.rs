@@ -71,6 +71,8 @@ pub struct DiscreteGsmc {
     /// each physics step from there, up to the last command's effect time.
     tape: Vec<VehicleState>,
     tape_start_us: u64,
+    /// The time the last command was computed for (its prediction's), µs.
+    computed_for_us: u64,
     /// `(d̂_a, d̂_ω)`: ground-frame linear (m/s²) and body angular (rad/s²) acceleration.
     estimate: Vector6<f64>,
 }
@@ -109,6 +111,7 @@ impl DiscreteGsmc {
             history: VecDeque::new(),
             tape: Vec::new(),
             tape_start_us: 0,
+            computed_for_us: 0,
             estimate: Vector6::zeros(),
         }
     }
@@ -126,8 +129,30 @@ impl DiscreteGsmc {
     /// The state the last command was computed for (its prediction at its effect time), and
     /// that time, µs.
     pub fn prediction(&self) -> Option<(u64, &VehicleState)> {
-        let last = self.tape.last()?;
-        Some((self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us, last))
+        let steps = self.computed_for_us.checked_sub(self.tape_start_us)? / self.dt_us;
+        let state = self.tape.get(steps as usize)?;
+        Some((self.tape_start_us + steps * self.dt_us, state))
+    }
+
+    /// Carries the prediction on to the next sample, expected at `next_sample_us` (vehicle
+    /// clock), with the commands in flight: the next [`DiscreteGsmc::command`] then reads the
+    /// state there off the tape instead of integrating to it first. The same steps, in the
+    /// same order, so the same numbers, done while the loop waits for the sample instead of
+    /// while it computes; a sample that comes later is continued from the tape's end, an
+    /// earlier one read off it. Call it after the tick's commands are recorded.
+    pub fn prepare(&mut self, next_sample_us: u64) {
+        let to_us = self.on_grid(next_sample_us);
+        let (Some(last), Some(first)) = (self.tape.last(), self.history.front()) else {
+            return;
+        };
+        let from_us = self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us;
+        if to_us <= from_us {
+            return;
+        }
+        // The tape is past the first command's effect, so the pose held before it is unused.
+        let hold = (first.position_m, first.attitude_mrp);
+        let mut state = last.clone();
+        self.integrate(&mut state, from_us, to_us, hold, true);
     }
 
     /// Forgets the commands in flight, the prediction and the estimate (the vehicle was not
@@ -173,6 +198,7 @@ impl DiscreteGsmc {
         self.tape_start_us = time_us;
         let to_us = if self.settings.predict { effect_us } else { time_us };
         self.integrate(&mut predicted, time_us, to_us, hold, true);
+        self.computed_for_us = to_us;
         let reference = reference_at(to_us);
         let (k, layer) = (&self.gains.sliding, &self.layer);
         let estimate = self.settings.estimate.then_some(&self.estimate);
@@ -410,6 +436,58 @@ mod tests {
             estimate: law.estimate(),
             estimate_history,
         }
+    }
+
+    /// Preparing the next sample moves work, not numbers: a law prepared after every command
+    /// gives bit for bit the commands of one that is not, with samples early, late and
+    /// missing against the period it prepares for, under a disturbance.
+    #[test]
+    fn preparing_the_next_sample_changes_no_command() {
+        let model = reference_model();
+        let gains = gains(1.0);
+        let bound = Vector6::new(0.6, 0.5, 0.4, 0.1, 0.08, 0.05);
+        let settings = DiscreteSettings::default();
+        let mut lazy = DiscreteGsmc::new(model.clone(), gains, 0.001, 0.01, &bound, settings);
+        let mut prepared = lazy.clone();
+        let reference = moving_reference();
+        let reference_at = |u: u64| reference(u as f64 * 1e-6);
+        let r0 = reference(0.0);
+        let mut plant = model.initial_state(r0.position_m, r0.attitude);
+        let mut setpoint = (r0.position_m, mrp_principal(&r0.attitude));
+        let mut in_flight: VecDeque<(u64, Command)> = VecDeque::new();
+        let disturbance = Wrench { force_n: Vector3::new(0.3, -0.2, 0.1), torque_nm: Vector3::new(0.02, 0.0, -0.01) };
+        // Samples every 10 ms, but 3 ms late every third, 2 ms early every seventh, and every
+        // eleventh lost; each command acts 5 ms after its sample.
+        let samples: Vec<u64> = (1..300u64)
+            .filter(|k| k % 11 != 0)
+            .map(|k| k * 10_000 + if k % 3 == 0 { 3_000 } else { 0 } - if k % 7 == 0 { 2_000 } else { 0 })
+            .collect();
+        let mut next = samples.iter().peekable();
+        let mut extended = 0;
+        for t_us in (0..3_000_000u64).step_by(1000) {
+            while in_flight.front().is_some_and(|(effect, _)| *effect <= t_us) {
+                let (_, c) = in_flight.pop_front().unwrap();
+                setpoint = (c.position_m, c.attitude_mrp);
+            }
+            if next.peek().is_some_and(|s| **s == t_us) {
+                next.next();
+                let a = lazy.command(t_us, &plant.body, t_us + 5_000, reference_at);
+                let b = prepared.command(t_us, &plant.body, t_us + 5_000, reference_at);
+                assert_eq!(a, b, "at {t_us} µs");
+                assert_eq!(
+                    lazy.prediction().map(|(t, s)| (t, s.body)),
+                    prepared.prediction().map(|(t, s)| (t, s.body))
+                );
+                prepared.prepare(t_us + 10_000);
+                // The tape now reaches the expected sample (5 more steps past the effect).
+                extended += usize::from(prepared.tape.len() == lazy.tape.len() + 5);
+                in_flight.push_back((t_us + 5_000, a));
+            }
+            model.step(&mut plant, &setpoint.0, &setpoint.1, &disturbance, 0.001);
+        }
+        assert_eq!(extended, samples.len(), "every sample prepared for");
+        assert_eq!(lazy.estimate(), prepared.estimate());
+        assert!(lazy.estimate().norm() > 0.1, "the disturbance was estimated: {}", lazy.estimate());
     }
 
     #[test]

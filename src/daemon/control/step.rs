@@ -376,6 +376,14 @@ impl VehicleStep {
         }
     }
 
+    /// Carries `discrete-gsmc`'s prediction on to the next sample, expected at
+    /// `next_sample_us` ([`DiscreteGsmc::prepare`]); nothing for the laws without memory.
+    pub fn prepare(&mut self, next_sample_us: u64) {
+        if let VehicleLaw::Discrete(law) = &mut self.law {
+            law.prepare(next_sample_us);
+        }
+    }
+
     /// A command sent in place of the law's (a bounded fallback, or what the PX4 route flies:
     /// the reference attitude, not the law's `p̄`): `discrete-gsmc` must know it is in flight
     /// and predicts with it.
