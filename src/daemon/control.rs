@@ -25,9 +25,8 @@
 //! their times; [`step`] is one vehicle's part of a tick, pure (loss, reference, command or
 //! its bounded fallback); `status` keeps the figures and publishes them. [`run`] is the shell
 //! that drives them: per tick it asks the clock, decides every vehicle (loss, reference),
-//! computes every command, then sends them back to back (one datagram per vehicle, scratch
-//! buffers reused: a receiver woken by one datagram is still awake for the next), records,
-//! and publishes.
+//! computes and sends the commands (one datagram per vehicle, scratch buffers reused; in
+//! lockstep all computed first and sent back to back), records, and publishes.
 
 mod clock;
 pub mod route;
@@ -518,11 +517,18 @@ impl ControlLoop {
         }
     }
 
-    /// One pass over the vehicles in three steps: read and decide, compute the commands, then
-    /// send them back to back, with the trace rows when `rows` has room for them.
+    /// One pass over the vehicles: read and decide every vehicle, then compute and send the
+    /// commands, with the trace rows when `rows` has room for them. In lockstep every command
+    /// is computed before the first is sent, so the sends go out back to back: the simulation
+    /// waits for the last one anyway, and a receiver woken by one datagram is still awake for
+    /// the next (254 vehicles at 100 Hz: 0.25 ms less per tick). In real time each command
+    /// leaves as soon as it is computed, so no vehicle's answer waits for the rest of the
+    /// fleet's laws (254 vehicles: telemetry to setpoint p50 1.7 ms with the sends held back).
     fn steer_all(&mut self, tick: &Tick, complete: bool, rows: &mut Vec<RowRecord>) {
         self.decide_all(tick, complete);
-        self.command_all();
+        if self.clock.answers_new_samples_only() {
+            self.command_all();
+        }
         self.send_all(tick, rows);
     }
 
@@ -550,9 +556,7 @@ impl ControlLoop {
         self.pending = pending;
     }
 
-    /// The law of every decided vehicle, before any is sent: the sends then go out back to
-    /// back, each vehicle's receiver still awake from the one before (measured at 254
-    /// vehicles: 0.25 ms less per tick than a send after each law).
+    /// The law of every decided vehicle, before any is sent.
     fn command_all(&mut self) {
         for p in &mut self.pending {
             if let Work::Law { target, decision, commanded } = &mut p.work {
@@ -561,8 +565,9 @@ impl ControlLoop {
         }
     }
 
-    /// Sends every vehicle its command, back to back, and folds the tick into the loop's
-    /// figures and the trace rows, in the vehicles' order.
+    /// Sends every vehicle its command (computing it first when [`ControlLoop::command_all`]
+    /// has not), and folds the tick into the loop's figures and the trace rows, in the
+    /// vehicles' order.
     fn send_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
         let pending = std::mem::take(&mut self.pending);
         for p in &pending {
@@ -573,13 +578,14 @@ impl ControlLoop {
                         push_row(rows, slot, tick, p.facts.state, command);
                     }
                 }
-                Work::Law { decision, commanded: Some(commanded), .. } => {
+                Work::Law { target, decision, commanded } => {
+                    let commanded = commanded.unwrap_or_else(|| {
+                        self.slots[p.index].step.command(&self.settings, &p.facts, &target, &decision)
+                    });
                     self.record.non_finite_commands += u64::from(commanded.non_finite);
                     let steered = Steered { command: commanded.command, reference: decision.reference };
                     self.send_one(tick, p, steered, rows);
                 }
-                // `command_all` commanded every decided vehicle.
-                Work::Law { commanded: None, .. } => {}
             }
         }
         self.pending = pending;
