@@ -7,6 +7,9 @@
 //!    the SITL on the other core;
 //! 3. how the per-tick cost grows with 10, 100, 300, 1000 vehicles (shaper + GSMC + encode +
 //!    one `sendto` per vehicle, to loopback sockets that drop what they get).
+//!
+//! `FORMATION_BENCH_LAW=gsmc` flies the paper's law instead of `fly`'s default;
+//! `FORMATION_BENCH_RT=off` keeps the control thread under the default policy.
 
 use std::time::{Duration, Instant};
 
@@ -15,6 +18,7 @@ use formation::daemon::{self, FlyOptions, FlyReport};
 use formation::guidance;
 use formation::link::codec::{attitude_target, encode_into, position_target, Identity};
 use formation::mission::Mission;
+use formation::rt_priority;
 use formation::shaper::{expected_starts, formation_references};
 use formation::sitl_cmd::{start_world_for, SitlOptions};
 use formation_sitl::attitude::quaternion_from_mrp;
@@ -74,6 +78,12 @@ fn fly(
         options.busy_poll = busy_poll;
         options.cpu_latency_us = cpu_latency_us;
         options.live_status = false;
+        // `FORMATION_BENCH_RT=off` measures the control thread under the default policy.
+        if let Some(priority) =
+            std::env::var("FORMATION_BENCH_RT").ok().and_then(|p| rt_priority::parse_option(&p).ok())
+        {
+            options.rt_priority = priority;
+        }
         // `FORMATION_BENCH_LAW=gsmc` measures the paper's law instead of fly's default.
         if let Some(law) = std::env::var("FORMATION_BENCH_LAW").ok().and_then(|l| l.parse().ok()) {
             options.guidance = law;
@@ -88,6 +98,10 @@ fn fly(
         (flown.unwrap(), wall_s)
     })
 }
+
+/// The mission of the 254-vehicle flights, s: long enough that its ticks, not the lifecycle's
+/// before it (6.3 s in lockstep, with the preflight's TIMESYNC bursts), make the percentiles.
+const SCALE_MISSION_S: f64 = 10.0;
 
 /// One tick's work for `n` vehicles, `ticks` times: reference, GSMC, encode both setpoints,
 /// one `sendto` per vehicle.
@@ -196,7 +210,7 @@ fn main() {
     for (section, label, lockstep) in scales {
         if wanted(section) {
             println!("\n== {label}");
-            print_flight(fly(&grid_mission(254, 2.0), lockstep, 100.0, false, false, Some(0)));
+            print_flight(fly(&grid_mission(254, SCALE_MISSION_S), lockstep, 100.0, false, false, Some(0)));
         }
     }
     if !wanted("cost") {
