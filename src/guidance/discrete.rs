@@ -68,7 +68,8 @@ pub struct DiscreteGsmc {
     /// Commands sent, by effect time; the first is the one in effect at the last sample.
     history: VecDeque<InFlight>,
     /// The trajectory predicted at the last sample: the state at `tape_start_us` and after
-    /// each physics step from there, up to the last command's effect time.
+    /// each physics step from there, up to the last command's effect time (and once prepared,
+    /// on to the next sample).
     tape: Vec<VehicleState>,
     tape_start_us: u64,
     /// The time the last command was computed for (its prediction's), µs.
@@ -142,17 +143,29 @@ impl DiscreteGsmc {
     /// earlier one read off it. Call it after the tick's commands are recorded.
     pub fn prepare(&mut self, next_sample_us: u64) {
         let to_us = self.on_grid(next_sample_us);
-        let (Some(last), Some(first)) = (self.tape.last(), self.history.front()) else {
+        let (Some(end_us), Some(first)) = (self.tape_end_us(), self.history.front()) else {
             return;
         };
-        let from_us = self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us;
-        if to_us <= from_us {
-            return;
+        if to_us > end_us {
+            // The tape is past the first command's effect, so the pose held before it is unused.
+            let hold = (first.position_m, first.attitude_mrp);
+            self.continue_tape(to_us, hold, true);
         }
-        // The tape is past the first command's effect, so the pose held before it is unused.
-        let hold = (first.position_m, first.attitude_mrp);
-        let mut state = last.clone();
-        self.integrate(&mut state, from_us, to_us, hold, true);
+    }
+
+    /// The time of the tape's last state, µs (`None`: no tape).
+    fn tape_end_us(&self) -> Option<u64> {
+        let steps = self.tape.len().checked_sub(1)? as u64;
+        Some(self.tape_start_us + steps * self.dt_us)
+    }
+
+    /// The tape's last state carried on to `to_us` with the commands in flight, each state
+    /// on the way pushed onto the tape when `record`.
+    fn continue_tape(&mut self, to_us: u64, hold: (Vector3<f64>, Vector3<f64>), record: bool) -> Option<VehicleState> {
+        let from_us = self.tape_end_us()?;
+        let mut state = self.tape.last()?.clone();
+        self.integrate(&mut state, from_us, to_us, hold, record);
+        Some(state)
     }
 
     /// Forgets the commands in flight, the prediction and the estimate (the vehicle was not
@@ -278,10 +291,7 @@ impl DiscreteGsmc {
         if let Some(state) = self.tape.get(steps) {
             return Some(state.clone());
         }
-        let mut state = self.tape.last()?.clone();
-        let from_us = self.tape_start_us + (self.tape.len() as u64 - 1) * self.dt_us;
-        self.integrate(&mut state, from_us, time_us, hold, false);
-        Some(state)
+        self.continue_tape(time_us, hold, false)
     }
 
     /// MATH.md section 9.3: `d̂ += α ν / Δt`, `α = 1 - e^{-Δt/τ_e}`, within the bound.
