@@ -571,8 +571,8 @@ impl ControlLoop {
     fn send_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
         let pending = std::mem::take(&mut self.pending);
         for p in &pending {
-            match p.work {
-                Work::Observed { in_mission } => {
+            match &p.work {
+                &Work::Observed { in_mission } => {
                     let slot = &self.slots[p.index];
                     if let (true, Some(command)) = (in_mission, slot.last_command) {
                         push_row(rows, slot, tick, p.facts.state, command);
@@ -580,10 +580,10 @@ impl ControlLoop {
                 }
                 Work::Law { target, decision, commanded } => {
                     let commanded = commanded.unwrap_or_else(|| {
-                        self.slots[p.index].step.command(&self.settings, &p.facts, &target, &decision)
+                        self.slots[p.index].step.command(&self.settings, &p.facts, target, decision)
                     });
                     self.record.non_finite_commands += u64::from(commanded.non_finite);
-                    let steered = Steered { command: commanded.command, reference: decision.reference };
+                    let steered = Steered { command: commanded.command, reference: decision.reference() };
                     self.send_one(tick, p, steered, rows);
                 }
             }

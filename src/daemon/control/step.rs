@@ -115,8 +115,8 @@ pub enum VehicleLaw {
     PdOnly,
 }
 
-/// What a vehicle is to fly at a tick. It owns its reference (a copy of 29 numbers), so a
-/// tick's law can run on another thread than its loss decision.
+/// What a vehicle is to fly at a tick. It owns its reference (a copy of 29 numbers), so the
+/// loop can keep it from the tick's decision to its command while the vehicles' slots change.
 #[derive(Debug, Clone, Copy)]
 pub enum Target {
     /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
@@ -188,8 +188,15 @@ pub struct Steered {
 pub struct Decision {
     /// The reference flown: the mission's, or the hold pose at rest before the mission.
     pub flown: Reference,
+    /// `flown` is the mission's reference (not the hold).
+    pub in_mission: bool,
+}
+
+impl Decision {
     /// The mission's reference at the tick (`None` during the hold), for the trace.
-    pub reference: Option<Reference>,
+    pub fn reference(&self) -> Option<Reference> {
+        self.in_mission.then_some(self.flown)
+    }
 }
 
 /// A tick's command and whether the law's own came out non-finite (and was replaced).
@@ -230,7 +237,8 @@ impl VehicleStep {
     }
 
     /// One tick: [`VehicleStep::decide`], then [`VehicleStep::command`], the non-finite
-    /// command counted in `record`.
+    /// command counted in `record` (what the loop does in its passes, for the tests).
+    #[cfg(test)]
     pub fn step(
         &mut self,
         settings: &StepSettings,
@@ -241,7 +249,7 @@ impl VehicleStep {
         let decision = self.decide(settings, facts, &target, record);
         let commanded = self.command(settings, facts, &target, &decision);
         record.non_finite_commands += u64::from(commanded.non_finite);
-        Steered { command: commanded.command, reference: decision.reference }
+        Steered { command: commanded.command, reference: decision.reference() }
     }
 
     /// The tick's loss decision (in the mission only) and the reference flown. It writes
@@ -260,15 +268,15 @@ impl VehicleStep {
                 if bounded {
                     self.check_position_error(settings, facts, &r, t_s, record);
                 }
-                Decision { flown: r, reference: Some(r) }
+                Decision { flown: r, in_mission: true }
             }
-            Target::Hold(pose) => Decision { flown: at_rest(pose), reference: None },
+            Target::Hold(pose) => Decision { flown: at_rest(pose), in_mission: false },
         }
     }
 
     /// The tick's command after `decision`: the law's, or the bounded fallback for a vehicle
     /// lost or without telemetry, or for a law command that is not finite (flagged). It
-    /// touches this vehicle alone, so the vehicles' commands can be computed in parallel.
+    /// writes no shared record, so the loop can compute it apart from the decision.
     pub fn command(
         &mut self,
         settings: &StepSettings,
