@@ -124,6 +124,15 @@ enum LinkProblem {
 }
 
 impl LinkProblem {
+    /// The problem's figure: the round trip in ms, the loss in %.
+    fn figure(&self) -> Option<f64> {
+        match self {
+            LinkProblem::RoundTrip { ms, .. } => Some(*ms),
+            LinkProblem::Loss { fraction, .. } => Some(fraction * 100.0),
+            LinkProblem::Silent | LinkProblem::NoTimesync => None,
+        }
+    }
+
     /// Problems of one kind are worded together.
     fn kind(&self) -> usize {
         match self {
@@ -156,12 +165,6 @@ fn link_problems(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<LinkProblem>
     problems
 }
 
-/// One link's figures against `bounds`: every problem, one sentence each naming the vehicle,
-/// the figure, the bound, the law and what to do.
-pub fn check_link(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<String> {
-    check_links(std::slice::from_ref(figures), bounds)
-}
-
 /// Every link's figures against `bounds`, one sentence per kind of problem: a problem of one
 /// vehicle is worded with its figure, one shared by several names them (as id ranges) with
 /// the range of their figures, so a fleet of 254 on a slow network gets one sentence, not 254.
@@ -190,20 +193,15 @@ fn word(group: &[(u8, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> Stri
         many => format!("vehicles {} ({} of them)", id_ranges(many), many.len()),
     };
     let exceed = if group.len() == 1 { "exceeds" } else { "exceed" };
-    let figures = |f: &dyn Fn(&LinkProblem) -> Option<f64>| {
-        let values: Vec<f64> = group.iter().filter_map(|(_, p)| f(p)).collect();
-        (values.iter().copied().fold(f64::INFINITY, f64::min), values.iter().copied().fold(f64::NEG_INFINITY, f64::max))
-    };
+    // The group's figures (one kind, so one unit) from lowest to highest.
+    let figures = group.iter().filter_map(|(_, p)| p.figure());
+    let (low, high) = figures.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)));
     match group[0].1 {
         LinkProblem::Silent => format!("{who} sent no telemetry in the {window_s:.1} s preflight"),
         LinkProblem::NoTimesync => format!(
             "{who} answered no TIMESYNC request in the {window_s:.1} s preflight: the round trip cannot be measured"
         ),
         LinkProblem::RoundTrip { ms, answers } => {
-            let (low, high) = figures(&|p| match p {
-                LinkProblem::RoundTrip { ms, .. } => Some(*ms),
-                _ => None,
-            });
             let figure = if group.len() == 1 {
                 format!("TIMESYNC round trip {ms:.2} ms (median of {answers})")
             } else {
@@ -217,10 +215,6 @@ fn word(group: &[(u8, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> Stri
             )
         }
         LinkProblem::Loss { fraction, lost, frames } => {
-            let (low, high) = figures(&|p| match p {
-                LinkProblem::Loss { fraction, .. } => Some(*fraction * 100.0),
-                _ => None,
-            });
             let figure = if group.len() == 1 {
                 format!("telemetry loss {:.1} % ({lost} of {frames} frames)", fraction * 100.0)
             } else {
@@ -377,7 +371,7 @@ mod tests {
     #[test]
     fn a_slow_link_is_refused_for_gsmc_and_the_remedy_named() {
         let bounds = LinkBounds::new(&mission(), GuidanceMode::Gsmc, 1000.0);
-        let problems = check_link(&figures(&[40.2, 41.0, 39.9], &[0; 2000]), &bounds);
+        let problems = check_links(&[figures(&[40.2, 41.0, 39.9], &[0; 2000])], &bounds);
         assert_eq!(problems.len(), 1, "{problems:?}");
         let p = &problems[0];
         assert!(p.starts_with("vehicle 2: TIMESYNC round trip 40.20 ms"), "{p}");
@@ -385,7 +379,7 @@ mod tests {
         assert!(p.contains("guidance.law = \"discrete-gsmc\""), "{p}");
         let discrete = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 1000.0);
         assert!(
-            check_link(&figures(&[39.0, 39.5, 80.0], &[0; 2000]), &discrete).is_empty(),
+            check_links(&[figures(&[39.0, 39.5, 80.0], &[0; 2000])], &discrete).is_empty(),
             "the median, not one outlier"
         );
     }
@@ -395,10 +389,10 @@ mod tests {
         let bounds = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 100.0);
         // 150 frames, every third after a gap of one: 50 lost of 200.
         let gaps: Vec<u8> = (0..150).map(|k| u8::from(k % 3 == 2)).collect();
-        let lossy = check_link(&figures(&[1.0], &gaps), &bounds);
+        let lossy = check_links(&[figures(&[1.0], &gaps)], &bounds);
         assert_eq!(lossy.len(), 1);
         assert!(lossy[0].contains("telemetry loss 25.0 % (50 of 200 frames)") && lossy[0].contains("0.1"), "{lossy:?}");
-        let silent = check_link(&figures(&[], &[]), &bounds);
+        let silent = check_links(&[figures(&[], &[])], &bounds);
         assert_eq!(silent.len(), 2, "{silent:?}");
         assert!(silent[1].contains("answered no TIMESYNC request"), "{silent:?}");
     }
