@@ -103,13 +103,22 @@ pub fn request(latency_us: Option<u32>) -> (Option<CpuLatencyRequest>, CpuLatenc
 
 /// Parses the `--cpu-latency` value: `off`, or a bound in µs from 0 to 1 000 000.
 pub fn parse_option(text: &str) -> Result<Option<u32>, String> {
+    parse_off_or(text, 0..=1_000_000, "a wake-up latency in µs")
+}
+
+/// Parses a real-time option's value (`--cpu-latency`, `--rt-priority`): `off` (any case), or
+/// a number within `allowed`; the error names the text, and `what` the number is.
+pub fn parse_off_or<T>(text: &str, allowed: std::ops::RangeInclusive<T>, what: &str) -> Result<Option<T>, String>
+where
+    T: std::str::FromStr + PartialOrd + std::fmt::Display,
+{
     let text = text.trim();
     if text.eq_ignore_ascii_case("off") {
         return Ok(None);
     }
-    match text.parse::<u32>() {
-        Ok(us) if us <= 1_000_000 => Ok(Some(us)),
-        _ => Err(format!("`{text}`: expected `off` or a wake-up latency in µs from 0 to 1000000")),
+    match text.parse::<T>() {
+        Ok(value) if allowed.contains(&value) => Ok(Some(value)),
+        _ => Err(format!("`{text}`: expected `off` or {what} from {} to {}", allowed.start(), allowed.end())),
     }
 }
 

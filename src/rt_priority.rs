@@ -6,8 +6,9 @@
 //! in-process SITL, the recorder) may preempt it for a scheduler slice of milliseconds in the
 //! middle of a tick. A FIFO thread is preempted only by a FIFO thread of higher priority, so a
 //! tick's sends go out back to back. Measured on the 2-core machine this project is developed
-//! on, 254 vehicles at 100 Hz in lockstep (`cargo bench --bench fly -- scale`): compute + send
-//! per tick p99 1.71–2.11 ms without it, 1.50–1.62 ms with it (3 runs each).
+//! on, 254 vehicles at 100 Hz in lockstep (`cargo bench --bench fly -- scale`, 10 runs each,
+//! interleaved): compute + send per tick p99 1.86–3.17 ms (median run 2.69 ms) without it,
+//! 1.54–2.72 ms (2.03 ms) with it.
 //!
 //! It needs `CAP_SYS_NICE` (root) or an `rtprio` limit (`/etc/security/limits.conf`); without
 //! either a flight still runs, and says so. The kernel's real-time throttling (95 % of each
@@ -92,14 +93,7 @@ fn describe(error: thread_priority::Error) -> String {
 
 /// Parses the `--rt-priority` value: `off`, or a `SCHED_FIFO` priority from 1 to 99.
 pub fn parse_option(text: &str) -> Result<Option<u8>, String> {
-    let text = text.trim();
-    if text.eq_ignore_ascii_case("off") {
-        return Ok(None);
-    }
-    match text.parse::<u8>() {
-        Ok(p @ 1..=99) => Ok(Some(p)),
-        _ => Err(format!("`{text}`: expected `off` or a SCHED_FIFO priority from 1 to 99")),
-    }
+    crate::cpu_latency::parse_off_or(text, 1..=99, "a SCHED_FIFO priority")
 }
 
 #[cfg(test)]
