@@ -117,14 +117,7 @@ impl MetricsAccumulator {
     pub fn record_formation(&mut self, t_s: f64, positions_m: &[Vector3<f64>]) {
         self.first_t_s.get_or_insert(t_s);
         self.last_t_s = t_s;
-        for i in 0..positions_m.len() {
-            for j in i + 1..positions_m.len() {
-                let d = (positions_m[i] - positions_m[j]).norm();
-                if self.closest.is_none_or(|(best, ..)| d < best) {
-                    self.closest = Some((d, (i, j), t_s));
-                }
-            }
-        }
+        self.record_closest(t_s, positions_m);
         if t_s >= self.t2_s {
             for pair in &self.pairs {
                 let (i, j) = pair.indices;
@@ -132,6 +125,28 @@ impl MetricsAccumulator {
                 self.shape_error_max_m = self.shape_error_max_m.max(error);
                 self.shape_error_sq_sum += error * error;
                 self.shape_samples += 1;
+            }
+        }
+    }
+
+    /// The closest pair so far (the first of equals), with one square root per new best
+    /// instead of per pair (a fleet of 254 has 32 131 pairs per sample). A pair whose squared
+    /// distance is not below the best's square cannot be closer: `sqrt` rounds monotonically
+    /// and `sqrt(x·x) = x` in IEEE arithmetic, so the result is the one the distances give.
+    fn record_closest(&mut self, t_s: f64, positions_m: &[Vector3<f64>]) {
+        let mut best_sq = self.closest.map(|(d, ..)| d * d);
+        for i in 0..positions_m.len() {
+            for j in i + 1..positions_m.len() {
+                let d_sq = (positions_m[i] - positions_m[j]).norm_squared();
+                if best_sq.is_some_and(|best_sq| d_sq >= best_sq) {
+                    continue;
+                }
+                // A smaller square can still have the same root: the distance decides.
+                let d = d_sq.sqrt();
+                if self.closest.is_none_or(|(best, ..)| d < best) {
+                    self.closest = Some((d, (i, j), t_s));
+                    best_sq = Some(d_sq);
+                }
             }
         }
     }
@@ -159,5 +174,64 @@ impl MetricsAccumulator {
                 .map(|v| v.attitude_command_variation / duration_s)
                 .collect(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The closest pair by every distance, the first of equals, as the metric defines it.
+    fn closest_by_distances(positions_m: &[Vector3<f64>]) -> (f64, (usize, usize)) {
+        let mut best = (f64::INFINITY, (0, 0));
+        for i in 0..positions_m.len() {
+            for j in i + 1..positions_m.len() {
+                let d = (positions_m[i] - positions_m[j]).norm();
+                if d < best.0 {
+                    best = (d, (i, j));
+                }
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn the_closest_pair_is_the_one_the_distances_give_ties_included() {
+        // Seeded xorshift; positions on a 0.1 m lattice so that many distances tie exactly.
+        let mut state = 0x9E37_79B9_7F4A_7C15_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % 40) as f64 * 0.1
+        };
+        let mut metrics = MetricsAccumulator::new(30, Vec::new(), 0.0);
+        let mut overall = (f64::INFINITY, (0, 0), 0.0);
+        let mut improvements = 0;
+        for sample in 0..50 {
+            let t_s = sample as f64 * 0.01;
+            let positions: Vec<Vector3<f64>> = (0..30).map(|_| Vector3::new(next(), next(), next())).collect();
+            let (d, pair) = closest_by_distances(&positions);
+            if d < overall.0 {
+                overall = (d, pair, t_s);
+                improvements += 1;
+            }
+            metrics.record_formation(t_s, &positions);
+            assert_eq!(metrics.finish().min_separation, Some(overall), "after sample {sample}");
+        }
+        assert!(improvements >= 3, "the closest pair changed {improvements} times: the test needs it to move");
+    }
+
+    #[test]
+    fn of_equally_close_pairs_the_first_seen_stays() {
+        let mut metrics = MetricsAccumulator::new(4, Vec::new(), 0.0);
+        let p = |x: f64, y: f64| Vector3::new(x, y, 0.0);
+        // (0, 1) and (2, 3) are both 0.3 m apart (0.1 + 0.2 is not 0.3 in binary: both are
+        // built the same way so the distances tie exactly); the second sample ties again.
+        metrics.record_formation(0.0, &[p(0.0, 0.0), p(0.1 + 0.2, 0.0), p(5.0, 0.0), p(5.0, 0.1 + 0.2)]);
+        metrics.record_formation(0.5, &[p(0.0, 0.0), p(9.0, 0.0), p(5.0, 0.0), p(5.0, 0.1 + 0.2)]);
+        let (d, pair, t_s) = metrics.finish().min_separation.unwrap();
+        assert_eq!((pair, t_s), ((0, 1), 0.0), "{d} m");
+        assert_eq!(d, 0.1 + 0.2);
     }
 }
