@@ -371,9 +371,8 @@ impl ControlLoop {
                 route: Route::Pair,
             })
             .collect();
-        let settings = StepSettings::new(&mission, gains);
         ControlLoop {
-            settings,
+            settings: StepSettings::new(&mission, gains),
             clock: TickClock::new(pacing, period, clock, signal, slots.len()),
             window: MissionWindow {
                 period_s,

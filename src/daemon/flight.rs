@@ -127,9 +127,8 @@ pub(super) struct Flight {
     /// Arming was commanded: an interruption or a failure from here on puts every vehicle
     /// in HOLD.
     pub(super) armed: AtomicBool,
-    pub(super) cpu_latency: CpuLatencyStatus,
-    /// The control thread's real-time scheduling.
-    pub(super) rt_priority: RtPriorityStatus,
+    /// What the flight holds of the machine for its real-time loop.
+    pub(super) scheduling: Scheduling,
     /// The ground stations' queue, for the lifecycle's lines.
     gcs: Option<GcsTap>,
 }
@@ -205,8 +204,7 @@ impl Flight {
             step: Mutex::new(Step::Discover),
             steps: Mutex::new(Vec::new()),
             armed: AtomicBool::new(false),
-            cpu_latency: scheduling.cpu_latency,
-            rt_priority: scheduling.rt_priority,
+            scheduling,
             gcs,
         }
     }

@@ -114,7 +114,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
         losses: status.losses.clone(),
         steps: lock(&flight.steps).clone(),
         gcs: None,
-        cpu_latency: flight.cpu_latency.clone(),
-        rt_priority: flight.rt_priority.clone(),
+        cpu_latency: flight.scheduling.cpu_latency.clone(),
+        rt_priority: flight.scheduling.rt_priority.clone(),
     }
 }
