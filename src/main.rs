@@ -702,7 +702,7 @@ fn run_provision(args: cli::ProvisionArgs) -> Result<ExitCode> {
             }
             Err(error) => {
                 failed = true;
-                eprintln!("error: {error:#}");
+                eprintln!("error: {:#}", anyhow::Error::from(error));
             }
         }
     }

@@ -28,11 +28,12 @@ use crate::shaper::{FormationSpec, VehicleSpec};
 #[derive(Debug, thiserror::Error)]
 pub enum MissionError {
     /// The file could not be read.
-    #[error("cannot read mission {path}: {source}")]
+    #[error("cannot read mission {path}")]
     Read {
         /// The mission file, as given.
         path: PathBuf,
-        /// What the OS said.
+        /// What the OS said: the error's `source()`, not in its message, so that a report
+        /// of the whole chain prints it once.
         source: std::io::Error,
     },
     /// The file is not valid TOML for the schema (unknown key, wrong type, missing key).

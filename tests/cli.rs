@@ -405,11 +405,45 @@ fn report_draws_the_first_vehicle_of_the_trace_by_default() {
 
 #[test]
 fn an_os_error_is_printed_once() {
-    let result = formation(&["report", "/nonexistent-formation-run"]);
-    let stderr = String::from_utf8_lossy(&result.stderr);
-    assert_eq!(result.status.code(), Some(1));
-    assert!(stderr.contains("/nonexistent-formation-run/summary.json"), "{stderr}");
-    assert_eq!(stderr.matches("(os error 2)").count(), 1, "{stderr}");
+    let dir = scratch("os-error");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let (file, missing) = (dir.join("a-file"), dir.join("missing"));
+    std::fs::write(&file, "").unwrap();
+    let signed = dir.join("signed.toml");
+    let text = std::fs::read_to_string(paper()).unwrap();
+    std::fs::write(&signed, text + "\n[signing]\nkey_file = \"missing/fleet.key\"\n").unwrap();
+    let (file, missing, signed) = (file.to_str().unwrap(), missing.to_str().unwrap(), signed.to_str().unwrap());
+    let under_file = format!("{file}/out");
+    let key = format!("{missing}/fleet.key");
+    let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let cases: [(&[&str], &str); 16] = [
+        (&["check", missing], missing),
+        (&["check", dir.to_str().unwrap()], "os error 21"),
+        (&["simulate", missing], missing),
+        (&["fly", missing], missing),
+        (&["sitl", missing], missing),
+        (&["study", missing], missing),
+        (&["provision", missing], missing),
+        (&["report", missing], "summary.json"),
+        (&["report", "--compare", missing], "summary.json"),
+        (&["keygen", &key], &key),
+        (&["simulate", short, "--no-trace", "--out", &under_file], &under_file),
+        (
+            &["study", short, "--guidance", "gsmc", "--rates-hz", "100", "--latencies-ms", "0", "--out", &under_file],
+            &under_file,
+        ),
+        (&["fly", short, "--sitl", "--out", &under_file], &under_file),
+        (&["sitl", short, "--signing-key", &key, "--duration", "0.1"], &key),
+        (&["fly", signed, "--sitl", "--no-report", "--out", &under_file], &key),
+        (&["provision", signed, "--timeout", "0.1"], &key),
+    ];
+    for (args, named) in cases {
+        let result = formation(args);
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(!result.status.success(), "{args:?}: {stderr}");
+        assert!(stderr.contains(named), "{args:?}: {named} not in {stderr}");
+        assert_eq!(stderr.matches("os error").count(), 1, "{args:?}: {stderr}");
+    }
 }
 
 #[test]

@@ -80,7 +80,7 @@ pub enum SimulateError {
     #[error(transparent)]
     Link(#[from] LinkModelError),
     /// Writing the trace failed.
-    #[error("writing the trace: {0}")]
+    #[error("writing the trace")]
     Trace(#[from] std::io::Error),
     /// The loop diverged: the state is not finite, or a vehicle is farther from its reference
     /// or spins faster than any flight of the mission could ([`DIVERGED_POSITION_M`],
