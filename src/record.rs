@@ -2,7 +2,9 @@
 //! columns of [`COLUMNS`] (schema: `docs/TRACE.md`), as `trace.parquet` (the default: zstd,
 //! float32 where it holds the value to better than 1 µm and 0.001°) or `trace.csv` (the
 //! original text format, every number exactly). Both writers implement [`TraceSink`];
-//! [`TraceFile`] is one of them in a run directory, decimated to a trace rate if asked.
+//! [`TraceFile`] is one of them in a run directory, decimated to a trace rate if asked, and
+//! readable after a crash up to the last [`PART_PERIOD`]: a CSV trace is flushed that often, a
+//! Parquet trace keeps a copy in rolling complete files ([`parts`]) until it is closed.
 //!
 //! Force, torque and `s` are unknown where the writer is not given them: empty CSV cells,
 //! NaN in Parquet; a flight's Parquet trace has no force or torque columns at all (a
@@ -10,10 +12,12 @@
 
 mod columns;
 mod parquet;
+pub mod parts;
 
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use formation_sitl::plant::{RigidBodyState, Wrench};
 use nalgebra::Vector6;
@@ -23,13 +27,15 @@ use crate::shaper::Reference;
 
 pub use columns::{Column, Storage, COLUMNS};
 pub use parquet::{ParquetTraceWriter, TraceMetadata, ROW_GROUP_ROWS, RUN_ID_KEY};
+pub use parts::{TraceParts, PARTS_DIR, PART_PERIOD};
 
 /// Where trace rows go: a CSV or Parquet writer, or a test's stand-in.
 pub trait TraceSink {
     /// Appends one row (or, decimated, drops it).
     fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()>;
-    /// Hands what was written to the operating system: CSV rows are then in the file;
-    /// Parquet rows become readable only when the file is closed (its footer).
+    /// Hands what was written to the operating system: CSV rows are then in the file; a
+    /// Parquet file becomes readable only when it is closed (its footer), so a
+    /// [`TraceFile`] closes a part of its crash copy here when one is due.
     fn flush(&mut self) -> io::Result<()>;
     /// Writes what is buffered and ends the file (the Parquet footer); later writes fail.
     fn close(&mut self) -> io::Result<()>;
@@ -74,13 +80,23 @@ pub struct TraceSettings {
     pub wrench: bool,
 }
 
-/// A trace being written into a run directory, decimated to `TraceSettings::rate_hz`.
+/// A trace being written into a run directory, decimated to `TraceSettings::rate_hz`; what
+/// was written reaches the disk in readable form at least every [`PART_PERIOD`] (at the
+/// first row of a new time after it, or at a flush).
 pub struct TraceFile {
     writer: FormatWriter,
     decimator: Decimator,
     path: PathBuf,
     /// A write or flush failed (a full disk, a file-size limit).
     failed: bool,
+    /// A Parquet trace's copy in rolling parts, until the trace is closed.
+    parts: Option<TraceParts>,
+    /// When the rows written next reach the disk readable: a CSV flush, a part closed.
+    checkpoint_due: Instant,
+    /// Time between two of those, [`PART_PERIOD`] unless set.
+    checkpoint_period: Duration,
+    /// Time of the last row written, s; a step's rows share it and stay in one part.
+    last_t_s: f64,
 }
 
 enum FormatWriter {
@@ -149,13 +165,58 @@ impl TraceFile {
         }
         let path = dir.join(settings.format.file_name());
         let file = File::create(&path)?;
-        let writer = match settings.format {
-            TraceFormat::Csv => FormatWriter::Csv(TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?),
-            TraceFormat::Parquet => {
-                FormatWriter::Parquet(Box::new(ParquetTraceWriter::new(file, metadata, settings.wrench)?))
-            }
+        let (writer, parts) = match settings.format {
+            TraceFormat::Csv => (FormatWriter::Csv(TraceWriter::new(BufWriter::with_capacity(1 << 20, file))?), None),
+            TraceFormat::Parquet => (
+                FormatWriter::Parquet(Box::new(ParquetTraceWriter::new(file, metadata, settings.wrench)?)),
+                Some(TraceParts::create(dir, metadata, settings.wrench)?),
+            ),
         };
-        Ok(TraceFile { writer, decimator: Decimator::new(settings.rate_hz), path, failed: false })
+        Ok(TraceFile {
+            writer,
+            decimator: Decimator::new(settings.rate_hz),
+            path,
+            failed: false,
+            parts,
+            checkpoint_due: Instant::now() + PART_PERIOD,
+            checkpoint_period: PART_PERIOD,
+            last_t_s: f64::NAN,
+        })
+    }
+
+    /// Makes what is written readable on disk every `period` instead of every
+    /// [`PART_PERIOD`] (zero: at every new time).
+    pub fn checkpoint_every(mut self, period: Duration) -> TraceFile {
+        self.checkpoint_due = Instant::now() + period;
+        self.checkpoint_period = period;
+        self
+    }
+
+    /// Makes the rows written so far readable on disk when [`PART_PERIOD`] has passed since
+    /// the last time: flushes a CSV trace, closes the open part of a Parquet one.
+    fn checkpoint_if_due(&mut self) -> io::Result<()> {
+        let now = Instant::now();
+        if now < self.checkpoint_due {
+            return Ok(());
+        }
+        self.checkpoint_due = now + self.checkpoint_period;
+        match (&mut self.writer, &mut self.parts) {
+            (FormatWriter::Csv(csv), _) => csv.flush(),
+            (_, Some(parts)) => parts.publish(),
+            _ => Ok(()),
+        }
+    }
+
+    /// Ends the crash copy once the trace is closed: removed when `trace.parquet` is complete
+    /// (`complete`), else its open part closed and kept, as the rows the trace may lack.
+    fn close_parts(&mut self, complete: bool) {
+        let Some(mut parts) = self.parts.take() else {
+            return;
+        };
+        let (ended, what) = if complete { (parts.remove(), "removing") } else { (parts.publish(), "closing") };
+        if let Err(error) = ended {
+            tracing::warn!("{what} the trace's crash copy in {}: {error}", parts.dir().display());
+        }
     }
 
     /// The file being written.
@@ -197,20 +258,33 @@ impl TraceFile {
 
 impl TraceSink for TraceFile {
     fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
-        if self.decimator.keep(row.t_s) {
-            let written = self.sink().write(row);
-            self.note(written)?;
+        if !self.decimator.keep(row.t_s) {
+            return Ok(());
+        }
+        if row.t_s != self.last_t_s {
+            self.last_t_s = row.t_s;
+            let checkpoint = self.checkpoint_if_due();
+            self.note(checkpoint)?;
+        }
+        let written = self.sink().write(row);
+        self.note(written)?;
+        if let Some(parts) = self.parts.as_mut() {
+            let copied = parts.write(row);
+            self.note(copied)?;
         }
         Ok(())
     }
 
     fn flush(&mut self) -> io::Result<()> {
         let flushed = self.sink().flush();
-        self.note(flushed)
+        self.note(flushed)?;
+        let checkpoint = self.checkpoint_if_due();
+        self.note(checkpoint)
     }
 
     fn close(&mut self) -> io::Result<()> {
         let closed = self.sink().close();
+        self.close_parts(!self.failed && closed.is_ok());
         if self.failed || closed.is_err() {
             self.cut_csv()?;
         }
@@ -223,6 +297,14 @@ impl TraceSink for TraceFile {
             FormatWriter::Parquet(parquet) => parquet.rows(),
             FormatWriter::Cut(cut) => cut.rows,
         }
+    }
+}
+
+/// Closes the trace on every path that drops it unclosed (an early return, a panic), so a
+/// completed `trace.parquet` is there and its crash copy removed.
+impl Drop for TraceFile {
+    fn drop(&mut self) {
+        let _ = self.close();
     }
 }
 
@@ -450,6 +532,34 @@ pub(crate) mod testing {
         }
     }
 
+    /// Writes `steps` steps at 1 kHz of vehicles 1 and 2 holding still at x = 1 m and 2 m.
+    pub(crate) fn write_steps(sink: &mut impl super::TraceSink, steps: u32) {
+        use formation_sitl::plant::RigidBodyState;
+        use nalgebra::Vector6;
+        for k in 0..steps {
+            for vehicle in [1u8, 2] {
+                let state =
+                    RigidBodyState::at_rest(Vector3::new(f64::from(vehicle), 0.0, 2.0), UnitQuaternion::identity());
+                let reference = still_reference(state.position_m);
+                let command = crate::guidance::Command {
+                    position_m: state.position_m,
+                    attitude_mrp: Vector3::zeros(),
+                    sliding: Vector6::zeros(),
+                };
+                let row = super::TraceRow {
+                    t_s: f64::from(k) * 1e-3,
+                    vehicle,
+                    state: &state,
+                    reference: &reference,
+                    command: &command,
+                    wrench: None,
+                    sliding: Some(&command.sliding),
+                };
+                sink.write(&row).expect("row written");
+            }
+        }
+    }
+
     /// A writer that takes `budget` bytes, then fails as a full disk does (ENOSPC).
     pub(crate) struct FullAfter {
         /// Bytes it still accepts.
@@ -514,6 +624,91 @@ mod format_tests {
         std::fs::write(&path, "t,veh").unwrap();
         assert_eq!(cut_to_last_line(&path).unwrap(), 0);
         assert_eq!(std::fs::read(&path).unwrap(), b"");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn parquet_trace(dir: &Path) -> TraceFile {
+        let settings = TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false };
+        let metadata = TraceMetadata { run_id: "run-7".to_owned(), ..TraceMetadata::default() };
+        TraceFile::create(dir, &settings, &metadata).expect("trace created").checkpoint_every(Duration::ZERO)
+    }
+
+    fn parquet_rows(path: &Path) -> (i64, Option<String>) {
+        let file = File::open(path).expect("part");
+        let reader = ::parquet::file::reader::SerializedFileReader::new(file).expect("a complete Parquet file");
+        let metadata = ::parquet::file::reader::FileReader::metadata(&reader).file_metadata().clone();
+        let run_id =
+            metadata.key_value_metadata().and_then(|kv| kv.iter().find(|p| p.key == RUN_ID_KEY)?.value.clone());
+        (metadata.num_rows(), run_id)
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("formation-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        dir
+    }
+
+    #[test]
+    fn a_killed_parquet_trace_leaves_its_closed_parts_readable() {
+        let dir = scratch("parts-killed");
+        let mut trace = parquet_trace(&dir);
+        testing::write_steps(&mut trace, 5);
+        // Killed: nothing more runs, not even the drop.
+        std::mem::forget(trace);
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(PARTS_DIR))
+            .expect("parts")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        // Each new time closed the part before it; the last step's part is still hidden.
+        assert_eq!(
+            names,
+            [
+                ".part-000004.parquet.partial",
+                "part-000000.parquet",
+                "part-000001.parquet",
+                "part-000002.parquet",
+                "part-000003.parquet"
+            ]
+        );
+        for name in &names[1..] {
+            assert_eq!(parquet_rows(&dir.join(PARTS_DIR).join(name)), (2, Some("run-7".to_owned())), "{name}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_closed_parquet_trace_removes_its_parts() {
+        let dir = scratch("parts-closed");
+        let mut trace = parquet_trace(&dir);
+        testing::write_steps(&mut trace, 5);
+        assert!(dir.join(PARTS_DIR).join("part-000003.parquet").exists());
+        trace.close().expect("closed");
+        assert!(!dir.join(PARTS_DIR).exists(), "the parts are gone");
+        assert_eq!(parquet_rows(&dir.join("trace.parquet")), (10, Some("run-7".to_owned())));
+        // Dropped unclosed, as on an early return: the same.
+        let mut trace = parquet_trace(&dir);
+        testing::write_steps(&mut trace, 3);
+        drop(trace);
+        assert!(!dir.join(PARTS_DIR).exists(), "the parts are gone after a drop");
+        assert_eq!(parquet_rows(&dir.join("trace.parquet")).0, 6);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_csv_trace_is_flushed_at_each_checkpoint() {
+        let dir = scratch("csv-checkpoint");
+        let settings = TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false };
+        let mut trace = TraceFile::create(&dir, &settings, &TraceMetadata::default())
+            .expect("trace created")
+            .checkpoint_every(Duration::ZERO);
+        testing::write_steps(&mut trace, 4);
+        // The header and the three steps before the last are in the file, without a flush.
+        let text = std::fs::read_to_string(dir.join("trace.csv")).expect("trace.csv");
+        assert_eq!(text.lines().count(), 1 + 6, "{text}");
+        assert!(!dir.join(PARTS_DIR).exists());
+        std::mem::forget(trace);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

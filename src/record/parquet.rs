@@ -6,7 +6,8 @@
 //! [`ROW_GROUP_ROWS`] rows. Floats are stored byte-stream-split (each byte of the values in
 //! its own stream) before zstd, which makes the paper run's trace 10 % smaller than plain
 //! encoding; `t_s` and `vehicle`, which repeat, are dictionary encoded. A file is readable once closed
-//! (its footer): [`ParquetTraceWriter::close`], or dropping the writer, writes it.
+//! (its footer): [`ParquetTraceWriter::close`], or dropping the writer, writes it; what a run
+//! keeps through a crash is in `parts.rs`.
 
 use std::io::{self, Write};
 use std::sync::Arc;
@@ -167,6 +168,20 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     /// Writes the buffered rows and the footer; the file is then complete. Later writes fail.
     pub fn close(&mut self) -> io::Result<()> {
         self.finish().map(drop)
+    }
+
+    /// Ends the writer without its footer or its buffered rows: a file about to be removed.
+    /// Later writes fail.
+    pub fn discard(&mut self) {
+        self.writer = None;
+        self.t_s.clear();
+        self.vehicle.clear();
+        for buffer in &mut self.buffers {
+            match buffer {
+                Buffer::F64(column) => column.clear(),
+                Buffer::F32(column) => column.clear(),
+            }
+        }
     }
 
     /// Closes the file and returns the writer it went to.

@@ -8,7 +8,7 @@
 //! know them): an empty cell or a missing column reads as NaN and the panel says
 //! "not recorded".
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::ReportError;
 
@@ -131,6 +131,20 @@ pub struct Trace {
     pub rows: usize,
     /// The run id the file carries (Parquet metadata; a CSV trace has none).
     pub run_id: Option<String>,
+    /// Set when `trace.parquet` had no footer (its writer was killed) and the rows were read
+    /// from the crash copy beside it instead.
+    pub recovered: Option<Recovered>,
+}
+
+/// A trace read back from the parts of its crash copy (`trace.parts/`, docs/TRACE.md).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recovered {
+    /// The parts' directory.
+    pub dir: PathBuf,
+    /// Parts read (those closed before the crash).
+    pub parts: usize,
+    /// Mission time of the first and the last row recorded, s.
+    pub span_s: [f64; 2],
 }
 
 impl Trace {
@@ -317,7 +331,7 @@ impl TraceBuilder {
             return Err(ReportError::EmptyTrace { path: path.to_path_buf() });
         }
         self.vehicles.sort_by_key(|v| v.id);
-        Ok(Trace { vehicles: self.vehicles, rows: self.rows, run_id })
+        Ok(Trace { vehicles: self.vehicles, rows: self.rows, run_id, recovered: None })
     }
 }
 
