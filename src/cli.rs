@@ -139,7 +139,7 @@ pub enum FormatArg {
 pub struct SimulateArgs {
     /// Mission file (TOML).
     pub mission: PathBuf,
-    /// Output directory [default: runs/<mission>-simulate-<UTC time>].
+    /// Output directory [default: runs/<mission>-simulate-<UTC time>, with -2, -3... if taken].
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Outer loop [default: the mission's guidance.law, else gsmc, the paper's].
@@ -170,8 +170,7 @@ pub struct SimulateArgs {
     /// How the trace is written.
     #[command(flatten)]
     pub trace: TraceArgs,
-    /// Write into an --out directory that already holds a run (its trace and summary are
-    /// removed first).
+    /// Write into an --out directory that already holds a run (its files are removed first).
     #[arg(long)]
     pub force: bool,
     /// Draw the report into the output directory at the end.
@@ -288,9 +287,12 @@ pub struct FlyArgs {
     /// With --sitl: the simulated link's impairments.
     #[command(flatten)]
     pub link: LinkFaultArgs,
-    /// Output directory [default: runs/<mission>-fly-<UTC time>].
+    /// Output directory [default: runs/<mission>-fly-<UTC time>, with -2, -3... if taken].
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write into an --out directory that already holds a run (its files are removed first).
+    #[arg(long)]
+    pub force: bool,
     /// With --sitl: disturbance of the simulated vehicles.
     #[arg(long, value_enum, default_value_t = DisturbanceArg::Mission)]
     pub disturbance: DisturbanceArg,
@@ -375,9 +377,12 @@ pub struct StudyArgs {
     /// Cells flown at once [default: the number of cores].
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Output directory [default: runs/<mission>-study-<UTC time>].
+    /// Output directory [default: runs/<mission>-study-<UTC time>, with -2, -3... if taken].
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write into an --out directory that already holds a run (its files are removed first).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `formation sitl`.

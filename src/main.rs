@@ -2,6 +2,7 @@
 //! subcommand to the library. Errors are reported with their whole chain (`{:#}`).
 
 mod cli;
+mod out_dir;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -12,7 +13,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use formation::check::check;
 use formation::mission::{GainSource, Mission};
-use formation::record::{TraceFile, TraceMetadata, TraceRow, TraceSettings, TraceSink, TraceWriter, TRACE_FILES};
+use formation::record::{TraceFile, TraceMetadata, TraceRow, TraceSettings, TraceSink, TraceWriter};
 use formation::simulate::{self, SimulateError, SimulationOptions};
 use formation::summary::{new_run_id, Summary};
 use formation_sitl::disturbance::Disturbance;
@@ -52,28 +53,6 @@ fn load(path: &Path) -> Result<Mission> {
     Ok(Mission::load(path)?)
 }
 
-/// `runs/<name>-<what>-<UTC yyyymmdd-hhmmss>`.
-fn default_run_dir(mission: &str, what: &str) -> PathBuf {
-    let seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-    let (days, rem) = (seconds / 86_400, seconds % 86_400);
-    // Civil date from days since 1970-01-01 (Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    PathBuf::from("runs").join(format!(
-        "{mission}-{what}-{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    ))
-}
-
 fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
     let mut options = SimulationOptions::from_mission(&mission);
@@ -96,15 +75,17 @@ fn run_simulate(args: cli::SimulateArgs) -> Result<ExitCode> {
         options.link = Some(link);
     }
     let trace_rate_hz = trace_rate(args.trace.trace_rate_hz, 1.0 / options.dt_s, "the step rate 1/dt")?;
-    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "simulate"));
-    prepare_out_dir(&out, args.force)?;
+    let out_dir = out_dir::prepare(args.out.as_deref(), &mission.name, "simulate", args.force)?;
+    let out = out_dir.path.clone();
 
     let run_id = new_run_id();
     let settings =
         TraceSettings { format: args.trace.trace_format.unwrap_or_default(), rate_hz: trace_rate_hz, wrench: true };
     let started = std::time::Instant::now();
     let mut summary = if args.no_trace {
-        simulate::run(&mission, &options, None::<&mut TraceWriter<std::io::Sink>>).context("simulation failed")?
+        simulate::run(&mission, &options, None::<&mut TraceWriter<std::io::Sink>>)
+            .inspect_err(|_| out_dir::remove_if_empty(&out_dir))
+            .context("simulation failed")?
     } else {
         let metadata = TraceMetadata {
             run_id: run_id.clone(),
@@ -147,28 +128,6 @@ fn trace_rate(rate_hz: Option<f64>, step_rate_hz: f64, step_rate: &str) -> Resul
         }
         other => Ok(other),
     }
-}
-
-/// Creates `out`, refusing one that holds a run's trace or summary unless `force`, which
-/// removes them first: a new summary never sits beside an old run's trace.
-fn prepare_out_dir(out: &Path, force: bool) -> Result<()> {
-    let run_files: Vec<PathBuf> =
-        TRACE_FILES.iter().chain(&["summary.json"]).map(|name| out.join(name)).filter(|p| p.exists()).collect();
-    if !run_files.is_empty() {
-        let names: Vec<String> =
-            run_files.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect();
-        if !force {
-            bail!(
-                "--out {} already holds a run ({}); choose another directory, or add --force to replace it",
-                out.display(),
-                names.join(", ")
-            );
-        }
-        for path in &run_files {
-            std::fs::remove_file(path).with_context(|| format!("removing {}", path.display()))?;
-        }
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating output directory {}", out.display()))
 }
 
 /// The closed loop with its trace in `out`, closed on every path (a Parquet file is readable
@@ -416,12 +375,30 @@ fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::Scripte
 }
 
 fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
-    use formation::daemon;
     let mut mission = load(&args.mission)?;
     if let Some(autopilot) = args.autopilot {
         mission.set_autopilot(autopilot);
     }
-    let mut options = fly_options(&args, &mission);
+    let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
+    let flown = fly(args, mission, &out);
+    if flown.is_err() {
+        out_dir::remove_if_empty(&out);
+    }
+    let (report, no_report) = flown?;
+    if out.created && report.links.vehicles.iter().all(|v| v.counters.frames_in == 0) {
+        // No vehicle was ever heard: the directory holds empty files only.
+        if let Err(e) = std::fs::remove_dir_all(&out.path) {
+            tracing::warn!("removing {}, where nothing was recorded: {e}", out.path.display());
+        }
+    }
+    print_flight(&report, no_report);
+    Ok(ExitCode::from(report.exit_code()))
+}
+
+/// The flight of `fly` into `out`, and whether to draw no report.
+fn fly(args: cli::FlyArgs, mission: Mission, out: &out_dir::OutDir) -> Result<(formation::daemon::FlyReport, bool)> {
+    use formation::daemon;
+    let mut options = fly_options(&args, &mission, out.path.clone());
     options.gcs = gcs_targets(&args, &mission)?;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
@@ -464,13 +441,11 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
         }
         anyhow::Ok(report)
     })?;
-    print_flight(&report, args.no_report);
-    Ok(ExitCode::from(report.exit_code()))
+    Ok((report, args.no_report))
 }
 
 /// The daemon's options from `fly`'s command line (output directory, rate, pacing, loop).
-fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::FlyOptions {
-    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "fly"));
+fn fly_options(args: &cli::FlyArgs, mission: &Mission, out: PathBuf) -> formation::daemon::FlyOptions {
     let mut options = formation::daemon::FlyOptions::new(mission, out);
     if let Some(rate) = args.rate_hz {
         options.rate_hz = rate;
@@ -724,7 +699,7 @@ fn run_study(args: cli::StudyArgs) -> Result<ExitCode> {
         jobs: jobs.max(1),
     };
     options.validate(&mission)?;
-    let out = args.out.clone().unwrap_or_else(|| default_run_dir(&mission.name, "study"));
+    let out = out_dir::prepare(args.out.as_deref(), &mission.name, "study", args.force)?.path;
     let cells = options.cells().len();
     let bar = indicatif::ProgressBar::new(cells as u64);
     bar.set_style(

@@ -376,6 +376,60 @@ fn a_used_out_dir_is_refused_and_a_trace_is_drawn_only_with_its_own_summary() {
 }
 
 #[test]
+fn fly_and_study_refuse_a_directory_holding_a_run_unless_forced_and_default_names_never_collide() {
+    let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let dir = scratch("taken");
+    let out = dir.to_str().unwrap();
+    succeeds(&formation(&["simulate", short, "--out", out, "--duration", "0.3", "--no-trace"]));
+    let simulated = summary(&dir);
+    let study: &[&str] =
+        &["study", short, "--guidance", "gsmc", "--rates-hz", "100", "--latencies-ms", "0", "--out", out];
+    for args in [&["fly", short, "--sitl", "--no-report", "--out", out][..], study] {
+        let result = formation(args);
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains("already holds a run (summary.json)") && stderr.contains("--force"), "{stderr}");
+        assert_eq!(summary(&dir)["run_id"], simulated["run_id"], "{args:?} touched the run");
+    }
+    succeeds(&formation(&[study, &["--force"]].concat()));
+    assert!(dir.join("study.md").exists() && !dir.join("summary.json").exists(), "the study replaced the run");
+    let result = formation(&["fly", short, "--sitl", "--no-report", "--out", out]);
+    assert!(String::from_utf8_lossy(&result.stderr).contains("already holds a run (study.csv, study.md)"));
+
+    // Simulations started together without --out each get their own directory.
+    let cwd = scratch("default-names");
+    std::fs::create_dir_all(&*cwd).unwrap();
+    let children: Vec<_> = (0..3)
+        .map(|_| {
+            Command::new(env!("CARGO_BIN_EXE_formation"))
+                .args(["simulate", short, "--duration", "0.3", "--no-trace"])
+                .current_dir(&*cwd)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let mut written: Vec<String> = children
+        .into_iter()
+        .map(|child| {
+            let stdout = succeeds(&child.wait_with_output().unwrap());
+            let line = stdout
+                .lines()
+                .find(|l| l.starts_with("wrote runs/short-simulate-"))
+                .unwrap_or_else(|| panic!("{stdout}"));
+            line["wrote ".len()..line.find(" in ").unwrap()].to_owned()
+        })
+        .collect();
+    written.sort();
+    written.dedup();
+    assert_eq!(written.len(), 3, "{written:?}");
+    for run in &written {
+        assert!(cwd.join(run).join("summary.json").exists(), "{run}");
+    }
+}
+
+#[test]
 fn report_draws_the_first_vehicle_of_the_trace_by_default() {
     let dir = scratch("ids");
     let mission = dir.join("ids.toml");
@@ -414,6 +468,7 @@ fn an_os_error_is_printed_once() {
     std::fs::write(&signed, text + "\n[signing]\nkey_file = \"missing/fleet.key\"\n").unwrap();
     let (file, missing, signed) = (file.to_str().unwrap(), missing.to_str().unwrap(), signed.to_str().unwrap());
     let under_file = format!("{file}/out");
+    let fly_out = format!("{missing}-fly");
     let key = format!("{missing}/fleet.key");
     let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
     let cases: [(&[&str], &str); 16] = [
@@ -434,7 +489,7 @@ fn an_os_error_is_printed_once() {
         ),
         (&["fly", short, "--sitl", "--out", &under_file], &under_file),
         (&["sitl", short, "--signing-key", &key, "--duration", "0.1"], &key),
-        (&["fly", signed, "--sitl", "--no-report", "--out", &under_file], &key),
+        (&["fly", signed, "--sitl", "--no-report", "--out", &fly_out], &key),
         (&["provision", signed, "--timeout", "0.1"], &key),
     ];
     for (args, named) in cases {
@@ -444,6 +499,7 @@ fn an_os_error_is_printed_once() {
         assert!(stderr.contains(named), "{args:?}: {named} not in {stderr}");
         assert_eq!(stderr.matches("os error").count(), 1, "{args:?}: {stderr}");
     }
+    assert!(!Path::new(&fly_out).exists(), "a refused flight keeps no empty directory");
 }
 
 #[test]
