@@ -193,7 +193,8 @@ impl Settings {
             }
         }
         if let Some(duration_s) = self.duration_s {
-            entries.push(("duration".to_string(), format!("{duration_s} s")));
+            // The length asked for, not what was flown: the report shows the trace's span.
+            entries.push(("planned duration".to_string(), format!("{duration_s} s")));
         }
         if let Some(dt_s) = self.dt_s {
             entries.push(("time step".to_string(), format!("{dt_s} s")));
@@ -214,7 +215,147 @@ impl Settings {
     }
 }
 
-/// One pair of the formation shape.
+/// `outcome.json` of a flight, as `report` reads it: how the flight ended and whether its
+/// recording is complete (the daemon's `OutcomeRecord` writes it). Only `outcome` is
+/// required; unknown keys are ignored.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RecordedOutcome {
+    /// `completed`, `refused`, `vehicle-lost`, `interrupted` or `failed`.
+    pub outcome: String,
+    /// The lifecycle step running when it was interrupted or failed.
+    #[serde(default)]
+    pub step: Option<String>,
+    /// What failed.
+    #[serde(default)]
+    pub message: Option<String>,
+    /// Why it was refused, one sentence each.
+    #[serde(default)]
+    pub problems: Vec<String>,
+    /// The loss that stopped the mission (`vehicle-lost`).
+    #[serde(default)]
+    pub event: Option<RecordedLoss>,
+    /// Losses on the way of a completed mission.
+    #[serde(default)]
+    pub losses: Vec<RecordedLoss>,
+    /// Vehicles still lost at the end of a completed mission.
+    #[serde(default)]
+    pub still_lost: Vec<u8>,
+    /// What each vehicle answered to HOLD.
+    #[serde(default)]
+    pub hold: Vec<String>,
+    /// False when a record was cut short.
+    #[serde(default = "yes")]
+    pub recording_complete: bool,
+    /// What the recording lacks, one sentence each.
+    #[serde(default)]
+    pub recording_problems: Vec<String>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// A vehicle loss (or a safety bound broken, or a spoofing alarm) of `outcome.json`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RecordedLoss {
+    /// The vehicle's id.
+    pub vehicle: u8,
+    /// Why, in words.
+    #[serde(default)]
+    pub reason: String,
+    /// Mission time of the detection, s.
+    #[serde(deserialize_with = "nullable_f64")]
+    pub detected_at_s: f64,
+    /// Mission time its telemetry was fresh again, s.
+    #[serde(default)]
+    pub recovered_at_s: Option<f64>,
+    /// `link`, `safety-bound` or `spoofing`.
+    #[serde(default)]
+    pub kind: String,
+}
+
+/// Seconds with at most three decimals and no trailing zeros: `3.05`, `12`.
+fn seconds(t_s: f64) -> String {
+    let text = format!("{t_s:.3}");
+    text.trim_end_matches('0').trim_end_matches('.').to_owned()
+}
+
+impl RecordedOutcome {
+    /// How the flight ended, in a few words (a table cell); `last_t_s` is the mission time of
+    /// the trace's last row, the time of an interruption (which `outcome.json` does not hold).
+    pub fn headline(&self, last_t_s: f64) -> String {
+        let stopped = |e: &RecordedLoss| match e.kind.as_str() {
+            "safety-bound" => {
+                format!("stopped by a safety bound at t = {} s (vehicle {})", seconds(e.detected_at_s), e.vehicle)
+            }
+            "spoofing" => {
+                format!("stopped at t = {} s: vehicle {}'s link spoofed", seconds(e.detected_at_s), e.vehicle)
+            }
+            _ => format!("vehicle {} lost at t = {} s", e.vehicle, seconds(e.detected_at_s)),
+        };
+        let text = match (self.outcome.as_str(), &self.event) {
+            ("completed", _) if self.losses.iter().any(|l| l.kind == "safety-bound") => {
+                "flown to its end, NOT completed: a safety bound was broken".to_owned()
+            }
+            ("completed", _) if !self.still_lost.is_empty() => {
+                format!("completed, vehicles {:?} still lost", self.still_lost)
+            }
+            ("completed", _) => "completed".to_owned(),
+            ("interrupted", _) if last_t_s.is_finite() => format!("interrupted at t = {} s", seconds(last_t_s)),
+            ("interrupted", _) => "interrupted".to_owned(),
+            ("vehicle-lost", Some(event)) => stopped(event),
+            ("failed", _) => format!("{} failed", self.step.as_deref().unwrap_or("a step")),
+            ("refused", _) => "refused before arming".to_owned(),
+            (other, _) => other.to_owned(),
+        };
+        if self.recording_complete {
+            text
+        } else {
+            text + "; recording incomplete"
+        }
+    }
+
+    /// The headline with its details: the step, the reason of each loss, what failed, the
+    /// vehicles' answers to HOLD and what the recording lacks.
+    pub fn describe(&self, last_t_s: f64) -> String {
+        let mut text = self.headline(last_t_s).trim_end_matches("; recording incomplete").to_owned();
+        match (self.outcome.as_str(), &self.event) {
+            ("interrupted", _) => {
+                text += &format!(
+                    " (Ctrl-C or SIGTERM) during {}, the time of the trace's last row",
+                    self.step.as_deref().unwrap_or("an unknown step")
+                )
+            }
+            ("vehicle-lost", Some(event)) => text += &format!(": {}", event.reason),
+            ("failed", _) => text += &format!(": {}", self.message.as_deref().unwrap_or("")),
+            ("refused", _) => text += &format!(": {}", self.problems.join("; ")),
+            _ => {}
+        }
+        for loss in &self.losses {
+            if loss.kind == "spoofing" {
+                text += &format!("; at t = {} s {}", seconds(loss.detected_at_s), loss.reason);
+                continue;
+            }
+            let back =
+                loss.recovered_at_s.map_or(", not back".to_owned(), |t| format!(", back at t = {} s", seconds(t)));
+            text += &format!(
+                "; vehicle {} lost at t = {} s ({}){back}",
+                loss.vehicle,
+                seconds(loss.detected_at_s),
+                loss.reason
+            );
+        }
+        if !self.hold.is_empty() {
+            text += &format!("; every vehicle commanded to HOLD: {}", self.hold.join(", "));
+        }
+        if !self.recording_complete {
+            text += &format!("; the recording is incomplete: {}", self.recording_problems.join("; "));
+        }
+        text
+    }
+}
+
+/// One pair of the formation shape./// One pair of the formation shape.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PairSpec {
     /// The two vehicle numbers.

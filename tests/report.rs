@@ -110,6 +110,68 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     assert!(!report.contains("(ideal)"), "{report}");
 }
 
+/// Makes the synthetic run in `dir` a flight of a 12 s mission that ended as `outcome` says
+/// (an `outcome.json` as `fly` writes it).
+fn as_flight(dir: &Path, outcome: &str) {
+    let path = dir.join("summary.json");
+    let mut summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    summary["source"] = "fly".into();
+    summary["settings"]["duration_s"] = 12.0.into();
+    std::fs::write(&path, summary.to_string()).unwrap();
+    std::fs::write(dir.join("outcome.json"), outcome).unwrap();
+}
+
+#[test]
+fn the_report_of_an_interrupted_or_stopped_flight_says_so_and_what_span_was_recorded() {
+    let interrupted = temp_dir("interrupted");
+    SyntheticRun { duration_s: 2.0, ..SyntheticRun::default() }.write(&interrupted).expect("run");
+    as_flight(
+        &interrupted,
+        r#"{"outcome": "interrupted", "step": "mission", "hold": ["1 accepted", "2 accepted", "3 accepted"],
+            "exit_status": 130, "recording_complete": true, "recording_problems": []}"#,
+    );
+    write_report(&interrupted, &ReportOptions::default()).expect("report");
+    let report = std::fs::read_to_string(interrupted.join("report.md")).expect("report.md");
+    for needle in [
+        "**Outcome:** interrupted at t = 1.999 s (Ctrl-C or SIGTERM) during mission, the time of the trace's last row; every vehicle commanded to HOLD: 1 accepted, 2 accepted, 3 accepted.",
+        "**Recorded:** t = 0 to 1.999 s (planned duration 12 s).",
+        "| planned duration | 12 s |",
+        "last recorded position (m)",
+    ] {
+        assert!(report.contains(needle), "report.md lacks `{needle}`:\n{report}");
+    }
+    assert!(!report.contains("| duration |"), "{report}");
+
+    let stopped = temp_dir("stopped");
+    SyntheticRun { duration_s: 1.5, ..SyntheticRun::default() }.write(&stopped).expect("run");
+    as_flight(
+        &stopped,
+        r#"{"outcome": "vehicle-lost", "event": {"vehicle": 2, "reason": "position error 0.61 m > safety.max_position_error_m = 0.5 m",
+            "age_s": 0.0, "detected_at_s": 1.25, "recovered_at_s": null, "kind": "safety-bound"}, "hold": [],
+            "exit_status": 5, "recording_complete": false, "recording_problems": ["flight.tlog stopped: disk full"]}"#,
+    );
+    write_report(&stopped, &ReportOptions::default()).expect("report");
+    let report = std::fs::read_to_string(stopped.join("report.md")).expect("report.md");
+    let needle = "**Outcome:** stopped by a safety bound at t = 1.25 s (vehicle 2): position error 0.61 m > \
+                  safety.max_position_error_m = 0.5 m; the recording is incomplete: flight.tlog stopped: disk full.";
+    assert!(report.contains(needle), "report.md lacks `{needle}`:\n{report}");
+
+    let simulated = temp_dir("simulated");
+    SyntheticRun { duration_s: 2.5, seed: 7, ..SyntheticRun::default() }.write(&simulated).expect("run");
+    let path = simulated.join("summary.json");
+    let text = std::fs::read_to_string(&path).unwrap().replace(r#""source": "synthetic""#, r#""source": "simulate""#);
+    std::fs::write(&path, text).unwrap();
+    let dirs = [interrupted.to_path_buf(), stopped.to_path_buf(), simulated.to_path_buf()];
+    let written = write_comparison(&dirs, &interrupted, ImageFormat::Svg).expect("compare");
+    let table = std::fs::read_to_string(&written[1]).expect("compare.md");
+    for needle in [
+        "| outcome | interrupted at t = 1.999 s | stopped by a safety bound at t = 1.25 s (vehicle 2); recording incomplete | completed |",
+        "| recorded span | t = 0 to 1.999 s | t = 0 to 1.499 s | t = 0 to 2.499 s |",
+    ] {
+        assert!(table.contains(needle), "compare.md lacks `{needle}`:\n{table}");
+    }
+}
+
 #[test]
 fn comparison_of_two_runs_writes_the_figure_and_the_table() {
     let a = temp_dir("compare-a");

@@ -52,7 +52,7 @@ use crate::shaper::{formation_references, StartPose, VehicleReference};
 use crate::sync::lock;
 pub use clock::{align_to_arrivals, wait_until, Alignment};
 use clock::{Next, Tick, TickClock};
-use route::{Px4Route, Px4Setpoint, Route};
+use route::{Px4Hover, Px4Route, Px4Setpoint, Route};
 use status::StatusPublisher;
 pub use step::LossEvent;
 use step::{
@@ -154,6 +154,9 @@ pub struct ControlShared {
     status: Mutex<LoopStatus>,
     /// Each vehicle's route from the handshake, taken by the loop with the hold poses.
     routes: Mutex<Option<Vec<Route>>>,
+    /// Each vehicle's PX4-route hover figures from the handshake (`None`: the pair's route),
+    /// kept for `links.json`.
+    px4_hover: Mutex<Vec<Option<Px4Hover>>>,
 }
 
 impl ControlShared {
@@ -164,13 +167,20 @@ impl ControlShared {
             gate_us: Mutex::new(None),
             status: Mutex::new(LoopStatus::default()),
             routes: Mutex::new(None),
+            px4_hover: Mutex::new(Vec::new()),
         })
     }
 
     /// Each vehicle's route (mission order), from the handshake; the loop takes them with the
     /// first [`Request::Hold`] (before it, every vehicle has the pair's route).
     pub fn set_routes(&self, routes: Vec<Route>) {
+        *lock(&self.px4_hover) = routes.iter().map(Route::px4_hover).collect();
         *lock(&self.routes) = Some(routes);
+    }
+
+    /// Vehicle `index`'s PX4-route hover figures, once the handshake chose its route.
+    pub fn px4_hover(&self, index: usize) -> Option<Px4Hover> {
+        lock(&self.px4_hover).get(index).copied().flatten()
     }
 
     /// Replaces the current request; the loop reads it at its next tick.

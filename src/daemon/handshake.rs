@@ -8,7 +8,9 @@
 //!   predicts with must equal the mission's to float32 rounding (one unit in the last place).
 //! - `autopilot = "px4"`: HEARTBEAT must say PX4; `CA_ROTOR_COUNT` and each rotor's
 //!   `CA_ROTORn_*` must answer and span all six wrench axes; they give the route's thrust
-//!   normalisation ([`super::control::route`]). `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` are logged.
+//!   normalisation ([`super::control::route`]), and hovering at the mission's mass in the
+//!   vehicle's start or final attitude may take at most [`MAX_HOVER_SHARE`] of the clamp on each
+//!   body axis. `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` are logged.
 //! - ArduPilot (HEARTBEAT autopilot 3) is refused on either route.
 
 use std::collections::BTreeMap;
@@ -17,7 +19,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::MavAutopilot;
 use nalgebra::Vector3;
 
-use super::control::route::{thrust_scale_per_n, CaRotor, Px4Route, Route};
+use super::control::route::{px4_normalisation, CaRotor, Px4Hover, Px4Route, Route};
 use crate::link::codec::{Heartbeat, VehicleCommand};
 use crate::link::params::{version_text, ParamReport, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE};
 use crate::link::VehicleLink;
@@ -33,6 +35,10 @@ const VERSION_TIMEOUT: Duration = Duration::from_millis(500);
 pub const PX4_MAX_ROTORS: usize = 12;
 /// The `CA_ROTORn_*` fields, in [`CaRotor`] order.
 const ROTOR_FIELDS: [&str; 8] = ["PX", "PY", "PZ", "AX", "AY", "AZ", "CT", "KM"];
+/// The largest share of the `thrust_body` clamp (±1 on each body axis) hovering may take on
+/// the PX4 route: the rest is the position PD's and the law's switching term's, and the paper's
+/// climb and switching took up to 0.08 more on this project's hexacopter (docs/PX4.md).
+pub const MAX_HOVER_SHARE: f64 = 0.8;
 /// `FMT_PROTO` of the first wire contract: the setpoint pair flown by the paper's PD.
 pub const WIRE_CONTRACT_VERSION: i32 = 1;
 
@@ -171,7 +177,7 @@ pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<R
     }
     match mission.autopilot(index) {
         AutopilotKind::Formation => decide_formation(mission, index, facts, &who),
-        AutopilotKind::Px4 => decide_px4(mission, facts, &who),
+        AutopilotKind::Px4 => decide_px4(mission, index, facts, &who),
     }
 }
 
@@ -218,7 +224,7 @@ fn decide_formation(mission: &Mission, index: usize, facts: &VehicleFacts, who: 
     }
 }
 
-fn decide_px4(mission: &Mission, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
+fn decide_px4(mission: &Mission, index: usize, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
     if facts.heartbeat.is_some_and(|h| h.autopilot != MavAutopilot::MAV_AUTOPILOT_PX4) {
         return Err(vec![format!("{who}: autopilot = \"px4\" needs a PX4 autopilot (HEARTBEAT autopilot 12)")]);
     }
@@ -233,6 +239,18 @@ fn decide_px4(mission: &Mission, facts: &VehicleFacts, who: &str) -> Result<Rout
             )])
         }
     };
+    let rotors = ca_rotors(facts, count, who)?;
+    for id in ["COM_OF_LOSS_T", "COM_OBL_RC_ACT"] {
+        match facts.param(id) {
+            Ok(value) => tracing::info!(vehicle = facts.vehicle, "{id} = {value}"),
+            Err(how) => tracing::warn!(vehicle = facts.vehicle, "{id}: {how}"),
+        }
+    }
+    px4_route(mission, index, &rotors, who).map_err(|problem| vec![problem])
+}
+
+/// The `count` rotors' `CA_ROTORn_*`, or which of them did not answer.
+fn ca_rotors(facts: &VehicleFacts, count: usize, who: &str) -> Result<Vec<CaRotor>, Vec<String>> {
     let mut rotors = Vec::with_capacity(count);
     let mut missing = Vec::new();
     for k in 0..count {
@@ -257,21 +275,45 @@ fn decide_px4(mission: &Mission, facts: &VehicleFacts, who: &str) -> Result<Rout
             missing.join(", ")
         )]);
     }
-    let thrust_scale_per_n = thrust_scale_per_n(&rotors).map_err(|e| {
-        vec![format!("{who}: {e}; the PX4 route needs a fully actuated airframe (e.g. PX4's omnicopter)")]
-    })?;
-    for id in ["COM_OF_LOSS_T", "COM_OBL_RC_ACT"] {
-        match facts.param(id) {
-            Ok(value) => tracing::info!(vehicle = facts.vehicle, "{id} = {value}"),
-            Err(how) => tracing::warn!(vehicle = facts.vehicle, "{id}: {how}"),
-        }
+    Ok(rotors)
+}
+
+/// The PX4 route of vehicle `index` over `rotors`: refused when the geometry is not fully
+/// actuated or when hovering at the mission's mass, in its start or final attitude, needs more
+/// than [`MAX_HOVER_SHARE`] of the clamp on a body axis.
+fn px4_route(mission: &Mission, index: usize, rotors: &[CaRotor], who: &str) -> Result<Route, String> {
+    let normalisation = px4_normalisation(rotors)
+        .map_err(|e| format!("{who}: {e}; the PX4 route needs a fully actuated airframe (e.g. PX4's omnicopter)"))?;
+    let mass_kg = mission.airframe.mass_kg;
+    let Some(vehicle) = mission.vehicles.get(index) else {
+        return Err(format!(
+            "{who}: vehicle index {index} is not in the mission's {} vehicles",
+            mission.vehicles.len()
+        ));
+    };
+    let end = mission.formation.final_attitude * vehicle.attitude_in_formation;
+    let hover = Px4Hover::new(mass_kg, &normalisation.thrust_per_n, &vehicle.initial_attitude, &end);
+    // A NaN share (a NaN mass) is refused too.
+    let within = hover.share() <= MAX_HOVER_SHARE;
+    if !within {
+        let (t, unit) = (hover.thrust_body, normalisation.thrust_unit_n());
+        return Err(format!(
+            "{who}: hovering at the mission's mass (airframe.mass_kg = {mass_kg} kg) in its {} attitude needs \
+             thrust_body ({:.3}, {:.3}, {:.3}), {:.3} of the clamp, beyond the PX4 route's {MAX_HOVER_SHARE} (one \
+             normalised unit is {:.2} / {:.2} / {:.2} N along body x / y / z by PX4's allocation of its \
+             CA_ROTORn_*): the rest would not hold the climb and the law's switching; check CA_ROTORn_CT and \
+             airframe.mass_kg, or fly it with stronger rotors",
+            hover.attitude.name(),
+            t[0],
+            t[1],
+            t[2],
+            hover.share(),
+            unit.x,
+            unit.y,
+            unit.z
+        ));
     }
-    Ok(Route::Px4(Px4Route {
-        mass_kg: mission.airframe.mass_kg,
-        k1: mission.pd_gains.k1,
-        k2: mission.pd_gains.k2,
-        thrust_scale_per_n,
-    }))
+    Ok(Route::Px4(Px4Route { mass_kg, k1: mission.pd_gains.k1, k2: mission.pd_gains.k2, normalisation, hover }))
 }
 
 /// Asks every vehicle for AUTOPILOT_VERSION and its route's parameters, all at once, and
@@ -329,6 +371,7 @@ mod tests {
     use mavlink::dialects::common::{MavParamType, MavState, MavType};
 
     use super::*;
+    use crate::daemon::control::route::HoverAttitude;
     use crate::link::codec::Px4Mode;
 
     fn mission() -> Mission {
@@ -417,6 +460,52 @@ mod tests {
             problems[0]
         );
         assert!(problems[0].contains("fly --autopilot px4"), "{}", problems[0]);
+    }
+
+    /// PX4's parameters as the SITL's PX4 publishes them for the mission's airframe.
+    fn px4_params(mission: &Mission) -> Vec<(String, ParamValue)> {
+        let mut params = vec![("CA_ROTOR_COUNT".to_owned(), ParamValue::Int32(6))];
+        for (k, r) in formation_sitl::px4::allocation::px4_rotors(&mission.airframe).iter().enumerate() {
+            let (p, a) = (r.position_m, r.axis);
+            let values = [p.x, p.y, p.z, a.x, a.y, a.z, r.thrust_coefficient_n, r.moment_ratio_m];
+            for (field, v) in ROTOR_FIELDS.iter().zip(values) {
+                params.push((format!("CA_ROTOR{k}_{field}"), ParamValue::Real32(v as f32)));
+            }
+        }
+        params
+    }
+
+    fn decide_px4_with_mass(mass_kg: f64) -> Result<Route, Vec<String>> {
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        m.airframe.mass_kg = mass_kg;
+        let params = px4_params(&m);
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed))
+    }
+
+    #[test]
+    fn the_px4_route_keeps_the_hover_and_refuses_one_beyond_its_share_of_the_clamp() {
+        let Ok(Route::Px4(route)) = decide_px4_with_mass(1.0) else { panic!("the paper's vehicle flies") };
+        // Level at the start, 1 kg: m g over the 25.46 N z unit; the final attitude (20°, 5°,
+        // 10°) needs less on every axis.
+        let hover = route.hover;
+        assert_eq!(hover.attitude, HoverAttitude::Start);
+        assert!((hover.thrust_body[2] + formation_sitl::plant::GRAVITY_MPS2 / 25.4558).abs() < 1e-4, "{hover:?}");
+        assert!((hover.clamp_margin[2] - (1.0 - hover.share())).abs() < 1e-12, "{hover:?}");
+        // 2.1 kg: 0.809 of the clamp on body z.
+        let problems = decide_px4_with_mass(2.1).unwrap_err();
+        assert_eq!(problems.len(), 1, "{problems:#?}");
+        assert!(
+            problems[0].starts_with(
+                "vehicle 2 (PX4 4.5.1; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): \
+                 hovering at the mission's mass (airframe.mass_kg = 2.1 kg) in its start attitude needs thrust_body \
+                 (0.000, 0.000, -0.809), 0.809 of the clamp, beyond the PX4 route's 0.8 (one normalised unit is \
+                 19.09 / 14.70 / 25.46 N along body x / y / z"
+            ),
+            "{}",
+            problems[0]
+        );
     }
 
     #[test]

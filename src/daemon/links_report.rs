@@ -76,6 +76,10 @@ pub struct VehicleLinkReport {
     pub delay_source: Option<crate::guidance::delay::DelaySource>,
     /// Delay measurements taken.
     pub delay_measurements: u64,
+    /// The PX4 route's hover `thrust_body` and its margin to the clamp (docs/PX4.md); absent
+    /// on the pair's route.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub px4_hover: Option<super::control::route::Px4Hover>,
 }
 
 /// `links.json`: the flight's links and loop as `status` shows them.
@@ -100,6 +104,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
                     delay_estimate_ms: state.delay.estimate_us().map(|us| us as f64 * 1e-3),
                     delay_source: state.delay.source(),
                     delay_measurements: state.delay.measurements(),
+                    px4_hover: flight.control.px4_hover(i),
                 }
             })
             .collect(),

@@ -94,13 +94,37 @@ fn min_separation(summary: &Summary) -> String {
     }
 }
 
+/// How the run ended: `outcome.json`'s outcome where the run has one (a flight), in full
+/// (`long`) or as a table cell; a `simulate` run without one wrote its summary at its end.
+fn outcome(run: &Run, long: bool) -> String {
+    let last_t_s = run.t_s.last().copied().unwrap_or(f64::NAN);
+    match &run.outcome {
+        Some(recorded) if long => recorded.describe(last_t_s),
+        Some(recorded) => recorded.headline(last_t_s),
+        None if run.summary.source == "simulate" && long => {
+            "completed (simulate writes summary.json only once the run is done)".to_string()
+        }
+        None if run.summary.source == "simulate" => "completed".to_string(),
+        None => "not recorded (no outcome.json)".to_string(),
+    }
+}
+
+/// The mission times of the trace's first and last rows, what was recorded (not the
+/// planned duration).
+fn recorded_span(run: &Run) -> String {
+    match (run.t_s.first(), run.t_s.last()) {
+        (Some(&first), Some(&last)) => format!("t = {} to {} s", number(first), number(last)),
+        _ => "—".to_string(),
+    }
+}
+
 /// The per-vehicle metrics table.
 fn vehicle_table(out: &mut String, run: &Run) {
     let s = &run.summary;
     let variation = s.command_total_variation_per_s.as_ref();
     out.push_str(
         "| vehicle | position error rms (m) | position error max (m) | attitude error rms (deg) \
-         | attitude error max (deg) | final position (m) | command variation r̄ (m/s) \
+         | attitude error max (deg) | last recorded position (m) | command variation r̄ (m/s) \
          | command variation p̄ (1/s) | rotor saturation (% of time) |\n",
     );
     out.push_str("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
@@ -126,18 +150,16 @@ pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> St
     let mut out = String::new();
     let mission = if s.mission.is_empty() { "(unnamed)" } else { &s.mission };
     let _ = writeln!(out, "# Formation report: {mission}\n");
-    let t_first = run.t_s.first().copied().unwrap_or(f64::NAN);
-    let t_last = run.t_s.last().copied().unwrap_or(f64::NAN);
     let ids = run.trace.vehicle_ids().iter().map(u8::to_string).collect::<Vec<_>>().join(", ");
     let source = if s.source.is_empty() { "unknown" } else { &s.source };
     let _ = writeln!(
         out,
-        "Source: {source}. Trace: {} rows, vehicles {ids}, t = {} to {} s. \
-         Position and attitude figures: vehicle {vehicle_id}.\n",
+        "Source: {source}. Trace: {} rows, vehicles {ids}. Position and attitude figures: vehicle {vehicle_id}.\n",
         run.trace.rows,
-        number(t_first),
-        number(t_last),
     );
+    let _ = writeln!(out, "**Outcome:** {}.\n", outcome(run, true));
+    let planned = s.settings.duration_s.map_or(String::new(), |d| format!(" (planned duration {} s)", number(d)));
+    let _ = writeln!(out, "**Recorded:** {}{planned}.\n", recorded_span(run));
 
     out.push_str("## Settings\n\n");
     let settings = s.settings.entries();
@@ -203,6 +225,8 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
     row("directory", &|r| format!("`{}`", r.dir.display()));
     row("mission", &|r| r.summary.mission.clone());
     row("source", &|r| r.summary.source.clone());
+    row("outcome", &|r| outcome(r, false));
+    row("recorded span", &recorded_span);
     let mut setting_names: Vec<String> = Vec::new();
     for run in runs {
         for (name, _) in run.summary.settings.entries() {

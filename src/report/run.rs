@@ -11,7 +11,18 @@ use std::path::{Path, PathBuf};
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
 use crate::record::{TraceFormat, TRACE_FILES};
-use crate::summary::Summary;
+use crate::summary::{RecordedOutcome, Summary};
+
+/// `dir/outcome.json`, `None` where there is none.
+fn read_outcome(dir: &Path) -> Result<Option<RecordedOutcome>, ReportError> {
+    let path = dir.join("outcome.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => return Err(ReportError::Io { path, source }),
+    };
+    serde_json::from_str(&text).map(Some).map_err(|error| ReportError::Json { path, message: error.to_string() })
+}
 
 /// A run directory, read and digested.
 pub(crate) struct Run {
@@ -19,6 +30,8 @@ pub(crate) struct Run {
     pub dir: PathBuf,
     /// `summary.json`.
     pub summary: Summary,
+    /// `outcome.json`, where the run has one (a flight).
+    pub outcome: Option<RecordedOutcome>,
     /// The trace (`trace.parquet` or `trace.csv`).
     pub trace: Trace,
     /// Legend label: the settings, e.g. `gsmc / rotors / sign`, or the directory name.
@@ -69,7 +82,8 @@ impl Run {
             }
             _ => {}
         }
-        Self::new(dir, summary, trace)
+        let outcome = read_outcome(dir)?;
+        Ok(Self { outcome, ..Self::new(dir, summary, trace)? })
     }
 
     /// Derives the series of a run from its parts.
@@ -109,6 +123,7 @@ impl Run {
         Ok(Self {
             dir: dir.to_path_buf(),
             summary,
+            outcome: None,
             trace,
             label,
             t_s,

@@ -2,7 +2,8 @@
 //! the handshake refuses, before arming anything, a mission of this project's firmware
 //! against it, and a vehicle whose gain differs from the mission's; the PX4 route flies the
 //! paper's mission at 250 Hz in lockstep and in real time, sending only SET_ATTITUDE_TARGET
-//! with `thrust_body` in [-1, 1]³ and a unit quaternion (read back from `flight.tlog`).
+//! with `thrust_body` in [-1, 1]³ and a unit quaternion (read back from `flight.tlog`), and in
+//! lockstep with 5 N rotors, where hover takes half of PX4's z unit.
 
 use formation::daemon::{FlyOutcome, FlyReport};
 use formation::link::codec::{decode_datagram, ATTITUDE_THRUST_BODY_TYPE_MASK};
@@ -118,7 +119,11 @@ fn a_vehicle_whose_k3_y_differs_from_the_missions_is_refused_naming_both() {
 /// The paper's mission on the PX4 route at 250 Hz against the PX4 SITL: what was sent, and
 /// the shape and worst attitude error (rms over vehicles' worst) it flew.
 fn fly_px4_route(lockstep: bool, test: &str) -> (common::Flown, Sent) {
-    let mut mission: Mission = common::mission("paper.toml");
+    fly_px4_mission(common::mission("paper.toml"), lockstep, test)
+}
+
+/// `mission` on the PX4 route at 250 Hz against the PX4 SITL built from it.
+fn fly_px4_mission(mut mission: Mission, lockstep: bool, test: &str) -> (common::Flown, Sent) {
     mission.set_autopilot(AutopilotKind::Px4);
     let flown = common::fly(&mission, px4_sitl(lockstep), |o| o.rate_hz = 250.0, |_| {}, test);
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
@@ -151,6 +156,28 @@ fn the_px4_route_flies_the_paper_mission_in_lockstep_at_250_hz() {
     // disturbance and the reference's turn: a few degrees at most (docs/PX4.md).
     assert!(summary.attitude_error_max_deg.iter().all(|e| *e < 5.0), "{:?}", summary.attitude_error_max_deg);
     common::assert_finals_within(summary, &common::mission("paper.toml"), 5e-3);
+    // links.json: level at the start, 1 kg over PX4's 25.46 N z unit of this airframe.
+    for vehicle in &flown.report.links.vehicles {
+        let hover = vehicle.px4_hover.expect("the PX4 route's hover");
+        assert!((hover.thrust_body[2] + 0.3854).abs() < 1e-4 && hover.thrust_body[..2] == [0.0, 0.0], "{hover:?}");
+        assert!((hover.clamp_margin[2] - 0.6146).abs() < 1e-4, "{hover:?}");
+    }
+}
+
+#[test]
+fn the_px4_route_flies_the_paper_mission_with_5_n_rotors_in_lockstep() {
+    let _alone = common::alone();
+    // 5 N rotors in the mission and the SITL's vehicles (CA_ROTORn_CT = 5): hover takes 0.46 of
+    // PX4's z unit, where one unit for every axis (the pre-1.14 formula) needed 1.03 of it.
+    let mut mission: Mission = common::mission("paper.toml");
+    mission.airframe.rotor_max_thrust_n = 5.0;
+    let (flown, _) = fly_px4_mission(mission.clone(), true, "px4-route-5n");
+    let summary = flown.report.summary.as_ref().unwrap();
+    let shape_m = summary.shape_error_max_m.unwrap();
+    assert!(shape_m <= 5e-3, "shape error {} mm", shape_m * 1e3);
+    common::assert_finals_within(summary, &mission, 5e-3);
+    let hover = flown.report.links.vehicles[0].px4_hover.expect("the PX4 route's hover");
+    assert!((hover.thrust_body[2] + 0.4624).abs() < 1e-4, "{hover:?}");
 }
 
 #[test]

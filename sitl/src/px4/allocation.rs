@@ -7,10 +7,13 @@
 //!
 //! PX4's effectiveness of rotor `i` (axis `a_i`, position `p_i`, thrust coefficient `ct_i`,
 //! moment ratio `km_i`): thrust `ct a`, moment `ct p × a - ct km a`, per unit of actuator
-//! command. Normalisation (`updateControlAllocationMatrixScale`): roll and pitch columns of the
-//! pseudo-inverse divided by `sqrt(max(|col0|², |col1|²) / (n / 2))`, yaw by the largest entry
-//! of its column, the three thrust columns by the mean over rotors of the norm of each rotor's
-//! thrust row. Pure.
+//! command; `ControlAllocator` zeroes a row whose entries are all at most 0.05. Normalisation
+//! (PX4 1.14 and later, `ControlAllocationPseudoInverse::updateControlAllocationMatrixScale`):
+//! roll and pitch columns of the pseudo-inverse divided by the larger of
+//! `sqrt(|col|² / (n / 2))` for the two, `n` the rotors whose entry exceeds `1e-3`; yaw by the
+//! largest entry of its column; each thrust column by the mean of its entries' magnitudes over
+//! the rotors where it is non-zero (a column with none takes z's). Then
+//! `normalizeControlAllocationMatrix` zeroes every entry below `1e-3`. Pure.
 
 use nalgebra::{Matrix6, SVector, Vector3, Vector6};
 
@@ -41,12 +44,70 @@ pub fn px4_rotors(airframe: &Airframe) -> [Px4Rotor; ROTOR_COUNT] {
     })
 }
 
+/// PX4's `1e-3f`: a mix entry below it is zeroed after normalisation, and a roll or pitch
+/// entry counts towards its scale above it.
+const SMALL_MIX: f64 = 1e-3;
+/// `ControlAllocator` zeroes an effectiveness row whose entries are all at most this.
+const WEAK_ROW: f64 = 0.05;
+
+/// PX4's effectiveness matrix of `rotors`: rows roll, pitch, yaw moment and x, y, z thrust
+/// (FRD) per unit of actuator command, columns rotors; a rotor with a zero axis or `CT` is
+/// left out, a weak row zeroed.
+fn effectiveness(rotors: &[Px4Rotor; ROTOR_COUNT]) -> Matrix6<f64> {
+    let mut effectiveness = Matrix6::zeros();
+    let epsilon = f64::from(f32::EPSILON);
+    for (i, rotor) in rotors.iter().enumerate() {
+        let (norm, ct) = (rotor.axis.norm(), rotor.thrust_coefficient_n);
+        // A NaN figure leaves the rotor out too.
+        let usable = norm > epsilon && ct.abs() >= epsilon;
+        if !usable {
+            continue;
+        }
+        let axis = rotor.axis / norm;
+        let moment = rotor.position_m.cross(&axis) * ct - axis * (ct * rotor.moment_ratio_m);
+        let thrust = axis * ct;
+        for j in 0..3 {
+            effectiveness[(j, i)] = moment[j];
+            effectiveness[(j + 3, i)] = thrust[j];
+        }
+    }
+    for j in 0..6 {
+        if effectiveness.row(j).iter().all(|e| e.abs() <= WEAK_ROW) {
+            effectiveness.row_mut(j).fill(0.0);
+        }
+    }
+    effectiveness
+}
+
+/// `updateControlAllocationMatrixScale` of the raw pseudo-inverse `mix`: per column (roll,
+/// pitch, yaw, x, y, z), what it is divided by.
+fn control_allocation_scale(mix: &Matrix6<f64>) -> Vector6<f64> {
+    let roll_pitch_of = |j: usize| {
+        let counted = mix.column(j).iter().filter(|m| m.abs() > SMALL_MIX).count();
+        if counted == 0 {
+            1.0
+        } else {
+            (mix.column(j).norm_squared() / (counted as f64 / 2.0)).sqrt()
+        }
+    };
+    let roll_pitch = roll_pitch_of(0).max(roll_pitch_of(1));
+    // PX4 takes the signed maximum over its 16 actuator rows, the unused ones 0.
+    let yaw = mix.column(2).max().max(0.0);
+    let thrust_of = |j: usize| {
+        let counted = mix.column(j).iter().filter(|m| m.abs() > f64::from(f32::EPSILON)).count();
+        (counted > 0).then(|| mix.column(j).abs().sum() / counted as f64)
+    };
+    let z = thrust_of(5).unwrap_or(1.0);
+    Vector6::new(roll_pitch, roll_pitch, yaw, thrust_of(3).unwrap_or(z), thrust_of(4).unwrap_or(z), z)
+}
+
 /// PX4's allocation of one airframe: the normalised mix and the scales it was normalised by.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Px4Allocation {
     /// Rows: rotors; columns: roll, pitch, yaw torque and x, y, z thrust (FRD), normalised.
     mix: Matrix6<f64>,
-    /// `_control_allocation_scale`: per axis, what the normalisation divided by.
+    /// `_control_allocation_scale`: per axis, what the normalisation divided by (1 where PX4's
+    /// guard left the column as it was).
     scale: Vector6<f64>,
     /// Each rotor's `CT`, N.
     thrust_coefficient_n: Vector6<f64>,
@@ -55,17 +116,7 @@ pub struct Px4Allocation {
 impl Px4Allocation {
     /// The allocation of `rotors`; `None` when the geometry is not fully actuated.
     pub fn new(rotors: &[Px4Rotor; ROTOR_COUNT]) -> Option<Px4Allocation> {
-        let mut effectiveness = Matrix6::zeros();
-        for (i, rotor) in rotors.iter().enumerate() {
-            let axis = rotor.axis.normalize();
-            let ct = rotor.thrust_coefficient_n;
-            let moment = rotor.position_m.cross(&axis) * ct - axis * (ct * rotor.moment_ratio_m);
-            let thrust = axis * ct;
-            for j in 0..3 {
-                effectiveness[(j, i)] = moment[j];
-                effectiveness[(j + 3, i)] = thrust[j];
-            }
-        }
+        let effectiveness = effectiveness(rotors);
         let singular = effectiveness.singular_values();
         // Rank 6 with margin; a NaN figure fails too.
         let well_conditioned = singular.min() > 1e-9 * singular.max();
@@ -73,16 +124,20 @@ impl Px4Allocation {
             return None;
         }
         let mut mix = effectiveness.try_inverse()?;
-        let n = ROTOR_COUNT as f64;
-        let roll_pitch = (mix.column(0).norm_squared().max(mix.column(1).norm_squared()) / (n / 2.0)).sqrt();
-        let yaw = mix.column(2).max();
-        let thrust = (0..ROTOR_COUNT).map(|i| mix.fixed_view::<1, 3>(i, 3).norm()).sum::<f64>() / n;
-        let scale = Vector6::new(roll_pitch, roll_pitch, yaw, thrust, thrust, thrust);
-        for j in 0..6 {
-            if scale[j] > f64::EPSILON {
+        let scale = control_allocation_scale(&mix);
+        // normalizeControlAllocationMatrix: x's scale gates all three thrust columns.
+        let gates = [0, 0, 2, 3, 3, 3];
+        for (j, gate) in gates.into_iter().enumerate() {
+            if scale[gate] > f64::from(f32::EPSILON) {
                 mix.column_mut(j).unscale_mut(scale[j]);
             }
         }
+        mix.apply(|m| {
+            if m.abs() < SMALL_MIX {
+                *m = 0.0;
+            }
+        });
+        let scale = Vector6::from_fn(|j, _| if scale[gates[j]] > f64::from(f32::EPSILON) { scale[j] } else { 1.0 });
         let thrust_coefficient_n = Vector6::from_fn(|i, _| rotors[i].thrust_coefficient_n);
         Some(Px4Allocation { mix, scale, thrust_coefficient_n })
     }
@@ -109,9 +164,9 @@ impl Px4Allocation {
         Vector3::new(1.0 / self.scale[0], 1.0 / self.scale[1], 1.0 / self.scale[2])
     }
 
-    /// One normalised unit of thrust along any body axis, in N.
-    pub fn thrust_unit_n(&self) -> f64 {
-        1.0 / self.scale[3]
+    /// One normalised unit of thrust along body FRD x, y, z, in N.
+    pub fn thrust_unit_n(&self) -> Vector3<f64> {
+        Vector3::new(1.0 / self.scale[3], 1.0 / self.scale[4], 1.0 / self.scale[5])
     }
 }
 
@@ -130,10 +185,10 @@ mod tests {
         let body = airframe.allocation() * thrusts;
         let force_frd = swap_vector(&Vector3::new(body[0], body[1], body[2]));
         let torque_frd = swap_vector(&Vector3::new(body[3], body[4], body[5]));
-        assert!((force_frd - thrust * allocation.thrust_unit_n()).norm() < 1e-9, "{force_frd}");
+        assert!((force_frd - thrust.component_mul(&allocation.thrust_unit_n())).norm() < 1e-9, "{force_frd}");
         assert!((torque_frd - torque.component_mul(&allocation.torque_unit_nm())).norm() < 1e-9, "{torque_frd}");
         // Hover: 9.81 N up is a normalised -z thrust of m g / unit, within [-1, 1].
-        let hover = 9.81 / allocation.thrust_unit_n();
+        let hover = 9.81 / allocation.thrust_unit_n().z;
         assert!((0.1..1.0).contains(&hover), "hover at {hover}");
     }
 

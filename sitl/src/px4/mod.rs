@@ -60,7 +60,8 @@ pub enum Px4Control {
     Attitude {
         /// Target attitude, body RFU → ENU.
         attitude: UnitQuaternion<f64>,
-        /// Normalised thrust, body FRD, each component in [-1, 1].
+        /// Normalised thrust, body FRD, as received (PX4 does not clamp it: the allocation
+        /// clips the rotor commands it makes).
         thrust_frd: Vector3<f64>,
     },
     /// HOLD, LAND, a stale stream: position control along the reference.
@@ -155,7 +156,7 @@ impl Px4Vehicle {
     ) -> (UnitQuaternion<f64>, Vector3<f64>) {
         let mass_kg = model.mass.mass_kg;
         let sp = position_thrust(&self.gains, &mut self.state, &state.body, point, yaw_rad, mass_kg, dt_s);
-        let thrust = swap_vector(&Vector3::new(0.0, 0.0, sp.thrust_n)) / self.allocation.thrust_unit_n();
+        let thrust = swap_vector(&Vector3::new(0.0, 0.0, sp.thrust_n)).component_div(&self.allocation.thrust_unit_n());
         (sp.attitude, thrust.map(|t| t.clamp(-1.0, 1.0)))
     }
 }

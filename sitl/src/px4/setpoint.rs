@@ -28,8 +28,8 @@ pub struct Px4AttitudeSetpoint {
     pub setpoint: AttitudeSetpoint,
     /// The attitude, body RFU → ENU.
     pub attitude: UnitQuaternion<f64>,
-    /// Normalised thrust, body FRD, each component clamped to [-1, 1] (PX4's allocation takes
-    /// nothing beyond).
+    /// Normalised thrust, body FRD, as sent: PX4 copies `thrust_body` into the attitude
+    /// setpoint unclamped, and its allocation clips the rotor commands it makes to `[0, 1]`.
     pub thrust_frd: Vector3<f64>,
 }
 
@@ -55,7 +55,7 @@ pub fn px4_attitude_setpoint(data: &SET_ATTITUDE_TARGET_DATA) -> Result<Px4Attit
     Ok(Px4AttitudeSetpoint {
         setpoint: AttitudeSetpoint { mrp: mrp_principal(&attitude), time_boot_ms: data.time_boot_ms },
         attitude,
-        thrust_frd: thrust_frd.map(|x| x.clamp(-1.0, 1.0)),
+        thrust_frd,
     })
 }
 
@@ -83,7 +83,11 @@ mod tests {
         assert!((body.setpoint.mrp.norm() - 1.0).abs() < 1e-12);
         assert_eq!(px4_attitude_setpoint(&target(7, 0.5, [0.3; 3])).unwrap().thrust_frd, Vector3::new(0.0, 0.0, -0.5));
         assert_eq!(px4_attitude_setpoint(&target(71, 0.5, [0.3; 3])).unwrap().thrust_frd, Vector3::zeros());
-        assert_eq!(px4_attitude_setpoint(&target(39, 0.0, [2.0, 0.0, 0.0])).unwrap().thrust_frd.x, 1.0);
+        // Beyond ±1 it passes as sent, as PX4's receiver copies it.
+        assert_eq!(
+            px4_attitude_setpoint(&target(39, 0.0, [2.0, 0.0, -1.5])).unwrap().thrust_frd,
+            Vector3::new(2.0, 0.0, -1.5)
+        );
         assert!(px4_attitude_setpoint(&target(128 | 7, 0.5, [0.0; 3])).is_err());
         assert!(px4_attitude_setpoint(&target(39, 0.0, [f32::NAN, 0.0, 0.0])).is_err());
     }

@@ -4,11 +4,12 @@
 //! position PD itself (MATH.md section 10, docs/PX4.md). Pure.
 //!
 //! The PX4 route: `f = m (g e3 + K1 (r̄ - r) - K2 ṙ)` (eq. 14, ground ENU, from the state the law
-//! used), turned into body FRD with that state's attitude, normalised as PX4's control
-//! allocation expects `thrust_body` (`ControlAllocationPseudoInverse`: one normalised unit is
-//! `1 / s` N along any body axis, `s` the mean over rotors of the norm of each rotor's thrust
-//! row of the effectiveness matrix's pseudo-inverse, read from the vehicle's `CA_ROTORn_*`), each
-//! component clamped to `[-1, 1]` (counted). The attitude sent is the reference's, `w ≥ 0`.
+//! used), turned into body FRD with that state's attitude, normalised per body axis as PX4's
+//! control allocation expects `thrust_body` (PX4 1.14 and later,
+//! `ControlAllocationPseudoInverse::updateControlAllocationMatrixScale`: the scale of axis `j` is
+//! the mean of `|mix(i, 3 + j)|` over the rotors where it is non-zero, `mix` the pseudo-inverse
+//! of the effectiveness matrix made from the vehicle's `CA_ROTORn_*`), each component clamped to
+//! `[-1, 1]` (counted). The attitude sent is the reference's, `w ≥ 0`.
 
 use formation_sitl::plant::{RigidBodyState, GRAVITY_MPS2};
 use nalgebra::{DMatrix, UnitQuaternion, Vector3};
@@ -37,35 +38,173 @@ pub enum AllocationError {
     NotFullyActuated {
         /// `CA_ROTOR_COUNT`.
         rotors: usize,
-        /// The effectiveness matrix's rank.
+        /// The effectiveness matrix's rank (after PX4 zeroes its weak rows).
         rank: usize,
     },
 }
 
-/// PX4's normalisation of body thrust for `rotors`: normalised units per newton (`s` above).
-pub fn thrust_scale_per_n(rotors: &[CaRotor]) -> Result<f64, AllocationError> {
+/// `FLT_EPSILON`, PX4's threshold for a non-zero axis, thrust coefficient or scale.
+const FLT_EPSILON: f64 = f32::EPSILON as f64;
+/// PX4's `ControlAllocator` zeroes an effectiveness row whose entries are all at most this
+/// (`update_effectiveness_matrix_if_needed`): an axis with marginal authority is not controlled.
+const WEAK_ROW: f64 = 0.05;
+/// A mix entry counts towards the roll and pitch scales above this (PX4's `1e-3f`).
+const NON_ZERO_TORQUE: f64 = 1e-3;
+
+/// PX4's normalisation of a geometry: `_control_allocation_scale`, what the allocation divides
+/// each column of its pseudo-inverse by, so that a normalised setpoint of `1` on an axis is
+/// `1 / scale` N (thrust) or N·m (torque) of that axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Px4Normalisation {
+    /// Normalised `thrust_body` units per newton along body FRD x, y, z.
+    pub thrust_per_n: Vector3<f64>,
+    /// Normalised torque units per N·m about FRD roll, pitch, yaw.
+    pub torque_per_nm: Vector3<f64>,
+}
+
+impl Px4Normalisation {
+    /// One normalised unit of `thrust_body` along body FRD x, y, z, N.
+    pub fn thrust_unit_n(&self) -> Vector3<f64> {
+        self.thrust_per_n.map(|s| 1.0 / s)
+    }
+}
+
+/// PX4's effectiveness matrix of `rotors` (`ActuatorEffectivenessRotors::computeEffectivenessMatrix`:
+/// rows roll, pitch, yaw moment and x, y, z thrust, FRD, per unit of actuator command; a rotor
+/// with a zero axis or `CT` is left out), with the weak rows zeroed as `ControlAllocator` does.
+fn effectiveness(rotors: &[CaRotor]) -> DMatrix<f64> {
     let mut effectiveness = DMatrix::<f64>::zeros(6, rotors.len());
     for (i, rotor) in rotors.iter().enumerate() {
-        let axis = rotor.axis.try_normalize(f64::EPSILON).unwrap_or_else(Vector3::zeros);
+        let norm = rotor.axis.norm();
         let ct = rotor.thrust_coefficient;
+        // A NaN figure leaves the rotor out too.
+        let usable = norm > FLT_EPSILON && ct.abs() >= FLT_EPSILON;
+        if !usable {
+            continue;
+        }
+        let axis = rotor.axis / norm;
         let moment = rotor.position_m.cross(&axis) * ct - axis * (ct * rotor.moment_ratio);
         for j in 0..3 {
             effectiveness[(j, i)] = moment[j];
             effectiveness[(3 + j, i)] = axis[j] * ct;
         }
     }
+    for mut row in effectiveness.row_iter_mut() {
+        if row.iter().all(|e| e.abs() <= WEAK_ROW) {
+            row.fill(0.0);
+        }
+    }
+    effectiveness
+}
+
+/// PX4's roll (or pitch) scale of a pseudo-inverse column: `sqrt(|col|² / (n / 2))`, `n` the
+/// rotors whose entry exceeds `1e-3`; 1 when there are none.
+fn roll_pitch_scale(column: &[f64]) -> f64 {
+    let counted = column.iter().filter(|m| m.abs() > NON_ZERO_TORQUE).count();
+    if counted == 0 {
+        return 1.0;
+    }
+    (column.iter().map(|m| m * m).sum::<f64>() / (counted as f64 / 2.0)).sqrt()
+}
+
+/// PX4's thrust scale of a pseudo-inverse column: the mean of `|entry|` over the non-zero
+/// entries; `None` when there are none.
+fn thrust_axis_scale(column: &[f64]) -> Option<f64> {
+    let counted = column.iter().filter(|m| m.abs() > FLT_EPSILON).count();
+    (counted > 0).then(|| column.iter().map(|m| m.abs()).sum::<f64>() / counted as f64)
+}
+
+/// PX4's normalisation of `rotors` (`updateControlAllocationMatrixScale` and the guards of
+/// `normalizeControlAllocationMatrix`, where a scale at most `FLT_EPSILON` leaves its columns
+/// as they are: 1 unit per N), refused when the geometry does not span all six wrench axes.
+pub fn px4_normalisation(rotors: &[CaRotor]) -> Result<Px4Normalisation, AllocationError> {
+    let effectiveness = effectiveness(rotors);
     let svd = effectiveness.clone().svd(false, false);
     let largest = svd.singular_values.max();
     let rank = svd.singular_values.iter().filter(|s| **s > 1e-9 * largest).count();
+    let not_fully_actuated = AllocationError::NotFullyActuated { rotors: rotors.len(), rank };
     if rank < 6 {
-        return Err(AllocationError::NotFullyActuated { rotors: rotors.len(), rank });
+        return Err(not_fully_actuated);
     }
-    let mix = effectiveness
-        .pseudo_inverse(1e-12)
-        .map_err(|_| AllocationError::NotFullyActuated { rotors: rotors.len(), rank })?;
-    let norms: Vec<f64> = (0..rotors.len()).map(|i| mix.view((i, 3), (1, 3)).norm()).collect();
-    let nonzero = norms.iter().filter(|n| **n > f64::from(f32::EPSILON)).count().max(1);
-    Ok(norms.iter().sum::<f64>() / nonzero as f64)
+    let mix = effectiveness.pseudo_inverse(1e-12).map_err(|_| not_fully_actuated)?;
+    let column = |j: usize| mix.column(j).iter().copied().collect::<Vec<f64>>();
+    let roll_pitch = roll_pitch_scale(&column(0)).max(roll_pitch_scale(&column(1)));
+    // A signed maximum over PX4's 16 actuator rows, the unused ones 0.
+    let yaw = column(2).into_iter().fold(0.0, f64::max);
+    let z = thrust_axis_scale(&column(5)).unwrap_or(1.0);
+    let thrust =
+        Vector3::new(thrust_axis_scale(&column(3)).unwrap_or(z), thrust_axis_scale(&column(4)).unwrap_or(z), z);
+    let applied = |scale: f64, gate: f64| if gate > FLT_EPSILON { scale } else { 1.0 };
+    Ok(Px4Normalisation {
+        thrust_per_n: thrust.map(|s| applied(s, thrust.x)),
+        torque_per_nm: Vector3::new(
+            applied(roll_pitch, roll_pitch),
+            applied(roll_pitch, roll_pitch),
+            applied(yaw, yaw),
+        ),
+    })
+}
+
+/// Which of the mission's attitudes a hover figure is taken in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HoverAttitude {
+    /// The vehicle's start attitude (`vehicles[i].initial_attitude_euler123_deg`).
+    Start,
+    /// Its attitude at the end of the reference (the formation's final attitude times the
+    /// vehicle's in the formation).
+    Final,
+}
+
+impl HoverAttitude {
+    /// `start` or `final`, as `links.json` writes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            HoverAttitude::Start => "start",
+            HoverAttitude::Final => "final",
+        }
+    }
+}
+
+/// The `thrust_body` that holds a vehicle still at the mission's mass, in whichever of its
+/// start and final attitudes needs the larger share of the clamp, and what the clamp leaves.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Px4Hover {
+    /// Normalised, body FRD (`z` negative: up).
+    pub thrust_body: [f64; 3],
+    /// `1 - |thrust_body|` per axis: what the clamp at ±1 leaves for the position PD and the
+    /// law's switching term.
+    pub clamp_margin: [f64; 3],
+    /// The attitude it is taken in.
+    pub attitude: HoverAttitude,
+}
+
+impl Px4Hover {
+    /// The hover of a vehicle of `mass_kg` normalised by `thrust_per_n` (FRD), in the larger of
+    /// its needs at `start` and `end` (body RFU → ENU); the start's when they are equal.
+    pub fn new(
+        mass_kg: f64,
+        thrust_per_n: &Vector3<f64>,
+        start: &UnitQuaternion<f64>,
+        end: &UnitQuaternion<f64>,
+    ) -> Px4Hover {
+        let need = |attitude: &UnitQuaternion<f64>| {
+            let weight_n = Vector3::new(0.0, 0.0, mass_kg * GRAVITY_MPS2);
+            swap(&attitude.inverse_transform_vector(&weight_n)).component_mul(thrust_per_n)
+        };
+        let (at_start, at_end) = (need(start), need(end));
+        let (thrust, attitude) = if at_end.amax() > at_start.amax() {
+            (at_end, HoverAttitude::Final)
+        } else {
+            (at_start, HoverAttitude::Start)
+        };
+        Px4Hover { thrust_body: thrust.into(), clamp_margin: thrust.map(|t| 1.0 - t.abs()).into(), attitude }
+    }
+
+    /// The largest component's share of the clamp, `max |thrust_body|` (NaN if any is).
+    pub fn share(&self) -> f64 {
+        self.thrust_body.iter().map(|t| t.abs()).fold(0.0, |m, t| if t.is_nan() || t > m { t } else { m })
+    }
 }
 
 /// The PX4 route of one vehicle: the mission's mass and position gains, the vehicle's thrust
@@ -78,8 +217,10 @@ pub struct Px4Route {
     pub k1: Vector3<f64>,
     /// The mission's `K2`, 1/s.
     pub k2: Vector3<f64>,
-    /// Normalised thrust units per newton (from the vehicle's `CA_ROTORn_*`).
-    pub thrust_scale_per_n: f64,
+    /// PX4's normalisation of the vehicle's `CA_ROTORn_*` geometry.
+    pub normalisation: Px4Normalisation,
+    /// What hovering takes of the clamp.
+    pub hover: Px4Hover,
 }
 
 /// One SET_ATTITUDE_TARGET of the route, as it goes on the wire.
@@ -107,7 +248,8 @@ impl Px4Route {
             + self.k1.component_mul(&(position_command_m - state.position_m))
             - self.k2.component_mul(&state.velocity_mps))
             * self.mass_kg;
-        let thrust = swap(&state.attitude.inverse_transform_vector(&force_n)) * self.thrust_scale_per_n;
+        let thrust =
+            swap(&state.attitude.inverse_transform_vector(&force_n)).component_mul(&self.normalisation.thrust_per_n);
         let within = thrust.map(|t| if t.is_nan() { 0.0 } else { t.clamp(-1.0, 1.0) });
         let q = swap_quaternion(attitude.quaternion());
         let q = if q.w < 0.0 { -q } else { q };
@@ -130,14 +272,33 @@ pub enum Route {
 }
 
 impl Route {
+    /// The PX4 route's hover figures; `None` for the pair.
+    pub fn px4_hover(&self) -> Option<Px4Hover> {
+        match self {
+            Route::Pair => None,
+            Route::Px4(px4) => Some(px4.hover),
+        }
+    }
+
     /// The route in the words of the log.
     pub fn name(&self) -> String {
         match self {
             Route::Pair => "the position + attitude setpoint pair".to_owned(),
-            Route::Px4(px4) => format!(
-                "the PX4 route (SET_ATTITUDE_TARGET with thrust_body, {:.4} normalised units per N)",
-                px4.thrust_scale_per_n
-            ),
+            Route::Px4(px4) => {
+                let unit = px4.normalisation.thrust_unit_n();
+                let hover = px4.hover.thrust_body;
+                format!(
+                    "the PX4 route (SET_ATTITUDE_TARGET with thrust_body; one normalised unit is {:.2} / {:.2} / \
+                     {:.2} N along body x / y / z; hover at ({:.3}, {:.3}, {:.3}) in the {} attitude)",
+                    unit.x,
+                    unit.y,
+                    unit.z,
+                    hover[0],
+                    hover[1],
+                    hover[2],
+                    px4.hover.attitude.name()
+                )
+            }
         }
     }
 }
@@ -167,22 +328,43 @@ mod tests {
     }
 
     #[test]
-    fn hover_needs_the_weight_over_the_allocations_unit_along_minus_z() {
-        let scale = thrust_scale_per_n(&tilted_hexacopter()).unwrap();
-        let route =
-            Px4Route { mass_kg: 1.0, k1: Vector3::repeat(1.0), k2: Vector3::repeat(2.0), thrust_scale_per_n: scale };
-        let state = RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 3.0), UnitQuaternion::identity());
-        let sp = route.setpoint(&state.position_m, &state, &UnitQuaternion::identity());
+    fn hover_needs_the_weight_over_the_allocations_z_unit_along_minus_z() {
+        let normalisation = px4_normalisation(&tilted_hexacopter()).unwrap();
+        let s = normalisation.thrust_per_n;
+        let level = UnitQuaternion::identity();
+        let hover = Px4Hover::new(1.0, &s, &level, &level);
+        let route = Px4Route { mass_kg: 1.0, k1: Vector3::repeat(1.0), k2: Vector3::repeat(2.0), normalisation, hover };
+        let state = RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 3.0), level);
+        let sp = route.setpoint(&state.position_m, &state, &level);
         assert_eq!(sp.q, [1.0, 0.0, 0.0, 0.0]);
-        assert!((f64::from(sp.thrust_body[2]) + GRAVITY_MPS2 * scale).abs() < 1e-6, "{:?}", sp.thrust_body);
+        assert!((f64::from(sp.thrust_body[2]) + GRAVITY_MPS2 * s.z).abs() < 1e-6, "{:?}", sp.thrust_body);
         assert_eq!((sp.thrust_body[0], sp.thrust_body[1]), (0.0, 0.0));
-        // 1 m east of where it is: the force points east, in body FRD that is body right (y).
-        let sp = route.setpoint(&(state.position_m + Vector3::x()), &state, &UnitQuaternion::identity());
-        assert!((f64::from(sp.thrust_body[1]) - scale).abs() < 1e-6 && sp.thrust_body[0] == 0.0);
+        assert!((hover.thrust_body[2] + GRAVITY_MPS2 * s.z).abs() < 1e-12 && hover.attitude == HoverAttitude::Start);
+        assert!((hover.clamp_margin[2] - (1.0 - GRAVITY_MPS2 * s.z)).abs() < 1e-12 && hover.clamp_margin[0] == 1.0);
+        // 1 m east of where it is: the force points east, in body FRD that is body right (y),
+        // normalised by the y axis's own scale.
+        let sp = route.setpoint(&(state.position_m + Vector3::x()), &state, &level);
+        assert!((f64::from(sp.thrust_body[1]) - s.y).abs() < 1e-6 && sp.thrust_body[0] == 0.0);
         assert!(!sp.clamped);
         // Far away: clamped, and said so.
-        let far = route.setpoint(&(state.position_m + 1000.0 * Vector3::x()), &state, &UnitQuaternion::identity());
+        let far = route.setpoint(&(state.position_m + 1000.0 * Vector3::x()), &state, &level);
         assert!(far.clamped && far.thrust_body[1] == 1.0);
+    }
+
+    #[test]
+    fn the_hover_is_taken_in_the_attitude_that_needs_more() {
+        let s = Vector3::new(0.05, 0.09, 0.04);
+        let level = UnitQuaternion::identity();
+        // Rolled 30° about body y (RFU forward): half the weight moves onto body FRD y, whose
+        // unit is the smaller (0.09 per N against 0.04 on z), so it needs more than level.
+        let rolled = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 30f64.to_radians());
+        let hover = Px4Hover::new(2.0, &s, &level, &rolled);
+        assert_eq!(hover.attitude, HoverAttitude::Final);
+        let w = 2.0 * GRAVITY_MPS2;
+        let want = [0.0, -w * 0.5 * s.y, -w * 30f64.to_radians().cos() * s.z];
+        assert!(hover.thrust_body.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{:?}", hover.thrust_body);
+        assert!((hover.share() - w * 0.5 * s.y).abs() < 1e-12, "{}", hover.share());
+        assert_eq!(Px4Hover::new(2.0, &s, &rolled, &level).attitude, HoverAttitude::Start);
     }
 
     #[test]
@@ -198,6 +380,6 @@ mod tests {
                 }
             })
             .collect();
-        assert_eq!(thrust_scale_per_n(&quad), Err(AllocationError::NotFullyActuated { rotors: 4, rank: 4 }));
+        assert_eq!(px4_normalisation(&quad), Err(AllocationError::NotFullyActuated { rotors: 4, rank: 4 }));
     }
 }
