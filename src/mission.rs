@@ -3,7 +3,7 @@
 //!
 //! Two stages on purpose: settings are never looked up by string after loading, so a
 //! misspelt key cannot silently fall back to a default. Enumerated settings (`integrator`,
-//! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`) are read by their enum's
+//! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`, `on_spoofing`) are read by their enum's
 //! `FromStr` in the first stage, so a wrong name is refused with its line and column; the
 //! second stage (`Validator`) checks ranges and consistency, one section at a time.
 
@@ -250,7 +250,22 @@ pub struct SafetySpec {
     pub max_round_trip_ms: Option<f64>,
     /// Largest fraction of the vehicle's frames a link may lose at the preflight, 0..1.
     pub max_loss_fraction: f64,
+    /// What `fly` does when a second MAVLink sequence stream appears on a vehicle's link
+    /// (someone else sends as its autopilot; docs/PROTOCOL.md "Link integrity").
+    pub on_spoofing: OnSpoofing,
 }
+
+/// What `fly` does when a link shows a second sequence stream (`safety.on_spoofing`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OnSpoofing {
+    /// Every vehicle to HOLD, the mission stops, exit 3 (the default).
+    #[default]
+    HoldAll,
+    /// Log it, tell the ground stations and record it, and fly on: the link's forged
+    /// samples still meet the innovation gate and the future-stamp check.
+    Warn,
+}
+formation_sitl::named_enum!(OnSpoofing { HoldAll => "hold-all", Warn => "warn" });
 
 /// What `fly` does when it loses a vehicle (`fly.on_vehicle_lost`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -498,6 +513,8 @@ struct RawSafety {
     max_round_trip_ms: Option<f64>,
     #[serde(default = "default_max_loss_fraction")]
     max_loss_fraction: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    on_spoofing: OnSpoofing,
 }
 
 /// A vehicle a metre off its reference is not flying the mission (the paper's law holds
@@ -1189,6 +1206,7 @@ impl Validator<'_> {
                 .map(|ms| self.duration("safety.max_round_trip_ms", ms, 10_000.0, LINK_WAIT))
                 .transpose()?,
             max_loss_fraction: self.fraction("safety.max_loss_fraction", s.max_loss_fraction)?,
+            on_spoofing: s.on_spoofing,
         })
     }
 

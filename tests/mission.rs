@@ -133,6 +133,11 @@ const CASES: &[(&str, &str, &[&str])] = &[
     ("model = \"cosine\" ", "model = \"gusty\" ", &["gusty", "cosine"]),
     ("initial_position_m = [0.0, 0.0, 0.0] ", "initial_position_m = [0.0, 0.0] ", &["initial_position_m"]),
     ("min_separation_m = 1.0", "min_separation_m = -0.5", &["safety.min_separation_m", "≥ 0"]),
+    (
+        "min_separation_m = 1.0",
+        "min_separation_m = 1.0\non_spoofing = \"ignore\"",
+        &["line ", "on_spoofing = \"ignore\"", "\"ignore\": expected \"hold-all\" or \"warn\""],
+    ),
     ("gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K", "", &["guidance", "gain", "margin"]),
     (
         "gain = [1.32, 1.1, 0.88, 17.33, 13.33, 10.67]  # paper: K",

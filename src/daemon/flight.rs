@@ -21,7 +21,7 @@ use crate::cpu_latency::CpuLatencyStatus;
 use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
 use crate::link::gcs::GcsTap;
 use crate::link::{CommandError, CommandFailure, VehicleLink};
-use crate::mission::{Mission, OnComplete, OnVehicleLost};
+use crate::mission::{Mission, OnComplete, OnSpoofing, OnVehicleLost};
 use crate::rt_priority::RtPriorityStatus;
 use crate::shaper::StartPose;
 use crate::sync::lock;
@@ -355,19 +355,39 @@ impl Flight {
     }
 
     /// The discovery timeout's message: every vehicle not heard from, and where it was
-    /// expected.
+    /// expected. A vehicle whose frames all failed signing is named with their count by
+    /// reason: its cause is the key, not a vehicle that is not running.
     fn not_discovered(&self, missing: &[u8]) -> String {
+        let mut refused_by_signing = false;
         let detail: Vec<String> = missing
             .iter()
             .map(|id| {
                 let link = self.links.iter().find(|l| l.vehicle_id() == *id);
                 let at = link.and_then(|l| l.peer()).map_or("an address still unknown".to_owned(), |p| p.to_string());
-                format!("vehicle {id} (system id {id}, component 1, at {at})")
+                let mut text = format!("vehicle {id} (system id {id}, component 1, at {at})");
+                if let Some(link) = link {
+                    let dropped = link.state().counters.signing.dropped;
+                    if dropped.total() > 0 {
+                        refused_by_signing = true;
+                        text += &format!(
+                            ": {} frames received on {} and dropped by signing ({})",
+                            dropped.total(),
+                            link.local_address(),
+                            signing_drops(&dropped)
+                        );
+                    }
+                }
+                text
             })
             .collect();
+        let hint = if refused_by_signing {
+            "their frames are not signed with the mission's key: give the vehicles the mission's key \
+             (formation provision MISSION), or the mission theirs (signing.key_file)"
+        } else {
+            "start the vehicles (formation sitl MISSION) or fly with --sitl"
+        };
         format!(
-            "no heartbeat within fly.discover_timeout_s = {} s from {} (listening on {}); start the vehicles \
-             (formation sitl MISSION) or fly with --sitl",
+            "no heartbeat within fly.discover_timeout_s = {} s from {} (listening on {}); {hint}",
             self.mission.fly.discover_timeout_s,
             detail.join(", "),
             self.links.iter().map(|l| l.local_address().to_string()).collect::<Vec<_>>().join(", ")
@@ -506,7 +526,7 @@ impl Flight {
             .zip(start)
             .zip(round_trips_ms)
             .map(|((link, before), round_trips_ms)| {
-                let sequence = counters(link).autopilot_sequence.since(&before.autopilot_sequence);
+                let sequence = counters(link).autopilot_sequence.counts().since(&before.autopilot_sequence.counts());
                 LinkFigures { vehicle: link.vehicle_id(), round_trips_ms, sequence, window_s }
             })
             .collect()
@@ -655,6 +675,10 @@ impl Flight {
         loop {
             let status = self.control.status();
             for event in status.losses.iter().skip(reported) {
+                if event.is_spoofing() {
+                    self.announce_spoofing(event);
+                    continue;
+                }
                 let reaction = match self.mission.fly.on_vehicle_lost {
                     OnVehicleLost::HoldAll => "every vehicle to HOLD",
                     OnVehicleLost::Continue => "flying the others",
@@ -686,6 +710,19 @@ impl Flight {
         }
     }
 
+    /// A spoofing alarm, in the log and to the ground stations, with what the flight does.
+    fn announce_spoofing(&self, event: &LossEvent) {
+        let reaction = match self.mission.safety.on_spoofing {
+            OnSpoofing::HoldAll => "every vehicle to HOLD (safety.on_spoofing = \"hold-all\")",
+            OnSpoofing::Warn => "flying on (safety.on_spoofing = \"warn\")",
+        };
+        tracing::error!(vehicle = event.vehicle, t_s = event.detected_at_s, "{} ({reaction})", event.reason);
+        self.announce(
+            MavSeverity::MAV_SEVERITY_ALERT,
+            format!("t = {:.2} s: {} ({reaction})", event.detected_at_s, event.reason),
+        );
+    }
+
     /// Step 9: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
     async fn complete(&self) -> Result<FlyOutcome, StepError> {
         self.set_step(Step::Complete);
@@ -700,7 +737,8 @@ impl Flight {
             self.wait_for_touchdown(landing_at).await?;
         }
         let losses = self.control.status().losses;
-        let still_lost = losses.iter().filter(|l| l.recovered_at_s.is_none()).map(|l| l.vehicle).collect();
+        let still_lost =
+            losses.iter().filter(|l| l.recovered_at_s.is_none() && !l.is_spoofing()).map(|l| l.vehicle).collect();
         Ok(FlyOutcome::Completed { losses, still_lost })
     }
 
@@ -839,6 +877,20 @@ impl Flight {
         });
         lost.map_or(Ok(()), Err)
     }
+}
+
+/// Signing's drops of a link by reason, the nonzero ones: `1285 with a bad signature (signed
+/// with another key)`.
+fn signing_drops(dropped: &crate::link::signing::SigningDrops) -> String {
+    let reasons = [
+        (dropped.bad_signature, "with a bad signature (signed with another key)"),
+        (dropped.unsigned, "unsigned"),
+        (dropped.mavlink1, "MAVLink 1, which cannot be signed"),
+        (dropped.replayed, "replayed (timestamp not after the last)"),
+        (dropped.outside_window, "stamped outside the 60 s window"),
+    ];
+    let each: Vec<String> = reasons.iter().filter(|(n, _)| *n > 0).map(|(n, reason)| format!("{n} {reason}")).collect();
+    each.join(", ")
 }
 
 /// Discovery's line of the second: the vehicles found and the ones `missing`, after `elapsed`.

@@ -76,6 +76,10 @@ pub struct VehicleLinkReport {
     pub delay_source: Option<crate::guidance::delay::DelaySource>,
     /// Delay measurements taken.
     pub delay_measurements: u64,
+    /// A second sequence stream on the link (docs/PROTOCOL.md "Link integrity"); absent while
+    /// there is none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spoofing: Option<crate::link::SpoofingAlarm>,
     /// The PX4 route's hover `thrust_body` and its margin to the clamp (docs/PX4.md); absent
     /// on the pair's route.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -97,13 +101,14 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
                     vehicle: link.vehicle_id(),
                     local_address: link.local_address().to_string(),
                     peer: link.peer().map(|p| p.to_string()),
-                    loss_fraction: state.counters.autopilot_sequence.loss_fraction(),
+                    loss_fraction: state.counters.autopilot_sequence.counts().loss_fraction(),
                     counters: state.counters.clone(),
                     vehicle_time_at_start_us: status.vehicle_time_at_start_us.get(i).copied().flatten(),
                     last_age_s: status.ages_s.get(i).copied().flatten(),
                     delay_estimate_ms: state.delay.estimate_us().map(|us| us as f64 * 1e-3),
                     delay_source: state.delay.source(),
                     delay_measurements: state.delay.measurements(),
+                    spoofing: state.spoofing,
                     px4_hover: flight.control.px4_hover(i),
                 }
             })

@@ -76,6 +76,10 @@ pub struct VehicleStatus {
     pub lost: bool,
     /// The loop delay estimate, µs.
     pub delay_us: Option<u64>,
+    /// Its autopilot's frames: lost, late and copied (shown when any is not 0).
+    pub sequence: crate::link::stats::SequenceCounts,
+    /// Its link showed a second sequence stream.
+    pub spoofed: bool,
 }
 
 /// What the status line shows.
@@ -119,6 +123,13 @@ pub fn status_line(facts: &StatusFacts<'_>) -> String {
         if let Some(delay_us) = v.delay_us {
             line.push_str(&format!(", loop delay {:.1} ms", delay_us as f64 * 1e-3));
         }
+        let s = v.sequence;
+        if s.lost + s.late + s.duplicates > 0 {
+            line.push_str(&format!(", frames lost {} late {} copies {}", s.lost, s.late, s.duplicates));
+        }
+        if v.spoofed {
+            line.push_str(", SECOND SEQUENCE STREAM");
+        }
     }
     if let Some(e) = facts.shape_error_m {
         line.push_str(&format!(" | shape error {:.1} mm", e * 1e3));
@@ -141,8 +152,19 @@ mod tests {
             telemetry_age_s: Some(0.0012),
             lost: false,
             delay_us: Some(2500),
+            sequence: Default::default(),
+            spoofed: false,
         };
-        let lost = VehicleStatus { id: 2, heartbeat: Some((Px4Mode::Hold, false)), lost: true, ..flying };
+        let sequence =
+            crate::link::stats::SequenceCounts { received: 900, lost: 3, late: 5, duplicates: 2, ..flying.sequence };
+        let lost = VehicleStatus {
+            id: 2,
+            heartbeat: Some((Px4Mode::Hold, false)),
+            lost: true,
+            sequence,
+            spoofed: true,
+            ..flying
+        };
         let silent = VehicleStatus { id: 3, heartbeat: None, telemetry_age_s: None, delay_us: None, ..flying };
         let vehicles = [flying, lost, silent];
         let facts = StatusFacts {
@@ -157,7 +179,8 @@ mod tests {
         assert_eq!(
             status_line(&facts),
             "mission   3.20 / 12.00 s | v1 OFFBOARD armed, telemetry 1 ms old, loop delay 2.5 ms \
-             | v2 HOLD disarmed, LOST, loop delay 2.5 ms | v3 no heartbeat, no telemetry | shape error 1.4 mm \
+             | v2 HOLD disarmed, LOST, loop delay 2.5 ms, frames lost 3 late 5 copies 2, SECOND SEQUENCE STREAM \
+             | v3 no heartbeat, no telemetry | shape error 1.4 mm \
              | tick late p99 12 µs"
         );
         let hold =

@@ -37,7 +37,7 @@ use serde::Serialize;
 use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
 use crate::link::gate::GateLimits;
-use crate::link::{FlightClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleLink};
+use crate::link::{FlightClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleClockBound, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::Mission;
 use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings};
@@ -384,8 +384,10 @@ fn start_links(
                 &mission.guidance.torque_bound_nm,
                 mission.safety.gate_tolerances,
             );
+            let clock_bound = if delay_from_timesync { VehicleClockBound::Wall } else { VehicleClockBound::Lockstep };
             let config = LinkConfig {
                 delay_from_timesync,
+                clock_bound,
                 gate: Some(gate),
                 signing,
                 gcs: sinks.gcs.cloned(),
@@ -557,12 +559,20 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         .links
         .iter()
         .zip(&status.ages_s)
-        .map(|(link, age)| live::VehicleStatus {
-            id: link.vehicle_id(),
-            heartbeat: link.heartbeat().map(|h| (h.value.mode, h.value.armed)),
-            telemetry_age_s: *age,
-            lost: status.losses.iter().any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none()),
-            delay_us: link.delay_estimate_us(),
+        .map(|(link, age)| {
+            let state = link.state();
+            live::VehicleStatus {
+                id: link.vehicle_id(),
+                heartbeat: state.heartbeat.map(|h| (h.value.mode, h.value.armed)),
+                telemetry_age_s: *age,
+                lost: status
+                    .losses
+                    .iter()
+                    .any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none() && !l.is_spoofing()),
+                delay_us: state.delay.estimate_us(),
+                sequence: state.counters.autopilot_sequence.counts(),
+                spoofed: state.spoofing.is_some(),
+            }
         })
         .collect();
     let facts = live::StatusFacts {

@@ -23,7 +23,8 @@ pub enum FlyOutcome {
         /// Every problem the start-pose check found, one sentence each.
         problems: Vec<String>,
     },
-    /// A vehicle was lost with `on_vehicle_lost = "hold-all"`.
+    /// A vehicle was lost with `on_vehicle_lost = "hold-all"`, or its link showed a second
+    /// sequence stream with `safety.on_spoofing = "hold-all"` (the event's kind says which).
     VehicleLost {
         /// The first loss, which ended the mission.
         event: LossEvent,
@@ -49,7 +50,8 @@ pub enum FlyOutcome {
 }
 
 impl FlyOutcome {
-    /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost (hold-all),
+    /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost or its link
+    /// spoofed (hold-all),
     /// 4 completed with a vehicle still lost (continue), 5 a safety bound broken (the mission
     /// stopped under hold-all, or flown to its end without that vehicle under continue: never
     /// "completed"), 130 interrupted; a completed mission whose recording is incomplete exits
@@ -85,6 +87,10 @@ impl std::fmt::Display for FlyOutcome {
                     write!(f, "mission completed")?;
                 }
                 for l in losses {
+                    if l.is_spoofing() {
+                        write!(f, "; at t = {:.3} s {} (safety.on_spoofing = warn)", l.detected_at_s, l.reason)?;
+                        continue;
+                    }
                     write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
                     match l.recovered_at_s {
                         Some(t) => write!(f, ", back at t = {t:.3} s")?,
@@ -102,6 +108,14 @@ impl std::fmt::Display for FlyOutcome {
                     f,
                     "vehicle {} broke a safety bound at t = {:.3} s: {}; mission stopped (on_vehicle_lost = hold-all)",
                     event.vehicle, event.detected_at_s, event.reason
+                )?;
+                hold(f, h)
+            }
+            FlyOutcome::VehicleLost { event, hold: h } if event.is_spoofing() => {
+                write!(
+                    f,
+                    "at t = {:.3} s {}; mission stopped (safety.on_spoofing = hold-all)",
+                    event.detected_at_s, event.reason
                 )?;
                 hold(f, h)
             }

@@ -5,7 +5,7 @@
 //! (`super::flight`) measures; these functions decide and word the refusals.
 
 use crate::guidance::GuidanceMode;
-use crate::link::stats::SequenceTracker;
+use crate::link::stats::SequenceCounts;
 use crate::mission::{Mission, OnComplete};
 use crate::record::TraceFormat;
 
@@ -75,9 +75,9 @@ pub struct LinkFigures {
     pub vehicle: u8,
     /// The TIMESYNC round trips answered in the window, ms.
     pub round_trips_ms: Vec<f64>,
-    /// Frames from the vehicle's autopilot received and missing from its sequence in the
-    /// window.
-    pub sequence: SequenceTracker,
+    /// Frames from the vehicle's autopilot received, missing from its sequence (a late frame
+    /// takes its loss back), late and copied in the window.
+    pub sequence: SequenceCounts,
     /// The window's length, s.
     pub window_s: f64,
 }
@@ -160,7 +160,7 @@ fn link_problems(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<LinkProblem>
     }
     let fraction = sequence.loss_fraction();
     if fraction > bounds.max_loss_fraction {
-        problems.push(LinkProblem::Loss { fraction, lost: sequence.lost, frames: sequence.received + sequence.lost });
+        problems.push(LinkProblem::Loss { fraction, lost: sequence.lost, frames: sequence.distinct() + sequence.lost });
     }
     problems
 }
@@ -344,6 +344,7 @@ pub fn free_bytes(path: &std::path::Path) -> std::io::Result<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::stats::SequenceTracker;
 
     fn mission() -> Mission {
         Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
@@ -355,9 +356,9 @@ mod tests {
         let mut seq = 0u8;
         for gap in gaps {
             seq = seq.wrapping_add(1 + gap);
-            sequence.record(seq);
+            sequence.record(seq, u16::from(seq));
         }
-        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), sequence, window_s: 2.0 }
+        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), sequence: sequence.counts(), window_s: 2.0 }
     }
 
     #[test]

@@ -41,7 +41,7 @@ pub use command::{CommandError, CommandFailure, COMMAND_RETRIES, COMMAND_TIMEOUT
 pub use signal::TelemetrySignal;
 pub use signing::{LinkSigning, SigningCounters};
 pub use socket::DATAGRAM_MAX;
-pub use state::{IdentityProblem, LinkCounters, LinkState, Received, Telemetry};
+pub use state::{IdentityProblem, LinkCounters, LinkState, Received, SpoofingAlarm, Telemetry, VehicleClockBound};
 pub use vehicle::{LinkConfig, VehicleLink};
 
 /// The companion's clocks, from one epoch: monotonic time for everything that measures, and

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
-use mavlink::{MavHeader, Message};
+use mavlink::{MAVLinkMessageRaw, MavHeader, Message};
 
 use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
@@ -16,7 +16,8 @@ use super::codec::{
 use super::gate;
 use super::signing;
 use super::socket::{receive_from, DATAGRAM_MAX};
-use super::state::{IdentityProblem, LinkState, Received};
+use super::state::{IdentityProblem, LinkState, Received, SpoofingAlarm};
+use super::stats::{self, Arrival};
 use super::vehicle::LinkShared;
 use crate::guidance::delay::DelaySource;
 use crate::sync::lock;
@@ -106,7 +107,9 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
                 Sender::NewAutopilot => after.learned_peer = true,
                 Sender::Autopilot => {}
             }
-            state.counters.autopilot_sequence.record(frame.header.sequence);
+            if !in_sequence(shared, &mut state, &frame, from) {
+                return;
+            }
             if let (Some(gcs), Ok(message)) = (&shared.gcs, &frame.message) {
                 gcs.offer(message.message_id(), frame.bytes(), now);
             }
@@ -135,6 +138,24 @@ fn authentic(shared: &LinkShared, state: &mut LinkState, frame: &codec::Frame, u
     };
     let verdict = lock(verifier).check(&frame.raw, signing::timestamp(unix_us));
     state.counters.signing.count(verdict)
+}
+
+/// The autopilot's `frame` from `from` to its sender's sequence: counted; a copy of a frame
+/// already received is dropped (false), and a second sequence stream raises the link's
+/// spoofing alarm (once).
+fn in_sequence(shared: &LinkShared, state: &mut LinkState, frame: &codec::Frame, from: SocketAddr) -> bool {
+    let checksum = match &frame.raw {
+        MAVLinkMessageRaw::V1(raw) => raw.checksum(),
+        MAVLinkMessageRaw::V2(raw) => raw.checksum(),
+    };
+    let sequence = &mut state.counters.autopilot_sequence;
+    let arrival = sequence.record(frame.header.sequence, checksum);
+    if let (Some(at_frame), None) = (sequence.second_stream_at_frame, state.spoofing) {
+        let alarm = SpoofingAlarm { vehicle: shared.config.vehicle_id, from, local: shared.local_address, at_frame };
+        tracing::error!(vehicle = alarm.vehicle, "{alarm}");
+        state.spoofing = Some(alarm);
+    }
+    arrival != Arrival::Duplicate
 }
 
 /// Who sent a frame, as far as the link is concerned.
@@ -202,9 +223,12 @@ fn handle_message(
         VehicleMessage::Timesync { tc1: 0, ts1, .. } => {
             after.replies.push(codec::timesync_answer(shared.config.vehicle_id, shared.clock.ns(now), ts1));
         }
-        VehicleMessage::Timesync { tc1, ts1, target_system } => {
-            if addressed_to(identity, target_system, 0) && lock(&shared.timesync_sent).contains(&ts1) {
+        // Matched by `ts1` alone: PX4 (v1.14-v1.16) leaves an answer's target bytes unset.
+        VehicleMessage::Timesync { tc1, ts1, .. } => {
+            if take_request(&shared.timesync_sent, ts1) {
                 state.counters.timesync.record_answer(tc1, ts1, shared.clock.ns(now));
+            } else {
+                state.counters.timesync.unmatched();
             }
         }
         VehicleMessage::ParamValue(report) => {
@@ -229,6 +253,9 @@ fn take_odometry(
     now: Instant,
     after: &mut AfterDatagram,
 ) {
+    if future_stamped(shared, state, "ODOMETRY", sample.time_us, now) {
+        return;
+    }
     let last = state.odometry.as_ref().map(|o| (o.value.time_us, &o.value.state));
     let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
     if let Some(Err(rejection)) = gated {
@@ -249,6 +276,9 @@ fn take_odometry(
 
 /// A LOCAL_POSITION_NED: through the gate's translation part, then kept if newer.
 fn take_local_position(shared: &LinkShared, state: &mut LinkState, position: LocalPosition, now: Instant) {
+    if future_stamped(shared, state, "LOCAL_POSITION_NED", position.time_us, now) {
+        return;
+    }
     if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
         let last = Some((last.sample.time_us, &last.sample.state));
         let (p, v) = (&position.position_m, &position.velocity_mps);
@@ -261,6 +291,9 @@ fn take_local_position(shared: &LinkShared, state: &mut LinkState, position: Loc
 
 /// An ATTITUDE_QUATERNION: through the gate's rotation part, then kept if newer.
 fn take_attitude(shared: &LinkShared, state: &mut LinkState, attitude: AttitudeSample, now: Instant) {
+    if future_stamped(shared, state, "ATTITUDE_QUATERNION", attitude.time_us, now) {
+        return;
+    }
     if let (Some(limits), Some(last)) = (shared.config.gate, state.telemetry()) {
         let last = Some((last.sample.time_us, &last.sample.state));
         if let Err(rejection) = gate::check_rotation(&limits, last, attitude.time_us, &attitude.attitude) {
@@ -268,6 +301,22 @@ fn take_attitude(shared: &LinkShared, state: &mut LinkState, attitude: AttitudeS
         }
     }
     keep_newest(&mut state.attitude, attitude, now, &mut state.counters.out_of_order_telemetry);
+}
+
+/// True (and counted) when a `what` sample stamped `time_us` lies ahead of the vehicle's
+/// clock as the link bounds it ([`super::state::VehicleClockBound`]): it cannot have been
+/// sampled yet.
+fn future_stamped(shared: &LinkShared, state: &mut LinkState, what: &str, time_us: u64, now: Instant) -> bool {
+    let Some(bound_us) = shared.config.clock_bound.bound_us(state, shared.clock.ns(now)) else {
+        return false;
+    };
+    if time_us <= bound_us {
+        return false;
+    }
+    state.counters.future_stamped += 1;
+    state.counters.last_future_stamped =
+        Some(format!("{what} of {time_us} µs: {} µs ahead of the vehicle's clock bound", time_us - bound_us));
+    true
 }
 
 /// A telemetry sample the innovation gate rejected: counted, and `what` kept as the last.
@@ -284,10 +333,21 @@ fn timesync_delay(shared: &LinkShared, state: &mut LinkState, sample_us: u64, no
     let (Some(offset_ns), Some(rtt_us)) = (timesync.offset_ns, timesync.min_rtt_us) else {
         return;
     };
-    let arrival_vehicle_ns = shared.clock.ns(now).saturating_add(offset_ns);
-    let age_us = (arrival_vehicle_ns / 1000).saturating_sub(i64::try_from(sample_us).unwrap_or(i64::MAX));
-    if let Ok(age_us) = u64::try_from(age_us) {
+    if let Some(age_us) = stats::age_on_arrival_us(shared.clock.ns(now), offset_ns, sample_us) {
         state.delay.observe(age_us.saturating_add((rtt_us / 2.0) as u64), DelaySource::Timesync);
+    }
+}
+
+/// True when `ts1` is one of our recent TIMESYNC request stamps, which it then leaves: one
+/// answer per request (a copy, or a forged second answer, matches nothing).
+fn take_request(sent: &std::sync::Mutex<[i64; super::vehicle::TIMESYNC_OUTSTANDING]>, ts1: i64) -> bool {
+    let mut sent = lock(sent);
+    match sent.iter_mut().find(|s| **s == ts1 && ts1 != i64::MIN) {
+        Some(slot) => {
+            *slot = i64::MIN;
+            true
+        }
+        None => false,
     }
 }
 
@@ -365,7 +425,7 @@ fn finish_datagram(shared: &LinkShared, after: AfterDatagram, from: SocketAddr) 
 mod tests {
     use std::sync::Arc;
 
-    use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
+    use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA, TIMESYNC_DATA};
 
     use super::*;
     use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
@@ -506,6 +566,126 @@ mod tests {
         assert_eq!(n, 10 + 9 + 2 + 13, "header, heartbeat payload, checksum and signature");
         assert_eq!(datagram[n - 13], 1, "link id: the vehicle's system id");
         assert!(link.state().counters.signing.signed_out >= 1);
+    }
+
+    /// A link to a fake vehicle on loopback, unsigned, with the given clock bound.
+    fn fake_vehicle(clock: FlightClock) -> (std::net::UdpSocket, VehicleLink) {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        vehicle.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
+        let link = VehicleLink::start(socket, config, clock, None, Arc::new(TelemetrySignal::default())).unwrap();
+        (vehicle, link)
+    }
+
+    /// The `ts1` of the next TIMESYNC request the fake vehicle reads.
+    fn next_request(vehicle: &std::net::UdpSocket) -> i64 {
+        let mut datagram = [0u8; 512];
+        loop {
+            let (n, _) = vehicle.recv_from(&mut datagram).expect("a request arrives");
+            let mut ts1 = None;
+            codec::decode_datagram(&datagram[..n], |frame| {
+                if let Ok(MavMessage::TIMESYNC(d)) = frame.message {
+                    ts1 = ts1.or((d.tc1 == 0).then_some(d.ts1));
+                }
+            });
+            if let Some(ts1) = ts1 {
+                return ts1;
+            }
+        }
+    }
+
+    /// Vehicle clock minus companion clock of the fake vehicles, ns.
+    const FAKE_OFFSET_NS: i64 = 40_000_000_000;
+
+    /// TIMESYNC answers are matched by `ts1` alone: with seeded random target bytes (PX4
+    /// leaves them unset) the round trip and offset are the clean answers' within 0.1 ms; a
+    /// second answer to a request, or one to none, is counted and not taken.
+    #[tokio::test(flavor = "current_thread")]
+    async fn timesync_answers_are_matched_by_their_stamp_alone() {
+        let mut rng = formation_sitl::rng::SplitMix64::new(5);
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let mut figures = Vec::new();
+        for random_targets in [false, true] {
+            let (vehicle, link) = fake_vehicle(FlightClock::start());
+            let mut buffer = vec![0u8; DATAGRAM_MAX];
+            let mut send = |sequence: u8, message: &MavMessage| {
+                let mut bytes = Vec::new();
+                codec::encode_into(&mut bytes, autopilot, sequence, message);
+                vehicle.send_to(&bytes, link.local_address()).unwrap();
+                poll_one(&link, &mut buffer);
+            };
+            let mut last = None;
+            for sequence in 0..20u8 {
+                assert!(link.request_timesync());
+                let ts1 = next_request(&vehicle);
+                let (target_system, target_component) =
+                    if random_targets { (rng.next_u64() as u8, rng.next_u64() as u8) } else { (245, 191) };
+                let tc1 = ts1 + FAKE_OFFSET_NS;
+                let message = MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1, target_system, target_component });
+                send(sequence, &message);
+                last = Some(message);
+            }
+            // The last answer again (a new frame, not a copy), and an answer to no request.
+            send(20, &last.unwrap());
+            send(21, &codec::timesync_answer(245, FAKE_OFFSET_NS, 12_345));
+            let t = link.state().counters.timesync;
+            assert_eq!((t.samples, t.dropped.unmatched, t.dropped.out_of_bounds), (20, 2, 0), "{random_targets}");
+            let (offset_ns, rtt_us) = (t.offset_ns.unwrap(), t.min_rtt_us.unwrap());
+            assert!((offset_ns - FAKE_OFFSET_NS).abs() < 100_000, "{random_targets}: offset {offset_ns} ns");
+            figures.push((offset_ns, rtt_us));
+        }
+        let ((clean_ns, clean_us), (random_ns, random_us)) = (figures[0], figures[1]);
+        assert!((clean_ns - random_ns).abs() < 100_000, "offsets {clean_ns} and {random_ns} ns");
+        assert!((clean_us - random_us).abs() < 100.0, "round trips {clean_us} and {random_us} µs");
+    }
+
+    /// In real time a sample stamped beyond the vehicle's clock (TIMESYNC offset, round trip,
+    /// 100 ms) is dropped and counted; a copy of a frame is dropped as a copy; a second
+    /// sequence stream raises the alarm, naming the link.
+    #[tokio::test(flavor = "current_thread")]
+    async fn future_stamps_copies_and_a_second_stream() {
+        let clock = FlightClock::start();
+        let (vehicle, link) = fake_vehicle(clock);
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let mut buffer = vec![0u8; DATAGRAM_MAX];
+        let mut send = |sequence: u8, message: &MavMessage, times: usize| {
+            let mut bytes = Vec::new();
+            codec::encode_into(&mut bytes, autopilot, sequence, message);
+            for _ in 0..times {
+                vehicle.send_to(&bytes, link.local_address()).unwrap();
+                poll_one(&link, &mut buffer);
+            }
+        };
+        let vehicle_now_us = || ((clock.ns(Instant::now()) + FAKE_OFFSET_NS) / 1000) as u64;
+        // Before any TIMESYNC answer nothing is known of the vehicle's clock: taken, however
+        // far ahead (an hour here).
+        send(0, &odometry(vehicle_now_us() + 3_600_000_000, 1.0), 1);
+        assert_eq!(link.state().counters.future_stamped, 0);
+        assert!(link.request_timesync());
+        let ts1 = next_request(&vehicle);
+        send(1, &codec::timesync_answer(245, ts1 + FAKE_OFFSET_NS, ts1), 1);
+        assert_eq!(link.state().counters.timesync.samples, 1);
+        // 300 ms ahead: dropped; now: taken (an hour older than the held one: the reboot rule).
+        send(2, &odometry(vehicle_now_us() + 300_000, 2.0), 1);
+        let now_us = vehicle_now_us();
+        send(3, &odometry(now_us, 3.0), 2);
+        let state = link.state();
+        assert_eq!(state.counters.future_stamped, 1, "{:?}", state.counters.last_future_stamped);
+        assert!(state.counters.last_future_stamped.as_deref().is_some_and(|w| w.starts_with("ODOMETRY of")));
+        assert_eq!(state.telemetry().unwrap().sample.time_us, now_us);
+        assert_eq!(state.counters.autopilot_sequence.counts.duplicates, 1);
+        assert_eq!(state.counters.odometry, 2, "the first sample and the one at now; the copy dropped");
+        assert_eq!(link.spoofing(), None);
+        // A second stream, numbered from 200, between the vehicle's frames.
+        for k in 0..20u8 {
+            send(4 + k, &codec::companion_heartbeat(), 1);
+            send(200u8.wrapping_add(k), &codec::companion_heartbeat(), 1);
+        }
+        let alarm = link.spoofing().expect("the second stream is seen");
+        assert_eq!((alarm.vehicle, alarm.from, alarm.local), (1, vehicle.local_addr().unwrap(), link.local_address()));
+        assert!(alarm.to_string().contains(&format!("vehicle 1 ({}", vehicle.local_addr().unwrap())), "{alarm}");
     }
 
     #[test]

@@ -78,7 +78,9 @@ pub struct LinkCounters {
     pub rejected_telemetry: u64,
     /// Why the last rejected sample was rejected, in words.
     pub last_rejection: Option<String>,
-    /// Frames from the vehicle's autopilot: received and lost (sequence gaps).
+    /// Frames from the vehicle's autopilot by their sequence numbers: received, lost, late,
+    /// copies (dropped), numbers reused by other content, and when a second sequence stream
+    /// appeared (`crate::link::stats::SequenceTracker`).
     pub autopilot_sequence: SequenceTracker,
     /// ODOMETRY samples accepted.
     pub odometry: u64,
@@ -110,6 +112,11 @@ pub struct LinkCounters {
     pub last_gate_rejection: Option<String>,
     /// Samples that failed the gate since the last one taken.
     pub gated_in_a_row: u64,
+    /// Telemetry stamped ahead of the vehicle's clock as the link knows it (see
+    /// [`VehicleClockBound`]), never used: a forged sample stamped to replace the true ones.
+    pub future_stamped: u64,
+    /// The last one, in words.
+    pub last_future_stamped: Option<String>,
     /// MAVLink 2 signing: frames signed and verified, dropped by reason, the timestamp's lead.
     pub signing: SigningCounters,
 }
@@ -140,6 +147,100 @@ pub struct LinkState {
     pub params: std::collections::BTreeMap<String, Received<Option<ParamReport>>>,
     /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
     pub autopilot_version: Option<Received<(u32, u64)>>,
+    /// The sample times the companion's setpoints answered (the lockstep clock's bound).
+    pub answered: AnsweredSamples,
+    /// A second sequence stream appeared on the link (kept from the first time).
+    pub spoofing: Option<SpoofingAlarm>,
+}
+
+/// A second MAVLink sequence stream among the frames that come from the vehicle's address
+/// with its autopilot's identity: someone else sends as the vehicle (unsigned links only;
+/// signing drops such frames before they are counted).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct SpoofingAlarm {
+    /// The vehicle's system id.
+    pub vehicle: u8,
+    /// The address the frames came from (the vehicle's own: the sender forged it).
+    pub from: SocketAddr,
+    /// The companion's socket of the link.
+    pub local: SocketAddr,
+    /// Frames received from the autopilot's address when it was raised.
+    pub at_frame: u64,
+}
+
+impl std::fmt::Display for SpoofingAlarm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "a second MAVLink sequence stream on the link of vehicle {} ({} to {}, after {} frames): someone else sends as its autopilot",
+            self.vehicle, self.from, self.local, self.at_frame
+        )
+    }
+}
+
+/// How far a sample may be stamped ahead of the vehicle's clock as the link bounds it: the
+/// TIMESYNC offset's error (half the round trip each way) is in the bound already; this covers
+/// the world's catch-up after a stall of this machine and relative drift of the two clocks
+/// since the offset was measured. A forged stream stamped ahead of the true samples by more
+/// cannot replace them.
+pub const FUTURE_MARGIN_US: u64 = 100_000;
+
+/// The newest sample time (vehicle clock) a setpoint of the companion answered, and the
+/// interval from the one before. In lockstep the simulation does not pass a sample's time
+/// until it has the answer, so it is never more than an interval ahead of the newest answered.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AnsweredSamples {
+    /// The newest answered, µs.
+    pub newest_us: Option<u64>,
+    /// From the previous newest to it, µs.
+    pub interval_us: u64,
+}
+
+impl AnsweredSamples {
+    /// A setpoint answering the sample of `sample_us` went out.
+    pub fn note(&mut self, sample_us: u64) {
+        match self.newest_us {
+            Some(newest) if sample_us <= newest => {}
+            Some(newest) => {
+                self.interval_us = sample_us - newest;
+                self.newest_us = Some(sample_us);
+            }
+            None => self.newest_us = Some(sample_us),
+        }
+    }
+}
+
+/// What the link knows of how far the vehicle's clock can be, µs: a sample stamped later is
+/// future-stamped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VehicleClockBound {
+    /// The vehicle's clock runs on its own (real time): now through the TIMESYNC offset, plus
+    /// the smallest round trip, plus [`FUTURE_MARGIN_US`].
+    Wall,
+    /// The vehicle's clock is a lockstep simulation's, held at each sample until answered:
+    /// the newest answered sample plus twice the interval between answers, plus
+    /// [`FUTURE_MARGIN_US`].
+    Lockstep,
+}
+
+impl VehicleClockBound {
+    /// The bound for a sample arriving at `now_ns` (companion clock), `None` while the link
+    /// knows nothing of the vehicle's clock (no TIMESYNC answer, or nothing answered yet).
+    pub fn bound_us(self, state: &LinkState, now_ns: i64) -> Option<u64> {
+        match self {
+            VehicleClockBound::Wall => {
+                let timesync = &state.counters.timesync;
+                let now_us = super::stats::vehicle_now_us(now_ns, timesync.offset_ns?)?;
+                let rtt_us = timesync.min_rtt_us? as u64;
+                Some(now_us.saturating_add(rtt_us).saturating_add(FUTURE_MARGIN_US))
+            }
+            VehicleClockBound::Lockstep => {
+                let answered = state.answered;
+                let ahead_us = answered.interval_us.saturating_mul(2).saturating_add(FUTURE_MARGIN_US);
+                Some(answered.newest_us?.saturating_add(ahead_us))
+            }
+        }
+    }
 }
 
 /// The newest usable state of a vehicle.

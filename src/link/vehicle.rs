@@ -23,13 +23,13 @@ use super::gcs::{GcsTap, LinkTap};
 use super::signal::TelemetrySignal;
 use super::signing::{self, LinkSigning, Signer, Verifier};
 use super::socket::{receive_socket, ReceiveSocket};
-use super::state::{LinkState, Received, Telemetry};
+use super::state::{LinkState, Received, SpoofingAlarm, Telemetry, VehicleClockBound};
 use super::{command, receive, FlightClock};
 use crate::sync::lock;
 use crate::tlog::TlogSink;
 
 /// How many of our recent TIMESYNC requests an answer may match.
-const TIMESYNC_OUTSTANDING: usize = 4;
+pub(super) const TIMESYNC_OUTSTANDING: usize = 4;
 
 /// How one vehicle's link is set up.
 #[derive(Debug, Clone)]
@@ -55,6 +55,9 @@ pub struct LinkConfig {
     pub signing: Option<LinkSigning>,
     /// Where the autopilot's telemetry is forwarded for the ground stations (`None`: nowhere).
     pub gcs: Option<GcsTap>,
+    /// How far the vehicle's clock can be: telemetry stamped later is dropped as
+    /// future-stamped.
+    pub clock_bound: VehicleClockBound,
 }
 
 impl LinkConfig {
@@ -70,6 +73,7 @@ impl LinkConfig {
             gate: None,
             signing: None,
             gcs: None,
+            clock_bound: VehicleClockBound::Wall,
         }
     }
 }
@@ -212,6 +216,11 @@ impl VehicleLink {
         lock(&self.shared.state).counters.gated_in_a_row
     }
 
+    /// The second sequence stream seen on this link, if one was.
+    pub fn spoofing(&self) -> Option<SpoofingAlarm> {
+        lock(&self.shared.state).spoofing
+    }
+
     /// The last heartbeat of the vehicle's autopilot.
     pub fn heartbeat(&self) -> Option<Received<Heartbeat>> {
         lock(&self.shared.state).heartbeat
@@ -323,6 +332,7 @@ impl LinkShared {
             }
             if let Some((position_ned, answers_us, held_us)) = setpoint {
                 state.sent.note(position_ned, answers_us, held_us);
+                state.answered.note(answers_us);
             }
         } else {
             state.counters.send_errors += 1;

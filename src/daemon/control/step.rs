@@ -12,7 +12,7 @@ use nalgebra::{Vector3, Vector6};
 use crate::daemon::lifecycle::{loss, LossReason};
 use crate::guidance::discrete::DiscreteGsmc;
 use crate::guidance::{self, Command, GuidanceGains};
-use crate::mission::{Mission, OnVehicleLost};
+use crate::mission::{Mission, OnSpoofing, OnVehicleLost};
 use crate::shaper::{Reference, StartPose, VehicleReference};
 
 /// A loss of a vehicle, as the loop saw it.
@@ -38,6 +38,11 @@ impl LossEvent {
     pub fn is_safety(&self) -> bool {
         self.kind == LossKind::SafetyBound
     }
+
+    /// A spoofing alarm, not a loss of the vehicle.
+    pub fn is_spoofing(&self) -> bool {
+        self.kind == LossKind::Spoofing
+    }
 }
 
 /// What a [`LossEvent`] is about.
@@ -48,6 +53,10 @@ pub enum LossKind {
     Link,
     /// It broke `safety.max_position_error_m` or `safety.max_shape_error_m`.
     SafetyBound,
+    /// Its link showed a second sequence stream: someone else sends as it. Recorded once; the
+    /// vehicle is not lost by it (it holds with the others under `safety.on_spoofing =
+    /// "hold-all"`, flies on under `"warn"`).
+    Spoofing,
 }
 
 /// What the step takes from the mission, fixed for a flight.
@@ -63,6 +72,8 @@ pub struct StepSettings {
     pub on_vehicle_lost: OnVehicleLost,
     /// A vehicle farther than this from its reference is lost to the safety bound, m.
     pub max_position_error_m: f64,
+    /// With `HoldAll`, a spoofing alarm ends the mission ([`StepRecord::hold_all`]).
+    pub on_spoofing: OnSpoofing,
 }
 
 impl StepSettings {
@@ -74,6 +85,7 @@ impl StepSettings {
             heartbeat_timeout_s: mission.fly.heartbeat_timeout_s,
             on_vehicle_lost: mission.fly.on_vehicle_lost,
             max_position_error_m: mission.safety.max_position_error_m,
+            on_spoofing: mission.safety.on_spoofing,
         }
     }
 }
@@ -216,6 +228,8 @@ pub struct VehicleStep {
     /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`], and
     /// what was lost.
     lost: Option<(usize, LossKind)>,
+    /// Its link's spoofing alarm is recorded.
+    spoofed: bool,
     /// Its law.
     law: VehicleLaw,
 }
@@ -223,7 +237,7 @@ pub struct VehicleStep {
 impl VehicleStep {
     /// A vehicle not lost, flown with `law`.
     pub fn new(vehicle: u8, law: VehicleLaw) -> VehicleStep {
-        VehicleStep { vehicle, lost: None, law }
+        VehicleStep { vehicle, lost: None, spoofed: false, law }
     }
 
     /// Its law (for its estimates).
@@ -347,6 +361,32 @@ impl VehicleStep {
             );
             self.lose_to_safety(reason, t_s, settings, record);
         }
+    }
+
+    /// True once its link's spoofing alarm is recorded.
+    pub fn is_spoofed(&self) -> bool {
+        self.spoofed
+    }
+
+    /// Its link showed a second sequence stream (`reason` names the link) at mission time
+    /// `t_s`: recorded once, as an event of its own; under `safety.on_spoofing = "hold-all"`
+    /// the first such event, if nothing ended the mission before, ends it.
+    pub fn spoofed(&mut self, reason: String, t_s: f64, settings: &StepSettings, record: &mut StepRecord) {
+        if std::mem::replace(&mut self.spoofed, true) {
+            return;
+        }
+        let event = LossEvent {
+            vehicle: self.vehicle,
+            reason,
+            age_s: 0.0,
+            detected_at_s: t_s,
+            recovered_at_s: None,
+            kind: LossKind::Spoofing,
+        };
+        if settings.on_spoofing == OnSpoofing::HoldAll && record.hold_all.is_none() {
+            record.hold_all = Some(event.clone());
+        }
+        record.losses.push(event);
     }
 
     /// The vehicle broke a safety bound (`reason` says which, by how much): lost to it, for the
@@ -654,5 +694,31 @@ mod tests {
         vehicle.step(&settings, &fresh(on), at(4.5), &mut record);
         assert!(vehicle.is_lost());
         assert_eq!((record.losses.len(), record.losses[0].recovered_at_s), (1, None));
+    }
+
+    /// A spoofing alarm is one event: under hold-all it ends the mission whatever
+    /// `on_vehicle_lost` says; under warn the vehicle flies on, the event recorded.
+    #[test]
+    fn a_spoofing_alarm_is_recorded_once_and_ends_the_mission_only_under_hold_all() {
+        let mut m = mission();
+        m.fly.on_vehicle_lost = OnVehicleLost::Continue;
+        let reference = reference(&m, 0.0);
+        let r = reference.at(4.0);
+        let on = RigidBodyState::at_rest(r.position_m, r.attitude);
+        let at = Target::Mission { reference, t_s: 4.0, start_us: None, bounded: true };
+        for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
+            m.safety.on_spoofing = policy;
+            let settings = settings(&m);
+            let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
+            vehicle.spoofed("a second stream".to_owned(), 4.0, &settings, &mut record);
+            vehicle.spoofed("again".to_owned(), 4.5, &settings, &mut record);
+            let steered = vehicle.step(&settings, &fresh(on), at, &mut record);
+            assert!(vehicle.is_spoofed() && !vehicle.is_lost(), "{policy}");
+            assert_eq!(record.losses.len(), 1, "{policy}");
+            let event = &record.losses[0];
+            assert!(event.is_spoofing() && event.reason == "a second stream" && event.detected_at_s == 4.0);
+            assert_eq!(record.hold_all.is_some(), ends, "{policy}");
+            assert_eq!(steered.command, guidance::command(&r, &on, &settings.gains), "{policy}: the law flies it");
+        }
     }
 }
