@@ -213,7 +213,7 @@ impl TraceFile {
         let Some(mut parts) = self.parts.take() else {
             return;
         };
-        let (ended, what) = if complete { (parts.remove(), "removing") } else { (parts.publish(), "closing") };
+        let (ended, what) = if complete { (parts.remove(), "removing") } else { (parts.keep(), "closing") };
         if let Err(error) = ended {
             tracing::warn!("{what} the trace's crash copy in {}: {error}", parts.dir().display());
         }
@@ -642,6 +642,15 @@ mod format_tests {
         (metadata.num_rows(), run_id)
     }
 
+    /// Waits until the parts' thread has published `path`, at most 10 s.
+    fn wait_for(path: &Path) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !path.exists() {
+            assert!(Instant::now() < deadline, "{} never appeared", path.display());
+            std::thread::yield_now();
+        }
+    }
+
     fn scratch(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("formation-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -656,23 +665,16 @@ mod format_tests {
         testing::write_steps(&mut trace, 5);
         // Killed: nothing more runs, not even the drop.
         std::mem::forget(trace);
+        wait_for(&dir.join(PARTS_DIR).join("part-000003.parquet"));
         let mut names: Vec<String> = std::fs::read_dir(dir.join(PARTS_DIR))
             .expect("parts")
             .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
             .collect();
         names.sort();
-        // Each new time closed the part before it; the last step's part is still hidden.
-        assert_eq!(
-            names,
-            [
-                ".part-000004.parquet.partial",
-                "part-000000.parquet",
-                "part-000001.parquet",
-                "part-000002.parquet",
-                "part-000003.parquet"
-            ]
-        );
-        for name in &names[1..] {
+        // Each new time closed the part before it; the last step's rows had not yet left the
+        // writing thread.
+        assert_eq!(names, ["part-000000.parquet", "part-000001.parquet", "part-000002.parquet", "part-000003.parquet"]);
+        for name in &names {
             assert_eq!(parquet_rows(&dir.join(PARTS_DIR).join(name)), (2, Some("run-7".to_owned())), "{name}");
         }
         let _ = std::fs::remove_dir_all(&dir);
@@ -683,7 +685,7 @@ mod format_tests {
         let dir = scratch("parts-closed");
         let mut trace = parquet_trace(&dir);
         testing::write_steps(&mut trace, 5);
-        assert!(dir.join(PARTS_DIR).join("part-000003.parquet").exists());
+        wait_for(&dir.join(PARTS_DIR).join("part-000003.parquet"));
         trace.close().expect("closed");
         assert!(!dir.join(PARTS_DIR).exists(), "the parts are gone");
         assert_eq!(parquet_rows(&dir.join("trace.parquet")), (10, Some("run-7".to_owned())));

@@ -134,12 +134,16 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
 
     /// Appends one row; unknown wrench or sliding values are NaN.
     pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+        self.write_values(row.t_s, row.vehicle, &columns::values(row))
+    }
+
+    /// Appends one row given as the values of [`columns::values`].
+    pub(super) fn write_values(&mut self, t_s: f64, vehicle: u8, values: &[f64; 38]) -> io::Result<()> {
         if self.writer.is_none() {
             return Err(io::Error::other("the Parquet trace is already closed"));
         }
-        let values = columns::values(row);
-        self.t_s.push(row.t_s);
-        self.vehicle.push(row.vehicle);
+        self.t_s.push(t_s);
+        self.vehicle.push(vehicle);
         for (buffer, &v) in self.buffers.iter_mut().zip(&self.value_columns) {
             match buffer {
                 Buffer::F64(column) => column.push(values[v]),

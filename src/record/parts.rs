@@ -7,30 +7,169 @@
 //! and a power loss keeps what a kill keeps. A run that closes its trace removes the parts,
 //! so a completed run directory holds `trace.parquet` alone, byte for byte what it was
 //! without them.
+//!
+//! The parts are encoded on a thread of their own (`formation-trace-parts`): the writing
+//! thread only copies each row's values into a queue, so the copy costs the simulation or
+//! the flight recorder little more than a memory copy; on two cores the encoding runs beside
+//! it.
 
 use std::fs::File;
 use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::Duration;
 
+use super::columns;
 use super::parquet::{ParquetTraceWriter, TraceMetadata};
 use super::TraceRow;
 
 /// The parts' directory in a run directory.
 pub const PARTS_DIR: &str = "trace.parts";
 
-/// Wall time between two parts closed: a crash loses at most this much of the trace (and
-/// the rows of the step being written). A part costs a footer (about 10 kB with 40 columns)
-/// and a fresh zstd context.
+/// Wall time between two parts closed: a crash loses at most this much of the trace, and
+/// the rows of the step being written.
 pub const PART_PERIOD: Duration = Duration::from_secs(2);
+
+/// Rows handed to the encoding thread at a time (320 kB).
+const CHUNK_ROWS: usize = 1024;
+
+/// Chunks queued before the writing thread waits for the encoding one: a bound on memory.
+const QUEUED_CHUNKS: usize = 8;
 
 /// The name of part `index`; six digits keep them in order by name for 23 days of parts.
 pub fn part_name(index: u32) -> String {
     format!("part-{index:06}.parquet")
 }
 
-/// The rolling parts of one trace.
+/// One row as the encoding thread takes it: time, vehicle, the values of [`columns::values`].
+struct PartRow {
+    t_s: f64,
+    vehicle: u8,
+    values: [f64; 38],
+}
+
+enum Job {
+    Rows(Vec<PartRow>),
+    /// Close the open part and give it its visible name.
+    Publish,
+    /// Close and keep the open part (`true`), or drop it and remove every part; then end.
+    Finish {
+        keep: bool,
+    },
+}
+
+/// The rolling parts of one trace, encoded on their own thread.
 pub struct TraceParts {
+    dir: PathBuf,
+    pending: Vec<PartRow>,
+    jobs: Option<SyncSender<Job>>,
+    /// Raised before the parts are removed, so queued rows are not encoded for nothing.
+    abandon: Arc<AtomicBool>,
+    thread: Option<JoinHandle<io::Result<()>>>,
+}
+
+impl TraceParts {
+    /// Creates `run_dir/trace.parts/`, empty (the parts of an earlier run there are removed),
+    /// and starts the encoding thread.
+    pub fn create(run_dir: &Path, metadata: &TraceMetadata, wrench: bool) -> io::Result<TraceParts> {
+        let dir = run_dir.join(PARTS_DIR);
+        remove_dir(&dir)?;
+        std::fs::create_dir(&dir)?;
+        let (jobs, queue) = mpsc::sync_channel(QUEUED_CHUNKS);
+        let abandon = Arc::new(AtomicBool::new(false));
+        let encoder = Encoder { dir: dir.clone(), metadata: metadata.clone(), wrench, open: None, next: 0 };
+        let stop = abandon.clone();
+        let thread = std::thread::Builder::new()
+            .name("formation-trace-parts".into())
+            .spawn(move || encoder.run(&queue, &stop))?;
+        Ok(TraceParts { dir, pending: Vec::with_capacity(CHUNK_ROWS), jobs: Some(jobs), abandon, thread: Some(thread) })
+    }
+
+    /// Queues one row for the open part.
+    pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+        self.pending.push(PartRow { t_s: row.t_s, vehicle: row.vehicle, values: columns::values(row) });
+        if self.pending.len() >= CHUNK_ROWS {
+            self.send_pending()?;
+        }
+        Ok(())
+    }
+
+    /// Has the open part closed and renamed, with every row queued so far; the encoding
+    /// thread does it while the caller goes on. The next row opens the next part.
+    pub fn publish(&mut self) -> io::Result<()> {
+        self.send_pending()?;
+        self.send(Job::Publish)
+    }
+
+    /// Closes the open part and keeps every part; returns once they are on disk.
+    pub fn keep(&mut self) -> io::Result<()> {
+        self.send_pending()?;
+        self.finish(true)
+    }
+
+    /// Removes every part, the rows still queued unwritten: `trace.parquet` is complete.
+    pub fn remove(&mut self) -> io::Result<()> {
+        self.abandon.store(true, Ordering::Relaxed);
+        self.pending.clear();
+        self.finish(false)
+    }
+
+    /// The parts' directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn send_pending(&mut self) -> io::Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let rows = std::mem::replace(&mut self.pending, Vec::with_capacity(CHUNK_ROWS));
+        self.send(Job::Rows(rows))
+    }
+
+    /// Queues `job`; once the encoding thread has stopped on an error, returns that error.
+    fn send(&mut self, job: Job) -> io::Result<()> {
+        let sent = self.jobs.as_ref().is_some_and(|jobs| jobs.send(job).is_ok());
+        if sent {
+            Ok(())
+        } else {
+            self.jobs = None;
+            self.join()
+        }
+    }
+
+    fn finish(&mut self, keep: bool) -> io::Result<()> {
+        if let Some(jobs) = self.jobs.take() {
+            // A thread that already stopped has its error returned by the join.
+            let _ = jobs.send(Job::Finish { keep });
+        }
+        self.join()
+    }
+
+    fn join(&mut self) -> io::Result<()> {
+        match self.thread.take() {
+            Some(thread) => {
+                thread.join().unwrap_or_else(|_| Err(io::Error::other("the trace's parts writer panicked")))
+            }
+            None => Err(io::Error::other("the trace's parts writer has stopped")),
+        }
+    }
+}
+
+/// Dropped unfinished (a panic unwinding): what was queued is kept, as after a crash.
+impl Drop for TraceParts {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            let _ = self.keep();
+        }
+    }
+}
+
+/// The encoding thread's state: the part being written, under its hidden name.
+struct Encoder {
     dir: PathBuf,
     metadata: TraceMetadata,
     wrench: bool,
@@ -39,31 +178,43 @@ pub struct TraceParts {
     next: u32,
 }
 
-/// The part being written, under its hidden name.
 struct OpenPart {
     writer: ParquetTraceWriter<File>,
     hidden: PathBuf,
     name: PathBuf,
 }
 
-impl TraceParts {
-    /// Creates `run_dir/trace.parts/`, empty (the parts of an earlier run there are removed).
-    pub fn create(run_dir: &Path, metadata: &TraceMetadata, wrench: bool) -> io::Result<TraceParts> {
-        let dir = run_dir.join(PARTS_DIR);
-        remove_dir(&dir)?;
-        std::fs::create_dir(&dir)?;
-        Ok(TraceParts { dir, metadata: metadata.clone(), wrench, open: None, next: 0 })
+impl Encoder {
+    /// Takes jobs until told to finish (or until the queue's sender is gone: then the open
+    /// part is kept); stops at the first error.
+    fn run(mut self, queue: &Receiver<Job>, abandon: &AtomicBool) -> io::Result<()> {
+        for job in queue {
+            match job {
+                Job::Rows(rows) if !abandon.load(Ordering::Relaxed) => self.write(&rows)?,
+                Job::Rows(_) => {}
+                Job::Publish => self.publish()?,
+                Job::Finish { keep: true } => return self.publish(),
+                Job::Finish { keep: false } => {
+                    if let Some(mut part) = self.open.take() {
+                        part.writer.discard();
+                    }
+                    return remove_dir(&self.dir);
+                }
+            }
+        }
+        self.publish()
     }
 
-    /// Appends one row to the open part, opening one if there is none.
-    pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+    fn write(&mut self, rows: &[PartRow]) -> io::Result<()> {
         if self.open.is_none() {
             self.open = Some(self.start()?);
         }
-        match &mut self.open {
-            Some(part) => part.writer.write(row),
-            None => Ok(()),
+        if let Some(part) = self.open.as_mut() {
+            for row in rows {
+                part.writer.write_values(row.t_s, row.vehicle, &row.values)?;
+            }
         }
+        Ok(())
     }
 
     fn start(&mut self) -> io::Result<OpenPart> {
@@ -74,9 +225,8 @@ impl TraceParts {
         Ok(OpenPart { writer, hidden, name })
     }
 
-    /// Closes the open part (its footer, synced), and gives it its visible name; the next
-    /// row opens the next part.
-    pub fn publish(&mut self) -> io::Result<()> {
+    /// Closes the open part (its footer, synced) and gives it its visible name.
+    fn publish(&mut self) -> io::Result<()> {
         let Some(part) = self.open.take() else {
             return Ok(());
         };
@@ -88,19 +238,6 @@ impl TraceParts {
         #[cfg(unix)]
         File::open(&self.dir)?.sync_all()?;
         Ok(())
-    }
-
-    /// Removes every part, the open one unwritten: `trace.parquet` is complete.
-    pub fn remove(&mut self) -> io::Result<()> {
-        if let Some(mut part) = self.open.take() {
-            part.writer.discard();
-        }
-        remove_dir(&self.dir)
-    }
-
-    /// The parts' directory.
-    pub fn dir(&self) -> &Path {
-        &self.dir
     }
 }
 

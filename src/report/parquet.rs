@@ -243,6 +243,15 @@ mod tests {
         write_steps(&mut trace, steps);
         // Killed: no footer, no drop.
         std::mem::forget(trace);
+        if steps > 1 {
+            // The parts' thread publishes the last closed part on its own time.
+            let last = dir.join(PARTS_DIR).join(crate::record::parts::part_name(steps - 2));
+            let deadline = std::time::Instant::now() + Duration::from_secs(10);
+            while !last.exists() {
+                assert!(std::time::Instant::now() < deadline, "{} never appeared", last.display());
+                std::thread::yield_now();
+            }
+        }
         dir
     }
 
