@@ -1,6 +1,7 @@
 //! Pre-flight checks of a mission (`formation check`): the sliding gains against the bounds
 //! of eq. (35), and the paper's Assumption 2 (as a minimum separation, MATH.md section 7) on
-//! the reference trajectory. Pure: the binary prints and sets the exit status.
+//! the reference trajectory, and the mission's signing key files as `fly` reads them. No
+//! output: the binary prints and sets the exit status.
 
 use nalgebra::Vector6;
 
@@ -27,6 +28,9 @@ pub struct CheckReport {
     pub closest: Option<ClosestApproach>,
     /// The separation required.
     pub min_separation_m: f64,
+    /// Each key file of the mission (once, in mission order) and why `fly` would refuse it
+    /// (missing, unreadable, accessible to group or others, not one key), if it would.
+    pub key_files: Vec<(std::path::PathBuf, Option<String>)>,
 }
 
 impl CheckReport {
@@ -41,9 +45,14 @@ impl CheckReport {
         self.closest.is_none_or(|c| c.distance_m >= self.min_separation_m)
     }
 
+    /// The key files `fly` would refuse, each with why.
+    pub fn key_problems(&self) -> Vec<&str> {
+        self.key_files.iter().filter_map(|(_, problem)| problem.as_deref()).collect()
+    }
+
     /// True when every check passes.
     pub fn ok(&self) -> bool {
-        self.gain_violations().is_empty() && self.separation_ok()
+        self.gain_violations().is_empty() && self.separation_ok() && self.key_problems().is_empty()
     }
 }
 
@@ -69,5 +78,28 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
             SEPARATION_SAMPLE_S.max(mission.reference_end_s() / SEPARATION_SAMPLES_MAX),
         ),
         min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
+        key_files: key_files(mission),
     }
+}
+
+/// Every key file of `mission`, once, loaded as `fly` loads it; the error with its cause
+/// (the OS error of a missing file) where it fails.
+fn key_files(mission: &Mission) -> Vec<(std::path::PathBuf, Option<String>)> {
+    let mut files: Vec<(std::path::PathBuf, Option<String>)> = Vec::new();
+    for path in mission.signing.key_files.iter().flatten() {
+        if files.iter().any(|(seen, _)| seen == path) {
+            continue;
+        }
+        let problem = crate::keyfile::load(path).err().map(|error| {
+            let mut text = error.to_string();
+            let mut source = std::error::Error::source(&error);
+            while let Some(cause) = source {
+                text.push_str(&format!(": {cause}"));
+                source = cause.source();
+            }
+            text
+        });
+        files.push((path.clone(), problem));
+    }
+    files
 }

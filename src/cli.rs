@@ -58,6 +58,9 @@ pub struct ProvisionArgs {
     /// Longest wait for each vehicle's heartbeat, and then for its first signed frame, s.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
+    /// Where the vehicles' sockets bind.
+    #[command(flatten)]
+    pub listen: ListenArgs,
 }
 
 /// `formation keygen`.
@@ -337,6 +340,14 @@ pub struct FlyArgs {
     /// Rate of each message sent to the ground stations, per message id per vehicle, Hz.
     #[arg(long, default_value_t = formation::link::gcs::DEFAULT_GCS_RATE_HZ)]
     pub gcs_rate_hz: f64,
+    /// Where the vehicles' sockets bind.
+    #[command(flatten)]
+    pub listen: ListenArgs,
+}
+
+/// Where the vehicles' sockets bind, shared by `fly` and `provision`.
+#[derive(Debug, clap::Args)]
+pub struct ListenArgs {
     /// Local address (IP or host name) the vehicles' sockets bind to [default: every
     /// interface]; a vehicle's `listen` in the mission overrides it.
     #[arg(long, value_name = "ADDR")]

@@ -131,8 +131,9 @@ fn trace_rate(rate_hz: Option<f64>, step_rate_hz: f64, step_rate: &str) -> Resul
 }
 
 /// The closed loop with its trace in `out`, closed on every path (a Parquet file is readable
-/// only once closed). `Ok(Err(message))` when Ctrl-C or SIGTERM stopped it: the trace then
-/// holds the steps simulated so far.
+/// only once closed), and a provisional `summary.json` beside it from the start.
+/// `Ok(Err(message))` when Ctrl-C or SIGTERM stopped it: the trace then holds the steps
+/// simulated so far.
 fn simulate_traced(
     mission: &Mission,
     options: &SimulationOptions,
@@ -143,6 +144,16 @@ fn simulate_traced(
     let stop = stop_on_signal()?;
     let mut file = TraceFile::create(out, settings, metadata)
         .with_context(|| format!("creating {}", out.join(settings.format.file_name()).display()))?;
+    // Replaced at the end; until then what `report` needs to read a killed run's trace.
+    let mut provisional = simulate::provisional_summary(mission, options);
+    provisional.run_id = metadata.run_id.clone();
+    provisional.trace_format = settings.format.to_string();
+    if let Some(rate_hz) = metadata.trace_rate_hz {
+        provisional.settings.other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
+    }
+    let summary_path = out.join("summary.json");
+    std::fs::write(&summary_path, serde_json::to_string_pretty(&provisional)? + "\n")
+        .with_context(|| format!("writing {}", summary_path.display()))?;
     let path = file.path().to_owned();
     let mut trace = Interruptible { inner: &mut file, stop };
     let result = simulate::run(mission, options, Some(&mut trace));
@@ -301,6 +312,9 @@ fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {
         ),
         None => println!("one vehicle: no separation to check"),
     }
+    for (path, problem) in &report.key_files {
+        println!("signing key file {}: {}", path.display(), if problem.is_none() { "ok" } else { "REFUSED" });
+    }
     if report.ok() {
         Ok(ExitCode::SUCCESS)
     } else {
@@ -311,6 +325,9 @@ fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {
                     c.pair.0, c.pair.1, c.distance_m, c.t_s, report.min_separation_m
                 );
             }
+        }
+        for problem in report.key_problems() {
+            eprintln!("error: refused: {problem}");
         }
         if !report.gain_violations().is_empty() {
             eprintln!(
@@ -379,12 +396,7 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     if let Some(autopilot) = args.autopilot {
         mission.set_autopilot(autopilot);
     }
-    let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
-    let flown = fly(args, mission, &out);
-    if flown.is_err() {
-        out_dir::remove_if_empty(&out);
-    }
-    let (report, no_report) = flown?;
+    let (report, no_report, out) = fly(args, mission)?;
     if out.created && report.links.vehicles.iter().all(|v| v.counters.frames_in == 0) {
         // No vehicle was ever heard: the directory holds empty files only.
         if let Err(e) = std::fs::remove_dir_all(&out.path) {
@@ -395,10 +407,11 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     Ok(ExitCode::from(report.exit_code()))
 }
 
-/// The flight of `fly` into `out`, and whether to draw no report.
-fn fly(args: cli::FlyArgs, mission: Mission, out: &out_dir::OutDir) -> Result<(formation::daemon::FlyReport, bool)> {
+/// The flight of `fly`, once its options pass, into the output directory it then prepares;
+/// whether to draw no report, and that directory.
+fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyReport, bool, out_dir::OutDir)> {
     use formation::daemon;
-    let mut options = fly_options(&args, &mission, out.path.clone());
+    let mut options = fly_options(&args, &mission);
     options.gcs = gcs_targets(&args, &mission)?;
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
@@ -414,39 +427,50 @@ fn fly(args: cli::FlyArgs, mission: Mission, out: &out_dir::OutDir) -> Result<(f
         bail!("--loss, --latency-ms, --jitter-ms, --duplicate and --reorder need --sitl: the built-in SITL's links carry them");
     }
     let local = local_ports(&args)?;
-    let rt = runtime()?;
-    let report = rt.block_on(async {
-        let (world, endpoints) = if args.sitl {
-            let sitl = formation::sitl_cmd::SitlOptions {
-                lockstep: args.lockstep,
-                disturbance: args.disturbance == cli::DisturbanceArg::Mission,
-                link_faults,
-                script,
-                firmware: formation::sitl_cmd::firmware_for(&mission),
-                ..formation::sitl_cmd::SitlOptions::ephemeral()
+    let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
+    options.out_dir = out.path.clone();
+    announce_signing(&mission);
+    let flown = runtime().and_then(|rt| {
+        rt.block_on(async {
+            let (world, endpoints) = if args.sitl {
+                let sitl = formation::sitl_cmd::SitlOptions {
+                    lockstep: args.lockstep,
+                    disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+                    link_faults,
+                    script,
+                    firmware: formation::sitl_cmd::firmware_for(&mission),
+                    ..formation::sitl_cmd::SitlOptions::ephemeral()
+                };
+                let (world, endpoints) = formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {})
+                    .context("starting the built-in SITL")?;
+                options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
+                options.actuators_label = Some(mission.simulation.actuators.to_string());
+                (Some(world), (endpoints, Vec::new()))
+            } else {
+                (None, vehicle_endpoints(&mission, &local)?)
             };
-            let (world, endpoints) =
-                formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {}).context("starting the built-in SITL")?;
-            options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
-            options.actuators_label = Some(mission.simulation.actuators.to_string());
-            (Some(world), (endpoints, Vec::new()))
-        } else {
-            (None, vehicle_endpoints(&mission, &local)?)
-        };
-        let (endpoints, _serial_bridges) = endpoints;
-        let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
-        if let Some(world) = world {
-            world.shutdown();
-            let _ = world.join().await;
+            let (endpoints, _serial_bridges) = endpoints;
+            let report = daemon::run(mission, endpoints, options, shutdown_signal()).await?;
+            if let Some(world) = world {
+                world.shutdown();
+                let _ = world.join().await;
+            }
+            anyhow::Ok(report)
+        })
+    });
+    match flown {
+        Ok(report) => Ok((report, args.no_report, out)),
+        Err(error) => {
+            out_dir::remove_if_empty(&out);
+            Err(error)
         }
-        anyhow::Ok(report)
-    })?;
-    Ok((report, args.no_report))
+    }
 }
 
-/// The daemon's options from `fly`'s command line (output directory, rate, pacing, loop).
-fn fly_options(args: &cli::FlyArgs, mission: &Mission, out: PathBuf) -> formation::daemon::FlyOptions {
-    let mut options = formation::daemon::FlyOptions::new(mission, out);
+/// The daemon's options from `fly`'s command line (rate, pacing, loop).
+fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::FlyOptions {
+    // The output directory is set once it is prepared, after the options pass.
+    let mut options = formation::daemon::FlyOptions::new(mission, PathBuf::new());
     if let Some(rate) = args.rate_hz {
         options.rate_hz = rate;
     }
@@ -479,24 +503,50 @@ fn gcs_targets(args: &cli::FlyArgs, mission: &Mission) -> Result<Vec<std::net::S
 struct LocalPorts {
     ip: std::net::IpAddr,
     port_base: u16,
+    /// Whether `--port-base` was given: a bind error then names it, else the default.
+    port_base_given: bool,
 }
 
 impl Default for LocalPorts {
     fn default() -> LocalPorts {
-        LocalPorts { ip: std::net::IpAddr::from([0, 0, 0, 0]), port_base: formation::sitl_cmd::DEFAULT_PEER_PORT_BASE }
+        LocalPorts {
+            ip: std::net::IpAddr::from([0, 0, 0, 0]),
+            port_base: formation::sitl_cmd::DEFAULT_PEER_PORT_BASE,
+            port_base_given: false,
+        }
+    }
+}
+
+impl LocalPorts {
+    /// `--listen` and `--port-base` as `fly` and `provision` take them.
+    fn from_args(args: &cli::ListenArgs) -> Result<LocalPorts> {
+        let default = LocalPorts::default();
+        let ip = match &args.listen {
+            Some(text) => formation::link::address::resolve_host(text).with_context(|| format!("--listen {text}"))?,
+            None => default.ip,
+        };
+        Ok(LocalPorts {
+            ip,
+            port_base: args.port_base.unwrap_or(default.port_base),
+            port_base_given: args.port_base.is_some(),
+        })
+    }
+
+    /// Where the `index`-th vehicle's port came from, for an error binding it.
+    fn source(&self, index: usize) -> String {
+        if self.port_base_given {
+            format!("--port-base {} + {index}", self.port_base)
+        } else {
+            format!("the default port base {} + {index}; --port-base P moves it", self.port_base)
+        }
     }
 }
 
 fn local_ports(args: &cli::FlyArgs) -> Result<LocalPorts> {
-    if args.sitl && (args.listen.is_some() || args.port_base.is_some()) {
+    if args.sitl && (args.listen.listen.is_some() || args.listen.port_base.is_some()) {
         bail!("--listen and --port-base are for vehicles outside this process: --sitl binds ephemeral loopback ports");
     }
-    let default = LocalPorts::default();
-    let ip = match &args.listen {
-        Some(text) => formation::link::address::resolve_host(text).with_context(|| format!("--listen {text}"))?,
-        None => default.ip,
-    };
-    Ok(LocalPorts { ip, port_base: args.port_base.unwrap_or(default.port_base) })
+    LocalPorts::from_args(&args.listen)
 }
 
 /// One companion socket per vehicle of a real (or external SITL) fleet, bound where the
@@ -520,14 +570,16 @@ fn vehicle_endpoints(
             bridges.push(bridge);
             continue;
         }
-        let listen = match spec.listen {
-            Some(listen) => listen,
-            None => formation::link::address::with_port_base(local.ip, local.port_base, index).with_context(|| {
-                format!("vehicle {}: --port-base {} + {index} is past port 65535", spec.id, local.port_base)
-            })?,
+        let (listen, source) = match spec.listen {
+            Some(listen) => (listen, format!("vehicles[{index}].listen")),
+            None => (
+                formation::link::address::with_port_base(local.ip, local.port_base, index)
+                    .with_context(|| format!("vehicle {}: {} is past port 65535", spec.id, local.source(index)))?,
+                local.source(index),
+            ),
         };
         let socket = std::net::UdpSocket::bind(listen)
-            .with_context(|| format!("vehicle {}: binding {listen} (vehicles[{index}].listen)", spec.id))?;
+            .with_context(|| format!("vehicle {}: binding {listen} ({source})", spec.id))?;
         endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: spec.address });
     }
     Ok((endpoints, bridges))
@@ -561,11 +613,12 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
     );
     for v in &links.vehicles {
         println!(
-            "vehicle {}: {} frames in, loss {:.3}%, TIMESYNC round trip {}",
+            "vehicle {}: {} frames in, loss {:.3}%, TIMESYNC round trip {}, {}",
             v.vehicle,
             v.counters.frames_in,
             v.loss_fraction * 100.0,
-            v.counters.timesync.mean_rtt_us.map_or("-".to_owned(), |r| format!("{r:.0} µs mean"))
+            v.counters.timesync.mean_rtt_us.map_or("-".to_owned(), |r| format!("{r:.0} µs mean")),
+            signing_line(&v.counters.signing)
         );
     }
     if report.summary.is_some() && !no_report {
@@ -575,6 +628,41 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
         }
     }
     print_end(report);
+}
+
+/// Whether a link was signed, in words: `signed (6785 frames in verified, 7012 out signed, 0
+/// dropped)` or `unsigned`.
+fn signing_line(signing: &formation::link::signing::SigningCounters) -> String {
+    if signing.signed_out == 0 && signing.signed_in == 0 && signing.dropped.total() == 0 {
+        return "unsigned".to_owned();
+    }
+    format!(
+        "signed ({} frames in verified, {} out signed, {} dropped by signing)",
+        signing.signed_in,
+        signing.signed_out,
+        signing.dropped.total()
+    )
+}
+
+/// Which links of `mission` are signed, said before the flight starts.
+fn announce_signing(mission: &Mission) {
+    let signed: Vec<String> = mission
+        .vehicles
+        .iter()
+        .zip(&mission.signing.key_files)
+        .filter(|(_, file)| file.is_some())
+        .map(|(v, _)| v.id.to_string())
+        .collect();
+    if signed.is_empty() {
+        println!("MAVLink 2 signing: off (the mission names no key file); every link unsigned");
+    } else {
+        println!(
+            "MAVLink 2 signing: on for vehicles {} of {}; unsigned frames {}",
+            signed.join(", "),
+            mission.vehicles.len(),
+            if mission.signing.require { "dropped (signing.require)" } else { "accepted and counted" }
+        );
+    }
 }
 
 /// Where the flight's files are, and how it ended.
@@ -662,7 +750,7 @@ fn run_provision(args: cli::ProvisionArgs) -> Result<ExitCode> {
     if !(args.timeout.is_finite() && (0.1..=3600.0).contains(&args.timeout)) {
         bail!("--timeout {}: expected a number of seconds from 0.1 to 3600", args.timeout);
     }
-    let local = LocalPorts::default();
+    let local = LocalPorts::from_args(&args.listen)?;
     let (endpoints, _serial_bridges) = vehicle_endpoints(&mission, &local)?;
     let timeout = std::time::Duration::from_secs_f64(args.timeout);
     let results = runtime()?.block_on(formation::provision::run(&mission, endpoints, timeout));

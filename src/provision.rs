@@ -59,20 +59,24 @@ pub enum ProvisionError {
         source: std::io::Error,
     },
     /// No heartbeat within the timeout.
-    #[error("vehicle {vehicle}: no heartbeat within {timeout_s} s")]
+    #[error("vehicle {vehicle}: no heartbeat within {timeout_s} s on {listening}")]
     NoHeartbeat {
         /// The vehicle.
         vehicle: u8,
+        /// The socket it was listened for on.
+        listening: std::net::SocketAddr,
         /// The timeout, s.
         timeout_s: f64,
     },
     /// Its frames are signed with another key.
     #[error(
-        "vehicle {vehicle}: {frames} frames signed with another key; clear its key first (only a SETUP_SIGNING signed with its current key can change it)"
+        "vehicle {vehicle}: {frames} frames received on {listening} signed with another key; clear its key first (only a SETUP_SIGNING signed with its current key can change it)"
     )]
     OtherKey {
         /// The vehicle.
         vehicle: u8,
+        /// The socket the frames came in on.
+        listening: std::net::SocketAddr,
         /// Frames that failed the signature check.
         frames: u64,
     },
@@ -84,11 +88,13 @@ pub enum ProvisionError {
     },
     /// SETUP_SIGNING sent, but nothing signed with the key came back.
     #[error(
-        "vehicle {vehicle}: no frame signed with the key within {timeout_s} s of SETUP_SIGNING (sent {sent} times): it ignored or refused it"
+        "vehicle {vehicle}: no frame signed with the key on {listening} within {timeout_s} s of SETUP_SIGNING (sent {sent} times): it ignored or refused it"
     )]
     NotConfirmed {
         /// The vehicle.
         vehicle: u8,
+        /// The socket listened on.
+        listening: std::net::SocketAddr,
         /// The timeout, s.
         timeout_s: f64,
         /// SETUP_SIGNING messages sent.
@@ -138,14 +144,14 @@ async fn provision_one(
     clock: FlightClock,
     timeout: Duration,
 ) -> Result<Provisioned, ProvisionError> {
-    let vehicle = link.vehicle_id();
+    let (vehicle, listening) = (link.vehicle_id(), link.local_address());
     let timeout_s = timeout.as_secs_f64();
     let heard = wait(timeout, || link.heartbeat().is_some()).await;
     let signing = link.state().counters.signing;
     if !heard {
         return Err(match signing.dropped.bad_signature {
-            0 => ProvisionError::NoHeartbeat { vehicle, timeout_s },
-            frames => ProvisionError::OtherKey { vehicle, frames },
+            0 => ProvisionError::NoHeartbeat { vehicle, listening, timeout_s },
+            frames => ProvisionError::OtherKey { vehicle, listening, frames },
         });
     }
     if signing.signed_in > 0 {
@@ -166,7 +172,7 @@ async fn provision_one(
             return Ok(Provisioned::KeySet);
         }
     }
-    Err(ProvisionError::NotConfirmed { vehicle, timeout_s, sent })
+    Err(ProvisionError::NotConfirmed { vehicle, listening, timeout_s, sent })
 }
 
 /// SETUP_SIGNING giving `vehicle`'s autopilot `key`.

@@ -528,6 +528,124 @@ fn an_interrupted_simulation_closes_its_trace_and_exits_130() {
     assert!(stderr.contains(&format!("the {rows} rows")), "{stderr}");
 }
 
+/// A port P of loopback with P, P + 1 and P + 2 free when looked at (bound and released).
+fn free_port_base() -> u16 {
+    loop {
+        let first = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let base = first.local_addr().unwrap().port();
+        if base < 65_000 && (1..3).all(|k| std::net::UdpSocket::bind(("127.0.0.1", base + k)).is_ok()) {
+            return base;
+        }
+    }
+}
+
+#[test]
+fn vehicles_signing_with_another_key_are_named_with_the_count_of_bad_signatures() {
+    use std::io::BufRead;
+    let dir = Scratch::temp("other-key");
+    let (theirs, ours) = (dir.join("theirs.key"), dir.join("ours.key"));
+    succeeds(&formation(&["keygen", theirs.to_str().unwrap()]));
+    succeeds(&formation(&["keygen", ours.to_str().unwrap()]));
+    let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let port_base = free_port_base().to_string();
+    let sitl_args = ["sitl", short, "--port-base", "0", "--peer-port-base", &port_base, "--duration", "60"];
+    let mut sitl = Command::new(env!("CARGO_BIN_EXE_formation"))
+        .args(sitl_args)
+        .args(["--signing-key", theirs.to_str().unwrap(), "--cpu-latency", "off"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(sitl.stdout.take().unwrap()).lines();
+    let mut text = std::fs::read_to_string(short).unwrap().replace("[fly]\n", "[fly]\ndiscover_timeout_s = 1.5\n");
+    for id in 1..=3 {
+        let line = lines.next().unwrap().unwrap();
+        let address = line.strip_prefix(&format!("vehicle {id} listening on ")).unwrap_or_else(|| panic!("{line}"));
+        text = text.replace(&format!("id = {id}\n"), &format!("id = {id}\naddress = \"{address}\"\n"));
+    }
+    let mission = dir.join("ours.toml");
+    std::fs::write(&mission, text + &format!("\n[signing]\nkey_file = \"{}\"\n", ours.display())).unwrap();
+    let started = Instant::now();
+    let result = formation(&[
+        "fly",
+        mission.to_str().unwrap(),
+        "--listen",
+        "127.0.0.1",
+        "--port-base",
+        &port_base,
+        "--no-report",
+        "--cpu-latency",
+        "off",
+        "--rt-priority",
+        "off",
+        "--out",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    let _ = sitl.kill();
+    let _ = sitl.wait();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{stderr}");
+    assert!(started.elapsed() < Duration::from_secs(20), "{:?}", started.elapsed());
+    let on_vehicle_1 = format!("frames received on 127.0.0.1:{port_base} and dropped by signing: ");
+    for fragment in [on_vehicle_1.as_str(), " signed with another key, vehicle 2", "formation provision MISSION"] {
+        assert!(stderr.contains(fragment), "{fragment:?} not in {stderr}");
+    }
+    assert!(!stderr.contains("start the vehicles"), "{stderr}");
+}
+
+#[test]
+fn check_tests_key_files_and_provision_and_fly_name_the_ports_they_listen_on() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Scratch::temp("key-files");
+    let key = dir.join("fleet.key");
+    succeeds(&formation(&["keygen", key.to_str().unwrap()]));
+    let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let mission = |name: &str, key: &Path| {
+        let path = dir.join(name);
+        let text = std::fs::read_to_string(short).unwrap();
+        std::fs::write(&path, text + &format!("\n[signing]\nkey_file = \"{}\"\n", key.display())).unwrap();
+        path.to_str().unwrap().to_owned()
+    };
+    let signed = mission("signed.toml", &key);
+    let stdout = succeeds(&formation(&["check", &signed]));
+    assert!(stdout.contains(&format!("signing key file {}: ok", key.display())), "{stdout}");
+
+    let missing = dir.join("missing.key");
+    let result = formation(&["check", &mission("missing.toml", &missing)]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(&format!("refused: key file {}: No such file", missing.display())), "{stderr}");
+    let open = dir.join("open.key");
+    std::fs::copy(&key, &open).unwrap();
+    std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let result = formation(&["check", &mission("open.toml", &open)]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("has mode 0644") && stderr.contains("chmod 600"), "{stderr}");
+    assert!(String::from_utf8_lossy(&result.stdout).contains("REFUSED"));
+
+    // No vehicle: provision names the socket it listened on.
+    let base = free_port_base();
+    let listen = ["--listen", "127.0.0.1", "--port-base", &base.to_string()];
+    let result = formation(&[&["provision", &signed, "--timeout", "0.2"], &listen[..]].concat());
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{stderr}");
+    for k in 0..3 {
+        let line = format!("vehicle {}: no heartbeat within 0.2 s on 127.0.0.1:{}", k + 1, base + k);
+        assert!(stderr.contains(&line), "{line:?} not in {stderr}");
+    }
+    // A port taken: the clash is blamed on --port-base, which placed it there.
+    let _taken = std::net::UdpSocket::bind(("127.0.0.1", base + 1)).unwrap();
+    let out = dir.join("flight");
+    for command in [&["provision", &signed][..], &["fly", &signed, "--out", out.to_str().unwrap()]] {
+        let result = formation(&[command, &listen[..]].concat());
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        let blamed = format!("vehicle 2: binding 127.0.0.1:{} (--port-base {base} + 1): ", base + 1);
+        assert!(stderr.contains(&blamed) && !stderr.contains("listen)"), "{command:?}: {blamed:?} not in {stderr}");
+    }
+    assert!(!out.exists(), "a refused flight keeps no empty directory");
+}
+
 #[test]
 fn keygen_writes_a_private_key_and_refuses_to_overwrite_it() {
     use std::os::unix::fs::PermissionsExt;

@@ -370,7 +370,7 @@ impl Flight {
                     if dropped.total() > 0 {
                         refused_by_signing = true;
                         text += &format!(
-                            ": {} frames received on {} and dropped by signing ({})",
+                            ": {} frames received on {} and dropped by signing: {}",
                             dropped.total(),
                             link.local_address(),
                             signing_drops(&dropped)
@@ -879,18 +879,17 @@ impl Flight {
     }
 }
 
-/// Signing's drops of a link by reason, the nonzero ones: `1285 with a bad signature (signed
-/// with another key)`.
+/// Signing's drops of a link by reason, the nonzero ones: `1285 signed with another key`.
 fn signing_drops(dropped: &crate::link::signing::SigningDrops) -> String {
     let reasons = [
-        (dropped.bad_signature, "with a bad signature (signed with another key)"),
+        (dropped.bad_signature, "signed with another key"),
         (dropped.unsigned, "unsigned"),
-        (dropped.mavlink1, "MAVLink 1, which cannot be signed"),
-        (dropped.replayed, "replayed (timestamp not after the last)"),
+        (dropped.mavlink1, "in MAVLink 1, which has no signature"),
+        (dropped.replayed, "replayed"),
         (dropped.outside_window, "stamped outside the 60 s window"),
     ];
     let each: Vec<String> = reasons.iter().filter(|(n, _)| *n > 0).map(|(n, reason)| format!("{n} {reason}")).collect();
-    each.join(", ")
+    each.join(" and ")
 }
 
 /// Discovery's line of the second: the vehicles found and the ones `missing`, after `elapsed`.
