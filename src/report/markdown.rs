@@ -95,17 +95,32 @@ fn min_separation(summary: &Summary) -> String {
 }
 
 /// How the run ended: `outcome.json`'s outcome where the run has one (a flight), in full
-/// (`long`) or as a table cell; a `simulate` run without one wrote its summary at its end.
+/// (`long`) or as a table cell; without one, killed when the trace was recovered from its
+/// crash copy, else completed for a `simulate` run.
 fn outcome(run: &Run, long: bool) -> String {
     let last_t_s = run.t_s.last().copied().unwrap_or(f64::NAN);
     match &run.outcome {
         Some(recorded) if long => recorded.describe(last_t_s),
         Some(recorded) => recorded.headline(last_t_s),
-        None if run.summary.source == "simulate" && long => {
-            "completed (simulate writes summary.json only once the run is done)".to_string()
-        }
-        None if run.summary.source == "simulate" => "completed".to_string(),
-        None => "not recorded (no outcome.json)".to_string(),
+        None => match &run.trace.recovered {
+            Some(recovered) if long => format!(
+                "killed before the end: `trace.parquet` has no footer, the trace was recovered from the \
+                 {} closed parts of its crash copy (`trace.parts/`), up to t = {} s",
+                recovered.parts,
+                number(recovered.span_s[1])
+            ),
+            Some(_) => "killed (trace recovered)".to_string(),
+            None => completed_or_unknown(run, long),
+        },
+    }
+}
+
+/// The outcome of a run without `outcome.json` whose trace was closed.
+fn completed_or_unknown(run: &Run, long: bool) -> String {
+    match (run.summary.source == "simulate", long) {
+        (true, true) => "completed (its trace was closed, which a killed run's is not)".to_string(),
+        (true, false) => "completed".to_string(),
+        (false, _) => "not recorded (no outcome.json)".to_string(),
     }
 }
 

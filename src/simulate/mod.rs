@@ -399,6 +399,25 @@ fn link_settings(link: Option<&LinkModel>) -> std::collections::BTreeMap<String,
     other
 }
 
+/// The summary of a run before its first step: the mission's geometry and the settings, no
+/// metrics (absent, "—" in the report). Written first, so that `report` can read what a
+/// killed run's trace kept (docs/TRACE.md); the run's own summary replaces it at the end.
+pub fn provisional_summary(mission: &Mission, options: &SimulationOptions) -> Summary {
+    let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
+    let none = MetricsAccumulator::new(mission.vehicles.len(), shape_pairs(&offsets), mission.formation.t2_s).finish();
+    Summary {
+        shape_error_max_m: None,
+        shape_error_rms_m: None,
+        position_error_rms_m: Vec::new(),
+        position_error_max_m: Vec::new(),
+        attitude_error_rms_deg: Vec::new(),
+        attitude_error_max_deg: Vec::new(),
+        min_separation_m: None,
+        command_total_variation_per_s: None,
+        ..summarize(mission, options, &none, &[], None, "simulate")
+    }
+}
+
 /// Builds the `summary.json` content from a run's metrics.
 pub fn summarize(
     mission: &Mission,
