@@ -141,13 +141,19 @@ fn killed_daemon_leaves_every_vehicle_holding_in_the_air() {
         start_flying(&[daemon_mission.as_os_str(), "--out".as_ref(), dir.join("run").as_os_str()]);
 
     let observer = observer(&addresses);
-    // Kill it once every vehicle is climbing through 1 m (the mission climbs to 2 m).
+    // Kill it once every vehicle is climbing through 1 m (the mission climbs to 2 m), and the
+    // trace's crash copy has closed a part (2 s after the trace was opened).
+    let first_part = dir.join("run").join("trace.parts").join("part-000000.parquet");
     let mut buffer = [0u8; 65_536];
     let mut altitude_m = [f64::NAN; 3];
     let mut series = Altitudes::default();
     let climbing = Instant::now();
-    while !altitude_m.iter().all(|z| *z > 1.0) {
-        assert!(climbing.elapsed() < Duration::from_secs(10), "the vehicles did not climb: {altitude_m:?}");
+    while !(altitude_m.iter().all(|z| *z > 1.0) && first_part.exists()) {
+        assert!(
+            climbing.elapsed() < Duration::from_secs(10),
+            "the vehicles did not climb ({altitude_m:?}) or no part of the trace was closed ({})",
+            first_part.exists()
+        );
         let Ok((n, from)) = observer.recv_from(&mut buffer) else { continue };
         let Some(k) = addresses.iter().position(|a| *a == from) else { continue };
         codec::decode_datagram(&buffer[..n], |frame| {
@@ -230,14 +236,37 @@ impl Altitudes {
     }
 }
 
-/// The daemon's recording survives a SIGKILL: flushed at least every second; the Parquet
-/// trace never got its footer (docs/TRACE.md), and `report` says so by name.
-fn assert_records_survive_a_kill(run: &std::path::Path) {
+/// The daemon's recording survives a SIGKILL: `summary.json` (rewritten every second), the
+/// tlog, and the trace up to the last part its crash copy closed (docs/TRACE.md):
+/// `trace.parquet` has no footer, `report` reads the parts instead and says so. Returns the
+/// mission time of the last row recovered, s.
+fn assert_records_survive_a_kill(run: &std::path::Path) -> f64 {
     assert!(run.join("summary.json").exists());
     assert!(std::fs::metadata(run.join("flight.tlog")).unwrap().len() > 0);
-    let report = Command::new(env!("CARGO_BIN_EXE_formation")).arg("report").arg(run).output().unwrap();
+    let parts = std::fs::read_dir(run.join("trace.parts"))
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("part-"))
+        .count();
+    assert!(parts >= 1, "no part closed");
+    let report = Command::new(BIN).arg("report").arg(run).output().unwrap();
     let stderr = String::from_utf8_lossy(&report.stderr);
-    assert!(!report.status.success() && stderr.contains("no Parquet footer"), "{stderr}");
+    assert!(report.status.success(), "{stderr}");
+    // "… recovered from a crash, 1830 rows from 2 parts in …/trace.parts, t = 0.000 s to 3.050 s"
+    let line = stderr.lines().find(|l| l.contains("recovered from a crash")).unwrap_or_else(|| panic!("{stderr}"));
+    let between = |before: &str, after: &str| {
+        let start = line.find(before).unwrap_or_else(|| panic!("{line}")) + before.len();
+        line[start..][..line[start..].find(after).unwrap_or_else(|| panic!("{line}"))].to_owned()
+    };
+    let rows: usize = between("crash, ", " rows").parse().unwrap();
+    let parts_read: usize = between("rows from ", " parts").parse().unwrap();
+    let last_s: f64 = between(" s to ", " s").parse().unwrap();
+    assert_eq!(parts_read, parts, "{line}");
+    // Three vehicles, one row each per tick.
+    assert!(rows >= 3 * parts && last_s > 0.0, "{line}");
+    let markdown = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(markdown.contains("killed before the end"), "{markdown}");
+    eprintln!("after the kill: {line}");
+    last_s
 }
 
 #[test]
@@ -362,5 +391,11 @@ fn killed_daemon_leaves_every_vehicle_where_it_was_for_30_s_under_the_papers_dis
         );
         assert!(killed + WATCH - last_seen[k] < Duration::from_secs(1), "vehicle {} stopped reporting", k + 1);
     }
+    // The trace keeps all but the last part period (2 s) and the recorder's flush (1 s).
+    let last_s = assert_records_survive_a_kill(&dir.join("run"));
+    assert!(
+        last_s >= KILL_AT_MISSION_S - 3.0,
+        "the recovered trace ends at {last_s} s, killed at {KILL_AT_MISSION_S} s"
+    );
     eprintln!("wall time {:.1} s", began.elapsed().as_secs_f64());
 }
