@@ -409,8 +409,8 @@ pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult
     let mut md = format!(
         "# Study of mission `{}` ({})\n\nShape error max for t ≥ t2 = {} s, mm, and in brackets the share of the time a \
          rotor was at a thrust limit. A cell is **bold** when it meets the real-link targets (≤ {} mm, ≤ {} % at a \
-         limit); † marks a flight stopped before its end (a safety bound; study.csv's outcome says which). Seed \
-         {}.\n",
+         limit); † marks a flight stopped before its end (a safety bound; study.csv's outcome says which). The heat \
+         maps frame in red every cell that is not bold, and mark † the same cells. Seed {}.\n",
         mission.name,
         if options.over_mavlink { "lockstep flights over MAVLink against the built-in SITL" } else { "offline, simulate's link model" },
         mission.formation.t2_s,
@@ -488,7 +488,7 @@ fn heat_maps(
     let mut written = Vec::new();
     for plane in planes(options) {
         let suffix = if planes(options).len() > 1 { format!("-j{}ms-l{}", plane.0, plane.1) } else { String::new() };
-        let map = |title: String, values, unit: &str, scale, limit| HeatMap {
+        let map = |title: String, values, unit: &str, scale| HeatMap {
             title,
             row_axis: "guidance rate".to_owned(),
             column_axis: "one-way link latency (each direction)".to_owned(),
@@ -497,7 +497,10 @@ fn heat_maps(
             values,
             unit: unit.to_owned(),
             scale,
-            limit,
+            framed: Vec::new(),
+            framed_means: String::new(),
+            daggered: Vec::new(),
+            dagger_means: String::new(),
             missing: "failed".to_owned(),
         };
         for &law in &options.laws {
@@ -508,12 +511,27 @@ fn heat_maps(
                 plane.0,
                 plane.1 * 100.0
             );
+            // As study.md: framed where the cell is not bold, † where it is.
+            let flag = |f: fn(&CellResult) -> bool| {
+                table(options, results, law, plane, |r| f64::from(u8::from(f(r))))
+                    .iter()
+                    .map(|row| row.iter().map(|&x| x != 0.0).collect())
+                    .collect()
+            };
+            let heat_map = HeatMap {
+                framed: flag(|r| !r.within_limits()),
+                framed_means: format!(
+                    "misses the real-link targets (shape error > {} mm, > {} % of the time at a rotor limit, or \
+                     stopped): not bold in study.md",
+                    SHAPE_LIMIT_M * 1e3,
+                    SATURATION_LIMIT * 100.0
+                ),
+                daggered: flag(|r| !r.completed && r.shape_error_max_m.is_finite()),
+                dagger_means: "stopped before its end (a safety bound; study.csv's outcome says which)".to_owned(),
+                ..map(title, values, "mm", (0.1, 1000.0))
+            };
             let path = out.join(format!("study-{law}{suffix}.png"));
-            write_heatmap(
-                &map(title, values, "mm", (0.1, 1000.0), Some(SHAPE_LIMIT_M * 1e3)),
-                &path,
-                ImageFormat::Png,
-            )?;
+            write_heatmap(&heat_map, &path, ImageFormat::Png)?;
             written.push(path);
         }
         if let [first, second, ..] = options.laws[..] {
@@ -522,7 +540,7 @@ fn heat_maps(
             let ratio = a.iter().zip(&b).map(|(a, b)| a.iter().zip(b).map(|(a, b)| a / b).collect()).collect();
             let title = format!("{}: shape error ratio {first} / {second}, {how}", mission.name);
             let path = out.join(format!("study-ratio{suffix}.png"));
-            write_heatmap(&map(title, ratio, "×", (0.1, 1000.0), None), &path, ImageFormat::Png)?;
+            write_heatmap(&map(title, ratio, "×", (0.1, 1000.0)), &path, ImageFormat::Png)?;
             written.push(path);
         }
     }

@@ -1,6 +1,7 @@
 //! A heat map of one figure over a grid (rows × columns), each cell coloured on a log scale
 //! and labelled with its value: `formation study`'s maps of the shape error over guidance
-//! rate × link latency, and of the ratio of two laws.
+//! rate × link latency, and of the ratio of two laws. Cells can be framed in red and marked
+//! †, each with its meaning in a legend under the grid.
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -26,11 +27,20 @@ pub struct HeatMap {
     pub unit: String,
     /// The range the colour scale spans (log), low to high; values beyond it take its ends.
     pub scale: (f64, f64),
-    /// A value beyond which a cell is marked as failing (drawn with a red frame), if any.
-    pub limit: Option<f64>,
+    /// `framed[row][column]`: the cell is drawn with a red frame (empty: none is).
+    pub framed: Vec<Vec<bool>>,
+    /// What a red frame means, for the legend.
+    pub framed_means: String,
+    /// `daggered[row][column]`: the cell's label is followed by † (empty: none is).
+    pub daggered: Vec<Vec<bool>>,
+    /// What † means, for the legend.
+    pub dagger_means: String,
     /// Label of a cell without a value (e.g. "diverged").
     pub missing: String,
 }
+
+/// The frame of a marked cell.
+const FRAME: RGBColor = RGBColor(220, 0, 0);
 
 /// Perceptually ordered colours from low (dark blue) to high (yellow), a coarse viridis.
 const RAMP: [(u8, u8, u8); 6] =
@@ -67,6 +77,25 @@ impl HeatMap {
         }
     }
 
+    /// Whether `marks` (`framed` or `daggered`) marks cell (`r`, `c`).
+    fn marked(marks: &[Vec<bool>], r: usize, c: usize) -> bool {
+        marks.get(r).and_then(|row| row.get(c)).copied().unwrap_or(false)
+    }
+
+    /// The legend lines of the marks that some cell carries: whether the line is the red
+    /// frame's (else †'s), and its meaning; each is drawn after a sample of its mark.
+    fn mark_legend(&self) -> Vec<(bool, String)> {
+        let any = |marks: &[Vec<bool>]| marks.iter().flatten().any(|&m| m);
+        let mut lines = Vec::new();
+        if any(&self.framed) {
+            lines.push((true, self.framed_means.clone()));
+        }
+        if any(&self.daggered) {
+            lines.push((false, self.dagger_means.clone()));
+        }
+        lines
+    }
+
     /// Draws the map onto `root`.
     pub(crate) fn draw<DB: DrawingBackend>(
         &self,
@@ -78,7 +107,8 @@ impl HeatMap {
         root.draw(&Text::new(self.title.clone(), (30, 18), title))?;
         let (left, top, legend_width) = (150i32, 80i32, 140i32);
         let grid_w = (width as i32 - left - legend_width - 40).max(100);
-        let grid_h = (height as i32 - top - 90).max(100);
+        // Below the grid: the column labels, the axis title, then a line per mark legend.
+        let grid_h = (height as i32 - top - 90 - 24 * self.mark_legend().len() as i32).max(100);
         let (n_rows, n_cols) = (self.rows.len().max(1) as i32, self.columns.len().max(1) as i32);
         let (cell_w, cell_h) = (grid_w / n_cols, grid_h / n_rows);
         let label = TextStyle::from(("sans-serif", 18).into_font());
@@ -88,13 +118,15 @@ impl HeatMap {
                 let (x0, y0) = (left + c as i32 * cell_w, top + r as i32 * cell_h);
                 let fill = if value.is_finite() { ramp(self.position(value)) } else { RGBColor(190, 190, 190) };
                 root.draw(&Rectangle::new([(x0, y0), (x0 + cell_w, y0 + cell_h)], fill.filled()))?;
-                if self.limit.is_some_and(|limit| value.is_nan() || value > limit) {
-                    let frame = ShapeStyle::from(RGBColor(220, 0, 0)).stroke_width(4);
+                if Self::marked(&self.framed, r, c) {
+                    let frame = ShapeStyle::from(FRAME).stroke_width(4);
                     root.draw(&Rectangle::new([(x0 + 2, y0 + 2), (x0 + cell_w - 2, y0 + cell_h - 2)], frame))?;
                 }
                 let ink = if value.is_finite() && self.position(value) > 0.6 { BLACK } else { WHITE };
                 let text = centred(&label).color(&ink);
-                root.draw(&Text::new(self.label(value), (x0 + cell_w / 2, y0 + cell_h / 2), text))?;
+                let dagger = if Self::marked(&self.daggered, r, c) { " †" } else { "" };
+                let at = (x0 + cell_w / 2, y0 + cell_h / 2);
+                root.draw(&Text::new(format!("{}{dagger}", self.label(value)), at, text))?;
             }
         }
         for (r, name) in self.rows.iter().enumerate() {
@@ -109,7 +141,29 @@ impl HeatMap {
         let bottom = (left + n_cols * cell_w / 2, top + n_rows * cell_h + 50);
         root.draw(&Text::new(self.column_axis.clone(), bottom, axis.pos(Pos::new(HPos::Center, VPos::Top))))?;
         root.draw(&Text::new(self.row_axis.clone(), (20, top - 30), axis.clone()))?;
+        self.draw_mark_legend(root, 30, top + n_rows * cell_h + 92)?;
         self.draw_legend(root, left + n_cols * cell_w + 30, top, n_rows * cell_h)
+    }
+
+    /// The marks' meanings, one line each from (`x`, `y`) down, a red frame's with a sample.
+    fn draw_mark_legend<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, plotters::coord::Shift>,
+        x: i32,
+        y: i32,
+    ) -> Result<(), PlotError> {
+        let style = TextStyle::from(("sans-serif", 16).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+        for (k, (framed, line)) in self.mark_legend().into_iter().enumerate() {
+            let y = y + k as i32 * 22;
+            if framed {
+                let sample = ShapeStyle::from(FRAME).stroke_width(3);
+                root.draw(&Rectangle::new([(x, y - 8), (x + 22, y + 8)], sample))?;
+            } else {
+                root.draw(&Text::new("†", (x + 7, y), style.clone()))?;
+            }
+            root.draw(&Text::new(line, (x + 32, y), style.clone()))?;
+        }
+        Ok(())
     }
 
     /// The colour scale beside the grid, with its ends and decades labelled.
@@ -156,9 +210,15 @@ mod tests {
             values: vec![],
             unit: "mm".into(),
             scale: (0.1, 1000.0),
-            limit: Some(5.0),
+            framed: vec![vec![false, true]],
+            framed_means: "misses the targets".into(),
+            daggered: vec![],
+            dagger_means: "stopped".into(),
             missing: "diverged".into(),
         };
+        assert!(HeatMap::marked(&map.framed, 0, 1) && !HeatMap::marked(&map.framed, 0, 0));
+        assert!(!HeatMap::marked(&map.framed, 3, 3) && !HeatMap::marked(&map.daggered, 0, 1));
+        assert_eq!(map.mark_legend(), vec![(true, "misses the targets".to_owned())]);
         assert!((map.position(1.0) - 0.25).abs() < 1e-12);
         assert!((map.position(1000.0) - 1.0).abs() < 1e-12);
         assert_eq!(ramp(-3.0), RGBColor(68, 1, 84));
