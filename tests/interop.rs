@@ -6,7 +6,7 @@
 //! parameter calls (what MAVProxy's `param fetch` does), each against a fresh SITL process in
 //! real time; pymavlink as a ground station (`tests/interop/pymavlink_gcs.py`) watches a
 //! lockstep `fly --sitl --gcs`; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
-//! pandas and polars.
+//! pandas and polars, and the crash copy of a killed simulation with pandas, pyarrow and polars.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
 //! so and passes on a developer machine; with `CI` set (as `.ci/run` does, after installing
@@ -19,6 +19,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
 /// Whether `python3 -c "import MODULES"` works; without, a skip message naming `install`
 /// (a failure under `CI`).
@@ -101,6 +102,57 @@ fn pandas_and_polars_read_the_parquet_trace() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
     assert!(stdout.contains("rows 3000, columns 40") && stdout.contains("trace_parquet: ok"), "{stdout}");
+}
+
+/// `simulate` killed (SIGKILL) once its crash copy has closed two parts: `report` reads the
+/// trace from them and says so, and pandas, pyarrow.dataset and polars read the same rows
+/// from `trace.parts/` (docs/TRACE.md).
+#[test]
+fn a_killed_simulations_trace_is_read_by_report_pandas_pyarrow_and_polars() {
+    let root = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "interop-killed");
+    let out = root.join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_formation"))
+        .args(["simulate", "config/paper.toml", "--duration", "3000", "--out"])
+        .arg(&out)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("formation runs");
+    let second_part = out.join("trace.parts").join("part-000001.parquet");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !second_part.exists() {
+        assert!(Instant::now() < deadline, "no second part after 60 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().expect("killed");
+    let _ = child.wait();
+    let report = Command::new(env!("CARGO_BIN_EXE_formation")).arg("report").arg(&out).output().expect("report runs");
+    let stderr = String::from_utf8_lossy(&report.stderr);
+    assert!(report.status.success(), "{stderr}");
+    let line = stderr.lines().find(|l| l.contains("recovered from a crash, ")).unwrap_or_else(|| panic!("{stderr}"));
+    let rows: usize =
+        line.split("recovered from a crash, ").nth(1).and_then(|r| r.split(' ').next()).unwrap().parse().unwrap();
+    // Parts end at a step: whole steps of the three vehicles.
+    assert!(rows > 0 && rows % 3 == 0, "{line}");
+    let markdown = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(markdown.contains("killed before the end"), "{markdown}");
+    if !python_has("pandas, pyarrow, polars", "pip install pandas pyarrow polars") {
+        return;
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
+    let output = Command::new("python3")
+        .args(["tests/interop/trace_parquet.py", "--parts"])
+        .arg(out.join("trace.parts"))
+        .arg(rows.to_string())
+        .arg(summary["run_id"].as_str().expect("a run id"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains(&format!("rows {rows}")) && stdout.contains("trace_parquet: ok"), "{stdout}");
 }
 
 #[test]
