@@ -67,6 +67,11 @@ pub struct VehicleLinkReport {
     pub vehicle_time_at_start_us: Option<u64>,
     /// Age of the newest data at the last tick, s.
     pub last_age_s: Option<f64>,
+    /// Where the daemon believes the vehicle is: its newest telemetry's position, ground ENU,
+    /// m, and that sample's time on the vehicle's clock, µs.
+    pub believed_position_m: Option<[f64; 3]>,
+    /// See `believed_position_m`.
+    pub believed_at_us: Option<u64>,
     /// The loop delay `discrete-gsmc` predicts over: from a sample to the instant a command
     /// answering it acts, less the companion's holding of the sample, ms (median of the last
     /// measurements).
@@ -97,6 +102,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
             .enumerate()
             .map(|(i, link)| {
                 let state = link.state();
+                let believed = state.telemetry().map(|t| t.sample);
                 VehicleLinkReport {
                     vehicle: link.vehicle_id(),
                     local_address: link.local_address().to_string(),
@@ -105,6 +111,8 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
                     counters: state.counters.clone(),
                     vehicle_time_at_start_us: status.vehicle_time_at_start_us.get(i).copied().flatten(),
                     last_age_s: status.ages_s.get(i).copied().flatten(),
+                    believed_position_m: believed.map(|s| s.state.position_m.into()),
+                    believed_at_us: believed.map(|s| s.time_us),
                     delay_estimate_ms: state.delay.estimate_us().map(|us| us as f64 * 1e-3),
                     delay_source: state.delay.source(),
                     delay_measurements: state.delay.measurements(),

@@ -13,7 +13,9 @@
 //! - [`px4`]: the handshake's refusals, and the PX4 route against the SITL as stock PX4;
 //! - [`real_link`]: `discrete-gsmc` over a slow, delayed, lossy link, in lockstep;
 //! - [`signing`]: MAVLink 2 signing: a signed lockstep flight against an unsigned one and
-//!   against injected copies of its frames; provisioning keys.
+//!   against injected copies of its frames; provisioning keys;
+//! - [`spoofing`]: a forged, future-stamped second stream from vehicle 1's address: the
+//!   alarm, `safety.on_spoofing`, and nothing at all under signing.
 //!
 //! The tests of one binary run on parallel threads, but these take turns: every test holds
 //! [`common::alone`] for its whole length (and [`common::fly`] refuses to fly without it).
@@ -37,3 +39,4 @@ mod realtime;
 mod recording;
 mod safety;
 mod signing;
+mod spoofing;

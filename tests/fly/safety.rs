@@ -1,7 +1,9 @@
 //! Telemetry that cannot steer silently: false ODOMETRY from the vehicle's own address (the
 //! built-in SITL's scripted forgery, as an attacker who forges the source address sends it) is
-//! refused by the innovation gate and counted; the flight stays as good as a clean one. And
-//! a vehicle that breaks a safety bound never leaves a flight "completed".
+//! refused by the innovation gate and counted, and its own sequence numbers raise the spoofing
+//! alarm (flown on here, `safety.on_spoofing = "warn"`, to see the gate alone hold); the flight
+//! stays as good as a clean one. And a vehicle that breaks a safety bound never leaves a flight
+//! "completed".
 
 use formation::daemon::FlyOutcome;
 use formation::sitl_cmd::SitlOptions;
@@ -12,7 +14,8 @@ use crate::common;
 #[test]
 fn forged_telemetry_two_metres_off_is_refused_by_the_gate_and_counted() {
     let _alone = common::alone();
-    let mission = common::mission("paper.toml");
+    let mut mission = common::mission("paper.toml");
+    mission.safety.on_spoofing = formation::mission::OnSpoofing::Warn;
     let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
     let clean = common::fly(&mission, sitl.clone(), |o| o.rate_hz = 250.0, |_| {}, "forged-clean");
     let forged_sitl = SitlOptions {
@@ -25,7 +28,12 @@ fn forged_telemetry_two_metres_off_is_refused_by_the_gate_and_counted() {
         ..sitl
     };
     let forged = common::fly(&mission, forged_sitl, |o| o.rate_hz = 250.0, |_| {}, "forged");
-    assert!(matches!(forged.report.outcome, FlyOutcome::Completed { .. }), "{}", forged.report.outcome);
+    let outcome = &forged.report.outcome;
+    let FlyOutcome::Completed { losses, .. } = outcome else { panic!("{outcome}") };
+    assert_eq!(outcome.exit_code(), 0, "{outcome}");
+    assert!(losses.len() == 1 && losses[0].is_spoofing() && losses[0].vehicle == 1, "{losses:?}");
+    assert!(forged.report.links.vehicles[0].spoofing.is_some() && forged.report.links.vehicles[1].spoofing.is_none());
+    assert!(clean.report.links.vehicles.iter().all(|v| v.spoofing.is_none()));
     let shape = |f: &common::Flown| f.report.summary.as_ref().unwrap().shape_error_max_m.unwrap();
     let (clean_m, forged_m) = (shape(&clean), shape(&forged));
     assert!(forged_m <= 2.0 * clean_m, "shape error {forged_m} m forged, {clean_m} m clean");
