@@ -363,19 +363,19 @@ pub struct ListenArgs {
 pub struct StudyArgs {
     /// Mission file (TOML).
     pub mission: PathBuf,
-    /// Laws compared (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values = ["gsmc", "discrete-gsmc"], value_parser = named(guidance_help))]
+    /// Laws compared, comma-separated [default: gsmc,discrete-gsmc].
+    #[arg(long, value_delimiter = ',', default_values = ["gsmc", "discrete-gsmc"], hide_default_value = true, value_parser = named(guidance_help))]
     pub guidance: Vec<GuidanceMode>,
-    /// Guidance rates, Hz (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = [1000.0, 500.0, 250.0, 100.0, 50.0])]
+    /// Guidance rates, Hz, comma-separated [default: 1000,500,250,100,50].
+    #[arg(long, value_delimiter = ',', default_values_t = [1000.0, 500.0, 250.0, 100.0, 50.0], hide_default_value = true)]
     pub rates_hz: Vec<f64>,
-    /// One-way latencies, ms, each direction (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.0, 2.5, 5.0, 10.0])]
+    /// One-way latencies, ms, each direction, comma-separated [default: 0,1,2.5,5,10].
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.0, 2.5, 5.0, 10.0], hide_default_value = true)]
     pub latencies_ms: Vec<f64>,
-    /// Latency jitters, ms (comma-separated).
+    /// Latency jitters, ms, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = [0.0])]
     pub jitter_ms: Vec<f64>,
-    /// Loss probabilities, 0..1 (comma-separated).
+    /// Loss probabilities, 0..1, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = [0.0])]
     pub loss: Vec<f64>,
     /// Seed of the link faults.
@@ -444,4 +444,8 @@ pub struct SitlArgs {
     /// with it [default: the mission's signing key files, if any].
     #[arg(long, value_name = "FILE")]
     pub signing_key: Option<PathBuf>,
+    /// A PX4 parameter set on every vehicle at boot, NAME=VALUE, as PX4's `param set` (with
+    /// --autopilot px4; repeatable), e.g. COM_OBL_RC_ACT=5 for Hold on offboard loss.
+    #[arg(long = "px4-param", value_name = "NAME=VALUE")]
+    pub px4_params: Vec<String>,
 }
