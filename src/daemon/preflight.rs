@@ -385,6 +385,28 @@ mod tests {
         );
     }
 
+    /// A 1 % reordered link, nothing lost: the preflight sees no loss (the late frames fill
+    /// their gaps), where reading a late frame as 255 lost ones refused it for 45-70 %.
+    #[test]
+    fn a_reordered_link_is_not_refused_for_loss() {
+        let bounds = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 200.0);
+        let mut sequence = SequenceTracker::default();
+        for k in 0..2000u16 {
+            // Every hundredth frame arrives three frames late.
+            let n = match k % 100 {
+                50 => k + 1,
+                51 => k + 1,
+                52 => k + 1,
+                53 => k - 3,
+                _ => k,
+            };
+            sequence.record((n & 0xFF) as u8, n);
+        }
+        let figures = LinkFigures { sequence: sequence.counts(), ..figures(&[1.0], &[]) };
+        assert_eq!((figures.sequence.lost, figures.sequence.late), (0, 20));
+        assert!(check_links(&[figures], &bounds).is_empty());
+    }
+
     #[test]
     fn loss_silence_and_no_timesync_are_refused() {
         let bounds = LinkBounds::new(&mission(), GuidanceMode::DiscreteGsmc, 100.0);

@@ -18,7 +18,8 @@ const RUN_STEP: u8 = 2;
 const RESYNC_RUN: u32 = 8;
 /// A run this long with frames of the main stream between: two senders number frames on one
 /// link. A reordered link makes such runs only when that many neighbouring frames are each
-/// delayed past later ones (1 % reorder: one run in about 10^20 frames).
+/// delayed past later ones (at 1 % reorder, a late frame starts one with a probability of
+/// about 0.02^11, 2·10^-19).
 const SECOND_STREAM_RUN: u32 = 12;
 /// A late frame this many numbers or more behind the newest is implausible for one sender: a
 /// datagram delayed past 64 later ones (50 ms at the 1.3 kHz of a 1 kHz ODOMETRY stream and
