@@ -1,7 +1,8 @@
 //! The flight recorder: a thread that turns the control loop's ticks into trace rows (the
 //! `simulate` schema without the wrench, [`crate::record`]) and the run metrics, and rewrites
 //! `summary.json` every second, so the control thread never encodes a row or touches a file
-//! and a killed daemon still leaves a summary at most a second old.
+//! and a killed daemon still leaves a summary at most a second old (and a Parquet trace
+//! readable up to its last part, `docs/TRACE.md`).
 //!
 //! A trace that fails to write (a full disk, a file-size limit) is reported when it happens
 //! and closed as far as it can be; the recorder goes on with the metrics and the summary. On
@@ -27,7 +28,8 @@ use crate::shaper::Reference;
 use crate::summary::Summary;
 use crate::sync::lock;
 
-/// How often the trace is flushed and `summary.json` rewritten.
+/// How often the trace is flushed (a CSV trace's rows reach the file; a Parquet trace's crash
+/// copy closes a part when [`crate::record::PART_PERIOD`] has passed) and `summary.json` rewritten.
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 
 /// How often the thread takes what the control loop queued. It polls rather than blocking on
@@ -36,7 +38,8 @@ pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
 /// What a trace that could not be closed holds, for the recording's problems.
-const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, a CSV trace keeps its whole rows";
+const UNCLOSED: &str = "a Parquet trace then has no footer, its rows are in the parts of its crash copy \
+     (trace.parts/, as after a kill); a CSV trace keeps its whole rows";
 
 /// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]
