@@ -685,7 +685,7 @@ impl Flight {
                 };
                 tracing::warn!(
                     vehicle = event.vehicle,
-                    t_s = event.detected_at_s,
+                    t_s = %log_time(event.detected_at_s),
                     "vehicle lost: {} ({reaction})",
                     event.reason
                 );
@@ -716,7 +716,7 @@ impl Flight {
             OnSpoofing::HoldAll => "every vehicle to HOLD (safety.on_spoofing = \"hold-all\")",
             OnSpoofing::Warn => "flying on (safety.on_spoofing = \"warn\")",
         };
-        tracing::error!(vehicle = event.vehicle, t_s = event.detected_at_s, "{} ({reaction})", event.reason);
+        tracing::error!(vehicle = event.vehicle, t_s = %log_time(event.detected_at_s), "{} ({reaction})", event.reason);
         self.announce(
             MavSeverity::MAV_SEVERITY_ALERT,
             format!("t = {:.2} s: {} ({reaction})", event.detected_at_s, event.reason),
@@ -850,7 +850,7 @@ impl Flight {
                 })
                 .collect();
             if flying.is_empty() {
-                tracing::info!(after_s = clock_s - (end_s - allowed_s), "every vehicle landed and disarmed");
+                tracing::info!(after_s = %log_time(clock_s - (end_s - allowed_s)), "every vehicle landed and disarmed");
                 self.announce(MavSeverity::MAV_SEVERITY_INFO, "land: every vehicle landed and disarmed");
                 return Ok(());
             }
@@ -890,6 +890,12 @@ fn signing_drops(dropped: &crate::link::signing::SigningDrops) -> String {
     ];
     let each: Vec<String> = reasons.iter().filter(|(n, _)| *n > 0).map(|(n, reason)| format!("{n} {reason}")).collect();
     each.join(" and ")
+}
+
+/// A time in seconds for a log field, to the millisecond (a mission time is a whole number
+/// of control periods, which `f64` prints as `7.9799999999999995`).
+fn log_time(t_s: f64) -> String {
+    format!("{t_s:.3}")
 }
 
 /// Discovery's line of the second: the vehicles found and the ones `missing`, after `elapsed`.
