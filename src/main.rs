@@ -696,6 +696,7 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         script: parse_faults(&args.faults)?,
         signing_key: args.signing_key.clone(),
         firmware: formation::sitl_cmd::firmware_for(&mission),
+        px4_params: args.px4_params.clone(),
     };
     let mut config = formation::sitl_cmd::world_config(&mission, &options, None)?;
     if let Some(rate) = args.telemetry_hz {

@@ -61,6 +61,10 @@ pub struct SitlOptions {
     pub signing_key: Option<PathBuf>,
     /// The vehicles' firmware: this project's, or stock PX4's Offboard behaviour.
     pub firmware: Firmware,
+    /// PX4 parameters every vehicle boots with, each `NAME=VALUE` (`COM_OBL_RC_ACT=5`), as
+    /// PX4's `param set`; only with [`Firmware::Px4`]. The operator's, never the companion's:
+    /// a safety parameter is not changed behind the operator's back.
+    pub px4_params: Vec<String>,
 }
 
 impl SitlOptions {
@@ -76,6 +80,7 @@ impl SitlOptions {
             script: Vec::new(),
             signing_key: None,
             firmware: Firmware::Formation,
+            px4_params: Vec::new(),
         }
     }
 
@@ -108,6 +113,9 @@ pub enum SitlConfigError {
     /// A signing key file could not be used.
     #[error(transparent)]
     Signing(#[from] KeyFileError),
+    /// A PX4 parameter setting without `=`.
+    #[error("--px4-param {0:?}: expected NAME=VALUE, e.g. COM_OBL_RC_ACT=5")]
+    Px4Param(String),
     /// Ports beyond 65535.
     #[error("port base {base} + {vehicles} vehicles exceeds port 65535")]
     Ports {
@@ -161,6 +169,14 @@ pub fn world_config(
     config.link_faults = options.link_faults;
     config.origin = mission.origin;
     config.firmware = options.firmware;
+    config.px4_params = options
+        .px4_params
+        .iter()
+        .map(|setting| match setting.split_once('=') {
+            Some((id, value)) => Ok((id.trim().to_owned(), value.trim().to_owned())),
+            None => Err(SitlConfigError::Px4Param(setting.clone())),
+        })
+        .collect::<Result<_, _>>()?;
     // The mission's fault script first, then the command line's.
     config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
     config.signing_keys = signing_keys(mission, options)?;

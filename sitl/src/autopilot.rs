@@ -22,6 +22,8 @@ pub const PX4_MAIN_MODE_OFFBOARD: u8 = 6;
 pub const PX4_SUB_MODE_AUTO_LOITER: u8 = 3;
 /// PX4 AUTO sub mode LAND.
 pub const PX4_SUB_MODE_AUTO_LAND: u8 = 6;
+/// PX4 AUTO sub mode RTL.
+pub const PX4_SUB_MODE_AUTO_RTL: u8 = 5;
 
 /// The flight modes this vehicle has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -33,6 +35,9 @@ pub enum FlightMode {
     Offboard,
     /// Descend level at the landing speed and disarm on touchdown (PX4 AUTO.LAND).
     Land,
+    /// Climb to the return altitude, fly home, land there (PX4 AUTO.RTL,
+    /// [`crate::hold::ReturnPath`]).
+    Return,
 }
 
 impl FlightMode {
@@ -48,6 +53,7 @@ impl FlightMode {
             FlightMode::Hold => (PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER),
             FlightMode::Offboard => (PX4_MAIN_MODE_OFFBOARD, 0),
             FlightMode::Land => (PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND),
+            FlightMode::Return => (PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_RTL),
         }
     }
 
@@ -58,6 +64,7 @@ impl FlightMode {
             (PX4_MAIN_MODE_OFFBOARD, _) => Some(FlightMode::Offboard),
             (PX4_MAIN_MODE_AUTO, Some(PX4_SUB_MODE_AUTO_LOITER)) => Some(FlightMode::Hold),
             (PX4_MAIN_MODE_AUTO, Some(PX4_SUB_MODE_AUTO_LAND)) => Some(FlightMode::Land),
+            (PX4_MAIN_MODE_AUTO, Some(PX4_SUB_MODE_AUTO_RTL)) => Some(FlightMode::Return),
             _ => None,
         }
     }
@@ -72,6 +79,52 @@ pub enum VehicleStatus {
     Active,
     /// In failsafe (offboard loss) until a mode is accepted or the vehicle disarms.
     Critical,
+    /// Flight terminated (PX4's `COM_OBL_RC_ACT` 6): rotors off, for good.
+    Terminated,
+}
+
+/// What the offboard-loss failsafe does, by PX4's `COM_OBL_RC_ACT`
+/// (`Failsafe::fromOffboardLossActParam` and `Failsafe::checkModeFallback`, failsafe.cpp).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OffboardLossAction {
+    /// Return to launch.
+    Return,
+    /// Land where it is.
+    Land,
+    /// Hold (AUTO.LOITER).
+    Hold,
+    /// Flight termination: rotors off, never cleared.
+    Terminate,
+    /// Disarm at once, in the air too.
+    Disarm,
+}
+
+impl OffboardLossAction {
+    /// The action of a `COM_OBL_RC_ACT` value. 0 Position, 1 Altitude and 2 Stabilized are
+    /// manual modes: without manual control (this vehicle has no RC) they cannot run, and
+    /// `checkModeFallback`'s chain ends in RTL; 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.
+    /// Any other value is the `default:` of `fromOffboardLossActParam`, Position, so RTL too
+    /// (PX4's PARAM_SET does not check `@min`/`@max`).
+    pub fn from_px4(value: i32) -> OffboardLossAction {
+        match value {
+            4 => OffboardLossAction::Land,
+            5 => OffboardLossAction::Hold,
+            6 => OffboardLossAction::Terminate,
+            7 => OffboardLossAction::Disarm,
+            _ => OffboardLossAction::Return,
+        }
+    }
+
+    /// As a STATUSTEXT names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            OffboardLossAction::Return => "returning to launch",
+            OffboardLossAction::Land => "landing",
+            OffboardLossAction::Hold => "holding position",
+            OffboardLossAction::Terminate => "flight terminated",
+            OffboardLossAction::Disarm => "disarmed",
+        }
+    }
 }
 
 /// Tunables of the state machine.
@@ -89,6 +142,9 @@ pub struct AutopilotConfig {
     pub braking_mps2: f64,
     /// The firmware: which setpoints it takes, how it flies them, its parameters.
     pub firmware: Firmware,
+    /// What the offboard-loss failsafe does (PX4 `COM_OBL_RC_ACT`; this project's firmware
+    /// always holds).
+    pub offboard_loss_action: OffboardLossAction,
 }
 
 impl Default for AutopilotConfig {
@@ -99,6 +155,7 @@ impl Default for AutopilotConfig {
             land_speed_mps: 0.5,
             braking_mps2: BRAKING_MPS2,
             firmware: Firmware::Formation,
+            offboard_loss_action: OffboardLossAction::Hold,
         }
     }
 }
@@ -176,6 +233,16 @@ pub enum Refusal {
     /// Arming in Land is refused (PX4 arms in Hold or Offboard).
     #[error("Arming refused: in Land, select Hold or Offboard first")]
     ArmInLand,
+    /// Arming in Return is refused, as in Land.
+    #[error("Arming refused: in Return, select Hold or Offboard first")]
+    ArmInReturn,
+    /// Return makes no sense disarmed.
+    #[error("Return refused: not armed")]
+    ReturnNotArmed,
+    /// After a flight termination nothing but a disarm is accepted (PX4: "Terminate never
+    /// clears", `FailsafeBase::getSelectedAction`).
+    #[error("Refused: flight terminated, restart the vehicle")]
+    Terminated,
 }
 
 /// Where a target the vehicle flies comes from, and the vehicle time (µs) of the physics step
@@ -218,7 +285,8 @@ pub struct InEffect {
 /// Something the state machine did on its own, for logs and STATUSTEXT.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AutopilotEvent {
-    /// No setpoint for the loss timeout: switched to Hold (critical when armed).
+    /// No setpoint for the loss timeout: the failsafe action
+    /// ([`AutopilotConfig::offboard_loss_action`]; critical when armed).
     OffboardLost,
     /// Touched down in Land and disarmed.
     LandedAndDisarmed,
@@ -264,6 +332,13 @@ pub struct Autopilot {
     /// The hold of HOLD, or the landing of LAND.
     hold: HoldReference,
     offboard_entry: Target,
+    /// Where the vehicle was spawned: RTL's destination.
+    home_m: Vector3<f64>,
+    /// The offboard-loss failsafe put the vehicle in its mode; the user's mode is still
+    /// Offboard (PX4's `user_intended_mode`).
+    failsafe_fallback: bool,
+    /// Flight terminated: rotors off until the vehicle is restarted.
+    terminated: bool,
 }
 
 /// How much later than its period a setpoint may come before the stream counts as stale: the
@@ -300,6 +375,9 @@ impl Autopilot {
             flown_since_us: 0,
             hold: HoldReference::hold(0, body, mrp_principal(&body.attitude), config.braking_mps2),
             offboard_entry: Target::of(body),
+            home_m: body.position_m,
+            failsafe_fallback: false,
+            terminated: false,
         }
     }
 
@@ -313,6 +391,11 @@ impl Autopilot {
     pub fn set_offboard_loss_timeout_s(&mut self, timeout_s: f64) {
         self.config.offboard_loss_timeout_s = timeout_s;
         self.loss_timeout_us = seconds_to_us(timeout_s);
+    }
+
+    /// A new offboard-loss action (PARAM_SET of `COM_OBL_RC_ACT`), for the next loss.
+    pub fn set_offboard_loss_action(&mut self, action: OffboardLossAction) {
+        self.config.offboard_loss_action = action;
     }
 
     /// True while armed.
@@ -332,7 +415,9 @@ impl Autopilot {
 
     /// The heartbeat's status.
     pub fn status(&self) -> VehicleStatus {
-        if self.critical {
+        if self.terminated {
+            VehicleStatus::Terminated
+        } else if self.critical {
             VehicleStatus::Critical
         } else if self.armed {
             VehicleStatus::Active
@@ -399,6 +484,15 @@ impl Autopilot {
         if self.stale_hold.take().is_some() {
             self.flown_since_us = now_us;
         }
+        if self.failsafe_fallback && self.armed {
+            // PX4's mode fallback is cleared `WhenConditionClears` (the default of
+            // `ActionOptions`, failsafe.cpp `checkModeFallback`): the first setpoint ends
+            // `offboard_control_signal_lost`, and the user's mode, Offboard, flies again.
+            self.failsafe_fallback = false;
+            self.critical = false;
+            self.mode = FlightMode::Offboard;
+            self.flown_since_us = now_us;
+        }
     }
 
     /// How long the stream may pause before the vehicle stops flying its last setpoint and
@@ -461,8 +555,12 @@ impl Autopilot {
             if self.armed {
                 return Outcome::Accepted;
             }
+            if self.terminated {
+                return Outcome::TemporarilyRejected(Refusal::Terminated);
+            }
             match self.mode {
                 FlightMode::Land => return Outcome::TemporarilyRejected(Refusal::ArmInLand),
+                FlightMode::Return => return Outcome::TemporarilyRejected(Refusal::ArmInReturn),
                 FlightMode::Offboard if !self.stream_alive(now_us) && !force => {
                     return Outcome::TemporarilyRejected(Refusal::ArmWithoutStream)
                 }
@@ -487,7 +585,8 @@ impl Autopilot {
     fn disarm(&mut self, now_us: u64, body: &RigidBodyState) {
         self.armed = false;
         self.critical = false;
-        if self.mode == FlightMode::Land {
+        self.failsafe_fallback = false;
+        if matches!(self.mode, FlightMode::Land | FlightMode::Return) {
             // Ready to arm again: PX4 refuses arming in Land, MAVSDK only switches away from
             // Mission / RTL before arming.
             self.enter_hold(now_us, body);
@@ -508,8 +607,12 @@ impl Autopilot {
     /// MAV_CMD_DO_SET_MODE with a mode this vehicle has. Selecting the current mode again
     /// changes nothing but clears the failsafe (so a retransmission is harmless).
     pub fn set_mode(&mut self, mode: FlightMode, now_us: u64, body: &RigidBodyState, landed: bool) -> Outcome {
+        if self.terminated {
+            return Outcome::TemporarilyRejected(Refusal::Terminated);
+        }
         if mode == self.mode {
             self.critical = false;
+            self.failsafe_fallback = false;
             return Outcome::Accepted;
         }
         match mode {
@@ -533,34 +636,89 @@ impl Autopilot {
                 if !self.armed {
                     return Outcome::TemporarilyRejected(Refusal::NotArmed);
                 }
-                self.mode = FlightMode::Land;
-                let level = level_mrp(yaw_of(&body.attitude));
-                let (braking, descent) = (self.config.braking_mps2, self.config.land_speed_mps);
-                self.hold = HoldReference::landing(now_us, body, level, braking, descent);
-                if landed {
-                    self.disarm(now_us, body);
+                self.begin_landing(now_us, body, landed);
+            }
+            FlightMode::Return => {
+                if !self.armed {
+                    return Outcome::TemporarilyRejected(Refusal::ReturnNotArmed);
                 }
+                self.begin_return(now_us, body, landed);
             }
         }
         self.critical = false;
+        self.failsafe_fallback = false;
         Outcome::Accepted
+    }
+
+    /// LAND from `body`: level, braking, descending at the landing speed.
+    fn begin_landing(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) {
+        self.mode = FlightMode::Land;
+        let level = level_mrp(yaw_of(&body.attitude));
+        let (braking, descent) = (self.config.braking_mps2, self.config.land_speed_mps);
+        self.hold = HoldReference::landing(now_us, body, level, braking, descent);
+        if landed {
+            self.disarm(now_us, body);
+        }
+    }
+
+    /// RTL from `body` to where the vehicle was spawned; on the ground it disarms instead
+    /// (PX4's RTL does not take off: "don't go into RTL if landed").
+    fn begin_return(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) {
+        self.mode = FlightMode::Return;
+        let level = level_mrp(yaw_of(&body.attitude));
+        let (braking, descent) = (self.config.braking_mps2, self.config.land_speed_mps);
+        self.hold = HoldReference::returning(now_us, body, level, braking, descent, self.home_m);
+        if landed {
+            self.disarm(now_us, body);
+        }
+    }
+
+    /// The offboard-loss failsafe of an armed vehicle: this project's firmware holds; the
+    /// `px4` firmware does what `COM_OBL_RC_ACT` says, as a mode fallback that the stream's
+    /// return clears.
+    fn offboard_lost(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) {
+        let action = match self.config.firmware {
+            Firmware::Formation => OffboardLossAction::Hold,
+            Firmware::Px4 => self.config.offboard_loss_action,
+        };
+        match action {
+            OffboardLossAction::Hold => self.enter_hold(now_us, body),
+            OffboardLossAction::Land => self.begin_landing(now_us, body, landed),
+            OffboardLossAction::Return => self.begin_return(now_us, body, landed),
+            OffboardLossAction::Terminate => self.terminated = true,
+            OffboardLossAction::Disarm => {
+                self.disarm(now_us, body);
+                self.enter_hold(now_us, body);
+                return;
+            }
+        }
+        self.critical = self.armed;
+        self.failsafe_fallback =
+            self.armed && self.config.firmware == Firmware::Px4 && action != OffboardLossAction::Terminate;
     }
 
     /// Advances the automatic transitions to `now_us`: stale stream, offboard loss and
     /// touchdown.
     pub fn update(&mut self, now_us: u64, body: &RigidBodyState, landed: bool) -> Option<AutopilotEvent> {
-        let stale = self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
+        // Stock PX4 flies the last setpoint until COM_OF_LOSS_T (`OffboardChecks` declares the
+        // signal lost only then): the stale-stream hold is this project's firmware's rule.
+        let stale = self.config.firmware == Firmware::Formation
+            && self.last_setpoint_us.is_some_and(|last| now_us.saturating_sub(last) > self.stale_after_us());
         if self.mode == FlightMode::Offboard && self.armed && stale && self.stale_hold.is_none() {
             self.stale_hold = Some(self.hold_of(now_us, body));
         }
         match self.mode {
             FlightMode::Offboard if !self.stream_alive(now_us) => {
-                self.enter_hold(now_us, body);
-                // A disarmed vehicle losing its stream is not in danger: no failsafe status.
-                self.critical = self.armed;
+                if self.armed {
+                    self.offboard_lost(now_us, body, landed);
+                } else {
+                    // A disarmed vehicle losing its stream is not in danger: no failsafe status.
+                    self.enter_hold(now_us, body);
+                    self.critical = false;
+                }
                 Some(AutopilotEvent::OffboardLost)
             }
-            FlightMode::Land if self.armed && landed && now_us > self.hold.since_us => {
+            FlightMode::Land | FlightMode::Return if self.armed && landed && now_us > self.hold.since_us => {
                 self.disarm(now_us, body);
                 Some(AutopilotEvent::LandedAndDisarmed)
             }
@@ -571,7 +729,7 @@ impl Autopilot {
     /// Where the targets flown now come from and since when; `None` while disarmed. Mirrors
     /// [`Autopilot::control`].
     pub fn in_effect(&self, now_us: u64) -> Option<InEffect> {
-        if !self.armed {
+        if !self.armed || self.terminated {
             return None;
         }
         let hold = match (self.mode, self.stale_hold) {
@@ -600,11 +758,11 @@ impl Autopilot {
 
     /// What flies the vehicle now, and towards what.
     pub fn control(&self, now_us: u64) -> Control {
-        if !self.armed {
+        if !self.armed || self.terminated {
             return Control::Idle;
         }
         match self.mode {
-            FlightMode::Hold | FlightMode::Land => Control::Hold(self.hold),
+            FlightMode::Hold | FlightMode::Land | FlightMode::Return => Control::Hold(self.hold),
             FlightMode::Offboard if self.stale_hold.is_some() => Control::Hold(self.stale_hold.unwrap_or(self.hold)),
             FlightMode::Offboard => {
                 let position_m = self.position.map_or(self.offboard_entry.position_m, |p| p.position_m);
@@ -808,6 +966,90 @@ mod tests {
         // The offboard loss still comes at the loss timeout.
         assert_eq!(ap.update(2_231_000, &flying, false), Some(AutopilotEvent::OffboardLost));
         assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    /// A PX4 vehicle in Offboard on a 1 kHz position + attitude stream until 1.2 s, flying.
+    fn px4_in_offboard(action: OffboardLossAction) -> (Autopilot, RigidBodyState) {
+        let config = AutopilotConfig { firmware: Firmware::Px4, offboard_loss_action: action, ..Default::default() };
+        let body = ground();
+        let mut ap = Autopilot::new(config, &body);
+        for k in 0..=1_200u64 {
+            let t = k * 1_000;
+            ap.accept_position_setpoint(t, position((t / 1000) as u32), &body);
+            ap.accept_attitude_setpoint(t, AttitudeSetpoint { mrp: Vector3::x(), time_boot_ms: (t / 1000) as u32 });
+        }
+        assert_eq!(ap.arm_disarm(true, false, 1_200_000, &body, true), Outcome::Accepted);
+        assert_eq!(ap.set_mode(FlightMode::Offboard, 1_200_000, &body, true), Outcome::Accepted);
+        (ap, RigidBodyState::at_rest(Vector3::new(30.0, 0.0, 4.0), UnitQuaternion::identity()))
+    }
+
+    #[test]
+    fn px4_flies_a_paused_streams_last_setpoint_until_the_loss_timeout() {
+        let (mut ap, flying) = px4_in_offboard(OffboardLossAction::Hold);
+        let last = Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: Vector3::x() };
+        for t in [1_207_000, 1_500_000, 2_200_000] {
+            assert_eq!(ap.update(t, &flying, false), None);
+            assert!(!ap.holding_stale_stream());
+            assert_eq!(ap.control(t), last, "at {t} µs");
+        }
+        assert_eq!(ap.update(2_200_001, &flying, false), Some(AutopilotEvent::OffboardLost));
+        assert_eq!(ap.mode(), FlightMode::Hold);
+        assert_eq!(ap.control(2_300_000), held(2_200_001, flying.position_m));
+    }
+
+    #[test]
+    fn com_obl_rc_act_chooses_px4s_action() {
+        let actions: Vec<_> = (-1..=8).map(OffboardLossAction::from_px4).collect();
+        use OffboardLossAction::*;
+        assert_eq!(actions, [Return, Return, Return, Return, Return, Land, Hold, Terminate, Disarm, Return]);
+        let lost = |action| {
+            let (mut ap, flying) = px4_in_offboard(action);
+            assert_eq!(ap.update(2_200_001, &flying, false), Some(AutopilotEvent::OffboardLost));
+            (ap, flying)
+        };
+        let (ap, _) = lost(Return);
+        assert_eq!((ap.mode(), ap.status()), (FlightMode::Return, VehicleStatus::Critical));
+        let Control::Hold(reference) = ap.control(2_300_000) else { panic!("RTL flies the hold controller") };
+        assert_eq!(reference.return_path.map(|p| (p.home_m, p.altitude_m)), Some((ground().position_m, 60.0)));
+        let (ap, _) = lost(Land);
+        assert_eq!(ap.mode(), FlightMode::Land);
+        let (ap, _) = lost(Disarm);
+        assert!(!ap.armed());
+        assert_eq!((ap.mode(), ap.status()), (FlightMode::Hold, VehicleStatus::Standby));
+        let (mut ap, flying) = lost(Terminate);
+        assert_eq!((ap.armed(), ap.status(), ap.control(2_300_000)), (true, VehicleStatus::Terminated, Control::Idle));
+        ap.accept_position_setpoint(2_400_000, position(2400), &flying);
+        assert_eq!(ap.control(2_400_000), Control::Idle, "termination never clears");
+        let refused = Outcome::TemporarilyRejected(Refusal::Terminated);
+        assert_eq!(ap.set_mode(FlightMode::Hold, 2_400_000, &flying, false), refused);
+        // This project's firmware holds whatever the action says.
+        let config = AutopilotConfig { offboard_loss_action: Land, ..Default::default() };
+        let mut ap = Autopilot::new(config, &ground());
+        stream(&mut ap, 0, 1_100_000, &ground());
+        ap.arm_disarm(true, false, 1_100_000, &ground(), true);
+        ap.set_mode(FlightMode::Offboard, 1_100_000, &ground(), true);
+        assert_eq!(ap.update(2_100_001, &flying, false), Some(AutopilotEvent::OffboardLost));
+        assert_eq!(ap.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn px4_returns_to_offboard_when_setpoints_resume_unless_the_user_took_over() {
+        for action in [OffboardLossAction::Return, OffboardLossAction::Land, OffboardLossAction::Hold] {
+            let (mut ap, flying) = px4_in_offboard(action);
+            ap.update(2_200_001, &flying, false);
+            assert!(ap.critical());
+            ap.accept_position_setpoint(3_000_000, position(3000), &flying);
+            assert_eq!((ap.mode(), ap.status()), (FlightMode::Offboard, VehicleStatus::Active), "{action:?}");
+            assert_eq!(
+                ap.control(3_000_000),
+                Control::Pd { position_m: Vector3::new(0.0, 0.0, 5.0), mrp: level_mrp(0.0) }
+            );
+        }
+        let (mut ap, flying) = px4_in_offboard(OffboardLossAction::Return);
+        ap.update(2_200_001, &flying, false);
+        assert_eq!(ap.set_mode(FlightMode::Hold, 2_500_000, &flying, false), Outcome::Accepted);
+        ap.accept_position_setpoint(3_000_000, position(3000), &flying);
+        assert_eq!(ap.mode(), FlightMode::Hold, "the user's mode stays");
     }
 
     #[test]

@@ -199,9 +199,14 @@ pub struct Endpoint {
 impl Endpoint {
     /// An endpoint for a vehicle spawned at `home` (disarmed, in Hold).
     pub fn new(config: EndpointConfig, home: RigidBodyState) -> Self {
+        let mut autopilot = Autopilot::new(config.autopilot, &home);
+        if config.autopilot.firmware == crate::px4::Firmware::Px4 {
+            let default = crate::px4::params::OFFBOARD_LOSS_ACTION_DEFAULT;
+            autopilot.set_offboard_loss_action(crate::autopilot::OffboardLossAction::from_px4(default));
+        }
         Self {
             schedule: TelemetrySchedule::new(&config.telemetry),
-            autopilot: Autopilot::new(config.autopilot, &home),
+            autopilot,
             parameters: Parameters::new(&config.model, &config.autopilot),
             param_listings: Vec::new(),
             statustext_id: 0,
@@ -477,12 +482,16 @@ impl Endpoint {
         let event = self.autopilot.update(view.time_us, view.body, view.landed)?;
         let (severity, text) = match event {
             AutopilotEvent::OffboardLost => {
-                (MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, holding position")
+                let action = match self.config.autopilot.firmware {
+                    crate::px4::Firmware::Formation => crate::autopilot::OffboardLossAction::Hold,
+                    crate::px4::Firmware::Px4 => self.autopilot.config().offboard_loss_action,
+                };
+                (MavSeverity::MAV_SEVERITY_CRITICAL, format!("Failsafe: offboard lost, {}", action.describe()))
             }
-            AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed"),
+            AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed".into()),
         };
         tracing::warn!(system_id = self.config.system_id, t_s = view.time_us as f64 * 1e-6, "{text}");
-        self.status_text(severity, text, out);
+        self.status_text(severity, &text, out);
         Some(event)
     }
 

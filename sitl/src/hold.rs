@@ -111,7 +111,31 @@ pub struct HoldReference {
     pub descent_mps: Option<f64>,
     /// Deceleration of the braking, m/s².
     pub braking_mps2: f64,
+    /// Return to launch: after the braking, the path home (the descent at `descent_mps`
+    /// begins above home instead of at once).
+    pub return_path: Option<ReturnPath>,
 }
+
+/// PX4's RTL without its cone (`RTL::findRtlDestination`, `RTL_CONE_ANG` 0): climb straight up
+/// to the return altitude, fly level to above home, descend there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReturnPath {
+    /// Home, ENU, m.
+    pub home_m: Vector3<f64>,
+    /// ENU height of the leg home: the higher of the braking's end and home + `RTL_RETURN_ALT`.
+    pub altitude_m: f64,
+    /// Climb speed, m/s (PX4's `MPC_Z_V_AUTO_UP`).
+    pub climb_mps: f64,
+    /// Horizontal speed home, m/s (PX4's `MPC_XY_CRUISE`).
+    pub cruise_mps: f64,
+}
+
+/// PX4's `RTL_RETURN_ALT` default, m above home.
+pub const RTL_RETURN_ALT_M: f64 = 60.0;
+/// PX4's `MPC_Z_V_AUTO_UP` default, m/s.
+pub const AUTO_CLIMB_MPS: f64 = 3.0;
+/// PX4's `MPC_XY_CRUISE` default, m/s.
+pub const CRUISE_MPS: f64 = 5.0;
 
 /// A point of the reference: position, velocity, acceleration (ENU).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,7 +158,26 @@ impl HoldReference {
             mrp,
             descent_mps: None,
             braking_mps2,
+            return_path: None,
         }
+    }
+
+    /// A return to `home_m` of `body` from `now_us`: braking, the climb to the return altitude,
+    /// the leg home, the descent at `descent_mps` (level, at `mrp`).
+    pub fn returning(
+        now_us: u64,
+        body: &RigidBodyState,
+        mrp: Vector3<f64>,
+        braking_mps2: f64,
+        descent_mps: f64,
+        home_m: Vector3<f64>,
+    ) -> Self {
+        let mut reference = HoldReference::hold(now_us, body, mrp, braking_mps2);
+        let altitude_m = reference.stop_position_m().z.max(home_m.z + RTL_RETURN_ALT_M);
+        reference.descent_mps = Some(descent_mps);
+        reference.return_path =
+            Some(ReturnPath { home_m, altitude_m, climb_mps: AUTO_CLIMB_MPS, cruise_mps: CRUISE_MPS });
+        reference
     }
 
     /// A landing of `body` from `now_us`: its horizontal velocity braked, descending at
@@ -177,6 +220,13 @@ impl HoldReference {
                 acceleration_mps2: Vector3::zeros(),
             }
         };
+        if let Some(path) = self.return_path {
+            return if t < braking_s {
+                point
+            } else {
+                path.at(self.stop_position_m(), t - braking_s, self.descent_mps)
+            };
+        }
         if let Some(descent) = self.descent_mps {
             let z = self.start_position_m.z - descent * t;
             point.position_m.z = z.max(LANDING_FLOOR_M);
@@ -184,6 +234,35 @@ impl HoldReference {
             point.acceleration_mps2.z = 0.0;
         }
         point
+    }
+}
+
+impl ReturnPath {
+    /// The path `t` s after the braking ended at `stop_m`, descending at `descent_mps`.
+    fn at(&self, stop_m: Vector3<f64>, t: f64, descent_mps: Option<f64>) -> ReferencePoint {
+        let still = |position_m: Vector3<f64>, velocity_mps: Vector3<f64>| ReferencePoint {
+            position_m,
+            velocity_mps,
+            acceleration_mps2: Vector3::zeros(),
+        };
+        let climb_s = (self.altitude_m - stop_m.z).max(0.0) / self.climb_mps;
+        if t < climb_s {
+            return still(stop_m + Vector3::z() * (self.climb_mps * t), Vector3::z() * self.climb_mps);
+        }
+        let top = Vector3::new(stop_m.x, stop_m.y, self.altitude_m);
+        let leg = Vector3::new(self.home_m.x - top.x, self.home_m.y - top.y, 0.0);
+        let cruise_s = leg.norm() / self.cruise_mps;
+        let t = t - climb_s;
+        if t < cruise_s {
+            let direction = leg / leg.norm();
+            return still(top + direction * (self.cruise_mps * t), direction * self.cruise_mps);
+        }
+        let above_home = Vector3::new(self.home_m.x, self.home_m.y, self.altitude_m);
+        let descent = descent_mps.unwrap_or(0.0);
+        let z = self.altitude_m - descent * (t - cruise_s);
+        let floor = self.home_m.z + LANDING_FLOOR_M;
+        let velocity = if z > floor { -descent } else { 0.0 };
+        still(Vector3::new(above_home.x, above_home.y, z.max(floor)), Vector3::z() * velocity)
     }
 }
 
@@ -316,6 +395,32 @@ mod tests {
         assert!((half.velocity_mps.x - 1.0).abs() < 1e-5 && half.acceleration_mps2.x == -3.0);
         let still = HoldReference::hold(0, &moving(Vector3::zeros()), Vector3::zeros(), BRAKING_MPS2);
         assert_eq!(still.at(5_000_000).position_m, Vector3::new(1.0, 2.0, 10.0));
+    }
+
+    #[test]
+    fn a_return_climbs_flies_home_and_descends() {
+        // At 10 m, 30 m east of home at 0: braking from 3 m/s north takes 1 s, ends 1.5 m on.
+        let body = RigidBodyState { velocity_mps: Vector3::new(0.0, 3.0, 0.0), ..moving(Vector3::zeros()) };
+        let body = RigidBodyState { position_m: Vector3::new(30.0, 0.0, 10.0), ..body };
+        let r = HoldReference::returning(0, &body, Vector3::zeros(), 3.0, 0.5, Vector3::zeros());
+        assert_eq!(r.return_path.map(|p| p.altitude_m), Some(60.0));
+        assert!((r.at(1_000_000).position_m - Vector3::new(30.0, 1.5, 10.0)).norm() < 1e-12);
+        // 50 m of climb at 3 m/s: at 60 m after 1 + 16.67 s, then 30.04 m home at 5 m/s.
+        let climbing = r.at(11_000_000);
+        assert!((climbing.position_m - Vector3::new(30.0, 1.5, 40.0)).norm() < 1e-9);
+        assert_eq!(climbing.velocity_mps, Vector3::new(0.0, 0.0, 3.0));
+        let leg_s = 1.0 + 50.0 / 3.0;
+        let cruising = r.at(((leg_s + 2.0) * 1e6) as u64);
+        assert!((cruising.velocity_mps.norm() - 5.0).abs() < 1e-9 && cruising.position_m.z == 60.0);
+        let home_s = leg_s + (30.0f64.powi(2) + 1.5f64.powi(2)).sqrt() / 5.0;
+        let descending = r.at(((home_s + 10.0) * 1e6) as u64);
+        assert!((descending.position_m - Vector3::new(0.0, 0.0, 55.0)).norm() < 1e-5);
+        assert_eq!(descending.velocity_mps, Vector3::new(0.0, 0.0, -0.5));
+        assert_eq!(r.at(((home_s + 200.0) * 1e6) as u64).position_m.z, LANDING_FLOOR_M);
+        // Above the return altitude it stays at its height.
+        let high = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 80.0), ..moving(Vector3::zeros()) };
+        let r = HoldReference::returning(0, &high, Vector3::zeros(), 3.0, 0.5, Vector3::zeros());
+        assert_eq!(r.return_path.map(|p| p.altitude_m), Some(80.0));
     }
 
     #[test]

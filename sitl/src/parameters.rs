@@ -220,6 +220,14 @@ pub enum Refusal {
         /// The parameter.
         id: &'static str,
     },
+    /// A value that is not a number of the parameter's type (a startup setting's text).
+    #[error("{id}={text}: not a number of {id}'s type")]
+    Unparsable {
+        /// The parameter.
+        id: String,
+        /// The text given.
+        text: String,
+    },
     /// A value outside the parameter's range.
     #[error("{id} {value}: allowed {allowed}")]
     OutOfRange {
@@ -239,6 +247,8 @@ pub enum Effect {
     Gains,
     /// The offboard-loss timeout, s.
     OffboardLossTimeout(f64),
+    /// PX4's `COM_OBL_RC_ACT`, as set.
+    OffboardLossAction(i32),
 }
 
 /// The parameter values of one vehicle.
@@ -337,6 +347,21 @@ impl Parameters {
             2 => &mut self.gains.k3,
             _ => &mut self.gains.k4,
         }
+    }
+
+    /// The index and value of a parameter set by name with its value as text (PX4's `param set
+    /// NAME VALUE`): `text` is read as the parameter's type.
+    pub fn startup_value(&self, id: &str, text: &str) -> Result<(usize, Value), Refusal> {
+        let index = Some(id)
+            .filter(|id| id.len() <= PARAM_ID_LEN)
+            .and_then(|id| self.index_of(&encode_id(id)))
+            .ok_or_else(|| Refusal::Unknown { id: id.to_owned() })?;
+        let value = match self.value(index) {
+            Some(Value::Int32(_)) => text.trim().parse().ok().map(Value::Int32),
+            _ => text.trim().parse().ok().map(Value::Real32),
+        };
+        let value = value.ok_or_else(|| Refusal::Unparsable { id: id.to_owned(), text: text.to_owned() })?;
+        Ok((index, value))
     }
 
     /// PARAM_SET of parameter `index` to `value`, `armed` being the vehicle's state now. On

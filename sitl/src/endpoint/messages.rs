@@ -85,6 +85,7 @@ impl Endpoint {
                 VehicleStatus::Standby => MavState::MAV_STATE_STANDBY,
                 VehicleStatus::Active => MavState::MAV_STATE_ACTIVE,
                 VehicleStatus::Critical => MavState::MAV_STATE_CRITICAL,
+                VehicleStatus::Terminated => MavState::MAV_STATE_FLIGHT_TERMINATION,
             },
             mavlink_version: 3,
         })

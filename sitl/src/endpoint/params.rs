@@ -15,6 +15,7 @@ use mavlink::dialects::common::{
 };
 
 use super::{Endpoint, Outbound, To};
+use crate::autopilot::OffboardLossAction;
 use crate::parameters::{self, Effect, Refusal};
 
 /// PARAM_VALUEs of a PARAM_REQUEST_LIST sent per physics step: a 1 kHz world sends the 21 in
@@ -92,16 +93,12 @@ impl Endpoint {
             self.refuse(&Refusal::Unknown { id }, out);
             return;
         };
-        let armed = self.autopilot.armed();
         let result = self
             .parameters
             .decode_set(index, request.param_value, request.param_type)
-            .and_then(|value| self.parameters.set(index, value, armed));
+            .and_then(|value| self.apply_param(index, value));
         match result {
-            Ok(effect) => {
-                if let Effect::OffboardLossTimeout(s) = effect {
-                    self.autopilot.set_offboard_loss_timeout_s(s);
-                }
+            Ok(()) => {
                 tracing::info!(system_id = self.config.system_id, id = self.parameters.id(index), "parameter set");
                 // Every client sees the change (MAVLink's parameter protocol broadcasts it).
                 self.send_param_value(To::AllPeers, index, out);
@@ -111,6 +108,26 @@ impl Endpoint {
                 self.refuse(&refusal, out);
             }
         }
+    }
+
+    /// Sets parameter `index` to `value` by PARAM_SET's rules and applies what it changes.
+    fn apply_param(&mut self, index: usize, value: parameters::Value) -> Result<(), Refusal> {
+        match self.parameters.set(index, value, self.autopilot.armed())? {
+            Effect::Gains => {}
+            Effect::OffboardLossTimeout(s) => self.autopilot.set_offboard_loss_timeout_s(s),
+            Effect::OffboardLossAction(action) => {
+                self.autopilot.set_offboard_loss_action(OffboardLossAction::from_px4(action))
+            }
+        }
+        Ok(())
+    }
+
+    /// A parameter set before the vehicle talks to anyone, as PX4's startup script or its shell
+    /// (`param set NAME VALUE`) sets it, by PARAM_SET's rules: `text` is read as the
+    /// parameter's type.
+    pub fn set_startup_param(&mut self, id: &str, text: &str) -> Result<(), Refusal> {
+        let (index, value) = self.parameters.startup_value(id, text)?;
+        self.apply_param(index, value)
     }
 
     fn refuse(&mut self, refusal: &Refusal, out: &mut Vec<Outbound>) {

@@ -3,8 +3,8 @@
 //! ([`super::control::Px4Gains`]), and the control allocation's geometry (`CA_AIRFRAME`,
 //! `CA_ROTOR_COUNT`, `CA_ROTORn_PX` … `CA_ROTORn_KM`, [`super::allocation::px4_rotors`]), from
 //! which a companion normalises its `thrust_body`. No `FMT_*`: a stock PX4 has none. Only
-//! `COM_OF_LOSS_T` may be set (at any time, as on the default firmware); the others are fixed
-//! in this simulated PX4. Pure.
+//! `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` may be set (at any time, as PX4 allows); the others are
+//! fixed in this simulated PX4. Pure.
 
 use super::allocation::px4_rotors;
 use super::control::Px4Gains;
@@ -12,10 +12,10 @@ use crate::airframe::ROTOR_COUNT;
 use crate::parameters::{id_bytes, offboard_loss_timeout_s, Effect, Refusal, Value, PARAM_ID_LEN};
 use crate::vehicle::VehicleModel;
 
-/// `COM_OBL_RC_ACT` 5: Hold mode, what this vehicle does when its Offboard stream is lost
-/// (PX4's values: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate,
-/// 7 Disarm).
-pub const OFFBOARD_LOSS_ACTION_HOLD: i32 = 5;
+/// `COM_OBL_RC_ACT`'s default in PX4 (`commander_params.c`): 0, Position mode, which without
+/// RC falls back to Return ([`crate::autopilot::OffboardLossAction::from_px4`]). PX4's values:
+/// 0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.
+pub const OFFBOARD_LOSS_ACTION_DEFAULT: i32 = 0;
 /// `CA_AIRFRAME` 0: multirotor (rotors only, geometry from `CA_ROTORn_*`).
 pub const AIRFRAME_MULTIROTOR: i32 = 0;
 
@@ -94,9 +94,10 @@ pub fn index_of(raw: &[u8; PARAM_ID_LEN]) -> Option<usize> {
 /// The values of one PX4 vehicle.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Px4Parameters {
-    /// Every value but `COM_OF_LOSS_T`, in index order.
+    /// Every value but `COM_OF_LOSS_T` and `COM_OBL_RC_ACT`, in index order.
     fixed: Vec<Value>,
     offboard_loss_timeout_s: f64,
+    offboard_loss_action: i32,
 }
 
 impl Px4Parameters {
@@ -107,7 +108,7 @@ impl Px4Parameters {
         let g = gains;
         let mut fixed = vec![
             Value::Real32(0.0),
-            Value::Int32(OFFBOARD_LOSS_ACTION_HOLD),
+            Value::Int32(0),
             real(g.attitude_p.x),
             real(g.attitude_p.y),
             real(g.attitude_p.z),
@@ -126,29 +127,35 @@ impl Px4Parameters {
             let (p, a) = (rotor.position_m, rotor.axis);
             fixed.extend([p.x, p.y, p.z, a.x, a.y, a.z, rotor.thrust_coefficient_n, rotor.moment_ratio_m].map(real));
         }
-        Px4Parameters { fixed, offboard_loss_timeout_s }
+        Px4Parameters { fixed, offboard_loss_timeout_s, offboard_loss_action: OFFBOARD_LOSS_ACTION_DEFAULT }
     }
 
     /// The value of parameter `index`.
     pub fn value(&self, index: usize) -> Option<Value> {
-        if index == 0 {
-            return Some(Value::Real32(self.offboard_loss_timeout_s as f32));
+        match index {
+            0 => Some(Value::Real32(self.offboard_loss_timeout_s as f32)),
+            1 => Some(Value::Int32(self.offboard_loss_action)),
+            _ => self.fixed.get(index).copied(),
         }
-        self.fixed.get(index).copied()
     }
 
-    /// PARAM_SET of parameter `index` to `value`: only `COM_OF_LOSS_T`, `0 < T ≤ 60` s.
+    /// PARAM_SET of parameter `index` to `value`: `COM_OF_LOSS_T`, `0 < T ≤ 60` s, and
+    /// `COM_OBL_RC_ACT`, any INT32: PX4's parameter protocol stores what it is sent without its
+    /// `@min`/`@max`, and an unknown value acts as 0 does.
     pub fn set(&mut self, index: usize, value: Value) -> Result<Effect, Refusal> {
         let id = id(index).ok_or_else(|| Refusal::Unknown { id: format!("#{index}") })?;
-        if index != 0 {
-            return Err(Refusal::ReadOnly { id, reason: "fixed in this simulated PX4" });
-        }
-        match value {
-            Value::Real32(x) => {
+        match (index, value) {
+            (0, Value::Real32(x)) => {
                 self.offboard_loss_timeout_s = offboard_loss_timeout_s(id, x)?;
                 Ok(Effect::OffboardLossTimeout(self.offboard_loss_timeout_s))
             }
-            Value::Int32(_) => Err(Refusal::TypeMismatch { id, sent: "INT32".into(), expected: "REAL32" }),
+            (0, Value::Int32(_)) => Err(Refusal::TypeMismatch { id, sent: "INT32".into(), expected: "REAL32" }),
+            (1, Value::Int32(action)) => {
+                self.offboard_loss_action = action;
+                Ok(Effect::OffboardLossAction(action))
+            }
+            (1, Value::Real32(_)) => Err(Refusal::TypeMismatch { id, sent: "REAL32".into(), expected: "INT32" }),
+            _ => Err(Refusal::ReadOnly { id, reason: "fixed in this simulated PX4" }),
         }
     }
 }
@@ -166,7 +173,7 @@ mod tests {
         let named = |name: &str| p.value(index_of(&encode_id(name)).expect(name)).expect(name);
         assert_eq!(COUNT, 79);
         assert_eq!(named("COM_OF_LOSS_T"), Value::Real32(1.0));
-        assert_eq!(named("COM_OBL_RC_ACT"), Value::Int32(5));
+        assert_eq!(named("COM_OBL_RC_ACT"), Value::Int32(0), "PX4's default");
         assert_eq!(named("MC_ROLL_P"), Value::Real32(6.5));
         assert_eq!(named("MC_YAWRATE_MAX"), Value::Real32(200.0));
         assert_eq!(named("MPC_Z_VEL_I_ACC"), Value::Real32(2.0));
@@ -189,12 +196,17 @@ mod tests {
     }
 
     #[test]
-    fn only_the_offboard_loss_timeout_may_be_set() {
+    fn only_the_offboard_loss_timeout_and_action_may_be_set() {
         let model = VehicleModel::reference(ActuatorModel::Rotors);
         let mut p = Px4Parameters::new(&model, &Px4Gains::default(), 1.0);
         assert_eq!(p.set(0, Value::Real32(2.0)), Ok(Effect::OffboardLossTimeout(2.0)));
         assert_eq!(p.value(0), Some(Value::Real32(2.0)));
         assert!(matches!(p.set(2, Value::Real32(7.0)), Err(Refusal::ReadOnly { id: "MC_ROLL_P", .. })));
         assert!(p.set(0, Value::Real32(0.0)).is_err());
+        assert_eq!(p.set(1, Value::Int32(5)), Ok(Effect::OffboardLossAction(5)));
+        assert_eq!(p.value(1), Some(Value::Int32(5)));
+        // Beyond PX4's 0..=7 it is stored as PX4 stores it.
+        assert_eq!(p.set(1, Value::Int32(9)), Ok(Effect::OffboardLossAction(9)));
+        assert!(matches!(p.set(1, Value::Real32(5.0)), Err(Refusal::TypeMismatch { id: "COM_OBL_RC_ACT", .. })));
     }
 }

@@ -104,6 +104,10 @@ pub struct WorldConfig {
     pub signing_keys: BTreeMap<u8, [u8; 32]>,
     /// The vehicles' autopilot firmware.
     pub firmware: Firmware,
+    /// PX4 parameters set on every vehicle at boot, `(id, value as text)`, as PX4's startup
+    /// script or shell sets them (`param set COM_OBL_RC_ACT 5`), by PARAM_SET's rules; only
+    /// with [`Firmware::Px4`].
+    pub px4_params: Vec<(String, String)>,
 }
 
 impl WorldConfig {
@@ -123,6 +127,7 @@ impl WorldConfig {
             origin: GeodeticOrigin::default(),
             signing_keys: BTreeMap::new(),
             firmware: Firmware::Formation,
+            px4_params: Vec::new(),
         }
     }
 
@@ -136,6 +141,7 @@ impl WorldConfig {
                 setting("airframe.tilt_deg", tilt_deg, allocates, "an airframe PX4's allocation can fly (full rank)")?;
             }
         }
+        validate_px4_params(self)?;
         let dt_us = validate_timing(self)?;
         self.telemetry.validate()?;
         self.link_faults.validate()?;
@@ -184,6 +190,16 @@ pub enum SitlError {
         /// What is wrong with it.
         reason: &'static str,
     },
+    /// A PX4 parameter set at boot that PARAM_SET would refuse, or on this project's firmware.
+    #[error("PX4 parameter {id}={value}: {reason}")]
+    Px4Param {
+        /// The parameter's id as given.
+        id: String,
+        /// Its value as given.
+        value: String,
+        /// Why it cannot be set.
+        reason: String,
+    },
     /// A signing key for a vehicle the world does not have.
     #[error("a signing key for system id {system_id}, which no vehicle of the world has")]
     SigningKey {
@@ -228,6 +244,24 @@ fn setting(name: &'static str, value: f64, ok: bool, allowed: &'static str) -> R
 }
 
 /// At least one vehicle, system ids in 1..=255 and unique, finite spawn positions.
+/// Checks that every boot-time PX4 parameter sets on the vehicles' table as PARAM_SET would set it.
+fn validate_px4_params(config: &WorldConfig) -> Result<(), SitlError> {
+    let Some(vehicle) = config.vehicles.first() else {
+        return Ok(());
+    };
+    let autopilot = crate::autopilot::AutopilotConfig { firmware: config.firmware, ..Default::default() };
+    let mut table = crate::parameters::Parameters::new(&vehicle.model, &autopilot);
+    for (id, value) in &config.px4_params {
+        let refused = |reason: String| SitlError::Px4Param { id: id.clone(), value: value.clone(), reason };
+        if config.firmware != Firmware::Px4 {
+            return Err(refused("PX4 parameters are set on the px4 firmware only (--autopilot px4)".into()));
+        }
+        let (index, parsed) = table.startup_value(id, value).map_err(|e| refused(e.to_string()))?;
+        table.set(index, parsed, false).map_err(|e| refused(e.to_string()))?;
+    }
+    Ok(())
+}
+
 fn validate_vehicles(vehicles: &[VehicleConfig]) -> Result<(), SitlError> {
     if vehicles.is_empty() {
         return Err(SitlError::NoVehicles);

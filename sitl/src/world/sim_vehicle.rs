@@ -190,6 +190,12 @@ impl SimVehicle {
             state.body,
         );
         endpoint.set_signing_key(config.signing_keys.get(&v.system_id).copied());
+        for (id, value) in &config.px4_params {
+            // Checked with the world's settings: a refusal here cannot happen.
+            if let Err(refusal) = endpoint.set_startup_param(id, value) {
+                tracing::warn!(system_id = v.system_id, "PX4 parameter {id}={value} not set: {refusal}");
+            }
+        }
         // Independent fault streams per vehicle and direction.
         let stream = u64::from(v.system_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let px4 = match config.firmware {
