@@ -104,6 +104,18 @@ pub struct Mission {
     /// MAVLink 2 signing of the vehicles' links (`[signing]` and each vehicle's
     /// `signing_key_file`); without either, nothing is signed.
     pub signing: SigningSpec,
+    /// What the PX4 route's handshake accepts of a vehicle (`[px4]`).
+    pub px4: Px4Spec,
+}
+
+/// What the PX4 route's handshake accepts (`[px4]`, docs/PX4.md "The handshake").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Px4Spec {
+    /// Fly a vehicle whose offboard-loss action (`COM_OBL_RC_ACT` 0 to 3) ends in Return mode
+    /// without RC: each vehicle then climbs and flies home on its own when the stream pauses
+    /// beyond `COM_OF_LOSS_T`, across the others' paths. Default false: such a vehicle is
+    /// refused before arming.
+    pub allow_rtl_on_offboard_loss: bool,
 }
 
 /// MAVLink 2 signing: which key signs each vehicle's link, and whether unsigned traffic is
@@ -365,6 +377,15 @@ struct RawMission {
     origin: Option<RawOrigin>,
     #[serde(default)]
     signing: Option<RawSigning>,
+    #[serde(default)]
+    px4: RawPx4,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPx4 {
+    #[serde(default)]
+    allow_rtl_on_offboard_loss: bool,
 }
 
 #[derive(Debug, Deserialize)]
@@ -903,6 +924,7 @@ impl Validator<'_> {
             faults,
             origin,
             signing,
+            px4: Px4Spec { allow_rtl_on_offboard_loss: raw.px4.allow_rtl_on_offboard_loss },
         })
     }
 

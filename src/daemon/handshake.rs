@@ -21,7 +21,9 @@ use nalgebra::Vector3;
 
 use super::control::route::{px4_normalisation, CaRotor, Px4Hover, Px4Route, Route};
 use crate::link::codec::{Heartbeat, VehicleCommand};
-use crate::link::params::{version_text, ParamReport, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE};
+use crate::link::params::{
+    version_text, ParamReport, ParamTypeError, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE,
+};
 use crate::link::VehicleLink;
 use crate::mission::{AutopilotKind, Mission};
 
@@ -39,6 +41,10 @@ const ROTOR_FIELDS: [&str; 8] = ["PX", "PY", "PZ", "AX", "AY", "AZ", "CT", "KM"]
 /// the PX4 route: the rest is the position PD's and the law's switching term's, and the paper's
 /// climb and switching took up to 0.08 more on this project's hexacopter (docs/PX4.md).
 pub const MAX_HOVER_SHARE: f64 = 0.8;
+/// The PX4 route's parameters besides the rotors' `CA_ROTORn_*`.
+const PX4_SCALARS: [&str; 5] = ["CA_AIRFRAME", "CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_PREDICT_US"];
+/// PX4's `COM_OBL_RC_ACT` for Hold mode, the offboard-loss action the route asks for.
+pub const PX4_OFFBOARD_LOSS_HOLD: i32 = 5;
 /// `FMT_PROTO` of the first wire contract: the setpoint pair flown by the paper's PD.
 pub const WIRE_CONTRACT_VERSION: i32 = 1;
 
@@ -75,13 +81,53 @@ impl VehicleFacts {
         format!("vehicle {} ({firmware} {version}; {heartbeat})", self.vehicle)
     }
 
+    /// Whether the vehicle's AUTOPILOT_VERSION announced the byte-wise INT32 encoding.
+    fn bytewise(&self) -> bool {
+        self.version.is_some_and(|(_, capabilities)| capabilities & PARAM_ENCODE_BYTEWISE != 0)
+    }
+
     /// Parameter `id` decoded, `Err` saying how it did not answer.
     fn param(&self, id: &str) -> Result<ParamValue, &'static str> {
-        let bytewise = self.version.is_some_and(|(_, capabilities)| capabilities & PARAM_ENCODE_BYTEWISE != 0);
+        self.report(id).map(|report| report.decoded(self.bytewise()))
+    }
+
+    fn report(&self, id: &str) -> Result<&ParamReport, &'static str> {
         match self.params.get(id) {
-            Some(Some(report)) => Ok(report.decoded(bytewise)),
+            Some(Some(report)) => Ok(report),
             Some(None) => Err("PARAM_ERROR: no such parameter"),
             None => Err("no PARAM_VALUE"),
+        }
+    }
+
+    /// Parameter `id` as the INT32 PX4 defines it, or what is wrong with it.
+    fn int32(&self, id: &str) -> Result<i32, ParamProblem> {
+        let report = self.report(id).map_err(ParamProblem::Unanswered)?;
+        report.int32(self.bytewise()).map_err(ParamProblem::Type)
+    }
+
+    /// Parameter `id` as the REAL32 PX4 defines it, or what is wrong with it.
+    fn real32(&self, id: &str) -> Result<f32, ParamProblem> {
+        let report = self.report(id).map_err(ParamProblem::Unanswered)?;
+        report.real32().map_err(ParamProblem::Type)
+    }
+}
+
+/// Why a parameter the route needs cannot be read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ParamProblem {
+    /// No PARAM_VALUE (how: PARAM_ERROR or silence).
+    Unanswered(&'static str),
+    /// A PARAM_VALUE of the wrong type or encoding.
+    Type(ParamTypeError),
+}
+
+impl ParamProblem {
+    /// The sentence naming vehicle `who`, parameter `id` and, when it did not answer, what
+    /// the route needs it for.
+    fn sentence(&self, who: &str, id: &str, needed_for: &str) -> String {
+        match self {
+            ParamProblem::Unanswered(how) => format!("{who} does not answer {id} ({how}), {needed_for}"),
+            ParamProblem::Type(e) => format!("{who}: {id}: {e}"),
         }
     }
 }
@@ -93,7 +139,7 @@ pub fn wanted(kind: AutopilotKind) -> Vec<String> {
             std::iter::once("FMT_PROTO".to_owned()).chain(formation_figures_ids().map(str::to_owned)).collect()
         }
         AutopilotKind::Px4 => {
-            let mut ids: Vec<String> = ["CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"].map(String::from).into();
+            let mut ids: Vec<String> = PX4_SCALARS.map(String::from).into();
             for k in 0..PX4_MAX_ROTORS {
                 ids.extend(ROTOR_FIELDS.iter().map(|f| format!("CA_ROTOR{k}_{f}")));
             }
@@ -228,38 +274,167 @@ fn decide_px4(mission: &Mission, index: usize, facts: &VehicleFacts, who: &str) 
     if facts.heartbeat.is_some_and(|h| h.autopilot != MavAutopilot::MAV_AUTOPILOT_PX4) {
         return Err(vec![format!("{who}: autopilot = \"px4\" needs a PX4 autopilot (HEARTBEAT autopilot 12)")]);
     }
-    let count = match facts.param("CA_ROTOR_COUNT") {
-        Ok(ParamValue::Int32(n)) if (1..=PX4_MAX_ROTORS as i32).contains(&n) => n as usize,
-        Ok(other) => return Err(vec![format!("{who}: CA_ROTOR_COUNT = {other}, expected 1 to {PX4_MAX_ROTORS}")]),
-        Err(how) => {
-            return Err(vec![format!(
-                "{who} does not answer CA_ROTOR_COUNT ({how}): the PX4 route normalises thrust_body by PX4's \
-                 control allocation (CA_ROTORn_*); use a PX4 with a rotor airframe (CA_AIRFRAME 0), or \
-                 autopilot = \"formation\" for this project's firmware"
-            )])
-        }
+    let mut problems: Vec<String> = px4_airframe(facts, who).into_iter().collect();
+    problems.extend(px4_offboard_loss(mission, facts, who));
+    let rotors = px4_rotor_count(facts, who).and_then(|count| ca_rotors(facts, count, who));
+    let route = match rotors {
+        Ok(rotors) => px4_route(mission, index, &rotors, who).map_err(|problem| vec![problem]),
+        Err(p) => Err(p),
     };
-    let rotors = ca_rotors(facts, count, who)?;
-    for id in ["COM_OF_LOSS_T", "COM_OBL_RC_ACT"] {
-        match facts.param(id) {
-            Ok(value) => tracing::info!(vehicle = facts.vehicle, "{id} = {value}"),
-            Err(how) => tracing::warn!(vehicle = facts.vehicle, "{id}: {how}"),
+    match route {
+        Ok(route) if problems.is_empty() => Ok(route),
+        Ok(_) => Err(problems),
+        Err(mut p) => {
+            problems.append(&mut p);
+            Err(problems)
         }
     }
-    px4_route(mission, index, &rotors, who).map_err(|problem| vec![problem])
+}
+
+/// `CA_AIRFRAME` must select an allocation the route's normalisation describes: 0
+/// (Multirotor) or 7 (Motors 6DOF), both rotors only from `CA_ROTORn_*` with roll, pitch and
+/// yaw normalised (`ActuatorEffectivenessMultirotor`, `ActuatorEffectivenessUUV`). 9 (Custom)
+/// leaves the torque unnormalised and adds servos, 8 tilts its rotors in flight.
+fn px4_airframe(facts: &VehicleFacts, who: &str) -> Option<String> {
+    match facts.int32("CA_AIRFRAME") {
+        Ok(0 | 7) => None,
+        Ok(value) => Some(format!(
+            "{who}: CA_AIRFRAME = {value} ({}), which the PX4 route cannot fly: it computes PX4's allocation of \
+             rotors alone, CA_AIRFRAME 0 (Multirotor) or 7 (Motors 6DOF); set CA_AIRFRAME 0 with the rotors' \
+             geometry in CA_ROTORn_*",
+            px4_airframe_name(value)
+        )),
+        Err(p) => Some(p.sentence(who, "CA_AIRFRAME", "which says whether PX4 allocates by CA_ROTORn_*")),
+    }
+}
+
+/// PX4 1.14's `CA_AIRFRAME` names (control_allocator/module.yaml).
+fn px4_airframe_name(value: i32) -> &'static str {
+    const NAMES: [&str; 11] = [
+        "Multirotor",
+        "Fixed-wing",
+        "Standard VTOL",
+        "Tiltrotor VTOL",
+        "Tailsitter VTOL",
+        "Rover (Ackermann)",
+        "Rover (Differential)",
+        "Motors (6DOF)",
+        "Multirotor with Tilt",
+        "Custom",
+        "Helicopter",
+    ];
+    usize::try_from(value).ok().and_then(|i| NAMES.get(i)).copied().unwrap_or("not one of PX4's")
+}
+
+/// What PX4 does when the stream pauses beyond `COM_OF_LOSS_T`, by `COM_OBL_RC_ACT`
+/// (`Failsafe::fromOffboardLossActParam` and `FailsafeBase::getSelectedAction` in
+/// src/modules/commander/failsafe/).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OffboardLoss {
+    /// Hold mode (5): each vehicle brakes and hovers where it is.
+    Hold,
+    /// Land mode (4): each vehicle lands where it is.
+    Land,
+    /// Return mode, directly (3) or through a manual mode (0 Position, 1 Altitude, 2
+    /// Stabilized) whose RC is missing (`NAV_RCL_ACT` 2 by default): each vehicle climbs and
+    /// flies home on its own, across the others' paths.
+    Return(&'static str),
+    /// Terminate (6) or Disarm (7): the motors stop in the air.
+    MotorsStop(&'static str),
+    /// Not one of PX4's values (PX4 flies it as 0).
+    Unknown,
+}
+
+impl OffboardLoss {
+    /// `COM_OBL_RC_ACT = value` as PX4 1.14–1.16 reads it.
+    pub fn from_param(value: i32) -> OffboardLoss {
+        match value {
+            0 => OffboardLoss::Return("Position mode, which needs RC; without it PX4's RC-loss failsafe returns"),
+            1 => OffboardLoss::Return("Altitude mode, which needs RC; without it PX4's RC-loss failsafe returns"),
+            2 => OffboardLoss::Return("Stabilized, which needs RC; without it PX4's RC-loss failsafe returns"),
+            3 => OffboardLoss::Return("Return mode"),
+            4 => OffboardLoss::Land,
+            5 => OffboardLoss::Hold,
+            6 => OffboardLoss::MotorsStop("Terminate"),
+            7 => OffboardLoss::MotorsStop("Disarm"),
+            _ => OffboardLoss::Unknown,
+        }
+    }
+}
+
+/// `COM_OBL_RC_ACT` and `COM_OF_LOSS_T`: refused when a pause longer than `COM_OF_LOSS_T`
+/// would send the vehicle home (unless `px4.allow_rtl_on_offboard_loss`), stop its motors in
+/// the air, or is not PX4's; Land is flown and logged.
+fn px4_offboard_loss(mission: &Mission, facts: &VehicleFacts, who: &str) -> Vec<String> {
+    let (timeout_s, action) = match (facts.real32("COM_OF_LOSS_T"), facts.int32("COM_OBL_RC_ACT")) {
+        (Ok(t), Ok(a)) => (t, a),
+        (t, a) => {
+            let t = t
+                .err()
+                .map(|p| p.sentence(who, "COM_OF_LOSS_T", "the pause PX4 allows the stream before its failsafe"));
+            let a = a.err().map(|p| p.sentence(who, "COM_OBL_RC_ACT", "what PX4 does when the stream pauses"));
+            return t.into_iter().chain(a).collect();
+        }
+    };
+    tracing::info!(vehicle = facts.vehicle, "COM_OF_LOSS_T = {timeout_s} s, COM_OBL_RC_ACT = {action}");
+    let fix = format!(
+        "set COM_OBL_RC_ACT to {PX4_OFFBOARD_LOSS_HOLD} (Hold mode) on the vehicle (param set COM_OBL_RC_ACT \
+         {PX4_OFFBOARD_LOSS_HOLD})"
+    );
+    let pause = format!("when the setpoint stream pauses beyond COM_OF_LOSS_T = {timeout_s} s");
+    let refusal = match OffboardLoss::from_param(action) {
+        OffboardLoss::Hold => None,
+        OffboardLoss::Land => {
+            tracing::warn!(vehicle = facts.vehicle, "COM_OBL_RC_ACT = 4 (Land mode): {pause} the vehicle lands");
+            None
+        }
+        OffboardLoss::Return(_) if mission.px4.allow_rtl_on_offboard_loss => {
+            tracing::warn!(
+                vehicle = facts.vehicle,
+                "COM_OBL_RC_ACT = {action}: {pause} the vehicle returns to launch (px4.allow_rtl_on_offboard_loss)"
+            );
+            None
+        }
+        OffboardLoss::Return(how) => Some(format!(
+            "{who}: COM_OBL_RC_ACT = {action} ({how} to launch): {pause} each vehicle climbs and flies home on its \
+             own, across the formation; {fix}, or accept it with px4.allow_rtl_on_offboard_loss = true"
+        )),
+        OffboardLoss::MotorsStop(name) => {
+            Some(format!("{who}: COM_OBL_RC_ACT = {action} ({name}): {pause} the motors stop in the air; {fix}"))
+        }
+        OffboardLoss::Unknown => Some(format!(
+            "{who}: COM_OBL_RC_ACT = {action}, not one of PX4's 0 to 7 (PX4 flies it as 0, Position mode); {fix}"
+        )),
+    };
+    refusal.into_iter().collect()
+}
+
+/// `CA_ROTOR_COUNT`, an INT32 from 1 to [`PX4_MAX_ROTORS`].
+fn px4_rotor_count(facts: &VehicleFacts, who: &str) -> Result<usize, Vec<String>> {
+    match facts.int32("CA_ROTOR_COUNT") {
+        Ok(n) if (1..=PX4_MAX_ROTORS as i32).contains(&n) => Ok(n as usize),
+        Ok(n) => Err(vec![format!("{who}: CA_ROTOR_COUNT = {n}, expected 1 to {PX4_MAX_ROTORS}")]),
+        Err(p) => Err(vec![p.sentence(
+            who,
+            "CA_ROTOR_COUNT",
+            "which the PX4 route needs: it normalises thrust_body by PX4's control allocation (CA_ROTORn_*); use \
+             a PX4 with a rotor airframe (CA_AIRFRAME 0), or autopilot = \"formation\" for this project's firmware",
+        )]),
+    }
 }
 
 /// The `count` rotors' `CA_ROTORn_*`, or which of them did not answer.
 fn ca_rotors(facts: &VehicleFacts, count: usize, who: &str) -> Result<Vec<CaRotor>, Vec<String>> {
     let mut rotors = Vec::with_capacity(count);
-    let mut missing = Vec::new();
+    let (mut missing, mut wrong) = (Vec::new(), Vec::new());
     for k in 0..count {
         let mut field = [0.0; 8];
         for (slot, name) in field.iter_mut().zip(ROTOR_FIELDS) {
             let id = format!("CA_ROTOR{k}_{name}");
-            match facts.param(&id) {
-                Ok(value) => *slot = value.as_f64(),
-                Err(how) => missing.push(format!("{id} ({how})")),
+            match facts.real32(&id) {
+                Ok(value) => *slot = f64::from(value),
+                Err(ParamProblem::Unanswered(how)) => missing.push(format!("{id} ({how})")),
+                Err(ParamProblem::Type(e)) => wrong.push(format!("{who}: {id}: {e}")),
             }
         }
         rotors.push(CaRotor {
@@ -270,12 +445,13 @@ fn ca_rotors(facts: &VehicleFacts, count: usize, who: &str) -> Result<Vec<CaRoto
         });
     }
     if !missing.is_empty() {
-        return Err(vec![format!(
-            "{who} does not answer {}: the PX4 route needs every rotor's geometry",
-            missing.join(", ")
-        )]);
+        wrong.push(format!("{who} does not answer {}: the PX4 route needs every rotor's geometry", missing.join(", ")));
     }
-    Ok(rotors)
+    if wrong.is_empty() {
+        Ok(rotors)
+    } else {
+        Err(wrong)
+    }
 }
 
 /// The PX4 route of vehicle `index` over `rotors`: refused when the geometry is not fully
@@ -464,7 +640,12 @@ mod tests {
 
     /// PX4's parameters as the SITL's PX4 publishes them for the mission's airframe.
     fn px4_params(mission: &Mission) -> Vec<(String, ParamValue)> {
-        let mut params = vec![("CA_ROTOR_COUNT".to_owned(), ParamValue::Int32(6))];
+        let mut params = vec![
+            ("CA_AIRFRAME".to_owned(), ParamValue::Int32(0)),
+            ("CA_ROTOR_COUNT".to_owned(), ParamValue::Int32(6)),
+            ("COM_OF_LOSS_T".to_owned(), ParamValue::Real32(1.0)),
+            ("COM_OBL_RC_ACT".to_owned(), ParamValue::Int32(PX4_OFFBOARD_LOSS_HOLD)),
+        ];
         for (k, r) in formation_sitl::px4::allocation::px4_rotors(&mission.airframe).iter().enumerate() {
             let (p, a) = (r.position_m, r.axis);
             let values = [p.x, p.y, p.z, a.x, a.y, a.z, r.thrust_coefficient_n, r.moment_ratio_m];
@@ -476,12 +657,93 @@ mod tests {
     }
 
     fn decide_px4_with_mass(mass_kg: f64) -> Result<Route, Vec<String>> {
+        decide_px4_with(mass_kg, |_| {})
+    }
+
+    /// The paper's vehicle on the PX4 route at `mass_kg`, its parameters changed by `change`.
+    fn decide_px4_with(
+        mass_kg: f64,
+        change: impl FnOnce(&mut Vec<(String, ParamValue)>),
+    ) -> Result<Route, Vec<String>> {
         let mut m = mission();
         m.set_autopilot(AutopilotKind::Px4);
         m.airframe.mass_kg = mass_kg;
-        let params = px4_params(&m);
+        let mut params = px4_params(&m);
+        change(&mut params);
         let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
         decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed))
+    }
+
+    fn set(params: &mut [(String, ParamValue)], id: &str, value: ParamValue) {
+        params.iter_mut().find(|(name, _)| name == id).unwrap().1 = value;
+    }
+
+    #[test]
+    fn an_offboard_loss_that_returns_to_launch_is_refused_with_the_fix() {
+        let problems = decide_px4_with(1.0, |p| set(p, "COM_OBL_RC_ACT", ParamValue::Int32(0))).unwrap_err();
+        assert_eq!(problems.len(), 1, "{problems:#?}");
+        assert_eq!(
+            problems[0],
+            "vehicle 2 (PX4 4.5.1; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): \
+             COM_OBL_RC_ACT = 0 (Position mode, which needs RC; without it PX4's RC-loss failsafe returns to \
+             launch): when the setpoint stream pauses beyond COM_OF_LOSS_T = 1 s each vehicle climbs and flies \
+             home on its own, across the formation; set COM_OBL_RC_ACT to 5 (Hold mode) on the vehicle (param set \
+             COM_OBL_RC_ACT 5), or accept it with px4.allow_rtl_on_offboard_loss = true"
+        );
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        m.px4.allow_rtl_on_offboard_loss = true;
+        let mut params = px4_params(&m);
+        set(&mut params, "COM_OBL_RC_ACT", ParamValue::Int32(3));
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        assert!(matches!(decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed)), Ok(Route::Px4(_))));
+        // Land flies; Terminate, Disarm and a value PX4 does not define are refused even when
+        // Return is accepted.
+        assert!(decide_px4_with(1.0, |p| set(p, "COM_OBL_RC_ACT", ParamValue::Int32(4))).is_ok());
+        for (value, words) in [(6, "(Terminate)"), (7, "(Disarm)"), (8, "not one of PX4's 0 to 7")] {
+            let problems = decide_px4_with(1.0, |p| set(p, "COM_OBL_RC_ACT", ParamValue::Int32(value))).unwrap_err();
+            assert!(problems[0].contains(words) && problems[0].contains("set COM_OBL_RC_ACT to 5"), "{problems:?}");
+        }
+        let verdicts: Vec<OffboardLoss> = (0..=8).map(OffboardLoss::from_param).collect();
+        assert!(verdicts[..4].iter().all(|v| matches!(v, OffboardLoss::Return(_))), "{verdicts:?}");
+        assert_eq!(verdicts[4..6], [OffboardLoss::Land, OffboardLoss::Hold]);
+        assert_eq!(verdicts[8], OffboardLoss::Unknown);
+    }
+
+    #[test]
+    fn a_parameter_of_the_wrong_type_or_encoding_is_named_as_such() {
+        let problems = decide_px4_with(1.0, |p| set(p, "CA_ROTOR_COUNT", ParamValue::Real32(6.0))).unwrap_err();
+        assert!(
+            problems[0].ends_with(
+                "(13)): CA_ROTOR_COUNT: PARAM_VALUE of type REAL32, expected INT32 (PX4 encodes an integer parameter \
+                 as INT32, its four bytes in param_value (mavlink_parameters.cpp, MavlinkParametersManager::send_param))"
+            ),
+            "{problems:?}"
+        );
+        let problems = decide_px4_with(1.0, |p| set(p, "CA_ROTOR3_CT", ParamValue::Int32(6))).unwrap_err();
+        assert!(problems[0].contains("CA_ROTOR3_CT: PARAM_VALUE of type INT32, expected REAL32"), "{problems:?}");
+        // A byte-wise 6 from a vehicle whose AUTOPILOT_VERSION did not arrive.
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        let params = px4_params(&m);
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        let mut f = facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed);
+        f.version = None;
+        let problems = decide(&m, 1, &f).unwrap_err();
+        assert!(
+            problems.iter().any(|p| p.contains(
+                "CA_ROTOR_COUNT: PARAM_VALUE of type INT32 whose param_value 8e-45 is no integer cast to a float: its \
+                 bytes are the integer 6"
+            )),
+            "{problems:#?}"
+        );
+    }
+
+    #[test]
+    fn an_airframe_the_route_does_not_allocate_for_is_refused() {
+        assert!(decide_px4_with(1.0, |p| set(p, "CA_AIRFRAME", ParamValue::Int32(7))).is_ok());
+        let problems = decide_px4_with(1.0, |p| set(p, "CA_AIRFRAME", ParamValue::Int32(9))).unwrap_err();
+        assert!(problems[0].contains("CA_AIRFRAME = 9 (Custom), which the PX4 route cannot fly"), "{problems:?}");
     }
 
     #[test]
@@ -513,6 +775,12 @@ mod tests {
         let mut m = mission();
         m.set_autopilot(AutopilotKind::Px4);
         let problems = decide(&m, 0, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &paper_params())).unwrap_err();
-        assert!(problems[0].contains("does not answer CA_ROTOR_COUNT (no PARAM_VALUE)"), "{}", problems[0]);
+        // Every parameter is named, the rotor count's with what the route needs it for.
+        assert!(
+            problems.iter().any(|p| p.contains("does not answer CA_ROTOR_COUNT (no PARAM_VALUE), which the PX4 route")),
+            "{problems:#?}"
+        );
+        assert!(problems.iter().any(|p| p.contains("does not answer COM_OBL_RC_ACT")), "{problems:#?}");
+        assert_eq!(problems.len(), 4, "{problems:#?}");
     }
 }

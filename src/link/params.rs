@@ -27,6 +27,54 @@ pub struct ParamReport {
     pub kind: MavParamType,
 }
 
+/// Why a PARAM_VALUE is not the parameter a reader expects, as received: its type or its
+/// encoding, never a range (the caller knows the range).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ParamTypeError {
+    /// `param_type` is not the parameter's type in PX4's (or this project's) definition.
+    #[error(
+        "PARAM_VALUE of type {}, expected {} ({})",
+        type_name(*.got),
+        type_name(*.expected),
+        encoding_note(*.expected)
+    )]
+    WrongType {
+        /// The received `param_type`.
+        got: MavParamType,
+        /// The type the parameter is defined with.
+        expected: MavParamType,
+    },
+    /// An INT32 whose `param_value` no C cast of an integer makes (a fraction, a subnormal, a
+    /// NaN): its bytes are the integer, the byte-wise encoding, which the vehicle's
+    /// AUTOPILOT_VERSION did not announce (or did not arrive to announce).
+    #[error(
+        "PARAM_VALUE of type INT32 whose param_value {value:e} is no integer cast to a float: its bytes \
+         are the integer {bytewise} (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as PX4 encodes INT32), \
+         but the vehicle's AUTOPILOT_VERSION did not announce that encoding"
+    )]
+    UnannouncedBytewise {
+        /// The wire float.
+        value: f32,
+        /// Its bytes read as the integer.
+        bytewise: i32,
+    },
+}
+
+/// "REAL32" for MAV_PARAM_TYPE_REAL32.
+pub fn type_name(kind: MavParamType) -> String {
+    format!("{kind:?}").trim_start_matches("MAV_PARAM_TYPE_").to_owned()
+}
+
+fn encoding_note(expected: MavParamType) -> &'static str {
+    match expected {
+        MavParamType::MAV_PARAM_TYPE_INT32 => {
+            "PX4 encodes an integer parameter as INT32, its four bytes in param_value \
+             (mavlink_parameters.cpp, MavlinkParametersManager::send_param)"
+        }
+        _ => "PX4 defines it as a float, sent as REAL32",
+    }
+}
+
 /// A parameter's value, decoded.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ParamValue {
@@ -59,6 +107,37 @@ impl std::fmt::Display for ParamValue {
 }
 
 impl ParamReport {
+    /// The value as an INT32 (`bytewise`: the vehicle announced [`PARAM_ENCODE_BYTEWISE`]), or
+    /// why the report is not one.
+    pub fn int32(&self, bytewise: bool) -> Result<i32, ParamTypeError> {
+        let int = MavParamType::MAV_PARAM_TYPE_INT32;
+        if self.kind != int {
+            return Err(ParamTypeError::WrongType { got: self.kind, expected: int });
+        }
+        if bytewise {
+            return Ok(self.value.to_bits() as i32);
+        }
+        // A C cast of an i32 is a whole float within i32's range; anything else is bytes.
+        let cast = self.value.is_finite() && self.value.fract() == 0.0 && self.value.abs() <= i32::MAX as f32;
+        if !cast || (self.value != 0.0 && !self.value.is_normal()) {
+            return Err(ParamTypeError::UnannouncedBytewise {
+                value: self.value,
+                bytewise: self.value.to_bits() as i32,
+            });
+        }
+        Ok(self.value as i32)
+    }
+
+    /// The value as a REAL32, or why the report is not one.
+    pub fn real32(&self) -> Result<f32, ParamTypeError> {
+        let real = MavParamType::MAV_PARAM_TYPE_REAL32;
+        if self.kind == real {
+            Ok(self.value)
+        } else {
+            Err(ParamTypeError::WrongType { got: self.kind, expected: real })
+        }
+    }
+
     /// The id as text (up to its first null).
     pub fn name(&self) -> String {
         id_text(&self.id)
@@ -114,6 +193,28 @@ mod tests {
         assert_eq!(report(1.0, int).decoded(false), ParamValue::Int32(1));
         assert_eq!(report(0.5, MavParamType::MAV_PARAM_TYPE_REAL32).decoded(true), ParamValue::Real32(0.5));
         assert_eq!(version_text((1 << 24) | (15 << 16) | 0xFF), "1.15.0");
+    }
+
+    #[test]
+    fn a_wrong_type_or_encoding_is_named_not_misdecoded() {
+        let report = |value, kind| ParamReport { id: [0; 16], value, kind };
+        let (int, real) = (MavParamType::MAV_PARAM_TYPE_INT32, MavParamType::MAV_PARAM_TYPE_REAL32);
+        // PX4's CA_ROTOR_COUNT 6 sent as a REAL32 6.0.
+        let text = report(6.0, real).int32(true).unwrap_err().to_string();
+        assert!(text.starts_with("PARAM_VALUE of type REAL32, expected INT32 (PX4 encodes an integer"), "{text}");
+        assert_eq!(report(f32::from_bits(6), int).int32(true), Ok(6));
+        assert_eq!(report(6.0, int).int32(false), Ok(6));
+        assert_eq!(report(-1.0, int).int32(false), Ok(-1));
+        // Byte-wise 6 read by a companion that did not hear AUTOPILOT_VERSION: the float is a
+        // subnormal, which a cast would have made 0.
+        let unannounced = report(f32::from_bits(6), int).int32(false).unwrap_err();
+        assert_eq!(unannounced, ParamTypeError::UnannouncedBytewise { value: f32::from_bits(6), bytewise: 6 });
+        assert!(unannounced.to_string().contains("its bytes are the integer 6"), "{unannounced}");
+        assert_eq!(report(0.0, int).int32(false), Ok(0));
+        assert_eq!(report(0.25, real).real32(), Ok(0.25));
+        let text = report(f32::from_bits(1), int).real32().unwrap_err().to_string();
+        assert!(text.starts_with("PARAM_VALUE of type INT32, expected REAL32"), "{text}");
+        assert_eq!(type_name(MavParamType::MAV_PARAM_TYPE_UINT8), "UINT8");
     }
 
     #[test]
