@@ -1,5 +1,5 @@
-//! A forged telemetry stream from the vehicle's own address, stamped in the future, in
-//! lockstep over real UDP: vehicle 1's datagrams pass through a relay (its address is the one
+//! A forged telemetry stream from the vehicle's own address, stamped in the future, over real
+//! UDP (in lockstep but for the last test): vehicle 1's datagrams pass through a relay (its address is the one
 //! the daemon hears vehicle 1 at, and talks to), and from 9 s to 12 s of simulated time the
 //! relay sends beside each true ODOMETRY a forged one 2 m north of it, stamped 300 ms ahead,
 //! numbered by a sequence counter of its own (what an attacker with a raw socket sends).
@@ -8,7 +8,9 @@
 //! - `"warn"`: the flight completes as a clean one, every forged sample dropped as
 //!   future-stamped, the alarm in the outcome;
 //! - with `signing.require`, the forgery (unsigned) changes nothing: the summary equals the
-//!   unattacked signed flight's.
+//!   unattacked signed flight's;
+//! - in real time, under `"warn"`, every forged sample is dropped by its stamp (against the
+//!   TIMESYNC offset).
 
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
@@ -107,7 +109,8 @@ fn forgery(odometry: ODOMETRY_DATA, sequence: u8) -> Option<Vec<u8>> {
     Some(out)
 }
 
-/// A lockstep flight of `mission` at 250 Hz with vehicle 1 behind the relay.
+/// A flight of `mission` at 250 Hz (in lockstep unless `realtime`) with vehicle 1 behind the
+/// relay.
 struct Relayed {
     report: FlyReport,
     vehicles: Vec<VehicleSnapshot>,
@@ -118,6 +121,10 @@ struct Relayed {
 }
 
 fn fly(mission: &Mission, forge: bool, test: &str) -> Relayed {
+    fly_paced(mission, forge, false, test)
+}
+
+fn fly_paced(mission: &Mission, forge: bool, realtime: bool, test: &str) -> Relayed {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(daemon::NETWORK_WORKER_THREADS)
         .enable_all()
@@ -126,7 +133,7 @@ fn fly(mission: &Mission, forge: bool, test: &str) -> Relayed {
     rt.block_on(async {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
         let relay_address = socket.local_addr().unwrap();
-        let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+        let sitl = SitlOptions { lockstep: !realtime, ..SitlOptions::ephemeral() };
         let (world, mut endpoints) =
             start_world_for(mission, &sitl, |c| c.vehicles[0].peer = Some(relay_address)).unwrap();
         let vehicle = endpoints[0].peer.expect("the SITL's vehicle 1 address");
@@ -134,7 +141,7 @@ fn fly(mission: &Mission, forge: bool, test: &str) -> Relayed {
         endpoints[0].peer = Some(relay.address);
         let out = common::out_dir(test);
         let mut options = FlyOptions::new(mission, out.to_path_buf());
-        (options.live_status, options.lockstep, options.rate_hz) = (false, true, 250.0);
+        (options.live_status, options.lockstep, options.rate_hz) = (false, !realtime, 250.0);
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let report = tokio::time::timeout(Duration::from_secs(120), flight).await.expect("the flight ends").unwrap();
         let returned_s = world.sim_time_s();
@@ -242,4 +249,29 @@ fn with_signing_required_the_forgery_changes_nothing() {
     assert_eq!(a.final_position_m, b.final_position_m);
     assert_eq!(a.shape_error_max_m, b.shape_error_max_m);
     assert_eq!(a.shape_error_rms_m, b.shape_error_rms_m);
+}
+
+/// In real time the stamp is checked against the vehicle's clock through the TIMESYNC offset:
+/// every forged sample is dropped by it, and the flight is as good as real time allows.
+#[test]
+fn in_real_time_the_forged_samples_are_dropped_by_their_stamp() {
+    let _alone = common::alone();
+    let mut mission = common::mission("paper.toml");
+    mission.safety.on_spoofing = OnSpoofing::Warn;
+    let forged = fly_paced(&mission, true, true, "spoofing-realtime");
+    let outcome = &forged.report.outcome;
+    assert!(matches!(outcome, FlyOutcome::Completed { .. }), "{outcome}");
+    let v1 = &forged.report.links.vehicles[0];
+    assert!(forged.forged >= 600, "{} forged frames", forged.forged);
+    assert!(v1.counters.future_stamped + 2 >= forged.forged, "{} of {}", v1.counters.future_stamped, forged.forged);
+    assert_eq!(v1.counters.gate_rejections, 0);
+    assert!(v1.spoofing.is_some());
+    let others = &forged.report.links.vehicles[1..];
+    assert!(others.iter().all(|v| v.counters.future_stamped == 0), "no true sample is ever dropped by its stamp");
+    let (error_m, _) = belief_error_m(&forged);
+    println!(
+        "real time: {} forged, {} future-stamped, belief {error_m:.4} m from the truth",
+        forged.forged, v1.counters.future_stamped
+    );
+    assert!(error_m < 0.2, "the daemon believes vehicle 1 {error_m} m from where it was");
 }
