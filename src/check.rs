@@ -1,11 +1,12 @@
 //! Pre-flight checks of a mission (`formation check`): the sliding gains against the bounds
 //! of eq. (35), and the paper's Assumption 2 (as a minimum separation, MATH.md section 7) on
-//! the reference trajectory, and the mission's signing key files as `fly` reads them. No
-//! output: the binary prints and sets the exit status.
+//! the reference trajectory, the guidance rate against what the law needs over a real link,
+//! and the mission's signing key files as `fly` reads them. No output: the binary prints and
+//! sets the exit status.
 
 use nalgebra::Vector6;
 
-use crate::guidance::minimum_gain;
+use crate::guidance::{minimum_gain, GuidanceMode};
 use crate::mission::{GainSource, Mission};
 use crate::shaper::{closest_approach, expected_starts, formation_references, ClosestApproach};
 
@@ -28,6 +29,9 @@ pub struct CheckReport {
     pub closest: Option<ClosestApproach>,
     /// The separation required.
     pub min_separation_m: f64,
+    /// Why the mission's guidance rate is too slow for its law in a real-time flight, if it is
+    /// ([`rate_problem`]).
+    pub rate_problem: Option<String>,
     /// Each key file of the mission (once, in mission order) and why `fly` would refuse it
     /// (missing, unreadable, accessible to group or others, not one key), if it would.
     pub key_files: Vec<(std::path::PathBuf, Option<String>)>,
@@ -52,7 +56,10 @@ impl CheckReport {
 
     /// True when every check passes.
     pub fn ok(&self) -> bool {
-        self.gain_violations().is_empty() && self.separation_ok() && self.key_problems().is_empty()
+        self.gain_violations().is_empty()
+            && self.separation_ok()
+            && self.rate_problem.is_none()
+            && self.key_problems().is_empty()
     }
 }
 
@@ -78,8 +85,22 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
             SEPARATION_SAMPLE_S.max(mission.reference_end_s() / SEPARATION_SAMPLES_MAX),
         ),
         min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
+        rate_problem: rate_problem(mission, mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc), None, false),
         key_files: key_files(mission),
     }
+}
+
+/// Why `law` at `rate_hz` (`None`: the mission's `guidance.rate_hz`) would be refused by
+/// `fly`'s preflight, one sentence, if it would: below the slowest rate the law is flown at
+/// over a real link, in real time with the preflight on (`safety.preflight_s` > 0). A
+/// lockstep flight's link is simulated, and any rate is flown. The one rule of `check`, of
+/// `fly`'s option checks (before any network step) and of the preflight itself.
+pub fn rate_problem(mission: &Mission, law: GuidanceMode, rate_hz: Option<f64>, lockstep: bool) -> Option<String> {
+    if lockstep || mission.safety.preflight_s == 0.0 {
+        return None;
+    }
+    let rate_hz = rate_hz.unwrap_or(mission.guidance.rate_hz);
+    crate::daemon::preflight::check_rate(&crate::daemon::preflight::LinkBounds::new(mission, law, rate_hz))
 }
 
 /// Every key file of `mission`, once, loaded as `fly` loads it; the error with its cause
@@ -102,4 +123,22 @@ fn key_files(mission: &Mission) -> Vec<(std::path::PathBuf, Option<String>)> {
         files.push((path.clone(), problem));
     }
     files
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_slow_rate_is_refused_in_real_time_with_the_preflight_on_only() {
+        let mut mission =
+            Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml"))).unwrap();
+        let slow = rate_problem(&mission, GuidanceMode::Gsmc, Some(100.0), false).expect("gsmc at 100 Hz");
+        assert!(slow.contains("100 Hz is below the 250 Hz"), "{slow}");
+        assert_eq!(rate_problem(&mission, GuidanceMode::Gsmc, Some(250.0), false), None);
+        assert_eq!(rate_problem(&mission, GuidanceMode::Gsmc, Some(50.0), true), None, "lockstep flies any rate");
+        assert_eq!(rate_problem(&mission, GuidanceMode::DiscreteGsmc, None, false), None, "the mission's 1 kHz");
+        mission.safety.preflight_s = 0.0;
+        assert_eq!(rate_problem(&mission, GuidanceMode::Gsmc, Some(100.0), false), None, "preflight off");
+    }
 }

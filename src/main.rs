@@ -329,6 +329,9 @@ fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {
         for problem in report.key_problems() {
             eprintln!("error: refused: {problem}");
         }
+        if let Some(problem) = &report.rate_problem {
+            eprintln!("error: refused: {problem}");
+        }
         if !report.gain_violations().is_empty() {
             eprintln!(
                 "error: refused: sliding gain components {:?} do not exceed the eq. 35 bound",
@@ -396,7 +399,13 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     if let Some(autopilot) = args.autopilot {
         mission.set_autopilot(autopilot);
     }
-    let (report, no_report, out) = fly(args, mission)?;
+    let (report, no_report, out) = match fly(args, mission) {
+        Err(error) if error.is::<Refused>() => {
+            eprintln!("error: {error}");
+            return Ok(ExitCode::from(2));
+        }
+        flown => flown?,
+    };
     if out.created && report.links.vehicles.iter().all(|v| v.counters.frames_in == 0) {
         // No vehicle was ever heard: the directory holds empty files only.
         if let Err(e) = std::fs::remove_dir_all(&out.path) {
@@ -406,6 +415,18 @@ fn run_fly(args: cli::FlyArgs) -> Result<ExitCode> {
     print_flight(&report, no_report);
     Ok(ExitCode::from(report.exit_code()))
 }
+
+/// A flight refused before arming anything, with `fly`'s exit status 2 (as the preflight's).
+#[derive(Debug)]
+struct Refused(String);
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "refused before arming anything: {}", self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
 
 /// The flight of `fly`, once its options pass, into the output directory it then prepares;
 /// whether to draw no report, and that directory.
@@ -427,6 +448,11 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
         bail!("--loss, --latency-ms, --jitter-ms, --duplicate and --reorder need --sitl: the built-in SITL's links carry them");
     }
     let local = local_ports(&args)?;
+    let rate = formation::check::rate_problem(&mission, options.guidance, Some(options.rate_hz), options.lockstep);
+    if let Some(problem) = rate {
+        // What the preflight would refuse after discovery and its link check, said at once.
+        return Err(Refused(problem).into());
+    }
     let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
     options.out_dir = out.path.clone();
     announce_signing(&mission);

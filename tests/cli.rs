@@ -647,6 +647,32 @@ fn check_tests_key_files_and_provision_and_fly_name_the_ports_they_listen_on() {
 }
 
 #[test]
+fn a_rate_too_low_for_the_law_is_refused_by_check_and_by_fly_before_any_socket() {
+    let dir = Scratch::temp("slow-rate");
+    let short = concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml");
+    let text = std::fs::read_to_string(short).unwrap();
+    assert!(text.contains("rate_hz = 1000.0"));
+    let slow = dir.join("slow.toml");
+    std::fs::write(&slow, text.replacen("rate_hz = 1000.0", "rate_hz = 20.0", 1)).unwrap();
+    let sentence = "the guidance rate 20 Hz is below the 50 Hz that guidance.law = \"discrete-gsmc\" needs";
+    let result = formation(&["check", slow.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(sentence), "{stderr}");
+    let out = dir.join("run");
+    for args in [&["fly", short, "--rate-hz", "20"][..], &["fly", slow.to_str().unwrap()]] {
+        let result = formation(&[args, &["--out", out.to_str().unwrap()]].concat());
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(&format!("refused before arming anything: {sentence}")), "{stderr}");
+        assert!(!stderr.contains("discovery"), "refused before listening: {stderr}");
+        assert!(!out.exists());
+    }
+    let help = succeeds(&formation(&["study", "--help"]));
+    assert!(help.contains("[default: gsmc,discrete-gsmc]") && help.contains("[default: 0,1,2.5,5,10]"), "{help}");
+}
+
+#[test]
 fn keygen_writes_a_private_key_and_refuses_to_overwrite_it() {
     use std::os::unix::fs::PermissionsExt;
     let dir = Scratch::temp("keygen");
