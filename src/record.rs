@@ -202,8 +202,29 @@ impl TraceFile {
         self.checkpoint_due = now + self.checkpoint_period;
         match (&mut self.writer, &mut self.parts) {
             (FormatWriter::Csv(csv), _) => csv.flush(),
-            (_, Some(parts)) => parts.publish(),
+            (_, Some(parts)) => {
+                if let Err(error) = parts.publish() {
+                    self.drop_parts(&error);
+                }
+                Ok(())
+            }
             _ => Ok(()),
+        }
+    }
+
+    /// The crash copy failed (a full disk, a file-size limit): said once, and removed, which
+    /// frees its space; `trace.parquet` goes on as it would without it, and is then lost if
+    /// the run is killed.
+    fn drop_parts(&mut self, error: &io::Error) {
+        if let Some(mut parts) = self.parts.take() {
+            tracing::warn!(
+                "writing the trace's crash copy in {} failed: {error}; removed, {} goes on without it \
+                 (a kill now loses the trace)",
+                parts.dir().display(),
+                self.path.display()
+            );
+            // The error that stopped it is the one just said.
+            let _ = parts.remove();
         }
     }
 
@@ -222,6 +243,12 @@ impl TraceFile {
     /// The file being written.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Whether the rows also go to a crash copy (`trace.parts/`): a Parquet trace whose copy
+    /// has not failed, until it is closed.
+    pub fn has_crash_copy(&self) -> bool {
+        self.parts.is_some()
     }
 
     fn sink(&mut self) -> &mut dyn TraceSink {
@@ -268,9 +295,8 @@ impl TraceSink for TraceFile {
         }
         let written = self.sink().write(row);
         self.note(written)?;
-        if let Some(parts) = self.parts.as_mut() {
-            let copied = parts.write(row);
-            self.note(copied)?;
+        if let Some(Err(error)) = self.parts.as_mut().map(|parts| parts.write(row)) {
+            self.drop_parts(&error);
         }
         Ok(())
     }
@@ -695,6 +721,28 @@ mod format_tests {
         drop(trace);
         assert!(!dir.join(PARTS_DIR).exists(), "the parts are gone after a drop");
         assert_eq!(parquet_rows(&dir.join("trace.parquet")).0, 6);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_failed_crash_copy_is_removed_and_the_trace_goes_on() {
+        let dir = scratch("parts-failed");
+        let mut trace = parquet_trace(&dir);
+        testing::write_steps(&mut trace, 3);
+        wait_for(&dir.join(PARTS_DIR).join("part-000001.parquet"));
+        // The parts' directory gone under it: the next part cannot be created.
+        std::fs::remove_dir_all(dir.join(PARTS_DIR)).expect("removed");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut steps = 3;
+        while trace.has_crash_copy() {
+            assert!(Instant::now() < deadline, "the crash copy never failed");
+            testing::write_steps(&mut trace, 1);
+            steps += 1;
+        }
+        testing::write_steps(&mut trace, 2);
+        trace.close().expect("trace.parquet closes");
+        assert_eq!(parquet_rows(&dir.join("trace.parquet")).0, 2 * (steps + 2));
+        assert!(!dir.join(PARTS_DIR).exists());
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -38,8 +38,8 @@ pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
 /// What a trace that could not be closed holds, for the recording's problems.
-const UNCLOSED: &str = "a Parquet trace then has no footer, its rows are in the parts of its crash copy \
-     (trace.parts/, as after a kill); a CSV trace keeps its whole rows";
+const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, but for the parts its crash copy \
+     (trace.parts/) closed, if any; a CSV trace keeps its whole rows";
 
 /// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]

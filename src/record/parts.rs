@@ -110,11 +110,15 @@ impl TraceParts {
         self.finish(true)
     }
 
-    /// Removes every part, the rows still queued unwritten: `trace.parquet` is complete.
+    /// Removes every part, the rows still queued unwritten: `trace.parquet` is complete, or
+    /// the copy failed. The parts are removed even when the encoding thread stopped on an
+    /// error, which is then returned.
     pub fn remove(&mut self) -> io::Result<()> {
         self.abandon.store(true, Ordering::Relaxed);
         self.pending.clear();
-        self.finish(false)
+        let finished = self.finish(false);
+        remove_dir(&self.dir)?;
+        finished
     }
 
     /// The parts' directory.
