@@ -339,7 +339,7 @@ impl Flight {
         let mut routes = Vec::with_capacity(facts.len());
         let mut problems = Vec::new();
         for (index, facts) in facts.iter().enumerate() {
-            match super::handshake::decide(&self.mission, index, facts) {
+            match super::handshake::decide(&self.mission, index, facts, self.options.rate_hz) {
                 Ok(route) => {
                     tracing::info!(vehicle = facts.vehicle, "{}: {}", facts.describe(), route.name());
                     routes.push(route);
@@ -863,8 +863,13 @@ impl Flight {
         }
     }
 
-    /// A vehicle whose telemetry stopped before the mission started fails the step.
+    /// A vehicle whose telemetry stopped before the mission started fails the step, and so
+    /// does a link with a second sequence stream under `safety.on_spoofing = "hold-all"`.
     fn lost_before_start(&self) -> Result<(), String> {
+        let spoofed = self.links.iter().find_map(VehicleLink::spoofing);
+        if let (Some(alarm), OnSpoofing::HoldAll) = (spoofed, self.mission.safety.on_spoofing) {
+            return Err(format!("{alarm} (safety.on_spoofing = \"hold-all\")"));
+        }
         let status = self.control.status();
         let timeout = self.mission.fly.telemetry_timeout_s;
         let lost = self.links.iter().zip(&status.ages_s).find_map(|(l, age)| match age {

@@ -211,7 +211,8 @@ fn same_to_f32(vehicle: f32, mission: f64) -> bool {
 
 /// The route of vehicle `index` of `mission` from what the handshake learnt, or every reason
 /// to refuse it (each a sentence naming the vehicle, what it is, the value and what to do).
-pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<Route, Vec<String>> {
+/// `rate_hz` is the guidance rate the flight runs at (`guidance.rate_hz` or `--rate-hz`).
+pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts, rate_hz: f64) -> Result<Route, Vec<String>> {
     let who = facts.describe();
     if facts.heartbeat.is_some_and(|h| h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) {
         return Err(vec![format!(
@@ -223,7 +224,7 @@ pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<R
     }
     match mission.autopilot(index) {
         AutopilotKind::Formation => decide_formation(mission, index, facts, &who),
-        AutopilotKind::Px4 => decide_px4(mission, index, facts, &who),
+        AutopilotKind::Px4 => decide_px4(mission, index, facts, &who, rate_hz),
     }
 }
 
@@ -270,18 +271,32 @@ fn decide_formation(mission: &Mission, index: usize, facts: &VehicleFacts, who: 
     }
 }
 
-fn decide_px4(mission: &Mission, index: usize, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
+fn decide_px4(
+    mission: &Mission,
+    index: usize,
+    facts: &VehicleFacts,
+    who: &str,
+    rate_hz: f64,
+) -> Result<Route, Vec<String>> {
     if facts.heartbeat.is_some_and(|h| h.autopilot != MavAutopilot::MAV_AUTOPILOT_PX4) {
         return Err(vec![format!("{who}: autopilot = \"px4\" needs a PX4 autopilot (HEARTBEAT autopilot 12)")]);
     }
     let mut problems: Vec<String> = px4_airframe(facts, who).into_iter().collect();
     problems.extend(px4_offboard_loss(mission, facts, who));
+    let odometry_hz = px4_odometry_rate(facts, who, rate_hz).unwrap_or_else(|problem| {
+        problems.push(problem);
+        None
+    });
     let rotors = px4_rotor_count(facts, who).and_then(|count| ca_rotors(facts, count, who));
     let route = match rotors {
         Ok(rotors) => px4_route(mission, index, &rotors, who).map_err(|problem| vec![problem]),
         Err(p) => Err(p),
     };
     match route {
+        Ok(Route::Px4(mut route)) if problems.is_empty() => {
+            route.hover.odometry_hz = odometry_hz;
+            Ok(Route::Px4(route))
+        }
         Ok(route) if problems.is_empty() => Ok(route),
         Ok(_) => Err(problems),
         Err(mut p) => {
@@ -407,6 +422,39 @@ fn px4_offboard_loss(mission: &Mission, facts: &VehicleFacts, who: &str) -> Vec<
         )),
     };
     refusal.into_iter().collect()
+}
+
+/// The guidance rate against the vehicle's estimator: PX4 publishes a new state every
+/// `EKF2_PREDICT_US` (ekf2_params.c, 10000 µs by default), so ODOMETRY above `1e6 /
+/// EKF2_PREDICT_US` Hz repeats states and the law would act on stale ones: refused, not flown
+/// slower, since the law's gains and predictor were sized for the mission's rate. A vehicle
+/// that does not answer is flown and logged (this project's SITL before it had the parameter).
+fn px4_odometry_rate(facts: &VehicleFacts, who: &str, rate_hz: f64) -> Result<Option<f64>, String> {
+    let period_us = match facts.int32("EKF2_PREDICT_US") {
+        Ok(us) if us > 0 => us,
+        Ok(us) => return Err(format!("{who}: EKF2_PREDICT_US = {us}, expected a period from 1000 to 20000 µs")),
+        Err(ParamProblem::Unanswered(how)) => {
+            tracing::warn!(
+                vehicle = facts.vehicle,
+                "EKF2_PREDICT_US: {how}: the vehicle's ODOMETRY rate is unknown, flown at {rate_hz} Hz"
+            );
+            return Ok(None);
+        }
+        Err(ParamProblem::Type(e)) => return Err(format!("{who}: EKF2_PREDICT_US: {e}")),
+    };
+    let odometry_hz = 1e6 / f64::from(period_us);
+    tracing::info!(vehicle = facts.vehicle, "EKF2_PREDICT_US = {period_us} µs: ODOMETRY at up to {odometry_hz} Hz");
+    // Equal rates pass whatever the rounding of 1e6 / period.
+    if rate_hz <= odometry_hz * (1.0 + 1e-9) {
+        return Ok(Some(odometry_hz));
+    }
+    let needed_us = (1e6 / rate_hz).floor();
+    Err(format!(
+        "{who}: EKF2_PREDICT_US = {period_us} µs: PX4's estimator, and so its ODOMETRY, runs at {odometry_hz} Hz, \
+         below the guidance rate {rate_hz} Hz: the law would act on repeated states; fly at {odometry_hz} Hz \
+         (guidance.rate_hz or --rate-hz) or set EKF2_PREDICT_US to at most {needed_us} µs on the vehicle (a multiple \
+         of its IMU interval, 4000 for 250 Hz), and stream ODOMETRY at that rate"
+    ))
 }
 
 /// `CA_ROTOR_COUNT`, an INT32 from 1 to [`PX4_MAX_ROTORS`].
@@ -548,6 +596,11 @@ mod tests {
 
     use super::*;
     use crate::daemon::control::route::HoverAttitude;
+
+    /// [`super::decide`] at 100 Hz, PX4's default estimator rate.
+    fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<Route, Vec<String>> {
+        super::decide(mission, index, facts, 100.0)
+    }
     use crate::link::codec::Px4Mode;
 
     fn mission() -> Mission {
@@ -737,6 +790,33 @@ mod tests {
             )),
             "{problems:#?}"
         );
+    }
+
+    #[test]
+    fn a_guidance_rate_above_the_estimators_is_refused() {
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        let mut params = px4_params(&m);
+        params.push(("EKF2_PREDICT_US".to_owned(), ParamValue::Int32(10_000)));
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        let f = facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed);
+        let Ok(Route::Px4(route)) = super::decide(&m, 1, &f, 100.0) else { panic!("100 Hz is served") };
+        assert_eq!(route.hover.odometry_hz, Some(100.0));
+        let problems = super::decide(&m, 1, &f, 250.0).unwrap_err();
+        assert_eq!(problems.len(), 1, "{problems:#?}");
+        assert!(
+            problems[0].ends_with(
+                "(13)): EKF2_PREDICT_US = 10000 µs: PX4's estimator, and so its ODOMETRY, runs at 100 Hz, below the \
+                 guidance rate 250 Hz: the law would act on repeated states; fly at 100 Hz (guidance.rate_hz or \
+                 --rate-hz) or set EKF2_PREDICT_US to at most 4000 µs on the vehicle (a multiple of its IMU interval, \
+                 4000 for 250 Hz), and stream ODOMETRY at that rate"
+            ),
+            "{problems:?}"
+        );
+        // 4000 µs serves 250 Hz exactly.
+        params.last_mut().unwrap().1 = ParamValue::Int32(4000);
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        assert!(super::decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed), 250.0).is_ok());
     }
 
     #[test]

@@ -177,6 +177,9 @@ pub struct Px4Hover {
     pub clamp_margin: [f64; 3],
     /// The attitude it is taken in.
     pub attitude: HoverAttitude,
+    /// The vehicle's ODOMETRY rate, `1e6 / EKF2_PREDICT_US` Hz, which the guidance rate may not
+    /// exceed; `None` when the vehicle did not answer `EKF2_PREDICT_US`.
+    pub odometry_hz: Option<f64>,
 }
 
 impl Px4Hover {
@@ -198,7 +201,12 @@ impl Px4Hover {
         } else {
             (at_start, HoverAttitude::Start)
         };
-        Px4Hover { thrust_body: thrust.into(), clamp_margin: thrust.map(|t| 1.0 - t.abs()).into(), attitude }
+        Px4Hover {
+            thrust_body: thrust.into(),
+            clamp_margin: thrust.map(|t| 1.0 - t.abs()).into(),
+            attitude,
+            odometry_hz: None,
+        }
     }
 
     /// The largest component's share of the clamp, `max |thrust_body|` (NaN if any is).
