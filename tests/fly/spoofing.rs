@@ -10,7 +10,8 @@
 //! - with `signing.require`, the forgery (unsigned) changes nothing: the summary equals the
 //!   unattacked signed flight's;
 //! - in real time, under `"warn"`, every forged sample is dropped by its stamp (against the
-//!   TIMESYNC offset).
+//!   TIMESYNC offset);
+//! - a forgery seen before arming fails the flight there, nothing armed.
 
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
@@ -30,7 +31,12 @@ use nalgebra::Vector3;
 use crate::common::{self, scratch::Scratch};
 
 /// The forgery's window, vehicle clock, µs (the mission runs from about 6.3 s to 20.3 s).
-const FORGE_US: std::ops::Range<u64> = 9_000_000..12_000_000;
+const FORGE_US: Window = 9_000_000..12_000_000;
+/// A window inside the hold stream, before anything is armed (Offboard at about 1.2 s).
+const BEFORE_ARMING_US: Window = 200_000..1_000_000;
+
+/// Vehicle clock, µs.
+type Window = std::ops::Range<u64>;
 /// How far ahead of the true sample a forged one is stamped, µs.
 const LEAD_US: u64 = 300_000;
 /// How far north of the true position a forged one is, m (NED x).
@@ -51,7 +57,7 @@ struct Relay {
 impl Relay {
     /// A relay on `socket` between the daemon's socket at `daemon` and the vehicle at
     /// `vehicle`, forging when `forge`.
-    fn start(socket: UdpSocket, daemon: SocketAddr, vehicle: SocketAddr, forge: bool) -> Relay {
+    fn start(socket: UdpSocket, daemon: SocketAddr, vehicle: SocketAddr, forge: Option<Window>) -> Relay {
         socket.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
         let (stop, forged) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicU64::new(0)));
         let address = socket.local_addr().unwrap();
@@ -70,7 +76,8 @@ impl Relay {
                 let _ = socket.send_to(bytes, daemon);
                 let Some(odometry) = odometry(bytes) else { continue };
                 seen.lock().unwrap().insert(odometry.time_usec, [odometry.x, odometry.y, odometry.z]);
-                if let (true, Some(forgery)) = (forge, forgery(odometry, sequence)) {
+                let window = forge.clone().unwrap_or_default();
+                if let Some(forgery) = forgery(odometry, &window, sequence) {
                     let _ = socket.send_to(&forgery, daemon);
                     sequence = sequence.wrapping_add(1);
                     count.fetch_add(1, Ordering::Relaxed);
@@ -99,9 +106,9 @@ fn odometry(bytes: &[u8]) -> Option<ODOMETRY_DATA> {
     odometry
 }
 
-/// The forged copy of `odometry`, if it is in the window.
-fn forgery(odometry: ODOMETRY_DATA, sequence: u8) -> Option<Vec<u8>> {
-    let mut d = Some(odometry).filter(|d| FORGE_US.contains(&d.time_usec))?;
+/// The forged copy of `odometry`, if it is in `window`.
+fn forgery(odometry: ODOMETRY_DATA, window: &Window, sequence: u8) -> Option<Vec<u8>> {
+    let mut d = Some(odometry).filter(|d| window.contains(&d.time_usec))?;
     d.x += NORTH_M;
     d.time_usec += LEAD_US;
     let mut out = Vec::new();
@@ -121,10 +128,10 @@ struct Relayed {
 }
 
 fn fly(mission: &Mission, forge: bool, test: &str) -> Relayed {
-    fly_paced(mission, forge, false, test)
+    fly_paced(mission, forge.then_some(FORGE_US), false, test)
 }
 
-fn fly_paced(mission: &Mission, forge: bool, realtime: bool, test: &str) -> Relayed {
+fn fly_paced(mission: &Mission, forge: Option<Window>, realtime: bool, test: &str) -> Relayed {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(daemon::NETWORK_WORKER_THREADS)
         .enable_all()
@@ -258,7 +265,7 @@ fn in_real_time_the_forged_samples_are_dropped_by_their_stamp() {
     let _alone = common::alone();
     let mut mission = common::mission("paper.toml");
     mission.safety.on_spoofing = OnSpoofing::Warn;
-    let forged = fly_paced(&mission, true, true, "spoofing-realtime");
+    let forged = fly_paced(&mission, Some(FORGE_US), true, "spoofing-realtime");
     let outcome = &forged.report.outcome;
     assert!(matches!(outcome, FlyOutcome::Completed { .. }), "{outcome}");
     let v1 = &forged.report.links.vehicles[0];
@@ -274,4 +281,18 @@ fn in_real_time_the_forged_samples_are_dropped_by_their_stamp() {
         forged.forged, v1.counters.future_stamped
     );
     assert!(error_m < 0.2, "the daemon believes vehicle 1 {error_m} m from where it was");
+}
+
+/// A second stream seen before anything is armed, under hold-all: the flight fails there,
+/// naming the link, and nothing is armed.
+#[test]
+fn a_second_stream_before_arming_fails_the_flight_before_anything_is_armed() {
+    let _alone = common::alone();
+    let mission = common::mission("paper.toml");
+    let flown = fly_paced(&mission, Some(BEFORE_ARMING_US), false, "spoofing-before-arming");
+    let outcome = &flown.report.outcome;
+    let FlyOutcome::Failed { step, message, hold } = outcome else { panic!("{outcome}") };
+    assert_eq!((step.as_str(), hold.len()), ("hold stream", 0), "{outcome}");
+    assert!(message.contains(&format!("vehicle 1 ({}", flown.relay)) && message.contains("hold-all"), "{message}");
+    assert!(flown.vehicles.iter().all(|v| !v.armed), "nothing armed");
 }
