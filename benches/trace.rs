@@ -1,8 +1,10 @@
 //! Trace writing and reading at flight scale: 254 vehicles × 60 s at 100 Hz (1.524 M rows),
 //! written through [`TraceFile`] as the flight recorder writes it (no wrench columns), as
-//! Parquet and as CSV; then `report` on each. Prints the size on disk, the write cost per row
-//! and per 254-vehicle tick, the writer's peak memory, and the report time, as the range over
-//! `FORMATION_TRACE_BENCH_REPEAT` runs (default 3). Rows imitate a flight: smooth paths with
+//! Parquet (with its crash copy, `trace.parts/`) and as CSV; then `report` on each. Prints the
+//! size on disk, the write cost per row and per 254-vehicle tick, the writer's peak memory,
+//! and the report time, as the range over `FORMATION_TRACE_BENCH_REPEAT` runs (default 3);
+//! then what the crash copy costs: the write time and the process's CPU time with it and
+//! with the Parquet writer alone, and the size of the parts a flight closes every 2 s. Rows imitate a flight: smooth paths with
 //! millimetre noise, a chattering command (the GSMC's sign switching) and a sliding variable
 //! near zero.
 //!
@@ -17,7 +19,8 @@ use std::time::Instant;
 
 use formation::guidance::Command;
 use formation::record::{
-    ParquetTraceWriter, TraceFile, TraceFormat, TraceMetadata, TraceRow, TraceSettings, TraceSink,
+    ParquetTraceWriter, TraceFile, TraceFormat, TraceMetadata, TraceParts, TraceRow, TraceSettings, TraceSink,
+    PARTS_DIR,
 };
 use formation::report::{write_report, ReportOptions};
 use formation::shaper::Reference;
@@ -87,6 +90,94 @@ fn write_flight<S: TraceSink>(sink: &mut S, mut on_tick: impl FnMut(&S)) -> f64 
     spent_s + start.elapsed().as_secs_f64()
 }
 
+/// CPU time of this process so far (every thread, user and system), s, from
+/// `/proc/self/stat` (clock ticks of 10 ms); `NaN` where there is none.
+fn cpu_s() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
+    // The fields after the command name, which is in parentheses: utime and stime are the
+    // 12th and 13th of them.
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// A [`TraceParts`] as a sink whose part closes every 200 ticks (2 s of the flight): the
+/// crash copy a real-time flight leaves, however fast the bench writes it.
+struct PartsEvery2s {
+    parts: TraceParts,
+    rows: u64,
+}
+
+impl TraceSink for PartsEvery2s {
+    fn write(&mut self, row: &TraceRow<'_>) -> std::io::Result<()> {
+        let tick = (row.t_s * RATE_HZ).round() as u64;
+        if row.vehicle == 1 && tick > 0 && tick % 200 == 0 {
+            self.parts.publish()?;
+        }
+        self.rows += 1;
+        self.parts.write(row)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+
+    fn close(&mut self) -> std::io::Result<()> {
+        self.parts.keep()
+    }
+
+    fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
+/// Bytes of the files in `dir`, and their number.
+fn dir_size(dir: &Path) -> (u64, usize) {
+    let entries: Vec<u64> =
+        std::fs::read_dir(dir).expect("parts").map(|e| e.expect("entry").metadata().expect("size").len()).collect();
+    (entries.iter().sum(), entries.len())
+}
+
+/// What the crash copy costs: the Parquet writer alone against [`TraceFile`] (trace and
+/// copy), in write time and in CPU time; and the size of a flight's parts, against
+/// `trace.parquet`'s.
+fn crash_copy_cost(root: &Path, repeat: usize, trace_bytes: u64) {
+    let mut alone = (Vec::new(), Vec::new());
+    let mut copied = (Vec::new(), Vec::new());
+    let settings = TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false };
+    for _ in 0..repeat {
+        let file = std::fs::File::create(root.join("alone.parquet")).expect("file");
+        let mut writer = ParquetTraceWriter::new(file, &TraceMetadata::default(), false).expect("writer");
+        let cpu = cpu_s();
+        alone.0.push(write_flight(&mut writer, |_| {}));
+        alone.1.push(cpu_s() - cpu);
+        let dir = root.join("copied");
+        std::fs::create_dir_all(&dir).expect("run dir");
+        let mut file = TraceFile::create(&dir, &settings, &TraceMetadata::default()).expect("trace created");
+        let cpu = cpu_s();
+        copied.0.push(write_flight(&mut file, |_| {}));
+        copied.1.push(cpu_s() - cpu);
+    }
+    println!(
+        "crash copy: write {} s with it, {} s with the Parquet writer alone; CPU {} s with it, {} s alone",
+        range(&copied.0),
+        range(&alone.0),
+        range(&copied.1),
+        range(&alone.1)
+    );
+    let dir = root.join("parts");
+    std::fs::create_dir_all(&dir).expect("run dir");
+    let parts = TraceParts::create(&dir, &TraceMetadata::default(), false).expect("parts");
+    write_flight(&mut PartsEvery2s { parts, rows: 0 }, |_| {});
+    let (bytes, count) = dir_size(&dir.join(PARTS_DIR));
+    println!(
+        "crash copy: {count} parts of 2 s, {:.1} MB ({:+.1} % of trace.parquet's {:.1} MB)",
+        bytes as f64 / 1e6,
+        (bytes as f64 / trace_bytes as f64 - 1.0) * 100.0,
+        trace_bytes as f64 / 1e6
+    );
+}
+
 /// The summary of the synthetic flight: a line formation of neighbours 20 m apart.
 fn write_summary(dir: &Path) {
     let ids: Vec<String> = (1..=VEHICLES).map(|v| v.to_string()).collect();
@@ -115,6 +206,7 @@ fn main() {
         std::env::var("FORMATION_TRACE_BENCH_REPEAT").ok().and_then(|r| r.parse().ok()).unwrap_or(3).max(1);
     let rows = f64::from(VEHICLES) * DURATION_S * RATE_HZ;
     let ticks = DURATION_S * RATE_HZ;
+    let mut parquet_bytes = 0;
     for format in [TraceFormat::Parquet, TraceFormat::Csv] {
         let dir = root.join(format.to_string());
         std::fs::create_dir_all(&dir).expect("run dir");
@@ -126,6 +218,9 @@ fn main() {
         }
         let path = dir.join(format.file_name());
         let size = std::fs::metadata(&path).expect("written").len();
+        if format == TraceFormat::Parquet {
+            parquet_bytes = size;
+        }
         let per_row_us: Vec<f64> = write_s.iter().map(|s| s / rows * 1e6).collect();
         let per_tick_us: Vec<f64> = write_s.iter().map(|s| s / ticks * 1e6).collect();
         println!(
@@ -150,6 +245,7 @@ fn main() {
     let mut peak_bytes = 0;
     write_flight(&mut writer, |w| peak_bytes = peak_bytes.max(w.memory_bytes()));
     println!("parquet writer: at most {:.1} MB in memory over {rows} rows", peak_bytes as f64 / 1e6);
+    crash_copy_cost(&root, repeat, parquet_bytes);
     if keep.is_none() {
         let _ = std::fs::remove_dir_all(&root);
     }
