@@ -194,6 +194,9 @@ pub struct Endpoint {
     signing: crate::signing::Signing,
     /// The latest valid attitude setpoint as the `px4` firmware flies it.
     px4_attitude: Option<crate::px4::setpoint::Px4AttitudeSetpoint>,
+    /// The heartbeat stream is sent on its schedule (off while lockstep holds end with a
+    /// heartbeat instead, [`Endpoint::heartbeat_now`]).
+    scheduled_heartbeats: bool,
 }
 
 impl Endpoint {
@@ -214,6 +217,7 @@ impl Endpoint {
             received_attitude: None,
             signing: crate::signing::Signing::default(),
             px4_attitude: None,
+            scheduled_heartbeats: true,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -511,22 +515,40 @@ impl Endpoint {
         }
         for stream in due.iter() {
             if let Some(message) = self.build(stream, view) {
+            if stream == Stream::Heartbeat && !self.scheduled_heartbeats {
+                continue;
+            }
                 self.send(To::AllPeers, &message, out);
             }
         }
         due
     }
 
-    /// Heartbeat and the state messages now, outside the schedule: lockstep sends them while
+    /// The state messages and a heartbeat now, outside the schedule: lockstep sends them while
     /// simulated time stands still, so clients discover the vehicle and see its state. A
     /// parameter listing under way is sent whole (no fast telemetry competes with it then).
+    /// The heartbeat comes last: in lockstep a heartbeat ends what the vehicle sends before
+    /// time waits (sitl/LOCKSTEP.md), so a client that sees it has seen the state before it.
     pub fn keepalive(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
         self.send_param_listings(usize::MAX, out);
         self.expire_peers(view.time_us);
-        for stream in [Stream::Heartbeat, Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed] {
+        for stream in [Stream::Odometry, Stream::AttitudeQuaternion, Stream::LocalPositionNed, Stream::Heartbeat] {
             if let Some(message) = self.build(stream, view) {
                 self.send(To::AllPeers, &message, out);
             }
+        }
+    }
+
+    /// Whether the heartbeat stream goes out on its schedule (it stays due either way, so the
+    /// peers still expire with it).
+    pub fn set_scheduled_heartbeats(&mut self, on: bool) {
+        self.scheduled_heartbeats = on;
+    }
+
+    /// A heartbeat now, outside the schedule: the one that ends a lockstep hold.
+    pub fn heartbeat_now(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) {
+        if let Some(message) = self.build(Stream::Heartbeat, view) {
+            self.send(To::AllPeers, &message, out);
         }
     }
 }

@@ -5,7 +5,8 @@
 //!
 //! A [`FaultyLink`] is one direction of one vehicle's link: items go in with
 //! [`FaultyLink::submit`] and come out of [`FaultyLink::release`] when their delivery time
-//! has come.
+//! has come. A [`LinkDirection`] pairs two of them, so that traffic the wall clock paces
+//! (heartbeats, TIMESYNC, commands) neither draws from nor queues behind the simulation's own.
 
 use std::collections::BinaryHeap;
 
@@ -152,6 +153,21 @@ pub struct LinkStats {
     pub delivered: u64,
 }
 
+impl std::ops::Add for LinkStats {
+    type Output = LinkStats;
+
+    fn add(self, other: LinkStats) -> LinkStats {
+        LinkStats {
+            submitted: self.submitted + other.submitted,
+            lost: self.lost + other.lost,
+            link_down: self.link_down + other.link_down,
+            duplicated: self.duplicated + other.duplicated,
+            reordered: self.reordered + other.reordered,
+            delivered: self.delivered + other.delivered,
+        }
+    }
+}
+
 #[derive(Debug)]
 struct Pending<T> {
     release_us: u64,
@@ -250,18 +266,18 @@ impl<T: Clone> FaultyLink<T> {
         (lose, jitter, reorder, duplicate, duplicate_lag)
     }
 
-    /// Offers an item at `now_us`; it is lost, or queued for delivery (once or twice).
-    pub fn submit(&mut self, now_us: u64, item: T) {
+    /// Offers an item at `now_us`; it is lost (false), or queued for delivery (once or twice).
+    pub fn submit(&mut self, now_us: u64, item: T) -> bool {
         self.stats.submitted += 1;
         if self.is_down(now_us) {
             self.stats.link_down += 1;
-            return;
+            return false;
         }
         let f = self.faults;
         let (lose, jitter, reorder, duplicate, duplicate_lag) = self.draw();
         if lose {
             self.stats.lost += 1;
-            return;
+            return false;
         }
         let delay = (ms_to_us(f.latency_ms) + jitter).max(0.0);
         let mut release_us = now_us + delay.round() as u64;
@@ -278,6 +294,7 @@ impl<T: Clone> FaultyLink<T> {
             self.push(release_us + duplicate_lag.round() as u64, item.clone());
         }
         self.push(release_us, item);
+        true
     }
 
     fn push(&mut self, release_us: u64, item: T) {
@@ -298,6 +315,60 @@ impl<T: Clone> FaultyLink<T> {
     /// Items waiting.
     pub fn pending(&self) -> usize {
         self.queue.len()
+    }
+}
+
+/// Whose pace an item keeps, which decides the fault layer it goes through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Traffic {
+    /// The simulation's: telemetry on its schedule, and the setpoints that answer it.
+    Simulated,
+    /// The wall clock's: heartbeats, TIMESYNC, commands and parameter requests (retried
+    /// after wall-clock timeouts) and the vehicle's answers, as many per simulated second as
+    /// the run's speed makes. Were they to draw from the simulation's stream, or wait behind
+    /// it in order, a lockstep run would see other faults on every run.
+    WallClock,
+}
+
+/// One direction of one vehicle's link: a fault layer for each [`Traffic`], alike but for
+/// their random streams, each keeping its own items in order.
+#[derive(Debug)]
+pub struct LinkDirection<T> {
+    simulated: FaultyLink<T>,
+    wall_clock: FaultyLink<T>,
+}
+
+impl<T: Clone> LinkDirection<T> {
+    /// Both layers with `faults`, their streams fixed by `stream_seed`, down over `down`.
+    pub fn new(faults: LinkFaults, stream_seed: u64, down: Vec<(u64, u64)>) -> Self {
+        Self {
+            simulated: FaultyLink::new(faults, stream_seed, down.clone()),
+            wall_clock: FaultyLink::new(faults, stream_seed ^ 0x5851_F42D_4C95_7F2D, down),
+        }
+    }
+
+    /// The layer of `traffic`.
+    pub fn of(&mut self, traffic: Traffic) -> &mut FaultyLink<T> {
+        match traffic {
+            Traffic::Simulated => &mut self.simulated,
+            Traffic::WallClock => &mut self.wall_clock,
+        }
+    }
+
+    /// True when items pass straight through ([`FaultyLink::is_transparent`]).
+    pub fn is_transparent(&self) -> bool {
+        self.simulated.is_transparent()
+    }
+
+    /// Moves every item due at `now_us` into `out`: the simulation's, then the wall clock's.
+    pub fn release(&mut self, now_us: u64, out: &mut Vec<T>) {
+        self.simulated.release(now_us, out);
+        self.wall_clock.release(now_us, out);
+    }
+
+    /// What both layers did.
+    pub fn stats(&self) -> LinkStats {
+        self.simulated.stats() + self.wall_clock.stats()
     }
 }
 
@@ -368,6 +439,34 @@ mod tests {
         }
         assert_eq!(out, vec![0, 1, 2, 3, 4, 7, 8, 9]);
         assert_eq!(link.stats().link_down, 2);
+    }
+
+    #[test]
+    fn wall_clock_traffic_leaves_the_simulations_faults_alone() {
+        let faults =
+            LinkFaults { latency_ms: 5.0, jitter_ms: 2.0, loss_probability: 0.1, seed: 5, ..LinkFaults::default() };
+        // The simulation's items at every ms; wall-clock items in between, as many as `every`
+        // makes (a run's speed): the simulation's items come out at the same times either way.
+        let run = |every: u64| {
+            let mut link = LinkDirection::new(faults, 2, vec![]);
+            let (mut out, mut delivered) = (Vec::new(), Vec::new());
+            for t in 0..300_000u64 {
+                if t % 1000 == 0 {
+                    link.of(Traffic::Simulated).submit(t, (true, t));
+                }
+                if t % every == 7 {
+                    link.of(Traffic::WallClock).submit(t, (false, t));
+                }
+                link.release(t, &mut out);
+                delivered.extend(out.drain(..).filter(|(simulated, _)| *simulated).map(|item| (t, item.1)));
+            }
+            (delivered, link.stats())
+        };
+        let (slow, slow_stats) = run(700);
+        let (fast, fast_stats) = run(90);
+        assert_eq!(slow, fast);
+        assert!(slow.len() > 250 && slow.len() < 290, "{} of 300 delivered", slow.len());
+        assert!(fast_stats.submitted > slow_stats.submitted);
     }
 
     #[test]

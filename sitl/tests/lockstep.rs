@@ -1,6 +1,7 @@
 //! Lockstep over real UDP: a client that answers every ODOMETRY sample with setpoints stamped
 //! with the sample's time flies two vehicles twice, and the two telemetry traces are
-//! bit-identical, with a perfect link and with seeded link faults.
+//! bit-identical, with a perfect link and with seeded link faults. Each vehicle's frames come
+//! numbered in order (gaps where the faults lost one), and a heartbeat ends every hold.
 
 mod common;
 
@@ -18,6 +19,55 @@ use nalgebra::Vector6;
 type Trace = BTreeMap<(u32, u64), [u32; 13]>;
 
 const GUIDANCE_PERIOD_US: u64 = 10_000;
+
+/// What one vehicle's frames showed the client, in arrival order.
+#[derive(Debug, Default)]
+struct Arrivals {
+    newest_sequence: Option<u8>,
+    /// The numbers received, by number (a copy repeats one).
+    seen: Vec<bool>,
+    /// Numbers skipped (frames the fault layer lost).
+    gaps: u64,
+    /// Frames numbered behind the newest that are no copy: a frame overtook them.
+    late: u64,
+    heartbeat_since_sample: bool,
+    /// Samples after the first that held time, with no heartbeat since the sample before:
+    /// a hold left open.
+    samples_without_heartbeat: Vec<u64>,
+}
+
+impl Arrivals {
+    /// `received`; `new_sample`: an ODOMETRY of `time_us` the client had not seen.
+    fn note(&mut self, received: &Received, new_sample: Option<u64>) {
+        let sequence = received.header.sequence;
+        self.seen.resize(256, false);
+        match self.newest_sequence.map(|newest| sequence.wrapping_sub(newest)) {
+            Some(0) | None => {}
+            Some(ahead) if ahead < 128 => {
+                self.gaps += u64::from(ahead - 1);
+                for skipped in 1..ahead {
+                    self.seen[usize::from(sequence.wrapping_sub(skipped))] = false;
+                }
+            }
+            Some(_) if self.seen[usize::from(sequence)] => {}
+            Some(_) => self.late += 1,
+        }
+        if self.newest_sequence.is_none_or(|newest| sequence.wrapping_sub(newest) < 128) {
+            self.newest_sequence = Some(sequence);
+        }
+        self.seen[usize::from(sequence)] = true;
+        if matches!(received.message, MavMessage::HEARTBEAT(_)) {
+            self.heartbeat_since_sample = true;
+        }
+        if let Some(time_us) = new_sample {
+            // The clock's first tick (t = 0) answers the start's samples and holds nothing.
+            if time_us > GUIDANCE_PERIOD_US && !self.heartbeat_since_sample {
+                self.samples_without_heartbeat.push(time_us);
+            }
+            self.heartbeat_since_sample = false;
+        }
+    }
+}
 const END_US: u64 = 4_000_000;
 
 fn command_long_to(target_system: u8, command: MavCmd, params: [f32; 7]) -> MavMessage {
@@ -77,19 +127,23 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
 
     let mut trace = Trace::new();
     let mut last: [Option<u64>; 2] = [None, None];
+    let mut arrivals: [Arrivals; 2] = Default::default();
     while last.iter().any(|t| t.is_none_or(|t| t < END_US)) {
         let received =
             client.wait_for(Duration::from_secs(5), |r| Some(r.clone())).await.expect("telemetry keeps coming");
-        let MavMessage::ODOMETRY(o) = &received.message else {
-            continue;
-        };
         let system = received.header.system_id;
         let index = (system - 1) as usize;
+        let sample = match &received.message {
+            MavMessage::ODOMETRY(o) => Some(o.time_usec),
+            _ => None,
+        };
         // Answer each sample once: duplicates, late (reordered) copies and keepalive repeats
         // are ignored, as LOCKSTEP.md asks.
-        if last[index].is_some_and(|t| o.time_usec <= t) {
+        let new_sample = sample.is_some_and(|t| last[index].is_none_or(|last| t > last));
+        arrivals[index].note(&received, sample.filter(|_| new_sample));
+        let (MavMessage::ODOMETRY(o), true) = (&received.message, new_sample) else {
             continue;
-        }
+        };
         last[index] = Some(o.time_usec);
         let bits =
             [o.x, o.y, o.z, o.q[0], o.q[1], o.q[2], o.q[3], o.vx, o.vy, o.vz, o.rollspeed, o.pitchspeed, o.yawspeed]
@@ -118,6 +172,11 @@ async fn fly(link_faults: LinkFaults) -> (Trace, WorldStats) {
     }
     world.shutdown();
     let stats = world.join().await.expect("clean end");
+    for (vehicle, seen) in arrivals.iter().enumerate() {
+        assert!(seen.late == 0 && seen.samples_without_heartbeat.is_empty(), "vehicle {}: {seen:?}", vehicle + 1);
+        let lost = stats.vehicles[vehicle].outbound.lost + stats.vehicles[vehicle].outbound.link_down;
+        assert_eq!(seen.gaps > 0, lost > 0, "vehicle {}: {seen:?}, {lost} lost", vehicle + 1);
+    }
     (trace, stats)
 }
 

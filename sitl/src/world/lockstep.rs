@@ -30,6 +30,7 @@ impl World {
                 break;
             }
             self.drain();
+            self.heartbeats_end_holds();
             self.pre_step();
             if self.any_waiting() {
                 waited += self.wait_for_setpoints(lockstep).await;
@@ -44,6 +45,16 @@ impl World {
         let wall = start.elapsed().as_secs_f64();
         tracing::info!(sim_s = self.now_us as f64 * 1e-6, wall_s = wall, "lockstep world stopped");
         self.stats(wall, 0.0, waited.as_secs_f64())
+    }
+
+    /// While any vehicle's setpoint stream is alive time holds at its samples, and every
+    /// vehicle's heartbeats end the holds instead of following their schedule.
+    fn heartbeats_end_holds(&mut self) {
+        let now = self.now_us;
+        let holding = self.vehicles.iter().any(|v| v.stream_alive(now));
+        for vehicle in &mut self.vehicles {
+            vehicle.set_heartbeats_end_holds(holding);
+        }
     }
 
     /// Some vehicle's barrier holds time back (clears the barriers whose setpoints came, up to
@@ -87,6 +98,7 @@ impl World {
     async fn wait_for_setpoints(&mut self, lockstep: LockstepConfig) -> Duration {
         let keepalive = Duration::from_secs_f64(lockstep.keepalive_s);
         let stall = Duration::from_secs_f64(lockstep.stall_timeout_s);
+        self.end_hold();
         self.publish(true);
         let wait_start = Instant::now();
         let mut last_keepalive = wait_start;

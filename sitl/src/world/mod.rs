@@ -32,21 +32,29 @@
 //!   [`LockstepConfig::stall_timeout_s`] of wall time is marked stalled and not waited for
 //!   until a setpoint for the current tick arrives again (so a vanished client costs one
 //!   timeout, then its vehicle falls into the offboard-loss failsafe in simulated time). While
-//!   time stands still, each vehicle sends a heartbeat and its state every
-//!   [`LockstepConfig::keepalive_s`] of wall time (around the fault layer). By default
+//!   time stands still, each vehicle sends its state and a heartbeat every
+//!   [`LockstepConfig::keepalive_s`] of wall time (around the fault layer). As time begins
+//!   to wait, every vehicle sends a heartbeat around the fault layer, after everything it
+//!   sent before: a client holding every vehicle's heartbeat since its last answer has all
+//!   the hold's datagrams (and while time holds at samples these are the only heartbeats).
+//!   By default
 //!   ([`LockstepStart::WhenAllHaveSetpoints`]) the clock stays at 0 until every vehicle has
 //!   received a setpoint, so the whole flight, warm-up included, is on the lockstep clock. Given the same client behaviour, two runs
 //!   produce bit-identical telemetry; `sitl/LOCKSTEP.md` says what the client must do.
 //!
 //! Link faults act per vehicle link and direction on simulated time; in lockstep the barrier
 //! looks at datagrams as they arrive, before the fault layer, so a delayed or lost setpoint
-//! still releases it (and acts late, or never, as the fault says).
+//! still releases it (and acts late, or never, as the fault says). The traffic the wall
+//! clock paces (heartbeats, TIMESYNC, commands, parameters and their answers) has fault
+//! layers of its own, so that however much of it a run's speed makes, the telemetry and the
+//! setpoints meet the same faults; in lockstep frames are numbered as they leave.
 //!
 //! # Layout
 //! - `config`: [`WorldConfig`] and its parts, [`SitlError`], validation.
 //! - `sim_vehicle`: one vehicle with its fault layers, scripted rotor failures and barrier.
 //! - `receive`: the receive task of each socket and the queue to the world's thread.
 //! - `tick`: the world's state on its thread and the parts of one tick.
+//! - `wire`: lockstep's numbering of frames as they leave.
 //! - `realtime`, `lockstep`: the two run loops.
 
 mod config;
@@ -55,6 +63,7 @@ mod realtime;
 mod receive;
 mod sim_vehicle;
 mod tick;
+mod wire;
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

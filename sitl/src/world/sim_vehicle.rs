@@ -6,17 +6,20 @@
 
 use std::net::SocketAddr;
 
+use mavlink::dialects::common::MavMessage;
+use mavlink::MAVLinkV2MessageRaw;
 use nalgebra::{Vector3, Vector6};
 
 use super::config::{seconds_to_us, LockstepConfig, LockstepStart, SimPacing, VehicleConfig, WorldConfig};
 use super::receive::Arrival;
+use super::wire::{renumber, FirstCopy, WireNumbers};
 use super::{VehicleSnapshot, VehicleStats};
 use crate::airframe::ROTOR_COUNT;
 use crate::autopilot::AutopilotConfig;
-use crate::codec::encode;
+use crate::codec::{encode, Datagram, Frame};
 use crate::disturbance::Disturbance;
 use crate::endpoint::{setpoint_stamps, Endpoint, EndpointConfig, Outbound, To, VehicleView};
-use crate::faults::{FaultyLink, ScriptedFault};
+use crate::faults::{LinkDirection, ScriptedFault, Traffic};
 use crate::onboard;
 use crate::plant::{apply_ground_contact, RigidBodyState, GRAVITY_MPS2};
 use crate::px4::{Firmware, Px4Vehicle};
@@ -25,14 +28,37 @@ use crate::vehicle::{VehicleModel, VehicleState};
 
 /// ODOMETRY's message id.
 const ODOMETRY_ID: u32 = 331;
+/// HEARTBEAT's message id.
+const HEARTBEAT_ID: u32 = 0;
 
-/// A datagram on its way out through the fault layer; `odometry_ms` is set for scheduled
+/// A frame on its way out through the fault layer; `odometry_ms` is set for scheduled
 /// ODOMETRY in lockstep, whose sending raises the barrier.
 #[derive(Debug, Clone)]
 struct Queued {
     to: SocketAddr,
-    bytes: Vec<u8>,
+    frame: MAVLinkV2MessageRaw,
     odometry_ms: Option<u32>,
+    /// A scheduled HEARTBEAT (left out on release while heartbeats end the holds).
+    heartbeat: bool,
+    /// Numbered (and signed) as it leaves ([`super::wire`]); else sent as it is.
+    numbered_on_the_wire: bool,
+    /// The frame as the first copy out went, which a duplicate repeats.
+    first: FirstCopy,
+}
+
+/// Whose pace an arrival keeps: the simulation's when it carries a setpoint (a lockstep
+/// client answers each sample with one); else the wall clock's (heartbeats, TIMESYNC,
+/// commands and parameter requests, retried after wall-clock timeouts).
+fn traffic_of(datagram: &Datagram) -> Traffic {
+    let setpoint = |frame: &Frame| {
+        matches!(frame, Frame::Message { message, .. }
+            if matches!(**message, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) | MavMessage::SET_ATTITUDE_TARGET(_)))
+    };
+    if datagram.frames.iter().any(setpoint) {
+        Traffic::Simulated
+    } else {
+        Traffic::WallClock
+    }
 }
 
 pub(super) struct SimVehicle {
@@ -49,9 +75,11 @@ pub(super) struct SimVehicle {
     /// The address the socket is bound to.
     address: SocketAddr,
     /// Clients → vehicle.
-    inbound: FaultyLink<Arrival>,
+    inbound: LinkDirection<Arrival>,
     /// Vehicle → clients.
-    outbound: FaultyLink<Queued>,
+    outbound: LinkDirection<Queued>,
+    /// Lockstep: the sequence number of each peer's next frame.
+    wire: WireNumbers,
     /// Scripted rotor failures still to come: (simulated time in µs, rotor), by time.
     rotor_failures: Vec<(u64, usize)>,
     /// Scripted forged telemetry: (from µs, to µs, position offset ENU m).
@@ -81,6 +109,11 @@ pub(super) struct SimVehicle {
     released: Vec<Queued>,
     /// Lockstep pacing: scheduled ODOMETRY raises the barrier.
     lockstep: bool,
+    /// Lockstep, while some vehicle of the world has a live setpoint stream (so time holds
+    /// at its samples): the scheduled heartbeats are left out, and the heartbeat that ends
+    /// each hold ([`SimVehicle::end_hold`]) stands in for them. A client takes a heartbeat
+    /// as the end of the vehicle's datagrams of a hold, so none may come at another time.
+    heartbeats_end_holds: bool,
     /// False while a lockstep clock has not started: a delay in simulated time would never
     /// elapse, so datagrams pass the fault layer untouched until the first tick.
     faults_active: bool,
@@ -212,8 +245,9 @@ impl SimVehicle {
             endpoint,
             socket,
             address,
-            inbound: FaultyLink::new(config.link_faults, stream, down.clone()),
-            outbound: FaultyLink::new(config.link_faults, stream ^ 0xD1B5_4A32_D192_ED03, down),
+            inbound: LinkDirection::new(config.link_faults, stream, down.clone()),
+            outbound: LinkDirection::new(config.link_faults, stream ^ 0xD1B5_4A32_D192_ED03, down),
+            wire: WireNumbers::default(),
             rotor_failures: scripted_rotor_failures(&config.script, v.system_id),
             forgeries: scripted_forgeries(&config.script, v.system_id),
             forged_frames: 0,
@@ -229,6 +263,7 @@ impl SimVehicle {
             targets: Vec::new(),
             released: Vec::new(),
             lockstep: matches!(config.pacing, SimPacing::Lockstep(_)),
+            heartbeats_end_holds: false,
             faults_active: !matches!(
                 config.pacing,
                 SimPacing::Lockstep(LockstepConfig { start: LockstepStart::OnFirstSetpoint, .. })
@@ -267,6 +302,18 @@ impl SimVehicle {
     /// The lockstep clock has started: from now on datagrams go through the fault layer.
     pub(super) fn activate_faults(&mut self) {
         self.faults_active = true;
+    }
+
+    /// Its setpoint stream is alive at `now_us` (a valid setpoint within the offboard-loss
+    /// timeout): its samples hold lockstep time.
+    pub(super) fn stream_alive(&self, now_us: u64) -> bool {
+        self.endpoint.autopilot().stream_alive(now_us)
+    }
+
+    /// Lockstep: whether holds end with a heartbeat (and scheduled heartbeats are left out).
+    pub(super) fn set_heartbeats_end_holds(&mut self, on: bool) {
+        self.heartbeats_end_holds = on;
+        self.endpoint.set_scheduled_heartbeats(!on);
     }
 
     /// True while lockstep must wait for this vehicle's setpoints of its last ODOMETRY.
@@ -354,42 +401,79 @@ impl SimVehicle {
         }
     }
 
-    /// Sends (or queues in the fault layer) every outbound frame, signed first when the
-    /// vehicle has a key (so a fault that delays or duplicates it delays or duplicates a
-    /// signed frame, as a network would).
-    fn flush(&mut self, now_us: u64, out: &mut Vec<Outbound>) {
+    /// Sends (or queues in the fault layer) every outbound frame. Signed first when the
+    /// vehicle has a key, so a fault that delays or duplicates it delays or duplicates a
+    /// signed frame, as a network would; in lockstep numbered and signed as it leaves instead
+    /// ([`super::wire`]), unless `forged` (an attacker's frames keep the attacker's numbers).
+    /// `traffic`: whose pace the frames keep, the simulation's schedule or that of the
+    /// arrivals they answer.
+    fn flush(&mut self, now_us: u64, out: &mut Vec<Outbound>, traffic: Traffic, forged: bool) {
         if out.is_empty() {
             return;
         }
-        self.seal(out);
+        let numbered_on_the_wire = self.lockstep && !forged;
+        if !numbered_on_the_wire {
+            self.seal(out);
+        }
         let mut targets = std::mem::take(&mut self.targets);
         for outbound in out.drain(..) {
             targets.clear();
-            let odometry_ms =
-                (self.lockstep && outbound.to == To::AllPeers && outbound.frame.message_id() == ODOMETRY_ID)
-                    .then_some((now_us / 1000) as u32);
+            let message_id = outbound.frame.message_id();
+            let odometry_ms = (self.lockstep && outbound.to == To::AllPeers && message_id == ODOMETRY_ID)
+                .then_some((now_us / 1000) as u32);
             match outbound.to {
                 To::Peer(address) => targets.push(address),
                 To::AllPeers => targets.extend(self.endpoint.destinations()),
             }
-            let bytes = outbound.frame.raw_bytes();
             for &to in &targets {
-                if self.outbound.is_transparent() || !self.faults_active {
+                let link = self.outbound.of(traffic);
+                if !self.faults_active || link.is_transparent() {
                     if self.faults_active {
-                        self.outbound.count_bypass();
+                        link.count_bypass();
                     } else {
-                        self.outbound.pass_untouched();
+                        link.pass_untouched();
                     }
-                    self.send_now(to, bytes);
+                    self.send_frame(to, outbound.frame, numbered_on_the_wire);
                     if let Some(stamp) = odometry_ms {
                         self.raise_barrier(now_us, stamp);
                     }
-                } else {
-                    self.outbound.submit(now_us, Queued { to, bytes: bytes.to_vec(), odometry_ms });
+                    continue;
+                }
+                let queued = Queued {
+                    to,
+                    frame: outbound.frame,
+                    odometry_ms,
+                    heartbeat: message_id == HEARTBEAT_ID,
+                    numbered_on_the_wire,
+                    first: FirstCopy::default(),
+                };
+                if !self.outbound.of(traffic).submit(now_us, queued) && numbered_on_the_wire {
+                    // Lost on the way: the peer sees the gap in the numbers.
+                    self.wire.take(to);
                 }
             }
         }
         self.targets = targets;
+    }
+
+    /// Sends `frame` to `to`, numbered and signed now when `numbered_on_the_wire`; returns the
+    /// frame as sent.
+    fn send_frame(
+        &mut self,
+        to: SocketAddr,
+        mut frame: MAVLinkV2MessageRaw,
+        numbered_on_the_wire: bool,
+    ) -> MAVLinkV2MessageRaw {
+        if numbered_on_the_wire {
+            renumber(&mut frame, self.wire.take(to));
+            if self.endpoint.signing_active() {
+                let mut one = [Outbound { to: To::Peer(to), frame }];
+                self.seal(&mut one);
+                frame = one[0].frame;
+            }
+        }
+        self.send_now(to, frame.raw_bytes());
+        frame
     }
 
     /// Heartbeat and state at once, around the fault layer and the barrier: sent while
@@ -399,7 +483,22 @@ impl SimVehicle {
         let (body, landed, failed) = self.view();
         let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
         self.endpoint.keepalive(&view, out);
-        self.seal(out);
+        self.send_around_faults(out);
+    }
+
+    /// Lockstep, as time begins to wait at `now_us`: a heartbeat to every peer, around the
+    /// fault layer and after everything the vehicle sent before, so a client knows it has
+    /// all the vehicle's datagrams of the hold once the heartbeat is in (sitl/LOCKSTEP.md).
+    pub(super) fn end_hold(&mut self, now_us: u64, out: &mut Vec<Outbound>) {
+        let (body, landed, failed) = self.view();
+        let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
+        self.endpoint.heartbeat_now(&view, out);
+        self.send_around_faults(out);
+    }
+
+    /// Sends `out` at once to its destinations, bypassing the fault layer (lockstep only:
+    /// numbered and signed as they leave).
+    fn send_around_faults(&mut self, out: &mut Vec<Outbound>) {
         let mut targets = std::mem::take(&mut self.targets);
         for outbound in out.drain(..) {
             targets.clear();
@@ -408,7 +507,7 @@ impl SimVehicle {
                 To::AllPeers => targets.extend(self.endpoint.destinations()),
             }
             for &to in &targets {
-                self.send_now(to, outbound.frame.raw_bytes());
+                self.send_frame(to, outbound.frame, true);
             }
         }
         self.targets = targets;
@@ -431,16 +530,17 @@ impl SimVehicle {
         let (position, attitude) = setpoint_stamps(self.system_id, &arrival.datagram);
         self.arrived_position_ms = self.arrived_position_ms.max(position);
         self.arrived_attitude_ms = self.arrived_attitude_ms.max(attitude);
+        let link = self.inbound.of(traffic_of(&arrival.datagram));
         if !self.faults_active {
-            self.inbound.pass_untouched();
+            link.pass_untouched();
             self.handle(now_us, &arrival, out);
-        } else if self.inbound.is_transparent() {
-            self.inbound.count_bypass();
+        } else if link.is_transparent() {
+            link.count_bypass();
             self.handle(now_us, &arrival, out);
         } else {
-            self.inbound.submit(now_us, arrival);
+            link.submit(now_us, arrival);
         }
-        self.flush(now_us, out);
+        self.flush(now_us, out, Traffic::WallClock, false);
     }
 
     fn handle(&mut self, now_us: u64, arrival: &Arrival, out: &mut Vec<Outbound>) {
@@ -453,16 +553,18 @@ impl SimVehicle {
     /// now, scripted rotor failures, the autopilot's own transitions, the telemetry due.
     pub(super) fn pre_step(&mut self, now_us: u64, scratch: &mut Vec<Arrival>, out: &mut Vec<Outbound>) {
         self.release_inbound(now_us, scratch, out);
+        self.flush(now_us, out, Traffic::WallClock, false);
         self.release_outbound(now_us);
         self.fail_rotors(now_us);
         let (body, landed, failed) = self.view();
         let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
         self.endpoint.update_autopilot(&view, out);
         let due = self.endpoint.telemetry(&view, out);
+        self.flush(now_us, out, Traffic::Simulated, false);
         if due.contains(Stream::Odometry) {
             self.forge(&view, out);
+            self.flush(now_us, out, Traffic::Simulated, true);
         }
-        self.flush(now_us, out);
     }
 
     /// Handles the received datagrams whose fault-delayed time has come.
@@ -485,7 +587,13 @@ impl SimVehicle {
         let mut due = std::mem::take(&mut self.released);
         self.outbound.release(now_us, &mut due);
         for queued in due.drain(..) {
-            self.send_now(queued.to, &queued.bytes);
+            if queued.heartbeat && self.heartbeats_end_holds {
+                continue;
+            }
+            match queued.first.get() {
+                Some(frame) => self.send_now(queued.to, frame.raw_bytes()),
+                None => queued.first.set(Some(self.send_frame(queued.to, queued.frame, queued.numbered_on_the_wire))),
+            }
             if let Some(stamp) = queued.odometry_ms {
                 self.raise_barrier(now_us, stamp);
             }

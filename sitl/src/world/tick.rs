@@ -128,6 +128,16 @@ impl World {
         }
     }
 
+    /// Lockstep: every vehicle's heartbeat, as time begins to wait
+    /// ([`SimVehicle::end_hold`]): the last datagram of each vehicle before the hold, which
+    /// tells a client it has the hold's datagrams from that vehicle.
+    pub(super) fn end_hold(&mut self) {
+        let now = self.now_us;
+        for vehicle in &mut self.vehicles {
+            vehicle.end_hold(now, &mut self.out);
+        }
+    }
+
     /// Waits for one datagram (handled, with any queued behind it) or the timeout; false on
     /// timeout or shutdown.
     pub(super) async fn wait_inbound(&mut self, timeout: Duration) -> bool {
