@@ -2,8 +2,10 @@
 //! absolute deadlines on a grid, the sleep-then-spin before each, skipped ticks, the one phase
 //! alignment to the telemetry arrivals and, after it, the early tick once every vehicle's
 //! sample of the period is in (blocking on the telemetry signal, or busy-polling the
-//! sockets). Lockstep: the tick that answers the vehicles' samples of one instant, and the
-//! gate at which the loop withholds its answer. See the module doc of [`super`] for why.
+//! sockets). Lockstep: the tick that answers what the vehicles sent up to a hold of the
+//! simulation (known complete by the heartbeat each vehicle ends the hold with,
+//! sitl/LOCKSTEP.md), and the gate at which the loop withholds its answer. See the module doc
+//! of [`super`] for why.
 //!
 //! The clock yields a [`Tick`]: its time, its lateness, and the mission time once the mission
 //! has started; it also says how old a vehicle's data is at that tick and how to stamp the
@@ -31,6 +33,13 @@ const FRESH_SINCE: Duration = Duration::from_micros(650);
 const LOCKSTEP_RECHECK: Duration = Duration::from_millis(50);
 /// Lockstep: how often the loop looks at a closed gate.
 const GATE_POLL: Duration = Duration::from_micros(200);
+/// Lockstep: the sleep between looks for a hold's closing heartbeats once its first new
+/// sample is in. A sleep, not a spin: on two cores a spinning loop delays the very receive
+/// tasks it waits for (measured: a yielding spin made each hold 0.4 ms longer).
+const HOLD_POLL: Duration = Duration::from_micros(20);
+/// Lockstep: how long a vehicle that closed the last hold is waited for, from the hold's
+/// first new sample: beyond the SITL's keepalive period (0.2 s), which closes a hold too.
+const HOLD_CLOSE_TIMEOUT: Duration = Duration::from_millis(250);
 
 /// One tick, as the clock gives it to the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,8 +104,16 @@ pub(super) struct TickClock {
     streaming: bool,
     /// Lockstep: the time of the last tick's sample, µs.
     last_tick_us: Option<u64>,
-    /// Lockstep: vehicles found late by a partial wait; not waited for until they answer.
+    /// Lockstep: vehicles that did not close the last hold; waited for only `partial_wait`.
     late: Vec<bool>,
+    /// Lockstep: when the first sample of the hold being waited for came in.
+    first_new_sample: Option<Instant>,
+    /// Lockstep scratch: the vehicles whose heartbeat has not closed the hold yet.
+    missing: Vec<bool>,
+    /// Lockstep: when the last tick was handed out, after its gate: a vehicle's heartbeat
+    /// that arrived later closes the hold that tick's answers released (sitl/LOCKSTEP.md).
+    /// `None` before the first tick.
+    round_start: Option<Instant>,
     /// The mission's first tick: its grid index (real time) or sample time, µs (lockstep).
     mission_start: Option<u64>,
     alignment: PhaseAlignment,
@@ -131,6 +148,9 @@ impl TickClock {
             streaming: false,
             last_tick_us: None,
             late: vec![false; vehicles],
+            round_start: None,
+            first_new_sample: None,
+            missing: Vec::with_capacity(vehicles),
             mission_start: None,
             alignment: PhaseAlignment {
                 enabled: matches!(pacing, LoopPacing::Realtime { align_to_telemetry: true, .. }),
@@ -148,6 +168,7 @@ impl TickClock {
     /// The loop is idle: the next tick restarts the real-time grid.
     pub fn pause(&mut self) {
         self.streaming = false;
+        self.first_new_sample = None;
     }
 
     /// Waits for the next tick. The mission starts at it if the lifecycle asks for that now
@@ -162,7 +183,9 @@ impl TickClock {
                 if !hold_at_gate(shared, time_us) {
                     return Next::Stop;
                 }
-                (Instant::now(), time_us, None)
+                let wake = Instant::now();
+                self.round_start = Some(wake);
+                (wake, time_us, None)
             }
         };
         self.streaming = true;
@@ -223,53 +246,76 @@ impl TickClock {
         (wake, time_us, Some(wake.saturating_duration_since(deadline)))
     }
 
-    /// Lockstep: waits until every vehicle not known to be late has a sample newer than the
-    /// one it was last answered for; returns the tick's time (the newest sample, never before
-    /// the last tick's), or `None` to re-check the requests. Each vehicle is judged by its own
-    /// samples: a link that delays one vehicle's sample more than another's brings the
-    /// samples of one instant at different simulated times.
+    /// Lockstep: waits for the hold that the last tick's answers let the simulation run to,
+    /// then returns the tick's time (the newest sample, never before the last tick's), or
+    /// `None` to re-check the requests. The SITL ends each hold with a heartbeat from every
+    /// vehicle, sent after everything else it sent before the hold (sitl/LOCKSTEP.md); one
+    /// vehicle's datagrams are taken in in order, so once every vehicle's heartbeat since the
+    /// last tick is in, the loop holds exactly what the simulation sent up to the hold, on
+    /// every run, whichever vehicles' samples a faulty link delayed or lost. Before the first
+    /// tick (no hold yet) a vehicle is in once it has a new sample.
+    ///
+    /// A vehicle that closed the last hold is waited for up to [`HOLD_CLOSE_TIMEOUT`] from
+    /// the hold's first new sample (a loaded machine may pause a thread for milliseconds); one
+    /// that did not (a peer that does not close holds) only `partial_wait`. The tick then goes
+    /// without the missing ones.
     fn wait_lockstep(&mut self, slots: &[Slot], partial_wait: Duration, shared: &ControlShared) -> Option<u64> {
-        let mut first_arrival: Option<Instant> = None;
         let give_up = Instant::now() + LOCKSTEP_RECHECK;
-        let is_new = |slot: &Slot| {
-            let time = slot.link.telemetry().map(|t| t.sample.time_us);
-            time.filter(|t| slot.last_used_us.is_none_or(|used| *t > used))
+        let round_start = self.round_start;
+        let is_in = |slot: &Slot| match round_start {
+            Some(start) => slot.link.heartbeat().is_some_and(|h| h.at > start),
+            None => new_sample_us(slot).is_some(),
         };
-        let at_least_last = |newest: u64| newest.max(self.last_tick_us.unwrap_or(0));
         loop {
             let generation = self.signal.generation();
-            let mut newest: Option<u64> = None;
-            let mut waiting = 0;
-            for (slot, late) in slots.iter().zip(self.late.iter_mut()) {
-                match is_new(slot) {
-                    Some(time) => {
-                        *late = false;
-                        newest = newest.max(Some(time));
-                    }
-                    None if !*late => waiting += 1,
-                    None => {}
-                }
-            }
-            if let Some(newest) = newest {
-                if waiting == 0 {
-                    return Some(at_least_last(newest));
-                }
-                let first = *first_arrival.get_or_insert_with(Instant::now);
-                if first.elapsed() >= partial_wait {
-                    for (slot, late) in slots.iter().zip(self.late.iter_mut()) {
-                        if is_new(slot).is_none() {
-                            *late = true;
-                        }
-                    }
-                    return Some(at_least_last(newest));
-                }
+            let newest = slots.iter().filter_map(new_sample_us).max();
+            let mut missing = std::mem::take(&mut self.missing);
+            missing.clear();
+            missing.extend(slots.iter().map(|slot| !is_in(slot)));
+            let ticked = newest.and_then(|newest| self.close_hold(slots, &missing, newest, partial_wait));
+            self.missing = missing;
+            if ticked.is_some() {
+                return ticked;
             }
             if Instant::now() >= give_up || matches!(*lock(&shared.request), Request::Stop) {
                 return None;
             }
-            // Woken once the vehicles waited for could all have answered, not at every arrival.
-            self.signal.wait_arrivals(generation, waiting.max(1), Duration::from_millis(2));
+            match self.first_new_sample {
+                // The hold's heartbeats are microseconds behind its first sample, and raise
+                // no telemetry signal: look again soon.
+                Some(_) => std::thread::sleep(HOLD_POLL),
+                // Nothing new yet: the simulation is still running to its hold.
+                None => {
+                    self.signal.wait_arrivals(generation, 1, Duration::from_millis(2));
+                }
+            }
         }
+    }
+
+    /// Lockstep, with a new sample of `newest` µs in and the vehicles still `missing` their
+    /// heartbeat: the tick's time once none is waited for any longer (the missing ones are
+    /// then late), else `None`.
+    fn close_hold(&mut self, slots: &[Slot], missing: &[bool], newest: u64, partial_wait: Duration) -> Option<u64> {
+        let first = *self.first_new_sample.get_or_insert_with(Instant::now);
+        let waited = first.elapsed();
+        let waited_for = |(missing, late): (&bool, &bool)| {
+            *missing && waited < if *late { partial_wait } else { HOLD_CLOSE_TIMEOUT }
+        };
+        if missing.iter().zip(&self.late).any(waited_for) {
+            return None;
+        }
+        for ((slot, late), missing) in slots.iter().zip(self.late.iter_mut()).zip(missing) {
+            if *missing && !*late {
+                tracing::warn!(
+                    vehicle = slot.step.vehicle,
+                    waited_ms = waited.as_secs_f64() * 1e3,
+                    "lockstep: no heartbeat closed the hold; ticking without it"
+                );
+            }
+            *late = *missing;
+        }
+        self.first_new_sample = None;
+        Some(newest.max(self.last_tick_us.unwrap_or(0)))
     }
 
     /// True once the loop measures telemetry-to-setpoint latency: from the phase alignment
@@ -365,6 +411,12 @@ impl TickClock {
     pub fn answers_new_samples_only(&self) -> bool {
         matches!(self.pacing, LoopPacing::Lockstep { .. })
     }
+}
+
+/// Lockstep: the time of `slot`'s newest sample if no tick has answered it yet, µs.
+fn new_sample_us(slot: &Slot) -> Option<u64> {
+    let time = slot.link.telemetry().map(|t| t.sample.time_us);
+    time.filter(|t| slot.last_used_us.is_none_or(|used| *t > used))
 }
 
 /// Lockstep, the gate: while the lifecycle's gate is at or before `time_us`, withholds the
