@@ -633,7 +633,10 @@ mod tests {
             let t = link.state().counters.timesync;
             assert_eq!((t.samples, t.dropped.unmatched, t.dropped.out_of_bounds), (20, 2, 0), "{random_targets}");
             let (offset_ns, rtt_us) = (t.offset_ns.unwrap(), t.min_rtt_us.unwrap());
-            assert!((offset_ns - FAKE_OFFSET_NS).abs() < 100_000, "{random_targets}: offset {offset_ns} ns");
+            // The fake stamps tc1 at the request's own time: the estimate is off by exactly
+            // half the smallest round trip.
+            let expected_ns = FAKE_OFFSET_NS - (rtt_us * 500.0).round() as i64;
+            assert!((offset_ns - expected_ns).abs() <= 1, "{random_targets}: offset {offset_ns} ns, {rtt_us} µs");
             figures.push((offset_ns, rtt_us));
         }
         let ((clean_ns, clean_us), (random_ns, random_us)) = (figures[0], figures[1]);
