@@ -278,6 +278,11 @@ pub struct FlyArgs {
     /// Start the built-in SITL in this process on ephemeral loopback ports.
     #[arg(long)]
     pub sitl: bool,
+    /// With --sitl and --autopilot px4: a PX4 parameter the SITL's vehicles boot with,
+    /// NAME=VALUE, after docs/PX4.md's checklist's (COM_OBL_RC_ACT=5), which it overrides
+    /// (repeatable), e.g. COM_OBL_RC_ACT=0 to see PX4's default refused.
+    #[arg(long = "px4-param", value_name = "NAME=VALUE", requires = "sitl")]
+    pub px4_params: Vec<String>,
     /// Lockstep with the SITL: the clock is the simulation's (deterministic, faster than real time).
     #[arg(long)]
     pub lockstep: bool,

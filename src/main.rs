@@ -465,6 +465,7 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
                     link_faults,
                     script,
                     firmware: formation::sitl_cmd::firmware_for(&mission),
+                    px4_params: sitl_px4_params(&mission, &args.px4_params),
                     ..formation::sitl_cmd::SitlOptions::ephemeral()
                 };
                 let (world, endpoints) = formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {})
@@ -668,6 +669,20 @@ fn signing_line(signing: &formation::link::signing::SigningCounters) -> String {
         signing.signed_out,
         signing.dropped.total()
     )
+}
+
+/// The PX4 parameters `fly --sitl` boots the SITL's vehicles with: as PX4, docs/PX4.md's
+/// checklist's (said once), then the operator's `--px4-param`s, which override them.
+fn sitl_px4_params(mission: &Mission, operator: &[String]) -> Vec<String> {
+    let px4 = formation::sitl_cmd::firmware_for(mission) == formation_sitl::px4::Firmware::Px4;
+    let checklist: &[&str] = if px4 { &formation::daemon::handshake::PX4_CHECKLIST_PARAMS } else { &[] };
+    if px4 {
+        let set: Vec<String> = checklist.iter().map(|p| p.replace('=', " = ")).collect();
+        let then =
+            if operator.is_empty() { String::new() } else { format!(", then --px4-param {}", operator.join(" ")) };
+        println!("built-in SITL as PX4: {} as docs/PX4.md's checklist sets it{then}", set.join(", "));
+    }
+    checklist.iter().map(|p| (*p).to_owned()).chain(operator.iter().cloned()).collect()
 }
 
 /// Which links of `mission` are signed, said before the flight starts.

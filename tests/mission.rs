@@ -259,3 +259,34 @@ fn addresses_resolve_host_names_and_ground_stations_are_udpout() {
     let gcs = error_of(&PAPER.replacen("[fly]\n", "[fly]\ngcs = [\"localhost:14550\"]\n", 1));
     assert!(gcs.contains("fly.gcs[0]") && gcs.contains("udpout:HOST:PORT"), "{gcs}");
 }
+
+#[test]
+fn the_px4_pair_mission_flies_two_px4_vehicles_at_a_rate_px4_serves_and_lands() {
+    use formation::mission::{AutopilotKind, OnComplete};
+    let m = Mission::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/px4-pair.toml"))).unwrap();
+    assert_eq!(m.vehicles.iter().map(|v| v.id).collect::<Vec<_>>(), vec![1, 2]);
+    assert!((0..2).all(|i| m.autopilot(i) == AutopilotKind::Px4));
+    // PX4's default estimator period, 10000 µs: ODOMETRY at 100 Hz at most.
+    assert_eq!(m.guidance.rate_hz, 100.0);
+    assert_eq!(m.fly.on_complete, OnComplete::Land);
+    assert!(!m.px4.allow_rtl_on_offboard_loss);
+    // Every value says where it comes from, on its line or in the comment just above it.
+    let text = include_str!("../config/px4-pair.toml");
+    let values = text.lines().filter(|l| l.contains(" = ") && !l.starts_with('#'));
+    for line in values.filter(|l| !l.starts_with("name =") && !l.starts_with("description =")) {
+        assert!(line.contains('#') || is_after_comment(text, line), "unmarked: {line}");
+    }
+    // The key is validated as a boolean and refused under an unknown name.
+    let refused = edit("[fly]", "[px4]\nallow_rtl_on_offboard_loss = \"yes\"\n\n[fly]");
+    assert!(error_of(&refused).contains("allow_rtl_on_offboard_loss"), "{}", error_of(&refused));
+    let misspelt = edit("[fly]", "[px4]\nallow_rtl = true\n\n[fly]");
+    assert!(error_of(&misspelt).contains("allow_rtl"), "{}", error_of(&misspelt));
+    let allowed = load_text(&edit("[fly]", "[px4]\nallow_rtl_on_offboard_loss = true\n\n[fly]")).unwrap();
+    assert!(allowed.px4.allow_rtl_on_offboard_loss);
+}
+
+/// Whether the line just above `line` in `text` is a comment (a value explained above it).
+fn is_after_comment(text: &str, line: &str) -> bool {
+    let lines: Vec<&str> = text.lines().collect();
+    lines.iter().position(|l| *l == line).is_some_and(|i| i > 0 && lines[i - 1].trim_start().starts_with('#'))
+}

@@ -1,10 +1,13 @@
 //! Real autopilots over real UDP with the built-in SITL as stock PX4 (`--autopilot px4`):
 //! the handshake refuses, before arming anything, a mission of this project's firmware
-//! against it, and a vehicle whose gain differs from the mission's; the PX4 route flies the
+//! against it, a vehicle whose gain differs from the mission's, PX4's default offboard-loss
+//! action (`COM_OBL_RC_ACT` 0) and a guidance rate above PX4's estimator's; the pair of
+//! config/px4-pair.toml flies at 100 Hz in lockstep and lands; the PX4 route flies the
 //! paper's mission at 250 Hz in lockstep and in real time, sending only SET_ATTITUDE_TARGET
 //! with `thrust_body` in [-1, 1]³ and a unit quaternion (read back from `flight.tlog`), and in
 //! lockstep with 5 N rotors, where hover takes half of PX4's z unit.
 
+use formation::daemon::handshake::PX4_CHECKLIST_PARAMS;
 use formation::daemon::{FlyOutcome, FlyReport};
 use formation::link::codec::{decode_datagram, ATTITUDE_THRUST_BODY_TYPE_MASK};
 use formation::mission::{AutopilotKind, Mission};
@@ -58,9 +61,15 @@ fn sent(report: &FlyReport) -> Sent {
     sent
 }
 
-fn px4_sitl(lockstep: bool) -> SitlOptions {
-    SitlOptions { lockstep, firmware: Firmware::Px4, ..SitlOptions::ephemeral() }
+/// The SITL as PX4 set up as docs/PX4.md's checklist sets a real one (`COM_OBL_RC_ACT` 5),
+/// then `params`.
+fn px4_sitl(lockstep: bool, params: &[&str]) -> SitlOptions {
+    let px4_params = PX4_CHECKLIST_PARAMS.iter().chain(params).map(|p| p.to_string()).collect();
+    SitlOptions { lockstep, firmware: Firmware::Px4, px4_params, ..SitlOptions::ephemeral() }
 }
+
+/// PX4's estimator at 250 Hz (`EKF2_PREDICT_US` 4000 µs), which a 250 Hz guidance rate needs.
+const EKF_250_HZ: &str = "EKF2_PREDICT_US=4000";
 
 /// Asserts a refusal before arming: exit 2, nothing armed on either side, no ARM sent.
 fn assert_refused_before_arming(flown: &common::Flown) -> Vec<String> {
@@ -77,13 +86,13 @@ fn assert_refused_before_arming(flown: &common::Flown) -> Vec<String> {
 fn this_projects_mission_against_stock_px4_is_refused_before_arming() {
     let _alone = common::alone();
     let mission = common::mission("paper.toml");
-    let flown = common::fly(&mission, px4_sitl(false), |_| {}, |_| {}, "px4-refused");
+    let flown = common::fly(&mission, px4_sitl(false, &[]), |_| {}, |_| {}, "px4-refused");
     let problems = assert_refused_before_arming(&flown);
     assert_eq!(problems.len(), 3, "every vehicle is named: {problems:#?}");
     for (k, problem) in problems.iter().enumerate() {
         let who = format!(
             "vehicle {} (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)) \
-             does not answer FMT_PROTO (PARAM_ERROR: no such parameter): a stock autopilot",
+             does not answer FMT_PROTO (no PARAM_VALUE): a stock autopilot",
             k + 1
         );
         assert!(problem.starts_with(&who), "{problem}");
@@ -125,7 +134,7 @@ fn fly_px4_route(lockstep: bool, test: &str) -> (common::Flown, Sent) {
 /// `mission` on the PX4 route at 250 Hz against the PX4 SITL built from it.
 fn fly_px4_mission(mut mission: Mission, lockstep: bool, test: &str) -> (common::Flown, Sent) {
     mission.set_autopilot(AutopilotKind::Px4);
-    let flown = common::fly(&mission, px4_sitl(lockstep), |o| o.rate_hz = 250.0, |_| {}, test);
+    let flown = common::fly(&mission, px4_sitl(lockstep, &[EKF_250_HZ]), |o| o.rate_hz = 250.0, |_| {}, test);
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
     let sent = sent(&flown.report);
     assert_eq!((sent.position_targets, sent.other_attitude_targets), (0, 0), "{sent:?}");
@@ -187,4 +196,61 @@ fn the_px4_route_flies_the_paper_mission_in_real_time_at_250_hz() {
     flown.assert_shape_error_within_stall_allowance();
     let summary = flown.report.summary.as_ref().unwrap();
     assert!(summary.attitude_error_max_deg.iter().all(|e| *e < 5.0), "{:?}", summary.attitude_error_max_deg);
+}
+
+#[test]
+fn px4s_default_offboard_loss_action_is_refused_before_arming_naming_the_fix() {
+    let _alone = common::alone();
+    let mission = common::mission("px4-pair.toml");
+    // PX4's defaults: COM_OBL_RC_ACT 0 (Position mode, Return without RC), EKF2_PREDICT_US 10000.
+    let sitl = SitlOptions { lockstep: true, firmware: Firmware::Px4, ..SitlOptions::ephemeral() };
+    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "px4-obl-default");
+    let problems = assert_refused_before_arming(&flown);
+    assert_eq!(problems.len(), 2, "both vehicles are named: {problems:#?}");
+    for problem in &problems {
+        assert!(problem.contains("COM_OBL_RC_ACT = 0 (Position mode"), "{problem}");
+        assert!(problem.contains("set COM_OBL_RC_ACT to 5 (Hold mode) on the vehicle"), "{problem}");
+    }
+    eprintln!("{}", flown.report.outcome);
+}
+
+#[test]
+fn a_guidance_rate_above_px4s_estimator_rate_is_refused_before_arming() {
+    let _alone = common::alone();
+    let mut mission = common::mission("px4-pair.toml");
+    mission.guidance.rate_hz = 250.0;
+    let flown = common::fly(&mission, px4_sitl(true, &[]), |o| o.rate_hz = 250.0, |_| {}, "px4-ekf-rate");
+    let problems = assert_refused_before_arming(&flown);
+    assert_eq!(problems.len(), 2, "{problems:#?}");
+    assert!(
+        problems[0].contains("EKF2_PREDICT_US = 10000 µs: PX4's estimator, and so its ODOMETRY, runs at 100 Hz"),
+        "{}",
+        problems[0]
+    );
+}
+
+#[test]
+fn the_px4_pair_mission_flies_in_lockstep_at_100_hz_and_lands() {
+    let _alone = common::alone();
+    let mission = common::mission("px4-pair.toml");
+    let flown = common::fly(&mission, px4_sitl(true, &[]), |_| {}, |_| {}, "px4-pair");
+    assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
+    let summary = flown.report.summary.as_ref().expect("a summary");
+    let shape_m = summary.shape_error_max_m.unwrap();
+    eprintln!(
+        "px4-pair: shape error max {:.3} mm rms {:.3} mm; attitude error max {:?}°; thrust_body clamped {} times",
+        shape_m * 1e3,
+        summary.shape_error_rms_m.unwrap_or(f64::NAN) * 1e3,
+        summary.attitude_error_max_deg,
+        flown.report.links.thrust_body_clamps
+    );
+    assert!(shape_m <= 5e-3, "shape error {} mm", shape_m * 1e3);
+    common::assert_finals_within(summary, &mission, 5e-3);
+    for vehicle in &flown.report.links.vehicles {
+        assert_eq!(vehicle.px4_hover.expect("the PX4 route's hover").odometry_hz, Some(100.0));
+    }
+    // on_complete = "land": both on the ground and disarmed when fly returns.
+    for v in &flown.vehicles {
+        assert!(!v.armed && v.landed, "vehicle {} armed {} landed {}", v.system_id, v.armed, v.landed);
+    }
 }
