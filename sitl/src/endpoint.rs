@@ -194,6 +194,10 @@ pub struct Endpoint {
     signing: crate::signing::Signing,
     /// The latest valid attitude setpoint as the `px4` firmware flies it.
     px4_attitude: Option<crate::px4::setpoint::Px4AttitudeSetpoint>,
+    /// The `px4` firmware's EKF2 output: ODOMETRY sends each filter update once.
+    px4_ekf: Option<crate::px4::ekf::EkfOutput>,
+    /// The bytes PX4 leaves in a TIMESYNC answer's unset target fields, seeded by system id.
+    px4_stack_bytes: crate::rng::SplitMix64,
     /// The heartbeat stream is sent on its schedule (off while lockstep holds end with a
     /// heartbeat instead, [`Endpoint::heartbeat_now`]).
     scheduled_heartbeats: bool,
@@ -217,6 +221,9 @@ impl Endpoint {
             received_attitude: None,
             signing: crate::signing::Signing::default(),
             px4_attitude: None,
+            px4_ekf: (config.autopilot.firmware == crate::px4::Firmware::Px4)
+                .then(|| crate::px4::ekf::EkfOutput::new(crate::px4::ekf::EKF2_PREDICT_US)),
+            px4_stack_bytes: crate::rng::SplitMix64::new(0x7153_0000 ^ u64::from(config.system_id)),
             scheduled_heartbeats: true,
             config,
             sequence: 0,
@@ -436,12 +443,21 @@ impl Endpoint {
                 Err(error) => self.reject_setpoint(view.time_us, &error),
             },
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
-                // A request: answer with our clock, mirroring ts1 (PROTOCOL.md "Time").
+                // A request: answer with our clock, mirroring ts1 (PROTOCOL.md "Time"). PX4
+                // 1.14-1.16 fill only tc1 and ts1 of an uninitialised `mavlink_timesync_t`
+                // (`MavlinkTimesync::handle_message`): its target bytes are whatever was there.
+                let (target_system, target_component) = match self.config.autopilot.firmware {
+                    crate::px4::Firmware::Formation => requester,
+                    crate::px4::Firmware::Px4 => {
+                        let [a, b, ..] = self.px4_stack_bytes.next_u64().to_le_bytes();
+                        (a, b)
+                    }
+                };
                 let answer = MavMessage::TIMESYNC(TIMESYNC_DATA {
                     tc1: (view.time_us as i64).saturating_mul(1000),
                     ts1: t.ts1,
-                    target_system: requester.0,
-                    target_component: requester.1,
+                    target_system,
+                    target_component,
                 });
                 self.send(To::Peer(from), &answer, out);
             }
@@ -503,6 +519,9 @@ impl Endpoint {
     /// is due, and its schedule advances, even when there is nobody to send it to).
     pub fn telemetry(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Due {
         self.send_param_listings(params::PARAMS_PER_STEP, out);
+        if let Some(ekf) = &mut self.px4_ekf {
+            ekf.observe(view.time_us, view.body);
+        }
         let due = self.schedule.due(view.time_us);
         if due.is_empty() {
             return due;
@@ -514,14 +533,29 @@ impl Endpoint {
             return due;
         }
         for stream in due.iter() {
-            if let Some(message) = self.build(stream, view) {
             if stream == Stream::Heartbeat && !self.scheduled_heartbeats {
                 continue;
             }
+            let sample = match (stream, &mut self.px4_ekf) {
+                (Stream::Odometry, Some(ekf)) => match ekf.take_unsent() {
+                    Some(sample) => Some(sample),
+                    None => continue,
+                },
+                _ => None,
+            };
+            let sampled = sample.as_ref().map(|(time_us, body)| VehicleView { time_us: *time_us, body, ..*view });
+            if let Some(message) = self.build(stream, sampled.as_ref().unwrap_or(view)) {
                 self.send(To::AllPeers, &message, out);
             }
         }
         due
+    }
+
+    /// ODOMETRY on its schedule's grid with the state of the step, not at the `px4` firmware's
+    /// EKF rate: lockstep's barrier holds time at each sample of the grid (sitl/LOCKSTEP.md),
+    /// this project's mechanism, which PX4's filter rate would leave unanswered.
+    pub fn odometry_on_the_grid(&mut self) {
+        self.px4_ekf = None;
     }
 
     /// The state messages and a heartbeat now, outside the schedule: lockstep sends them while

@@ -249,6 +249,8 @@ pub enum Effect {
     OffboardLossTimeout(f64),
     /// PX4's `COM_OBL_RC_ACT`, as set.
     OffboardLossAction(i32),
+    /// PX4's `EKF2_PREDICT_US`, µs as set: the filter's period when set at boot.
+    FilterPeriod(i32),
 }
 
 /// The parameter values of one vehicle.

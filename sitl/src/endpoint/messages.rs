@@ -28,6 +28,7 @@ use crate::frames::{canonical, swap_unit_quaternion, swap_vector};
 use crate::geodesy::millimetres;
 use crate::hold::ReferencePoint;
 use crate::plant::yaw_of;
+use crate::px4::Firmware;
 use crate::telemetry::Stream;
 
 /// A quaternion as MAVLink's `[w, x, y, z]` f32 array.
@@ -55,7 +56,7 @@ impl Endpoint {
     pub fn build(&self, stream: Stream, view: &VehicleView) -> Option<MavMessage> {
         Some(match stream {
             Stream::Heartbeat => self.heartbeat(),
-            Stream::Odometry => odometry(view),
+            Stream::Odometry => odometry(view, self.config.autopilot.firmware),
             Stream::LocalPositionNed => local_position_ned(view),
             Stream::AttitudeQuaternion => attitude_quaternion(view),
             Stream::PositionTargetLocalNed => return self.position_target(view.time_us),
@@ -321,10 +322,20 @@ impl Endpoint {
 
 /// ODOMETRY: NED position, FRD velocity (rotated with the same sample's attitude), attitude
 /// and body rates of one instant.
-fn odometry(view: &VehicleView) -> MavMessage {
+/// ODOMETRY: this project's firmware sends the velocity in body FRD (`child_frame_id`
+/// `MAV_FRAME_BODY_FRD`, PROTOCOL.md); PX4 1.14+ sends it as EKF2 has it, in NED, with
+/// `child_frame_id` `MAV_FRAME_LOCAL_NED` (`streams/ODOMETRY.hpp` names the velocity's frame
+/// there, and `EKF2::PublishOdometry` sets `VELOCITY_FRAME_NED`).
+fn odometry(view: &VehicleView, firmware: Firmware) -> MavMessage {
     let body = view.body;
     let [x, y, z] = wire_vector(&swap_vector(&body.position_m));
-    let [vx, vy, vz] = wire_vector(&swap_vector(&body.attitude.inverse_transform_vector(&body.velocity_mps)));
+    let (velocity, child_frame_id) = match firmware {
+        Firmware::Formation => {
+            (body.attitude.inverse_transform_vector(&body.velocity_mps), MavFrame::MAV_FRAME_BODY_FRD)
+        }
+        Firmware::Px4 => (body.velocity_mps, MavFrame::MAV_FRAME_LOCAL_NED),
+    };
+    let [vx, vy, vz] = wire_vector(&swap_vector(&velocity));
     let [rollspeed, pitchspeed, yawspeed] = wire_vector(&swap_vector(&body.angular_velocity_radps));
     let mut unknown = [0.0f32; 21];
     // MAVLink: a NaN first element means "covariance unknown".
@@ -344,7 +355,7 @@ fn odometry(view: &VehicleView) -> MavMessage {
         pose_covariance: unknown,
         velocity_covariance: unknown,
         frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        child_frame_id,
         reset_counter: 0,
         estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
         quality: 100,

@@ -3,10 +3,14 @@
 //! `param_index ≥ 0`), PARAM_SET (the value in effect afterwards, also when refused, with a
 //! STATUSTEXT saying why). The table and its rules are [`crate::parameters`].
 //!
-//! As PX4's `mavlink_parameters.cpp`: an unknown id or index is answered with PARAM_ERROR
-//! `DOES_NOT_EXIST`; PARAM_VALUE carries `param_count` and `param_index`. Unlike PX4, a PARAM_SET
-//! of the wrong type is answered too (PX4 ignores it), and no `_HASH_CHECK` is sent (it only
-//! lets QGroundControl skip a download it can do anyway).
+//! This project's firmware answers an unknown id or index with PARAM_ERROR `DOES_NOT_EXIST`
+//! and a PARAM_SET of the wrong type with the value in effect. The `px4` firmware answers as
+//! PX4 1.14-1.16's `MavlinkParametersManager::handle_message` (`mavlink_parameters.cpp`) does,
+//! with no PARAM_ERROR (PX4 `main` added it later): an unknown id read gets nothing, an unknown
+//! index read the STATUSTEXT `[pm] unknown param ID: N`, a PARAM_SET of an unknown id
+//! `[pm] unknown param: ID` and one of the wrong type `[pm] param types mismatch param: ID`,
+//! without a PARAM_VALUE. PARAM_VALUE carries `param_count` and `param_index`. No `_HASH_CHECK`
+//! is sent (it only lets QGroundControl skip a download it can do anyway).
 
 use std::net::SocketAddr;
 
@@ -17,6 +21,7 @@ use mavlink::dialects::common::{
 use super::{Endpoint, Outbound, To};
 use crate::autopilot::OffboardLossAction;
 use crate::parameters::{self, Effect, Refusal};
+use crate::px4::Firmware;
 
 /// PARAM_VALUEs of a PARAM_REQUEST_LIST sent per physics step: a 1 kHz world sends the 21 in
 /// 6 ms, and the datagrams never pile up in the socket buffer beside 1 kHz telemetry (PX4 sends
@@ -72,9 +77,16 @@ impl Endpoint {
         } else {
             self.parameters.index_of(&request.param_id)
         };
-        match index {
-            Some(index) => self.send_param_value(To::Peer(from), index, out),
-            None => self.send_param_error(from, requester, request.param_id.into(), request.param_index, out),
+        match (index, self.config.autopilot.firmware) {
+            (Some(index), _) => self.send_param_value(To::Peer(from), index, out),
+            (None, Firmware::Formation) => {
+                self.send_param_error(from, requester, request.param_id.into(), request.param_index, out)
+            }
+            (None, Firmware::Px4) if request.param_index >= 0 => {
+                let text = format!("[pm] unknown param ID: {}", request.param_index);
+                self.status_text(MavSeverity::MAV_SEVERITY_INFO, &text, out);
+            }
+            (None, Firmware::Px4) => {}
         }
     }
 
@@ -87,16 +99,24 @@ impl Endpoint {
         out: &mut Vec<Outbound>,
     ) {
         let raw_id: [u8; parameters::PARAM_ID_LEN] = request.param_id.into();
+        let px4 = self.config.autopilot.firmware == Firmware::Px4;
         let Some(index) = self.parameters.index_of(&raw_id) else {
             let id = String::from_utf8_lossy(parameters::id_bytes(&raw_id)).into_owned();
-            self.send_param_error(from, requester, raw_id, -1, out);
-            self.refuse(&Refusal::Unknown { id }, out);
+            if px4 {
+                self.status_text(MavSeverity::MAV_SEVERITY_INFO, &format!("[pm] unknown param: {id}"), out);
+            } else {
+                self.send_param_error(from, requester, raw_id, -1, out);
+                self.refuse(&Refusal::Unknown { id }, out);
+            }
             return;
         };
-        let result = self
-            .parameters
-            .decode_set(index, request.param_value, request.param_type)
-            .and_then(|value| self.apply_param(index, value));
+        let decoded = self.parameters.decode_set(index, request.param_value, request.param_type);
+        if let (true, Err(Refusal::TypeMismatch { id, .. })) = (px4, &decoded) {
+            let text = format!("[pm] param types mismatch param: {id}");
+            self.status_text(MavSeverity::MAV_SEVERITY_INFO, &text, out);
+            return;
+        }
+        let result = decoded.and_then(|value| self.apply_param(index, value));
         match result {
             Ok(()) => {
                 tracing::info!(system_id = self.config.system_id, id = self.parameters.id(index), "parameter set");
@@ -113,7 +133,7 @@ impl Endpoint {
     /// Sets parameter `index` to `value` by PARAM_SET's rules and applies what it changes.
     fn apply_param(&mut self, index: usize, value: parameters::Value) -> Result<(), Refusal> {
         match self.parameters.set(index, value, self.autopilot.armed())? {
-            Effect::Gains => {}
+            Effect::Gains | Effect::FilterPeriod(_) => {}
             Effect::OffboardLossTimeout(s) => self.autopilot.set_offboard_loss_timeout_s(s),
             Effect::OffboardLossAction(action) => {
                 self.autopilot.set_offboard_loss_action(OffboardLossAction::from_px4(action))
@@ -127,6 +147,14 @@ impl Endpoint {
     /// parameter's type.
     pub fn set_startup_param(&mut self, id: &str, text: &str) -> Result<(), Refusal> {
         let (index, value) = self.parameters.startup_value(id, text)?;
+        if let (Effect::FilterPeriod(period_us), Some(ekf)) =
+            (self.parameters.set(index, value, false)?, &mut self.px4_ekf)
+        {
+            // Read at boot, as PX4's EKF2 reads it; a period below the physics step gives an
+            // update every step.
+            *ekf = crate::px4::ekf::EkfOutput::new(u64::try_from(period_us).unwrap_or(1));
+            return Ok(());
+        }
         self.apply_param(index, value)
     }
 

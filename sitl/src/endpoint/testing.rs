@@ -32,6 +32,13 @@ pub fn endpoint(telemetry: TelemetryConfig, home: RigidBodyState) -> Endpoint {
     Endpoint::new(config, home)
 }
 
+/// Vehicle 1 as [`endpoint`], on the `px4` firmware.
+pub fn px4_endpoint(telemetry: TelemetryConfig, home: RigidBodyState) -> Endpoint {
+    let mut config = endpoint(telemetry, home).config;
+    config.autopilot.firmware = crate::px4::Firmware::Px4;
+    Endpoint::new(config, home)
+}
+
 /// The client's socket address.
 pub fn client() -> SocketAddr {
     CLIENT.parse().expect("address")

@@ -19,6 +19,7 @@
 
 pub mod allocation;
 pub mod control;
+pub mod ekf;
 pub mod params;
 pub mod setpoint;
 

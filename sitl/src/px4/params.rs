@@ -1,10 +1,11 @@
 //! The parameters of a PX4 vehicle, as PX4 names them: the offboard-loss failsafe
-//! (`COM_OF_LOSS_T`, `COM_OBL_RC_ACT`), the multicopter gains this vehicle flies with
+//! (`COM_OF_LOSS_T`, `COM_OBL_RC_ACT`), the filter's period (`EKF2_PREDICT_US`, which sets the
+//! ODOMETRY rate, [`super::ekf`]), the multicopter gains this vehicle flies with
 //! ([`super::control::Px4Gains`]), and the control allocation's geometry (`CA_AIRFRAME`,
 //! `CA_ROTOR_COUNT`, `CA_ROTORn_PX` … `CA_ROTORn_KM`, [`super::allocation::px4_rotors`]), from
 //! which a companion normalises its `thrust_body`. No `FMT_*`: a stock PX4 has none. Only
-//! `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` may be set (at any time, as PX4 allows); the others are
-//! fixed in this simulated PX4. Pure.
+//! `COM_OF_LOSS_T`, `COM_OBL_RC_ACT` and `EKF2_PREDICT_US` may be set (at any time, as PX4
+//! allows; the last acts only when set at boot); the others are fixed in this simulated PX4. Pure.
 
 use super::allocation::px4_rotors;
 use super::control::Px4Gains;
@@ -19,8 +20,11 @@ pub const OFFBOARD_LOSS_ACTION_DEFAULT: i32 = 0;
 /// `CA_AIRFRAME` 0: multirotor (rotors only, geometry from `CA_ROTORn_*`).
 pub const AIRFRAME_MULTIROTOR: i32 = 0;
 
+/// `EKF2_PREDICT_US`'s index.
+const EKF2_PREDICT_US_INDEX: usize = 31;
+
 /// The parameters that are not per rotor, in `param_index` order.
-const SCALARS: [&str; 31] = [
+const SCALARS: [&str; 32] = [
     "COM_OF_LOSS_T",
     "COM_OBL_RC_ACT",
     "MC_ROLL_P",
@@ -52,6 +56,7 @@ const SCALARS: [&str; 31] = [
     "MPC_TILTMAX_AIR",
     "CA_AIRFRAME",
     "CA_ROTOR_COUNT",
+    "EKF2_PREDICT_US",
 ];
 
 macro_rules! rotor_ids {
@@ -123,6 +128,7 @@ impl Px4Parameters {
             fixed.extend([real(gain.x), real(gain.z)]);
         }
         fixed.extend([deg(g.tilt_max_rad), Value::Int32(AIRFRAME_MULTIROTOR), Value::Int32(ROTOR_COUNT as i32)]);
+        fixed.push(Value::Int32(super::ekf::EKF2_PREDICT_US as i32));
         for rotor in px4_rotors(&model.airframe) {
             let (p, a) = (rotor.position_m, rotor.axis);
             fixed.extend([p.x, p.y, p.z, a.x, a.y, a.z, rotor.thrust_coefficient_n, rotor.moment_ratio_m].map(real));
@@ -139,9 +145,11 @@ impl Px4Parameters {
         }
     }
 
-    /// PARAM_SET of parameter `index` to `value`: `COM_OF_LOSS_T`, `0 < T ≤ 60` s, and
+    /// PARAM_SET of parameter `index` to `value`: `COM_OF_LOSS_T`, `0 < T ≤ 60` s,
     /// `COM_OBL_RC_ACT`, any INT32: PX4's parameter protocol stores what it is sent without its
-    /// `@min`/`@max`, and an unknown value acts as 0 does.
+    /// `@min`/`@max`, and an unknown value acts as 0 does; `EKF2_PREDICT_US`, any INT32: set at
+    /// boot ([`crate::world::WorldConfig::px4_params`]) it sets the filter's period; set later it
+    /// is stored, the filter keeping the period it started with (a simplification).
     pub fn set(&mut self, index: usize, value: Value) -> Result<Effect, Refusal> {
         let id = id(index).ok_or_else(|| Refusal::Unknown { id: format!("#{index}") })?;
         match (index, value) {
@@ -155,6 +163,13 @@ impl Px4Parameters {
                 Ok(Effect::OffboardLossAction(action))
             }
             (1, Value::Real32(_)) => Err(Refusal::TypeMismatch { id, sent: "REAL32".into(), expected: "INT32" }),
+            (EKF2_PREDICT_US_INDEX, Value::Int32(period_us)) => {
+                self.fixed[index] = value;
+                Ok(Effect::FilterPeriod(period_us))
+            }
+            (EKF2_PREDICT_US_INDEX, Value::Real32(_)) => {
+                Err(Refusal::TypeMismatch { id, sent: "REAL32".into(), expected: "INT32" })
+            }
             _ => Err(Refusal::ReadOnly { id, reason: "fixed in this simulated PX4" }),
         }
     }
@@ -171,7 +186,8 @@ mod tests {
         let model = VehicleModel::reference(ActuatorModel::Rotors);
         let p = Px4Parameters::new(&model, &Px4Gains::default(), 1.0);
         let named = |name: &str| p.value(index_of(&encode_id(name)).expect(name)).expect(name);
-        assert_eq!(COUNT, 79);
+        assert_eq!(COUNT, 80);
+        assert_eq!(named("EKF2_PREDICT_US"), Value::Int32(10_000));
         assert_eq!(named("COM_OF_LOSS_T"), Value::Real32(1.0));
         assert_eq!(named("COM_OBL_RC_ACT"), Value::Int32(0), "PX4's default");
         assert_eq!(named("MC_ROLL_P"), Value::Real32(6.5));
@@ -208,5 +224,9 @@ mod tests {
         // Beyond PX4's 0..=7 it is stored as PX4 stores it.
         assert_eq!(p.set(1, Value::Int32(9)), Ok(Effect::OffboardLossAction(9)));
         assert!(matches!(p.set(1, Value::Real32(5.0)), Err(Refusal::TypeMismatch { id: "COM_OBL_RC_ACT", .. })));
+        let ekf = index_of(&encode_id("EKF2_PREDICT_US")).unwrap();
+        assert_eq!(ekf, EKF2_PREDICT_US_INDEX);
+        assert_eq!(p.set(ekf, Value::Int32(4000)), Ok(Effect::FilterPeriod(4000)));
+        assert_eq!(p.value(ekf), Some(Value::Int32(4000)));
     }
 }

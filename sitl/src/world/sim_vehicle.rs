@@ -223,6 +223,9 @@ impl SimVehicle {
             state.body,
         );
         endpoint.set_signing_key(config.signing_keys.get(&v.system_id).copied());
+        if matches!(config.pacing, SimPacing::Lockstep(_)) {
+            endpoint.odometry_on_the_grid();
+        }
         for (id, value) in &config.px4_params {
             // Checked with the world's settings: a refusal here cannot happen.
             if let Err(refusal) = endpoint.set_startup_param(id, value) {
