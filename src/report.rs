@@ -108,6 +108,20 @@ pub enum ReportError {
         /// The operating system's reason.
         source: std::io::Error,
     },
+    /// The directory holds a trace but no `summary.json`: its run was stopped before it
+    /// wrote one (`simulate` writes it before its first step, `fly` at its end on every path
+    /// but a kill).
+    #[error(
+        "{} holds {trace} but no summary.json, which its run writes (simulate before its first step, fly at its \
+         end): it was stopped before writing it (a killed flight), and the report needs its geometry",
+        .dir.display()
+    )]
+    NoSummary {
+        /// The run directory.
+        dir: PathBuf,
+        /// The trace file found, by name.
+        trace: String,
+    },
     /// A cell of the trace is not what its column needs.
     #[error("{}, line {line}, column `{column}`: {message}", .path.display())]
     Csv {

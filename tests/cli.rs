@@ -526,6 +526,16 @@ fn an_interrupted_simulation_closes_its_trace_and_exits_130() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     let (rows, _) = parquet_rows_and_run_id(&dir.join("trace.parquet"));
     assert!(stderr.contains(&format!("the {rows} rows")), "{stderr}");
+    // Its report says it was interrupted, and when: never "completed".
+    succeeds(&formation(&["report", dir.to_str().unwrap()]));
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(report.contains("**Outcome:** interrupted at t = "), "{report}");
+    assert!(!report.contains("completed"), "{report}");
+    // A trace without any summary (a flight killed before its end) is named as such.
+    std::fs::remove_file(dir.join("summary.json")).unwrap();
+    let result = formation(&["report", dir.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains("holds trace.parquet but no summary.json, which its run writes"), "{stderr}");
 }
 
 /// A port P of loopback with P, P + 1 and P + 2 free when looked at (bound and released).

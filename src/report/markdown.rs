@@ -115,12 +115,22 @@ fn outcome(run: &Run, long: bool) -> String {
     }
 }
 
-/// The outcome of a run without `outcome.json` whose trace was closed.
+/// The outcome of a run without `outcome.json` whose trace was closed. A `simulate` run
+/// whose summary has no metrics at all still has the provisional summary written before its
+/// first step: it was interrupted (Ctrl-C or SIGTERM), at the trace's last row.
 fn completed_or_unknown(run: &Run, long: bool) -> String {
-    match (run.summary.source == "simulate", long) {
-        (true, true) => "completed (its trace was closed, which a killed run's is not)".to_string(),
-        (true, false) => "completed".to_string(),
-        (false, _) => "not recorded (no outcome.json)".to_string(),
+    let s = &run.summary;
+    let provisional = s.shape_error_max_m.is_none() && s.position_error_rms_m.is_empty();
+    let last_t_s = number(run.t_s.last().copied().unwrap_or(f64::NAN));
+    match (s.source == "simulate", provisional, long) {
+        (true, true, true) => format!(
+            "interrupted at t = {last_t_s} s, the time of the trace's last row (Ctrl-C or SIGTERM): summary.json \
+             is still the provisional one written before the first step, without metrics"
+        ),
+        (true, true, false) => format!("interrupted at t = {last_t_s} s"),
+        (true, false, true) => "completed (its trace was closed, which a killed run's is not)".to_string(),
+        (true, false, false) => "completed".to_string(),
+        (false, ..) => "not recorded (no outcome.json)".to_string(),
     }
 }
 

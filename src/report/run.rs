@@ -65,8 +65,15 @@ impl Run {
     /// that both are of one run when both carry a run id.
     pub(crate) fn load(dir: &Path) -> Result<Self, ReportError> {
         let summary_path = dir.join("summary.json");
-        let text = std::fs::read_to_string(&summary_path)
-            .map_err(|source| ReportError::Io { path: summary_path.clone(), source })?;
+        let text = std::fs::read_to_string(&summary_path).map_err(|source| {
+            let trace = TRACE_FILES.iter().find(|name| dir.join(name).exists());
+            match trace {
+                Some(trace) if source.kind() == std::io::ErrorKind::NotFound => {
+                    ReportError::NoSummary { dir: dir.to_path_buf(), trace: (*trace).to_owned() }
+                }
+                _ => ReportError::Io { path: summary_path.clone(), source },
+            }
+        })?;
         let summary: Summary = serde_json::from_str(&text)
             .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
         let trace_path = trace_path(dir, &summary)?;
