@@ -510,7 +510,7 @@ impl Endpoint {
             }
             AutopilotEvent::LandedAndDisarmed => (MavSeverity::MAV_SEVERITY_INFO, "Landing detected, disarmed".into()),
         };
-        tracing::warn!(system_id = self.config.system_id, t_s = view.time_us as f64 * 1e-6, "{text}");
+        tracing::warn!(system_id = self.config.system_id, t_s = %format_args!("{:.3}", view.time_us as f64 * 1e-6), "{text}");
         self.status_text(severity, &text, out);
         Some(event)
     }

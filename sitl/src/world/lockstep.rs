@@ -43,7 +43,7 @@ impl World {
         self.pre_step();
         self.publish(true);
         let wall = start.elapsed().as_secs_f64();
-        tracing::info!(sim_s = self.now_us as f64 * 1e-6, wall_s = wall, "lockstep world stopped");
+        tracing::info!(sim_s = %format_args!("{:.3}", self.now_us as f64 * 1e-6), wall_s = wall, "lockstep world stopped");
         self.stats(wall, 0.0, waited.as_secs_f64())
     }
 

@@ -31,7 +31,7 @@ impl World {
         self.pre_step();
         self.publish(true);
         let wall = start.elapsed().as_secs_f64();
-        tracing::info!(sim_s = self.now_us as f64 * 1e-6, wall_s = wall, max_lag_s, "real-time world stopped");
+        tracing::info!(sim_s = %format_args!("{:.3}", self.now_us as f64 * 1e-6), wall_s = wall, max_lag_s, "real-time world stopped");
         self.stats(wall, max_lag_s, 0.0)
     }
 

@@ -349,7 +349,7 @@ impl SimVehicle {
         self.stalls += 1;
         tracing::warn!(
             system_id = self.system_id,
-            t_s = now_us as f64 * 1e-6,
+            t_s = %format_args!("{:.3}", now_us as f64 * 1e-6),
             "lockstep: no setpoint within the stall timeout, running without it"
         );
     }
@@ -612,7 +612,7 @@ impl SimVehicle {
             }
             self.rotor_failures.remove(0);
             self.state.rotors.failed[rotor] = true;
-            tracing::warn!(system_id = self.system_id, rotor, t_s = now_us as f64 * 1e-6, "scripted rotor failure");
+            tracing::warn!(system_id = self.system_id, rotor, t_s = %format_args!("{:.3}", now_us as f64 * 1e-6), "scripted rotor failure");
         }
     }
 
