@@ -22,9 +22,10 @@ const RESYNC_RUN: u32 = 8;
 /// about 0.02^11, 2·10^-19).
 const SECOND_STREAM_RUN: u32 = 12;
 /// A late frame this many numbers or more behind the newest is implausible for one sender: a
-/// datagram delayed past 64 later ones (50 ms at the 1.3 kHz of a 1 kHz ODOMETRY stream and
-/// the rest), where a reordering network delays by a few.
-const FAR_BEHIND: u8 = 64;
+/// datagram delayed past 96 later ones (74 ms at the 1.3 kHz of a 1 kHz ODOMETRY stream and
+/// the rest), where a reordering network delays by a few. A link that does reorder that far,
+/// about one frame in a hundred, reads as two streams.
+const FAR_BEHIND: u8 = 96;
 /// Implausible frames, each after a frame of the main stream, this many within
 /// [`EVIDENCE_SPAN`] frames: two senders. Implausible is a recent number reused with other
 /// content (not a copy: a genuine sender reuses a number only after 256 frames, or once after a
@@ -547,7 +548,8 @@ mod tests {
         }
     }
 
-    /// Seeded mixes of loss, reordering (up to 60 frames late) and copies: the counts are the
+    /// Seeded mixes of loss, reordering (up to 60 frames late, a copy up to 60 after its
+    /// frame: at most 120 behind, inside the 128 a late frame may be) and copies: the counts are the
     /// truth, exactly, and no mix looks like a second stream.
     #[test]
     fn reorder_copies_and_loss_are_counted_as_they_happened() {
