@@ -290,8 +290,10 @@ fn terminated_daemon_holds_every_vehicle_records_and_exits_130() {
     assert_eq!(exit.code(), Some(130));
     let outcome = std::fs::read_to_string(dir.join("outcome.json")).unwrap();
     assert!(outcome.contains("interrupted"), "{outcome}");
-    // Closed on the way out: its footer is there, with what was flown.
+    // Closed on the way out: its footer is there, with what was flown, and the crash copy is
+    // gone.
     assert!(common::parquet_rows(&dir.join("trace.parquet")) > 3, "the trace holds what was flown");
+    assert!(!dir.join("trace.parts").exists(), "the crash copy is removed once the trace is closed");
     assert!(std::fs::metadata(dir.join("flight.tlog")).unwrap().len() > 0);
     assert!(dir.join("summary.json").exists());
 }
