@@ -568,9 +568,13 @@ fn vehicles_signing_with_another_key_are_named_with_the_count_of_bad_signatures(
         .unwrap();
     let mut lines = std::io::BufReader::new(sitl.stdout.take().unwrap()).lines();
     let mut text = std::fs::read_to_string(short).unwrap().replace("[fly]\n", "[fly]\ndiscover_timeout_s = 1.5\n");
+    let mut first = String::new();
     for id in 1..=3 {
         let line = lines.next().unwrap().unwrap();
         let address = line.strip_prefix(&format!("vehicle {id} listening on ")).unwrap_or_else(|| panic!("{line}"));
+        if id == 1 {
+            first = address.to_owned();
+        }
         text = text.replace(&format!("id = {id}\n"), &format!("id = {id}\naddress = \"{address}\"\n"));
     }
     let mission = dir.join("ours.toml");
@@ -596,7 +600,7 @@ fn vehicles_signing_with_another_key_are_named_with_the_count_of_bad_signatures(
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert_eq!(result.status.code(), Some(1), "{stderr}");
     assert!(started.elapsed() < Duration::from_secs(20), "{:?}", started.elapsed());
-    let on_vehicle_1 = format!("frames received on 127.0.0.1:{port_base} and dropped by signing: ");
+    let on_vehicle_1 = format!("frames received on 127.0.0.1:{port_base} from {first} and dropped by signing: ");
     for fragment in [on_vehicle_1.as_str(), " signed with another key, vehicle 2", "formation provision MISSION"] {
         assert!(stderr.contains(fragment), "{fragment:?} not in {stderr}");
     }

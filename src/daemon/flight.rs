@@ -366,11 +366,13 @@ impl Flight {
                 let at = link.and_then(|l| l.peer()).map_or("an address still unknown".to_owned(), |p| p.to_string());
                 let mut text = format!("vehicle {id} (system id {id}, component 1, at {at})");
                 if let Some(link) = link {
-                    let dropped = link.state().counters.signing.dropped;
+                    let counters = link.state().counters;
+                    let dropped = counters.signing.dropped;
                     if dropped.total() > 0 {
                         refused_by_signing = true;
+                        let from = counters.last_signing_drop_address.map_or(String::new(), |a| format!(" from {a}"));
                         text += &format!(
-                            ": {} frames received on {} and dropped by signing: {}",
+                            ": {} frames received on {}{from} and dropped by signing: {}",
                             dropped.total(),
                             link.local_address(),
                             signing_drops(&dropped)

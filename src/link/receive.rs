@@ -96,6 +96,7 @@ fn handle_datagram(shared: &LinkShared, bytes: &[u8], from: SocketAddr, now: Ins
             }
             state.counters.frames_in += 1;
             if !authentic(shared, &mut state, &frame, unix_us) {
+                state.counters.last_signing_drop_address = Some(from);
                 return;
             }
             if state.autopilot_address.is_some_and(|vehicle| vehicle != from) {

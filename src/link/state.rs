@@ -119,6 +119,9 @@ pub struct LinkCounters {
     pub last_future_stamped: Option<String>,
     /// MAVLink 2 signing: frames signed and verified, dropped by reason, the timestamp's lead.
     pub signing: SigningCounters,
+    /// The address the last frame dropped by signing came from (a vehicle signing with
+    /// another key is named by it before it is ever heard).
+    pub last_signing_drop_address: Option<SocketAddr>,
 }
 
 /// What the link knows about its vehicle.
