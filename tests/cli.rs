@@ -656,6 +656,11 @@ fn check_tests_key_files_and_provision_and_fly_name_the_ports_they_listen_on() {
         let stderr = String::from_utf8_lossy(&result.stderr);
         let blamed = format!("vehicle 2: binding 127.0.0.1:{} (--port-base {base} + 1): ", base + 1);
         assert!(stderr.contains(&blamed) && !stderr.contains("listen)"), "{command:?}: {blamed:?} not in {stderr}");
+        if command[0] == "fly" {
+            // Said before any socket: the flight is signed.
+            let stdout = String::from_utf8_lossy(&result.stdout);
+            assert!(stdout.contains("MAVLink 2 signing: on for vehicles 1, 2, 3 of 3"), "{stdout}");
+        }
     }
     assert!(!out.exists(), "a refused flight keeps no empty directory");
 }
