@@ -256,7 +256,13 @@ impl VehicleLink {
         held_us: u64,
     ) -> bool {
         let sent = messages.first().and_then(codec::position_target_ned).map(|p| (p, answers_us, held_us));
-        self.shared.send(scratch, messages, sent)
+        let ok = self.shared.send(scratch, messages, sent);
+        if ok {
+            // Any route's answer (the PX4 route's has no position to echo) bounds a lockstep
+            // vehicle's clock.
+            lock(&self.shared.state).answered.note(answers_us);
+        }
+        ok
     }
 
     /// Sends PARAM_REQUEST_READ for each of `ids` at once, in one datagram per four; the
@@ -332,7 +338,6 @@ impl LinkShared {
             }
             if let Some((position_ned, answers_us, held_us)) = setpoint {
                 state.sent.note(position_ned, answers_us, held_us);
-                state.answered.note(answers_us);
             }
         } else {
             state.counters.send_errors += 1;
