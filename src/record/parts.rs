@@ -9,9 +9,9 @@
 //! without them.
 //!
 //! The parts are encoded on a thread of their own (`formation-trace-parts`): the writing
-//! thread only copies each row's values into a queue, so the copy costs the simulation or
-//! the flight recorder little more than a memory copy; on two cores the encoding runs beside
-//! it.
+//! thread only copies each row's values into a bounded queue. With a core free the encoding
+//! runs beside it; without one the writing thread waits for it when the queue is full, and
+//! the trace then costs it about twice its time (`docs/TRACE.md` has the figures).
 
 use std::fs::File;
 use std::io;
