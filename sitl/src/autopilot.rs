@@ -1,7 +1,10 @@
 //! The vehicle's autopilot logic as a pure state machine (PROTOCOL.md "Commands and modes"):
-//! arming, PX4 flight modes (Hold, Offboard, Land), the Offboard stream rules, the
+//! arming, PX4 flight modes (Hold, Offboard, Land, Return), the Offboard stream rules, the
 //! offboard-loss failsafe, and which controller flies towards what: the paper's PD for a live
-//! Offboard stream, the hold controller ([`crate::hold`]) for HOLD, LAND and a stale stream.
+//! Offboard stream, the hold controller ([`crate::hold`]) for HOLD, LAND, RETURN and a stale
+//! stream. Where the `px4` firmware follows PX4 instead of this project's rules (no stale-stream
+//! hold, the failsafe by `COM_OBL_RC_ACT`, Offboard again when setpoints resume), docs/PX4.md
+//! names the PX4 source of each rule.
 //!
 //! Time is passed in as integer microseconds of the vehicle's clock (simulated time since
 //! boot), so the same inputs always give the same outputs; no clock reads, no I/O, no logging.

@@ -8,7 +8,8 @@ Run the SITL as a separate process first, in real time and without disturbance:
 
 then: python3 tests/interop/pymavlink_offboard.py [--url udpin:0.0.0.0:14540]
 
-It waits for vehicle 1's heartbeat (HEXAROTOR, PX4), reads ODOMETRY (LOCAL_NED / BODY_FRD),
+It waits for vehicle 1's heartbeat (HEXAROTOR, PX4), reads ODOMETRY (LOCAL_NED / BODY_FRD, or
+LOCAL_NED / LOCAL_NED from PX4),
 arms, streams position setpoints for more than 1 s, switches to Offboard (PX4 custom mode 6),
 checks that the vehicle arrives within --tolerance of the target, lands and checks that it
 disarms on touchdown. Exits 0 on success, 1 with a message naming what failed, 2 on the
@@ -169,8 +170,10 @@ def fly(vehicle, args):
     o = vehicle.odometry
     if o is None:
         fail("no ODOMETRY within 5 s")
-    if o.frame_id != mavutil.mavlink.MAV_FRAME_LOCAL_NED or o.child_frame_id != mavutil.mavlink.MAV_FRAME_BODY_FRD:
-        fail(f"ODOMETRY frames {o.frame_id}/{o.child_frame_id}: expected LOCAL_NED (1) / BODY_FRD (12)")
+    # This project's firmware sends the velocity in body FRD; PX4 1.14+ (--autopilot px4) in NED.
+    children = (mavutil.mavlink.MAV_FRAME_BODY_FRD, mavutil.mavlink.MAV_FRAME_LOCAL_NED)
+    if o.frame_id != mavutil.mavlink.MAV_FRAME_LOCAL_NED or o.child_frame_id not in children:
+        fail(f"ODOMETRY frames {o.frame_id}/{o.child_frame_id}: expected LOCAL_NED (1) / BODY_FRD (12) or LOCAL_NED (1)")
     if o.q[0] < 0:
         fail(f"ODOMETRY quaternion with w = {o.q[0]} < 0")
     start_ned = vehicle.position_ned()
