@@ -247,6 +247,9 @@ struct Slot {
     position_error_m: Option<f64>,
     /// How it is commanded.
     route: Route,
+    /// On the PX4 route, lost by its link once: never sent a setpoint again this flight, so
+    /// it stays in PX4's offboard-loss action (docs/PX4.md "Lost vehicles").
+    px4_released: bool,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -262,6 +265,8 @@ enum Outgoing<'a> {
     Pair(&'a Command),
     /// The PX4 route's one SET_ATTITUDE_TARGET.
     Px4(Px4Setpoint),
+    /// No setpoint: a lost vehicle on the PX4 route.
+    Nothing,
 }
 
 impl Setpoints {
@@ -289,6 +294,7 @@ impl Setpoints {
                 self.messages[1] = attitude_thrust_target(id, time_boot_ms, setpoint.q, setpoint.thrust_body);
                 &self.messages[1..]
             }
+            Outgoing::Nothing => return,
         };
         match answers {
             Some((sample_us, held_us)) => link.send_setpoints(&mut self.scratch, messages, sample_us, held_us),
@@ -379,6 +385,7 @@ impl ControlLoop {
                 last_command: None,
                 position_error_m: None,
                 route: Route::Pair,
+                px4_released: false,
             })
             .collect();
         ControlLoop {
@@ -616,6 +623,16 @@ impl ControlLoop {
         let answers = p.telemetry.zip(p.held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
         let outgoing = match &slot.route {
             Route::Pair => Outgoing::Pair(&steered.command),
+            // A PX4 vehicle lost by its link gets nothing from then on: PX4 flies its last
+            // setpoint open loop until COM_OF_LOSS_T, then its offboard-loss action, and a
+            // setpoint after that would put it back in Offboard (failsafe.cpp clears the action
+            // when the stream resumes) on a state the companion did not see for a while. One
+            // lost to a safety bound is still seen and still in Offboard: it gets the bounded
+            // fallback, closed on its measured state.
+            Route::Px4(_) if slot.px4_released || slot.step.is_link_lost() => {
+                slot.px4_released = true;
+                Outgoing::Nothing
+            }
             Route::Px4(px4) => {
                 let attitude = steered.reference.map_or(slot.hold.attitude, |r| r.attitude);
                 let setpoint = px4_setpoint(px4, &slot.step, &steered.command, p.facts.state, &attitude);
@@ -724,9 +741,10 @@ fn push_row(rows: &mut Vec<RowRecord>, slot: &Slot, tick: &Tick, state: Option<R
 }
 
 /// The PX4 route's setpoint for the law's `command`: the position PD closed at the state the
-/// law evaluated (`discrete-gsmc`: its prediction at the command's effect; otherwise the
-/// measured state; without either, the command's own position at rest, which asks for the
-/// weight alone), towards the reference's `attitude`.
+/// law evaluated (`discrete-gsmc`: its prediction at the command's effect, unless the vehicle
+/// is lost, when the law no longer predicts and its last prediction would freeze the PD;
+/// otherwise the measured state; without either, the command's own position at rest, which
+/// asks for the weight alone), towards the reference's `attitude`.
 fn px4_setpoint(
     route: &Px4Route,
     step: &VehicleStep,
@@ -735,7 +753,7 @@ fn px4_setpoint(
     attitude: &UnitQuaternion<f64>,
 ) -> Px4Setpoint {
     let predicted = match step.law() {
-        VehicleLaw::Discrete(law) => law.prediction().map(|(_, state)| state.body),
+        VehicleLaw::Discrete(law) if !step.is_lost() => law.prediction().map(|(_, state)| state.body),
         _ => None,
     };
     let state = predicted.or(measured).unwrap_or_else(|| RigidBodyState::at_rest(command.position_m, *attitude));

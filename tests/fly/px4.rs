@@ -254,3 +254,47 @@ fn the_px4_pair_mission_flies_in_lockstep_at_100_hz_and_lands() {
         assert!(!v.armed && v.landed, "vehicle {} armed {} landed {}", v.system_id, v.armed, v.landed);
     }
 }
+
+/// Every SET_ATTITUDE_TARGET the companion sent to vehicle `target`: its `time_boot_ms`.
+fn attitude_targets_to(report: &FlyReport, target: u8) -> Vec<u32> {
+    let bytes = std::fs::read(report.out_dir.join("flight.tlog")).expect("the tlog");
+    let mut times = Vec::new();
+    decode_datagram(&bytes, |frame| match frame.message {
+        Ok(MavMessage::SET_ATTITUDE_TARGET(a)) if frame.header.system_id == 245 && a.target_system == target => {
+            times.push(a.time_boot_ms)
+        }
+        _ => {}
+    });
+    times
+}
+
+#[test]
+fn a_px4_vehicle_lost_by_its_link_is_sent_nothing_again_and_holds() {
+    let _alone = common::alone();
+    let mut mission = common::mission("px4-pair.toml");
+    mission.fly.on_vehicle_lost = formation::mission::OnVehicleLost::Continue;
+    // Vehicle 2's link down for 0.9 s during the climb (SITL time; the mission starts about
+    // 6.3 s in): lost 0.2 s after, back within PX4's COM_OF_LOSS_T of 1 s.
+    let mut sitl = px4_sitl(false, &[]);
+    sitl.script = vec![formation_sitl::faults::ScriptedFault::LinkDown { system_id: 2, from_s: 10.3, to_s: 11.2 }];
+    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "px4-lost");
+    let loss = flown.report.links.losses.first().expect("vehicle 2 lost").clone();
+    assert_eq!(loss.vehicle, 2, "{loss:?}");
+    let start_us = flown.report.links.vehicles[1].vehicle_time_at_start_us.expect("vehicle clock at t = 0");
+    let lost_ms = (start_us as f64 * 1e-3 + loss.detected_at_s * 1e3) as u32;
+    let to_lost = attitude_targets_to(&flown.report, 2);
+    let after: Vec<u32> = to_lost.iter().copied().filter(|t| *t > lost_ms).collect();
+    assert!(
+        after.is_empty(),
+        "{} setpoints to vehicle 2 after its loss at {lost_ms} ms: {:?}",
+        after.len(),
+        &after[..after.len().min(5)]
+    );
+    // Vehicle 1 flew on to the mission's end, 12 s, about 8 s of setpoints after the loss.
+    let to_other = attitude_targets_to(&flown.report, 1);
+    assert!(to_other.iter().filter(|t| **t > lost_ms).count() >= 700, "{} to vehicle 1", to_other.len());
+    // Vehicle 2 stayed in PX4's offboard-loss action (Hold) and came down only when told to land.
+    let v2 = &flown.vehicles[1];
+    assert!(!v2.armed && v2.landed, "vehicle 2 armed {} landed {}", v2.armed, v2.landed);
+    eprintln!("{}", flown.report.outcome);
+}

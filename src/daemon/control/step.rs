@@ -250,6 +250,12 @@ impl VehicleStep {
         self.lost.is_some()
     }
 
+    /// Lost by its link (telemetry or heartbeat timed out), not back yet: the companion no
+    /// longer sees what a setpoint would act on.
+    pub fn is_link_lost(&self) -> bool {
+        self.lost.is_some_and(|(_, kind)| kind == LossKind::Link)
+    }
+
     /// One tick: [`VehicleStep::decide`], then [`VehicleStep::command`], the non-finite
     /// command counted in `record` (what the loop does in its passes, for the tests).
     #[cfg(test)]
