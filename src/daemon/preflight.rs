@@ -275,6 +275,9 @@ const LIFECYCLE_S: f64 = 10.0;
 pub struct RecordingEstimate {
     /// The trace, bytes.
     pub trace_bytes: u64,
+    /// The Parquet trace's crash copy (`trace.parts/`, docs/TRACE.md), bytes: the same rows
+    /// again, held on disk until the trace is closed; 0 for CSV, which is its own crash copy.
+    pub crash_copy_bytes: u64,
     /// `flight.tlog`, bytes.
     pub tlog_bytes: u64,
     /// The space held back for the end of the recording, bytes.
@@ -284,7 +287,7 @@ pub struct RecordingEstimate {
 impl RecordingEstimate {
     /// Everything the flight writes.
     pub fn total_bytes(&self) -> u64 {
-        self.trace_bytes + self.tlog_bytes + self.ballast_bytes
+        self.trace_bytes + self.crash_copy_bytes + self.tlog_bytes + self.ballast_bytes
     }
 }
 
@@ -306,8 +309,10 @@ pub fn estimate_recording(
     let flight_s = recorded_s + landing_s + LIFECYCLE_S + mission.safety.preflight_s;
     let rows = vehicles * recorded_s * trace_rate_hz.unwrap_or(rate_hz);
     let tlog = vehicles * flight_s * (rate_hz * TLOG_BYTES_PER_TICK as f64 + TLOG_BYTES_PER_SECOND as f64);
+    let trace_bytes = (rows * trace_row_bytes(format) as f64).ceil() as u64;
     RecordingEstimate {
-        trace_bytes: (rows * trace_row_bytes(format) as f64).ceil() as u64,
+        trace_bytes,
+        crash_copy_bytes: if format == TraceFormat::Parquet { trace_bytes } else { 0 },
         tlog_bytes: tlog.ceil() as u64,
         ballast_bytes,
     }
@@ -322,10 +327,11 @@ pub fn check_disk(path: &std::path::Path, free_bytes: u64, estimate: &RecordingE
     let needed = estimate.total_bytes().saturating_mul(DISK_MARGIN);
     (free_bytes < needed).then(|| {
         format!(
-            "{} has {free_bytes} bytes free; the recording needs about {} bytes (trace {}, flight.tlog {}, reserve {}) and {DISK_MARGIN}× that, {needed} bytes, is required: free some space or record elsewhere (--out)",
+            "{} has {free_bytes} bytes free; the recording needs about {} bytes (trace {}, its crash copy {}, flight.tlog {}, reserve {}) and {DISK_MARGIN}× that, {needed} bytes, is required: free some space or record elsewhere (--out)",
             path.display(),
             estimate.total_bytes(),
             estimate.trace_bytes,
+            estimate.crash_copy_bytes,
             estimate.tlog_bytes,
             estimate.ballast_bytes
         )
@@ -460,15 +466,18 @@ mod tests {
         let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, 0);
         // 3 vehicles × 14 s × 1000 Hz rows; the tlog over 14 + 10 + 2 s.
         assert_eq!(csv.trace_bytes, 42_000 * 680);
+        assert_eq!(csv.crash_copy_bytes, 0, "a CSV trace is flushed in place");
         assert_eq!(csv.tlog_bytes, 3 * 26 * (1000 * 390 + 9000));
         let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, 4 << 20);
         assert_eq!(parquet.trace_bytes, 4_200 * 110);
-        assert_eq!(parquet.total_bytes(), parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));
+        assert_eq!(parquet.crash_copy_bytes, parquet.trace_bytes, "the parts hold every row until the close");
+        assert_eq!(parquet.total_bytes(), 2 * parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));
     }
 
     #[test]
     fn short_free_space_is_refused_with_the_path_and_both_figures() {
-        let estimate = RecordingEstimate { trace_bytes: 600, tlog_bytes: 300, ballast_bytes: 100 };
+        let estimate =
+            RecordingEstimate { trace_bytes: 500, crash_copy_bytes: 100, tlog_bytes: 300, ballast_bytes: 100 };
         let path = std::path::Path::new("/flights/1");
         assert!(check_disk(path, 2000, &estimate).is_none());
         let short = check_disk(path, 1999, &estimate).unwrap();

@@ -165,7 +165,8 @@ fn fill(path: &Path) {
 #[test]
 fn a_disk_filled_mid_flight_keeps_a_readable_parquet_trace_thanks_to_the_reserve() {
     let _alone = common::alone();
-    // 56 MiB: room for twice the estimate (51 MB), so the preflight lets it fly.
+    // 56 MiB: room for twice the estimate (54 MB with the Parquet crash copy), so the preflight
+    // lets it fly.
     let Some(fs) = SmallFileSystem::mount("full-disk", 56) else { return };
     let out = fs.0.join("run");
     let mut daemon =
@@ -202,7 +203,7 @@ fn too_little_free_space_is_refused_before_arming() {
     assert_eq!(outcome["outcome"], "refused", "{outcome}");
     let problem = outcome["problems"][0].as_str().unwrap();
     // 16 MiB less the 4 MiB reserve (and what the flight wrote so far) is free; twice the
-    // estimate is about 51 MB.
+    // estimate is about 54 MB.
     let free: u64 = problem
         .strip_prefix(&format!("{} has ", out.display()))
         .and_then(|rest| rest.split(' ').next())
