@@ -270,6 +270,13 @@ fn print_summary(summary: &Summary) {
             sat
         );
     }
+    if let Some(clamps) = summary.thrust_body_clamps {
+        let worst = summary.attitude_error_max_deg.iter().copied().fold(f64::NAN, f64::max);
+        println!(
+            "PX4 route: thrust_body clamped {clamps} times; attitude error max {worst:.2}° (PX4's attitude loop, \
+             not the law's; docs/PX4.md)"
+        );
+    }
 }
 
 fn run_check(args: cli::CheckArgs) -> Result<ExitCode> {

@@ -81,6 +81,11 @@ pub struct Summary {
     /// `null` for ideal actuators, and for a flight (the companion cannot see the rotors).
     #[serde(default, deserialize_with = "nullable_opt_vec")]
     pub rotor_saturation_fraction: Option<Vec<f64>>,
+    /// A flight with a vehicle on the PX4 route: its SET_ATTITUDE_TARGETs with a `thrust_body`
+    /// component clamped to ±1, all vehicles (docs/PX4.md); `null` otherwise and for
+    /// `simulate`.
+    #[serde(default)]
+    pub thrust_body_clamps: Option<u64>,
 }
 
 impl Summary {
@@ -131,6 +136,7 @@ impl Summary {
                 attitude_mrp: metrics.attitude_command_variation_per_s.clone(),
             }),
             rotor_saturation_fraction,
+            thrust_body_clamps: None,
         }
     }
 }

@@ -204,7 +204,7 @@ pub async fn run(
     let sinks = LinkSinks { tlog: &tlog, signal: &signal, gcs: tap.as_ref() };
     let links = start_links(&mission, endpoints, signing, clock, sinks, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
-    let recorder = start_recorder(&mission, &options, period_s, ballast.clone())?;
+    let recorder = start_recorder(&mission, &options, period_s, ballast.clone(), &control)?;
     let setup = ControlSetup {
         mission: mission.clone(),
         gains: mission.guidance.gains,
@@ -406,6 +406,7 @@ fn start_recorder(
     options: &FlyOptions,
     period_s: f64,
     ballast: Option<Ballast>,
+    control: &Arc<ControlShared>,
 ) -> Result<Recorder, FlyError> {
     let out = &options.out_dir;
     let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
@@ -423,9 +424,14 @@ fn start_recorder(
     let trace = TraceFile::create(out, &trace_settings, &metadata).map_err(output_error(&trace_path))?;
     let summary_mission = mission.clone();
     let (run_id, trace_format) = (options.run_id.clone(), options.trace_format.to_string());
+    // The PX4 route's clamps as the loop counted them when the summary is written (the last
+    // one after the loop stopped).
+    let px4 = (0..mission.vehicles.len()).any(|i| mission.autopilot(i) == crate::mission::AutopilotKind::Px4);
+    let loop_status = control.clone();
     let summary: SummaryBuilder = Box::new(move |m, finals| Summary {
         run_id: run_id.clone(),
         trace_format: trace_format.clone(),
+        thrust_body_clamps: px4.then(|| loop_status.status().thrust_body_clamps),
         ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
     });
     Recorder::start(Box::new(trace), out.join("summary.json"), mission.vehicles.len(), metrics, summary, ballast)

@@ -249,6 +249,10 @@ fn the_px4_pair_mission_flies_in_lockstep_at_100_hz_and_lands() {
     for vehicle in &flown.report.links.vehicles {
         assert_eq!(vehicle.px4_hover.expect("the PX4 route's hover").odometry_hz, Some(100.0));
     }
+    // summary.json carries the route's clamps as links.json counts them.
+    let written: formation::summary::Summary =
+        serde_json::from_slice(&std::fs::read(flown.report.out_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(written.thrust_body_clamps, Some(flown.report.links.thrust_body_clamps));
     // on_complete = "land": both on the ground and disarmed when fly returns.
     for v in &flown.vehicles {
         assert!(!v.armed && v.landed, "vehicle {} armed {} landed {}", v.system_id, v.armed, v.landed);
