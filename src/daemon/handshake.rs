@@ -10,7 +10,11 @@
 //!   `CA_ROTORn_*` must answer and span all six wrench axes; they give the route's thrust
 //!   normalisation ([`super::control::route`]), and hovering at the mission's mass in the
 //!   vehicle's start or final attitude may take at most [`MAX_HOVER_SHARE`] of the clamp on each
-//!   body axis. `COM_OF_LOSS_T` and `COM_OBL_RC_ACT` are logged.
+//!   body axis. `CA_AIRFRAME` must be an allocation of rotors alone (0 or 7);
+//!   `COM_OBL_RC_ACT` must not end in Return without RC (0 to 3, unless
+//!   `px4.allow_rtl_on_offboard_loss`) nor stop the motors (6, 7); the guidance rate may not
+//!   exceed the estimator's, `1e6 / EKF2_PREDICT_US` Hz. A parameter of the wrong type or an
+//!   unannounced byte-wise INT32 is named as such (docs/PX4.md "The handshake").
 //! - ArduPilot (HEARTBEAT autopilot 3) is refused on either route.
 
 use std::collections::BTreeMap;
