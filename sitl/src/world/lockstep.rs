@@ -34,6 +34,8 @@ impl World {
             self.pre_step();
             if self.any_waiting() {
                 waited += self.wait_for_setpoints(lockstep).await;
+            } else {
+                self.send_datagrams();
             }
             self.step();
             self.publish(false);
@@ -41,6 +43,7 @@ impl World {
             tokio::task::yield_now().await;
         }
         self.pre_step();
+        self.send_datagrams();
         self.publish(true);
         let wall = start.elapsed().as_secs_f64();
         tracing::info!(sim_s = %format_args!("{:.3}", self.now_us as f64 * 1e-6), wall_s = wall, "lockstep world stopped");

@@ -116,7 +116,8 @@ pub struct VehicleStats {
     pub address: SocketAddr,
     /// Received-traffic counters (drops by reason).
     pub counters: DropCounters,
-    /// Datagrams the OS took to send (one per frame and destination peer).
+    /// Datagrams the OS took to send: one per frame and destination peer in real time; in
+    /// lockstep one per destination peer and step (and per answer, keepalive or hold's end).
     pub datagrams_sent: u64,
     /// Sends the OS refused (buffer full, unreachable).
     pub send_errors: u64,

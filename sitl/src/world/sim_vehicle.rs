@@ -30,6 +30,9 @@ use crate::vehicle::{VehicleModel, VehicleState};
 const ODOMETRY_ID: u32 = 331;
 /// HEARTBEAT's message id.
 const HEARTBEAT_ID: u32 = 0;
+/// Lockstep: the most bytes of frames gathered into one datagram. A step's frames for one
+/// peer take about 1 KiB; a parameter listing sent whole goes in several.
+const DATAGRAM_TARGET: usize = 8192;
 
 /// A frame on its way out through the fault layer; `odometry_ms` is set for scheduled
 /// ODOMETRY in lockstep, whose sending raises the barrier.
@@ -80,6 +83,10 @@ pub(super) struct SimVehicle {
     outbound: LinkDirection<Queued>,
     /// Lockstep: the sequence number of each peer's next frame.
     wire: WireNumbers,
+    /// Lockstep: the frames to each peer not yet sent, which go out as one datagram per peer
+    /// ([`SimVehicle::send_datagrams`]): a tick's frames, and a hold's closing heartbeat with
+    /// them, reach a client at once, and its receiver wakes once for them.
+    unsent: Vec<(SocketAddr, Vec<u8>)>,
     /// Scripted rotor failures still to come: (simulated time in µs, rotor), by time.
     rotor_failures: Vec<(u64, usize)>,
     /// Scripted forged telemetry: (from µs, to µs, position offset ENU m).
@@ -251,6 +258,7 @@ impl SimVehicle {
             inbound: LinkDirection::new(config.link_faults, stream, down.clone()),
             outbound: LinkDirection::new(config.link_faults, stream ^ 0xD1B5_4A32_D192_ED03, down),
             wire: WireNumbers::default(),
+            unsent: Vec::new(),
             rotor_failures: scripted_rotor_failures(&config.script, v.system_id),
             forgeries: scripted_forgeries(&config.script, v.system_id),
             forged_frames: 0,
@@ -386,7 +394,42 @@ impl SimVehicle {
         }
     }
 
+    /// Sends `bytes` to `to` now (real time), or adds them to the datagram to `to` that
+    /// [`SimVehicle::send_datagrams`] sends (lockstep).
     fn send_now(&mut self, to: SocketAddr, bytes: &[u8]) {
+        if !self.lockstep {
+            self.send_datagram(to, bytes);
+            return;
+        }
+        let index = match self.unsent.iter().position(|(peer, _)| *peer == to) {
+            Some(index) => index,
+            None => {
+                self.unsent.push((to, Vec::with_capacity(DATAGRAM_TARGET)));
+                self.unsent.len() - 1
+            }
+        };
+        if self.unsent[index].1.len() + bytes.len() > DATAGRAM_TARGET {
+            let full = std::mem::take(&mut self.unsent[index].1);
+            self.send_datagram(to, &full);
+            self.unsent[index].1 = full;
+            self.unsent[index].1.clear();
+        }
+        self.unsent[index].1.extend_from_slice(bytes);
+    }
+
+    /// Lockstep: sends the frames gathered for each peer, one datagram per peer.
+    pub(super) fn send_datagrams(&mut self) {
+        let mut unsent = std::mem::take(&mut self.unsent);
+        for (to, bytes) in &mut unsent {
+            if !bytes.is_empty() {
+                self.send_datagram(*to, bytes);
+                bytes.clear();
+            }
+        }
+        self.unsent = unsent;
+    }
+
+    fn send_datagram(&mut self, to: SocketAddr, bytes: &[u8]) {
         match self.socket.send_to(bytes, to) {
             Ok(_) => self.datagrams_sent += 1,
             Err(error) => {

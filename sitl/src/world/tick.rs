@@ -73,6 +73,14 @@ impl World {
         let now = self.now_us;
         if let Some(vehicle) = self.vehicles.get_mut(received.vehicle) {
             vehicle.arrive(now, received.arrival, &mut self.out);
+            vehicle.send_datagrams();
+        }
+    }
+
+    /// Lockstep: every vehicle's frames gathered since the last call, one datagram per peer.
+    pub(super) fn send_datagrams(&mut self) {
+        for vehicle in &mut self.vehicles {
+            vehicle.send_datagrams();
         }
     }
 
@@ -125,6 +133,7 @@ impl World {
         let now = self.now_us;
         for vehicle in &mut self.vehicles {
             vehicle.keepalive(now, &mut self.out);
+            vehicle.send_datagrams();
         }
     }
 
@@ -135,6 +144,7 @@ impl World {
         let now = self.now_us;
         for vehicle in &mut self.vehicles {
             vehicle.end_hold(now, &mut self.out);
+            vehicle.send_datagrams();
         }
     }
 

@@ -33,9 +33,10 @@ const FRESH_SINCE: Duration = Duration::from_micros(650);
 const LOCKSTEP_RECHECK: Duration = Duration::from_millis(50);
 /// Lockstep: how often the loop looks at a closed gate.
 const GATE_POLL: Duration = Duration::from_micros(200);
-/// Lockstep: the sleep between looks for a hold's closing heartbeats once its first new
-/// sample is in. A sleep, not a spin: on two cores a spinning loop delays the very receive
-/// tasks it waits for (measured: a yielding spin made each hold 0.4 ms longer).
+/// Lockstep: once a hold's first new sample is in, the longest wait on the telemetry signal
+/// between looks for the hold's closing heartbeats (which raise no signal). A wait, not a
+/// spin: on two cores a spinning loop delays the very receive tasks it waits for (measured:
+/// spinning for 300-400 µs made each hold 0.4 ms longer).
 const HOLD_POLL: Duration = Duration::from_micros(20);
 /// Lockstep: how long a vehicle that closed the last hold is waited for, from the hold's
 /// first new sample: beyond the SITL's keepalive period (0.2 s), which closes a hold too.
@@ -280,15 +281,17 @@ impl TickClock {
             if Instant::now() >= give_up || matches!(*lock(&shared.request), Request::Stop) {
                 return None;
             }
-            match self.first_new_sample {
-                // The hold's heartbeats are microseconds behind its first sample, and raise
-                // no telemetry signal: look again soon.
-                Some(_) => std::thread::sleep(HOLD_POLL),
-                // Nothing new yet: the simulation is still running to its hold.
-                None => {
-                    self.signal.wait_arrivals(generation, 1, Duration::from_millis(2));
+            let (arrivals, timeout) = match self.first_new_sample {
+                // The hold's heartbeats come with or microseconds behind its samples: wake at
+                // the samples that may still come, and look for the heartbeats soon.
+                Some(_) => {
+                    let to_come = slots.iter().zip(&self.missing).filter(|(s, m)| **m && new_sample_us(s).is_none());
+                    (to_come.count() as u64, HOLD_POLL)
                 }
-            }
+                // Nothing new yet: the simulation is still running to its hold.
+                None => (1, Duration::from_millis(2)),
+            };
+            self.signal.wait_arrivals(generation, arrivals, timeout);
         }
     }
 
