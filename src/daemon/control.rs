@@ -15,9 +15,10 @@
 //!   state within tens of microseconds. With `busy_poll` the thread spins through that
 //!   window instead of blocking until a receive task signals, and reads the sockets itself,
 //!   so neither its own wake-up nor a slow receive task stands between arrival and answer.
-//! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick is the answer to the
-//!   vehicles' ODOMETRY of one instant, stamped with that instant (`time_boot_ms`), and mission
-//!   time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
+//! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick answers the vehicles'
+//!   new ODOMETRY samples up to a hold of the simulation (complete once every vehicle's
+//!   heartbeat that ends the hold is in), each stamped with its sample's time (`time_boot_ms`),
+//!   and mission time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
 //!   (the loop withholds its answer at the gate, so the simulation waits), which makes a whole
 //!   flight, arming included, deterministic.
 //!

@@ -131,11 +131,11 @@ impl FlyOptions {
 /// wake-up competes with the control thread.
 pub const NETWORK_WORKER_THREADS: usize = 1;
 
-/// Lockstep: once a vehicle's sample has arrived, how long (wall) the loop waits for the other
-/// vehicles' before answering the ones it has. The SITL sends one instant's samples together
-/// (microseconds apart on loopback), so this only matters when a link delays or loses a sample
-/// (jitter, loss): that vehicle's sample is not coming at this instant, and the simulation
-/// waits for the answers to the others.
+/// Lockstep: once a hold's first new sample has arrived, how long (wall) the loop waits for the
+/// heartbeat that ends the hold (sitl/LOCKSTEP.md) from a vehicle that did not end the last
+/// one with a heartbeat (a simulator that does not). A vehicle that did is waited for longer
+/// (`control::clock`): the loop never waits on the wall clock for a sample, which a jittery
+/// or lossy link may hold back until the simulation has the answers to the others.
 pub const LOCKSTEP_PARTIAL_WAIT: Duration = Duration::from_millis(5);
 
 /// One vehicle's socket (bound by the caller) and where the vehicle listens (`None`: learn
