@@ -359,8 +359,9 @@ pub enum OffboardLoss {
     /// Land mode (4): each vehicle lands where it is.
     Land,
     /// Return mode, directly (3) or through a manual mode (0 Position, 1 Altitude, 2
-    /// Stabilized) whose RC is missing (`NAV_RCL_ACT` 2 by default): each vehicle climbs and
-    /// flies home on its own, across the others' paths.
+    /// Stabilized), which a lost RC turns into `NAV_RCL_ACT`'s action (2, Return, by default;
+    /// on PX4's main branch no RC at all does, `manualControlLossFallbackAction`): each vehicle
+    /// climbs and flies home on its own, across the others' paths.
     Return(&'static str),
     /// Terminate (6) or Disarm (7): the motors stop in the air.
     MotorsStop(&'static str),
@@ -372,9 +373,9 @@ impl OffboardLoss {
     /// `COM_OBL_RC_ACT = value` as PX4 1.14–1.16 reads it.
     pub fn from_param(value: i32) -> OffboardLoss {
         match value {
-            0 => OffboardLoss::Return("Position mode, which needs RC; without it PX4's RC-loss failsafe returns"),
-            1 => OffboardLoss::Return("Altitude mode, which needs RC; without it PX4's RC-loss failsafe returns"),
-            2 => OffboardLoss::Return("Stabilized, which needs RC; without it PX4's RC-loss failsafe returns"),
+            0 => OffboardLoss::Return("Position mode"),
+            1 => OffboardLoss::Return("Altitude mode"),
+            2 => OffboardLoss::Return("Stabilized"),
             3 => OffboardLoss::Return("Return mode"),
             4 => OffboardLoss::Land,
             5 => OffboardLoss::Hold,
@@ -418,10 +419,19 @@ fn px4_offboard_loss(mission: &Mission, facts: &VehicleFacts, who: &str) -> Vec<
             );
             None
         }
-        OffboardLoss::Return(how) => Some(format!(
-            "{who}: COM_OBL_RC_ACT = {action} ({how} to launch): {pause} each vehicle climbs and flies home on its \
-             own, across the formation; {fix}, or accept it with px4.allow_rtl_on_offboard_loss = true"
-        )),
+        OffboardLoss::Return(name) => {
+            let how = if action == 3 {
+                "returns to launch".to_owned()
+            } else {
+                format!(
+                    "switches to {name}, a manual mode, which a lost RC turns into NAV_RCL_ACT's Return (default 2)"
+                )
+            };
+            Some(format!(
+                "{who}: COM_OBL_RC_ACT = {action} ({name}): {pause} PX4 {how}, and each vehicle climbs and flies home \
+                 on its own, across the formation; {fix}, or accept it with px4.allow_rtl_on_offboard_loss = true"
+            ))
+        }
         OffboardLoss::MotorsStop(name) => {
             Some(format!("{who}: COM_OBL_RC_ACT = {action} ({name}): {pause} the motors stop in the air; {fix}"))
         }
@@ -746,10 +756,11 @@ mod tests {
         assert_eq!(
             problems[0],
             "vehicle 2 (PX4 4.5.1; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): \
-             COM_OBL_RC_ACT = 0 (Position mode, which needs RC; without it PX4's RC-loss failsafe returns to \
-             launch): when the setpoint stream pauses beyond COM_OF_LOSS_T = 1 s each vehicle climbs and flies \
-             home on its own, across the formation; set COM_OBL_RC_ACT to 5 (Hold mode) on the vehicle (param set \
-             COM_OBL_RC_ACT 5), or accept it with px4.allow_rtl_on_offboard_loss = true"
+             COM_OBL_RC_ACT = 0 (Position mode): when the setpoint stream pauses beyond COM_OF_LOSS_T = 1 s PX4 \
+             switches to Position mode, a manual mode, which a lost RC turns into NAV_RCL_ACT's Return (default 2), \
+             and each vehicle climbs and flies home on its own, across the formation; set COM_OBL_RC_ACT to 5 \
+             (Hold mode) on the vehicle (param set COM_OBL_RC_ACT 5), or accept it with \
+             px4.allow_rtl_on_offboard_loss = true"
         );
         let mut m = mission();
         m.set_autopilot(AutopilotKind::Px4);
