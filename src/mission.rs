@@ -112,8 +112,8 @@ pub struct Mission {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Px4Spec {
     /// Fly a vehicle whose offboard-loss action (`COM_OBL_RC_ACT` 0 to 3) ends in Return mode
-    /// without RC: each vehicle then climbs and flies home on its own when the stream pauses
-    /// beyond `COM_OF_LOSS_T`, across the others' paths. Default false: such a vehicle is
+    /// (directly, or through a manual mode when RC is lost): each vehicle then climbs and flies
+    /// home on its own when the stream pauses beyond `COM_OF_LOSS_T`, across the others' paths. Default false: such a vehicle is
     /// refused before arming.
     pub allow_rtl_on_offboard_loss: bool,
 }
