@@ -46,7 +46,8 @@ const ROTOR_FIELDS: [&str; 8] = ["PX", "PY", "PZ", "AX", "AY", "AZ", "CT", "KM"]
 /// climb and switching took up to 0.08 more on this project's hexacopter (docs/PX4.md).
 pub const MAX_HOVER_SHARE: f64 = 0.8;
 /// The PX4 route's parameters besides the rotors' `CA_ROTORn_*`.
-const PX4_SCALARS: [&str; 5] = ["CA_AIRFRAME", "CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_PREDICT_US"];
+const PX4_SCALARS: [&str; 6] =
+    ["CA_AIRFRAME", "CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_PREDICT_US", "NAV_DLL_ACT"];
 /// PX4's `COM_OBL_RC_ACT` for Hold mode, the offboard-loss action the route asks for.
 pub const PX4_OFFBOARD_LOSS_HOLD: i32 = 5;
 /// What docs/PX4.md's checklist sets on a real PX4 that the built-in SITL as PX4 also has:
@@ -291,6 +292,7 @@ fn decide_px4(
     }
     let mut problems: Vec<String> = px4_airframe(facts, who).into_iter().collect();
     problems.extend(px4_offboard_loss(mission, facts, who));
+    problems.extend(px4_gcs_loss(facts, who));
     let odometry_hz = px4_odometry_rate(facts, who, rate_hz).unwrap_or_else(|problem| {
         problems.push(problem);
         None
@@ -472,6 +474,33 @@ fn px4_odometry_rate(facts: &VehicleFacts, who: &str, rate_hz: f64) -> Result<Op
          below the guidance rate {rate_hz} Hz: the law would act on repeated states; fly at {odometry_hz} Hz \
          (guidance.rate_hz or --rate-hz) or set EKF2_PREDICT_US to at most {needed_us} µs on the vehicle (a multiple \
          of its IMU interval, 4000 for 250 Hz), and stream ODOMETRY at that rate"
+    ))
+}
+
+/// `NAV_DLL_ACT`, what PX4 does when no ground station's heartbeat (`MAV_TYPE_GCS`) has come
+/// for `COM_DL_LOSS_T`: the companion is none (it is `MAV_TYPE_ONBOARD_CONTROLLER`), so any
+/// value above 0 also keeps PX4 from arming without a ground station (`rcAndDataLinkCheck.cpp`),
+/// logged; Return (2), Terminate (5) and Disarm (6) on a ground station's loss are refused as
+/// the offboard-loss ones are. A vehicle that does not answer is flown (this project's SITL).
+fn px4_gcs_loss(facts: &VehicleFacts, who: &str) -> Option<String> {
+    let action = match facts.int32("NAV_DLL_ACT") {
+        Ok(0) | Err(ParamProblem::Unanswered(_)) => return None,
+        Ok(a) => a,
+        Err(ParamProblem::Type(e)) => return Some(format!("{who}: NAV_DLL_ACT: {e}")),
+    };
+    tracing::warn!(
+        vehicle = facts.vehicle,
+        "NAV_DLL_ACT = {action}: PX4 arms only with a ground station's heartbeat, which the companion does not send"
+    );
+    let name = match action {
+        2 => "Return mode: each vehicle climbs and flies home on its own, across the formation",
+        5 => "Terminate: the motors stop in the air",
+        6 => "Disarm: the motors stop in the air",
+        _ => return None,
+    };
+    Some(format!(
+        "{who}: NAV_DLL_ACT = {action} ({name}) when the ground station's heartbeat stops; set NAV_DLL_ACT to 0 \
+         (Disabled) on the vehicle (param set NAV_DLL_ACT 0): the companion is not a ground station"
     ))
 }
 
@@ -836,6 +865,24 @@ mod tests {
         params.last_mut().unwrap().1 = ParamValue::Int32(4000);
         let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
         assert!(super::decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed), 250.0).is_ok());
+    }
+
+    #[test]
+    fn a_ground_station_loss_that_returns_or_stops_the_motors_is_refused() {
+        for value in [0, 1, 3] {
+            let with = |p: &mut Vec<(String, ParamValue)>| p.push(("NAV_DLL_ACT".to_owned(), ParamValue::Int32(value)));
+            assert!(decide_px4_with(1.0, with).is_ok(), "NAV_DLL_ACT {value}");
+        }
+        let with = |p: &mut Vec<(String, ParamValue)>| p.push(("NAV_DLL_ACT".to_owned(), ParamValue::Int32(2)));
+        let problems = decide_px4_with(1.0, with).unwrap_err();
+        assert!(
+            problems[0].ends_with(
+                "(13)): NAV_DLL_ACT = 2 (Return mode: each vehicle climbs and flies home on its own, across the \
+                 formation) when the ground station's heartbeat stops; set NAV_DLL_ACT to 0 (Disabled) on the \
+                 vehicle (param set NAV_DLL_ACT 0): the companion is not a ground station"
+            ),
+            "{problems:?}"
+        );
     }
 
     #[test]
