@@ -711,7 +711,8 @@ impl Autopilot {
             self.stale_hold = Some(self.hold_of(now_us, body));
         }
         match self.mode {
-            FlightMode::Offboard if !self.stream_alive(now_us) => {
+            // A terminated vehicle stays as it is: the failsafe does not trigger again.
+            FlightMode::Offboard if !self.stream_alive(now_us) && !self.terminated => {
                 if self.armed {
                     self.offboard_lost(now_us, body, landed);
                 } else {
@@ -1021,6 +1022,7 @@ mod tests {
         assert_eq!((ap.mode(), ap.status()), (FlightMode::Hold, VehicleStatus::Standby));
         let (mut ap, flying) = lost(Terminate);
         assert_eq!((ap.armed(), ap.status(), ap.control(2_300_000)), (true, VehicleStatus::Terminated, Control::Idle));
+        assert_eq!(ap.update(2_300_000, &flying, false), None, "the failsafe once");
         ap.accept_position_setpoint(2_400_000, position(2400), &flying);
         assert_eq!(ap.control(2_400_000), Control::Idle, "termination never clears");
         let refused = Outcome::TemporarilyRejected(Refusal::Terminated);
