@@ -104,10 +104,12 @@ pub enum OffboardLossAction {
 
 impl OffboardLossAction {
     /// The action of a `COM_OBL_RC_ACT` value. 0 Position, 1 Altitude and 2 Stabilized are
-    /// manual modes: without manual control (this vehicle has no RC) they cannot run, and
-    /// `checkModeFallback`'s chain ends in RTL; 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.
-    /// Any other value is the `default:` of `fromOffboardLossActParam`, Position, so RTL too
-    /// (PX4's PARAM_SET does not check `@min`/`@max`).
+    /// manual modes; with no RC (this vehicle has none) PX4's `main` replaces them by the
+    /// RC-loss fallback (`manualControlLossFallbackAction`, `NAV_RCL_ACT` default 2: Return),
+    /// which is what this vehicle does; PX4 1.14-1.16 would stay in the manual mode without
+    /// sticks, which it does not model (docs/PX4.md). 3 Return, 4 Land, 5 Hold, 6 Terminate,
+    /// 7 Disarm. Any other value is the `default:` of `fromOffboardLossActParam`, Position, so
+    /// Return too (PX4's PARAM_SET does not check `@min`/`@max`).
     pub fn from_px4(value: i32) -> OffboardLossAction {
         match value {
             4 => OffboardLossAction::Land,
