@@ -758,7 +758,6 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         }
         config.duration_s = Some(duration);
     }
-    let end_s = config.duration_s;
     // Held while the SITL runs; lockstep too, where every simulated step waits on wake-ups.
     let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency.us);
     let rt = runtime()?;
@@ -773,7 +772,7 @@ fn run_sitl(args: cli::SitlArgs) -> Result<ExitCode> {
         tokio::select! {
             () = shutdown_signal() => { world.shutdown(); }
             () = async {
-                while end_s.is_none_or(|end| world.sim_time_s() < end) {
+                while !world.finished() {
                     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
                 }
             } => {}

@@ -712,3 +712,31 @@ fn keygen_writes_a_private_key_and_refuses_to_overwrite_it() {
     assert!(forced.status.success());
     assert_ne!(std::fs::read_to_string(&key).unwrap(), text);
 }
+
+/// `formation sitl --duration` ends by itself once the world has simulated that long, for a
+/// duration whose microseconds do not come back exactly through `1e-6` (200 000 µs is
+/// 0.19999999999999998 s that way): the command used to wait for a signal instead.
+#[test]
+fn sitl_with_a_duration_exits_by_itself() {
+    let mut sitl = Command::new(env!("CARGO_BIN_EXE_formation"))
+        .args(["sitl", "config/paper.toml", "--port-base", "0", "--peer-port-base", "0", "--duration", "0.2"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("binary runs");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = sitl.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = sitl.kill();
+            panic!("formation sitl --duration 0.2 still running after 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut sitl.stdout.take().unwrap(), &mut stdout).unwrap();
+    assert!(status.success(), "{status}: {stdout}");
+    assert!(stdout.contains("simulated 0.200 s"), "{stdout}");
+}

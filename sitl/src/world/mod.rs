@@ -186,6 +186,8 @@ struct WorldShared {
     wake: Notify,
     /// Simulated time, µs, stored after every step.
     sim_time_us: AtomicU64,
+    /// Set once the run loop has returned (its duration reached, or shut down).
+    finished: AtomicBool,
     /// The vehicles as last published.
     snapshots: Mutex<Vec<VehicleSnapshot>>,
 }
@@ -205,6 +207,14 @@ impl WorldHandle {
     pub fn shutdown(&self) {
         self.shared.shutdown.store(true, Ordering::SeqCst);
         self.shared.wake.notify_one();
+    }
+
+    /// True once the world has stopped by itself or by [`WorldHandle::shutdown`]: what a
+    /// caller waiting for [`WorldConfig::duration_s`] should poll, where comparing
+    /// [`WorldHandle::sim_time_s`] with the duration can miss it by a rounding (200 000 µs is
+    /// 0.19999999999999998 s as `200_000.0 * 1e-6`).
+    pub fn finished(&self) -> bool {
+        self.shared.finished.load(Ordering::SeqCst)
     }
 
     /// Simulated time now, s.
@@ -265,6 +275,7 @@ pub fn start_blocking(config: WorldConfig) -> Result<WorldHandle, SitlError> {
         shutdown: AtomicBool::new(false),
         wake: Notify::new(),
         sim_time_us: AtomicU64::new(0),
+        finished: AtomicBool::new(false),
         snapshots: Mutex::new(Vec::new()),
     });
     let (result_tx, result_rx) = oneshot::channel();
@@ -274,7 +285,8 @@ pub fn start_blocking(config: WorldConfig) -> Result<WorldHandle, SitlError> {
     let thread = std::thread::Builder::new()
         .name("formation-sitl-world".into())
         .spawn(move || {
-            let stats = runtime.block_on(run(config, dt_us, sockets, world_addresses, world_shared));
+            let stats = runtime.block_on(run(config, dt_us, sockets, world_addresses, world_shared.clone()));
+            world_shared.finished.store(true, Ordering::SeqCst);
             let _ = result_tx.send(stats);
         })
         .map_err(SitlError::Runtime)?;
