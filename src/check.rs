@@ -111,15 +111,7 @@ fn key_files(mission: &Mission) -> Vec<(std::path::PathBuf, Option<String>)> {
         if files.iter().any(|(seen, _)| seen == path) {
             continue;
         }
-        let problem = crate::keyfile::load(path).err().map(|error| {
-            let mut text = error.to_string();
-            let mut source = std::error::Error::source(&error);
-            while let Some(cause) = source {
-                text.push_str(&format!(": {cause}"));
-                source = cause.source();
-            }
-            text
-        });
+        let problem = crate::keyfile::load(path).err().map(|error| crate::error_chain::chain(&error));
         files.push((path.clone(), problem));
     }
     files

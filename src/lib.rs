@@ -25,6 +25,7 @@
 pub mod check;
 pub mod cpu_latency;
 pub mod daemon;
+pub mod error_chain;
 pub mod guidance;
 pub mod keyfile;
 pub mod link;

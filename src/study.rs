@@ -214,18 +214,6 @@ fn cell_name(cell: &Cell) -> String {
     format!("{}-{}hz-{}ms-j{}ms-l{}", cell.law, cell.rate_hz, cell.latency_ms, cell.jitter_ms, cell.loss)
 }
 
-/// An error and its sources, as the binary prints one (`{:#}`): a cell's failure is kept as
-/// text, and the OS error at the end of a chain is its usual cause.
-fn chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(cause) = source {
-        text.push_str(&format!(": {cause}"));
-        source = cause.source();
-    }
-    text
-}
-
 /// One cell offline: `simulate` over the link model.
 fn simulate_cell(mission: &Mission, options: &StudyOptions, cell: &Cell) -> CellResult {
     let mut sim = SimulationOptions::from_mission(mission);
@@ -233,7 +221,7 @@ fn simulate_cell(mission: &Mission, options: &StudyOptions, cell: &Cell) -> Cell
     sim.link = Some(LinkModel { rate_hz: cell.rate_hz, faults: options.faults(cell) });
     match simulate::run(mission, &sim, None::<&mut TraceWriter<std::io::Sink>>) {
         Ok(summary) => from_summary(cell, &summary, None, "completed".to_owned()),
-        Err(e) => failed(cell, chain(&e)),
+        Err(e) => failed(cell, crate::error_chain::chain(&e)),
     }
 }
 
@@ -254,7 +242,7 @@ fn fly_cell(mission: &Mission, options: &StudyOptions, cell: &Cell, out: &Path) 
         Err(e) => return failed(cell, format!("starting a runtime: {e}")),
     };
     let flown = runtime.block_on(async {
-        let (world, endpoints) = start_world_for(mission, &sitl, |_| {}).map_err(|e| chain(&e))?;
+        let (world, endpoints) = start_world_for(mission, &sitl, |_| {}).map_err(|e| crate::error_chain::chain(&e))?;
         let mut fly = FlyOptions::new(mission, out.to_path_buf());
         fly.lockstep = true;
         fly.rate_hz = cell.rate_hz;
@@ -268,8 +256,8 @@ fn fly_cell(mission: &Mission, options: &StudyOptions, cell: &Cell, out: &Path) 
         fly.actuators_label = Some(mission.simulation.actuators.to_string());
         let report = daemon::run(mission.clone(), endpoints, fly, std::future::pending()).await;
         world.shutdown();
-        let stats = world.join().await.map_err(|e| chain(&e))?;
-        let report = report.map_err(|e| chain(&e))?;
+        let stats = world.join().await.map_err(|e| crate::error_chain::chain(&e))?;
+        let report = report.map_err(|e| crate::error_chain::chain(&e))?;
         Ok::<_, String>((report, stats))
     });
     for bulky in ["trace.csv", "trace.parquet", "flight.tlog"] {

@@ -215,20 +215,8 @@ pub enum FlyError {
 
 #[cfg(test)]
 mod tests {
-    use std::error::Error;
-
     use super::*;
-
-    /// The message and its sources, as the binary prints an error (`{:#}`).
-    fn chain(error: &dyn Error) -> String {
-        let mut text = error.to_string();
-        let mut source = error.source();
-        while let Some(cause) = source {
-            text.push_str(&format!(": {cause}"));
-            source = cause.source();
-        }
-        text
-    }
+    use crate::error_chain::chain;
 
     #[test]
     fn the_outcome_record_flattens_the_outcome_and_says_what_the_recording_lacks() {

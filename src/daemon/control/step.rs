@@ -34,6 +34,12 @@ pub struct LossEvent {
 }
 
 impl LossEvent {
+    /// An event of `kind` found at mission time `t_s` by what the vehicle sent, not by data
+    /// timing out (its age is 0), and one that does not recover.
+    fn found(vehicle: u8, reason: String, t_s: f64, kind: LossKind) -> LossEvent {
+        LossEvent { vehicle, reason, age_s: 0.0, detected_at_s: t_s, recovered_at_s: None, kind }
+    }
+
     /// A safety bound, not the link.
     pub fn is_safety(&self) -> bool {
         self.kind == LossKind::SafetyBound
@@ -381,14 +387,7 @@ impl VehicleStep {
         if std::mem::replace(&mut self.spoofed, true) {
             return;
         }
-        let event = LossEvent {
-            vehicle: self.vehicle,
-            reason,
-            age_s: 0.0,
-            detected_at_s: t_s,
-            recovered_at_s: None,
-            kind: LossKind::Spoofing,
-        };
+        let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::Spoofing);
         if settings.on_spoofing == OnSpoofing::HoldAll && record.hold_all.is_none() {
             record.hold_all = Some(event.clone());
         }
@@ -401,14 +400,7 @@ impl VehicleStep {
         if self.lost.is_some_and(|(_, kind)| kind == LossKind::SafetyBound) {
             return;
         }
-        let event = LossEvent {
-            vehicle: self.vehicle,
-            reason,
-            age_s: 0.0,
-            detected_at_s: t_s,
-            recovered_at_s: None,
-            kind: LossKind::SafetyBound,
-        };
+        let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::SafetyBound);
         self.open(event, settings, record);
     }
 
