@@ -118,20 +118,24 @@ pub fn fly(
         options(&mut fly_options);
         let flight = daemon::run(mission.clone(), endpoints, fly_options, std::future::pending());
         let report = tokio::time::timeout(Duration::from_secs(120), flight).await.expect("the flight ends").unwrap();
-        // Snapshots are published every 10 ms of simulated time: wait (bounded) for one taken
-        // after the flight returned, so the last command's effect is in it.
-        let returned_s = world.sim_time_s();
-        let deadline = std::time::Instant::now() + Duration::from_secs(2);
-        while std::time::Instant::now() < deadline
-            && world.snapshot().first().is_none_or(|v| v.time_s < returned_s + 0.02)
-        {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-        let vehicles = world.snapshot();
+        let vehicles = snapshot_after_the_flight(&world).await;
         world.shutdown();
         let world = world.join().await.ok();
         Flown { report, vehicles, world, _out: out }
     })
+}
+
+/// The SITL's vehicles as published after a flight returned: snapshots are published every
+/// 10 ms of simulated time, so this waits (at most 2 s) for one taken at least 20 ms after,
+/// with the last command's effect in it.
+pub async fn snapshot_after_the_flight(world: &formation_sitl::world::WorldHandle) -> Vec<VehicleSnapshot> {
+    let returned_s = world.sim_time_s();
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    while std::time::Instant::now() < deadline && world.snapshot().first().is_none_or(|v| v.time_s < returned_s + 0.02)
+    {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    world.snapshot()
 }
 
 /// Asserts every vehicle of `summary` ended within `tolerance_m` of its final position.

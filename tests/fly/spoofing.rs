@@ -151,14 +151,7 @@ fn fly_paced(mission: &Mission, forge: Option<Window>, realtime: bool, test: &st
         (options.live_status, options.lockstep, options.rate_hz) = (false, !realtime, 250.0);
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let report = tokio::time::timeout(Duration::from_secs(120), flight).await.expect("the flight ends").unwrap();
-        let returned_s = world.sim_time_s();
-        let deadline = std::time::Instant::now() + Duration::from_secs(2);
-        while std::time::Instant::now() < deadline
-            && world.snapshot().first().is_none_or(|v| v.time_s < returned_s + 0.02)
-        {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-        let vehicles = world.snapshot();
+        let vehicles = common::snapshot_after_the_flight(&world).await;
         world.shutdown();
         let _ = world.join().await;
         let (forged, truth) = relay.finish();
