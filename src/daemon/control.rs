@@ -554,12 +554,11 @@ impl ControlLoop {
         let mut pending = std::mem::take(&mut self.pending);
         pending.clear();
         for (index, slot) in self.slots.iter_mut().enumerate() {
-            let alarm = if slot.step.is_spoofed() { None } else { slot.link.spoofing() };
-            if let Some(alarm) = alarm {
+            let (telemetry, alarm) = slot.link.telemetry_and_spoofing();
+            if let Some(alarm) = alarm.filter(|_| !slot.step.is_spoofed()) {
                 let t_s = tick.mission_t_s.unwrap_or(0.0);
                 slot.step.spoofed(alarm.to_string(), t_s, &self.settings, &mut self.record);
             }
-            let telemetry = slot.link.telemetry();
             slot.state = telemetry;
             let fresh = telemetry.is_some_and(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
             let held_us = telemetry.map(|t| self.clock.held_us(tick, &t));

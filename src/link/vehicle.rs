@@ -210,6 +210,13 @@ impl VehicleLink {
         lock(&self.shared.state).telemetry()
     }
 
+    /// [`VehicleLink::telemetry`] and [`VehicleLink::spoofing`] under one take of the state
+    /// lock: the control tick reads both for every vehicle.
+    pub fn telemetry_and_spoofing(&self) -> (Option<Telemetry>, Option<SpoofingAlarm>) {
+        let state = lock(&self.shared.state);
+        (state.telemetry(), state.spoofing)
+    }
+
     /// How many telemetry samples in a row have failed the innovation gate since the last one
     /// taken (0 while the vehicle's samples are taken).
     pub fn gated_in_a_row(&self) -> u64 {
