@@ -91,16 +91,12 @@ fn pandas_and_polars_read_the_parquet_trace() {
     let csv = simulate("csv", "csv");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(parquet.join("summary.json")).expect("summary")).expect("json");
-    let output = Command::new("python3")
-        .arg("tests/interop/trace_parquet.py")
-        .arg(parquet.join("trace.parquet"))
-        .arg(csv.join("trace.csv"))
-        .arg(summary["run_id"].as_str().expect("a run id"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("python3 runs");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    let run_id = summary["run_id"].as_str().expect("a run id");
+    let stdout = trace_parquet_py(&[
+        parquet.join("trace.parquet").as_os_str(),
+        csv.join("trace.csv").as_os_str(),
+        run_id.as_ref(),
+    ]);
     assert!(stdout.contains("rows 3000, columns 40") && stdout.contains("trace_parquet: ok"), "{stdout}");
 }
 
@@ -142,16 +138,9 @@ fn a_killed_simulations_trace_is_read_by_report_pandas_pyarrow_and_polars() {
     }
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json");
-    let output = Command::new("python3")
-        .args(["tests/interop/trace_parquet.py", "--parts"])
-        .arg(out.join("trace.parts"))
-        .arg(rows.to_string())
-        .arg(summary["run_id"].as_str().expect("a run id"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("python3 runs");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    let (parts, rows, run_id) =
+        (out.join("trace.parts"), rows.to_string(), summary["run_id"].as_str().expect("a run id"));
+    let stdout = trace_parquet_py(&["--parts".as_ref(), parts.as_os_str(), rows.as_ref(), run_id.as_ref()]);
     assert!(stdout.contains(&format!("rows {rows}")) && stdout.contains("trace_parquet: ok"), "{stdout}");
 }
 
@@ -183,4 +172,18 @@ fn pymavlink_as_a_ground_station_sees_every_vehicle_and_the_companion() {
     let status = gcs.wait().expect("the script ends");
     let stdout: Vec<String> = lines.map_while(Result::ok).collect();
     assert!(status.success() && stdout.iter().any(|l| l == "pymavlink_gcs: ok"), "{}", stdout.join("\n"));
+}
+
+/// `tests/interop/trace_parquet.py ARGS` from the repository's root: its standard output,
+/// once it has succeeded (its output and errors in the failure otherwise).
+fn trace_parquet_py(args: &[&std::ffi::OsStr]) -> String {
+    let output = Command::new("python3")
+        .arg("tests/interop/trace_parquet.py")
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    stdout
 }

@@ -104,11 +104,7 @@ pub fn fly(
     test: &str,
 ) -> Flown {
     assert!(HOLDS_CPU.with(Cell::get), "a flight test holds common::alone() for its whole length");
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = runtime();
     rt.block_on(async {
         let (world, endpoints) = start_world_for(mission, &sitl, configure).unwrap();
         let out = out_dir(test);
@@ -127,6 +123,15 @@ pub fn fly(
 
 /// The SITL's vehicles as published after a flight returned: snapshots are published every
 /// 10 ms of simulated time, so this waits (at most 2 s) for one taken at least 20 ms after,
+/// The runtime the daemon runs on (`formation fly`'s: multi-threaded, its network workers).
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
 /// with the last command's effect in it.
 pub async fn snapshot_after_the_flight(world: &formation_sitl::world::WorldHandle) -> Vec<VehicleSnapshot> {
     let returned_s = world.sim_time_s();

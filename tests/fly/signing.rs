@@ -140,11 +140,7 @@ impl Injected {
 /// A lockstep flight of `mission` (what `common::fly` does), with the injector beside it
 /// when `attack`; the daemon's report, the SITL's figures, what was injected, the output.
 fn fly(mission: &Mission, attack: bool, test: &str) -> (FlyReport, WorldStats, Injected, Scratch) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = common::runtime();
     let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
     rt.block_on(async {
         let mut daemon_sockets = Vec::new();

@@ -132,11 +132,7 @@ fn fly(mission: &Mission, forge: bool, test: &str) -> Relayed {
 }
 
 fn fly_paced(mission: &Mission, forge: Option<Window>, realtime: bool, test: &str) -> Relayed {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(daemon::NETWORK_WORKER_THREADS)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = common::runtime();
     rt.block_on(async {
         let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
         let relay_address = socket.local_addr().unwrap();
