@@ -18,11 +18,11 @@ use crate::common;
 
 /// What the ground station heard.
 #[derive(Debug, Default)]
-struct Heard {
+pub(crate) struct Heard {
     /// (system id, component id) of every HEARTBEAT.
     heartbeats: BTreeSet<(u32, u8)>,
     /// STATUSTEXT lines of the companion (single-chunk ones and first chunks).
-    texts: Vec<String>,
+    pub(crate) texts: Vec<String>,
     /// `shape_err` values, m.
     shape_err: Vec<f32>,
     /// `s_abs_N` names seen.
@@ -35,7 +35,8 @@ fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).trim_end_matches('\0').to_owned()
 }
 
-fn listen(socket: UdpSocket, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Heard> {
+/// A ground station on `socket`: what it heard, once `stop` is set and a read has timed out.
+pub(crate) fn listen(socket: UdpSocket, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Heard> {
     socket.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
     std::thread::spawn(move || {
         let mut heard = Heard::default();

@@ -124,6 +124,8 @@ struct Relayed {
     relay: SocketAddr,
     forged: u64,
     truth: Truth,
+    /// The companion's STATUSTEXT lines, as a ground station given by `--gcs` heard them.
+    gcs_texts: Vec<String>,
     _out: Scratch,
 }
 
@@ -145,13 +147,19 @@ fn fly_paced(mission: &Mission, forge: Option<Window>, realtime: bool, test: &st
         let out = common::out_dir(test);
         let mut options = FlyOptions::new(mission, out.to_path_buf());
         (options.live_status, options.lockstep, options.rate_hz) = (false, !realtime, 250.0);
+        let ground_station = UdpSocket::bind("127.0.0.1:0").unwrap();
+        options.gcs = vec![ground_station.local_addr().unwrap()];
+        let stop = Arc::new(AtomicBool::new(false));
+        let listener = crate::gcs::listen(ground_station, stop.clone());
         let flight = daemon::run(mission.clone(), endpoints, options, std::future::pending());
         let report = tokio::time::timeout(Duration::from_secs(120), flight).await.expect("the flight ends").unwrap();
         let vehicles = common::snapshot_after_the_flight(&world).await;
         world.shutdown();
         let _ = world.join().await;
         let (forged, truth) = relay.finish();
-        Relayed { report, vehicles, relay: relay_address, forged, truth, _out: out }
+        stop.store(true, Ordering::SeqCst);
+        let gcs_texts = listener.join().unwrap().texts;
+        Relayed { report, vehicles, relay: relay_address, forged, truth, gcs_texts, _out: out }
     })
 }
 
@@ -187,6 +195,16 @@ fn a_future_stamped_second_stream_stops_the_mission_and_never_steers() {
     assert_eq!(hold.len(), 3, "every vehicle to HOLD");
     let v1 = &flown.report.links.vehicles[0];
     assert_eq!(v1.spoofing.map(|s| s.from), Some(flown.relay), "links.json names the link");
+    // The ground station's line, its 50-byte chunks in order: the instant and the link.
+    let heard = flown.gcs_texts.concat();
+    let first = flown.gcs_texts.iter().find(|t| t.contains("a second MAVLink sequence stream"));
+    assert!(
+        first.is_some_and(|t| t.starts_with("t = "))
+            && heard.contains(&format!("a second MAVLink sequence stream on the link of {link}"))
+            && heard.contains("(every vehicle to HOLD (safety.on_spoofing = \"hold-all\"))"),
+        "no STATUSTEXT names {link}: {:?}",
+        flown.gcs_texts
+    );
     assert!(v1.counters.future_stamped >= 1 && flown.forged >= v1.counters.future_stamped, "{v1:?}");
     let (error_m, end_m) = belief_error_m(&flown);
     println!(
