@@ -18,7 +18,9 @@ use super::outcome::FlyOutcome;
 use super::preflight::{self, LinkBounds, LinkFigures};
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
-use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
+use crate::link::codec::{
+    Px4Mode, VehicleCommand, LAND_SPEED_MPS, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID,
+};
 use crate::link::gcs::GcsTap;
 use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnSpoofing, OnVehicleLost};
@@ -33,8 +35,6 @@ pub const HOLD_STREAM_S: f64 = 1.2;
 pub const ARM_SETTLE_S: f64 = 0.5;
 /// Loop-clock time given to a heartbeat (1 Hz) to show a new mode before checking again.
 pub const MODE_CHECK_S: f64 = 1.2;
-/// LAND's descent rate (PROTOCOL.md), for the touchdown timeout.
-pub(super) const LAND_SPEED_MPS: f64 = 0.5;
 /// Added to the touchdown timeout: settling on the ground, then the disarm.
 const LAND_MARGIN_S: f64 = 5.0;
 /// How often the touchdown is checked, flight clock.

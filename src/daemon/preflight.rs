@@ -5,6 +5,7 @@
 //! (`super::flight`) measures; these functions decide and word the refusals.
 
 use crate::guidance::GuidanceMode;
+use crate::link::codec::LAND_SPEED_MPS;
 use crate::link::stats::SequenceCounts;
 use crate::mission::{Mission, OnComplete};
 use crate::record::TraceFormat;
@@ -303,7 +304,7 @@ pub fn estimate_recording(
     let vehicles = mission.vehicles.len() as f64;
     let recorded_s = mission.fly.duration_s + mission.fly.hold_s;
     let landing_s = match mission.fly.on_complete {
-        OnComplete::Land => mission.formation.final_position_m.z.abs() / super::flight::LAND_SPEED_MPS,
+        OnComplete::Land => mission.formation.final_position_m.z.abs() / LAND_SPEED_MPS,
         OnComplete::Hold => 0.0,
     };
     let flight_s = recorded_s + landing_s + LIFECYCLE_S + mission.safety.preflight_s;

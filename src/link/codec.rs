@@ -41,6 +41,9 @@ const PX4_MAIN_AUTO: u8 = 4;
 const PX4_MAIN_OFFBOARD: u8 = 6;
 const PX4_SUB_AUTO_LOITER: u8 = 3;
 const PX4_SUB_AUTO_LAND: u8 = 6;
+/// [`Px4Mode::Land`]'s descent rate, m/s (PROTOCOL.md): LAND descends level and disarms on
+/// touchdown.
+pub const LAND_SPEED_MPS: f64 = 0.5;
 
 /// A PX4 flight mode as the heartbeat's `custom_mode` encodes it (`main << 16 | sub << 24`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
