@@ -18,9 +18,7 @@ use super::outcome::FlyOutcome;
 use super::preflight::{self, LinkBounds, LinkFigures};
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
-use crate::link::codec::{
-    Px4Mode, VehicleCommand, LAND_SPEED_MPS, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID,
-};
+use crate::link::codec::{Px4Mode, VehicleCommand, LAND_SPEED_MPS, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
 use crate::link::gcs::GcsTap;
 use crate::link::{CommandError, CommandFailure, VehicleLink};
 use crate::mission::{Mission, OnComplete, OnSpoofing, OnVehicleLost};
