@@ -24,9 +24,9 @@ use mavlink::dialects::common::MavAutopilot;
 use nalgebra::Vector3;
 
 use super::control::route::{px4_normalisation, CaRotor, Px4Hover, Px4Route, Route};
-use crate::link::codec::{Heartbeat, VehicleCommand};
+use crate::link::codec::{Heartbeat, ParamReport, VehicleCommand};
 use crate::link::params::{
-    version_text, ParamReport, ParamTypeError, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE,
+    version_text, ParamTypeError, ParamValue, AUTOPILOT_VERSION_MESSAGE_ID, PARAM_ENCODE_BYTEWISE,
 };
 use crate::link::VehicleLink;
 use crate::mission::{AutopilotKind, Mission};

@@ -9,8 +9,8 @@
 //! before it can reach the guidance.
 
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavState,
+    MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
 use mavlink::error::{MessageReadError, ParserError};
@@ -28,6 +28,8 @@ pub const POSITION_ONLY_TYPE_MASK: u16 = 3576;
 pub const ATTITUDE_ONLY_TYPE_MASK: u8 = 71;
 /// Every vehicle's autopilot is component 1 (PROTOCOL.md).
 pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+/// Length of a parameter id on the wire (null-padded, no terminator at exactly 16).
+pub const PARAM_ID_LEN: usize = 16;
 /// Telemetry quaternions must be unit length within this (f32 on the wire leaves ~1e-7).
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 /// MAVLink message id of ODOMETRY, the stream the companion asks for at its guidance rate.
@@ -147,6 +149,17 @@ pub struct AttitudeSample {
     pub time_us: u64,
 }
 
+/// A PARAM_VALUE as it arrived; `link::params` decodes its value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamReport {
+    /// The id, null-padded.
+    pub id: [u8; PARAM_ID_LEN],
+    /// `param_value`, still in the wire encoding.
+    pub value: f32,
+    /// `param_type`.
+    pub kind: MavParamType,
+}
+
 /// One message from a vehicle, decoded: telemetry in the control frames (ENU / RFU), the
 /// answers the companion waits for (COMMAND_ACK, TIMESYNC), and anything else by id.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -188,7 +201,7 @@ pub enum VehicleMessage {
         position_ned: [f32; 3],
     },
     /// PARAM_VALUE: one parameter as the vehicle holds it, still in its wire encoding.
-    ParamValue(super::params::ParamReport),
+    ParamValue(ParamReport),
     /// PARAM_ERROR: a parameter read or set that failed.
     ParamError {
         /// The id asked for, null-padded.
@@ -313,7 +326,7 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
         MavMessage::POSITION_TARGET_LOCAL_NED(p) => {
             Ok(VehicleMessage::PositionTarget { effect_ms: p.time_boot_ms, position_ned: [p.x, p.y, p.z] })
         }
-        MavMessage::PARAM_VALUE(v) => Ok(VehicleMessage::ParamValue(super::params::ParamReport {
+        MavMessage::PARAM_VALUE(v) => Ok(VehicleMessage::ParamValue(ParamReport {
             id: v.param_id.into(),
             value: v.param_value,
             kind: v.param_type,

@@ -7,25 +7,12 @@
 
 use mavlink::dialects::common::{MavMessage, MavParamType, MavProtocolCapability, PARAM_REQUEST_READ_DATA};
 
-use super::codec::AUTOPILOT_COMPONENT_ID;
+use super::codec::{ParamReport, AUTOPILOT_COMPONENT_ID, PARAM_ID_LEN};
 
-/// Length of a parameter id on the wire.
-pub const PARAM_ID_LEN: usize = 16;
 /// AUTOPILOT_VERSION's capability bit of the byte-wise parameter encoding.
 pub const PARAM_ENCODE_BYTEWISE: u64 = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE.bits();
 /// AUTOPILOT_VERSION's message id, asked for with MAV_CMD_REQUEST_MESSAGE.
 pub const AUTOPILOT_VERSION_MESSAGE_ID: u32 = 148;
-
-/// A PARAM_VALUE as it arrived.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ParamReport {
-    /// The id, null-padded.
-    pub id: [u8; PARAM_ID_LEN],
-    /// `param_value`, still in the wire encoding.
-    pub value: f32,
-    /// `param_type`.
-    pub kind: MavParamType,
-}
 
 /// Why a PARAM_VALUE is not the parameter a reader expects, as received: its type or its
 /// encoding, never a range (the caller knows the range).
@@ -106,6 +93,7 @@ impl std::fmt::Display for ParamValue {
     }
 }
 
+/// The decoding of a received PARAM_VALUE (the codec only carries it).
 impl ParamReport {
     /// The value as an INT32 (`bytewise`: the vehicle announced [`PARAM_ENCODE_BYTEWISE`]), or
     /// why the report is not one.

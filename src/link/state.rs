@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use super::codec::ParamReport;
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
-use super::params::ParamReport;
 use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
