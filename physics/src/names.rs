@@ -47,7 +47,7 @@ pub fn parse<T: Named>(text: &str) -> Result<T, ParseNameError> {
 /// ```
 /// #[derive(Debug, Clone, Copy, PartialEq)]
 /// enum Pace { Slow, VeryFast }
-/// formation_sitl::named_enum!(Pace { Slow => "slow", VeryFast => "very-fast" });
+/// formation_physics::named_enum!(Pace { Slow => "slow", VeryFast => "very-fast" });
 ///
 /// assert_eq!("very-fast".parse::<Pace>(), Ok(Pace::VeryFast));
 /// assert_eq!(Pace::Slow.to_string(), "slow");

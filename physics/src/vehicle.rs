@@ -217,7 +217,7 @@ impl VehicleModel {
     }
 
     /// Like [`VehicleModel::apply_wrench`] for rotor thrust commands allocated elsewhere (a
-    /// PX4 vehicle's allocation, [`crate::px4::allocation`]), N; ideal actuators apply their
+    /// PX4 vehicle's allocation, the SITL's `px4::allocation`), N; ideal actuators apply their
     /// wrench exactly.
     pub fn apply_thrust_commands(
         &self,
