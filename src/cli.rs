@@ -10,8 +10,8 @@ use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
 use formation::mission::AutopilotKind;
 use formation::record::TraceFormat;
-use formation_sitl::names::Named;
-use formation_sitl::vehicle::ActuatorModel;
+use formation_physics::names::Named;
+use formation_physics::vehicle::ActuatorModel;
 
 /// Formation guidance of fully actuated multirotors with global sliding modes, over MAVLink.
 #[derive(Debug, Parser)]

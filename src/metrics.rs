@@ -3,8 +3,8 @@
 //! position and attitude tracking errors, closest approach, and the total variation of the
 //! commands (how much they chatter).
 
-use formation_sitl::attitude::rotation_angle;
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::attitude::rotation_angle;
+use formation_physics::plant::RigidBodyState;
 use nalgebra::Vector3;
 
 use crate::guidance::Command;

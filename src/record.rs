@@ -19,7 +19,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use formation_sitl::plant::{RigidBodyState, Wrench};
+use formation_physics::plant::{RigidBodyState, Wrench};
 use nalgebra::Vector6;
 
 use crate::guidance::Command;
@@ -53,7 +53,7 @@ pub enum TraceFormat {
     Csv,
 }
 
-formation_sitl::named_enum!(TraceFormat { Parquet => "parquet", Csv => "csv" });
+formation_physics::named_enum!(TraceFormat { Parquet => "parquet", Csv => "csv" });
 
 impl TraceFormat {
     /// The trace's file name in a run directory.
@@ -560,7 +560,7 @@ pub(crate) mod testing {
 
     /// Writes `steps` steps at 1 kHz of vehicles 1 and 2 holding still at x = 1 m and 2 m.
     pub(crate) fn write_steps(sink: &mut impl super::TraceSink, steps: u32) {
-        use formation_sitl::plant::RigidBodyState;
+        use formation_physics::plant::RigidBodyState;
         use nalgebra::Vector6;
         for k in 0..steps {
             for vehicle in [1u8, 2] {

@@ -37,9 +37,9 @@ pub mod step;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use formation_sitl::attitude::{mrp_principal, quaternion_from_mrp};
-use formation_sitl::plant::RigidBodyState;
-use formation_sitl::vehicle::VehicleModel;
+use formation_physics::attitude::{mrp_principal, quaternion_from_mrp};
+use formation_physics::plant::RigidBodyState;
+use formation_physics::vehicle::VehicleModel;
 use mavlink::dialects::common::MavMessage;
 use nalgebra::{UnitQuaternion, Vector3};
 

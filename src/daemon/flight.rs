@@ -929,9 +929,9 @@ fn mode_word(mode: Px4Mode) -> &'static str {
 }
 
 /// The period of a periodic disturbance, s.
-fn disturbance_period_s(disturbance: &formation_sitl::disturbance::Disturbance) -> Option<f64> {
+fn disturbance_period_s(disturbance: &formation_physics::disturbance::Disturbance) -> Option<f64> {
     match disturbance {
-        formation_sitl::disturbance::Disturbance::Cosine { angular_frequency_radps, .. }
+        formation_physics::disturbance::Disturbance::Cosine { angular_frequency_radps, .. }
             if *angular_frequency_radps > 0.0 =>
         {
             Some(std::f64::consts::TAU / angular_frequency_radps)

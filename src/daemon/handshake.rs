@@ -639,6 +639,7 @@ pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<VehicleFact
 
 #[cfg(test)]
 mod tests {
+    use formation_physics::frames::swap_vector;
     use mavlink::dialects::common::{MavParamType, MavState, MavType};
 
     use super::*;
@@ -738,7 +739,9 @@ mod tests {
         assert!(problems[0].contains("fly --autopilot px4"), "{}", problems[0]);
     }
 
-    /// PX4's parameters as the SITL's PX4 publishes them for the mission's airframe.
+    /// PX4's parameters for the mission's airframe, as the SITL's PX4 publishes them
+    /// (`px4::allocation::px4_rotors`): FRD positions and axes, `CT` the largest thrust,
+    /// `KM = spin · c_τ`.
     fn px4_params(mission: &Mission) -> Vec<(String, ParamValue)> {
         let mut params = vec![
             ("CA_AIRFRAME".to_owned(), ParamValue::Int32(0)),
@@ -746,9 +749,11 @@ mod tests {
             ("COM_OF_LOSS_T".to_owned(), ParamValue::Real32(1.0)),
             ("COM_OBL_RC_ACT".to_owned(), ParamValue::Int32(PX4_OFFBOARD_LOSS_HOLD)),
         ];
-        for (k, r) in formation_sitl::px4::allocation::px4_rotors(&mission.airframe).iter().enumerate() {
-            let (p, a) = (r.position_m, r.axis);
-            let values = [p.x, p.y, p.z, a.x, a.y, a.z, r.thrust_coefficient_n, r.moment_ratio_m];
+        let airframe = &mission.airframe;
+        for k in 0..formation_physics::airframe::ROTOR_COUNT {
+            let (p, a) = (swap_vector(&airframe.rotor_position_m(k)), swap_vector(&airframe.rotor_axis(k)));
+            let km = airframe.rotor_spin(k) * airframe.drag_torque_per_thrust_m;
+            let values = [p.x, p.y, p.z, a.x, a.y, a.z, airframe.rotor_max_thrust_n, km];
             for (field, v) in ROTOR_FIELDS.iter().zip(values) {
                 params.push((format!("CA_ROTOR{k}_{field}"), ParamValue::Real32(v as f32)));
             }
@@ -899,7 +904,7 @@ mod tests {
         // 10°) needs less on every axis.
         let hover = route.hover;
         assert_eq!(hover.attitude, HoverAttitude::Start);
-        assert!((hover.thrust_body[2] + formation_sitl::plant::GRAVITY_MPS2 / 25.4558).abs() < 1e-4, "{hover:?}");
+        assert!((hover.thrust_body[2] + formation_physics::plant::GRAVITY_MPS2 / 25.4558).abs() < 1e-4, "{hover:?}");
         assert!((hover.clamp_margin[2] - (1.0 - hover.share())).abs() < 1e-12, "{hover:?}");
         // 2.1 kg: 0.809 of the clamp on body z.
         let problems = decide_px4_with_mass(2.1).unwrap_err();

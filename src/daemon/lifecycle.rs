@@ -4,7 +4,7 @@
 
 use std::fmt;
 
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::plant::RigidBodyState;
 use nalgebra::Vector3;
 
 use crate::link::IdentityProblem;

@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::plant::RigidBodyState;
 use nalgebra::Vector3;
 
 use super::ballast::Ballast;
@@ -378,7 +378,7 @@ fn record(
 
 #[cfg(test)]
 mod tests {
-    use formation_sitl::plant::RigidBodyState;
+    use formation_physics::plant::RigidBodyState;
     use nalgebra::{UnitQuaternion, Vector3, Vector6};
 
     use super::*;

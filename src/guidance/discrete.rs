@@ -10,9 +10,9 @@
 
 use std::collections::VecDeque;
 
-use formation_sitl::attitude::mrp_principal;
-use formation_sitl::plant::{RigidBodyState, Wrench};
-use formation_sitl::vehicle::{VehicleModel, VehicleState};
+use formation_physics::attitude::mrp_principal;
+use formation_physics::plant::{RigidBodyState, Wrench};
+use formation_physics::vehicle::{VehicleModel, VehicleState};
 use nalgebra::{Vector3, Vector6};
 
 use super::{steer, Command, GuidanceGains};
@@ -315,8 +315,8 @@ mod tests {
     use super::*;
     use crate::guidance::{self, Switching};
     use crate::shaper::{formation_references, StartPose};
-    use formation_sitl::flight_control::PdGains;
-    use formation_sitl::vehicle::ActuatorModel;
+    use formation_physics::flight_control::PdGains;
+    use formation_physics::vehicle::ActuatorModel;
     use nalgebra::UnitQuaternion;
 
     fn reference_model() -> VehicleModel {
@@ -349,7 +349,7 @@ mod tests {
         assert!((width - k * (0.0005 + 0.015)).abs() < 1e-15);
         let paper = GuidanceGains { switching: Switching::BoundaryLayer { width }, ..gains(k) };
         let reference = moving_reference();
-        let mut rng = formation_sitl::rng::SplitMix64::new(7);
+        let mut rng = formation_physics::rng::SplitMix64::new(7);
         let mut worst: f64 = 0.0;
         for i in 0..400u64 {
             let t_us = i * 1000;

@@ -7,10 +7,10 @@
 //! `tests/derivation.rs` checks `ṡ = -K sign(s) + (disturbance term)` by integrating the
 //! plant, so a sign or a term wrong here fails there.
 
-use formation_sitl::attitude::{mrp_kinematics, mrp_kinematics_inverse, mrp_principal, sign};
-use formation_sitl::flight_control::PdGains;
-use formation_sitl::names::ParseNameError;
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::attitude::{mrp_kinematics, mrp_kinematics_inverse, mrp_principal, sign};
+use formation_physics::flight_control::PdGains;
+use formation_physics::names::ParseNameError;
+use formation_physics::plant::RigidBodyState;
 use nalgebra::{Matrix3, Vector3, Vector6};
 
 use crate::shaper::Reference;
@@ -33,7 +33,7 @@ pub enum GuidanceMode {
     PdOnly,
 }
 
-formation_sitl::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
+formation_physics::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
 
 impl GuidanceMode {
     /// The switching function the law applies, for summaries: the mission's `switching` for

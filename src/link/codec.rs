@@ -19,7 +19,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::axes::{swap, swap_quaternion};
 use super::signing::Signer;
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::plant::RigidBodyState;
 
 /// SET_POSITION_TARGET_LOCAL_NED type_mask: position only (velocity, acceleration, yaw and
 /// yaw rate ignored), PROTOCOL.md.

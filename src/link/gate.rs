@@ -8,8 +8,8 @@
 //! not used, and a vehicle whose samples keep failing has no fresh data and is lost by its
 //! telemetry timeout. Pure.
 
-use formation_sitl::airframe::{Airframe, ROTOR_COUNT};
-use formation_sitl::plant::{RigidBodyState, GRAVITY_MPS2};
+use formation_physics::airframe::{Airframe, ROTOR_COUNT};
+use formation_physics::plant::{RigidBodyState, GRAVITY_MPS2};
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// Past this interval (or a clock that went back: a reboot) the sample before says nothing

@@ -605,7 +605,7 @@ mod tests {
     /// second answer to a request, or one to none, is counted and not taken.
     #[tokio::test(flavor = "current_thread")]
     async fn timesync_answers_are_matched_by_their_stamp_alone() {
-        let mut rng = formation_sitl::rng::SplitMix64::new(5);
+        let mut rng = formation_physics::rng::SplitMix64::new(5);
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let mut figures = Vec::new();
         for random_targets in [false, true] {

@@ -13,7 +13,7 @@ use super::echo::SentSetpoints;
 use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
 use crate::guidance::delay::DelayEstimator;
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::plant::RigidBodyState;
 
 /// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped
 /// sending ODOMETRY but still sends LOCAL_POSITION_NED + ATTITUDE_QUATERNION).

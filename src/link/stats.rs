@@ -451,7 +451,7 @@ pub fn age_on_arrival_us(now_ns: i64, offset_ns: i64, sample_us: u64) -> Option<
 
 #[cfg(test)]
 mod tests {
-    use formation_sitl::rng::SplitMix64;
+    use formation_physics::rng::SplitMix64;
 
     use super::*;
 

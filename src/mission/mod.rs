@@ -11,13 +11,13 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use formation_sitl::airframe::Airframe;
-use formation_sitl::attitude::quaternion_from_euler123;
-use formation_sitl::disturbance::Disturbance;
-use formation_sitl::flight_control::PdGains;
-use formation_sitl::geodesy::GeodeticOrigin;
-use formation_sitl::plant::Integrator;
-use formation_sitl::vehicle::ActuatorModel;
+use formation_physics::airframe::Airframe;
+use formation_physics::attitude::quaternion_from_euler123;
+use formation_physics::disturbance::Disturbance;
+use formation_physics::flight_control::PdGains;
+use formation_physics::geodesy::GeodeticOrigin;
+use formation_physics::plant::Integrator;
+use formation_physics::vehicle::ActuatorModel;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Deserializer};
 
@@ -202,7 +202,7 @@ impl GuidanceSpec {
     /// estimator's time constant from this section.
     pub fn discrete_gsmc(
         &self,
-        model: formation_sitl::vehicle::VehicleModel,
+        model: formation_physics::vehicle::VehicleModel,
         gains: GuidanceGains,
         dt_s: f64,
         period_s: f64,
@@ -277,7 +277,7 @@ pub enum OnSpoofing {
     /// samples still meet the innovation gate and the future-stamp check.
     Warn,
 }
-formation_sitl::named_enum!(OnSpoofing { HoldAll => "hold-all", Warn => "warn" });
+formation_physics::named_enum!(OnSpoofing { HoldAll => "hold-all", Warn => "warn" });
 
 /// What `fly` does when it loses a vehicle (`fly.on_vehicle_lost`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -288,7 +288,7 @@ pub enum OnVehicleLost {
     /// Keep flying the others.
     Continue,
 }
-formation_sitl::named_enum!(OnVehicleLost { HoldAll => "hold-all", Continue => "continue" });
+formation_physics::named_enum!(OnVehicleLost { HoldAll => "hold-all", Continue => "continue" });
 
 /// What `fly` does when the mission ends (`fly.on_complete`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -299,7 +299,7 @@ pub enum OnComplete {
     /// Land where the mission ended, and wait for every vehicle to touch down.
     Land,
 }
-formation_sitl::named_enum!(OnComplete { Hold => "hold", Land => "land" });
+formation_physics::named_enum!(OnComplete { Hold => "hold", Land => "land" });
 
 /// What a vehicle's autopilot runs, which decides how `fly` commands it (`fly.autopilot`,
 /// `vehicles[i].autopilot`).
@@ -313,7 +313,7 @@ pub enum AutopilotKind {
     /// per tick, the position PD closed on the ground (docs/PX4.md).
     Px4,
 }
-formation_sitl::named_enum!(AutopilotKind { Formation => "formation", Px4 => "px4" });
+formation_physics::named_enum!(AutopilotKind { Formation => "formation", Px4 => "px4" });
 
 /// Settings of a real-time flight.
 #[derive(Debug, Clone, PartialEq)]
@@ -1050,7 +1050,7 @@ impl Validator<'_> {
                 format!("less than airframe.rotor_max_thrust_n = {}", airframe.rotor_max_thrust_n),
             ));
         }
-        let hover = airframe.hover_thrusts_n(formation_sitl::plant::GRAVITY_MPS2)[0];
+        let hover = airframe.hover_thrusts_n(formation_physics::plant::GRAVITY_MPS2)[0];
         if hover >= airframe.rotor_max_thrust_n {
             // Which figure is wrong: a mass more than twice what the rotors lift is the mass
             // (a slip of a digit); one just beyond it is rotors too weak for the vehicle.

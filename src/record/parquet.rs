@@ -301,7 +301,7 @@ mod tests {
     use arrow_array::cast::AsArray;
     use arrow_array::types::{Float32Type, Float64Type, UInt8Type};
     use bytes::Bytes;
-    use formation_sitl::plant::{RigidBodyState, Wrench};
+    use formation_physics::plant::{RigidBodyState, Wrench};
     use nalgebra::{UnitQuaternion, Vector3, Vector6};
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 

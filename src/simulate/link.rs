@@ -12,10 +12,10 @@
 //! are applied, the sample due is sent, the samples due are answered (a zero-latency answer
 //! acts at the same tick), then the plant steps.
 
-use formation_sitl::attitude::{mrp_from_quaternion_signed, mrp_principal, quaternion_from_mrp};
+use formation_physics::attitude::{mrp_from_quaternion_signed, mrp_principal, quaternion_from_mrp};
+use formation_physics::plant::RigidBodyState;
+use formation_physics::vehicle::{VehicleModel, VehicleState};
 use formation_sitl::faults::{FaultError, FaultyLink, LinkFaults};
-use formation_sitl::plant::RigidBodyState;
-use formation_sitl::vehicle::{VehicleModel, VehicleState};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::guidance::delay::{DelayEstimator, DelaySource};

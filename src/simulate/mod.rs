@@ -7,11 +7,11 @@
 
 pub mod link;
 
-use formation_sitl::disturbance::Disturbance;
-use formation_sitl::plant::Integrator;
-use formation_sitl::plant::{apply_ground_contact, RigidBodyState, Wrench};
-use formation_sitl::rotor::Saturation;
-use formation_sitl::vehicle::{ActuatorModel, ModelError, StepReport, VehicleModel, VehicleState};
+use formation_physics::disturbance::Disturbance;
+use formation_physics::plant::Integrator;
+use formation_physics::plant::{apply_ground_contact, RigidBodyState, Wrench};
+use formation_physics::rotor::Saturation;
+use formation_physics::vehicle::{ActuatorModel, ModelError, StepReport, VehicleModel, VehicleState};
 use nalgebra::Vector3;
 
 use crate::guidance::{self, Command, GuidanceGains, GuidanceMode, Switching};
@@ -148,7 +148,7 @@ pub fn step_vehicle(
 /// ground, and one resting on it (no net lift) is held still.
 pub fn touch_ground(model: &VehicleModel, state: &mut VehicleState, report: &StepReport, disturbance: &Wrench) {
     let net_upward_n =
-        report.applied.force_n.z + disturbance.force_n.z - model.mass.mass_kg * formation_sitl::plant::GRAVITY_MPS2;
+        report.applied.force_n.z + disturbance.force_n.z - model.mass.mass_kg * formation_physics::plant::GRAVITY_MPS2;
     apply_ground_contact(&mut state.body, net_upward_n);
 }
 

@@ -11,7 +11,7 @@
 //! of the effectiveness matrix made from the vehicle's `CA_ROTORn_*`), each component clamped to
 //! `[-1, 1]` (counted). The attitude sent is the reference's, `w ≥ 0`.
 
-use formation_sitl::plant::{RigidBodyState, GRAVITY_MPS2};
+use formation_physics::plant::{RigidBodyState, GRAVITY_MPS2};
 use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use crate::link::axes::{swap, swap_quaternion};

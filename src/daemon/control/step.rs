@@ -5,8 +5,8 @@
 //! non-finite command. No clock, no socket: the loop passes in the time, the ages and the
 //! sample's timing (`clock`) and sends the result.
 
-use formation_sitl::attitude::mrp_principal;
-use formation_sitl::plant::RigidBodyState;
+use formation_physics::attitude::mrp_principal;
+use formation_physics::plant::RigidBodyState;
 use nalgebra::{Vector3, Vector6};
 
 use crate::daemon::lifecycle::{loss, LossReason};
@@ -514,7 +514,7 @@ fn loss_event(vehicle: u8, reason: LossReason, t_s: f64) -> LossEvent {
 
 #[cfg(test)]
 mod tests {
-    use formation_sitl::attitude::{quaternion_from_mrp, rotation_angle};
+    use formation_physics::attitude::{quaternion_from_mrp, rotation_angle};
     use nalgebra::UnitQuaternion;
 
     use super::*;
