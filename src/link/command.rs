@@ -6,11 +6,11 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use mavlink::dialects::common::{MavCmd, MavResult};
+use mavlink::dialects::common::MavResult;
 use tokio::sync::mpsc;
 
 use super::codec::{self, ack_meaning, AckMeaning, VehicleCommand};
-use super::vehicle::LinkShared;
+use super::shared::{AckWaiter, LinkShared};
 use crate::sync::lock;
 
 /// PROTOCOL.md: a command is retried when its COMMAND_ACK has not come 0.5 s after a try.
@@ -56,19 +56,6 @@ pub enum CommandFailure {
     /// the ACK (ACKs carry only the MAV_CMD), or the link is gone.
     #[error("the link is closed")]
     Closed,
-}
-
-/// The command a link waits for an answer to. ACKs carry only the MAV_CMD, so a link has one
-/// at a time: a newer command replaces it (the older one's future then ends `Closed`).
-#[derive(Debug)]
-pub(super) struct AckWaiter {
-    /// The command's MAV_CMD, which its COMMAND_ACKs carry.
-    pub command: MavCmd,
-    /// Where the receive side passes the results.
-    pub results: mpsc::UnboundedSender<MavResult>,
-    /// Which call registered it, so that an older command's future, ending later (a task
-    /// aborted on another thread), does not clear a newer command's waiter.
-    serial: u64,
 }
 
 /// Clears the link's ACK waiter, if it is still this command's, when the command's future
@@ -144,7 +131,7 @@ async fn answer(
 
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::common::{MavMessage, COMMAND_ACK_DATA};
+    use mavlink::dialects::common::{MavCmd, MavMessage, COMMAND_ACK_DATA};
 
     use super::*;
     use crate::link::codec::{encode_into, Identity};

@@ -8,6 +8,8 @@
 //! - [`vehicle`]: one vehicle's link ([`VehicleLink`]): its own UDP socket, a receive task,
 //!   heartbeat and TIMESYNC tasks, and the newest telemetry for the control loop;
 //!   - [`state`]: what a link knows of its vehicle (telemetry, heartbeat, counters);
+//!   - `shared`: its configuration and what its clones and tasks share (socket, state,
+//!     the command awaiting its ACK, the signer), and the one send path;
 //!   - `receive`: the receive task, the busy poll, and what one datagram does;
 //!   - [`command`]: commands with retries and their answers;
 //!   - [`signing`]: MAVLink 2 signing, one signer and one verifier per link;
@@ -27,6 +29,7 @@ pub mod gcs;
 pub mod params;
 mod receive;
 pub mod serial;
+mod shared;
 pub mod signal;
 pub mod signing;
 mod socket;
@@ -38,11 +41,12 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 pub use codec::{AttitudeSample, LocalPosition};
 pub use command::{CommandError, CommandFailure, COMMAND_RETRIES, COMMAND_TIMEOUT};
+pub use shared::LinkConfig;
 pub use signal::TelemetrySignal;
 pub use signing::{LinkSigning, SigningCounters};
 pub use socket::DATAGRAM_MAX;
 pub use state::{IdentityProblem, LinkCounters, LinkState, Received, SpoofingAlarm, Telemetry, VehicleClockBound};
-pub use vehicle::{LinkConfig, VehicleLink};
+pub use vehicle::VehicleLink;
 
 /// The companion's clocks, from one epoch: monotonic time for everything that measures, and
 /// the UNIX time of the epoch for the tlog's timestamps (so they never jump backwards).

@@ -14,11 +14,11 @@ use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
 };
 use super::gate;
+use super::shared::{LinkShared, TIMESYNC_OUTSTANDING};
 use super::signing;
 use super::socket::{receive_from, DATAGRAM_MAX};
 use super::state::{IdentityProblem, LinkState, Received, SpoofingAlarm};
 use super::stats::{self, Arrival};
-use super::vehicle::LinkShared;
 use crate::guidance::delay::DelaySource;
 use crate::sync::lock;
 
@@ -341,7 +341,7 @@ fn timesync_delay(shared: &LinkShared, state: &mut LinkState, sample_us: u64, no
 
 /// True when `ts1` is one of our recent TIMESYNC request stamps, which it then leaves: one
 /// answer per request (a copy, or a forged second answer, matches nothing).
-fn take_request(sent: &std::sync::Mutex<[i64; super::vehicle::TIMESYNC_OUTSTANDING]>, ts1: i64) -> bool {
+fn take_request(sent: &std::sync::Mutex<[i64; TIMESYNC_OUTSTANDING]>, ts1: i64) -> bool {
     let mut sent = lock(sent);
     match sent.iter_mut().find(|s| **s == ts1 && ts1 != i64::MIN) {
         Some(slot) => {
