@@ -21,6 +21,7 @@
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
+//! - [`utc`]: UTC calendar time from the Unix clock, for run directories' names.
 
 pub mod check;
 pub mod cpu_latency;
@@ -42,3 +43,4 @@ pub mod study;
 pub mod summary;
 mod sync;
 pub mod tlog;
+pub mod utc;

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use formation::record::TRACE_FILES;
+use formation::utc::UtcTime;
 
 /// What marks a directory as holding a run: the files (and the study's `flights/`
 /// directory) `simulate`, `fly`, `study` and `report` write.
@@ -79,24 +80,7 @@ pub fn create_unique(base: &Path) -> Result<PathBuf> {
 
 /// `runs/<name>-<what>-<UTC yyyymmdd-hhmmss>`.
 fn default_run_dir(mission: &str, what: &str) -> PathBuf {
-    let seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-    let (days, rem) = (seconds / 86_400, seconds % 86_400);
-    // Civil date from days since 1970-01-01 (Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    PathBuf::from("runs").join(format!(
-        "{mission}-{what}-{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    ))
+    PathBuf::from("runs").join(format!("{mission}-{what}-{}", UtcTime::now().compact()))
 }
 
 /// Removes `dir` if this command created it and left it empty (a run refused or failed before
