@@ -1,0 +1,100 @@
+//! `formation check`: a mission's gains against eq. 35, its reference's closest approach and
+//! its key files, printed as a table; exit status 2 when a check fails, each failure then said
+//! on stderr.
+
+use std::process::ExitCode;
+
+use anyhow::{bail, Result};
+use formation::check::{check, CheckReport};
+use formation::mission::GainSource;
+
+use super::load;
+use crate::cli;
+
+/// The sliding gain's components in the order of its vector.
+const COMPONENTS: [&str; 6] = ["x", "y", "z", "p1", "p2", "p3"];
+
+/// `check MISSION`: 0 every check passed, 2 one failed, 1 the mission does not load.
+pub fn run(args: cli::CheckArgs) -> Result<ExitCode> {
+    let mission = load(&args.mission)?;
+    if let Some(limit) = args.min_separation_m {
+        if !(limit.is_finite() && limit >= 0.0) {
+            bail!("--min-separation-m {limit}: expected a finite distance ≥ 0");
+        }
+    }
+    let report = check(&mission, args.min_separation_m);
+    println!("mission {} ({}): {} vehicles, valid", mission.name, args.mission.display(), mission.vehicles.len());
+    print_gains(&report);
+    print_separation_and_keys(&report);
+    if report.ok() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        print_refusals(&report);
+        Ok(ExitCode::from(2))
+    }
+}
+
+/// Where the sliding gain came from, and each component against its eq. 35 bound.
+fn print_gains(report: &CheckReport) {
+    match &report.gain_source {
+        GainSource::Given => println!("sliding gain K given by the mission"),
+        GainSource::Computed { margin } => {
+            println!("sliding gain K computed by eq. 35 with margin δ = {:?}", margin.as_slice())
+        }
+    }
+    println!("{:>9} {:>10} {:>18} {:>10}", "component", "K", "eq. 35 bound", "margin");
+    let violations = report.gain_violations();
+    for (j, name) in COMPONENTS.iter().enumerate() {
+        println!(
+            "{:>9} {:>10.4} {:>18.4} {:>10.4}{}",
+            name,
+            report.gain[j],
+            report.minimum_gain[j],
+            report.gain[j] - report.minimum_gain[j],
+            if violations.contains(&j) { "  VIOLATED" } else { "" }
+        );
+    }
+}
+
+/// The reference's closest approach against the minimum separation, and each key file.
+fn print_separation_and_keys(report: &CheckReport) {
+    match report.closest {
+        Some(c) => println!(
+            "closest reference approach: {:.4} m between vehicles {} and {} at t = {:.3} s (minimum separation {:.3} m): {}",
+            c.distance_m,
+            c.pair.0,
+            c.pair.1,
+            c.t_s,
+            report.min_separation_m,
+            if report.separation_ok() { "ok" } else { "TOO CLOSE" }
+        ),
+        None => println!("one vehicle: no separation to check"),
+    }
+    for (path, problem) in &report.key_files {
+        println!("signing key file {}: {}", path.display(), if problem.is_none() { "ok" } else { "REFUSED" });
+    }
+}
+
+/// Every failed check, one `error: refused:` line each on stderr.
+fn print_refusals(report: &CheckReport) {
+    if !report.separation_ok() {
+        if let Some(c) = report.closest {
+            eprintln!(
+                "error: refused: vehicles {} and {} come within {:.4} m at t = {:.3} s, below the minimum separation of {:.3} m",
+                c.pair.0, c.pair.1, c.distance_m, c.t_s, report.min_separation_m
+            );
+        }
+    }
+    for problem in report.key_problems() {
+        eprintln!("error: refused: {problem}");
+    }
+    if let Some(problem) = &report.rate_problem {
+        eprintln!("error: refused: {problem}");
+    }
+    if !report.gain_violations().is_empty() {
+        eprintln!(
+            "error: refused: sliding gain components {:?} do not exceed the eq. 35 bound",
+            report.gain_violations().iter().map(|&j| COMPONENTS[j]).collect::<Vec<_>>()
+        );
+    }
+}

@@ -1,0 +1,260 @@
+//! `formation fly`: a mission flown over MAVLink, against the built-in SITL (`--sitl`) or
+//! the vehicles' own sockets; the options checked before any network step, the flight's
+//! figures printed after, and its outcome as the exit status (`cli::Command::Fly` lists them).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use formation::mission::Mission;
+
+use super::endpoints::{vehicle_endpoints, LocalPorts};
+use super::{load, parse_faults, print_summary, runtime, shutdown, trace_rate};
+use crate::{cli, out_dir};
+
+/// `fly MISSION [options]`.
+pub fn run(args: cli::FlyArgs) -> Result<ExitCode> {
+    let mut mission = load(&args.mission)?;
+    if let Some(autopilot) = args.autopilot {
+        mission.set_autopilot(autopilot);
+    }
+    let (report, no_report, out) = match fly(args, mission) {
+        Err(error) if error.is::<Refused>() => {
+            eprintln!("error: {error}");
+            return Ok(ExitCode::from(2));
+        }
+        flown => flown?,
+    };
+    if out.created && report.links.vehicles.iter().all(|v| v.counters.frames_in == 0) {
+        // No vehicle was ever heard: the directory holds empty files only.
+        if let Err(e) = std::fs::remove_dir_all(&out.path) {
+            tracing::warn!("removing {}, where nothing was recorded: {e}", out.path.display());
+        }
+    }
+    print_flight(&report, no_report);
+    Ok(ExitCode::from(report.exit_code()))
+}
+
+/// A flight refused before arming anything, with `fly`'s exit status 2 (as the preflight's).
+#[derive(Debug)]
+struct Refused(String);
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "refused before arming anything: {}", self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
+
+/// The flight of `fly`, once its options pass, into the output directory it then prepares;
+/// whether to draw no report, and that directory.
+fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyReport, bool, out_dir::OutDir)> {
+    use formation::daemon;
+    let mut options = fly_options(&args, &mission);
+    options.gcs = gcs_targets(&args, &mission)?;
+    if args.lockstep && !args.sitl {
+        tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
+    }
+    options.trace_rate_hz = trace_rate(args.trace.trace_rate_hz, options.rate_hz, "the guidance rate")?;
+    let script = parse_faults(&args.faults)?;
+    if !args.sitl && !script.is_empty() {
+        bail!("--fault needs --sitl: faults are injected by the built-in SITL");
+    }
+    let link_faults = args.link.faults();
+    link_faults.validate()?;
+    if !args.sitl && !link_faults.is_perfect() {
+        bail!("--loss, --latency-ms, --jitter-ms, --duplicate and --reorder need --sitl: the built-in SITL's links carry them");
+    }
+    let local = local_ports(&args)?;
+    let rate = formation::check::rate_problem(&mission, options.guidance, Some(options.rate_hz), options.lockstep);
+    if let Some(problem) = rate {
+        // What the preflight would refuse after discovery and its link check, said at once.
+        return Err(Refused(problem).into());
+    }
+    let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
+    options.out_dir = out.path.clone();
+    announce_signing(&mission);
+    let flown = runtime().and_then(|rt| {
+        rt.block_on(async {
+            let (world, endpoints) = if args.sitl {
+                let sitl = formation::sitl_cmd::SitlOptions {
+                    lockstep: args.lockstep,
+                    disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+                    link_faults,
+                    script,
+                    firmware: formation::sitl_cmd::firmware_for(&mission),
+                    px4_params: sitl_px4_params(&mission, &args.px4_params),
+                    ..formation::sitl_cmd::SitlOptions::ephemeral()
+                };
+                let (world, endpoints) = formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {})
+                    .context("starting the built-in SITL")?;
+                options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
+                options.actuators_label = Some(mission.simulation.actuators.to_string());
+                (Some(world), (endpoints, Vec::new()))
+            } else {
+                (None, vehicle_endpoints(&mission, &local)?)
+            };
+            let (endpoints, _serial_bridges) = endpoints;
+            let report = daemon::run(mission, endpoints, options, shutdown::signal()).await?;
+            if let Some(world) = world {
+                world.shutdown();
+                let _ = world.join().await;
+            }
+            anyhow::Ok(report)
+        })
+    });
+    match flown {
+        Ok(report) => Ok((report, args.no_report, out)),
+        Err(error) => {
+            out_dir::remove_if_empty(&out);
+            Err(error)
+        }
+    }
+}
+
+/// The daemon's options from `fly`'s command line (rate, pacing, loop).
+fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::FlyOptions {
+    // The output directory is set once it is prepared, after the options pass.
+    let mut options = formation::daemon::FlyOptions::new(mission, PathBuf::new());
+    if let Some(rate) = args.rate_hz {
+        options.rate_hz = rate;
+    }
+    options.lockstep = args.lockstep;
+    options.spin = std::time::Duration::from_micros(args.spin_us);
+    options.align_to_telemetry = !args.no_align;
+    options.busy_poll = args.busy_poll;
+    options.cpu_latency_us = args.cpu_latency.us;
+    options.rt_priority = args.rt_priority;
+    options.guidance = args.guidance.unwrap_or(options.guidance);
+    options.trace_format = args.trace.trace_format.unwrap_or_default();
+    options.gcs_rate_hz = args.gcs_rate_hz;
+    options
+}
+
+/// The ground stations of `--gcs` after the mission's `fly.gcs`, resolved.
+fn gcs_targets(args: &cli::FlyArgs, mission: &Mission) -> Result<Vec<std::net::SocketAddr>> {
+    let mut targets = mission.fly.gcs.clone();
+    for text in &args.gcs {
+        targets.push(formation::link::address::gcs(text).with_context(|| format!("--gcs {text}"))?);
+    }
+    if !(args.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&args.gcs_rate_hz)) {
+        bail!("--gcs-rate-hz {}: expected a rate from 0.1 to 1000 Hz", args.gcs_rate_hz);
+    }
+    Ok(targets)
+}
+
+fn local_ports(args: &cli::FlyArgs) -> Result<LocalPorts> {
+    if args.sitl && (args.listen.listen.is_some() || args.listen.port_base.is_some()) {
+        bail!("--listen and --port-base are for vehicles outside this process: --sitl binds ephemeral loopback ports");
+    }
+    LocalPorts::from_args(&args.listen)
+}
+
+/// What a flight prints: the summary, the loop's and each link's figures, the report drawn
+/// (unless `no_report` or nothing was flown), the output directory, and the outcome (on
+/// stderr when it is a failure).
+fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
+    if let Some(summary) = &report.summary {
+        print_summary(summary);
+    }
+    let links = &report.links;
+    if links.ticks == 0 {
+        // Nothing was flown: no loop and link figures to show.
+        print_end(report);
+        return;
+    }
+    println!(
+        "loop ({}, {} Hz): tick lateness p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; compute+send p99 {:.0} µs; telemetry→setpoint p50 {:.0} µs, p99 {:.0} µs; {} ticks, {} missed",
+        links.pacing,
+        links.rate_hz,
+        links.tick_lateness_us.p50_us,
+        links.tick_lateness_us.p99_us,
+        links.tick_lateness_us.max_us,
+        links.tick_compute_us.p99_us,
+        links.telemetry_to_setpoint_us.p50_us,
+        links.telemetry_to_setpoint_us.p99_us,
+        links.ticks,
+        links.missed_ticks
+    );
+    for v in &links.vehicles {
+        println!(
+            "vehicle {}: {} frames in, loss {:.3}%, TIMESYNC round trip {}, {}",
+            v.vehicle,
+            v.counters.frames_in,
+            v.loss_fraction * 100.0,
+            v.counters.timesync.mean_rtt_us.map_or("-".to_owned(), |r| format!("{r:.0} µs mean")),
+            signing_line(&v.counters.signing)
+        );
+    }
+    if report.summary.is_some() && !no_report {
+        match formation::report::write_report(&report.out_dir, &formation::report::ReportOptions::default()) {
+            Ok(written) => println!("report: {} files", written.len()),
+            Err(e) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
+        }
+    }
+    print_end(report);
+}
+
+/// Whether a link was signed, in words: `signed (6785 frames in verified, 7012 out signed, 0
+/// dropped)` or `unsigned`.
+fn signing_line(signing: &formation::link::signing::SigningCounters) -> String {
+    if signing.signed_out == 0 && signing.signed_in == 0 && signing.dropped.total() == 0 {
+        return "unsigned".to_owned();
+    }
+    format!(
+        "signed ({} frames in verified, {} out signed, {} dropped by signing)",
+        signing.signed_in,
+        signing.signed_out,
+        signing.dropped.total()
+    )
+}
+
+/// The PX4 parameters `fly --sitl` boots the SITL's vehicles with: as PX4, docs/PX4.md's
+/// checklist's (said once), then the operator's `--px4-param`s, which override them.
+fn sitl_px4_params(mission: &Mission, operator: &[String]) -> Vec<String> {
+    let px4 = formation::sitl_cmd::firmware_for(mission) == formation_sitl::px4::Firmware::Px4;
+    let checklist: &[&str] = if px4 { &formation::daemon::handshake::PX4_CHECKLIST_PARAMS } else { &[] };
+    if px4 {
+        let set: Vec<String> = checklist.iter().map(|p| p.replace('=', " = ")).collect();
+        let then =
+            if operator.is_empty() { String::new() } else { format!(", then --px4-param {}", operator.join(" ")) };
+        println!("built-in SITL as PX4: {} as docs/PX4.md's checklist sets it{then}", set.join(", "));
+    }
+    checklist.iter().map(|p| (*p).to_owned()).chain(operator.iter().cloned()).collect()
+}
+
+/// Which links of `mission` are signed, said before the flight starts.
+fn announce_signing(mission: &Mission) {
+    let signed: Vec<String> = mission
+        .vehicles
+        .iter()
+        .zip(&mission.signing.key_files)
+        .filter(|(_, file)| file.is_some())
+        .map(|(v, _)| v.id.to_string())
+        .collect();
+    if signed.is_empty() {
+        println!("MAVLink 2 signing: off (the mission names no key file); every link unsigned");
+    } else {
+        println!(
+            "MAVLink 2 signing: on for vehicles {} of {}; unsigned frames {}",
+            signed.join(", "),
+            mission.vehicles.len(),
+            if mission.signing.require { "dropped (signing.require)" } else { "accepted and counted" }
+        );
+    }
+}
+
+/// Where the flight's files are, and how it ended.
+fn print_end(report: &formation::daemon::FlyReport) {
+    if report.out_dir.exists() {
+        println!("wrote {}", report.out_dir.display());
+    } else {
+        println!("no vehicle was heard: nothing recorded, {} not kept", report.out_dir.display());
+    }
+    match report.exit_code() {
+        0 => println!("{}", report.outcome),
+        6 => eprintln!("error: {}, but its recording is incomplete: {}", report.outcome, report.recording.join("; ")),
+        _ => eprintln!("error: {}", report.outcome),
+    }
+}

@@ -1,0 +1,97 @@
+//! The binary's glue, one module per command: each reads its arguments, calls the library,
+//! prints what the operator reads and returns the exit status. What several commands share
+//! (loading a mission, the async runtime, `--fault`, `--trace-rate-hz`, the summary table)
+//! is here; the one way of catching Ctrl-C and SIGTERM is [`shutdown`].
+
+pub mod check;
+mod endpoints;
+pub mod fly;
+pub mod keygen;
+pub mod provision;
+pub mod report;
+mod shutdown;
+pub mod simulate;
+pub mod sitl;
+pub mod study;
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use formation::mission::Mission;
+use formation::summary::Summary;
+
+/// The mission at `path`, validated; an error names the file and the bad value.
+fn load(path: &Path) -> Result<Mission> {
+    Ok(Mission::load(path)?)
+}
+
+/// The runtime of the commands that talk MAVLink (`fly`, `sitl`, `provision`), with the
+/// daemon's count of network threads.
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(formation::daemon::NETWORK_WORKER_THREADS)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// `--fault`s, each read as `sitl_cmd::parse_fault` reads it, the bad one named.
+fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::ScriptedFault>> {
+    faults.iter().map(|f| formation::sitl_cmd::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
+}
+
+/// `--trace-rate-hz`: `None`, or a rate in (0, `step_rate_hz`].
+fn trace_rate(rate_hz: Option<f64>, step_rate_hz: f64, step_rate: &str) -> Result<Option<f64>> {
+    match rate_hz {
+        Some(rate) if !(rate.is_finite() && rate > 0.0 && rate <= step_rate_hz * (1.0 + 1e-9)) => {
+            bail!("--trace-rate-hz {rate}: expected a rate > 0 Hz and at most {step_rate} ({step_rate_hz} Hz)")
+        }
+        other => Ok(other),
+    }
+}
+
+/// The summary of `simulate` and of a flight: the shape error, the separation and one table
+/// row per vehicle.
+fn print_summary(summary: &Summary) {
+    let s = &summary.settings;
+    println!("mission {}: {}", summary.mission, s.label());
+    println!(
+        "shape error (t ≥ {} s): max {:.3} mm, rms {:.3} mm",
+        summary.t2_s,
+        summary.shape_error_max_m.unwrap_or(f64::NAN) * 1e3,
+        summary.shape_error_rms_m.unwrap_or(f64::NAN) * 1e3
+    );
+    if let Some(m) = &summary.min_separation_m {
+        println!("min separation: {:.3} m between {} and {} at t = {:.3} s", m.value_m, m.pair[0], m.pair[1], m.t_s);
+    }
+    println!(
+        "{:>7} {:>14} {:>14} {:>14} {:>14} {:>28} {:>10}",
+        "vehicle", "pos rms [mm]", "pos max [mm]", "att rms [deg]", "att max [deg]", "final position [m]", "rotor sat"
+    );
+    for (k, id) in summary.vehicle_ids.iter().enumerate() {
+        let f = summary.final_position_m.get(k).copied().unwrap_or([f64::NAN; 3]);
+        let sat = summary
+            .rotor_saturation_fraction
+            .as_ref()
+            .and_then(|v| v.get(k))
+            .map(|x| format!("{:.2}%", x * 100.0))
+            .unwrap_or_else(|| "-".to_owned());
+        println!(
+            "{:>7} {:>14.4} {:>14.4} {:>14.4} {:>14.4} {:>28} {:>10}",
+            id,
+            summary.position_error_rms_m.get(k).copied().unwrap_or(f64::NAN) * 1e3,
+            summary.position_error_max_m.get(k).copied().unwrap_or(f64::NAN) * 1e3,
+            summary.attitude_error_rms_deg.get(k).copied().unwrap_or(f64::NAN),
+            summary.attitude_error_max_deg.get(k).copied().unwrap_or(f64::NAN),
+            format!("({:.4}, {:.4}, {:.4})", f[0], f[1], f[2]),
+            sat
+        );
+    }
+    if let Some(clamps) = summary.thrust_body_clamps {
+        let worst = summary.attitude_error_max_deg.iter().copied().fold(f64::NAN, f64::max);
+        println!(
+            "PX4 route: thrust_body clamped {clamps} times; attitude error max {worst:.2}° (PX4's attitude loop, \
+             not the law's; docs/PX4.md)"
+        );
+    }
+}

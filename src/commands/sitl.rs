@@ -1,0 +1,79 @@
+//! `formation sitl`: the mission's vehicles as MAVLink autopilots until `--duration` of
+//! simulated time or Ctrl-C/SIGTERM; each vehicle's port printed first (scripts read them),
+//! the run's figures at the end.
+
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use formation::mission::Mission;
+use formation_sitl::world::WorldConfig;
+
+use super::{load, parse_faults, runtime, shutdown};
+use crate::cli;
+
+/// `sitl MISSION [options]`: 0 once the world has stopped.
+pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
+    let mut mission = load(&args.mission)?;
+    if let Some(autopilot) = args.autopilot {
+        mission.set_autopilot(autopilot);
+    }
+    let config = world_config(&args, &mission)?;
+    // Held while the SITL runs; lockstep too, where every simulated step waits on wake-ups.
+    let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency.us);
+    let rt = runtime()?;
+    rt.block_on(async {
+        let world = formation_sitl::world::start(config).await.context("starting the SITL")?;
+        for (spec, address) in mission.vehicles.iter().zip(&world.addresses) {
+            // One line per vehicle, machine-readable: tests and scripts read the ports here.
+            println!("vehicle {} listening on {address}", spec.id);
+        }
+        use std::io::Write;
+        std::io::stdout().flush()?;
+        tokio::select! {
+            () = shutdown::signal() => { world.shutdown(); }
+            () = async {
+                while !world.finished() {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            } => {}
+        }
+        let stats = world.join().await?;
+        println!("simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
+        for line in formation::sitl_cmd::stats_lines(&stats) {
+            println!("{line}");
+        }
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The world of `mission` as `sitl`'s options set it up.
+fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> {
+    let link_faults = args.link.faults();
+    link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let options = formation::sitl_cmd::SitlOptions {
+        bind: args.bind,
+        port_base: args.port_base,
+        peer: if args.peer_port_base == 0 { None } else { Some((args.peer, args.peer_port_base)) },
+        lockstep: args.lockstep,
+        disturbance: args.disturbance == cli::DisturbanceArg::Mission,
+        link_faults,
+        script: parse_faults(&args.faults)?,
+        signing_key: args.signing_key.clone(),
+        firmware: formation::sitl_cmd::firmware_for(mission),
+        px4_params: args.px4_params.clone(),
+    };
+    let mut config = formation::sitl_cmd::world_config(mission, &options, None)?;
+    if let Some(rate) = args.telemetry_hz {
+        config.telemetry.odometry_hz = rate;
+        config.telemetry.local_position_ned_hz = rate;
+        config.telemetry.attitude_quaternion_hz = rate;
+    }
+    if let Some(duration) = args.duration {
+        if !(duration.is_finite() && duration > 0.0) {
+            bail!("--duration {duration}: expected a number of seconds > 0");
+        }
+        config.duration_s = Some(duration);
+    }
+    Ok(config)
+}
