@@ -35,7 +35,7 @@ use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
 use crate::flight_control::PdGains;
 use crate::geodesy::GeodeticOrigin;
-use crate::parameters::Parameters;
+use crate::firmware_parameters::Parameters;
 use crate::plant::RigidBodyState;
 use crate::telemetry::{Due, Stream, TelemetryConfig, TelemetrySchedule};
 use crate::vehicle::VehicleModel;

@@ -37,6 +37,7 @@ pub mod autopilot;
 pub mod codec;
 pub mod endpoint;
 pub mod faults;
+pub mod firmware_parameters;
 pub mod onboard;
 pub mod parameters;
 pub mod px4;

@@ -1,6 +1,9 @@
-//! The vehicle's onboard parameters as MAVLink's parameter protocol sees them (pure): the
-//! table (id, type, unit, when it may be set), the values (the vehicle's own, from its
-//! [`VehicleModel`] and [`AutopilotConfig`]), PX4's wire encoding, and the rules of PARAM_SET.
+//! The vehicle's onboard parameters as MAVLink's parameter protocol sees them (pure): what
+//! every firmware's table shares (a value and its wire encoding, ids, the refusals and
+//! effects of PARAM_SET), and this project's firmware's own table (id, type, unit, when it
+//! may be set) with its values ([`FormationParameters`], from the vehicle's [`VehicleModel`]).
+//! PX4's table is [`crate::px4::params`]; the vehicle holds one of the two
+//! ([`crate::firmware_parameters`]).
 //!
 //! Wire encoding as PX4's `mavlink_parameters.cpp` does it ("byte-wise",
 //! `MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE`): a REAL32 travels as its float, an INT32
@@ -9,10 +12,7 @@
 
 use mavlink::dialects::common::MavParamType;
 
-use crate::autopilot::AutopilotConfig;
 use crate::flight_control::PdGains;
-use crate::px4::params::Px4Parameters;
-use crate::px4::Firmware;
 use crate::vehicle::VehicleModel;
 
 /// Length of a parameter id on the wire.
@@ -253,9 +253,9 @@ pub enum Effect {
     FilterPeriod(i32),
 }
 
-/// The parameter values of one vehicle.
+/// The values of this project's firmware's parameters (the `FMT_*` table) of one vehicle.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Parameters {
+pub struct FormationParameters {
     gains: PdGains,
     mass_kg: f64,
     inertia_diag_kgm2: [f64; 3],
@@ -263,28 +263,22 @@ pub struct Parameters {
     rotor_min_thrust_n: f64,
     rotor_max_thrust_n: f64,
     offboard_loss_timeout_s: f64,
-    /// A PX4 vehicle's table instead of this one ([`crate::px4::params`]).
-    px4: Option<Px4Parameters>,
 }
 
-impl Parameters {
-    /// The values of a vehicle: its model's airframe and PD gains, its autopilot's timeout;
-    /// PX4's table instead for [`Firmware::Px4`].
-    pub fn new(model: &VehicleModel, autopilot: &AutopilotConfig) -> Self {
+impl FormationParameters {
+    /// The values of a vehicle: its model's airframe and PD gains, and this offboard-loss
+    /// timeout, s.
+    pub fn new(model: &VehicleModel, offboard_loss_timeout_s: f64) -> Self {
         let airframe = &model.airframe;
         let inertia = &model.mass.inertia_kgm2;
-        let px4 = (autopilot.firmware == Firmware::Px4).then(|| {
-            Px4Parameters::new(model, &crate::px4::control::Px4Gains::default(), autopilot.offboard_loss_timeout_s)
-        });
         Self {
-            px4,
             gains: model.gains,
             mass_kg: model.mass.mass_kg,
             inertia_diag_kgm2: [inertia[(0, 0)], inertia[(1, 1)], inertia[(2, 2)]],
             rotor_time_constant_s: airframe.rotor_time_constant_s,
             rotor_min_thrust_n: airframe.rotor_min_thrust_n,
             rotor_max_thrust_n: airframe.rotor_max_thrust_n,
-            offboard_loss_timeout_s: autopilot.offboard_loss_timeout_s,
+            offboard_loss_timeout_s,
         }
     }
 
@@ -293,38 +287,8 @@ impl Parameters {
         &self.gains
     }
 
-    /// Number of parameters (PARAM_VALUE's `param_count`).
-    pub fn count(&self) -> usize {
-        if self.px4.is_some() {
-            crate::px4::params::COUNT
-        } else {
-            COUNT
-        }
-    }
-
-    /// The id of parameter `index`.
-    pub fn id(&self, index: usize) -> Option<&'static str> {
-        if self.px4.is_some() {
-            crate::px4::params::id(index)
-        } else {
-            id(index)
-        }
-    }
-
-    /// The index of the parameter a received id names.
-    pub fn index_of(&self, raw: &[u8; PARAM_ID_LEN]) -> Option<usize> {
-        if self.px4.is_some() {
-            crate::px4::params::index_of(raw)
-        } else {
-            index_of(raw)
-        }
-    }
-
     /// The value of parameter `index` (an f64 rounded to the nearest f32).
     pub fn value(&self, index: usize) -> Option<Value> {
-        if let Some(px4) = &self.px4 {
-            return px4.value(index);
-        }
         let slot = TABLE.get(index)?.slot;
         let real = |x: f64| Some(Value::Real32(x as f32));
         match slot {
@@ -351,27 +315,9 @@ impl Parameters {
         }
     }
 
-    /// The index and value of a parameter set by name with its value as text (PX4's `param set
-    /// NAME VALUE`): `text` is read as the parameter's type.
-    pub fn startup_value(&self, id: &str, text: &str) -> Result<(usize, Value), Refusal> {
-        let index = Some(id)
-            .filter(|id| id.len() <= PARAM_ID_LEN)
-            .and_then(|id| self.index_of(&encode_id(id)))
-            .ok_or_else(|| Refusal::Unknown { id: id.to_owned() })?;
-        let value = match self.value(index) {
-            Some(Value::Int32(_)) => text.trim().parse().ok().map(Value::Int32),
-            _ => text.trim().parse().ok().map(Value::Real32),
-        };
-        let value = value.ok_or_else(|| Refusal::Unparsable { id: id.to_owned(), text: text.to_owned() })?;
-        Ok((index, value))
-    }
-
     /// PARAM_SET of parameter `index` to `value`, `armed` being the vehicle's state now. On
     /// a refusal nothing changes. `index` must come from [`index_of`].
     pub fn set(&mut self, index: usize, value: Value, armed: bool) -> Result<Effect, Refusal> {
-        if let Some(px4) = &mut self.px4 {
-            return px4.set(index, value);
-        }
         let Some(definition) = TABLE.get(index) else {
             return Err(Refusal::Unknown { id: format!("#{index}") });
         };
@@ -400,21 +346,6 @@ impl Parameters {
             _ => Err(Refusal::ReadOnly { id, reason: slot.read_only_reason() }),
         }
     }
-
-    /// A type check for PARAM_SET before [`Parameters::set`]: the received pair must carry
-    /// the parameter's own type.
-    pub fn decode_set(&self, index: usize, value: f32, kind: MavParamType) -> Result<Value, Refusal> {
-        let id = self.id(index).unwrap_or("?");
-        let expected = match self.value(index) {
-            Some(v) => v.type_name(),
-            None => return Err(Refusal::Unknown { id: id.into() }),
-        };
-        match Value::from_wire(value, kind) {
-            Some(v) if v.type_name() == expected => Ok(v),
-            Some(v) => Err(Refusal::TypeMismatch { id, sent: v.type_name().into(), expected }),
-            None => Err(Refusal::TypeMismatch { id, sent: format!("type {}", kind as u8), expected }),
-        }
-    }
 }
 
 #[cfg(test)]
@@ -422,8 +353,8 @@ mod tests {
     use super::*;
     use crate::vehicle::ActuatorModel;
 
-    fn parameters() -> Parameters {
-        Parameters::new(&VehicleModel::reference(ActuatorModel::Rotors), &AutopilotConfig::default())
+    fn parameters() -> FormationParameters {
+        FormationParameters::new(&VehicleModel::reference(ActuatorModel::Rotors), 1.0)
     }
 
     #[test]
@@ -497,17 +428,5 @@ mod tests {
             assert!(p.set(timeout, Value::Real32(bad), false).is_err(), "{bad}");
         }
         assert_eq!(p.set(timeout, Value::Real32(60.0), false), Ok(Effect::OffboardLossTimeout(60.0)));
-    }
-
-    #[test]
-    fn a_set_must_carry_the_parameters_type() {
-        let p = parameters();
-        let k1x = index_of(&encode_id("FMT_K1_X")).unwrap();
-        assert_eq!(p.decode_set(k1x, 2.0, MavParamType::MAV_PARAM_TYPE_REAL32), Ok(Value::Real32(2.0)));
-        let refusal = p.decode_set(k1x, 2.0, MavParamType::MAV_PARAM_TYPE_INT32).unwrap_err();
-        assert_eq!(refusal.to_string(), "FMT_K1_X: sent as INT32, it is REAL32");
-        assert!(p.decode_set(k1x, 2.0, MavParamType::MAV_PARAM_TYPE_UINT8).is_err());
-        let proto = index_of(&encode_id("FMT_PROTO")).unwrap();
-        assert_eq!(p.decode_set(proto, f32::from_bits(1), MavParamType::MAV_PARAM_TYPE_INT32), Ok(Value::Int32(1)));
     }
 }

@@ -250,7 +250,7 @@ fn validate_px4_params(config: &WorldConfig) -> Result<(), SitlError> {
         return Ok(());
     };
     let autopilot = crate::autopilot::AutopilotConfig { firmware: config.firmware, ..Default::default() };
-    let mut table = crate::parameters::Parameters::new(&vehicle.model, &autopilot);
+    let mut table = crate::firmware_parameters::Parameters::new(&vehicle.model, &autopilot);
     for (id, value) in &config.px4_params {
         let refused = |reason: String| SitlError::Px4Param { id: id.clone(), value: value.clone(), reason };
         if config.firmware != Firmware::Px4 {
