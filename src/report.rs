@@ -8,7 +8,9 @@
 //! system font, Python or external program is needed.
 //!
 //! # Layout
-//! - `trace.rs`: fast CSV reading by header name; Euler 1-2-3, attitude error, resampling.
+//! - `trace.rs`: fast CSV reading by header name of the columns the report draws, picked
+//!   from the writers' table ([`crate::record::COLUMNS`]); Euler 1-2-3, attitude error,
+//!   resampling.
 //! - `parquet.rs`: Parquet reading into the same columns.
 //! - `run.rs`: one run directory read, with the derived series (distances, errors).
 //! - `decimate.rs`: [`decimate_min_max`], the envelope-keeping decimation of time series.

@@ -127,11 +127,13 @@ fn read_file(path: &Path, file: File, trace: &mut TraceBuilder) -> Result<Option
         .and_then(|kv| kv.value.clone());
     let names: Vec<String> = file_metadata.schema_descr().columns().iter().map(|c| c.name().to_owned()).collect();
     let mut leaves = Vec::new();
-    for (name, optional) in COLUMNS {
-        match names.iter().position(|n| n == name) {
+    for column in COLUMNS {
+        match names.iter().position(|n| n == column.name) {
             Some(leaf) => leaves.push(leaf),
-            None if optional => {}
-            None => return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: name.to_string() }),
+            None if column.simulate_only => {}
+            None => {
+                return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: column.name.to_string() })
+            }
         }
     }
     let mask = ProjectionMask::leaves(file_metadata.schema_descr(), leaves);
@@ -179,7 +181,8 @@ fn add_batch(path: &Path, trace: &mut TraceBuilder, batch: &RecordBatch, first_r
         message,
     };
     let mut columns: Vec<Option<Vec<f64>>> = Vec::with_capacity(SLOTS);
-    for (name, _) in COLUMNS {
+    for column in COLUMNS {
+        let name = column.name;
         columns.push(match batch.column_by_name(name) {
             Some(array) => Some(
                 as_f64(array)
@@ -193,7 +196,7 @@ fn add_batch(path: &Path, trace: &mut TraceBuilder, batch: &RecordBatch, first_r
         if !(1.0..=255.0).contains(&vehicle) || vehicle.fract() != 0.0 {
             return Err(row_error(
                 row,
-                COLUMNS[SLOT_VEHICLE].0,
+                COLUMNS[SLOT_VEHICLE].name,
                 format!("`{vehicle}` is not a vehicle number (an integer from 1 to 255)"),
             ));
         }

@@ -13,6 +13,15 @@ use super::ReportError;
 use crate::record::{TraceFormat, TRACE_FILES};
 use crate::summary::{RecordedOutcome, Summary};
 
+/// Reads the trace `path`: Parquet when its name ends in `.parquet`, CSV otherwise.
+fn read_trace(path: &Path) -> Result<Trace, ReportError> {
+    if path.extension().is_some_and(|e| e == "parquet") {
+        super::parquet::read(path)
+    } else {
+        Trace::read_csv(path)
+    }
+}
+
 /// `dir/outcome.json`, `None` where there is none.
 fn read_outcome(dir: &Path) -> Result<Option<RecordedOutcome>, ReportError> {
     let path = dir.join("outcome.json");
@@ -77,7 +86,7 @@ impl Run {
         let summary: Summary = serde_json::from_str(&text)
             .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
         let trace_path = trace_path(dir, &summary)?;
-        let trace = Trace::read(&trace_path)?;
+        let trace = read_trace(&trace_path)?;
         match &trace.run_id {
             Some(trace_run) if !summary.run_id.is_empty() && *trace_run != summary.run_id => {
                 return Err(ReportError::RunMismatch {

@@ -1,5 +1,6 @@
 //! Reading a trace into per-vehicle columns, fast and with precise errors: `trace.csv` here,
-//! `trace.parquet` in `parquet.rs`, both through [`TraceBuilder`].
+//! `trace.parquet` in `parquet.rs`, both through [`TraceBuilder`] and both for the columns of
+//! [`COLUMNS`], which are the writers' own ([`record::COLUMNS`]).
 //!
 //! Columns are found by header name, so a reordered or extended trace still reads and a
 //! missing one is named. Only the columns the report draws are parsed (a trace of 100 000
@@ -11,49 +12,100 @@
 use std::path::{Path, PathBuf};
 
 use super::ReportError;
+use crate::record::{self, Column};
 
-/// Parsed columns, in slot order: (header name, may be empty or missing).
-pub(super) const COLUMNS: [(&str, bool); 28] = [
-    ("t_s", false),
-    ("vehicle", false),
-    ("x_m", false),
-    ("y_m", false),
-    ("z_m", false),
-    ("qw", false),
-    ("qx", false),
-    ("qy", false),
-    ("qz", false),
-    ("ref_x_m", false),
-    ("ref_y_m", false),
-    ("ref_z_m", false),
-    ("ref_qw", false),
-    ("ref_qx", false),
-    ("ref_qy", false),
-    ("ref_qz", false),
-    ("cmd_x_m", false),
-    ("cmd_y_m", false),
-    ("cmd_z_m", false),
-    ("cmd_p1", false),
-    ("cmd_p2", false),
-    ("cmd_p3", false),
-    ("force_x_n", true),
-    ("force_y_n", true),
-    ("force_z_n", true),
-    ("torque_x_nm", true),
-    ("torque_y_nm", true),
-    ("torque_z_nm", true),
-];
-pub(super) const SLOT_T: usize = 0;
-pub(super) const SLOT_VEHICLE: usize = 1;
-const SLOT_POSITION: usize = 2;
-const SLOT_QUATERNION: usize = 5;
-const SLOT_REF_POSITION: usize = 9;
-const SLOT_REF_QUATERNION: usize = 12;
-const SLOT_CMD_POSITION: usize = 16;
-const SLOT_CMD_MRP: usize = 19;
-const SLOT_FORCE: usize = 22;
-const SLOT_TORQUE: usize = 25;
+/// The trace columns the report draws, in slot order. Each is looked up in
+/// [`record::COLUMNS`], the writers' table, when this compiles: a name the writers do not
+/// write fails the build, and a column `simulate` alone writes (the wrench) may be empty or
+/// missing.
+pub(super) const COLUMNS: [Column; 28] = pick([
+    "t_s",
+    "vehicle",
+    "x_m",
+    "y_m",
+    "z_m",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "ref_x_m",
+    "ref_y_m",
+    "ref_z_m",
+    "ref_qw",
+    "ref_qx",
+    "ref_qy",
+    "ref_qz",
+    "cmd_x_m",
+    "cmd_y_m",
+    "cmd_z_m",
+    "cmd_p1",
+    "cmd_p2",
+    "cmd_p3",
+    "force_x_n",
+    "force_y_n",
+    "force_z_n",
+    "torque_x_nm",
+    "torque_y_nm",
+    "torque_z_nm",
+]);
+pub(super) const SLOT_T: usize = slot("t_s");
+pub(super) const SLOT_VEHICLE: usize = slot("vehicle");
+const SLOT_POSITION: usize = slot("x_m");
+const SLOT_QUATERNION: usize = slot("qw");
+const SLOT_REF_POSITION: usize = slot("ref_x_m");
+const SLOT_REF_QUATERNION: usize = slot("ref_qw");
+const SLOT_CMD_POSITION: usize = slot("cmd_x_m");
+const SLOT_CMD_MRP: usize = slot("cmd_p1");
+const SLOT_FORCE: usize = slot("force_x_n");
+const SLOT_TORQUE: usize = slot("torque_x_nm");
 pub(super) const SLOTS: usize = COLUMNS.len();
+
+/// The [`record::COLUMNS`] entries named by `names`, in that order; fails the build (a panic
+/// in a constant) on a name that is not one.
+const fn pick<const N: usize>(names: [&str; N]) -> [Column; N] {
+    let mut picked = [record::COLUMNS[0]; N];
+    let mut i = 0;
+    while i < N {
+        let mut k = 0;
+        while k < record::COLUMNS.len() && !same(record::COLUMNS[k].name, names[i]) {
+            k += 1;
+        }
+        assert!(k < record::COLUMNS.len(), "the report reads a column the trace writers do not write");
+        picked[i] = record::COLUMNS[k];
+        i += 1;
+    }
+    picked
+}
+
+/// The slot of column `name` in [`COLUMNS`]; fails the build on a column the report does not
+/// read.
+const fn slot(name: &str) -> usize {
+    let mut i = 0;
+    while i < COLUMNS.len() {
+        if same(COLUMNS[i].name, name) {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("not a column the report reads")
+}
+
+/// `a == b`, in a constant.
+const fn same(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
 /// Marks a header field the report does not read.
 const UNUSED: usize = usize::MAX;
 
@@ -148,11 +200,8 @@ pub struct Recovered {
 }
 
 impl Trace {
-    /// Reads `path`: Parquet when its name ends in `.parquet`, CSV otherwise.
-    pub fn read(path: &Path) -> Result<Self, ReportError> {
-        if path.extension().is_some_and(|e| e == "parquet") {
-            return super::parquet::read(path);
-        }
+    /// Reads the CSV trace `path`.
+    pub fn read_csv(path: &Path) -> Result<Self, ReportError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })?;
         Self::parse(path, &text)
@@ -228,7 +277,7 @@ impl Trace {
                         }
                     };
                 } else if cell.is_empty() {
-                    if !COLUMNS[slot].1 {
+                    if !COLUMNS[slot].simulate_only {
                         return Err(csv_error(
                             line_no,
                             names[field],
@@ -261,14 +310,16 @@ impl Trace {
 fn slots_of_fields(path: &Path, names: &[&str]) -> Result<(Vec<usize>, usize), ReportError> {
     let mut slot_of_field = vec![UNUSED; names.len()];
     let mut last_needed_field = 0;
-    for (slot, (name, optional)) in COLUMNS.iter().enumerate() {
-        match names.iter().position(|n| n == name) {
+    for (slot, column) in COLUMNS.iter().enumerate() {
+        match names.iter().position(|n| *n == column.name) {
             Some(field) => {
                 slot_of_field[field] = slot;
                 last_needed_field = last_needed_field.max(field);
             }
-            None if *optional => {}
-            None => return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: (*name).to_string() }),
+            None if column.simulate_only => {}
+            None => {
+                return Err(ReportError::MissingColumn { path: path.to_path_buf(), column: column.name.to_string() })
+            }
         }
     }
     Ok((slot_of_field, last_needed_field))
@@ -302,13 +353,13 @@ impl TraceBuilder {
         let target = &mut self.vehicles[*slot];
         let t_s = row[SLOT_T];
         if !t_s.is_finite() {
-            return Err((COLUMNS[SLOT_T].0, format!("time `{t_s}` is not a finite number of seconds")));
+            return Err((COLUMNS[SLOT_T].name, format!("time `{t_s}` is not a finite number of seconds")));
         }
         // Decimation and resampling need each vehicle's samples in time order.
         if let Some(&previous_s) = target.columns[SLOT_T].last() {
             if t_s < previous_s {
                 return Err((
-                    COLUMNS[SLOT_T].0,
+                    COLUMNS[SLOT_T].name,
                     format!(
                         "time {t_s} s of vehicle {vehicle} is before its previous sample \
                          at {previous_s} s; rows must be in time order"
@@ -427,7 +478,107 @@ pub fn resample(t_src: &[f64], y_src: &[f64], t_dst: &[f64]) -> Vec<f64> {
 
 #[cfg(test)]
 mod tests {
+    use formation_physics::plant::{RigidBodyState, Wrench};
+    use formation_physics::rng::SplitMix64;
+    use nalgebra::{UnitQuaternion, Vector3, Vector6};
+
     use super::*;
+    use crate::guidance::Command;
+    use crate::record::{Storage, TraceFile, TraceFormat, TraceMetadata, TraceRow, TraceSettings, TraceSink};
+    use crate::shaper::Reference;
+
+    fn random_vector(rng: &mut SplitMix64) -> Vector3<f64> {
+        Vector3::new(rng.uniform(-9.0, 9.0), rng.uniform(-9.0, 9.0), rng.uniform(-9.0, 9.0))
+    }
+
+    fn random_attitude(rng: &mut SplitMix64) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_scaled_axis(random_vector(rng) * 0.3)
+    }
+
+    /// `steps` steps of two vehicles in which every column has its own seeded-random value,
+    /// with the wrench and the sliding variable (as `simulate` writes), into `dir` in `format`.
+    fn write_random_trace(dir: &Path, format: TraceFormat, steps: u32) {
+        let mut rng = SplitMix64::new(19);
+        let settings = TraceSettings { format, rate_hz: None, wrench: true };
+        let mut trace = TraceFile::create(dir, &settings, &TraceMetadata::default()).expect("trace created");
+        for step in 0..steps {
+            for vehicle in [1u8, 2] {
+                let state = RigidBodyState {
+                    position_m: random_vector(&mut rng),
+                    velocity_mps: random_vector(&mut rng),
+                    attitude: random_attitude(&mut rng),
+                    angular_velocity_radps: random_vector(&mut rng),
+                };
+                let reference = Reference {
+                    position_m: random_vector(&mut rng),
+                    velocity_mps: random_vector(&mut rng),
+                    acceleration_mps2: random_vector(&mut rng),
+                    attitude: random_attitude(&mut rng),
+                    angular_velocity_radps: random_vector(&mut rng),
+                    angular_acceleration_radps2: random_vector(&mut rng),
+                };
+                let sliding = Vector6::from_fn(|_, _| rng.uniform(-1.0, 1.0));
+                let command = Command {
+                    position_m: random_vector(&mut rng),
+                    attitude_mrp: random_vector(&mut rng) * 0.1,
+                    sliding,
+                };
+                let wrench = Wrench { force_n: random_vector(&mut rng), torque_nm: random_vector(&mut rng) };
+                let row = TraceRow {
+                    t_s: f64::from(step) * 1e-3,
+                    vehicle,
+                    state: &state,
+                    reference: &reference,
+                    command: &command,
+                    wrench: Some(&wrench),
+                    sliding: Some(&sliding),
+                };
+                trace.write(&row).expect("row written");
+            }
+        }
+        trace.close().expect("trace closed");
+    }
+
+    /// The report reads its columns of a trace the writers wrote, in both formats, each with
+    /// the value written: the CSV's cells exactly, the Parquet file's as its column's storage
+    /// holds them. The writers' header is [`record::COLUMNS`].
+    #[test]
+    fn every_column_read_is_a_column_written_with_its_values() {
+        let dir = std::env::temp_dir().join(format!("formation-trace-columns-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (csv_dir, parquet_dir) = (dir.join("csv"), dir.join("parquet"));
+        for (sub, format) in [(&csv_dir, TraceFormat::Csv), (&parquet_dir, TraceFormat::Parquet)] {
+            std::fs::create_dir_all(sub).expect("scratch dir");
+            write_random_trace(sub, format, 4);
+        }
+        let text = std::fs::read_to_string(csv_dir.join("trace.csv")).expect("csv written");
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let written: Vec<&str> = record::COLUMNS.iter().map(|c| c.name).collect();
+        assert_eq!(header, written, "the CSV writer's header is the column table");
+        let cells: Vec<Vec<f64>> =
+            lines.map(|l| l.split(',').map(|c| c.parse().expect("a number")).collect()).collect();
+        assert_eq!(cells.len(), 8);
+
+        let csv = Trace::read_csv(&csv_dir.join("trace.csv")).expect("csv reads");
+        let parquet = super::super::parquet::read(&parquet_dir.join("trace.parquet")).expect("parquet reads");
+        for (slot, column) in COLUMNS.iter().enumerate().filter(|&(slot, _)| slot != SLOT_VEHICLE) {
+            let field = header.iter().position(|n| *n == column.name).expect("a written column");
+            for (k, vehicle) in [1u8, 2].into_iter().enumerate() {
+                let expected: Vec<f64> = cells.iter().skip(k).step_by(2).map(|row| row[field]).collect();
+                assert!(expected.iter().all(|x| x.is_finite()), "{} written", column.name);
+                let stored: Vec<f64> = match column.storage {
+                    Storage::F32 => expected.iter().map(|&x| f64::from(x as f32)).collect(),
+                    Storage::F64 | Storage::U8 => expected.clone(),
+                };
+                let index = csv.index_of(vehicle).expect("vehicle read");
+                assert_eq!(csv.vehicles[index].columns[slot], expected, "CSV {}", column.name);
+                let index = parquet.index_of(vehicle).expect("vehicle read");
+                assert_eq!(parquet.vehicles[index].columns[slot], stored, "Parquet {}", column.name);
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     const HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
 
