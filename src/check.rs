@@ -63,13 +63,22 @@ impl CheckReport {
     }
 }
 
-/// Checks `mission`; `min_separation_m` overrides the mission's limit when given.
-pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
+/// A minimum separation that is no distance: not finite, or below 0.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("--min-separation-m {0}: expected a finite distance ≥ 0")]
+pub struct MinSeparationError(pub f64);
+
+/// Checks `mission`; `min_separation_m` overrides the mission's limit when given (refused
+/// unless a finite distance ≥ 0).
+pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckReport, MinSeparationError> {
+    if let Some(limit) = min_separation_m.filter(|m| !(m.is_finite() && *m >= 0.0)) {
+        return Err(MinSeparationError(limit));
+    }
     let starts = expected_starts(&mission.vehicles);
     let references = formation_references(&mission.formation, &mission.vehicles, &starts);
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     let guidance = &mission.guidance;
-    CheckReport {
+    Ok(CheckReport {
         gain: guidance.gains.sliding,
         gain_source: guidance.gain_source.clone(),
         minimum_gain: minimum_gain(
@@ -87,7 +96,7 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> CheckReport {
         min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
         rate_problem: rate_problem(mission, mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc), None, false),
         key_files: key_files(mission),
-    }
+    })
 }
 
 /// Why `law` at `rate_hz` (`None`: the mission's `guidance.rate_hz`) would be refused by
@@ -120,6 +129,18 @@ fn key_files(mission: &Mission) -> Vec<(std::path::PathBuf, Option<String>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_minimum_separation_that_is_no_distance_is_refused_and_zero_is_taken() {
+        let mission =
+            Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml"))).unwrap();
+        for bad in [-0.5, f64::NAN, f64::INFINITY] {
+            let refused = check(&mission, Some(bad)).unwrap_err().to_string();
+            assert_eq!(refused, format!("--min-separation-m {bad}: expected a finite distance ≥ 0"));
+        }
+        assert_eq!(check(&mission, Some(0.0)).unwrap().min_separation_m, 0.0);
+        assert_eq!(check(&mission, None).unwrap().min_separation_m, mission.safety.min_separation_m);
+    }
 
     #[test]
     fn a_slow_rate_is_refused_in_real_time_with_the_preflight_on_only() {

@@ -27,6 +27,23 @@ const RESEND: Duration = Duration::from_millis(500);
 /// How often the link is looked at while waiting.
 const POLL: Duration = Duration::from_millis(10);
 
+/// The timeouts taken for each step of one vehicle (its heartbeat, then its first signed
+/// frame), s.
+pub const TIMEOUT_RANGE_S: std::ops::RangeInclusive<f64> = 0.1..=3600.0;
+
+/// A timeout outside [`TIMEOUT_RANGE_S`], or not a number.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("--timeout {0}: expected a number of seconds from 0.1 to 3600")]
+pub struct TimeoutError(pub f64);
+
+/// The wait of each step, from `seconds` in [`TIMEOUT_RANGE_S`].
+pub fn timeout(seconds: f64) -> Result<Duration, TimeoutError> {
+    if !(seconds.is_finite() && TIMEOUT_RANGE_S.contains(&seconds)) {
+        return Err(TimeoutError(seconds));
+    }
+    Ok(Duration::from_secs_f64(seconds))
+}
+
 /// What provisioning did to one vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Provisioned {
@@ -196,5 +213,22 @@ async fn wait(timeout: Duration, done: impl Fn() -> bool) -> bool {
             return false;
         }
         tokio::time::sleep(POLL).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_timeout_is_taken_from_0_1_to_3600_s_and_refused_outside() {
+        assert_eq!(timeout(0.1), Ok(Duration::from_millis(100)));
+        assert_eq!(timeout(3600.0), Ok(Duration::from_secs(3600)));
+        for bad in [0.09, 3600.5, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(
+                timeout(bad).unwrap_err().to_string(),
+                format!("--timeout {bad}: expected a number of seconds from 0.1 to 3600")
+            );
+        }
     }
 }

@@ -80,6 +80,34 @@ pub struct TraceSettings {
     pub wrench: bool,
 }
 
+/// A trace rate that is no rate of the run: not a number above 0 Hz, or faster than its steps.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--trace-rate-hz {rate_hz}: expected a rate > 0 Hz and at most {step_rate} ({step_rate_hz} Hz)")]
+pub struct TraceRateError {
+    /// The rate refused, Hz.
+    pub rate_hz: f64,
+    /// The run's step rate, Hz.
+    pub step_rate_hz: f64,
+    /// What that step rate is, in words: `the guidance rate`, `the step rate 1/dt`.
+    pub step_rate: &'static str,
+}
+
+/// Checks a trace rate (`None`: every step) against the run's `step_rate_hz`, named
+/// `step_rate` in the error: above 0 Hz and at most the step rate, within 1e-9 of it so that a
+/// step rate computed as `1/dt` is taken as a trace rate.
+pub fn check_trace_rate(
+    rate_hz: Option<f64>,
+    step_rate_hz: f64,
+    step_rate: &'static str,
+) -> Result<(), TraceRateError> {
+    match rate_hz {
+        Some(rate) if !(rate.is_finite() && rate > 0.0 && rate <= step_rate_hz * (1.0 + 1e-9)) => {
+            Err(TraceRateError { rate_hz: rate, step_rate_hz, step_rate })
+        }
+        _ => Ok(()),
+    }
+}
+
 /// A trace being written into a run directory, decimated to `TraceSettings::rate_hz`; what
 /// was written reaches the disk in readable form at least every [`PART_PERIOD`] (at the
 /// first row of a new time after it, or at a flush).
@@ -493,6 +521,21 @@ fn push_float(line: &mut Vec<u8>, buffer: &mut ryu::Buffer, x: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trace_rate_is_taken_up_to_the_step_rate_and_refused_above_or_at_0() {
+        assert_eq!(check_trace_rate(None, 100.0, "the guidance rate"), Ok(()));
+        assert_eq!(check_trace_rate(Some(100.0), 100.0, "the guidance rate"), Ok(()));
+        assert_eq!(check_trace_rate(Some(1.0 / 1e-3), 1.0 / 1e-3, "the step rate 1/dt"), Ok(()));
+        let refused = check_trace_rate(Some(5000.0), 1000.0, "the step rate 1/dt").unwrap_err();
+        assert_eq!(
+            refused.to_string(),
+            "--trace-rate-hz 5000: expected a rate > 0 Hz and at most the step rate 1/dt (1000 Hz)"
+        );
+        for bad in [0.0, -1.0, f64::NAN, 100.001] {
+            assert!(check_trace_rate(Some(bad), 100.0, "the guidance rate").is_err(), "{bad}");
+        }
+    }
     use nalgebra::{UnitQuaternion, Vector3};
 
     #[test]

@@ -4,7 +4,7 @@
 
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use formation::check::{check, CheckReport};
 use formation::mission::GainSource;
 
@@ -17,12 +17,7 @@ const COMPONENTS: [&str; 6] = ["x", "y", "z", "p1", "p2", "p3"];
 /// `check MISSION`: 0 every check passed, 2 one failed, 1 the mission does not load.
 pub fn run(args: cli::CheckArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
-    if let Some(limit) = args.min_separation_m {
-        if !(limit.is_finite() && limit >= 0.0) {
-            bail!("--min-separation-m {limit}: expected a finite distance ≥ 0");
-        }
-    }
-    let report = check(&mission, args.min_separation_m);
+    let report = check(&mission, args.min_separation_m)?;
     println!("mission {} ({}): {} vehicles, valid", mission.name, args.mission.display(), mission.vehicles.len());
     print_gains(&report);
     print_separation_and_keys(&report);

@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use formation::mission::Mission;
 
 use super::endpoints::{vehicle_endpoints, LocalPorts};
-use super::{load, parse_faults, print_summary, runtime, shutdown, trace_rate};
+use super::{load, parse_faults, print_summary, runtime, shutdown};
 use crate::{cli, out_dir};
 
 /// `fly MISSION [options]`.
@@ -56,7 +56,8 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
     if args.lockstep && !args.sitl {
         tracing::info!("lockstep without --sitl: the vehicles must run a lockstep SITL (sitl/LOCKSTEP.md)");
     }
-    options.trace_rate_hz = trace_rate(args.trace.trace_rate_hz, options.rate_hz, "the guidance rate")?;
+    options.trace_rate_hz = args.trace.trace_rate_hz;
+    formation::record::check_trace_rate(options.trace_rate_hz, options.rate_hz, "the guidance rate")?;
     let script = parse_faults(&args.faults)?;
     if !args.sitl && !script.is_empty() {
         bail!("--fault needs --sitl: faults are injected by the built-in SITL");
@@ -132,15 +133,14 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options
 }
 
-/// The ground stations of `--gcs` after the mission's `fly.gcs`, resolved.
+/// The ground stations of `--gcs` after the mission's `fly.gcs`, resolved, and their rate
+/// checked as the daemon checks it, here before any network step.
 fn gcs_targets(args: &cli::FlyArgs, mission: &Mission) -> Result<Vec<std::net::SocketAddr>> {
     let mut targets = mission.fly.gcs.clone();
     for text in &args.gcs {
         targets.push(formation::link::address::gcs(text).with_context(|| format!("--gcs {text}"))?);
     }
-    if !(args.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&args.gcs_rate_hz)) {
-        bail!("--gcs-rate-hz {}: expected a rate from 0.1 to 1000 Hz", args.gcs_rate_hz);
-    }
+    formation::daemon::check_gcs_rate(args.gcs_rate_hz)?;
     Ok(targets)
 }
 

@@ -1,6 +1,6 @@
 //! The binary's glue, one module per command: each reads its arguments, calls the library,
 //! prints what the operator reads and returns the exit status. What several commands share
-//! (loading a mission, the async runtime, `--fault`, `--trace-rate-hz`, the summary table)
+//! (loading a mission, the async runtime, `--fault`, the summary table)
 //! is here; the one way of catching Ctrl-C and SIGTERM is [`shutdown`].
 
 pub mod check;
@@ -16,7 +16,7 @@ pub mod study;
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use formation::mission::Mission;
 use formation::summary::Summary;
 
@@ -38,16 +38,6 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 /// `--fault`s, each read as `sitl_cmd::parse_fault` reads it, the bad one named.
 fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::ScriptedFault>> {
     faults.iter().map(|f| formation::sitl_cmd::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
-}
-
-/// `--trace-rate-hz`: `None`, or a rate in (0, `step_rate_hz`].
-fn trace_rate(rate_hz: Option<f64>, step_rate_hz: f64, step_rate: &str) -> Result<Option<f64>> {
-    match rate_hz {
-        Some(rate) if !(rate.is_finite() && rate > 0.0 && rate <= step_rate_hz * (1.0 + 1e-9)) => {
-            bail!("--trace-rate-hz {rate}: expected a rate > 0 Hz and at most {step_rate} ({step_rate_hz} Hz)")
-        }
-        other => Ok(other),
-    }
 }
 
 /// The summary of `simulate` and of a flight: the shape error, the separation and one table

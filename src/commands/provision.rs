@@ -3,7 +3,7 @@
 
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 
 use super::endpoints::{vehicle_endpoints, LocalPorts};
 use super::{load, runtime};
@@ -12,12 +12,9 @@ use crate::cli;
 /// `provision MISSION [--timeout S] [--listen ADDR] [--port-base P]`.
 pub fn run(args: cli::ProvisionArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
-    if !(args.timeout.is_finite() && (0.1..=3600.0).contains(&args.timeout)) {
-        bail!("--timeout {}: expected a number of seconds from 0.1 to 3600", args.timeout);
-    }
+    let timeout = formation::provision::timeout(args.timeout)?;
     let local = LocalPorts::from_args(&args.listen)?;
     let (endpoints, _serial_bridges) = vehicle_endpoints(&mission, &local)?;
-    let timeout = std::time::Duration::from_secs_f64(args.timeout);
     let results = runtime()?.block_on(formation::provision::run(&mission, endpoints, timeout));
     let mut failed = false;
     for (vehicle, result) in results {

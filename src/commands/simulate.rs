@@ -6,14 +6,14 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use formation::mission::Mission;
 use formation::record::{TraceFile, TraceMetadata, TraceRow, TraceSettings, TraceSink, TraceWriter};
 use formation::simulate::{self, SimulateError, SimulationOptions};
 use formation::summary::{new_run_id, Summary};
 use formation_sitl::disturbance::Disturbance;
 
-use super::{load, print_summary, shutdown, trace_rate};
+use super::{load, print_summary, shutdown};
 use crate::{cli, out_dir};
 
 /// `simulate MISSION`: 0 done, 130 stopped by a signal (the trace then holds what was
@@ -24,12 +24,8 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
     options.guidance = args.guidance.unwrap_or(options.guidance);
     options.actuators = args.actuators.unwrap_or(options.actuators);
     options.switching = args.switching.unwrap_or(options.switching);
-    if let Some(duration) = args.duration {
-        if !(duration.is_finite() && duration > 0.0 && duration / options.dt_s <= 1e8) {
-            bail!("--duration {duration}: expected a number of seconds > 0 and at most 1e8 steps");
-        }
-        options.duration_s = duration;
-    }
+    options.duration_s = args.duration.unwrap_or(options.duration_s);
+    options.check_duration()?;
     if args.no_disturbance {
         options.disturbance = Disturbance::None;
     }
@@ -39,7 +35,8 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
         link.validate(options.dt_s)?;
         options.link = Some(link);
     }
-    let trace_rate_hz = trace_rate(args.trace.trace_rate_hz, 1.0 / options.dt_s, "the step rate 1/dt")?;
+    let trace_rate_hz = args.trace.trace_rate_hz;
+    formation::record::check_trace_rate(trace_rate_hz, 1.0 / options.dt_s, "the step rate 1/dt")?;
     let out_dir = out_dir::prepare(args.out.as_deref(), &mission.name, "simulate", args.force)?;
     let out = out_dir.path.clone();
 

@@ -4,7 +4,7 @@
 
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use formation::mission::Mission;
 use formation_sitl::world::WorldConfig;
 
@@ -69,11 +69,7 @@ fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> 
         config.telemetry.local_position_ned_hz = rate;
         config.telemetry.attitude_quaternion_hz = rate;
     }
-    if let Some(duration) = args.duration {
-        if !(duration.is_finite() && duration > 0.0) {
-            bail!("--duration {duration}: expected a number of seconds > 0");
-        }
-        config.duration_s = Some(duration);
-    }
+    // Checked with the rest of the world's settings when it starts.
+    config.duration_s = args.duration.or(config.duration_s);
     Ok(config)
 }

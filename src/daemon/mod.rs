@@ -250,8 +250,15 @@ fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Res
     if !(options.rate_hz.is_finite() && (1.0..=10_000.0).contains(&options.rate_hz)) {
         return Err(FlyError::Rate(options.rate_hz));
     }
-    if !(options.gcs_rate_hz.is_finite() && (0.1..=1000.0).contains(&options.gcs_rate_hz)) {
-        return Err(FlyError::GcsRate(options.gcs_rate_hz));
+    check_gcs_rate(options.gcs_rate_hz)?;
+    crate::record::check_trace_rate(options.trace_rate_hz, options.rate_hz, "the guidance rate")?;
+    Ok(())
+}
+
+/// The rate of each message sent to the ground stations, Hz: 0.1–1000.
+pub fn check_gcs_rate(rate_hz: f64) -> Result<(), FlyError> {
+    if !(rate_hz.is_finite() && (0.1..=1000.0).contains(&rate_hz)) {
+        return Err(FlyError::GcsRate(rate_hz));
     }
     Ok(())
 }

@@ -202,6 +202,9 @@ pub enum FlyError {
     /// `--gcs-rate-hz` not finite or outside 0.1–1000 Hz.
     #[error("--gcs-rate-hz {0}: expected a rate from 0.1 to 1000 Hz")]
     GcsRate(f64),
+    /// `--trace-rate-hz` not above 0 Hz or faster than the guidance rate.
+    #[error(transparent)]
+    TraceRate(#[from] crate::record::TraceRateError),
     /// The socket to the ground stations could not be set up.
     #[error("cannot set up the socket to the ground stations")]
     GcsSocket(#[source] std::io::Error),

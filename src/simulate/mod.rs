@@ -60,6 +60,16 @@ impl SimulationOptions {
         }
     }
 
+    /// Refuses a `duration_s` that is not a number of seconds above 0 of at most 1e8 steps
+    /// (the mission's own bound on `simulation.duration_s`).
+    pub fn check_duration(&self) -> Result<(), SimulateError> {
+        let d = self.duration_s;
+        if !(d.is_finite() && d > 0.0 && d / self.dt_s <= 1e8) {
+            return Err(SimulateError::Duration(d));
+        }
+        Ok(())
+    }
+
     /// The link the run flies over, if it flies over one.
     pub fn effective_link(&self) -> Option<LinkModel> {
         match (self.link, self.guidance) {
@@ -79,6 +89,9 @@ pub enum SimulateError {
     /// A link setting is out of range.
     #[error(transparent)]
     Link(#[from] LinkModelError),
+    /// The duration is not a number of seconds above 0, or more than 1e8 steps.
+    #[error("--duration {0}: expected a number of seconds > 0 and at most 1e8 steps")]
+    Duration(f64),
     /// Writing the trace failed.
     #[error("writing the trace")]
     Trace(#[from] std::io::Error),
@@ -182,6 +195,7 @@ pub fn run(
     options: &SimulationOptions,
     trace: Option<&mut impl TraceSink>,
 ) -> Result<Summary, SimulateError> {
+    options.check_duration()?;
     let model = vehicle_model(mission, options)?;
     let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };
     let vehicles = initial_vehicles(mission, &model);
