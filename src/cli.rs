@@ -258,8 +258,8 @@ pub struct LinkFaultArgs {
 
 impl LinkFaultArgs {
     /// The faults as the SITL and the link model take them.
-    pub fn faults(&self) -> formation_sitl::faults::LinkFaults {
-        formation_sitl::faults::LinkFaults {
+    pub fn faults(&self) -> formation_physics::link_model::LinkFaults {
+        formation_physics::link_model::LinkFaults {
             loss_probability: self.loss,
             latency_ms: self.latency_ms,
             jitter_ms: self.jitter_ms,

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-use formation_sitl::faults::LinkFaults;
+use formation_physics::link_model::LinkFaults;
 
 use crate::daemon::{self, FlyOptions};
 use crate::guidance::GuidanceMode;

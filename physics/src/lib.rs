@@ -17,6 +17,9 @@
 //! - [`names`]: one table of names per enumerated setting, for `Display` and `FromStr`.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
 //! - [`geodesy`]: the local frame's place on Earth, ENU → latitude / longitude / altitude.
+//! - [`link_model`]: seeded link impairments (loss, latency, jitter, duplication,
+//!   reordering, outages) on one direction of a link, for the SITL's UDP links and for
+//!   `simulate`'s modelled one.
 
 pub mod airframe;
 pub mod attitude;
@@ -25,6 +28,7 @@ pub mod flight_control;
 pub mod frames;
 pub mod geodesy;
 pub mod hold;
+pub mod link_model;
 pub mod names;
 pub mod plant;
 pub mod rng;

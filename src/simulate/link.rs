@@ -13,9 +13,9 @@
 //! acts at the same tick), then the plant steps.
 
 use formation_physics::attitude::{mrp_from_quaternion_signed, mrp_principal, quaternion_from_mrp};
+use formation_physics::link_model::{FaultError, FaultyLink, LinkFaults};
 use formation_physics::plant::RigidBodyState;
 use formation_physics::vehicle::{VehicleModel, VehicleState};
-use formation_sitl::faults::{FaultError, FaultyLink, LinkFaults};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::guidance::delay::{DelayEstimator, DelaySource};
