@@ -60,6 +60,14 @@ impl DelayEstimator {
         self.median_us = Some(window[self.count / 2]);
     }
 
+    /// Starts the window afresh after the vehicle's estimator reset: the median is taken again
+    /// from the measurements that follow alone, and until the first of them the estimate held
+    /// stays (a reset steps the state, not the link, so the last figure is the best guess).
+    pub fn rebaseline(&mut self) {
+        self.count = 0;
+        self.next = 0;
+    }
+
     /// The estimate, µs; `None` before the first measurement.
     pub fn estimate_us(&self) -> Option<u64> {
         self.median_us
@@ -102,5 +110,12 @@ mod tests {
         }
         assert_eq!(estimator.estimate_us(), Some(5_000));
         assert_eq!(estimator.measurements(), 2 + 5 + WINDOW as u64);
+        // After a re-baseline the estimate holds until the next figure, which alone is the
+        // median then: the old window's fourteen 5 ms figures no longer outvote it.
+        estimator.rebaseline();
+        assert_eq!(estimator.estimate_us(), Some(5_000));
+        estimator.observe(7_000, DelaySource::Echo);
+        assert_eq!(estimator.estimate_us(), Some(7_000));
+        assert_eq!(estimator.source(), Some(DelaySource::Echo));
     }
 }

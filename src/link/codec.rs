@@ -124,6 +124,9 @@ pub struct StateSample {
     pub state: RigidBodyState,
     /// Time of the sample since the vehicle's boot, µs.
     pub time_us: u64,
+    /// ODOMETRY's `reset_counter`: the estimator's resets so far, wrapping at 256 (0 for a
+    /// state pieced together from LOCAL_POSITION_NED and ATTITUDE_QUATERNION).
+    pub reset_counter: u8,
 }
 
 /// LOCAL_POSITION_NED in the control frame: half of the fallback state when a vehicle sends
@@ -363,6 +366,7 @@ fn odometry(o: &ODOMETRY_DATA) -> Result<StateSample, TelemetryError> {
     Ok(StateSample {
         state: RigidBodyState { position_m, velocity_mps, attitude, angular_velocity_radps },
         time_us: o.time_usec,
+        reset_counter: o.reset_counter,
     })
 }
 

@@ -12,6 +12,20 @@ use formation_physics::airframe::{Airframe, ROTOR_COUNT};
 use formation_physics::plant::{RigidBodyState, GRAVITY_MPS2};
 use nalgebra::{UnitQuaternion, Vector3};
 
+/// The most an estimator reset may move a vehicle's reported position for the gate to take it
+/// as one (beyond the gate's own allowance), m: an EKF re-aligning on its aiding, not a
+/// relocation; a larger step with the counter raised is refused like any other.
+pub const RESET_POSITION_M: f64 = 1.0;
+/// ... its reported velocity, m/s (a heading reset turns the velocity with it).
+pub const RESET_VELOCITY_MPS: f64 = 1.0;
+/// ... its reported attitude, degrees.
+pub const RESET_ATTITUDE_DEG: f64 = 30.0;
+/// The most `reset_counter` may rise between two samples taken and still count as resets:
+/// PX4's is the sum of EKF2's five reset counters (quaternion, NE and D velocity, NE and D
+/// position), each raised at most once per filter update. A larger rise, or a fall (which
+/// wraps to a rise above 250), is not a reset and re-baselines nothing.
+pub const RESET_COUNTER_STEP: u8 = 5;
+
 /// Past this interval (or a clock that went back: a reboot) the sample before says nothing
 /// about this one: the next sample is taken and becomes the gate's reference.
 const FORGET_AFTER_US: u64 = 1_000_000;
@@ -74,6 +88,71 @@ impl std::fmt::Display for GateRejection {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{} {:.4} from the prediction, allowed {:.4}", self.what, self.innovation, self.allowed)
     }
+}
+
+/// The step an estimator reset put into a vehicle's reported state, as the gate saw it: the
+/// sample against the prediction from the last sample taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResetJump {
+    /// How many resets `reset_counter` rose by.
+    pub resets: u8,
+    /// Position less the predicted position, ground ENU, m.
+    pub position_m: Vector3<f64>,
+    /// Attitude's angle from the predicted attitude, rad.
+    pub attitude_rad: f64,
+}
+
+impl std::fmt::Display for ResetJump {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = self.position_m;
+        write!(
+            f,
+            "{} reset(s): position moved by ({:.3}, {:.3}, {:.3}) m ENU ({:.3} m), attitude turned by {:.2}°",
+            self.resets,
+            p.x,
+            p.y,
+            p.z,
+            p.norm(),
+            self.attitude_rad.to_degrees()
+        )
+    }
+}
+
+/// [`check`] for an ODOMETRY that carries the estimator's `reset_counter`, against the last
+/// sample taken and its counter. A rise of 1 to [`RESET_COUNTER_STEP`] is an estimator reset:
+/// the sample is taken if it lies within the gate widened by [`RESET_POSITION_M`],
+/// [`RESET_VELOCITY_MPS`] and [`RESET_ATTITUDE_DEG`], and becomes the gate's new reference
+/// (`Ok(Some(jump))`). Any other counter (the same, a fall, a larger rise) is gated as usual
+/// (`Ok(None)` or the rejection); so is every sample without a reference to compare.
+pub fn check_with_resets(
+    limits: &GateLimits,
+    last: Option<(u64, &RigidBodyState, u8)>,
+    time_us: u64,
+    sample: &RigidBodyState,
+    reset_counter: u8,
+) -> Result<Option<ResetJump>, GateRejection> {
+    let reference = last.map(|(last_us, state, _)| (last_us, state));
+    let resets = last.map_or(0, |(.., counter)| reset_counter.wrapping_sub(counter));
+    if !(1..=RESET_COUNTER_STEP).contains(&resets) {
+        return check(limits, reference, time_us, sample).map(|()| None);
+    }
+    let widened = GateLimits {
+        position_m: limits.position_m + RESET_POSITION_M,
+        velocity_mps: limits.velocity_mps + RESET_VELOCITY_MPS,
+        attitude_rad: limits.attitude_rad + RESET_ATTITUDE_DEG.to_radians(),
+        ..*limits
+    };
+    check(&widened, reference, time_us, sample)?;
+    let Some((last_us, last, _)) = last else {
+        return Ok(None);
+    };
+    let dt = time_us.saturating_sub(last_us) as f64 * 1e-6;
+    let predicted = last.attitude * UnitQuaternion::from_scaled_axis(last.angular_velocity_radps * dt);
+    Ok(Some(ResetJump {
+        resets,
+        position_m: sample.position_m - (last.position_m + last.velocity_mps * dt),
+        attitude_rad: predicted.angle_to(&sample.attitude),
+    }))
 }
 
 /// The interval from the last sample taken to `time_us`, s, when that sample says something
@@ -185,5 +264,44 @@ mod tests {
         let mut nan = next;
         nan.position_m.z = f64::NAN;
         assert!(check(&l, Some((1_000_000, &last)), 1_010_000, &nan).is_err());
+    }
+
+    #[test]
+    fn a_raised_reset_counter_re_baselines_the_gate_within_its_bound_and_nothing_else_does() {
+        let l = limits();
+        let mut last = RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 5.0), UnitQuaternion::identity());
+        last.velocity_mps = Vector3::new(1.0, 0.0, 0.0);
+        // 10 ms later the estimate has jumped 0.5 m east and turned 10° about up: the scripted
+        // reset of the acceptance flight (the velocity turns with the heading).
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 10f64.to_radians());
+        let mut reset = last;
+        reset.position_m += Vector3::new(0.01 + 0.5, 0.0, 0.0);
+        reset.velocity_mps = turn * last.velocity_mps;
+        reset.attitude = turn;
+        let at = |counter: u8| Some((1_000_000, &last, counter));
+        // The counter rose by one: taken, and the jump is what the estimate did.
+        let jump = check_with_resets(&l, at(7), 1_010_000, &reset, 8).unwrap().expect("a reset");
+        assert_eq!(jump.resets, 1);
+        assert!((jump.position_m - Vector3::new(0.5, 0.0, 0.0)).norm() < 1e-9, "{jump}");
+        assert!((jump.attitude_rad.to_degrees() - 10.0).abs() < 1e-9, "{jump}");
+        // A wrap from 255 to 1 is a rise of two (EKF2's counters sum into a u8).
+        assert_eq!(check_with_resets(&l, at(255), 1_010_000, &reset, 1).unwrap().map(|j| j.resets), Some(2));
+        // The same jump with the counter unchanged, fallen, or risen past five: refused.
+        for counter in [7, 6, 0, 13] {
+            let rejection = check_with_resets(&l, at(7), 1_010_000, &reset, counter).unwrap_err();
+            assert_eq!(rejection.what, "position (m)", "counter {counter}");
+        }
+        // A rise with a jump beyond the bound (1.2 m, or 50°): refused as well.
+        let mut far = reset;
+        far.position_m.x += 0.7;
+        assert!(check_with_resets(&l, at(7), 1_010_000, &far, 8).unwrap_err().innovation > 1.2 - 1e-9);
+        let mut turned = reset;
+        turned.attitude = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 50f64.to_radians());
+        assert_eq!(check_with_resets(&l, at(7), 1_010_000, &turned, 8).unwrap_err().what, "attitude (rad)");
+        // Without a jump a steady counter is an ordinary sample; without a reference, anything is.
+        let mut next = last;
+        next.position_m.x += 0.01;
+        assert_eq!(check_with_resets(&l, at(7), 1_010_000, &next, 7), Ok(None));
+        assert_eq!(check_with_resets(&l, None, 1_010_000, &far, 8), Ok(None));
     }
 }

@@ -257,22 +257,45 @@ fn take_odometry(
     if future_stamped(shared, state, "ODOMETRY", sample.time_us, now) {
         return;
     }
-    let last = state.odometry.as_ref().map(|o| (o.value.time_us, &o.value.state));
-    let gated = shared.config.gate.map(|g| gate::check(&g, last, sample.time_us, &sample.state));
-    if let Some(Err(rejection)) = gated {
-        state.counters.gated_in_a_row += 1;
-        count_rejection(state, format_args!("ODOMETRY of {} µs: {rejection}", sample.time_us));
-        return;
-    }
+    let last = state.odometry.as_ref().map(|o| (o.value.time_us, &o.value.state, o.value.reset_counter));
+    let verdict = match shared.config.gate {
+        Some(g) => gate::check_with_resets(&g, last, sample.time_us, &sample.state, sample.reset_counter),
+        None => Ok(None),
+    };
+    let reset = match verdict {
+        Ok(reset) => reset,
+        Err(rejection) => {
+            state.counters.gated_in_a_row += 1;
+            count_rejection(state, format_args!("ODOMETRY of {} µs: {rejection}", sample.time_us));
+            return;
+        }
+    };
     let out_of_order = &mut state.counters.out_of_order_telemetry;
     if keep_newest(&mut state.odometry, sample, now, out_of_order) {
         state.counters.gated_in_a_row = 0;
         state.counters.odometry += 1;
         after.odometry_arrived = true;
+        if let Some(jump) = reset {
+            take_estimator_reset(shared, state, sample.time_us, &jump);
+        }
         if shared.config.delay_from_timesync {
             timesync_delay(shared, state, sample.time_us, now);
         }
     }
+}
+
+/// An estimator reset the gate took (the sample of `time_us` is now its reference): counted,
+/// logged once, and the delay estimate restarted from the measurements after it.
+fn take_estimator_reset(shared: &LinkShared, state: &mut LinkState, time_us: u64, jump: &gate::ResetJump) {
+    state.counters.estimator_resets += 1;
+    let what = format!("ODOMETRY of {time_us} µs: {jump}");
+    tracing::warn!(
+        vehicle = shared.config.vehicle_id,
+        t_s = %format_args!("{:.3}", time_us as f64 * 1e-6),
+        "estimator reset, {what}: the innovation gate and the delay estimate re-baselined on it"
+    );
+    state.counters.last_estimator_reset = Some(what);
+    state.delay.rebaseline();
 }
 
 /// A LOCAL_POSITION_NED: through the gate's translation part, then kept if newer.

@@ -112,6 +112,11 @@ pub struct LinkCounters {
     pub last_gate_rejection: Option<String>,
     /// Samples that failed the gate since the last one taken.
     pub gated_in_a_row: u64,
+    /// Estimator resets taken from ODOMETRY's `reset_counter` (`gate::check_with_resets`):
+    /// each re-baselined the gate and the delay estimate.
+    pub estimator_resets: u64,
+    /// The last one: the vehicle time and the jump the gate saw, in words.
+    pub last_estimator_reset: Option<String>,
     /// Telemetry stamped ahead of the vehicle's clock as the link knows it (see
     /// [`VehicleClockBound`]), never used: a forged sample stamped to replace the true ones.
     pub future_stamped: u64,
@@ -257,7 +262,33 @@ pub struct Telemetry {
     pub from_odometry: bool,
 }
 
+/// What the control tick reads of a link, copied under one take of the state lock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickSnapshot {
+    /// The newest usable state ([`LinkState::telemetry`]).
+    pub telemetry: Option<Telemetry>,
+    /// The link's spoofing alarm, once raised.
+    pub spoofing: Option<SpoofingAlarm>,
+    /// When the autopilot's last heartbeat arrived (companion's monotonic clock).
+    pub heartbeat_at: Option<Instant>,
+    /// The loop delay estimate, µs, less the companion's own holding of a sample.
+    pub delay_estimate_us: Option<u64>,
+    /// Telemetry samples in a row that failed the innovation gate since the last one taken.
+    pub gated_in_a_row: u64,
+}
+
 impl LinkState {
+    /// What the control tick reads of the link.
+    pub fn tick_snapshot(&self) -> TickSnapshot {
+        TickSnapshot {
+            telemetry: self.telemetry(),
+            spoofing: self.spoofing,
+            heartbeat_at: self.heartbeat.map(|h| h.at),
+            delay_estimate_us: self.delay.estimate_us(),
+            gated_in_a_row: self.counters.gated_in_a_row,
+        }
+    }
+
     /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +
     /// ATTITUDE_QUATERNION (time and arrival of the older of the two).
     pub fn telemetry(&self) -> Option<Telemetry> {
@@ -271,6 +302,7 @@ impl LinkState {
                         angular_velocity_radps: a.value.angular_velocity_radps,
                     },
                     time_us: p.value.time_us.min(a.value.time_us),
+                    reset_counter: 0,
                 },
                 received: p.at.min(a.at),
                 from_odometry: false,
