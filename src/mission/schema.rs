@@ -1,0 +1,249 @@
+//! The first stage of loading a mission: the TOML file as read, one serde struct per section,
+//! each refusing keys it does not know. Enumerated settings are read by their `FromStr` here,
+//! so a wrong name is refused with its line and column; ranges are [`super::validate`]'s.
+
+use std::str::FromStr;
+
+use formation_physics::plant::Integrator;
+use formation_physics::vehicle::ActuatorModel;
+use serde::{Deserialize, Deserializer};
+
+use super::defaults::*;
+use super::{AutopilotKind, OnComplete, OnSpoofing, OnVehicleLost};
+use crate::guidance::{GuidanceMode, Switching};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawMission {
+    pub(super) name: String,
+    /// Free text for the reader of the file: accepted, never used.
+    #[serde(default)]
+    #[allow(dead_code)]
+    pub(super) description: Option<String>,
+    pub(super) formation: RawFormation,
+    pub(super) vehicles: Vec<RawVehicle>,
+    pub(super) airframe: RawAirframe,
+    pub(super) flight_control: RawFlightControl,
+    pub(super) guidance: RawGuidance,
+    pub(super) disturbance: RawDisturbance,
+    pub(super) simulation: RawSimulation,
+    pub(super) safety: RawSafety,
+    #[serde(default)]
+    pub(super) fly: RawFly,
+    #[serde(default)]
+    pub(super) faults: Vec<RawFault>,
+    #[serde(default)]
+    pub(super) origin: Option<RawOrigin>,
+    #[serde(default)]
+    pub(super) signing: Option<RawSigning>,
+    #[serde(default)]
+    pub(super) px4: RawPx4,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawPx4 {
+    #[serde(default)]
+    pub(super) allow_rtl_on_offboard_loss: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawSigning {
+    #[serde(default)]
+    pub(super) key_file: Option<String>,
+    #[serde(default)]
+    pub(super) require: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawOrigin {
+    pub(super) lat_deg: f64,
+    pub(super) lon_deg: f64,
+    #[serde(default)]
+    pub(super) alt_m: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "kebab-case")]
+pub(super) enum RawFault {
+    LinkDown { vehicle: i64, from_s: f64, to_s: f64 },
+    RotorFailure { vehicle: i64, rotor: i64, at_s: f64 },
+    ForgedTelemetry { vehicle: i64, from_s: f64, to_s: f64, offset_m: [f64; 3] },
+    EstimatorReset { vehicle: i64, at_s: f64, position_m: [f64; 3], yaw_deg: f64 },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawFormation {
+    pub(super) final_position_m: [f64; 3],
+    #[serde(default)]
+    pub(super) final_attitude_euler123_deg: [f64; 3],
+    pub(super) t1_s: f64,
+    pub(super) t2_s: f64,
+    pub(super) t3_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawVehicle {
+    pub(super) id: i64,
+    pub(super) initial_position_m: [f64; 3],
+    #[serde(default)]
+    pub(super) initial_attitude_euler123_deg: [f64; 3],
+    pub(super) offset_m: [f64; 3],
+    pub(super) attitude_euler123_deg: [f64; 3],
+    #[serde(default)]
+    pub(super) address: Option<String>,
+    #[serde(default)]
+    pub(super) listen: Option<String>,
+    #[serde(default)]
+    pub(super) signing_key_file: Option<String>,
+    #[serde(default, deserialize_with = "by_name_option")]
+    pub(super) autopilot: Option<AutopilotKind>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawAirframe {
+    pub(super) mass_kg: f64,
+    pub(super) inertia_diag_kgm2: [f64; 3],
+    pub(super) arm_length_m: f64,
+    pub(super) tilt_deg: f64,
+    pub(super) drag_torque_per_thrust_m: f64,
+    pub(super) rotor_time_constant_s: f64,
+    pub(super) rotor_max_thrust_n: f64,
+    pub(super) rotor_min_thrust_n: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawFlightControl {
+    pub(super) k1: [f64; 3],
+    pub(super) k2: [f64; 3],
+    pub(super) k3: [f64; 3],
+    pub(super) k4: [f64; 3],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawGuidance {
+    #[serde(default)]
+    pub(super) gain: Option<[f64; 6]>,
+    #[serde(default)]
+    pub(super) margin: Option<[f64; 6]>,
+    #[serde(default)]
+    pub(super) force_bound_n: Option<[f64; 3]>,
+    #[serde(default)]
+    pub(super) torque_bound_nm: Option<[f64; 3]>,
+    #[serde(default = "default_switching", deserialize_with = "by_name")]
+    pub(super) switching: Switching,
+    pub(super) rate_hz: f64,
+    #[serde(default, deserialize_with = "by_name_option")]
+    pub(super) law: Option<GuidanceMode>,
+    #[serde(default = "default_estimator_time_constant_s")]
+    pub(super) estimator_time_constant_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, tag = "model", rename_all = "kebab-case")]
+pub(super) enum RawDisturbance {
+    None,
+    Cosine { amplitude: [f64; 6], angular_frequency_radps: f64, phase_step_deg: f64 },
+    Constant { value: [f64; 6] },
+    BoundedRandom { bound: [f64; 6], max_frequency_hz: f64, seed: u64 },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawSimulation {
+    pub(super) dt_s: f64,
+    pub(super) duration_s: f64,
+    #[serde(deserialize_with = "by_name")]
+    pub(super) integrator: Integrator,
+    #[serde(deserialize_with = "by_name")]
+    pub(super) actuators: ActuatorModel,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawSafety {
+    pub(super) min_separation_m: f64,
+    #[serde(default = "default_max_position_error_m")]
+    pub(super) max_position_error_m: f64,
+    #[serde(default = "default_max_shape_error_m")]
+    pub(super) max_shape_error_m: f64,
+    #[serde(default = "default_gate_position_m")]
+    pub(super) gate_position_m: f64,
+    #[serde(default = "default_gate_velocity_mps")]
+    pub(super) gate_velocity_mps: f64,
+    #[serde(default = "default_gate_attitude_deg")]
+    pub(super) gate_attitude_deg: f64,
+    #[serde(default = "default_preflight_s")]
+    pub(super) preflight_s: f64,
+    #[serde(default)]
+    pub(super) max_round_trip_ms: Option<f64>,
+    #[serde(default = "default_max_loss_fraction")]
+    pub(super) max_loss_fraction: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) on_spoofing: OnSpoofing,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawFly {
+    #[serde(default)]
+    pub(super) duration_s: Option<f64>,
+    #[serde(default = "default_hold_s")]
+    pub(super) hold_s: f64,
+    #[serde(default = "default_initial_tolerance_m")]
+    pub(super) initial_tolerance_m: f64,
+    #[serde(default = "default_telemetry_timeout_s")]
+    pub(super) telemetry_timeout_s: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) on_vehicle_lost: OnVehicleLost,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) on_complete: OnComplete,
+    #[serde(default = "default_system_id")]
+    pub(super) system_id: i64,
+    #[serde(default = "default_component_id")]
+    pub(super) component_id: i64,
+    #[serde(default = "default_discover_timeout_s")]
+    pub(super) discover_timeout_s: f64,
+    #[serde(default = "default_step_timeout_s")]
+    pub(super) step_timeout_s: f64,
+    #[serde(default = "default_at_rest_speed_mps")]
+    pub(super) at_rest_speed_mps: f64,
+    #[serde(default = "default_at_rest_rate_radps")]
+    pub(super) at_rest_rate_radps: f64,
+    #[serde(default = "default_heartbeat_timeout_s")]
+    pub(super) heartbeat_timeout_s: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) autopilot: AutopilotKind,
+    #[serde(default)]
+    pub(super) gcs: Vec<String>,
+}
+
+/// Reads an enumerated setting through its `FromStr`, the one table of names the command
+/// line and the summaries use too; the TOML parser puts the line, the column and the text of
+/// the offending line before the message, which names the value and what is allowed.
+pub(super) fn by_name<'de, D, T>(deserializer: D) -> Result<T, D::Error>
+where
+    D: Deserializer<'de>,
+    T: FromStr,
+    T::Err: std::fmt::Display,
+{
+    let text = String::deserialize(deserializer)?;
+    text.parse().map_err(serde::de::Error::custom)
+}
+
+/// [`by_name`] for an optional key (absent: `None`, with `#[serde(default)]`).
+pub(super) fn by_name_option<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: Deserializer<'de>,
+    T: FromStr,
+    T::Err: std::fmt::Display,
+{
+    by_name(deserializer).map(Some)
+}
