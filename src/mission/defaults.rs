@@ -1,4 +1,8 @@
-//! The values a mission's optional keys take when the file leaves them out.
+//! The values a mission's optional keys take when the file leaves them out. A section whose
+//! keys are all optional (`[fly]`, and `[px4]` and `[signing]`, whose defaults are `false` and
+//! none) is read with `#[serde(default)]` from its `Default`; `[safety]` and `[guidance]` each
+//! have a key every mission states (`min_separation_m`, `rate_hz`), which a section-wide
+//! default would fill in silently, so their optional keys name their default one by one.
 
 use super::schema::RawFly;
 use super::{AutopilotKind, OnComplete, OnVehicleLost};
@@ -7,6 +11,7 @@ use crate::guidance::Switching;
 pub(super) fn default_estimator_time_constant_s() -> f64 {
     crate::guidance::discrete::ESTIMATOR_TIME_CONSTANT_S
 }
+
 pub(super) fn default_switching() -> Switching {
     Switching::Sign
 }
@@ -41,59 +46,30 @@ pub(super) fn default_max_loss_fraction() -> f64 {
     0.10
 }
 
+/// `[fly]`'s keys, each at its default (a mission without `[fly]` flies with all of them).
 impl Default for RawFly {
     fn default() -> Self {
         Self {
             duration_s: None,
-            hold_s: default_hold_s(),
-            initial_tolerance_m: default_initial_tolerance_m(),
-            telemetry_timeout_s: default_telemetry_timeout_s(),
+            hold_s: 2.0,
+            initial_tolerance_m: 0.3,
+            telemetry_timeout_s: 0.2,
             on_vehicle_lost: OnVehicleLost::default(),
             on_complete: OnComplete::default(),
-            system_id: default_system_id(),
-            component_id: default_component_id(),
-            discover_timeout_s: default_discover_timeout_s(),
-            step_timeout_s: default_step_timeout_s(),
-            at_rest_speed_mps: default_at_rest_speed_mps(),
-            at_rest_rate_radps: default_at_rest_rate_radps(),
-            heartbeat_timeout_s: default_heartbeat_timeout_s(),
+            // PROTOCOL.md: the companion is system 245, component 191.
+            system_id: 245,
+            component_id: 191,
+            // PX4 SITL boots in a few seconds; a vehicle not heard from in 10 s is not coming.
+            discover_timeout_s: 10.0,
+            // Covers the slowest step, the switch to Offboard confirmed by a 1 Hz heartbeat, twice.
+            step_timeout_s: 5.0,
+            // Well above sensor noise of a vehicle on the ground, well below any deliberate motion.
+            at_rest_speed_mps: 0.1,
+            at_rest_rate_radps: 0.1,
+            // MAVSDK drops a system after 3 s without a heartbeat (PROTOCOL.md).
+            heartbeat_timeout_s: 3.0,
             autopilot: AutopilotKind::default(),
             gcs: Vec::new(),
         }
     }
-}
-
-pub(super) fn default_hold_s() -> f64 {
-    2.0
-}
-pub(super) fn default_initial_tolerance_m() -> f64 {
-    0.3
-}
-pub(super) fn default_telemetry_timeout_s() -> f64 {
-    0.2
-}
-pub(super) fn default_system_id() -> i64 {
-    245
-}
-pub(super) fn default_component_id() -> i64 {
-    191
-}
-/// PX4 SITL boots in a few seconds; a vehicle not heard from in 10 s is not coming.
-pub(super) fn default_discover_timeout_s() -> f64 {
-    10.0
-}
-/// Covers the slowest step, the switch to Offboard confirmed by a 1 Hz heartbeat, twice.
-pub(super) fn default_step_timeout_s() -> f64 {
-    5.0
-}
-/// Well above sensor noise of a vehicle on the ground, well below any deliberate motion.
-pub(super) fn default_at_rest_speed_mps() -> f64 {
-    0.1
-}
-pub(super) fn default_at_rest_rate_radps() -> f64 {
-    0.1
-}
-/// MAVSDK drops a system after 3 s without a heartbeat (PROTOCOL.md).
-pub(super) fn default_heartbeat_timeout_s() -> f64 {
-    3.0
 }

@@ -41,18 +41,15 @@ pub(super) struct RawMission {
 }
 
 #[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub(super) struct RawPx4 {
-    #[serde(default)]
     pub(super) allow_rtl_on_offboard_loss: bool,
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub(super) struct RawSigning {
-    #[serde(default)]
     pub(super) key_file: Option<String>,
-    #[serde(default)]
     pub(super) require: bool,
 }
 
@@ -191,37 +188,25 @@ pub(super) struct RawSafety {
 }
 
 #[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub(super) struct RawFly {
-    #[serde(default)]
     pub(super) duration_s: Option<f64>,
-    #[serde(default = "default_hold_s")]
     pub(super) hold_s: f64,
-    #[serde(default = "default_initial_tolerance_m")]
     pub(super) initial_tolerance_m: f64,
-    #[serde(default = "default_telemetry_timeout_s")]
     pub(super) telemetry_timeout_s: f64,
-    #[serde(default, deserialize_with = "by_name")]
+    #[serde(deserialize_with = "by_name")]
     pub(super) on_vehicle_lost: OnVehicleLost,
-    #[serde(default, deserialize_with = "by_name")]
+    #[serde(deserialize_with = "by_name")]
     pub(super) on_complete: OnComplete,
-    #[serde(default = "default_system_id")]
     pub(super) system_id: i64,
-    #[serde(default = "default_component_id")]
     pub(super) component_id: i64,
-    #[serde(default = "default_discover_timeout_s")]
     pub(super) discover_timeout_s: f64,
-    #[serde(default = "default_step_timeout_s")]
     pub(super) step_timeout_s: f64,
-    #[serde(default = "default_at_rest_speed_mps")]
     pub(super) at_rest_speed_mps: f64,
-    #[serde(default = "default_at_rest_rate_radps")]
     pub(super) at_rest_rate_radps: f64,
-    #[serde(default = "default_heartbeat_timeout_s")]
     pub(super) heartbeat_timeout_s: f64,
-    #[serde(default, deserialize_with = "by_name")]
+    #[serde(deserialize_with = "by_name")]
     pub(super) autopilot: AutopilotKind,
-    #[serde(default)]
     pub(super) gcs: Vec<String>,
 }
 
