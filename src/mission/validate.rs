@@ -200,7 +200,7 @@ impl Validator<'_> {
             faults,
             origin,
             signing,
-            px4: Px4Spec { allow_rtl_on_offboard_loss: raw.px4.allow_rtl_on_offboard_loss },
+            px4: self.px4(&raw.px4),
         })
     }
 
@@ -326,6 +326,13 @@ impl Validator<'_> {
                 format!("less than airframe.rotor_max_thrust_n = {}", airframe.rotor_max_thrust_n),
             ));
         }
+        self.rotors_lift(&airframe, tilt_deg)?;
+        Ok(airframe)
+    }
+
+    /// Six rotors at `tilt_deg` (as written) lift the airframe: each hover thrust below the
+    /// rotor's maximum.
+    fn rotors_lift(&self, airframe: &Airframe, tilt_deg: f64) -> Result<(), MissionError> {
         let hover = airframe.hover_thrusts_n(formation_physics::plant::GRAVITY_MPS2)[0];
         if hover >= airframe.rotor_max_thrust_n {
             // Which figure is wrong: a mass more than twice what the rotors lift is the mass
@@ -352,7 +359,7 @@ impl Validator<'_> {
                 )
             });
         }
-        Ok(airframe)
+        Ok(())
     }
 
     fn flight_control(&self, fc: &RawFlightControl) -> Result<PdGains, MissionError> {
@@ -666,6 +673,11 @@ impl Validator<'_> {
             Some(dir) if path.is_relative() => dir.join(path),
             _ => path.to_owned(),
         })
+    }
+
+    /// `[px4]`: what the PX4 route's handshake accepts; any value of its one key is valid.
+    fn px4(&self, raw: &RawPx4) -> Px4Spec {
+        Px4Spec { allow_rtl_on_offboard_loss: raw.allow_rtl_on_offboard_loss }
     }
 
     /// `[origin]`: the default when absent, else a place the SITL's flat-earth map can use.
