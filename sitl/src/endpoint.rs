@@ -33,9 +33,9 @@ use mavlink::{MAVLinkV2MessageRaw, MavHeader};
 use crate::airframe::ROTOR_COUNT;
 use crate::autopilot::{Autopilot, AutopilotConfig, AutopilotEvent};
 use crate::codec::{self, Datagram, DropReason, Frame, UnknownCommand};
+use crate::firmware_parameters::Parameters;
 use crate::flight_control::PdGains;
 use crate::geodesy::GeodeticOrigin;
-use crate::firmware_parameters::Parameters;
 use crate::plant::RigidBodyState;
 use crate::telemetry::{Due, Stream, TelemetryConfig, TelemetrySchedule};
 use crate::vehicle::VehicleModel;
@@ -201,6 +201,9 @@ pub struct Endpoint {
     /// The heartbeat stream is sent on its schedule (off while lockstep holds end with a
     /// heartbeat instead, [`Endpoint::heartbeat_now`]).
     scheduled_heartbeats: bool,
+    /// ODOMETRY's `reset_counter`: estimator resets so far, wrapping as PX4's `uint8_t` sum of
+    /// EKF2's reset counters does.
+    reset_counter: u8,
 }
 
 impl Endpoint {
@@ -225,6 +228,7 @@ impl Endpoint {
                 .then(|| crate::px4::ekf::EkfOutput::new(crate::px4::ekf::EKF2_PREDICT_US)),
             px4_stack_bytes: crate::rng::SplitMix64::new(0x7153_0000 ^ u64::from(config.system_id)),
             scheduled_heartbeats: true,
+            reset_counter: 0,
             config,
             sequence: 0,
             peers: Vec::new(),
@@ -235,6 +239,12 @@ impl Endpoint {
             rejects_since_log: 0,
             commands_handled: 0,
         }
+    }
+
+    /// The vehicle's estimator has reset (a scripted fault): ODOMETRY's `reset_counter` counts
+    /// one more from now on.
+    pub fn count_estimator_reset(&mut self) {
+        self.reset_counter = self.reset_counter.wrapping_add(1);
     }
 
     /// The vehicle's system id.
@@ -520,7 +530,7 @@ impl Endpoint {
     pub fn telemetry(&mut self, view: &VehicleView, out: &mut Vec<Outbound>) -> Due {
         self.send_param_listings(params::PARAMS_PER_STEP, out);
         if let Some(ekf) = &mut self.px4_ekf {
-            ekf.observe(view.time_us, view.body);
+            ekf.observe(view.time_us, view.body, self.reset_counter);
         }
         let due = self.schedule.due(view.time_us);
         if due.is_empty() {
@@ -543,8 +553,15 @@ impl Endpoint {
                 },
                 _ => None,
             };
-            let sampled = sample.as_ref().map(|(time_us, body)| VehicleView { time_us: *time_us, body, ..*view });
-            if let Some(message) = self.build(stream, sampled.as_ref().unwrap_or(view)) {
+            let message = match &sample {
+                // The filter's update with the reset counter it was published with.
+                Some((time_us, body, reset_counter)) => {
+                    let sampled = VehicleView { time_us: *time_us, body, ..*view };
+                    Some(messages::odometry(&sampled, self.config.autopilot.firmware, *reset_counter))
+                }
+                None => self.build(stream, view),
+            };
+            if let Some(message) = message {
                 self.send(To::AllPeers, &message, out);
             }
         }

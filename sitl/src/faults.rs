@@ -1,10 +1,13 @@
 //! Fault injection: scripted faults (a vehicle's link down over an interval, a rotor failing,
-//! forged telemetry, at given simulated times), and the seeded per-link impairments (loss,
+//! forged telemetry, an estimator reset, at given simulated times), and the seeded per-link impairments (loss,
 //! latency, jitter, duplication, reordering) of `formation_physics::link_model`, re-exported
 //! here under their old paths. The impairments live in the physics crate because the
 //! companion's offline `simulate` models its link with them too.
 
 pub use formation_physics::link_model::{FaultError, FaultyLink, LinkDirection, LinkFaults, LinkStats, Traffic};
+
+/// Longest estimate position jump an [`ScriptedFault::EstimatorReset`] may script, m.
+pub const MAX_RESET_JUMP_M: f64 = 10.0;
 
 /// A fault that happens at a given simulated time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,6 +44,20 @@ pub enum ScriptedFault {
         /// Displacement of the forged position, ground ENU, m.
         offset_m: [f64; 3],
     },
+    /// At `at_s` vehicle `system_id`'s estimator resets, as an EKF position and heading reset
+    /// does: from then on the state it estimates (reports, and flies its own loops on) is the
+    /// true state moved by `position_m` and turned by `yaw_deg` about the vertical, and its
+    /// ODOMETRY's `reset_counter` counts one more. The vehicle does not move at that instant.
+    EstimatorReset {
+        /// The vehicle.
+        system_id: u8,
+        /// When, simulated time.
+        at_s: f64,
+        /// The estimate's position jump, ground ENU, m.
+        position_m: [f64; 3],
+        /// The estimate's heading jump about ENU up (counter-clockwise from above), degrees.
+        yaw_deg: f64,
+    },
 }
 
 impl ScriptedFault {
@@ -49,7 +66,8 @@ impl ScriptedFault {
         match self {
             ScriptedFault::LinkDown { system_id, .. }
             | ScriptedFault::RotorFailure { system_id, .. }
-            | ScriptedFault::ForgedTelemetry { system_id, .. } => *system_id,
+            | ScriptedFault::ForgedTelemetry { system_id, .. }
+            | ScriptedFault::EstimatorReset { system_id, .. } => *system_id,
         }
     }
 }

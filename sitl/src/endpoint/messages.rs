@@ -56,7 +56,7 @@ impl Endpoint {
     pub fn build(&self, stream: Stream, view: &VehicleView) -> Option<MavMessage> {
         Some(match stream {
             Stream::Heartbeat => self.heartbeat(),
-            Stream::Odometry => odometry(view, self.config.autopilot.firmware),
+            Stream::Odometry => odometry(view, self.config.autopilot.firmware, self.reset_counter),
             Stream::LocalPositionNed => local_position_ned(view),
             Stream::AttitudeQuaternion => attitude_quaternion(view),
             Stream::PositionTargetLocalNed => return self.position_target(view.time_us),
@@ -320,13 +320,13 @@ impl Endpoint {
     }
 }
 
-/// ODOMETRY: NED position, FRD velocity (rotated with the same sample's attitude), attitude
-/// and body rates of one instant.
-/// ODOMETRY: this project's firmware sends the velocity in body FRD (`child_frame_id`
+/// ODOMETRY: NED position, velocity, attitude and body rates of one instant, with the
+/// estimator's `reset_counter` (PX4: `EKF2::PublishOdometry` sums EKF2's quaternion,
+/// velocity and position reset counters). This project's firmware sends the velocity in body FRD (`child_frame_id`
 /// `MAV_FRAME_BODY_FRD`, PROTOCOL.md); PX4 1.14+ sends it as EKF2 has it, in NED, with
 /// `child_frame_id` `MAV_FRAME_LOCAL_NED` (`streams/ODOMETRY.hpp` names the velocity's frame
 /// there, and `EKF2::PublishOdometry` sets `VELOCITY_FRAME_NED`).
-fn odometry(view: &VehicleView, firmware: Firmware) -> MavMessage {
+pub(super) fn odometry(view: &VehicleView, firmware: Firmware, reset_counter: u8) -> MavMessage {
     let body = view.body;
     let [x, y, z] = wire_vector(&swap_vector(&body.position_m));
     let (velocity, child_frame_id) = match firmware {
@@ -356,7 +356,7 @@ fn odometry(view: &VehicleView, firmware: Firmware) -> MavMessage {
         velocity_covariance: unknown,
         frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
         child_frame_id,
-        reset_counter: 0,
+        reset_counter,
         estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_AUTOPILOT,
         quality: 100,
     })

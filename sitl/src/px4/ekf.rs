@@ -14,8 +14,9 @@ pub const EKF2_PREDICT_US: u64 = 10_000;
 #[derive(Debug, Clone)]
 pub struct EkfOutput {
     period_us: u64,
-    /// The latest update: its time (µs since boot) and the state then.
-    latest: Option<(u64, RigidBodyState)>,
+    /// The latest update: its time (µs since boot), the state then and the reset counter it
+    /// was published with (a reset between two updates shows with the update that has it).
+    latest: Option<(u64, RigidBodyState, u8)>,
     /// Whether `latest` has gone out.
     sent: bool,
 }
@@ -26,21 +27,21 @@ impl EkfOutput {
         EkfOutput { period_us: period_us.max(1), latest: None, sent: false }
     }
 
-    /// The vehicle's state at `now_us`, seen every physics step: an update falls on the first
-    /// step at or after each multiple of the period.
-    pub fn observe(&mut self, now_us: u64, body: &RigidBodyState) {
+    /// The vehicle's state at `now_us` and its estimator's reset counter, seen every physics
+    /// step: an update falls on the first step at or after each multiple of the period.
+    pub fn observe(&mut self, now_us: u64, body: &RigidBodyState, reset_counter: u8) {
         let due = match self.latest {
             None => true,
-            Some((at_us, _)) => now_us / self.period_us > at_us / self.period_us,
+            Some((at_us, ..)) => now_us / self.period_us > at_us / self.period_us,
         };
         if due {
-            self.latest = Some((now_us, *body));
+            self.latest = Some((now_us, *body, reset_counter));
             self.sent = false;
         }
     }
 
     /// The update ODOMETRY sends when it is due: the latest, once.
-    pub fn take_unsent(&mut self) -> Option<(u64, RigidBodyState)> {
+    pub fn take_unsent(&mut self) -> Option<(u64, RigidBodyState, u8)> {
         if self.sent {
             return None;
         }
@@ -62,8 +63,8 @@ mod tests {
         let mut sent = Vec::new();
         for step in 0..=40u64 {
             let t = step * 1_000;
-            ekf.observe(t, &at(t as f64));
-            if let Some((sample_us, body)) = ekf.take_unsent() {
+            ekf.observe(t, &at(t as f64), 0);
+            if let Some((sample_us, body, _)) = ekf.take_unsent() {
                 assert_eq!(body.position_m.z, sample_us as f64);
                 sent.push(sample_us);
             }
@@ -72,9 +73,10 @@ mod tests {
         // Asked every 33 ms: the update of 30 ms, stamped 30 ms.
         let mut ekf = EkfOutput::new(EKF2_PREDICT_US);
         for step in 0..=33u64 {
-            ekf.observe(step * 1_000, &at(step as f64));
+            ekf.observe(step * 1_000, &at(step as f64), u8::from(step >= 25));
         }
-        assert_eq!(ekf.take_unsent().map(|(t, b)| (t, b.position_m.z)), Some((30_000, 30.0)));
-        assert_eq!(ekf.take_unsent().map(|(t, _)| t), None);
+        // The update of 30 ms carries the reset counter of 30 ms.
+        assert_eq!(ekf.take_unsent().map(|(t, b, r)| (t, b.position_m.z, r)), Some((30_000, 30.0, 1)));
+        assert_eq!(ekf.take_unsent().map(|(t, ..)| t), None);
     }
 }

@@ -9,7 +9,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::airframe::ROTOR_COUNT;
 use crate::disturbance::Disturbance;
-use crate::faults::{FaultError, LinkFaults, ScriptedFault};
+use crate::faults::{FaultError, LinkFaults, ScriptedFault, MAX_RESET_JUMP_M};
 use crate::geodesy::{GeodeticOrigin, OriginError};
 use crate::px4::Firmware;
 use crate::telemetry::{RateError, TelemetryConfig};
@@ -332,6 +332,17 @@ fn validate_fault(fault: &ScriptedFault, vehicles: &[VehicleConfig]) -> Result<(
             }
             if !(at_s.is_finite() && at_s >= 0.0) {
                 return bad("at_s must be finite and ≥ 0");
+            }
+        }
+        ScriptedFault::EstimatorReset { at_s, position_m, yaw_deg, .. } => {
+            if !(at_s.is_finite() && at_s >= 0.0) {
+                return bad("at_s must be finite and ≥ 0");
+            }
+            if !(position_m.iter().all(|x| x.is_finite()) && Vector3::from(position_m).norm() <= MAX_RESET_JUMP_M) {
+                return bad("the position jump must be finite and at most 10 m long");
+            }
+            if !(yaw_deg.is_finite() && (-180.0..=180.0).contains(&yaw_deg)) {
+                return bad("the yaw jump must be finite and within ±180°");
             }
         }
     }

@@ -58,6 +58,7 @@
 //! - `realtime`, `lockstep`: the two run loops.
 
 mod config;
+mod estimate;
 mod lockstep;
 mod realtime;
 mod receive;

@@ -11,6 +11,7 @@ use mavlink::MAVLinkV2MessageRaw;
 use nalgebra::{Vector3, Vector6};
 
 use super::config::{seconds_to_us, LockstepConfig, LockstepStart, SimPacing, VehicleConfig, WorldConfig};
+use super::estimate::EstimateFrame;
 use super::receive::Arrival;
 use super::wire::{renumber, FirstCopy, WireNumbers};
 use super::{VehicleSnapshot, VehicleStats};
@@ -93,6 +94,12 @@ pub(super) struct SimVehicle {
     forgeries: Vec<(u64, u64, Vector3<f64>)>,
     /// Forged ODOMETRY frames sent.
     forged_frames: u64,
+    /// Scripted estimator resets still to come: (simulated µs, position jump ENU m, yaw jump
+    /// degrees), by time.
+    estimator_resets: Vec<(u64, Vector3<f64>, f64)>,
+    /// The frame the vehicle estimates (reports, flies its loops) in after a scripted
+    /// estimator reset; `None`: the world's (`state` is always the true state).
+    estimate: Option<EstimateFrame>,
     /// The newest `time_boot_ms` of a position setpoint that has arrived (before the fault
     /// layer: the barrier looks at arrivals, so a delayed or lost setpoint releases it too).
     arrived_position_ms: Option<u32>,
@@ -185,6 +192,21 @@ fn scripted_forgeries(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, u64,
         .collect()
 }
 
+/// `system_id`'s scripted estimator resets: (simulated µs, position jump, yaw jump °), by time.
+fn scripted_estimator_resets(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, Vector3<f64>, f64)> {
+    let mut resets: Vec<(u64, Vector3<f64>, f64)> = script
+        .iter()
+        .filter_map(|f| match *f {
+            ScriptedFault::EstimatorReset { system_id: id, at_s, position_m, yaw_deg } if id == system_id => {
+                Some((seconds_to_us(at_s), Vector3::from(position_m), yaw_deg))
+            }
+            _ => None,
+        })
+        .collect();
+    resets.sort_by_key(|(at_us, ..)| *at_us);
+    resets
+}
+
 /// `system_id`'s scripted rotor failures: (simulated µs, rotor), sorted by time.
 fn scripted_rotor_failures(script: &[ScriptedFault], system_id: u8) -> Vec<(u64, usize)> {
     let mut failures: Vec<(u64, usize)> = script
@@ -262,6 +284,8 @@ impl SimVehicle {
             rotor_failures: scripted_rotor_failures(&config.script, v.system_id),
             forgeries: scripted_forgeries(&config.script, v.system_id),
             forged_frames: 0,
+            estimator_resets: scripted_estimator_resets(&config.script, v.system_id),
+            estimate: None,
             arrived_position_ms: None,
             arrived_attitude_ms: None,
             barrier_ms: None,
@@ -300,9 +324,11 @@ impl SimVehicle {
         }
     }
 
-    /// The body state, ground contact and failed rotors, as the endpoint sees them.
+    /// The body state (as the vehicle estimates it), ground contact and failed rotors, as the
+    /// endpoint sees them.
     fn view(&self) -> (RigidBodyState, bool, [bool; ROTOR_COUNT]) {
-        (self.state.body, self.landed, self.state.rotors.failed)
+        let body = self.estimate.map_or(self.state.body, |frame| frame.estimate(&self.state.body));
+        (body, self.landed, self.state.rotors.failed)
     }
 
     /// A setpoint (position or attitude) has arrived, even if the fault layer delays it.
@@ -602,6 +628,7 @@ impl SimVehicle {
         self.flush(now_us, out, Traffic::WallClock, false);
         self.release_outbound(now_us);
         self.fail_rotors(now_us);
+        self.reset_estimator(now_us);
         let (body, landed, failed) = self.view();
         let view = VehicleView { time_us: now_us, body: &body, landed, rotor_failed: &failed };
         self.endpoint.update_autopilot(&view, out);
@@ -659,11 +686,37 @@ impl SimVehicle {
         }
     }
 
+    /// Applies the scripted estimator resets whose time has come: the estimate frame moves,
+    /// ODOMETRY's `reset_counter` counts one more each.
+    fn reset_estimator(&mut self, now_us: u64) {
+        while let Some(&(at_us, position_m, yaw_deg)) = self.estimator_resets.first() {
+            if at_us > now_us {
+                break;
+            }
+            self.estimator_resets.remove(0);
+            self.estimate = Some(self.estimate.unwrap_or_default().reset(&self.state.body, position_m, yaw_deg));
+            self.endpoint.count_estimator_reset();
+            tracing::warn!(
+                system_id = self.system_id,
+                t_s = %format_args!("{:.3}", now_us as f64 * 1e-6),
+                "scripted estimator reset: estimate moved by {:?} m, turned by {yaw_deg}°",
+                <[f64; 3]>::from(position_m)
+            );
+        }
+    }
+
     /// The onboard control (the PD in Offboard, the hold controller in HOLD and LAND) +
     /// actuators + rigid body + ground contact from `now_us` to `now_us + dt`, with the
     /// autopilot's control at `now_us` held over the step.
+    /// After an estimator reset the step runs in the estimate frame (a rigid motion of the
+    /// world's, [`EstimateFrame`]), so the onboard loops fly the state the vehicle estimates
+    /// and the physics stays the world's; ground contact is the world's.
     pub(super) fn step(&mut self, now_us: u64, dt_s: f64, disturbance: &Disturbance) {
-        let wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
+        let mut wrench_d = disturbance.evaluate(self.disturbance_index, now_us as f64 * 1e-6);
+        if let Some(frame) = self.estimate {
+            self.state.body = frame.estimate(&self.state.body);
+            wrench_d = frame.wrench(&wrench_d);
+        }
         let control = self.endpoint.autopilot().control(now_us);
         let gains = self.endpoint.pd_gains();
         let armed = self.endpoint.autopilot().armed();
@@ -674,6 +727,9 @@ impl SimVehicle {
                 px4.fly(&self.model, &mut self.state, &control, now_us, &wrench_d, dt_s)
             }
         };
+        if let Some(frame) = self.estimate {
+            self.state.body = frame.world(&self.state.body);
+        }
         self.armed_steps += u64::from(armed);
         self.saturated_steps += u64::from(armed && report.saturation.rotors_at_limit > 0);
         let net_upward_n = report.applied.force_n.z + wrench_d.force_n.z - self.model.mass.mass_kg * GRAVITY_MPS2;
