@@ -308,7 +308,7 @@ pub struct FlyArgs {
     /// vehicles[i].autopilot (with --sitl: the SITL's firmware too).
     #[arg(long, value_parser = named(autopilot_help))]
     pub autopilot: Option<AutopilotKind>,
-    /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
+    /// With --sitl: a scripted fault, `link-down:ID:FROM_S:TO_S`, `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6, `forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ` or `estimator-reset:ID:AT_S:DX:DY:DZ:YAW_DEG` (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Spin this many µs before each real-time deadline instead of sleeping (0: sleep only).
@@ -439,7 +439,7 @@ pub struct SitlArgs {
     /// The CPU wake-up latency bound held while the SITL runs.
     #[command(flatten)]
     pub cpu_latency: CpuLatencyArg,
-    /// A scripted fault, `link-down:ID:FROM_S:TO_S` or `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6 (repeatable; after the mission's [[faults]]).
+    /// A scripted fault, `link-down:ID:FROM_S:TO_S`, `rotor-failure:ID:ROTOR:AT_S` with ROTOR 1..6, `forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ` or `estimator-reset:ID:AT_S:DX:DY:DZ:YAW_DEG` (repeatable; after the mission's [[faults]]).
     #[arg(long = "fault")]
     pub faults: Vec<String>,
     /// Stop after this much simulated time, s [default: run until Ctrl-C].

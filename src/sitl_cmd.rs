@@ -10,7 +10,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
 
 use formation_sitl::disturbance::Disturbance;
-use formation_sitl::faults::{LinkFaults, ScriptedFault};
+use formation_sitl::faults::{LinkFaults, ScriptedFault, MAX_RESET_JUMP_M};
 use formation_sitl::px4::Firmware;
 use formation_sitl::vehicle::{ModelError, VehicleModel};
 use formation_sitl::world::{
@@ -286,15 +286,20 @@ pub fn scripted_fault(fault: &FaultSpec) -> ScriptedFault {
         FaultSpec::ForgedTelemetry { vehicle, from_s, to_s, offset_m } => {
             ScriptedFault::ForgedTelemetry { system_id: vehicle, from_s, to_s, offset_m }
         }
+        FaultSpec::EstimatorReset { vehicle, at_s, position_m, yaw_deg } => {
+            ScriptedFault::EstimatorReset { system_id: vehicle, at_s, position_m, yaw_deg }
+        }
     }
 }
 
 /// Parses a scripted fault: `link-down:ID:FROM_S:TO_S`, `rotor-failure:ID:ROTOR:AT_S`
-/// (rotors numbered 1 to 6) or `forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ` (metres, ENU). The
-/// error says what is allowed.
+/// (rotors numbered 1 to 6), `forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ` (metres, ENU) or
+/// `estimator-reset:ID:AT_S:DX:DY:DZ:YAW_DEG` (the estimate's jump: metres ENU, at most
+/// [`MAX_RESET_JUMP_M`] long, and degrees within ±180). The error says what is allowed.
 pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
-    let allowed = "expected link-down:ID:FROM_S:TO_S, rotor-failure:ID:ROTOR:AT_S or \
-                   forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ, e.g. link-down:2:5:6";
+    let allowed = "expected link-down:ID:FROM_S:TO_S, rotor-failure:ID:ROTOR:AT_S, \
+                   forged-telemetry:ID:FROM_S:TO_S:DX:DY:DZ or estimator-reset:ID:AT_S:DX:DY:DZ:YAW_DEG, \
+                   e.g. link-down:2:5:6";
     let parts: Vec<&str> = text.split(':').collect();
     let number = |s: &str| s.trim().parse::<f64>().ok().filter(|x| x.is_finite());
     let id = |s: &str| s.trim().parse::<u8>().ok().filter(|id| *id >= 1);
@@ -321,6 +326,20 @@ pub fn parse_fault(text: &str) -> Result<ScriptedFault, String> {
             }
             _ => Err(format!("{text:?}: {allowed} (ROTOR 1..6, AT_S ≥ 0)")),
         },
+        ["estimator-reset", v, at, dx, dy, dz, yaw] => {
+            match (id(v), number(at), number(dx), number(dy), number(dz), number(yaw)) {
+                (Some(system_id), Some(at_s), Some(x), Some(y), Some(z), Some(yaw_deg))
+                    if at_s >= 0.0
+                        && (x * x + y * y + z * z).sqrt() <= MAX_RESET_JUMP_M
+                        && (-180.0..=180.0).contains(&yaw_deg) =>
+                {
+                    Ok(ScriptedFault::EstimatorReset { system_id, at_s, position_m: [x, y, z], yaw_deg })
+                }
+                _ => Err(format!(
+                    "{text:?}: {allowed} (AT_S ≥ 0, a jump of at most {MAX_RESET_JUMP_M} m, YAW_DEG within ±180)"
+                )),
+            }
+        }
         _ => Err(format!("{text:?}: {allowed}")),
     }
 }
@@ -485,5 +504,13 @@ mod tests {
         assert!(parse_fault("rotor-failure:3:0:6.5").unwrap_err().contains("ROTOR 1..6"));
         assert!(parse_fault("link-down:2:6:5").unwrap_err().contains("FROM_S < TO_S"));
         assert!(parse_fault("smoke").unwrap_err().contains("link-down"));
+        assert_eq!(
+            parse_fault("estimator-reset:1:6:0.5:0:0:10"),
+            Ok(ScriptedFault::EstimatorReset { system_id: 1, at_s: 6.0, position_m: [0.5, 0.0, 0.0], yaw_deg: 10.0 })
+        );
+        for bad in ["estimator-reset:1:6:8:8:0:10", "estimator-reset:1:6:0:0:0:181", "estimator-reset:1:6:0:0:0"] {
+            assert!(parse_fault(bad).unwrap_err().contains("estimator-reset:ID:AT_S"), "{bad}");
+        }
+        assert!(parse_fault("estimator-reset:1:6:8:8:0:10").unwrap_err().contains("at most 10 m"));
     }
 }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use formation::mission::{GainSource, Mission, MissionError};
+use formation::mission::{Endpoint, GainSource, Mission, MissionError, UdpAddress, VehicleLink};
 use formation_sitl::attitude::{euler123_from_quaternion, quaternion_from_euler123, rotation_angle};
 use formation_sitl::disturbance::Disturbance;
 use nalgebra::{Vector3, Vector6};
@@ -160,7 +160,55 @@ const CASES: &[(&str, &str, &[&str])] = &[
         "[[faults]]\nkind = \"link-down\"\nvehicle = 2\nfrom_s = 5.0\nto_s = 4.0\n\n[safety]",
         &["faults[0].to_s", "after from_s"],
     ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 1\nat_s = -1.0\nposition_m = [0.5, 0.0, 0.0]\nyaw_deg = 10.0\n\n[safety]",
+        &["faults[0].at_s", "-1"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 1\nat_s = 6.0\nposition_m = [8.0, 8.0, 0.0]\nyaw_deg = 10.0\n\n[safety]",
+        &["faults[0].position_m", "at most 10 m", "11.314 m"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 1\nat_s = 6.0\nposition_m = [0.5, 0.0, 0.0]\nyaw_deg = 200.0\n\n[safety]",
+        &["faults[0].yaw_deg", "200", "-180 to 180"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 4\nat_s = 6.0\nposition_m = [0.5, 0.0, 0.0]\nyaw_deg = 10.0\n\n[safety]",
+        &["faults[0].vehicle", "4", "[[vehicles]]"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 1\nat_s = 6.0\nposition_m = [0.5, 0.0, 0.0]\n\n[safety]",
+        &["missing field `yaw_deg`"],
+    ),
+    (
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 1\nat_s = 6.0\nposition_m = [0.5, 0.0, 0.0]\nyaw_deg = 10.0\nheading_deg = 3.0\n\n[safety]",
+        &["unknown field `heading_deg`"],
+    ),
 ];
+
+#[test]
+fn an_estimator_reset_fault_loads_as_written() {
+    let text = edit(
+        "[safety]",
+        "[[faults]]\nkind = \"estimator-reset\"\nvehicle = 2\nat_s = 6.0\nposition_m = [0.5, 0.0, -0.2]\nyaw_deg = -10.0\n\n[safety]",
+    );
+    let faults = load_text(&text).unwrap().faults;
+    assert_eq!(
+        faults,
+        vec![formation::mission::FaultSpec::EstimatorReset {
+            vehicle: 2,
+            at_s: 6.0,
+            position_m: [0.5, 0.0, -0.2],
+            yaw_deg: -10.0
+        }]
+    );
+}
 
 #[test]
 fn invalid_missions_name_the_key_the_value_and_what_is_allowed() {
@@ -231,27 +279,29 @@ fn signing_refuses_keys_in_the_mission_and_require_without_a_key() {
 }
 
 #[test]
-fn addresses_resolve_host_names_and_ground_stations_are_udpout() {
+fn addresses_are_parsed_not_resolved_and_ground_stations_are_udpout() {
     let id_1 = "id = 1\n";
     let mission = load_text(
         &edit(id_1, "id = 1\naddress = \"localhost:14580\"\nlisten = \"0.0.0.0:14540\"\n")
             .replace("[fly]\n", "[fly]\ngcs = [\"udpout:localhost:14550\", \"udpout:10.0.0.7:14551\"]\n"),
     )
     .unwrap();
-    assert_eq!(mission.vehicles[0].address, Some("127.0.0.1:14580".parse().unwrap()));
-    assert_eq!(mission.vehicles[0].listen, Some("0.0.0.0:14540".parse().unwrap()));
-    assert_eq!(mission.fly.gcs, vec!["127.0.0.1:14550".parse().unwrap(), "10.0.0.7:14551".parse().unwrap()]);
+    let localhost = |port| UdpAddress::Name { host: "localhost".to_owned(), port };
+    assert_eq!(mission.links[0].address, Some(Endpoint::Udp(localhost(14580))));
+    assert_eq!(mission.links[0].listen, Some(UdpAddress::Ip("0.0.0.0:14540".parse().unwrap())));
+    assert_eq!(mission.links[1], VehicleLink::default());
+    assert_eq!(mission.fly.gcs, vec![localhost(14550), UdpAddress::Ip("10.0.0.7:14551".parse().unwrap())]);
 
-    let unresolved = error_of(&edit(id_1, "id = 1\naddress = \"no-such-host.invalid:14580\"\n"));
-    assert!(
-        unresolved.contains("vehicles[0].address") && unresolved.contains("\"no-such-host.invalid\" does not resolve"),
-        "{unresolved}"
-    );
+    // Loading asks no resolver: a name that does not resolve is the link's to refuse, when
+    // `fly` binds (tests/cli.rs).
+    let unresolved = load_text(&edit(id_1, "id = 1\naddress = \"no-such-host.invalid:14580\"\n")).unwrap();
+    let name = UdpAddress::Name { host: "no-such-host.invalid".to_owned(), port: 14580 };
+    assert_eq!(unresolved.links[0].address, Some(Endpoint::Udp(name)));
     // A serial device is a vehicle's address, bridged; its baud rate must be a standard one.
     let serial =
         Mission::parse(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:921600\"\n"), Path::new("m.toml")).unwrap();
-    let device = serial.vehicles[0].serial.as_ref().expect("a serial vehicle");
-    assert_eq!((device.path.to_str(), device.baud, serial.vehicles[0].address), (Some("/dev/ttyUSB0"), 921_600, None));
+    let Some(Endpoint::Serial(device)) = &serial.links[0].address else { panic!("a serial vehicle") };
+    assert_eq!((device.path.to_str(), device.baud), (Some("/dev/ttyUSB0"), 921_600));
     let baud = error_of(&edit(id_1, "id = 1\naddress = \"serial:/dev/ttyUSB0:12345\"\n"));
     assert!(baud.contains("vehicles[0].address") && baud.contains("baud rate \"12345\""), "{baud}");
     let listen = error_of(&edit(id_1, "id = 1\nlisten = \"serial:/dev/ttyUSB0:921600\"\n"));

@@ -3,6 +3,8 @@
 //! - [`realtime`]: the short mission in real time, completed and recorded;
 //! - [`busy_poll`]: the same with `--busy-poll` and no CPU wake-up latency bound;
 //! - [`faults`]: a link down mid-flight under `hold-all` and `continue`, a refused start;
+//! - [`estimator_reset`]: an estimator reset mid-flight, taken through ODOMETRY's
+//!   `reset_counter` on both firmwares, in lockstep;
 //! - [`gcs`]: a ground station's view of a lockstep flight (`--gcs`);
 //! - [`safety`]: forged telemetry refused by the innovation gate; a broken safety bound;
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
@@ -27,6 +29,7 @@
 mod common;
 
 mod busy_poll;
+mod estimator_reset;
 mod faults;
 mod gcs;
 mod kill;
