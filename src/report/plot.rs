@@ -8,6 +8,8 @@
 
 use std::path::Path;
 
+use plotters::coord::ranged3d::Cartesian3d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
@@ -160,51 +162,88 @@ fn tick_formatter(span: f64) -> impl Fn(&f64) -> String {
     }
 }
 
-/// Draws one time panel into `area`.
-pub(crate) fn draw_panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    panel: &Panel<'_>,
-) -> Result<(), PlotError> {
-    let log = |v: f64| v.max(LOG_FLOOR).log10();
-    // On log panels the data is drawn as log10 on a linear axis labelled in decades: one
-    // code path for both kinds, and the floor keeps zeros on the plot.
-    let transformed: Vec<Vec<f64>> = panel
-        .lines
-        .iter()
-        .map(|line| {
-            if panel.log_y {
-                line.y.iter().map(|&v| if v.is_nan() { v } else { log(v) }).collect()
-            } else {
-                Vec::new()
-            }
-        })
-        .collect();
-    let values = |k: usize| -> &[f64] {
-        if panel.log_y {
-            &transformed[k]
-        } else {
-            panel.lines[k].y
-        }
-    };
+/// The chart of a time panel: time on x (s), the plotted value on y.
+type TimeChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
+/// A panel's line values as plotted. On log panels the data is drawn as log10 on a linear
+/// axis labelled in decades: one code path for both kinds, and [`LOG_FLOOR`] keeps zeros on
+/// the plot.
+struct PlottedValues<'p> {
+    panel: &'p Panel<'p>,
+    /// log10 of each line's values on a log panel (NaN kept); empty on a linear one.
+    log: Vec<Vec<f64>>,
+}
+
+impl<'p> PlottedValues<'p> {
+    fn new(panel: &'p Panel<'p>) -> Self {
+        let log = panel
+            .lines
+            .iter()
+            .map(|line| {
+                if panel.log_y {
+                    line.y.iter().map(|&v| if v.is_nan() { v } else { floored_log10(v) }).collect()
+                } else {
+                    Vec::new()
+                }
+            })
+            .collect();
+        Self { panel, log }
+    }
+
+    /// Line `k`'s values as plotted.
+    fn line(&self, k: usize) -> &[f64] {
+        if self.panel.log_y {
+            &self.log[k]
+        } else {
+            self.panel.lines[k].y
+        }
+    }
+
+    /// A level (a limit line's value) as plotted.
+    fn level(&self, value: f64) -> f64 {
+        if self.panel.log_y {
+            floored_log10(value)
+        } else {
+            value
+        }
+    }
+}
+
+fn floored_log10(v: f64) -> f64 {
+    v.max(LOG_FLOOR).log10()
+}
+
+/// The spans of a time panel's axes.
+struct PanelAxes {
+    /// Time, s.
+    t: (f64, f64),
+    /// Plotted value: whole decades on a log panel, the data and limits padded on a linear one.
+    y: (f64, f64),
+    /// Whether some line has a finite value at a finite time.
+    has_data: bool,
+}
+
+/// The axes that hold every line and limit of the panel.
+fn panel_axes(values: &PlottedValues<'_>) -> PanelAxes {
+    let panel = values.panel;
     let t_range = finite_range(panel.lines.iter().flat_map(|line| {
         let first = line.t_s.iter().copied().find(|t| t.is_finite());
         let last = line.t_s.iter().rev().copied().find(|t| t.is_finite());
         first.into_iter().chain(last)
     }));
-    let (t0, t1) = match t_range {
+    let t = match t_range {
         Some((lo, hi)) if hi > lo => (lo, hi),
         Some((lo, _)) => (lo - 0.5, lo + 0.5),
         None => (0.0, 1.0),
     };
     let data_range = finite_range((0..panel.lines.len()).flat_map(|k| {
         let line = &panel.lines[k];
-        values(k).iter().zip(line.t_s).filter(|(_, t)| t.is_finite()).map(|(v, _)| *v)
+        values.line(k).iter().zip(line.t_s).filter(|(_, t)| t.is_finite()).map(|(v, _)| *v)
     }));
     let has_data = data_range.is_some();
-    let limit_values = panel.limits.iter().map(|(v, _, _)| if panel.log_y { log(*v) } else { *v });
+    let limit_values = panel.limits.iter().map(|(v, _, _)| values.level(*v));
     let y_range = finite_range(data_range.into_iter().flat_map(|(lo, hi)| [lo, hi]).chain(limit_values));
-    let (y0, y1) = match y_range {
+    let y = match y_range {
         None => (0.0, 1.0),
         Some((lo, hi)) if panel.log_y => {
             let (lo, hi) = (lo.floor(), hi.ceil());
@@ -222,7 +261,17 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             (lo - pad, hi + pad)
         }
     };
+    PanelAxes { t, y, has_data }
+}
 
+/// Draws one time panel into `area`.
+pub(crate) fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel<'_>,
+) -> Result<(), PlotError> {
+    let values = PlottedValues::new(panel);
+    let axes = panel_axes(&values);
+    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, font(CAPTION_PX))
         .margin(8)
@@ -230,7 +279,31 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         .x_label_area_size(44)
         .y_label_area_size(if panel.log_y { 70 } else { 84 })
         .build_cartesian_2d(t0..t1, y0..y1)?;
+    draw_panel_mesh(&mut chart, panel, &axes)?;
+    // Every drawn vertex, to put the legend in the emptiest corner.
+    let mut drawn: Vec<(f64, f64)> = Vec::new();
+    let mut labelled = draw_panel_lines(&mut chart, &values, &mut drawn)?;
+    labelled |= draw_panel_guides(&mut chart, &values, &axes, &mut drawn)?;
+    if !axes.has_data {
+        chart.plotting_area().draw(&Text::new(
+            panel.empty_note.clone(),
+            ((t0 + t1) / 2.0, (y0 + y1) / 2.0),
+            font(DESC_PX + 4).color(&MARKER_COLOR).pos(Pos::new(HPos::Center, VPos::Center)),
+        ))?;
+    }
+    if labelled && axes.has_data {
+        draw_panel_legend(&mut chart, panel, &axes, &drawn)?;
+    }
+    Ok(())
+}
 
+/// The panel's grid, tick labels (decades on a log panel) and axis names.
+fn draw_panel_mesh<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    panel: &Panel<'_>,
+    axes: &PanelAxes,
+) -> Result<(), PlotError> {
+    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
     let decade_label = |v: &f64| {
         let rounded = v.round();
         if (v - rounded).abs() < 1e-6 {
@@ -242,34 +315,39 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
     let decades = (y1 - y0).round().max(1.0) as usize;
     let x_ticks = tick_formatter(t1 - t0);
     let y_ticks = tick_formatter(y1 - y0);
-    {
-        let mut mesh = chart.configure_mesh();
-        mesh.x_label_formatter(&x_ticks)
-            .x_desc("time (s)")
-            .y_desc(panel.y_label.as_str())
-            .axis_desc_style(font(DESC_PX))
-            .label_style(font(LABEL_PX))
-            .light_line_style(RGBColor(235, 235, 235))
-            .bold_line_style(RGBColor(205, 205, 205));
-        if panel.log_y {
-            // One label per decade (at most 12), no light lines at fractional decades.
-            mesh.y_labels(decades.min(12) + 1).y_max_light_lines(0).y_label_formatter(&decade_label);
-        } else {
-            mesh.y_label_formatter(&y_ticks);
-        }
-        if !has_data {
-            // An axis from 0 to 1 would suggest a value; the note says there is none.
-            mesh.y_labels(0);
-        }
-        mesh.draw()?;
+    let mut mesh = chart.configure_mesh();
+    mesh.x_label_formatter(&x_ticks)
+        .x_desc("time (s)")
+        .y_desc(panel.y_label.as_str())
+        .axis_desc_style(font(DESC_PX))
+        .label_style(font(LABEL_PX))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205));
+    if panel.log_y {
+        // One label per decade (at most 12), no light lines at fractional decades.
+        mesh.y_labels(decades.min(12) + 1).y_max_light_lines(0).y_label_formatter(&decade_label);
+    } else {
+        mesh.y_label_formatter(&y_ticks);
     }
+    if !axes.has_data {
+        // An axis from 0 to 1 would suggest a value; the note says there is none.
+        mesh.y_labels(0);
+    }
+    mesh.draw()?;
+    Ok(())
+}
 
+/// Draws the panel's lines, each decimated to the plot's pixel width, and adds their vertices
+/// to `drawn`; true when one of them has a legend entry.
+fn draw_panel_lines<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    values: &PlottedValues<'_>,
+    drawn: &mut Vec<(f64, f64)>,
+) -> Result<bool, PlotError> {
     let columns = chart.plotting_area().dim_in_pixel().0.max(1) as usize;
     let mut labelled = false;
-    // Every drawn vertex, to put the legend in the emptiest corner.
-    let mut drawn: Vec<(f64, f64)> = Vec::new();
-    for (k, line) in panel.lines.iter().enumerate() {
-        let points = decimate_min_max(line.t_s, values(k), columns);
+    for (k, line) in values.panel.lines.iter().enumerate() {
+        let points = decimate_min_max(line.t_s, values.line(k), columns);
         if points.is_empty() {
             continue;
         }
@@ -311,8 +389,22 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             }
         }
     }
+    Ok(labelled)
+}
+
+/// Draws the panel's limit lines (their vertices added to `drawn`) and its time marker; true
+/// when one of them has a legend entry.
+fn draw_panel_guides<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    values: &PlottedValues<'_>,
+    axes: &PanelAxes,
+    drawn: &mut Vec<(f64, f64)>,
+) -> Result<bool, PlotError> {
+    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
+    let panel = values.panel;
+    let mut labelled = false;
     for (value, label, color) in &panel.limits {
-        let value = if panel.log_y { log(*value) } else { *value };
+        let value = values.level(*value);
         drawn.extend((0..=64).map(|i| (t0 + (t1 - t0) * f64::from(i) / 64.0, value)));
         let style = color.stroke_width(2);
         let series = chart.draw_series(DashedLineSeries::new([(t0, value), (t1, value)], 12u32, 6u32, style))?;
@@ -336,39 +428,40 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
             }
         }
     }
-    if !has_data {
-        chart.plotting_area().draw(&Text::new(
-            panel.empty_note.clone(),
-            ((t0 + t1) / 2.0, (y0 + y1) / 2.0),
-            font(DESC_PX + 4).color(&MARKER_COLOR).pos(Pos::new(HPos::Center, VPos::Center)),
-        ))?;
-    }
-    if labelled && has_data {
-        let entries = panel.lines.iter().filter(|l| !l.label.is_empty()).count()
-            + panel.limits.iter().filter(|l| !l.1.is_empty()).count()
-            + panel.marker.iter().filter(|m| !m.1.is_empty()).count();
-        let longest = panel
-            .lines
-            .iter()
-            .map(|l| l.label.chars().count())
-            .chain(panel.limits.iter().map(|l| l.1.chars().count()))
-            .chain(panel.marker.iter().map(|m| m.1.chars().count()))
-            .max()
-            .unwrap_or(0);
-        let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
-        let legend_px = (f64::from(longest as u32 * 8 + 56), f64::from(entries as u32 * 21 + 14));
-        let position =
-            emptiest_corner(&drawn, (t0, t1, y0, y1), (f64::from(width_px), f64::from(height_px)), legend_px);
-        chart
-            .configure_series_labels()
-            .position(position)
-            .margin(6)
-            .legend_area_size(30)
-            .label_font(font(LABEL_PX))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .draw()?;
-    }
+    Ok(labelled)
+}
+
+/// The legend, sized for its entries, in the corner that hides the fewest `drawn` vertices.
+fn draw_panel_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    panel: &Panel<'_>,
+    axes: &PanelAxes,
+    drawn: &[(f64, f64)],
+) -> Result<(), PlotError> {
+    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
+    let entries = panel.lines.iter().filter(|l| !l.label.is_empty()).count()
+        + panel.limits.iter().filter(|l| !l.1.is_empty()).count()
+        + panel.marker.iter().filter(|m| !m.1.is_empty()).count();
+    let longest = panel
+        .lines
+        .iter()
+        .map(|l| l.label.chars().count())
+        .chain(panel.limits.iter().map(|l| l.1.chars().count()))
+        .chain(panel.marker.iter().map(|m| m.1.chars().count()))
+        .max()
+        .unwrap_or(0);
+    let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
+    let legend_px = (f64::from(longest as u32 * 8 + 56), f64::from(entries as u32 * 21 + 14));
+    let position = emptiest_corner(drawn, (t0, t1, y0, y1), (f64::from(width_px), f64::from(height_px)), legend_px);
+    chart
+        .configure_series_labels()
+        .position(position)
+        .margin(6)
+        .legend_area_size(30)
+        .label_font(font(LABEL_PX))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .draw()?;
     Ok(())
 }
 
@@ -554,9 +647,23 @@ fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) 
     draw_panel(&right, &panel)
 }
 
-fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
-    let radius_m = run.summary.vehicle_radius_m.filter(|r| r.is_finite() && *r > 0.0);
-    let pad_m = radius_m.unwrap_or(0.0);
+/// The chart of the 3-D paths: (east, up, north), m, since plotters' 3-D y axis is the
+/// vertical one.
+type PathChart<'a, DB> = ChartContext<'a, DB, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
+
+/// The box the 3-D paths are drawn in, m: equal horizontal scales, so the vehicle circles stay
+/// round in the top view.
+struct PathBox {
+    x: (f64, f64),
+    y: (f64, f64),
+    z: (f64, f64),
+    /// Half the horizontal side.
+    half_m: f64,
+}
+
+/// The box holding every path and reference of `run`, with `pad_m` (a vehicle's radius) to
+/// spare.
+fn path_box(run: &Run, pad_m: f64) -> PathBox {
     let bounds: Vec<(f64, f64)> = (0..3)
         .map(|axis| {
             let values = run
@@ -567,17 +674,22 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
             finite_range(values).unwrap_or((0.0, 1.0))
         })
         .collect();
-    // Equal horizontal scales so the vehicle circles stay round in the top view.
     let half_m = bounds[..2].iter().map(|(lo, hi)| (hi - lo) / 2.0).fold(0.5, f64::max) + pad_m + 0.3;
     let centre = |axis: usize| (bounds[axis].0 + bounds[axis].1) / 2.0;
-    let (x0, x1) = (centre(0) - half_m, centre(0) + half_m);
-    let (y0, y1) = (centre(1) - half_m, centre(1) + half_m);
     let z_pad = 0.08 * (bounds[2].1 - bounds[2].0).max(1.0) + pad_m;
-    let (z0, z1) = (bounds[2].0 - z_pad, bounds[2].1 + z_pad);
+    PathBox {
+        x: (centre(0) - half_m, centre(0) + half_m),
+        y: (centre(1) - half_m, centre(1) + half_m),
+        z: (bounds[2].0 - z_pad, bounds[2].1 + z_pad),
+        half_m,
+    }
+}
 
+/// (time, sample index) of each shape snapshot. A snapshot where no vehicle has moved by a
+/// radius (`radius_m`, else 0.25 m) since the last one drawn (the formation at rest) would
+/// only overdraw it, and is left out.
+fn shape_snapshots(run: &Run, radius_m: Option<f64>) -> Vec<(f64, usize)> {
     let t_end_s = run.t_s.last().copied().unwrap_or(0.0);
-    // Sample index of each snapshot; a snapshot where no vehicle has moved by a radius
-    // since the last one drawn (the formation at rest) would only overdraw it.
     let moved_enough_m = radius_m.unwrap_or(0.25).max(0.05);
     let mut snapshots: Vec<(f64, usize)> = Vec::new();
     if !run.t_s.is_empty() {
@@ -594,11 +706,17 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
             }
         }
     }
-    let times: Vec<f64> = snapshots.iter().map(|s| s.0).collect();
-    let times_text = times.iter().map(|t| trim_number(*t)).collect::<Vec<_>>().join(", ");
+    snapshots
+}
+
+fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
+    let radius_m = run.summary.vehicle_radius_m.filter(|r| r.is_finite() && *r > 0.0);
+    let bounds = path_box(run, radius_m.unwrap_or(0.0));
+    let snapshots = shape_snapshots(run, radius_m);
+    let times_text = snapshots.iter().map(|s| trim_number(s.0)).collect::<Vec<_>>().join(", ");
     let caption = format!("(a) paths (solid), references (dashed), shape at t = {times_text} s");
     let area = area.titled(&caption, font(CAPTION_PX))?;
-    // plotters' 3-D y axis is the vertical one: plot (east, up, north).
+    let ((x0, x1), (y0, y1), (z0, z1)) = (bounds.x, bounds.y, bounds.z);
     let mut chart = ChartBuilder::on(&area).margin(20).build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
     chart.with_projection(|mut p| {
         p.yaw = 0.65;
@@ -606,6 +724,28 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
         p.scale = 0.82;
         p.into_matrix()
     });
+    draw_path_axes(&mut chart, &bounds)?;
+    draw_paths(&mut chart, run)?;
+    draw_shapes(&mut chart, run, &snapshots, radius_m, bounds.z)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .margin(6)
+        .legend_area_size(30)
+        .label_font(font(LABEL_PX))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .draw()?;
+    Ok(())
+}
+
+/// The 3-D axes, their grid and tick labels, and their names just outside the tick labels
+/// (plotters' 3-D axes have no descriptions).
+fn draw_path_axes<'a, DB: DrawingBackend + 'a>(
+    chart: &mut PathChart<'a, DB>,
+    bounds: &PathBox,
+) -> Result<(), PlotError> {
+    let ((x0, x1), (y0, y1), (z0, z1)) = (bounds.x, bounds.y, bounds.z);
     let tick = |v: &f64| trim_number(*v);
     chart
         .configure_axes()
@@ -618,14 +758,18 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
         .z_formatter(&tick)
         .draw()?;
     let axis_font = font(DESC_PX).color(&RGBColor(60, 60, 60));
-    // Axis names just outside the tick labels (the 3-D axes have no descriptions).
-    let out_m = 0.3 * half_m;
+    let out_m = 0.3 * bounds.half_m;
     chart.draw_series([
         Text::new("x east (m)", ((x0 + x1) / 2.0, z0, y1 + out_m), axis_font.clone()),
         Text::new("y north (m)", (x1 + out_m, z0, (y0 + y1) / 2.0), axis_font.clone()),
         Text::new("z up (m)", (x0, z1 + 0.05 * (z1 - z0), y1), axis_font),
     ])?;
+    Ok(())
+}
 
+/// Each vehicle's path (solid, in the legend) and reference (dashed), at most
+/// [`MAX_PATH_POINTS`] points each.
+fn draw_paths<'a, DB: DrawingBackend + 'a>(chart: &mut PathChart<'a, DB>, run: &Run) -> Result<(), PlotError> {
     for (k, vehicle) in run.trace.vehicles.iter().enumerate() {
         let c = color(k);
         let n = vehicle.len();
@@ -650,9 +794,19 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
             .label(format!("vehicle {}", vehicle.id))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2)));
     }
+    Ok(())
+}
 
-    // The shape at each snapshot: pair lines and one circle per vehicle.
-    for &(t_snapshot, i) in &snapshots {
+/// The shape at each snapshot: pair lines, one circle of `radius_m` per vehicle, and the time
+/// above the first vehicle (`(z0, z1)`: the vertical span, which places the time).
+fn draw_shapes<'a, DB: DrawingBackend + 'a>(
+    chart: &mut PathChart<'a, DB>,
+    run: &Run,
+    snapshots: &[(f64, usize)],
+    radius_m: Option<f64>,
+    (z0, z1): (f64, f64),
+) -> Result<(), PlotError> {
+    for &(t_snapshot, i) in snapshots {
         let at = |k: usize| {
             let p = &run.positions_m[k];
             (p[0][i], p[2][i], p[1][i])
@@ -684,15 +838,6 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
             )))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .margin(6)
-        .legend_area_size(30)
-        .label_font(font(LABEL_PX))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(150, 150, 150))
-        .draw()?;
     Ok(())
 }
 
