@@ -512,5 +512,7 @@ mod tests {
             assert!(parse_fault(bad).unwrap_err().contains("estimator-reset:ID:AT_S"), "{bad}");
         }
         assert!(parse_fault("estimator-reset:1:6:8:8:0:10").unwrap_err().contains("at most 10 m"));
+        // A mission's bound is the SITL's: every reset a mission may script, the SITL takes.
+        assert_eq!(crate::mission::MAX_ESTIMATOR_RESET_M, MAX_RESET_JUMP_M);
     }
 }

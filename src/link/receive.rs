@@ -527,6 +527,51 @@ mod tests {
         assert_eq!(link.state().counters.datagrams_polled, 4);
     }
 
+    /// ODOMETRY with its `reset_counter` over UDP, through a link with the paper airframe's
+    /// gate: a 0.5 m jump with the counter raised is taken as an estimator reset (counted,
+    /// described, the gate's new reference), the same jump with the counter fallen back is a
+    /// gate rejection, and the samples after the reset pass as usual.
+    #[tokio::test(flavor = "current_thread")]
+    async fn a_raised_reset_counter_is_an_estimator_reset_and_a_fallen_one_is_not() {
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let companion = Identity { system_id: 245, component_id: 191 };
+        let airframe = formation_physics::airframe::Airframe::reference();
+        let zero = nalgebra::Vector3::zeros();
+        let gate = gate::GateLimits::for_airframe(&airframe, &zero, &zero, (0.05, 0.5, 5f64.to_radians()));
+        let config =
+            LinkConfig { gate: Some(gate), ..LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap())) };
+        let link = VehicleLink::start(socket, config, FlightClock::start(), None, Arc::new(TelemetrySignal::default()))
+            .unwrap();
+        let autopilot = Identity { system_id: 1, component_id: 1 };
+        let mut buffer = vec![0u8; DATAGRAM_MAX];
+        let mut sequence = 0u8;
+        let mut send = |time_us: u64, north_m: f32, reset_counter: u8| {
+            let MavMessage::ODOMETRY(mut data) = odometry(time_us, north_m) else { unreachable!() };
+            data.reset_counter = reset_counter;
+            let mut bytes = Vec::new();
+            codec::encode_into(&mut bytes, autopilot, sequence, &MavMessage::ODOMETRY(data));
+            sequence = sequence.wrapping_add(1);
+            vehicle.send_to(&bytes, link.local_address()).unwrap();
+            poll_one(&link, &mut buffer);
+        };
+        send(1_000_000, 1.0, 3);
+        send(1_010_000, 1.5, 4);
+        let state = link.state();
+        assert_eq!((state.counters.estimator_resets, state.counters.gate_rejections), (1, 0));
+        let seen = state.counters.last_estimator_reset.clone().unwrap_or_default();
+        assert!(seen.contains("ODOMETRY of 1010000 µs: 1 reset(s)") && seen.contains("(0.500 m)"), "{seen}");
+        assert!((state.telemetry().unwrap().sample.state.position_m.y - 1.5).abs() < 1e-6, "north is ENU y");
+        // Back by 0.5 m with the counter fallen to 3: not a reset, refused.
+        send(1_020_000, 1.0, 3);
+        // On from the new reference with the new counter: taken as usual.
+        send(1_030_000, 1.5, 4);
+        let state = link.state();
+        assert_eq!((state.counters.estimator_resets, state.counters.gate_rejections), (1, 1));
+        assert!(state.counters.last_gate_rejection.as_deref().is_some_and(|r| r.starts_with("ODOMETRY of 1020000")));
+        assert_eq!(state.telemetry().unwrap().sample.time_us, 1_030_000);
+    }
+
     /// A link that requires signing, over UDP: only the frames signed with its key, in order,
     /// reach its state; the rest are counted by reason, and what it sends is signed.
     #[tokio::test(flavor = "current_thread")]
