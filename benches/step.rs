@@ -10,6 +10,7 @@ use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use formation::guidance::law::Law;
 use formation::guidance::GuidanceGains;
 use formation::guidance::GuidanceMode;
 use formation::mission::Mission;
@@ -25,6 +26,7 @@ fn one_vehicle_step(c: &mut Criterion) {
     let options = SimulationOptions::from_mission(&mission);
     let model = vehicle_model(&mission, &options).unwrap();
     let gains = GuidanceGains { switching: options.switching, ..mission.guidance.gains };
+    let mut law = Law::from_mission(&mission, GuidanceMode::Gsmc, gains, 1e-3, None);
     let mut vehicles = initial_vehicles(&mission, &model);
     let start = vehicles[1].clone();
     let mut k = 0u64;
@@ -37,15 +39,7 @@ fn one_vehicle_step(c: &mut Criterion) {
             }
             let t_s = k as f64 * 1e-3;
             k += 1;
-            black_box(step_vehicle(
-                &mut vehicles[1],
-                &model,
-                &gains,
-                GuidanceMode::Gsmc,
-                &options.disturbance,
-                t_s,
-                1e-3,
-            ))
+            black_box(step_vehicle(&mut vehicles[1], &model, &mut law, &options.disturbance, t_s, 1e-3))
         })
     });
 }

@@ -127,6 +127,12 @@ impl DiscreteGsmc {
         self.layer
     }
 
+    /// The guidance gains it was built with (the paper's law, which it flies when a sample
+    /// comes without its timing).
+    pub fn gains(&self) -> &GuidanceGains {
+        &self.gains
+    }
+
     /// The state the last command was computed for (its prediction at its effect time), and
     /// that time, µs.
     pub fn prediction(&self) -> Option<(u64, &VehicleState)> {

@@ -15,13 +15,12 @@
 use formation_physics::attitude::{mrp_from_quaternion_signed, mrp_principal, quaternion_from_mrp};
 use formation_physics::link_model::{FaultError, FaultyLink, LinkFaults};
 use formation_physics::plant::RigidBodyState;
-use formation_physics::vehicle::{VehicleModel, VehicleState};
+use formation_physics::vehicle::VehicleState;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::guidance::delay::{DelayEstimator, DelaySource};
-use crate::guidance::discrete::DiscreteGsmc;
-use crate::guidance::{self, Command, GuidanceGains, GuidanceMode};
-use crate::mission::Mission;
+use crate::guidance::law::{Law, SampleTiming};
+use crate::guidance::Command;
 use crate::shaper::VehicleReference;
 
 /// The link between the companion and every vehicle.
@@ -88,14 +87,6 @@ struct Setpoint {
     attitude_mrp: Vector3<f64>,
 }
 
-/// The companion's side for one vehicle: its law and its delay estimate.
-#[derive(Debug, Clone)]
-pub(super) enum Law {
-    Gsmc(GuidanceGains),
-    PdOnly,
-    Discrete(Box<DiscreteGsmc>),
-}
-
 /// One vehicle with its link and its companion.
 #[derive(Debug)]
 pub(super) struct LinkedVehicle {
@@ -136,26 +127,6 @@ fn as_setpoint(command: &Command) -> (Vector3<f64>, Vector3<f64>) {
     let wire = Quaternion::new(q.w as f32 as f64, q.i as f32 as f64, q.j as f32 as f64, q.k as f32 as f64);
     let mrp = mrp_from_quaternion_signed(&(wire / wire.norm())).unwrap_or(command.attitude_mrp);
     (position_m, mrp)
-}
-
-impl Law {
-    /// The law `mode` of `mission` for one vehicle of `model`, answering every `period_s`.
-    pub(super) fn new(
-        mission: &Mission,
-        model: &VehicleModel,
-        gains: GuidanceGains,
-        mode: GuidanceMode,
-        period_s: f64,
-        dt_s: f64,
-    ) -> Self {
-        match mode {
-            GuidanceMode::Gsmc => Law::Gsmc(gains),
-            GuidanceMode::PdOnly => Law::PdOnly,
-            GuidanceMode::DiscreteGsmc => {
-                Law::Discrete(Box::new(mission.guidance.discrete_gsmc(model.clone(), gains, dt_s, period_s)))
-            }
-        }
-    }
 }
 
 impl LinkedVehicle {
@@ -222,13 +193,10 @@ impl LinkedVehicle {
             self.delay.observe(since_us.saturating_sub(answered_us), DelaySource::Echo);
         }
         let t_s = telemetry.time_us as f64 * 1e-6;
-        match &mut self.law {
-            Law::Gsmc(gains) => guidance::command(&reference.at(t_s), &telemetry.state, gains),
-            Law::PdOnly => guidance::pd_only(&reference.at(t_s), &telemetry.state),
-            Law::Discrete(law) => {
-                let effect_us = telemetry.time_us + self.delay.estimate_us().unwrap_or(0);
-                law.command(telemetry.time_us, &telemetry.state, effect_us, |u| reference.at(u as f64 * 1e-6))
-            }
-        }
+        let timing = SampleTiming {
+            sample_us: telemetry.time_us,
+            effect_us: telemetry.time_us + self.delay.estimate_us().unwrap_or(0),
+        };
+        self.law.command(&reference.at(t_s), &telemetry.state, Some(timing), |u| reference.at(u as f64 * 1e-6))
     }
 }

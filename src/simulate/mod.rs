@@ -14,13 +14,14 @@ use formation_physics::rotor::Saturation;
 use formation_physics::vehicle::{ActuatorModel, ModelError, StepReport, VehicleModel, VehicleState};
 use nalgebra::Vector3;
 
-use crate::guidance::{self, Command, GuidanceGains, GuidanceMode, Switching};
+use crate::guidance::law::{Law, Predictor};
+use crate::guidance::{Command, GuidanceGains, GuidanceMode, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
 use crate::record::{TraceRow, TraceSink};
 use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
 use crate::summary::{Settings, Summary};
-use link::{Law, LinkedVehicle};
+use link::LinkedVehicle;
 pub use link::{LinkModel, LinkModelError};
 
 /// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
@@ -133,24 +134,21 @@ pub struct VehicleStep {
     pub report: StepReport,
 }
 
-/// One closed-loop step of one vehicle at `t_s`: shaper, guidance, PD, actuators, plant.
-/// The state passed in is the one at `t_s`; on return it is the one at `t_s + dt_s`.
+/// One closed-loop step of one vehicle at `t_s`: shaper, guidance (`law`, answering the
+/// exact state with no sample timing: `discrete-gsmc` needs a link to predict over, and
+/// `simulate::run` flies it over one), PD, actuators, plant. The state passed in is the one at
+/// `t_s`; on return it is the one at `t_s + dt_s`.
 pub fn step_vehicle(
     vehicle: &mut ClosedLoopVehicle,
     model: &VehicleModel,
-    gains: &GuidanceGains,
-    guidance: GuidanceMode,
+    law: &mut Law,
     disturbance: &Disturbance,
     t_s: f64,
     dt_s: f64,
 ) -> VehicleStep {
     let reference = vehicle.reference.at(t_s);
-    let body = &vehicle.state.body;
-    let command = match guidance {
-        GuidanceMode::PdOnly => guidance::pd_only(&reference, body),
-        // The discrete law needs its memory and a link: `simulate::run` flies it over one.
-        GuidanceMode::Gsmc | GuidanceMode::DiscreteGsmc => guidance::command(&reference, body, gains),
-    };
+    let reference_at = |t_us: u64| vehicle.reference.at(t_us as f64 * 1e-6);
+    let command = law.command(&reference, &vehicle.state.body, None, reference_at);
     let d = disturbance.evaluate(vehicle.index, t_s);
     let report = model.step(&mut vehicle.state, &command.position_m, &command.attitude_mrp, &d, dt_s);
     touch_ground(model, &mut vehicle.state, &report, &d);
@@ -201,29 +199,37 @@ pub fn run(
     let vehicles = initial_vehicles(mission, &model);
     let mut record = RunRecord::new(mission, options, trace);
     match options.effective_link() {
-        None => run_exact(&vehicles, &model, &gains, options, &mut record)?,
+        None => {
+            let law = Law::from_mission(mission, options.guidance, gains, options.dt_s, None);
+            run_exact(&vehicles, &model, &law, options, &mut record)?
+        }
         Some(link) => {
             link.validate(options.dt_s)?;
-            run_linked(mission, &vehicles, &model, &gains, options, &link, &mut record)?;
+            let period_s = link.period_us() as f64 * 1e-6;
+            let predictor = Predictor { model: &model, dt_s: options.dt_s };
+            let law = Law::from_mission(mission, options.guidance, gains, period_s, Some(predictor));
+            run_linked(&vehicles, &model, &law, options, &link, &mut record)?;
         }
     }
     record.finish(mission, options)
 }
 
-/// The paper's loop: at every step the command is computed from the exact state.
+/// The paper's loop: at every step each vehicle's copy of `law` computes its command from the
+/// exact state.
 fn run_exact<T: TraceSink>(
     initial: &[ClosedLoopVehicle],
     model: &VehicleModel,
-    gains: &GuidanceGains,
+    law: &Law,
     options: &SimulationOptions,
     record: &mut RunRecord<'_, T>,
 ) -> Result<(), SimulateError> {
     let mut vehicles = initial.to_vec();
+    let mut laws = vec![law.clone(); vehicles.len()];
     for k in 0..record.steps {
         let t_s = k as f64 * options.dt_s;
-        for (slot, vehicle) in vehicles.iter_mut().enumerate() {
+        for (slot, (vehicle, law)) in vehicles.iter_mut().zip(&mut laws).enumerate() {
             let before = vehicle.state.body;
-            let step = step_vehicle(vehicle, model, gains, options.guidance, &options.disturbance, t_s, options.dt_s);
+            let step = step_vehicle(vehicle, model, law, &options.disturbance, t_s, options.dt_s);
             record.vehicle(slot, vehicle.id, t_s, &before, &vehicle.state, &step)?;
         }
         record.formation(t_s);
@@ -233,25 +239,20 @@ fn run_exact<T: TraceSink>(
 }
 
 /// The loop over a modelled link ([`link`]): samples every period, delays, losses, float32
-/// rounding, and the law flown from the first step after its command arrives.
+/// rounding, and each vehicle's copy of `law` flown from the first step after its command
+/// arrives.
 fn run_linked<T: TraceSink>(
-    mission: &Mission,
     initial: &[ClosedLoopVehicle],
     model: &VehicleModel,
-    gains: &GuidanceGains,
+    law: &Law,
     options: &SimulationOptions,
     link: &LinkModel,
     record: &mut RunRecord<'_, T>,
 ) -> Result<(), SimulateError> {
     let dt_us = (options.dt_s * 1e6).round() as u64;
     let period_us = link.period_us();
-    let mut vehicles: Vec<LinkedVehicle> = initial
-        .iter()
-        .map(|v| {
-            let law = Law::new(mission, model, *gains, options.guidance, period_us as f64 * 1e-6, options.dt_s);
-            LinkedVehicle::new(v.id, v.state.clone(), law, link)
-        })
-        .collect();
+    let mut vehicles: Vec<LinkedVehicle> =
+        initial.iter().map(|v| LinkedVehicle::new(v.id, v.state.clone(), law.clone(), link)).collect();
     let mut next_sample_us = 0;
     for k in 0..record.steps {
         let t_us = k * dt_us;
