@@ -59,7 +59,7 @@ pub const WIRE_CONTRACT_VERSION: i32 = 1;
 
 /// What the handshake learnt of one vehicle.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct VehicleFacts {
+pub struct HandshakeFacts {
     /// Its system id.
     pub vehicle: u8,
     /// Its last heartbeat.
@@ -70,7 +70,7 @@ pub struct VehicleFacts {
     pub params: BTreeMap<String, Option<ParamReport>>,
 }
 
-impl VehicleFacts {
+impl HandshakeFacts {
     /// "vehicle 2 (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type
     /// MAV_TYPE_HEXAROTOR (13))".
     pub fn describe(&self) -> String {
@@ -221,7 +221,7 @@ fn same_to_f32(vehicle: f32, mission: f64) -> bool {
 /// The route of vehicle `index` of `mission` from what the handshake learnt, or every reason
 /// to refuse it (each a sentence naming the vehicle, what it is, the value and what to do).
 /// `rate_hz` is the guidance rate the flight runs at (`guidance.rate_hz` or `--rate-hz`).
-pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts, rate_hz: f64) -> Result<Route, Vec<String>> {
+pub fn decide(mission: &Mission, index: usize, facts: &HandshakeFacts, rate_hz: f64) -> Result<Route, Vec<String>> {
     let who = facts.describe();
     if facts.heartbeat.is_some_and(|h| h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) {
         return Err(vec![format!(
@@ -237,7 +237,7 @@ pub fn decide(mission: &Mission, index: usize, facts: &VehicleFacts, rate_hz: f6
     }
 }
 
-fn decide_formation(mission: &Mission, index: usize, facts: &VehicleFacts, who: &str) -> Result<Route, Vec<String>> {
+fn decide_formation(mission: &Mission, index: usize, facts: &HandshakeFacts, who: &str) -> Result<Route, Vec<String>> {
     let key = format!("vehicles[{index}].autopilot");
     match facts.param("FMT_PROTO") {
         Ok(ParamValue::Int32(v)) if v >= WIRE_CONTRACT_VERSION => {}
@@ -283,7 +283,7 @@ fn decide_formation(mission: &Mission, index: usize, facts: &VehicleFacts, who: 
 fn decide_px4(
     mission: &Mission,
     index: usize,
-    facts: &VehicleFacts,
+    facts: &HandshakeFacts,
     who: &str,
     rate_hz: f64,
 ) -> Result<Route, Vec<String>> {
@@ -320,7 +320,7 @@ fn decide_px4(
 /// (Multirotor) or 7 (Motors 6DOF), both rotors only from `CA_ROTORn_*` with roll, pitch and
 /// yaw normalised (`ActuatorEffectivenessMultirotor`, `ActuatorEffectivenessUUV`). 9 (Custom)
 /// leaves the torque unnormalised and adds servos, 8 tilts its rotors in flight.
-fn px4_airframe(facts: &VehicleFacts, who: &str) -> Option<String> {
+fn px4_airframe(facts: &HandshakeFacts, who: &str) -> Option<String> {
     match facts.int32("CA_AIRFRAME") {
         Ok(0 | 7) => None,
         Ok(value) => Some(format!(
@@ -391,7 +391,7 @@ impl OffboardLoss {
 /// `COM_OBL_RC_ACT` and `COM_OF_LOSS_T`: refused when a pause longer than `COM_OF_LOSS_T`
 /// would send the vehicle home (unless `px4.allow_rtl_on_offboard_loss`), stop its motors in
 /// the air, or is not PX4's; Land is flown and logged.
-fn px4_offboard_loss(mission: &Mission, facts: &VehicleFacts, who: &str) -> Vec<String> {
+fn px4_offboard_loss(mission: &Mission, facts: &HandshakeFacts, who: &str) -> Vec<String> {
     let (timeout_s, action) = match (facts.real32("COM_OF_LOSS_T"), facts.int32("COM_OBL_RC_ACT")) {
         (Ok(t), Ok(a)) => (t, a),
         (t, a) => {
@@ -449,7 +449,7 @@ fn px4_offboard_loss(mission: &Mission, facts: &VehicleFacts, who: &str) -> Vec<
 /// EKF2_PREDICT_US` Hz repeats states and the law would act on stale ones: refused, not flown
 /// slower, since the law's gains and predictor were sized for the mission's rate. A vehicle
 /// that does not answer is flown and logged (this project's SITL before it had the parameter).
-fn px4_odometry_rate(facts: &VehicleFacts, who: &str, rate_hz: f64) -> Result<Option<f64>, String> {
+fn px4_odometry_rate(facts: &HandshakeFacts, who: &str, rate_hz: f64) -> Result<Option<f64>, String> {
     let period_us = match facts.int32("EKF2_PREDICT_US") {
         Ok(us) if us > 0 => us,
         Ok(us) => return Err(format!("{who}: EKF2_PREDICT_US = {us}, expected a period from 1000 to 20000 µs")),
@@ -482,7 +482,7 @@ fn px4_odometry_rate(facts: &VehicleFacts, who: &str, rate_hz: f64) -> Result<Op
 /// value above 0 also keeps PX4 from arming without a ground station (`rcAndDataLinkCheck.cpp`),
 /// logged; Return (2), Terminate (5) and Disarm (6) on a ground station's loss are refused as
 /// the offboard-loss ones are. A vehicle that does not answer is flown (this project's SITL).
-fn px4_gcs_loss(facts: &VehicleFacts, who: &str) -> Option<String> {
+fn px4_gcs_loss(facts: &HandshakeFacts, who: &str) -> Option<String> {
     let action = match facts.int32("NAV_DLL_ACT") {
         Ok(0) | Err(ParamProblem::Unanswered(_)) => return None,
         Ok(a) => a,
@@ -505,7 +505,7 @@ fn px4_gcs_loss(facts: &VehicleFacts, who: &str) -> Option<String> {
 }
 
 /// `CA_ROTOR_COUNT`, an INT32 from 1 to [`PX4_MAX_ROTORS`].
-fn px4_rotor_count(facts: &VehicleFacts, who: &str) -> Result<usize, Vec<String>> {
+fn px4_rotor_count(facts: &HandshakeFacts, who: &str) -> Result<usize, Vec<String>> {
     match facts.int32("CA_ROTOR_COUNT") {
         Ok(n) if (1..=PX4_MAX_ROTORS as i32).contains(&n) => Ok(n as usize),
         Ok(n) => Err(vec![format!("{who}: CA_ROTOR_COUNT = {n}, expected 1 to {PX4_MAX_ROTORS}")]),
@@ -519,7 +519,7 @@ fn px4_rotor_count(facts: &VehicleFacts, who: &str) -> Result<usize, Vec<String>
 }
 
 /// The `count` rotors' `CA_ROTORn_*`, or which of them did not answer.
-fn ca_rotors(facts: &VehicleFacts, count: usize, who: &str) -> Result<Vec<CaRotor>, Vec<String>> {
+fn ca_rotors(facts: &HandshakeFacts, count: usize, who: &str) -> Result<Vec<CaRotor>, Vec<String>> {
     let mut rotors = Vec::with_capacity(count);
     let (mut missing, mut wrong) = (Vec::new(), Vec::new());
     for k in 0..count {
@@ -590,7 +590,7 @@ fn px4_route(mission: &Mission, index: usize, rotors: &[CaRotor], who: &str) -> 
 /// Asks every vehicle for AUTOPILOT_VERSION and its route's parameters, all at once, and
 /// collects what came back: each parameter is asked for again, up to [`PARAM_TRIES`] times
 /// [`PARAM_TRY_TIMEOUT`] apart, until it is answered (a value or PARAM_ERROR).
-pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<VehicleFacts> {
+pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<HandshakeFacts> {
     let started = Instant::now();
     let mut versions = tokio::task::JoinSet::new();
     for link in links {
@@ -627,7 +627,7 @@ pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<VehicleFact
         .zip(&wanted)
         .map(|(link, ids)| {
             let state = link.state();
-            VehicleFacts {
+            HandshakeFacts {
                 vehicle: link.vehicle_id(),
                 heartbeat: state.heartbeat.map(|h| h.value),
                 version: state.autopilot_version.map(|v| v.value),
@@ -646,7 +646,7 @@ mod tests {
     use crate::daemon::control::route::HoverAttitude;
 
     /// [`super::decide`] at 100 Hz, PX4's default estimator rate.
-    fn decide(mission: &Mission, index: usize, facts: &VehicleFacts) -> Result<Route, Vec<String>> {
+    fn decide(mission: &Mission, index: usize, facts: &HandshakeFacts) -> Result<Route, Vec<String>> {
         super::decide(mission, index, facts, 100.0)
     }
     use crate::link::codec::Px4Mode;
@@ -655,7 +655,7 @@ mod tests {
         Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
     }
 
-    fn facts(autopilot: MavAutopilot, params: &[(&str, ParamValue)]) -> VehicleFacts {
+    fn facts(autopilot: MavAutopilot, params: &[(&str, ParamValue)]) -> HandshakeFacts {
         let report = |id: &str, value: ParamValue| {
             let mut raw = [0u8; 16];
             raw[..id.len()].copy_from_slice(id.as_bytes());
@@ -666,7 +666,7 @@ mod tests {
             };
             ParamReport { id: raw, value, kind }
         };
-        VehicleFacts {
+        HandshakeFacts {
             vehicle: 2,
             heartbeat: Some(Heartbeat {
                 mode: Px4Mode::Hold,
