@@ -740,3 +740,40 @@ fn sitl_with_a_duration_exits_by_itself() {
     assert!(status.success(), "{status}: {stdout}");
     assert!(stdout.contains("simulated 0.200 s"), "{stdout}");
 }
+
+/// `formation sitl` without `--duration` runs until Ctrl-C or SIGTERM, caught from before
+/// its first port is printed: either signal, sent as soon as a script has read a port, ends
+/// it with the run's figures and exit status 0.
+#[test]
+fn sitl_stops_cleanly_on_a_signal_sent_once_its_ports_are_printed() {
+    use std::io::{BufRead, Read};
+    for signal in ["-INT", "-TERM"] {
+        let mut sitl = Command::new(env!("CARGO_BIN_EXE_formation"))
+            .args(["sitl", "config/short.toml", "--port-base", "0", "--peer-port-base", "0"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("binary runs");
+        let mut stdout = std::io::BufReader::new(sitl.stdout.take().unwrap());
+        let mut first = String::new();
+        stdout.read_line(&mut first).unwrap();
+        assert!(first.starts_with("vehicle 1 listening on 127.0.0.1:"), "{signal}: {first}");
+        let sent = Command::new("kill").args([signal, &sitl.id().to_string()]).status().unwrap();
+        assert!(sent.success());
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let status = loop {
+            if let Some(status) = sitl.try_wait().unwrap() {
+                break status;
+            }
+            if Instant::now() > deadline {
+                let _ = sitl.kill();
+                panic!("formation sitl still running 30 s after kill {signal}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut rest = String::new();
+        stdout.read_to_string(&mut rest).unwrap();
+        assert_eq!(status.code(), Some(0), "{signal}: {first}{rest}");
+        assert!(rest.contains("\nsimulated ") || rest.starts_with("simulated "), "{signal}: {rest}");
+    }
+}

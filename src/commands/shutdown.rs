@@ -1,7 +1,7 @@
 //! The one way a command learns of Ctrl-C (SIGINT) or SIGTERM: as a future for the async
 //! commands (`fly`, `sitl`), which the flight or the SITL's world ends on, or as a flag for
-//! `simulate`, whose loop is synchronous. Either way the signal is caught (it no longer ends
-//! the process) from the moment listening starts.
+//! `simulate`, whose loop is synchronous. Either way the signals are caught (they no longer
+//! end the process) from the call that asks for them on.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -45,9 +45,10 @@ impl Signals {
     }
 }
 
-/// Resolves on Ctrl-C or SIGTERM; the signals are caught from its first poll on.
-pub async fn signal() {
-    Signals::listen().recv().await;
+/// Resolves on Ctrl-C or SIGTERM, which are caught from this call on (made inside a tokio
+/// runtime): one arriving before the future is first polled is not lost.
+pub fn signal() -> impl std::future::Future<Output = ()> + Send + 'static {
+    Signals::listen().recv()
 }
 
 /// A flag raised by Ctrl-C or SIGTERM. The signals are caught before this returns (one from

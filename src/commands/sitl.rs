@@ -23,6 +23,9 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
     let rt = runtime()?;
     rt.block_on(async {
         let world = formation_sitl::world::start(config).await.context("starting the SITL")?;
+        // Caught from before the ports are printed: a script that reads them and then sends
+        // Ctrl-C or SIGTERM gets the run's figures and exit status 0.
+        let stop = shutdown::signal();
         for (spec, address) in mission.vehicles.iter().zip(&world.addresses) {
             // One line per vehicle, machine-readable: tests and scripts read the ports here.
             println!("vehicle {} listening on {address}", spec.id);
@@ -30,7 +33,7 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
         use std::io::Write;
         std::io::stdout().flush()?;
         tokio::select! {
-            () = shutdown::signal() => { world.shutdown(); }
+            () = stop => { world.shutdown(); }
             () = async {
                 while !world.finished() {
                     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
