@@ -3,8 +3,8 @@
 //! on the PX4 route one SET_ATTITUDE_TARGET with `thrust_body`, [`route`]) to every vehicle,
 //! with no allocation on the send path and no `.await`.
 //!
-//! Clocks:
-//! - real time: absolute deadlines `epoch + k·P` (no drift); the thread sleeps to
+//! Pacings ([`Pacing`], chosen once per flight):
+//! - real time ([`Realtime`]): absolute deadlines `epoch + k·P` (no drift); the thread sleeps to
 //!   `deadline - spin` and spins the rest, and the lateness of every tick is measured. Ticks
 //!   missed by more than a period are skipped, not bursted (a burst of stale commands helps
 //!   no one); mission time is `k·P` from the start tick, so it cannot drift either. Optionally
@@ -15,26 +15,30 @@
 //!   state within tens of microseconds. With `busy_poll` the thread spins through that
 //!   window instead of blocking until a receive task signals, and reads the sockets itself,
 //!   so neither its own wake-up nor a slow receive task stands between arrival and answer.
-//! - lockstep (with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick answers the vehicles'
+//! - lockstep ([`Lockstep`], with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick answers the vehicles'
 //!   new ODOMETRY samples up to a hold of the simulation (complete once every vehicle's
 //!   heartbeat that ends the hold is in), each stamped with its sample's time (`time_boot_ms`),
-//!   and mission time is the vehicles' own clock. A *gate* lets the lifecycle act at exact simulated times
-//!   (the loop withholds its answer at the gate, so the simulation waits), which makes a whole
-//!   flight, arming included, deterministic.
+//!   and mission time is the vehicles' own clock. A *gate* lets the lifecycle act at exact
+//!   simulated times (the loop withholds its answer at the gate, so the simulation waits, and
+//!   the loop waits for the lifecycle's orders to change), which makes a whole flight, arming
+//!   included, deterministic.
 //!
-//! The parts: `clock` gives the ticks (deadlines, spin, alignment, the lockstep gate) and
-//! their times; [`step`] is one vehicle's part of a tick, pure (loss, reference, command or
-//! its bounded fallback); `status` keeps the figures and publishes them. [`run`] is the shell
-//! that drives them: per tick it asks the clock, decides every vehicle (loss, reference),
+//! The parts: `pacing` gives the ticks (deadlines, spin, alignment, the lockstep gate), each
+//! with its time base (data ages, setpoint stamps); `protocol` is what the lifecycle and the
+//! loop say to each other (orders one way, the status the other); [`step`] is one vehicle's
+//! part of a tick, pure (loss, reference, command or its bounded fallback); `status` keeps the
+//! figures and publishes them. [`run`] is the shell that drives them: per tick it asks the
+//! pacing's tick source, decides every vehicle (loss, reference),
 //! computes and sends the commands (one datagram per vehicle, scratch buffers reused; in
 //! lockstep all computed first and sent back to back), records, and publishes.
 
-mod clock;
+mod pacing;
+mod protocol;
 pub mod route;
 mod status;
 pub mod step;
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 use formation_physics::attitude::{mrp_principal, quaternion_from_mrp};
@@ -44,162 +48,21 @@ use mavlink::dialects::common::MavMessage;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::recorder::{RecordSender, RowRecord, TickRecord};
-use super::stats::Percentiles;
 use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
 use crate::mission::Mission;
 use crate::shaper::{formation_references, StartPose, VehicleReference};
-use crate::sync::lock;
-pub use clock::{align_to_arrivals, wait_until, Alignment};
-use clock::{Next, Tick, TickClock};
-use route::{Px4Hover, Px4Route, Px4Setpoint, Route};
+pub use pacing::{align_to_arrivals, wait_until, Alignment, AnswerGrace, Lockstep, Pacing, Realtime};
+use pacing::{Next, Tick, TickSource, TimeBase};
+pub use protocol::{ControlShared, LoopStatus, Request};
+use route::{Px4Route, Px4Setpoint, Route};
 use status::StatusPublisher;
 pub use step::LossEvent;
 use step::{
     elapsed_s, Commanded, Decision, SampleTiming, Steered, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw,
     VehicleStep,
 };
-
-/// How the control loop is clocked: wall-clock deadlines, or the vehicles' own clock.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum LoopPacing {
-    /// Wall-clock deadlines.
-    Realtime {
-        /// Spin (instead of sleeping) for this long before each deadline: the OS wakes a
-        /// sleeping thread 50–100 µs late.
-        spin: Duration,
-        /// Align the tick phase to the telemetry arrivals once, before the mission.
-        align_to_telemetry: bool,
-        /// Once aligned, read the sockets on the control thread in a spin for the window
-        /// before each tick instead of blocking until the receive tasks signal an arrival.
-        busy_poll: bool,
-    },
-    /// The vehicles' clock (lockstep SITL).
-    Lockstep {
-        /// Once one vehicle's sample has arrived, wait at most this long (wall) for the others
-        /// before ticking without them (they are late, or their link is down).
-        partial_wait: Duration,
-    },
-}
-
-/// What the lifecycle asks of the loop.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Request {
-    /// Send nothing (before the hold; the real-time grid restarts when streaming resumes).
-    Idle,
-    /// Stream hold setpoints at these poses (mission order; a vehicle without one holds its
-    /// mission initial pose). Only the first `Hold` request's poses are taken.
-    Hold(Vec<StartPose>),
-    /// Start the mission clock at the next tick (t = 0 for every vehicle).
-    StartMission,
-    /// Leave the loop: [`run`] returns its final status.
-    Stop,
-}
-
-/// The loop's state, published about every 20 ms for the lifecycle and the status line.
-#[derive(Debug, Clone, Default)]
-pub struct LoopStatus {
-    /// Ticks run (any phase).
-    pub ticks: u64,
-    /// The loop's clock now, s (wall since the loop started, or the vehicles' clock).
-    pub clock_s: f64,
-    /// Loop clock when hold streaming began.
-    pub hold_started_s: Option<f64>,
-    /// Mission time of the last tick, once started.
-    pub mission_t_s: Option<f64>,
-    /// The mission and its hold are over (the loop keeps streaming until `Stop`).
-    pub complete: bool,
-    /// Lockstep: the sample time the loop is withholding its answer to, µs.
-    pub paused_at_us: Option<u64>,
-    /// Loss events, in order.
-    pub losses: Vec<LossEvent>,
-    /// A hold-all loss happened: the mission is over.
-    pub hold_all: Option<LossEvent>,
-    /// Age of each vehicle's newest data, s.
-    pub ages_s: Vec<Option<f64>>,
-    /// Current shape error (small formations only), m.
-    pub shape_error_m: Option<f64>,
-    /// |s| of each vehicle's last command (mission order; `None` before its first).
-    pub sliding_abs: Vec<Option<f64>>,
-    /// Vehicle clock at mission t = 0, µs, per vehicle.
-    pub vehicle_time_at_start_us: Vec<Option<u64>>,
-    /// Tick lateness (real time), µs.
-    pub lateness: Percentiles,
-    /// Time to compute and send one tick for all vehicles, µs.
-    pub compute: Percentiles,
-    /// From a telemetry sample's arrival to the send of the setpoints computed from it, µs.
-    /// Counted from the phase alignment on (or the mission start, if that comes first): the
-    /// alignment's own ticks run on an arbitrary grid to measure where the arrivals fall, so
-    /// their latency is whatever that grid's phase happened to be, up to a period.
-    pub telemetry_to_setpoint: Percentiles,
-    /// Ticks skipped because the loop was more than a period late.
-    pub missed_ticks: u64,
-    /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
-    pub non_finite_commands: u64,
-    /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
-    pub thrust_body_clamps: u64,
-    /// Tick phase shift applied by the alignment, µs.
-    pub phase_shift_us: Option<f64>,
-    /// Spread of the telemetry arrivals of one period found by the alignment, µs.
-    pub arrival_spread_us: Option<f64>,
-}
-
-/// What the lifecycle and the loop thread share: the lifecycle's request and lockstep gate,
-/// the loop's published status. Each lock is held for a copy only.
-#[derive(Debug)]
-pub struct ControlShared {
-    request: Mutex<Request>,
-    /// Lockstep: the vehicle-clock time (µs) from which the loop withholds its answers.
-    gate_us: Mutex<Option<u64>>,
-    status: Mutex<LoopStatus>,
-    /// Each vehicle's route from the handshake, taken by the loop with the hold poses.
-    routes: Mutex<Option<Vec<Route>>>,
-    /// Each vehicle's PX4-route hover figures from the handshake (`None`: the pair's route),
-    /// kept for `links.json`.
-    px4_hover: Mutex<Vec<Option<Px4Hover>>>,
-}
-
-impl ControlShared {
-    /// A loop that starts idle.
-    pub fn new() -> Arc<ControlShared> {
-        Arc::new(ControlShared {
-            request: Mutex::new(Request::Idle),
-            gate_us: Mutex::new(None),
-            status: Mutex::new(LoopStatus::default()),
-            routes: Mutex::new(None),
-            px4_hover: Mutex::new(Vec::new()),
-        })
-    }
-
-    /// Each vehicle's route (mission order), from the handshake; the loop takes them with the
-    /// first [`Request::Hold`] (before it, every vehicle has the pair's route).
-    pub fn set_routes(&self, routes: Vec<Route>) {
-        *lock(&self.px4_hover) = routes.iter().map(Route::px4_hover).collect();
-        *lock(&self.routes) = Some(routes);
-    }
-
-    /// Vehicle `index`'s PX4-route hover figures, once the handshake chose its route.
-    pub fn px4_hover(&self, index: usize) -> Option<Px4Hover> {
-        lock(&self.px4_hover).get(index).copied().flatten()
-    }
-
-    /// Replaces the current request; the loop reads it at its next tick.
-    pub fn request(&self, request: Request) {
-        *lock(&self.request) = request;
-    }
-
-    /// Lockstep: withhold the answer to samples at or after `gate_us` (vehicle clock) until
-    /// the gate moves; `None` opens it. Ignored in real time.
-    pub fn set_gate_us(&self, gate_us: Option<u64>) {
-        *lock(&self.gate_us) = gate_us;
-    }
-
-    /// A copy of the status as last published (every 20 ms, and at completion).
-    pub fn status(&self) -> LoopStatus {
-        lock(&self.status).clone()
-    }
-}
 
 /// Everything the loop needs, moved onto its thread.
 pub struct ControlSetup {
@@ -218,8 +81,8 @@ pub struct ControlSetup {
     pub signal: Arc<TelemetrySignal>,
     /// The tick period (the guidance rate's inverse).
     pub period: Duration,
-    /// Real time or lockstep.
-    pub pacing: LoopPacing,
+    /// Real time or lockstep: what the loop's ticks come from.
+    pub pacing: Arc<dyn Pacing>,
     /// Where the mission's ticks are recorded (`trace.csv`, metrics), if anywhere.
     pub recorder: Option<RecordSender>,
 }
@@ -323,11 +186,11 @@ impl MissionWindow {
 }
 
 /// The loop's state between ticks.
-struct ControlLoop {
+struct ControlLoop<T: TickSource> {
     mission: Mission,
     settings: StepSettings,
     slots: Vec<Slot>,
-    clock: TickClock,
+    ticks: T,
     window: MissionWindow,
     record: StepRecord,
     publisher: StatusPublisher,
@@ -346,31 +209,37 @@ enum Phase {
     Stream,
 }
 
-/// Runs the loop until [`Request::Stop`]; returns the final status.
+/// Runs the loop, paced as `setup` says, until [`Request::Stop`]; returns the final status.
 pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
-    let mut control = ControlLoop::new(setup);
+    let pacing = setup.pacing.clone();
+    pacing.run_loop(setup, &shared)
+}
+
+/// [`run`] with the pacing's ticks (the pacing's [`Pacing::run_loop`] calls it with its own).
+fn run_paced<T: TickSource>(setup: ControlSetup, ticks: T, shared: &ControlShared) -> LoopStatus {
+    let mut control = ControlLoop::new(setup, ticks);
     loop {
-        match control.phase(&shared) {
+        match control.phase(shared) {
             Phase::Stop => break,
             Phase::Idle => {
-                control.clock.pause();
+                control.ticks.pause();
                 std::thread::sleep(Duration::from_millis(1));
                 continue;
             }
             Phase::Stream => {}
         }
-        match control.clock.next(&control.slots, &shared) {
-            Next::Tick(tick) => control.tick(&tick, &shared),
+        match control.ticks.next(&control.slots, shared) {
+            Next::Tick(tick) => control.tick(&tick, shared),
             Next::Again => continue,
             Next::Stop => break,
         }
     }
-    control.publisher.finish(control.record, &shared)
+    control.publisher.finish(control.record, shared)
 }
 
-impl ControlLoop {
-    fn new(setup: ControlSetup) -> ControlLoop {
-        let ControlSetup { mission, gains, law, links, clock, signal, period, pacing, recorder } = setup;
+impl<T: TickSource> ControlLoop<T> {
+    fn new(setup: ControlSetup, ticks: T) -> ControlLoop<T> {
+        let ControlSetup { mission, gains, law, links, period, recorder, .. } = setup;
         let period_s = period.as_secs_f64();
         let slots: Vec<Slot> = links
             .into_iter()
@@ -391,7 +260,7 @@ impl ControlLoop {
             .collect();
         ControlLoop {
             settings: StepSettings::new(&mission, gains),
-            clock: TickClock::new(pacing, period, clock, signal, slots.len()),
+            ticks,
             window: MissionWindow {
                 period_s,
                 mission_ticks: (mission.fly.duration_s / period_s).round() as u64,
@@ -411,15 +280,15 @@ impl ControlLoop {
     /// Looks at the request without cloning it (during the hold it carries a Vec, and this
     /// runs every tick); the hold poses are copied once.
     fn phase(&mut self, shared: &ControlShared) -> Phase {
-        let request = lock(&shared.request);
-        match &*request {
+        let orders = shared.orders();
+        match &orders.request {
             Request::Stop => Phase::Stop,
             Request::Idle => Phase::Idle,
             Request::Hold(poses) if !self.hold_taken => {
                 for (slot, pose) in self.slots.iter_mut().zip(poses) {
                     slot.hold = *pose;
                 }
-                for (slot, route) in self.slots.iter_mut().zip(lock(&shared.routes).take().unwrap_or_default()) {
+                for (slot, route) in self.slots.iter_mut().zip(shared.take_routes().unwrap_or_default()) {
                     slot.route = route;
                 }
                 self.hold_taken = true;
@@ -431,7 +300,7 @@ impl ControlLoop {
 
     /// One tick: start the mission if it starts here, step and send every vehicle, record,
     /// align the grid once, publish.
-    fn tick(&mut self, tick: &Tick, shared: &ControlShared) {
+    fn tick(&mut self, tick: &Tick<T::Base>, shared: &ControlShared) {
         self.publisher.tick_started(tick);
         if tick.starts_mission {
             self.start_mission();
@@ -451,13 +320,13 @@ impl ControlLoop {
                 recorder.tick(TickRecord { t_s, in_metrics, rows });
             }
         }
-        if let Some(alignment) = self.clock.align_if_ready() {
+        if let Some(alignment) = self.ticks.align_if_ready() {
             self.publisher.aligned(&alignment);
         }
         let slots = &self.slots;
         let positions =
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
-        self.publisher.tick_done(tick, complete, self.clock.missed_ticks(), &self.record, positions, shared);
+        self.publisher.tick_done(tick, complete, self.ticks.missed_ticks(), &self.record, positions, shared);
         self.prepare_next_samples();
     }
 
@@ -498,7 +367,7 @@ impl ControlLoop {
     /// reference is lost to the safety bound. A pair's error is at most the sum of its two
     /// vehicles' position errors, so only pairs with a vehicle beyond half the bound are
     /// measured (no pair at all while every vehicle tracks its reference).
-    fn check_shape(&mut self, tick: &Tick) {
+    fn check_shape(&mut self, tick: &Tick<T::Base>) {
         let Some(t_s) = tick.mission_t_s.filter(|t| *t >= self.mission.formation.t2_s) else {
             return;
         };
@@ -541,16 +410,16 @@ impl ControlLoop {
     /// the next (254 vehicles at 100 Hz: 0.25 ms less per tick). In real time each command
     /// leaves as soon as it is computed, so no vehicle's answer waits for the rest of the
     /// fleet's laws (254 vehicles: telemetry to setpoint p50 1.7 ms with the sends held back).
-    fn steer_all(&mut self, tick: &Tick, complete: bool, rows: &mut Vec<RowRecord>) {
+    fn steer_all(&mut self, tick: &Tick<T::Base>, complete: bool, rows: &mut Vec<RowRecord>) {
         self.decide_all(tick, complete);
-        if self.clock.answers_new_samples_only() {
+        if tick.base.answers_new_samples_only() {
             self.command_all();
         }
         self.send_all(tick, rows);
     }
 
     /// Each vehicle's telemetry, facts, target and loss decision, into `self.pending`.
-    fn decide_all(&mut self, tick: &Tick, complete: bool) {
+    fn decide_all(&mut self, tick: &Tick<T::Base>, complete: bool) {
         let mut pending = std::mem::take(&mut self.pending);
         pending.clear();
         for (index, slot) in self.slots.iter_mut().enumerate() {
@@ -561,11 +430,11 @@ impl ControlLoop {
             }
             slot.state = telemetry;
             let fresh = telemetry.is_some_and(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
-            let held_us = telemetry.map(|t| self.clock.held_us(tick, &t));
-            let facts = vehicle_facts(&self.clock, &self.settings, tick, slot, telemetry, held_us);
+            let held_us = telemetry.map(|t| tick.base.held_us(&t));
+            let facts = vehicle_facts(&self.settings, tick, slot, telemetry, held_us);
             self.publisher.set_age(index, facts.telemetry_age_s);
-            let target = target(&self.clock, tick, complete, slot, telemetry);
-            let work = if !fresh && self.clock.answers_new_samples_only() {
+            let target = target(tick, complete, slot, telemetry);
+            let work = if !fresh && tick.base.answers_new_samples_only() {
                 let observed = slot.step.observe(&self.settings, &facts, target, &mut self.record);
                 Work::Observed { in_mission: observed.is_some() }
             } else {
@@ -589,7 +458,7 @@ impl ControlLoop {
     /// Sends every vehicle its command (computing it first when [`ControlLoop::command_all`]
     /// has not), and folds the tick into the loop's figures and the trace rows, in the
     /// vehicles' order.
-    fn send_all(&mut self, tick: &Tick, rows: &mut Vec<RowRecord>) {
+    fn send_all(&mut self, tick: &Tick<T::Base>, rows: &mut Vec<RowRecord>) {
         let pending = std::mem::take(&mut self.pending);
         for p in &pending {
             match &p.work {
@@ -613,13 +482,13 @@ impl ControlLoop {
     }
 
     /// One vehicle's setpoints out (on its route), its figures and its trace row.
-    fn send_one(&mut self, tick: &Tick, p: &Pending, steered: Steered, rows: &mut Vec<RowRecord>) {
+    fn send_one(&mut self, tick: &Tick<T::Base>, p: &Pending, steered: Steered, rows: &mut Vec<RowRecord>) {
         let slot = &mut self.slots[p.index];
         slot.last_command = Some(steered.command);
         self.publisher.set_sliding(p.index, steered.command.sliding.norm());
         slot.position_error_m =
             steered.reference.zip(p.facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
-        let time_boot_ms = self.clock.boot_ms(tick, p.telemetry.as_ref());
+        let time_boot_ms = tick.base.boot_ms(p.telemetry.as_ref());
         let answers = p.telemetry.zip(p.held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
         let outgoing = match &slot.route {
             Route::Pair => Outgoing::Pair(&steered.command),
@@ -645,11 +514,11 @@ impl ControlLoop {
         };
         self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, outgoing, answers);
         if let Some(tel) = p.telemetry.filter(|_| p.fresh) {
-            if self.clock.measures_latency() {
+            if self.ticks.measures_latency() {
                 self.publisher.sample_answered(tel.received);
             }
             slot.last_used_us = Some(tel.sample.time_us);
-            self.clock.note_arrival(tel.received);
+            self.ticks.note_arrival(tel.received);
         }
         if steered.reference.is_some() {
             push_row(rows, slot, tick, p.facts.state, steered.command);
@@ -685,12 +554,12 @@ enum Work {
 
 /// What `slot` is to fly at `tick`: its mission reference once the mission has started,
 /// else its hold pose.
-fn target(clock: &TickClock, tick: &Tick, complete: bool, slot: &Slot, telemetry: Option<Telemetry>) -> Target {
+fn target(tick: &Tick<impl TimeBase>, complete: bool, slot: &Slot, telemetry: Option<Telemetry>) -> Target {
     match (&slot.reference, tick.mission_t_s) {
         (Some(reference), Some(t_s)) => {
             // In lockstep each vehicle's mission time is its own sample's: a tick may
             // answer samples of several instants when the link delays them unequally.
-            let t_s = match (clock.answers_new_samples_only(), telemetry, slot.start_us) {
+            let t_s = match (tick.base.answers_new_samples_only(), telemetry, slot.start_us) {
                 (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
                 _ => t_s,
             };
@@ -702,9 +571,8 @@ fn target(clock: &TickClock, tick: &Tick, complete: bool, slot: &Slot, telemetry
 
 /// What the loop measured of `slot` at `tick`, with its newest `telemetry` held `held_us`.
 fn vehicle_facts(
-    clock: &TickClock,
     settings: &StepSettings,
-    tick: &Tick,
+    tick: &Tick<impl TimeBase>,
     slot: &Slot,
     telemetry: Option<Telemetry>,
     held_us: Option<u64>,
@@ -713,13 +581,13 @@ fn vehicle_facts(
         sample_us: t.sample.time_us,
         effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
     });
-    let telemetry_age_s = clock.telemetry_age_s(tick, telemetry.as_ref());
+    let telemetry_age_s = tick.base.telemetry_age_s(telemetry.as_ref());
     // Only a vehicle about to be lost needs the gate's count (for the loss's reason).
     let stale = telemetry_age_s.is_some_and(|age| age > 0.5 * settings.telemetry_timeout_s);
     VehicleFacts {
         state: telemetry.map(|t| t.sample.state),
         telemetry_age_s,
-        heartbeat_age_s: clock.heartbeat_age_s(tick, &slot.link),
+        heartbeat_age_s: tick.base.heartbeat_age_s(slot.link.heartbeat().map(|h| h.at)),
         timing,
         gated_in_a_row: if stale { slot.link.gated_in_a_row() } else { 0 },
     }
@@ -727,7 +595,13 @@ fn vehicle_facts(
 
 /// The trace row of `slot` at `tick` (when `rows` has room for it): its sample, at the
 /// sample's own mission time, with the reference there, and the command it was sent.
-fn push_row(rows: &mut Vec<RowRecord>, slot: &Slot, tick: &Tick, state: Option<RigidBodyState>, command: Command) {
+fn push_row(
+    rows: &mut Vec<RowRecord>,
+    slot: &Slot,
+    tick: &Tick<impl TimeBase>,
+    state: Option<RigidBodyState>,
+    command: Command,
+) {
     let (Some(reference), Some(tick_t_s), true) = (&slot.reference, tick.mission_t_s, rows.capacity() > 0) else {
         return;
     };

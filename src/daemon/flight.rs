@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::MavSeverity;
 use tokio::task::JoinSet;
 
-use super::control::{ControlShared, LossEvent, Request};
+use super::control::{ControlShared, LossEvent, Pacing, Request};
 use super::lifecycle::{check_start, discovery, Discovery, StartProblem};
 use super::outcome::FlyOutcome;
 use super::preflight::{self, LinkBounds, LinkFigures};
@@ -41,13 +41,6 @@ const LAND_CHECK_S: f64 = 0.25;
 const DISCOVERY_REPORT: Duration = Duration::from_secs(1);
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
-/// Lockstep: how long (wall time) the vehicles' clock waits at its gate for the answers to a
-/// command. Answers on a good link are in long before; a command or answer lost on the link is
-/// retried after 0.5 s of wall time, and two such losses would outlast the SITL's 1 s stall
-/// timeout, cutting the hold stream. After this the clock runs on while the answers come.
-const LOCKSTEP_ANSWER_GRACE: Duration = Duration::from_millis(200);
-/// Lockstep: how far the vehicles' clock moves at a time while answers are still awaited, s.
-const LOCKSTEP_ANSWER_STEP_S: f64 = 0.05;
 /// How often the preflight asks every vehicle for a TIMESYNC round trip (besides the link's
 /// own request every second): 40 answers in the default 2 s.
 const PREFLIGHT_TIMESYNC_PERIOD: Duration = Duration::from_millis(50);
@@ -118,6 +111,8 @@ pub(super) struct Flight {
     /// One per vehicle, in mission order.
     pub(super) links: Vec<VehicleLink>,
     pub(super) control: Arc<ControlShared>,
+    /// Real time or lockstep: what the lifecycle's waits differ in.
+    pub(super) pacing: Arc<dyn Pacing>,
     /// The step running now.
     step: Mutex<Step>,
     /// Every step begun, with the loop clock then, s.
@@ -191,6 +186,7 @@ impl Flight {
         options: FlyOptions,
         links: Vec<VehicleLink>,
         control: Arc<ControlShared>,
+        pacing: Arc<dyn Pacing>,
         scheduling: Scheduling,
         gcs: Option<GcsTap>,
     ) -> Flight {
@@ -199,6 +195,7 @@ impl Flight {
             options,
             links,
             control,
+            pacing,
             step: Mutex::new(Step::Discover),
             steps: Mutex::new(Vec::new()),
             armed: AtomicBool::new(false),
@@ -465,8 +462,8 @@ impl Flight {
     /// skipped in lockstep, where the link is simulated and its clock is not the wall's.
     async fn check_links(&self) -> Vec<String> {
         let window_s = self.mission.safety.preflight_s;
-        if self.options.lockstep {
-            tracing::info!("preflight: link check skipped in lockstep (the link is simulated, its delays are not the wall clock's)");
+        if let Some(skipped) = self.pacing.skips_link_check() {
+            tracing::info!("{skipped}");
             return Vec::new();
         }
         if window_s == 0.0 {
@@ -552,9 +549,9 @@ impl Flight {
     /// then.
     async fn stream_hold(&self, starts: Vec<StartPose>) -> Result<f64, StepError> {
         self.set_step(Step::HoldStream);
-        if self.options.lockstep {
-            // Stop at the first tick, to learn the clock.
-            self.control.set_gate_us(Some(0));
+        // Lockstep: stop at the first tick, to learn the clock.
+        if let Some(gate_us) = self.pacing.gate_for(0.0) {
+            self.control.set_gate_us(Some(gate_us));
         }
         self.control.request(Request::Hold(starts));
         let hold_start_s = self.stream_start_s().await?;
@@ -566,23 +563,9 @@ impl Flight {
     /// The loop clock at the hold stream's first tick.
     async fn stream_start_s(&self) -> Result<f64, String> {
         let deadline = Instant::now() + self.step_timeout();
-        loop {
-            let status = self.control.status();
-            if self.options.lockstep {
-                if let Some(paused_us) = status.paused_at_us {
-                    return Ok(paused_us as f64 * 1e-6);
-                }
-            } else if let Some(start) = status.hold_started_s {
-                return Ok(start);
-            }
-            if Instant::now() >= deadline {
-                return Err(format!(
-                    "the control loop did not start streaming within {} s",
-                    self.mission.fly.step_timeout_s
-                ));
-            }
-            tokio::time::sleep(POLL).await;
-        }
+        self.control.wait_status(deadline, |status| self.pacing.stream_started_s(status)).await.map_err(|_| {
+            format!("the control loop did not start streaming within {} s", self.mission.fly.step_timeout_s)
+        })
     }
 
     /// Step 6: Offboard first, then arm: the vehicle's own HOLD is its PD alone, which cannot
@@ -654,7 +637,7 @@ impl Flight {
     /// Lockstep: waits for a whole period of a periodic disturbance, so the vehicles see it
     /// with the phase `simulate` uses (t = 0 at the mission's start) and the two compare.
     async fn start_on_disturbance_period(&self, clock_s: f64) -> Result<(), StepError> {
-        if !self.options.lockstep {
+        if !self.pacing.keeps_disturbance_phase() {
             return Ok(());
         }
         if let Some(period_s) = disturbance_period_s(&self.mission.disturbance) {
@@ -668,12 +651,12 @@ impl Flight {
     /// and its hold are complete or a vehicle is lost under hold-all.
     async fn fly_mission(&self) -> Result<(), StepError> {
         self.set_step(Step::Mission);
-        self.control.request(Request::StartMission);
-        self.control.set_gate_us(None);
+        self.control.start_mission();
         self.announce(MavSeverity::MAV_SEVERITY_NOTICE, format!("mission started: {} s", self.mission.fly.duration_s));
         let mut reported = 0;
+        let mut changes = self.control.status_changes();
         loop {
-            let status = self.control.status();
+            let status = changes.borrow_and_update().clone();
             for event in status.losses.iter().skip(reported) {
                 if event.is_spoofing() {
                     self.announce_spoofing(event);
@@ -706,7 +689,9 @@ impl Flight {
                 self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "mission completed");
                 return Ok(());
             }
-            tokio::time::sleep(POLL).await;
+            if changes.changed().await.is_err() {
+                return Err("the control loop stopped publishing its status".to_owned().into());
+            }
         }
     }
 
@@ -746,36 +731,23 @@ impl Flight {
     /// simulation waits) until the gate moves.
     async fn wait_clock(&self, target_s: f64, timeout: Duration) -> Result<f64, String> {
         let deadline = Instant::now() + timeout;
-        let target_us = (target_s * 1e6).round() as u64;
-        if self.options.lockstep {
-            self.control.set_gate_us(Some(target_us));
+        if let Some(gate_us) = self.pacing.gate_for(target_s) {
+            self.control.set_gate_us(Some(gate_us));
         }
-        loop {
-            let status = self.control.status();
-            let reached = if self.options.lockstep {
-                status.paused_at_us.filter(|p| *p >= target_us).map(|p| p as f64 * 1e-6)
-            } else {
-                Some(status.clock_s).filter(|c| *c >= target_s)
-            };
-            if let Some(clock_s) = reached {
-                return Ok(clock_s);
-            }
-            if Instant::now() >= deadline {
-                return Err(format!(
-                    "the control loop did not reach t = {target_s:.3} s (it is at {:.3} s) within {:.1} s",
-                    status.clock_s,
-                    timeout.as_secs_f64()
-                ));
-            }
-            tokio::time::sleep(POLL).await;
-        }
+        let reached = |status: &_| self.pacing.reached_s(status, target_s);
+        self.control.wait_status(deadline, reached).await.map_err(|status| {
+            format!(
+                "the control loop did not reach t = {target_s:.3} s (it is at {:.3} s) within {:.1} s",
+                status.clock_s,
+                timeout.as_secs_f64()
+            )
+        })
     }
 
     /// The answers to `sent`, awaited with the loop clock at `clock_s`; returns them and the
-    /// clock after. In lockstep the vehicles' clock waits at its gate for
-    /// [`LOCKSTEP_ANSWER_GRACE`] (so on a good link every run is the same), then runs on in
-    /// steps of [`LOCKSTEP_ANSWER_STEP_S`], the hold stream flowing, while retries recover a
-    /// lost command or answer.
+    /// clock after. With the pacing's [`Pacing::answer_grace`] (lockstep) the loop clock
+    /// waits at its gate for the grace (so on a good link every run is the same), then runs on
+    /// in its steps, the hold stream flowing, while retries recover a lost command or answer.
     async fn answers_at<F>(
         &self,
         sent: SentCommands<F>,
@@ -786,17 +758,17 @@ impl Flight {
     {
         let answers = sent.answers();
         tokio::pin!(answers);
-        if !self.options.lockstep {
+        let Some(grace) = self.pacing.answer_grace() else {
             return Ok((answers.await, clock_s));
-        }
-        if let Ok(answers) = tokio::time::timeout(LOCKSTEP_ANSWER_GRACE, &mut answers).await {
+        };
+        if let Ok(answers) = tokio::time::timeout(grace.wait, &mut answers).await {
             return Ok((answers, clock_s));
         }
         let mut clock_s = clock_s;
         loop {
             tokio::select! {
                 answers = &mut answers => return Ok((answers, clock_s)),
-                reached = self.wait_clock(clock_s + LOCKSTEP_ANSWER_STEP_S, self.step_timeout()) => clock_s = reached?,
+                reached = self.wait_clock(clock_s + grace.step_s, self.step_timeout()) => clock_s = reached?,
             }
         }
     }

@@ -95,7 +95,7 @@ pub struct VehicleLinkReport {
 pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport {
     let (links, options) = (&flight.links, &flight.options);
     LinksReport {
-        pacing: if options.lockstep { "lockstep" } else { "realtime" }.to_owned(),
+        pacing: flight.pacing.name().to_owned(),
         rate_hz: options.rate_hz,
         vehicles: links
             .iter()

@@ -44,7 +44,7 @@ use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings};
 use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
 use ballast::Ballast;
-use control::{ControlSetup, ControlShared, LoopPacing, LoopStatus, Request};
+use control::{ControlSetup, ControlShared, Lockstep, LoopStatus, Pacing, Realtime, Request};
 use flight::{Flight, Scheduling};
 pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
 pub use gcs::GcsCounts;
@@ -204,6 +204,7 @@ pub async fn run(
     let sinks = LinkSinks { tlog: &tlog, signal: &signal, gcs: tap.as_ref() };
     let links = start_links(&mission, endpoints, signing, clock, sinks, !options.lockstep)?;
     let period_s = 1.0 / options.rate_hz;
+    let pacing = loop_pacing(&options);
     let recorder = start_recorder(&mission, &options, period_s, ballast.clone(), &control)?;
     let setup = ControlSetup {
         mission: mission.clone(),
@@ -213,14 +214,14 @@ pub async fn run(
         clock,
         signal,
         period: Duration::from_secs_f64(period_s),
-        pacing: loop_pacing(&options),
+        pacing: pacing.clone(),
         recorder: Some(recorder.sender()),
     };
     // Held until this function returns (the kernel drops it if the process dies first).
     let (_cpu_latency_request, cpu_latency) = crate::cpu_latency::request(options.cpu_latency_us);
     let (control_thread, rt_priority) = spawn_control(setup, control.clone(), options.rt_priority)?;
     let scheduling = Scheduling { cpu_latency, rt_priority };
-    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), scheduling, tap));
+    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), pacing, scheduling, tap));
     // links.json every second and the live status.
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
     let outcome = fly_until_done(&flight, shutdown).await;
@@ -445,16 +446,16 @@ fn start_recorder(
         .map_err(output_error(&trace_path))
 }
 
-/// The control loop's clock for `options`.
-fn loop_pacing(options: &FlyOptions) -> LoopPacing {
+/// The control loop's pacing for `options`.
+fn loop_pacing(options: &FlyOptions) -> Arc<dyn Pacing> {
     if options.lockstep {
-        LoopPacing::Lockstep { partial_wait: LOCKSTEP_PARTIAL_WAIT }
+        Arc::new(Lockstep { partial_wait: LOCKSTEP_PARTIAL_WAIT })
     } else {
-        LoopPacing::Realtime {
+        Arc::new(Realtime {
             spin: options.spin,
             align_to_telemetry: options.align_to_telemetry,
             busy_poll: options.busy_poll,
-        }
+        })
     }
 }
 
@@ -595,7 +596,7 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         hold_s: flight.mission.fly.hold_s,
         vehicles: &vehicles,
         shape_error_m: status.shape_error_m,
-        lateness_p99_us: (!flight.options.lockstep).then_some(status.lateness.p99_us),
+        lateness_p99_us: flight.pacing.has_deadlines().then_some(status.lateness.p99_us),
     };
     live::status_line(&facts)
 }

@@ -6,13 +6,12 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 
-use super::clock::{Alignment, Tick};
+use super::pacing::{Alignment, Tick};
 use super::step::StepRecord;
 use super::{ControlShared, LoopStatus};
 use crate::daemon::stats::LatencyHistogram;
 use crate::metrics::{shape_pairs, ShapePair};
 use crate::mission::Mission;
-use crate::sync::lock;
 
 /// How often the status is published.
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
@@ -57,7 +56,7 @@ impl StatusPublisher {
     }
 
     /// A tick began: its lateness, and the loop clock at the first one (the hold's start).
-    pub fn tick_started(&mut self, tick: &Tick) {
+    pub fn tick_started<B>(&mut self, tick: &Tick<B>) {
         if let Some(late) = tick.lateness {
             self.lateness.record(late);
         }
@@ -97,9 +96,9 @@ impl StatusPublisher {
 
     /// The tick is done: its counters, and every [`STATUS_PERIOD`] (or once `complete`) the
     /// status published, with the shape error of the vehicles at `positions` (mission order).
-    pub fn tick_done(
+    pub fn tick_done<B>(
         &mut self,
-        tick: &Tick,
+        tick: &Tick<B>,
         complete: bool,
         missed_ticks: u64,
         record: &StepRecord,
@@ -126,10 +125,8 @@ impl StatusPublisher {
         self.update_percentiles();
         let snapshot =
             LoopStatus { losses: record.losses.clone(), hold_all: record.hold_all.clone(), ..self.status.clone() };
-        let mut published = lock(&shared.status);
         // The gate's pause is the clock's to show, not this copy's.
-        let paused_at_us = published.paused_at_us;
-        *published = LoopStatus { paused_at_us, ..snapshot };
+        shared.publish(|published| *published = LoopStatus { paused_at_us: published.paused_at_us, ..snapshot });
     }
 
     /// The loop has stopped: the final status, published and returned.
@@ -139,7 +136,8 @@ impl StatusPublisher {
         self.status.thrust_body_clamps = record.thrust_body_clamps;
         self.status.losses = record.losses;
         self.status.hold_all = record.hold_all;
-        *lock(&shared.status) = self.status.clone();
+        let last = self.status.clone();
+        shared.publish(|published| *published = last);
         self.status
     }
 

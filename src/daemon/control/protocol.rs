@@ -1,0 +1,207 @@
+//! What the lifecycle and the control loop say to each other. The lifecycle's orders (its
+//! [`Request`] and the lockstep gate) are under one mutex with a condition variable, which the
+//! loop's gate waits on; the loop's [`LoopStatus`] is a `tokio::sync::watch` value, whose
+//! changes the lifecycle awaits instead of looking at it on a timer.
+
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+
+use tokio::sync::watch;
+use tokio::time::Instant;
+
+use super::route::{Px4Hover, Route};
+use super::step::LossEvent;
+use crate::daemon::stats::Percentiles;
+use crate::shaper::StartPose;
+use crate::sync::lock;
+
+/// What the lifecycle asks of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    /// Send nothing (before the hold; the real-time grid restarts when streaming resumes).
+    Idle,
+    /// Stream hold setpoints at these poses (mission order; a vehicle without one holds its
+    /// mission initial pose). Only the first `Hold` request's poses are taken.
+    Hold(Vec<StartPose>),
+    /// Start the mission clock at the next tick (t = 0 for every vehicle).
+    StartMission,
+    /// Leave the loop: [`super::run`] returns its final status.
+    Stop,
+}
+
+/// The loop's state, published about every 20 ms for the lifecycle and the status line.
+#[derive(Debug, Clone, Default)]
+pub struct LoopStatus {
+    /// Ticks run (any phase).
+    pub ticks: u64,
+    /// The loop's clock now, s (wall since the loop started, or the vehicles' clock).
+    pub clock_s: f64,
+    /// Loop clock when hold streaming began.
+    pub hold_started_s: Option<f64>,
+    /// Mission time of the last tick, once started.
+    pub mission_t_s: Option<f64>,
+    /// The mission and its hold are over (the loop keeps streaming until `Stop`).
+    pub complete: bool,
+    /// Lockstep: the sample time the loop is withholding its answer to, µs.
+    pub paused_at_us: Option<u64>,
+    /// Loss events, in order.
+    pub losses: Vec<LossEvent>,
+    /// A hold-all loss happened: the mission is over.
+    pub hold_all: Option<LossEvent>,
+    /// Age of each vehicle's newest data, s.
+    pub ages_s: Vec<Option<f64>>,
+    /// Current shape error (small formations only), m.
+    pub shape_error_m: Option<f64>,
+    /// |s| of each vehicle's last command (mission order; `None` before its first).
+    pub sliding_abs: Vec<Option<f64>>,
+    /// Vehicle clock at mission t = 0, µs, per vehicle.
+    pub vehicle_time_at_start_us: Vec<Option<u64>>,
+    /// Tick lateness (real time), µs.
+    pub lateness: Percentiles,
+    /// Time to compute and send one tick for all vehicles, µs.
+    pub compute: Percentiles,
+    /// From a telemetry sample's arrival to the send of the setpoints computed from it, µs.
+    /// Counted from the phase alignment on (or the mission start, if that comes first): the
+    /// alignment's own ticks run on an arbitrary grid to measure where the arrivals fall, so
+    /// their latency is whatever that grid's phase happened to be, up to a period.
+    pub telemetry_to_setpoint: Percentiles,
+    /// Ticks skipped because the loop was more than a period late.
+    pub missed_ticks: u64,
+    /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
+    pub non_finite_commands: u64,
+    /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
+    pub thrust_body_clamps: u64,
+    /// Tick phase shift applied by the alignment, µs.
+    pub phase_shift_us: Option<f64>,
+    /// Spread of the telemetry arrivals of one period found by the alignment, µs.
+    pub arrival_spread_us: Option<f64>,
+}
+
+/// The lifecycle's orders to the loop, read by the loop every time round.
+#[derive(Debug)]
+pub(super) struct Orders {
+    pub request: Request,
+    /// Lockstep: the vehicle-clock time (µs) from which the loop withholds its answers.
+    pub gate_us: Option<u64>,
+}
+
+impl Orders {
+    /// Lockstep: the tick at `time_us` is withheld (a stop releases it, to end the loop).
+    pub fn holds(&self, time_us: u64) -> bool {
+        self.gate_us.is_some_and(|g| time_us >= g) && self.request != Request::Stop
+    }
+}
+
+/// What the lifecycle and the loop thread share: the lifecycle's orders, the loop's published
+/// status, and the routes the handshake chose. Each lock is held for a copy only, but for the
+/// gate's wait, which releases the orders' lock while it waits.
+#[derive(Debug)]
+pub struct ControlShared {
+    orders: Mutex<Orders>,
+    /// Raised whenever the orders change: the lockstep gate waits on it.
+    orders_changed: Condvar,
+    status: watch::Sender<LoopStatus>,
+    /// Each vehicle's route from the handshake, taken by the loop with the hold poses.
+    routes: Mutex<Option<Vec<Route>>>,
+    /// Each vehicle's PX4-route hover figures from the handshake (`None`: the pair's route),
+    /// kept for `links.json`.
+    px4_hover: Mutex<Vec<Option<Px4Hover>>>,
+}
+
+impl ControlShared {
+    /// A loop that starts idle.
+    pub fn new() -> Arc<ControlShared> {
+        Arc::new(ControlShared {
+            orders: Mutex::new(Orders { request: Request::Idle, gate_us: None }),
+            orders_changed: Condvar::new(),
+            status: watch::Sender::new(LoopStatus::default()),
+            routes: Mutex::new(None),
+            px4_hover: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// Each vehicle's route (mission order), from the handshake; the loop takes them with the
+    /// first [`Request::Hold`] (before it, every vehicle has the pair's route).
+    pub fn set_routes(&self, routes: Vec<Route>) {
+        *lock(&self.px4_hover) = routes.iter().map(Route::px4_hover).collect();
+        *lock(&self.routes) = Some(routes);
+    }
+
+    /// Vehicle `index`'s PX4-route hover figures, once the handshake chose its route.
+    pub fn px4_hover(&self, index: usize) -> Option<Px4Hover> {
+        lock(&self.px4_hover).get(index).copied().flatten()
+    }
+
+    /// Replaces the current request; the loop reads it at its next tick.
+    pub fn request(&self, request: Request) {
+        self.order(|orders| orders.request = request);
+    }
+
+    /// Lockstep: withhold the answer to samples at or after `gate_us` (vehicle clock) until
+    /// the gate moves; `None` opens it. Ignored in real time.
+    pub fn set_gate_us(&self, gate_us: Option<u64>) {
+        self.order(|orders| orders.gate_us = gate_us);
+    }
+
+    /// The mission's start: [`Request::StartMission`] and the gate opened in one change, so a
+    /// lockstep tick released by the gate is the mission's first.
+    pub fn start_mission(&self) {
+        self.order(|orders| *orders = Orders { request: Request::StartMission, gate_us: None });
+    }
+
+    fn order(&self, change: impl FnOnce(&mut Orders)) {
+        change(&mut lock(&self.orders));
+        self.orders_changed.notify_all();
+    }
+
+    /// A copy of the status as last published (every 20 ms, and at completion).
+    pub fn status(&self) -> LoopStatus {
+        self.status.borrow().clone()
+    }
+
+    /// Every change of the published status from now on.
+    pub fn status_changes(&self) -> watch::Receiver<LoopStatus> {
+        self.status.subscribe()
+    }
+
+    /// Waits until `reached` finds what it looks for in the published status (it is asked at
+    /// once, then at every change), or until `deadline`; the status then when it did not.
+    pub async fn wait_status<T>(
+        &self,
+        deadline: std::time::Instant,
+        mut reached: impl FnMut(&LoopStatus) -> Option<T>,
+    ) -> Result<T, LoopStatus> {
+        let mut changes = self.status.subscribe();
+        let mut found = None;
+        let waited = changes.wait_for(|status| {
+            found = reached(status);
+            found.is_some()
+        });
+        // The sender lives in `self`, so the wait ends only with a find or the deadline.
+        let in_time = tokio::time::timeout_at(Instant::from_std(deadline), waited).await.is_ok_and(|r| r.is_ok());
+        match found {
+            Some(value) if in_time => Ok(value),
+            _ => Err(self.status()),
+        }
+    }
+
+    /// The loop's side: its orders, locked for a look.
+    pub(super) fn orders(&self) -> MutexGuard<'_, Orders> {
+        lock(&self.orders)
+    }
+
+    /// The loop's side: waits while `orders` hold the tick at `time_us`, with the lock
+    /// released; returns the orders that released it.
+    pub(super) fn wait_at_gate<'a>(&self, orders: MutexGuard<'a, Orders>, time_us: u64) -> MutexGuard<'a, Orders> {
+        self.orders_changed.wait_while(orders, |orders| orders.holds(time_us)).unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The loop's side: the routes from the handshake, taken once.
+    pub(super) fn take_routes(&self) -> Option<Vec<Route>> {
+        lock(&self.routes).take()
+    }
+
+    /// The loop's side: changes the published status in place, waking the lifecycle's waits.
+    pub(super) fn publish(&self, change: impl FnOnce(&mut LoopStatus)) {
+        self.status.send_modify(change);
+    }
+}
