@@ -18,7 +18,7 @@ use mavlink::dialects::common::{MavMessage, SETUP_SIGNING_DATA};
 use crate::daemon::VehicleEndpoint;
 use crate::keyfile::{KeyFileError, SigningKey};
 use crate::link::codec::{Identity, AUTOPILOT_COMPONENT_ID};
-use crate::link::{signing, FlightClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleLink};
+use crate::link::{signing, CompanionClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleLink};
 use crate::mission::Mission;
 
 /// How often SETUP_SIGNING is sent again until the vehicle signs (PROTOCOL.md's command
@@ -132,7 +132,7 @@ pub async fn run(
         Err(error) => return vec![(0, Err(error.into()))],
     };
     let identity = Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id };
-    let clock = FlightClock::start();
+    let clock = CompanionClock::start();
     let mut results = Vec::with_capacity(mission.vehicles.len());
     for ((spec, endpoint), key) in mission.vehicles.iter().zip(endpoints).zip(keys) {
         let vehicle = spec.id;
@@ -158,7 +158,7 @@ pub async fn run(
 async fn provision_one(
     link: &VehicleLink,
     key: &SigningKey,
-    clock: FlightClock,
+    clock: CompanionClock,
     timeout: Duration,
 ) -> Result<Provisioned, ProvisionError> {
     let (vehicle, listening) = (link.vehicle_id(), link.local_address());

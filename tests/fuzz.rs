@@ -13,7 +13,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
 
 use formation::link::codec::Identity;
-use formation::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+use formation::link::{CompanionClock, LinkConfig, TelemetrySignal, VehicleLink};
 use formation_sitl::airframe::ROTOR_COUNT;
 use formation_sitl::autopilot::AutopilotConfig;
 use formation_sitl::endpoint::{Endpoint, EndpointConfig, VehicleView};
@@ -159,8 +159,8 @@ fn fuzz_the_companion(n: usize, seed: u64) {
     let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
     let config =
         LinkConfig::new(1, Identity { system_id: 245, component_id: 191 }, Some(vehicle.local_addr().unwrap()));
-    let link =
-        VehicleLink::start(socket, config, FlightClock::start(), None, Arc::new(TelemetrySignal::default())).unwrap();
+    let link = VehicleLink::start(socket, config, CompanionClock::start(), None, Arc::new(TelemetrySignal::default()))
+        .unwrap();
     let mut buffer = vec![0u8; formation::link::DATAGRAM_MAX];
     let (mut rng, mut frames, mut handled) = (SplitMix64::new(seed), 0u64, 0u64);
     for _ in 0..n {

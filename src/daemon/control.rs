@@ -50,7 +50,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use super::recorder::{RecordSender, RowRecord, TickRecord};
 use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
-use crate::link::{FlightClock, Telemetry, TelemetrySignal, VehicleLink};
+use crate::link::{CompanionClock, Telemetry, TelemetrySignal, VehicleLink};
 use crate::mission::Mission;
 use crate::shaper::{formation_references, StartPose, VehicleReference};
 pub use pacing::{align_to_arrivals, wait_until, Alignment, AnswerGrace, Lockstep, Pacing, Realtime};
@@ -76,7 +76,7 @@ pub struct ControlSetup {
     /// One link per vehicle, in mission order.
     pub links: Vec<VehicleLink>,
     /// The companion's clock: `time_boot_ms` of the real-time setpoints counts from its epoch.
-    pub clock: FlightClock,
+    pub clock: CompanionClock,
     /// The signal every link raises on ODOMETRY, which the loop blocks on.
     pub signal: Arc<TelemetrySignal>,
     /// The tick period (the guidance rate's inverse).

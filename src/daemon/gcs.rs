@@ -17,7 +17,7 @@ use tokio::task::JoinHandle;
 use super::control::{ControlShared, LoopStatus};
 use crate::link::codec::{self, Identity};
 use crate::link::gcs::{named_value, statustext, GcsItem, GcsTap};
-use crate::link::FlightClock;
+use crate::link::CompanionClock;
 
 /// The companion's HEARTBEAT period to the ground stations.
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -35,7 +35,7 @@ pub(super) struct GcsSetup {
     /// The vehicles' ids, in mission order (the names `s_abs_N`).
     pub vehicles: Vec<u8>,
     /// The companion's clock (`time_boot_ms`).
-    pub clock: FlightClock,
+    pub clock: CompanionClock,
     /// The loop whose status the named values come from.
     pub control: Arc<ControlShared>,
 }
@@ -208,7 +208,7 @@ mod tests {
             rate_hz: 20.0,
             identity: Identity { system_id: 245, component_id: 191 },
             vehicles: vec![5, 6],
-            clock: FlightClock::start(),
+            clock: CompanionClock::start(),
             control: control.clone(),
         };
         let status =

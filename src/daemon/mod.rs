@@ -37,7 +37,7 @@ use serde::Serialize;
 use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
 use crate::link::gate::GateLimits;
-use crate::link::{FlightClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleClockBound, VehicleLink};
+use crate::link::{CompanionClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleClockBound, VehicleLink};
 use crate::metrics::{shape_pairs, MetricsAccumulator};
 use crate::mission::Mission;
 use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings};
@@ -188,7 +188,7 @@ pub async fn run(
     let created = !out.exists();
     std::fs::create_dir_all(&out).map_err(output_error(&out))?;
     let ballast = create_ballast(&out);
-    let clock = FlightClock::start();
+    let clock = CompanionClock::start();
     let control = ControlShared::new();
     let gcs = start_gcs(&mission, &options, clock, &control)?;
     let tap = gcs.as_ref().map(|g| g.tap.clone());
@@ -342,7 +342,7 @@ fn output_error(path: &Path) -> impl FnOnce(std::io::Error) -> FlyError {
 fn start_gcs(
     mission: &Mission,
     options: &FlyOptions,
-    clock: FlightClock,
+    clock: CompanionClock,
     control: &Arc<ControlShared>,
 ) -> Result<Option<GcsForwarder>, FlyError> {
     if options.gcs.is_empty() {
@@ -375,7 +375,7 @@ fn start_links(
     mission: &Mission,
     endpoints: Vec<VehicleEndpoint>,
     signing: Vec<Option<LinkSigning>>,
-    clock: FlightClock,
+    clock: CompanionClock,
     sinks: LinkSinks<'_>,
     delay_from_timesync: bool,
 ) -> Result<Vec<VehicleLink>, FlyError> {

@@ -135,7 +135,7 @@ mod tests {
 
     use super::*;
     use crate::link::codec::{encode_into, Identity};
-    use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+    use crate::link::{CompanionClock, LinkConfig, TelemetrySignal, VehicleLink};
 
     #[tokio::test(flavor = "current_thread")]
     async fn an_older_commands_end_leaves_the_newer_commands_waiter_alone() {
@@ -143,8 +143,9 @@ mod tests {
         let companion = Identity { system_id: 245, component_id: 191 };
         let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
         let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        let link = VehicleLink::start(socket, config, FlightClock::start(), None, Arc::new(TelemetrySignal::default()))
-            .unwrap();
+        let link =
+            VehicleLink::start(socket, config, CompanionClock::start(), None, Arc::new(TelemetrySignal::default()))
+                .unwrap();
 
         // The older command is waiting (polled once), then a newer one replaces it.
         let mut older = Box::pin(link.command(VehicleCommand::Arm));

@@ -51,19 +51,19 @@ pub use vehicle::VehicleLink;
 /// The companion's clocks, from one epoch: monotonic time for everything that measures, and
 /// the UNIX time of the epoch for the tlog's timestamps (so they never jump backwards).
 #[derive(Debug, Clone, Copy)]
-pub struct FlightClock {
+pub struct CompanionClock {
     /// The companion's "boot": `time_boot_ms` of its messages counts from here.
     pub epoch: Instant,
     /// UNIX time of `epoch`, µs.
     pub epoch_unix_us: u64,
 }
 
-impl FlightClock {
+impl CompanionClock {
     /// A clock whose epoch is now.
-    pub fn start() -> FlightClock {
+    pub fn start() -> CompanionClock {
         let epoch = Instant::now();
         let epoch_unix_us = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0);
-        FlightClock { epoch, epoch_unix_us }
+        CompanionClock { epoch, epoch_unix_us }
     }
 
     /// Time since the epoch.

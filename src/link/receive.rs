@@ -452,7 +452,7 @@ mod tests {
     use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA, TIMESYNC_DATA};
 
     use super::*;
-    use crate::link::{FlightClock, LinkConfig, TelemetrySignal, VehicleLink};
+    use crate::link::{CompanionClock, LinkConfig, TelemetrySignal, VehicleLink};
 
     fn odometry(time_us: u64, north_m: f32) -> MavMessage {
         let mut unknown = [0.0f32; 21];
@@ -489,7 +489,7 @@ mod tests {
         let companion = Identity { system_id: 245, component_id: 191 };
         let config = LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap()));
         let signal = Arc::new(TelemetrySignal::default());
-        let link = VehicleLink::start(socket, config, FlightClock::start(), None, signal.clone()).unwrap();
+        let link = VehicleLink::start(socket, config, CompanionClock::start(), None, signal.clone()).unwrap();
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let mut buffer = vec![0u8; DATAGRAM_MAX];
         let send = |sequence: u8, message: MavMessage| {
@@ -541,8 +541,9 @@ mod tests {
         let gate = gate::GateLimits::for_airframe(&airframe, &zero, &zero, (0.05, 0.5, 5f64.to_radians()));
         let config =
             LinkConfig { gate: Some(gate), ..LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap())) };
-        let link = VehicleLink::start(socket, config, FlightClock::start(), None, Arc::new(TelemetrySignal::default()))
-            .unwrap();
+        let link =
+            VehicleLink::start(socket, config, CompanionClock::start(), None, Arc::new(TelemetrySignal::default()))
+                .unwrap();
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let mut buffer = vec![0u8; DATAGRAM_MAX];
         let mut sequence = 0u8;
@@ -585,7 +586,7 @@ mod tests {
         let key = SigningKey::from_bytes([9; 32]);
         let signing = Some(LinkSigning { key: key.clone(), require: true });
         let config = LinkConfig { signing, ..LinkConfig::new(1, companion, Some(vehicle.local_addr().unwrap())) };
-        let clock = FlightClock::start();
+        let clock = CompanionClock::start();
         let link = VehicleLink::start(socket, config, clock, None, Arc::new(TelemetrySignal::default())).unwrap();
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let now = || signing::timestamp(clock.unix_us(Instant::now()));
@@ -638,7 +639,7 @@ mod tests {
     }
 
     /// A link to a fake vehicle on loopback, unsigned, with the given clock bound.
-    fn fake_vehicle(clock: FlightClock) -> (std::net::UdpSocket, VehicleLink) {
+    fn fake_vehicle(clock: CompanionClock) -> (std::net::UdpSocket, VehicleLink) {
         let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         vehicle.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
         let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -677,7 +678,7 @@ mod tests {
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let mut figures = Vec::new();
         for random_targets in [false, true] {
-            let (vehicle, link) = fake_vehicle(FlightClock::start());
+            let (vehicle, link) = fake_vehicle(CompanionClock::start());
             let mut buffer = vec![0u8; DATAGRAM_MAX];
             let mut send = |sequence: u8, message: &MavMessage| {
                 let mut bytes = Vec::new();
@@ -718,7 +719,7 @@ mod tests {
     /// sequence stream raises the alarm, naming the link.
     #[tokio::test(flavor = "current_thread")]
     async fn future_stamps_copies_and_a_second_stream() {
-        let clock = FlightClock::start();
+        let clock = CompanionClock::start();
         let (vehicle, link) = fake_vehicle(clock);
         let autopilot = Identity { system_id: 1, component_id: 1 };
         let mut buffer = vec![0u8; DATAGRAM_MAX];

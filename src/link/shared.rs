@@ -19,7 +19,7 @@ use super::signal::TelemetrySignal;
 use super::signing::{self, LinkSigning, Signer, Verifier};
 use super::socket::{receive_socket, ReceiveSocket};
 use super::state::{LinkState, VehicleClockBound};
-use super::FlightClock;
+use super::CompanionClock;
 use crate::sync::lock;
 use crate::tlog::TlogSink;
 
@@ -90,7 +90,7 @@ pub(super) struct AckWaiter {
 /// the one command waiting for its COMMAND_ACK.
 pub(super) struct LinkShared {
     pub(super) config: LinkConfig,
-    pub(super) clock: FlightClock,
+    pub(super) clock: CompanionClock,
     /// Registered with the runtime for the receive task.
     pub(super) socket: ReceiveSocket,
     /// The same socket (a dup), for synchronous sends and busy-poll reads off the runtime.
@@ -127,7 +127,7 @@ impl LinkShared {
     pub(super) fn new(
         socket: std::net::UdpSocket,
         config: LinkConfig,
-        clock: FlightClock,
+        clock: CompanionClock,
         tlog: Option<TlogSink>,
         signal: Arc<TelemetrySignal>,
     ) -> std::io::Result<LinkShared> {

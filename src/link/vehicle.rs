@@ -19,7 +19,7 @@ use super::command::CommandError;
 use super::shared::{LinkConfig, LinkShared};
 use super::signal::TelemetrySignal;
 use super::state::{LinkState, Received, SpoofingAlarm, Telemetry};
-use super::{command, receive, FlightClock};
+use super::{command, receive, CompanionClock};
 use crate::sync::lock;
 use crate::tlog::TlogSink;
 
@@ -57,7 +57,7 @@ impl VehicleLink {
     pub fn start(
         socket: std::net::UdpSocket,
         config: LinkConfig,
-        clock: FlightClock,
+        clock: CompanionClock,
         tlog: Option<TlogSink>,
         signal: Arc<TelemetrySignal>,
     ) -> std::io::Result<VehicleLink> {

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use super::super::{run_paced, ControlSetup, ControlShared, LoopStatus, Request, Slot};
 use super::{AnswerGrace, Next, Pacing, Tick, TickSource, TimeBase};
-use crate::link::{FlightClock, Telemetry, TelemetrySignal, DATAGRAM_MAX};
+use crate::link::{CompanionClock, Telemetry, TelemetrySignal, DATAGRAM_MAX};
 
 /// Most ticks of arrival phases collected before aligning (fewer at low rates).
 const ALIGN_SAMPLES: usize = 200;
@@ -80,7 +80,7 @@ impl Pacing for Realtime {
 pub(in crate::daemon::control) struct WallTime {
     wake: Instant,
     /// The companion's clock, for `time_boot_ms`.
-    boot: FlightClock,
+    boot: CompanionClock,
 }
 
 impl TimeBase for WallTime {
@@ -132,7 +132,7 @@ pub(in crate::daemon::control) struct RealtimeTicks {
     pacing: Realtime,
     period: Duration,
     /// The companion's clock, for `time_boot_ms`.
-    boot: FlightClock,
+    boot: CompanionClock,
     signal: Arc<TelemetrySignal>,
     loop_start: Instant,
     /// Deadline `k` is `grid_epoch + k·period`.
