@@ -26,11 +26,13 @@
 //! The parts: `pacing` gives the ticks (deadlines, spin, alignment, the lockstep gate), each
 //! with its time base (data ages, setpoint stamps); `protocol` is what the lifecycle and the
 //! loop say to each other (orders one way, the status the other); [`step`] is one vehicle's
-//! part of a tick, pure (loss, reference, command or its bounded fallback); `status` keeps the
-//! figures and publishes them. [`run`] is the shell that drives them: per tick it asks the
-//! pacing's tick source, decides every vehicle (loss, reference),
-//! computes and sends the commands (one datagram per vehicle, scratch buffers reused; in
-//! lockstep all computed first and sent back to back), records, and publishes.
+//! part of a tick, pure (loss, reference, command or its bounded fallback, and the message
+//! that carries it on the vehicle's route); `status` keeps the figures and publishes them.
+//! [`run`] is the shell that drives them: per tick it asks the pacing's tick source, reads
+//! each vehicle's link under one take of its lock ([`TickSnapshot`]), decides every vehicle
+//! (loss, reference), computes and sends the commands (one datagram per vehicle, scratch
+//! buffers reused; in lockstep all computed first and sent back to back), records, and
+//! publishes.
 
 mod pacing;
 mod protocol;
@@ -41,28 +43,25 @@ pub mod step;
 use std::sync::Arc;
 use std::time::Duration;
 
-use formation_physics::attitude::{mrp_principal, quaternion_from_mrp};
 use formation_physics::plant::RigidBodyState;
 use formation_physics::vehicle::VehicleModel;
 use mavlink::dialects::common::MavMessage;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::recorder::{RecordSender, RowRecord, TickRecord};
+use crate::guidance::law::{Law, Predictor, SampleTiming};
 use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
-use crate::link::{CompanionClock, Telemetry, TelemetrySignal, VehicleLink};
+use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, VehicleLink};
 use crate::mission::Mission;
-use crate::shaper::{formation_references, StartPose, VehicleReference};
+use crate::shaper::{formation_references, Reference, StartPose, VehicleReference};
 pub use pacing::{align_to_arrivals, wait_until, Alignment, AnswerGrace, Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
 pub use protocol::{ControlShared, LoopStatus, Request};
-use route::{Px4Route, Px4Setpoint, Route};
+use route::Outgoing;
 use status::StatusPublisher;
 pub use step::LossEvent;
-use step::{
-    elapsed_s, Commanded, Decision, SampleTiming, Steered, StepRecord, StepSettings, Target, VehicleFacts, VehicleLaw,
-    VehicleStep,
-};
+use step::{elapsed_s, Answer, Flown, StepRecord, StepSettings, Target, VehicleFacts, VehicleStep};
 
 /// Everything the loop needs, moved onto its thread.
 pub struct ControlSetup {
@@ -109,11 +108,6 @@ struct Slot {
     last_command: Option<Command>,
     /// Its distance from its reference at the last tick of the mission, m.
     position_error_m: Option<f64>,
-    /// How it is commanded.
-    route: Route,
-    /// On the PX4 route, lost by its link once: never sent a setpoint again this flight, so
-    /// it stays in PX4's offboard-loss action (docs/PX4.md "Lost vehicles").
-    px4_released: bool,
 }
 
 /// The setpoint messages and the datagram they are encoded into, reused every tick so that
@@ -121,16 +115,6 @@ struct Slot {
 struct Setpoints {
     scratch: Vec<u8>,
     messages: [MavMessage; 2],
-}
-
-/// What one vehicle is sent at a tick.
-enum Outgoing<'a> {
-    /// The law's command, as the position + attitude pair.
-    Pair(&'a Command),
-    /// The PX4 route's one SET_ATTITUDE_TARGET.
-    Px4(Px4Setpoint),
-    /// No setpoint: a lost vehicle on the PX4 route.
-    Nothing,
 }
 
 impl Setpoints {
@@ -148,9 +132,8 @@ impl Setpoints {
     /// it answers and how long it was held (µs), remembered for the delay measurement.
     fn send(&mut self, link: &VehicleLink, id: u8, time_boot_ms: u32, outgoing: Outgoing, answers: Option<(u64, u64)>) {
         let messages = match outgoing {
-            Outgoing::Pair(command) => {
-                self.messages[0] = position_target(id, time_boot_ms, &command.position_m);
-                let attitude = quaternion_from_mrp(&command.attitude_mrp);
+            Outgoing::Pair { position_m, attitude } => {
+                self.messages[0] = position_target(id, time_boot_ms, &position_m);
                 self.messages[1] = attitude_target(id, time_boot_ms, attitude.quaternion());
                 &self.messages[..]
             }
@@ -241,12 +224,13 @@ impl<T: TickSource> ControlLoop<T> {
     fn new(setup: ControlSetup, ticks: T) -> ControlLoop<T> {
         let ControlSetup { mission, gains, law, links, period, recorder, .. } = setup;
         let period_s = period.as_secs_f64();
+        let law = vehicle_law(&mission, gains, law, period_s);
         let slots: Vec<Slot> = links
             .into_iter()
             .zip(&mission.vehicles)
             .map(|(link, spec)| Slot {
                 link,
-                step: VehicleStep::new(spec.id, vehicle_law(&mission, gains, law, period_s)),
+                step: VehicleStep::new(spec.id, law.clone()),
                 hold: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
                 reference: None,
                 last_used_us: None,
@@ -254,12 +238,10 @@ impl<T: TickSource> ControlLoop<T> {
                 start_us: None,
                 last_command: None,
                 position_error_m: None,
-                route: Route::Pair,
-                px4_released: false,
             })
             .collect();
         ControlLoop {
-            settings: StepSettings::new(&mission, gains),
+            settings: StepSettings::new(&mission),
             ticks,
             window: MissionWindow {
                 period_s,
@@ -289,7 +271,7 @@ impl<T: TickSource> ControlLoop<T> {
                     slot.hold = *pose;
                 }
                 for (slot, route) in self.slots.iter_mut().zip(shared.take_routes().unwrap_or_default()) {
-                    slot.route = route;
+                    slot.step.set_route(route);
                 }
                 self.hold_taken = true;
                 Phase::Stream
@@ -423,34 +405,35 @@ impl<T: TickSource> ControlLoop<T> {
         let mut pending = std::mem::take(&mut self.pending);
         pending.clear();
         for (index, slot) in self.slots.iter_mut().enumerate() {
-            let (telemetry, alarm) = slot.link.telemetry_and_spoofing();
-            if let Some(alarm) = alarm.filter(|_| !slot.step.is_spoofed()) {
+            let link = slot.link.tick_snapshot();
+            let telemetry = link.telemetry;
+            if let Some(alarm) = link.spoofing.filter(|_| !slot.step.is_spoofed()) {
                 let t_s = tick.mission_t_s.unwrap_or(0.0);
                 slot.step.spoofed(alarm.to_string(), t_s, &self.settings, &mut self.record);
             }
             slot.state = telemetry;
             let fresh = telemetry.is_some_and(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
             let held_us = telemetry.map(|t| tick.base.held_us(&t));
-            let facts = vehicle_facts(&self.settings, tick, slot, telemetry, held_us);
+            let facts = vehicle_facts(&self.settings, tick, &link, held_us);
             self.publisher.set_age(index, facts.telemetry_age_s);
             let target = target(tick, complete, slot, telemetry);
             let work = if !fresh && tick.base.answers_new_samples_only() {
                 let observed = slot.step.observe(&self.settings, &facts, target, &mut self.record);
                 Work::Observed { in_mission: observed.is_some() }
             } else {
-                let decision = slot.step.decide(&self.settings, &facts, &target, &mut self.record);
-                Work::Law { target, decision, commanded: None }
+                let flown = slot.step.decide(&self.settings, &facts, &target, &mut self.record);
+                Work::Law { target, flown, answer: None }
             };
             pending.push(Pending { index, telemetry, fresh, held_us, facts, work });
         }
         self.pending = pending;
     }
 
-    /// The law of every decided vehicle, before any is sent.
+    /// The answer of every decided vehicle, before any is sent.
     fn command_all(&mut self) {
         for p in &mut self.pending {
-            if let Work::Law { target, decision, commanded } = &mut p.work {
-                *commanded = Some(self.slots[p.index].step.command(&self.settings, &p.facts, target, decision));
+            if let Work::Law { target, flown, answer } = &mut p.work {
+                *answer = Some(self.slots[p.index].step.answer(&p.facts, target, flown));
             }
         }
     }
@@ -468,51 +451,34 @@ impl<T: TickSource> ControlLoop<T> {
                         push_row(rows, slot, tick, p.facts.state, command);
                     }
                 }
-                Work::Law { target, decision, commanded } => {
-                    let commanded = commanded.unwrap_or_else(|| {
-                        self.slots[p.index].step.command(&self.settings, &p.facts, target, decision)
-                    });
-                    self.record.non_finite_commands += u64::from(commanded.non_finite);
-                    let steered = Steered { command: commanded.command, reference: decision.reference() };
-                    self.send_one(tick, p, steered, rows);
+                Work::Law { target, flown, answer } => {
+                    let answer = answer.unwrap_or_else(|| self.slots[p.index].step.answer(&p.facts, target, flown));
+                    self.send_one(tick, p, flown.mission(), &answer, rows);
                 }
             }
         }
         self.pending = pending;
     }
 
-    /// One vehicle's setpoints out (on its route), its figures and its trace row.
-    fn send_one(&mut self, tick: &Tick<T::Base>, p: &Pending, steered: Steered, rows: &mut Vec<RowRecord>) {
+    /// One vehicle's `answer` out, its figures and its trace row (with `reference`, the
+    /// mission's reference at the tick; `None` during the hold).
+    fn send_one(
+        &mut self,
+        tick: &Tick<T::Base>,
+        p: &Pending,
+        reference: Option<Reference>,
+        answer: &Answer,
+        rows: &mut Vec<RowRecord>,
+    ) {
+        self.record.non_finite_commands += u64::from(answer.non_finite);
+        self.record.thrust_body_clamps += u64::from(matches!(answer.outgoing, Outgoing::Px4(s) if s.clamped));
         let slot = &mut self.slots[p.index];
-        slot.last_command = Some(steered.command);
-        self.publisher.set_sliding(p.index, steered.command.sliding.norm());
-        slot.position_error_m =
-            steered.reference.zip(p.facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
+        slot.last_command = Some(answer.command);
+        self.publisher.set_sliding(p.index, answer.command.sliding.norm());
+        slot.position_error_m = reference.zip(p.facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
         let time_boot_ms = tick.base.boot_ms(p.telemetry.as_ref());
         let answers = p.telemetry.zip(p.held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
-        let outgoing = match &slot.route {
-            Route::Pair => Outgoing::Pair(&steered.command),
-            // A PX4 vehicle lost by its link gets nothing from then on: PX4 flies its last
-            // setpoint open loop until COM_OF_LOSS_T, then its offboard-loss action, and a
-            // setpoint after that would put it back in Offboard (failsafe.cpp clears the action
-            // when the stream resumes) on a state the companion did not see for a while. One
-            // lost to a safety bound is still seen and still in Offboard: it gets the bounded
-            // fallback, closed on its measured state.
-            Route::Px4(_) if slot.px4_released || slot.step.is_link_lost() => {
-                slot.px4_released = true;
-                Outgoing::Nothing
-            }
-            Route::Px4(px4) => {
-                let attitude = steered.reference.map_or(slot.hold.attitude, |r| r.attitude);
-                let setpoint = px4_setpoint(px4, &slot.step, &steered.command, p.facts.state, &attitude);
-                self.record.thrust_body_clamps += u64::from(setpoint.clamped);
-                // The attitude flown is the reference's, not the law's p̄.
-                let flown = Command { attitude_mrp: mrp_principal(&attitude), ..steered.command };
-                slot.step.sent_instead(flown, p.facts.timing);
-                Outgoing::Px4(setpoint)
-            }
-        };
-        self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, outgoing, answers);
+        self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, answer.outgoing, answers);
         if let Some(tel) = p.telemetry.filter(|_| p.fresh) {
             if self.ticks.measures_latency() {
                 self.publisher.sample_answered(tel.received);
@@ -520,8 +486,8 @@ impl<T: TickSource> ControlLoop<T> {
             slot.last_used_us = Some(tel.sample.time_us);
             self.ticks.note_arrival(tel.received);
         }
-        if steered.reference.is_some() {
-            push_row(rows, slot, tick, p.facts.state, steered.command);
+        if reference.is_some() {
+            push_row(rows, slot, tick, p.facts.state, answer.command);
         }
     }
 }
@@ -548,8 +514,8 @@ enum Work {
     /// Lockstep with nothing new from it: the loss decision only; in the mission its trace
     /// row repeats the last command.
     Observed { in_mission: bool },
-    /// The law's part, and its command once computed.
-    Law { target: Target, decision: Decision, commanded: Option<Commanded> },
+    /// The law's part: what it is to fly, the reference decided, and its answer once computed.
+    Law { target: Target, flown: Flown, answer: Option<Answer> },
 }
 
 /// What `slot` is to fly at `tick`: its mission reference once the mission has started,
@@ -569,17 +535,18 @@ fn target(tick: &Tick<impl TimeBase>, complete: bool, slot: &Slot, telemetry: Op
     }
 }
 
-/// What the loop measured of `slot` at `tick`, with its newest `telemetry` held `held_us`.
+/// What the loop measured of a vehicle at `tick` from its `link`'s snapshot, its newest
+/// telemetry held `held_us`.
 fn vehicle_facts(
     settings: &StepSettings,
     tick: &Tick<impl TimeBase>,
-    slot: &Slot,
-    telemetry: Option<Telemetry>,
+    link: &TickSnapshot,
     held_us: Option<u64>,
 ) -> VehicleFacts {
+    let telemetry = link.telemetry;
     let timing = telemetry.zip(held_us).map(|(t, held_us)| SampleTiming {
         sample_us: t.sample.time_us,
-        effect_us: t.sample.time_us + slot.link.delay_estimate_us().unwrap_or(0) + held_us,
+        effect_us: t.sample.time_us + link.delay_estimate_us.unwrap_or(0) + held_us,
     });
     let telemetry_age_s = tick.base.telemetry_age_s(telemetry.as_ref());
     // Only a vehicle about to be lost needs the gate's count (for the loss's reason).
@@ -587,9 +554,9 @@ fn vehicle_facts(
     VehicleFacts {
         state: telemetry.map(|t| t.sample.state),
         telemetry_age_s,
-        heartbeat_age_s: tick.base.heartbeat_age_s(slot.link.heartbeat().map(|h| h.at)),
+        heartbeat_age_s: tick.base.heartbeat_age_s(link.heartbeat_at),
         timing,
-        gated_in_a_row: if stale { slot.link.gated_in_a_row() } else { 0 },
+        gated_in_a_row: if stale { link.gated_in_a_row } else { 0 },
     }
 }
 
@@ -614,42 +581,13 @@ fn push_row(
     rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, state, reference, command });
 }
 
-/// The PX4 route's setpoint for the law's `command`: the position PD closed at the state the
-/// law evaluated (`discrete-gsmc`: its prediction at the command's effect, unless the vehicle
-/// is lost, when the law no longer predicts and its last prediction would freeze the PD;
-/// otherwise the measured state; without either, the command's own position at rest, which
-/// asks for the weight alone), towards the reference's `attitude`.
-fn px4_setpoint(
-    route: &Px4Route,
-    step: &VehicleStep,
-    command: &Command,
-    measured: Option<RigidBodyState>,
-    attitude: &UnitQuaternion<f64>,
-) -> Px4Setpoint {
-    let predicted = match step.law() {
-        VehicleLaw::Discrete(law) if !step.is_lost() => law.prediction().map(|(_, state)| state.body),
-        _ => None,
-    };
-    let state = predicted.or(measured).unwrap_or_else(|| RigidBodyState::at_rest(command.position_m, *attitude));
-    route.setpoint(&command.position_m, &state, attitude)
-}
-
-/// One vehicle's `law` for `mission`, answering every `period_s`: `discrete-gsmc` predicts with
-/// the mission's airframe, PD gains and actuator model at its physics step.
-fn vehicle_law(mission: &Mission, gains: GuidanceGains, law: GuidanceMode, period_s: f64) -> VehicleLaw {
-    match law {
-        GuidanceMode::Gsmc => VehicleLaw::Gsmc,
-        GuidanceMode::PdOnly => VehicleLaw::PdOnly,
-        GuidanceMode::DiscreteGsmc => {
-            let sim = &mission.simulation;
-            let model =
-                match VehicleModel::new(mission.airframe.clone(), mission.pd_gains, sim.actuators, sim.integrator) {
-                    Ok(model) => model,
-                    // A validated mission's airframe always builds (the mission checks mass,
-                    // inertia and tilt); fly the paper's law rather than nothing.
-                    Err(_) => return VehicleLaw::Gsmc,
-                };
-            VehicleLaw::Discrete(Box::new(mission.guidance.discrete_gsmc(model, gains, sim.dt_s, period_s)))
-        }
-    }
+/// The `law` of one vehicle of `mission` (each vehicle flies its own copy), answering every
+/// `period_s`: `discrete-gsmc` predicts with the mission's airframe, PD gains and actuator
+/// model at its physics step. A validated mission's airframe always builds (the mission checks
+/// mass, inertia and tilt); without the model the law is the paper's rather than nothing.
+fn vehicle_law(mission: &Mission, gains: GuidanceGains, law: GuidanceMode, period_s: f64) -> Law {
+    let sim = &mission.simulation;
+    let model = VehicleModel::new(mission.airframe.clone(), mission.pd_gains, sim.actuators, sim.integrator).ok();
+    let predictor = model.as_ref().map(|model| Predictor { model, dt_s: sim.dt_s });
+    Law::from_mission(mission, law, gains, period_s, predictor)
 }

@@ -5,6 +5,7 @@
 //! - [`axes`]: the one ENU/RFU ↔ NED/FRD map of coordinate axes (not MAVLink frames:
 //!   those are [`codec::Frame`]).
 //! - [`stats`]: sequence-number loss and TIMESYNC round trips, pure.
+//! - [`delay`]: the loop-delay estimate from the echoed setpoints or TIMESYNC, pure.
 //! - [`vehicle`]: one vehicle's link ([`VehicleLink`]): its own UDP socket, a receive task,
 //!   heartbeat and TIMESYNC tasks, and the newest telemetry for the control loop;
 //!   - [`state`]: what a link knows of its vehicle (telemetry, heartbeat, counters);
@@ -23,6 +24,7 @@ pub mod address;
 pub mod axes;
 pub mod codec;
 pub mod command;
+pub mod delay;
 pub mod echo;
 pub mod gate;
 pub mod gcs;
@@ -45,7 +47,9 @@ pub use shared::LinkConfig;
 pub use signal::TelemetrySignal;
 pub use signing::{LinkSigning, SigningCounters};
 pub use socket::DATAGRAM_MAX;
-pub use state::{IdentityProblem, LinkCounters, LinkState, Received, SpoofingAlarm, Telemetry, VehicleClockBound};
+pub use state::{
+    IdentityProblem, LinkCounters, LinkState, Received, SpoofingAlarm, Telemetry, TickSnapshot, VehicleClockBound,
+};
 pub use vehicle::VehicleLink;
 
 /// The companion's clocks, from one epoch: monotonic time for everything that measures, and

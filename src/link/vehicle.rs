@@ -18,7 +18,7 @@ use super::codec::{self, Heartbeat, VehicleCommand};
 use super::command::CommandError;
 use super::shared::{LinkConfig, LinkShared};
 use super::signal::TelemetrySignal;
-use super::state::{LinkState, Received, SpoofingAlarm, Telemetry};
+use super::state::{LinkState, Received, SpoofingAlarm, Telemetry, TickSnapshot};
 use super::{command, receive, CompanionClock};
 use crate::sync::lock;
 use crate::tlog::TlogSink;
@@ -95,17 +95,10 @@ impl VehicleLink {
         lock(&self.shared.state).telemetry()
     }
 
-    /// [`VehicleLink::telemetry`] and [`VehicleLink::spoofing`] under one take of the state
-    /// lock: the control tick reads both for every vehicle.
-    pub fn telemetry_and_spoofing(&self) -> (Option<Telemetry>, Option<SpoofingAlarm>) {
-        let state = lock(&self.shared.state);
-        (state.telemetry(), state.spoofing)
-    }
-
-    /// How many telemetry samples in a row have failed the innovation gate since the last one
-    /// taken (0 while the vehicle's samples are taken).
-    pub fn gated_in_a_row(&self) -> u64 {
-        lock(&self.shared.state).counters.gated_in_a_row
+    /// What the control tick reads of the link for its vehicle (telemetry, spoofing alarm,
+    /// heartbeat, delay estimate, gate count), under one take of the state lock.
+    pub fn tick_snapshot(&self) -> TickSnapshot {
+        lock(&self.shared.state).tick_snapshot()
     }
 
     /// The second sequence stream seen on this link, if one was.
@@ -175,11 +168,6 @@ impl VehicleLink {
     /// round trip more often than once a second); the answer lands in the link's counters.
     pub fn request_timesync(&self) -> bool {
         self.shared.send_timesync_request(&mut Vec::with_capacity(32))
-    }
-
-    /// The loop delay estimate, µs, less the companion's own holding of a sample.
-    pub fn delay_estimate_us(&self) -> Option<u64> {
-        lock(&self.shared.state).delay.estimate_us()
     }
 
     /// Sends `command` at once (the first try goes out before this returns, so a caller that

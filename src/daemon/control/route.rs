@@ -269,6 +269,24 @@ impl Px4Route {
     }
 }
 
+/// What one vehicle is sent at a tick on its route, less the header the loop stamps (system
+/// id, `time_boot_ms`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Outgoing {
+    /// The pair: SET_POSITION_TARGET_LOCAL_NED with `r̄` (ground ENU, m) and
+    /// SET_ATTITUDE_TARGET with `p̄` as a quaternion (body RFU → ENU).
+    Pair {
+        /// `r̄`, ground ENU, m.
+        position_m: Vector3<f64>,
+        /// `p̄`'s quaternion, body RFU → ENU.
+        attitude: UnitQuaternion<f64>,
+    },
+    /// The PX4 route's one SET_ATTITUDE_TARGET with `thrust_body`.
+    Px4(Px4Setpoint),
+    /// No setpoint: a PX4 vehicle lost by its link.
+    Nothing,
+}
+
 /// How one vehicle is commanded.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub enum Route {

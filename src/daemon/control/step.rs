@@ -1,17 +1,28 @@
 //! One vehicle's part of a control tick, pure: from its telemetry and the ages of its data,
 //! whether it is lost (or back), which reference it flies (the mission's, or before t = 0 one
-//! at rest at its hold pose), and its command: the law's (`gsmc`, `discrete-gsmc` with its
-//! memory, or `pd-only`), or a bounded fallback for a lost vehicle and in place of a
-//! non-finite command. No clock, no socket: the loop passes in the time, the ages and the
-//! sample's timing (`clock`) and sends the result.
+//! at rest at its hold pose), its command (its [`Law`]'s, or a bounded fallback for a lost
+//! vehicle and in place of a non-finite command) and the message that carries the command on
+//! its route. No clock, no socket: the loop passes in the time, the ages and the sample's
+//! timing (`clock`), and stamps and sends the message.
+//!
+//! A vehicle's tick is one value's trip through three stages:
+//! 1. [`Target`], the loop's: what it is to fly, its hold pose or the mission's reference at
+//!    mission time `t`.
+//! 2. [`VehicleStep::decide`] gives the [`Flown`] reference: the loss decision taken (in the
+//!    mission only), the reference at the tick, or the hold pose at rest.
+//! 3. [`VehicleStep::answer`] gives the [`Answer`]: the law's command for it (or the bounded
+//!    fallback) and the [`Outgoing`] message of the vehicle's route (the setpoint pair, PX4's
+//!    one SET_ATTITUDE_TARGET, or nothing), which the loop sends and whose command the trace
+//!    records.
 
-use formation_physics::attitude::mrp_principal;
+use formation_physics::attitude::{mrp_principal, quaternion_from_mrp};
 use formation_physics::plant::RigidBodyState;
 use nalgebra::{Vector3, Vector6};
 
+use super::route::{Outgoing, Route};
 use crate::daemon::lifecycle::{loss, LossReason};
-use crate::guidance::discrete::DiscreteGsmc;
-use crate::guidance::{self, Command, GuidanceGains};
+use crate::guidance::law::{Law, SampleTiming};
+use crate::guidance::Command;
 use crate::mission::{Mission, OnSpoofing, OnVehicleLost};
 use crate::shaper::{Reference, StartPose, VehicleReference};
 
@@ -68,8 +79,6 @@ pub enum LossKind {
 /// What the step takes from the mission, fixed for a flight.
 #[derive(Debug, Clone)]
 pub struct StepSettings {
-    /// The guidance gains the commands are computed with.
-    pub gains: GuidanceGains,
     /// A vehicle whose newest telemetry is older than this is lost, s.
     pub telemetry_timeout_s: f64,
     /// A vehicle whose last heartbeat is older than this is lost, s.
@@ -83,10 +92,9 @@ pub struct StepSettings {
 }
 
 impl StepSettings {
-    /// The mission's timeouts and loss policy, with `gains`.
-    pub fn new(mission: &Mission, gains: GuidanceGains) -> StepSettings {
+    /// The mission's timeouts and loss policy.
+    pub fn new(mission: &Mission) -> StepSettings {
         StepSettings {
-            gains,
             telemetry_timeout_s: mission.fly.telemetry_timeout_s,
             heartbeat_timeout_s: mission.fly.heartbeat_timeout_s,
             on_vehicle_lost: mission.fly.on_vehicle_lost,
@@ -113,28 +121,9 @@ pub struct VehicleFacts {
     pub gated_in_a_row: u64,
 }
 
-/// A sample's time and its answer's effect time, vehicle clock, µs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SampleTiming {
-    /// The sample's `time_usec`.
-    pub sample_us: u64,
-    /// The sample's time plus the loop delay estimate and the companion's holding of it.
-    pub effect_us: u64,
-}
-
-/// The law a vehicle is flown with, with its memory.
-#[derive(Debug, Clone)]
-pub enum VehicleLaw {
-    /// The paper's GSMC: no memory.
-    Gsmc,
-    /// The discrete-time GSMC: commands in flight, prediction, disturbance estimate.
-    Discrete(Box<DiscreteGsmc>),
-    /// The PD alone, commanded the reference.
-    PdOnly,
-}
-
-/// What a vehicle is to fly at a tick. It owns its reference (a copy of 29 numbers), so the
-/// loop can keep it from the tick's decision to its command while the vehicles' slots change.
+/// What a vehicle is to fly at a tick (the trip's first stage). It owns its reference (a copy
+/// of 29 numbers), so the loop can keep it from the tick's decision to its answer while the
+/// vehicles' slots change.
 #[derive(Debug, Clone, Copy)]
 pub enum Target {
     /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
@@ -192,36 +181,31 @@ pub struct StepRecord {
     pub thrust_body_clamps: u64,
 }
 
-/// One vehicle's command at a tick.
+/// The reference a vehicle flies at a tick, once the loss decision is taken (the trip's
+/// second stage): what its law is to track.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Steered {
-    /// What the vehicle is sent, as a position and an attitude setpoint.
-    pub command: Command,
-    /// The mission's reference at the tick (`None` during the hold), for the trace.
-    pub reference: Option<Reference>,
-}
-
-/// The loss decision's part of a tick: what the law is to track.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Decision {
-    /// The reference flown: the mission's, or the hold pose at rest before the mission.
-    pub flown: Reference,
-    /// `flown` is the mission's reference (not the hold).
+pub struct Flown {
+    /// The mission's reference at the tick, or the hold pose at rest before the mission.
+    pub reference: Reference,
+    /// `reference` is the mission's (not the hold).
     pub in_mission: bool,
 }
 
-impl Decision {
+impl Flown {
     /// The mission's reference at the tick (`None` during the hold), for the trace.
-    pub fn reference(&self) -> Option<Reference> {
-        self.in_mission.then_some(self.flown)
+    pub fn mission(&self) -> Option<Reference> {
+        self.in_mission.then_some(self.reference)
     }
 }
 
-/// A tick's command and whether the law's own came out non-finite (and was replaced).
+/// What a vehicle is answered at a tick (the trip's last stage).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Commanded {
-    /// What the vehicle is sent.
+pub struct Answer {
+    /// The law's command, or the bounded fallback in its place: what the trace records and
+    /// `|s|` is taken of (the PX4 route flies the reference's attitude, not this `p̄`).
     pub command: Command,
+    /// The command as the vehicle's route carries it, less the header the loop stamps.
+    pub outgoing: Outgoing,
     /// The law's command was not finite: `command` is the bounded fallback.
     pub non_finite: bool,
 }
@@ -237,18 +221,23 @@ pub struct VehicleStep {
     /// Its link's spoofing alarm is recorded.
     spoofed: bool,
     /// Its law.
-    law: VehicleLaw,
+    law: Law,
+    /// How it is commanded.
+    route: Route,
+    /// On the PX4 route, lost by its link once: never sent a setpoint again this flight, so
+    /// it stays in PX4's offboard-loss action (docs/PX4.md "Lost vehicles").
+    px4_released: bool,
 }
 
 impl VehicleStep {
-    /// A vehicle not lost, flown with `law`.
-    pub fn new(vehicle: u8, law: VehicleLaw) -> VehicleStep {
-        VehicleStep { vehicle, lost: None, spoofed: false, law }
+    /// A vehicle not lost, flown with `law` on the pair's route.
+    pub fn new(vehicle: u8, law: Law) -> VehicleStep {
+        VehicleStep { vehicle, lost: None, spoofed: false, law, route: Route::Pair, px4_released: false }
     }
 
-    /// Its law (for its estimates).
-    pub fn law(&self) -> &VehicleLaw {
-        &self.law
+    /// Commands it on `route` from now on (the handshake's choice, taken with the hold poses).
+    pub fn set_route(&mut self, route: Route) {
+        self.route = route;
     }
 
     /// Lost and not back yet.
@@ -262,8 +251,9 @@ impl VehicleStep {
         self.lost.is_some_and(|(_, kind)| kind == LossKind::Link)
     }
 
-    /// One tick: [`VehicleStep::decide`], then [`VehicleStep::command`], the non-finite
-    /// command counted in `record` (what the loop does in its passes, for the tests).
+    /// One tick: [`VehicleStep::decide`], then [`VehicleStep::answer`], the non-finite
+    /// command counted in `record` (what the loop does in its passes, for the tests); with the
+    /// mission's reference flown, for the trace.
     #[cfg(test)]
     pub fn step(
         &mut self,
@@ -271,11 +261,11 @@ impl VehicleStep {
         facts: &VehicleFacts,
         target: Target,
         record: &mut StepRecord,
-    ) -> Steered {
-        let decision = self.decide(settings, facts, &target, record);
-        let commanded = self.command(settings, facts, &target, &decision);
-        record.non_finite_commands += u64::from(commanded.non_finite);
-        Steered { command: commanded.command, reference: decision.reference() }
+    ) -> (Option<Reference>, Answer) {
+        let flown = self.decide(settings, facts, &target, record);
+        let answer = self.answer(facts, &target, &flown);
+        record.non_finite_commands += u64::from(answer.non_finite);
+        (flown.mission(), answer)
     }
 
     /// The tick's loss decision (in the mission only) and the reference flown. It writes
@@ -286,7 +276,7 @@ impl VehicleStep {
         facts: &VehicleFacts,
         target: &Target,
         record: &mut StepRecord,
-    ) -> Decision {
+    ) -> Flown {
         match target {
             &Target::Mission { ref reference, t_s, bounded, .. } => {
                 self.detect_loss(settings, facts, t_s, record);
@@ -294,34 +284,76 @@ impl VehicleStep {
                 if bounded {
                     self.check_position_error(settings, facts, &r, t_s, record);
                 }
-                Decision { flown: r, in_mission: true }
+                Flown { reference: r, in_mission: true }
             }
-            Target::Hold(pose) => Decision { flown: at_rest(pose), in_mission: false },
+            Target::Hold(pose) => Flown { reference: at_rest(pose), in_mission: false },
         }
     }
 
-    /// The tick's command after `decision`: the law's, or the bounded fallback for a vehicle
-    /// lost or without telemetry, or for a law command that is not finite (flagged). It
-    /// writes no shared record, so the loop can compute it apart from the decision.
-    pub fn command(
-        &mut self,
-        settings: &StepSettings,
-        facts: &VehicleFacts,
-        target: &Target,
-        decision: &Decision,
-    ) -> Commanded {
-        let flown = &decision.flown;
+    /// The tick's answer once `flown` is decided: the command and the message of its route.
+    /// It writes no shared record, so the loop can compute it apart from the decision.
+    pub fn answer(&mut self, facts: &VehicleFacts, target: &Target, flown: &Flown) -> Answer {
+        let (command, non_finite) = self.command(facts, target, &flown.reference);
+        let outgoing = self.outgoing(&command, &flown.reference, facts);
+        Answer { command, outgoing, non_finite }
+    }
+
+    /// The law's command towards `flown`, or the bounded fallback for a vehicle lost or
+    /// without telemetry, or for a law command that is not finite (flagged `true`).
+    fn command(&mut self, facts: &VehicleFacts, target: &Target, flown: &Reference) -> (Command, bool) {
         match (self.lost, facts.state) {
             (None, Some(state)) => {
-                let command = self.law_command(settings, flown, &state, facts.timing, target);
+                let sample_us = facts.timing.map_or(0, |t| t.sample_us);
+                let reference_at = |t_us| target.at_vehicle_time(t_us, sample_us);
+                let command = self.law.command(flown, &state, facts.timing, reference_at);
                 if command.position_m.iter().chain(command.attitude_mrp.iter()).all(|x| x.is_finite()) {
-                    Commanded { command, non_finite: false }
+                    (command, false)
                 } else {
-                    Commanded { command: self.sent_instead(bounded(flown), facts.timing), non_finite: true }
+                    (self.fallback(flown, facts.timing), true)
                 }
             }
-            _ => Commanded { command: self.sent_instead(bounded(flown), facts.timing), non_finite: false },
+            _ => (self.fallback(flown, facts.timing), false),
         }
+    }
+
+    /// `command` as the vehicle's route carries it. The pair: `r̄` and `p̄`'s quaternion. The
+    /// PX4 route: the position PD closed at the state the law evaluated (`discrete-gsmc`: its
+    /// prediction at the command's effect, unless the vehicle is lost, when the law no longer
+    /// predicts and its last prediction would freeze the PD; otherwise the measured state;
+    /// without either, the command's own position at rest, which asks for the weight alone),
+    /// towards `flown`'s attitude, which is then what the law knows to be in flight; and
+    /// nothing from the first tick the vehicle is lost by its link: PX4 flies its last setpoint
+    /// open loop until COM_OF_LOSS_T, then its offboard-loss action, and a setpoint after that
+    /// would put it back in Offboard (failsafe.cpp clears the action when the stream resumes)
+    /// on a state the companion did not see for a while. One lost to a safety bound is still
+    /// seen and still in Offboard: it gets the bounded fallback, closed on its measured state.
+    fn outgoing(&mut self, command: &Command, flown: &Reference, facts: &VehicleFacts) -> Outgoing {
+        match &self.route {
+            Route::Pair => {
+                Outgoing::Pair { position_m: command.position_m, attitude: quaternion_from_mrp(&command.attitude_mrp) }
+            }
+            Route::Px4(_) if self.px4_released || self.is_link_lost() => {
+                self.px4_released = true;
+                Outgoing::Nothing
+            }
+            Route::Px4(px4) => {
+                let attitude = flown.attitude;
+                let predicted = if self.lost.is_none() { self.law.prediction() } else { None };
+                let state =
+                    predicted.or(facts.state).unwrap_or_else(|| RigidBodyState::at_rest(command.position_m, attitude));
+                let setpoint = px4.setpoint(&command.position_m, &state, &attitude);
+                let sent = Command { attitude_mrp: mrp_principal(&attitude), ..*command };
+                self.law.sent_instead(&sent, facts.timing);
+                Outgoing::Px4(setpoint)
+            }
+        }
+    }
+
+    /// The bounded fallback towards `flown`, which the law is told is in flight.
+    fn fallback(&mut self, flown: &Reference, timing: Option<SampleTiming>) -> Command {
+        let command = bounded(flown);
+        self.law.sent_instead(&command, timing);
+        command
     }
 
     /// A tick with nothing new to answer for this vehicle (lockstep): only the loss decision;
@@ -404,40 +436,10 @@ impl VehicleStep {
         self.open(event, settings, record);
     }
 
-    /// The law's command for `state`, sampled as `timing` says.
-    fn law_command(
-        &mut self,
-        settings: &StepSettings,
-        flown: &Reference,
-        state: &RigidBodyState,
-        timing: Option<SampleTiming>,
-        target: &Target,
-    ) -> Command {
-        match (&mut self.law, timing) {
-            (VehicleLaw::Discrete(law), Some(t)) => {
-                law.command(t.sample_us, state, t.effect_us, |u| target.at_vehicle_time(u, t.sample_us))
-            }
-            (VehicleLaw::PdOnly, _) => guidance::pd_only(flown, state),
-            (VehicleLaw::Gsmc | VehicleLaw::Discrete(_), _) => guidance::command(flown, state, &settings.gains),
-        }
-    }
-
-    /// Carries `discrete-gsmc`'s prediction on to the next sample, expected at
-    /// `next_sample_us` ([`DiscreteGsmc::prepare`]); nothing for the laws without memory.
+    /// Carries the law's prediction on to the next sample, expected at `next_sample_us`
+    /// ([`Law::prepare`]).
     pub fn prepare(&mut self, next_sample_us: u64) {
-        if let VehicleLaw::Discrete(law) = &mut self.law {
-            law.prepare(next_sample_us);
-        }
-    }
-
-    /// A command sent in place of the law's (a bounded fallback, or what the PX4 route flies:
-    /// the reference attitude, not the law's `p̄`): `discrete-gsmc` must know it is in flight
-    /// and predicts with it.
-    pub fn sent_instead(&mut self, command: Command, timing: Option<SampleTiming>) -> Command {
-        if let (VehicleLaw::Discrete(law), Some(t)) = (&mut self.law, timing) {
-            law.record(t.effect_us, &command);
-        }
-        command
+        self.law.prepare(next_sample_us);
     }
 
     /// Opens a loss event when the vehicle's data times out, and closes it at mission time
@@ -466,9 +468,7 @@ impl VehicleStep {
                 }
                 self.lost = None;
                 // What it predicted and estimated is of before the outage.
-                if let VehicleLaw::Discrete(law) = &mut self.law {
-                    law.reset();
-                }
+                self.law.reset();
             }
             _ => {}
         }
@@ -525,7 +525,12 @@ mod tests {
     }
 
     fn settings(mission: &Mission) -> StepSettings {
-        StepSettings::new(mission, mission.guidance.gains)
+        StepSettings::new(mission)
+    }
+
+    /// The paper's law with the mission's gains.
+    fn gsmc(mission: &Mission) -> Law {
+        Law::Gsmc(mission.guidance.gains)
     }
 
     /// Vehicle 1 of the paper's mission started at its initial position, turned by
@@ -560,9 +565,9 @@ mod tests {
         let r = reference.at(0.0);
         let state = RigidBodyState::at_rest(r.position_m + Vector3::new(0.3, 0.0, 0.0), r.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(1, gsmc(&m)), StepRecord::default());
 
-        let steered = vehicle.step(
+        let (flown, answer) = vehicle.step(
             &settings(&m),
             &stale,
             Target::Mission { reference, t_s: 0.0, start_us: None, bounded: true },
@@ -570,11 +575,11 @@ mod tests {
         );
 
         assert!(vehicle.is_lost());
-        assert_eq!(steered.command.position_m, r.position_m);
-        assert!(steered.command.attitude_mrp.norm() <= 1.0, "{}", steered.command.attitude_mrp.norm());
-        assert!(rotation_angle(&(quaternion_from_mrp(&steered.command.attitude_mrp).inverse() * r.attitude)) < 1e-9);
-        assert_eq!(steered.command.sliding, Vector6::zeros());
-        assert_eq!(steered.reference, Some(r));
+        assert_eq!(answer.command.position_m, r.position_m);
+        assert!(answer.command.attitude_mrp.norm() <= 1.0, "{}", answer.command.attitude_mrp.norm());
+        assert!(rotation_angle(&(quaternion_from_mrp(&answer.command.attitude_mrp).inverse() * r.attitude)) < 1e-9);
+        assert_eq!(answer.command.sliding, Vector6::zeros());
+        assert_eq!(flown, Some(r));
         assert_eq!(record.losses.len(), 1);
         let event = &record.losses[0];
         assert_eq!((event.vehicle, event.age_s, event.detected_at_s, event.recovered_at_s), (1, 0.5, 0.0, None));
@@ -587,15 +592,15 @@ mod tests {
         let pose = StartPose { position_m: Vector3::new(1.0, 2.0, 3.0), attitude: UnitQuaternion::identity() };
         let mut state = RigidBodyState::at_rest(pose.position_m, pose.attitude);
         state.velocity_mps.x = f64::NAN;
-        let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
 
-        let steered = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut record);
+        let (flown, answer) = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut record);
 
         assert_eq!(record.non_finite_commands, 1);
-        assert_eq!(steered.command.position_m, Vector3::new(1.0, 2.0, 3.0));
-        assert_eq!(steered.command.attitude_mrp, Vector3::zeros());
-        assert_eq!(steered.command.sliding, Vector6::zeros());
-        assert_eq!(steered.reference, None);
+        assert_eq!(answer.command.position_m, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(answer.command.attitude_mrp, Vector3::zeros());
+        assert_eq!(answer.command.sliding, Vector6::zeros());
+        assert_eq!(flown, None);
         assert!(!vehicle.is_lost());
     }
 
@@ -606,13 +611,13 @@ mod tests {
         // 0.1 m beside the hold pose, its data 10 s old: nobody is lost before t = 0.
         let state = RigidBodyState::at_rest(pose.position_m + Vector3::new(0.1, 0.0, 0.0), pose.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(10.0), heartbeat_age_s: None, ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
 
-        let steered = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut record);
+        let (_, answer) = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut record);
 
         assert_eq!(record, StepRecord::default());
-        assert_eq!(steered.command, guidance::command(&at_rest(&pose), &state, &m.guidance.gains));
-        assert!(steered.command.sliding.norm() > 0.0, "the GSMC acts on the 0.1 m error");
+        assert_eq!(answer.command, crate::guidance::command(&at_rest(&pose), &state, &m.guidance.gains));
+        assert!(answer.command.sliding.norm() > 0.0, "the GSMC acts on the 0.1 m error");
     }
 
     #[test]
@@ -620,7 +625,7 @@ mod tests {
         let m = mission();
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
-        let (mut vehicle, mut record) = (VehicleStep::new(3, VehicleLaw::Gsmc), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(3, gsmc(&m)), StepRecord::default());
         let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
         let settings = settings(&m);
 
@@ -631,13 +636,13 @@ mod tests {
         vehicle.step(&settings, &silent, at(2.5), &mut record);
         // Back on its reference at 3.25 s.
         let back = RigidBodyState::at_rest(reference.at(3.25).position_m, reference.at(3.25).attitude);
-        let steered = vehicle.step(&settings, &fresh(back), at(3.25), &mut record);
+        let (_, answer) = vehicle.step(&settings, &fresh(back), at(3.25), &mut record);
 
         assert!(!vehicle.is_lost());
         assert_eq!(record.losses.len(), 1);
         assert_eq!(record.losses[0].detected_at_s, 2.0);
         assert_eq!(record.losses[0].recovered_at_s, Some(3.25));
-        assert_eq!(steered.command, guidance::command(&reference.at(3.25), &back, &settings.gains));
+        assert_eq!(answer.command, crate::guidance::command(&reference.at(3.25), &back, &m.guidance.gains));
     }
 
     #[test]
@@ -650,13 +655,13 @@ mod tests {
         let mut record = StepRecord::default();
         let settings = settings(&m);
 
-        let steered = VehicleStep::new(1, VehicleLaw::Gsmc).step(
+        let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(
             &settings,
             &never,
             Target::Mission { reference, t_s: 1.0, start_us: None, bounded: true },
             &mut record,
         );
-        VehicleStep::new(2, VehicleLaw::Gsmc).step(
+        VehicleStep::new(2, gsmc(&m)).step(
             &settings,
             &never,
             Target::Mission { reference, t_s: 1.5, start_us: None, bounded: true },
@@ -667,7 +672,7 @@ mod tests {
         assert_eq!(record.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
         assert!(record.hold_all.as_ref().is_some_and(|e| e.age_s == f64::INFINITY));
         // No telemetry at all: the reference itself.
-        assert_eq!(steered.command.position_m, reference.at(1.0).position_m);
+        assert_eq!(answer.command.position_m, reference.at(1.0).position_m);
         assert_eq!(record.non_finite_commands, 0);
     }
 
@@ -677,21 +682,71 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(4.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
-        let (mut vehicle, mut record) = (VehicleStep::new(1, VehicleLaw::Gsmc), StepRecord::default());
+        let (mut vehicle, mut record) = (VehicleStep::new(1, gsmc(&m)), StepRecord::default());
         let settings = settings(&m);
         let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
 
-        let steered = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
+        let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
 
         assert!(vehicle.is_lost());
         let event = record.hold_all.clone().expect("hold-all ends the mission");
         assert!(event.is_safety() && event.reason.starts_with("1.500 m from its reference"), "{}", event.reason);
-        assert_eq!(steered.command.sliding, Vector6::zeros(), "the bounded fallback");
+        assert_eq!(answer.command.sliding, Vector6::zeros(), "the bounded fallback");
         // Back on its reference, fresh data: still lost (a safety loss does not recover).
         let on = RigidBodyState::at_rest(reference.at(4.5).position_m, reference.at(4.5).attitude);
         vehicle.step(&settings, &fresh(on), at(4.5), &mut record);
         assert!(vehicle.is_lost());
         assert_eq!((record.losses.len(), record.losses[0].recovered_at_s), (1, None));
+    }
+
+    /// A PX4 route of the mission's mass and position gains, 0.05 / 0.05 / 0.04 normalised
+    /// units per newton along body FRD x / y / z.
+    fn px4_route(m: &Mission) -> Route {
+        use super::super::route::{Px4Hover, Px4Normalisation, Px4Route};
+        let normalisation =
+            Px4Normalisation { thrust_per_n: Vector3::new(0.05, 0.05, 0.04), torque_per_nm: Vector3::repeat(1.0) };
+        let level = UnitQuaternion::identity();
+        let mass_kg = m.airframe.mass_kg;
+        let hover = Px4Hover::new(mass_kg, &normalisation.thrust_per_n, &level, &level);
+        Route::Px4(Px4Route { mass_kg, k1: m.pd_gains.k1, k2: m.pd_gains.k2, normalisation, hover })
+    }
+
+    /// The pair carries the law's own `(r̄, p̄)`; the PX4 route the reference's attitude and the
+    /// thrust of the position PD, and nothing from the first tick its vehicle is lost by its
+    /// link, even once the link is back.
+    #[test]
+    fn each_route_carries_the_answer_as_its_message_and_px4_is_released_once_link_lost() {
+        let m = mission();
+        let reference = reference(&m, 0.0);
+        let r = reference.at(2.0);
+        let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude);
+        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
+        let (settings, mut record) = (settings(&m), StepRecord::default());
+
+        let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut record);
+        let Outgoing::Pair { position_m, attitude } = pair.outgoing else { panic!("{:?}", pair.outgoing) };
+        assert_eq!(position_m, pair.command.position_m);
+        assert_eq!(attitude, quaternion_from_mrp(&pair.command.attitude_mrp));
+
+        let mut px4 = VehicleStep::new(2, gsmc(&m));
+        let route = px4_route(&m);
+        px4.set_route(route.clone());
+        let (_, answer) = px4.step(&settings, &fresh(off), at(2.0), &mut record);
+        assert_eq!(answer.command, pair.command, "the same law's command, for the trace");
+        let Route::Px4(px4_route) = &route else { unreachable!() };
+        assert_eq!(answer.outgoing, Outgoing::Px4(px4_route.setpoint(&pair.command.position_m, &off, &r.attitude)));
+        let Outgoing::Px4(setpoint) = answer.outgoing else { unreachable!() };
+        // It lifts (body FRD z negative), within the clamp.
+        assert!(setpoint.thrust_body[2] < -0.1 && !setpoint.clamped, "{:?}", setpoint.thrust_body);
+
+        let silent = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(off) };
+        let (_, lost) = px4.step(&settings, &silent, at(2.5), &mut record);
+        assert!(px4.is_link_lost() && lost.outgoing == Outgoing::Nothing);
+        let r3 = reference.at(3.0);
+        let on = RigidBodyState::at_rest(r3.position_m, r3.attitude);
+        let (_, back) = px4.step(&settings, &fresh(on), at(3.0), &mut record);
+        assert!(!px4.is_lost(), "{:?}", record.losses);
+        assert_eq!(back.outgoing, Outgoing::Nothing, "released for the rest of the flight");
     }
 
     /// A spoofing alarm is one event: under hold-all it ends the mission whatever
@@ -707,16 +762,20 @@ mod tests {
         for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
             m.safety.on_spoofing = policy;
             let settings = settings(&m);
-            let (mut vehicle, mut record) = (VehicleStep::new(2, VehicleLaw::Gsmc), StepRecord::default());
+            let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
             vehicle.spoofed("a second stream".to_owned(), 4.0, &settings, &mut record);
             vehicle.spoofed("again".to_owned(), 4.5, &settings, &mut record);
-            let steered = vehicle.step(&settings, &fresh(on), at, &mut record);
+            let (_, answer) = vehicle.step(&settings, &fresh(on), at, &mut record);
             assert!(vehicle.is_spoofed() && !vehicle.is_lost(), "{policy}");
             assert_eq!(record.losses.len(), 1, "{policy}");
             let event = &record.losses[0];
             assert!(event.is_spoofing() && event.reason == "a second stream" && event.detected_at_s == 4.0);
             assert_eq!(record.hold_all.is_some(), ends, "{policy}");
-            assert_eq!(steered.command, guidance::command(&r, &on, &settings.gains), "{policy}: the law flies it");
+            assert_eq!(
+                answer.command,
+                crate::guidance::command(&r, &on, &m.guidance.gains),
+                "{policy}: the law flies it"
+            );
         }
     }
 }
