@@ -20,21 +20,7 @@ use crate::{cli, out_dir};
 /// simulated), 1 an error.
 pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
     let mission = load(&args.mission)?;
-    let mut options = SimulationOptions::from_mission(&mission);
-    options.guidance = args.guidance.unwrap_or(options.guidance);
-    options.actuators = args.actuators.unwrap_or(options.actuators);
-    options.switching = args.switching.unwrap_or(options.switching);
-    options.duration_s = args.duration.unwrap_or(options.duration_s);
-    options.check_duration()?;
-    if args.no_disturbance {
-        options.disturbance = Disturbance::None;
-    }
-    let faults = args.link.faults();
-    if args.rate_hz.is_some() || !faults.is_perfect() {
-        let link = simulate::LinkModel { rate_hz: args.rate_hz.unwrap_or(mission.guidance.rate_hz), faults };
-        link.validate(options.dt_s)?;
-        options.link = Some(link);
-    }
+    let options = simulation_options(&args, &mission)?;
     let trace_rate_hz = args.trace.trace_rate_hz;
     formation::record::check_trace_rate(trace_rate_hz, 1.0 / options.dt_s, "the step rate 1/dt")?;
     let out_dir = out_dir::prepare(args.out.as_deref(), &mission.name, "simulate", args.force)?;
@@ -80,6 +66,26 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
         println!("report: {} files", written.len());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The mission's own settings, overridden by those given on the command line, checked.
+fn simulation_options(args: &cli::SimulateArgs, mission: &Mission) -> Result<SimulationOptions> {
+    let mut options = SimulationOptions::from_mission(mission);
+    options.guidance = args.guidance.unwrap_or(options.guidance);
+    options.actuators = args.actuators.unwrap_or(options.actuators);
+    options.switching = args.switching.unwrap_or(options.switching);
+    options.duration_s = args.duration.unwrap_or(options.duration_s);
+    options.check_duration()?;
+    if args.no_disturbance {
+        options.disturbance = Disturbance::None;
+    }
+    let faults = args.link.faults();
+    if args.rate_hz.is_some() || !faults.is_perfect() {
+        let link = simulate::LinkModel { rate_hz: args.rate_hz.unwrap_or(mission.guidance.rate_hz), faults };
+        link.validate(options.dt_s)?;
+        options.link = Some(link);
+    }
+    Ok(options)
 }
 
 /// The closed loop with its trace in `out`, closed on every path (a Parquet file is readable
