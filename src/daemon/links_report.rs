@@ -78,7 +78,7 @@ pub struct VehicleLinkReport {
     pub delay_estimate_ms: Option<f64>,
     /// What the delay was measured from: `echo` (the vehicle's report of the setpoint in
     /// effect) or `timesync` (the sample's age on arrival and half the round trip).
-    pub delay_source: Option<crate::guidance::delay::DelaySource>,
+    pub delay_source: Option<crate::link::delay::DelaySource>,
     /// Delay measurements taken.
     pub delay_measurements: u64,
     /// A second sequence stream on the link (docs/PROTOCOL.md "Link integrity"); absent while

@@ -15,7 +15,6 @@ use nalgebra::{Matrix3, Vector3, Vector6};
 
 use crate::shaper::Reference;
 
-pub mod delay;
 pub mod discrete;
 pub mod law;
 

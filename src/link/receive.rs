@@ -13,13 +13,13 @@ use mavlink::{MAVLinkMessageRaw, MavHeader, Message};
 use super::codec::{
     self, interpret, AttitudeSample, Identity, LocalPosition, StateSample, VehicleMessage, AUTOPILOT_COMPONENT_ID,
 };
+use super::delay::DelaySource;
 use super::gate;
 use super::shared::{LinkShared, TIMESYNC_OUTSTANDING};
 use super::signing;
 use super::socket::{receive_from, DATAGRAM_MAX};
 use super::state::{IdentityProblem, LinkState, Received, SpoofingAlarm};
 use super::stats::{self, Arrival};
-use crate::guidance::delay::DelaySource;
 use crate::sync::lock;
 
 /// How far back a sample's time may jump and still be taken for a reordered datagram rather

@@ -12,7 +12,7 @@ use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
 use super::echo::SentSetpoints;
 use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
-use crate::guidance::delay::DelayEstimator;
+use super::delay::DelayEstimator;
 use formation_physics::plant::RigidBodyState;
 
 /// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped

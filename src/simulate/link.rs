@@ -18,7 +18,7 @@ use formation_physics::plant::RigidBodyState;
 use formation_physics::vehicle::VehicleState;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
-use crate::guidance::delay::{DelayEstimator, DelaySource};
+use crate::link::delay::{DelayEstimator, DelaySource};
 use crate::guidance::law::{Law, SampleTiming};
 use crate::guidance::Command;
 use crate::shaper::VehicleReference;
