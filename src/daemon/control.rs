@@ -61,7 +61,7 @@ pub use protocol::{ControlShared, LoopStatus, Request};
 use route::Outgoing;
 use status::StatusPublisher;
 pub use step::LossEvent;
-use step::{elapsed_s, Answer, Flown, StepRecord, StepSettings, Target, VehicleFacts, VehicleStep};
+use step::{elapsed_s, Answer, Flown, StepSettings, StepTally, Target, VehicleFacts, VehicleStep};
 
 /// Everything the loop needs, moved onto its thread.
 pub struct ControlSetup {
@@ -175,7 +175,7 @@ struct ControlLoop<T: TickSource> {
     slots: Vec<Slot>,
     ticks: T,
     window: MissionWindow,
-    record: StepRecord,
+    tally: StepTally,
     publisher: StatusPublisher,
     setpoints: Setpoints,
     recorder: Option<RecordSender>,
@@ -217,7 +217,7 @@ fn run_paced<T: TickSource>(setup: ControlSetup, ticks: T, shared: &ControlShare
             Next::Stop => break,
         }
     }
-    control.publisher.finish(control.record, shared)
+    control.publisher.finish(control.tally, shared)
 }
 
 impl<T: TickSource> ControlLoop<T> {
@@ -248,7 +248,7 @@ impl<T: TickSource> ControlLoop<T> {
                 mission_ticks: (mission.fly.duration_s / period_s).round() as u64,
                 hold_ticks: (mission.fly.hold_s / period_s).round() as u64,
             },
-            record: StepRecord::default(),
+            tally: StepTally::default(),
             publisher: StatusPublisher::new(&mission),
             setpoints: Setpoints::new(),
             recorder,
@@ -308,7 +308,7 @@ impl<T: TickSource> ControlLoop<T> {
         let slots = &self.slots;
         let positions =
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
-        self.publisher.tick_done(tick, complete, self.ticks.missed_ticks(), &self.record, positions, shared);
+        self.publisher.tick_done(tick, complete, self.ticks.missed_ticks(), &self.tally, positions, shared);
         self.prepare_next_samples();
     }
 
@@ -381,7 +381,7 @@ impl<T: TickSource> ControlLoop<T> {
                  beyond safety.max_shape_error_m = {limit_m} m",
                 (distance_m - desired_m).abs()
             );
-            self.slots[worse].step.lose_to_safety(reason, t_s, &self.settings, &mut self.record);
+            self.slots[worse].step.lose_to_safety(reason, t_s, &self.settings, &mut self.tally);
         }
     }
 
@@ -409,7 +409,7 @@ impl<T: TickSource> ControlLoop<T> {
             let telemetry = link.telemetry;
             if let Some(alarm) = link.spoofing.filter(|_| !slot.step.is_spoofed()) {
                 let t_s = tick.mission_t_s.unwrap_or(0.0);
-                slot.step.spoofed(alarm.to_string(), t_s, &self.settings, &mut self.record);
+                slot.step.spoofed(alarm.to_string(), t_s, &self.settings, &mut self.tally);
             }
             slot.state = telemetry;
             let fresh = telemetry.is_some_and(|t| slot.last_used_us.is_none_or(|u| t.sample.time_us > u));
@@ -418,10 +418,10 @@ impl<T: TickSource> ControlLoop<T> {
             self.publisher.set_age(index, facts.telemetry_age_s);
             let target = target(tick, complete, slot, telemetry);
             let work = if !fresh && tick.base.answers_new_samples_only() {
-                let observed = slot.step.observe(&self.settings, &facts, target, &mut self.record);
+                let observed = slot.step.observe(&self.settings, &facts, target, &mut self.tally);
                 Work::Observed { in_mission: observed.is_some() }
             } else {
-                let flown = slot.step.decide(&self.settings, &facts, &target, &mut self.record);
+                let flown = slot.step.decide(&self.settings, &facts, &target, &mut self.tally);
                 Work::Law { target, flown, answer: None }
             };
             pending.push(Pending { index, telemetry, fresh, held_us, facts, work });
@@ -470,8 +470,8 @@ impl<T: TickSource> ControlLoop<T> {
         answer: &Answer,
         rows: &mut Vec<RowRecord>,
     ) {
-        self.record.non_finite_commands += u64::from(answer.non_finite);
-        self.record.thrust_body_clamps += u64::from(matches!(answer.outgoing, Outgoing::Px4(s) if s.clamped));
+        self.tally.non_finite_commands += u64::from(answer.non_finite);
+        self.tally.thrust_body_clamps += u64::from(matches!(answer.outgoing, Outgoing::Px4(s) if s.clamped));
         let slot = &mut self.slots[p.index];
         slot.last_command = Some(answer.command);
         self.publisher.set_sliding(p.index, answer.command.sliding.norm());

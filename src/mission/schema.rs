@@ -8,7 +8,6 @@ use formation_physics::plant::Integrator;
 use formation_physics::vehicle::ActuatorModel;
 use serde::{Deserialize, Deserializer};
 
-use super::defaults::*;
 use super::{AutopilotKind, OnComplete, OnSpoofing, OnVehicleLost};
 use crate::guidance::{GuidanceMode, Switching};
 
@@ -134,12 +133,12 @@ pub(super) struct RawGuidance {
     pub(super) force_bound_n: Option<[f64; 3]>,
     #[serde(default)]
     pub(super) torque_bound_nm: Option<[f64; 3]>,
-    #[serde(default = "default_switching", deserialize_with = "by_name")]
+    #[serde(default = "RawGuidance::default_switching", deserialize_with = "by_name")]
     pub(super) switching: Switching,
     pub(super) rate_hz: f64,
     #[serde(default, deserialize_with = "by_name_option")]
     pub(super) law: Option<GuidanceMode>,
-    #[serde(default = "default_estimator_time_constant_s")]
+    #[serde(default = "RawGuidance::default_estimator_time_constant_s")]
     pub(super) estimator_time_constant_s: f64,
 }
 
@@ -167,21 +166,21 @@ pub(super) struct RawSimulation {
 #[serde(deny_unknown_fields)]
 pub(super) struct RawSafety {
     pub(super) min_separation_m: f64,
-    #[serde(default = "default_max_position_error_m")]
+    #[serde(default = "RawSafety::default_max_position_error_m")]
     pub(super) max_position_error_m: f64,
-    #[serde(default = "default_max_shape_error_m")]
+    #[serde(default = "RawSafety::default_max_shape_error_m")]
     pub(super) max_shape_error_m: f64,
-    #[serde(default = "default_gate_position_m")]
+    #[serde(default = "RawSafety::default_gate_position_m")]
     pub(super) gate_position_m: f64,
-    #[serde(default = "default_gate_velocity_mps")]
+    #[serde(default = "RawSafety::default_gate_velocity_mps")]
     pub(super) gate_velocity_mps: f64,
-    #[serde(default = "default_gate_attitude_deg")]
+    #[serde(default = "RawSafety::default_gate_attitude_deg")]
     pub(super) gate_attitude_deg: f64,
-    #[serde(default = "default_preflight_s")]
+    #[serde(default = "RawSafety::default_preflight_s")]
     pub(super) preflight_s: f64,
     #[serde(default)]
     pub(super) max_round_trip_ms: Option<f64>,
-    #[serde(default = "default_max_loss_fraction")]
+    #[serde(default = "RawSafety::default_max_loss_fraction")]
     pub(super) max_loss_fraction: f64,
     #[serde(default, deserialize_with = "by_name")]
     pub(super) on_spoofing: OnSpoofing,

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Vector3;
 
 use super::pacing::{Alignment, Tick};
-use super::step::StepRecord;
+use super::step::StepTally;
 use super::{ControlShared, LoopStatus};
 use crate::daemon::stats::LatencyHistogram;
 use crate::metrics::{shape_pairs, ShapePair};
@@ -21,7 +21,7 @@ const LIVE_SHAPE_MAX_VEHICLES: usize = 20;
 /// The loop's status as it runs, and its publication.
 #[derive(Debug)]
 pub(super) struct StatusPublisher {
-    /// Everything but what the steps record (losses, non-finite commands: [`StepRecord`]).
+    /// Everything but what the steps record (losses, non-finite commands: [`StepTally`]).
     status: LoopStatus,
     lateness: LatencyHistogram,
     compute: LatencyHistogram,
@@ -101,7 +101,7 @@ impl StatusPublisher {
         tick: &Tick<B>,
         complete: bool,
         missed_ticks: u64,
-        record: &StepRecord,
+        tally: &StepTally,
         positions: impl FnOnce() -> Vec<Vector3<f64>>,
         shared: &ControlShared,
     ) {
@@ -111,8 +111,8 @@ impl StatusPublisher {
         status.mission_t_s = tick.mission_t_s;
         status.complete = complete;
         status.missed_ticks = missed_ticks;
-        status.non_finite_commands = record.non_finite_commands;
-        status.thrust_body_clamps = record.thrust_body_clamps;
+        status.non_finite_commands = tally.non_finite_commands;
+        status.thrust_body_clamps = tally.thrust_body_clamps;
         if self.last_publish.elapsed() < STATUS_PERIOD && !complete {
             return;
         }
@@ -124,18 +124,18 @@ impl StatusPublisher {
         }
         self.update_percentiles();
         let snapshot =
-            LoopStatus { losses: record.losses.clone(), hold_all: record.hold_all.clone(), ..self.status.clone() };
+            LoopStatus { losses: tally.losses.clone(), hold_all: tally.hold_all.clone(), ..self.status.clone() };
         // The gate's pause is the clock's to show, not this copy's.
         shared.publish(|published| *published = LoopStatus { paused_at_us: published.paused_at_us, ..snapshot });
     }
 
     /// The loop has stopped: the final status, published and returned.
-    pub fn finish(mut self, record: StepRecord, shared: &ControlShared) -> LoopStatus {
+    pub fn finish(mut self, tally: StepTally, shared: &ControlShared) -> LoopStatus {
         self.update_percentiles();
-        self.status.non_finite_commands = record.non_finite_commands;
-        self.status.thrust_body_clamps = record.thrust_body_clamps;
-        self.status.losses = record.losses;
-        self.status.hold_all = record.hold_all;
+        self.status.non_finite_commands = tally.non_finite_commands;
+        self.status.thrust_body_clamps = tally.thrust_body_clamps;
+        self.status.losses = tally.losses;
+        self.status.hold_all = tally.hold_all;
         let last = self.status.clone();
         shared.publish(|published| *published = last);
         self.status

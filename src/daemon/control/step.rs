@@ -83,11 +83,11 @@ pub struct StepSettings {
     pub telemetry_timeout_s: f64,
     /// A vehicle whose last heartbeat is older than this is lost, s.
     pub heartbeat_timeout_s: f64,
-    /// With `HoldAll`, the first loss ends the mission ([`StepRecord::hold_all`]).
+    /// With `HoldAll`, the first loss ends the mission ([`StepTally::hold_all`]).
     pub on_vehicle_lost: OnVehicleLost,
     /// A vehicle farther than this from its reference is lost to the safety bound, m.
     pub max_position_error_m: f64,
-    /// With `HoldAll`, a spoofing alarm ends the mission ([`StepRecord::hold_all`]).
+    /// With `HoldAll`, a spoofing alarm ends the mission ([`StepTally::hold_all`]).
     pub on_spoofing: OnSpoofing,
 }
 
@@ -170,7 +170,7 @@ impl Target {
 
 /// What the steps of all vehicles have recorded over a flight.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct StepRecord {
+pub struct StepTally {
     /// Every loss, in the order detected; a recovery fills in `recovered_at_s`.
     pub losses: Vec<LossEvent>,
     /// The loss that ends the mission under `on_vehicle_lost = "hold-all"` (the first one).
@@ -215,7 +215,7 @@ pub struct Answer {
 pub struct VehicleStep {
     /// The vehicle's system id.
     pub vehicle: u8,
-    /// While the vehicle is lost: the index of its open event in [`StepRecord::losses`], and
+    /// While the vehicle is lost: the index of its open event in [`StepTally::losses`], and
     /// what was lost.
     lost: Option<(usize, LossKind)>,
     /// Its link's spoofing alarm is recorded.
@@ -260,11 +260,11 @@ impl VehicleStep {
         settings: &StepSettings,
         facts: &VehicleFacts,
         target: Target,
-        record: &mut StepRecord,
+        tally: &mut StepTally,
     ) -> (Option<Reference>, Answer) {
-        let flown = self.decide(settings, facts, &target, record);
+        let flown = self.decide(settings, facts, &target, tally);
         let answer = self.answer(facts, &target, &flown);
-        record.non_finite_commands += u64::from(answer.non_finite);
+        tally.non_finite_commands += u64::from(answer.non_finite);
         (flown.mission(), answer)
     }
 
@@ -275,14 +275,14 @@ impl VehicleStep {
         settings: &StepSettings,
         facts: &VehicleFacts,
         target: &Target,
-        record: &mut StepRecord,
+        tally: &mut StepTally,
     ) -> Flown {
         match target {
             &Target::Mission { ref reference, t_s, bounded, .. } => {
-                self.detect_loss(settings, facts, t_s, record);
+                self.detect_loss(settings, facts, t_s, tally);
                 let r = reference.at(t_s);
                 if bounded {
-                    self.check_position_error(settings, facts, &r, t_s, record);
+                    self.check_position_error(settings, facts, &r, t_s, tally);
                 }
                 Flown { reference: r, in_mission: true }
             }
@@ -363,11 +363,11 @@ impl VehicleStep {
         settings: &StepSettings,
         facts: &VehicleFacts,
         target: Target,
-        record: &mut StepRecord,
+        tally: &mut StepTally,
     ) -> Option<Reference> {
         match target {
             Target::Mission { reference, t_s, .. } => {
-                self.detect_loss(settings, facts, t_s, record);
+                self.detect_loss(settings, facts, t_s, tally);
                 Some(reference.at(t_s))
             }
             Target::Hold(_) => None,
@@ -376,12 +376,12 @@ impl VehicleStep {
 
     /// Opens `event`: the vehicle is lost (flown the bounded fallback from now on); under
     /// `hold-all` the first event ends the mission.
-    fn open(&mut self, event: LossEvent, settings: &StepSettings, record: &mut StepRecord) {
-        self.lost = Some((record.losses.len(), event.kind));
-        if settings.on_vehicle_lost == OnVehicleLost::HoldAll && record.hold_all.is_none() {
-            record.hold_all = Some(event.clone());
+    fn open(&mut self, event: LossEvent, settings: &StepSettings, tally: &mut StepTally) {
+        self.lost = Some((tally.losses.len(), event.kind));
+        if settings.on_vehicle_lost == OnVehicleLost::HoldAll && tally.hold_all.is_none() {
+            tally.hold_all = Some(event.clone());
         }
-        record.losses.push(event);
+        tally.losses.push(event);
     }
 
     /// A vehicle not lost that is farther from its reference `r` than the safety bound is
@@ -392,7 +392,7 @@ impl VehicleStep {
         facts: &VehicleFacts,
         r: &Reference,
         t_s: f64,
-        record: &mut StepRecord,
+        tally: &mut StepTally,
     ) {
         let Some(state) = facts.state.filter(|_| self.lost.is_none()) else {
             return;
@@ -403,7 +403,7 @@ impl VehicleStep {
                 "{error_m:.3} m from its reference, beyond safety.max_position_error_m = {} m",
                 settings.max_position_error_m
             );
-            self.lose_to_safety(reason, t_s, settings, record);
+            self.lose_to_safety(reason, t_s, settings, tally);
         }
     }
 
@@ -415,25 +415,25 @@ impl VehicleStep {
     /// Its link showed a second sequence stream (`reason` names the link) at mission time
     /// `t_s`: recorded once, as an event of its own; under `safety.on_spoofing = "hold-all"`
     /// the first such event, if nothing ended the mission before, ends it.
-    pub fn spoofed(&mut self, reason: String, t_s: f64, settings: &StepSettings, record: &mut StepRecord) {
+    pub fn spoofed(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
         if std::mem::replace(&mut self.spoofed, true) {
             return;
         }
         let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::Spoofing);
-        if settings.on_spoofing == OnSpoofing::HoldAll && record.hold_all.is_none() {
-            record.hold_all = Some(event.clone());
+        if settings.on_spoofing == OnSpoofing::HoldAll && tally.hold_all.is_none() {
+            tally.hold_all = Some(event.clone());
         }
-        record.losses.push(event);
+        tally.losses.push(event);
     }
 
     /// The vehicle broke a safety bound (`reason` says which, by how much): lost to it, for the
     /// rest of the flight.
-    pub fn lose_to_safety(&mut self, reason: String, t_s: f64, settings: &StepSettings, record: &mut StepRecord) {
+    pub fn lose_to_safety(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
         if self.lost.is_some_and(|(_, kind)| kind == LossKind::SafetyBound) {
             return;
         }
         let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::SafetyBound);
-        self.open(event, settings, record);
+        self.open(event, settings, tally);
     }
 
     /// Carries the law's prediction on to the next sample, expected at `next_sample_us`
@@ -444,7 +444,7 @@ impl VehicleStep {
 
     /// Opens a loss event when the vehicle's data times out, and closes it at mission time
     /// `t_s` when the data is fresh again.
-    fn detect_loss(&mut self, settings: &StepSettings, facts: &VehicleFacts, t_s: f64, record: &mut StepRecord) {
+    fn detect_loss(&mut self, settings: &StepSettings, facts: &VehicleFacts, t_s: f64, tally: &mut StepTally) {
         let reason = loss(
             facts.telemetry_age_s,
             facts.heartbeat_age_s,
@@ -460,10 +460,10 @@ impl VehicleStep {
                         facts.gated_in_a_row
                     ));
                 }
-                self.open(event, settings, record);
+                self.open(event, settings, tally);
             }
             (None, Some((index, LossKind::Link))) => {
-                if let Some(event) = record.losses.get_mut(index) {
+                if let Some(event) = tally.losses.get_mut(index) {
                     event.recovered_at_s = Some(t_s);
                 }
                 self.lost = None;
@@ -565,13 +565,13 @@ mod tests {
         let r = reference.at(0.0);
         let state = RigidBodyState::at_rest(r.position_m + Vector3::new(0.3, 0.0, 0.0), r.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(1, gsmc(&m)), StepRecord::default());
+        let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
 
         let (flown, answer) = vehicle.step(
             &settings(&m),
             &stale,
             Target::Mission { reference, t_s: 0.0, start_us: None, bounded: true },
-            &mut record,
+            &mut tally,
         );
 
         assert!(vehicle.is_lost());
@@ -580,8 +580,8 @@ mod tests {
         assert!(rotation_angle(&(quaternion_from_mrp(&answer.command.attitude_mrp).inverse() * r.attitude)) < 1e-9);
         assert_eq!(answer.command.sliding, Vector6::zeros());
         assert_eq!(flown, Some(r));
-        assert_eq!(record.losses.len(), 1);
-        let event = &record.losses[0];
+        assert_eq!(tally.losses.len(), 1);
+        let event = &tally.losses[0];
         assert_eq!((event.vehicle, event.age_s, event.detected_at_s, event.recovered_at_s), (1, 0.5, 0.0, None));
         assert!(event.reason.contains("telemetry_timeout_s"), "{}", event.reason);
     }
@@ -592,11 +592,11 @@ mod tests {
         let pose = StartPose { position_m: Vector3::new(1.0, 2.0, 3.0), attitude: UnitQuaternion::identity() };
         let mut state = RigidBodyState::at_rest(pose.position_m, pose.attitude);
         state.velocity_mps.x = f64::NAN;
-        let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
+        let (mut vehicle, mut tally) = (VehicleStep::new(2, gsmc(&m)), StepTally::default());
 
-        let (flown, answer) = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut record);
+        let (flown, answer) = vehicle.step(&settings(&m), &fresh(state), Target::Hold(pose), &mut tally);
 
-        assert_eq!(record.non_finite_commands, 1);
+        assert_eq!(tally.non_finite_commands, 1);
         assert_eq!(answer.command.position_m, Vector3::new(1.0, 2.0, 3.0));
         assert_eq!(answer.command.attitude_mrp, Vector3::zeros());
         assert_eq!(answer.command.sliding, Vector6::zeros());
@@ -611,11 +611,11 @@ mod tests {
         // 0.1 m beside the hold pose, its data 10 s old: nobody is lost before t = 0.
         let state = RigidBodyState::at_rest(pose.position_m + Vector3::new(0.1, 0.0, 0.0), pose.attitude);
         let stale = VehicleFacts { telemetry_age_s: Some(10.0), heartbeat_age_s: None, ..fresh(state) };
-        let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
+        let (mut vehicle, mut tally) = (VehicleStep::new(2, gsmc(&m)), StepTally::default());
 
-        let (_, answer) = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut record);
+        let (_, answer) = vehicle.step(&settings(&m), &stale, Target::Hold(pose), &mut tally);
 
-        assert_eq!(record, StepRecord::default());
+        assert_eq!(tally, StepTally::default());
         assert_eq!(answer.command, crate::guidance::command(&at_rest(&pose), &state, &m.guidance.gains));
         assert!(answer.command.sliding.norm() > 0.0, "the GSMC acts on the 0.1 m error");
     }
@@ -625,23 +625,23 @@ mod tests {
         let m = mission();
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
-        let (mut vehicle, mut record) = (VehicleStep::new(3, gsmc(&m)), StepRecord::default());
+        let (mut vehicle, mut tally) = (VehicleStep::new(3, gsmc(&m)), StepTally::default());
         let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
-        vehicle.step(&settings, &silent, at(2.0), &mut record);
-        assert!(record.losses[0].reason.contains("heartbeat"), "{}", record.losses[0].reason);
+        vehicle.step(&settings, &silent, at(2.0), &mut tally);
+        assert!(tally.losses[0].reason.contains("heartbeat"), "{}", tally.losses[0].reason);
         // Still lost: no second event.
-        vehicle.step(&settings, &silent, at(2.5), &mut record);
+        vehicle.step(&settings, &silent, at(2.5), &mut tally);
         // Back on its reference at 3.25 s.
         let back = RigidBodyState::at_rest(reference.at(3.25).position_m, reference.at(3.25).attitude);
-        let (_, answer) = vehicle.step(&settings, &fresh(back), at(3.25), &mut record);
+        let (_, answer) = vehicle.step(&settings, &fresh(back), at(3.25), &mut tally);
 
         assert!(!vehicle.is_lost());
-        assert_eq!(record.losses.len(), 1);
-        assert_eq!(record.losses[0].detected_at_s, 2.0);
-        assert_eq!(record.losses[0].recovered_at_s, Some(3.25));
+        assert_eq!(tally.losses.len(), 1);
+        assert_eq!(tally.losses[0].detected_at_s, 2.0);
+        assert_eq!(tally.losses[0].recovered_at_s, Some(3.25));
         assert_eq!(answer.command, crate::guidance::command(&reference.at(3.25), &back, &m.guidance.gains));
     }
 
@@ -652,28 +652,28 @@ mod tests {
         let reference = reference(&m, 0.0);
         let never =
             VehicleFacts { state: None, telemetry_age_s: None, heartbeat_age_s: None, timing: None, gated_in_a_row: 0 };
-        let mut record = StepRecord::default();
+        let mut tally = StepTally::default();
         let settings = settings(&m);
 
         let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(
             &settings,
             &never,
             Target::Mission { reference, t_s: 1.0, start_us: None, bounded: true },
-            &mut record,
+            &mut tally,
         );
         VehicleStep::new(2, gsmc(&m)).step(
             &settings,
             &never,
             Target::Mission { reference, t_s: 1.5, start_us: None, bounded: true },
-            &mut record,
+            &mut tally,
         );
 
-        assert_eq!(record.losses.len(), 2);
-        assert_eq!(record.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
-        assert!(record.hold_all.as_ref().is_some_and(|e| e.age_s == f64::INFINITY));
+        assert_eq!(tally.losses.len(), 2);
+        assert_eq!(tally.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
+        assert!(tally.hold_all.as_ref().is_some_and(|e| e.age_s == f64::INFINITY));
         // No telemetry at all: the reference itself.
         assert_eq!(answer.command.position_m, reference.at(1.0).position_m);
-        assert_eq!(record.non_finite_commands, 0);
+        assert_eq!(tally.non_finite_commands, 0);
     }
 
     #[test]
@@ -682,21 +682,21 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(4.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
-        let (mut vehicle, mut record) = (VehicleStep::new(1, gsmc(&m)), StepRecord::default());
+        let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
         let settings = settings(&m);
         let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
 
-        let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut record);
+        let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut tally);
 
         assert!(vehicle.is_lost());
-        let event = record.hold_all.clone().expect("hold-all ends the mission");
+        let event = tally.hold_all.clone().expect("hold-all ends the mission");
         assert!(event.is_safety() && event.reason.starts_with("1.500 m from its reference"), "{}", event.reason);
         assert_eq!(answer.command.sliding, Vector6::zeros(), "the bounded fallback");
         // Back on its reference, fresh data: still lost (a safety loss does not recover).
         let on = RigidBodyState::at_rest(reference.at(4.5).position_m, reference.at(4.5).attitude);
-        vehicle.step(&settings, &fresh(on), at(4.5), &mut record);
+        vehicle.step(&settings, &fresh(on), at(4.5), &mut tally);
         assert!(vehicle.is_lost());
-        assert_eq!((record.losses.len(), record.losses[0].recovered_at_s), (1, None));
+        assert_eq!((tally.losses.len(), tally.losses[0].recovered_at_s), (1, None));
     }
 
     /// A PX4 route of the mission's mass and position gains, 0.05 / 0.05 / 0.04 normalised
@@ -721,9 +721,9 @@ mod tests {
         let r = reference.at(2.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude);
         let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
-        let (settings, mut record) = (settings(&m), StepRecord::default());
+        let (settings, mut tally) = (settings(&m), StepTally::default());
 
-        let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut record);
+        let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut tally);
         let Outgoing::Pair { position_m, attitude } = pair.outgoing else { panic!("{:?}", pair.outgoing) };
         assert_eq!(position_m, pair.command.position_m);
         assert_eq!(attitude, quaternion_from_mrp(&pair.command.attitude_mrp));
@@ -731,7 +731,7 @@ mod tests {
         let mut px4 = VehicleStep::new(2, gsmc(&m));
         let route = px4_route(&m);
         px4.set_route(route.clone());
-        let (_, answer) = px4.step(&settings, &fresh(off), at(2.0), &mut record);
+        let (_, answer) = px4.step(&settings, &fresh(off), at(2.0), &mut tally);
         assert_eq!(answer.command, pair.command, "the same law's command, for the trace");
         let Route::Px4(px4_route) = &route else { unreachable!() };
         assert_eq!(answer.outgoing, Outgoing::Px4(px4_route.setpoint(&pair.command.position_m, &off, &r.attitude)));
@@ -740,12 +740,12 @@ mod tests {
         assert!(setpoint.thrust_body[2] < -0.1 && !setpoint.clamped, "{:?}", setpoint.thrust_body);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(off) };
-        let (_, lost) = px4.step(&settings, &silent, at(2.5), &mut record);
+        let (_, lost) = px4.step(&settings, &silent, at(2.5), &mut tally);
         assert!(px4.is_link_lost() && lost.outgoing == Outgoing::Nothing);
         let r3 = reference.at(3.0);
         let on = RigidBodyState::at_rest(r3.position_m, r3.attitude);
-        let (_, back) = px4.step(&settings, &fresh(on), at(3.0), &mut record);
-        assert!(!px4.is_lost(), "{:?}", record.losses);
+        let (_, back) = px4.step(&settings, &fresh(on), at(3.0), &mut tally);
+        assert!(!px4.is_lost(), "{:?}", tally.losses);
         assert_eq!(back.outgoing, Outgoing::Nothing, "released for the rest of the flight");
     }
 
@@ -762,15 +762,15 @@ mod tests {
         for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
             m.safety.on_spoofing = policy;
             let settings = settings(&m);
-            let (mut vehicle, mut record) = (VehicleStep::new(2, gsmc(&m)), StepRecord::default());
-            vehicle.spoofed("a second stream".to_owned(), 4.0, &settings, &mut record);
-            vehicle.spoofed("again".to_owned(), 4.5, &settings, &mut record);
-            let (_, answer) = vehicle.step(&settings, &fresh(on), at, &mut record);
+            let (mut vehicle, mut tally) = (VehicleStep::new(2, gsmc(&m)), StepTally::default());
+            vehicle.spoofed("a second stream".to_owned(), 4.0, &settings, &mut tally);
+            vehicle.spoofed("again".to_owned(), 4.5, &settings, &mut tally);
+            let (_, answer) = vehicle.step(&settings, &fresh(on), at, &mut tally);
             assert!(vehicle.is_spoofed() && !vehicle.is_lost(), "{policy}");
-            assert_eq!(record.losses.len(), 1, "{policy}");
-            let event = &record.losses[0];
+            assert_eq!(tally.losses.len(), 1, "{policy}");
+            let event = &tally.losses[0];
             assert!(event.is_spoofing() && event.reason == "a second stream" && event.detected_at_s == 4.0);
-            assert_eq!(record.hold_all.is_some(), ends, "{policy}");
+            assert_eq!(tally.hold_all.is_some(), ends, "{policy}");
             assert_eq!(
                 answer.command,
                 crate::guidance::command(&r, &on, &m.guidance.gains),
