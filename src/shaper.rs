@@ -7,8 +7,6 @@
 //! The shaper's inputs, [`FormationSpec`] and [`VehicleSpec`], are defined here; a mission
 //! holds them once validated.
 
-use std::net::SocketAddr;
-
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// The desired formation pose and the S-curve durations (a mission's are finite and > 0).
@@ -27,8 +25,8 @@ pub struct FormationSpec {
     pub t3_s: f64,
 }
 
-/// One vehicle of a formation: where it starts, where it belongs in the shape, and how the
-/// companion reaches it.
+/// One vehicle of a formation: where it starts and where it belongs in the shape (how the
+/// companion reaches it is the mission's `links`, which the shaper has no use for).
 #[derive(Debug, Clone, PartialEq)]
 pub struct VehicleSpec {
     /// MAVLink system id, 1..=255 and unique in the mission (PROTOCOL.md: vehicle `i` has
@@ -43,24 +41,6 @@ pub struct VehicleSpec {
     pub offset_m: Vector3<f64>,
     /// Desired attitude relative to the formation frame (`Ď_i/f`), body → formation.
     pub attitude_in_formation: UnitQuaternion<f64>,
-    /// Where the companion sends to this vehicle (`fly` without `--sitl`); `None`: to the
-    /// address its first datagram came from.
-    pub address: Option<SocketAddr>,
-    /// Where the companion listens for this vehicle; `None`: port `14540 + i - 1` on every
-    /// interface.
-    pub listen: Option<SocketAddr>,
-    /// The serial port the vehicle is on (`address = "serial:DEVICE:BAUD"`), bridged to its
-    /// link in the companion (`crate::link::serial`); `address` is then `None`.
-    pub serial: Option<SerialDevice>,
-}
-
-/// A serial device and its baud rate.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SerialDevice {
-    /// The device, e.g. `/dev/ttyUSB0`.
-    pub path: std::path::PathBuf,
-    /// Bits per second, one of the standard termios rates from 9600 to 3 000 000.
-    pub baud: u32,
 }
 
 /// `(σ, σ̇, σ̈)` of the unit S-curve of duration `duration_s` at `t_s` (eq. 39 with

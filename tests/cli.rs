@@ -133,6 +133,38 @@ fn fly_addresses_are_refused_by_value_before_anything_starts() {
 }
 
 #[test]
+fn a_host_name_is_resolved_when_fly_binds_and_refused_there_naming_the_vehicle_and_the_host() {
+    let dir = scratch("fly-unresolved");
+    std::fs::create_dir_all(&*dir).unwrap();
+    let paper_text = std::fs::read_to_string(paper()).unwrap();
+    let cases = [
+        (
+            paper_text.replace("id = 2\n", "id = 2\naddress = \"no-such-host.invalid:14581\"\n"),
+            "vehicle 2: vehicles[1].address = \"no-such-host.invalid:14581\": the host name \"no-such-host.invalid\" does not resolve",
+        ),
+        (
+            paper_text.replace("[fly]\n", "[fly]\ngcs = [\"udpout:no-such-host.invalid:14550\"]\n"),
+            "fly.gcs[0] = \"udpout:no-such-host.invalid:14550\": the host name \"no-such-host.invalid\" does not resolve",
+        ),
+    ];
+    for (index, (text, expected)) in cases.iter().enumerate() {
+        let mission = dir.join(format!("unresolved-{index}.toml"));
+        std::fs::write(&mission, text).unwrap();
+        // Loading a mission asks no resolver.
+        let checked = formation(&["check", mission.to_str().unwrap()]);
+        assert!(checked.status.success(), "{}", String::from_utf8_lossy(&checked.stderr));
+        let out = dir.join(format!("run-{index}"));
+        let args =
+            ["fly", mission.to_str().unwrap(), "--port-base", "0", "--no-report", "--out", out.to_str().unwrap()];
+        let result = formation(&args);
+        assert_eq!(result.status.code(), Some(1));
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(stderr.contains(expected), "{expected:?} not in {stderr}");
+        assert!(!out.exists(), "{} kept", out.display());
+    }
+}
+
+#[test]
 fn fly_without_vehicles_names_its_ports_lists_the_missing_hints_and_keeps_no_directory() {
     let dir = scratch("fly-nobody");
     let mission = dir.join("nobody.toml");

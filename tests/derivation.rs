@@ -45,9 +45,6 @@ fn random_reference(rng: &mut SplitMix64) -> (VehicleReference, f64) {
         initial_attitude: random_rotation(rng, 1.2),
         offset_m: random_vector(rng, 2.0),
         attitude_in_formation: random_rotation(rng, 1.0),
-        address: None,
-        listen: None,
-        serial: None,
     };
     let start = StartPose { position_m: vehicle.initial_position_m, attitude: vehicle.initial_attitude };
     let reference = formation_references(&formation, std::slice::from_ref(&vehicle), &[start]).remove(0);

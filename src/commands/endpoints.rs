@@ -2,8 +2,8 @@
 //! `fly` and `provision`: bound where `--listen`, `--port-base` and the mission say, or on
 //! loopback beside a serial bridge for a vehicle on a serial port.
 
-use anyhow::{Context, Result};
-use formation::mission::Mission;
+use anyhow::{anyhow, Context, Result};
+use formation::mission::{Endpoint, Mission, UdpAddress};
 
 use crate::cli;
 
@@ -54,15 +54,15 @@ impl LocalPorts {
 /// One companion socket per vehicle of a real (or external SITL) fleet, bound where the
 /// mission says (`vehicles[i].listen`), else on `local` (PROTOCOL-vehicle.md: the i-th vehicle
 /// sends to port base + i - 1), sending to `vehicles[i].address` (`None`: learnt from the
-/// first frame).
+/// first frame); host names are resolved here, once.
 pub fn vehicle_endpoints(
     mission: &Mission,
     local: &LocalPorts,
 ) -> Result<(Vec<formation::daemon::VehicleEndpoint>, Vec<formation::link::serial::SerialBridge>)> {
     let mut endpoints = Vec::with_capacity(mission.vehicles.len());
     let mut bridges = Vec::new();
-    for (index, spec) in mission.vehicles.iter().enumerate() {
-        if let Some(device) = &spec.serial {
+    for (index, (spec, link)) in mission.vehicles.iter().zip(&mission.links).enumerate() {
+        if let Some(Endpoint::Serial(device)) = &link.address {
             // The link's socket on loopback, the bridge its vehicle.
             let socket = std::net::UdpSocket::bind((std::net::Ipv4Addr::LOCALHOST, 0))
                 .with_context(|| format!("vehicle {}: binding a loopback socket for its serial link", spec.id))?;
@@ -72,8 +72,17 @@ pub fn vehicle_endpoints(
             bridges.push(bridge);
             continue;
         }
-        let (listen, source) = match spec.listen {
-            Some(listen) => (listen, format!("vehicles[{index}].listen")),
+        let resolve = |field: &str, address: &UdpAddress| {
+            formation::link::address::resolve_udp(address).map_err(|e| {
+                anyhow!("vehicle {}: vehicles[{index}].{field} = {:?}: {}", spec.id, address.to_string(), e.reason())
+            })
+        };
+        let peer = match &link.address {
+            Some(Endpoint::Udp(address)) => Some(resolve("address", address)?),
+            _ => None,
+        };
+        let (listen, source) = match &link.listen {
+            Some(listen) => (resolve("listen", listen)?, format!("vehicles[{index}].listen")),
             None => (
                 formation::link::address::with_port_base(local.ip, local.port_base, index)
                     .with_context(|| format!("vehicle {}: {} is past port 65535", spec.id, local.source(index)))?,
@@ -82,7 +91,7 @@ pub fn vehicle_endpoints(
         };
         let socket = std::net::UdpSocket::bind(listen)
             .with_context(|| format!("vehicle {}: binding {listen} ({source})", spec.id))?;
-        endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: spec.address });
+        endpoints.push(formation::daemon::VehicleEndpoint { socket, peer });
     }
     Ok((endpoints, bridges))
 }

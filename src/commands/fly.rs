@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use formation::mission::Mission;
 
 use super::endpoints::{vehicle_endpoints, LocalPorts};
@@ -136,7 +136,12 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
 /// The ground stations of `--gcs` after the mission's `fly.gcs`, resolved, and their rate
 /// checked as the daemon checks it, here before any network step.
 fn gcs_targets(args: &cli::FlyArgs, mission: &Mission) -> Result<Vec<std::net::SocketAddr>> {
-    let mut targets = mission.fly.gcs.clone();
+    let mut targets = Vec::with_capacity(mission.fly.gcs.len() + args.gcs.len());
+    for (index, address) in mission.fly.gcs.iter().enumerate() {
+        let resolved = formation::link::address::resolve_udp(address)
+            .map_err(|e| anyhow!("fly.gcs[{index}] = \"udpout:{address}\": {}", e.reason()))?;
+        targets.push(resolved);
+    }
     for text in &args.gcs {
         targets.push(formation::link::address::gcs(text).with_context(|| format!("--gcs {text}"))?);
     }

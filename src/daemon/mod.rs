@@ -93,7 +93,8 @@ pub struct FlyOptions {
     /// The law the vehicles are flown with [default: the mission's `guidance.law`, else
     /// `discrete-gsmc`, which real links need].
     pub guidance: GuidanceMode,
-    /// Ground stations the flight is shown to (`fly --gcs`; empty: none).
+    /// Ground stations the flight is shown to, resolved (`fly` puts the mission's `fly.gcs`
+    /// and then `--gcs` here; empty: none).
     pub gcs: Vec<SocketAddr>,
     /// Rate of each message id per vehicle forwarded to the ground stations, and of the
     /// named values, Hz.
@@ -119,7 +120,7 @@ impl FlyOptions {
             disturbance_label: None,
             actuators_label: None,
             guidance: mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc),
-            gcs: mission.fly.gcs.clone(),
+            gcs: Vec::new(),
             gcs_rate_hz: crate::link::gcs::DEFAULT_GCS_RATE_HZ,
         }
     }

@@ -1,18 +1,17 @@
-//! Addresses as a user writes them: `HOST:PORT` with a host name or an IP literal (resolved
-//! once, at start-up, to its first IPv4 address: every socket of the companion is IPv4 unless
-//! an IPv6 literal is given), and a ground station's `udpout:HOST:PORT`. A serial device
-//! (`serial:/dev/ttyUSB0:921600`) is a vehicle's address only ([`super::serial`]); anywhere
-//! else it is refused by name.
+//! Addresses resolved: a mission's or the command line's `HOST:PORT` (parsed by
+//! [`crate::mission::endpoint`]) as the socket address the companion binds or sends to, a host
+//! name resolved once, when `fly` binds, to its first IPv4 address (every socket of the
+//! companion is IPv4 unless an IPv6 literal is given); a ground station's `udpout:HOST:PORT`
+//! likewise. A serial device (`serial:/dev/ttyUSB0:921600`) is a vehicle's address only
+//! ([`super::serial`]); anywhere else it is refused by name.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 
-/// The form of an address, for messages.
-pub const ADDRESS_FORM: &str =
-    "HOST:PORT with a host name or an IP address, such as \"127.0.0.1:14580\" or \"localhost:14580\"";
+use crate::mission::endpoint::{self, FormError, UdpAddress};
+pub use crate::mission::endpoint::{ADDRESS_FORM, GCS_FORM};
+
 /// The form of a local address without a port, for messages.
 pub const HOST_FORM: &str = "a host name or an IP address, such as \"0.0.0.0\", \"192.168.1.10\" or \"localhost\"";
-/// The form of a ground station's address, for messages.
-pub const GCS_FORM: &str = "udpout:HOST:PORT, such as \"udpout:localhost:14550\"";
 
 /// Why an address was refused; shown as the text given, then [`AddressError::reason`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,20 +46,27 @@ pub enum AddressError {
     },
 }
 
+impl From<FormError> for AddressError {
+    fn from(error: FormError) -> AddressError {
+        match error {
+            FormError::Form { text, allowed } => AddressError::Form { text, allowed },
+            FormError::Serial { text } => AddressError::Serial { text },
+        }
+    }
+}
+
 impl AddressError {
     /// What is wrong, without the text given (for a message that names it already).
     pub fn reason(&self) -> String {
         match self {
-            AddressError::Form { allowed, .. } => format!("expected {allowed}"),
+            AddressError::Form { text, allowed } => FormError::Form { text: text.clone(), allowed }.reason(),
             AddressError::Unresolved { host, reason, .. } => {
                 format!("the host name {host:?} does not resolve ({reason})")
             }
             AddressError::NoIpv4 { host, .. } => format!(
                 "the host name {host:?} has no IPv4 address (give an IPv6 literal such as \"[::1]:14580\" for IPv6)"
             ),
-            AddressError::Serial { .. } => "a serial device is only a vehicle's address (`vehicles[i].address = \
-                 \"serial:/dev/ttyUSB0:921600\"`, bridged in the companion); here give HOST:PORT"
-                .to_owned(),
+            AddressError::Serial { text } => FormError::Serial { text: text.clone() }.reason(),
         }
     }
 
@@ -85,34 +91,26 @@ impl std::error::Error for AddressError {}
 /// `HOST:PORT` (or an IP socket address literal) as a socket address: a host name resolves to
 /// its first IPv4 address.
 pub fn resolve(text: &str) -> Result<SocketAddr, AddressError> {
-    let text = text.trim();
-    if let Ok(address) = text.parse::<SocketAddr>() {
-        return Ok(address);
-    }
-    if text.starts_with("serial:") || text.starts_with("/dev/") {
-        return Err(AddressError::Serial { text: text.to_owned() });
-    }
-    let form = || AddressError::Form { text: text.to_owned(), allowed: ADDRESS_FORM };
-    let (host, port) = text.rsplit_once(':').ok_or_else(form)?;
-    let port: u16 = port.parse().map_err(|_| form())?;
-    if host.is_empty() || host.contains(':') || host.contains(char::is_whitespace) {
-        return Err(form());
-    }
-    let candidates = (host, port).to_socket_addrs().map_err(|e| AddressError::Unresolved {
-        text: text.to_owned(),
-        host: host.to_owned(),
-        reason: e.to_string(),
-    })?;
-    let mut candidates = candidates.peekable();
+    resolve_udp(&endpoint::parse_udp(text)?)
+}
+
+/// A parsed UDP address as a socket address: a literal as it is, a host name resolved (now,
+/// by the system's resolver) to its first IPv4 address.
+pub fn resolve_udp(address: &UdpAddress) -> Result<SocketAddr, AddressError> {
+    let (host, port) = match address {
+        UdpAddress::Ip(address) => return Ok(*address),
+        UdpAddress::Name { host, port } => (host.as_str(), *port),
+    };
+    let unresolved =
+        |reason: String| AddressError::Unresolved { text: address.to_string(), host: host.to_owned(), reason };
+    let mut candidates = (host, port).to_socket_addrs().map_err(|e| unresolved(e.to_string()))?.peekable();
     if candidates.peek().is_none() {
-        let reason = "no address".to_owned();
-        return Err(AddressError::Unresolved { text: text.to_owned(), host: host.to_owned(), reason });
+        return Err(unresolved("no address".to_owned()));
     }
     candidates
         .find(SocketAddr::is_ipv4)
-        .ok_or_else(|| AddressError::NoIpv4 { text: text.to_owned(), host: host.to_owned() })
+        .ok_or_else(|| AddressError::NoIpv4 { text: address.to_string(), host: host.to_owned() })
 }
-
 /// A host name or an IP address (no port) as an IP address: a name resolves to its first
 /// IPv4 address.
 pub fn resolve_host(text: &str) -> Result<std::net::IpAddr, AddressError> {
@@ -134,17 +132,7 @@ pub fn resolve_host(text: &str) -> Result<std::net::IpAddr, AddressError> {
 
 /// A ground station's `udpout:HOST:PORT` as the socket address its datagrams go to.
 pub fn gcs(text: &str) -> Result<SocketAddr, AddressError> {
-    let trimmed = text.trim();
-    let Some(rest) = trimmed.strip_prefix("udpout:") else {
-        if trimmed.starts_with("serial:") {
-            return Err(AddressError::Serial { text: trimmed.to_owned() });
-        }
-        return Err(AddressError::Form { text: trimmed.to_owned(), allowed: GCS_FORM });
-    };
-    resolve(rest).map_err(|e| match e {
-        AddressError::Form { .. } => AddressError::Form { text: trimmed.to_owned(), allowed: GCS_FORM },
-        other => other,
-    })
+    resolve_udp(&endpoint::parse_gcs(text)?)
 }
 
 /// The address vehicle number `index` (0 for the mission's first) listens on with the port

@@ -9,9 +9,9 @@
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-pub use crate::shaper::SerialDevice;
+pub use crate::mission::SerialDevice;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -19,10 +19,8 @@ use std::time::Duration;
 
 use nix::sys::termios::{self, BaudRate, SetArg, SpecialCharacterIndices};
 
-/// The form of a serial address, for messages.
-pub const SERIAL_FORM: &str = "serial:DEVICE:BAUD, such as \"serial:/dev/ttyUSB0:921600\"";
-
-/// The baud rates a serial link may use (the standard termios ones from 9600 up).
+/// The termios constant of each baud rate a mission may give
+/// (`crate::mission::endpoint::SERIAL_BAUD_RATES`, in its order).
 const BAUD_RATES: [(u32, BaudRate); 14] = [
     (9_600, BaudRate::B9600),
     (19_200, BaudRate::B19200),
@@ -44,20 +42,6 @@ const BAUD_RATES: [(u32, BaudRate); 14] = [
 const MAX_FRAME: usize = 12 + 255 + 13;
 /// How long a blocked read of the device or the socket waits before looking at the stop flag.
 const POLL: Duration = Duration::from_millis(100);
-
-/// `serial:DEVICE:BAUD` as a device; `None` when `text` is no serial address, else why it is
-/// not a valid one (the form or the rates allowed).
-pub fn parse(text: &str) -> Option<Result<SerialDevice, String>> {
-    let rest = text.trim().strip_prefix("serial:")?;
-    let Some((path, baud)) = rest.rsplit_once(':').filter(|(p, _)| !p.is_empty()) else {
-        return Some(Err(format!("expected {SERIAL_FORM}")));
-    };
-    let allowed = || BAUD_RATES.iter().map(|(b, _)| b.to_string()).collect::<Vec<_>>().join(", ");
-    Some(match baud.parse::<u32>().ok().filter(|b| baud_rate(*b).is_some()) {
-        Some(baud) => Ok(SerialDevice { path: PathBuf::from(path), baud }),
-        None => Err(format!("baud rate {baud:?}: one of {}", allowed())),
-    })
-}
 
 fn baud_rate(baud: u32) -> Option<BaudRate> {
     BAUD_RATES.iter().find(|(b, _)| *b == baud).map(|(_, rate)| *rate)
@@ -235,16 +219,14 @@ fn link_to_device(mut port: File, socket: &UdpSocket, stop: &AtomicBool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
 
     #[test]
-    fn serial_addresses_parse_and_bad_ones_say_what_is_allowed() {
-        let device = parse("serial:/dev/ttyUSB0:921600").unwrap().unwrap();
-        assert_eq!(device, SerialDevice { path: PathBuf::from("/dev/ttyUSB0"), baud: 921_600 });
-        assert!(parse("127.0.0.1:14580").is_none());
-        let bad_rate = parse("serial:/dev/ttyUSB0:1234").unwrap().unwrap_err();
-        assert!(bad_rate.contains("\"1234\"") && bad_rate.contains("57600, 115200"), "{bad_rate}");
-        let bad_form = parse("serial:/dev/ttyUSB0").unwrap().unwrap_err();
-        assert!(bad_form.contains("serial:DEVICE:BAUD"), "{bad_form}");
+    fn every_rate_a_mission_accepts_has_its_termios_constant() {
+        let rates: Vec<u32> = BAUD_RATES.iter().map(|(b, _)| *b).collect();
+        assert_eq!(rates, crate::mission::endpoint::SERIAL_BAUD_RATES);
+        assert_eq!(baud_rate(921_600), Some(BaudRate::B921600));
+        assert_eq!(baud_rate(12_345), None);
     }
 
     /// A v2 frame of `payload` bytes (flags `incompat`), a v1 frame, with recognisable bytes.

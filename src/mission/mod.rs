@@ -7,7 +7,6 @@
 //! `FromStr` in the first stage, so a wrong name is refused with its line and column; the
 //! second stage (`Validator`) checks ranges and consistency, one section at a time.
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use formation_physics::airframe::Airframe;
@@ -22,8 +21,11 @@ use crate::guidance::{GuidanceGains, GuidanceMode};
 use crate::shaper::{FormationSpec, VehicleSpec};
 
 mod defaults;
+pub mod endpoint;
 mod schema;
 mod validate;
+
+pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
 
 use schema::RawMission;
 use validate::Validator;
@@ -78,6 +80,9 @@ pub struct Mission {
     pub name: String,
     /// Vehicles in mission order; ids are unique, 1..=255.
     pub vehicles: Vec<VehicleSpec>,
+    /// How the companion reaches each vehicle, in mission order: its `address` and `listen`,
+    /// parsed but not resolved (the link layer resolves host names when `fly` binds).
+    pub links: Vec<VehicleLink>,
     /// Desired formation pose and the trajectory times.
     pub formation: FormationSpec,
     /// Airframe shared by all vehicles.
@@ -110,6 +115,20 @@ pub struct Mission {
     pub signing: SigningSpec,
     /// What the PX4 route's handshake accepts of a vehicle (`[px4]`).
     pub px4: Px4Spec,
+}
+
+/// How the companion reaches one vehicle (`vehicles[i].address` and `vehicles[i].listen`), as
+/// written.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct VehicleLink {
+    /// Where the companion sends to this vehicle (`fly` without `--sitl`): a UDP peer, or a
+    /// serial device bridged to the vehicle's link in the companion; `None`: to the address
+    /// its first datagram came from.
+    pub address: Option<Endpoint>,
+    /// Where the companion listens for this vehicle; `None`: `--port-base + i` on `--listen`
+    /// (port `14540 + i` on every interface by default). A serial vehicle's link listens on
+    /// loopback, for its bridge, whatever this says.
+    pub listen: Option<UdpAddress>,
 }
 
 /// What the PX4 route's handshake accepts (`[px4]`, docs/PX4.md "The handshake").
@@ -195,9 +214,11 @@ pub enum FaultSpec {
     },
 }
 
-/// Longest position jump an `estimator-reset` fault may script, m (the SITL's bound): a reset
-/// of an estimator that flies a formation metres apart is a re-alignment, not a relocation.
-pub const MAX_ESTIMATOR_RESET_M: f64 = formation_sitl::faults::MAX_RESET_JUMP_M;
+/// Longest position jump an `estimator-reset` fault may script, m (the SITL's own bound,
+/// `formation_sitl::faults::MAX_RESET_JUMP_M`, is the same; `sitl_cmd`'s tests hold them
+/// equal): a reset of an estimator that flies a formation metres apart is a re-alignment, not
+/// a relocation.
+pub const MAX_ESTIMATOR_RESET_M: f64 = 10.0;
 
 /// Guidance settings of the mission.
 #[derive(Debug, Clone, PartialEq)]
@@ -277,7 +298,7 @@ pub struct SafetySpec {
     /// In flight after t2, a pair distance farther than this from the desired one likewise.
     pub max_shape_error_m: f64,
     /// The innovation gate's tolerances beyond the airframe's envelope: position (m), velocity
-    /// (m/s), attitude (rad); `crate::link::gate`.
+    /// (m/s), attitude (rad), as the link's innovation gate applies them.
     pub gate_tolerances: (f64, f64, f64),
     /// How long `fly` measures every link before arming, s (real time only; 0: no check).
     pub preflight_s: f64,
@@ -370,8 +391,9 @@ pub struct FlySpec {
     pub heartbeat_timeout_s: f64,
     /// What every vehicle's autopilot runs, unless its `[[vehicles]]` entry says otherwise.
     pub autopilot: AutopilotKind,
-    /// Ground stations the flight is shown to (`udpout:HOST:PORT` each, resolved at load).
-    pub gcs: Vec<SocketAddr>,
+    /// Ground stations the flight is shown to (`udpout:HOST:PORT` each; a host name is
+    /// resolved when the flight starts).
+    pub gcs: Vec<UdpAddress>,
 }
 
 /// The sections every mission has (the others have defaults).

@@ -2,7 +2,6 @@
 //! section at a time; every error names the mission file, the key path, the bad value and
 //! what is allowed.
 
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use formation_physics::airframe::Airframe;
@@ -146,12 +145,13 @@ impl Validator<'_> {
         Ok(quaternion_from_euler123(v.x.to_radians(), v.y.to_radians(), v.z.to_radians()))
     }
 
-    fn address(&self, key: &str, text: &Option<String>) -> Result<Option<SocketAddr>, MissionError> {
+    /// An optional `HOST:PORT`, parsed; the link resolves a host name when it binds.
+    fn udp(&self, key: &str, text: &Option<String>) -> Result<Option<UdpAddress>, MissionError> {
         match text {
             None => Ok(None),
-            Some(text) => crate::link::address::resolve(text)
-                .map(Some)
-                .map_err(|e| self.invalid(key, format!("{text:?}"), e.reason())),
+            Some(text) => {
+                endpoint::parse_udp(text).map(Some).map_err(|e| self.invalid(key, format!("{text:?}"), e.reason()))
+            }
         }
     }
 
@@ -172,7 +172,7 @@ impl Validator<'_> {
             return Err(self.invalid("name", "\"\"", "a non-empty name"));
         }
         let formation = self.formation(&raw.formation)?;
-        let vehicles = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
+        let (vehicles, links) = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
         let airframe = self.airframe(&raw.airframe)?;
         let pd_gains = self.flight_control(&raw.flight_control)?;
         let disturbance = self.disturbance(&raw.disturbance)?;
@@ -189,6 +189,7 @@ impl Validator<'_> {
             autopilots,
             name: raw.name,
             vehicles,
+            links,
             formation,
             airframe,
             pd_gains,
@@ -250,47 +251,74 @@ impl Validator<'_> {
     }
 
     /// At least one vehicle; ids unique and not the companion's own (`fly.system_id`, given
-    /// raw: the `[fly]` section is checked later).
-    fn vehicles(&self, raw: &[RawVehicle], fly_system_id: i64) -> Result<Vec<VehicleSpec>, MissionError> {
+    /// raw: the `[fly]` section is checked later). Each vehicle's addresses are parsed beside
+    /// it, into `links`.
+    fn vehicles(
+        &self,
+        raw: &[RawVehicle],
+        fly_system_id: i64,
+    ) -> Result<(Vec<VehicleSpec>, Vec<VehicleLink>), MissionError> {
         if raw.is_empty() {
             return Err(self.invalid("vehicles", "[]", "at least one [[vehicles]] entry"));
         }
         let mut vehicles: Vec<VehicleSpec> = Vec::with_capacity(raw.len());
+        let mut links = Vec::with_capacity(raw.len());
         for (index, v) in raw.iter().enumerate() {
-            let key = |field: &str| format!("vehicles[{index}].{field}");
-            let id = self.mavlink_id(&key("id"), v.id, "system")?;
-            if let Some(other) = vehicles.iter().position(|w| w.id == id) {
-                return Err(self.invalid(key("id"), v.id, format!("a unique id (vehicles[{other}] has it already)")));
-            }
-            if i64::from(id) == fly_system_id {
-                return Err(self.invalid(
-                    key("id"),
-                    v.id,
-                    format!("an id other than the companion's fly.system_id = {fly_system_id}"),
-                ));
-            }
-            let serial = match v.address.as_deref().and_then(crate::link::serial::parse) {
-                Some(parsed) => Some(parsed.map_err(|e| {
-                    self.invalid(key("address"), format!("{:?}", v.address.as_deref().unwrap_or_default()), e)
-                })?),
-                None => None,
-            };
-            vehicles.push(VehicleSpec {
-                id,
-                initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
-                initial_attitude: self
-                    .euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
-                offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
-                attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
-                address: match serial {
-                    Some(_) => None,
-                    None => self.address(&key("address"), &v.address)?,
-                },
-                listen: self.address(&key("listen"), &v.listen)?,
-                serial,
-            });
+            let id = self.vehicle_id(index, v.id, &vehicles, fly_system_id)?;
+            let (vehicle, link) = self.vehicle(index, id, v)?;
+            vehicles.push(vehicle);
+            links.push(link);
         }
-        Ok(vehicles)
+        Ok((vehicles, links))
+    }
+
+    /// `vehicles[index].id`: a MAVLink system id no earlier vehicle has, other than the
+    /// companion's.
+    fn vehicle_id(
+        &self,
+        index: usize,
+        id: i64,
+        earlier: &[VehicleSpec],
+        fly_system_id: i64,
+    ) -> Result<u8, MissionError> {
+        let key = format!("vehicles[{index}].id");
+        let checked = self.mavlink_id(&key, id, "system")?;
+        if let Some(other) = earlier.iter().position(|w| w.id == checked) {
+            return Err(self.invalid(key, id, format!("a unique id (vehicles[{other}] has it already)")));
+        }
+        if id == fly_system_id {
+            return Err(self.invalid(
+                key,
+                id,
+                format!("an id other than the companion's fly.system_id = {fly_system_id}"),
+            ));
+        }
+        Ok(checked)
+    }
+
+    /// One `[[vehicles]]` entry but its id: the poses, then its addresses (a serial device's
+    /// form first, as its address is then no UDP one).
+    fn vehicle(&self, index: usize, id: u8, v: &RawVehicle) -> Result<(VehicleSpec, VehicleLink), MissionError> {
+        let key = |field: &str| format!("vehicles[{index}].{field}");
+        let serial = match v.address.as_deref().and_then(endpoint::parse_serial) {
+            Some(parsed) => Some(parsed.map_err(|e| {
+                self.invalid(key("address"), format!("{:?}", v.address.as_deref().unwrap_or_default()), e)
+            })?),
+            None => None,
+        };
+        let vehicle = VehicleSpec {
+            id,
+            initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
+            initial_attitude: self.euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
+            offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
+            attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
+        };
+        let address = match serial {
+            Some(device) => Some(Endpoint::Serial(device)),
+            None => self.udp(&key("address"), &v.address)?.map(Endpoint::Udp),
+        };
+        let link = VehicleLink { address, listen: self.udp(&key("listen"), &v.listen)? };
+        Ok((vehicle, link))
     }
 
     /// A fully actuated airframe (tilted rotors) whose rotors can lift it.
@@ -540,7 +568,7 @@ impl Validator<'_> {
                 .iter()
                 .enumerate()
                 .map(|(i, text)| {
-                    crate::link::address::gcs(text)
+                    endpoint::parse_gcs(text)
                         .map_err(|e| self.invalid(format!("fly.gcs[{i}]"), format!("{text:?}"), e.reason()))
                 })
                 .collect::<Result<_, _>>()?,
