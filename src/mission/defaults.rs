@@ -80,3 +80,52 @@ impl Default for RawFly {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use crate::guidance::Switching;
+    use crate::mission::{AutopilotKind, Mission, OnComplete, OnSpoofing, OnVehicleLost};
+
+    /// The paper's mission up to its `[fly]` section, without the optional `switching`.
+    fn without_optional_sections() -> String {
+        let paper = include_str!("../../config/paper.toml");
+        let text = &paper[..paper.find("\n[fly]\n").expect("paper.toml has [fly]")];
+        let lines: Vec<&str> = text.lines().filter(|line| !line.starts_with("switching =")).collect();
+        assert_eq!(lines.len() + 1, text.lines().count(), "paper.toml states guidance.switching");
+        lines.join("\n")
+    }
+
+    #[test]
+    fn a_mission_that_leaves_out_every_optional_key_gets_the_documented_values() {
+        let mission = Mission::parse(&without_optional_sections(), Path::new("m.toml")).unwrap();
+        let fly = &mission.fly;
+        assert_eq!(
+            (fly.duration_s, fly.hold_s, fly.initial_tolerance_m, fly.telemetry_timeout_s),
+            (12.0, 2.0, 0.3, 0.2)
+        );
+        assert_eq!((fly.on_vehicle_lost, fly.on_complete), (OnVehicleLost::HoldAll, OnComplete::Hold));
+        assert_eq!((fly.system_id, fly.component_id), (245, 191));
+        assert_eq!((fly.discover_timeout_s, fly.step_timeout_s, fly.heartbeat_timeout_s), (10.0, 5.0, 3.0));
+        assert_eq!((fly.at_rest_speed_mps, fly.at_rest_rate_radps), (0.1, 0.1));
+        assert_eq!((fly.autopilot, fly.gcs.len()), (AutopilotKind::Formation, 0));
+        let safety = &mission.safety;
+        assert_eq!((safety.max_position_error_m, safety.max_shape_error_m), (1.0, 0.5));
+        assert_eq!(safety.gate_tolerances, (0.25, 1.0, 10f64.to_radians()));
+        assert_eq!((safety.preflight_s, safety.max_round_trip_ms, safety.max_loss_fraction), (2.0, None, 0.10));
+        assert_eq!(safety.on_spoofing, OnSpoofing::HoldAll);
+        assert_eq!(mission.guidance.gains.switching, Switching::Sign);
+        assert_eq!(mission.guidance.estimator_time_constant_s, 0.02);
+        assert!(!mission.px4.allow_rtl_on_offboard_loss);
+        assert_eq!((mission.signing.key_files, mission.signing.require), (vec![None, None, None], false));
+    }
+
+    #[test]
+    fn a_partial_fly_section_keeps_the_other_keys_defaults() {
+        let text = without_optional_sections() + "\n[fly]\nhold_s = 5.0\nsystem_id = 200\n";
+        let fly = Mission::parse(&text, Path::new("m.toml")).unwrap().fly;
+        assert_eq!((fly.hold_s, fly.system_id), (5.0, 200));
+        assert_eq!((fly.initial_tolerance_m, fly.component_id, fly.heartbeat_timeout_s), (0.3, 191, 3.0));
+    }
+}

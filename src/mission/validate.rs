@@ -296,8 +296,8 @@ impl Validator<'_> {
         Ok(checked)
     }
 
-    /// One `[[vehicles]]` entry but its id: the poses, then its addresses (a serial device's
-    /// form first, as its address is then no UDP one).
+    /// One `[[vehicles]]` entry but its id: the poses and its link. A serial address is
+    /// checked first (before the poses, as it always was), a UDP one after them.
     fn vehicle(&self, index: usize, id: u8, v: &RawVehicle) -> Result<(VehicleSpec, VehicleLink), MissionError> {
         let key = |field: &str| format!("vehicles[{index}].{field}");
         let serial = match v.address.as_deref().and_then(endpoint::parse_serial) {
@@ -313,12 +313,18 @@ impl Validator<'_> {
             offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
             attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
         };
+        Ok((vehicle, self.link(index, v, serial)?))
+    }
+
+    /// `vehicles[index].address` (the serial device already parsed, if it is one) and
+    /// `.listen`, parsed: the link layer resolves a host name when `fly` binds.
+    fn link(&self, index: usize, v: &RawVehicle, serial: Option<SerialDevice>) -> Result<VehicleLink, MissionError> {
+        let key = |field: &str| format!("vehicles[{index}].{field}");
         let address = match serial {
             Some(device) => Some(Endpoint::Serial(device)),
             None => self.udp(&key("address"), &v.address)?.map(Endpoint::Udp),
         };
-        let link = VehicleLink { address, listen: self.udp(&key("listen"), &v.listen)? };
-        Ok((vehicle, link))
+        Ok(VehicleLink { address, listen: self.udp(&key("listen"), &v.listen)? })
     }
 
     /// A fully actuated airframe (tilted rotors) whose rotors can lift it.
