@@ -7,12 +7,11 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use super::codec::ParamReport;
-use super::codec::{AttitudeSample, Heartbeat, LocalPosition, StateSample};
+use super::codec::{AttitudeSample, Heartbeat, LocalPosition, ParamReport, StateSample};
+use super::delay::DelayEstimator;
 use super::echo::SentSetpoints;
 use super::signing::SigningCounters;
 use super::stats::{SequenceTracker, TimesyncStats};
-use super::delay::DelayEstimator;
 use formation_physics::plant::RigidBodyState;
 
 /// ODOMETRY is preferred unless the fallback pair is this much newer (a vehicle that stopped

@@ -18,9 +18,9 @@ use formation_physics::plant::RigidBodyState;
 use formation_physics::vehicle::VehicleState;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
-use crate::link::delay::{DelayEstimator, DelaySource};
 use crate::guidance::law::{Law, SampleTiming};
 use crate::guidance::Command;
+use crate::link::delay::{DelayEstimator, DelaySource};
 use crate::shaper::VehicleReference;
 
 /// The link between the companion and every vehicle.
