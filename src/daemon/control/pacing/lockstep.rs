@@ -68,9 +68,9 @@ impl Pacing for Lockstep {
         status.paused_at_us.map(|paused_us| paused_us as f64 * 1e-6)
     }
 
-    /// The vehicles' clock waits at its gate for [`ANSWER_GRACE`] (so on a good link every
-    /// run is the same), then runs on in steps of [`ANSWER_STEP_S`], the hold stream flowing,
-    /// while retries recover a lost command or answer.
+    /// The vehicles' clock waits at its gate for 200 ms of wall time (so on a good link every
+    /// run is the same), then runs on in steps of 0.05 s, the hold stream flowing, while
+    /// retries recover a lost command or answer.
     fn answer_grace(&self) -> Option<AnswerGrace> {
         Some(AnswerGrace { wait: ANSWER_GRACE, step_s: ANSWER_STEP_S })
     }

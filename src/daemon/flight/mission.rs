@@ -1,0 +1,150 @@
+//! Steps 8 and 9 of the lifecycle: the mission (t = 0 for every vehicle at one tick; its
+//! losses and spoofing alarms reported as the loop's status shows them, until it is complete
+//! or a loss ends it), then `on_complete`: HOLD, or LAND until every vehicle has disarmed.
+
+use std::time::Instant;
+
+use mavlink::dialects::common::MavSeverity;
+
+use super::commands::first_error;
+use super::{Flight, Step, StepError};
+use crate::daemon::control::LossEvent;
+use crate::daemon::outcome::FlyOutcome;
+use crate::link::codec::{Px4Mode, VehicleCommand, LAND_SPEED_MPS};
+use crate::link::VehicleLink;
+use crate::mission::{OnComplete, OnSpoofing, OnVehicleLost};
+
+/// Added to the touchdown timeout: settling on the ground, then the disarm.
+const LAND_MARGIN_S: f64 = 5.0;
+/// How often the touchdown is checked, flight clock.
+const LAND_CHECK_S: f64 = 0.25;
+
+impl Flight {
+    /// Step 8: the mission clock, t = 0 for every vehicle at the same tick, until the mission
+    /// and its hold are complete or a vehicle is lost under hold-all.
+    pub(super) async fn fly_mission(&self) -> Result<(), StepError> {
+        self.set_step(Step::Mission);
+        self.control.start_mission();
+        self.announce(MavSeverity::MAV_SEVERITY_NOTICE, format!("mission started: {} s", self.mission.fly.duration_s));
+        let mut reported = 0;
+        let mut changes = self.control.status_changes();
+        loop {
+            let status = changes.borrow_and_update().clone();
+            for event in status.losses.iter().skip(reported) {
+                if event.is_spoofing() {
+                    self.announce_spoofing(event);
+                    continue;
+                }
+                let reaction = match self.mission.fly.on_vehicle_lost {
+                    OnVehicleLost::HoldAll => "every vehicle to HOLD",
+                    OnVehicleLost::Continue => "flying the others",
+                };
+                tracing::warn!(
+                    vehicle = event.vehicle,
+                    t_s = %log_time(event.detected_at_s),
+                    "vehicle lost: {} ({reaction})",
+                    event.reason
+                );
+                self.announce(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!(
+                        "vehicle {} lost at t = {:.2} s: {} ({reaction})",
+                        event.vehicle, event.detected_at_s, event.reason
+                    ),
+                );
+            }
+            reported = status.losses.len();
+            if let Some(event) = status.hold_all {
+                let hold = self.hold_all().await;
+                return Err(StepError::VehicleLost { event, hold });
+            }
+            if status.complete {
+                self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "mission completed");
+                return Ok(());
+            }
+            if changes.changed().await.is_err() {
+                return Err("the control loop stopped publishing its status".to_owned().into());
+            }
+        }
+    }
+
+    /// A spoofing alarm, in the log and to the ground stations, with what the flight does.
+    fn announce_spoofing(&self, event: &LossEvent) {
+        let reaction = match self.mission.safety.on_spoofing {
+            OnSpoofing::HoldAll => "every vehicle to HOLD (safety.on_spoofing = \"hold-all\")",
+            OnSpoofing::Warn => "flying on (safety.on_spoofing = \"warn\")",
+        };
+        tracing::error!(vehicle = event.vehicle, t_s = %log_time(event.detected_at_s), "{} ({reaction})", event.reason);
+        self.announce(
+            MavSeverity::MAV_SEVERITY_ALERT,
+            format!("t = {:.2} s: {} ({reaction})", event.detected_at_s, event.reason),
+        );
+    }
+
+    /// Step 9: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
+    pub(super) async fn complete(&self) -> Result<FlyOutcome, StepError> {
+        self.set_step(Step::Complete);
+        let mode = match self.mission.fly.on_complete {
+            OnComplete::Hold => Px4Mode::Hold,
+            OnComplete::Land => Px4Mode::Land,
+        };
+        let landing_at = Instant::now();
+        first_error(self.all(VehicleCommand::SetMode(mode)).await)?;
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, format!("{}: every vehicle accepted", mode_word(mode)));
+        if self.mission.fly.on_complete == OnComplete::Land {
+            self.wait_for_touchdown(landing_at).await?;
+        }
+        let losses = self.control.status().losses;
+        let still_lost =
+            losses.iter().filter(|l| l.recovered_at_s.is_none() && !l.is_spoofing()).map(|l| l.vehicle).collect();
+        Ok(FlyOutcome::Completed { losses, still_lost })
+    }
+
+    /// After LAND: waits until every heartbeat sent after `since` shows the vehicle disarmed
+    /// (PROTOCOL.md: LAND descends at 0.5 m/s and disarms on touchdown), allowing 1.5 times
+    /// the descent of the highest vehicle plus a margin, on the flight's clock.
+    async fn wait_for_touchdown(&self, since: Instant) -> Result<(), String> {
+        let height_m = |l: &VehicleLink| l.telemetry().map(|t| t.sample.state.position_m.z);
+        let highest_m = self.links.iter().filter_map(height_m).fold(0.0, f64::max);
+        let allowed_s = 1.5 * highest_m / LAND_SPEED_MPS + LAND_MARGIN_S;
+        let step_timeout = self.step_timeout();
+        let mut clock_s = self.control.status().clock_s;
+        let end_s = clock_s + allowed_s;
+        loop {
+            clock_s = self.wait_clock(clock_s + LAND_CHECK_S, step_timeout).await?;
+            let flying: Vec<String> = self
+                .links
+                .iter()
+                .filter_map(|l| match l.heartbeat() {
+                    Some(h) if h.at > since && !h.value.armed => None,
+                    _ => Some(format!("vehicle {} at z = {:.2} m", l.vehicle_id(), height_m(l).unwrap_or(f64::NAN))),
+                })
+                .collect();
+            if flying.is_empty() {
+                tracing::info!(after_s = %log_time(clock_s - (end_s - allowed_s)), "every vehicle landed and disarmed");
+                self.announce(MavSeverity::MAV_SEVERITY_INFO, "land: every vehicle landed and disarmed");
+                return Ok(());
+            }
+            if clock_s >= end_s {
+                return Err(format!(
+                    "not every vehicle landed and disarmed within {allowed_s:.1} s of LAND: {}",
+                    flying.join(", ")
+                ));
+            }
+        }
+    }
+}
+
+/// A time in seconds for a log field, to the millisecond (a mission time is a whole number
+/// of control periods, which `f64` prints as `7.9799999999999995`).
+fn log_time(t_s: f64) -> String {
+    format!("{t_s:.3}")
+}
+
+/// `mode` in the ground stations' lines.
+fn mode_word(mode: Px4Mode) -> &'static str {
+    match mode {
+        Px4Mode::Land => "land",
+        _ => "hold",
+    }
+}
