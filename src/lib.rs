@@ -32,6 +32,7 @@ pub mod keyfile;
 pub mod link;
 pub mod metrics;
 pub mod mission;
+pub mod open_loop;
 pub mod provision;
 pub mod record;
 pub mod report;

@@ -335,6 +335,20 @@ fn the_px4_pair_mission_flies_two_px4_vehicles_at_a_rate_px4_serves_and_lands() 
     assert!(allowed.px4.allow_rtl_on_offboard_loss);
 }
 
+#[test]
+fn the_open_loop_drift_bound_defaults_to_0_3_m_and_is_a_positive_distance() {
+    let paper = load_text(PAPER).unwrap();
+    assert_eq!(paper.px4.max_open_loop_drift_m, 0.3);
+    let set = load_text(&edit("[fly]", "[px4]\nmax_open_loop_drift_m = 1.5\n\n[fly]")).unwrap();
+    assert_eq!(set.px4.max_open_loop_drift_m, 1.5);
+    for bad in ["0.0", "-1.0", "nan", "inf", "101.0"] {
+        let refused = edit("[fly]", &format!("[px4]\nmax_open_loop_drift_m = {bad}\n\n[fly]"));
+        let error = error_of(&refused);
+        assert!(error.contains("px4.max_open_loop_drift_m"), "{error}");
+        assert!(error.contains("a distance from 0 (excluded) to 100 m"), "{error}");
+    }
+}
+
 /// Whether the line just above `line` in `text` is a comment (a value explained above it).
 fn is_after_comment(text: &str, line: &str) -> bool {
     let lines: Vec<&str> = text.lines().collect();

@@ -48,9 +48,21 @@ fn step(
     event
 }
 
-/// The worst distance from the cut point before the failsafe and the worst altitude loss, m,
-/// over every `every`-th tick of `cuts`, and how many cuts.
-fn cut_every(cuts: std::ops::Range<u64>, every: u64) -> (f64, f64, usize) {
+/// What the cuts of one run did, each measured from the cut point.
+struct Cuts {
+    /// The farthest a vehicle moved before the failsafe, m.
+    worst_m: f64,
+    /// The most height lost before the failsafe, m.
+    worst_drop_m: f64,
+    /// The farthest a vehicle moved until `settle_ms` after the cut, PX4's Hold braking it, m.
+    worst_settled_m: f64,
+    /// How many cuts.
+    checked: usize,
+}
+
+/// Every `every`-th tick of `cuts`, cut with `COM_OF_LOSS_T` = `loss_timeout_s`, and followed for
+/// `settle_ms` after the failsafe.
+fn cut_every(cuts: std::ops::Range<u64>, every: u64, loss_timeout_s: f64, settle_ms: u64) -> Cuts {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml");
     let mission = Mission::load(&path).unwrap();
     let mut options = SimulationOptions::from_mission(&mission);
@@ -58,13 +70,14 @@ fn cut_every(cuts: std::ops::Range<u64>, every: u64) -> (f64, f64, usize) {
     let model = vehicle_model(&mission, &options).unwrap();
     let gains = &mission.guidance.gains;
     let (k1, k2, mass_kg) = (mission.pd_gains.k1, mission.pd_gains.k2, model.mass.mass_kg);
-    let (mut worst_m, mut worst_drop_m, mut checked) = (0.0f64, 0.0f64, 0);
+    let mut out = Cuts { worst_m: 0.0, worst_drop_m: 0.0, worst_settled_m: 0.0, checked: 0 };
     for mut vehicle in initial_vehicles(&mission, &model) {
         let mut px4 = Px4Vehicle::new(&model).expect("short.toml's airframe is fully actuated");
         let unit_n = px4.allocation.thrust_unit_n();
         let config = AutopilotConfig {
             firmware: Firmware::Px4,
             offboard_loss_action: OffboardLossAction::Hold,
+            offboard_loss_timeout_s: loss_timeout_s,
             ..AutopilotConfig::default()
         };
         let ground = vehicle.state.body;
@@ -96,9 +109,10 @@ fn cut_every(cuts: std::ops::Range<u64>, every: u64) -> (f64, f64, usize) {
             let (mut cut_px4, mut cut_autopilot, mut cut_state) =
                 (px4.clone(), autopilot.clone(), vehicle.state.clone());
             let cut_m = cut_state.body.position_m;
-            let (mut farthest_m, mut lowest_m) = (0.0f64, cut_m.z);
+            let (mut farthest_m, mut lowest_m, mut settled_m) = (0.0f64, cut_m.z, 0.0f64);
             let mut lost_after_ms = None;
-            for k in 1..=1_100u64 {
+            let timeout_ms = (loss_timeout_s * 1e3).round() as u64;
+            for k in 1..=timeout_ms + settle_ms {
                 let event = step(&model, &mut cut_px4, &mut cut_autopilot, &mut cut_state, &sent, now_us + k * TICK_US);
                 if event == Some(AutopilotEvent::OffboardLost) {
                     lost_after_ms = Some(k);
@@ -107,24 +121,26 @@ fn cut_every(cuts: std::ops::Range<u64>, every: u64) -> (f64, f64, usize) {
                     farthest_m = farthest_m.max((cut_state.body.position_m - cut_m).norm());
                     lowest_m = lowest_m.min(cut_state.body.position_m.z);
                 }
+                settled_m = settled_m.max((cut_state.body.position_m - cut_m).norm());
             }
             let lost_ms =
                 lost_after_ms.unwrap_or_else(|| panic!("vehicle {} cut at tick {tick}: no failsafe", vehicle.id));
-            assert!((1_000..=1_002).contains(&lost_ms), "offboard loss {lost_ms} ms after the cut");
+            assert!((timeout_ms..=timeout_ms + 2).contains(&lost_ms), "offboard loss {lost_ms} ms after the cut");
             assert_eq!(cut_autopilot.mode(), FlightMode::Hold);
             assert!(farthest_m.is_finite(), "vehicle {} cut at tick {tick}", vehicle.id);
-            worst_m = worst_m.max(farthest_m);
-            worst_drop_m = worst_drop_m.max(cut_m.z - lowest_m);
-            checked += 1;
+            out.worst_m = out.worst_m.max(farthest_m);
+            out.worst_drop_m = out.worst_drop_m.max(cut_m.z - lowest_m);
+            out.worst_settled_m = out.worst_settled_m.max(settled_m);
+            out.checked += 1;
         }
     }
-    (worst_m, worst_drop_m, checked)
+    out
 }
 
 #[test]
 fn a_stream_cut_in_the_short_climb_is_flown_open_loop_until_the_loss_timeout() {
     // The climb to 2 m: from 0.8 s (z ≈ 0.1 m) to 2.6 s (z ≈ 1.9 m), every tick.
-    let (worst_m, worst_drop_m, checked) = cut_every(800..2600, 1);
+    let Cuts { worst_m, worst_drop_m, checked, .. } = cut_every(800..2600, 1, 1.0, 100);
     assert_eq!(checked, 3 * 1800);
     eprintln!(
         "short.toml, PX4 firmware: {checked} cuts, worst distance moved before the failsafe {worst_m:.3} m, \
@@ -135,4 +151,39 @@ fn a_stream_cut_in_the_short_climb_is_flown_open_loop_until_the_loss_timeout() {
     // terms; flown open loop for 1 s with the attitude held, it keeps accelerating the vehicle.
     assert!((4.2..4.45).contains(&worst_m), "{worst_m} m");
     assert!((0.45..0.6).contains(&worst_drop_m), "{worst_drop_m} m");
+}
+
+/// The references of config/short.toml, their ids and the end of the longest S-curve.
+fn short_references() -> (Vec<formation::shaper::VehicleReference>, Vec<u8>, f64) {
+    use formation::shaper::{expected_starts, formation_references};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml");
+    let mission = Mission::load(&path).unwrap();
+    let starts = expected_starts(&mission.vehicles);
+    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    let f = &mission.formation;
+    (references, mission.vehicles.iter().map(|v| v.id).collect(), f.t1_s.max(f.t2_s).max(f.t3_s))
+}
+
+#[test]
+fn with_the_handshakes_loss_timeout_no_cut_moves_a_vehicle_more_than_the_bound() {
+    let (references, ids, end_s) = short_references();
+    let bound_m = formation::mission::DEFAULT_MAX_OPEN_LOOP_DRIFT_M;
+    let timeout_s = formation::open_loop::longest_hold_within(&references, &ids, end_s, bound_m, 60.0);
+    let model = formation::open_loop::worst_drift(&references, &ids, end_s, timeout_s).unwrap();
+    // Every tick of the mission, from the first to the last of its S-curves.
+    let Cuts { worst_m, worst_drop_m, worst_settled_m, checked } = cut_every(0..3000, 1, timeout_s, 3000);
+    assert_eq!(checked, 3 * 3000);
+    eprintln!(
+        "short.toml, PX4 firmware, COM_OF_LOSS_T = {timeout_s} s (the handshake's longest for {bound_m} m): \
+         {checked} cuts, worst distance moved before the failsafe {worst_m:.3} m (model {:.3} m, vehicle {} at \
+         t = {:.3} s, {:.2} m/s), worst altitude loss {:.1} mm; {:.3} m with PX4's Hold braking, 3 s after",
+        model.drift_m,
+        model.vehicle,
+        model.t_s,
+        model.speed_mps,
+        worst_drop_m * 1e3,
+        worst_settled_m
+    );
+    assert!(worst_m <= bound_m, "{worst_m} m over {bound_m} m at COM_OF_LOSS_T = {timeout_s} s");
+    assert!(worst_m <= model.drift_m, "measured {worst_m} m, model {} m", model.drift_m);
 }

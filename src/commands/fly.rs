@@ -219,14 +219,14 @@ fn signing_line(signing: &formation::link::signing::SigningCounters) -> String {
 /// checklist's (said once), then the operator's `--px4-param`s, which override them.
 fn sitl_px4_params(mission: &Mission, operator: &[String]) -> Vec<String> {
     let px4 = formation::sitl_cmd::firmware_for(mission) == formation_sitl::px4::Firmware::Px4;
-    let checklist: &[&str] = if px4 { &formation::daemon::handshake::PX4_CHECKLIST_PARAMS } else { &[] };
+    let checklist = if px4 { formation::daemon::handshake::px4_checklist_params(mission) } else { Vec::new() };
     if px4 {
         let set: Vec<String> = checklist.iter().map(|p| p.replace('=', " = ")).collect();
         let then =
             if operator.is_empty() { String::new() } else { format!(", then --px4-param {}", operator.join(" ")) };
         println!("built-in SITL as PX4: {} as docs/PX4.md's checklist sets it{then}", set.join(", "));
     }
-    checklist.iter().map(|p| (*p).to_owned()).chain(operator.iter().cloned()).collect()
+    checklist.into_iter().chain(operator.iter().cloned()).collect()
 }
 
 /// Which links of `mission` are signed, said before the flight starts.

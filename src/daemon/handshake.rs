@@ -30,6 +30,8 @@ use crate::link::params::{
 };
 use crate::link::VehicleLink;
 use crate::mission::{AutopilotKind, Mission};
+use crate::open_loop::{longest_hold_within, worst_drift};
+use crate::shaper::{expected_starts, formation_references, VehicleReference};
 
 /// Tries of a parameter read (the first and the retries).
 pub const PARAM_TRIES: u32 = 3;
@@ -292,6 +294,7 @@ fn decide_px4(
     }
     let mut problems: Vec<String> = px4_airframe(facts, who).into_iter().collect();
     problems.extend(px4_offboard_loss(mission, facts, who));
+    problems.extend(px4_loss_timeout(mission, facts, who, rate_hz));
     problems.extend(px4_gcs_loss(facts, who));
     let odometry_hz = px4_odometry_rate(facts, who, rate_hz).unwrap_or_else(|problem| {
         problems.push(problem);
@@ -442,6 +445,82 @@ fn px4_offboard_loss(mission: &Mission, facts: &HandshakeFacts, who: &str) -> Ve
         )),
     };
     refusal.into_iter().collect()
+}
+
+/// Setpoint periods a `COM_OF_LOSS_T` must span at least: shorter, a few late or lost frames of
+/// a healthy stream would trip PX4's failsafe.
+const MIN_LOSS_TIMEOUT_PERIODS: f64 = 5.0;
+
+/// `COM_OF_LOSS_T` against the mission: PX4 flies the last setpoint open loop that long when
+/// the stream stops (docs/PX4.md, "A paused stream"), so a vehicle cut at the mission's worst
+/// instant travels about `v T + ½ a T²` before its failsafe (src/open_loop.rs). Refused beyond
+/// `px4.max_open_loop_drift_m`, naming the longest timeout within it; refused as well when that
+/// timeout is shorter than [`MIN_LOSS_TIMEOUT_PERIODS`] setpoint periods (the mission is too fast
+/// for the bound at this rate). Unanswered or mistyped, [`px4_offboard_loss`] has said so.
+fn px4_loss_timeout(mission: &Mission, facts: &HandshakeFacts, who: &str, rate_hz: f64) -> Option<String> {
+    // Said as the vehicle's f32 (0.08, not 0.07999999821186066), computed in f64.
+    let said = facts.real32("COM_OF_LOSS_T").ok()?;
+    let timeout_s = f64::from(said);
+    let bound_m = mission.px4.max_open_loop_drift_m;
+    let (references, ids, end_s) = mission_references(mission);
+    let worst = worst_drift(&references, &ids, end_s, timeout_s)?;
+    if worst.drift_m <= bound_m {
+        tracing::info!(
+            vehicle = facts.vehicle,
+            "COM_OF_LOSS_T = {said} s: a stream cut moves a vehicle at most {:.3} m before PX4's failsafe \
+             (px4.max_open_loop_drift_m = {bound_m} m)",
+            worst.drift_m
+        );
+        return None;
+    }
+    let longest_s = longest_hold_within(&references, &ids, end_s, bound_m, timeout_s);
+    let shortest_s = MIN_LOSS_TIMEOUT_PERIODS / rate_hz;
+    let cut = format!(
+        "{who}: COM_OF_LOSS_T = {said} s: PX4 flies the last setpoint open loop that long when the stream \
+         stops, and at this mission's worst instant for it (vehicle {} at t = {:.2} s, {:.2} m/s) that carries \
+         a vehicle about {:.2} m before its failsafe, beyond px4.max_open_loop_drift_m = {bound_m} m",
+        worst.vehicle, worst.t_s, worst.speed_mps, worst.drift_m
+    );
+    Some(if longest_s + 1e-9 >= shortest_s {
+        format!(
+            "{cut}; set COM_OF_LOSS_T to {longest_s:.2} s or less on the vehicle (param set COM_OF_LOSS_T \
+             {longest_s:.2}), or raise px4.max_open_loop_drift_m"
+        )
+    } else {
+        format!(
+            "{cut}; within it COM_OF_LOSS_T would be {longest_s:.2} s, under {MIN_LOSS_TIMEOUT_PERIODS} setpoint \
+             periods at {rate_hz} Hz ({shortest_s:.3} s), which a healthy stream's late frames would trip: slow \
+             the mission (formation.t1_s...), fly at a higher rate, or raise px4.max_open_loop_drift_m"
+        )
+    })
+}
+
+/// The mission's references from its own start poses (the measured ones differ by at most the
+/// start-pose tolerance), their ids, and the end of the longest S-curve.
+fn mission_references(mission: &Mission) -> (Vec<VehicleReference>, Vec<u8>, f64) {
+    let starts = expected_starts(&mission.vehicles);
+    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    let f = &mission.formation;
+    (references, mission.vehicles.iter().map(|v| v.id).collect(), f.t1_s.max(f.t2_s).max(f.t3_s))
+}
+
+/// The `COM_OF_LOSS_T` a SITL PX4 vehicle boots with for `mission` (`fly --sitl --autopilot px4`
+/// and the tests' PX4 vehicles): the longest within `px4.max_open_loop_drift_m`, at most PX4's
+/// default of 1 s.
+pub fn px4_loss_timeout_for(mission: &Mission) -> f64 {
+    let (references, ids, end_s) = mission_references(mission);
+    longest_hold_within(&references, &ids, end_s, mission.px4.max_open_loop_drift_m, PX4_DEFAULT_LOSS_TIMEOUT_S)
+}
+
+/// PX4's `COM_OF_LOSS_T` default (commander_params.c), s.
+const PX4_DEFAULT_LOSS_TIMEOUT_S: f64 = 1.0;
+
+/// The PX4 parameters of docs/PX4.md's checklist, `NAME=VALUE`, as `formation sitl --px4-param`
+/// takes them: Hold on offboard loss, and the mission's `COM_OF_LOSS_T`.
+pub fn px4_checklist_params(mission: &Mission) -> Vec<String> {
+    let mut params: Vec<String> = PX4_CHECKLIST_PARAMS.iter().map(|p| p.to_string()).collect();
+    params.push(format!("COM_OF_LOSS_T={:.2}", px4_loss_timeout_for(mission)));
+    params
 }
 
 /// The guidance rate against the vehicle's estimator: PX4 publishes a new state every
@@ -746,7 +825,7 @@ mod tests {
         let mut params = vec![
             ("CA_AIRFRAME".to_owned(), ParamValue::Int32(0)),
             ("CA_ROTOR_COUNT".to_owned(), ParamValue::Int32(6)),
-            ("COM_OF_LOSS_T".to_owned(), ParamValue::Real32(1.0)),
+            ("COM_OF_LOSS_T".to_owned(), ParamValue::Real32(px4_loss_timeout_for(mission) as f32)),
             ("COM_OBL_RC_ACT".to_owned(), ParamValue::Int32(PX4_OFFBOARD_LOSS_HOLD)),
         ];
         let airframe = &mission.airframe;
@@ -784,13 +863,54 @@ mod tests {
     }
 
     #[test]
+    fn a_loss_timeout_longer_than_the_missions_open_loop_bound_is_refused_naming_the_longest() {
+        // The paper's mission allows 0.12 s of open-loop flight within 0.3 m.
+        let longest_s = px4_loss_timeout_for(&mission());
+        assert!((longest_s - 0.12).abs() < 1e-9, "{longest_s} s");
+        assert!(decide_px4_with(1.0, |_| {}).is_ok());
+        let problems = decide_px4_with(1.0, |p| set(p, "COM_OF_LOSS_T", ParamValue::Real32(1.0))).unwrap_err();
+        assert_eq!(problems.len(), 1, "{problems:#?}");
+        eprintln!("{}", problems[0]);
+        let want = format!("set COM_OF_LOSS_T to {longest_s:.2} s or less on the vehicle (param set COM_OF_LOSS_T");
+        assert!(problems[0].starts_with("vehicle 2 "), "{}", problems[0]);
+        assert!(problems[0].contains("COM_OF_LOSS_T = 1 s: PX4 flies the last setpoint open loop"), "{}", problems[0]);
+        assert!(problems[0].contains("beyond px4.max_open_loop_drift_m = 0.3 m") && problems[0].contains(&want));
+        // The bound raised to what 1 s at the mission's worst instant costs: accepted.
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        let (references, ids, end_s) = mission_references(&m);
+        m.px4.max_open_loop_drift_m = worst_drift(&references, &ids, end_s, 1.0).unwrap().drift_m + 1e-6;
+        let mut params = px4_params(&m);
+        set(&mut params, "COM_OF_LOSS_T", ParamValue::Real32(1.0));
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        assert!(decide(&m, 1, &facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed)).is_ok());
+    }
+
+    #[test]
+    fn a_mission_too_fast_for_its_open_loop_bound_at_the_flown_rate_is_refused() {
+        // 5 periods at 10 Hz is 0.5 s, beyond what 0.3 m allows the paper's mission (0.12 s).
+        let mut m = mission();
+        m.set_autopilot(AutopilotKind::Px4);
+        let mut params = px4_params(&m);
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        let within = facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed);
+        assert_eq!(px4_loss_timeout(&m, &within, "vehicle 2", 10.0), None, "within the bound at its timeout");
+        set(&mut params, "COM_OF_LOSS_T", ParamValue::Real32(1.0));
+        let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
+        let beyond = facts(MavAutopilot::MAV_AUTOPILOT_PX4, &borrowed);
+        let problem = px4_loss_timeout(&m, &beyond, "vehicle 2", 10.0).expect("refused");
+        assert!(problem.contains("under 5 setpoint periods at 10 Hz (0.500 s)"), "{problem}");
+        assert!(problem.contains("slow the mission"), "{problem}");
+    }
+
+    #[test]
     fn an_offboard_loss_that_returns_to_launch_is_refused_with_the_fix() {
         let problems = decide_px4_with(1.0, |p| set(p, "COM_OBL_RC_ACT", ParamValue::Int32(0))).unwrap_err();
         assert_eq!(problems.len(), 1, "{problems:#?}");
         assert_eq!(
             problems[0],
             "vehicle 2 (PX4 4.5.1; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type MAV_TYPE_HEXAROTOR (13)): \
-             COM_OBL_RC_ACT = 0 (Position mode): when the setpoint stream pauses beyond COM_OF_LOSS_T = 1 s PX4 \
+             COM_OBL_RC_ACT = 0 (Position mode): when the setpoint stream pauses beyond COM_OF_LOSS_T = 0.12 s PX4 \
              switches to Position mode, a manual mode, which a lost RC turns into NAV_RCL_ACT's Return (default 2), \
              and each vehicle climbs and flies home on its own, across the formation; set COM_OBL_RC_ACT to 5 \
              (Hold mode) on the vehicle (param set COM_OBL_RC_ACT 5), or accept it with \

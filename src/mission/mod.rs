@@ -6,6 +6,9 @@
 //! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`, `on_spoofing`) are read by their enum's
 //! `FromStr` in the first stage, so a wrong name is refused with its line and column; the
 //! second stage (`Validator`) checks ranges and consistency, one section at a time.
+//!
+//! The first stage is `schema.rs` (with `defaults.rs`, the optional keys' values), the second
+//! `validate.rs`; [`endpoint`] parses the addresses, which nothing here resolves.
 
 use std::path::{Path, PathBuf};
 
@@ -132,13 +135,27 @@ pub struct VehicleLink {
 }
 
 /// What the PX4 route's handshake accepts (`[px4]`, docs/PX4.md "The handshake").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Px4Spec {
     /// Fly a vehicle whose offboard-loss action (`COM_OBL_RC_ACT` 0 to 3) ends in Return mode
     /// (directly, or through a manual mode when RC is lost): each vehicle then climbs and flies
     /// home on its own when the stream pauses beyond `COM_OF_LOSS_T`, across the others' paths. Default false: such a vehicle is
     /// refused before arming.
     pub allow_rtl_on_offboard_loss: bool,
+    /// How far a vehicle may travel while PX4 flies the last setpoint open loop after the stream
+    /// stops, before its failsafe, m (`px4.max_open_loop_drift_m`, default
+    /// [`DEFAULT_MAX_OPEN_LOOP_DRIFT_M`]): the handshake refuses a `COM_OF_LOSS_T` longer than the
+    /// mission's worst instant allows (src/open_loop.rs).
+    pub max_open_loop_drift_m: f64,
+}
+
+/// `px4.max_open_loop_drift_m` unless the mission says otherwise, m.
+pub const DEFAULT_MAX_OPEN_LOOP_DRIFT_M: f64 = 0.3;
+
+impl Default for Px4Spec {
+    fn default() -> Px4Spec {
+        Px4Spec { allow_rtl_on_offboard_loss: false, max_open_loop_drift_m: DEFAULT_MAX_OPEN_LOOP_DRIFT_M }
+    }
 }
 
 /// MAVLink 2 signing: which key signs each vehicle's link, and whether unsigned traffic is

@@ -43,6 +43,7 @@ pub(super) struct RawMission {
 #[serde(deny_unknown_fields, default)]
 pub(super) struct RawPx4 {
     pub(super) allow_rtl_on_offboard_loss: bool,
+    pub(super) max_open_loop_drift_m: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -35,6 +35,9 @@ const MAX_ROTOR_TIME_CONSTANT_S: f64 = 0.5;
 const LINK_WAIT: &str = "a link silent longer is lost";
 const PREFLIGHT_LENGTH: &str = "a minute of telemetry measures any link";
 const LIFECYCLE_WAIT: &str = "a lifecycle step waits at most ten minutes";
+/// The largest `px4.max_open_loop_drift_m` accepted, m: beyond it the bound says nothing a
+/// formation could use.
+const MAX_OPEN_LOOP_DRIFT_M: f64 = 100.0;
 
 /// The second stage: turns the raw schema into a [`Mission`], one section at a time. Every
 /// error names the mission file (`path`) and the key path of the bad value.
@@ -201,7 +204,7 @@ impl Validator<'_> {
             faults,
             origin,
             signing,
-            px4: self.px4(&raw.px4),
+            px4: self.px4(&raw.px4)?,
         })
     }
 
@@ -709,9 +712,18 @@ impl Validator<'_> {
         })
     }
 
-    /// `[px4]`: what the PX4 route's handshake accepts; any value of its one key is valid.
-    fn px4(&self, raw: &RawPx4) -> Px4Spec {
-        Px4Spec { allow_rtl_on_offboard_loss: raw.allow_rtl_on_offboard_loss }
+    /// `[px4]`: what the PX4 route's handshake accepts; the open-loop bound a distance in
+    /// `(0, MAX_OPEN_LOOP_DRIFT_M]`.
+    fn px4(&self, raw: &RawPx4) -> Result<Px4Spec, MissionError> {
+        let max_open_loop_drift_m = match raw.max_open_loop_drift_m {
+            None => DEFAULT_MAX_OPEN_LOOP_DRIFT_M,
+            Some(x) if x.is_finite() && x > 0.0 && x <= MAX_OPEN_LOOP_DRIFT_M => x,
+            Some(x) => {
+                let allowed = format!("a distance from 0 (excluded) to {MAX_OPEN_LOOP_DRIFT_M} m");
+                return Err(self.invalid("px4.max_open_loop_drift_m", number(x), allowed));
+            }
+        };
+        Ok(Px4Spec { allow_rtl_on_offboard_loss: raw.allow_rtl_on_offboard_loss, max_open_loop_drift_m })
     }
 
     /// `[origin]`: the default when absent, else a place the SITL's flat-earth map can use.

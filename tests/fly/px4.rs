@@ -7,7 +7,7 @@
 //! with `thrust_body` in [-1, 1]³ and a unit quaternion (read back from `flight.tlog`), and in
 //! lockstep with 5 N rotors, where hover takes half of PX4's z unit.
 
-use formation::daemon::handshake::PX4_CHECKLIST_PARAMS;
+use formation::daemon::handshake::px4_checklist_params;
 use formation::daemon::{FlyOutcome, FlyReport};
 use formation::link::codec::{decode_datagram, ATTITUDE_THRUST_BODY_TYPE_MASK};
 use formation::mission::{AutopilotKind, Mission};
@@ -61,10 +61,10 @@ fn sent(report: &FlyReport) -> Sent {
     sent
 }
 
-/// The SITL as PX4 set up as docs/PX4.md's checklist sets a real one (`COM_OBL_RC_ACT` 5),
-/// then `params`.
-fn px4_sitl(lockstep: bool, params: &[&str]) -> SitlOptions {
-    let px4_params = PX4_CHECKLIST_PARAMS.iter().chain(params).map(|p| p.to_string()).collect();
+/// The SITL as PX4 set up for `mission` as docs/PX4.md's checklist sets a real one
+/// (`COM_OBL_RC_ACT` 5, the mission's `COM_OF_LOSS_T`), then `params`.
+fn px4_sitl(mission: &Mission, lockstep: bool, params: &[&str]) -> SitlOptions {
+    let px4_params = px4_checklist_params(mission).into_iter().chain(params.iter().map(|p| p.to_string())).collect();
     SitlOptions { lockstep, firmware: Firmware::Px4, px4_params, ..SitlOptions::ephemeral() }
 }
 
@@ -86,7 +86,7 @@ fn assert_refused_before_arming(flown: &common::Flown) -> Vec<String> {
 fn this_projects_mission_against_stock_px4_is_refused_before_arming() {
     let _alone = common::alone();
     let mission = common::mission("paper.toml");
-    let flown = common::fly(&mission, px4_sitl(false, &[]), |_| {}, |_| {}, "px4-refused");
+    let flown = common::fly(&mission, px4_sitl(&mission, false, &[]), |_| {}, |_| {}, "px4-refused");
     let problems = assert_refused_before_arming(&flown);
     assert_eq!(problems.len(), 3, "every vehicle is named: {problems:#?}");
     for (k, problem) in problems.iter().enumerate() {
@@ -134,7 +134,7 @@ fn fly_px4_route(lockstep: bool, test: &str) -> (common::Flown, Sent) {
 /// `mission` on the PX4 route at 250 Hz against the PX4 SITL built from it.
 fn fly_px4_mission(mut mission: Mission, lockstep: bool, test: &str) -> (common::Flown, Sent) {
     mission.set_autopilot(AutopilotKind::Px4);
-    let flown = common::fly(&mission, px4_sitl(lockstep, &[EKF_250_HZ]), |o| o.rate_hz = 250.0, |_| {}, test);
+    let flown = common::fly(&mission, px4_sitl(&mission, lockstep, &[EKF_250_HZ]), |o| o.rate_hz = 250.0, |_| {}, test);
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
     let sent = sent(&flown.report);
     assert_eq!((sent.position_targets, sent.other_attitude_targets), (0, 0), "{sent:?}");
@@ -206,10 +206,18 @@ fn px4s_default_offboard_loss_action_is_refused_before_arming_naming_the_fix() {
     let sitl = SitlOptions { lockstep: true, firmware: Firmware::Px4, ..SitlOptions::ephemeral() };
     let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "px4-obl-default");
     let problems = assert_refused_before_arming(&flown);
-    assert_eq!(problems.len(), 2, "both vehicles are named: {problems:#?}");
-    for problem in &problems {
-        assert!(problem.contains("COM_OBL_RC_ACT = 0 (Position mode"), "{problem}");
+    assert_eq!(problems.len(), 4, "both vehicles are named, twice: {problems:#?}");
+    let action: Vec<&String> = problems.iter().filter(|p| p.contains("COM_OBL_RC_ACT = 0 (Position mode")).collect();
+    assert_eq!(action.len(), 2, "{problems:#?}");
+    for problem in action {
         assert!(problem.contains("set COM_OBL_RC_ACT to 5 (Hold mode) on the vehicle"), "{problem}");
+    }
+    // PX4's 1 s of open-loop flight at px4-pair's climb is beyond the 0.3 m the mission allows.
+    let timeout_s = formation::daemon::handshake::px4_loss_timeout_for(&mission);
+    let timeout: Vec<&String> = problems.iter().filter(|p| p.contains("COM_OF_LOSS_T = 1 s: PX4 flies")).collect();
+    assert_eq!(timeout.len(), 2, "{problems:#?}");
+    for problem in timeout {
+        assert!(problem.contains(&format!("set COM_OF_LOSS_T to {timeout_s:.2} s or less")), "{problem}");
     }
     eprintln!("{}", flown.report.outcome);
 }
@@ -219,7 +227,7 @@ fn a_guidance_rate_above_px4s_estimator_rate_is_refused_before_arming() {
     let _alone = common::alone();
     let mut mission = common::mission("px4-pair.toml");
     mission.guidance.rate_hz = 250.0;
-    let flown = common::fly(&mission, px4_sitl(true, &[]), |o| o.rate_hz = 250.0, |_| {}, "px4-ekf-rate");
+    let flown = common::fly(&mission, px4_sitl(&mission, true, &[]), |o| o.rate_hz = 250.0, |_| {}, "px4-ekf-rate");
     let problems = assert_refused_before_arming(&flown);
     assert_eq!(problems.len(), 2, "{problems:#?}");
     assert!(
@@ -233,7 +241,7 @@ fn a_guidance_rate_above_px4s_estimator_rate_is_refused_before_arming() {
 fn the_px4_pair_mission_flies_in_lockstep_at_100_hz_and_lands() {
     let _alone = common::alone();
     let mission = common::mission("px4-pair.toml");
-    let flown = common::fly(&mission, px4_sitl(true, &[]), |_| {}, |_| {}, "px4-pair");
+    let flown = common::fly(&mission, px4_sitl(&mission, true, &[]), |_| {}, |_| {}, "px4-pair");
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
     let summary = flown.report.summary.as_ref().expect("a summary");
     let shape_m = summary.shape_error_max_m.unwrap();
@@ -279,7 +287,7 @@ fn a_px4_vehicle_lost_by_its_link_is_sent_nothing_again_and_holds() {
     mission.fly.on_vehicle_lost = formation::mission::OnVehicleLost::Continue;
     // Vehicle 2's link down for 0.9 s during the climb (SITL time; the mission starts about
     // 6.3 s in): lost 0.2 s after, back within PX4's COM_OF_LOSS_T of 1 s.
-    let mut sitl = px4_sitl(false, &[]);
+    let mut sitl = px4_sitl(&mission, false, &[]);
     sitl.script = vec![formation_sitl::faults::ScriptedFault::LinkDown { system_id: 2, from_s: 10.3, to_s: 11.2 }];
     let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "px4-lost");
     let loss = flown.report.links.losses.first().expect("vehicle 2 lost").clone();
