@@ -135,7 +135,7 @@ pub const NETWORK_WORKER_THREADS: usize = 1;
 /// Lockstep: once a hold's first new sample has arrived, how long (wall) the loop waits for the
 /// heartbeat that ends the hold (sitl/LOCKSTEP.md) from a vehicle that did not end the last
 /// one with a heartbeat (a simulator that does not). A vehicle that did is waited for longer
-/// (`control::clock`): the loop never waits on the wall clock for a sample, which a jittery
+/// (`control`'s lockstep pacing): the loop never waits on the wall clock for a sample, which a jittery
 /// or lossy link may hold back until the simulation has the answers to the others.
 pub const LOCKSTEP_PARTIAL_WAIT: Duration = Duration::from_millis(5);
 
@@ -203,10 +203,10 @@ pub async fn run(
     let tlog = TlogWriter::create_with_hook(&tlog_path, release).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
     let sinks = LinkSinks { tlog: &tlog, signal: &signal, gcs: tap.as_ref() };
-    let links = start_links(&mission, endpoints, signing, clock, sinks, !options.lockstep)?;
-    let period_s = 1.0 / options.rate_hz;
     let pacing = loop_pacing(&options);
-    let recorder = start_recorder(&mission, &options, period_s, ballast.clone(), &control)?;
+    let links = start_links(&mission, endpoints, signing, clock, sinks, pacing.runs_on_wall_clock())?;
+    let period_s = 1.0 / options.rate_hz;
+    let recorder = start_recorder(&mission, &options, pacing.as_ref(), period_s, ballast.clone(), &control)?;
     let setup = ControlSetup {
         mission: mission.clone(),
         gains: mission.guidance.gains,
@@ -413,6 +413,7 @@ fn start_links(
 fn start_recorder(
     mission: &Mission,
     options: &FlyOptions,
+    pacing: &dyn Pacing,
     period_s: f64,
     ballast: Option<Ballast>,
     control: &Arc<ControlShared>,
@@ -420,7 +421,7 @@ fn start_recorder(
     let out = &options.out_dir;
     let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
     let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.formation.t2_s);
-    let settings = fly_settings(mission, options, period_s);
+    let settings = fly_settings(mission, options, pacing, period_s);
     let trace_settings = TraceSettings { format: options.trace_format, rate_hz: options.trace_rate_hz, wrench: false };
     let metadata = TraceMetadata {
         run_id: options.run_id.clone(),
@@ -525,9 +526,9 @@ fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
 
 /// The summary's settings block of a flight: only what is the same on every run (wall-clock
 /// figures go to `links.json`), so two lockstep runs give identical summaries.
-fn fly_settings(mission: &Mission, options: &FlyOptions, period_s: f64) -> Settings {
+fn fly_settings(mission: &Mission, options: &FlyOptions, pacing: &dyn Pacing, period_s: f64) -> Settings {
     let mut other = std::collections::BTreeMap::new();
-    other.insert("pacing".to_owned(), serde_json::json!(if options.lockstep { "lockstep" } else { "realtime" }));
+    other.insert("pacing".to_owned(), serde_json::json!(pacing.name()));
     other.insert("rate_hz".to_owned(), serde_json::json!(options.rate_hz));
     other.insert("hold_s".to_owned(), serde_json::json!(mission.fly.hold_s));
     if let Some(rate_hz) = options.trace_rate_hz {
@@ -597,7 +598,7 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         hold_s: flight.mission.fly.hold_s,
         vehicles: &vehicles,
         shape_error_m: status.shape_error_m,
-        lateness_p99_us: flight.pacing.has_deadlines().then_some(status.lateness.p99_us),
+        lateness_p99_us: flight.pacing.runs_on_wall_clock().then_some(status.lateness.p99_us),
     };
     live::status_line(&facts)
 }

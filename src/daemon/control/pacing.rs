@@ -53,8 +53,9 @@ pub trait Pacing: std::fmt::Debug + Send + Sync {
     /// the two compare.
     fn keeps_disturbance_phase(&self) -> bool;
 
-    /// True when the loop's lateness (deadlines on the wall clock) means anything.
-    fn has_deadlines(&self) -> bool;
+    /// True when the loop runs on the wall clock: its lateness means something, and a link's
+    /// delay is measured on it (TIMESYNC).
+    fn runs_on_wall_clock(&self) -> bool;
 }
 
 /// How long the loop clock waits for commands' answers, and how it moves on after.

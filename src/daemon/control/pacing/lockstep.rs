@@ -79,7 +79,7 @@ impl Pacing for Lockstep {
         true
     }
 
-    fn has_deadlines(&self) -> bool {
+    fn runs_on_wall_clock(&self) -> bool {
         false
     }
 }

@@ -70,7 +70,7 @@ impl Pacing for Realtime {
         false
     }
 
-    fn has_deadlines(&self) -> bool {
+    fn runs_on_wall_clock(&self) -> bool {
         true
     }
 }
