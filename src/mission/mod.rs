@@ -9,9 +9,6 @@
 //!
 //! The first stage is `schema.rs` (with `defaults.rs`, the optional keys' values), the second
 //! `validate.rs`; [`endpoint`] parses the addresses, which nothing here resolves.
-//!
-//! The first stage is `schema.rs` (with `defaults.rs`, the optional keys' values), the second
-//! `validate.rs`; [`endpoint`] parses the addresses, which nothing here resolves.
 
 use std::path::{Path, PathBuf};
 
