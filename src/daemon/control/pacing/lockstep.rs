@@ -282,3 +282,51 @@ fn hold_at_gate(shared: &ControlShared, time_us: u64) -> bool {
     shared.publish(|status| status.paused_at_us = None);
     released
 }
+
+#[cfg(test)]
+mod tests {
+    use std::time::Instant;
+
+    use super::*;
+
+    /// Runs the gate for a tick at `time_us` on its own thread, as the loop does.
+    fn gate_on_a_thread(shared: &std::sync::Arc<ControlShared>, time_us: u64) -> std::thread::JoinHandle<bool> {
+        let shared = shared.clone();
+        std::thread::spawn(move || hold_at_gate(&shared, time_us))
+    }
+
+    #[tokio::test]
+    async fn the_gate_holds_a_tick_until_the_lifecycle_moves_it_and_a_stop_ends_the_wait() {
+        let shared = ControlShared::new();
+        let deadline = || Instant::now() + Duration::from_secs(5);
+        // An open gate, or one beyond the tick, lets it through at once.
+        assert!(hold_at_gate(&shared, 1_000));
+        shared.set_gate_us(Some(1_001));
+        assert!(hold_at_gate(&shared, 1_000));
+
+        shared.set_gate_us(Some(1_000));
+        let held = gate_on_a_thread(&shared, 1_000);
+        let paused = shared.wait_status(deadline(), |s| s.paused_at_us).await;
+        assert_eq!(paused.ok(), Some(1_000));
+        assert!(!held.is_finished());
+        shared.set_gate_us(Some(2_000));
+        assert!(held.join().unwrap(), "released by the gate's move");
+        assert_eq!(shared.wait_status(deadline(), |s| s.paused_at_us.is_none().then_some(())).await.ok(), Some(()));
+
+        let held = gate_on_a_thread(&shared, 2_500);
+        assert_eq!(shared.wait_status(deadline(), |s| s.paused_at_us).await.ok(), Some(2_500));
+        shared.request(Request::Stop);
+        assert!(!held.join().unwrap(), "a stop ends the wait, and the tick");
+    }
+
+    #[tokio::test]
+    async fn a_wait_on_the_status_ends_at_its_deadline_with_the_status_then() {
+        let shared = ControlShared::new();
+        shared.publish(|s| s.clock_s = 1.5);
+        let started = Instant::now();
+        let waited =
+            shared.wait_status(started + Duration::from_millis(50), |s| (s.clock_s >= 2.0).then_some(())).await;
+        assert_eq!(waited.map_err(|s| s.clock_s), Err(1.5));
+        assert!(started.elapsed() >= Duration::from_millis(50));
+    }
+}
