@@ -756,21 +756,27 @@ fn sitl_with_a_duration_exits_by_itself() {
         .stderr(Stdio::null())
         .spawn()
         .expect("binary runs");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(status) = sitl.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = sitl.kill();
-            panic!("formation sitl --duration 0.2 still running after 30 s");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = exit_within_30_s(&mut sitl, "formation sitl --duration 0.2");
     let mut stdout = String::new();
     std::io::Read::read_to_string(&mut sitl.stdout.take().unwrap(), &mut stdout).unwrap();
     assert!(status.success(), "{status}: {stdout}");
     assert!(stdout.contains("simulated 0.200 s"), "{stdout}");
+}
+
+/// The exit status of `child` once it exits, polled every 20 ms; killed and a panic naming
+/// `what` if it still runs after 30 s.
+fn exit_within_30_s(child: &mut std::process::Child, what: &str) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("{what}: still running after 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// `formation sitl` without `--duration` runs until Ctrl-C or SIGTERM, caught from before
@@ -792,17 +798,7 @@ fn sitl_stops_cleanly_on_a_signal_sent_once_its_ports_are_printed() {
         assert!(first.starts_with("vehicle 1 listening on 127.0.0.1:"), "{signal}: {first}");
         let sent = Command::new("kill").args([signal, &sitl.id().to_string()]).status().unwrap();
         assert!(sent.success());
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let status = loop {
-            if let Some(status) = sitl.try_wait().unwrap() {
-                break status;
-            }
-            if Instant::now() > deadline {
-                let _ = sitl.kill();
-                panic!("formation sitl still running 30 s after kill {signal}");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        let status = exit_within_30_s(&mut sitl, &format!("formation sitl after kill {signal}"));
         let mut rest = String::new();
         stdout.read_to_string(&mut rest).unwrap();
         assert_eq!(status.code(), Some(0), "{signal}: {first}{rest}");

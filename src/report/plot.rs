@@ -10,7 +10,8 @@ use std::path::Path;
 
 use plotters::coord::ranged3d::Cartesian3d;
 use plotters::coord::types::RangedCoordf64;
-use plotters::coord::Shift;
+use plotters::chart::SeriesLabelStyle;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -58,6 +59,21 @@ const MARKER_COLOR: RGBColor = RGBColor(110, 110, 110);
 /// Colour of the `index`-th vehicle, run or pair.
 pub(crate) fn color(index: usize) -> RGBColor {
     PALETTE[index % PALETTE.len()]
+}
+
+/// Every figure's legend: its labels in a light, bordered box at `position`.
+fn draw_legend<'a, 'b, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    mut labels: SeriesLabelStyle<'a, 'b, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    labels
+        .position(position)
+        .margin(6)
+        .legend_area_size(30)
+        .label_font(font(LABEL_PX))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(150, 150, 150))
+        .draw()
 }
 
 fn font(px: u32) -> TextStyle<'static> {
@@ -453,15 +469,7 @@ fn draw_panel_legend<'a, DB: DrawingBackend + 'a>(
     let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
     let legend_px = (f64::from(longest as u32 * 8 + 56), f64::from(entries as u32 * 21 + 14));
     let position = emptiest_corner(drawn, (t0, t1, y0, y1), (f64::from(width_px), f64::from(height_px)), legend_px);
-    chart
-        .configure_series_labels()
-        .position(position)
-        .margin(6)
-        .legend_area_size(30)
-        .label_font(font(LABEL_PX))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(150, 150, 150))
-        .draw()?;
+    draw_legend(chart.configure_series_labels(), position)?;
     Ok(())
 }
 
@@ -727,15 +735,7 @@ fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Ru
     draw_path_axes(&mut chart, &bounds)?;
     draw_paths(&mut chart, run)?;
     draw_shapes(&mut chart, run, &snapshots, radius_m, bounds.z)?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .margin(6)
-        .legend_area_size(30)
-        .label_font(font(LABEL_PX))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(150, 150, 150))
-        .draw()?;
+    draw_legend(chart.configure_series_labels(), SeriesLabelPosition::UpperLeft)?;
     Ok(())
 }
 
