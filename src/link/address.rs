@@ -8,10 +8,10 @@
 use std::net::{SocketAddr, ToSocketAddrs};
 
 use crate::mission::endpoint::{self, FormError, UdpAddress};
-pub use crate::mission::endpoint::{ADDRESS_FORM, GCS_FORM};
 
 /// The form of a local address without a port, for messages.
-pub const HOST_FORM: &str = "a host name or an IP address, such as \"0.0.0.0\", \"192.168.1.10\" or \"localhost\"";
+pub(crate) const HOST_FORM: &str =
+    "a host name or an IP address, such as \"0.0.0.0\", \"192.168.1.10\" or \"localhost\"";
 
 /// Why an address was refused; shown as the text given, then [`AddressError::reason`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -90,7 +90,7 @@ impl std::error::Error for AddressError {}
 
 /// `HOST:PORT` (or an IP socket address literal) as a socket address: a host name resolves to
 /// its first IPv4 address.
-pub fn resolve(text: &str) -> Result<SocketAddr, AddressError> {
+pub(crate) fn resolve(text: &str) -> Result<SocketAddr, AddressError> {
     resolve_udp(&endpoint::parse_udp(text)?)
 }
 
@@ -149,6 +149,7 @@ pub fn with_port_base(ip: std::net::IpAddr, port_base: u16, index: usize) -> Opt
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mission::endpoint::GCS_FORM;
 
     #[test]
     fn literals_pass_and_localhost_resolves_to_ipv4() {

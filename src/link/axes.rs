@@ -10,13 +10,13 @@
 use nalgebra::{Quaternion, Vector3};
 
 /// `M(x, y, z) = (y, x, -z)`: ENU ↔ NED for ground vectors, RFU ↔ FRD for body vectors.
-pub fn swap(v: &Vector3<f64>) -> Vector3<f64> {
+pub(crate) fn swap(v: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(v.y, v.x, -v.z)
 }
 
 /// `(w, x, y, z) → (w, y, x, -z)`: body RFU → ENU becomes body FRD → NED, and back. The sign
 /// of `w` is kept.
-pub fn swap_quaternion(q: &Quaternion<f64>) -> Quaternion<f64> {
+pub(crate) fn swap_quaternion(q: &Quaternion<f64>) -> Quaternion<f64> {
     Quaternion::new(q.w, q.j, q.i, -q.k)
 }
 

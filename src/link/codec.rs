@@ -14,7 +14,7 @@ use mavlink::dialects::common::{
     SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
 };
 use mavlink::error::{MessageReadError, ParserError};
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MavlinkVersion, Message};
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::axes::{swap, swap_quaternion};
@@ -23,20 +23,20 @@ use formation_physics::plant::RigidBodyState;
 
 /// SET_POSITION_TARGET_LOCAL_NED type_mask: position only (velocity, acceleration, yaw and
 /// yaw rate ignored), PROTOCOL.md.
-pub const POSITION_ONLY_TYPE_MASK: u16 = 3576;
+pub(crate) const POSITION_ONLY_TYPE_MASK: u16 = 3576;
 /// SET_ATTITUDE_TARGET type_mask: attitude only (body rates and throttle ignored).
-pub const ATTITUDE_ONLY_TYPE_MASK: u8 = 71;
+pub(crate) const ATTITUDE_ONLY_TYPE_MASK: u8 = 71;
 /// Every vehicle's autopilot is component 1 (PROTOCOL.md).
-pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+pub(crate) const AUTOPILOT_COMPONENT_ID: u8 = 1;
 /// Length of a parameter id on the wire (null-padded, no terminator at exactly 16).
-pub const PARAM_ID_LEN: usize = 16;
+pub(crate) const PARAM_ID_LEN: usize = 16;
 /// Telemetry quaternions must be unit length within this (f32 on the wire leaves ~1e-7).
-pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
+pub(crate) const QUATERNION_NORM_TOLERANCE: f64 = 1e-3;
 /// MAVLink message id of ODOMETRY, the stream the companion asks for at its guidance rate.
-pub const ODOMETRY_MESSAGE_ID: u32 = 331;
+pub(crate) const ODOMETRY_MESSAGE_ID: u32 = 331;
 /// MAVLink message id of POSITION_TARGET_LOCAL_NED: the setpoint in effect, which the
 /// companion asks the vehicle to report so it can measure the loop delay.
-pub const POSITION_TARGET_MESSAGE_ID: u32 = 85;
+pub(crate) const POSITION_TARGET_MESSAGE_ID: u32 = 85;
 
 /// PX4 main modes and sub modes (`px4_custom_mode.h`), as PROTOCOL.md lists them.
 const PX4_MAIN_AUTO: u8 = 4;
@@ -45,7 +45,7 @@ const PX4_SUB_AUTO_LOITER: u8 = 3;
 const PX4_SUB_AUTO_LAND: u8 = 6;
 /// [`Px4Mode::Land`]'s descent rate, m/s (PROTOCOL.md): LAND descends level and disarms on
 /// touchdown.
-pub const LAND_SPEED_MPS: f64 = 0.5;
+pub(crate) const LAND_SPEED_MPS: f64 = 0.5;
 
 /// A PX4 flight mode as the heartbeat's `custom_mode` encodes it (`main << 16 | sub << 24`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,7 +67,7 @@ pub enum Px4Mode {
 
 impl Px4Mode {
     /// The mode of a heartbeat's `custom_mode`.
-    pub fn from_custom_mode(custom_mode: u32) -> Px4Mode {
+    pub(crate) fn from_custom_mode(custom_mode: u32) -> Px4Mode {
         let main = ((custom_mode >> 16) & 0xff) as u8;
         let sub = ((custom_mode >> 24) & 0xff) as u8;
         match (main, sub) {
@@ -79,7 +79,7 @@ impl Px4Mode {
     }
 
     /// PX4 main and sub mode, as DO_SET_MODE's param2 and param3 take them.
-    pub fn main_sub(self) -> (u8, u8) {
+    pub(crate) fn main_sub(self) -> (u8, u8) {
         match self {
             Px4Mode::Offboard => (PX4_MAIN_OFFBOARD, 0),
             Px4Mode::Hold => (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
@@ -106,15 +106,15 @@ pub struct Heartbeat {
     /// Flight mode (meaningful when `custom_mode_enabled`).
     pub mode: Px4Mode,
     /// `base_mode` has SAFETY_ARMED.
-    pub armed: bool,
+    pub(crate) armed: bool,
     /// `base_mode` has CUSTOM_MODE_ENABLED (PX4 always sets it).
-    pub custom_mode_enabled: bool,
+    pub(crate) custom_mode_enabled: bool,
     /// `system_status` (standby, active, critical, ...).
-    pub status: MavState,
+    pub(crate) status: MavState,
     /// `type` (a hexarotor for this project's vehicles).
-    pub mav_type: MavType,
+    pub(crate) mav_type: MavType,
     /// `autopilot` (PX4 for a PX4 vehicle; the SITL says the same).
-    pub autopilot: MavAutopilot,
+    pub(crate) autopilot: MavAutopilot,
 }
 
 /// One consistent state sample in the control frames, with its time on the vehicle's clock.
@@ -123,10 +123,10 @@ pub struct StateSample {
     /// Position, velocity (ground ENU), attitude (body RFU → ENU) and body rates (RFU).
     pub state: RigidBodyState,
     /// Time of the sample since the vehicle's boot, µs.
-    pub time_us: u64,
+    pub(crate) time_us: u64,
     /// ODOMETRY's `reset_counter`: the estimator's resets so far, wrapping at 256 (0 for a
     /// state pieced together from LOCAL_POSITION_NED and ATTITUDE_QUATERNION).
-    pub reset_counter: u8,
+    pub(crate) reset_counter: u8,
 }
 
 /// LOCAL_POSITION_NED in the control frame: half of the fallback state when a vehicle sends
@@ -134,33 +134,33 @@ pub struct StateSample {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LocalPosition {
     /// Position, ground ENU, m.
-    pub position_m: Vector3<f64>,
+    pub(crate) position_m: Vector3<f64>,
     /// Velocity, ground ENU, m/s.
-    pub velocity_mps: Vector3<f64>,
+    pub(crate) velocity_mps: Vector3<f64>,
     /// The message's `time_boot_ms` (vehicle clock) in µs.
-    pub time_us: u64,
+    pub(crate) time_us: u64,
 }
 
 /// ATTITUDE_QUATERNION in the control frames: the other half of the fallback state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AttitudeSample {
     /// Attitude, body RFU → ground ENU, unit, `w ≥ 0` as sent.
-    pub attitude: UnitQuaternion<f64>,
+    pub(crate) attitude: UnitQuaternion<f64>,
     /// Body rates, RFU, rad/s.
-    pub angular_velocity_radps: Vector3<f64>,
+    pub(crate) angular_velocity_radps: Vector3<f64>,
     /// The message's `time_boot_ms` (vehicle clock) in µs.
-    pub time_us: u64,
+    pub(crate) time_us: u64,
 }
 
 /// A PARAM_VALUE as it arrived; `link::params` decodes its value.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ParamReport {
     /// The id, null-padded.
-    pub id: [u8; PARAM_ID_LEN],
+    pub(crate) id: [u8; PARAM_ID_LEN],
     /// `param_value`, still in the wire encoding.
-    pub value: f32,
+    pub(crate) value: f32,
     /// `param_type`.
-    pub kind: MavParamType,
+    pub(crate) kind: MavParamType,
 }
 
 /// One message from a vehicle, decoded: telemetry in the control frames (ENU / RFU), the
@@ -237,7 +237,7 @@ pub enum TelemetryError {
         /// The field, by its MAVLink name.
         field: &'static str,
     },
-    /// A quaternion whose norm is not 1 within [`QUATERNION_NORM_TOLERANCE`].
+    /// A quaternion whose norm is not 1 within `QUATERNION_NORM_TOLERANCE` (1e-3).
     #[error("{message}.q has norm {norm}: it must be 1 within 1e-3")]
     NonUnitQuaternion {
         /// The message, by its MAVLink name.
@@ -371,7 +371,7 @@ fn odometry(o: &ODOMETRY_DATA) -> Result<StateSample, TelemetryError> {
 }
 
 /// The `x, y, z` (NED, f32) of a SET_POSITION_TARGET_LOCAL_NED, as it goes on the wire.
-pub fn position_target_ned(message: &MavMessage) -> Option<[f32; 3]> {
+pub(crate) fn position_target_ned(message: &MavMessage) -> Option<[f32; 3]> {
     match message {
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(p) => Some([p.x, p.y, p.z]),
         _ => None,
@@ -383,17 +383,15 @@ pub fn position_target_ned(message: &MavMessage) -> Option<[f32; 3]> {
 pub struct Frame {
     /// Sender and sequence number.
     pub header: MavHeader,
-    /// MAVLink 1 or 2.
-    pub version: MavlinkVersion,
     /// The frame as received, for the tlog.
-    pub raw: MAVLinkMessageRaw,
+    pub(crate) raw: MAVLinkMessageRaw,
     /// The payload decoded, or why it did not decode.
     pub message: Result<MavMessage, ParserError>,
 }
 
 impl Frame {
     /// The frame's bytes as received, signature included.
-    pub fn bytes(&self) -> &[u8] {
+    pub(crate) fn bytes(&self) -> &[u8] {
         match &self.raw {
             MAVLinkMessageRaw::V1(raw) => raw.raw_bytes(),
             MAVLinkMessageRaw::V2(raw) => raw.raw_bytes(),
@@ -416,9 +414,8 @@ pub fn decode_datagram(bytes: &[u8], mut each: impl FnMut(Frame)) -> usize {
                     component_id: raw.component_id(),
                     sequence: raw.sequence(),
                 };
-                let version = raw.version();
-                let message = MavMessage::parse(version, raw.message_id(), raw.payload());
-                each(Frame { header, version, raw, message });
+                let message = MavMessage::parse(raw.version(), raw.message_id(), raw.payload());
+                each(Frame { header, raw, message });
             }
             // End of the datagram (or an I/O error, impossible on a slice): done.
             Err(MessageReadError::Io(_)) => break,
@@ -513,7 +510,7 @@ pub fn attitude_target(target_system: u8, time_boot_ms: u32, attitude_enu: &Quat
 }
 
 /// A quaternion's `(w, x, y, z)` as SET_ATTITUDE_TARGET carries it (f32).
-pub fn wire_quaternion(q: &Quaternion<f64>) -> [f32; 4] {
+pub(crate) fn wire_quaternion(q: &Quaternion<f64>) -> [f32; 4] {
     [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
 }
 
@@ -547,7 +544,12 @@ pub const ATTITUDE_THRUST_BODY_TYPE_MASK: u8 = 39;
 
 /// SET_ATTITUDE_TARGET of the PX4 route: the attitude `q` (body FRD → NED, as sent) and the
 /// normalised body thrust `thrust_body` (FRD).
-pub fn attitude_thrust_target(target_system: u8, time_boot_ms: u32, q: [f32; 4], thrust_body: [f32; 3]) -> MavMessage {
+pub(crate) fn attitude_thrust_target(
+    target_system: u8,
+    time_boot_ms: u32,
+    q: [f32; 4],
+    thrust_body: [f32; 3],
+) -> MavMessage {
     set_attitude_target(target_system, time_boot_ms, q, ATTITUDE_THRUST_BODY_TYPE_MASK, thrust_body)
 }
 
@@ -576,7 +578,7 @@ pub enum VehicleCommand {
 
 impl VehicleCommand {
     /// The MAV_CMD it is sent as, which its COMMAND_ACK carries back.
-    pub fn mav_cmd(&self) -> MavCmd {
+    pub(crate) fn mav_cmd(&self) -> MavCmd {
         match self {
             VehicleCommand::Arm | VehicleCommand::Disarm => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             VehicleCommand::SetMode(_) => MavCmd::MAV_CMD_DO_SET_MODE,
@@ -587,7 +589,7 @@ impl VehicleCommand {
 
     /// Its seven parameters. Unused ones are 0 (allowed to be NaN, but 0 is what every
     /// receiver accepts).
-    pub fn params(&self) -> [f32; 7] {
+    pub(crate) fn params(&self) -> [f32; 7] {
         match *self {
             VehicleCommand::Arm => [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             VehicleCommand::Disarm => [0.0; 7],
@@ -642,7 +644,7 @@ pub fn command_long(target_system: u8, command: &VehicleCommand, confirmation: u
 
 /// What a COMMAND_ACK result means for the sender.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AckMeaning {
+pub(crate) enum AckMeaning {
     /// Done.
     Accepted,
     /// Still running; a final ACK follows.
@@ -652,7 +654,7 @@ pub enum AckMeaning {
 }
 
 /// Every MAV_RESULT by name, and what it means (handled explicitly, PROTOCOL.md).
-pub fn ack_meaning(result: MavResult) -> (AckMeaning, &'static str) {
+pub(crate) fn ack_meaning(result: MavResult) -> (AckMeaning, &'static str) {
     match result {
         MavResult::MAV_RESULT_ACCEPTED => (AckMeaning::Accepted, "ACCEPTED"),
         MavResult::MAV_RESULT_IN_PROGRESS => (AckMeaning::InProgress, "IN_PROGRESS"),
@@ -669,12 +671,12 @@ pub fn ack_meaning(result: MavResult) -> (AckMeaning, &'static str) {
 }
 
 /// A TIMESYNC request: `tc1 = 0`, `ts1 = now` (ns).
-pub fn timesync_request(target_system: u8, now_ns: i64) -> MavMessage {
+pub(crate) fn timesync_request(target_system: u8, now_ns: i64) -> MavMessage {
     MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1: now_ns, target_system, target_component: AUTOPILOT_COMPONENT_ID })
 }
 
 /// The answer to a TIMESYNC request: `tc1 = now` (ns), `ts1` mirrored.
-pub fn timesync_answer(target_system: u8, now_ns: i64, request_ts1: i64) -> MavMessage {
+pub(crate) fn timesync_answer(target_system: u8, now_ns: i64, request_ts1: i64) -> MavMessage {
     MavMessage::TIMESYNC(TIMESYNC_DATA {
         tc1: now_ns,
         ts1: request_ts1,
@@ -686,6 +688,7 @@ pub fn timesync_answer(target_system: u8, now_ns: i64, request_ts1: i64) -> MavM
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::MavlinkVersion;
 
     fn hex(text: &str) -> Vec<u8> {
         (0..text.len()).step_by(2).map(|i| u8::from_str_radix(&text[i..i + 2], 16).unwrap()).collect()

@@ -14,25 +14,25 @@ use super::shared::{AckWaiter, LinkShared};
 use crate::sync::lock;
 
 /// PROTOCOL.md: a command is retried when its COMMAND_ACK has not come 0.5 s after a try.
-pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
+pub(crate) const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
 /// Retransmissions after the first try (PROTOCOL.md: 3).
-pub const COMMAND_RETRIES: u8 = 3;
+pub(crate) const COMMAND_RETRIES: u8 = 3;
 
 /// Why a command did not succeed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("vehicle {vehicle}: {command}: {failure}")]
-pub struct CommandError {
+pub(crate) struct CommandError {
     /// The vehicle's system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// The command, as its first try was sent.
-    pub command: VehicleCommand,
+    pub(crate) command: VehicleCommand,
     /// How it failed.
-    pub failure: CommandFailure,
+    pub(crate) failure: CommandFailure,
 }
 
 /// How a command failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum CommandFailure {
+pub(crate) enum CommandFailure {
     /// The vehicle answered with a refusal.
     #[error("refused with MAV_RESULT_{result_name}")]
     Refused {

@@ -22,7 +22,7 @@ pub enum DelaySource {
 /// sample's time to the instant a command answering it acts on the vehicle, less the time the
 /// companion held the sample before answering (added back per command by the caller).
 #[derive(Debug, Clone, PartialEq)]
-pub struct DelayEstimator {
+pub(crate) struct DelayEstimator {
     recent_us: [u64; WINDOW],
     count: usize,
     next: usize,
@@ -41,7 +41,7 @@ impl Default for DelayEstimator {
 impl DelayEstimator {
     /// Takes one measurement. Echo measurements replace TIMESYNC ones: once a vehicle reports
     /// its setpoints, the estimate is only theirs.
-    pub fn observe(&mut self, delay_us: u64, source: DelaySource) {
+    pub(crate) fn observe(&mut self, delay_us: u64, source: DelaySource) {
         if source == DelaySource::Timesync && self.source == Some(DelaySource::Echo) {
             return;
         }
@@ -63,23 +63,23 @@ impl DelayEstimator {
     /// Starts the window afresh after the vehicle's estimator reset: the median is taken again
     /// from the measurements that follow alone, and until the first of them the estimate held
     /// stays (a reset steps the state, not the link, so the last figure is the best guess).
-    pub fn rebaseline(&mut self) {
+    pub(crate) fn rebaseline(&mut self) {
         self.count = 0;
         self.next = 0;
     }
 
     /// The estimate, µs; `None` before the first measurement.
-    pub fn estimate_us(&self) -> Option<u64> {
+    pub(crate) fn estimate_us(&self) -> Option<u64> {
         self.median_us
     }
 
     /// What the estimate comes from.
-    pub fn source(&self) -> Option<DelaySource> {
+    pub(crate) fn source(&self) -> Option<DelaySource> {
         self.source
     }
 
     /// Measurements taken so far.
-    pub fn measurements(&self) -> u64 {
+    pub(crate) fn measurements(&self) -> u64 {
         self.measurements
     }
 }

@@ -22,7 +22,7 @@ struct Sent {
 
 /// The companion's recent position setpoints to one vehicle, newest last.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct SentSetpoints {
+pub(crate) struct SentSetpoints {
     ring: Vec<Sent>,
     next: usize,
 }
@@ -30,7 +30,7 @@ pub struct SentSetpoints {
 impl SentSetpoints {
     /// Remembers a setpoint sent with `position_ned` on the wire, answering the sample of
     /// `answers_us` after holding it `held_us`.
-    pub fn note(&mut self, position_ned: [f32; 3], answers_us: u64, held_us: u64) {
+    pub(crate) fn note(&mut self, position_ned: [f32; 3], answers_us: u64, held_us: u64) {
         let sent = Sent { position_ned, answers_us, held_us };
         if self.ring.len() < REMEMBERED {
             self.ring.push(sent);
@@ -45,7 +45,7 @@ impl SentSetpoints {
     /// answered a sample of `answers_us`, so the loop delay, less the companion's holding, is
     /// `effect_us - answers_us - held_us`. `None` when no remembered setpoint matches or the
     /// figures are impossible (an effect before its sample).
-    pub fn delay_us(&self, position_ned: [f32; 3], effect_us: u64) -> Option<u64> {
+    pub(crate) fn delay_us(&self, position_ned: [f32; 3], effect_us: u64) -> Option<u64> {
         let bits = |p: &[f32; 3]| p.map(f32::to_bits);
         let wanted = bits(&position_ned);
         let newest_first = (0..self.ring.len()).map(|k| (self.next + self.ring.len() - 1 - k) % self.ring.len());

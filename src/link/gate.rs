@@ -15,16 +15,16 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// The most an estimator reset may move a vehicle's reported position for the gate to take it
 /// as one (beyond the gate's own allowance), m: an EKF re-aligning on its aiding, not a
 /// relocation; a larger step with the counter raised is refused like any other.
-pub const RESET_POSITION_M: f64 = 1.0;
+pub(crate) const RESET_POSITION_M: f64 = 1.0;
 /// ... its reported velocity, m/s (a heading reset turns the velocity with it).
-pub const RESET_VELOCITY_MPS: f64 = 1.0;
+pub(crate) const RESET_VELOCITY_MPS: f64 = 1.0;
 /// ... its reported attitude, degrees.
-pub const RESET_ATTITUDE_DEG: f64 = 30.0;
+pub(crate) const RESET_ATTITUDE_DEG: f64 = 30.0;
 /// The most `reset_counter` may rise between two samples taken and still count as resets:
 /// PX4's is the sum of EKF2's five reset counters (quaternion, NE and D velocity, NE and D
 /// position), each raised at most once per filter update. A larger rise, or a fall (which
 /// wraps to a rise above 250), is not a reset and re-baselines nothing.
-pub const RESET_COUNTER_STEP: u8 = 5;
+pub(crate) const RESET_COUNTER_STEP: u8 = 5;
 
 /// Past this interval (or a clock that went back: a reboot) the sample before says nothing
 /// about this one: the next sample is taken and becomes the gate's reference.
@@ -32,25 +32,25 @@ const FORGET_AFTER_US: u64 = 1_000_000;
 
 /// What the gate allows, fixed for a flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GateLimits {
+pub(crate) struct GateLimits {
     /// Largest acceleration the vehicle can have, m/s²: all rotors at full thrust, the
     /// disturbance bound, and gravity (a free fall).
-    pub acceleration_mps2: f64,
+    pub(crate) acceleration_mps2: f64,
     /// Largest angular acceleration, rad/s²: the rotors' torque about any axis at full thrust
     /// difference, with the disturbance bound, over the smallest inertia.
-    pub angular_acceleration_radps2: f64,
+    pub(crate) angular_acceleration_radps2: f64,
     /// Measurement noise allowed on the position, m (`safety.gate_position_m`).
-    pub position_m: f64,
+    pub(crate) position_m: f64,
     /// ... on the velocity, m/s (`safety.gate_velocity_mps`).
-    pub velocity_mps: f64,
+    pub(crate) velocity_mps: f64,
     /// ... on the attitude, rad (`safety.gate_attitude_deg`).
-    pub attitude_rad: f64,
+    pub(crate) attitude_rad: f64,
 }
 
 impl GateLimits {
     /// The envelope of `airframe` under a disturbance of at most `force_bound_n` (ground) and
     /// `torque_bound_nm` (body), with the given tolerances.
-    pub fn for_airframe(
+    pub(crate) fn for_airframe(
         airframe: &Airframe,
         force_bound_n: &Vector3<f64>,
         torque_bound_nm: &Vector3<f64>,
@@ -75,13 +75,13 @@ impl GateLimits {
 
 /// Why a sample was not taken.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GateRejection {
+pub(crate) struct GateRejection {
     /// What was off: `position`, `velocity` or `attitude`.
-    pub what: &'static str,
+    pub(crate) what: &'static str,
     /// By how much beyond the prediction (m, m/s or rad).
-    pub innovation: f64,
+    pub(crate) innovation: f64,
     /// What the gate allowed over that interval.
-    pub allowed: f64,
+    pub(crate) allowed: f64,
 }
 
 impl std::fmt::Display for GateRejection {
@@ -93,13 +93,13 @@ impl std::fmt::Display for GateRejection {
 /// The step an estimator reset put into a vehicle's reported state, as the gate saw it: the
 /// sample against the prediction from the last sample taken.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ResetJump {
+pub(crate) struct ResetJump {
     /// How many resets `reset_counter` rose by.
-    pub resets: u8,
+    pub(crate) resets: u8,
     /// Position less the predicted position, ground ENU, m.
-    pub position_m: Vector3<f64>,
+    pub(crate) position_m: Vector3<f64>,
     /// Attitude's angle from the predicted attitude, rad.
-    pub attitude_rad: f64,
+    pub(crate) attitude_rad: f64,
 }
 
 impl std::fmt::Display for ResetJump {
@@ -124,7 +124,7 @@ impl std::fmt::Display for ResetJump {
 /// [`RESET_VELOCITY_MPS`] and [`RESET_ATTITUDE_DEG`], and becomes the gate's new reference
 /// (`Ok(Some(jump))`). Any other counter (the same, a fall, a larger rise) is gated as usual
 /// (`Ok(None)` or the rejection); so is every sample without a reference to compare.
-pub fn check_with_resets(
+pub(crate) fn check_with_resets(
     limits: &GateLimits,
     last: Option<(u64, &RigidBodyState, u8)>,
     time_us: u64,
@@ -162,7 +162,7 @@ fn interval_s(last_us: u64, time_us: u64) -> Option<f64> {
 }
 
 /// Checks `sample` (at `time_us`) against the last sample taken (`last`, at `last_us`).
-pub fn check(
+pub(crate) fn check(
     limits: &GateLimits,
     last: Option<(u64, &RigidBodyState)>,
     time_us: u64,
@@ -173,7 +173,7 @@ pub fn check(
 }
 
 /// The position and velocity part of [`check`] (LOCAL_POSITION_NED).
-pub fn check_translation(
+pub(crate) fn check_translation(
     limits: &GateLimits,
     last: Option<(u64, &RigidBodyState)>,
     time_us: u64,
@@ -197,7 +197,7 @@ pub fn check_translation(
 }
 
 /// The attitude part of [`check`] (ATTITUDE_QUATERNION).
-pub fn check_rotation(
+pub(crate) fn check_rotation(
     limits: &GateLimits,
     last: Option<(u64, &RigidBodyState)>,
     time_us: u64,

@@ -1,4 +1,4 @@
-//! What the links hand to the ground stations (`fly --gcs`): the [`GcsTap`] each vehicle link
+//! What the links hand to the ground stations (`fly --gcs`): the `GcsTap` each vehicle link
 //! forwards its autopilot's telemetry frames through, as received (the header keeps the
 //! vehicle's own system and component ids), decimated per message id to the GCS rate and
 //! queued with one non-blocking send; and the companion's own messages to a GCS (STATUSTEXT
@@ -14,11 +14,11 @@ use tokio::sync::mpsc;
 use crate::sync::lock;
 
 /// Largest MAVLink 2 frame: header 10, payload 255, checksum 2, signature 13 bytes.
-pub const FRAME_MAX: usize = 280;
+pub(crate) const FRAME_MAX: usize = 280;
 /// Default rate of every forwarded message, per message id per vehicle, Hz.
 pub const DEFAULT_GCS_RATE_HZ: f64 = 10.0;
 /// Frames and texts queued for the ground stations before new ones are dropped (counted).
-pub const GCS_QUEUE: usize = 4096;
+pub(crate) const GCS_QUEUE: usize = 4096;
 /// STATUSTEXT's text field, bytes.
 const TEXT_CHUNK: usize = 50;
 /// NAMED_VALUE_FLOAT's name field, bytes.
@@ -26,7 +26,7 @@ const NAME_MAX: usize = 10;
 
 /// The autopilot messages forwarded to a ground station, by id (STATUSTEXT is never
 /// decimated: every refusal reaches the GCS).
-pub const FORWARDED: [(u32, &str); 13] = [
+pub(crate) const FORWARDED: [(u32, &str); 13] = [
     (0, "HEARTBEAT"),
     (1, "SYS_STATUS"),
     (24, "GPS_RAW_INT"),
@@ -45,21 +45,21 @@ const STATUSTEXT_ID: u32 = 253;
 
 /// One frame's bytes, without an allocation.
 #[derive(Clone, Copy)]
-pub struct FrameBytes {
+pub(crate) struct FrameBytes {
     bytes: [u8; FRAME_MAX],
     length: usize,
 }
 
 impl FrameBytes {
     /// A copy of `bytes` (`None`: longer than a MAVLink frame).
-    pub fn copy(bytes: &[u8]) -> Option<FrameBytes> {
+    pub(crate) fn copy(bytes: &[u8]) -> Option<FrameBytes> {
         let mut frame = FrameBytes { bytes: [0; FRAME_MAX], length: bytes.len() };
         frame.bytes.get_mut(..bytes.len())?.copy_from_slice(bytes);
         Some(frame)
     }
 
     /// The frame's bytes.
-    pub fn bytes(&self) -> &[u8] {
+    pub(crate) fn bytes(&self) -> &[u8] {
         &self.bytes[..self.length]
     }
 }
@@ -67,7 +67,7 @@ impl FrameBytes {
 /// What goes to the ground stations. A frame is held inline so that forwarding one
 /// allocates nothing (the queue's 4096 slots take 1.2 MB).
 #[allow(clippy::large_enum_variant)]
-pub enum GcsItem {
+pub(crate) enum GcsItem {
     /// A vehicle's frame, as received.
     Frame(FrameBytes),
     /// A line of the companion's, sent as STATUSTEXT.
@@ -76,16 +76,16 @@ pub enum GcsItem {
 
 /// What the tap counts.
 #[derive(Debug, Default)]
-pub struct GcsCounters {
+pub(crate) struct GcsCounters {
     /// Vehicle frames queued for the ground stations.
-    pub frames_queued: AtomicU64,
+    pub(crate) frames_queued: AtomicU64,
     /// Frames and texts dropped because the queue was full.
-    pub dropped: AtomicU64,
+    pub(crate) dropped: AtomicU64,
 }
 
 /// The queue to the ground stations and its rate, shared by every link and the lifecycle.
 #[derive(Clone)]
-pub struct GcsTap {
+pub(crate) struct GcsTap {
     sender: mpsc::Sender<GcsItem>,
     period: Duration,
     counters: Arc<GcsCounters>,
@@ -100,25 +100,20 @@ impl std::fmt::Debug for GcsTap {
 impl GcsTap {
     /// A tap forwarding each message id of each vehicle at most at `rate_hz`, and the
     /// receiving end of its queue.
-    pub fn new(rate_hz: f64) -> (GcsTap, mpsc::Receiver<GcsItem>) {
+    pub(crate) fn new(rate_hz: f64) -> (GcsTap, mpsc::Receiver<GcsItem>) {
         let (sender, receiver) = mpsc::channel(GCS_QUEUE);
         let period = Duration::from_secs_f64(1.0 / rate_hz);
         (GcsTap { sender, period, counters: Arc::default() }, receiver)
     }
 
     /// The counters of the tap.
-    pub fn counters(&self) -> &GcsCounters {
+    pub(crate) fn counters(&self) -> &GcsCounters {
         &self.counters
-    }
-
-    /// The period between two forwarded frames of one message id of one vehicle.
-    pub fn period(&self) -> Duration {
-        self.period
     }
 
     /// Queues a companion's line for every ground station (dropped, and counted, when the
     /// queue is full).
-    pub fn text(&self, severity: MavSeverity, text: impl Into<String>) {
+    pub(crate) fn text(&self, severity: MavSeverity, text: impl Into<String>) {
         self.queue(GcsItem::Text(severity, text.into()));
     }
 
@@ -133,21 +128,21 @@ impl GcsTap {
 
 /// One link's end of the tap: when each message id was last forwarded.
 #[derive(Debug)]
-pub struct LinkTap {
+pub(crate) struct LinkTap {
     tap: GcsTap,
     last: Mutex<[Option<Instant>; FORWARDED.len()]>,
 }
 
 impl LinkTap {
     /// A link's end of `tap`.
-    pub fn new(tap: GcsTap) -> LinkTap {
+    pub(crate) fn new(tap: GcsTap) -> LinkTap {
         LinkTap { tap, last: Mutex::new([None; FORWARDED.len()]) }
     }
 
     /// Forwards the frame `bytes` of message `message_id` received at `now` if that id is
     /// forwarded and its last frame went out a period or more ago. Costs a table look-up, a
     /// compare and, about `rate` times a second per id, a copy and a non-blocking send.
-    pub fn offer(&self, message_id: u32, bytes: &[u8], now: Instant) {
+    pub(crate) fn offer(&self, message_id: u32, bytes: &[u8], now: Instant) {
         let Some(slot) = FORWARDED.iter().position(|(id, _)| *id == message_id) else {
             return;
         };
@@ -169,7 +164,7 @@ impl LinkTap {
 /// `text` as STATUSTEXT messages: one when it fits in 50 bytes, otherwise chunks of 50 bytes
 /// sharing the non-zero `id`, numbered from 0 (a text of a whole number of chunks ends with
 /// an empty one, whose null ends it). At most 256 chunks; the rest is cut.
-pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+pub(crate) fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
     let bytes = text.as_bytes();
     let message = |chunk: &[u8], id: u16, chunk_seq: u8| {
         let mut field = [0u8; TEXT_CHUNK];
@@ -187,7 +182,7 @@ pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage>
 }
 
 /// NAMED_VALUE_FLOAT `name` (cut to its 10 bytes) = `value`.
-pub fn named_value(time_boot_ms: u32, name: &str, value: f32) -> MavMessage {
+pub(crate) fn named_value(time_boot_ms: u32, name: &str, value: f32) -> MavMessage {
     let mut field = [0u8; NAME_MAX];
     let length = name.len().min(NAME_MAX);
     field[..length].copy_from_slice(&name.as_bytes()[..length]);

@@ -10,14 +10,15 @@ use mavlink::dialects::common::{MavMessage, MavParamType, MavProtocolCapability,
 use super::codec::{ParamReport, AUTOPILOT_COMPONENT_ID, PARAM_ID_LEN};
 
 /// AUTOPILOT_VERSION's capability bit of the byte-wise parameter encoding.
-pub const PARAM_ENCODE_BYTEWISE: u64 = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE.bits();
+pub(crate) const PARAM_ENCODE_BYTEWISE: u64 =
+    MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE.bits();
 /// AUTOPILOT_VERSION's message id, asked for with MAV_CMD_REQUEST_MESSAGE.
-pub const AUTOPILOT_VERSION_MESSAGE_ID: u32 = 148;
+pub(crate) const AUTOPILOT_VERSION_MESSAGE_ID: u32 = 148;
 
 /// Why a PARAM_VALUE is not the parameter a reader expects, as received: its type or its
 /// encoding, never a range (the caller knows the range).
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum ParamTypeError {
+pub(crate) enum ParamTypeError {
     /// `param_type` is not the parameter's type in PX4's (or this project's) definition.
     #[error(
         "PARAM_VALUE of type {}, expected {} ({})",
@@ -48,7 +49,7 @@ pub enum ParamTypeError {
 }
 
 /// "REAL32" for MAV_PARAM_TYPE_REAL32.
-pub fn type_name(kind: MavParamType) -> String {
+pub(crate) fn type_name(kind: MavParamType) -> String {
     format!("{kind:?}").trim_start_matches("MAV_PARAM_TYPE_").to_owned()
 }
 
@@ -64,23 +65,13 @@ fn encoding_note(expected: MavParamType) -> &'static str {
 
 /// A parameter's value, decoded.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ParamValue {
+pub(crate) enum ParamValue {
     /// MAV_PARAM_TYPE_REAL32.
     Real32(f32),
     /// MAV_PARAM_TYPE_INT32.
     Int32(i32),
     /// Another type, by its MAV_PARAM_TYPE number, with the wire float.
     Other(u32, f32),
-}
-
-impl ParamValue {
-    /// The value as a number (an integer exactly, an f32 widened).
-    pub fn as_f64(self) -> f64 {
-        match self {
-            ParamValue::Real32(x) | ParamValue::Other(_, x) => f64::from(x),
-            ParamValue::Int32(i) => f64::from(i),
-        }
-    }
 }
 
 impl std::fmt::Display for ParamValue {
@@ -97,7 +88,7 @@ impl std::fmt::Display for ParamValue {
 impl ParamReport {
     /// The value as an INT32 (`bytewise`: the vehicle announced [`PARAM_ENCODE_BYTEWISE`]), or
     /// why the report is not one.
-    pub fn int32(&self, bytewise: bool) -> Result<i32, ParamTypeError> {
+    pub(crate) fn int32(&self, bytewise: bool) -> Result<i32, ParamTypeError> {
         let int = MavParamType::MAV_PARAM_TYPE_INT32;
         if self.kind != int {
             return Err(ParamTypeError::WrongType { got: self.kind, expected: int });
@@ -117,7 +108,7 @@ impl ParamReport {
     }
 
     /// The value as a REAL32, or why the report is not one.
-    pub fn real32(&self) -> Result<f32, ParamTypeError> {
+    pub(crate) fn real32(&self) -> Result<f32, ParamTypeError> {
         let real = MavParamType::MAV_PARAM_TYPE_REAL32;
         if self.kind == real {
             Ok(self.value)
@@ -127,13 +118,13 @@ impl ParamReport {
     }
 
     /// The id as text (up to its first null).
-    pub fn name(&self) -> String {
+    pub(crate) fn name(&self) -> String {
         id_text(&self.id)
     }
 
     /// The value, decoded with the vehicle's encoding (`bytewise`: its AUTOPILOT_VERSION has
     /// [`PARAM_ENCODE_BYTEWISE`]).
-    pub fn decoded(&self, bytewise: bool) -> ParamValue {
+    pub(crate) fn decoded(&self, bytewise: bool) -> ParamValue {
         match self.kind {
             MavParamType::MAV_PARAM_TYPE_REAL32 => ParamValue::Real32(self.value),
             MavParamType::MAV_PARAM_TYPE_INT32 if bytewise => ParamValue::Int32(self.value.to_bits() as i32),
@@ -145,13 +136,13 @@ impl ParamReport {
 }
 
 /// A received id's text: its bytes up to the first null (or all 16), lossy UTF-8.
-pub fn id_text(raw: &[u8; PARAM_ID_LEN]) -> String {
+pub(crate) fn id_text(raw: &[u8; PARAM_ID_LEN]) -> String {
     let end = raw.iter().position(|b| *b == 0).unwrap_or(PARAM_ID_LEN);
     String::from_utf8_lossy(&raw[..end]).into_owned()
 }
 
 /// PARAM_REQUEST_READ of `id` (by id: `param_index` -1) from vehicle `target_system`.
-pub fn param_request_read(target_system: u8, id: &str) -> MavMessage {
+pub(crate) fn param_request_read(target_system: u8, id: &str) -> MavMessage {
     let mut raw = [0u8; PARAM_ID_LEN];
     let n = id.len().min(PARAM_ID_LEN);
     raw[..n].copy_from_slice(&id.as_bytes()[..n]);
@@ -164,7 +155,7 @@ pub fn param_request_read(target_system: u8, id: &str) -> MavMessage {
 }
 
 /// `flight_sw_version` as `major.minor.patch` (the release-type byte dropped).
-pub fn version_text(flight_sw_version: u32) -> String {
+pub(crate) fn version_text(flight_sw_version: u32) -> String {
     let [major, minor, patch, _] = flight_sw_version.to_be_bytes();
     format!("{major}.{minor}.{patch}")
 }

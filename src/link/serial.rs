@@ -11,8 +11,8 @@ use std::io::{self, Read, Write};
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::path::Path;
 
-pub use crate::mission::SerialDevice;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+pub(crate) use crate::mission::SerialDevice;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -51,14 +51,14 @@ fn baud_rate(baud: u32) -> Option<BaudRate> {
 /// length fields alone: bytes before a start marker are skipped; the CRC is the link decoder's
 /// to check, which drops a frame the line corrupted.
 #[derive(Debug, Default)]
-pub struct Framer {
+pub(crate) struct Framer {
     pending: Vec<u8>,
     skipped: u64,
 }
 
 impl Framer {
     /// Takes `bytes` and hands every frame they complete to `emit`, in order.
-    pub fn push(&mut self, bytes: &[u8], mut emit: impl FnMut(&[u8])) {
+    pub(crate) fn push(&mut self, bytes: &[u8], mut emit: impl FnMut(&[u8])) {
         self.pending.extend_from_slice(bytes);
         let mut start = 0;
         loop {
@@ -86,7 +86,8 @@ impl Framer {
     }
 
     /// Bytes that were no part of a frame (line noise, a partial frame at the start).
-    pub fn skipped(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn skipped(&self) -> u64 {
         self.skipped
     }
 }
@@ -107,7 +108,6 @@ fn frame_length(rest: &[u8]) -> Option<usize> {
 pub struct SerialBridge {
     address: SocketAddr,
     stop: Arc<AtomicBool>,
-    frames_in: Arc<AtomicU64>,
     threads: Vec<JoinHandle<()>>,
 }
 
@@ -122,13 +122,12 @@ impl SerialBridge {
         socket.set_read_timeout(Some(POLL))?;
         let address = socket.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
-        let frames_in = Arc::new(AtomicU64::new(0));
         let down = {
             let (port, socket) = (port.try_clone()?, socket.try_clone()?);
-            let (stop, frames_in) = (stop.clone(), frames_in.clone());
+            let stop = stop.clone();
             std::thread::Builder::new()
                 .name("formation-serial-in".into())
-                .spawn(move || device_to_link(port, &socket, &stop, &frames_in))?
+                .spawn(move || device_to_link(port, &socket, &stop))?
         };
         let up = {
             let stop = stop.clone();
@@ -136,18 +135,13 @@ impl SerialBridge {
                 .name("formation-serial-out".into())
                 .spawn(move || link_to_device(port, &socket, &stop))?
         };
-        Ok(SerialBridge { address, stop, frames_in, threads: vec![down, up] })
+        Ok(SerialBridge { address, stop, threads: vec![down, up] })
     }
 
     /// The bridge's loopback address: where the link sends, and where the vehicle's frames
     /// come from.
     pub fn address(&self) -> SocketAddr {
         self.address
-    }
-
-    /// Frames read from the device so far.
-    pub fn frames_in(&self) -> u64 {
-        self.frames_in.load(Ordering::Relaxed)
     }
 }
 
@@ -175,13 +169,12 @@ fn open_raw(path: &Path, baud: u32) -> io::Result<File> {
 }
 
 /// Device → link: each complete frame one datagram.
-fn device_to_link(mut port: File, socket: &UdpSocket, stop: &AtomicBool, frames_in: &AtomicU64) {
+fn device_to_link(mut port: File, socket: &UdpSocket, stop: &AtomicBool) {
     let mut framer = Framer::default();
     let mut buffer = [0u8; 4096];
     while !stop.load(Ordering::Relaxed) {
         match port.read(&mut buffer) {
             Ok(n) => framer.push(&buffer[..n], |frame| {
-                frames_in.fetch_add(1, Ordering::Relaxed);
                 // A link not listening yet drops the frame, as a lossy radio would.
                 let _ = socket.send(frame);
             }),
@@ -310,7 +303,6 @@ mod tests {
             let n = link.recv(&mut buffer).expect("a datagram per frame");
             assert_eq!(&buffer[..n], &expected[..]);
         }
-        assert_eq!(bridge.frames_in(), 3);
 
         // Link to vehicle: a datagram comes out of the device whole.
         link.send_to(&frames[1], bridge.address()).unwrap();

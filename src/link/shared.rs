@@ -27,29 +27,29 @@ use crate::tlog::TlogSink;
 #[derive(Debug, Clone)]
 pub struct LinkConfig {
     /// The vehicle's system id (its autopilot is component 1).
-    pub vehicle_id: u8,
+    pub(crate) vehicle_id: u8,
     /// The companion's identity.
-    pub identity: Identity,
+    pub(crate) identity: Identity,
     /// Where the vehicle listens; `None`: learn it from the vehicle's first valid frame.
-    pub peer: Option<SocketAddr>,
+    pub(crate) peer: Option<SocketAddr>,
     /// Heartbeat period (PROTOCOL.md: 1 Hz).
-    pub heartbeat_period: Duration,
+    pub(crate) heartbeat_period: Duration,
     /// TIMESYNC request period.
-    pub timesync_period: Duration,
+    pub(crate) timesync_period: Duration,
     /// Measure the loop delay from TIMESYNC while the vehicle reports no setpoint (real
     /// time only: in lockstep the vehicle's clock is simulated and TIMESYNC's wall-clock round
     /// trip says nothing about its link).
-    pub delay_from_timesync: bool,
+    pub(crate) delay_from_timesync: bool,
     /// The innovation gate on the vehicle's telemetry (`None`: every plausible sample taken).
-    pub gate: Option<GateLimits>,
+    pub(crate) gate: Option<GateLimits>,
     /// MAVLink 2 signing of the link (`None`: frames go out unsigned and are taken as they
     /// come).
-    pub signing: Option<LinkSigning>,
+    pub(crate) signing: Option<LinkSigning>,
     /// Where the autopilot's telemetry is forwarded for the ground stations (`None`: nowhere).
-    pub gcs: Option<GcsTap>,
+    pub(crate) gcs: Option<GcsTap>,
     /// How far the vehicle's clock can be: telemetry stamped later is dropped as
     /// future-stamped.
-    pub clock_bound: VehicleClockBound,
+    pub(crate) clock_bound: VehicleClockBound,
 }
 
 impl LinkConfig {
@@ -78,12 +78,12 @@ pub(super) const TIMESYNC_OUTSTANDING: usize = 4;
 #[derive(Debug)]
 pub(super) struct AckWaiter {
     /// The command's MAV_CMD, which its COMMAND_ACKs carry.
-    pub command: MavCmd,
+    pub(crate) command: MavCmd,
     /// Where the receive side passes the results.
-    pub results: mpsc::UnboundedSender<MavResult>,
+    pub(crate) results: mpsc::UnboundedSender<MavResult>,
     /// Which call registered it, so that an older command's future, ending later (a task
     /// aborted on another thread), does not clear a newer command's waiter.
-    pub serial: u64,
+    pub(crate) serial: u64,
 }
 
 /// What a link's clones and tasks share: the socket, the state the receive side writes, and

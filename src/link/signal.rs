@@ -28,7 +28,7 @@ struct SignalState {
 
 impl TelemetrySignal {
     /// Counts an arrival and wakes the waiter if it has had the arrivals it waits for.
-    pub fn notify(&self) {
+    pub(crate) fn notify(&self) {
         let wake = {
             let mut state = lock(&self.state);
             state.generation += 1;
@@ -40,14 +40,14 @@ impl TelemetrySignal {
     }
 
     /// The current generation.
-    pub fn generation(&self) -> u64 {
+    pub(crate) fn generation(&self) -> u64 {
         lock(&self.state).generation
     }
 
     /// Waits until `arrivals` (at least 1) have been counted since generation `seen`, or
     /// `timeout` passes; returns the generation. Ask for no more arrivals than can come: an
     /// arrival of a vehicle not waited for counts too, so asking for fewer only wakes early.
-    pub fn wait_arrivals(&self, seen: u64, arrivals: u64, timeout: Duration) -> u64 {
+    pub(crate) fn wait_arrivals(&self, seen: u64, arrivals: u64, timeout: Duration) -> u64 {
         let target = seen.saturating_add(arrivals.max(1));
         let mut state = lock(&self.state);
         state.wake_at = Some(target);

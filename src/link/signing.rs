@@ -3,7 +3,7 @@
 //! [`Verifier`] of each link checks every frame it receives, counting what it drops by reason
 //! in [`SigningCounters`] (`links.json`).
 //!
-//! Timestamps are the spec's: 10 µs units since 2015-01-01 00:00 UTC ([`timestamp`]), passed
+//! Timestamps are the spec's: 10 µs units since 2015-01-01 00:00 UTC (`timestamp`), passed
 //! in by the caller, so everything here is a function of its arguments. Each link has its own
 //! signer, with its own link id (the vehicle's system id) and its own timestamp, which
 //! strictly increases and never falls behind the clock: a link sending a tick's two setpoints
@@ -22,20 +22,20 @@ use crate::keyfile::{self, KeyFileError, SigningKey};
 use crate::mission::SigningSpec;
 
 /// 2015-01-01 00:00 UTC, the signing epoch, in UNIX µs.
-pub const EPOCH_UNIX_US: u64 = 1_420_070_400 * 1_000_000;
+pub(crate) const EPOCH_UNIX_US: u64 = 1_420_070_400 * 1_000_000;
 /// The spec's window: a new stream's first timestamp may be at most this far (1 minute, in
 /// 10 µs units) from the receiver's clock.
-pub const WINDOW: u64 = 60 * 100_000;
+pub(crate) const WINDOW: u64 = 60 * 100_000;
 /// Streams a verifier remembers; a new one beyond them replaces the stream heard from least
 /// recently. A link carries one vehicle's components, a handful at most.
-pub const MAX_STREAMS: usize = 8;
+pub(crate) const MAX_STREAMS: usize = 8;
 /// The incompatibility flag of a signed MAVLink 2 frame.
 const IFLAG_SIGNED: u8 = 0x01;
 /// Bytes of the 48-bit timestamp.
 const TIMESTAMP_BYTES: usize = 6;
 
 /// The signing timestamp of UNIX time `unix_us` (0 before 2015).
-pub fn timestamp(unix_us: u64) -> u64 {
+pub(crate) fn timestamp(unix_us: u64) -> u64 {
     unix_us.saturating_sub(EPOCH_UNIX_US) / 10
 }
 
@@ -50,7 +50,7 @@ pub struct LinkSigning {
 
 /// Each vehicle's [`LinkSigning`] of a mission, in mission order, its key read from its key
 /// file (refused when group or others can access it, or when it does not hold one key).
-pub fn for_mission(spec: &SigningSpec) -> Result<Vec<Option<LinkSigning>>, KeyFileError> {
+pub(crate) fn for_mission(spec: &SigningSpec) -> Result<Vec<Option<LinkSigning>>, KeyFileError> {
     spec.key_files
         .iter()
         .map(|file| {
@@ -72,11 +72,6 @@ impl Signer {
     /// A signer for link `link_id` that has signed nothing yet.
     pub fn new(key: SigningKey, link_id: u8) -> Signer {
         Signer { key, link_id, last: 0 }
-    }
-
-    /// The link id its frames carry.
-    pub fn link_id(&self) -> u8 {
-        self.link_id
     }
 
     /// Signs `raw` (serialised with `serialize_message_for_signing`, which sets the signed
@@ -133,7 +128,7 @@ struct Stream {
 }
 
 /// What checks the frames one link receives: the key, whether a signature is required, and
-/// the newest timestamp of every stream heard from (at most [`MAX_STREAMS`]).
+/// the newest timestamp of every stream heard from (at most `MAX_STREAMS`).
 #[derive(Debug)]
 pub struct Verifier {
     signing: LinkSigning,
@@ -201,7 +196,7 @@ pub struct SigningDrops {
     /// Timestamps not after their stream's last ([`SigningDrop::Replayed`]).
     pub replayed: u64,
     /// New streams outside the 60 s window ([`SigningDrop::OutsideWindow`]).
-    pub outside_window: u64,
+    pub(crate) outside_window: u64,
 }
 
 impl SigningDrops {
@@ -228,7 +223,7 @@ pub struct SigningCounters {
 
 impl SigningCounters {
     /// Counts `verdict`; true when the frame is taken.
-    pub fn count(&mut self, verdict: Verdict) -> bool {
+    pub(crate) fn count(&mut self, verdict: Verdict) -> bool {
         let d = &mut self.dropped;
         match verdict {
             Verdict::Signed => self.signed_in += 1,
@@ -243,7 +238,7 @@ impl SigningCounters {
     }
 
     /// Counts `frames` sent signed, the furthest `lead` (10 µs units) ahead of the clock.
-    pub fn sent(&mut self, frames: u64, lead: u64) {
+    pub(crate) fn sent(&mut self, frames: u64, lead: u64) {
         self.signed_out += frames;
         self.max_lead_us = self.max_lead_us.max(lead * 10);
     }

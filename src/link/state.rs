@@ -52,11 +52,11 @@ impl std::fmt::Display for IdentityProblem {
 
 /// A value from the vehicle and when it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Received<T> {
+pub(crate) struct Received<T> {
     /// What the vehicle sent, decoded.
-    pub value: T,
+    pub(crate) value: T,
     /// When its datagram was read (companion's monotonic clock).
-    pub at: Instant,
+    pub(crate) at: Instant,
 }
 
 /// Counters of one link, for `links.json`.
@@ -68,7 +68,7 @@ pub struct LinkCounters {
     /// task).
     pub datagrams_polled: u64,
     /// Bytes in those datagrams.
-    pub bytes_in: u64,
+    pub(crate) bytes_in: u64,
     /// CRC-valid frames received.
     pub frames_in: u64,
     /// Frames whose payload did not decode (e.g. an unknown enum value).
@@ -76,41 +76,41 @@ pub struct LinkCounters {
     /// Telemetry rejected (non-finite, non-unit quaternion, unknown frame), never used.
     pub rejected_telemetry: u64,
     /// Why the last rejected sample was rejected, in words.
-    pub last_rejection: Option<String>,
+    pub(crate) last_rejection: Option<String>,
     /// Frames from the vehicle's autopilot by their sequence numbers: received, lost, late,
     /// copies (dropped), numbers reused by other content, and when a second sequence stream
     /// appeared (`crate::link::stats::SequenceTracker`).
     pub autopilot_sequence: SequenceTracker,
     /// ODOMETRY samples accepted.
-    pub odometry: u64,
+    pub(crate) odometry: u64,
     /// Telemetry older than what the link already holds (reordered, or read by the other of
     /// two readers a moment later), dropped.
-    pub out_of_order_telemetry: u64,
+    pub(crate) out_of_order_telemetry: u64,
     /// Datagrams sent (setpoints, heartbeats, commands, TIMESYNC).
-    pub datagrams_out: u64,
+    pub(crate) datagrams_out: u64,
     /// Frames in those datagrams.
     pub frames_out: u64,
     /// Sends that failed (buffer full, no route).
-    pub send_errors: u64,
+    pub(crate) send_errors: u64,
     /// Failed reads of the socket (ICMP errors on an unconnected socket, e.g.).
-    pub receive_errors: u64,
+    pub(crate) receive_errors: u64,
     /// Commands sent (first tries).
-    pub commands: u64,
+    pub(crate) commands: u64,
     /// Command retransmissions after a try without an answer.
-    pub command_retries: u64,
+    pub(crate) command_retries: u64,
     /// Round trips and clock offset from the answers to the companion's TIMESYNC requests.
     pub timesync: TimesyncStats,
     /// Frames from an address other than the vehicle's (the one its autopilot was first heard
     /// from): whatever they claim, never used.
-    pub foreign_frames: u64,
+    pub(crate) foreign_frames: u64,
     /// The last address such a frame came from.
-    pub last_foreign_address: Option<SocketAddr>,
+    pub(crate) last_foreign_address: Option<SocketAddr>,
     /// Telemetry samples outside the innovation gate (`crate::link::gate`), never used.
     pub gate_rejections: u64,
     /// The last one, in words.
     pub last_gate_rejection: Option<String>,
     /// Samples that failed the gate since the last one taken.
-    pub gated_in_a_row: u64,
+    pub(crate) gated_in_a_row: u64,
     /// Estimator resets taken from ODOMETRY's `reset_counter` (`gate::check_with_resets`):
     /// each re-baselined the gate and the delay estimate.
     pub estimator_resets: u64,
@@ -120,44 +120,44 @@ pub struct LinkCounters {
     /// [`VehicleClockBound`]), never used: a forged sample stamped to replace the true ones.
     pub future_stamped: u64,
     /// The last one, in words.
-    pub last_future_stamped: Option<String>,
+    pub(crate) last_future_stamped: Option<String>,
     /// MAVLink 2 signing: frames signed and verified, dropped by reason, the timestamp's lead.
     pub signing: SigningCounters,
     /// The address the last frame dropped by signing came from (a vehicle signing with
     /// another key is named by it before it is ever heard).
-    pub last_signing_drop_address: Option<SocketAddr>,
+    pub(crate) last_signing_drop_address: Option<SocketAddr>,
 }
 
 /// What the link knows about its vehicle.
 #[derive(Debug, Clone, Default)]
 pub struct LinkState {
     /// The last heartbeat of the vehicle's autopilot (mode, armed).
-    pub heartbeat: Option<Received<Heartbeat>>,
+    pub(crate) heartbeat: Option<Received<Heartbeat>>,
     /// Where the autopilot's frames come from: the address it was first heard from.
-    pub autopilot_address: Option<SocketAddr>,
+    pub(crate) autopilot_address: Option<SocketAddr>,
     /// The first identity problem seen (later ones are not kept).
-    pub identity_problem: Option<IdentityProblem>,
+    pub(crate) identity_problem: Option<IdentityProblem>,
     /// Newest ODOMETRY: one consistent state, preferred.
-    pub odometry: Option<Received<StateSample>>,
+    pub(crate) odometry: Option<Received<StateSample>>,
     /// Newest LOCAL_POSITION_NED (with `attitude`, the state when ODOMETRY is missing or stale).
-    pub local_position: Option<Received<LocalPosition>>,
+    pub(crate) local_position: Option<Received<LocalPosition>>,
     /// Newest ATTITUDE_QUATERNION (the other half of that fallback).
-    pub attitude: Option<Received<AttitudeSample>>,
+    pub(crate) attitude: Option<Received<AttitudeSample>>,
     /// What `links.json` reports of the link.
     pub counters: LinkCounters,
     /// The companion's recent position setpoints, for matching the vehicle's reports.
-    pub sent: SentSetpoints,
+    pub(crate) sent: SentSetpoints,
     /// The loop delay, from those reports (or TIMESYNC without them).
-    pub delay: DelayEstimator,
+    pub(crate) delay: DelayEstimator,
     /// Every parameter the vehicle reported (PARAM_VALUE), or said it lacks (PARAM_ERROR:
     /// `None`), by id.
-    pub params: std::collections::BTreeMap<String, Received<Option<ParamReport>>>,
+    pub(crate) params: std::collections::BTreeMap<String, Received<Option<ParamReport>>>,
     /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
-    pub autopilot_version: Option<Received<(u32, u64)>>,
+    pub(crate) autopilot_version: Option<Received<(u32, u64)>>,
     /// The sample times the companion's setpoints answered (the lockstep clock's bound).
-    pub answered: AnsweredSamples,
+    pub(crate) answered: AnsweredSamples,
     /// A second sequence stream appeared on the link (kept from the first time).
-    pub spoofing: Option<SpoofingAlarm>,
+    pub(crate) spoofing: Option<SpoofingAlarm>,
 }
 
 /// A second MAVLink sequence stream among the frames that come from the vehicle's address
@@ -166,13 +166,13 @@ pub struct LinkState {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct SpoofingAlarm {
     /// The vehicle's system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// The address the frames came from (the vehicle's own: the sender forged it).
     pub from: SocketAddr,
     /// The companion's socket of the link.
-    pub local: SocketAddr,
+    pub(crate) local: SocketAddr,
     /// Frames received from the autopilot's address when it was raised.
-    pub at_frame: u64,
+    pub(crate) at_frame: u64,
 }
 
 impl std::fmt::Display for SpoofingAlarm {
@@ -190,22 +190,22 @@ impl std::fmt::Display for SpoofingAlarm {
 /// the world's catch-up after a stall of this machine and relative drift of the two clocks
 /// since the offset was measured. A forged stream stamped ahead of the true samples by more
 /// cannot replace them.
-pub const FUTURE_MARGIN_US: u64 = 100_000;
+pub(crate) const FUTURE_MARGIN_US: u64 = 100_000;
 
 /// The newest sample time (vehicle clock) a setpoint of the companion answered, and the
 /// interval from the one before. In lockstep the simulation does not pass a sample's time
 /// until it has the answer, so it is never more than an interval ahead of the newest answered.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct AnsweredSamples {
+pub(crate) struct AnsweredSamples {
     /// The newest answered, µs.
-    pub newest_us: Option<u64>,
+    pub(crate) newest_us: Option<u64>,
     /// From the previous newest to it, µs.
-    pub interval_us: u64,
+    pub(crate) interval_us: u64,
 }
 
 impl AnsweredSamples {
     /// A setpoint answering the sample of `sample_us` went out.
-    pub fn note(&mut self, sample_us: u64) {
+    pub(crate) fn note(&mut self, sample_us: u64) {
         match self.newest_us {
             Some(newest) if sample_us <= newest => {}
             Some(newest) => {
@@ -220,7 +220,7 @@ impl AnsweredSamples {
 /// What the link knows of how far the vehicle's clock can be, µs: a sample stamped later is
 /// future-stamped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum VehicleClockBound {
+pub(crate) enum VehicleClockBound {
     /// The vehicle's clock runs on its own (real time): now through the TIMESYNC offset, plus
     /// the smallest round trip, plus [`FUTURE_MARGIN_US`].
     Wall,
@@ -233,7 +233,7 @@ pub enum VehicleClockBound {
 impl VehicleClockBound {
     /// The bound for a sample arriving at `now_ns` (companion clock), `None` while the link
     /// knows nothing of the vehicle's clock (no TIMESYNC answer, or nothing answered yet).
-    pub fn bound_us(self, state: &LinkState, now_ns: i64) -> Option<u64> {
+    pub(crate) fn bound_us(self, state: &LinkState, now_ns: i64) -> Option<u64> {
         match self {
             VehicleClockBound::Wall => {
                 let timesync = &state.counters.timesync;
@@ -252,33 +252,33 @@ impl VehicleClockBound {
 
 /// The newest usable state of a vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Telemetry {
+pub(crate) struct Telemetry {
     /// The state and its time on the vehicle's clock.
-    pub sample: StateSample,
+    pub(crate) sample: StateSample,
     /// When its datagram was read (the older of the two for the fallback pair).
-    pub received: Instant,
+    pub(crate) received: Instant,
     /// From ODOMETRY (one consistent message), not the fallback pair.
-    pub from_odometry: bool,
+    pub(crate) from_odometry: bool,
 }
 
 /// What the control tick reads of a link, copied under one take of the state lock.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TickSnapshot {
+pub(crate) struct TickSnapshot {
     /// The newest usable state ([`LinkState::telemetry`]).
-    pub telemetry: Option<Telemetry>,
+    pub(crate) telemetry: Option<Telemetry>,
     /// The link's spoofing alarm, once raised.
-    pub spoofing: Option<SpoofingAlarm>,
+    pub(crate) spoofing: Option<SpoofingAlarm>,
     /// When the autopilot's last heartbeat arrived (companion's monotonic clock).
-    pub heartbeat_at: Option<Instant>,
+    pub(crate) heartbeat_at: Option<Instant>,
     /// The loop delay estimate, µs, less the companion's own holding of a sample.
-    pub delay_estimate_us: Option<u64>,
+    pub(crate) delay_estimate_us: Option<u64>,
     /// Telemetry samples in a row that failed the innovation gate since the last one taken.
-    pub gated_in_a_row: u64,
+    pub(crate) gated_in_a_row: u64,
 }
 
 impl LinkState {
     /// What the control tick reads of the link.
-    pub fn tick_snapshot(&self) -> TickSnapshot {
+    pub(crate) fn tick_snapshot(&self) -> TickSnapshot {
         TickSnapshot {
             telemetry: self.telemetry(),
             spoofing: self.spoofing,
@@ -290,7 +290,7 @@ impl LinkState {
 
     /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +
     /// ATTITUDE_QUATERNION (time and arrival of the older of the two).
-    pub fn telemetry(&self) -> Option<Telemetry> {
+    pub(crate) fn telemetry(&self) -> Option<Telemetry> {
         let fallback = match (&self.local_position, &self.attitude) {
             (Some(p), Some(a)) => Some(Telemetry {
                 sample: StateSample {

@@ -36,7 +36,7 @@ const EVIDENCE_SPAN: u64 = 1024;
 
 /// What one frame was to its sender's sequence.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Arrival {
+pub(crate) enum Arrival {
     /// The first frame heard, or the first after a restart of the numbering.
     First,
     /// Ahead of every frame before it, after this many missing numbers.
@@ -56,23 +56,23 @@ pub enum Arrival {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct SequenceCounts {
     /// Frames received from this sender, copies included.
-    pub received: u64,
+    pub(crate) received: u64,
     /// Numbers skipped and not (yet) received late.
-    pub lost: u64,
+    pub(crate) lost: u64,
     /// Frames that arrived behind a later one (reordered), each filling its gap.
-    pub late: u64,
+    pub(crate) late: u64,
     /// Copies of frames already received.
-    pub duplicates: u64,
+    pub(crate) duplicates: u64,
     /// Frames that reused a recent number with other content.
-    pub conflicts: u64,
+    pub(crate) conflicts: u64,
     /// Restarts of the numbering followed (a reboot, or a long silence).
-    pub restarts: u64,
+    pub(crate) restarts: u64,
 }
 
 impl SequenceCounts {
     /// What was counted since `earlier`, a reading of the same stream (a loss counted before
     /// it and filled after counts nothing).
-    pub fn since(&self, earlier: &SequenceCounts) -> SequenceCounts {
+    pub(crate) fn since(&self, earlier: &SequenceCounts) -> SequenceCounts {
         SequenceCounts {
             received: self.received.saturating_sub(earlier.received),
             lost: self.lost.saturating_sub(earlier.lost),
@@ -84,12 +84,12 @@ impl SequenceCounts {
     }
 
     /// Distinct frames received (copies not counted).
-    pub fn distinct(&self) -> u64 {
+    pub(crate) fn distinct(&self) -> u64 {
         self.received.saturating_sub(self.duplicates)
     }
 
     /// Lost / (distinct received + lost), 0 before anything was received.
-    pub fn loss_fraction(&self) -> f64 {
+    pub(crate) fn loss_fraction(&self) -> f64 {
         let total = self.distinct() + self.lost;
         if total == 0 {
             0.0
@@ -137,12 +137,12 @@ struct Run {
 /// un-counts exactly its own loss and a number reused with other content is told from a copy.
 /// A second sender numbering frames on the same link (a forged stream from the vehicle's
 /// address) shows as runs of its own or as reused numbers between the main stream's frames:
-/// [`SequenceTracker::second_stream`] is raised, and stays.
+/// [`SequenceTracker::second_stream_at_frame`] is set, and stays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct SequenceTracker {
     /// The counts.
     #[serde(flatten)]
-    pub counts: SequenceCounts,
+    pub(crate) counts: SequenceCounts,
     /// A second sequence stream was seen on the link: the count of frames received then.
     pub second_stream_at_frame: Option<u64>,
     #[serde(skip)]
@@ -186,7 +186,7 @@ impl Default for SequenceTracker {
 impl SequenceTracker {
     /// Records a frame numbered `sequence` whose checksum is `checksum` (what tells a copy
     /// from another frame with the same number).
-    pub fn record(&mut self, sequence: u8, checksum: u16) -> Arrival {
+    pub(crate) fn record(&mut self, sequence: u8, checksum: u16) -> Arrival {
         self.counts.received += 1;
         let Some(newest) = self.newest else {
             self.restart_at(sequence, checksum);
@@ -226,13 +226,8 @@ impl SequenceTracker {
     }
 
     /// The counts.
-    pub fn counts(&self) -> SequenceCounts {
+    pub(crate) fn counts(&self) -> SequenceCounts {
         self.counts
-    }
-
-    /// True once a second sequence stream was seen on the link.
-    pub fn second_stream(&self) -> bool {
-        self.second_stream_at_frame.is_some()
     }
 
     /// Forgets the numbers: `sequence` is the newest, nothing before it is owed.
@@ -306,30 +301,30 @@ impl SequenceTracker {
 
 /// Longest round trip an answer may imply, ns: an answer to a request older than this is
 /// stale, and one to a request not sent yet is not ours.
-pub const MAX_ROUND_TRIP_NS: i64 = 10_000_000_000;
+pub(crate) const MAX_ROUND_TRIP_NS: i64 = 10_000_000_000;
 /// Largest vehicle clock an answer's `tc1` may carry, ns: a century (autopilots stamp time
 /// since boot; a companion on the Unix epoch is at 56 years). Negative clocks are dropped too.
-pub const MAX_VEHICLE_CLOCK_NS: i64 = 3_155_760_000_000_000_000;
+pub(crate) const MAX_VEHICLE_CLOCK_NS: i64 = 3_155_760_000_000_000_000;
 /// Once the offset is established, an answer implying an offset farther from it than its own
 /// round trip plus the established one's plus this is dropped: the error of a symmetric
 /// estimate is at most half its round trip, and 5 ms covers 100 ppm of relative clock drift over the
 /// [`RESTART_AFTER`] answers (8 s at the in-flight rate) it takes to follow a drift this
 /// large.
-pub const OFFSET_TOLERANCE_NS: i64 = 5_000_000;
+pub(crate) const OFFSET_TOLERANCE_NS: i64 = 5_000_000;
 /// This many answers in a row dropped for their offset, agreeing with one another, and
 /// nothing else in between: the vehicle's clock did jump (a reboot) and the offset is
 /// established anew from them.
-pub const RESTART_AFTER: u32 = 8;
+pub(crate) const RESTART_AFTER: u32 = 8;
 
 /// Answers dropped, by reason (`links.json`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct TimesyncDrops {
+pub(crate) struct TimesyncDrops {
     /// `ts1` is none of our recent requests (or one already answered).
-    pub unmatched: u64,
+    pub(crate) unmatched: u64,
     /// A round trip outside 0..=10 s, or a vehicle clock (`tc1`) negative or beyond a century.
-    pub out_of_bounds: u64,
+    pub(crate) out_of_bounds: u64,
     /// An offset farther from the established one than the round trip allows.
-    pub offset_jumps: u64,
+    pub(crate) offset_jumps: u64,
 }
 
 /// Answers dropped for their offset that agree with one another.
@@ -347,22 +342,22 @@ struct OffsetCandidate {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct TimesyncStats {
     /// Answers matched to one of our requests and taken.
-    pub samples: u64,
+    pub(crate) samples: u64,
     /// Last round trip, µs.
-    pub last_rtt_us: Option<f64>,
+    pub(crate) last_rtt_us: Option<f64>,
     /// Smallest round trip, µs.
-    pub min_rtt_us: Option<f64>,
+    pub(crate) min_rtt_us: Option<f64>,
     /// Largest round trip, µs.
-    pub max_rtt_us: Option<f64>,
+    pub(crate) max_rtt_us: Option<f64>,
     /// Mean round trip, µs.
     pub mean_rtt_us: Option<f64>,
     /// Vehicle clock minus companion clock at the smallest round trip (the least disturbed
     /// estimate), ns.
-    pub offset_ns: Option<i64>,
+    pub(crate) offset_ns: Option<i64>,
     /// Answers dropped, by reason.
-    pub dropped: TimesyncDrops,
+    pub(crate) dropped: TimesyncDrops,
     /// Times the offset was established anew after the vehicle's clock jumped.
-    pub offset_restarts: u64,
+    pub(crate) offset_restarts: u64,
     #[serde(skip)]
     rtt_sum_us: f64,
     #[serde(skip)]
@@ -375,7 +370,7 @@ impl TimesyncStats {
     /// An answer `(tc1, ts1)` to our request sent at `ts1` arrived at `now_ns` (our clock).
     /// Returns its round trip, µs, when it is taken; an answer outside the bounds above is
     /// dropped and counted. Every sum saturates or is checked: no value of the three overflows.
-    pub fn record_answer(&mut self, tc1_ns: i64, ts1_ns: i64, now_ns: i64) -> Option<f64> {
+    pub(crate) fn record_answer(&mut self, tc1_ns: i64, ts1_ns: i64, now_ns: i64) -> Option<f64> {
         let rtt_ns = now_ns.checked_sub(ts1_ns).filter(|r| (0..=MAX_ROUND_TRIP_NS).contains(r));
         let (Some(rtt_ns), true) = (rtt_ns, (0..=MAX_VEHICLE_CLOCK_NS).contains(&tc1_ns)) else {
             self.dropped.out_of_bounds += 1;
@@ -396,7 +391,7 @@ impl TimesyncStats {
     }
 
     /// Called to count an answer whose `ts1` is none of ours.
-    pub fn unmatched(&mut self) {
+    pub(crate) fn unmatched(&mut self) {
         self.dropped.unmatched += 1;
     }
 
@@ -439,13 +434,13 @@ impl TimesyncStats {
 
 /// The vehicle's clock at `now_ns` (companion clock), µs, through `offset_ns`; `None` when the
 /// sum is not a clock (negative).
-pub fn vehicle_now_us(now_ns: i64, offset_ns: i64) -> Option<u64> {
+pub(crate) fn vehicle_now_us(now_ns: i64, offset_ns: i64) -> Option<u64> {
     u64::try_from(now_ns.saturating_add(offset_ns) / 1000).ok()
 }
 
 /// The age on arrival at `now_ns` (companion clock) of a sample stamped `sample_us` (vehicle
 /// clock), µs, through `offset_ns`; `None` when it is stamped after its arrival.
-pub fn age_on_arrival_us(now_ns: i64, offset_ns: i64, sample_us: u64) -> Option<u64> {
+pub(crate) fn age_on_arrival_us(now_ns: i64, offset_ns: i64, sample_us: u64) -> Option<u64> {
     vehicle_now_us(now_ns, offset_ns)?.checked_sub(sample_us)
 }
 
@@ -499,7 +494,7 @@ mod tests {
         let c = s.counts;
         assert_eq!((c.received, c.lost, c.late, c.duplicates, c.conflicts), (11, 0, 1, 2, 1));
         assert_eq!(c.loss_fraction(), 0.0);
-        assert!(!s.second_stream());
+        assert_eq!(s.second_stream_at_frame, None);
     }
 
     /// What a link with these fault rates delivers of `frames` frames, in arrival order:
@@ -622,7 +617,7 @@ mod tests {
                             s.record(((i + offset) & 0xFF) as u8, !checksum(i + offset));
                             forged += 1;
                         }
-                        if s.second_stream() {
+                        if s.second_stream_at_frame.is_some() {
                             break;
                         }
                     }
@@ -641,13 +636,13 @@ mod tests {
             let mut rng = SplitMix64::new(seed);
             let mut s = tracker(0..300);
             let mut forged = 0;
-            while !s.second_stream() && forged < 200 {
+            while s.second_stream_at_frame.is_none() && forged < 200 {
                 let i = 300 + forged;
                 s.record((i & 0xFF) as u8, checksum(i));
                 s.record((rng.next_u64() & 0xFF) as u8, rng.next_u64() as u16);
                 forged += 1;
             }
-            assert!(s.second_stream(), "seed {seed}: {:?}", s.counts);
+            assert!(s.second_stream_at_frame.is_some(), "seed {seed}: {:?}", s.counts);
         }
     }
 

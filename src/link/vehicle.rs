@@ -71,7 +71,7 @@ impl VehicleLink {
     }
 
     /// The vehicle's system id.
-    pub fn vehicle_id(&self) -> u8 {
+    pub(crate) fn vehicle_id(&self) -> u8 {
         self.shared.config.vehicle_id
     }
 
@@ -81,7 +81,7 @@ impl VehicleLink {
     }
 
     /// Where the link sends, once known.
-    pub fn peer(&self) -> Option<SocketAddr> {
+    pub(crate) fn peer(&self) -> Option<SocketAddr> {
         *lock(&self.shared.peer)
     }
 
@@ -91,23 +91,23 @@ impl VehicleLink {
     }
 
     /// The newest usable state of the vehicle.
-    pub fn telemetry(&self) -> Option<Telemetry> {
+    pub(crate) fn telemetry(&self) -> Option<Telemetry> {
         lock(&self.shared.state).telemetry()
     }
 
     /// What the control tick reads of the link for its vehicle (telemetry, spoofing alarm,
     /// heartbeat, delay estimate, gate count), under one take of the state lock.
-    pub fn tick_snapshot(&self) -> TickSnapshot {
+    pub(crate) fn tick_snapshot(&self) -> TickSnapshot {
         lock(&self.shared.state).tick_snapshot()
     }
 
     /// The second sequence stream seen on this link, if one was.
-    pub fn spoofing(&self) -> Option<SpoofingAlarm> {
+    pub(crate) fn spoofing(&self) -> Option<SpoofingAlarm> {
         lock(&self.shared.state).spoofing
     }
 
     /// The last heartbeat of the vehicle's autopilot.
-    pub fn heartbeat(&self) -> Option<Received<Heartbeat>> {
+    pub(crate) fn heartbeat(&self) -> Option<Received<Heartbeat>> {
         lock(&self.shared.state).heartbeat
     }
 
@@ -125,7 +125,7 @@ impl VehicleLink {
     /// Encodes `messages` into one datagram (in `scratch`, reused by the caller so a tick does
     /// not allocate), sends it synchronously and records every frame in the tlog.
     /// Returns false when it could not be sent (counted).
-    pub fn send_now(&self, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
+    pub(crate) fn send_now(&self, scratch: &mut Vec<u8>, messages: &[MavMessage]) -> bool {
         self.shared.send(scratch, messages, None)
     }
 
@@ -133,7 +133,7 @@ impl VehicleLink {
     /// setpoint, which answers the sample of `answers_us` (vehicle clock) after the companion
     /// held it `held_us`; both are remembered to match the vehicle's report of the setpoint
     /// in effect (the loop delay, [`crate::link::echo`]).
-    pub fn send_setpoints(
+    pub(crate) fn send_setpoints(
         &self,
         scratch: &mut Vec<u8>,
         messages: &[MavMessage],
@@ -152,7 +152,7 @@ impl VehicleLink {
 
     /// Sends PARAM_REQUEST_READ for each of `ids` at once, in one datagram per four; the
     /// answers land in [`LinkState::params`]. False when some could not be sent.
-    pub fn request_params(&self, ids: &[&str]) -> bool {
+    pub(crate) fn request_params(&self, ids: &[&str]) -> bool {
         let mut scratch = Vec::with_capacity(256);
         let requests: Vec<MavMessage> =
             ids.iter().map(|id| super::params::param_request_read(self.vehicle_id(), id)).collect();
@@ -166,7 +166,7 @@ impl VehicleLink {
 
     /// Sends one TIMESYNC request now, besides the periodic ones (the preflight measures the
     /// round trip more often than once a second); the answer lands in the link's counters.
-    pub fn request_timesync(&self) -> bool {
+    pub(crate) fn request_timesync(&self) -> bool {
         self.shared.send_timesync_request(&mut Vec::with_capacity(32))
     }
 
@@ -175,7 +175,7 @@ impl VehicleLink {
     /// its COMMAND_ACK: PROTOCOL.md's 0.5 s timeout, 3 retransmissions with `confirmation`
     /// incremented, every MAV_RESULT handled by name; `IN_PROGRESS` extends the wait without
     /// a retransmission. One command at a time per link (ACKs carry only the command id).
-    pub fn command(
+    pub(crate) fn command(
         &self,
         command: VehicleCommand,
     ) -> impl std::future::Future<Output = Result<(), CommandError>> + Send + 'static {
