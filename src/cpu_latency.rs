@@ -3,11 +3,8 @@
 //! A 1 kHz loop lives on wake-ups: a datagram arrives and a receive task must run, a deadline
 //! comes and the control thread must run. When a CPU is idle the kernel puts it in an idle
 //! state, and the deeper the state the longer the wake-up; in a virtual machine an idle vCPU
-//! halts and its wake-up costs an exit to the hypervisor. Measured on the 2-core machine this
-//! project is developed on (a nested KVM guest whose idle driver halts at once): with the
-//! CPUs allowed to halt, 3 vehicles at 1 kHz saw telemetry-to-setpoint p99 of 151–229 µs;
-//! with them polling, 61–107 µs (7 and 5 runs of `cargo bench --bench fly -- latency`,
-//! README).
+//! halts and its wake-up costs an exit to the hypervisor. What the bound changes in the
+//! telemetry-to-setpoint latency is measured in `docs/PERFORMANCE.md` (`--cpu-latency off`).
 //!
 //! The bound is the kernel's PM QoS interface, the one `cyclictest` and real-time guides use:
 //! write a 32-bit latency in µs to `/dev/cpu_dma_latency` and keep the file open. The kernel

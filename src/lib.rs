@@ -11,9 +11,10 @@
 //! - [`check`]: pre-flight checks of a mission (gains vs eq. 35, minimum separation).
 //! - [`cpu_latency`]: the CPU wake-up latency bound a real-time flight holds (PM QoS).
 //! - [`rt_priority`]: `SCHED_FIFO` for the control thread of a flight.
-//! - [`metrics`], [`record`]: run metrics and the trace CSV, shared by `simulate` and `fly`.
+//! - [`metrics`], [`record`]: run metrics and the trace (Parquet, or CSV on request), shared by
+//!   `simulate` and `fly`.
 //! - [`summary`]: the `summary.json` schema, filled from the metrics; read by [`report`].
-//! - [`report`]: figures and tables from a run's `trace.csv` and `summary.json`.
+//! - [`report`]: figures and tables from a run's trace and `summary.json`.
 //! - [`link`]: the companion's MAVLink side (codec, axes, one task per vehicle).
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`keyfile`]: MAVLink 2 signing key files (`formation keygen`), read only when private.

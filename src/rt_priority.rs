@@ -6,11 +6,8 @@
 //! in-process SITL, the recorder) may preempt it for a scheduler slice of milliseconds in the
 //! middle of a tick. A FIFO thread is preempted only by a FIFO thread of higher priority and
 //! by the kernel's per-CPU stopper (`migration/N`, which moves a preempted thread to the other
-//! CPU: about once in 12 ticks here), so a tick's sends go out back to back. Measured on the
-//! 2-core machine this project is developed on, 254 vehicles at 100 Hz in lockstep (`cargo
-//! bench --bench fly -- scale`, 10 runs each, interleaved), compute + send per tick p99: in a
-//! noisy stretch 1.86–3.17 ms (median run 2.69 ms) without it, 1.54–2.72 ms (2.03 ms) with it;
-//! in a quiet one the same either way, 1.18–2.21 (1.51) and 1.15–2.14 (1.50) ms.
+//! CPU: about once in 12 ticks here), so a tick's sends go out back to back. What it changes
+//! in a tick's compute and send is measured in `docs/PERFORMANCE.md` (`--rt-priority off`).
 //!
 //! It needs `CAP_SYS_NICE` (root) or an `rtprio` limit (`/etc/security/limits.conf`); without
 //! either a flight still runs, and says so. The kernel's real-time throttling (95 % of each

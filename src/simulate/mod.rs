@@ -27,7 +27,8 @@ pub use link::{LinkModel, LinkModelError};
 /// Settings of one offline run; [`SimulationOptions::from_mission`] gives the mission's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationOptions {
-    /// Outer loop around the PD; the mission's is always the GSMC.
+    /// The law around the PD ([`SimulationOptions::from_mission`]: the mission's `guidance.law`,
+    /// else `gsmc`).
     pub guidance: GuidanceMode,
     /// `ideal` or `rotors`; with `rotors` the summary records how often a rotor saturated.
     pub actuators: ActuatorModel,
