@@ -21,7 +21,7 @@ use crate::shaper::Reference;
 /// Default time constant of the disturbance estimate, s: long enough to filter telemetry
 /// noise, short next to the paper's disturbance (1 rad/s); measured to hold 2.3 mm in every
 /// cell of 50–1000 Hz × 0–10 ms (MATH.md section 9.3).
-pub const ESTIMATOR_TIME_CONSTANT_S: f64 = 0.02;
+pub(crate) const ESTIMATOR_TIME_CONSTANT_S: f64 = 0.02;
 /// The estimate is kept within this multiple of the mission's disturbance bounds.
 const ESTIMATE_BOUND_SCALE: f64 = 1.5;
 
@@ -30,11 +30,11 @@ const ESTIMATE_BOUND_SCALE: f64 = 1.5;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DiscreteSettings {
     /// Predict the state to the instant the command takes effect (else: use the sample).
-    pub predict: bool,
+    pub(crate) predict: bool,
     /// Estimate the lumped disturbance and cancel it.
-    pub estimate: bool,
+    pub(crate) estimate: bool,
     /// Time constant of the estimate, s; 0 takes the whole innovation at each sample.
-    pub estimator_time_constant_s: f64,
+    pub(crate) estimator_time_constant_s: f64,
 }
 
 impl Default for DiscreteSettings {
@@ -118,24 +118,26 @@ impl DiscreteGsmc {
     }
 
     /// The disturbance estimate `(d̂_a, d̂_ω)`, m/s² (ground) and rad/s² (body).
-    pub fn estimate(&self) -> Vector6<f64> {
+    #[cfg(test)]
+    pub(crate) fn estimate(&self) -> Vector6<f64> {
         self.estimate
     }
 
     /// The boundary layer `Φ`.
-    pub fn layer(&self) -> Vector6<f64> {
+    #[cfg(test)]
+    pub(crate) fn layer(&self) -> Vector6<f64> {
         self.layer
     }
 
     /// The guidance gains it was built with (the paper's law, which it flies when a sample
     /// comes without its timing).
-    pub fn gains(&self) -> &GuidanceGains {
+    pub(crate) fn gains(&self) -> &GuidanceGains {
         &self.gains
     }
 
     /// The state the last command was computed for (its prediction at its effect time), and
     /// that time, µs.
-    pub fn prediction(&self) -> Option<(u64, &VehicleState)> {
+    pub(crate) fn prediction(&self) -> Option<(u64, &VehicleState)> {
         let steps = self.computed_for_us.checked_sub(self.tape_start_us)? / self.dt_us;
         let state = self.tape.get(steps as usize)?;
         Some((self.tape_start_us + steps * self.dt_us, state))
@@ -147,7 +149,7 @@ impl DiscreteGsmc {
     /// same order, so the same numbers, done while the loop waits for the sample instead of
     /// while it computes; a sample that comes later is continued from the tape's end, an
     /// earlier one read off it. Call it after the tick's commands are recorded.
-    pub fn prepare(&mut self, next_sample_us: u64) {
+    pub(crate) fn prepare(&mut self, next_sample_us: u64) {
         let to_us = self.on_grid(next_sample_us);
         let (Some(end_us), Some(first)) = (self.tape_end_us(), self.history.front()) else {
             return;
@@ -176,7 +178,7 @@ impl DiscreteGsmc {
 
     /// Forgets the commands in flight, the prediction and the estimate (the vehicle was not
     /// flying what this law sent, e.g. disarmed on the ground, or its link came back).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.history.clear();
         self.tape.clear();
         self.estimate = Vector6::zeros();
@@ -229,7 +231,7 @@ impl DiscreteGsmc {
 
     /// Records a command sent to the vehicle, acting from `effect_us`: this law's own (done by
     /// [`DiscreteGsmc::command`]), or one the caller sent instead (a bounded fallback).
-    pub fn record(&mut self, effect_us: u64, command: &Command) {
+    pub(crate) fn record(&mut self, effect_us: u64, command: &Command) {
         let effect_us = self.on_grid(effect_us);
         while self.history.back().is_some_and(|c| c.effect_us >= effect_us) {
             self.history.pop_back();

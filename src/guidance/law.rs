@@ -1,7 +1,7 @@
 //! The law one vehicle is flown with, built once from the mission's [`GuidanceMode`] (the only
 //! place that choice is matched) and used alike by `simulate`, its link model and the daemon:
 //! the paper's GSMC, the discrete-time GSMC with its memory (MATH.md section 9), or the PD
-//! alone. One entry, [`Law::command`], answers a sample; the rest keeps `discrete-gsmc`'s
+//! alone. One entry, `Law::command`, answers a sample; the rest keeps `discrete-gsmc`'s
 //! memory in step with what the vehicle was really sent.
 
 use formation_physics::plant::RigidBodyState;
@@ -16,18 +16,18 @@ use crate::shaper::Reference;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SampleTiming {
     /// The sample's `time_usec`.
-    pub sample_us: u64,
+    pub(crate) sample_us: u64,
     /// The sample's time plus the loop delay estimate and the companion's holding of it.
-    pub effect_us: u64,
+    pub(crate) effect_us: u64,
 }
 
 /// The vehicle model `discrete-gsmc` predicts with, and the physics step it is stepped at, s.
 #[derive(Debug, Clone, Copy)]
 pub struct Predictor<'a> {
     /// The vehicle's inner loop: PD, allocation, rotors, rigid body.
-    pub model: &'a VehicleModel,
+    pub(crate) model: &'a VehicleModel,
     /// The vehicle's physics step, s (every time the law works in is rounded to it).
-    pub dt_s: f64,
+    pub(crate) dt_s: f64,
 }
 
 /// One vehicle's law, with its memory.
@@ -66,7 +66,7 @@ impl Law {
     /// `discrete-gsmc` given the sample's `timing`, `reference_at(t_us)` the reference at vehicle
     /// time `t_us` (it evaluates the law at the command's effect). Without a timing
     /// `discrete-gsmc` has nothing to predict over and answers as the paper's law.
-    pub fn command(
+    pub(crate) fn command(
         &mut self,
         flown: &Reference,
         state: &RigidBodyState,
@@ -84,7 +84,7 @@ impl Law {
     /// A command sent in place of the law's, acting from `timing`'s effect (a bounded
     /// fallback, or what the PX4 route flies: the reference attitude, not the law's `p̄`):
     /// `discrete-gsmc` must know it is in flight and predicts with it.
-    pub fn sent_instead(&mut self, command: &Command, timing: Option<SampleTiming>) {
+    pub(crate) fn sent_instead(&mut self, command: &Command, timing: Option<SampleTiming>) {
         if let (Law::Discrete(law), Some(t)) = (self, timing) {
             law.record(t.effect_us, command);
         }
@@ -92,7 +92,7 @@ impl Law {
 
     /// The state the last command was computed for: `discrete-gsmc`'s prediction at its
     /// effect; `None` for the laws that evaluate the sample itself.
-    pub fn prediction(&self) -> Option<RigidBodyState> {
+    pub(crate) fn prediction(&self) -> Option<RigidBodyState> {
         match self {
             Law::Discrete(law) => law.prediction().map(|(_, state)| state.body),
             Law::Gsmc(_) | Law::PdOnly => None,
@@ -101,7 +101,7 @@ impl Law {
 
     /// Carries `discrete-gsmc`'s prediction on to the next sample, expected at
     /// `next_sample_us` ([`DiscreteGsmc::prepare`]); nothing for the laws without memory.
-    pub fn prepare(&mut self, next_sample_us: u64) {
+    pub(crate) fn prepare(&mut self, next_sample_us: u64) {
         if let Law::Discrete(law) = self {
             law.prepare(next_sample_us);
         }
@@ -109,7 +109,7 @@ impl Law {
 
     /// Forgets `discrete-gsmc`'s memory ([`DiscreteGsmc::reset`]): what it predicted and
     /// estimated is of before the vehicle's outage.
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         if let Law::Discrete(law) = self {
             law.reset();
         }

@@ -38,7 +38,7 @@ formation_physics::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "d
 impl GuidanceMode {
     /// The switching function the law applies, for summaries: the mission's `switching` for
     /// `gsmc`, the layer MATH.md section 9.4 sizes for `discrete-gsmc`, none for `pd-only`.
-    pub fn switching_label(self, switching: Switching) -> String {
+    pub(crate) fn switching_label(self, switching: Switching) -> String {
         match self {
             GuidanceMode::Gsmc => switching.to_string(),
             GuidanceMode::DiscreteGsmc => "boundary-layer:K(T/2+tau)".to_owned(),
@@ -130,15 +130,15 @@ pub struct Command {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackingErrors {
     /// `r̃ = r̂ - r`.
-    pub position_m: Vector3<f64>,
+    pub(crate) position_m: Vector3<f64>,
     /// `ṙ̃ = ṙ̂ - ṙ`.
-    pub velocity_mps: Vector3<f64>,
+    pub(crate) velocity_mps: Vector3<f64>,
     /// `p̃ = MRP(q̂⁻¹ ⊗ q)`, principal branch.
     pub attitude_mrp: Vector3<f64>,
     /// `ω̃ = ω - R(q̃)ᵀ ω̂`.
-    pub angular_velocity_radps: Vector3<f64>,
+    pub(crate) angular_velocity_radps: Vector3<f64>,
     /// `R(q̃)ᵀ`, i.e. the paper's `D̃`.
-    pub attitude_error_matrix: Matrix3<f64>,
+    pub(crate) attitude_error_matrix: Matrix3<f64>,
 }
 
 /// The errors of eqs. (18), (22), (23), (25).
@@ -176,7 +176,7 @@ pub fn command(reference: &Reference, state: &RigidBodyState, gains: &GuidanceGa
 
 /// The PD-only baseline: the PD commanded the reference itself (`r̄ = r̂`, `p̄ = MRP(q̂)` on the
 /// principal branch), with the sliding variable it leaves.
-pub fn pd_only(reference: &Reference, state: &RigidBodyState) -> Command {
+pub(crate) fn pd_only(reference: &Reference, state: &RigidBodyState) -> Command {
     Command {
         position_m: reference.position_m,
         attitude_mrp: mrp_principal(&reference.attitude),
@@ -189,7 +189,7 @@ pub fn pd_only(reference: &Reference, state: &RigidBodyState) -> Command {
 /// (MATH.md section 9.4): `estimate` is `(d̂_a, d̂_ω)`, the ground-frame linear and the
 /// body-frame angular acceleration the disturbance adds to the inner loop. Without an
 /// estimate this is the paper's law operation for operation.
-pub fn steer(
+pub(crate) fn steer(
     reference: &Reference,
     state: &RigidBodyState,
     pd: &PdGains,
@@ -235,7 +235,7 @@ pub fn steer(
 /// and `|τ_d| ≤ torque_bound_nm` (body), before the margin `δ`:
 /// `K_r = f_max / m` and `K_p = |G J⁻¹| τ_max` with the constant bound
 /// `|G(p̃)|_kj ≤ (1 + |p̃|²)/4 ≤ 1/2` on the principal branch (`|p̃| ≤ 1`).
-pub fn minimum_gain(
+pub(crate) fn minimum_gain(
     force_bound_n: &Vector3<f64>,
     torque_bound_nm: &Vector3<f64>,
     mass_kg: f64,
