@@ -51,7 +51,7 @@ pub enum LinkModelError {
 
 impl LinkModel {
     /// A perfect link at `rate_hz`.
-    pub fn perfect(rate_hz: f64) -> Self {
+    pub(crate) fn perfect(rate_hz: f64) -> Self {
         Self { rate_hz, faults: LinkFaults::default() }
     }
 
@@ -65,7 +65,7 @@ impl LinkModel {
     }
 
     /// The sampling period, µs.
-    pub fn period_us(&self) -> u64 {
+    pub(crate) fn period_us(&self) -> u64 {
         (1e6 / self.rate_hz).round() as u64
     }
 }

@@ -2,10 +2,10 @@
 //! discrete-time GSMC, or the PD-only baseline) + the vehicle model of `formation-sitl`,
 //! stepped at the mission's `dt` with no network. The paper's loop computes the command from
 //! the exact state at every step; with a [`LinkModel`] (and always for `discrete-gsmc`) the
-//! loop runs over a modelled MAVLink link instead ([`link`]). Writes the trace as it goes and
+//! loop runs over a modelled MAVLink link instead (`link.rs`). Writes the trace as it goes and
 //! returns the summary, so memory stays flat however long the run.
 
-pub mod link;
+pub(crate) mod link;
 
 use formation_physics::disturbance::Disturbance;
 use formation_physics::plant::Integrator;
@@ -73,7 +73,7 @@ impl SimulationOptions {
     }
 
     /// The link the run flies over, if it flies over one.
-    pub fn effective_link(&self) -> Option<LinkModel> {
+    pub(crate) fn effective_link(&self) -> Option<LinkModel> {
         match (self.link, self.guidance) {
             (Some(link), _) => Some(link),
             (None, GuidanceMode::DiscreteGsmc) => Some(LinkModel::perfect(1.0 / self.dt_s)),
@@ -98,8 +98,8 @@ pub enum SimulateError {
     #[error("writing the trace")]
     Trace(#[from] std::io::Error),
     /// The loop diverged: the state is not finite, or a vehicle is farther from its reference
-    /// or spins faster than any flight of the mission could ([`DIVERGED_POSITION_M`],
-    /// [`DIVERGED_RATE_RADPS`]).
+    /// or spins faster than any flight of the mission could (`DIVERGED_POSITION_M`,
+    /// `DIVERGED_RATE_RADPS`).
     #[error("vehicle {vehicle} diverged at t = {t_s:.3} s ({what}); what was simulated so far is in the trace")]
     Diverged {
         /// Mission id of the vehicle.
@@ -117,7 +117,7 @@ pub struct ClosedLoopVehicle {
     /// Mission id.
     pub id: u8,
     /// Index in the mission (the disturbance's `i - 1`).
-    pub index: usize,
+    pub(crate) index: usize,
     /// Its reference, from the expected start pose.
     pub reference: VehicleReference,
     /// Rigid body and rotors at the current step's time.
@@ -128,11 +128,11 @@ pub struct ClosedLoopVehicle {
 #[derive(Debug, Clone, Copy)]
 pub struct VehicleStep {
     /// The reference at the start of the step.
-    pub reference: Reference,
+    pub(crate) reference: Reference,
     /// What the outer loop commanded the PD, with the sliding variable at the step's start.
-    pub command: Command,
+    pub(crate) command: Command,
     /// What the actuators did.
-    pub report: StepReport,
+    pub(crate) report: StepReport,
 }
 
 /// One closed-loop step of one vehicle at `t_s`: shaper, guidance (`law`, answering the
@@ -158,7 +158,7 @@ pub fn step_vehicle(
 
 /// Ground contact at z = 0 after a step, as the SITL has it: a vehicle cannot sink below the
 /// ground, and one resting on it (no net lift) is held still.
-pub fn touch_ground(model: &VehicleModel, state: &mut VehicleState, report: &StepReport, disturbance: &Wrench) {
+pub(crate) fn touch_ground(model: &VehicleModel, state: &mut VehicleState, report: &StepReport, disturbance: &Wrench) {
     let net_upward_n =
         report.applied.force_n.z + disturbance.force_n.z - model.mass.mass_kg * formation_physics::plant::GRAVITY_MPS2;
     apply_ground_contact(&mut state.body, net_upward_n);
@@ -282,10 +282,10 @@ fn run_linked<T: TraceSink>(
 
 /// A vehicle this far from its reference has left the mission, m: no law and no disturbance of
 /// a mission puts it there (the PD-only baseline, which tumbles, stays within 5 m).
-pub const DIVERGED_POSITION_M: f64 = 100.0;
+pub(crate) const DIVERGED_POSITION_M: f64 = 100.0;
 /// A vehicle spinning this fast has lost its attitude control, rad/s (the tumbling PD-only
 /// baseline stays below 20 rad/s).
-pub const DIVERGED_RATE_RADPS: f64 = 200.0;
+pub(crate) const DIVERGED_RATE_RADPS: f64 = 200.0;
 
 /// Why `state` counts as diverged from `reference`, if it does.
 fn diverged(state: &VehicleState, reference: &Reference) -> Option<String> {
@@ -388,7 +388,7 @@ impl<'a, T: TraceSink> RunRecord<'a, T> {
 
 /// The summary's settings block of an offline run: each option by the name the command line
 /// gives it, and `disturbance_label` (`mission` or `none`).
-pub fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
+pub(crate) fn settings(options: &SimulationOptions, disturbance_label: &str) -> Settings {
     Settings {
         guidance: Some(options.guidance.to_string()),
         actuators: Some(options.actuators.to_string()),
@@ -435,7 +435,7 @@ pub fn provisional_summary(mission: &Mission, options: &SimulationOptions) -> Su
 }
 
 /// Builds the `summary.json` content from a run's metrics.
-pub fn summarize(
+pub(crate) fn summarize(
     mission: &Mission,
     options: &SimulationOptions,
     metrics: &RunMetrics,
