@@ -1,10 +1,10 @@
 //! The trace shared by `simulate` and `fly`: one row per vehicle per recorded step, the
-//! columns of [`COLUMNS`] (schema: `docs/TRACE.md`), as `trace.parquet` (the default: zstd,
+//! columns of `COLUMNS` (schema: `docs/TRACE.md`), as `trace.parquet` (the default: zstd,
 //! float32 where it holds the value to better than 1 µm and 0.001°) or `trace.csv` (the
 //! original text format, every number exactly). Both writers implement [`TraceSink`];
 //! [`TraceFile`] is one of them in a run directory, decimated to a trace rate if asked, and
 //! readable after a crash up to the last [`PART_PERIOD`]: a CSV trace is flushed that often, a
-//! Parquet trace keeps a copy in rolling complete files ([`parts`]) until it is closed.
+//! Parquet trace keeps a copy in rolling complete files (`parts.rs`) until it is closed.
 //!
 //! Force, torque and `s` are unknown where the writer is not given them: empty CSV cells,
 //! NaN in Parquet; a flight's Parquet trace has no force or torque columns at all (a
@@ -12,7 +12,7 @@
 
 mod columns;
 mod parquet;
-pub mod parts;
+pub(crate) mod parts;
 
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
@@ -25,7 +25,9 @@ use nalgebra::Vector6;
 use crate::guidance::Command;
 use crate::shaper::Reference;
 
-pub use columns::{Column, Storage, COLUMNS};
+#[cfg(test)]
+pub(crate) use columns::Storage;
+pub(crate) use columns::{Column, COLUMNS};
 pub use parquet::{ParquetTraceWriter, TraceMetadata, ROW_GROUP_ROWS, RUN_ID_KEY};
 pub use parts::{TraceParts, PARTS_DIR, PART_PERIOD};
 
@@ -85,11 +87,11 @@ pub struct TraceSettings {
 #[error("--trace-rate-hz {rate_hz}: expected a rate > 0 Hz and at most {step_rate} ({step_rate_hz} Hz)")]
 pub struct TraceRateError {
     /// The rate refused, Hz.
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
     /// The run's step rate, Hz.
-    pub step_rate_hz: f64,
+    pub(crate) step_rate_hz: f64,
     /// What that step rate is, in words: `the guidance rate`, `the step rate 1/dt`.
-    pub step_rate: &'static str,
+    pub(crate) step_rate: &'static str,
 }
 
 /// Checks a trace rate (`None`: every step) against the run's `step_rate_hz`, named
@@ -214,7 +216,8 @@ impl TraceFile {
 
     /// Makes what is written readable on disk every `period` instead of every
     /// [`PART_PERIOD`] (zero: at every new time).
-    pub fn checkpoint_every(mut self, period: Duration) -> TraceFile {
+    #[cfg(test)]
+    pub(crate) fn checkpoint_every(mut self, period: Duration) -> TraceFile {
         self.checkpoint_due = Instant::now() + period;
         self.checkpoint_period = period;
         self
@@ -275,7 +278,8 @@ impl TraceFile {
 
     /// Whether the rows also go to a crash copy (`trace.parts/`): a Parquet trace whose copy
     /// has not failed, until it is closed.
-    pub fn has_crash_copy(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn has_crash_copy(&self) -> bool {
         self.parts.is_some()
     }
 
@@ -365,7 +369,7 @@ impl Drop for TraceFile {
 /// Keeps the first step at or after each multiple of a trace period, with all its rows
 /// (the rows of one step share their time).
 #[derive(Debug, Clone)]
-pub struct Decimator {
+pub(crate) struct Decimator {
     period_s: Option<f64>,
     last_slot: Option<f64>,
     last_t_s: f64,
@@ -374,12 +378,12 @@ pub struct Decimator {
 
 impl Decimator {
     /// Every step (`None`), or `rate_hz` steps per second.
-    pub fn new(rate_hz: Option<f64>) -> Decimator {
+    pub(crate) fn new(rate_hz: Option<f64>) -> Decimator {
         Decimator { period_s: rate_hz.map(|r| 1.0 / r), last_slot: None, last_t_s: f64::NAN, last_keep: true }
     }
 
     /// Whether the rows at `t_s` are written; times must not decrease.
-    pub fn keep(&mut self, t_s: f64) -> bool {
+    pub(crate) fn keep(&mut self, t_s: f64) -> bool {
         let Some(period_s) = self.period_s else {
             return true;
         };
@@ -399,7 +403,7 @@ impl Decimator {
 }
 
 /// Header of `trace.csv`.
-pub const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
+pub(crate) const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_mps,qw,qx,qy,qz,wx_radps,wy_radps,wz_radps,ref_x_m,ref_y_m,ref_z_m,ref_qw,ref_qx,ref_qy,ref_qz,cmd_x_m,cmd_y_m,cmd_z_m,cmd_p1,cmd_p2,cmd_p3,force_x_n,force_y_n,force_z_n,torque_x_nm,torque_y_nm,torque_z_nm,s1,s2,s3,s4,s5,s6";
 
 /// One row of the trace.
 #[derive(Debug, Clone, Copy)]
@@ -438,7 +442,7 @@ impl<W: Write> TraceWriter<W> {
     /// Appends one row. Numbers are written in the shortest form that reads back to the
     /// same `f64` (ryu), so the trace holds exactly what was simulated; a non-finite value
     /// is written as `NaN` / `inf` / `-inf`.
-    pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+    pub(crate) fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
         self.line.clear();
         push_float(&mut self.line, &mut self.floats, row.t_s);
         self.line.push(b',');
@@ -478,17 +482,18 @@ impl<W: Write> TraceWriter<W> {
     }
 
     /// Flushes buffered rows to the underlying writer (so what was recorded is on disk).
-    pub fn flush(&mut self) -> io::Result<()> {
+    pub(crate) fn flush(&mut self) -> io::Result<()> {
         self.out.flush()
     }
 
     /// The writer, as it is (nothing flushed).
-    pub fn into_inner(self) -> W {
+    pub(crate) fn into_inner(self) -> W {
         self.out
     }
 
     /// Flushes and returns the writer.
-    pub fn finish(mut self) -> io::Result<W> {
+    #[cfg(test)]
+    pub(crate) fn finish(mut self) -> io::Result<W> {
         self.out.flush()?;
         Ok(self.out)
     }
@@ -632,7 +637,7 @@ pub(crate) mod testing {
     /// A writer that takes `budget` bytes, then fails as a full disk does (ENOSPC).
     pub(crate) struct FullAfter {
         /// Bytes it still accepts.
-        pub budget: usize,
+        pub(crate) budget: usize,
     }
 
     impl Write for FullAfter {

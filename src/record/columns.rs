@@ -10,7 +10,7 @@ use super::TraceRow;
 /// How a column is stored in `trace.parquet` (`trace.csv` writes every number as the
 /// shortest decimal text that reads back to the same `f64`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Storage {
+pub(crate) enum Storage {
     /// IEEE double: time, and positions (f32's step at 100 m is 7.6 µm).
     F64,
     /// IEEE single, rounded to nearest: relative error below 6·10⁻⁸, so a unit quaternion
@@ -22,13 +22,13 @@ pub enum Storage {
 
 /// One column of the trace.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Column {
+pub(crate) struct Column {
     /// Header name, the same in both formats.
-    pub name: &'static str,
+    pub(crate) name: &'static str,
     /// Parquet storage.
-    pub storage: Storage,
+    pub(crate) storage: Storage,
     /// Written by `simulate` only: a companion in flight cannot measure the wrench.
-    pub simulate_only: bool,
+    pub(crate) simulate_only: bool,
 }
 
 const fn column(name: &'static str, storage: Storage) -> Column {
@@ -42,7 +42,7 @@ const fn simulated(name: &'static str) -> Column {
 use Storage::{F32, F64, U8};
 
 /// Every column, in file order.
-pub const COLUMNS: [Column; 40] = [
+pub(crate) const COLUMNS: [Column; 40] = [
     column("t_s", F64),
     column("vehicle", U8),
     column("x_m", F64),
@@ -86,11 +86,11 @@ pub const COLUMNS: [Column; 40] = [
 ];
 
 /// Columns before the values: `t_s` and `vehicle`.
-pub const KEY_COLUMNS: usize = 2;
+pub(crate) const KEY_COLUMNS: usize = 2;
 
 /// Values of the columns after the key columns that every row knows: state, reference and
 /// command (`x_m` .. `cmd_p3`).
-pub fn state_values(row: &TraceRow<'_>) -> [f64; 26] {
+pub(crate) fn state_values(row: &TraceRow<'_>) -> [f64; 26] {
     let s = row.state;
     let r = row.reference;
     let q = s.attitude.quaternion();
@@ -127,7 +127,7 @@ pub fn state_values(row: &TraceRow<'_>) -> [f64; 26] {
 
 /// Values of every column after the key columns, in [`COLUMNS`] order; a wrench or sliding
 /// variable the row does not know is NaN.
-pub fn values(row: &TraceRow<'_>) -> [f64; 38] {
+pub(crate) fn values(row: &TraceRow<'_>) -> [f64; 38] {
     let mut out = [f64::NAN; 38];
     out[..26].copy_from_slice(&state_values(row));
     if let Some(w) = row.wrench {

@@ -95,7 +95,12 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     }
 
     /// [`Self::new`] with `row_group_rows` rows per row group.
-    pub fn with_row_groups(out: W, metadata: &TraceMetadata, wrench: bool, row_group_rows: usize) -> io::Result<Self> {
+    pub(crate) fn with_row_groups(
+        out: W,
+        metadata: &TraceMetadata,
+        wrench: bool,
+        row_group_rows: usize,
+    ) -> io::Result<Self> {
         let written: Vec<usize> = (0..COLUMNS.len()).filter(|&i| wrench || !COLUMNS[i].simulate_only).collect();
         let schema = Arc::new(Schema::new(
             written
@@ -133,7 +138,7 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     }
 
     /// Appends one row; unknown wrench or sliding values are NaN.
-    pub fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
+    pub(crate) fn write(&mut self, row: &TraceRow<'_>) -> io::Result<()> {
         self.write_values(row.t_s, row.vehicle, &columns::values(row))
     }
 
@@ -159,7 +164,7 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     }
 
     /// Rows written so far.
-    pub fn rows(&self) -> u64 {
+    pub(crate) fn rows(&self) -> u64 {
         self.rows
     }
 
@@ -170,13 +175,13 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     }
 
     /// Writes the buffered rows and the footer; the file is then complete. Later writes fail.
-    pub fn close(&mut self) -> io::Result<()> {
+    pub(crate) fn close(&mut self) -> io::Result<()> {
         self.finish().map(drop)
     }
 
     /// Ends the writer without its footer or its buffered rows: a file about to be removed.
     /// Later writes fail.
-    pub fn discard(&mut self) {
+    pub(crate) fn discard(&mut self) {
         self.writer = None;
         self.t_s.clear();
         self.vehicle.clear();
@@ -189,7 +194,7 @@ impl<W: Write + Send> ParquetTraceWriter<W> {
     }
 
     /// Closes the file and returns the writer it went to.
-    pub fn into_inner(mut self) -> io::Result<W> {
+    pub(crate) fn into_inner(mut self) -> io::Result<W> {
         self.finish()?.ok_or_else(|| io::Error::other("the Parquet trace is already closed"))
     }
 

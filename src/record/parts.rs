@@ -40,7 +40,7 @@ const CHUNK_ROWS: usize = 1024;
 const QUEUED_CHUNKS: usize = 8;
 
 /// The name of part `index`; six digits keep them in order by name for 23 days of parts.
-pub fn part_name(index: u32) -> String {
+pub(crate) fn part_name(index: u32) -> String {
     format!("part-{index:06}.parquet")
 }
 
@@ -113,7 +113,7 @@ impl TraceParts {
     /// Removes every part, the rows still queued unwritten: `trace.parquet` is complete, or
     /// the copy failed. The parts are removed even when the encoding thread stopped on an
     /// error, which is then returned.
-    pub fn remove(&mut self) -> io::Result<()> {
+    pub(crate) fn remove(&mut self) -> io::Result<()> {
         self.abandon.store(true, Ordering::Relaxed);
         self.pending.clear();
         let finished = self.finish(false);
@@ -122,7 +122,7 @@ impl TraceParts {
     }
 
     /// The parts' directory.
-    pub fn dir(&self) -> &Path {
+    pub(crate) fn dir(&self) -> &Path {
         &self.dir
     }
 
