@@ -9,16 +9,16 @@
 //!
 //! # Layout
 //! - `trace.rs`: fast CSV reading by header name of the columns the report draws, picked
-//!   from the writers' table ([`crate::record::COLUMNS`]); Euler 1-2-3, attitude error,
+//!   from the writers' table (`record::COLUMNS`); Euler 1-2-3, attitude error,
 //!   resampling.
 //! - `parquet.rs`: Parquet reading into the same columns.
 //! - `run.rs`: one run directory read, with the derived series (distances, errors).
-//! - `decimate.rs`: [`decimate_min_max`], the envelope-keeping decimation of time series.
+//! - `decimate.rs`: `decimate_min_max`, the envelope-keeping decimation of time series.
 //! - `plot.rs`: the figures, on any plotters backend.
 //! - `markdown.rs`: `report.md` and `compare.md`.
 
 mod decimate;
-pub mod heatmap;
+pub(crate) mod heatmap;
 mod markdown;
 mod parquet;
 mod plot;
@@ -31,8 +31,6 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::OnceLock;
-
-pub use decimate::decimate_min_max;
 
 use plot::{render_file, Figure};
 use run::Run;
@@ -54,7 +52,7 @@ pub enum ImageFormat {
 
 impl ImageFormat {
     /// File extension, without the dot.
-    pub fn extension(self) -> &'static str {
+    pub(crate) fn extension(self) -> &'static str {
         match self {
             ImageFormat::Png => "png",
             ImageFormat::Svg => "svg",
@@ -332,7 +330,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
 }
 
 /// Draws `map` into `path` (PNG or SVG, by `format`).
-pub fn write_heatmap(map: &heatmap::HeatMap, path: &Path, format: ImageFormat) -> Result<(), ReportError> {
+pub(crate) fn write_heatmap(map: &heatmap::HeatMap, path: &Path, format: ImageFormat) -> Result<(), ReportError> {
     use plotters::prelude::IntoDrawingArea;
     register_font()?;
     let plot_error = |error: plot::PlotError| ReportError::Plot { path: path.to_path_buf(), message: error.0 };

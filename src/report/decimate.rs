@@ -14,7 +14,7 @@
 /// sweeps the whole band. Samples whose `t` or `y` is not finite are skipped (a gap is drawn
 /// as a straight line across it). `t` must be non-decreasing. If there are at most
 /// `2 · columns` finite samples they are all returned.
-pub fn decimate_min_max(t: &[f64], y: &[f64], columns: usize) -> Vec<(f64, f64)> {
+pub(crate) fn decimate_min_max(t: &[f64], y: &[f64], columns: usize) -> Vec<(f64, f64)> {
     let n = t.len().min(y.len());
     let finite = |i: usize| t[i].is_finite() && y[i].is_finite();
     let Some(first) = (0..n).find(|&i| finite(i)) else {

@@ -10,33 +10,33 @@ use super::plot::PlotError;
 
 /// What to draw.
 #[derive(Debug, Clone)]
-pub struct HeatMap {
+pub(crate) struct HeatMap {
     /// Figure title.
-    pub title: String,
+    pub(crate) title: String,
     /// What the rows are, e.g. "guidance rate (Hz)".
-    pub row_axis: String,
+    pub(crate) row_axis: String,
     /// What the columns are, e.g. "one-way latency (ms)".
-    pub column_axis: String,
+    pub(crate) column_axis: String,
     /// Row labels, top to bottom.
-    pub rows: Vec<String>,
+    pub(crate) rows: Vec<String>,
     /// Column labels, left to right.
-    pub columns: Vec<String>,
+    pub(crate) columns: Vec<String>,
     /// `values[row][column]`; a non-finite value is drawn grey and labelled by `missing`.
-    pub values: Vec<Vec<f64>>,
+    pub(crate) values: Vec<Vec<f64>>,
     /// The values' unit in the colour legend, e.g. "mm".
-    pub unit: String,
+    pub(crate) unit: String,
     /// The range the colour scale spans (log), low to high; values beyond it take its ends.
-    pub scale: (f64, f64),
+    pub(crate) scale: (f64, f64),
     /// `framed[row][column]`: the cell is drawn with a red frame (empty: none is).
-    pub framed: Vec<Vec<bool>>,
+    pub(crate) framed: Vec<Vec<bool>>,
     /// What a red frame means, for the legend.
-    pub framed_means: String,
+    pub(crate) framed_means: String,
     /// `daggered[row][column]`: the cell's label is followed by † (empty: none is).
-    pub daggered: Vec<Vec<bool>>,
+    pub(crate) daggered: Vec<Vec<bool>>,
     /// What † means, for the legend.
-    pub dagger_means: String,
+    pub(crate) dagger_means: String,
     /// Label of a cell without a value (e.g. "diverged").
-    pub missing: String,
+    pub(crate) missing: String,
 }
 
 /// The frame of a marked cell.

@@ -36,37 +36,37 @@ fn read_outcome(dir: &Path) -> Result<Option<RecordedOutcome>, ReportError> {
 /// A run directory, read and digested.
 pub(crate) struct Run {
     /// Where it was read from.
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// `summary.json`.
-    pub summary: Summary,
+    pub(crate) summary: Summary,
     /// `outcome.json`, where the run has one (a flight).
-    pub outcome: Option<RecordedOutcome>,
+    pub(crate) outcome: Option<RecordedOutcome>,
     /// The trace (`trace.parquet` or `trace.csv`).
-    pub trace: Trace,
+    pub(crate) trace: Trace,
     /// Legend label: the settings, e.g. `gsmc / rotors / sign`, or the directory name.
-    pub label: String,
+    pub(crate) label: String,
     /// Common time base, s (the first vehicle's sample times).
-    pub t_s: Vec<f64>,
+    pub(crate) t_s: Vec<f64>,
     /// Position of every vehicle (trace order) on `t_s`: `[vehicle][axis][sample]`, m.
-    pub positions_m: Vec<[Vec<f64>; 3]>,
+    pub(crate) positions_m: Vec<[Vec<f64>; 3]>,
     /// Distance of each pair of `summary.pairs` on `t_s`, m.
-    pub pair_distances_m: Vec<Vec<f64>>,
+    pub(crate) pair_distances_m: Vec<Vec<f64>>,
     /// Desired distance of each pair as a two-point line over the run: (t_s, distance_m).
-    pub pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
+    pub(crate) pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
     /// Every pair of vehicles with its distance on `t_s`, m.
-    pub all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
+    pub(crate) all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
     /// Smallest distance between any two vehicles on `t_s`, m (NaN with one vehicle).
-    pub min_separation_m: Vec<f64>,
+    pub(crate) min_separation_m: Vec<f64>,
     /// Max over `summary.pairs` of |distance − desired| on `t_s`, m.
-    pub shape_error_m: Vec<f64>,
+    pub(crate) shape_error_m: Vec<f64>,
     /// Per vehicle, on its own times: ‖reference − position‖, m.
-    pub position_error_m: Vec<Vec<f64>>,
+    pub(crate) position_error_m: Vec<Vec<f64>>,
     /// Per vehicle, on its own times: attitude error angle, deg.
-    pub attitude_error_deg: Vec<Vec<f64>>,
+    pub(crate) attitude_error_deg: Vec<Vec<f64>>,
     /// Max over vehicles of the position error, on `t_s`, m.
-    pub worst_position_error_m: Vec<f64>,
+    pub(crate) worst_position_error_m: Vec<f64>,
     /// Max over vehicles of the attitude error, on `t_s`, deg.
-    pub worst_attitude_error_deg: Vec<f64>,
+    pub(crate) worst_attitude_error_deg: Vec<f64>,
 }
 
 impl Run {

@@ -12,21 +12,21 @@ use std::path::Path;
 
 /// Parameters of a synthetic run.
 #[derive(Debug, Clone)]
-pub struct SyntheticRun {
+pub(crate) struct SyntheticRun {
     /// Number of vehicles (the paper: 3).
-    pub vehicles: u8,
+    pub(crate) vehicles: u8,
     /// Duration, s.
-    pub duration_s: f64,
+    pub(crate) duration_s: f64,
     /// Rows per vehicle per second (the paper's guidance rate: 1000).
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
     /// Whether the force and torque cells are filled (false: empty, as in a flight).
-    pub record_wrench: bool,
+    pub(crate) record_wrench: bool,
     /// Seed of the chattering and noise.
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Guidance name written to the summary's settings (the runs' label).
-    pub guidance: &'static str,
+    pub(crate) guidance: &'static str,
     /// Multiplies the tracking errors (a "PD only" look-alike: 30).
-    pub error_scale: f64,
+    pub(crate) error_scale: f64,
 }
 
 impl Default for SyntheticRun {
@@ -44,11 +44,11 @@ impl Default for SyntheticRun {
 }
 
 /// xorshift64*: deterministic and dependency-free (the trace benchmark's noise too).
-pub struct Rng(pub u64);
+pub(crate) struct Rng(pub u64);
 
 impl Rng {
     /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
+    pub(crate) fn unit(&mut self) -> f64 {
         self.0 ^= self.0 >> 12;
         self.0 ^= self.0 << 25;
         self.0 ^= self.0 >> 27;
@@ -142,7 +142,7 @@ impl SyntheticRun {
     }
 
     /// The trace text, header included.
-    pub fn trace_csv(&self) -> String {
+    pub(crate) fn trace_csv(&self) -> String {
         let mut rng = Rng(self.seed | 1);
         // t = 0, dt, ..., duration − dt: 12 s at 1 kHz is the paper's 12 000 steps.
         let steps = ((self.duration_s * self.rate_hz).round() as usize).max(1);
@@ -218,7 +218,7 @@ impl SyntheticRun {
     }
 
     /// The summary text, in the schema of [`crate::summary::Summary`].
-    pub fn summary_json(&self) -> String {
+    pub(crate) fn summary_json(&self) -> String {
         let n = usize::from(self.vehicles);
         let list = |f: &dyn Fn(usize) -> f64| (0..n).map(|k| format!("{}", f(k))).collect::<Vec<_>>().join(", ");
         let mut pairs = Vec::new();
@@ -272,7 +272,7 @@ impl SyntheticRun {
     }
 
     /// Writes `trace.csv` and `summary.json` into `dir` (created if needed).
-    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+    pub(crate) fn write(&self, dir: &Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
         std::fs::write(dir.join("trace.csv"), self.trace_csv())?;
         std::fs::write(dir.join("summary.json"), self.summary_json())

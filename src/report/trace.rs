@@ -111,9 +111,9 @@ const UNUSED: usize = usize::MAX;
 
 /// The samples of one vehicle, one entry per row of the trace, in time order.
 #[derive(Debug, Clone, Default)]
-pub struct VehicleTrace {
+pub(crate) struct VehicleTrace {
     /// Vehicle number, from 1.
-    pub id: u8,
+    pub(crate) id: u8,
     /// One column per slot of `COLUMNS` (the vehicle slot stays empty).
     columns: Vec<Vec<f64>>,
 }
@@ -124,97 +124,97 @@ impl VehicleTrace {
     }
 
     /// Time of each sample, s.
-    pub fn t_s(&self) -> &[f64] {
+    pub(crate) fn t_s(&self) -> &[f64] {
         &self.columns[SLOT_T]
     }
 
     /// Number of samples.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.t_s().len()
     }
 
     /// Position along `axis` (0 = x east, 1 = y north, 2 = z up), m.
-    pub fn position_m(&self, axis: usize) -> &[f64] {
+    pub(crate) fn position_m(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_POSITION + axis]
     }
 
     /// Reference position along `axis`, m.
-    pub fn ref_position_m(&self, axis: usize) -> &[f64] {
+    pub(crate) fn ref_position_m(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_REF_POSITION + axis]
     }
 
     /// Position command r̄ along `axis`, m.
-    pub fn cmd_position_m(&self, axis: usize) -> &[f64] {
+    pub(crate) fn cmd_position_m(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_CMD_POSITION + axis]
     }
 
     /// Attitude command p̄ (MRP) component `axis`.
-    pub fn cmd_mrp(&self, axis: usize) -> &[f64] {
+    pub(crate) fn cmd_mrp(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_CMD_MRP + axis]
     }
 
     /// Control force along `axis` (ground frame), N; NaN where not recorded.
-    pub fn force_n(&self, axis: usize) -> &[f64] {
+    pub(crate) fn force_n(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_FORCE + axis]
     }
 
     /// Control torque about body `axis`, N·m; NaN where not recorded.
-    pub fn torque_nm(&self, axis: usize) -> &[f64] {
+    pub(crate) fn torque_nm(&self, axis: usize) -> &[f64] {
         &self.columns[SLOT_TORQUE + axis]
     }
 
     /// Attitude quaternion (w, x, y, z), body → ground, of sample `i`.
-    pub fn quaternion(&self, i: usize) -> [f64; 4] {
+    pub(crate) fn quaternion(&self, i: usize) -> [f64; 4] {
         std::array::from_fn(|k| self.columns[SLOT_QUATERNION + k][i])
     }
 
     /// Reference attitude quaternion (w, x, y, z) of sample `i`.
-    pub fn ref_quaternion(&self, i: usize) -> [f64; 4] {
+    pub(crate) fn ref_quaternion(&self, i: usize) -> [f64; 4] {
         std::array::from_fn(|k| self.columns[SLOT_REF_QUATERNION + k][i])
     }
 }
 
 /// A whole trace: every vehicle, sorted by vehicle number.
 #[derive(Debug, Clone, Default)]
-pub struct Trace {
+pub(crate) struct Trace {
     /// The vehicles, by increasing number.
-    pub vehicles: Vec<VehicleTrace>,
+    pub(crate) vehicles: Vec<VehicleTrace>,
     /// Number of data rows read.
-    pub rows: usize,
+    pub(crate) rows: usize,
     /// The run id the file carries (Parquet metadata; a CSV trace has none).
-    pub run_id: Option<String>,
+    pub(crate) run_id: Option<String>,
     /// Set when `trace.parquet` had no footer (its writer was killed) and the rows were read
     /// from the crash copy beside it instead.
-    pub recovered: Option<Recovered>,
+    pub(crate) recovered: Option<Recovered>,
 }
 
 /// A trace read back from the parts of its crash copy (`trace.parts/`, docs/TRACE.md).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Recovered {
+pub(crate) struct Recovered {
     /// The parts' directory.
-    pub dir: PathBuf,
+    pub(crate) dir: PathBuf,
     /// Parts read (those closed before the crash).
-    pub parts: usize,
+    pub(crate) parts: usize,
     /// Mission time of the first and the last row recorded, s.
-    pub span_s: [f64; 2],
+    pub(crate) span_s: [f64; 2],
 }
 
 impl Trace {
     /// Reads the CSV trace `path`.
-    pub fn read_csv(path: &Path) -> Result<Self, ReportError> {
+    pub(crate) fn read_csv(path: &Path) -> Result<Self, ReportError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })?;
         Self::parse(path, &text)
     }
 
     /// The vehicle numbers, increasing.
-    pub fn vehicle_ids(&self) -> Vec<u8> {
+    pub(crate) fn vehicle_ids(&self) -> Vec<u8> {
         self.vehicles.iter().map(|v| v.id).collect()
     }
 
     /// The vehicle with number `id`.
     #[cfg(test)]
-    pub fn vehicle(&self, id: u8) -> Result<&VehicleTrace, ReportError> {
+    pub(crate) fn vehicle(&self, id: u8) -> Result<&VehicleTrace, ReportError> {
         self.vehicles
             .iter()
             .find(|v| v.id == id)
@@ -222,7 +222,7 @@ impl Trace {
     }
 
     /// Index of vehicle `id` in `vehicles`.
-    pub fn index_of(&self, id: u8) -> Result<usize, ReportError> {
+    pub(crate) fn index_of(&self, id: u8) -> Result<usize, ReportError> {
         self.vehicles
             .iter()
             .position(|v| v.id == id)
@@ -230,7 +230,7 @@ impl Trace {
     }
 
     /// Parses the text of a trace; `path` only names the file in errors.
-    pub fn parse(path: &Path, text: &str) -> Result<Self, ReportError> {
+    pub(crate) fn parse(path: &Path, text: &str) -> Result<Self, ReportError> {
         let csv_error = |line: usize, column: &str, message: String| ReportError::Csv {
             path: path.to_path_buf(),
             line,
@@ -402,7 +402,7 @@ fn shorten(cell: &str) -> String {
 /// The sequence of Markley & Crassidis used by the paper's Table 1: R = Rx(φ)·Ry(θ)·Rz(ψ),
 /// so θ = asin(R₀₂), φ = atan2(−R₁₂, R₂₂), ψ = atan2(−R₀₁, R₀₀) (not nalgebra's
 /// `from_euler_angles`, which is Rz·Ry·Rx). The quaternion need not be normalised.
-pub fn euler123_rad(q: [f64; 4]) -> [f64; 3] {
+pub(crate) fn euler123_rad(q: [f64; 4]) -> [f64; 3] {
     let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
     let [w, x, y, z] = q.map(|c| c / norm);
     let r00 = 1.0 - 2.0 * (y * y + z * z);
@@ -415,7 +415,7 @@ pub fn euler123_rad(q: [f64; 4]) -> [f64; 3] {
 
 /// Removes the 2π jumps of an angle sampled over time (radians, in place), so a yaw that
 /// passes ±180° draws as a continuous curve.
-pub fn unwrap_rad(angles: &mut [f64]) {
+pub(crate) fn unwrap_rad(angles: &mut [f64]) {
     let mut offset = 0.0;
     let mut previous: Option<f64> = None;
     for angle in angles.iter_mut() {
@@ -435,7 +435,7 @@ pub fn unwrap_rad(angles: &mut [f64]) {
 /// Attitude error angle in degrees between a reference and an actual quaternion:
 /// the angle of q_ref⁻¹ ⊗ q, i.e. 2·acos(|w|), computed as 2·atan2(‖v‖, |w|) because acos
 /// loses all precision near 1 (the log plot goes down to 1e-7 deg).
-pub fn attitude_error_deg(q_ref: [f64; 4], q: [f64; 4]) -> f64 {
+pub(crate) fn attitude_error_deg(q_ref: [f64; 4], q: [f64; 4]) -> f64 {
     let [rw, rx, ry, rz] = q_ref;
     let [w, x, y, z] = q;
     // (rw, −r) ⊗ (w, v) = (rw·w + r·v, rw·v − w·r − r × v)
@@ -449,7 +449,7 @@ pub fn attitude_error_deg(q_ref: [f64; 4], q: [f64; 4]) -> f64 {
 /// Linear interpolation of `(t_src, y_src)` at the times `t_dst` (both non-decreasing),
 /// held constant outside the source span. Identical time bases copy the data, so vehicles
 /// logged on the same clock are compared sample for sample.
-pub fn resample(t_src: &[f64], y_src: &[f64], t_dst: &[f64]) -> Vec<f64> {
+pub(crate) fn resample(t_src: &[f64], y_src: &[f64], t_dst: &[f64]) -> Vec<f64> {
     if t_src == t_dst {
         return y_src.to_vec();
     }
