@@ -11,10 +11,10 @@ use std::sync::Arc;
 
 /// The reserve, bytes: a Parquet row group's buffers (a few MB at 1 kHz), the footer, the
 /// summary and the outcome, with room to spare.
-pub const BALLAST_BYTES: u64 = 4 << 20;
+pub(crate) const BALLAST_BYTES: u64 = 4 << 20;
 
 /// Its name in the run directory.
-pub const BALLAST_FILE: &str = ".ballast";
+pub(crate) const BALLAST_FILE: &str = ".ballast";
 
 /// ENOSPC on Linux: only this error is helped by freeing space (EFBIG, a file-size limit, is
 /// not).
@@ -22,7 +22,7 @@ const NO_SPACE: i32 = 28;
 
 /// The reserve file; cheap to clone, released once by whichever writer fails first.
 #[derive(Debug, Clone)]
-pub struct Ballast {
+pub(crate) struct Ballast {
     inner: Arc<Inner>,
 }
 
@@ -43,7 +43,7 @@ impl Drop for Inner {
 impl Ballast {
     /// Writes the reserve into `dir` (real blocks, not a sparse file: only blocks in use can
     /// be given back). A partial file is removed.
-    pub fn create(dir: &Path) -> io::Result<Ballast> {
+    pub(crate) fn create(dir: &Path) -> io::Result<Ballast> {
         let path = dir.join(BALLAST_FILE);
         let written = write_zeros(&path, BALLAST_BYTES);
         if let Err(error) = written {
@@ -55,12 +55,12 @@ impl Ballast {
 
     /// Releases the reserve if `error` is "no space left on device"; true when it was this
     /// call that released it.
-    pub fn release_on(&self, error: &io::Error) -> bool {
+    pub(crate) fn release_on(&self, error: &io::Error) -> bool {
         error.raw_os_error() == Some(NO_SPACE) && self.release()
     }
 
     /// Deletes the reserve (once); true when this call did.
-    pub fn release(&self) -> bool {
+    pub(crate) fn release(&self) -> bool {
         if self.inner.released.swap(true, Ordering::SeqCst) {
             return false;
         }

@@ -3,8 +3,8 @@
 //! on the PX4 route one SET_ATTITUDE_TARGET with `thrust_body`, [`route`]) to every vehicle,
 //! with no allocation on the send path and no `.await`.
 //!
-//! Pacings ([`Pacing`], chosen once per flight):
-//! - real time ([`Realtime`]): absolute deadlines `epoch + k·P` (no drift); the thread sleeps to
+//! Pacings (`Pacing`, chosen once per flight):
+//! - real time (`Realtime`): absolute deadlines `epoch + k·P` (no drift); the thread sleeps to
 //!   `deadline - spin` and spins the rest, and the lateness of every tick is measured. Ticks
 //!   missed by more than a period are skipped, not bursted (a burst of stale commands helps
 //!   no one); mission time is `k·P` from the start tick, so it cannot drift either. Optionally
@@ -15,7 +15,7 @@
 //!   state within tens of microseconds. With `busy_poll` the thread spins through that
 //!   window instead of blocking until a receive task signals, and reads the sockets itself,
 //!   so neither its own wake-up nor a slow receive task stands between arrival and answer.
-//! - lockstep ([`Lockstep`], with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick answers the vehicles'
+//! - lockstep (`Lockstep`, with the SITL's lockstep, `sitl/LOCKSTEP.md`): a tick answers the vehicles'
 //!   new ODOMETRY samples up to a hold of the simulation (complete once every vehicle's
 //!   heartbeat that ends the hold is in), each stamped with its sample's time (`time_boot_ms`),
 //!   and mission time is the vehicles' own clock. A *gate* lets the lifecycle act at exact
@@ -25,11 +25,11 @@
 //!
 //! The parts: `pacing` gives the ticks (deadlines, spin, alignment, the lockstep gate), each
 //! with its time base (data ages, setpoint stamps); `protocol` is what the lifecycle and the
-//! loop say to each other (orders one way, the status the other); [`step`] is one vehicle's
+//! loop say to each other (orders one way, the status the other); `step` is one vehicle's
 //! part of a tick, pure (loss, reference, command or its bounded fallback, and the message
 //! that carries it on the vehicle's route); `status` keeps the figures and publishes them.
-//! [`run`] is the shell that drives them: per tick it asks the pacing's tick source, reads
-//! each vehicle's link under one take of its lock ([`TickSnapshot`]), decides every vehicle
+//! `run` is the shell that drives them: per tick it asks the pacing's tick source, reads
+//! each vehicle's link under one take of its lock (`TickSnapshot`), decides every vehicle
 //! (loss, reference), computes and sends the commands (one datagram per vehicle, scratch
 //! buffers reused; in lockstep all computed first and sent back to back), records, and
 //! publishes.
@@ -38,7 +38,7 @@ mod pacing;
 mod protocol;
 pub mod route;
 mod status;
-pub mod step;
+pub(crate) mod step;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -55,35 +55,35 @@ use crate::link::codec::{attitude_target, attitude_thrust_target, position_targe
 use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, VehicleLink};
 use crate::mission::Mission;
 use crate::shaper::{formation_references, Reference, StartPose, VehicleReference};
-pub use pacing::{align_to_arrivals, wait_until, Alignment, AnswerGrace, Lockstep, Pacing, Realtime};
+pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
-pub use protocol::{ControlShared, LoopStatus, Request};
+pub(crate) use protocol::{ControlShared, LoopStatus, Request};
 use route::Outgoing;
 use status::StatusPublisher;
-pub use step::LossEvent;
+pub(crate) use step::LossEvent;
 use step::{elapsed_s, Answer, Flown, StepSettings, StepTally, Target, VehicleFacts, VehicleStep};
 
 /// Everything the loop needs, moved onto its thread.
-pub struct ControlSetup {
+pub(crate) struct ControlSetup {
     /// The mission: its formation and vehicles (references, hold poses), its `fly` timeouts
     /// and durations.
-    pub mission: Mission,
+    pub(crate) mission: Mission,
     /// The gains the commands are computed with.
-    pub gains: GuidanceGains,
+    pub(crate) gains: GuidanceGains,
     /// The law the vehicles are flown with.
-    pub law: GuidanceMode,
+    pub(crate) law: GuidanceMode,
     /// One link per vehicle, in mission order.
-    pub links: Vec<VehicleLink>,
+    pub(crate) links: Vec<VehicleLink>,
     /// The companion's clock: `time_boot_ms` of the real-time setpoints counts from its epoch.
-    pub clock: CompanionClock,
+    pub(crate) clock: CompanionClock,
     /// The signal every link raises on ODOMETRY, which the loop blocks on.
-    pub signal: Arc<TelemetrySignal>,
+    pub(crate) signal: Arc<TelemetrySignal>,
     /// The tick period (the guidance rate's inverse).
-    pub period: Duration,
+    pub(crate) period: Duration,
     /// Real time or lockstep: what the loop's ticks come from.
-    pub pacing: Arc<dyn Pacing>,
+    pub(crate) pacing: Arc<dyn Pacing>,
     /// Where the mission's ticks are recorded (`trace.csv`, metrics), if anywhere.
-    pub recorder: Option<RecordSender>,
+    pub(crate) recorder: Option<RecordSender>,
 }
 
 /// One vehicle in the loop.
@@ -193,12 +193,12 @@ enum Phase {
 }
 
 /// Runs the loop, paced as `setup` says, until [`Request::Stop`]; returns the final status.
-pub fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
+pub(crate) fn run(setup: ControlSetup, shared: Arc<ControlShared>) -> LoopStatus {
     let pacing = setup.pacing.clone();
     pacing.run_loop(setup, &shared)
 }
 
-/// [`run`] with the pacing's ticks (the pacing's [`Pacing::run_loop`] calls it with its own).
+/// `run` with the pacing's ticks (the pacing's [`Pacing::run_loop`] calls it with its own).
 fn run_paced<T: TickSource>(setup: ControlSetup, ticks: T, shared: &ControlShared) -> LoopStatus {
     let mut control = ControlLoop::new(setup, ticks);
     loop {

@@ -35,12 +35,12 @@ use crate::sync::lock;
 use commands::first_error;
 
 /// PROTOCOL.md / PX4: Offboard needs setpoints for *more than* 1 s; stream a margin longer.
-pub const HOLD_STREAM_S: f64 = 1.2;
+pub(crate) const HOLD_STREAM_S: f64 = 1.2;
 /// Loop-clock time between the switch to Offboard and the arming, s: the commands' answers
 /// come while the loop clock runs (in lockstep, the vehicles answer only then).
-pub const ARM_SETTLE_S: f64 = 0.5;
+pub(crate) const ARM_SETTLE_S: f64 = 0.5;
 /// Loop-clock time given to a heartbeat (1 Hz) to show a new mode before checking again.
-pub const MODE_CHECK_S: f64 = 1.2;
+pub(crate) const MODE_CHECK_S: f64 = 1.2;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
 /// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
@@ -129,9 +129,9 @@ pub(super) struct Flight {
 #[derive(Debug, Clone)]
 pub(super) struct Scheduling {
     /// The CPU wake-up latency bound.
-    pub cpu_latency: CpuLatencyStatus,
+    pub(crate) cpu_latency: CpuLatencyStatus,
     /// The control thread's policy.
-    pub rt_priority: RtPriorityStatus,
+    pub(crate) rt_priority: RtPriorityStatus,
 }
 
 impl Flight {

@@ -27,23 +27,23 @@ const FLUSH_TIMEOUT: Duration = Duration::from_secs(1);
 /// What the forwarder sends, besides the frames of the queue.
 pub(super) struct GcsSetup {
     /// Where the ground stations listen.
-    pub targets: Vec<SocketAddr>,
+    pub(crate) targets: Vec<SocketAddr>,
     /// Rate of each forwarded message id per vehicle, and of the named values, Hz.
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
     /// The companion's ids (`fly.system_id`, `fly.component_id`).
-    pub identity: Identity,
+    pub(crate) identity: Identity,
     /// The vehicles' ids, in mission order (the names `s_abs_N`).
-    pub vehicles: Vec<u8>,
+    pub(crate) vehicles: Vec<u8>,
     /// The companion's clock (`time_boot_ms`).
-    pub clock: CompanionClock,
+    pub(crate) clock: CompanionClock,
     /// The loop whose status the named values come from.
-    pub control: Arc<ControlShared>,
+    pub(crate) control: Arc<ControlShared>,
 }
 
 /// The running forwarder: the tap the links and the lifecycle queue to, and how to stop it.
 pub(super) struct GcsForwarder {
     /// The queue to the ground stations.
-    pub tap: GcsTap,
+    pub(crate) tap: GcsTap,
     stop: oneshot::Sender<()>,
     task: JoinHandle<GcsCounts>,
 }
@@ -52,11 +52,11 @@ pub(super) struct GcsForwarder {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GcsCounts {
     /// Datagrams sent (one per frame per ground station).
-    pub datagrams_sent: u64,
+    pub(crate) datagrams_sent: u64,
     /// Sends that failed (a full socket buffer, an unreachable network).
-    pub send_errors: u64,
+    pub(crate) send_errors: u64,
     /// Vehicle frames forwarded (before the copy to each ground station).
-    pub frames_forwarded: u64,
+    pub(crate) frames_forwarded: u64,
     /// Frames and lines dropped because the queue was full.
     pub dropped: u64,
 }
@@ -64,7 +64,7 @@ pub struct GcsCounts {
 impl GcsForwarder {
     /// Binds the socket (IPv4, any port) and starts the task. Must be called inside a tokio
     /// runtime.
-    pub fn start(setup: GcsSetup) -> std::io::Result<GcsForwarder> {
+    pub(crate) fn start(setup: GcsSetup) -> std::io::Result<GcsForwarder> {
         let socket = UdpSocket::bind(("0.0.0.0", 0))?;
         socket.set_nonblocking(true)?;
         let (tap, queue) = GcsTap::new(setup.rate_hz);
@@ -76,7 +76,7 @@ impl GcsForwarder {
     }
 
     /// Sends what is queued (at most [`FLUSH_TIMEOUT`]) and stops: what was sent.
-    pub async fn finish(self) -> GcsCounts {
+    pub(crate) async fn finish(self) -> GcsCounts {
         let _ = self.stop.send(());
         let counters = self.tap.counters();
         let (forwarded, dropped) =

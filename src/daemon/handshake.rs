@@ -9,7 +9,7 @@
 //! - `autopilot = "px4"`: HEARTBEAT must say PX4; `CA_ROTOR_COUNT` and each rotor's
 //!   `CA_ROTORn_*` must answer and span all six wrench axes; they give the route's thrust
 //!   normalisation ([`super::control::route`]), and hovering at the mission's mass in the
-//!   vehicle's start or final attitude may take at most [`MAX_HOVER_SHARE`] of the clamp on each
+//!   vehicle's start or final attitude may take at most `MAX_HOVER_SHARE` of the clamp on each
 //!   body axis. `CA_AIRFRAME` must be an allocation of rotors alone (0 or 7);
 //!   `COM_OBL_RC_ACT` must not end in Return without RC (0 to 3, unless
 //!   `px4.allow_rtl_on_offboard_loss`) nor stop the motors (6, 7); the guidance rate may not
@@ -34,48 +34,48 @@ use crate::open_loop::{longest_hold_within, worst_drift};
 use crate::shaper::{expected_starts, formation_references, VehicleReference};
 
 /// Tries of a parameter read (the first and the retries).
-pub const PARAM_TRIES: u32 = 3;
+pub(crate) const PARAM_TRIES: u32 = 3;
 /// Wait for the answers of one try.
-pub const PARAM_TRY_TIMEOUT: Duration = Duration::from_millis(500);
+pub(crate) const PARAM_TRY_TIMEOUT: Duration = Duration::from_millis(500);
 /// How long AUTOPILOT_VERSION may take after its request was accepted.
 const VERSION_TIMEOUT: Duration = Duration::from_millis(500);
 /// PX4 allows at most this many rotors (`CA_ROTOR0` … `CA_ROTOR11`).
-pub const PX4_MAX_ROTORS: usize = 12;
+pub(crate) const PX4_MAX_ROTORS: usize = 12;
 /// The `CA_ROTORn_*` fields, in [`CaRotor`] order.
 const ROTOR_FIELDS: [&str; 8] = ["PX", "PY", "PZ", "AX", "AY", "AZ", "CT", "KM"];
 /// The largest share of the `thrust_body` clamp (±1 on each body axis) hovering may take on
 /// the PX4 route: the rest is the position PD's and the law's switching term's, and the paper's
 /// climb and switching took up to 0.08 more on this project's hexacopter (docs/PX4.md).
-pub const MAX_HOVER_SHARE: f64 = 0.8;
+pub(crate) const MAX_HOVER_SHARE: f64 = 0.8;
 /// The PX4 route's parameters besides the rotors' `CA_ROTORn_*`.
 const PX4_SCALARS: [&str; 6] =
     ["CA_AIRFRAME", "CA_ROTOR_COUNT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "EKF2_PREDICT_US", "NAV_DLL_ACT"];
 /// PX4's `COM_OBL_RC_ACT` for Hold mode, the offboard-loss action the route asks for.
-pub const PX4_OFFBOARD_LOSS_HOLD: i32 = 5;
+pub(crate) const PX4_OFFBOARD_LOSS_HOLD: i32 = 5;
 /// What docs/PX4.md's checklist sets on a real PX4 that the built-in SITL as PX4 also has:
 /// `fly --sitl` boots its PX4 vehicles with these (before the operator's `--px4-param`s), so
 /// that it flies out of the box while `formation sitl --autopilot px4` serves PX4's defaults.
 pub const PX4_CHECKLIST_PARAMS: [&str; 1] = ["COM_OBL_RC_ACT=5"];
 /// `FMT_PROTO` of the first wire contract: the setpoint pair flown by the paper's PD.
-pub const WIRE_CONTRACT_VERSION: i32 = 1;
+pub(crate) const WIRE_CONTRACT_VERSION: i32 = 1;
 
 /// What the handshake learnt of one vehicle.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct HandshakeFacts {
+pub(crate) struct HandshakeFacts {
     /// Its system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// Its last heartbeat.
-    pub heartbeat: Option<Heartbeat>,
+    pub(crate) heartbeat: Option<Heartbeat>,
     /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
-    pub version: Option<(u32, u64)>,
+    pub(crate) version: Option<(u32, u64)>,
     /// Each parameter asked for that was answered: its value, or `None` for PARAM_ERROR.
-    pub params: BTreeMap<String, Option<ParamReport>>,
+    pub(crate) params: BTreeMap<String, Option<ParamReport>>,
 }
 
 impl HandshakeFacts {
     /// "vehicle 2 (PX4 1.15.0; HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (12), type
     /// MAV_TYPE_HEXAROTOR (13))".
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         let firmware = match self.heartbeat.map(|h| h.autopilot) {
             Some(MavAutopilot::MAV_AUTOPILOT_PX4) => "PX4",
             Some(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) => "ArduPilot",
@@ -144,7 +144,7 @@ impl ParamProblem {
 }
 
 /// The parameters a route reads.
-pub fn wanted(kind: AutopilotKind) -> Vec<String> {
+pub(crate) fn wanted(kind: AutopilotKind) -> Vec<String> {
     match kind {
         AutopilotKind::Formation => {
             std::iter::once("FMT_PROTO".to_owned()).chain(formation_figures_ids().map(str::to_owned)).collect()
@@ -223,7 +223,12 @@ fn same_to_f32(vehicle: f32, mission: f64) -> bool {
 /// The route of vehicle `index` of `mission` from what the handshake learnt, or every reason
 /// to refuse it (each a sentence naming the vehicle, what it is, the value and what to do).
 /// `rate_hz` is the guidance rate the flight runs at (`guidance.rate_hz` or `--rate-hz`).
-pub fn decide(mission: &Mission, index: usize, facts: &HandshakeFacts, rate_hz: f64) -> Result<Route, Vec<String>> {
+pub(crate) fn decide(
+    mission: &Mission,
+    index: usize,
+    facts: &HandshakeFacts,
+    rate_hz: f64,
+) -> Result<Route, Vec<String>> {
     let who = facts.describe();
     if facts.heartbeat.is_some_and(|h| h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA) {
         return Err(vec![format!(
@@ -358,7 +363,7 @@ fn px4_airframe_name(value: i32) -> &'static str {
 /// (`Failsafe::fromOffboardLossActParam` and `FailsafeBase::getSelectedAction` in
 /// src/modules/commander/failsafe/).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OffboardLoss {
+pub(crate) enum OffboardLoss {
     /// Hold mode (5): each vehicle brakes and hovers where it is.
     Hold,
     /// Land mode (4): each vehicle lands where it is.
@@ -376,7 +381,7 @@ pub enum OffboardLoss {
 
 impl OffboardLoss {
     /// `COM_OBL_RC_ACT = value` as PX4 1.14–1.16 reads it.
-    pub fn from_param(value: i32) -> OffboardLoss {
+    pub(crate) fn from_param(value: i32) -> OffboardLoss {
         match value {
             0 => OffboardLoss::Return("Position mode"),
             1 => OffboardLoss::Return("Altitude mode"),
@@ -630,7 +635,7 @@ fn ca_rotors(facts: &HandshakeFacts, count: usize, who: &str) -> Result<Vec<CaRo
 
 /// The PX4 route of vehicle `index` over `rotors`: refused when the geometry is not fully
 /// actuated or when hovering at the mission's mass, in its start or final attitude, needs more
-/// than [`MAX_HOVER_SHARE`] of the clamp on a body axis.
+/// than `MAX_HOVER_SHARE` of the clamp on a body axis.
 fn px4_route(mission: &Mission, index: usize, rotors: &[CaRotor], who: &str) -> Result<Route, String> {
     let normalisation = px4_normalisation(rotors)
         .map_err(|e| format!("{who}: {e}; the PX4 route needs a fully actuated airframe (e.g. PX4's omnicopter)"))?;
@@ -669,7 +674,7 @@ fn px4_route(mission: &Mission, index: usize, rotors: &[CaRotor], who: &str) -> 
 /// Asks every vehicle for AUTOPILOT_VERSION and its route's parameters, all at once, and
 /// collects what came back: each parameter is asked for again, up to [`PARAM_TRIES`] times
 /// [`PARAM_TRY_TIMEOUT`] apart, until it is answered (a value or PARAM_ERROR).
-pub async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<HandshakeFacts> {
+pub(crate) async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<HandshakeFacts> {
     let started = Instant::now();
     let mut versions = tokio::task::JoinSet::new();
     for link in links {

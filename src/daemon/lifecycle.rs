@@ -13,7 +13,7 @@ use crate::shaper::StartPose;
 
 /// What discovery has found so far.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Discovery {
+pub(crate) enum Discovery {
     /// Every vehicle's autopilot has sent a heartbeat.
     Complete,
     /// Still waiting for these vehicles (ids, in mission order).
@@ -28,7 +28,7 @@ pub enum Discovery {
 }
 
 /// Discovery from each link's facts: `(vehicle id, heartbeat seen, identity problem)`.
-pub fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discovery {
+pub(crate) fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discovery {
     if let Some(&(vehicle, _, Some(problem))) = links.iter().find(|(_, _, p)| p.is_some()) {
         return Discovery::Failed { vehicle, problem };
     }
@@ -42,7 +42,7 @@ pub fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discovery {
 
 /// Why a vehicle may not start the mission.
 #[derive(Debug, Clone, PartialEq)]
-pub enum StartProblem {
+pub(crate) enum StartProblem {
     /// Farther from the mission's initial position than `fly.initial_tolerance_m`.
     NotAtStart {
         /// The vehicle's system id.
@@ -96,7 +96,7 @@ impl fmt::Display for StartProblem {
 /// Checks every vehicle against the mission's start (position within
 /// `fly.initial_tolerance_m`, at rest) and returns the measured start poses the references
 /// start from, or every problem found (all vehicles are checked, so one refusal names all).
-pub fn check_start(
+pub(crate) fn check_start(
     mission: &Mission,
     measured: &[Option<RigidBodyState>],
 ) -> Result<Vec<StartPose>, Vec<StartProblem>> {
@@ -144,7 +144,7 @@ pub fn check_start(
 
 /// Why a vehicle counts as lost.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum LossReason {
+pub(crate) enum LossReason {
     /// Its newest telemetry is older than `fly.telemetry_timeout_s`.
     TelemetryTimeout {
         /// Age of the newest telemetry, s (infinite: never received).
@@ -176,7 +176,7 @@ impl fmt::Display for LossReason {
 
 /// Is a vehicle lost, from the ages of its newest telemetry and heartbeat (`None`: never
 /// received, infinitely old)?
-pub fn loss(
+pub(crate) fn loss(
     telemetry_age_s: Option<f64>,
     heartbeat_age_s: Option<f64>,
     telemetry_timeout_s: f64,

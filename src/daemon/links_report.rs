@@ -56,9 +56,9 @@ pub struct VehicleLinkReport {
     /// The vehicle's system id.
     pub vehicle: u8,
     /// The companion's socket for this vehicle, `ip:port`.
-    pub local_address: String,
+    pub(crate) local_address: String,
     /// Where the vehicle's datagrams go, `ip:port` (`None`: never learned).
-    pub peer: Option<String>,
+    pub(crate) peer: Option<String>,
     /// Counters, sequence loss and TIMESYNC.
     pub counters: LinkCounters,
     /// Loss fraction of the vehicle's frames (sequence gaps).
@@ -66,7 +66,7 @@ pub struct VehicleLinkReport {
     /// Vehicle clock at mission t = 0, µs.
     pub vehicle_time_at_start_us: Option<u64>,
     /// Age of the newest data at the last tick, s.
-    pub last_age_s: Option<f64>,
+    pub(crate) last_age_s: Option<f64>,
     /// Where the daemon believes the vehicle is: its newest telemetry's position, ground ENU,
     /// m, and that sample's time on the vehicle's clock, µs.
     pub believed_position_m: Option<[f64; 3]>,
@@ -78,9 +78,9 @@ pub struct VehicleLinkReport {
     pub delay_estimate_ms: Option<f64>,
     /// What the delay was measured from: `echo` (the vehicle's report of the setpoint in
     /// effect) or `timesync` (the sample's age on arrival and half the round trip).
-    pub delay_source: Option<crate::link::delay::DelaySource>,
+    pub(crate) delay_source: Option<crate::link::delay::DelaySource>,
     /// Delay measurements taken.
-    pub delay_measurements: u64,
+    pub(crate) delay_measurements: u64,
     /// A second sequence stream on the link (docs/PROTOCOL.md "Link integrity"); absent while
     /// there is none.
     #[serde(skip_serializing_if = "Option::is_none")]

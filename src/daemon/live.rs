@@ -1,4 +1,4 @@
-//! The live status of a flight: its line ([`status_line`], pure), the bar that shows it on a
+//! The live status of a flight: its line (`status_line`, pure), the bar that shows it on a
 //! terminal, and the writer the binary's log lines go through: while the bar is shown, a line
 //! is printed above it (the bar is lifted, the line written, the bar redrawn), so no step
 //! leaves a frozen copy of the bar behind.
@@ -65,45 +65,45 @@ impl Drop for LiveBar {
 
 /// One vehicle in the status line.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VehicleStatus {
+pub(crate) struct VehicleStatus {
     /// Its system id.
-    pub id: u8,
+    pub(crate) id: u8,
     /// Mode and armed, from its last heartbeat.
-    pub heartbeat: Option<(Px4Mode, bool)>,
+    pub(crate) heartbeat: Option<(Px4Mode, bool)>,
     /// Age of its newest telemetry at the loop's last tick, s.
-    pub telemetry_age_s: Option<f64>,
+    pub(crate) telemetry_age_s: Option<f64>,
     /// Lost, and not back.
-    pub lost: bool,
+    pub(crate) lost: bool,
     /// The loop delay estimate, µs.
-    pub delay_us: Option<u64>,
+    pub(crate) delay_us: Option<u64>,
     /// Its autopilot's frames: lost, late and copied (shown when any is not 0).
-    pub sequence: crate::link::stats::SequenceCounts,
+    pub(crate) sequence: crate::link::stats::SequenceCounts,
     /// Its link showed a second sequence stream.
-    pub spoofed: bool,
+    pub(crate) spoofed: bool,
 }
 
 /// What the status line shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StatusFacts<'a> {
+pub(crate) struct StatusFacts<'a> {
     /// The lifecycle step, by name (shown before the mission).
-    pub step: &'a str,
+    pub(crate) step: &'a str,
     /// Mission time, s, once started.
-    pub mission_t_s: Option<f64>,
+    pub(crate) mission_t_s: Option<f64>,
     /// `fly.duration_s`.
-    pub duration_s: f64,
+    pub(crate) duration_s: f64,
     /// `fly.hold_s`.
-    pub hold_s: f64,
+    pub(crate) hold_s: f64,
     /// Every vehicle, in mission order.
-    pub vehicles: &'a [VehicleStatus],
+    pub(crate) vehicles: &'a [VehicleStatus],
     /// The shape error now, m.
-    pub shape_error_m: Option<f64>,
+    pub(crate) shape_error_m: Option<f64>,
     /// Tick lateness p99, µs (real time only).
-    pub lateness_p99_us: Option<f64>,
+    pub(crate) lateness_p99_us: Option<f64>,
 }
 
 /// The line: phase and progress, each vehicle's mode, arming and telemetry age in words, the
 /// shape error, the loop's lateness.
-pub fn status_line(facts: &StatusFacts<'_>) -> String {
+pub(crate) fn status_line(facts: &StatusFacts<'_>) -> String {
     let mut line = match facts.mission_t_s {
         Some(t) if t <= facts.duration_s => format!("mission {t:6.2} / {:.2} s", facts.duration_s),
         Some(t) => format!("hold {:.2} / {:.2} s", t - facts.duration_s, facts.hold_s),

@@ -2,24 +2,24 @@
 //! handshake ([`handshake`]) → telemetry rates → preflight ([`preflight`]) → start-pose check → hold stream → Offboard → arm → mission → hold →
 //! on_complete), each step bounded by a timeout with a message naming what failed
 //! (`flight`); the control loop on its own thread ([`control`]); failsafes; recording
-//! ([`recorder`], [`crate::tlog`], `links.json`: [`links_report`]); the live status.
+//! (`recorder`, [`crate::tlog`], `links.json`: `links_report`); the live status.
 //!
 //! The shell is handed its resources ([`run`] takes bound sockets and a shutdown future), so
-//! tests fly on ephemeral loopback ports. Decisions are in [`lifecycle`] (pure); [`run`]
+//! tests fly on ephemeral loopback ports. Decisions are in `lifecycle` (pure); [`run`]
 //! starts the links, the recorder and the control thread, flies the lifecycle until it ends
 //! or `shutdown` resolves, then stops everything and writes the records.
 
-pub mod ballast;
+pub(crate) mod ballast;
 pub mod control;
 mod flight;
 mod gcs;
 pub mod handshake;
-pub mod lifecycle;
-pub mod links_report;
+pub(crate) mod lifecycle;
+pub(crate) mod links_report;
 pub mod live;
-pub mod outcome;
+pub(crate) mod outcome;
 pub mod preflight;
-pub mod recorder;
+pub(crate) mod recorder;
 pub mod stats;
 
 use std::future::Future;
@@ -31,7 +31,6 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::guidance::GuidanceMode;
@@ -46,11 +45,10 @@ use crate::tlog::TlogWriter;
 use ballast::Ballast;
 use control::{ControlSetup, ControlShared, Lockstep, LoopStatus, Pacing, Realtime, Request};
 use flight::{Flight, Scheduling};
-pub use flight::{ARM_SETTLE_S, HOLD_STREAM_S, MODE_CHECK_S};
-pub use gcs::GcsCounts;
+pub(crate) use gcs::GcsCounts;
 use gcs::{GcsForwarder, GcsSetup};
-pub use links_report::{LinksReport, VehicleLinkReport};
-pub use outcome::OutcomeRecord;
+pub(crate) use links_report::LinksReport;
+pub(crate) use outcome::OutcomeRecord;
 pub use outcome::{FlyError, FlyOutcome};
 use recorder::{Recorder, SummaryBuilder};
 
@@ -83,7 +81,7 @@ pub struct FlyOptions {
     /// tick); the metrics and the summary use every tick.
     pub trace_rate_hz: Option<f64>,
     /// Id of the flight, in its summary and its Parquet trace.
-    pub run_id: String,
+    pub(crate) run_id: String,
     /// Show the live status bar (a terminal); otherwise plain log lines.
     pub live_status: bool,
     /// What the vehicles' disturbance is, for the summary (`mission`, `none`, or unknown).
@@ -137,7 +135,7 @@ pub const NETWORK_WORKER_THREADS: usize = 1;
 /// one with a heartbeat (a simulator that does not). A vehicle that did is waited for longer
 /// (`control`'s lockstep pacing): the loop never waits on the wall clock for a sample, which a jittery
 /// or lossy link may hold back until the simulation has the answers to the others.
-pub const LOCKSTEP_PARTIAL_WAIT: Duration = Duration::from_millis(5);
+pub(crate) const LOCKSTEP_PARTIAL_WAIT: Duration = Duration::from_millis(5);
 
 /// One vehicle's socket (bound by the caller) and where the vehicle listens (`None`: learn
 /// it from the vehicle's first frame).
@@ -601,9 +599,4 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         lateness_p99_us: flight.pacing.runs_on_wall_clock().then_some(status.lateness.p99_us),
     };
     live::status_line(&facts)
-}
-
-/// Final positions of a summary as vectors (for tests and the comparison table).
-pub fn final_positions(summary: &Summary) -> Vec<Vector3<f64>> {
-    summary.final_position_m.iter().map(|p| Vector3::from(*p)).collect()
 }

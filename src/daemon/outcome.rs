@@ -55,7 +55,7 @@ impl FlyOutcome {
     /// 4 completed with a vehicle still lost (continue), 5 a safety bound broken (the mission
     /// stopped under hold-all, or flown to its end without that vehicle under continue: never
     /// "completed"), 130 interrupted; a completed mission whose recording is incomplete exits
-    /// 6 ([`OutcomeRecord`], `FlyReport::exit_code`).
+    /// 6 (`OutcomeRecord`, `FlyReport::exit_code`).
     pub fn exit_code(&self) -> u8 {
         match self {
             FlyOutcome::Completed { losses, .. } if losses.iter().any(LossEvent::is_safety) => 5,
@@ -141,21 +141,21 @@ impl std::fmt::Display for FlyOutcome {
 
 /// `outcome.json`: the outcome's fields, the exit status, and whether the recording is complete.
 #[derive(Debug, Serialize)]
-pub struct OutcomeRecord<'a> {
+pub(crate) struct OutcomeRecord<'a> {
     /// How the flight ended.
     #[serde(flatten)]
-    pub outcome: &'a FlyOutcome,
+    pub(crate) outcome: &'a FlyOutcome,
     /// The process's exit status (6: completed, recording incomplete).
-    pub exit_status: u8,
+    pub(crate) exit_status: u8,
     /// True when every record was written to its end.
-    pub recording_complete: bool,
+    pub(crate) recording_complete: bool,
     /// What the recording lacks, one sentence each.
-    pub recording_problems: &'a [String],
+    pub(crate) recording_problems: &'a [String],
 }
 
 impl<'a> OutcomeRecord<'a> {
     /// The record of `outcome` with `recording`'s problems.
-    pub fn new(outcome: &'a FlyOutcome, recording: &'a [String]) -> OutcomeRecord<'a> {
+    pub(crate) fn new(outcome: &'a FlyOutcome, recording: &'a [String]) -> OutcomeRecord<'a> {
         let exit_status = match outcome.exit_code() {
             0 if !recording.is_empty() => RECORDING_INCOMPLETE,
             code => code,
@@ -165,7 +165,7 @@ impl<'a> OutcomeRecord<'a> {
 }
 
 /// The exit status of a mission completed whose recording is incomplete.
-pub const RECORDING_INCOMPLETE: u8 = 6;
+pub(crate) const RECORDING_INCOMPLETE: u8 = 6;
 
 /// Why a flight could not even start (nothing was sent). An OS error is the error's
 /// [`source`](std::error::Error::source), not repeated in its message, so a report of the

@@ -15,7 +15,7 @@ use crate::record::TraceFormat;
 /// 9's map), so 3 ms (the round trip includes the vehicle's own answer time, about 2 ms for
 /// the built-in SITL on loopback at 1 kHz); `discrete-gsmc` holds millimetres up to 10 ms each
 /// way and is bounded at twice that.
-pub fn default_max_round_trip_ms(law: GuidanceMode) -> f64 {
+pub(crate) fn default_max_round_trip_ms(law: GuidanceMode) -> f64 {
     match law {
         GuidanceMode::Gsmc => 3.0,
         GuidanceMode::DiscreteGsmc | GuidanceMode::PdOnly => 40.0,
@@ -24,7 +24,7 @@ pub fn default_max_round_trip_ms(law: GuidanceMode) -> f64 {
 
 /// The slowest guidance rate `law` is flown at over a real link, Hz (`None`: any): `gsmc`
 /// chatters below about 250 Hz, `discrete-gsmc` was measured from 50 Hz.
-pub fn min_rate_hz(law: GuidanceMode) -> Option<f64> {
+pub(crate) fn min_rate_hz(law: GuidanceMode) -> Option<f64> {
     match law {
         GuidanceMode::Gsmc => Some(250.0),
         GuidanceMode::DiscreteGsmc => Some(50.0),
@@ -34,20 +34,20 @@ pub fn min_rate_hz(law: GuidanceMode) -> Option<f64> {
 
 /// What a link must show before arming.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LinkBounds {
+pub(crate) struct LinkBounds {
     /// The law flown.
-    pub law: GuidanceMode,
+    pub(crate) law: GuidanceMode,
     /// The guidance rate, Hz.
-    pub rate_hz: f64,
+    pub(crate) rate_hz: f64,
     /// `safety.max_round_trip_ms`, else [`default_max_round_trip_ms`].
-    pub max_round_trip_ms: f64,
+    pub(crate) max_round_trip_ms: f64,
     /// `safety.max_loss_fraction`.
-    pub max_loss_fraction: f64,
+    pub(crate) max_loss_fraction: f64,
 }
 
 impl LinkBounds {
     /// The mission's bounds for `law` at `rate_hz`.
-    pub fn new(mission: &Mission, law: GuidanceMode, rate_hz: f64) -> LinkBounds {
+    pub(crate) fn new(mission: &Mission, law: GuidanceMode, rate_hz: f64) -> LinkBounds {
         LinkBounds {
             law,
             rate_hz,
@@ -71,21 +71,21 @@ impl LinkBounds {
 
 /// One link as measured over the preflight window.
 #[derive(Debug, Clone, PartialEq)]
-pub struct LinkFigures {
+pub(crate) struct LinkFigures {
     /// The vehicle's system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// The TIMESYNC round trips answered in the window, ms.
-    pub round_trips_ms: Vec<f64>,
+    pub(crate) round_trips_ms: Vec<f64>,
     /// Frames from the vehicle's autopilot received, missing from its sequence (a late frame
     /// takes its loss back), late and copied in the window.
-    pub sequence: SequenceCounts,
+    pub(crate) sequence: SequenceCounts,
     /// The window's length, s.
-    pub window_s: f64,
+    pub(crate) window_s: f64,
 }
 
 impl LinkFigures {
     /// The median round trip, ms (robust to one answer delayed by a stalled machine).
-    pub fn round_trip_ms(&self) -> Option<f64> {
+    pub(crate) fn round_trip_ms(&self) -> Option<f64> {
         let mut sorted: Vec<f64> = self.round_trips_ms.iter().copied().filter(|r| r.is_finite()).collect();
         if sorted.is_empty() {
             return None;
@@ -96,7 +96,7 @@ impl LinkFigures {
 }
 
 /// The guidance rate against what `bounds.law` is flown at, one sentence when it is too slow.
-pub fn check_rate(bounds: &LinkBounds) -> Option<String> {
+pub(crate) fn check_rate(bounds: &LinkBounds) -> Option<String> {
     let min_hz = min_rate_hz(bounds.law)?;
     (bounds.rate_hz < min_hz).then(|| {
         format!(
@@ -169,7 +169,7 @@ fn link_problems(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<LinkProblem>
 /// Every link's figures against `bounds`, one sentence per kind of problem: a problem of one
 /// vehicle is worded with its figure, one shared by several names them (as id ranges) with
 /// the range of their figures, so a fleet of 254 on a slow network gets one sentence, not 254.
-pub fn check_links(links: &[LinkFigures], bounds: &LinkBounds) -> Vec<String> {
+pub(crate) fn check_links(links: &[LinkFigures], bounds: &LinkBounds) -> Vec<String> {
     let found: Vec<(u8, LinkProblem)> =
         links.iter().flat_map(|f| link_problems(f, bounds).into_iter().map(move |p| (f.vehicle, p))).collect();
     let mut kinds: Vec<usize> = found.iter().map(|(_, p)| p.kind()).collect();
@@ -251,7 +251,7 @@ fn id_ranges(ids: &[u8]) -> String {
 /// 651 B (the paper's mission, 42 000 rows) and 653 B (`config/short.toml`, 13 500 rows);
 /// Parquet (zstd) 91 B at 1 kHz and 98 B at 250 Hz (the paper's), 99 B (the short one).
 /// Tested against a flight in `tests/fly/recording.rs`.
-pub fn trace_row_bytes(format: TraceFormat) -> u64 {
+pub(crate) fn trace_row_bytes(format: TraceFormat) -> u64 {
     match format {
         TraceFormat::Csv => 680,
         TraceFormat::Parquet => 110,
@@ -262,9 +262,9 @@ pub fn trace_row_bytes(format: TraceFormat) -> u64 {
 /// with its stamp), and per vehicle and second (heartbeats, TIMESYNC, the setpoint report at
 /// up to 50 Hz): fitted to the paper's mission flown in lockstep at 1 kHz (24.0 MB, 20 322
 /// ticks of 3 vehicles) and 250 Hz (6.41 MB, 5 097 ticks): 385 B a tick, 8.6 kB a second.
-pub const TLOG_BYTES_PER_TICK: u64 = 390;
+pub(crate) const TLOG_BYTES_PER_TICK: u64 = 390;
 /// See [`TLOG_BYTES_PER_TICK`].
-pub const TLOG_BYTES_PER_SECOND: u64 = 9_000;
+pub(crate) const TLOG_BYTES_PER_SECOND: u64 = 9_000;
 
 /// The lifecycle around the mission (discovery, handshake, preflight, hold stream, Offboard,
 /// arming), s: 6.3 s in lockstep, more in real time.
@@ -278,16 +278,16 @@ pub struct RecordingEstimate {
     pub trace_bytes: u64,
     /// The Parquet trace's crash copy (`trace.parts/`, docs/TRACE.md), bytes: the same rows
     /// again, held on disk until the trace is closed; 0 for CSV, which is its own crash copy.
-    pub crash_copy_bytes: u64,
+    pub(crate) crash_copy_bytes: u64,
     /// `flight.tlog`, bytes.
     pub tlog_bytes: u64,
     /// The space held back for the end of the recording, bytes.
-    pub ballast_bytes: u64,
+    pub(crate) ballast_bytes: u64,
 }
 
 impl RecordingEstimate {
     /// Everything the flight writes.
-    pub fn total_bytes(&self) -> u64 {
+    pub(crate) fn total_bytes(&self) -> u64 {
         self.trace_bytes + self.crash_copy_bytes + self.tlog_bytes + self.ballast_bytes
     }
 }
@@ -320,11 +320,11 @@ pub fn estimate_recording(
 }
 
 /// Free space is refused below this many times the estimate.
-pub const DISK_MARGIN: u64 = 2;
+pub(crate) const DISK_MARGIN: u64 = 2;
 
 /// The free bytes of the file system of `path` against the estimate, one sentence when it is
 /// short.
-pub fn check_disk(path: &std::path::Path, free_bytes: u64, estimate: &RecordingEstimate) -> Option<String> {
+pub(crate) fn check_disk(path: &std::path::Path, free_bytes: u64, estimate: &RecordingEstimate) -> Option<String> {
     let needed = estimate.total_bytes().saturating_mul(DISK_MARGIN);
     (free_bytes < needed).then(|| {
         format!(
@@ -340,7 +340,7 @@ pub fn check_disk(path: &std::path::Path, free_bytes: u64, estimate: &RecordingE
 }
 
 /// The bytes an unprivileged writer may still use on the file system of `path`.
-pub fn free_bytes(path: &std::path::Path) -> std::io::Result<u64> {
+pub(crate) fn free_bytes(path: &std::path::Path) -> std::io::Result<u64> {
     let stat = nix::sys::statvfs::statvfs(path).map_err(std::io::Error::from)?;
     // Both are u64 on 64-bit Linux, narrower elsewhere.
     #[allow(clippy::unnecessary_cast)]

@@ -30,12 +30,12 @@ use crate::sync::lock;
 
 /// How often the trace is flushed (a CSV trace's rows reach the file; a Parquet trace's crash
 /// copy closes a part when [`crate::record::PART_PERIOD`] has passed) and `summary.json` rewritten.
-pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+pub(crate) const FLUSH_PERIOD: Duration = Duration::from_secs(1);
 
 /// How often the thread takes what the control loop queued. It polls rather than blocking on
 /// the queue: a blocked receiver is woken by every tick (1000 wake-ups a second at 1 kHz), and
 /// each wake-up can preempt the control thread on a small machine; polling wakes it 50 times.
-pub const BATCH_PERIOD: Duration = Duration::from_millis(20);
+pub(crate) const BATCH_PERIOD: Duration = Duration::from_millis(20);
 
 /// What a trace that could not be closed holds, for the recording's problems.
 const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, but for the parts its crash copy \
@@ -43,35 +43,35 @@ const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, b
 
 /// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]
-pub struct RowRecord {
+pub(crate) struct RowRecord {
     /// The vehicle's system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// Mission time of its sample, s (its own clock since mission t = 0): the row's time. The
     /// samples of one tick need not be of one instant (a late one, a link that delays one
     /// vehicle more than another).
-    pub t_s: f64,
+    pub(crate) t_s: f64,
     /// Measured state used by the guidance (the reference at rest, for a vehicle that never
     /// sent telemetry).
-    pub state: RigidBodyState,
+    pub(crate) state: RigidBodyState,
     /// The mission's reference at `t_s`.
-    pub reference: Reference,
+    pub(crate) reference: Reference,
     /// The command sent (the bounded fallback for a lost vehicle).
-    pub command: Command,
+    pub(crate) command: Command,
 }
 
 /// All vehicles at one tick, in mission order.
 #[derive(Debug, Clone)]
-pub struct TickRecord {
+pub(crate) struct TickRecord {
     /// Mission time of the tick, s.
-    pub t_s: f64,
+    pub(crate) t_s: f64,
     /// True inside `[0, fly.duration_s)`: the window the metrics cover (the `simulate` run).
-    pub in_metrics: bool,
+    pub(crate) in_metrics: bool,
     /// One row per vehicle, in a buffer from [`RecordSender::rows_buffer`] (reused).
-    pub rows: Vec<RowRecord>,
+    pub(crate) rows: Vec<RowRecord>,
 }
 
 /// Builds a summary from the metrics so far and the final positions.
-pub type SummaryBuilder = Box<dyn Fn(&RunMetrics, &[Vector3<f64>]) -> Summary + Send>;
+pub(crate) type SummaryBuilder = Box<dyn Fn(&RunMetrics, &[Vector3<f64>]) -> Summary + Send>;
 
 enum Message {
     Tick(TickRecord),
@@ -80,25 +80,21 @@ enum Message {
 
 /// What the recorder leaves at the end.
 #[derive(Debug, Clone)]
-pub struct Recording {
-    /// The metrics over the metrics window.
-    pub metrics: RunMetrics,
-    /// Positions at the last tick of the metrics window.
-    pub final_positions_m: Vec<Vector3<f64>>,
+pub(crate) struct Recording {
     /// The summary, as last written to `summary.json`.
-    pub summary: Summary,
+    pub(crate) summary: Summary,
     /// Rows written to the trace.
-    pub rows: u64,
+    pub(crate) rows: u64,
     /// Why the trace stopped before the end (the rows after it were not written), and whether
     /// it could still be closed (a Parquet trace without its footer is unreadable).
-    pub trace_error: Option<String>,
+    pub(crate) trace_error: Option<String>,
     /// Why the last write of `summary.json` failed, when it did (the file on disk, if any, is
     /// an older one).
-    pub summary_error: Option<String>,
+    pub(crate) summary_error: Option<String>,
 }
 
 /// The recorder thread and its queue.
-pub struct Recorder {
+pub(crate) struct Recorder {
     tx: mpsc::Sender<Message>,
     spare: SpareRows,
     thread: Option<JoinHandle<Recording>>,
@@ -115,7 +111,7 @@ const SPARE_ROWS_MAX: usize = 64;
 impl Recorder {
     /// Starts the thread, writing into `trace` (closed at the end) and `summary_path`,
     /// releasing `ballast` at the first "no space left".
-    pub fn start(
+    pub(crate) fn start(
         trace: Box<dyn TraceSink + Send>,
         summary_path: PathBuf,
         vehicles: usize,
@@ -134,12 +130,12 @@ impl Recorder {
     }
 
     /// A handle for the control thread to queue ticks with, without blocking.
-    pub fn sender(&self) -> RecordSender {
+    pub(crate) fn sender(&self) -> RecordSender {
         RecordSender { tx: self.tx.clone(), spare: self.spare.clone() }
     }
 
     /// Writes everything queued, the final summary, and returns the recording.
-    pub fn finish(mut self) -> io::Result<Recording> {
+    pub(crate) fn finish(mut self) -> io::Result<Recording> {
         let _ = self.tx.send(Message::Finish);
         match self.thread.take() {
             Some(thread) => thread.join().map_err(|_| io::Error::other("the recorder thread panicked")),
@@ -159,14 +155,14 @@ impl Drop for Recorder {
 
 /// Queues ticks for the recorder; never blocks.
 #[derive(Clone)]
-pub struct RecordSender {
+pub(crate) struct RecordSender {
     tx: mpsc::Sender<Message>,
     spare: SpareRows,
 }
 
 impl RecordSender {
     /// An empty row buffer for `vehicles` rows: one the recorder has emptied if there is one.
-    pub fn rows_buffer(&self, vehicles: usize) -> Vec<RowRecord> {
+    pub(crate) fn rows_buffer(&self, vehicles: usize) -> Vec<RowRecord> {
         let reused = lock(&self.spare).pop();
         let mut rows = reused.unwrap_or_default();
         rows.reserve(vehicles);
@@ -174,7 +170,7 @@ impl RecordSender {
     }
 
     /// Queues one tick (dropped silently once the recorder has finished).
-    pub fn tick(&self, tick: TickRecord) {
+    pub(crate) fn tick(&self, tick: TickRecord) {
         let _ = self.tx.send(Message::Tick(tick));
     }
 }
@@ -333,14 +329,7 @@ impl RecorderState {
         let run = self.metrics.finish();
         let summary = summary(&run, &self.finals);
         self.save_summary(&summary);
-        Recording {
-            metrics: run,
-            final_positions_m: self.finals,
-            summary,
-            rows: self.rows,
-            trace_error: self.trace_error,
-            summary_error: self.summary_error,
-        }
+        Recording { summary, rows: self.rows, trace_error: self.trace_error, summary_error: self.summary_error }
     }
 }
 
@@ -407,8 +396,13 @@ mod tests {
         let trace =
             ParquetTraceWriter::with_row_groups(FullAfter { budget: 30_000 }, &TraceMetadata::default(), false, 500)
                 .expect("writer");
-        let summary: SummaryBuilder =
-            Box::new(|_, _| serde_json::from_str(r#"{"t2_s": 3, "pairs": []}"#).expect("summary"));
+        // The final positions the recorder hands to the summary, as the summary is built.
+        let finals = Arc::new(Mutex::new(Vec::new()));
+        let seen = finals.clone();
+        let summary: SummaryBuilder = Box::new(move |_, positions| {
+            *seen.lock().expect("not poisoned") = positions.to_vec();
+            serde_json::from_str(r#"{"t2_s": 3, "pairs": []}"#).expect("summary")
+        });
         let metrics = MetricsAccumulator::new(2, Vec::new(), 3.0);
         let recorder =
             Recorder::start(Box::new(trace), dir.join("summary.json"), 2, metrics, summary, None).expect("starts");
@@ -425,8 +419,8 @@ mod tests {
         assert!(recording.rows > 0 && recording.rows < 2 * u64::from(ticks), "{} rows", recording.rows);
         // The metrics saw every tick, after the failure too.
         let last = f64::from(ticks - 1);
-        assert_eq!(recording.final_positions_m[0].x, last);
-        assert_eq!(recording.final_positions_m[1].x, -last);
+        let finals = finals.lock().expect("not poisoned");
+        assert_eq!((finals[0].x, finals[1].x), (last, -last));
         assert!(dir.join("summary.json").exists());
         let _ = std::fs::remove_dir_all(&dir);
     }

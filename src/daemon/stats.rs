@@ -54,24 +54,24 @@ fn bucket_value(index: usize) -> u64 {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Percentiles {
     /// Samples recorded (all zero when none).
-    pub count: u64,
+    pub(crate) count: u64,
     /// Mean of the samples, each truncated to whole µs.
-    pub mean_us: f64,
+    pub(crate) mean_us: f64,
     /// 50th percentile (median).
     pub p50_us: f64,
     /// 90th percentile.
-    pub p90_us: f64,
+    pub(crate) p90_us: f64,
     /// 99th percentile.
     pub p99_us: f64,
     /// 99.9th percentile.
-    pub p999_us: f64,
+    pub(crate) p999_us: f64,
     /// Largest sample, exact.
     pub max_us: f64,
 }
 
 impl LatencyHistogram {
     /// Adds one sample in µs (fractions are truncated).
-    pub fn record_us(&mut self, us: f64) {
+    pub(crate) fn record_us(&mut self, us: f64) {
         let value = if us.is_finite() && us > 0.0 { us as u64 } else { 0 };
         self.counts[bucket(value)] += 1;
         self.count += 1;
@@ -85,7 +85,8 @@ impl LatencyHistogram {
     }
 
     /// How many samples were recorded.
-    pub fn count(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn count(&self) -> u64 {
         self.count
     }
 

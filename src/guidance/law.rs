@@ -14,7 +14,7 @@ use crate::shaper::Reference;
 
 /// A sample's time and its answer's effect time, vehicle clock, µs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SampleTiming {
+pub(crate) struct SampleTiming {
     /// The sample's `time_usec`.
     pub(crate) sample_us: u64,
     /// The sample's time plus the loop delay estimate and the companion's holding of it.

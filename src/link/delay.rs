@@ -10,7 +10,7 @@ const WINDOW: usize = 15;
 /// Where a measurement came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum DelaySource {
+pub(crate) enum DelaySource {
     /// The vehicle reported the setpoint in effect and the time it began to act.
     Echo,
     /// The sample's age on arrival (its `time_usec` against the TIMESYNC clock offset) plus

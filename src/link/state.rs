@@ -20,7 +20,7 @@ const ODOMETRY_PREFERENCE: Duration = Duration::from_millis(50);
 
 /// Something received that does not fit the mission's vehicle on this link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum IdentityProblem {
+pub(crate) enum IdentityProblem {
     /// An autopilot (component 1) with another system id talked on this link.
     UnexpectedSystem {
         /// The system id it used (255 for an id beyond a byte).

@@ -54,7 +54,7 @@ pub(crate) enum Arrival {
 
 /// The numbers, for `links.json` and the preflight, of one sender's stream.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct SequenceCounts {
+pub(crate) struct SequenceCounts {
     /// Frames received from this sender, copies included.
     pub(crate) received: u64,
     /// Numbers skipped and not (yet) received late.

@@ -17,11 +17,11 @@ use std::time::{Duration, Instant};
 
 use super::{ControlSetup, ControlShared, LoopStatus, Slot};
 use crate::link::Telemetry;
-pub use lockstep::Lockstep;
-pub use realtime::{align_to_arrivals, wait_until, Alignment, Realtime};
+pub(crate) use lockstep::Lockstep;
+pub(crate) use realtime::{Alignment, Realtime};
 
 /// Real time or lockstep, as the lifecycle and the loop thread see it.
-pub trait Pacing: std::fmt::Debug + Send + Sync {
+pub(crate) trait Pacing: std::fmt::Debug + Send + Sync {
     /// `realtime` or `lockstep`: the word for it in `summary.json` and `links.json`.
     fn name(&self) -> &'static str;
 
@@ -60,11 +60,11 @@ pub trait Pacing: std::fmt::Debug + Send + Sync {
 
 /// How long the loop clock waits for commands' answers, and how it moves on after.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AnswerGrace {
+pub(crate) struct AnswerGrace {
     /// Wall time the loop clock stays stopped for the answers.
-    pub wait: Duration,
+    pub(crate) wait: Duration,
     /// How far the loop clock moves at a time after that while answers are still awaited, s.
-    pub step_s: f64,
+    pub(crate) step_s: f64,
 }
 
 /// What the control loop's ticks come from: the loop's side of a [`Pacing`].
@@ -125,18 +125,18 @@ pub(super) trait TimeBase: Copy {
 pub(super) struct Tick<B> {
     /// The loop clock at this tick, µs: real time, its deadline since the loop started;
     /// lockstep, the time of the newest sample on the vehicles' clock.
-    pub time_us: u64,
+    pub(crate) time_us: u64,
     /// When the loop woke for it; compute time and (real time) data ages count from here.
-    pub wake: Instant,
+    pub(crate) wake: Instant,
     /// Real time: how long after its deadline the tick fired; lockstep: `None`.
-    pub lateness: Option<Duration>,
+    pub(crate) lateness: Option<Duration>,
     /// Mission time, s, once the mission has started (`k·P` from the start tick in real
     /// time, the vehicles' clock since the start sample in lockstep).
-    pub mission_t_s: Option<f64>,
+    pub(crate) mission_t_s: Option<f64>,
     /// The mission starts at this tick (t = 0 for every vehicle).
-    pub starts_mission: bool,
+    pub(crate) starts_mission: bool,
     /// What the tick's ages and stamps are measured on.
-    pub base: B,
+    pub(crate) base: B,
 }
 
 /// What the loop does next.

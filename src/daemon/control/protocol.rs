@@ -16,7 +16,7 @@ use crate::sync::lock;
 
 /// What the lifecycle asks of the loop.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Request {
+pub(crate) enum Request {
     /// Send nothing (before the hold; the real-time grid restarts when streaming resumes).
     Idle,
     /// Stream hold setpoints at these poses (mission order; a vehicle without one holds its
@@ -30,63 +30,63 @@ pub enum Request {
 
 /// The loop's state, published about every 20 ms for the lifecycle and the status line.
 #[derive(Debug, Clone, Default)]
-pub struct LoopStatus {
+pub(crate) struct LoopStatus {
     /// Ticks run (any phase).
-    pub ticks: u64,
+    pub(crate) ticks: u64,
     /// The loop's clock now, s (wall since the loop started, or the vehicles' clock).
-    pub clock_s: f64,
+    pub(crate) clock_s: f64,
     /// Loop clock when hold streaming began.
-    pub hold_started_s: Option<f64>,
+    pub(crate) hold_started_s: Option<f64>,
     /// Mission time of the last tick, once started.
-    pub mission_t_s: Option<f64>,
+    pub(crate) mission_t_s: Option<f64>,
     /// The mission and its hold are over (the loop keeps streaming until `Stop`).
-    pub complete: bool,
+    pub(crate) complete: bool,
     /// Lockstep: the sample time the loop is withholding its answer to, µs.
-    pub paused_at_us: Option<u64>,
+    pub(crate) paused_at_us: Option<u64>,
     /// Loss events, in order.
-    pub losses: Vec<LossEvent>,
+    pub(crate) losses: Vec<LossEvent>,
     /// A hold-all loss happened: the mission is over.
-    pub hold_all: Option<LossEvent>,
+    pub(crate) hold_all: Option<LossEvent>,
     /// Age of each vehicle's newest data, s.
-    pub ages_s: Vec<Option<f64>>,
+    pub(crate) ages_s: Vec<Option<f64>>,
     /// Current shape error (small formations only), m.
-    pub shape_error_m: Option<f64>,
+    pub(crate) shape_error_m: Option<f64>,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
-    pub sliding_abs: Vec<Option<f64>>,
+    pub(crate) sliding_abs: Vec<Option<f64>>,
     /// Vehicle clock at mission t = 0, µs, per vehicle.
-    pub vehicle_time_at_start_us: Vec<Option<u64>>,
+    pub(crate) vehicle_time_at_start_us: Vec<Option<u64>>,
     /// Tick lateness (real time), µs.
-    pub lateness: Percentiles,
+    pub(crate) lateness: Percentiles,
     /// Time to compute and send one tick for all vehicles, µs.
-    pub compute: Percentiles,
+    pub(crate) compute: Percentiles,
     /// From a telemetry sample's arrival to the send of the setpoints computed from it, µs.
     /// Counted from the phase alignment on (or the mission start, if that comes first): the
     /// alignment's own ticks run on an arbitrary grid to measure where the arrivals fall, so
     /// their latency is whatever that grid's phase happened to be, up to a period.
-    pub telemetry_to_setpoint: Percentiles,
+    pub(crate) telemetry_to_setpoint: Percentiles,
     /// Ticks skipped because the loop was more than a period late.
-    pub missed_ticks: u64,
+    pub(crate) missed_ticks: u64,
     /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
-    pub non_finite_commands: u64,
+    pub(crate) non_finite_commands: u64,
     /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
-    pub thrust_body_clamps: u64,
+    pub(crate) thrust_body_clamps: u64,
     /// Tick phase shift applied by the alignment, µs.
-    pub phase_shift_us: Option<f64>,
+    pub(crate) phase_shift_us: Option<f64>,
     /// Spread of the telemetry arrivals of one period found by the alignment, µs.
-    pub arrival_spread_us: Option<f64>,
+    pub(crate) arrival_spread_us: Option<f64>,
 }
 
 /// The lifecycle's orders to the loop, read by the loop every time round.
 #[derive(Debug)]
 pub(super) struct Orders {
-    pub request: Request,
+    pub(crate) request: Request,
     /// Lockstep: the vehicle-clock time (µs) from which the loop withholds its answers.
-    pub gate_us: Option<u64>,
+    pub(crate) gate_us: Option<u64>,
 }
 
 impl Orders {
     /// Lockstep: the tick at `time_us` is withheld (a stop releases it, to end the loop).
-    pub fn holds(&self, time_us: u64) -> bool {
+    pub(crate) fn holds(&self, time_us: u64) -> bool {
         self.gate_us.is_some_and(|g| time_us >= g) && self.request != Request::Stop
     }
 }
@@ -95,7 +95,7 @@ impl Orders {
 /// status, and the routes the handshake chose. Each lock is held for a copy only, but for the
 /// gate's wait, which releases the orders' lock while it waits.
 #[derive(Debug)]
-pub struct ControlShared {
+pub(crate) struct ControlShared {
     orders: Mutex<Orders>,
     /// Raised whenever the orders change: the lockstep gate waits on it.
     orders_changed: Condvar,
@@ -109,7 +109,7 @@ pub struct ControlShared {
 
 impl ControlShared {
     /// A loop that starts idle.
-    pub fn new() -> Arc<ControlShared> {
+    pub(crate) fn new() -> Arc<ControlShared> {
         Arc::new(ControlShared {
             orders: Mutex::new(Orders { request: Request::Idle, gate_us: None }),
             orders_changed: Condvar::new(),
@@ -121,30 +121,30 @@ impl ControlShared {
 
     /// Each vehicle's route (mission order), from the handshake; the loop takes them with the
     /// first [`Request::Hold`] (before it, every vehicle has the pair's route).
-    pub fn set_routes(&self, routes: Vec<Route>) {
+    pub(crate) fn set_routes(&self, routes: Vec<Route>) {
         *lock(&self.px4_hover) = routes.iter().map(Route::px4_hover).collect();
         *lock(&self.routes) = Some(routes);
     }
 
     /// Vehicle `index`'s PX4-route hover figures, once the handshake chose its route.
-    pub fn px4_hover(&self, index: usize) -> Option<Px4Hover> {
+    pub(crate) fn px4_hover(&self, index: usize) -> Option<Px4Hover> {
         lock(&self.px4_hover).get(index).copied().flatten()
     }
 
     /// Replaces the current request; the loop reads it at its next tick.
-    pub fn request(&self, request: Request) {
+    pub(crate) fn request(&self, request: Request) {
         self.order(|orders| orders.request = request);
     }
 
     /// Lockstep: withhold the answer to samples at or after `gate_us` (vehicle clock) until
     /// the gate moves; `None` opens it. Ignored in real time.
-    pub fn set_gate_us(&self, gate_us: Option<u64>) {
+    pub(crate) fn set_gate_us(&self, gate_us: Option<u64>) {
         self.order(|orders| orders.gate_us = gate_us);
     }
 
     /// The mission's start: [`Request::StartMission`] and the gate opened in one change, so a
     /// lockstep tick released by the gate is the mission's first.
-    pub fn start_mission(&self) {
+    pub(crate) fn start_mission(&self) {
         self.order(|orders| *orders = Orders { request: Request::StartMission, gate_us: None });
     }
 
@@ -154,18 +154,18 @@ impl ControlShared {
     }
 
     /// A copy of the status as last published (every 20 ms, and at completion).
-    pub fn status(&self) -> LoopStatus {
+    pub(crate) fn status(&self) -> LoopStatus {
         self.status.borrow().clone()
     }
 
     /// Every change of the published status from now on.
-    pub fn status_changes(&self) -> watch::Receiver<LoopStatus> {
+    pub(crate) fn status_changes(&self) -> watch::Receiver<LoopStatus> {
         self.status.subscribe()
     }
 
     /// Waits until `reached` finds what it looks for in the published status (it is asked at
     /// once, then at every change), or until `deadline`; the status then when it did not.
-    pub async fn wait_status<T>(
+    pub(crate) async fn wait_status<T>(
         &self,
         deadline: std::time::Instant,
         mut reached: impl FnMut(&LoopStatus) -> Option<T>,

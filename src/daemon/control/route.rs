@@ -57,7 +57,7 @@ const NON_ZERO_TORQUE: f64 = 1e-3;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Px4Normalisation {
     /// Normalised `thrust_body` units per newton along body FRD x, y, z.
-    pub thrust_per_n: Vector3<f64>,
+    pub(crate) thrust_per_n: Vector3<f64>,
     /// Normalised torque units per N·m about FRD roll, pitch, yaw.
     pub torque_per_nm: Vector3<f64>,
 }
@@ -148,7 +148,7 @@ pub fn px4_normalisation(rotors: &[CaRotor]) -> Result<Px4Normalisation, Allocat
 /// Which of the mission's attitudes a hover figure is taken in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
-pub enum HoverAttitude {
+pub(crate) enum HoverAttitude {
     /// The vehicle's start attitude (`vehicles[i].initial_attitude_euler123_deg`).
     Start,
     /// Its attitude at the end of the reference (the formation's final attitude times the
@@ -158,7 +158,7 @@ pub enum HoverAttitude {
 
 impl HoverAttitude {
     /// `start` or `final`, as `links.json` writes it.
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             HoverAttitude::Start => "start",
             HoverAttitude::Final => "final",
@@ -176,7 +176,7 @@ pub struct Px4Hover {
     /// law's switching term.
     pub clamp_margin: [f64; 3],
     /// The attitude it is taken in.
-    pub attitude: HoverAttitude,
+    pub(crate) attitude: HoverAttitude,
     /// The vehicle's ODOMETRY rate, `1e6 / EKF2_PREDICT_US` Hz, which the guidance rate may not
     /// exceed; `None` when the vehicle did not answer `EKF2_PREDICT_US`.
     pub odometry_hz: Option<f64>,
@@ -185,7 +185,7 @@ pub struct Px4Hover {
 impl Px4Hover {
     /// The hover of a vehicle of `mass_kg` normalised by `thrust_per_n` (FRD), in the larger of
     /// its needs at `start` and `end` (body RFU → ENU); the start's when they are equal.
-    pub fn new(
+    pub(crate) fn new(
         mass_kg: f64,
         thrust_per_n: &Vector3<f64>,
         start: &UnitQuaternion<f64>,
@@ -210,7 +210,7 @@ impl Px4Hover {
     }
 
     /// The largest component's share of the clamp, `max |thrust_body|` (NaN if any is).
-    pub fn share(&self) -> f64 {
+    pub(crate) fn share(&self) -> f64 {
         self.thrust_body.iter().map(|t| t.abs()).fold(0.0, |m, t| if t.is_nan() || t > m { t } else { m })
     }
 }
@@ -218,35 +218,35 @@ impl Px4Hover {
 /// The PX4 route of one vehicle: the mission's mass and position gains, the vehicle's thrust
 /// normalisation.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Px4Route {
+pub(crate) struct Px4Route {
     /// The mission's mass, kg.
-    pub mass_kg: f64,
+    pub(crate) mass_kg: f64,
     /// The mission's `K1`, 1/s².
-    pub k1: Vector3<f64>,
+    pub(crate) k1: Vector3<f64>,
     /// The mission's `K2`, 1/s.
-    pub k2: Vector3<f64>,
+    pub(crate) k2: Vector3<f64>,
     /// PX4's normalisation of the vehicle's `CA_ROTORn_*` geometry.
-    pub normalisation: Px4Normalisation,
+    pub(crate) normalisation: Px4Normalisation,
     /// What hovering takes of the clamp.
-    pub hover: Px4Hover,
+    pub(crate) hover: Px4Hover,
 }
 
 /// One SET_ATTITUDE_TARGET of the route, as it goes on the wire.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Px4Setpoint {
+pub(crate) struct Px4Setpoint {
     /// Attitude, body FRD → NED, `w ≥ 0`.
-    pub q: [f32; 4],
+    pub(crate) q: [f32; 4],
     /// Normalised thrust, body FRD, each in [-1, 1].
-    pub thrust_body: [f32; 3],
+    pub(crate) thrust_body: [f32; 3],
     /// A component was beyond ±1 and clamped.
-    pub clamped: bool,
+    pub(crate) clamped: bool,
 }
 
 impl Px4Route {
     /// The setpoint for the law's position command `r̄` at `state` (the state the law was
     /// evaluated at: measured, or predicted to the command's effect), with the attitude target
     /// `attitude` (body RFU → ENU).
-    pub fn setpoint(
+    pub(crate) fn setpoint(
         &self,
         position_command_m: &Vector3<f64>,
         state: &RigidBodyState,
@@ -272,7 +272,7 @@ impl Px4Route {
 /// What one vehicle is sent at a tick on its route, less the header the loop stamps (system
 /// id, `time_boot_ms`).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Outgoing {
+pub(crate) enum Outgoing {
     /// The pair: SET_POSITION_TARGET_LOCAL_NED with `r̄` (ground ENU, m) and
     /// SET_ATTITUDE_TARGET with `p̄` as a quaternion (body RFU → ENU).
     Pair {
@@ -289,7 +289,7 @@ pub enum Outgoing {
 
 /// How one vehicle is commanded.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub enum Route {
+pub(crate) enum Route {
     /// The position + attitude pair (this project's firmware).
     #[default]
     Pair,
@@ -299,7 +299,7 @@ pub enum Route {
 
 impl Route {
     /// The PX4 route's hover figures; `None` for the pair.
-    pub fn px4_hover(&self) -> Option<Px4Hover> {
+    pub(crate) fn px4_hover(&self) -> Option<Px4Hover> {
         match self {
             Route::Pair => None,
             Route::Px4(px4) => Some(px4.hover),
@@ -307,7 +307,7 @@ impl Route {
     }
 
     /// The route in the words of the log.
-    pub fn name(&self) -> String {
+    pub(crate) fn name(&self) -> String {
         match self {
             Route::Pair => "the position + attitude setpoint pair".to_owned(),
             Route::Px4(px4) => {

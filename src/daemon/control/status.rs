@@ -37,7 +37,7 @@ pub(super) struct StatusPublisher {
 
 impl StatusPublisher {
     /// The status of a loop that has not ticked yet.
-    pub fn new(mission: &Mission) -> StatusPublisher {
+    pub(crate) fn new(mission: &Mission) -> StatusPublisher {
         let n = mission.vehicles.len();
         StatusPublisher {
             status: LoopStatus {
@@ -56,7 +56,7 @@ impl StatusPublisher {
     }
 
     /// A tick began: its lateness, and the loop clock at the first one (the hold's start).
-    pub fn tick_started<B>(&mut self, tick: &Tick<B>) {
+    pub(crate) fn tick_started<B>(&mut self, tick: &Tick<B>) {
         if let Some(late) = tick.lateness {
             self.lateness.record(late);
         }
@@ -64,39 +64,39 @@ impl StatusPublisher {
     }
 
     /// Vehicle `index`'s clock at mission t = 0, µs.
-    pub fn set_start_time(&mut self, index: usize, time_us: Option<u64>) {
+    pub(crate) fn set_start_time(&mut self, index: usize, time_us: Option<u64>) {
         self.status.vehicle_time_at_start_us[index] = time_us;
     }
 
     /// Age of vehicle `index`'s newest data at this tick, s.
-    pub fn set_age(&mut self, index: usize, age_s: Option<f64>) {
+    pub(crate) fn set_age(&mut self, index: usize, age_s: Option<f64>) {
         self.status.ages_s[index] = age_s;
     }
 
     /// |s| of vehicle `index`'s command at this tick.
-    pub fn set_sliding(&mut self, index: usize, sliding_abs: f64) {
+    pub(crate) fn set_sliding(&mut self, index: usize, sliding_abs: f64) {
         self.status.sliding_abs[index] = Some(sliding_abs);
     }
 
     /// A sample that arrived at `received` has just been answered.
-    pub fn sample_answered(&mut self, received: Instant) {
+    pub(crate) fn sample_answered(&mut self, received: Instant) {
         self.latency.record(Instant::now().saturating_duration_since(received));
     }
 
     /// Every vehicle's setpoints of the tick that woke at `wake` are sent.
-    pub fn tick_computed(&mut self, wake: Instant) {
+    pub(crate) fn tick_computed(&mut self, wake: Instant) {
         self.compute.record(Instant::now().saturating_duration_since(wake));
     }
 
     /// The tick grid was aligned to the telemetry.
-    pub fn aligned(&mut self, alignment: &Alignment) {
+    pub(crate) fn aligned(&mut self, alignment: &Alignment) {
         self.status.phase_shift_us = Some(alignment.shift_ns as f64 * 1e-3);
         self.status.arrival_spread_us = Some(alignment.spread_ns as f64 * 1e-3);
     }
 
     /// The tick is done: its counters, and every [`STATUS_PERIOD`] (or once `complete`) the
     /// status published, with the shape error of the vehicles at `positions` (mission order).
-    pub fn tick_done<B>(
+    pub(crate) fn tick_done<B>(
         &mut self,
         tick: &Tick<B>,
         complete: bool,
@@ -130,7 +130,7 @@ impl StatusPublisher {
     }
 
     /// The loop has stopped: the final status, published and returned.
-    pub fn finish(mut self, tally: StepTally, shared: &ControlShared) -> LoopStatus {
+    pub(crate) fn finish(mut self, tally: StepTally, shared: &ControlShared) -> LoopStatus {
         self.update_percentiles();
         self.status.non_finite_commands = tally.non_finite_commands;
         self.status.thrust_body_clamps = tally.thrust_body_clamps;

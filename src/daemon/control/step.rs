@@ -34,14 +34,14 @@ pub struct LossEvent {
     /// Why, in words (which age passed which `fly.*_timeout_s`).
     pub reason: String,
     /// Age of the data that timed out when the loss was detected, s.
-    pub age_s: f64,
+    pub(crate) age_s: f64,
     /// Mission time of the detection, s.
     pub detected_at_s: f64,
     /// Mission time at which its telemetry was fresh again, s, if it was.
     pub recovered_at_s: Option<f64>,
     /// What was lost: its link (data timed out), or a safety bound (the vehicle is flying,
     /// but not the mission; such a loss does not recover).
-    pub kind: LossKind,
+    pub(crate) kind: LossKind,
 }
 
 impl LossEvent {
@@ -65,7 +65,7 @@ impl LossEvent {
 /// What a [`LossEvent`] is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum LossKind {
+pub(crate) enum LossKind {
     /// Its telemetry or heartbeat timed out.
     Link,
     /// It broke `safety.max_position_error_m` or `safety.max_shape_error_m`.
@@ -78,22 +78,22 @@ pub enum LossKind {
 
 /// What the step takes from the mission, fixed for a flight.
 #[derive(Debug, Clone)]
-pub struct StepSettings {
+pub(crate) struct StepSettings {
     /// A vehicle whose newest telemetry is older than this is lost, s.
-    pub telemetry_timeout_s: f64,
+    pub(crate) telemetry_timeout_s: f64,
     /// A vehicle whose last heartbeat is older than this is lost, s.
-    pub heartbeat_timeout_s: f64,
+    pub(crate) heartbeat_timeout_s: f64,
     /// With `HoldAll`, the first loss ends the mission ([`StepTally::hold_all`]).
-    pub on_vehicle_lost: OnVehicleLost,
+    pub(crate) on_vehicle_lost: OnVehicleLost,
     /// A vehicle farther than this from its reference is lost to the safety bound, m.
-    pub max_position_error_m: f64,
+    pub(crate) max_position_error_m: f64,
     /// With `HoldAll`, a spoofing alarm ends the mission ([`StepTally::hold_all`]).
-    pub on_spoofing: OnSpoofing,
+    pub(crate) on_spoofing: OnSpoofing,
 }
 
 impl StepSettings {
     /// The mission's timeouts and loss policy.
-    pub fn new(mission: &Mission) -> StepSettings {
+    pub(crate) fn new(mission: &Mission) -> StepSettings {
         StepSettings {
             telemetry_timeout_s: mission.fly.telemetry_timeout_s,
             heartbeat_timeout_s: mission.fly.heartbeat_timeout_s,
@@ -106,26 +106,26 @@ impl StepSettings {
 
 /// One vehicle's data at a tick, as the loop measured it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VehicleFacts {
+pub(crate) struct VehicleFacts {
     /// Its newest state (ground ENU, body RFU), if it ever sent one.
-    pub state: Option<RigidBodyState>,
+    pub(crate) state: Option<RigidBodyState>,
     /// Age of that state, s (`None`: never received).
-    pub telemetry_age_s: Option<f64>,
+    pub(crate) telemetry_age_s: Option<f64>,
     /// Age of its last heartbeat, s (`None`: never received).
-    pub heartbeat_age_s: Option<f64>,
+    pub(crate) heartbeat_age_s: Option<f64>,
     /// When that state was sampled and when a command answering it now will act, on the
     /// vehicle's clock (what `discrete-gsmc` predicts over).
-    pub timing: Option<SampleTiming>,
+    pub(crate) timing: Option<SampleTiming>,
     /// Its samples that failed the innovation gate since the last one taken (named in the
     /// reason of a loss).
-    pub gated_in_a_row: u64,
+    pub(crate) gated_in_a_row: u64,
 }
 
 /// What a vehicle is to fly at a tick (the trip's first stage). It owns its reference (a copy
 /// of 29 numbers), so the loop can keep it from the tick's decision to its answer while the
 /// vehicles' slots change.
 #[derive(Debug, Clone, Copy)]
-pub enum Target {
+pub(crate) enum Target {
     /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
     /// PD alone cannot hold the paper's torque disturbance (MATH.md section 5), and an armed
     /// vehicle must not tumble before t = 0.
@@ -148,7 +148,7 @@ pub enum Target {
 
 /// Seconds from `from_us` to `to_us` on the vehicle's clock (negative when `to_us` is earlier):
 /// a vehicle time as mission time when `from_us` is its mission's start sample.
-pub fn elapsed_s(from_us: u64, to_us: u64) -> f64 {
+pub(crate) fn elapsed_s(from_us: u64, to_us: u64) -> f64 {
     (to_us as f64 - from_us as f64) * 1e-6
 }
 
@@ -170,51 +170,51 @@ impl Target {
 
 /// What the steps of all vehicles have recorded over a flight.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct StepTally {
+pub(crate) struct StepTally {
     /// Every loss, in the order detected; a recovery fills in `recovered_at_s`.
-    pub losses: Vec<LossEvent>,
+    pub(crate) losses: Vec<LossEvent>,
     /// The loss that ends the mission under `on_vehicle_lost = "hold-all"` (the first one).
-    pub hold_all: Option<LossEvent>,
+    pub(crate) hold_all: Option<LossEvent>,
     /// GSMC commands that came out non-finite and were replaced by the bounded fallback.
-    pub non_finite_commands: u64,
+    pub(crate) non_finite_commands: u64,
     /// PX4-route setpoints with a `thrust_body` component clamped to ±1.
-    pub thrust_body_clamps: u64,
+    pub(crate) thrust_body_clamps: u64,
 }
 
 /// The reference a vehicle flies at a tick, once the loss decision is taken (the trip's
 /// second stage): what its law is to track.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Flown {
+pub(crate) struct Flown {
     /// The mission's reference at the tick, or the hold pose at rest before the mission.
-    pub reference: Reference,
+    pub(crate) reference: Reference,
     /// `reference` is the mission's (not the hold).
-    pub in_mission: bool,
+    pub(crate) in_mission: bool,
 }
 
 impl Flown {
     /// The mission's reference at the tick (`None` during the hold), for the trace.
-    pub fn mission(&self) -> Option<Reference> {
+    pub(crate) fn mission(&self) -> Option<Reference> {
         self.in_mission.then_some(self.reference)
     }
 }
 
 /// What a vehicle is answered at a tick (the trip's last stage).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Answer {
+pub(crate) struct Answer {
     /// The law's command, or the bounded fallback in its place: what the trace records and
     /// `|s|` is taken of (the PX4 route flies the reference's attitude, not this `p̄`).
-    pub command: Command,
+    pub(crate) command: Command,
     /// The command as the vehicle's route carries it, less the header the loop stamps.
-    pub outgoing: Outgoing,
+    pub(crate) outgoing: Outgoing,
     /// The law's command was not finite: `command` is the bounded fallback.
-    pub non_finite: bool,
+    pub(crate) non_finite: bool,
 }
 
 /// One vehicle as the step follows it from tick to tick.
 #[derive(Debug, Clone)]
-pub struct VehicleStep {
+pub(crate) struct VehicleStep {
     /// The vehicle's system id.
-    pub vehicle: u8,
+    pub(crate) vehicle: u8,
     /// While the vehicle is lost: the index of its open event in [`StepTally::losses`], and
     /// what was lost.
     lost: Option<(usize, LossKind)>,
@@ -231,23 +231,23 @@ pub struct VehicleStep {
 
 impl VehicleStep {
     /// A vehicle not lost, flown with `law` on the pair's route.
-    pub fn new(vehicle: u8, law: Law) -> VehicleStep {
+    pub(crate) fn new(vehicle: u8, law: Law) -> VehicleStep {
         VehicleStep { vehicle, lost: None, spoofed: false, law, route: Route::Pair, px4_released: false }
     }
 
     /// Commands it on `route` from now on (the handshake's choice, taken with the hold poses).
-    pub fn set_route(&mut self, route: Route) {
+    pub(crate) fn set_route(&mut self, route: Route) {
         self.route = route;
     }
 
     /// Lost and not back yet.
-    pub fn is_lost(&self) -> bool {
+    pub(crate) fn is_lost(&self) -> bool {
         self.lost.is_some()
     }
 
     /// Lost by its link (telemetry or heartbeat timed out), not back yet: the companion no
     /// longer sees what a setpoint would act on.
-    pub fn is_link_lost(&self) -> bool {
+    pub(crate) fn is_link_lost(&self) -> bool {
         self.lost.is_some_and(|(_, kind)| kind == LossKind::Link)
     }
 
@@ -255,7 +255,7 @@ impl VehicleStep {
     /// command counted in `record` (what the loop does in its passes, for the tests); with the
     /// mission's reference flown, for the trace.
     #[cfg(test)]
-    pub fn step(
+    pub(crate) fn step(
         &mut self,
         settings: &StepSettings,
         facts: &VehicleFacts,
@@ -270,7 +270,7 @@ impl VehicleStep {
 
     /// The tick's loss decision (in the mission only) and the reference flown. It writes
     /// `record`, so the loop takes it vehicle by vehicle, in order.
-    pub fn decide(
+    pub(crate) fn decide(
         &mut self,
         settings: &StepSettings,
         facts: &VehicleFacts,
@@ -292,7 +292,7 @@ impl VehicleStep {
 
     /// The tick's answer once `flown` is decided: the command and the message of its route.
     /// It writes no shared record, so the loop can compute it apart from the decision.
-    pub fn answer(&mut self, facts: &VehicleFacts, target: &Target, flown: &Flown) -> Answer {
+    pub(crate) fn answer(&mut self, facts: &VehicleFacts, target: &Target, flown: &Flown) -> Answer {
         let (command, non_finite) = self.command(facts, target, &flown.reference);
         let outgoing = self.outgoing(&command, &flown.reference, facts);
         Answer { command, outgoing, non_finite }
@@ -358,7 +358,7 @@ impl VehicleStep {
 
     /// A tick with nothing new to answer for this vehicle (lockstep): only the loss decision;
     /// returns the reference it is flying, in the mission.
-    pub fn observe(
+    pub(crate) fn observe(
         &mut self,
         settings: &StepSettings,
         facts: &VehicleFacts,
@@ -408,14 +408,14 @@ impl VehicleStep {
     }
 
     /// True once its link's spoofing alarm is recorded.
-    pub fn is_spoofed(&self) -> bool {
+    pub(crate) fn is_spoofed(&self) -> bool {
         self.spoofed
     }
 
     /// Its link showed a second sequence stream (`reason` names the link) at mission time
     /// `t_s`: recorded once, as an event of its own; under `safety.on_spoofing = "hold-all"`
     /// the first such event, if nothing ended the mission before, ends it.
-    pub fn spoofed(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
+    pub(crate) fn spoofed(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
         if std::mem::replace(&mut self.spoofed, true) {
             return;
         }
@@ -428,7 +428,7 @@ impl VehicleStep {
 
     /// The vehicle broke a safety bound (`reason` says which, by how much): lost to it, for the
     /// rest of the flight.
-    pub fn lose_to_safety(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
+    pub(crate) fn lose_to_safety(&mut self, reason: String, t_s: f64, settings: &StepSettings, tally: &mut StepTally) {
         if self.lost.is_some_and(|(_, kind)| kind == LossKind::SafetyBound) {
             return;
         }
@@ -438,7 +438,7 @@ impl VehicleStep {
 
     /// Carries the law's prediction on to the next sample, expected at `next_sample_us`
     /// ([`Law::prepare`]).
-    pub fn prepare(&mut self, next_sample_us: u64) {
+    pub(crate) fn prepare(&mut self, next_sample_us: u64) {
         self.law.prepare(next_sample_us);
     }
 

@@ -34,10 +34,10 @@ const LINK_CHECK_SKIPPED: &str =
 
 /// Lockstep: the vehicles' clock (a lockstep SITL).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Lockstep {
+pub(crate) struct Lockstep {
     /// Once one vehicle's sample has arrived, wait at most this long (wall) for the others
     /// before ticking without them (they are late, or their link is down).
-    pub partial_wait: Duration,
+    pub(crate) partial_wait: Duration,
 }
 
 impl Pacing for Lockstep {

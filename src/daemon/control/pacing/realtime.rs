@@ -24,15 +24,15 @@ const FRESH_SINCE: Duration = Duration::from_micros(650);
 
 /// Real time: wall-clock deadlines.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Realtime {
+pub(crate) struct Realtime {
     /// Spin (instead of sleeping) for this long before each deadline: the OS wakes a
     /// sleeping thread 50–100 µs late.
-    pub spin: Duration,
+    pub(crate) spin: Duration,
     /// Align the tick phase to the telemetry arrivals once, before the mission.
-    pub align_to_telemetry: bool,
+    pub(crate) align_to_telemetry: bool,
     /// Once aligned, read the sockets on the control thread in a spin for the window
     /// before each tick instead of blocking until the receive tasks signal an arrival.
-    pub busy_poll: bool,
+    pub(crate) busy_poll: bool,
 }
 
 impl Pacing for Realtime {
@@ -290,7 +290,7 @@ impl TickSource for RealtimeTicks {
 }
 
 /// Sleeps to `deadline - spin`, then spins; returns the wake-up instant.
-pub fn wait_until(deadline: Instant, spin: Duration) -> Instant {
+pub(crate) fn wait_until(deadline: Instant, spin: Duration) -> Instant {
     loop {
         let now = Instant::now();
         if now >= deadline {
@@ -365,19 +365,19 @@ fn poll_for_period_telemetry(slots: &[Slot], buffer: &mut [u8], since: Instant, 
 
 /// Where the telemetry of a period arrives, relative to the tick grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Alignment {
+pub(crate) struct Alignment {
     /// The shift of the tick grid (ns, in `[0, period)`) that puts each tick `margin` after
     /// the late edge (95th percentile) of the cluster of arrival phases.
-    pub shift_ns: u64,
+    pub(crate) shift_ns: u64,
     /// From the cluster's first arrival to its late edge, ns: a few µs for three vehicles,
     /// 2–5 ms for 254 at 100 Hz (measured; the vehicles' datagrams come one after another,
     /// and each vehicle's stream keeps its own phase).
-    pub spread_ns: u64,
+    pub(crate) spread_ns: u64,
 }
 
 /// Finds the cluster of telemetry arrival phases (ns modulo `period_ns`; it may wrap) and
 /// the grid shift that puts a tick `margin_ns` after its late edge.
-pub fn align_to_arrivals(phases_ns: &[u64], period_ns: u64, margin_ns: u64) -> Alignment {
+pub(crate) fn align_to_arrivals(phases_ns: &[u64], period_ns: u64, margin_ns: u64) -> Alignment {
     if phases_ns.is_empty() || period_ns == 0 {
         return Alignment { shift_ns: 0, spread_ns: 0 };
     }
