@@ -389,9 +389,8 @@ impl<T: TickSource> ControlLoop<T> {
     /// commands, with the trace rows when `rows` has room for them. In lockstep every command
     /// is computed before the first is sent, so the sends go out back to back: the simulation
     /// waits for the last one anyway, and a receiver woken by one datagram is still awake for
-    /// the next (254 vehicles at 100 Hz: 0.25 ms less per tick). In real time each command
-    /// leaves as soon as it is computed, so no vehicle's answer waits for the rest of the
-    /// fleet's laws (254 vehicles: telemetry to setpoint p50 1.7 ms with the sends held back).
+    /// the next. In real time each command leaves as soon as it is computed, so no vehicle's
+    /// answer waits for the rest of the fleet's laws (both measured in `docs/PERFORMANCE.md`).
     fn steer_all(&mut self, tick: &Tick<T::Base>, complete: bool, rows: &mut Vec<RowRecord>) {
         self.decide_all(tick, complete);
         if tick.base.answers_new_samples_only() {

@@ -45,7 +45,6 @@ pub(crate) fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discov
 pub(crate) enum StartProblem {
     /// Farther from the mission's initial position than `fly.initial_tolerance_m`.
     NotAtStart {
-        /// The vehicle's system id.
         vehicle: u8,
         /// Where it is, ground ENU, m.
         measured_m: Vector3<f64>,
@@ -58,7 +57,6 @@ pub(crate) enum StartProblem {
     },
     /// Moving or turning faster than `fly.at_rest_speed_mps` / `fly.at_rest_rate_radps`.
     NotAtRest {
-        /// The vehicle's system id.
         vehicle: u8,
         /// Its speed, m/s.
         speed_mps: f64,
@@ -70,10 +68,7 @@ pub(crate) enum StartProblem {
         rate_limit_radps: f64,
     },
     /// No telemetry within `fly.step_timeout_s`.
-    NoTelemetry {
-        /// The vehicle's system id.
-        vehicle: u8,
-    },
+    NoTelemetry { vehicle: u8 },
 }
 
 impl fmt::Display for StartProblem {

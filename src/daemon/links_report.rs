@@ -79,7 +79,6 @@ pub struct VehicleLinkReport {
     /// What the delay was measured from: `echo` (the vehicle's report of the setpoint in
     /// effect) or `timesync` (the sample's age on arrival and half the round trip).
     pub(crate) delay_source: Option<crate::link::delay::DelaySource>,
-    /// Delay measurements taken.
     pub(crate) delay_measurements: u64,
     /// A second sequence stream on the link (docs/PROTOCOL.md "Link integrity"); absent while
     /// there is none.

@@ -35,7 +35,6 @@ pub(crate) fn min_rate_hz(law: GuidanceMode) -> Option<f64> {
 /// What a link must show before arming.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LinkBounds {
-    /// The law flown.
     pub(crate) law: GuidanceMode,
     /// The guidance rate, Hz.
     pub(crate) rate_hz: f64,
@@ -72,7 +71,6 @@ impl LinkBounds {
 /// One link as measured over the preflight window.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct LinkFigures {
-    /// The vehicle's system id.
     pub(crate) vehicle: u8,
     /// The TIMESYNC round trips answered in the window, ms.
     pub(crate) round_trips_ms: Vec<f64>,

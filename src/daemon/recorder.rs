@@ -44,7 +44,6 @@ const UNCLOSED: &str = "a Parquet trace then has no footer and cannot be read, b
 /// One vehicle at one tick: one row of the trace.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RowRecord {
-    /// The vehicle's system id.
     pub(crate) vehicle: u8,
     /// Mission time of its sample, s (its own clock since mission t = 0): the row's time. The
     /// samples of one tick need not be of one instant (a late one, a link that delays one

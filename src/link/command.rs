@@ -22,7 +22,6 @@ pub(crate) const COMMAND_RETRIES: u8 = 3;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("vehicle {vehicle}: {command}: {failure}")]
 pub(crate) struct CommandError {
-    /// The vehicle's system id.
     pub(crate) vehicle: u8,
     /// The command, as its first try was sent.
     pub(crate) command: VehicleCommand,

@@ -106,7 +106,6 @@ impl GcsTap {
         (GcsTap { sender, period, counters: Arc::default() }, receiver)
     }
 
-    /// The counters of the tap.
     pub(crate) fn counters(&self) -> &GcsCounters {
         &self.counters
     }

@@ -165,7 +165,6 @@ pub struct LinkState {
 /// signing drops such frames before they are counted).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct SpoofingAlarm {
-    /// The vehicle's system id.
     pub(crate) vehicle: u8,
     /// The address the frames came from (the vehicle's own: the sender forged it).
     pub from: SocketAddr,

@@ -140,7 +140,6 @@ struct Run {
 /// [`SequenceTracker::second_stream_at_frame`] is set, and stays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct SequenceTracker {
-    /// The counts.
     #[serde(flatten)]
     pub(crate) counts: SequenceCounts,
     /// A second sequence stream was seen on the link: the count of frames received then.
@@ -225,7 +224,6 @@ impl SequenceTracker {
         arrival
     }
 
-    /// The counts.
     pub(crate) fn counts(&self) -> SequenceCounts {
         self.counts
     }

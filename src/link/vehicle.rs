@@ -70,7 +70,6 @@ impl VehicleLink {
         Ok(VehicleLink { shared, _tasks: Arc::new(TaskGuard(tasks)) })
     }
 
-    /// The vehicle's system id.
     pub(crate) fn vehicle_id(&self) -> u8 {
         self.shared.config.vehicle_id
     }

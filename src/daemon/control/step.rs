@@ -213,14 +213,12 @@ pub(crate) struct Answer {
 /// One vehicle as the step follows it from tick to tick.
 #[derive(Debug, Clone)]
 pub(crate) struct VehicleStep {
-    /// The vehicle's system id.
     pub(crate) vehicle: u8,
     /// While the vehicle is lost: the index of its open event in [`StepTally::losses`], and
     /// what was lost.
     lost: Option<(usize, LossKind)>,
     /// Its link's spoofing alarm is recorded.
     spoofed: bool,
-    /// Its law.
     law: Law,
     /// How it is commanded.
     route: Route,

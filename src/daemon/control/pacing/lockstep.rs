@@ -15,8 +15,8 @@ use crate::link::{Telemetry, TelemetrySignal};
 const RECHECK: Duration = Duration::from_millis(50);
 /// Once a hold's first new sample is in, the longest wait on the telemetry signal
 /// between looks for the hold's closing heartbeats (which raise no signal). A wait, not a
-/// spin: on two cores a spinning loop delays the very receive tasks it waits for (measured:
-/// spinning for 300-400 µs made each hold 0.4 ms longer).
+/// spin: on two cores a spinning loop delays the very receive tasks it waits for
+/// (`docs/PERFORMANCE.md`).
 const HOLD_POLL: Duration = Duration::from_micros(20);
 /// How long a vehicle that closed the last hold is waited for, from the hold's
 /// first new sample: beyond the SITL's keepalive period (0.2 s), which closes a hold too.

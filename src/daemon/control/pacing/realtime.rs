@@ -26,7 +26,7 @@ const FRESH_SINCE: Duration = Duration::from_micros(650);
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Realtime {
     /// Spin (instead of sleeping) for this long before each deadline: the OS wakes a
-    /// sleeping thread 50–100 µs late.
+    /// sleeping thread late (by how much: `docs/PERFORMANCE.md`).
     pub(crate) spin: Duration,
     /// Align the tick phase to the telemetry arrivals once, before the mission.
     pub(crate) align_to_telemetry: bool,
@@ -323,7 +323,7 @@ fn waiting_for_telemetry(slots: &[Slot], since: Instant) -> usize {
 /// returns when it stopped.
 ///
 /// When a sample is late the tick fires at the deadline: the last `spin` before it is spent
-/// spinning on the telemetry state, because a timed wait wakes 50–100 µs late.
+/// spinning on the telemetry state, because a timed wait wakes late.
 fn wait_for_period_telemetry(
     slots: &[Slot],
     signal: &TelemetrySignal,
@@ -369,9 +369,9 @@ pub(crate) struct Alignment {
     /// The shift of the tick grid (ns, in `[0, period)`) that puts each tick `margin` after
     /// the late edge (95th percentile) of the cluster of arrival phases.
     pub(crate) shift_ns: u64,
-    /// From the cluster's first arrival to its late edge, ns: a few µs for three vehicles,
-    /// 2–5 ms for 254 at 100 Hz (measured; the vehicles' datagrams come one after another,
-    /// and each vehicle's stream keeps its own phase).
+    /// From the cluster's first arrival to its late edge, ns: small for a few vehicles,
+    /// milliseconds for hundreds (their datagrams come one after another, and each vehicle's
+    /// stream keeps its own phase; measured in `docs/PERFORMANCE.md`).
     pub(crate) spread_ns: u64,
 }
 
