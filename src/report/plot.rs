@@ -8,9 +8,9 @@
 
 use std::path::Path;
 
+use plotters::chart::SeriesLabelStyle;
 use plotters::coord::ranged3d::Cartesian3d;
 use plotters::coord::types::RangedCoordf64;
-use plotters::chart::SeriesLabelStyle;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
