@@ -20,7 +20,7 @@ use formation::link::codec::{attitude_target, encode_into, position_target, Iden
 use formation::mission::Mission;
 use formation::rt_priority;
 use formation::shaper::{expected_starts, formation_references};
-use formation::sitl_cmd::{start_world_for, SitlOptions};
+use formation::sitl_world::{start_world_for, SitlOptions};
 use formation_sitl::attitude::quaternion_from_mrp;
 use formation_sitl::plant::RigidBodyState;
 

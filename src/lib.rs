@@ -21,7 +21,7 @@
 //! - [`provision`]: `formation provision`, each vehicle's signing key by SETUP_SIGNING.
 //! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
-//! - [`sitl_cmd`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
+//! - [`sitl_world`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 //! - [`utc`]: UTC calendar time from the Unix clock, for run directories' names.
 
 pub mod check;
@@ -40,7 +40,7 @@ pub mod report;
 pub mod rt_priority;
 pub mod shaper;
 pub mod simulate;
-pub mod sitl_cmd;
+pub mod sitl_world;
 pub mod study;
 pub mod summary;
 mod sync;

@@ -18,7 +18,7 @@ use crate::record::TraceWriter;
 use crate::report::heatmap::HeatMap;
 use crate::report::{write_heatmap, ImageFormat, ReportError};
 use crate::simulate::{self, LinkModel, SimulationOptions};
-use crate::sitl_cmd::{start_world_for, SitlOptions};
+use crate::sitl_world::{start_world_for, SitlOptions};
 use crate::summary::Summary;
 use crate::sync::lock;
 

@@ -20,7 +20,7 @@ impl Default for LocalPorts {
     fn default() -> LocalPorts {
         LocalPorts {
             ip: std::net::IpAddr::from([0, 0, 0, 0]),
-            port_base: formation::sitl_cmd::DEFAULT_PEER_PORT_BASE,
+            port_base: formation::sitl_world::DEFAULT_PEER_PORT_BASE,
             port_base_given: false,
         }
     }

@@ -79,16 +79,16 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
     let flown = runtime().and_then(|rt| {
         rt.block_on(async {
             let (world, endpoints) = if args.sitl {
-                let sitl = formation::sitl_cmd::SitlOptions {
+                let sitl = formation::sitl_world::SitlOptions {
                     lockstep: args.lockstep,
                     disturbance: args.disturbance == cli::DisturbanceArg::Mission,
                     link_faults,
                     script,
-                    firmware: formation::sitl_cmd::firmware_for(&mission),
+                    firmware: formation::sitl_world::firmware_for(&mission),
                     px4_params: sitl_px4_params(&mission, &args.px4_params),
-                    ..formation::sitl_cmd::SitlOptions::ephemeral()
+                    ..formation::sitl_world::SitlOptions::ephemeral()
                 };
-                let (world, endpoints) = formation::sitl_cmd::start_world_for(&mission, &sitl, |_| {})
+                let (world, endpoints) = formation::sitl_world::start_world_for(&mission, &sitl, |_| {})
                     .context("starting the built-in SITL")?;
                 options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());
                 options.actuators_label = Some(mission.simulation.actuators.to_string());
@@ -218,7 +218,7 @@ fn signing_line(signing: &formation::link::signing::SigningCounters) -> String {
 /// The PX4 parameters `fly --sitl` boots the SITL's vehicles with: as PX4, docs/PX4.md's
 /// checklist's (said once), then the operator's `--px4-param`s, which override them.
 fn sitl_px4_params(mission: &Mission, operator: &[String]) -> Vec<String> {
-    let px4 = formation::sitl_cmd::firmware_for(mission) == formation_sitl::px4::Firmware::Px4;
+    let px4 = formation::sitl_world::firmware_for(mission) == formation_sitl::px4::Firmware::Px4;
     let checklist = if px4 { formation::daemon::handshake::px4_checklist_params(mission) } else { Vec::new() };
     if px4 {
         let set: Vec<String> = checklist.iter().map(|p| p.replace('=', " = ")).collect();

@@ -35,9 +35,9 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-/// `--fault`s, each read as `sitl_cmd::parse_fault` reads it, the bad one named.
+/// `--fault`s, each read as `sitl_world::parse_fault` reads it, the bad one named.
 fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::ScriptedFault>> {
-    faults.iter().map(|f| formation::sitl_cmd::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
+    faults.iter().map(|f| formation::sitl_world::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
 }
 
 /// The summary of `simulate` and of a flight: the shape error, the separation and one table

@@ -42,7 +42,7 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
         }
         let stats = world.join().await?;
         println!("simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
-        for line in formation::sitl_cmd::stats_lines(&stats) {
+        for line in formation::sitl_world::stats_lines(&stats) {
             println!("{line}");
         }
         anyhow::Ok(())
@@ -54,7 +54,7 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
 fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> {
     let link_faults = args.link.faults();
     link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let options = formation::sitl_cmd::SitlOptions {
+    let options = formation::sitl_world::SitlOptions {
         bind: args.bind,
         port_base: args.port_base,
         peer: if args.peer_port_base == 0 { None } else { Some((args.peer, args.peer_port_base)) },
@@ -63,10 +63,10 @@ fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> 
         link_faults,
         script: parse_faults(&args.faults)?,
         signing_key: args.signing_key.clone(),
-        firmware: formation::sitl_cmd::firmware_for(mission),
+        firmware: formation::sitl_world::firmware_for(mission),
         px4_params: args.px4_params.clone(),
     };
-    let mut config = formation::sitl_cmd::world_config(mission, &options, None)?;
+    let mut config = formation::sitl_world::world_config(mission, &options, None)?;
     if let Some(rate) = args.telemetry_hz {
         config.telemetry.odometry_hz = rate;
         config.telemetry.local_position_ned_hz = rate;

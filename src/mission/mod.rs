@@ -232,7 +232,7 @@ pub enum FaultSpec {
 }
 
 /// Longest position jump an `estimator-reset` fault may script, m (the SITL's own bound,
-/// `formation_sitl::faults::MAX_RESET_JUMP_M`, is the same; `sitl_cmd`'s tests hold them
+/// `formation_sitl::faults::MAX_RESET_JUMP_M`, is the same; `sitl_world`'s tests hold them
 /// equal): a reset of an estimator that flies a formation metres apart is a re-alignment, not
 /// a relocation.
 pub const MAX_ESTIMATOR_RESET_M: f64 = 10.0;

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use formation::daemon::{self, FlyOptions, FlyReport};
 use formation::mission::Mission;
-use formation::sitl_cmd::{start_world_for, SitlOptions};
+use formation::sitl_world::{start_world_for, SitlOptions};
 use formation_sitl::world::{VehicleSnapshot, WorldConfig, WorldStats};
 use scratch::Scratch;
 

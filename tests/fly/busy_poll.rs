@@ -6,7 +6,7 @@
 //! other flight shares the cores with the spinning thread.
 
 use formation::daemon::FlyOutcome;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 
 use crate::common;
 

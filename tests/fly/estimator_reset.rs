@@ -9,7 +9,7 @@ use formation::daemon::handshake::PX4_CHECKLIST_PARAMS;
 use formation::daemon::FlyOutcome;
 use formation::mission::AutopilotKind;
 use formation::record::TraceFormat;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::faults::ScriptedFault;
 use formation_sitl::px4::Firmware;
 use nalgebra::Vector3;

@@ -5,7 +5,7 @@
 
 use formation::daemon::FlyOutcome;
 use formation::mission::OnVehicleLost;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::autopilot::FlightMode;
 use formation_sitl::faults::ScriptedFault;
 

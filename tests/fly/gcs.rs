@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use formation::daemon::FlyOutcome;
 use formation::link::codec::decode_datagram;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use mavlink::dialects::common::MavMessage;
 
 use crate::common;

@@ -4,7 +4,7 @@
 
 use formation::daemon::FlyOutcome;
 use formation::mission::OnComplete;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::autopilot::FlightMode;
 
 use crate::common;

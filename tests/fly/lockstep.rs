@@ -8,7 +8,7 @@ use std::process::Command;
 use formation::daemon::FlyOutcome;
 use formation::record::TraceWriter;
 use formation::simulate::{self, SimulationOptions};
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::faults::LinkFaults;
 
 use crate::common;

@@ -6,7 +6,7 @@
 
 use formation::daemon::FlyOutcome;
 use formation::guidance::GuidanceMode;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::faults::LinkFaults;
 
 use crate::common;

@@ -11,7 +11,7 @@ use formation::daemon::handshake::px4_checklist_params;
 use formation::daemon::{FlyOutcome, FlyReport};
 use formation::link::codec::{decode_datagram, ATTITUDE_THRUST_BODY_TYPE_MASK};
 use formation::mission::{AutopilotKind, Mission};
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::px4::Firmware;
 use mavlink::dialects::common::{MavCmd, MavMessage};
 

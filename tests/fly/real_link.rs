@@ -5,7 +5,7 @@
 use formation::guidance::GuidanceMode;
 use formation::record::TraceWriter;
 use formation::simulate::{self, LinkModel, SimulationOptions};
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::faults::LinkFaults;
 
 use crate::common;

@@ -2,7 +2,7 @@
 //! built-in SITL: it completes, records everything, and reports its lateness percentiles.
 
 use formation::daemon::FlyOutcome;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 
 use crate::common;
 

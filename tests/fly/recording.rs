@@ -101,7 +101,8 @@ fn the_recording_estimate_covers_what_a_flight_writes() {
     let _alone = common::alone();
     let mission = common::mission("short.toml");
     for format in [TraceFormat::Csv, TraceFormat::Parquet] {
-        let sitl = formation::sitl_cmd::SitlOptions { lockstep: true, ..formation::sitl_cmd::SitlOptions::ephemeral() };
+        let sitl =
+            formation::sitl_world::SitlOptions { lockstep: true, ..formation::sitl_world::SitlOptions::ephemeral() };
         let flown = common::fly(&mission, sitl, |o| o.trace_format = format, |_| {}, "fly-estimate");
         assert_eq!(flown.report.exit_code(), 0, "{}", flown.report.outcome);
         let size = |name: &str| std::fs::metadata(flown.report.out_dir.join(name)).unwrap().len();

@@ -6,7 +6,7 @@
 //! "completed".
 
 use formation::daemon::FlyOutcome;
-use formation::sitl_cmd::SitlOptions;
+use formation::sitl_world::SitlOptions;
 use formation_sitl::faults::ScriptedFault;
 
 use crate::common;

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use formation::daemon::{self, FlyOptions, FlyOutcome, FlyReport};
 use formation::mission::Mission;
 use formation::provision::{self, ProvisionError, Provisioned};
-use formation::sitl_cmd::{start_world_for, SitlOptions};
+use formation::sitl_world::{start_world_for, SitlOptions};
 use formation_sitl::codec::DropReason;
 use formation_sitl::world::WorldStats;
 use mavlink::dialects::common::MavMessage;

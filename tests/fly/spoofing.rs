@@ -23,7 +23,7 @@ use std::time::Duration;
 use formation::daemon::{self, FlyOptions, FlyOutcome, FlyReport};
 use formation::link::codec::{self, Identity};
 use formation::mission::{Mission, OnSpoofing};
-use formation::sitl_cmd::{start_world_for, SitlOptions};
+use formation::sitl_world::{start_world_for, SitlOptions};
 use formation_sitl::world::VehicleSnapshot;
 use mavlink::dialects::common::{MavMessage, ODOMETRY_DATA};
 use nalgebra::Vector3;
