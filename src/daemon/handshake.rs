@@ -55,7 +55,7 @@ pub(crate) const PX4_OFFBOARD_LOSS_HOLD: i32 = 5;
 /// What docs/PX4.md's checklist sets on a real PX4 that the built-in SITL as PX4 also has:
 /// `fly --sitl` boots its PX4 vehicles with these (before the operator's `--px4-param`s), so
 /// that it flies out of the box while `formation sitl --autopilot px4` serves PX4's defaults.
-pub const PX4_CHECKLIST_PARAMS: [&str; 1] = ["COM_OBL_RC_ACT=5"];
+const PX4_CHECKLIST_PARAMS: [&str; 1] = ["COM_OBL_RC_ACT=5"];
 /// `FMT_PROTO` of the first wire contract: the setpoint pair flown by the paper's PD.
 pub(crate) const WIRE_CONTRACT_VERSION: i32 = 1;
 

@@ -5,7 +5,7 @@
 //! lost and no sample refused, the reset is counted once, and once the law has flown the
 //! vehicle back onto its reference the shape error is millimetre-level again.
 
-use formation::daemon::handshake::PX4_CHECKLIST_PARAMS;
+use formation::daemon::handshake::px4_checklist_params;
 use formation::daemon::FlyOutcome;
 use formation::mission::AutopilotKind;
 use formation::record::TraceFormat;
@@ -59,7 +59,7 @@ fn fly_with_a_reset(firmware: Firmware, test: &str) -> (f64, f64, f64) {
     if firmware == Firmware::Px4 {
         mission.set_autopilot(AutopilotKind::Px4);
         sitl.firmware = Firmware::Px4;
-        sitl.px4_params = PX4_CHECKLIST_PARAMS.iter().map(|p| p.to_string()).collect();
+        sitl.px4_params = px4_checklist_params(&mission);
         rate_hz = 100.0;
     }
     let flown = common::fly(
