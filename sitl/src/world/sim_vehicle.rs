@@ -222,6 +222,44 @@ fn scripted_rotor_failures(script: &[ScriptedFault], system_id: u8) -> Vec<(u64,
     failures
 }
 
+/// Vehicle `v`'s MAVLink endpoint: its autopilot as `config` sets it up (firmware, offboard
+/// loss timeout, signing key, ODOMETRY on the lockstep grid), with the PX4 parameters it boots
+/// with.
+fn vehicle_endpoint(
+    config: &WorldConfig,
+    v: &VehicleConfig,
+    state: &VehicleState,
+    unix_time_at_boot_us: Option<u64>,
+) -> Endpoint {
+    let mut endpoint = Endpoint::new(
+        EndpointConfig {
+            system_id: v.system_id,
+            configured_peer: v.peer,
+            telemetry: config.telemetry,
+            autopilot: AutopilotConfig {
+                offboard_loss_timeout_s: config.offboard_loss_timeout_s,
+                firmware: config.firmware,
+                ..AutopilotConfig::default()
+            },
+            model: v.model.clone(),
+            origin: config.origin,
+            unix_time_at_boot_us,
+        },
+        state.body,
+    );
+    endpoint.set_signing_key(config.signing_keys.get(&v.system_id).copied());
+    if matches!(config.pacing, SimPacing::Lockstep(_)) {
+        endpoint.odometry_on_the_grid();
+    }
+    for (id, value) in &config.px4_params {
+        // Checked with the world's settings: a refusal here cannot happen.
+        if let Err(refusal) = endpoint.set_startup_param(id, value) {
+            tracing::warn!(system_id = v.system_id, "PX4 parameter {id}={value} not set: {refusal}");
+        }
+    }
+    endpoint
+}
+
 impl SimVehicle {
     /// Vehicle `v` of `config`, disarmed at its spawn pose with its rotors stopped.
     fn new(
@@ -235,32 +273,7 @@ impl SimVehicle {
         // Disarmed on the ground: rotors stopped.
         state.rotors.thrust_n = Vector6::zeros();
         let down = scripted_link_down(&config.script, v.system_id);
-        let mut endpoint = Endpoint::new(
-            EndpointConfig {
-                system_id: v.system_id,
-                configured_peer: v.peer,
-                telemetry: config.telemetry,
-                autopilot: AutopilotConfig {
-                    offboard_loss_timeout_s: config.offboard_loss_timeout_s,
-                    firmware: config.firmware,
-                    ..AutopilotConfig::default()
-                },
-                model: v.model.clone(),
-                origin: config.origin,
-                unix_time_at_boot_us,
-            },
-            state.body,
-        );
-        endpoint.set_signing_key(config.signing_keys.get(&v.system_id).copied());
-        if matches!(config.pacing, SimPacing::Lockstep(_)) {
-            endpoint.odometry_on_the_grid();
-        }
-        for (id, value) in &config.px4_params {
-            // Checked with the world's settings: a refusal here cannot happen.
-            if let Err(refusal) = endpoint.set_startup_param(id, value) {
-                tracing::warn!(system_id = v.system_id, "PX4 parameter {id}={value} not set: {refusal}");
-            }
-        }
+        let endpoint = vehicle_endpoint(config, v, &state, unix_time_at_boot_us);
         // Independent fault streams per vehicle and direction.
         let stream = u64::from(v.system_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let px4 = match config.firmware {
