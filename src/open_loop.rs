@@ -12,7 +12,8 @@
 //!
 //! Pure: references in, figures out.
 
-use crate::shaper::VehicleReference;
+use crate::mission::Mission;
+use crate::shaper::{expected_starts, formation_references, VehicleReference};
 
 /// Factor on the reference's acceleration in the open-loop model: the held thrust carries the
 /// reference's acceleration and the law's correction of the tracking error, which peaks where
@@ -45,62 +46,107 @@ pub struct OpenLoopDrift {
     pub speed_mps: f64,
 }
 
-/// The drift model at one cut: μ times the reference's speed and κ times its acceleration,
-/// held for `hold_s`.
-fn drift_at(reference: &VehicleReference, t_s: f64, hold_s: f64) -> f64 {
-    let r = reference.at(t_s);
-    VELOCITY_MARGIN * r.velocity_mps.norm() * hold_s
-        + 0.5 * ACCELERATION_MARGIN * r.acceleration_mps2.norm() * hold_s * hold_s
+/// One instant of one vehicle's reference, as the drift model reads it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Cut {
+    vehicle: u8,
+    t_s: f64,
+    speed_mps: f64,
+    acceleration_mps2: f64,
 }
 
-/// The worst drift over every vehicle and every instant of `[0, end_s]` for a hold of `hold_s`.
-/// `None` without vehicles.
-pub fn worst_drift(references: &[VehicleReference], ids: &[u8], end_s: f64, hold_s: f64) -> Option<OpenLoopDrift> {
-    let steps = (end_s.max(0.0) / SAMPLE_STEP_S).ceil() as usize;
-    let mut worst: Option<OpenLoopDrift> = None;
-    for (reference, &vehicle) in references.iter().zip(ids) {
-        for k in 0..=steps {
-            let t_s = (k as f64 * SAMPLE_STEP_S).min(end_s);
-            let drift_m = drift_at(reference, t_s, hold_s);
+impl Cut {
+    /// The drift model at this cut: μ times the reference's speed and κ times its acceleration,
+    /// held for `hold_s`.
+    fn drift_m(&self, hold_s: f64) -> f64 {
+        VELOCITY_MARGIN * self.speed_mps * hold_s + 0.5 * ACCELERATION_MARGIN * self.acceleration_mps2 * hold_s * hold_s
+    }
+}
+
+/// The speed and acceleration of every vehicle's reference at every [`SAMPLE_STEP_S`] of a
+/// mission, evaluated once: each hold asked about is then arithmetic on them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceMotion {
+    cuts: Vec<Cut>,
+}
+
+impl ReferenceMotion {
+    /// `references` (of vehicles `ids`) over `[0, end_s]`.
+    pub fn sample(references: &[VehicleReference], ids: &[u8], end_s: f64) -> ReferenceMotion {
+        let steps = (end_s.max(0.0) / SAMPLE_STEP_S).ceil() as usize;
+        let cuts = references
+            .iter()
+            .zip(ids)
+            .flat_map(|(reference, &vehicle)| {
+                (0..=steps).map(move |k| {
+                    let t_s = (k as f64 * SAMPLE_STEP_S).min(end_s);
+                    let r = reference.at(t_s);
+                    Cut {
+                        vehicle,
+                        t_s,
+                        speed_mps: r.velocity_mps.norm(),
+                        acceleration_mps2: r.acceleration_mps2.norm(),
+                    }
+                })
+            })
+            .collect();
+        ReferenceMotion { cuts }
+    }
+
+    /// The mission's references from its own start poses (the measured ones differ by at most
+    /// the start-pose tolerance), to the end of its longest S-curve (at rest after it).
+    pub fn of_mission(mission: &Mission) -> ReferenceMotion {
+        let starts = expected_starts(&mission.vehicles);
+        let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+        let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+        let f = &mission.formation;
+        ReferenceMotion::sample(&references, &ids, f.t1_s.max(f.t2_s).max(f.t3_s))
+    }
+
+    /// The worst drift over every vehicle and instant for a hold of `hold_s`; `None` without
+    /// vehicles.
+    pub fn worst_drift(&self, hold_s: f64) -> Option<OpenLoopDrift> {
+        let mut worst: Option<OpenLoopDrift> = None;
+        for cut in &self.cuts {
+            let drift_m = cut.drift_m(hold_s);
             if worst.is_none_or(|w| drift_m > w.drift_m) {
-                let speed_mps = reference.at(t_s).velocity_mps.norm();
-                worst = Some(OpenLoopDrift { drift_m, vehicle, t_s, speed_mps });
+                worst = Some(OpenLoopDrift { drift_m, vehicle: cut.vehicle, t_s: cut.t_s, speed_mps: cut.speed_mps });
             }
         }
+        worst
     }
-    worst
-}
 
-/// The longest hold, s (rounded down to [`LOSS_TIMEOUT_INCREMENT_S`]), whose worst drift stays
-/// within `bound_m`;
-/// `max_s` when even that one does. The drift grows with the hold at every cut, so the worst
-/// does too, and a bisection finds it.
-pub fn longest_hold_within(references: &[VehicleReference], ids: &[u8], end_s: f64, bound_m: f64, max_s: f64) -> f64 {
-    let within = |hold_s: f64| worst_drift(references, ids, end_s, hold_s).is_none_or(|w| w.drift_m <= bound_m);
-    if within(max_s) {
-        return max_s;
-    }
-    let (mut low, mut high) = (0.0, max_s);
-    while high - low > 1e-4 {
-        let mid = 0.5 * (low + high);
-        if within(mid) {
-            low = mid;
-        } else {
-            high = mid;
+    /// The longest hold, s (rounded down to [`LOSS_TIMEOUT_INCREMENT_S`]), whose worst drift
+    /// stays within `bound_m`; `max_s` when even that one does. The drift grows with the hold
+    /// at every cut, so the worst does too, and a bisection finds it.
+    pub fn longest_hold_within(&self, bound_m: f64, max_s: f64) -> f64 {
+        let within = |hold_s: f64| self.worst_drift(hold_s).is_none_or(|w| w.drift_m <= bound_m);
+        if within(max_s) {
+            return max_s;
         }
+        let (mut low, mut high) = (0.0, max_s);
+        while high - low > 1e-4 {
+            let mid = 0.5 * (low + high);
+            if within(mid) {
+                low = mid;
+            } else {
+                high = mid;
+            }
+        }
+        (low / LOSS_TIMEOUT_INCREMENT_S).floor() * LOSS_TIMEOUT_INCREMENT_S
     }
-    (low / LOSS_TIMEOUT_INCREMENT_S).floor() * LOSS_TIMEOUT_INCREMENT_S
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mission::Mission;
-    use crate::shaper::{expected_starts, formation_references};
+
+    fn short_mission() -> Mission {
+        Mission::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml")).unwrap()
+    }
 
     fn short() -> (Vec<VehicleReference>, Vec<u8>, f64) {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml");
-        let mission = Mission::load(&path).unwrap();
+        let mission = short_mission();
         let starts = expected_starts(&mission.vehicles);
         let references = formation_references(&mission.formation, &mission.vehicles, &starts);
         let ids = mission.vehicles.iter().map(|v| v.id).collect();
@@ -111,9 +157,10 @@ mod tests {
     #[test]
     fn a_vehicle_at_rest_does_not_drift_and_one_at_speed_drifts_speed_times_hold_at_least() {
         let (references, ids, end_s) = short();
-        let none = worst_drift(&references, &ids, end_s, 0.0).unwrap();
+        let motion = ReferenceMotion::sample(&references, &ids, end_s);
+        let none = motion.worst_drift(0.0).unwrap();
         assert_eq!(none.drift_m, 0.0);
-        let worst = worst_drift(&references, &ids, end_s, 0.1).unwrap();
+        let worst = motion.worst_drift(0.1).unwrap();
         // At the speed peak the acceleration is zero: the drift there is μ × speed × hold.
         assert!(worst.drift_m >= VELOCITY_MARGIN * worst.speed_mps * 0.1 - 1e-12, "{worst:?}");
         let peak_speed = references
@@ -125,13 +172,13 @@ mod tests {
 
     #[test]
     fn the_longest_hold_within_a_bound_is_the_bisection_of_a_growing_drift() {
-        let (references, ids, end_s) = short();
-        let hold_s = longest_hold_within(&references, &ids, end_s, 0.3, 60.0);
-        let at = |h: f64| worst_drift(&references, &ids, end_s, h).unwrap().drift_m;
+        let motion = ReferenceMotion::of_mission(&short_mission());
+        let hold_s = motion.longest_hold_within(0.3, 60.0);
+        let at = |h: f64| motion.worst_drift(h).unwrap().drift_m;
         assert!(at(hold_s) <= 0.3, "{} m at {hold_s} s", at(hold_s));
         let next = hold_s + LOSS_TIMEOUT_INCREMENT_S;
         assert!(at(next) > 0.3, "{} m at {next} s", at(next));
         // A bound no mission reaches returns the ceiling.
-        assert_eq!(longest_hold_within(&references, &ids, end_s, 1e6, 60.0), 60.0);
+        assert_eq!(motion.longest_hold_within(1e6, 60.0), 60.0);
     }
 }

@@ -153,23 +153,13 @@ fn a_stream_cut_in_the_short_climb_is_flown_open_loop_until_the_loss_timeout() {
     assert!((0.45..0.6).contains(&worst_drop_m), "{worst_drop_m} m");
 }
 
-/// The references of config/short.toml, their ids and the end of the longest S-curve.
-fn short_references() -> (Vec<formation::shaper::VehicleReference>, Vec<u8>, f64) {
-    use formation::shaper::{expected_starts, formation_references};
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml");
-    let mission = Mission::load(&path).unwrap();
-    let starts = expected_starts(&mission.vehicles);
-    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
-    let f = &mission.formation;
-    (references, mission.vehicles.iter().map(|v| v.id).collect(), f.t1_s.max(f.t2_s).max(f.t3_s))
-}
-
 #[test]
 fn with_the_handshakes_loss_timeout_no_cut_moves_a_vehicle_more_than_the_bound() {
-    let (references, ids, end_s) = short_references();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/short.toml");
+    let motion = formation::open_loop::ReferenceMotion::of_mission(&Mission::load(&path).unwrap());
     let bound_m = formation::mission::DEFAULT_MAX_OPEN_LOOP_DRIFT_M;
-    let timeout_s = formation::open_loop::longest_hold_within(&references, &ids, end_s, bound_m, 60.0);
-    let model = formation::open_loop::worst_drift(&references, &ids, end_s, timeout_s).unwrap();
+    let timeout_s = motion.longest_hold_within(bound_m, 60.0);
+    let model = motion.worst_drift(timeout_s).unwrap();
     // Every tick of the mission, from the first to the last of its S-curves.
     let Cuts { worst_m, worst_drop_m, worst_settled_m, checked } = cut_every(0..3000, 1, timeout_s, 3000);
     assert_eq!(checked, 3 * 3000);

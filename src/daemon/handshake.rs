@@ -30,8 +30,7 @@ use crate::link::params::{
 };
 use crate::link::VehicleLink;
 use crate::mission::{AutopilotKind, Mission};
-use crate::open_loop::{longest_hold_within, worst_drift};
-use crate::shaper::{expected_starts, formation_references, VehicleReference};
+use crate::open_loop::ReferenceMotion;
 
 /// Tries of a parameter read (the first and the retries).
 pub(crate) const PARAM_TRIES: u32 = 3;
@@ -467,8 +466,8 @@ fn px4_loss_timeout(mission: &Mission, facts: &HandshakeFacts, who: &str, rate_h
     let said = facts.real32("COM_OF_LOSS_T").ok()?;
     let timeout_s = f64::from(said);
     let bound_m = mission.px4.max_open_loop_drift_m;
-    let (references, ids, end_s) = mission_references(mission);
-    let worst = worst_drift(&references, &ids, end_s, timeout_s)?;
+    let motion = ReferenceMotion::of_mission(mission);
+    let worst = motion.worst_drift(timeout_s)?;
     if worst.drift_m <= bound_m {
         tracing::info!(
             vehicle = facts.vehicle,
@@ -478,7 +477,7 @@ fn px4_loss_timeout(mission: &Mission, facts: &HandshakeFacts, who: &str, rate_h
         );
         return None;
     }
-    let longest_s = longest_hold_within(&references, &ids, end_s, bound_m, timeout_s);
+    let longest_s = motion.longest_hold_within(bound_m, timeout_s);
     let shortest_s = MIN_LOSS_TIMEOUT_PERIODS / rate_hz;
     let cut = format!(
         "{who}: COM_OF_LOSS_T = {said} s: PX4 flies the last setpoint open loop that long when the stream \
@@ -500,21 +499,12 @@ fn px4_loss_timeout(mission: &Mission, facts: &HandshakeFacts, who: &str, rate_h
     })
 }
 
-/// The mission's references from its own start poses (the measured ones differ by at most the
-/// start-pose tolerance), their ids, and the end of the longest S-curve.
-fn mission_references(mission: &Mission) -> (Vec<VehicleReference>, Vec<u8>, f64) {
-    let starts = expected_starts(&mission.vehicles);
-    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
-    let f = &mission.formation;
-    (references, mission.vehicles.iter().map(|v| v.id).collect(), f.t1_s.max(f.t2_s).max(f.t3_s))
-}
-
 /// The `COM_OF_LOSS_T` a SITL PX4 vehicle boots with for `mission` (`fly --sitl --autopilot px4`
 /// and the tests' PX4 vehicles): the longest within `px4.max_open_loop_drift_m`, at most PX4's
 /// default of 1 s.
 pub fn px4_loss_timeout_for(mission: &Mission) -> f64 {
-    let (references, ids, end_s) = mission_references(mission);
-    longest_hold_within(&references, &ids, end_s, mission.px4.max_open_loop_drift_m, PX4_DEFAULT_LOSS_TIMEOUT_S)
+    ReferenceMotion::of_mission(mission)
+        .longest_hold_within(mission.px4.max_open_loop_drift_m, PX4_DEFAULT_LOSS_TIMEOUT_S)
 }
 
 /// PX4's `COM_OF_LOSS_T` default (commander_params.c), s.
@@ -883,8 +873,7 @@ mod tests {
         // The bound raised to what 1 s at the mission's worst instant costs: accepted.
         let mut m = mission();
         m.set_autopilot(AutopilotKind::Px4);
-        let (references, ids, end_s) = mission_references(&m);
-        m.px4.max_open_loop_drift_m = worst_drift(&references, &ids, end_s, 1.0).unwrap().drift_m + 1e-6;
+        m.px4.max_open_loop_drift_m = ReferenceMotion::of_mission(&m).worst_drift(1.0).unwrap().drift_m + 1e-6;
         let mut params = px4_params(&m);
         set(&mut params, "COM_OF_LOSS_T", ParamValue::Real32(1.0));
         let borrowed: Vec<(&str, ParamValue)> = params.iter().map(|(id, v)| (id.as_str(), *v)).collect();
