@@ -19,7 +19,7 @@ use formation::guidance;
 use formation::link::codec::{attitude_target, encode_into, position_target, Identity};
 use formation::mission::Mission;
 use formation::rt_priority;
-use formation::shaper::{expected_starts, formation_references};
+use formation::shaper::expected_starts;
 use formation::sitl_world::{start_world_for, SitlOptions};
 use formation_sitl::attitude::quaternion_from_mrp;
 use formation_sitl::plant::RigidBodyState;
@@ -110,7 +110,7 @@ fn tick_cost(n: usize, ticks: usize) -> LatencyHistogram {
     // same references: the cost is the same, the ids are not the point here.
     let mission = grid_mission(n.min(254), 1.0);
     let m = mission.vehicles.len();
-    let references = formation_references(&mission.formation, &mission.vehicles, &expected_starts(&mission.vehicles));
+    let references = mission.references(&expected_starts(&mission.vehicles));
     let sender = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     // Sinks nobody reads: the kernel drops what overflows, the send costs the same.
     let sinks: Vec<std::net::UdpSocket> =

@@ -9,7 +9,7 @@ use nalgebra::Vector6;
 use crate::guidance::uncertainty::{authority_problem, external_acceleration_bound, minimum_gain_for, MotionPeaks};
 use crate::guidance::{minimum_gain, GuidanceMode};
 use crate::mission::{GainSource, Mission};
-use crate::shaper::{closest_approach, expected_starts, formation_references, ClosestApproach};
+use crate::shaper::{closest_approach, expected_starts, ClosestApproach};
 
 /// The sliding gain's components in the order of its vector.
 pub const COMPONENT_NAMES: [&str; 6] = ["x", "y", "z", "p1", "p2", "p3"];
@@ -96,7 +96,7 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckRe
         return Err(MinSeparationError(limit));
     }
     let starts = expected_starts(&mission.vehicles);
-    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    let references = mission.references(&starts);
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     let guidance = &mission.guidance;
     let law = mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc);

@@ -13,7 +13,7 @@
 //! Pure: references in, figures out.
 
 use crate::mission::Mission;
-use crate::shaper::{expected_starts, formation_references, VehicleReference};
+use crate::shaper::{expected_starts, VehicleReference};
 
 /// Factor on the reference's acceleration in the open-loop model: the held thrust carries the
 /// reference's acceleration and the law's correction of the tracking error, which peaks where
@@ -97,10 +97,9 @@ impl ReferenceMotion {
     /// the start-pose tolerance), to the end of its longest S-curve (at rest after it).
     pub fn of_mission(mission: &Mission) -> ReferenceMotion {
         let starts = expected_starts(&mission.vehicles);
-        let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+        let references = mission.references(&starts);
         let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
-        let f = &mission.formation;
-        ReferenceMotion::sample(&references, &ids, f.t1_s.max(f.t2_s).max(f.t3_s))
+        ReferenceMotion::sample(&references, &ids, mission.reference_end_s())
     }
 
     /// The worst drift over every vehicle and instant for a hold of `hold_s`; `None` without
@@ -148,9 +147,9 @@ mod tests {
     fn short() -> (Vec<VehicleReference>, Vec<u8>, f64) {
         let mission = short_mission();
         let starts = expected_starts(&mission.vehicles);
-        let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+        let references = mission.references(&starts);
         let ids = mission.vehicles.iter().map(|v| v.id).collect();
-        let end_s = mission.formation.t1_s.max(mission.formation.t2_s).max(mission.formation.t3_s);
+        let end_s = mission.reference_end_s();
         (references, ids, end_s)
     }
 

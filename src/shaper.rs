@@ -9,6 +9,11 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
+mod leg;
+mod plan;
+
+pub use plan::{plan_references, FormationSlot, LegSpec, ShapeChange, VehicleReference};
+
 /// The desired formation pose and the S-curve durations (a mission's are finite and > 0).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FormationSpec {
@@ -92,56 +97,6 @@ pub struct StartPose {
     pub attitude: UnitQuaternion<f64>,
 }
 
-/// Precomputed reference of one vehicle: evaluating it costs one S-curve per channel and
-/// one quaternion exponential. Plain data (29 numbers), copied into each tick's target.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VehicleReference {
-    start: StartPose,
-    formation_travel_m: Vector3<f64>,
-    shape_change_m: Vector3<f64>,
-    rotation_vector_rad: Vector3<f64>,
-    t1_s: f64,
-    t2_s: f64,
-    t3_s: f64,
-    final_position_m: Vector3<f64>,
-    final_attitude: UnitQuaternion<f64>,
-}
-
-impl VehicleReference {
-    /// The reference at `t_s`: the start pose at rest before 0, the final pose at rest after
-    /// the longest of `t1`, `t2`, `t3`.
-    pub fn at(&self, t_s: f64) -> Reference {
-        let (s1, ds1, dds1) = unit_s_curve(self.t1_s, t_s);
-        let (s2, ds2, dds2) = unit_s_curve(self.t2_s, t_s);
-        let (s3, ds3, dds3) = unit_s_curve(self.t3_s, t_s);
-        let travel = &self.formation_travel_m;
-        let shape = &self.shape_change_m;
-        Reference {
-            position_m: self.start.position_m + travel * s1 + shape * s2,
-            velocity_mps: travel * ds1 + shape * ds2,
-            acceleration_mps2: travel * dds1 + shape * dds2,
-            attitude: self.start.attitude * UnitQuaternion::from_scaled_axis(self.rotation_vector_rad * s3),
-            angular_velocity_radps: self.rotation_vector_rad * ds3,
-            angular_acceleration_radps2: self.rotation_vector_rad * dds3,
-        }
-    }
-
-    /// Where the reference ends: `ř_f + Ďᵀ_fg ř_i/f`.
-    pub fn final_position_m(&self) -> Vector3<f64> {
-        self.final_position_m
-    }
-
-    /// The desired attitude `q̌_i = q_f ⊗ q_i/f`.
-    pub fn final_attitude(&self) -> UnitQuaternion<f64> {
-        self.final_attitude
-    }
-
-    /// The pose the reference starts from at t = 0.
-    pub fn start(&self) -> StartPose {
-        self.start
-    }
-}
-
 /// Body-frame rotation vector `log(q)` with `|φ| ≤ π` (the short way round).
 fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
@@ -152,7 +107,8 @@ fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     v * (2.0 * sin_half.atan2(w) / sin_half)
 }
 
-/// The references of every vehicle of a formation, from their start poses.
+/// The references of every vehicle of a one-leg formation (the paper's case: `formation`
+/// with each vehicle's own slot, `linear`), from their start poses.
 ///
 /// `r_f(0)`, which the paper leaves undefined, is the first vehicle's start position (MATH.md:
 /// MAV-1 has zero offset in Table 1). Final positions and pairwise distances do not depend on
@@ -162,28 +118,7 @@ pub fn formation_references(
     vehicles: &[VehicleSpec],
     starts: &[StartPose],
 ) -> Vec<VehicleReference> {
-    let reference_point_start_m = starts.first().map(|s| s.position_m).unwrap_or_else(Vector3::zeros);
-    let formation_travel_m = formation.final_position_m - reference_point_start_m;
-    vehicles
-        .iter()
-        .zip(starts)
-        .map(|(vehicle, start)| {
-            let offset_ground_m = formation.final_attitude * vehicle.offset_m;
-            let shape_change_m = offset_ground_m - (start.position_m - reference_point_start_m);
-            let final_attitude = formation.final_attitude * vehicle.attitude_in_formation;
-            VehicleReference {
-                start: *start,
-                formation_travel_m,
-                shape_change_m,
-                rotation_vector_rad: rotation_vector(&(start.attitude.inverse() * final_attitude)),
-                t1_s: formation.t1_s,
-                t2_s: formation.t2_s,
-                t3_s: formation.t3_s,
-                final_position_m: formation.final_position_m + offset_ground_m,
-                final_attitude,
-            }
-        })
-        .collect()
+    plan_references(&[LegSpec::single(formation, vehicles)], starts)
 }
 
 /// Start poses as the mission expects them (used by `simulate` and `check`; `fly` uses the
@@ -204,16 +139,29 @@ pub struct ClosestApproach {
 }
 
 /// Minimum pairwise distance of the references over `[0, end_s]` (Assumption 2, as a
-/// minimum separation): sampled every `step_s`, then refined by golden-section search around
-/// the best sample, so the time is exact to well below `step_s`.
+/// minimum separation); see [`closest_approach_within`].
 pub fn closest_approach(
     references: &[VehicleReference],
     ids: &[u8],
     end_s: f64,
     step_s: f64,
 ) -> Option<ClosestApproach> {
-    let distance =
-        |i: usize, j: usize, t: f64| (references[i].at(t).position_m - references[j].at(t).position_m).norm();
+    closest_approach_within(references, ids, (0.0, end_s), step_s)
+}
+
+/// Minimum pairwise distance of the references over mission times `[from_s, to_s]`: sampled
+/// every `step_s`, then refined by golden-section search around the best sample, so the time
+/// is exact to well below `step_s`.
+pub fn closest_approach_within(
+    references: &[VehicleReference],
+    ids: &[u8],
+    (from_s, to_s): (f64, f64),
+    step_s: f64,
+) -> Option<ClosestApproach> {
+    let end_s = to_s - from_s;
+    let distance = |i: usize, j: usize, t: f64| {
+        (references[i].at(from_s + t).position_m - references[j].at(from_s + t).position_m).norm()
+    };
     let steps = (end_s / step_s).ceil().max(1.0) as usize;
     let mut best: Option<(f64, usize, usize, f64)> = None;
     for i in 0..references.len() {
@@ -250,5 +198,5 @@ pub fn closest_approach(
             (d0, t)
         }
     };
-    Some(ClosestApproach { distance_m: d_refined, pair: (ids[i], ids[j]), t_s: t_best })
+    Some(ClosestApproach { distance_m: d_refined, pair: (ids[i], ids[j]), t_s: from_s + t_best })
 }

@@ -501,7 +501,7 @@ pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult
          maps frame in red every cell that is not bold, and mark † the same cells. Seed {}.\n",
         mission.name,
         if options.over_mavlink { "lockstep flights over MAVLink against the built-in SITL" } else { "offline, simulate's link model" },
-        mission.formation.t2_s,
+        mission.legs[0].formation.t2_s,
         SHAPE_LIMIT_M * 1e3,
         SATURATION_LIMIT * 100.0,
         options.seed

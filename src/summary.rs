@@ -117,7 +117,7 @@ impl Summary {
             trace_format: String::new(),
             settings,
             vehicle_ids: ids.clone(),
-            t2_s: mission.formation.t2_s,
+            t2_s: mission.legs[0].formation.t2_s,
             vehicle_radius_m: Some(mission.airframe.arm_length_m),
             min_separation_limit_m: Some(mission.safety.min_separation_m),
             pairs: shape_pairs(&offsets)
@@ -485,7 +485,8 @@ mod tests {
     fn the_true_shape_error_is_in_the_summary_only_when_a_truth_was_recorded() {
         let mission = paper();
         let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-        let mut metrics = crate::metrics::MetricsAccumulator::new(3, shape_pairs(&offsets), mission.formation.t2_s);
+        let mut metrics =
+            crate::metrics::MetricsAccumulator::new(3, shape_pairs(&offsets), mission.legs[0].formation.t2_s);
         let seen: Vec<Vector3<f64>> = offsets.iter().map(|o| o + Vector3::new(0.0, 0.0, 10.0)).collect();
         metrics.record_formation(5.0, &seen);
         let without = Summary::from_metrics(&mission, Settings::default(), &metrics.finish(), &seen, None, "fly");

@@ -47,8 +47,8 @@ fn every_config_file_loads() {
 fn paper_mission_holds_table_1() {
     let m = load_text(PAPER).unwrap();
     assert_eq!(m.vehicles.len(), 3);
-    assert_eq!(m.formation.final_position_m, Vector3::new(4.0, 6.0, 10.0));
-    assert_eq!((m.formation.t1_s, m.formation.t2_s, m.formation.t3_s), (9.0, 3.0, 5.0));
+    assert_eq!(m.legs[0].formation.final_position_m, Vector3::new(4.0, 6.0, 10.0));
+    assert_eq!((m.legs[0].formation.t1_s, m.legs[0].formation.t2_s, m.legs[0].formation.t3_s), (9.0, 3.0, 5.0));
     let starts: Vec<_> = m.vehicles.iter().map(|v| v.initial_position_m).collect();
     assert_eq!(starts, vec![Vector3::zeros(), Vector3::new(-1.0, -1.0, 0.0), Vector3::new(-2.0, -2.0, 0.0)]);
     assert_eq!(m.vehicles[1].offset_m, Vector3::new(1.4142, -1.4142, 0.0));

@@ -50,7 +50,8 @@ fn s_curve_endpoints_continuity_and_peak_acceleration() {
 #[test]
 fn paper_formation_ends_where_table_1_says() {
     let mission = paper();
-    let references = formation_references(&mission.formation, &mission.vehicles, &expected_starts(&mission.vehicles));
+    let references =
+        formation_references(&mission.legs[0].formation, &mission.vehicles, &expected_starts(&mission.vehicles));
     let expected = [Vector3::new(4.0, 6.0, 10.0), Vector3::new(5.4142, 4.5858, 10.0), Vector3::new(2.0, 6.0, 10.0)];
     for (reference, goal) in references.iter().zip(expected) {
         let end = reference.at(mission.reference_end_s());
@@ -65,7 +66,7 @@ fn paper_formation_ends_where_table_1_says() {
     }
     // The shape holds from t2 on: |r1 - r2| = |r1 - r3| = 2 m.
     for k in 0..=90 {
-        let t = mission.formation.t2_s + k as f64 * 0.1;
+        let t = mission.legs[0].formation.t2_s + k as f64 * 0.1;
         let r: Vec<Vector3<f64>> = references.iter().map(|r| r.at(t).position_m).collect();
         assert!(((r[0] - r[1]).norm() - 2.0).abs() < 1e-4, "t = {t}");
         assert!(((r[0] - r[2]).norm() - 2.0).abs() < 1e-12, "t = {t}");
@@ -75,9 +76,10 @@ fn paper_formation_ends_where_table_1_says() {
 #[test]
 fn reference_attitude_reaches_the_goal_at_t3_with_omega_sigma_dot_phi() {
     let mission = paper();
-    let references = formation_references(&mission.formation, &mission.vehicles, &expected_starts(&mission.vehicles));
+    let references =
+        formation_references(&mission.legs[0].formation, &mission.vehicles, &expected_starts(&mission.vehicles));
     let goal = quaternion_from_euler123(20f64.to_radians(), 5f64.to_radians(), 10f64.to_radians());
-    let t3 = mission.formation.t3_s;
+    let t3 = mission.legs[0].formation.t3_s;
     for reference in &references {
         assert!(rotation_angle(&(reference.at(t3).attitude.inverse() * goal)) < 1e-12);
         assert!(reference.at(t3 + 1.0).angular_velocity_radps.norm() < 1e-15);
@@ -108,11 +110,12 @@ fn reference_attitude_reaches_the_goal_at_t3_with_omega_sigma_dot_phi() {
 fn rotated_formation_frame_rotates_offsets_and_attitudes() {
     let mut mission = paper();
     let formation_attitude = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.7);
-    mission.formation.final_attitude = formation_attitude;
-    let references = formation_references(&mission.formation, &mission.vehicles, &expected_starts(&mission.vehicles));
+    mission.legs[0].formation.final_attitude = formation_attitude;
+    let references =
+        formation_references(&mission.legs[0].formation, &mission.vehicles, &expected_starts(&mission.vehicles));
     for (reference, vehicle) in references.iter().zip(&mission.vehicles) {
         let end = reference.at(mission.reference_end_s());
-        let goal = mission.formation.final_position_m + formation_attitude * vehicle.offset_m;
+        let goal = mission.legs[0].formation.final_position_m + formation_attitude * vehicle.offset_m;
         assert!((end.position_m - goal).norm() < 1e-12);
         let attitude_goal = formation_attitude * vehicle.attitude_in_formation;
         assert!(rotation_angle(&(end.attitude.inverse() * attitude_goal)) < 1e-12);
@@ -125,7 +128,8 @@ fn rotated_formation_frame_rotates_offsets_and_attitudes() {
 #[test]
 fn paper_closest_approach_is_1_155_m_near_1_2_s() {
     let mission = paper();
-    let references = formation_references(&mission.formation, &mission.vehicles, &expected_starts(&mission.vehicles));
+    let references =
+        formation_references(&mission.legs[0].formation, &mission.vehicles, &expected_starts(&mission.vehicles));
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     let closest = closest_approach(&references, &ids, mission.reference_end_s(), 1e-3).unwrap();
     // Analytic: pair (1, 2), σ2 = 1/3 at t = 7/6 s, distance √((1-2.4142/3)² + (1+0.4142/3)²).

@@ -54,7 +54,7 @@ use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, VehicleLink};
 use crate::mission::Mission;
-use crate::shaper::{formation_references, Reference, StartPose, VehicleReference};
+use crate::shaper::{Reference, StartPose, VehicleReference};
 pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
 pub(crate) use protocol::{ControlShared, LoopStatus, Request};
@@ -336,7 +336,7 @@ impl<T: TickSource> ControlLoop<T> {
                 None => s.hold,
             })
             .collect();
-        let references = formation_references(&self.mission.formation, &self.mission.vehicles, &starts);
+        let references = self.mission.references(&starts);
         for (i, (slot, reference)) in self.slots.iter_mut().zip(references).enumerate() {
             slot.reference = Some(reference);
             slot.start_us = slot.link.telemetry().map(|t| t.sample.time_us);
@@ -350,7 +350,7 @@ impl<T: TickSource> ControlLoop<T> {
     /// vehicles' position errors, so only pairs with a vehicle beyond half the bound are
     /// measured (no pair at all while every vehicle tracks its reference).
     fn check_shape(&mut self, tick: &Tick<T::Base>) {
-        let Some(t_s) = tick.mission_t_s.filter(|t| *t >= self.mission.formation.t2_s) else {
+        let Some(t_s) = tick.mission_t_s.filter(|t| *t >= self.mission.legs[0].formation.t2_s) else {
             return;
         };
         let limit_m = self.mission.safety.max_shape_error_m;
@@ -528,7 +528,7 @@ fn target(tick: &Tick<impl TimeBase>, complete: bool, slot: &Slot, telemetry: Op
                 (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
                 _ => t_s,
             };
-            Target::Mission { reference: *reference, t_s, start_us: slot.start_us, bounded: !complete }
+            Target::Mission { reference: reference.clone(), t_s, start_us: slot.start_us, bounded: !complete }
         }
         _ => Target::Hold(slot.hold),
     }

@@ -636,8 +636,16 @@ fn px4_route(mission: &Mission, index: usize, rotors: &[CaRotor], who: &str) -> 
             mission.vehicles.len()
         ));
     };
-    let end = mission.formation.final_attitude * vehicle.attitude_in_formation;
-    let hover = Px4Hover::new(mass_kg, &normalisation.thrust_per_n, &vehicle.initial_attitude, &end);
+    // The start and every leg's final attitude: the worst of them.
+    let hover = mission
+        .legs
+        .iter()
+        .map(|leg| {
+            let end = leg.formation.final_attitude * leg.shape[index].attitude_in_formation;
+            Px4Hover::new(mass_kg, &normalisation.thrust_per_n, &vehicle.initial_attitude, &end)
+        })
+        .max_by(|a, b| a.share().total_cmp(&b.share()))
+        .expect("a mission has a leg");
     // A NaN share (a NaN mass) is refused too.
     let within = hover.share() <= MAX_HOVER_SHARE;
     if !within {

@@ -423,7 +423,7 @@ fn start_recorder(
 ) -> Result<Recorder, FlyError> {
     let out = &options.out_dir;
     let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
-    let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.formation.t2_s);
+    let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.legs[0].formation.t2_s);
     let settings = fly_settings(mission, options, pacing, period_s);
     let trace_settings = TraceSettings {
         format: options.trace_format,

@@ -302,7 +302,9 @@ pub fn estimate_recording(
     let vehicles = mission.vehicles.len() as f64;
     let recorded_s = mission.fly.duration_s + mission.fly.hold_s;
     let landing_s = match mission.fly.on_complete {
-        OnComplete::Land => mission.formation.final_position_m.z.abs() / LAND_SPEED_MPS,
+        OnComplete::Land => {
+            mission.legs.last().map_or(0.0, |leg| leg.formation.final_position_m.z.abs()) / LAND_SPEED_MPS
+        }
         OnComplete::Hold => 0.0,
     };
     let flight_s = recorded_s + landing_s + LIFECYCLE_S + mission.safety.preflight_s;

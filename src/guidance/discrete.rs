@@ -399,7 +399,7 @@ impl DiscreteGsmc {
 mod tests {
     use super::*;
     use crate::guidance::{self, Switching};
-    use crate::shaper::{formation_references, StartPose};
+    use crate::shaper::StartPose;
     use formation_physics::flight_control::PdGains;
     use formation_physics::vehicle::ActuatorModel;
     use nalgebra::UnitQuaternion;
@@ -432,7 +432,7 @@ mod tests {
         )))
         .unwrap();
         let starts = vec![StartPose { position_m: Vector3::new(0.0, 0.0, 1.0), attitude: UnitQuaternion::identity() }];
-        let reference = formation_references(&mission.formation, &mission.vehicles[..1], &starts).remove(0);
+        let reference = mission.references(&starts).remove(0);
         move |t| reference.at(t)
     }
 

@@ -122,7 +122,7 @@ mod tests {
     use nalgebra::{UnitQuaternion, Vector3};
 
     use super::*;
-    use crate::shaper::{expected_starts, formation_references};
+    use crate::shaper::expected_starts;
 
     fn mission() -> Mission {
         Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
@@ -132,7 +132,7 @@ mod tests {
     /// off its reference at `t_s`.
     fn off_reference(mission: &Mission, t_s: f64) -> (crate::shaper::VehicleReference, RigidBodyState) {
         let starts = expected_starts(&mission.vehicles);
-        let reference = formation_references(&mission.formation, &mission.vehicles, &starts).swap_remove(0);
+        let reference = mission.references(&starts).swap_remove(0);
         let r = reference.at(t_s);
         let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.1);
         (reference, RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude * yaw))

@@ -21,15 +21,17 @@ use formation_physics::vehicle::ActuatorModel;
 use nalgebra::{Vector3, Vector6};
 
 use crate::guidance::{GuidanceGains, GuidanceMode};
-use crate::shaper::{FormationSpec, VehicleSpec};
+use crate::shaper::{plan_references, LegSpec, StartPose, VehicleReference, VehicleSpec};
 
 mod defaults;
 pub mod endpoint;
+pub mod limits;
 mod schema;
 pub(crate) use schema::by_name;
 mod validate;
 
 pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
+pub use limits::{Geofence, Limits};
 
 use schema::RawMission;
 use validate::Validator;
@@ -56,7 +58,7 @@ pub enum MissionError {
         message: String,
     },
     /// A section every mission has is not in the file.
-    #[error("mission {path}: no {section} section (every mission has [formation], [[vehicles]], [airframe], [flight_control], [guidance], [disturbance], [simulation] and [safety]; see config/paper.toml)")]
+    #[error("mission {path}: no {section} section (every mission has [formation] or [[legs]], [[vehicles]], [airframe], [flight_control], [guidance], [disturbance], [simulation] and [safety]; see config/paper.toml)")]
     MissingSection {
         /// The mission file, as given.
         path: PathBuf,
@@ -87,8 +89,11 @@ pub struct Mission {
     /// How the companion reaches each vehicle, in mission order: its `address` and `listen`,
     /// parsed but not resolved (the link layer resolves host names when `fly` binds).
     pub links: Vec<VehicleLink>,
-    /// Desired formation pose and the trajectory times.
-    pub formation: FormationSpec,
+    /// The legs in order (at least one): a mission without `[[legs]]` is the one leg of its
+    /// `[formation]` with the vehicles' own slots (the paper's case).
+    pub legs: Vec<LegSpec>,
+    /// The envelope the references must stay in (`[limits]`), certified by `check`.
+    pub limits: Limits,
     /// Airframe shared by all vehicles.
     pub airframe: Airframe,
     /// The vehicles' PD inner loop gains.
@@ -452,7 +457,8 @@ impl Mission {
     /// text is no TOML table.
     fn missing_section(text: &str, path: &Path) -> Option<MissionError> {
         let table: toml::Table = toml::from_str(text).ok()?;
-        let section = REQUIRED_SECTIONS.iter().find(|s| !table.contains_key(**s))?;
+        let lacks = |s: &str| !table.contains_key(s) && !(s == "formation" && table.contains_key("legs"));
+        let section = REQUIRED_SECTIONS.iter().find(|s| lacks(s))?;
         Some(MissionError::MissingSection {
             path: path.to_owned(),
             section: if *section == "vehicles" { "[[vehicles]]".to_owned() } else { format!("[{section}]") },
@@ -471,8 +477,19 @@ impl Mission {
         self.autopilots = vec![autopilot; self.vehicles.len()];
     }
 
-    /// The longest of the three trajectory times: the reference is at rest after it.
+    /// Mission time at which the last leg's motion ends, s: the reference is at rest after it.
     pub fn reference_end_s(&self) -> f64 {
-        self.formation.t1_s.max(self.formation.t2_s).max(self.formation.t3_s)
+        self.legs.last().map_or(0.0, LegSpec::motion_end_s)
+    }
+
+    /// Every vehicle's reference over the legs, from `starts` (mission order).
+    pub fn references(&self, starts: &[StartPose]) -> Vec<VehicleReference> {
+        plan_references(&self.legs, starts)
+    }
+
+    /// Mission time at which leg `index` ends, s: where the next one starts, or `duration_s`
+    /// (the flight's length) for the last.
+    pub fn leg_end_s(&self, index: usize, duration_s: f64) -> f64 {
+        self.legs.get(index + 1).map_or(duration_s, |next| next.start_s)
     }
 }

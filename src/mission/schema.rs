@@ -19,7 +19,11 @@ pub(super) struct RawMission {
     #[serde(default)]
     #[allow(dead_code)]
     pub(super) description: Option<String>,
-    pub(super) formation: RawFormation,
+    /// The one leg of a mission without `[[legs]]` (the paper's); refused beside `[[legs]]`.
+    #[serde(default)]
+    pub(super) formation: Option<RawFormation>,
+    #[serde(default)]
+    pub(super) legs: Vec<RawLeg>,
     pub(super) vehicles: Vec<RawVehicle>,
     pub(super) airframe: RawAirframe,
     pub(super) flight_control: RawFlightControl,
@@ -39,6 +43,63 @@ pub(super) struct RawMission {
     pub(super) px4: RawPx4,
     #[serde(default)]
     pub(super) uncertainty: RawUncertainty,
+    #[serde(default)]
+    pub(super) limits: RawLimits,
+}
+
+/// `[[legs]]`: one leg of a mission (MATH.md section 4.1).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawLeg {
+    pub(super) final_position_m: [f64; 3],
+    /// Absent: the previous leg's (level for the first).
+    #[serde(default)]
+    pub(super) final_attitude_euler123_deg: Option<[f64; 3]>,
+    pub(super) t1_s: f64,
+    pub(super) t2_s: f64,
+    pub(super) t3_s: f64,
+    #[serde(default)]
+    pub(super) hold_s: f64,
+    #[serde(default)]
+    pub(super) start_s: Option<f64>,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) shape_change: crate::shaper::ShapeChange,
+    /// Absent: the previous leg's shape (the vehicles' own `offset_m` for the first).
+    #[serde(default)]
+    pub(super) shape: Option<Vec<RawSlot>>,
+}
+
+/// One vehicle's slot in a leg's `shape`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawSlot {
+    pub(super) id: i64,
+    pub(super) offset_m: [f64; 3],
+    /// Absent: the vehicle's attitude in the formation of the previous leg.
+    #[serde(default)]
+    pub(super) attitude_euler123_deg: Option<[f64; 3]>,
+}
+
+/// `[limits]`: every key optional.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawLimits {
+    pub(super) max_altitude_m: Option<f64>,
+    pub(super) max_speed_mps: Option<f64>,
+    pub(super) max_acceleration_mps2: Option<f64>,
+    pub(super) max_angular_rate_degps: Option<f64>,
+    pub(super) geofence: Option<RawGeofence>,
+}
+
+/// `[limits.geofence]`: `min_m` and `max_m` (a box), or `polygon_m`, `floor_m` and `ceiling_m`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawGeofence {
+    pub(super) min_m: Option<[f64; 3]>,
+    pub(super) max_m: Option<[f64; 3]>,
+    pub(super) polygon_m: Option<Vec<[f64; 2]>>,
+    pub(super) floor_m: Option<f64>,
+    pub(super) ceiling_m: Option<f64>,
 }
 
 /// `[uncertainty]`: what the mission does not know about its vehicles (MATH.md section 9.7).
@@ -104,8 +165,11 @@ pub(super) struct RawVehicle {
     pub(super) initial_position_m: [f64; 3],
     #[serde(default)]
     pub(super) initial_attitude_euler123_deg: [f64; 3],
-    pub(super) offset_m: [f64; 3],
-    pub(super) attitude_euler123_deg: [f64; 3],
+    /// The vehicle's slot in the first leg's shape, unless that leg gives a `shape`.
+    #[serde(default)]
+    pub(super) offset_m: Option<[f64; 3]>,
+    #[serde(default)]
+    pub(super) attitude_euler123_deg: Option<[f64; 3]>,
     #[serde(default)]
     pub(super) address: Option<String>,
     #[serde(default)]

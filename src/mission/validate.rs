@@ -17,7 +17,9 @@ use crate::guidance::uncertainty::{
     external_acceleration_bound, minimum_gain_for, model_error_bound, MotionPeaks, Uncertainty,
 };
 use crate::guidance::GuidanceGains;
-use crate::shaper::{FormationSpec, VehicleSpec};
+use crate::shaper::{LegSpec, VehicleSpec};
+
+mod legs;
 
 /// A number as a message shows it: as written for everyday magnitudes, in exponent form
 /// beyond (`1e308`, not three hundred digits).
@@ -177,19 +179,24 @@ impl Validator<'_> {
         if raw.name.trim().is_empty() {
             return Err(self.invalid("name", "\"\"", "a non-empty name"));
         }
-        let formation = self.formation(&raw.formation)?;
-        let (vehicles, links) = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
+        let (mut vehicles, links) = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
+        let legs = self.legs(raw.formation.as_ref(), &raw.legs, &raw.vehicles, &vehicles)?;
+        legs::fill_first_slots(&mut vehicles, &legs);
         let airframe = self.airframe(&raw.airframe)?;
         let pd_gains = self.flight_control(&raw.flight_control)?;
         let disturbance = self.disturbance(&raw.disturbance)?;
         let uncertainty = self.uncertainty(&raw.uncertainty)?;
-        let stated = (uncertainty, motion_peaks(&uncertainty, &formation, &vehicles, &airframe));
+        let stated = (uncertainty, motion_peaks(&uncertainty, &legs, &vehicles, &airframe));
         let guidance = self.guidance(&raw.guidance, &disturbance, &airframe, pd_gains, stated)?;
         let simulation = self.simulation(&raw.simulation)?;
         let safety = self.safety(&raw.safety)?;
         let fly = self.fly(&raw.fly, simulation.duration_s)?;
+        let single = raw.legs.is_empty();
+        self.shape_within(&legs, "simulation.duration_s", simulation.duration_s, single)?;
+        self.shape_within(&legs, "fly.duration_s", fly.duration_s, single)?;
+        let limits = self.limits(&raw.limits)?;
         let faults = self.faults(&raw.faults, &vehicles)?;
-        self.rotors_follow(&airframe, &formation, &simulation)?;
+        self.rotors_follow(&airframe, &legs, &simulation)?;
         let origin = self.origin(raw.origin)?;
         let signing = self.signing(raw.signing.as_ref(), &raw.vehicles)?;
         let autopilots = raw.vehicles.iter().map(|v| v.autopilot.unwrap_or(fly.autopilot)).collect();
@@ -198,7 +205,8 @@ impl Validator<'_> {
             name: raw.name,
             vehicles,
             links,
-            formation,
+            legs,
+            limits,
             airframe,
             pd_gains,
             guidance,
@@ -219,17 +227,24 @@ impl Validator<'_> {
     fn rotors_follow(
         &self,
         airframe: &Airframe,
-        formation: &FormationSpec,
+        legs: &[LegSpec],
         simulation: &SimulationSpec,
     ) -> Result<(), MissionError> {
         let tau = airframe.rotor_time_constant_s;
-        let shortest_s = formation.t1_s.min(formation.t2_s).min(formation.t3_s);
+        let shortest = |leg: &LegSpec| leg.formation.t1_s.min(leg.formation.t2_s).min(leg.formation.t3_s);
+        let (k, leg) = legs
+            .iter()
+            .enumerate()
+            .min_by(|a, b| shortest(a.1).total_cmp(&shortest(b.1)))
+            .expect("a mission has a leg");
+        let (formation, shortest_s) = (&leg.formation, shortest(leg));
+        let which = if legs.len() == 1 { "formation".to_owned() } else { format!("legs[{k}]") };
         if tau > shortest_s / 30.0 {
             return Err(self.invalid(
                 "airframe.rotor_time_constant_s",
                 tau,
                 format!(
-                    "at most {:.4} s: a tenth of the shortest trajectory phase (formation t1/t2/t3 = {}/{}/{} s, \
+                    "at most {:.4} s: a tenth of the shortest trajectory phase ({which} t1/t2/t3 = {}/{}/{} s, \
                      phases of a third of that), or the rotors cannot follow it",
                     shortest_s / 30.0,
                     formation.t1_s,
@@ -246,16 +261,6 @@ impl Validator<'_> {
             ));
         }
         Ok(())
-    }
-
-    fn formation(&self, f: &RawFormation) -> Result<FormationSpec, MissionError> {
-        Ok(FormationSpec {
-            final_position_m: self.finite3("formation.final_position_m", f.final_position_m)?,
-            final_attitude: self.euler_deg("formation.final_attitude_euler123_deg", f.final_attitude_euler123_deg)?,
-            t1_s: self.duration("formation.t1_s", f.t1_s, MAX_MISSION_S, MISSION_LENGTH)?,
-            t2_s: self.duration("formation.t2_s", f.t2_s, MAX_MISSION_S, MISSION_LENGTH)?,
-            t3_s: self.duration("formation.t3_s", f.t3_s, MAX_MISSION_S, MISSION_LENGTH)?,
-        })
     }
 
     /// At least one vehicle; ids unique and not the companion's own (`fly.system_id`, given
@@ -318,8 +323,9 @@ impl Validator<'_> {
             id,
             initial_position_m: self.finite3(&key("initial_position_m"), v.initial_position_m)?,
             initial_attitude: self.euler_deg(&key("initial_attitude_euler123_deg"), v.initial_attitude_euler123_deg)?,
-            offset_m: self.finite3(&key("offset_m"), v.offset_m)?,
-            attitude_in_formation: self.euler_deg(&key("attitude_euler123_deg"), v.attitude_euler123_deg)?,
+            // The first leg's slot, filled in once the legs are read.
+            offset_m: Vector3::zeros(),
+            attitude_in_formation: UnitQuaternion::identity(),
         };
         Ok((vehicle, self.link(index, v, serial)?))
     }
@@ -792,14 +798,14 @@ impl Validator<'_> {
 /// (and no sampling) when nothing is uncertain.
 fn motion_peaks(
     uncertainty: &Uncertainty,
-    formation: &FormationSpec,
+    legs: &[LegSpec],
     vehicles: &[VehicleSpec],
     airframe: &Airframe,
 ) -> MotionPeaks {
     if uncertainty.is_none() {
         return MotionPeaks::default();
     }
-    let references =
-        crate::shaper::formation_references(formation, vehicles, &crate::shaper::expected_starts(vehicles));
-    MotionPeaks::of(&references, formation.t1_s.max(formation.t2_s).max(formation.t3_s), airframe.rotor_time_constant_s)
+    let references = crate::shaper::plan_references(legs, &crate::shaper::expected_starts(vehicles));
+    let end_s = legs.last().map_or(0.0, LegSpec::motion_end_s);
+    MotionPeaks::of(&references, end_s, airframe.rotor_time_constant_s)
 }

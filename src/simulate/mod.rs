@@ -24,7 +24,7 @@ use crate::guidance::{Command, GuidanceGains, GuidanceMode, Switching};
 use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
 use crate::record::{TraceRow, TraceSink};
-use crate::shaper::{expected_starts, formation_references, Reference, VehicleReference};
+use crate::shaper::{expected_starts, Reference, VehicleReference};
 use crate::summary::{Settings, Summary};
 use link::LinkedVehicle;
 pub use link::{LinkModel, LinkModelError};
@@ -195,7 +195,7 @@ pub fn vehicle_model(mission: &Mission, options: &SimulationOptions) -> Result<V
 /// The vehicles of a mission at their expected start poses, rotors at hover.
 pub fn initial_vehicles(mission: &Mission, model: &VehicleModel) -> Vec<ClosedLoopVehicle> {
     let starts = expected_starts(&mission.vehicles);
-    let references = formation_references(&mission.formation, &mission.vehicles, &starts);
+    let references = mission.references(&starts);
     mission
         .vehicles
         .iter()
@@ -354,7 +354,7 @@ impl<'a, T: TraceSink> RunRecord<'a, T> {
         let n = mission.vehicles.len();
         let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
         Self {
-            metrics: MetricsAccumulator::new(n, shape_pairs(&offsets), mission.formation.t2_s),
+            metrics: MetricsAccumulator::new(n, shape_pairs(&offsets), mission.legs[0].formation.t2_s),
             saturated_steps: vec![0; n],
             positions: vec![Vector3::zeros(); n],
             true_positions: (!options.world.is_exact()).then(|| vec![Vector3::zeros(); n]),
@@ -479,7 +479,8 @@ fn link_settings(link: Option<&LinkModel>) -> std::collections::BTreeMap<String,
 /// killed run's trace kept (docs/TRACE.md); the run's own summary replaces it at the end.
 pub fn provisional_summary(mission: &Mission, options: &SimulationOptions) -> Summary {
     let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-    let none = MetricsAccumulator::new(mission.vehicles.len(), shape_pairs(&offsets), mission.formation.t2_s).finish();
+    let none =
+        MetricsAccumulator::new(mission.vehicles.len(), shape_pairs(&offsets), mission.legs[0].formation.t2_s).finish();
     Summary {
         shape_error_max_m: None,
         shape_error_rms_m: None,

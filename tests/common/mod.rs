@@ -158,7 +158,7 @@ pub fn expected_finals(mission: &Mission) -> Vec<nalgebra::Vector3<f64>> {
     mission
         .vehicles
         .iter()
-        .map(|v| mission.formation.final_position_m + mission.formation.final_attitude * v.offset_m)
+        .map(|v| mission.legs[0].formation.final_position_m + mission.legs[0].formation.final_attitude * v.offset_m)
         .collect()
 }
 

@@ -51,7 +51,7 @@ impl StatusPublisher {
             latency: LatencyHistogram::default(),
             last_publish: Instant::now(),
             pairs: shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>()),
-            shape_from_s: (n <= LIVE_SHAPE_MAX_VEHICLES).then_some(mission.formation.t2_s),
+            shape_from_s: (n <= LIVE_SHAPE_MAX_VEHICLES).then_some(mission.legs[0].formation.t2_s),
         }
     }
 

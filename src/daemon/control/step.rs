@@ -121,10 +121,10 @@ pub(crate) struct VehicleFacts {
     pub(crate) gated_in_a_row: u64,
 }
 
-/// What a vehicle is to fly at a tick (the trip's first stage). It owns its reference (a copy
-/// of 29 numbers), so the loop can keep it from the tick's decision to its answer while the
-/// vehicles' slots change.
-#[derive(Debug, Clone, Copy)]
+/// What a vehicle is to fly at a tick (the trip's first stage). It owns its reference (a
+/// shared handle on the vehicle's legs), so the loop can keep it from the tick's decision to
+/// its answer while the vehicles' slots change.
+#[derive(Debug, Clone)]
 pub(crate) enum Target {
     /// Before the mission: stand still at this pose. The hold is flown by the GSMC too: the
     /// PD alone cannot hold the paper's torque disturbance (MATH.md section 5), and an armed
@@ -516,7 +516,6 @@ mod tests {
     use nalgebra::UnitQuaternion;
 
     use super::*;
-    use crate::shaper::formation_references;
 
     fn mission() -> Mission {
         Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap()
@@ -542,7 +541,7 @@ mod tests {
                 attitude: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad),
             })
             .collect();
-        formation_references(&mission.formation, &mission.vehicles, &starts).swap_remove(0)
+        mission.references(&starts).swap_remove(0)
     }
 
     fn fresh(state: RigidBodyState) -> VehicleFacts {
@@ -568,7 +567,7 @@ mod tests {
         let (flown, answer) = vehicle.step(
             &settings(&m),
             &stale,
-            Target::Mission { reference, t_s: 0.0, start_us: None, bounded: true },
+            Target::Mission { reference: reference.clone(), t_s: 0.0, start_us: None, bounded: true },
             &mut tally,
         );
 
@@ -624,7 +623,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(3, gsmc(&m)), StepTally::default());
-        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -656,13 +655,13 @@ mod tests {
         let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(
             &settings,
             &never,
-            Target::Mission { reference, t_s: 1.0, start_us: None, bounded: true },
+            Target::Mission { reference: reference.clone(), t_s: 1.0, start_us: None, bounded: true },
             &mut tally,
         );
         VehicleStep::new(2, gsmc(&m)).step(
             &settings,
             &never,
-            Target::Mission { reference, t_s: 1.5, start_us: None, bounded: true },
+            Target::Mission { reference: reference.clone(), t_s: 1.5, start_us: None, bounded: true },
             &mut tally,
         );
 
@@ -682,7 +681,7 @@ mod tests {
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
         let settings = settings(&m);
-        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
 
         let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut tally);
 
@@ -718,7 +717,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(2.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude);
-        let at = |t_s| Target::Mission { reference, t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
         let (settings, mut tally) = (settings(&m), StepTally::default());
 
         let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut tally);
@@ -756,14 +755,14 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(4.0);
         let on = RigidBodyState::at_rest(r.position_m, r.attitude);
-        let at = Target::Mission { reference, t_s: 4.0, start_us: None, bounded: true };
+        let at = Target::Mission { reference: reference.clone(), t_s: 4.0, start_us: None, bounded: true };
         for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
             m.safety.on_spoofing = policy;
             let settings = settings(&m);
             let (mut vehicle, mut tally) = (VehicleStep::new(2, gsmc(&m)), StepTally::default());
             vehicle.spoofed("a second stream".to_owned(), 4.0, &settings, &mut tally);
             vehicle.spoofed("again".to_owned(), 4.5, &settings, &mut tally);
-            let (_, answer) = vehicle.step(&settings, &fresh(on), at, &mut tally);
+            let (_, answer) = vehicle.step(&settings, &fresh(on), at.clone(), &mut tally);
             assert!(vehicle.is_spoofed() && !vehicle.is_lost(), "{policy}");
             assert_eq!(tally.losses.len(), 1, "{policy}");
             let event = &tally.losses[0];
