@@ -1,13 +1,15 @@
 //! Run metrics accumulated online, one sample of all vehicles per step, so neither
-//! `simulate` nor `fly` keeps the trace in memory: shape error over `t ≥ t2`, per-vehicle
-//! position and attitude tracking errors, closest approach, and the total variation of the
-//! commands (how much they chatter).
+//! `simulate` nor `fly` keeps the trace in memory: the shape error of each leg from its `t2`
+//! to the next leg's start ([`LegWindow`], with that leg's own pair distances) and over all
+//! the legs' windows together, per-vehicle position and attitude tracking errors, closest
+//! approach, and the total variation of the commands (how much they chatter).
 
 use formation_physics::attitude::rotation_angle;
 use formation_physics::plant::RigidBodyState;
 use nalgebra::Vector3;
 
 use crate::guidance::Command;
+use crate::mission::Mission;
 use crate::shaper::Reference;
 
 /// The pairs whose distances define the shape, with the desired distances.
@@ -42,7 +44,36 @@ struct VehicleAccumulator {
     last_command: Option<Command>,
 }
 
-/// Largest and summed squared shape error over `t ≥ t2`, all pairs.
+/// Where one leg's shape is measured, and against which distances.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegWindow {
+    /// Mission time the leg starts, s.
+    pub start_s: f64,
+    /// Mission time the next leg starts, s; for the last leg the run's planned end (its
+    /// samples count up to the run's last, whenever that is). Infinite: no planned end.
+    pub end_s: f64,
+    /// Mission time from which the leg's shape is measured, s (its start plus its `t2`).
+    pub shape_from_s: f64,
+    /// The leg's pairs, with the distances of the leg's own shape.
+    pub pairs: Vec<ShapePair>,
+}
+
+/// The shape windows of `mission`'s legs for a run of `duration_s` (the last leg ends there).
+pub fn leg_windows(mission: &Mission, duration_s: f64) -> Vec<LegWindow> {
+    mission
+        .legs
+        .iter()
+        .enumerate()
+        .map(|(k, leg)| LegWindow {
+            start_s: leg.start_s,
+            end_s: mission.leg_end_s(k, duration_s),
+            shape_from_s: leg.shape_from_s(),
+            pairs: shape_pairs(&leg.shape.iter().map(|slot| slot.offset_m).collect::<Vec<_>>()),
+        })
+        .collect()
+}
+
+/// Largest and summed squared shape error over a window, all pairs.
 #[derive(Debug, Clone, Copy, Default)]
 struct ShapeError {
     max_m: f64,
@@ -51,14 +82,18 @@ struct ShapeError {
 }
 
 impl ShapeError {
-    /// Adds the error of every pair at one instant of `t ≥ t2`.
-    fn add(&mut self, pairs: &[ShapePair], positions_m: &[Vector3<f64>]) {
+    /// Adds the error of every pair at one instant of a leg's window, to the run's figure and
+    /// to the leg's, term by term in pair order (so the run's figure of a one-leg mission is
+    /// the sum it always was).
+    fn add(run: &mut ShapeError, leg: &mut ShapeError, pairs: &[ShapePair], positions_m: &[Vector3<f64>]) {
         for pair in pairs {
             let (i, j) = pair.indices;
             let error = ((positions_m[i] - positions_m[j]).norm() - pair.desired_distance_m).abs();
-            self.max_m = self.max_m.max(error);
-            self.sq_sum += error * error;
-            self.samples += 1;
+            for shape in [&mut *run, &mut *leg] {
+                shape.max_m = shape.max_m.max(error);
+                shape.sq_sum += error * error;
+                shape.samples += 1;
+            }
         }
     }
 
@@ -69,33 +104,76 @@ impl ShapeError {
             (self.sq_sum / self.samples as f64).sqrt()
         }
     }
+
+    /// `(max, rms)`, `None` for a window without a sample.
+    fn figures(&self) -> Option<(f64, f64)> {
+        (self.samples > 0).then(|| (self.max_m, self.rms_m()))
+    }
+}
+
+/// One leg's window and what was measured in it.
+#[derive(Debug, Clone)]
+struct LegAccumulator {
+    window: LegWindow,
+    shape: ShapeError,
+    true_shape: ShapeError,
+}
+
+/// One leg's figures at the end of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegMetrics {
+    /// Mission time the leg starts, s.
+    pub start_s: f64,
+    /// Mission time it ended, s: the next leg's start, or the run's planned end, clipped to
+    /// the samples' span (the last one plus one sample interval) when the run stopped first;
+    /// a leg never reached ends where it starts. With no sample at all, the planned end.
+    pub end_s: f64,
+    /// Mission time from which its shape is measured, s.
+    pub shape_from_s: f64,
+    /// Its pairs, with its shape's distances.
+    pub pairs: Vec<ShapePair>,
+    /// Largest pair error over `[shape_from_s, end_s)`, m; `None` when no sample fell there.
+    pub shape_error_max_m: Option<f64>,
+    /// RMS of the same, m.
+    pub shape_error_rms_m: Option<f64>,
+    /// The same of the true positions, m; `None` without a truth or a sample.
+    pub true_shape_error_max_m: Option<f64>,
+    /// RMS of the same, m.
+    pub true_shape_error_rms_m: Option<f64>,
 }
 
 /// Accumulates the metrics of a run.
 #[derive(Debug, Clone)]
 pub struct MetricsAccumulator {
-    pairs: Vec<ShapePair>,
-    t2_s: f64,
+    /// At least one, in mission order.
+    legs: Vec<LegAccumulator>,
     vehicles: Vec<VehicleAccumulator>,
+    /// Over every leg's window, each with its pairs.
     shape: ShapeError,
-    /// The shape error of the true positions ([`MetricsAccumulator::record_true_formation`]);
-    /// `None` until one is recorded.
-    true_shape: Option<ShapeError>,
+    /// The same of the true positions ([`MetricsAccumulator::record_true_formation`]).
+    true_shape: ShapeError,
+    /// A true position was recorded.
+    truth_recorded: bool,
     closest: Option<(f64, (usize, usize), f64)>,
     first_t_s: Option<f64>,
     last_t_s: f64,
+    /// The formation sample before the last one, s.
+    previous_t_s: Option<f64>,
 }
 
 /// Final metrics of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunMetrics {
-    /// Largest `|‖r_i − r_j‖ − ‖ř_i − ř_j‖|` over `t ≥ t2` and all pairs.
+    /// Largest `|‖r_i − r_j‖ − ‖ř_i − ř_j‖|` over every leg's window (`t ≥ t2` for one leg),
+    /// each with its pairs.
     pub shape_error_max_m: f64,
     /// RMS of the same over all pairs and samples.
     pub shape_error_rms_m: f64,
-    /// Whether any instant of `t ≥ t2` was recorded: a run stopped before `t2` has no shape
-    /// error at all (its `shape_error_*` are 0 here, `None` in the summary).
+    /// Whether any instant of a leg's window was recorded: a run stopped before `t2` has no
+    /// shape error at all (its `shape_error_*` are 0 here, `None` in the summary).
     pub shape_sampled: bool,
+    /// Per leg, in mission order.
+    pub legs: Vec<LegMetrics>,
     /// The shape error's largest value from the true positions (a simulated world where the
     /// companion sees estimates), same definition; `None` when no truth was recorded.
     pub true_shape_error_max_m: Option<f64>,
@@ -118,18 +196,49 @@ pub struct RunMetrics {
 }
 
 impl MetricsAccumulator {
-    /// For `vehicle_count` vehicles, the shape `pairs`, and the shape time `t2_s`.
+    /// For `vehicle_count` vehicles flying one leg from 0 with the shape `pairs`, measured
+    /// from `t2_s` to the run's end.
     pub fn new(vehicle_count: usize, pairs: Vec<ShapePair>, t2_s: f64) -> Self {
+        let window = LegWindow { start_s: 0.0, end_s: f64::INFINITY, shape_from_s: t2_s, pairs };
+        Self::with_legs(vehicle_count, vec![window])
+    }
+
+    /// For `vehicle_count` vehicles flying the legs `windows` (mission order; an empty list is
+    /// one leg without pairs).
+    pub fn with_legs(vehicle_count: usize, windows: Vec<LegWindow>) -> Self {
+        let mut windows = windows;
+        if windows.is_empty() {
+            windows.push(LegWindow { start_s: 0.0, end_s: f64::INFINITY, shape_from_s: 0.0, pairs: Vec::new() });
+        }
+        let legs = windows
+            .into_iter()
+            .map(|window| LegAccumulator { window, shape: ShapeError::default(), true_shape: ShapeError::default() })
+            .collect();
         Self {
-            pairs,
-            t2_s,
+            legs,
             vehicles: vec![VehicleAccumulator::default(); vehicle_count],
             shape: ShapeError::default(),
-            true_shape: None,
+            true_shape: ShapeError::default(),
+            truth_recorded: false,
             closest: None,
             first_t_s: None,
             last_t_s: 0.0,
+            previous_t_s: None,
         }
+    }
+
+    /// For `mission`'s vehicles and legs, for a run of `duration_s` ([`leg_windows`]).
+    pub fn for_mission(mission: &Mission, duration_s: f64) -> Self {
+        Self::with_legs(mission.vehicles.len(), leg_windows(mission, duration_s))
+    }
+
+    /// The leg whose shape window holds mission time `t_s`: the last leg started by then, if
+    /// `t_s` is past its `shape_from_s` and (but for the last leg) before its end.
+    fn measured_leg(&self, t_s: f64) -> Option<usize> {
+        let k = self.legs.partition_point(|leg| leg.window.start_s <= t_s).saturating_sub(1);
+        let window = &self.legs[k].window;
+        let last = k + 1 == self.legs.len();
+        (t_s >= window.shape_from_s && (last || t_s < window.end_s)).then_some(k)
     }
 
     /// Adds one vehicle's sample at `t_s`. Call [`MetricsAccumulator::record_formation`]
@@ -152,11 +261,15 @@ impl MetricsAccumulator {
 
     /// Adds the formation-level sample at `t_s` from the positions of all vehicles.
     pub fn record_formation(&mut self, t_s: f64, positions_m: &[Vector3<f64>]) {
+        if self.first_t_s.is_some() {
+            self.previous_t_s = Some(self.last_t_s);
+        }
         self.first_t_s.get_or_insert(t_s);
         self.last_t_s = t_s;
         self.record_closest(t_s, positions_m);
-        if t_s >= self.t2_s {
-            self.shape.add(&self.pairs, positions_m);
+        if let Some(k) = self.measured_leg(t_s) {
+            let leg = &mut self.legs[k];
+            ShapeError::add(&mut self.shape, &mut leg.shape, &leg.window.pairs, positions_m);
         }
     }
 
@@ -164,9 +277,10 @@ impl MetricsAccumulator {
     /// estimates [`MetricsAccumulator::record_formation`] is given): the true shape error,
     /// nothing else. Call it at the instants of `record_formation`.
     pub fn record_true_formation(&mut self, t_s: f64, positions_m: &[Vector3<f64>]) {
-        let shape = self.true_shape.get_or_insert_with(ShapeError::default);
-        if t_s >= self.t2_s {
-            shape.add(&self.pairs, positions_m);
+        self.truth_recorded = true;
+        if let Some(k) = self.measured_leg(t_s) {
+            let leg = &mut self.legs[k];
+            ShapeError::add(&mut self.true_shape, &mut leg.true_shape, &leg.window.pairs, positions_m);
         }
     }
 
@@ -196,12 +310,14 @@ impl MetricsAccumulator {
     pub fn finish(&self) -> RunMetrics {
         let duration_s = (self.last_t_s - self.first_t_s.unwrap_or(0.0)).max(f64::MIN_POSITIVE);
         let rms = |sum: f64, n: u64| if n == 0 { 0.0 } else { (sum / n as f64).sqrt() };
+        let truth = self.true_figures(&self.true_shape);
         RunMetrics {
             shape_error_max_m: self.shape.max_m,
             shape_error_rms_m: self.shape.rms_m(),
             shape_sampled: self.shape.samples > 0,
-            true_shape_error_max_m: self.true_shape.filter(|shape| shape.samples > 0).map(|shape| shape.max_m),
-            true_shape_error_rms_m: self.true_shape.filter(|shape| shape.samples > 0).as_ref().map(ShapeError::rms_m),
+            legs: self.leg_metrics(),
+            true_shape_error_max_m: truth.map(|(max_m, _)| max_m),
+            true_shape_error_rms_m: truth.map(|(_, rms_m)| rms_m),
             position_error_rms_m: self.vehicles.iter().map(|v| rms(v.position_error_sq_sum, v.samples)).collect(),
             position_error_max_m: self.vehicles.iter().map(|v| v.position_error_max_m).collect(),
             attitude_error_rms_deg: self.vehicles.iter().map(|v| rms(v.attitude_error_sq_sum, v.samples)).collect(),
@@ -218,6 +334,40 @@ impl MetricsAccumulator {
                 .map(|v| v.attitude_command_variation / duration_s)
                 .collect(),
         }
+    }
+
+    /// `(max, rms)` of a true shape error, `None` without a truth or a sample.
+    fn true_figures(&self, shape: &ShapeError) -> Option<(f64, f64)> {
+        self.truth_recorded.then(|| shape.figures()).flatten()
+    }
+
+    /// Each leg's figures, its end clipped to what ran ([`LegMetrics::end_s`]).
+    fn leg_metrics(&self) -> Vec<LegMetrics> {
+        let interval_s = self.previous_t_s.map_or(0.0, |previous| self.last_t_s - previous);
+        let covered_to_s = self.first_t_s.map(|_| self.last_t_s + interval_s);
+        self.legs
+            .iter()
+            .map(|leg| {
+                let w = &leg.window;
+                let end_s = match covered_to_s {
+                    // Within half a sample of the planned end, the run reached it.
+                    Some(covered) if w.end_s - covered > 0.5 * interval_s => covered.max(w.start_s),
+                    None if !w.end_s.is_finite() => w.start_s,
+                    _ => w.end_s,
+                };
+                let (seen, truth) = (leg.shape.figures(), self.true_figures(&leg.true_shape));
+                LegMetrics {
+                    start_s: w.start_s,
+                    end_s,
+                    shape_from_s: w.shape_from_s,
+                    pairs: w.pairs.clone(),
+                    shape_error_max_m: seen.map(|(max_m, _)| max_m),
+                    shape_error_rms_m: seen.map(|(_, rms_m)| rms_m),
+                    true_shape_error_max_m: truth.map(|(max_m, _)| max_m),
+                    true_shape_error_rms_m: truth.map(|(_, rms_m)| rms_m),
+                }
+            })
+            .collect()
     }
 }
 
@@ -336,6 +486,103 @@ mod tests {
         assert!((rms_m - expected_rms_m).abs() < 1e-12, "{rms_m} against {expected_rms_m}");
         // The truth touches nothing else.
         assert_eq!(run.min_separation.map(|(d, pair, _)| (d, pair)), Some((2.0, (0, 1))));
+    }
+
+    /// Three legs: a right triangle measured from 1 s, a line of 1 m spacing from 3 s (the
+    /// leg starts at 2 s), a third leg from 4 s measured from 5 s; every leg's window 2 s.
+    fn three_legs() -> MetricsAccumulator {
+        let triangle = [Vector3::zeros(), Vector3::new(2.0, 0.0, 0.0), Vector3::new(0.0, 3.0, 0.0)];
+        let line = [Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0), Vector3::new(2.0, 0.0, 0.0)];
+        let window = |start_s: f64, offsets: &[Vector3<f64>]| LegWindow {
+            start_s,
+            end_s: start_s + 2.0,
+            shape_from_s: start_s + 1.0,
+            pairs: shape_pairs(offsets),
+        };
+        MetricsAccumulator::with_legs(3, vec![window(0.0, &triangle), window(2.0, &line), window(4.0, &line)])
+    }
+
+    #[test]
+    fn each_leg_is_measured_from_its_t2_to_its_end_with_its_own_pairs() {
+        let mut metrics = three_legs();
+        // Far from any shape: what a leg's shape change looks like to a wrong pair list.
+        let wrong = [Vector3::zeros(), Vector3::new(40.0, 0.0, 0.0), Vector3::new(0.0, 70.0, 0.0)];
+        // The triangle with vehicle 3 5 cm too far north; the line with vehicle 2 2 cm east.
+        let triangle = [Vector3::zeros(), Vector3::new(2.0, 0.0, 0.0), Vector3::new(0.0, 3.05, 0.0)];
+        let line = [Vector3::zeros(), Vector3::new(1.02, 0.0, 0.0), Vector3::new(2.0, 0.0, 0.0)];
+        for k in 0..10 {
+            let t_s = f64::from(k) * 0.5;
+            let positions = match t_s {
+                t if (1.0..2.0).contains(&t) => &triangle,
+                t if (3.0..4.0).contains(&t) => &line,
+                _ => &wrong,
+            };
+            metrics.record_formation(t_s, positions);
+            metrics.record_true_formation(t_s, positions);
+        }
+        let run = metrics.finish();
+        let hypotenuse_m = (4.0f64 + 3.05 * 3.05).sqrt() - 13.0f64.sqrt();
+        let [first, second, third] = &run.legs[..] else { panic!("{} legs", run.legs.len()) };
+        assert_eq!((first.start_s, first.end_s, first.shape_from_s), (0.0, 2.0, 1.0));
+        assert!((first.shape_error_max_m.expect("sampled") - 0.05).abs() < 1e-12, "{first:?}");
+        let first_rms_m = ((0.05f64.powi(2) + hypotenuse_m.powi(2)) / 3.0).sqrt();
+        assert!((first.shape_error_rms_m.expect("sampled") - first_rms_m).abs() < 1e-12, "{first:?}");
+        // The line's own distances (1, 2, 1 m): under the triangle's its errors would be metres.
+        assert_eq!((second.start_s, second.end_s, second.shape_from_s), (2.0, 4.0, 3.0));
+        assert!((second.shape_error_max_m.expect("sampled") - 0.02).abs() < 1e-12, "{second:?}");
+        let second_rms_m = 0.02 * (2.0f64 / 3.0).sqrt();
+        assert!((second.shape_error_rms_m.expect("sampled") - second_rms_m).abs() < 1e-12, "{second:?}");
+        assert_eq!(second.true_shape_error_max_m, second.shape_error_max_m);
+        // Reached at 4 s, stopped at 4.5 s (covered to 5 s), before its t2: no shape error.
+        assert_eq!((third.start_s, third.end_s, third.shape_from_s), (4.0, 5.0, 5.0));
+        assert_eq!((third.shape_error_max_m, third.shape_error_rms_m), (None, None));
+        assert_eq!(third.true_shape_error_max_m, None);
+        // The run's figure is over the union, each leg with its pairs.
+        assert!((run.shape_error_max_m - 0.05).abs() < 1e-12);
+        let run_rms_m = ((2.0 * (0.05f64.powi(2) + hypotenuse_m.powi(2)) + 4.0 * 0.02f64.powi(2)) / 12.0).sqrt();
+        assert!((run.shape_error_rms_m - run_rms_m).abs() < 1e-12, "{} against {run_rms_m}", run.shape_error_rms_m);
+        assert_eq!(run.true_shape_error_rms_m, Some(run.shape_error_rms_m));
+    }
+
+    #[test]
+    fn a_leg_the_run_never_reached_ends_where_it_starts_and_has_no_shape_error() {
+        let mut metrics = three_legs();
+        let triangle = [Vector3::zeros(), Vector3::new(2.0, 0.0, 0.0), Vector3::new(0.0, 3.0, 0.0)];
+        for k in 0..=24 {
+            metrics.record_formation(f64::from(k) * 0.05, &triangle);
+        }
+        let run = metrics.finish();
+        // The last sample at 1.2 s, one 0.05 s interval on: covered to 1.25 s.
+        assert!((run.legs[0].end_s - 1.25).abs() < 1e-12, "{:?}", run.legs[0]);
+        assert_eq!(run.legs[0].shape_error_max_m, Some(0.0));
+        assert_eq!((run.legs[1].end_s, run.legs[1].shape_error_max_m), (2.0, None));
+        assert_eq!((run.legs[2].end_s, run.legs[2].shape_error_rms_m), (4.0, None));
+        assert_eq!(run.legs[2].true_shape_error_rms_m, None);
+    }
+
+    #[test]
+    fn without_a_sample_each_leg_keeps_its_planned_window() {
+        let run = three_legs().finish();
+        let windows: Vec<(f64, f64)> = run.legs.iter().map(|leg| (leg.start_s, leg.end_s)).collect();
+        assert_eq!(windows, [(0.0, 2.0), (2.0, 4.0), (4.0, 6.0)]);
+        assert!(run.legs.iter().all(|leg| leg.shape_error_max_m.is_none()));
+        let one = MetricsAccumulator::new(2, Vec::new(), 1.0).finish();
+        assert_eq!((one.legs[0].start_s, one.legs[0].end_s, one.legs[0].shape_from_s), (0.0, 0.0, 1.0));
+    }
+
+    #[test]
+    fn a_mission_without_legs_is_one_window_from_t2_with_its_pairs() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"));
+        let mission = Mission::load(path).expect("paper.toml loads");
+        let windows = leg_windows(&mission, 12.0);
+        let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
+        let expected = LegWindow {
+            start_s: 0.0,
+            end_s: 12.0,
+            shape_from_s: mission.legs[0].formation.t2_s,
+            pairs: shape_pairs(&offsets),
+        };
+        assert_eq!(windows, [expected]);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! [`Summary::from_metrics`], which fills it from a run's [`RunMetrics`].
 //!
 //! Only the mission geometry that the figures cannot do without (`t2_s`, `pairs`) is
-//! required; every metric may be absent (shown as "—" in the tables) and unknown keys are
+//! required (`legs` is read as one leg from them when absent, [`Summary::leg_list`]); every metric may be absent (shown as "—" in the tables) and unknown keys are
 //! ignored, so the file can grow without breaking older reports. A NaN metric is written
 //! by serde_json as `null`; it reads back as NaN, not as an error.
 
@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
 
-use crate::metrics::{shape_pairs, RunMetrics};
+use crate::metrics::{shape_pairs, LegMetrics, RunMetrics, ShapePair};
 use crate::mission::Mission;
 
 /// Everything `report` reads from `summary.json`, as written at the end of a run.
@@ -39,8 +39,8 @@ pub struct Summary {
     /// Empty means "the vehicles of the trace, in increasing order".
     #[serde(default)]
     pub vehicle_ids: Vec<u8>,
-    /// Time to reach the formation shape, s (the paper's t2); the shape is drawn at
-    /// 0, t2, 2·t2, ...
+    /// Time to reach the formation shape, s (the paper's t2; of a mission with legs, the
+    /// first leg's); the shape is drawn at 0, t2, 2·t2, ...
     pub t2_s: f64,
     /// Vehicle radius drawn as a circle around each vehicle, m.
     #[serde(default)]
@@ -48,12 +48,14 @@ pub struct Summary {
     /// Minimum allowed distance between two vehicles, m (drawn on the separation plot).
     #[serde(default)]
     pub min_separation_limit_m: Option<f64>,
-    /// The pairs that define the formation shape, with their desired distances.
+    /// The pairs that define the formation shape, with their desired distances (of a mission
+    /// with legs, the first leg's shape; each leg's are in `legs`).
     pub pairs: Vec<PairSpec>,
-    /// Largest shape error over pairs and over t ≥ t2, m.
+    /// Largest shape error over pairs and over t ≥ t2, m (with legs: over every leg's window,
+    /// each with its own pairs).
     #[serde(default)]
     pub shape_error_max_m: Option<f64>,
-    /// RMS shape error over t ≥ t2, m.
+    /// RMS shape error over t ≥ t2, m (with legs: over every leg's window).
     #[serde(default)]
     pub shape_error_rms_m: Option<f64>,
     /// Largest shape error over pairs and over t ≥ t2 of the vehicles' true positions, m:
@@ -64,6 +66,10 @@ pub struct Summary {
     /// RMS of the same, m; absent with it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub true_shape_error_rms_m: Option<f64>,
+    /// Each leg of the mission, in order (one for a mission without `[[legs]]`); empty in
+    /// summaries written before legs existed ([`Summary::leg_list`] reads those as one leg).
+    #[serde(default)]
+    pub legs: Vec<LegSummary>,
     /// Per vehicle: RMS of ‖reference − position‖, m.
     #[serde(default, deserialize_with = "nullable_vec")]
     pub position_error_rms_m: Vec<f64>,
@@ -120,17 +126,12 @@ impl Summary {
             t2_s: mission.legs[0].formation.t2_s,
             vehicle_radius_m: Some(mission.airframe.arm_length_m),
             min_separation_limit_m: Some(mission.safety.min_separation_m),
-            pairs: shape_pairs(&offsets)
-                .iter()
-                .map(|p| PairSpec {
-                    pair: [ids[p.indices.0], ids[p.indices.1]],
-                    desired_distance_m: p.desired_distance_m,
-                })
-                .collect(),
+            pairs: pair_specs(&shape_pairs(&offsets), &ids),
             shape_error_max_m: metrics.shape_sampled.then_some(metrics.shape_error_max_m),
             shape_error_rms_m: metrics.shape_sampled.then_some(metrics.shape_error_rms_m),
             true_shape_error_max_m: metrics.true_shape_error_max_m,
             true_shape_error_rms_m: metrics.true_shape_error_rms_m,
+            legs: metrics.legs.iter().enumerate().map(|(index, leg)| LegSummary::of(index, leg, &ids)).collect(),
             position_error_rms_m: metrics.position_error_rms_m.clone(),
             position_error_max_m: metrics.position_error_max_m.clone(),
             attitude_error_rms_deg: metrics.attitude_error_rms_deg.clone(),
@@ -149,6 +150,84 @@ impl Summary {
             thrust_body_clamps: None,
         }
     }
+}
+
+impl Summary {
+    /// The legs, or for a summary written before legs existed its one leg: from 0 to the
+    /// planned duration (infinite when unknown), measured from `t2_s` with `pairs`.
+    pub fn leg_list(&self) -> Vec<LegSummary> {
+        if !self.legs.is_empty() {
+            return self.legs.clone();
+        }
+        vec![LegSummary {
+            index: 0,
+            t_start_s: 0.0,
+            t_end_s: self.settings.duration_s.unwrap_or(f64::INFINITY),
+            shape_from_s: self.t2_s,
+            shape_error_max_m: self.shape_error_max_m,
+            shape_error_rms_m: self.shape_error_rms_m,
+            true_shape_error_max_m: self.true_shape_error_max_m,
+            true_shape_error_rms_m: self.true_shape_error_rms_m,
+            pairs: self.pairs.clone(),
+        }]
+    }
+}
+
+/// One leg of a run (docs/TRACE.md): its window and its shape error, measured from its `t2`
+/// to its end with the distances of its own shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LegSummary {
+    /// The leg's number, from 0 (as `legs[k]` in the mission).
+    pub index: usize,
+    /// Mission time the leg starts, s.
+    pub t_start_s: f64,
+    /// Mission time it ends, s: the next leg's start; for the last leg the run's duration.
+    /// Clipped to what ran: a run stopped early ends its leg there, and a leg it never reached
+    /// ends where it starts.
+    pub t_end_s: f64,
+    /// Mission time from which its shape is measured, s: its start plus its `t2`.
+    pub shape_from_s: f64,
+    /// Largest pair error over `[shape_from_s, t_end_s)`, m; `null` when no instant of the run
+    /// fell there (never 0).
+    #[serde(default)]
+    pub shape_error_max_m: Option<f64>,
+    /// RMS of the same, m; `null` with it.
+    #[serde(default)]
+    pub shape_error_rms_m: Option<f64>,
+    /// The same of the true positions, m: only in a simulated world, as the summary's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub true_shape_error_max_m: Option<f64>,
+    /// RMS of the same, m; absent with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub true_shape_error_rms_m: Option<f64>,
+    /// The leg's pairs, with the distances of its shape.
+    #[serde(default)]
+    pub pairs: Vec<PairSpec>,
+}
+
+impl LegSummary {
+    /// Leg `index` of a run, its vehicles named by `ids` (mission order).
+    fn of(index: usize, leg: &LegMetrics, ids: &[u8]) -> LegSummary {
+        LegSummary {
+            index,
+            t_start_s: leg.start_s,
+            t_end_s: leg.end_s,
+            shape_from_s: leg.shape_from_s,
+            shape_error_max_m: leg.shape_error_max_m,
+            shape_error_rms_m: leg.shape_error_rms_m,
+            true_shape_error_max_m: leg.true_shape_error_max_m,
+            true_shape_error_rms_m: leg.true_shape_error_rms_m,
+            pairs: pair_specs(&leg.pairs, ids),
+        }
+    }
+}
+
+/// `pairs` with the vehicles named by their ids.
+fn pair_specs(pairs: &[ShapePair], ids: &[u8]) -> Vec<PairSpec> {
+    pairs
+        .iter()
+        .map(|p| PairSpec { pair: [ids[p.indices.0], ids[p.indices.1]], desired_distance_m: p.desired_distance_m })
+        .collect()
 }
 
 /// A fresh run id: the UTC time of the call in nanoseconds and the process id, in hex
@@ -509,11 +588,57 @@ mod tests {
             (without.shape_error_max_m, without.shape_error_max_m)
         );
         // Beside the seen figures, and only there: the rest of the summary is the same.
-        let same = Summary { true_shape_error_max_m: None, true_shape_error_rms_m: None, ..with };
+        assert_eq!(with.legs[0].true_shape_error_max_m, with.true_shape_error_max_m);
+        let legs = with
+            .legs
+            .iter()
+            .map(|leg| LegSummary { true_shape_error_max_m: None, true_shape_error_rms_m: None, ..leg.clone() })
+            .collect();
+        let same = Summary { true_shape_error_max_m: None, true_shape_error_rms_m: None, legs, ..with };
         assert_eq!(
             serde_json::to_string_pretty(&same).expect("serializes"),
             serde_json::to_string_pretty(&without).unwrap()
         );
+    }
+
+    #[test]
+    fn a_summary_without_legs_reads_as_one_leg_from_t2_with_its_pairs() {
+        let summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
+        assert!(summary.legs.is_empty());
+        let [leg] = &summary.leg_list()[..] else { panic!("{:?}", summary.leg_list()) };
+        assert_eq!((leg.index, leg.t_start_s, leg.t_end_s, leg.shape_from_s), (0, 0.0, 12.0, 3.0));
+        assert_eq!((leg.shape_error_max_m, leg.shape_error_rms_m), (Some(0.0012), Some(0.0004)));
+        assert_eq!(leg.pairs, summary.pairs);
+    }
+
+    #[test]
+    fn the_legs_round_trip_with_a_null_for_a_leg_without_a_sample() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
+        let mission = Mission::load(path).expect("tour.toml loads");
+        let mut metrics = crate::metrics::MetricsAccumulator::for_mission(&mission, 27.0);
+        let line: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
+        for k in 0..=160 {
+            metrics.record_formation(f64::from(k) * 0.05, &line);
+        }
+        let summary = Summary::from_metrics(&mission, Settings::default(), &metrics.finish(), &line, None, "simulate");
+        let text = serde_json::to_string_pretty(&summary).expect("serializes");
+        let back: Summary = serde_json::from_str(&text).expect("reads back");
+        assert_eq!(back.legs, summary.legs);
+        let windows: Vec<(usize, f64, f64, f64)> =
+            back.legs.iter().map(|l| (l.index, l.t_start_s, l.t_end_s, l.shape_from_s)).collect();
+        // Stopped at 8 s (the last sample plus one interval, 8.05 s), in the second leg.
+        assert_eq!(windows[0], (0, 0.0, 7.0, 6.0));
+        assert_eq!((windows[1].0, windows[1].1, windows[1].3), (1, 7.0, 17.0));
+        assert!((windows[1].2 - 8.05).abs() < 1e-9, "{windows:?}");
+        assert_eq!(windows[2], (2, 18.0, 18.0, 24.0));
+        assert_eq!(back.legs[0].shape_error_max_m, Some(0.0));
+        assert_eq!((back.legs[1].shape_error_max_m, back.legs[2].shape_error_rms_m), (None, None));
+        assert!(text.contains(r#""shape_error_max_m": null"#), "{text}");
+        // The square's sides of the last leg, 2.5 m, beside the line's 2, 4 and 6 m of the first.
+        let distances = |k: usize| back.legs[k].pairs.iter().map(|p| p.desired_distance_m).collect::<Vec<_>>();
+        assert!(distances(0).iter().all(|d| [2.0, 4.0, 6.0].iter().any(|e| (d - e).abs() < 1e-12)));
+        assert!(distances(2).iter().filter(|d| (*d - 2.5).abs() < 1e-12).count() == 4, "{:?}", distances(2));
+        assert_eq!(back.pairs, back.legs[0].pairs);
     }
 
     #[test]

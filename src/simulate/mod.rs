@@ -21,7 +21,7 @@ use nalgebra::Vector3;
 
 use crate::guidance::law::{Law, Predictor};
 use crate::guidance::{Command, GuidanceGains, GuidanceMode, Switching};
-use crate::metrics::{shape_pairs, MetricsAccumulator, RunMetrics};
+use crate::metrics::{MetricsAccumulator, RunMetrics};
 use crate::mission::Mission;
 use crate::record::{TraceRow, TraceSink};
 use crate::shaper::{expected_starts, Reference, VehicleReference};
@@ -352,9 +352,8 @@ struct RunRecord<'a, T: TraceSink> {
 impl<'a, T: TraceSink> RunRecord<'a, T> {
     fn new(mission: &Mission, options: &SimulationOptions, trace: Option<&'a mut T>) -> Self {
         let n = mission.vehicles.len();
-        let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
         Self {
-            metrics: MetricsAccumulator::new(n, shape_pairs(&offsets), mission.legs[0].formation.t2_s),
+            metrics: MetricsAccumulator::for_mission(mission, options.duration_s),
             saturated_steps: vec![0; n],
             positions: vec![Vector3::zeros(); n],
             true_positions: (!options.world.is_exact()).then(|| vec![Vector3::zeros(); n]),
@@ -478,9 +477,7 @@ fn link_settings(link: Option<&LinkModel>) -> std::collections::BTreeMap<String,
 /// metrics (absent, "—" in the report). Written first, so that `report` can read what a
 /// killed run's trace kept (docs/TRACE.md); the run's own summary replaces it at the end.
 pub fn provisional_summary(mission: &Mission, options: &SimulationOptions) -> Summary {
-    let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
-    let none =
-        MetricsAccumulator::new(mission.vehicles.len(), shape_pairs(&offsets), mission.legs[0].formation.t2_s).finish();
+    let none = MetricsAccumulator::for_mission(mission, options.duration_s).finish();
     Summary {
         shape_error_max_m: None,
         shape_error_rms_m: None,
