@@ -1,15 +1,21 @@
 //! Pre-flight checks of a mission (`formation check`): the sliding gains against the bounds
 //! of eq. (35), and the paper's Assumption 2 (as a minimum separation, MATH.md section 7) on
-//! the reference trajectory, the guidance rate against what the law needs over a real link,
-//! and the mission's signing key files as `fly` reads them. No output: the binary prints and
-//! sets the exit status.
+//! the reference trajectory, leg by leg, and the reference's `[limits]`, the guidance rate
+//! against what the law needs over a real link, and the mission's signing key files as `fly`
+//! reads them. No output: the binary prints and sets the exit status.
 
 use nalgebra::Vector6;
+
+mod limits;
+
+pub use limits::{LegPeaks, Peak, Quantity};
 
 use crate::guidance::uncertainty::{authority_problem, external_acceleration_bound, minimum_gain_for, MotionPeaks};
 use crate::guidance::{minimum_gain, GuidanceMode};
 use crate::mission::{GainSource, Mission};
-use crate::shaper::{closest_approach, expected_starts, ClosestApproach};
+use crate::shaper::{
+    closest_approach_within, expected_starts, ClosestApproach, ShapeChange, StartPose, VehicleReference,
+};
 
 /// The sliding gain's components in the order of its vector.
 pub const COMPONENT_NAMES: [&str; 6] = ["x", "y", "z", "p1", "p2", "p3"];
@@ -35,8 +41,11 @@ pub struct CheckReport {
     /// estimate whose `K` does not exceed the bound with the uncertainty, or rotors that no gain
     /// within their limits suffices for. Warnings: the flight is flown and its figure reported.
     pub uncertainty_warnings: Vec<String>,
-    /// Closest approach of any two references.
+    /// Closest approach of any two references over the whole mission: the closest of
+    /// `legs`'.
     pub closest: Option<ClosestApproach>,
+    /// Each leg's separation and limits, in mission order.
+    pub legs: Vec<LegCheck>,
     /// The separation required.
     pub min_separation_m: f64,
     /// Why the mission's guidance rate is too slow for its law in a real-time flight, if it is
@@ -68,6 +77,7 @@ impl CheckReport {
     pub fn ok(&self) -> bool {
         self.gain_violations().is_empty()
             && self.separation_ok()
+            && self.legs.iter().all(|leg| leg.violations.is_empty())
             && self.rate_problem.is_none()
             && self.key_problems().is_empty()
     }
@@ -97,10 +107,11 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckRe
     }
     let starts = expected_starts(&mission.vehicles);
     let references = mission.references(&starts);
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     let guidance = &mission.guidance;
     let law = mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc);
     let (lumped, uncertainty_warnings) = lumped_bound(mission, law, &references);
+    let min_separation_m = min_separation_m.unwrap_or(mission.safety.min_separation_m);
+    let legs = check_legs(mission, &starts, &references, min_separation_m);
     Ok(CheckReport {
         lumped,
         uncertainty_warnings,
@@ -112,15 +123,170 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckRe
             mission.airframe.mass_kg,
             &mission.airframe.inertia_kgm2,
         ),
-        closest: closest_approach(
-            &references,
-            &ids,
-            mission.reference_end_s(),
-            SEPARATION_SAMPLE_S.max(mission.reference_end_s() / SEPARATION_SAMPLES_MAX),
-        ),
-        min_separation_m: min_separation_m.unwrap_or(mission.safety.min_separation_m),
+        closest: overall_closest(&legs),
+        legs,
+        min_separation_m,
         rate_problem: rate_problem(mission, law, None, false),
         key_files: key_files(mission),
+    })
+}
+
+/// One leg's checks: its closest approach over its whole window, and its reference's peaks
+/// against `[limits]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegCheck {
+    /// The leg's index, from 0 (as in `legs[k]` keys).
+    pub index: usize,
+    /// The window of the separation check, s of mission time: the leg's start to the next
+    /// leg's (its hold included); the last leg's to its motion end, at rest after it.
+    pub window_s: (f64, f64),
+    /// How the leg moves the offsets.
+    pub shape_change: ShapeChange,
+    /// The closest approach of any two references within `window_s`.
+    pub closest: Option<ClosestApproach>,
+    /// For a `linear` leg below the minimum separation: its closest approach flown `rigid`
+    /// instead, when that keeps the separation.
+    pub rigid_closest: Option<ClosestApproach>,
+    /// The largest of each quantity over the leg's motion, of any vehicle (the holds are at
+    /// rest, at the motion's final values).
+    pub peaks: LegPeaks,
+    /// Each vehicle's peak beyond a limit, vehicle by vehicle in mission order.
+    pub violations: Vec<LimitViolation>,
+}
+
+/// One vehicle's reference beyond one of `[limits]` within one leg.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitViolation {
+    /// What is beyond its limit.
+    pub quantity: Quantity,
+    /// The vehicle's largest value of it in the leg, where and when.
+    pub peak: Peak,
+    /// The limit, in the quantity's unit (0 m for the geofence).
+    pub limit: f64,
+}
+
+impl LegCheck {
+    /// Why `fly` refuses the leg (each sentence names the leg where `named`, the pair or the
+    /// vehicle, the instant and the value against its bound).
+    pub fn refusals(&self, min_separation_m: f64, named: bool) -> Vec<String> {
+        let leg = if named { format!("leg {}: ", self.index) } else { String::new() };
+        let mut out = Vec::new();
+        if let Some(c) = self.closest.filter(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m) {
+            let mut sentence = format!(
+                "{leg}vehicles {} and {} come within {:.4} m at t = {:.3} s, below the minimum separation of {:.3} m",
+                c.pair.0, c.pair.1, c.distance_m, c.t_s, min_separation_m
+            );
+            if let Some(rigid) = self.rigid_closest {
+                sentence +=
+                    &format!("; with shape_change = \"rigid\" its closest approach is {:.4} m", rigid.distance_m);
+            }
+            out.push(sentence);
+        }
+        let leg = if named { format!("leg {}, ", self.index) } else { String::new() };
+        for v in &self.violations {
+            let (value, bound) = (v.peak.value, v.limit);
+            let what = match v.quantity {
+                Quantity::Altitude => format!("altitude {value:.3} m above {} = {bound}", v.quantity.key()),
+                Quantity::Speed => format!("speed {value:.3} m/s above {} = {bound}", v.quantity.key()),
+                Quantity::Acceleration => format!("acceleration {value:.3} m/s² above {} = {bound}", v.quantity.key()),
+                Quantity::AngularRate => format!("angular rate {value:.3} deg/s above {} = {bound}", v.quantity.key()),
+                Quantity::GeofenceExcursion => format!("{value:.3} m outside {}", v.quantity.key()),
+            };
+            out.push(format!("{leg}vehicle {}, t = {:.3} s: {what}", v.peak.vehicle, v.peak.t_s));
+        }
+        out
+    }
+}
+
+/// Checks the reference of `mission` from its expected start poses as `fly` does before it
+/// listens for any vehicle: every leg's closest approach against `safety.min_separation_m` and
+/// its peaks against `[limits]`. `Err`: every refusal, `; `-separated.
+pub fn certify(mission: &Mission) -> Result<(), String> {
+    let starts = expected_starts(&mission.vehicles);
+    let references = mission.references(&starts);
+    let min_separation_m = mission.safety.min_separation_m;
+    let legs = check_legs(mission, &starts, &references, min_separation_m);
+    let refusals: Vec<String> =
+        legs.iter().flat_map(|leg| leg.refusals(min_separation_m, mission.legs.len() > 1)).collect();
+    if refusals.is_empty() {
+        Ok(())
+    } else {
+        Err(refusals.join("; "))
+    }
+}
+
+/// Every leg of `mission` checked ([`LegCheck`]) on `references` (from `starts`).
+fn check_legs(
+    mission: &Mission,
+    starts: &[StartPose],
+    references: &[VehicleReference],
+    min_separation_m: f64,
+) -> Vec<LegCheck> {
+    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let fence = mission.limits.geofence.as_ref();
+    (0..mission.legs.len())
+        .map(|index| {
+            let leg = &mission.legs[index];
+            let window_s = (leg.start_s, mission.leg_end_s(index, leg.motion_end_s()));
+            let closest = leg_closest(references, &ids, window_s);
+            let rigid_closest = match closest {
+                Some(c)
+                    if (c.distance_m.is_nan() || c.distance_m < min_separation_m)
+                        && leg.shape_change == ShapeChange::Linear =>
+                {
+                    let mut rigid = mission.clone();
+                    rigid.legs[index].shape_change = ShapeChange::Rigid;
+                    leg_closest(&rigid.references(starts), &ids, window_s).filter(|r| r.distance_m >= min_separation_m)
+                }
+                _ => None,
+            };
+            let per_vehicle: Vec<LegPeaks> = references
+                .iter()
+                .zip(&ids)
+                .map(|(reference, &id)| limits::vehicle_peaks(reference, id, leg, fence))
+                .collect();
+            LegCheck {
+                index,
+                window_s,
+                shape_change: leg.shape_change,
+                closest,
+                rigid_closest,
+                peaks: per_vehicle.iter().fold(LegPeaks::default(), |all, v| all.max(*v)),
+                violations: violations(&per_vehicle, &mission.limits),
+            }
+        })
+        .collect()
+}
+
+/// The closest approach within one leg's window, at most [`SEPARATION_SAMPLES_MAX`] samples.
+fn leg_closest(references: &[VehicleReference], ids: &[u8], window_s: (f64, f64)) -> Option<ClosestApproach> {
+    let step_s = SEPARATION_SAMPLE_S.max((window_s.1 - window_s.0) / SEPARATION_SAMPLES_MAX);
+    closest_approach_within(references, ids, window_s, step_s)
+}
+
+/// Each vehicle's peak beyond its limit (the geofence: any excursion above 0 m).
+fn violations(per_vehicle: &[LegPeaks], limits: &crate::mission::Limits) -> Vec<LimitViolation> {
+    let mut out = Vec::new();
+    for peaks in per_vehicle {
+        for quantity in Quantity::ALL {
+            let (Some(limit), Some(peak)) = (quantity.limit(limits), peaks.get(quantity)) else { continue };
+            // NaN-safe: a peak that is no number breaks its limit too.
+            if peak.value.is_nan() || peak.value > limit {
+                out.push(LimitViolation { quantity, peak, limit });
+            }
+        }
+    }
+    out
+}
+
+/// The closest of the legs' closest approaches (the first leg's on a tie).
+fn overall_closest(legs: &[LegCheck]) -> Option<ClosestApproach> {
+    legs.iter().filter_map(|leg| leg.closest).fold(None, |best: Option<ClosestApproach>, c| {
+        if best.is_none_or(|b| c.distance_m < b.distance_m) {
+            Some(c)
+        } else {
+            best
+        }
     })
 }
 

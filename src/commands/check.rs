@@ -1,11 +1,11 @@
 //! `formation check`: a mission's gains against eq. 35, its reference's closest approach and
-//! its key files, printed as a table; exit status 2 when a check fails, each failure then said
-//! on stderr.
+//! peaks leg by leg against its `[limits]`, and its key files, printed as a table; exit status
+//! 2 when a check fails, each failure then said on stderr.
 
 use std::process::ExitCode;
 
 use anyhow::Result;
-use formation::check::{check, CheckReport, COMPONENT_NAMES as COMPONENTS};
+use formation::check::{check, CheckReport, LegCheck, Quantity, COMPONENT_NAMES as COMPONENTS};
 use formation::mission::GainSource;
 
 use super::load;
@@ -19,10 +19,11 @@ pub fn run(args: cli::CheckArgs) -> Result<ExitCode> {
     print_gains(&report);
     print_lumped_bound(&mission, &report);
     print_separation_and_keys(&report);
+    print_legs(&report);
     if report.ok() {
         Ok(ExitCode::SUCCESS)
     } else {
-        print_refusals(&report);
+        print_refusals(&mission, &report);
         Ok(ExitCode::from(2))
     }
 }
@@ -104,14 +105,68 @@ fn print_separation_and_keys(report: &CheckReport) {
     }
 }
 
+/// The peaks of a one-leg mission's reference on one line; a mission of legs: one line per
+/// leg, its window, closest approach and peaks.
+fn print_legs(report: &CheckReport) {
+    if let [leg] = report.legs.as_slice() {
+        println!("peaks of the reference: {}{}", peaks_text(leg), leg_flags(leg, report.min_separation_m));
+        return;
+    }
+    for leg in &report.legs {
+        let closest = match leg.closest {
+            Some(c) => {
+                format!("closest {:.3} m between {} and {} at t = {:.3} s", c.distance_m, c.pair.0, c.pair.1, c.t_s)
+            }
+            None => "one vehicle".to_owned(),
+        };
+        println!(
+            "leg {} ({:.1}–{:.1} s, {}): {closest}; peaks: {}{}",
+            leg.index,
+            leg.window_s.0,
+            leg.window_s.1,
+            leg.shape_change,
+            peaks_text(leg),
+            leg_flags(leg, report.min_separation_m)
+        );
+    }
+}
+
+/// `speed …, acceleration …, angular rate …, altitude …` and, with a geofence, its excursion.
+fn peaks_text(leg: &LegCheck) -> String {
+    let value = |quantity| leg.peaks.get(quantity).map_or(f64::NAN, |p| p.value);
+    let mut text = format!(
+        "speed {:.3} m/s, acceleration {:.3} m/s², angular rate {:.3} deg/s, altitude {:.3} m",
+        value(Quantity::Speed),
+        value(Quantity::Acceleration),
+        value(Quantity::AngularRate),
+        value(Quantity::Altitude)
+    );
+    if let Some(outside) = leg.peaks.get(Quantity::GeofenceExcursion) {
+        text += &if outside.value > 0.0 {
+            format!(", {:.3} m outside the geofence", outside.value)
+        } else {
+            ", inside the geofence".to_owned()
+        };
+    }
+    text
+}
+
+/// What the leg breaks, as the gain table's `VIOLATED`.
+fn leg_flags(leg: &LegCheck, min_separation_m: f64) -> &'static str {
+    let close = leg.closest.is_some_and(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m);
+    match (close, leg.violations.is_empty()) {
+        (true, true) => "  TOO CLOSE",
+        (true, false) => "  TOO CLOSE, LIMITS BROKEN",
+        (false, false) => "  LIMITS BROKEN",
+        (false, true) => "",
+    }
+}
+
 /// Every failed check, one `error: refused:` line each on stderr.
-fn print_refusals(report: &CheckReport) {
-    if !report.separation_ok() {
-        if let Some(c) = report.closest {
-            eprintln!(
-                "error: refused: vehicles {} and {} come within {:.4} m at t = {:.3} s, below the minimum separation of {:.3} m",
-                c.pair.0, c.pair.1, c.distance_m, c.t_s, report.min_separation_m
-            );
+fn print_refusals(mission: &formation::mission::Mission, report: &CheckReport) {
+    for leg in &report.legs {
+        for refusal in leg.refusals(report.min_separation_m, mission.legs.len() > 1) {
+            eprintln!("error: refused: {refusal}");
         }
     }
     for problem in report.key_problems() {

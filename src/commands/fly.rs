@@ -80,6 +80,8 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
         // What the preflight would refuse after discovery and its link check, said at once.
         return Err(Refused(problem).into());
     }
+    // The reference `check` refuses (separation, limits), refused before any socket.
+    formation::check::certify(&mission).map_err(Refused)?;
     let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
     options.out_dir = out.path.clone();
     announce_signing(&mission);
