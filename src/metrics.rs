@@ -58,7 +58,8 @@ pub struct LegWindow {
     pub pairs: Vec<ShapePair>,
 }
 
-/// The shape windows of `mission`'s legs for a run of `duration_s` (the last leg ends there).
+/// The shape windows of `mission`'s legs for a run of `duration_s`: each to the next leg's
+/// start, the last to `duration_s`, none past `duration_s`.
 pub fn leg_windows(mission: &Mission, duration_s: f64) -> Vec<LegWindow> {
     mission
         .legs
@@ -66,7 +67,8 @@ pub fn leg_windows(mission: &Mission, duration_s: f64) -> Vec<LegWindow> {
         .enumerate()
         .map(|(k, leg)| LegWindow {
             start_s: leg.start_s,
-            end_s: mission.leg_end_s(k, duration_s),
+            // A run shorter than the legs ends the leg it stops in, and the later ones at their start.
+            end_s: mission.leg_end_s(k, duration_s).min(duration_s).max(leg.start_s),
             shape_from_s: leg.shape_from_s(),
             pairs: shape_pairs(&leg.shape.iter().map(|slot| slot.offset_m).collect::<Vec<_>>()),
         })

@@ -40,11 +40,8 @@ fn parse_faults(faults: &[String]) -> Result<Vec<formation_sitl::faults::Scripte
     faults.iter().map(|f| formation::sitl_world::parse_fault(f).map_err(|e| anyhow::anyhow!("--fault {e}"))).collect()
 }
 
-/// The summary of `simulate` and of a flight: the shape error, the separation and one table
-/// row per vehicle.
-fn print_summary(summary: &Summary) {
-    let s = &summary.settings;
-    println!("mission {}: {}", summary.mission, s.label());
+/// The shape error of a one-leg mission, from t2 to the end.
+fn print_shape(summary: &Summary) {
     match (summary.shape_error_max_m, summary.shape_error_rms_m) {
         (Some(max_m), Some(rms_m)) => {
             println!("shape error (t ≥ {} s): max {:.3} mm, rms {:.3} mm", summary.t2_s, max_m * 1e3, rms_m * 1e3)
@@ -60,6 +57,54 @@ fn print_summary(summary: &Summary) {
             max_m * 1e3,
             summary.true_shape_error_rms_m.unwrap_or(f64::NAN) * 1e3
         );
+    }
+}
+
+/// `max … mm, rms … mm`, or `what` when the window had no sample.
+fn shape_figures(max_m: Option<f64>, rms_m: Option<f64>, what: &str) -> String {
+    match (max_m, rms_m) {
+        (Some(max_m), Some(rms_m)) => format!("max {:.3} mm, rms {:.3} mm", max_m * 1e3, rms_m * 1e3),
+        _ => what.to_owned(),
+    }
+}
+
+/// The shape error of a mission with legs: over every leg's window, then one line per leg
+/// (numbered from 0, as `legs[k]`), each from its t2 with its own pairs.
+fn print_leg_shapes(summary: &Summary) {
+    let none = "none, no instant of the run reached a leg's t2";
+    let all = shape_figures(summary.shape_error_max_m, summary.shape_error_rms_m, none);
+    println!("shape error (each leg from its t2): {all}");
+    if summary.true_shape_error_max_m.is_some() {
+        let truth = shape_figures(summary.true_shape_error_max_m, summary.true_shape_error_rms_m, none);
+        println!("true shape error (each leg from its t2): {truth}");
+    }
+    for leg in &summary.legs {
+        let none = format!("none, no instant of leg {} reached its t2", leg.index);
+        let mut line = format!(
+            "leg {} ({:.1}–{:.1} s): shape error (t ≥ {:.1} s): {}",
+            leg.index,
+            leg.t_start_s,
+            leg.t_end_s,
+            leg.shape_from_s,
+            shape_figures(leg.shape_error_max_m, leg.shape_error_rms_m, &none)
+        );
+        if leg.true_shape_error_max_m.is_some() {
+            let truth = shape_figures(leg.true_shape_error_max_m, leg.true_shape_error_rms_m, "none");
+            line.push_str(&format!("; true {truth}"));
+        }
+        println!("{line}");
+    }
+}
+
+/// The summary of `simulate` and of a flight: the shape error, the separation and one table
+/// row per vehicle.
+fn print_summary(summary: &Summary) {
+    let s = &summary.settings;
+    println!("mission {}: {}", summary.mission, s.label());
+    if summary.legs.len() > 1 {
+        print_leg_shapes(summary);
+    } else {
+        print_shape(summary);
     }
     if let Some(m) = &summary.min_separation_m {
         println!("min separation: {:.3} m between {} and {} at t = {:.3} s", m.value_m, m.pair[0], m.pair[1], m.t_s);
