@@ -1,8 +1,8 @@
 //! The legs' shaper (MATH.md section 4.1): the rigid and linear legs' derivatives against
 //! central differences, config/tour.toml's rigid turn holding every pair distance where the
 //! linear rule closes the line by cos 45°, continuity and rest at every leg boundary, every
-//! leg's final pose, the one-leg mission bit for bit the paper's eqs. 36–41, and which leg
-//! holds a boundary instant.
+//! leg's final pose, the one-leg mission bit for bit the paper's eqs. 36–41, which leg holds
+//! a boundary instant, and the two rules alike where the formation does not turn.
 
 use std::path::Path;
 
@@ -196,6 +196,9 @@ fn check_leg_derivatives(legs: &[LegSpec], k: usize) -> [f64; 4] {
 fn a_rigid_leg_turning_about_three_axes_has_the_derivatives_of_its_pose() {
     // legs[1] turns the formation from (10, -5, 30)° to (-20, 15, 120)°, scales the triangle and
     // turns every vehicle within it; legs[0] rigid starts from the ground frame at vehicle 1.
+    let legs = three_legs(ShapeChange::Linear);
+    let turn = (legs[0].formation.final_attitude.inverse() * legs[1].formation.final_attitude).scaled_axis();
+    assert!(turn.iter().all(|c| c.abs() > 0.2), "not a turn about three axes: {turn:?} rad");
     let worst_later = check_leg_derivatives(&three_legs(ShapeChange::Linear), 1);
     let worst_first = check_leg_derivatives(&three_legs(ShapeChange::Rigid), 0);
     println!("rigid legs[1] worst scaled errors {worst_later:?}, rigid legs[0] {worst_first:?}");
@@ -414,4 +417,30 @@ fn a_boundary_instant_belongs_to_the_next_leg() {
         assert_eq!(reference.leg_index(t), leg, "t = {t}");
     }
     assert_eq!(reference.end_s(), 24.0);
+}
+
+#[test]
+fn a_leg_whose_formation_does_not_turn_is_the_same_by_either_rule() {
+    // The tour's square leg keeps the formation's attitude: φ_f = 0.
+    let mut mission = config("tour.toml");
+    let linear = mission.references(&expected_starts(&mission.vehicles));
+    assert_eq!(mission.legs[2].shape_change, ShapeChange::Linear);
+    mission.legs[2].shape_change = ShapeChange::Rigid;
+    let rigid = mission.references(&expected_starts(&mission.vehicles));
+    let mut worst = 0.0f64;
+    for t in every_10_ms(18.0, 27.0) {
+        for (a, b) in linear.iter().zip(&rigid) {
+            let (a, b) = (a.at(t), b.at(t));
+            let gaps = [
+                (a.position_m - b.position_m).norm(),
+                (a.velocity_mps - b.velocity_mps).norm(),
+                (a.acceleration_mps2 - b.acceleration_mps2).norm(),
+                attitude_gap(&a.attitude, &b.attitude),
+                (a.angular_velocity_radps - b.angular_velocity_radps).norm(),
+                (a.angular_acceleration_radps2 - b.angular_acceleration_radps2).norm(),
+            ];
+            worst = gaps.iter().fold(worst, |w, g| w.max(*g));
+        }
+    }
+    assert!(worst < 1e-12, "the rules differ by {worst} where the formation does not turn");
 }
