@@ -214,6 +214,10 @@ pub enum FlyError {
     /// A signing key file of the mission could not be used.
     #[error(transparent)]
     Signing(#[from] crate::keyfile::KeyFileError),
+    /// The mission's reference breaks its minimum separation or its `[limits]`
+    /// ([`crate::check::certify`]): every refusal.
+    #[error("refused before arming anything: {0}")]
+    Reference(String),
 }
 
 #[cfg(test)]
