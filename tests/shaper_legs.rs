@@ -208,7 +208,11 @@ fn a_rigid_leg_turning_about_three_axes_has_the_derivatives_of_its_pose() {
 fn a_linear_later_leg_from_a_rigid_legs_end_has_the_derivatives_of_its_pose() {
     let worst = check_leg_derivatives(&three_legs(ShapeChange::Linear), 2);
     let worst_first = check_leg_derivatives(&three_legs(ShapeChange::Linear), 0);
-    println!("linear legs[2] worst scaled errors {worst:?}, linear legs[0] {worst_first:?}");
+    // The turning legs[1] flown linear, from legs[0]'s end.
+    let mut legs = three_legs(ShapeChange::Linear);
+    legs[1].shape_change = ShapeChange::Linear;
+    let worst_second = check_leg_derivatives(&legs, 1);
+    println!("linear worst scaled errors: legs[2] {worst:?}, legs[1] {worst_second:?}, legs[0] {worst_first:?}");
 }
 
 /// Every pair's distance at mission time `t_s`, pairs in order (0, 1), (0, 2), … .
