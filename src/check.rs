@@ -364,6 +364,25 @@ mod tests {
     }
 
     #[test]
+    fn certify_says_a_one_leg_refusal_as_check_always_has_and_names_no_leg() {
+        let mut paper =
+            Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap();
+        assert_eq!(certify(&paper), Ok(()));
+        paper.safety.min_separation_m = 1.2;
+        let too_close = "vehicles 1 and 2 come within 1.1547 m at t = 1.167 s, below the minimum separation of 1.200 m";
+        assert_eq!(certify(&paper).unwrap_err(), too_close);
+        paper.safety.min_separation_m = 1.0;
+        paper.limits.max_altitude_m = Some(9.5);
+        let refused = certify(&paper).unwrap_err();
+        let sentences: Vec<&str> = refused.split("; ").collect();
+        assert_eq!(sentences.len(), 3, "every vehicle ends at 10 m: {refused}");
+        for (sentence, id) in sentences.iter().zip(1..) {
+            assert!(sentence.starts_with(&format!("vehicle {id}, t = ")), "{sentence}");
+            assert!(sentence.ends_with(" s: altitude 10.000 m above limits.max_altitude_m = 9.5"), "{sentence}");
+        }
+    }
+
+    #[test]
     fn a_slow_rate_is_refused_in_real_time_with_the_preflight_on_only() {
         let mut mission =
             Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/short.toml"))).unwrap();
