@@ -170,7 +170,7 @@ fn a_linear_turn_too_close_is_refused_and_told_what_rigid_keeps() {
          with shape_change = \"rigid\" its closest approach is 2.0000 m",
         cut.pair.0, cut.pair.1, cut.distance_m, cut.t_s, min_separation_m
     );
-    assert_eq!(refusals(&linear_mission, &report), [sentence.clone()]);
+    assert_eq!(refusals(&linear_mission, &report), std::slice::from_ref(&sentence));
 
     let dir = Scratch::temp("check-legs-linear");
     let path = write(&dir, "linear.toml", &text);
