@@ -457,7 +457,7 @@ impl Mission {
     /// text is no TOML table.
     fn missing_section(text: &str, path: &Path) -> Option<MissionError> {
         let table: toml::Table = toml::from_str(text).ok()?;
-        let lacks = |s: &str| !table.contains_key(s) && !(s == "formation" && table.contains_key("legs"));
+        let lacks = |s: &str| !(table.contains_key(s) || s == "formation" && table.contains_key("legs"));
         let section = REQUIRED_SECTIONS.iter().find(|s| lacks(s))?;
         Some(MissionError::MissingSection {
             path: path.to_owned(),

@@ -69,6 +69,25 @@ impl LegSpec {
         }
     }
 
+    /// A leg that holds every vehicle where `starts` puts it (in the ground-aligned frame of
+    /// the first vehicle's start, as before leg 1).
+    fn at_rest(starts: &[StartPose]) -> LegSpec {
+        let state = FormationState::before_first_leg(starts);
+        LegSpec {
+            formation: FormationSpec {
+                final_position_m: state.reference_point_m,
+                final_attitude: state.attitude,
+                t1_s: 1.0,
+                t2_s: 1.0,
+                t3_s: 1.0,
+            },
+            shape: state.slots,
+            shape_change: ShapeChange::Rigid,
+            start_s: 0.0,
+            hold_s: 0.0,
+        }
+    }
+
     /// The longest of the leg's three times, s: the leg's reference is at rest after it.
     pub fn motion_s(&self) -> f64 {
         self.formation.t1_s.max(self.formation.t2_s).max(self.formation.t3_s)
@@ -157,9 +176,12 @@ impl VehicleReference {
     }
 }
 
-/// The references of every vehicle over `legs` (at least one), from their start poses
-/// (`starts`, mission order, one per vehicle of the legs' shapes).
+/// The references of every vehicle over `legs`, from their start poses (`starts`, mission
+/// order, one per vehicle of the legs' shapes). Without legs, each vehicle rests where it starts.
 pub fn plan_references(legs: &[LegSpec], starts: &[StartPose]) -> Vec<VehicleReference> {
+    if legs.is_empty() {
+        return plan_references(&[LegSpec::at_rest(starts)], starts);
+    }
     let mut per_vehicle: Vec<Vec<LegReference>> = vec![Vec::with_capacity(legs.len()); starts.len()];
     let mut formation = FormationState::before_first_leg(starts);
     let mut poses = starts.to_vec();
@@ -179,7 +201,8 @@ pub fn plan_references(legs: &[LegSpec], starts: &[StartPose]) -> Vec<VehicleRef
 /// leg starts.
 fn leg_reference(leg: &LegSpec, from: &FormationState, i: usize, start: StartPose) -> LegReference {
     let f = &leg.formation;
-    let slot = leg.shape[i];
+    // A shape that lacks the vehicle (the parser refuses one) keeps its slot.
+    let slot = leg.shape.get(i).copied().unwrap_or(from.slots[i]);
     let offset_ground_m = f.final_attitude * slot.offset_m;
     let final_attitude = f.final_attitude * slot.attitude_in_formation;
     let motion = match leg.shape_change {
@@ -212,5 +235,40 @@ fn leg_reference(leg: &LegSpec, from: &FormationState, i: usize, start: StartPos
         motion,
         final_position_m: f.final_position_m + offset_ground_m,
         final_attitude,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn starts() -> Vec<StartPose> {
+        let turned = UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3);
+        vec![
+            StartPose { position_m: Vector3::new(1.0, 2.0, 0.0), attitude: UnitQuaternion::identity() },
+            StartPose { position_m: Vector3::new(-1.0, 0.5, 0.2), attitude: turned },
+        ]
+    }
+
+    #[test]
+    fn without_legs_every_vehicle_rests_where_it_starts() {
+        for (reference, start) in plan_references(&[], &starts()).iter().zip(starts()) {
+            for t_s in [-1.0, 0.0, 0.5, 3.0] {
+                let r = reference.at(t_s);
+                assert!((r.position_m - start.position_m).norm() < 1e-15, "{t_s}");
+                assert!(r.attitude.angle_to(&start.attitude) < 1e-12);
+                assert!(r.velocity_mps.norm() == 0.0 && r.angular_velocity_radps.norm() < 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn a_shape_short_of_a_vehicle_keeps_that_vehicles_slot() {
+        let mut leg = LegSpec::at_rest(&starts());
+        leg.formation.final_position_m += Vector3::new(0.0, 0.0, 5.0);
+        leg.shape.truncate(1);
+        let references = plan_references(&[leg], &starts());
+        let end = references[1].at(10.0);
+        assert!((end.position_m - (starts()[1].position_m + Vector3::new(0.0, 0.0, 5.0))).norm() < 1e-12);
     }
 }
