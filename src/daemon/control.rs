@@ -54,7 +54,7 @@ use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, VehicleLink};
 use crate::mission::Mission;
-use crate::shaper::{Reference, StartPose, VehicleReference};
+use crate::shaper::{LegSpec, Reference, StartPose, VehicleReference};
 pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
 pub(crate) use protocol::{ControlShared, LoopStatus, Request};
@@ -166,6 +166,13 @@ impl MissionWindow {
         let tick = t_s.map(|t| (t / self.period_s).round() as u64);
         (tick.is_some_and(|m| m < self.mission_ticks), tick.is_some_and(|m| m >= self.mission_ticks + self.hold_ticks))
     }
+}
+
+/// The leg flown at mission time `t_s` (from 0: the last one started by then) and whether its
+/// shape is reached (`t_s` at or past the leg's t2, [`LegSpec::shape_from_s`]).
+pub(crate) fn leg_at(legs: &[LegSpec], t_s: f64) -> (usize, bool) {
+    let k = legs.partition_point(|leg| leg.start_s <= t_s).saturating_sub(1);
+    (k, legs.get(k).is_some_and(|leg| t_s >= leg.shape_from_s()))
 }
 
 /// The loop's state between ticks.
@@ -344,15 +351,22 @@ impl<T: TickSource> ControlLoop<T> {
         }
     }
 
-    /// After t2, a pair of vehicles whose distance is farther from the desired one than
+    /// From a leg's t2 to the next leg's start (the last leg: to the end), a pair of vehicles
+    /// whose distance is farther from the one of the leg's shape than
     /// `safety.max_shape_error_m` breaks the shape: the one of the two farther from its
-    /// reference is lost to the safety bound. A pair's error is at most the sum of its two
-    /// vehicles' position errors, so only pairs with a vehicle beyond half the bound are
-    /// measured (no pair at all while every vehicle tracks its reference).
+    /// reference is lost to the safety bound. Never during a leg's shape change (before its
+    /// t2). A pair's error is at most the sum of its two vehicles' position errors, so only
+    /// pairs with a vehicle beyond half the bound are measured (no pair at all while every
+    /// vehicle tracks its reference).
     fn check_shape(&mut self, tick: &Tick<T::Base>) {
-        let Some(t_s) = tick.mission_t_s.filter(|t| *t >= self.mission.legs[0].formation.t2_s) else {
+        let Some(t_s) = tick.mission_t_s else {
             return;
         };
+        let (leg, shaped) = leg_at(&self.mission.legs, t_s);
+        if !shaped {
+            return;
+        }
+        let shape = &self.mission.legs[leg].shape;
         let limit_m = self.mission.safety.max_shape_error_m;
         let flying = |slot: &Slot| !slot.step.is_lost() && slot.state.is_some();
         let suspect = |slot: &Slot| flying(slot) && slot.position_error_m.is_some_and(|e| e > 0.5 * limit_m);
@@ -368,7 +382,7 @@ impl<T: TickSource> ControlLoop<T> {
         let broken = (0..self.slots.len()).filter(|&i| suspect(&self.slots[i])).find_map(|i| {
             (0..self.slots.len()).filter(|&j| j != i && flying(&self.slots[j])).find_map(|j| {
                 let (pi, pj) = (at_tick(&self.slots[i])?, at_tick(&self.slots[j])?);
-                let desired_m = (self.mission.vehicles[i].offset_m - self.mission.vehicles[j].offset_m).norm();
+                let desired_m = (shape[i].offset_m - shape[j].offset_m).norm();
                 let distance_m = (pi - pj).norm();
                 ((distance_m - desired_m).abs() > limit_m).then_some((i, j, distance_m, desired_m))
             })
@@ -590,4 +604,44 @@ fn vehicle_law(mission: &Mission, gains: GuidanceGains, law: GuidanceMode, perio
     let model = VehicleModel::new(mission.airframe.clone(), mission.pd_gains, sim.actuators, sim.integrator).ok();
     let predictor = model.as_ref().map(|model| Predictor { model, dt_s: sim.dt_s });
     Law::from_mission(mission, law, gains, period_s, predictor)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// config/tour.toml's legs start at 0, 7 and 18 s with t2 = 6, 10 and 6 s: the shape bound
+    /// and the live shape error hold from 6 to 7 s with the line, 17 to 18 s with the line
+    /// turned, from 24 s on with the square, and never in between.
+    #[test]
+    fn the_shape_is_held_from_each_legs_t2_to_the_next_legs_start() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
+        let legs = Mission::load(path).expect("tour.toml loads").legs;
+        let at = |t_s: f64| leg_at(&legs, t_s);
+        let expected = [
+            (0.0, (0, false)),
+            (5.999, (0, false)),
+            (6.0, (0, true)),
+            (6.999, (0, true)),
+            (7.0, (1, false)),
+            (16.999, (1, false)),
+            (17.0, (1, true)),
+            (18.0, (2, false)),
+            (23.999, (2, false)),
+            (24.0, (2, true)),
+            (30.0, (2, true)),
+        ];
+        for (t_s, leg) in expected {
+            assert_eq!(at(t_s), leg, "at {t_s} s");
+        }
+        // Before the mission starts (a negative time) no shape is held.
+        assert_eq!(at(-1.0), (0, false));
+        // A mission without legs' one leg: from its t2 on, as it always was.
+        let paper = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"));
+        let paper = Mission::load(paper).expect("paper.toml loads").legs;
+        assert_eq!(
+            (leg_at(&paper, 2.999), leg_at(&paper, 3.0), leg_at(&paper, 1e6)),
+            ((0, false), (0, true), (0, true))
+        );
+    }
 }

@@ -97,11 +97,26 @@ pub(crate) struct StatusFacts<'a> {
     pub(crate) vehicles: &'a [VehicleStatus],
     /// The shape error now, m.
     pub(crate) shape_error_m: Option<f64>,
+    /// The leg flown now, for a mission of more than one leg.
+    pub(crate) leg: Option<LegFacts>,
     /// Tick lateness p99, µs (real time only).
     pub(crate) lateness_p99_us: Option<f64>,
 }
 
-/// The line: phase and progress, each vehicle's mode, arming and telemetry age in words, the
+/// The leg a mission of several is flying, numbered from 0 as `legs[k]` and summary.json.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LegFacts {
+    /// The leg, from 0.
+    pub(crate) index: usize,
+    /// How many legs the mission has.
+    pub(crate) count: usize,
+    /// Mission time it starts, s.
+    pub(crate) start_s: f64,
+    /// Mission time it ends (the next leg's start, or `fly.duration_s`), s.
+    pub(crate) end_s: f64,
+}
+
+/// The line: phase and progress (and the leg, `leg 1 (7.0–18.0 s) of legs 0–2`), each vehicle's mode, arming and telemetry age in words, the
 /// shape error, the loop's lateness.
 pub(crate) fn status_line(facts: &StatusFacts<'_>) -> String {
     let mut line = match facts.mission_t_s {
@@ -109,6 +124,15 @@ pub(crate) fn status_line(facts: &StatusFacts<'_>) -> String {
         Some(t) => format!("hold {:.2} / {:.2} s", t - facts.duration_s, facts.hold_s),
         None => facts.step.to_owned(),
     };
+    if let Some(leg) = facts.leg.filter(|_| facts.mission_t_s.is_some_and(|t| t <= facts.duration_s)) {
+        line.push_str(&format!(
+            " | leg {} ({:.1}–{:.1} s) of legs 0–{}",
+            leg.index,
+            leg.start_s,
+            leg.end_s,
+            leg.count.saturating_sub(1)
+        ));
+    }
     for v in facts.vehicles {
         line.push_str(&format!(" | v{} ", v.id));
         match v.heartbeat {
@@ -174,6 +198,7 @@ mod tests {
             hold_s: 2.0,
             vehicles: &vehicles,
             shape_error_m: Some(0.0014),
+            leg: None,
             lateness_p99_us: Some(12.0),
         };
         assert_eq!(
@@ -188,5 +213,10 @@ mod tests {
         assert_eq!(status_line(&hold), "hold 0.50 / 2.00 s");
         let before = StatusFacts { step: "arming", mission_t_s: None, ..hold };
         assert_eq!(status_line(&before), "arming");
+        let leg = LegFacts { index: 1, count: 3, start_s: 7.0, end_s: 18.0 };
+        let tour = StatusFacts { mission_t_s: Some(10.0), duration_s: 27.0, leg: Some(leg), ..hold };
+        assert_eq!(status_line(&tour), "mission  10.00 / 27.00 s | leg 1 (7.0–18.0 s) of legs 0–2");
+        // In the hold after the mission no leg is flown.
+        assert_eq!(status_line(&StatusFacts { mission_t_s: Some(27.5), ..tour }), "hold 0.50 / 2.00 s");
     }
 }

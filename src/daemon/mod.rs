@@ -37,7 +37,7 @@ use crate::guidance::GuidanceMode;
 use crate::link::codec::Identity;
 use crate::link::gate::GateLimits;
 use crate::link::{CompanionClock, LinkConfig, LinkSigning, TelemetrySignal, VehicleClockBound, VehicleLink};
-use crate::metrics::{shape_pairs, MetricsAccumulator};
+use crate::metrics::MetricsAccumulator;
 use crate::mission::Mission;
 use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings, TruthSource};
 use crate::summary::{Settings, Summary};
@@ -245,7 +245,8 @@ pub async fn run(
     Ok(FlyReport { outcome, summary, links: links_report, out_dir: out, recording })
 }
 
-/// One socket per vehicle, and the rates within what the daemon runs at.
+/// One socket per vehicle, the rates within what the daemon runs at, and a reference that
+/// keeps the minimum separation and the mission's `[limits]`.
 fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Result<(), FlyError> {
     if sockets != mission.vehicles.len() {
         return Err(FlyError::Endpoints { sockets, vehicles: mission.vehicles.len() });
@@ -255,6 +256,7 @@ fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Res
     }
     check_gcs_rate(options.gcs_rate_hz)?;
     crate::record::check_trace_rate(options.trace_rate_hz, options.rate_hz, "the guidance rate")?;
+    crate::check::certify(mission).map_err(FlyError::Reference)?;
     Ok(())
 }
 
@@ -422,8 +424,7 @@ fn start_recorder(
     truth: Option<Arc<dyn TruthSource>>,
 ) -> Result<Recorder, FlyError> {
     let out = &options.out_dir;
-    let pairs = shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>());
-    let metrics = MetricsAccumulator::new(mission.vehicles.len(), pairs, mission.legs[0].formation.t2_s);
+    let metrics = MetricsAccumulator::for_mission(mission, mission.fly.duration_s);
     let settings = fly_settings(mission, options, pacing, period_s);
     let trace_settings = TraceSettings {
         format: options.trace_format,
@@ -599,6 +600,7 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
             }
         })
         .collect();
+    let legs = &flight.mission.legs;
     let facts = live::StatusFacts {
         step: flight.step().name(),
         mission_t_s: status.mission_t_s,
@@ -606,6 +608,12 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         hold_s: flight.mission.fly.hold_s,
         vehicles: &vehicles,
         shape_error_m: status.shape_error_m,
+        leg: status.leg.filter(|_| legs.len() > 1).map(|index| live::LegFacts {
+            index,
+            count: legs.len(),
+            start_s: legs[index].start_s,
+            end_s: flight.mission.leg_end_s(index, flight.mission.fly.duration_s),
+        }),
         lateness_p99_us: flight.pacing.runs_on_wall_clock().then_some(status.lateness.p99_us),
     };
     live::status_line(&facts)

@@ -49,8 +49,10 @@ pub(crate) struct LoopStatus {
     pub(crate) hold_all: Option<LossEvent>,
     /// Age of each vehicle's newest data, s.
     pub(crate) ages_s: Vec<Option<f64>>,
-    /// Current shape error (small formations only), m.
+    /// Current shape error (small formations only; from the current leg's t2), m.
     pub(crate) shape_error_m: Option<f64>,
+    /// The leg being flown, from 0, once the mission started.
+    pub(crate) leg: Option<usize>,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
     pub(crate) sliding_abs: Vec<Option<f64>>,
     /// Vehicle clock at mission t = 0, µs, per vehicle.

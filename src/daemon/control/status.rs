@@ -8,10 +8,11 @@ use nalgebra::Vector3;
 
 use super::pacing::{Alignment, Tick};
 use super::step::StepTally;
-use super::{ControlShared, LoopStatus};
+use super::{leg_at, ControlShared, LoopStatus};
 use crate::daemon::stats::LatencyHistogram;
 use crate::metrics::{shape_pairs, ShapePair};
 use crate::mission::Mission;
+use crate::shaper::LegSpec;
 
 /// How often the status is published.
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
@@ -28,11 +29,12 @@ pub(super) struct StatusPublisher {
     /// Telemetry arrival to setpoint send.
     latency: LatencyHistogram,
     last_publish: Instant,
-    /// The formation's pairs, for the live shape error.
-    pairs: Vec<ShapePair>,
-    /// Mission time from which the live shape error is shown (`t2`: the shape is reached);
-    /// `None` for a fleet too large for it.
-    shape_from_s: Option<f64>,
+    /// The mission's legs: the live shape error is shown from the current leg's t2 (its shape
+    /// is reached) to the next leg's start.
+    legs: Vec<LegSpec>,
+    /// Each leg's pairs, with its shape's distances, for the live shape error; `None` for a
+    /// fleet too large for it.
+    pairs: Option<Vec<Vec<ShapePair>>>,
 }
 
 impl StatusPublisher {
@@ -50,8 +52,11 @@ impl StatusPublisher {
             compute: LatencyHistogram::default(),
             latency: LatencyHistogram::default(),
             last_publish: Instant::now(),
-            pairs: shape_pairs(&mission.vehicles.iter().map(|v| v.offset_m).collect::<Vec<_>>()),
-            shape_from_s: (n <= LIVE_SHAPE_MAX_VEHICLES).then_some(mission.legs[0].formation.t2_s),
+            legs: mission.legs.clone(),
+            pairs: (n <= LIVE_SHAPE_MAX_VEHICLES).then(|| {
+                let offsets = |leg: &LegSpec| leg.shape.iter().map(|slot| slot.offset_m).collect::<Vec<_>>();
+                mission.legs.iter().map(|leg| shape_pairs(&offsets(leg))).collect()
+            }),
         }
     }
 
@@ -117,9 +122,12 @@ impl StatusPublisher {
             return;
         }
         self.last_publish = Instant::now();
-        if let (Some(from_s), Some(t)) = (self.shape_from_s, tick.mission_t_s) {
-            if t >= from_s {
-                self.status.shape_error_m = shape_error_m(&self.pairs, &positions());
+        if let Some(t) = tick.mission_t_s {
+            let (leg, shaped) = leg_at(&self.legs, t);
+            self.status.leg = Some(leg);
+            if let Some(pairs) = &self.pairs {
+                // During a leg's shape change there is no shape to be off from.
+                self.status.shape_error_m = if shaped { shape_error_m(&pairs[leg], &positions()) } else { None };
             }
         }
         self.update_percentiles();
