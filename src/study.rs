@@ -94,10 +94,11 @@ pub struct Cell {
 pub struct CellResult {
     /// The cell.
     pub cell: Cell,
-    /// Largest shape error after t2, m (NaN when the cell did not finish): the true one
+    /// Largest shape error after t2 (with legs: over each leg's window), m (NaN when the cell
+    /// did not finish): the true one
     /// (where the vehicles really were) when the run knew it, as in a world with sensors.
     pub shape_error_max_m: f64,
-    /// RMS shape error after t2, m, true as the largest is.
+    /// RMS shape error over the same windows, m, true as the largest is.
     pub shape_error_rms_m: f64,
     /// Worst vehicle's RMS position error, m.
     pub position_error_rms_m: f64,
@@ -491,17 +492,33 @@ fn table(
         .collect()
 }
 
+/// When the shape error is measured: `t ≥ t2 = 3 s` for one leg; for several, each leg's
+/// window from its t2 ([`crate::metrics::leg_windows`]).
+fn shape_window(mission: &Mission) -> String {
+    let windows = crate::metrics::leg_windows(mission, mission.simulation.duration_s);
+    if let [one] = &windows[..] {
+        return format!("t ≥ t2 = {} s", one.shape_from_s);
+    }
+    let froms: Vec<String> =
+        windows.iter().enumerate().map(|(k, w)| format!("legs[{k}] from {} s", w.shape_from_s)).collect();
+    format!("each leg from its t2 to the next leg's start, with its own shape ({})", froms.join(", "))
+}
+
 /// `study.md`: per world and plane, the shape error (and rotor saturation) of each law and
 /// their ratio.
 pub fn markdown(mission: &Mission, options: &StudyOptions, results: &[CellResult]) -> String {
     let mut md = format!(
-        "# Study of mission `{}` ({})\n\nShape error max for t ≥ t2 = {} s, mm, and in brackets the share of the time a \
+        "# Study of mission `{}` ({})\n\nShape error max for {}, mm, and in brackets the share of the time a \
          rotor was at a thrust limit. A cell is **bold** when it meets the real-link targets (≤ {} mm, ≤ {} % at a \
          limit); † marks a flight stopped before its end (a safety bound; study.csv's outcome says which). The heat \
          maps frame in red every cell that is not bold, and mark † the same cells. Seed {}.\n",
         mission.name,
-        if options.over_mavlink { "lockstep flights over MAVLink against the built-in SITL" } else { "offline, simulate's link model" },
-        mission.legs[0].formation.t2_s,
+        if options.over_mavlink {
+            "lockstep flights over MAVLink against the built-in SITL"
+        } else {
+            "offline, simulate's link model"
+        },
+        shape_window(mission),
         SHAPE_LIMIT_M * 1e3,
         SATURATION_LIMIT * 100.0,
         options.seed
@@ -679,4 +696,24 @@ fn facet_maps(
         written.push(path);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mission(name: &str) -> Mission {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join(name);
+        Mission::load(&path).expect("the mission loads")
+    }
+
+    #[test]
+    fn study_md_names_the_shape_window_of_one_leg_or_of_each() {
+        assert_eq!(shape_window(&mission("paper.toml")), "t ≥ t2 = 3 s");
+        assert_eq!(
+            shape_window(&mission("tour.toml")),
+            "each leg from its t2 to the next leg's start, with its own shape (legs[0] from 6 s, legs[1] from 17 s, \
+             legs[2] from 24 s)"
+        );
+    }
 }
