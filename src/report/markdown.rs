@@ -169,6 +169,76 @@ fn vehicle_table(out: &mut String, run: &Run) {
     }
 }
 
+/// The formation's table: its shape time and shape error, separation and desired distances.
+/// With several legs the shape time and distances are the first leg's (each leg's error is in
+/// [`leg_table`]) and the shape error is over every leg's window.
+fn formation_table(out: &mut String, run: &Run) {
+    let s = &run.summary;
+    let (first, window) = if run.legs.len() > 1 { (" (leg 1)", "every leg from its t2") } else { ("", "t ≥ t2") };
+    out.push_str("| formation | value |\n| --- | --- |\n");
+    let _ = writeln!(out, "| shape time t2{first} | {} s |", trim_number(s.t2_s));
+    // A simulated world: the shape error the companion saw from its estimates, and the true one.
+    let truth = s.true_shape_error_max_m.is_some() || s.true_shape_error_rms_m.is_some();
+    let seen = if truth { " (seen)" } else { "" };
+    let _ = writeln!(out, "| shape error max, {window}{seen} | {} m |", optional(s.shape_error_max_m));
+    let _ = writeln!(out, "| shape error rms, {window}{seen} | {} m |", optional(s.shape_error_rms_m));
+    if truth {
+        let _ = writeln!(out, "| true shape error max, {window} | {} m |", optional(s.true_shape_error_max_m));
+        let _ = writeln!(out, "| true shape error rms, {window} | {} m |", optional(s.true_shape_error_rms_m));
+    }
+    let _ = writeln!(out, "| minimum separation | {} |", min_separation(s));
+    let _ = writeln!(out, "| separation limit | {} m |", optional(s.min_separation_limit_m));
+    let _ = writeln!(out, "| vehicle radius | {} m |", optional(s.vehicle_radius_m));
+    for pair in &s.pairs {
+        let _ = writeln!(
+            out,
+            "| desired distance {}–{}{first} | {} m |",
+            pair.pair[0],
+            pair.pair[1],
+            number(pair.desired_distance_m)
+        );
+    }
+}
+
+/// A leg's shape error for a table: "no samples" where no instant of the run fell in its
+/// window.
+fn leg_error(value: Option<f64>) -> String {
+    value.map_or_else(|| "no samples".to_string(), number)
+}
+
+/// The per-leg table of a run of several legs (a run of one leg has its figures in the
+/// formation table already): each leg's window and its shape error over `[shape from, to)`
+/// with its own pairs; the true figures too in a simulated world.
+fn leg_table(out: &mut String, run: &Run) {
+    if run.legs.len() <= 1 {
+        return;
+    }
+    let truth = run.legs.iter().any(|leg| leg.true_shape_error_max_m.is_some());
+    out.push_str("| leg | from (s) | to (s) | shape from (s) | shape error max (m) | rms (m) |");
+    out.push_str(if truth { " true max (m) | true rms (m) |\n" } else { "\n" });
+    out.push_str("| --- | --- | --- | --- | --- | --- |");
+    out.push_str(if truth { " --- | --- |\n" } else { "\n" });
+    for leg in &run.legs {
+        let _ = write!(
+            out,
+            "| {} (legs[{}]) | {} | {} | {} | {} | {} |",
+            leg.index + 1,
+            leg.index,
+            number(leg.t_start_s),
+            number(leg.t_end_s),
+            number(leg.shape_from_s),
+            leg_error(leg.shape_error_max_m),
+            leg_error(leg.shape_error_rms_m),
+        );
+        if truth {
+            let _ =
+                write!(out, " {} | {} |", leg_error(leg.true_shape_error_max_m), leg_error(leg.true_shape_error_rms_m));
+        }
+        out.push('\n');
+    }
+    out.push('\n');
+}
+
 /// `report.md` for one run; `images` are the file names written, in figure order.
 pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> String {
     let s = &run.summary;
@@ -201,30 +271,9 @@ pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> St
     out.push_str("## Summary\n\n");
     vehicle_table(&mut out, run);
     out.push('\n');
-    out.push_str("| formation | value |\n| --- | --- |\n");
-    let _ = writeln!(out, "| shape time t2 | {} s |", trim_number(s.t2_s));
-    // A simulated world: the shape error the companion saw from its estimates, and the true one.
-    let truth = s.true_shape_error_max_m.is_some() || s.true_shape_error_rms_m.is_some();
-    let seen = if truth { " (seen)" } else { "" };
-    let _ = writeln!(out, "| shape error max, t ≥ t2{seen} | {} m |", optional(s.shape_error_max_m));
-    let _ = writeln!(out, "| shape error rms, t ≥ t2{seen} | {} m |", optional(s.shape_error_rms_m));
-    if truth {
-        let _ = writeln!(out, "| true shape error max, t ≥ t2 | {} m |", optional(s.true_shape_error_max_m));
-        let _ = writeln!(out, "| true shape error rms, t ≥ t2 | {} m |", optional(s.true_shape_error_rms_m));
-    }
-    let _ = writeln!(out, "| minimum separation | {} |", min_separation(s));
-    let _ = writeln!(out, "| separation limit | {} m |", optional(s.min_separation_limit_m));
-    let _ = writeln!(out, "| vehicle radius | {} m |", optional(s.vehicle_radius_m));
-    for pair in &s.pairs {
-        let _ = writeln!(
-            out,
-            "| desired distance {}–{} | {} m |",
-            pair.pair[0],
-            pair.pair[1],
-            number(pair.desired_distance_m)
-        );
-    }
+    formation_table(&mut out, run);
     out.push('\n');
+    leg_table(&mut out, run);
 
     out.push_str("## Figures\n\n");
     for (file, caption) in images {
@@ -337,5 +386,30 @@ mod tests {
         assert_eq!(saturation_percent_at(&summary("simulate", "ideal", "null"), 0), "— (ideal)");
         assert_eq!(saturation_percent_at(&summary("fly", "rotors", "null"), 0), "— (not measured)");
         assert_eq!(saturation_percent_at(&summary("simulate", "rotors", "[0.0011]"), 0), "0.11");
+    }
+
+    #[test]
+    fn a_run_of_legs_has_a_row_per_leg_and_says_where_a_leg_had_no_samples() {
+        let text = report(&crate::report::run::tests::two_leg_run(), 1, &[]);
+        let table = "| leg | from (s) | to (s) | shape from (s) | shape error max (m) | rms (m) |\n\
+                     | --- | --- | --- | --- | --- | --- |\n\
+                     | 1 (legs[0]) | 0 | 4.5 | 3 | 0.004 | 0.002 |\n\
+                     | 2 (legs[1]) | 4.5 | 6 | 5 | no samples | no samples |\n";
+        assert!(text.contains(table), "{text}");
+        assert!(text.contains("| shape error max, every leg from its t2 | 0.0061 m |"), "{text}");
+        assert!(text.contains("| desired distance 1–2 (leg 1) | 2 m |"), "{text}");
+    }
+
+    #[test]
+    fn a_summary_without_legs_has_no_leg_table() {
+        let synthetic = crate::report::synthetic::SyntheticRun { duration_s: 1.0, ..Default::default() };
+        let trace = crate::report::trace::Trace::parse(std::path::Path::new("trace.csv"), &synthetic.trace_csv())
+            .expect("trace parses");
+        let summary: Summary = serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
+        let run = Run::new(std::path::Path::new("one-leg"), summary, trace).expect("run derives");
+        let text = report(&run, 1, &[]);
+        assert!(!text.contains("| leg |"), "{text}");
+        assert!(text.contains("| shape error max, t ≥ t2 | 0.0061 m |"), "{text}");
+        assert!(text.contains("| desired distance 1–2 | 2 m |"), "{text}");
     }
 }

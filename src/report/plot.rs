@@ -16,10 +16,13 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+use self::snapshots::{shape_snapshots, Snapshot};
 use super::decimate::decimate_min_max;
 use super::run::Run;
 use super::trace::{euler123_rad, unwrap_rad};
 use super::{ImageFormat, ReportError};
+
+mod snapshots;
 
 /// Multi-panel figures: big enough for 3×3 panels with readable labels.
 pub(crate) const FIGURE_SIZE: (u32, u32) = (1600, 1000);
@@ -55,6 +58,10 @@ const PALETTE: [RGBColor; 10] = [
 const REFERENCE_COLOR: RGBColor = RGBColor(0, 0, 0);
 const LIMIT_COLOR: RGBColor = RGBColor(200, 0, 0);
 const MARKER_COLOR: RGBColor = RGBColor(110, 110, 110);
+/// The band along a panel's top that its marker texts take, px.
+const MARKER_TEXT_ROW_PX: i32 = LABEL_PX as i32 + 4;
+/// Leg starts: darker than the t2 markers, so the two kinds of line read apart.
+const LEG_COLOR: RGBColor = RGBColor(60, 60, 60);
 
 /// Colour of the `index`-th vehicle, run or pair.
 pub(crate) fn color(index: usize) -> RGBColor {
@@ -110,7 +117,30 @@ pub(crate) struct Line<'a> {
     pub stroke: Stroke,
 }
 
-/// A time plot: lines, optional horizontal limits and a vertical time marker.
+/// What a vertical line of a time panel marks, which sets its stroke.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum MarkerKind {
+    /// A leg's shape time (its start plus its t2): dashed, as the paper's t2.
+    ShapeFrom,
+    /// The start of a leg after the first: solid.
+    LegStart,
+}
+
+/// A vertical line across a time panel.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Marker {
+    /// Mission time, s.
+    pub t_s: f64,
+    /// Legend entry (one per distinct text: markers that share it share the entry); empty
+    /// for none.
+    pub legend: String,
+    /// Written at the top of the plot beside the line (a leg start's to its right, a shape
+    /// time's to its left, so a hold's two lines keep their words apart); empty for none.
+    pub text: String,
+    pub kind: MarkerKind,
+}
+
+/// A time plot: lines, optional horizontal limits and vertical time markers.
 pub(crate) struct Panel<'a> {
     pub title: String,
     pub y_label: String,
@@ -118,8 +148,8 @@ pub(crate) struct Panel<'a> {
     pub log_y: bool,
     /// Horizontal lines: (value, legend label, colour).
     pub limits: Vec<(f64, String, RGBColor)>,
-    /// Vertical dashed marker: (time in s, legend label).
-    pub marker: Option<(f64, String)>,
+    /// Vertical lines: leg starts and shape times.
+    pub markers: Vec<Marker>,
     /// Shown in the middle when no line has a finite sample (e.g. "force not recorded").
     pub empty_note: String,
 }
@@ -132,7 +162,7 @@ impl<'a> Panel<'a> {
             lines: Vec::new(),
             log_y: false,
             limits: Vec::new(),
-            marker: None,
+            markers: Vec::new(),
             empty_note: "no data".to_string(),
         }
     }
@@ -146,6 +176,11 @@ impl<'a> Panel<'a> {
         stroke: Stroke,
     ) -> Self {
         self.lines.push(Line { label: label.into(), t_s, y, color, stroke });
+        self
+    }
+
+    pub(crate) fn with_markers(mut self, markers: Vec<Marker>) -> Self {
+        self.markers = markers;
         self
     }
 }
@@ -416,7 +451,7 @@ fn draw_panel_guides<'a, DB: DrawingBackend + 'a>(
     axes: &PanelAxes,
     drawn: &mut Vec<(f64, f64)>,
 ) -> Result<bool, PlotError> {
-    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
+    let (t0, t1) = axes.t;
     let panel = values.panel;
     let mut labelled = false;
     for (value, label, color) in &panel.limits {
@@ -431,20 +466,59 @@ fn draw_panel_guides<'a, DB: DrawingBackend + 'a>(
                 .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 7u32, 4u32, style));
         }
     }
-    if let Some((t_marker, label)) = &panel.marker {
-        if *t_marker >= t0 && *t_marker <= t1 {
-            let style = MARKER_COLOR.stroke_width(1);
-            let series =
-                chart.draw_series(DashedLineSeries::new([(*t_marker, y0), (*t_marker, y1)], 5u32, 5u32, style))?;
-            if !label.is_empty() {
-                labelled = true;
-                series
-                    .label(label.as_str())
-                    .legend(move |(x, y)| DashedPathElement::new(vec![(x, y), (x + 24, y)], 4u32, 4u32, style));
+    labelled |= draw_panel_markers(chart, panel, axes)?;
+    Ok(labelled)
+}
+
+/// Draws the panel's vertical markers that fall on its time axis; true when one of them has a
+/// legend entry.
+fn draw_panel_markers<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    panel: &Panel<'_>,
+    axes: &PanelAxes,
+) -> Result<bool, PlotError> {
+    let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
+    let mut legends: Vec<&str> = Vec::new();
+    // A few pixels between a line and its text, in seconds.
+    let width_px = f64::from(chart.plotting_area().dim_in_pixel().0.max(1));
+    let gap_s = 4.0 * (t1 - t0) / width_px;
+    for marker in panel.markers.iter().filter(|m| m.t_s >= t0 && m.t_s <= t1) {
+        let t = marker.t_s;
+        let series = match marker.kind {
+            MarkerKind::ShapeFrom => {
+                let style = MARKER_COLOR.stroke_width(1);
+                chart.draw_series(DashedLineSeries::new([(t, y0), (t, y1)], 5u32, 5u32, style))?
             }
+            MarkerKind::LegStart => {
+                chart.draw_series(LineSeries::new([(t, y0), (t, y1)], LEG_COLOR.stroke_width(1)))?
+            }
+        };
+        if !marker.legend.is_empty() && !legends.contains(&marker.legend.as_str()) {
+            legends.push(&marker.legend);
+            let series = series.label(marker.legend.as_str());
+            match marker.kind {
+                MarkerKind::ShapeFrom => series.legend(|(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 4u32, 4u32, MARKER_COLOR.stroke_width(1))
+                }),
+                MarkerKind::LegStart => {
+                    series.legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], LEG_COLOR.stroke_width(1)))
+                }
+            };
+        }
+        if !marker.text.is_empty() {
+            let (t_text, h_pos) = match marker.kind {
+                MarkerKind::LegStart => (t + gap_s, HPos::Left),
+                MarkerKind::ShapeFrom => (t - gap_s, HPos::Right),
+            };
+            let color = if marker.kind == MarkerKind::LegStart { LEG_COLOR } else { MARKER_COLOR };
+            chart.plotting_area().draw(&Text::new(
+                marker.text.clone(),
+                (t_text, y1),
+                font(LABEL_PX).color(&color).pos(Pos::new(h_pos, VPos::Top)),
+            ))?;
         }
     }
-    Ok(labelled)
+    Ok(!legends.is_empty())
 }
 
 /// The legend, sized for its entries, in the corner that hides the fewest `drawn` vertices.
@@ -457,20 +531,66 @@ fn draw_panel_legend<'a, DB: DrawingBackend + 'a>(
     let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
     let entries = panel.lines.iter().filter(|l| !l.label.is_empty()).count()
         + panel.limits.iter().filter(|l| !l.1.is_empty()).count()
-        + panel.marker.iter().filter(|m| !m.1.is_empty()).count();
+        + distinct_marker_legends(panel).len();
     let longest = panel
         .lines
         .iter()
         .map(|l| l.label.chars().count())
         .chain(panel.limits.iter().map(|l| l.1.chars().count()))
-        .chain(panel.marker.iter().map(|m| m.1.chars().count()))
+        .chain(distinct_marker_legends(panel).iter().map(|m| m.chars().count()))
         .max()
         .unwrap_or(0);
     let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
     let legend_px = (f64::from(longest as u32 * 8 + 56), f64::from(entries as u32 * 21 + 14));
     let position = emptiest_corner(drawn, (t0, t1, y0, y1), (f64::from(width_px), f64::from(height_px)), legend_px);
+    let position = below_marker_texts(panel, axes, position, width_px);
     draw_legend(chart.configure_series_labels(), position)?;
     Ok(())
+}
+
+/// An upper legend moved down by a line when the panel writes marker texts along its top
+/// ("leg 2", "t2"), which it would hide; its width as plotters lays it out (the widest label,
+/// the 30 px sample and the 6 px margins of [`draw_legend`]).
+fn below_marker_texts(
+    panel: &Panel<'_>,
+    axes: &PanelAxes,
+    position: SeriesLabelPosition,
+    width_px: u32,
+) -> SeriesLabelPosition {
+    let (t0, t1) = axes.t;
+    let texts = panel.markers.iter().any(|m| !m.text.is_empty() && m.t_s >= t0 && m.t_s <= t1);
+    let right = match position {
+        SeriesLabelPosition::UpperLeft => false,
+        SeriesLabelPosition::UpperRight => true,
+        _ => return position,
+    };
+    if !texts {
+        return position;
+    }
+    let label_font = font(LABEL_PX);
+    let widest_px = panel
+        .lines
+        .iter()
+        .map(|l| l.label.as_str())
+        .chain(panel.limits.iter().map(|l| l.1.as_str()))
+        .chain(distinct_marker_legends(panel))
+        .map(|label| label_font.font.box_size(label).map_or(8 * label.chars().count() as u32, |(w, _)| w))
+        .max()
+        .unwrap_or(0);
+    let legend_w_px = widest_px as i32 + 30 + 2 * 6;
+    let x = if right { width_px as i32 - legend_w_px - 5 } else { 5 };
+    SeriesLabelPosition::Coordinate(x, MARKER_TEXT_ROW_PX + 5)
+}
+
+/// The markers' legend entries, each text once.
+fn distinct_marker_legends<'p>(panel: &'p Panel<'_>) -> Vec<&'p str> {
+    let mut legends: Vec<&str> = Vec::new();
+    for marker in &panel.markers {
+        if !marker.legend.is_empty() && !legends.contains(&marker.legend.as_str()) {
+            legends.push(&marker.legend);
+        }
+    }
+    legends
 }
 
 /// The corner of the plot where a legend box of `legend_px` covers the fewest drawn
@@ -601,9 +721,50 @@ fn figure_title(run: &Run, what: &str) -> String {
     title
 }
 
-fn t2_marker(run: &Run) -> Option<(f64, String)> {
-    let t2_s = run.summary.t2_s;
-    (t2_s.is_finite() && t2_s > 0.0).then(|| (t2_s, format!("t2 = {} s", trim_number(t2_s))))
+/// The vertical lines of a run's time panels. A run of several legs: each leg's start after
+/// the first ("leg 2", "leg 3"... over the line) and each leg's shape time ("t2"), on every
+/// time panel. A run of one leg has no leg start, and its t2 is drawn only `with_t2` (the
+/// pair distances and the shape error) with its time in the legend, as before legs.
+fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
+    let shape_time = |t_s: f64, legend: String, text: &str| Marker {
+        t_s,
+        legend,
+        text: text.to_string(),
+        kind: MarkerKind::ShapeFrom,
+    };
+    if run.legs.len() <= 1 {
+        let t2_s = run.summary.t2_s;
+        return if with_t2 && t2_s.is_finite() && t2_s > 0.0 {
+            vec![shape_time(t2_s, format!("t2 = {} s", trim_number(t2_s)), "")]
+        } else {
+            Vec::new()
+        };
+    }
+    let mut markers = Vec::new();
+    for (k, leg) in run.legs.iter().enumerate() {
+        if k > 0 {
+            markers.push(Marker {
+                t_s: leg.t_start_s,
+                legend: String::new(),
+                text: format!("leg {}", leg.index + 1),
+                kind: MarkerKind::LegStart,
+            });
+        }
+        if leg.shape_from_s.is_finite() && leg.shape_from_s > leg.t_start_s {
+            markers.push(shape_time(leg.shape_from_s, String::new(), "t2"));
+        }
+    }
+    markers
+}
+
+/// The markers of the runs of a comparison: the legs of the first, when every run has the
+/// same leg times (the same mission); none otherwise, or for runs of one leg.
+fn compare_markers(runs: &[Run]) -> Vec<Marker> {
+    let times = |run: &Run| run.legs.iter().map(|leg| (leg.t_start_s, leg.shape_from_s)).collect::<Vec<_>>();
+    match runs.split_first() {
+        Some((first, rest)) if rest.iter().all(|run| times(run) == times(first)) => leg_markers(first, false),
+        _ => Vec::new(),
+    }
 }
 
 /// `3.0` → `3`, `0.25` → `0.25`: times in titles and legends.
@@ -613,25 +774,6 @@ pub(crate) fn trim_number(value: f64) -> String {
     text.to_string()
 }
 
-/// Times at which the formation shape is drawn: 0, t2, 2·t2, ... up to the end (at most
-/// 12 of them, so a tiny t2 does not bury the paths).
-pub(crate) fn snapshot_times(t2_s: f64, t_end_s: f64) -> Vec<f64> {
-    const MAX_SNAPSHOTS: usize = 12;
-    let mut times = vec![0.0];
-    if t2_s.is_nan() || t2_s <= 0.0 || !t_end_s.is_finite() {
-        return times;
-    }
-    let step_s = t2_s.max(t_end_s / MAX_SNAPSHOTS as f64);
-    let mut k = 1.0;
-    // Strictly before the end, as the paper's 0, 3, 6, 9 s of a 12 s run: at the end the
-    // vehicles are at rest and a last shape would sit on the previous one.
-    while k * step_s < t_end_s - 1e-9 && times.len() < MAX_SNAPSHOTS {
-        times.push(k * step_s);
-        k += 1.0;
-    }
-    times
-}
-
 fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Formation");
     let area = root.titled(&title, font(TITLE_PX))?;
@@ -639,20 +781,34 @@ fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) 
     draw_formation_3d(&left, run)?;
 
     let mut panel = Panel::new("(b) distance of each pair", "distance (m)");
-    for (k, pair) in run.summary.pairs.iter().enumerate() {
-        let [a, b] = pair.pair;
+    for (k, &[a, b]) in run.pairs.iter().enumerate() {
         panel = panel.line(format!("‖r{a} − r{b}‖"), &run.t_s, &run.pair_distances_m[k], color(k), Stroke::Solid);
         panel = panel.line(
-            format!("desired {} m", trim_number(pair.desired_distance_m)),
+            desired_label(run, [a, b]),
             &run.pair_desired_m[k].0,
             &run.pair_desired_m[k].1,
             color(k),
             Stroke::Dashed,
         );
     }
-    panel.marker = t2_marker(run);
+    panel.markers = leg_markers(run, true);
     panel.empty_note = "no pairs in summary.json".to_string();
     draw_panel(&right, &panel)
+}
+
+/// `desired 2 m`; over legs that change it, each leg's in turn, a value repeated by the next
+/// leg once: `desired 6 → 2.5 m`.
+fn desired_label(run: &Run, pair: [u8; 2]) -> String {
+    let mut values: Vec<String> = Vec::new();
+    for leg in &run.legs {
+        if let Some(spec) = leg.pairs.iter().find(|p| p.pair == pair) {
+            let value = trim_number(spec.desired_distance_m);
+            if values.last() != Some(&value) {
+                values.push(value);
+            }
+        }
+    }
+    format!("desired {} m", values.join(" → "))
 }
 
 /// The chart of the 3-D paths: (east, up, north), m, since plotters' 3-D y axis is the
@@ -693,35 +849,11 @@ fn path_box(run: &Run, pad_m: f64) -> PathBox {
     }
 }
 
-/// (time, sample index) of each shape snapshot. A snapshot where no vehicle has moved by a
-/// radius (`radius_m`, else 0.25 m) since the last one drawn (the formation at rest) would
-/// only overdraw it, and is left out.
-fn shape_snapshots(run: &Run, radius_m: Option<f64>) -> Vec<(f64, usize)> {
-    let t_end_s = run.t_s.last().copied().unwrap_or(0.0);
-    let moved_enough_m = radius_m.unwrap_or(0.25).max(0.05);
-    let mut snapshots: Vec<(f64, usize)> = Vec::new();
-    if !run.t_s.is_empty() {
-        for t_snapshot in snapshot_times(run.summary.t2_s, t_end_s) {
-            let i = run.t_s.partition_point(|&t| t < t_snapshot - 1e-9).min(run.t_s.len() - 1);
-            let moved = snapshots.last().is_none_or(|&(_, j)| {
-                run.positions_m.iter().any(|p| {
-                    let d2: f64 = (0..3).map(|a| (p[a][i] - p[a][j]).powi(2)).sum();
-                    d2.sqrt() >= moved_enough_m
-                })
-            });
-            if moved {
-                snapshots.push((t_snapshot, i));
-            }
-        }
-    }
-    snapshots
-}
-
 fn draw_formation_3d<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let radius_m = run.summary.vehicle_radius_m.filter(|r| r.is_finite() && *r > 0.0);
     let bounds = path_box(run, radius_m.unwrap_or(0.0));
     let snapshots = shape_snapshots(run, radius_m);
-    let times_text = snapshots.iter().map(|s| trim_number(s.0)).collect::<Vec<_>>().join(", ");
+    let times_text = snapshots.iter().map(|s| trim_number(s.t_s)).collect::<Vec<_>>().join(", ");
     let caption = format!("(a) paths (solid), references (dashed), shape at t = {times_text} s");
     let area = area.titled(&caption, font(CAPTION_PX))?;
     let ((x0, x1), (y0, y1), (z0, z1)) = (bounds.x, bounds.y, bounds.z);
@@ -802,16 +934,17 @@ fn draw_paths<'a, DB: DrawingBackend + 'a>(chart: &mut PathChart<'a, DB>, run: &
 fn draw_shapes<'a, DB: DrawingBackend + 'a>(
     chart: &mut PathChart<'a, DB>,
     run: &Run,
-    snapshots: &[(f64, usize)],
+    snapshots: &[Snapshot],
     radius_m: Option<f64>,
     (z0, z1): (f64, f64),
 ) -> Result<(), PlotError> {
-    for &(t_snapshot, i) in snapshots {
+    for snapshot in snapshots {
+        let i = snapshot.sample;
         let at = |k: usize| {
             let p = &run.positions_m[k];
             (p[0][i], p[2][i], p[1][i])
         };
-        for pair in &run.summary.pairs {
+        for pair in &run.legs[snapshot.leg].pairs {
             let (Some(a), Some(b)) = (run.index(pair.pair[0]), run.index(pair.pair[1])) else {
                 continue;
             };
@@ -832,7 +965,7 @@ fn draw_shapes<'a, DB: DrawingBackend + 'a>(
         if !run.positions_m.is_empty() {
             let (x, z, y) = at(0);
             chart.draw_series(std::iter::once(Text::new(
-                format!("{} s", trim_number(t_snapshot)),
+                format!("{} s", trim_number(snapshot.t_s)),
                 (x, z + 0.06 * (z1 - z0), y),
                 font(LABEL_PX + 1),
             )))?;
@@ -849,27 +982,21 @@ fn draw_position<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
     let area = root.titled(&title, font(TITLE_PX))?;
     let cells = area.split_evenly((3, 3));
     let t = vehicle.t_s();
+    let markers = leg_markers(run, false);
     for axis in 0..3 {
         let name = AXIS_NAMES[axis];
         let tracking = Panel::new(format!("(a) position {name}"), format!("{name} (m)"))
             .line(name, t, vehicle.position_m(axis), color(0), Stroke::Solid)
-            .line("reference", t, vehicle.ref_position_m(axis), REFERENCE_COLOR, Stroke::Dashed);
+            .line("reference", t, vehicle.ref_position_m(axis), REFERENCE_COLOR, Stroke::Dashed)
+            .with_markers(markers.clone());
         draw_panel(&cells[axis], &tracking)?;
-        let command = Panel::new(format!("(b) position command, {name}"), format!("{name} command (m)")).line(
-            "",
-            t,
-            vehicle.cmd_position_m(axis),
-            color(3),
-            Stroke::Solid,
-        );
+        let command = Panel::new(format!("(b) position command, {name}"), format!("{name} command (m)"))
+            .line("", t, vehicle.cmd_position_m(axis), color(3), Stroke::Solid)
+            .with_markers(markers.clone());
         draw_panel(&cells[3 + axis], &command)?;
-        let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)")).line(
-            "",
-            t,
-            vehicle.force_n(axis),
-            color(2),
-            Stroke::Solid,
-        );
+        let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)"))
+            .line("", t, vehicle.force_n(axis), color(2), Stroke::Solid)
+            .with_markers(markers.clone());
         force.empty_note = "force not recorded".to_string();
         draw_panel(&cells[6 + axis], &force)?;
     }
@@ -898,22 +1025,24 @@ fn draw_attitude<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
     };
     let actual_deg = euler_deg(false);
     let reference_deg = euler_deg(true);
+    let markers = leg_markers(run, false);
     const ANGLE_NAMES: [&str; 3] = ["φ", "θ", "ψ"];
     for axis in 0..3 {
         let name = ANGLE_NAMES[axis];
         let tracking = Panel::new(format!("(a) Euler 1-2-3 angle {name}"), format!("{name} (deg)"))
             .line(name, t, &actual_deg[axis], color(0), Stroke::Solid)
-            .line("reference", t, &reference_deg[axis], REFERENCE_COLOR, Stroke::Dashed);
+            .line("reference", t, &reference_deg[axis], REFERENCE_COLOR, Stroke::Dashed)
+            .with_markers(markers.clone());
         draw_panel(&cells[axis], &tracking)?;
-        let command = Panel::new(
-            format!("(b) attitude command, MRP p{}", axis + 1),
-            format!("p{} command (-)", axis + 1),
-        )
-        .line("", t, vehicle.cmd_mrp(axis), color(3), Stroke::Solid);
+        let command =
+            Panel::new(format!("(b) attitude command, MRP p{}", axis + 1), format!("p{} command (-)", axis + 1))
+                .line("", t, vehicle.cmd_mrp(axis), color(3), Stroke::Solid)
+                .with_markers(markers.clone());
         draw_panel(&cells[3 + axis], &command)?;
         let mut torque =
             Panel::new(format!("(c) control torque τ{}", AXIS_NAMES[axis]), format!("τ{} (N·m)", AXIS_NAMES[axis]))
-                .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid);
+                .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid)
+                .with_markers(markers.clone());
         torque.empty_note = "torque not recorded".to_string();
         draw_panel(&cells[6 + axis], &torque)?;
     }
@@ -923,7 +1052,8 @@ fn draw_attitude<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
 fn draw_separation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Separation");
     let area = root.titled(&title, font(TITLE_PX))?;
-    let mut panel = Panel::new("minimum distance between any two vehicles", "distance (m)");
+    let mut panel =
+        Panel::new("minimum distance between any two vehicles", "distance (m)").with_markers(leg_markers(run, false));
     for (k, (pair, distance_m)) in run.all_pair_distances_m.iter().enumerate() {
         panel = panel.line(format!("‖r{} − r{}‖", pair[0], pair[1]), &run.t_s, distance_m, color(k), Stroke::Thin);
     }
@@ -962,7 +1092,7 @@ fn draw_errors<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> 
         None => shape.line("shape error", &run.t_s, &run.shape_error_m, BLACK, Stroke::Solid),
     };
     shape.log_y = true;
-    shape.marker = t2_marker(run);
+    shape.markers = leg_markers(run, true);
     shape.empty_note = "no pairs in summary.json".to_string();
     draw_panel(&rows[0], &shape)?;
 
@@ -975,6 +1105,7 @@ fn draw_errors<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> 
     }
     for panel in [&mut position, &mut attitude] {
         panel.log_y = true;
+        panel.markers = leg_markers(run, false);
     }
     draw_panel(&rows[1], &position)?;
     draw_panel(&rows[2], &attitude)
@@ -997,8 +1128,60 @@ fn draw_compare<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, runs: &[Run])
     }
     for panel in [&mut shape, &mut position, &mut attitude] {
         panel.log_y = true;
+        panel.markers = compare_markers(runs);
     }
     draw_panel(&rows[0], &shape)?;
     draw_panel(&rows[1], &position)?;
     draw_panel(&rows[2], &attitude)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::run::tests::two_leg_run;
+
+    #[test]
+    fn a_run_of_legs_marks_each_leg_start_and_t2_on_every_time_panel() {
+        let run = two_leg_run();
+        let markers: Vec<(f64, &str, MarkerKind)> =
+            leg_markers(&run, false).iter().map(|m| (m.t_s, "", m.kind)).collect::<Vec<_>>();
+        let expected =
+            vec![(3.0, "", MarkerKind::ShapeFrom), (4.5, "", MarkerKind::LegStart), (5.0, "", MarkerKind::ShapeFrom)];
+        assert_eq!(markers, expected);
+        let texts: Vec<String> = leg_markers(&run, true).into_iter().map(|m| m.text).collect();
+        assert_eq!(texts, ["t2", "leg 2", "t2"]);
+        assert_eq!(desired_label(&run, [1, 2]), "desired 2 → 2.5 m");
+    }
+
+    #[test]
+    fn a_run_of_one_leg_draws_its_t2_only_where_it_did() {
+        let synthetic = crate::report::synthetic::SyntheticRun { duration_s: 1.0, ..Default::default() };
+        let trace = crate::report::trace::Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace");
+        let summary = serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
+        let run = Run::new(Path::new("one-leg"), summary, trace).expect("run derives");
+        let t2 = Marker { t_s: 3.0, legend: "t2 = 3 s".to_string(), text: String::new(), kind: MarkerKind::ShapeFrom };
+        assert_eq!(leg_markers(&run, true), vec![t2]);
+        assert!(leg_markers(&run, false).is_empty());
+        assert!(compare_markers(&[run]).is_empty());
+    }
+
+    #[test]
+    fn a_run_of_legs_renders_every_figure() {
+        super::super::register_font().expect("font registers");
+        let run = two_leg_run();
+        let runs = [two_leg_run(), two_leg_run()];
+        assert_eq!(compare_markers(&runs), leg_markers(&run, false));
+        for figure in [
+            Figure::Formation(&run),
+            Figure::Position(&run, 0),
+            Figure::Attitude(&run, 0),
+            Figure::Separation(&run),
+            Figure::Errors(&run),
+            Figure::Compare(&runs),
+        ] {
+            let (rgb, _) = render_rgb(&figure).unwrap_or_else(|e| panic!("{}: {}", figure.stem(), e.0));
+            let inked = rgb.chunks_exact(3).filter(|p| p != &[255, 255, 255]).count() as f64 / (rgb.len() / 3) as f64;
+            assert!(inked > 0.05, "{} is nearly blank: {inked}", figure.stem());
+        }
+    }
 }

@@ -8,10 +8,13 @@
 
 use std::path::{Path, PathBuf};
 
+use self::legs::{pair_union, sample_ranges};
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
 use crate::record::{TraceFormat, TRACE_FILES};
-use crate::summary::{RecordedOutcome, Summary};
+use crate::summary::{LegSummary, RecordedOutcome, Summary};
+
+pub(crate) mod legs;
 
 /// Reads the trace `path`: Parquet when its name ends in `.parquet`, CSV otherwise.
 fn read_trace(path: &Path) -> Result<Trace, ReportError> {
@@ -49,15 +52,21 @@ pub(crate) struct Run {
     pub(crate) t_s: Vec<f64>,
     /// Position of every vehicle (trace order) on `t_s`: `[vehicle][axis][sample]`, m.
     pub(crate) positions_m: Vec<[Vec<f64>; 3]>,
-    /// Distance of each pair of `summary.pairs` on `t_s`, m.
+    /// The legs, in order (one for a mission without legs or a summary written before them).
+    pub(crate) legs: Vec<LegSummary>,
+    /// The pairs of every leg, in order of first appearance (the first leg's: `summary.pairs`).
+    pub(crate) pairs: Vec<[u8; 2]>,
+    /// Distance of each pair of `pairs` on `t_s`, m.
     pub(crate) pair_distances_m: Vec<Vec<f64>>,
-    /// Desired distance of each pair as a two-point line over the run: (t_s, distance_m).
+    /// Desired distance of each pair of `pairs`, each leg's from its start to its end (a
+    /// step at a leg start; absent over a leg without the pair): (t_s, distance_m).
     pub(crate) pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
     /// Every pair of vehicles with its distance on `t_s`, m.
     pub(crate) all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
     /// Smallest distance between any two vehicles on `t_s`, m (NaN with one vehicle).
     pub(crate) min_separation_m: Vec<f64>,
-    /// Max over `summary.pairs` of |distance − desired| on `t_s`, m.
+    /// Max over the pairs of the sample's leg (see [`legs::leg_at`]) of |distance − desired|
+    /// with that leg's desired distances, on `t_s`, m.
     pub(crate) shape_error_m: Vec<f64>,
     /// The same from the true positions, when the trace has them (a simulated world, where
     /// `shape_error_m` is what the companion saw), m.
@@ -107,7 +116,8 @@ impl Run {
 
     /// Derives the series of a run from its parts.
     pub(crate) fn new(dir: &Path, summary: Summary, trace: Trace) -> Result<Self, ReportError> {
-        check_pairs(dir, &summary, &trace)?;
+        let legs = summary.leg_list();
+        check_pairs(dir, &legs, &trace)?;
         let label = label(dir, &summary);
         let t_s = trace.vehicles.first().map(|v| v.t_s().to_vec()).unwrap_or_default();
         let positions_m: Vec<[Vec<f64>; 3]> = trace
@@ -115,20 +125,14 @@ impl Run {
             .iter()
             .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.position_m(axis), &t_s)))
             .collect();
+        let pairs = pair_union(&legs);
         let index = |id: u8| trace.index_of(id).unwrap_or(0);
-        let pair_distances_m: Vec<Vec<f64>> = summary
-            .pairs
-            .iter()
-            .map(|p| distances_m(&positions_m[index(p.pair[0])], &positions_m[index(p.pair[1])]))
-            .collect();
-        let span_s = match (t_s.first(), t_s.last()) {
-            (Some(&first), Some(&last)) => vec![first, last],
-            _ => Vec::new(),
-        };
-        let pair_desired_m =
-            summary.pairs.iter().map(|p| (span_s.clone(), vec![p.desired_distance_m; span_s.len()])).collect();
-        let shape_error_m = shape_error_m(&summary, &pair_distances_m, t_s.len());
-        let true_shape_error_m = trace.has_truth().then(|| true_shape_error_m(&summary, &trace, &t_s));
+        let pair_distances_m: Vec<Vec<f64>> =
+            pairs.iter().map(|p| distances_m(&positions_m[index(p[0])], &positions_m[index(p[1])])).collect();
+        let pair_desired_m = pairs.iter().map(|&pair| desired_steps_m(&legs, pair, &t_s)).collect();
+        let ranges = sample_ranges(&legs, &t_s);
+        let shape_error_m = shape_error_m(&legs, &ranges, &pairs, &pair_distances_m, t_s.len());
+        let true_shape_error_m = trace.has_truth().then(|| true_shape_error_m(&legs, &ranges, &trace, &t_s));
         let all_pair_distances_m = all_pair_distances_m(&trace, &positions_m);
         let min_separation_m = min_separation_m(&all_pair_distances_m, t_s.len());
         let position_error_m: Vec<Vec<f64>> = trace.vehicles.iter().map(position_error_m).collect();
@@ -148,6 +152,8 @@ impl Run {
             label,
             t_s,
             positions_m,
+            legs,
+            pairs,
             pair_distances_m,
             pair_desired_m,
             all_pair_distances_m,
@@ -182,9 +188,9 @@ fn trace_path(dir: &Path, summary: &Summary) -> Result<PathBuf, ReportError> {
     }
 }
 
-/// Every vehicle of `summary.pairs` must be in the trace.
-fn check_pairs(dir: &Path, summary: &Summary, trace: &Trace) -> Result<(), ReportError> {
-    for pair in &summary.pairs {
+/// Every vehicle of every leg's pairs must be in the trace.
+fn check_pairs(dir: &Path, legs: &[LegSummary], trace: &Trace) -> Result<(), ReportError> {
+    for pair in legs.iter().flat_map(|leg| &leg.pairs) {
         for id in pair.pair {
             if trace.index_of(id).is_err() {
                 return Err(ReportError::UnknownPairVehicle {
@@ -197,6 +203,30 @@ fn check_pairs(dir: &Path, summary: &Summary, trace: &Trace) -> Result<(), Repor
         }
     }
     Ok(())
+}
+
+/// The desired distance of `pair` as a line over the recorded span `t_s`: each leg's from
+/// its start (the first leg's from the first sample) to the next leg's start (the last
+/// leg's to the last sample), a vertical step between legs; a leg whose shape has no such
+/// pair adds no points.
+fn desired_steps_m(legs: &[LegSummary], pair: [u8; 2], t_s: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let (Some(&first_s), Some(&last_s)) = (t_s.first(), t_s.last()) else {
+        return (Vec::new(), Vec::new());
+    };
+    let (mut times_s, mut desired_m) = (Vec::new(), Vec::new());
+    for (k, leg) in legs.iter().enumerate() {
+        let from_s = if k == 0 { first_s } else { leg.t_start_s.max(first_s) };
+        let to_s = legs.get(k + 1).map_or(last_s, |next| next.t_start_s.min(last_s));
+        let Some(desired) = leg.pairs.iter().find(|p| p.pair == pair).map(|p| p.desired_distance_m) else {
+            continue;
+        };
+        if from_s > last_s || to_s < from_s {
+            continue;
+        }
+        times_s.extend([from_s, to_s]);
+        desired_m.extend([desired, desired]);
+    }
+    (times_s, desired_m)
 }
 
 /// The settings' label, or the directory's name when the summary records no settings.
@@ -222,13 +252,25 @@ fn distances_m(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3]) -> Vec<f64> {
         .collect()
 }
 
-/// Max over `summary.pairs` of |distance − desired| at each of `samples` instants.
-fn shape_error_m(summary: &Summary, pair_distances_m: &[Vec<f64>], samples: usize) -> Vec<f64> {
+/// Max over the pairs of each sample's leg of |distance − desired| at each of `samples`
+/// instants; `ranges`: each leg's samples, `pair_distances_m`: the distances of `pairs`.
+fn shape_error_m(
+    legs: &[LegSummary],
+    ranges: &[std::ops::Range<usize>],
+    pairs: &[[u8; 2]],
+    pair_distances_m: &[Vec<f64>],
+    samples: usize,
+) -> Vec<f64> {
     let mut shape_error_m = vec![f64::NAN; samples];
-    for (pair, distances_m) in summary.pairs.iter().zip(pair_distances_m) {
-        for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
-            // f64::max ignores NaN, so the first pair replaces the initial NaN.
-            *error = error.max((d - pair.desired_distance_m).abs());
+    for (leg, range) in legs.iter().zip(ranges) {
+        for pair in &leg.pairs {
+            let Some(k) = pairs.iter().position(|p| *p == pair.pair) else {
+                continue;
+            };
+            for (error, d) in shape_error_m[range.clone()].iter_mut().zip(&pair_distances_m[k][range.clone()]) {
+                // f64::max ignores NaN, so the first pair replaces the initial NaN.
+                *error = error.max((d - pair.desired_distance_m).abs());
+            }
         }
     }
     shape_error_m
@@ -236,22 +278,29 @@ fn shape_error_m(summary: &Summary, pair_distances_m: &[Vec<f64>], samples: usiz
 
 /// [`shape_error_m`] of the true positions on the time base `t_s`, m: NaN where a vehicle of
 /// a pair has no true position.
-fn true_shape_error_m(summary: &Summary, trace: &Trace, t_s: &[f64]) -> Vec<f64> {
+fn true_shape_error_m(legs: &[LegSummary], ranges: &[std::ops::Range<usize>], trace: &Trace, t_s: &[f64]) -> Vec<f64> {
     let positions_m: Vec<[Vec<f64>; 3]> = trace
         .vehicles
         .iter()
         .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.true_position_m(axis), t_s)))
         .collect();
     let index = |id: u8| trace.index_of(id).unwrap_or(0);
-    let start = if summary.pairs.is_empty() { f64::NAN } else { 0.0 };
-    let mut shape_error_m = vec![start; t_s.len()];
-    for pair in &summary.pairs {
-        let distances_m = distances_m(&positions_m[index(pair.pair[0])], &positions_m[index(pair.pair[1])]);
-        for (error, d) in shape_error_m.iter_mut().zip(distances_m) {
-            // A NaN distance (a truth not known there) keeps the instant NaN rather than
-            // the other pairs' max: a true figure is of every pair or of none.
-            *error =
-                if d.is_nan() || error.is_nan() { f64::NAN } else { error.max((d - pair.desired_distance_m).abs()) };
+    let mut shape_error_m = vec![f64::NAN; t_s.len()];
+    for (leg, range) in legs.iter().zip(ranges) {
+        if !leg.pairs.is_empty() {
+            shape_error_m[range.clone()].fill(0.0);
+        }
+        for pair in &leg.pairs {
+            let distances_m = distances_m(&positions_m[index(pair.pair[0])], &positions_m[index(pair.pair[1])]);
+            for (error, d) in shape_error_m[range.clone()].iter_mut().zip(&distances_m[range.clone()]) {
+                // A NaN distance (a truth not known there) keeps the instant NaN rather than
+                // the other pairs' max: a true figure is of every pair or of none.
+                *error = if d.is_nan() || error.is_nan() {
+                    f64::NAN
+                } else {
+                    error.max((d - pair.desired_distance_m).abs())
+                };
+            }
         }
     }
     shape_error_m
@@ -305,4 +354,67 @@ fn worst_on_base(trace: &Trace, per_vehicle: &[Vec<f64>], t_s: &[f64]) -> Vec<f6
         }
     }
     worst
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::report::synthetic::SyntheticRun;
+
+    /// The synthetic run of 6 s (the delta shape from 3 s on) with a second leg from 4.5 s whose
+    /// shape asks every pair 0.5 m more than the vehicles fly.
+    pub(crate) fn two_leg_run() -> Run {
+        let synthetic = SyntheticRun { duration_s: 6.0, rate_hz: 200.0, ..SyntheticRun::default() };
+        let trace = Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace parses");
+        let summary: Summary = serde_json::from_str(&synthetic.summary_json_two_legs(4.5, 0.5)).expect("parses");
+        Run::new(Path::new("two-legs"), summary, trace).expect("run derives")
+    }
+
+    fn max_over(run: &Run, series: &[f64], (from_s, to_s): (f64, f64)) -> f64 {
+        let (a, b) = (run.t_s.partition_point(|&t| t < from_s), run.t_s.partition_point(|&t| t < to_s));
+        series[a..b].iter().fold(f64::NAN, |m, e| m.max(*e))
+    }
+
+    fn min_over(run: &Run, series: &[f64], (from_s, to_s): (f64, f64)) -> f64 {
+        let (a, b) = (run.t_s.partition_point(|&t| t < from_s), run.t_s.partition_point(|&t| t < to_s));
+        series[a..b].iter().fold(f64::NAN, |m, e| m.min(*e))
+    }
+
+    #[test]
+    fn each_leg_measures_the_shape_with_its_own_distances() {
+        let run = two_leg_run();
+        assert_eq!(run.legs.len(), 2);
+        // Leg 1 from its t2 (3 s) to its end: the shape flown is its own, within millimetres.
+        assert!(max_over(&run, &run.shape_error_m, (3.0, 4.5)) < 0.01);
+        // Leg 2: the same positions against distances 0.5 m longer, so 0.5 m within the same
+        // millimetres, from its first sample on.
+        let (low, high) =
+            (min_over(&run, &run.shape_error_m, (4.5, 6.0)), max_over(&run, &run.shape_error_m, (4.5, 6.0)));
+        assert!((low - 0.5).abs() < 0.01 && (high - 0.5).abs() < 0.01, "leg 2: {low}..{high}");
+    }
+
+    #[test]
+    fn the_desired_distance_steps_at_the_leg_start() {
+        let run = two_leg_run();
+        let k = run.pairs.iter().position(|p| *p == [1, 2]).expect("pair 1-2");
+        let (times_s, desired_m) = &run.pair_desired_m[k];
+        let last_s = *run.t_s.last().unwrap();
+        assert_eq!(times_s, &vec![0.0, 4.5, 4.5, last_s]);
+        assert_eq!(desired_m, &vec![2.0, 2.0, 2.5, 2.5]);
+    }
+
+    #[test]
+    fn a_summary_without_legs_is_measured_with_its_pairs_over_the_whole_run() {
+        let synthetic = SyntheticRun { duration_s: 4.0, rate_hz: 200.0, ..SyntheticRun::default() };
+        let trace = Trace::parse(Path::new("trace.csv"), &synthetic.trace_csv()).expect("trace parses");
+        let summary: Summary = serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
+        assert!(summary.legs.is_empty());
+        let run = Run::new(Path::new("one-leg"), summary, trace).expect("run derives");
+        assert_eq!(run.legs.len(), 1);
+        assert_eq!(run.pairs, vec![[1, 2], [1, 3], [2, 3]]);
+        // Before t2 the vehicles are still forming the shape: the error is the distance to it.
+        assert!(run.shape_error_m[0] > 0.5);
+        assert!(max_over(&run, &run.shape_error_m, (3.2, 4.0)) < 0.01);
+        assert_eq!(run.pair_desired_m[0].0.len(), 2);
+    }
 }

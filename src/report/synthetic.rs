@@ -245,15 +245,7 @@ impl SyntheticRun {
     pub(crate) fn summary_json(&self) -> String {
         let n = usize::from(self.vehicles);
         let list = |f: &dyn Fn(usize) -> f64| (0..n).map(|k| format!("{}", f(k))).collect::<Vec<_>>().join(", ");
-        let mut pairs = Vec::new();
-        for a in 0..n {
-            for b in a + 1..n {
-                if a == 0 || (a, b) == (1, 2) {
-                    let d = distance_m(offset_m(a), offset_m(b));
-                    pairs.push(format!(r#"{{"pair": [{}, {}], "desired_distance_m": {d}}}"#, a + 1, b + 1));
-                }
-            }
-        }
+        let pairs = self.pairs_json(0.0);
         let finals = (0..n)
             .map(|k| {
                 let p = self.reference_m(k, self.duration_s);
@@ -289,7 +281,7 @@ impl SyntheticRun {
             guidance = self.guidance,
             duration = self.duration_s,
             dt = 1.0 / self.rate_hz,
-            pairs = pairs.join(", "),
+            pairs = pairs,
             rms = list(&|k| 0.002 + 0.0001 * k as f64),
             max = list(&|k| 0.003 + 0.0001 * k as f64),
             att_rms = list(&|k| 0.21 + 0.01 * k as f64),
@@ -297,6 +289,42 @@ impl SyntheticRun {
             tv_r = list(&|_| 2400.0),
             tv_p = list(&|_| 40000.0),
         )
+    }
+
+    /// The shape's pairs as `summary.json` lists them, each desired distance `added_m` longer
+    /// than the vehicles fly it.
+    fn pairs_json(&self, added_m: f64) -> String {
+        let n = usize::from(self.vehicles);
+        let mut pairs = Vec::new();
+        for a in 0..n {
+            for b in a + 1..n {
+                if a == 0 || (a, b) == (1, 2) {
+                    let d = distance_m(offset_m(a), offset_m(b)) + added_m;
+                    pairs.push(format!(r#"{{"pair": [{}, {}], "desired_distance_m": {d}}}"#, a + 1, b + 1));
+                }
+            }
+        }
+        pairs.join(", ")
+    }
+
+    /// [`Self::summary_json`] of a mission of two legs: the first from 0 to `split_s` with the
+    /// shape flown (shape from t2 = 3 s, shape error max 0.004 m, rms 0.002 m), the second from
+    /// `split_s` to the end whose shape asks every pair `added_m` more than the vehicles fly
+    /// (shape from `split_s` + 0.5 s, its shape error null: no samples).
+    pub(crate) fn summary_json_two_legs(&self, split_s: f64, added_m: f64) -> String {
+        let legs = format!(
+            r#""legs": [
+    {{"index": 0, "t_start_s": 0.0, "t_end_s": {split_s}, "shape_from_s": 3.0,
+     "shape_error_max_m": 0.004, "shape_error_rms_m": 0.002, "pairs": [{first}]}},
+    {{"index": 1, "t_start_s": {split_s}, "t_end_s": {end}, "shape_from_s": {from},
+     "shape_error_max_m": null, "shape_error_rms_m": null, "pairs": [{second}]}}],
+  "extra_key_for_later""#,
+            end = self.duration_s,
+            from = split_s + 0.5,
+            first = self.pairs_json(0.0),
+            second = self.pairs_json(added_m),
+        );
+        self.summary_json().replace(r#""extra_key_for_later""#, &legs)
     }
 
     /// Writes `trace.csv` and `summary.json` into `dir` (created if needed).
