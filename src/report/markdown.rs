@@ -214,6 +214,7 @@ fn leg_table(out: &mut String, run: &Run) {
         return;
     }
     let truth = run.legs.iter().any(|leg| leg.true_shape_error_max_m.is_some());
+    out.push_str("Each leg's shape error, over `[shape from, to)` with the distances of its own shape:\n\n");
     out.push_str("| leg | from (s) | to (s) | shape from (s) | shape error max (m) | rms (m) |");
     out.push_str(if truth { " true max (m) | true rms (m) |\n" } else { "\n" });
     out.push_str("| --- | --- | --- | --- | --- | --- |");
@@ -326,11 +327,13 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
                 .map_or_else(|| "—".to_string(), |(_, v)| v)
         });
     }
-    row("shape error max, t ≥ t2 (m)", &|r| optional(r.summary.shape_error_max_m));
-    row("shape error rms, t ≥ t2 (m)", &|r| optional(r.summary.shape_error_rms_m));
+    // Runs of several legs measure the shape over each leg's window, with its own pairs.
+    let window = if runs.iter().any(|r| r.legs.len() > 1) { "every leg from its t2" } else { "t ≥ t2" };
+    row(&format!("shape error max, {window} (m)"), &|r| optional(r.summary.shape_error_max_m));
+    row(&format!("shape error rms, {window} (m)"), &|r| optional(r.summary.shape_error_rms_m));
     if runs.iter().any(|r| r.summary.true_shape_error_max_m.is_some()) {
-        row("true shape error max, t ≥ t2 (m)", &|r| optional(r.summary.true_shape_error_max_m));
-        row("true shape error rms, t ≥ t2 (m)", &|r| optional(r.summary.true_shape_error_rms_m));
+        row(&format!("true shape error max, {window} (m)"), &|r| optional(r.summary.true_shape_error_max_m));
+        row(&format!("true shape error rms, {window} (m)"), &|r| optional(r.summary.true_shape_error_rms_m));
     }
     row("minimum separation", &|r| min_separation(&r.summary));
     row("position error rms (m), per vehicle", &|r| joined(&r.summary.position_error_rms_m));
@@ -398,6 +401,8 @@ mod tests {
         assert!(text.contains(table), "{text}");
         assert!(text.contains("| shape error max, every leg from its t2 | 0.0061 m |"), "{text}");
         assert!(text.contains("| desired distance 1–2 (leg 1) | 2 m |"), "{text}");
+        let compared = comparison(&[crate::report::run::tests::two_leg_run()], "compare.png");
+        assert!(compared.contains("| shape error max, every leg from its t2 (m) | 0.0061 |"), "{compared}");
     }
 
     #[test]
