@@ -326,7 +326,8 @@ pub struct SafetySpec {
     /// In flight, a vehicle farther than this from its reference is a safety failure:
     /// `fly.on_vehicle_lost`'s action is taken and the flight does not end "completed".
     pub max_position_error_m: f64,
-    /// In flight after t2, a pair distance farther than this from the desired one likewise.
+    /// In flight from a leg's t2 to the next leg's start, a pair distance farther than this
+    /// from the one of that leg's shape likewise.
     pub max_shape_error_m: f64,
     /// The innovation gate's tolerances beyond the airframe's envelope: position (m), velocity
     /// (m/s), attitude (rad), as the link's innovation gate applies them.
