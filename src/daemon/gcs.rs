@@ -170,15 +170,17 @@ async fn forward(
     sender.counts
 }
 
-/// NAMED_VALUE_FLOAT `shape_err` (m, once the shape is to be held) and `s_abs_N` for every
-/// vehicle with a command (`vehicles`: their ids in mission order), from the loop's `status`.
+/// NAMED_VALUE_FLOAT `shape_err` (m, while a leg's shape is to be held), `leg` (the leg flown,
+/// from 0, for a mission of several) and `s_abs_N` for every vehicle with a command
+/// (`vehicles`: their ids in mission order), from the loop's `status`.
 fn named_values(status: &LoopStatus, vehicles: &[u8], time_boot_ms: u32) -> Vec<MavMessage> {
     let shape = status.shape_error_m.map(|e| named_value(time_boot_ms, "shape_err", e as f32));
+    let leg = status.leg.map(|k| named_value(time_boot_ms, "leg", k as f32));
     let sliding = vehicles
         .iter()
         .zip(&status.sliding_abs)
         .filter_map(|(id, s)| s.map(|s| named_value(time_boot_ms, &format!("s_abs_{id}"), s as f32)));
-    shape.into_iter().chain(sliding).collect()
+    shape.into_iter().chain(leg).chain(sliding).collect()
 }
 
 #[cfg(test)]
@@ -215,6 +217,8 @@ mod tests {
             LoopStatus { shape_error_m: Some(0.25), sliding_abs: vec![Some(1.5), None], ..LoopStatus::default() };
         assert_eq!(names(&named_values(&status, &setup.vehicles, 0)), ["shape_err=0.25", "s_abs_5=1.5"]);
         assert!(named_values(&LoopStatus::default(), &setup.vehicles, 0).is_empty());
+        let third_leg = LoopStatus { leg: Some(2), ..status.clone() };
+        assert_eq!(names(&named_values(&third_leg, &setup.vehicles, 0)), ["shape_err=0.25", "leg=2", "s_abs_5=1.5"]);
         let forwarder = GcsForwarder::start(setup).unwrap();
         forwarder.tap.text(MavSeverity::MAV_SEVERITY_INFO, "mission started");
         let counts = forwarder.finish().await;

@@ -51,7 +51,7 @@ pub(crate) struct LoopStatus {
     pub(crate) ages_s: Vec<Option<f64>>,
     /// Current shape error (small formations only; from the current leg's t2), m.
     pub(crate) shape_error_m: Option<f64>,
-    /// The leg being flown, from 0, once the mission started.
+    /// The leg being flown, from 0, once the mission started; `None` for a mission of one leg.
     pub(crate) leg: Option<usize>,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
     pub(crate) sliding_abs: Vec<Option<f64>>,

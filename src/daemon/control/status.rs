@@ -124,7 +124,7 @@ impl StatusPublisher {
         self.last_publish = Instant::now();
         if let Some(t) = tick.mission_t_s {
             let (leg, shaped) = leg_at(&self.legs, t);
-            self.status.leg = Some(leg);
+            self.status.leg = (self.legs.len() > 1).then_some(leg);
             if let Some(pairs) = &self.pairs {
                 // During a leg's shape change there is no shape to be off from.
                 self.status.shape_error_m = if shaped { shape_error_m(&pairs[leg], &positions()) } else { None };
