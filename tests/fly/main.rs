@@ -18,6 +18,8 @@
 //!   against injected copies of its frames; provisioning keys;
 //! - [`spoofing`]: a forged, future-stamped second stream from vehicle 1's address: the
 //!   alarm, `safety.on_spoofing`, and nothing at all under signing;
+//! - [`tour`]: config/tour.toml's three legs in lockstep: each leg's shape against
+//!   `simulate`'s, the rigid turn's pair distances, the landing;
 //! - [`world`]: lockstep flights in world files: the truth recorded, repeated exactly; the
 //!   heavy world within 5 mm at 100 Hz / 5 ms, the mocap world within 5 mm at 1 kHz;
 //! - [`world_hold`]: the daemon killed mid-flight in the outdoor world, the vehicles' hold
@@ -47,5 +49,6 @@ mod recording;
 mod safety;
 mod signing;
 mod spoofing;
+mod tour;
 mod world;
 mod world_hold;
