@@ -92,12 +92,12 @@ impl Validator<'_> {
         }
     }
 
-    /// [`Validator::duration`] that may be 0.
+    /// A time in `[0, max_s]`.
     fn duration_or_zero(&self, key: &str, x: f64, max_s: f64, what: &str) -> Result<f64, MissionError> {
-        if x == 0.0 {
-            Ok(0.0)
+        if x.is_finite() && (0.0..=max_s).contains(&x) {
+            Ok(x.max(0.0))
         } else {
-            self.duration(key, x, max_s, what)
+            Err(self.invalid(key, number(x), format!("a time from 0 to {max_s} s ({what})")))
         }
     }
 

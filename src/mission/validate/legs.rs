@@ -230,19 +230,22 @@ impl Validator<'_> {
         if last.shape_from_s() < duration_s {
             return Ok(());
         }
-        let (t2_key, starts) = if single {
-            ("formation.t2_s".to_owned(), String::new())
+        let by_s = number(duration_s - last.start_s);
+        let (t2_key, which) = if single {
+            ("formation.t2_s".to_owned(), format!("the formation must reach its shape by {by_s} s"))
         } else {
-            (format!("legs[{k}].t2_s"), format!(", which starts at {} s", number(last.start_s)))
+            (
+                format!("legs[{k}].t2_s"),
+                format!("the last leg, which starts at {} s, must reach its shape by {by_s} s", number(last.start_s)),
+            )
         };
         Err(self.invalid(
             t2_key,
             number(last.formation.t2_s),
             format!(
-                "a shape time that ends before the flight does ({key} = {} s): the last leg{starts} must reach its shape by \
-                 {} s, or no instant of it measures the shape error",
+                "a shape time that ends before the flight does ({key} = {} s): {which}, or no instant of it measures \
+                 the shape error",
                 number(duration_s),
-                number(duration_s - last.start_s),
             ),
         ))
     }
