@@ -222,8 +222,7 @@ fn leg_table(out: &mut String, run: &Run) {
     for leg in &run.legs {
         let _ = write!(
             out,
-            "| {} (legs[{}]) | {} | {} | {} | {} | {} |",
-            leg.index + 1,
+            "| {} | {} | {} | {} | {} | {} |",
             leg.index,
             number(leg.t_start_s),
             number(leg.t_end_s),
@@ -396,8 +395,8 @@ mod tests {
         let text = report(&crate::report::run::tests::two_leg_run(), 1, &[]);
         let table = "| leg | from (s) | to (s) | shape from (s) | shape error max (m) | rms (m) |\n\
                      | --- | --- | --- | --- | --- | --- |\n\
-                     | 1 (legs[0]) | 0 | 4.5 | 3 | 0.004 | 0.002 |\n\
-                     | 2 (legs[1]) | 4.5 | 6 | 5 | no samples | no samples |\n";
+                     | 0 | 0 | 4.5 | 3 | 0.004 | 0.002 |\n\
+                     | 1 | 4.5 | 6 | 5 | no samples | no samples |\n";
         assert!(text.contains(table), "{text}");
         assert!(text.contains("| shape error max, every leg from its t2 | 0.0061 m |"), "{text}");
         assert!(text.contains("| desired distance 1–2 (leg 1) | 2 m |"), "{text}");

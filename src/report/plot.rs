@@ -549,7 +549,7 @@ fn draw_panel_legend<'a, DB: DrawingBackend + 'a>(
 }
 
 /// An upper legend moved down by a line when the panel writes marker texts along its top
-/// ("leg 2", "t2"), which it would hide; its width as plotters lays it out (the widest label,
+/// ("leg 1", "t2"), which it would hide; its width as plotters lays it out (the widest label,
 /// the 30 px sample and the 6 px margins of [`draw_legend`]).
 fn below_marker_texts(
     panel: &Panel<'_>,
@@ -722,7 +722,7 @@ fn figure_title(run: &Run, what: &str) -> String {
 }
 
 /// The vertical lines of a run's time panels. A run of several legs: each leg's start after
-/// the first ("leg 2", "leg 3"... over the line) and each leg's shape time ("t2"), on every
+/// the first ("leg 1", "leg 2"... over the line, from 0 as `legs[k]`) and each leg's shape time ("t2"), on every
 /// time panel. A run of one leg has no leg start, and its t2 is drawn only `with_t2` (the
 /// pair distances and the shape error) with its time in the legend, as before legs.
 fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
@@ -746,7 +746,7 @@ fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
             markers.push(Marker {
                 t_s: leg.t_start_s,
                 legend: String::new(),
-                text: format!("leg {}", leg.index + 1),
+                text: format!("leg {}", leg.index),
                 kind: MarkerKind::LegStart,
             });
         }
@@ -1149,7 +1149,7 @@ mod tests {
             vec![(3.0, "", MarkerKind::ShapeFrom), (4.5, "", MarkerKind::LegStart), (5.0, "", MarkerKind::ShapeFrom)];
         assert_eq!(markers, expected);
         let texts: Vec<String> = leg_markers(&run, true).into_iter().map(|m| m.text).collect();
-        assert_eq!(texts, ["t2", "leg 2", "t2"]);
+        assert_eq!(texts, ["t2", "leg 1", "t2"]);
         assert_eq!(desired_label(&run, [1, 2]), "desired 2 → 2.5 m");
     }
 
