@@ -10,6 +10,7 @@
 //! or `shutdown` resolves, then stops everything and writes the records.
 
 pub(crate) mod ballast;
+pub mod operator;
 pub mod control;
 mod flight;
 mod gcs;
