@@ -172,6 +172,9 @@ pub struct SigningSpec {
     /// formation's `signing.key_file`, relative paths taken from the mission file's
     /// directory; `None`: that vehicle's link is neither signed nor verified.
     pub key_files: Vec<Option<PathBuf>>,
+    /// The formation's `signing.key_file` itself (resolved as above): the key the ground
+    /// stations of `fly --gcs` sign their commands with; `None`: the mission names none.
+    pub key_file: Option<PathBuf>,
     /// `signing.require`: drop every frame that is not correctly signed with the link's key
     /// (unsigned, MAVLink 1, badly signed, replayed, outside the 60 s window). Without it a
     /// signed frame is still checked, and an unsigned one accepted and counted.

@@ -754,7 +754,7 @@ impl Validator<'_> {
                 ));
             }
         }
-        Ok(SigningSpec { key_files, require })
+        Ok(SigningSpec { key_files, require, key_file: formation })
     }
 
     /// A key file's path, relative ones taken from the mission file's directory.
