@@ -11,6 +11,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 mod leg;
 mod plan;
+pub mod warp;
 
 pub use plan::{plan_references, FormationSlot, LegSpec, ShapeChange, VehicleReference};
 
