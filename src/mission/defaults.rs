@@ -6,7 +6,7 @@
 //! associated function of the section's struct.
 
 use super::schema::{RawFly, RawGuidance, RawSafety, RawUncertainty};
-use super::{AutopilotKind, OnComplete, OnVehicleLost};
+use super::{AutopilotKind, FailsafeAction, OnComplete, OnVehicleLost};
 use crate::guidance::Switching;
 
 /// `[guidance]`'s optional keys (`rate_hz` has no default).
@@ -93,6 +93,11 @@ impl Default for RawFly {
             heartbeat_timeout_s: 3.0,
             autopilot: AutopilotKind::default(),
             gcs: Vec::new(),
+            // A pack below its bound cannot hold the formation up for long: land it now.
+            on_low_battery: FailsafeAction::Land,
+            // A breach is something the mission did not plan (wind, a fault): stop where the
+            // formation is, a few centimetres out, rather than fly an uncertified path.
+            on_geofence: FailsafeAction::HoldAll,
         }
     }
 }
@@ -102,7 +107,7 @@ mod tests {
     use std::path::Path;
 
     use crate::guidance::Switching;
-    use crate::mission::{AutopilotKind, Mission, OnComplete, OnSpoofing, OnVehicleLost};
+    use crate::mission::{AutopilotKind, FailsafeAction, Mission, OnComplete, OnSpoofing, OnVehicleLost};
 
     /// The paper's mission up to its `[fly]` section, without the optional `switching`.
     fn without_optional_sections() -> String {
@@ -131,6 +136,11 @@ mod tests {
         assert_eq!(safety.gate_tolerances, (0.25, 1.0, 10f64.to_radians()));
         assert_eq!((safety.preflight_s, safety.max_round_trip_ms, safety.max_loss_fraction), (2.0, None, 0.10));
         assert_eq!(safety.on_spoofing, OnSpoofing::HoldAll);
+        assert_eq!(
+            (safety.min_battery_percent, safety.min_battery_v_per_cell, safety.battery_cells),
+            (None, None, None)
+        );
+        assert_eq!((fly.on_low_battery, fly.on_geofence), (FailsafeAction::Land, FailsafeAction::HoldAll));
         assert_eq!(mission.guidance.gains.switching, Switching::Sign);
         assert_eq!(mission.guidance.estimator_time_constant_s, 0.02);
         assert!(!mission.px4.allow_rtl_on_offboard_loss);

@@ -3,9 +3,10 @@
 //!
 //! Two stages on purpose: settings are never looked up by string after loading, so a
 //! misspelt key cannot silently fall back to a default. Enumerated settings (`integrator`,
-//! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`, `on_spoofing`) are read by their enum's
-//! `FromStr` in the first stage, so a wrong name is refused with its line and column; the
-//! second stage (`Validator`) checks ranges and consistency, one section at a time.
+//! `actuators`, `switching`, `on_vehicle_lost`, `on_complete`, `on_spoofing`, `on_low_battery`,
+//! `on_geofence`) are read by their enum's `FromStr` in the first stage, so a wrong name is
+//! refused with its line and column; the second stage (`Validator`) checks ranges and
+//! consistency, one section at a time.
 //!
 //! The first stage is `schema.rs` (with `defaults.rs`, the optional keys' values), the second
 //! `validate.rs`; [`endpoint`] parses the addresses, which nothing here resolves.
@@ -345,7 +346,31 @@ pub struct SafetySpec {
     /// What `fly` does when a second MAVLink sequence stream appears on a vehicle's link
     /// (someone else sends as its autopilot; docs/PROTOCOL.md "Link integrity").
     pub on_spoofing: OnSpoofing,
+    /// In flight, a vehicle's battery whose remaining charge (SYS_STATUS or BATTERY_STATUS
+    /// `battery_remaining`) stays below this for a second is a low battery: `fly.on_low_battery`'s
+    /// action is taken. Percent, in (0, 100]; `None`: not watched.
+    pub min_battery_percent: Option<f64>,
+    /// Likewise for the voltage of one cell under load, V, from 2.5 to 4.35: BATTERY_STATUS's
+    /// lowest cell when the vehicle reports its cells, else SYS_STATUS's pack voltage over
+    /// [`SafetySpec::battery_cells`]; `None`: not watched.
+    pub min_battery_v_per_cell: Option<f64>,
+    /// Cells in series of every vehicle's pack, 1 to 14 (`safety.battery_cells`): needed by
+    /// `min_battery_v_per_cell`, since a vehicle may report its pack's voltage alone.
+    pub battery_cells: Option<u8>,
 }
+
+/// What `fly` does when a failsafe of the flight triggers (`fly.on_low_battery`,
+/// `fly.on_geofence`): one of the operator's commands, asked by the failsafe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailsafeAction {
+    /// Stop the formation, fly it back to its start poses, then land.
+    Return,
+    /// Stop the formation and land every vehicle where it is.
+    Land,
+    /// Every vehicle to its autopilot's HOLD, the mission ended.
+    HoldAll,
+}
+formation_physics::named_enum!(FailsafeAction { Return => "return", Land => "land", HoldAll => "hold-all" });
 
 /// What `fly` does when a link shows a second sequence stream (`safety.on_spoofing`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -429,6 +454,11 @@ pub struct FlySpec {
     /// Ground stations the flight is shown to (`udpout:HOST:PORT` each; a host name is
     /// resolved when the flight starts).
     pub gcs: Vec<UdpAddress>,
+    /// Reaction to a low battery (`safety.min_battery_percent`, `safety.min_battery_v_per_cell`);
+    /// default `land`.
+    pub on_low_battery: FailsafeAction,
+    /// Reaction to a measured position outside `[limits] geofence`; default `hold-all`.
+    pub on_geofence: FailsafeAction,
 }
 
 /// The sections every mission has (the others have defaults).

@@ -8,7 +8,7 @@ use formation_physics::plant::Integrator;
 use formation_physics::vehicle::ActuatorModel;
 use serde::{Deserialize, Deserializer};
 
-use super::{AutopilotKind, OnComplete, OnSpoofing, OnVehicleLost};
+use super::{AutopilotKind, FailsafeAction, OnComplete, OnSpoofing, OnVehicleLost};
 use crate::guidance::{GuidanceMode, Switching};
 
 #[derive(Debug, Deserialize)]
@@ -264,6 +264,12 @@ pub(super) struct RawSafety {
     pub(super) max_loss_fraction: f64,
     #[serde(default, deserialize_with = "by_name")]
     pub(super) on_spoofing: OnSpoofing,
+    #[serde(default)]
+    pub(super) min_battery_percent: Option<f64>,
+    #[serde(default)]
+    pub(super) min_battery_v_per_cell: Option<f64>,
+    #[serde(default)]
+    pub(super) battery_cells: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -287,6 +293,10 @@ pub(super) struct RawFly {
     #[serde(deserialize_with = "by_name")]
     pub(super) autopilot: AutopilotKind,
     pub(super) gcs: Vec<String>,
+    #[serde(deserialize_with = "by_name")]
+    pub(super) on_low_battery: FailsafeAction,
+    #[serde(deserialize_with = "by_name")]
+    pub(super) on_geofence: FailsafeAction,
 }
 
 /// Reads an enumerated setting through its `FromStr`, the one table of names the command

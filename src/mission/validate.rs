@@ -43,6 +43,12 @@ const LIFECYCLE_WAIT: &str = "a lifecycle step waits at most ten minutes";
 /// The largest `px4.max_open_loop_drift_m` accepted, m: beyond it the bound says nothing a
 /// formation could use.
 const MAX_OPEN_LOOP_DRIFT_M: f64 = 100.0;
+/// The cell voltages `safety.min_battery_v_per_cell` may bound, V: from below any LiPo's
+/// discharge cut-off to a LiHV cell's full charge.
+const CELL_VOLTAGE_V: (f64, f64) = (2.5, 4.35);
+/// The most cells in series of a pack `safety.battery_cells` names (as a world file's
+/// `[battery] cells`, and BATTERY_STATUS's ten cells and four extension cells).
+const MAX_BATTERY_CELLS: u8 = 14;
 
 /// The second stage: turns the raw schema into a [`Mission`], one section at a time. Every
 /// error names the mission file (`path`) and the key path of the bad value.
@@ -590,6 +596,7 @@ impl Validator<'_> {
         if attitude_deg > 180.0 {
             return Err(self.invalid("safety.gate_attitude_deg", attitude_deg, "an angle from 0 to 180 degrees"));
         }
+        let (min_battery_percent, min_battery_v_per_cell, battery_cells) = self.battery_bounds(s)?;
         Ok(SafetySpec {
             min_separation_m: self.non_negative("safety.min_separation_m", s.min_separation_m)?,
             max_position_error_m: self.positive("safety.max_position_error_m", s.max_position_error_m)?,
@@ -606,7 +613,51 @@ impl Validator<'_> {
                 .transpose()?,
             max_loss_fraction: self.fraction("safety.max_loss_fraction", s.max_loss_fraction)?,
             on_spoofing: s.on_spoofing,
+            min_battery_percent,
+            min_battery_v_per_cell,
+            battery_cells,
         })
+    }
+
+    /// `safety.min_battery_percent` in (0, 100]; `safety.min_battery_v_per_cell` a LiPo or
+    /// LiHV cell's voltage, which needs `safety.battery_cells` (1 to [`MAX_BATTERY_CELLS`]):
+    /// a vehicle that reports its pack's voltage alone is read per cell by that count.
+    fn battery_bounds(&self, s: &RawSafety) -> Result<(Option<f64>, Option<f64>, Option<u8>), MissionError> {
+        let percent = match s.min_battery_percent {
+            Some(x) if !(x.is_finite() && x > 0.0 && x <= 100.0) => {
+                return Err(self.invalid(
+                    "safety.min_battery_percent",
+                    number(x),
+                    "a percentage from 0 (excluded) to 100",
+                ))
+            }
+            other => other,
+        };
+        let (low_v, high_v) = CELL_VOLTAGE_V;
+        let per_cell = match s.min_battery_v_per_cell {
+            Some(x) if !(x.is_finite() && (low_v..=high_v).contains(&x)) => {
+                return Err(self.invalid(
+                    "safety.min_battery_v_per_cell",
+                    number(x),
+                    format!("a cell voltage from {low_v} to {high_v} V (a LiPo cell: 4.2 full, 3.0 empty)"),
+                ))
+            }
+            other => other,
+        };
+        let cells = match s.battery_cells {
+            Some(n) => Some(u8::try_from(n).ok().filter(|n| (1..=MAX_BATTERY_CELLS).contains(n)).ok_or_else(|| {
+                self.invalid("safety.battery_cells", n, format!("1 to {MAX_BATTERY_CELLS} cells in series"))
+            })?),
+            None => None,
+        };
+        if let (Some(v), None) = (per_cell, cells) {
+            return Err(self.invalid(
+                "safety.min_battery_v_per_cell",
+                v,
+                "given with safety.battery_cells, the cells in series of each pack (SYS_STATUS reports the pack's voltage alone)",
+            ));
+        }
+        Ok((percent, per_cell, cells))
     }
 
     /// `fly.duration_s` defaults to the simulation's.
@@ -629,6 +680,8 @@ impl Validator<'_> {
             at_rest_rate_radps: self.positive("fly.at_rest_rate_radps", f.at_rest_rate_radps)?,
             heartbeat_timeout_s: self.duration("fly.heartbeat_timeout_s", f.heartbeat_timeout_s, 60.0, LINK_WAIT)?,
             autopilot: f.autopilot,
+            on_low_battery: f.on_low_battery,
+            on_geofence: f.on_geofence,
             gcs: f
                 .gcs
                 .iter()
