@@ -219,6 +219,11 @@ pub enum VehicleMessage {
         /// `capabilities` (MAV_PROTOCOL_CAPABILITY bits).
         capabilities: u64,
     },
+    /// SYS_STATUS: the battery's voltage and charge (the rest of the message is not used).
+    SysStatus(super::battery::BatteryReport),
+    /// BATTERY_STATUS of the vehicle's first battery (`id` 0, the one SYS_STATUS reports);
+    /// another battery's is [`VehicleMessage::Other`].
+    BatteryStatus(super::battery::BatteryReport),
     /// Any other message (counted, otherwise ignored).
     Other {
         /// Its MAVLink message id.
@@ -339,6 +344,10 @@ pub fn interpret(message: &MavMessage) -> Result<VehicleMessage, TelemetryError>
             flight_sw_version: v.flight_sw_version,
             capabilities: v.capabilities.bits(),
         }),
+        MavMessage::SYS_STATUS(s) => Ok(VehicleMessage::SysStatus(super::battery::sys_status(s))),
+        MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
+            Ok(VehicleMessage::BatteryStatus(super::battery::battery_status(b)))
+        }
         other => Ok(VehicleMessage::Other { message_id: other.message_id() }),
     }
 }

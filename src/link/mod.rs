@@ -6,6 +6,7 @@
 //!   those are [`codec::Frame`]).
 //! - `stats`: sequence-number loss and TIMESYNC round trips, pure.
 //! - `delay`: the loop-delay estimate from the echoed setpoints or TIMESYNC, pure.
+//! - [`battery`]: SYS_STATUS and BATTERY_STATUS as one battery reading per vehicle, pure.
 //! - `vehicle`: one vehicle's link ([`VehicleLink`]): its own UDP socket, a receive task,
 //!   heartbeat and TIMESYNC tasks, and the newest telemetry for the control loop;
 //!   - `state`: what a link knows of its vehicle (telemetry, heartbeat, counters);
@@ -22,6 +23,7 @@
 
 pub mod address;
 pub(crate) mod axes;
+pub mod battery;
 pub mod codec;
 pub(crate) mod command;
 pub(crate) mod delay;

@@ -241,6 +241,8 @@ fn handle_message(
         VehicleMessage::AutopilotVersion { flight_sw_version, capabilities } => {
             state.autopilot_version = Some(Received { value: (flight_sw_version, capabilities), at: now });
         }
+        VehicleMessage::SysStatus(report) => state.sys_status_battery = Some(Received { value: report, at: now }),
+        VehicleMessage::BatteryStatus(report) => state.battery_status = Some(Received { value: report, at: now }),
         VehicleMessage::Other { .. } => {}
     }
 }

@@ -1,5 +1,5 @@
-//! What one link knows about its vehicle: the newest heartbeat and telemetry with their
-//! arrival times, the identity problems seen, and the counters of `links.json`. Written by
+//! What one link knows about its vehicle: the newest heartbeat, telemetry and battery reports
+//! with their arrival times, the identity problems seen, and the counters of `links.json`. Written by
 //! the receive side (`receive`), read by the control loop and the lifecycle.
 
 use std::net::SocketAddr;
@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use super::battery::{BatteryReading, BatteryReport};
 use super::codec::{AttitudeSample, Heartbeat, LocalPosition, ParamReport, StateSample};
 use super::delay::DelayEstimator;
 use super::echo::SentSetpoints;
@@ -158,6 +159,10 @@ pub struct LinkState {
     pub(crate) answered: AnsweredSamples,
     /// A second sequence stream appeared on the link (kept from the first time).
     pub(crate) spoofing: Option<SpoofingAlarm>,
+    /// The battery as the newest SYS_STATUS reported it.
+    pub(crate) sys_status_battery: Option<Received<BatteryReport>>,
+    /// The first battery as the newest BATTERY_STATUS of `id` 0 reported it.
+    pub(crate) battery_status: Option<Received<BatteryReport>>,
 }
 
 /// A second MAVLink sequence stream among the frames that come from the vehicle's address
@@ -285,6 +290,12 @@ impl LinkState {
             delay_estimate_us: self.delay.estimate_us(),
             gated_in_a_row: self.counters.gated_in_a_row,
         }
+    }
+
+    /// The vehicle's battery, the newest of each quantity SYS_STATUS and BATTERY_STATUS
+    /// reported; `None` before either said anything usable.
+    pub(crate) fn battery(&self) -> Option<BatteryReading> {
+        super::battery::reading(self.sys_status_battery.as_ref(), self.battery_status.as_ref())
     }
 
     /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +

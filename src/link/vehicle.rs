@@ -14,6 +14,7 @@ use std::sync::Arc;
 use mavlink::dialects::common::MavMessage;
 use tokio::task::JoinHandle;
 
+use super::battery::BatteryReading;
 use super::codec::{self, Heartbeat, VehicleCommand};
 use super::command::CommandError;
 use super::shared::{LinkConfig, LinkShared};
@@ -98,6 +99,12 @@ impl VehicleLink {
     /// heartbeat, delay estimate, gate count), under one take of the state lock.
     pub(crate) fn tick_snapshot(&self) -> TickSnapshot {
         lock(&self.shared.state).tick_snapshot()
+    }
+
+    /// The vehicle's battery as SYS_STATUS and BATTERY_STATUS last reported it; `None` before
+    /// either reported a usable value (a vehicle without a battery monitor never does).
+    pub fn battery(&self) -> Option<BatteryReading> {
+        lock(&self.shared.state).battery()
     }
 
     /// The second sequence stream seen on this link, if one was.
