@@ -35,7 +35,16 @@ fn every_shipped_world_loads_against_every_shipped_mission() {
             count += 1;
         }
     }
-    assert_eq!(count, 4, "mocap, outdoor, heavy and light");
+    assert_eq!(count, 5, "mocap, outdoor, heavy, light and battery_low");
+}
+
+#[test]
+fn battery_low_is_a_27_mah_4s_pack_on_exact_vehicles_in_still_air() {
+    let world = shipped("battery_low.toml");
+    let battery = world.default.battery.as_ref().expect("a battery");
+    assert_eq!((battery.capacity_mah, battery.cells, battery.internal_resistance_ohm), (27.0, 4, 0.02));
+    assert!(world.default.truth.is_exact() && world.default.sensors.is_exact() && world.wind.is_still());
+    assert!(world.vehicles.is_empty());
 }
 
 #[test]
