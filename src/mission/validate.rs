@@ -50,6 +50,10 @@ const CELL_VOLTAGE_V: (f64, f64) = (2.5, 4.35);
 /// `[battery] cells`, and BATTERY_STATUS's ten cells and four extension cells).
 const MAX_BATTERY_CELLS: u8 = 14;
 
+/// `safety.min_battery_percent`, `safety.min_battery_v_per_cell` and `safety.battery_cells`,
+/// checked.
+type BatteryBounds = (Option<f64>, Option<f64>, Option<u8>);
+
 /// The second stage: turns the raw schema into a [`Mission`], one section at a time. Every
 /// error names the mission file (`path`) and the key path of the bad value.
 pub(super) struct Validator<'a> {
@@ -622,7 +626,7 @@ impl Validator<'_> {
     /// `safety.min_battery_percent` in (0, 100]; `safety.min_battery_v_per_cell` a LiPo or
     /// LiHV cell's voltage, which needs `safety.battery_cells` (1 to [`MAX_BATTERY_CELLS`]):
     /// a vehicle that reports its pack's voltage alone is read per cell by that count.
-    fn battery_bounds(&self, s: &RawSafety) -> Result<(Option<f64>, Option<f64>, Option<u8>), MissionError> {
+    fn battery_bounds(&self, s: &RawSafety) -> Result<BatteryBounds, MissionError> {
         let percent = match s.min_battery_percent {
             Some(x) if !(x.is_finite() && x > 0.0 && x <= 100.0) => {
                 return Err(self.invalid(
