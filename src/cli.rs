@@ -6,6 +6,7 @@ use std::str::FromStr;
 
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
+use formation::daemon::operator::OperatorCommand;
 use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
 use formation::mission::AutopilotKind;
@@ -48,6 +49,44 @@ pub enum Command {
     /// Give each vehicle of a mission its signing key (SETUP_SIGNING, in clear: use a trusted
     /// link), confirmed by its next frame signed with it.
     Provision(ProvisionArgs),
+    /// Ask a flight in progress (`formation fly --out RUN_DIR`) to pause, resume, land, return,
+    /// skip to the next leg, hold, or tell its status, over RUN_DIR/ctl.sock; prints its answer.
+    ///
+    /// Exit status: 0 ACCEPTED; 1 no answer (no flight listening in RUN_DIR, a stale socket,
+    /// none within --timeout); 2 a usage error (an unknown WORD, a bad --timeout); 3
+    /// TEMPORARILY_REJECTED (not now: ask again); 4 DENIED, UNSUPPORTED or FAILED.
+    Ctl(CtlArgs),
+}
+
+/// `formation ctl`.
+#[derive(Debug, clap::Args)]
+pub struct CtlArgs {
+    /// The flight's run directory (its `fly --out`), where it listens on ctl.sock.
+    pub run_dir: PathBuf,
+    /// What to ask of the flight.
+    #[arg(value_parser = operator_word())]
+    pub word: OperatorCommand,
+    /// Longest wait for the flight's answer, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+}
+
+/// The words of `formation ctl`, each with what it asks; the flight's own
+/// `OperatorCommand::parse` reads them.
+fn operator_word() -> impl TypedValueParser<Value = OperatorCommand> {
+    PossibleValuesParser::new(OperatorCommand::WORDS.map(|word| {
+        let help = match word {
+            "pause" => "Slow the mission clock to a stop",
+            "resume" => "Bring the mission clock back to its rate",
+            "land" => "Stop the formation, then land every vehicle",
+            "return" => "Stop, fly back to the start poses, then land",
+            "next" => "End the current leg and start the next one from where the formation stopped",
+            "hold" => "Every vehicle to its autopilot's HOLD, the mission ended (as Ctrl-C)",
+            _ => "Change nothing: print the phase, the mission time and the clock rate",
+        };
+        PossibleValue::new(word).help(help)
+    }))
+    .try_map(|word| OperatorCommand::parse(&word))
 }
 
 /// `formation provision`.

@@ -30,6 +30,7 @@ fn main() -> ExitCode {
         Command::Study(args) => commands::study::run(args),
         Command::Keygen(args) => commands::keygen::run(args),
         Command::Provision(args) => commands::provision::run(args),
+        Command::Ctl(args) => commands::ctl::run(args),
     };
     match result {
         Ok(code) => code,

@@ -4,6 +4,7 @@
 //! is here; the one way of catching Ctrl-C and SIGTERM is [`shutdown`].
 
 pub mod check;
+pub mod ctl;
 mod endpoints;
 pub mod fly;
 pub mod keygen;

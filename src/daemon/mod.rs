@@ -12,6 +12,7 @@
 pub(crate) mod ballast;
 pub mod operator;
 pub mod control;
+pub mod ctl;
 pub mod failsafe;
 mod flight;
 mod gcs;
