@@ -2,22 +2,33 @@
 //! one UDP socket that sends every ground station the vehicles' frames the links forwarded
 //! ([`crate::link::gcs`], under the vehicles' own ids), and under the companion's ids its
 //! HEARTBEAT at 1 Hz, its STATUSTEXT lines and, at the GCS rate, NAMED_VALUE_FLOAT
-//! `shape_err` (m) and `s_abs_N` (|s| of vehicle N) from the control loop's published status.
+//! `shape_err` (m) and `s_abs_N` (|s| of vehicle N) and MISSION_CURRENT from the control
+//! loop's published status. The same socket takes the ground stations' commands
+//! ([`commands`]): COMMAND_LONG in, COMMAND_ACK and a STATUSTEXT line out.
 //! Nothing here runs on the control thread: the links only queue, without blocking.
 
-use std::net::{SocketAddr, UdpSocket};
+#[cfg(test)]
+mod command_tests;
+mod commands;
+
+use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mavlink::dialects::common::{MavMessage, MavSeverity};
+use mavlink::dialects::common::{MavMessage, MavSeverity, MissionState, MISSION_CURRENT_DATA};
+use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
 use super::control::{ControlShared, LoopStatus};
+use super::operator::OperatorPort;
 use crate::link::codec::{self, Identity};
 use crate::link::gcs::{named_value, statustext, GcsItem, GcsTap};
-use crate::link::CompanionClock;
+use crate::link::signing::LinkSigning;
+use crate::link::{CompanionClock, DATAGRAM_MAX};
+pub use commands::CommandCounts;
+use commands::{Answer, CommandDesk, CommandSetup, Reply};
 
 /// The companion's HEARTBEAT period to the ground stations.
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -38,6 +49,16 @@ pub(super) struct GcsSetup {
     pub(crate) clock: CompanionClock,
     /// The loop whose status the named values come from.
     pub(crate) control: Arc<ControlShared>,
+    /// The mission's legs (MISSION_CURRENT's `total`).
+    pub(crate) legs: u16,
+    /// The flight's dispatcher the ground stations' commands are asked of; `None`: every
+    /// command is answered TEMPORARILY_REJECTED ("this flight takes no commands").
+    pub(crate) port: Option<OperatorPort>,
+    /// The key ground stations sign their commands with, the formation's `signing.key_file`,
+    /// with `signing.require`; `None`: the mission names no formation key.
+    pub(crate) signing: Option<LinkSigning>,
+    /// `signing.require`: with no formation key every command is DENIED.
+    pub(crate) require_signed: bool,
 }
 
 /// The running forwarder: the tap the links and the lifecycle queue to, and how to stop it.
@@ -59,19 +80,38 @@ pub struct GcsCounts {
     pub(crate) frames_forwarded: u64,
     /// Frames and lines dropped because the queue was full.
     pub dropped: u64,
+    /// What the ground stations sent the companion: their commands, counted by outcome.
+    pub commands: CommandCounts,
 }
 
 impl GcsForwarder {
     /// Binds the socket (IPv4, any port) and starts the task. Must be called inside a tokio
     /// runtime.
-    pub(crate) fn start(setup: GcsSetup) -> std::io::Result<GcsForwarder> {
-        let socket = UdpSocket::bind(("0.0.0.0", 0))?;
+    /// The ground stations' commands come to the same socket, from the address they see
+    /// the companion's frames come from.
+    pub(crate) fn start(mut setup: GcsSetup) -> std::io::Result<GcsForwarder> {
+        let socket = std::net::UdpSocket::bind(("0.0.0.0", 0))?;
         socket.set_nonblocking(true)?;
+        let socket = Arc::new(UdpSocket::from_std(socket)?);
         let (tap, queue) = GcsTap::new(setup.rate_hz);
         let (stop, stopped) = oneshot::channel();
-        let sender =
-            Sender { socket, targets: setup.targets.clone(), sequence: 0, text_id: 0, counts: GcsCounts::default() };
-        let task = tokio::spawn(forward(setup, sender, queue, stopped));
+        let (desk, answers) = CommandDesk::new(CommandSetup {
+            identity: setup.identity,
+            listed: setup.targets.clone(),
+            port: setup.port.take(),
+            signing: setup.signing.take(),
+            require_signed: setup.require_signed,
+            clock: setup.clock,
+        });
+        let sender = Sender {
+            socket: socket.clone(),
+            targets: setup.targets.clone(),
+            sequence: 0,
+            text_id: 0,
+            counts: GcsCounts::default(),
+        };
+        let ends = Ends { socket, queue, answers, stopped };
+        let task = tokio::spawn(forward(setup, sender, desk, ends));
         Ok(GcsForwarder { tap, stop, task })
     }
 
@@ -91,7 +131,7 @@ impl GcsForwarder {
 
 /// The socket and the companion's sequence numbers.
 struct Sender {
-    socket: UdpSocket,
+    socket: Arc<UdpSocket>,
     targets: Vec<SocketAddr>,
     sequence: u8,
     /// The id of the last chunked STATUSTEXT.
@@ -100,46 +140,82 @@ struct Sender {
 }
 
 impl Sender {
-    fn send_bytes(&mut self, bytes: &[u8]) {
-        for target in &self.targets {
-            match self.socket.send_to(bytes, target) {
-                Ok(_) => self.counts.datagrams_sent += 1,
-                Err(_) => self.counts.send_errors += 1,
-            }
+    /// `bytes` to `to`, without waiting (a full socket buffer is a send error).
+    fn send_bytes_to(&mut self, to: SocketAddr, bytes: &[u8]) {
+        match self.socket.try_send_to(bytes, to) {
+            Ok(_) => self.counts.datagrams_sent += 1,
+            Err(_) => self.counts.send_errors += 1,
         }
     }
 
-    fn send(&mut self, identity: Identity, message: &MavMessage) {
+    fn send_bytes(&mut self, bytes: &[u8]) {
+        for k in 0..self.targets.len() {
+            self.send_bytes_to(self.targets[k], bytes);
+        }
+    }
+
+    /// `message` as the companion's next frame.
+    fn encode(&mut self, identity: Identity, message: &MavMessage) -> Vec<u8> {
         let mut bytes = Vec::with_capacity(64);
         codec::encode_into(&mut bytes, identity, self.sequence, message);
         self.sequence = self.sequence.wrapping_add(1);
+        bytes
+    }
+
+    fn send(&mut self, identity: Identity, message: &MavMessage) {
+        let bytes = self.encode(identity, message);
         self.send_bytes(&bytes);
     }
 
-    fn send_text(&mut self, identity: Identity, severity: MavSeverity, text: &str) {
+    /// `text` as STATUSTEXT to `to`, or to every ground station.
+    fn send_text(&mut self, identity: Identity, severity: MavSeverity, text: &str, to: Option<SocketAddr>) {
         self.text_id = self.text_id.checked_add(1).unwrap_or(1);
         for message in statustext(severity, text, self.text_id) {
-            self.send(identity, &message);
+            let bytes = self.encode(identity, &message);
+            match to {
+                Some(to) => self.send_bytes_to(to, &bytes),
+                None => self.send_bytes(&bytes),
+            }
         }
     }
 
     fn send_item(&mut self, identity: Identity, item: GcsItem) {
         match item {
             GcsItem::Frame(frame) => self.send_bytes(frame.bytes()),
-            GcsItem::Text(severity, text) => self.send_text(identity, severity, &text),
+            GcsItem::Text(severity, text) => self.send_text(identity, severity, &text, None),
+        }
+    }
+
+    /// A command's COMMAND_ACK, then its line, to the ground station that sent it.
+    fn send_reply(&mut self, identity: Identity, reply: Reply) {
+        let bytes = reply.ack.encode(identity, self.sequence);
+        self.sequence = self.sequence.wrapping_add(1);
+        self.send_bytes_to(reply.to, &bytes);
+        if let Some((severity, text)) = reply.text {
+            self.send_text(identity, severity, &text, Some(reply.to));
         }
     }
 }
 
-/// The task: the queue as it comes, the heartbeat every second, the named values every GCS
+/// The receiving ends of the forwarder's task.
+struct Ends {
+    /// The socket, for the ground stations' datagrams.
+    socket: Arc<UdpSocket>,
+    /// The frames and lines of the links and the lifecycle.
+    queue: mpsc::Receiver<GcsItem>,
+    /// The dispatcher's answers to the ground stations' commands.
+    answers: mpsc::Receiver<Answer>,
+    /// The end of the flight.
+    stopped: oneshot::Receiver<()>,
+}
+
+/// The task: the queue as it comes, each datagram of a ground station and each answer to
+/// one's command, the heartbeat every second, the named values and MISSION_CURRENT every GCS
 /// period; on `stopped`, what is still queued, then the end.
-async fn forward(
-    setup: GcsSetup,
-    mut sender: Sender,
-    mut queue: mpsc::Receiver<GcsItem>,
-    mut stopped: oneshot::Receiver<()>,
-) -> GcsCounts {
+async fn forward(setup: GcsSetup, mut sender: Sender, mut desk: CommandDesk, ends: Ends) -> GcsCounts {
+    let Ends { socket, mut queue, mut answers, mut stopped } = ends;
     let identity = setup.identity;
+    let mut buffer = vec![0u8; DATAGRAM_MAX];
     let mut heartbeat = tokio::time::interval(HEARTBEAT_PERIOD);
     let mut values = tokio::time::interval(Duration::from_secs_f64(1.0 / setup.rate_hz));
     values.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -158,16 +234,47 @@ async fn forward(
                 Some(item) => sender.send_item(identity, item),
                 None => break,
             },
+            Some(answer) = answers.recv() => {
+                if let Some(reply) = desk.answer(answer, Instant::now()) {
+                    sender.send_reply(identity, reply);
+                }
+            }
+            received = socket.recv_from(&mut buffer) => match received {
+                Ok((length, from)) => {
+                    for reply in desk.datagram(&buffer[..length], from, Instant::now()) {
+                        sender.send_reply(identity, reply);
+                    }
+                }
+                Err(_) => desk.counts.receive_errors += 1,
+            },
             _ = heartbeat.tick() => sender.send(identity, &codec::companion_heartbeat()),
             _ = values.tick() => {
+                let status = setup.control.status();
                 let time_boot_ms = setup.clock.boot_ms(Instant::now());
-                for message in named_values(&setup.control.status(), &setup.vehicles, time_boot_ms) {
-                    sender.send(identity, &message);
+                let current = mission_current(&status, setup.legs);
+                for message in named_values(&status, &setup.vehicles, time_boot_ms).iter().chain(&current) {
+                    sender.send(identity, message);
                 }
             }
         }
     }
-    sender.counts
+    GcsCounts { commands: desk.counts, ..sender.counts }
+}
+
+/// MISSION_CURRENT once the mission has started: `seq` the leg flown (from 0, as `legs[k]`;
+/// 0 for a mission of one leg), `total` the mission's `legs`, `mission_state` ACTIVE, PAUSED
+/// while the mission clock is stopped, COMPLETE once the mission and its hold are over.
+fn mission_current(status: &LoopStatus, legs: u16) -> Option<MavMessage> {
+    status.mission_t_s?;
+    let mission_state = if status.complete {
+        MissionState::MISSION_STATE_COMPLETE
+    } else if status.paused {
+        MissionState::MISSION_STATE_PAUSED
+    } else {
+        MissionState::MISSION_STATE_ACTIVE
+    };
+    let seq = status.leg.map_or(0, |k| u16::try_from(k).unwrap_or(u16::MAX));
+    Some(MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA { seq, total: legs, mission_state, ..Default::default() }))
 }
 
 /// NAMED_VALUE_FLOAT `shape_err` (m, while a leg's shape is to be held), `leg` (the leg flown,
@@ -204,7 +311,8 @@ mod tests {
     #[tokio::test]
     async fn every_ground_station_gets_the_heartbeat_the_lines_and_the_values() {
         let control = ControlShared::new();
-        let listeners: Vec<UdpSocket> = (0..2).map(|_| UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
+        let listeners: Vec<std::net::UdpSocket> =
+            (0..2).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
         let setup = GcsSetup {
             targets: listeners.iter().map(|l| l.local_addr().unwrap()).collect(),
             rate_hz: 20.0,
@@ -212,6 +320,10 @@ mod tests {
             vehicles: vec![5, 6],
             clock: CompanionClock::start(),
             control: control.clone(),
+            legs: 1,
+            port: None,
+            signing: None,
+            require_signed: false,
         };
         let status =
             LoopStatus { shape_error_m: Some(0.25), sliding_abs: vec![Some(1.5), None], ..LoopStatus::default() };

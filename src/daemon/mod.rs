@@ -362,8 +362,18 @@ fn start_gcs(
         vehicles: mission.vehicles.iter().map(|v| v.id).collect(),
         clock,
         control: control.clone(),
+        legs: u16::try_from(mission.legs.len()).unwrap_or(u16::MAX),
+        port: None,
+        signing: gcs_signing(mission)?,
+        require_signed: mission.signing.require,
     };
     GcsForwarder::start(setup).map(Some).map_err(FlyError::GcsSocket)
+}
+
+/// The key ground stations sign their commands with: the formation's `signing.key_file`.
+fn gcs_signing(mission: &Mission) -> Result<Option<LinkSigning>, FlyError> {
+    let Some(path) = &mission.signing.key_file else { return Ok(None) };
+    Ok(Some(LinkSigning { key: crate::keyfile::load(path)?, require: mission.signing.require }))
 }
 
 /// Where every link's received frames go besides the link itself.

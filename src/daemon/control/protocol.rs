@@ -53,6 +53,8 @@ pub(crate) struct LoopStatus {
     pub(crate) shape_error_m: Option<f64>,
     /// The leg being flown, from 0, once the mission started; `None` for a mission of one leg.
     pub(crate) leg: Option<usize>,
+    /// The mission clock is stopped: the last ramp took `ρ` to 0 and has ended.
+    pub(crate) paused: bool,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
     pub(crate) sliding_abs: Vec<Option<f64>>,
     /// Vehicle clock at mission t = 0, µs, per vehicle.
