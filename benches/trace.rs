@@ -80,6 +80,7 @@ fn write_flight<S: TraceSink>(sink: &mut S, mut on_tick: impl FnMut(&S)) -> f64 
                 wrench: None,
                 sliding: Some(&command.sliding),
                 true_position: None,
+                clock: None,
             };
             sink.write(&row).expect("row written");
         }

@@ -8,7 +8,9 @@
 //!
 //! Force, torque and `s` are unknown where the writer is not given them: empty CSV cells,
 //! NaN in Parquet; a flight's Parquet trace has no force or torque columns at all (a
-//! companion in flight cannot measure the wrench).
+//! companion in flight cannot measure the wrench). A flight's trace alone has the mission
+//! clock (`tau_s`, `clock_rate`: the operator's pause warps it), which a `simulate` trace
+//! does not write, so its files are what they were before the clock existed.
 
 mod columns;
 mod parquet;
@@ -24,6 +26,7 @@ use formation_physics::plant::{RigidBodyState, Wrench};
 use nalgebra::{Vector3, Vector6};
 
 use crate::guidance::Command;
+use crate::shaper::warp::ClockSample;
 use crate::shaper::Reference;
 
 #[cfg(test)]
@@ -87,6 +90,9 @@ pub struct TraceSettings {
     /// (a world file), whose rows carry [`TraceRow::true_position`].
     pub truth: bool,
 }
+
+/// [`TraceMetadata::source`] of a flight: its trace has the mission clock columns.
+pub const FLY_SOURCE: &str = "fly";
 
 /// A trace rate that is no rate of the run: not a number above 0 Hz, or faster than its steps.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -193,7 +199,8 @@ fn cut_to_last_line(path: &Path) -> io::Result<u64> {
 
 impl TraceFile {
     /// Creates `dir/trace.parquet` or `dir/trace.csv` (replacing one that is there); a trace
-    /// rate that is not a finite number of hertz above 0 is refused.
+    /// rate that is not a finite number of hertz above 0 is refused. A trace whose
+    /// `metadata.source` is [`FLY_SOURCE`] has the mission clock columns.
     pub fn create(dir: &Path, settings: &TraceSettings, metadata: &TraceMetadata) -> io::Result<TraceFile> {
         if let Some(rate_hz) = settings.rate_hz.filter(|r| !(r.is_finite() && *r > 0.0)) {
             let message = format!("trace rate {rate_hz} Hz: expected a finite rate above 0 Hz");
@@ -201,11 +208,12 @@ impl TraceFile {
         }
         let path = dir.join(settings.format.file_name());
         let file = File::create(&path)?;
-        let optional = TraceColumns { wrench: settings.wrench, truth: settings.truth };
+        let optional =
+            TraceColumns { wrench: settings.wrench, truth: settings.truth, clock: metadata.source == FLY_SOURCE };
         let (writer, parts) = match settings.format {
             TraceFormat::Csv => {
                 let out = BufWriter::with_capacity(1 << 20, file);
-                (FormatWriter::Csv(TraceWriter::with_truth(out, settings.truth)?), None)
+                (FormatWriter::Csv(TraceWriter::with_columns(out, optional)?), None)
             }
             TraceFormat::Parquet => (
                 FormatWriter::Parquet(Box::new(ParquetTraceWriter::new(file, metadata, optional)?)),
@@ -418,7 +426,7 @@ pub(crate) const TRACE_HEADER: &str = "t_s,vehicle,x_m,y_m,z_m,vx_mps,vy_mps,vz_
 /// One row of the trace.
 #[derive(Debug, Clone, Copy)]
 pub struct TraceRow<'a> {
-    /// Mission time.
+    /// Flight time since mission t = 0, s: mission time but where the operator paused.
     pub t_s: f64,
     /// Vehicle id (from 1).
     pub vehicle: u8,
@@ -436,9 +444,17 @@ pub struct TraceRow<'a> {
     /// it (`state` is then the estimate the companion received); written only by a trace
     /// created with [`TraceSettings::truth`].
     pub true_position: Option<&'a Vector3<f64>>,
+    /// The mission clock at `t_s` (its mission time `τ`, the reference's time, and its rate
+    /// `ρ`), for a flight, whose operator may pause it; `None` for `simulate`, whose mission
+    /// time is `t_s`. Written only by a trace with the clock columns ([`FLY_SOURCE`]).
+    pub clock: Option<ClockSample>,
 }
 
-/// The true position columns of `trace.csv`, after [`TRACE_HEADER`], when a run has them.
+/// The mission clock columns of a flight's `trace.csv`, after [`TRACE_HEADER`].
+pub(crate) const CLOCK_HEADER: &str = "tau_s,clock_rate";
+
+/// The true position columns of `trace.csv`, after [`TRACE_HEADER`] (and [`CLOCK_HEADER`]),
+/// when a run has them.
 pub(crate) const TRUTH_HEADER: &str = "true_x_m,true_y_m,true_z_m";
 
 /// Writes trace rows to any writer (a `BufWriter<File>` in practice).
@@ -447,6 +463,8 @@ pub struct TraceWriter<W: Write> {
     rows: u64,
     line: Vec<u8>,
     floats: ryu::Buffer,
+    /// The rows have the mission clock columns.
+    clock: bool,
     /// The rows end with the true position columns.
     truth: bool,
 }
@@ -454,17 +472,29 @@ pub struct TraceWriter<W: Write> {
 impl<W: Write> TraceWriter<W> {
     /// Writes the header.
     pub fn new(out: W) -> io::Result<Self> {
-        Self::with_truth(out, false)
+        Self::with_columns(out, TraceColumns::default())
     }
 
-    /// Writes the header, with the true position columns when `truth`.
-    pub fn with_truth(mut out: W, truth: bool) -> io::Result<Self> {
-        if truth {
-            writeln!(out, "{TRACE_HEADER},{TRUTH_HEADER}")?;
-        } else {
-            writeln!(out, "{TRACE_HEADER}")?;
+    /// Writes the header, with the mission clock columns when `columns.clock` and the true
+    /// position columns when `columns.truth` (a CSV trace always has the wrench columns, so
+    /// `columns.wrench` is not asked).
+    pub fn with_columns(mut out: W, columns: TraceColumns) -> io::Result<Self> {
+        let mut header = String::from(TRACE_HEADER);
+        for (wanted, more) in [(columns.clock, CLOCK_HEADER), (columns.truth, TRUTH_HEADER)] {
+            if wanted {
+                header.push(',');
+                header.push_str(more);
+            }
         }
-        Ok(Self { out, rows: 0, line: Vec::with_capacity(1024), floats: ryu::Buffer::new(), truth })
+        writeln!(out, "{header}")?;
+        Ok(Self {
+            out,
+            rows: 0,
+            line: Vec::with_capacity(1024),
+            floats: ryu::Buffer::new(),
+            clock: columns.clock,
+            truth: columns.truth,
+        })
     }
 
     /// Appends one row. Numbers are written in the shortest form that reads back to the
@@ -498,6 +528,9 @@ impl<W: Write> TraceWriter<W> {
             }
             None => self.line.extend_from_slice(b",,,,,,"),
         }
+        if self.clock {
+            self.push_clock(row.clock);
+        }
         if self.truth {
             self.push_truth(row.true_position);
         }
@@ -505,6 +538,19 @@ impl<W: Write> TraceWriter<W> {
         self.out.write_all(&self.line)?;
         self.rows += 1;
         Ok(())
+    }
+
+    /// The mission clock cells of a row, `τ` and `ρ` exactly: empty where not known.
+    fn push_clock(&mut self, clock: Option<ClockSample>) {
+        match clock {
+            Some(clock) => {
+                for x in [clock.tau_s, clock.rho] {
+                    self.line.push(b',');
+                    push_float(&mut self.line, &mut self.floats, x);
+                }
+            }
+            None => self.line.extend_from_slice(b",,"),
+        }
     }
 
     /// The true position cells of a row: empty where the truth is not known.
@@ -614,6 +660,7 @@ mod tests {
                 wrench: None,
                 sliding: None,
                 true_position: None,
+                clock: None,
             })
             .unwrap();
         let text = String::from_utf8(writer.finish().unwrap()).unwrap();
@@ -674,6 +721,7 @@ pub(crate) mod testing {
                     wrench: None,
                     sliding: Some(&command.sliding),
                     true_position: None,
+                    clock: None,
                 };
                 sink.write(&row).expect("row written");
             }
@@ -707,12 +755,16 @@ mod format_tests {
 
     #[test]
     fn the_column_table_is_the_csv_header() {
-        let names: Vec<&str> = COLUMNS.iter().filter(|c| !c.truth_only).map(|c| c.name).collect();
+        let names: Vec<&str> = COLUMNS.iter().filter(|c| !c.truth_only && !c.fly_only).map(|c| c.name).collect();
         assert_eq!(names.join(","), TRACE_HEADER);
         let all: Vec<&str> = COLUMNS.iter().map(|c| c.name).collect();
-        assert_eq!(all.join(","), format!("{TRACE_HEADER},{TRUTH_HEADER}"), "the true position comes last");
+        let expected = format!("{TRACE_HEADER},{CLOCK_HEADER},{TRUTH_HEADER}");
+        assert_eq!(all.join(","), expected, "the clock after s6, the true position last");
         let simulate_only: Vec<&str> = COLUMNS.iter().filter(|c| c.simulate_only).map(|c| c.name).collect();
         assert_eq!(simulate_only, ["force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm"]);
+        let fly_only: Vec<(&str, Storage)> =
+            COLUMNS.iter().filter(|c| c.fly_only).map(|c| (c.name, c.storage)).collect();
+        assert_eq!(fly_only, [("tau_s", Storage::F64), ("clock_rate", Storage::F32)]);
     }
 
     #[test]

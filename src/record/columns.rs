@@ -29,6 +29,9 @@ pub(crate) struct Column {
     pub(crate) storage: Storage,
     /// Written by `simulate` only: a companion in flight cannot measure the wrench.
     pub(crate) simulate_only: bool,
+    /// Written by `fly` only: the mission clock, which only the operator's pause and resume
+    /// warp (a `simulate` trace's mission time is its `t_s`).
+    pub(crate) fly_only: bool,
     /// Written only by a run in a simulated world (a world file): the true position, where
     /// the state columns are the estimate the companion saw.
     pub(crate) truth_only: bool,
@@ -37,27 +40,32 @@ pub(crate) struct Column {
 impl Column {
     /// Whether a trace may lack the column (or, in CSV, leave its cells empty).
     pub(crate) const fn optional(&self) -> bool {
-        self.simulate_only || self.truth_only
+        self.simulate_only || self.fly_only || self.truth_only
     }
 }
 
 const fn column(name: &'static str, storage: Storage) -> Column {
-    Column { name, storage, simulate_only: false, truth_only: false }
+    Column { name, storage, simulate_only: false, fly_only: false, truth_only: false }
 }
 
 const fn simulated(name: &'static str) -> Column {
-    Column { name, storage: Storage::F32, simulate_only: true, truth_only: false }
+    Column { name, storage: Storage::F32, simulate_only: true, fly_only: false, truth_only: false }
+}
+
+const fn flown(name: &'static str, storage: Storage) -> Column {
+    Column { name, storage, simulate_only: false, fly_only: true, truth_only: false }
 }
 
 const fn truth(name: &'static str) -> Column {
-    Column { name, storage: Storage::F64, simulate_only: false, truth_only: true }
+    Column { name, storage: Storage::F64, simulate_only: false, fly_only: false, truth_only: true }
 }
 
 use Storage::{F32, F64, U8};
 
-/// Every column, in file order; the true position last, so a trace without it is the same
-/// file with three columns fewer.
-pub(crate) const COLUMNS: [Column; 43] = [
+/// Every column, in file order; the mission clock after `s6`, the true position last, so a
+/// trace without either is the same file with those columns fewer (a `simulate` trace is
+/// column for column what it was before the clock columns existed).
+pub(crate) const COLUMNS: [Column; 45] = [
     column("t_s", F64),
     column("vehicle", U8),
     column("x_m", F64),
@@ -98,6 +106,9 @@ pub(crate) const COLUMNS: [Column; 43] = [
     column("s4", F32),
     column("s5", F32),
     column("s6", F32),
+    // τ in f64: after an hour it still resolves a step of 1 ms to 10⁻¹² s.
+    flown("tau_s", F64),
+    flown("clock_rate", F32),
     truth("true_x_m"),
     truth("true_y_m"),
     truth("true_z_m"),
@@ -116,12 +127,14 @@ pub struct TraceColumns {
     pub wrench: bool,
     /// The true position columns, both formats.
     pub truth: bool,
+    /// The mission clock columns `tau_s` and `clock_rate`, both formats: a `fly` trace.
+    pub clock: bool,
 }
 
 impl TraceColumns {
     /// Whether `column` is written.
     pub(crate) fn has(self, column: &Column) -> bool {
-        (self.wrench || !column.simulate_only) && (self.truth || !column.truth_only)
+        (self.wrench || !column.simulate_only) && (self.clock || !column.fly_only) && (self.truth || !column.truth_only)
     }
 }
 
@@ -162,23 +175,52 @@ pub(crate) fn state_values(row: &TraceRow<'_>) -> [f64; 26] {
     ]
 }
 
+/// Index in [`values`] of `force_x_n`, the first of the wrench's six.
+const WRENCH_VALUE: usize = 26;
+/// Index in [`values`] of the first sliding variable, `s1`.
+const SLIDING_VALUE: usize = 32;
+/// Index in [`values`] of `tau_s`, then `clock_rate`.
+const CLOCK_VALUE: usize = 38;
+/// Index in [`values`] of `true_x_m`, then `true_y_m`, `true_z_m`.
+const TRUTH_VALUE: usize = 40;
+
 /// Values of every column after the key columns, in [`COLUMNS`] order; a wrench, sliding
-/// variable or true position the row does not know is NaN.
+/// variable, mission clock or true position the row does not know is NaN.
 pub(crate) fn values(row: &TraceRow<'_>) -> [f64; VALUES] {
     let mut out = [f64::NAN; VALUES];
-    out[..26].copy_from_slice(&state_values(row));
+    out[..WRENCH_VALUE].copy_from_slice(&state_values(row));
     if let Some(w) = row.wrench {
-        for (slot, x) in out[26..32].iter_mut().zip(w.force_n.iter().chain(w.torque_nm.iter())) {
+        for (slot, x) in out[WRENCH_VALUE..SLIDING_VALUE].iter_mut().zip(w.force_n.iter().chain(w.torque_nm.iter())) {
             *slot = *x;
         }
     }
     if let Some(s) = row.sliding {
-        for (slot, x) in out[32..38].iter_mut().zip(s.iter()) {
+        for (slot, x) in out[SLIDING_VALUE..CLOCK_VALUE].iter_mut().zip(s.iter()) {
             *slot = *x;
         }
     }
+    if let Some(clock) = row.clock {
+        out[CLOCK_VALUE..TRUTH_VALUE].copy_from_slice(&[clock.tau_s, clock.rho]);
+    }
     if let Some(p) = row.true_position {
-        out[38..].copy_from_slice(p.as_slice());
+        out[TRUTH_VALUE..].copy_from_slice(p.as_slice());
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The value indices above are where the table puts those columns.
+    #[test]
+    fn the_value_indices_are_the_tables() {
+        let value = |name: &str| COLUMNS.iter().position(|c| c.name == name).map(|i| i - KEY_COLUMNS);
+        assert_eq!(value("force_x_n"), Some(WRENCH_VALUE));
+        assert_eq!(value("s1"), Some(SLIDING_VALUE));
+        assert_eq!(value("tau_s"), Some(CLOCK_VALUE));
+        assert_eq!(value("clock_rate"), Some(CLOCK_VALUE + 1));
+        assert_eq!(value("true_x_m"), Some(TRUTH_VALUE));
+        assert_eq!(VALUES, TRUTH_VALUE + 3);
+    }
 }

@@ -340,6 +340,7 @@ mod tests {
                     wrench: wrench.then_some(&applied),
                     sliding: Some(&command.sliding),
                     true_position: None,
+                    clock: None,
                 };
                 writer.write(&row).expect("row written");
             }
@@ -361,7 +362,7 @@ mod tests {
         let mut writer = ParquetTraceWriter::with_row_groups(
             Vec::new(),
             &metadata(),
-            TraceColumns { wrench: true, truth: false },
+            TraceColumns { wrench: true, truth: false, clock: false },
             1000,
         )
         .expect("writer");
@@ -413,7 +414,7 @@ mod tests {
         let mut writer = ParquetTraceWriter::with_row_groups(
             FullAfter { budget: 20_000 },
             &metadata(),
-            TraceColumns { wrench: true, truth: false },
+            TraceColumns { wrench: true, truth: false, clock: false },
             1000,
         )
         .expect("writer");
@@ -449,6 +450,7 @@ mod tests {
             wrench: None,
             sliding: None,
             true_position: None,
+            clock: None,
         })
     }
 
@@ -457,8 +459,9 @@ mod tests {
         let path = std::env::temp_dir().join(format!("formation-parquet-drop-{}.parquet", std::process::id()));
         {
             let file = std::fs::File::create(&path).expect("file");
-            let mut writer = ParquetTraceWriter::new(file, &metadata(), TraceColumns { wrench: true, truth: false })
-                .expect("writer");
+            let mut writer =
+                ParquetTraceWriter::new(file, &metadata(), TraceColumns { wrench: true, truth: false, clock: false })
+                    .expect("writer");
             write_rows(&mut writer, 300, true);
             // Dropped here without close, as an early return with `?` would.
         }

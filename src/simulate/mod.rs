@@ -402,6 +402,7 @@ impl<'a, T: TraceSink> RunRecord<'a, T> {
                 command: &step.command,
                 wrench: Some(&step.report.applied),
                 sliding: Some(&step.command.sliding),
+                clock: None,
             })?;
         }
         Ok(())
