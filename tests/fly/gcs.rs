@@ -1,7 +1,8 @@
 //! `fly --gcs`: a ground station's socket (real UDP, an ephemeral port) sees, during a
 //! lockstep flight of the paper mission, every vehicle's heartbeat and telemetry under the
 //! vehicle's own ids, decimated to the GCS rate; the companion's heartbeat; the lifecycle's
-//! STATUSTEXT lines; and NAMED_VALUE_FLOAT shape errors bounded by the summary's.
+//! STATUSTEXT lines; NAMED_VALUE_FLOAT shape errors bounded by the summary's; and
+//! MISSION_CURRENT with the one leg of the mission, active.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::net::UdpSocket;
@@ -12,7 +13,7 @@ use std::time::{Duration, Instant};
 use formation::daemon::FlyOutcome;
 use formation::link::codec::decode_datagram;
 use formation::sitl_world::SitlOptions;
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{MavMessage, MissionState};
 
 use crate::common;
 
@@ -29,6 +30,8 @@ pub(crate) struct Heard {
     sliding_names: BTreeSet<String>,
     /// Frames per (system id, message name).
     frames: BTreeMap<(u32, &'static str), u64>,
+    /// The companion's MISSION_CURRENT: (seq, total, mission_state).
+    mission_current: Vec<(u16, u16, MissionState)>,
 }
 
 fn text(bytes: &[u8]) -> String {
@@ -54,6 +57,9 @@ pub(crate) fn listen(socket: UdpSocket, stop: Arc<AtomicBool>) -> std::thread::J
                                 heard.heartbeats.insert((system, frame.header.component_id));
                             }
                             MavMessage::STATUSTEXT(d) if system == 245 => heard.texts.push(text(d.text.as_slice())),
+                            MavMessage::MISSION_CURRENT(d) if system == 245 => {
+                                heard.mission_current.push((d.seq, d.total, d.mission_state))
+                            }
                             MavMessage::NAMED_VALUE_FLOAT(d) => match text(d.name.as_slice()).as_str() {
                                 "shape_err" => heard.shape_err.push(d.value),
                                 name => {
@@ -122,6 +128,13 @@ fn a_ground_station_sees_every_vehicle_the_companion_its_lines_and_the_shape_err
     }
     let gcs_counts = flown.report.links.gcs.expect("links.json has the GCS counts");
     assert_eq!(gcs_counts.dropped, 0, "{gcs_counts:?}");
+    assert_eq!((gcs_counts.commands.received, gcs_counts.commands.malformed), (0, 0), "{gcs_counts:?}");
+
+    // MISSION_CURRENT from the mission's start: leg 0 of 1, active, then complete at most.
+    let current = &heard.mission_current;
+    assert!(current.contains(&(0, 1, MissionState::MISSION_STATE_ACTIVE)), "{current:?}");
+    let complete = (0, 1, MissionState::MISSION_STATE_COMPLETE);
+    assert!(current.iter().all(|c| *c == (0, 1, MissionState::MISSION_STATE_ACTIVE) || *c == complete), "{current:?}");
 
     // The live shape error is the summary's, sampled.
     let summary_max_m = flown.report.summary.as_ref().and_then(|s| s.shape_error_max_m).expect("a shape error");
