@@ -910,6 +910,55 @@ mod format_tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A flight's CSV trace: the clock's two cells after `s6`, `τ` and `ρ` exactly, empty for
+    /// a row without a clock; the true position after them. Any other source: no clock.
+    #[test]
+    fn a_flight_csv_trace_has_the_clock_after_s6_and_others_have_none() {
+        let dir = scratch("csv-clock");
+        let state = RigidBodyState::at_rest(Vector3::new(1.0, 2.0, 3.0), nalgebra::UnitQuaternion::identity());
+        let reference = testing::still_reference(state.position_m);
+        let command =
+            Command { position_m: state.position_m, attitude_mrp: Vector3::zeros(), sliding: Vector6::zeros() };
+        let clock = ClockSample { tau_s: 2.0 + 1.0 / 3.0, rho: 0.123_456_789, rho_dot: -1.5 };
+        let truth = Vector3::new(1.5, 2.5, 3.5);
+        for (source, expected) in [(FLY_SOURCE, true), ("simulate", false), ("", false)] {
+            let settings = TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: true };
+            let metadata = TraceMetadata { source: source.to_owned(), ..TraceMetadata::default() };
+            let mut trace = TraceFile::create(&dir, &settings, &metadata).expect("trace created");
+            for (t_s, clock) in [(0.0, Some(clock)), (0.01, None)] {
+                let row = TraceRow {
+                    t_s,
+                    vehicle: 1,
+                    state: &state,
+                    reference: &reference,
+                    command: &command,
+                    wrench: None,
+                    sliding: None,
+                    true_position: Some(&truth),
+                    clock,
+                };
+                trace.write(&row).expect("row written");
+            }
+            trace.close().expect("closed");
+            let text = std::fs::read_to_string(dir.join("trace.csv")).expect("trace.csv");
+            let lines: Vec<&str> = text.lines().collect();
+            if !expected {
+                assert_eq!(lines[0], format!("{TRACE_HEADER},{TRUTH_HEADER}"), "source {source:?}");
+                assert_eq!(lines[1].split(',').count(), 43);
+                continue;
+            }
+            assert_eq!(lines[0], format!("{TRACE_HEADER},{CLOCK_HEADER},{TRUTH_HEADER}"));
+            let cells: Vec<&str> = lines[1].split(',').collect();
+            assert_eq!(cells.len(), 45);
+            assert_eq!(cells[40].parse::<f64>().expect("τ"), 2.0 + 1.0 / 3.0);
+            assert_eq!(cells[41].parse::<f64>().expect("ρ"), 0.123_456_789);
+            assert_eq!(cells[42], "1.5", "the true position after the clock");
+            let cells: Vec<&str> = lines[2].split(',').collect();
+            assert_eq!((cells.len(), cells[40], cells[41]), (45, "", ""), "no clock: empty cells");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn trace_formats_by_name() {
         assert_eq!("csv".parse::<TraceFormat>().ok(), Some(TraceFormat::Csv));
