@@ -12,7 +12,8 @@
 //!   from the writers' table (`record::COLUMNS`); Euler 1-2-3, attitude error,
 //!   resampling.
 //! - `parquet.rs`: Parquet reading into the same columns.
-//! - `run.rs`: one run directory read, with the derived series (distances, errors).
+//! - `run.rs`: one run directory read, with the derived series (distances, errors); its
+//!   mission clock (`run/clock.rs`: a flight's paused intervals, leg times in flight time).
 //! - `decimate.rs`: `decimate_min_max`, the envelope-keeping decimation of time series.
 //! - `plot.rs`: the figures, on any plotters backend.
 //! - `markdown.rs`: `report.md` and `compare.md`.
@@ -21,6 +22,8 @@ mod decimate;
 pub(crate) mod heatmap;
 mod markdown;
 mod parquet;
+#[cfg(test)]
+mod paused;
 mod plot;
 mod run;
 #[cfg(test)]

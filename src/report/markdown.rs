@@ -134,13 +134,20 @@ fn completed_or_unknown(run: &Run, long: bool) -> String {
     }
 }
 
-/// The mission times of the trace's first and last rows, what was recorded (not the
+/// The flight times of the trace's first and last rows, what was recorded (not the
 /// planned duration).
 fn recorded_span(run: &Run) -> String {
     match (run.t_s.first(), run.t_s.last()) {
         (Some(&first), Some(&last)) => format!("t = {} to {} s", number(first), number(last)),
         _ => "—".to_string(),
     }
+}
+
+/// The intervals of flight time over which the operator's pause held the mission clock below
+/// rate 1, `2.10–6.00 s, 9.00–9.50 s`; `None` for a run never paused.
+fn paused_intervals(run: &Run) -> Option<String> {
+    let paused = run.clock.paused_s();
+    (!paused.is_empty()).then(|| paused.iter().map(|[a, b]| format!("{a:.2}–{b:.2} s")).collect::<Vec<_>>().join(", "))
 }
 
 /// The per-vehicle metrics table.
@@ -255,6 +262,13 @@ pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> St
     let _ = writeln!(out, "**Outcome:** {}.\n", outcome(run, true));
     let planned = s.settings.duration_s.map_or(String::new(), |d| format!(" (planned duration {} s)", number(d)));
     let _ = writeln!(out, "**Recorded:** {}{planned}.\n", recorded_span(run));
+    if let Some(paused) = paused_intervals(run) {
+        let _ = writeln!(
+            out,
+            "**Paused (clock rate below 1):** {paused} of flight time, shaded in the figures; their time axis is \
+             flight time, the leg times of summary.json and of the tables are mission time.\n"
+        );
+    }
 
     out.push_str("## Settings\n\n");
     let settings = s.settings.entries();
@@ -308,6 +322,9 @@ pub(crate) fn comparison(runs: &[Run], image: &str) -> String {
     row("source", &|r| r.summary.source.clone());
     row("outcome", &|r| outcome(r, false));
     row("recorded span", &recorded_span);
+    if runs.iter().any(|r| !r.clock.paused_s().is_empty()) {
+        row("paused (clock rate below 1)", &|r| paused_intervals(r).unwrap_or_else(|| "—".to_string()));
+    }
     let mut setting_names: Vec<String> = Vec::new();
     for run in runs {
         for (name, _) in run.summary.settings.entries() {

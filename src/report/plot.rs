@@ -62,6 +62,13 @@ const MARKER_COLOR: RGBColor = RGBColor(110, 110, 110);
 const MARKER_TEXT_ROW_PX: i32 = LABEL_PX as i32 + 4;
 /// Leg starts: darker than the t2 markers, so the two kinds of line read apart.
 const LEG_COLOR: RGBColor = RGBColor(60, 60, 60);
+/// The band over a paused interval, at [`PAUSED_OPACITY`]: light grey on white (226), darker
+/// than the grid's light lines (235) so it reads as a band, light enough that every line
+/// drawn over it keeps its colour.
+const PAUSED_COLOR: RGBColor = RGBColor(160, 160, 160);
+const PAUSED_OPACITY: f64 = 0.3;
+/// Legend entry of the paused bands, once per panel.
+pub(crate) const PAUSED_LEGEND: &str = "paused (clock rate < 1)";
 
 /// Colour of the `index`-th vehicle, run or pair.
 pub(crate) fn color(index: usize) -> RGBColor {
@@ -140,7 +147,7 @@ pub(crate) struct Marker {
     pub kind: MarkerKind,
 }
 
-/// A time plot: lines, optional horizontal limits and vertical time markers.
+/// A time plot: lines, optional horizontal limits, vertical time markers and paused bands.
 pub(crate) struct Panel<'a> {
     pub title: String,
     pub y_label: String,
@@ -150,6 +157,9 @@ pub(crate) struct Panel<'a> {
     pub limits: Vec<(f64, String, RGBColor)>,
     /// Vertical lines: leg starts and shape times.
     pub markers: Vec<Marker>,
+    /// Flight-time intervals `[from, to]`, s, shaded behind the lines: where the operator's
+    /// pause held the mission clock below rate 1.
+    pub paused_s: Vec<[f64; 2]>,
     /// Shown in the middle when no line has a finite sample (e.g. "force not recorded").
     pub empty_note: String,
 }
@@ -163,6 +173,7 @@ impl<'a> Panel<'a> {
             log_y: false,
             limits: Vec::new(),
             markers: Vec::new(),
+            paused_s: Vec::new(),
             empty_note: "no data".to_string(),
         }
     }
@@ -182,6 +193,27 @@ impl<'a> Panel<'a> {
     pub(crate) fn with_markers(mut self, markers: Vec<Marker>) -> Self {
         self.markers = markers;
         self
+    }
+
+    pub(crate) fn with_paused(mut self, paused_s: &[[f64; 2]]) -> Self {
+        self.paused_s = paused_s.to_vec();
+        self
+    }
+
+    /// The paused intervals that fall on the time axis `(t0, t1)`, cut to it.
+    fn paused_on(&self, (t0, t1): (f64, f64)) -> Vec<(f64, f64)> {
+        self.paused_s.iter().map(|&[a, b]| (a.max(t0), b.min(t1))).filter(|(a, b)| a < b).collect()
+    }
+
+    /// The legend entry of the paused bands, when one falls on the time axis `t` and the
+    /// panel has a legend of its own to add it to (a panel of one unnamed line, a command, gets
+    /// no legend for the band alone: the figure's other panels name it).
+    fn paused_legend(&self, t: (f64, f64)) -> Option<&'static str> {
+        let (t0, t1) = t;
+        let own = self.lines.iter().any(|l| !l.label.is_empty())
+            || self.limits.iter().any(|l| !l.1.is_empty())
+            || self.markers.iter().any(|m| !m.legend.is_empty() && m.t_s >= t0 && m.t_s <= t1);
+        (own && !self.paused_on(t).is_empty()).then_some(PAUSED_LEGEND)
     }
 }
 
@@ -331,9 +363,10 @@ pub(crate) fn draw_panel<DB: DrawingBackend>(
         .y_label_area_size(if panel.log_y { 70 } else { 84 })
         .build_cartesian_2d(t0..t1, y0..y1)?;
     draw_panel_mesh(&mut chart, panel, &axes)?;
+    let mut labelled = draw_paused_bands(&mut chart, panel, &axes)?;
     // Every drawn vertex, to put the legend in the emptiest corner.
     let mut drawn: Vec<(f64, f64)> = Vec::new();
-    let mut labelled = draw_panel_lines(&mut chart, &values, &mut drawn)?;
+    labelled |= draw_panel_lines(&mut chart, &values, &mut drawn)?;
     labelled |= draw_panel_guides(&mut chart, &values, &axes, &mut drawn)?;
     if !axes.has_data {
         chart.plotting_area().draw(&Text::new(
@@ -386,6 +419,27 @@ fn draw_panel_mesh<'a, DB: DrawingBackend + 'a>(
     }
     mesh.draw()?;
     Ok(())
+}
+
+/// Shades the panel's paused intervals over the whole height of the plot, behind what is
+/// drawn next; true when they have a legend entry (once, [`Panel::paused_legend`]).
+fn draw_paused_bands<'a, DB: DrawingBackend + 'a>(
+    chart: &mut TimeChart<'a, DB>,
+    panel: &Panel<'_>,
+    axes: &PanelAxes,
+) -> Result<bool, PlotError> {
+    let bands = panel.paused_on(axes.t);
+    if bands.is_empty() {
+        return Ok(false);
+    }
+    let (y0, y1) = axes.y;
+    let style = PAUSED_COLOR.mix(PAUSED_OPACITY).filled();
+    let series = chart.draw_series(bands.into_iter().map(|(a, b)| Rectangle::new([(a, y0), (b, y1)], style)))?;
+    let Some(legend) = panel.paused_legend(axes.t) else {
+        return Ok(false);
+    };
+    series.label(legend).legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 24, y + 6)], style));
+    Ok(true)
 }
 
 /// Draws the panel's lines, each decimated to the plot's pixel width, and adds their vertices
@@ -529,15 +583,18 @@ fn draw_panel_legend<'a, DB: DrawingBackend + 'a>(
     drawn: &[(f64, f64)],
 ) -> Result<(), PlotError> {
     let ((t0, t1), (y0, y1)) = (axes.t, axes.y);
+    let paused = panel.paused_legend(axes.t);
     let entries = panel.lines.iter().filter(|l| !l.label.is_empty()).count()
         + panel.limits.iter().filter(|l| !l.1.is_empty()).count()
-        + distinct_marker_legends(panel).len();
+        + distinct_marker_legends(panel).len()
+        + usize::from(paused.is_some());
     let longest = panel
         .lines
         .iter()
         .map(|l| l.label.chars().count())
         .chain(panel.limits.iter().map(|l| l.1.chars().count()))
         .chain(distinct_marker_legends(panel).iter().map(|m| m.chars().count()))
+        .chain(paused.map(|p| p.chars().count()))
         .max()
         .unwrap_or(0);
     let (width_px, height_px) = chart.plotting_area().dim_in_pixel();
@@ -574,6 +631,7 @@ fn below_marker_texts(
         .map(|l| l.label.as_str())
         .chain(panel.limits.iter().map(|l| l.1.as_str()))
         .chain(distinct_marker_legends(panel))
+        .chain(panel.paused_legend(axes.t))
         .map(|label| label_font.font.box_size(label).map_or(8 * label.chars().count() as u32, |(w, _)| w))
         .max()
         .unwrap_or(0);
@@ -724,10 +782,13 @@ fn figure_title(run: &Run, what: &str) -> String {
 /// The vertical lines of a run's time panels. A run of several legs: each leg's start after
 /// the first ("leg 1", "leg 2"... over the line, from 0 as `legs[k]`) and each leg's shape time ("t2"), on every
 /// time panel. A run of one leg has no leg start, and its t2 is drawn only `with_t2` (the
-/// pair distances and the shape error) with its time in the legend, as before legs.
+/// pair distances and the shape error) with its time in the legend, as before legs. The
+/// summary's times are mission time; each line is drawn at the flight time the mission clock
+/// reached it ([`super::run::clock::MissionClock::flight_time_s`]), the same unless paused.
 fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
-    let shape_time = |t_s: f64, legend: String, text: &str| Marker {
-        t_s,
+    let at = |tau_s: f64| run.clock.flight_time_s(tau_s);
+    let shape_time = |tau_s: f64, legend: String, text: &str| Marker {
+        t_s: at(tau_s),
         legend,
         text: text.to_string(),
         kind: MarkerKind::ShapeFrom,
@@ -744,7 +805,7 @@ fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
     for (k, leg) in run.legs.iter().enumerate() {
         if k > 0 {
             markers.push(Marker {
-                t_s: leg.t_start_s,
+                t_s: at(leg.t_start_s),
                 legend: String::new(),
                 text: format!("leg {}", leg.index),
                 kind: MarkerKind::LegStart,
@@ -758,11 +819,26 @@ fn leg_markers(run: &Run, with_t2: bool) -> Vec<Marker> {
 }
 
 /// The markers of the runs of a comparison: the legs of the first, when every run has the
-/// same leg times (the same mission); none otherwise, or for runs of one leg.
+/// same leg times in flight time (the same mission, paused alike); none otherwise, or for
+/// runs of one leg.
 fn compare_markers(runs: &[Run]) -> Vec<Marker> {
-    let times = |run: &Run| run.legs.iter().map(|leg| (leg.t_start_s, leg.shape_from_s)).collect::<Vec<_>>();
+    let times = |run: &Run| {
+        let at = |tau_s: f64| run.clock.flight_time_s(tau_s);
+        run.legs.iter().map(|leg| (at(leg.t_start_s), at(leg.shape_from_s))).collect::<Vec<_>>()
+    };
     match runs.split_first() {
         Some((first, rest)) if rest.iter().all(|run| times(run) == times(first)) => leg_markers(first, false),
+        _ => Vec::new(),
+    }
+}
+
+/// The paused intervals of the runs of a comparison: the first's, when every run was paused
+/// over the same flight times; none otherwise (a band would belong to one run of the lines).
+fn compare_paused_s(runs: &[Run]) -> Vec<[f64; 2]> {
+    match runs.split_first() {
+        Some((first, rest)) if rest.iter().all(|run| run.clock.paused_s() == first.clock.paused_s()) => {
+            first.clock.paused_s().to_vec()
+        }
         _ => Vec::new(),
     }
 }
@@ -792,6 +868,7 @@ fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) 
         );
     }
     panel.markers = leg_markers(run, true);
+    panel.paused_s = run.clock.paused_s().to_vec();
     panel.empty_note = "no pairs in summary.json".to_string();
     draw_panel(&right, &panel)
 }
@@ -982,21 +1059,24 @@ fn draw_position<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
     let area = root.titled(&title, font(TITLE_PX))?;
     let cells = area.split_evenly((3, 3));
     let t = vehicle.t_s();
-    let markers = leg_markers(run, false);
+    let (markers, paused) = (leg_markers(run, false), run.clock.paused_s());
     for axis in 0..3 {
         let name = AXIS_NAMES[axis];
         let tracking = Panel::new(format!("(a) position {name}"), format!("{name} (m)"))
             .line(name, t, vehicle.position_m(axis), color(0), Stroke::Solid)
             .line("reference", t, vehicle.ref_position_m(axis), REFERENCE_COLOR, Stroke::Dashed)
-            .with_markers(markers.clone());
+            .with_markers(markers.clone())
+            .with_paused(paused);
         draw_panel(&cells[axis], &tracking)?;
         let command = Panel::new(format!("(b) position command, {name}"), format!("{name} command (m)"))
             .line("", t, vehicle.cmd_position_m(axis), color(3), Stroke::Solid)
-            .with_markers(markers.clone());
+            .with_markers(markers.clone())
+            .with_paused(paused);
         draw_panel(&cells[3 + axis], &command)?;
         let mut force = Panel::new(format!("(c) control force f{name}"), format!("f{name} (N)"))
             .line("", t, vehicle.force_n(axis), color(2), Stroke::Solid)
-            .with_markers(markers.clone());
+            .with_markers(markers.clone())
+            .with_paused(paused);
         force.empty_note = "force not recorded".to_string();
         draw_panel(&cells[6 + axis], &force)?;
     }
@@ -1025,24 +1105,27 @@ fn draw_attitude<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
     };
     let actual_deg = euler_deg(false);
     let reference_deg = euler_deg(true);
-    let markers = leg_markers(run, false);
+    let (markers, paused) = (leg_markers(run, false), run.clock.paused_s());
     const ANGLE_NAMES: [&str; 3] = ["φ", "θ", "ψ"];
     for axis in 0..3 {
         let name = ANGLE_NAMES[axis];
         let tracking = Panel::new(format!("(a) Euler 1-2-3 angle {name}"), format!("{name} (deg)"))
             .line(name, t, &actual_deg[axis], color(0), Stroke::Solid)
             .line("reference", t, &reference_deg[axis], REFERENCE_COLOR, Stroke::Dashed)
-            .with_markers(markers.clone());
+            .with_markers(markers.clone())
+            .with_paused(paused);
         draw_panel(&cells[axis], &tracking)?;
         let command =
             Panel::new(format!("(b) attitude command, MRP p{}", axis + 1), format!("p{} command (-)", axis + 1))
                 .line("", t, vehicle.cmd_mrp(axis), color(3), Stroke::Solid)
-                .with_markers(markers.clone());
+                .with_markers(markers.clone())
+                .with_paused(paused);
         draw_panel(&cells[3 + axis], &command)?;
         let mut torque =
             Panel::new(format!("(c) control torque τ{}", AXIS_NAMES[axis]), format!("τ{} (N·m)", AXIS_NAMES[axis]))
                 .line("", t, vehicle.torque_nm(axis), color(2), Stroke::Solid)
-                .with_markers(markers.clone());
+                .with_markers(markers.clone())
+                .with_paused(paused);
         torque.empty_note = "torque not recorded".to_string();
         draw_panel(&cells[6 + axis], &torque)?;
     }
@@ -1052,8 +1135,9 @@ fn draw_attitude<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run, i
 fn draw_separation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> Result<(), PlotError> {
     let title = figure_title(run, "Separation");
     let area = root.titled(&title, font(TITLE_PX))?;
-    let mut panel =
-        Panel::new("minimum distance between any two vehicles", "distance (m)").with_markers(leg_markers(run, false));
+    let mut panel = Panel::new("minimum distance between any two vehicles", "distance (m)")
+        .with_markers(leg_markers(run, false))
+        .with_paused(run.clock.paused_s());
     for (k, (pair, distance_m)) in run.all_pair_distances_m.iter().enumerate() {
         panel = panel.line(format!("‖r{} − r{}‖", pair[0], pair[1]), &run.t_s, distance_m, color(k), Stroke::Thin);
     }
@@ -1093,6 +1177,7 @@ fn draw_errors<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> 
     };
     shape.log_y = true;
     shape.markers = leg_markers(run, true);
+    shape.paused_s = run.clock.paused_s().to_vec();
     shape.empty_note = "no pairs in summary.json".to_string();
     draw_panel(&rows[0], &shape)?;
 
@@ -1106,6 +1191,7 @@ fn draw_errors<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) -> 
     for panel in [&mut position, &mut attitude] {
         panel.log_y = true;
         panel.markers = leg_markers(run, false);
+        panel.paused_s = run.clock.paused_s().to_vec();
     }
     draw_panel(&rows[1], &position)?;
     draw_panel(&rows[2], &attitude)
@@ -1129,6 +1215,7 @@ fn draw_compare<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, runs: &[Run])
     for panel in [&mut shape, &mut position, &mut attitude] {
         panel.log_y = true;
         panel.markers = compare_markers(runs);
+        panel.paused_s = compare_paused_s(runs);
     }
     draw_panel(&rows[0], &shape)?;
     draw_panel(&rows[1], &position)?;

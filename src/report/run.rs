@@ -4,16 +4,19 @@
 //! The derived series are computed once here, so every figure and table draws the same
 //! numbers. Vehicles are compared on one time base, the first vehicle's; vehicles logged on
 //! the same clock (the trace's rows are grouped by time) are compared sample for sample,
-//! others are interpolated linearly.
+//! others are interpolated linearly. The time base is flight time; a sample belongs to the
+//! leg of its mission time, which the operator's pause holds back ([`clock::MissionClock`]).
 
 use std::path::{Path, PathBuf};
 
+use self::clock::MissionClock;
 use self::legs::{pair_union, sample_ranges};
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
 use crate::record::{TraceFormat, TRACE_FILES};
 use crate::summary::{LegSummary, RecordedOutcome, Summary};
 
+pub(crate) mod clock;
 pub(crate) mod legs;
 
 /// Reads the trace `path`: Parquet when its name ends in `.parquet`, CSV otherwise.
@@ -48,8 +51,11 @@ pub(crate) struct Run {
     pub(crate) trace: Trace,
     /// Legend label: the settings, e.g. `gsmc / rotors / sign`, or the directory name.
     pub(crate) label: String,
-    /// Common time base, s (the first vehicle's sample times).
+    /// Common time base, s (the first vehicle's sample times): flight time.
     pub(crate) t_s: Vec<f64>,
+    /// The mission clock on `t_s`: mission time, the paused intervals, and the flight time
+    /// of a mission time (a leg's start).
+    pub(crate) clock: MissionClock,
     /// Position of every vehicle (trace order) on `t_s`: `[vehicle][axis][sample]`, m.
     pub(crate) positions_m: Vec<[Vec<f64>; 3]>,
     /// The legs, in order (one for a mission without legs or a summary written before them).
@@ -59,7 +65,7 @@ pub(crate) struct Run {
     /// Distance of each pair of `pairs` on `t_s`, m.
     pub(crate) pair_distances_m: Vec<Vec<f64>>,
     /// Desired distance of each pair of `pairs`, each leg's from its start to its end (a
-    /// step at a leg start; absent over a leg without the pair): (t_s, distance_m).
+    /// step at a leg start; absent over a leg without the pair): (flight time s, distance m).
     pub(crate) pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
     /// Every pair of vehicles with its distance on `t_s`, m.
     pub(crate) all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
@@ -120,6 +126,7 @@ impl Run {
         check_pairs(dir, &legs, &trace)?;
         let label = label(dir, &summary);
         let t_s = trace.vehicles.first().map(|v| v.t_s().to_vec()).unwrap_or_default();
+        let clock = MissionClock::new(&trace, &t_s);
         let positions_m: Vec<[Vec<f64>; 3]> = trace
             .vehicles
             .iter()
@@ -129,8 +136,8 @@ impl Run {
         let index = |id: u8| trace.index_of(id).unwrap_or(0);
         let pair_distances_m: Vec<Vec<f64>> =
             pairs.iter().map(|p| distances_m(&positions_m[index(p[0])], &positions_m[index(p[1])])).collect();
-        let pair_desired_m = pairs.iter().map(|&pair| desired_steps_m(&legs, pair, &t_s)).collect();
-        let ranges = sample_ranges(&legs, &t_s);
+        let pair_desired_m = pairs.iter().map(|&pair| desired_steps_m(&legs, &clock, pair, &t_s)).collect();
+        let ranges = sample_ranges(&legs, clock.tau_s());
         let shape_error_m = shape_error_m(&legs, &ranges, &pairs, &pair_distances_m, t_s.len());
         let true_shape_error_m = trace.has_truth().then(|| true_shape_error_m(&legs, &ranges, &trace, &t_s));
         let all_pair_distances_m = all_pair_distances_m(&trace, &positions_m);
@@ -151,6 +158,7 @@ impl Run {
             trace,
             label,
             t_s,
+            clock,
             positions_m,
             legs,
             pairs,
@@ -205,18 +213,19 @@ fn check_pairs(dir: &Path, legs: &[LegSummary], trace: &Trace) -> Result<(), Rep
     Ok(())
 }
 
-/// The desired distance of `pair` as a line over the recorded span `t_s`: each leg's from
-/// its start (the first leg's from the first sample) to the next leg's start (the last
-/// leg's to the last sample), a vertical step between legs; a leg whose shape has no such
-/// pair adds no points.
-fn desired_steps_m(legs: &[LegSummary], pair: [u8; 2], t_s: &[f64]) -> (Vec<f64>, Vec<f64>) {
+/// The desired distance of `pair` as a line over the recorded span `t_s` (flight time): each
+/// leg's from its start (the first leg's from the first sample) to the next leg's start (the
+/// last leg's to the last sample), a vertical step between legs, the legs' starts taken from
+/// mission time to flight time through `clock`; a leg whose shape has no such pair adds no
+/// points.
+fn desired_steps_m(legs: &[LegSummary], clock: &MissionClock, pair: [u8; 2], t_s: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let (Some(&first_s), Some(&last_s)) = (t_s.first(), t_s.last()) else {
         return (Vec::new(), Vec::new());
     };
     let (mut times_s, mut desired_m) = (Vec::new(), Vec::new());
     for (k, leg) in legs.iter().enumerate() {
-        let from_s = if k == 0 { first_s } else { leg.t_start_s.max(first_s) };
-        let to_s = legs.get(k + 1).map_or(last_s, |next| next.t_start_s.min(last_s));
+        let from_s = if k == 0 { first_s } else { clock.flight_time_s(leg.t_start_s).max(first_s) };
+        let to_s = legs.get(k + 1).map_or(last_s, |next| clock.flight_time_s(next.t_start_s).min(last_s));
         let Some(desired) = leg.pairs.iter().find(|p| p.pair == pair).map(|p| p.desired_distance_m) else {
             continue;
         };

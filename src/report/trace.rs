@@ -8,7 +8,9 @@
 //! per-cell allocation. Force and torque may be absent (a flight where the companion cannot
 //! know them): an empty cell or a missing column reads as NaN and the panel says
 //! "not recorded". So may the true position (written only in a simulated world): absent, it
-//! is NaN and the figures draw what the companion saw alone.
+//! is NaN and the figures draw what the companion saw alone. So may the mission clock
+//! (written only by `fly`): absent or empty, mission time is the row's `t_s` and the clock's
+//! rate 1, as in a `simulate` run.
 
 use std::path::{Path, PathBuf};
 
@@ -18,8 +20,9 @@ use crate::record::{self, Column};
 /// The trace columns the report draws, in slot order. Each is looked up in
 /// [`record::COLUMNS`], the writers' table, when this compiles: a name the writers do not
 /// write fails the build, and an optional column (the wrench `simulate` alone writes, the
-/// true position of a simulated world) may be empty or missing.
-pub(super) const COLUMNS: [Column; 31] = pick([
+/// mission clock `fly` alone writes, the true position of a simulated world) may be empty or
+/// missing.
+pub(super) const COLUMNS: [Column; 33] = pick([
     "t_s",
     "vehicle",
     "x_m",
@@ -48,6 +51,8 @@ pub(super) const COLUMNS: [Column; 31] = pick([
     "torque_x_nm",
     "torque_y_nm",
     "torque_z_nm",
+    "tau_s",
+    "clock_rate",
     "true_x_m",
     "true_y_m",
     "true_z_m",
@@ -62,6 +67,8 @@ const SLOT_CMD_POSITION: usize = slot("cmd_x_m");
 const SLOT_CMD_MRP: usize = slot("cmd_p1");
 const SLOT_FORCE: usize = slot("force_x_n");
 const SLOT_TORQUE: usize = slot("torque_x_nm");
+const SLOT_TAU: usize = slot("tau_s");
+const SLOT_CLOCK_RATE: usize = slot("clock_rate");
 const SLOT_TRUE_POSITION: usize = slot("true_x_m");
 pub(super) const SLOTS: usize = COLUMNS.len();
 
@@ -177,6 +184,20 @@ impl VehicleTrace {
     /// Whether any sample has its true position.
     pub(crate) fn has_truth(&self) -> bool {
         self.columns[SLOT_TRUE_POSITION].iter().any(|x| !x.is_nan())
+    }
+
+    /// Mission time `τ` of each sample, s: the `tau_s` column of a flight, `t_s` where the
+    /// trace has none (a `simulate` run, a flight recorded before the column existed, an
+    /// empty cell).
+    pub(crate) fn mission_time_s(&self) -> Vec<f64> {
+        let tau = &self.columns[SLOT_TAU];
+        self.t_s().iter().zip(tau).map(|(&t, &tau)| if tau.is_nan() { t } else { tau }).collect()
+    }
+
+    /// Rate `ρ = dτ/dt` of the mission clock at each sample (1 where not recorded), in [0, 1]
+    /// as written: below 1 while the operator's pause holds it back.
+    pub(crate) fn clock_rate(&self) -> Vec<f64> {
+        self.columns[SLOT_CLOCK_RATE].iter().map(|&rho| if rho.is_nan() { 1.0 } else { rho }).collect()
     }
 
     /// Attitude quaternion (w, x, y, z), body → ground, of sample `i`.
@@ -518,11 +539,12 @@ mod tests {
 
     /// `steps` steps of two vehicles in which every column has its own seeded-random value,
     /// with the wrench, the sliding variable and the true position (as `simulate` writes in a
-    /// world), into `dir` in `format`.
+    /// world) and the mission clock (as `fly` writes), into `dir` in `format`.
     fn write_random_trace(dir: &Path, format: TraceFormat, steps: u32) {
         let mut rng = SplitMix64::new(19);
         let settings = TraceSettings { format, rate_hz: None, wrench: true, truth: true };
-        let mut trace = TraceFile::create(dir, &settings, &TraceMetadata::default()).expect("trace created");
+        let metadata = TraceMetadata { source: crate::record::FLY_SOURCE.to_owned(), ..TraceMetadata::default() };
+        let mut trace = TraceFile::create(dir, &settings, &metadata).expect("trace created");
         for step in 0..steps {
             for vehicle in [1u8, 2] {
                 let state = RigidBodyState {
@@ -547,6 +569,11 @@ mod tests {
                 };
                 let wrench = Wrench { force_n: random_vector(&mut rng), torque_nm: random_vector(&mut rng) };
                 let truth = random_vector(&mut rng);
+                let clock = crate::shaper::warp::ClockSample {
+                    tau_s: rng.uniform(0.0, 9.0),
+                    rho: rng.uniform(0.0, 1.0),
+                    rho_dot: rng.uniform(-1.0, 1.0),
+                };
                 let row = TraceRow {
                     t_s: f64::from(step) * 1e-3,
                     vehicle,
@@ -556,6 +583,7 @@ mod tests {
                     wrench: Some(&wrench),
                     sliding: Some(&sliding),
                     true_position: Some(&truth),
+                    clock: Some(clock),
                 };
                 trace.write(&row).expect("row written");
             }
@@ -627,6 +655,7 @@ mod tests {
                     wrench: None,
                     sliding: Some(&command.sliding),
                     true_position: known.then_some(&true_position),
+                    clock: None,
                 };
                 trace.write(&row).expect("row written");
             }

@@ -11,7 +11,7 @@ const MAX_SNAPSHOTS: usize = 12;
 /// One drawn shape.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Snapshot {
-    /// Mission time written beside it, s.
+    /// Flight time written beside it (the time axis of the other figures), s.
     pub(crate) t_s: f64,
     /// Its sample on the run's time base.
     pub(crate) sample: usize,
@@ -39,10 +39,11 @@ pub(crate) fn snapshot_times(t2_s: f64, t_end_s: f64) -> Vec<f64> {
     times
 }
 
-/// The candidate instants, in time order: [`snapshot_times`] of the first leg's t2 and, for a
-/// run of several legs, each leg's end (index of the leg) that the trace reached (within one
-/// sample interval of its last row: the last leg ends at the duration, a sample after the
-/// last row); a leg end replaces a regular time at the same instant.
+/// The candidate instants (flight time), in time order: [`snapshot_times`] of the first leg's
+/// t2 and, for a run of several legs, each leg's end (index of the leg) that the trace reached
+/// (within one sample interval of its last row: the last leg ends at the duration, a sample
+/// after the last row), at the flight time the mission clock reached it; a leg end replaces a
+/// regular time at the same instant.
 fn candidates(run: &Run, t_end_s: f64) -> Vec<(f64, Option<usize>)> {
     let mut times: Vec<(f64, Option<usize>)> =
         snapshot_times(run.summary.t2_s, t_end_s).into_iter().map(|t| (t, None)).collect();
@@ -52,8 +53,8 @@ fn candidates(run: &Run, t_end_s: f64) -> Vec<(f64, Option<usize>)> {
             _ => 0.0,
         };
         for (k, leg) in run.legs.iter().enumerate() {
-            let t = leg.t_end_s;
-            if t.is_finite() && t > leg.t_start_s && t <= t_end_s + interval_s + 1e-9 {
+            let t = run.clock.flight_time_s(leg.t_end_s);
+            if t.is_finite() && leg.t_end_s > leg.t_start_s && t <= t_end_s + interval_s + 1e-9 {
                 times.retain(|&(other, _)| (other - t).abs() > 1e-9);
                 times.push((t, Some(k)));
             }
@@ -82,7 +83,8 @@ pub(crate) fn shape_snapshots(run: &Run, radius_m: Option<f64>) -> Vec<Snapshot>
     let mut snapshots: Vec<Snapshot> = Vec::new();
     for (t_s, leg_end) in candidates(run, t_end_s) {
         let sample = run.t_s.partition_point(|&t| t < t_s - 1e-9).min(run.t_s.len() - 1);
-        let leg = leg_end.unwrap_or_else(|| leg_at(&run.legs, t_s));
+        // The leg of the sample's mission time.
+        let leg = leg_end.unwrap_or_else(|| leg_at(&run.legs, run.clock.tau_s().get(sample).copied().unwrap_or(t_s)));
         let snapshot = Snapshot { t_s, sample, leg, leg_end: leg_end.is_some() };
         let count = snapshots.len();
         match snapshots.last_mut() {

@@ -10,8 +10,8 @@ pub(crate) fn leg_at(legs: &[LegSummary], t_s: f64) -> usize {
     legs.partition_point(|leg| leg.t_start_s <= t_s).saturating_sub(1)
 }
 
-/// For each leg, the range of the samples of the time base `t_s` (non-decreasing) that
-/// belong to it by [`leg_at`]; the ranges tile `0..t_s.len()`.
+/// For each leg, the range of the samples whose mission times are `t_s` (non-decreasing: the
+/// time base's `τ`) that belong to it by [`leg_at`]; the ranges tile `0..t_s.len()`.
 pub(crate) fn sample_ranges(legs: &[LegSummary], t_s: &[f64]) -> Vec<std::ops::Range<usize>> {
     let starts: Vec<usize> =
         (0..legs.len()).map(|k| if k == 0 { 0 } else { t_s.partition_point(|&t| t < legs[k].t_start_s) }).collect();
