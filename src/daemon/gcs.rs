@@ -230,10 +230,6 @@ async fn forward(setup: GcsSetup, mut sender: Sender, mut desk: CommandDesk, end
                 }
                 break;
             }
-            item = queue.recv() => match item {
-                Some(item) => sender.send_item(identity, item),
-                None => break,
-            },
             Some(answer) = answers.recv() => {
                 if let Some(reply) = desk.answer(answer, Instant::now()) {
                     sender.send_reply(identity, reply);
@@ -246,6 +242,10 @@ async fn forward(setup: GcsSetup, mut sender: Sender, mut desk: CommandDesk, end
                     }
                 }
                 Err(_) => desk.counts.receive_errors += 1,
+            },
+            item = queue.recv() => match item {
+                Some(item) => sender.send_item(identity, item),
+                None => break,
             },
             _ = heartbeat.tick() => sender.send(identity, &codec::companion_heartbeat()),
             _ = values.tick() => {

@@ -275,6 +275,33 @@ async fn an_unlisted_ground_station_is_denied_and_the_dispatcher_sees_nothing() 
 }
 
 #[tokio::test]
+async fn an_unlisted_address_is_answered_ten_times_a_second_at_most() {
+    let (port, requests) = operator::channel();
+    let asked = dispatcher(requests, accept, None);
+    let mut listed = Station::new().await;
+    let mut stranger = Station::new().await;
+    let forwarder = forwarder(&[&listed], Some(port), None);
+    let companion = listed.hear_companion().await;
+    // Twelve commands in one datagram: one instant, ten answers.
+    let land = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_NAV_LAND,
+        target_system: 245,
+        ..COMMAND_LONG_DATA::default()
+    });
+    let burst: Vec<u8> = (0..12).flat_map(|_| stranger.encode(&land)).collect();
+    stranger.send(&burst, Some(companion)).await;
+    for _ in 0..10 {
+        let (_, ack, _) = stranger.ack(true).await;
+        assert_eq!(ack.result, MavResult::MAV_RESULT_DENIED);
+    }
+    listed.command(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0, None).await;
+    assert_eq!(listed.ack(true).await.1.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(asked.lock().unwrap().len(), 1);
+    let counts = forwarder.finish().await.commands;
+    assert_eq!((counts.refused.unlisted, counts.refused.unlisted_unanswered), (12, 2), "{counts:?}");
+}
+
+#[tokio::test]
 async fn under_signing_require_only_a_command_signed_with_the_formation_key_is_asked() {
     let key = SigningKey::from_bytes([7; 32]);
     let (port, requests) = operator::channel();
@@ -306,6 +333,46 @@ async fn under_signing_require_only_a_command_signed_with_the_formation_key_is_a
     assert_eq!(*asked.lock().unwrap(), [(OperatorCommand::Return, CommandSource::GroundStation(signed.address()))]);
     let counts = forwarder.finish().await.commands;
     assert_eq!((counts.received, counts.refused.signing, counts.accepted), (3, 2, 1), "{counts:?}");
+}
+
+#[tokio::test]
+async fn without_require_an_unsigned_command_is_taken_and_require_without_a_formation_key_takes_none() {
+    let key = SigningKey::from_bytes([7; 32]);
+    let (port, requests) = operator::channel();
+    let asked = dispatcher(requests, accept, None);
+    let mut unsigned = Station::new().await;
+    let mut other_key = Station::new().await;
+    other_key.signer = Some(Signer::new(SigningKey::from_bytes([8; 32]), 1));
+    let signing = Some(LinkSigning { key, require: false });
+    let forwarder = forwarder(&[&unsigned, &other_key], Some(port.clone()), signing);
+    unsigned.command(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0, None).await;
+    assert_eq!(unsigned.ack(true).await.1.result, MavResult::MAV_RESULT_ACCEPTED);
+    other_key.command(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0, None).await;
+    assert_eq!(other_key.ack(true).await.1.result, MavResult::MAV_RESULT_DENIED, "a bad signature, even so");
+    assert_eq!(forwarder.finish().await.commands.refused.signing, 1);
+
+    // signing.require, every vehicle with its own key and no formation key.
+    let mut station = Station::new().await;
+    let setup = GcsSetup {
+        targets: vec![station.address()],
+        rate_hz: 2.0,
+        identity: COMPANION,
+        vehicles: vec![1],
+        clock: CompanionClock::start(),
+        control: ControlShared::new(),
+        legs: 1,
+        port: Some(port),
+        signing: None,
+        require_signed: true,
+    };
+    let forwarder = GcsForwarder::start(setup).unwrap();
+    station.command(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0, None).await;
+    let (_, ack, text) = station.ack(true).await;
+    assert_eq!(ack.result, MavResult::MAV_RESULT_DENIED);
+    let line = "DENIED: MAV_CMD_NAV_LAND refused: signing.require is set and the mission names no signing.key_file to sign commands with";
+    assert_eq!(text.unwrap().1, line);
+    assert_eq!(forwarder.finish().await.commands.refused.signing, 1);
+    assert_eq!(asked.lock().unwrap().len(), 1, "only the first station's unsigned land");
 }
 
 /// `frame`'s COMMAND_LONG with its command number replaced by `command` (a number the dialect

@@ -38,6 +38,10 @@ const COMMAND_ACK_ID: u32 = 77;
 const PROGRESS_UNKNOWN: u8 = u8::MAX;
 /// A MAVLink 2 frame's start byte and header, before the payload, bytes.
 const V2_HEADER: usize = 10;
+/// Refusals sent to unlisted addresses in one second at most: beyond, their commands are
+/// counted and dropped unanswered, so that datagrams with a forged source cannot turn the
+/// companion into a reflector of twice their size at whoever that source names.
+const UNLISTED_REPLIES_PER_S: u32 = 10;
 /// The leg MAV_CMD_DO_SET_MISSION_CURRENT may name at most: MISSION_CURRENT's `seq` is 16 bits.
 const MAX_LEG: f32 = u16::MAX as f32;
 /// The commands taken, as the refusal of another one lists them.
@@ -86,8 +90,11 @@ pub struct CommandCounts {
 /// Commands refused, by reason.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RefusedCommands {
-    /// From an address that is not one of the flight's ground stations: DENIED.
+    /// From an address that is not one of the flight's ground stations: DENIED (answered
+    /// or not, see `unlisted_unanswered`).
     pub unlisted: u64,
+    /// Of `unlisted`, those beyond 10 a second: dropped without an answer.
+    pub unlisted_unanswered: u64,
     /// Not signed, or not signed with the formation's key, as the mission asks: DENIED.
     pub signing: u64,
     /// A parameter out of its range (MAV_CMD_DO_PAUSE_CONTINUE's param1 neither 0 nor 1, a
@@ -278,6 +285,8 @@ pub(super) struct CommandDesk {
     answered: VecDeque<Answered>,
     next_id: u64,
     answers: mpsc::Sender<Answer>,
+    /// The current second of refusals to unlisted addresses: its start and how many.
+    unlisted_window: Option<(Instant, u32)>,
     pub(super) counts: CommandCounts,
 }
 
@@ -294,6 +303,7 @@ impl CommandDesk {
             answered: VecDeque::new(),
             next_id: 0,
             answers,
+            unlisted_window: None,
             counts: CommandCounts::default(),
         };
         (desk, receiver)
@@ -367,6 +377,10 @@ impl CommandDesk {
             |verdict: Verdict, text: String| refusal(&asker, received.known, OperatorReply::new(verdict, text));
         if !self.setup.listed.contains(&from) {
             self.counts.refused.unlisted += 1;
+            if !self.answer_unlisted(now) {
+                self.counts.refused.unlisted_unanswered += 1;
+                return None;
+            }
             tracing::warn!("{} from {from}, not a ground station of this flight: refused", received.name());
             return Some(refuse(Verdict::Denied, format!("command from an unlisted ground station {from} refused")));
         }
@@ -391,6 +405,18 @@ impl CommandDesk {
             }
         };
         self.ask(asker, received.known, command)
+    }
+
+    /// True when a refusal to an unlisted address may go out at `now`
+    /// ([`UNLISTED_REPLIES_PER_S`]), counted.
+    fn answer_unlisted(&mut self, now: Instant) -> bool {
+        let window = match self.unlisted_window {
+            Some((start, sent)) if now.saturating_duration_since(start) < Duration::from_secs(1) => (start, sent),
+            _ => (now, 0),
+        };
+        let answered = window.1 < UNLISTED_REPLIES_PER_S;
+        self.unlisted_window = Some((window.0, window.1 + u32::from(answered)));
+        answered
     }
 
     /// Signing's verdict on a listed ground station's command: the formation's key, and
