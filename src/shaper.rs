@@ -9,6 +9,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
+pub mod home;
 mod leg;
 mod plan;
 pub mod warp;

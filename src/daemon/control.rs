@@ -54,6 +54,8 @@ use crate::guidance::{Command, GuidanceGains, GuidanceMode};
 use crate::link::codec::{attitude_target, attitude_thrust_target, position_target};
 use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, VehicleLink};
 use crate::mission::Mission;
+use crate::shaper::home::{ReturnLimits, ReturnPlan};
+use crate::shaper::warp::{ClockSample, TimeWarp};
 use crate::shaper::{LegSpec, Reference, StartPose, VehicleReference};
 pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
@@ -190,6 +192,11 @@ struct ControlLoop<T: TickSource> {
     hold_taken: bool,
     /// Each vehicle's tick between its decision and its send (reused).
     pending: Vec<Pending>,
+    /// The mission clock: every vehicle's reference is flown at mission time `τ(t)`.
+    warp: Arc<TimeWarp>,
+    /// The formation flies its way back (its references replaced, the clock restarted): how
+    /// long it takes, s; the mission's window no longer applies.
+    returning_s: Option<f64>,
 }
 
 /// What the lifecycle's request leaves the loop to do this time round.
@@ -263,6 +270,8 @@ impl<T: TickSource> ControlLoop<T> {
             pending: Vec::with_capacity(slots.len()),
             slots,
             mission,
+            warp: Arc::default(),
+            returning_s: None,
         }
     }
 
@@ -294,19 +303,24 @@ impl<T: TickSource> ControlLoop<T> {
         if tick.starts_mission {
             self.start_mission();
         }
-        let (in_metrics, complete) = self.window.at(tick.mission_t_s);
+        let clock = self.clock_at(tick.mission_t_s, shared);
+        let tau_s = clock.map(|c| c.tau_s);
+        let (in_metrics, complete) = match self.returning_s {
+            Some(duration_s) => (false, tau_s.is_some_and(|t| t >= duration_s)),
+            None => self.window.at(tau_s),
+        };
         let mut rows = match &self.recorder {
             Some(recorder) if tick.mission_t_s.is_some() && !complete => recorder.rows_buffer(self.slots.len()),
             _ => Vec::new(),
         };
         self.steer_all(tick, complete, &mut rows);
-        if !complete {
-            self.check_shape(tick);
+        if let (false, None, Some(tau_s)) = (complete, self.returning_s, tau_s) {
+            self.check_shape(tick, tau_s);
         }
         self.publisher.tick_computed(tick.wake);
         if let (Some(recorder), Some(t_s)) = (&self.recorder, tick.mission_t_s) {
             if !rows.is_empty() {
-                recorder.tick(TickRecord { t_s, in_metrics, rows });
+                recorder.tick(TickRecord { t_s, tau_s: tau_s.unwrap_or(t_s), in_metrics, rows });
             }
         }
         if let Some(alignment) = self.ticks.align_if_ready() {
@@ -315,8 +329,53 @@ impl<T: TickSource> ControlLoop<T> {
         let slots = &self.slots;
         let positions =
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
-        self.publisher.tick_done(tick, complete, self.ticks.missed_ticks(), &self.tally, positions, shared);
+        let figures = (self.ticks.missed_ticks(), &self.tally);
+        self.publisher.set_clock(tick.mission_t_s, clock, &self.warp);
+        self.publisher.tick_done(tick, complete, figures, positions, shared);
         self.prepare_next_samples();
+    }
+
+    /// The mission clock at flight time `t_s` (`None` before the mission), once the ramps
+    /// asked for since the last tick start here (each where the one before it ends).
+    fn clock_at(&mut self, t_s: Option<f64>, shared: &ControlShared) -> Option<ClockSample> {
+        let t_s = t_s?;
+        if let Some(limits) = shared.take_return() {
+            self.fly_home(t_s, &limits);
+        }
+        for (rate, full_ramp_s) in shared.take_clock_requests() {
+            if let Some(ramp) = Arc::make_mut(&mut self.warp).ramp_to(t_s, rate, full_ramp_s) {
+                tracing::info!(
+                    from = ramp.from,
+                    to = ramp.to,
+                    start_s = %format!("{:.3}", ramp.start_s),
+                    duration_s = %format!("{:.3}", ramp.duration_s),
+                    "mission clock ramp"
+                );
+            }
+        }
+        Some(self.warp.at(t_s))
+    }
+
+    /// From flight time `t_s` on, every vehicle flies from its reference's pose now to its
+    /// start pose ([`ReturnPlan`]), on a clock restarted at 0.
+    fn fly_home(&mut self, t_s: f64, limits: &ReturnLimits) {
+        let pose = |r: Reference| StartPose { position_m: r.position_m, attitude: r.attitude };
+        let warp = &self.warp;
+        let from: Vec<StartPose> = self
+            .slots
+            .iter()
+            .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
+            .collect();
+        let home: Vec<StartPose> =
+            self.slots.iter().map(|s| s.reference.as_ref().map_or(s.hold, |r| r.start())).collect();
+        let plan = ReturnPlan::new(&from, &home, limits);
+        for (slot, reference) in self.slots.iter_mut().zip(plan.references) {
+            slot.reference = Some(reference);
+        }
+        self.warp = Arc::new(TimeWarp::restarted_at(t_s));
+        self.returning_s = Some(plan.duration_s);
+        self.publisher.set_returning(plan.duration_s);
+        tracing::info!(t_s = %format!("{t_s:.3}"), duration_s = %format!("{:.3}", plan.duration_s), "flying home");
     }
 
     /// Each commanded vehicle's prediction carried on to its next sample, one period after
@@ -344,6 +403,7 @@ impl<T: TickSource> ControlLoop<T> {
             })
             .collect();
         let references = self.mission.references(&starts);
+        self.publisher.set_references(references.clone().into());
         for (i, (slot, reference)) in self.slots.iter_mut().zip(references).enumerate() {
             slot.reference = Some(reference);
             slot.start_us = slot.link.telemetry().map(|t| t.sample.time_us);
@@ -358,11 +418,11 @@ impl<T: TickSource> ControlLoop<T> {
     /// t2). A pair's error is at most the sum of its two vehicles' position errors, so only
     /// pairs with a vehicle beyond half the bound are measured (no pair at all while every
     /// vehicle tracks its reference).
-    fn check_shape(&mut self, tick: &Tick<T::Base>) {
+    fn check_shape(&mut self, tick: &Tick<T::Base>, tau_s: f64) {
         let Some(t_s) = tick.mission_t_s else {
             return;
         };
-        let (leg, shaped) = leg_at(&self.mission.legs, t_s);
+        let (leg, shaped) = leg_at(&self.mission.legs, tau_s);
         if !shaped {
             return;
         }
@@ -429,7 +489,7 @@ impl<T: TickSource> ControlLoop<T> {
             let held_us = telemetry.map(|t| tick.base.held_us(&t));
             let facts = vehicle_facts(&self.settings, tick, &link, held_us);
             self.publisher.set_age(index, facts.telemetry_age_s);
-            let target = target(tick, complete, slot, telemetry);
+            let target = target(tick, complete, slot, telemetry, &self.warp);
             let work = if !fresh && tick.base.answers_new_samples_only() {
                 let observed = slot.step.observe(&self.settings, &facts, target, &mut self.tally);
                 Work::Observed { in_mission: observed.is_some() }
@@ -461,7 +521,7 @@ impl<T: TickSource> ControlLoop<T> {
                 &Work::Observed { in_mission } => {
                     let slot = &self.slots[p.index];
                     if let (true, Some(command)) = (in_mission, slot.last_command) {
-                        push_row(rows, slot, tick, p.facts.state, command);
+                        push_row(rows, slot, tick, p.facts.state, command, &self.warp);
                     }
                 }
                 Work::Law { target, flown, answer } => {
@@ -500,7 +560,7 @@ impl<T: TickSource> ControlLoop<T> {
             self.ticks.note_arrival(tel.received);
         }
         if reference.is_some() {
-            push_row(rows, slot, tick, p.facts.state, answer.command);
+            push_row(rows, slot, tick, p.facts.state, answer.command, &self.warp);
         }
     }
 }
@@ -533,7 +593,13 @@ enum Work {
 
 /// What `slot` is to fly at `tick`: its mission reference once the mission has started,
 /// else its hold pose.
-fn target(tick: &Tick<impl TimeBase>, complete: bool, slot: &Slot, telemetry: Option<Telemetry>) -> Target {
+fn target(
+    tick: &Tick<impl TimeBase>,
+    complete: bool,
+    slot: &Slot,
+    telemetry: Option<Telemetry>,
+    warp: &Arc<TimeWarp>,
+) -> Target {
     match (&slot.reference, tick.mission_t_s) {
         (Some(reference), Some(t_s)) => {
             // In lockstep each vehicle's mission time is its own sample's: a tick may
@@ -542,7 +608,13 @@ fn target(tick: &Tick<impl TimeBase>, complete: bool, slot: &Slot, telemetry: Op
                 (true, Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
                 _ => t_s,
             };
-            Target::Mission { reference: reference.clone(), t_s, start_us: slot.start_us, bounded: !complete }
+            Target::Mission {
+                reference: reference.clone(),
+                warp: warp.clone(),
+                t_s,
+                start_us: slot.start_us,
+                bounded: !complete,
+            }
         }
         _ => Target::Hold(slot.hold),
     }
@@ -574,13 +646,15 @@ fn vehicle_facts(
 }
 
 /// The trace row of `slot` at `tick` (when `rows` has room for it): its sample, at the
-/// sample's own mission time, with the reference there, and the command it was sent.
+/// sample's own flight time, with the reference flown there (at mission time `τ` of `warp`),
+/// and the command it was sent.
 fn push_row(
     rows: &mut Vec<RowRecord>,
     slot: &Slot,
     tick: &Tick<impl TimeBase>,
     state: Option<RigidBodyState>,
     command: Command,
+    warp: &TimeWarp,
 ) {
     let (Some(reference), Some(tick_t_s), true) = (&slot.reference, tick.mission_t_s, rows.capacity() > 0) else {
         return;
@@ -589,10 +663,11 @@ fn push_row(
         (Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
         _ => tick_t_s,
     };
-    let reference = reference.at(t_s);
+    let reference = warp.reference_at(reference, t_s);
     let state = state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
     let sample_us = slot.state.map(|t| t.sample.time_us);
-    rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, sample_us, state, reference, command });
+    let clock = warp.at(t_s);
+    rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, sample_us, state, reference, command, clock });
 }
 
 /// The `law` of one vehicle of `mission` (each vehicle flies its own copy), answering every

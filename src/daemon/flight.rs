@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::MavSeverity;
 
 use super::control::{ControlShared, LossEvent, Pacing, Request};
+use super::dispatch::{Dispatch, OperatorFigures};
 use super::lifecycle::{check_start, StartProblem};
 use super::outcome::FlyOutcome;
 use super::FlyOptions;
@@ -123,6 +124,21 @@ pub(super) struct Flight {
     pub(super) scheduling: Scheduling,
     /// The ground stations' queue, for the lifecycle's lines.
     gcs: Option<GcsTap>,
+    /// The operator's commands: the ending asked for, and every request.
+    pub(super) dispatch: Arc<Dispatch>,
+    /// What the operator's commands may ask of the vehicles (the pause ramp, the way back's
+    /// limits).
+    pub(super) figures: OperatorFigures,
+}
+
+/// What a flight talks to besides its vehicles.
+pub(super) struct FlightSides {
+    /// The ground stations' queue, if the flight has ground stations.
+    pub(super) gcs: Option<GcsTap>,
+    /// The operator's dispatcher.
+    pub(super) dispatch: Arc<Dispatch>,
+    /// What the operator's commands may ask of the vehicles.
+    pub(super) figures: OperatorFigures,
 }
 
 /// What the flight holds of the machine for its real-time loop.
@@ -143,7 +159,7 @@ impl Flight {
         control: Arc<ControlShared>,
         pacing: Arc<dyn Pacing>,
         scheduling: Scheduling,
-        gcs: Option<GcsTap>,
+        sides: FlightSides,
     ) -> Flight {
         Flight {
             mission,
@@ -155,12 +171,19 @@ impl Flight {
             steps: Mutex::new(Vec::new()),
             armed: AtomicBool::new(false),
             scheduling,
-            gcs,
+            gcs: sides.gcs,
+            dispatch: sides.dispatch,
+            figures: sides.figures,
         }
     }
 
+    /// Arming was commanded.
+    pub(super) fn armed(&self) -> bool {
+        self.armed.load(Ordering::SeqCst)
+    }
+
     /// A line for the ground stations (STATUSTEXT), if the flight has any.
-    fn announce(&self, severity: MavSeverity, text: impl Into<String>) {
+    pub(super) fn announce(&self, severity: MavSeverity, text: impl Into<String>) {
         if let Some(gcs) = &self.gcs {
             gcs.text(severity, text);
         }
@@ -199,8 +222,10 @@ impl Flight {
         let clock_s = self.switch_to_offboard(clock_s).await?;
         let clock_s = self.arm(clock_s).await?;
         self.start_on_disturbance_period(clock_s).await?;
-        self.fly_mission().await?;
-        self.complete().await
+        match self.fly_mission().await? {
+            None => self.complete().await,
+            Some(ending) => self.end_by(ending).await,
+        }
     }
 
     /// The step running now.

@@ -10,9 +10,9 @@
 //! or `shutdown` resolves, then stops everything and writes the records.
 
 pub(crate) mod ballast;
-pub mod operator;
 pub mod control;
 pub mod ctl;
+mod dispatch;
 pub mod failsafe;
 mod flight;
 mod gcs;
@@ -20,6 +20,7 @@ pub mod handshake;
 pub(crate) mod lifecycle;
 pub(crate) mod links_report;
 pub mod live;
+pub mod operator;
 pub(crate) mod outcome;
 pub mod preflight;
 pub(crate) mod recorder;
@@ -47,12 +48,13 @@ use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
 use ballast::Ballast;
 use control::{ControlSetup, ControlShared, Lockstep, LoopStatus, Pacing, Realtime, Request};
-use flight::{Flight, Scheduling};
+use dispatch::Dispatch;
+use flight::{Flight, FlightSides, Scheduling};
 pub(crate) use gcs::GcsCounts;
 use gcs::{GcsForwarder, GcsSetup};
 pub(crate) use links_report::LinksReport;
 pub(crate) use outcome::OutcomeRecord;
-pub use outcome::{FlyError, FlyOutcome};
+pub use outcome::{Ending, FlyError, FlyOutcome};
 use recorder::{Recorder, RecorderSinks, SummaryBuilder};
 
 /// Settings of one flight that are not in the mission.
@@ -195,7 +197,8 @@ pub async fn run(
     let ballast = create_ballast(&out);
     let clock = CompanionClock::start();
     let control = ControlShared::new();
-    let gcs = start_gcs(&mission, &options, clock, &control)?;
+    let (port, requests) = operator::channel();
+    let gcs = start_gcs(&mission, &options, clock, &control, &port)?;
     let tap = gcs.as_ref().map(|g| g.tap.clone());
     let tlog_path = out.join("flight.tlog");
     let tlog_ballast = ballast.clone();
@@ -210,6 +213,7 @@ pub async fn run(
     let pacing = loop_pacing(&options);
     let links = start_links(&mission, endpoints, signing, clock, sinks, pacing.runs_on_wall_clock())?;
     let period_s = 1.0 / options.rate_hz;
+    let figures = dispatch::OperatorFigures::of(&mission);
     let recorder = start_recorder(&mission, &options, pacing.as_ref(), period_s, ballast.clone(), &control, truth)?;
     let setup = ControlSetup {
         mission: mission.clone(),
@@ -226,18 +230,29 @@ pub async fn run(
     let (_cpu_latency_request, cpu_latency) = crate::cpu_latency::request(options.cpu_latency_us);
     let (control_thread, rt_priority) = spawn_control(setup, control.clone(), options.rt_priority)?;
     let scheduling = Scheduling { cpu_latency, rt_priority };
-    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), pacing, scheduling, tap));
+    let dispatch = Dispatch::new();
+    let sides = FlightSides { gcs: tap, dispatch: dispatch.clone(), figures };
+    let flight = Arc::new(Flight::new(mission, options, links, control.clone(), pacing, scheduling, sides));
     // links.json every second and the live status.
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
+    let failsafes = tokio::spawn(dispatch::watch_failsafes(flight.clone(), dispatch.clone()));
+    let serving = tokio::spawn(dispatch::serve(flight.clone(), dispatch, requests));
+    let ctl = start_ctl(&out, port);
     let outcome = fly_until_done(&flight, shutdown).await;
     side.abort();
+    if let Some(ctl) = ctl {
+        ctl.finish().await;
+    }
+    serving.abort();
+    failsafes.abort();
     flight.announce_outcome(&outcome);
     let (status, summary, recording) = stop(&control, control_thread, recorder).await;
     let mut links_report = links_report::links_report(&flight, &status);
     if let Some(gcs) = gcs {
         links_report.gcs = Some(gcs.finish().await);
     }
-    let recording = write_records(&out, &outcome, &links_report, recording, tlog);
+    let operator = OperatorRecord { commands: flight.dispatch.log(), clock_ramps: status.warp.ramps().to_vec() };
+    let recording = write_records(&out, (&outcome, &operator), &links_report, recording, tlog);
     drop(ballast);
     if created && links_report.vehicles.iter().all(|v| v.counters.frames_in == 0) {
         // No vehicle was ever heard: the directory holds empty files only.
@@ -305,7 +320,7 @@ fn create_ballast(out: &Path) -> Option<Ballast> {
 /// Returns every recording problem, one sentence each.
 fn write_records(
     out: &Path,
-    outcome: &FlyOutcome,
+    (outcome, operator): (&FlyOutcome, &OperatorRecord),
     links: &LinksReport,
     mut recording: Vec<String>,
     tlog: TlogWriter,
@@ -320,21 +335,32 @@ fn write_records(
         recording.push(format!("{}: {e}", links_path.display()));
     }
     let known = recording.len();
-    write_outcome(out, outcome, &recording);
+    write_outcome(out, outcome, &recording, operator);
     match tlog.close() {
         Err(e) if recording.iter().all(|p| !p.starts_with("flight.tlog")) => recording.push(tlog_problem(&e)),
         _ => {}
     }
     if recording.len() > known {
-        write_outcome(out, outcome, &recording);
+        write_outcome(out, outcome, &recording, operator);
     }
     recording
 }
 
 /// `outcome.json`: how the flight ended, its exit status, and what its recording lacks.
-fn write_outcome(out: &Path, outcome: &FlyOutcome, recording: &[String]) {
+/// What the operator did to a flight, for `outcome.json`.
+struct OperatorRecord {
+    commands: Vec<dispatch::CommandRecord>,
+    clock_ramps: Vec<crate::shaper::warp::Ramp>,
+}
+
+fn write_outcome(out: &Path, outcome: &FlyOutcome, recording: &[String], operator: &OperatorRecord) {
     let path = out.join("outcome.json");
-    if let Err(e) = write_json(&path, &OutcomeRecord::new(outcome, recording)) {
+    let record = OutcomeRecord {
+        commands: &operator.commands,
+        clock_ramps: &operator.clock_ramps,
+        ..OutcomeRecord::new(outcome, recording)
+    };
+    if let Err(e) = write_json(&path, &record) {
         tracing::error!("writing {}: {e}", path.display());
     }
 }
@@ -345,12 +371,25 @@ fn output_error(path: &Path) -> impl FnOnce(std::io::Error) -> FlyError {
     move |source| FlyError::Output { path, source }
 }
 
+/// The operator's socket in the run directory (`formation ctl`); a flight without it (the
+/// socket could not be made, another flight answers on it) goes on, warned: Ctrl-C still
+/// holds every vehicle.
+fn start_ctl(out: &Path, port: operator::OperatorPort) -> Option<ctl::CtlServer> {
+    ctl::CtlServer::start(out, port)
+        .inspect_err(|e| {
+            let e = crate::error_chain::chain(e);
+            tracing::warn!("no operator socket: {e}; formation ctl cannot reach this flight");
+        })
+        .ok()
+}
+
 /// The ground-station forwarder, when the flight has ground stations.
 fn start_gcs(
     mission: &Mission,
     options: &FlyOptions,
     clock: CompanionClock,
     control: &Arc<ControlShared>,
+    port: &operator::OperatorPort,
 ) -> Result<Option<GcsForwarder>, FlyError> {
     if options.gcs.is_empty() {
         return Ok(None);
@@ -363,7 +402,7 @@ fn start_gcs(
         clock,
         control: control.clone(),
         legs: u16::try_from(mission.legs.len()).unwrap_or(u16::MAX),
-        port: None,
+        port: Some(port.clone()),
         signing: gcs_signing(mission)?,
         require_signed: mission.signing.require,
     };

@@ -139,12 +139,14 @@ impl Verdict {
 /// The dispatcher's answer to one request.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OperatorReply {
+    /// Accepted, or why not in MAV_RESULT's terms.
     pub verdict: Verdict,
     /// One line, why or what happens now (`pausing: ρ 1 → 0 over 1.20 s from t = 4.000 s`).
     pub text: String,
 }
 
 impl OperatorReply {
+    /// An answer of `verdict`, saying `text`.
     pub fn new(verdict: Verdict, text: impl Into<String>) -> OperatorReply {
         OperatorReply { verdict, text: text.into() }
     }
@@ -158,8 +160,11 @@ impl OperatorReply {
 /// One request on its way to the dispatcher, with where its answer goes.
 #[derive(Debug)]
 pub struct OperatorRequest {
+    /// What is asked.
     pub command: OperatorCommand,
+    /// Who asks.
     pub source: CommandSource,
+    /// Where the dispatcher's answer goes.
     pub reply: oneshot::Sender<OperatorReply>,
 }
 
@@ -204,7 +209,10 @@ mod tests {
         }
         assert_eq!(OperatorCommand::GoToLeg(2).word(), "leg 2");
         let refused = OperatorCommand::parse("Pause").unwrap_err().to_string();
-        assert_eq!(refused, "unknown command \"Pause\": expected one of pause, resume, land, return, next, hold, status");
+        assert_eq!(
+            refused,
+            "unknown command \"Pause\": expected one of pause, resume, land, return, next, hold, status"
+        );
     }
 
     #[tokio::test]

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::control::LossEvent;
+use super::dispatch::CommandRecord;
 
 /// How a flight ended.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -31,6 +32,18 @@ pub enum FlyOutcome {
         /// What each vehicle answered to HOLD.
         hold: Vec<String>,
     },
+    /// The operator (`formation ctl`, a ground station) or a failsafe ended the mission
+    /// before its end: every vehicle landed, or held.
+    Ended {
+        /// Who: `the operator (SOURCE)` or `a failsafe: MESSAGE`.
+        by: String,
+        /// What was done: landed, returned (and landed), or held.
+        how: Ending,
+        /// Flight time of the command, s since mission t = 0.
+        at_s: f64,
+        /// What each vehicle answered to HOLD (empty for a landing).
+        hold: Vec<String>,
+    },
     /// Ctrl-C or SIGTERM.
     Interrupted {
         /// The lifecycle step running then, by name.
@@ -49,13 +62,26 @@ pub enum FlyOutcome {
     },
 }
 
+/// How the operator (or a failsafe) ended a mission.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ending {
+    /// The formation stopped, then every vehicle landed where it was.
+    Landed,
+    /// The formation stopped, flew back to its start poses and landed there.
+    Returned,
+    /// Every vehicle to HOLD where it was.
+    Held,
+}
+
 impl FlyOutcome {
     /// The process exit status: 0 completed, 1 failed, 2 refused, 3 vehicle lost or its link
     /// spoofed (hold-all),
     /// 4 completed with a vehicle still lost (continue), 5 a safety bound broken (the mission
     /// stopped under hold-all, or flown to its end without that vehicle under continue: never
-    /// "completed"), 130 interrupted; a completed mission whose recording is incomplete exits
-    /// 6 (`OutcomeRecord`, `FlyReport::exit_code`).
+    /// "completed"), 7 ended by the operator, 8 ended by a failsafe, 130 interrupted; a
+    /// completed mission whose recording is incomplete exits 6 (`OutcomeRecord`,
+    /// `FlyReport::exit_code`).
     pub fn exit_code(&self) -> u8 {
         match self {
             FlyOutcome::Completed { losses, .. } if losses.iter().any(LossEvent::is_safety) => 5,
@@ -65,6 +91,8 @@ impl FlyOutcome {
             FlyOutcome::Refused { .. } => 2,
             FlyOutcome::VehicleLost { event, .. } if event.is_safety() => 5,
             FlyOutcome::VehicleLost { .. } => 3,
+            FlyOutcome::Ended { by, .. } if by.starts_with("a failsafe") => 8,
+            FlyOutcome::Ended { .. } => 7,
             FlyOutcome::Interrupted { .. } => 130,
         }
     }
@@ -127,6 +155,21 @@ impl std::fmt::Display for FlyOutcome {
                 )?;
                 hold(f, h)
             }
+            FlyOutcome::Ended { by, how: Ending::Landed, at_s, .. } => {
+                write!(
+                    f,
+                    "landed by {by} at t = {at_s:.3} s: every vehicle landed and disarmed; the mission NOT completed"
+                )
+            }
+            FlyOutcome::Ended { by, how: Ending::Returned, at_s, .. } => write!(
+                f,
+                "returned and landed by {by} from t = {at_s:.3} s: every vehicle flown back to its start pose, landed \
+                 and disarmed; the mission NOT completed"
+            ),
+            FlyOutcome::Ended { by, how: Ending::Held, at_s, hold: h } => {
+                write!(f, "held by {by} at t = {at_s:.3} s; the mission NOT completed")?;
+                hold(f, h)
+            }
             FlyOutcome::Interrupted { step, hold: h } => {
                 write!(f, "interrupted during {step}")?;
                 hold(f, h)
@@ -151,6 +194,11 @@ pub(crate) struct OutcomeRecord<'a> {
     pub(crate) recording_complete: bool,
     /// What the recording lacks, one sentence each.
     pub(crate) recording_problems: &'a [String],
+    /// Every operator command (and failsafe request) with its source, instant and answer.
+    pub(crate) commands: &'a [CommandRecord],
+    /// Every ramp of the mission clock, as the loop flew it (flight time, mission time, the
+    /// rates before and after, the length): the mission's re-timing by the pauses.
+    pub(crate) clock_ramps: &'a [crate::shaper::warp::Ramp],
 }
 
 impl<'a> OutcomeRecord<'a> {
@@ -160,7 +208,14 @@ impl<'a> OutcomeRecord<'a> {
             0 if !recording.is_empty() => RECORDING_INCOMPLETE,
             code => code,
         };
-        OutcomeRecord { outcome, exit_status, recording_complete: recording.is_empty(), recording_problems: recording }
+        OutcomeRecord {
+            outcome,
+            exit_status,
+            recording_complete: recording.is_empty(),
+            recording_problems: recording,
+            commands: &[],
+            clock_ramps: &[],
+        }
     }
 }
 

@@ -24,6 +24,7 @@ use super::ballast::Ballast;
 use crate::guidance::Command;
 use crate::metrics::{MetricsAccumulator, RunMetrics};
 use crate::record::{TraceRow, TraceSink, TruthSource};
+use crate::shaper::warp::ClockSample;
 use crate::shaper::Reference;
 use crate::summary::Summary;
 use crate::sync::lock;
@@ -59,14 +60,19 @@ pub(crate) struct RowRecord {
     pub(crate) reference: Reference,
     /// The command sent (the bounded fallback for a lost vehicle).
     pub(crate) command: Command,
+    /// The mission clock at `t_s`: the mission time `τ` the reference is taken at, its rate.
+    pub(crate) clock: ClockSample,
 }
 
 /// All vehicles at one tick, in mission order.
 #[derive(Debug, Clone)]
 pub(crate) struct TickRecord {
-    /// Mission time of the tick, s.
+    /// Flight time of the tick, s (since mission t = 0).
     pub(crate) t_s: f64,
-    /// True inside `[0, fly.duration_s)`: the window the metrics cover (the `simulate` run).
+    /// Mission time `τ` of the tick, s: `t_s` but where the operator paused the mission
+    /// clock; the metrics' windows (each leg's) are in it.
+    pub(crate) tau_s: f64,
+    /// True inside `[0, fly.duration_s)` of mission time: the window the metrics cover (the `simulate` run).
     pub(crate) in_metrics: bool,
     /// One row per vehicle, in a buffer from [`RecordSender::rows_buffer`] (reused).
     pub(crate) rows: Vec<RowRecord>,
@@ -280,9 +286,9 @@ impl RecorderState {
             }
         }
         if tick.in_metrics && tick.rows.len() == self.vehicles {
-            self.metrics.record_formation(tick.t_s, &self.positions);
+            self.metrics.record_formation(tick.tau_s, &self.positions);
             if truths == self.vehicles {
-                self.metrics.record_true_formation(tick.t_s, &self.true_positions);
+                self.metrics.record_true_formation(tick.tau_s, &self.true_positions);
             }
             self.finals.clone_from(&self.positions);
         }
@@ -301,6 +307,7 @@ impl RecorderState {
             wrench: None,
             sliding: Some(&row.command.sliding),
             true_position,
+            clock: Some(row.clock),
         });
         if let Err(error) = written {
             self.stop_trace(error);
@@ -411,6 +418,7 @@ mod tests {
                 attitude_mrp: Vector3::zeros(),
                 sliding: Vector6::zeros(),
             },
+            clock: ClockSample::unwarped(t_s),
         }
     }
 
@@ -451,7 +459,7 @@ mod tests {
             let t_s = f64::from(k) * 1e-3;
             let mut rows = sender.rows_buffer(2);
             rows.extend([row(1, 0.0, t_s), row(2, 3.0, t_s)]);
-            sender.tick(TickRecord { t_s, in_metrics: true, rows });
+            sender.tick(TickRecord { t_s, tau_s: t_s, in_metrics: true, rows });
         }
         recorder.finish().expect("recorded");
         let run = last.lock().expect("not poisoned").clone().expect("a summary was built");
@@ -506,7 +514,8 @@ mod tests {
         for k in 0..ticks {
             let mut rows = sender.rows_buffer(2);
             rows.extend([row(1, f64::from(k), f64::from(k) * 1e-3), row(2, -f64::from(k), f64::from(k) * 1e-3)]);
-            sender.tick(TickRecord { t_s: f64::from(k) * 1e-3, in_metrics: true, rows });
+            let t_s = f64::from(k) * 1e-3;
+            sender.tick(TickRecord { t_s, tau_s: t_s, in_metrics: true, rows });
         }
         let recording = recorder.finish().expect("the recorder goes on after the trace fails");
         let error = recording.trace_error.expect("the failure is reported");

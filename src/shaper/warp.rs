@@ -19,7 +19,7 @@ const SMOOTHSTEP_SLOPE_MAX: f64 = 1.5;
 
 /// One ramp of the clock's rate from `from` to `to`, over `duration_s` from `start_s` (flight
 /// time, s); `tau_start_s` is the mission time at its start.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Ramp {
     /// Flight time at the ramp's start, s.
     pub start_s: f64,
@@ -63,11 +63,14 @@ impl ClockSample {
     }
 }
 
-/// The mission clock: `τ = t` until the first ramp; the ramps in flight-time order, never
+/// The mission clock: `τ = t − t₀` until the first ramp (`t₀ = 0` but for a clock restarted
+/// for a new reference, [`TimeWarp::restarted_at`]); the ramps in flight-time order, never
 /// overlapping (a ramp asked for during another starts where that one ends).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TimeWarp {
     ramps: Vec<Ramp>,
+    /// `t₀`, s of flight time.
+    origin_s: f64,
 }
 
 /// `h(s) = 3s² − 2s³`, its derivative and its integral from 0, at `s ∈ [0, 1]`.
@@ -76,11 +79,17 @@ fn smoothstep(s: f64) -> (f64, f64, f64) {
 }
 
 impl TimeWarp {
+    /// A clock at rate 1 whose mission time is 0 at flight time `t_s`: a reference planned
+    /// from mission time 0 (the way back) flown from `t_s` on.
+    pub fn restarted_at(t_s: f64) -> TimeWarp {
+        TimeWarp { ramps: Vec::new(), origin_s: t_s }
+    }
+
     /// The clock at flight time `t_s`.
     pub fn at(&self, t_s: f64) -> ClockSample {
         let k = self.ramps.partition_point(|r| r.start_s <= t_s);
         let Some(ramp) = k.checked_sub(1).map(|k| &self.ramps[k]) else {
-            return ClockSample::unwarped(t_s);
+            return ClockSample::unwarped(t_s - self.origin_s);
         };
         let since_s = t_s - ramp.start_s;
         let delta = ramp.to - ramp.from;
@@ -103,7 +112,7 @@ impl TimeWarp {
     /// `reference` as flown at flight time `t_s`: at mission time `τ(t)`, its rates warped.
     /// Without a ramp exactly `reference.at(t_s)`, to the bit.
     pub fn reference_at(&self, reference: &VehicleReference, t_s: f64) -> Reference {
-        if self.ramps.is_empty() {
+        if self.ramps.is_empty() && self.origin_s == 0.0 {
             return reference.at(t_s);
         }
         let clock = self.at(t_s);
@@ -149,7 +158,7 @@ impl TimeWarp {
     /// The earliest flight time at which mission time reaches `tau_s` (`None`: never, the
     /// clock stopped before it). Exact outside ramps, to 1e-9 s inside them.
     pub fn flight_time_of(&self, tau_s: f64) -> Option<f64> {
-        let mut before_t_s = 0.0;
+        let mut before_t_s = self.origin_s;
         let mut before_tau_s = 0.0;
         let mut rate = 1.0;
         for ramp in &self.ramps {
@@ -235,6 +244,64 @@ pub fn ramp_duration_s(peaks: &RampPeaks, max_acceleration_mps2: Option<f64>) ->
     translation.max(rotation).clamp(MIN_RAMP_S, MAX_RAMP_S)
 }
 
+/// What a ramp's `ρ̇` may add up to: the warped reference's acceleration and body angular
+/// acceleration at most these (`None`: unbounded).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RampBounds {
+    /// `|r̈|`, m/s².
+    pub acceleration_mps2: Option<f64>,
+    /// `|ω̇|`, rad/s².
+    pub angular_acceleration_radps2: Option<f64>,
+}
+
+/// Samples of a candidate ramp at which the warped reference is held to its bounds.
+const RAMP_SAMPLES: usize = 100;
+/// Bisection steps of the shortest ramp (the ramp found is within 2⁻¹⁶ of the range above it).
+const RAMP_BISECTIONS: usize = 16;
+
+/// The shortest full ramp (rate 1 ↔ 0), s, in [[`MIN_RAMP_S`], [`MAX_RAMP_S`]], that takes
+/// `warp`'s rate to `to` from flight time `at_s` with every vehicle's warped reference
+/// (`references`) within `bounds` over the ramp, sampled; [`MAX_RAMP_S`] when none is. Unlike
+/// [`ramp_duration_s`] it looks at the references where the ramp falls, not at their peaks
+/// over the whole mission, so a pause while cruising is as short as the cruise allows.
+pub fn shortest_ramp_s(
+    references: &[VehicleReference],
+    warp: &TimeWarp,
+    at_s: f64,
+    to: f64,
+    bounds: &RampBounds,
+) -> f64 {
+    let within = |full_ramp_s: f64| {
+        let mut trial = warp.clone();
+        let Some(ramp) = trial.ramp_to(at_s, to, full_ramp_s) else { return true };
+        (0..=RAMP_SAMPLES).all(|k| {
+            let t_s = ramp.start_s + ramp.duration_s * k as f64 / RAMP_SAMPLES as f64;
+            references.iter().all(|reference| {
+                let r = trial.reference_at(reference, t_s);
+                let keeps = |value: f64, bound: Option<f64>| bound.is_none_or(|b| value <= b);
+                keeps(r.acceleration_mps2.norm(), bounds.acceleration_mps2)
+                    && keeps(r.angular_acceleration_radps2.norm(), bounds.angular_acceleration_radps2)
+            })
+        })
+    };
+    if within(MIN_RAMP_S) {
+        return MIN_RAMP_S;
+    }
+    if !within(MAX_RAMP_S) {
+        return MAX_RAMP_S;
+    }
+    let (mut short_s, mut long_s) = (MIN_RAMP_S, MAX_RAMP_S);
+    for _ in 0..RAMP_BISECTIONS {
+        let middle_s = 0.5 * (short_s + long_s);
+        if within(middle_s) {
+            long_s = middle_s;
+        } else {
+            short_s = middle_s;
+        }
+    }
+    long_s
+}
+
 #[cfg(test)]
 mod tests {
     use nalgebra::{UnitQuaternion, Vector3};
@@ -291,10 +358,22 @@ mod tests {
         assert_eq!(warp.flight_time_of(3.0), Some(3.0));
         let paused_tau = warp.at(7.0).tau_s;
         let reached = warp.flight_time_of(paused_tau).unwrap();
-        assert!((reached - 5.2).abs() < 1e-8, "the earliest instant it was reached: {reached}");
+        // τ is flat to (1 − s)³ at the ramp's end: the instant is found to where τ no longer
+        // tells it from 5.2 s.
+        let flat = (warp.at(reached).tau_s - paused_tau).abs();
+        assert!(reached <= 5.2 && reached > 5.19 && flat < 1e-12, "the earliest instant it was reached: {reached}");
         let inside = warp.flight_time_of(4.3).unwrap();
         assert!((warp.at(inside).tau_s - 4.3).abs() < 1e-8, "{inside}");
         assert_eq!(paused_at(4.0, 1.2).flight_time_of(6.0), None, "never resumed");
+    }
+
+    #[test]
+    fn a_restarted_clock_counts_from_its_origin_and_ramps_as_any() {
+        let mut warp = TimeWarp::restarted_at(20.0);
+        assert_eq!(warp.at(21.5), ClockSample::unwarped(1.5));
+        assert_eq!(warp.flight_time_of(3.0), Some(23.0));
+        warp.ramp_to(22.0, 0.0, 1.0).unwrap();
+        assert_eq!(warp.at(30.0).tau_s, 2.5);
     }
 
     #[test]
@@ -349,6 +428,47 @@ mod tests {
         let stopped = flown(2.7);
         assert!(stopped.velocity_mps.norm() == 0.0 && stopped.acceleration_mps2.norm() == 0.0);
         assert_eq!(stopped.position_m, curve(warp.at(2.7).tau_s).position_m);
+    }
+
+    #[test]
+    fn the_shortest_ramp_keeps_the_bound_where_it_falls_and_no_shorter_one_does() {
+        // One vehicle cruising east at 3 m/s (an S-curve of 30 m over 15 s: cruise 5–10 s).
+        let leg = crate::shaper::LegSpec {
+            formation: crate::shaper::FormationSpec {
+                final_position_m: Vector3::new(30.0, 0.0, 0.0),
+                final_attitude: UnitQuaternion::identity(),
+                t1_s: 15.0,
+                t2_s: 15.0,
+                t3_s: 15.0,
+            },
+            shape: vec![crate::shaper::FormationSlot {
+                offset_m: Vector3::zeros(),
+                attitude_in_formation: UnitQuaternion::identity(),
+            }],
+            shape_change: crate::shaper::ShapeChange::Linear,
+            start_s: 0.0,
+            hold_s: 0.0,
+        };
+        let start = crate::shaper::StartPose { position_m: Vector3::zeros(), attitude: UnitQuaternion::identity() };
+        let references = crate::shaper::plan_references(&[leg], &[start]);
+        let bounds = RampBounds { acceleration_mps2: Some(1.0), angular_acceleration_radps2: None };
+        let at_s = 6.0;
+        let ramp_s = shortest_ramp_s(&references, &TimeWarp::default(), at_s, 0.0, &bounds);
+        // At cruise the ramp's own term dominates, 3 m/s · 1.5 / T ≤ 1 m/s²: about 4.5 s.
+        assert!((ramp_s - 4.5).abs() < 0.05, "{ramp_s}");
+        let peak = |full_s: f64| {
+            let mut warp = TimeWarp::default();
+            let ramp = warp.ramp_to(at_s, 0.0, full_s).unwrap();
+            (0..=1000)
+                .map(|k| warp.reference_at(&references[0], ramp.start_s + ramp.duration_s * f64::from(k) / 1000.0))
+                .map(|r| r.acceleration_mps2.norm())
+                .fold(0.0, f64::max)
+        };
+        assert!(peak(ramp_s) <= 1.0 + 1e-3, "{}", peak(ramp_s));
+        assert!(peak(0.95 * ramp_s) > 1.0, "a shorter ramp breaks the bound: {}", peak(0.95 * ramp_s));
+        // At rest every ramp keeps it: the shortest.
+        let rest = shortest_ramp_s(&references, &TimeWarp::default(), 20.0, 0.0, &bounds);
+        assert_eq!(rest, MIN_RAMP_S);
     }
 
     #[test]

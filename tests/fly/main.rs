@@ -10,6 +10,8 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`operator`]: `formation ctl` in lockstep: the tour paused and resumed twice (still while
+//!   stopped, its shape and pair distances held, ended the pauses later), landed mid-turn;
 //! - [`preflight`]: a 20 ms link refused for `gsmc` before arming, never flown out of bound;
 //! - [`recording`]: a file-size limit mid-flight: whole records, exit 6;
 //! - [`px4`]: the handshake's refusals, and the PX4 route against the SITL as stock PX4;
@@ -41,6 +43,7 @@ mod gcs;
 mod kill;
 mod land;
 mod lockstep;
+mod operator;
 mod preflight;
 mod px4;
 mod real_link;

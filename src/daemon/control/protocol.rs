@@ -3,6 +3,7 @@
 //! loop's gate waits on; the loop's [`LoopStatus`] is a `tokio::sync::watch` value, whose
 //! changes the lifecycle awaits instead of looking at it on a timer.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 
 use tokio::sync::watch;
@@ -11,7 +12,9 @@ use tokio::time::Instant;
 use super::route::{Px4Hover, Route};
 use super::step::LossEvent;
 use crate::daemon::stats::Percentiles;
-use crate::shaper::StartPose;
+use crate::shaper::home::ReturnLimits;
+use crate::shaper::warp::{ClockSample, TimeWarp};
+use crate::shaper::{StartPose, VehicleReference};
 use crate::sync::lock;
 
 /// What the lifecycle asks of the loop.
@@ -53,8 +56,18 @@ pub(crate) struct LoopStatus {
     pub(crate) shape_error_m: Option<f64>,
     /// The leg being flown, from 0, once the mission started; `None` for a mission of one leg.
     pub(crate) leg: Option<usize>,
+    /// The mission clock at the last tick, once the mission started: mission time `τ`, its
+    /// rate `ρ` (below 1 while pausing or paused) and `ρ̇`.
+    pub(crate) clock: Option<ClockSample>,
     /// The mission clock is stopped: the last ramp took `ρ` to 0 and has ended.
     pub(crate) paused: bool,
+    /// Every ramp of the mission clock so far (shared, copied only when a ramp is added).
+    pub(crate) warp: Arc<TimeWarp>,
+    /// Every vehicle's mission reference (from its measured start pose), once the mission
+    /// started.
+    pub(crate) references: Option<Arc<[VehicleReference]>>,
+    /// The formation flies its way back: how long it takes, s (its clock from 0 at the swap).
+    pub(crate) returning_s: Option<f64>,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
     pub(crate) sliding_abs: Vec<Option<f64>>,
     /// Vehicle clock at mission t = 0, µs, per vehicle.
@@ -109,6 +122,15 @@ pub(crate) struct ControlShared {
     /// Each vehicle's PX4-route hover figures from the handshake (`None`: the pair's route),
     /// kept for `links.json`.
     px4_hover: Mutex<Vec<Option<Px4Hover>>>,
+    /// Rates the mission clock is to ramp to, each with its full ramp (s), in the order
+    /// asked, taken by the loop at its next tick (which starts each ramp at its own time).
+    clock_requests: Mutex<Vec<(f64, f64)>>,
+    /// `clock_requests` is not empty: the loop's every-tick look without the lock.
+    clock_pending: AtomicBool,
+    /// The way back is to be flown from the loop's next tick, within these limits.
+    return_home: Mutex<Option<ReturnLimits>>,
+    /// `return_home` is set.
+    return_pending: AtomicBool,
 }
 
 impl ControlShared {
@@ -120,6 +142,10 @@ impl ControlShared {
             status: watch::Sender::new(LoopStatus::default()),
             routes: Mutex::new(None),
             px4_hover: Mutex::new(Vec::new()),
+            clock_requests: Mutex::new(Vec::new()),
+            clock_pending: AtomicBool::new(false),
+            return_home: Mutex::new(None),
+            return_pending: AtomicBool::new(false),
         })
     }
 
@@ -186,6 +212,37 @@ impl ControlShared {
             Some(value) if in_time => Ok(value),
             _ => Err(self.status()),
         }
+    }
+
+    /// Ramps the mission clock's rate to `rate` (0: pause, 1: resume) from the loop's next
+    /// tick, or from the end of a ramp under way then, over `full_ramp_s` (a full ramp's
+    /// length; a partial one takes its share).
+    pub(crate) fn request_clock_rate(&self, rate: f64, full_ramp_s: f64) {
+        lock(&self.clock_requests).push((rate, full_ramp_s));
+        self.clock_pending.store(true, Ordering::Release);
+    }
+
+    /// The loop's side: the clock rates asked for since the last take (none: no lock taken).
+    pub(super) fn take_clock_requests(&self) -> Vec<(f64, f64)> {
+        if !self.clock_pending.swap(false, Ordering::AcqRel) {
+            return Vec::new();
+        }
+        std::mem::take(&mut *lock(&self.clock_requests))
+    }
+
+    /// From the loop's next tick, every vehicle flies from its reference's pose then (the
+    /// formation stopped) to its start pose, within `limits` ([`crate::shaper::home::ReturnPlan`]).
+    pub(crate) fn request_return(&self, limits: ReturnLimits) {
+        *lock(&self.return_home) = Some(limits);
+        self.return_pending.store(true, Ordering::Release);
+    }
+
+    /// The loop's side: the way back's limits, once asked for (no lock taken otherwise).
+    pub(super) fn take_return(&self) -> Option<ReturnLimits> {
+        if !self.return_pending.swap(false, Ordering::AcqRel) {
+            return None;
+        }
+        lock(&self.return_home).take()
     }
 
     /// The loop's side: its orders, locked for a look.

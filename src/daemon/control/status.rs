@@ -2,6 +2,7 @@
 //! copy of them in [`ControlShared`] that the lifecycle and the live status line read,
 //! published every [`STATUS_PERIOD`] and when the mission is complete.
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
@@ -12,7 +13,8 @@ use super::{leg_at, ControlShared, LoopStatus};
 use crate::daemon::stats::LatencyHistogram;
 use crate::metrics::{shape_pairs, ShapePair};
 use crate::mission::Mission;
-use crate::shaper::LegSpec;
+use crate::shaper::warp::{ClockSample, TimeWarp};
+use crate::shaper::{LegSpec, VehicleReference};
 
 /// How often the status is published.
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
@@ -68,6 +70,16 @@ impl StatusPublisher {
         self.status.hold_started_s.get_or_insert(tick.time_us as f64 * 1e-6);
     }
 
+    /// Every vehicle's mission reference, at the mission's start.
+    pub(crate) fn set_references(&mut self, references: Arc<[VehicleReference]>) {
+        self.status.references = Some(references);
+    }
+
+    /// The formation flies its way back, over `duration_s`.
+    pub(crate) fn set_returning(&mut self, duration_s: f64) {
+        self.status.returning_s = Some(duration_s);
+    }
+
     /// Vehicle `index`'s clock at mission t = 0, µs.
     pub(crate) fn set_start_time(&mut self, index: usize, time_us: Option<u64>) {
         self.status.vehicle_time_at_start_us[index] = time_us;
@@ -99,14 +111,24 @@ impl StatusPublisher {
         self.status.arrival_spread_us = Some(alignment.spread_ns as f64 * 1e-3);
     }
 
+    /// The mission clock at the tick at flight time `t_s` (`None`: before the mission):
+    /// `clock` and every ramp of `warp`.
+    pub(crate) fn set_clock(&mut self, t_s: Option<f64>, clock: Option<ClockSample>, warp: &Arc<TimeWarp>) {
+        let status = &mut self.status;
+        status.clock = clock;
+        status.paused = t_s.is_some_and(|t| warp.stopped_at(t));
+        if !Arc::ptr_eq(&status.warp, warp) {
+            status.warp = warp.clone();
+        }
+    }
+
     /// The tick is done: its counters, and every [`STATUS_PERIOD`] (or once `complete`) the
     /// status published, with the shape error of the vehicles at `positions` (mission order).
     pub(crate) fn tick_done<B>(
         &mut self,
         tick: &Tick<B>,
         complete: bool,
-        missed_ticks: u64,
-        tally: &StepTally,
+        (missed_ticks, tally): (u64, &StepTally),
         positions: impl FnOnce() -> Vec<Vector3<f64>>,
         shared: &ControlShared,
     ) {
@@ -122,13 +144,16 @@ impl StatusPublisher {
             return;
         }
         self.last_publish = Instant::now();
-        if let Some(t) = tick.mission_t_s {
+        // On the way back no leg is flown and no shape held.
+        if let (Some(t), None) = (self.status.clock.map(|c| c.tau_s), self.status.returning_s) {
             let (leg, shaped) = leg_at(&self.legs, t);
             self.status.leg = (self.legs.len() > 1).then_some(leg);
             if let Some(pairs) = &self.pairs {
                 // During a leg's shape change there is no shape to be off from.
                 self.status.shape_error_m = if shaped { shape_error_m(&pairs[leg], &positions()) } else { None };
             }
+        } else if self.status.returning_s.is_some() {
+            (self.status.leg, self.status.shape_error_m) = (None, None);
         }
         self.update_percentiles();
         let snapshot =

@@ -15,6 +15,8 @@
 //!    one SET_ATTITUDE_TARGET, or nothing), which the loop sends and whose command the trace
 //!    records.
 
+use std::sync::Arc;
+
 use formation_physics::attitude::{mrp_principal, quaternion_from_mrp};
 use formation_physics::plant::RigidBodyState;
 use nalgebra::{Vector3, Vector6};
@@ -24,6 +26,7 @@ use crate::daemon::lifecycle::{loss, LossReason};
 use crate::guidance::law::{Law, SampleTiming};
 use crate::guidance::Command;
 use crate::mission::{Mission, OnSpoofing, OnVehicleLost};
+use crate::shaper::warp::TimeWarp;
 use crate::shaper::{Reference, StartPose, VehicleReference};
 
 /// A loss of a vehicle, as the loop saw it.
@@ -134,6 +137,8 @@ pub(crate) enum Target {
     Mission {
         /// The vehicle's reference, from its measured start pose.
         reference: VehicleReference,
+        /// The mission clock: the reference is flown at mission time `τ(t_s)`.
+        warp: Arc<TimeWarp>,
         /// Mission time, s.
         t_s: f64,
         /// The vehicle's clock at mission t = 0, µs: maps the vehicle times `discrete-gsmc`
@@ -157,12 +162,12 @@ impl Target {
     fn at_vehicle_time(&self, t_us: u64, sample_us: u64) -> Reference {
         match self {
             Target::Hold(pose) => at_rest(pose),
-            Target::Mission { reference, t_s, start_us, .. } => {
+            Target::Mission { reference, warp, t_s, start_us, .. } => {
                 let t = match *start_us {
                     Some(start) => elapsed_s(start, t_us),
                     None => t_s + elapsed_s(sample_us, t_us),
                 };
-                reference.at(t)
+                warp.reference_at(reference, t)
             }
         }
     }
@@ -276,9 +281,9 @@ impl VehicleStep {
         tally: &mut StepTally,
     ) -> Flown {
         match target {
-            &Target::Mission { ref reference, t_s, bounded, .. } => {
+            &Target::Mission { ref reference, ref warp, t_s, bounded, .. } => {
                 self.detect_loss(settings, facts, t_s, tally);
-                let r = reference.at(t_s);
+                let r = warp.reference_at(reference, t_s);
                 if bounded {
                     self.check_position_error(settings, facts, &r, t_s, tally);
                 }
@@ -364,9 +369,9 @@ impl VehicleStep {
         tally: &mut StepTally,
     ) -> Option<Reference> {
         match target {
-            Target::Mission { reference, t_s, .. } => {
+            Target::Mission { reference, warp, t_s, .. } => {
                 self.detect_loss(settings, facts, t_s, tally);
-                Some(reference.at(t_s))
+                Some(warp.reference_at(&reference, t_s))
             }
             Target::Hold(_) => None,
         }
@@ -567,7 +572,13 @@ mod tests {
         let (flown, answer) = vehicle.step(
             &settings(&m),
             &stale,
-            Target::Mission { reference: reference.clone(), t_s: 0.0, start_us: None, bounded: true },
+            Target::Mission {
+                reference: reference.clone(),
+                warp: Arc::default(),
+                t_s: 0.0,
+                start_us: None,
+                bounded: true,
+            },
             &mut tally,
         );
 
@@ -623,7 +634,13 @@ mod tests {
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(3, gsmc(&m)), StepTally::default());
-        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission {
+            reference: reference.clone(),
+            warp: Arc::default(),
+            t_s,
+            start_us: None,
+            bounded: true,
+        };
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -655,13 +672,25 @@ mod tests {
         let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(
             &settings,
             &never,
-            Target::Mission { reference: reference.clone(), t_s: 1.0, start_us: None, bounded: true },
+            Target::Mission {
+                reference: reference.clone(),
+                warp: Arc::default(),
+                t_s: 1.0,
+                start_us: None,
+                bounded: true,
+            },
             &mut tally,
         );
         VehicleStep::new(2, gsmc(&m)).step(
             &settings,
             &never,
-            Target::Mission { reference: reference.clone(), t_s: 1.5, start_us: None, bounded: true },
+            Target::Mission {
+                reference: reference.clone(),
+                warp: Arc::default(),
+                t_s: 1.5,
+                start_us: None,
+                bounded: true,
+            },
             &mut tally,
         );
 
@@ -681,7 +710,13 @@ mod tests {
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
         let settings = settings(&m);
-        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission {
+            reference: reference.clone(),
+            warp: Arc::default(),
+            t_s,
+            start_us: None,
+            bounded: true,
+        };
 
         let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut tally);
 
@@ -717,7 +752,13 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(2.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude);
-        let at = |t_s| Target::Mission { reference: reference.clone(), t_s, start_us: None, bounded: true };
+        let at = |t_s| Target::Mission {
+            reference: reference.clone(),
+            warp: Arc::default(),
+            t_s,
+            start_us: None,
+            bounded: true,
+        };
         let (settings, mut tally) = (settings(&m), StepTally::default());
 
         let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut tally);
@@ -755,7 +796,13 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(4.0);
         let on = RigidBodyState::at_rest(r.position_m, r.attitude);
-        let at = Target::Mission { reference: reference.clone(), t_s: 4.0, start_us: None, bounded: true };
+        let at = Target::Mission {
+            reference: reference.clone(),
+            warp: Arc::default(),
+            t_s: 4.0,
+            start_us: None,
+            bounded: true,
+        };
         for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
             m.safety.on_spoofing = policy;
             let settings = settings(&m);

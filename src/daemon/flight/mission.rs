@@ -2,13 +2,16 @@
 //! losses and spoofing alarms reported as the loop's status shows them, until it is complete
 //! or a loss ends it), then `on_complete`: HOLD, or LAND until every vehicle has disarmed.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavSeverity;
 
 use super::commands::first_error;
 use super::{Flight, Step, StepError};
 use crate::daemon::control::LossEvent;
+use crate::daemon::dispatch::EndRequest;
+use crate::daemon::operator::{CommandSource, OperatorCommand};
+use crate::daemon::outcome::Ending;
 use crate::daemon::outcome::FlyOutcome;
 use crate::link::codec::{Px4Mode, VehicleCommand, LAND_SPEED_MPS};
 use crate::link::VehicleLink;
@@ -21,14 +24,19 @@ const LAND_CHECK_S: f64 = 0.25;
 
 impl Flight {
     /// Step 8: the mission clock, t = 0 for every vehicle at the same tick, until the mission
-    /// and its hold are complete or a vehicle is lost under hold-all.
-    pub(super) async fn fly_mission(&self) -> Result<(), StepError> {
+    /// and its hold are complete, a vehicle is lost under hold-all, or the operator (or a
+    /// failsafe) ends it: `Some` ending then.
+    pub(super) async fn fly_mission(&self) -> Result<Option<EndRequest>, StepError> {
         self.set_step(Step::Mission);
         self.control.start_mission();
         self.announce(MavSeverity::MAV_SEVERITY_NOTICE, format!("mission started: {} s", self.mission.fly.duration_s));
         let mut reported = 0;
         let mut changes = self.control.status_changes();
+        let mut endings = self.dispatch.endings();
         loop {
+            if let Some(ending) = endings.borrow_and_update().clone() {
+                return Ok(Some(ending));
+            }
             let status = changes.borrow_and_update().clone();
             for event in status.losses.iter().skip(reported) {
                 if event.is_spoofing() {
@@ -60,10 +68,14 @@ impl Flight {
             }
             if status.complete {
                 self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "mission completed");
-                return Ok(());
+                return Ok(None);
             }
-            if changes.changed().await.is_err() {
-                return Err("the control loop stopped publishing its status".to_owned().into());
+            tokio::select! {
+                changed = changes.changed() => if changed.is_err() {
+                    return Err("the control loop stopped publishing its status".to_owned().into());
+                },
+                // The sender lives as long as the flight.
+                _ = endings.changed() => {}
             }
         }
     }
@@ -79,6 +91,70 @@ impl Flight {
             MavSeverity::MAV_SEVERITY_ALERT,
             format!("t = {:.2} s: {} ({reaction})", event.detected_at_s, event.reason),
         );
+    }
+
+    /// The operator's (or a failsafe's) end of the mission: HOLD at once; or, once the
+    /// mission clock has stopped, LAND (and for a return, first the way back), until every
+    /// vehicle has landed and disarmed.
+    pub(super) async fn end_by(&self, ending: EndRequest) -> Result<FlyOutcome, StepError> {
+        self.set_step(Step::Complete);
+        let by = ending_words(&ending);
+        let at_s = ending.at_s;
+        if ending.command == OperatorCommand::Hold {
+            let hold = self.hold_all().await;
+            return Ok(FlyOutcome::Ended { by, how: Ending::Held, at_s, hold });
+        }
+        self.wait_until_stopped().await?;
+        let how = if ending.command == OperatorCommand::Return {
+            self.fly_home().await?;
+            Ending::Returned
+        } else {
+            Ending::Landed
+        };
+        let landing_at = Instant::now();
+        first_error(self.all(VehicleCommand::SetMode(Px4Mode::Land)).await)?;
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, format!("land ({by}): every vehicle accepted"));
+        self.wait_for_touchdown(landing_at).await?;
+        Ok(FlyOutcome::Ended { by, how, at_s, hold: Vec::new() })
+    }
+
+    /// Waits until the mission clock has stopped: two of the longest ramps (one may be under
+    /// way before the pause's), plus a step's timeout (wall clock).
+    async fn wait_until_stopped(&self) -> Result<(), StepError> {
+        let allowed_s = 2.0 * crate::shaper::warp::MAX_RAMP_S + self.mission.fly.step_timeout_s;
+        let deadline = Instant::now() + Duration::from_secs_f64(allowed_s);
+        match self.control.wait_status(deadline, |s| s.paused.then_some(())).await {
+            Ok(()) => Ok(()),
+            Err(status) => Err(format!(
+                "the formation did not stop within {allowed_s:.1} s of the pause (clock rate {:.3})",
+                status.clock.map_or(f64::NAN, |c| c.rho)
+            )
+            .into()),
+        }
+    }
+
+    /// Flies the formation from where it stopped back to its start poses (the loop plans the
+    /// way back from its references at its next tick) and waits until it is there: the way
+    /// back's length, twice over, plus a step's timeout (wall clock).
+    async fn fly_home(&self) -> Result<(), StepError> {
+        self.control.request_return(self.figures.return_limits);
+        let planned = Instant::now() + Duration::from_secs_f64(self.mission.fly.step_timeout_s);
+        let duration_s = self
+            .control
+            .wait_status(planned, |s| s.returning_s)
+            .await
+            .map_err(|_| "the control loop did not plan the way back".to_owned())?;
+        self.announce(MavSeverity::MAV_SEVERITY_INFO, format!("return: {duration_s:.1} s back to the start poses"));
+        let allowed_s = 2.0 * duration_s + self.mission.fly.step_timeout_s;
+        let deadline = Instant::now() + Duration::from_secs_f64(allowed_s);
+        match self.control.wait_status(deadline, |s| s.complete.then_some(())).await {
+            Ok(()) => Ok(()),
+            Err(status) => Err(format!(
+                "the formation was not back at its start poses within {allowed_s:.1} s (t = {:.3} s)",
+                status.mission_t_s.unwrap_or(f64::NAN)
+            )
+            .into()),
+        }
     }
 
     /// Step 9: `on_complete`: HOLD, or LAND until every vehicle has landed and disarmed.
@@ -139,6 +215,15 @@ impl Flight {
 /// of control periods, which `f64` prints as `7.9799999999999995`).
 fn log_time(t_s: f64) -> String {
     format!("{t_s:.3}")
+}
+
+/// Who ended the mission and why, as the outcome says it: `the operator (the shell (formation
+/// ctl))`, or the failsafe's message.
+fn ending_words(ending: &EndRequest) -> String {
+    match (&ending.source, &ending.reason) {
+        (CommandSource::Failsafe, Some(reason)) => format!("a failsafe: {reason}"),
+        (source, _) => format!("the operator ({source})"),
+    }
 }
 
 /// `mode` in the ground stations' lines.

@@ -1,0 +1,448 @@
+//! The flight's dispatcher: the one place the operator's commands ([`super::operator`]) are
+//! decided, whatever sent them. Pause and resume ramp the mission clock (the loop starts the
+//! ramp at its next tick, docs/MATH.md section 4.2); land and hold end the mission, which the
+//! lifecycle carries out (`flight::mission`); status changes nothing. Every request and its
+//! answer is logged, sent to the ground stations and kept for `outcome.json`.
+
+use std::sync::{Arc, Mutex};
+
+use mavlink::dialects::common::MavSeverity;
+use nalgebra::Vector3;
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+
+use super::control::LoopStatus;
+use super::failsafe::{BatterySample, FailsafeMonitor, VehicleSample};
+use super::flight::{Flight, Step};
+use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorRequest, Verdict};
+use crate::guidance::uncertainty::MotionPeaks;
+use crate::mission::Mission;
+use crate::shaper::home::{ReturnLimits, ReturnPlan};
+use crate::shaper::warp::{ramp_duration_s, shortest_ramp_s, RampBounds, RampPeaks, MAX_RAMP_S};
+use crate::shaper::{expected_starts, StartPose};
+use crate::sync::lock;
+
+/// Without `[limits]` and with a reference at rest, the way back flies at most this fast, m/s.
+const RETURN_SPEED_MPS: f64 = 1.0;
+/// ... accelerates at most this much, m/s² ...
+const RETURN_ACCELERATION_MPS2: f64 = 1.0;
+/// ... and turns at most this fast, rad/s.
+const RETURN_ANGULAR_RATE_RADPS: f64 = 0.5;
+
+/// What the operator's commands may ask of a mission's vehicles, computed once before the
+/// flight from its reference's peaks (expected start poses).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct OperatorFigures {
+    /// The mission clock's full ramp (rate 1 to 0), s: as short as the mission's
+    /// `limits.max_acceleration_mps2` allows ([`ramp_duration_s`]).
+    pub(crate) pause_ramp_s: f64,
+    /// The way back's limits: the mission's `[limits]`, else its reference's own peaks (what
+    /// it already flies), else gentle defaults.
+    pub(crate) return_limits: ReturnLimits,
+    /// What a ramp may add up to: the warped reference's acceleration within
+    /// `limits.max_acceleration_mps2`, else within twice its own peak (the ramp adds at most
+    /// as much again); its body angular acceleration within twice its own peak.
+    pub(crate) ramp_bounds: RampBounds,
+}
+
+impl OperatorFigures {
+    /// The figures of `mission`, from its reference's peaks over `[0, its end]`.
+    pub(crate) fn of(mission: &Mission) -> OperatorFigures {
+        let references = mission.references(&expected_starts(&mission.vehicles));
+        let motion = MotionPeaks::of(&references, mission.reference_end_s(), mission.airframe.rotor_time_constant_s);
+        let peaks = RampPeaks {
+            speed_mps: motion.speed_mps,
+            acceleration_mps2: motion.acceleration_mps2.norm(),
+            angular_rate_radps: motion.angular_rate_radps,
+            angular_acceleration_radps2: motion.angular_acceleration_radps2.norm(),
+        };
+        let limits = &mission.limits;
+        let or_own =
+            |limit: Option<f64>, own: f64, default: f64| limit.unwrap_or(if own > 0.0 { own } else { default });
+        let twice = |peak: f64| (peak > 0.0).then_some(2.0 * peak);
+        OperatorFigures {
+            pause_ramp_s: ramp_duration_s(&peaks, limits.max_acceleration_mps2),
+            ramp_bounds: RampBounds {
+                acceleration_mps2: limits.max_acceleration_mps2.or(twice(peaks.acceleration_mps2)),
+                angular_acceleration_radps2: twice(peaks.angular_acceleration_radps2),
+            },
+            return_limits: ReturnLimits {
+                speed_mps: or_own(limits.max_speed_mps, peaks.speed_mps, RETURN_SPEED_MPS),
+                acceleration_mps2: or_own(
+                    limits.max_acceleration_mps2,
+                    peaks.acceleration_mps2,
+                    RETURN_ACCELERATION_MPS2,
+                ),
+                angular_rate_radps: or_own(
+                    limits.max_angular_rate_degps.map(f64::to_radians),
+                    peaks.angular_rate_radps,
+                    RETURN_ANGULAR_RATE_RADPS,
+                ),
+            },
+        }
+    }
+}
+
+/// How the operator (or a failsafe) ended the mission, for the lifecycle to carry out.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct EndRequest {
+    /// `Land` or `Hold`.
+    pub(crate) command: OperatorCommand,
+    pub(crate) source: CommandSource,
+    /// Flight time of the request, s since mission t = 0.
+    pub(crate) at_s: f64,
+    /// Why, when a failsafe asked (its message).
+    pub(crate) reason: Option<String>,
+}
+
+/// One request and its answer, as `outcome.json` lists them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CommandRecord {
+    /// Flight time, s since mission t = 0 (`None`: before the mission).
+    pub t_s: Option<f64>,
+    /// Mission time `τ` then, s.
+    pub tau_s: Option<f64>,
+    /// Who asked (`the shell (formation ctl)`, `ground station 127.0.0.1:14550`, `a failsafe`).
+    pub source: String,
+    /// The command's word.
+    pub command: String,
+    /// The MAV_RESULT name of the answer.
+    pub verdict: &'static str,
+    /// The answer's line.
+    pub text: String,
+}
+
+/// What the dispatcher shares with the lifecycle: the ending (watched) and the log.
+#[derive(Debug)]
+pub(crate) struct Dispatch {
+    ending: watch::Sender<Option<EndRequest>>,
+    log: Mutex<Vec<CommandRecord>>,
+}
+
+impl Dispatch {
+    pub(crate) fn new() -> Arc<Dispatch> {
+        Arc::new(Dispatch { ending: watch::Sender::new(None), log: Mutex::new(Vec::new()) })
+    }
+
+    /// The ending, once asked for, and every change of it.
+    pub(crate) fn endings(&self) -> watch::Receiver<Option<EndRequest>> {
+        self.ending.subscribe()
+    }
+
+    /// Every request so far, in order.
+    pub(crate) fn log(&self) -> Vec<CommandRecord> {
+        lock(&self.log).clone()
+    }
+
+    /// Decides `command` from `source` in `flight`'s state now, carries it out, logs it and
+    /// tells the ground stations.
+    pub(crate) fn decide(&self, flight: &Flight, command: OperatorCommand, source: CommandSource) -> OperatorReply {
+        self.decide_because(flight, command, source, None)
+    }
+
+    /// [`Dispatch::decide`] with the failsafe's `reason`, kept with the ending.
+    pub(crate) fn decide_because(
+        &self,
+        flight: &Flight,
+        command: OperatorCommand,
+        source: CommandSource,
+        reason: Option<String>,
+    ) -> OperatorReply {
+        let status = flight.control.status();
+        let reply = self.answer(flight, &status, command, source, reason);
+        let record = CommandRecord {
+            t_s: status.mission_t_s,
+            tau_s: status.clock.map(|c| c.tau_s),
+            source: source.to_string(),
+            command: command.word(),
+            verdict: reply.verdict.word(),
+            text: reply.text.clone(),
+        };
+        if command != OperatorCommand::Status {
+            tracing::warn!(source = %record.source, command = %record.command, "operator: {}", reply.line());
+            let severity = match reply.verdict {
+                Verdict::Accepted => MavSeverity::MAV_SEVERITY_NOTICE,
+                _ => MavSeverity::MAV_SEVERITY_WARNING,
+            };
+            flight.announce(severity, format!("{} from {}: {}", record.command, record.source, reply.line()));
+        }
+        lock(&self.log).push(record);
+        reply
+    }
+
+    fn answer(
+        &self,
+        flight: &Flight,
+        status: &LoopStatus,
+        command: OperatorCommand,
+        source: CommandSource,
+        reason: Option<String>,
+    ) -> OperatorReply {
+        if command == OperatorCommand::Status {
+            return OperatorReply::new(Verdict::Accepted, describe(flight, status, self.ending.borrow().as_ref()));
+        }
+        if let Some(ending) = self.ending.borrow().as_ref() {
+            let text = format!("the mission is ending: {} asked by {}", ending.command.word(), ending.source);
+            return OperatorReply::new(Verdict::TemporarilyRejected, text);
+        }
+        let step = flight.step();
+        let (true, Some(t_s)) = (step == Step::Mission, status.mission_t_s) else {
+            let when = if flight.armed() { "is no longer flown" } else { "has not started" };
+            return OperatorReply::new(
+                Verdict::TemporarilyRejected,
+                format!("the mission {when} (step: {}); only status is answered", step.name()),
+            );
+        };
+        let ramp_to = |rate: f64| {
+            let ramp_s = ramp_for(flight, status, t_s, rate);
+            flight.control.request_clock_rate(rate, ramp_s);
+            ramp_s
+        };
+        match command {
+            OperatorCommand::Pause if status.warp.final_rate() == 0.0 => {
+                OperatorReply::new(Verdict::Accepted, "already paused (or pausing)")
+            }
+            OperatorCommand::Pause => {
+                let ramp_s = ramp_to(0.0);
+                let text = format!("pausing: the mission clock's rate 1 → 0 over {ramp_s:.2} s from t = {t_s:.3} s");
+                OperatorReply::new(Verdict::Accepted, text)
+            }
+            OperatorCommand::Resume if status.warp.final_rate() == 1.0 => {
+                OperatorReply::new(Verdict::Accepted, "not paused: the mission flies on")
+            }
+            OperatorCommand::Resume => {
+                let ramp_s = ramp_to(1.0);
+                OperatorReply::new(
+                    Verdict::Accepted,
+                    format!("resuming: the mission clock's rate 0 → 1 over {ramp_s:.2} s"),
+                )
+            }
+            OperatorCommand::Land => self.land(flight, status, (source, t_s, reason)),
+            OperatorCommand::Hold => {
+                self.ending.send_replace(Some(EndRequest { command, source, at_s: t_s, reason }));
+                OperatorReply::new(Verdict::Accepted, "every vehicle to HOLD; the mission ends")
+            }
+            OperatorCommand::Return => self.fly_home(flight, status, (source, t_s, reason)),
+            OperatorCommand::Next | OperatorCommand::GoToLeg(_) => OperatorReply::new(
+                Verdict::Unsupported,
+                format!(
+                    "{} is not flown by this companion: pause, resume, land, return, hold and status are",
+                    command.word()
+                ),
+            ),
+            OperatorCommand::Status => unreachable!("answered above"),
+        }
+    }
+
+    /// Return: the formation stops, flies back to its start poses and lands there; refused
+    /// when that way back (from where the pause will stop the reference) brings two vehicles
+    /// within the minimum separation.
+    fn fly_home(
+        &self,
+        flight: &Flight,
+        status: &LoopStatus,
+        (source, t_s, reason): (CommandSource, f64, Option<String>),
+    ) -> OperatorReply {
+        let Some(references) = &status.references else {
+            return OperatorReply::new(Verdict::TemporarilyRejected, "the mission's references are not planned yet");
+        };
+        let mut warp = (*status.warp).clone();
+        let ramp_s = ramp_for(flight, status, t_s, 0.0);
+        warp.ramp_to(t_s, 0.0, ramp_s);
+        let tau_stop_s = warp.at(warp.settled_s()).tau_s;
+        let pose = |at: crate::shaper::Reference| StartPose { position_m: at.position_m, attitude: at.attitude };
+        let from: Vec<StartPose> = references.iter().map(|r| pose(r.at(tau_stop_s))).collect();
+        let home: Vec<StartPose> = references.iter().map(|r| r.start()).collect();
+        let plan = ReturnPlan::new(&from, &home, &flight.figures.return_limits);
+        let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
+        let min_m = flight.mission.safety.min_separation_m;
+        if let Some(c) = plan.closest(&ids).filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
+            let text = format!(
+                "on the way back from mission time {tau_stop_s:.3} s vehicles {} and {} would come within {:.3} m \
+                 ({:.3} s into it), below safety.min_separation_m = {min_m} m: land or hold instead",
+                c.pair.0, c.pair.1, c.distance_m, c.t_s
+            );
+            return OperatorReply::new(Verdict::Denied, text);
+        }
+        flight.control.request_clock_rate(0.0, ramp_s);
+        let ending = EndRequest { command: OperatorCommand::Return, source, at_s: t_s, reason };
+        self.ending.send_replace(Some(ending));
+        let text = format!(
+            "returning: the formation stops over {ramp_s:.2} s, flies {:.1} s back to its start poses, then lands",
+            plan.duration_s
+        );
+        OperatorReply::new(Verdict::Accepted, text)
+    }
+
+    /// Land: refused when two vehicles are closer side by side than the minimum separation
+    /// (descending together at one speed, a pair ends as far apart as its horizontal
+    /// distance, never closer before); else the formation stops and then lands.
+    fn land(
+        &self,
+        flight: &Flight,
+        status: &LoopStatus,
+        (source, t_s, reason): (CommandSource, f64, Option<String>),
+    ) -> OperatorReply {
+        let positions: Vec<(u8, Option<Vector3<f64>>)> =
+            flight.links.iter().map(|l| (l.vehicle_id(), l.telemetry().map(|t| t.sample.state.position_m))).collect();
+        if let Some(problem) = landing_problem(&positions, flight.mission.safety.min_separation_m) {
+            return OperatorReply::new(Verdict::Denied, format!("{problem}: pause and move them apart, or hold"));
+        }
+        let ramp_s = ramp_for(flight, status, t_s, 0.0);
+        flight.control.request_clock_rate(0.0, ramp_s);
+        let ending = EndRequest { command: OperatorCommand::Land, source, at_s: t_s, reason };
+        self.ending.send_replace(Some(ending));
+        OperatorReply::new(
+            Verdict::Accepted,
+            format!("landing: the formation stops over {ramp_s:.2} s, then every vehicle lands"),
+        )
+    }
+}
+
+/// The loop starts a ramp at its next tick, up to a status period after the instant the ramp
+/// is found for: the ramp is this much longer than the shortest that keeps the bounds there.
+const RAMP_MARGIN: f64 = 1.05;
+
+/// The full ramp taking the mission clock to `rate` from about `t_s`: the shortest that keeps
+/// every vehicle's warped reference within the mission's ramp bounds where it falls
+/// ([`shortest_ramp_s`]), with [`RAMP_MARGIN`]; before the references are known, the bound
+/// from the mission's peaks.
+fn ramp_for(flight: &Flight, status: &LoopStatus, t_s: f64, rate: f64) -> f64 {
+    status.references.as_ref().map_or(flight.figures.pause_ramp_s, |references| {
+        let bounds = &flight.figures.ramp_bounds;
+        (RAMP_MARGIN * shortest_ramp_s(references, &status.warp, t_s, rate, bounds)).min(MAX_RAMP_S)
+    })
+}
+
+/// Why landing every vehicle at once from `positions` (id, measured position) would bring two
+/// within `min_separation_m`: the closest pair side by side, if it is closer than that; a
+/// vehicle without telemetry cannot be certified either.
+pub(crate) fn landing_problem(positions: &[(u8, Option<Vector3<f64>>)], min_separation_m: f64) -> Option<String> {
+    if let Some((id, _)) = positions.iter().find(|(_, p)| p.is_none()) {
+        return Some(format!("vehicle {id} has sent no position, so its landing cannot be certified"));
+    }
+    let mut closest: Option<(f64, u8, u8)> = None;
+    for (i, (a, pa)) in positions.iter().enumerate() {
+        for (b, pb) in &positions[i + 1..] {
+            let (Some(pa), Some(pb)) = (pa, pb) else { continue };
+            let side_m = (pa.xy() - pb.xy()).norm();
+            if closest.is_none_or(|(d, ..)| side_m < d) {
+                closest = Some((side_m, *a, *b));
+            }
+        }
+    }
+    let (side_m, a, b) = closest.filter(|(d, ..)| d.is_nan() || *d < min_separation_m)?;
+    Some(format!(
+        "vehicles {a} and {b} are {side_m:.3} m apart side by side, below safety.min_separation_m = {min_separation_m} m: \
+         landing together would bring them that close"
+    ))
+}
+
+/// The status line `status` answers with.
+fn describe(flight: &Flight, status: &LoopStatus, ending: Option<&EndRequest>) -> String {
+    let mut out = format!("step {}", flight.step().name());
+    if let (Some(t_s), Some(clock)) = (status.mission_t_s, status.clock) {
+        let state = if status.paused {
+            "paused"
+        } else if clock.rho < 1.0 || status.warp.final_rate() < 1.0 {
+            "ramping"
+        } else {
+            "flying"
+        };
+        out += &format!(", t = {t_s:.3} s, mission time {:.3} s, clock rate {:.3} ({state})", clock.tau_s, clock.rho);
+    }
+    if let Some(leg) = status.leg {
+        out += &format!(", leg {leg} of 0–{}", flight.mission.legs.len() - 1);
+    }
+    if let Some(ending) = ending {
+        out += &format!(", ending: {} by {}", ending.command.word(), ending.source);
+    }
+    out
+}
+
+/// How often the failsafes look at the vehicles, wall clock (a lockstep flight's mission time
+/// runs faster: the monitor's own hold times are in mission time).
+const FAILSAFE_PERIOD: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// The flight's failsafes ([`FailsafeMonitor`]) while the mission runs: each vehicle's battery
+/// and measured position at every [`FAILSAFE_PERIOD`]; a trigger asks its action of the
+/// dispatcher (source: a failsafe, reason: its message), and an action the dispatcher refuses
+/// (a way back or a landing it cannot certify) falls back to every vehicle to HOLD.
+pub(crate) async fn watch_failsafes(flight: Arc<Flight>, dispatch: Arc<Dispatch>) {
+    let mut monitor = FailsafeMonitor::new(&flight.mission);
+    if monitor.is_idle() {
+        return;
+    }
+    let mut tick = tokio::time::interval(FAILSAFE_PERIOD);
+    loop {
+        tick.tick().await;
+        let status = flight.control.status();
+        let (Step::Mission, Some(t_s)) = (flight.step(), status.mission_t_s) else { continue };
+        let samples: Vec<VehicleSample> = flight
+            .links
+            .iter()
+            .map(|link| VehicleSample {
+                id: link.vehicle_id(),
+                battery: link.battery().as_ref().map(BatterySample::from),
+                position_m: link.telemetry().map(|t| t.sample.state.position_m),
+            })
+            .collect();
+        let Some(trigger) = monitor.check(t_s, &samples) else { continue };
+        tracing::error!(vehicle = trigger.vehicle, "failsafe: {}", trigger.message);
+        let asked = trigger.action.command();
+        let reply = dispatch.decide_because(&flight, asked, CommandSource::Failsafe, Some(trigger.message.clone()));
+        if reply.verdict == Verdict::Denied && asked != OperatorCommand::Hold {
+            dispatch.decide_because(&flight, OperatorCommand::Hold, CommandSource::Failsafe, Some(trigger.message));
+        }
+    }
+}
+
+/// Answers every request on `requests` until the flight drops its port (the channel closes).
+pub(crate) async fn serve(flight: Arc<Flight>, dispatch: Arc<Dispatch>, mut requests: mpsc::Receiver<OperatorRequest>) {
+    while let Some(request) = requests.recv().await {
+        let reply = dispatch.decide(&flight, request.command, request.source);
+        // A source that gave up waiting is nothing to worry about.
+        let _ = request.reply.send(reply);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_landing_is_certified_by_the_horizontal_distances() {
+        let at = |x: f64, y: f64, z: f64| Some(Vector3::new(x, y, z));
+        let line = [(1, at(0.0, 0.0, 5.0)), (2, at(2.0, 0.0, 5.0)), (3, at(4.0, 0.0, 6.0))];
+        assert_eq!(landing_problem(&line, 1.0), None);
+        // Stacked: 3 m apart, but 0.3 m side by side.
+        let stacked = [(1, at(0.0, 0.0, 5.0)), (2, at(0.3, 0.0, 8.0))];
+        let refused = landing_problem(&stacked, 1.0).unwrap();
+        assert!(refused.starts_with("vehicles 1 and 2 are 0.300 m apart side by side"), "{refused}");
+        let unknown = landing_problem(&[(1, at(0.0, 0.0, 5.0)), (4, None)], 1.0).unwrap();
+        assert_eq!(unknown, "vehicle 4 has sent no position, so its landing cannot be certified");
+        let nan = [(1, at(f64::NAN, 0.0, 5.0)), (2, at(3.0, 0.0, 5.0))];
+        assert!(landing_problem(&nan, 1.0).is_some(), "a NaN position is no certificate");
+    }
+
+    #[test]
+    fn the_tour_pauses_within_its_acceleration_limit_and_returns_within_its_limits() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
+        let tour = Mission::load(path).unwrap();
+        let figures = OperatorFigures::of(&tour);
+        let ramp_s = figures.pause_ramp_s;
+        let limits = &tour.limits;
+        let expected = ReturnLimits {
+            speed_mps: limits.max_speed_mps.unwrap(),
+            acceleration_mps2: limits.max_acceleration_mps2.unwrap(),
+            angular_rate_radps: limits.max_angular_rate_degps.unwrap().to_radians(),
+        };
+        assert_eq!(figures.return_limits, expected);
+        let limit = tour.limits.max_acceleration_mps2.unwrap();
+        // The tour's peaks: its 20 m crossing in 10 s and its square.
+        assert!((0.2..=10.0).contains(&ramp_s), "{ramp_s}");
+        let references = tour.references(&expected_starts(&tour.vehicles));
+        let motion = MotionPeaks::of(&references, tour.reference_end_s(), 0.0);
+        assert!(motion.acceleration_mps2.norm() + 1.5 * motion.speed_mps / ramp_s <= limit + 1e-9);
+    }
+}

@@ -1,0 +1,159 @@
+//! The way back: one leg from where the formation stopped to every vehicle's start pose, each
+//! vehicle on the straight line between the two (the formation's point and every offset on
+//! the same S-curve, in ground axes), timed so its peaks keep the mission's limits, and its
+//! closest approach, which the operator's `return` is certified by before it is flown
+//! (docs/MATH.md section 4.3). Pure.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::{
+    closest_approach_within, plan_references, ClosestApproach, FormationSlot, FormationSpec, LegSpec, ShapeChange,
+    StartPose, VehicleReference,
+};
+
+/// The shortest way back, s: a formation a few centimetres from home still moves gently.
+pub const MIN_RETURN_S: f64 = 2.0;
+/// The S-curve's peak speed is `1.5 d / T` (eq. 39: `σ̇ ≤ 1.5 / T`).
+const PEAK_SPEED_PER_DISTANCE: f64 = 1.5;
+/// Its peak acceleration is `4.5 d / T²` (eq. 39: `|σ̈| ≤ 4.5 / T²`).
+const PEAK_ACCELERATION_PER_DISTANCE: f64 = 4.5;
+/// Sampling step of the way back's closest approach, s (refined between samples).
+const SEPARATION_STEP_S: f64 = 0.01;
+
+/// What the way back may ask of the vehicles: the mission's `[limits]`, or the mission's own
+/// reference peaks where it has none.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReturnLimits {
+    /// m/s.
+    pub speed_mps: f64,
+    /// m/s².
+    pub acceleration_mps2: f64,
+    /// rad/s.
+    pub angular_rate_radps: f64,
+}
+
+/// The way back from `from` (each vehicle's reference pose where the formation stopped) to
+/// `home` (its start pose): the leg and every vehicle's reference over it, from mission time 0.
+#[derive(Debug, Clone)]
+pub struct ReturnPlan {
+    /// The one leg, from mission time 0.
+    pub leg: LegSpec,
+    /// Each vehicle's reference over it, mission order.
+    pub references: Vec<VehicleReference>,
+    /// How long it takes, s (every S-curve's length).
+    pub duration_s: f64,
+}
+
+impl ReturnPlan {
+    /// The way back within `limits`: one S-curve of `T` for the point, the offsets and the
+    /// attitudes, `T` the shortest that keeps the largest distance's peak speed and
+    /// acceleration and the largest turn's body rate within them (and at least
+    /// [`MIN_RETURN_S`]).
+    pub fn new(from: &[StartPose], home: &[StartPose], limits: &ReturnLimits) -> ReturnPlan {
+        let distance_m = from.iter().zip(home).map(|(a, b)| (a.position_m - b.position_m).norm()).fold(0.0, f64::max);
+        let turn_rad = from.iter().zip(home).map(|(a, b)| a.attitude.angle_to(&b.attitude)).fold(0.0, f64::max);
+        let duration_s = [
+            MIN_RETURN_S,
+            PEAK_SPEED_PER_DISTANCE * distance_m / limits.speed_mps,
+            (PEAK_ACCELERATION_PER_DISTANCE * distance_m / limits.acceleration_mps2).sqrt(),
+            PEAK_SPEED_PER_DISTANCE * turn_rad / limits.angular_rate_radps,
+        ]
+        .into_iter()
+        .filter(|t| t.is_finite())
+        .fold(0.0, f64::max);
+        let leg = home_leg(home, duration_s);
+        let references = plan_references(std::slice::from_ref(&leg), from);
+        ReturnPlan { leg, references, duration_s }
+    }
+
+    /// The closest approach of any two vehicles on the way back (`ids` in mission order).
+    pub fn closest(&self, ids: &[u8]) -> Option<ClosestApproach> {
+        closest_approach_within(&self.references, ids, (0.0, self.duration_s), SEPARATION_STEP_S)
+    }
+}
+
+/// The leg whose formation ends at `home`: its point at the first vehicle's start, ground axes,
+/// every slot the vehicle's start relative to it.
+fn home_leg(home: &[StartPose], duration_s: f64) -> LegSpec {
+    let origin_m = home.first().map_or_else(Vector3::zeros, |h| h.position_m);
+    let shape = home
+        .iter()
+        .map(|h| FormationSlot { offset_m: h.position_m - origin_m, attitude_in_formation: h.attitude })
+        .collect();
+    LegSpec {
+        formation: FormationSpec {
+            final_position_m: origin_m,
+            final_attitude: UnitQuaternion::identity(),
+            t1_s: duration_s,
+            t2_s: duration_s,
+            t3_s: duration_s,
+        },
+        shape,
+        shape_change: ShapeChange::Linear,
+        start_s: 0.0,
+        hold_s: 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(x: f64, y: f64, z: f64, yaw_deg: f64) -> StartPose {
+        StartPose {
+            position_m: Vector3::new(x, y, z),
+            attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+        }
+    }
+
+    const LIMITS: ReturnLimits = ReturnLimits { speed_mps: 2.0, acceleration_mps2: 1.0, angular_rate_radps: 0.5 };
+
+    #[test]
+    fn every_vehicle_flies_home_on_its_straight_line_within_the_limits() {
+        let from = [pose(2.0, 20.0, 5.0, 90.0), pose(2.0, 22.0, 5.0, 90.0), pose(0.0, 21.0, 6.0, 90.0)];
+        let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0), pose(4.0, 0.0, 0.0, 0.0)];
+        let plan = ReturnPlan::new(&from, &home, &LIMITS);
+        // The longest line is vehicle 2's, sqrt(0 + 22² + 5²): its speed 1.5 d / T ≤ 2 m/s sets T.
+        let longest_m = (22.0f64 * 22.0 + 25.0).sqrt();
+        assert!((plan.duration_s - 1.5 * longest_m / 2.0).abs() < 1e-12, "{}", plan.duration_s);
+        for (i, reference) in plan.references.iter().enumerate() {
+            let (a, b) = (from[i].position_m, home[i].position_m);
+            let line = (b - a).normalize();
+            let mut fastest: f64 = 0.0;
+            for k in 0..=200 {
+                let r = reference.at(plan.duration_s * f64::from(k) / 200.0);
+                let off_line = ((r.position_m - a) - line * (r.position_m - a).dot(&line)).norm();
+                assert!(off_line < 1e-9, "vehicle {i} {off_line} m off its line");
+                fastest = fastest.max(r.velocity_mps.norm());
+                assert!(r.acceleration_mps2.norm() <= LIMITS.acceleration_mps2 + 1e-9);
+                assert!(r.angular_velocity_radps.norm() <= LIMITS.angular_rate_radps + 1e-9);
+            }
+            assert!(fastest <= LIMITS.speed_mps + 1e-9, "vehicle {i} at {fastest} m/s");
+            let end = reference.at(plan.duration_s + 1.0);
+            assert!((end.position_m - b).norm() < 1e-12 && end.velocity_mps.norm() == 0.0, "vehicle {i} home");
+            assert!(end.attitude.angle_to(&home[i].attitude) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_way_back_of_two_vehicles_that_swap_sides_passes_them_through_each_other() {
+        // Each home where the other stopped: their lines cross at mid-way.
+        let from = [pose(0.0, 0.0, 5.0, 0.0), pose(4.0, 0.0, 5.0, 0.0)];
+        let home = [pose(4.0, 0.0, 5.0, 0.0), pose(0.0, 0.0, 5.0, 0.0)];
+        let plan = ReturnPlan::new(&from, &home, &LIMITS);
+        let closest = plan.closest(&[1, 2]).unwrap();
+        assert!(closest.distance_m < 1e-6, "{closest:?}");
+        assert!((closest.t_s - 0.5 * plan.duration_s).abs() < 1e-3, "{closest:?}");
+        // Side by side, both 20 m back: always 2 m apart.
+        let from = [pose(0.0, 20.0, 5.0, 0.0), pose(2.0, 20.0, 5.0, 0.0)];
+        let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0)];
+        let closest = ReturnPlan::new(&from, &home, &LIMITS).closest(&[1, 2]).unwrap();
+        assert!((closest.distance_m - 2.0).abs() < 1e-9, "{closest:?}");
+    }
+
+    #[test]
+    fn a_formation_already_home_takes_the_shortest_way_back() {
+        let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0)];
+        assert_eq!(ReturnPlan::new(&home, &home, &LIMITS).duration_s, MIN_RETURN_S);
+    }
+}
