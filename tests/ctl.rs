@@ -1,8 +1,8 @@
 //! `formation ctl RUN_DIR WORD`, the real binary, against the operator's socket of a flight
 //! stood in for by `CtlServer` and a dispatcher that answers each word with a chosen verdict:
-//! the answer printed as it came, the exit status of each verdict (0, 3, 4), and the
-//! operator's messages when nothing answers (no socket, a stale one, a silent flight: 1) or
-//! the word is unknown (2, nothing sent).
+//! the answer printed as it came, the exit status of each verdict (0, 3, 4; 3 also over the
+//! socket's bound of connections), and the operator's messages when nothing answers (no
+//! socket, a stale one, a silent flight: 1) or the word is unknown (2, nothing sent).
 
 #[path = "common/scratch.rs"]
 mod scratch;
@@ -148,6 +148,30 @@ async fn ctl_says_when_no_flight_listens_or_its_socket_is_stale() {
     let paused = ctl(&dir, "pause", &[]).await;
     assert_eq!(paused.status.code(), Some(0), "{}", stderr(&paused));
     server.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctl_over_the_bound_of_connections_is_told_to_ask_again() {
+    let dir = Scratch::temp("ctl-busy");
+    let (port, asked, _unanswered) = dispatcher();
+    let server = CtlServer::start(&dir, port).unwrap();
+    let mut waiting = Vec::new();
+    for _ in 0..formation::daemon::ctl::MAX_CONNECTIONS {
+        waiting.push(tokio::net::UnixStream::connect(server.path()).await.unwrap());
+    }
+    let start = std::time::Instant::now();
+    while server.counts().connections < 8 {
+        assert!(start.elapsed() < std::time::Duration::from_secs(5), "8 connections not accepted");
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    // The server answers without reading and closes: the client still prints the answer.
+    let busy = ctl(&dir, "pause", &[]).await;
+    assert_eq!(stdout(&busy), "TEMPORARILY_REJECTED: 8 commands are being answered; ask again\n", "{}", stderr(&busy));
+    assert_eq!(busy.status.code(), Some(3));
+    assert!(asked.lock().unwrap().is_empty());
+    drop(waiting);
+    let counts = server.finish().await;
+    assert_eq!((counts.busy, counts.commands), (1, 0));
 }
 
 #[test]

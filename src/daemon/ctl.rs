@@ -294,7 +294,7 @@ async fn serve(
                     Counters::add(&counters.connections);
                     let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
                         Counters::add(&counters.busy);
-                        refuse_busy(&stream);
+                        refuse_busy(stream);
                         continue;
                     };
                     let (port, counters) = (port.clone(), Arc::clone(&counters));
@@ -315,14 +315,19 @@ async fn serve(
     let _ = tokio::time::timeout(FINISH_GRACE, async { while connections.join_next().await.is_some() {} }).await;
 }
 
-/// The answer to a connection over the bound: one attempt, never waiting (the line fits the
-/// empty socket buffer of a new connection).
-fn refuse_busy(stream: &UnixStream) {
+/// The answer to a connection over the bound: one non-blocking write, never waiting (the line
+/// fits the empty socket buffer of a new connection). Written by the std stream, a plain
+/// system call: tokio's `try_write` would refuse until its reactor has seen the new socket
+/// writable.
+fn refuse_busy(stream: UnixStream) {
+    use std::io::Write;
     let reply = OperatorReply::new(
         Verdict::TemporarilyRejected,
         format!("{MAX_CONNECTIONS} commands are being answered; ask again"),
     );
-    let _ = stream.try_write(format!("{}\n", reply.line()).as_bytes());
+    if let Ok(mut stream) = stream.into_std() {
+        let _ = stream.write(format!("{}\n", reply.line()).as_bytes());
+    }
 }
 
 /// Reads one connection's line, asks the dispatcher if it is a command, and writes the answer.
