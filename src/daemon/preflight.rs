@@ -246,12 +246,14 @@ fn id_ranges(ids: &[u8]) -> String {
 }
 
 /// Bytes of one trace row of `format`, an upper bound of what was measured in lockstep: CSV
-/// 651 B (the paper's mission, 42 000 rows) and 653 B (`config/short.toml`, 13 500 rows);
-/// Parquet (zstd) 91 B at 1 kHz and 98 B at 250 Hz (the paper's), 99 B (the short one).
-/// Tested against a flight in `tests/fly/recording.rs`.
+/// 651 B (the paper's mission, 42 000 rows) and 653 B (`config/short.toml`, 13 500 rows)
+/// before the mission clock's columns, 666 B (the short one) with them; a paused flight's
+/// `tau_s` has all 17 digits where an unpaused one repeats `t_s`, up to 18 B more. Parquet
+/// (zstd) 91 B at 1 kHz and 98 B at 250 Hz (the paper's), 99 B (the short one), 100.5 B with
+/// the clock. Tested against a flight in `tests/fly/recording.rs`.
 pub(crate) fn trace_row_bytes(format: TraceFormat) -> u64 {
     match format {
-        TraceFormat::Csv => 680,
+        TraceFormat::Csv => 700,
         TraceFormat::Parquet => 110,
     }
 }
@@ -466,7 +468,7 @@ mod tests {
         let m = mission();
         let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, 0);
         // 3 vehicles × 14 s × 1000 Hz rows; the tlog over 14 + 10 + 2 s.
-        assert_eq!(csv.trace_bytes, 42_000 * 680);
+        assert_eq!(csv.trace_bytes, 42_000 * 700);
         assert_eq!(csv.crash_copy_bytes, 0, "a CSV trace is flushed in place");
         assert_eq!(csv.tlog_bytes, 3 * 26 * (1000 * 390 + 9000));
         let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, 4 << 20);
