@@ -15,19 +15,11 @@ use super::control::LoopStatus;
 use super::failsafe::{BatterySample, FailsafeMonitor, VehicleSample};
 use super::flight::{Flight, Step};
 use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorRequest, Verdict};
-use crate::guidance::uncertainty::MotionPeaks;
 use crate::mission::Mission;
-use crate::shaper::home::{ReturnLimits, ReturnPlan};
-use crate::shaper::warp::{ramp_duration_s, shortest_ramp_s, RampBounds, RampPeaks, MAX_RAMP_S};
-use crate::shaper::{expected_starts, StartPose};
+use crate::shaper::home::{reference_peaks, ReturnLimits, ReturnPlan};
+use crate::shaper::warp::{ramp_duration_s, shortest_ramp_s, RampBounds, MAX_RAMP_S};
+use crate::shaper::StartPose;
 use crate::sync::lock;
-
-/// Without `[limits]` and with a reference at rest, the way back flies at most this fast, m/s.
-const RETURN_SPEED_MPS: f64 = 1.0;
-/// ... accelerates at most this much, m/s² ...
-const RETURN_ACCELERATION_MPS2: f64 = 1.0;
-/// ... and turns at most this fast, rad/s.
-const RETURN_ANGULAR_RATE_RADPS: f64 = 0.5;
 
 /// What the operator's commands may ask of a mission's vehicles, computed once before the
 /// flight from its reference's peaks (expected start poses).
@@ -48,17 +40,8 @@ pub(crate) struct OperatorFigures {
 impl OperatorFigures {
     /// The figures of `mission`, from its reference's peaks over `[0, its end]`.
     pub(crate) fn of(mission: &Mission) -> OperatorFigures {
-        let references = mission.references(&expected_starts(&mission.vehicles));
-        let motion = MotionPeaks::of(&references, mission.reference_end_s(), mission.airframe.rotor_time_constant_s);
-        let peaks = RampPeaks {
-            speed_mps: motion.speed_mps,
-            acceleration_mps2: motion.acceleration_mps2.norm(),
-            angular_rate_radps: motion.angular_rate_radps,
-            angular_acceleration_radps2: motion.angular_acceleration_radps2.norm(),
-        };
+        let peaks = reference_peaks(mission);
         let limits = &mission.limits;
-        let or_own =
-            |limit: Option<f64>, own: f64, default: f64| limit.unwrap_or(if own > 0.0 { own } else { default });
         let twice = |peak: f64| (peak > 0.0).then_some(2.0 * peak);
         OperatorFigures {
             pause_ramp_s: ramp_duration_s(&peaks, limits.max_acceleration_mps2),
@@ -66,19 +49,7 @@ impl OperatorFigures {
                 acceleration_mps2: limits.max_acceleration_mps2.or(twice(peaks.acceleration_mps2)),
                 angular_acceleration_radps2: twice(peaks.angular_acceleration_radps2),
             },
-            return_limits: ReturnLimits {
-                speed_mps: or_own(limits.max_speed_mps, peaks.speed_mps, RETURN_SPEED_MPS),
-                acceleration_mps2: or_own(
-                    limits.max_acceleration_mps2,
-                    peaks.acceleration_mps2,
-                    RETURN_ACCELERATION_MPS2,
-                ),
-                angular_rate_radps: or_own(
-                    limits.max_angular_rate_degps.map(f64::to_radians),
-                    peaks.angular_rate_radps,
-                    RETURN_ANGULAR_RATE_RADPS,
-                ),
-            },
+            return_limits: ReturnLimits::of(limits, &peaks),
         }
     }
 }
@@ -409,6 +380,8 @@ pub(crate) async fn serve(flight: Arc<Flight>, dispatch: Arc<Dispatch>, mut requ
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::guidance::uncertainty::MotionPeaks;
+    use crate::shaper::expected_starts;
 
     #[test]
     fn a_landing_is_certified_by_the_horizontal_distances() {

@@ -2,14 +2,18 @@
 //! vehicle on the straight line between the two (the formation's point and every offset on
 //! the same S-curve, in ground axes), timed so its peaks keep the mission's limits, and its
 //! closest approach, which the operator's `return` is certified by before it is flown
-//! (docs/MATH.md section 4.3). Pure.
+//! (docs/MATH.md section 4.3); and the limits a mission gives the way back, the one
+//! computation of `fly`'s dispatcher and of `formation check`. Pure.
 
 use nalgebra::{UnitQuaternion, Vector3};
 
+use super::warp::RampPeaks;
 use super::{
-    closest_approach_within, plan_references, ClosestApproach, FormationSlot, FormationSpec, LegSpec, ShapeChange,
-    StartPose, VehicleReference,
+    closest_approach_within, expected_starts, plan_references, ClosestApproach, FormationSlot, FormationSpec, LegSpec,
+    ShapeChange, StartPose, VehicleReference,
 };
+use crate::guidance::uncertainty::MotionPeaks;
+use crate::mission::{Limits, Mission};
 
 /// The shortest way back, s: a formation a few centimetres from home still moves gently.
 pub const MIN_RETURN_S: f64 = 2.0;
@@ -19,6 +23,12 @@ const PEAK_SPEED_PER_DISTANCE: f64 = 1.5;
 const PEAK_ACCELERATION_PER_DISTANCE: f64 = 4.5;
 /// Sampling step of the way back's closest approach, s (refined between samples).
 const SEPARATION_STEP_S: f64 = 0.01;
+/// Without `[limits]` and with a reference at rest, the way back flies at most this fast, m/s.
+const RETURN_SPEED_MPS: f64 = 1.0;
+/// ... accelerates at most this much, m/s² ...
+const RETURN_ACCELERATION_MPS2: f64 = 1.0;
+/// ... and turns at most this fast, rad/s.
+const RETURN_ANGULAR_RATE_RADPS: f64 = 0.5;
 
 /// What the way back may ask of the vehicles: the mission's `[limits]`, or the mission's own
 /// reference peaks where it has none.
@@ -30,6 +40,43 @@ pub struct ReturnLimits {
     pub acceleration_mps2: f64,
     /// rad/s.
     pub angular_rate_radps: f64,
+}
+
+impl ReturnLimits {
+    /// The way back's limits under `limits`: each of its speed, acceleration and body rate
+    /// where the mission sets it, else the reference's own peak in `own` (what it already
+    /// flies), else gentle defaults (1 m/s, 1 m/s², 0.5 rad/s).
+    pub fn of(limits: &Limits, own: &RampPeaks) -> ReturnLimits {
+        let or_own =
+            |limit: Option<f64>, own: f64, default: f64| limit.unwrap_or(if own > 0.0 { own } else { default });
+        ReturnLimits {
+            speed_mps: or_own(limits.max_speed_mps, own.speed_mps, RETURN_SPEED_MPS),
+            acceleration_mps2: or_own(limits.max_acceleration_mps2, own.acceleration_mps2, RETURN_ACCELERATION_MPS2),
+            angular_rate_radps: or_own(
+                limits.max_angular_rate_degps.map(f64::to_radians),
+                own.angular_rate_radps,
+                RETURN_ANGULAR_RATE_RADPS,
+            ),
+        }
+    }
+
+    /// [`ReturnLimits::of`] `mission`'s `[limits]` and its [`reference_peaks`].
+    pub fn of_mission(mission: &Mission) -> ReturnLimits {
+        ReturnLimits::of(&mission.limits, &reference_peaks(mission))
+    }
+}
+
+/// The largest speed, acceleration, body rate and body angular acceleration of `mission`'s
+/// reference from its expected start poses over `[0, its end]` ([`MotionPeaks::of`]).
+pub fn reference_peaks(mission: &Mission) -> RampPeaks {
+    let references = mission.references(&expected_starts(&mission.vehicles));
+    let motion = MotionPeaks::of(&references, mission.reference_end_s(), mission.airframe.rotor_time_constant_s);
+    RampPeaks {
+        speed_mps: motion.speed_mps,
+        acceleration_mps2: motion.acceleration_mps2.norm(),
+        angular_rate_radps: motion.angular_rate_radps,
+        angular_acceleration_radps2: motion.angular_acceleration_radps2.norm(),
+    }
 }
 
 /// The way back from `from` (each vehicle's reference pose where the formation stopped) to
@@ -149,6 +196,18 @@ mod tests {
         let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0)];
         let closest = ReturnPlan::new(&from, &home, &LIMITS).closest(&[1, 2]).unwrap();
         assert!((closest.distance_m - 2.0).abs() < 1e-9, "{closest:?}");
+    }
+
+    #[test]
+    fn the_way_back_keeps_the_missions_limits_else_its_own_peaks_else_the_defaults() {
+        let own = RampPeaks { speed_mps: 3.0, acceleration_mps2: 0.0, angular_rate_radps: 0.2, ..RampPeaks::default() };
+        let limits = Limits { max_speed_mps: Some(4.0), ..Limits::default() };
+        let of = ReturnLimits::of(&limits, &own);
+        // The limit, the default (a reference that never accelerates), the reference's own rate.
+        assert_eq!(of, ReturnLimits { speed_mps: 4.0, acceleration_mps2: 1.0, angular_rate_radps: 0.2 });
+        let degps = Limits { max_angular_rate_degps: Some(90.0), ..Limits::default() };
+        let of = ReturnLimits::of(&degps, &RampPeaks::default());
+        assert_eq!((of.speed_mps, of.angular_rate_radps), (1.0, std::f64::consts::FRAC_PI_2));
     }
 
     #[test]
