@@ -336,7 +336,7 @@ impl CommandDesk {
             self.answered.pop_front();
         }
         self.answered.push_back(Answered { asker, known, result, at: now });
-        tracing::info!("ground station {}: {}", asker.from, answer.reply.line());
+        tracing::debug!("ground station {}: {}", asker.from, answer.reply.line());
         let severity = if verdict == Verdict::Accepted {
             MavSeverity::MAV_SEVERITY_INFO
         } else {
