@@ -4,7 +4,8 @@
 //! [`OperatorCommand`] and asked of the flight's dispatcher through its [`OperatorPort`] in a
 //! task of its own (the forwarder never waits for an answer); the answer comes back as a
 //! COMMAND_ACK to the asker, with the dispatcher's line as STATUSTEXT. Everything refused here
-//! is refused without asking the dispatcher, answered, and counted by reason.
+//! is refused without asking the dispatcher, answered (an unlisted address 10 times a second
+//! at most) and counted by reason.
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
@@ -23,8 +24,8 @@ use crate::link::CompanionClock;
 /// queue holds 16): one more is answered TEMPORARILY_REJECTED at once.
 pub(super) const MAX_PENDING: usize = 16;
 /// How long an answer is kept to re-ACK a retransmission of its command (confirmation above
-/// 0): past the retries of QGroundControl, MAVSDK and pymavlink, which resend a command a few
-/// times about a second apart before they give up.
+/// 0): past a sender's retries, which the command protocol makes after each timeout without
+/// an ACK, a few times, within seconds (this daemon's own to its vehicles: 3 × 0.5 s).
 const ANSWER_KEPT: Duration = Duration::from_secs(5);
 /// Answers kept for retransmissions at most (the oldest is forgotten first).
 const ANSWERS_KEPT: usize = 32;
