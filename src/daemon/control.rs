@@ -56,7 +56,7 @@ use crate::link::{CompanionClock, Telemetry, TelemetrySignal, TickSnapshot, Vehi
 use crate::mission::Mission;
 use crate::shaper::home::{ReturnLimits, ReturnPlan};
 use crate::shaper::warp::{ClockSample, TimeWarp};
-use crate::shaper::{LegSpec, Reference, StartPose, VehicleReference};
+use crate::shaper::{replan_references, LegSpec, Reference, StartPose, VehicleReference};
 pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
 pub(crate) use protocol::{ControlShared, LoopStatus, Request};
@@ -99,6 +99,8 @@ struct Slot {
     hold: StartPose,
     /// Its reference, from the mission's first tick on.
     reference: Option<VehicleReference>,
+    /// Where its reference started at mission t = 0 (where the way back ends).
+    home: StartPose,
     /// Vehicle-clock time of the newest sample a tick has answered, µs.
     last_used_us: Option<u64>,
     /// Its telemetry at the last tick (for the live shape error).
@@ -197,6 +199,8 @@ struct ControlLoop<T: TickSource> {
     /// The formation flies its way back (its references replaced, the clock restarted): how
     /// long it takes, s; the mission's window no longer applies.
     returning_s: Option<f64>,
+    /// The leg to fly from where the formation stops, once the clock has stopped.
+    skip_to: Option<usize>,
 }
 
 /// What the lifecycle's request leaves the loop to do this time round.
@@ -247,6 +251,7 @@ impl<T: TickSource> ControlLoop<T> {
                 step: VehicleStep::new(spec.id, law.clone()),
                 hold: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
                 reference: None,
+                home: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
                 last_used_us: None,
                 state: None,
                 start_us: None,
@@ -272,6 +277,7 @@ impl<T: TickSource> ControlLoop<T> {
             mission,
             warp: Arc::default(),
             returning_s: None,
+            skip_to: None,
         }
     }
 
@@ -342,7 +348,15 @@ impl<T: TickSource> ControlLoop<T> {
         if let Some(limits) = shared.take_return() {
             self.fly_home(t_s, &limits);
         }
+        self.skip_to = shared.take_skip().or(self.skip_to);
+        if let Some(leg) = self.skip_to.filter(|_| self.warp.stopped_at(t_s)) {
+            self.skip_to = None;
+            self.fly_leg_from_here(t_s, leg);
+        }
         for (rate, full_ramp_s) in shared.take_clock_requests() {
+            if rate > 0.0 && self.skip_to.take().is_some() {
+                tracing::info!("a resume before the formation stopped: the skip to a leg is cancelled");
+            }
             if let Some(ramp) = Arc::make_mut(&mut self.warp).ramp_to(t_s, rate, full_ramp_s) {
                 tracing::info!(
                     from = ramp.from,
@@ -366,16 +380,37 @@ impl<T: TickSource> ControlLoop<T> {
             .iter()
             .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
             .collect();
-        let home: Vec<StartPose> =
-            self.slots.iter().map(|s| s.reference.as_ref().map_or(s.hold, |r| r.start())).collect();
+        let home: Vec<StartPose> = self.slots.iter().map(|s| s.home).collect();
         let plan = ReturnPlan::new(&from, &home, limits);
         for (slot, reference) in self.slots.iter_mut().zip(plan.references) {
             slot.reference = Some(reference);
         }
-        self.warp = Arc::new(TimeWarp::restarted_at(t_s));
+        self.warp = Arc::new(self.warp.restart(t_s, 0.0));
         self.returning_s = Some(plan.duration_s);
         self.publisher.set_returning(plan.duration_s);
         tracing::info!(t_s = %format!("{t_s:.3}"), duration_s = %format!("{:.3}", plan.duration_s), "flying home");
+    }
+
+    /// From flight time `t_s` on (the formation stopped), leg `leg` and the legs after it are
+    /// flown from every vehicle's reference pose now, on a clock restarted at the leg's start.
+    fn fly_leg_from_here(&mut self, t_s: f64, leg: usize) {
+        let Some(first) = self.mission.legs.get(leg) else { return };
+        let start_s = first.start_s;
+        let pose = |r: Reference| StartPose { position_m: r.position_m, attitude: r.attitude };
+        let warp = &self.warp;
+        let stops: Vec<StartPose> = self
+            .slots
+            .iter()
+            .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
+            .collect();
+        let before = leg.checked_sub(1).map(|k| &self.mission.legs[k]);
+        let references = replan_references(&self.mission.legs[leg..], before, &stops);
+        self.publisher.set_references(references.clone().into());
+        for (slot, reference) in self.slots.iter_mut().zip(references) {
+            slot.reference = Some(reference);
+        }
+        self.warp = Arc::new(self.warp.restart(t_s, start_s));
+        tracing::info!(t_s = %format!("{t_s:.3}"), leg, start_s, "flying a leg from where the formation stopped");
     }
 
     /// Each commanded vehicle's prediction carried on to its next sample, one period after
@@ -404,6 +439,10 @@ impl<T: TickSource> ControlLoop<T> {
             .collect();
         let references = self.mission.references(&starts);
         self.publisher.set_references(references.clone().into());
+        self.publisher.set_home(starts.clone().into());
+        for (slot, start) in self.slots.iter_mut().zip(&starts) {
+            slot.home = *start;
+        }
         for (i, (slot, reference)) in self.slots.iter_mut().zip(references).enumerate() {
             slot.reference = Some(reference);
             slot.start_us = slot.link.telemetry().map(|t| t.sample.time_us);

@@ -18,7 +18,7 @@ use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorReq
 use crate::mission::Mission;
 use crate::shaper::home::{reference_peaks, ReturnLimits, ReturnPlan};
 use crate::shaper::warp::{ramp_duration_s, shortest_ramp_s, RampBounds, MAX_RAMP_S};
-use crate::shaper::StartPose;
+use crate::shaper::{closest_approach_within, replan_references, StartPose};
 use crate::sync::lock;
 
 /// What the operator's commands may ask of a mission's vehicles, computed once before the
@@ -137,7 +137,10 @@ impl Dispatch {
             };
             flight.announce(severity, format!("{} from {}: {}", record.command, record.source, reply.line()));
         }
-        lock(&self.log).push(record);
+        // A status changes nothing and may be asked many times a second: not recorded.
+        if command != OperatorCommand::Status {
+            lock(&self.log).push(record);
+        }
         reply
     }
 
@@ -158,7 +161,11 @@ impl Dispatch {
         }
         let step = flight.step();
         let (true, Some(t_s)) = (step == Step::Mission, status.mission_t_s) else {
-            let when = if flight.armed() { "is no longer flown" } else { "has not started" };
+            let when = match (step, flight.armed()) {
+                (Step::Mission, _) => "is starting: ask again",
+                (_, true) => "is no longer flown",
+                (_, false) => "has not started",
+            };
             return OperatorReply::new(
                 Verdict::TemporarilyRejected,
                 format!("the mission {when} (step: {}); only status is answered", step.name()),
@@ -194,13 +201,15 @@ impl Dispatch {
                 OperatorReply::new(Verdict::Accepted, "every vehicle to HOLD; the mission ends")
             }
             OperatorCommand::Return => self.fly_home(flight, status, (source, t_s, reason)),
-            OperatorCommand::Next | OperatorCommand::GoToLeg(_) => OperatorReply::new(
-                Verdict::Unsupported,
-                format!(
-                    "{} is not flown by this companion: pause, resume, land, return, hold and status are",
-                    command.word()
-                ),
+            OperatorCommand::Next => match status.leg.map(|k| k + 1).filter(|k| *k < flight.mission.legs.len()) {
+                Some(next) => self.skip(flight, status, t_s, next),
+                None => OperatorReply::new(Verdict::Denied, "this is the mission's last leg: there is no next one"),
+            },
+            OperatorCommand::GoToLeg(leg) if leg >= flight.mission.legs.len() => OperatorReply::new(
+                Verdict::Denied,
+                format!("leg {leg}: the mission's legs are 0 to {}", flight.mission.legs.len() - 1),
             ),
+            OperatorCommand::GoToLeg(leg) => self.skip(flight, status, t_s, leg),
             OperatorCommand::Status => unreachable!("answered above"),
         }
     }
@@ -223,7 +232,8 @@ impl Dispatch {
         let tau_stop_s = warp.at(warp.settled_s()).tau_s;
         let pose = |at: crate::shaper::Reference| StartPose { position_m: at.position_m, attitude: at.attitude };
         let from: Vec<StartPose> = references.iter().map(|r| pose(r.at(tau_stop_s))).collect();
-        let home: Vec<StartPose> = references.iter().map(|r| r.start()).collect();
+        let home: Vec<StartPose> =
+            status.home.as_ref().map_or_else(|| references.iter().map(|r| r.start()).collect(), |h| h.to_vec());
         let plan = ReturnPlan::new(&from, &home, &flight.figures.return_limits);
         let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
         let min_m = flight.mission.safety.min_separation_m;
@@ -241,6 +251,45 @@ impl Dispatch {
         let text = format!(
             "returning: the formation stops over {ramp_s:.2} s, flies {:.1} s back to its start poses, then lands",
             plan.duration_s
+        );
+        OperatorReply::new(Verdict::Accepted, text)
+    }
+
+    /// Next and leg k: the formation stops, then leg `leg` and the ones after it are flown from
+    /// where it stopped ([`replan_references`]); refused when that plan, from where the pause
+    /// will stop the reference, brings two vehicles within the minimum separation.
+    fn skip(&self, flight: &Flight, status: &LoopStatus, t_s: f64, leg: usize) -> OperatorReply {
+        let Some(references) = &status.references else {
+            return OperatorReply::new(Verdict::TemporarilyRejected, "the mission's references are not planned yet");
+        };
+        let ramp_s = ramp_for(flight, status, t_s, 0.0);
+        let mut warp = (*status.warp).clone();
+        warp.ramp_to(t_s, 0.0, ramp_s);
+        let tau_stop_s = warp.at(warp.settled_s()).tau_s;
+        let stops: Vec<StartPose> = references
+            .iter()
+            .map(|r| r.at(tau_stop_s))
+            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
+            .collect();
+        let legs = &flight.mission.legs;
+        let replanned = replan_references(&legs[leg..], leg.checked_sub(1).map(|k| &legs[k]), &stops);
+        let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
+        let window = (legs[leg].start_s, flight.mission.reference_end_s());
+        let min_m = flight.mission.safety.min_separation_m;
+        let closest = closest_approach_within(&replanned, &ids, window, SKIP_SEPARATION_STEP_S);
+        if let Some(c) = closest.filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
+            let text = format!(
+                "leg {leg} flown from where the formation stops brings vehicles {} and {} within {:.3} m at mission \
+                 time {:.3} s, below safety.min_separation_m = {min_m} m",
+                c.pair.0, c.pair.1, c.distance_m, c.t_s
+            );
+            return OperatorReply::new(Verdict::Denied, text);
+        }
+        flight.control.request_clock_rate(0.0, ramp_s);
+        flight.control.request_skip(leg);
+        let text = format!(
+            "leg {leg}: the formation stops over {ramp_s:.2} s, then flies leg {leg} from there (mission time from {:.3} s)",
+            legs[leg].start_s
         );
         OperatorReply::new(Verdict::Accepted, text)
     }
@@ -269,6 +318,9 @@ impl Dispatch {
         )
     }
 }
+
+/// Sampling step of a skip's closest approach, s (refined between samples).
+const SKIP_SEPARATION_STEP_S: f64 = 0.01;
 
 /// The loop starts a ramp at its next tick, up to a status period after the instant the ramp
 /// is found for: the ramp is this much longer than the shortest that keeps the bounds there.

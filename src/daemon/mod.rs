@@ -251,7 +251,7 @@ pub async fn run(
     if let Some(gcs) = gcs {
         links_report.gcs = Some(gcs.finish().await);
     }
-    let operator = OperatorRecord { commands: flight.dispatch.log(), clock_ramps: status.warp.ramps().to_vec() };
+    let operator = OperatorRecord { commands: flight.dispatch.log(), clock_ramps: status.warp.history() };
     let recording = write_records(&out, (&outcome, &operator), &links_report, recording, tlog);
     drop(ballast);
     if created && links_report.vehicles.iter().all(|v| v.counters.frames_in == 0) {

@@ -124,6 +124,19 @@ impl FormationState {
         FormationState { reference_point_m, attitude: UnitQuaternion::identity(), slots }
     }
 
+    /// The formation stopped at `stops`, in the frame `leg` ends in.
+    fn stopped_in(leg: &LegSpec, stops: &[StartPose]) -> FormationState {
+        let (point_m, attitude) = (leg.formation.final_position_m, leg.formation.final_attitude);
+        let slots = stops
+            .iter()
+            .map(|s| FormationSlot {
+                offset_m: attitude.inverse() * (s.position_m - point_m),
+                attitude_in_formation: attitude.inverse() * s.attitude,
+            })
+            .collect();
+        FormationState { reference_point_m: point_m, attitude, slots }
+    }
+
     fn after(leg: &LegSpec) -> FormationState {
         FormationState {
             reference_point_m: leg.formation.final_position_m,
@@ -182,8 +195,29 @@ pub fn plan_references(legs: &[LegSpec], starts: &[StartPose]) -> Vec<VehicleRef
     if legs.is_empty() {
         return plan_references(&[LegSpec::at_rest(starts)], starts);
     }
+    plan_from(legs, FormationState::before_first_leg(starts), starts)
+}
+
+/// The references of every vehicle over `legs` (a mission's legs from some leg on, each at its
+/// own `start_s`) from where the formation stopped (`stops`: each vehicle's reference pose
+/// then): the operator's skip to a leg. The stopped formation is taken in the frame the leg
+/// before them (`before`) ends in (its final point and attitude), every vehicle's slot its stop
+/// in that frame, so a rigid leg turns from that attitude and a linear one moves every offset
+/// from where it stopped; without `before`, as [`plan_references`] from the start poses.
+pub fn replan_references(legs: &[LegSpec], before: Option<&LegSpec>, stops: &[StartPose]) -> Vec<VehicleReference> {
+    let formation = match before {
+        Some(leg) => FormationState::stopped_in(leg, stops),
+        None => FormationState::before_first_leg(stops),
+    };
+    if legs.is_empty() {
+        return plan_references(&[], stops);
+    }
+    plan_from(legs, formation, stops)
+}
+
+/// The references over `legs` from `formation`'s state and every vehicle's pose (`starts`).
+fn plan_from(legs: &[LegSpec], mut formation: FormationState, starts: &[StartPose]) -> Vec<VehicleReference> {
     let mut per_vehicle: Vec<Vec<LegReference>> = vec![Vec::with_capacity(legs.len()); starts.len()];
-    let mut formation = FormationState::before_first_leg(starts);
     let mut poses = starts.to_vec();
     for leg in legs {
         for (i, (pose, out)) in poses.iter_mut().zip(&mut per_vehicle).enumerate() {
@@ -270,5 +304,32 @@ mod tests {
         let references = plan_references(&[leg], &starts());
         let end = references[1].at(10.0);
         assert!((end.position_m - (starts()[1].position_m + Vector3::new(0.0, 0.0, 5.0))).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_skip_flies_the_later_legs_from_where_the_formation_stopped_to_the_same_ends() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
+        let tour = crate::mission::Mission::load(path).unwrap();
+        let starts = crate::shaper::expected_starts(&tour.vehicles);
+        let planned = plan_references(&tour.legs, &starts);
+        // Stopped 5 s into the rigid turn (leg 1), then leg 2 at once.
+        let stopped_s = 12.0;
+        let stops: Vec<StartPose> = planned
+            .iter()
+            .map(|r| r.at(stopped_s))
+            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
+            .collect();
+        let skipped = replan_references(&tour.legs[2..], Some(&tour.legs[1]), &stops);
+        let leg2 = &tour.legs[2];
+        for ((original, replanned), stop) in planned.iter().zip(&skipped).zip(&stops) {
+            let first = replanned.at(leg2.start_s);
+            assert!((first.position_m - stop.position_m).norm() < 1e-12, "leg 2 starts where it stopped");
+            assert!(first.attitude.angle_to(&stop.attitude) < 1e-12 && first.velocity_mps.norm() < 1e-12);
+            assert!((replanned.at(leg2.start_s - 1.0).position_m - stop.position_m).norm() < 1e-12, "at rest before");
+            let end_s = leg2.motion_end_s() + leg2.start_s;
+            let (a, b) = (original.at(end_s), replanned.at(end_s));
+            assert!((a.position_m - b.position_m).norm() < 1e-9, "the square reached as planned");
+            assert!(a.attitude.angle_to(&b.attitude) < 1e-9);
+        }
     }
 }

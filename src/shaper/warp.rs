@@ -63,14 +63,18 @@ impl ClockSample {
     }
 }
 
-/// The mission clock: `τ = t − t₀` until the first ramp (`t₀ = 0` but for a clock restarted
-/// for a new reference, [`TimeWarp::restarted_at`]); the ramps in flight-time order, never
-/// overlapping (a ramp asked for during another starts where that one ends).
+/// The mission clock: `τ = τ₀ + t − t₀` until the first ramp (`t₀ = τ₀ = 0` but for a clock
+/// restarted for a new reference, [`TimeWarp::restarted_at`]); the ramps in flight-time order,
+/// never overlapping (a ramp asked for during another starts where that one ends).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TimeWarp {
     ramps: Vec<Ramp>,
     /// `t₀`, s of flight time.
     origin_s: f64,
+    /// `τ₀`, s of mission time.
+    tau_origin_s: f64,
+    /// The ramps of the clocks this one restarted (for the record only).
+    past: Vec<Ramp>,
 }
 
 /// `h(s) = 3s² − 2s³`, its derivative and its integral from 0, at `s ∈ [0, 1]`.
@@ -79,17 +83,28 @@ fn smoothstep(s: f64) -> (f64, f64, f64) {
 }
 
 impl TimeWarp {
-    /// A clock at rate 1 whose mission time is 0 at flight time `t_s`: a reference planned
-    /// from mission time 0 (the way back) flown from `t_s` on.
-    pub fn restarted_at(t_s: f64) -> TimeWarp {
-        TimeWarp { ramps: Vec::new(), origin_s: t_s }
+    /// A clock at rate 1 whose mission time is `tau_s` at flight time `t_s`: a reference
+    /// planned anew (the way back from 0, a skip to a leg from its start) flown from `t_s` on.
+    pub fn restarted_at(t_s: f64, tau_s: f64) -> TimeWarp {
+        TimeWarp { ramps: Vec::new(), origin_s: t_s, tau_origin_s: tau_s, past: Vec::new() }
+    }
+
+    /// [`TimeWarp::restarted_at`], keeping this clock's ramps in the record ([`TimeWarp::history`]).
+    pub fn restart(&self, t_s: f64, tau_s: f64) -> TimeWarp {
+        let past = self.history();
+        TimeWarp { past, ..TimeWarp::restarted_at(t_s, tau_s) }
+    }
+
+    /// Every ramp flown, the restarted clocks' first, in flight-time order.
+    pub fn history(&self) -> Vec<Ramp> {
+        self.past.iter().chain(&self.ramps).copied().collect()
     }
 
     /// The clock at flight time `t_s`.
     pub fn at(&self, t_s: f64) -> ClockSample {
         let k = self.ramps.partition_point(|r| r.start_s <= t_s);
         let Some(ramp) = k.checked_sub(1).map(|k| &self.ramps[k]) else {
-            return ClockSample::unwarped(t_s - self.origin_s);
+            return ClockSample::unwarped(self.tau_origin_s + t_s - self.origin_s);
         };
         let since_s = t_s - ramp.start_s;
         let delta = ramp.to - ramp.from;
@@ -112,7 +127,7 @@ impl TimeWarp {
     /// `reference` as flown at flight time `t_s`: at mission time `τ(t)`, its rates warped.
     /// Without a ramp exactly `reference.at(t_s)`, to the bit.
     pub fn reference_at(&self, reference: &VehicleReference, t_s: f64) -> Reference {
-        if self.ramps.is_empty() && self.origin_s == 0.0 {
+        if self.ramps.is_empty() && self.origin_s == 0.0 && self.tau_origin_s == 0.0 {
             return reference.at(t_s);
         }
         let clock = self.at(t_s);
@@ -159,7 +174,7 @@ impl TimeWarp {
     /// clock stopped before it). Exact outside ramps, to 1e-9 s inside them.
     pub fn flight_time_of(&self, tau_s: f64) -> Option<f64> {
         let mut before_t_s = self.origin_s;
-        let mut before_tau_s = 0.0;
+        let mut before_tau_s = self.tau_origin_s;
         let mut rate = 1.0;
         for ramp in &self.ramps {
             if tau_s <= ramp.tau_start_s {
@@ -369,11 +384,14 @@ mod tests {
 
     #[test]
     fn a_restarted_clock_counts_from_its_origin_and_ramps_as_any() {
-        let mut warp = TimeWarp::restarted_at(20.0);
+        let mut warp = TimeWarp::restarted_at(20.0, 0.0);
         assert_eq!(warp.at(21.5), ClockSample::unwarped(1.5));
         assert_eq!(warp.flight_time_of(3.0), Some(23.0));
         warp.ramp_to(22.0, 0.0, 1.0).unwrap();
         assert_eq!(warp.at(30.0).tau_s, 2.5);
+        let skipped = TimeWarp::restarted_at(20.0, 18.0);
+        assert_eq!(skipped.at(21.5), ClockSample::unwarped(19.5));
+        assert_eq!(skipped.flight_time_of(19.0), Some(21.0));
     }
 
     #[test]

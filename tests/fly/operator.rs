@@ -271,3 +271,32 @@ fn the_operator_returns_the_tour_from_its_crossing_to_the_start_poses() {
         assert!(home_m <= tolerance_m, "vehicle {} {home_m} m from its start", v.system_id);
     }
 }
+
+#[test]
+fn next_ends_the_takeoff_where_the_formation_stopped_and_flies_the_rest_of_the_tour() {
+    let _alone = common::alone();
+    let mission = common::mission("tour.toml");
+    let test = "fly-operator-next";
+    let operator = operate(run_dir(test), vec![(3.0, "next")]);
+    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, test);
+    let answers = operator.join().expect("the operator");
+    eprintln!("{answers:?}\n{}", flown.report.outcome);
+    assert!(answers[0].starts_with("ACCEPTED: leg 1: the formation stops"), "{answers:?}");
+    assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
+    let summary = flown.report.summary.as_ref().expect("a summary");
+    // The square reached as planned, whatever the skip.
+    let planned = mission.references(&formation::shaper::expected_starts(&mission.vehicles));
+    for ((got, reference), id) in summary.final_position_m.iter().zip(&planned).zip(1..) {
+        let off_m = (Vector3::from(*got) - reference.final_position_m()).norm();
+        eprintln!("vehicle {id} ends {:.2} mm from its place in the square", off_m * 1e3);
+        assert!(off_m <= 0.01, "vehicle {id} ends {off_m} m from its place in the square");
+    }
+    let summary = json(&flown.report.out_dir.join("summary.json"));
+    for leg in &summary["legs"].as_array().expect("legs")[1..] {
+        let max_m = leg["shape_error_max_m"].as_f64().unwrap_or_else(|| panic!("{leg}"));
+        eprintln!("leg {}: shape error max {:.3} mm", leg["index"], max_m * 1e3);
+        assert!(max_m <= 5e-3, "{leg}");
+    }
+    assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
+}

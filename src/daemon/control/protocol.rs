@@ -63,9 +63,11 @@ pub(crate) struct LoopStatus {
     pub(crate) paused: bool,
     /// Every ramp of the mission clock so far (shared, copied only when a ramp is added).
     pub(crate) warp: Arc<TimeWarp>,
-    /// Every vehicle's mission reference (from its measured start pose), once the mission
-    /// started.
+    /// Every vehicle's reference flown (from its measured start pose, or from where the
+    /// formation stopped for a skip to a leg), once the mission started.
     pub(crate) references: Option<Arc<[VehicleReference]>>,
+    /// Every vehicle's start pose at mission t = 0 (where the way back ends).
+    pub(crate) home: Option<Arc<[StartPose]>>,
     /// The formation flies its way back: how long it takes, s (its clock from 0 at the swap).
     pub(crate) returning_s: Option<f64>,
     /// |s| of each vehicle's last command (mission order; `None` before its first).
@@ -131,6 +133,10 @@ pub(crate) struct ControlShared {
     return_home: Mutex<Option<ReturnLimits>>,
     /// `return_home` is set.
     return_pending: AtomicBool,
+    /// The leg (from 0) to fly next from where the formation stops, once it has stopped.
+    skip_to: Mutex<Option<usize>>,
+    /// `skip_to` is set.
+    skip_pending: AtomicBool,
 }
 
 impl ControlShared {
@@ -146,6 +152,8 @@ impl ControlShared {
             clock_pending: AtomicBool::new(false),
             return_home: Mutex::new(None),
             return_pending: AtomicBool::new(false),
+            skip_to: Mutex::new(None),
+            skip_pending: AtomicBool::new(false),
         })
     }
 
@@ -243,6 +251,21 @@ impl ControlShared {
             return None;
         }
         lock(&self.return_home).take()
+    }
+
+    /// Once the mission clock has stopped, leg `leg` (from 0) is flown from where the formation
+    /// stands ([`crate::shaper::replan_references`]), its clock from the leg's start.
+    pub(crate) fn request_skip(&self, leg: usize) {
+        *lock(&self.skip_to) = Some(leg);
+        self.skip_pending.store(true, Ordering::Release);
+    }
+
+    /// The loop's side: the leg to skip to, once asked for (no lock taken otherwise).
+    pub(super) fn take_skip(&self) -> Option<usize> {
+        if !self.skip_pending.swap(false, Ordering::AcqRel) {
+            return None;
+        }
+        lock(&self.skip_to).take()
     }
 
     /// The loop's side: its orders, locked for a look.

@@ -14,7 +14,7 @@ use crate::daemon::stats::LatencyHistogram;
 use crate::metrics::{shape_pairs, ShapePair};
 use crate::mission::Mission;
 use crate::shaper::warp::{ClockSample, TimeWarp};
-use crate::shaper::{LegSpec, VehicleReference};
+use crate::shaper::{LegSpec, StartPose, VehicleReference};
 
 /// How often the status is published.
 const STATUS_PERIOD: Duration = Duration::from_millis(20);
@@ -70,9 +70,14 @@ impl StatusPublisher {
         self.status.hold_started_s.get_or_insert(tick.time_us as f64 * 1e-6);
     }
 
-    /// Every vehicle's mission reference, at the mission's start.
+    /// Every vehicle's reference flown, at the mission's start and at a skip to a leg.
     pub(crate) fn set_references(&mut self, references: Arc<[VehicleReference]>) {
         self.status.references = Some(references);
+    }
+
+    /// Every vehicle's start pose at mission t = 0.
+    pub(crate) fn set_home(&mut self, home: Arc<[StartPose]>) {
+        self.status.home = Some(home);
     }
 
     /// The formation flies its way back, over `duration_s`.
