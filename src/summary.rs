@@ -100,6 +100,11 @@ pub struct Summary {
     /// `simulate`.
     #[serde(default)]
     pub thrust_body_clamps: Option<u64>,
+    /// A flight the operator paused, resumed or re-timed: every ramp of its mission clock
+    /// (flight time, mission time, rates, length; docs/MATH.md section 4.2), from which each
+    /// leg's flight time follows. Absent for a flight at rate 1 throughout and for `simulate`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clock_ramps: Vec<crate::shaper::warp::Ramp>,
 }
 
 impl Summary {
@@ -148,6 +153,7 @@ impl Summary {
             }),
             rotor_saturation_fraction,
             thrust_body_clamps: None,
+            clock_ramps: Vec::new(),
         }
     }
 }

@@ -503,6 +503,7 @@ fn start_recorder(
         run_id: run_id.clone(),
         trace_format: trace_format.clone(),
         thrust_body_clamps: px4.then(|| loop_status.status().thrust_body_clamps),
+        clock_ramps: loop_status.status().warp.history(),
         ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
     });
     let sinks = RecorderSinks { trace: Box::new(trace), summary_path: out.join("summary.json"), ballast, truth };

@@ -19,7 +19,7 @@ const SMOOTHSTEP_SLOPE_MAX: f64 = 1.5;
 
 /// One ramp of the clock's rate from `from` to `to`, over `duration_s` from `start_s` (flight
 /// time, s); `tau_start_s` is the mission time at its start.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Ramp {
     /// Flight time at the ramp's start, s.
     pub start_s: f64,

@@ -168,6 +168,7 @@ fn a_paused_tour_stands_still_holds_its_shape_and_ends_the_pauses_later() {
     assert!((end_s - (unpaused_end_s + delay_s)).abs() <= 2e-3, "{end_s} s, expected {unpaused_end_s} + {delay_s}");
 
     let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["clock_ramps"].as_array(), Some(&ramps), "summary.json re-times the legs as outcome.json");
     for leg in summary["legs"].as_array().expect("legs") {
         let max_m = leg["shape_error_max_m"].as_f64().unwrap_or_else(|| panic!("{leg}"));
         eprintln!("leg {}: shape error max {:.3} mm", leg["index"], max_m * 1e3);
@@ -299,4 +300,35 @@ fn next_ends_the_takeoff_where_the_formation_stopped_and_flies_the_rest_of_the_t
         assert!(max_m <= 5e-3, "{leg}");
     }
     assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
+}
+
+/// `land` at 20 instants spread over the tour (takeoff, crossing, turn, square, hold): every
+/// vehicle on the ground, no two closer than the minimum separation there, the exit status 7.
+/// About 3 minutes of lockstep flights: run by hand (`cargo test --test fly -- --ignored
+/// operator::landing`).
+#[test]
+#[ignore]
+fn landing_from_twenty_instants_of_the_tour() {
+    let _alone = common::alone();
+    let mission = common::mission("tour.toml");
+    let min_m = mission.safety.min_separation_m;
+    for k in 0..20 {
+        let at_s = 0.5 + 1.35 * f64::from(k);
+        let test = format!("fly-operator-land-{k}");
+        let operator = operate(run_dir(&test), vec![(at_s, "land")]);
+        let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+        let flown = common::fly(&mission, sitl, |_| {}, |_| {}, &test);
+        let answers = operator.join().expect("the operator");
+        let closest_m = flown
+            .vehicles
+            .iter()
+            .enumerate()
+            .flat_map(|(i, a)| flown.vehicles[i + 1..].iter().map(move |b| (a.state.position_m - b.state.position_m).norm()))
+            .fold(f64::INFINITY, f64::min);
+        eprintln!("land at {at_s:.2} s: {} | {}; closest on the ground {closest_m:.3} m", answers[0], flown.report.outcome);
+        assert!(answers[0].starts_with("ACCEPTED: landing"), "{answers:?}");
+        assert_eq!(flown.report.exit_code(), 7, "{}", flown.report.outcome);
+        assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
+        assert!(closest_m >= min_m, "two vehicles {closest_m} m apart on the ground");
+    }
 }
