@@ -35,7 +35,7 @@ fn every_shipped_world_loads_against_every_shipped_mission() {
             count += 1;
         }
     }
-    assert_eq!(count, 5, "mocap, outdoor, heavy, light and battery_low");
+    assert_eq!(count, 6, "mocap, outdoor, heavy, light, battery_low and updraft");
 }
 
 #[test]
@@ -44,6 +44,14 @@ fn battery_low_is_a_27_mah_4s_pack_on_exact_vehicles_in_still_air() {
     let battery = world.default.battery.as_ref().expect("a battery");
     assert_eq!((battery.capacity_mah, battery.cells, battery.internal_resistance_ohm), (27.0, 4, 0.02));
     assert!(world.default.truth.is_exact() && world.default.sensors.is_exact() && world.wind.is_still());
+    assert!(world.vehicles.is_empty());
+}
+
+#[test]
+fn updraft_is_one_vertical_gust_on_exact_vehicles() {
+    let world = shipped("updraft.toml");
+    assert!(world.default.truth.is_exact() && world.default.sensors.is_exact() && world.default.battery.is_none());
+    assert!(!world.wind.is_still(), "a gust");
     assert!(world.vehicles.is_empty());
 }
 

@@ -323,12 +323,44 @@ fn landing_from_twenty_instants_of_the_tour() {
             .vehicles
             .iter()
             .enumerate()
-            .flat_map(|(i, a)| flown.vehicles[i + 1..].iter().map(move |b| (a.state.position_m - b.state.position_m).norm()))
+            .flat_map(|(i, a)| {
+                flown.vehicles[i + 1..].iter().map(move |b| (a.state.position_m - b.state.position_m).norm())
+            })
             .fold(f64::INFINITY, f64::min);
-        eprintln!("land at {at_s:.2} s: {} | {}; closest on the ground {closest_m:.3} m", answers[0], flown.report.outcome);
+        eprintln!(
+            "land at {at_s:.2} s: {} | {}; closest on the ground {closest_m:.3} m",
+            answers[0], flown.report.outcome
+        );
         assert!(answers[0].starts_with("ACCEPTED: landing"), "{answers:?}");
         assert_eq!(flown.report.exit_code(), 7, "{}", flown.report.outcome);
         assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
         assert!(closest_m >= min_m, "two vehicles {closest_m} m apart on the ground");
     }
+}
+
+#[test]
+fn an_updraft_out_of_the_fence_lands_the_tour_and_the_exit_status_names_the_geofence() {
+    let _alone = common::alone();
+    let mut mission = common::mission("tour.toml");
+    // The ceiling 3 cm above the tour's 5 m: its reference is certified inside, the updraft
+    // (config/worlds/updraft.toml) lifts the vehicles out.
+    let Some(formation::mission::Geofence::Box { max_m, .. }) = mission.limits.geofence.as_mut() else {
+        panic!("the tour's geofence is a box")
+    };
+    max_m.z = 5.03;
+    mission.limits.max_altitude_m = Some(5.02);
+    mission.fly.on_geofence = formation::mission::FailsafeAction::Land;
+    assert_eq!(formation::check::certify(&mission), Ok(()), "the reference keeps the fence");
+    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/worlds/updraft.toml");
+    let world = formation::world_file::load_for(Some(&path), &ids).unwrap();
+    let sitl = SitlOptions { lockstep: true, world, ..SitlOptions::ephemeral() };
+    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-operator-geofence");
+    let text = flown.report.outcome.to_string();
+    eprintln!("{text}");
+    assert!(matches!(flown.report.outcome, FlyOutcome::Ended { how: Ending::Landed, .. }), "{text}");
+    assert!(text.starts_with("landed by a failsafe: vehicle "), "{text}");
+    assert!(text.contains("outside limits.geofence") && text.contains("(fly.on_geofence = \"land\")"), "{text}");
+    assert_eq!(flown.report.exit_code(), 8);
+    assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
 }
