@@ -1,18 +1,23 @@
 //! Pre-flight checks of a mission (`formation check`): the sliding gains against the bounds
 //! of eq. (35), and the paper's Assumption 2 (as a minimum separation, MATH.md section 7) on
 //! the reference trajectory, leg by leg, and the reference's `[limits]`, the guidance rate
-//! against what the law needs over a real link, and the mission's signing key files as `fly`
-//! reads them. No output: the binary prints and sets the exit status.
+//! against what the law needs over a real link, the mission's signing key files as `fly`
+//! reads them, and from which instants the operator's `land` and `return` are certified
+//! ([`operator`]). No output: the binary prints and sets the exit status.
 
 use nalgebra::Vector6;
 
 mod limits;
+mod operator;
 
 pub use limits::{LegPeaks, Peak, Quantity};
+pub use operator::{
+    operator_check, Certificate, OperatorCheck, WorstInstant, OPERATOR_SAMPLE_S, RETURN_PAIR_INSTANTS_MAX,
+};
 
 use crate::guidance::uncertainty::{authority_problem, external_acceleration_bound, minimum_gain_for, MotionPeaks};
 use crate::guidance::{minimum_gain, GuidanceMode};
-use crate::mission::{GainSource, Mission};
+use crate::mission::{FailsafeAction, GainSource, Mission};
 use crate::shaper::{
     closest_approach_within, expected_starts, ClosestApproach, ShapeChange, StartPose, VehicleReference,
 };
@@ -54,6 +59,12 @@ pub struct CheckReport {
     /// Each key file of the mission (once, in mission order) and why `fly` would refuse it
     /// (missing, unreadable, accessible to group or others, not one key), if it would.
     pub key_files: Vec<(std::path::PathBuf, Option<String>)>,
+    /// From which instants the operator's `land` and `return` keep the minimum separation.
+    /// Not a check that fails: `fly` refuses them where they do not.
+    pub operator: OperatorCheck,
+    /// Each failsafe whose action (`land`, `return`) is not certified from some instant, and
+    /// that it falls back to every vehicle to HOLD there. Warnings: the exit status is unchanged.
+    pub operator_warnings: Vec<String>,
 }
 
 impl CheckReport {
@@ -112,6 +123,8 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckRe
     let (lumped, uncertainty_warnings) = lumped_bound(mission, law, &references);
     let min_separation_m = min_separation_m.unwrap_or(mission.safety.min_separation_m);
     let legs = check_legs(mission, &starts, &references, min_separation_m);
+    let operator = operator_check(mission, &references, min_separation_m);
+    let operator_warnings = failsafe_warnings(mission, &operator);
     Ok(CheckReport {
         lumped,
         uncertainty_warnings,
@@ -128,7 +141,48 @@ pub fn check(mission: &Mission, min_separation_m: Option<f64>) -> Result<CheckRe
         min_separation_m,
         rate_problem: rate_problem(mission, law, None, false),
         key_files: key_files(mission),
+        operator,
+        operator_warnings,
     })
+}
+
+/// Mission times as `t = 3.25–6.50 s, 9.00 s`, a single instant as one time and an interval
+/// that reaches `end_s` (the reference's end, at rest after it) as `21.25–24.00 s and after`.
+pub fn intervals_text(intervals: &[(f64, f64)], end_s: f64) -> String {
+    let each: Vec<String> = intervals
+        .iter()
+        .map(|&(from, to)| match (from == to, to >= end_s) {
+            (false, true) => format!("{from:.2}–{to:.2} s and after"),
+            (true, _) => format!("{from:.2} s"),
+            (false, false) => format!("{from:.2}–{to:.2} s"),
+        })
+        .collect();
+    format!("t = {}", each.join(", "))
+}
+
+/// A warning for each of `fly.on_low_battery` and `fly.on_geofence` that asks `land` or
+/// `return` where `operator` does not certify it: the dispatcher refuses it there and the
+/// failsafe holds every vehicle instead.
+fn failsafe_warnings(mission: &Mission, operator: &OperatorCheck) -> Vec<String> {
+    let mut out = Vec::new();
+    for (key, action) in
+        [("fly.on_low_battery", mission.fly.on_low_battery), ("fly.on_geofence", mission.fly.on_geofence)]
+    {
+        let certificate = match action {
+            FailsafeAction::Land => &operator.land,
+            FailsafeAction::Return => &operator.return_home,
+            FailsafeAction::HoldAll => continue,
+        };
+        if certificate.certified() {
+            continue;
+        }
+        out.push(format!(
+            "{key} = \"{action}\" is not certified from {}: the failsafe would fall back to hold-all there \
+             (a warning: check's exit status is unchanged)",
+            intervals_text(&certificate.uncertified, mission.reference_end_s())
+        ));
+    }
+    out
 }
 
 /// One leg's checks: its closest approach over its whole window, and its reference's peaks

@@ -1,11 +1,15 @@
 //! `formation check`: a mission's gains against eq. 35, its reference's closest approach and
-//! peaks leg by leg against its `[limits]`, and its key files, printed as a table; exit status
-//! 2 when a check fails, each failure then said on stderr.
+//! peaks leg by leg against its `[limits]`, its key files, and from which instants the
+//! operator's `land` and `return` are certified, printed as a table; exit status 2 when a check
+//! fails, each failure then said on stderr (the operator's lines are no check that fails).
 
 use std::process::ExitCode;
 
 use anyhow::Result;
-use formation::check::{check, CheckReport, LegCheck, Quantity, COMPONENT_NAMES as COMPONENTS};
+use formation::check::{
+    check, intervals_text, Certificate, CheckReport, LegCheck, Quantity, COMPONENT_NAMES as COMPONENTS,
+    OPERATOR_SAMPLE_S, RETURN_PAIR_INSTANTS_MAX,
+};
 use formation::mission::GainSource;
 
 use super::load;
@@ -20,6 +24,7 @@ pub fn run(args: cli::CheckArgs) -> Result<ExitCode> {
     print_lumped_bound(&mission, &report);
     print_separation_and_keys(&report);
     print_legs(&report);
+    print_operator(&report, (mission.vehicles.len(), mission.reference_end_s()));
     if report.ok() {
         Ok(ExitCode::SUCCESS)
     } else {
@@ -160,6 +165,57 @@ fn leg_flags(leg: &LegCheck, min_separation_m: f64) -> &'static str {
         (false, false) => "  LIMITS BROKEN",
         (false, true) => "",
     }
+}
+
+/// `land`'s and `return`'s lines: certified from every instant, or from which not, each with
+/// its worst instant; then the failsafes that would fall back to hold-all (on stderr).
+fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
+    let land = &report.operator.land;
+    let worst = land.worst.map(|w| {
+        let c = w.closest;
+        format!(
+            "closest side by side {:.3} m, vehicles {} and {} at t = {:.2} s",
+            c.distance_m, c.pair.0, c.pair.1, w.tau_s
+        )
+    });
+    println!("operator land: {}", operator_text(land, worst, fleet));
+    let way_back = &report.operator.return_home;
+    let worst = way_back.worst.map(|w| {
+        let c = w.closest;
+        format!(
+            "vehicles {} and {} within {:.3} m on the way back from t = {:.2} s, {:.2} s into it",
+            c.pair.0, c.pair.1, c.distance_m, w.tau_s, c.t_s
+        )
+    });
+    println!("operator return: {}", operator_text(way_back, worst, fleet));
+    for warning in &report.operator_warnings {
+        eprintln!("warning: {warning}");
+    }
+}
+
+/// One operation's verdict with its worst instant (`None`: one vehicle) and, when it was
+/// sampled more coarsely than [`OPERATOR_SAMPLE_S`], how and why; `fleet`: the vehicles and
+/// the reference's end, s.
+fn operator_text(certificate: &Certificate, worst: Option<String>, (vehicles, end_s): (usize, f64)) -> String {
+    let mut text = match (certificate.certified(), worst) {
+        (_, None) => "certified from every instant (one vehicle)".to_owned(),
+        (true, Some(worst)) => format!("certified from every instant ({worst})"),
+        (false, Some(worst)) => format!(
+            "not certified from {} ({worst}); fly refuses it then (DENIED: the mission flies on, hold is always taken)",
+            intervals_text(&certificate.uncertified, end_s)
+        ),
+    };
+    let pairs = vehicles * vehicles.saturating_sub(1) / 2;
+    let (step_s, instants) = (certificate.step_s, certificate.instants);
+    if certificate.fleet_bound {
+        text += &format!(
+            " [from {instants} instants, every {step_s:.2} s: the way back of {pairs} pairs is sampled from at \
+             most {RETURN_PAIR_INSTANTS_MAX} pairs × instants]"
+        );
+    } else if step_s > OPERATOR_SAMPLE_S {
+        text += &format!(" [from {instants} instants, every {step_s:.2} s: a long mission]");
+    }
+    text
 }
 
 /// Every failed check, one `error: refused:` line each on stderr.
