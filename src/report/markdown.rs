@@ -181,7 +181,7 @@ fn vehicle_table(out: &mut String, run: &Run) {
 /// [`leg_table`]) and the shape error is over every leg's window.
 fn formation_table(out: &mut String, run: &Run) {
     let s = &run.summary;
-    let (first, window) = if run.legs.len() > 1 { (" (leg 1)", "every leg from its t2") } else { ("", "t ≥ t2") };
+    let (first, window) = if run.legs.len() > 1 { (" (leg 0)", "every leg from its t2") } else { ("", "t ≥ t2") };
     out.push_str("| formation | value |\n| --- | --- |\n");
     let _ = writeln!(out, "| shape time t2{first} | {} s |", trim_number(s.t2_s));
     // A simulated world: the shape error the companion saw from its estimates, and the true one.
@@ -416,7 +416,7 @@ mod tests {
                      | 1 | 4.5 | 6 | 5 | no samples | no samples |\n";
         assert!(text.contains(table), "{text}");
         assert!(text.contains("| shape error max, every leg from its t2 | 0.0061 m |"), "{text}");
-        assert!(text.contains("| desired distance 1–2 (leg 1) | 2 m |"), "{text}");
+        assert!(text.contains("| desired distance 1–2 (leg 0) | 2 m |"), "{text}");
         let compared = comparison(&[crate::report::run::tests::two_leg_run()], "compare.png");
         assert!(compared.contains("| shape error max, every leg from its t2 (m) | 0.0061 |"), "{compared}");
     }
