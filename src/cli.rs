@@ -37,7 +37,9 @@ pub enum Command {
     /// Exit status: 0 completed; 1 a step failed; 2 refused before arming anything (handshake,
     /// preflight link or free-space check, start poses); 3 a vehicle lost (hold-all); 4
     /// completed with a vehicle still lost (continue); 5 a safety bound broken; 6 completed,
-    /// but the recording is incomplete (outcome.json says what is missing); 130 interrupted.
+    /// but the recording is incomplete (outcome.json says what is missing); 7 ended by the
+    /// operator (landed, returned or held: formation ctl, a ground station); 8 ended by a
+    /// failsafe (low battery, geofence); 130 interrupted.
     Fly(FlyArgs),
     /// Simulate the mission's vehicles as MAVLink autopilots (the built-in SITL).
     Sitl(SitlArgs),
