@@ -2,8 +2,8 @@
 //! are certified, as `fly`'s dispatcher decides them: config/tour.toml lands from every instant
 //! and returns until its square forms (its way back from the square crosses vehicles 1 and 2);
 //! a tour whose last leg stacks vehicle 2 three metres under vehicle 1 cannot land from that
-//! leg's shape midway on, which the low-battery failsafe is warned of; config/paper.toml's
-//! lines as the binary prints them; a fleet of 50 samples the way back from fewer instants and
+//! leg's shape midway on, which the low-battery failsafe is warned of; a dip below the
+//! separation between two samples is found; config/paper.toml's lines as the binary prints them; a fleet of 50 samples the way back from fewer instants and
 //! says so.
 
 #[path = "common/scratch.rs"]
@@ -77,13 +77,14 @@ fn the_tour_lands_from_every_instant_and_returns_until_its_square_forms() {
     assert!(land.certified(), "{land:?}");
     // 0 to 24 s every 0.25 s (the legs' starts and ends among them).
     assert_eq!((land.step_s, land.instants, land.fleet_bound), (0.25, 97, false));
-    // Its closest pair side by side is in the change into the square (all at 5 m, so the
-    // leg's own closest approach, 1.5617 m at 20.561 s, a sample away).
+    // Its closest pair side by side is in the change into the square, all at 5 m: the leg's
+    // own closest approach, found between the samples as the separation check finds it.
     let worst = land.worst.unwrap();
-    assert_eq!((worst.tau_s, worst.closest.pair), (20.5, (1, 2)));
-    assert!((worst.closest.distance_m - 1.5625).abs() < 1e-9, "{worst:?}");
-    let leg_2 = report.legs[2].closest.unwrap().distance_m;
-    assert!(worst.closest.distance_m >= leg_2 && worst.closest.distance_m - leg_2 < 1e-3, "{leg_2}");
+    let leg_2 = report.legs[2].closest.unwrap();
+    assert_eq!(worst.closest.pair, (1, 2));
+    assert!((worst.closest.distance_m - 1.5617).abs() < 1e-4, "{worst:?}");
+    assert!((worst.closest.distance_m - leg_2.distance_m).abs() < 1e-9, "{worst:?} {leg_2:?}");
+    assert!((worst.tau_s - leg_2.t_s).abs() < 1e-3, "{worst:?} {leg_2:?}");
 
     // From the square, 1 and 2 fly home to the ground line's other sides: their lines cross.
     let back = &report.operator.return_home;
@@ -157,13 +158,25 @@ fn two_vehicles_stacked_in_the_last_leg_cannot_land_from_its_shape_midway_on() {
 }
 
 #[test]
+fn a_dip_below_the_separation_between_two_samples_is_not_certified() {
+    // The paper's 1 and 2, at one height, come within 1.1547 m at 1.167 s, between the samples
+    // at 1.00 and 1.25 s (1.159 m at 1.25 s): a separation of 1.157 m is broken only between them.
+    let mut paper = Mission::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap();
+    paper.safety.min_separation_m = 1.157;
+    let land = report(&paper).operator.land;
+    let worst = land.worst.unwrap();
+    assert!((worst.closest.distance_m - 1.1547).abs() < 1e-4 && (worst.tau_s - 1.167).abs() < 1e-3, "{worst:?}");
+    assert_eq!(land.uncertified, vec![(worst.tau_s, worst.tau_s)]);
+}
+
+#[test]
 fn the_paper_prints_both_lines_certified_and_exits_0() {
     let (lines, stderr, status) = check_binary(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"));
     assert_eq!(status, Some(0), "{stderr}");
     assert_eq!(
         lines,
         vec![
-            "operator land: certified from every instant (closest side by side 1.159 m, vehicles 1 and 2 at t = 1.25 s)",
+            "operator land: certified from every instant (closest side by side 1.155 m, vehicles 1 and 2 at t = 1.17 s)",
             "operator return: certified from every instant (vehicles 1 and 2 within 1.155 m on the way back from t = \
              2.25 s, 1.49 s into it)",
         ]

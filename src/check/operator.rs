@@ -77,6 +77,7 @@ pub fn operator_check(mission: &Mission, references: &[VehicleReference], min_se
     let land = certify(&instants(mission, land_step_s), land_step_s, min_separation_m, |tau_s| {
         side_by_side(references, &ids, tau_s)
     });
+    let land = refined(land, references, (&ids, end_s), min_separation_m);
     let return_home = certify(&instants(mission, return_step_s), return_step_s, min_separation_m, |tau_s| {
         let from: Vec<StartPose> = references
             .iter()
@@ -122,6 +123,43 @@ fn side_by_side(references: &[VehicleReference], ids: &[u8], tau_s: f64) -> Opti
         }
     }
     closest
+}
+
+/// `land` with its worst pair's side-by-side minimum found between the samples either side of
+/// its worst instant (golden section, as the separation check refines), and that instant
+/// added to the intervals when it is below `min_separation_m` and no sample showed it.
+fn refined(
+    mut land: Certificate,
+    references: &[VehicleReference],
+    (ids, end_s): (&[u8], f64),
+    min_separation_m: f64,
+) -> Certificate {
+    let Some(worst) = land.worst.filter(|w| w.closest.distance_m.is_finite()) else { return land };
+    let index = |id: u8| ids.iter().position(|&i| i == id);
+    let (Some(i), Some(j)) = (index(worst.closest.pair.0), index(worst.closest.pair.1)) else { return land };
+    let side_m = |t: f64| (references[i].at(t).position_m.xy() - references[j].at(t).position_m.xy()).norm();
+    let (mut low, mut high) = ((worst.tau_s - land.step_s).max(0.0), (worst.tau_s + land.step_s).min(end_s));
+    let ratio = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..60 {
+        let (a, b) = (high - ratio * (high - low), low + ratio * (high - low));
+        if side_m(a) < side_m(b) {
+            high = b;
+        } else {
+            low = a;
+        }
+    }
+    let tau_s = 0.5 * (low + high);
+    let distance_m = side_m(tau_s);
+    if distance_m.is_nan() || distance_m >= worst.closest.distance_m {
+        return land;
+    }
+    land.worst = Some(WorstInstant { tau_s, closest: ClosestApproach { distance_m, t_s: tau_s, ..worst.closest } });
+    let covered = land.uncertified.iter().any(|&(from, to)| (from - land.step_s..=to + land.step_s).contains(&tau_s));
+    if distance_m < min_separation_m && !covered {
+        land.uncertified.push((tau_s, tau_s));
+        land.uncertified.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    land
 }
 
 /// `closest_at` at every instant of `instants`: the worst, and the runs of consecutive instants
