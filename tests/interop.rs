@@ -5,7 +5,10 @@
 //! against the SITL as stock PX4 (`--autopilot px4`); lists the parameters with pymavlink's
 //! parameter calls (what MAVProxy's `param fetch` does), each against a fresh SITL process in
 //! real time; pymavlink as a ground station (`tests/interop/pymavlink_gcs.py`) watches a
-//! lockstep `fly --sitl --gcs`; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
+//! lockstep `fly --sitl --gcs`; pymavlink as the operator's ground station
+//! (`tests/interop/pymavlink_operator.py`) pauses, resumes and lands a real-time
+//! `fly config/paper.toml --sitl --gcs` with COMMAND_LONG, and a second socket's pause is
+//! DENIED; and `tests/interop/trace_parquet.py` reads a simulated `trace.parquet` with
 //! pandas and polars, and the crash copy of a killed simulation with pandas, pyarrow and polars.
 //!
 //! Needs `pip install pymavlink 'mavsdk>=4' pandas pyarrow polars`. Without them a test says
@@ -32,7 +35,8 @@ fn python_has(modules: &str, install: &str) -> bool {
     found
 }
 
-/// The SITL processes bind PROTOCOL.md's ports: one run at a time.
+/// The SITL processes bind PROTOCOL.md's ports, and a real-time flight shares the machine's
+/// cores with them: one run at a time.
 static PORTS: Mutex<()> = Mutex::new(());
 
 /// Runs `run.sh` with `SUITE=suite`; asserts its `count` scripts passed.
@@ -172,6 +176,137 @@ fn pymavlink_as_a_ground_station_sees_every_vehicle_and_the_companion() {
     let status = gcs.wait().expect("the script ends");
     let stdout: Vec<String> = lines.map_while(Result::ok).collect();
     assert!(status.success() && stdout.iter().any(|l| l == "pymavlink_gcs: ok"), "{}", stdout.join("\n"));
+}
+
+/// A child process killed (if it still runs) and reaped when the test ends, passed or not.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `child`'s exit status, once it has exited before `deadline` (`None`: still running then).
+fn exited_by(child: &mut Reaped, deadline: Instant) -> Option<std::process::ExitStatus> {
+    loop {
+        if let Some(status) = child.0.try_wait().expect("try_wait") {
+            return Some(status);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// pymavlink as the operator's ground station of a real-time `fly config/paper.toml --sitl
+/// --gcs udpout:127.0.0.1:PORT` (`tests/interop/pymavlink_operator.py`): a pause from another
+/// port is DENIED and the mission stays ACTIVE; the operator's pause at 3 s is ACCEPTED, the
+/// mission PAUSED and every vehicle below 5 cm/s; its resume and land are ACCEPTED. The flight
+/// exits 7, and `outcome.json` says it ended, landed by the operator (ground station
+/// 127.0.0.1:PORT), with pause, resume and land from it, each ACCEPTED, and nothing else; the
+/// mission clock gained less than the pause's ramp while paused. All in 120 s.
+#[test]
+fn pymavlink_as_the_operators_ground_station_pauses_resumes_and_lands_a_real_time_flight() {
+    if !python_has("pymavlink", "pip install pymavlink") {
+        return;
+    }
+    let _ports = PORTS.lock().unwrap_or_else(PoisonError::into_inner);
+    let root = scratch::Scratch::under(Path::new(env!("CARGO_TARGET_TMPDIR")), "interop-operator");
+    std::fs::create_dir_all(&*root).expect("scratch dir");
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs(120);
+    // A port free a moment ago; the script binds it before the flight starts.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let (mut gcs, lines) = operator_script(port);
+    let ready = lines.recv_timeout(Duration::from_secs(30));
+    assert_eq!(ready.as_deref(), Ok("ready"), "the script did not start");
+    let log = root.join("fly.log");
+    let mut fly = Reaped(
+        Command::new(env!("CARGO_BIN_EXE_formation"))
+            .args(["fly", "config/paper.toml", "--sitl", "--no-report", "--gcs"])
+            .arg(format!("udpout:127.0.0.1:{port}"))
+            .arg("--out")
+            .arg(root.join("flight"))
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).expect("fly.log"))
+            .spawn()
+            .expect("formation runs"),
+    );
+    let script = exited_by(&mut gcs, deadline);
+    if script.is_none() {
+        let _ = gcs.0.kill();
+    }
+    // Its last lines, up to the end of its output (the reader thread may still hold some).
+    let drained = Instant::now() + Duration::from_secs(5);
+    let stdout: Vec<String> =
+        std::iter::from_fn(|| lines.recv_timeout(drained.saturating_duration_since(Instant::now())).ok()).collect();
+    // A failed script leaves the flight to be killed, not waited for.
+    let flown = if script.is_some_and(|s| s.success()) { exited_by(&mut fly, deadline) } else { None };
+    let stderr = std::fs::read_to_string(&log).unwrap_or_default();
+    let said = format!("script:\n{}\nfly:\n{stderr}", stdout.join("\n"));
+    assert!(script.is_some_and(|s| s.success()) && stdout.iter().any(|l| l == "pymavlink_operator: ok"), "{said}");
+    assert_eq!(flown.and_then(|s| s.code()), Some(7), "{said}");
+    eprintln!("{}\nwall time {:.1} s", stdout.join("\n"), started.elapsed().as_secs_f64());
+    let station = format!("ground station 127.0.0.1:{port}");
+    assert!(stderr.contains(&format!("landed by the operator ({station})")), "{said}");
+    let outcome: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("flight/outcome.json")).expect("outcome.json"))
+            .expect("json");
+    operator_outcome(&outcome, &station);
+}
+
+/// `tests/interop/pymavlink_operator.py PORT 3 110` started, and its standard output's lines
+/// as they come.
+fn operator_script(port: u16) -> (Reaped, std::sync::mpsc::Receiver<String>) {
+    let mut child = Command::new("python3")
+        .args(["tests/interop/pymavlink_operator.py", &port.to_string(), "3", "110"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let out = child.stdout.take().expect("piped");
+    let (lines, received) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if lines.send(line).is_err() {
+                return;
+            }
+        }
+    });
+    (Reaped(child), received)
+}
+
+/// `outcome.json` of the flight the operator landed from `station`: ended, landed, by it;
+/// exactly its pause, resume and land, ACCEPTED, in that order, the pause about 3 s into
+/// the mission and the resume 3 s or more later; the mission clock, stopped in between,
+/// gained less than the pause's ramp (it gains half the ramp on a linear one).
+fn operator_outcome(outcome: &serde_json::Value, station: &str) {
+    assert_eq!(outcome["outcome"], "ended", "{outcome:#}");
+    assert_eq!(outcome["how"], "landed", "{outcome:#}");
+    assert_eq!(outcome["by"], format!("the operator ({station})"), "{outcome:#}");
+    assert_eq!(outcome["exit_status"], 7, "{outcome:#}");
+    let commands = outcome["commands"].as_array().expect("commands");
+    let words: Vec<_> = commands.iter().map(|c| c["command"].as_str().unwrap_or("?")).collect();
+    assert_eq!(words, ["pause", "resume", "land"], "{outcome:#}");
+    for c in commands {
+        assert_eq!((c["source"].as_str(), c["verdict"].as_str()), (Some(station), Some("ACCEPTED")), "{c}");
+    }
+    let at = |i: usize, key: &str| commands[i][key].as_f64().unwrap_or_else(|| panic!("{key} of {}", commands[i]));
+    assert!((2.9..6.0).contains(&at(0, "t_s")), "pause at {} s", at(0, "t_s"));
+    assert!(at(1, "t_s") - at(0, "t_s") >= 3.0, "paused {} s", at(1, "t_s") - at(0, "t_s"));
+    let ramp_s = outcome["clock_ramps"][0]["duration_s"].as_f64().expect("the pause's ramp");
+    let gained_s = at(1, "tau_s") - at(0, "tau_s");
+    assert!((0.0..ramp_s).contains(&gained_s), "the clock gained {gained_s} s while paused, ramp {ramp_s} s");
+    eprintln!(
+        "pause at t {:.3} s, resume at {:.3} s (mission clock +{gained_s:.3} s, ramp {ramp_s:.2} s), land at {:.3} s",
+        at(0, "t_s"),
+        at(1, "t_s"),
+        at(2, "t_s")
+    );
 }
 
 /// `tests/interop/trace_parquet.py ARGS` from the repository's root: its standard output,
