@@ -64,6 +64,18 @@ fn run_dir(test: &str) -> PathBuf {
     Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{test}-{}", std::process::id()))
 }
 
+/// config/tour.toml flown in lockstep by `common::fly` as `test` (a CSV trace), with an
+/// operator sending `script` ([`operate`]): the flight and the operator's answers.
+fn fly_operated(test: &str, script: Vec<(f64, &'static str)>) -> (common::Flown, Vec<String>) {
+    let mission = common::mission("tour.toml");
+    let operator = operate(run_dir(test), script);
+    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+    let flown = common::fly(&mission, sitl, |o| o.trace_format = TraceFormat::Csv, |_| {}, test);
+    let answers = operator.join().expect("the operator");
+    eprintln!("{answers:?}\n{}", flown.report.outcome);
+    (flown, answers)
+}
+
 /// The ramp length in an answer (`... over 1.23 s ...`), s.
 fn ramp_s(answer: &str) -> f64 {
     let rest = answer.split(" over ").nth(1).unwrap_or_else(|| panic!("no ramp in {answer:?}"));
@@ -122,13 +134,8 @@ fn command_times_s(outcome: &serde_json::Value) -> Vec<(String, f64)> {
 fn a_paused_tour_stands_still_holds_its_shape_and_ends_the_pauses_later() {
     let _alone = common::alone();
     let mission = common::mission("tour.toml");
-    let test = "fly-operator-pause";
     let script = vec![(4.0, "pause"), (9.0, "resume"), (14.0, "pause"), (19.0, "resume")];
-    let operator = operate(run_dir(test), script);
-    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
-    let flown = common::fly(&mission, sitl, |o| o.trace_format = TraceFormat::Csv, |_| {}, test);
-    let answers = operator.join().expect("the operator");
-    eprintln!("answers: {answers:#?}");
+    let (flown, answers) = fly_operated("fly-operator-pause", script);
     assert!(answers.iter().all(|a| a.starts_with("ACCEPTED: ")), "{answers:?}");
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
     assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
@@ -197,11 +204,7 @@ fn a_paused_tour_stands_still_holds_its_shape_and_ends_the_pauses_later() {
 fn the_operator_lands_the_tour_mid_turn_and_the_exit_status_says_so() {
     let _alone = common::alone();
     let mission = common::mission("tour.toml");
-    let test = "fly-operator-land";
-    let operator = operate(run_dir(test), vec![(12.0, "land")]);
-    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
-    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, test);
-    let answers = operator.join().expect("the operator");
+    let (flown, answers) = fly_operated("fly-operator-land", vec![(12.0, "land")]);
     assert!(answers[0].starts_with("ACCEPTED: landing"), "{answers:?}");
     let outcome = &flown.report.outcome;
     assert!(matches!(outcome, FlyOutcome::Ended { how: Ending::Landed, .. }), "{outcome}");
@@ -251,12 +254,7 @@ fn an_emptying_battery_lands_the_tour_at_its_bound_and_the_exit_status_names_the
 fn the_operator_returns_the_tour_from_its_crossing_to_the_start_poses() {
     let _alone = common::alone();
     let mission = common::mission("tour.toml");
-    let test = "fly-operator-return";
-    let operator = operate(run_dir(test), vec![(12.0, "return")]);
-    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
-    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, test);
-    let answers = operator.join().expect("the operator");
-    eprintln!("{answers:?}\n{}", flown.report.outcome);
+    let (flown, answers) = fly_operated("fly-operator-return", vec![(12.0, "return")]);
     assert!(answers[0].starts_with("ACCEPTED: returning"), "{answers:?}");
     assert!(
         matches!(flown.report.outcome, FlyOutcome::Ended { how: Ending::Returned, .. }),
@@ -277,12 +275,7 @@ fn the_operator_returns_the_tour_from_its_crossing_to_the_start_poses() {
 fn next_ends_the_takeoff_where_the_formation_stopped_and_flies_the_rest_of_the_tour() {
     let _alone = common::alone();
     let mission = common::mission("tour.toml");
-    let test = "fly-operator-next";
-    let operator = operate(run_dir(test), vec![(3.0, "next")]);
-    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
-    let flown = common::fly(&mission, sitl, |_| {}, |_| {}, test);
-    let answers = operator.join().expect("the operator");
-    eprintln!("{answers:?}\n{}", flown.report.outcome);
+    let (flown, answers) = fly_operated("fly-operator-next", vec![(3.0, "next")]);
     assert!(answers[0].starts_with("ACCEPTED: leg 1: the formation stops"), "{answers:?}");
     assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
     let summary = flown.report.summary.as_ref().expect("a summary");
@@ -314,11 +307,7 @@ fn landing_from_twenty_instants_of_the_tour() {
     let min_m = mission.safety.min_separation_m;
     for k in 0..20 {
         let at_s = 0.5 + 1.35 * f64::from(k);
-        let test = format!("fly-operator-land-{k}");
-        let operator = operate(run_dir(&test), vec![(at_s, "land")]);
-        let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
-        let flown = common::fly(&mission, sitl, |_| {}, |_| {}, &test);
-        let answers = operator.join().expect("the operator");
+        let (flown, answers) = fly_operated(&format!("fly-operator-land-{k}"), vec![(at_s, "land")]);
         let closest_m = flown
             .vehicles
             .iter()
