@@ -257,11 +257,18 @@ impl LegCheck {
 /// its peaks against `[limits]`. `Err`: every refusal, `; `-separated.
 pub fn certify(mission: &Mission) -> Result<(), String> {
     let starts = expected_starts(&mission.vehicles);
-    let references = mission.references(&starts);
+    certify_from(mission, &mission.references(&starts), 0)
+}
+
+/// [`certify`] of `references` (a re-plan of `mission`'s legs from `from_leg` on, as the
+/// operator's skip to a leg flies them, each vehicle at rest at its start before) over the
+/// legs from `from_leg` on. `Err`: every refusal, `; `-separated.
+pub fn certify_from(mission: &Mission, references: &[VehicleReference], from_leg: usize) -> Result<(), String> {
+    let starts: Vec<StartPose> = references.iter().map(VehicleReference::start).collect();
     let min_separation_m = mission.safety.min_separation_m;
-    let legs = check_legs(mission, &starts, &references, min_separation_m);
+    let legs = check_legs(mission, &starts, references, min_separation_m);
     let refusals: Vec<String> =
-        legs.iter().flat_map(|leg| leg.refusals(min_separation_m, mission.legs.len() > 1)).collect();
+        legs.iter().skip(from_leg).flat_map(|leg| leg.refusals(min_separation_m, mission.legs.len() > 1)).collect();
     if refusals.is_empty() {
         Ok(())
     } else {
@@ -434,6 +441,26 @@ mod tests {
             assert!(sentence.starts_with(&format!("vehicle {id}, t = ")), "{sentence}");
             assert!(sentence.ends_with(" s: altitude 10.000 m above limits.max_altitude_m = 9.5"), "{sentence}");
         }
+    }
+
+    #[test]
+    fn a_skip_from_the_takeoff_to_the_square_breaks_the_tours_speed_limit_and_to_the_crossing_does_not() {
+        let tour =
+            Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"))).unwrap();
+        let planned = tour.references(&expected_starts(&tour.vehicles));
+        let stops: Vec<StartPose> = planned
+            .iter()
+            .map(|r| r.at(3.0))
+            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
+            .collect();
+        let to_crossing = crate::shaper::replan_references(&tour.legs[1..], Some(&tour.legs[0]), &stops);
+        assert_eq!(certify_from(&tour, &to_crossing, 1), Ok(()));
+        // The square's 6 s now cover the whole 20 m crossing and the rest of the climb, and the
+        // line, never turned, is pressed into the square through itself.
+        let to_square = crate::shaper::replan_references(&tour.legs[2..], Some(&tour.legs[1]), &stops);
+        let refused = certify_from(&tour, &to_square, 2).unwrap_err();
+        assert!(refused.starts_with("leg 2: vehicles 1 and 2 come within 0.0000 m"), "{refused}");
+        assert!(refused.contains("leg 2, vehicle 3, t = 20.001 s: speed 5.379 m/s above limits.max_speed_mps = 4"));
     }
 
     #[test]

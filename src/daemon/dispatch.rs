@@ -18,7 +18,7 @@ use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorReq
 use crate::mission::Mission;
 use crate::shaper::home::{reference_peaks, ReturnLimits, ReturnPlan};
 use crate::shaper::warp::{ramp_duration_s, shortest_ramp_s, RampBounds, MAX_RAMP_S};
-use crate::shaper::{closest_approach_within, replan_references, StartPose};
+use crate::shaper::{replan_references, StartPose};
 use crate::sync::lock;
 
 /// What the operator's commands may ask of a mission's vehicles, computed once before the
@@ -273,16 +273,9 @@ impl Dispatch {
             .collect();
         let legs = &flight.mission.legs;
         let replanned = replan_references(&legs[leg..], leg.checked_sub(1).map(|k| &legs[k]), &stops);
-        let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
-        let window = (legs[leg].start_s, flight.mission.reference_end_s());
-        let min_m = flight.mission.safety.min_separation_m;
-        let closest = closest_approach_within(&replanned, &ids, window, SKIP_SEPARATION_STEP_S);
-        if let Some(c) = closest.filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
-            let text = format!(
-                "leg {leg} flown from where the formation stops brings vehicles {} and {} within {:.3} m at mission \
-                 time {:.3} s, below safety.min_separation_m = {min_m} m",
-                c.pair.0, c.pair.1, c.distance_m, c.t_s
-            );
+        // Its separation and `[limits]`, as check and fly certify the mission's own legs.
+        if let Err(refusals) = crate::check::certify_from(&flight.mission, &replanned, leg) {
+            let text = format!("leg {leg} flown from where the formation stops: {refusals}");
             return OperatorReply::new(Verdict::Denied, text);
         }
         flight.control.request_clock_rate(0.0, ramp_s);
@@ -318,9 +311,6 @@ impl Dispatch {
         )
     }
 }
-
-/// Sampling step of a skip's closest approach, s (refined between samples).
-const SKIP_SEPARATION_STEP_S: f64 = 0.01;
 
 /// The loop starts a ramp at its next tick, up to a status period after the instant the ramp
 /// is found for: the ramp is this much longer than the shortest that keeps the bounds there.
