@@ -17,9 +17,10 @@ Listens on PORT (udpin, as QGroundControl does) as system 255, component 190, an
   (DO_PAUSE_CONTINUE 0): COMMAND_ACK ACCEPTED for 193 addressed to 255/190, then
   MISSION_CURRENT PAUSED within the ramp the companion's STATUSTEXT line names
   ("... over R s ...") plus 3 s;
-- holds 3 s past PAUSED; every vehicle's forwarded ODOMETRY and LOCAL_POSITION_NED speed
-  from 3 s after the pause's ACK (past the ramp, whose length is printed) to the resume must
-  stay below 5 cm/s, with samples of every vehicle 1..VEHICLES;
+- holds 3 s past PAUSED, MISSION_CURRENT PAUSED throughout; every vehicle's forwarded
+  ODOMETRY and LOCAL_POSITION_NED speed from 3 s after the pause's ACK (past the ramp, whose
+  length is printed) to the resume must stay below 5 cm/s, with samples of every vehicle
+  1..VEHICLES;
 - resumes (DO_PAUSE_CONTINUE 1): ACCEPTED, then MISSION_CURRENT ACTIVE again;
 - 2 s later lands (MAV_CMD_NAV_LAND): ACCEPTED.
 An unanswered command is sent again each second with `confirmation` raised (the command
@@ -264,6 +265,9 @@ def fly(station: Station, vehicles: int) -> None:
     print(f"PAUSED {paused_at - ack_at:.2f} s after the ACK")
     station.pump(max(paused_at + 3.0, ack_at + SETTLE_S + 1.0) - time.monotonic())
     resume_sent = time.monotonic()
+    held = [s for t, s in station.states if paused_at < t <= resume_sent]
+    if len(held) < 3 or any(s != MAV.MISSION_STATE_PAUSED for s in held):
+        raise Failed(f"MISSION_CURRENT while paused: {held} (want PAUSED only, 3 or more)")
     paused_speeds(station, ack_at + SETTLE_S, resume_sent, vehicles)
 
     accepted(station, "resume", MAV.MAV_CMD_DO_PAUSE_CONTINUE, 1)
