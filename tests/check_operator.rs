@@ -86,29 +86,31 @@ fn the_tour_lands_from_every_instant_and_returns_until_its_square_forms() {
     assert!((worst.closest.distance_m - leg_2.distance_m).abs() < 1e-9, "{worst:?} {leg_2:?}");
     assert!((worst.tau_s - leg_2.t_s).abs() < 1e-3, "{worst:?} {leg_2:?}");
 
-    // From the square, 1 and 2 fly home to the ground line's other sides: their lines cross.
-    let back = &report.operator.return_home;
-    assert_eq!(back.uncertified, vec![(20.0, 24.0)]);
-    let worst = back.worst.unwrap();
-    assert_eq!((worst.tau_s, worst.closest.pair), (24.0, (1, 2)));
-    assert!(worst.closest.distance_m < 1e-9, "{worst:?}");
-    assert!((worst.closest.t_s - 4.42).abs() < 0.01, "{worst:?}");
-    // The interval's first sample is where the dispatcher's own plan first goes below 1 m.
+    // From the square, 1 and 2 fly home to the ground line's other sides: their straight lines
+    // cross from 20 s on (the dispatcher's straight plan first goes below 1 m there), and the
+    // way back is flown in layers instead, which keeps them apart from every instant.
     assert!(way_back_closest_m(&tour, 19.75) >= 1.0);
     assert!(way_back_closest_m(&tour, 20.0) < 1.0);
+    let back = &report.operator.return_home;
+    assert!(back.certified(), "{back:?}");
+    let worst = back.worst.unwrap();
+    assert_eq!((worst.tau_s, worst.closest.pair), (19.75, (1, 2)));
+    assert!((worst.closest.distance_m - 1.093).abs() < 1e-3, "{worst:?}");
     // Neither failsafe asks return (on_low_battery lands, on_geofence holds).
     assert!(report.operator_warnings.is_empty(), "{:?}", report.operator_warnings);
     assert!(report.ok());
 }
 
 #[test]
-fn a_geofence_failsafe_that_returns_is_warned_it_would_hold_from_the_square_on() {
-    let text = replaced(&tour_text(), "on_complete = \"land\"", "on_complete = \"land\"\non_geofence = \"return\"");
+fn a_geofence_failsafe_that_lands_a_stacked_pair_is_warned_it_would_hold_from_the_stack_on() {
+    let text = replaced(&stacked_text(), "on_complete = \"land\"", "on_complete = \"land\"\non_geofence = \"land\"");
     let report = report(&parse(&text));
     assert_eq!(
         report.operator_warnings,
         vec![
-            "fly.on_geofence = \"return\" is not certified from t = 20.00–24.00 s and after: the failsafe would fall \
+            "fly.on_low_battery = \"land\" is not certified from t = 21.25–24.00 s and after: the failsafe would fall \
+             back to hold-all there (a warning: check's exit status is unchanged)",
+            "fly.on_geofence = \"land\" is not certified from t = 21.25–24.00 s and after: the failsafe would fall \
              back to hold-all there (a warning: check's exit status is unchanged)"
         ]
     );

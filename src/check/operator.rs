@@ -86,7 +86,7 @@ pub fn operator_check(mission: &Mission, references: &[VehicleReference], min_se
                 StartPose { position_m: at.position_m, attitude: at.attitude }
             })
             .collect();
-        ReturnPlan::new(&from, &home, &limits).closest(&ids)
+        ReturnPlan::certified(&from, &home, &limits, &ids, min_separation_m).closest(&ids)
     });
     let return_home = Certificate { fleet_bound: return_step_s > land_step_s, ..return_home };
     OperatorCheck { land, return_home }

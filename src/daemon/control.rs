@@ -381,7 +381,8 @@ impl<T: TickSource> ControlLoop<T> {
             .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
             .collect();
         let home: Vec<StartPose> = self.slots.iter().map(|s| s.home).collect();
-        let plan = ReturnPlan::new(&from, &home, limits);
+        let ids: Vec<u8> = self.mission.vehicles.iter().map(|v| v.id).collect();
+        let plan = ReturnPlan::certified(&from, &home, limits, &ids, self.mission.safety.min_separation_m);
         for (slot, reference) in self.slots.iter_mut().zip(plan.references) {
             slot.reference = Some(reference);
         }

@@ -234,9 +234,9 @@ impl Dispatch {
         let from: Vec<StartPose> = references.iter().map(|r| pose(r.at(tau_stop_s))).collect();
         let home: Vec<StartPose> =
             status.home.as_ref().map_or_else(|| references.iter().map(|r| r.start()).collect(), |h| h.to_vec());
-        let plan = ReturnPlan::new(&from, &home, &flight.figures.return_limits);
         let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
         let min_m = flight.mission.safety.min_separation_m;
+        let plan = ReturnPlan::certified(&from, &home, &flight.figures.return_limits, &ids, min_m);
         if let Some(c) = plan.closest(&ids).filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
             let text = format!(
                 "on the way back from mission time {tau_stop_s:.3} s vehicles {} and {} would come within {:.3} m \
@@ -248,8 +248,9 @@ impl Dispatch {
         flight.control.request_clock_rate(0.0, ramp_s);
         let ending = EndRequest { command: OperatorCommand::Return, source, at_s: t_s, reason };
         self.ending.send_replace(Some(ending));
+        let way = if plan.legs.len() > 1 { "in layers (each to its own altitude, across, down)" } else { "straight" };
         let text = format!(
-            "returning: the formation stops over {ramp_s:.2} s, flies {:.1} s back to its start poses, then lands",
+            "returning: the formation stops over {ramp_s:.2} s, flies {:.1} s back to its start poses {way}, then lands",
             plan.duration_s
         );
         OperatorReply::new(Verdict::Accepted, text)

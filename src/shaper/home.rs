@@ -1,8 +1,9 @@
 //! The way back: one leg from where the formation stopped to every vehicle's start pose, each
 //! vehicle on the straight line between the two (the formation's point and every offset on
-//! the same S-curve, in ground axes), timed so its peaks keep the mission's limits, and its
-//! closest approach, which the operator's `return` is certified by before it is flown
-//! (docs/MATH.md section 4.3); and the limits a mission gives the way back, the one
+//! the same S-curve, in ground axes), or, where that line brings two vehicles too close, three
+//! (each vehicle to an altitude of its own, across, down), timed so their peaks keep the
+//! mission's limits, and the closest approach, which the operator's `return` is certified by
+//! before it is flown (docs/MATH.md section 4.3); and the limits a mission gives the way back, the one
 //! computation of `fly`'s dispatcher and of `formation check`. Pure.
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -79,15 +80,21 @@ pub fn reference_peaks(mission: &Mission) -> RampPeaks {
     }
 }
 
+/// Vertical room between two layers of the layered way back, as a multiple of the minimum
+/// separation: the vehicles track their references within millimetres, a quarter more keeps
+/// the certificate's margin for them.
+pub const LAYER_MARGIN: f64 = 1.25;
+
 /// The way back from `from` (each vehicle's reference pose where the formation stopped) to
-/// `home` (its start pose): the leg and every vehicle's reference over it, from mission time 0.
+/// `home` (its start pose): its legs and every vehicle's reference over them, from mission
+/// time 0.
 #[derive(Debug, Clone)]
 pub struct ReturnPlan {
-    /// The one leg, from mission time 0.
-    pub leg: LegSpec,
-    /// Each vehicle's reference over it, mission order.
+    /// One leg (straight home) or three (to its layer, across, down), from mission time 0.
+    pub legs: Vec<LegSpec>,
+    /// Each vehicle's reference over them, mission order.
     pub references: Vec<VehicleReference>,
-    /// How long it takes, s (every S-curve's length).
+    /// How long it takes, s.
     pub duration_s: f64,
 }
 
@@ -97,20 +104,69 @@ impl ReturnPlan {
     /// acceleration and the largest turn's body rate within them (and at least
     /// [`MIN_RETURN_S`]).
     pub fn new(from: &[StartPose], home: &[StartPose], limits: &ReturnLimits) -> ReturnPlan {
-        let distance_m = from.iter().zip(home).map(|(a, b)| (a.position_m - b.position_m).norm()).fold(0.0, f64::max);
-        let turn_rad = from.iter().zip(home).map(|(a, b)| a.attitude.angle_to(&b.attitude)).fold(0.0, f64::max);
-        let duration_s = [
-            MIN_RETURN_S,
-            PEAK_SPEED_PER_DISTANCE * distance_m / limits.speed_mps,
-            (PEAK_ACCELERATION_PER_DISTANCE * distance_m / limits.acceleration_mps2).sqrt(),
-            PEAK_SPEED_PER_DISTANCE * turn_rad / limits.angular_rate_radps,
-        ]
-        .into_iter()
-        .filter(|t| t.is_finite())
-        .fold(0.0, f64::max);
-        let leg = home_leg(home, duration_s);
-        let references = plan_references(std::slice::from_ref(&leg), from);
-        ReturnPlan { leg, references, duration_s }
+        ReturnPlan::through(from, &[home.to_vec()], limits)
+    }
+
+    /// The way back in layers: every vehicle first straight up or down to its own altitude
+    /// (the highest vehicle's, less `layer_m` per vehicle above it, so the vertical order is
+    /// kept), then straight across to above its start at that altitude, turning to its start
+    /// attitude, then straight down to its start. No two layers are closer than `layer_m`, so
+    /// the crossing cannot bring two vehicles closer than that whatever their paths do side by
+    /// side; the climb and the descent keep every pair's vertical order.
+    pub fn layered(from: &[StartPose], home: &[StartPose], limits: &ReturnLimits, layer_m: f64) -> ReturnPlan {
+        let top_m = from.iter().map(|p| p.position_m.z).fold(f64::NEG_INFINITY, f64::max);
+        let mut order: Vec<usize> = (0..from.len()).collect();
+        order.sort_by(|&a, &b| from[b].position_m.z.total_cmp(&from[a].position_m.z).then(a.cmp(&b)));
+        let mut layer_m_of = vec![top_m; from.len()];
+        for (rank, &i) in order.iter().enumerate() {
+            layer_m_of[i] = top_m - rank as f64 * layer_m;
+        }
+        let at_layer = |poses: &[StartPose], attitudes: &[StartPose]| -> Vec<StartPose> {
+            poses
+                .iter()
+                .zip(attitudes)
+                .zip(&layer_m_of)
+                .map(|((p, a), z)| StartPose {
+                    position_m: Vector3::new(p.position_m.x, p.position_m.y, *z),
+                    attitude: a.attitude,
+                })
+                .collect()
+        };
+        let up = at_layer(from, from);
+        let across = at_layer(home, home);
+        ReturnPlan::through(from, &[up, across, home.to_vec()], limits)
+    }
+
+    /// The way back `from` through each set of `waypoints` (the last: home), one straight leg
+    /// to each, each timed within `limits` ([`ReturnPlan::new`]), one after the other.
+    fn through(from: &[StartPose], waypoints: &[Vec<StartPose>], limits: &ReturnLimits) -> ReturnPlan {
+        let mut legs = Vec::with_capacity(waypoints.len());
+        let (mut start_s, mut at) = (0.0, from);
+        for targets in waypoints {
+            let duration_s = straight_duration_s(at, targets, limits);
+            legs.push(straight_leg(targets, start_s, duration_s));
+            start_s += duration_s;
+            at = targets;
+        }
+        let references = plan_references(&legs, from);
+        ReturnPlan { legs, references, duration_s: start_s }
+    }
+
+    /// The way back that keeps `min_separation_m` (`ids`: the vehicles', mission order): the
+    /// straight one when it does, else the layered one (layers [`LAYER_MARGIN`] times the
+    /// separation apart); the caller certifies the result with [`ReturnPlan::closest`].
+    pub fn certified(
+        from: &[StartPose],
+        home: &[StartPose],
+        limits: &ReturnLimits,
+        ids: &[u8],
+        min_separation_m: f64,
+    ) -> ReturnPlan {
+        let straight = ReturnPlan::new(from, home, limits);
+        if straight.closest(ids).is_none_or(|c| c.distance_m >= min_separation_m) {
+            return straight;
+        }
+        ReturnPlan::layered(from, home, limits, LAYER_MARGIN * min_separation_m)
     }
 
     /// The closest approach of any two vehicles on the way back (`ids` in mission order).
@@ -119,11 +175,28 @@ impl ReturnPlan {
     }
 }
 
-/// The leg whose formation ends at `home`: its point at the first vehicle's start, ground axes,
-/// every slot the vehicle's start relative to it.
-fn home_leg(home: &[StartPose], duration_s: f64) -> LegSpec {
-    let origin_m = home.first().map_or_else(Vector3::zeros, |h| h.position_m);
-    let shape = home
+/// The shortest S-curve from `from` to `to` within `limits`: the largest distance's peak speed
+/// and acceleration and the largest turn's body rate within them, at least [`MIN_RETURN_S`].
+fn straight_duration_s(from: &[StartPose], to: &[StartPose], limits: &ReturnLimits) -> f64 {
+    let distance_m = from.iter().zip(to).map(|(a, b)| (a.position_m - b.position_m).norm()).fold(0.0, f64::max);
+    let turn_rad = from.iter().zip(to).map(|(a, b)| a.attitude.angle_to(&b.attitude)).fold(0.0, f64::max);
+    [
+        MIN_RETURN_S,
+        PEAK_SPEED_PER_DISTANCE * distance_m / limits.speed_mps,
+        (PEAK_ACCELERATION_PER_DISTANCE * distance_m / limits.acceleration_mps2).sqrt(),
+        PEAK_SPEED_PER_DISTANCE * turn_rad / limits.angular_rate_radps,
+    ]
+    .into_iter()
+    .filter(|t| t.is_finite())
+    .fold(0.0, f64::max)
+}
+
+/// The leg from `start_s` over `duration_s` whose formation ends at `targets`: its point at the
+/// first vehicle's target, ground axes, every slot the vehicle's target relative to it (the
+/// linear rule then moves every vehicle on its straight line).
+fn straight_leg(targets: &[StartPose], start_s: f64, duration_s: f64) -> LegSpec {
+    let origin_m = targets.first().map_or_else(Vector3::zeros, |h| h.position_m);
+    let shape = targets
         .iter()
         .map(|h| FormationSlot { offset_m: h.position_m - origin_m, attitude_in_formation: h.attitude })
         .collect();
@@ -137,7 +210,7 @@ fn home_leg(home: &[StartPose], duration_s: f64) -> LegSpec {
         },
         shape,
         shape_change: ShapeChange::Linear,
-        start_s: 0.0,
+        start_s,
         hold_s: 0.0,
     }
 }
@@ -214,5 +287,50 @@ mod tests {
     fn a_formation_already_home_takes_the_shortest_way_back() {
         let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0)];
         assert_eq!(ReturnPlan::new(&home, &home, &LIMITS).duration_s, MIN_RETURN_S);
+    }
+}
+
+#[cfg(test)]
+mod layered_tests {
+    use super::*;
+
+    #[test]
+    fn the_tours_square_swaps_two_vehicles_on_the_straight_way_back_and_keeps_them_apart_in_layers() {
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
+        let tour = Mission::load(path).unwrap();
+        let planned = tour.references(&expected_starts(&tour.vehicles));
+        let from: Vec<StartPose> = planned
+            .iter()
+            .map(|r| r.at(26.0))
+            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
+            .collect();
+        let home = expected_starts(&tour.vehicles);
+        let ids: Vec<u8> = tour.vehicles.iter().map(|v| v.id).collect();
+        let limits = ReturnLimits::of_mission(&tour);
+        let straight = ReturnPlan::new(&from, &home, &limits).closest(&ids).unwrap();
+        assert!(straight.distance_m < 1e-6, "the straight way back swaps vehicles 1 and 2: {straight:?}");
+        let plan = ReturnPlan::certified(&from, &home, &limits, &ids, tour.safety.min_separation_m);
+        assert_eq!(plan.legs.len(), 3, "layered");
+        let closest = plan.closest(&ids).unwrap();
+        assert!(closest.distance_m >= tour.safety.min_separation_m, "{closest:?}");
+        // Every vehicle home at rest, and never above where the highest one stopped.
+        for (i, reference) in plan.references.iter().enumerate() {
+            let end = reference.at(plan.duration_s + 1.0);
+            assert!((end.position_m - home[i].position_m).norm() < 1e-12 && end.velocity_mps.norm() == 0.0);
+            for k in 0..=400 {
+                let z = reference.at(plan.duration_s * f64::from(k) / 400.0).position_m.z;
+                assert!(z <= 5.0 + 1e-9, "vehicle {i} at {z} m");
+            }
+        }
+        // The layers: 5, 3.75, 2.5 and 1.25 m, the vertical order kept (ties by mission order).
+        let layers: Vec<f64> = plan.references.iter().map(|r| r.at(plan.legs[1].start_s).position_m.z).collect();
+        assert_eq!(layers, [5.0, 3.75, 2.5, 1.25]);
+        // A formation already apart flies straight home.
+        let line: Vec<StartPose> = planned
+            .iter()
+            .map(|r| r.at(7.0))
+            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
+            .collect();
+        assert_eq!(ReturnPlan::certified(&line, &home, &limits, &ids, 1.0).legs.len(), 1);
     }
 }
