@@ -353,3 +353,41 @@ fn an_updraft_out_of_the_fence_lands_the_tour_and_the_exit_status_names_the_geof
     assert_eq!(flown.report.exit_code(), 8);
     assert!(flown.vehicles.iter().all(|v| v.landed && !v.armed), "every vehicle landed");
 }
+
+#[test]
+fn the_operator_returns_the_tour_from_its_square_in_layers() {
+    let _alone = common::alone();
+    let mission = common::mission("tour.toml");
+    let (flown, answers) = fly_operated("fly-operator-return-layers", vec![(26.0, "return")]);
+    assert!(answers[0].starts_with("ACCEPTED: returning") && answers[0].contains("in layers"), "{answers:?}");
+    assert!(
+        matches!(flown.report.outcome, FlyOutcome::Ended { how: Ending::Returned, .. }),
+        "{}",
+        flown.report.outcome
+    );
+    let min_m = mission.safety.min_separation_m;
+    let summary = json(&flown.report.out_dir.join("summary.json"));
+    // The trace runs to the end of the way back: its closest pair is the flight's.
+    let rows = read_rows(&flown.report.out_dir.join("trace.csv"));
+    let vehicles = mission.vehicles.len();
+    let closest_m = rows
+        .chunks(vehicles)
+        .flat_map(|step| {
+            (0..vehicles)
+                .flat_map(move |i| (i + 1..vehicles).map(move |j| (step[i].position_m - step[j].position_m).norm()))
+        })
+        .fold(f64::INFINITY, f64::min);
+    eprintln!(
+        "closest pair over the flight and the way back {closest_m:.3} m; summary {}",
+        summary["min_separation_m"]
+    );
+    assert!(closest_m >= min_m, "{closest_m} m");
+    for (v, spec) in flown.vehicles.iter().zip(&mission.vehicles) {
+        let home_m = (v.state.position_m - spec.initial_position_m).norm();
+        assert!(
+            v.landed && !v.armed && home_m <= mission.fly.initial_tolerance_m,
+            "vehicle {} {home_m} m",
+            v.system_id
+        );
+    }
+}
