@@ -268,6 +268,7 @@ def fly(station: Station, vehicles: int) -> None:
     held = [s for t, s in station.states if paused_at < t <= resume_sent]
     if len(held) < 3 or any(s != MAV.MISSION_STATE_PAUSED for s in held):
         raise Failed(f"MISSION_CURRENT while paused: {held} (want PAUSED only, 3 or more)")
+    print(f"while paused: {len(held)} MISSION_CURRENT, all PAUSED")
     paused_speeds(station, ack_at + SETTLE_S, resume_sent, vehicles)
 
     accepted(station, "resume", MAV.MAV_CMD_DO_PAUSE_CONTINUE, 1)
