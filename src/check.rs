@@ -162,25 +162,41 @@ pub fn intervals_text(intervals: &[(f64, f64)], end_s: f64) -> String {
 
 /// A warning for each of `fly.on_low_battery` and `fly.on_geofence` that asks `land` or
 /// `return` where `operator` does not certify it: the dispatcher refuses it there and the
-/// failsafe holds every vehicle instead.
+/// failsafe holds every vehicle instead. A landing it cannot certify in place is flown by the
+/// way back (the formation moves aside to its start poses), so `land` is uncertified only
+/// where both are.
 fn failsafe_warnings(mission: &Mission, operator: &OperatorCheck) -> Vec<String> {
     let mut out = Vec::new();
     for (key, action) in
         [("fly.on_low_battery", mission.fly.on_low_battery), ("fly.on_geofence", mission.fly.on_geofence)]
     {
-        let certificate = match action {
-            FailsafeAction::Land => &operator.land,
-            FailsafeAction::Return => &operator.return_home,
+        let uncertified = match action {
+            FailsafeAction::Land => intersection(&operator.land.uncertified, &operator.return_home.uncertified),
+            FailsafeAction::Return => operator.return_home.uncertified.clone(),
             FailsafeAction::HoldAll => continue,
         };
-        if certificate.certified() {
+        if uncertified.is_empty() {
             continue;
         }
         out.push(format!(
             "{key} = \"{action}\" is not certified from {}: the failsafe would fall back to hold-all there \
              (a warning: check's exit status is unchanged)",
-            intervals_text(&certificate.uncertified, mission.reference_end_s())
+            intervals_text(&uncertified, mission.reference_end_s())
         ));
+    }
+    out
+}
+
+/// The intervals (closed, s) both `a` and `b` cover, each list in time order.
+fn intersection(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for &(a0, a1) in a {
+        for &(b0, b1) in b {
+            let (from, to) = (a0.max(b0), a1.min(b1));
+            if from <= to {
+                out.push((from, to));
+            }
+        }
     }
     out
 }

@@ -102,19 +102,22 @@ fn the_tour_lands_from_every_instant_and_returns_until_its_square_forms() {
 }
 
 #[test]
-fn a_geofence_failsafe_that_lands_a_stacked_pair_is_warned_it_would_hold_from_the_stack_on() {
+fn a_landing_failsafe_is_warned_only_where_the_way_back_cannot_move_the_formation_aside_either() {
     let text = replaced(&stacked_text(), "on_complete = \"land\"", "on_complete = \"land\"\non_geofence = \"land\"");
-    let report = report(&parse(&text));
-    assert_eq!(
-        report.operator_warnings,
-        vec![
-            "fly.on_low_battery = \"land\" is not certified from t = 21.25–24.00 s and after: the failsafe would fall \
-             back to hold-all there (a warning: check's exit status is unchanged)",
-            "fly.on_geofence = \"land\" is not certified from t = 21.25–24.00 s and after: the failsafe would fall \
-             back to hold-all there (a warning: check's exit status is unchanged)"
-        ]
-    );
-    assert!(report.ok(), "a warning, not a failure");
+    let stacked = parse(&text);
+    // At 1 m the way back is certified throughout: the stacked pair moves aside, no warning.
+    assert!(report(&stacked).operator_warnings.is_empty());
+    // At 2.1 m nothing is: the start poses themselves are 2 m apart, so no way back ends apart.
+    let strict = check(&stacked, Some(2.1)).unwrap();
+    let (land, back) = (&strict.operator.land.uncertified, &strict.operator.return_home.uncertified);
+    assert!(!land.is_empty() && !back.is_empty(), "{land:?} {back:?}");
+    assert_eq!(strict.operator_warnings.len(), 2, "{:?}", strict.operator_warnings);
+    for (warning, key) in strict.operator_warnings.iter().zip(["fly.on_low_battery", "fly.on_geofence"]) {
+        assert!(warning.starts_with(&format!("{key} = \"land\" is not certified from t = ")), "{warning}");
+        assert!(warning
+            .ends_with("the failsafe would fall back to hold-all there (a warning: check's exit status is unchanged)"));
+    }
+    assert!(strict.ok() || !strict.separation_ok(), "a warning, not a failure of its own");
 }
 
 #[test]
@@ -138,13 +141,8 @@ fn two_vehicles_stacked_in_the_last_leg_cannot_land_from_its_shape_midway_on() {
     let worst = back.worst.unwrap();
     assert_eq!((worst.tau_s, worst.closest.pair), (21.0, (2, 3)));
     assert!((worst.closest.distance_m - 1.2792).abs() < 1e-4, "{worst:?}");
-    assert_eq!(
-        report.operator_warnings,
-        vec![
-            "fly.on_low_battery = \"land\" is not certified from t = 21.25–24.00 s and after: the failsafe would fall \
-             back to hold-all there (a warning: check's exit status is unchanged)"
-        ]
-    );
+    // fly lands it by the way back there: the low-battery failsafe's land is not warned of.
+    assert!(report.operator_warnings.is_empty(), "{:?}", report.operator_warnings);
 
     let dir = Scratch::temp("check-operator-stacked");
     let path = dir.join("stacked.toml");
@@ -154,9 +152,10 @@ fn two_vehicles_stacked_in_the_last_leg_cannot_land_from_its_shape_midway_on() {
     assert_eq!(
         lines[0],
         "operator land: not certified from t = 21.25–24.00 s and after (closest side by side 0.000 m, vehicles 1 and \
-         2 at t = 24.00 s); fly refuses it then (DENIED: the mission flies on, hold is always taken)"
+         2 at t = 24.00 s); fly moves the formation aside first then: the way back to the start poses, certified \
+         from every instant, and lands there"
     );
-    assert!(stderr.contains("warning: fly.on_low_battery = \"land\" is not certified from t = 21.25"), "{stderr}");
+    assert!(!stderr.contains("warning"), "{stderr}");
 }
 
 #[test]

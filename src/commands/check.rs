@@ -178,8 +178,17 @@ fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
             c.distance_m, c.pair.0, c.pair.1, w.tau_s
         )
     });
-    println!("operator land: {}", operator_text(land, worst, fleet));
     let way_back = &report.operator.return_home;
+    let mut land_text = operator_text(land, worst, fleet);
+    if !land.certified() && way_back.certified() {
+        // fly lands a formation it cannot land in place by the way back (certified throughout).
+        land_text = land_text.replace(
+            "fly refuses it then (DENIED: the mission flies on, hold is always taken)",
+            "fly moves the formation aside first then: the way back to the start poses, certified from every \
+             instant, and lands there",
+        );
+    }
+    println!("operator land: {land_text}");
     let worst = way_back.worst.map(|w| {
         let c = w.closest;
         format!(

@@ -288,9 +288,11 @@ impl Dispatch {
         OperatorReply::new(Verdict::Accepted, text)
     }
 
-    /// Land: refused when two vehicles are closer side by side than the minimum separation
-    /// (descending together at one speed, a pair ends as far apart as its horizontal
-    /// distance, never closer before); else the formation stops and then lands.
+    /// Land: the formation stops and then lands where it is; where two vehicles are closer
+    /// side by side than the minimum separation (descending together at one speed, a pair
+    /// ends as far apart as its horizontal distance, never closer before), it moves aside
+    /// first: the way back to the start poses, certified as `return` is, and lands there;
+    /// refused when that is not certified either.
     fn land(
         &self,
         flight: &Flight,
@@ -300,7 +302,12 @@ impl Dispatch {
         let positions: Vec<(u8, Option<Vector3<f64>>)> =
             flight.links.iter().map(|l| (l.vehicle_id(), l.telemetry().map(|t| t.sample.state.position_m))).collect();
         if let Some(problem) = landing_problem(&positions, flight.mission.safety.min_separation_m) {
-            return OperatorReply::new(Verdict::Denied, format!("{problem}: pause and move them apart, or hold"));
+            let aside = self.fly_home(flight, status, (source, t_s, reason));
+            let text = match aside.verdict {
+                Verdict::Accepted => format!("landing: {problem}: the formation moves aside first, {}", aside.text),
+                _ => format!("{problem}, and it cannot move aside: {}", aside.text),
+            };
+            return OperatorReply::new(aside.verdict, text);
         }
         let ramp_s = ramp_for(flight, status, t_s, 0.0);
         flight.control.request_clock_rate(0.0, ramp_s);

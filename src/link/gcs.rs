@@ -164,6 +164,7 @@ impl LinkTap {
 /// sharing the non-zero `id`, numbered from 0 (a text of a whole number of chunks ends with
 /// an empty one, whose null ends it). At most 256 chunks; the rest is cut.
 pub(crate) fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    let text = ascii(text);
     let bytes = text.as_bytes();
     let message = |chunk: &[u8], id: u16, chunk_seq: u8| {
         let mut field = [0u8; TEXT_CHUNK];
@@ -180,6 +181,36 @@ pub(crate) fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavM
     chunks.iter().take(256).enumerate().map(|(seq, chunk)| message(chunk, id.max(1), seq as u8)).collect()
 }
 
+/// `text` in ASCII, for STATUSTEXT: a text longer than one chunk is cut into chunks of exactly
+/// 50 bytes (a shorter chunk ends it), so a cut can fall inside a UTF-8 character, which a
+/// ground station that decodes chunk by chunk (pymavlink) shows garbled. The symbols this
+/// companion writes become their ASCII spellings, anything else `?`.
+fn ascii(text: &str) -> std::borrow::Cow<'_, str> {
+    if text.is_ascii() {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            c if c.is_ascii() => out.push(c),
+            '→' => out.push_str("->"),
+            '–' | '—' | '−' => out.push('-'),
+            '≥' => out.push_str(">="),
+            '≤' => out.push_str("<="),
+            '²' => out.push_str("^2"),
+            '³' => out.push_str("^3"),
+            'µ' | 'μ' => out.push('u'),
+            '°' => out.push_str(" deg"),
+            '×' => out.push('x'),
+            'τ' => out.push_str("tau"),
+            'ρ' => out.push_str("rho"),
+            'σ' => out.push_str("sigma"),
+            _ => out.push('?'),
+        }
+    }
+    std::borrow::Cow::Owned(out)
+}
+
 /// NAMED_VALUE_FLOAT `name` (cut to its 10 bytes) = `value`.
 pub(crate) fn named_value(time_boot_ms: u32, name: &str, value: f32) -> MavMessage {
     let mut field = [0u8; NAME_MAX];
@@ -191,6 +222,23 @@ pub(crate) fn named_value(time_boot_ms: u32, name: &str, value: f32) -> MavMessa
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ground_stations_line_is_ascii_so_no_chunk_cuts_a_character() {
+        let line = "ACCEPTED: pausing: the mission clock's rate 1 → 0 over 1.47 s from t = 3.041 s (τ ≥ 2 m/s²)";
+        let chunks = statustext(MavSeverity::MAV_SEVERITY_INFO, line, 7);
+        let mut joined = Vec::new();
+        for chunk in &chunks {
+            let (_, _, text) = text_of(chunk);
+            assert!(text.is_ascii(), "{text:?}");
+            joined.extend_from_slice(text.as_bytes());
+        }
+        let expected =
+            "ACCEPTED: pausing: the mission clock's rate 1 -> 0 over 1.47 s from t = 3.041 s (tau >= 2 m/s^2)";
+        assert_eq!(String::from_utf8(joined).unwrap(), expected);
+        assert_eq!(ascii("plain"), "plain");
+        assert_eq!(ascii("a ✓ b"), "a ? b");
+    }
 
     fn text_of(message: &MavMessage) -> (u16, u8, String) {
         let MavMessage::STATUSTEXT(data) = message else { panic!("not a STATUSTEXT") };
