@@ -21,8 +21,8 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::MavSeverity;
 
 use super::control::{ControlShared, LossEvent, Pacing, Request};
-use super::dispatch::{Dispatch, OperatorFigures};
 use super::lifecycle::{check_start, StartProblem};
+use super::operation::{Dispatch, OperatorFigures};
 use super::outcome::FlyOutcome;
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;

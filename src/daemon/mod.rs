@@ -20,6 +20,7 @@ pub mod handshake;
 pub(crate) mod lifecycle;
 pub(crate) mod links_report;
 pub mod live;
+mod operation;
 pub mod operator;
 pub(crate) mod outcome;
 pub mod preflight;
@@ -48,11 +49,11 @@ use crate::summary::{Settings, Summary};
 use crate::tlog::TlogWriter;
 use ballast::Ballast;
 use control::{ControlSetup, ControlShared, Lockstep, LoopStatus, Pacing, Realtime, Request};
-use dispatch::Dispatch;
 use flight::{Flight, FlightSides, Scheduling};
 pub(crate) use gcs::GcsCounts;
 use gcs::{GcsForwarder, GcsSetup};
 pub(crate) use links_report::LinksReport;
+use operation::Dispatch;
 pub(crate) use outcome::OutcomeRecord;
 pub use outcome::{Ending, FlyError, FlyOutcome};
 use recorder::{Recorder, RecorderSinks, SummaryBuilder};
@@ -213,7 +214,7 @@ pub async fn run(
     let pacing = loop_pacing(&options);
     let links = start_links(&mission, endpoints, signing, clock, sinks, pacing.runs_on_wall_clock())?;
     let period_s = 1.0 / options.rate_hz;
-    let figures = dispatch::OperatorFigures::of(&mission);
+    let figures = operation::OperatorFigures::of(&mission);
     let recorder = start_recorder(&mission, &options, pacing.as_ref(), period_s, ballast.clone(), &control, truth)?;
     let setup = ControlSetup {
         mission: mission.clone(),
@@ -349,7 +350,7 @@ fn write_records(
 /// `outcome.json`: how the flight ended, its exit status, and what its recording lacks.
 /// What the operator did to a flight, for `outcome.json`.
 struct OperatorRecord {
-    commands: Vec<dispatch::CommandRecord>,
+    commands: Vec<operation::CommandRecord>,
     clock_ramps: Vec<crate::shaper::warp::Ramp>,
 }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::control::LossEvent;
-use super::dispatch::CommandRecord;
+use super::operation::CommandRecord;
 
 /// How a flight ended.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -14,8 +14,6 @@ use std::time::Instant;
 
 use mavlink::dialects::common::{BATTERY_STATUS_DATA, SYS_STATUS_DATA};
 
-use super::state::Received;
-
 /// The highest voltage one cell can show, mV (a LiHV cell charges to 4.35 V): a lone
 /// BATTERY_STATUS "cell" above it is the pack's voltage, by common.xml's rule for batteries
 /// that do not measure their cells.
@@ -94,21 +92,21 @@ pub struct BatteryReading {
     pub at: Instant,
 }
 
-/// The two messages' newest reports combined: each quantity from the newer report that
-/// knows it; `None` when neither knows anything.
+/// The two messages' newest reports (each with when it arrived) combined: each quantity from
+/// the newer report that knows it; `None` when neither knows anything.
 pub(crate) fn reading(
-    sys_status: Option<&Received<BatteryReport>>,
-    battery_status: Option<&Received<BatteryReport>>,
+    sys_status: Option<(&BatteryReport, Instant)>,
+    battery_status: Option<(&BatteryReport, Instant)>,
 ) -> Option<BatteryReading> {
-    let mut reports: Vec<&Received<BatteryReport>> =
-        [sys_status, battery_status].into_iter().flatten().filter(|r| !r.value.is_empty()).collect();
-    reports.sort_by_key(|r| std::cmp::Reverse(r.at));
-    let newest = |field: fn(&BatteryReport) -> Option<f64>| reports.iter().find_map(|r| field(&r.value));
+    let mut reports: Vec<(&BatteryReport, Instant)> =
+        [sys_status, battery_status].into_iter().flatten().filter(|(r, _)| !r.is_empty()).collect();
+    reports.sort_by_key(|(_, at)| std::cmp::Reverse(*at));
+    let newest = |field: fn(&BatteryReport) -> Option<f64>| reports.iter().find_map(|(r, _)| field(r));
     Some(BatteryReading {
         voltage_v: newest(|r| r.voltage_v),
         remaining_percent: newest(|r| r.remaining_percent),
         cell_voltage_v: newest(|r| r.cell_voltage_v),
-        at: reports.first()?.at,
+        at: reports.first()?.1,
     })
 }
 
@@ -173,17 +171,17 @@ mod tests {
     #[test]
     fn the_reading_takes_each_quantity_from_the_newer_report_that_knows_it() {
         let t0 = Instant::now();
-        let at = |ms: u64, value: BatteryReport| Received { value, at: t0 + Duration::from_millis(ms) };
+        let at = |ms: u64, value: BatteryReport| (value, t0 + Duration::from_millis(ms));
         let sys = at(200, BatteryReport { voltage_v: Some(15.1), remaining_percent: Some(41.0), cell_voltage_v: None });
         let bat =
             at(100, BatteryReport { voltage_v: Some(15.3), remaining_percent: Some(42.0), cell_voltage_v: Some(3.8) });
-        let both = reading(Some(&sys), Some(&bat)).unwrap();
+        let both = reading(Some((&sys.0, sys.1)), Some((&bat.0, bat.1))).unwrap();
         assert_eq!((both.voltage_v, both.remaining_percent, both.cell_voltage_v), (Some(15.1), Some(41.0), Some(3.8)));
         assert_eq!(both.at, t0 + Duration::from_millis(200));
         let unknown = at(300, BatteryReport::default());
-        let with_unknown = reading(Some(&unknown), Some(&bat)).unwrap();
+        let with_unknown = reading(Some((&unknown.0, unknown.1)), Some((&bat.0, bat.1))).unwrap();
         assert_eq!((with_unknown.voltage_v, with_unknown.at), (Some(15.3), t0 + Duration::from_millis(100)));
-        assert_eq!(reading(Some(&unknown), None), None);
+        assert_eq!(reading(Some((&unknown.0, unknown.1)), None), None);
         assert_eq!(reading(None, None), None);
     }
 

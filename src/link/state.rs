@@ -295,7 +295,10 @@ impl LinkState {
     /// The vehicle's battery, the newest of each quantity SYS_STATUS and BATTERY_STATUS
     /// reported; `None` before either said anything usable.
     pub(crate) fn battery(&self) -> Option<BatteryReading> {
-        super::battery::reading(self.sys_status_battery.as_ref(), self.battery_status.as_ref())
+        fn of(r: &Received<BatteryReport>) -> (&BatteryReport, std::time::Instant) {
+            (&r.value, r.at)
+        }
+        super::battery::reading(self.sys_status_battery.as_ref().map(of), self.battery_status.as_ref().map(of))
     }
 
     /// The newest state: ODOMETRY when it is current, else LOCAL_POSITION_NED +

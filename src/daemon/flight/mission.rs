@@ -9,7 +9,7 @@ use mavlink::dialects::common::MavSeverity;
 use super::commands::first_error;
 use super::{Flight, Step, StepError};
 use crate::daemon::control::LossEvent;
-use crate::daemon::dispatch::EndRequest;
+use crate::daemon::operation::EndRequest;
 use crate::daemon::operator::{CommandSource, OperatorCommand};
 use crate::daemon::outcome::Ending;
 use crate::daemon::outcome::FlyOutcome;
