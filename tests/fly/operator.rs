@@ -391,3 +391,18 @@ fn the_operator_returns_the_tour_from_its_square_in_layers() {
         );
     }
 }
+
+#[test]
+fn hold_from_the_shell_holds_every_vehicle_where_it_is_and_ends_the_flight() {
+    let _alone = common::alone();
+    let (flown, answers) = fly_operated("fly-operator-hold", vec![(5.0, "hold")]);
+    assert!(answers[0].starts_with("ACCEPTED: every vehicle to HOLD"), "{answers:?}");
+    let outcome = &flown.report.outcome;
+    assert!(matches!(outcome, FlyOutcome::Ended { how: Ending::Held, .. }), "{outcome}");
+    assert!(outcome.to_string().starts_with("held by the operator (the shell (formation ctl))"), "{outcome}");
+    assert_eq!(flown.report.exit_code(), 7);
+    for v in &flown.vehicles {
+        assert_eq!(v.mode, formation_sitl::autopilot::FlightMode::Hold, "vehicle {}", v.system_id);
+        assert!(v.armed && !v.landed, "vehicle {} armed {} landed {}", v.system_id, v.armed, v.landed);
+    }
+}
