@@ -108,28 +108,7 @@ impl std::fmt::Display for FlyOutcome {
             }
         };
         match self {
-            FlyOutcome::Completed { losses, still_lost } => {
-                if losses.iter().any(LossEvent::is_safety) {
-                    write!(f, "mission flown to its end, NOT completed: a safety bound was broken")?;
-                } else {
-                    write!(f, "mission completed")?;
-                }
-                for l in losses {
-                    if l.is_spoofing() {
-                        write!(f, "; at t = {:.3} s {} (safety.on_spoofing = warn)", l.detected_at_s, l.reason)?;
-                        continue;
-                    }
-                    write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
-                    match l.recovered_at_s {
-                        Some(t) => write!(f, ", back at t = {t:.3} s")?,
-                        None => write!(f, ", not back")?,
-                    }
-                }
-                if !still_lost.is_empty() {
-                    write!(f, "; still lost at the end: {still_lost:?}")?;
-                }
-                Ok(())
-            }
+            FlyOutcome::Completed { losses, still_lost } => write_completed(f, losses, still_lost),
             FlyOutcome::Refused { problems } => write!(f, "refused before arming anything: {}", problems.join("; ")),
             FlyOutcome::VehicleLost { event, hold: h } if event.is_safety() => {
                 write!(
@@ -180,6 +159,30 @@ impl std::fmt::Display for FlyOutcome {
             }
         }
     }
+}
+
+/// A mission flown to its end: completed or not, and every loss on the way.
+fn write_completed(f: &mut std::fmt::Formatter<'_>, losses: &[LossEvent], still_lost: &[u8]) -> std::fmt::Result {
+    if losses.iter().any(LossEvent::is_safety) {
+        write!(f, "mission flown to its end, NOT completed: a safety bound was broken")?;
+    } else {
+        write!(f, "mission completed")?;
+    }
+    for l in losses {
+        if l.is_spoofing() {
+            write!(f, "; at t = {:.3} s {} (safety.on_spoofing = warn)", l.detected_at_s, l.reason)?;
+            continue;
+        }
+        write!(f, "; vehicle {} was lost at t = {:.3} s ({})", l.vehicle, l.detected_at_s, l.reason)?;
+        match l.recovered_at_s {
+            Some(t) => write!(f, ", back at t = {t:.3} s")?,
+            None => write!(f, ", not back")?,
+        }
+    }
+    if !still_lost.is_empty() {
+        write!(f, "; still lost at the end: {still_lost:?}")?;
+    }
+    Ok(())
 }
 
 /// `outcome.json`: the outcome's fields, the exit status, and whether the recording is complete.
