@@ -11,6 +11,7 @@ use formation::guidance::GuidanceMode;
 use formation::guidance::Switching;
 use formation::mission::AutopilotKind;
 use formation::record::TraceFormat;
+use formation::tlog::TlogPolicy;
 use formation_physics::names::Named;
 use formation_physics::vehicle::ActuatorModel;
 
@@ -154,6 +155,13 @@ fn trace_format_help(format: TraceFormat) -> &'static str {
     match format {
         TraceFormat::Parquet => "trace.parquet: columnar, zstd, float32 where it holds (docs/TRACE.md)",
         TraceFormat::Csv => "trace.csv: one text line per row, every number exactly",
+    }
+}
+
+fn tlog_policy_help(policy: TlogPolicy) -> &'static str {
+    match policy {
+        TlogPolicy::Decimated => "Every frame, but the high-rate telemetry and setpoints at 10 Hz each (docs/TRACE.md)",
+        TlogPolicy::Full => "Every frame in and out",
     }
 }
 
@@ -396,6 +404,12 @@ pub struct FlyArgs {
     /// Rate of each message sent to the ground stations, per message id per vehicle, Hz.
     #[arg(long, default_value_t = formation::link::gcs::DEFAULT_GCS_RATE_HZ)]
     pub gcs_rate_hz: f64,
+    /// What flight.tlog keeps [default: decimated].
+    #[arg(long, value_parser = named(tlog_policy_help))]
+    pub tlog: Option<TlogPolicy>,
+    /// Largest file of the tlog, MiB: flight.tlog, then flight.1.tlog, flight.2.tlog...
+    #[arg(long, default_value_t = formation::tlog::DEFAULT_FILE_BYTES >> 20, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    pub tlog_file_mb: u64,
     /// Where the vehicles' sockets bind.
     #[command(flatten)]
     pub listen: ListenArgs,

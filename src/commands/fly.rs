@@ -141,6 +141,8 @@ fn fly_options(args: &cli::FlyArgs, mission: &Mission) -> formation::daemon::Fly
     options.guidance = args.guidance.unwrap_or(options.guidance);
     options.trace_format = args.trace.trace_format.unwrap_or_default();
     options.gcs_rate_hz = args.gcs_rate_hz;
+    options.tlog =
+        formation::tlog::TlogOptions { policy: args.tlog.unwrap_or_default(), file_bytes: args.tlog_file_mb << 20 };
     options
 }
 

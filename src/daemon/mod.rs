@@ -46,7 +46,7 @@ use crate::metrics::MetricsAccumulator;
 use crate::mission::Mission;
 use crate::record::{TraceFile, TraceFormat, TraceMetadata, TraceSettings, TruthSource};
 use crate::summary::{Settings, Summary};
-use crate::tlog::TlogWriter;
+use crate::tlog::{TlogOptions, TlogWriter};
 use ballast::Ballast;
 use control::{ControlSetup, ControlShared, Lockstep, LoopStatus, Pacing, Realtime, Request};
 use flight::{Flight, FlightSides, Scheduling};
@@ -103,6 +103,8 @@ pub struct FlyOptions {
     /// Rate of each message id per vehicle forwarded to the ground stations, and of the
     /// named values, Hz.
     pub gcs_rate_hz: f64,
+    /// Which frames `flight.tlog` keeps, and its files' largest size ([`crate::tlog`]).
+    pub tlog: TlogOptions,
 }
 
 impl FlyOptions {
@@ -126,6 +128,7 @@ impl FlyOptions {
             guidance: mission.guidance.law.unwrap_or(GuidanceMode::DiscreteGsmc),
             gcs: Vec::new(),
             gcs_rate_hz: crate::link::gcs::DEFAULT_GCS_RATE_HZ,
+            tlog: TlogOptions::default(),
         }
     }
 }
@@ -208,7 +211,7 @@ pub async fn run(
             ballast.release_on(e);
         }
     });
-    let tlog = TlogWriter::create_with_hook(&tlog_path, release).map_err(output_error(&tlog_path))?;
+    let tlog = TlogWriter::create_with_hook(&tlog_path, options.tlog, release).map_err(output_error(&tlog_path))?;
     let signal = Arc::new(TelemetrySignal::default());
     let sinks = LinkSinks { tlog: &tlog, signal: &signal, gcs: tap.as_ref() };
     let pacing = loop_pacing(&options);

@@ -9,6 +9,7 @@ use crate::link::codec::LAND_SPEED_MPS;
 use crate::link::stats::SequenceCounts;
 use crate::mission::{Mission, OnComplete};
 use crate::record::TraceFormat;
+use crate::tlog::TlogPolicy;
 
 /// The round trip `law` tolerates when the mission sets no `safety.max_round_trip_ms`, ms:
 /// the continuous `gsmc` holds 3.6 mm at 1 ms each way and 71 mm at 2.5 ms (MATH.md section
@@ -292,13 +293,29 @@ impl RecordingEstimate {
     }
 }
 
+/// Bytes of `flight.tlog` per vehicle and second under [`TlogPolicy::Decimated`]: the
+/// high-rate streams at [`crate::tlog::DECIMATED_RATE_HZ`] each and every low-rate frame,
+/// whatever the guidance rate (at rates below the cap, the full figure is smaller and is
+/// used). Measured on the short mission flown in lockstep at 1 kHz: see [`TLOG_BYTES_PER_TICK`].
+pub(crate) const TLOG_DECIMATED_BYTES_PER_SECOND: u64 = 9_000;
+
+/// `flight.tlog`'s bytes per vehicle and second of flight at `rate_hz` under `policy`.
+fn tlog_bytes_per_vehicle_second(rate_hz: f64, policy: TlogPolicy) -> f64 {
+    let full = rate_hz * TLOG_BYTES_PER_TICK as f64 + TLOG_BYTES_PER_SECOND as f64;
+    match policy {
+        TlogPolicy::Full => full,
+        TlogPolicy::Decimated => full.min(TLOG_DECIMATED_BYTES_PER_SECOND as f64),
+    }
+}
+
 /// The recording of `mission` flown at `rate_hz`, its trace at `trace_rate_hz` (`None`: every
-/// tick) in `format`.
+/// tick) in `format`, its tlog under `tlog`.
 pub fn estimate_recording(
     mission: &Mission,
     rate_hz: f64,
     trace_rate_hz: Option<f64>,
     format: TraceFormat,
+    tlog: TlogPolicy,
     ballast_bytes: u64,
 ) -> RecordingEstimate {
     let vehicles = mission.vehicles.len() as f64;
@@ -311,7 +328,7 @@ pub fn estimate_recording(
     };
     let flight_s = recorded_s + landing_s + LIFECYCLE_S + mission.safety.preflight_s;
     let rows = vehicles * recorded_s * trace_rate_hz.unwrap_or(rate_hz);
-    let tlog = vehicles * flight_s * (rate_hz * TLOG_BYTES_PER_TICK as f64 + TLOG_BYTES_PER_SECOND as f64);
+    let tlog = vehicles * flight_s * tlog_bytes_per_vehicle_second(rate_hz, tlog);
     let trace_bytes = (rows * trace_row_bytes(format) as f64).ceil() as u64;
     RecordingEstimate {
         trace_bytes,
@@ -466,12 +483,12 @@ mod tests {
     #[test]
     fn the_estimate_scales_with_vehicles_rate_and_format() {
         let m = mission();
-        let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, 0);
+        let csv = estimate_recording(&m, 1000.0, None, TraceFormat::Csv, TlogPolicy::Full, 0);
         // 3 vehicles × 14 s × 1000 Hz rows; the tlog over 14 + 10 + 2 s.
         assert_eq!(csv.trace_bytes, 42_000 * 700);
         assert_eq!(csv.crash_copy_bytes, 0, "a CSV trace is flushed in place");
         assert_eq!(csv.tlog_bytes, 3 * 26 * (1000 * 390 + 9000));
-        let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, 4 << 20);
+        let parquet = estimate_recording(&m, 1000.0, Some(100.0), TraceFormat::Parquet, TlogPolicy::Full, 4 << 20);
         assert_eq!(parquet.trace_bytes, 4_200 * 110);
         assert_eq!(parquet.crash_copy_bytes, parquet.trace_bytes, "the parts hold every row until the close");
         assert_eq!(parquet.total_bytes(), 2 * parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));

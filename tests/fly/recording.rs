@@ -93,27 +93,36 @@ fn a_parquet_trace_cut_by_the_limit_is_reported_and_the_flight_completes() {
 }
 
 /// The free-space check's estimate against what a flight really writes: never less, and not
-/// more than twice as much (the lifecycle's length is a margin in lockstep, where it is short).
+/// more than twice as much (the lifecycle's length is a margin in lockstep, where it is short);
+/// the tlog decimated (the default) with one format, full with the other.
 #[test]
 fn the_recording_estimate_covers_what_a_flight_writes() {
     use formation::daemon::preflight::estimate_recording;
     use formation::record::TraceFormat;
+    use formation::tlog::TlogPolicy;
     let _alone = common::alone();
     let mission = common::mission("short.toml");
-    for format in [TraceFormat::Csv, TraceFormat::Parquet] {
+    for (format, tlog) in [(TraceFormat::Csv, TlogPolicy::Decimated), (TraceFormat::Parquet, TlogPolicy::Full)] {
         let sitl =
             formation::sitl_world::SitlOptions { lockstep: true, ..formation::sitl_world::SitlOptions::ephemeral() };
-        let flown = common::fly(&mission, sitl, |o| o.trace_format = format, |_| {}, "fly-estimate");
+        let options = |o: &mut formation::daemon::FlyOptions| {
+            o.trace_format = format;
+            o.tlog.policy = tlog;
+        };
+        let flown = common::fly(&mission, sitl, options, |_| {}, "fly-estimate");
         assert_eq!(flown.report.exit_code(), 0, "{}", flown.report.outcome);
         let size = |name: &str| std::fs::metadata(flown.report.out_dir.join(name)).unwrap().len();
-        let (trace, tlog) = (size(format.file_name()), size("flight.tlog"));
-        let estimate = estimate_recording(&mission, mission.guidance.rate_hz, None, format, 0);
+        let (trace, tlog_bytes) = (size(format.file_name()), size("flight.tlog"));
+        let estimate = estimate_recording(&mission, mission.guidance.rate_hz, None, format, tlog, 0);
         eprintln!(
-            "{format}: trace {trace} B (estimate {}), tlog {tlog} B (estimate {})",
+            "{format}: trace {trace} B (estimate {}), {tlog} tlog {tlog_bytes} B (estimate {})",
             estimate.trace_bytes, estimate.tlog_bytes
         );
         assert!(trace <= estimate.trace_bytes && estimate.trace_bytes <= 2 * trace, "{format} trace {trace} B");
-        assert!(tlog <= estimate.tlog_bytes && estimate.tlog_bytes <= 2 * tlog, "tlog {tlog} B");
+        assert!(
+            tlog_bytes <= estimate.tlog_bytes && estimate.tlog_bytes <= 2 * tlog_bytes,
+            "{tlog} tlog {tlog_bytes} B"
+        );
     }
 }
 

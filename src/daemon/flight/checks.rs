@@ -35,6 +35,7 @@ impl Flight {
             options.rate_hz,
             options.trace_rate_hz,
             options.trace_format,
+            options.tlog.policy,
             crate::daemon::ballast::BALLAST_BYTES,
         );
         match preflight::free_bytes(&options.out_dir) {
