@@ -2,7 +2,8 @@
 //! lockstep flight of the paper mission, every vehicle's heartbeat and telemetry under the
 //! vehicle's own ids, decimated to the GCS rate; the companion's heartbeat; the lifecycle's
 //! STATUSTEXT lines; NAMED_VALUE_FLOAT shape errors bounded by the summary's; and
-//! MISSION_CURRENT with the one leg of the mission, active.
+//! MISSION_CURRENT with the one leg of the mission, active; and a ground station that pauses
+//! config/tour.toml at 4 s and resumes it 5 s later with COMMAND_LONG, acknowledged.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::net::UdpSocket;
@@ -13,7 +14,7 @@ use std::time::{Duration, Instant};
 use formation::daemon::FlyOutcome;
 use formation::link::codec::decode_datagram;
 use formation::sitl_world::SitlOptions;
-use mavlink::dialects::common::{MavMessage, MissionState};
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, MissionState, COMMAND_LONG_DATA};
 
 use crate::common;
 
@@ -145,4 +146,106 @@ fn a_ground_station_sees_every_vehicle_the_companion_its_lines_and_the_shape_err
     // lockstep flight of about 2 s, the largest heard was 71 % of the largest of all ticks.
     assert!(heard_max_m <= summary_max_m * 1.01 + 1e-6, "heard {heard_max_m} m > summary {summary_max_m} m");
     assert!(heard_max_m >= 0.2 * summary_max_m, "heard at most {heard_max_m} m, summary {summary_max_m} m");
+}
+
+/// What the commanding ground station saw: each COMMAND_ACK (command, result) and whether a
+/// MISSION_CURRENT said PAUSED.
+#[derive(Debug, Default)]
+struct Commanded {
+    acks: Vec<(MavCmd, MavResult)>,
+    paused_seen: bool,
+}
+
+/// A ground station on `socket` that, once the companion says the mission started, sends
+/// COMMAND_LONG DO_PAUSE_CONTINUE 0 when vehicle 1's forwarded ODOMETRY is `pause_s` into the
+/// mission and 1 at `resume_s` (vehicle time, so lockstep-exact to the forwarding rate), each
+/// to the address the companion's frames come from, until `stop`.
+fn command(
+    socket: UdpSocket,
+    (pause_s, resume_s): (f64, f64),
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<Commanded> {
+    socket.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+    std::thread::spawn(move || {
+        let mut seen = Commanded::default();
+        let (mut started, mut start_us, mut sent, mut sequence) = (false, None, 0, 0u8);
+        let mut buffer = vec![0u8; 65_536];
+        let station = formation::link::codec::Identity { system_id: 255, component_id: 190 };
+        while !stop.load(Ordering::SeqCst) {
+            let Ok((n, from)) = socket.recv_from(&mut buffer) else { continue };
+            let mut due = None;
+            decode_datagram(&buffer[..n], |frame| {
+                let Ok(message) = frame.message else { return };
+                match message {
+                    MavMessage::STATUSTEXT(d) if text(d.text.as_slice()).starts_with("mission started") => {
+                        started = true
+                    }
+                    MavMessage::ODOMETRY(d) if started && frame.header.system_id == 1 => {
+                        let since_s = (d.time_usec - *start_us.get_or_insert(d.time_usec)) as f64 * 1e-6;
+                        if (sent == 0 && since_s >= pause_s) || (sent == 1 && since_s >= resume_s) {
+                            due = Some(if sent == 0 { 0.0 } else { 1.0 });
+                        }
+                    }
+                    MavMessage::COMMAND_ACK(d) => seen.acks.push((d.command, d.result)),
+                    MavMessage::MISSION_CURRENT(d) => {
+                        seen.paused_seen |= d.mission_state == MissionState::MISSION_STATE_PAUSED
+                    }
+                    _ => {}
+                }
+            });
+            if let Some(param1) = due {
+                let pause = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    param1,
+                    command: MavCmd::MAV_CMD_DO_PAUSE_CONTINUE,
+                    target_system: 245,
+                    target_component: 191,
+                    ..COMMAND_LONG_DATA::default()
+                });
+                let mut bytes = Vec::new();
+                sequence = sequence.wrapping_add(1);
+                formation::link::codec::encode_into(&mut bytes, station, sequence, &pause);
+                socket.send_to(&bytes, from).unwrap();
+                sent += 1;
+            }
+        }
+        seen
+    })
+}
+
+#[test]
+fn a_ground_station_pauses_the_tour_at_4_s_and_resumes_it_5_s_later_in_lockstep() {
+    let _alone = common::alone();
+    let mission = common::mission("tour.toml");
+    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs_address = gcs.local_addr().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let station = command(gcs, (4.0, 9.0), stop.clone());
+    let sitl = SitlOptions { lockstep: true, ..SitlOptions::ephemeral() };
+    let flown = common::fly(&mission, sitl, |o| o.gcs = vec![gcs_address], |_| {}, "fly-gcs-pause");
+    stop.store(true, Ordering::SeqCst);
+    let seen = station.join().unwrap();
+    eprintln!("{seen:?}\n{}", flown.report.outcome);
+    let accepted = (MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(seen.acks, [accepted, accepted], "{seen:?}");
+    assert!(seen.paused_seen, "MISSION_CURRENT said PAUSED");
+    assert!(matches!(flown.report.outcome, FlyOutcome::Completed { .. }), "{}", flown.report.outcome);
+    let summary = flown.report.summary.as_ref().expect("a summary");
+    let ramps = &summary.clock_ramps;
+    assert_eq!(ramps.len(), 2, "{ramps:?}");
+    eprintln!("{ramps:?}");
+    // Each ramp after its instant by the forwarding period (10 Hz) and the command's way through
+    // the network task while the lockstep simulation runs on (measured: 0.36 s and 0.23 s).
+    assert!((4.0..4.6).contains(&ramps[0].start_s), "{ramps:?}");
+    assert!((ramps[1].start_s - ramps[0].start_s - 5.0).abs() < 0.5, "{ramps:?}");
+    for leg in &summary.legs {
+        let max_m = leg.shape_error_max_m.expect("samples in every leg");
+        eprintln!("leg {}: shape error max {:.3} mm", leg.index, max_m * 1e3);
+        assert!(max_m <= 5e-3, "leg {}: {max_m} m", leg.index);
+    }
+    let outcome: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(flown.report.out_dir.join("outcome.json")).unwrap()).unwrap();
+    let sources: Vec<&str> =
+        outcome["commands"].as_array().unwrap().iter().map(|c| c["source"].as_str().unwrap()).collect();
+    let station = format!("ground station {gcs_address}");
+    assert_eq!(sources, [station.as_str(), station.as_str()]);
 }
