@@ -41,6 +41,14 @@ pub const DECIMATED_RATE_HZ: u64 = 10;
 /// ATTITUDE_TARGET (83), their echoes (the ids `link::codec` sends and reads).
 pub const DECIMATED_IDS: [u32; 7] = [331, 32, 31, 84, 82, 85, 83];
 
+/// HEARTBEAT's message id and payload length (MAVLink 1 and 2). A heartbeat whose payload
+/// (mode, state) differs from its sender's last recorded one is always kept; repeats are kept
+/// at most [`DECIMATED_RATE_HZ`], which keeps every one of a real autopilot's 1 Hz heartbeats
+/// but thins the lockstep simulator's, one per step (sitl/src/world/lockstep.rs).
+const HEARTBEAT_ID: u32 = 0;
+/// See [`HEARTBEAT_ID`].
+const HEARTBEAT_LEN: usize = 9;
+
 /// Largest file of the record by default, bytes: 256 MiB, a few minutes of a large formation
 /// at full rate, and well within what a tlog viewer loads at once.
 pub const DEFAULT_FILE_BYTES: u64 = 256 << 20;
@@ -97,6 +105,18 @@ fn target_offset(message: u32) -> Option<usize> {
     }
 }
 
+/// The first [`HEARTBEAT_LEN`] bytes of the frame's payload, zero past those it holds (as a
+/// MAVLink 2 truncated payload reads).
+fn heartbeat_payload(frame: &[u8]) -> [u8; HEARTBEAT_LEN] {
+    let start = if frame[0] == 0xFD { 10 } else { 6 };
+    let length = usize::from(frame[1]).min(HEARTBEAT_LEN);
+    let sent = frame.get(start..).unwrap_or_default();
+    let mut payload = [0; HEARTBEAT_LEN];
+    let held = length.min(sent.len());
+    payload[..held].copy_from_slice(&sent[..held]);
+    payload
+}
+
 /// The frame's stream, from its header alone.
 fn stream_key(frame: &[u8]) -> Option<StreamKey> {
     let (system, component, message, payload_at) = match *frame {
@@ -124,6 +144,8 @@ fn carries_a_key(frame: &[u8]) -> bool {
 #[derive(Debug, Default)]
 struct Decimator {
     last_slot: HashMap<StreamKey, u64>,
+    /// Each heartbeat sender's last recorded slot and payload.
+    last_heartbeat: HashMap<StreamKey, (u64, [u8; HEARTBEAT_LEN])>,
 }
 
 impl Decimator {
@@ -136,14 +158,22 @@ impl Decimator {
         if policy == TlogPolicy::Full {
             return true;
         }
-        let Some(key) = stream_key(frame).filter(|k| DECIMATED_IDS.contains(&k.message)) else {
+        let Some(key) = stream_key(frame) else {
             return true;
         };
         let slot = unix_time_us / (1_000_000 / DECIMATED_RATE_HZ);
-        match self.last_slot.insert(key, slot) {
-            Some(last) if last == slot => false,
-            _ => true,
+        if key.message == HEARTBEAT_ID {
+            let payload = heartbeat_payload(frame);
+            let repeat = self.last_heartbeat.get(&key) == Some(&(slot, payload));
+            if !repeat {
+                self.last_heartbeat.insert(key, (slot, payload));
+            }
+            return !repeat;
         }
+        if !DECIMATED_IDS.contains(&key.message) {
+            return true;
+        }
+        !matches!(self.last_slot.insert(key, slot), Some(last) if last == slot)
     }
 }
 
@@ -496,6 +526,24 @@ mod tests {
         assert!(kept(&mut decimator, 5, attitude(1)));
         assert!(!kept(&mut decimator, 6, attitude(1)));
         assert!(kept(&mut decimator, 7, attitude(3)));
+    }
+
+    #[test]
+    fn a_heartbeat_with_news_is_kept_and_repeats_at_ten_hz() {
+        let mut decimator = Decimator::default();
+        let policy = TlogPolicy::Decimated;
+        // Base mode (payload byte 6) 0x11 then armed 0x91, 1 ms apart, then repeats.
+        let disarmed = frame2(1, 1, 0, 9, None);
+        let mut armed = disarmed.clone();
+        armed[10 + 6] = 0x91;
+        let kept: Vec<bool> = [(0, &disarmed), (1_000, &disarmed), (2_000, &armed), (3_000, &armed), (100_000, &armed)]
+            .into_iter()
+            .map(|(t, f)| decimator.keeps(policy, t, f))
+            .collect();
+        assert_eq!(kept, [true, false, true, false, true]);
+        // Another vehicle's heartbeat is its own stream; a truncated one reads as zeros.
+        assert!(decimator.keeps(policy, 3_000, &frame2(2, 1, 0, 9, None)));
+        assert!(decimator.keeps(policy, 3_000, &frame2(1, 1, 0, 2, None)));
     }
 
     #[test]

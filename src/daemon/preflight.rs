@@ -293,18 +293,20 @@ impl RecordingEstimate {
     }
 }
 
-/// Bytes of `flight.tlog` per vehicle and second under [`TlogPolicy::Decimated`]: the
-/// high-rate streams at [`crate::tlog::DECIMATED_RATE_HZ`] each and every low-rate frame,
-/// whatever the guidance rate (at rates below the cap, the full figure is smaller and is
-/// used). Measured on the short mission flown in lockstep at 1 kHz: see [`TLOG_BYTES_PER_TICK`].
-pub(crate) const TLOG_DECIMATED_BYTES_PER_SECOND: u64 = 9_000;
+/// Bytes of `flight.tlog` per vehicle and second under [`TlogPolicy::Decimated`]: the seven
+/// high-rate streams at [`crate::tlog::DECIMATED_RATE_HZ`] each (ODOMETRY's 253-byte records
+/// 2.5 kB of it) and every low-rate frame, whatever the guidance rate (below the full
+/// figure at every rate: that counts the setpoint report's 50 Hz). The short mission flown in real time at 1 kHz wrote
+/// 6.75 kB a vehicle and second (192 kB, 3 vehicles, 9.49 s). A lockstep flight writes less:
+/// its stamps are wall time, which runs faster than its mission.
+pub(crate) const TLOG_DECIMATED_BYTES_PER_SECOND: u64 = 8_000;
 
 /// `flight.tlog`'s bytes per vehicle and second of flight at `rate_hz` under `policy`.
 fn tlog_bytes_per_vehicle_second(rate_hz: f64, policy: TlogPolicy) -> f64 {
     let full = rate_hz * TLOG_BYTES_PER_TICK as f64 + TLOG_BYTES_PER_SECOND as f64;
     match policy {
         TlogPolicy::Full => full,
-        TlogPolicy::Decimated => full.min(TLOG_DECIMATED_BYTES_PER_SECOND as f64),
+        TlogPolicy::Decimated => TLOG_DECIMATED_BYTES_PER_SECOND as f64,
     }
 }
 
@@ -492,6 +494,20 @@ mod tests {
         assert_eq!(parquet.trace_bytes, 4_200 * 110);
         assert_eq!(parquet.crash_copy_bytes, parquet.trace_bytes, "the parts hold every row until the close");
         assert_eq!(parquet.total_bytes(), 2 * parquet.trace_bytes + parquet.tlog_bytes + (4 << 20));
+        // Decimated (the default): whatever the rate, below the full figure even at 1 Hz.
+        for rate_hz in [1000.0, 100.0, 1.0] {
+            let decimated = estimate_recording(&m, rate_hz, None, TraceFormat::Csv, TlogPolicy::Decimated, 0);
+            assert_eq!(decimated.tlog_bytes, 3 * 26 * TLOG_DECIMATED_BYTES_PER_SECOND, "at {rate_hz} Hz");
+            assert!(decimated.tlog_bytes < 3 * 26 * (390 + 9000));
+        }
+    }
+
+    /// 254 vehicles for an hour at 100 Hz: 44 GB of tlog in full, 7.3 GB decimated.
+    #[test]
+    fn a_large_formation_s_tlog_is_bounded_by_the_decimation() {
+        let per_hour = |policy| (3600.0 * 254.0 * tlog_bytes_per_vehicle_second(100.0, policy)) as u64;
+        assert_eq!(per_hour(TlogPolicy::Full), 3600 * 254 * (100 * 390 + 9000));
+        assert_eq!(per_hour(TlogPolicy::Decimated), 3600 * 254 * TLOG_DECIMATED_BYTES_PER_SECOND);
     }
 
     #[test]

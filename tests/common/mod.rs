@@ -111,6 +111,9 @@ pub fn fly(
         let mut fly_options = FlyOptions::new(mission, out.to_path_buf());
         fly_options.live_status = false;
         fly_options.lockstep = sitl.lockstep;
+        // The tests that read the tlog count what was sent frame by frame; those of the
+        // decimated default say so.
+        fly_options.tlog.policy = formation::tlog::TlogPolicy::Full;
         options(&mut fly_options);
         // A world that is not exact tells the recorder where the vehicles really were.
         let truth = world.truth().map(|t| Arc::new(t) as Arc<dyn formation::record::TruthSource>);

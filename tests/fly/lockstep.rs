@@ -40,7 +40,9 @@ fn paper_mission_in_lockstep_matches_simulate_and_repeats_exactly() {
     common::assert_finals_within(&summary, &mission, 5e-3);
     assert_eq!(summary.source, "fly");
 
-    let second = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-lockstep-2");
+    // The second with the default tlog, decimated (the first's is full).
+    let decimated = |o: &mut formation::daemon::FlyOptions| o.tlog.policy = formation::tlog::TlogPolicy::Decimated;
+    let second = common::fly(&mission, sitl, decimated, |_| {}, "fly-lockstep-2");
     // Identical but for the run id, which is each run's own.
     assert_eq!(
         summary_without_run_id(&first),
@@ -60,23 +62,40 @@ fn paper_mission_in_lockstep_matches_simulate_and_repeats_exactly() {
             return;
         }
     }
-    let output = Command::new("python3")
-        .arg(script)
-        .arg(first.report.out_dir.join("flight.tlog"))
-        .arg(mission.vehicles.len().to_string())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "tlog read-back failed:\n{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
-    // "setpoints N" is printed by the script: every 84 and 82 frame sent is in the tlog.
-    let setpoints: u64 = stdout
-        .lines()
-        .find_map(|l| l.strip_prefix("setpoints "))
-        .and_then(|n| n.trim().parse().ok())
-        .expect("the script prints the setpoint count");
-    let ticks = links.ticks;
-    assert!(setpoints >= 2 * ticks * mission.vehicles.len() as u64 - 2, "{setpoints} setpoints for {ticks} ticks");
-    assert!(setpoints <= sent);
+    let setpoints = |flown: &common::Flown| {
+        let output = Command::new("python3")
+            .arg(script)
+            .arg(flown.report.out_dir.join("flight.tlog"))
+            .arg(mission.vehicles.len().to_string())
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        assert!(
+            output.status.success(),
+            "tlog read-back failed:\n{stdout}\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        // The script prints "setpoints N" (the 84 and 82 frames in the tlog), "span_s S".
+        let figure = |name: &str| {
+            stdout
+                .lines()
+                .find_map(|l| l.strip_prefix(name))
+                .and_then(|n| n.trim().parse::<f64>().ok())
+                .unwrap_or_else(|| panic!("the script prints {name}"))
+        };
+        (figure("setpoints ") as u64, figure("span_s "))
+    };
+    // Full: every setpoint sent is in the tlog.
+    let ((full, _), ticks) = (setpoints(&first), links.ticks);
+    assert!(full >= 2 * ticks * mission.vehicles.len() as u64 - 2, "{full} setpoints for {ticks} ticks");
+    assert!(full <= sent);
+    // Decimated: each vehicle's pair at most once per 100 ms slot of the tlog's stamps (wall
+    // time: a lockstep flight is faster than its mission), and in most slots of the mission.
+    let (decimated, span_s) = setpoints(&second);
+    let slots = (span_s * formation::tlog::DECIMATED_RATE_HZ as f64).ceil() as u64 + 1;
+    let most = 2 * mission.vehicles.len() as u64 * slots;
+    assert!(decimated <= most && decimated * 10 < full, "{decimated} setpoints over {span_s} s (full {full})");
+    assert!(decimated >= most / 4, "{decimated} setpoints over {span_s} s");
 }
 
 /// `fly config/paper.toml --sitl --lockstep --rate-hz 200 --latency-ms 5 --jitter-ms 2`: one

@@ -120,7 +120,10 @@ fn the_recording_estimate_covers_what_a_flight_writes() {
         );
         assert!(trace <= estimate.trace_bytes && estimate.trace_bytes <= 2 * trace, "{format} trace {trace} B");
         assert!(
-            tlog_bytes <= estimate.tlog_bytes && estimate.tlog_bytes <= 2 * tlog_bytes,
+            tlog_bytes <= estimate.tlog_bytes
+                // Decimated, the tlog's stamps are wall time, faster in lockstep than the
+                // mission the estimate counts: only full is as large as its estimate here.
+                && (tlog == TlogPolicy::Decimated || estimate.tlog_bytes <= 2 * tlog_bytes),
             "{tlog} tlog {tlog_bytes} B"
         );
     }

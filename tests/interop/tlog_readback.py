@@ -5,7 +5,8 @@ SET_ATTITUDE_TARGET (type_mask 71, unit quaternion) to every vehicle, in pairs w
 time_boot_ms, with timestamps that never go backwards; and the vehicles' telemetry.
 
 usage: tlog_readback.py FLIGHT.TLOG VEHICLES
-Prints "setpoints N" (the number of 84 + 82 frames) and exits non-zero on any failure.
+Prints "setpoints N" (the number of 84 + 82 frames) and "span_s S" (seconds from the first
+record's stamp to the last) and exits non-zero on any failure.
 """
 import math
 import os
@@ -19,7 +20,7 @@ def main() -> int:
     path, vehicles = sys.argv[1], int(sys.argv[2])
     log = mavutil.mavlink_connection(path, dialect="common", robust_parsing=False)
     positions, attitudes, odometry = {}, {}, 0
-    last_time, frames = 0.0, 0
+    first_time, last_time, frames = None, 0.0, 0
     pending = {}
     while True:
         msg = log.recv_match()
@@ -31,6 +32,8 @@ def main() -> int:
             print(f"timestamp goes backwards: {stamp} after {last_time}")
             return 1
         last_time = stamp
+        if first_time is None:
+            first_time = stamp
         kind = msg.get_type()
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.type_mask != 3576 or msg.coordinate_frame != 1 or msg.target_component != 1:
@@ -59,6 +62,7 @@ def main() -> int:
     print(f"frames {frames}")
     print(f"odometry {odometry}")
     print(f"setpoints {sum(positions.values()) + sum(attitudes.values())}")
+    print(f"span_s {last_time - (first_time or 0.0):.6f}")
     return 0
 
 
