@@ -19,7 +19,7 @@
 //! - [`daemon`]: `formation fly`: lifecycle, the fixed-rate control loop, failsafes, recording.
 //! - [`keyfile`]: MAVLink 2 signing key files (`formation keygen`), read only when private.
 //! - [`provision`]: `formation provision`, each vehicle's signing key by SETUP_SIGNING.
-//! - [`tlog`]: `flight.tlog`, every frame in and out, in the layout pymavlink reads.
+//! - [`tlog`]: `flight.tlog`, the frames in and out (high-rate ones at 10 Hz), in the layout pymavlink reads.
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_world`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 //! - [`world_file`]: world files (`--world`): the true vehicles, sensors, wind and battery.

@@ -419,7 +419,7 @@ mod tests {
     fn frame2(system: u8, component: u8, message: u32, payload_len: u8, target: Option<(usize, u8)>) -> Vec<u8> {
         let id = message.to_le_bytes();
         let mut frame = vec![0xFD, payload_len, 0, 0, 0, system, component, id[0], id[1], id[2]];
-        frame.extend(std::iter::repeat(0x11).take(usize::from(payload_len)));
+        frame.extend(std::iter::repeat_n(0x11, usize::from(payload_len)));
         if let Some((at, system)) = target {
             frame[10 + at] = system;
         }
