@@ -39,8 +39,10 @@ pub fn prepare(out: Option<&Path>, mission: &str, what: &str, force: bool) -> Re
 /// A given `--out`: refused when it holds a run unless `force`, which removes the run's files
 /// first, so that a new run's files never sit beside an old run's.
 fn prepare_given(out: &Path, force: bool) -> Result<OutDir> {
-    let run_files: Vec<PathBuf> =
+    let mut run_files: Vec<PathBuf> =
         TRACE_FILES.iter().chain(&RUN_FILES).map(|name| out.join(name)).filter(|p| p.exists()).collect();
+    // The tlog's later files (`flight.1.tlog`...), which a larger flight wrote.
+    run_files.extend(formation::tlog::later_parts(&out.join("flight.tlog")));
     if !run_files.is_empty() {
         let names: Vec<String> =
             run_files.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect();
@@ -139,6 +141,20 @@ mod tests {
         assert_eq!(std::fs::read_to_string(dir.join("notes.txt")).unwrap(), "mine");
         let fresh = prepare_given(&dir.join("new"), false).unwrap();
         assert!(fresh.created && fresh.path.is_dir());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn forcing_removes_every_file_of_a_rotated_tlog() {
+        let dir = scratch("tlog-parts");
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["flight.tlog", "flight.1.tlog", "flight.2.tlog"] {
+            std::fs::write(dir.join(name), [0u8; 8]).unwrap();
+        }
+        let refused = prepare_given(&dir, false).err().unwrap().to_string();
+        assert!(refused.contains("(flight.tlog, flight.1.tlog, flight.2.tlog)"), "{refused}");
+        prepare_given(&dir, true).unwrap();
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "every part removed");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

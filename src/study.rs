@@ -318,8 +318,10 @@ fn fly_cell(mission: &Mission, options: &StudyOptions, cell: &Cell, out: &Path) 
         let report = report.map_err(|e| crate::error_chain::chain(&e))?;
         Ok::<_, String>((report, stats))
     });
-    for bulky in ["trace.csv", "trace.parquet", "flight.tlog"] {
-        let _ = std::fs::remove_file(out.join(bulky));
+    let tlog_parts = crate::tlog::later_parts(&out.join("flight.tlog"));
+    for bulky in ["trace.csv", "trace.parquet", "flight.tlog"].map(|name| out.join(name)).into_iter().chain(tlog_parts)
+    {
+        let _ = std::fs::remove_file(bulky);
     }
     match flown {
         Ok((report, stats)) => {

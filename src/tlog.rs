@@ -197,6 +197,12 @@ pub fn part_path(path: &Path, index: u32) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// The files after the first of the record at `path` that exist: [`part_path`] 1, 2... up to
+/// the first missing (a writer makes them in that order).
+pub fn later_parts(path: &Path) -> Vec<PathBuf> {
+    (1..).map(|index| part_path(path, index)).take_while(|part| part.exists()).collect()
+}
+
 struct Buffer {
     bytes: Vec<u8>,
     /// Offsets in `bytes` where a new file begins (each on a record boundary).
@@ -587,6 +593,7 @@ mod tests {
             total += records.len();
         }
         assert_eq!(total, 220);
+        assert_eq!(later_parts(&path).len(), 12);
         assert_eq!(part_path(&path, 2), dir.join("flight.2.tlog"));
         let _ = std::fs::remove_dir_all(&dir);
     }
