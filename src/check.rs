@@ -464,11 +464,7 @@ mod tests {
         let tour =
             Mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"))).unwrap();
         let planned = tour.references(&expected_starts(&tour.vehicles));
-        let stops: Vec<StartPose> = planned
-            .iter()
-            .map(|r| r.at(3.0))
-            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
-            .collect();
+        let stops = crate::shaper::poses_at(&planned, 3.0);
         let to_crossing = crate::shaper::replan_references(&tour.legs[1..], Some(&tour.legs[0]), &stops);
         assert_eq!(certify_from(&tour, &to_crossing, 1), Ok(()));
         // The square's 6 s now cover the whole 20 m crossing and the rest of the climb, and the

@@ -99,6 +99,19 @@ pub struct StartPose {
     pub attitude: UnitQuaternion<f64>,
 }
 
+impl Reference {
+    /// The pose alone: where a vehicle stands when its reference stops here (the start of a
+    /// reference planned from it).
+    pub fn pose(&self) -> StartPose {
+        StartPose { position_m: self.position_m, attitude: self.attitude }
+    }
+}
+
+/// Every vehicle's reference pose at mission time `t_s` (mission order).
+pub fn poses_at(references: &[VehicleReference], t_s: f64) -> Vec<StartPose> {
+    references.iter().map(|r| r.at(t_s).pose()).collect()
+}
+
 /// Body-frame rotation vector `log(q)` with `|φ| ≤ π` (the short way round).
 fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };

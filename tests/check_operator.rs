@@ -59,11 +59,7 @@ fn check_binary(path: &str) -> (Vec<String>, String, Option<i32>) {
 /// dispatcher plans it.
 fn way_back_closest_m(mission: &Mission, tau_s: f64) -> f64 {
     let references = mission.references(&expected_starts(&mission.vehicles));
-    let from: Vec<StartPose> = references
-        .iter()
-        .map(|r| r.at(tau_s))
-        .map(|at| StartPose { position_m: at.position_m, attitude: at.attitude })
-        .collect();
+    let from = formation::shaper::poses_at(&references, tau_s);
     let home: Vec<StartPose> = references.iter().map(|r| r.start()).collect();
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
     ReturnPlan::new(&from, &home, &ReturnLimits::of_mission(mission)).closest(&ids).unwrap().distance_m

@@ -79,13 +79,7 @@ pub fn operator_check(mission: &Mission, references: &[VehicleReference], min_se
     });
     let land = refined(land, references, (&ids, end_s), min_separation_m);
     let return_home = certify(&instants(mission, return_step_s), return_step_s, min_separation_m, |tau_s| {
-        let from: Vec<StartPose> = references
-            .iter()
-            .map(|r| {
-                let at = r.at(tau_s);
-                StartPose { position_m: at.position_m, attitude: at.attitude }
-            })
-            .collect();
+        let from = crate::shaper::poses_at(references, tau_s);
         ReturnPlan::certified(&from, &home, &limits, &ids, min_separation_m).closest(&ids)
     });
     let return_home = Certificate { fleet_bound: return_step_s > land_step_s, ..return_home };

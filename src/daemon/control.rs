@@ -373,23 +373,31 @@ impl<T: TickSource> ControlLoop<T> {
     /// From flight time `t_s` on, every vehicle flies from its reference's pose now to its
     /// start pose ([`ReturnPlan`]), on a clock restarted at 0.
     fn fly_home(&mut self, t_s: f64, limits: &ReturnLimits) {
-        let pose = |r: Reference| StartPose { position_m: r.position_m, attitude: r.attitude };
-        let warp = &self.warp;
-        let from: Vec<StartPose> = self
-            .slots
-            .iter()
-            .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
-            .collect();
+        let from = self.reference_poses(t_s);
         let home: Vec<StartPose> = self.slots.iter().map(|s| s.home).collect();
         let ids: Vec<u8> = self.mission.vehicles.iter().map(|v| v.id).collect();
         let plan = ReturnPlan::certified(&from, &home, limits, &ids, self.mission.safety.min_separation_m);
-        for (slot, reference) in self.slots.iter_mut().zip(plan.references) {
-            slot.reference = Some(reference);
-        }
-        self.warp = Arc::new(self.warp.restart(t_s, 0.0));
+        self.fly_anew(plan.references, t_s, 0.0);
         self.returning_s = Some(plan.duration_s);
         self.publisher.set_returning(plan.duration_s);
         tracing::info!(t_s = %format!("{t_s:.3}"), duration_s = %format!("{:.3}", plan.duration_s), "flying home");
+    }
+
+    /// Every vehicle's reference pose as flown at flight time `t_s` (its hold pose before the
+    /// mission).
+    fn reference_poses(&self, t_s: f64) -> Vec<StartPose> {
+        let flown = |r: &VehicleReference| self.warp.reference_at(r, t_s).pose();
+        self.slots.iter().map(|s| s.reference.as_ref().map_or(s.hold, flown)).collect()
+    }
+
+    /// From flight time `t_s` on, every vehicle flies `references` (mission order), on the
+    /// clock restarted at mission time `tau_s` (its ramps kept for the record).
+    fn fly_anew(&mut self, references: Vec<VehicleReference>, t_s: f64, tau_s: f64) {
+        self.publisher.set_references(references.clone().into());
+        for (slot, reference) in self.slots.iter_mut().zip(references) {
+            slot.reference = Some(reference);
+        }
+        self.warp = Arc::new(self.warp.restart(t_s, tau_s));
     }
 
     /// From flight time `t_s` on (the formation stopped), leg `leg` and the legs after it are
@@ -397,20 +405,10 @@ impl<T: TickSource> ControlLoop<T> {
     fn fly_leg_from_here(&mut self, t_s: f64, leg: usize) {
         let Some(first) = self.mission.legs.get(leg) else { return };
         let start_s = first.start_s;
-        let pose = |r: Reference| StartPose { position_m: r.position_m, attitude: r.attitude };
-        let warp = &self.warp;
-        let stops: Vec<StartPose> = self
-            .slots
-            .iter()
-            .map(|s| s.reference.as_ref().map_or(s.hold, |r| pose(warp.reference_at(r, t_s))))
-            .collect();
+        let stops = self.reference_poses(t_s);
         let before = leg.checked_sub(1).map(|k| &self.mission.legs[k]);
         let references = replan_references(&self.mission.legs[leg..], before, &stops);
-        self.publisher.set_references(references.clone().into());
-        for (slot, reference) in self.slots.iter_mut().zip(references) {
-            slot.reference = Some(reference);
-        }
-        self.warp = Arc::new(self.warp.restart(t_s, start_s));
+        self.fly_anew(references, t_s, start_s);
         tracing::info!(t_s = %format!("{t_s:.3}"), leg, start_s, "flying a leg from where the formation stopped");
     }
 
@@ -703,10 +701,9 @@ fn push_row(
         (Some(t), Some(start)) => elapsed_s(start, t.sample.time_us),
         _ => tick_t_s,
     };
-    let reference = warp.reference_at(reference, t_s);
+    let (reference, clock) = warp.flown(reference, t_s);
     let state = state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
     let sample_us = slot.state.map(|t| t.sample.time_us);
-    let clock = warp.at(t_s);
     rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, sample_us, state, reference, command, clock });
 }
 

@@ -17,7 +17,7 @@ use super::operation::{CommandRecord, Dispatch, EndRequest};
 use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorRequest, Verdict};
 use crate::shaper::home::ReturnPlan;
 use crate::shaper::warp::{shortest_ramp_s, MAX_RAMP_S};
-use crate::shaper::{replan_references, StartPose};
+use crate::shaper::{poses_at, replan_references, StartPose};
 use crate::sync::lock;
 
 impl Dispatch {
@@ -139,20 +139,13 @@ impl Dispatch {
         status: &LoopStatus,
         (source, t_s, reason): (CommandSource, f64, Option<String>),
     ) -> OperatorReply {
-        let Some(references) = &status.references else {
+        let (Some(stop), Some(home)) = (Stop::ahead(flight, status, t_s), status.home.as_deref()) else {
             return OperatorReply::new(Verdict::TemporarilyRejected, "the mission's references are not planned yet");
         };
-        let mut warp = (*status.warp).clone();
-        let ramp_s = ramp_for(flight, status, t_s, 0.0);
-        warp.ramp_to(t_s, 0.0, ramp_s);
-        let tau_stop_s = warp.at(warp.settled_s()).tau_s;
-        let pose = |at: crate::shaper::Reference| StartPose { position_m: at.position_m, attitude: at.attitude };
-        let from: Vec<StartPose> = references.iter().map(|r| pose(r.at(tau_stop_s))).collect();
-        let home: Vec<StartPose> =
-            status.home.as_ref().map_or_else(|| references.iter().map(|r| r.start()).collect(), |h| h.to_vec());
+        let Stop { ramp_s, tau_s: tau_stop_s, poses: from } = stop;
         let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
         let min_m = flight.mission.safety.min_separation_m;
-        let plan = ReturnPlan::certified(&from, &home, &flight.figures.return_limits, &ids, min_m);
+        let plan = ReturnPlan::certified(&from, home, &flight.figures.return_limits, &ids, min_m);
         if let Some(c) = plan.closest(&ids).filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
             let text = format!(
                 "on the way back from mission time {tau_stop_s:.3} s vehicles {} and {} would come within {:.3} m \
@@ -176,18 +169,9 @@ impl Dispatch {
     /// where it stopped ([`replan_references`]); refused when that plan, from where the pause
     /// will stop the reference, brings two vehicles within the minimum separation.
     fn skip(&self, flight: &Flight, status: &LoopStatus, t_s: f64, leg: usize) -> OperatorReply {
-        let Some(references) = &status.references else {
+        let Some(Stop { ramp_s, poses: stops, .. }) = Stop::ahead(flight, status, t_s) else {
             return OperatorReply::new(Verdict::TemporarilyRejected, "the mission's references are not planned yet");
         };
-        let ramp_s = ramp_for(flight, status, t_s, 0.0);
-        let mut warp = (*status.warp).clone();
-        warp.ramp_to(t_s, 0.0, ramp_s);
-        let tau_stop_s = warp.at(warp.settled_s()).tau_s;
-        let stops: Vec<StartPose> = references
-            .iter()
-            .map(|r| r.at(tau_stop_s))
-            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
-            .collect();
         let legs = &flight.mission.legs;
         let replanned = replan_references(&legs[leg..], leg.checked_sub(1).map(|k| &legs[k]), &stops);
         // Its separation and `[limits]`, as check and fly certify the mission's own legs.
@@ -233,6 +217,26 @@ impl Dispatch {
             Verdict::Accepted,
             format!("landing: the formation stops over {ramp_s:.2} s, then every vehicle lands"),
         )
+    }
+}
+
+/// Where a pause asked at flight time `t_s` will stop the formation: its ramp ([`ramp_for`]),
+/// the mission time the clock stops at, and every vehicle's reference pose there.
+struct Stop {
+    ramp_s: f64,
+    tau_s: f64,
+    poses: Vec<StartPose>,
+}
+
+impl Stop {
+    /// `None` before the loop has published the mission's references.
+    fn ahead(flight: &Flight, status: &LoopStatus, t_s: f64) -> Option<Stop> {
+        let references = status.references.as_ref()?;
+        let ramp_s = ramp_for(flight, status, t_s, 0.0);
+        let mut warp = (*status.warp).clone();
+        warp.ramp_to(t_s, 0.0, ramp_s);
+        let tau_s = warp.at(warp.settled_s()).tau_s;
+        Some(Stop { ramp_s, tau_s, poses: poses_at(references, tau_s) })
     }
 }
 

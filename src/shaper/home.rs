@@ -299,11 +299,7 @@ mod layered_tests {
         let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tour.toml"));
         let tour = Mission::load(path).unwrap();
         let planned = tour.references(&expected_starts(&tour.vehicles));
-        let from: Vec<StartPose> = planned
-            .iter()
-            .map(|r| r.at(26.0))
-            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
-            .collect();
+        let from = crate::shaper::poses_at(&planned, 26.0);
         let home = expected_starts(&tour.vehicles);
         let ids: Vec<u8> = tour.vehicles.iter().map(|v| v.id).collect();
         let limits = ReturnLimits::of_mission(&tour);
@@ -326,11 +322,7 @@ mod layered_tests {
         let layers: Vec<f64> = plan.references.iter().map(|r| r.at(plan.legs[1].start_s).position_m.z).collect();
         assert_eq!(layers, [5.0, 3.75, 2.5, 1.25]);
         // A formation already apart flies straight home.
-        let line: Vec<StartPose> = planned
-            .iter()
-            .map(|r| r.at(7.0))
-            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
-            .collect();
+        let line = crate::shaper::poses_at(&planned, 7.0);
         assert_eq!(ReturnPlan::certified(&line, &home, &limits, &ids, 1.0).legs.len(), 1);
     }
 }

@@ -223,7 +223,7 @@ fn plan_from(legs: &[LegSpec], mut formation: FormationState, starts: &[StartPos
         for (i, (pose, out)) in poses.iter_mut().zip(&mut per_vehicle).enumerate() {
             let reference = leg_reference(leg, &formation, i, *pose);
             let end = reference.at(reference.motion_end_s());
-            *pose = StartPose { position_m: end.position_m, attitude: end.attitude };
+            *pose = end.pose();
             out.push(reference);
         }
         formation = FormationState::after(leg);
@@ -314,11 +314,7 @@ mod tests {
         let planned = plan_references(&tour.legs, &starts);
         // Stopped 5 s into the rigid turn (leg 1), then leg 2 at once.
         let stopped_s = 12.0;
-        let stops: Vec<StartPose> = planned
-            .iter()
-            .map(|r| r.at(stopped_s))
-            .map(|r| StartPose { position_m: r.position_m, attitude: r.attitude })
-            .collect();
+        let stops = crate::shaper::poses_at(&planned, stopped_s);
         let skipped = replan_references(&tour.legs[2..], Some(&tour.legs[1]), &stops);
         let leg2 = &tour.legs[2];
         for ((original, replanned), stop) in planned.iter().zip(&skipped).zip(&stops) {

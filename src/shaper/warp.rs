@@ -127,11 +127,16 @@ impl TimeWarp {
     /// `reference` as flown at flight time `t_s`: at mission time `τ(t)`, its rates warped.
     /// Without a ramp exactly `reference.at(t_s)`, to the bit.
     pub fn reference_at(&self, reference: &VehicleReference, t_s: f64) -> Reference {
+        self.flown(reference, t_s).0
+    }
+
+    /// [`TimeWarp::reference_at`] with the clock it was taken at.
+    pub fn flown(&self, reference: &VehicleReference, t_s: f64) -> (Reference, ClockSample) {
         if self.ramps.is_empty() && self.origin_s == 0.0 && self.tau_origin_s == 0.0 {
-            return reference.at(t_s);
+            return (reference.at(t_s), ClockSample::unwarped(t_s));
         }
         let clock = self.at(t_s);
-        warp(&reference.at(clock.tau_s), &clock)
+        (warp(&reference.at(clock.tau_s), &clock), clock)
     }
 
     /// The clock is stopped at `t_s`: its last ramp took the rate to 0 and has ended.
