@@ -537,6 +537,11 @@ mod tests {
 
     /// Vehicle 1 of the paper's mission started at its initial position, turned by
     /// `yaw_rad` about up.
+    /// The mission target of `reference` at mission time `t_s`, the clock never paused.
+    fn unwarped(reference: &VehicleReference, t_s: f64) -> Target {
+        Target::Mission { reference: reference.clone(), warp: Arc::default(), t_s, start_us: None, bounded: true }
+    }
+
     fn reference(mission: &Mission, yaw_rad: f64) -> VehicleReference {
         let starts: Vec<StartPose> = mission
             .vehicles
@@ -569,18 +574,7 @@ mod tests {
         let stale = VehicleFacts { telemetry_age_s: Some(0.5), ..fresh(state) };
         let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
 
-        let (flown, answer) = vehicle.step(
-            &settings(&m),
-            &stale,
-            Target::Mission {
-                reference: reference.clone(),
-                warp: Arc::default(),
-                t_s: 0.0,
-                start_us: None,
-                bounded: true,
-            },
-            &mut tally,
-        );
+        let (flown, answer) = vehicle.step(&settings(&m), &stale, unwarped(&reference, 0.0), &mut tally);
 
         assert!(vehicle.is_lost());
         assert_eq!(answer.command.position_m, r.position_m);
@@ -634,13 +628,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let state = RigidBodyState::at_rest(reference.at(2.0).position_m, reference.at(2.0).attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(3, gsmc(&m)), StepTally::default());
-        let at = |t_s| Target::Mission {
-            reference: reference.clone(),
-            warp: Arc::default(),
-            t_s,
-            start_us: None,
-            bounded: true,
-        };
+        let at = |t_s| unwarped(&reference, t_s);
         let settings = settings(&m);
 
         let silent = VehicleFacts { telemetry_age_s: Some(0.1), heartbeat_age_s: Some(3.5), ..fresh(state) };
@@ -669,30 +657,8 @@ mod tests {
         let mut tally = StepTally::default();
         let settings = settings(&m);
 
-        let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(
-            &settings,
-            &never,
-            Target::Mission {
-                reference: reference.clone(),
-                warp: Arc::default(),
-                t_s: 1.0,
-                start_us: None,
-                bounded: true,
-            },
-            &mut tally,
-        );
-        VehicleStep::new(2, gsmc(&m)).step(
-            &settings,
-            &never,
-            Target::Mission {
-                reference: reference.clone(),
-                warp: Arc::default(),
-                t_s: 1.5,
-                start_us: None,
-                bounded: true,
-            },
-            &mut tally,
-        );
+        let (_, answer) = VehicleStep::new(1, gsmc(&m)).step(&settings, &never, unwarped(&reference, 1.0), &mut tally);
+        VehicleStep::new(2, gsmc(&m)).step(&settings, &never, unwarped(&reference, 1.5), &mut tally);
 
         assert_eq!(tally.losses.len(), 2);
         assert_eq!(tally.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
@@ -710,13 +676,7 @@ mod tests {
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.0, 1.5, 0.0), r.attitude);
         let (mut vehicle, mut tally) = (VehicleStep::new(1, gsmc(&m)), StepTally::default());
         let settings = settings(&m);
-        let at = |t_s| Target::Mission {
-            reference: reference.clone(),
-            warp: Arc::default(),
-            t_s,
-            start_us: None,
-            bounded: true,
-        };
+        let at = |t_s| unwarped(&reference, t_s);
 
         let (_, answer) = vehicle.step(&settings, &fresh(off), at(4.0), &mut tally);
 
@@ -752,13 +712,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(2.0);
         let off = RigidBodyState::at_rest(r.position_m + Vector3::new(0.05, 0.0, 0.0), r.attitude);
-        let at = |t_s| Target::Mission {
-            reference: reference.clone(),
-            warp: Arc::default(),
-            t_s,
-            start_us: None,
-            bounded: true,
-        };
+        let at = |t_s| unwarped(&reference, t_s);
         let (settings, mut tally) = (settings(&m), StepTally::default());
 
         let (_, pair) = VehicleStep::new(1, gsmc(&m)).step(&settings, &fresh(off), at(2.0), &mut tally);
@@ -796,13 +750,7 @@ mod tests {
         let reference = reference(&m, 0.0);
         let r = reference.at(4.0);
         let on = RigidBodyState::at_rest(r.position_m, r.attitude);
-        let at = Target::Mission {
-            reference: reference.clone(),
-            warp: Arc::default(),
-            t_s: 4.0,
-            start_us: None,
-            bounded: true,
-        };
+        let at = unwarped(&reference, 4.0);
         for (policy, ends) in [(OnSpoofing::HoldAll, true), (OnSpoofing::Warn, false)] {
             m.safety.on_spoofing = policy;
             let settings = settings(&m);
