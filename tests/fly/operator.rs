@@ -59,6 +59,14 @@ fn operate(run_dir: PathBuf, script: Vec<(f64, &'static str)>) -> std::thread::J
     })
 }
 
+/// The built-in SITL in lockstep in the world `name` of config/worlds/ for `mission`'s vehicles.
+fn lockstep_in(mission: &formation::mission::Mission, name: &str) -> SitlOptions {
+    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/worlds").join(name);
+    let world = formation::world_file::load_for(Some(&path), &ids).unwrap();
+    SitlOptions { lockstep: true, world, ..SitlOptions::ephemeral() }
+}
+
 /// Where `common::fly` puts the run of `test`.
 fn run_dir(test: &str) -> PathBuf {
     Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{test}-{}", std::process::id()))
@@ -228,10 +236,7 @@ fn an_emptying_battery_lands_the_tour_at_its_bound_and_the_exit_status_names_the
     let mut mission = common::mission("tour.toml");
     mission.safety.min_battery_percent = Some(30.0);
     mission.fly.on_low_battery = formation::mission::FailsafeAction::Land;
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/worlds/battery_low.toml");
-    let world = formation::world_file::load_for(Some(&path), &ids).unwrap();
-    let sitl = SitlOptions { lockstep: true, world, ..SitlOptions::ephemeral() };
+    let sitl = lockstep_in(&mission, "battery_low.toml");
     let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-operator-battery");
     let outcome = &flown.report.outcome;
     eprintln!("{outcome}");
@@ -340,10 +345,7 @@ fn an_updraft_out_of_the_fence_lands_the_tour_and_the_exit_status_names_the_geof
     mission.limits.max_altitude_m = Some(5.02);
     mission.fly.on_geofence = formation::mission::FailsafeAction::Land;
     assert_eq!(formation::check::certify(&mission), Ok(()), "the reference keeps the fence");
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/worlds/updraft.toml");
-    let world = formation::world_file::load_for(Some(&path), &ids).unwrap();
-    let sitl = SitlOptions { lockstep: true, world, ..SitlOptions::ephemeral() };
+    let sitl = lockstep_in(&mission, "updraft.toml");
     let flown = common::fly(&mission, sitl, |_| {}, |_| {}, "fly-operator-geofence");
     let text = flown.report.outcome.to_string();
     eprintln!("{text}");
