@@ -179,16 +179,14 @@ fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
         )
     });
     let way_back = &report.operator.return_home;
-    let mut land_text = operator_text(land, worst, fleet);
-    if !land.certified() && way_back.certified() {
-        // fly lands a formation it cannot land in place by the way back (certified throughout).
-        land_text = land_text.replace(
-            "fly refuses it then (DENIED: the mission flies on, hold is always taken)",
-            "fly moves the formation aside first then: the way back to the start poses, certified from every \
-             instant, and lands there",
-        );
-    }
-    println!("operator land: {land_text}");
+    // fly lands a formation it cannot land in place by the way back, where that is certified.
+    let land_then = if way_back.certified() {
+        "fly moves the formation aside first then: the way back to the start poses, certified from every instant, \
+         and lands there"
+    } else {
+        REFUSED_THEN
+    };
+    println!("operator land: {}", operator_text(land, worst, land_then, fleet));
     let worst = way_back.worst.map(|w| {
         let c = w.closest;
         format!(
@@ -196,23 +194,30 @@ fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
             c.pair.0, c.pair.1, c.distance_m, w.tau_s, c.t_s
         )
     });
-    println!("operator return: {}", operator_text(way_back, worst, fleet));
+    println!("operator return: {}", operator_text(way_back, worst, REFUSED_THEN, fleet));
     for warning in &report.operator_warnings {
         eprintln!("warning: {warning}");
     }
 }
 
-/// One operation's verdict with its worst instant (`None`: one vehicle) and, when it was
-/// sampled more coarsely than [`OPERATOR_SAMPLE_S`], how and why; `fleet`: the vehicles and
-/// the reference's end, s.
-fn operator_text(certificate: &Certificate, worst: Option<String>, (vehicles, end_s): (usize, f64)) -> String {
+/// What `fly` does when asked an operation at an instant it does not certify.
+const REFUSED_THEN: &str = "fly refuses it then (DENIED: the mission flies on, hold is always taken)";
+
+/// One operation's verdict with its worst instant (`None`: one vehicle), what `fly` does where
+/// it is not certified (`then`) and, when it was sampled more coarsely than
+/// [`OPERATOR_SAMPLE_S`], how and why; `fleet`: the vehicles and the reference's end, s.
+fn operator_text(
+    certificate: &Certificate,
+    worst: Option<String>,
+    then: &str,
+    (vehicles, end_s): (usize, f64),
+) -> String {
     let mut text = match (certificate.certified(), worst) {
         (_, None) => "certified from every instant (one vehicle)".to_owned(),
         (true, Some(worst)) => format!("certified from every instant ({worst})"),
-        (false, Some(worst)) => format!(
-            "not certified from {} ({worst}); fly refuses it then (DENIED: the mission flies on, hold is always taken)",
-            intervals_text(&certificate.uncertified, end_s)
-        ),
+        (false, Some(worst)) => {
+            format!("not certified from {} ({worst}); {then}", intervals_text(&certificate.uncertified, end_s))
+        }
     };
     let pairs = vehicles * vehicles.saturating_sub(1) / 2;
     let (step_s, instants) = (certificate.step_s, certificate.instants);
