@@ -11,18 +11,21 @@
 //! `FORMATION_BENCH_LAW=gsmc` flies the paper's law instead of `fly`'s default;
 //! `FORMATION_BENCH_RT=off` keeps the control thread under the default policy.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use formation::daemon::stats::LatencyHistogram;
 use formation::daemon::{self, FlyOptions, FlyReport};
 use formation::guidance;
+use formation::guidance::law::{Law, Predictor, SampleTiming};
+use formation::guidance::{GuidanceMode, PredictorKind};
 use formation::link::codec::{attitude_target, encode_into, position_target, Identity};
 use formation::mission::Mission;
 use formation::rt_priority;
 use formation::shaper::expected_starts;
 use formation::sitl_world::{start_world_for, SitlOptions};
-use formation_sitl::attitude::quaternion_from_mrp;
-use formation_sitl::plant::RigidBodyState;
+use formation_sitl::attitude::{mrp_principal, quaternion_from_mrp};
+use formation_sitl::vehicle::{VehicleModel, VehicleState};
+use nalgebra::Vector3;
 
 fn root() -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -103,51 +106,129 @@ fn fly(
 /// before it (6.3 s in lockstep, with the preflight's TIMESYNC bursts), make the percentiles.
 const SCALE_MISSION_S: f64 = 10.0;
 
-/// One tick's work for `n` vehicles, `ticks` times: reference, GSMC, encode both setpoints,
-/// one `sendto` per vehicle.
-fn tick_cost(n: usize, ticks: usize) -> LatencyHistogram {
-    // Beyond 254 vehicles (the MAVLink id space) the per-vehicle work is repeated on the
-    // same references: the cost is the same, the ids are not the point here.
-    let mission = grid_mission(n.min(254), 1.0);
+/// The guidance period of the cost section, µs (100 Hz), and the delay from a sample to its
+/// command's effect the laws are told, µs.
+const COST_PERIOD_US: u64 = 10_000;
+const COST_EFFECT_US: u64 = 5_000;
+
+/// What one tick of the cost section costs, per tick: the compute (each vehicle's reference,
+/// law with its prediction to the effect and on to the next sample, both setpoints encoded)
+/// and the sends (one `sendto` per vehicle); and how the predictions advanced.
+struct TickCost {
+    compute: LatencyHistogram,
+    send: LatencyHistogram,
+    steps: guidance::discrete::PredictorSteps,
+}
+
+/// What the cost section flies: the law, `discrete-gsmc`'s predictor, and the threads the
+/// fleet's compute is split over.
+#[derive(Clone, Copy)]
+struct CostCase {
+    mode: GuidanceMode,
+    predictor: PredictorKind,
+    threads: usize,
+}
+
+/// `n` vehicles flown as `case` says in closed loop with their models (stepped between ticks,
+/// untimed), `ticks` ticks at 100 Hz. Beyond 254 vehicles (the MAVLink id space) the mission's
+/// vehicles are repeated: each of the `n` has its own law and plant, the references are shared.
+fn tick_cost(n: usize, ticks: usize, case: CostCase) -> TickCost {
+    let CostCase { mode, predictor, threads } = case;
+    let mut mission = grid_mission(n.min(254), 10.0);
+    mission.guidance.predictor = predictor;
     let m = mission.vehicles.len();
     let references = mission.references(&expected_starts(&mission.vehicles));
+    let sim = &mission.simulation;
+    let model = VehicleModel::new(mission.airframe.clone(), mission.pd_gains, sim.actuators, sim.integrator).unwrap();
+    let period_s = COST_PERIOD_US as f64 * 1e-6;
+    let law =
+        Law::from_mission(&mission, mode, mission.guidance.gains, period_s, Some(Predictor::new(&model, sim.dt_s)));
+    let mut fleet: Vec<CostVehicle> = (0..n)
+        .map(|j| {
+            let v = &mission.vehicles[j % m];
+            let plant = model.initial_state(v.initial_position_m, v.initial_attitude);
+            let flying = (plant.body.position_m, mrp_principal(&plant.body.attitude));
+            let datagram = Vec::with_capacity(128);
+            CostVehicle { index: j % m, id: v.id, law: law.clone(), plant, flying, sent: flying, datagram }
+        })
+        .collect();
     let sender = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     // Sinks nobody reads: the kernel drops what overflows, the send costs the same.
     let sinks: Vec<std::net::UdpSocket> =
         (0..n.min(64)).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
     let targets: Vec<_> = sinks.iter().map(|s| s.local_addr().unwrap()).collect();
     sender.set_nonblocking(true).unwrap();
-    let identity = Identity { system_id: 245, component_id: 191 };
-    let mut histogram = LatencyHistogram::default();
-    let mut scratch = Vec::with_capacity(256);
-    let states: Vec<RigidBodyState> =
-        mission.vehicles.iter().map(|v| RigidBodyState::at_rest(v.initial_position_m, v.initial_attitude)).collect();
-    for k in 0..ticks {
-        let t = k as f64 * 0.01;
+    let (mut compute, mut send) = (LatencyHistogram::default(), LatencyHistogram::default());
+    for k in 0..ticks as u64 {
+        let t_us = k * COST_PERIOD_US;
         let start = Instant::now();
-        for j in 0..n {
-            let i = j % m;
-            let r = references[i].at(t);
-            let c = guidance::command(&r, &states[i], &mission.guidance.gains);
-            scratch.clear();
-            encode_into(
-                &mut scratch,
-                identity,
-                k as u8,
-                &position_target(mission.vehicles[i].id, k as u32, &c.position_m),
-            );
-            encode_into(
-                &mut scratch,
-                identity,
-                k as u8,
-                &attitude_target(mission.vehicles[i].id, k as u32, quaternion_from_mrp(&c.attitude_mrp).quaternion()),
-            );
-            let _ = sender.send_to(&scratch, targets[j % targets.len()]);
+        let chunk = n.div_ceil(threads);
+        let references = &references;
+        std::thread::scope(|scope| {
+            let mut parts = fleet.chunks_mut(chunk);
+            let first = parts.next().unwrap_or_default();
+            for part in parts {
+                scope.spawn(move || part.iter_mut().for_each(|v| v.compute(references, t_us, k)));
+            }
+            first.iter_mut().for_each(|v| v.compute(references, t_us, k));
+        });
+        compute.record(start.elapsed());
+        let start = Instant::now();
+        for (j, v) in fleet.iter().enumerate() {
+            let _ = sender.send_to(&v.datagram, targets[j % targets.len()]);
         }
-        histogram.record(start.elapsed());
-        std::thread::sleep(Duration::from_micros(500));
+        send.record(start.elapsed());
+        fleet.iter_mut().for_each(|v| v.fly(&model));
     }
-    histogram
+    let mut steps = guidance::discrete::PredictorSteps::default();
+    for v in &fleet {
+        let s = v.law.predictor_steps().unwrap_or_default();
+        (steps.linear, steps.stepped) = (steps.linear + s.linear, steps.stepped + s.stepped);
+    }
+    TickCost { compute, send, steps }
+}
+
+/// One vehicle of the cost section: its law, its plant, the setpoint the plant flies and the
+/// one sent last (position m, MRP).
+struct CostVehicle {
+    index: usize,
+    id: u8,
+    law: Law,
+    plant: VehicleState,
+    flying: (Vector3<f64>, Vector3<f64>),
+    sent: (Vector3<f64>, Vector3<f64>),
+    datagram: Vec<u8>,
+}
+
+impl CostVehicle {
+    /// The tick's compute: the reference, the law on the plant's state sampled at `t_us`
+    /// (acting [`COST_EFFECT_US`] later), both setpoints encoded into one datagram, and the
+    /// prediction carried on to the next sample, as the daemon's loop does it.
+    fn compute(&mut self, references: &[formation::shaper::VehicleReference], t_us: u64, k: u64) {
+        let reference = &references[self.index];
+        let flown = reference.at(t_us as f64 * 1e-6);
+        let timing = SampleTiming { sample_us: t_us, effect_us: t_us + COST_EFFECT_US };
+        let c = self.law.command(&flown, &self.plant.body, Some(timing), |u| reference.at(u as f64 * 1e-6));
+        let identity = Identity { system_id: 245, component_id: 191 };
+        self.datagram.clear();
+        encode_into(&mut self.datagram, identity, k as u8, &position_target(self.id, k as u32, &c.position_m));
+        let q = quaternion_from_mrp(&c.attitude_mrp);
+        encode_into(&mut self.datagram, identity, k as u8, &attitude_target(self.id, k as u32, q.quaternion()));
+        self.law.prepare(t_us + COST_PERIOD_US);
+        self.sent = (c.position_m, c.attitude_mrp);
+    }
+
+    /// The plant over the period after a tick (untimed): the setpoint flown so far until the
+    /// one just sent takes effect, [`COST_EFFECT_US`] after the sample, then that one.
+    fn fly(&mut self, model: &VehicleModel) {
+        let still = formation_sitl::plant::Wrench::default();
+        for step_us in (0..COST_PERIOD_US).step_by(1000) {
+            if step_us == COST_EFFECT_US {
+                self.flying = self.sent;
+            }
+            model.step(&mut self.plant, &self.flying.0, &self.flying.1, &still, 1e-3);
+        }
+    }
 }
 
 /// The loop figures of one benchmark flight (tick lateness and latency are empty in lockstep).
@@ -176,8 +257,9 @@ fn main() {
     // `cargo test --benches` runs benches with --bench absent: keep that quick.
     let quick = !std::env::args().any(|a| a == "--bench");
     if quick {
-        let h = tick_cost(10, 20);
-        println!("fly bench (quick): 10 vehicles, p99 {:.0} µs", h.quantile_us(0.99));
+        let case = CostCase { mode: GuidanceMode::DiscreteGsmc, predictor: PredictorKind::Linear, threads: 1 };
+        let h = tick_cost(10, 20, case).compute;
+        println!("fly bench (quick): 10 vehicles, compute p99 {:.0} µs", h.quantile_us(0.99));
         return;
     }
 
@@ -217,10 +299,32 @@ fn main() {
         return;
     }
 
-    println!("\n== 3. cost of one tick against the number of vehicles (no SITL, 200 ticks each)");
-    println!("{:>9} {:>10} {:>10} {:>10} {:>14}", "vehicles", "p50 µs", "p99 µs", "max µs", "p50 µs/vehicle");
-    for n in [10, 100, 300, 1000] {
-        let p = tick_cost(n, 200).percentiles();
-        println!("{n:>9} {:>10.0} {:>10.0} {:>10.0} {:>14.2}", p.p50_us, p.p99_us, p.max_us, p.p50_us / n as f64);
+    println!("\n== 3. cost of one tick against the number of vehicles (no SITL, 100 Hz, 200 ticks each)");
+    println!("compute: reference + law (prediction to the effect 5 ms on, and to the next sample) + encode;");
+    println!("send: one sendto per vehicle to loopback sinks");
+    println!(
+        "{:>9} {:>14} {:>8} {:>8} {:>10} {:>10} {:>12} {:>12} {:>9}",
+        "vehicles", "law", "pred.", "threads", "p50 µs", "p99 µs", "µs/vehicle", "send µs/veh", "stepped"
+    );
+    let discrete = CostCase { mode: GuidanceMode::DiscreteGsmc, predictor: PredictorKind::Linear, threads: 1 };
+    let mut cases: Vec<(usize, CostCase)> = [10, 100, 300, 1000].map(|n| (n, discrete)).to_vec();
+    cases.push((1000, CostCase { threads: 2, ..discrete }));
+    cases.push((1000, CostCase { predictor: PredictorKind::Stepped, ..discrete }));
+    cases.push((1000, CostCase { mode: GuidanceMode::Gsmc, ..discrete }));
+    for (n, case) in cases {
+        let cost = tick_cost(n, 200, case);
+        let (p, send) = (cost.compute.percentiles(), cost.send.percentiles());
+        let stepped = cost.steps.stepped as f64 / (cost.steps.linear + cost.steps.stepped).max(1) as f64;
+        println!(
+            "{n:>9} {:>14} {:>8} {:>8} {:>10.0} {:>10.0} {:>12.2} {:>12.2} {:>8.1}%",
+            case.mode.to_string(),
+            case.predictor.to_string(),
+            case.threads,
+            p.p50_us,
+            p.p99_us,
+            p.p50_us / n as f64,
+            send.p50_us / n as f64,
+            stepped * 100.0
+        );
     }
 }

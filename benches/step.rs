@@ -109,5 +109,36 @@ fn discrete_vehicle_tick(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, one_vehicle_step, paper_run, discrete_vehicle_tick);
+/// The predictor's two ways over one 100 Hz period (10 physics steps): the linear map of the
+/// closed loop in one segment, and the model stepped ten times.
+fn predictor_segment(c: &mut Criterion) {
+    use formation_physics::linear_loop::LinearLoop;
+    use formation_sitl::plant::Wrench;
+    let mission = paper();
+    let options = SimulationOptions::from_mission(&mission);
+    let model = vehicle_model(&mission, &options).unwrap();
+    let closed = LinearLoop::new(&model, 1e-3).unwrap();
+    let start = initial_vehicles(&mission, &model).swap_remove(1).state;
+    let setpoint = start.body.position_m + nalgebra::Vector3::new(0.05, -0.03, 0.02);
+    let mrp = formation_sitl::attitude::mrp_principal(&start.body.attitude) + nalgebra::Vector3::new(0.01, 0.0, 0.0);
+    let disturbance = Wrench::default();
+    c.bench_function("predictor: linear map, 10 steps", |b| {
+        b.iter(|| {
+            let mut state = start.clone();
+            closed.advance(&model, &mut state, &setpoint, &mrp, &disturbance, 10).unwrap();
+            black_box(state)
+        })
+    });
+    c.bench_function("predictor: model stepped, 10 steps", |b| {
+        b.iter(|| {
+            let mut state = start.clone();
+            for _ in 0..10 {
+                model.step(&mut state, &setpoint, &mrp, &disturbance, 1e-3);
+            }
+            black_box(state)
+        })
+    });
+}
+
+criterion_group!(benches, one_vehicle_step, paper_run, discrete_vehicle_tick, predictor_segment);
 criterion_main!(benches);

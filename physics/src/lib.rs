@@ -12,7 +12,8 @@
 //! - [`airframe`]: geometry and 6×6 allocation; [`rotor`]: rotor lag and limits.
 //! - [`plant`]: rigid-body dynamics and integrators; [`disturbance`]: disturbance models.
 //! - [`flight_control`]: the PD inner loop; [`hold`]: the onboard hold controller (PX4's
-//!   structure and gains); [`vehicle`]: one vehicle as a step function.
+//!   structure and gains); [`vehicle`]: one vehicle as a step function; [`linear_loop`]: its
+//!   closed loop advanced many steps at once, for predictors.
 //! - [`rng`]: the seeded generator behind every random thing.
 //! - [`names`]: one table of names per enumerated setting, for `Display` and `FromStr`.
 //! - [`frames`]: the one ENU/RFU ↔ NED/FRD map of the wire.
@@ -33,6 +34,7 @@ pub mod flight_control;
 pub mod frames;
 pub mod geodesy;
 pub mod hold;
+pub mod linear_loop;
 pub mod link_model;
 pub mod names;
 pub mod plant;

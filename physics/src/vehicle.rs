@@ -244,6 +244,11 @@ impl VehicleModel {
         &self.allocation
     }
 
+    /// The allocation's inverse, thrusts = A⁻¹ · body wrench.
+    pub fn allocation_inverse(&self) -> &Matrix6<f64> {
+        &self.allocation_inverse
+    }
+
     /// Rotor thrust commands for a control wrench at the given attitude.
     pub fn rotor_commands_n(&self, wrench: &Wrench, attitude: &UnitQuaternion<f64>) -> Vector6<f64> {
         let force_body = attitude.inverse_transform_vector(&wrench.force_n);

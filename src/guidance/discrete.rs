@@ -6,12 +6,17 @@
 //!
 //! The predictor is the vehicle's own inner loop — PD, allocation, rotor lag and limits, rigid
 //! body: the `formation-sitl` step function with the mission's gains, mass, inertia and rotor
-//! time constant — integrated at the vehicle's physics step over the commands still in flight.
+//! time constant — at the vehicle's physics step over the commands still in flight, advanced a
+//! constant-command segment at a time by its closed loop's exact linear map
+//! ([`LinearLoop`], MATH.md section 9.10) and stepped where that does not hold (a rotor near a
+//! limit). The prediction is kept as knots: the state at the sample and at each segment's end.
 
 use std::collections::VecDeque;
 
 use formation_physics::attitude::mrp_principal;
+use formation_physics::linear_loop::{LinearLoop, MAX_CHUNK_STEPS};
 use formation_physics::plant::{RigidBodyState, Wrench};
+use formation_physics::rotor::Rotors;
 use formation_physics::vehicle::{VehicleModel, VehicleState};
 use nalgebra::{Vector3, Vector6};
 
@@ -42,6 +47,10 @@ pub struct DiscreteSettings {
     /// The velocity noise the mission states (one sigma, m/s): the least the law assumes
     /// whatever it measures.
     pub(crate) velocity_noise_mps: f64,
+    /// Advance the prediction by the closed loop's linear map where it holds (else: step the
+    /// model at every physics step, as the vehicle does; the same trajectory to ~1e-6 m/s
+    /// over a period, at several times the cost).
+    pub(crate) linear: bool,
 }
 
 impl Default for DiscreteSettings {
@@ -51,8 +60,38 @@ impl Default for DiscreteSettings {
             estimate: true,
             estimator_time_constant_s: ESTIMATOR_TIME_CONSTANT_S,
             velocity_noise_mps: 0.0,
+            linear: true,
         }
     }
+}
+
+/// One knot of the predicted trajectory: the vehicle time (µs) and the rigid body and rotor
+/// thrusts there, all a prediction carries (the declared model's rotors never fail or sag,
+/// and its hold controller does not fly).
+#[derive(Debug, Clone, Copy)]
+struct Knot {
+    t_us: u64,
+    body: RigidBodyState,
+    thrust_n: Vector6<f64>,
+}
+
+impl Knot {
+    fn of(t_us: u64, state: &VehicleState) -> Knot {
+        Knot { t_us, body: state.body, thrust_n: state.rotors.thrust_n }
+    }
+
+    fn state(&self) -> VehicleState {
+        VehicleState { body: self.body, rotors: Rotors::new(self.thrust_n), hold: Default::default() }
+    }
+}
+
+/// Physics steps a prediction advanced, by how.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PredictorSteps {
+    /// By the closed loop's linear map.
+    pub linear: u64,
+    /// By stepping the model (a rotor near a limit, or no linear map for the model).
+    pub stepped: u64,
 }
 
 /// A command sent, and the vehicle time (µs) from which it acts.
@@ -79,11 +118,14 @@ pub struct DiscreteGsmc {
     bound: Vector6<f64>,
     /// Commands sent, by effect time; the first is the one in effect at the last sample.
     history: VecDeque<InFlight>,
-    /// The trajectory predicted at the last sample: the state at `tape_start_us` and after
-    /// each physics step from there, up to the last command's effect time (and once prepared,
-    /// on to the next sample).
-    tape: Vec<VehicleState>,
-    tape_start_us: u64,
+    /// The model's closed loop advanced a segment at a time (`None`: stepped only).
+    linear: Option<LinearLoop>,
+    /// Physics steps the prediction advanced by the linear map and by stepping the model.
+    steps_taken: PredictorSteps,
+    /// The trajectory predicted at the last sample, as knots `(vehicle time µs, state)` in
+    /// time order: the sample's state first, then the state at each segment's end, up to the
+    /// last command's effect time (and once prepared, on to the next sample).
+    tape: Vec<Knot>,
     /// The time the last command was computed for (its prediction's), µs.
     computed_for_us: u64,
     /// `(d̂_a, d̂_ω)`: ground-frame linear (m/s²) and body angular (rad/s²) acceleration.
@@ -127,7 +169,10 @@ impl DiscreteGsmc {
             angular.z,
         ) * ESTIMATE_BOUND_SCALE;
         let layer = gains.sliding * (0.5 * period_s + model.airframe.rotor_time_constant_s);
+        let linear = if settings.linear { LinearLoop::new(&model, dt_s) } else { None };
         Self {
+            linear,
+            steps_taken: PredictorSteps::default(),
             model,
             gains,
             dt_us: (dt_s * 1e6).round().max(1.0) as u64,
@@ -136,7 +181,6 @@ impl DiscreteGsmc {
             bound,
             history: VecDeque::new(),
             tape: Vec::new(),
-            tape_start_us: 0,
             computed_for_us: 0,
             estimate: Vector6::zeros(),
             sample_age_us: 0,
@@ -191,10 +235,14 @@ impl DiscreteGsmc {
 
     /// The state the last command was computed for (its prediction at its effect time), and
     /// that time, µs.
-    pub(crate) fn prediction(&self) -> Option<(u64, &VehicleState)> {
-        let steps = self.computed_for_us.checked_sub(self.tape_start_us)? / self.dt_us;
-        let state = self.tape.get(steps as usize)?;
-        Some((self.tape_start_us + steps * self.dt_us, state))
+    pub(crate) fn prediction(&self) -> Option<(u64, &RigidBodyState)> {
+        let knot = self.tape.iter().rev().find(|k| k.t_us <= self.computed_for_us)?;
+        (knot.t_us == self.computed_for_us).then_some((knot.t_us, &knot.body))
+    }
+
+    /// Physics steps the prediction has advanced so far, by the linear map and by stepping.
+    pub fn predictor_steps(&self) -> PredictorSteps {
+        self.steps_taken
     }
 
     /// Carries the prediction on to the next sample, expected at `next_sample_us` (vehicle
@@ -215,17 +263,16 @@ impl DiscreteGsmc {
         }
     }
 
-    /// The time of the tape's last state, µs (`None`: no tape).
+    /// The time of the tape's last knot, µs (`None`: no tape).
     fn tape_end_us(&self) -> Option<u64> {
-        let steps = self.tape.len().checked_sub(1)? as u64;
-        Some(self.tape_start_us + steps * self.dt_us)
+        self.tape.last().map(|k| k.t_us)
     }
 
-    /// The tape's last state carried on to `to_us` with the commands in flight, each state
-    /// on the way pushed onto the tape when `record`.
+    /// The tape's last state carried on to `to_us` with the commands in flight, each
+    /// segment's end pushed onto the tape when `record`.
     fn continue_tape(&mut self, to_us: u64, hold: (Vector3<f64>, Vector3<f64>), record: bool) -> Option<VehicleState> {
-        let from_us = self.tape_end_us()?;
-        let mut state = self.tape.last()?.clone();
+        let last = self.tape.last()?;
+        let (from_us, mut state) = (last.t_us, last.state());
         self.integrate(&mut state, from_us, to_us, hold, record);
         Some(state)
     }
@@ -251,17 +298,18 @@ impl DiscreteGsmc {
         let time_us = self.on_grid(time_us.saturating_sub(self.sample_age_us));
         let effect_us = self.on_grid(effect_us).max(time_us);
         let hold = (measured.position_m, mrp_principal(&measured.attitude));
-        let rotors = match (self.predicted_at(time_us, hold), self.tape.first()) {
-            (Some(predicted), _) => {
+        let tape_start_us = self.tape.first().map(|k| k.t_us);
+        let rotors = match (self.predicted_at(time_us, hold), tape_start_us) {
+            (Some(predicted), Some(start_us)) => {
                 if self.settings.estimate {
-                    let interval_s = (time_us - self.tape_start_us) as f64 * 1e-6;
+                    let interval_s = (time_us - start_us) as f64 * 1e-6;
                     self.update_estimate(measured, &predicted.body, interval_s);
                 }
                 predicted.rotors
             }
             // The same sample again (a real-time tick without a new one): predict from it anew,
             // with the commands sent since.
-            (None, Some(start)) if time_us == self.tape_start_us => start.rotors.clone(),
+            (None, Some(start_us)) if time_us == start_us => self.tape[0].state().rotors,
             _ => self.model.initial_state(measured.position_m, measured.attitude).rotors,
         };
         // The command in effect at `time_us` and the later ones are all the prediction needs.
@@ -270,8 +318,7 @@ impl DiscreteGsmc {
         }
         let mut predicted = VehicleState { body: *measured, rotors, hold: Default::default() };
         self.tape.clear();
-        self.tape.push(predicted.clone());
-        self.tape_start_us = time_us;
+        self.tape.push(Knot::of(time_us, &predicted));
         let to_us = if self.settings.predict { effect_us } else { time_us };
         self.integrate(&mut predicted, time_us, to_us, hold, true);
         self.computed_for_us = to_us;
@@ -292,12 +339,8 @@ impl DiscreteGsmc {
             self.history.pop_back();
         }
         // States after `effect_us` were predicted without this command.
-        if effect_us >= self.tape_start_us {
-            let keep = (effect_us - self.tape_start_us) / self.dt_us + 1;
-            self.tape.truncate(keep as usize);
-        } else {
-            self.tape.clear();
-        }
+        let keep = self.tape.partition_point(|k| k.t_us <= effect_us);
+        self.tape.truncate(keep);
         self.history.push_back(InFlight {
             effect_us,
             position_m: command.position_m,
@@ -318,8 +361,9 @@ impl DiscreteGsmc {
         }
     }
 
-    /// Steps `state` from `from_us` to `to_us` with the commands in flight (`hold` before the
-    /// first of them) and the estimate, pushing each state onto the tape when `record`.
+    /// Advances `state` from `from_us` to `to_us` with the commands in flight (`hold` before
+    /// the first of them) and the estimate, a constant-command segment at a time, pushing each
+    /// segment's end onto the tape when `record`.
     fn integrate(
         &mut self,
         state: &mut VehicleState,
@@ -329,32 +373,58 @@ impl DiscreteGsmc {
         record: bool,
     ) {
         let disturbance = if self.settings.estimate { self.estimated_wrench() } else { Wrench::default() };
-        let dt_s = self.dt_us as f64 * 1e-6;
         let (mut t, mut next, mut current) = (from_us, 0, hold);
         while t < to_us {
             while let Some(c) = self.history.get(next).filter(|c| c.effect_us <= t) {
                 current = (c.position_m, c.attitude_mrp);
                 next += 1;
             }
-            self.model.step(state, &current.0, &current.1, &disturbance, dt_s);
-            t += self.dt_us;
+            let segment_end_us = self.history.get(next).map_or(to_us, |c| c.effect_us.min(to_us));
+            let steps = (segment_end_us - t).div_ceil(self.dt_us);
+            self.advance(state, current, &disturbance, steps as usize);
+            t += steps * self.dt_us;
             if record {
-                self.tape.push(state.clone());
+                self.tape.push(Knot::of(t, state));
             }
         }
     }
 
-    /// The model's state at `time_us` from the last prediction, continued past its end with
-    /// the commands recorded since; `None` before the first sample.
+    /// `steps` physics steps of `state` towards the PD setpoint `command`: by the linear map in
+    /// pieces of at most [`MAX_CHUNK_STEPS`], stepping the model over a piece it refuses.
+    fn advance(&mut self, state: &mut VehicleState, command: (Vector3<f64>, Vector3<f64>), d: &Wrench, steps: usize) {
+        let dt_s = self.dt_us as f64 * 1e-6;
+        let mut left = steps;
+        while left > 0 {
+            let n = left.min(MAX_CHUNK_STEPS);
+            let linear = self
+                .linear
+                .as_ref()
+                .is_some_and(|l| l.advance(&self.model, state, &command.0, &command.1, d, n).is_ok());
+            if linear {
+                self.steps_taken.linear += n as u64;
+            } else {
+                for _ in 0..n {
+                    self.model.step(state, &command.0, &command.1, d, dt_s);
+                }
+                self.steps_taken.stepped += n as u64;
+            }
+            left -= n;
+        }
+    }
+
+    /// The model's state at `time_us` from the last prediction: a knot's, or carried on from
+    /// the last knot before it with the commands recorded since; `None` before the first
+    /// sample.
     fn predicted_at(&mut self, time_us: u64, hold: (Vector3<f64>, Vector3<f64>)) -> Option<VehicleState> {
-        if time_us <= self.tape_start_us {
+        if time_us <= self.tape.first()?.t_us {
             return None;
         }
-        let steps = ((time_us - self.tape_start_us) / self.dt_us) as usize;
-        if let Some(state) = self.tape.get(steps) {
-            return Some(state.clone());
+        let before = &self.tape[self.tape.partition_point(|k| k.t_us <= time_us) - 1];
+        let (from_us, mut state) = (before.t_us, before.state());
+        if from_us < time_us {
+            self.integrate(&mut state, from_us, time_us, hold, false);
         }
-        self.continue_tape(time_us, hold, false)
+        Some(state)
     }
 
     /// The estimate's gain for this sample: that of the mission's time constant, or a smaller
@@ -513,7 +583,7 @@ mod tests {
         let model = reference_model();
         let r0 = reference(0.0);
         let mut plant = model.initial_state(r0.position_m, r0.attitude);
-        let mut pending: VecDeque<(u64, Command, Option<VehicleState>)> = VecDeque::new();
+        let mut pending: VecDeque<(u64, Command, Option<RigidBodyState>)> = VecDeque::new();
         let mut setpoint = (r0.position_m, mrp_principal(&r0.attitude));
         let (mut prediction_error, mut saturated, mut position_error_m): (f64, u64, f64) = (0.0, 0, 0.0);
         let mut estimate_history = Vec::new();
@@ -524,18 +594,18 @@ mod tests {
             while pending.front().is_some_and(|p| p.0 <= t_us) {
                 let (_, command, predicted) = pending.pop_front().unwrap();
                 if let Some(predicted) = predicted {
-                    let error = (predicted.body.position_m - plant.body.position_m)
+                    let error = (predicted.position_m - plant.body.position_m)
                         .amax()
-                        .max((predicted.body.velocity_mps - plant.body.velocity_mps).amax())
-                        .max((predicted.body.angular_velocity_radps - plant.body.angular_velocity_radps).amax())
-                        .max(predicted.body.attitude.angle_to(&plant.body.attitude));
+                        .max((predicted.velocity_mps - plant.body.velocity_mps).amax())
+                        .max((predicted.angular_velocity_radps - plant.body.angular_velocity_radps).amax())
+                        .max(predicted.attitude.angle_to(&plant.body.attitude));
                     prediction_error = prediction_error.max(error);
                 }
                 setpoint = (command.position_m, command.attitude_mrp);
             }
             if t_us % period_us == 0 {
                 let command = law.command(t_us, &plant.body, t_us + delay_us, |u| reference(u as f64 * 1e-6));
-                let predicted = law.prediction().map(|(_, s)| s.clone());
+                let predicted = law.prediction().map(|(_, s)| *s);
                 pending.push_back((t_us + delay_us, command, predicted));
                 estimate_history.push((t_s, law.estimate()));
                 if delay_us == 0 {
@@ -558,16 +628,14 @@ mod tests {
         }
     }
 
-    /// Preparing the next sample moves work, not numbers: a law prepared after every command
-    /// gives bit for bit the commands of one that is not, with samples early, late and
-    /// missing against the period it prepares for, under a disturbance.
-    #[test]
-    fn preparing_the_next_sample_changes_no_command() {
+    /// A law prepared after every command against one that is not, over the paper's first
+    /// vehicle at the sample instants `samples` (each command acting 5 ms after its sample,
+    /// preparing for a sample 10 ms after the last), under a disturbance: the largest
+    /// difference of their commands, and how many samples the prepared law had reached.
+    fn prepared_against_lazy(samples: &[u64]) -> (f64, usize) {
         let model = reference_model();
-        let gains = gains(1.0);
         let bound = Vector6::new(0.6, 0.5, 0.4, 0.1, 0.08, 0.05);
-        let settings = DiscreteSettings::default();
-        let mut lazy = DiscreteGsmc::new(model.clone(), gains, 0.001, 0.01, &bound, settings);
+        let mut lazy = DiscreteGsmc::new(model.clone(), gains(1.0), 0.001, 0.01, &bound, DiscreteSettings::default());
         let mut prepared = lazy.clone();
         let reference = moving_reference();
         let reference_at = |u: u64| reference(u as f64 * 1e-6);
@@ -576,14 +644,8 @@ mod tests {
         let mut setpoint = (r0.position_m, mrp_principal(&r0.attitude));
         let mut in_flight: VecDeque<(u64, Command)> = VecDeque::new();
         let disturbance = Wrench { force_n: Vector3::new(0.3, -0.2, 0.1), torque_nm: Vector3::new(0.02, 0.0, -0.01) };
-        // Samples every 10 ms, but 3 ms late every third, 2 ms early every seventh, and every
-        // eleventh lost; each command acts 5 ms after its sample.
-        let samples: Vec<u64> = (1..300u64)
-            .filter(|k| k % 11 != 0)
-            .map(|k| k * 10_000 + if k % 3 == 0 { 3_000 } else { 0 } - if k % 7 == 0 { 2_000 } else { 0 })
-            .collect();
         let mut next = samples.iter().peekable();
-        let mut extended = 0;
+        let (mut apart, mut extended): (f64, usize) = (0.0, 0);
         for t_us in (0..3_000_000u64).step_by(1000) {
             while in_flight.front().is_some_and(|(effect, _)| *effect <= t_us) {
                 let (_, c) = in_flight.pop_front().unwrap();
@@ -593,29 +655,52 @@ mod tests {
                 next.next();
                 let a = lazy.command(t_us, &plant.body, t_us + 5_000, reference_at);
                 let b = prepared.command(t_us, &plant.body, t_us + 5_000, reference_at);
-                assert_eq!(a, b, "at {t_us} µs");
-                assert_eq!(
-                    lazy.prediction().map(|(t, s)| (t, s.body)),
-                    prepared.prediction().map(|(t, s)| (t, s.body))
-                );
+                apart = apart.max((a.position_m - b.position_m).amax().max((a.attitude_mrp - b.attitude_mrp).amax()));
+                if a == b {
+                    let body = |law: &DiscreteGsmc| law.prediction().map(|(t, s)| (t, *s));
+                    assert_eq!(body(&lazy), body(&prepared));
+                }
                 prepared.prepare(t_us + 10_000);
-                // The tape now reaches the expected sample (5 more steps past the effect).
-                extended += usize::from(prepared.tape.len() == lazy.tape.len() + 5);
+                // The tape now reaches the expected sample (one more knot, 5 ms past the effect).
+                extended += usize::from(prepared.tape_end_us() == Some(t_us + 10_000));
                 in_flight.push_back((t_us + 5_000, a));
             }
             model.step(&mut plant, &setpoint.0, &setpoint.1, &disturbance, 0.001);
         }
-        assert_eq!(extended, samples.len(), "every sample prepared for");
-        assert_eq!(lazy.estimate(), prepared.estimate());
         assert!(lazy.estimate().norm() > 0.1, "the disturbance was estimated: {}", lazy.estimate());
+        (apart, extended)
     }
 
+    /// Preparing the next sample moves work, not numbers: with every sample when expected, a
+    /// prepared law gives bit for bit the commands of one that is not; with samples early,
+    /// late and missing the segments end elsewhere, and the commands differ by what the linear
+    /// map holds over a segment.
+    #[test]
+    fn preparing_the_next_sample_changes_no_command() {
+        let regular: Vec<u64> = (1..300u64).map(|k| k * 10_000).collect();
+        assert_eq!(prepared_against_lazy(&regular), (0.0, regular.len()));
+        // Every third sample 3 ms late, every seventh 2 ms early, every eleventh lost.
+        let irregular: Vec<u64> = (1..300u64)
+            .filter(|k| k % 11 != 0)
+            .map(|k| k * 10_000 + if k % 3 == 0 { 3_000 } else { 0 } - if k % 7 == 0 { 2_000 } else { 0 })
+            .collect();
+        let (apart, extended) = prepared_against_lazy(&irregular);
+        assert_eq!(extended, irregular.len(), "every sample prepared for");
+        // Measured 4.6e-5 (m of the position setpoint, through the estimates' differing paths).
+        assert!(apart < 1e-4, "commands {apart:e} apart");
+    }
+
+    /// The stepped predictor is the plant itself; the linear map differs from it by what it
+    /// holds over a segment (measured 1.9e-6, a velocity in m/s, over the paper's first 6 s).
     #[test]
     fn the_predictor_matches_the_plant_over_20_ms_without_disturbance() {
         let reference = moving_reference();
-        let result = fly(DiscreteSettings::default(), 10_000, 20_000, &|_| Wrench::default(), 6.0, 0.0, &reference);
+        let stepped = DiscreteSettings { linear: false, ..DiscreteSettings::default() };
+        let result = fly(stepped, 10_000, 20_000, &|_| Wrench::default(), 6.0, 0.0, &reference);
         assert!(result.prediction_error < 1e-9, "prediction error {:e}", result.prediction_error);
         assert_eq!(result.estimate, Vector6::zeros(), "nothing to estimate");
+        let result = fly(DiscreteSettings::default(), 10_000, 20_000, &|_| Wrench::default(), 6.0, 0.0, &reference);
+        assert!(result.prediction_error < 5e-6, "prediction error {:e}", result.prediction_error);
     }
 
     #[test]

@@ -14,11 +14,11 @@ use crate::shaper::Reference;
 
 /// A sample's time and its answer's effect time, vehicle clock, µs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct SampleTiming {
+pub struct SampleTiming {
     /// The sample's `time_usec`.
-    pub(crate) sample_us: u64,
+    pub sample_us: u64,
     /// The sample's time plus the loop delay estimate and the companion's holding of it.
-    pub(crate) effect_us: u64,
+    pub effect_us: u64,
 }
 
 /// The vehicle model `discrete-gsmc` predicts with, and the physics step it is stepped at, s.
@@ -39,6 +39,13 @@ pub enum Law {
     Discrete(Box<DiscreteGsmc>),
     /// The PD alone, commanded the reference.
     PdOnly,
+}
+
+impl<'a> Predictor<'a> {
+    /// The predictor of `model` stepped every `dt_s`.
+    pub fn new(model: &'a VehicleModel, dt_s: f64) -> Predictor<'a> {
+        Predictor { model, dt_s }
+    }
 }
 
 impl Law {
@@ -66,7 +73,7 @@ impl Law {
     /// `discrete-gsmc` given the sample's `timing`, `reference_at(t_us)` the reference at vehicle
     /// time `t_us` (it evaluates the law at the command's effect). Without a timing
     /// `discrete-gsmc` has nothing to predict over and answers as the paper's law.
-    pub(crate) fn command(
+    pub fn command(
         &mut self,
         flown: &Reference,
         state: &RigidBodyState,
@@ -94,16 +101,25 @@ impl Law {
     /// effect; `None` for the laws that evaluate the sample itself.
     pub(crate) fn prediction(&self) -> Option<RigidBodyState> {
         match self {
-            Law::Discrete(law) => law.prediction().map(|(_, state)| state.body),
+            Law::Discrete(law) => law.prediction().map(|(_, body)| *body),
             Law::Gsmc(_) | Law::PdOnly => None,
         }
     }
 
     /// Carries `discrete-gsmc`'s prediction on to the next sample, expected at
     /// `next_sample_us` ([`DiscreteGsmc::prepare`]); nothing for the laws without memory.
-    pub(crate) fn prepare(&mut self, next_sample_us: u64) {
+    pub fn prepare(&mut self, next_sample_us: u64) {
         if let Law::Discrete(law) = self {
             law.prepare(next_sample_us);
+        }
+    }
+
+    /// How many physics steps `discrete-gsmc`'s prediction advanced by its linear map and by
+    /// stepping the model (`None` for the laws without a prediction).
+    pub fn predictor_steps(&self) -> Option<super::discrete::PredictorSteps> {
+        match self {
+            Law::Discrete(law) => Some(law.predictor_steps()),
+            Law::Gsmc(_) | Law::PdOnly => None,
         }
     }
 
@@ -163,7 +179,7 @@ mod tests {
         assert_eq!(ours, direct.command(2_000_000, &state, 2_020_000, at));
         // Evaluated 20 ms on, at the effect: not the paper's law at the sample.
         assert!((ours.position_m - command(&r, &state, &gains).position_m).norm() > 1e-6);
-        assert_eq!(discrete.prediction().map(|s| s.position_m), direct.prediction().map(|(_, s)| s.body.position_m));
+        assert_eq!(discrete.prediction().map(|s| s.position_m), direct.prediction().map(|(_, s)| s.position_m));
         // A sample without its timing: the paper's law with the law's own gains.
         assert_eq!(discrete.command(&r, &state, None, at), command(&r, &state, &gains));
         assert_eq!(gsmc.prediction(), None);

@@ -36,6 +36,21 @@ pub enum GuidanceMode {
 
 formation_physics::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
 
+/// How `discrete-gsmc` carries its prediction over a segment of constant command
+/// (`guidance.predictor`, MATH.md section 9.10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PredictorKind {
+    /// The closed loop's exact linear map, a segment at a time, stepping the model only where
+    /// a rotor nears a limit: the default.
+    #[default]
+    Linear,
+    /// The vehicle model stepped at every physics step: the vehicle itself, at several times
+    /// the cost.
+    Stepped,
+}
+
+formation_physics::named_enum!(PredictorKind { Linear => "linear", Stepped => "stepped" });
+
 impl GuidanceMode {
     /// The switching function the law applies, for summaries: the mission's `switching` for
     /// `gsmc`, the layer MATH.md section 9.4 sizes for `discrete-gsmc`, none for `pd-only`.

@@ -266,6 +266,8 @@ pub struct GuidanceSpec {
     pub law: Option<GuidanceMode>,
     /// Time constant of `discrete-gsmc`'s disturbance estimate, s (MATH.md section 9.3).
     pub estimator_time_constant_s: f64,
+    /// How `discrete-gsmc` carries its prediction (`guidance.predictor`, default `linear`).
+    pub predictor: crate::guidance::PredictorKind,
     /// What the mission does not know about its vehicles (`[uncertainty]`).
     pub uncertainty: crate::guidance::uncertainty::Uncertainty,
     /// The part of the lumped disturbance the uncertainty adds, ground linear (m/s²) and body
@@ -289,6 +291,7 @@ impl GuidanceSpec {
         let settings = crate::guidance::discrete::DiscreteSettings {
             estimator_time_constant_s: self.estimator_time_constant_s,
             velocity_noise_mps: self.uncertainty.velocity_noise_mps,
+            linear: self.predictor == crate::guidance::PredictorKind::Linear,
             ..Default::default()
         };
         crate::guidance::discrete::DiscreteGsmc::new(model, gains, dt_s, period_s, &bound, settings)

@@ -220,6 +220,8 @@ pub(super) struct RawGuidance {
     pub(super) law: Option<GuidanceMode>,
     #[serde(default = "RawGuidance::default_estimator_time_constant_s")]
     pub(super) estimator_time_constant_s: f64,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) predictor: crate::guidance::PredictorKind,
 }
 
 #[derive(Debug, Deserialize)]

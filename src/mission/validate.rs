@@ -539,6 +539,7 @@ impl Validator<'_> {
             rate_hz,
             law: g.law,
             estimator_time_constant_s,
+            predictor: g.predictor,
             uncertainty,
             model_error_bound,
         })
