@@ -248,6 +248,7 @@ fn print_flight((report, wall_s): (FlyReport, f64)) {
     println!("tick lateness         µs: {:?}", l.tick_lateness_us);
     println!("telemetry → setpoint  µs: {:?}", l.telemetry_to_setpoint_us);
     println!("compute + send (tick) µs: {:?}", l.tick_compute_us);
+    println!("lock takes per tick: {:.1}; predictions: {:?}", l.tick_lock_takes, l.predictor);
     if let Some(s) = &report.summary {
         println!("shape error max {:.3} mm", s.shape_error_max_m.unwrap_or(f64::NAN) * 1e3);
     }

@@ -9,7 +9,7 @@
 //! force per unit mass (or the delivered torque through `J⁻¹`). Its `n`-step map `x ↦ Aⁿ x +
 //! Σ Aⁱ B u` is tabulated once per gain pair, so a segment of `n` steps with a constant setpoint
 //! costs one table look-up per axis. What couples the axes is slow next to a segment and held at
-//! its start value over it (docs/MATH.md section 9.10): the attitude that turns the body-frame
+//! its start value over it (docs/MATH.md section 9.9): the attitude that turns the body-frame
 //! rotor force into the ground frame (its first-order drift is an input), the MRP kinematics
 //! `G(p) ≈ I/4` about the segment's start attitude, and the gyroscopic term. Segments are at
 //! most [`MAX_CHUNK_STEPS`] long so the held quantities are re-evaluated often.
@@ -167,7 +167,7 @@ impl LinearLoop {
     /// Advances `state` by `steps` physics steps of `model` (the one this loop was built
     /// for: it holds only its gains' tables and limits) towards the PD setpoint `(position_m,
     /// mrp)` with `disturbance` held, as that many [`VehicleModel::step`]s would to within
-    /// the held quantities' drift (docs/MATH.md section 9.10); `state` is left as it was when
+    /// the held quantities' drift (docs/MATH.md section 9.9); `state` is left as it was when
     /// the segment is refused.
     pub fn advance(
         &self,

@@ -305,6 +305,7 @@ impl<T: TickSource> ControlLoop<T> {
     /// One tick: start the mission if it starts here, step and send every vehicle, record,
     /// align the grid once, publish.
     fn tick(&mut self, tick: &Tick<T::Base>, shared: &ControlShared) {
+        let locks_before = crate::sync::lock_takes();
         self.publisher.tick_started(tick);
         if tick.starts_mission {
             self.start_mission();
@@ -337,6 +338,8 @@ impl<T: TickSource> ControlLoop<T> {
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
         let figures = (self.ticks.missed_ticks(), &self.tally);
         self.publisher.set_clock(tick.mission_t_s, clock, &self.warp);
+        let predictor = self.slots.iter().filter_map(|s| s.step.predictor_steps()).reduce(|a, b| a + b);
+        self.publisher.count(crate::sync::lock_takes() - locks_before, predictor);
         self.publisher.tick_done(tick, complete, figures, positions, shared);
         self.prepare_next_samples();
     }

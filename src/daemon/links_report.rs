@@ -37,6 +37,13 @@ pub struct LinksReport {
     pub arrival_spread_us: Option<f64>,
     /// Ticks run, the hold's included.
     pub ticks: u64,
+    /// Locks the control thread took per tick, on average (each vehicle's link state once
+    /// to read it and once to note what its setpoints answer, plus the loop's own).
+    pub tick_lock_takes: f64,
+    /// What the vehicles' `discrete-gsmc` predictions did, summed: physics steps advanced by
+    /// the closed loop's linear map and stepped (a rotor near a limit), and the states they
+    /// kept (`null`: no vehicle flies one).
+    pub predictor: Option<crate::guidance::discrete::PredictorSteps>,
     /// Every loss, in the order detected.
     pub losses: Vec<LossEvent>,
     /// Lifecycle steps and the loop clock when each began, s.
@@ -128,6 +135,8 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
         phase_shift_us: status.phase_shift_us,
         arrival_spread_us: status.arrival_spread_us,
         ticks: status.ticks,
+        tick_lock_takes: status.lock_takes as f64 / status.ticks.max(1) as f64,
+        predictor: status.predictor,
         losses: status.losses.clone(),
         steps: lock(&flight.steps).clone(),
         gcs: None,

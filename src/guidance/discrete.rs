@@ -8,7 +8,7 @@
 //! body: the `formation-sitl` step function with the mission's gains, mass, inertia and rotor
 //! time constant — at the vehicle's physics step over the commands still in flight, advanced a
 //! constant-command segment at a time by its closed loop's exact linear map
-//! ([`LinearLoop`], MATH.md section 9.10) and stepped where that does not hold (a rotor near a
+//! ([`LinearLoop`], MATH.md section 9.9) and stepped where that does not hold (a rotor near a
 //! limit). The prediction is kept as knots: the state at the sample and at each segment's end.
 
 use std::collections::VecDeque;
@@ -85,13 +85,35 @@ impl Knot {
     }
 }
 
-/// Physics steps a prediction advanced, by how.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// Physics steps a prediction advanced, by how, and the states it kept.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct PredictorSteps {
     /// By the closed loop's linear map.
+    #[serde(rename = "linear_steps")]
     pub linear: u64,
     /// By stepping the model (a rotor near a limit, or no linear map for the model).
+    #[serde(rename = "stepped_steps")]
     pub stepped: u64,
+    /// States written onto the prediction's tape (each a copy of a rigid body and six
+    /// thrusts, 152 bytes).
+    pub knots: u64,
+}
+
+impl std::ops::Add for PredictorSteps {
+    type Output = PredictorSteps;
+    fn add(self, other: PredictorSteps) -> PredictorSteps {
+        PredictorSteps {
+            linear: self.linear + other.linear,
+            stepped: self.stepped + other.stepped,
+            knots: self.knots + other.knots,
+        }
+    }
+}
+
+impl std::iter::Sum for PredictorSteps {
+    fn sum<I: Iterator<Item = PredictorSteps>>(steps: I) -> PredictorSteps {
+        steps.fold(PredictorSteps::default(), std::ops::Add::add)
+    }
 }
 
 /// A command sent, and the vehicle time (µs) from which it acts.
@@ -319,6 +341,7 @@ impl DiscreteGsmc {
         let mut predicted = VehicleState { body: *measured, rotors, hold: Default::default() };
         self.tape.clear();
         self.tape.push(Knot::of(time_us, &predicted));
+        self.steps_taken.knots += 1;
         let to_us = if self.settings.predict { effect_us } else { time_us };
         self.integrate(&mut predicted, time_us, to_us, hold, true);
         self.computed_for_us = to_us;
@@ -385,6 +408,7 @@ impl DiscreteGsmc {
             t += steps * self.dt_us;
             if record {
                 self.tape.push(Knot::of(t, state));
+                self.steps_taken.knots += 1;
             }
         }
     }

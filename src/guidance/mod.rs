@@ -37,7 +37,7 @@ pub enum GuidanceMode {
 formation_physics::named_enum!(GuidanceMode { Gsmc => "gsmc", DiscreteGsmc => "discrete-gsmc", PdOnly => "pd-only" });
 
 /// How `discrete-gsmc` carries its prediction over a segment of constant command
-/// (`guidance.predictor`, MATH.md section 9.10).
+/// (`guidance.predictor`, MATH.md section 9.9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PredictorKind {
     /// The closed loop's exact linear map, a segment at a time, stepping the model only where

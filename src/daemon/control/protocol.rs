@@ -93,6 +93,11 @@ pub(crate) struct LoopStatus {
     pub(crate) phase_shift_us: Option<f64>,
     /// Spread of the telemetry arrivals of one period found by the alignment, µs.
     pub(crate) arrival_spread_us: Option<f64>,
+    /// Locks the control thread took in its ticks, all ticks.
+    pub(crate) lock_takes: u64,
+    /// What every vehicle's `discrete-gsmc` prediction did, summed (`None`: no vehicle flies
+    /// one).
+    pub(crate) predictor: Option<crate::guidance::discrete::PredictorSteps>,
 }
 
 /// The lifecycle's orders to the loop, read by the loop every time round.

@@ -95,6 +95,12 @@ impl StatusPublisher {
         self.status.ages_s[index] = age_s;
     }
 
+    /// Adds a tick's lock takes on the control thread, and sets the predictions' totals.
+    pub(crate) fn count(&mut self, lock_takes: u64, predictor: Option<crate::guidance::discrete::PredictorSteps>) {
+        self.status.lock_takes += lock_takes;
+        self.status.predictor = predictor;
+    }
+
     /// |s| of vehicle `index`'s command at this tick.
     pub(crate) fn set_sliding(&mut self, index: usize, sliding_abs: f64) {
         self.status.sliding_abs[index] = Some(sliding_abs);

@@ -243,6 +243,11 @@ impl VehicleStep {
         self.route = route;
     }
 
+    /// What its law's prediction has done so far (`None`: a law without one).
+    pub(crate) fn predictor_steps(&self) -> Option<crate::guidance::discrete::PredictorSteps> {
+        self.law.predictor_steps()
+    }
+
     /// Lost and not back yet.
     pub(crate) fn is_lost(&self) -> bool {
         self.lost.is_some()
