@@ -27,12 +27,14 @@ use crate::shaper::{plan_references, LegSpec, StartPose, VehicleReference, Vehic
 mod defaults;
 pub mod endpoint;
 pub mod limits;
+pub mod network;
 mod schema;
 pub(crate) use schema::by_name;
 mod validate;
 
 pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
 pub use limits::{Geofence, Limits};
+pub use network::{NetworkSpec, Networks};
 
 use schema::RawMission;
 use validate::Validator;
@@ -85,7 +87,8 @@ pub enum MissionError {
 pub struct Mission {
     /// Short name (used in reports).
     pub name: String,
-    /// Vehicles in mission order; ids are unique, 1..=255.
+    /// Vehicles in mission order; ids are 1..=255, unique within each network (the whole
+    /// mission without `[[networks]]`).
     pub vehicles: Vec<VehicleSpec>,
     /// How the companion reaches each vehicle, in mission order: its `address` and `listen`,
     /// parsed but not resolved (the link layer resolves host names when `fly` binds).
@@ -125,6 +128,9 @@ pub struct Mission {
     pub signing: SigningSpec,
     /// What the PX4 route's handshake accepts of a vehicle (`[px4]`).
     pub px4: Px4Spec,
+    /// The MAVLink networks (`[[networks]]`) and each vehicle's; none: one network, every
+    /// vehicle named by its id.
+    pub networks: Networks,
 }
 
 /// How the companion reaches one vehicle (`vehicles[i].address` and `vehicles[i].listen`), as

@@ -45,6 +45,22 @@ pub(super) struct RawMission {
     pub(super) uncertainty: RawUncertainty,
     #[serde(default)]
     pub(super) limits: RawLimits,
+    #[serde(default)]
+    pub(super) networks: Vec<RawNetwork>,
+}
+
+/// `[[networks]]`: one MAVLink network of the mission, an id namespace with its addressing.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawNetwork {
+    pub(super) name: String,
+    /// Absent: `fly --listen` (every interface by default).
+    #[serde(default)]
+    pub(super) listen: Option<String>,
+    pub(super) port_base: i64,
+    /// Absent: `fly.system_id`.
+    #[serde(default)]
+    pub(super) system_id: Option<i64>,
 }
 
 /// `[[legs]]`: one leg of a mission (MATH.md section 4.1).
@@ -178,6 +194,9 @@ pub(super) struct RawVehicle {
     pub(super) signing_key_file: Option<String>,
     #[serde(default, deserialize_with = "by_name_option")]
     pub(super) autopilot: Option<AutopilotKind>,
+    /// The `[[networks]]` entry's name; optional while the mission has at most one.
+    #[serde(default)]
+    pub(super) network: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]

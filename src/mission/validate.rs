@@ -18,8 +18,10 @@ use crate::guidance::uncertainty::{
 };
 use crate::guidance::GuidanceGains;
 use crate::shaper::{LegSpec, VehicleSpec};
+use networks::SharedIds;
 
 mod legs;
+mod networks;
 
 /// A number as a message shows it: as written for everyday magnitudes, in exponent form
 /// beyond (`1e308`, not three hundred digits).
@@ -189,8 +191,10 @@ impl Validator<'_> {
         if raw.name.trim().is_empty() {
             return Err(self.invalid("name", "\"\"", "a non-empty name"));
         }
-        let (mut vehicles, links) = self.vehicles(&raw.vehicles, raw.fly.system_id)?;
-        let legs = self.legs(raw.formation.as_ref(), &raw.legs, &raw.vehicles, &vehicles)?;
+        let networks = self.networks(&raw.networks, &raw.vehicles, raw.fly.system_id)?;
+        let (mut vehicles, links) = self.vehicles(&raw.vehicles, &networks, raw.fly.system_id)?;
+        let shared = networks::shared_ids(&vehicles, &networks);
+        let legs = self.legs(raw.formation.as_ref(), &raw.legs, &raw.vehicles, (&vehicles, &shared))?;
         legs::fill_first_slots(&mut vehicles, &legs);
         let airframe = self.airframe(&raw.airframe)?;
         let pd_gains = self.flight_control(&raw.flight_control)?;
@@ -205,7 +209,7 @@ impl Validator<'_> {
         self.shape_within(&legs, "simulation.duration_s", simulation.duration_s, single)?;
         self.shape_within(&legs, "fly.duration_s", fly.duration_s, single)?;
         let limits = self.limits(&raw.limits)?;
-        let faults = self.faults(&raw.faults, &vehicles)?;
+        let faults = self.faults(&raw.faults, (&vehicles, &shared))?;
         self.rotors_follow(&airframe, &legs, &simulation)?;
         let origin = self.origin(raw.origin)?;
         let signing = self.signing(raw.signing.as_ref(), &raw.vehicles)?;
@@ -228,6 +232,7 @@ impl Validator<'_> {
             origin,
             signing,
             px4: self.px4(&raw.px4)?,
+            networks,
         })
     }
 
@@ -273,12 +278,13 @@ impl Validator<'_> {
         Ok(())
     }
 
-    /// At least one vehicle; ids unique and not the companion's own (`fly.system_id`, given
-    /// raw: the `[fly]` section is checked later). Each vehicle's addresses are parsed beside
-    /// it, into `links`.
+    /// At least one vehicle; ids unique within their network and not the companion's own
+    /// there (`networks[n].system_id`, else `fly.system_id`, given raw: the `[fly]` section is
+    /// checked later). Each vehicle's addresses are parsed beside it, into `links`.
     fn vehicles(
         &self,
         raw: &[RawVehicle],
+        networks: &Networks,
         fly_system_id: i64,
     ) -> Result<(Vec<VehicleSpec>, Vec<VehicleLink>), MissionError> {
         if raw.is_empty() {
@@ -286,8 +292,12 @@ impl Validator<'_> {
         }
         let mut vehicles: Vec<VehicleSpec> = Vec::with_capacity(raw.len());
         let mut links = Vec::with_capacity(raw.len());
+        // Per network (one without [[networks]]): the mission index holding each id.
+        let mut holders = vec![[None::<usize>; 256]; networks.list.len().max(1)];
         for (index, v) in raw.iter().enumerate() {
-            let id = self.vehicle_id(index, v.id, &vehicles, fly_system_id)?;
+            let network = networks.of_vehicle.get(index).copied();
+            let companion = network.map_or(fly_system_id, |n| i64::from(networks.list[n].system_id));
+            let id = self.vehicle_id(index, v.id, &mut holders[network.unwrap_or(0)], companion, networks, network)?;
             let (vehicle, link) = self.vehicle(index, id, v)?;
             vehicles.push(vehicle);
             links.push(link);
@@ -295,27 +305,38 @@ impl Validator<'_> {
         Ok((vehicles, links))
     }
 
-    /// `vehicles[index].id`: a MAVLink system id no earlier vehicle has, other than the
-    /// companion's.
+    /// `vehicles[index].id`: a MAVLink system id no earlier vehicle of its network has
+    /// (`holders`, updated), other than the companion's there.
     fn vehicle_id(
         &self,
         index: usize,
         id: i64,
-        earlier: &[VehicleSpec],
-        fly_system_id: i64,
+        holders: &mut [Option<usize>; 256],
+        companion_id: i64,
+        networks: &Networks,
+        network: Option<usize>,
     ) -> Result<u8, MissionError> {
         let key = format!("vehicles[{index}].id");
         let checked = self.mavlink_id(&key, id, "system")?;
-        if let Some(other) = earlier.iter().position(|w| w.id == checked) {
-            return Err(self.invalid(key, id, format!("a unique id (vehicles[{other}] has it already)")));
+        let name = network.map(|n| networks.list[n].name.as_str());
+        if let Some(other) = holders[usize::from(checked)] {
+            let allowed = match name {
+                Some(name) => format!("an id unique in network {name:?} (vehicles[{other}] has it already)"),
+                None => format!("a unique id (vehicles[{other}] has it already)"),
+            };
+            return Err(self.invalid(key, id, allowed));
         }
-        if id == fly_system_id {
-            return Err(self.invalid(
-                key,
-                id,
-                format!("an id other than the companion's fly.system_id = {fly_system_id}"),
-            ));
+        if id == companion_id {
+            let allowed = match network {
+                Some(n) => format!(
+                    "an id other than the companion's on network {:?}, networks[{n}].system_id (else fly.system_id) = {companion_id}",
+                    networks.list[n].name
+                ),
+                None => format!("an id other than the companion's fly.system_id = {companion_id}"),
+            };
+            return Err(self.invalid(key, id, allowed));
         }
+        holders[usize::from(checked)] = Some(index);
         Ok(checked)
     }
 
@@ -706,20 +727,27 @@ impl Validator<'_> {
         Ok(fly)
     }
 
-    fn faults(&self, raw: &[RawFault], vehicles: &[VehicleSpec]) -> Result<Vec<FaultSpec>, MissionError> {
+    fn faults(&self, raw: &[RawFault], vehicles: (&[VehicleSpec], &SharedIds)) -> Result<Vec<FaultSpec>, MissionError> {
         raw.iter().enumerate().map(|(index, fault)| self.fault(index, fault, vehicles)).collect()
     }
 
     /// One `[[faults]]` entry: a vehicle of the mission, a time window that is not empty, a
     /// rotor that exists, an estimator reset's jump within its bounds.
-    fn fault(&self, index: usize, fault: &RawFault, vehicles: &[VehicleSpec]) -> Result<FaultSpec, MissionError> {
+    fn fault(
+        &self,
+        index: usize,
+        fault: &RawFault,
+        (vehicles, shared): (&[VehicleSpec], &SharedIds),
+    ) -> Result<FaultSpec, MissionError> {
         let key = |field: &str| format!("faults[{index}].{field}");
         let vehicle_id = |id: i64| {
-            vehicles
+            let found = vehicles
                 .iter()
                 .find(|v| i64::from(v.id) == id)
                 .map(|v| v.id)
-                .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))
+                .ok_or_else(|| self.invalid(key("vehicle"), id, "the id of one of the mission's [[vehicles]]"))?;
+            self.one_holder(&key("vehicle"), found, shared)?;
+            Ok(found)
         };
         let window = |from_s: f64, to_s: f64| {
             let from_s = self.duration_or_zero(&key("from_s"), from_s, MAX_MISSION_S, MISSION_LENGTH)?;

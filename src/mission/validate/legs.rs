@@ -5,6 +5,7 @@
 use nalgebra::{UnitQuaternion, Vector2};
 
 use super::super::limits::{doubled_area, self_intersects};
+use super::networks::SharedIds;
 use super::{number, Validator, MAX_MISSION_S, MISSION_LENGTH};
 use crate::mission::schema::{RawFormation, RawGeofence, RawLeg, RawLimits, RawSlot, RawVehicle};
 use crate::mission::{Geofence, Limits, MissionError};
@@ -22,7 +23,7 @@ impl Validator<'_> {
         formation: Option<&RawFormation>,
         legs: &[RawLeg],
         raw_vehicles: &[RawVehicle],
-        vehicles: &[VehicleSpec],
+        vehicles: (&[VehicleSpec], &SharedIds),
     ) -> Result<Vec<LegSpec>, MissionError> {
         match (formation, legs.is_empty()) {
             (Some(_), false) => Err(self.invalid(
@@ -79,7 +80,7 @@ impl Validator<'_> {
         &self,
         raw: &[RawLeg],
         raw_vehicles: &[RawVehicle],
-        vehicles: &[VehicleSpec],
+        vehicles: (&[VehicleSpec], &SharedIds),
     ) -> Result<Vec<LegSpec>, MissionError> {
         if raw.len() > MAX_LEGS {
             return Err(self.invalid("legs", format!("{} legs", raw.len()), format!("at most {MAX_LEGS} legs")));
@@ -166,7 +167,7 @@ impl Validator<'_> {
         &self,
         k: usize,
         slots: &[RawSlot],
-        vehicles: &[VehicleSpec],
+        (vehicles, shared): (&[VehicleSpec], &SharedIds),
         previous: Option<&[FormationSlot]>,
     ) -> Result<Vec<FormationSlot>, MissionError> {
         let ids: Vec<String> = vehicles.iter().map(|v| v.id.to_string()).collect();
@@ -180,6 +181,7 @@ impl Validator<'_> {
                     format!("a vehicle of the mission (ids {})", ids.join(", ")),
                 ));
             };
+            self.one_holder(&key("id"), vehicles[i].id, shared)?;
             if out[i].is_some() {
                 return Err(self.invalid(key("id"), slot.id, "each vehicle once in a leg's shape"));
             }
