@@ -28,6 +28,7 @@
 pub mod check;
 pub mod cpu_latency;
 pub mod daemon;
+pub mod descriptors;
 pub mod error_chain;
 pub mod guidance;
 pub mod keyfile;
@@ -41,6 +42,7 @@ pub mod report;
 pub mod rt_priority;
 pub mod shaper;
 pub mod simulate;
+pub mod sitl_fleet;
 pub mod sitl_world;
 pub mod study;
 pub mod summary;

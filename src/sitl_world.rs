@@ -135,11 +135,29 @@ pub enum SitlConfigError {
 }
 
 /// The world of a mission. `peers`, when given, overrides where each vehicle sends (e.g. the
-/// companion's own sockets in `fly --sitl`).
+/// companion's own sockets in `fly --sitl`). A mission whose networks share system ids is no
+/// one world: [`world_config_of`] each network's vehicles (`crate::sitl_fleet`).
 pub fn world_config(
     mission: &Mission,
     options: &SitlOptions,
     peers: Option<&[SocketAddr]>,
+) -> Result<WorldConfig, SitlConfigError> {
+    let all: Vec<usize> = (0..mission.vehicles.len()).collect();
+    world_config_of(mission, options, peers, &all)
+}
+
+/// The world of the mission's vehicles `indices` (mission order; one network's, or all),
+/// vehicle `j` of the world being vehicle `indices[j]` of the mission. Vehicle `i` binds
+/// `options.port_base + i` (its mission index, so that the networks of one process bind
+/// apart); `peers[j]`, when given, is where world vehicle `j` sends, else `options.peer`'s
+/// address with its port base plus `i`, or, on a mission's network, that network's
+/// `port_base` plus the vehicle's index in the network (where the companion listens). The
+/// faults of the mission and of `options.script` that name a vehicle of the world are its own.
+pub fn world_config_of(
+    mission: &Mission,
+    options: &SitlOptions,
+    peers: Option<&[SocketAddr]>,
+    indices: &[usize],
 ) -> Result<WorldConfig, SitlConfigError> {
     let model = VehicleModel::new(
         mission.airframe.clone(),
@@ -147,19 +165,14 @@ pub fn world_config(
         mission.simulation.actuators,
         mission.simulation.integrator,
     )?;
-    let mut vehicles = Vec::with_capacity(mission.vehicles.len());
-    for (index, spec) in mission.vehicles.iter().enumerate() {
+    let mut vehicles = Vec::with_capacity(indices.len());
+    for (j, &index) in indices.iter().enumerate() {
+        let spec = &mission.vehicles[index];
         let bind_port = port(options.port_base, index)
             .ok_or(SitlConfigError::Ports { base: options.port_base, vehicles: mission.vehicles.len() })?;
         let peer = match peers {
-            Some(peers) => peers.get(index).copied(),
-            None => match options.peer {
-                Some((ip, base)) => Some(SocketAddr::new(
-                    ip,
-                    port(base, index).ok_or(SitlConfigError::Ports { base, vehicles: mission.vehicles.len() })?,
-                )),
-                None => None,
-            },
+            Some(peers) => peers.get(j).copied(),
+            None => peer_of(mission, options, index)?,
         };
         vehicles.push(VehicleConfig {
             system_id: spec.id,
@@ -170,6 +183,7 @@ pub fn world_config(
             peer,
         });
     }
+    let ids: Vec<u8> = vehicles.iter().map(|v| v.system_id).collect();
     let mut config = WorldConfig::new(vehicles);
     config.dt_s = mission.simulation.dt_s;
     config.pacing = if options.lockstep { SimPacing::Lockstep(LockstepConfig::default()) } else { SimPacing::Realtime };
@@ -185,19 +199,39 @@ pub fn world_config(
             None => Err(SitlConfigError::Px4Param(setting.clone())),
         })
         .collect::<Result<_, _>>()?;
-    // The mission's fault script first, then the command line's.
-    config.script = mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).collect();
-    config.signing_keys = signing_keys(mission, options)?;
+    // The mission's fault script first, then the command line's; a world of every vehicle
+    // keeps them all (the world refuses one naming no vehicle of its own).
+    let whole = indices.len() == mission.vehicles.len();
+    let ours = |fault: &ScriptedFault| whole || ids.contains(&fault.system_id());
+    config.script =
+        mission.faults.iter().map(scripted_fault).chain(options.script.iter().cloned()).filter(ours).collect();
+    config.signing_keys = signing_keys(mission, options, indices)?;
     config.physics = options.world.clone();
     Ok(config)
 }
 
-/// Each vehicle's signing key, by system id: `options.signing_key` for all, else each
+/// Where mission vehicle `index` sends without a given peer (see [`world_config_of`]).
+fn peer_of(mission: &Mission, options: &SitlOptions, index: usize) -> Result<Option<SocketAddr>, SitlConfigError> {
+    let Some((ip, base)) = options.peer else { return Ok(None) };
+    let (base, k) = match mission.network_of(index) {
+        Some(network) => (network.port_base, mission.index_in_network(index)),
+        None => (base, index),
+    };
+    let port = port(base, k).ok_or(SitlConfigError::Ports { base, vehicles: mission.vehicles.len() })?;
+    Ok(Some(SocketAddr::new(ip, port)))
+}
+
+/// Each of the vehicles `indices`' signing key, by system id: `options.signing_key` for all, else each
 /// vehicle's key file in the mission; a file named twice is read once.
-fn signing_keys(mission: &Mission, options: &SitlOptions) -> Result<BTreeMap<u8, [u8; 32]>, KeyFileError> {
+fn signing_keys(
+    mission: &Mission,
+    options: &SitlOptions,
+    indices: &[usize],
+) -> Result<BTreeMap<u8, [u8; 32]>, KeyFileError> {
     let mut read: Vec<(&Path, [u8; 32])> = Vec::new();
     let mut keys = BTreeMap::new();
-    for (index, spec) in mission.vehicles.iter().enumerate() {
+    for &index in indices {
+        let spec = &mission.vehicles[index];
         let file = mission.signing.key_files.get(index).and_then(|f| f.as_deref());
         let Some(path) = options.signing_key.as_deref().or(file) else {
             continue;

@@ -41,6 +41,28 @@ impl LocalPorts {
         })
     }
 
+    /// Where vehicle `index` listens without a `listen` of its own, and where that came from:
+    /// its network's `listen` (else `--listen`) and `port_base` + its index in the network;
+    /// without `[[networks]]`, `--listen` and `--port-base` + its index in the mission.
+    fn default_listen(&self, mission: &Mission, index: usize) -> Result<(std::net::SocketAddr, String)> {
+        let Some(network) = mission.network_of(index) else {
+            let address = formation::link::address::with_port_base(self.ip, self.port_base, index)
+                .ok_or_else(|| anyhow!("{} is past port 65535", self.source(index)))?;
+            return Ok((address, self.source(index)));
+        };
+        let n = mission.networks.list.iter().position(|m| m == network).unwrap_or_default();
+        let ip = match &network.listen {
+            Some(host) => formation::link::address::resolve_host(host)
+                .map_err(|e| anyhow!("networks[{n}].listen = {host:?}: {}", e.reason()))?,
+            None => self.ip,
+        };
+        let k = mission.index_in_network(index);
+        // The mission checked the range against 65535.
+        let address = formation::link::address::with_port_base(ip, network.port_base, k)
+            .ok_or_else(|| anyhow!("networks[{n}].port_base {} + {k} is past port 65535", network.port_base))?;
+        Ok((address, format!("networks[{n}].port_base {} + {k}", network.port_base)))
+    }
+
     /// Where the `index`-th vehicle's port came from, for an error binding it.
     fn source(&self, index: usize) -> String {
         if self.port_base_given {
@@ -59,22 +81,30 @@ pub fn vehicle_endpoints(
     mission: &Mission,
     local: &LocalPorts,
 ) -> Result<(Vec<formation::daemon::VehicleEndpoint>, Vec<formation::link::serial::SerialBridge>)> {
+    if mission.has_networks() && local.port_base_given {
+        anyhow::bail!(
+            "--port-base {}: the mission's [[networks]] give each network its port_base (move a network's ports there)",
+            local.port_base
+        );
+    }
+    formation::descriptors::ensure(mission.vehicles.len(), 0)?;
     let mut endpoints = Vec::with_capacity(mission.vehicles.len());
     let mut bridges = Vec::new();
-    for (index, (spec, link)) in mission.vehicles.iter().zip(&mission.links).enumerate() {
+    for (index, link) in mission.links.iter().enumerate() {
+        let name = mission.vehicle_name(index);
         if let Some(Endpoint::Serial(device)) = &link.address {
             // The link's socket on loopback, the bridge its vehicle.
             let socket = std::net::UdpSocket::bind((std::net::Ipv4Addr::LOCALHOST, 0))
-                .with_context(|| format!("vehicle {}: binding a loopback socket for its serial link", spec.id))?;
+                .with_context(|| format!("vehicle {name}: binding a loopback socket for its serial link"))?;
             let bridge = formation::link::serial::SerialBridge::start(device, socket.local_addr()?)
-                .with_context(|| format!("vehicle {}: the serial link (vehicles[{index}].address)", spec.id))?;
+                .with_context(|| format!("vehicle {name}: the serial link (vehicles[{index}].address)"))?;
             endpoints.push(formation::daemon::VehicleEndpoint { socket, peer: Some(bridge.address()) });
             bridges.push(bridge);
             continue;
         }
         let resolve = |field: &str, address: &UdpAddress| {
             formation::link::address::resolve_udp(address).map_err(|e| {
-                anyhow!("vehicle {}: vehicles[{index}].{field} = {:?}: {}", spec.id, address.to_string(), e.reason())
+                anyhow!("vehicle {name}: vehicles[{index}].{field} = {:?}: {}", address.to_string(), e.reason())
             })
         };
         let peer = match &link.address {
@@ -83,14 +113,10 @@ pub fn vehicle_endpoints(
         };
         let (listen, source) = match &link.listen {
             Some(listen) => (resolve("listen", listen)?, format!("vehicles[{index}].listen")),
-            None => (
-                formation::link::address::with_port_base(local.ip, local.port_base, index)
-                    .with_context(|| format!("vehicle {}: {} is past port 65535", spec.id, local.source(index)))?,
-                local.source(index),
-            ),
+            None => local.default_listen(mission, index).with_context(|| format!("vehicle {name}"))?,
         };
         let socket = std::net::UdpSocket::bind(listen)
-            .with_context(|| format!("vehicle {}: binding {listen} ({source})", spec.id))?;
+            .with_context(|| format!("vehicle {name}: binding {listen} ({source})"))?;
         endpoints.push(formation::daemon::VehicleEndpoint { socket, peer });
     }
     Ok((endpoints, bridges))

@@ -98,7 +98,7 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
                     world,
                     ..formation::sitl_world::SitlOptions::ephemeral()
                 };
-                let (world, endpoints) = formation::sitl_world::start_world_for(&mission, &sitl, |_| {})
+                let (world, endpoints) = formation::sitl_fleet::start_fleet_for(&mission, &sitl, |_, _| {})
                     .context("starting the built-in SITL")?;
                 truth = world.truth().map(|t| Arc::new(t) as Arc<dyn formation::record::TruthSource>);
                 options.disturbance_label = Some(if sitl.disturbance { "mission" } else { "none" }.to_owned());

@@ -17,37 +17,55 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
     if let Some(autopilot) = args.autopilot {
         mission.set_autopilot(autopilot);
     }
-    let config = world_config(&args, &mission)?;
+    let configs = world_configs(&args, &mission)?;
+    formation::descriptors::ensure(0, mission.vehicles.len())?;
     // Held while the SITL runs; lockstep too, where every simulated step waits on wake-ups.
     let (_cpu_latency_request, _) = formation::cpu_latency::request(args.cpu_latency.us);
     let rt = runtime()?;
     rt.block_on(async {
-        let world = formation_sitl::world::start(config).await.context("starting the SITL")?;
+        let mut worlds = Vec::with_capacity(configs.len());
+        let mut groups = Vec::with_capacity(configs.len());
+        for (config, group) in configs {
+            worlds.push(formation_sitl::world::start(config).await.context("starting the SITL")?);
+            groups.push(group);
+        }
         // Caught from before the ports are printed: a script that reads them and then sends
         // Ctrl-C or SIGTERM gets the run's figures and exit status 0.
         let stop = shutdown::signal();
-        for (spec, address) in mission.vehicles.iter().zip(&world.addresses) {
-            // One line per vehicle, machine-readable: tests and scripts read the ports here.
-            println!("vehicle {} listening on {address}", spec.id);
+        for (world, group) in worlds.iter().zip(&groups) {
+            for (&index, address) in group.iter().zip(&world.addresses) {
+                // One line per vehicle, machine-readable: tests and scripts read the ports here.
+                println!("vehicle {} listening on {address}", mission.vehicle_name(index));
+            }
         }
         use std::io::Write;
         std::io::stdout().flush()?;
         tokio::select! {
-            () = stop => { world.shutdown(); }
+            () = stop => { worlds.iter().for_each(|w| w.shutdown()); }
             () = async {
-                while !world.finished() {
+                while !worlds.iter().all(|w| w.finished()) {
                     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
                 }
             } => {}
         }
-        let stats = world.join().await?;
-        println!("simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
-        for line in formation::sitl_world::stats_lines(&stats) {
-            println!("{line}");
+        for (world, group) in worlds.into_iter().zip(&groups) {
+            print_stats(&mission, group, &world.join().await?);
         }
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// One world's figures: its simulated and wall time, then each vehicle's line, named as the
+/// mission names it.
+fn print_stats(mission: &Mission, group: &[usize], stats: &formation_sitl::world::WorldStats) {
+    let network = mission.network_of(group[0]).map_or(String::new(), |n| format!("network {}: ", n.name));
+    println!("{network}simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
+    for (line, &index) in formation::sitl_world::stats_lines(&stats).iter().zip(group) {
+        // The line names the vehicle by its system id; the mission's name replaces it.
+        let id = format!("vehicle {} ", mission.vehicles[index].id);
+        println!("vehicle {} {}", mission.vehicle_name(index), line.strip_prefix(&id).unwrap_or(line));
+    }
 }
 
 /// The world file at `path` for `mission`'s vehicles (none: exactly the mission's model).
@@ -56,8 +74,9 @@ pub(super) fn world_for(path: Option<&std::path::Path>, mission: &Mission) -> Re
     Ok(formation::world_file::load_for(path, &ids)?)
 }
 
-/// The world of `mission` as `sitl`'s options set it up.
-fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> {
+/// The worlds of `mission`, one per network, as `sitl`'s options set them up, each with the
+/// mission indices of its vehicles.
+fn world_configs(args: &cli::SitlArgs, mission: &Mission) -> Result<Vec<(WorldConfig, Vec<usize>)>> {
     let link_faults = args.link.faults();
     link_faults.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     let options = formation::sitl_world::SitlOptions {
@@ -73,13 +92,15 @@ fn world_config(args: &cli::SitlArgs, mission: &Mission) -> Result<WorldConfig> 
         px4_params: args.px4_params.clone(),
         world: world_for(args.world.as_deref(), mission)?,
     };
-    let mut config = formation::sitl_world::world_config(mission, &options, None)?;
-    if let Some(rate) = args.telemetry_hz {
-        config.telemetry.odometry_hz = rate;
-        config.telemetry.local_position_ned_hz = rate;
-        config.telemetry.attitude_quaternion_hz = rate;
+    let mut configs = formation::sitl_fleet::fleet_configs(mission, &options, None)?;
+    for (config, _) in &mut configs {
+        if let Some(rate) = args.telemetry_hz {
+            config.telemetry.odometry_hz = rate;
+            config.telemetry.local_position_ned_hz = rate;
+            config.telemetry.attitude_quaternion_hz = rate;
+        }
+        // Checked with the rest of the world's settings when it starts.
+        config.duration_s = args.duration.or(config.duration_s);
     }
-    // Checked with the rest of the world's settings when it starts.
-    config.duration_s = args.duration.or(config.duration_s);
-    Ok(config)
+    Ok(configs)
 }

@@ -439,13 +439,16 @@ fn start_links(
     sinks: LinkSinks<'_>,
     delay_from_timesync: bool,
 ) -> Result<Vec<VehicleLink>, FlyError> {
-    let identity = Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id };
     mission
         .vehicles
         .iter()
         .zip(endpoints)
         .zip(signing)
-        .map(|((spec, endpoint), signing)| {
+        .enumerate()
+        .map(|(index, ((spec, endpoint), signing))| {
+            // The companion's id on the vehicle's network.
+            let identity =
+                Identity { system_id: mission.companion_system_id(index), component_id: mission.fly.component_id };
             let gate = GateLimits::for_airframe(
                 &mission.airframe,
                 &mission.guidance.force_bound_n,
@@ -459,10 +462,11 @@ fn start_links(
                 gate: Some(gate),
                 signing,
                 gcs: sinks.gcs.cloned(),
+                name: mission.has_networks().then(|| mission.vehicle_name(index).into()),
                 ..LinkConfig::new(spec.id, identity, endpoint.peer)
             };
             VehicleLink::start(endpoint.socket, config, clock, Some(sinks.tlog.sink()), sinks.signal.clone())
-                .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
+                .map_err(|source| FlyError::Socket { vehicle: mission.vehicle_name(index), source })
         })
         .collect()
 }

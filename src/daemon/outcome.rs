@@ -241,8 +241,8 @@ pub enum FlyError {
     /// A socket could not be set up.
     #[error("vehicle {vehicle}: cannot set up its socket")]
     Socket {
-        /// The vehicle whose socket it is.
-        vehicle: u8,
+        /// The vehicle whose socket it is, by its name (its id, or `NAME/ID` on a network).
+        vehicle: String,
         /// Why (making it non-blocking, reading its address, duplicating it, registering it).
         source: std::io::Error,
     },
@@ -304,7 +304,7 @@ mod tests {
         let denied = || std::io::Error::new(std::io::ErrorKind::PermissionDenied, "permission denied");
         let output = FlyError::Output { path: PathBuf::from("/flights/1/trace.csv"), source: denied() };
         assert_eq!(chain(&output), "cannot write /flights/1/trace.csv: permission denied");
-        let socket = FlyError::Socket { vehicle: 3, source: denied() };
+        let socket = FlyError::Socket { vehicle: "3".into(), source: denied() };
         assert_eq!(chain(&socket), "vehicle 3: cannot set up its socket: permission denied");
         assert_eq!(chain(&FlyError::Thread(denied())), "cannot start the control thread: permission denied");
     }

@@ -28,6 +28,8 @@ use crate::tlog::TlogSink;
 pub struct LinkConfig {
     /// The vehicle's system id (its autopilot is component 1).
     pub(crate) vehicle_id: u8,
+    /// The vehicle's `NAME/ID` when the mission has networks (`None`: named by its id).
+    pub(crate) name: Option<Arc<str>>,
     /// The companion's identity.
     pub(crate) identity: Identity,
     /// Where the vehicle listens; `None`: learn it from the vehicle's first valid frame.
@@ -57,6 +59,7 @@ impl LinkConfig {
     pub fn new(vehicle_id: u8, identity: Identity, peer: Option<SocketAddr>) -> LinkConfig {
         LinkConfig {
             vehicle_id,
+            name: None,
             identity,
             peer,
             heartbeat_period: Duration::from_secs(1),

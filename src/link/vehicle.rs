@@ -75,6 +75,15 @@ impl VehicleLink {
         self.shared.config.vehicle_id
     }
 
+    /// The vehicle's name in messages and records: `NAME/ID` on a mission's network, else
+    /// its system id.
+    pub(crate) fn vehicle_name(&self) -> String {
+        match &self.shared.config.name {
+            Some(name) => name.to_string(),
+            None => self.shared.config.vehicle_id.to_string(),
+        }
+    }
+
     /// The local address of the link's socket.
     pub fn local_address(&self) -> SocketAddr {
         self.shared.local_address
