@@ -246,9 +246,10 @@ impl<T: TickSource> ControlLoop<T> {
         let slots: Vec<Slot> = links
             .into_iter()
             .zip(&mission.vehicles)
-            .map(|(link, spec)| Slot {
+            .enumerate()
+            .map(|(index, (link, spec))| Slot {
                 link,
-                step: VehicleStep::new(spec.id, law.clone()),
+                step: VehicleStep::new(mission.vehicle_label(index), law.clone()),
                 hold: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
                 reference: None,
                 home: StartPose { position_m: spec.initial_position_m, attitude: spec.initial_attitude },
@@ -487,7 +488,7 @@ impl<T: TickSource> ControlLoop<T> {
         });
         if let Some((i, j, distance_m, desired_m)) = broken {
             let worse = if self.slots[i].position_error_m >= self.slots[j].position_error_m { i } else { j };
-            let (a, b) = (self.slots[i].step.vehicle, self.slots[j].step.vehicle);
+            let (a, b) = (&self.slots[i].step.vehicle, &self.slots[j].step.vehicle);
             let reason = format!(
                 "vehicles {a} and {b} are {distance_m:.3} m apart, {desired_m:.3} m desired: a shape error of {:.3} m, \
                  beyond safety.max_shape_error_m = {limit_m} m",
@@ -589,7 +590,7 @@ impl<T: TickSource> ControlLoop<T> {
         slot.position_error_m = reference.zip(p.facts.state).map(|(r, state)| (r.position_m - state.position_m).norm());
         let time_boot_ms = tick.base.boot_ms(p.telemetry.as_ref());
         let answers = p.telemetry.zip(p.held_us).map(|(t, held_us)| (t.sample.time_us, held_us));
-        self.setpoints.send(&slot.link, slot.step.vehicle, time_boot_ms, answer.outgoing, answers);
+        self.setpoints.send(&slot.link, slot.step.vehicle.id(), time_boot_ms, answer.outgoing, answers);
         if let Some(tel) = p.telemetry.filter(|_| p.fresh) {
             if self.ticks.measures_latency() {
                 self.publisher.sample_answered(tel.received);
@@ -704,7 +705,7 @@ fn push_row(
     let (reference, clock) = warp.flown(reference, t_s);
     let state = state.unwrap_or_else(|| RigidBodyState::at_rest(reference.position_m, reference.attitude));
     let sample_us = slot.state.map(|t| t.sample.time_us);
-    rows.push(RowRecord { vehicle: slot.step.vehicle, t_s, sample_us, state, reference, command, clock });
+    rows.push(RowRecord { vehicle: slot.step.vehicle.id(), t_s, sample_us, state, reference, command, clock });
 }
 
 /// The `law` of one vehicle of `mission` (each vehicle flies its own copy), answering every

@@ -285,7 +285,7 @@ impl Flight {
         for (link, result) in self.links.iter().zip(self.all(echo).await) {
             if let Err(e) = result {
                 tracing::warn!(
-                    vehicle = link.vehicle_id(),
+                    vehicle = %link.vehicle_name(),
                     "no report of the setpoint in effect ({e}): the loop delay is estimated from TIMESYNC"
                 );
             }
@@ -389,11 +389,11 @@ impl Flight {
                 Some(h) if h.at > since && h.value.mode == Px4Mode::Offboard && h.value.armed => None,
                 Some(h) => Some(format!(
                     "vehicle {} shows {}{}",
-                    l.vehicle_id(),
+                    l.vehicle_name(),
                     h.value.mode,
                     if h.value.armed { ", armed" } else { ", disarmed" }
                 )),
-                None => Some(format!("vehicle {} sends no heartbeat", l.vehicle_id())),
+                None => Some(format!("vehicle {} sends no heartbeat", l.vehicle_name())),
             })
             .collect()
     }
@@ -441,9 +441,9 @@ impl Flight {
             Some(a) if *a <= timeout => None,
             Some(a) => Some(format!(
                 "vehicle {}: telemetry {a:.3} s old (fly.telemetry_timeout_s = {timeout} s)",
-                l.vehicle_id()
+                l.vehicle_name()
             )),
-            None => Some(format!("vehicle {}: no telemetry", l.vehicle_id())),
+            None => Some(format!("vehicle {}: no telemetry", l.vehicle_name())),
         });
         lost.map_or(Ok(()), Err)
     }

@@ -8,7 +8,7 @@ use formation_physics::plant::RigidBodyState;
 use nalgebra::Vector3;
 
 use crate::link::IdentityProblem;
-use crate::mission::Mission;
+use crate::mission::{Mission, VehicleName};
 use crate::shaper::StartPose;
 
 /// What discovery has found so far.
@@ -16,23 +16,23 @@ use crate::shaper::StartPose;
 pub(crate) enum Discovery {
     /// Every vehicle's autopilot has sent a heartbeat.
     Complete,
-    /// Still waiting for these vehicles (ids, in mission order).
-    Waiting(Vec<u8>),
+    /// Still waiting for these vehicles (names, in mission order).
+    Waiting(Vec<VehicleName>),
     /// A wrong or duplicate identity: an error, whatever else is found.
     Failed {
         /// The vehicle whose link heard it.
-        vehicle: u8,
+        vehicle: VehicleName,
         /// The first identity problem that link recorded.
         problem: IdentityProblem,
     },
 }
 
-/// Discovery from each link's facts: `(vehicle id, heartbeat seen, identity problem)`.
-pub(crate) fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discovery {
-    if let Some(&(vehicle, _, Some(problem))) = links.iter().find(|(_, _, p)| p.is_some()) {
-        return Discovery::Failed { vehicle, problem };
+/// Discovery from each link's facts: `(vehicle, heartbeat seen, identity problem)`.
+pub(crate) fn discovery(links: &[(VehicleName, bool, Option<IdentityProblem>)]) -> Discovery {
+    if let Some((vehicle, _, Some(problem))) = links.iter().find(|(_, _, p)| p.is_some()) {
+        return Discovery::Failed { vehicle: vehicle.clone(), problem: *problem };
     }
-    let missing: Vec<u8> = links.iter().filter(|(_, seen, _)| !seen).map(|(id, ..)| *id).collect();
+    let missing: Vec<VehicleName> = links.iter().filter(|(_, seen, _)| !seen).map(|(id, ..)| id.clone()).collect();
     if missing.is_empty() {
         Discovery::Complete
     } else {
@@ -45,7 +45,7 @@ pub(crate) fn discovery(links: &[(u8, bool, Option<IdentityProblem>)]) -> Discov
 pub(crate) enum StartProblem {
     /// Farther from the mission's initial position than `fly.initial_tolerance_m`.
     NotAtStart {
-        vehicle: u8,
+        vehicle: VehicleName,
         /// Where it is, ground ENU, m.
         measured_m: Vector3<f64>,
         /// Where the mission expects it, ground ENU, m.
@@ -57,7 +57,7 @@ pub(crate) enum StartProblem {
     },
     /// Moving or turning faster than `fly.at_rest_speed_mps` / `fly.at_rest_rate_radps`.
     NotAtRest {
-        vehicle: u8,
+        vehicle: VehicleName,
         /// Its speed, m/s.
         speed_mps: f64,
         /// The norm of its body rates, rad/s.
@@ -68,7 +68,7 @@ pub(crate) enum StartProblem {
         rate_limit_radps: f64,
     },
     /// No telemetry within `fly.step_timeout_s`.
-    NoTelemetry { vehicle: u8 },
+    NoTelemetry { vehicle: VehicleName },
 }
 
 impl fmt::Display for StartProblem {
@@ -98,15 +98,15 @@ pub(crate) fn check_start(
     let fly = &mission.fly;
     let mut problems = Vec::new();
     let mut starts = Vec::with_capacity(measured.len());
-    for (spec, state) in mission.vehicles.iter().zip(measured) {
+    for (index, (spec, state)) in mission.vehicles.iter().zip(measured).enumerate() {
         let Some(state) = state else {
-            problems.push(StartProblem::NoTelemetry { vehicle: spec.id });
+            problems.push(StartProblem::NoTelemetry { vehicle: mission.vehicle_label(index) });
             continue;
         };
         let distance_m = (state.position_m - spec.initial_position_m).norm();
         if distance_m.is_nan() || distance_m > fly.initial_tolerance_m {
             problems.push(StartProblem::NotAtStart {
-                vehicle: spec.id,
+                vehicle: mission.vehicle_label(index),
                 measured_m: state.position_m,
                 expected_m: spec.initial_position_m,
                 distance_m,
@@ -121,7 +121,7 @@ pub(crate) fn check_start(
             || rate_radps > fly.at_rest_rate_radps
         {
             problems.push(StartProblem::NotAtRest {
-                vehicle: spec.id,
+                vehicle: mission.vehicle_label(index),
                 speed_mps,
                 rate_radps,
                 speed_limit_mps: fly.at_rest_speed_mps,
@@ -206,15 +206,18 @@ mod tests {
 
     #[test]
     fn discovery_waits_then_completes() {
-        assert_eq!(discovery(&[(1, true, None), (2, false, None)]), Discovery::Waiting(vec![2]));
-        assert_eq!(discovery(&[(1, true, None), (2, true, None)]), Discovery::Complete);
+        assert_eq!(discovery(&[(1.into(), true, None), (2.into(), false, None)]), Discovery::Waiting(vec![2.into()]));
+        assert_eq!(discovery(&[(1.into(), true, None), (2.into(), true, None)]), Discovery::Complete);
     }
 
     #[test]
     fn a_wrong_identity_fails_discovery_even_when_all_were_seen() {
         let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
         let problem = IdentityProblem::UnexpectedSystem { system_id: 7, from };
-        assert_eq!(discovery(&[(1, true, None), (2, true, Some(problem))]), Discovery::Failed { vehicle: 2, problem });
+        assert_eq!(
+            discovery(&[(1.into(), true, None), (2.into(), true, Some(problem))]),
+            Discovery::Failed { vehicle: 2.into(), problem }
+        );
     }
 
     #[test]
@@ -229,9 +232,9 @@ mod tests {
         let m = mission();
         let problems = check_start(&m, &[at([0.0, 0.0, 0.0]), at([1.0, -1.0, 0.0]), None]).unwrap_err();
         assert_eq!(problems.len(), 2);
-        assert!(matches!(problems[0], StartProblem::NotAtStart { vehicle: 2, .. }));
+        assert!(matches!(&problems[0], StartProblem::NotAtStart { vehicle, .. } if *vehicle == 2));
         assert!(problems[0].to_string().contains("initial_tolerance_m"));
-        assert_eq!(problems[1], StartProblem::NoTelemetry { vehicle: 3 });
+        assert_eq!(problems[1], StartProblem::NoTelemetry { vehicle: 3.into() });
     }
 
     #[test]
@@ -240,7 +243,7 @@ mod tests {
         let mut moving = at([0.0, 0.0, 0.0]).unwrap();
         moving.velocity_mps = Vector3::new(0.5, 0.0, 0.0);
         let problems = check_start(&m, &[Some(moving), at([-1.0, -1.0, 0.0]), at([-2.0, -2.0, 0.0])]).unwrap_err();
-        assert!(matches!(problems[0], StartProblem::NotAtRest { vehicle: 1, .. }));
+        assert!(matches!(&problems[0], StartProblem::NotAtRest { vehicle, .. } if *vehicle == 1));
     }
 
     #[test]

@@ -53,8 +53,8 @@ pub struct LinksReport {
 /// One vehicle's link figures.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct VehicleLinkReport {
-    /// The vehicle's system id.
-    pub vehicle: u8,
+    /// The vehicle, by its name (its system id; `NAME/ID` on a mission's network).
+    pub vehicle: crate::mission::VehicleName,
     /// The companion's socket for this vehicle, `ip:port`.
     pub(crate) local_address: String,
     /// Where the vehicle's datagrams go, `ip:port` (`None`: never learned).
@@ -103,7 +103,7 @@ pub(super) fn links_report(flight: &Flight, status: &LoopStatus) -> LinksReport 
                 let state = link.state();
                 let believed = state.telemetry().map(|t| t.sample);
                 VehicleLinkReport {
-                    vehicle: link.vehicle_id(),
+                    vehicle: link.vehicle_label(),
                     local_address: link.local_address().to_string(),
                     peer: link.peer().map(|p| p.to_string()),
                     loss_fraction: state.counters.autopilot_sequence.counts().loss_fraction(),

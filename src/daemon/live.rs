@@ -64,10 +64,10 @@ impl Drop for LiveBar {
 }
 
 /// One vehicle in the status line.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct VehicleStatus {
-    /// Its system id.
-    pub(crate) id: u8,
+    /// Its name (its system id; `NAME/ID` on a mission's network).
+    pub(crate) id: crate::mission::VehicleName,
     /// Mode and armed, from its last heartbeat.
     pub(crate) heartbeat: Option<(Px4Mode, bool)>,
     /// Age of its newest telemetry at the loop's last tick, s.
@@ -171,7 +171,7 @@ mod tests {
     #[test]
     fn the_line_shows_progress_phase_mode_and_telemetry_age_in_words() {
         let flying = VehicleStatus {
-            id: 1,
+            id: 1.into(),
             heartbeat: Some((Px4Mode::Offboard, true)),
             telemetry_age_s: Some(0.0012),
             lost: false,
@@ -182,14 +182,14 @@ mod tests {
         let sequence =
             crate::link::stats::SequenceCounts { received: 900, lost: 3, late: 5, duplicates: 2, ..flying.sequence };
         let lost = VehicleStatus {
-            id: 2,
+            id: 2.into(),
             heartbeat: Some((Px4Mode::Hold, false)),
             lost: true,
             sequence,
             spoofed: true,
             ..flying
         };
-        let silent = VehicleStatus { id: 3, heartbeat: None, telemetry_age_s: None, delay_us: None, ..flying };
+        let silent = VehicleStatus { id: 3.into(), heartbeat: None, telemetry_age_s: None, delay_us: None, ..flying };
         let vehicles = [flying, lost, silent];
         let facts = StatusFacts {
             step: "mission",

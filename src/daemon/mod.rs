@@ -462,7 +462,7 @@ fn start_links(
                 gate: Some(gate),
                 signing,
                 gcs: sinks.gcs.cloned(),
-                name: mission.has_networks().then(|| mission.vehicle_name(index).into()),
+                network: mission.network_of(index).map(|n| n.name.as_str().into()),
                 ..LinkConfig::new(spec.id, identity, endpoint.peer)
             };
             VehicleLink::start(endpoint.socket, config, clock, Some(sinks.tlog.sink()), sinks.signal.clone())
@@ -647,14 +647,12 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         .zip(&status.ages_s)
         .map(|(link, age)| {
             let state = link.state();
+            let name = link.vehicle_label();
             live::VehicleStatus {
-                id: link.vehicle_id(),
+                lost: status.losses.iter().any(|l| l.vehicle == name && l.recovered_at_s.is_none() && !l.is_spoofing()),
+                id: name,
                 heartbeat: state.heartbeat.map(|h| (h.value.mode, h.value.armed)),
                 telemetry_age_s: *age,
-                lost: status
-                    .losses
-                    .iter()
-                    .any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none() && !l.is_spoofing()),
                 delay_us: state.delay.estimate_us(),
                 sequence: state.counters.autopilot_sequence.counts(),
                 spoofed: state.spoofing.is_some(),

@@ -17,7 +17,7 @@ pub enum FlyOutcome {
         /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
         losses: Vec<LossEvent>,
         /// Ids of the vehicles whose telemetry had not come back at the end (exit status 4).
-        still_lost: Vec<u8>,
+        still_lost: Vec<crate::mission::VehicleName>,
     },
     /// Refused before arming anything.
     Refused {
@@ -162,7 +162,11 @@ impl std::fmt::Display for FlyOutcome {
 }
 
 /// A mission flown to its end: completed or not, and every loss on the way.
-fn write_completed(f: &mut std::fmt::Formatter<'_>, losses: &[LossEvent], still_lost: &[u8]) -> std::fmt::Result {
+fn write_completed(
+    f: &mut std::fmt::Formatter<'_>,
+    losses: &[LossEvent],
+    still_lost: &[crate::mission::VehicleName],
+) -> std::fmt::Result {
     if losses.iter().any(LossEvent::is_safety) {
         write!(f, "mission flown to its end, NOT completed: a safety bound was broken")?;
     } else {
@@ -180,7 +184,8 @@ fn write_completed(f: &mut std::fmt::Formatter<'_>, losses: &[LossEvent], still_
         }
     }
     if !still_lost.is_empty() {
-        write!(f, "; still lost at the end: {still_lost:?}")?;
+        let names: Vec<String> = still_lost.iter().map(ToString::to_string).collect();
+        write!(f, "; still lost at the end: [{}]", names.join(", "))?;
     }
     Ok(())
 }

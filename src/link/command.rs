@@ -22,7 +22,8 @@ pub(crate) const COMMAND_RETRIES: u8 = 3;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("vehicle {vehicle}: {command}: {failure}")]
 pub(crate) struct CommandError {
-    pub(crate) vehicle: u8,
+    /// The vehicle's name (its id, or `NAME/ID` on a mission's network).
+    pub(crate) vehicle: crate::mission::VehicleName,
     /// The command, as its first try was sent.
     pub(crate) command: VehicleCommand,
     /// How it failed.
@@ -90,6 +91,7 @@ pub(super) fn command(
         shared.send(&mut scratch, &[codec::command_long(vehicle, &command, 0)], None);
     }
     async move {
+        let vehicle = shared.config.label();
         if !has_peer {
             return Err(CommandError { vehicle, command, failure: CommandFailure::NoPeer });
         }

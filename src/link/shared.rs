@@ -28,8 +28,9 @@ use crate::tlog::TlogSink;
 pub struct LinkConfig {
     /// The vehicle's system id (its autopilot is component 1).
     pub(crate) vehicle_id: u8,
-    /// The vehicle's `NAME/ID` when the mission has networks (`None`: named by its id).
-    pub(crate) name: Option<Arc<str>>,
+    /// The name of the vehicle's network when the mission has networks (`None`: the vehicle
+    /// is named by its id alone).
+    pub(crate) network: Option<Arc<str>>,
     /// The companion's identity.
     pub(crate) identity: Identity,
     /// Where the vehicle listens; `None`: learn it from the vehicle's first valid frame.
@@ -55,11 +56,19 @@ pub struct LinkConfig {
 }
 
 impl LinkConfig {
+    /// The vehicle's name: `NAME/ID` on a mission's network, else its id.
+    pub(crate) fn label(&self) -> crate::mission::VehicleName {
+        match &self.network {
+            Some(network) => crate::mission::VehicleName::Named { network: network.clone(), id: self.vehicle_id },
+            None => crate::mission::VehicleName::Id(self.vehicle_id),
+        }
+    }
+
     /// PROTOCOL.md's periods for vehicle `vehicle_id`.
     pub fn new(vehicle_id: u8, identity: Identity, peer: Option<SocketAddr>) -> LinkConfig {
         LinkConfig {
             vehicle_id,
-            name: None,
+            network: None,
             identity,
             peer,
             heartbeat_period: Duration::from_secs(1),

@@ -78,10 +78,12 @@ impl VehicleLink {
     /// The vehicle's name in messages and records: `NAME/ID` on a mission's network, else
     /// its system id.
     pub(crate) fn vehicle_name(&self) -> String {
-        match &self.shared.config.name {
-            Some(name) => name.to_string(),
-            None => self.shared.config.vehicle_id.to_string(),
-        }
+        self.vehicle_label().to_string()
+    }
+
+    /// [`VehicleLink::vehicle_name`] as records carry it.
+    pub(crate) fn vehicle_label(&self) -> crate::mission::VehicleName {
+        self.shared.config.label()
     }
 
     /// The local address of the link's socket.

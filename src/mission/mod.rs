@@ -34,7 +34,7 @@ mod validate;
 
 pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
 pub use limits::{Geofence, Limits};
-pub use network::{NetworkSpec, Networks};
+pub use network::{NetworkSpec, Networks, VehicleName};
 
 use schema::RawMission;
 use validate::Validator;

@@ -88,3 +88,133 @@ impl Mission {
         }
     }
 }
+
+/// How a vehicle is named in messages and records: its system id (`17`), or on a mission's
+/// network `NAME/ID` (`north/17`). In JSON a number for the first (as every record wrote
+/// before networks existed), a string for the second.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum VehicleName {
+    /// A mission without `[[networks]]`: the id alone.
+    Id(u8),
+    /// A vehicle of network `network`.
+    Named {
+        /// The network's `name`.
+        network: std::sync::Arc<str>,
+        /// The vehicle's system id on it.
+        id: u8,
+    },
+}
+
+impl VehicleName {
+    /// The vehicle's MAVLink system id.
+    pub fn id(&self) -> u8 {
+        match self {
+            VehicleName::Id(id) | VehicleName::Named { id, .. } => *id,
+        }
+    }
+}
+
+/// Id 0, which no vehicle has: the name of a record not yet filled in.
+impl Default for VehicleName {
+    fn default() -> VehicleName {
+        VehicleName::Id(0)
+    }
+}
+
+impl From<u8> for VehicleName {
+    fn from(id: u8) -> VehicleName {
+        VehicleName::Id(id)
+    }
+}
+
+impl PartialEq<u8> for VehicleName {
+    fn eq(&self, other: &u8) -> bool {
+        matches!(self, VehicleName::Id(id) if id == other)
+    }
+}
+
+impl std::fmt::Display for VehicleName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            VehicleName::Id(id) => write!(f, "{id}"),
+            VehicleName::Named { network, id } => write!(f, "{network}/{id}"),
+        }
+    }
+}
+
+impl std::str::FromStr for VehicleName {
+    type Err = String;
+
+    /// `17` or `north/17`.
+    fn from_str(text: &str) -> Result<VehicleName, String> {
+        let id = |s: &str| s.parse::<u8>().ok().filter(|id| *id >= 1);
+        let bad = || format!("{text:?}: a vehicle's name is its system id (1 to 255) or NETWORK/ID, e.g. north/17");
+        match text.split_once('/') {
+            None => id(text).map(VehicleName::Id).ok_or_else(bad),
+            Some((network, rest)) if !network.is_empty() => {
+                id(rest).map(|id| VehicleName::Named { network: network.into(), id }).ok_or_else(bad)
+            }
+            Some(_) => Err(bad()),
+        }
+    }
+}
+
+impl serde::Serialize for VehicleName {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            VehicleName::Id(id) => serializer.serialize_u8(*id),
+            named => serializer.collect_str(named),
+        }
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for VehicleName {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<VehicleName, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Id(u8),
+            Text(String),
+        }
+        match Either::deserialize(deserializer)? {
+            Either::Id(id) => Ok(VehicleName::Id(id)),
+            Either::Text(text) => text.parse().map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+impl Mission {
+    /// Vehicle `index`'s [`VehicleName`] (mission order).
+    pub fn vehicle_label(&self, index: usize) -> VehicleName {
+        let id = self.vehicles[index].id;
+        match self.network_of(index) {
+            Some(network) => VehicleName::Named { network: network.name.as_str().into(), id },
+            None => VehicleName::Id(id),
+        }
+    }
+
+    /// Every vehicle's [`VehicleName`], in mission order.
+    pub fn vehicle_labels(&self) -> Vec<VehicleName> {
+        (0..self.vehicles.len()).map(|i| self.vehicle_label(i)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_name_is_a_number_in_json_alone_and_a_string_on_a_network() {
+        let plain = VehicleName::Id(17);
+        let named = VehicleName::Named { network: "north".into(), id: 17 };
+        assert_eq!(serde_json::to_string(&plain).unwrap(), "17");
+        assert_eq!(serde_json::to_string(&named).unwrap(), "\"north/17\"");
+        assert_eq!(serde_json::from_str::<VehicleName>("17").unwrap(), plain);
+        assert_eq!(serde_json::from_str::<VehicleName>("\"north/17\"").unwrap(), named);
+        assert_eq!((plain.to_string(), named.to_string(), named.id()), ("17".into(), "north/17".into(), 17));
+        for bad in ["\"north/0\"", "\"/3\"", "\"north/256\"", "\"x\""] {
+            let error = serde_json::from_str::<VehicleName>(bad).unwrap_err().to_string();
+            assert!(error.contains("NETWORK/ID"), "{bad}: {error}");
+        }
+    }
+}

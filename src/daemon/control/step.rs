@@ -25,15 +25,15 @@ use super::route::{Outgoing, Route};
 use crate::daemon::lifecycle::{loss, LossReason};
 use crate::guidance::law::{Law, SampleTiming};
 use crate::guidance::Command;
-use crate::mission::{Mission, OnSpoofing, OnVehicleLost};
+use crate::mission::{Mission, OnSpoofing, OnVehicleLost, VehicleName};
 use crate::shaper::warp::TimeWarp;
 use crate::shaper::{Reference, StartPose, VehicleReference};
 
 /// A loss of a vehicle, as the loop saw it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct LossEvent {
-    /// The vehicle's system id.
-    pub vehicle: u8,
+    /// The vehicle, by its name (its system id; `NAME/ID` on a mission's network).
+    pub vehicle: VehicleName,
     /// Why, in words (which age passed which `fly.*_timeout_s`).
     pub reason: String,
     /// Age of the data that timed out when the loss was detected, s.
@@ -50,7 +50,7 @@ pub struct LossEvent {
 impl LossEvent {
     /// An event of `kind` found at mission time `t_s` by what the vehicle sent, not by data
     /// timing out (its age is 0), and one that does not recover.
-    fn found(vehicle: u8, reason: String, t_s: f64, kind: LossKind) -> LossEvent {
+    fn found(vehicle: VehicleName, reason: String, t_s: f64, kind: LossKind) -> LossEvent {
         LossEvent { vehicle, reason, age_s: 0.0, detected_at_s: t_s, recovered_at_s: None, kind }
     }
 
@@ -218,7 +218,7 @@ pub(crate) struct Answer {
 /// One vehicle as the step follows it from tick to tick.
 #[derive(Debug, Clone)]
 pub(crate) struct VehicleStep {
-    pub(crate) vehicle: u8,
+    pub(crate) vehicle: VehicleName,
     /// While the vehicle is lost: the index of its open event in [`StepTally::losses`], and
     /// what was lost.
     lost: Option<(usize, LossKind)>,
@@ -234,8 +234,15 @@ pub(crate) struct VehicleStep {
 
 impl VehicleStep {
     /// A vehicle not lost, flown with `law` on the pair's route.
-    pub(crate) fn new(vehicle: u8, law: Law) -> VehicleStep {
-        VehicleStep { vehicle, lost: None, spoofed: false, law, route: Route::Pair, px4_released: false }
+    pub(crate) fn new(vehicle: impl Into<VehicleName>, law: Law) -> VehicleStep {
+        VehicleStep {
+            vehicle: vehicle.into(),
+            lost: None,
+            spoofed: false,
+            law,
+            route: Route::Pair,
+            px4_released: false,
+        }
     }
 
     /// Commands it on `route` from now on (the handshake's choice, taken with the hold poses).
@@ -422,7 +429,7 @@ impl VehicleStep {
         if std::mem::replace(&mut self.spoofed, true) {
             return;
         }
-        let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::Spoofing);
+        let event = LossEvent::found(self.vehicle.clone(), reason, t_s, LossKind::Spoofing);
         if settings.on_spoofing == OnSpoofing::HoldAll && tally.hold_all.is_none() {
             tally.hold_all = Some(event.clone());
         }
@@ -435,7 +442,7 @@ impl VehicleStep {
         if self.lost.is_some_and(|(_, kind)| kind == LossKind::SafetyBound) {
             return;
         }
-        let event = LossEvent::found(self.vehicle, reason, t_s, LossKind::SafetyBound);
+        let event = LossEvent::found(self.vehicle.clone(), reason, t_s, LossKind::SafetyBound);
         self.open(event, settings, tally);
     }
 
@@ -456,7 +463,7 @@ impl VehicleStep {
         );
         match (reason, self.lost) {
             (Some(reason), None) => {
-                let mut event = loss_event(self.vehicle, reason, t_s);
+                let mut event = loss_event(self.vehicle.clone(), reason, t_s);
                 if facts.gated_in_a_row > 0 {
                     event.reason.push_str(&format!(
                         "; its last {} samples failed the innovation gate (links.json: last_gate_rejection)",
@@ -501,7 +508,7 @@ fn at_rest(pose: &StartPose) -> Reference {
     }
 }
 
-fn loss_event(vehicle: u8, reason: LossReason, t_s: f64) -> LossEvent {
+fn loss_event(vehicle: VehicleName, reason: LossReason, t_s: f64) -> LossEvent {
     let age_s = match reason {
         LossReason::TelemetryTimeout { age_s, .. } | LossReason::HeartbeatTimeout { age_s, .. } => age_s,
     };
@@ -584,7 +591,10 @@ mod tests {
         assert_eq!(flown, Some(r));
         assert_eq!(tally.losses.len(), 1);
         let event = &tally.losses[0];
-        assert_eq!((event.vehicle, event.age_s, event.detected_at_s, event.recovered_at_s), (1, 0.5, 0.0, None));
+        assert_eq!(
+            (event.vehicle.clone(), event.age_s, event.detected_at_s, event.recovered_at_s),
+            (1.into(), 0.5, 0.0, None)
+        );
         assert!(event.reason.contains("telemetry_timeout_s"), "{}", event.reason);
     }
 
@@ -661,7 +671,7 @@ mod tests {
         VehicleStep::new(2, gsmc(&m)).step(&settings, &never, unwarped(&reference, 1.5), &mut tally);
 
         assert_eq!(tally.losses.len(), 2);
-        assert_eq!(tally.hold_all.as_ref().map(|e| (e.vehicle, e.detected_at_s)), Some((1, 1.0)));
+        assert_eq!(tally.hold_all.as_ref().map(|e| (e.vehicle.clone(), e.detected_at_s)), Some((1.into(), 1.0)));
         assert!(tally.hold_all.as_ref().is_some_and(|e| e.age_s == f64::INFINITY));
         // No telemetry at all: the reference itself.
         assert_eq!(answer.command.position_m, reference.at(1.0).position_m);

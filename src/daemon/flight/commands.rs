@@ -10,12 +10,13 @@ use tokio::task::JoinSet;
 use super::{Flight, StepError};
 use crate::link::codec::{Px4Mode, VehicleCommand};
 use crate::link::{CommandError, CommandFailure};
+use crate::mission::VehicleName;
 
 /// One command sent to every vehicle (the first tries are out), its answers not awaited yet.
 pub(super) struct SentCommands<F> {
     command: VehicleCommand,
     /// Each vehicle's id and its answer to come, in mission order.
-    pending: Vec<(u8, F)>,
+    pending: Vec<(VehicleName, F)>,
 }
 
 impl<F> SentCommands<F>
@@ -26,7 +27,7 @@ where
     /// next; in mission order.
     async fn answers(self) -> Vec<Result<(), CommandError>> {
         let mut tasks = JoinSet::new();
-        let vehicles: Vec<u8> = self.pending.iter().map(|(vehicle, _)| *vehicle).collect();
+        let vehicles: Vec<VehicleName> = self.pending.iter().map(|(vehicle, _)| vehicle.clone()).collect();
         for (index, (_, answer)) in self.pending.into_iter().enumerate() {
             tasks.spawn(async move { (index, answer.await) });
         }
@@ -62,7 +63,7 @@ impl Flight {
         &self,
         command: VehicleCommand,
     ) -> SentCommands<impl Future<Output = Result<(), CommandError>> + Send + 'static> {
-        SentCommands { command, pending: self.links.iter().map(|l| (l.vehicle_id(), l.command(command))).collect() }
+        SentCommands { command, pending: self.links.iter().map(|l| (l.vehicle_label(), l.command(command))).collect() }
     }
 
     /// `command` to every vehicle, and every answer, in mission order.
@@ -78,8 +79,8 @@ impl Flight {
             .iter()
             .zip(results)
             .map(|(link, r)| match r {
-                Ok(()) => format!("vehicle {} accepted", link.vehicle_id()),
-                Err(e) => format!("vehicle {}: {}", link.vehicle_id(), e.failure),
+                Ok(()) => format!("vehicle {} accepted", link.vehicle_name()),
+                Err(e) => format!("vehicle {}: {}", link.vehicle_name(), e.failure),
             })
             .collect()
     }
@@ -128,7 +129,7 @@ mod tests {
     #[tokio::test]
     async fn every_vehicles_answer_is_awaited_at_once_and_returned_in_mission_order() {
         let no_answer = CommandError {
-            vehicle: 1,
+            vehicle: 1.into(),
             command: VehicleCommand::Arm,
             failure: CommandFailure::NoAnswer { tries: 4, timeout_ms: 500 },
         };
@@ -144,7 +145,7 @@ mod tests {
             let _ = answered_2.send(());
             Ok(())
         });
-        let sent = SentCommands { command: VehicleCommand::Arm, pending: vec![(1, first), (2, second)] };
+        let sent = SentCommands { command: VehicleCommand::Arm, pending: vec![(1.into(), first), (2.into(), second)] };
 
         let answers = tokio::time::timeout(Duration::from_secs(5), sent.answers()).await;
 

@@ -8,6 +8,7 @@ use mavlink::dialects::common::MavSeverity;
 
 use super::{Flight, Step, StepError, POLL};
 use crate::daemon::lifecycle::{discovery, Discovery};
+use crate::mission::VehicleName;
 
 /// How often discovery says which vehicles it has found.
 const DISCOVERY_REPORT: Duration = Duration::from_secs(1);
@@ -28,7 +29,7 @@ impl Flight {
                 .iter()
                 .map(|l| {
                     let s = l.state();
-                    (l.vehicle_id(), s.heartbeat.is_some(), s.identity_problem)
+                    (l.vehicle_label(), s.heartbeat.is_some(), s.identity_problem)
                 })
                 .collect();
             match discovery(&facts) {
@@ -40,7 +41,8 @@ impl Flight {
                 }
                 Discovery::Failed { vehicle, problem } => {
                     return Err(format!(
-                        "on the link of vehicle {vehicle} (expected system id {vehicle}, component 1): {problem}"
+                        "on the link of vehicle {vehicle} (expected system id {}, component 1): {problem}",
+                        vehicle.id()
                     )
                     .into())
                 }
@@ -65,7 +67,7 @@ impl Flight {
             .iter()
             .map(|l| {
                 let from = l.peer().map_or("its first heartbeat's sender".to_owned(), |p| p.to_string());
-                format!("vehicle {} on {} (sending to {from})", l.vehicle_id(), l.local_address())
+                format!("vehicle {} on {} (sending to {from})", l.vehicle_name(), l.local_address())
             })
             .collect();
         each.join(", ")
@@ -74,14 +76,14 @@ impl Flight {
     /// The discovery timeout's message: every vehicle not heard from, and where it was
     /// expected. A vehicle whose frames all failed signing is named with their count by
     /// reason: its cause is the key, not a vehicle that is not running.
-    fn not_discovered(&self, missing: &[u8]) -> String {
+    fn not_discovered(&self, missing: &[VehicleName]) -> String {
         let mut refused_by_signing = false;
         let detail: Vec<String> = missing
             .iter()
             .map(|id| {
-                let link = self.links.iter().find(|l| l.vehicle_id() == *id);
+                let link = self.links.iter().find(|l| l.vehicle_label() == *id);
                 let at = link.and_then(|l| l.peer()).map_or("an address still unknown".to_owned(), |p| p.to_string());
-                let mut text = format!("vehicle {id} (system id {id}, component 1, at {at})");
+                let mut text = format!("vehicle {id} (system id {}, component 1, at {at})", id.id());
                 if let Some(link) = link {
                     let counters = link.state().counters;
                     let dropped = counters.signing.dropped;
@@ -129,17 +131,17 @@ fn signing_drops(dropped: &crate::link::signing::SigningDrops) -> String {
 
 /// Discovery's line of the second: the vehicles found and the ones `missing`, after `elapsed`.
 fn found_and_missing(
-    facts: &[(u8, bool, Option<crate::link::IdentityProblem>)],
-    missing: &[u8],
+    facts: &[(VehicleName, bool, Option<crate::link::IdentityProblem>)],
+    missing: &[VehicleName],
     elapsed: Duration,
 ) -> String {
-    let ids = |ids: Vec<u8>| {
+    let ids = |ids: Vec<VehicleName>| {
         if ids.is_empty() {
             "none".to_owned()
         } else {
-            ids.iter().map(u8::to_string).collect::<Vec<_>>().join(", ")
+            ids.iter().map(VehicleName::to_string).collect::<Vec<_>>().join(", ")
         }
     };
-    let found = facts.iter().filter(|(_, seen, _)| *seen).map(|(id, ..)| *id).collect();
+    let found = facts.iter().filter(|(_, seen, _)| *seen).map(|(id, ..)| id.clone()).collect();
     format!("{:.0} s: found {}; waiting for {}", elapsed.as_secs_f64(), ids(found), ids(missing.to_vec()))
 }

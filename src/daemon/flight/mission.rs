@@ -48,7 +48,7 @@ impl Flight {
                     OnVehicleLost::Continue => "flying the others",
                 };
                 tracing::warn!(
-                    vehicle = event.vehicle,
+                    vehicle = %event.vehicle,
                     t_s = %log_time(event.detected_at_s),
                     "vehicle lost: {} ({reaction})",
                     event.reason
@@ -86,7 +86,7 @@ impl Flight {
             OnSpoofing::HoldAll => "every vehicle to HOLD (safety.on_spoofing = \"hold-all\")",
             OnSpoofing::Warn => "flying on (safety.on_spoofing = \"warn\")",
         };
-        tracing::error!(vehicle = event.vehicle, t_s = %log_time(event.detected_at_s), "{} ({reaction})", event.reason);
+        tracing::error!(vehicle = %event.vehicle, t_s = %log_time(event.detected_at_s), "{} ({reaction})", event.reason);
         self.announce(
             MavSeverity::MAV_SEVERITY_ALERT,
             format!("t = {:.2} s: {} ({reaction})", event.detected_at_s, event.reason),
@@ -171,8 +171,11 @@ impl Flight {
             self.wait_for_touchdown(landing_at).await?;
         }
         let losses = self.control.status().losses;
-        let still_lost =
-            losses.iter().filter(|l| l.recovered_at_s.is_none() && !l.is_spoofing()).map(|l| l.vehicle).collect();
+        let still_lost = losses
+            .iter()
+            .filter(|l| l.recovered_at_s.is_none() && !l.is_spoofing())
+            .map(|l| l.vehicle.clone())
+            .collect();
         Ok(FlyOutcome::Completed { losses, still_lost })
     }
 
@@ -193,7 +196,7 @@ impl Flight {
                 .iter()
                 .filter_map(|l| match l.heartbeat() {
                     Some(h) if h.at > since && !h.value.armed => None,
-                    _ => Some(format!("vehicle {} at z = {:.2} m", l.vehicle_id(), height_m(l).unwrap_or(f64::NAN))),
+                    _ => Some(format!("vehicle {} at z = {:.2} m", l.vehicle_name(), height_m(l).unwrap_or(f64::NAN))),
                 })
                 .collect();
             if flying.is_empty() {

@@ -224,7 +224,7 @@ impl LockstepTicks {
         for ((slot, late), missing) in slots.iter().zip(self.late.iter_mut()).zip(missing) {
             if *missing && !*late {
                 tracing::warn!(
-                    vehicle = slot.step.vehicle,
+                    vehicle = %slot.step.vehicle,
                     waited_ms = waited.as_secs_f64() * 1e3,
                     "lockstep: no heartbeat closed the hold; ticking without it"
                 );
