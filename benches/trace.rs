@@ -72,6 +72,7 @@ fn write_flight<S: TraceSink>(sink: &mut S, mut on_tick: impl FnMut(&S)) -> f64 
         let start = Instant::now();
         for (v, (state, reference, command)) in rows.iter().enumerate() {
             let row = TraceRow {
+                network: None,
                 t_s,
                 vehicle: v as u8 + 1,
                 state,
@@ -146,7 +147,8 @@ fn dir_size(dir: &Path) -> (u64, usize) {
 fn crash_copy_cost(root: &Path, repeat: usize, trace_bytes: u64) {
     let mut alone = (Vec::new(), Vec::new());
     let mut copied = (Vec::new(), Vec::new());
-    let settings = TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false };
+    let settings =
+        TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false, networks: false };
     for _ in 0..repeat {
         let file = std::fs::File::create(root.join("alone.parquet")).expect("file");
         let mut writer =
@@ -215,7 +217,7 @@ fn main() {
         std::fs::create_dir_all(&dir).expect("run dir");
         let mut write_s = Vec::new();
         for _ in 0..repeat {
-            let settings = TraceSettings { format, rate_hz: None, wrench: false, truth: false };
+            let settings = TraceSettings { format, rate_hz: None, wrench: false, truth: false, networks: false };
             let mut file = TraceFile::create(&dir, &settings, &TraceMetadata::default()).expect("trace created");
             write_s.push(write_flight(&mut file, |_| {}));
         }

@@ -251,9 +251,9 @@ pub struct ReportArgs {
     /// Run directory with summary.json and trace.parquet (or trace.csv).
     #[arg(required_unless_present = "compare")]
     pub dir: Option<PathBuf>,
-    /// Vehicle of the position and attitude figures [default: the first in the trace].
+    /// Vehicle of the position and attitude figures: its id, or NETWORK/ID on a mission's networks [default: the first in the trace].
     #[arg(long)]
-    pub vehicle: Option<u8>,
+    pub vehicle: Option<formation::mission::VehicleName>,
     /// Image format.
     #[arg(long, value_enum, default_value_t = FormatArg::Png)]
     pub format: FormatArg,

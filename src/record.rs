@@ -89,6 +89,9 @@ pub struct TraceSettings {
     /// Whether the true position columns exist (both formats): a run in a simulated world
     /// (a world file), whose rows carry [`TraceRow::true_position`].
     pub truth: bool,
+    /// Whether the `network` column exists (both formats): a run of a mission with
+    /// `[[networks]]`, whose rows carry [`TraceRow::network`].
+    pub networks: bool,
 }
 
 /// [`TraceMetadata::source`] of a flight: its trace has the mission clock columns.
@@ -208,8 +211,12 @@ impl TraceFile {
         }
         let path = dir.join(settings.format.file_name());
         let file = File::create(&path)?;
-        let optional =
-            TraceColumns { wrench: settings.wrench, truth: settings.truth, clock: metadata.source == FLY_SOURCE };
+        let optional = TraceColumns {
+            wrench: settings.wrench,
+            truth: settings.truth,
+            clock: metadata.source == FLY_SOURCE,
+            network: settings.networks,
+        };
         let (writer, parts) = match settings.format {
             TraceFormat::Csv => {
                 let out = BufWriter::with_capacity(1 << 20, file);
@@ -448,6 +455,10 @@ pub struct TraceRow<'a> {
     /// `ρ`), for a flight, whose operator may pause it; `None` for `simulate`, whose mission
     /// time is `t_s`. Written only by a trace with the clock columns ([`FLY_SOURCE`]).
     pub clock: Option<ClockSample>,
+    /// The index of the vehicle's `[[networks]]` entry, from 0, in a mission with networks
+    /// (`vehicle` is then its id on that network); written only by a trace created with
+    /// [`TraceSettings::networks`].
+    pub network: Option<u8>,
 }
 
 /// The mission clock columns of a flight's `trace.csv`, after [`TRACE_HEADER`].
@@ -456,6 +467,9 @@ pub(crate) const CLOCK_HEADER: &str = "tau_s,clock_rate";
 /// The true position columns of `trace.csv`, after [`TRACE_HEADER`] (and [`CLOCK_HEADER`]),
 /// when a run has them.
 pub(crate) const TRUTH_HEADER: &str = "true_x_m,true_y_m,true_z_m";
+
+/// The network column of `trace.csv`, last, when a mission has `[[networks]]`.
+pub(crate) const NETWORK_HEADER: &str = "network";
 
 /// Writes trace rows to any writer (a `BufWriter<File>` in practice).
 pub struct TraceWriter<W: Write> {
@@ -467,6 +481,8 @@ pub struct TraceWriter<W: Write> {
     clock: bool,
     /// The rows end with the true position columns.
     truth: bool,
+    /// ... then with the network column.
+    network: bool,
 }
 
 impl<W: Write> TraceWriter<W> {
@@ -480,7 +496,9 @@ impl<W: Write> TraceWriter<W> {
     /// `columns.wrench` is not asked).
     pub fn with_columns(mut out: W, columns: TraceColumns) -> io::Result<Self> {
         let mut header = String::from(TRACE_HEADER);
-        for (wanted, more) in [(columns.clock, CLOCK_HEADER), (columns.truth, TRUTH_HEADER)] {
+        for (wanted, more) in
+            [(columns.clock, CLOCK_HEADER), (columns.truth, TRUTH_HEADER), (columns.network, NETWORK_HEADER)]
+        {
             if wanted {
                 header.push(',');
                 header.push_str(more);
@@ -494,6 +512,7 @@ impl<W: Write> TraceWriter<W> {
             floats: ryu::Buffer::new(),
             clock: columns.clock,
             truth: columns.truth,
+            network: columns.network,
         })
     }
 
@@ -533,6 +552,13 @@ impl<W: Write> TraceWriter<W> {
         }
         if self.truth {
             self.push_truth(row.true_position);
+        }
+        if self.network {
+            self.line.push(b',');
+            if let Some(network) = row.network {
+                // Writing into a Vec cannot fail.
+                let _ = write!(self.line, "{network}");
+            }
         }
         self.line.push(b'\n');
         self.out.write_all(&self.line)?;
@@ -652,6 +678,7 @@ mod tests {
         let mut writer = TraceWriter::new(Vec::new()).unwrap();
         writer
             .write(&TraceRow {
+                network: None,
                 t_s: 0.001,
                 vehicle: 2,
                 state: &state,
@@ -713,6 +740,7 @@ pub(crate) mod testing {
                     sliding: Vector6::zeros(),
                 };
                 let row = super::TraceRow {
+                    network: None,
                     t_s: f64::from(k) * 1e-3,
                     vehicle,
                     state: &state,
@@ -755,11 +783,12 @@ mod format_tests {
 
     #[test]
     fn the_column_table_is_the_csv_header() {
-        let names: Vec<&str> = COLUMNS.iter().filter(|c| !c.truth_only && !c.fly_only).map(|c| c.name).collect();
+        let names: Vec<&str> =
+            COLUMNS.iter().filter(|c| !c.truth_only && !c.fly_only && !c.network_only).map(|c| c.name).collect();
         assert_eq!(names.join(","), TRACE_HEADER);
         let all: Vec<&str> = COLUMNS.iter().map(|c| c.name).collect();
-        let expected = format!("{TRACE_HEADER},{CLOCK_HEADER},{TRUTH_HEADER}");
-        assert_eq!(all.join(","), expected, "the clock after s6, the true position last");
+        let expected = format!("{TRACE_HEADER},{CLOCK_HEADER},{TRUTH_HEADER},{NETWORK_HEADER}");
+        assert_eq!(all.join(","), expected, "the clock after s6, the true position, the network last");
         let simulate_only: Vec<&str> = COLUMNS.iter().filter(|c| c.simulate_only).map(|c| c.name).collect();
         assert_eq!(simulate_only, ["force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm"]);
         let fly_only: Vec<(&str, Storage)> =
@@ -802,7 +831,8 @@ mod format_tests {
     }
 
     fn parquet_trace(dir: &Path) -> TraceFile {
-        let settings = TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false };
+        let settings =
+            TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false, networks: false };
         let metadata = TraceMetadata { run_id: "run-7".to_owned(), ..TraceMetadata::default() };
         TraceFile::create(dir, &settings, &metadata).expect("trace created").checkpoint_every(Duration::ZERO)
     }
@@ -897,7 +927,8 @@ mod format_tests {
     #[test]
     fn a_csv_trace_is_flushed_at_each_checkpoint() {
         let dir = scratch("csv-checkpoint");
-        let settings = TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: false };
+        let settings =
+            TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: false, networks: false };
         let mut trace = TraceFile::create(&dir, &settings, &TraceMetadata::default())
             .expect("trace created")
             .checkpoint_every(Duration::ZERO);
@@ -922,11 +953,13 @@ mod format_tests {
         let clock = ClockSample { tau_s: 2.0 + 1.0 / 3.0, rho: 0.123_456_789, rho_dot: -1.5 };
         let truth = Vector3::new(1.5, 2.5, 3.5);
         for (source, expected) in [(FLY_SOURCE, true), ("simulate", false), ("", false)] {
-            let settings = TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: true };
+            let settings =
+                TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: true, networks: false };
             let metadata = TraceMetadata { source: source.to_owned(), ..TraceMetadata::default() };
             let mut trace = TraceFile::create(&dir, &settings, &metadata).expect("trace created");
             for (t_s, clock) in [(0.0, Some(clock)), (0.01, None)] {
                 let row = TraceRow {
+                    network: None,
                     t_s,
                     vehicle: 1,
                     state: &state,

@@ -38,6 +38,8 @@ use std::sync::OnceLock;
 use plot::{render_file, Figure};
 use run::Run;
 
+use crate::mission::VehicleName;
+
 /// DejaVu Sans (Bitstream Vera licence, free to embed): every label renders the same on
 /// every machine, Greek letters and symbols (‖, ⊗, ·) included. Combining marks are avoided
 /// in plot text: plotters' ab_glyph renderer ignores glyph bearings and misplaces them.
@@ -85,9 +87,9 @@ impl FromStr for ImageFormat {
 /// What to draw and how.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ReportOptions {
-    /// Vehicle of the position and attitude figures (numbered from 1; the paper shows 2);
-    /// `None`: the first vehicle of the trace.
-    pub vehicle: Option<u8>,
+    /// Vehicle of the position and attitude figures (its id, from 1, the paper shows 2; on a
+    /// mission's networks `NAME/ID`); `None`: the first vehicle of the trace.
+    pub vehicle: Option<VehicleName>,
     /// Image format.
     pub format: ImageFormat,
 }
@@ -213,9 +215,9 @@ pub enum ReportError {
     #[error("vehicle {vehicle} is not in the trace; vehicles in the trace: {}", id_list(.available))]
     UnknownVehicle {
         /// The vehicle asked for.
-        vehicle: u8,
+        vehicle: VehicleName,
         /// The vehicles of the trace.
-        available: Vec<u8>,
+        available: Vec<VehicleName>,
     },
     /// A formation pair of the summary names a vehicle that is not in the trace.
     #[error(
@@ -226,11 +228,11 @@ pub enum ReportError {
         /// The summary file.
         path: PathBuf,
         /// The pair.
-        pair: [u8; 2],
+        pair: [VehicleName; 2],
         /// The vehicle that is missing.
-        vehicle: u8,
+        vehicle: VehicleName,
         /// The vehicles of the trace.
-        available: Vec<u8>,
+        available: Vec<VehicleName>,
     },
     /// plotters failed to draw or to write an image.
     #[error("cannot draw {}: {message}", .path.display())]
@@ -251,11 +253,11 @@ pub enum ReportError {
     NoRuns,
 }
 
-fn id_list(ids: &[u8]) -> String {
+fn id_list(ids: &[VehicleName]) -> String {
     if ids.is_empty() {
         return "none".to_string();
     }
-    ids.iter().map(u8::to_string).collect::<Vec<_>>().join(", ")
+    ids.iter().map(VehicleName::to_string).collect::<Vec<_>>().join(", ")
 }
 
 /// Registers the embedded font as plotters' "sans-serif" once per process.
@@ -299,8 +301,9 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
     register_font()?;
     let run = Run::load(dir)?;
     // A trace has at least one row, so a first vehicle.
-    let vehicle = options.vehicle.unwrap_or_else(|| run.trace.vehicles.first().map_or(0, |v| v.id));
-    let index = run.trace.index_of(vehicle)?;
+    let vehicle =
+        options.vehicle.clone().unwrap_or_else(|| run.trace.vehicles.first().map(|v| v.id.clone()).unwrap_or_default());
+    let index = run.trace.index_of(&vehicle)?;
     let figures = [
         (Figure::Formation(&run), "Formation: paths, shape and pair distances (paper Fig. 4)".to_string()),
         (
@@ -326,7 +329,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
     let image_refs: Vec<(String, &str)> =
         images.iter().map(|(file, caption)| (file.clone(), caption.as_str())).collect();
     let report_path = dir.join("report.md");
-    write_text(&report_path, &markdown::report(&run, vehicle, &image_refs))?;
+    write_text(&report_path, &markdown::report(&run, &vehicle, &image_refs))?;
     let mut written: Vec<PathBuf> = jobs.into_iter().map(|(_, path)| path).collect();
     written.push(report_path);
     Ok(written)
@@ -421,7 +424,7 @@ mod tests {
         register_font().expect("font registers");
         for record_wrench in [true, false] {
             let run = run_from(&SyntheticRun { duration_s: 2.0, record_wrench, ..SyntheticRun::default() });
-            let index = run.trace.index_of(2).expect("vehicle 2");
+            let index = run.trace.index_of(&2.into()).expect("vehicle 2");
             let runs = [run_from(&SyntheticRun::default())];
             let figures = [
                 Figure::Formation(&run),
@@ -478,7 +481,7 @@ mod tests {
     #[test]
     fn an_unknown_vehicle_lists_the_available_ones() {
         let run = run_from(&SyntheticRun { duration_s: 0.2, ..SyntheticRun::default() });
-        let error = run.trace.index_of(7).expect_err("no vehicle 7").to_string();
+        let error = run.trace.index_of(&7.into()).expect_err("no vehicle 7").to_string();
         assert!(error.contains("vehicle 7") && error.contains("1, 2, 3"), "{error}");
     }
 

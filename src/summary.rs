@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::metrics::{shape_pairs, LegMetrics, RunMetrics, ShapePair};
-use crate::mission::Mission;
+use crate::mission::{Mission, VehicleName};
 
 /// Everything `report` reads from `summary.json`, as written at the end of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -35,10 +35,15 @@ pub struct Summary {
     /// Settings of the run (guidance law, actuators, switching function, time step, ...).
     #[serde(default)]
     pub settings: Settings,
-    /// Vehicle numbers (from 1) in the order of the per-vehicle arrays below.
+    /// The vehicles in the order of the per-vehicle arrays below: their ids (from 1), or on a
+    /// mission's networks their names, `"NAME/ID"`.
     /// Empty means "the vehicles of the trace, in increasing order".
     #[serde(default)]
-    pub vehicle_ids: Vec<u8>,
+    pub vehicle_ids: Vec<VehicleName>,
+    /// The names of the mission's `[[networks]]`, in file order: a trace's `network` column
+    /// indexes them. Absent for a mission without networks.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub networks: Vec<String>,
     /// Time to reach the formation shape, s (the paper's t2; of a mission with legs, the
     /// first leg's); the shape is drawn at 0, t2, 2·t2, ...
     pub t2_s: f64,
@@ -119,7 +124,7 @@ impl Summary {
         rotor_saturation_fraction: Option<Vec<f64>>,
         source: &str,
     ) -> Summary {
-        let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+        let ids: Vec<VehicleName> = mission.vehicle_labels();
         let offsets: Vec<Vector3<f64>> = mission.vehicles.iter().map(|v| v.offset_m).collect();
         Summary {
             mission: mission.name.clone(),
@@ -128,6 +133,7 @@ impl Summary {
             trace_format: String::new(),
             settings,
             vehicle_ids: ids.clone(),
+            networks: mission.networks.list.iter().map(|n| n.name.clone()).collect(),
             t2_s: mission.legs[0].formation.t2_s,
             vehicle_radius_m: Some(mission.airframe.arm_length_m),
             min_separation_limit_m: Some(mission.safety.min_separation_m),
@@ -144,7 +150,7 @@ impl Summary {
             final_position_m: final_positions_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
             min_separation_m: metrics.min_separation.map(|(value_m, (i, j), t_s)| MinSeparation {
                 value_m,
-                pair: [ids[i], ids[j]],
+                pair: [ids[i].clone(), ids[j].clone()],
                 t_s,
             }),
             command_total_variation_per_s: Some(CommandVariation {
@@ -213,7 +219,7 @@ pub struct LegSummary {
 
 impl LegSummary {
     /// Leg `index` of a run, its vehicles named by `ids` (mission order).
-    fn of(index: usize, leg: &LegMetrics, ids: &[u8]) -> LegSummary {
+    fn of(index: usize, leg: &LegMetrics, ids: &[VehicleName]) -> LegSummary {
         LegSummary {
             index,
             t_start_s: leg.start_s,
@@ -229,10 +235,13 @@ impl LegSummary {
 }
 
 /// `pairs` with the vehicles named by their ids.
-fn pair_specs(pairs: &[ShapePair], ids: &[u8]) -> Vec<PairSpec> {
+fn pair_specs(pairs: &[ShapePair], ids: &[VehicleName]) -> Vec<PairSpec> {
     pairs
         .iter()
-        .map(|p| PairSpec { pair: [ids[p.indices.0], ids[p.indices.1]], desired_distance_m: p.desired_distance_m })
+        .map(|p| PairSpec {
+            pair: [ids[p.indices.0].clone(), ids[p.indices.1].clone()],
+            desired_distance_m: p.desired_distance_m,
+        })
         .collect()
 }
 
@@ -359,8 +368,8 @@ fn yes() -> bool {
 /// A vehicle loss (or a safety bound broken, or a spoofing alarm) of `outcome.json`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct RecordedLoss {
-    /// The vehicle's id.
-    pub vehicle: u8,
+    /// The vehicle's name (its id; `NAME/ID` on a mission's network).
+    pub vehicle: VehicleName,
     /// Why, in words.
     #[serde(default)]
     pub reason: String,
@@ -459,8 +468,8 @@ impl RecordedOutcome {
 /// One pair of the formation shape.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PairSpec {
-    /// The two vehicle numbers.
-    pub pair: [u8; 2],
+    /// The two vehicles, by name (ids, or `NAME/ID` on a mission's networks).
+    pub pair: [VehicleName; 2],
     /// Desired distance between them once the shape is reached, m.
     pub desired_distance_m: f64,
 }
@@ -471,8 +480,8 @@ pub struct MinSeparation {
     /// The distance, m.
     #[serde(rename = "value", deserialize_with = "nullable_f64")]
     pub value_m: f64,
-    /// The two vehicle numbers.
-    pub pair: [u8; 2],
+    /// The two vehicles, by name.
+    pub pair: [VehicleName; 2],
     /// When it happened, s.
     #[serde(deserialize_with = "nullable_f64")]
     pub t_s: f64,

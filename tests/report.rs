@@ -94,7 +94,7 @@ fn svg_report_of_a_flight_without_wrench_and_another_vehicle() {
     SyntheticRun { duration_s: 2.0, record_wrench: false, ..SyntheticRun::default() }
         .write(&dir)
         .expect("synthetic run");
-    let options = ReportOptions { vehicle: Some(3), format: ImageFormat::Svg };
+    let options = ReportOptions { vehicle: Some(3.into()), format: ImageFormat::Svg };
     let written = write_report(&dir, &options).expect("report without force and torque");
     assert_eq!(written.len(), 6);
     for path in written.iter().filter(|p| p.extension().is_some_and(|e| e == "svg")) {
@@ -267,7 +267,7 @@ fn missing_files_unknown_vehicles_and_bad_summaries_are_clear_errors() {
 
     let run = SyntheticRun { duration_s: 0.1, ..SyntheticRun::default() };
     run.write(&dir).expect("synthetic run");
-    let options = ReportOptions { vehicle: Some(9), ..ReportOptions::default() };
+    let options = ReportOptions { vehicle: Some(9.into()), ..ReportOptions::default() };
     let error = write_report(&dir, &options).expect_err("no vehicle 9");
     assert!(error.to_string().contains("vehicle 9") && error.to_string().contains("1, 2, 3"), "{error}");
 

@@ -32,6 +32,7 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
         rate_hz: trace_rate_hz,
         wrench: true,
         truth: !options.world.is_exact(),
+        networks: mission.has_networks(),
     };
     let started = std::time::Instant::now();
     let mut summary = if args.no_trace {

@@ -491,6 +491,7 @@ fn start_recorder(
         rate_hz: options.trace_rate_hz,
         wrench: false,
         truth: truth.is_some(),
+        networks: mission.has_networks(),
     };
     let metadata = TraceMetadata {
         run_id: options.run_id.clone(),
@@ -514,7 +515,10 @@ fn start_recorder(
         clock_ramps: loop_status.status().warp.history(),
         ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
     });
-    let sinks = RecorderSinks { trace: Box::new(trace), summary_path: out.join("summary.json"), ballast, truth };
+    // A mission has at most 255 networks (the mission's validation): every index is a u8.
+    let networks = mission.networks.of_vehicle.iter().map(|&n| n as u8).collect();
+    let sinks =
+        RecorderSinks { trace: Box::new(trace), summary_path: out.join("summary.json"), ballast, truth, networks };
     Recorder::start(sinks, mission.vehicles.len(), metrics, summary).map_err(output_error(&trace_path))
 }
 

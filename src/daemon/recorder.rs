@@ -112,6 +112,9 @@ pub(crate) struct RecorderSinks {
     /// The true positions behind the samples (a simulated world), for the trace's true
     /// columns and the true shape error.
     pub(crate) truth: Option<Arc<dyn TruthSource>>,
+    /// Each vehicle's network (its `[[networks]]` index), for the trace's `network` column;
+    /// empty for a mission without networks.
+    pub(crate) networks: Vec<u8>,
 }
 
 /// The recorder thread and its queue.
@@ -211,6 +214,8 @@ struct RecorderState {
     positions: Vec<Vector3<f64>>,
     finals: Vec<Vector3<f64>>,
     truth: Option<Arc<dyn TruthSource>>,
+    /// Each vehicle's network index, for the trace (empty: no `network` column).
+    networks: Vec<u8>,
     /// The true positions of the tick being recorded, carried to its instant as `positions`.
     true_positions: Vec<Vector3<f64>>,
     ballast: Option<Ballast>,
@@ -229,6 +234,7 @@ impl RecorderState {
             positions: vec![Vector3::zeros(); vehicles],
             finals: vec![Vector3::zeros(); vehicles],
             truth: sinks.truth,
+            networks: sinks.networks,
             true_positions: vec![Vector3::zeros(); vehicles],
             ballast: sinks.ballast,
             summary_path: sinks.summary_path,
@@ -270,7 +276,8 @@ impl RecorderState {
         let mut truths = 0;
         for (slot, row) in tick.rows.iter().enumerate().take(self.vehicles) {
             let truth = self.truth.as_ref().zip(row.sample_us).and_then(|(t, us)| t.true_position(slot, us));
-            self.trace_row(row.t_s, row, truth.as_ref());
+            let network = self.networks.get(slot).copied();
+            self.trace_row(row.t_s, (row, network), truth.as_ref());
             if tick.in_metrics {
                 self.metrics.record_vehicle(slot, &row.state, &row.reference, &row.command);
                 // The shape is measured at one instant, the tick's: each position is carried
@@ -294,11 +301,12 @@ impl RecorderState {
         }
     }
 
-    fn trace_row(&mut self, t_s: f64, row: &RowRecord, true_position: Option<&Vector3<f64>>) {
+    fn trace_row(&mut self, t_s: f64, (row, network): (&RowRecord, Option<u8>), true_position: Option<&Vector3<f64>>) {
         let Some(trace) = self.trace.as_mut() else {
             return;
         };
         let written = trace.write(&TraceRow {
+            network,
             t_s,
             vehicle: row.vehicle,
             state: &row.state,
@@ -440,7 +448,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("formation-recorder-truth-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("scratch dir");
-        let settings = TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: true };
+        let settings =
+            TraceSettings { format: TraceFormat::Csv, rate_hz: None, wrench: false, truth: true, networks: false };
         let trace = TraceFile::create(&dir, &settings, &TraceMetadata::default()).expect("trace");
         let offsets = [Vector3::zeros(), Vector3::new(3.0, 0.0, 0.0)];
         let metrics = MetricsAccumulator::new(2, crate::metrics::shape_pairs(&offsets), 0.0);
@@ -451,8 +460,13 @@ mod tests {
             serde_json::from_str(r#"{"t2_s": 0, "pairs": []}"#).expect("summary")
         });
         let truth: Option<Arc<dyn TruthSource>> = Some(Arc::new(Drifting));
-        let sinks =
-            RecorderSinks { trace: Box::new(trace), summary_path: dir.join("summary.json"), ballast: None, truth };
+        let sinks = RecorderSinks {
+            trace: Box::new(trace),
+            summary_path: dir.join("summary.json"),
+            ballast: None,
+            truth,
+            networks: Vec::new(),
+        };
         let recorder = Recorder::start(sinks, 2, metrics, summary).expect("starts");
         let sender = recorder.sender();
         for k in 0..10u32 {
@@ -503,6 +517,7 @@ mod tests {
         });
         let metrics = MetricsAccumulator::new(2, Vec::new(), 3.0);
         let sinks = RecorderSinks {
+            networks: Vec::new(),
             trace: Box::new(trace),
             summary_path: dir.join("summary.json"),
             ballast: None,

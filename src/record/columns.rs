@@ -35,37 +35,44 @@ pub(crate) struct Column {
     /// Written only by a run in a simulated world (a world file): the true position, where
     /// the state columns are the estimate the companion saw.
     pub(crate) truth_only: bool,
+    /// Written only by a run of a mission with `[[networks]]`: the vehicle's network, which
+    /// with `vehicle` (its system id there) tells apart two vehicles of the same id.
+    pub(crate) network_only: bool,
 }
 
 impl Column {
     /// Whether a trace may lack the column (or, in CSV, leave its cells empty).
     pub(crate) const fn optional(&self) -> bool {
-        self.simulate_only || self.fly_only || self.truth_only
+        self.simulate_only || self.fly_only || self.truth_only || self.network_only
     }
 }
 
 const fn column(name: &'static str, storage: Storage) -> Column {
-    Column { name, storage, simulate_only: false, fly_only: false, truth_only: false }
+    Column { name, storage, simulate_only: false, fly_only: false, truth_only: false, network_only: false }
 }
 
 const fn simulated(name: &'static str) -> Column {
-    Column { name, storage: Storage::F32, simulate_only: true, fly_only: false, truth_only: false }
+    Column { name, storage: Storage::F32, simulate_only: true, fly_only: false, truth_only: false, network_only: false }
 }
 
 const fn flown(name: &'static str, storage: Storage) -> Column {
-    Column { name, storage, simulate_only: false, fly_only: true, truth_only: false }
+    Column { name, storage, simulate_only: false, fly_only: true, truth_only: false, network_only: false }
 }
 
 const fn truth(name: &'static str) -> Column {
-    Column { name, storage: Storage::F64, simulate_only: false, fly_only: false, truth_only: true }
+    Column { name, storage: Storage::F64, simulate_only: false, fly_only: false, truth_only: true, network_only: false }
+}
+
+const fn networked(name: &'static str) -> Column {
+    Column { name, storage: Storage::F32, simulate_only: false, fly_only: false, truth_only: false, network_only: true }
 }
 
 use Storage::{F32, F64, U8};
 
-/// Every column, in file order; the mission clock after `s6`, the true position last, so a
-/// trace without either is the same file with those columns fewer (a `simulate` trace is
-/// column for column what it was before the clock columns existed).
-pub(crate) const COLUMNS: [Column; 45] = [
+/// Every column, in file order; the mission clock after `s6`, the true position, then the
+/// network last, so a trace without them is the same file with those columns fewer (a
+/// `simulate` trace is column for column what it was before the clock columns existed).
+pub(crate) const COLUMNS: [Column; 46] = [
     column("t_s", F64),
     column("vehicle", U8),
     column("x_m", F64),
@@ -112,6 +119,8 @@ pub(crate) const COLUMNS: [Column; 45] = [
     truth("true_x_m"),
     truth("true_y_m"),
     truth("true_z_m"),
+    // The index of the vehicle's [[networks]] entry, from 0 (small integers are exact in f32).
+    networked("network"),
 ];
 
 /// Columns before the values: `t_s` and `vehicle`.
@@ -129,12 +138,17 @@ pub struct TraceColumns {
     pub truth: bool,
     /// The mission clock columns `tau_s` and `clock_rate`, both formats: a `fly` trace.
     pub clock: bool,
+    /// The `network` column, both formats: a run of a mission with `[[networks]]`.
+    pub network: bool,
 }
 
 impl TraceColumns {
     /// Whether `column` is written.
     pub(crate) fn has(self, column: &Column) -> bool {
-        (self.wrench || !column.simulate_only) && (self.clock || !column.fly_only) && (self.truth || !column.truth_only)
+        (self.wrench || !column.simulate_only)
+            && (self.clock || !column.fly_only)
+            && (self.truth || !column.truth_only)
+            && (self.network || !column.network_only)
     }
 }
 
@@ -183,6 +197,8 @@ const SLIDING_VALUE: usize = 32;
 const CLOCK_VALUE: usize = 38;
 /// Index in [`values`] of `true_x_m`, then `true_y_m`, `true_z_m`.
 const TRUTH_VALUE: usize = 40;
+/// Index in [`values`] of `network`.
+const NETWORK_VALUE: usize = 43;
 
 /// Values of every column after the key columns, in [`COLUMNS`] order; a wrench, sliding
 /// variable, mission clock or true position the row does not know is NaN.
@@ -203,7 +219,10 @@ pub(crate) fn values(row: &TraceRow<'_>) -> [f64; VALUES] {
         out[CLOCK_VALUE..TRUTH_VALUE].copy_from_slice(&[clock.tau_s, clock.rho]);
     }
     if let Some(p) = row.true_position {
-        out[TRUTH_VALUE..].copy_from_slice(p.as_slice());
+        out[TRUTH_VALUE..NETWORK_VALUE].copy_from_slice(p.as_slice());
+    }
+    if let Some(network) = row.network {
+        out[NETWORK_VALUE] = f64::from(network);
     }
     out
 }
@@ -221,6 +240,7 @@ mod tests {
         assert_eq!(value("tau_s"), Some(CLOCK_VALUE));
         assert_eq!(value("clock_rate"), Some(CLOCK_VALUE + 1));
         assert_eq!(value("true_x_m"), Some(TRUTH_VALUE));
-        assert_eq!(VALUES, TRUTH_VALUE + 3);
+        assert_eq!(value("network"), Some(NETWORK_VALUE));
+        assert_eq!(VALUES, NETWORK_VALUE + 1);
     }
 }

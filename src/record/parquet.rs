@@ -332,6 +332,7 @@ mod tests {
                 let mut state = RigidBodyState::at_rest(Vector3::new(x_m, -0.5, 10.0), reference.attitude);
                 state.velocity_mps = Vector3::new(0.123_456_789, -3.0, 0.5);
                 let row = TraceRow {
+                    network: None,
                     t_s: f64::from(k) * 0.001,
                     vehicle,
                     state: &state,
@@ -362,7 +363,7 @@ mod tests {
         let mut writer = ParquetTraceWriter::with_row_groups(
             Vec::new(),
             &metadata(),
-            TraceColumns { wrench: true, truth: false, clock: false },
+            TraceColumns { wrench: true, truth: false, clock: false, network: false },
             1000,
         )
         .expect("writer");
@@ -414,7 +415,7 @@ mod tests {
         let mut writer = ParquetTraceWriter::with_row_groups(
             FullAfter { budget: 20_000 },
             &metadata(),
-            TraceColumns { wrench: true, truth: false, clock: false },
+            TraceColumns { wrench: true, truth: false, clock: false, network: false },
             1000,
         )
         .expect("writer");
@@ -442,6 +443,7 @@ mod tests {
             Command { position_m: state.position_m, attitude_mrp: Vector3::zeros(), sliding: Vector6::zeros() };
         let t_s = writer.rows() as f64 * 1e-3;
         writer.write(&TraceRow {
+            network: None,
             t_s,
             vehicle: 1,
             state: &state,
@@ -459,9 +461,12 @@ mod tests {
         let path = std::env::temp_dir().join(format!("formation-parquet-drop-{}.parquet", std::process::id()));
         {
             let file = std::fs::File::create(&path).expect("file");
-            let mut writer =
-                ParquetTraceWriter::new(file, &metadata(), TraceColumns { wrench: true, truth: false, clock: false })
-                    .expect("writer");
+            let mut writer = ParquetTraceWriter::new(
+                file,
+                &metadata(),
+                TraceColumns { wrench: true, truth: false, clock: false, network: false },
+            )
+            .expect("writer");
             write_rows(&mut writer, 300, true);
             // Dropped here without close, as an early return with `?` would.
         }

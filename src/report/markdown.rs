@@ -52,7 +52,7 @@ fn cell(text: &str) -> String {
 }
 
 /// Vehicle numbers in the order of the summary's per-vehicle arrays.
-fn summary_vehicle_ids(run: &Run) -> Vec<u8> {
+fn summary_vehicle_ids(run: &Run) -> Vec<crate::mission::VehicleName> {
     if run.summary.vehicle_ids.is_empty() {
         run.trace.vehicle_ids()
     } else {
@@ -247,12 +247,12 @@ fn leg_table(out: &mut String, run: &Run) {
 }
 
 /// `report.md` for one run; `images` are the file names written, in figure order.
-pub(crate) fn report(run: &Run, vehicle_id: u8, images: &[(String, &str)]) -> String {
+pub(crate) fn report(run: &Run, vehicle_id: &crate::mission::VehicleName, images: &[(String, &str)]) -> String {
     let s = &run.summary;
     let mut out = String::new();
     let mission = if s.mission.is_empty() { "(unnamed)" } else { &s.mission };
     let _ = writeln!(out, "# Formation report: {mission}\n");
-    let ids = run.trace.vehicle_ids().iter().map(u8::to_string).collect::<Vec<_>>().join(", ");
+    let ids = run.trace.vehicle_ids().iter().map(ToString::to_string).collect::<Vec<_>>().join(", ");
     let source = if s.source.is_empty() { "unknown" } else { &s.source };
     let _ = writeln!(
         out,
@@ -409,7 +409,7 @@ mod tests {
 
     #[test]
     fn a_run_of_legs_has_a_row_per_leg_and_says_where_a_leg_had_no_samples() {
-        let text = report(&crate::report::run::tests::two_leg_run(), 1, &[]);
+        let text = report(&crate::report::run::tests::two_leg_run(), &1.into(), &[]);
         let table = "| leg | from (s) | to (s) | shape from (s) | shape error max (m) | rms (m) |\n\
                      | --- | --- | --- | --- | --- | --- |\n\
                      | 0 | 0 | 4.5 | 3 | 0.004 | 0.002 |\n\
@@ -428,7 +428,7 @@ mod tests {
             .expect("trace parses");
         let summary: Summary = serde_json::from_str(&synthetic.summary_json()).expect("summary parses");
         let run = Run::new(std::path::Path::new("one-leg"), summary, trace).expect("run derives");
-        let text = report(&run, 1, &[]);
+        let text = report(&run, &1.into(), &[]);
         assert!(!text.contains("| leg |"), "{text}");
         assert!(text.contains("| shape error max, t ≥ t2 | 0.0061 m |"), "{text}");
         assert!(text.contains("| desired distance 1–2 | 2 m |"), "{text}");

@@ -240,7 +240,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("formation-report-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("scratch dir");
-        let settings = TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false };
+        let settings =
+            TraceSettings { format: TraceFormat::Parquet, rate_hz: None, wrench: false, truth: false, networks: false };
         let metadata = TraceMetadata { run_id: "run-9".to_owned(), ..TraceMetadata::default() };
         let mut trace = TraceFile::create(&dir, &settings, &metadata).expect("trace").checkpoint_every(Duration::ZERO);
         write_steps(&mut trace, steps);

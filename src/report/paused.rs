@@ -48,7 +48,7 @@ fn scratch(name: &str) -> PathBuf {
 /// as `simulate` writes it), and the summary of a mission of two legs, the second from
 /// mission time 4 s, over 7 s of mission time.
 fn write_run(dir: &Path, format: TraceFormat, clock: Option<&TimeWarp>) {
-    let settings = TraceSettings { format, rate_hz: None, wrench: clock.is_none(), truth: false };
+    let settings = TraceSettings { format, rate_hz: None, wrench: clock.is_none(), truth: false, networks: false };
     let source = if clock.is_some() { FLY_SOURCE } else { "simulate" };
     let metadata = TraceMetadata { source: source.to_owned(), ..TraceMetadata::default() };
     let mut trace = TraceFile::create(dir, &settings, &metadata).expect("trace created");
@@ -70,6 +70,7 @@ fn write_run(dir: &Path, format: TraceFormat, clock: Option<&TimeWarp>) {
             let command = Command { position_m: at, attitude_mrp: Vector3::zeros(), sliding: Vector6::zeros() };
             trace
                 .write(&TraceRow {
+                    network: None,
                     t_s,
                     vehicle: index as u8 + 1,
                     state: &state,

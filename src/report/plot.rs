@@ -857,10 +857,11 @@ fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) 
     draw_formation_3d(&left, run)?;
 
     let mut panel = Panel::new("(b) distance of each pair", "distance (m)");
-    for (k, &[a, b]) in run.pairs.iter().enumerate() {
+    for (k, pair) in run.pairs.iter().enumerate() {
+        let [a, b] = pair;
         panel = panel.line(format!("‖r{a} − r{b}‖"), &run.t_s, &run.pair_distances_m[k], color(k), Stroke::Solid);
         panel = panel.line(
-            desired_label(run, [a, b]),
+            desired_label(run, pair),
             &run.pair_desired_m[k].0,
             &run.pair_desired_m[k].1,
             color(k),
@@ -875,10 +876,10 @@ fn draw_formation<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, run: &Run) 
 
 /// `desired 2 m`; over legs that change it, each leg's in turn, a value repeated by the next
 /// leg once: `desired 6 → 2.5 m`.
-fn desired_label(run: &Run, pair: [u8; 2]) -> String {
+fn desired_label(run: &Run, pair: &[crate::mission::VehicleName; 2]) -> String {
     let mut values: Vec<String> = Vec::new();
     for leg in &run.legs {
-        if let Some(spec) = leg.pairs.iter().find(|p| p.pair == pair) {
+        if let Some(spec) = leg.pairs.iter().find(|p| p.pair == *pair) {
             let value = trim_number(spec.desired_distance_m);
             if values.last() != Some(&value) {
                 values.push(value);
@@ -1022,7 +1023,7 @@ fn draw_shapes<'a, DB: DrawingBackend + 'a>(
             (p[0][i], p[2][i], p[1][i])
         };
         for pair in &run.legs[snapshot.leg].pairs {
-            let (Some(a), Some(b)) = (run.index(pair.pair[0]), run.index(pair.pair[1])) else {
+            let (Some(a), Some(b)) = (run.index(&pair.pair[0]), run.index(&pair.pair[1])) else {
                 continue;
             };
             chart.draw_series(std::iter::once(PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(2))))?;
@@ -1237,7 +1238,7 @@ mod tests {
         assert_eq!(markers, expected);
         let texts: Vec<String> = leg_markers(&run, true).into_iter().map(|m| m.text).collect();
         assert_eq!(texts, ["t2", "leg 1", "t2"]);
-        assert_eq!(desired_label(&run, [1, 2]), "desired 2 → 2.5 m");
+        assert_eq!(desired_label(&run, &[1.into(), 2.into()]), "desired 2 → 2.5 m");
     }
 
     #[test]

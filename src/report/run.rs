@@ -13,6 +13,7 @@ use self::clock::MissionClock;
 use self::legs::{pair_union, sample_ranges};
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
+use crate::mission::VehicleName;
 use crate::record::{TraceFormat, TRACE_FILES};
 use crate::summary::{LegSummary, RecordedOutcome, Summary};
 
@@ -61,14 +62,14 @@ pub(crate) struct Run {
     /// The legs, in order (one for a mission without legs or a summary written before them).
     pub(crate) legs: Vec<LegSummary>,
     /// The pairs of every leg, in order of first appearance (the first leg's: `summary.pairs`).
-    pub(crate) pairs: Vec<[u8; 2]>,
+    pub(crate) pairs: Vec<[VehicleName; 2]>,
     /// Distance of each pair of `pairs` on `t_s`, m.
     pub(crate) pair_distances_m: Vec<Vec<f64>>,
     /// Desired distance of each pair of `pairs`, each leg's from its start to its end (a
     /// step at a leg start; absent over a leg without the pair): (flight time s, distance m).
     pub(crate) pair_desired_m: Vec<(Vec<f64>, Vec<f64>)>,
     /// Every pair of vehicles with its distance on `t_s`, m.
-    pub(crate) all_pair_distances_m: Vec<([u8; 2], Vec<f64>)>,
+    pub(crate) all_pair_distances_m: Vec<([VehicleName; 2], Vec<f64>)>,
     /// Smallest distance between any two vehicles on `t_s`, m (NaN with one vehicle).
     pub(crate) min_separation_m: Vec<f64>,
     /// Max over the pairs of the sample's leg (see [`legs::leg_at`]) of |distance − desired|
@@ -104,7 +105,8 @@ impl Run {
         let summary: Summary = serde_json::from_str(&text)
             .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
         let trace_path = trace_path(dir, &summary)?;
-        let trace = read_trace(&trace_path)?;
+        let mut trace = read_trace(&trace_path)?;
+        trace.name_networks(&summary.networks);
         match &trace.run_id {
             Some(trace_run) if !summary.run_id.is_empty() && *trace_run != summary.run_id => {
                 return Err(ReportError::RunMismatch {
@@ -133,10 +135,10 @@ impl Run {
             .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.position_m(axis), &t_s)))
             .collect();
         let pairs = pair_union(&legs);
-        let index = |id: u8| trace.index_of(id).unwrap_or(0);
+        let index = |id: &VehicleName| trace.index_of(id).unwrap_or(0);
         let pair_distances_m: Vec<Vec<f64>> =
-            pairs.iter().map(|p| distances_m(&positions_m[index(p[0])], &positions_m[index(p[1])])).collect();
-        let pair_desired_m = pairs.iter().map(|&pair| desired_steps_m(&legs, &clock, pair, &t_s)).collect();
+            pairs.iter().map(|p| distances_m(&positions_m[index(&p[0])], &positions_m[index(&p[1])])).collect();
+        let pair_desired_m = pairs.iter().map(|pair| desired_steps_m(&legs, &clock, pair, &t_s)).collect();
         let ranges = sample_ranges(&legs, clock.tau_s());
         let shape_error_m = shape_error_m(&legs, &ranges, &pairs, &pair_distances_m, t_s.len());
         let true_shape_error_m = trace.has_truth().then(|| true_shape_error_m(&legs, &ranges, &trace, &t_s));
@@ -176,7 +178,7 @@ impl Run {
     }
 
     /// Index in the trace of vehicle `id`.
-    pub(crate) fn index(&self, id: u8) -> Option<usize> {
+    pub(crate) fn index(&self, id: &VehicleName) -> Option<usize> {
         self.trace.index_of(id).ok()
     }
 }
@@ -199,12 +201,12 @@ fn trace_path(dir: &Path, summary: &Summary) -> Result<PathBuf, ReportError> {
 /// Every vehicle of every leg's pairs must be in the trace.
 fn check_pairs(dir: &Path, legs: &[LegSummary], trace: &Trace) -> Result<(), ReportError> {
     for pair in legs.iter().flat_map(|leg| &leg.pairs) {
-        for id in pair.pair {
+        for id in &pair.pair {
             if trace.index_of(id).is_err() {
                 return Err(ReportError::UnknownPairVehicle {
                     path: dir.join("summary.json"),
-                    pair: pair.pair,
-                    vehicle: id,
+                    pair: pair.pair.clone(),
+                    vehicle: id.clone(),
                     available: trace.vehicle_ids(),
                 });
             }
@@ -218,7 +220,12 @@ fn check_pairs(dir: &Path, legs: &[LegSummary], trace: &Trace) -> Result<(), Rep
 /// last leg's to the last sample), a vertical step between legs, the legs' starts taken from
 /// mission time to flight time through `clock`; a leg whose shape has no such pair adds no
 /// points.
-fn desired_steps_m(legs: &[LegSummary], clock: &MissionClock, pair: [u8; 2], t_s: &[f64]) -> (Vec<f64>, Vec<f64>) {
+fn desired_steps_m(
+    legs: &[LegSummary],
+    clock: &MissionClock,
+    pair: &[VehicleName; 2],
+    t_s: &[f64],
+) -> (Vec<f64>, Vec<f64>) {
     let (Some(&first_s), Some(&last_s)) = (t_s.first(), t_s.last()) else {
         return (Vec::new(), Vec::new());
     };
@@ -226,7 +233,7 @@ fn desired_steps_m(legs: &[LegSummary], clock: &MissionClock, pair: [u8; 2], t_s
     for (k, leg) in legs.iter().enumerate() {
         let from_s = if k == 0 { first_s } else { clock.flight_time_s(leg.t_start_s).max(first_s) };
         let to_s = legs.get(k + 1).map_or(last_s, |next| clock.flight_time_s(next.t_start_s).min(last_s));
-        let Some(desired) = leg.pairs.iter().find(|p| p.pair == pair).map(|p| p.desired_distance_m) else {
+        let Some(desired) = leg.pairs.iter().find(|p| p.pair == *pair).map(|p| p.desired_distance_m) else {
             continue;
         };
         if from_s > last_s || to_s < from_s {
@@ -266,7 +273,7 @@ fn distances_m(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3]) -> Vec<f64> {
 fn shape_error_m(
     legs: &[LegSummary],
     ranges: &[std::ops::Range<usize>],
-    pairs: &[[u8; 2]],
+    pairs: &[[VehicleName; 2]],
     pair_distances_m: &[Vec<f64>],
     samples: usize,
 ) -> Vec<f64> {
@@ -293,14 +300,14 @@ fn true_shape_error_m(legs: &[LegSummary], ranges: &[std::ops::Range<usize>], tr
         .iter()
         .map(|v| std::array::from_fn(|axis| resample(v.t_s(), v.true_position_m(axis), t_s)))
         .collect();
-    let index = |id: u8| trace.index_of(id).unwrap_or(0);
+    let index = |id: &VehicleName| trace.index_of(id).unwrap_or(0);
     let mut shape_error_m = vec![f64::NAN; t_s.len()];
     for (leg, range) in legs.iter().zip(ranges) {
         if !leg.pairs.is_empty() {
             shape_error_m[range.clone()].fill(0.0);
         }
         for pair in &leg.pairs {
-            let distances_m = distances_m(&positions_m[index(pair.pair[0])], &positions_m[index(pair.pair[1])]);
+            let distances_m = distances_m(&positions_m[index(&pair.pair[0])], &positions_m[index(&pair.pair[1])]);
             for (error, d) in shape_error_m[range.clone()].iter_mut().zip(&distances_m[range.clone()]) {
                 // A NaN distance (a truth not known there) keeps the instant NaN rather than
                 // the other pairs' max: a true figure is of every pair or of none.
@@ -316,19 +323,22 @@ fn true_shape_error_m(legs: &[LegSummary], ranges: &[std::ops::Range<usize>], tr
 }
 
 /// Every pair of vehicles (trace order) with its distances on the time base.
-fn all_pair_distances_m(trace: &Trace, positions_m: &[[Vec<f64>; 3]]) -> Vec<([u8; 2], Vec<f64>)> {
+fn all_pair_distances_m(trace: &Trace, positions_m: &[[Vec<f64>; 3]]) -> Vec<([VehicleName; 2], Vec<f64>)> {
     let n = trace.vehicles.len();
     let mut all = Vec::new();
     for a in 0..n {
         for b in a + 1..n {
-            all.push(([trace.vehicles[a].id, trace.vehicles[b].id], distances_m(&positions_m[a], &positions_m[b])));
+            all.push((
+                [trace.vehicles[a].id.clone(), trace.vehicles[b].id.clone()],
+                distances_m(&positions_m[a], &positions_m[b]),
+            ));
         }
     }
     all
 }
 
 /// The smallest of the pair distances at each of `samples` instants (NaN without a pair).
-fn min_separation_m(all_pair_distances_m: &[([u8; 2], Vec<f64>)], samples: usize) -> Vec<f64> {
+fn min_separation_m(all_pair_distances_m: &[([VehicleName; 2], Vec<f64>)], samples: usize) -> Vec<f64> {
     let mut min_separation_m = vec![f64::NAN; samples];
     for (_, d) in all_pair_distances_m {
         for (m, d) in min_separation_m.iter_mut().zip(d) {

@@ -15,6 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use super::ReportError;
+use crate::mission::VehicleName;
 use crate::record::{self, Column};
 
 /// The trace columns the report draws, in slot order. Each is looked up in
@@ -22,7 +23,7 @@ use crate::record::{self, Column};
 /// write fails the build, and an optional column (the wrench `simulate` alone writes, the
 /// mission clock `fly` alone writes, the true position of a simulated world) may be empty or
 /// missing.
-pub(super) const COLUMNS: [Column; 33] = pick([
+pub(super) const COLUMNS: [Column; 34] = pick([
     "t_s",
     "vehicle",
     "x_m",
@@ -56,6 +57,7 @@ pub(super) const COLUMNS: [Column; 33] = pick([
     "true_x_m",
     "true_y_m",
     "true_z_m",
+    "network",
 ]);
 pub(super) const SLOT_T: usize = slot("t_s");
 pub(super) const SLOT_VEHICLE: usize = slot("vehicle");
@@ -70,6 +72,7 @@ const SLOT_TORQUE: usize = slot("torque_x_nm");
 const SLOT_TAU: usize = slot("tau_s");
 const SLOT_CLOCK_RATE: usize = slot("clock_rate");
 const SLOT_TRUE_POSITION: usize = slot("true_x_m");
+const SLOT_NETWORK: usize = slot("network");
 pub(super) const SLOTS: usize = COLUMNS.len();
 
 /// The [`record::COLUMNS`] entries named by `names`, in that order; fails the build (a panic
@@ -124,14 +127,15 @@ const UNUSED: usize = usize::MAX;
 /// The samples of one vehicle, one entry per row of the trace, in time order.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct VehicleTrace {
-    /// Vehicle number, from 1.
-    pub(crate) id: u8,
+    /// The vehicle's name: its number, from 1; in a trace with a `network` column, its
+    /// network's index until [`Trace::name_networks`] gives the names, then `NAME/ID`.
+    pub(crate) id: VehicleName,
     /// One column per slot of `COLUMNS` (the vehicle slot stays empty).
     columns: Vec<Vec<f64>>,
 }
 
 impl VehicleTrace {
-    fn new(id: u8) -> Self {
+    fn new(id: VehicleName) -> Self {
         Self { id, columns: vec![Vec::new(); SLOTS] }
     }
 
@@ -244,9 +248,23 @@ impl Trace {
         Self::parse(path, &text)
     }
 
-    /// The vehicle numbers, increasing.
-    pub(crate) fn vehicle_ids(&self) -> Vec<u8> {
-        self.vehicles.iter().map(|v| v.id).collect()
+    /// The vehicle names, increasing (by network, then id).
+    pub(crate) fn vehicle_ids(&self) -> Vec<VehicleName> {
+        self.vehicles.iter().map(|v| v.id.clone()).collect()
+    }
+
+    /// Names the vehicles of a trace with a `network` column after their networks: `names`
+    /// in `[[networks]]` order (a summary's `networks`); a network index without a name keeps
+    /// its number as the name.
+    pub(crate) fn name_networks(&mut self, names: &[String]) {
+        for vehicle in &mut self.vehicles {
+            if let VehicleName::Named { network, id } = &vehicle.id {
+                let named = network.parse::<usize>().ok().and_then(|n| names.get(n));
+                if let Some(name) = named {
+                    vehicle.id = VehicleName::Named { network: name.as_str().into(), id: *id };
+                }
+            }
+        }
     }
 
     /// Whether the trace holds true positions (a run in a simulated world).
@@ -260,15 +278,15 @@ impl Trace {
         self.vehicles
             .iter()
             .find(|v| v.id == id)
-            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id, available: self.vehicle_ids() })
+            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id.into(), available: self.vehicle_ids() })
     }
 
     /// Index of vehicle `id` in `vehicles`.
-    pub(crate) fn index_of(&self, id: u8) -> Result<usize, ReportError> {
+    pub(crate) fn index_of(&self, id: &VehicleName) -> Result<usize, ReportError> {
         self.vehicles
             .iter()
-            .position(|v| v.id == id)
-            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id, available: self.vehicle_ids() })
+            .position(|v| v.id == *id)
+            .ok_or_else(|| ReportError::UnknownVehicle { vehicle: id.clone(), available: self.vehicle_ids() })
     }
 
     /// Parses the text of a trace; `path` only names the file in errors.
@@ -372,14 +390,15 @@ fn slots_of_fields(path: &Path, names: &[&str]) -> Result<(Vec<usize>, usize), R
 #[derive(Debug)]
 pub(super) struct TraceBuilder {
     vehicles: Vec<VehicleTrace>,
-    /// Vehicle number → index in `vehicles`; a table, since it is looked up every row.
-    index_of_id: [usize; 256],
+    /// Vehicle → index in `vehicles`, a table since it is looked up every row: at
+    /// `256 · (network + 1) + id` in a trace with a `network` column, at `id` otherwise.
+    index_of_id: Vec<usize>,
     rows: usize,
 }
 
 impl Default for TraceBuilder {
     fn default() -> Self {
-        Self { vehicles: Vec::new(), index_of_id: [usize::MAX; 256], rows: 0 }
+        Self { vehicles: Vec::new(), index_of_id: vec![usize::MAX; 256], rows: 0 }
     }
 }
 
@@ -387,10 +406,22 @@ impl TraceBuilder {
     /// Adds one row of slot values (the vehicle slot is ignored) of vehicle `vehicle`; an
     /// error names the column and what is wrong.
     pub(super) fn push(&mut self, vehicle: u8, row: &[f64; SLOTS]) -> Result<(), (&'static str, String)> {
-        let slot = &mut self.index_of_id[usize::from(vehicle)];
+        let network = row[SLOT_NETWORK];
+        let (key, name) = if network.is_nan() {
+            (usize::from(vehicle), VehicleName::Id(vehicle))
+        } else if (0.0..=254.0).contains(&network) && network.fract() == 0.0 {
+            let n = network as usize;
+            (256 * (n + 1) + usize::from(vehicle), VehicleName::Named { network: n.to_string().into(), id: vehicle })
+        } else {
+            return Err((COLUMNS[SLOT_NETWORK].name, format!("`{network}` is not a network index (0 to 254)")));
+        };
+        if key >= self.index_of_id.len() {
+            self.index_of_id.resize(key + 256, usize::MAX);
+        }
+        let slot = &mut self.index_of_id[key];
         if *slot == usize::MAX {
             *slot = self.vehicles.len();
-            self.vehicles.push(VehicleTrace::new(vehicle));
+            self.vehicles.push(VehicleTrace::new(name));
         }
         let target = &mut self.vehicles[*slot];
         let t_s = row[SLOT_T];
@@ -403,8 +434,9 @@ impl TraceBuilder {
                 return Err((
                     COLUMNS[SLOT_T].name,
                     format!(
-                        "time {t_s} s of vehicle {vehicle} is before its previous sample \
-                         at {previous_s} s; rows must be in time order"
+                        "time {t_s} s of vehicle {} is before its previous sample \
+                         at {previous_s} s; rows must be in time order",
+                        target.id
                     ),
                 ));
             }
@@ -423,7 +455,12 @@ impl TraceBuilder {
         if self.rows == 0 {
             return Err(ReportError::EmptyTrace { path: path.to_path_buf() });
         }
-        self.vehicles.sort_by_key(|v| v.id);
+        // By network index, then id: a name's network is still its index here.
+        let key = |v: &VehicleTrace| match &v.id {
+            VehicleName::Id(id) => (None, *id),
+            VehicleName::Named { network, id } => (network.parse::<usize>().ok(), *id),
+        };
+        self.vehicles.sort_by_key(key);
         Ok(Trace { vehicles: self.vehicles, rows: self.rows, run_id, recovered: None })
     }
 }
@@ -539,10 +576,11 @@ mod tests {
 
     /// `steps` steps of two vehicles in which every column has its own seeded-random value,
     /// with the wrench, the sliding variable and the true position (as `simulate` writes in a
-    /// world) and the mission clock (as `fly` writes), into `dir` in `format`.
+    /// world), the mission clock (as `fly` writes) and the network: vehicles "1" and "2" are
+    /// id 1 on networks 0 and 3.
     fn write_random_trace(dir: &Path, format: TraceFormat, steps: u32) {
         let mut rng = SplitMix64::new(19);
-        let settings = TraceSettings { format, rate_hz: None, wrench: true, truth: true };
+        let settings = TraceSettings { format, rate_hz: None, wrench: true, truth: true, networks: true };
         let metadata = TraceMetadata { source: crate::record::FLY_SOURCE.to_owned(), ..TraceMetadata::default() };
         let mut trace = TraceFile::create(dir, &settings, &metadata).expect("trace created");
         for step in 0..steps {
@@ -575,8 +613,9 @@ mod tests {
                     rho_dot: rng.uniform(-1.0, 1.0),
                 };
                 let row = TraceRow {
+                    network: Some(if vehicle == 1 { 0 } else { 3 }),
                     t_s: f64::from(step) * 1e-3,
-                    vehicle,
+                    vehicle: 1,
                     state: &state,
                     reference: &reference,
                     command: &command,
@@ -623,9 +662,11 @@ mod tests {
                     Storage::F32 => expected.iter().map(|&x| f64::from(x as f32)).collect(),
                     Storage::F64 | Storage::U8 => expected.clone(),
                 };
-                let index = csv.index_of(vehicle).expect("vehicle read");
+                // Id 1 twice, told apart by its network (numbered until a summary names it).
+                let name = VehicleName::Named { network: if vehicle == 1 { "0" } else { "3" }.into(), id: 1 };
+                let index = csv.index_of(&name).expect("vehicle read");
                 assert_eq!(csv.vehicles[index].columns[slot], expected, "CSV {}", column.name);
-                let index = parquet.index_of(vehicle).expect("vehicle read");
+                let index = parquet.index_of(&name).expect("vehicle read");
                 assert_eq!(parquet.vehicles[index].columns[slot], stored, "Parquet {}", column.name);
             }
         }
@@ -635,7 +676,7 @@ mod tests {
     /// Three steps of a flight's trace (no wrench) in `format` into `dir`, with the true
     /// position (when `truth`) of vehicle 1 at every step and of vehicle 2 from the second.
     fn write_flight_trace(dir: &Path, format: TraceFormat, truth: bool) {
-        let settings = TraceSettings { format, rate_hz: None, wrench: false, truth };
+        let settings = TraceSettings { format, rate_hz: None, wrench: false, truth, networks: false };
         let mut trace = TraceFile::create(dir, &settings, &TraceMetadata::default()).expect("trace created");
         for step in 0..3u32 {
             for vehicle in [1u8, 2] {
@@ -647,6 +688,7 @@ mod tests {
                 let true_position = seen + Vector3::new(1e-3, 0.0, -1e-3 / 3.0);
                 let known = vehicle == 1 || step > 0;
                 let row = TraceRow {
+                    network: None,
                     t_s: f64::from(step) * 0.01,
                     vehicle,
                     state: &state,

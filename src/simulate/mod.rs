@@ -347,6 +347,9 @@ struct RunRecord<'a, T: TraceSink> {
     finals: Vec<Vector3<f64>>,
     /// Over a link: each vehicle's loop delay as the companion estimated it at the end, µs.
     delays_us: Vec<Option<u64>>,
+    /// Each vehicle's network index, for the trace's `network` column (empty: a mission
+    /// without networks).
+    networks: Vec<u8>,
 }
 
 impl<'a, T: TraceSink> RunRecord<'a, T> {
@@ -361,6 +364,8 @@ impl<'a, T: TraceSink> RunRecord<'a, T> {
             steps: (options.duration_s / options.dt_s).round() as u64,
             finals: Vec::new(),
             delays_us: Vec::new(),
+            // At most 255 networks (the mission's validation): every index is a u8.
+            networks: mission.networks.of_vehicle.iter().map(|&n| n as u8).collect(),
         }
     }
 
@@ -394,6 +399,7 @@ impl<'a, T: TraceSink> RunRecord<'a, T> {
         });
         if let Some(trace) = self.trace.as_mut() {
             trace.write(&TraceRow {
+                network: self.networks.get(slot).copied(),
                 t_s,
                 vehicle: id,
                 state: seen,

@@ -10,6 +10,10 @@ use crate::mission::schema::{RawNetwork, RawVehicle};
 use crate::mission::MissionError;
 use crate::shaper::VehicleSpec;
 
+/// The most `[[networks]]` a mission may have: the trace numbers them in a byte, and 255
+/// networks of 254 vehicles are 64 770 vehicles, past what one companion flies.
+pub(in crate::mission) const MAX_NETWORKS: usize = 255;
+
 /// The form of a network's name, for messages.
 const NAME_FORM: &str = "a name of letters, digits, '_' and '-' (a vehicle is named NAME/ID)";
 
@@ -36,6 +40,10 @@ impl Validator<'_> {
         vehicles: &[RawVehicle],
         fly_system_id: i64,
     ) -> Result<Networks, MissionError> {
+        if raw.len() > MAX_NETWORKS {
+            let count = format!("{} networks", raw.len());
+            return Err(self.invalid("networks", count, format!("at most {MAX_NETWORKS} [[networks]] entries")));
+        }
         let mut list: Vec<NetworkSpec> = Vec::with_capacity(raw.len());
         for (n, network) in raw.iter().enumerate() {
             list.push(self.network(n, network, &list, fly_system_id)?);

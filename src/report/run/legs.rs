@@ -2,6 +2,7 @@
 //! and the pairs of all legs. The legs are `summary.json`'s ([`crate::summary::Summary::leg_list`]:
 //! a summary written before legs existed is one leg from `t2_s` with `pairs`).
 
+use crate::mission::VehicleName;
 use crate::summary::LegSummary;
 
 /// The leg a sample at mission time `t_s` belongs to: the last leg started at or before it
@@ -25,11 +26,11 @@ pub(crate) fn sample_ranges(legs: &[LegSummary], t_s: &[f64]) -> Vec<std::ops::R
 
 /// Every pair of any leg, in order of first appearance (a leg's shape may name pairs the
 /// previous ones did not).
-pub(crate) fn pair_union(legs: &[LegSummary]) -> Vec<[u8; 2]> {
-    let mut union: Vec<[u8; 2]> = Vec::new();
+pub(crate) fn pair_union(legs: &[LegSummary]) -> Vec<[VehicleName; 2]> {
+    let mut union: Vec<[VehicleName; 2]> = Vec::new();
     for pair in legs.iter().flat_map(|leg| &leg.pairs) {
         if !union.contains(&pair.pair) {
-            union.push(pair.pair);
+            union.push(pair.pair.clone());
         }
     }
     union
@@ -50,7 +51,10 @@ mod tests {
             shape_error_rms_m: None,
             true_shape_error_max_m: None,
             true_shape_error_rms_m: None,
-            pairs: pairs.iter().map(|&(pair, desired_distance_m)| PairSpec { pair, desired_distance_m }).collect(),
+            pairs: pairs
+                .iter()
+                .map(|&(pair, desired_distance_m)| PairSpec { pair: pair.map(VehicleName::Id), desired_distance_m })
+                .collect(),
         }
     }
 
@@ -71,7 +75,10 @@ mod tests {
     fn the_pair_union_keeps_first_appearances() {
         let legs =
             [leg(0, 0.0, 1.0, &[([1, 2], 2.0), ([1, 3], 3.0)]), leg(1, 1.0, 2.0, &[([1, 3], 1.0), ([2, 3], 1.0)])];
-        assert_eq!(pair_union(&legs), vec![[1, 2], [1, 3], [2, 3]]);
+        assert_eq!(
+            pair_union(&legs),
+            vec![[1, 2], [1, 3], [2, 3]].into_iter().map(|p| p.map(VehicleName::Id)).collect::<Vec<_>>()
+        );
     }
 
     #[test]
