@@ -134,7 +134,11 @@ pub(crate) fn status_line(facts: &StatusFacts<'_>) -> String {
         ));
     }
     for v in facts.vehicles {
-        line.push_str(&format!(" | v{} ", v.id));
+        // `v3` by its id alone; a network's name, `a/3`, is a word of its own.
+        match &v.id {
+            crate::mission::VehicleName::Id(id) => line.push_str(&format!(" | v{id} ")),
+            named => line.push_str(&format!(" | {named} ")),
+        }
         match v.heartbeat {
             Some((mode, armed)) => line.push_str(&format!("{mode} {}", if armed { "armed" } else { "disarmed" })),
             None => line.push_str("no heartbeat"),

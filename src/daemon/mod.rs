@@ -277,9 +277,25 @@ fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Res
         return Err(FlyError::Rate(options.rate_hz));
     }
     check_gcs_rate(options.gcs_rate_hz)?;
+    check_gcs_ids(mission, options)?;
     crate::record::check_trace_rate(options.trace_rate_hz, options.rate_hz, "the guidance rate")?;
     crate::check::certify(mission).map_err(FlyError::Reference)?;
     Ok(())
+}
+
+/// Ground stations only for a fleet whose system ids are unique across its networks.
+fn check_gcs_ids(mission: &Mission, options: &FlyOptions) -> Result<(), FlyError> {
+    if options.gcs.is_empty() {
+        return Ok(());
+    }
+    let mut holders: std::collections::BTreeMap<u8, Vec<String>> = std::collections::BTreeMap::new();
+    for index in 0..mission.vehicles.len() {
+        holders.entry(mission.vehicles[index].id).or_default().push(mission.vehicle_name(index));
+    }
+    match holders.into_values().find(|names| names.len() > 1) {
+        Some(names) => Err(FlyError::GcsSharedIds { shared: names.join(" and ") }),
+        None => Ok(()),
+    }
 }
 
 /// The rate of each message sent to the ground stations, Hz: 0.1–1000.

@@ -265,6 +265,16 @@ pub enum FlyError {
     /// `--gcs-rate-hz` not finite or outside 0.1–1000 Hz.
     #[error("--gcs-rate-hz {0}: expected a rate from 0.1 to 1000 Hz")]
     GcsRate(f64),
+    /// Ground stations for a mission whose networks share system ids: a ground station tells
+    /// vehicles apart by id alone, so two of one id would show as one.
+    #[error(
+        "ground stations (--gcs, fly.gcs) see vehicles by system id, and the mission's networks share ids \
+         ({shared}): give every vehicle an id no other network has, or fly without ground stations"
+    )]
+    GcsSharedIds {
+        /// The vehicles that share an id, `a/1 and b/1`, the first such id's.
+        shared: String,
+    },
     /// `--trace-rate-hz` not above 0 Hz or faster than the guidance rate.
     #[error(transparent)]
     TraceRate(#[from] crate::record::TraceRateError),

@@ -133,11 +133,12 @@ impl PartialEq<u8> for VehicleName {
     }
 }
 
+/// Honours width and alignment (`{:>7}` right-aligns a name in a table, as it did an id).
 impl std::fmt::Display for VehicleName {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            VehicleName::Id(id) => write!(f, "{id}"),
-            VehicleName::Named { network, id } => write!(f, "{network}/{id}"),
+            VehicleName::Id(id) => f.pad(&id.to_string()),
+            VehicleName::Named { network, id } => f.pad(&format!("{network}/{id}")),
         }
     }
 }
@@ -212,6 +213,7 @@ mod tests {
         assert_eq!(serde_json::from_str::<VehicleName>("17").unwrap(), plain);
         assert_eq!(serde_json::from_str::<VehicleName>("\"north/17\"").unwrap(), named);
         assert_eq!((plain.to_string(), named.to_string(), named.id()), ("17".into(), "north/17".into(), 17));
+        assert_eq!((format!("{plain:>4}"), format!("{named:>9}")), ("  17".into(), " north/17".into()));
         for bad in ["\"north/0\"", "\"/3\"", "\"north/256\"", "\"x\""] {
             let error = serde_json::from_str::<VehicleName>(bad).unwrap_err().to_string();
             assert!(error.contains("NETWORK/ID"), "{bad}: {error}");

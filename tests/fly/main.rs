@@ -10,6 +10,8 @@
 //! - [`kill`]: the daemon process killed or terminated mid-flight;
 //! - [`land`]: `on_complete = "land"`, in lockstep;
 //! - [`lockstep`]: the paper mission in lockstep, against `simulate` and against itself;
+//! - [`networks`]: config/networks.toml in lockstep: two networks whose ids repeat, named
+//!   NAME/ID in every record, drawn by `report`;
 //! - [`operator`]: `formation ctl` in lockstep: the tour paused and resumed twice (still while
 //!   stopped, its shape and pair distances held, ended the pauses later), landed mid-turn;
 //! - [`preflight`]: a 20 ms link refused for `gsmc` before arming, never flown out of bound;
@@ -43,6 +45,7 @@ mod gcs;
 mod kill;
 mod land;
 mod lockstep;
+mod networks;
 mod operator;
 mod preflight;
 mod px4;
