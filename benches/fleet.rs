@@ -11,7 +11,7 @@
 //!
 //! `FORMATION_BENCH_LAW=gsmc` flies the paper's law instead of `fly`'s default
 //! (`discrete-gsmc`). `cargo bench --bench fleet -- lockstep|realtime` runs one part.
-//! Without `--bench` (`cargo test --benches`) it flies 2 networks of 2 vehicles for 0.5 s.
+//! Without `--bench` (`cargo test --benches`) it flies 2 networks of 2 vehicles for 3.5 s.
 
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -213,7 +213,7 @@ fn main() {
     let law = std::env::var("FORMATION_BENCH_LAW").unwrap_or_else(|_| "discrete-gsmc (fly's default)".into());
     // `cargo test --benches` runs benches with --bench absent: keep that quick.
     if !std::env::args().any(|a| a == "--bench") {
-        let flown = lockstep(&fleet(2, 2, 0.5), 100.0);
+        let flown = lockstep(&fleet(2, 2, 3.5), 100.0);
         let names: Vec<String> = flown.0.links.vehicles.iter().map(|v| v.vehicle.to_string()).collect();
         assert_eq!(names, ["n0/1", "n0/2", "n1/1", "n1/2"]);
         print_flight("fleet bench (quick): 2 networks × 2, lockstep", &flown);

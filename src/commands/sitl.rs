@@ -61,7 +61,7 @@ pub fn run(args: cli::SitlArgs) -> Result<ExitCode> {
 fn print_stats(mission: &Mission, group: &[usize], stats: &formation_sitl::world::WorldStats) {
     let network = mission.network_of(group[0]).map_or(String::new(), |n| format!("network {}: ", n.name));
     println!("{network}simulated {:.3} s in {:.3} s of wall time", stats.sim_time_s, stats.wall_time_s);
-    for (line, &index) in formation::sitl_world::stats_lines(&stats).iter().zip(group) {
+    for (line, &index) in formation::sitl_world::stats_lines(stats).iter().zip(group) {
         // The line names the vehicle by its system id; the mission's name replaces it.
         let id = format!("vehicle {} ", mission.vehicles[index].id);
         println!("vehicle {} {}", mission.vehicle_name(index), line.strip_prefix(&id).unwrap_or(line));
