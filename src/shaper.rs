@@ -142,6 +142,53 @@ pub fn expected_starts(vehicles: &[VehicleSpec]) -> Vec<StartPose> {
     vehicles.iter().map(|v| StartPose { position_m: v.initial_position_m, attitude: v.initial_attitude }).collect()
 }
 
+/// The closest pair over the samples `from_s + k·step_s` of `[from_s, from_s + end_s]`:
+/// `(distance, i, j, t)`, `t` from `from_s`, the first in (pair, sample) order of the equal
+/// minima (a first distance that is NaN is kept, as no distance is below it). Each sample's
+/// positions are taken once and swept in order of `x`, so a pair farther apart in `x` than
+/// the best distance so far is never measured: a fleet of a thousand costs milliseconds a
+/// sample, not the reference evaluations of half a million pairs.
+fn closest_sample(
+    references: &[VehicleReference],
+    from_s: f64,
+    end_s: f64,
+    step_s: f64,
+) -> Option<(f64, usize, usize, f64)> {
+    if references.len() < 2 {
+        return None;
+    }
+    let steps = (end_s / step_s).ceil().max(1.0) as usize;
+    let mut positions: Vec<Vector3<f64>> = Vec::with_capacity(references.len());
+    let mut order: Vec<usize> = (0..references.len()).collect();
+    // The first pair at the first sample, as a search in (pair, sample) order starts.
+    let seed = (references[0].at(from_s).position_m - references[1].at(from_s).position_m).norm();
+    if seed.is_nan() {
+        return Some((seed, 0, 1, 0.0));
+    }
+    let mut best = (seed, 0, 1, 0usize);
+    for k in 0..=steps {
+        let t = (k as f64 * step_s).min(end_s);
+        positions.clear();
+        positions.extend(references.iter().map(|r| r.at(from_s + t).position_m));
+        order.sort_by(|&a, &b| positions[a].x.total_cmp(&positions[b].x));
+        for (n, &a) in order.iter().enumerate() {
+            for &b in &order[n + 1..] {
+                // Sorted by x: every later one is at least this far apart.
+                if positions[b].x - positions[a].x > best.0 {
+                    break;
+                }
+                let (i, j) = if a < b { (a, b) } else { (b, a) };
+                let d = (positions[i] - positions[j]).norm();
+                if d < best.0 || (d == best.0 && (i, j, k) < (best.1, best.2, best.3)) {
+                    best = (d, i, j, k);
+                }
+            }
+        }
+    }
+    let (d, i, j, k) = best;
+    Some((d, i, j, (k as f64 * step_s).min(end_s)))
+}
+
 /// The closest approach of two reference positions over `[0, end_s]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClosestApproach {
@@ -177,20 +224,7 @@ pub fn closest_approach_within(
     let distance = |i: usize, j: usize, t: f64| {
         (references[i].at(from_s + t).position_m - references[j].at(from_s + t).position_m).norm()
     };
-    let steps = (end_s / step_s).ceil().max(1.0) as usize;
-    let mut best: Option<(f64, usize, usize, f64)> = None;
-    for i in 0..references.len() {
-        for j in i + 1..references.len() {
-            for k in 0..=steps {
-                let t = (k as f64 * step_s).min(end_s);
-                let d = distance(i, j, t);
-                if best.is_none_or(|(b, ..)| d < b) {
-                    best = Some((d, i, j, t));
-                }
-            }
-        }
-    }
-    let (_, i, j, t) = best?;
+    let (_, i, j, t) = closest_sample(references, from_s, end_s, step_s)?;
     // Refine: the distance is smooth within one sample interval of the minimum.
     let (mut low, mut high) = ((t - step_s).max(0.0), (t + step_s).min(end_s));
     let ratio = (5f64.sqrt() - 1.0) / 2.0;
