@@ -57,7 +57,10 @@ fn fleet_text(networks: usize, per_network: usize, duration_s: f64) -> String {
             "duration_s = 12.0                              # not in the paper: the simulation's length",
             &format!("duration_s = {duration_s}"),
         )
-        .replace("hold_s = 2.0 ", "hold_s = 0.2 ");
+        .replace("hold_s = 2.0 ", "hold_s = 0.2 ")
+        // A lockstep tick of a thousand vehicles and their simulation takes ~0.1 s of wall
+        // time on two cores: the lifecycle's waits are in wall time.
+        .replace("[fly]\n", "[fly]\nstep_timeout_s = 600.0\ndiscover_timeout_s = 120.0\n");
     for k in 0..networks {
         text.push_str(&format!(
             "\n[[networks]]\nname = \"n{k}\"\nlisten = \"127.0.0.1\"\nport_base = {}\n",

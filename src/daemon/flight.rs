@@ -258,7 +258,7 @@ impl Flight {
         for (index, facts) in facts.iter().enumerate() {
             match super::handshake::decide(&self.mission, index, facts, self.options.rate_hz) {
                 Ok(route) => {
-                    tracing::info!(vehicle = facts.vehicle, "{}: {}", facts.describe(), route.name());
+                    tracing::info!(vehicle = %facts.vehicle, "{}: {}", facts.describe(), route.name());
                     routes.push(route);
                 }
                 Err(mut refusals) => problems.append(&mut refusals),

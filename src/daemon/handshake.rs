@@ -61,8 +61,8 @@ pub(crate) const WIRE_CONTRACT_VERSION: i32 = 1;
 /// What the handshake learnt of one vehicle.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct HandshakeFacts {
-    /// Its system id.
-    pub(crate) vehicle: u8,
+    /// Its name (its system id; `NAME/ID` on a mission's network).
+    pub(crate) vehicle: crate::mission::VehicleName,
     /// Its last heartbeat.
     pub(crate) heartbeat: Option<Heartbeat>,
     /// AUTOPILOT_VERSION's `flight_sw_version` and `capabilities`.
@@ -409,7 +409,7 @@ fn px4_offboard_loss(mission: &Mission, facts: &HandshakeFacts, who: &str) -> Ve
             return t.into_iter().chain(a).collect();
         }
     };
-    tracing::info!(vehicle = facts.vehicle, "COM_OF_LOSS_T = {timeout_s} s, COM_OBL_RC_ACT = {action}");
+    tracing::info!(vehicle = %facts.vehicle, "COM_OF_LOSS_T = {timeout_s} s, COM_OBL_RC_ACT = {action}");
     let fix = format!(
         "set COM_OBL_RC_ACT to {PX4_OFFBOARD_LOSS_HOLD} (Hold mode) on the vehicle (param set COM_OBL_RC_ACT \
          {PX4_OFFBOARD_LOSS_HOLD})"
@@ -418,12 +418,12 @@ fn px4_offboard_loss(mission: &Mission, facts: &HandshakeFacts, who: &str) -> Ve
     let refusal = match OffboardLoss::from_param(action) {
         OffboardLoss::Hold => None,
         OffboardLoss::Land => {
-            tracing::warn!(vehicle = facts.vehicle, "COM_OBL_RC_ACT = 4 (Land mode): {pause} the vehicle lands");
+            tracing::warn!(vehicle = %facts.vehicle, "COM_OBL_RC_ACT = 4 (Land mode): {pause} the vehicle lands");
             None
         }
         OffboardLoss::Return(_) if mission.px4.allow_rtl_on_offboard_loss => {
             tracing::warn!(
-                vehicle = facts.vehicle,
+                vehicle = %facts.vehicle,
                 "COM_OBL_RC_ACT = {action}: {pause} the vehicle returns to launch (px4.allow_rtl_on_offboard_loss)"
             );
             None
@@ -470,7 +470,7 @@ fn px4_loss_timeout(mission: &Mission, facts: &HandshakeFacts, who: &str, rate_h
     let worst = motion.worst_drift(timeout_s)?;
     if worst.drift_m <= bound_m {
         tracing::info!(
-            vehicle = facts.vehicle,
+            vehicle = %facts.vehicle,
             "COM_OF_LOSS_T = {said} s: a stream cut moves a vehicle at most {:.3} m before PX4's failsafe \
              (px4.max_open_loop_drift_m = {bound_m} m)",
             worst.drift_m
@@ -529,7 +529,7 @@ fn px4_odometry_rate(facts: &HandshakeFacts, who: &str, rate_hz: f64) -> Result<
         Ok(us) => return Err(format!("{who}: EKF2_PREDICT_US = {us}, expected a period from 1000 to 20000 µs")),
         Err(ParamProblem::Unanswered(how)) => {
             tracing::warn!(
-                vehicle = facts.vehicle,
+                vehicle = %facts.vehicle,
                 "EKF2_PREDICT_US: {how}: the vehicle's ODOMETRY rate is unknown, flown at {rate_hz} Hz"
             );
             return Ok(None);
@@ -537,7 +537,7 @@ fn px4_odometry_rate(facts: &HandshakeFacts, who: &str, rate_hz: f64) -> Result<
         Err(ParamProblem::Type(e)) => return Err(format!("{who}: EKF2_PREDICT_US: {e}")),
     };
     let odometry_hz = 1e6 / f64::from(period_us);
-    tracing::info!(vehicle = facts.vehicle, "EKF2_PREDICT_US = {period_us} µs: ODOMETRY at up to {odometry_hz} Hz");
+    tracing::info!(vehicle = %facts.vehicle, "EKF2_PREDICT_US = {period_us} µs: ODOMETRY at up to {odometry_hz} Hz");
     // Equal rates pass whatever the rounding of 1e6 / period.
     if rate_hz <= odometry_hz * (1.0 + 1e-9) {
         return Ok(Some(odometry_hz));
@@ -563,7 +563,7 @@ fn px4_gcs_loss(facts: &HandshakeFacts, who: &str) -> Option<String> {
         Err(ParamProblem::Type(e)) => return Some(format!("{who}: NAV_DLL_ACT: {e}")),
     };
     tracing::warn!(
-        vehicle = facts.vehicle,
+        vehicle = %facts.vehicle,
         "NAV_DLL_ACT = {action}: PX4 arms only with a ground station's heartbeat, which the companion does not send"
     );
     let name = match action {
@@ -710,7 +710,7 @@ pub(crate) async fn gather(mission: &Mission, links: &[VehicleLink]) -> Vec<Hand
         .map(|(link, ids)| {
             let state = link.state();
             HandshakeFacts {
-                vehicle: link.vehicle_id(),
+                vehicle: link.vehicle_label(),
                 heartbeat: state.heartbeat.map(|h| h.value),
                 version: state.autopilot_version.map(|v| v.value),
                 params: ids.iter().filter_map(|id| state.params.get(id).map(|r| (id.clone(), r.value))).collect(),
@@ -749,7 +749,7 @@ mod tests {
             ParamReport { id: raw, value, kind }
         };
         HandshakeFacts {
-            vehicle: 2,
+            vehicle: 2.into(),
             heartbeat: Some(Heartbeat {
                 mode: Px4Mode::Hold,
                 armed: false,
