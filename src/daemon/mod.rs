@@ -277,9 +277,25 @@ fn check_options(mission: &Mission, sockets: usize, options: &FlyOptions) -> Res
         return Err(FlyError::Rate(options.rate_hz));
     }
     check_gcs_rate(options.gcs_rate_hz)?;
+    check_gcs_ids(mission, options)?;
     crate::record::check_trace_rate(options.trace_rate_hz, options.rate_hz, "the guidance rate")?;
     crate::check::certify(mission).map_err(FlyError::Reference)?;
     Ok(())
+}
+
+/// Ground stations only for a fleet whose system ids are unique across its networks.
+fn check_gcs_ids(mission: &Mission, options: &FlyOptions) -> Result<(), FlyError> {
+    if options.gcs.is_empty() {
+        return Ok(());
+    }
+    let mut holders: std::collections::BTreeMap<u8, Vec<String>> = std::collections::BTreeMap::new();
+    for index in 0..mission.vehicles.len() {
+        holders.entry(mission.vehicles[index].id).or_default().push(mission.vehicle_name(index));
+    }
+    match holders.into_values().find(|names| names.len() > 1) {
+        Some(names) => Err(FlyError::GcsSharedIds { shared: names.join(" and ") }),
+        None => Ok(()),
+    }
 }
 
 /// The rate of each message sent to the ground stations, Hz: 0.1–1000.
@@ -439,13 +455,16 @@ fn start_links(
     sinks: LinkSinks<'_>,
     delay_from_timesync: bool,
 ) -> Result<Vec<VehicleLink>, FlyError> {
-    let identity = Identity { system_id: mission.fly.system_id, component_id: mission.fly.component_id };
     mission
         .vehicles
         .iter()
         .zip(endpoints)
         .zip(signing)
-        .map(|((spec, endpoint), signing)| {
+        .enumerate()
+        .map(|(index, ((spec, endpoint), signing))| {
+            // The companion's id on the vehicle's network.
+            let identity =
+                Identity { system_id: mission.companion_system_id(index), component_id: mission.fly.component_id };
             let gate = GateLimits::for_airframe(
                 &mission.airframe,
                 &mission.guidance.force_bound_n,
@@ -459,10 +478,11 @@ fn start_links(
                 gate: Some(gate),
                 signing,
                 gcs: sinks.gcs.cloned(),
+                network: mission.network_of(index).map(|n| n.name.as_str().into()),
                 ..LinkConfig::new(spec.id, identity, endpoint.peer)
             };
             VehicleLink::start(endpoint.socket, config, clock, Some(sinks.tlog.sink()), sinks.signal.clone())
-                .map_err(|source| FlyError::Socket { vehicle: spec.id, source })
+                .map_err(|source| FlyError::Socket { vehicle: mission.vehicle_name(index), source })
         })
         .collect()
 }
@@ -487,6 +507,7 @@ fn start_recorder(
         rate_hz: options.trace_rate_hz,
         wrench: false,
         truth: truth.is_some(),
+        networks: mission.has_networks(),
     };
     let metadata = TraceMetadata {
         run_id: options.run_id.clone(),
@@ -510,7 +531,10 @@ fn start_recorder(
         clock_ramps: loop_status.status().warp.history(),
         ..Summary::from_metrics(&summary_mission, settings.clone(), m, finals, None, "fly")
     });
-    let sinks = RecorderSinks { trace: Box::new(trace), summary_path: out.join("summary.json"), ballast, truth };
+    // A mission has at most 255 networks (the mission's validation): every index is a u8.
+    let networks = mission.networks.of_vehicle.iter().map(|&n| n as u8).collect();
+    let sinks =
+        RecorderSinks { trace: Box::new(trace), summary_path: out.join("summary.json"), ballast, truth, networks };
     Recorder::start(sinks, mission.vehicles.len(), metrics, summary).map_err(output_error(&trace_path))
 }
 
@@ -643,14 +667,12 @@ fn status_line(flight: &Flight, status: &LoopStatus) -> String {
         .zip(&status.ages_s)
         .map(|(link, age)| {
             let state = link.state();
+            let name = link.vehicle_label();
             live::VehicleStatus {
-                id: link.vehicle_id(),
+                lost: status.losses.iter().any(|l| l.vehicle == name && l.recovered_at_s.is_none() && !l.is_spoofing()),
+                id: name,
                 heartbeat: state.heartbeat.map(|h| (h.value.mode, h.value.armed)),
                 telemetry_age_s: *age,
-                lost: status
-                    .losses
-                    .iter()
-                    .any(|l| l.vehicle == link.vehicle_id() && l.recovered_at_s.is_none() && !l.is_spoofing()),
                 delay_us: state.delay.estimate_us(),
                 sequence: state.counters.autopilot_sequence.counts(),
                 spoofed: state.spoofing.is_some(),

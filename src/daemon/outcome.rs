@@ -17,7 +17,7 @@ pub enum FlyOutcome {
         /// Vehicles lost on the way (with `on_vehicle_lost = "continue"`).
         losses: Vec<LossEvent>,
         /// Ids of the vehicles whose telemetry had not come back at the end (exit status 4).
-        still_lost: Vec<u8>,
+        still_lost: Vec<crate::mission::VehicleName>,
     },
     /// Refused before arming anything.
     Refused {
@@ -162,7 +162,11 @@ impl std::fmt::Display for FlyOutcome {
 }
 
 /// A mission flown to its end: completed or not, and every loss on the way.
-fn write_completed(f: &mut std::fmt::Formatter<'_>, losses: &[LossEvent], still_lost: &[u8]) -> std::fmt::Result {
+fn write_completed(
+    f: &mut std::fmt::Formatter<'_>,
+    losses: &[LossEvent],
+    still_lost: &[crate::mission::VehicleName],
+) -> std::fmt::Result {
     if losses.iter().any(LossEvent::is_safety) {
         write!(f, "mission flown to its end, NOT completed: a safety bound was broken")?;
     } else {
@@ -180,7 +184,8 @@ fn write_completed(f: &mut std::fmt::Formatter<'_>, losses: &[LossEvent], still_
         }
     }
     if !still_lost.is_empty() {
-        write!(f, "; still lost at the end: {still_lost:?}")?;
+        let names: Vec<String> = still_lost.iter().map(ToString::to_string).collect();
+        write!(f, "; still lost at the end: [{}]", names.join(", "))?;
     }
     Ok(())
 }
@@ -241,8 +246,8 @@ pub enum FlyError {
     /// A socket could not be set up.
     #[error("vehicle {vehicle}: cannot set up its socket")]
     Socket {
-        /// The vehicle whose socket it is.
-        vehicle: u8,
+        /// The vehicle whose socket it is, by its name (its id, or `NAME/ID` on a network).
+        vehicle: String,
         /// Why (making it non-blocking, reading its address, duplicating it, registering it).
         source: std::io::Error,
     },
@@ -260,6 +265,16 @@ pub enum FlyError {
     /// `--gcs-rate-hz` not finite or outside 0.1–1000 Hz.
     #[error("--gcs-rate-hz {0}: expected a rate from 0.1 to 1000 Hz")]
     GcsRate(f64),
+    /// Ground stations for a mission whose networks share system ids: a ground station tells
+    /// vehicles apart by id alone, so two of one id would show as one.
+    #[error(
+        "ground stations (--gcs, fly.gcs) see vehicles by system id, and the mission's networks share ids \
+         ({shared}): give every vehicle an id no other network has, or fly without ground stations"
+    )]
+    GcsSharedIds {
+        /// The vehicles that share an id, `a/1 and b/1`, the first such id's.
+        shared: String,
+    },
     /// `--trace-rate-hz` not above 0 Hz or faster than the guidance rate.
     #[error(transparent)]
     TraceRate(#[from] crate::record::TraceRateError),
@@ -304,7 +319,7 @@ mod tests {
         let denied = || std::io::Error::new(std::io::ErrorKind::PermissionDenied, "permission denied");
         let output = FlyError::Output { path: PathBuf::from("/flights/1/trace.csv"), source: denied() };
         assert_eq!(chain(&output), "cannot write /flights/1/trace.csv: permission denied");
-        let socket = FlyError::Socket { vehicle: 3, source: denied() };
+        let socket = FlyError::Socket { vehicle: "3".into(), source: denied() };
         assert_eq!(chain(&socket), "vehicle 3: cannot set up its socket: permission denied");
         assert_eq!(chain(&FlyError::Thread(denied())), "cannot start the control thread: permission denied");
     }

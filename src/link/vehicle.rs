@@ -75,6 +75,17 @@ impl VehicleLink {
         self.shared.config.vehicle_id
     }
 
+    /// The vehicle's name in messages and records: `NAME/ID` on a mission's network, else
+    /// its system id.
+    pub(crate) fn vehicle_name(&self) -> String {
+        self.vehicle_label().to_string()
+    }
+
+    /// [`VehicleLink::vehicle_name`] as records carry it.
+    pub(crate) fn vehicle_label(&self) -> crate::mission::VehicleName {
+        self.shared.config.label()
+    }
+
     /// The local address of the link's socket.
     pub fn local_address(&self) -> SocketAddr {
         self.shared.local_address
