@@ -24,6 +24,7 @@ use nalgebra::{Vector3, Vector6};
 use crate::guidance::{GuidanceGains, GuidanceMode};
 use crate::shaper::{plan_references, LegSpec, StartPose, VehicleReference, VehicleSpec};
 
+pub mod cluster_spec;
 mod defaults;
 pub mod endpoint;
 pub mod limits;
@@ -31,6 +32,7 @@ mod schema;
 pub(crate) use schema::by_name;
 mod validate;
 
+pub use cluster_spec::{ClusterSpec, OnShardLost};
 pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
 pub use limits::{Geofence, Limits};
 
@@ -125,6 +127,9 @@ pub struct Mission {
     pub signing: SigningSpec,
     /// What the PX4 route's handshake accepts of a vehicle (`[px4]`).
     pub px4: Px4Spec,
+    /// The shards of `fly --shard K/N` (`[cluster]`); `None`: the mission names none, and
+    /// flies in one process.
+    pub cluster: Option<ClusterSpec>,
 }
 
 /// How the companion reaches one vehicle (`vehicles[i].address` and `vehicles[i].listen`), as

@@ -45,6 +45,23 @@ pub(super) struct RawMission {
     pub(super) uncertainty: RawUncertainty,
     #[serde(default)]
     pub(super) limits: RawLimits,
+    /// `[cluster]`: read in every build; only `fly --shard` in a build with the `cluster`
+    /// feature uses it.
+    #[serde(default)]
+    pub(super) cluster: Option<RawCluster>,
+}
+
+/// `[cluster]`: the shards of `fly --shard K/N` (docs/CLUSTER.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawCluster {
+    pub(super) endpoints: Vec<String>,
+    #[serde(default)]
+    pub(super) max_clock_offset_ms: Option<f64>,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) on_shard_lost: super::OnShardLost,
+    #[serde(default)]
+    pub(super) ready_timeout_s: Option<f64>,
 }
 
 /// `[[legs]]`: one leg of a mission (MATH.md section 4.1).

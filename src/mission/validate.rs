@@ -19,6 +19,7 @@ use crate::guidance::uncertainty::{
 use crate::guidance::GuidanceGains;
 use crate::shaper::{LegSpec, VehicleSpec};
 
+mod cluster;
 mod legs;
 
 /// A number as a message shows it: as written for everyday magnitudes, in exponent form
@@ -209,6 +210,7 @@ impl Validator<'_> {
         self.rotors_follow(&airframe, &legs, &simulation)?;
         let origin = self.origin(raw.origin)?;
         let signing = self.signing(raw.signing.as_ref(), &raw.vehicles)?;
+        let vehicle_count = raw.vehicles.len();
         let autopilots = raw.vehicles.iter().map(|v| v.autopilot.unwrap_or(fly.autopilot)).collect();
         Ok(Mission {
             autopilots,
@@ -228,6 +230,7 @@ impl Validator<'_> {
             origin,
             signing,
             px4: self.px4(&raw.px4)?,
+            cluster: self.cluster(raw.cluster.as_ref(), vehicle_count)?,
         })
     }
 
