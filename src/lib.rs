@@ -23,9 +23,12 @@
 //! - [`study`]: `formation study`, a mission over a grid of laws, rates and link latencies.
 //! - [`sitl_world`]: a mission as a `formation-sitl` world (`formation sitl`, `fly --sitl`).
 //! - [`world_file`]: world files (`--world`): the true vehicles, sensors, wind and battery.
+//! - `cluster` (feature `cluster`): the shards of `fly --shard K/N` over Zenoh (docs/CLUSTER.md).
 //! - [`utc`]: UTC calendar time from the Unix clock, for run directories' names.
 
 pub mod check;
+#[cfg(feature = "cluster")]
+pub mod cluster;
 pub mod cpu_latency;
 pub mod daemon;
 pub mod error_chain;
