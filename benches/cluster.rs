@@ -133,7 +133,11 @@ async fn kills(count: usize) -> anyhow::Result<()> {
 fn argument(name: &str, default: usize) -> anyhow::Result<usize> {
     let args: Vec<String> = std::env::args().collect();
     match args.iter().position(|a| a == name) {
-        Some(i) => args.get(i + 1).context("a number after it")?.parse().with_context(|| format!("{name}")),
+        Some(i) => args
+            .get(i + 1)
+            .context("a number after it")?
+            .parse()
+            .with_context(|| format!("{name} takes a whole number")),
         None => Ok(default),
     }
 }

@@ -34,7 +34,7 @@ impl Cluster {
         let ours = lock(&self.shared.hello).clone();
         loop {
             let mut ready = BTreeMap::new();
-            for (key, bytes) in self.ask(&self.keys_hello_all(), None).await? {
+            for (key, bytes) in self.ask("formation/hello/*", None).await? {
                 let Some(hello) = decode::<Hello>(&bytes).filter(|h| Some(h.shard) == shard_of(&key)) else {
                     continue;
                 };
@@ -52,10 +52,6 @@ impl Cluster {
             }
             tokio::time::sleep(POLL).await;
         }
-    }
-
-    fn keys_hello_all(&self) -> String {
-        "formation/hello/*".to_owned()
     }
 
     /// Refuses a hello of another mission file or another N.

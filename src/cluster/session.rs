@@ -149,6 +149,12 @@ impl Cluster {
         self.shard
     }
 
+    /// The mission's `[cluster]` this shard joined with (its `on_shard_lost` is the daemon's
+    /// to apply on [`Notice::Lost`]).
+    pub fn spec(&self) -> &ClusterSpec {
+        &self.spec
+    }
+
     /// The receiver of events other shards sent and of lost shards; `None` once taken. Events
     /// are rare (a failsafe, an operator's command), so the channel is unbounded.
     pub fn take_notices(&mut self) -> Option<mpsc::UnboundedReceiver<Notice>> {

@@ -123,7 +123,7 @@ mod tests {
     fn partition_is_contiguous_and_balanced() {
         assert_eq!(partition(7, 3), [0..3, 3..5, 5..7]);
         assert_eq!(partition(6, 3), [0..2, 2..4, 4..6]);
-        assert_eq!(partition(3, 1), [0..3]);
+        assert_eq!(partition(3, 1), vec![0..3usize]);
         assert_eq!(partition(2, 3), [0..1, 1..2, 2..2]);
         for vehicles in 0..70 {
             for shards in 1..=MAX_SHARDS {
