@@ -11,7 +11,8 @@ use zenoh::sample::Locality;
 
 use super::clock::{best_offset, ClockOffset, ClockSample};
 use super::error::ClusterError;
-use super::session::{lock, Cluster};
+use super::lock;
+use super::session::Cluster;
 use super::wire::{decode, encode, shard_of, unix_ns, ClockReply, EpochMessage, Hello, Ready, StartedMessage};
 use super::{CLOCK_PROBES, EPOCH_LEAD_MS};
 

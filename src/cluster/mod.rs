@@ -14,6 +14,7 @@
 //! async and runs on a multi-thread tokio runtime.
 
 pub mod clock;
+mod config;
 pub mod error;
 mod exchange;
 mod session;
@@ -22,8 +23,9 @@ mod status;
 pub mod wire;
 
 pub use clock::{ClockOffset, ClockSample};
+pub use config::LEASE_MS;
 pub use error::ClusterError;
-pub use session::{Cluster, LEASE_MS};
+pub use session::Cluster;
 pub use shard::{partition, ShardSpec};
 pub use status::StatusWatch;
 pub use wire::{unix_ns, Event, MissionDigest, Notice, Ready, ShardStatus, VehicleStatus};
@@ -39,3 +41,9 @@ pub const EPOCH_LEAD_MS: f64 = 500.0;
 pub const COMMAND_LEAD_MS: f64 = 50.0;
 /// Clock probes per other shard in [`Cluster::check_clocks`].
 pub const CLOCK_PROBES: usize = 8;
+
+/// A lock that survives a panicked holder: the values behind it are replaced whole, never
+/// left half-written.
+pub(crate) fn lock<T>(mutex: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}

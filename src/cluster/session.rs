@@ -1,10 +1,9 @@
-//! The Zenoh session of one shard: peer mode, listening on its own endpoint, connected to
-//! every other, multicast and gossip scouting off (the endpoints are all written in the
-//! mission); the declarations every shard makes when it joins; events and status out.
+//! The Zenoh session of one shard (configured by [`super::config`]): the declarations every
+//! shard makes when it joins, events and status out, liveliness in.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 
 use tokio::sync::mpsc;
 use zenoh::liveliness::LivelinessToken;
@@ -14,6 +13,7 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Locality, Sample, SampleKind};
 use zenoh::{Session, Wait};
 
+use super::config::zenoh_config;
 use super::error::ClusterError;
 use super::shard::ShardSpec;
 use super::status::StatusWatch;
@@ -21,16 +21,8 @@ use super::wire::{
     decode, encode, shard_of, unix_ns, ClockReply, EpochMessage, Event, Hello, Keys, MissionDigest, Notice,
     ShardStatus, StartedMessage, VehicleStatus,
 };
-use super::COMMAND_LEAD_MS;
+use super::{lock, COMMAND_LEAD_MS};
 use crate::mission::ClusterSpec;
-
-/// A link that carries nothing for this long is closed and its shard lost, ms (Zenoh's lease,
-/// 10 s by default; a keep-alive goes every quarter of it). A killed process's TCP links close
-/// at once, far sooner; the lease is for a machine that vanishes (power, cable).
-pub const LEASE_MS: u64 = 1000;
-/// First and longest wait between attempts to connect to a shard not up yet, ms (Zenoh's
-/// defaults are 1 s and 4 s, too slow for shards started together).
-const RETRY_MS: (u64, u64) = (50, 500);
 
 /// What the callbacks Zenoh runs on its own threads share with the shard.
 pub(crate) struct Shared {
@@ -40,11 +32,6 @@ pub(crate) struct Shared {
     pub(crate) alive: Mutex<BTreeSet<u32>>,
     notices: mpsc::UnboundedSender<Notice>,
     malformed: AtomicU64,
-}
-
-/// A lock that survives a panicked holder: the values behind it are replaced whole.
-pub(crate) fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
-    mutex.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 impl Shared {
@@ -67,33 +54,6 @@ pub struct Cluster {
     _token: LivelinessToken,
     _subscribers: Vec<Subscriber<()>>,
     _queryables: Vec<Queryable<()>>,
-}
-
-/// The Zenoh configuration of a shard (`listen` its endpoint, `connect` the others) or, with
-/// `listen` `None`, of an observer that only connects.
-pub(crate) fn zenoh_config(spec: &ClusterSpec, listen: Option<&str>) -> Result<zenoh::Config, ClusterError> {
-    let others: Vec<&String> = spec.endpoints.iter().filter(|e| Some(e.as_str()) != listen).collect();
-    let listen: Vec<&str> = listen.into_iter().collect();
-    let settings: [(&str, String); 9] = [
-        ("mode", "\"peer\"".into()),
-        ("listen/endpoints", serde_json::json!(listen).to_string()),
-        ("connect/endpoints", serde_json::json!(others).to_string()),
-        ("connect/retry", serde_json::json!({"period_init_ms": RETRY_MS.0, "period_max_ms": RETRY_MS.1, "period_increase_factor": 2.0}).to_string()),
-        ("scouting/multicast/enabled", "false".into()),
-        ("scouting/gossip/enabled", "false".into()),
-        // How long opening waits for connected peers' declarations; peers not up yet are
-        // waited for by readiness, not here.
-        ("scouting/delay", "200".into()),
-        ("transport/link/tx/lease", LEASE_MS.to_string()),
-        ("adminspace/enabled", "false".into()),
-    ];
-    let mut config = zenoh::Config::default();
-    for (key, value) in settings {
-        config
-            .insert_json5(key, &value)
-            .map_err(|e| ClusterError::zenoh(format!("Zenoh setting {key} = {value}"), e))?;
-    }
-    Ok(config)
 }
 
 impl Cluster {

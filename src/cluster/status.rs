@@ -8,8 +8,9 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
+use super::config::zenoh_config;
 use super::error::ClusterError;
-use super::session::{lock, zenoh_config};
+use super::lock;
 use super::wire::{decode, shard_of, Keys, MissionDigest, ShardStatus};
 use crate::mission::ClusterSpec;
 
