@@ -24,6 +24,7 @@ use nalgebra::{Vector3, Vector6};
 use crate::guidance::{GuidanceGains, GuidanceMode};
 use crate::shaper::{plan_references, LegSpec, StartPose, VehicleReference, VehicleSpec};
 
+pub mod cluster_spec;
 mod defaults;
 pub mod endpoint;
 pub mod limits;
@@ -32,6 +33,7 @@ mod schema;
 pub(crate) use schema::by_name;
 mod validate;
 
+pub use cluster_spec::{ClusterSpec, OnShardLost};
 pub use endpoint::{Endpoint, SerialDevice, UdpAddress};
 pub use limits::{Geofence, Limits};
 pub use network::{NetworkSpec, Networks, VehicleName};
@@ -131,6 +133,9 @@ pub struct Mission {
     /// The MAVLink networks (`[[networks]]`) and each vehicle's; none: one network, every
     /// vehicle named by its id.
     pub networks: Networks,
+    /// The shards of `fly --shard K/N` (`[cluster]`); `None`: the mission names none, and
+    /// flies in one process.
+    pub cluster: Option<ClusterSpec>,
 }
 
 /// How the companion reaches one vehicle (`vehicles[i].address` and `vehicles[i].listen`), as

@@ -47,6 +47,10 @@ pub(super) struct RawMission {
     pub(super) limits: RawLimits,
     #[serde(default)]
     pub(super) networks: Vec<RawNetwork>,
+    /// `[cluster]`: read in every build; only `fly --shard` in a build with the `cluster`
+    /// feature uses it.
+    #[serde(default)]
+    pub(super) cluster: Option<RawCluster>,
 }
 
 /// `[[networks]]`: one MAVLink network of the mission, an id namespace with its addressing.
@@ -61,6 +65,19 @@ pub(super) struct RawNetwork {
     /// Absent: `fly.system_id`.
     #[serde(default)]
     pub(super) system_id: Option<i64>,
+}
+
+/// `[cluster]`: the shards of `fly --shard K/N` (docs/CLUSTER.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawCluster {
+    pub(super) endpoints: Vec<String>,
+    #[serde(default)]
+    pub(super) max_clock_offset_ms: Option<f64>,
+    #[serde(default, deserialize_with = "by_name")]
+    pub(super) on_shard_lost: super::OnShardLost,
+    #[serde(default)]
+    pub(super) ready_timeout_s: Option<f64>,
 }
 
 /// `[[legs]]`: one leg of a mission (MATH.md section 4.1).

@@ -20,6 +20,7 @@ use crate::guidance::GuidanceGains;
 use crate::shaper::{LegSpec, VehicleSpec};
 use networks::SharedIds;
 
+mod cluster;
 mod legs;
 mod networks;
 
@@ -213,6 +214,7 @@ impl Validator<'_> {
         self.rotors_follow(&airframe, &legs, &simulation)?;
         let origin = self.origin(raw.origin)?;
         let signing = self.signing(raw.signing.as_ref(), &raw.vehicles)?;
+        let vehicle_count = raw.vehicles.len();
         let autopilots = raw.vehicles.iter().map(|v| v.autopilot.unwrap_or(fly.autopilot)).collect();
         Ok(Mission {
             autopilots,
@@ -233,6 +235,7 @@ impl Validator<'_> {
             signing,
             px4: self.px4(&raw.px4)?,
             networks,
+            cluster: self.cluster(raw.cluster.as_ref(), vehicle_count)?,
         })
     }
 
