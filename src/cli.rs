@@ -249,7 +249,7 @@ pub struct CheckArgs {
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
     /// Run directory with summary.json and trace.parquet (or trace.csv).
-    #[arg(required_unless_present = "compare")]
+    #[arg(required_unless_present_any = ["compare", "merge"])]
     pub dir: Option<PathBuf>,
     /// Vehicle of the position and attitude figures: its id, or NETWORK/ID on a mission's networks [default: the first in the trace].
     #[arg(long)]
@@ -260,8 +260,12 @@ pub struct ReportArgs {
     /// Compare several run directories side by side.
     #[arg(long, num_args = 1.., conflicts_with = "dir")]
     pub compare: Vec<PathBuf>,
-    /// Where the comparison goes [default: the first compared directory].
-    #[arg(long, requires = "compare")]
+    /// Merge the run directories of one mission flown in shards (`fly --shard K/N`) into one
+    /// summary.json and report, the shape error measured across shards (requires --out).
+    #[arg(long, num_args = 2.., conflicts_with_all = ["dir", "compare"], requires = "out")]
+    pub merge: Vec<PathBuf>,
+    /// Where the comparison goes [default: the first compared directory], or the merge.
+    #[arg(long)]
     pub out: Option<PathBuf>,
 }
 

@@ -21,6 +21,7 @@
 mod decimate;
 pub(crate) mod heatmap;
 mod markdown;
+mod merge;
 mod parquet;
 #[cfg(test)]
 mod paused;
@@ -234,6 +235,12 @@ pub enum ReportError {
         /// The vehicles of the trace.
         available: Vec<VehicleName>,
     },
+    /// Run directories that cannot be merged as shards of one flight.
+    #[error("cannot merge: {message}")]
+    Merge {
+        /// What differs, naming the directories.
+        message: String,
+    },
     /// plotters failed to draw or to write an image.
     #[error("cannot draw {}: {message}", .path.display())]
     Plot {
@@ -298,24 +305,29 @@ fn render_all(figures: &[(Figure<'_>, PathBuf)], format: ImageFormat) -> Result<
 /// `options.vehicle`, by default the trace's first), `separation` and `errors`, as `.png`
 /// or `.svg`.
 pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>, ReportError> {
-    register_font()?;
     let run = Run::load(dir)?;
+    render_report(&run, dir, options)
+}
+
+/// The images and report.md of `run`, written into `dir`; the paths written.
+fn render_report(run: &Run, dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>, ReportError> {
+    register_font()?;
     // A trace has at least one row, so a first vehicle.
     let vehicle =
         options.vehicle.clone().unwrap_or_else(|| run.trace.vehicles.first().map(|v| v.id.clone()).unwrap_or_default());
     let index = run.trace.index_of(&vehicle)?;
     let figures = [
-        (Figure::Formation(&run), "Formation: paths, shape and pair distances (paper Fig. 4)".to_string()),
+        (Figure::Formation(run), "Formation: paths, shape and pair distances (paper Fig. 4)".to_string()),
         (
-            Figure::Position(&run, index),
+            Figure::Position(run, index),
             format!("Position of vehicle {vehicle}: tracking, command r̄, force (paper Fig. 5)"),
         ),
         (
-            Figure::Attitude(&run, index),
+            Figure::Attitude(run, index),
             format!("Attitude of vehicle {vehicle}: tracking, command p̄, torque (paper Fig. 6)"),
         ),
-        (Figure::Separation(&run), "Minimum separation".to_string()),
-        (Figure::Errors(&run), "Shape, position and attitude errors (log scale)".to_string()),
+        (Figure::Separation(run), "Minimum separation".to_string()),
+        (Figure::Errors(run), "Shape, position and attitude errors (log scale)".to_string()),
     ];
     let extension = options.format.extension();
     let mut images = Vec::new();
@@ -329,7 +341,7 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Vec<PathBuf>,
     let image_refs: Vec<(String, &str)> =
         images.iter().map(|(file, caption)| (file.clone(), caption.as_str())).collect();
     let report_path = dir.join("report.md");
-    write_text(&report_path, &markdown::report(&run, &vehicle, &image_refs))?;
+    write_text(&report_path, &markdown::report(run, &vehicle, &image_refs))?;
     let mut written: Vec<PathBuf> = jobs.into_iter().map(|(_, path)| path).collect();
     written.push(report_path);
     Ok(written)
@@ -355,6 +367,8 @@ pub(crate) fn write_heatmap(map: &heatmap::HeatMap, path: &Path, format: ImageFo
     }
     Ok(())
 }
+
+pub use merge::write_merged;
 
 /// Side-by-side error plots and table of several runs; writes into `out_dir`
 /// (compare.png|svg + compare.md); returns paths.
