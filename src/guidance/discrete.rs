@@ -128,7 +128,8 @@ struct InFlight {
 /// the disturbance estimate.
 #[derive(Debug, Clone)]
 pub struct DiscreteGsmc {
-    model: VehicleModel,
+    /// Shared by the clones of one law: a fleet flying one model keeps one copy of it.
+    model: std::sync::Arc<VehicleModel>,
     gains: GuidanceGains,
     /// The vehicle's physics step, µs (its PD applies a setpoint from the first step at or
     /// after its arrival); every time is rounded to it.
@@ -195,7 +196,7 @@ impl DiscreteGsmc {
         Self {
             linear,
             steps_taken: PredictorSteps::default(),
-            model,
+            model: std::sync::Arc::new(model),
             gains,
             dt_us: (dt_s * 1e6).round().max(1.0) as u64,
             settings,
