@@ -1,8 +1,9 @@
 //! The flight recorder: a thread that turns the control loop's ticks into trace rows (the
 //! `simulate` schema without the wrench, [`crate::record`]) and the run metrics, and rewrites
-//! `summary.json` every second, so the control thread never encodes a row or touches a file
-//! and a killed daemon still leaves a summary at most a second old (and a Parquet trace
-//! readable up to its last part, `docs/TRACE.md`).
+//! `summary.json` every second (a fleet whose summary costs more than 20 ms to write: every 50
+//! times that), so the control thread never encodes a row or touches a file and a killed
+//! daemon still leaves a recent summary (and a Parquet trace readable up to its last part,
+//! `docs/TRACE.md`).
 //!
 //! A trace that fails to write (a full disk, a file-size limit) is reported when it happens
 //! and closed as far as it can be; the recorder goes on with the metrics and the summary. On
@@ -32,6 +33,9 @@ use crate::sync::lock;
 /// How often the trace is flushed (a CSV trace's rows reach the file; a Parquet trace's crash
 /// copy closes a part when [`crate::record::PART_PERIOD`] has passed) and `summary.json` rewritten.
 pub(crate) const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+/// The largest share of the recorder thread's time the in-flight rewrites of `summary.json`
+/// take: 2 %.
+const SUMMARY_COST_SHARE: f64 = 0.02;
 
 /// How often the thread takes what the control loop queued. It polls rather than blocking on
 /// the queue: a blocked receiver is woken by every tick (1000 wake-ups a second at 1 kHz), and
@@ -378,7 +382,7 @@ fn record(
     mut state: RecorderState,
     summary: SummaryBuilder,
 ) -> Recording {
-    let mut last_flush = Instant::now();
+    let (mut last_flush, mut last_summary, mut summary_every) = (Instant::now(), Instant::now(), FLUSH_PERIOD);
     loop {
         loop {
             let tick = match rx.try_recv() {
@@ -397,8 +401,16 @@ fn record(
         if last_flush.elapsed() >= FLUSH_PERIOD {
             last_flush = Instant::now();
             state.flush_trace();
+        }
+        if last_summary.elapsed() >= summary_every {
+            let started = Instant::now();
             let now = summary(&state.metrics.finish(), &state.finals);
             state.save_summary(&now);
+            last_summary = Instant::now();
+            // A large fleet's summary (1000 vehicles: half a million pairs) takes a good part
+            // of a second to build and write, on the cores the flight runs on: it is rewritten
+            // no more often than every SUMMARY_COST_SHARE⁻¹ times its own cost.
+            summary_every = FLUSH_PERIOD.max(started.elapsed().mul_f64(1.0 / SUMMARY_COST_SHARE));
         }
         std::thread::sleep(BATCH_PERIOD);
     }
