@@ -329,6 +329,11 @@ impl LinkFaultArgs {
 pub struct FlyArgs {
     /// Mission file (TOML).
     pub mission: PathBuf,
+    /// Fly shard K of N: the K-th block of the mission's vehicles, with the other shards
+    /// over the mission's `[cluster]` (docs/CLUSTER.md; needs a build with `--features
+    /// cluster`). With --sitl, this shard's SITL serves its own vehicles only.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
     /// Start the built-in SITL in this process on ephemeral loopback ports.
     #[arg(long)]
     pub sitl: bool,

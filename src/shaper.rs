@@ -14,7 +14,9 @@ mod leg;
 mod plan;
 pub mod warp;
 
-pub use plan::{plan_references, replan_references, FormationSlot, LegSpec, ShapeChange, VehicleReference};
+pub use plan::{
+    plan_anchored, plan_references, replan_references, FormationSlot, LegSpec, ShapeChange, VehicleReference,
+};
 
 /// The desired formation pose and the S-curve durations (a mission's are finite and > 0).
 #[derive(Debug, Clone, PartialEq)]

@@ -27,6 +27,14 @@ impl Cluster {
         lock(&self.shared.hello).vehicles = Some(vehicles.to_vec());
     }
 
+    /// As [`Cluster::announce_ready`], with the formation frame's origin before leg 1 that
+    /// shard 1 measured (its first vehicle's start, ENU, m), for the others' references.
+    pub fn announce_ready_at(&self, vehicles: &[u8], anchor_m: [f64; 3]) {
+        let mut hello = lock(&self.shared.hello);
+        hello.vehicles = Some(vehicles.to_vec());
+        hello.anchor_m = Some(anchor_m);
+    }
+
     /// Waits until every other shard is ready (announced, same mission digest, same N); the
     /// others' announcements by shard. Fails at once on a shard of another mission, and after
     /// `timeout` naming the shards not heard from (or not ready) and their locators.
@@ -41,7 +49,7 @@ impl Cluster {
                 };
                 self.same_mission(&ours, &hello)?;
                 if let Some(vehicles) = hello.vehicles {
-                    ready.insert(hello.shard, Ready { shard: hello.shard, vehicles });
+                    ready.insert(hello.shard, Ready { shard: hello.shard, vehicles, anchor_m: hello.anchor_m });
                 }
             }
             let missing = self.others().filter(|k| !ready.contains_key(k)).collect::<Vec<_>>();

@@ -13,6 +13,7 @@
 //! [`Cluster::hold_all`], [`Cluster::command`]) and [`Cluster::publish_status`]. Every call is
 //! async and runs on a multi-thread tokio runtime.
 
+pub mod block;
 pub mod clock;
 mod config;
 pub mod error;
@@ -22,6 +23,7 @@ pub mod shard;
 mod status;
 pub mod wire;
 
+pub use block::block_mission;
 pub use clock::{ClockOffset, ClockSample};
 pub use config::LEASE_MS;
 pub use error::ClusterError;

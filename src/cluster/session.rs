@@ -69,7 +69,8 @@ impl Cluster {
             .map_err(|e| ClusterError::zenoh(format!("shard {shard}: cannot listen on {locator}"), e))?;
         let keys = Keys::new(digest);
         let (tx, rx) = mpsc::unbounded_channel();
-        let hello = Hello { shard: shard.index, shards: shard.count, digest: digest.clone(), vehicles: None };
+        let hello =
+            Hello { shard: shard.index, shards: shard.count, digest: digest.clone(), vehicles: None, anchor_m: None };
         let shared = Arc::new(Shared {
             hello: Mutex::new(hello),
             epoch: Mutex::new(None),

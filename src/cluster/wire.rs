@@ -85,15 +85,21 @@ pub struct Hello {
     pub digest: MissionDigest,
     /// Its vehicles' MAVLink system ids once it announced itself ready; `None` before.
     pub vehicles: Option<Vec<u8>>,
+    /// Shard 1's, once ready: its first vehicle's measured start position (ENU, m), the
+    /// formation frame's origin before leg 1 for every shard; absent from the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor_m: Option<[f64; 3]>,
 }
 
 /// Another shard, ready: its vehicles' ids, in mission order.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Ready {
     /// The shard, from 1.
     pub shard: u32,
     /// Its vehicles' MAVLink system ids.
     pub vehicles: Vec<u8>,
+    /// Shard 1's first vehicle's measured start position (ENU, m); `None` from the others.
+    pub anchor_m: Option<[f64; 3]>,
 }
 
 /// A formation-wide event, sent to every other shard.

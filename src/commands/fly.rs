@@ -80,13 +80,17 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
         // What the preflight would refuse after discovery and its link check, said at once.
         return Err(Refused(problem).into());
     }
-    // The reference `check` refuses (separation, limits), refused before any socket.
+    // The reference `check` refuses (separation, limits), refused before any socket: the
+    // whole formation's, also when this process flies one shard of it.
     formation::check::certify(&mission).map_err(Refused)?;
+    let (mission, shard) = shard_of(&args, mission)?;
     let out = out_dir::prepare(args.out.as_deref(), &mission.name, "fly", args.force)?;
     options.out_dir = out.path.clone();
     announce_signing(&mission);
     let flown = runtime().and_then(|rt| {
         rt.block_on(async {
+            let gate = join_shard(shard.as_ref(), &mission).await?;
+            options.shard = daemon_gate(gate.as_ref());
             let (world, endpoints) = if args.sitl {
                 let sitl = formation::sitl_world::SitlOptions {
                     lockstep: args.lockstep,
@@ -113,6 +117,7 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
                 world.shutdown();
                 let _ = world.join().await;
             }
+            finish_shard(gate, &report.out_dir).await?;
             anyhow::Ok(report)
         })
     });
@@ -123,6 +128,76 @@ fn fly(args: cli::FlyArgs, mission: Mission) -> Result<(formation::daemon::FlyRe
             Err(error)
         }
     }
+}
+
+#[cfg(feature = "cluster")]
+type Shard = super::shard::ShardPlan;
+#[cfg(feature = "cluster")]
+type Gate = Arc<super::shard::ClusterGate>;
+#[cfg(not(feature = "cluster"))]
+type Shard = std::convert::Infallible;
+#[cfg(not(feature = "cluster"))]
+type Gate = std::convert::Infallible;
+
+/// `--shard K/N`: the mission of this shard's block, and the plan of its shard; refused in
+/// a build without the cluster layer.
+#[cfg(feature = "cluster")]
+fn shard_of(args: &cli::FlyArgs, mission: Mission) -> Result<(Mission, Option<Shard>)> {
+    let Some(text) = &args.shard else { return Ok((mission, None)) };
+    let plan = super::shard::ShardPlan::new(text, &mission, &args.mission)?;
+    Ok((plan.mission(&mission), Some(plan)))
+}
+
+#[cfg(not(feature = "cluster"))]
+fn shard_of(args: &cli::FlyArgs, mission: Mission) -> Result<(Mission, Option<Shard>)> {
+    match &args.shard {
+        None => Ok((mission, None)),
+        Some(text) => bail!(
+            "--shard {text}: this formation was built without the cargo feature `cluster`; build it with `--features cluster` to fly shards"
+        ),
+    }
+}
+
+/// Joins the formation before anything of the flight starts, so the others can reach it.
+#[cfg(feature = "cluster")]
+async fn join_shard(shard: Option<&Shard>, mission: &Mission) -> Result<Option<Gate>> {
+    match shard {
+        Some(plan) => Ok(Some(super::shard::ClusterGate::join(plan, mission).await?)),
+        None => Ok(None),
+    }
+}
+
+#[cfg(not(feature = "cluster"))]
+async fn join_shard(shard: Option<&Shard>, _: &Mission) -> Result<Option<Gate>> {
+    match shard {
+        Some(never) => match *never {},
+        None => Ok(None),
+    }
+}
+
+/// The shard's gate as the daemon takes it.
+#[cfg(feature = "cluster")]
+fn daemon_gate(gate: Option<&Gate>) -> Option<Arc<dyn formation::daemon::shard::ShardGate>> {
+    gate.map(|g| g.clone() as Arc<dyn formation::daemon::shard::ShardGate>)
+}
+
+#[cfg(not(feature = "cluster"))]
+fn daemon_gate(_: Option<&Gate>) -> Option<Arc<dyn formation::daemon::shard::ShardGate>> {
+    None
+}
+
+/// After the flight: the start skew, `shard.json`, and leaving the formation.
+#[cfg(feature = "cluster")]
+async fn finish_shard(gate: Option<Gate>, out: &std::path::Path) -> Result<()> {
+    match gate {
+        Some(gate) => gate.finish(out).await,
+        None => Ok(()),
+    }
+}
+
+#[cfg(not(feature = "cluster"))]
+async fn finish_shard(_: Option<Gate>, _: &std::path::Path) -> Result<()> {
+    Ok(())
 }
 
 /// The daemon's options from `fly`'s command line (rate, pacing, loop).

@@ -10,6 +10,8 @@ pub mod fly;
 pub mod keygen;
 pub mod provision;
 pub mod report;
+#[cfg(feature = "cluster")]
+mod shard;
 mod shutdown;
 pub mod simulate;
 pub mod sitl;

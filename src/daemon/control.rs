@@ -309,7 +309,7 @@ impl<T: TickSource> ControlLoop<T> {
         let locks_before = crate::sync::lock_takes();
         self.publisher.tick_started(tick);
         if tick.starts_mission {
-            self.start_mission();
+            self.start_mission(shared.anchor_m());
         }
         let clock = self.clock_at(tick.mission_t_s, shared);
         let tau_s = clock.map(|c| c.tau_s);
@@ -430,8 +430,8 @@ impl<T: TickSource> ControlLoop<T> {
     }
 
     /// t = 0: every vehicle's reference from where it is now (or its hold pose, without
-    /// telemetry).
-    fn start_mission(&mut self) {
+    /// telemetry), the formation frame at `anchor_m` when a shard flies a block.
+    fn start_mission(&mut self, anchor_m: Option<nalgebra::Vector3<f64>>) {
         let starts: Vec<StartPose> = self
             .slots
             .iter()
@@ -440,7 +440,10 @@ impl<T: TickSource> ControlLoop<T> {
                 None => s.hold,
             })
             .collect();
-        let references = self.mission.references(&starts);
+        let references = match anchor_m {
+            Some(anchor_m) => crate::shaper::plan_anchored(&self.mission.legs, anchor_m, &starts),
+            None => self.mission.references(&starts),
+        };
         self.publisher.set_references(references.clone().into());
         self.publisher.set_home(starts.clone().into());
         for (slot, start) in self.slots.iter_mut().zip(&starts) {

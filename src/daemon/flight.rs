@@ -218,6 +218,7 @@ impl Flight {
         self.set_rates().await?;
         self.preflight().await?;
         let starts = self.check_start_poses().await?;
+        self.shards_ready(&starts).await?;
         let clock_s = self.stream_hold(starts).await?;
         let clock_s = self.switch_to_offboard(clock_s).await?;
         let clock_s = self.arm(clock_s).await?;
@@ -307,6 +308,16 @@ impl Flight {
         };
         check_start(&self.mission, &measured)
             .map_err(|problems| StepError::Refused(problems.iter().map(StartProblem::to_string).collect()))
+    }
+
+    /// A shard, before anything is armed: every shard ready and the clocks agreeing, and the
+    /// formation frame's origin before leg 1 (shard 1's first vehicle's measured start) for
+    /// this shard's references; refused otherwise.
+    async fn shards_ready(&self, starts: &[StartPose]) -> Result<(), StepError> {
+        let Some(gate) = &self.options.shard else { return Ok(()) };
+        let anchor_m = gate.ready(starts.to_vec()).await.map_err(|problem| StepError::Refused(vec![problem]))?;
+        self.control.set_anchor_m(anchor_m);
+        Ok(())
     }
 
     /// Step 5: hold setpoints at `starts`, streamed for more than 1 s; returns the loop clock

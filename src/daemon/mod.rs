@@ -25,6 +25,7 @@ pub mod operator;
 pub(crate) mod outcome;
 pub mod preflight;
 pub(crate) mod recorder;
+pub mod shard;
 pub mod stats;
 
 use std::future::Future;
@@ -105,6 +106,9 @@ pub struct FlyOptions {
     pub gcs_rate_hz: f64,
     /// Which frames `flight.tlog` keeps, and its files' largest size ([`crate::tlog`]).
     pub tlog: TlogOptions,
+    /// The other shards when this flight is one shard of a formation (`None`: it is the
+    /// whole formation): readiness before arming, the start instant, the failsafe.
+    pub shard: Option<std::sync::Arc<dyn shard::ShardGate>>,
 }
 
 impl FlyOptions {
@@ -129,6 +133,7 @@ impl FlyOptions {
             gcs: Vec::new(),
             gcs_rate_hz: crate::link::gcs::DEFAULT_GCS_RATE_HZ,
             tlog: TlogOptions::default(),
+            shard: None,
         }
     }
 }
@@ -562,12 +567,26 @@ async fn fly_until_done(flight: &Flight, shutdown: impl Future<Output = ()>) -> 
             FlyOutcome::Interrupted { step, hold }
         }
     };
-    match outcome {
+    let outcome = match outcome {
         FlyOutcome::Failed { step, message, hold } if hold.is_empty() && flight.armed.load(Ordering::SeqCst) => {
             let hold = flight.hold_all().await;
             FlyOutcome::Failed { step, message, hold }
         }
         other => other,
+    };
+    tell_other_shards(flight, &outcome).await;
+    outcome
+}
+
+/// A shard whose vehicles went to HOLD after arming (anything but completion) tells the
+/// others, which hold theirs: one formation, one failsafe.
+async fn tell_other_shards(flight: &Flight, outcome: &FlyOutcome) {
+    let Some(gate) = &flight.options.shard else { return };
+    if !flight.armed() || matches!(outcome, FlyOutcome::Completed { .. }) {
+        return;
+    }
+    if let Err(e) = gate.hold_all(outcome.to_string()).await {
+        tracing::warn!("the other shards were not told to hold: {e}");
     }
 }
 

@@ -71,8 +71,8 @@ impl LegSpec {
 
     /// A leg that holds every vehicle where `starts` puts it (in the ground-aligned frame of
     /// the first vehicle's start, as before leg 1).
-    fn at_rest(starts: &[StartPose]) -> LegSpec {
-        let state = FormationState::before_first_leg(starts);
+    fn at_rest(anchor_m: Vector3<f64>, starts: &[StartPose]) -> LegSpec {
+        let state = FormationState::before_first_leg(anchor_m, starts);
         LegSpec {
             formation: FormationSpec {
                 final_position_m: state.reference_point_m,
@@ -115,8 +115,9 @@ struct FormationState {
 }
 
 impl FormationState {
-    fn before_first_leg(starts: &[StartPose]) -> FormationState {
-        let reference_point_m = starts.first().map(|s| s.position_m).unwrap_or_else(Vector3::zeros);
+    /// The ground frame at `anchor_m`: the first vehicle's start, which for a shard's block
+    /// is another shard's vehicle.
+    fn before_first_leg(reference_point_m: Vector3<f64>, starts: &[StartPose]) -> FormationState {
         let slots = starts
             .iter()
             .map(|s| FormationSlot { offset_m: s.position_m - reference_point_m, attitude_in_formation: s.attitude })
@@ -192,10 +193,21 @@ impl VehicleReference {
 /// The references of every vehicle over `legs`, from their start poses (`starts`, mission
 /// order, one per vehicle of the legs' shapes). Without legs, each vehicle rests where it starts.
 pub fn plan_references(legs: &[LegSpec], starts: &[StartPose]) -> Vec<VehicleReference> {
+    plan_anchored(legs, first_start(starts), starts)
+}
+
+/// As [`plan_references`], the formation frame before leg 1 at `anchor_m` (ENU, m) instead of
+/// the first of `starts`: a block of a mission's vehicles (one shard's, `legs` shapes sliced
+/// to them) planned as the whole mission plans them, `anchor_m` its first vehicle's start.
+pub fn plan_anchored(legs: &[LegSpec], anchor_m: Vector3<f64>, starts: &[StartPose]) -> Vec<VehicleReference> {
     if legs.is_empty() {
-        return plan_references(&[LegSpec::at_rest(starts)], starts);
+        return plan_anchored(&[LegSpec::at_rest(anchor_m, starts)], anchor_m, starts);
     }
-    plan_from(legs, FormationState::before_first_leg(starts), starts)
+    plan_from(legs, FormationState::before_first_leg(anchor_m, starts), starts)
+}
+
+fn first_start(starts: &[StartPose]) -> Vector3<f64> {
+    starts.first().map(|s| s.position_m).unwrap_or_else(Vector3::zeros)
 }
 
 /// The references of every vehicle over `legs` (a mission's legs from some leg on, each at its
@@ -207,7 +219,7 @@ pub fn plan_references(legs: &[LegSpec], starts: &[StartPose]) -> Vec<VehicleRef
 pub fn replan_references(legs: &[LegSpec], before: Option<&LegSpec>, stops: &[StartPose]) -> Vec<VehicleReference> {
     let formation = match before {
         Some(leg) => FormationState::stopped_in(leg, stops),
-        None => FormationState::before_first_leg(stops),
+        None => FormationState::before_first_leg(first_start(stops), stops),
     };
     if legs.is_empty() {
         return plan_references(&[], stops);
@@ -298,7 +310,7 @@ mod tests {
 
     #[test]
     fn a_shape_short_of_a_vehicle_keeps_that_vehicles_slot() {
-        let mut leg = LegSpec::at_rest(&starts());
+        let mut leg = LegSpec::at_rest(first_start(&starts()), &starts());
         leg.formation.final_position_m += Vector3::new(0.0, 0.0, 5.0);
         leg.shape.truncate(1);
         let references = plan_references(&[leg], &starts());

@@ -6,6 +6,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 
+use nalgebra::Vector3;
 use tokio::sync::watch;
 use tokio::time::Instant;
 
@@ -142,6 +143,9 @@ pub(crate) struct ControlShared {
     skip_to: Mutex<Option<usize>>,
     /// `skip_to` is set.
     skip_pending: AtomicBool,
+    /// A shard's formation frame before leg 1 (ENU, m): the whole mission's first vehicle's
+    /// start, which another shard may have measured; `None`: this flight's first vehicle's.
+    anchor_m: Mutex<Option<Vector3<f64>>>,
 }
 
 impl ControlShared {
@@ -159,7 +163,19 @@ impl ControlShared {
             return_pending: AtomicBool::new(false),
             skip_to: Mutex::new(None),
             skip_pending: AtomicBool::new(false),
+            anchor_m: Mutex::new(None),
         })
+    }
+
+    /// The formation frame's origin before leg 1 for the references planned at t = 0 (ENU,
+    /// m), set before the mission starts.
+    pub(crate) fn set_anchor_m(&self, anchor_m: Vector3<f64>) {
+        *lock(&self.anchor_m) = Some(anchor_m);
+    }
+
+    /// What [`ControlShared::set_anchor_m`] set.
+    pub(crate) fn anchor_m(&self) -> Option<Vector3<f64>> {
+        *lock(&self.anchor_m)
     }
 
     /// Each vehicle's route (mission order), from the handshake; the loop takes them with the

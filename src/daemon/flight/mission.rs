@@ -2,7 +2,7 @@
 //! losses and spoofing alarms reported as the loop's status shows them, until it is complete
 //! or a loss ends it), then `on_complete`: HOLD, or LAND until every vehicle has disarmed.
 
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use mavlink::dialects::common::MavSeverity;
 
@@ -17,6 +17,15 @@ use crate::link::codec::{Px4Mode, VehicleCommand, LAND_SPEED_MPS};
 use crate::link::VehicleLink;
 use crate::mission::{OnComplete, OnSpoofing, OnVehicleLost};
 
+/// Resolves when another shard asks this one's vehicles to hold; never without shards.
+async fn other_shards(holds: &mut Option<tokio::sync::watch::Receiver<Option<String>>>) {
+    let Some(holds) = holds else { return std::future::pending().await };
+    if holds.changed().await.is_err() {
+        // The gate dropped its sender: nothing will ask a hold any more.
+        std::future::pending::<()>().await;
+    }
+}
+
 /// Added to the touchdown timeout: settling on the ground, then the disarm.
 const LAND_MARGIN_S: f64 = 5.0;
 /// How often the touchdown is checked, flight clock.
@@ -28,7 +37,10 @@ impl Flight {
     /// failsafe) ends it: `Some` ending then.
     pub(super) async fn fly_mission(&self) -> Result<Option<EndRequest>, StepError> {
         self.set_step(Step::Mission);
+        let mut holds = self.options.shard.as_ref().map(|gate| gate.holds());
+        self.start_at_epoch().await?;
         self.control.start_mission();
+        self.report_started().await?;
         self.announce(MavSeverity::MAV_SEVERITY_NOTICE, format!("mission started: {} s", self.mission.fly.duration_s));
         let mut reported = 0;
         let mut changes = self.control.status_changes();
@@ -70,14 +82,44 @@ impl Flight {
                 self.announce(MavSeverity::MAV_SEVERITY_NOTICE, "mission completed");
                 return Ok(None);
             }
+            if let Some(reason) = holds.as_mut().and_then(|h| h.borrow_and_update().clone()) {
+                return Err(reason.into());
+            }
             tokio::select! {
                 changed = changes.changed() => if changed.is_err() {
                     return Err("the control loop stopped publishing its status".to_owned().into());
                 },
                 // The sender lives as long as the flight.
                 _ = endings.changed() => {}
+                _ = other_shards(&mut holds) => {}
             }
         }
+    }
+
+    /// A shard: waits for the formation's t = 0 (the epoch the shards agreed, system clock),
+    /// the last 2 ms yielding rather than sleeping (a timer wakes up to a millisecond late).
+    async fn start_at_epoch(&self) -> Result<(), StepError> {
+        let Some(gate) = &self.options.shard else { return Ok(()) };
+        let epoch = gate.epoch().await?;
+        let spin_from = epoch - Duration::from_millis(2);
+        if let Ok(wait) = spin_from.duration_since(SystemTime::now()) {
+            tokio::time::sleep(wait).await;
+        }
+        while SystemTime::now() < epoch {
+            tokio::task::yield_now().await;
+        }
+        Ok(())
+    }
+
+    /// A shard: the system-clock instant of its first mission tick, for the start skew.
+    async fn report_started(&self) -> Result<(), StepError> {
+        let Some(gate) = &self.options.shard else { return Ok(()) };
+        let deadline = Instant::now() + Duration::from_secs_f64(self.mission.fly.step_timeout_s);
+        let started = self.control.wait_status(deadline, |s| s.mission_t_s).await;
+        let mission_t_s =
+            started.map_err(|_| "the control loop did not start the mission within fly.step_timeout_s".to_owned())?;
+        gate.started(SystemTime::now() - Duration::from_secs_f64(mission_t_s.max(0.0)));
+        Ok(())
     }
 
     /// A spoofing alarm, in the log and to the ground stations, with what the flight does.

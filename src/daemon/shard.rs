@@ -1,0 +1,34 @@
+//! What the lifecycle asks of the other shards when this flight is one shard of a formation
+//! (`fly --shard K/N`): the daemon knows nothing of the network between shards (the binary
+//! implements [`ShardGate`] over `formation::cluster`), only where its steps wait on it.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::time::SystemTime;
+
+use nalgebra::Vector3;
+use tokio::sync::watch;
+
+use crate::shaper::StartPose;
+
+/// A gate's answer, later: an error is a sentence naming what failed.
+pub type GateFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, String>> + Send + 'a>>;
+
+/// The other shards, as the lifecycle sees them.
+pub trait ShardGate: Send + Sync + std::fmt::Debug {
+    /// After the start-pose check, before anything is armed: this shard's vehicles are ready
+    /// at `starts` (its block's, mission order). Resolves once every shard is ready and their
+    /// clocks agree, to the formation frame's origin before leg 1 (ENU, m): the whole
+    /// mission's first vehicle's start as shard 1 measured it. An error refuses the flight.
+    fn ready(&self, starts: Vec<StartPose>) -> GateFuture<'_, Vector3<f64>>;
+    /// Once armed: the formation's t = 0, agreed between the shards, on the system clock.
+    fn epoch(&self) -> GateFuture<'_, SystemTime>;
+    /// This shard's mission clock started at `at` (its first mission tick, system clock).
+    fn started(&self, at: SystemTime);
+    /// This shard's flight put its vehicles in HOLD for `reason`: the others are told
+    /// (resolves once sent).
+    fn hold_all(&self, reason: String) -> GateFuture<'_, ()>;
+    /// Why every vehicle of this shard is to hold (another shard's failsafe, a lost shard
+    /// under `on_shard_lost = "hold-all"`); `None` while nothing asks it.
+    fn holds(&self) -> watch::Receiver<Option<String>>;
+}
