@@ -75,14 +75,17 @@ impl Flight {
     pub(in crate::daemon) async fn hold_all(&self) -> Vec<String> {
         self.announce(MavSeverity::MAV_SEVERITY_WARNING, "hold: every vehicle commanded to HOLD");
         let results = self.all(VehicleCommand::SetMode(Px4Mode::Hold)).await;
-        self.links
+        let answers: Vec<String> = self
+            .links
             .iter()
             .zip(results)
             .map(|(link, r)| match r {
                 Ok(()) => format!("vehicle {} accepted", link.vehicle_name()),
                 Err(e) => format!("vehicle {}: {}", link.vehicle_name(), e.failure),
             })
-            .collect()
+            .collect();
+        tracing::warn!("hold: {}", answers.join(", "));
+        answers
     }
 
     /// The answers to `sent`, awaited with the loop clock at `clock_s`; returns them and the
