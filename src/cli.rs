@@ -59,6 +59,25 @@ pub enum Command {
     /// none within --timeout); 2 a usage error (an unknown WORD, a bad --timeout); 3
     /// TEMPORARILY_REJECTED (not now: ask again); 4 DENIED, UNSUPPORTED or FAILED.
     Ctl(CtlArgs),
+    /// Every shard's vehicles of a formation flying with `fly --shard K/N` (phase, mode,
+    /// telemetry age, position error) and the shape error across shards, refreshed in place
+    /// (needs a build with `--features cluster`).
+    ///
+    /// Exit status (`--once`): 0 every shard heard, 1 not within --timeout.
+    Status(StatusArgs),
+}
+
+/// `formation status`.
+#[derive(Debug, clap::Args)]
+pub struct StatusArgs {
+    /// The mission file the shards fly (the same bytes: its digest names their keys).
+    pub mission: PathBuf,
+    /// Print one table once every shard was heard (or at --timeout) and exit.
+    #[arg(long)]
+    pub once: bool,
+    /// With --once: the longest wait for every shard, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
 }
 
 /// `formation ctl`.

@@ -31,6 +31,7 @@ fn main() -> ExitCode {
         Command::Keygen(args) => commands::keygen::run(args),
         Command::Provision(args) => commands::provision::run(args),
         Command::Ctl(args) => commands::ctl::run(args),
+        Command::Status(args) => commands::status::run(args),
     };
     match result {
         Ok(code) => code,

@@ -1,7 +1,8 @@
 //! `fly --shard K/N`, the real binary, two processes on loopback (config/paper.toml's three
 //! vehicles in two shards, each with its own built-in SITL, in real time): both complete from
-//! one start (skew measured, at most 1 ms), the second shard's vehicle flies the whole
-//! formation's slot; a shard alone refuses before arming, naming the other's locator; a shard
+//! one start (skew measured: at most one 1 ms tick apart, plus 1 ms of scheduling), the second shard's vehicle flies the whole
+//! formation's slot, and `formation status --once` shows all three vehicles in the mission
+//! from both shards; a shard alone refuses before arming, naming the other's locator; a shard
 //! killed mid-flight puts the other's vehicles in HOLD within 0.2 s. Refused before any
 //! network step: a mission without `[cluster]`, N not the endpoints' count, and `--shard` in a
 //! build without the feature. Run with `cargo test --features cluster --test shard`.
@@ -125,11 +126,32 @@ mod shards {
         let dir = Scratch::temp("shard-fly");
         let (mission, _) = mission(&dir, "");
         let (mut first, mut second) = (shard(&dir, &mission, 1), shard(&dir, &mission, 2));
+        wait_for(&dir, "1.err", "formation::daemon: mission ", Duration::from_secs(60));
+        wait_for(&dir, "2.err", "formation::daemon: mission ", Duration::from_secs(60));
+        let status = Command::new(env!("CARGO_BIN_EXE_formation"))
+            .args(["status", mission.to_str().unwrap(), "--once", "--timeout", "5"])
+            .output()
+            .unwrap();
+        let table = String::from_utf8_lossy(&status.stdout).into_owned();
+        assert!(status.status.success(), "{table}{}", String::from_utf8_lossy(&status.stderr));
+        let rows: Vec<Vec<&str>> = table.lines().skip(1).take(3).map(|l| l.split_whitespace().collect()).collect();
+        for (row, (shard, vehicle)) in rows.iter().zip([("1", "1"), ("1", "2"), ("2", "3")]) {
+            assert_eq!((row[0], row[1], row[2], row[3]), (shard, vehicle, "mission", "OFFBOARD"), "{table}");
+            let error_mm: f64 = row[5].parse().unwrap();
+            assert!(error_mm < 50.0, "{table}");
+        }
+        let shape = table.lines().last().unwrap();
+        assert!(
+            shape.starts_with("shape error across shards (pair distances against the last leg's shape): "),
+            "{table}"
+        );
         let (a, b) = (wait_exit(&mut first, Duration::from_secs(90)), wait_exit(&mut second, Duration::from_secs(90)));
         assert!(a.success() && b.success(), "{a} {b}:\n{}\n{}", read(&dir, "1.err"), read(&dir, "2.err"));
         let (one, two) = (json(&dir, "o1/shard.json"), json(&dir, "o2/shard.json"));
         let skew_ms = one["start_skew_ms"].as_f64().expect("the start skew");
-        assert!((0.0..=1.0).contains(&skew_ms), "start skew {skew_ms} ms");
+        // Each shard starts at its own loop's first tick after the epoch, and the two loops'
+        // 1 ms grids have unrelated phases: up to one period apart, plus scheduling.
+        assert!((0.0..=2.0).contains(&skew_ms), "start skew {skew_ms} ms");
         assert_eq!(one["started_unix_ns"], two["started_unix_ns"], "both shards saw the same starts");
         assert_eq!(one["epoch_unix_ns"], two["epoch_unix_ns"]);
         assert_eq!(two["vehicles"], serde_json::json!(["3"]));

@@ -15,6 +15,7 @@ mod shard;
 mod shutdown;
 pub mod simulate;
 pub mod sitl;
+pub mod status;
 pub mod study;
 
 use std::path::Path;

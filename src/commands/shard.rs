@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 
 use anyhow::{bail, Context, Result};
-use formation::cluster::{self, block_mission, Cluster, ClusterError, MissionDigest, Notice, ShardSpec};
-use formation::daemon::shard::{GateFuture, ShardGate};
+use formation::cluster::{self, block_mission, Cluster, ClusterError, MissionDigest, Notice, ShardSpec, VehicleStatus};
+use formation::daemon::shard::{GateFuture, ShardGate, VehicleNow};
 use formation::mission::{ClusterSpec, Mission, OnShardLost};
 use formation::shaper::StartPose;
 use nalgebra::Vector3;
@@ -196,6 +196,25 @@ impl ShardGate for ClusterGate {
 
     fn hold_all(&self, reason: String) -> GateFuture<'_, ()> {
         Box::pin(async move { self.cluster.hold_all(&reason).await.map(|_| ()).map_err(|e| e.to_string()) })
+    }
+
+    fn publish(&self, vehicles: Vec<VehicleNow>) {
+        let vehicles = vehicles
+            .into_iter()
+            .map(|v| VehicleStatus {
+                id: v.id,
+                phase: v.phase,
+                mode: v.mode,
+                telemetry_age_s: v.telemetry_age_s,
+                position_error_m: v.position_error_m,
+                position_enu_m: v.position_enu_m,
+            })
+            .collect();
+        let cluster = self.cluster.clone();
+        tokio::spawn(async move {
+            // A status lost is replaced by the next, 0.2 s later.
+            let _ = cluster.publish_status(vehicles).await;
+        });
     }
 
     fn holds(&self) -> watch::Receiver<Option<String>> {

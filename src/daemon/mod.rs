@@ -663,6 +663,9 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
         tick.tick().await;
         n += 1;
         let status = flight.control.status();
+        if let Some(gate) = &flight.options.shard {
+            gate.publish(vehicles_now(&flight, &status));
+        }
         let line = status_line(&flight, &status);
         match &bar {
             Some(bar) => bar.set(line),
@@ -676,6 +679,32 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
             }
         }
     }
+}
+
+/// This shard's vehicles with telemetry, as `status` shows them (a vehicle never heard is
+/// left out: the others see it missing).
+fn vehicles_now(flight: &Flight, status: &LoopStatus) -> Vec<shard::VehicleNow> {
+    let phase = flight.step().name().to_owned();
+    let reference_at = |i: usize| {
+        let (references, t_s) = (status.references.as_ref()?, status.mission_t_s?);
+        Some(references.get(i)?.at(t_s).position_m)
+    };
+    flight
+        .links
+        .iter()
+        .enumerate()
+        .filter_map(|(i, link)| {
+            let position_m = link.telemetry()?.sample.state.position_m;
+            Some(shard::VehicleNow {
+                id: link.vehicle_id(),
+                phase: phase.clone(),
+                mode: link.heartbeat().map_or("-".to_owned(), |h| h.value.mode.to_string()),
+                telemetry_age_s: status.ages_s.get(i).copied().flatten().unwrap_or(0.0),
+                position_error_m: reference_at(i).map_or(0.0, |r| (r - position_m).norm()),
+                position_enu_m: [position_m.x, position_m.y, position_m.z],
+            })
+        })
+        .collect()
 }
 
 /// The live status of `flight` now ([`live::status_line`]).

@@ -28,7 +28,27 @@ pub trait ShardGate: Send + Sync + std::fmt::Debug {
     /// This shard's flight put its vehicles in HOLD for `reason`: the others are told
     /// (resolves once sent).
     fn hold_all(&self, reason: String) -> GateFuture<'_, ()>;
+    /// This shard's vehicles now, about 5 times a second (for `formation status`).
+    fn publish(&self, vehicles: Vec<VehicleNow>);
     /// Why every vehicle of this shard is to hold (another shard's failsafe, a lost shard
     /// under `on_shard_lost = "hold-all"`); `None` while nothing asks it.
     fn holds(&self) -> watch::Receiver<Option<String>>;
+}
+
+/// One vehicle of this shard as the loop last published it, for the other shards and the
+/// operator's `formation status`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleNow {
+    /// MAVLink system id.
+    pub id: u8,
+    /// The lifecycle's step (`discovery`, `mission`, `on_complete`, ...).
+    pub phase: String,
+    /// The autopilot's mode from its last heartbeat (`-` before one).
+    pub mode: String,
+    /// Age of its latest telemetry, s.
+    pub telemetry_age_s: f64,
+    /// Distance from its reference at the loop's last mission time, m (0 before the mission).
+    pub position_error_m: f64,
+    /// Its position, mission frame ENU, m.
+    pub position_enu_m: [f64; 3],
 }
