@@ -10,9 +10,12 @@ pub mod fly;
 pub mod keygen;
 pub mod provision;
 pub mod report;
+#[cfg(feature = "cluster")]
+mod shard;
 mod shutdown;
 pub mod simulate;
 pub mod sitl;
+pub mod status;
 pub mod study;
 
 use std::path::Path;

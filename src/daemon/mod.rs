@@ -25,6 +25,7 @@ pub mod operator;
 pub(crate) mod outcome;
 pub mod preflight;
 pub(crate) mod recorder;
+pub mod shard;
 pub mod stats;
 
 use std::future::Future;
@@ -105,6 +106,9 @@ pub struct FlyOptions {
     pub gcs_rate_hz: f64,
     /// Which frames `flight.tlog` keeps, and its files' largest size ([`crate::tlog`]).
     pub tlog: TlogOptions,
+    /// The other shards when this flight is one shard of a formation (`None`: it is the
+    /// whole formation): readiness before arming, the start instant, the failsafe.
+    pub shard: Option<std::sync::Arc<dyn shard::ShardGate>>,
 }
 
 impl FlyOptions {
@@ -129,6 +133,7 @@ impl FlyOptions {
             gcs: Vec::new(),
             gcs_rate_hz: crate::link::gcs::DEFAULT_GCS_RATE_HZ,
             tlog: TlogOptions::default(),
+            shard: None,
         }
     }
 }
@@ -562,12 +567,26 @@ async fn fly_until_done(flight: &Flight, shutdown: impl Future<Output = ()>) -> 
             FlyOutcome::Interrupted { step, hold }
         }
     };
-    match outcome {
+    let outcome = match outcome {
         FlyOutcome::Failed { step, message, hold } if hold.is_empty() && flight.armed.load(Ordering::SeqCst) => {
             let hold = flight.hold_all().await;
             FlyOutcome::Failed { step, message, hold }
         }
         other => other,
+    };
+    tell_other_shards(flight, &outcome).await;
+    outcome
+}
+
+/// A shard whose vehicles went to HOLD after arming (anything but completion) tells the
+/// others, which hold theirs: one formation, one failsafe.
+async fn tell_other_shards(flight: &Flight, outcome: &FlyOutcome) {
+    let Some(gate) = &flight.options.shard else { return };
+    if !flight.armed() || matches!(outcome, FlyOutcome::Completed { .. }) {
+        return;
+    }
+    if let Err(e) = gate.hold_all(outcome.to_string()).await {
+        tracing::warn!("the other shards were not told to hold: {e}");
     }
 }
 
@@ -644,6 +663,9 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
         tick.tick().await;
         n += 1;
         let status = flight.control.status();
+        if let Some(gate) = &flight.options.shard {
+            gate.publish(vehicles_now(&flight, &status));
+        }
         let line = status_line(&flight, &status);
         match &bar {
             Some(bar) => bar.set(line),
@@ -657,6 +679,32 @@ async fn side_tasks(flight: Arc<Flight>, links_path: PathBuf) {
             }
         }
     }
+}
+
+/// This shard's vehicles with telemetry, as `status` shows them (a vehicle never heard is
+/// left out: the others see it missing).
+fn vehicles_now(flight: &Flight, status: &LoopStatus) -> Vec<shard::VehicleNow> {
+    let phase = flight.step().name().to_owned();
+    let reference_at = |i: usize| {
+        let (references, t_s) = (status.references.as_ref()?, status.mission_t_s?);
+        Some(references.get(i)?.at(t_s).position_m)
+    };
+    flight
+        .links
+        .iter()
+        .enumerate()
+        .filter_map(|(i, link)| {
+            let position_m = link.telemetry()?.sample.state.position_m;
+            Some(shard::VehicleNow {
+                id: link.vehicle_id(),
+                phase: phase.clone(),
+                mode: link.heartbeat().map_or("-".to_owned(), |h| h.value.mode.to_string()),
+                telemetry_age_s: status.ages_s.get(i).copied().flatten().unwrap_or(0.0),
+                position_error_m: reference_at(i).map_or(0.0, |r| (r - position_m).norm()),
+                position_enu_m: [position_m.x, position_m.y, position_m.z],
+            })
+        })
+        .collect()
 }
 
 /// The live status of `flight` now ([`live::status_line`]).
