@@ -180,11 +180,7 @@ fn tick_cost(n: usize, ticks: usize, case: CostCase) -> TickCost {
         send.record(start.elapsed());
         fleet.iter_mut().for_each(|v| v.fly(&model));
     }
-    let mut steps = guidance::discrete::PredictorSteps::default();
-    for v in &fleet {
-        let s = v.law.predictor_steps().unwrap_or_default();
-        (steps.linear, steps.stepped) = (steps.linear + s.linear, steps.stepped + s.stepped);
-    }
+    let steps = fleet.iter().filter_map(|v| v.law.predictor_steps()).sum();
     TickCost { compute, send, steps }
 }
 

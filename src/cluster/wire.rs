@@ -141,22 +141,8 @@ pub enum Notice {
     },
 }
 
-/// One vehicle's status, as a shard publishes it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct VehicleStatus {
-    /// MAVLink system id.
-    pub id: u8,
-    /// The flight's phase (`preflight`, `takeoff`, `mission`, `hold`, …), as the daemon words it.
-    pub phase: String,
-    /// The autopilot's mode, as the daemon words it.
-    pub mode: String,
-    /// Age of the vehicle's latest telemetry, s.
-    pub telemetry_age_s: f64,
-    /// Distance from its reference, m.
-    pub position_error_m: f64,
-    /// Position, mission frame ENU, m.
-    pub position_enu_m: [f64; 3],
-}
+/// One vehicle's status, as a shard publishes it: the daemon's own record of it.
+pub use crate::daemon::shard::VehicleNow as VehicleStatus;
 
 /// One shard's status: its vehicles', stamped.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

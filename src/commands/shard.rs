@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 
 use anyhow::{bail, Context, Result};
-use formation::cluster::{self, block_mission, Cluster, ClusterError, MissionDigest, Notice, ShardSpec, VehicleStatus};
+use formation::cluster::{self, block_mission, Cluster, ClusterError, MissionDigest, Notice, ShardSpec};
 use formation::daemon::shard::{GateFuture, ShardGate, VehicleNow};
 use formation::mission::{ClusterSpec, Mission, OnShardLost};
 use formation::shaper::StartPose;
@@ -199,17 +199,6 @@ impl ShardGate for ClusterGate {
     }
 
     fn publish(&self, vehicles: Vec<VehicleNow>) {
-        let vehicles = vehicles
-            .into_iter()
-            .map(|v| VehicleStatus {
-                id: v.id,
-                phase: v.phase,
-                mode: v.mode,
-                telemetry_age_s: v.telemetry_age_s,
-                position_error_m: v.position_error_m,
-                position_enu_m: v.position_enu_m,
-            })
-            .collect();
         let cluster = self.cluster.clone();
         tokio::spawn(async move {
             // A status lost is replaced by the next, 0.2 s later.

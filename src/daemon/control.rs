@@ -235,7 +235,13 @@ fn run_paced<T: TickSource>(setup: ControlSetup, ticks: T, shared: &ControlShare
             Next::Stop => break,
         }
     }
-    control.publisher.finish(control.tally, shared)
+    control.publisher.finish(control.tally, predictor_steps(&control.slots), shared)
+}
+
+/// What every vehicle's `discrete-gsmc` prediction has done, summed (`None`: no vehicle flies
+/// one): read when the status is published, not every tick.
+fn predictor_steps(slots: &[Slot]) -> Option<crate::guidance::discrete::PredictorSteps> {
+    slots.iter().filter_map(|s| s.step.predictor_steps()).reduce(|a, b| a + b)
 }
 
 impl<T: TickSource> ControlLoop<T> {
@@ -339,9 +345,9 @@ impl<T: TickSource> ControlLoop<T> {
             || slots.iter().map(|s| s.state.map_or(Vector3::zeros(), |t| t.sample.state.position_m)).collect();
         let figures = (self.ticks.missed_ticks(), &self.tally);
         self.publisher.set_clock(tick.mission_t_s, clock, &self.warp);
-        let predictor = self.slots.iter().filter_map(|s| s.step.predictor_steps()).reduce(|a, b| a + b);
-        self.publisher.count(crate::sync::lock_takes() - locks_before, predictor);
-        self.publisher.tick_done(tick, complete, figures, positions, shared);
+        self.publisher.count_locks(crate::sync::lock_takes() - locks_before);
+        let predictor = || predictor_steps(slots);
+        self.publisher.tick_done(tick, complete, figures, (positions, predictor), shared);
         self.prepare_next_samples();
     }
 

@@ -36,8 +36,8 @@ pub trait ShardGate: Send + Sync + std::fmt::Debug {
 }
 
 /// One vehicle of this shard as the loop last published it, for the other shards and the
-/// operator's `formation status`.
-#[derive(Debug, Clone, PartialEq)]
+/// operator's `formation status` (what the cluster layer publishes, as it is).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VehicleNow {
     /// MAVLink system id.
     pub id: u8,

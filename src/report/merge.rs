@@ -30,7 +30,7 @@ pub fn write_merged(dirs: &[PathBuf], out: &Path, format: ImageFormat) -> Result
     }
     let runs = dirs.iter().map(|dir| Run::load(dir)).collect::<Result<Vec<_>, _>>()?;
     check_one_mission(&runs)?;
-    let trace = merged_trace(&runs)?;
+    let trace = merged_trace(&runs);
     let summary = merged_summary(&runs, &trace, dirs);
     let run = Run::new(out, summary, trace)?;
     let summary = with_figures(&run);
@@ -79,11 +79,11 @@ fn check_one_mission(runs: &[Run]) -> Result<(), ReportError> {
 }
 
 /// Every shard's vehicles in one trace, by name.
-fn merged_trace(runs: &[Run]) -> Result<Trace, ReportError> {
+fn merged_trace(runs: &[Run]) -> Trace {
     let mut vehicles: Vec<_> = runs.iter().flat_map(|run| run.trace.vehicles.iter().cloned()).collect();
     vehicles.sort_by(|a, b| a.id.cmp(&b.id));
     let rows = runs.iter().map(|run| run.trace.rows).sum();
-    Ok(Trace { vehicles, rows, run_id: None, recovered: None })
+    Trace { vehicles, rows, run_id: None, recovered: None }
 }
 
 /// The first shard's summary with every shard's vehicles, per-vehicle figures and pairs (the

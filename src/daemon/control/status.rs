@@ -95,10 +95,9 @@ impl StatusPublisher {
         self.status.ages_s[index] = age_s;
     }
 
-    /// Adds a tick's lock takes on the control thread, and sets the predictions' totals.
-    pub(crate) fn count(&mut self, lock_takes: u64, predictor: Option<crate::guidance::discrete::PredictorSteps>) {
+    /// Adds a tick's lock takes on the control thread.
+    pub(crate) fn count_locks(&mut self, lock_takes: u64) {
         self.status.lock_takes += lock_takes;
-        self.status.predictor = predictor;
     }
 
     /// |s| of vehicle `index`'s command at this tick.
@@ -134,13 +133,17 @@ impl StatusPublisher {
     }
 
     /// The tick is done: its counters, and every [`STATUS_PERIOD`] (or once `complete`) the
-    /// status published, with the shape error of the vehicles at `positions` (mission order).
+    /// status published, with the shape error of the vehicles at `positions` (mission order)
+    /// and the predictions' totals (both evaluated only then).
     pub(crate) fn tick_done<B>(
         &mut self,
         tick: &Tick<B>,
         complete: bool,
         (missed_ticks, tally): (u64, &StepTally),
-        positions: impl FnOnce() -> Vec<Vector3<f64>>,
+        (positions, predictor): (
+            impl FnOnce() -> Vec<Vector3<f64>>,
+            impl FnOnce() -> Option<crate::guidance::discrete::PredictorSteps>,
+        ),
         shared: &ControlShared,
     ) {
         let status = &mut self.status;
@@ -167,6 +170,7 @@ impl StatusPublisher {
             (self.status.leg, self.status.shape_error_m) = (None, None);
         }
         self.update_percentiles();
+        self.status.predictor = predictor();
         let snapshot =
             LoopStatus { losses: tally.losses.clone(), hold_all: tally.hold_all.clone(), ..self.status.clone() };
         // The gate's pause is the clock's to show, not this copy's.
@@ -174,8 +178,14 @@ impl StatusPublisher {
     }
 
     /// The loop has stopped: the final status, published and returned.
-    pub(crate) fn finish(mut self, tally: StepTally, shared: &ControlShared) -> LoopStatus {
+    pub(crate) fn finish(
+        mut self,
+        tally: StepTally,
+        predictor: Option<crate::guidance::discrete::PredictorSteps>,
+        shared: &ControlShared,
+    ) -> LoopStatus {
         self.update_percentiles();
+        self.status.predictor = predictor;
         self.status.non_finite_commands = tally.non_finite_commands;
         self.status.thrust_body_clamps = tally.thrust_body_clamps;
         self.status.losses = tally.losses;
