@@ -7,7 +7,7 @@
 use crate::guidance::GuidanceMode;
 use crate::link::codec::LAND_SPEED_MPS;
 use crate::link::stats::SequenceCounts;
-use crate::mission::{Mission, OnComplete};
+use crate::mission::{Mission, OnComplete, VehicleName};
 use crate::record::TraceFormat;
 use crate::tlog::TlogPolicy;
 
@@ -72,7 +72,7 @@ impl LinkBounds {
 /// One link as measured over the preflight window.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct LinkFigures {
-    pub(crate) vehicle: u8,
+    pub(crate) vehicle: VehicleName,
     /// The TIMESYNC round trips answered in the window, ms.
     pub(crate) round_trips_ms: Vec<f64>,
     /// Frames from the vehicle's autopilot received, missing from its sequence (a late frame
@@ -169,8 +169,8 @@ fn link_problems(figures: &LinkFigures, bounds: &LinkBounds) -> Vec<LinkProblem>
 /// vehicle is worded with its figure, one shared by several names them (as id ranges) with
 /// the range of their figures, so a fleet of 254 on a slow network gets one sentence, not 254.
 pub(crate) fn check_links(links: &[LinkFigures], bounds: &LinkBounds) -> Vec<String> {
-    let found: Vec<(u8, LinkProblem)> =
-        links.iter().flat_map(|f| link_problems(f, bounds).into_iter().map(move |p| (f.vehicle, p))).collect();
+    let found: Vec<(&VehicleName, LinkProblem)> =
+        links.iter().flat_map(|f| link_problems(f, bounds).into_iter().map(move |p| (&f.vehicle, p))).collect();
     let mut kinds: Vec<usize> = found.iter().map(|(_, p)| p.kind()).collect();
     kinds.sort_unstable();
     kinds.dedup();
@@ -178,19 +178,20 @@ pub(crate) fn check_links(links: &[LinkFigures], bounds: &LinkBounds) -> Vec<Str
     kinds
         .into_iter()
         .map(|kind| {
-            let group: Vec<(u8, LinkProblem)> = found.iter().copied().filter(|(_, p)| p.kind() == kind).collect();
+            let group: Vec<(&VehicleName, LinkProblem)> =
+                found.iter().copied().filter(|(_, p)| p.kind() == kind).collect();
             word(&group, bounds, window_s)
         })
         .collect()
 }
 
 /// One sentence for problems of one kind, `group` non-empty.
-fn word(group: &[(u8, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> String {
+fn word(group: &[(&VehicleName, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> String {
     let law = bounds.law;
-    let ids: Vec<u8> = group.iter().map(|(v, _)| *v).collect();
-    let who = match ids.as_slice() {
+    let names: Vec<&VehicleName> = group.iter().map(|(v, _)| *v).collect();
+    let who = match names.as_slice() {
         [one] => format!("vehicle {one}"),
-        many => format!("vehicles {} ({} of them)", id_ranges(many), many.len()),
+        many => format!("vehicles {} ({} of them)", name_ranges(many), many.len()),
     };
     let exceed = if group.len() == 1 { "exceeds" } else { "exceed" };
     // The group's figures (one kind, so one unit) from lowest to highest.
@@ -229,20 +230,35 @@ fn word(group: &[(u8, LinkProblem)], bounds: &LinkBounds, window_s: f64) -> Stri
     }
 }
 
-/// System ids as ascending ranges: `1–3, 7, 9–254`.
-fn id_ranges(ids: &[u8]) -> String {
-    let mut sorted = ids.to_vec();
+/// Vehicle names as ascending ranges of system ids, per network: `1–3, 7, 9–254`, or on a
+/// mission's networks `north/1–3, north/7, south/9–250` (an id alone is ambiguous there).
+fn name_ranges(names: &[&VehicleName]) -> String {
+    let mut sorted: Vec<&VehicleName> = names.to_vec();
     sorted.sort_unstable();
     sorted.dedup();
-    let mut ranges: Vec<(u8, u8)> = Vec::new();
-    for id in sorted {
+    // (network, first id, last id) of each run of consecutive ids on one network.
+    let mut ranges: Vec<(Option<&str>, u8, u8)> = Vec::new();
+    for name in sorted {
+        let (network, id) = match name {
+            VehicleName::Id(id) => (None, *id),
+            VehicleName::Named { network, id } => (Some(&**network), *id),
+        };
         match ranges.last_mut() {
-            Some((_, end)) if u16::from(*end) + 1 == u16::from(id) => *end = id,
-            _ => ranges.push((id, id)),
+            Some((n, _, end)) if *n == network && u16::from(*end) + 1 == u16::from(id) => *end = id,
+            _ => ranges.push((network, id, id)),
         }
     }
-    let words: Vec<String> =
-        ranges.iter().map(|&(a, b)| if a == b { a.to_string() } else { format!("{a}–{b}") }).collect();
+    let words: Vec<String> = ranges
+        .iter()
+        .map(|&(network, a, b)| {
+            let prefix = network.map_or(String::new(), |n| format!("{n}/"));
+            if a == b {
+                format!("{prefix}{a}")
+            } else {
+                format!("{prefix}{a}–{b}")
+            }
+        })
+        .collect();
     words.join(", ")
 }
 
@@ -386,7 +402,12 @@ mod tests {
             seq = seq.wrapping_add(1 + gap);
             sequence.record(seq, u16::from(seq));
         }
-        LinkFigures { vehicle: 2, round_trips_ms: round_trips_ms.to_vec(), sequence: sequence.counts(), window_s: 2.0 }
+        LinkFigures {
+            vehicle: 2.into(),
+            round_trips_ms: round_trips_ms.to_vec(),
+            sequence: sequence.counts(),
+            window_s: 2.0,
+        }
     }
 
     #[test]
@@ -456,9 +477,9 @@ mod tests {
         let gaps: Vec<u8> = (0..150).map(|k| u8::from(k % 3 == 2)).collect();
         let mut links: Vec<LinkFigures> = (1..=254u8)
             .filter(|id| *id != 245)
-            .map(|id| LinkFigures { vehicle: id, ..figures(&[3.5 + f64::from(id) * 0.01], &[0; 100]) })
+            .map(|id| LinkFigures { vehicle: id.into(), ..figures(&[3.5 + f64::from(id) * 0.01], &[0; 100]) })
             .collect();
-        links[9] = LinkFigures { vehicle: 10, ..figures(&[3.6], &gaps) };
+        links[9] = LinkFigures { vehicle: 10.into(), ..figures(&[3.6], &gaps) };
         let problems = check_links(&links, &bounds);
         assert_eq!(problems.len(), 2, "{problems:?}");
         assert!(
@@ -469,7 +490,17 @@ mod tests {
         assert!(problems[0].contains("ms (each the median of its answers) exceed safety"), "{}", problems[0]);
         assert_eq!(problems[0].matches("fly with").count(), 1, "the remedy once: {}", problems[0]);
         assert!(problems[1].starts_with("vehicle 10: telemetry loss 25.0 % (50 of 200 frames)"), "{}", problems[1]);
-        assert_eq!(id_ranges(&[7, 1, 2, 3, 9, 10, 254]), "1–3, 7, 9–10, 254");
+        let ids: Vec<VehicleName> = [7, 1, 2, 3, 9, 10, 254].map(VehicleName::Id).into();
+        assert_eq!(name_ranges(&ids.iter().collect::<Vec<_>>()), "1–3, 7, 9–10, 254");
+    }
+
+    /// On a mission's networks a range is of one network's ids: `n0/5` and `n1/5` are two
+    /// vehicles, and `n0/251` and `n1/1` are not consecutive.
+    #[test]
+    fn ranges_on_networks_name_each_network() {
+        let named = |network: &str, id: u8| VehicleName::Named { network: network.into(), id };
+        let names = [named("n1", 1), named("n0", 6), named("n0", 5), named("n0", 251), named("n1", 2), named("n1", 5)];
+        assert_eq!(name_ranges(&names.iter().collect::<Vec<_>>()), "n0/5–6, n0/251, n1/1–2, n1/5");
     }
 
     #[test]

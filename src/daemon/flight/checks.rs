@@ -76,7 +76,7 @@ impl Flight {
         let links = self.measure_links(window_s).await;
         for figures in &links {
             tracing::info!(
-                vehicle = figures.vehicle,
+                vehicle = %figures.vehicle,
                 "preflight: TIMESYNC round trip {} over {} answers, telemetry loss {:.2} % (bounds {} ms, {} for {} at {} Hz)",
                 figures.round_trip_ms().map_or("-".to_owned(), |r| format!("{r:.2} ms")),
                 figures.round_trips_ms.len(),
@@ -125,7 +125,7 @@ impl Flight {
             .zip(round_trips_ms)
             .map(|((link, before), round_trips_ms)| {
                 let sequence = counters(link).autopilot_sequence.counts().since(&before.autopilot_sequence.counts());
-                LinkFigures { vehicle: link.vehicle_id(), round_trips_ms, sequence, window_s }
+                LinkFigures { vehicle: link.vehicle_label(), round_trips_ms, sequence, window_s }
             })
             .collect()
     }
