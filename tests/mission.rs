@@ -310,6 +310,23 @@ fn addresses_are_parsed_not_resolved_and_ground_stations_are_udpout() {
     assert!(gcs.contains("fly.gcs[0]") && gcs.contains("udpout:HOST:PORT"), "{gcs}");
 }
 
+/// A fleet's telemetry rates: the paper's defaults (the autopilot's fallback rates, echoes at
+/// 50 Hz), a rate or 0 (off) each, anything else refused naming the key.
+#[test]
+fn telemetry_rates_are_a_rate_from_0_to_1000_hz() {
+    let paper = load_text(PAPER).unwrap();
+    assert_eq!((paper.fly.fallback_telemetry_hz, paper.fly.echo_rate_hz), (None, 50.0));
+    let set =
+        load_text(&PAPER.replacen("[fly]\n", "[fly]\nfallback_telemetry_hz = 5.0\necho_rate_hz = 0\n", 1)).unwrap();
+    assert_eq!((set.fly.fallback_telemetry_hz, set.fly.echo_rate_hz), (Some(5.0), 0.0));
+    for (key, value) in
+        [("fallback_telemetry_hz", "-1.0"), ("echo_rate_hz", "2000.0"), ("fallback_telemetry_hz", "nan")]
+    {
+        let error = error_of(&PAPER.replacen("[fly]\n", &format!("[fly]\n{key} = {value}\n"), 1));
+        assert!(error.contains(&format!("fly.{key}")) && error.contains("from 0 (off) to 1000 Hz"), "{error}");
+    }
+}
+
 #[test]
 fn the_px4_pair_mission_flies_two_px4_vehicles_at_a_rate_px4_serves_and_lands() {
     use formation::mission::{AutopilotKind, OnComplete};

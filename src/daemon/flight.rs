@@ -26,7 +26,10 @@ use super::operation::{Dispatch, OperatorFigures};
 use super::outcome::FlyOutcome;
 use super::FlyOptions;
 use crate::cpu_latency::CpuLatencyStatus;
-use crate::link::codec::{Px4Mode, VehicleCommand, ODOMETRY_MESSAGE_ID, POSITION_TARGET_MESSAGE_ID};
+use crate::link::codec::{
+    Px4Mode, VehicleCommand, FALLBACK_MESSAGE_IDS, INTERVAL_DISABLED_US, ODOMETRY_MESSAGE_ID,
+    POSITION_TARGET_MESSAGE_ID,
+};
 use crate::link::gcs::GcsTap;
 use crate::link::VehicleLink;
 use crate::mission::{Mission, OnSpoofing};
@@ -44,9 +47,6 @@ pub(crate) const ARM_SETTLE_S: f64 = 0.5;
 pub(crate) const MODE_CHECK_S: f64 = 1.2;
 /// How often the lifecycle looks at the facts it waits for.
 const POLL: Duration = Duration::from_millis(5);
-/// Highest rate the vehicles are asked to report their setpoint in effect at, Hz: each report
-/// is one measurement of the loop delay, whose estimate is the median of the last 15.
-const ECHO_RATE_HZ: f64 = 50.0;
 
 /// Where the flight is, for messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -273,25 +273,39 @@ impl Flight {
     }
 
     /// Step 2: ODOMETRY at the guidance rate, from every vehicle; then the report of the
-    /// setpoint in effect (POSITION_TARGET_LOCAL_NED) at up to [`ECHO_RATE_HZ`], from which the
-    /// loop delay is measured. A vehicle that cannot report it is flown on the TIMESYNC
-    /// estimate of the delay: its refusal is logged, not an error.
+    /// setpoint in effect (POSITION_TARGET_LOCAL_NED) at up to `fly.echo_rate_hz`, from which
+    /// the loop delay is measured, and the fallback streams at `fly.fallback_telemetry_hz`
+    /// when the mission sets it. A vehicle that cannot report its setpoint is flown on the
+    /// TIMESYNC estimate of the delay, one that keeps its fallback rates flies as well: their
+    /// refusals are logged, not errors.
     async fn set_rates(&self) -> Result<(), StepError> {
         self.set_step(Step::Rates);
         let interval_us = (1e6 / self.options.rate_hz) as f32;
         let command = VehicleCommand::SetMessageInterval { message_id: ODOMETRY_MESSAGE_ID, interval_us };
         first_error(self.all(command).await)?;
-        let echo_us = (1e6 / self.options.rate_hz.min(ECHO_RATE_HZ)) as f32;
-        let echo = VehicleCommand::SetMessageInterval { message_id: POSITION_TARGET_MESSAGE_ID, interval_us: echo_us };
-        for (link, result) in self.links.iter().zip(self.all(echo).await) {
-            if let Err(e) = result {
-                tracing::warn!(
-                    vehicle = %link.vehicle_name(),
-                    "no report of the setpoint in effect ({e}): the loop delay is estimated from TIMESYNC"
-                );
+        let echo_hz = self.options.rate_hz.min(self.mission.fly.echo_rate_hz);
+        let echo = VehicleCommand::SetMessageInterval {
+            message_id: POSITION_TARGET_MESSAGE_ID,
+            interval_us: interval_for(echo_hz),
+        };
+        let without_echo = "no report of the setpoint in effect: the loop delay is estimated from TIMESYNC";
+        self.logged(echo, without_echo).await;
+        if let Some(hz) = self.mission.fly.fallback_telemetry_hz {
+            for message_id in FALLBACK_MESSAGE_IDS {
+                let fallback = VehicleCommand::SetMessageInterval { message_id, interval_us: interval_for(hz) };
+                self.logged(fallback, "the fallback state (fly.fallback_telemetry_hz) keeps its rate").await;
             }
         }
         Ok(())
+    }
+
+    /// `command` to every vehicle; a refusal is logged with `meaning`, not an error.
+    async fn logged(&self, command: VehicleCommand, meaning: &str) {
+        for (link, result) in self.links.iter().zip(self.all(command).await) {
+            if let Err(e) = result {
+                tracing::warn!(vehicle = %link.vehicle_name(), "{meaning} ({e})");
+            }
+        }
     }
 
     /// Step 4: the measured start poses, before anything is armed; refused unless every vehicle
@@ -469,5 +483,14 @@ fn disturbance_period_s(disturbance: &formation_physics::disturbance::Disturbanc
             Some(std::f64::consts::TAU / angular_frequency_radps)
         }
         _ => None,
+    }
+}
+
+/// MAV_CMD_SET_MESSAGE_INTERVAL's interval for a stream at `hz`, µs (0 Hz: off).
+fn interval_for(hz: f64) -> f32 {
+    if hz > 0.0 {
+        (1e6 / hz) as f32
+    } else {
+        INTERVAL_DISABLED_US
     }
 }

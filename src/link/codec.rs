@@ -37,6 +37,11 @@ pub(crate) const ODOMETRY_MESSAGE_ID: u32 = 331;
 /// MAVLink message id of POSITION_TARGET_LOCAL_NED: the setpoint in effect, which the
 /// companion asks the vehicle to report so it can measure the loop delay.
 pub(crate) const POSITION_TARGET_MESSAGE_ID: u32 = 85;
+/// MAVLink message ids of the fallback state's two halves: LOCAL_POSITION_NED and
+/// ATTITUDE_QUATERNION.
+pub(crate) const FALLBACK_MESSAGE_IDS: [u32; 2] = [32, 31];
+/// MAV_CMD_SET_MESSAGE_INTERVAL's interval that turns a stream off (common.xml).
+pub(crate) const INTERVAL_DISABLED_US: f32 = -1.0;
 
 /// PX4 main modes and sub modes (`px4_custom_mode.h`), as PROTOCOL.md lists them.
 const PX4_MAIN_AUTO: u8 = 4;

@@ -98,6 +98,10 @@ impl Default for RawFly {
             // A breach is something the mission did not plan (wind, a fault): stop where the
             // formation is, a few centimetres out, rather than fly an uncertified path.
             on_geofence: FailsafeAction::HoldAll,
+            // The autopilot's own rates: the fallback costs a small fleet nothing.
+            fallback_telemetry_hz: None,
+            // Each report is one measurement of the loop delay (the median of the last 15).
+            echo_rate_hz: 50.0,
         }
     }
 }

@@ -473,6 +473,14 @@ pub struct FlySpec {
     pub on_low_battery: FailsafeAction,
     /// Reaction to a measured position outside `[limits] geofence`; default `hold-all`.
     pub on_geofence: FailsafeAction,
+    /// Rate the vehicles are asked to send LOCAL_POSITION_NED and ATTITUDE_QUATERNION at, Hz:
+    /// the fallback state when ODOMETRY is stale (0: off; `None`: the autopilot's own rates,
+    /// PX4's 30 and 50 Hz). A large fleet turns it down: at 1000 vehicles the two streams are
+    /// 80 000 datagrams a second the companion reads and drops.
+    pub fallback_telemetry_hz: Option<f64>,
+    /// Highest rate the vehicles are asked to report the setpoint in effect at
+    /// (POSITION_TARGET_LOCAL_NED), Hz, for the loop delay; 0: none (the delay from TIMESYNC).
+    pub echo_rate_hz: f64,
 }
 
 /// The sections every mission has (the others have defaults).

@@ -335,6 +335,8 @@ pub(super) struct RawFly {
     pub(super) on_low_battery: FailsafeAction,
     #[serde(deserialize_with = "by_name")]
     pub(super) on_geofence: FailsafeAction,
+    pub(super) fallback_telemetry_hz: Option<f64>,
+    pub(super) echo_rate_hz: f64,
 }
 
 /// Reads an enumerated setting through its `FromStr`, the one table of names the command

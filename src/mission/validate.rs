@@ -122,6 +122,16 @@ impl Validator<'_> {
         }
     }
 
+    /// A telemetry rate a vehicle is asked for, Hz: 0 (off) to 1000 (one sample a millisecond,
+    /// the fastest a MAVLink interval in µs of a PX4 stream is served at).
+    fn rate_or_off(&self, key: &str, x: f64) -> Result<f64, MissionError> {
+        if x.is_finite() && (0.0..=1000.0).contains(&x) {
+            Ok(x.max(0.0))
+        } else {
+            Err(self.invalid(key, number(x), "a rate from 0 (off) to 1000 Hz"))
+        }
+    }
+
     fn non_negative(&self, key: &str, x: f64) -> Result<f64, MissionError> {
         if x.is_finite() && x >= 0.0 {
             Ok(x)
@@ -711,6 +721,11 @@ impl Validator<'_> {
             autopilot: f.autopilot,
             on_low_battery: f.on_low_battery,
             on_geofence: f.on_geofence,
+            fallback_telemetry_hz: f
+                .fallback_telemetry_hz
+                .map(|hz| self.rate_or_off("fly.fallback_telemetry_hz", hz))
+                .transpose()?,
+            echo_rate_hz: self.rate_or_off("fly.echo_rate_hz", f.echo_rate_hz)?,
             gcs: f
                 .gcs
                 .iter()
