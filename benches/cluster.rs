@@ -45,8 +45,8 @@ async fn child(endpoints: String) -> anyhow::Result<()> {
     while let Some(notice) = notices.recv().await {
         let arrived = unix_ns();
         match notice {
-            Notice::Event(Event::Command { at_unix_ns, .. }) => {
-                let echo = Event::Command { word: arrived.to_string(), from_shard: 2, at_unix_ns };
+            Notice::Event(Event::Command { at_unix_ns, ramp_s, .. }) => {
+                let echo = Event::Command { word: arrived.to_string(), from_shard: 2, at_unix_ns, ramp_s };
                 cluster.broadcast(&echo).await?;
             }
             Notice::Lost { .. } => return Ok(()),
@@ -90,7 +90,8 @@ async fn latency(messages: usize) -> anyhow::Result<()> {
     let (mut one_way, mut back, mut half_rtt) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..messages + 100 {
         let sent = unix_ns();
-        cluster.broadcast(&Event::Command { word: "bench".into(), from_shard: 1, at_unix_ns: sent }).await?;
+        let event = Event::Command { word: "bench".into(), from_shard: 1, at_unix_ns: sent, ramp_s: 1.0 };
+        cluster.broadcast(&event).await?;
         let notice = tokio::time::timeout(Duration::from_secs(5), notices.recv()).await?;
         let returned = unix_ns();
         let Some(Notice::Event(Event::Command { word, at_unix_ns, .. })) = notice else { bail!("{notice:?}") };

@@ -135,9 +135,9 @@ async fn two_shards_share_commands_and_status_with_an_observer() {
     assert_eq!(ready[&2].vehicles, [3]);
 
     let before = unix_ns();
-    let command = shards[0].command("pause").await.unwrap();
-    let Event::Command { ref word, from_shard: 1, at_unix_ns } = command else { panic!("{command:?}") };
-    assert_eq!(word, "pause");
+    let command = shards[0].command("pause", 1.25).await.unwrap();
+    let Event::Command { ref word, from_shard: 1, at_unix_ns, ramp_s } = command else { panic!("{command:?}") };
+    assert_eq!((word.as_str(), ramp_s), ("pause", 1.25));
     let ahead_ms = (at_unix_ns - before) as f64 * 1e-6;
     assert!((50.0..60.0).contains(&ahead_ms), "applied {ahead_ms} ms ahead");
     assert_eq!(next_notice(&mut second, Duration::from_millis(500)).await, Some(Notice::Event(command)));

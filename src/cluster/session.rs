@@ -140,10 +140,11 @@ impl Cluster {
     }
 
     /// An operator's `word`, asked of this shard, to apply everywhere [`COMMAND_LEAD_MS`] from
-    /// now: broadcast, and returned for this shard to apply at the same instant.
-    pub async fn command(&self, word: &str) -> Result<Event, ClusterError> {
+    /// now with the mission clock's full ramp `ramp_s` (s): broadcast, and returned for this
+    /// shard to apply at the same instant.
+    pub async fn command(&self, word: &str, ramp_s: f64) -> Result<Event, ClusterError> {
         let at_unix_ns = unix_ns() + (COMMAND_LEAD_MS * 1e6) as i64;
-        let event = Event::Command { word: word.to_owned(), from_shard: self.shard.index, at_unix_ns };
+        let event = Event::Command { word: word.to_owned(), from_shard: self.shard.index, at_unix_ns, ramp_s };
         self.broadcast(&event).await?;
         Ok(event)
     }

@@ -123,6 +123,9 @@ pub enum Event {
         /// When every shard applies it, ns on CLOCK_REALTIME: [`super::COMMAND_LEAD_MS`] after
         /// the asked shard received it.
         at_unix_ns: i64,
+        /// The full ramp of the mission clock (rate 1 to 0) every shard flies it with, s: one
+        /// length for the formation, or the shards' mission clocks would part.
+        ramp_s: f64,
     },
 }
 
@@ -217,7 +220,7 @@ mod tests {
     fn events_round_trip_and_junk_is_refused() {
         let events = [
             Event::HoldAll { from_shard: 2, reason: "vehicle 4: position error 2.3 m".into() },
-            Event::Command { word: "pause".into(), from_shard: 1, at_unix_ns: 1_766_000_000_000_000_000 },
+            Event::Command { word: "pause".into(), from_shard: 1, at_unix_ns: 1_766_000_000_000_000_000, ramp_s: 1.25 },
         ];
         for event in events {
             let bytes = encode("event", &event).unwrap();
@@ -225,6 +228,14 @@ mod tests {
         }
         let text = br#"{"kind":"hold-all","from_shard":2,"reason":"x"}"#;
         assert!(matches!(decode::<Event>(text), Some(Event::HoldAll { from_shard: 2, .. })));
+        // The form docs/CLUSTER.md shows, field for field.
+        let text = br#"{"kind":"command","word":"pause","from_shard":1,"at_unix_ns":1766400000050000000,"ramp_s":1.2}"#;
+        let command =
+            Event::Command { word: "pause".into(), from_shard: 1, at_unix_ns: 1_766_400_000_050_000_000, ramp_s: 1.2 };
+        assert_eq!(decode::<Event>(text), Some(command.clone()));
+        assert_eq!(encode("event", &command).unwrap(), text.to_vec());
+        // A command without its ramp is no command: the shards could not agree on its length.
+        assert_eq!(decode::<Event>(br#"{"kind":"command","word":"pause","from_shard":1,"at_unix_ns":1}"#), None);
         assert_eq!(decode::<Event>(b"{\"kind\":\"explode\"}"), None);
         assert_eq!(decode::<Event>(b"\xff\x00"), None);
     }

@@ -1,7 +1,8 @@
 //! `fly --shard K/N` (feature `cluster`): the daemon's [`ShardGate`] over
 //! `formation::cluster`: readiness, clocks and the shared anchor before arming, the epoch,
-//! the start reports (the start skew, written to `shard.json`), and the formation-wide
-//! failsafe both ways.
+//! the start reports (the start skew, written to `shard.json`), the formation-wide
+//! failsafe both ways, and the operator's pause and resume both ways (sent with the agreed
+//! instant and the formation's ramp; another shard's handed to the daemon's dispatcher).
 
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -11,12 +12,14 @@ use std::time::{Duration, SystemTime};
 
 use anyhow::{bail, Context, Result};
 use formation::cluster::{self, block_mission, Cluster, ClusterError, MissionDigest, Notice, ShardSpec};
-use formation::daemon::shard::{GateFuture, ShardGate, VehicleNow};
+use formation::daemon::shard::{GateFuture, ShardCommand, ShardGate, VehicleNow};
 use formation::mission::{ClusterSpec, Mission, OnShardLost};
+use formation::shaper::home::reference_peaks;
+use formation::shaper::warp::ramp_duration_s;
 use formation::shaper::StartPose;
 use nalgebra::Vector3;
 use serde::Serialize;
-use tokio::sync::watch;
+use tokio::sync::{mpsc, watch};
 
 /// What `--shard K/N` of a mission makes of it, checked before any network step.
 pub struct ShardPlan {
@@ -28,6 +31,9 @@ pub struct ShardPlan {
     pub digest: MissionDigest,
     /// This shard's vehicles, mission order indices.
     pub block: Range<usize>,
+    /// The formation's full ramp of the mission clock, s: the whole mission's, from its
+    /// reference's peaks, so the same in every shard and within bounds for every block.
+    pub ramp_s: f64,
 }
 
 impl ShardPlan {
@@ -41,7 +47,8 @@ impl ShardPlan {
         spec.check(&cluster)?;
         let block = spec.block(mission.vehicles.len())?;
         let file = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        Ok(ShardPlan { spec, cluster, digest: MissionDigest::of_text(&file), block })
+        let ramp_s = ramp_duration_s(&reference_peaks(mission), mission.limits.max_acceleration_mps2);
+        Ok(ShardPlan { spec, cluster, digest: MissionDigest::of_text(&file), block, ramp_s })
     }
 
     /// The mission this shard flies: its block's.
@@ -74,6 +81,8 @@ pub struct ClusterGate {
     cluster: Arc<Cluster>,
     ids: Vec<u8>,
     holds: watch::Receiver<Option<String>>,
+    commands: Mutex<Option<mpsc::UnboundedReceiver<ShardCommand>>>,
+    ramp_s: f64,
     record: Arc<Mutex<ShardRecord>>,
     reports: Mutex<Option<tokio::task::JoinHandle<()>>>,
 }
@@ -98,7 +107,9 @@ impl ClusterGate {
             ShardRecord { shard: plan.spec.to_string(), vehicles: mission.vehicle_names(), ..Default::default() };
         let record = Arc::new(Mutex::new(record));
         let (tx, holds) = watch::channel(None);
-        tokio::spawn(watch_notices(notices, plan.cluster.on_shard_lost, tx, record.clone()));
+        let (commands_tx, commands) = mpsc::unbounded_channel();
+        let to = Outlets { holds: tx, commands: commands_tx, record: record.clone() };
+        tokio::spawn(watch_notices(notices, plan.cluster.on_shard_lost, to));
         println!(
             "shard {}: listening on {}, vehicles {}",
             plan.spec,
@@ -109,6 +120,8 @@ impl ClusterGate {
             cluster: Arc::new(cluster),
             ids: mission.vehicles.iter().map(|v| v.id).collect(),
             holds,
+            commands: Mutex::new(Some(commands)),
+            ramp_s: plan.ramp_s,
             record,
             reports: Mutex::new(None),
         }))
@@ -209,27 +222,57 @@ impl ShardGate for ClusterGate {
     fn holds(&self) -> watch::Receiver<Option<String>> {
         self.holds.clone()
     }
+
+    fn ramp_s(&self) -> f64 {
+        self.ramp_s
+    }
+
+    fn command(&self, word: String, ramp_s: f64) -> GateFuture<'_, SystemTime> {
+        Box::pin(async move {
+            let event = self.cluster.command(&word, ramp_s).await.map_err(|e| e.to_string())?;
+            let cluster::Event::Command { at_unix_ns, .. } = &event else {
+                return Err(format!("the cluster layer answered a command with {event:?}"));
+            };
+            let at = system_time(*at_unix_ns);
+            lock(&self.record).events.push(format!("sent {event:?}"));
+            Ok(at)
+        })
+    }
+
+    fn take_commands(&self) -> Option<mpsc::UnboundedReceiver<ShardCommand>> {
+        lock(&self.commands).take()
+    }
 }
 
 fn system_time(unix_ns: i64) -> SystemTime {
     SystemTime::UNIX_EPOCH + Duration::from_nanos(unix_ns.max(0) as u64)
 }
 
-/// Another shard's failsafe, or a lost shard under `on_shard_lost = "hold-all"`: this shard's
-/// vehicles to hold (`holds`); a lost shard under "continue" is logged.
-async fn watch_notices(
-    mut notices: tokio::sync::mpsc::UnboundedReceiver<Notice>,
-    on_lost: OnShardLost,
+/// Where the other shards' notices go: the holds, the commands, the record.
+struct Outlets {
     holds: watch::Sender<Option<String>>,
+    commands: mpsc::UnboundedSender<ShardCommand>,
     record: Arc<Mutex<ShardRecord>>,
-) {
+}
+
+/// Another shard's failsafe, or a lost shard under `on_shard_lost = "hold-all"`: this shard's
+/// vehicles to hold (`holds`); a lost shard under "continue" is logged; another shard's
+/// operator command goes to the dispatcher (`commands`), late ones said so.
+async fn watch_notices(mut notices: mpsc::UnboundedReceiver<Notice>, on_lost: OnShardLost, to: Outlets) {
     while let Some(notice) = notices.recv().await {
         let hold = match &notice {
             Notice::Event(cluster::Event::HoldAll { from_shard, reason }) => {
                 Some(format!("shard {from_shard} holds its vehicles: {reason}"))
             }
-            Notice::Event(cluster::Event::Command { word, from_shard, .. }) => {
-                tracing::warn!("shard {from_shard}'s operator command {word:?} is not applied across shards");
+            Notice::Event(cluster::Event::Command { word, from_shard, at_unix_ns, ramp_s }) => {
+                let late_ms = (cluster::unix_ns() - at_unix_ns) as f64 * 1e-6;
+                if late_ms > 0.0 {
+                    tracing::warn!("shard {from_shard}'s {word:?} arrived {late_ms:.3} ms after its instant");
+                }
+                let at = system_time(*at_unix_ns);
+                let command = ShardCommand { word: word.clone(), from_shard: *from_shard, at, ramp_s: *ramp_s };
+                // The dispatcher is gone once the flight is over: nothing to apply then.
+                let _ = to.commands.send(command);
                 None
             }
             Notice::Lost { shard, .. } => match on_lost {
@@ -241,10 +284,10 @@ async fn watch_notices(
             },
         };
         let seen = format!("{:?}", notice);
-        lock(&record).events.push(seen);
+        lock(&to.record).events.push(seen);
         if let Some(reason) = hold {
             tracing::warn!("every vehicle of this shard to HOLD: {reason}");
-            holds.send_replace(Some(reason));
+            to.holds.send_replace(Some(reason));
         }
     }
 }

@@ -59,6 +59,7 @@ use crate::shaper::warp::{ClockSample, TimeWarp};
 use crate::shaper::{replan_references, LegSpec, Reference, StartPose, VehicleReference};
 pub(crate) use pacing::{Lockstep, Pacing, Realtime};
 use pacing::{Next, Tick, TickSource, TimeBase};
+use protocol::TimedRamps;
 pub(crate) use protocol::{ControlShared, LoopStatus, Request};
 use route::Outgoing;
 use status::StatusPublisher;
@@ -201,6 +202,10 @@ struct ControlLoop<T: TickSource> {
     returning_s: Option<f64>,
     /// The leg to fly from where the formation stops, once the clock has stopped.
     skip_to: Option<usize>,
+    /// Ramps agreed to start at a later flight time.
+    timed: TimedRamps,
+    /// Flight time of the last mission tick, s.
+    last_t_s: Option<f64>,
 }
 
 /// What the lifecycle's request leaves the loop to do this time round.
@@ -285,6 +290,8 @@ impl<T: TickSource> ControlLoop<T> {
             warp: Arc::default(),
             returning_s: None,
             skip_to: None,
+            timed: TimedRamps::default(),
+            last_t_s: None,
         }
     }
 
@@ -363,21 +370,44 @@ impl<T: TickSource> ControlLoop<T> {
             self.skip_to = None;
             self.fly_leg_from_here(t_s, leg);
         }
+        self.start_timed_ramps(t_s, shared);
         for (rate, full_ramp_s) in shared.take_clock_requests() {
-            if rate > 0.0 && self.skip_to.take().is_some() {
-                tracing::info!("a resume before the formation stopped: the skip to a leg is cancelled");
-            }
-            if let Some(ramp) = Arc::make_mut(&mut self.warp).ramp_to(t_s, rate, full_ramp_s) {
-                tracing::info!(
-                    from = ramp.from,
-                    to = ramp.to,
-                    start_s = %format!("{:.3}", ramp.start_s),
-                    duration_s = %format!("{:.3}", ramp.duration_s),
-                    "mission clock ramp"
+            self.ramp_clock(t_s, rate, full_ramp_s);
+        }
+        self.last_t_s = Some(t_s);
+        Some(self.warp.at(t_s))
+    }
+
+    /// The ramps agreed to start by flight time `t_s` (this tick), in the order of their
+    /// starts ([`TimedRamps::due`]); one that came too late is logged.
+    fn start_timed_ramps(&mut self, t_s: f64, shared: &ControlShared) {
+        for (request, start_s) in self.timed.due(shared.take_timed_requests(), self.last_t_s, t_s) {
+            if start_s != request.start_s {
+                tracing::warn!(
+                    agreed_s = %format!("{:.4}", request.start_s),
+                    late_ms = %format!("{:.3}", (t_s - request.start_s) * 1e3),
+                    "a mission clock ramp agreed across shards reached the loop after its instant: started at t = {t_s:.4} s"
                 );
             }
+            self.ramp_clock(start_s, request.rate, request.full_ramp_s);
         }
-        Some(self.warp.at(t_s))
+    }
+
+    /// Ramps the mission clock to `rate` from flight time `start_s` (or the end of the ramp
+    /// under way); a resume cancels a skip to a leg not yet begun.
+    fn ramp_clock(&mut self, start_s: f64, rate: f64, full_ramp_s: f64) {
+        if rate > 0.0 && self.skip_to.take().is_some() {
+            tracing::info!("a resume before the formation stopped: the skip to a leg is cancelled");
+        }
+        if let Some(ramp) = Arc::make_mut(&mut self.warp).ramp_to(start_s, rate, full_ramp_s) {
+            tracing::info!(
+                from = ramp.from,
+                to = ramp.to,
+                start_s = %format!("{:.4}", ramp.start_s),
+                duration_s = %format!("{:.3}", ramp.duration_s),
+                "mission clock ramp"
+            );
+        }
     }
 
     /// From flight time `t_s` on, every vehicle flies from its reference's pose now to its

@@ -1,6 +1,7 @@
 //! The flight's dispatcher: the one place the operator's commands ([`super::operator`]) are
 //! decided, whatever sent them. Pause and resume ramp the mission clock (the loop starts the
-//! ramp at its next tick, docs/MATH.md section 4.2); land and hold end the mission, which the
+//! ramp at its next tick, docs/MATH.md section 4.2; a shard's at an instant every shard
+//! agrees, [`across`]); land and hold end the mission, which the
 //! lifecycle carries out (`flight::mission`); status changes nothing. Every request and its
 //! answer is logged, sent to the ground stations and kept for `outcome.json`.
 
@@ -20,6 +21,25 @@ use crate::shaper::warp::{shortest_ramp_s, MAX_RAMP_S};
 use crate::shaper::{poses_at, replan_references, StartPose};
 use crate::sync::lock;
 
+mod across;
+
+pub(crate) use across::serve_shards;
+
+/// When a ramp of the mission clock the dispatcher asks for starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RampStart {
+    /// At the loop's next tick, as short as the references there allow ([`ramp_for`]).
+    NextTick,
+    /// At flight time `start_s`, over the full ramp `ramp_s`: a command across shards, which
+    /// every shard applies at the same flight time with the same ramp.
+    At {
+        /// s since mission t = 0.
+        start_s: f64,
+        /// s, the formation's ([`crate::daemon::shard::ShardGate::ramp_s`]).
+        ramp_s: f64,
+    },
+}
+
 impl Dispatch {
     /// Decides `command` from `source` in `flight`'s state now, carries it out, logs it and
     /// tells the ground stations.
@@ -35,8 +55,38 @@ impl Dispatch {
         source: CommandSource,
         reason: Option<String>,
     ) -> OperatorReply {
+        self.decide_from(flight, command, source, reason, RampStart::NextTick)
+    }
+
+    /// [`Dispatch::decide_because`] with the ramp's start.
+    fn decide_from(
+        &self,
+        flight: &Flight,
+        command: OperatorCommand,
+        source: CommandSource,
+        reason: Option<String>,
+        start: RampStart,
+    ) -> OperatorReply {
         let status = flight.control.status();
-        let reply = self.answer(flight, &status, command, source, reason);
+        let reply = self.answer(flight, &status, (command, source, reason), start);
+        let applies_at_s = match start {
+            RampStart::At { start_s, .. } => Some(start_s),
+            RampStart::NextTick => None,
+        };
+        self.record(flight, &status, (command, source), &reply, applies_at_s);
+        reply
+    }
+
+    /// Logs `reply` to `command` from `source`, tells the ground stations, and keeps it for
+    /// `outcome.json` (a status is neither logged nor kept).
+    fn record(
+        &self,
+        flight: &Flight,
+        status: &LoopStatus,
+        (command, source): (OperatorCommand, CommandSource),
+        reply: &OperatorReply,
+        applies_at_s: Option<f64>,
+    ) {
         let record = CommandRecord {
             t_s: status.mission_t_s,
             tau_s: status.clock.map(|c| c.tau_s),
@@ -44,73 +94,40 @@ impl Dispatch {
             command: command.word(),
             verdict: reply.verdict.word(),
             text: reply.text.clone(),
+            applies_at_s,
         };
-        if command != OperatorCommand::Status {
-            tracing::warn!(source = %record.source, command = %record.command, "operator: {}", reply.line());
-            let severity = match reply.verdict {
-                Verdict::Accepted => MavSeverity::MAV_SEVERITY_NOTICE,
-                _ => MavSeverity::MAV_SEVERITY_WARNING,
-            };
-            flight.announce(severity, format!("{} from {}: {}", record.command, record.source, reply.line()));
-        }
         // A status changes nothing and may be asked many times a second: not recorded.
-        if command != OperatorCommand::Status {
-            lock(&self.log).push(record);
+        if command == OperatorCommand::Status {
+            return;
         }
-        reply
+        tracing::warn!(source = %record.source, command = %record.command, "operator: {}", reply.line());
+        let severity = match reply.verdict {
+            Verdict::Accepted => MavSeverity::MAV_SEVERITY_NOTICE,
+            _ => MavSeverity::MAV_SEVERITY_WARNING,
+        };
+        flight.announce(severity, format!("{} from {}: {}", record.command, record.source, reply.line()));
+        lock(&self.log).push(record);
     }
 
     fn answer(
         &self,
         flight: &Flight,
         status: &LoopStatus,
-        command: OperatorCommand,
-        source: CommandSource,
-        reason: Option<String>,
+        (command, source, reason): (OperatorCommand, CommandSource, Option<String>),
+        start: RampStart,
     ) -> OperatorReply {
         if command == OperatorCommand::Status {
             return OperatorReply::new(Verdict::Accepted, describe(flight, status, self.ending.borrow().as_ref()));
         }
-        if let Some(ending) = self.ending.borrow().as_ref() {
-            let text = format!("the mission is ending: {} asked by {}", ending.command.word(), ending.source);
-            return OperatorReply::new(Verdict::TemporarilyRejected, text);
+        let t_s = match self.flying(flight, status) {
+            Ok(t_s) => t_s,
+            Err(refused) => return refused,
+        };
+        if let Some(refused) = flight.options.shard.as_ref().and_then(|_| across::refused(command)) {
+            return refused;
         }
-        let step = flight.step();
-        let (true, Some(t_s)) = (step == Step::Mission, status.mission_t_s) else {
-            let when = match (step, flight.armed()) {
-                (Step::Mission, _) => "is starting: ask again",
-                (_, true) => "is no longer flown",
-                (_, false) => "has not started",
-            };
-            return OperatorReply::new(
-                Verdict::TemporarilyRejected,
-                format!("the mission {when} (step: {}); only status is answered", step.name()),
-            );
-        };
-        let ramp_to = |rate: f64| {
-            let ramp_s = ramp_for(flight, status, t_s, rate);
-            flight.control.request_clock_rate(rate, ramp_s);
-            ramp_s
-        };
         match command {
-            OperatorCommand::Pause if status.warp.final_rate() == 0.0 => {
-                OperatorReply::new(Verdict::Accepted, "already paused (or pausing)")
-            }
-            OperatorCommand::Pause => {
-                let ramp_s = ramp_to(0.0);
-                let text = format!("pausing: the mission clock's rate 1 → 0 over {ramp_s:.2} s from t = {t_s:.3} s");
-                OperatorReply::new(Verdict::Accepted, text)
-            }
-            OperatorCommand::Resume if status.warp.final_rate() == 1.0 => {
-                OperatorReply::new(Verdict::Accepted, "not paused: the mission flies on")
-            }
-            OperatorCommand::Resume => {
-                let ramp_s = ramp_to(1.0);
-                OperatorReply::new(
-                    Verdict::Accepted,
-                    format!("resuming: the mission clock's rate 0 → 1 over {ramp_s:.2} s"),
-                )
-            }
+            OperatorCommand::Pause | OperatorCommand::Resume => self.ramp_clock(flight, status, command, t_s, start),
             OperatorCommand::Land => self.land(flight, status, (source, t_s, reason)),
             OperatorCommand::Hold => {
                 self.ending.send_replace(Some(EndRequest { command, source, at_s: t_s, reason }));
@@ -128,6 +145,66 @@ impl Dispatch {
             OperatorCommand::GoToLeg(leg) => self.skip(flight, status, t_s, leg),
             OperatorCommand::Status => unreachable!("answered above"),
         }
+    }
+
+    /// The flight time now when the mission is being flown and no ending is asked for; the
+    /// refusal otherwise (a command other than status is answered only then).
+    fn flying(&self, flight: &Flight, status: &LoopStatus) -> Result<f64, OperatorReply> {
+        if let Some(ending) = self.ending.borrow().as_ref() {
+            let text = format!("the mission is ending: {} asked by {}", ending.command.word(), ending.source);
+            return Err(OperatorReply::new(Verdict::TemporarilyRejected, text));
+        }
+        let step = flight.step();
+        match (step == Step::Mission, status.mission_t_s) {
+            (true, Some(t_s)) => Ok(t_s),
+            _ => {
+                let when = match (step, flight.armed()) {
+                    (Step::Mission, _) => "is starting: ask again",
+                    (_, true) => "is no longer flown",
+                    (_, false) => "has not started",
+                };
+                Err(OperatorReply::new(
+                    Verdict::TemporarilyRejected,
+                    format!("the mission {when} (step: {}); only status is answered", step.name()),
+                ))
+            }
+        }
+    }
+
+    /// Pause (rate 0) and resume (rate 1) from flight time `t_s`, or from the agreed instant
+    /// of a command across shards, which is carried out even when the clock already heads
+    /// there: the loop applies every shard's ramps in the order of their instants, so that two
+    /// operators' commands leave every shard with the same clock.
+    fn ramp_clock(
+        &self,
+        flight: &Flight,
+        status: &LoopStatus,
+        command: OperatorCommand,
+        t_s: f64,
+        start: RampStart,
+    ) -> OperatorReply {
+        let (rate, word) = match command {
+            OperatorCommand::Pause => (0.0, "pausing: the mission clock's rate 1 → 0"),
+            _ => (1.0, "resuming: the mission clock's rate 0 → 1"),
+        };
+        let (ramp_s, from) = match start {
+            RampStart::NextTick if status.warp.final_rate() == rate => {
+                let already =
+                    if rate == 0.0 { "already paused (or pausing)" } else { "not paused: the mission flies on" };
+                return OperatorReply::new(Verdict::Accepted, already);
+            }
+            RampStart::NextTick => {
+                let ramp_s = ramp_for(flight, status, t_s, rate);
+                flight.control.request_clock_rate(rate, ramp_s);
+                // A resume's instant is the pause's end, whenever asked: not said.
+                (ramp_s, if rate == 0.0 { format!(" from t = {t_s:.3} s") } else { String::new() })
+            }
+            RampStart::At { start_s, ramp_s } => {
+                flight.control.request_clock_rate_at(rate, ramp_s, start_s);
+                (ramp_s, format!(" from t = {start_s:.3} s in every shard"))
+            }
+        };
+        OperatorReply::new(Verdict::Accepted, format!("{word} over {ramp_s:.2} s{from}"))
     }
 
     /// Return: the formation stops, flies back to its start poses and lands there; refused
@@ -341,7 +418,12 @@ pub(crate) async fn watch_failsafes(flight: Arc<Flight>, dispatch: Arc<Dispatch>
 /// Answers every request on `requests` until the flight drops its port (the channel closes).
 pub(crate) async fn serve(flight: Arc<Flight>, dispatch: Arc<Dispatch>, mut requests: mpsc::Receiver<OperatorRequest>) {
     while let Some(request) = requests.recv().await {
-        let reply = dispatch.decide(&flight, request.command, request.source);
+        let reply = match &flight.options.shard {
+            Some(gate) if across::is_formation_wide(request.command) => {
+                dispatch.decide_across(&flight, gate.as_ref(), request.command, request.source).await
+            }
+            _ => dispatch.decide(&flight, request.command, request.source),
+        };
         // A source that gave up waiting is nothing to worry about.
         let _ = request.reply.send(reply);
     }

@@ -244,16 +244,16 @@ pub async fn run(
     let flight = Arc::new(Flight::new(mission, options, links, control.clone(), pacing, scheduling, sides));
     // links.json every second and the live status.
     let side = tokio::spawn(side_tasks(flight.clone(), out.join("links.json")));
-    let failsafes = tokio::spawn(dispatch::watch_failsafes(flight.clone(), dispatch.clone()));
-    let serving = tokio::spawn(dispatch::serve(flight.clone(), dispatch, requests));
+    let deciding = spawn_dispatch(&flight, dispatch, requests);
     let ctl = start_ctl(&out, port);
     let outcome = fly_until_done(&flight, shutdown).await;
     side.abort();
     if let Some(ctl) = ctl {
         ctl.finish().await;
     }
-    serving.abort();
-    failsafes.abort();
+    for task in deciding {
+        task.abort();
+    }
     flight.announce_outcome(&outcome);
     let (status, summary, recording) = stop(&control, control_thread, recorder).await;
     let mut links_report = links_report::links_report(&flight, &status);
@@ -576,6 +576,21 @@ async fn fly_until_done(flight: &Flight, shutdown: impl Future<Output = ()>) -> 
     };
     tell_other_shards(flight, &outcome).await;
     outcome
+}
+
+/// The dispatcher's tasks: the failsafes, the operator's requests, and (a shard) the other
+/// shards' commands; aborted when the flight ends.
+fn spawn_dispatch(
+    flight: &Arc<Flight>,
+    dispatch: Arc<Dispatch>,
+    requests: tokio::sync::mpsc::Receiver<operator::OperatorRequest>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut tasks = vec![tokio::spawn(dispatch::watch_failsafes(flight.clone(), dispatch.clone()))];
+    if let Some(commands) = flight.options.shard.as_ref().and_then(|gate| gate.take_commands()) {
+        tasks.push(tokio::spawn(dispatch::serve_shards(flight.clone(), dispatch.clone(), commands)));
+    }
+    tasks.push(tokio::spawn(dispatch::serve(flight.clone(), dispatch, requests)));
+    tasks
 }
 
 /// A shard whose vehicles went to HOLD after arming (anything but completion) tells the

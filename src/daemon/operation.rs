@@ -2,7 +2,8 @@
 //! (`dispatch`, which decides) and the records: what the commands may ask of the vehicles
 //! (computed once before the flight), the ending asked for, and every request with its answer.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::SystemTime;
 
 use serde::Serialize;
 use tokio::sync::watch;
@@ -73,6 +74,11 @@ pub struct CommandRecord {
     pub verdict: &'static str,
     /// The answer's line.
     pub text: String,
+    /// A command across shards: the flight time its ramp of the mission clock was agreed to
+    /// start at, s since this flight's mission t = 0 (the same in every shard); `None`: a
+    /// command of this flight alone, from the loop's next tick.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub applies_at_s: Option<f64>,
 }
 
 /// What the dispatcher shares with the lifecycle: the ending (watched) and the log.
@@ -82,12 +88,21 @@ pub(crate) struct Dispatch {
     pub(super) ending: watch::Sender<Option<EndRequest>>,
     /// Every request but `status`, in order.
     pub(super) log: Mutex<Vec<CommandRecord>>,
+    /// A shard's: the formation's t = 0 (system clock), from which an instant agreed across
+    /// shards is a flight time; set once the shards agreed it.
+    pub(super) epoch: OnceLock<SystemTime>,
 }
 
 impl Dispatch {
     /// A flight's dispatch state, before any command.
     pub(crate) fn new() -> Arc<Dispatch> {
-        Arc::new(Dispatch { ending: watch::Sender::new(None), log: Mutex::new(Vec::new()) })
+        Arc::new(Dispatch { ending: watch::Sender::new(None), log: Mutex::new(Vec::new()), epoch: OnceLock::new() })
+    }
+
+    /// A shard's: the formation's t = 0 the shards agreed (system clock), before the mission
+    /// starts; a second call changes nothing.
+    pub(crate) fn set_epoch(&self, epoch: SystemTime) {
+        let _ = self.epoch.set(epoch);
     }
 
     /// The ending, once asked for, and every change of it.

@@ -83,6 +83,9 @@ pub enum CommandSource {
     GroundStation(SocketAddr),
     /// One of the flight's own failsafes.
     Failsafe,
+    /// Another shard of the formation, which an operator asked (`fly --shard`): the command
+    /// applies here at the instant that shard stamped it with.
+    Shard(u32),
 }
 
 impl std::fmt::Display for CommandSource {
@@ -91,6 +94,7 @@ impl std::fmt::Display for CommandSource {
             CommandSource::Shell => write!(f, "the shell (formation ctl)"),
             CommandSource::GroundStation(address) => write!(f, "ground station {address}"),
             CommandSource::Failsafe => write!(f, "a failsafe"),
+            CommandSource::Shard(k) => write!(f, "shard {k}"),
         }
     }
 }

@@ -7,7 +7,7 @@ use std::pin::Pin;
 use std::time::SystemTime;
 
 use nalgebra::Vector3;
-use tokio::sync::watch;
+use tokio::sync::{mpsc, watch};
 
 use crate::shaper::StartPose;
 
@@ -33,6 +33,30 @@ pub trait ShardGate: Send + Sync + std::fmt::Debug {
     /// Why every vehicle of this shard is to hold (another shard's failsafe, a lost shard
     /// under `on_shard_lost = "hold-all"`); `None` while nothing asks it.
     fn holds(&self) -> watch::Receiver<Option<String>>;
+    /// The formation's full ramp of the mission clock (rate 1 to 0), s, the same in every
+    /// shard: the peak-based ramp of the WHOLE mission
+    /// ([`crate::shaper::warp::ramp_duration_s`] of its [`crate::shaper::home::reference_peaks`]),
+    /// which keeps every vehicle of every block within the ramp's bounds wherever it falls.
+    fn ramp_s(&self) -> f64;
+    /// An operator's `command` (its word), accepted by this shard, to every other shard with
+    /// the full ramp `ramp_s`: resolves, once sent, to the instant (system clock) at which
+    /// every shard, this one included, applies it.
+    fn command(&self, word: String, ramp_s: f64) -> GateFuture<'_, SystemTime>;
+    /// The commands the other shards send, in the order they arrive; `Some` once only.
+    fn take_commands(&self) -> Option<mpsc::UnboundedReceiver<ShardCommand>>;
+}
+
+/// An operator's command another shard accepted, for this one to apply at the same instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShardCommand {
+    /// The command word (`pause`, `resume`, as the operator's socket words them).
+    pub word: String,
+    /// The shard the operator asked.
+    pub from_shard: u32,
+    /// When every shard applies it (system clock).
+    pub at: SystemTime,
+    /// The full ramp of the mission clock the sender chose ([`ShardGate::ramp_s`]), s.
+    pub ramp_s: f64,
 }
 
 /// One vehicle of this shard as the loop last published it, for the other shards and the

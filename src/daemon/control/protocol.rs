@@ -32,6 +32,43 @@ pub(crate) enum Request {
     Stop,
 }
 
+/// A ramp of the mission clock to start at an agreed flight time
+/// ([`ControlShared::request_clock_rate_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TimedRate {
+    /// The rate to ramp to (0: pause, 1: resume).
+    pub(crate) rate: f64,
+    /// A full ramp's length (rate 1 to 0), s; a partial change takes its share.
+    pub(crate) full_ramp_s: f64,
+    /// Flight time the ramp starts at, s since this flight's mission t = 0.
+    pub(crate) start_s: f64,
+}
+
+/// The loop's ramps agreed to start at later flight times, in the order of their starts.
+#[derive(Debug, Default)]
+pub(super) struct TimedRamps {
+    pending: Vec<TimedRate>,
+}
+
+impl TimedRamps {
+    /// Takes `new` and returns the ramps due at the tick at flight time `t_s` (start at or
+    /// before it), in the order of their starts, each with the flight time it starts at: its
+    /// agreed start when that is not before the last tick's `flown_s` (mission time already
+    /// flown is then unchanged: a ramp changes nothing before its start), `t_s` otherwise (it
+    /// came too late). Without a last tick, `flown_s` is `t_s`.
+    pub(super) fn due(&mut self, new: Vec<TimedRate>, flown_s: Option<f64>, t_s: f64) -> Vec<(TimedRate, f64)> {
+        if new.is_empty() && self.pending.first().is_none_or(|r| r.start_s > t_s) {
+            return Vec::new();
+        }
+        self.pending.extend(new);
+        self.pending.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        let due = self.pending.partition_point(|r| r.start_s <= t_s);
+        let flown_s = flown_s.unwrap_or(t_s);
+        let start = |r: TimedRate| (r, if r.start_s >= flown_s { r.start_s } else { t_s });
+        self.pending.drain(..due).map(start).collect()
+    }
+}
+
 /// The loop's state, published about every 20 ms for the lifecycle and the status line.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct LoopStatus {
@@ -135,6 +172,11 @@ pub(crate) struct ControlShared {
     clock_requests: Mutex<Vec<(f64, f64)>>,
     /// `clock_requests` is not empty: the loop's every-tick look without the lock.
     clock_pending: AtomicBool,
+    /// Ramps agreed to start at a given flight time (an operator's command across shards),
+    /// taken by the loop at its next tick, which keeps them until their start.
+    timed_requests: Mutex<Vec<TimedRate>>,
+    /// `timed_requests` is not empty.
+    timed_pending: AtomicBool,
     /// The way back is to be flown from the loop's next tick, within these limits.
     return_home: Mutex<Option<ReturnLimits>>,
     /// `return_home` is set.
@@ -159,6 +201,8 @@ impl ControlShared {
             px4_hover: Mutex::new(Vec::new()),
             clock_requests: Mutex::new(Vec::new()),
             clock_pending: AtomicBool::new(false),
+            timed_requests: Mutex::new(Vec::new()),
+            timed_pending: AtomicBool::new(false),
             return_home: Mutex::new(None),
             return_pending: AtomicBool::new(false),
             skip_to: Mutex::new(None),
@@ -259,6 +303,25 @@ impl ControlShared {
         std::mem::take(&mut *lock(&self.clock_requests))
     }
 
+    /// Ramps the mission clock's rate to `rate` over `full_ramp_s` (a full ramp's length)
+    /// starting at flight time `start_s` exactly: the loop applies it at its first tick at or
+    /// after `start_s`, which lies between that tick and the one before, so no mission time
+    /// already flown moves. A request that reaches the loop after a later tick has run starts
+    /// at the tick that takes it, and the loop logs how late it is. A ramp still under way at
+    /// `start_s` delays it to its end, as [`ControlShared::request_clock_rate`].
+    pub(crate) fn request_clock_rate_at(&self, rate: f64, full_ramp_s: f64, start_s: f64) {
+        lock(&self.timed_requests).push(TimedRate { rate, full_ramp_s, start_s });
+        self.timed_pending.store(true, Ordering::Release);
+    }
+
+    /// The loop's side: the timed ramps asked for since the last take (none: no lock taken).
+    pub(super) fn take_timed_requests(&self) -> Vec<TimedRate> {
+        if !self.timed_pending.swap(false, Ordering::AcqRel) {
+            return Vec::new();
+        }
+        std::mem::take(&mut *lock(&self.timed_requests))
+    }
+
     /// From the loop's next tick, every vehicle flies from its reference's pose then (the
     /// formation stopped) to its start pose, within `limits` ([`crate::shaper::home::ReturnPlan`]).
     pub(crate) fn request_return(&self, limits: ReturnLimits) {
@@ -308,5 +371,58 @@ impl ControlShared {
     /// The loop's side: changes the published status in place, waking the lifecycle's waits.
     pub(super) fn publish(&self, change: impl FnOnce(&mut LoopStatus)) {
         self.status.send_modify(change);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAUSE: TimedRate = TimedRate { rate: 0.0, full_ramp_s: 1.2, start_s: 5.0505 };
+
+    /// Ticks every 1 ms from `phase_s`, the ramps taken at the tick `taken_at` (its index),
+    /// applied as the loop applies them: the warp flown.
+    fn flown(phase_s: f64, taken_at: usize, requests: &[TimedRate]) -> TimeWarp {
+        let (mut timed, mut warp, mut last) = (TimedRamps::default(), TimeWarp::default(), None);
+        for k in 0..12_000 {
+            let t_s = phase_s + k as f64 * 1e-3;
+            let new = if k == taken_at { requests.to_vec() } else { Vec::new() };
+            for (request, start_s) in timed.due(new, last, t_s) {
+                warp.ramp_to(start_s, request.rate, request.full_ramp_s);
+            }
+            last = Some(t_s);
+        }
+        warp
+    }
+
+    #[test]
+    fn an_agreed_ramp_starts_at_its_instant_whatever_the_ticks_phase() {
+        let resume = TimedRate { rate: 1.0, start_s: 8.0, ..PAUSE };
+        // Two shards whose 1 ms grids are 0.4 ms apart, told 50 ms ahead in the reverse order.
+        let a = flown(0.0, 5_000, &[resume, PAUSE]);
+        let b = flown(0.0004, 5_003, &[resume, PAUSE]);
+        assert_eq!(a, b, "the same clock in both");
+        let ramps = a.ramps();
+        assert_eq!((ramps.len(), ramps[0].start_s, ramps[0].duration_s), (2, 5.0505, 1.2));
+        // The resume waits for the pause's end.
+        assert_eq!((ramps[1].start_s, ramps[1].to), (8.0, 1.0));
+        assert_eq!(a.at(9.0).tau_s, b.at(9.0).tau_s);
+        // Paused: τ = 5.0505 + 1.2 / 2.
+        assert!((a.at(7.0).tau_s - 5.6505).abs() < 1e-12, "{}", a.at(7.0).tau_s);
+    }
+
+    #[test]
+    fn a_ramp_too_late_for_its_instant_starts_at_the_tick_that_takes_it() {
+        let mut timed = TimedRamps::default();
+        // Taken at 5.052 s, after the tick at 5.051 s: mission time flown then would move.
+        let due = timed.due(vec![PAUSE], Some(5.051), 5.052);
+        assert_eq!(due, [(PAUSE, 5.052)]);
+        // Between the last tick and this one: at its instant, τ at 5.050 s untouched.
+        assert_eq!(timed.due(vec![PAUSE], Some(5.050), 5.051), [(PAUSE, 5.0505)]);
+        // Not yet due: kept, then due at its tick.
+        assert!(timed.due(vec![PAUSE], Some(5.0), 5.001).is_empty());
+        assert!(timed.due(Vec::new(), Some(5.001), 5.002).is_empty());
+        assert_eq!(timed.due(Vec::new(), Some(5.050), 5.051), [(PAUSE, 5.0505)]);
+        assert!(timed.due(Vec::new(), Some(5.051), 5.052).is_empty(), "taken once");
     }
 }

@@ -101,6 +101,7 @@ impl Flight {
     async fn start_at_epoch(&self) -> Result<(), StepError> {
         let Some(gate) = &self.options.shard else { return Ok(()) };
         let epoch = gate.epoch().await?;
+        self.dispatch.set_epoch(epoch);
         let spin_from = epoch - Duration::from_millis(2);
         if let Ok(wait) = spin_from.duration_since(SystemTime::now()) {
             tokio::time::sleep(wait).await;
