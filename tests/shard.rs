@@ -3,7 +3,10 @@
 //! one start (skew measured: at most one 1 ms tick apart, plus 1 ms of scheduling), the second shard's vehicle flies the whole
 //! formation's slot, and `formation status --once` shows all three vehicles in the mission
 //! from both shards; a shard alone refuses before arming, naming the other's locator; a shard
-//! killed mid-flight puts the other's vehicles in HOLD within 0.2 s. Refused before any
+//! killed mid-flight puts the other's vehicles in HOLD within 0.2 s; a pause and a resume asked
+//! of shard 1 ramp both shards' mission clocks from the same flight time (their starts on the
+//! system clock within 5 ms), and the merged shape error stays within twice the unpaused
+//! flight's, while a landing is refused. Refused before any
 //! network step: a mission without `[cluster]`, N not the endpoints' count, and `--shard` in a
 //! build without the feature. Run with `cargo test --features cluster --test shard`.
 
@@ -165,6 +168,101 @@ mod shards {
         for (got, want) in end.iter().zip([2.0, 6.0, 10.0]) {
             assert!((got - want).abs() < 0.01, "vehicle 3 ends at {end:?}");
         }
+    }
+
+    /// `formation ctl RUN_DIR WORD`'s stdout (the flight's answer line).
+    fn ctl(run_dir: &Path, word: &str) -> String {
+        let output = Command::new(env!("CARGO_BIN_EXE_formation")).arg("ctl").arg(run_dir).arg(word).output().unwrap();
+        String::from_utf8_lossy(&output.stdout).into_owned()
+    }
+
+    /// Asks `status` of the flight in `run_dir` until its answer satisfies `reached`.
+    fn wait_status(run_dir: &Path, reached: impl Fn(&str) -> bool, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let line = ctl(run_dir, "status");
+            if reached(&line) {
+                return line;
+            }
+            assert!(Instant::now() < deadline, "{} did not reach it within {timeout:?}: {line}", run_dir.display());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The flight time a `status` answer gives (`..., t = 5.012 s, ...`).
+    fn status_t_s(line: &str) -> Option<f64> {
+        let after = &line[line.find(", t = ")? + 6..];
+        after.split_whitespace().next()?.parse().ok()
+    }
+
+    /// The merged shape error across two shards of the unpaused two-shard real-time flight of
+    /// the paper mission (docs/CLUSTER.md, "A sharded flight against the one-process flight").
+    const UNPAUSED_SHAPE_ERROR_MAX_M: f64 = 0.944e-3;
+
+    #[test]
+    fn a_pause_asked_of_one_shard_ramps_every_shards_clock_from_one_instant() {
+        let _one = FLIGHTS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let dir = Scratch::temp("shard-pause");
+        let (mission, _) = mission(&dir, "");
+        let (mut first, mut second) = (shard(&dir, &mission, 1), shard(&dir, &mission, 2));
+        let (o1, o2) = (dir.join("o1"), dir.join("o2"));
+        let at_5_s = |line: &str| status_t_s(line).is_some_and(|t| t >= 5.0);
+        wait_status(&o1, at_5_s, Duration::from_secs(90));
+        let paused = ctl(&o1, "pause");
+        assert!(paused.starts_with("ACCEPTED: pausing: ") && paused.contains("in every shard"), "{paused}");
+        for run_dir in [&o1, &o2] {
+            wait_status(run_dir, |line| line.contains("(paused)"), Duration::from_secs(15));
+        }
+        let resumed = ctl(&o1, "resume");
+        assert!(resumed.starts_with("ACCEPTED: resuming: "), "{resumed}");
+        let refused = ctl(&o2, "land");
+        assert!(refused.starts_with("DENIED: land is not flown by a sharded formation"), "{refused}");
+        let (a, b) = (wait_exit(&mut first, Duration::from_secs(90)), wait_exit(&mut second, Duration::from_secs(90)));
+        assert!(a.success() && b.success(), "{a} {b}:\n{}\n{}", read(&dir, "1.err"), read(&dir, "2.err"));
+
+        let (outcome1, outcome2) = (json(&dir, "o1/outcome.json"), json(&dir, "o2/outcome.json"));
+        let words = |outcome: &serde_json::Value, source: &str| -> Vec<(String, f64)> {
+            let commands = outcome["commands"].as_array().unwrap().iter();
+            let mine = commands.filter(|c| c["source"] == source && c["verdict"] == "ACCEPTED");
+            mine.map(|c| (c["command"].as_str().unwrap().to_owned(), c["applies_at_s"].as_f64().unwrap())).collect()
+        };
+        let asked = words(&outcome1, "the shell (formation ctl)");
+        assert_eq!(asked, words(&outcome2, "shard 1"), "both shards record the same commands at the same instants");
+        assert_eq!(asked.iter().map(|(w, _)| w.as_str()).collect::<Vec<_>>(), ["pause", "resume"]);
+        let (ramps1, ramps2) =
+            (outcome1["clock_ramps"].as_array().unwrap(), outcome2["clock_ramps"].as_array().unwrap());
+        assert_eq!(ramps1, ramps2, "the same ramps of the mission clock in both shards");
+        assert_eq!(ramps1.len(), 2);
+        for (ramp, (word, at_s)) in ramps1.iter().zip(&asked) {
+            assert_eq!(ramp["start_s"].as_f64(), Some(*at_s), "{word}: the ramp starts at the agreed instant");
+        }
+        // The ramps' starts on each shard's system clock: its first mission tick + start_s.
+        let (shard1, shard2) = (json(&dir, "o1/shard.json"), json(&dir, "o2/shard.json"));
+        let started = |shard: &serde_json::Value, k: &str| shard["started_unix_ns"][k].as_i64().unwrap();
+        let start_skew_ms = (started(&shard1, "1") - started(&shard1, "2")) as f64 * 1e-6;
+        for ((word, at_s), ramp) in asked.iter().zip(ramps1) {
+            let on_clock = |k: &str| started(&shard1, k) as f64 * 1e-9 + ramp["start_s"].as_f64().unwrap();
+            let skew_ms = (on_clock("1") - on_clock("2")) * 1e3;
+            eprintln!(
+                "{word} at t = {at_s:.4} s: ramp starts {skew_ms:+.3} ms apart across the shards (start skew {start_skew_ms:+.3} ms)"
+            );
+            assert!(skew_ms.abs() <= 5.0, "{word}: ramp starts {skew_ms} ms apart");
+        }
+
+        let merged = dir.join("merged");
+        let report = Command::new(env!("CARGO_BIN_EXE_formation"))
+            .args(["report", "--merge"])
+            .args([&o1, &o2])
+            .arg("--out")
+            .arg(&merged)
+            .output()
+            .unwrap();
+        assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+        let summary = json(&merged, "summary.json");
+        let (max_m, rms_m) =
+            (summary["shape_error_max_m"].as_f64().unwrap(), summary["shape_error_rms_m"].as_f64().unwrap());
+        eprintln!("merged shape error, paused and resumed: max {:.3} mm, rms {:.3} mm", max_m * 1e3, rms_m * 1e3);
+        assert!(max_m <= 2.0 * UNPAUSED_SHAPE_ERROR_MAX_M, "merged shape error {max_m} m");
     }
 
     #[test]
