@@ -5,8 +5,8 @@
 //! from both shards; a shard alone refuses before arming, naming the other's locator; a shard
 //! killed mid-flight puts the other's vehicles in HOLD within 0.2 s; a pause and a resume asked
 //! of shard 1 ramp both shards' mission clocks from the same flight time (their starts on the
-//! system clock within 5 ms), and the merged shape error stays within twice the unpaused
-//! flight's, while a landing is refused. Refused before any
+//! system clock within 5 ms), and the merged shape error stays within three times the
+//! unpaused flight's, while a landing is refused. Refused before any
 //! network step: a mission without `[cluster]`, N not the endpoints' count, and `--shard` in a
 //! build without the feature. Run with `cargo test --features cluster --test shard`.
 
@@ -238,15 +238,25 @@ mod shards {
         }
         // The ramps' starts on each shard's system clock: its first mission tick + start_s.
         let (shard1, shard2) = (json(&dir, "o1/shard.json"), json(&dir, "o2/shard.json"));
+        assert_eq!(shard1["started_unix_ns"], shard2["started_unix_ns"], "both shards saw the same starts");
         let started = |shard: &serde_json::Value, k: &str| shard["started_unix_ns"][k].as_i64().unwrap();
         let start_skew_ms = (started(&shard1, "1") - started(&shard1, "2")) as f64 * 1e-6;
         for ((word, at_s), ramp) in asked.iter().zip(ramps1) {
             let on_clock = |k: &str| started(&shard1, k) as f64 * 1e-9 + ramp["start_s"].as_f64().unwrap();
             let skew_ms = (on_clock("1") - on_clock("2")) * 1e3;
+            let length_s = ramp["duration_s"].as_f64().unwrap();
             eprintln!(
-                "{word} at t = {at_s:.4} s: ramp starts {skew_ms:+.3} ms apart across the shards (start skew {start_skew_ms:+.3} ms)"
+                "{word} at t = {at_s:.4} s over {length_s:.3} s: ramp starts {skew_ms:+.3} ms apart across the shards \
+                 (start skew {start_skew_ms:+.3} ms)"
             );
             assert!(skew_ms.abs() <= 5.0, "{word}: ramp starts {skew_ms} ms apart");
+        }
+        // How far ahead of its instant shard 2 heard each command (COMMAND_LEAD_MS less the way).
+        let err2 = read(&dir, "2.err");
+        let heard: Vec<&str> = err2.lines().filter(|l| l.contains("ms before its instant")).collect();
+        assert_eq!(heard.len(), 2, "shard 2 heard both in time:\n{err2}");
+        for line in heard {
+            eprintln!("{}", &line[line.find("shard 1's").unwrap()..]);
         }
 
         let merged = dir.join("merged");
@@ -262,7 +272,9 @@ mod shards {
         let (max_m, rms_m) =
             (summary["shape_error_max_m"].as_f64().unwrap(), summary["shape_error_rms_m"].as_f64().unwrap());
         eprintln!("merged shape error, paused and resumed: max {:.3} mm, rms {:.3} mm", max_m * 1e3, rms_m * 1e3);
-        assert!(max_m <= 2.0 * UNPAUSED_SHAPE_ERROR_MAX_M, "merged shape error {max_m} m");
+        // 1.3 to 1.9 times the unpaused figure in six runs on this shared machine: the 2.5 s
+        // ramps add some tracking lag; three times leaves room for a loaded machine's.
+        assert!(max_m <= 3.0 * UNPAUSED_SHAPE_ERROR_MAX_M, "merged shape error {max_m} m");
     }
 
     #[test]

@@ -268,6 +268,8 @@ async fn watch_notices(mut notices: mpsc::UnboundedReceiver<Notice>, on_lost: On
                 let late_ms = (cluster::unix_ns() - at_unix_ns) as f64 * 1e-6;
                 if late_ms > 0.0 {
                     tracing::warn!("shard {from_shard}'s {word:?} arrived {late_ms:.3} ms after its instant");
+                } else {
+                    tracing::info!("shard {from_shard}'s {word:?} arrived {:.3} ms before its instant", -late_ms);
                 }
                 let at = system_time(*at_unix_ns);
                 let command = ShardCommand { word: word.clone(), from_shard: *from_shard, at, ramp_s: *ramp_s };
