@@ -101,6 +101,16 @@ impl Dispatch {
             self.record(flight, &flight.control.status(), (command, source), &reply, None);
             return reply;
         };
+        let own_s = flight.options.shard.as_ref().map_or(sent.ramp_s, |gate| gate.ramp_s());
+        if (own_s - sent.ramp_s).abs() > 1e-9 * own_s {
+            // Shards of one mission file compute one ramp: another build's differs. One clock
+            // for the formation matters more than either length, so the sender's is flown.
+            tracing::warn!(
+                "shard {}'s ramp of {:.3} s is not this shard's {own_s:.3} s (another build?): flown as sent",
+                sent.from_shard,
+                sent.ramp_s
+            );
+        }
         let start = RampStart::At { start_s: flight_time_s(sent.at, epoch), ramp_s: sent.ramp_s };
         self.decide_from(flight, command, source, None, start)
     }
