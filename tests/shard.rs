@@ -272,7 +272,7 @@ mod shards {
         let (max_m, rms_m) =
             (summary["shape_error_max_m"].as_f64().unwrap(), summary["shape_error_rms_m"].as_f64().unwrap());
         eprintln!("merged shape error, paused and resumed: max {:.3} mm, rms {:.3} mm", max_m * 1e3, rms_m * 1e3);
-        // 1.3 to 1.9 times the unpaused figure in six runs on this shared machine: the 2.5 s
+        // 1.2 to 1.9 times the unpaused figure in seven runs on this shared machine: the 2.5 s
         // ramps add some tracking lag; three times leaves room for a loaded machine's.
         assert!(max_m <= 3.0 * UNPAUSED_SHAPE_ERROR_MAX_M, "merged shape error {max_m} m");
     }
