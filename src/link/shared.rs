@@ -144,6 +144,7 @@ impl LinkShared {
         signal: Arc<TelemetrySignal>,
     ) -> std::io::Result<LinkShared> {
         socket.set_nonblocking(true)?;
+        widen_receive_buffer(&socket);
         let local_address = socket.local_addr()?;
         let direct = socket.try_clone()?;
         let socket = receive_socket(socket)?;
@@ -248,5 +249,42 @@ impl LinkShared {
             frames[k] = (start, scratch.len());
         }
         lead
+    }
+}
+
+/// What each vehicle's socket asks the OS to buffer of its inbound datagrams, bytes: about
+/// 5 s of PX4's default streams (130 datagrams a second, ~1.2 kB each as the kernel counts
+/// them), where Linux's default (`net.core.rmem_default`, 208 kB) holds 1–2 s, so a companion
+/// starved of its cores for a moment (a large fleet's summary written, a build) loses nothing.
+/// Linux caps it at `net.core.rmem_max` without privileges.
+pub(crate) const RECEIVE_BUFFER_BYTES: usize = 1 << 20;
+
+/// Asks for [`RECEIVE_BUFFER_BYTES`] on `socket` when it has less; a refusal keeps the OS's
+/// size and is logged (the link works, it just buffers less).
+fn widen_receive_buffer(socket: &std::net::UdpSocket) {
+    let socket = socket2::SockRef::from(socket);
+    if socket.recv_buffer_size().is_ok_and(|bytes| bytes >= RECEIVE_BUFFER_BYTES) {
+        return;
+    }
+    if let Err(error) = socket.set_recv_buffer_size(RECEIVE_BUFFER_BYTES) {
+        tracing::debug!(%error, "the socket keeps the OS's receive buffer");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Linux reports twice what was asked (its bookkeeping) and caps the request at
+    /// `net.core.rmem_max`: the socket holds at least the smaller of the two.
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn a_vehicle_socket_buffers_a_megabyte_where_the_os_allows_it() {
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let before = socket2::SockRef::from(&socket).recv_buffer_size().unwrap();
+        widen_receive_buffer(&socket);
+        let after = socket2::SockRef::from(&socket).recv_buffer_size().unwrap();
+        let max: usize = std::fs::read_to_string("/proc/sys/net/core/rmem_max").unwrap().trim().parse().unwrap();
+        assert!(after >= RECEIVE_BUFFER_BYTES.min(max).max(before), "{before} → {after} B (rmem_max {max})");
     }
 }
