@@ -164,12 +164,22 @@ impl Summary {
     }
 }
 
+/// A summary of more pairs than this is written compact (no indentation) and without the
+/// legs' `pairs` that repeat the summary's own (read back as them, [`Summary::leg_list`]):
+/// 1000 vehicles' half a million pairs, twice and indented, made a 131 MB file.
+pub const COMPACT_PAIRS: usize = 4096;
+
 impl Summary {
     /// The legs, or for a summary written before legs existed its one leg: from 0 to the
-    /// planned duration (infinite when unknown), measured from `t2_s` with `pairs`.
+    /// planned duration (infinite when unknown), measured from `t2_s` with `pairs`. A leg
+    /// written without pairs (a large summary's, [`COMPACT_PAIRS`]) has the summary's.
     pub fn leg_list(&self) -> Vec<LegSummary> {
         if !self.legs.is_empty() {
-            return self.legs.clone();
+            let own = |leg: &LegSummary| LegSummary {
+                pairs: if leg.pairs.is_empty() { self.pairs.clone() } else { leg.pairs.clone() },
+                ..leg.clone()
+            };
+            return self.legs.iter().map(own).collect();
         }
         vec![LegSummary {
             index: 0,
@@ -182,6 +192,23 @@ impl Summary {
             true_shape_error_rms_m: self.true_shape_error_rms_m,
             pairs: self.pairs.clone(),
         }]
+    }
+}
+
+impl Summary {
+    /// The file's text: indented, or past [`COMPACT_PAIRS`] compact and without the legs'
+    /// pairs that repeat the summary's.
+    pub fn to_json(&self) -> serde_json::Result<String> {
+        if self.pairs.len() <= COMPACT_PAIRS {
+            return Ok(serde_json::to_string_pretty(self)? + "\n");
+        }
+        let mut compact = self.clone();
+        for leg in &mut compact.legs {
+            if leg.pairs == self.pairs {
+                leg.pairs = Vec::new();
+            }
+        }
+        Ok(serde_json::to_string(&compact)? + "\n")
     }
 }
 
@@ -569,6 +596,29 @@ mod tests {
         assert_eq!(back.pairs, summary.pairs);
         assert_eq!(back.settings, summary.settings);
         assert_eq!(back.final_position_m, summary.final_position_m);
+    }
+
+    /// A fleet of 100 vehicles (4950 pairs, past [`COMPACT_PAIRS`]) is written compact, its
+    /// one leg without the pairs it repeats, and reads back with every leg's pairs; the
+    /// paper's 3 vehicles keep the indented form with both lists.
+    #[test]
+    fn a_large_summary_is_written_compact_and_reads_back_whole() {
+        let mut summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
+        summary.pairs = (0..100u8)
+            .flat_map(|i| (i + 1..100).map(move |j| (i, j)))
+            .map(|(i, j)| PairSpec { pair: [VehicleName::Id(i), VehicleName::Id(j)], desired_distance_m: f64::from(j - i) })
+            .collect();
+        summary.legs = summary.leg_list();
+        assert!(summary.pairs.len() > COMPACT_PAIRS && summary.legs[0].pairs == summary.pairs);
+        let text = summary.to_json().unwrap();
+        assert_eq!(text.lines().count(), 1, "compact");
+        let pretty = serde_json::to_string_pretty(&summary).unwrap();
+        assert!(text.len() * 4 < pretty.len(), "{} B against {} B indented with the leg's copy", text.len(), pretty.len());
+        let back: Summary = serde_json::from_str(&text).unwrap();
+        assert!(back.legs[0].pairs.is_empty(), "the leg's copy is left out");
+        assert_eq!(back.leg_list(), summary.legs, "and read back as the summary's");
+        let small: Summary = serde_json::from_str(EXAMPLE).unwrap();
+        assert_eq!(small.to_json().unwrap(), serde_json::to_string_pretty(&small).unwrap() + "\n");
     }
 
     fn paper() -> Mission {

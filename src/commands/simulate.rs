@@ -62,7 +62,7 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
         summary.settings.other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
     }
     let summary_path = out.join("summary.json");
-    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)? + "\n")
+    std::fs::write(&summary_path, summary.to_json()?)
         .with_context(|| format!("writing {}", summary_path.display()))?;
     print_summary(&summary);
     println!("\nwrote {} in {:.2} s", out.display(), elapsed.as_secs_f64());
@@ -118,7 +118,7 @@ fn simulate_traced(
         provisional.settings.other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
     }
     let summary_path = out.join("summary.json");
-    std::fs::write(&summary_path, serde_json::to_string_pretty(&provisional)? + "\n")
+    std::fs::write(&summary_path, provisional.to_json()?)
         .with_context(|| format!("writing {}", summary_path.display()))?;
     let path = file.path().to_owned();
     let mut trace = Interruptible { inner: &mut file, stop };

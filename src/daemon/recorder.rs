@@ -203,7 +203,7 @@ impl RecordSender {
 fn write_summary(path: &Path, summary: &Summary) -> io::Result<()> {
     // Write then rename: a reader (or a kill) never sees half a file.
     let temporary = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(summary).map_err(io::Error::other)? + "\n";
+    let text = summary.to_json().map_err(io::Error::other)?;
     std::fs::write(&temporary, text)?;
     std::fs::rename(&temporary, path)
 }

@@ -36,9 +36,10 @@ pub fn write_merged(dirs: &[PathBuf], out: &Path, format: ImageFormat) -> Result
     let summary = with_figures(&run);
     std::fs::create_dir_all(out).map_err(|source| ReportError::Io { path: out.to_path_buf(), source })?;
     let summary_path = out.join("summary.json");
-    let text = serde_json::to_string_pretty(&summary)
+    let text = summary
+        .to_json()
         .map_err(|error| ReportError::Json { path: summary_path.clone(), message: error.to_string() })?;
-    super::write_text(&summary_path, &(text + "\n"))?;
+    super::write_text(&summary_path, &text)?;
     let run = Run { summary, ..run };
     let mut written = super::render_report(&run, out, &ReportOptions { vehicle: None, format })?;
     written.insert(0, summary_path);
