@@ -3,8 +3,8 @@
 //! (and so MAVExplorer and MAVProxy) reads for `.tlog` files.
 //!
 //! What is kept is a [`TlogPolicy`]: by default every frame but the high-rate telemetry and
-//! setpoints, which are kept at most [`DECIMATED_RATE_HZ`] per stream (the Parquet trace holds
-//! them at full rate); [`TlogPolicy::Full`] keeps every frame. The record is cut into files of
+//! setpoints, which are kept at most [`DECIMATED_RATE_HZ`] per stream ([`SECONDARY_RATE_HZ`]
+//! for the streams that copy others; the Parquet trace holds them at full rate); [`TlogPolicy::Full`] keeps every frame. The record is cut into files of
 //! at most [`TlogOptions::file_bytes`] (`flight.tlog`, `flight.1.tlog`, `flight.2.tlog`...),
 //! each on a record boundary, so each is a tlog of its own.
 //!
@@ -40,6 +40,17 @@ pub const DECIMATED_RATE_HZ: u64 = 10;
 /// (84) and SET_ATTITUDE_TARGET (82) out, POSITION_TARGET_LOCAL_NED (85) and
 /// ATTITUDE_TARGET (83), their echoes (the ids `link::codec` sends and reads).
 pub const DECIMATED_IDS: [u32; 7] = [331, 32, 31, 84, 82, 85, 83];
+
+/// Of [`DECIMATED_IDS`], the copies of what the others hold, kept at most
+/// [`SECONDARY_RATE_HZ`]: LOCAL_POSITION_NED (32) and ATTITUDE_QUATERNION (31), the fallback
+/// state ODOMETRY already carries, and the setpoint echoes POSITION_TARGET_LOCAL_NED (85) and
+/// ATTITUDE_TARGET (83), which repeat the setpoints sent. At 10 Hz they were 30 % of a
+/// 254-vehicle tlog.
+pub const SECONDARY_IDS: [u32; 4] = [32, 31, 85, 83];
+
+/// Frames kept per second of each [`SECONDARY_IDS`] stream under [`TlogPolicy::Decimated`],
+/// Hz: enough to see that a stream flowed and what it said.
+pub const SECONDARY_RATE_HZ: u64 = 2;
 
 /// HEARTBEAT's message id and payload length (MAVLink 1 and 2). A heartbeat whose payload
 /// (mode, state) differs from its sender's last recorded one is always kept; repeats are kept
@@ -139,8 +150,8 @@ fn carries_a_key(frame: &[u8]) -> bool {
 }
 
 /// Which frames of the high-rate streams are kept: the first of each stream in each
-/// 1/[`DECIMATED_RATE_HZ`] s slot of the timestamps passed in, so a stream never exceeds the
-/// rate, whatever its jitter.
+/// 1/[`DECIMATED_RATE_HZ`] s slot (1/[`SECONDARY_RATE_HZ`] s for [`SECONDARY_IDS`]) of the
+/// timestamps passed in, so a stream never exceeds its rate, whatever its jitter.
 #[derive(Debug, Default)]
 struct Decimator {
     last_slot: HashMap<StreamKey, u64>,
@@ -161,7 +172,8 @@ impl Decimator {
         let Some(key) = stream_key(frame) else {
             return true;
         };
-        let slot = unix_time_us / (1_000_000 / DECIMATED_RATE_HZ);
+        let rate_hz = if SECONDARY_IDS.contains(&key.message) { SECONDARY_RATE_HZ } else { DECIMATED_RATE_HZ };
+        let slot = unix_time_us / (1_000_000 / rate_hz);
         if key.message == HEARTBEAT_ID {
             let payload = heartbeat_payload(frame);
             let repeat = self.last_heartbeat.get(&key) == Some(&(slot, payload));
@@ -502,6 +514,19 @@ mod tests {
         assert!(stamps.windows(2).all(|w| w[1] - w[0] == 100_000), "{:?}", &stamps[..3]);
         assert!(!part_path(&path, 1).exists());
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// At 1 kHz for a second: ODOMETRY kept at 10 Hz, its copy LOCAL_POSITION_NED and the
+    /// echo POSITION_TARGET_LOCAL_NED at 2 Hz, each the first of its slot.
+    #[test]
+    fn the_copies_of_other_streams_are_kept_at_two_hz() {
+        let mut decimator = Decimator::default();
+        let kept = |d: &mut Decimator, id: u32| {
+            (0..1000u64).filter(|ms| d.keeps(TlogPolicy::Decimated, ms * 1000, &frame2(1, 1, id, 40, None))).count()
+        };
+        assert_eq!([kept(&mut decimator, 331), kept(&mut decimator, 32), kept(&mut decimator, 85)], [10, 2, 2]);
+        let mut full = Decimator::default();
+        assert!((0..1000u64).all(|ms| full.keeps(TlogPolicy::Full, ms * 1000, &frame2(1, 1, 32, 40, None))));
     }
 
     #[test]
