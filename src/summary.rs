@@ -606,14 +606,22 @@ mod tests {
         let mut summary: Summary = serde_json::from_str(EXAMPLE).expect("example parses");
         summary.pairs = (0..100u8)
             .flat_map(|i| (i + 1..100).map(move |j| (i, j)))
-            .map(|(i, j)| PairSpec { pair: [VehicleName::Id(i), VehicleName::Id(j)], desired_distance_m: f64::from(j - i) })
+            .map(|(i, j)| PairSpec {
+                pair: [VehicleName::Id(i), VehicleName::Id(j)],
+                desired_distance_m: f64::from(j - i),
+            })
             .collect();
         summary.legs = summary.leg_list();
         assert!(summary.pairs.len() > COMPACT_PAIRS && summary.legs[0].pairs == summary.pairs);
         let text = summary.to_json().unwrap();
         assert_eq!(text.lines().count(), 1, "compact");
         let pretty = serde_json::to_string_pretty(&summary).unwrap();
-        assert!(text.len() * 4 < pretty.len(), "{} B against {} B indented with the leg's copy", text.len(), pretty.len());
+        assert!(
+            text.len() * 4 < pretty.len(),
+            "{} B against {} B indented with the leg's copy",
+            text.len(),
+            pretty.len()
+        );
         let back: Summary = serde_json::from_str(&text).unwrap();
         assert!(back.legs[0].pairs.is_empty(), "the leg's copy is left out");
         assert_eq!(back.leg_list(), summary.legs, "and read back as the summary's");

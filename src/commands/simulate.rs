@@ -62,8 +62,7 @@ pub fn run(args: cli::SimulateArgs) -> Result<ExitCode> {
         summary.settings.other.insert("trace_rate_hz".to_owned(), serde_json::json!(rate_hz));
     }
     let summary_path = out.join("summary.json");
-    std::fs::write(&summary_path, summary.to_json()?)
-        .with_context(|| format!("writing {}", summary_path.display()))?;
+    std::fs::write(&summary_path, summary.to_json()?).with_context(|| format!("writing {}", summary_path.display()))?;
     print_summary(&summary);
     println!("\nwrote {} in {:.2} s", out.display(), elapsed.as_secs_f64());
     if args.report {
