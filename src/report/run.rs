@@ -7,10 +7,11 @@
 //! others are interpolated linearly. The time base is flight time; a sample belongs to the
 //! leg of its mission time, which the operator's pause holds back ([`clock::MissionClock`]).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use self::clock::MissionClock;
-use self::legs::{pair_union, sample_ranges};
+use self::legs::{desired_by_pair, pair_union, sample_ranges};
 use super::trace::{attitude_error_deg, resample, Trace, VehicleTrace};
 use super::ReportError;
 use crate::mission::VehicleName;
@@ -138,7 +139,8 @@ impl Run {
         let index = |id: &VehicleName| trace.index_of(id).unwrap_or(0);
         let pair_distances_m: Vec<Vec<f64>> =
             pairs.iter().map(|p| distances_m(&positions_m[index(&p[0])], &positions_m[index(&p[1])])).collect();
-        let pair_desired_m = pairs.iter().map(|pair| desired_steps_m(&legs, &clock, pair, &t_s)).collect();
+        let desired = desired_by_pair(&legs);
+        let pair_desired_m = pairs.iter().map(|pair| desired_steps_m(&legs, &desired, &clock, pair, &t_s)).collect();
         let ranges = sample_ranges(&legs, clock.tau_s());
         let shape_error_m = shape_error_m(&legs, &ranges, &pairs, &pair_distances_m, t_s.len());
         let true_shape_error_m = trace.has_truth().then(|| true_shape_error_m(&legs, &ranges, &trace, &t_s));
@@ -222,6 +224,7 @@ fn check_pairs(dir: &Path, legs: &[LegSummary], trace: &Trace) -> Result<(), Rep
 /// points.
 fn desired_steps_m(
     legs: &[LegSummary],
+    desired: &[HashMap<&[VehicleName; 2], f64>],
     clock: &MissionClock,
     pair: &[VehicleName; 2],
     t_s: &[f64],
@@ -233,7 +236,7 @@ fn desired_steps_m(
     for (k, leg) in legs.iter().enumerate() {
         let from_s = if k == 0 { first_s } else { clock.flight_time_s(leg.t_start_s).max(first_s) };
         let to_s = legs.get(k + 1).map_or(last_s, |next| clock.flight_time_s(next.t_start_s).min(last_s));
-        let Some(desired) = leg.pairs.iter().find(|p| p.pair == *pair).map(|p| p.desired_distance_m) else {
+        let Some(&desired) = desired[k].get(pair) else {
             continue;
         };
         if from_s > last_s || to_s < from_s {
@@ -278,9 +281,10 @@ fn shape_error_m(
     samples: usize,
 ) -> Vec<f64> {
     let mut shape_error_m = vec![f64::NAN; samples];
+    let index: HashMap<&[VehicleName; 2], usize> = pairs.iter().enumerate().map(|(k, p)| (p, k)).collect();
     for (leg, range) in legs.iter().zip(ranges) {
         for pair in &leg.pairs {
-            let Some(k) = pairs.iter().position(|p| *p == pair.pair) else {
+            let Some(&k) = index.get(&pair.pair) else {
                 continue;
             };
             for (error, d) in shape_error_m[range.clone()].iter_mut().zip(&pair_distances_m[k][range.clone()]) {

@@ -27,13 +27,21 @@ pub(crate) fn sample_ranges(legs: &[LegSummary], t_s: &[f64]) -> Vec<std::ops::R
 /// Every pair of any leg, in order of first appearance (a leg's shape may name pairs the
 /// previous ones did not).
 pub(crate) fn pair_union(legs: &[LegSummary]) -> Vec<[VehicleName; 2]> {
+    // A set beside the list: 1000 vehicles' half a million pairs, each looked up in the list,
+    // took the report hours.
+    let mut seen: std::collections::HashSet<&[VehicleName; 2]> = std::collections::HashSet::new();
     let mut union: Vec<[VehicleName; 2]> = Vec::new();
     for pair in legs.iter().flat_map(|leg| &leg.pairs) {
-        if !union.contains(&pair.pair) {
+        if seen.insert(&pair.pair) {
             union.push(pair.pair.clone());
         }
     }
     union
+}
+
+/// Each leg's desired distances by pair, for lookups in time independent of the pair count.
+pub(crate) fn desired_by_pair(legs: &[LegSummary]) -> Vec<std::collections::HashMap<&[VehicleName; 2], f64>> {
+    legs.iter().map(|leg| leg.pairs.iter().map(|p| (&p.pair, p.desired_distance_m)).collect()).collect()
 }
 
 #[cfg(test)]
