@@ -281,12 +281,36 @@ fn print_flight(report: &formation::daemon::FlyReport, no_report: bool) {
         );
     }
     if report.summary.is_some() && !no_report {
-        match formation::report::write_report(&report.out_dir, &formation::report::ReportOptions::default()) {
-            Ok(written) => println!("report: {} files", written.len()),
-            Err(e) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
-        }
+        draw_report(report);
     }
     print_end(report);
+}
+
+/// The flight's report, drawn on a thread while Ctrl-C and SIGTERM are listened to (the
+/// flight's own handler no longer is): a large fleet's report takes minutes, and a signal
+/// then ends the process with the flight's exit status, its records complete on disk.
+fn draw_report(report: &formation::daemon::FlyReport) {
+    let out = report.out_dir.clone();
+    let drawing =
+        std::thread::spawn(move || formation::report::write_report(&out, &formation::report::ReportOptions::default()));
+    let stop = super::shutdown::flag().ok();
+    while !drawing.is_finished() {
+        if stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst)) {
+            eprintln!(
+                "report interrupted: the flight's records in {} are complete; `formation report {}` draws it",
+                report.out_dir.display(),
+                report.out_dir.display()
+            );
+            print_end(report);
+            std::process::exit(i32::from(report.exit_code()));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    match drawing.join() {
+        Ok(Ok(written)) => println!("report: {} files", written.len()),
+        Ok(Err(e)) => tracing::warn!("report not drawn: {:#}", anyhow::Error::from(e)),
+        Err(_) => tracing::warn!("report not drawn: its thread panicked"),
+    }
 }
 
 /// Whether a link was signed, in words: `signed (6785 frames in verified, 7012 out signed, 0
