@@ -6,7 +6,8 @@
 //!     shape error max and the tick's compute-and-send p50/p99 (target p99 ≤ 5 ms), beside a
 //!     3-vehicle flight of the same spacing (acceptance: the shape error within 1 mm of it);
 //! (b) real time at 50 Hz against `formation sitl` run as a separate process (the built
-//!     binary, serving every network where its vehicles are expected): missed ticks (target
+//!     binary, serving every network where its vehicles are expected), with a large fleet's
+//!     rates (`fly.fallback_telemetry_hz = 0`, `fly.echo_rate_hz = 5`): missed ticks (target
 //!     ≤ 1 %) and the telemetry → setpoint percentiles.
 //!
 //! `FORMATION_BENCH_LAW=gsmc` flies the paper's law instead of `fly`'s default
@@ -240,9 +241,11 @@ fn main() {
     }
     if wanted("realtime") {
         println!("== (b) 1000 vehicles, 4 networks × 250, 50 Hz, real time, formation sitl as a separate process");
-        let mission = fleet(4, 250, 10.0);
+        // A large fleet's rates: no fallback state, setpoint echoes at 5 Hz (PROTOCOL.md).
+        let text = fleet_text(4, 250, 10.0).replace("[fly]\n", "[fly]\nfallback_telemetry_hz = 0\necho_rate_hz = 5\n");
+        let mission = Mission::parse(&text, Path::new("fleet.toml")).unwrap();
         let path = std::env::temp_dir().join(format!("formation-bench-fleet-{}.toml", std::process::id()));
-        std::fs::write(&path, fleet_text(4, 250, 10.0)).unwrap();
+        std::fs::write(&path, &text).unwrap();
         let (report, wall_s, descriptors) = realtime(&mission, &path, 50.0);
         print_flight("1000 vehicles", &(report, wall_s));
         println!("  descriptors open in flight (companion process): {descriptors}");
