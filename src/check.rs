@@ -17,6 +17,7 @@ pub use operator::{
 
 use crate::guidance::uncertainty::{authority_problem, external_acceleration_bound, minimum_gain_for, MotionPeaks};
 use crate::guidance::{minimum_gain, GuidanceMode};
+use crate::mission::VehicleName;
 use crate::mission::{FailsafeAction, GainSource, Mission};
 use crate::shaper::{
     closest_approach_within, expected_starts, ClosestApproach, ShapeChange, StartPose, VehicleReference,
@@ -48,7 +49,7 @@ pub struct CheckReport {
     pub uncertainty_warnings: Vec<String>,
     /// Closest approach of any two references over the whole mission: the closest of
     /// `legs`'.
-    pub closest: Option<ClosestApproach>,
+    pub closest: Option<ClosestApproach<VehicleName>>,
     /// Each leg's separation and limits, in mission order.
     pub legs: Vec<LegCheck>,
     /// The separation required.
@@ -76,7 +77,7 @@ impl CheckReport {
 
     /// True when the reference keeps the minimum separation.
     pub fn separation_ok(&self) -> bool {
-        self.closest.is_none_or(|c| c.distance_m >= self.min_separation_m)
+        self.closest.as_ref().is_none_or(|c| c.distance_m >= self.min_separation_m)
     }
 
     /// The key files `fly` would refuse, each with why.
@@ -213,10 +214,10 @@ pub struct LegCheck {
     /// How the leg moves the offsets.
     pub shape_change: ShapeChange,
     /// The closest approach of any two references within `window_s`.
-    pub closest: Option<ClosestApproach>,
+    pub closest: Option<ClosestApproach<VehicleName>>,
     /// For a `linear` leg below the minimum separation: its closest approach flown `rigid`
     /// instead, when that keeps the separation.
-    pub rigid_closest: Option<ClosestApproach>,
+    pub rigid_closest: Option<ClosestApproach<VehicleName>>,
     /// The largest of each quantity over the leg's motion, of any vehicle (the holds are at
     /// rest, at the motion's final values).
     pub peaks: LegPeaks,
@@ -241,12 +242,12 @@ impl LegCheck {
     pub fn refusals(&self, min_separation_m: f64, named: bool) -> Vec<String> {
         let leg = if named { format!("leg {}: ", self.index) } else { String::new() };
         let mut out = Vec::new();
-        if let Some(c) = self.closest.filter(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m) {
+        if let Some(c) = self.closest.as_ref().filter(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m) {
             let mut sentence = format!(
                 "{leg}vehicles {} and {} come within {:.4} m at t = {:.3} s, below the minimum separation of {:.3} m",
                 c.pair.0, c.pair.1, c.distance_m, c.t_s, min_separation_m
             );
-            if let Some(rigid) = self.rigid_closest {
+            if let Some(rigid) = &self.rigid_closest {
                 sentence +=
                     &format!("; with shape_change = \"rigid\" its closest approach is {:.4} m", rigid.distance_m);
             }
@@ -300,20 +301,22 @@ fn check_legs(
     min_separation_m: f64,
 ) -> Vec<LegCheck> {
     let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let names = mission.vehicle_labels();
     let fence = mission.limits.geofence.as_ref();
     (0..mission.legs.len())
         .map(|index| {
             let leg = &mission.legs[index];
             let window_s = (leg.start_s, mission.leg_end_s(index, leg.motion_end_s()));
-            let closest = leg_closest(references, &ids, window_s);
-            let rigid_closest = match closest {
+            let closest = leg_closest(references, &names, window_s);
+            let rigid_closest = match &closest {
                 Some(c)
                     if (c.distance_m.is_nan() || c.distance_m < min_separation_m)
                         && leg.shape_change == ShapeChange::Linear =>
                 {
                     let mut rigid = mission.clone();
                     rigid.legs[index].shape_change = ShapeChange::Rigid;
-                    leg_closest(&rigid.references(starts), &ids, window_s).filter(|r| r.distance_m >= min_separation_m)
+                    leg_closest(&rigid.references(starts), &names, window_s)
+                        .filter(|r| r.distance_m >= min_separation_m)
                 }
                 _ => None,
             };
@@ -336,7 +339,11 @@ fn check_legs(
 }
 
 /// The closest approach within one leg's window, at most [`SEPARATION_SAMPLES_MAX`] samples.
-fn leg_closest(references: &[VehicleReference], ids: &[u8], window_s: (f64, f64)) -> Option<ClosestApproach> {
+fn leg_closest(
+    references: &[VehicleReference],
+    ids: &[VehicleName],
+    window_s: (f64, f64),
+) -> Option<ClosestApproach<VehicleName>> {
     let step_s = SEPARATION_SAMPLE_S.max((window_s.1 - window_s.0) / SEPARATION_SAMPLES_MAX);
     closest_approach_within(references, ids, window_s, step_s)
 }
@@ -357,9 +364,9 @@ fn violations(per_vehicle: &[LegPeaks], limits: &crate::mission::Limits) -> Vec<
 }
 
 /// The closest of the legs' closest approaches (the first leg's on a tie).
-fn overall_closest(legs: &[LegCheck]) -> Option<ClosestApproach> {
-    legs.iter().filter_map(|leg| leg.closest).fold(None, |best: Option<ClosestApproach>, c| {
-        if best.is_none_or(|b| c.distance_m < b.distance_m) {
+fn overall_closest(legs: &[LegCheck]) -> Option<ClosestApproach<VehicleName>> {
+    legs.iter().filter_map(|leg| leg.closest.clone()).fold(None, |best: Option<ClosestApproach<VehicleName>>, c| {
+        if best.as_ref().is_none_or(|b| c.distance_m < b.distance_m) {
             Some(c)
         } else {
             best

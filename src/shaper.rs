@@ -191,37 +191,38 @@ fn closest_sample(
     Some((d, i, j, (k as f64 * step_s).min(end_s)))
 }
 
-/// The closest approach of two reference positions over `[0, end_s]`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ClosestApproach {
+/// The closest approach of two reference positions over `[0, end_s]`, the pair named by `N`
+/// (the mission's `VehicleName`s: `NAME/ID` on its networks, where an id alone is two vehicles).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClosestApproach<N> {
     /// Smallest distance, m.
     pub distance_m: f64,
-    /// The pair, as mission ids.
-    pub pair: (u8, u8),
+    /// The pair, by the names given.
+    pub pair: (N, N),
     /// When, s after the start of the reference.
     pub t_s: f64,
 }
 
 /// Minimum pairwise distance of the references over `[0, end_s]` (Assumption 2, as a
 /// minimum separation); see [`closest_approach_within`].
-pub fn closest_approach(
+pub fn closest_approach<N: Clone>(
     references: &[VehicleReference],
-    ids: &[u8],
+    ids: &[N],
     end_s: f64,
     step_s: f64,
-) -> Option<ClosestApproach> {
+) -> Option<ClosestApproach<N>> {
     closest_approach_within(references, ids, (0.0, end_s), step_s)
 }
 
 /// Minimum pairwise distance of the references over mission times `[from_s, to_s]`: sampled
 /// every `step_s`, then refined by golden-section search around the best sample, so the time
 /// is exact to well below `step_s`.
-pub fn closest_approach_within(
+pub fn closest_approach_within<N: Clone>(
     references: &[VehicleReference],
-    ids: &[u8],
+    ids: &[N],
     (from_s, to_s): (f64, f64),
     step_s: f64,
-) -> Option<ClosestApproach> {
+) -> Option<ClosestApproach<N>> {
     let end_s = to_s - from_s;
     let distance = |i: usize, j: usize, t: f64| {
         (references[i].at(from_s + t).position_m - references[j].at(from_s + t).position_m).norm()
@@ -249,5 +250,5 @@ pub fn closest_approach_within(
             (d0, t)
         }
     };
-    Some(ClosestApproach { distance_m: d_refined, pair: (ids[i], ids[j]), t_s: from_s + t_best })
+    Some(ClosestApproach { distance_m: d_refined, pair: (ids[i].clone(), ids[j].clone()), t_s: from_s + t_best })
 }

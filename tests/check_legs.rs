@@ -70,14 +70,14 @@ fn the_tour_passes_leg_by_leg_with_each_window_and_its_peaks() {
     assert_eq!(windows, [(0.0, 7.0), (7.0, 18.0), (18.0, 24.0)], "each hold in its leg, the last to its motion end");
     // The rigid turn holds every pair distance: neighbours stay 2 m apart.
     let turn = &report.legs[1];
-    assert!((turn.closest.unwrap().distance_m - 2.0).abs() < 1e-9, "{:?}", turn.closest);
+    assert!((turn.closest.as_ref().unwrap().distance_m - 2.0).abs() < 1e-9, "{:?}", turn.closest);
     // φ = 90° over t3 = 10 s: the S-curve's peak rate 1.5 φ / t3 = 13.5 deg/s.
     let rate = turn.peaks.get(Quantity::AngularRate).unwrap().value;
     assert!((rate - 13.5).abs() < 1e-9, "{rate}");
     // The square is the closest: 2.5 m sides reached from the line, 1.5617 m between 1 and 2.
     let overall = report.closest.unwrap();
-    assert_eq!(overall, report.legs[2].closest.unwrap());
-    assert!((overall.distance_m - 1.5617).abs() < 5e-5 && overall.pair == (1, 2), "{overall:?}");
+    assert_eq!(overall, report.legs[2].closest.clone().unwrap());
+    assert!((overall.distance_m - 1.5617).abs() < 5e-5 && overall.pair == (1.into(), 2.into()), "{overall:?}");
     for leg in &report.legs {
         assert_eq!(leg.peaks.get(Quantity::Altitude).unwrap().value, 5.0, "leg {}", leg.index);
         assert_eq!(leg.peaks.get(Quantity::GeofenceExcursion).unwrap().value, 0.0, "leg {}", leg.index);
@@ -155,12 +155,12 @@ fn a_linear_turn_too_close_is_refused_and_told_what_rigid_keeps() {
     let text = replaced(&tour_text(), "shape_change = \"rigid\"", "shape_change = \"linear\"");
     let linear_mission = parse(&text);
     let linear = check(&linear_mission, None).unwrap();
-    let cut = linear.legs[1].closest.unwrap();
+    let cut = linear.legs[1].closest.clone().unwrap();
     // The line's ends swing through its middle: neighbours close to 2 cos 45° = 1.414 m.
     assert!((cut.distance_m - 2.0 * std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-6, "{cut:?}");
     // Between the linear turn and everything the rigid tour comes to (its square, 1.5617 m).
     let min_separation_m = 0.5 * (cut.distance_m + rigid.closest.unwrap().distance_m);
-    let turn_rigid = rigid.legs[1].closest.unwrap();
+    let turn_rigid = rigid.legs[1].closest.clone().unwrap();
     assert!(cut.distance_m < min_separation_m && min_separation_m < turn_rigid.distance_m);
     let report = check(&linear_mission, Some(min_separation_m)).unwrap();
     assert!(!report.ok() && !report.separation_ok());
@@ -190,7 +190,7 @@ fn the_paper_passes_as_one_leg_with_its_closest_approach_as_before() {
     let c = report.closest.unwrap();
     assert_eq!(
         (format!("{:.4}", c.distance_m), c.pair, format!("{:.3}", c.t_s)),
-        ("1.1547".into(), (1, 2), "1.167".into())
+        ("1.1547".into(), (1.into(), 2.into()), "1.167".into())
     );
     assert!(report.legs[0].violations.is_empty() && report.legs[0].peaks.get(Quantity::GeofenceExcursion).is_none());
     assert_eq!(report.legs[0].peaks.get(Quantity::Altitude).unwrap().value, 10.0);
@@ -208,7 +208,7 @@ fn a_turn_of_3000_s_is_checked_with_its_slow_rate() {
     assert!(report.ok(), "{:?}", refusals(&long, &report));
     let turn = &report.legs[1];
     assert_eq!(turn.window_s, (7.0, 3008.0));
-    assert!((turn.closest.unwrap().distance_m - 2.0).abs() < 1e-9, "{:?}", turn.closest);
+    assert!((turn.closest.as_ref().unwrap().distance_m - 2.0).abs() < 1e-9, "{:?}", turn.closest);
     let rate = turn.peaks.get(Quantity::AngularRate).unwrap().value;
     assert!((rate - 1.5 * 90.0 / 3000.0).abs() < 1e-9, "{rate}");
 }

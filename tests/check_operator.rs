@@ -61,7 +61,7 @@ fn way_back_closest_m(mission: &Mission, tau_s: f64) -> f64 {
     let references = mission.references(&expected_starts(&mission.vehicles));
     let from = formation::shaper::poses_at(&references, tau_s);
     let home: Vec<StartPose> = references.iter().map(|r| r.start()).collect();
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let ids = mission.vehicle_labels();
     ReturnPlan::new(&from, &home, &ReturnLimits::of_mission(mission)).closest(&ids).unwrap().distance_m
 }
 
@@ -75,9 +75,9 @@ fn the_tour_lands_from_every_instant_and_returns_until_its_square_forms() {
     assert_eq!((land.step_s, land.instants, land.fleet_bound), (0.25, 97, false));
     // Its closest pair side by side is in the change into the square, all at 5 m: the leg's
     // own closest approach, found between the samples as the separation check finds it.
-    let worst = land.worst.unwrap();
-    let leg_2 = report.legs[2].closest.unwrap();
-    assert_eq!(worst.closest.pair, (1, 2));
+    let worst = land.worst.as_ref().unwrap();
+    let leg_2 = report.legs[2].closest.clone().unwrap();
+    assert_eq!(worst.closest.pair, (1.into(), 2.into()));
     assert!((worst.closest.distance_m - 1.5617).abs() < 1e-4, "{worst:?}");
     assert!((worst.closest.distance_m - leg_2.distance_m).abs() < 1e-9, "{worst:?} {leg_2:?}");
     assert!((worst.tau_s - leg_2.t_s).abs() < 1e-3, "{worst:?} {leg_2:?}");
@@ -89,8 +89,8 @@ fn the_tour_lands_from_every_instant_and_returns_until_its_square_forms() {
     assert!(way_back_closest_m(&tour, 20.0) < 1.0);
     let back = &report.operator.return_home;
     assert!(back.certified(), "{back:?}");
-    let worst = back.worst.unwrap();
-    assert_eq!((worst.tau_s, worst.closest.pair), (19.75, (1, 2)));
+    let worst = back.worst.clone().unwrap();
+    assert_eq!((worst.tau_s, worst.closest.pair.clone()), (19.75, (1.into(), 2.into())));
     assert!((worst.closest.distance_m - 1.093).abs() < 1e-3, "{worst:?}");
     // Neither failsafe asks return (on_low_battery lands, on_geofence holds).
     assert!(report.operator_warnings.is_empty(), "{:?}", report.operator_warnings);
@@ -129,13 +129,13 @@ fn two_vehicles_stacked_in_the_last_leg_cannot_land_from_its_shape_midway_on() {
     assert!((side_m(21.0) - 1.0).abs() < 1e-9, "{}", side_m(21.0));
     let land = &report.operator.land;
     assert_eq!(land.uncertified, vec![(21.25, 24.0)]);
-    let worst = land.worst.unwrap();
-    assert_eq!((worst.tau_s, worst.closest.pair, worst.closest.distance_m), (24.0, (1, 2), 0.0));
+    let worst = land.worst.as_ref().unwrap();
+    assert_eq!((worst.tau_s, worst.closest.pair.clone(), worst.closest.distance_m), (24.0, (1.into(), 2.into()), 0.0));
     // Vehicle 2's way home no longer crosses vehicle 1's: return is certified throughout.
     let back = &report.operator.return_home;
     assert!(back.certified(), "{back:?}");
-    let worst = back.worst.unwrap();
-    assert_eq!((worst.tau_s, worst.closest.pair), (21.0, (2, 3)));
+    let worst = back.worst.clone().unwrap();
+    assert_eq!((worst.tau_s, worst.closest.pair.clone()), (21.0, (2.into(), 3.into())));
     assert!((worst.closest.distance_m - 1.2792).abs() < 1e-4, "{worst:?}");
     // fly lands it by the way back there: the low-battery failsafe's land is not warned of.
     assert!(report.operator_warnings.is_empty(), "{:?}", report.operator_warnings);
@@ -161,7 +161,7 @@ fn a_dip_below_the_separation_between_two_samples_is_not_certified() {
     let mut paper = Mission::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml"))).unwrap();
     paper.safety.min_separation_m = 1.157;
     let land = report(&paper).operator.land;
-    let worst = land.worst.unwrap();
+    let worst = land.worst.as_ref().unwrap();
     assert!((worst.closest.distance_m - 1.1547).abs() < 1e-4 && (worst.tau_s - 1.167).abs() < 1e-3, "{worst:?}");
     assert_eq!(land.uncertified, vec![(worst.tau_s, worst.tau_s)]);
 }
@@ -206,7 +206,7 @@ fn a_fleet_of_50_samples_the_way_back_from_fewer_instants_and_says_so() {
     assert!((back.step_s - step_s).abs() < 1e-12 && back.fleet_bound, "{back:?}");
     assert!(back.instants <= 8, "{back:?}");
     assert!(land.certified() && back.certified());
-    assert!((land.worst.unwrap().closest.distance_m - 2.0).abs() < 1e-9, "{land:?}");
+    assert!((land.worst.as_ref().unwrap().closest.distance_m - 2.0).abs() < 1e-9, "{land:?}");
 
     let dir = Scratch::temp("check-operator-fleet");
     let path = dir.join("fleet.toml");

@@ -133,3 +133,15 @@ fn an_id_two_networks_share_is_ambiguous_in_faults_and_shapes() {
     let tour = tour.replace("[[vehicles]]\nid = 4\n", "[[vehicles]]\nnetwork = \"b\"\nid = 2\n");
     assert_refused(&tour, &["legs[2].shape[0].id", "a/1 and b/1 have it"]);
 }
+
+/// `check`'s closest approach names the pair by network: on config/networks.toml, whose
+/// networks share ids 1 and 2, an id alone would name two vehicles at once.
+#[test]
+fn the_closest_approach_names_its_pair_by_network() {
+    let mission = Mission::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/networks.toml")).unwrap();
+    let report = formation::check::check(&mission, None).unwrap();
+    let closest = report.closest.expect("a closest approach");
+    let names = [closest.pair.0.to_string(), closest.pair.1.to_string()];
+    assert!(names.iter().all(|n| n.starts_with("a/") || n.starts_with("b/")), "{names:?}");
+    assert_ne!(names[0], names[1]);
+}

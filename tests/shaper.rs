@@ -130,12 +130,12 @@ fn paper_closest_approach_is_1_155_m_near_1_2_s() {
     let mission = paper();
     let references =
         formation_references(&mission.legs[0].formation, &mission.vehicles, &expected_starts(&mission.vehicles));
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let ids = mission.vehicle_labels();
     let closest = closest_approach(&references, &ids, mission.reference_end_s(), 1e-3).unwrap();
     // Analytic: pair (1, 2), σ2 = 1/3 at t = 7/6 s, distance √((1-2.4142/3)² + (1+0.4142/3)²).
     let sigma: f64 = 1.0 / 3.0;
     let analytic = ((1.0 - 2.4142 * sigma).powi(2) + (1.0 + 0.4142 * sigma).powi(2)).sqrt();
-    assert_eq!(closest.pair, (1, 2));
+    assert_eq!(closest.pair, (1.into(), 2.into()));
     assert!((closest.distance_m - analytic).abs() < 1e-6, "{closest:?} vs {analytic}");
     assert!((closest.t_s - 7.0 / 6.0).abs() < 1e-3, "{closest:?}");
 }

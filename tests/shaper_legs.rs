@@ -243,7 +243,7 @@ fn the_tours_rigid_turn_holds_every_pair_distance() {
     }
     println!("rigid turn: largest pair distance change {worst:e} m");
     assert!(worst < 1e-9, "a pair distance moved by {worst} m during the rigid turn");
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let ids = mission.vehicle_labels();
     let closest = closest_approach_within(&references, &ids, (7.0, 18.0), 0.01).unwrap();
     assert!((closest.distance_m - 2.0).abs() < 1e-9, "{closest:?}");
 }
@@ -269,12 +269,12 @@ fn the_same_turn_by_the_linear_rule_closes_the_line_by_cos_45() {
     let neighbours = 2.0 * std::f64::consts::FRAC_1_SQRT_2;
     println!("linear turn: smallest pair distance {:.12} m at t = {} s (rigid: 2 m)", smallest.0, smallest.1);
     assert!((smallest.0 - neighbours).abs() < 1e-9 && (smallest.1 - 12.0).abs() < 1e-9, "{smallest:?}");
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let ids = mission.vehicle_labels();
     let closest = closest_approach_within(&references, &ids, (7.0, 18.0), 0.01).unwrap();
     println!("linear turn: closest approach {closest:?}");
     assert!((closest.distance_m - neighbours).abs() < 1e-9, "{closest:?}");
     assert!((closest.t_s - 12.0).abs() < 1e-3, "{closest:?}");
-    assert!([(1, 2), (2, 3), (3, 4)].contains(&closest.pair), "{closest:?}");
+    assert!([(1, 2), (2, 3), (3, 4)].map(|(a, b)| (a.into(), b.into())).contains(&closest.pair), "{closest:?}");
 }
 
 /// Leg `k`'s start pose in `references` against the reference an instant before it, and every

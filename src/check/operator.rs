@@ -4,7 +4,7 @@
 //! keeps the pairs' horizontal distances) and the closest approach of the way back from the
 //! reference poses at `τ` to the start poses (`shaper::home::ReturnPlan`). Pure: no output.
 
-use crate::mission::Mission;
+use crate::mission::{Mission, VehicleName};
 use crate::shaper::home::{ReturnLimits, ReturnPlan};
 use crate::shaper::{ClosestApproach, StartPose, VehicleReference};
 
@@ -45,13 +45,13 @@ impl Certificate {
 }
 
 /// The worst instant of one operation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct WorstInstant {
     /// Mission time the operation is asked from (for `return`: where the reference stops), s.
     pub tau_s: f64,
     /// Its closest pair: for `land` the horizontal distance at `tau_s` (`t_s == tau_s`); for
     /// `return` the 3-D distance on the way back, `t_s` seconds into it.
-    pub closest: ClosestApproach,
+    pub closest: ClosestApproach<VehicleName>,
 }
 
 /// `land`'s and `return`'s certificates for one mission.
@@ -67,7 +67,7 @@ pub struct OperatorCheck {
 /// from its expected start poses, mission order) against `min_separation_m`; the way back
 /// timed within [`ReturnLimits::of_mission`], as the dispatcher times it.
 pub fn operator_check(mission: &Mission, references: &[VehicleReference], min_separation_m: f64) -> OperatorCheck {
-    let ids: Vec<u8> = mission.vehicles.iter().map(|v| v.id).collect();
+    let ids = mission.vehicle_labels();
     let pairs = ids.len() * ids.len().saturating_sub(1) / 2;
     let end_s = mission.reference_end_s();
     let land_step_s = OPERATOR_SAMPLE_S.max(end_s / INSTANTS_MAX);
@@ -101,15 +101,19 @@ fn instants(mission: &Mission, step_s: f64) -> Vec<f64> {
 }
 
 /// The closest pair side by side (horizontal distance) of the reference positions at `tau_s`.
-fn side_by_side(references: &[VehicleReference], ids: &[u8], tau_s: f64) -> Option<ClosestApproach> {
+fn side_by_side(
+    references: &[VehicleReference],
+    ids: &[VehicleName],
+    tau_s: f64,
+) -> Option<ClosestApproach<VehicleName>> {
     let positions: Vec<_> = references.iter().map(|r| r.at(tau_s).position_m.xy()).collect();
-    let mut closest: Option<ClosestApproach> = None;
+    let mut closest: Option<ClosestApproach<VehicleName>> = None;
     for i in 0..positions.len() {
         for j in i + 1..positions.len() {
             let distance_m = (positions[i] - positions[j]).norm();
             // NaN-safe: a distance that is no number is the closest, and certifies nothing.
-            if closest.is_none_or(|c| distance_m.is_nan() || distance_m < c.distance_m) {
-                closest = Some(ClosestApproach { distance_m, pair: (ids[i], ids[j]), t_s: tau_s });
+            if closest.as_ref().is_none_or(|c| distance_m.is_nan() || distance_m < c.distance_m) {
+                closest = Some(ClosestApproach { distance_m, pair: (ids[i].clone(), ids[j].clone()), t_s: tau_s });
             }
             if distance_m.is_nan() {
                 return closest;
@@ -125,12 +129,12 @@ fn side_by_side(references: &[VehicleReference], ids: &[u8], tau_s: f64) -> Opti
 fn refined(
     mut land: Certificate,
     references: &[VehicleReference],
-    (ids, end_s): (&[u8], f64),
+    (ids, end_s): (&[VehicleName], f64),
     min_separation_m: f64,
 ) -> Certificate {
-    let Some(worst) = land.worst.filter(|w| w.closest.distance_m.is_finite()) else { return land };
-    let index = |id: u8| ids.iter().position(|&i| i == id);
-    let (Some(i), Some(j)) = (index(worst.closest.pair.0), index(worst.closest.pair.1)) else { return land };
+    let Some(worst) = land.worst.clone().filter(|w| w.closest.distance_m.is_finite()) else { return land };
+    let index = |id: &VehicleName| ids.iter().position(|i| i == id);
+    let (Some(i), Some(j)) = (index(&worst.closest.pair.0), index(&worst.closest.pair.1)) else { return land };
     let side_m = |t: f64| (references[i].at(t).position_m.xy() - references[j].at(t).position_m.xy()).norm();
     let (mut low, mut high) = ((worst.tau_s - land.step_s).max(0.0), (worst.tau_s + land.step_s).min(end_s));
     let ratio = (5f64.sqrt() - 1.0) / 2.0;
@@ -162,7 +166,7 @@ fn certify(
     instants: &[f64],
     step_s: f64,
     min_separation_m: f64,
-    closest_at: impl Fn(f64) -> Option<ClosestApproach>,
+    closest_at: impl Fn(f64) -> Option<ClosestApproach<VehicleName>>,
 ) -> Certificate {
     let mut worst: Option<WorstInstant> = None;
     let mut uncertified: Vec<(f64, f64)> = Vec::new();
@@ -170,7 +174,7 @@ fn certify(
     for &tau_s in instants {
         let Some(closest) = closest_at(tau_s) else { continue };
         let below = closest.distance_m.is_nan() || closest.distance_m < min_separation_m;
-        if worst.is_none_or(|w| below_worst(closest.distance_m, w.closest.distance_m)) {
+        if worst.as_ref().is_none_or(|w| below_worst(closest.distance_m, w.closest.distance_m)) {
             worst = Some(WorstInstant { tau_s, closest });
         }
         run = match (run, below) {
@@ -197,8 +201,8 @@ fn below_worst(distance_m: f64, worst_m: f64) -> bool {
 mod tests {
     use super::*;
 
-    fn approach(distance_m: f64) -> Option<ClosestApproach> {
-        Some(ClosestApproach { distance_m, pair: (1, 2), t_s: 0.0 })
+    fn approach(distance_m: f64) -> Option<ClosestApproach<VehicleName>> {
+        Some(ClosestApproach { distance_m, pair: (1.into(), 2.into()), t_s: 0.0 })
     }
 
     #[test]
@@ -208,7 +212,7 @@ mod tests {
         let at = |tau_s: f64| approach(distances[(tau_s / 0.25).round() as usize]);
         let certificate = certify(&instants, 0.25, 1.0, at);
         assert_eq!(certificate.uncertified, vec![(0.25, 0.5), (1.0, 1.0), (1.5, 1.5)]);
-        let worst = certificate.worst.unwrap();
+        let worst = certificate.worst.clone().unwrap();
         assert_eq!((worst.tau_s, worst.closest.distance_m), (0.5, 0.5));
         assert!(!certificate.certified());
         let everywhere = certify(&instants, 0.25, 0.4, at);

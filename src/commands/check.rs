@@ -93,7 +93,7 @@ fn print_lumped_bound(mission: &formation::mission::Mission, report: &CheckRepor
 
 /// The reference's closest approach against the minimum separation, and each key file.
 fn print_separation_and_keys(report: &CheckReport) {
-    match report.closest {
+    match &report.closest {
         Some(c) => println!(
             "closest reference approach: {:.4} m between vehicles {} and {} at t = {:.3} s (minimum separation {:.3} m): {}",
             c.distance_m,
@@ -118,7 +118,7 @@ fn print_legs(report: &CheckReport) {
         return;
     }
     for leg in &report.legs {
-        let closest = match leg.closest {
+        let closest = match &leg.closest {
             Some(c) => {
                 format!("closest {:.3} m between {} and {} at t = {:.3} s", c.distance_m, c.pair.0, c.pair.1, c.t_s)
             }
@@ -158,7 +158,7 @@ fn peaks_text(leg: &LegCheck) -> String {
 
 /// What the leg breaks, as the gain table's `VIOLATED`.
 fn leg_flags(leg: &LegCheck, min_separation_m: f64) -> &'static str {
-    let close = leg.closest.is_some_and(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m);
+    let close = leg.closest.as_ref().is_some_and(|c| c.distance_m.is_nan() || c.distance_m < min_separation_m);
     match (close, leg.violations.is_empty()) {
         (true, true) => "  TOO CLOSE",
         (true, false) => "  TOO CLOSE, LIMITS BROKEN",
@@ -171,8 +171,8 @@ fn leg_flags(leg: &LegCheck, min_separation_m: f64) -> &'static str {
 /// its worst instant; then the failsafes that would fall back to hold-all (on stderr).
 fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
     let land = &report.operator.land;
-    let worst = land.worst.map(|w| {
-        let c = w.closest;
+    let worst = land.worst.as_ref().map(|w| {
+        let c = &w.closest;
         format!(
             "closest side by side {:.3} m, vehicles {} and {} at t = {:.2} s",
             c.distance_m, c.pair.0, c.pair.1, w.tau_s
@@ -187,8 +187,8 @@ fn print_operator(report: &CheckReport, fleet: (usize, f64)) {
         REFUSED_THEN
     };
     println!("operator land: {}", operator_text(land, worst, land_then, fleet));
-    let worst = way_back.worst.map(|w| {
-        let c = w.closest;
+    let worst = way_back.worst.as_ref().map(|w| {
+        let c = &w.closest;
         format!(
             "vehicles {} and {} within {:.3} m on the way back from t = {:.2} s, {:.2} s into it",
             c.pair.0, c.pair.1, c.distance_m, w.tau_s, c.t_s

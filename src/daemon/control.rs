@@ -415,7 +415,7 @@ impl<T: TickSource> ControlLoop<T> {
     fn fly_home(&mut self, t_s: f64, limits: &ReturnLimits) {
         let from = self.reference_poses(t_s);
         let home: Vec<StartPose> = self.slots.iter().map(|s| s.home).collect();
-        let ids: Vec<u8> = self.mission.vehicles.iter().map(|v| v.id).collect();
+        let ids = self.mission.vehicle_labels();
         let plan = ReturnPlan::certified(&from, &home, limits, &ids, self.mission.safety.min_separation_m);
         self.fly_anew(plan.references, t_s, 0.0);
         self.returning_s = Some(plan.duration_s);

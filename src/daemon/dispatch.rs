@@ -16,6 +16,7 @@ use super::failsafe::{BatterySample, FailsafeMonitor, VehicleSample};
 use super::flight::{Flight, Step};
 use super::operation::{CommandRecord, Dispatch, EndRequest};
 use super::operator::{CommandSource, OperatorCommand, OperatorReply, OperatorRequest, Verdict};
+use crate::mission::VehicleName;
 use crate::shaper::home::ReturnPlan;
 use crate::shaper::warp::{shortest_ramp_s, MAX_RAMP_S};
 use crate::shaper::{poses_at, replan_references, StartPose};
@@ -220,7 +221,7 @@ impl Dispatch {
             return OperatorReply::new(Verdict::TemporarilyRejected, "the mission's references are not planned yet");
         };
         let Stop { ramp_s, tau_s: tau_stop_s, poses: from } = stop;
-        let ids: Vec<u8> = flight.mission.vehicles.iter().map(|v| v.id).collect();
+        let ids = flight.mission.vehicle_labels();
         let min_m = flight.mission.safety.min_separation_m;
         let plan = ReturnPlan::certified(&from, home, &flight.figures.return_limits, &ids, min_m);
         if let Some(c) = plan.closest(&ids).filter(|c| c.distance_m.is_nan() || c.distance_m < min_m) {
@@ -276,8 +277,11 @@ impl Dispatch {
         status: &LoopStatus,
         (source, t_s, reason): (CommandSource, f64, Option<String>),
     ) -> OperatorReply {
-        let positions: Vec<(u8, Option<Vector3<f64>>)> =
-            flight.links.iter().map(|l| (l.vehicle_id(), l.telemetry().map(|t| t.sample.state.position_m))).collect();
+        let positions: Vec<(VehicleName, Option<Vector3<f64>>)> = flight
+            .links
+            .iter()
+            .map(|l| (l.vehicle_label(), l.telemetry().map(|t| t.sample.state.position_m)))
+            .collect();
         if let Some(problem) = landing_problem(&positions, flight.mission.safety.min_separation_m) {
             let aside = self.fly_home(flight, status, (source, t_s, reason));
             let text = match aside.verdict {
@@ -332,20 +336,23 @@ fn ramp_for(flight: &Flight, status: &LoopStatus, t_s: f64, rate: f64) -> f64 {
     })
 }
 
-/// Why landing every vehicle at once from `positions` (id, measured position) would bring two
-/// within `min_separation_m`: the closest pair side by side, if it is closer than that; a
+/// Why landing every vehicle at once from `positions` (name, measured position) would bring
+/// two within `min_separation_m`: the closest pair side by side, if it is closer than that; a
 /// vehicle without telemetry cannot be certified either.
-pub(crate) fn landing_problem(positions: &[(u8, Option<Vector3<f64>>)], min_separation_m: f64) -> Option<String> {
+pub(crate) fn landing_problem<N: std::fmt::Display>(
+    positions: &[(N, Option<Vector3<f64>>)],
+    min_separation_m: f64,
+) -> Option<String> {
     if let Some((id, _)) = positions.iter().find(|(_, p)| p.is_none()) {
         return Some(format!("vehicle {id} has sent no position, so its landing cannot be certified"));
     }
-    let mut closest: Option<(f64, u8, u8)> = None;
+    let mut closest: Option<(f64, &N, &N)> = None;
     for (i, (a, pa)) in positions.iter().enumerate() {
         for (b, pb) in &positions[i + 1..] {
             let (Some(pa), Some(pb)) = (pa, pb) else { continue };
             let side_m = (pa.xy() - pb.xy()).norm();
             if closest.is_none_or(|(d, ..)| side_m < d) {
-                closest = Some((side_m, *a, *b));
+                closest = Some((side_m, a, b));
             }
         }
     }

@@ -14,7 +14,7 @@ use super::{
     ShapeChange, StartPose, VehicleReference,
 };
 use crate::guidance::uncertainty::MotionPeaks;
-use crate::mission::{Limits, Mission};
+use crate::mission::{Limits, Mission, VehicleName};
 
 /// The shortest way back, s: a formation a few centimetres from home still moves gently.
 pub const MIN_RETURN_S: f64 = 2.0;
@@ -159,7 +159,7 @@ impl ReturnPlan {
         from: &[StartPose],
         home: &[StartPose],
         limits: &ReturnLimits,
-        ids: &[u8],
+        ids: &[VehicleName],
         min_separation_m: f64,
     ) -> ReturnPlan {
         let straight = ReturnPlan::new(from, home, limits);
@@ -170,7 +170,7 @@ impl ReturnPlan {
     }
 
     /// The closest approach of any two vehicles on the way back (`ids` in mission order).
-    pub fn closest(&self, ids: &[u8]) -> Option<ClosestApproach> {
+    pub fn closest(&self, ids: &[VehicleName]) -> Option<ClosestApproach<VehicleName>> {
         closest_approach_within(&self.references, ids, (0.0, self.duration_s), SEPARATION_STEP_S)
     }
 }
@@ -261,13 +261,13 @@ mod tests {
         let from = [pose(0.0, 0.0, 5.0, 0.0), pose(4.0, 0.0, 5.0, 0.0)];
         let home = [pose(4.0, 0.0, 5.0, 0.0), pose(0.0, 0.0, 5.0, 0.0)];
         let plan = ReturnPlan::new(&from, &home, &LIMITS);
-        let closest = plan.closest(&[1, 2]).unwrap();
+        let closest = plan.closest(&[1.into(), 2.into()]).unwrap();
         assert!(closest.distance_m < 1e-6, "{closest:?}");
         assert!((closest.t_s - 0.5 * plan.duration_s).abs() < 1e-3, "{closest:?}");
         // Side by side, both 20 m back: always 2 m apart.
         let from = [pose(0.0, 20.0, 5.0, 0.0), pose(2.0, 20.0, 5.0, 0.0)];
         let home = [pose(0.0, 0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0, 0.0)];
-        let closest = ReturnPlan::new(&from, &home, &LIMITS).closest(&[1, 2]).unwrap();
+        let closest = ReturnPlan::new(&from, &home, &LIMITS).closest(&[1.into(), 2.into()]).unwrap();
         assert!((closest.distance_m - 2.0).abs() < 1e-9, "{closest:?}");
     }
 
@@ -301,7 +301,7 @@ mod layered_tests {
         let planned = tour.references(&expected_starts(&tour.vehicles));
         let from = crate::shaper::poses_at(&planned, 26.0);
         let home = expected_starts(&tour.vehicles);
-        let ids: Vec<u8> = tour.vehicles.iter().map(|v| v.id).collect();
+        let ids = tour.vehicle_labels();
         let limits = ReturnLimits::of_mission(&tour);
         let straight = ReturnPlan::new(&from, &home, &limits).closest(&ids).unwrap();
         assert!(straight.distance_m < 1e-6, "the straight way back swaps vehicles 1 and 2: {straight:?}");
