@@ -202,7 +202,7 @@ struct ControlLoop<T: TickSource> {
     returning_s: Option<f64>,
     /// The leg to fly from where the formation stops, once the clock has stopped.
     skip_to: Option<usize>,
-    /// Ramps agreed to start at a later flight time.
+    /// Ramps of the mission clock waiting for their start.
     timed: TimedRamps,
     /// Flight time of the last mission tick, s.
     last_t_s: Option<f64>,
@@ -370,19 +370,16 @@ impl<T: TickSource> ControlLoop<T> {
             self.skip_to = None;
             self.fly_leg_from_here(t_s, leg);
         }
-        self.start_timed_ramps(t_s, shared);
-        for (rate, full_ramp_s) in shared.take_clock_requests() {
-            self.ramp_clock(t_s, rate, full_ramp_s);
-        }
+        self.start_due_ramps(t_s, shared);
         self.last_t_s = Some(t_s);
         Some(self.warp.at(t_s))
     }
 
-    /// The ramps agreed to start by flight time `t_s` (this tick), in the order of their
-    /// starts ([`TimedRamps::due`]); one that came too late is logged.
-    fn start_timed_ramps(&mut self, t_s: f64, shared: &ControlShared) {
-        for (request, start_s) in self.timed.due(shared.take_timed_requests(), self.last_t_s, t_s) {
-            if start_s != request.start_s {
+    /// The ramps due to start by flight time `t_s` (this tick), in the order of their starts
+    /// ([`TimedRamps::due`]); one agreed across shards that came too late is logged.
+    fn start_due_ramps(&mut self, t_s: f64, shared: &ControlShared) {
+        for (request, start_s) in self.timed.due(shared.take_clock_requests(), self.last_t_s, t_s) {
+            if start_s != request.start_s && request.start_s != protocol::NEXT_TICK_S {
                 tracing::warn!(
                     agreed_s = %format!("{:.4}", request.start_s),
                     late_ms = %format!("{:.3}", (t_s - request.start_s) * 1e3),

@@ -32,8 +32,12 @@ pub(crate) enum Request {
     Stop,
 }
 
-/// A ramp of the mission clock to start at an agreed flight time
-/// ([`ControlShared::request_clock_rate_at`]).
+/// A ramp's start before any tick's: the tick that takes the request starts it
+/// ([`ControlShared::request_clock_rate`]).
+pub(super) const NEXT_TICK_S: f64 = f64::NEG_INFINITY;
+
+/// A ramp of the mission clock to start at a flight time: an agreed one
+/// ([`ControlShared::request_clock_rate_at`]) or [`NEXT_TICK_S`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct TimedRate {
     /// The rate to ramp to (0: pause, 1: resume).
@@ -44,7 +48,7 @@ pub(crate) struct TimedRate {
     pub(crate) start_s: f64,
 }
 
-/// The loop's ramps agreed to start at later flight times, in the order of their starts.
+/// The loop's ramps to start at later flight times, in the order of their starts.
 #[derive(Debug, Default)]
 pub(super) struct TimedRamps {
     pending: Vec<TimedRate>,
@@ -167,16 +171,11 @@ pub(crate) struct ControlShared {
     /// Each vehicle's PX4-route hover figures from the handshake (`None`: the pair's route),
     /// kept for `links.json`.
     px4_hover: Mutex<Vec<Option<Px4Hover>>>,
-    /// Rates the mission clock is to ramp to, each with its full ramp (s), in the order
-    /// asked, taken by the loop at its next tick (which starts each ramp at its own time).
-    clock_requests: Mutex<Vec<(f64, f64)>>,
+    /// Ramps of the mission clock asked for, taken by the loop at its next tick, which keeps
+    /// each until its start ([`TimedRamps`]).
+    clock_requests: Mutex<Vec<TimedRate>>,
     /// `clock_requests` is not empty: the loop's every-tick look without the lock.
     clock_pending: AtomicBool,
-    /// Ramps agreed to start at a given flight time (an operator's command across shards),
-    /// taken by the loop at its next tick, which keeps them until their start.
-    timed_requests: Mutex<Vec<TimedRate>>,
-    /// `timed_requests` is not empty.
-    timed_pending: AtomicBool,
     /// The way back is to be flown from the loop's next tick, within these limits.
     return_home: Mutex<Option<ReturnLimits>>,
     /// `return_home` is set.
@@ -201,8 +200,6 @@ impl ControlShared {
             px4_hover: Mutex::new(Vec::new()),
             clock_requests: Mutex::new(Vec::new()),
             clock_pending: AtomicBool::new(false),
-            timed_requests: Mutex::new(Vec::new()),
-            timed_pending: AtomicBool::new(false),
             return_home: Mutex::new(None),
             return_pending: AtomicBool::new(false),
             skip_to: Mutex::new(None),
@@ -291,16 +288,7 @@ impl ControlShared {
     /// tick, or from the end of a ramp under way then, over `full_ramp_s` (a full ramp's
     /// length; a partial one takes its share).
     pub(crate) fn request_clock_rate(&self, rate: f64, full_ramp_s: f64) {
-        lock(&self.clock_requests).push((rate, full_ramp_s));
-        self.clock_pending.store(true, Ordering::Release);
-    }
-
-    /// The loop's side: the clock rates asked for since the last take (none: no lock taken).
-    pub(super) fn take_clock_requests(&self) -> Vec<(f64, f64)> {
-        if !self.clock_pending.swap(false, Ordering::AcqRel) {
-            return Vec::new();
-        }
-        std::mem::take(&mut *lock(&self.clock_requests))
+        self.request_clock_rate_at(rate, full_ramp_s, NEXT_TICK_S);
     }
 
     /// Ramps the mission clock's rate to `rate` over `full_ramp_s` (a full ramp's length)
@@ -310,16 +298,16 @@ impl ControlShared {
     /// at the tick that takes it, and the loop logs how late it is. A ramp still under way at
     /// `start_s` delays it to its end, as [`ControlShared::request_clock_rate`].
     pub(crate) fn request_clock_rate_at(&self, rate: f64, full_ramp_s: f64, start_s: f64) {
-        lock(&self.timed_requests).push(TimedRate { rate, full_ramp_s, start_s });
-        self.timed_pending.store(true, Ordering::Release);
+        lock(&self.clock_requests).push(TimedRate { rate, full_ramp_s, start_s });
+        self.clock_pending.store(true, Ordering::Release);
     }
 
-    /// The loop's side: the timed ramps asked for since the last take (none: no lock taken).
-    pub(super) fn take_timed_requests(&self) -> Vec<TimedRate> {
-        if !self.timed_pending.swap(false, Ordering::AcqRel) {
+    /// The loop's side: the ramps asked for since the last take (none: no lock taken).
+    pub(super) fn take_clock_requests(&self) -> Vec<TimedRate> {
+        if !self.clock_pending.swap(false, Ordering::AcqRel) {
             return Vec::new();
         }
-        std::mem::take(&mut *lock(&self.timed_requests))
+        std::mem::take(&mut *lock(&self.clock_requests))
     }
 
     /// From the loop's next tick, every vehicle flies from its reference's pose then (the
